@@ -1,0 +1,1 @@
+"""sim_bridge: the nonlinear pneumatic actuator and its bridge to the CAN bus."""
