@@ -1,0 +1,254 @@
+"""The bench: plant, firmware and host nodes on one CAN bus, in one process.
+
+Every node opens its own bus connection through python-can (by default an
+in-process ``virtual`` channel of its own; any python-can configuration
+otherwise), exactly as separate ECUs share a bus.  Each 10 ms tick runs the
+nodes in a fixed order::
+
+    host      sends SETPOINT (r_k, enable, controller, trial start)
+    plant     takes VALVE_COMMAND u_{k-1}, integrates [t_{k-1}, t_k] with it
+              held, sends PLANT_FEEDBACK y(t_k)
+    firmware  takes the newest valid y and r, computes u_k, sends
+              VALVE_COMMAND and CONTROLLER_STATUS
+    host      logs every frame of the tick
+
+so the command computed from ``y(t_k)`` is applied from ``t_k`` on, as with
+an MCU whose control task runs right after the position sample arrives.
+
+Two clocks (see :mod:`host.clock`): lock-step simulated time (frames carry
+simulated timestamps, the trace shows the 10 ms cycle exactly) and real
+time (absolute deadlines, late ticks counted as deadline misses).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+import dbc
+from firmware_model import e2e
+from firmware_model.node import FirmwareNode
+from host import metrics as metrics_mod
+from host.clock import SimClock, WallClock
+from host.firmware_hal import PythonCanDriver
+from host.scenario import CONTROLLERS, PERIOD_S, Scenario, initial_params
+from host.trace import Record, open_writer, to_message
+from sim_bridge.node import BridgeNode
+from sim_bridge.params import PlantParams
+from sim_bridge.plant import Plant
+
+DEADLINE_TOLERANCE_S = 0.002
+"""A real-time tick that starts more than this after its deadline is a miss."""
+
+
+@dataclass
+class BenchOptions:
+    scenario: Scenario
+    out_dir: Path
+    trace_name: str = "trace.blf"
+    clock: str = "lockstep"
+    bus_kwargs: dict[str, Any] | None = None
+    """Keyword arguments for ``can.Bus`` per node; None: a private virtual channel."""
+    plots: bool = True
+    progress: Callable[[int, int], None] | None = None
+
+
+@dataclass
+class BenchResult:
+    metrics: dict[str, Any]
+    trace_path: Path
+    metrics_path: Path
+    plot_paths: list[Path] = field(default_factory=list)
+
+
+def open_bus(bus_kwargs: dict[str, Any] | None, channel: str) -> can.BusABC:
+    """One node's bus connection: python-can configuration, or a virtual channel."""
+    if bus_kwargs is None:
+        return can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    return can.Bus(**bus_kwargs)
+
+
+class HostNode:
+    """Sends the scenario's setpoints and logs every frame on the bus."""
+
+    def __init__(self, bus: can.BusABC, scenario: Scenario, writer: can.Listener) -> None:
+        self.bus = bus
+        self.scenario = scenario
+        self.writer = writer
+        self._msg = dbc.load().get_message_by_frame_id(dbc.SETPOINT_ID)
+        self._controller = CONTROLLERS[scenario.controller]
+        self._trial_starts = set(scenario.trial_starts)
+        self._counter = 0
+        self.records: list[Record] = []
+        self.late_frames = 0
+        self.send_errors = 0
+
+    def send_setpoint(self, k: int, t_s: float) -> None:
+        data = bytearray(self._msg.encode({
+            "Crc": 0, "AliveCounter": 0, "Enable": 1,
+            "TrialStart": int(k in self._trial_starts),
+            "ControllerSelect": self._controller,
+            "PositionSetpoint": self.scenario.reference[k],
+        }, strict=False))
+        e2e.protect(dbc.SETPOINT_ID, data, self._counter)
+        self._counter = (self._counter + 1) & 0x0F
+        msg = can.Message(timestamp=t_s, arbitration_id=dbc.SETPOINT_ID, data=data,
+                          is_extended_id=False)
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.send_errors += 1
+            return
+        self._log(Record(t_s, dbc.SETPOINT_ID, bytes(data)), is_rx=False)
+
+    def collect(self, t_s: float | None, *, expect: tuple[int, ...] = ()) -> None:
+        """Log the frames received since the last call.
+
+        ``t_s`` stamps them (lock-step: the tick's simulated time); None
+        keeps the bus timestamp.  Expected ids not seen count as late.
+        """
+        seen: set[int] = set()
+        while True:
+            msg = self.bus.recv(timeout=0)
+            if msg is None:
+                break
+            if msg.is_error_frame:
+                continue
+            seen.add(msg.arbitration_id)
+            stamp = t_s if t_s is not None else msg.timestamp
+            self._log(Record(stamp, msg.arbitration_id, bytes(msg.data)), is_rx=True)
+        self.late_frames += sum(1 for i in expect if i not in seen)
+
+    def _log(self, rec: Record, *, is_rx: bool) -> None:
+        self.records.append(rec)
+        self.writer.on_message_received(to_message(rec, is_rx=is_rx))
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM ends the run like Ctrl-C: the trace is closed, nothing logged is lost."""
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def run(opts: BenchOptions) -> BenchResult:
+    """Run a scenario on the bench; write the trace, metrics.json and plots."""
+    sc = opts.scenario
+    out = Path(opts.out_dir)
+    trace_path = out / opts.trace_name
+    plant_params = PlantParams.from_mapping(dict(sc.plant))
+    params = initial_params(sc)
+    clock = WallClock() if opts.clock == "realtime" else SimClock()
+    channel = f"pneubench-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+    buses: list[can.BusABC] = []
+    writer = None
+    try:
+        host_bus, plant_bus, fw_bus = (open_bus(opts.bus_kwargs, channel) for _ in range(3))
+        buses += [host_bus, plant_bus, fw_bus]
+        writer = open_writer(trace_path)
+        host = HostNode(host_bus, sc, writer)
+        bridge = BridgeNode(plant_bus, Plant(plant_params), payload_kg=sc.payload_at)
+        firmware = FirmwareNode(PythonCanDriver(fw_bus), params=params)
+        deadline_misses = 0
+        lateness: list[float] = []
+        wall0 = time.perf_counter()
+        wall_epoch0 = time.time()
+        expect = (dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID)
+        with _sigterm_as_interrupt():
+            for k in range(sc.n_ticks):
+                t = k * PERIOD_S
+                late = clock.wait_until(t)
+                if clock.realtime:
+                    lateness.append(late)
+                    if late > DEADLINE_TOLERANCE_S:
+                        deadline_misses += 1
+                        firmware.note_overrun()
+                host.send_setpoint(k, t)
+                bridge.tick(t)
+                firmware.tick()
+                if clock.realtime:
+                    host.collect(None, expect=expect)
+                else:
+                    host.collect(t, expect=expect)
+                if opts.progress is not None and (k % 100 == 99 or k == sc.n_ticks - 1):
+                    opts.progress(k + 1, sc.n_ticks)
+        wall = time.perf_counter() - wall0
+    finally:
+        if writer is not None:
+            writer.stop()
+        for bus in buses:
+            bus.shutdown()
+
+    records = host.records
+    if clock.realtime:  # bus timestamps are epoch seconds: make them run-relative
+        records = [Record(r.t_s - wall_epoch0 if r.t_s > 1e6 else r.t_s, r.can_id, r.data)
+                   for r in records]
+    m: dict[str, Any] = {"scenario": sc.name}
+    m.update(metrics_mod.compute(records))
+    m["controller"] = sc.controller
+    m["clock"] = opts.clock
+    m["wall_time_s"] = round(wall, 4)
+    m["realtime_factor"] = round(m["sim_time_s"] / wall, 2) if wall > 0 else None
+    m["deadline_misses"] = deadline_misses
+    m["late_frames"] = host.late_frames
+    if lateness:
+        srt = sorted(lateness)
+        m["tick_lateness_s"] = {
+            "p50": round(srt[len(srt) // 2], 6),
+            "p99": round(srt[min(len(srt) - 1, int(0.99 * len(srt)))], 6),
+            "max": round(srt[-1], 6),
+        }
+    m["nodes"] = {
+        "sim_bridge": {
+            "commands_used": bridge.commands_used,
+            "rejected": dict(bridge.rejected),
+            "valve_timeouts": bridge.timeouts,
+        },
+        "firmware": firmware_summary(firmware),
+    }
+    metrics_path = out / "metrics.json"
+    write_json(metrics_path, m)
+    plots: list[Path] = []
+    if opts.plots:
+        from host.plots import plot_run
+
+        series = metrics_mod.decode(records)
+        plots = plot_run(series, out, title=f"{sc.name}: {sc.controller}",
+                         payload=list(sc.payload))
+    return BenchResult(m, trace_path, metrics_path, plots)
+
+
+def firmware_summary(node: FirmwareNode) -> dict[str, Any]:
+    """The firmware node's counters, as plain data for metrics.json."""
+    summary = getattr(node, "summary", None)
+    if callable(summary):
+        return dict(summary())
+    return {}
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write JSON atomically: a crash never leaves a half-written file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+    os.replace(tmp, path)

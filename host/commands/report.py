@@ -1,0 +1,40 @@
+"""``pneubench report TRACE``: metrics.json and plots from a trace file alone."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "report", help="recompute metrics.json and the plots from a CAN trace",
+        description="Decode a trace with the DBC and recompute the run's metrics and plots.",
+    )
+    p.add_argument("trace", type=Path, help="trace file (.blf, .asc, .log, .csv, .trc, .mf4)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    p.add_argument("--scenario", default=None, metavar="NAME",
+                   help="scenario name to record in metrics.json (the trace does not carry it)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--quiet", action="store_true", help="no summary")
+    p.set_defaults(func=_do_report)
+
+
+def _do_report(args: argparse.Namespace) -> int:
+    from host import metrics
+    from host.bench import write_json
+    from host.trace import read
+
+    records = read(args.trace)
+    m = {"scenario": args.scenario, **metrics.compute(records), "source": str(args.trace)}
+    write_json(args.out / "metrics.json", m)
+    if not args.no_plots:
+        from host.plots import plot_run
+
+        plot_run(metrics.decode(records), args.out,
+                 title=f"{args.trace.name}: {m.get('controller')}")
+    if not args.quiet:
+        from host.summary import print_summary
+
+        print_summary(m)
+    return 0

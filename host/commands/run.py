@@ -1,0 +1,77 @@
+"""``pneubench run``: the closed loop on a CAN bus, logged, measured and plotted."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from host.busopts import add_bus_options, bus_kwargs
+from host.cli import CliError
+from host.scenario import CONTROLLERS, load, shipped_names
+from host.trace import DEFAULT_TRACE, check_trace_path
+
+PROGRESS_MIN_TICKS = 3000
+"""Lock-step runs shorter than this (30 s simulated) finish too fast to need a bar."""
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "run", help="run a scenario on the bench (plant, firmware, host on one bus)",
+        description="Run a scenario: the plant, firmware and host nodes on one CAN bus. "
+        "Writes the trace, metrics.json and plots to --out and prints a summary.",
+    )
+    p.add_argument("--scenario", default="paper-tracking", metavar="NAME|FILE",
+                   help=f"shipped scenario ({', '.join(shipped_names())}) or a TOML file")
+    p.add_argument("--controller", choices=sorted(CONTROLLERS), default=None,
+                   help="override the scenario's controller")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="override the scenario's duration (seconds of simulated time)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output directory (default runs/SCENARIO-CONTROLLER)")
+    p.add_argument("--trace", default=DEFAULT_TRACE, metavar="FILE",
+                   help="trace file name in --out; its suffix picks the format "
+                   "(.blf, .asc, .log candump, .csv, .trc, .mf4)")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lock-step simulated time (default) or 100 Hz on the wall clock")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    add_bus_options(p)
+    p.set_defaults(func=_do_run)
+
+
+def _do_run(args: argparse.Namespace) -> int:
+    from host.bench import BenchOptions, run
+
+    scenario = load(args.scenario, duration_s=args.duration)
+    if args.controller:
+        scenario = scenario.replace(controller=args.controller)
+    out = args.out or Path("runs") / f"{scenario.name}-{scenario.controller}"
+    trace_name = Path(args.trace)
+    if trace_name.name != args.trace:
+        raise CliError(f"--trace takes a file name inside --out, got {args.trace!r}")
+    check_trace_path(trace_name)
+    if out.exists() and not out.is_dir():
+        raise CliError(f"--out {out} exists and is not a directory")
+    opts = BenchOptions(scenario=scenario, out_dir=out, trace_name=args.trace,
+                        clock=args.clock, bus_kwargs=bus_kwargs(args), plots=not args.no_plots)
+    show_bar = not args.quiet and (args.clock == "realtime"
+                                   or scenario.n_ticks >= PROGRESS_MIN_TICKS)
+    if show_bar:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
+                      TextColumn("{task.completed}/{task.total} ticks"),
+                      TimeRemainingColumn(), transient=True) as bar:
+            task = bar.add_task(f"{scenario.name}", total=scenario.n_ticks)
+            opts.progress = lambda done, total: bar.update(task, completed=done)
+            result = run(opts)
+    else:
+        result = run(opts)
+    if not args.quiet:
+        from host.summary import print_summary
+
+        print_summary(result.metrics)
+        print(f"trace {result.trace_path}  metrics {result.metrics_path}  "
+              + "  ".join(f"plot {p}" for p in result.plot_paths), file=sys.stderr)
+    return 0

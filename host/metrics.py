@@ -1,0 +1,196 @@
+"""Run metrics, computed from the CAN trace alone.
+
+``pneubench run`` and ``pneubench report`` both call :func:`compute` on the
+frames of the run, so the two agree by construction.  Definitions (also in
+the README):
+
+- The signals are sampled per 100 Hz tick ``k`` (``t_k = k * 10 ms``):
+  setpoint ``r_k`` from SETPOINT, position ``y_k`` from PLANT_FEEDBACK,
+  valve voltage ``u_k`` from VALVE_COMMAND; error ``e_k = r_k - y_k``.
+- A *step* is a setpoint jump of at least :data:`STEP_MIN_M` between two
+  ticks; it lasts until the setpoint next changes (or the run ends).  For a
+  step from ``r0`` to ``r1`` (``d = r1 - r0``):
+  - rise time: from the first sample past ``r0 + 0.1 d`` to the first
+    sample past ``r0 + 0.9 d`` (10-90 %);
+  - overshoot: the largest excursion beyond ``r1`` in the direction of the
+    step, in % of ``|d|``;
+  - settling time: from the step to the last exit from the band
+    ``r1 +- 2 % |d|`` (the end of the last sample outside it); none if the
+    step ends outside the band;
+  - settled within +-2 mm: the position enters ``r1 +- 2 mm`` and stays
+    there for the rest of the step, for at least :data:`DWELL_S` (or half
+    the step if it is shorter).
+- ``ise_m2s``: the integral of the sampled squared error over the whole
+  run, ``sum(e_k^2) * 10 ms`` (the paper's "Error" of Tables 2 and 3).
+- ``max_abs_error_m``: the largest ``|e_k|`` after each step's 2 % settling
+  time, until the next change, over all steps that settled.
+- ``frames_lost``: per cyclic message, gaps in the E2E alive counter between
+  consecutive frames, with the timestamps resolving 16-frame wraps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import dbc
+from host.trace import Record
+
+PERIOD_S = 0.01
+STEP_MIN_M = 0.005
+BAND_2MM_M = 0.002
+DWELL_S = 1.0
+CYCLIC_IDS = (dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.SETPOINT_ID,
+              dbc.CONTROLLER_STATUS_ID)
+CONTROLLER_NAMES = {0: "ilc", 1: "pid", 2: "learning_ilc"}
+
+
+@dataclass
+class Series:
+    """Per-tick signals decoded from a trace (NaN where a tick had no frame)."""
+
+    t_s: list[float]
+    setpoint_m: list[float]
+    position_m: list[float]
+    valve_v: list[float]
+    tracking_error_m: list[float]
+    state: list[float]
+    fault_flags: list[float]
+    controller: int | None
+
+
+def decode(records: list[Record]) -> Series:
+    """Per-tick series from the frames; ticks indexed by ``round(t / 10 ms)``."""
+    db = dbc.load()
+    msgs = {m.frame_id: m for m in db.messages}
+    if not records:
+        raise ValueError("the trace holds no frames")
+    t0 = min(r.t_s for r in records)
+    n = max(round((r.t_s - t0) / PERIOD_S) for r in records) + 1
+    nan = math.nan
+    sp, pos, valve, err, state, flags = ([nan] * n for _ in range(6))
+    controller: int | None = None
+    for rec in records:
+        m = msgs.get(rec.can_id)
+        if m is None or m.frame_id in (dbc.XCP_MASTER_ID, dbc.XCP_SLAVE_ID):
+            continue
+        if len(rec.data) != m.length:
+            continue
+        k = round((rec.t_s - t0) / PERIOD_S)
+        sig = m.decode(rec.data, decode_choices=False)
+        if rec.can_id == dbc.SETPOINT_ID:
+            sp[k] = float(sig["PositionSetpoint"])
+            if controller is None and sig["Enable"]:
+                controller = int(sig["ControllerSelect"])
+        elif rec.can_id == dbc.PLANT_FEEDBACK_ID:
+            pos[k] = float(sig["RodPosition"])
+        elif rec.can_id == dbc.VALVE_COMMAND_ID:
+            valve[k] = float(sig["ValveVoltage"])
+        elif rec.can_id == dbc.CONTROLLER_STATUS_ID:
+            err[k] = float(sig["TrackingError"])
+            state[k] = float(sig["NodeState"])
+            flags[k] = float(sig["FaultFlags"])
+    return Series([round(t0 + k * PERIOD_S, 9) for k in range(n)], sp, pos, valve, err, state,
+                  flags, controller)
+
+
+def frames_lost(records: list[Record]) -> int:
+    """Frames missing from the cyclic messages, from E2E counters and timestamps."""
+    lost = 0
+    last: dict[int, tuple[float, int]] = {}
+    for rec in records:
+        if rec.can_id not in CYCLIC_IDS or len(rec.data) < 2:
+            continue
+        counter = rec.data[1] & 0x0F
+        if rec.can_id in last:
+            t_prev, c_prev = last[rec.can_id]
+            gap_c = (counter - c_prev - 1) % 16          # lost frames, modulo 16
+            by_time = max(round((rec.t_s - t_prev) / PERIOD_S) - 1, 0)
+            # the count congruent to the counter gap that is nearest the time gap
+            wraps = max(round((by_time - gap_c) / 16), 0)
+            lost += gap_c + 16 * wraps
+        last[rec.can_id] = (rec.t_s, counter)
+    return lost
+
+
+def _steps(sp: list[float]) -> list[tuple[int, int, float, float]]:
+    """(start tick, end tick exclusive, from, to) of each setpoint step."""
+    changes = [k for k in range(1, len(sp))
+               if not (math.isnan(sp[k]) or math.isnan(sp[k - 1])) and sp[k] != sp[k - 1]]
+    steps = []
+    for i, k in enumerate(changes):
+        if abs(sp[k] - sp[k - 1]) < STEP_MIN_M:
+            continue
+        end = changes[i + 1] if i + 1 < len(changes) else len(sp)
+        steps.append((k, end, sp[k - 1], sp[k]))
+    return steps
+
+
+def _step_metrics(y: list[float], start: int, end: int, r0: float, r1: float) -> dict[str, Any]:
+    d = r1 - r0
+    sgn = 1.0 if d > 0 else -1.0
+    window = [(k, y[k]) for k in range(start, end) if not math.isnan(y[k])]
+    t10 = next((k for k, v in window if sgn * (v - r0) >= 0.1 * abs(d)), None)
+    t90 = next((k for k, v in window if sgn * (v - r0) >= 0.9 * abs(d)), None)
+    rise = (t90 - t10) * PERIOD_S if t10 is not None and t90 is not None else None
+    peak = max((sgn * (v - r1) for _, v in window), default=0.0)
+    overshoot = max(peak, 0.0) / abs(d) * 100.0
+
+    def settle(band: float) -> int | None:
+        """Tick after the last sample outside the band; None if it ends outside."""
+        if not window or abs(window[-1][1] - r1) > band:
+            return None
+        outside = [k for k, v in window if abs(v - r1) > band]
+        return outside[-1] + 1 if outside else start
+
+    k2pct = settle(0.02 * abs(d))
+    k2mm = settle(BAND_2MM_M)
+    dwell_needed = min(DWELL_S, 0.5 * (end - start) * PERIOD_S)
+    within = k2mm is not None and (end - k2mm) * PERIOD_S >= dwell_needed - 1e-9
+    after = [abs(r1 - v) for k, v in window if k2pct is not None and k >= k2pct]
+    return {
+        "t_s": round(start * PERIOD_S, 6),
+        "from_m": r0,
+        "to_m": r1,
+        "rise_time_s": _r(rise),
+        "overshoot_pct": _r(overshoot, 3),
+        "settling_time_s": _r((k2pct - start) * PERIOD_S) if k2pct is not None else None,
+        "settled_2mm_s": _r((k2mm - start) * PERIOD_S) if k2mm is not None else None,
+        "within_2mm": within,
+        "max_abs_error_after_settling_m": _r(max(after), 7) if after else None,
+    }
+
+
+def _r(x: float | None, nd: int = 4) -> float | None:
+    return None if x is None else round(x, nd)
+
+
+def compute(records: list[Record]) -> dict[str, Any]:
+    """Every metric that the trace alone determines."""
+    s = decode(records)
+    steps = [_step_metrics(s.position_m, *st) for st in _steps(s.setpoint_m)]
+    ise = sum((r - y) ** 2 for r, y in zip(s.setpoint_m, s.position_m, strict=True)
+              if not (math.isnan(r) or math.isnan(y))) * PERIOD_S
+    first = steps[0] if steps else {}
+    settled = [st["max_abs_error_after_settling_m"] for st in steps
+               if st["max_abs_error_after_settling_m"] is not None]
+    missing = {
+        "setpoint": sum(math.isnan(v) for v in s.setpoint_m),
+        "position": sum(math.isnan(v) for v in s.position_m),
+        "valve": sum(math.isnan(v) for v in s.valve_v),
+    }
+    return {
+        "controller": CONTROLLER_NAMES.get(s.controller) if s.controller is not None else None,
+        "sim_time_s": round(len(s.t_s) * PERIOD_S, 6),
+        "rise_time_s": first.get("rise_time_s"),
+        "overshoot_pct": first.get("overshoot_pct"),
+        "settling_time_s": first.get("settling_time_s"),
+        "ise_m2s": float(f"{ise:.6g}"),
+        "max_abs_error_m": max(settled) if settled else None,
+        "within_2mm": bool(steps) and all(st["within_2mm"] for st in steps),
+        "steps": steps,
+        "frames_logged": len(records),
+        "frames_lost": frames_lost(records),
+        "ticks_missing": missing,
+    }

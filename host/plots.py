@@ -1,0 +1,52 @@
+"""Plots of a run, in the shape of the paper's Figs. 13-16."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from host.metrics import BAND_2MM_M, Series
+
+
+def plot_run(series: Series, out_dir: Path, *, title: str,
+             payload: list[tuple[float, float]] | None = None) -> list[Path]:
+    """Write ``tracking.png`` (position and reference, valve voltage, error)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = series.t_s
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True,
+                             gridspec_kw={"height_ratios": [2, 1, 1]})
+    ax = axes[0]
+    ax.plot(t, series.setpoint_m, "k--", lw=1.0, label="reference")
+    ax.plot(t, series.position_m, "C0", lw=1.3, label="rod position")
+    ax.set_ylabel("position [m]")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    if payload and len(payload) > 1:
+        ax2 = ax.twinx()
+        times = [p[0] for p in payload] + [t[-1]]
+        masses = [p[1] for p in payload] + [payload[-1][1]]
+        ax2.step(times, masses, "C3", where="post", lw=1.0, label="payload")
+        ax2.set_ylabel("payload [kg]", color="C3")
+    ax.legend(loc="lower right")
+    axes[1].plot(t, series.valve_v, "C2", lw=1.0)
+    axes[1].set_ylabel("valve [V]")
+    axes[1].set_ylim(-13, 13)
+    axes[1].grid(True, alpha=0.3)
+    err_mm = [(r - y) * 1e3 for r, y in zip(series.setpoint_m, series.position_m, strict=True)]
+    axes[2].plot(t, err_mm, "C1", lw=1.0)
+    band = BAND_2MM_M * 1e3
+    axes[2].axhspan(-band, band, color="C2", alpha=0.15, label="+-2 mm")
+    axes[2].set_ylabel("error [mm]")
+    axes[2].set_xlabel("time [s]")
+    axes[2].set_ylim(-25, 25)
+    axes[2].legend(loc="upper right")
+    axes[2].grid(True, alpha=0.3)
+    fig.tight_layout()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "tracking.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]

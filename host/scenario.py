@@ -1,0 +1,331 @@
+"""Scenarios: the data a bench run is made of.
+
+A scenario is a TOML file: the reference profile, the payload profile, the
+plant's assumptions (orientation, initial chamber pressures, ...), the
+controller and its gains, and any gain changes pushed during the run.
+Shipped scenarios live in ``host/scenarios/*.toml`` and are named by their
+file stem (``paper-tracking``); any other path to a ``.toml`` file works too.
+
+Format (every time in seconds, every position in metres)::
+
+    name = "paper-tracking"
+    description = "..."
+    duration_s = 20.0
+    controller = "ilc"            # ilc | pid | learning_ilc
+
+    [[reference]]                 # segments, played in order
+    hold = 0.1                    # hold a value ...
+    for_s = 5.0
+    [[reference]]
+    ramp_to = 0.15                # ... ramp linearly from the previous value ...
+    for_s = 1.0
+    [[reference]]
+    sine = { offset = 0.1, amplitude = 0.02, freq_hz = 0.5 }   # ... or a sine
+    for_s = 4.0
+
+    repeat = 1                    # play the segment list this many times
+    trial_s = 4.0                 # learning ILC: trial length (default: one cycle)
+
+    payload = [[0.0, 10.0], [6.0, 15.0]]   # piecewise constant [t, kg]
+
+    [plant]                       # sim_bridge PlantParams overrides
+    orientation = "vertical"
+
+    [gains]                       # firmware parameters at start, physical units
+    ilc_m0_q16 = 60.0
+
+    [[gain_change]]               # pushed over XCP during the run
+    t = 10.0
+    gains = { ilc_m0_q16 = 40.0 }
+
+A profile is sampled at the 100 Hz ticks ``t_k = k * 0.01``; a hold
+segment of ``for_s`` covers ``round(for_s / 0.01)`` samples.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from firmware_model.params import PARAM_BY_NAME, Params
+
+PERIOD_S = 0.01
+CONTROLLERS: dict[str, int] = {"ilc": 0, "pid": 1, "learning_ilc": 2}
+"""Controller names and their SETPOINT.ControllerSelect codes (see the DBC)."""
+
+POSITION_MIN_M = 0.0
+POSITION_MAX_M = 0.2
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; the message names the field."""
+
+
+@dataclass(frozen=True)
+class GainChange:
+    t_s: float
+    gains: dict[str, float]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    duration_s: float
+    controller: str
+    reference: tuple[float, ...]
+    """Setpoint at each tick, metres (length = number of ticks)."""
+    trial_starts: tuple[int, ...]
+    """Tick indices at which a trial of the repetitive reference starts."""
+    payload: tuple[tuple[float, float], ...]
+    plant: dict[str, Any]
+    gains: dict[str, float]
+    gain_changes: tuple[GainChange, ...] = field(default=())
+    source: str = ""
+
+    @property
+    def n_ticks(self) -> int:
+        return len(self.reference)
+
+    def payload_at(self, t_s: float) -> float:
+        kg = self.payload[0][1]
+        for t0, value in self.payload:
+            if t_s + 1e-9 >= t0:
+                kg = value
+            else:
+                break
+        return kg
+
+    def replace(self, **changes: Any) -> Scenario:
+        from dataclasses import replace
+
+        return replace(self, **changes)
+
+
+def shipped_names() -> list[str]:
+    pkg = resources.files("host.scenarios")
+    return sorted(p.name[:-5] for p in pkg.iterdir() if p.name.endswith(".toml"))
+
+
+def load(name_or_path: str, *, duration_s: float | None = None) -> Scenario:
+    """Load a shipped scenario by name or a TOML file by path.
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the file and the offending field.
+    """
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise ScenarioError(f"scenario file not found: {path}")
+        text = path.read_bytes()
+        source = str(path)
+    else:
+        res = resources.files("host.scenarios").joinpath(f"{name_or_path}.toml")
+        if not res.is_file():
+            raise ScenarioError(
+                f"unknown scenario {name_or_path!r} (shipped: {', '.join(shipped_names())})"
+            )
+        text = res.read_bytes()
+        source = name_or_path
+    try:
+        data = tomllib.loads(text.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    return parse(data, source=source, duration_s=duration_s)
+
+
+def _num(data: dict[str, Any], key: str, where: str, *, lo: float | None = None,
+         hi: float | None = None, positive: bool = False) -> float:
+    value = data[key]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ScenarioError(f"{where}.{key}: expected a finite number, got {value!r}")
+    value = float(value)
+    if positive and value <= 0:
+        raise ScenarioError(f"{where}.{key}: must be > 0, got {value}")
+    if lo is not None and value < lo:
+        raise ScenarioError(f"{where}.{key}: must be >= {lo}, got {value}")
+    if hi is not None and value > hi:
+        raise ScenarioError(f"{where}.{key}: must be <= {hi}, got {value}")
+    return value
+
+
+def _position(data: dict[str, Any], key: str, where: str) -> float:
+    return _num(data, key, where, lo=POSITION_MIN_M, hi=POSITION_MAX_M)
+
+
+_TOP_KEYS = {"name", "description", "duration_s", "controller", "reference", "repeat",
+             "trial_s", "payload", "plant", "gains", "gain_change"}
+_SEG_KINDS = ("hold", "ramp_to", "sine")
+
+
+def _segments(segs: Any, src: str) -> list[float]:
+    if not isinstance(segs, list) or not segs:
+        raise ScenarioError(f"{src}: reference: expected a non-empty list of segments")
+    out: list[float] = []
+    prev = 0.0
+    for i, seg in enumerate(segs):
+        where = f"{src}: reference[{i}]"
+        if not isinstance(seg, dict):
+            raise ScenarioError(f"{where}: expected a table")
+        kinds = [k for k in _SEG_KINDS if k in seg]
+        unknown = set(seg) - set(_SEG_KINDS) - {"for_s"}
+        if unknown:
+            raise ScenarioError(f"{where}: unknown field {sorted(unknown)[0]!r}")
+        if len(kinds) != 1:
+            raise ScenarioError(f"{where}: needs exactly one of {', '.join(_SEG_KINDS)}")
+        if "for_s" not in seg:
+            raise ScenarioError(f"{where}.for_s: missing")
+        n = round(_num(seg, "for_s", where, positive=True) / PERIOD_S)
+        if n < 1:
+            raise ScenarioError(f"{where}.for_s: shorter than one 10 ms period")
+        kind = kinds[0]
+        if kind == "hold":
+            value = _position(seg, "hold", where)
+            out.extend([value] * n)
+        elif kind == "ramp_to":
+            value = _position(seg, "ramp_to", where)
+            out.extend(prev + (value - prev) * (k + 1) / n for k in range(n))
+        else:
+            sine = seg["sine"]
+            if not isinstance(sine, dict):
+                raise ScenarioError(f"{where}.sine: expected a table")
+            bad = set(sine) - {"offset", "amplitude", "freq_hz"}
+            if bad or len(sine) != 3:
+                raise ScenarioError(f"{where}.sine: needs exactly offset, amplitude, freq_hz")
+            off = _position(sine, "offset", f"{where}.sine")
+            amp = _num(sine, "amplitude", f"{where}.sine", lo=0.0)
+            f = _num(sine, "freq_hz", f"{where}.sine", positive=True, hi=50.0)
+            if off - amp < POSITION_MIN_M or off + amp > POSITION_MAX_M:
+                raise ScenarioError(f"{where}.sine: offset +- amplitude leaves [0, 0.2] m")
+            out.extend(off + amp * math.sin(2 * math.pi * f * k * PERIOD_S) for k in range(n))
+        prev = out[-1]
+    return out
+
+
+def parse(data: dict[str, Any], *, source: str = "<scenario>",
+          duration_s: float | None = None) -> Scenario:
+    src = source
+    unknown = set(data) - _TOP_KEYS
+    if unknown:
+        raise ScenarioError(f"{src}: unknown field {sorted(unknown)[0]!r}")
+    for key in ("name", "reference"):
+        if key not in data:
+            raise ScenarioError(f"{src}: {key}: missing")
+    name = data["name"]
+    if not isinstance(name, str) or not name:
+        raise ScenarioError(f"{src}: name: expected a non-empty string")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise ScenarioError(f"{src}: description: expected a string")
+    controller = data.get("controller", "ilc")
+    if controller not in CONTROLLERS:
+        raise ScenarioError(
+            f"{src}: controller: {controller!r} is not one of {', '.join(CONTROLLERS)}"
+        )
+    repeat = data.get("repeat", 1)
+    if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= 10000:
+        raise ScenarioError(f"{src}: repeat: expected an integer in [1, 10000], got {repeat!r}")
+    cycle = _segments(data["reference"], src)
+    profile = cycle * repeat
+    trial_n = len(cycle)
+    if "trial_s" in data:
+        trial_n = round(_num(data, "trial_s", src, positive=True) / PERIOD_S)
+    if "duration_s" in data:
+        dur = _num(data, "duration_s", src, positive=True)
+    else:
+        dur = len(profile) * PERIOD_S
+    if duration_s is not None:
+        if not math.isfinite(duration_s) or duration_s <= 0:
+            raise ScenarioError(f"--duration must be > 0 s, got {duration_s}")
+        dur = duration_s
+    n = round(dur / PERIOD_S)
+    if n < 1:
+        raise ScenarioError(f"{src}: duration_s: shorter than one 10 ms period")
+    # Past the profile's end the last value holds.
+    reference = tuple(profile[k] if k < len(profile) else profile[-1] for k in range(n))
+    trial_starts = tuple(range(0, n, trial_n))
+
+    payload_raw = data.get("payload", [[0.0, 10.0]])
+    if not isinstance(payload_raw, list) or not payload_raw:
+        raise ScenarioError(f"{src}: payload: expected a non-empty list of [t, kg] pairs")
+    payload: list[tuple[float, float]] = []
+    for i, item in enumerate(payload_raw):
+        if not (isinstance(item, list) and len(item) == 2):
+            raise ScenarioError(f"{src}: payload[{i}]: expected [t, kg]")
+        pair = {"t": item[0], "kg": item[1]}
+        t = _num(pair, "t", f"{src}: payload[{i}]", lo=0.0)
+        kg = _num(pair, "kg", f"{src}: payload[{i}]", lo=0.0, hi=1000.0)
+        if payload and t <= payload[-1][0]:
+            raise ScenarioError(f"{src}: payload[{i}].t: times must increase")
+        payload.append((t, kg))
+    if payload[0][0] != 0.0:
+        raise ScenarioError(f"{src}: payload[0].t: the first entry must be at t = 0")
+
+    plant = data.get("plant", {})
+    if not isinstance(plant, dict):
+        raise ScenarioError(f"{src}: plant: expected a table")
+    _check_plant(plant, src)
+
+    gains = _gains(data.get("gains", {}), f"{src}: gains")
+    changes: list[GainChange] = []
+    raw_changes = data.get("gain_change", [])
+    if not isinstance(raw_changes, list):
+        raise ScenarioError(f"{src}: gain_change: expected a list of tables")
+    for i, ch in enumerate(raw_changes):
+        where = f"{src}: gain_change[{i}]"
+        if not isinstance(ch, dict) or set(ch) != {"t", "gains"}:
+            raise ScenarioError(f"{where}: needs exactly t and gains")
+        t = _num(ch, "t", where, lo=0.0, hi=dur)
+        changes.append(GainChange(t, _gains(ch["gains"], f"{where}.gains")))
+    changes.sort(key=lambda c: c.t_s)
+
+    return Scenario(
+        name=name, description=description, duration_s=n * PERIOD_S, controller=controller,
+        reference=reference, trial_starts=trial_starts, payload=tuple(payload), plant=plant,
+        gains=gains, gain_changes=tuple(changes), source=src,
+    )
+
+
+def _check_plant(plant: dict[str, Any], src: str) -> None:
+    from sim_bridge.params import PlantParams, PlantParamError
+
+    try:
+        PlantParams.from_mapping(plant)
+    except PlantParamError as exc:
+        raise ScenarioError(f"{src}: plant: {exc}") from None
+
+
+def _gains(gains: Any, where: str) -> dict[str, float]:
+    if not isinstance(gains, dict):
+        raise ScenarioError(f"{where}: expected a table of parameter = value")
+    out: dict[str, float] = {}
+    for key in gains:
+        if key not in PARAM_BY_NAME:
+            raise ScenarioError(f"{where}.{key}: unknown parameter")
+        value = _num(gains, key, where)
+        defn = PARAM_BY_NAME[key]
+        raw = physical_to_raw(key, value)
+        if not defn.min_raw <= raw <= defn.max_raw:
+            lo = defn.min_raw * defn.scale_num / defn.scale_den
+            hi = defn.max_raw * defn.scale_num / defn.scale_den
+            raise ScenarioError(f"{where}.{key}: {value} outside [{lo:g}, {hi:g}] {defn.unit}")
+        out[key] = value
+    return out
+
+
+def physical_to_raw(name: str, value: float) -> int:
+    """Raw integer of a physical value, rounded half away from zero."""
+    defn = PARAM_BY_NAME[name]
+    x = value * defn.scale_den / defn.scale_num
+    return int(math.copysign(math.floor(abs(x) + 0.5), x))
+
+
+def initial_params(scenario: Scenario) -> Params:
+    """The firmware parameter set a scenario starts with."""
+    return Params(**{k: physical_to_raw(k, v) for k, v in scenario.gains.items()})

@@ -1,0 +1,49 @@
+"""The printed summary of a run, in the shape of the paper's Tables 2 and 3."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+PAPER_TABLE2: dict[str, tuple[float, float, float | None, float]] = {
+    # controller: rise time s, overshoot %, 2 % settling s, ISE m^2 s
+    "ilc": (0.2, 13.5, 0.52, 0.0044),
+    "pid": (0.26, 0.0, 0.46, 0.0049),
+}
+PAPER_TABLE3_ISE: dict[str, float] = {"ilc": 2.6e-5, "pid": 3.3e-4}
+
+
+def _fmt(x: Any, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def print_summary(m: dict[str, Any], console: Console | None = None) -> None:
+    console = console or Console()
+    ctrl = m.get("controller") or "?"
+    table = Table(title=f"{m.get('scenario')}: {ctrl} ({m.get('clock', 'lockstep')})")
+    table.add_column("metric")
+    table.add_column("this run", justify="right")
+    paper = PAPER_TABLE2.get(ctrl)
+    table.add_column(f"paper Table 2 ({ctrl.upper()})" if paper else "paper", justify="right")
+    rows = [
+        ("rise time (10-90 %) [s]", _fmt(m.get("rise_time_s"), ".3f"), paper and paper[0]),
+        ("overshoot [%]", _fmt(m.get("overshoot_pct"), ".1f"), paper and paper[1]),
+        ("2 % settling [s]", _fmt(m.get("settling_time_s"), ".3f"), paper and paper[2]),
+        ("ISE [m^2 s]", _fmt(m.get("ise_m2s"), ".3g"), paper and paper[3]),
+    ]
+    for name, ours, ref in rows:
+        table.add_row(name, ours, "-" if not paper or ref is None else f"{ref:g}")
+    if ctrl in PAPER_TABLE3_ISE:
+        table.add_row("paper Table 3 ISE (disturbance)", "", f"{PAPER_TABLE3_ISE[ctrl]:g}")
+    table.add_row("within +-2 mm after every step", str(m.get("within_2mm")), "yes")
+    table.add_row("max |error| after settling [mm]",
+                  _fmt(None if m.get("max_abs_error_m") is None
+                       else m["max_abs_error_m"] * 1e3, ".2f"), "2")
+    table.add_row("frames logged / lost",
+                  f"{m.get('frames_logged')} / {m.get('frames_lost')}", "")
+    if "realtime_factor" in m:
+        table.add_row("realtime factor", _fmt(m.get("realtime_factor"), ".1f"), "")
+        table.add_row("deadline misses", str(m.get("deadline_misses")), "")
+    console.print(table)

@@ -1,0 +1,139 @@
+"""The sim_bridge CAN node: the plant on the bus.
+
+Each 100 Hz tick it takes the VALVE_COMMAND frames received since the last
+tick, holds the newest valid voltage over the period that just ended
+(zero-order hold), steps the plant, and sends PLANT_FEEDBACK.
+
+A frame it cannot use (wrong length, bad E2E CRC, repeated alive counter,
+voltage out of range) is counted by reason and ignored.  With no valid
+command for :data:`VALVE_TIMEOUT_PERIODS` periods it applies 0 V, the
+closed-centre neutral that holds position, and sets
+``PLANT_FEEDBACK.ValveTimeout``.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+
+import can
+
+import dbc
+from firmware_model import e2e
+from sim_bridge.plant import Plant, PlantOutput
+
+VALVE_TIMEOUT_PERIODS = 3
+_POS_MIN_M, _POS_MAX_M = -0.001, 0.201
+_P_MAX_PA = 1_600_000.0
+
+
+class BridgeNode:
+    """The plant simulator as a CAN node.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        Any python-can bus; the node only sends PLANT_FEEDBACK and reads
+        VALVE_COMMAND.
+    plant : Plant
+        The actuator model, stepped once per tick.
+    payload_kg : callable(t_s) -> float, optional
+        Payload profile: the mass during the period starting at ``t_s``.
+    """
+
+    def __init__(self, bus: can.BusABC, plant: Plant, *,
+                 payload_kg: Callable[[float], float] | None = None) -> None:
+        self.bus = bus
+        self.plant = plant
+        self.payload_kg = payload_kg
+        db = dbc.load()
+        self._fb = db.get_message_by_frame_id(dbc.PLANT_FEEDBACK_ID)
+        self._cmd = db.get_message_by_frame_id(dbc.VALVE_COMMAND_ID)
+        self.voltage_v = 0.0
+        self.valve_timeout = True   # no command seen yet: 0 V
+        self.periods_without_command = VALVE_TIMEOUT_PERIODS
+        self.rejected: Counter[str] = Counter()
+        self.commands_used = 0
+        self.timeouts = 0
+        self._last_counter: int | None = None
+        self._tx_counter = 0
+        self._ticks = 0
+        self.output: PlantOutput | None = None
+        self.hard_stop_contact = False
+        self.send_errors = 0
+
+    # -- receive -------------------------------------------------------
+    def _take_commands(self) -> bool:
+        got = False
+        while True:
+            msg = self.bus.recv(timeout=0)
+            if msg is None:
+                return got
+            if msg.arbitration_id != dbc.VALVE_COMMAND_ID or msg.is_error_frame:
+                continue
+            reason = self._reject_reason(bytes(msg.data))
+            if reason:
+                self.rejected[reason] += 1
+                continue
+            got = True
+
+    def _reject_reason(self, data: bytes) -> str | None:
+        if len(data) != self._cmd.length:
+            return "length"
+        if not e2e.check(dbc.VALVE_COMMAND_ID, data):
+            return "crc"
+        counter = data[1] & 0x0F
+        if counter == self._last_counter:
+            return "counter"
+        volts = int.from_bytes(data[2:4], "little", signed=True) / 1000.0
+        if not -12.0 <= volts <= 12.0:
+            return "range"
+        self._last_counter = counter
+        self.voltage_v = volts
+        self.commands_used += 1
+        return None
+
+    # -- tick ----------------------------------------------------------
+    def tick(self, t_s: float) -> can.Message:
+        """One period: take commands, integrate the period that ended, send feedback."""
+        if self._take_commands():
+            self.periods_without_command = 0
+            self.valve_timeout = False
+        elif self._ticks > 0:
+            self.periods_without_command += 1
+            if self.periods_without_command >= VALVE_TIMEOUT_PERIODS and not self.valve_timeout:
+                self.valve_timeout = True
+                self.timeouts += 1
+        if self.valve_timeout:
+            self.voltage_v = 0.0
+        if self._ticks == 0 and self.output is None:
+            self.output = self.plant.output()
+            self.hard_stop_contact = self.output.hard_stop_contact
+        else:
+            payload = self.payload_kg(t_s - 0.01) if self.payload_kg else None
+            self.output = self.plant.step(self.voltage_v, payload_kg=payload)
+            self.hard_stop_contact = self.output.hard_stop_contact
+        self._ticks += 1
+        msg = self.feedback_message(t_s)
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.send_errors += 1
+        return msg
+
+    def feedback_message(self, t_s: float) -> can.Message:
+        out = self.output
+        assert out is not None
+        data = bytearray(self._fb.encode({
+            "Crc": 0,
+            "AliveCounter": 0,
+            "ValveTimeout": int(self.valve_timeout),
+            "HardStopContact": int(self.hard_stop_contact),
+            "RodPosition": min(max(out.position_m, _POS_MIN_M), _POS_MAX_M),
+            "PressureA": min(max(out.p_a_pa, 0.0), _P_MAX_PA),
+            "PressureB": min(max(out.p_b_pa, 0.0), _P_MAX_PA),
+        }, strict=False))
+        e2e.protect(dbc.PLANT_FEEDBACK_ID, data, self._tx_counter)
+        self._tx_counter = (self._tx_counter + 1) & 0x0F
+        return can.Message(timestamp=t_s, arbitration_id=dbc.PLANT_FEEDBACK_ID, data=data,
+                           is_extended_id=False)
