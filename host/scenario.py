@@ -12,6 +12,10 @@ Format (every time in seconds, every position in metres)::
     description = "..."
     duration_s = 20.0
     controller = "ilc"            # ilc | pid | learning_ilc
+    start_m = 0.0                 # reference value before the first segment (ramps start here)
+    repeat = 1                    # play the segment list this many times
+    trial_s = 4.0                 # learning ILC: trial length (default: one cycle)
+    payload = [[0.0, 10.0], [6.0, 15.0]]   # piecewise constant [t, kg]
 
     [[reference]]                 # segments, played in order
     hold = 0.1                    # hold a value ...
@@ -22,11 +26,6 @@ Format (every time in seconds, every position in metres)::
     [[reference]]
     sine = { offset = 0.1, amplitude = 0.02, freq_hz = 0.5 }   # ... or a sine
     for_s = 4.0
-
-    repeat = 1                    # play the segment list this many times
-    trial_s = 4.0                 # learning ILC: trial length (default: one cycle)
-
-    payload = [[0.0, 10.0], [6.0, 15.0]]   # piecewise constant [t, kg]
 
     [plant]                       # sim_bridge PlantParams overrides
     orientation = "vertical"
@@ -159,16 +158,16 @@ def _position(data: dict[str, Any], key: str, where: str) -> float:
     return _num(data, key, where, lo=POSITION_MIN_M, hi=POSITION_MAX_M)
 
 
-_TOP_KEYS = {"name", "description", "duration_s", "controller", "reference", "repeat",
+_TOP_KEYS = {"name", "description", "duration_s", "controller", "reference", "repeat", "start_m",
              "trial_s", "payload", "plant", "gains", "gain_change"}
 _SEG_KINDS = ("hold", "ramp_to", "sine")
 
 
-def _segments(segs: Any, src: str) -> list[float]:
+def _segments(segs: Any, src: str, start: float) -> list[float]:
     if not isinstance(segs, list) or not segs:
         raise ScenarioError(f"{src}: reference: expected a non-empty list of segments")
     out: list[float] = []
-    prev = 0.0
+    prev = start
     for i, seg in enumerate(segs):
         where = f"{src}: reference[{i}]"
         if not isinstance(seg, dict):
@@ -231,7 +230,8 @@ def parse(data: dict[str, Any], *, source: str = "<scenario>",
     repeat = data.get("repeat", 1)
     if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= 10000:
         raise ScenarioError(f"{src}: repeat: expected an integer in [1, 10000], got {repeat!r}")
-    cycle = _segments(data["reference"], src)
+    start = _position(data, "start_m", src) if "start_m" in data else 0.0
+    cycle = _segments(data["reference"], src, start)
     profile = cycle * repeat
     trial_n = len(cycle)
     if "trial_s" in data:
