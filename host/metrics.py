@@ -22,8 +22,10 @@ the README):
     the step if it is shorter).
 - ``ise_m2s``: the integral of the sampled squared error over the whole
   run, ``sum(e_k^2) * 10 ms`` (the paper's "Error" of Tables 2 and 3).
-- ``max_abs_error_m``: the largest ``|e_k|`` after each step's 2 % settling
-  time, until the next change, over all steps that settled.
+- ``max_abs_error_m``: the largest ``|e_k|`` once each step has settled:
+  over the second half of each step that settled (2 %), until the next
+  change.  (Measured from the settling instant itself it would only repeat
+  the band edge.)
 - ``frames_lost``: per cyclic message, gaps in the E2E alive counter between
   consecutive frames, with the timestamps resolving 16-frame wraps.
 """
@@ -148,7 +150,8 @@ def _step_metrics(y: list[float], start: int, end: int, r0: float, r1: float) ->
     k2mm = settle(BAND_2MM_M)
     dwell_needed = min(DWELL_S, 0.5 * (end - start) * PERIOD_S)
     within = k2mm is not None and (end - k2mm) * PERIOD_S >= dwell_needed - 1e-9
-    after = [abs(r1 - v) for k, v in window if k2pct is not None and k >= k2pct]
+    half = start + (end - start) // 2
+    after = [abs(r1 - v) for k, v in window if k2pct is not None and k >= max(half, k2pct)]
     return {
         "t_s": round(start * PERIOD_S, 6),
         "from_m": r0,

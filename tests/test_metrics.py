@@ -1,0 +1,96 @@
+"""Metric definitions on synthetic traces whose answers are known by hand."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+import dbc
+from host.metrics import PERIOD_S, compute, frames_lost
+from host.trace import Record
+
+
+def _frames(reference: list[float], position: list[float], drop: set[int] = frozenset()
+            ) -> list[Record]:
+    db = dbc.load()
+    sp = db.get_message_by_frame_id(dbc.SETPOINT_ID)
+    fb = db.get_message_by_frame_id(dbc.PLANT_FEEDBACK_ID)
+    vc = db.get_message_by_frame_id(dbc.VALVE_COMMAND_ID)
+    out = []
+    for k, (r, y) in enumerate(zip(reference, position, strict=True)):
+        t = k * PERIOD_S
+        c = k & 0xF
+        out.append(Record(t, dbc.SETPOINT_ID, sp.encode(
+            {"Crc": 0, "AliveCounter": c, "Enable": 1, "TrialStart": 0,
+             "ControllerSelect": 1, "PositionSetpoint": r})))
+        if k not in drop:
+            out.append(Record(t, dbc.PLANT_FEEDBACK_ID, fb.encode(
+                {"Crc": 0, "AliveCounter": c, "ValveTimeout": 0, "HardStopContact": 0,
+                 "RodPosition": y, "PressureA": 1e5, "PressureB": 1e5})))
+        out.append(Record(t, dbc.VALVE_COMMAND_ID, vc.encode(
+            {"Crc": 0, "AliveCounter": c, "ValveVoltage": 0.0})))
+    return out
+
+
+def _step_response(n_before: int, n: int, target: float, tau_s: float,
+                   overshoot: float = 0.0) -> tuple[list[float], list[float]]:
+    ref = [0.0] * n_before + [target] * n
+    pos = [0.0] * n_before
+    for k in range(n):
+        t = k * PERIOD_S
+        y = target * (1 - math.exp(-t / tau_s))
+        if overshoot:
+            y += target * overshoot * math.exp(-((t - 0.5) / 0.1) ** 2)
+        pos.append(y)
+    return ref, pos
+
+
+def test_first_order_step_rise_and_settling() -> None:
+    tau = 0.1
+    ref, pos = _step_response(50, 500, 0.1, tau)
+    m = compute(_frames(ref, pos))
+    # 10-90 % of a first-order lag: tau * ln 9, to one sample
+    assert m["rise_time_s"] == pytest.approx(tau * math.log(9), abs=PERIOD_S)
+    assert m["overshoot_pct"] == pytest.approx(0.0, abs=0.01)
+    # 2 % settling: tau * ln 50, to one sample (plus the 1 um position LSB)
+    assert m["settling_time_s"] == pytest.approx(tau * math.log(50), abs=2 * PERIOD_S)
+    assert m["within_2mm"] is True
+    assert len(m["steps"]) == 1 and m["steps"][0]["t_s"] == pytest.approx(0.5)
+
+
+def test_overshoot_in_percent_of_the_step() -> None:
+    ref, pos = _step_response(10, 300, 0.1, 0.05, overshoot=0.135)
+    m = compute(_frames(ref, pos))
+    assert m["overshoot_pct"] == pytest.approx(13.5, abs=0.1)
+
+
+def test_ise_is_sampled_integral_of_squared_error() -> None:
+    ref = [0.0] * 10 + [0.1] * 90
+    pos = [0.0] * 100
+    m = compute(_frames(ref, pos))
+    assert m["ise_m2s"] == pytest.approx(90 * 0.1**2 * PERIOD_S, rel=1e-6)
+    assert m["within_2mm"] is False
+    assert m["settling_time_s"] is None
+
+
+def test_max_error_after_settling_and_2mm_band() -> None:
+    ref, pos = _step_response(10, 400, 0.1, 0.05)
+    pos[300] += 0.0015   # a 1.5 mm blip after settling: inside +-2 mm, outside 2 % band
+    m = compute(_frames(ref, pos))
+    assert m["within_2mm"] is True
+    assert m["max_abs_error_m"] == pytest.approx(0.0015, abs=2e-6)
+
+
+def test_frames_lost_counts_counter_gaps_and_wraps() -> None:
+    ref, pos = _step_response(10, 90, 0.1, 0.05)
+    assert frames_lost(_frames(ref, pos)) == 0
+    assert frames_lost(_frames(ref, pos, drop={20, 21, 22})) == 3
+    # 16 consecutive drops leave the counter in step: only the timestamps show them
+    assert frames_lost(_frames(ref, pos, drop=set(range(30, 46)))) == 16
+    assert compute(_frames(ref, pos, drop={5}))["ticks_missing"]["position"] == 1
+
+
+def test_empty_trace_is_an_error() -> None:
+    with pytest.raises(ValueError, match="no frames"):
+        compute([])
