@@ -1,0 +1,279 @@
+"""Raw frame codec of the firmware's own frames, written as MCU code is.
+
+Named like the C that ``cantools generate_c_source`` writes: ``<msg>_pack`` /
+``<msg>_unpack`` work on raw integers only (the MCU never sees a float),
+``<msg>_<sig>_is_in_range`` checks a raw value against the DBC's [min, max].
+Layouts are the DBC's (little-endian, ``@1``); tests/test_codec.py proves them
+bit-for-bit equal to cantools for random raw values over every signal's full
+field width.
+
+Pack masks every raw value to its field width (two's complement for signed
+fields), as the generated C does; unpack sign-extends signed fields.
+
+Rounding rule of the float helpers (``<msg>_<sig>_encode`` / ``_decode``, host
+side only, never on the control path): ``raw = round((value - offset) / scale)``
+with Python's round-half-to-even on the double quotient, exactly what cantools'
+Python ``encode`` does, and ``value = raw * scale + offset``.  This is the one
+rule of the project: the host (cantools), this model and the tests use it.
+cantools' *generated C* truncates instead; no C generated from the DBC is used.
+
+Integer views the firmware uses (no float): rod position and setpoint in
+micrometres are ``raw - 1000``; the valve voltage raw value is millivolts; the
+tracking error raw value is 10 um.
+
+Pure: standard library only.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+PLANT_FEEDBACK_FRAME_ID = 0x100
+VALVE_COMMAND_FRAME_ID = 0x110
+SETPOINT_FRAME_ID = 0x120
+CONTROLLER_STATUS_FRAME_ID = 0x130
+
+PLANT_FEEDBACK_LENGTH = 8
+VALVE_COMMAND_LENGTH = 4
+SETPOINT_LENGTH = 8
+CONTROLLER_STATUS_LENGTH = 8
+
+POSITION_OFFSET_UM = 1000
+"""RodPosition / PositionSetpoint: um = raw - 1000 (offset -0.001 m, factor 1 um)."""
+
+# raw [min, max] of the DBC's physical [min, max]
+ROD_POSITION_RAW_MAX = 202_000
+PRESSURE_RAW_MAX = 16_000
+VALVE_VOLTAGE_RAW_MIN = -12_000
+VALVE_VOLTAGE_RAW_MAX = 12_000
+CONTROLLER_SELECT_RAW_MAX = 2
+NODE_STATE_RAW_MAX = 4
+TRACKING_ERROR_RAW_MIN = -32_768
+TRACKING_ERROR_RAW_MAX = 32_767
+
+
+class PlantFeedback(NamedTuple):
+    """PLANT_FEEDBACK (0x100, 8 bytes), raw values."""
+
+    crc: int
+    alive_counter: int
+    valve_timeout: int
+    hard_stop_contact: int
+    rod_position: int
+    pressure_a: int
+    pressure_b: int
+
+
+class ValveCommand(NamedTuple):
+    """VALVE_COMMAND (0x110, 4 bytes), raw values (valve_voltage in mV, signed)."""
+
+    crc: int
+    alive_counter: int
+    valve_voltage: int
+
+
+class Setpoint(NamedTuple):
+    """SETPOINT (0x120, 8 bytes), raw values."""
+
+    crc: int
+    alive_counter: int
+    enable: int
+    trial_start: int
+    controller_select: int
+    position_setpoint: int
+
+
+class ControllerStatus(NamedTuple):
+    """CONTROLLER_STATUS (0x130, 8 bytes), raw values (tracking_error signed, 10 um)."""
+
+    crc: int
+    alive_counter: int
+    node_state: int
+    active_controller: int
+    fault_flags: int
+    tracking_error: int
+    rejected_frames: int
+    timeout_count: int
+    overrun_count: int
+
+
+# ---------------------------------------------------------------- PLANT_FEEDBACK
+def plant_feedback_pack(msg: PlantFeedback) -> bytes:
+    """Pack raw values into the 8-byte payload (fields masked to their widths)."""
+    v = (
+        (msg.crc & 0xFF)
+        | (msg.alive_counter & 0xF) << 8
+        | (msg.valve_timeout & 0x1) << 12
+        | (msg.hard_stop_contact & 0x1) << 13
+        | (msg.rod_position & 0xFFFFF) << 16
+        | (msg.pressure_a & 0x3FFF) << 36
+        | (msg.pressure_b & 0x3FFF) << 50
+    )
+    return v.to_bytes(8, "little")
+
+
+def plant_feedback_unpack(data: bytes | bytearray) -> PlantFeedback:
+    """Unpack the first 8 bytes of ``data`` (the caller checks the length)."""
+    v = int.from_bytes(data[:8], "little")
+    return PlantFeedback(
+        v & 0xFF,
+        (v >> 8) & 0xF,
+        (v >> 12) & 0x1,
+        (v >> 13) & 0x1,
+        (v >> 16) & 0xFFFFF,
+        (v >> 36) & 0x3FFF,
+        (v >> 50) & 0x3FFF,
+    )
+
+
+def plant_feedback_rod_position_is_in_range(raw: int) -> bool:
+    return 0 <= raw <= ROD_POSITION_RAW_MAX
+
+
+def plant_feedback_pressure_a_is_in_range(raw: int) -> bool:
+    return 0 <= raw <= PRESSURE_RAW_MAX
+
+
+def plant_feedback_pressure_b_is_in_range(raw: int) -> bool:
+    return 0 <= raw <= PRESSURE_RAW_MAX
+
+
+# ---------------------------------------------------------------- VALVE_COMMAND
+def valve_command_pack(msg: ValveCommand) -> bytes:
+    """Pack raw values into the 4-byte payload (valve_voltage two's complement)."""
+    v = (
+        (msg.crc & 0xFF)
+        | (msg.alive_counter & 0xF) << 8
+        | (msg.valve_voltage & 0xFFFF) << 16
+    )
+    return v.to_bytes(4, "little")
+
+
+def valve_command_unpack(data: bytes | bytearray) -> ValveCommand:
+    """Unpack the first 4 bytes of ``data``; valve_voltage sign-extended."""
+    v = int.from_bytes(data[:4], "little")
+    volt = (v >> 16) & 0xFFFF
+    return ValveCommand(v & 0xFF, (v >> 8) & 0xF, volt - 0x10000 if volt & 0x8000 else volt)
+
+
+def valve_command_valve_voltage_is_in_range(raw: int) -> bool:
+    return VALVE_VOLTAGE_RAW_MIN <= raw <= VALVE_VOLTAGE_RAW_MAX
+
+
+# ---------------------------------------------------------------- SETPOINT
+def setpoint_pack(msg: Setpoint) -> bytes:
+    """Pack raw values into the 8-byte payload."""
+    v = (
+        (msg.crc & 0xFF)
+        | (msg.alive_counter & 0xF) << 8
+        | (msg.enable & 0x1) << 12
+        | (msg.trial_start & 0x1) << 13
+        | (msg.controller_select & 0xF) << 16
+        | (msg.position_setpoint & 0xFFFFF) << 20
+    )
+    return v.to_bytes(8, "little")
+
+
+def setpoint_unpack(data: bytes | bytearray) -> Setpoint:
+    """Unpack the first 8 bytes of ``data``."""
+    v = int.from_bytes(data[:8], "little")
+    return Setpoint(
+        v & 0xFF,
+        (v >> 8) & 0xF,
+        (v >> 12) & 0x1,
+        (v >> 13) & 0x1,
+        (v >> 16) & 0xF,
+        (v >> 20) & 0xFFFFF,
+    )
+
+
+def setpoint_controller_select_is_in_range(raw: int) -> bool:
+    return 0 <= raw <= CONTROLLER_SELECT_RAW_MAX
+
+
+def setpoint_position_setpoint_is_in_range(raw: int) -> bool:
+    return 0 <= raw <= ROD_POSITION_RAW_MAX
+
+
+# ---------------------------------------------------------------- CONTROLLER_STATUS
+def controller_status_pack(msg: ControllerStatus) -> bytes:
+    """Pack raw values into the 8-byte payload (tracking_error two's complement)."""
+    v = (
+        (msg.crc & 0xFF)
+        | (msg.alive_counter & 0xF) << 8
+        | (msg.node_state & 0xF) << 12
+        | (msg.active_controller & 0xF) << 16
+        | (msg.fault_flags & 0xFF) << 20
+        | (msg.tracking_error & 0xFFFF) << 28
+        | (msg.rejected_frames & 0xFF) << 44
+        | (msg.timeout_count & 0x3F) << 52
+        | (msg.overrun_count & 0x3F) << 58
+    )
+    return v.to_bytes(8, "little")
+
+
+def controller_status_unpack(data: bytes | bytearray) -> ControllerStatus:
+    """Unpack the first 8 bytes of ``data``; tracking_error sign-extended."""
+    v = int.from_bytes(data[:8], "little")
+    te = (v >> 28) & 0xFFFF
+    return ControllerStatus(
+        v & 0xFF,
+        (v >> 8) & 0xF,
+        (v >> 12) & 0xF,
+        (v >> 16) & 0xF,
+        (v >> 20) & 0xFF,
+        te - 0x10000 if te & 0x8000 else te,
+        (v >> 44) & 0xFF,
+        (v >> 52) & 0x3F,
+        (v >> 58) & 0x3F,
+    )
+
+
+def controller_status_node_state_is_in_range(raw: int) -> bool:
+    return 0 <= raw <= NODE_STATE_RAW_MAX
+
+
+def controller_status_active_controller_is_in_range(raw: int) -> bool:
+    return 0 <= raw <= CONTROLLER_SELECT_RAW_MAX
+
+
+# ---------------------------------------------------------------- float helpers (host side)
+# (scale, offset) exactly as the DBC writes them; cantools parses the same literals.
+SCALING: dict[tuple[str, str], tuple[float | int, float | int]] = {
+    ("plant_feedback", "rod_position"): (1e-06, -0.001),
+    ("plant_feedback", "pressure_a"): (100, 0),
+    ("plant_feedback", "pressure_b"): (100, 0),
+    ("valve_command", "valve_voltage"): (0.001, 0),
+    ("setpoint", "position_setpoint"): (1e-06, -0.001),
+    ("controller_status", "tracking_error"): (1e-05, 0),
+}
+
+
+def _encoder(scale: float | int, offset: float | int):  # noqa: ANN202
+    def encode(value: float) -> int:
+        return round((value - offset) / scale)
+
+    encode.__doc__ = f"Physical value -> raw: round((value - {offset}) / {scale}), half to even."
+    return encode
+
+
+def _decoder(scale: float | int, offset: float | int):  # noqa: ANN202
+    def decode(raw: int) -> float:
+        return raw * scale + offset
+
+    decode.__doc__ = f"Raw -> physical value: raw * {scale} + {offset}."
+    return decode
+
+
+plant_feedback_rod_position_encode = _encoder(1e-06, -0.001)
+plant_feedback_rod_position_decode = _decoder(1e-06, -0.001)
+plant_feedback_pressure_a_encode = _encoder(100, 0)
+plant_feedback_pressure_a_decode = _decoder(100, 0)
+plant_feedback_pressure_b_encode = _encoder(100, 0)
+plant_feedback_pressure_b_decode = _decoder(100, 0)
+valve_command_valve_voltage_encode = _encoder(0.001, 0)
+valve_command_valve_voltage_decode = _decoder(0.001, 0)
+setpoint_position_setpoint_encode = _encoder(1e-06, -0.001)
+setpoint_position_setpoint_decode = _decoder(1e-06, -0.001)
+controller_status_tracking_error_encode = _encoder(1e-05, 0)
+controller_status_tracking_error_decode = _decoder(1e-05, 0)

@@ -1,0 +1,445 @@
+"""The firmware's main loop body: one :meth:`FirmwareNode.tick` per 100 Hz period.
+
+Per tick, in this order (the bench calls it after the plant sent PLANT_FEEDBACK):
+
+1. calibration: ``CalibrationSource.take_commit()``; a returned parameter set is
+   active for this whole tick and after (all or nothing);
+2. drain the CAN driver; validate every frame (length, CRC, alive counter,
+   signal range, plausible rate of change); keep the newest valid PLANT_FEEDBACK
+   and SETPOINT; count each rejection by reason;
+3. state machine (below);
+4. control step of the active law in RUN, 0 V in every other state;
+5. transmit VALVE_COMMAND (applied by the plant during the next period), then
+   CONTROLLER_STATUS.
+
+State machine (NodeState values of the DBC)::
+
+    INIT  --first valid PLANT_FEEDBACK-------------------------------> READY
+    READY --Enable=1, fresh valid feedback, setpoint not timed out---> RUN
+    RUN   --Enable=0---------------------------------------------------> READY
+    RUN   --no valid feedback for fb_timeout_periods periods----------> SAFE
+    RUN   --no valid SETPOINT for sp_timeout_periods periods----------> SAFE
+    SAFE  --reenable_frames consecutive valid feedback frames AND
+            Enable seen 0 in a valid SETPOINT since entering SAFE------> READY
+    any   --active parameter set outside the table's limits------------> FAULT (latched)
+
+Re-enable rule: leaving SAFE is never automatic into RUN; the host must show
+Enable = 0 (then 1 again, which READY turns into RUN).  In SAFE, READY, INIT and
+FAULT the valve command is 0 V (closed centre: holds position) and the control
+laws are not stepped (integrators and learning frozen); entering RUN from READY
+resets the selected law.  In RUN, a period without fresh valid feedback (before
+the timeout) holds the previous command and does not step the law.
+
+Alive counter rule (per received message): delta = (counter - last) mod 16;
+delta = 0 is a repetition (rejected), 1..COUNTER_MAX_DELTA accepted (frames lost
+in between), larger rejected and taken as the new reference (resync).  The
+first frame, and the first after a feedback timeout, is accepted with any counter.
+Rate rule (PLANT_FEEDBACK only): |position - last valid position| must not exceed
+max_step_um * delta; the reference is cleared on a feedback timeout.
+
+Pure: standard library only, integers only; no I/O beyond the CAN driver given.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from firmware_model import codec, e2e
+from firmware_model.controllers import (
+    CTRL_ILC,
+    CTRL_LEARNING_ILC,
+    CTRL_PID,
+    Ilc58,
+    LearningIlc,
+    Pid,
+)
+from firmware_model.fixedpoint import div_round, ssat
+from firmware_model.hal import CanDriver, CanFrame
+from firmware_model.params import Params, default_params, range_error
+
+# NodeState values (DBC VAL_ 304 NodeState)
+STATE_INIT = 0
+STATE_READY = 1
+STATE_RUN = 2
+STATE_SAFE = 3
+STATE_FAULT = 4
+STATE_NAMES = ("INIT", "READY", "RUN", "SAFE", "FAULT")
+
+# FaultFlags bits (DBC comment on CONTROLLER_STATUS.FaultFlags)
+FAULT_FB_TIMEOUT = 1 << 0
+FAULT_SP_TIMEOUT = 1 << 1
+FAULT_NVM_DEFAULTS = 1 << 2  # owned by the calibration source
+FAULT_CAL_REJECTED = 1 << 3  # owned by the calibration source
+FAULT_OVERRUN = 1 << 4
+FAULT_LEARNING_FROZEN = 1 << 5
+FAULT_PARAMS_INVALID = 1 << 6
+
+# rejection reasons, index into FirmwareNode.rejections
+REJ_LENGTH = 0
+REJ_CRC = 1
+REJ_COUNTER = 2
+REJ_RANGE = 3
+REJ_RATE = 4
+REJECT_REASONS = ("length", "crc", "counter", "range", "rate")
+
+COUNTER_MAX_DELTA = 3
+"""Largest accepted alive-counter step (up to two frames lost in between)."""
+
+AGE_MAX = 255
+"""Period counters since the last valid frame saturate here (uint8)."""
+
+REJECTED_FRAMES_MAX = 255
+TIMEOUT_COUNT_MAX = 63
+OVERRUN_COUNT_MAX = 63
+
+
+class CalibrationSource(Protocol):
+    """What the node needs from the calibration (XCP / NVM) side."""
+
+    def take_commit(self) -> Params | None:
+        """A newly committed, validated parameter set, or None; called once per tick."""
+        ...
+
+    def fault_flags(self) -> int:
+        """FaultFlags bits the calibration side owns: bit2 NVM defaults, bit3 commit rejected."""
+        ...
+
+
+class _RxCounter:
+    """Alive-counter reference of one received message."""
+
+    __slots__ = ("last",)
+
+    def __init__(self) -> None:
+        self.last = -1  # -1: no reference, accept any counter
+
+    def check(self, counter: int) -> int:
+        """Return delta (1..COUNTER_MAX_DELTA) if accepted, else 0; updates the reference."""
+        last = self.last
+        self.last = counter
+        if last < 0:
+            return 1
+        delta = (counter - last) & 0x0F
+        if delta == 0:
+            return 0
+        if delta > COUNTER_MAX_DELTA:
+            return 0
+        return delta
+
+
+class FirmwareNode:
+    """The position controller node.
+
+    Parameters
+    ----------
+    driver : CanDriver
+        The CAN peripheral driver (send a frame, take received frames).
+    params : Params, optional
+        Initial calibration; the table's defaults if None.  Out of range: ValueError.
+    calibration : CalibrationSource, optional
+        Source of calibration commits and of its own fault flags.
+
+    Readable attributes: ``state``, ``active_controller``, ``fault_flags``,
+    ``rejections`` (list by reason, see REJECT_REASONS), ``rejected_total``,
+    ``timeout_count``, ``overrun_count``, ``u_mv`` (last valve command),
+    ``e_um`` (last tracking error), ``ticks``, ``ignored_frames``,
+    ``tx_failures``.
+    """
+
+    def __init__(
+        self,
+        driver: CanDriver,
+        params: Params | None = None,
+        calibration: CalibrationSource | None = None,
+    ) -> None:
+        params = default_params() if params is None else params
+        bad = range_error(params)
+        if bad is not None:
+            raise ValueError(f"parameter {bad}={getattr(params, bad)} is outside its limits")
+        self.driver = driver
+        self.calibration = calibration
+        self.params = params
+        self.ilc = Ilc58(params)
+        self.pid = Pid(params)
+        self.lilc = LearningIlc(params)
+        self.laws = (self.ilc, self.pid, self.lilc)
+        self.reset()
+
+    # ------------------------------------------------------------------ setup
+    def reset(self) -> None:
+        """Power-on state: INIT, counters zero, laws reset."""
+        self.state = STATE_INIT
+        self.active_controller = CTRL_ILC
+        self.rejections = [0, 0, 0, 0, 0]
+        self.rejected_total = 0
+        self.timeout_count = 0
+        self.overrun_count = 0
+        self.ignored_frames = 0
+        self.tx_failures = 0
+        self.ticks = 0
+        self.fault_flags = 0
+        self._overrun_pending = False
+        self._rx_fb = _RxCounter()
+        self._rx_sp = _RxCounter()
+        self._tx_counter_vc = 0
+        self._tx_counter_st = 0
+        self.fb_age = AGE_MAX  # periods since the last valid feedback
+        self.sp_age = AGE_MAX
+        self.pos_um = 0  # newest valid rod position
+        self._pos_ref_um: int | None = None  # reference of the rate check
+        self.sp_um = 0
+        self.enable = 0
+        self.trial_start = 0
+        self.select = CTRL_ILC
+        self.valid_run = 0  # consecutive valid feedback frames
+        self.enable_seen_low = False
+        self.u_mv = 0
+        self.u_uv = 0
+        self.e_um = 0
+        self.valve_timeout = 0
+        self.pressure_a = 0
+        self.pressure_b = 0
+        for law in self.laws:
+            law.reset()
+
+    @property
+    def rejections_by_reason(self) -> dict[str, int]:
+        return dict(zip(REJECT_REASONS, self.rejections, strict=True))
+
+    def note_overrun(self) -> None:
+        """The bench's clock reports that this tick started late (counted, reported)."""
+        if self.overrun_count < OVERRUN_COUNT_MAX:
+            self.overrun_count += 1
+        self._overrun_pending = True
+
+    def apply_params(self, params: Params) -> None:
+        """Make ``params`` the active set (laws re-derive coefficients, keep state).
+
+        A set outside the table's limits cannot come through a validated commit;
+        if it does, the node latches FAULT (0 V) rather than run on it.
+        """
+        if range_error(params) is not None:
+            self.state = STATE_FAULT
+            return
+        trial_len_changed = params.lilc_trial_len != self.params.lilc_trial_len
+        self.params = params
+        self.ilc.init(params)
+        self.pid.init(params)
+        self.lilc.init(params)
+        if trial_len_changed:
+            self.lilc.reset()
+
+    # ------------------------------------------------------------------ rx
+    def _reject(self, reason: int) -> None:
+        self.rejections[reason] += 1
+        if self.rejected_total < REJECTED_FRAMES_MAX:
+            self.rejected_total += 1
+
+    def _rx_feedback(self, data: bytes) -> bool:
+        if len(data) != codec.PLANT_FEEDBACK_LENGTH:
+            self._reject(REJ_LENGTH)
+            return False
+        if data[0] != e2e.crc8(codec.PLANT_FEEDBACK_FRAME_ID, data):
+            self._reject(REJ_CRC)
+            return False
+        m = codec.plant_feedback_unpack(data)
+        delta = self._rx_fb.check(m.alive_counter)
+        if delta == 0:
+            self._reject(REJ_COUNTER)
+            return False
+        if (
+            m.rod_position > codec.ROD_POSITION_RAW_MAX
+            or m.pressure_a > codec.PRESSURE_RAW_MAX
+            or m.pressure_b > codec.PRESSURE_RAW_MAX
+        ):
+            self._reject(REJ_RANGE)
+            return False
+        pos_um = m.rod_position - codec.POSITION_OFFSET_UM
+        ref = self._pos_ref_um
+        if ref is not None and abs(pos_um - ref) > self.params.max_step_um * delta:
+            self._reject(REJ_RATE)
+            return False
+        self._pos_ref_um = pos_um
+        self.pos_um = pos_um
+        self.valve_timeout = m.valve_timeout
+        self.pressure_a = m.pressure_a
+        self.pressure_b = m.pressure_b
+        return True
+
+    def _rx_setpoint(self, data: bytes) -> bool:
+        if len(data) != codec.SETPOINT_LENGTH:
+            self._reject(REJ_LENGTH)
+            return False
+        if data[0] != e2e.crc8(codec.SETPOINT_FRAME_ID, data):
+            self._reject(REJ_CRC)
+            return False
+        m = codec.setpoint_unpack(data)
+        if self._rx_sp.check(m.alive_counter) == 0:
+            self._reject(REJ_COUNTER)
+            return False
+        if (
+            m.controller_select > codec.CONTROLLER_SELECT_RAW_MAX
+            or m.position_setpoint > codec.ROD_POSITION_RAW_MAX
+        ):
+            self._reject(REJ_RANGE)
+            return False
+        self.sp_um = m.position_setpoint - codec.POSITION_OFFSET_UM
+        self.enable = m.enable
+        self.select = m.controller_select
+        # TrialStart is latched until the control step of this tick consumes it
+        self.trial_start |= m.trial_start
+        if m.enable == 0:
+            self.enable_seen_low = True
+        return True
+
+    # ------------------------------------------------------------------ tick
+    def tick(self) -> None:
+        """One 100 Hz period (see the module docstring for the order of work)."""
+        p = self.params
+        cal = self.calibration
+        if cal is not None:
+            new = cal.take_commit()
+            if new is not None:
+                self.apply_params(new)
+                p = self.params
+
+        fb_ok = False
+        sp_ok = False
+        fb_bad = False
+        for frame in self.driver.receive():
+            cid = frame.can_id
+            if cid == codec.PLANT_FEEDBACK_FRAME_ID:
+                if self._rx_feedback(frame.data):
+                    fb_ok = True
+                    self.valid_run += 1
+                else:
+                    fb_bad = True
+                    self.valid_run = 0
+            elif cid == codec.SETPOINT_FRAME_ID:
+                if self._rx_setpoint(frame.data):
+                    sp_ok = True
+            else:
+                self.ignored_frames += 1  # XCP and foreign ids: not ours
+        if fb_ok:
+            self.fb_age = 0
+        else:
+            if self.fb_age < AGE_MAX:
+                self.fb_age += 1
+            self.valid_run = 0
+        if sp_ok:
+            self.sp_age = 0
+        elif self.sp_age < AGE_MAX:
+            self.sp_age += 1
+
+        fb_timed_out = self.fb_age >= p.fb_timeout_periods
+        sp_timed_out = self.sp_age >= p.sp_timeout_periods
+        if fb_timed_out:
+            # a later frame starts afresh: any counter, no rate reference
+            self._rx_fb.last = -1
+            self._pos_ref_um = None
+
+        state = self.state
+        if state == STATE_RUN:
+            if fb_timed_out or sp_timed_out:
+                state = self._enter_safe(fb_timed_out)
+            elif self.enable == 0:
+                state = STATE_READY
+        elif state == STATE_READY:
+            if self.enable and self.fb_age == 0 and not sp_timed_out:
+                state = STATE_RUN
+                self.active_controller = self.select
+                self.laws[self.select].reset()
+                self.u_uv = 0
+        elif state == STATE_SAFE:
+            if self.valid_run >= p.reenable_frames and self.enable_seen_low and not sp_timed_out:
+                state = STATE_READY
+        elif state == STATE_INIT:
+            if fb_ok:
+                state = STATE_READY
+        self.state = state
+
+        if state == STATE_RUN:
+            if self.fb_age == 0:
+                e_um = self.sp_um - self.pos_um
+                sel = self.select
+                if sel != self.active_controller:  # bumpless switch
+                    self.laws[sel].track(self.u_uv, self.e_um)
+                    self.active_controller = sel
+                if sel == CTRL_LEARNING_ILC:
+                    if fb_bad:  # a rejected frame this period: do not learn from this trial
+                        self.lilc.cur_valid = False
+                    u_uv = self.lilc.step(e_um, self.trial_start)
+                elif sel == CTRL_PID:
+                    u_uv = self.pid.step(e_um)
+                else:
+                    u_uv = self.ilc.step(e_um)
+                self.u_uv = u_uv
+                self.e_um = e_um
+                self.u_mv = div_round(u_uv, 1000)
+            elif self.active_controller == CTRL_LEARNING_ILC:
+                self.lilc.note_missing()  # stale period: hold the command
+        else:
+            self.u_uv = 0
+            self.u_mv = 0
+            if self.active_controller == CTRL_LEARNING_ILC:
+                self.lilc.cur_valid = False  # the trial in progress saw a period without control
+            if state != STATE_RUN and state != STATE_SAFE:
+                self.active_controller = self.select
+        self.trial_start = 0
+
+        flags = 0
+        if fb_timed_out:
+            flags |= FAULT_FB_TIMEOUT
+        if sp_timed_out:
+            flags |= FAULT_SP_TIMEOUT
+        if self._overrun_pending:
+            flags |= FAULT_OVERRUN
+            self._overrun_pending = False
+        if self.active_controller == CTRL_LEARNING_ILC and self.lilc.trial_frozen:
+            flags |= FAULT_LEARNING_FROZEN
+        if state == STATE_FAULT:
+            flags |= FAULT_PARAMS_INVALID
+        if cal is not None:
+            flags |= cal.fault_flags() & (FAULT_NVM_DEFAULTS | FAULT_CAL_REJECTED)
+        self.fault_flags = flags
+        self.ticks += 1
+        self._transmit()
+
+    def _enter_safe(self, fb_timed_out: bool) -> int:
+        if fb_timed_out and self.timeout_count < TIMEOUT_COUNT_MAX:
+            self.timeout_count += 1
+        self.enable_seen_low = False
+        self.valid_run = 0
+        if self.active_controller == CTRL_LEARNING_ILC:
+            self.lilc.cur_valid = False
+        return STATE_SAFE
+
+    # ------------------------------------------------------------------ tx
+    def _transmit(self) -> None:
+        c = (self._tx_counter_vc + 1) & 0x0F
+        self._tx_counter_vc = c
+        data = bytearray(codec.valve_command_pack(codec.ValveCommand(0, c, self.u_mv)))
+        data[0] = e2e.crc8(codec.VALVE_COMMAND_FRAME_ID, data)
+        if not self.driver.send(CanFrame(codec.VALVE_COMMAND_FRAME_ID, bytes(data))):
+            self.tx_failures += 1
+
+        c = (self._tx_counter_st + 1) & 0x0F
+        self._tx_counter_st = c
+        data = bytearray(
+            codec.controller_status_pack(
+                codec.ControllerStatus(
+                    0,
+                    c,
+                    self.state,
+                    self.active_controller,
+                    self.fault_flags,
+                    ssat(div_round(self.e_um, 10), 16),
+                    self.rejected_total,
+                    self.timeout_count,
+                    self.overrun_count,
+                )
+            )
+        )
+        data[0] = e2e.crc8(codec.CONTROLLER_STATUS_FRAME_ID, data)
+        if not self.driver.send(CanFrame(codec.CONTROLLER_STATUS_FRAME_ID, bytes(data))):
+            self.tx_failures += 1

@@ -1,0 +1,52 @@
+"""python-can implementation of the firmware's CAN driver interface.
+
+The bench's stand-in for the MCU's CAN peripheral: :class:`PythonCanDriver`
+wraps any ``can.BusABC`` and satisfies ``firmware_model.hal.CanDriver``.
+"""
+
+from __future__ import annotations
+
+import can
+
+from firmware_model.hal import CanFrame
+
+
+class PythonCanDriver:
+    """CanDriver on a python-can bus.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        An open bus; the driver does not own it (the caller shuts it down).
+
+    ``receive`` drains every frame already queued (``recv(timeout=0)`` until it
+    returns None); remote, error and extended-id frames are dropped and counted
+    in ``dropped``.  ``send`` returns False on ``can.CanError`` and counts it in
+    ``send_errors``.
+    """
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.send_errors = 0
+        self.dropped = 0
+
+    def send(self, frame: CanFrame) -> bool:
+        msg = can.Message(arbitration_id=frame.can_id, data=frame.data, is_extended_id=False)
+        try:
+            self.bus.send(msg, timeout=0)
+        except can.CanError:
+            self.send_errors += 1
+            return False
+        return True
+
+    def receive(self) -> list[CanFrame]:
+        out: list[CanFrame] = []
+        recv = self.bus.recv
+        while True:
+            msg = recv(timeout=0)
+            if msg is None:
+                return out
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                self.dropped += 1
+                continue
+            out.append(CanFrame(msg.arbitration_id, bytes(msg.data)))

@@ -1,0 +1,163 @@
+"""Float reference of each firmware control law, for tests and benchmarks.
+
+Same equations as ``firmware_model.controllers``, in SI units and doubles, with
+no rounding: errors in metres, outputs in volts.  The fixed-point laws must stay
+within a stated bound of these on the same error sequences (tests/test_controllers_vs_float.py).
+Coefficients are computed from the same calibration table, converted with
+``raw / 2**16``.
+"""
+
+from __future__ import annotations
+
+from firmware_model.params import Q16_ONE, Params
+
+T_S = 0.01
+"""Sample time in seconds (100 Hz)."""
+
+
+class FloatIlc58:
+    """u[n] = sat((1 - alpha) u[n-1] + m0 e[n] + m1 e[n-1]) in volts."""
+
+    __slots__ = ("m0", "m1", "keep", "u_max", "u", "e_prev")
+
+    def __init__(self, params: Params) -> None:
+        self.m0 = params.ilc_m0_q16 / Q16_ONE
+        self.m1 = params.ilc_m1_q16 / Q16_ONE
+        self.keep = 1.0 - params.ilc_alpha_q16 / Q16_ONE
+        self.u_max = params.u_max_mv / 1000.0
+        self.reset()
+
+    def reset(self) -> None:
+        self.u = 0.0
+        self.e_prev = 0.0
+
+    def track(self, u: float, e_prev: float) -> None:
+        self.u = min(max(u, -self.u_max), self.u_max)
+        self.e_prev = e_prev
+
+    def step(self, e: float) -> float:
+        """Error in m -> valve command in V."""
+        u = self.keep * self.u + self.m0 * e + self.m1 * self.e_prev
+        lim = self.u_max
+        if u > lim:
+            u = lim
+        elif u < -lim:
+            u = -lim
+        self.u = u
+        self.e_prev = e
+        return u
+
+
+class FloatPid:
+    """Kp + Ki/s + Kd s/(Tf s + 1), backward Euler, conditional integration, in volts."""
+
+    __slots__ = ("kp", "ki_t", "a", "b", "i_max", "u_max", "i", "d", "e_prev", "primed")
+
+    def __init__(self, params: Params) -> None:
+        tf = params.pid_tf_q16 / Q16_ONE
+        kd = params.pid_kd_q16 / Q16_ONE
+        self.kp = params.pid_kp_q16 / Q16_ONE
+        self.ki_t = params.pid_ki_q16 / Q16_ONE * T_S
+        self.a = tf / (tf + T_S)
+        self.b = kd / (tf + T_S)
+        self.i_max = params.pid_i_limit_mv / 1000.0
+        self.u_max = params.u_max_mv / 1000.0
+        self.reset()
+
+    def reset(self) -> None:
+        self.i = 0.0
+        self.d = 0.0
+        self.e_prev = 0.0
+        self.primed = False
+
+    def track(self, u: float, e_prev: float) -> None:
+        self.i = min(max(u - self.kp * e_prev, -self.i_max), self.i_max)
+        self.d = 0.0
+        self.e_prev = e_prev
+        self.primed = True
+
+    def step(self, e: float) -> float:
+        """Error in m -> valve command in V."""
+        if not self.primed:
+            self.e_prev = e
+            self.primed = True
+        p = self.kp * e
+        d = self.a * self.d + self.b * (e - self.e_prev)
+        d = min(max(d, -24.0), 24.0)
+        i = min(max(self.i + self.ki_t * e, -self.i_max), self.i_max)
+        u = p + i + d
+        lim = self.u_max
+        if u > lim:
+            u = lim
+            if e > 0:
+                i = self.i
+        elif u < -lim:
+            u = -lim
+            if e < 0:
+                i = self.i
+        self.i = i
+        self.d = d
+        self.e_prev = e
+        return u
+
+
+class FloatLearningIlc:
+    """Trial-domain learning ILC of firmware_model.controllers.LearningIlc, in volts."""
+
+    def __init__(self, params: Params) -> None:
+        self.fb: FloatIlc58 | FloatPid = (
+            FloatPid(params) if params.lilc_fb_select == 1 else FloatIlc58(params)
+        )
+        self.lp = params.lilc_lp_q16 / Q16_ONE
+        self.ld = params.lilc_ld_q16 / Q16_ONE
+        self.q = params.lilc_q_q16 / Q16_ONE
+        self.keep = 1.0 - params.lilc_forget_q16 / Q16_ONE
+        self.lead = params.lilc_lead
+        self.n = params.lilc_trial_len
+        self.ff_max = params.lilc_ff_limit_mv / 1000.0
+        self.u_max = params.u_max_mv / 1000.0
+        self.reset()
+
+    def reset(self) -> None:
+        self.uff = [0.0] * self.n
+        self.ebuf = [0.0] * self.n
+        self.idx = -1
+        self.cur_valid = False
+        self.learn = False
+        self.qf = 0.0
+        self.ff = 0.0
+        self.fb.reset()
+
+    def track(self, u: float, e_prev: float) -> None:
+        self.fb.track(u - self.ff, e_prev)
+
+    def note_missing(self) -> None:
+        self.cur_valid = False
+        if 0 <= self.idx < self.n:
+            self.idx += 1
+
+    def step(self, e: float, trial_start: int) -> float:
+        """Error in m (and the TrialStart bit) -> valve command in V."""
+        n = self.n
+        if trial_start:
+            self.learn = self.idx >= n and self.cur_valid
+            self.idx = 0
+            self.cur_valid = True
+        i = self.idx
+        if 0 <= i < n:
+            if self.learn:
+                j = i + self.lead
+                e1 = self.ebuf[min(j, n - 1)]
+                e0 = self.ebuf[min(j - 1, n - 1)]
+                w = self.keep * self.uff[i] + self.lp * e1 + self.ld * (e1 - e0)
+                if i == 0:
+                    self.qf = w
+                v = self.q * self.qf + (1.0 - self.q) * w
+                v = min(max(v, -self.ff_max), self.ff_max)
+                self.qf = v
+                self.uff[i] = v
+            self.ff = self.uff[i]
+            self.ebuf[i] = e
+            self.idx = i + 1
+        u = self.ff + self.fb.step(e)
+        return min(max(u, -self.u_max), self.u_max)
