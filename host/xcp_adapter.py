@@ -1,0 +1,210 @@
+"""Put the firmware's XCP slave on a python-can bus, and keep its NVM image in a file.
+
+The adapter owns one bus connection of its own, filtered on XCP_MASTER
+(0x7F0), and a thread that answers every command frame at once with an
+XCP_SLAVE (0x7F1) frame, as an MCU answers XCP from its CAN receive
+interrupt: it never waits for a control tick.  The node's tick only
+swaps a validated commit in (:meth:`Calibration.take_commit`).
+
+After each command the adapter performs a pending NVM store
+(XCP ``SET_REQUEST`` STORE_CAL_REQ): the active set is encoded by
+:mod:`firmware_model.nvm` and written atomically (temporary file in the
+same folder, fsync, rename), so a crash leaves the old or the new image,
+never half of one.
+
+Typical use by the bench::
+
+    cal = load_calibration(nvm_path)               # defaults + fault bit 2 if missing/corrupt
+    with XcpAdapter.open(cal, nvm_path=nvm_path, interface="virtual", channel="bench"):
+        ...  # node calls cal.take_commit() and cal.fault_flags() every tick
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+import threading
+from pathlib import Path
+from typing import Any
+
+import can
+
+from dbc import XCP_MASTER_ID, XCP_SLAVE_ID
+from firmware_model import nvm
+from firmware_model.calibration import Calibration
+from firmware_model.xcp_slave import XcpSlave
+
+log = logging.getLogger(__name__)
+
+RECV_POLL_S = 0.05
+"""How long the receive thread blocks in ``recv`` before checking for stop (s)."""
+
+
+def read_nvm(path: str | os.PathLike[str]) -> nvm.NvmLoad:
+    """Read and decode an NVM file; a missing or unreadable file counts as missing."""
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        return nvm.decode(None)
+    except OSError as exc:
+        load = nvm.decode(None)
+        return nvm.NvmLoad(load.params, load.fault_flags, f"NVM image unreadable: {exc}")
+    return nvm.decode(data)
+
+
+def write_nvm_atomic(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (same-folder temporary file, fsync, rename)."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def load_calibration(nvm_path: str | os.PathLike[str] | None) -> Calibration:
+    """The calibration a firmware starts with: the NVM set, or defaults plus fault bit 2."""
+    if nvm_path is None:
+        return Calibration()
+    load = read_nvm(nvm_path)
+    if not load.ok:
+        log.warning("%s: %s; defaults in use", nvm_path, load.reason)
+    return Calibration(load.params, fault_flags=load.fault_flags)
+
+
+class XcpAdapter:
+    """Serve an :class:`XcpSlave` on a bus from a background thread.
+
+    Parameters
+    ----------
+    slave : XcpSlave
+        The protocol logic (and through it the calibration pages).
+    bus : can.BusABC
+        A bus connection the adapter owns from now on (it sets the receive
+        filter and shuts it down on :meth:`stop`).
+    nvm_path : path, optional
+        Where STORE_CAL_REQ writes the NVM image; without it a store
+        request is acknowledged but nothing is written (logged).
+    master_id, slave_id : int
+        CAN identifiers, by default the DBC's XCP_MASTER / XCP_SLAVE.
+    """
+
+    def __init__(
+        self,
+        slave: XcpSlave,
+        bus: can.BusABC,
+        *,
+        nvm_path: str | os.PathLike[str] | None = None,
+        master_id: int = XCP_MASTER_ID,
+        slave_id: int = XCP_SLAVE_ID,
+    ) -> None:
+        self.slave = slave
+        self.bus = bus
+        self.nvm_path = Path(nvm_path) if nvm_path is not None else None
+        self.master_id = master_id
+        self.slave_id = slave_id
+        self.frames_in = 0
+        self.frames_out = 0
+        self.store_errors = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        bus.set_filters([{"can_id": master_id, "can_mask": 0x7FF, "extended": False}])
+
+    @classmethod
+    def open(
+        cls,
+        calibration: Calibration,
+        *,
+        nvm_path: str | os.PathLike[str] | None = None,
+        locked: bool = True,
+        **bus_kwargs: Any,
+    ) -> XcpAdapter:
+        """Open a bus with python-can's configuration (``can.Bus(**bus_kwargs)``) and start."""
+        bus = can.Bus(
+            can_filters=[{"can_id": XCP_MASTER_ID, "can_mask": 0x7FF, "extended": False}],
+            **bus_kwargs,
+        )
+        adapter = cls(XcpSlave(calibration, locked=locked), bus, nvm_path=nvm_path)
+        adapter.start()
+        return adapter
+
+    @property
+    def calibration(self) -> Calibration:
+        return self.slave.calibration
+
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("XCP adapter already started")
+        self._thread = threading.Thread(target=self._run, name="xcp-slave", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the thread and shut the bus down (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        self.bus.shutdown()
+
+    def __enter__(self) -> XcpAdapter:
+        if self._thread is None:
+            self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def serve_one(self, msg: can.Message) -> bytes | None:
+        """Answer one received frame (the thread's body; usable without a thread)."""
+        if msg.arbitration_id != self.master_id or msg.is_extended_id or msg.is_error_frame:
+            return None
+        if msg.is_remote_frame:
+            return None
+        self.frames_in += 1
+        response = self.slave.handle(bytes(msg.data))
+        if response is not None:
+            self.bus.send(
+                can.Message(arbitration_id=self.slave_id, is_extended_id=False, data=response)
+            )
+            self.frames_out += 1
+        self._maybe_store()
+        return response
+
+    def _maybe_store(self) -> None:
+        values = self.calibration.take_store()
+        if values is None:
+            return
+        if self.nvm_path is None:
+            log.warning("STORE_CAL_REQ received but no NVM file configured; nothing written")
+            return
+        try:
+            write_nvm_atomic(self.nvm_path, nvm.encode(values))
+        except OSError as exc:
+            self.store_errors += 1
+            log.error("NVM store to %s failed: %s", self.nvm_path, exc)
+            return
+        self.calibration.store_done()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(timeout=RECV_POLL_S)
+            except can.CanError as exc:  # a transport hiccup must not kill the slave
+                log.warning("XCP adapter receive error: %s", exc)
+                continue
+            if msg is None:
+                continue
+            try:
+                self.serve_one(msg)
+            except can.CanError as exc:
+                log.warning("XCP adapter send error: %s", exc)
