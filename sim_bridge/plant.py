@@ -1,0 +1,683 @@
+"""The nonlinear pneumatic actuator: double-acting cylinder, 4/3 closed-centre valve, two pipes.
+
+Model (see ``docs/plant.md`` for every assumption and its parameter):
+
+- two chambers, each a lumped gas volume with pressure and temperature
+  states (mass and energy balance, eqs. 20-22), heat exchange with a
+  constant-temperature wall;
+- a 4/3 closed-centre valve: four orifices whose area is linear in spool
+  displacement with a leakage floor (eq. 19), compressible nozzle flow with
+  choking and a linearised (laminar) region near pressure ratio 1;
+- each pipe's volume lumped into its chamber and its friction (Darcy,
+  eq. 10) as an orifice in series with the valve orifice;
+- rod: piston + payload, viscous damping, hard stops at 0 and the stroke
+  (spring-damper that never pulls), gravity when vertical.
+
+State vector ``y`` (9 floats): position (m), velocity (m/s), p_A, p_B (Pa abs),
+T_A, T_B (K), spool displacement (m), and the cumulative net valve mass into
+A and into B (kg; bookkeeping, not error-controlled).
+
+Integration: a hand-written embedded Runge-Kutta pair (Dormand-Prince 5(4) by
+default, Bogacki-Shampine 3(2) selectable) with step-size control carried
+across periods; the right-hand side is scalar Python float math.  The choice
+is measured in ``benchmarks/plant.py``.
+
+Sign conventions: positive voltage opens P->A and B->T and extends the rod
+(position increases); 0 m is the retracted stop, ``stroke_m`` the extended
+one; 0 V is the closed centre.  Finite voltages beyond +-``voltage_max_v``
+are clipped to it (the valve's input range).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+from sim_bridge.params import PlantParams
+
+PERIOD_S = 0.01
+"""The bridge's period: one :meth:`Plant.step` holds one voltage for this long (s)."""
+
+_N = 9
+_IX, _IV, _IPA, _IPB, _ITA, _ITB, _IS, _IMA, _IMB = range(_N)
+
+METHODS = ("dp54", "bs32")
+
+
+class PlantInputError(ValueError):
+    """A voltage or payload given to the plant is not usable (NaN, inf, negative payload)."""
+
+
+class PlantIntegrationError(RuntimeError):
+    """The integrator could not make progress (step size collapsed); state is left unchanged."""
+
+
+class PlantOutput(NamedTuple):
+    """What the plant's sensors report at the end of a period.
+
+    Attributes
+    ----------
+    time_s : float
+        Simulated time at the end of the period (s).
+    position_m : float
+        Rod position, 0 = retracted stop, ``stroke_m`` = extended stop (m).
+    velocity_m_s : float
+        Rod velocity, positive extending (m/s).
+    p_a_pa, p_b_pa : float
+        Chamber pressures, absolute (Pa); A is the cap side.
+    t_a_k, t_b_k : float
+        Chamber gas temperatures (K).
+    hard_stop_contact : bool
+        True if the rod was beyond a stop at any step of the period.
+    """
+
+    time_s: float
+    position_m: float
+    velocity_m_s: float
+    p_a_pa: float
+    p_b_pa: float
+    t_a_k: float
+    t_b_k: float
+    hard_stop_contact: bool
+
+
+def darcy_factor(reynolds: float, roughness_m: float, diameter_m: float) -> float:
+    """Darcy friction factor, Haaland's formula (the paper's eq. 10)."""
+    x = 6.9 / reynolds + (roughness_m / (3.7 * diameter_m)) ** 1.11
+    return (-1.8 * math.log10(x)) ** -2
+
+
+def pipe_effective_area_m2(p: PlantParams) -> float:
+    """Area of the orifice equivalent to one pipe's friction (m^2); inf if no friction.
+
+    Turbulent pipe loss ``dp = K mdot^2 / (2 rho A_t^2)`` with
+    ``K = f_Darcy (L + L_eqv) / D`` equals an orifice ``mdot = A_e sqrt(2 rho dp)``
+    with ``A_e = A_t / sqrt(K)``.
+    """
+    if p.pipe_lumping != "series_restriction":
+        return math.inf
+    d = math.sqrt(4.0 * p.pipe_area_m2 / math.pi)
+    f = darcy_factor(p.pipe_reference_reynolds, p.pipe_roughness_m, d)
+    k = f * p.pipe_length_m * (1.0 + p.pipe_equivalent_length_fraction) / d
+    return p.pipe_area_m2 / math.sqrt(k)
+
+
+def orifice_area_m2(p: PlantParams, opening_m: float) -> float:
+    """Eq. 19: orifice area for a spool opening (m, signed towards this orifice)."""
+    if opening_m <= p.spool_leak_m:
+        return p.orifice_area_leak_m2
+    opening_m = min(opening_m, p.spool_max_m)
+    slope = (p.orifice_area_max_m2 - p.orifice_area_leak_m2) / (p.spool_max_m - p.spool_leak_m)
+    return p.orifice_area_leak_m2 + slope * (opening_m - p.spool_leak_m)
+
+
+def spool_target_m(p: PlantParams, voltage_v: float) -> float:
+    """Spool displacement commanded by a voltage: linear, clipped at +-voltage_max_v (m)."""
+    v = min(max(voltage_v, -p.voltage_max_v), p.voltage_max_v)
+    return v / p.voltage_max_v * p.spool_max_m
+
+
+class _Model:
+    """Right-hand side and flow functions with every constant precomputed."""
+
+    def __init__(self, p: PlantParams) -> None:
+        self.p = p
+        g = p.gamma
+        rz = p.gas_constant_j_kgk * p.compressibility
+        cv = p.cp_j_kgk - rz
+        self.rz = rz
+        a_pipe = pipe_effective_area_m2(p)
+        self.a_pipe = a_pipe
+        v_pipe = 0.0 if p.pipe_lumping == "none" else p.pipe_area_m2 * p.pipe_length_m
+        self.va0 = p.dead_volume_m3 + v_pipe
+        self.vb0 = p.dead_volume_m3 + v_pipe + p.piston_area_m2 * p.stroke_m
+        perimeter = 2.0 * math.sqrt(math.pi * p.piston_area_m2)
+        # wall area of a chamber: two end faces + bore over the gas length
+        wall0 = 2.0 * p.piston_area_m2 + perimeter * p.dead_volume_m3 / p.piston_area_m2
+        self.slope_a = (p.orifice_area_max_m2 - p.orifice_area_leak_m2) / (
+            p.spool_max_m - p.spool_leak_m
+        )
+        bcr = p.critical_pressure_ratio
+        blam = p.laminar_pressure_ratio
+        ig = 1.0 / g
+        kc = math.sqrt(g / rz) * (2.0 / (g + 1.0)) ** ((g + 1.0) / (2.0 * (g - 1.0)))
+        ks = math.sqrt(2.0 * g / ((g - 1.0) * rz))
+        al = blam**ig
+        klam = ks * math.sqrt(al * (al - blam)) / (1.0 - blam)
+        sqrt = math.sqrt
+
+        def flow(p1: float, t1: float, p2: float, t2: float, ae: float) -> float:
+            """Mass flow from node 1 to node 2 through effective area ``ae`` (kg/s)."""
+            if p1 >= p2:
+                pr = p2 / p1
+                if pr <= bcr:
+                    return ae * p1 * kc / sqrt(t1)
+                if pr < blam:
+                    a = pr**ig
+                    return ae * p1 * ks * sqrt(a * (a - pr) / t1)
+                return ae * klam * (p1 - p2) / sqrt(t1)
+            pr = p1 / p2
+            if pr <= bcr:
+                return -ae * p2 * kc / sqrt(t2)
+            if pr < blam:
+                a = pr**ig
+                return -ae * p2 * ks * sqrt(a * (a - pr) / t2)
+            return ae * klam * (p1 - p2) / sqrt(t2)
+
+        self.flow = flow
+
+        ps = p.supply_abs_pa
+        ts = p.supply_temperature_k
+        patm = p.atmosphere_pa
+        tatm = p.atmosphere_temperature_k
+        cp = p.cp_j_kgk
+        kr = rz / cv
+        kr1 = kr + 1.0
+        ap = p.piston_area_m2
+        stroke = p.stroke_m
+        va0 = self.va0
+        vb0 = self.vb0
+        hw = p.wall_heat_transfer_w_m2k
+        hwa0 = hw * wall0
+        hwp = hw * perimeter
+        tw = p.wall_temperature_k
+        beta = p.viscous_damping_n_s_m
+        khs = p.hard_stop_stiffness_n_m
+        chs = p.hard_stop_damping_n_s_m
+        tau = p.spool_time_constant_s
+        inv_tau = 1.0 / tau if tau > 0.0 else 0.0
+        areas = self.areas
+
+        def rhs(
+            y: Sequence[float], ar: Sequence[float], s_target: float, inv_m: float, fg: float
+        ) -> list[float]:
+            """dy/dt.  ``ar``: effective areas (PA, AT, PB, BT) when the spool has no lag."""
+            x, v, pa, pb, ta, tb, s, _, _ = y
+            if inv_tau:
+                a1, a2, a3, a4 = areas(s)
+                ds = (s_target - s) * inv_tau
+            else:
+                a1, a2, a3, a4 = ar
+                ds = 0.0
+            va = va0 + ap * x
+            vb = vb0 - ap * x
+            dva = ap * v
+            m1 = flow(ps, ts, pa, ta, a1)
+            m2 = flow(pa, ta, patm, tatm, a2)
+            m3 = flow(ps, ts, pb, tb, a3)
+            m4 = flow(pb, tb, patm, tatm, a4)
+            ha = (ts * m1 if m1 > 0.0 else ta * m1) - (ta * m2 if m2 > 0.0 else tatm * m2)
+            hb = (ts * m3 if m3 > 0.0 else tb * m3) - (tb * m4 if m4 > 0.0 else tatm * m4)
+            qa = (hwa0 + hwp * x) * (tw - ta)
+            qb = (hwa0 + hwp * (stroke - x)) * (tw - tb)
+            mda = m1 - m2
+            mdb = m3 - m4
+            dpa = (kr * (cp * ha + qa) - kr1 * pa * dva) / va
+            dpb = (kr * (cp * hb + qb) + kr1 * pb * dva) / vb
+            dta = ta * (dpa / pa + dva / va - mda * rz * ta / (pa * va))
+            dtb = tb * (dpb / pb - dva / vb - mdb * rz * tb / (pb * vb))
+            f = (pa - pb) * ap - beta * v - fg
+            if x < 0.0:
+                fh = -khs * x - chs * v
+                if fh > 0.0:
+                    f += fh
+            elif x > stroke:
+                fh = khs * (stroke - x) - chs * v
+                if fh < 0.0:
+                    f += fh
+            return [v, f * inv_m, dpa, dpb, dta, dtb, ds, mda, mdb]
+
+        self.rhs = rhs
+
+        def make_clamped(x_stop: float) -> Callable[..., list[float]]:
+            def rhs_clamped(
+                y: Sequence[float], ar: Sequence[float], s_target: float, inv_m: float, fg: float
+            ) -> list[float]:
+                """dy/dt with the rod resting on a stop (quasi-static contact).
+
+                The contact spring is far stiffer than anything else (its mode
+                is ~1 kHz and decays in ~0.1 s), so once its ringing has died
+                out the rod sits where the contact force balances the load:
+                ``x = x_stop + F / k``, and ``v = dx/dt = A (dp_A - dp_B) / k``,
+                solved together with the chambers' pressure equations, which
+                are linear in ``v``.
+                """
+                _, _, pa, pb, ta, tb, s, _, _ = y
+                if inv_tau:
+                    a1, a2, a3, a4 = areas(s)
+                    ds = (s_target - s) * inv_tau
+                else:
+                    a1, a2, a3, a4 = ar
+                    ds = 0.0
+                x = x_stop + ((pa - pb) * ap - fg) / khs
+                va = va0 + ap * x
+                vb = vb0 - ap * x
+                m1 = flow(ps, ts, pa, ta, a1)
+                m2 = flow(pa, ta, patm, tatm, a2)
+                m3 = flow(ps, ts, pb, tb, a3)
+                m4 = flow(pb, tb, patm, tatm, a4)
+                ha = (ts * m1 if m1 > 0.0 else ta * m1) - (ta * m2 if m2 > 0.0 else tatm * m2)
+                hb = (ts * m3 if m3 > 0.0 else tb * m3) - (tb * m4 if m4 > 0.0 else tatm * m4)
+                qa = (hwa0 + hwp * x) * (tw - ta)
+                qb = (hwa0 + hwp * (stroke - x)) * (tw - tb)
+                mda = m1 - m2
+                mdb = m3 - m4
+                ca = kr * (cp * ha + qa) / va
+                cb = kr * (cp * hb + qb) / vb
+                da = kr1 * pa * ap / va
+                db = kr1 * pb * ap / vb
+                v = ap * (ca - cb) / (khs + ap * (da + db))
+                dva = ap * v
+                dpa = ca - da * v
+                dpb = cb + db * v
+                dta = ta * (dpa / pa + dva / va - mda * rz * ta / (pa * va))
+                dtb = tb * (dpb / pb - dva / vb - mdb * rz * tb / (pb * vb))
+                return [v, 0.0, dpa, dpb, dta, dtb, ds, mda, mdb]
+
+            return rhs_clamped
+
+        self.rhs_lo = make_clamped(0.0)
+        self.rhs_hi = make_clamped(stroke)
+
+    def areas(self, s: float) -> tuple[float, float, float, float]:
+        """Effective areas (valve orifice C_d A in series with the pipe) for spool ``s``."""
+        p = self.p
+        cd = p.discharge_coefficient
+        leak = p.orifice_area_leak_m2
+        xl = p.spool_leak_m
+        sm = p.spool_max_m
+        if s > xl:
+            pos = leak + self.slope_a * (min(s, sm) - xl)
+            neg = leak
+        elif s < -xl:
+            pos = leak
+            neg = leak + self.slope_a * (min(-s, sm) - xl)
+        else:
+            pos = neg = leak
+        pos *= cd
+        neg *= cd
+        ap = self.a_pipe
+        if ap != math.inf:
+            pos = pos * ap / math.sqrt(pos * pos + ap * ap)
+            neg = neg * ap / math.sqrt(neg * neg + ap * ap)
+        return (pos, neg, neg, pos)
+
+
+# Dormand-Prince 5(4) tableau
+_DP_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0)
+_A21 = 1 / 5
+_A31, _A32 = 3 / 40, 9 / 40
+_A41, _A42, _A43 = 44 / 45, -56 / 15, 32 / 9
+_A51, _A52, _A53, _A54 = 19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729
+_A61, _A62, _A63, _A64, _A65 = 9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656
+_B1, _B3, _B4, _B5, _B6 = 35 / 384, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84
+# error coefficients: b - b_hat
+_E1 = 71 / 57600
+_E3 = -71 / 16695
+_E4 = 71 / 1920
+_E5 = -17253 / 339200
+_E6 = 22 / 525
+_E7 = -1 / 40
+
+
+class Plant:
+    """The actuator, stepped one bridge period at a time.
+
+    Parameters
+    ----------
+    params : PlantParams
+        Physical parameters and modelling choices.
+    method : {"dp54", "bs32"}
+        Embedded Runge-Kutta pair.
+    rtol : float > 0
+        Relative tolerance of the step-size control.
+    atol : sequence of 6 floats > 0, optional
+        Absolute tolerances of position (m), velocity (m/s), p_A, p_B (Pa),
+        T_A, T_B (K).  The spool state uses 1e-9 m.
+    clamp_tolerance_m : float > 0
+        A rod pressed against a stop switches to the quasi-static contact
+        model once its contact ringing (amplitude about the static
+        penetration) is below this (m).
+    """
+
+    def __init__(
+        self,
+        params: PlantParams | None = None,
+        *,
+        method: str = "dp54",
+        rtol: float = 1e-6,
+        atol: Sequence[float] | None = None,
+        clamp_tolerance_m: float = 1e-7,
+    ) -> None:
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+        if not (math.isfinite(rtol) and rtol > 0.0):
+            raise ValueError(f"rtol must be a finite number > 0, got {rtol!r}")
+        if atol is None:
+            atol = (1e-8, 1e-6, 1.0, 1.0, 1e-3, 1e-3)
+        atol = tuple(float(a) for a in atol)
+        if len(atol) != 6 or not all(math.isfinite(a) and a > 0.0 for a in atol):
+            raise ValueError(f"atol must be 6 finite numbers > 0, got {atol!r}")
+        self.params = params if params is not None else PlantParams()
+        self.method = method
+        self.rtol = rtol
+        self._atol = atol + (1e-9,)
+        self._model = _Model(self.params)
+        self._order = 5 if method == "dp54" else 3
+        self.clamp_tolerance_m = clamp_tolerance_m
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Back to the initial state given by the parameters (time 0)."""
+        p = self.params
+        self._y = [
+            p.initial_position_m, p.initial_velocity_m_s, p.initial_p_a_pa, p.initial_p_b_pa,
+            p.initial_t_a_k, p.initial_t_b_k, 0.0, 0.0, 0.0,
+        ]  # fmt: skip
+        self._periods = 0
+        self._extra_s = 0.0
+        self._h = 1e-4
+        self._k1: list[float] | None = None
+        self._k1_key: tuple[float, float] | None = None
+        self._payload = p.payload_kg
+        self._mode = 0  # 0 free, 1 resting on the retracted stop, 2 on the extended stop
+        self.steps_accepted = 0
+        self.steps_rejected = 0
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time (s)."""
+        return self._periods * PERIOD_S + self._extra_s
+
+    @property
+    def state(self) -> tuple[float, ...]:
+        """The 9-float state vector (see the module docstring)."""
+        return tuple(self._y)
+
+    @property
+    def payload_kg(self) -> float:
+        """Payload currently on the rod (kg)."""
+        return self._payload
+
+    def chamber_masses_kg(self) -> tuple[float, float]:
+        """Air mass in chambers A and B, pipes included (kg), from p V = m z R T."""
+        x, _, pa, pb, ta, tb = self._y[:6]
+        m = self._model
+        ap = self.params.piston_area_m2
+        return (pa * (m.va0 + ap * x) / (m.rz * ta), pb * (m.vb0 - ap * x) / (m.rz * tb))
+
+    def valve_mass_in_kg(self) -> tuple[float, float]:
+        """Net air mass that entered A and B through the valve since reset (kg)."""
+        return (self._y[_IMA], self._y[_IMB])
+
+    def output(self, contact: bool = False) -> PlantOutput:
+        """The sensors' view of the current state."""
+        y = self._y
+        return PlantOutput(self.time_s, y[0], y[1], y[2], y[3], y[4], y[5], contact)
+
+    # ------------------------------------------------------------------ inputs
+    def _inputs(self, voltage_v: float, payload_kg: float | None) -> tuple[float, float]:
+        if not isinstance(voltage_v, (int, float)) or isinstance(voltage_v, bool):
+            raise PlantInputError(f"voltage_v must be a number, got {voltage_v!r}")
+        if not math.isfinite(voltage_v):
+            raise PlantInputError(f"voltage_v must be finite, got {voltage_v!r}")
+        if payload_kg is None:
+            payload_kg = self._payload
+        elif not isinstance(payload_kg, (int, float)) or isinstance(payload_kg, bool):
+            raise PlantInputError(f"payload_kg must be a number, got {payload_kg!r}")
+        elif not (math.isfinite(payload_kg) and payload_kg >= 0.0):
+            raise PlantInputError(f"payload_kg must be finite and >= 0, got {payload_kg!r}")
+        return float(voltage_v), float(payload_kg)
+
+    def derivative_function(
+        self, voltage_v: float, payload_kg: float | None = None
+    ) -> Callable[[float, Sequence[float]], list[float]]:
+        """``f(t, y)`` with the voltage and payload held: for reference solvers (scipy)."""
+        voltage_v, payload_kg = self._inputs(voltage_v, payload_kg)
+        s_target, ar, inv_m, fg = self._period_constants(voltage_v, payload_kg)
+        rhs = self._model.rhs
+
+        def f(t: float, y: Sequence[float]) -> list[float]:
+            return rhs(y, ar, s_target, inv_m, fg)
+
+        return f
+
+    def _period_constants(
+        self, voltage_v: float, payload_kg: float
+    ) -> tuple[float, tuple[float, float, float, float], float, float]:
+        p = self.params
+        s_target = spool_target_m(p, voltage_v)
+        ar = self._model.areas(s_target)
+        mass = p.piston_mass_kg + payload_kg
+        fg = mass * p.gravity_m_s2 if p.orientation == "vertical" else 0.0
+        return s_target, ar, 1.0 / mass, fg
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, voltage_v: float, payload_kg: float | None = None) -> PlantOutput:
+        """Hold ``voltage_v`` for one period (:data:`PERIOD_S`, zero-order hold).
+
+        Parameters
+        ----------
+        voltage_v : float
+            Valve command (V); finite values beyond +-voltage_max_v are clipped.
+        payload_kg : float >= 0, optional
+            Payload for this period and after (kg); None keeps the current one.
+
+        Raises
+        ------
+        PlantInputError
+            On NaN/inf voltage or NaN/inf/negative payload; the state is unchanged.
+        """
+        contact = self._advance(voltage_v, payload_kg, PERIOD_S)
+        self._periods += 1
+        return self.output(contact)
+
+    def hold(
+        self, voltage_v: float, duration_s: float, payload_kg: float | None = None
+    ) -> PlantOutput:
+        """Hold ``voltage_v`` for ``duration_s`` (any length > 0; for characterisation)."""
+        if not (math.isfinite(duration_s) and duration_s > 0.0):
+            raise PlantInputError(f"duration_s must be finite and > 0, got {duration_s!r}")
+        contact = self._advance(voltage_v, payload_kg, duration_s)
+        self._extra_s += duration_s
+        return self.output(contact)
+
+    def _advance(self, voltage_v: float, payload_kg: float | None, duration: float) -> bool:
+        voltage_v, payload_kg = self._inputs(voltage_v, payload_kg)
+        s_target, ar, inv_m, fg = self._period_constants(voltage_v, payload_kg)
+        model = self._model
+        y = self._y
+        if not model.p.spool_time_constant_s and y[_IS] != s_target:
+            y = y[:]
+            y[_IS] = s_target
+        if payload_kg != self._payload and self._mode:
+            # a payload step on a rod resting on a stop excites the contact
+            # ringing: back to the full contact model
+            self._mode = 0
+        key = (voltage_v, payload_kg, self._mode)
+        mode = self._mode
+        rhs = (model.rhs, model.rhs_lo, model.rhs_hi)[mode]
+        k1 = self._k1 if self._k1_key == key else None
+        if k1 is None:
+            k1 = rhs(y, ar, s_target, inv_m, fg)
+        try_step = self._try_dp54 if self.method == "dp54" else self._try_bs32
+        expo = -1.0 / self._order
+        rtol = self.rtol
+        atol = self._atol
+        p = self.params
+        stroke = p.stroke_m
+        khs = p.hard_stop_stiffness_n_m
+        ap = p.piston_area_m2
+        beta = p.viscous_damping_n_s_m
+        beta_hs = beta + p.hard_stop_damping_n_s_m
+        omega = math.sqrt(khs * inv_m)
+        tol2 = self.clamp_tolerance_m**2
+        h = self._h
+        t = 0.0
+        contact = mode != 0 or y[0] < 0.0 or y[0] > stroke
+        acc = rej = 0
+        while True:
+            rem = duration - t
+            if rem <= 1e-15:
+                break
+            clipped = h >= rem
+            hh = rem if clipped else h
+            res = try_step(y, k1, hh, rhs, ar, s_target, inv_m, fg)
+            if res is None:  # a stage left the physical domain (p or T <= 0)
+                h = hh * 0.25
+                rej += 1
+            else:
+                yn, kn, e = res
+                err = max(
+                    [
+                        abs(a) / (b + rtol * (c if c > d else d))
+                        for a, b, c, d in zip(
+                            e, atol, [abs(u) for u in y[:7]], [abs(u) for u in yn[:7]], strict=False
+                        )
+                    ]
+                )
+                if err <= 1.0 and not mode:
+                    # impact: the contact force switches on (with a jump in its
+                    # damping part).  Locate it: retry ending just past it.
+                    x0 = y[0]
+                    x1 = yn[0]
+                    if 0.0 <= x0 <= stroke and not 0.0 <= x1 <= stroke:
+                        xs = 0.0 if x1 < 0.0 else stroke
+                        theta = (xs - x0) / (x1 - x0)
+                        if hh * (1.0 - theta) > 1e-5:
+                            h = hh * theta + 2e-6
+                            rej += 1
+                            continue
+                if err <= 1.0 and mode:
+                    # lift-off: the load stops pressing the rod onto the stop
+                    # (f_end crosses 0).  Locate it: retry ending just past it.
+                    f_end = (yn[2] - yn[3]) * ap - fg - beta * kn[0]
+                    if mode == 2:
+                        f_end = -f_end
+                    if f_end >= 0.0:
+                        f_start = (y[2] - y[3]) * ap - fg - beta * k1[0]
+                        if mode == 2:
+                            f_start = -f_start
+                        theta = f_start / (f_start - f_end) if f_start < 0.0 else 0.0
+                        if hh * (1.0 - theta) > 1e-5:
+                            h = hh * theta + 5e-6
+                            rej += 1
+                            continue
+                if err <= 1.0:
+                    fac = 5.0 if err < 1.0e-4 else min(5.0, 0.9 * err**expo)
+                    hn = hh * fac
+                    h = max(h, hn) if clipped else hn
+                    t += hh
+                    acc += 1
+                    y = yn
+                    k1 = kn
+                    x = y[0]
+                    if mode:
+                        # clamped: position and velocity follow the contact balance
+                        f = (y[2] - y[3]) * ap - fg
+                        vq = kn[0]
+                        y[0] = (0.0 if mode == 1 else stroke) + (f - beta_hs * vq) / khs
+                        y[1] = vq
+                        f -= beta * vq
+                        if (mode == 1 and f >= 0.0) or (mode == 2 and f <= 0.0):
+                            mode = 0  # the load pulls the rod off the stop
+                            rhs = model.rhs
+                            k1 = rhs(y, ar, s_target, inv_m, fg)
+                    elif x < 0.0 or x > stroke:
+                        contact = True
+                        f = (y[2] - y[3]) * ap - fg
+                        side = 1 if x < 0.0 else 2
+                        xq = (0.0 if side == 1 else stroke) + f / khs
+                        if (side == 1 and f < 0.0) or (side == 2 and f > 0.0):
+                            dv = y[1] / omega
+                            if (x - xq) ** 2 + dv * dv < tol2:
+                                mode = side
+                                rhs = model.rhs_lo if side == 1 else model.rhs_hi
+                                k1 = rhs(y, ar, s_target, inv_m, fg)
+                                y[0] = xq
+                                y[1] = k1[0]
+                else:
+                    h = hh * max(0.2, 0.9 * err**expo)
+                    rej += 1
+            if h < 1e-12:
+                raise PlantIntegrationError(f"step size collapsed at t = {self.time_s + t} s")
+        self._h = h
+        self.steps_accepted += acc
+        self.steps_rejected += rej
+        self._y = y
+        self._k1 = k1
+        self._mode = mode
+        self._k1_key = (voltage_v, payload_kg, mode)
+        self._payload = payload_kg
+        return contact
+
+    @staticmethod
+    def _try_dp54(y, k1, h, rhs, ar, st, inv_m, fg):  # noqa: ANN001, ANN205
+        """One Dormand-Prince 5(4) step: (y_new, f(y_new), error vector) or None."""
+        y2 = [a + h * _A21 * b for a, b in zip(y, k1, strict=False)]
+        if y2[2] <= 0.0 or y2[3] <= 0.0 or y2[4] <= 0.0 or y2[5] <= 0.0:
+            return None
+        k2 = rhs(y2, ar, st, inv_m, fg)
+        y3 = [a + h * (_A31 * b + _A32 * c) for a, b, c in zip(y, k1, k2, strict=False)]
+        if y3[2] <= 0.0 or y3[3] <= 0.0 or y3[4] <= 0.0 or y3[5] <= 0.0:
+            return None
+        k3 = rhs(y3, ar, st, inv_m, fg)
+        y4 = [
+            a + h * (_A41 * b + _A42 * c + _A43 * d)
+            for a, b, c, d in zip(y, k1, k2, k3, strict=False)
+        ]
+        if y4[2] <= 0.0 or y4[3] <= 0.0 or y4[4] <= 0.0 or y4[5] <= 0.0:
+            return None
+        k4 = rhs(y4, ar, st, inv_m, fg)
+        y5 = [
+            a + h * (_A51 * b + _A52 * c + _A53 * d + _A54 * e)
+            for a, b, c, d, e in zip(y, k1, k2, k3, k4, strict=False)
+        ]
+        if y5[2] <= 0.0 or y5[3] <= 0.0 or y5[4] <= 0.0 or y5[5] <= 0.0:
+            return None
+        k5 = rhs(y5, ar, st, inv_m, fg)
+        y6 = [
+            a + h * (_A61 * b + _A62 * c + _A63 * d + _A64 * e + _A65 * f)
+            for a, b, c, d, e, f in zip(y, k1, k2, k3, k4, k5, strict=False)
+        ]
+        if y6[2] <= 0.0 or y6[3] <= 0.0 or y6[4] <= 0.0 or y6[5] <= 0.0:
+            return None
+        k6 = rhs(y6, ar, st, inv_m, fg)
+        yn = [
+            a + h * (_B1 * b + _B3 * d + _B4 * e + _B5 * f + _B6 * g)
+            for a, b, d, e, f, g in zip(y, k1, k3, k4, k5, k6, strict=False)
+        ]
+        if yn[2] <= 0.0 or yn[3] <= 0.0 or yn[4] <= 0.0 or yn[5] <= 0.0:
+            return None
+        k7 = rhs(yn, ar, st, inv_m, fg)
+        err = [
+            h * (_E1 * b + _E3 * d + _E4 * e + _E5 * f + _E6 * g + _E7 * q)
+            for b, d, e, f, g, q in zip(k1[:7], k3, k4, k5, k6, k7, strict=False)
+        ]
+        return yn, k7, err
+
+    @staticmethod
+    def _try_bs32(y, k1, h, rhs, ar, st, inv_m, fg):  # noqa: ANN001, ANN205
+        """One Bogacki-Shampine 3(2) step: (y_new, f(y_new), error vector) or None."""
+        y2 = [a + h * 0.5 * b for a, b in zip(y, k1, strict=False)]
+        if y2[2] <= 0.0 or y2[3] <= 0.0 or y2[4] <= 0.0 or y2[5] <= 0.0:
+            return None
+        k2 = rhs(y2, ar, st, inv_m, fg)
+        y3 = [a + h * 0.75 * b for a, b in zip(y, k2, strict=False)]
+        if y3[2] <= 0.0 or y3[3] <= 0.0 or y3[4] <= 0.0 or y3[5] <= 0.0:
+            return None
+        k3 = rhs(y3, ar, st, inv_m, fg)
+        yn = [
+            a + h * (2 / 9 * b + 1 / 3 * c + 4 / 9 * d)
+            for a, b, c, d in zip(y, k1, k2, k3, strict=False)
+        ]
+        if yn[2] <= 0.0 or yn[3] <= 0.0 or yn[4] <= 0.0 or yn[5] <= 0.0:
+            return None
+        k4 = rhs(yn, ar, st, inv_m, fg)
+        err = [
+            h * (-5 / 72 * a + 1 / 12 * b + 1 / 9 * c - 1 / 8 * d)
+            for a, b, c, d in zip(k1[:7], k2, k3, k4, strict=False)
+        ]
+        return yn, k4, err
