@@ -345,7 +345,7 @@ class Plant:
         self,
         params: PlantParams | None = None,
         *,
-        method: str = "dp54",
+        method: str = "bs32",
         rtol: float = 1e-6,
         atol: Sequence[float] | None = None,
         clamp_tolerance_m: float = 1e-7,
