@@ -1,0 +1,214 @@
+"""Specification tests of the fixed-point control laws (firmware_model.controllers)."""
+
+from __future__ import annotations
+
+import math
+
+from firmware_model.controllers import E_ABS_MAX_UM, LILC_BUFFER_BYTES, Ilc58, LearningIlc, Pid
+from firmware_model.params import PARAM_BY_NAME, Params
+
+UV_PER_V = 1_000_000
+MAX_GAINS = {n: PARAM_BY_NAME[n].max_raw for n in (
+    "ilc_m0_q16", "ilc_m1_q16", "pid_kp_q16", "pid_ki_q16", "pid_kd_q16",
+    "lilc_lp_q16", "lilc_ld_q16")}
+
+
+# ------------------------------------------------------------------ ILC eq. 58
+def test_ilc_zero_error_holds_zero_output() -> None:
+    ilc = Ilc58(Params())
+    assert all(ilc.step(0) == 0 for _ in range(100))
+
+
+def test_ilc_first_sample_is_m0_times_error_and_second_adds_the_recursion() -> None:
+    ilc = Ilc58(Params())
+    assert ilc.step(1000) == 60_000  # 60 V/m * 1 mm = 60 mV
+    assert ilc.step(1000) == 45_000 + 60_000 + 60_000  # 0.75 u + 60 e + 60 e_prev
+
+
+def test_ilc_dc_gain_is_480_v_per_m() -> None:
+    ilc = Ilc58(Params())
+    for _ in range(200):
+        u = ilc.step(1000)
+    assert abs(u - 480_000) <= 1  # 480 V/m * 1 mm, within 1 uV
+
+
+def test_ilc_saturates_at_12_v_and_stores_the_saturated_output() -> None:
+    ilc = Ilc58(Params())
+    assert ilc.step(201_000) == 12 * UV_PER_V  # 60 V/m * 201 mm = 12.06 V
+    assert ilc.u_uv == 12 * UV_PER_V
+    # the recursion continues from the saturated 12 V, not from 12.06 V
+    assert ilc.step(-201_000) == 9 * UV_PER_V - 12_060_000 + 12_060_000
+    assert ilc.step(-201_000) == -12 * UV_PER_V
+
+
+def test_ilc_decay_from_saturation_is_0_75_per_sample() -> None:
+    ilc = Ilc58(Params())
+    ilc.track(12 * UV_PER_V, 0)
+    outs = [ilc.step(0) for _ in range(4)]
+    assert outs == [9_000_000, 6_750_000, 5_062_500, 3_796_875]
+
+
+def test_ilc_accumulator_at_its_limits_saturates_without_overflow() -> None:
+    ilc = Ilc58(Params(**{k: v for k, v in MAX_GAINS.items() if k.startswith("ilc")}))
+    for k in range(50):
+        e = E_ABS_MAX_UM if k % 2 else -E_ABS_MAX_UM
+        acc = ilc.keep_q16 * ilc.u_uv + ilc.m0_q16 * e + ilc.m1_q16 * ilc.e_prev_um
+        assert abs(acc) < 2**62
+        assert abs(ilc.step(e)) <= 12 * UV_PER_V
+
+
+# ------------------------------------------------------------------ PID eq. 60
+def test_pid_zero_error_holds_zero_output() -> None:
+    pid = Pid(Params())
+    assert all(pid.step(0) == 0 for _ in range(100))
+
+
+def test_pid_first_sample_has_no_derivative_kick() -> None:
+    pid = Pid(Params())
+    u = pid.step(10_000)  # 10 mm
+    assert pid.d_uv == 0
+    assert u == 1_000_000 + 1_000  # P 100 V/m * 10 mm + I 10 V/(m s) * 10 mm * 10 ms
+
+
+def test_pid_derivative_of_a_step_decays_with_tf() -> None:
+    pid = Pid(Params(pid_kp_q16=0, pid_ki_q16=0))
+    pid.step(0)
+    d0 = pid.step(1000)  # Kd/(Tf+T) * 1 mm = 1/0.135 V/m * 1 mm
+    assert abs(d0 - 1000 / 0.135) <= 1
+    d1 = pid.step(1000)
+    assert abs(d1 - d0 * 0.125 / 0.135) <= 1
+
+
+def test_pid_integrator_keeps_sub_millivolt_increments() -> None:
+    pid = Pid(Params(pid_kp_q16=0, pid_kd_q16=0))
+    for _ in range(1000):
+        u = pid.step(1)  # 1 um adds 0.1 uV per sample
+    assert u == 100  # 1000 * 0.1 uV: would stall at 0 in whole millivolts or microvolts
+
+
+def test_pid_integrator_clamps_at_its_limit() -> None:
+    pid = Pid(Params(pid_kp_q16=0, pid_kd_q16=0, pid_i_limit_mv=1000))
+    for _ in range(2000):
+        u = pid.step(100_000)
+    assert u == 1_000_000
+
+
+def test_pid_anti_windup_freezes_the_integrator_in_saturation_and_recovers_at_once() -> None:
+    pid = Pid(Params())
+    pid.step(150_000)  # 15 V of P alone: saturated from the first sample
+    i_start = pid.i_q32
+    for _ in range(500):
+        assert pid.step(150_000) == 12 * UV_PER_V
+    assert pid.i_q32 == i_start  # no wind-up while pushing into the limit
+    u = pid.step(-1000)  # error reverses: output leaves saturation on the next sample
+    assert u < 0
+
+
+def test_pid_integrates_out_of_saturation() -> None:
+    pid = Pid(Params())
+    pid.track(12 * UV_PER_V, 150_000)
+    pid.step(150_000)
+    i0 = pid.i_q32
+    pid.step(-150_000)  # saturated low now, error negative: frozen; then a small error unfreezes
+    pid.step(1)
+    assert pid.i_q32 != i0
+
+
+def test_pid_accumulators_at_their_limits_saturate_without_overflow() -> None:
+    pid = Pid(Params(**{k: v for k, v in MAX_GAINS.items() if k.startswith("pid")},
+                     pid_tf_q16=PARAM_BY_NAME["pid_tf_q16"].min_raw))
+    for k in range(200):
+        e = E_ABS_MAX_UM if (k // 3) % 2 else -E_ABS_MAX_UM
+        de = e - pid.e_prev_um
+        for term in (pid.kp_q16 * e, pid.i_q32 + pid.ki_t_q32 * e,
+                     pid.a_q30 * pid.d_uv, pid.b_q16 * de):
+            assert abs(term) < 2**62
+        assert abs(pid.step(e)) <= 12 * UV_PER_V
+        assert abs(pid.d_uv) <= 24 * UV_PER_V
+
+
+def test_pid_track_is_bumpless() -> None:
+    pid = Pid(Params())
+    pid.track(3_000_000, 2000)
+    u = pid.step(2000)
+    assert abs(u - 3_000_000) <= 2_000 + 1  # only the new sample's Ki*T*e is added
+
+
+# ------------------------------------------------------------------ learning ILC
+def _linear_plant_trials(lilc: LearningIlc, trials: int, n: int) -> list[float]:
+    """Integrator with 20 ms velocity lag, 0.05 m/s per V; RMS error per trial in um."""
+    y, v, u = 0.05, 0.0, 0
+    a = math.exp(-0.01 / 0.02)
+    out = []
+    for _ in range(trials):
+        se = 0
+        for i in range(n):
+            y += 0.01 * v
+            v = a * v + (1 - a) * 0.05 * u / UV_PER_V
+            e = round((0.1 - 0.05 * math.cos(2 * math.pi * i / n) - y) * 1e6)
+            u = lilc.step(e, 1 if i == 0 else 0)
+            se += e * e
+        out.append(math.sqrt(se / n))
+    return out
+
+
+def test_learning_ilc_buffer_memory_is_stated() -> None:
+    assert LILC_BUFFER_BYTES == 8000
+
+
+def test_learning_curve_decreases_on_a_linear_plant() -> None:
+    n = 200
+    rms = _linear_plant_trials(LearningIlc(Params(lilc_trial_len=n)), 12, n)
+    assert rms[3] < 0.5 * rms[0]
+    assert rms[-1] < 0.15 * rms[0]
+    assert all(b < a * 1.05 for a, b in zip(rms[2:], rms[3:], strict=False))
+
+
+def test_first_trial_replays_zero_feedforward() -> None:
+    lilc = LearningIlc(Params(lilc_trial_len=10))
+    ilc = Ilc58(Params())
+    errs = [1000 * k for k in range(10)]
+    outs = [lilc.step(e, 1 if i == 0 else 0) for i, e in enumerate(errs)]
+    assert outs == [ilc.step(e) for e in errs]
+
+
+def test_learning_is_frozen_for_a_trial_with_missing_data() -> None:
+    n = 20
+    lilc = LearningIlc(Params(lilc_trial_len=n))
+    for k in range(3):  # two complete trials: the third learns
+        for i in range(n):
+            lilc.step(500, 1 if i == 0 else 0)
+    learned = list(lilc.uff[:n])
+    assert any(learned)
+    lilc.step(500, 1)  # trial 4 starts, learns from trial 3 at sample 0 ...
+    lilc.note_missing()  # ... then loses a period: trial 4 is invalid
+    assert lilc.trial_frozen
+    for _ in range(n - 2):
+        lilc.step(500, 0)
+    after4 = list(lilc.uff[:n])
+    for i in range(n):
+        lilc.step(-700, 1 if i == 0 else 0)  # trial 5: must not learn from trial 4
+    assert list(lilc.uff[:n]) == after4
+
+
+def test_a_trial_cut_short_is_not_learned_from() -> None:
+    n = 20
+    lilc = LearningIlc(Params(lilc_trial_len=n))
+    for i in range(n):
+        lilc.step(500, 1 if i == 0 else 0)
+    for i in range(n // 2):  # trial 2 stops half way: next TrialStart comes early
+        lilc.step(500, 1 if i == 0 else 0)
+    before = list(lilc.uff[:n])
+    for i in range(n):
+        lilc.step(500, 1 if i == 0 else 0)
+    assert list(lilc.uff[:n]) == before
+
+
+def test_feedforward_saturates_at_its_limit() -> None:
+    n = 10
+    lilc = LearningIlc(Params(lilc_trial_len=n, lilc_ff_limit_mv=500,
+                              lilc_lp_q16=MAX_GAINS["lilc_lp_q16"]))
+    for _ in range(5):
+        for i in range(n):
+            lilc.step(E_ABS_MAX_UM, 1 if i == 0 else 0)
+    assert max(lilc.uff[:n]) == 500_000
