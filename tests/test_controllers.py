@@ -175,7 +175,7 @@ def test_first_trial_replays_zero_feedforward() -> None:
 def test_learning_is_frozen_for_a_trial_with_missing_data() -> None:
     n = 20
     lilc = LearningIlc(Params(lilc_trial_len=n))
-    for k in range(3):  # two complete trials: the third learns
+    for _ in range(3):  # two complete trials: the third learns
         for i in range(n):
             lilc.step(500, 1 if i == 0 else 0)
     learned = list(lilc.uff[:n])

@@ -87,7 +87,8 @@ def test_rshift_round_ties() -> None:
 def test_div_round_is_nearest_half_away_from_zero(a: int, b: int) -> None:
     exact = Fraction(a, b)
     r = div_round(a, b)
-    assert abs(r - exact) < Fraction(1, 2) or (abs(r - exact) == Fraction(1, 2) and abs(r) > abs(exact))
+    d = abs(r - exact)
+    assert d < Fraction(1, 2) or (d == Fraction(1, 2) and abs(r) > abs(exact))
 
 
 @given(st.integers(-(2**70), 2**70), st.integers(1, 64))

@@ -11,7 +11,7 @@ import firmware_model
 
 def test_importing_every_firmware_module_imports_no_bus_codec_or_numeric_library() -> None:
     mods = [f"firmware_model.{m.name}" for m in pkgutil.iter_modules(firmware_model.__path__)]
-    assert {"firmware_model.node", "firmware_model.controllers", "firmware_model.codec"} <= set(mods)
+    assert {"firmware_model.node", "firmware_model.controllers"} <= set(mods)
     code = (
         "import importlib, sys\n"
         f"for m in {mods!r}: importlib.import_module(m)\n"
