@@ -101,7 +101,8 @@ class Ilc58:
         """
         lim = self.u_max_uv
         acc = self.keep_q16 * self.u_uv + self.m0_q16 * e_um + self.m1_q16 * self.e_prev_um
-        u = rshift_round(acc, 16)
+        # rshift_round(acc, 16), inlined as the C static inline would be
+        u = (acc + 0x8000) >> 16 if acc >= 0 else -((0x8000 - acc) >> 16)
         if u > lim:
             u = lim
         elif u < -lim:

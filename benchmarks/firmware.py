@@ -1,0 +1,169 @@
+"""Cost of the fixed-point firmware beside its float reference, measured in the same run.
+
+Prints, per law, the median cost of one step of the fixed-point law (firmware_model)
+and of the float reference (host.float_laws) on the same error sequence, and their
+ratio (goal <= 2).  Then the whole node tick (drain two frames, validate and decode
+them, state machine, control step, encode and send two frames) beside a float
+"node" doing the same work with the float law and cantools-free float decode.
+Writes the figures as JSON with --json PATH.
+
+    python benchmarks/firmware.py [--repeat 15] [--steps 2000] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from firmware_model import codec, e2e  # noqa: E402
+from firmware_model.controllers import Ilc58, LearningIlc, Pid  # noqa: E402
+from firmware_model.hal import CanFrame, MemoryDriver  # noqa: E402
+from firmware_model.node import FirmwareNode  # noqa: E402
+from firmware_model.params import Params  # noqa: E402
+from host.float_laws import FloatIlc58, FloatLearningIlc, FloatPid  # noqa: E402
+
+
+def _per_step_ns(fn, n: int, repeat: int) -> float:  # noqa: ANN001
+    samples = []
+    for _ in range(repeat):
+        t0 = time.perf_counter_ns()
+        fn()
+        samples.append((time.perf_counter_ns() - t0) / n)
+    return statistics.median(samples)
+
+
+def bench_laws(steps: int, repeat: int) -> dict[str, dict[str, float]]:
+    rng = random.Random(3)
+    errs = [rng.randint(-20_000, 20_000) for _ in range(steps)]
+    errs_m = [e * 1e-6 for e in errs]
+    starts = [1 if k % 400 == 0 else 0 for k in range(steps)]
+    p = Params()
+    out = {}
+    for name, fixed, ref, learning in [
+        ("ilc58", Ilc58(p), FloatIlc58(p), False),
+        ("pid", Pid(p), FloatPid(p), False),
+        ("learning_ilc", LearningIlc(p), FloatLearningIlc(p), True),
+    ]:
+        if learning:
+            def run_fixed(f=fixed.step):  # noqa: ANN001
+                for e, s in zip(errs, starts, strict=True):
+                    f(e, s)
+
+            def run_ref(f=ref.step):  # noqa: ANN001
+                for e, s in zip(errs_m, starts, strict=True):
+                    f(e, s)
+        else:
+            def run_fixed(f=fixed.step):  # noqa: ANN001
+                for e in errs:
+                    f(e)
+
+            def run_ref(f=ref.step):  # noqa: ANN001
+                for e in errs_m:
+                    f(e)
+        fx = _per_step_ns(run_fixed, steps, repeat)
+        fl = _per_step_ns(run_ref, steps, repeat)
+        out[name] = {"fixed_ns": fx, "float_ns": fl, "ratio": fx / fl}
+    return out
+
+
+class _FloatNode:
+    """Same tick work as FirmwareNode with the float law: the float baseline of a tick."""
+
+    def __init__(self, driver: MemoryDriver) -> None:
+        self.driver = driver
+        self.law = FloatIlc58(Params())
+        self.pos = 0.0
+        self.sp = 0.0
+        self.cnt = 0
+
+    def tick(self) -> None:
+        for f in self.driver.receive():
+            d = f.data
+            if len(d) != 8 or d[0] != e2e.crc8(f.can_id, d):
+                continue
+            if f.can_id == codec.PLANT_FEEDBACK_FRAME_ID:
+                m = codec.plant_feedback_unpack(d)
+                self.pos = codec.plant_feedback_rod_position_decode(m.rod_position)
+            elif f.can_id == codec.SETPOINT_FRAME_ID:
+                m = codec.setpoint_unpack(d)
+                self.sp = codec.setpoint_position_setpoint_decode(m.position_setpoint)
+        e = self.sp - self.pos
+        u = self.law.step(e)
+        self.cnt = (self.cnt + 1) & 0xF
+        vc = bytearray(codec.valve_command_pack(
+            codec.ValveCommand(0, self.cnt, codec.valve_command_valve_voltage_encode(u))))
+        vc[0] = e2e.crc8(codec.VALVE_COMMAND_FRAME_ID, vc)
+        self.driver.send(CanFrame(codec.VALVE_COMMAND_FRAME_ID, bytes(vc)))
+        st = bytearray(codec.controller_status_pack(codec.ControllerStatus(
+            0, self.cnt, 2, 0, 0, codec.controller_status_tracking_error_encode(e), 0, 0, 0)))
+        st[0] = e2e.crc8(codec.CONTROLLER_STATUS_FRAME_ID, st)
+        self.driver.send(CanFrame(codec.CONTROLLER_STATUS_FRAME_ID, bytes(st)))
+
+
+def _frames(steps: int) -> list[tuple[CanFrame, CanFrame]]:
+    out = []
+    for k in range(steps):
+        c = (k + 1) & 0xF
+        sp = bytearray(codec.setpoint_pack(codec.Setpoint(0, c, 1, 0, 0, 61_000)))
+        e2e.protect(codec.SETPOINT_FRAME_ID, sp, c)
+        pos = 50_000 + 1000 + (k % 7) * 10
+        fb = bytearray(codec.plant_feedback_pack(codec.PlantFeedback(0, c, 0, 0, pos, 5000, 5000)))
+        e2e.protect(codec.PLANT_FEEDBACK_FRAME_ID, fb, c)
+        out.append((CanFrame(codec.SETPOINT_FRAME_ID, bytes(sp)),
+                    CanFrame(codec.PLANT_FEEDBACK_FRAME_ID, bytes(fb))))
+    return out
+
+
+def bench_tick(steps: int, repeat: int) -> dict[str, float]:
+    frames = _frames(steps)
+    res = {}
+    for name, make in [("fixed_ns", FirmwareNode), ("float_ns", _FloatNode)]:
+        samples = []
+        for _ in range(repeat):
+            drv = MemoryDriver()
+            node = make(drv)
+            rx = drv.rx
+            t0 = time.perf_counter_ns()
+            for sp, fb in frames:
+                rx.append(sp)
+                rx.append(fb)
+                node.tick()
+                drv.tx.clear()
+                rx = drv.rx
+            samples.append((time.perf_counter_ns() - t0) / steps)
+        res[name] = statistics.median(samples)
+    res["ratio"] = res["fixed_ns"] / res["float_ns"]
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=15, help="timed repetitions (median taken)")
+    ap.add_argument("--steps", type=int, default=2000, help="steps per repetition")
+    ap.add_argument("--json", type=Path, help="write the figures to this JSON file")
+    a = ap.parse_args(argv)
+    if a.repeat < 1 or a.steps < 1:
+        print("error: --repeat and --steps must be >= 1", file=sys.stderr)
+        return 2
+    laws = bench_laws(a.steps, a.repeat)
+    tick = bench_tick(a.steps, a.repeat)
+    print(f"{'':14s} {'fixed us':>9s} {'float us':>9s} {'ratio':>6s}   (medians of {a.repeat})")
+    for name, r in laws.items():
+        print(f"{name:14s} {r['fixed_ns'] / 1e3:9.3f} {r['float_ns'] / 1e3:9.3f} {r['ratio']:6.2f}")
+    print(f"{'node tick':14s} {tick['fixed_ns'] / 1e3:9.3f} {tick['float_ns'] / 1e3:9.3f} "
+          f"{tick['ratio']:6.2f}")
+    if a.json:
+        a.json.write_text(json.dumps({"laws": laws, "node_tick": tick,
+                                      "repeat": a.repeat, "steps": a.steps}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
