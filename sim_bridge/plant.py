@@ -511,9 +511,10 @@ class Plant:
         khs = p.hard_stop_stiffness_n_m
         ap = p.piston_area_m2
         beta = p.viscous_damping_n_s_m
-        beta_hs = beta + p.hard_stop_damping_n_s_m
         omega = math.sqrt(khs * inv_m)
         tol2 = self.clamp_tolerance_m**2
+        va0 = model.va0
+        vb0 = model.vb0
         h = self._h
         t = 0.0
         contact = mode != 0 or y[0] < 0.0 or y[0] > stroke
@@ -578,7 +579,7 @@ class Plant:
                         # clamped: position and velocity follow the contact balance
                         f = (y[2] - y[3]) * ap - fg
                         vq = kn[0]
-                        y[0] = (0.0 if mode == 1 else stroke) + (f - beta_hs * vq) / khs
+                        y[0] = (0.0 if mode == 1 else stroke) + f / khs
                         y[1] = vq
                         f -= beta * vq
                         if (mode == 1 and f >= 0.0) or (mode == 2 and f <= 0.0):
@@ -595,6 +596,10 @@ class Plant:
                             if (x - xq) ** 2 + dv * dv < tol2:
                                 mode = side
                                 rhs = model.rhs_lo if side == 1 else model.rhs_hi
+                                # the rod jumps by < clamp_tolerance_m onto the
+                                # static balance; keep each chamber's air mass
+                                y[2] *= (va0 + ap * x) / (va0 + ap * xq)
+                                y[3] *= (vb0 - ap * x) / (vb0 - ap * xq)
                                 k1 = rhs(y, ar, s_target, inv_m, fg)
                                 y[0] = xq
                                 y[1] = k1[0]
