@@ -102,7 +102,9 @@ def _worst_mass_mismatch(plant: Plant) -> float:
     worst = most_in = 0.0
     for v in volts:
         plant.step(v)
-        for m, m_start, inflow in zip(plant.chamber_masses_kg(), m0, plant.valve_mass_in_kg()):
+        for m, m_start, inflow in zip(
+            plant.chamber_masses_kg(), m0, plant.valve_mass_in_kg(), strict=True
+        ):
             worst = max(worst, abs(m - m_start - inflow) / m)
             most_in = max(most_in, abs(inflow))
     assert most_in > 1e-3  # air really did flow (a filled chamber holds ~4 g)
