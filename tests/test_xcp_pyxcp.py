@@ -1,0 +1,284 @@
+"""pyxcp (the real library) against the firmware's XCP slave over python-can's virtual bus."""
+
+from __future__ import annotations
+
+import itertools
+import struct
+from collections.abc import Callable, Iterator
+
+import can
+import pytest
+
+from firmware_model.calibration import FAULT_COMMIT_REJECTED, Calibration, Rule
+from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE, PARAM_BY_NAME, PARAMS, Params
+from firmware_model.xcp_slave import XcpSlave
+from host import gains
+from host.xcp_adapter import XcpAdapter
+
+Q16 = 1 << 16
+TIMEOUT = 0.1  # s, pyxcp response timeout: the slave answers in well under 1 ms here
+_channels = itertools.count()
+
+
+class LossyBus:
+    """The adapter's bus, dropping the slave's responses a test chooses (lost frames)."""
+
+    def __init__(self, bus: can.BusABC, drop: Callable[[can.Message, bytes], bool]) -> None:
+        self._bus = bus
+        self._drop = drop
+        self._last_cmd = b""
+        self.dropped = 0
+
+    def set_filters(self, filters):  # noqa: ANN001
+        self._bus.set_filters(filters)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        msg = self._bus.recv(timeout)
+        if msg is not None:
+            self._last_cmd = bytes(msg.data)
+        return msg
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._drop(msg, self._last_cmd):
+            self.dropped += 1
+            return
+        self._bus.send(msg, timeout)
+
+    def shutdown(self) -> None:
+        self._bus.shutdown()
+
+
+@pytest.fixture
+def channel() -> str:
+    return f"xcp-test-{next(_channels)}"
+
+
+@pytest.fixture
+def cal() -> Calibration:
+    return Calibration()
+
+
+@pytest.fixture
+def host_bus(channel: str) -> Iterator[can.BusABC]:
+    bus = can.Bus(interface="virtual", channel=channel)
+    yield bus
+    bus.shutdown()
+
+
+def start(cal: Calibration, channel: str, *, drop=None, locked: bool = True) -> XcpAdapter:
+    bus: can.BusABC = can.Bus(interface="virtual", channel=channel)
+    if drop is not None:
+        bus = LossyBus(bus, drop)  # type: ignore[assignment]
+    adapter = XcpAdapter(XcpSlave(cal, locked=locked), bus)
+    adapter.start()
+    return adapter
+
+
+@pytest.fixture
+def slave(cal: Calibration, channel: str) -> Iterator[XcpAdapter]:
+    adapter = start(cal, channel)
+    yield adapter
+    adapter.stop()
+
+
+def test_connect_and_read_every_parameter(slave, host_bus, cal) -> None:
+    with gains.GainsClient(host_bus, timeout=TIMEOUT) as client:
+        assert client.read_active() == cal.active() == Params()
+        for p in PARAMS:
+            raw = client.read(p.address, p.size)
+            assert struct.unpack(p.fmt, raw)[0] == p.default_raw, p.name
+
+
+def test_write_a_set_commit_tick_and_read_back(slave, host_bus, cal) -> None:
+    changes = gains.parse_assignments(["ilc_m0=45.5", "ilc_m1=-30", "pid_kp=120", "u_max=11.5"])
+    result = gains.push(host_bus, changes, tick=cal.take_commit, timeout=TIMEOUT)
+    assert result.after == cal.active()
+    assert cal.active().ilc_m0_q16 == round(45.5 * Q16)
+    assert cal.active().u_max_mv == 11500
+    assert sorted(result.written) == sorted(changes)
+    assert result.status.applied == 1
+
+
+def test_checksum_of_both_pages_matches_their_content(slave, host_bus, cal) -> None:
+    with gains.GainsClient(host_bus, timeout=TIMEOUT) as client:
+        assert client.checksum(0) == client.checksum(1)  # fresh session: working == active
+        kp = PARAM_BY_NAME["pid_kp_q16"]
+        client.write_working(gains.merged(client.read_active(), {kp.name: 7 * Q16}))
+        assert client.checksum(0) != client.checksum(1)
+
+
+def test_out_of_range_value_is_rejected_naming_parameter_and_range(slave, host_bus, cal) -> None:
+    with pytest.raises(gains.GainsRejected) as info:
+        gains.push(host_bus, {"fb_timeout_periods": 0}, tick=cal.take_commit, timeout=TIMEOUT)
+    assert info.value.param == "fb_timeout_periods" and info.value.rule == Rule.RANGE
+    assert "outside the table range [1, 50]" in str(info.value)
+    assert cal.active() == Params()
+    assert cal.fault_flags() & FAULT_COMMIT_REJECTED
+
+
+def test_unstable_gains_are_rejected_with_the_eq52_rule(slave, host_bus, cal) -> None:
+    cases = [({"ilc_m0_q16": 0}, "ilc_m0_q16", Rule.RHO, "rho(I - MP)"),
+             ({"ilc_m0_q16": 20000 * Q16, "ilc_m1_q16": 0}, "ilc_m1_q16", Rule.SIGMA, "sigma"),
+             ({"ilc_m0_q16": 61 * Q16}, "ilc_m0_q16", Rule.SATURATION, "u_max / 0.2 m = 60")]
+    for changes, param, rule, text in cases:
+        with pytest.raises(gains.GainsRejected) as info:
+            gains.push(host_bus, changes, tick=cal.take_commit, timeout=TIMEOUT)
+        assert (info.value.param, info.value.rule) == (param, rule)
+        assert text in str(info.value)
+        assert cal.active() == Params()
+
+
+def test_locked_write_is_rejected_without_the_key(slave, host_bus, cal) -> None:
+    def wrong_key(seed: bytes) -> bytes:
+        return bytes(4)
+
+    with pytest.raises(gains.XcpCommError) as info:
+        with gains.GainsClient(host_bus, timeout=TIMEOUT, key=wrong_key):
+            pass
+    assert info.value.error_code == 0x25  # ERR_ACCESS_LOCKED
+    assert cal.read(1, 0, CAL_SIZE) == cal.read(0, 0, CAL_SIZE)
+
+
+def test_download_without_unlock_answers_access_locked(slave, host_bus, cal, channel) -> None:
+    from pyxcp.master import Master
+
+    monitor = can.Bus(interface="virtual", channel=channel)
+    try:
+        master = Master("can", config=gains._pyxcp_config(TIMEOUT, lambda s: s),
+                        transport_layer_interface=host_bus)
+        with master:
+            master.connect()
+            master.setMta(PARAM_BY_NAME["pid_kp_q16"].address)
+            with pytest.raises(Exception):  # noqa: B017 - pyxcp's error matrix type varies
+                master.download(b"\x00\x00\x00\x00")
+            master.disconnect()
+        master.transport.listener.join()
+        answers = []
+        while (m := monitor.recv(0)) is not None:
+            if m.arbitration_id == 0x7F1:
+                answers.append(bytes(m.data))
+        assert bytes([0xFE, 0x25]) in answers
+        assert cal.active() == Params() and cal.read(1, 0, CAL_SIZE) == cal.read(0, 0, CAL_SIZE)
+    finally:
+        monitor.shutdown()
+
+
+def test_lost_frames_mid_write_leave_the_active_set_intact(cal, channel, host_bus) -> None:
+    # After the first DOWNLOAD every response is lost: pyxcp times out and retries, then gives up.
+    state = {"cut": False}
+
+    def drop(msg: can.Message, cmd: bytes) -> bool:
+        if cmd[:1] == b"\xf0":
+            state["cut"] = True
+        return state["cut"]
+
+    adapter = start(cal, channel, drop=drop)
+    try:
+        with pytest.raises(gains.XcpCommError):
+            gains.push(host_bus, {"pid_kp_q16": 300 * Q16, "pid_ki_q16": 30 * Q16},
+                       tick=cal.take_commit, timeout=TIMEOUT)
+        assert cal.take_commit() is None
+        assert cal.active() == Params()
+    finally:
+        adapter.stop()
+
+
+def test_disconnect_mid_write_leaves_the_active_set_intact(slave, host_bus, cal) -> None:
+    kp = PARAM_BY_NAME["pid_kp_q16"]
+    with gains.GainsClient(host_bus, timeout=TIMEOUT) as client:
+        client._xcp("SET_MTA", client._master.setMta, kp.address)
+        client._xcp("DOWNLOAD", client._master.download, struct.pack("<i", 999 * Q16))
+    # the session ended with a half-written working page and no commit
+    assert cal.take_commit() is None
+    assert cal.active() == Params()
+    # the next session starts from the active set: its commit carries none of the leftovers
+    result = gains.push(host_bus, {"pid_ki_q16": 11 * Q16}, tick=cal.take_commit,
+                        timeout=TIMEOUT)
+    assert result.after.pid_kp_q16 == Params().pid_kp_q16
+    assert result.after.pid_ki_q16 == 11 * Q16
+
+
+def test_repeated_download_after_a_lost_response_is_harmless(cal, channel, host_bus) -> None:
+    # The response to the first DOWNLOAD is lost; pyxcp sends SYNCH, SET_MTA, DOWNLOAD again.
+    state = {"downloads": 0, "dropped": False}
+
+    def drop(msg: can.Message, cmd: bytes) -> bool:
+        if cmd[:1] == b"\xf0":
+            state["downloads"] += 1
+            if not state["dropped"]:
+                state["dropped"] = True
+                return True
+        return False
+
+    adapter = start(cal, channel, drop=drop)
+    try:
+        target = {"pid_kp_q16": 321 * Q16}
+        result = gains.push(host_bus, target, tick=cal.take_commit, timeout=TIMEOUT)
+        assert state["downloads"] == 2  # the slave saw the same DOWNLOAD twice
+        expected = Params(**{**Params().as_dict(), **target})
+        assert result.after == expected == cal.active()
+    finally:
+        adapter.stop()
+
+
+def test_realtime_push_waits_for_a_ticking_firmware(slave, host_bus, cal) -> None:
+    # A firmware thread that ticks whenever a commit becomes pending (event-driven, no sleeps).
+    import threading
+
+    pending = threading.Event()
+    stop = threading.Event()
+    original = cal.request_commit
+
+    def request_commit():  # noqa: ANN202
+        res = original()
+        pending.set()
+        return res
+
+    cal.request_commit = request_commit  # type: ignore[method-assign]
+
+    def firmware() -> None:
+        while not stop.is_set():
+            if pending.wait(0.05):
+                pending.clear()
+                cal.take_commit()
+
+    t = threading.Thread(target=firmware)
+    t.start()
+    try:
+        result = gains.push(host_bus, {"reenable_frames": 20}, timeout=TIMEOUT, apply_timeout=5)
+        assert result.after.reenable_frames == 20 == cal.active().reenable_frames
+    finally:
+        stop.set()
+        t.join()
+
+
+def test_push_without_a_tick_reports_the_pending_commit(slave, host_bus, cal) -> None:
+    with pytest.raises(gains.VerifyError, match="still pending"):
+        gains.push(host_bus, {"reenable_frames": 20}, timeout=TIMEOUT, apply_timeout=0.05)
+    assert cal.active() == Params()  # not applied until the firmware ticks
+    assert cal.take_commit().reenable_frames == 20
+
+
+def test_store_writes_the_nvm_file(cal, channel, host_bus, tmp_path) -> None:
+    from host.xcp_adapter import load_calibration
+
+    path = tmp_path / "cal.nvm"
+    adapter = XcpAdapter(XcpSlave(cal), can.Bus(interface="virtual", channel=channel),
+                         nvm_path=path)
+    adapter.start()
+    try:
+        gains.push(host_bus, {"pid_kd_q16": 2 * Q16}, tick=cal.take_commit, timeout=TIMEOUT,
+                   store=True)
+    finally:
+        adapter.stop()
+    assert load_calibration(path).active() == cal.active()
+    assert load_calibration(path).active().pid_kd_q16 == 2 * Q16
+
+
+def test_no_slave_gives_a_timeout_error(host_bus) -> None:
+    with pytest.raises(gains.XcpCommError, match="no response"):
+        gains.read_active(host_bus, timeout=0.05)
+
+
+def test_image_base_address_is_the_table_one() -> None:
+    assert PARAMS[0].address == CAL_BASE_ADDR
