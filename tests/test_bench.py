@@ -1,0 +1,153 @@
+"""The bench end to end, in lock-step, in process (the project's main job)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+import dbc
+from host.bench import BenchOptions, run
+from host.cli import main
+from host.clock import WallClock
+from host.scenario import load
+from host.trace import read
+
+
+@pytest.fixture(scope="module")
+def tracking_run(tmp_path_factory: pytest.TempPathFactory):
+    out = tmp_path_factory.mktemp("tracking")
+    return run(BenchOptions(scenario=load("paper-tracking"), out_dir=out, plots=True))
+
+
+def test_ilc_reaches_and_holds_2mm_after_every_step(tracking_run) -> None:
+    m = tracking_run.metrics
+    assert len(m["steps"]) == 4
+    for step in m["steps"]:
+        assert step["within_2mm"], step
+    assert m["within_2mm"] is True
+    assert m["max_abs_error_m"] < 0.002
+    assert m["frames_lost"] == 0
+    assert m["deadline_misses"] == 0
+
+
+def test_every_cyclic_message_every_10ms_of_simulated_time(tracking_run) -> None:
+    records = read(tracking_run.trace_path)
+    n = load("paper-tracking").n_ticks
+    for cid in (dbc.SETPOINT_ID, dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID,
+                dbc.CONTROLLER_STATUS_ID):
+        times = [r.t_s for r in records if r.can_id == cid]
+        assert len(times) == n, hex(cid)
+        gaps = {round(b - a, 6) for a, b in zip(times, times[1:], strict=False)}
+        assert gaps == {0.01}, (hex(cid), sorted(gaps)[:5])
+
+
+def test_outputs_written(tracking_run) -> None:
+    out = tracking_run.metrics_path.parent
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ("scenario", "controller", "sim_time_s", "wall_time_s", "realtime_factor",
+                "rise_time_s", "overshoot_pct", "settling_time_s", "steps", "ise_m2s",
+                "max_abs_error_m", "within_2mm", "frames_logged", "frames_lost",
+                "deadline_misses"):
+        assert key in m, key
+    assert (out / "tracking.png").stat().st_size > 10_000
+
+
+def test_same_scenario_twice_is_identical(tmp_path: Path, tracking_run) -> None:
+    again = run(BenchOptions(scenario=load("paper-tracking"), out_dir=tmp_path, plots=False))
+    a = read(tracking_run.trace_path)
+    b = read(again.trace_path)
+    assert a == b
+    strip = ("wall_time_s", "realtime_factor")
+    assert ({k: v for k, v in tracking_run.metrics.items() if k not in strip}
+            == {k: v for k, v in again.metrics.items() if k not in strip})
+
+
+def test_report_equals_run(tmp_path: Path, tracking_run) -> None:
+    rc = main(["report", str(tracking_run.trace_path), "--out", str(tmp_path),
+               "--scenario", "paper-tracking", "--quiet", "--no-plots"])
+    assert rc == 0
+    rep = json.loads((tmp_path / "metrics.json").read_text())
+    run_m = tracking_run.metrics
+    for key in ("controller", "sim_time_s", "rise_time_s", "overshoot_pct", "settling_time_s",
+                "ise_m2s", "max_abs_error_m", "within_2mm", "steps", "frames_logged",
+                "frames_lost"):
+        assert rep[key] == run_m[key], key
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".log"])
+def test_other_trace_formats_give_the_same_metrics(tmp_path: Path, suffix: str) -> None:
+    sc = load("paper-tracking", duration_s=3.0)
+    blf = run(BenchOptions(scenario=sc, out_dir=tmp_path / "blf", plots=False))
+    other = run(BenchOptions(scenario=sc, out_dir=tmp_path / "x", trace_name=f"trace{suffix}",
+                             plots=False))
+    assert other.trace_path.suffix == suffix
+    assert other.metrics["ise_m2s"] == blf.metrics["ise_m2s"]
+    assert [(r.can_id, r.data) for r in read(other.trace_path)] == \
+        [(r.can_id, r.data) for r in read(blf.trace_path)]
+
+
+def test_realtime_clock_paces_on_injected_clock(tmp_path: Path, monkeypatch) -> None:
+    """The real-time loop waits for absolute deadlines; a fake clock shows it, without sleeping."""
+    now = [0.0]
+    sleeps: list[float] = []
+
+    def fake_sleep(dt: float) -> None:
+        sleeps.append(dt)
+        now[0] += dt
+
+    def perf() -> float:
+        now[0] += 0.0001  # each clock read costs 0.1 ms of "work"
+        return now[0]
+
+    monkeypatch.setattr("host.bench.WallClock",
+                        lambda: WallClock(perf_counter=perf, sleep=fake_sleep))
+    sc = load("paper-tracking", duration_s=0.5)
+    res = run(BenchOptions(scenario=sc, out_dir=tmp_path, clock="realtime", plots=False))
+    assert len(sleeps) >= sc.n_ticks - 1
+    assert res.metrics["deadline_misses"] == 0
+    assert res.metrics["clock"] == "realtime"
+    assert "tick_lateness_s" in res.metrics
+
+
+def test_cli_run_quiet(tmp_path: Path) -> None:
+    rc = main(["run", "--scenario", "paper-disturbance", "--duration", "2", "--out",
+               str(tmp_path), "--quiet", "--no-plots", "--trace", "t.log"])
+    assert rc == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["scenario"] == "paper-disturbance" and m["sim_time_s"] == 2.0
+    assert (tmp_path / "t.log").is_file()
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["run", "--scenario", "nope", "--quiet"], "unknown scenario 'nope'"),
+        (["run", "--duration", "-1", "--quiet"], "--duration must be > 0"),
+        (["run", "--trace", "trace.txt", "--quiet"], "unsupported trace format"),
+        (["run", "--trace", "a/b.blf", "--quiet"], "--trace takes a file name"),
+        (["report", "missing.blf", "--out", "x"], "no such trace file"),
+    ],
+)
+def test_cli_errors_are_one_line(argv, message, tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and message in err and "\n" not in err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_cli_bad_flag_exits_2(capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--clock", "sundial"])
+    assert exc.value.code == 2
+
+
+def test_bad_scenario_file_names_field(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\n[[reference]]\nhold = 0.5\nfor_s = 1.0\n')
+    assert main(["run", "--scenario", str(bad), "--quiet", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "reference[0].hold" in err
+    assert not (tmp_path / "o").exists()
