@@ -1,0 +1,104 @@
+"""``pneubench a2l``: the A2L parses with pya2ldb and says what the table and the DBC say."""
+
+from __future__ import annotations
+
+import os
+from fractions import Fraction
+
+import pytest
+
+from dbc import XCP_MASTER_ID, XCP_SLAVE_ID
+from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE, PARAMS
+from host.cli import main
+
+pya2l = pytest.importorskip("pya2l", reason="pya2ldb is in the test extra")
+
+
+@pytest.fixture(scope="module")
+def parsed(tmp_path_factory):
+    out = tmp_path_factory.mktemp("a2l") / "pneubench.a2l"
+    assert main(["a2l", "--out", str(out)]) == 0
+    import pya2l.model as model
+
+    cwd = os.getcwd()
+    os.chdir(out.parent)  # pya2l writes its database beside the working directory
+    try:
+        session = pya2l.import_a2l(str(out), in_memory=True, progress_bar=False,
+                                        loglevel="ERROR")
+    finally:
+        os.chdir(cwd)
+    session.setup_ifdata_parser(loglevel="ERROR")
+    return session, model, out
+
+
+def test_parser_reports_no_error(tmp_path, capfd) -> None:
+    out = tmp_path / "x.a2l"
+    assert main(["a2l", "--out", str(out)]) == 0
+    capfd.readouterr()
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        pya2l.import_a2l(str(out), in_memory=True, progress_bar=False, loglevel="WARNING")
+    finally:
+        os.chdir(cwd)
+    captured = capfd.readouterr()
+    assert "[error]" not in captured.out + captured.err
+    assert "[warning]" not in captured.out + captured.err
+
+
+def test_one_characteristic_per_parameter_at_its_address(parsed) -> None:
+    session, model, _ = parsed
+    chars = {c.name: c for c in session.query(model.Characteristic).all()}
+    assert set(chars) == {p.name for p in PARAMS}
+    for p in PARAMS:
+        c = chars[p.name]
+        assert c.address == p.address
+        lo = Fraction(p.min_raw * p.scale_num, p.scale_den)
+        hi = Fraction(p.max_raw * p.scale_num, p.scale_den)
+        assert c.lowerLimit == pytest.approx(float(lo), abs=1e-12)
+        assert c.upperLimit == pytest.approx(float(hi), abs=1e-12)
+
+
+def test_compu_methods_carry_the_exact_scaling(parsed) -> None:
+    session, model, _ = parsed
+    methods = {m.name: m for m in session.query(model.CompuMethod).all()}
+    chars = {c.name: c for c in session.query(model.Characteristic).all()}
+    for p in PARAMS:
+        m = methods[chars[p.name].conversion]
+        assert m.conversionType == "RAT_FUNC"
+        co = m.coeffs
+        f = Fraction(p.scale_num, p.scale_den)
+        # raw = (b * phys) / f  ->  phys = raw * f / b
+        assert (co.a, co.c, co.d, co.e) == (0, 0, 0, 0)
+        assert Fraction(co.f) / Fraction(co.b) == f, p.name
+
+
+def test_memory_segments_and_xcp_pages(parsed) -> None:
+    session, model, _ = parsed
+    segs = {s.name: s for s in session.query(model.MemorySegment).all()}
+    cal = segs["CAL_PAGES"]
+    assert (cal.address, cal.size) == (CAL_BASE_ADDR, CAL_SIZE)
+    ifdata = session.parse_ifdata(cal.if_data)[0]["XCP"][0]["SEGMENT"]
+    pages = ifdata[5]["PAGE"]
+    assert pages[0][0] == 0 and pages[0][3] == "XCP_WRITE_ACCESS_NOT_ALLOWED"
+    assert pages[1][0] == 1 and pages[1][1] == "ECU_ACCESS_NOT_ALLOWED"
+    assert ifdata[5]["CHECKSUM"][0] == "XCP_CRC_32"
+
+
+def test_xcp_on_can_ids_are_the_dbc_ones(parsed) -> None:
+    session, model, _ = parsed
+    module = session.query(model.Module).first()
+    xcp = session.parse_ifdata(module.if_data)[0]["XCP"]
+    can_block = next(item["XCP_ON_CAN"] for item in xcp if "XCP_ON_CAN" in item)
+    params = can_block[0][1]
+    assert params["CAN_ID_MASTER"] == XCP_MASTER_ID
+    assert params["CAN_ID_SLAVE"] == XCP_SLAVE_ID
+    proto = next(item["PROTOCOL_LAYER"] for item in xcp if "PROTOCOL_LAYER" in item)
+    assert proto[8:10] == [8, 8]  # MAX_CTO, MAX_DTO
+
+
+def test_stdout_when_no_out(capsys) -> None:
+    assert main(["a2l"]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("ASAP2_VERSION 1 71")
+    assert text.count("/begin CHARACTERISTIC") == len(PARAMS)
