@@ -132,9 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     atol_scipy = ATOL + (1e-9, 1e-9, 1e-9)
     candidates = {
         "dp54 rtol=1e-6": {"method": "dp54", "rtol": 1e-6},
-        "dp54 rtol=1e-5": {"method": "dp54", "rtol": 1e-5},
+        "dp54 rtol=1e-7": {"method": "dp54", "rtol": 1e-7},
         "bs32 rtol=1e-6": {"method": "bs32", "rtol": 1e-6},
-        "bs32 rtol=1e-7": {"method": "bs32", "rtol": 1e-7},
+        "bs32 rtol=1e-5": {"method": "bs32", "rtol": 1e-5},
     }
     report: dict = {
         "python": platform.python_version(),
