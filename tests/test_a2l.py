@@ -5,13 +5,12 @@ from __future__ import annotations
 import os
 from fractions import Fraction
 
+import pya2l  # pya2ldb, in the test extra
 import pytest
 
 from dbc import XCP_MASTER_ID, XCP_SLAVE_ID
 from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE, PARAMS
 from host.cli import main
-
-pya2l = pytest.importorskip("pya2l", reason="pya2ldb is in the test extra")
 
 
 @pytest.fixture(scope="module")

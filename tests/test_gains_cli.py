@@ -1,0 +1,140 @@
+"""``pneubench gains get|set|save|load`` against an in-process firmware slave on a virtual bus."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import threading
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from firmware_model.calibration import Calibration
+from firmware_model.params import Params
+from firmware_model.xcp_slave import XcpSlave
+from host.cli import main
+from host.xcp_adapter import XcpAdapter
+
+Q16 = 1 << 16
+_channels = itertools.count()
+
+
+class TickingFirmware:
+    """Slave plus a firmware thread that ticks as soon as a commit is pending (no sleeps)."""
+
+    def __init__(self, channel: str) -> None:
+        self.cal = Calibration()
+        self._pending = threading.Event()
+        self._stop = threading.Event()
+        original = self.cal.request_commit
+
+        def request_commit():  # noqa: ANN202
+            res = original()
+            self._pending.set()
+            return res
+
+        self.cal.request_commit = request_commit  # type: ignore[method-assign]
+        self.adapter = XcpAdapter(XcpSlave(self.cal),
+                                  can.Bus(interface="virtual", channel=channel))
+        self._thread = threading.Thread(target=self._run)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if self._pending.wait(0.05):
+                self._pending.clear()
+                self.cal.take_commit()
+
+    def __enter__(self) -> TickingFirmware:
+        self.adapter.start()
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.adapter.stop()
+
+
+@pytest.fixture
+def fw() -> Iterator[tuple[TickingFirmware, list[str]]]:
+    channel = f"gains-cli-{next(_channels)}"
+    with TickingFirmware(channel) as firmware:
+        yield firmware, ["--interface", "virtual", "--channel", channel, "--timeout", "0.1"]
+
+
+def test_get_prints_every_parameter(fw, capsys) -> None:
+    firmware, bus = fw
+    assert main(["gains", "get", *bus]) == 0
+    out = capsys.readouterr().out
+    assert "ilc_m0_q16" in out and "60 V/m" in out and "raw 3932160" in out
+    assert len(out.strip().splitlines()) == len(Params().as_dict())
+
+
+def test_set_physical_values_changes_them_at_one_tick_and_verifies(fw, capsys) -> None:
+    firmware, bus = fw
+    assert main(["gains", "set", "ilc_m0=50", "ilc_m1=50", "pid_kp=120.5", "u_max=11.5",
+                 *bus]) == 0
+    out = capsys.readouterr().out
+    assert "ilc_m0_q16: 60 -> 50 V/m (verified)" in out
+    assert "u_max_mv: 12 -> 11.5 V (verified)" in out
+    active = firmware.cal.active()
+    assert (active.ilc_m0_q16, active.pid_kp_q16, active.u_max_mv) == (
+        50 * Q16, round(120.5 * Q16), 11500)
+
+
+def test_set_raw_values(fw) -> None:
+    firmware, bus = fw
+    assert main(["gains", "set", "--raw", "pid_ki_q16=0x140000", "reenable_frames=12", *bus]) == 0
+    assert firmware.cal.active().pid_ki_q16 == 0x140000
+    assert firmware.cal.active().reenable_frames == 12
+
+
+def test_rejection_is_one_line_naming_parameter_and_rule(fw, capsys) -> None:
+    firmware, bus = fw
+    assert main(["gains", "set", "ilc_m0=0", "pid_kp=1", *bus]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert err.startswith("error: firmware rejected the set: ilc_m0_q16 = 0 V/m")
+    assert "rho(I - MP)" in err
+    assert firmware.cal.active() == Params()  # pid_kp not applied either
+
+
+def test_bad_input_is_refused_before_the_bus_is_touched(fw, capsys) -> None:
+    firmware, bus = fw
+    for args, text in ((["nosuch=1"], "unknown parameter 'nosuch'"),
+                       (["ilc_m0"], "expected NAME=VALUE"),
+                       (["ilc_m0=abc"], "is not a number"),
+                       (["fb_timeout_periods=2.5"], "not a whole number")):
+        assert main(["gains", "set", *args, *bus]) == 2
+        assert text in capsys.readouterr().err
+    assert firmware.adapter.frames_in == 0
+
+
+def test_save_then_load_restores_a_set(fw, tmp_path, capsys) -> None:
+    firmware, bus = fw
+    path = tmp_path / "gains.json"
+    assert main(["gains", "set", "pid_kd=2", "ilc_alpha=0.5", *bus]) == 0
+    assert main(["gains", "save", str(path), *bus]) == 0
+    saved = json.loads(path.read_text())
+    assert saved["params"]["pid_kd_q16"] == {"raw": 2 * Q16, "value": "2", "unit": "V*s/m"}
+    assert main(["gains", "set", "pid_kd=3", *bus]) == 0
+    assert main(["gains", "load", str(path), *bus]) == 0
+    assert firmware.cal.active().pid_kd_q16 == 2 * Q16
+    assert firmware.cal.active().ilc_alpha_q16 == Q16 // 2
+
+
+def test_load_rejects_a_file_with_an_unknown_parameter(fw, tmp_path, capsys) -> None:
+    firmware, bus = fw
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps({"format": "pneubench-gains", "version": 1,
+                                "params": {"kp": {"raw": 1}}}))
+    assert main(["gains", "load", str(path), *bus]) == 2
+    assert "unknown parameter 'kp'" in capsys.readouterr().err
+
+
+def test_no_firmware_on_the_bus_is_a_one_line_timeout(capsys) -> None:
+    bus = ["--interface", "virtual", "--channel", "gains-cli-empty", "--timeout", "0.05"]
+    assert main(["gains", "get", *bus]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: CONNECT: no response from the firmware")
