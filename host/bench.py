@@ -37,7 +37,7 @@ import can
 
 import dbc
 from firmware_model import e2e
-from firmware_model.node import FirmwareNode
+from firmware_model.node import REJ_LENGTH, REJ_RATE, STATE_NAMES, FirmwareNode
 from host import metrics as metrics_mod
 from host.clock import SimClock, WallClock
 from host.firmware_hal import PythonCanDriver
@@ -230,20 +230,30 @@ def run(opts: BenchOptions) -> BenchResult:
     write_json(metrics_path, m)
     plots: list[Path] = []
     if opts.plots:
-        from host.plots import plot_run
+        from host.plots import plot_run, plot_trials
 
         series = metrics_mod.decode(records)
-        plots = plot_run(series, out, title=f"{sc.name}: {sc.controller}",
-                         payload=list(sc.payload))
+        title = f"{sc.name}: {sc.controller}"
+        plots = plot_run(series, out, title=title, payload=list(sc.payload))
+        plots += plot_trials(m["trials"], out, title=title)
     return BenchResult(m, trace_path, metrics_path, plots)
 
 
+_REJECT_REASONS = ("length", "crc", "counter", "range", "rate")
+assert len(_REJECT_REASONS) == REJ_RATE - REJ_LENGTH + 1
+
+
 def firmware_summary(node: FirmwareNode) -> dict[str, Any]:
-    """The firmware node's counters, as plain data for metrics.json."""
-    summary = getattr(node, "summary", None)
-    if callable(summary):
-        return dict(summary())
-    return {}
+    """The firmware node's state and counters, as plain data for metrics.json."""
+    return {
+        "state": STATE_NAMES[node.state],
+        "fault_flags": node.fault_flags,
+        "rejected": {r: n for r, n in zip(_REJECT_REASONS, node.rejections, strict=True) if n},
+        "timeouts": node.timeout_count,
+        "overruns": node.overrun_count,
+        "ignored_frames": node.ignored_frames,
+        "tx_failures": node.tx_failures,
+    }
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:

@@ -26,6 +26,11 @@ the README):
   over the second half of each step that settled (2 %), until the next
   change.  (Measured from the settling instant itself it would only repeat
   the band edge.)
+- A run without steps (a hold, ramps, sines) is judged on the whole run:
+  ``within_2mm`` means ``|e_k| <= 2 mm`` at every tick and
+  ``max_abs_error_m`` is the largest ``|e_k|``.
+- ``trials``: where SETPOINT.TrialStart marks trials of a repetitive
+  reference, the ISE and largest error of each trial (the learning curve).
 - ``frames_lost``: per cyclic message, gaps in the E2E alive counter between
   consecutive frames, with the timestamps resolving 16-frame wraps.
 """
@@ -59,6 +64,7 @@ class Series:
     tracking_error_m: list[float]
     state: list[float]
     fault_flags: list[float]
+    trial_starts: list[int]
     controller: int | None
 
 
@@ -73,6 +79,7 @@ def decode(records: list[Record]) -> Series:
     nan = math.nan
     sp, pos, valve, err, state, flags = ([nan] * n for _ in range(6))
     controller: int | None = None
+    trial_starts: list[int] = []
     for rec in records:
         m = msgs.get(rec.can_id)
         if m is None or m.frame_id in (dbc.XCP_MASTER_ID, dbc.XCP_SLAVE_ID):
@@ -85,6 +92,8 @@ def decode(records: list[Record]) -> Series:
             sp[k] = float(sig["PositionSetpoint"])
             if controller is None and sig["Enable"]:
                 controller = int(sig["ControllerSelect"])
+            if sig["TrialStart"]:
+                trial_starts.append(k)
         elif rec.can_id == dbc.PLANT_FEEDBACK_ID:
             pos[k] = float(sig["RodPosition"])
         elif rec.can_id == dbc.VALVE_COMMAND_ID:
@@ -94,7 +103,7 @@ def decode(records: list[Record]) -> Series:
             state[k] = float(sig["NodeState"])
             flags[k] = float(sig["FaultFlags"])
     return Series([round(t0 + k * PERIOD_S, 9) for k in range(n)], sp, pos, valve, err, state,
-                  flags, controller)
+                  flags, trial_starts, controller)
 
 
 def frames_lost(records: list[Record]) -> int:
@@ -154,8 +163,8 @@ def _step_metrics(y: list[float], start: int, end: int, r0: float, r1: float) ->
     after = [abs(r1 - v) for k, v in window if k2pct is not None and k >= max(half, k2pct)]
     return {
         "t_s": round(start * PERIOD_S, 6),
-        "from_m": r0,
-        "to_m": r1,
+        "from_m": round(r0, 6),
+        "to_m": round(r1, 6),
         "rise_time_s": _r(rise),
         "overshoot_pct": _r(overshoot, 3),
         "settling_time_s": _r((k2pct - start) * PERIOD_S) if k2pct is not None else None,
@@ -163,6 +172,23 @@ def _step_metrics(y: list[float], start: int, end: int, r0: float, r1: float) ->
         "within_2mm": within,
         "max_abs_error_after_settling_m": _r(max(after), 7) if after else None,
     }
+
+
+def _trials(s: Series) -> list[dict[str, Any]]:
+    """ISE and largest error of each trial marked by SETPOINT.TrialStart."""
+    if len(s.trial_starts) < 2:
+        return []
+    bounds = [*s.trial_starts, len(s.t_s)]
+    out = []
+    for i, (a, b) in enumerate(zip(bounds, bounds[1:], strict=False)):
+        e = [r - y for r, y in zip(s.setpoint_m[a:b], s.position_m[a:b], strict=True)
+             if not (math.isnan(r) or math.isnan(y))]
+        if not e:
+            continue
+        out.append({"trial": i, "t_s": round(a * PERIOD_S, 6),
+                    "ise_m2s": float(f"{sum(x * x for x in e) * PERIOD_S:.6g}"),
+                    "max_abs_error_m": _r(max(abs(x) for x in e), 7)})
+    return out
 
 
 def _r(x: float | None, nd: int = 4) -> float | None:
@@ -176,8 +202,16 @@ def compute(records: list[Record]) -> dict[str, Any]:
     ise = sum((r - y) ** 2 for r, y in zip(s.setpoint_m, s.position_m, strict=True)
               if not (math.isnan(r) or math.isnan(y))) * PERIOD_S
     first = steps[0] if steps else {}
-    settled = [st["max_abs_error_after_settling_m"] for st in steps
-               if st["max_abs_error_after_settling_m"] is not None]
+    errors = [abs(r - y) for r, y in zip(s.setpoint_m, s.position_m, strict=True)
+              if not (math.isnan(r) or math.isnan(y))]
+    if steps:
+        settled = [st["max_abs_error_after_settling_m"] for st in steps
+                   if st["max_abs_error_after_settling_m"] is not None]
+        max_err = max(settled) if settled else None
+        within = all(st["within_2mm"] for st in steps)
+    else:
+        max_err = _r(max(errors), 7) if errors else None
+        within = bool(errors) and max(errors) <= BAND_2MM_M
     missing = {
         "setpoint": sum(math.isnan(v) for v in s.setpoint_m),
         "position": sum(math.isnan(v) for v in s.position_m),
@@ -190,9 +224,10 @@ def compute(records: list[Record]) -> dict[str, Any]:
         "overshoot_pct": first.get("overshoot_pct"),
         "settling_time_s": first.get("settling_time_s"),
         "ise_m2s": float(f"{ise:.6g}"),
-        "max_abs_error_m": max(settled) if settled else None,
-        "within_2mm": bool(steps) and all(st["within_2mm"] for st in steps),
+        "max_abs_error_m": max_err,
+        "within_2mm": within,
         "steps": steps,
+        "trials": _trials(s),
         "frames_logged": len(records),
         "frames_lost": frames_lost(records),
         "ticks_missing": missing,

@@ -50,3 +50,28 @@ def plot_run(series: Series, out_dir: Path, *, title: str,
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return [path]
+
+
+def plot_trials(trials: list[dict], out_dir: Path, *, title: str) -> list[Path]:
+    """Write ``learning.png``: ISE and largest error per trial (the learning curve)."""
+    if len(trials) < 2:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = [tr["trial"] for tr in trials]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.semilogy(n, [tr["ise_m2s"] for tr in trials], "o-", label="ISE per trial [m^2 s]")
+    ax.semilogy(n, [tr["max_abs_error_m"] for tr in trials], "s--",
+                label="max |error| per trial [m]")
+    ax.set_xlabel("trial")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path = out_dir / "learning.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 PAPER_TABLE2: dict[str, tuple[float, float, float | None, float]] = {
@@ -25,20 +26,22 @@ def print_summary(m: dict[str, Any], console: Console | None = None) -> None:
     table = Table(title=f"{m.get('scenario')}: {ctrl} ({m.get('clock', 'lockstep')})")
     table.add_column("metric")
     table.add_column("this run", justify="right")
-    paper = PAPER_TABLE2.get(ctrl)
-    table.add_column(f"paper Table 2 ({ctrl.upper()})" if paper else "paper", justify="right")
+    disturbance = m.get("scenario") == "paper-disturbance"
+    paper = None if disturbance else PAPER_TABLE2.get(ctrl)
+    label = "paper Table 3" if disturbance else "paper Table 2"
+    table.add_column(f"{label} ({ctrl.upper()})", justify="right")
     rows = [
         ("rise time (10-90 %) [s]", _fmt(m.get("rise_time_s"), ".3f"), paper and paper[0]),
         ("overshoot [%]", _fmt(m.get("overshoot_pct"), ".1f"), paper and paper[1]),
         ("2 % settling [s]", _fmt(m.get("settling_time_s"), ".3f"), paper and paper[2]),
         ("ISE [m^2 s]", _fmt(m.get("ise_m2s"), ".3g"), paper and paper[3]),
     ]
+    if disturbance and ctrl in PAPER_TABLE3_ISE:
+        rows[-1] = (rows[-1][0], rows[-1][1], PAPER_TABLE3_ISE[ctrl])
     for name, ours, ref in rows:
-        table.add_row(name, ours, "-" if not paper or ref is None else f"{ref:g}")
-    if ctrl in PAPER_TABLE3_ISE:
-        table.add_row("paper Table 3 ISE (disturbance)", "", f"{PAPER_TABLE3_ISE[ctrl]:g}")
+        table.add_row(escape(name), ours, "-" if ref is None else f"{ref:g}")
     table.add_row("within +-2 mm after every step", str(m.get("within_2mm")), "yes")
-    table.add_row("max |error| after settling [mm]",
+    table.add_row(escape("max |error| after settling [mm]"),
                   _fmt(None if m.get("max_abs_error_m") is None
                        else m["max_abs_error_m"] * 1e3, ".2f"), "2")
     table.add_row("frames logged / lost",

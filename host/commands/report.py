@@ -29,10 +29,11 @@ def _do_report(args: argparse.Namespace) -> int:
     m = {"scenario": args.scenario, **metrics.compute(records), "source": str(args.trace)}
     write_json(args.out / "metrics.json", m)
     if not args.no_plots:
-        from host.plots import plot_run
+        from host.plots import plot_run, plot_trials
 
-        plot_run(metrics.decode(records), args.out,
-                 title=f"{args.trace.name}: {m.get('controller')}")
+        title = f"{args.trace.name}: {m.get('controller')}"
+        plot_run(metrics.decode(records), args.out, title=title)
+        plot_trials(m["trials"], args.out, title=title)
     if not args.quiet:
         from host.summary import print_summary
 
