@@ -204,6 +204,10 @@ def frequency_response(
             }
         )
         progress("Fig. 9 frequency response", (i + 1) / len(frequencies_hz))
+    # continuous phase across frequencies (the resonance takes it past -180 deg)
+    unwrapped = np.degrees(np.unwrap(np.radians([r["phase_deg"] for r in rows])))
+    for r, ph in zip(rows, unwrapped, strict=True):
+        r["phase_deg"] = float(ph)
     # low-frequency slope (dB/decade) from the two lowest points
     slope = None
     if len(rows) >= 2 and rows[0]["gain_db"] is not None and rows[1]["gain_db"] is not None:
