@@ -275,3 +275,40 @@ def test_payload_changes_nothing_at_rest_when_horizontal():
 def test_bad_solver_settings_are_rejected(kwargs):
     with pytest.raises(ValueError):
         Plant(DEFAULT, **kwargs)
+
+
+# ---------------------------------------------------------------- options
+def _time_to_cross(params: PlantParams) -> float:
+    plant = Plant(params)
+    run(plant, [12.0] * 300)
+    outs = run(plant, [-12.0] * 400)
+    return next(o.time_s for o in outs if o.position_m < 0.02) - 3.0
+
+
+def test_pipe_friction_slows_the_actuator_about_twofold():
+    with_pipe = _time_to_cross(DEFAULT)
+    without = _time_to_cross(DEFAULT.replace(pipe_lumping="volume_only"))
+    assert 1.5 < with_pipe / without < 4.0
+
+
+def test_spool_lag_delays_the_response():
+    fast = run(Plant(DEFAULT), [12.0] * 5)[-1].position_m
+    lagged_plant = Plant(DEFAULT.replace(spool_time_constant_s=0.02))
+    lagged = run(lagged_plant, [12.0] * 5)[-1].position_m
+    assert 0.0 < lagged < fast
+    assert lagged_plant.state[6] == pytest.approx(DEFAULT.spool_max_m * (1 - math.exp(-2.5)))
+
+
+def test_hard_stop_contact_is_reported_only_at_a_stop():
+    plant = Plant(DEFAULT.replace(initial_position_m=0.1, initial_p_a_pa=3e5, initial_p_b_pa=3e5))
+    assert not plant.step(0.0).hard_stop_contact
+    outs = run(plant, [12.0] * 200)
+    assert outs[-1].hard_stop_contact and outs[-1].position_m > DEFAULT.stroke_m
+    assert not any(o.hard_stop_contact for o in outs if o.position_m < 0.19)
+
+
+def test_hold_advances_time_by_its_duration():
+    plant = Plant(DEFAULT)
+    plant.step(1.0)
+    out = plant.hold(1.0, 0.0025)
+    assert out.time_s == pytest.approx(0.0125) == plant.time_s
