@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -41,7 +42,10 @@ from firmware_model.node import REJ_LENGTH, REJ_RATE, STATE_NAMES, FirmwareNode
 from host import metrics as metrics_mod
 from host.clock import SimClock, WallClock
 from host.firmware_hal import PythonCanDriver
-from host.scenario import CONTROLLERS, PERIOD_S, Scenario, initial_params
+from firmware_model.calibration import Calibration
+from firmware_model.xcp_slave import XcpSlave
+from host.scenario import CONTROLLERS, PERIOD_S, GainChange, Scenario, initial_params
+from host.xcp_adapter import XcpAdapter, load_calibration
 from host.trace import Record, open_writer, to_message
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
@@ -61,6 +65,10 @@ class BenchOptions:
     """Keyword arguments for ``can.Bus`` per node; None: a private virtual channel."""
     plots: bool = True
     progress: Callable[[int, int], None] | None = None
+    xcp: bool = False
+    """Put the firmware's XCP slave on the bus even without scheduled gain changes."""
+    nvm_path: Path | None = None
+    """Firmware NVM image: loaded at start (missing/corrupt: defaults + fault flag), STORE target."""
 
 
 @dataclass
@@ -160,15 +168,30 @@ def run(opts: BenchOptions) -> BenchResult:
     clock = WallClock() if opts.clock == "realtime" else SimClock()
     channel = f"pneubench-{os.getpid()}-{uuid.uuid4().hex[:8]}"
 
+    if opts.nvm_path is not None and sc.gains:
+        raise ValueError("--nvm boots the firmware from its NVM image; the scenario's [gains] "
+                         "would be ignored: use one or the other")
+    cal = (load_calibration(opts.nvm_path) if opts.nvm_path is not None
+           else Calibration(params))
+    use_xcp = opts.xcp or bool(sc.gain_changes) or opts.nvm_path is not None
+    changes = list(sc.gain_changes)
+    change_log: list[dict[str, Any]] = []
+    pushers: list[threading.Thread] = []
+
     buses: list[can.BusABC] = []
     writer = None
+    adapter = None
     try:
         host_bus, plant_bus, fw_bus = (open_bus(opts.bus_kwargs, channel) for _ in range(3))
         buses += [host_bus, plant_bus, fw_bus]
         writer = open_writer(trace_path)
         host = HostNode(host_bus, sc, writer)
         bridge = BridgeNode(plant_bus, Plant(plant_params), payload_kg=sc.payload_at)
-        firmware = FirmwareNode(PythonCanDriver(fw_bus), params=params)
+        firmware = FirmwareNode(PythonCanDriver(fw_bus), params=cal.active(), calibration=cal)
+        if use_xcp:
+            adapter = XcpAdapter(XcpSlave(cal), open_bus(opts.bus_kwargs, channel),
+                                 nvm_path=opts.nvm_path)
+            adapter.start()
         deadline_misses = 0
         lateness: list[float] = []
         wall0 = time.perf_counter()
@@ -183,17 +206,34 @@ def run(opts: BenchOptions) -> BenchResult:
                     if late > DEADLINE_TOLERANCE_S:
                         deadline_misses += 1
                         firmware.note_overrun()
-                host.send_setpoint(k, t)
-                bridge.tick(t)
-                firmware.tick()
-                if clock.realtime:
-                    host.collect(None, expect=expect)
-                else:
-                    host.collect(t, expect=expect)
+                def tick(k: int = k, t: float = t) -> None:
+                    host.send_setpoint(k, t)
+                    bridge.tick(t)
+                    firmware.tick()
+                    host.collect(None if clock.realtime else t, expect=expect)
+
+                if changes and changes[0].t_s <= t + 1e-9:
+                    change = changes.pop(0)
+                    if not clock.realtime:
+                        change_log.append(_push_gains(opts.bus_kwargs, channel, change, k, t,
+                                                      tick))
+                        continue  # the push ran tick k itself: the commit's tick
+                    # real time: the push runs beside the ticking nodes, as from another tool
+                    pusher = threading.Thread(
+                        target=lambda c=change, k=k, t=t: change_log.append(
+                            _push_gains(opts.bus_kwargs, channel, c, k, t, None)),
+                        name="gain-push", daemon=True)
+                    pusher.start()
+                    pushers.append(pusher)
+                tick()
+            for pusher in pushers:
+                pusher.join()
                 if opts.progress is not None and (k % 100 == 99 or k == sc.n_ticks - 1):
                     opts.progress(k + 1, sc.n_ticks)
         wall = time.perf_counter() - wall0
     finally:
+        if adapter is not None:
+            adapter.stop()
         if writer is not None:
             writer.stop()
         for bus in buses:
@@ -211,6 +251,8 @@ def run(opts: BenchOptions) -> BenchResult:
     m["realtime_factor"] = round(m["sim_time_s"] / wall, 2) if wall > 0 else None
     m["deadline_misses"] = deadline_misses
     m["late_frames"] = host.late_frames
+    if change_log:
+        m["gain_changes"] = change_log
     if lateness:
         srt = sorted(lateness)
         m["tick_lateness_s"] = {
@@ -237,6 +279,34 @@ def run(opts: BenchOptions) -> BenchResult:
         plots = plot_run(series, out, title=title, payload=list(sc.payload))
         plots += plot_trials(m["trials"], out, title=title)
     return BenchResult(m, trace_path, metrics_path, plots)
+
+
+def _push_gains(bus_kwargs: dict[str, Any] | None, channel: str, change: GainChange, k: int,
+                t: float, tick: Callable[[], None] | None) -> dict[str, Any]:
+    """Push one scheduled gain change over XCP, as an engineer's tool would.
+
+    The master gets its own bus connection (pyxcp reads it from its own
+    thread).  In lock-step, ``tick`` runs tick ``k`` from inside the push, so
+    the commit takes effect exactly at that tick; a rejected set changes
+    nothing and is recorded with the firmware's reason.
+    """
+    from host.gains import GainsRejected, push
+
+    entry: dict[str, Any] = {"t_s": round(t, 6), "tick": k,
+                             "gains_raw": dict(change.gains)}
+    bus = open_bus(bus_kwargs, channel)
+    try:
+        result = push(bus, change.gains, tick=tick)
+        entry["applied"] = True
+        entry["written"] = list(result.written)
+    except GainsRejected as exc:
+        entry["applied"] = False
+        entry["rejected"] = str(exc)
+        if tick is not None:
+            tick()
+    finally:
+        bus.shutdown()
+    return entry
 
 
 _REJECT_REASONS = ("length", "crc", "counter", "range", "rate")

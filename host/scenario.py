@@ -31,11 +31,11 @@ Format (every time in seconds, every position in metres)::
     orientation = "vertical"
 
     [gains]                       # firmware parameters at start, physical units
-    ilc_m0_q16 = 60.0
+    ilc_m0 = 60.0                 # (table names or short names without _q16/_mv/_um)
 
     [[gain_change]]               # pushed over XCP during the run
     t = 10.0
-    gains = { ilc_m0_q16 = 40.0 }
+    gains = { ilc_m0 = 40.0 }
 
 A profile is sampled at the 100 Hz ticks ``t_k = k * 0.01``; a hold
 segment of ``for_s`` covers ``round(for_s / 0.01)`` samples.
@@ -50,7 +50,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from firmware_model.params import PARAM_BY_NAME, Params
+from firmware_model.params import Params
 
 PERIOD_S = 0.01
 CONTROLLERS: dict[str, int] = {"ilc": 0, "pid": 1, "learning_ilc": 2}
@@ -67,7 +67,8 @@ class ScenarioError(ValueError):
 @dataclass(frozen=True)
 class GainChange:
     t_s: float
-    gains: dict[str, float]
+    gains: dict[str, int]
+    """Raw values by table name, pushed over XCP at ``t_s``."""
 
 
 @dataclass(frozen=True)
@@ -82,7 +83,8 @@ class Scenario:
     """Tick indices at which a trial of the repetitive reference starts."""
     payload: tuple[tuple[float, float], ...]
     plant: dict[str, Any]
-    gains: dict[str, float]
+    gains: dict[str, int]
+    """Starting parameter values, raw, by table name."""
     gain_changes: tuple[GainChange, ...] = field(default=())
     source: str = ""
 
@@ -273,6 +275,7 @@ def parse(data: dict[str, Any], *, source: str = "<scenario>",
     _check_plant(plant, src)
 
     gains = _gains(data.get("gains", {}), f"{src}: gains")
+    _check_commit(gains, f"{src}: gains")
     changes: list[GainChange] = []
     raw_changes = data.get("gain_change", [])
     if not isinstance(raw_changes, list):
@@ -292,6 +295,15 @@ def parse(data: dict[str, Any], *, source: str = "<scenario>",
     )
 
 
+def _check_commit(gains: dict[str, int], where: str) -> None:
+    """A starting set must pass the firmware's own commit validation (eqs. 52, 57)."""
+    from firmware_model.calibration import validate
+
+    rejection = validate(Params(**gains))
+    if rejection is not None:
+        raise ScenarioError(f"{where}: the firmware would reject this set: {rejection}")
+
+
 def _check_plant(plant: dict[str, Any], src: str) -> None:
     from sim_bridge.params import PlantParams, PlantParamError
 
@@ -301,31 +313,33 @@ def _check_plant(plant: dict[str, Any], src: str) -> None:
         raise ScenarioError(f"{src}: plant: {exc}") from None
 
 
-def _gains(gains: Any, where: str) -> dict[str, float]:
+def _gains(gains: Any, where: str) -> dict[str, int]:
+    """Parameter name (table or short name) = physical value -> raw values by table name."""
+    from host.gains import format_physical, resolve, to_raw
+
     if not isinstance(gains, dict):
         raise ScenarioError(f"{where}: expected a table of parameter = value")
-    out: dict[str, float] = {}
+    out: dict[str, int] = {}
     for key in gains:
-        if key not in PARAM_BY_NAME:
-            raise ScenarioError(f"{where}.{key}: unknown parameter")
-        value = _num(gains, key, where)
-        defn = PARAM_BY_NAME[key]
-        raw = physical_to_raw(key, value)
+        try:
+            defn = resolve(key)
+        except KeyError:
+            raise ScenarioError(f"{where}.{key}: unknown parameter") from None
+        value = gains[key]
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ScenarioError(f"{where}.{key}: expected a number, got {value!r}")
+        try:
+            raw = to_raw(defn, value)
+        except ValueError as exc:
+            raise ScenarioError(f"{where}.{key}: {exc}") from None
         if not defn.min_raw <= raw <= defn.max_raw:
-            lo = defn.min_raw * defn.scale_num / defn.scale_den
-            hi = defn.max_raw * defn.scale_num / defn.scale_den
-            raise ScenarioError(f"{where}.{key}: {value} outside [{lo:g}, {hi:g}] {defn.unit}")
-        out[key] = value
+            lo = format_physical(defn, defn.min_raw)
+            hi = format_physical(defn, defn.max_raw)
+            raise ScenarioError(f"{where}.{key}: {value} outside [{lo}, {hi}] {defn.unit}")
+        out[defn.name] = raw
     return out
 
 
-def physical_to_raw(name: str, value: float) -> int:
-    """Raw integer of a physical value, rounded half away from zero."""
-    defn = PARAM_BY_NAME[name]
-    x = value * defn.scale_den / defn.scale_num
-    return int(math.copysign(math.floor(abs(x) + 0.5), x))
-
-
 def initial_params(scenario: Scenario) -> Params:
-    """The firmware parameter set a scenario starts with."""
-    return Params(**{k: physical_to_raw(k, v) for k, v in scenario.gains.items()})
+    """The firmware parameter set a scenario starts with (raw values)."""
+    return Params(**scenario.gains)

@@ -151,3 +151,39 @@ def test_bad_scenario_file_names_field(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err
     assert "reference[0].hold" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_scheduled_gain_change_is_pushed_over_xcp_and_applies_at_one_tick(tmp_path: Path
+                                                                         ) -> None:
+    """Lower the saturation to 3 V (and the ILC gains under the bound) at t = 3 s."""
+    from host.scenario import parse
+
+    sc = parse({
+        "name": "gain-change", "duration_s": 6.0,
+        "reference": [{"hold": 0.0, "for_s": 0.5}, {"hold": 0.1, "for_s": 2.5},
+                      {"hold": 0.15, "for_s": 3.0}],
+        "plant": dict(load("paper-tracking").plant),
+        "gain_change": [{"t": 3.0, "gains": {"ilc_m0": 15, "ilc_m1": 15, "u_max": 3.0}},
+                        {"t": 4.0, "gains": {"ilc_m0": 500}}],
+    })
+    res = run(BenchOptions(scenario=sc, out_dir=tmp_path, plots=False))
+    first, second = res.metrics["gain_changes"]
+    assert first["applied"] is True and first["tick"] == 300
+    assert second["applied"] is False and "ilc_m0" in second["rejected"]
+    records = read(res.trace_path)
+    assert any(r.can_id == dbc.XCP_MASTER_ID for r in records)
+    assert any(r.can_id == dbc.XCP_SLAVE_ID for r in records)
+    volts = {round(r.t_s / 0.01): int.from_bytes(r.data[2:4], "little", signed=True)
+             for r in records if r.can_id == dbc.VALVE_COMMAND_ID}
+    assert max(abs(v) for k, v in volts.items() if k < 300) == 12000
+    assert max(abs(v) for k, v in volts.items() if k >= 300) <= 3000
+    # The setpoint steps 50 mm at tick 300: the old gains answer with about 3 V
+    # (60 V/m * 50 mm, less 0.75 of the previous output), the new ones (15 V/m) with
+    # under 1 V, from that very tick.
+    assert abs(volts[300]) < 1000
+    base = run(BenchOptions(scenario=sc.replace(gain_changes=()), out_dir=tmp_path / "base",
+                            plots=False))
+    base_v = {round(r.t_s / 0.01): int.from_bytes(r.data[2:4], "little", signed=True)
+              for r in read(base.trace_path) if r.can_id == dbc.VALVE_COMMAND_ID}
+    assert base_v[300] > 2500
+    assert all(volts[k] == base_v[k] for k in range(300))
