@@ -34,6 +34,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                    "(.blf, .asc, .log candump, .csv, .trc, .mf4)")
     p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
                    help="lock-step simulated time (default) or 100 Hz on the wall clock")
+    p.add_argument("--xcp", action="store_true",
+                   help="put the firmware's XCP slave on the bus (always on with scheduled gain "
+                   "changes or --nvm), for `pneubench gains` on a shared bus")
+    p.add_argument("--nvm", type=Path, default=None, metavar="FILE",
+                   help="firmware NVM image: boot from it (missing or corrupt: defaults and "
+                   "fault flag), and the target of `gains set --store`")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     add_bus_options(p)
@@ -54,7 +60,8 @@ def _do_run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise CliError(f"--out {out} exists and is not a directory")
     opts = BenchOptions(scenario=scenario, out_dir=out, trace_name=args.trace,
-                        clock=args.clock, bus_kwargs=bus_kwargs(args), plots=not args.no_plots)
+                        clock=args.clock, bus_kwargs=bus_kwargs(args), plots=not args.no_plots,
+                        xcp=args.xcp, nvm_path=args.nvm)
     show_bar = not args.quiet and (args.clock == "realtime"
                                    or scenario.n_ticks >= PROGRESS_MIN_TICKS)
     if show_bar:
