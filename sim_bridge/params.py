@@ -3,7 +3,7 @@
 One frozen dataclass, :class:`PlantParams`, holds every number the plant
 uses.  Defaults are the paper's Table 1 (Rwafa & Ghayoor); where the paper is
 silent (see ``MODELLING.md``) the choice is a named field with a documented
-default, listed in ``docs/plant.md`` ("model assumptions").  Values are
+default, listed in the README ("Model assumptions").  Values are
 validated on construction (and therefore also on :meth:`PlantParams.replace`
 and :func:`dataclasses.replace`); a bad value raises :class:`PlantParamError`
 naming the field.

@@ -1,6 +1,6 @@
 """The nonlinear pneumatic actuator: double-acting cylinder, 4/3 closed-centre valve, two pipes.
 
-Model (see ``docs/plant.md`` for every assumption and its parameter):
+Model (see the README, "Model assumptions", for every assumption and its parameter):
 
 - two chambers, each a lumped gas volume with pressure and temperature
   states (mass and energy balance, eqs. 20-22), heat exchange with a
