@@ -38,15 +38,15 @@ import can
 
 import dbc
 from firmware_model import e2e
+from firmware_model.calibration import Calibration
 from firmware_model.node import REJ_LENGTH, REJ_RATE, STATE_NAMES, FirmwareNode
+from firmware_model.xcp_slave import XcpSlave
 from host import metrics as metrics_mod
 from host.clock import SimClock, WallClock
 from host.firmware_hal import PythonCanDriver
-from firmware_model.calibration import Calibration
-from firmware_model.xcp_slave import XcpSlave
 from host.scenario import CONTROLLERS, PERIOD_S, GainChange, Scenario, initial_params
-from host.xcp_adapter import XcpAdapter, load_calibration
 from host.trace import Record, open_writer, to_message
+from host.xcp_adapter import XcpAdapter, load_calibration
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant
@@ -68,7 +68,7 @@ class BenchOptions:
     xcp: bool = False
     """Put the firmware's XCP slave on the bus even without scheduled gain changes."""
     nvm_path: Path | None = None
-    """Firmware NVM image: loaded at start (missing/corrupt: defaults + fault flag), STORE target."""
+    """Firmware NVM image: loaded at start (missing/corrupt: defaults + fault), STORE target."""
 
 
 @dataclass

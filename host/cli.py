@@ -28,13 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(title="commands", dest="command", metavar="COMMAND")
     subparsers.required = True
     for name in COMMANDS:
-        try:
-            module = importlib.import_module(f"host.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"host.commands.{name}":
-                continue  # subcommand not installed in this build
-            raise
-        module.add_subparser(subparsers)
+        importlib.import_module(f"host.commands.{name}").add_subparser(subparsers)
     return parser
 
 

@@ -305,7 +305,7 @@ def _check_commit(gains: dict[str, int], where: str) -> None:
 
 
 def _check_plant(plant: dict[str, Any], src: str) -> None:
-    from sim_bridge.params import PlantParams, PlantParamError
+    from sim_bridge.params import PlantParamError, PlantParams
 
     try:
         PlantParams.from_mapping(plant)
