@@ -235,18 +235,29 @@ class FirmwareNode:
         if self.rejected_total < REJECTED_FRAMES_MAX:
             self.rejected_total += 1
 
-    def _rx_feedback(self, data: bytes) -> bool:
-        if len(data) != codec.PLANT_FEEDBACK_LENGTH:
+    def _rx_e2e(self, data: bytes, length: int, frame_id: int, rx: _RxCounter) -> int:
+        """Length, CRC and alive-counter checks shared by every received frame.
+
+        Returns the counter step (> 0) of a frame that passed, or 0 after
+        counting the rejection by its reason.
+        """
+        if len(data) != length:
             self._reject(REJ_LENGTH)
-            return False
-        if data[0] != e2e.crc8(codec.PLANT_FEEDBACK_FRAME_ID, data):
+            return 0
+        if data[0] != e2e.crc8(frame_id, data):
             self._reject(REJ_CRC)
-            return False
-        m = codec.plant_feedback_unpack(data)
-        delta = self._rx_fb.check(m.alive_counter)
+            return 0
+        delta = rx.check(data[1] & 0x0F)
         if delta == 0:
             self._reject(REJ_COUNTER)
+        return delta
+
+    def _rx_feedback(self, data: bytes) -> bool:
+        delta = self._rx_e2e(data, codec.PLANT_FEEDBACK_LENGTH, codec.PLANT_FEEDBACK_FRAME_ID,
+                             self._rx_fb)
+        if delta == 0:
             return False
+        m = codec.plant_feedback_unpack(data)
         if (
             m.rod_position > codec.ROD_POSITION_RAW_MAX
             or m.pressure_a > codec.PRESSURE_RAW_MAX
@@ -267,16 +278,9 @@ class FirmwareNode:
         return True
 
     def _rx_setpoint(self, data: bytes) -> bool:
-        if len(data) != codec.SETPOINT_LENGTH:
-            self._reject(REJ_LENGTH)
-            return False
-        if data[0] != e2e.crc8(codec.SETPOINT_FRAME_ID, data):
-            self._reject(REJ_CRC)
+        if self._rx_e2e(data, codec.SETPOINT_LENGTH, codec.SETPOINT_FRAME_ID, self._rx_sp) == 0:
             return False
         m = codec.setpoint_unpack(data)
-        if self._rx_sp.check(m.alive_counter) == 0:
-            self._reject(REJ_COUNTER)
-            return False
         if (
             m.controller_select > codec.CONTROLLER_SELECT_RAW_MAX
             or m.position_setpoint > codec.ROD_POSITION_RAW_MAX
