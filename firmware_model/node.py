@@ -80,6 +80,8 @@ REJ_CRC = 1
 REJ_COUNTER = 2
 REJ_RANGE = 3
 REJ_RATE = 4
+REJ_NAMES = ("length", "crc", "counter", "range", "rate")
+"""Rejection reasons by index, the order of :attr:`FirmwareNode.rejections`."""
 REJECT_REASONS = ("length", "crc", "counter", "range", "rate")
 
 COUNTER_MAX_DELTA = 3
