@@ -39,7 +39,7 @@ import can
 import dbc
 from firmware_model import e2e
 from firmware_model.calibration import Calibration
-from firmware_model.node import REJ_LENGTH, REJ_RATE, STATE_NAMES, FirmwareNode
+from firmware_model.node import REJ_NAMES, STATE_NAMES, FirmwareNode
 from firmware_model.xcp_slave import XcpSlave
 from host import metrics as metrics_mod
 from host.clock import SimClock, WallClock
@@ -119,11 +119,10 @@ class HostNode:
             return
         self._log(Record(t_s, dbc.SETPOINT_ID, bytes(data)), is_rx=False)
 
-    def collect(self, t_s: float | None, *, expect: tuple[int, ...] = ()) -> None:
-        """Log the frames received since the last call.
+    def collect(self, t_s: float, *, expect: tuple[int, ...] = ()) -> None:
+        """Log the frames received since the last call, stamped ``t_s``.
 
-        ``t_s`` stamps them (lock-step: the tick's simulated time); None
-        keeps the bus timestamp.  Expected ids not seen count as late.
+        Expected ids not seen count as late.
         """
         seen: set[int] = set()
         while True:
@@ -133,8 +132,7 @@ class HostNode:
             if msg.is_error_frame:
                 continue
             seen.add(msg.arbitration_id)
-            stamp = t_s if t_s is not None else msg.timestamp
-            self._log(Record(stamp, msg.arbitration_id, bytes(msg.data)), is_rx=True)
+            self._log(Record(t_s, msg.arbitration_id, bytes(msg.data)), is_rx=True)
         self.late_frames += sum(1 for i in expect if i not in seen)
 
     def _log(self, rec: Record, *, is_rx: bool) -> None:
@@ -195,7 +193,6 @@ def run(opts: BenchOptions) -> BenchResult:
         deadline_misses = 0
         lateness: list[float] = []
         wall0 = time.perf_counter()
-        wall_epoch0 = time.time()
         expect = (dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID)
         with _sigterm_as_interrupt():
             for k in range(sc.n_ticks):
@@ -207,29 +204,31 @@ def run(opts: BenchOptions) -> BenchResult:
                         deadline_misses += 1
                         firmware.note_overrun()
                 def tick(k: int = k, t: float = t) -> None:
-                    host.send_setpoint(k, t)
+                    # lock-step frames carry the tick's simulated time; real-time frames
+                    # the run-relative wall time at which the host logged them
+                    host.send_setpoint(k, clock.now() if clock.realtime else t)
                     bridge.tick(t)
                     firmware.tick()
-                    host.collect(None if clock.realtime else t, expect=expect)
+                    host.collect(clock.now() if clock.realtime else t, expect=expect)
 
-                if changes and changes[0].t_s <= t + 1e-9:
-                    change = changes.pop(0)
-                    if not clock.realtime:
-                        change_log.append(_push_gains(opts.bus_kwargs, channel, change, k, t,
-                                                      tick))
-                        continue  # the push ran tick k itself: the commit's tick
-                    # real time: the push runs beside the ticking nodes, as from another tool
-                    pusher = threading.Thread(
-                        target=lambda c=change, k=k, t=t: change_log.append(
-                            _push_gains(opts.bus_kwargs, channel, c, k, t, None)),
-                        name="gain-push", daemon=True)
-                    pusher.start()
-                    pushers.append(pusher)
-                tick()
-            for pusher in pushers:
-                pusher.join()
+                change = changes.pop(0) if changes and changes[0].t_s <= t + 1e-9 else None
+                if change is not None and not clock.realtime:
+                    # the push runs tick k itself: the commit's tick
+                    change_log.append(_push_gains(opts.bus_kwargs, channel, change, k, t, tick))
+                else:
+                    if change is not None:
+                        # real time: the push runs beside the ticking nodes, as another tool
+                        pusher = threading.Thread(
+                            target=lambda c=change, k=k, t=t: change_log.append(
+                                _push_gains(opts.bus_kwargs, channel, c, k, t, None)),
+                            name="gain-push", daemon=True)
+                        pusher.start()
+                        pushers.append(pusher)
+                    tick()
                 if opts.progress is not None and (k % 100 == 99 or k == sc.n_ticks - 1):
                     opts.progress(k + 1, sc.n_ticks)
+            for pusher in pushers:
+                pusher.join()
         wall = time.perf_counter() - wall0
     finally:
         if adapter is not None:
@@ -240,9 +239,6 @@ def run(opts: BenchOptions) -> BenchResult:
             bus.shutdown()
 
     records = host.records
-    if clock.realtime:  # bus timestamps are epoch seconds: make them run-relative
-        records = [Record(r.t_s - wall_epoch0 if r.t_s > 1e6 else r.t_s, r.can_id, r.data)
-                   for r in records]
     m: dict[str, Any] = {"scenario": sc.name}
     m.update(metrics_mod.compute(records))
     m["controller"] = sc.controller
@@ -309,16 +305,12 @@ def _push_gains(bus_kwargs: dict[str, Any] | None, channel: str, change: GainCha
     return entry
 
 
-_REJECT_REASONS = ("length", "crc", "counter", "range", "rate")
-assert len(_REJECT_REASONS) == REJ_RATE - REJ_LENGTH + 1
-
-
 def firmware_summary(node: FirmwareNode) -> dict[str, Any]:
     """The firmware node's state and counters, as plain data for metrics.json."""
     return {
         "state": STATE_NAMES[node.state],
         "fault_flags": node.fault_flags,
-        "rejected": {r: n for r, n in zip(_REJECT_REASONS, node.rejections, strict=True) if n},
+        "rejected": {r: n for r, n in zip(REJ_NAMES, node.rejections, strict=True) if n},
         "timeouts": node.timeout_count,
         "overruns": node.overrun_count,
         "ignored_frames": node.ignored_frames,

@@ -187,3 +187,15 @@ def test_scheduled_gain_change_is_pushed_over_xcp_and_applies_at_one_tick(tmp_pa
               for r in read(base.trace_path) if r.can_id == dbc.VALVE_COMMAND_ID}
     assert base_v[300] > 2500
     assert all(volts[k] == base_v[k] for k in range(300))
+
+
+def test_progress_is_reported_during_the_run(tmp_path: Path) -> None:
+    from host.scenario import parse
+
+    sc = parse({"name": "p", "duration_s": 2.5,
+                "reference": [{"hold": 0.0, "for_s": 0.5}, {"hold": 0.05, "for_s": 2.0}],
+                "gain_change": [{"t": 1.0, "gains": {"ilc_m0": 50}}]})
+    seen: list[tuple[int, int]] = []
+    run(BenchOptions(scenario=sc, out_dir=tmp_path, plots=False,
+                     progress=lambda done, total: seen.append((done, total))))
+    assert seen == [(100, 250), (200, 250), (250, 250)]
