@@ -20,7 +20,7 @@ import can
 
 import dbc
 from firmware_model import e2e
-from sim_bridge.plant import Plant, PlantOutput
+from sim_bridge.plant import PERIOD_S, Plant, PlantOutput
 
 VALVE_TIMEOUT_PERIODS = 3
 _POS_MIN_M, _POS_MAX_M = -0.001, 0.201
@@ -57,9 +57,7 @@ class BridgeNode:
         self.timeouts = 0
         self._last_counter: int | None = None
         self._tx_counter = 0
-        self._ticks = 0
         self.output: PlantOutput | None = None
-        self.hard_stop_contact = False
         self.send_errors = 0
 
     # -- receive -------------------------------------------------------
@@ -71,13 +69,14 @@ class BridgeNode:
                 return got
             if msg.arbitration_id != dbc.VALVE_COMMAND_ID or msg.is_error_frame:
                 continue
-            reason = self._reject_reason(bytes(msg.data))
+            reason = self._use_command(bytes(msg.data))
             if reason:
                 self.rejected[reason] += 1
                 continue
             got = True
 
-    def _reject_reason(self, data: bytes) -> str | None:
+    def _use_command(self, data: bytes) -> str | None:
+        """Validate one VALVE_COMMAND and hold its voltage; the rejection reason, or None."""
         if len(data) != self._cmd.length:
             return "length"
         if not e2e.check(dbc.VALVE_COMMAND_ID, data):
@@ -99,21 +98,18 @@ class BridgeNode:
         if self._take_commands():
             self.periods_without_command = 0
             self.valve_timeout = False
-        elif self._ticks > 0:
+        elif self.output is not None:  # a period has passed without a usable command
             self.periods_without_command += 1
             if self.periods_without_command >= VALVE_TIMEOUT_PERIODS and not self.valve_timeout:
                 self.valve_timeout = True
                 self.timeouts += 1
         if self.valve_timeout:
             self.voltage_v = 0.0
-        if self._ticks == 0 and self.output is None:
+        if self.output is None:  # first tick: report the initial state, nothing to integrate
             self.output = self.plant.output()
-            self.hard_stop_contact = self.output.hard_stop_contact
         else:
-            payload = self.payload_kg(t_s - 0.01) if self.payload_kg else None
+            payload = self.payload_kg(t_s - PERIOD_S) if self.payload_kg else None
             self.output = self.plant.step(self.voltage_v, payload_kg=payload)
-            self.hard_stop_contact = self.output.hard_stop_contact
-        self._ticks += 1
         msg = self.feedback_message(t_s)
         try:
             self.bus.send(msg)
@@ -128,7 +124,7 @@ class BridgeNode:
             "Crc": 0,
             "AliveCounter": 0,
             "ValveTimeout": int(self.valve_timeout),
-            "HardStopContact": int(self.hard_stop_contact),
+            "HardStopContact": int(out.hard_stop_contact),
             "RodPosition": min(max(out.position_m, _POS_MIN_M), _POS_MAX_M),
             "PressureA": min(max(out.p_a_pa, 0.0), _P_MAX_PA),
             "PressureB": min(max(out.p_b_pa, 0.0), _P_MAX_PA),
