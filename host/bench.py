@@ -240,7 +240,8 @@ def run(opts: BenchOptions) -> BenchResult:
 
     records = host.records
     m: dict[str, Any] = {"scenario": sc.name}
-    m.update(metrics_mod.compute(records))
+    series = metrics_mod.decode(records)
+    m.update(metrics_mod.compute(records, series))
     m["controller"] = sc.controller
     m["clock"] = opts.clock
     m["wall_time_s"] = round(wall, 4)
@@ -270,7 +271,6 @@ def run(opts: BenchOptions) -> BenchResult:
     if opts.plots:
         from host.plots import plot_run, plot_trials
 
-        series = metrics_mod.decode(records)
         title = f"{sc.name}: {sc.controller}"
         plots = plot_run(series, out, title=title, payload=list(sc.payload))
         plots += plot_trials(m["trials"], out, title=title)

@@ -195,9 +195,13 @@ def _r(x: float | None, nd: int = 4) -> float | None:
     return None if x is None else round(x, nd)
 
 
-def compute(records: list[Record]) -> dict[str, Any]:
-    """Every metric that the trace alone determines."""
-    s = decode(records)
+def compute(records: list[Record], series: Series | None = None) -> dict[str, Any]:
+    """Every metric that the trace alone determines.
+
+    ``series`` is ``decode(records)`` if the caller already has it (the
+    plots need it too); it is decoded here otherwise.
+    """
+    s = decode(records) if series is None else series
     steps = [_step_metrics(s.position_m, *st) for st in _steps(s.setpoint_m)]
     ise = sum((r - y) ** 2 for r, y in zip(s.setpoint_m, s.position_m, strict=True)
               if not (math.isnan(r) or math.isnan(y))) * PERIOD_S

@@ -26,13 +26,15 @@ def _do_report(args: argparse.Namespace) -> int:
     from host.trace import read
 
     records = read(args.trace)
-    m = {"scenario": args.scenario, **metrics.compute(records), "source": str(args.trace)}
+    series = metrics.decode(records)
+    m = {"scenario": args.scenario, **metrics.compute(records, series),
+         "source": str(args.trace)}
     write_json(args.out / "metrics.json", m)
     if not args.no_plots:
         from host.plots import plot_run, plot_trials
 
         title = f"{args.trace.name}: {m.get('controller')}"
-        plot_run(metrics.decode(records), args.out, title=title)
+        plot_run(series, args.out, title=title)
         plot_trials(m["trials"], args.out, title=title)
     if not args.quiet:
         from host.summary import print_summary
