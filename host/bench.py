@@ -87,9 +87,13 @@ def open_bus(bus_kwargs: dict[str, Any] | None, channel: str) -> can.BusABC:
 
 
 class HostNode:
-    """Sends the scenario's setpoints and logs every frame on the bus."""
+    """Sends the scenario's setpoints and logs every frame on the bus.
 
-    def __init__(self, bus: can.BusABC, scenario: Scenario, writer: can.Listener) -> None:
+    ``writer`` None: nothing is logged (a host process beside ``pneubench log``).
+    """
+
+    def __init__(self, bus: can.BusABC, scenario: Scenario,
+                 writer: can.Listener | None) -> None:
         self.bus = bus
         self.scenario = scenario
         self.writer = writer
@@ -101,9 +105,9 @@ class HostNode:
         self.late_frames = 0
         self.send_errors = 0
 
-    def send_setpoint(self, k: int, t_s: float) -> None:
+    def send_setpoint(self, k: int, t_s: float, *, enable: bool = True) -> None:
         data = bytearray(self._msg.encode({
-            "Crc": 0, "AliveCounter": 0, "Enable": 1,
+            "Crc": 0, "AliveCounter": 0, "Enable": int(enable),
             "TrialStart": int(k in self._trial_starts),
             "ControllerSelect": self._controller,
             "PositionSetpoint": self.scenario.reference[k],
@@ -136,6 +140,8 @@ class HostNode:
         self.late_frames += sum(1 for i in expect if i not in seen)
 
     def _log(self, rec: Record, *, is_rx: bool) -> None:
+        if self.writer is None:
+            return
         self.records.append(rec)
         self.writer.on_message_received(to_message(rec, is_rx=is_rx))
 

@@ -12,6 +12,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+import can
+
 from host.commands import COMMANDS
 
 
@@ -28,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(title="commands", dest="command", metavar="COMMAND")
     subparsers.required = True
     for name in COMMANDS:
-        importlib.import_module(f"host.commands.{name}").add_subparser(subparsers)
+        importlib.import_module(f"host.commands.{name.replace('-', '_')}").add_subparser(subparsers)
     return parser
 
 
@@ -40,7 +42,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (CliError, ValueError, OSError, LookupError) as exc:
+    except (CliError, ValueError, OSError, LookupError, can.CanError) as exc:
         if args.debug:
             raise
         print(f"error: {exc}", file=sys.stderr)

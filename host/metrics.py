@@ -68,13 +68,29 @@ class Series:
     controller: int | None
 
 
-def decode(records: list[Record]) -> Series:
-    """Per-tick series from the frames; ticks indexed by ``round(t / 10 ms)``."""
+def tick_origin(records: list[Record]) -> float:
+    """Time of tick 0: the first PLANT_FEEDBACK, moved back by whole periods to the first frame.
+
+    Anchoring on the plant's sample puts every frame of a period into its
+    tick when the nodes run at different phases (a host's setpoint a few ms
+    before the sample, a timer-driven firmware's command a few ms after).
+    """
+    t_min = min(r.t_s for r in records)
+    anchor = next((r.t_s for r in records if r.can_id == dbc.PLANT_FEEDBACK_ID), t_min)
+    return anchor - PERIOD_S * max(round((anchor - t_min) / PERIOD_S), 0)
+
+
+def decode(records: list[Record], *, t0: float | None = None) -> Series:
+    """Per-tick series from the frames; ticks indexed by ``round((t - t0) / 10 ms)``.
+
+    ``t0`` is :func:`tick_origin` unless given.
+    """
     db = dbc.load()
     msgs = {m.frame_id: m for m in db.messages}
     if not records:
         raise ValueError("the trace holds no frames")
-    t0 = min(r.t_s for r in records)
+    if t0 is None:
+        t0 = tick_origin(records)
     n = max(round((r.t_s - t0) / PERIOD_S) for r in records) + 1
     nan = math.nan
     sp, pos, valve, err, state, flags = ([nan] * n for _ in range(6))
@@ -87,6 +103,8 @@ def decode(records: list[Record]) -> Series:
         if len(rec.data) != m.length:
             continue
         k = round((rec.t_s - t0) / PERIOD_S)
+        if k < 0:
+            continue
         sig = m.decode(rec.data, decode_choices=False)
         if rec.can_id == dbc.SETPOINT_ID:
             sp[k] = float(sig["PositionSetpoint"])

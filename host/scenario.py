@@ -43,6 +43,7 @@ segment of ``for_s`` covers ``round(for_s / 0.01)`` samples.
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -121,6 +122,8 @@ def load(name_or_path: str, *, duration_s: float | None = None) -> Scenario:
         One line naming the file and the offending field.
     """
     path = Path(name_or_path)
+    if path.suffix == ".json":
+        return _load_frozen(path, duration_s)
     if path.suffix == ".toml" or path.exists():
         if not path.is_file():
             raise ScenarioError(f"scenario file not found: {path}")
@@ -338,6 +341,49 @@ def _gains(gains: Any, where: str) -> dict[str, int]:
             raise ScenarioError(f"{where}.{key}: {value} outside [{lo}, {hi}] {defn.unit}")
         out[defn.name] = raw
     return out
+
+
+def freeze(scenario: Scenario, path: Path) -> Path:
+    """Write the scenario as resolved (every override applied) to a JSON file.
+
+    ``run --processes`` hands this file to each node, so that they all run
+    exactly the scenario the run was given; :func:`load` reads it back.
+    """
+    data = {
+        "frozen_scenario": 1, "name": scenario.name, "description": scenario.description,
+        "duration_s": scenario.duration_s, "controller": scenario.controller,
+        "reference": list(scenario.reference), "trial_starts": list(scenario.trial_starts),
+        "payload": [list(p) for p in scenario.payload], "plant": scenario.plant,
+        "gains": scenario.gains, "source": scenario.source,
+        "gain_changes": [{"t_s": c.t_s, "gains": c.gains} for c in scenario.gain_changes],
+    }
+    path.write_text(json.dumps(data) + "\n")
+    return path
+
+
+def _load_frozen(path: Path, duration_s: float | None) -> Scenario:
+    try:
+        d = json.loads(path.read_text())
+        if d.get("frozen_scenario") != 1:
+            raise KeyError("frozen_scenario")
+        sc = Scenario(
+            name=str(d["name"]), description=str(d["description"]),
+            duration_s=float(d["duration_s"]), controller=str(d["controller"]),
+            reference=tuple(float(v) for v in d["reference"]),
+            trial_starts=tuple(int(v) for v in d["trial_starts"]),
+            payload=tuple((float(a), float(b)) for a, b in d["payload"]),
+            plant=dict(d["plant"]), gains={str(k): int(v) for k, v in d["gains"].items()},
+            gain_changes=tuple(GainChange(float(c["t_s"]), {str(k): int(v) for k, v in
+                                                            c["gains"].items()})
+                               for c in d["gain_changes"]),
+            source=str(d["source"]))
+    except FileNotFoundError:
+        raise ScenarioError(f"scenario file not found: {path}") from None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise ScenarioError(f"{path}: not a scenario written by pneubench ({exc})") from None
+    if duration_s is not None:
+        raise ScenarioError(f"{path}: a frozen scenario's duration cannot be changed")
+    return sc
 
 
 def initial_params(scenario: Scenario) -> Params:

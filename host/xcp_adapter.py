@@ -97,6 +97,10 @@ class XcpAdapter:
         request is acknowledged but nothing is written (logged).
     master_id, slave_id : int
         CAN identifiers, by default the DBC's XCP_MASTER / XCP_SLAVE.
+    filter_bus : bool
+        Set a receive filter on ``bus`` (its own connection).  False when the
+        bus is shared with the node, which then calls :meth:`serve_one` for
+        every frame itself instead of :meth:`start`.
     """
 
     def __init__(
@@ -107,6 +111,7 @@ class XcpAdapter:
         nvm_path: str | os.PathLike[str] | None = None,
         master_id: int = XCP_MASTER_ID,
         slave_id: int = XCP_SLAVE_ID,
+        filter_bus: bool = True,
     ) -> None:
         self.slave = slave
         self.bus = bus
@@ -118,7 +123,8 @@ class XcpAdapter:
         self.store_errors = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        bus.set_filters([{"can_id": master_id, "can_mask": 0x7FF, "extended": False}])
+        if filter_bus:
+            bus.set_filters([{"can_id": master_id, "can_mask": 0x7FF, "extended": False}])
 
     @classmethod
     def open(

@@ -14,7 +14,7 @@ closed-centre neutral that holds position, and sets
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 import can
 
@@ -61,12 +61,16 @@ class BridgeNode:
         self.send_errors = 0
 
     # -- receive -------------------------------------------------------
-    def _take_commands(self) -> bool:
-        got = False
+    def _drain(self) -> Iterable[can.Message]:
         while True:
             msg = self.bus.recv(timeout=0)
             if msg is None:
-                return got
+                return
+            yield msg
+
+    def _take_commands(self, frames: Iterable[can.Message] | None) -> bool:
+        got = False
+        for msg in self._drain() if frames is None else frames:
             if msg.arbitration_id != dbc.VALVE_COMMAND_ID or msg.is_error_frame:
                 continue
             reason = self._use_command(bytes(msg.data))
@@ -74,6 +78,7 @@ class BridgeNode:
                 self.rejected[reason] += 1
                 continue
             got = True
+        return got
 
     def _use_command(self, data: bytes) -> str | None:
         """Validate one VALVE_COMMAND and hold its voltage; the rejection reason, or None."""
@@ -93,9 +98,14 @@ class BridgeNode:
         return None
 
     # -- tick ----------------------------------------------------------
-    def tick(self, t_s: float) -> can.Message:
-        """One period: take commands, integrate the period that ended, send feedback."""
-        if self._take_commands():
+    def tick(self, t_s: float, frames: Iterable[can.Message] | None = None) -> can.Message:
+        """One period: take commands, integrate the period that ended, send feedback.
+
+        ``frames``: the frames received during the period, when the caller
+        reads the bus itself (a node process stamping arrivals); None drains
+        the bus here.
+        """
+        if self._take_commands(frames):
             self.periods_without_command = 0
             self.valve_timeout = False
         elif self.output is not None:  # a period has passed without a usable command

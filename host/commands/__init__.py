@@ -10,6 +10,10 @@ COMMANDS: tuple[str, ...] = (
     "run",
     "report",
     "plant",
+    "firmware",
+    "host",
+    "log",
+    "bus-server",
     "gains",
     "a2l",
 )

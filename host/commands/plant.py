@@ -1,4 +1,4 @@
-"""``pneubench plant ...``: the plant on its own (``characterize``: the paper's Figs. 6-9)."""
+"""``pneubench plant``: the plant node as its own process; ``plant characterize``: Figs. 6-9."""
 
 from __future__ import annotations
 
@@ -10,11 +10,24 @@ from pathlib import Path
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "plant",
-        help="the pneumatic actuator model on its own",
-        description="Work with the nonlinear pneumatic actuator model alone.",
+        help="run the plant node on a CAN bus (or: plant characterize)",
+        description="Without a plant command: run the simulated actuator as a CAN node on "
+        "any python-can bus, 100 Hz on the wall clock (VALVE_COMMAND in, PLANT_FEEDBACK "
+        "out), until SIGINT/SIGTERM or --duration. Prints 'ready' once on the bus and its "
+        "figures as JSON at the end.",
     )
+    p.add_argument("--scenario", default="paper-tracking", metavar="NAME|FILE",
+                   help="scenario whose [plant] parameters and payload schedule to use")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="NAME=VALUE", dest="node_overrides",
+        help="override a plant parameter (repeatable), after the scenario's [plant]",
+    )  # fmt: skip
+    from host.nodes.cli import add_node_options
+
+    add_node_options(p, phase_ms=0.0)
+    p.set_defaults(func=_do_plant_node)
     sub = p.add_subparsers(title="plant commands", dest="plant_command", metavar="PLANT_COMMAND")
-    sub.required = True
+    sub.required = False
     c = sub.add_parser(
         "characterize",
         help="reproduce the paper's Figs. 6-9 (valve area, mass flow, step, frequency response)",
@@ -45,6 +58,25 @@ def parse_overrides(items: list[str]) -> dict[str, float | str]:
         except ValueError:
             out[name] = value
     return out
+
+
+def _do_plant_node(args: argparse.Namespace) -> int:
+    from host.nodes.cli import clock_of, end_of, epoch_of, run_node
+    from host.nodes.plant import PlantProgram
+    from host.scenario import load
+    from sim_bridge.node import BridgeNode
+    from sim_bridge.params import PlantParams
+    from sim_bridge.plant import Plant
+
+    sc = load(args.scenario)
+    params = PlantParams.from_mapping({**dict(sc.plant), **parse_overrides(args.node_overrides)})
+    epoch, end = epoch_of(args), end_of(args)
+
+    def make(bus, stop, stats):  # type: ignore[no-untyped-def]
+        bridge = BridgeNode(bus, Plant(params), payload_kg=sc.payload_at)
+        return PlantProgram(bus, bridge, clock_of(args), epoch=epoch, stop=stop, stats=stats,
+                            end_t=end)
+    return run_node(args, make)
 
 
 def _do_characterize(args: argparse.Namespace) -> int:

@@ -40,6 +40,18 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--nvm", type=Path, default=None, metavar="FILE",
                    help="firmware NVM image: boot from it (missing or corrupt: defaults and "
                    "fault flag), and the target of `gains set --store`")
+    g = p.add_argument_group("one process per node (real time)")
+    g.add_argument("--processes", action="store_true",
+                   help="run every node as its own process on the wall clock, on the bus the "
+                   "options or python-can's configuration name, else on a bus server it starts")
+    g.add_argument("--trigger", choices=("timer", "frame"), default="timer",
+                   help="firmware control step: on its own 100 Hz timer (default) or on each "
+                   "position frame's arrival")
+    g.add_argument("--kill", action="append", default=[], metavar="NODE@S",
+                   help="SIGKILL node plant|firmware|host at scenario time S (repeatable): "
+                   "the others must detect the silence")
+    g.add_argument("--startup-s", type=float, default=2.0, metavar="S",
+                   help="time the node processes get to start before scenario time 0 (default 2)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     add_bus_options(p)
@@ -47,7 +59,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_run(args: argparse.Namespace) -> int:
-    from host.bench import BenchOptions, run
+    from host.bench import BenchOptions, BenchResult, run
 
     scenario = load(args.scenario, duration_s=args.duration)
     if args.controller:
@@ -59,10 +71,25 @@ def _do_run(args: argparse.Namespace) -> int:
     check_trace_path(trace_name)
     if out.exists() and not out.is_dir():
         raise CliError(f"--out {out} exists and is not a directory")
+    if args.processes and args.clock == "lockstep" and "--clock" in sys.argv:
+        raise CliError("--processes runs on the wall clock; --clock lockstep is in-process only")
+    if not args.processes and (args.kill or args.trigger != "timer"):
+        raise CliError("--kill and --trigger apply to --processes runs only")
+    kills = [_parse_kill(item) for item in args.kill]
+    if args.processes and args.startup_s <= 0:
+        raise CliError(f"--startup-s must be > 0, got {args.startup_s:g}")
     opts = BenchOptions(scenario=scenario, out_dir=out, trace_name=args.trace,
                         clock=args.clock, bus_kwargs=bus_kwargs(args), plots=not args.no_plots,
                         xcp=args.xcp, nvm_path=args.nvm)
-    show_bar = not args.quiet and (args.clock == "realtime"
+    if args.processes:
+        from host.procrun import ProcessOptions, run_processes
+
+        popts = ProcessOptions(trigger=args.trigger, kills=kills,
+                               config_context=args.config_context, startup_s=args.startup_s)
+
+        def run(o: BenchOptions) -> BenchResult:  # noqa: F811 - the --processes runner
+            return run_processes(o, popts)
+    show_bar = not args.quiet and (args.clock == "realtime" or args.processes
                                    or scenario.n_ticks >= PROGRESS_MIN_TICKS)
     if show_bar:
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -82,3 +109,14 @@ def _do_run(args: argparse.Namespace) -> int:
         print(f"trace {result.trace_path}  metrics {result.metrics_path}  "
               + "  ".join(f"plot {p}" for p in result.plot_paths), file=sys.stderr)
     return 0
+
+
+def _parse_kill(item: str) -> tuple[str, float]:
+    """``firmware@5`` -> ``("firmware", 5.0)``."""
+    name, sep, t = item.partition("@")
+    try:
+        if not sep:
+            raise ValueError
+        return name.strip(), float(t)
+    except ValueError:
+        raise CliError(f"--kill expects NODE@SECONDS (e.g. firmware@5), got {item!r}") from None

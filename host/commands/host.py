@@ -1,0 +1,46 @@
+"""``pneubench host``: the host's setpoint sender as its own process on a CAN bus."""
+
+from __future__ import annotations
+
+import argparse
+
+from host.scenario import CONTROLLERS, shipped_names
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "host", help="send a scenario's setpoints on a CAN bus (the host node)",
+        description="Send a scenario's SETPOINT frames at 100 Hz on the wall clock from "
+        "--epoch on, watch CONTROLLER_STATUS (re-arming the firmware after SAFE), push "
+        "scheduled gain changes over XCP, and stop at the scenario's end. Record the bus "
+        "with `pneubench log` beside it.",
+    )
+    p.add_argument("--scenario", default="paper-tracking", metavar="NAME|FILE",
+                   help=f"shipped scenario ({', '.join(shipped_names())}) or a TOML file")
+    p.add_argument("--controller", choices=sorted(CONTROLLERS), default=None,
+                   help="override the scenario's controller")
+    p.add_argument("--no-rearm", action="store_true",
+                   help="leave the firmware in SAFE (do not toggle Enable)")
+    from host.nodes.cli import add_node_options
+
+    add_node_options(p, phase_ms=None)
+    p.set_defaults(func=_do_host)
+
+
+def _do_host(args: argparse.Namespace) -> int:
+    from host.busopts import bus_kwargs
+    from host.nodes.cli import end_of, epoch_of, run_node
+    from host.nodes.host import SETPOINT_PHASE_S, HostProgram
+    from host.realtime import GridClock
+    from host.scenario import load
+
+    sc = load(args.scenario, duration_s=None)
+    if args.controller:
+        sc = sc.replace(controller=args.controller)
+    epoch, end = epoch_of(args), end_of(args)
+
+    def make(bus, stop, stats):  # type: ignore[no-untyped-def]
+        return HostProgram(bus, sc, GridClock(SETPOINT_PHASE_S), epoch=epoch,
+                           bus_kwargs=bus_kwargs(args, default={}) or {},
+                           rearm=not args.no_rearm, stop=stop, stats=stats, end_t=end)
+    return run_node(args, make)

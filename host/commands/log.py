@@ -1,0 +1,40 @@
+"""``pneubench log``: record every frame on a CAN bus into a trace file."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from host.trace import SUFFIXES
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "log", help="record a CAN bus into a trace file (any python-can format)",
+        description="Record every frame on the bus, with the bus's timestamps, into FILE "
+        f"({', '.join(SUFFIXES)} by suffix) until SIGINT/SIGTERM, --duration or "
+        "--max-frames; the trace is always closed complete.",
+    )
+    p.add_argument("file", type=Path, metavar="FILE", help="trace file to write")
+    p.add_argument("--max-frames", type=int, default=None, metavar="N",
+                   help="stop after N frames")
+    from host.nodes.cli import add_node_options
+
+    add_node_options(p, phase_ms=None, epoch=False)
+    p.set_defaults(func=_do_log)
+
+
+def _do_log(args: argparse.Namespace) -> int:
+    from host.nodes.cli import end_of, run_node
+    from host.nodes.log import LogProgram
+    from host.trace import check_trace_path
+
+    check_trace_path(args.file)
+    if args.max_frames is not None and args.max_frames <= 0:
+        raise ValueError(f"--max-frames must be > 0, got {args.max_frames}")
+    end = end_of(args)
+
+    def make(bus, stop, stats):  # type: ignore[no-untyped-def]
+        return LogProgram(bus, args.file, stop=stop, stats=stats, end_t=end,
+                          max_frames=args.max_frames)
+    return run_node(args, make)

@@ -1,0 +1,165 @@
+"""Node programs: one bench node per process, on any python-can bus.
+
+``pneubench plant``, ``pneubench firmware``, ``pneubench host`` and
+``pneubench log`` each run one of these; ``pneubench run --processes``
+starts them together.  Every program:
+
+- opens its bus with python-can (options, config context, or python-can's
+  configuration as ``can.Bus()`` reads it);
+- keeps its own 100 Hz clock with absolute deadlines on the shared grid
+  (:mod:`host.realtime`), waiting on the bus between deadlines so that every
+  received frame is stamped on arrival;
+- prints ``ready`` on stdout once its bus is open, and stops cleanly on
+  SIGINT or SIGTERM (the period in progress ends, files are closed);
+- keeps its figures in a JSON stats file, rewritten every second (a node
+  killed with SIGKILL leaves its last second's figures).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import can
+
+from host.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles, StatsFile, StopFlag
+
+CATCH_UP_PERIODS = 10
+"""A node this many periods behind skips ahead (counted) instead of catching up."""
+
+
+class NodeLoop:
+    """The wall-clock loop of one node process.
+
+    Subclasses implement :meth:`on_frame` (every received frame, with its
+    arrival time) and :meth:`on_tick` (each deadline of the node's grid), and
+    may end the loop by returning False from :meth:`on_tick`.
+    """
+
+    name = "node"
+
+    def __init__(self, bus: can.BusABC, clock: GridClock, *, stop: StopFlag | None = None,
+                 stats: StatsFile | None = None, end_t: float | None = None) -> None:
+        self.bus = bus
+        self.clock = clock
+        self.stop = stop if stop is not None else StopFlag()
+        self.stats_file = stats if stats is not None else StatsFile(None)
+        self.end_t = end_t
+        self.period_error = Percentiles()
+        self.ticks = 0
+        self.overruns = 0
+        self.skipped_periods = 0
+        self.frames_received = 0
+        self.bus_errors = 0
+        self.stopped_by: str | None = None
+
+    # -- hooks ---------------------------------------------------------
+    def on_frame(self, msg: can.Message, t: float) -> None:
+        """One received frame, ``t`` its arrival on this node's clock."""
+
+    def on_tick(self, k: int, late_s: float) -> bool:
+        """The work of grid period ``k``; False ends the loop."""
+        return True
+
+    def figures(self) -> dict[str, Any]:
+        """Node-specific figures for the stats file."""
+        return {}
+
+    # -- loop ----------------------------------------------------------
+    def stats(self) -> dict[str, Any]:
+        return {
+            "node": self.name,
+            "ticks": self.ticks,
+            "period_error_ms": self.period_error.summary(),
+            "overruns": self.overruns,
+            "skipped_periods": self.skipped_periods,
+            "frames_received": self.frames_received,
+            "bus_errors": self.bus_errors,
+            "stopped_by": self.stopped_by,
+            **self.figures(),
+        }
+
+    def first_index(self) -> int:
+        return self.clock.index_after(self.clock.now())
+
+    def receive_until(self, deadline: float) -> None:
+        """Take frames until ``deadline`` (wall seconds), stamping each on arrival."""
+        clock = self.clock
+        while not self.stop:
+            remaining = deadline - clock.now()
+            if remaining <= 0:
+                return
+            try:
+                msg = self.bus.recv(timeout=remaining)
+            except can.CanError:
+                self.bus_errors += 1
+                continue
+            if msg is None:
+                continue
+            self.frames_received += 1
+            self.on_frame(msg, clock.now())
+
+    def run(self) -> dict[str, Any]:
+        """Tick until stopped, :attr:`end_t` or :meth:`on_tick` says so; the final stats."""
+        clock = self.clock
+        k = self.first_index()
+        try:
+            while not self.stop:
+                deadline = clock.deadline(k)
+                if self.end_t is not None and deadline >= self.end_t:
+                    self.stopped_by = "end"
+                    break
+                self.receive_until(deadline)
+                if self.stop:
+                    break
+                late = clock.now() - deadline
+                self.period_error.add(late)
+                if late > OVERRUN_TOLERANCE_S:
+                    self.overruns += 1
+                self.ticks += 1
+                if not self.on_tick(k, late):
+                    self.stopped_by = "done"
+                    break
+                k += 1
+                behind = clock.index_after(clock.now()) - k
+                if behind > CATCH_UP_PERIODS:
+                    self.skipped_periods += behind
+                    k += behind
+                self.stats_file.maybe_write(self.stats)
+        finally:
+            if self.stop and self.stopped_by is None:
+                self.stopped_by = f"signal {self.stop.signal}"
+            final = self.stats()
+            self.stats_file.write(final)
+        return final
+
+
+class WindowCounter:
+    """Per-period arrivals of one expected frame: missing and late periods.
+
+    ``close()`` at each tick: a period with no arrival is *missing*; when
+    the next period then holds two, the frame was *late* (it slipped past
+    the tick it was meant for) rather than lost.
+    """
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.missing = 0
+        self.late = 0
+        self._prev_empty = False
+        self.started = False
+
+    def arrived(self) -> None:
+        self.count += 1
+        self.started = True
+
+    def close(self) -> int:
+        """End the period; the number of frames it held."""
+        n = self.count
+        if self.started:
+            if n == 0:
+                self.missing += 1
+            elif n >= 2 and self._prev_empty:
+                self.late += 1
+            self._prev_empty = n == 0
+        self.count = 0
+        return n

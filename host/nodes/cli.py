@@ -1,0 +1,92 @@
+"""What every node program's command line shares: bus, clock, stats and stopping."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import can
+
+from host.busopts import add_bus_options, bus_kwargs
+from host.realtime import PERIOD_S, GridClock, StatsFile, StopFlag, announce, stop_on_signals
+
+EPOCH_LEAD_S = 1.0
+"""Without ``--epoch``, scenario time 0 is the first whole second at least this far ahead."""
+
+
+def add_node_options(p: argparse.ArgumentParser, *, phase_ms: float | None,
+                     epoch: bool = True) -> None:
+    """Bus options, ``--stats``, ``--duration``, and ``--epoch`` / ``--phase-ms`` if wanted."""
+    p.add_argument("--stats", type=Path, default=None, metavar="FILE",
+                   help="write the node's figures (timing, counters) as JSON here, "
+                   "every second and at the end")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds of wall time (default: until SIGINT/SIGTERM)")
+    if epoch:
+        p.add_argument("--epoch", type=float, default=None, metavar="UNIX_S",
+                       help="wall time of scenario time 0 (the payload schedule and the "
+                       "host's first setpoint); default: the next whole second")
+    if phase_ms is not None:
+        p.add_argument("--phase-ms", type=float, default=phase_ms, metavar="MS",
+                       help=f"offset of this node's deadlines in the 10 ms grid "
+                       f"(default {phase_ms:g})")
+    add_bus_options(p)
+
+
+def open_bus(args: argparse.Namespace, **extra: Any) -> can.BusABC:
+    """The node's bus: the options given, else python-can's configuration (as ``can.Bus()``)."""
+    kwargs = bus_kwargs(args, default={}) or {}
+    try:
+        return can.Bus(**kwargs, **extra)
+    except can.CanInterfaceNotImplementedError as exc:
+        if not kwargs or set(kwargs) == {"config_context"}:
+            raise ValueError("no CAN bus given: pass -i/-c (e.g. -i remote -c "
+                             "ws://127.0.0.1:54701/) or configure python-can "
+                             "(CAN_INTERFACE/CAN_CHANNEL, ~/.canrc)") from None
+        raise ValueError(f"cannot open the CAN bus: {exc}") from None
+    except can.CanError as exc:
+        raise OSError(f"cannot open the CAN bus: {exc}") from None
+
+
+def epoch_of(args: argparse.Namespace, *, now: Callable[[], float] = time.time) -> float:
+    """Scenario time 0 on the wall clock, on the 10 ms grid."""
+    epoch = args.epoch if args.epoch is not None else math.ceil(now() + EPOCH_LEAD_S)
+    return round(epoch / PERIOD_S) * PERIOD_S
+
+
+def clock_of(args: argparse.Namespace) -> GridClock:
+    return GridClock(getattr(args, "phase_ms", 0.0) / 1e3)
+
+
+def end_of(args: argparse.Namespace, *, now: Callable[[], float] = time.time) -> float | None:
+    if args.duration is None:
+        return None
+    if args.duration <= 0:
+        raise ValueError(f"--duration must be > 0 s, got {args.duration:g}")
+    return now() + args.duration
+
+
+def run_node(args: argparse.Namespace, make: Callable[[can.BusABC, StopFlag, StatsFile], Any],
+             *, bus_extra: dict[str, Any] | None = None) -> int:
+    """Open the bus, build the program, announce ``ready``, run it until stopped.
+
+    The final figures go to ``--stats`` and, as one JSON line, to stdout.
+    """
+    stop = StopFlag()
+    stats = StatsFile(args.stats)
+    with stop_on_signals(stop):
+        bus = open_bus(args, **(bus_extra or {}))
+        try:
+            program = make(bus, stop, stats)
+            announce("ready")
+            final = program.run()
+        finally:
+            bus.shutdown()
+    print(json.dumps(final), file=sys.stdout, flush=True)
+    return 0

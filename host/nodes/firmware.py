@@ -1,0 +1,121 @@
+"""The firmware as its own process: ``pneubench firmware``.
+
+Two triggers, as an MCU's control task can be scheduled:
+
+- ``timer`` (default): a 100 Hz timer interrupt at the node's phase (3 ms
+  after the plant's by default); each tick uses the newest valid position
+  that arrived before it.  The reply waits for the timer.
+- ``frame``: the control step runs on each PLANT_FEEDBACK arrival (a CAN
+  receive interrupt); the timer still fires at mid-period and ticks the node
+  when no position arrived in the period, so missing feedback is aged and
+  times out exactly as with the timer.
+
+Reply latency here is from the arrival of the position used to the send of
+the VALVE_COMMAND computed from it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import can
+
+import dbc
+from firmware_model.hal import CanFrame
+from firmware_model.node import FirmwareNode
+from host.bench import firmware_summary
+from host.firmware_hal import PythonCanDriver
+from host.nodes import NodeLoop, WindowCounter
+from host.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles
+from host.xcp_adapter import XcpAdapter
+
+TRIGGERS = ("timer", "frame")
+TIMER_PHASE_S = 0.003
+"""Default phase of the timer trigger: after the plant's feedback has arrived."""
+FRAME_WATCHDOG_PHASE_S = 0.005
+"""Phase of the frame trigger's fallback tick: mid-period, away from the frames."""
+
+
+class QueuedDriver(PythonCanDriver):
+    """The CAN driver fed by the node loop: frames already taken from the bus, then the bus."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        super().__init__(bus)
+        self.pending: list[CanFrame] = []
+
+    def push(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            self.dropped += 1
+            return
+        self.pending.append(CanFrame(msg.arbitration_id, bytes(msg.data)))
+
+    def receive(self) -> list[CanFrame]:
+        frames, self.pending = self.pending, []
+        return frames
+
+
+class FirmwareProgram(NodeLoop):
+    name = "firmware"
+
+    def __init__(self, bus: can.BusABC, node: FirmwareNode, driver: QueuedDriver,
+                 clock: GridClock, *, trigger: str = "timer", xcp: XcpAdapter | None = None,
+                 **kwargs: Any) -> None:
+        if trigger not in TRIGGERS:
+            raise ValueError(f"trigger must be one of {', '.join(TRIGGERS)}, got {trigger!r}")
+        super().__init__(bus, clock, **kwargs)
+        self.node = node
+        self.driver = driver
+        self.trigger = trigger
+        self.xcp = xcp
+        self.feedback = WindowCounter()
+        self.reply_latency = Percentiles()
+        self._fb_at: float | None = None  # arrival of the newest position not yet used
+        self._stepped = False  # frame trigger: a step ran since the last timer tick
+        self.watchdog_ticks = 0
+
+    def on_frame(self, msg: can.Message, t: float) -> None:
+        if msg.arbitration_id == dbc.XCP_MASTER_ID:
+            # answered at once, from the receive path, as an MCU's CAN interrupt does
+            if self.xcp is not None:
+                try:
+                    self.xcp.serve_one(msg)
+                except can.CanError:
+                    self.bus_errors += 1
+            return
+        self.driver.push(msg)
+        if msg.arbitration_id == dbc.PLANT_FEEDBACK_ID:
+            self.feedback.arrived()
+            self._fb_at = t
+            if self.trigger == "frame":
+                self._step()
+                self._stepped = True
+
+    def _step(self) -> None:
+        self.node.tick()
+        if self._fb_at is not None:
+            self.reply_latency.add(self.clock.now() - self._fb_at)
+            self._fb_at = None
+
+    def on_tick(self, k: int, late_s: float) -> bool:
+        self.feedback.close()
+        if self.trigger == "timer":
+            if late_s > OVERRUN_TOLERANCE_S:
+                self.node.note_overrun()
+            self._step()
+        elif not self._stepped:
+            self.watchdog_ticks += 1
+            self._step()
+        self._stepped = False
+        return True
+
+    def figures(self) -> dict[str, Any]:
+        return {
+            "trigger": self.trigger,
+            "reply_latency_ms": self.reply_latency.summary(),
+            "missing_feedback": self.feedback.missing,
+            "late_feedback": self.feedback.late,
+            "watchdog_ticks": self.watchdog_ticks,
+            "node_ticks": self.node.ticks,
+            "xcp_frames_in": self.xcp.frames_in if self.xcp is not None else 0,
+            **firmware_summary(self.node),
+        }

@@ -1,0 +1,124 @@
+"""The host's setpoint sender as its own process: ``pneubench host``.
+
+From the scenario's epoch on, it sends SETPOINT ``r_k`` at phase -3 ms
+(before the plant's sample ``y_k`` at phase 0), so that within every period
+the firmware has the setpoint and the position it pairs with it, as in the
+in-process bench's tick.  It watches CONTROLLER_STATUS: periods without one
+count as missing (a silent firmware), and when the firmware reports SAFE the
+host re-arms it the documented way (Enable = 0 for one period, then 1),
+counting each re-arm.  Scheduled gain changes are pushed over XCP from a
+thread beside the ticking loop, as a calibration tool would.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import can
+
+import dbc
+from firmware_model.node import STATE_NAMES, STATE_SAFE
+from host.bench import HostNode, _push_gains
+from host.nodes import NodeLoop, WindowCounter
+from host.realtime import GridClock
+from host.scenario import Scenario
+
+SETPOINT_PHASE_S = -0.003
+
+
+class HostProgram(NodeLoop):
+    """Parameters as :class:`NodeLoop`, plus the scenario, its epoch and bus options.
+
+    ``bus_kwargs``: how a gain push opens its own bus connection.
+    ``rearm``: re-enable the firmware after SAFE (default on).
+    """
+
+    name = "host"
+
+    def __init__(self, bus: can.BusABC, scenario: Scenario, clock: GridClock, *,
+                 epoch: float, bus_kwargs: dict[str, Any] | None = None,
+                 rearm: bool = True, **kwargs: Any) -> None:
+        super().__init__(bus, clock, **kwargs)
+        self.scenario = scenario
+        self.epoch = epoch
+        self.sender = HostNode(bus, scenario, None)
+        self.bus_kwargs = bus_kwargs
+        self.rearm = rearm
+        self.status = WindowCounter()
+        self.feedback = WindowCounter()
+        self._status_msg = dbc.load().get_message_by_frame_id(dbc.CONTROLLER_STATUS_ID)
+        self.firmware_state: int | None = None
+        self.states_seen: dict[str, int] = {}
+        self.rearms = 0
+        self._rearming = False
+        self.sent = 0
+        self._changes = list(scenario.gain_changes)
+        self.gain_changes: list[dict[str, Any]] = []
+        self._pushers: list[threading.Thread] = []
+
+    def first_index(self) -> int:
+        k0 = self.clock.index_after(self.epoch + SETPOINT_PHASE_S - self.clock.period_s)
+        return max(k0, super().first_index())
+
+    def on_frame(self, msg: can.Message, t: float) -> None:
+        cid = msg.arbitration_id
+        if cid == dbc.CONTROLLER_STATUS_ID and len(msg.data) == self._status_msg.length:
+            self.status.arrived()
+            state = int(self._status_msg.decode(bytes(msg.data),
+                                                decode_choices=False)["NodeState"])
+            if state != self.firmware_state and state < len(STATE_NAMES):
+                name = STATE_NAMES[state]
+                self.states_seen[name] = self.states_seen.get(name, 0) + 1
+            self.firmware_state = state
+        elif cid == dbc.PLANT_FEEDBACK_ID:
+            self.feedback.arrived()
+
+    def on_tick(self, k: int, late_s: float) -> bool:
+        i = round((self.clock.deadline(k) - SETPOINT_PHASE_S - self.epoch) / self.clock.period_s)
+        if i < 0:
+            return True
+        if i >= self.scenario.n_ticks:
+            return False
+        self.status.close()
+        self.feedback.close()
+        enable = True
+        if self.rearm and self.firmware_state == STATE_SAFE and not self._rearming:
+            enable = False          # SAFE leaves only after Enable seen 0
+            self._rearming = True
+            self.rearms += 1
+        elif self.firmware_state != STATE_SAFE:
+            self._rearming = False
+        self.sender.send_setpoint(i, self.clock.now(), enable=enable)
+        self.sent += 1
+        t_i = i * self.clock.period_s
+        if self._changes and self._changes[0].t_s <= t_i + 1e-9:
+            change = self._changes.pop(0)
+            pusher = threading.Thread(
+                target=lambda: self.gain_changes.append(
+                    _push_gains(self.bus_kwargs, "", change, i, t_i, None)),
+                name="gain-push", daemon=True)
+            pusher.start()
+            self._pushers.append(pusher)
+        return True
+
+    def run(self) -> dict[str, Any]:
+        try:
+            return super().run()
+        finally:
+            for pusher in self._pushers:
+                pusher.join(timeout=5.0)
+
+    def figures(self) -> dict[str, Any]:
+        return {
+            "setpoints_sent": self.sent,
+            "send_errors": self.sender.send_errors,
+            "missing_status": self.status.missing,
+            "late_status": self.status.late,
+            "missing_feedback": self.feedback.missing,
+            "firmware_state": (STATE_NAMES[self.firmware_state]
+                               if self.firmware_state is not None else None),
+            "firmware_state_entries": self.states_seen,
+            "rearms": self.rearms,
+            "gain_changes": self.gain_changes,
+        }

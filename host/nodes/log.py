@@ -1,0 +1,112 @@
+"""The bus logger as its own process: ``pneubench log``.
+
+Records every frame on the bus into a trace file in any python-can format
+(suffix: ``.blf``, ``.asc``, ``.log`` candump, ``.csv``, ``.trc``, ``.mf4``),
+with the bus's own timestamps.  It stops on SIGINT, SIGTERM, ``--duration``
+or ``--max-frames`` and always closes the writer, so the trace is complete;
+BLF is written in small containers so that even SIGKILL loses at most ~100
+frames.  Unlike the node programs it has no period: it blocks on the bus.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import can
+
+from host.realtime import StatsFile, StopFlag
+from host.trace import open_writer
+
+POLL_S = 0.1
+"""How long one ``recv`` blocks before the stop flag is checked again."""
+DRAIN_QUIET_S = 0.2
+"""After a stop, frames already on their way are still written until the bus is this quiet."""
+DRAIN_MAX_S = 5.0
+
+
+class LogProgram:
+    name = "log"
+
+    def __init__(self, bus: can.BusABC, path: Path, *, stop: StopFlag | None = None,
+                 stats: StatsFile | None = None, end_t: float | None = None,
+                 max_frames: int | None = None, now: Any = None) -> None:
+        import time
+
+        self.bus = bus
+        self.path = Path(path)
+        self.stop = stop if stop is not None else StopFlag()
+        self.stats_file = stats if stats is not None else StatsFile(None)
+        self.end_t = end_t
+        self.max_frames = max_frames
+        self._now = now if now is not None else time.time
+        self.frames = 0
+        self.by_id: dict[int, int] = {}
+        self.first_t: float | None = None
+        self.last_t: float | None = None
+        self.bus_errors = 0
+        self.stopped_by: str | None = None
+
+    def stats(self) -> dict[str, Any]:
+        span = (self.last_t - self.first_t) if self.first_t is not None and self.last_t else 0.0
+        return {
+            "node": self.name,
+            "trace": str(self.path),
+            "frames": self.frames,
+            "frames_by_id": {f"0x{i:03X}": n for i, n in sorted(self.by_id.items())},
+            "span_s": round(span, 6),
+            "rate_fps": round(self.frames / span, 1) if span > 0 else None,
+            "bus_errors": self.bus_errors,
+            "stopped_by": self.stopped_by,
+        }
+
+    def _write(self, writer: can.Listener, msg: can.Message) -> None:
+        writer.on_message_received(msg)
+        self.frames += 1
+        self.by_id[msg.arbitration_id] = self.by_id.get(msg.arbitration_id, 0) + 1
+        if self.first_t is None:
+            self.first_t = msg.timestamp
+        self.last_t = msg.timestamp
+
+    def _drain(self, writer: can.Listener) -> None:
+        """Write the frames already on their way when the stop came (the trace is complete)."""
+        t_end = self._now() + DRAIN_MAX_S
+        while self._now() < t_end:
+            try:
+                msg = self.bus.recv(timeout=DRAIN_QUIET_S)
+            except can.CanError:
+                return
+            if msg is None:
+                return
+            self._write(writer, msg)
+
+    def run(self) -> dict[str, Any]:
+        writer = open_writer(self.path)
+        try:
+            while not self.stop:
+                if self.end_t is not None and self._now() >= self.end_t:
+                    self.stopped_by = "end"
+                    break
+                try:
+                    msg = self.bus.recv(timeout=POLL_S)
+                except can.CanError:
+                    self.bus_errors += 1
+                    continue
+                if msg is None:
+                    self.stats_file.maybe_write(self.stats)
+                    continue
+                self._write(writer, msg)
+                if self.frames & 0x3FF == 0:
+                    self.stats_file.maybe_write(self.stats)
+                if self.max_frames is not None and self.frames >= self.max_frames:
+                    self.stopped_by = "max-frames"
+                    break
+            if self.stop:
+                self._drain(writer)
+        finally:
+            writer.stop()
+            if self.stop and self.stopped_by is None:
+                self.stopped_by = f"signal {self.stop.signal}"
+            final = self.stats()
+            self.stats_file.write(final)
+        return final

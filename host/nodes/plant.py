@@ -1,0 +1,70 @@
+"""The plant simulator as its own process: ``pneubench plant``.
+
+At each deadline of its grid (phase 0) the node takes the VALVE_COMMAND
+frames that arrived during the period, integrates the period with the
+newest valid one held, and sends PLANT_FEEDBACK.  Its reply latency is the
+time from sending PLANT_FEEDBACK to the arrival of the next VALVE_COMMAND:
+the round trip through the bus and the firmware, as a hardware-in-the-loop
+rig would measure it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import can
+
+import dbc
+from host.nodes import NodeLoop, WindowCounter
+from host.realtime import GridClock, Percentiles
+from sim_bridge.node import BridgeNode
+
+
+class PlantProgram(NodeLoop):
+    """Parameters as :class:`NodeLoop`, plus the bridge node and ``epoch``.
+
+    ``epoch``: wall time of scenario time 0, for the payload profile (periods
+    before it use the profile's first value).
+    """
+
+    name = "plant"
+
+    def __init__(self, bus: can.BusABC, bridge: BridgeNode, clock: GridClock, *,
+                 epoch: float, **kwargs: Any) -> None:
+        super().__init__(bus, clock, **kwargs)
+        self.bridge = bridge
+        self.epoch = epoch
+        self.pending: list[can.Message] = []
+        self.commands = WindowCounter()
+        self.reply_latency = Percentiles()
+        self._fb_sent_at: float | None = None
+
+    def on_frame(self, msg: can.Message, t: float) -> None:
+        if msg.arbitration_id != dbc.VALVE_COMMAND_ID:
+            return
+        self.pending.append(msg)
+        self.commands.arrived()
+        if self._fb_sent_at is not None:
+            self.reply_latency.add(t - self._fb_sent_at)
+            self._fb_sent_at = None
+
+    def on_tick(self, k: int, late_s: float) -> bool:
+        self.commands.close()
+        frames, self.pending = self.pending, []
+        t_rel = max(self.clock.deadline(k) - self.epoch, 0.0)
+        self.bridge.tick(t_rel, frames)
+        self._fb_sent_at = self.clock.now()
+        return True
+
+    def figures(self) -> dict[str, Any]:
+        b = self.bridge
+        return {
+            "reply_latency_ms": self.reply_latency.summary(),
+            "missing_commands": self.commands.missing,
+            "late_commands": self.commands.late,
+            "commands_used": b.commands_used,
+            "rejected": dict(b.rejected),
+            "valve_timeouts": b.timeouts,
+            "valve_timeout_now": b.valve_timeout,
+            "send_errors": b.send_errors,
+        }

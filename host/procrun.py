@@ -1,0 +1,343 @@
+"""``pneubench run --processes``: every node its own process on the wall clock.
+
+The run starts (in this order, each waiting for the previous ``ready``):
+
+1. a bus server (``pneubench bus-server --port 0``) unless python-can
+   options or configuration already name a bus, in which case every node
+   joins that bus;
+2. ``pneubench log`` writing the run's trace;
+3. ``pneubench plant`` and ``pneubench firmware``;
+4. ``pneubench host``, whose first setpoint goes out at the epoch, a moment
+   after everything is up.
+
+When the host has sent the scenario's last setpoint, the plant and the
+firmware are stopped with SIGTERM, then the logger (so it has every frame),
+then the bus server.  SIGINT or SIGTERM to the run does the same at once.
+Each node writes its figures to ``nodes/NAME.json``; the metrics are then
+computed from the trace exactly as for the in-process bench, plus each
+node's timing.  ``kill`` entries SIGKILL a node at a scenario time, to see
+the others detect the silence.
+
+The nodes get the bus as python-can configuration in their environment
+(``CAN_CONFIG``), so they open it as ``can.Bus()`` would.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import can
+
+import dbc
+from host import metrics as metrics_mod
+from host.bench import BenchOptions, BenchResult, write_json
+from host.realtime import PERIOD_S, Percentiles, StopFlag, stop_on_signals
+from host.trace import Record, read
+
+NODES = ("log", "plant", "firmware", "host")
+KILLABLE = ("plant", "firmware", "host")
+READY_TIMEOUT_S = 20.0
+"""A node that has not printed ``ready`` by then fails the run (its stderr is shown)."""
+STOP_TIMEOUT_S = 10.0
+ENV_KEYS = ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG")
+
+
+@dataclass
+class ProcessOptions:
+    trigger: str = "timer"
+    kills: list[tuple[str, float]] = field(default_factory=list)
+    """(node, scenario time s): SIGKILL that node then."""
+    config_context: str | None = None
+    startup_s: float = 2.0
+    """Time allowed for every node to start before scenario time 0."""
+
+
+def resolve_bus(bus_kwargs: dict[str, Any] | None, context: str | None) -> dict[str, Any] | None:
+    """The bus every node joins: the options or python-can's configuration; None if neither."""
+    given = {k: v for k, v in (bus_kwargs or {}).items() if k != "config_context"}
+    try:
+        config = dict(can.util.load_config(config=given, context=context))
+    except can.CanInterfaceNotImplementedError:
+        if given:
+            raise ValueError(f"the CAN bus options {given} name no usable interface") from None
+        return None
+    if config.get("interface") == "virtual":
+        raise ValueError("interface 'virtual' lives inside one process; --processes needs a "
+                         "bus shared between processes (remote, socketcan), or no bus options "
+                         "to start its own server")
+    try:
+        json.dumps(config)
+    except TypeError as exc:
+        raise ValueError(f"the bus configuration cannot be passed to the nodes: {exc}") from None
+    return config
+
+
+class _Child:
+    """One node process: its command, stdout reader (``ready``, final JSON), and log files."""
+
+    def __init__(self, name: str, argv: list[str], env: dict[str, str], out_dir: Path) -> None:
+        self.name = name
+        self.err_path = out_dir / f"{name}.err"
+        self._err = open(self.err_path, "wb")  # noqa: SIM115 - closed in close()
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self._err, env=env,
+                                     start_new_session=True)
+        self.ready = threading.Event()
+        self.lines: list[str] = []
+        self.killed = False
+        self._reader = threading.Thread(target=self._read, args=(self.proc.stdout,),
+                                        daemon=True, name=f"{name}-stdout")
+        self._reader.start()
+
+    def _read(self, stream: IO[bytes] | None) -> None:
+        assert stream is not None
+        for raw in stream:
+            line = raw.decode(errors="replace").rstrip("\n")
+            self.lines.append(line)
+            if not self.ready.is_set():
+                self.ready.set()
+        self.ready.set()  # EOF: wake a waiter; it checks whether the child is alive
+
+    def first_line(self) -> str:
+        return self.lines[0] if self.lines else ""
+
+    def wait_ready(self, timeout: float) -> None:
+        if not self.ready.wait(timeout) or self.proc.poll() is not None and not self.lines:
+            self.stop(signal.SIGKILL)
+            raise OSError(f"node {self.name} did not start: {self.last_error()}")
+
+    def last_error(self) -> str:
+        self._err.flush()
+        try:
+            lines = [ln for ln in self.err_path.read_text(errors="replace").splitlines() if ln]
+        except OSError:
+            lines = []
+        return lines[-1] if lines else f"exit status {self.proc.poll()}"
+
+    def send(self, signum: int) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.proc.send_signal(signum)
+            except ProcessLookupError:
+                pass
+
+    def stop(self, signum: int = signal.SIGTERM, timeout: float = STOP_TIMEOUT_S) -> int:
+        self.send(signum)
+        try:
+            rc = self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            rc = self.proc.wait()
+        self._reader.join(timeout=1.0)
+        return rc
+
+    def close(self) -> None:
+        self._err.close()
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "host.cli", *args]
+
+
+def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
+                  progress: Callable[[int, int], None] | None = None) -> BenchResult:
+    """Run the scenario with one process per node; write the trace, metrics.json and plots."""
+    sc = opts.scenario
+    progress = progress if progress is not None else opts.progress
+    if opts.nvm_path is not None and sc.gains:
+        raise ValueError("--nvm boots the firmware from its NVM image; the scenario's [gains] "
+                         "would be ignored: use one or the other")
+    for node, t in popts.kills:
+        if node not in KILLABLE:
+            raise ValueError(f"--kill: unknown node {node!r}; one of {', '.join(KILLABLE)}")
+        if not 0 <= t < sc.duration_s:
+            raise ValueError(f"--kill {node}@{t:g}: the time must be within the scenario "
+                             f"(0..{sc.duration_s:g} s)")
+    out = Path(opts.out_dir)
+    node_dir = out / "nodes"
+    node_dir.mkdir(parents=True, exist_ok=True)
+    trace_path = out / opts.trace_name
+    scenario_arg = _scenario_file(sc, node_dir)
+    bus = resolve_bus(opts.bus_kwargs, popts.config_context)
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_KEYS)}
+    env["PYTHONUNBUFFERED"] = "1"
+    children: dict[str, _Child] = {}
+    stop = StopFlag()
+    server: _Child | None = None
+    kills_done: list[dict[str, Any]] = []
+    epoch = math.nan
+    t_wall0 = time.perf_counter()
+    try:
+        with stop_on_signals(stop):
+            if bus is None:
+                server = _Child("bus-server", _cli("bus-server", "--port", "0"), env, node_dir)
+                server.wait_ready(READY_TIMEOUT_S)
+                bus = {"interface": "remote", "channel": server.first_line()}
+            env["CAN_CONFIG"] = json.dumps(bus)
+
+            def start(name: str, *args: str) -> _Child:
+                child = _Child(name, _cli(name, *args, "--stats", str(node_dir / f"{name}.json")),
+                               env, node_dir)
+                children[name] = child
+                return child
+
+            # scenario time 0 on the 10 ms grid, far enough ahead for every node to start
+            epoch = _grid(time.time() + popts.startup_s)
+            fw_args = ["--trigger", popts.trigger]
+            fw_args += (["--nvm", str(opts.nvm_path)] if opts.nvm_path is not None
+                        else ["--scenario", scenario_arg])
+            start("log", str(trace_path))
+            start("plant", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}")
+            start("firmware", *fw_args)
+            host = start("host", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}")
+            for child in children.values():
+                child.wait_ready(READY_TIMEOUT_S)
+            if time.time() > epoch - PERIOD_S:
+                raise OSError(f"the nodes took longer than {popts.startup_s:g} s to start; "
+                              "give them more with --startup-s")
+            _wait_host(host, epoch, sc.n_ticks, stop, popts.kills, children, kills_done,
+                       progress)
+    finally:
+        for name in ("host", "plant", "firmware"):
+            if name in children:
+                children[name].send(signal.SIGTERM)
+        for name in ("host", "plant", "firmware", "log"):
+            if name in children:
+                children[name].stop()
+        if server is not None:
+            server.stop()
+            server.close()
+        for child in children.values():
+            child.close()
+    wall = time.perf_counter() - t_wall0
+
+    stats = {name: _read_stats(node_dir / f"{name}.json") for name in NODES}
+    records = _window(read(trace_path), epoch, sc.duration_s)
+    m: dict[str, Any] = {"scenario": sc.name}
+    series = metrics_mod.decode(records, t0=0.0) if records else None
+    if series is not None:
+        m.update(metrics_mod.compute(records, series))
+    m["controller"] = sc.controller
+    m["clock"] = "realtime"
+    m["processes"] = True
+    m["firmware_trigger"] = popts.trigger
+    m["bus"] = {k: v for k, v in bus.items() if k in ("interface", "channel")} if bus else None
+    m["wall_time_s"] = round(wall, 4)
+    m["interrupted"] = bool(stop) or (stats["host"] or {}).get("stopped_by") != "done"
+    m["deadline_misses"] = sum((s or {}).get("overruns", 0) for s in stats.values())
+    m["timing"] = _timing(stats, read(trace_path), epoch, sc.duration_s)
+    if kills_done:
+        m["kills"] = kills_done
+    m["nodes"] = stats
+    host_stats = stats["host"] or {}
+    if host_stats.get("gain_changes"):
+        m["gain_changes"] = host_stats["gain_changes"]
+    metrics_path = out / "metrics.json"
+    write_json(metrics_path, m)
+    plots: list[Path] = []
+    if opts.plots and series is not None:
+        from host.plots import plot_run, plot_trials
+
+        title = f"{sc.name}: {sc.controller} (processes)"
+        plots = plot_run(series, out, title=title, payload=list(sc.payload))
+        plots += plot_trials(m.get("trials", []), out, title=title)
+    if stop:
+        raise KeyboardInterrupt
+    return BenchResult(m, trace_path, metrics_path, plots)
+
+
+def _grid(t: float) -> float:
+    return math.ceil(t / PERIOD_S) * PERIOD_S
+
+
+def _scenario_file(sc: Any, node_dir: Path) -> str:
+    from host.scenario import freeze
+
+    return str(freeze(sc, node_dir / "scenario.json"))
+
+
+def _wait_host(host: _Child, epoch: float, n_ticks: int, stop: StopFlag,
+               kills: list[tuple[str, float]], children: dict[str, _Child],
+               kills_done: list[dict[str, Any]],
+               progress: Callable[[int, int], None] | None) -> None:
+    """Wait for the host to finish its scenario; SIGKILL nodes on schedule; report progress."""
+    pending = sorted(kills, key=lambda kt: kt[1])
+    while not stop:
+        try:
+            host.proc.wait(timeout=0.05)
+            break
+        except subprocess.TimeoutExpired:
+            pass
+        t = time.time() - epoch
+        while pending and t >= pending[0][1]:
+            name, t_kill = pending.pop(0)
+            child = children[name]
+            child.send(signal.SIGKILL)
+            child.killed = True
+            kills_done.append({"node": name, "t_s": round(t, 3), "scheduled_t_s": t_kill})
+        if progress is not None:
+            progress(min(max(int(t / PERIOD_S), 0), n_ticks), n_ticks)
+    if progress is not None and not stop:
+        progress(n_ticks, n_ticks)
+
+
+def _read_stats(path: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+WINDOW_LEAD_S = 0.005
+"""Frames of tick k lie in [t_k - 5 ms, t_k + 5 ms): the host's setpoint at -3 ms included."""
+
+
+def _window(records: list[Record], epoch: float, duration_s: float) -> list[Record]:
+    """The scenario's frames, timestamps made relative to its epoch (pre-roll dropped)."""
+    lo, hi = -WINDOW_LEAD_S, duration_s - WINDOW_LEAD_S
+    out = []
+    for r in records:
+        t = r.t_s - epoch
+        if lo <= t < hi:
+            out.append(Record(t, r.can_id, r.data))
+    return out
+
+
+def _timing(stats: dict[str, dict[str, Any] | None], records: list[Record], epoch: float,
+            duration_s: float) -> dict[str, Any]:
+    """Each node's period error, overruns, latencies and late/missing frames, and the bus's view.
+
+    ``bus_reply_latency_ms``: PLANT_FEEDBACK to the next VALVE_COMMAND as the
+    trace's timestamps show them (a bus analyser's view), within the scenario.
+    """
+    bus_latency = Percentiles()
+    fb_t: float | None = None
+    for r in _window(records, epoch, duration_s):
+        if r.can_id == dbc.PLANT_FEEDBACK_ID:
+            fb_t = r.t_s
+        elif r.can_id == dbc.VALVE_COMMAND_ID and fb_t is not None:
+            bus_latency.add(r.t_s - fb_t)
+            fb_t = None
+    keys = ("period_error_ms", "overruns", "skipped_periods", "reply_latency_ms",
+            "missing_commands", "late_commands", "missing_feedback", "late_feedback",
+            "missing_status", "late_status", "watchdog_ticks", "rearms")
+    out: dict[str, Any] = {}
+    for name, s in stats.items():
+        if s is None:
+            out[name] = None
+            continue
+        out[name] = {k: s[k] for k in keys if k in s}
+    out["bus_reply_latency_ms"] = bus_latency.summary()
+    return out

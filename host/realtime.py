@@ -1,0 +1,155 @@
+"""One node process on the wall clock: its 100 Hz grid, stop signals and timing figures.
+
+Separate MCUs on a bench each run their own timer.  Here every node process
+keeps absolute deadlines on a shared grid of the wall clock::
+
+    t_k = k * 10 ms + phase          (k: grid index, t: Unix seconds)
+
+so nodes started independently agree on where a period starts without any
+synchronisation frame, and each node's phase (the plant at 0, the host's
+setpoint a few ms before it, a timer-driven firmware a few ms after it) fixes
+the order of work within a period, as the in-process bench's tick does.
+Deadlines are kept on ``time.monotonic`` (immune to clock steps); the grid is
+converted once at start.
+
+:class:`GridClock` is injectable (``now`` and ``sleep`` functions): tests
+drive it with a fake clock and never sleep.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+PERIOD_S = 0.01
+OVERRUN_TOLERANCE_S = 0.002
+"""A period that starts more than this after its deadline is an overrun."""
+
+
+class GridClock:
+    """Absolute deadlines on the shared 10 ms grid, shifted by this node's phase.
+
+    Parameters
+    ----------
+    phase_s : float
+        Offset of this node's deadlines from the grid (may be negative).
+    wall, mono : callables returning seconds
+        ``time.time`` and ``time.monotonic`` unless injected.
+    """
+
+    def __init__(self, phase_s: float = 0.0, *, period_s: float = PERIOD_S,
+                 wall: Callable[[], float] = time.time,
+                 mono: Callable[[], float] = time.monotonic) -> None:
+        self.phase_s = phase_s
+        self.period_s = period_s
+        self._mono = mono
+        self._offset = wall() - mono()  # wall = mono + offset, fixed for the run
+
+    def now(self) -> float:
+        """Wall time (Unix seconds) on this node's monotonic clock."""
+        return self._mono() + self._offset
+
+    def deadline(self, k: int) -> float:
+        return k * self.period_s + self.phase_s
+
+    def index_after(self, t: float) -> int:
+        """The first grid index whose deadline is strictly after ``t``."""
+        return math.floor((t - self.phase_s) / self.period_s) + 1
+
+    def remaining(self, k: int) -> float:
+        return self.deadline(k) - self.now()
+
+
+class Percentiles:
+    """Samples of one figure, summarised as p50/p99/max (nearest rank)."""
+
+    def __init__(self) -> None:
+        self.samples: list[float] = []
+
+    def add(self, value: float) -> None:
+        self.samples.append(value)
+
+    def summary(self, scale: float = 1e3, digits: int = 3) -> dict[str, float | int] | None:
+        """p50, p99, max in ``1/scale`` units (ms by default); None without samples."""
+        if not self.samples:
+            return None
+        s = sorted(self.samples)
+        n = len(s)
+
+        def rank(q: float) -> float:
+            return round(s[min(n - 1, max(0, math.ceil(q * n) - 1))] * scale, digits)
+        return {"n": n, "p50": rank(0.50), "p99": rank(0.99), "max": round(s[-1] * scale, digits)}
+
+
+class StopFlag:
+    """Set by SIGINT or SIGTERM: the node finishes its period, then closes cleanly."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+
+    def __bool__(self) -> bool:
+        return self.signal is not None
+
+    def set(self, signum: int = signal.SIGTERM) -> None:
+        self.signal = signum
+
+
+@contextmanager
+def stop_on_signals(flag: StopFlag) -> Iterator[StopFlag]:
+    """Route SIGINT and SIGTERM to ``flag`` for the duration (main thread only)."""
+    def handler(signum: int, frame: object) -> None:
+        flag.set(signum)
+    previous = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, handler)
+    except ValueError:  # not the main thread: the caller sets the flag itself
+        pass
+    try:
+        yield flag
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+class StatsFile:
+    """A node's figures as JSON, rewritten atomically about once a second.
+
+    A node killed with SIGKILL leaves the figures of its last second; a node
+    that stops cleanly writes its final figures.
+    """
+
+    def __init__(self, path: Path | None, *, every_s: float = 1.0,
+                 mono: Callable[[], float] = time.monotonic) -> None:
+        self.path = Path(path) if path is not None else None
+        self.every_s = every_s
+        self._mono = mono
+        self._last = -math.inf
+
+    def maybe_write(self, make: Callable[[], dict[str, Any]]) -> None:
+        if self.path is None:
+            return
+        now = self._mono()
+        if now - self._last >= self.every_s:
+            self._last = now
+            self.write(make())
+
+    def write(self, data: dict[str, Any]) -> None:
+        if self.path is None:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(self.path.name + f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
+        os.replace(tmp, self.path)
+
+
+def announce(line: str) -> None:
+    """One line on stdout, flushed: how a node tells its parent it is up."""
+    print(line, flush=True)
