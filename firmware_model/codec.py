@@ -32,11 +32,13 @@ PLANT_FEEDBACK_FRAME_ID = 0x100
 VALVE_COMMAND_FRAME_ID = 0x110
 SETPOINT_FRAME_ID = 0x120
 CONTROLLER_STATUS_FRAME_ID = 0x130
+CONTROLLER_TIMING_FRAME_ID = 0x131
 
 PLANT_FEEDBACK_LENGTH = 8
 VALVE_COMMAND_LENGTH = 4
 SETPOINT_LENGTH = 8
 CONTROLLER_STATUS_LENGTH = 8
+CONTROLLER_TIMING_LENGTH = 8
 
 POSITION_OFFSET_UM = 1000
 """RodPosition / PositionSetpoint: um = raw - 1000 (offset -0.001 m, factor 1 um)."""
@@ -50,6 +52,8 @@ CONTROLLER_SELECT_RAW_MAX = 2
 NODE_STATE_RAW_MAX = 4
 TRACKING_ERROR_RAW_MIN = -32_768
 TRACKING_ERROR_RAW_MAX = 32_767
+TIMING_P99_RAW_MAX = 1023      # PeriodErrorP99, ReplyLatencyP99: 10 us units
+TIMING_MAX_RAW_MAX = 4095      # PeriodErrorMax: 10 us units
 
 
 class PlantFeedback(NamedTuple):
@@ -95,6 +99,19 @@ class ControllerStatus(NamedTuple):
     rejected_frames: int
     timeout_count: int
     overrun_count: int
+
+
+class ControllerTiming(NamedTuple):
+    """CONTROLLER_TIMING (0x131, 8 bytes), raw values (times in 10 us)."""
+
+    crc: int
+    alive_counter: int
+    trigger: int
+    period_error_p99: int
+    period_error_max: int
+    reply_latency_p99: int
+    late_frames: int
+    missing_frames: int
 
 
 # ---------------------------------------------------------------- PLANT_FEEDBACK
@@ -235,6 +252,37 @@ def controller_status_node_state_is_in_range(raw: int) -> bool:
 
 def controller_status_active_controller_is_in_range(raw: int) -> bool:
     return 0 <= raw <= CONTROLLER_SELECT_RAW_MAX
+
+
+# ---------------------------------------------------------------- CONTROLLER_TIMING
+def controller_timing_pack(msg: ControllerTiming) -> bytes:
+    """Pack raw values into the 8-byte payload."""
+    v = (
+        (msg.crc & 0xFF)
+        | (msg.alive_counter & 0xF) << 8
+        | (msg.trigger & 0x1) << 12
+        | (msg.period_error_p99 & 0x3FF) << 16
+        | (msg.period_error_max & 0xFFF) << 26
+        | (msg.reply_latency_p99 & 0x3FF) << 38
+        | (msg.late_frames & 0xFF) << 48
+        | (msg.missing_frames & 0xFF) << 56
+    )
+    return v.to_bytes(8, "little")
+
+
+def controller_timing_unpack(data: bytes | bytearray) -> ControllerTiming:
+    """Unpack the first 8 bytes of ``data``."""
+    v = int.from_bytes(data[:8], "little")
+    return ControllerTiming(
+        v & 0xFF,
+        (v >> 8) & 0xF,
+        (v >> 12) & 0x1,
+        (v >> 16) & 0x3FF,
+        (v >> 26) & 0xFFF,
+        (v >> 38) & 0x3FF,
+        (v >> 48) & 0xFF,
+        (v >> 56) & 0xFF,
+    )
 
 
 # ---------------------------------------------------------------- float helpers (host side)

@@ -10,7 +10,8 @@ Per tick, in this order (the bench calls it after the plant sent PLANT_FEEDBACK)
 3. state machine (below);
 4. control step of the active law in RUN, 0 V in every other state;
 5. transmit VALVE_COMMAND (applied by the plant during the next period), then
-   CONTROLLER_STATUS.
+   CONTROLLER_STATUS; once a second, CONTROLLER_TIMING when the runtime keeps
+   task timing (:meth:`FirmwareNode.enable_timing`, a node process on a timer).
 
 State machine (NodeState values of the DBC)::
 
@@ -56,6 +57,7 @@ from firmware_model.controllers import (
 from firmware_model.fixedpoint import div_round, ssat
 from firmware_model.hal import CanDriver, CanFrame
 from firmware_model.params import Params, default_params, range_error
+from firmware_model.timing import TaskTiming
 
 # NodeState values (DBC VAL_ 304 NodeState)
 STATE_INIT = 0
@@ -165,6 +167,8 @@ class FirmwareNode:
         self.pid = Pid(params)
         self.lilc = LearningIlc(params)
         self.laws = (self.ilc, self.pid, self.lilc)
+        self.timing: TaskTiming | None = None
+        self.trigger_frame = 0
         self.reset()
 
     # ------------------------------------------------------------------ setup
@@ -201,8 +205,25 @@ class FirmwareNode:
         self.valve_timeout = 0
         self.pressure_a = 0
         self.pressure_b = 0
+        self._tx_counter_tm = 0
+        if self.timing is not None:
+            self.timing = TaskTiming()
         for law in self.laws:
             law.reset()
+
+    def enable_timing(self, *, trigger_frame: bool) -> None:
+        """Run on a timer of its own: keep task timing and send CONTROLLER_TIMING each second.
+
+        ``trigger_frame``: the control step runs on each PLANT_FEEDBACK arrival
+        rather than on the timer (reported in the frame).
+        """
+        self.timing = TaskTiming()
+        self.trigger_frame = int(trigger_frame)
+
+    def note_timing(self, period_err_us: int, reply_us: int) -> None:
+        """The timer's figures for the coming tick: its lateness and the last reply latency."""
+        if self.timing is not None:
+            self.timing.note(period_err_us, reply_us)
 
     @property
     def rejections_by_reason(self) -> dict[str, int]:
@@ -312,11 +333,13 @@ class FirmwareNode:
         fb_ok = False
         sp_ok = False
         fb_bad = False
+        fb_frames = 0
         for frame in self.driver.receive():
             cid = frame.can_id
             if cid == codec.PLANT_FEEDBACK_FRAME_ID:
                 if self._rx_feedback(frame.data):
                     fb_ok = True
+                    fb_frames += 1
                     self.valid_run += 1
                 else:
                     fb_bad = True
@@ -410,6 +433,8 @@ class FirmwareNode:
         self.fault_flags = flags
         self.ticks += 1
         self._transmit()
+        if self.timing is not None and self.timing.close_tick(fb_frames):
+            self._transmit_timing()
 
     def _enter_safe(self, fb_timed_out: bool) -> int:
         if fb_timed_out and self.timeout_count < TIMEOUT_COUNT_MAX:
@@ -421,6 +446,21 @@ class FirmwareNode:
         return STATE_SAFE
 
     # ------------------------------------------------------------------ tx
+    def _transmit_timing(self) -> None:
+        tm = self.timing
+        assert tm is not None
+        c = (self._tx_counter_tm + 1) & 0x0F
+        self._tx_counter_tm = c
+        data = bytearray(codec.controller_timing_pack(codec.ControllerTiming(
+            0, c, self.trigger_frame,
+            min(div_round(tm.p99_period_us, 10), codec.TIMING_P99_RAW_MAX),
+            min(div_round(tm.max_period_us, 10), codec.TIMING_MAX_RAW_MAX),
+            min(div_round(tm.p99_reply_us, 10), codec.TIMING_P99_RAW_MAX),
+            tm.late, tm.missing)))
+        data[0] = e2e.crc8(codec.CONTROLLER_TIMING_FRAME_ID, data)
+        if not self.driver.send(CanFrame(codec.CONTROLLER_TIMING_FRAME_ID, bytes(data))):
+            self.tx_failures += 1
+
     def _transmit(self) -> None:
         c = (self._tx_counter_vc + 1) & 0x0F
         self._tx_counter_vc = c

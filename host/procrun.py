@@ -321,11 +321,23 @@ def _timing(stats: dict[str, dict[str, Any] | None], records: list[Record], epoc
 
     ``bus_reply_latency_ms``: PLANT_FEEDBACK to the next VALVE_COMMAND as the
     trace's timestamps show them (a bus analyser's view), within the scenario.
+    ``firmware_reported``: what the firmware itself sent in CONTROLLER_TIMING
+    (the worst window figures, and its late/missing counts at the end).
     """
     bus_latency = Percentiles()
     fb_t: float | None = None
+    reported: dict[str, Any] = {"frames": 0}
+    timing_msg = dbc.load().get_message_by_frame_id(dbc.CONTROLLER_TIMING_ID)
     for r in _window(records, epoch, duration_s):
-        if r.can_id == dbc.PLANT_FEEDBACK_ID:
+        if r.can_id == dbc.CONTROLLER_TIMING_ID and len(r.data) == timing_msg.length:
+            sig = timing_msg.decode(r.data, decode_choices=False)
+            reported["frames"] += 1
+            for name in ("PeriodErrorP99", "PeriodErrorMax", "ReplyLatencyP99"):
+                key = f"worst_{name}_ms"
+                reported[key] = max(reported.get(key, 0.0), round(sig[name] * 1e3, 3))
+            reported["late_frames"] = int(sig["LateFrames"])
+            reported["missing_frames"] = int(sig["MissingFrames"])
+        elif r.can_id == dbc.PLANT_FEEDBACK_ID:
             fb_t = r.t_s
         elif r.can_id == dbc.VALVE_COMMAND_ID and fb_t is not None:
             bus_latency.add(r.t_s - fb_t)
@@ -340,4 +352,5 @@ def _timing(stats: dict[str, dict[str, Any] | None], records: list[Record], epoc
             continue
         out[name] = {k: s[k] for k in keys if k in s}
     out["bus_reply_latency_ms"] = bus_latency.summary()
+    out["firmware_reported"] = reported
     return out

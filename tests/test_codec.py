@@ -31,6 +31,12 @@ FRAMES = [
       "active_controller": "ActiveController", "fault_flags": "FaultFlags",
       "tracking_error": "TrackingError", "rejected_frames": "RejectedFrames",
       "timeout_count": "TimeoutCount", "overrun_count": "OverrunCount"}),
+    ("CONTROLLER_TIMING", codec.controller_timing_pack, codec.controller_timing_unpack,
+     codec.ControllerTiming,
+     {"crc": "Crc", "alive_counter": "AliveCounter", "trigger": "Trigger",
+      "period_error_p99": "PeriodErrorP99", "period_error_max": "PeriodErrorMax",
+      "reply_latency_p99": "ReplyLatencyP99", "late_frames": "LateFrames",
+      "missing_frames": "MissingFrames"}),
 ]
 
 

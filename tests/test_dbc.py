@@ -15,7 +15,7 @@ CYCLIC = ("PLANT_FEEDBACK", "VALVE_COMMAND", "SETPOINT", "CONTROLLER_STATUS")
 def test_loads_in_strict_mode() -> None:
     db = cantools.database.load_file(str(dbc.DBC_PATH), database_format="dbc", strict=True)
     names = {m.name for m in db.messages}
-    assert names == set(CYCLIC) | {"XCP_MASTER", "XCP_SLAVE"}
+    assert names == set(CYCLIC) | {"CONTROLLER_TIMING", "XCP_MASTER", "XCP_SLAVE"}
 
 
 def test_every_signal_has_unit_min_and_max() -> None:
@@ -48,12 +48,22 @@ def test_cyclic_messages_carry_cycle_time_data_id_crc_and_counter() -> None:
         assert (cnt.start, cnt.length) == (8, 4)
 
 
+def test_timing_message_is_protected_and_once_a_second() -> None:
+    msg = dbc.load().get_message_by_name("CONTROLLER_TIMING")
+    assert msg.cycle_time == 1000
+    assert msg.dbc.attributes["E2EDataId"].value == msg.frame_id
+    assert (msg.get_signal_by_name("Crc").start, msg.get_signal_by_name("Crc").length) == (0, 8)
+    cnt = msg.get_signal_by_name("AliveCounter")
+    assert (cnt.start, cnt.length) == (8, 4)
+
+
 def test_frame_id_constants_match() -> None:
     db = dbc.load()
     assert db.get_message_by_name("PLANT_FEEDBACK").frame_id == dbc.PLANT_FEEDBACK_ID
     assert db.get_message_by_name("VALVE_COMMAND").frame_id == dbc.VALVE_COMMAND_ID
     assert db.get_message_by_name("SETPOINT").frame_id == dbc.SETPOINT_ID
     assert db.get_message_by_name("CONTROLLER_STATUS").frame_id == dbc.CONTROLLER_STATUS_ID
+    assert db.get_message_by_name("CONTROLLER_TIMING").frame_id == dbc.CONTROLLER_TIMING_ID
     assert db.get_message_by_name("XCP_MASTER").frame_id == dbc.XCP_MASTER_ID
     assert db.get_message_by_name("XCP_SLAVE").frame_id == dbc.XCP_SLAVE_ID
 

@@ -72,6 +72,9 @@ class FirmwareProgram(NodeLoop):
         self._fb_at: float | None = None  # arrival of the newest position not yet used
         self._stepped = False  # frame trigger: a step ran since the last timer tick
         self.watchdog_ticks = 0
+        self._late_us = 0
+        self._reply_us = 0
+        node.enable_timing(trigger_frame=trigger == "frame")
 
     def on_frame(self, msg: can.Message, t: float) -> None:
         if msg.arbitration_id == dbc.XCP_MASTER_ID:
@@ -91,13 +94,18 @@ class FirmwareProgram(NodeLoop):
                 self._stepped = True
 
     def _step(self) -> None:
+        # the MCU's timer figures, in integer us, for the node's CONTROLLER_TIMING
+        self.node.note_timing(self._late_us, self._reply_us)
         self.node.tick()
         if self._fb_at is not None:
-            self.reply_latency.add(self.clock.now() - self._fb_at)
+            reply = self.clock.now() - self._fb_at
+            self.reply_latency.add(reply)
+            self._reply_us = round(reply * 1e6)
             self._fb_at = None
 
     def on_tick(self, k: int, late_s: float) -> bool:
         self.feedback.close()
+        self._late_us = round(late_s * 1e6)
         if self.trigger == "timer":
             if late_s > OVERRUN_TOLERANCE_S:
                 self.node.note_overrun()

@@ -1,0 +1,222 @@
+"""Node processes' wall-clock loop, on an injected clock: no test here sleeps."""
+
+from __future__ import annotations
+
+import can
+import pytest
+
+import dbc
+from firmware_model import codec, e2e
+from firmware_model.node import STATE_READY, STATE_RUN, STATE_SAFE, FirmwareNode
+from host.nodes import CATCH_UP_PERIODS, NodeLoop, WindowCounter
+from host.nodes.firmware import FirmwareProgram, QueuedDriver
+from host.nodes.host import SETPOINT_PHASE_S, HostProgram
+from host.nodes.plant import PlantProgram
+from host.realtime import GridClock, Percentiles, StopFlag
+from host.scenario import load
+from sim_bridge.node import BridgeNode
+from sim_bridge.params import PlantParams
+from sim_bridge.plant import Plant
+
+T0 = 1_700_000_000.0  # a wall time on the 10 ms grid (its floats resolve 0.24 us)
+
+
+class FakeTime:
+    def __init__(self, t: float = T0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class FakeBus:
+    """recv(timeout) advances the fake clock to the next scheduled arrival or by the timeout."""
+
+    def __init__(self, now: FakeTime, arrivals: list[tuple[float, can.Message]] | None = None
+                 ) -> None:
+        self.now = now
+        self.arrivals = sorted(arrivals or [], key=lambda a: a[0])
+        self.sent: list[tuple[float, can.Message]] = []
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        assert timeout is not None and timeout >= 0
+        if self.arrivals and self.arrivals[0][0] <= self.now.t + timeout:
+            t, msg = self.arrivals.pop(0)
+            self.now.t = max(self.now.t, t)
+            return msg
+        self.now.t += timeout
+        return None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent.append((self.now.t, msg))
+
+    def ids_sent(self) -> list[int]:
+        return [m.arbitration_id for _, m in self.sent]
+
+
+def clock(now: FakeTime, phase_s: float = 0.0) -> GridClock:
+    return GridClock(phase_s, wall=now, mono=now)
+
+
+class Recorder(NodeLoop):
+    def __init__(self, *args, work_s: dict[int, float] | None = None, **kwargs) -> None:  # noqa: ANN002, ANN003
+        super().__init__(*args, **kwargs)
+        self.work_s = work_s or {}
+        self.at: list[tuple[int, float]] = []
+
+    def on_tick(self, k: int, late_s: float) -> bool:
+        self.at.append((k, self.clock.now()))
+        self.clock._mono.t += self.work_s.get(len(self.at), 0.0)  # type: ignore[attr-defined]
+        return True
+
+
+def test_grid_deadlines_are_absolute_and_shifted_by_the_phase() -> None:
+    now = FakeTime(T0 + 0.0042)
+    c = clock(now, phase_s=0.003)
+    k = c.index_after(now())
+    assert c.deadline(k) == pytest.approx(T0 + 0.013)
+    assert c.deadline(k + 100) - c.deadline(k) == pytest.approx(1.0)
+
+
+def test_the_loop_ticks_on_the_grid_until_its_end() -> None:
+    now = FakeTime(T0 + 0.0005)
+    loop = Recorder(FakeBus(now), clock(now), end_t=T0 + 0.1)
+    stats = loop.run()
+    assert [(t - T0) * 1e3 for _, t in loop.at] == pytest.approx([10.0 * i for i in range(1, 10)],
+                                                                 abs=1e-3)
+    assert stats["ticks"] == 9 and stats["overruns"] == 0 and stats["stopped_by"] == "end"
+    assert stats["period_error_ms"]["max"] == 0.0
+
+
+def test_a_stall_is_an_overrun_and_the_missed_periods_are_caught_up() -> None:
+    now = FakeTime(T0)
+    loop = Recorder(FakeBus(now), clock(now), end_t=T0 + 0.2, work_s={3: 0.035})
+    stats = loop.run()
+    assert [k for k, _ in loop.at] == list(range(loop.at[0][0], loop.at[0][0] + 19))
+    assert stats["overruns"] == 3  # ticks 4, 5, 6 start 25, 15 and 5 ms late
+    assert stats["skipped_periods"] == 0
+    assert stats["period_error_ms"]["max"] == pytest.approx(25.0)
+
+
+def test_a_long_stall_skips_ahead_and_counts_the_periods() -> None:
+    now = FakeTime(T0)
+    stall = (CATCH_UP_PERIODS + 5) * 0.01
+    loop = Recorder(FakeBus(now), clock(now), end_t=T0 + 0.5, work_s={2: stall})
+    stats = loop.run()
+    assert stats["skipped_periods"] == CATCH_UP_PERIODS + 5
+    assert stats["ticks"] + stats["skipped_periods"] == 49
+
+
+def test_a_stop_signal_ends_the_loop_with_final_figures() -> None:
+    now = FakeTime(T0)
+    stop = StopFlag()
+
+    class StopAtThird(Recorder):
+        def on_tick(self, k: int, late_s: float) -> bool:
+            super().on_tick(k, late_s)
+            if len(self.at) == 3:
+                stop.set()
+            return True
+    stats = StopAtThird(FakeBus(now), clock(now), stop=stop).run()
+    assert stats["ticks"] == 3 and stats["stopped_by"].startswith("signal")
+
+
+def test_window_counter_tells_late_from_missing() -> None:
+    w = WindowCounter()
+    for n in (0, 1, 0, 2, 0, 0, 1, 1):
+        for _ in range(n):
+            w.arrived()
+        w.close()
+    assert (w.missing, w.late) == (3, 1)  # the leading empty period is before the first frame
+
+
+def test_percentiles_use_the_nearest_rank() -> None:
+    p = Percentiles()
+    for i in range(1, 201):
+        p.add(i / 1000)
+    assert p.summary() == {"n": 200, "p50": 100.0, "p99": 198.0, "max": 200.0}
+    assert Percentiles().summary() is None
+
+
+def _valve(counter: int, mv: int) -> can.Message:
+    data = bytearray(codec.valve_command_pack(codec.ValveCommand(0, counter, mv)))
+    e2e.protect(dbc.VALVE_COMMAND_ID, data, counter)
+    return can.Message(arbitration_id=dbc.VALVE_COMMAND_ID, data=data, is_extended_id=False)
+
+
+def test_the_plant_measures_the_round_trip_and_holds_the_newest_command() -> None:
+    now = FakeTime(T0 + 0.0001)
+    arrivals = [(T0 + 0.0107, _valve(1, 1500)), (T0 + 0.0209, _valve(2, -800))]
+    bus = FakeBus(now, arrivals)
+    bridge = BridgeNode(bus, Plant(PlantParams()))  # type: ignore[arg-type]
+    plant = PlantProgram(bus, bridge, clock(now), epoch=T0, end_t=T0 + 0.04)  # type: ignore[arg-type]
+    stats = plant.run()
+    assert bus.ids_sent() == [dbc.PLANT_FEEDBACK_ID] * 3
+    assert stats["reply_latency_ms"]["max"] == pytest.approx(0.9)
+    assert stats["reply_latency_ms"]["p50"] == pytest.approx(0.7)
+    assert stats["commands_used"] == 2 and bridge.voltage_v == pytest.approx(-0.8)
+    assert stats["missing_commands"] == 0
+
+
+def _feedback(counter: int, pos_um: int = 50_000) -> can.Message:
+    data = bytearray(codec.plant_feedback_pack(
+        codec.PlantFeedback(0, counter, 0, 0, pos_um + 1000, 5000, 5000)))
+    e2e.protect(dbc.PLANT_FEEDBACK_ID, data, counter)
+    return can.Message(arbitration_id=dbc.PLANT_FEEDBACK_ID, data=data, is_extended_id=False)
+
+
+def _firmware(now: FakeTime, arrivals: list[tuple[float, can.Message]], trigger: str,
+              phase_s: float) -> tuple[FirmwareProgram, FakeBus]:
+    bus = FakeBus(now, arrivals)
+    driver = QueuedDriver(bus)  # type: ignore[arg-type]
+    node = FirmwareNode(driver)
+    return FirmwareProgram(bus, node, driver, clock(now, phase_s), trigger=trigger,  # type: ignore[arg-type]
+                           end_t=T0 + 0.1), bus
+
+
+def test_the_frame_trigger_replies_on_arrival_and_its_timer_covers_silence() -> None:
+    now = FakeTime(T0)
+    arrivals = [(T0 + 0.0103 + 0.01 * i, _feedback(i + 1)) for i in range(4)]  # then silence
+    fw, bus = _firmware(now, arrivals, "frame", 0.005)
+    stats = fw.run()
+    valve_at = [t for t, m in bus.sent if m.arbitration_id == dbc.VALVE_COMMAND_ID]
+    assert valve_at[:4] == pytest.approx([T0 + 0.0103 + 0.01 * i for i in range(4)])
+    assert stats["reply_latency_ms"]["max"] == 0.0  # the fake clock does not move during a step
+    assert stats["watchdog_ticks"] >= 4  # the silent periods still tick: feedback ages out
+    assert stats["state"] == "READY" and stats["missing_feedback"] >= 4
+
+
+def test_the_timer_trigger_uses_the_newest_position_at_its_tick() -> None:
+    now = FakeTime(T0)
+    arrivals = [(T0 + 0.0004 + 0.01 * i, _feedback(i + 1)) for i in range(1, 10)]
+    fw, bus = _firmware(now, arrivals, "timer", 0.003)
+    stats = fw.run()
+    valve_at = [t for t, m in bus.sent if m.arbitration_id == dbc.VALVE_COMMAND_ID]
+    phases_ms = [((t - T0) * 1e3 + 5.0) % 10.0 - 5.0 for t in valve_at]
+    assert phases_ms == pytest.approx([3.0] * len(valve_at), abs=1e-3)
+    assert stats["reply_latency_ms"]["p50"] == pytest.approx(2.6)
+    assert fw.node.state == STATE_READY
+
+
+def _status(counter: int, state: int) -> can.Message:
+    data = bytearray(codec.controller_status_pack(
+        codec.ControllerStatus(0, counter, state, 0, 0, 0, 0, 0, 0)))
+    e2e.protect(dbc.CONTROLLER_STATUS_ID, data, counter)
+    return can.Message(arbitration_id=dbc.CONTROLLER_STATUS_ID, data=data, is_extended_id=False)
+
+
+def test_the_host_starts_at_the_epoch_and_rearms_a_safe_firmware_once() -> None:
+    now = FakeTime(T0)
+    epoch = T0 + 0.05
+    sc = load("paper-tracking", duration_s=0.2)
+    states = [STATE_RUN] * 6 + [STATE_SAFE] * 6 + [STATE_READY] * 3 + [STATE_RUN] * 10
+    arrivals = [(epoch + 0.004 + 0.01 * i, _status(i & 0xF, s)) for i, s in enumerate(states)]
+    bus = FakeBus(now, arrivals)
+    host = HostProgram(bus, sc, clock(now, SETPOINT_PHASE_S), epoch=epoch)  # type: ignore[arg-type]
+    stats = host.run()
+    setpoints = [(t, m) for t, m in bus.sent if m.arbitration_id == dbc.SETPOINT_ID]
+    assert len(setpoints) == sc.n_ticks == stats["setpoints_sent"]
+    assert setpoints[0][0] == pytest.approx(epoch + SETPOINT_PHASE_S)
+    enables = [codec.setpoint_unpack(m.data).enable for _, m in setpoints]
+    assert enables.count(0) == 1 and stats["rearms"] == 1
+    assert stats["firmware_state_entries"] == {"RUN": 2, "SAFE": 1, "READY": 1}
