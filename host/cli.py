@@ -50,4 +50,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # ``python -m host.cli``: run the imported module's main, so that the commands'
+    # ``host.cli.CliError`` is the class caught there (not a ``__main__`` copy)
+    from host.cli import main as _main
+
+    sys.exit(_main())

@@ -273,10 +273,13 @@ def _wait_host(host: _Child, epoch: float, n_ticks: int, stop: StopFlag,
                progress: Callable[[int, int], None] | None) -> None:
     """Wait for the host to finish its scenario; SIGKILL nodes on schedule; report progress."""
     pending = sorted(kills, key=lambda kt: kt[1])
+    end_t = n_ticks * PERIOD_S
     while not stop:
         try:
             host.proc.wait(timeout=0.05)
-            break
+            # a killed host: the others run on to the scenario's end, seeing its silence
+            if not host.killed or time.time() - epoch >= end_t:
+                break
         except subprocess.TimeoutExpired:
             pass
         t = time.time() - epoch

@@ -32,8 +32,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--trace", default=DEFAULT_TRACE, metavar="FILE",
                    help="trace file name in --out; its suffix picks the format "
                    "(.blf, .asc, .log candump, .csv, .trc, .mf4)")
-    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
-                   help="lock-step simulated time (default) or 100 Hz on the wall clock")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default=None,
+                   help="lock-step simulated time (default; realtime with --processes) or "
+                   "100 Hz on the wall clock")
     p.add_argument("--xcp", action="store_true",
                    help="put the firmware's XCP slave on the bus (always on with scheduled gain "
                    "changes or --nvm), for `pneubench gains` on a shared bus")
@@ -71,8 +72,9 @@ def _do_run(args: argparse.Namespace) -> int:
     check_trace_path(trace_name)
     if out.exists() and not out.is_dir():
         raise CliError(f"--out {out} exists and is not a directory")
-    if args.processes and args.clock == "lockstep" and "--clock" in sys.argv:
+    if args.processes and args.clock == "lockstep":
         raise CliError("--processes runs on the wall clock; --clock lockstep is in-process only")
+    args.clock = args.clock or ("realtime" if args.processes else "lockstep")
     if not args.processes and (args.kill or args.trigger != "timer"):
         raise CliError("--kill and --trigger apply to --processes runs only")
     kills = [_parse_kill(item) for item in args.kill]

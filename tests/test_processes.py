@@ -1,0 +1,179 @@
+"""``pneubench run --processes``: every node its own process, stopped and killed.
+
+These tests run real processes on the wall clock, so they assert behaviour
+only (states, counters, complete files), never timing figures: CI machines
+are noisy.  They wait on events (a process's exit, a file appearing), with
+timeouts that only bound a hang.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import dbc
+from firmware_model import e2e
+from host.trace import read
+
+HANG_S = 120.0
+
+
+def run_cli(*args: str, timeout: float = HANG_S) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "host.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def metrics_of(out: Path) -> dict:
+    return json.loads((out / "metrics.json").read_text())
+
+
+def wait_for(predicate, what: str, timeout: float = HANG_S) -> None:  # noqa: ANN001
+    end = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)  # polling for an event, not timing anything
+
+
+@pytest.fixture(scope="module")
+def tracking_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("processes") / "paper-tracking"
+    r = run_cli("run", "--processes", "--out", str(out), "--quiet")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_paper_tracking_across_processes_settles_within_2mm(tracking_run: Path) -> None:
+    m = metrics_of(tracking_run)
+    assert m["processes"] is True and m["interrupted"] is False
+    assert m["sim_time_s"] == pytest.approx(20.0)
+    assert m["within_2mm"] is True, m["steps"]
+    assert m["nodes"]["firmware"]["state"] == "RUN"
+    assert m["nodes"]["firmware"]["timeouts"] == 0
+
+
+def test_the_process_run_writes_the_same_outputs_as_the_bench(tracking_run: Path) -> None:
+    assert (tracking_run / "trace.blf").is_file()
+    assert (tracking_run / "tracking.png").is_file()
+    records = read(tracking_run / "trace.blf")
+    ids = {r.can_id for r in records}
+    assert {dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.SETPOINT_ID,
+            dbc.CONTROLLER_STATUS_ID, dbc.CONTROLLER_TIMING_ID} <= ids
+    assert all(e2e.check(r.can_id, r.data) for r in records if r.can_id < 0x7F0)
+
+
+def test_every_node_reports_its_timing(tracking_run: Path) -> None:
+    timing = metrics_of(tracking_run)["timing"]
+    for node in ("plant", "firmware", "host"):
+        pe = timing[node]["period_error_ms"]
+        assert pe["n"] >= 2000 and pe["p50"] <= pe["p99"] <= pe["max"]
+        assert isinstance(timing[node]["overruns"], int)
+    for view in (timing["plant"]["reply_latency_ms"], timing["firmware"]["reply_latency_ms"],
+                 timing["bus_reply_latency_ms"]):
+        assert view["n"] >= 1900 and 0 < view["p50"] <= view["max"]
+    reported = timing["firmware_reported"]
+    assert reported["frames"] >= 19  # CONTROLLER_TIMING once a second
+    assert reported["worst_PeriodErrorMax_ms"] >= reported["worst_PeriodErrorP99_ms"] >= 0
+
+
+def _start_run(out: Path, *args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "host.cli", "run", "--processes", "--out",
+                             str(out), "--quiet", "--no-plots", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def _host_has_ticked(out: Path) -> bool:
+    try:
+        return json.loads((out / "nodes" / "host.json").read_text())["setpoints_sent"] > 20
+    except (OSError, ValueError, KeyError):
+        return False
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_every_node_cleanly_and_keeps_the_trace(tmp_path: Path,
+                                                               signum: int) -> None:
+    out = tmp_path / "run"
+    proc = _start_run(out, "--trace", "trace.asc")
+    try:
+        wait_for(lambda: _host_has_ticked(out), "the host's first setpoints")
+        os.killpg(proc.pid, signum)  # a terminal's Ctrl-C goes to the whole group
+        _, err = proc.communicate(timeout=HANG_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    m = metrics_of(out)
+    assert m["interrupted"] is True
+    for node in ("plant", "firmware", "host", "log"):
+        assert m["nodes"][node]["stopped_by"].startswith("signal"), node
+    records = read(out / "trace.asc")  # an ASC file cut short would not read back
+    assert len(records) == m["nodes"]["log"]["frames"]
+
+
+def test_a_killed_firmware_leaves_the_plant_at_0v(tmp_path: Path) -> None:
+    out = tmp_path / "fw-killed"
+    r = run_cli("run", "--processes", "--duration", "3", "--kill", "firmware@1.0", "--out",
+                str(out), "--quiet", "--no-plots")
+    assert r.returncode == 0, r.stderr
+    m = metrics_of(out)
+    assert [k["node"] for k in m["kills"]] == ["firmware"]
+    plant = m["nodes"]["plant"]
+    assert plant["valve_timeouts"] == 1 and plant["valve_timeout_now"] is True
+    assert m["nodes"]["host"]["missing_status"] >= 100  # 1 s and more of silence, counted
+    fb = dbc.load().get_message_by_frame_id(dbc.PLANT_FEEDBACK_ID)
+    flags = [fb.decode(r.data)["ValveTimeout"] for r in read(out / "trace.blf")
+             if r.can_id == dbc.PLANT_FEEDBACK_ID]
+    assert flags[-1] == 1 and 0 in flags
+
+
+def test_a_killed_plant_sends_the_firmware_to_safe(tmp_path: Path) -> None:
+    out = tmp_path / "plant-killed"
+    r = run_cli("run", "--processes", "--duration", "3", "--kill", "plant@1.0", "--out",
+                str(out), "--quiet", "--no-plots")
+    assert r.returncode == 0, r.stderr
+    m = metrics_of(out)
+    fw = m["nodes"]["firmware"]
+    assert fw["state"] == "SAFE" and fw["timeouts"] == 1
+    assert fw["fault_flags"] & 1  # feedback timeout
+    assert m["nodes"]["host"]["firmware_state"] == "SAFE"
+    assert m["nodes"]["host"]["rearms"] == 1  # tried once; SAFE holds without feedback
+
+
+def test_a_killed_host_sends_the_firmware_to_safe(tmp_path: Path) -> None:
+    out = tmp_path / "host-killed"
+    r = run_cli("run", "--processes", "--duration", "3", "--kill", "host@1.0", "--out",
+                str(out), "--quiet", "--no-plots")
+    assert r.returncode == 0, r.stderr
+    m = metrics_of(out)
+    assert m["interrupted"] is True  # the scenario did not finish
+    fw = m["nodes"]["firmware"]
+    assert fw["state"] == "SAFE" and fw["fault_flags"] & 2  # setpoint timeout
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--kill", "logger@1"], "unknown node"),
+    (["--kill", "firmware@99"], "within the scenario"),
+    (["--kill", "firmware"], "NODE@SECONDS"),
+    (["-i", "virtual", "-c", "x"], "inside one process"),
+    (["--clock", "lockstep"], "wall clock"),
+])
+def test_bad_process_options_are_refused_in_one_line(tmp_path: Path, args: list[str],
+                                                    message: str) -> None:
+    out = tmp_path / "bad"
+    r = run_cli("run", "--processes", "--out", str(out), "--quiet", *args, timeout=60)
+    assert r.returncode == 2
+    assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (out / "metrics.json").exists()
+
+
+def test_kill_needs_processes(tmp_path: Path) -> None:
+    r = run_cli("run", "--kill", "plant@1", "--out", str(tmp_path / "x"), "--quiet", timeout=60)
+    assert r.returncode == 2 and "--processes" in r.stderr
