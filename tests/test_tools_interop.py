@@ -17,13 +17,17 @@ only a hang reaches.
     pneubench firmware -i remote -c ws://127.0.0.1:54701/ &
     python -m cantools monitor -i remote -c ws://127.0.0.1:54701/ dbc/pneubench.dbc
 
-which shows PLANT_FEEDBACK, VALVE_COMMAND and CONTROLLER_STATUS decoded and
-updating at 100 Hz ("q" quits).
+and should show PLANT_FEEDBACK, VALVE_COMMAND and CONTROLLER_STATUS decoded,
+their values changing, until "q" quits (the test checks the first frames'
+names and signal names and the exit on "q"; not the updating).
 
 python-can 4.6's ``can.logger`` closes its file only on SIGINT (Ctrl-C,
 KeyboardInterrupt); it has no SIGTERM handler, so SIGTERM kills it before
 the writer is closed.  The tests stop it with SIGINT, and one test pins the
-SIGTERM behaviour down so that the README's advice stays true.
+SIGTERM behaviour down so that the README's advice stays true.  A background
+job of a non-interactive shell inherits SIGINT ignored (``can.logger ... &`` in
+a script then cannot be stopped cleanly at all); ``set -m`` in the script, or
+``tests/procutil.py``'s reset of SIGINT in the child, avoids that.
 """
 
 from __future__ import annotations
@@ -190,6 +194,13 @@ def test_can_logger_has_every_setpoint_the_host_sent_at_the_scenario_value(live_
     assert all(abs(v - HOLD_M) <= sig.scale for v in setpoints)  # one LSB: 1 um
 
 
+def test_can_logger_trace_shows_the_firmware_running_the_loop(live_bench):
+    states = {str(dbc.load().decode_message(r.can_id, r.data)["NodeState"])
+              for r in read(live_bench["can_logger_trace"])
+              if r.can_id == dbc.CONTROLLER_STATUS_ID}
+    assert "RUN" in states, states
+
+
 def test_can_logger_and_pneubench_log_record_the_same_frames_in_the_same_order(live_bench):
     theirs = _frames(read(live_bench["can_logger_trace"]))
     ours = _frames(read(live_bench["bench_log_trace"]))
@@ -200,8 +211,9 @@ def test_can_logger_and_pneubench_log_record_the_same_frames_in_the_same_order(l
 def test_can_logger_killed_by_sigterm_does_not_close_its_file(procs, tmp_path):
     """python-can 4.6 behaviour the README's recipe depends on: stop can.logger with SIGINT.
 
-    SIGTERM ends it by the signal's default action (no handler, no ``finally``),
-    so its BLF writer never writes even the file header.
+    SIGTERM ends it by the signal's default action (exit status -15: no handler ran,
+    no ``finally``), so its BLF writer never wrote even the file header.  (A
+    candump ``.log`` loses its unflushed tail the same way.)
     """
     url = _bus_server(procs)
     trace = tmp_path / "killed.blf"
@@ -212,9 +224,7 @@ def test_can_logger_killed_by_sigterm_does_not_close_its_file(procs, tmp_path):
         for k in range(20):
             bus.send(can.Message(arbitration_id=0x123, data=[k], is_extended_id=False))
     assert logger.stop(signal.SIGTERM) == -signal.SIGTERM
-    with pytest.raises(Exception):  # noqa: B017 - whatever BLFReader raises on a headless file
-        with can.LogReader(trace) as reader:
-            list(reader)
+    assert trace.stat().st_size < can.io.blf.FILE_HEADER_STRUCT.size
 
 
 # -- cantools decode reads the bench's candump trace --------------------------------------
