@@ -61,6 +61,8 @@ class ProcessOptions:
     config_context: str | None = None
     startup_s: float = 2.0
     """Time allowed for every node to start before scenario time 0."""
+    announce_bus: bool = True
+    """Say on stderr which bus the nodes share (to join it with `pneubench gains`, a monitor)."""
 
 
 def resolve_bus(bus_kwargs: dict[str, Any] | None, context: str | None) -> dict[str, Any] | None:
@@ -185,6 +187,9 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
                 server.wait_ready(READY_TIMEOUT_S)
                 bus = {"interface": "remote", "channel": server.first_line()}
             env["CAN_CONFIG"] = json.dumps(bus)
+            if popts.announce_bus:
+                print(f"bus: -i {bus.get('interface')} -c {bus.get('channel')}",
+                      file=sys.stderr, flush=True)
 
             def start(name: str, *args: str) -> _Child:
                 child = _Child(name, _cli(name, *args, "--stats", str(node_dir / f"{name}.json")),

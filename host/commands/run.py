@@ -87,7 +87,8 @@ def _do_run(args: argparse.Namespace) -> int:
         from host.procrun import ProcessOptions, run_processes
 
         popts = ProcessOptions(trigger=args.trigger, kills=kills,
-                               config_context=args.config_context, startup_s=args.startup_s)
+                               config_context=args.config_context, startup_s=args.startup_s,
+                               announce_bus=not args.quiet)
 
         def run(o: BenchOptions) -> BenchResult:  # noqa: F811 - the --processes runner
             return run_processes(o, popts)
