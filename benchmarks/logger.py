@@ -269,6 +269,7 @@ def _self(*args: str) -> list[str]:
 
 def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
+    load_before = [round(x, 2) for x in os.getloadavg()]
     trace = out / "flood.blf"
     log_stats = out / "log.json"
     recv_out = out / "receiver.json"
@@ -372,6 +373,8 @@ def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, An
             "lag_ms": rx_fig.get("lag_ms"),
             "exit_after_sigterm_s": round(t_rx_exit - t_term, 3),
         },
+        "loadavg_before": load_before,
+        "loadavg_after": [round(x, 2) for x in os.getloadavg()],
         "zero_lost": counted["lost"] == 0 and sent >= rate * duration_s,
         "rate_sustained": (sent_fig["rate_fps"] or 0) >= rate,
     }
@@ -404,6 +407,8 @@ def print_result(r: dict[str, Any]) -> None:
               f"{q.get('max', 0):8.1f}")
     print(f"  the sender's bus closed {s['closed_after_last_send_s']:.2f} s after its last "
           f"send (the server had read all it sent)")
+    print(f"  load average {r['loadavg_before']} before, {r['loadavg_after']} after "
+          "(the machine is shared)")
     print(f"  goal: zero lost {'yes' if r['zero_lost'] else 'NO'}; sent at >= "
           f"{r['rate_asked_fps']:,.0f} frames/s for {r['duration_s']:g} s "
           f"{'yes' if r['rate_sustained'] else 'NO'} ({s['rate_fps']:,.0f})")

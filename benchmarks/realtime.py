@@ -114,6 +114,7 @@ def _write_json(path: Path, data: Any) -> None:
 def measure(trigger: str, duration_s: float, out: Path, bare_phase_s: float) -> dict[str, Any]:
     """One ``run --processes`` with the bare loop beside it; the figures of both."""
     out.mkdir(parents=True, exist_ok=True)
+    load_before = _loadavg()
     bare_path = out / "bare_loop.json"
     bare = subprocess.Popen([sys.executable, __file__, "--bare-loop-child", str(bare_path),
                              "--bare-phase-ms", str(bare_phase_s * 1e3)],
@@ -145,7 +146,16 @@ def measure(trigger: str, duration_s: float, out: Path, bare_phase_s: float) -> 
     m = json.loads((run_dir / "metrics.json").read_text())
     samples = [(d, late) for d, late in json.loads(bare_path.read_text())["samples"]]
     records = read(run_dir / "trace.blf")
-    return analyse(trigger, m, samples, records)
+    result = analyse(trigger, m, samples, records)
+    result["bare_phase_ms"] = bare_phase_s * 1e3
+    result["loadavg_before"] = load_before
+    result["loadavg_after"] = _loadavg()
+    return result
+
+
+def _loadavg() -> list[float]:
+    """1, 5, 15 min load averages: the machine is shared, this says how busy it was."""
+    return [round(x, 2) for x in os.getloadavg()]
 
 
 def _progress_line(run_dir: Path, bare_path: Path) -> str:
@@ -206,6 +216,15 @@ def late_sends(records: list[Record], trigger: str) -> dict[str, list[tuple[floa
     return out
 
 
+def feedback_on_bus(records: list[Record]) -> dict[str, float | int] | None:
+    """PLANT_FEEDBACK's bus stamp minus the plant's deadline: its wake-up, work and one hop."""
+    p = Percentiles()
+    for r in records:
+        if r.can_id == dbc.PLANT_FEEDBACK_ID:
+            p.add(r.t_s - math.floor(r.t_s / PERIOD_S) * PERIOD_S)
+    return p.summary()
+
+
 def shared_with_bare(events: list[tuple[float, float]],
                      bare_misses: list[tuple[float, float]]) -> int:
     """How many of ``events`` overlap in time a bare-loop miss (the machine's stall)."""
@@ -229,8 +248,8 @@ def analyse(trigger: str, m: dict[str, Any], samples: list[tuple[float, float]],
         raise ValueError("the bare loop has no samples within the run")
     bare_misses = [(d, late) for d, late in span if late > OVERRUN_TOLERANCE_S]
     in_scenario = [(d, late) for d, late in bare_misses if epoch <= d < epoch + m["sim_time_s"]]
-    sends = late_sends([r for r in records if epoch <= r.t_s < epoch + m["sim_time_s"]],
-                       trigger)
+    scenario = [r for r in records if epoch <= r.t_s < epoch + m["sim_time_s"]]
+    sends = late_sends(scenario, trigger)
     nodes: dict[str, Any] = {}
     for name in NODES:
         t = timing.get(name) or {}
@@ -270,6 +289,7 @@ def analyse(trigger: str, m: dict[str, Any], samples: list[tuple[float, float]],
         },
         "nodes": nodes,
         "bus_reply_latency_ms": timing.get("bus_reply_latency_ms"),
+        "feedback_on_bus_after_deadline_ms": feedback_on_bus(scenario),
         "deadline_misses": m.get("deadline_misses"),
         "within_2mm": m.get("within_2mm"),
         "ise_m2s": m.get("ise_m2s"),
@@ -312,8 +332,11 @@ def print_result(r: dict[str, Any]) -> None:
     fw = r["nodes"]["firmware"]["reply_latency_ms"] or {}
     bus = r["bus_reply_latency_ms"] or {}
     print(f"  reply latency ms   {'p50':>7s} {'p99':>7s} {'max':>7s}")
-    for label, s in (("plant round trip", pl), ("firmware", fw), ("bus (trace)", bus)):
+    hop = r["feedback_on_bus_after_deadline_ms"] or {}
+    for label, s in (("plant round trip", pl), ("firmware", fw), ("bus (trace)", bus),
+                     ("feedback on bus*", hop)):
         print(f"  {label:18s} {_f(s.get('p50'))} {_f(s.get('p99'))} {_f(s.get('max'))}")
+    print("  * PLANT_FEEDBACK's bus stamp after the plant's deadline (wake-up + work + hop)")
     print(f"  round trip p99 = {_f(g['round_trip_p99_ms'], '.3f')} ms "
           f"(goal <= {REPLY_P99_GOAL_MS:g} ms: {'met' if g['round_trip_p99_ok'] else 'NOT met'})")
     per_node = ", ".join(f"{k} {v['overruns']}" for k, v in r["nodes"].items())
@@ -324,7 +347,10 @@ def print_result(r: dict[str, Any]) -> None:
     shared = sum(n["late_sends_shared_with_bare_loop"] for n in r["nodes"].values())
     print(f"  explained: a miss is a period started > {OVERRUN_TOLERANCE_S * 1e3:g} ms late. "
           f"Of {late} frames sent > 2 ms late (trace), {shared} overlap a bare-loop miss "
-          f"(the machine stalled every process), {late - shared} are the nodes' own")
+          f"(the machine stalled every process), {late - shared} do not")
+    print(f"    (the bare loop wakes at phase {r['bare_phase_ms']:g} ms only: a shorter stall "
+          "at another node's phase is not seen by it; load average "
+          f"{r['loadavg_before']} before, {r['loadavg_after']} after)")
     for name, n in r["nodes"].items():
         if "overruns_note" in n:
             print(f"  note: {name} overruns {n['overruns_note']}")
