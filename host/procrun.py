@@ -50,6 +50,8 @@ KILLABLE = ("plant", "firmware", "host")
 READY_TIMEOUT_S = 20.0
 """A node that has not printed ``ready`` by then fails the run (its stderr is shown)."""
 STOP_TIMEOUT_S = 10.0
+END_GRACE_S = 2.0
+"""How long the plant and firmware get to stop by themselves at the scenario's end."""
 ENV_KEYS = ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG")
 
 
@@ -202,9 +204,13 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
             fw_args = ["--trigger", popts.trigger]
             fw_args += (["--nvm", str(opts.nvm_path)] if opts.nvm_path is not None
                         else ["--scenario", scenario_arg])
+            # the plant and firmware stop by themselves in the scenario's last period,
+            # so that neither sees the other fall silent at the end
+            until = f"{epoch + sc.n_ticks * PERIOD_S:.3f}"
             start("log", str(trace_path))
-            start("plant", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}")
-            start("firmware", *fw_args)
+            start("plant", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}", "--until",
+                  until)
+            start("firmware", *fw_args, "--until", until)
             host = start("host", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}")
             for child in children.values():
                 child.wait_ready(READY_TIMEOUT_S)
@@ -213,6 +219,9 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
                               "give them more with --startup-s")
             _wait_host(host, epoch, sc.n_ticks, stop, popts.kills, children, kills_done,
                        progress)
+            for name in ("plant", "firmware"):
+                if not (stop or children[name].killed):
+                    _wait_exit(children[name], END_GRACE_S)
     finally:
         for name in ("host", "plant", "firmware"):
             if name in children:
@@ -298,6 +307,13 @@ def _wait_host(host: _Child, epoch: float, n_ticks: int, stop: StopFlag,
             progress(min(max(int(t / PERIOD_S), 0), n_ticks), n_ticks)
     if progress is not None and not stop:
         progress(n_ticks, n_ticks)
+
+
+def _wait_exit(child: _Child, timeout: float) -> None:
+    try:
+        child.proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        pass  # stopped with SIGTERM below
 
 
 def _read_stats(path: Path) -> dict[str, Any] | None:

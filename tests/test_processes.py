@@ -179,3 +179,56 @@ def test_bad_process_options_are_refused_in_one_line(tmp_path: Path, args: list[
 def test_kill_needs_processes(tmp_path: Path) -> None:
     r = run_cli("run", "--kill", "plant@1", "--out", str(tmp_path / "x"), "--quiet", timeout=60)
     assert r.returncode == 2 and "--processes" in r.stderr
+
+
+def _env_without_can(home: Path, **extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    env["HOME"] = str(home)  # no ~/.canrc or ~/can.conf of the user's
+    env.update(extra)
+    return env
+
+
+def test_a_node_without_bus_options_or_configuration_says_so(tmp_path: Path) -> None:
+    r = subprocess.run([sys.executable, "-m", "host.cli", "plant", "--duration", "1"],
+                       capture_output=True, text=True, timeout=60, cwd=tmp_path,
+                       env=_env_without_can(tmp_path))
+    assert r.returncode == 2
+    assert "no CAN bus given" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_run_processes_joins_the_bus_python_can_configuration_names(tmp_path: Path) -> None:
+    server = subprocess.Popen([sys.executable, "-m", "host.cli", "bus-server", "--port", "0"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert server.stdout is not None
+        url = server.stdout.readline().strip()
+        assert url.startswith("ws://127.0.0.1:")
+        out = tmp_path / "joined"
+        r = subprocess.run([sys.executable, "-m", "host.cli", "run", "--processes",
+                            "--duration", "1", "--out", str(out), "--quiet", "--no-plots"],
+                           capture_output=True, text=True, timeout=HANG_S,
+                           env=_env_without_can(tmp_path, CAN_INTERFACE="remote",
+                                                CAN_CHANNEL=url))
+        assert r.returncode == 0, r.stderr
+        m = metrics_of(out)
+        assert m["bus"] == {"interface": "remote", "channel": url}
+        assert not (out / "nodes" / "bus-server.err").exists()  # it started no server
+        assert m["nodes"]["firmware"]["state"] == "RUN"
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+
+
+def test_the_bus_server_listens_on_loopback_only(tmp_path: Path) -> None:
+    server = subprocess.Popen([sys.executable, "-m", "host.cli", "bus-server", "--port", "0"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert server.stdout is not None
+        port = int(server.stdout.readline().strip().rsplit(":", 1)[1].rstrip("/"))
+        listening = Path("/proc/net/tcp").read_text().splitlines()[1:]
+        local = [ln.split()[1] for ln in listening if ln.split()[3] == "0A"]  # LISTEN
+        assert f"0100007F:{port:04X}" in local  # 127.0.0.1, not 0.0.0.0
+        assert f"00000000:{port:04X}" not in local
+    finally:
+        server.terminate()
+        assert server.wait(timeout=30) == 0

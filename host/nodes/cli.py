@@ -28,6 +28,8 @@ def add_node_options(p: argparse.ArgumentParser, *, phase_ms: float | None,
                    "every second and at the end")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds of wall time (default: until SIGINT/SIGTERM)")
+    p.add_argument("--until", type=float, default=None, metavar="UNIX_S",
+                   help="stop at this wall time (Unix seconds), e.g. a scenario's end")
     if epoch:
         p.add_argument("--epoch", type=float, default=None, metavar="UNIX_S",
                        help="wall time of scenario time 0 (the payload schedule and the "
@@ -65,11 +67,15 @@ def clock_of(args: argparse.Namespace) -> GridClock:
 
 
 def end_of(args: argparse.Namespace, *, now: Callable[[], float] = time.time) -> float | None:
-    if args.duration is None:
-        return None
-    if args.duration <= 0:
-        raise ValueError(f"--duration must be > 0 s, got {args.duration:g}")
-    return now() + args.duration
+    """When the node stops by itself: the earlier of ``--duration`` and ``--until``; None: never."""
+    ends = []
+    if args.duration is not None:
+        if args.duration <= 0:
+            raise ValueError(f"--duration must be > 0 s, got {args.duration:g}")
+        ends.append(now() + args.duration)
+    if args.until is not None:
+        ends.append(args.until)
+    return min(ends) if ends else None
 
 
 def run_node(args: argparse.Namespace, make: Callable[[can.BusABC, StopFlag, StatsFile], Any],
