@@ -268,13 +268,6 @@ def analyse(trigger: str, m: dict[str, Any], samples: list[tuple[float, float]],
             "late_send_times_s": [round(ts - epoch, 3) for ts, _ in events][:50],
             "ticks": stats.get("ticks"),
         }
-    fw_stats = (m.get("nodes") or {}).get("firmware") or {}
-    if (trigger == "frame" and fw_stats.get("overruns") == 0 and
-            (fw_stats.get("period_error_ms") or {}).get("max", 0) > OVERRUN_TOLERANCE_S * 1e3):
-        nodes["firmware"]["overruns_note"] = (
-            "reported 0 although its max period error exceeds 2 ms: the firmware's stats "
-            "take 'overruns' from the firmware model's counter (timer trigger only), "
-            "overwriting the loop's own count")
     plant_rt = (nodes["plant"]["reply_latency_ms"] or {}).get("p99")
     worst_ratio = max((n["p99_over_bare_p99"] or 0.0) for n in nodes.values())
     return {

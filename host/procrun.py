@@ -42,6 +42,7 @@ import can
 import dbc
 from host import metrics as metrics_mod
 from host.bench import BenchOptions, BenchResult, write_json
+from host.nodes.log import DRAIN_MAX_S
 from host.realtime import PERIOD_S, Percentiles, StopFlag, stop_on_signals
 from host.trace import Record, read
 
@@ -228,7 +229,8 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
                 children[name].send(signal.SIGTERM)
         for name in ("host", "plant", "firmware", "log"):
             if name in children:
-                children[name].stop()
+                children[name].stop(timeout=DRAIN_MAX_S + STOP_TIMEOUT_S if name == "log"
+                                    else STOP_TIMEOUT_S)
         if server is not None:
             server.stop()
             server.close()

@@ -18,6 +18,8 @@ drive it with a fake clock and never sleep.
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import json
 import math
 import os
@@ -68,24 +70,45 @@ class GridClock:
 
 
 class Percentiles:
-    """Samples of one figure, summarised as p50/p99/max (nearest rank)."""
+    """Samples of one figure (s, >= 0), summarised as p50/p99/max at any moment in O(bins).
+
+    A histogram of :data:`BIN_S` bins up to :data:`RANGE_S` (larger values in
+    the last bin; the maximum is kept exactly), so a node can rewrite its
+    figures every second however long it runs.  Percentiles are nearest-rank
+    on the bins, reported as the bin's upper edge (never flattering).
+    """
+
+    BIN_S = 1e-5
+    RANGE_S = 0.1
 
     def __init__(self) -> None:
-        self.samples: list[float] = []
+        self._bins = [0] * (round(self.RANGE_S / self.BIN_S) + 1)
+        self.n = 0
+        self.max = 0.0
 
     def add(self, value: float) -> None:
-        self.samples.append(value)
+        value = max(value, 0.0)
+        i = min(int(value / self.BIN_S), len(self._bins) - 1)
+        self._bins[i] += 1
+        self.n += 1
+        if value > self.max:
+            self.max = value
+
+    def quantiles(self, *qs: float) -> list[float]:
+        """Nearest-rank quantiles (s), each as its bin's upper edge capped at the max."""
+        if self.n == 0:
+            return [math.nan for _ in qs]
+        cumulative = list(itertools.accumulate(self._bins))
+        return [min((bisect.bisect_left(cumulative, max(1, math.ceil(q * self.n))) + 1)
+                    * self.BIN_S, self.max) for q in qs]
 
     def summary(self, scale: float = 1e3, digits: int = 3) -> dict[str, float | int] | None:
         """p50, p99, max in ``1/scale`` units (ms by default); None without samples."""
-        if not self.samples:
+        if self.n == 0:
             return None
-        s = sorted(self.samples)
-        n = len(s)
-
-        def rank(q: float) -> float:
-            return round(s[min(n - 1, max(0, math.ceil(q * n) - 1))] * scale, digits)
-        return {"n": n, "p50": rank(0.50), "p99": rank(0.99), "max": round(s[-1] * scale, digits)}
+        p50, p99 = self.quantiles(0.50, 0.99)
+        return {"n": self.n, "p50": round(p50 * scale, digits),
+                "p99": round(p99 * scale, digits), "max": round(self.max * scale, digits)}
 
 
 class StopFlag:
@@ -133,17 +156,18 @@ class StatsFile:
         self._mono = mono
         self._last = -math.inf
 
+    def due(self) -> bool:
+        """True once a second (never without a path)."""
+        return self.path is not None and self._mono() - self._last >= self.every_s
+
     def maybe_write(self, make: Callable[[], dict[str, Any]]) -> None:
-        if self.path is None:
-            return
-        now = self._mono()
-        if now - self._last >= self.every_s:
-            self._last = now
+        if self.due():
             self.write(make())
 
     def write(self, data: dict[str, Any]) -> None:
         if self.path is None:
             return
+        self._last = self._mono()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(self.path.name + f".{os.getpid()}.tmp")
         tmp.write_text(json.dumps(data, indent=2) + "\n")

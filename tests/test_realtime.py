@@ -130,12 +130,24 @@ def test_window_counter_tells_late_from_missing() -> None:
     assert (w.missing, w.late) == (3, 1)  # the leading empty period is before the first frame
 
 
-def test_percentiles_use_the_nearest_rank() -> None:
+def test_percentiles_are_the_nearest_rank_to_one_bin_above() -> None:
     p = Percentiles()
     for i in range(1, 201):
-        p.add(i / 1000)
-    assert p.summary() == {"n": 200, "p50": 100.0, "p99": 198.0, "max": 200.0}
+        p.add(i / 10_000)  # 0.1 .. 20 ms
+    s = p.summary()
+    assert s is not None and s["n"] == 200 and s["max"] == 20.0
+    assert 10.0 <= s["p50"] <= 10.0 + Percentiles.BIN_S * 1e3
+    assert 19.8 <= s["p99"] <= 19.8 + Percentiles.BIN_S * 1e3
     assert Percentiles().summary() is None
+
+
+def test_a_stall_beyond_the_histogram_keeps_its_exact_maximum() -> None:
+    p = Percentiles()
+    for _ in range(99):
+        p.add(0.0001)
+    p.add(0.75)  # a 750 ms stall
+    s = p.summary()
+    assert s is not None and s["max"] == 750.0 and s["p50"] <= 0.11
 
 
 def _valve(counter: int, mv: int) -> can.Message:

@@ -36,6 +36,8 @@ class NodeLoop:
     """
 
     name = "node"
+    stats_lead_s = 0.005
+    """The stats file is rewritten this long before a deadline: away from the node's replies."""
 
     def __init__(self, bus: can.BusABC, clock: GridClock, *, stop: StopFlag | None = None,
                  stats: StatsFile | None = None, end_t: float | None = None) -> None:
@@ -108,6 +110,9 @@ class NodeLoop:
                 if self.end_t is not None and deadline >= self.end_t:
                     self.stopped_by = "end"
                     break
+                if self.stats_file.due():
+                    self.receive_until(deadline - self.stats_lead_s)
+                    self.stats_file.write(self.stats())
                 self.receive_until(deadline)
                 if self.stop:
                     break
@@ -124,7 +129,6 @@ class NodeLoop:
                 if behind > CATCH_UP_PERIODS:
                     self.skipped_periods += behind
                     k += behind
-                self.stats_file.maybe_write(self.stats)
         finally:
             if self.stop and self.stopped_by is None:
                 self.stopped_by = f"signal {self.stop.signal}"

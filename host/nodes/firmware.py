@@ -75,6 +75,8 @@ class FirmwareProgram(NodeLoop):
         self._late_us = 0
         self._reply_us = 0
         node.enable_timing(trigger_frame=trigger == "frame")
+        # stats written at +3 ms (frame: watchdog at +5) or +8 ms (timer at +3): no reply pending
+        self.stats_lead_s = 0.002 if trigger == "frame" else 0.005
 
     def on_frame(self, msg: can.Message, t: float) -> None:
         if msg.arbitration_id == dbc.XCP_MASTER_ID:
@@ -125,5 +127,8 @@ class FirmwareProgram(NodeLoop):
             "watchdog_ticks": self.watchdog_ticks,
             "node_ticks": self.node.ticks,
             "xcp_frames_in": self.xcp.frames_in if self.xcp is not None else 0,
-            **firmware_summary(self.node),
+            # the model's own counter (CONTROLLER_STATUS.OverrunCount, timer trigger only)
+            # under its own name: "overruns" is the loop's, for either trigger
+            **{("model_overruns" if k == "overruns" else k): v
+               for k, v in firmware_summary(self.node).items()},
         }

@@ -35,6 +35,8 @@ class HostProgram(NodeLoop):
     """
 
     name = "host"
+    stats_lead_s = 0.002
+    """Stats written at +5 ms of the plant's period, after the firmware's reply."""
 
     def __init__(self, bus: can.BusABC, scenario: Scenario, clock: GridClock, *,
                  epoch: float, bus_kwargs: dict[str, Any] | None = None,

@@ -22,7 +22,8 @@ POLL_S = 0.1
 """How long one ``recv`` blocks before the stop flag is checked again."""
 DRAIN_QUIET_S = 0.2
 """After a stop, frames already on their way are still written until the bus is this quiet."""
-DRAIN_MAX_S = 5.0
+DRAIN_MAX_S = 30.0
+"""Bound on the drain, for a bus that never goes quiet (a flood still running)."""
 
 
 class LogProgram:
