@@ -98,7 +98,8 @@ def bare_loop(out: Path, phase_s: float) -> None:
 
 def _bare_summary(samples: list[tuple[float, float]]) -> dict[str, Any]:
     p = Percentiles()
-    p.samples = [late for _, late in samples]
+    for _, late in samples:
+        p.add(late)
     return {"period_error_ms": p.summary(),
             "misses": sum(1 for _, late in samples if late > OVERRUN_TOLERANCE_S)}
 
@@ -241,8 +242,9 @@ def analyse(trigger: str, m: dict[str, Any], samples: list[tuple[float, float]],
     t_first, t_last = records[0].t_s, records[-1].t_s
     epoch = _epoch(records)
     span = [(d, late) for d, late in samples if t_first <= d <= t_last]
-    bare = Percentiles()
-    bare.samples = [late for _, late in span]
+    bare = Percentiles()  # the nodes' own summary, so both sides round alike
+    for _, late in span:
+        bare.add(late)
     bare_sum = bare.summary()
     if bare_sum is None:
         raise ValueError("the bare loop has no samples within the run")
