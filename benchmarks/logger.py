@@ -88,7 +88,7 @@ def receiver(url: str, out: Path) -> None:
     print("ready", flush=True)
     n = 0
     first = last = None
-    lag = Percentiles()
+    lag = Percentiles(bin_s=1e-3, range_s=120.0)  # lags of seconds, 1 ms bins
     progress = out.with_name(out.name + ".progress")
     last_progress = time.monotonic()
     t_stop = None
@@ -180,7 +180,7 @@ def count_trace(path: Path, sent: int, start: float, burst: int,
     frames queued before the server took them in.
     """
     seen = bytearray(sent)
-    ingest = Percentiles()
+    ingest = Percentiles(bin_s=1e-3, range_s=120.0)
     frames = flood = other = corrupt = dup = out_of_order = beyond = 0
     prev = -1
     with can.LogReader(path) as reader:

@@ -72,8 +72,8 @@ class GridClock:
 class Percentiles:
     """Samples of one figure (s, >= 0), summarised as p50/p99/max at any moment in O(bins).
 
-    A histogram of :data:`BIN_S` bins up to :data:`RANGE_S` (larger values in
-    the last bin; the maximum is kept exactly), so a node can rewrite its
+    A histogram of ``bin_s`` bins (10 us) up to ``range_s`` (100 ms; larger
+    values in the last bin, the maximum kept exactly), so a node can rewrite its
     figures every second however long it runs.  Percentiles are nearest-rank
     on the bins, reported as the bin's upper edge (never flattering).
     """
@@ -81,14 +81,15 @@ class Percentiles:
     BIN_S = 1e-5
     RANGE_S = 0.1
 
-    def __init__(self) -> None:
-        self._bins = [0] * (round(self.RANGE_S / self.BIN_S) + 1)
+    def __init__(self, *, bin_s: float = BIN_S, range_s: float = RANGE_S) -> None:
+        self.bin_s = bin_s
+        self._bins = [0] * (round(range_s / bin_s) + 1)
         self.n = 0
         self.max = 0.0
 
     def add(self, value: float) -> None:
         value = max(value, 0.0)
-        i = min(int(value / self.BIN_S), len(self._bins) - 1)
+        i = min(int(value / self.bin_s), len(self._bins) - 1)
         self._bins[i] += 1
         self.n += 1
         if value > self.max:
@@ -100,7 +101,7 @@ class Percentiles:
             return [math.nan for _ in qs]
         cumulative = list(itertools.accumulate(self._bins))
         return [min((bisect.bisect_left(cumulative, max(1, math.ceil(q * self.n))) + 1)
-                    * self.BIN_S, self.max) for q in qs]
+                    * self.bin_s, self.max) for q in qs]
 
     def summary(self, scale: float = 1e3, digits: int = 3) -> dict[str, float | int] | None:
         """p50, p99, max in ``1/scale`` units (ms by default); None without samples."""
