@@ -220,13 +220,14 @@ def run(opts: BenchOptions) -> BenchResult:
                 change = changes.pop(0) if changes and changes[0].t_s <= t + 1e-9 else None
                 if change is not None and not clock.realtime:
                     # the push runs tick k itself: the commit's tick
-                    change_log.append(_push_gains(opts.bus_kwargs, channel, change, k, t, tick))
+                    change_log.append(
+                        push_gain_change(opts.bus_kwargs, channel, change, k, t, tick))
                 else:
                     if change is not None:
                         # real time: the push runs beside the ticking nodes, as another tool
                         pusher = threading.Thread(
                             target=lambda c=change, k=k, t=t: change_log.append(
-                                _push_gains(opts.bus_kwargs, channel, c, k, t, None)),
+                                push_gain_change(opts.bus_kwargs, channel, c, k, t, None)),
                             name="gain-push", daemon=True)
                         pusher.start()
                         pushers.append(pusher)
@@ -283,7 +284,7 @@ def run(opts: BenchOptions) -> BenchResult:
     return BenchResult(m, trace_path, metrics_path, plots)
 
 
-def _push_gains(bus_kwargs: dict[str, Any] | None, channel: str, change: GainChange, k: int,
+def push_gain_change(bus_kwargs: dict[str, Any] | None, channel: str, change: GainChange, k: int,
                 t: float, tick: Callable[[], None] | None) -> dict[str, Any]:
     """Push one scheduled gain change over XCP, as an engineer's tool would.
 

@@ -19,7 +19,7 @@ import can
 
 import dbc
 from firmware_model.node import STATE_NAMES, STATE_SAFE
-from host.bench import HostNode, _push_gains
+from host.bench import HostNode, push_gain_change
 from host.nodes import NodeLoop, WindowCounter
 from host.realtime import GridClock
 from host.scenario import Scenario
@@ -98,7 +98,7 @@ class HostProgram(NodeLoop):
             change = self._changes.pop(0)
             pusher = threading.Thread(
                 target=lambda: self.gain_changes.append(
-                    _push_gains(self.bus_kwargs, "", change, i, t_i, None)),
+                    push_gain_change(self.bus_kwargs, "", change, i, t_i, None)),
                 name="gain-push", daemon=True)
             pusher.start()
             self._pushers.append(pusher)
