@@ -232,3 +232,30 @@ def test_the_bus_server_listens_on_loopback_only(tmp_path: Path) -> None:
     finally:
         server.terminate()
         assert server.wait(timeout=30) == 0
+
+
+def test_a_node_whose_bus_server_dies_says_so_in_one_line_and_keeps_its_figures(
+        tmp_path: Path) -> None:
+    server = subprocess.Popen([sys.executable, "-m", "host.cli", "bus-server", "--port", "0"],
+                              stdout=subprocess.PIPE, text=True)
+    stats = tmp_path / "plant.json"
+    plant = None
+    try:
+        assert server.stdout is not None
+        url = server.stdout.readline().strip()
+        plant = subprocess.Popen([sys.executable, "-m", "host.cli", "plant", "-i", "remote",
+                                  "-c", url, "--stats", str(stats)],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        wait_for(stats.exists, "the plant's first figures")
+        server.terminate()
+        server.wait(timeout=30)
+        _, err = plant.communicate(timeout=HANG_S)
+    finally:
+        for p in (server, plant):
+            if p is not None and p.poll() is None:
+                p.kill()
+    assert plant.returncode == 2
+    errors = [ln for ln in err.splitlines() if ln.startswith("error:")]
+    assert errors == [errors[0]] and "the CAN bus failed" in errors[0]
+    assert "Traceback" not in err
+    assert json.loads(stats.read_text())["ticks"] > 0

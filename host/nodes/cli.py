@@ -78,6 +78,16 @@ def end_of(args: argparse.Namespace, *, now: Callable[[], float] = time.time) ->
     return min(ends) if ends else None
 
 
+def _shutdown(bus: can.BusABC) -> None:
+    """Close the bus; a bus already gone (its server stopped first, as a Ctrl-C to a whole
+    terminal does) is said in one line, not raised: the node's files are closed by then."""
+    try:
+        bus.shutdown()
+    except (OSError, can.CanError) as exc:
+        print(f"warning: the bus was already gone at shutdown: {exc}", file=sys.stderr)
+        bus._is_shutdown = True  # python-can's flag: no second attempt (and traceback) at exit
+
+
 def run_node(args: argparse.Namespace, make: Callable[[can.BusABC, StopFlag, StatsFile], Any],
              *, bus_extra: dict[str, Any] | None = None) -> int:
     """Open the bus, build the program, announce ``ready``, run it until stopped.
@@ -91,8 +101,11 @@ def run_node(args: argparse.Namespace, make: Callable[[can.BusABC, StopFlag, Sta
         try:
             program = make(bus, stop, stats)
             announce("ready")
-            final = program.run()
+            try:
+                final = program.run()
+            except OSError as exc:  # the connection itself broke (a bus server stopped)
+                raise OSError(f"the CAN bus failed: {exc}") from None
         finally:
-            bus.shutdown()
+            _shutdown(bus)
     print(json.dumps(final), file=sys.stdout, flush=True)
     return 0
