@@ -75,3 +75,49 @@ def plot_trials(trials: list[dict], out_dir: Path, *, title: str) -> list[Path]:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return [path]
+
+
+def plot_timing(round_trip: list[tuple[float, float]], feedback_phase: list[tuple[float, float]],
+                out_dir: Path, *, title: str, kills: list[dict] | None = None) -> list[Path]:
+    """Write ``timing.png``: a real-time run's round trip and the plant's jitter per period.
+
+    Both from the trace's timestamps (s from scenario time 0): the time from
+    each PLANT_FEEDBACK to the next VALVE_COMMAND, and how far after its 10 ms
+    grid point each PLANT_FEEDBACK reached the bus.  Killed nodes are marked.
+    """
+    if not round_trip and not feedback_phase:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for ax, data, label, colour in (
+            (axes[0], round_trip, "feedback -> valve command [ms]", "C0"),
+            (axes[1], feedback_phase, "feedback after its grid point [ms]", "C1")):
+        ms = sorted(v * 1e3 for _, v in data)
+        # the scale shows the bulk; stalls beyond it are drawn as triangles on the top edge
+        top = max(2.0 * ms[min(len(ms) - 1, int(0.99 * len(ms)))], 1.0) if ms else 1.0
+        ax.plot([t for t, v in data if v * 1e3 <= top],
+                [v * 1e3 for _, v in data if v * 1e3 <= top], ".", ms=2, color=colour)
+        over = [t for t, v in data if v * 1e3 > top]
+        if over:
+            ax.plot(over, [top] * len(over), "^", ms=4, color="C3",
+                    label=f"{len(over)} beyond {top:.1f} ms (max {ms[-1]:.1f} ms)")
+            ax.legend(loc="upper left", fontsize=8)
+        ax.set_ylim(min(0.0, ms[0] if ms else 0.0), top * 1.05)
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+        for kill in kills or []:
+            ax.axvline(kill["t_s"], color="C3", lw=1.0)
+            ax.annotate(f"SIGKILL {kill['node']}", (kill["t_s"], 0.9), color="C3",
+                        xycoords=("data", "axes fraction"), fontsize=8)
+    axes[0].set_title(title)
+    axes[1].set_xlabel("time [s]")
+    fig.tight_layout()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "timing.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]

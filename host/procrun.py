@@ -252,7 +252,8 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
     m["wall_time_s"] = round(wall, 4)
     m["interrupted"] = bool(stop) or (stats["host"] or {}).get("stopped_by") != "done"
     m["deadline_misses"] = sum((s or {}).get("overruns", 0) for s in stats.values())
-    m["timing"] = _timing(stats, read(trace_path), epoch, sc.duration_s)
+    timing_series = TimingSeries()
+    m["timing"] = _timing(stats, read(trace_path), epoch, sc.duration_s, timing_series)
     if kills_done:
         m["kills"] = kills_done
     m["nodes"] = stats
@@ -263,11 +264,13 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
     write_json(metrics_path, m)
     plots: list[Path] = []
     if opts.plots and series is not None:
-        from host.plots import plot_run, plot_trials
+        from host.plots import plot_run, plot_timing, plot_trials
 
         title = f"{sc.name}: {sc.controller} (processes)"
         plots = plot_run(series, out, title=title, payload=list(sc.payload))
         plots += plot_trials(m.get("trials", []), out, title=title)
+        plots += plot_timing(timing_series.round_trip, timing_series.feedback_phase, out,
+                             title=title, kills=kills_done)
     if stop:
         raise KeyboardInterrupt
     return BenchResult(m, trace_path, metrics_path, plots)
@@ -341,8 +344,18 @@ def _window(records: list[Record], epoch: float, duration_s: float) -> list[Reco
     return out
 
 
+@dataclass
+class TimingSeries:
+    """Per-period timing seen in the trace, for ``timing.png`` (times in s from the epoch)."""
+
+    round_trip: list[tuple[float, float]] = field(default_factory=list)
+    """(t, PLANT_FEEDBACK to the next VALVE_COMMAND, s)."""
+    feedback_phase: list[tuple[float, float]] = field(default_factory=list)
+    """(t, PLANT_FEEDBACK's stamp after its 10 ms grid point, s)."""
+
+
 def _timing(stats: dict[str, dict[str, Any] | None], records: list[Record], epoch: float,
-            duration_s: float) -> dict[str, Any]:
+            duration_s: float, series: TimingSeries | None = None) -> dict[str, Any]:
     """Each node's period error, overruns, latencies and late/missing frames, and the bus's view.
 
     ``bus_reply_latency_ms``: PLANT_FEEDBACK to the next VALVE_COMMAND as the
@@ -365,8 +378,12 @@ def _timing(stats: dict[str, dict[str, Any] | None], records: list[Record], epoc
             reported["missing_frames"] = int(sig["MissingFrames"])
         elif r.can_id == dbc.PLANT_FEEDBACK_ID:
             fb_t = r.t_s
+            if series is not None:
+                series.feedback_phase.append((r.t_s, r.t_s - round(r.t_s / PERIOD_S) * PERIOD_S))
         elif r.can_id == dbc.VALVE_COMMAND_ID and fb_t is not None:
             bus_latency.add(r.t_s - fb_t)
+            if series is not None:
+                series.round_trip.append((fb_t, r.t_s - fb_t))
             fb_t = None
     keys = ("period_error_ms", "overruns", "skipped_periods", "reply_latency_ms",
             "missing_commands", "late_commands", "missing_feedback", "late_feedback",

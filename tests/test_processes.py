@@ -64,6 +64,7 @@ def test_paper_tracking_across_processes_settles_within_2mm(tracking_run: Path) 
 def test_the_process_run_writes_the_same_outputs_as_the_bench(tracking_run: Path) -> None:
     assert (tracking_run / "trace.blf").is_file()
     assert (tracking_run / "tracking.png").is_file()
+    assert (tracking_run / "timing.png").is_file()  # round trip and plant jitter per period
     records = read(tracking_run / "trace.blf")
     ids = {r.can_id for r in records}
     assert {dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.SETPOINT_ID,
