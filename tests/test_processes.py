@@ -260,3 +260,29 @@ def test_a_node_whose_bus_server_dies_says_so_in_one_line_and_keeps_its_figures(
     assert errors == [errors[0]] and "the CAN bus failed" in errors[0]
     assert "Traceback" not in err
     assert json.loads(stats.read_text())["ticks"] > 0
+
+
+def test_nodes_take_a_python_can_config_context(tmp_path: Path) -> None:
+    """``--config-context BENCH`` reads ``CAN_INTERFACE_BENCH``/``CAN_CHANNEL_BENCH``."""
+    server = subprocess.Popen([sys.executable, "-m", "host.cli", "bus-server", "--port", "0"],
+                              stdout=subprocess.PIPE, text=True)
+    plant = None
+    try:
+        assert server.stdout is not None
+        url = server.stdout.readline().strip()
+        env = _env_without_can(tmp_path, CAN_INTERFACE_BENCH="remote", CAN_CHANNEL_BENCH=url)
+        plant = subprocess.Popen([sys.executable, "-m", "host.cli", "plant",
+                                  "--config-context", "BENCH"],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+        trace = tmp_path / "five.log"
+        r = subprocess.run([sys.executable, "-m", "host.cli", "log", str(trace),
+                            "--config-context", "BENCH", "--max-frames", "5"],
+                           capture_output=True, text=True, timeout=HANG_S, env=env)
+        assert r.returncode == 0, r.stderr
+        records = read(trace)
+        assert len(records) == 5 and {x.can_id for x in records} == {dbc.PLANT_FEEDBACK_ID}
+    finally:
+        for p in (plant, server):
+            if p is not None:
+                p.terminate()
+                p.wait(timeout=30)
