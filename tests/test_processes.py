@@ -286,3 +286,15 @@ def test_nodes_take_a_python_can_config_context(tmp_path: Path) -> None:
             if p is not None:
                 p.terminate()
                 p.wait(timeout=30)
+
+
+def test_report_of_a_process_trace_agrees_with_the_run(tracking_run: Path, tmp_path: Path
+                                                       ) -> None:
+    """Frames of one period at different phases land in one tick (anchored on the plant's)."""
+    r = run_cli("report", str(tracking_run / "trace.blf"), "--out", str(tmp_path), "--quiet",
+                "--no-plots", timeout=60)
+    assert r.returncode == 0, r.stderr
+    rep, run = metrics_of(tmp_path), metrics_of(tracking_run)
+    for key in ("rise_time_s", "overshoot_pct", "settling_time_s", "within_2mm"):
+        assert rep[key] == run[key], key
+    assert rep["ise_m2s"] == pytest.approx(run["ise_m2s"], rel=1e-3)
