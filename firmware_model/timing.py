@@ -38,23 +38,59 @@ class Top2:
             self.second = value
 
 
-class TaskTiming:
-    """Window figures and since-start counters of the control task."""
+class ArrivalCount:
+    """Missing and late periods of one expected cyclic frame, from its first arrival on.
 
-    __slots__ = ("period_err", "reply", "ticks", "late", "missing", "_prev_empty", "_started",
-                 "p99_period_us", "max_period_us", "p99_reply_us")
+    :meth:`close` at each tick with the number of frames the period held: a
+    period with none is *missing*; when the next period then holds two, the
+    frame was *late* (it slipped past the tick it was meant for) rather than
+    lost.  Counts saturate at ``limit`` (None: never, as the host counts).
+    """
+
+    __slots__ = ("missing", "late", "limit", "_prev_empty", "_started")
+
+    def __init__(self, limit: int | None = COUNT_MAX) -> None:
+        self.missing = 0
+        self.late = 0
+        self.limit = limit
+        self._prev_empty = False
+        self._started = False
+
+    def close(self, frames: int) -> None:
+        if frames > 0:
+            self._started = True
+        if not self._started:
+            return
+        if frames == 0:
+            if self.limit is None or self.missing < self.limit:
+                self.missing += 1
+        elif frames >= 2 and self._prev_empty and (self.limit is None or self.late < self.limit):
+            self.late += 1
+        self._prev_empty = frames == 0
+
+
+class TaskTiming:
+    """Window figures of the control task and its feedback's since-start counts."""
+
+    __slots__ = ("period_err", "reply", "ticks", "feedback", "p99_period_us", "max_period_us",
+                 "p99_reply_us")
 
     def __init__(self) -> None:
         self.period_err = Top2()
         self.reply = Top2()
         self.ticks = 0
-        self.late = 0
-        self.missing = 0
-        self._prev_empty = False
-        self._started = False
+        self.feedback = ArrivalCount()
         self.p99_period_us = 0   # figures of the last completed window
         self.max_period_us = 0
         self.p99_reply_us = 0
+
+    @property
+    def late(self) -> int:
+        return self.feedback.late
+
+    @property
+    def missing(self) -> int:
+        return self.feedback.missing
 
     def note(self, period_err_us: int, reply_us: int) -> None:
         """The timer's figures for this tick (negative lateness counts as 0)."""
@@ -63,15 +99,7 @@ class TaskTiming:
 
     def close_tick(self, feedback_frames: int) -> bool:
         """Count this tick's feedback; True when a window has just completed."""
-        if feedback_frames > 0:
-            self._started = True
-        if self._started:
-            if feedback_frames == 0:
-                if self.missing < COUNT_MAX:
-                    self.missing += 1
-            elif feedback_frames >= 2 and self._prev_empty and self.late < COUNT_MAX:
-                self.late += 1
-            self._prev_empty = feedback_frames == 0
+        self.feedback.close(feedback_frames)
         self.ticks += 1
         if self.ticks < WINDOW_TICKS:
             return False

@@ -21,6 +21,7 @@ from typing import Any
 
 import can
 
+from firmware_model.timing import ArrivalCount
 from host.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles, StatsFile, StopFlag
 
 CATCH_UP_PERIODS = 10
@@ -138,32 +139,29 @@ class NodeLoop:
 
 
 class WindowCounter:
-    """Per-period arrivals of one expected frame: missing and late periods.
+    """Arrivals of one expected frame, counted one by one and closed at each tick.
 
-    ``close()`` at each tick: a period with no arrival is *missing*; when
-    the next period then holds two, the frame was *late* (it slipped past
-    the tick it was meant for) rather than lost.
+    The missing/late rule is the firmware's own (:class:`ArrivalCount`),
+    without its saturation.
     """
 
     def __init__(self) -> None:
         self.count = 0
-        self.missing = 0
-        self.late = 0
-        self._prev_empty = False
-        self.started = False
+        self.periods = ArrivalCount(limit=None)
+
+    @property
+    def missing(self) -> int:
+        return self.periods.missing
+
+    @property
+    def late(self) -> int:
+        return self.periods.late
 
     def arrived(self) -> None:
         self.count += 1
-        self.started = True
 
     def close(self) -> int:
         """End the period; the number of frames it held."""
-        n = self.count
-        if self.started:
-            if n == 0:
-                self.missing += 1
-            elif n >= 2 and self._prev_empty:
-                self.late += 1
-            self._prev_empty = n == 0
-        self.count = 0
+        n, self.count = self.count, 0
+        self.periods.close(n)
         return n
