@@ -39,6 +39,13 @@ class PythonCanDriver:
             return False
         return True
 
+    def frame(self, msg: can.Message) -> CanFrame | None:
+        """The classic data frame the node can take, or None (dropped, counted)."""
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            self.dropped += 1
+            return None
+        return CanFrame(msg.arbitration_id, bytes(msg.data))
+
     def receive(self) -> list[CanFrame]:
         out: list[CanFrame] = []
         recv = self.bus.recv
@@ -46,7 +53,6 @@ class PythonCanDriver:
             msg = recv(timeout=0)
             if msg is None:
                 return out
-            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-                self.dropped += 1
-                continue
-            out.append(CanFrame(msg.arbitration_id, bytes(msg.data)))
+            frame = self.frame(msg)
+            if frame is not None:
+                out.append(frame)

@@ -37,17 +37,19 @@ FRAME_WATCHDOG_PHASE_S = 0.005
 
 
 class QueuedDriver(PythonCanDriver):
-    """The CAN driver fed by the node loop: frames already taken from the bus, then the bus."""
+    """The CAN driver fed by the node loop, which reads the bus and stamps arrivals itself.
+
+    ``receive`` returns the frames pushed since the last call; it never reads the bus.
+    """
 
     def __init__(self, bus: can.BusABC) -> None:
         super().__init__(bus)
         self.pending: list[CanFrame] = []
 
     def push(self, msg: can.Message) -> None:
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-            self.dropped += 1
-            return
-        self.pending.append(CanFrame(msg.arbitration_id, bytes(msg.data)))
+        frame = self.frame(msg)
+        if frame is not None:
+            self.pending.append(frame)
 
     def receive(self) -> list[CanFrame]:
         frames, self.pending = self.pending, []
