@@ -44,6 +44,7 @@ from typing import IO, Any
 
 import can
 
+from host.jsonfile import read_json, write_json
 from host.nodes.log import DRAIN_MAX_S, DRAIN_QUIET_S
 from host.realtime import Percentiles
 
@@ -56,20 +57,6 @@ PROGRESS_EVERY_S = 10.0
 RECEIVER_DRAIN_MAX_S = 120.0
 """The reference receiver drains as the logger does (0.2 s quiet) but waits this long at most."""
 LAG_SAMPLE_EVERY = 64
-
-
-def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data))
-    os.replace(tmp, path)
-
-
-def _read_json(path: Path) -> dict[str, Any] | None:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
 
 
 def _stop_flag() -> list[int]:
@@ -113,10 +100,10 @@ def receiver(url: str, out: Path) -> None:
                 mono = time.monotonic()
                 if mono - last_progress >= 1.0:
                     last_progress = mono
-                    _write_json(progress, {"frames": n})
+                    write_json(progress, {"frames": n})
     finally:
         bus.shutdown()
-    _write_json(out, {"frames": n, "first_arrival": first, "last_arrival": last,
+    write_json(out, {"frames": n, "first_arrival": first, "last_arrival": last,
                       "lag_ms": lag.summary()})
 
 
@@ -157,12 +144,12 @@ def sender(url: str, rate: float, duration_s: float, burst: int, out: Path) -> N
             j += 1
             if now >= next_progress:
                 next_progress += 1.0
-                _write_json(progress, {"sent": seq})
+                write_json(progress, {"sent": seq})
         t_end_wall = time.time()
         t_end = time.monotonic()
     finally:
         bus.shutdown()  # returns once the server has read everything sent before the close
-    _write_json(out, {"sent": seq, "planned": total, "send_errors": send_errors,
+    write_json(out, {"sent": seq, "planned": total, "send_errors": send_errors,
                       "start": t0_wall, "end": t_end_wall, "closed": time.time(),
                       "burst_s": burst_s,
                       "rate_fps": round(seq / (t_end - t0), 1) if t_end > t0 else None,
@@ -304,13 +291,13 @@ def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, An
             elapsed = time.monotonic() - t0
             if elapsed >= next_report:
                 next_report += PROGRESS_EVERY_S
-                s = _read_json(send_out.with_name(send_out.name + ".progress")) or {}
-                lg = _read_json(log_stats) or {}
-                r = _read_json(recv_out.with_name(recv_out.name + ".progress")) or {}
+                s = read_json(send_out.with_name(send_out.name + ".progress")) or {}
+                lg = read_json(log_stats) or {}
+                r = read_json(recv_out.with_name(recv_out.name + ".progress")) or {}
                 print(f"  {elapsed:5.0f} s  sent {s.get('sent', 0):9d}  logged "
                       f"{lg.get('frames', 0):9d}  relayed to receiver {r.get('frames', 0):9d}",
                       flush=True)
-        sent_fig = _read_json(send_out)
+        sent_fig = read_json(send_out)
         if tx.proc.returncode != 0 or sent_fig is None:
             raise OSError(f"the sender failed (exit {tx.proc.returncode})")
         t_term = time.time()
@@ -324,9 +311,9 @@ def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, An
             c.stop(timeout=10.0)
     if rc_log != 0:
         raise OSError(f"pneubench log exited with {rc_log}")
-    log_final = json.loads(logger.lines[-1]) if logger.lines[1:] else (_read_json(log_stats)
+    log_final = json.loads(logger.lines[-1]) if logger.lines[1:] else (read_json(log_stats)
                                                                        or {})
-    rx_fig = _read_json(recv_out) or {}
+    rx_fig = read_json(recv_out) or {}
     t_read = time.perf_counter()
     counted = count_trace(trace, sent_fig["sent"], sent_fig["start"], burst,
                           sent_fig["burst_s"])

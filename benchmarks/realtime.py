@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 import dbc
+from host.jsonfile import write_json
 from host.nodes.firmware import TIMER_PHASE_S
 from host.nodes.host import SETPOINT_PHASE_S
 from host.realtime import OVERRUN_TOLERANCE_S, PERIOD_S, Percentiles
@@ -92,8 +93,8 @@ def bare_loop(out: Path, phase_s: float) -> None:
             k += behind
         if now - last_progress >= 1.0:
             last_progress = now
-            _write_json(progress, _bare_summary(samples))
-    _write_json(out, {"phase_s": phase_s, "samples": samples, "skipped": skipped})
+            write_json(progress, _bare_summary(samples))
+    write_json(out, {"phase_s": phase_s, "samples": samples, "skipped": skipped})
 
 
 def _bare_summary(samples: list[tuple[float, float]]) -> dict[str, Any]:
@@ -102,12 +103,6 @@ def _bare_summary(samples: list[tuple[float, float]]) -> dict[str, Any]:
         p.add(late)
     return {"period_error_ms": p.summary(),
             "misses": sum(1 for _, late in samples if late > OVERRUN_TOLERANCE_S)}
-
-
-def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data))
-    os.replace(tmp, path)
 
 
 # -- one measured run ------------------------------------------------------

@@ -22,7 +22,6 @@ time (absolute deadlines, late ticks counted as deadline misses).
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import threading
@@ -44,6 +43,7 @@ from firmware_model.xcp_slave import XcpSlave
 from host import metrics as metrics_mod
 from host.clock import SimClock, WallClock
 from host.firmware_hal import PythonCanDriver
+from host.jsonfile import write_json
 from host.scenario import CONTROLLERS, PERIOD_S, GainChange, Scenario, initial_params
 from host.trace import Record, open_writer, to_message
 from host.xcp_adapter import XcpAdapter, load_calibration
@@ -325,9 +325,3 @@ def firmware_summary(node: FirmwareNode) -> dict[str, Any]:
     }
 
 
-def write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write JSON atomically: a crash never leaves a half-written file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
-    os.replace(tmp, path)

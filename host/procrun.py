@@ -41,7 +41,8 @@ import can
 
 import dbc
 from host import metrics as metrics_mod
-from host.bench import BenchOptions, BenchResult, write_json
+from host.bench import BenchOptions, BenchResult
+from host.jsonfile import read_json, write_json
 from host.nodes.log import DRAIN_MAX_S
 from host.realtime import PERIOD_S, Percentiles, StopFlag, stop_on_signals
 from host.trace import Record, read
@@ -238,7 +239,7 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
             child.close()
     wall = time.perf_counter() - t_wall0
 
-    stats = {name: _read_stats(node_dir / f"{name}.json") for name in NODES}
+    stats = {name: read_json(node_dir / f"{name}.json") for name in NODES}
     records = _window(read(trace_path), epoch, sc.duration_s)
     m: dict[str, Any] = {"scenario": sc.name}
     series = metrics_mod.decode(records, t0=0.0) if records else None
@@ -319,14 +320,6 @@ def _wait_exit(child: _Child, timeout: float) -> None:
         child.proc.wait(timeout)
     except subprocess.TimeoutExpired:
         pass  # stopped with SIGTERM below
-
-
-def _read_stats(path: Path) -> dict[str, Any] | None:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
 
 
 WINDOW_LEAD_S = 0.005

@@ -20,15 +20,15 @@ from __future__ import annotations
 
 import bisect
 import itertools
-import json
 import math
-import os
 import signal
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+from host.jsonfile import write_json
 
 PERIOD_S = 0.01
 OVERRUN_TOLERANCE_S = 0.002
@@ -169,10 +169,7 @@ class StatsFile:
         if self.path is None:
             return
         self._last = self._mono()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(self.path.name + f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(data, indent=2) + "\n")
-        os.replace(tmp, self.path)
+        write_json(self.path, data)
 
 
 def announce(line: str) -> None:

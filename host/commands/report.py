@@ -22,7 +22,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def _do_report(args: argparse.Namespace) -> int:
     from host import metrics
-    from host.bench import write_json
+    from host.jsonfile import write_json
     from host.trace import read
 
     records = read(args.trace)
