@@ -172,9 +172,7 @@ def run(opts: BenchOptions) -> BenchResult:
     clock = WallClock() if opts.clock == "realtime" else SimClock()
     channel = f"pneubench-{os.getpid()}-{uuid.uuid4().hex[:8]}"
 
-    if opts.nvm_path is not None and sc.gains:
-        raise ValueError("--nvm boots the firmware from its NVM image; the scenario's [gains] "
-                         "would be ignored: use one or the other")
+    check_boot_source(opts)
     cal = (load_calibration(opts.nvm_path) if opts.nvm_path is not None
            else Calibration(params))
     use_xcp = opts.xcp or bool(sc.gain_changes) or opts.nvm_path is not None
@@ -274,14 +272,26 @@ def run(opts: BenchOptions) -> BenchResult:
     }
     metrics_path = out / "metrics.json"
     write_json(metrics_path, m)
-    plots: list[Path] = []
+    plots = []
     if opts.plots:
-        from host.plots import plot_run, plot_trials
-
-        title = f"{sc.name}: {sc.controller}"
-        plots = plot_run(series, out, title=title, payload=list(sc.payload))
-        plots += plot_trials(m["trials"], out, title=title)
+        plots = plot_results(series, m, sc, out, title=f"{sc.name}: {sc.controller}")
     return BenchResult(m, trace_path, metrics_path, plots)
+
+
+def check_boot_source(opts: BenchOptions) -> None:
+    """The firmware boots from its NVM image or from the scenario's [gains], not both."""
+    if opts.nvm_path is not None and opts.scenario.gains:
+        raise ValueError("--nvm boots the firmware from its NVM image; the scenario's [gains] "
+                         "would be ignored: use one or the other")
+
+
+def plot_results(series: metrics_mod.Series, m: dict[str, Any], sc: Scenario, out: Path, *,
+                 title: str) -> list[Path]:
+    """``tracking.png`` with the payload profile, and ``learning.png`` if there were trials."""
+    from host.plots import plot_run, plot_trials
+
+    plots = plot_run(series, out, title=title, payload=list(sc.payload))
+    return plots + plot_trials(m.get("trials", []), out, title=title)
 
 
 def push_gain_change(bus_kwargs: dict[str, Any] | None, channel: str, change: GainChange, k: int,

@@ -1,18 +1,17 @@
 """``pneubench run --processes``: every node its own process on the wall clock.
 
-The run starts (in this order, each waiting for the previous ``ready``):
+The run starts a bus server (``pneubench bus-server --port 0``, waiting for
+its URL) unless python-can options or configuration already name a bus, in
+which case every node joins that bus.  Then it starts ``pneubench log``
+(the run's trace), ``pneubench plant``, ``pneubench firmware`` and
+``pneubench host`` together, with scenario time 0 (the epoch) on the 10 ms
+grid ``startup_s`` ahead, and waits for every ``ready``.
 
-1. a bus server (``pneubench bus-server --port 0``) unless python-can
-   options or configuration already name a bus, in which case every node
-   joins that bus;
-2. ``pneubench log`` writing the run's trace;
-3. ``pneubench plant`` and ``pneubench firmware``;
-4. ``pneubench host``, whose first setpoint goes out at the epoch, a moment
-   after everything is up.
-
-When the host has sent the scenario's last setpoint, the plant and the
-firmware are stopped with SIGTERM, then the logger (so it has every frame),
-then the bus server.  SIGINT or SIGTERM to the run does the same at once.
+The host sends its first setpoint at the epoch and exits after the last;
+the plant and the firmware stop by themselves in the scenario's last period
+(``--until``).  Then the logger is stopped with SIGTERM (it drains, so it
+has every frame), then the bus server.  SIGINT or SIGTERM to the run stops
+every node with SIGTERM at once.
 Each node writes its figures to ``nodes/NAME.json``; the metrics are then
 computed from the trace exactly as for the in-process bench, plus each
 node's timing.  ``kill`` entries SIGKILL a node at a scenario time, to see
@@ -41,10 +40,11 @@ import can
 
 import dbc
 from host import metrics as metrics_mod
-from host.bench import BenchOptions, BenchResult
+from host.bench import BenchOptions, BenchResult, check_boot_source, plot_results
 from host.jsonfile import read_json, write_json
 from host.nodes.log import DRAIN_MAX_S
 from host.realtime import PERIOD_S, Percentiles, StopFlag, stop_on_signals
+from host.scenario import freeze
 from host.trace import Record, read
 
 NODES = ("log", "plant", "firmware", "host")
@@ -110,8 +110,7 @@ class _Child:
         for raw in stream:
             line = raw.decode(errors="replace").rstrip("\n")
             self.lines.append(line)
-            if not self.ready.is_set():
-                self.ready.set()
+            self.ready.set()
         self.ready.set()  # EOF: wake a waiter; it checks whether the child is alive
 
     def first_line(self) -> str:
@@ -160,9 +159,7 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
     """Run the scenario with one process per node; write the trace, metrics.json and plots."""
     sc = opts.scenario
     progress = progress if progress is not None else opts.progress
-    if opts.nvm_path is not None and sc.gains:
-        raise ValueError("--nvm boots the firmware from its NVM image; the scenario's [gains] "
-                         "would be ignored: use one or the other")
+    check_boot_source(opts)
     for node, t in popts.kills:
         if node not in KILLABLE:
             raise ValueError(f"--kill: unknown node {node!r}; one of {', '.join(KILLABLE)}")
@@ -173,7 +170,7 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
     node_dir = out / "nodes"
     node_dir.mkdir(parents=True, exist_ok=True)
     trace_path = out / opts.trace_name
-    scenario_arg = _scenario_file(sc, node_dir)
+    scenario_arg = str(freeze(sc, node_dir / "scenario.json"))
     bus = resolve_bus(opts.bus_kwargs, popts.config_context)
 
     env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_KEYS)}
@@ -254,7 +251,7 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
     m["interrupted"] = bool(stop) or (stats["host"] or {}).get("stopped_by") != "done"
     m["deadline_misses"] = sum((s or {}).get("overruns", 0) for s in stats.values())
     timing_series = TimingSeries()
-    m["timing"] = _timing(stats, read(trace_path), epoch, sc.duration_s, timing_series)
+    m["timing"] = _timing(stats, records, timing_series)
     if kills_done:
         m["kills"] = kills_done
     m["nodes"] = stats
@@ -265,11 +262,10 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
     write_json(metrics_path, m)
     plots: list[Path] = []
     if opts.plots and series is not None:
-        from host.plots import plot_run, plot_timing, plot_trials
+        from host.plots import plot_timing
 
         title = f"{sc.name}: {sc.controller} (processes)"
-        plots = plot_run(series, out, title=title, payload=list(sc.payload))
-        plots += plot_trials(m.get("trials", []), out, title=title)
+        plots = plot_results(series, m, sc, out, title=title)
         plots += plot_timing(timing_series.round_trip, timing_series.feedback_phase, out,
                              title=title, kills=kills_done)
     if stop:
@@ -279,12 +275,6 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
 
 def _grid(t: float) -> float:
     return math.ceil(t / PERIOD_S) * PERIOD_S
-
-
-def _scenario_file(sc: Any, node_dir: Path) -> str:
-    from host.scenario import freeze
-
-    return str(freeze(sc, node_dir / "scenario.json"))
 
 
 def _wait_host(host: _Child, epoch: float, n_ticks: int, stop: StopFlag,
@@ -347,9 +337,11 @@ class TimingSeries:
     """(t, PLANT_FEEDBACK's stamp after its 10 ms grid point, s)."""
 
 
-def _timing(stats: dict[str, dict[str, Any] | None], records: list[Record], epoch: float,
-            duration_s: float, series: TimingSeries | None = None) -> dict[str, Any]:
+def _timing(stats: dict[str, dict[str, Any] | None], records: list[Record],
+            series: TimingSeries | None = None) -> dict[str, Any]:
     """Each node's period error, overruns, latencies and late/missing frames, and the bus's view.
+
+    ``records``: the scenario's frames (:func:`_window`).
 
     ``bus_reply_latency_ms``: PLANT_FEEDBACK to the next VALVE_COMMAND as the
     trace's timestamps show them (a bus analyser's view), within the scenario.
@@ -360,7 +352,7 @@ def _timing(stats: dict[str, dict[str, Any] | None], records: list[Record], epoc
     fb_t: float | None = None
     reported: dict[str, Any] = {"frames": 0}
     timing_msg = dbc.load().get_message_by_frame_id(dbc.CONTROLLER_TIMING_ID)
-    for r in _window(records, epoch, duration_s):
+    for r in records:
         if r.can_id == dbc.CONTROLLER_TIMING_ID and len(r.data) == timing_msg.length:
             sig = timing_msg.decode(r.data, decode_choices=False)
             reported["frames"] += 1
