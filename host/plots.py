@@ -3,17 +3,35 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from host.metrics import BAND_2MM_M, Series
+
+
+def _pyplot() -> Any:
+    """matplotlib's pyplot on the Agg backend (files only, no display); imported when used."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, out_dir: Path, name: str) -> Path:
+    """Lay out, write ``out_dir/name`` at 110 dpi and release the figure."""
+    fig.tight_layout()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / name
+    fig.savefig(path, dpi=110)
+    _pyplot().close(fig)
+    return path
 
 
 def plot_run(series: Series, out_dir: Path, *, title: str,
              payload: list[tuple[float, float]] | None = None) -> list[Path]:
     """Write ``tracking.png`` (position and reference, valve voltage, error)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     t = series.t_s
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True,
@@ -44,11 +62,7 @@ def plot_run(series: Series, out_dir: Path, *, title: str,
     axes[2].set_ylim(-25, 25)
     axes[2].legend(loc="upper right")
     axes[2].grid(True, alpha=0.3)
-    fig.tight_layout()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "tracking.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    path = _save(fig, out_dir, "tracking.png")
     return [path]
 
 
@@ -56,10 +70,7 @@ def plot_trials(trials: list[dict], out_dir: Path, *, title: str) -> list[Path]:
     """Write ``learning.png``: ISE and largest error per trial (the learning curve)."""
     if len(trials) < 2:
         return []
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     n = [tr["trial"] for tr in trials]
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -70,10 +81,7 @@ def plot_trials(trials: list[dict], out_dir: Path, *, title: str) -> list[Path]:
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    path = out_dir / "learning.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    path = _save(fig, out_dir, "learning.png")
     return [path]
 
 
@@ -87,10 +95,7 @@ def plot_timing(round_trip: list[tuple[float, float]], feedback_phase: list[tupl
     """
     if not round_trip and not feedback_phase:
         return []
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     for ax, data, label, colour in (
@@ -115,9 +120,5 @@ def plot_timing(round_trip: list[tuple[float, float]], feedback_phase: list[tupl
                         xycoords=("data", "axes fraction"), fontsize=8)
     axes[0].set_title(title)
     axes[1].set_xlabel("time [s]")
-    fig.tight_layout()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "timing.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    path = _save(fig, out_dir, "timing.png")
     return [path]
