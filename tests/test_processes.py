@@ -121,12 +121,17 @@ def test_a_signal_stops_every_node_cleanly_and_keeps_the_trace(tmp_path: Path,
     assert len(records) == m["nodes"]["log"]["frames"]
 
 
-def test_a_killed_firmware_leaves_the_plant_at_0v(tmp_path: Path) -> None:
-    out = tmp_path / "fw-killed"
-    r = run_cli("run", "--processes", "--duration", "3", "--kill", "firmware@1.0", "--out",
+def _run_killing(tmp_path: Path, node: str) -> tuple[dict, Path]:
+    """A 3 s process run in which ``node`` is killed with SIGKILL at t = 1 s: metrics, outputs."""
+    out = tmp_path / "run"
+    r = run_cli("run", "--processes", "--duration", "3", "--kill", f"{node}@1.0", "--out",
                 str(out), "--quiet", "--no-plots")
     assert r.returncode == 0, r.stderr
-    m = metrics_of(out)
+    return metrics_of(out), out
+
+
+def test_a_killed_firmware_leaves_the_plant_at_0v(tmp_path: Path) -> None:
+    m, out = _run_killing(tmp_path, "firmware")
     assert [k["node"] for k in m["kills"]] == ["firmware"]
     plant = m["nodes"]["plant"]
     assert plant["valve_timeouts"] == 1 and plant["valve_timeout_now"] is True
@@ -138,11 +143,7 @@ def test_a_killed_firmware_leaves_the_plant_at_0v(tmp_path: Path) -> None:
 
 
 def test_a_killed_plant_sends_the_firmware_to_safe(tmp_path: Path) -> None:
-    out = tmp_path / "plant-killed"
-    r = run_cli("run", "--processes", "--duration", "3", "--kill", "plant@1.0", "--out",
-                str(out), "--quiet", "--no-plots")
-    assert r.returncode == 0, r.stderr
-    m = metrics_of(out)
+    m, _ = _run_killing(tmp_path, "plant")
     fw = m["nodes"]["firmware"]
     assert fw["state"] == "SAFE" and fw["timeouts"] == 1
     assert fw["fault_flags"] & 1  # feedback timeout
@@ -151,11 +152,7 @@ def test_a_killed_plant_sends_the_firmware_to_safe(tmp_path: Path) -> None:
 
 
 def test_a_killed_host_sends_the_firmware_to_safe(tmp_path: Path) -> None:
-    out = tmp_path / "host-killed"
-    r = run_cli("run", "--processes", "--duration", "3", "--kill", "host@1.0", "--out",
-                str(out), "--quiet", "--no-plots")
-    assert r.returncode == 0, r.stderr
-    m = metrics_of(out)
+    m, _ = _run_killing(tmp_path, "host")
     assert m["interrupted"] is True  # the scenario did not finish
     fw = m["nodes"]["firmware"]
     assert fw["state"] == "SAFE" and fw["fault_flags"] & 2  # setpoint timeout
