@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from host.busopts import add_bus_options, bus_kwargs
@@ -83,15 +85,14 @@ def _do_run(args: argparse.Namespace) -> int:
     opts = BenchOptions(scenario=scenario, out_dir=out, trace_name=args.trace,
                         clock=args.clock, bus_kwargs=bus_kwargs(args), plots=not args.no_plots,
                         xcp=args.xcp, nvm_path=args.nvm)
+    runner: Callable[[BenchOptions], BenchResult] = run
     if args.processes:
         from host.procrun import ProcessOptions, run_processes
 
         popts = ProcessOptions(trigger=args.trigger, kills=kills,
                                config_context=args.config_context, startup_s=args.startup_s,
                                announce_bus=not args.quiet)
-
-        def run(o: BenchOptions) -> BenchResult:  # noqa: F811 - the --processes runner
-            return run_processes(o, popts)
+        runner = functools.partial(run_processes, popts=popts)
     show_bar = not args.quiet and (args.clock == "realtime" or args.processes
                                    or scenario.n_ticks >= PROGRESS_MIN_TICKS)
     if show_bar:
@@ -102,9 +103,9 @@ def _do_run(args: argparse.Namespace) -> int:
                       TimeRemainingColumn(), transient=True) as bar:
             task = bar.add_task(f"{scenario.name}", total=scenario.n_ticks)
             opts.progress = lambda done, total: bar.update(task, completed=done)
-            result = run(opts)
+            result = runner(opts)
     else:
-        result = run(opts)
+        result = runner(opts)
     if not args.quiet:
         from host.summary import print_summary
 
