@@ -65,9 +65,6 @@ class GridClock:
         """The first grid index whose deadline is strictly after ``t``."""
         return math.floor((t - self.phase_s) / self.period_s) + 1
 
-    def remaining(self, k: int) -> float:
-        return self.deadline(k) - self.now()
-
 
 class Percentiles:
     """Samples of one figure (s, >= 0), summarised as p50/p99/max at any moment in O(bins).

@@ -41,6 +41,6 @@ def _do_host(args: argparse.Namespace) -> int:
 
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
         return HostProgram(bus, sc, GridClock(SETPOINT_PHASE_S), epoch=epoch,
-                           bus_kwargs=bus_kwargs(args, default={}) or {},
+                           bus_kwargs=bus_kwargs(args, default={}),
                            rearm=not args.no_rearm, stop=stop, stats=stats, end_t=end)
     return run_node(args, make)

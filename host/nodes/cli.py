@@ -43,7 +43,7 @@ def add_node_options(p: argparse.ArgumentParser, *, phase_ms: float | None,
 
 def open_bus(args: argparse.Namespace, **extra: Any) -> can.BusABC:
     """The node's bus: the options given, else python-can's configuration (as ``can.Bus()``)."""
-    kwargs = bus_kwargs(args, default={}) or {}
+    kwargs = bus_kwargs(args, default={})
     try:
         return can.Bus(**kwargs, **extra)
     except can.CanInterfaceNotImplementedError as exc:
