@@ -446,6 +446,12 @@ class FirmwareNode:
         return STATE_SAFE
 
     # ------------------------------------------------------------------ tx
+    def _send_protected(self, frame_id: int, data: bytearray) -> None:
+        """E2E CRC into byte 0, then transmit; a refused frame counts a tx failure."""
+        data[0] = e2e.crc8(frame_id, data)
+        if not self.driver.send(CanFrame(frame_id, bytes(data))):
+            self.tx_failures += 1
+
     def _transmit_timing(self) -> None:
         tm = self.timing
         assert tm is not None
@@ -457,17 +463,13 @@ class FirmwareNode:
             min(div_round(tm.max_period_us, 10), codec.TIMING_MAX_RAW_MAX),
             min(div_round(tm.p99_reply_us, 10), codec.TIMING_P99_RAW_MAX),
             tm.late, tm.missing)))
-        data[0] = e2e.crc8(codec.CONTROLLER_TIMING_FRAME_ID, data)
-        if not self.driver.send(CanFrame(codec.CONTROLLER_TIMING_FRAME_ID, bytes(data))):
-            self.tx_failures += 1
+        self._send_protected(codec.CONTROLLER_TIMING_FRAME_ID, data)
 
     def _transmit(self) -> None:
         c = (self._tx_counter_vc + 1) & 0x0F
         self._tx_counter_vc = c
         data = bytearray(codec.valve_command_pack(codec.ValveCommand(0, c, self.u_mv)))
-        data[0] = e2e.crc8(codec.VALVE_COMMAND_FRAME_ID, data)
-        if not self.driver.send(CanFrame(codec.VALVE_COMMAND_FRAME_ID, bytes(data))):
-            self.tx_failures += 1
+        self._send_protected(codec.VALVE_COMMAND_FRAME_ID, data)
 
         c = (self._tx_counter_st + 1) & 0x0F
         self._tx_counter_st = c
@@ -486,6 +488,4 @@ class FirmwareNode:
                 )
             )
         )
-        data[0] = e2e.crc8(codec.CONTROLLER_STATUS_FRAME_ID, data)
-        if not self.driver.send(CanFrame(codec.CONTROLLER_STATUS_FRAME_ID, bytes(data))):
-            self.tx_failures += 1
+        self._send_protected(codec.CONTROLLER_STATUS_FRAME_ID, data)
