@@ -47,6 +47,7 @@ import threading
 from dataclasses import dataclass
 from enum import IntEnum
 
+from firmware_model import codec
 from firmware_model.params import (
     CAL_SIZE,
     PARAM_BY_NAME,
@@ -68,9 +69,9 @@ P2_NUM = 98_505
 STROKE_UM = 200_000
 """Maximum rod displacement used for the saturation bound (0.2 m, text after eq. 56)."""
 
-FAULT_NVM = 1 << 2
+FAULT_NVM = codec.FAULT_NVM_DEFAULTS
 """CONTROLLER_STATUS.FaultFlags bit 2: NVM image missing or corrupt, defaults in use."""
-FAULT_COMMIT_REJECTED = 1 << 3
+FAULT_COMMIT_REJECTED = codec.FAULT_CAL_REJECTED
 """CONTROLLER_STATUS.FaultFlags bit 3: the last calibration commit was rejected."""
 
 PAGE_ACTIVE = 0

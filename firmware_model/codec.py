@@ -52,6 +52,14 @@ CONTROLLER_SELECT_RAW_MAX = 2
 NODE_STATE_RAW_MAX = 4
 TRACKING_ERROR_RAW_MIN = -32_768
 TRACKING_ERROR_RAW_MAX = 32_767
+# CONTROLLER_STATUS.FaultFlags bits (the DBC's comment on the signal)
+FAULT_FB_TIMEOUT = 1 << 0
+FAULT_SP_TIMEOUT = 1 << 1
+FAULT_NVM_DEFAULTS = 1 << 2  # owned by the calibration side
+FAULT_CAL_REJECTED = 1 << 3  # owned by the calibration side
+FAULT_OVERRUN = 1 << 4
+FAULT_LEARNING_FROZEN = 1 << 5
+FAULT_PARAMS_INVALID = 1 << 6
 TIMING_P99_RAW_MAX = 1023      # PeriodErrorP99, ReplyLatencyP99: 10 us units
 TIMING_MAX_RAW_MAX = 4095      # PeriodErrorMax: 10 us units
 

@@ -46,6 +46,15 @@ from __future__ import annotations
 from typing import Protocol
 
 from firmware_model import codec, e2e
+from firmware_model.codec import (  # FaultFlags bits, re-exported for the node's users
+    FAULT_CAL_REJECTED,
+    FAULT_FB_TIMEOUT,
+    FAULT_LEARNING_FROZEN,
+    FAULT_NVM_DEFAULTS,
+    FAULT_OVERRUN,
+    FAULT_PARAMS_INVALID,
+    FAULT_SP_TIMEOUT,
+)
 from firmware_model.controllers import (
     CTRL_ILC,
     CTRL_LEARNING_ILC,
@@ -67,14 +76,6 @@ STATE_SAFE = 3
 STATE_FAULT = 4
 STATE_NAMES = ("INIT", "READY", "RUN", "SAFE", "FAULT")
 
-# FaultFlags bits (DBC comment on CONTROLLER_STATUS.FaultFlags)
-FAULT_FB_TIMEOUT = 1 << 0
-FAULT_SP_TIMEOUT = 1 << 1
-FAULT_NVM_DEFAULTS = 1 << 2  # owned by the calibration source
-FAULT_CAL_REJECTED = 1 << 3  # owned by the calibration source
-FAULT_OVERRUN = 1 << 4
-FAULT_LEARNING_FROZEN = 1 << 5
-FAULT_PARAMS_INVALID = 1 << 6
 
 # rejection reasons, index into FirmwareNode.rejections
 REJ_LENGTH = 0
