@@ -12,11 +12,13 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 import pytest
+from procutil import cli
 
 import dbc
 from firmware_model import e2e
@@ -26,8 +28,7 @@ HANG_S = 120.0
 
 
 def run_cli(*args: str, timeout: float = HANG_S) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "host.cli", *args], capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(cli(*args), capture_output=True, text=True, timeout=timeout)
 
 
 def metrics_of(out: Path) -> dict:
@@ -87,8 +88,8 @@ def test_every_node_reports_its_timing(tracking_run: Path) -> None:
 
 
 def _start_run(out: Path, *args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "host.cli", "run", "--processes", "--out",
-                             str(out), "--quiet", "--no-plots", *args],
+    return subprocess.Popen(cli("run", "--processes", "--out", str(out), "--quiet",
+                                "--no-plots", *args),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
 
@@ -187,71 +188,70 @@ def _env_without_can(home: Path, **extra: str) -> dict[str, str]:
 
 
 def test_a_node_without_bus_options_or_configuration_says_so(tmp_path: Path) -> None:
-    r = subprocess.run([sys.executable, "-m", "host.cli", "plant", "--duration", "1"],
-                       capture_output=True, text=True, timeout=60, cwd=tmp_path,
-                       env=_env_without_can(tmp_path))
+    r = subprocess.run(cli("plant", "--duration", "1"), capture_output=True, text=True,
+                       timeout=60, cwd=tmp_path, env=_env_without_can(tmp_path))
     assert r.returncode == 2
     assert "no CAN bus given" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
-def test_run_processes_joins_the_bus_python_can_configuration_names(tmp_path: Path) -> None:
-    server = subprocess.Popen([sys.executable, "-m", "host.cli", "bus-server", "--port", "0"],
-                              stdout=subprocess.PIPE, text=True)
-    try:
-        assert server.stdout is not None
-        url = server.stdout.readline().strip()
-        assert url.startswith("ws://127.0.0.1:")
-        out = tmp_path / "joined"
-        r = subprocess.run([sys.executable, "-m", "host.cli", "run", "--processes",
-                            "--duration", "1", "--out", str(out), "--quiet", "--no-plots"],
-                           capture_output=True, text=True, timeout=HANG_S,
-                           env=_env_without_can(tmp_path, CAN_INTERFACE="remote",
-                                                CAN_CHANNEL=url))
-        assert r.returncode == 0, r.stderr
-        m = metrics_of(out)
-        assert m["bus"] == {"interface": "remote", "channel": url}
-        assert not (out / "nodes" / "bus-server.err").exists()  # it started no server
-        assert m["nodes"]["firmware"]["state"] == "RUN"
-    finally:
-        server.terminate()
-        server.wait(timeout=30)
+class BusServer(NamedTuple):
+    proc: subprocess.Popen[str]
+    url: str
 
 
-def test_the_bus_server_listens_on_loopback_only(tmp_path: Path) -> None:
-    server = subprocess.Popen([sys.executable, "-m", "host.cli", "bus-server", "--port", "0"],
-                              stdout=subprocess.PIPE, text=True)
+@pytest.fixture
+def bus_server() -> Iterator[BusServer]:
+    """``pneubench bus-server --port 0``, its URL read; stopped at teardown if still up."""
+    proc = subprocess.Popen(cli("bus-server", "--port", "0"), stdout=subprocess.PIPE, text=True)
     try:
-        assert server.stdout is not None
-        port = int(server.stdout.readline().strip().rsplit(":", 1)[1].rstrip("/"))
-        listening = Path("/proc/net/tcp").read_text().splitlines()[1:]
-        local = [ln.split()[1] for ln in listening if ln.split()[3] == "0A"]  # LISTEN
-        assert f"0100007F:{port:04X}" in local  # 127.0.0.1, not 0.0.0.0
-        assert f"00000000:{port:04X}" not in local
+        assert proc.stdout is not None
+        yield BusServer(proc, proc.stdout.readline().strip())
     finally:
-        server.terminate()
-        assert server.wait(timeout=30) == 0
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=30)
+
+
+def test_run_processes_joins_the_bus_python_can_configuration_names(
+        tmp_path: Path, bus_server: BusServer) -> None:
+    url = bus_server.url
+    assert url.startswith("ws://127.0.0.1:")
+    out = tmp_path / "joined"
+    r = subprocess.run(cli("run", "--processes", "--duration", "1", "--out", str(out),
+                           "--quiet", "--no-plots"),
+                       capture_output=True, text=True, timeout=HANG_S,
+                       env=_env_without_can(tmp_path, CAN_INTERFACE="remote", CAN_CHANNEL=url))
+    assert r.returncode == 0, r.stderr
+    m = metrics_of(out)
+    assert m["bus"] == {"interface": "remote", "channel": url}
+    assert not (out / "nodes" / "bus-server.err").exists()  # it started no server
+    assert m["nodes"]["firmware"]["state"] == "RUN"
+
+
+def test_the_bus_server_listens_on_loopback_only(bus_server: BusServer) -> None:
+    port = int(bus_server.url.rsplit(":", 1)[1].rstrip("/"))
+    listening = Path("/proc/net/tcp").read_text().splitlines()[1:]
+    local = [ln.split()[1] for ln in listening if ln.split()[3] == "0A"]  # LISTEN
+    assert f"0100007F:{port:04X}" in local  # 127.0.0.1, not 0.0.0.0
+    assert f"00000000:{port:04X}" not in local
+    bus_server.proc.terminate()
+    assert bus_server.proc.wait(timeout=30) == 0
 
 
 def test_a_node_whose_bus_server_dies_says_so_in_one_line_and_keeps_its_figures(
-        tmp_path: Path) -> None:
-    server = subprocess.Popen([sys.executable, "-m", "host.cli", "bus-server", "--port", "0"],
-                              stdout=subprocess.PIPE, text=True)
+        tmp_path: Path, bus_server: BusServer) -> None:
     stats = tmp_path / "plant.json"
-    plant = None
+    plant = subprocess.Popen(cli("plant", "-i", "remote", "-c", bus_server.url, "--stats",
+                                 str(stats)),
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert server.stdout is not None
-        url = server.stdout.readline().strip()
-        plant = subprocess.Popen([sys.executable, "-m", "host.cli", "plant", "-i", "remote",
-                                  "-c", url, "--stats", str(stats)],
-                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         wait_for(stats.exists, "the plant's first figures")
-        server.terminate()
-        server.wait(timeout=30)
+        bus_server.proc.terminate()
+        bus_server.proc.wait(timeout=30)
         _, err = plant.communicate(timeout=HANG_S)
     finally:
-        for p in (server, plant):
-            if p is not None and p.poll() is None:
-                p.kill()
+        if plant.poll() is None:
+            plant.kill()
     assert plant.returncode == 2
     errors = [ln for ln in err.splitlines() if ln.startswith("error:")]
     assert errors == [errors[0]] and "the CAN bus failed" in errors[0]
@@ -259,30 +259,23 @@ def test_a_node_whose_bus_server_dies_says_so_in_one_line_and_keeps_its_figures(
     assert json.loads(stats.read_text())["ticks"] > 0
 
 
-def test_nodes_take_a_python_can_config_context(tmp_path: Path) -> None:
+def test_nodes_take_a_python_can_config_context(tmp_path: Path, bus_server: BusServer) -> None:
     """``--config-context BENCH`` reads ``CAN_INTERFACE_BENCH``/``CAN_CHANNEL_BENCH``."""
-    server = subprocess.Popen([sys.executable, "-m", "host.cli", "bus-server", "--port", "0"],
-                              stdout=subprocess.PIPE, text=True)
-    plant = None
+    env = _env_without_can(tmp_path, CAN_INTERFACE_BENCH="remote",
+                           CAN_CHANNEL_BENCH=bus_server.url)
+    plant = subprocess.Popen(cli("plant", "--config-context", "BENCH"),
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     try:
-        assert server.stdout is not None
-        url = server.stdout.readline().strip()
-        env = _env_without_can(tmp_path, CAN_INTERFACE_BENCH="remote", CAN_CHANNEL_BENCH=url)
-        plant = subprocess.Popen([sys.executable, "-m", "host.cli", "plant",
-                                  "--config-context", "BENCH"],
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
         trace = tmp_path / "five.log"
-        r = subprocess.run([sys.executable, "-m", "host.cli", "log", str(trace),
-                            "--config-context", "BENCH", "--max-frames", "5"],
+        r = subprocess.run(cli("log", str(trace), "--config-context", "BENCH",
+                               "--max-frames", "5"),
                            capture_output=True, text=True, timeout=HANG_S, env=env)
         assert r.returncode == 0, r.stderr
         records = read(trace)
         assert len(records) == 5 and {x.can_id for x in records} == {dbc.PLANT_FEEDBACK_ID}
     finally:
-        for p in (plant, server):
-            if p is not None:
-                p.terminate()
-                p.wait(timeout=30)
+        plant.terminate()
+        plant.wait(timeout=30)
 
 
 def test_report_of_a_process_trace_agrees_with_the_run(tracking_run: Path, tmp_path: Path
