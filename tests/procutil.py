@@ -46,6 +46,22 @@ def _child_setup() -> Callable[[], None] | None:
     return _sigint_default if signal.getsignal(signal.SIGINT) is signal.SIG_IGN else None
 
 
+def _kill(proc: subprocess.Popen[Any]) -> None:
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+def _terminate(proc: subprocess.Popen[Any]) -> None:
+    """SIGTERM if still running, SIGKILL after 5 s."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(5.0)
+    except subprocess.TimeoutExpired:
+        _kill(proc)
+
+
 class Proc:
     """One child process; its stdout lines are collected by a thread as they arrive."""
 
@@ -117,18 +133,11 @@ class Proc:
         return self.wait(timeout)
 
     def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+        _kill(self.proc)
 
     def close(self) -> None:
         """SIGTERM if still running, SIGKILL after 5 s; then release the pipes."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(5.0)
-        except subprocess.TimeoutExpired:
-            self.kill()
+        _terminate(self.proc)
         self._out.join(timeout=2.0)
         self._err.join(timeout=2.0)
         for stream in (self.proc.stdout, self.proc.stderr):
@@ -232,18 +241,11 @@ class PtyProc:
         return self.proc.returncode
 
     def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+        _kill(self.proc)
 
     def close(self) -> None:
         """SIGTERM if still running, SIGKILL after 5 s; then release the terminal."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(5.0)
-        except subprocess.TimeoutExpired:
-            self.kill()
+        _terminate(self.proc)
         try:
             os.close(self.master)
         except OSError:
