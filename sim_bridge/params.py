@@ -2,10 +2,11 @@
 
 One frozen dataclass, :class:`PlantParams`, holds every number the plant
 uses.  Defaults are the paper's Table 1 (Rwafa & Ghayoor); where the paper is
-silent (see ``MODELLING.md``) the choice is a named field with a documented
-default, listed in the README ("Model assumptions").  Values are
-validated on construction (and therefore also on :meth:`PlantParams.replace`
-and :func:`dataclasses.replace`); a bad value raises :class:`PlantParamError`
+silent the choice is a named field with a documented default, listed in the
+README ("Model assumptions"); ``docs/modelling.md`` gives each open question
+of the paper, the choice made and its reason.  Values are validated on
+construction (and therefore also on :meth:`PlantParams.replace` and
+:func:`dataclasses.replace`); a bad value raises :class:`PlantParamError`
 naming the field.
 
 All quantities are SI; pressures are absolute unless the name says gauge.
@@ -52,9 +53,8 @@ class PlantParams:
         the 1 bar reservoir, i.e. 8 bar absolute.  ``absolute``: 7 bar abs.
     supply_temperature_k : float > 0
         Temperature of the supplied air (Table 1: 293.15 K).
-    gas_constant_j_kgk, compressibility, cp_j_kgk, gamma, viscosity_pa_s : float
-        Air: R = 287, z = 0.999 (p = z rho R T), c_p = 1010, gamma = 1.4,
-        mu = 18.2e-6.
+    gas_constant_j_kgk, compressibility, cp_j_kgk, gamma : float
+        Air: R = 287, z = 0.999 (p = z rho R T), c_p = 1010, gamma = 1.4.
     atmosphere_pa, atmosphere_temperature_k : float > 0
         Exhaust (tank) reservoir: 1e5 Pa, 293.15 K (Table 1 reference state).
     discharge_coefficient : float in (0, 1]
@@ -83,7 +83,9 @@ class PlantParams:
     pipe_reference_reynolds : float > 0
         Reynolds number at which the Darcy factor (eq. 10, Haaland) of the
         series restriction is evaluated; 1.5e5 is the fully open valve's
-        choked flow at 8 bar (the regime where pipe friction matters).
+        choked flow at 8 bar (the regime where pipe friction matters).  The
+        pipe friction uses this number directly: the plant computes no
+        Reynolds number from the flow, so it needs no air viscosity.
     stroke_m, piston_area_m2, dead_volume_m3 : float > 0
         0.2 m, 0.002 m^2 on both faces (no rod area given), 4e-5 m^3 per chamber.
     wall_heat_transfer_w_m2k : float >= 0
@@ -119,7 +121,6 @@ class PlantParams:
     compressibility: float = 0.999
     cp_j_kgk: float = 1010.0
     gamma: float = 1.4
-    viscosity_pa_s: float = 18.2e-6
     atmosphere_pa: float = 1e5
     atmosphere_temperature_k: float = 293.15
     discharge_coefficient: float = 0.82
@@ -175,7 +176,7 @@ class PlantParams:
     def _check(self) -> None:
         positive = (
             "supply_pressure_pa", "supply_temperature_k", "gas_constant_j_kgk",
-            "compressibility", "cp_j_kgk", "viscosity_pa_s", "atmosphere_pa",
+            "compressibility", "cp_j_kgk", "atmosphere_pa",
             "atmosphere_temperature_k", "orifice_area_max_m2", "orifice_area_leak_m2",
             "spool_leak_m", "spool_max_m", "voltage_max_v", "pipe_length_m", "pipe_area_m2",
             "pipe_roughness_m", "pipe_reference_reynolds", "stroke_m", "piston_area_m2",
