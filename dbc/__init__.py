@@ -1,8 +1,27 @@
-"""The pneubench CAN database.
+"""The bench's frame contract: the CAN database and everything derived from it.
 
-``pneubench.dbc`` is the only place frame layout, scaling, ranges and cycle
-times are written down.  :func:`load` returns it as a cantools database,
-loaded in strict mode (overlapping or out-of-frame signals are errors).
+``pneubench.dbc`` is the one place where frame ids, layouts, scaling, ranges,
+cycle times, value tables and the E2E data ids are written down.  This
+package reads it once and gives the plant and the host what they need:
+
+- :func:`load`: the cantools database (strict mode);
+- the frame ids (``PLANT_FEEDBACK_ID`` ...), taken from the database by
+  message name, and :data:`PERIOD_S`, the cycle time of the control frames;
+- :mod:`dbc.enums`: ``NodeState``, ``Controller``, ``Trigger`` from the
+  DBC's value tables and ``FaultFlag`` from the FaultFlags signal's
+  ``BitNames`` attribute;
+- :mod:`dbc.e2e`: CRC and alive counter protection of the cyclic frames;
+- :mod:`dbc.codec`: encode/decode of a frame through bit layouts
+  precomputed from the database (bit-exact with cantools, faster).
+
+The firmware does not import this package: it is the MCU's code and keeps a
+dependency-free twin of the frames it uses (``firmware_model.codec``),
+tested bit-for-bit against this layer.
+
+Where things go: a new frame or signal goes into ``pneubench.dbc`` (its id
+appears here by name, its layout in :mod:`dbc.codec`); a new controller is a
+new entry of the ControllerSelect and ActiveController value tables (and
+then :class:`dbc.enums.Controller` has it).
 """
 
 from __future__ import annotations
@@ -12,24 +31,50 @@ from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # cantools is imported lazily: firmware code never needs it
-    import cantools.database
+import cantools
+
+if TYPE_CHECKING:
+    import cantools.database.can
 
 DBC_PATH: Path = Path(str(resources.files(__package__).joinpath("pneubench.dbc")))
-
-PLANT_FEEDBACK_ID = 0x100
-VALVE_COMMAND_ID = 0x110
-SETPOINT_ID = 0x120
-CONTROLLER_STATUS_ID = 0x130
-CONTROLLER_TIMING_ID = 0x131
-XCP_MASTER_ID = 0x7F0
-XCP_SLAVE_ID = 0x7F1
 
 
 @lru_cache(maxsize=1)
 def load() -> cantools.database.can.Database:
     """Return the database, parsed once per process (strict mode)."""
-    import cantools
-
     db = cantools.database.load_file(str(DBC_PATH), database_format="dbc", strict=True)
     return db  # type: ignore[return-value]
+
+
+def _frame_id(name: str) -> int:
+    return int(load().get_message_by_name(name).frame_id)
+
+
+PLANT_FEEDBACK_ID = _frame_id("PLANT_FEEDBACK")
+VALVE_COMMAND_ID = _frame_id("VALVE_COMMAND")
+SETPOINT_ID = _frame_id("SETPOINT")
+CONTROLLER_STATUS_ID = _frame_id("CONTROLLER_STATUS")
+CONTROLLER_TIMING_ID = _frame_id("CONTROLLER_TIMING")
+XCP_MASTER_ID = _frame_id("XCP_MASTER")
+XCP_SLAVE_ID = _frame_id("XCP_SLAVE")
+
+CONTROL_FRAME_IDS = (PLANT_FEEDBACK_ID, VALVE_COMMAND_ID, SETPOINT_ID, CONTROLLER_STATUS_ID)
+"""The frames of the 100 Hz control loop, one of each per period."""
+
+
+def _period_s() -> float:
+    cycles = {load().get_message_by_frame_id(i).cycle_time for i in CONTROL_FRAME_IDS}
+    if len(cycles) != 1 or None in cycles:
+        raise ImportError(f"{DBC_PATH}: the control frames must share one GenMsgCycleTime, "
+                          f"got {sorted(c for c in cycles if c is not None)} ms")
+    (ms,) = cycles
+    return ms / 1000.0
+
+
+PERIOD_S: float = _period_s()
+"""The control period (s): GenMsgCycleTime of the control frames (10 ms)."""
+
+
+def e2e_data_id(frame_id: int) -> int:
+    """The E2E data id of a protected frame (its ``E2EDataId`` attribute)."""
+    return int(load().get_message_by_frame_id(frame_id).dbc.attributes["E2EDataId"].value)

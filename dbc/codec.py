@@ -1,0 +1,205 @@
+"""Frame encode and decode through bit layouts precomputed from the database.
+
+:class:`FrameCodec` reads one message's signals (start bit, length, sign,
+scale, offset, range, value table) once and generates a specialised Python
+function for each direction, as ``collections.namedtuple`` does: the hot
+path is a handful of shifts and masks, no per-call lookup of the layout.
+The result is bit-exact with cantools (tests/test_dbc_codec.py checks random
+values of every signal in both directions):
+
+- physical -> raw is cantools' rule for the signal's conversion:
+  ``round((value - offset) / scale)`` with Python's round-half-to-even, and
+  for integer scale and offset cantools' exact ``divmod`` shortcut;
+- raw -> physical is ``raw * scale + offset`` (the raw integer itself when
+  scale is 1 and offset 0);
+- ``strict=True`` rejects what cantools' strict encode rejects: a missing or
+  unknown signal, a non-number, and a value outside the signal's
+  [minimum, maximum] by more than ``|scale| * 1e-6`` (a raw value named in the
+  value table is always allowed);
+- raw values are masked to their field width on packing (two's complement
+  for signed fields) and sign-extended on unpacking.
+
+Supported: little-endian integer signals without multiplexing (every frame
+of this bench); any other layout raises ``NotImplementedError`` at build.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from functools import cache
+from typing import Any
+
+import dbc
+
+
+class EncodeError(ValueError):
+    """A value the frame cannot carry (strict encode): names the signal and the range."""
+
+
+def _is_int(x: float) -> bool:
+    return isinstance(x, int) or float(x).is_integer()
+
+
+class _Field:
+    """One signal's layout and conversion, read from cantools once."""
+
+    __slots__ = ("name", "start", "length", "signed", "mask", "scale", "offset", "kind",
+                 "minimum", "maximum", "tolerance", "choices")
+
+    def __init__(self, sig: Any) -> None:
+        if sig.byte_order != "little_endian" or sig.is_float or sig.is_multiplexer \
+                or sig.multiplexer_ids:
+            raise NotImplementedError(f"signal {sig.name}: only little-endian integer signals "
+                                      "without multiplexing are supported")
+        self.name = str(sig.name)
+        self.start = int(sig.start)
+        self.length = int(sig.length)
+        self.signed = bool(sig.is_signed)
+        self.mask = (1 << self.length) - 1
+        self.scale = sig.scale
+        self.offset = sig.offset
+        if sig.scale == 1 and sig.offset == 0:
+            self.kind = "identity"
+        elif _is_int(sig.scale) and _is_int(sig.offset):
+            self.kind = "integer"
+            self.scale, self.offset = int(sig.scale), int(sig.offset)
+        else:
+            self.kind = "linear"
+        self.minimum = sig.minimum
+        self.maximum = sig.maximum
+        self.tolerance = abs(sig.scale) * 1e-6
+        self.choices = frozenset(int(v) for v in (sig.choices or {}))
+
+    def to_raw_expr(self, v: str) -> str:
+        """Python expression: physical value ``v`` -> raw (cantools' numeric_scaled_to_raw)."""
+        if self.kind == "identity":
+            return f"round({v})"
+        if self.kind == "integer":
+            return f"_int_raw({v}, {self.offset!r}, {self.scale!r})"
+        return f"round(({v} - {self.offset!r}) / {self.scale!r})"
+
+    def to_phys_expr(self, raw: str) -> str:
+        """Python expression: raw -> physical value (cantools' raw_to_scaled)."""
+        if self.kind == "identity":
+            return raw
+        return f"{raw} * {self.scale!r} + {self.offset!r}"
+
+    def unpack_expr(self, word: str) -> str:
+        expr = f"(({word} >> {self.start}) & {self.mask:#x})"
+        if self.signed:
+            half = 1 << (self.length - 1)
+            expr = f"(((({word} >> {self.start}) + {half:#x}) & {self.mask:#x}) - {half:#x})"
+        return expr
+
+
+def _int_raw(value: float, offset: int, scale: int) -> int:
+    """cantools' raw value for an integer scale and offset (exact when it divides)."""
+    raw = value - offset
+    quotient, remainder = divmod(raw, scale)
+    return round(quotient) if remainder == 0 else round(raw / scale)
+
+
+class FrameCodec:
+    """Encode and decode one message of the database.
+
+    Parameters
+    ----------
+    message : cantools Message
+        The message (``dbc.load().get_message_by_name(...)``).
+
+    Attributes: ``name``, ``frame_id``, ``length``, ``signals`` (names in the
+    DBC's order).
+    """
+
+    def __init__(self, message: Any) -> None:
+        self.name = str(message.name)
+        self.frame_id = int(message.frame_id)
+        self.length = int(message.length)
+        self._fields = [_Field(s) for s in message.signals]
+        self.signals = tuple(f.name for f in self._fields)
+        self._by_name = {f.name: f for f in self._fields}
+        ns: dict[str, Any] = {"_int_raw": _int_raw}
+        exec(self._source(), ns)  # noqa: S102 - code generated from the database's layout
+        self.encode_raw: Callable[[Mapping[str, int]], bytes] = ns["encode_raw"]
+        self._encode_lax: Callable[[Mapping[str, float]], bytes] = ns["encode_lax"]
+        self.decode_raw: Callable[[bytes | bytearray], dict[str, int]] = ns["decode_raw"]
+        self.decode: Callable[[bytes | bytearray], dict[str, float | int]] = ns["decode"]
+        self.encode_raw.__doc__ = "Pack raw integers by signal name (masked to their widths)."
+        self.decode_raw.__doc__ = "Raw integers by signal name from the first ``length`` bytes."
+        self.decode.__doc__ = "Physical values by signal name (numbers, not value-table names)."
+
+    def _source(self) -> str:
+        n = self.length
+        pack = " | ".join(f"((v[{f.name!r}] & {f.mask:#x}) << {f.start})" for f in self._fields)
+        pack_phys = " | ".join(f"(({f.to_raw_expr(f'v[{f.name!r}]')} & {f.mask:#x}) << {f.start})"
+                               for f in self._fields)
+        raw_items = ", ".join(f"{f.name!r}: {f.unpack_expr('w')}" for f in self._fields)
+        phys_items = ", ".join(f"{f.name!r}: {f.to_phys_expr(f.unpack_expr('w'))}"
+                               for f in self._fields)
+        return "\n".join((
+            "def encode_raw(v):",
+            f"    return ({pack or '0'}).to_bytes({n}, 'little')",
+            "def encode_lax(v):",
+            f"    return ({pack_phys or '0'}).to_bytes({n}, 'little')",
+            "def decode_raw(data):",
+            f"    w = int.from_bytes(data[:{n}], 'little')",
+            f"    return {{{raw_items}}}",
+            "def decode(data):",
+            f"    w = int.from_bytes(data[:{n}], 'little')",
+            f"    return {{{phys_items}}}",
+        ))
+
+    def encode(self, values: Mapping[str, float], *, strict: bool = True) -> bytes:
+        """Pack physical values by signal name.
+
+        ``strict`` (default): every signal present, numbers only, each within
+        its [minimum, maximum] (as cantools' strict encode); raises
+        :class:`EncodeError`.  Without it the values are converted and masked
+        to their field widths unchecked.
+        """
+        if strict:
+            self.check(values)
+        return self._encode_lax(values)
+
+    def check(self, values: Mapping[str, float]) -> None:
+        """Raise :class:`EncodeError` for what cantools' strict encode refuses."""
+        missing = [s for s in self.signals if s not in values]
+        unknown = [s for s in values if s not in self._by_name]
+        if missing or unknown:
+            what = f"missing {missing}" if missing else f"unknown {unknown}"
+            raise EncodeError(f"{self.name}: signals {what}")
+        for f in self._fields:
+            v = values[f.name]
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise EncodeError(f"{self.name}.{f.name}: expected a number, got {v!r}")
+            if f.choices and _raw_of(f, v) in f.choices:
+                continue
+            if f.minimum is not None and v < f.minimum - f.tolerance:
+                raise EncodeError(f"{self.name}.{f.name}: {v} is below its minimum {f.minimum}")
+            if f.maximum is not None and v > f.maximum + f.tolerance:
+                raise EncodeError(f"{self.name}.{f.name}: {v} is above its maximum {f.maximum}")
+
+    def in_range(self, name: str, value: float) -> bool:
+        """True if a physical value lies within the signal's [minimum, maximum]."""
+        f = self._by_name[name]
+        return ((f.minimum is None or value >= f.minimum - f.tolerance)
+                and (f.maximum is None or value <= f.maximum + f.tolerance))
+
+    def limits(self, name: str) -> tuple[float, float]:
+        """The signal's physical [minimum, maximum] as the DBC gives them."""
+        f = self._by_name[name]
+        return f.minimum, f.maximum
+
+
+def _raw_of(f: _Field, v: float) -> int:
+    if f.kind == "identity":
+        return round(v)
+    if f.kind == "integer":
+        return _int_raw(v, f.offset, f.scale)
+    return round((v - f.offset) / f.scale)
+
+
+@cache
+def codec(frame_id: int) -> FrameCodec:
+    """The codec of a frame of the database, built once per process."""
+    return FrameCodec(dbc.load().get_message_by_frame_id(frame_id))

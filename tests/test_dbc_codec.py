@@ -1,0 +1,71 @@
+"""dbc.codec: the precomputed layouts encode and decode exactly as cantools does."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import dbc
+from dbc.codec import EncodeError, codec
+
+MESSAGES = [m for m in dbc.load().messages]
+
+
+def _raw_values(message, draw):  # noqa: ANN001, ANN202
+    out = {}
+    for s in message.signals:
+        lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed \
+            else (0, (1 << s.length) - 1)
+        out[s.name] = draw(st.integers(lo, hi))
+    return out
+
+
+@pytest.mark.parametrize("message", MESSAGES, ids=lambda m: m.name)
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_raw_pack_and_unpack_equal_cantools(message, data) -> None:  # noqa: ANN001
+    raw = _raw_values(message, data.draw)
+    c = codec(message.frame_id)
+    packed = c.encode_raw(raw)
+    assert packed == message.encode(raw, scaling=False, strict=False)
+    assert c.decode_raw(packed) == message.decode(packed, scaling=False, decode_choices=False)
+    assert c.decode(packed) == message.decode(packed, decode_choices=False)
+
+
+@pytest.mark.parametrize("message", MESSAGES, ids=lambda m: m.name)
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_physical_encode_equals_cantools_strict(message, data) -> None:  # noqa: ANN001
+    values = {}
+    for s in message.signals:
+        lo = s.minimum if s.minimum is not None else 0
+        hi = s.maximum if s.maximum is not None else (1 << min(s.length, 52)) - 1
+        pad = (hi - lo) * 0.05 + abs(s.scale)
+        if s.scale == 1 and s.offset == 0 and data.draw(st.booleans()):
+            values[s.name] = data.draw(st.integers(math.ceil(lo - pad), math.floor(hi + pad)))
+        else:
+            values[s.name] = data.draw(st.floats(lo - pad, hi + pad, allow_nan=False))
+    c = codec(message.frame_id)
+    try:
+        want = message.encode(values, strict=True)
+    except Exception:  # noqa: BLE001 - any refusal of cantools' must be ours too
+        with pytest.raises(EncodeError):
+            c.encode(values, strict=True)
+        return
+    assert c.encode(values, strict=True) == want
+
+
+def test_strict_encode_names_the_missing_signal() -> None:
+    c = codec(dbc.VALVE_COMMAND_ID)
+    with pytest.raises(EncodeError, match="missing"):
+        c.encode({"Crc": 0, "AliveCounter": 0})
+    with pytest.raises(EncodeError, match="ValveVoltage"):
+        c.encode({"Crc": 0, "AliveCounter": 0, "ValveVoltage": 12.5})
+
+
+def test_limits_are_the_dbc_ranges() -> None:
+    assert codec(dbc.VALVE_COMMAND_ID).limits("ValveVoltage") == (-12, 12)
+    assert codec(dbc.PLANT_FEEDBACK_ID).limits("RodPosition") == (-0.001, 0.201)
