@@ -1,68 +1,57 @@
-"""Host side of calibration: pyxcp master helpers to read, push, save and load gains.
+"""The XCP client: a pyxcp session with the firmware over a caller-owned python-can bus.
 
-Everything goes through pyxcp's ``Master`` over a bus the caller opened
-with python-can (handed to pyxcp as its ``transport_layer_interface``;
-pyxcp never builds a bus itself here).  The parameter table in
-:mod:`firmware_model.params` gives names, addresses, types and scaling.
+pyxcp's ``Master`` gets the bus as its ``transport_layer_interface`` (it never
+opens one itself here).  The parameter table (:mod:`firmware_model.params`)
+gives addresses, types and sizes.
 
-A push, step by step (:func:`push`):
+A change of the active set is two steps around the firmware tick that
+applies it, so that whoever owns the tick (the lock-step bench's loop, or a
+real firmware on its own timer) stays in charge of it:
 
-1. CONNECT (the slave reloads its working page from the active page),
-   unlock CAL/PAG with seed and key if it is locked;
-2. read the active set, merge the requested changes;
-3. write every changed parameter to the working page with one
-   SET_MTA + DOWNLOAD each (absolute: pyxcp's timeout retry, SYNCH +
-   SET_MTA + DOWNLOAD, rewrites the same bytes), then read the whole
-   working page back and compare;
-4. COPY_CAL_PAGE working -> active: the firmware validates the whole set
-   at once; a rejection raises :class:`GainsRejected` naming the
-   parameter and the rule (read from the slave's status block);
-5. wait until the firmware has ticked: either call ``tick()`` (lock-step
-   bench: one firmware tick) or poll the status block until the commit is
-   applied (real-time bench);
-6. read the active page back and compare it with the requested set.
+1. :meth:`GainsClient.stage`: read the active set, merge the changes, write
+   every changed parameter to the working page (SET_MTA + DOWNLOAD each,
+   absolute, so pyxcp's timeout retry rewrites the same bytes), read the
+   whole working page back and compare, then COPY_CAL_PAGE working ->
+   active: the firmware validates the whole set at once and either makes it
+   pending for its next tick or refuses it (:class:`GainsRejected`, naming
+   the parameter and the rule from the slave's status block);
+2. the firmware ticks (a lock-step loop runs its tick; a real-time
+   firmware is waited for by polling the status block,
+   :meth:`GainsClient.wait_applied`);
+3. :meth:`GainsClient.confirm`: the commit was applied, and the active page
+   read back equals the staged set.
 
-Values: the Python API takes raw integers keyed by table name
-(``{"ilc_m0_q16": 60 << 16}``); :func:`parse_assignments` turns CLI text
-(``ilc_m0=60`` physical, or raw with ``raw=True``) into that form.
+:func:`push` does the three for a caller that owns no tick.  Values are raw
+integers keyed by table name (``{"ilc_m0_q16": 60 << 16}``);
+:func:`host.gains.units.parse_assignments` makes them from CLI text.
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import os
 import struct
 import time
-from collections.abc import Callable, Iterable, Mapping
+import zlib
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from fractions import Fraction
-from pathlib import Path
 from typing import Any
 
 import can
 
 from dbc import XCP_MASTER_ID, XCP_SLAVE_ID
 from firmware_model import calibration as calib
-from firmware_model.nvm import crc32, layout_id
-from firmware_model.params import (
-    CAL_BASE_ADDR,
-    CAL_SIZE,
-    PARAM_BY_NAME,
-    PARAMS,
-    ParamDef,
-    Params,
-    pack_image,
-    unpack_image,
-)
+from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE, PARAMS, Params, pack_image, unpack_image
 from firmware_model.xcp_slave import (
     MAX_DOWNLOAD,
     MAX_UPLOAD,
     SET_CAL_PAGE_XCP,
     SET_REQUEST_STORE_CAL,
     STATUS_ADDR,
+    Err,
     compute_key,
 )
+from host.gains.rules import explain
+from host.gains.units import merged
 
 log = logging.getLogger(__name__)
 
@@ -73,22 +62,14 @@ DEFAULT_APPLY_TIMEOUT_S = 1.0
 POLL_PERIOD_S = 0.002
 """Pause between status polls while waiting for the tick on a real-time bench (s)."""
 
-SAVE_FORMAT = "pneubench-gains"
-SAVE_VERSION = 1
 
-_XCP_ERROR_NAMES = {
-    0x10: "ERR_CMD_BUSY",
-    0x20: "ERR_CMD_UNKNOWN",
-    0x21: "ERR_CMD_SYNTAX",
-    0x22: "ERR_OUT_OF_RANGE",
-    0x23: "ERR_WRITE_PROTECTED",
-    0x24: "ERR_ACCESS_DENIED",
-    0x25: "ERR_ACCESS_LOCKED",
-    0x26: "ERR_PAGE_NOT_VALID",
-    0x27: "ERR_MODE_NOT_VALID",
-    0x28: "ERR_SEGMENT_NOT_VALID",
-    0x29: "ERR_SEQUENCE",
-}
+
+def _error_name(code: int | None) -> str:
+    """``ERR_OUT_OF_RANGE`` for 0x22: the slave's own error table names the code."""
+    try:
+        return f"ERR_{Err(code).name}" if code is not None else "?"
+    except ValueError:
+        return f"0x{code:02X}"
 
 
 class XcpCommError(OSError):
@@ -110,131 +91,6 @@ class GainsRejected(ValueError):
         super().__init__(message)
         self.param = param
         self.rule = rule
-
-
-# ---------------------------------------------------------------------------
-# names and values
-# ---------------------------------------------------------------------------
-def _aliases() -> dict[str, str]:
-    """Short names: the table name without its format suffix (``ilc_m0_q16`` -> ``ilc_m0``)."""
-    out: dict[str, str] = {}
-    for p in PARAMS:
-        head, _, tail = p.name.rpartition("_")
-        if head and tail in ("q16", "mv", "um") and head not in PARAM_BY_NAME:
-            out[head] = p.name
-    return out
-
-
-def resolve(name: str) -> ParamDef:
-    """The table row for a table name or its short alias; KeyError with the choices."""
-    if name in PARAM_BY_NAME:
-        return PARAM_BY_NAME[name]
-    alias = _aliases().get(name)
-    if alias is not None:
-        return PARAM_BY_NAME[alias]
-    choices = ", ".join(p.name for p in PARAMS)
-    raise KeyError(f"unknown parameter {name!r} (known: {choices})")
-
-
-def physical(p: ParamDef, raw: int) -> Fraction:
-    """Exact physical value of a raw value, in ``p.unit``."""
-    return Fraction(raw * p.scale_num, p.scale_den)
-
-
-def format_physical(p: ParamDef, raw: int) -> str:
-    """Shortest text that parses back to the same raw value."""
-    x = physical(p, raw)
-    if x.denominator == 1:
-        return str(x.numerator)
-    return repr(float(x))
-
-
-def to_raw(p: ParamDef, text: str | int | float | Fraction) -> int:
-    """Raw value for a physical value in ``p.unit``, nearest LSB (half away from zero).
-
-    Integer-scaled parameters (counts) need a whole number.  Raises
-    ValueError with the parameter's name on bad text or a value outside
-    the parameter's C type.
-    """
-    try:
-        x = Fraction(str(text).strip()) if not isinstance(text, Fraction) else text
-    except (ValueError, ZeroDivisionError):
-        raise ValueError(f"{p.name}: {text!r} is not a number") from None
-    scaled = x * p.scale_den / p.scale_num
-    if p.scale_num == p.scale_den == 1 and scaled.denominator != 1:
-        raise ValueError(f"{p.name}: {text} is not a whole number of {p.unit}")
-    q, r = divmod(abs(scaled.numerator), scaled.denominator)
-    if 2 * r >= scaled.denominator:
-        q += 1
-    raw = q if scaled >= 0 else -q
-    try:
-        struct.pack(p.fmt, raw)
-    except struct.error:
-        raise ValueError(f"{p.name}: {text} {p.unit} does not fit {p.ctype}") from None
-    return raw
-
-
-def parse_assignments(items: Iterable[str], *, raw: bool = False) -> dict[str, int]:
-    """``["ilc_m0=60", "u_max=10"]`` -> ``{"ilc_m0_q16": 3932160, "u_max_mv": 10000}``.
-
-    Values are physical in the table's unit unless ``raw`` (then integers,
-    decimal or 0x hex).
-    """
-    out: dict[str, int] = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep or not name.strip() or not value.strip():
-            raise ValueError(f"expected NAME=VALUE, got {item!r}")
-        p = resolve(name.strip())
-        if raw:
-            try:
-                v = int(value.strip(), 0)
-            except ValueError:
-                raise ValueError(f"{p.name}: raw value {value!r} is not an integer") from None
-        else:
-            v = to_raw(p, value)
-        out[p.name] = v
-    return out
-
-
-def merged(base: Params, changes: Mapping[str, int]) -> Params:
-    """``base`` with raw ``changes`` (table names) applied."""
-    values = base.as_dict()
-    for name, v in changes.items():
-        values[resolve(name).name] = int(v)
-    return Params(**values)
-
-
-def explain(values: Params, rejection: calib.Rejection) -> str:
-    """One line: which parameter, which rule, with the figures."""
-    p = PARAM_BY_NAME[rejection.param]
-    raw = getattr(values, p.name)
-    shown = f"{p.name} = {format_physical(p, raw)} {p.unit} (raw {raw})"
-    p1 = calib.P1_NUM / calib.P_DEN
-    p2 = calib.P2_NUM / calib.P_DEN
-    m0 = values.ilc_m0_q16 / calib.Q16_ONE
-    m1 = values.ilc_m1_q16 / calib.Q16_ONE
-    if rejection.rule == calib.Rule.RANGE:
-        lo, hi = format_physical(p, p.min_raw), format_physical(p, p.max_raw)
-        return f"{shown} is outside the table range [{lo}, {hi}] {p.unit}"
-    if rejection.rule == calib.Rule.RHO:
-        rho = abs(1 - m0 * p1)
-        return (
-            f"{shown}: eq. 52 needs rho(I - MP) = |1 - m0*P1| < 1, got {rho:.4f} "
-            f"(0 < m0 < {2 / p1:.0f} V/m)"
-        )
-    if rejection.rule == calib.Rule.SIGMA:
-        a = 1 - m0 * p1
-        b = m0 * p2 + m1 * p1
-        sigma = (abs(b) + (4 * a * a + b * b) ** 0.5) / 4
-        return f"{shown}: eq. 52 needs sigma((I - MP)/2) < 1, got {sigma:.4f} (m0 = {m0:g} V/m)"
-    if rejection.rule == calib.Rule.SATURATION:
-        bound = values.u_max_mv / 1000 / (calib.STROKE_UM / 1e6)
-        return (
-            f"{shown}: saturation bound |gain| <= u_max / 0.2 m = {bound:g} V/m "
-            f"(u_max = {values.u_max_mv / 1000:g} V)"
-        )
-    return f"{shown}: rejected ({rejection.rule.name})"
 
 
 # ---------------------------------------------------------------------------
@@ -331,12 +187,12 @@ class GainsClient:
             raise XcpCommError(f"{what}: no response from the firmware (XCP timeout)") from exc
         except (XcpExit, XcpResponseError) as exc:
             code = _error_code(exc)
-            name = _XCP_ERROR_NAMES.get(code, f"0x{code:02X}" if code is not None else "?")
+            name = _error_name(code)
             raise XcpCommError(f"{what}: firmware answered {name}", code) from exc
         except UnrecoverableError as exc:
             raise XcpCommError(f"{what}: no response from the firmware after retries") from exc
         except NotImplementedError as exc:  # pyxcp's pre-action for ERR_ACCESS_LOCKED
-            raise XcpCommError(f"{what}: firmware answered ERR_ACCESS_LOCKED", 0x25) from exc
+            raise XcpCommError(f"{what}: firmware answered ERR_ACCESS_LOCKED", Err.ACCESS_LOCKED) from exc
 
     def __enter__(self) -> GainsClient:
         self._master.__enter__()
@@ -433,7 +289,7 @@ class GainsClient:
         finally:
             if page != calib.PAGE_WORKING:
                 self._select_page(calib.PAGE_WORKING)
-        if int(res.checksum) != crc32(data):
+        if int(res.checksum) != zlib.crc32(data):
             raise VerifyError(f"BUILD_CHECKSUM 0x{int(res.checksum):08X} != CRC-32 of the page")
         return int(res.checksum)
 
@@ -442,7 +298,7 @@ class GainsClient:
         try:
             self._xcp("COPY_CAL_PAGE", self._master.copyCalPage, 0, 1, 0, 0)
         except XcpCommError as exc:
-            if exc.error_code != 0x22:
+            if exc.error_code != Err.OUT_OF_RANGE:
                 raise
             st = self.status()
             rej = st.rejection
@@ -452,25 +308,13 @@ class GainsClient:
                 f"firmware rejected the set: {explain(target, rej)}", rej.param, rej.rule
             ) from None
 
-    def wait_applied(
-        self,
-        before: CommitStatus,
-        *,
-        tick: Callable[[], None] | None = None,
-        timeout: float = DEFAULT_APPLY_TIMEOUT_S,
-    ) -> CommitStatus:
-        """Wait for the tick that applies the pending commit.
+    def wait_applied(self, before: CommitStatus, *,
+                     timeout: float = DEFAULT_APPLY_TIMEOUT_S) -> CommitStatus:
+        """Poll the status block until the applied counter moves past ``before``'s.
 
-        With ``tick`` (lock-step bench) it is called once; otherwise the
-        status block is polled until the applied counter moves, for at most
-        ``timeout`` seconds of wall clock.
+        For a firmware on its own timer; gives up after ``timeout`` seconds
+        of wall clock (VerifyError).
         """
-        if tick is not None:
-            tick()
-            st = self.status()
-            if st.applied == before.applied:
-                raise VerifyError("the firmware tick did not apply the pending commit")
-            return st
         deadline = time.monotonic() + timeout
         while True:
             st = self.status()
@@ -482,6 +326,25 @@ class GainsClient:
                 )
             time.sleep(POLL_PERIOD_S)
 
+    def stage(self, changes: Mapping[str, int] | Params) -> StagedCommit:
+        """Write the changed set and request its commit (step 1 of the module docstring)."""
+        before = self.read_active()
+        target = changes if isinstance(changes, Params) else merged(before, changes)
+        written = self.write_working(target)
+        status = self.status()
+        self.request_commit(target)
+        return StagedCommit(before, target, tuple(written), status)
+
+    def confirm(self, staged: StagedCommit) -> PushResult:
+        """After the applying tick: the commit was applied and the active set is the staged one."""
+        status = self.status()
+        if status.applied == staged.status.applied:
+            raise VerifyError("the firmware tick did not apply the pending commit")
+        after = self.read_active()
+        if after != staged.target:
+            raise VerifyError("active set read back after the commit differs from the set pushed")
+        return PushResult(staged.before, after, staged.written, status)
+
     def store(self, *, timeout: float = DEFAULT_APPLY_TIMEOUT_S) -> None:
         """SET_REQUEST STORE_CAL_REQ, then wait until the slave has written its NVM image."""
         self._xcp("SET_REQUEST", self._master.setRequest, SET_REQUEST_STORE_CAL, 0)
@@ -490,6 +353,17 @@ class GainsClient:
             if time.monotonic() >= deadline:
                 raise XcpCommError(f"NVM store not finished after {timeout:g} s")
             time.sleep(POLL_PERIOD_S)
+
+
+@dataclass(frozen=True, slots=True)
+class StagedCommit:
+    """A set written to the working page and accepted by the firmware, pending its next tick."""
+
+    before: Params
+    target: Params
+    written: tuple[str, ...]
+    status: CommitStatus
+    """The status block read just before the commit request."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -520,9 +394,9 @@ def push(
     changes : mapping of table name -> raw int, or Params
         Parameters to change (others keep their active values), or a whole set.
     tick : callable, optional
-        Lock-step bench: advance the firmware by one tick (it calls
-        ``take_commit`` at its start).  Without it the push polls until a
-        real-time firmware has applied the commit.
+        Makes the firmware tick once (a test's stand-in for its timer).
+        Without it the push polls until a real-time firmware has applied
+        the commit.
     timeout : float > 0
         pyxcp response timeout per command (s).
     apply_timeout : float > 0
@@ -540,69 +414,18 @@ def push(
         Unknown parameter name.
     """
     with GainsClient(bus, timeout=timeout) as client:
-        before = client.read_active()
-        target = changes if isinstance(changes, Params) else merged(before, changes)
-        written = client.write_working(target)
-        before_status = client.status()
-        client.request_commit(target)
-        status = client.wait_applied(before_status, tick=tick, timeout=apply_timeout)
-        after = client.read_active()
-        if after != target:
-            raise VerifyError("active set read back after the commit differs from the set pushed")
+        staged = client.stage(changes)
+        if tick is not None:
+            tick()
+        else:
+            client.wait_applied(staged.status, timeout=apply_timeout)
+        result = client.confirm(staged)
         if store:
             client.store(timeout=apply_timeout)
-    return PushResult(before, after, tuple(written), status)
+    return result
 
 
 def read_active(bus: can.BusABC, *, timeout: float = DEFAULT_TIMEOUT_S) -> Params:
     """The firmware's active set."""
     with GainsClient(bus, timeout=timeout) as client:
         return client.read_active()
-
-
-# ---------------------------------------------------------------------------
-# files
-# ---------------------------------------------------------------------------
-def to_json(values: Params) -> dict[str, Any]:
-    """A saved set: raw values (exact) with the physical value and unit beside them."""
-    return {
-        "format": SAVE_FORMAT,
-        "version": SAVE_VERSION,
-        "layout_id": f"0x{layout_id():08X}",
-        "params": {
-            p.name: {
-                "raw": getattr(values, p.name),
-                "value": format_physical(p, getattr(values, p.name)),
-                "unit": p.unit,
-            }
-            for p in PARAMS
-        },
-    }
-
-
-def save(path: str | os.PathLike[str], values: Params) -> None:
-    Path(path).write_text(json.dumps(to_json(values), indent=2) + "\n", encoding="utf-8")
-
-
-def load(path: str | os.PathLike[str]) -> dict[str, int]:
-    """Raw values by table name from a saved file (the raw field is authoritative)."""
-    try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
-    if not isinstance(doc, dict) or doc.get("format") != SAVE_FORMAT:
-        raise ValueError(f"{path}: not a {SAVE_FORMAT} file")
-    if doc.get("version") != SAVE_VERSION:
-        raise ValueError(f"{path}: unsupported version {doc.get('version')!r}")
-    params = doc.get("params")
-    if not isinstance(params, dict):
-        raise ValueError(f"{path}: no 'params' object")
-    out: dict[str, int] = {}
-    for name, entry in params.items():
-        if name not in PARAM_BY_NAME:
-            raise ValueError(f"{path}: unknown parameter {name!r}")
-        raw = entry.get("raw") if isinstance(entry, dict) else None
-        if not isinstance(raw, int) or isinstance(raw, bool):
-            raise ValueError(f"{path}: {name} has no integer 'raw' value")
-        out[name] = raw
-    return out

@@ -1,0 +1,71 @@
+"""The saved-set file of ``pneubench gains save`` / ``gains load``: JSON, raw values authoritative.
+
+Format (version 1)::
+
+    {"format": "pneubench-gains", "version": 1, "layout_id": "0x1234ABCD",
+     "params": {"ilc_m0_q16": {"raw": 3932160, "value": "60", "unit": "V/m"}, ...}}
+
+``raw`` is what is pushed; ``value`` and ``unit`` are for people.  The file
+is written atomically (a crash leaves the old file or the new one).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from firmware_model.nvm import layout_id
+from firmware_model.params import PARAM_BY_NAME, PARAMS, Params
+from host.gains.units import format_physical
+from host.jsonfile import write_json
+
+SAVE_FORMAT = "pneubench-gains"
+SAVE_VERSION = 1
+
+
+def to_json(values: Params) -> dict[str, Any]:
+    """A saved set: raw values (exact) with the physical value and unit beside them."""
+    return {
+        "format": SAVE_FORMAT,
+        "version": SAVE_VERSION,
+        "layout_id": f"0x{layout_id():08X}",
+        "params": {
+            p.name: {
+                "raw": getattr(values, p.name),
+                "value": format_physical(p, getattr(values, p.name)),
+                "unit": p.unit,
+            }
+            for p in PARAMS
+        },
+    }
+
+
+def save(path: str | os.PathLike[str], values: Params) -> None:
+    """Write ``values`` to ``path`` (atomically)."""
+    write_json(Path(path), to_json(values))
+
+
+def load(path: str | os.PathLike[str]) -> dict[str, int]:
+    """Raw values by table name from a saved file (the raw field is authoritative)."""
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(doc, dict) or doc.get("format") != SAVE_FORMAT:
+        raise ValueError(f"{path}: not a {SAVE_FORMAT} file")
+    if doc.get("version") != SAVE_VERSION:
+        raise ValueError(f"{path}: unsupported version {doc.get('version')!r}")
+    params = doc.get("params")
+    if not isinstance(params, dict):
+        raise ValueError(f"{path}: no 'params' object")
+    out: dict[str, int] = {}
+    for name, entry in params.items():
+        if name not in PARAM_BY_NAME:
+            raise ValueError(f"{path}: unknown parameter {name!r}")
+        raw = entry.get("raw") if isinstance(entry, dict) else None
+        if not isinstance(raw, int) or isinstance(raw, bool):
+            raise ValueError(f"{path}: {name} has no integer 'raw' value")
+        out[name] = raw
+    return out

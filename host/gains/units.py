@@ -1,0 +1,115 @@
+"""Calibration parameter names and units: what a user types, as the firmware stores it.
+
+Names are the parameter table's (:mod:`firmware_model.params`), or their
+short form without the format suffix (``ilc_m0`` for ``ilc_m0_q16``).
+Values are physical in the table's unit; the firmware stores raw integers,
+``physical = raw * scale_num / scale_den``, and a physical value becomes the
+nearest raw value, half away from zero (the firmware's own rounding rule,
+:func:`firmware_model.fixedpoint.div_round`), computed exactly on fractions.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterable, Mapping
+from fractions import Fraction
+from functools import lru_cache
+
+from firmware_model.fixedpoint import div_round
+from firmware_model.params import PARAM_BY_NAME, PARAMS, ParamDef, Params
+
+SUFFIXES = ("q16", "mv", "um")
+"""Format suffixes a short name leaves out."""
+
+
+@lru_cache(maxsize=1)
+def aliases() -> dict[str, str]:
+    """Short names: the table name without its format suffix (``ilc_m0_q16`` -> ``ilc_m0``)."""
+    out: dict[str, str] = {}
+    for p in PARAMS:
+        head, _, tail = p.name.rpartition("_")
+        if head and tail in SUFFIXES and head not in PARAM_BY_NAME:
+            out[head] = p.name
+    return out
+
+
+def short_name(p: ParamDef) -> str:
+    """The name a user types most easily: the short form if there is one."""
+    return next((a for a, n in aliases().items() if n == p.name), p.name)
+
+
+def resolve(name: str) -> ParamDef:
+    """The table row for a table name or its short alias; KeyError naming the choices."""
+    if name in PARAM_BY_NAME:
+        return PARAM_BY_NAME[name]
+    alias = aliases().get(name)
+    if alias is not None:
+        return PARAM_BY_NAME[alias]
+    choices = ", ".join(short_name(p) for p in PARAMS)
+    raise KeyError(f"unknown parameter {name!r} (known: {choices})")
+
+
+def physical(p: ParamDef, raw: int) -> Fraction:
+    """Exact physical value of a raw value, in ``p.unit``."""
+    return Fraction(raw * p.scale_num, p.scale_den)
+
+
+def format_physical(p: ParamDef, raw: int) -> str:
+    """Shortest text that parses back to the same raw value."""
+    x = physical(p, raw)
+    if x.denominator == 1:
+        return str(x.numerator)
+    return repr(float(x))
+
+
+def to_raw(p: ParamDef, text: str | int | float | Fraction) -> int:
+    """Raw value for a physical value in ``p.unit``, nearest LSB (half away from zero).
+
+    Integer-scaled parameters (counts) need a whole number.  Raises
+    ValueError with the parameter's name on bad text or a value outside
+    the parameter's C type.
+    """
+    try:
+        x = text if isinstance(text, Fraction) else Fraction(str(text).strip())
+    except (ValueError, ZeroDivisionError):
+        raise ValueError(f"{p.name}: {text!r} is not a number") from None
+    scaled = x * p.scale_den / p.scale_num
+    if p.scale_num == p.scale_den == 1 and scaled.denominator != 1:
+        raise ValueError(f"{p.name}: {text} is not a whole number of {p.unit}")
+    raw = div_round(scaled.numerator, scaled.denominator)
+    try:
+        struct.pack(p.fmt, raw)
+    except struct.error:
+        raise ValueError(f"{p.name}: {text} {p.unit} does not fit {p.ctype}") from None
+    return raw
+
+
+def parse_assignments(items: Iterable[str], *, raw: bool = False) -> dict[str, int]:
+    """``["ilc_m0=60", "u_max=10"]`` -> ``{"ilc_m0_q16": 3932160, "u_max_mv": 10000}``.
+
+    Values are physical in the table's unit unless ``raw`` (then integers,
+    decimal or 0x hex).
+    """
+    out: dict[str, int] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip() or not value.strip():
+            raise ValueError(f"expected NAME=VALUE, got {item!r}")
+        p = resolve(name.strip())
+        if raw:
+            try:
+                v = int(value.strip(), 0)
+            except ValueError:
+                raise ValueError(f"{p.name}: raw value {value!r} is not an integer") from None
+        else:
+            v = to_raw(p, value)
+        out[p.name] = v
+    return out
+
+
+def merged(base: Params, changes: Mapping[str, int]) -> Params:
+    """``base`` with raw ``changes`` (table names or short names) applied."""
+    values = base.as_dict()
+    for name, v in changes.items():
+        values[resolve(name).name] = int(v)
+    return Params(**values)
