@@ -22,14 +22,8 @@ from typing import Any
 import numpy as np
 
 from sim_bridge.params import PlantParams
-from sim_bridge.plant import (
-    PERIOD_S,
-    Plant,
-    _Model,
-    orifice_area_m2,
-    pipe_effective_area_m2,
-    spool_target_m,
-)
+from sim_bridge.plant import PERIOD_S, Plant
+from sim_bridge.valve import Valve, orifice_area_m2, pipe_effective_area_m2, spool_target_m
 
 Progress = Callable[[str, float], None]
 """``progress(task, fraction_done)``."""
@@ -63,13 +57,13 @@ def mass_flow(p: PlantParams, n: int = 481) -> dict[str, Any]:
         ("valve_and_pipe", p.replace(pipe_lumping="series_restriction")),
         ("valve_only", p.replace(pipe_lumping="none")),
     ):
-        model = _Model(params)
+        valve = Valve(params)
         for p_down in (1e5, 5e5):
             flows = []
             for v in volts:
-                a_pa = model.areas(spool_target_m(params, float(v)))[0]
+                a_pa = valve.areas(spool_target_m(params, float(v)))[0]
                 flows.append(
-                    model.flow(
+                    valve.flow(
                         params.supply_abs_pa, params.supply_temperature_k,
                         p_down, params.atmosphere_temperature_k, a_pa,
                     )

@@ -35,6 +35,14 @@ from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 from sim_bridge.params import PlantParams
+from sim_bridge.valve import (
+    Valve,
+    effective_areas,
+    flow_constants,
+    mass_flow,
+    spool_target_m,
+    valve_geometry,
+)
 
 PERIOD_S = 0.01
 """The bridge's period: one :meth:`Plant.step` holds one voltage for this long (s)."""
@@ -82,90 +90,25 @@ class PlantOutput(NamedTuple):
     hard_stop_contact: bool
 
 
-def darcy_factor(reynolds: float, roughness_m: float, diameter_m: float) -> float:
-    """Darcy friction factor, Haaland's formula (the paper's eq. 10)."""
-    x = 6.9 / reynolds + (roughness_m / (3.7 * diameter_m)) ** 1.11
-    return (-1.8 * math.log10(x)) ** -2
-
-
-def pipe_effective_area_m2(p: PlantParams) -> float:
-    """Area of the orifice equivalent to one pipe's friction (m^2); inf if no friction.
-
-    Turbulent pipe loss ``dp = K mdot^2 / (2 rho A_t^2)`` with
-    ``K = f_Darcy (L + L_eqv) / D`` equals an orifice ``mdot = A_e sqrt(2 rho dp)``
-    with ``A_e = A_t / sqrt(K)``.
-    """
-    if p.pipe_lumping != "series_restriction":
-        return math.inf
-    d = math.sqrt(4.0 * p.pipe_area_m2 / math.pi)
-    f = darcy_factor(p.pipe_reference_reynolds, p.pipe_roughness_m, d)
-    k = f * p.pipe_length_m * (1.0 + p.pipe_equivalent_length_fraction) / d
-    return p.pipe_area_m2 / math.sqrt(k)
-
-
-def orifice_area_m2(p: PlantParams, opening_m: float) -> float:
-    """Eq. 19: orifice area for a spool opening (m, signed towards this orifice)."""
-    if opening_m <= p.spool_leak_m:
-        return p.orifice_area_leak_m2
-    opening_m = min(opening_m, p.spool_max_m)
-    slope = (p.orifice_area_max_m2 - p.orifice_area_leak_m2) / (p.spool_max_m - p.spool_leak_m)
-    return p.orifice_area_leak_m2 + slope * (opening_m - p.spool_leak_m)
-
-
-def spool_target_m(p: PlantParams, voltage_v: float) -> float:
-    """Spool displacement commanded by a voltage: linear, clipped at +-voltage_max_v (m)."""
-    v = min(max(voltage_v, -p.voltage_max_v), p.voltage_max_v)
-    return v / p.voltage_max_v * p.spool_max_m
-
-
 class _Model:
     """Right-hand side and flow functions with every constant precomputed."""
 
     def __init__(self, p: PlantParams) -> None:
         self.p = p
-        g = p.gamma
         rz = p.gas_constant_j_kgk * p.compressibility
         cv = p.cp_j_kgk - rz
         self.rz = rz
-        a_pipe = pipe_effective_area_m2(p)
-        self.a_pipe = a_pipe
+        self.geometry = geometry = valve_geometry(p)
+        self.valve = Valve(p)
+        self.flow = self.valve.flow
         v_pipe = 0.0 if p.pipe_lumping == "none" else p.pipe_area_m2 * p.pipe_length_m
         self.va0 = p.dead_volume_m3 + v_pipe
         self.vb0 = p.dead_volume_m3 + v_pipe + p.piston_area_m2 * p.stroke_m
         perimeter = 2.0 * math.sqrt(math.pi * p.piston_area_m2)
         # wall area of a chamber: two end faces + bore over the gas length
         wall0 = 2.0 * p.piston_area_m2 + perimeter * p.dead_volume_m3 / p.piston_area_m2
-        self.slope_a = (p.orifice_area_max_m2 - p.orifice_area_leak_m2) / (
-            p.spool_max_m - p.spool_leak_m
-        )
-        bcr = p.critical_pressure_ratio
-        blam = p.laminar_pressure_ratio
-        ig = 1.0 / g
-        kc = math.sqrt(g / rz) * (2.0 / (g + 1.0)) ** ((g + 1.0) / (2.0 * (g - 1.0)))
-        ks = math.sqrt(2.0 * g / ((g - 1.0) * rz))
-        al = blam**ig
-        klam = ks * math.sqrt(al * (al - blam)) / (1.0 - blam)
-        sqrt = math.sqrt
-
-        def flow(p1: float, t1: float, p2: float, t2: float, ae: float) -> float:
-            """Mass flow from node 1 to node 2 through effective area ``ae`` (kg/s)."""
-            if p1 >= p2:
-                pr = p2 / p1
-                if pr <= bcr:
-                    return ae * p1 * kc / sqrt(t1)
-                if pr < blam:
-                    a = pr**ig
-                    return ae * p1 * ks * sqrt(a * (a - pr) / t1)
-                return ae * klam * (p1 - p2) / sqrt(t1)
-            pr = p1 / p2
-            if pr <= bcr:
-                return -ae * p2 * kc / sqrt(t2)
-            if pr < blam:
-                a = pr**ig
-                return -ae * p2 * ks * sqrt(a * (a - pr) / t2)
-            return ae * klam * (p1 - p2) / sqrt(t2)
-
-        self.flow = flow
+        bcr, blam, ig, kc, ks, klam = flow_constants(p)
+        flow = mass_flow
 
         ps = p.supply_abs_pa
         ts = p.supply_temperature_k
@@ -187,7 +130,6 @@ class _Model:
         chs = p.hard_stop_damping_n_s_m
         tau = p.spool_time_constant_s
         inv_tau = 1.0 / tau if tau > 0.0 else 0.0
-        areas = self.areas
 
         def rhs(
             y: Sequence[float], ar: Sequence[float], s_target: float, inv_m: float, fg: float
@@ -195,7 +137,7 @@ class _Model:
             """dy/dt.  ``ar``: effective areas (PA, AT, PB, BT) when the spool has no lag."""
             x, v, pa, pb, ta, tb, s, _, _ = y
             if inv_tau:
-                a1, a2, a3, a4 = areas(s)
+                a1, a2, a3, a4 = effective_areas(s, geometry)
                 ds = (s_target - s) * inv_tau
             else:
                 a1, a2, a3, a4 = ar
@@ -203,10 +145,10 @@ class _Model:
             va = va0 + ap * x
             vb = vb0 - ap * x
             dva = ap * v
-            m1 = flow(ps, ts, pa, ta, a1)
-            m2 = flow(pa, ta, patm, tatm, a2)
-            m3 = flow(ps, ts, pb, tb, a3)
-            m4 = flow(pb, tb, patm, tatm, a4)
+            m1 = flow(ps, ts, pa, ta, a1, bcr, blam, ig, kc, ks, klam)
+            m2 = flow(pa, ta, patm, tatm, a2, bcr, blam, ig, kc, ks, klam)
+            m3 = flow(ps, ts, pb, tb, a3, bcr, blam, ig, kc, ks, klam)
+            m4 = flow(pb, tb, patm, tatm, a4, bcr, blam, ig, kc, ks, klam)
             ha = (ts * m1 if m1 > 0.0 else ta * m1) - (ta * m2 if m2 > 0.0 else tatm * m2)
             hb = (ts * m3 if m3 > 0.0 else tb * m3) - (tb * m4 if m4 > 0.0 else tatm * m4)
             qa = (hwa0 + hwp * x) * (tw - ta)
@@ -245,7 +187,7 @@ class _Model:
                 """
                 _, _, pa, pb, ta, tb, s, _, _ = y
                 if inv_tau:
-                    a1, a2, a3, a4 = areas(s)
+                    a1, a2, a3, a4 = effective_areas(s, geometry)
                     ds = (s_target - s) * inv_tau
                 else:
                     a1, a2, a3, a4 = ar
@@ -253,10 +195,10 @@ class _Model:
                 x = x_stop + ((pa - pb) * ap - fg) / khs
                 va = va0 + ap * x
                 vb = vb0 - ap * x
-                m1 = flow(ps, ts, pa, ta, a1)
-                m2 = flow(pa, ta, patm, tatm, a2)
-                m3 = flow(ps, ts, pb, tb, a3)
-                m4 = flow(pb, tb, patm, tatm, a4)
+                m1 = flow(ps, ts, pa, ta, a1, bcr, blam, ig, kc, ks, klam)
+                m2 = flow(pa, ta, patm, tatm, a2, bcr, blam, ig, kc, ks, klam)
+                m3 = flow(ps, ts, pb, tb, a3, bcr, blam, ig, kc, ks, klam)
+                m4 = flow(pb, tb, patm, tatm, a4, bcr, blam, ig, kc, ks, klam)
                 ha = (ts * m1 if m1 > 0.0 else ta * m1) - (ta * m2 if m2 > 0.0 else tatm * m2)
                 hb = (ts * m3 if m3 > 0.0 else tb * m3) - (tb * m4 if m4 > 0.0 else tatm * m4)
                 qa = (hwa0 + hwp * x) * (tw - ta)
@@ -281,27 +223,8 @@ class _Model:
         self.rhs_hi = make_clamped(stroke)
 
     def areas(self, s: float) -> tuple[float, float, float, float]:
-        """Effective areas (valve orifice C_d A in series with the pipe) for spool ``s``."""
-        p = self.p
-        cd = p.discharge_coefficient
-        leak = p.orifice_area_leak_m2
-        xl = p.spool_leak_m
-        sm = p.spool_max_m
-        if s > xl:
-            pos = leak + self.slope_a * (min(s, sm) - xl)
-            neg = leak
-        elif s < -xl:
-            pos = leak
-            neg = leak + self.slope_a * (min(-s, sm) - xl)
-        else:
-            pos = neg = leak
-        pos *= cd
-        neg *= cd
-        ap = self.a_pipe
-        if ap != math.inf:
-            pos = pos * ap / math.sqrt(pos * pos + ap * ap)
-            neg = neg * ap / math.sqrt(neg * neg + ap * ap)
-        return (pos, neg, neg, pos)
+        """Effective areas (P->A, A->T, P->B, B->T) for spool ``s`` (m^2)."""
+        return effective_areas(s, self.geometry)
 
 
 # Dormand-Prince 5(4) tableau
