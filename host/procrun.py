@@ -39,11 +39,13 @@ from typing import IO, Any
 import can
 
 import dbc
-from host import metrics as metrics_mod
+from dbc import PERIOD_S
+from dbc.codec import codec
+from host import results
 from host.bench import BenchOptions, BenchResult, check_boot_source, plot_results
 from host.jsonfile import read_json, write_json
 from host.nodes.log import DRAIN_MAX_S
-from host.realtime import PERIOD_S, Percentiles, StopFlag, stop_on_signals
+from host.realtime import Percentiles, StopFlag, stop_on_signals
 from host.scenario import freeze
 from host.trace import Record, read
 
@@ -238,26 +240,17 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
 
     stats = {name: read_json(node_dir / f"{name}.json") for name in NODES}
     records = _window(read(trace_path), epoch, sc.duration_s)
-    m: dict[str, Any] = {"scenario": sc.name}
-    series = metrics_mod.decode(records, t0=0.0) if records else None
-    if series is not None:
-        m.update(metrics_mod.compute(records, series))
-    m["controller"] = sc.controller
-    m["clock"] = "realtime"
-    m["processes"] = True
-    m["firmware_trigger"] = popts.trigger
-    m["bus"] = {k: v for k, v in bus.items() if k in ("interface", "channel")} if bus else None
-    m["wall_time_s"] = round(wall, 4)
-    m["interrupted"] = bool(stop) or (stats["host"] or {}).get("stopped_by") != "done"
-    m["deadline_misses"] = sum((s or {}).get("overruns", 0) for s in stats.values())
     timing_series = TimingSeries()
-    m["timing"] = _timing(stats, records, timing_series)
-    if kills_done:
-        m["kills"] = kills_done
-    m["nodes"] = stats
     host_stats = stats["host"] or {}
-    if host_stats.get("gain_changes"):
-        m["gain_changes"] = host_stats["gain_changes"]
+    m, series = results.assemble(
+        sc, records, clock="realtime", processes=True, wall_s=wall, nodes=stats,
+        timing=_timing(stats, records, timing_series), t0=0.0,
+        deadline_misses=sum((s or {}).get("overruns", 0) for s in stats.values()),
+        interrupted=bool(stop) or host_stats.get("stopped_by") != "done",
+        gain_changes=host_stats.get("gain_changes") or [], kills=kills_done,
+        extra={"firmware_trigger": popts.trigger,
+               "bus": ({k: v for k, v in bus.items() if k in ("interface", "channel")}
+                       if bus else None)})
     metrics_path = out / "metrics.json"
     write_json(metrics_path, m)
     plots: list[Path] = []
@@ -351,10 +344,10 @@ def _timing(stats: dict[str, dict[str, Any] | None], records: list[Record],
     bus_latency = Percentiles()
     fb_t: float | None = None
     reported: dict[str, Any] = {"frames": 0}
-    timing_msg = dbc.load().get_message_by_frame_id(dbc.CONTROLLER_TIMING_ID)
+    timing_codec = codec(dbc.CONTROLLER_TIMING_ID)
     for r in records:
-        if r.can_id == dbc.CONTROLLER_TIMING_ID and len(r.data) == timing_msg.length:
-            sig = timing_msg.decode(r.data, decode_choices=False)
+        if r.can_id == dbc.CONTROLLER_TIMING_ID and len(r.data) == timing_codec.length:
+            sig = timing_codec.decode(r.data)
             reported["frames"] += 1
             for name in ("PeriodErrorP99", "PeriodErrorMax", "ReplyLatencyP99"):
                 key = f"worst_{name}_ms"

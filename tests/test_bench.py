@@ -108,7 +108,7 @@ def test_realtime_clock_paces_on_injected_clock(tmp_path: Path, monkeypatch) -> 
     assert len(sleeps) >= sc.n_ticks - 1
     assert res.metrics["deadline_misses"] == 0
     assert res.metrics["clock"] == "realtime"
-    assert "tick_lateness_s" in res.metrics
+    assert res.metrics["timing"]["bench"]["period_error_ms"]["n"] == sc.n_ticks
 
 
 def test_cli_run_quiet(tmp_path: Path) -> None:

@@ -21,16 +21,18 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_report(args: argparse.Namespace) -> int:
-    from host import metrics
+    from host import results
     from host.jsonfile import write_json
     from host.trace import read
 
     records = read(args.trace)
-    series = metrics.decode(records)
-    m = {"scenario": args.scenario, **metrics.compute(records, series),
-         "source": str(args.trace)}
+    if not records:
+        raise ValueError(f"{args.trace}: the trace holds no frames")
+    m, series = results.assemble(None, records, clock=None, processes=False, wall_s=None,
+                                 nodes=None, extra={"source": str(args.trace)})
+    m["scenario"] = args.scenario
     write_json(args.out / "metrics.json", m)
-    if not args.no_plots:
+    if not args.no_plots and series is not None:
         from host.plots import plot_run, plot_trials
 
         title = f"{args.trace.name}: {m.get('controller')}"

@@ -13,8 +13,9 @@ from typing import Any
 
 import can
 
-from host.busopts import add_bus_options, bus_kwargs
-from host.realtime import PERIOD_S, GridClock, StatsFile, StopFlag, announce, stop_on_signals
+from dbc import PERIOD_S
+from host.busopts import add_bus_options, bus_kwargs, open_bus
+from host.realtime import GridClock, StatsFile, StopFlag, announce, stop_on_signals
 
 EPOCH_LEAD_S = 1.0
 """Without ``--epoch``, scenario time 0 is the first whole second at least this far ahead."""
@@ -39,21 +40,6 @@ def add_node_options(p: argparse.ArgumentParser, *, phase_ms: float | None,
                        help=f"offset of this node's deadlines in the 10 ms grid "
                        f"(default {phase_ms:g})")
     add_bus_options(p)
-
-
-def open_bus(args: argparse.Namespace, **extra: Any) -> can.BusABC:
-    """The node's bus: the options given, else python-can's configuration (as ``can.Bus()``)."""
-    kwargs = bus_kwargs(args, default={})
-    try:
-        return can.Bus(**kwargs, **extra)
-    except can.CanInterfaceNotImplementedError as exc:
-        if not kwargs or set(kwargs) == {"config_context"}:
-            raise ValueError("no CAN bus given: pass -i/-c (e.g. -i remote -c "
-                             "ws://127.0.0.1:54701/) or configure python-can "
-                             "(CAN_INTERFACE/CAN_CHANNEL, ~/.canrc)") from None
-        raise ValueError(f"cannot open the CAN bus: {exc}") from None
-    except can.CanError as exc:
-        raise OSError(f"cannot open the CAN bus: {exc}") from None
 
 
 def epoch_of(args: argparse.Namespace, *, now: Callable[[], float] = time.time) -> float:
@@ -97,7 +83,7 @@ def run_node(args: argparse.Namespace, make: Callable[[can.BusABC, StopFlag, Sta
     stop = StopFlag()
     stats = StatsFile(args.stats)
     with stop_on_signals(stop):
-        bus = open_bus(args, **(bus_extra or {}))
+        bus = open_bus(bus_kwargs(args, default={}), **(bus_extra or {}))
         try:
             program = make(bus, stop, stats)
             announce("ready")

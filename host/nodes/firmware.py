@@ -1,4 +1,4 @@
-"""The firmware as its own process: ``pneubench firmware``.
+"""The firmware on the bench: its node process (``pneubench firmware``) and its figures.
 
 Two triggers, as an MCU's control task can be scheduled:
 
@@ -21,9 +21,9 @@ from typing import Any
 import can
 
 import dbc
+from dbc.enums import NodeState
 from firmware_model.hal import CanFrame
-from firmware_model.node import FirmwareNode
-from host.bench import firmware_summary
+from firmware_model.node import REJECT_REASONS, FirmwareNode
 from host.firmware_hal import PythonCanDriver
 from host.nodes import NodeLoop, WindowCounter
 from host.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles
@@ -34,6 +34,19 @@ TIMER_PHASE_S = 0.003
 """Default phase of the timer trigger: after the plant's feedback has arrived."""
 FRAME_WATCHDOG_PHASE_S = 0.005
 """Phase of the frame trigger's fallback tick: mid-period, away from the frames."""
+
+
+def firmware_summary(node: FirmwareNode) -> dict[str, Any]:
+    """The firmware node's state and counters, as plain data for metrics.json."""
+    return {
+        "state": NodeState(node.state).name,
+        "fault_flags": node.fault_flags,
+        "rejected": {r: n for r, n in zip(REJECT_REASONS, node.rejections, strict=True) if n},
+        "timeouts": node.timeout_count,
+        "overruns": node.overrun_count,
+        "ignored_frames": node.ignored_frames,
+        "tx_failures": node.tx_failures,
+    }
 
 
 class QueuedDriver(PythonCanDriver):

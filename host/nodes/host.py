@@ -18,9 +18,12 @@ from typing import Any
 import can
 
 import dbc
-from firmware_model.node import STATE_NAMES, STATE_SAFE
-from host.bench import HostNode, push_gain_change
+from dbc.codec import codec
+from dbc.enums import NodeState
+from host.busopts import open_bus
 from host.nodes import NodeLoop, WindowCounter
+from host.nodes.calibrator import GainPusher
+from host.nodes.setpoint import SetpointSender
 from host.realtime import GridClock
 from host.scenario import Scenario
 
@@ -44,19 +47,17 @@ class HostProgram(NodeLoop):
         super().__init__(bus, clock, **kwargs)
         self.scenario = scenario
         self.epoch = epoch
-        self.sender = HostNode(bus, scenario, None)
-        self.bus_kwargs = bus_kwargs
+        self.sender = SetpointSender(bus, scenario)
+        self.pusher = GainPusher(lambda: open_bus(bus_kwargs))
         self.rearm = rearm
         self.status = WindowCounter()
         self.feedback = WindowCounter()
-        self._status_msg = dbc.load().get_message_by_frame_id(dbc.CONTROLLER_STATUS_ID)
+        self._status = codec(dbc.CONTROLLER_STATUS_ID)
         self.firmware_state: int | None = None
         self.states_seen: dict[str, int] = {}
         self.rearms = 0
         self._rearming = False
-        self.sent = 0
         self._changes = list(scenario.gain_changes)
-        self.gain_changes: list[dict[str, Any]] = []
         self._pushers: list[threading.Thread] = []
 
     def first_index(self) -> int:
@@ -65,12 +66,11 @@ class HostProgram(NodeLoop):
 
     def on_frame(self, msg: can.Message, t: float) -> None:
         cid = msg.arbitration_id
-        if cid == dbc.CONTROLLER_STATUS_ID and len(msg.data) == self._status_msg.length:
+        if cid == dbc.CONTROLLER_STATUS_ID and len(msg.data) == self._status.length:
             self.status.arrived()
-            state = int(self._status_msg.decode(bytes(msg.data),
-                                                decode_choices=False)["NodeState"])
-            if state != self.firmware_state and state < len(STATE_NAMES):
-                name = STATE_NAMES[state]
+            state = self._status.decode_raw(msg.data)["NodeState"]
+            if state != self.firmware_state and state in NodeState._value2member_map_:
+                name = NodeState(state).name
                 self.states_seen[name] = self.states_seen.get(name, 0) + 1
             self.firmware_state = state
         elif cid == dbc.PLANT_FEEDBACK_ID:
@@ -85,21 +85,18 @@ class HostProgram(NodeLoop):
         self.status.close()
         self.feedback.close()
         enable = True
-        if self.rearm and self.firmware_state == STATE_SAFE and not self._rearming:
+        if self.rearm and self.firmware_state == NodeState.SAFE and not self._rearming:
             enable = False          # SAFE leaves only after Enable seen 0
             self._rearming = True
             self.rearms += 1
-        elif self.firmware_state != STATE_SAFE:
+        elif self.firmware_state != NodeState.SAFE:
             self._rearming = False
-        self.sender.send_setpoint(i, self.clock.now(), enable=enable)
-        self.sent += 1
+        self.sender.send(i, self.clock.now(), enable=enable)
         t_i = i * self.clock.period_s
         if self._changes and self._changes[0].t_s <= t_i + 1e-9:
             change = self._changes.pop(0)
-            pusher = threading.Thread(
-                target=lambda: self.gain_changes.append(
-                    push_gain_change(self.bus_kwargs, "", change, i, t_i, None)),
-                name="gain-push", daemon=True)
+            pusher = threading.Thread(target=self.pusher.push, args=(change, i, t_i),
+                                      name="gain-push", daemon=True)
             pusher.start()
             self._pushers.append(pusher)
         return True
@@ -113,14 +110,14 @@ class HostProgram(NodeLoop):
 
     def figures(self) -> dict[str, Any]:
         return {
-            "setpoints_sent": self.sent,
+            "setpoints_sent": self.sender.sent,
             "send_errors": self.sender.send_errors,
             "missing_status": self.status.missing,
             "late_status": self.status.late,
             "missing_feedback": self.feedback.missing,
-            "firmware_state": (STATE_NAMES[self.firmware_state]
-                               if self.firmware_state is not None else None),
+            "firmware_state": (NodeState(self.firmware_state).name
+                               if self.firmware_state in NodeState._value2member_map_ else None),
             "firmware_state_entries": self.states_seen,
             "rearms": self.rearms,
-            "gain_changes": self.gain_changes,
+            "gain_changes": list(self.pusher.log),
         }

@@ -1,0 +1,111 @@
+"""The calibration tool on the bench: a scenario's ``[[gain_change]]`` entries pushed over XCP.
+
+Each push opens its own bus connection and talks pyxcp to the firmware's
+slave, as an engineer's calibration tool beside the bench would.  Two ways
+to drive it:
+
+- lock-step (the bench's loop owns the tick): :meth:`GainPusher.stage` writes
+  and requests the commit between two ticks, the loop runs the tick that
+  applies it, :meth:`GainPusher.confirm` verifies; so the commit applies at
+  exactly the scheduled tick;
+- real time (the firmware ticks on its own): :meth:`GainPusher.push` does all
+  of it, polling until the firmware has applied the commit.
+
+Every push leaves one entry in :attr:`GainPusher.log`: its time and tick, the
+raw gains, and either ``applied`` with the parameters written, or the
+firmware's reason for refusing the set.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import can
+
+from host.gains import GainsClient, GainsRejected, StagedCommit, XcpCommError
+from host.gains.client import DEFAULT_TIMEOUT_S
+from host.scenario import GainChange
+
+
+@dataclass
+class PendingPush:
+    """A push staged between two lock-step ticks, waiting for the tick that applies it."""
+
+    entry: dict[str, Any]
+    bus: can.BusABC
+    client: GainsClient | None = None
+    staged: StagedCommit | None = None
+
+
+class GainPusher:
+    """Pushes gain changes over XCP; ``open_bus()`` gives each push its own connection."""
+
+    def __init__(self, open_bus: Callable[[], can.BusABC], *,
+                 timeout: float = DEFAULT_TIMEOUT_S) -> None:
+        self.open_bus = open_bus
+        self.timeout = timeout
+        self.log: list[dict[str, Any]] = []
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def _entry(change: GainChange, k: int, t: float) -> dict[str, Any]:
+        return {"t_s": round(t, 6), "tick": k, "gains_raw": dict(change.gains)}
+
+    def _record(self, entry: dict[str, Any]) -> dict[str, Any]:
+        with self._lock:
+            self.log.append(entry)
+        return entry
+
+    def stage(self, change: GainChange, k: int, t: float) -> PendingPush:
+        """Write and request the commit of ``change`` before tick ``k`` runs."""
+        pending = PendingPush(self._entry(change, k, t), self.open_bus())
+        try:
+            pending.client = GainsClient(pending.bus, timeout=self.timeout).__enter__()
+            pending.staged = pending.client.stage(change.gains)
+        except GainsRejected as exc:
+            pending.entry.update(applied=False, rejected=str(exc))
+            self._close(pending)  # the session ends before the tick: nothing to confirm
+            pending.client = None
+        except BaseException:
+            self._close(pending)
+            raise
+        return pending
+
+    def confirm(self, pending: PendingPush) -> dict[str, Any]:
+        """After the tick: verify the commit applied (nothing to verify for a refused set)."""
+        try:
+            if pending.client is not None and pending.staged is not None:
+                result = pending.client.confirm(pending.staged)
+                pending.entry.update(applied=True, written=list(result.written))
+        finally:
+            self._close(pending)
+        return self._record(pending.entry)
+
+    def push(self, change: GainChange, k: int, t: float) -> dict[str, Any]:
+        """The whole push against a firmware that ticks by itself (real time)."""
+        from host.gains import push
+
+        entry = self._entry(change, k, t)
+        bus = self.open_bus()
+        try:
+            result = push(bus, change.gains, timeout=self.timeout)
+            entry.update(applied=True, written=list(result.written))
+        except GainsRejected as exc:
+            entry.update(applied=False, rejected=str(exc))
+        except (XcpCommError, OSError) as exc:
+            entry.update(applied=False, error=str(exc))
+        finally:
+            bus.shutdown()
+        return self._record(entry)
+
+    @staticmethod
+    def _close(pending: PendingPush) -> None:
+        try:
+            if pending.client is not None:
+                pending.client.__exit__(None, None, None)
+                pending.client = None
+        finally:
+            pending.bus.shutdown()  # python-can's shutdown is idempotent
