@@ -1,9 +1,11 @@
-"""python-can bus options for every ``pneubench`` command that opens a bus.
+"""python-can bus options for every ``pneubench`` command that opens a bus, and opening it.
 
 The options are python-can's own (``can.cli.add_bus_arguments``: ``-i``,
 ``-c``, ``-b``, ``--bus-kwargs`` ...) plus ``--config-context NAME``, which
 selects a section of python-can's configuration (``~/.canrc``,
 ``CAN_INTERFACE_<NAME>`` variables), as ``can.Bus(config_context=NAME)``.
+:func:`open_bus` is the one place a bus is opened from them, with the same
+one-line error everywhere when no bus is given.
 """
 
 from __future__ import annotations
@@ -11,9 +13,13 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+import can
 import can.cli
 
 _KEYS = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing")
+
+NO_BUS = ("no CAN bus given: pass -i/-c (e.g. -i remote -c ws://127.0.0.1:54701/) or "
+          "configure python-can (CAN_INTERFACE/CAN_CHANNEL, ~/.canrc)")
 
 
 def add_bus_options(parser: argparse.ArgumentParser) -> None:
@@ -36,3 +42,21 @@ def bus_kwargs(args: argparse.Namespace, *, default: dict[str, Any] | None = Non
     if getattr(args, "config_context", None):
         kwargs["config_context"] = args.config_context
     return kwargs or default
+
+
+def open_bus(kwargs: dict[str, Any] | None, **extra: Any) -> can.BusABC:
+    """Open ``can.Bus(**kwargs, **extra)``; no or empty ``kwargs``: python-can's configuration.
+
+    Raises ValueError (one line) when neither options nor configuration name
+    an interface, or they name one that python-can does not have; OSError
+    when the interface exists but the bus cannot be opened.
+    """
+    kwargs = dict(kwargs or {})
+    try:
+        return can.Bus(**kwargs, **extra)
+    except can.CanInterfaceNotImplementedError as exc:
+        if not kwargs or set(kwargs) == {"config_context"}:
+            raise ValueError(NO_BUS) from None
+        raise ValueError(f"cannot open the CAN bus: {exc}") from None
+    except (can.CanError, ImportError, NotImplementedError) as exc:
+        raise OSError(f"cannot open the CAN bus: {exc}") from None

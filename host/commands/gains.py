@@ -18,7 +18,7 @@ import json
 import sys
 from typing import Any
 
-from host.busopts import add_bus_options, bus_kwargs
+from host.busopts import add_bus_options, bus_kwargs, open_bus
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -62,16 +62,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_do_gains)
 
 
-def _open_bus(args: argparse.Namespace) -> Any:
-    import can
-
-    kwargs = bus_kwargs(args) or {}
-    try:
-        return can.Bus(**kwargs)
-    except (can.CanError, ValueError, ImportError, NotImplementedError) as exc:
-        raise OSError(f"cannot open the CAN bus ({exc})") from exc
-
-
 def _print_table(values: Any) -> None:
     from firmware_model.params import PARAMS
     from host.gains import format_physical
@@ -94,7 +84,7 @@ def _do_gains(args: argparse.Namespace) -> int:
     elif args.gains_command == "load":
         changes = gains.load(args.file)
 
-    bus = _open_bus(args)
+    bus = open_bus(bus_kwargs(args))
     try:
         if args.gains_command == "get":
             values = gains.read_active(bus, timeout=args.timeout)
