@@ -1,32 +1,34 @@
 """Put the firmware's XCP slave on a python-can bus, and keep its NVM image in a file.
 
-The adapter owns one bus connection of its own, filtered on XCP_MASTER
-(0x7F0), and a thread that answers every command frame at once with an
-XCP_SLAVE (0x7F1) frame, as an MCU answers XCP from its CAN receive
-interrupt: it never waits for a control tick.  The node's tick only
-swaps a validated commit in (:meth:`Calibration.take_commit`).
+On a bus connection of its own (:meth:`XcpAdapter.start`: filtered on
+XCP_MASTER, read by a :class:`can.Notifier` with the adapter's
+:class:`~can.Listener`) the adapter answers every command frame at once with an
+XCP_SLAVE frame, as an MCU answers XCP from its CAN receive interrupt: it
+never waits for a control tick.  A node process that shares one connection
+with the firmware hands it each frame instead (:meth:`XcpAdapter.serve_one`).
+The node's tick only swaps a validated commit in
+(:meth:`Calibration.take_commit`).
 
 After each command the adapter performs a pending NVM store
 (XCP ``SET_REQUEST`` STORE_CAL_REQ): the active set is encoded by
-:mod:`firmware_model.nvm` and written atomically (temporary file in the
-same folder, fsync, rename), so a crash leaves the old or the new image,
-never half of one.
+:mod:`firmware_model.nvm` and written atomically (:func:`host.jsonfile.write_bytes`:
+temporary file in the same folder, fsync, rename), so a crash leaves the
+old or the new image, never half of one.
 
 Typical use by the bench::
 
-    cal = load_calibration(nvm_path)               # defaults + fault bit 2 if missing/corrupt
-    with XcpAdapter.open(cal, nvm_path=nvm_path, interface="virtual", channel="bench"):
-        ...  # node calls cal.take_commit() and cal.fault_flags() every tick
+    cal = load_calibration(nvm_path)   # defaults + fault bit 2 if missing/corrupt
+    adapter = XcpAdapter(XcpSlave(cal), can.Bus(...), nvm_path=nvm_path)
+    adapter.start()                    # the node calls cal.take_commit() every tick
+    ...
+    adapter.stop()
 """
 
 from __future__ import annotations
 
 import logging
 import os
-import tempfile
-import threading
 from pathlib import Path
-from typing import Any
 
 import can
 
@@ -34,11 +36,12 @@ from dbc import XCP_MASTER_ID, XCP_SLAVE_ID
 from firmware_model import nvm
 from firmware_model.calibration import Calibration
 from firmware_model.xcp_slave import XcpSlave
+from host.jsonfile import write_bytes
 
 log = logging.getLogger(__name__)
 
 RECV_POLL_S = 0.05
-"""How long the receive thread blocks in ``recv`` before checking for stop (s)."""
+"""How long the Notifier's ``recv`` blocks before it checks for a stop (s)."""
 
 
 def read_nvm(path: str | os.PathLike[str]) -> nvm.NvmLoad:
@@ -54,22 +57,8 @@ def read_nvm(path: str | os.PathLike[str]) -> nvm.NvmLoad:
 
 
 def write_nvm_atomic(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (same-folder temporary file, fsync, rename)."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    """Write an NVM image atomically (same-folder temporary file, fsync, rename)."""
+    write_bytes(Path(path), data)
 
 
 def load_calibration(nvm_path: str | os.PathLike[str] | None) -> Calibration:
@@ -82,8 +71,23 @@ def load_calibration(nvm_path: str | os.PathLike[str] | None) -> Calibration:
     return Calibration(load.params, fault_flags=load.fault_flags)
 
 
+class _Listener(can.Listener):
+    """The adapter as a Notifier sees it (python-can's Listener interface)."""
+
+    def __init__(self, adapter: XcpAdapter) -> None:
+        self.adapter = adapter
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.adapter.serve_one(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        """A transport hiccup (receive or send) must not kill the slave: counted, logged."""
+        self.adapter.errors += 1
+        log.warning("XCP adapter: %s", exc)
+
+
 class XcpAdapter:
-    """Serve an :class:`XcpSlave` on a bus from a background thread.
+    """Serve an :class:`XcpSlave` on a bus: as a Notifier's listener, or frame by frame.
 
     Parameters
     ----------
@@ -100,7 +104,8 @@ class XcpAdapter:
     filter_bus : bool
         Set a receive filter on ``bus`` (its own connection).  False when the
         bus is shared with the node, which then calls :meth:`serve_one` for
-        every frame itself instead of :meth:`start`.
+        every frame itself instead of :meth:`start`.  (python-can-remote's
+        bus ignores filters; :meth:`serve_one` checks the id itself.)
     """
 
     def __init__(
@@ -121,49 +126,30 @@ class XcpAdapter:
         self.frames_in = 0
         self.frames_out = 0
         self.store_errors = 0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self.errors = 0
+        self._notifier: can.Notifier | None = None
         if filter_bus:
             bus.set_filters([{"can_id": master_id, "can_mask": 0x7FF, "extended": False}])
-
-    @classmethod
-    def open(
-        cls,
-        calibration: Calibration,
-        *,
-        nvm_path: str | os.PathLike[str] | None = None,
-        locked: bool = True,
-        **bus_kwargs: Any,
-    ) -> XcpAdapter:
-        """Open a bus with python-can's configuration (``can.Bus(**bus_kwargs)``) and start."""
-        bus = can.Bus(
-            can_filters=[{"can_id": XCP_MASTER_ID, "can_mask": 0x7FF, "extended": False}],
-            **bus_kwargs,
-        )
-        adapter = cls(XcpSlave(calibration, locked=locked), bus, nvm_path=nvm_path)
-        adapter.start()
-        return adapter
 
     @property
     def calibration(self) -> Calibration:
         return self.slave.calibration
 
     def start(self) -> None:
-        if self._thread is not None:
+        """Answer from a :class:`can.Notifier` thread on the adapter's own bus."""
+        if self._notifier is not None:
             raise RuntimeError("XCP adapter already started")
-        self._thread = threading.Thread(target=self._run, name="xcp-slave", daemon=True)
-        self._thread.start()
+        self._notifier = can.Notifier(self.bus, [_Listener(self)], timeout=RECV_POLL_S)
 
     def stop(self) -> None:
-        """Stop the thread and shut the bus down (idempotent)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
+        """Stop the Notifier (if started) and shut the bus down (idempotent)."""
+        if self._notifier is not None:
+            self._notifier.stop()
+            self._notifier = None
         self.bus.shutdown()
 
     def __enter__(self) -> XcpAdapter:
-        if self._thread is None:
+        if self._notifier is None:
             self.start()
         return self
 
@@ -200,17 +186,3 @@ class XcpAdapter:
             log.error("NVM store to %s failed: %s", self.nvm_path, exc)
             return
         self.calibration.store_done()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                msg = self.bus.recv(timeout=RECV_POLL_S)
-            except can.CanError as exc:  # a transport hiccup must not kill the slave
-                log.warning("XCP adapter receive error: %s", exc)
-                continue
-            if msg is None:
-                continue
-            try:
-                self.serve_one(msg)
-            except can.CanError as exc:
-                log.warning("XCP adapter send error: %s", exc)

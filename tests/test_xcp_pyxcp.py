@@ -47,6 +47,9 @@ class LossyBus:
     def shutdown(self) -> None:
         self._bus.shutdown()
 
+    def __getattr__(self, name: str):  # noqa: ANN204 - the rest of the bus, as it is
+        return getattr(self._bus, name)
+
 
 @pytest.fixture
 def channel() -> str:
