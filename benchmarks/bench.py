@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
-import json
 import pstats
 import statistics
 import tempfile
@@ -26,6 +25,7 @@ from pathlib import Path
 
 from host import metrics
 from host.bench import BenchOptions, run
+from host.jsonfile import write_json
 from host.scenario import load
 from host.trace import read
 from sim_bridge.params import PlantParams
@@ -97,7 +97,7 @@ def main() -> None:
     print("\nprofile of one run, top 15 by own time:")
     print("\n".join(s.getvalue().splitlines()[4:26]))
     if args.json:
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        write_json(args.json, result)
 
 
 if __name__ == "__main__":

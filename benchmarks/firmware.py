@@ -13,7 +13,6 @@ Writes the figures as JSON with --json PATH.
 from __future__ import annotations
 
 import argparse
-import json
 import random
 import statistics
 import sys
@@ -28,6 +27,7 @@ from firmware_model.hal import CanFrame, MemoryDriver  # noqa: E402
 from firmware_model.node import FirmwareNode  # noqa: E402
 from firmware_model.params import Params  # noqa: E402
 from host.float_laws import FloatIlc58, FloatLearningIlc, FloatPid  # noqa: E402
+from host.jsonfile import write_json  # noqa: E402
 
 
 def _per_step_ns(fn, n: int, repeat: int) -> float:  # noqa: ANN001
@@ -160,8 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'node tick':14s} {tick['fixed_ns'] / 1e3:9.3f} {tick['float_ns'] / 1e3:9.3f} "
           f"{tick['ratio']:6.2f}")
     if a.json:
-        a.json.write_text(json.dumps({"laws": laws, "node_tick": tick,
-                                      "repeat": a.repeat, "steps": a.steps}, indent=2))
+        write_json(a.json, {"laws": laws, "node_tick": tick, "repeat": a.repeat,
+                            "steps": a.steps})
     return 0
 
 

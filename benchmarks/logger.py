@@ -429,7 +429,7 @@ def main() -> None:
         result = flood(out, args.rate, args.duration, args.burst)
     print_result(result)
     if args.json:
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        write_json(args.json, result)
 
 
 if __name__ == "__main__":

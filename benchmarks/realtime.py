@@ -377,8 +377,7 @@ def main() -> None:
             print_result(r)
             results.append(r)
     if args.json:
-        args.json.write_text(json.dumps({"bare_phase_ms": args.bare_phase_ms,
-                                         "runs": results}, indent=2) + "\n")
+        write_json(args.json, {"bare_phase_ms": args.bare_phase_ms, "runs": results})
 
 
 if __name__ == "__main__":

@@ -1,27 +1,56 @@
-"""JSON files that a crash or a kill never leaves half-written, and a reader that tolerates one.
+"""Files that a crash or a kill never leaves half-written, and a JSON reader that tolerates one.
 
-Every JSON the tool writes (metrics.json, a node's stats file, a benchmark's
-figures) goes through :func:`write_json`: a temporary file beside the
-target, then an atomic rename.  :func:`read_json` returns None for a file
-that is missing, unreadable or not a JSON object, which is how a reader
-treats the stats of a node that never started.
+Every file the tool writes whole (metrics.json, a node's stats, a saved gains
+set, a frozen scenario, an NVM image, a benchmark's figures) goes through
+:func:`write_bytes`: a temporary file beside the target, flushed to disk,
+then an atomic rename, so a reader sees the old content or the new, never
+half of one.  :func:`write_json` and :func:`write_text` are the two common
+cases.  :func:`read_json` returns None for a file that is missing,
+unreadable or not a JSON object, which is how a reader treats the stats of
+a node that never started.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
 
-def write_json(path: Path, data: Any, *, indent: int | None = 2) -> None:
-    """Write ``data`` atomically (the temporary name is per process: writers may race)."""
+def write_bytes(path: Path, data: bytes, *, fsync: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically; ``fsync`` also flushes it to the disk first.
+
+    The temporary name is unique (writers in several processes may race; the
+    last rename wins, whole).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=indent) + "\n")
-    os.replace(tmp, path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            if fsync:
+                f.flush()
+                os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def write_text(path: Path, text: str, *, fsync: bool = False) -> None:
+    """Write UTF-8 text atomically (see :func:`write_bytes`)."""
+    write_bytes(path, text.encode("utf-8"), fsync=fsync)
+
+
+def write_json(path: Path, data: Any, *, indent: int | None = 2) -> None:
+    """Write ``data`` as JSON atomically (see :func:`write_bytes`)."""
+    write_text(path, json.dumps(data, indent=indent) + "\n")
 
 
 def read_json(path: Path) -> dict[str, Any] | None:

@@ -51,11 +51,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from dbc import PERIOD_S
+from dbc.enums import CONTROLLER_NAMES as CONTROLLERS
 from firmware_model.params import Params
 
-PERIOD_S = 0.01
-CONTROLLERS: dict[str, int] = {"ilc": 0, "pid": 1, "learning_ilc": 2}
-"""Controller names and their SETPOINT.ControllerSelect codes (see the DBC)."""
+__all__ = ["CONTROLLERS", "PERIOD_S", "GainChange", "Scenario", "ScenarioError", "freeze",
+           "initial_params", "load", "parse", "shipped_names"]
 
 POSITION_MIN_M = 0.0
 POSITION_MAX_M = 0.2
@@ -318,7 +319,7 @@ def _check_plant(plant: dict[str, Any], src: str) -> None:
 
 def _gains(gains: Any, where: str) -> dict[str, int]:
     """Parameter name (table or short name) = physical value -> raw values by table name."""
-    from host.gains import format_physical, resolve, to_raw
+    from host.gains.units import format_physical, resolve, to_raw
 
     if not isinstance(gains, dict):
         raise ScenarioError(f"{where}: expected a table of parameter = value")
@@ -344,11 +345,13 @@ def _gains(gains: Any, where: str) -> dict[str, int]:
 
 
 def freeze(scenario: Scenario, path: Path) -> Path:
-    """Write the scenario as resolved (every override applied) to a JSON file.
+    """Write the scenario as resolved (every override applied) to a JSON file, atomically.
 
     ``run --processes`` hands this file to each node, so that they all run
     exactly the scenario the run was given; :func:`load` reads it back.
     """
+    from host.jsonfile import write_json
+
     data = {
         "frozen_scenario": 1, "name": scenario.name, "description": scenario.description,
         "duration_s": scenario.duration_s, "controller": scenario.controller,
@@ -357,7 +360,7 @@ def freeze(scenario: Scenario, path: Path) -> Path:
         "gains": scenario.gains, "source": scenario.source,
         "gain_changes": [{"t_s": c.t_s, "gains": c.gains} for c in scenario.gain_changes],
     }
-    path.write_text(json.dumps(data) + "\n")
+    write_json(path, data, indent=None)
     return path
 
 

@@ -20,6 +20,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def _do_a2l(args: argparse.Namespace) -> int:
     from host.a2l import render
+    from host.jsonfile import write_text
 
     text = render()
     if args.out is None:
@@ -27,6 +28,6 @@ def _do_a2l(args: argparse.Namespace) -> int:
         return 0
     if args.out.is_dir():
         raise ValueError(f"--out {args.out} is a directory")
-    args.out.write_text(text, encoding="ascii")
+    write_text(args.out, text)
     print(f"wrote {args.out}", file=sys.stderr)
     return 0

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 
@@ -80,6 +79,7 @@ def _do_plant_node(args: argparse.Namespace) -> int:
 
 
 def _do_characterize(args: argparse.Namespace) -> int:
+    from host.jsonfile import write_json
     from sim_bridge.characterize import characterize, write_plots
     from sim_bridge.params import PlantParams
 
@@ -104,7 +104,7 @@ def _do_characterize(args: argparse.Namespace) -> int:
             result = characterize(params, quick=args.quick, progress=progress)
     paths = write_plots(result, out_dir)
     json_path = out_dir / "characterization.json"
-    json_path.write_text(json.dumps(result, indent=1) + "\n")
+    write_json(json_path, result, indent=1)
     if not args.quiet:
         f8 = result["fig8_step_response"]["segments"]
         f9 = result["fig9_frequency_response"]
