@@ -42,15 +42,17 @@ from dataclasses import dataclass
 from typing import Any
 
 import dbc
+from dbc import PERIOD_S
+from dbc.codec import codec
+from dbc.enums import controller_name
 from host.trace import Record
 
-PERIOD_S = 0.01
+__all__ = ["BAND_2MM_M", "DWELL_S", "PERIOD_S", "STEP_MIN_M", "Series", "compute", "decode",
+           "frames_lost", "tick_origin"]
+
 STEP_MIN_M = 0.005
 BAND_2MM_M = 0.002
 DWELL_S = 1.0
-CYCLIC_IDS = (dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.SETPOINT_ID,
-              dbc.CONTROLLER_STATUS_ID)
-CONTROLLER_NAMES = {0: "ilc", 1: "pid", 2: "learning_ilc"}
 
 
 @dataclass
@@ -85,8 +87,7 @@ def decode(records: list[Record], *, t0: float | None = None) -> Series:
 
     ``t0`` is :func:`tick_origin` unless given.
     """
-    db = dbc.load()
-    msgs = {m.frame_id: m for m in db.messages}
+    codecs = {i: codec(i) for i in dbc.CONTROL_FRAME_IDS}
     if not records:
         raise ValueError("the trace holds no frames")
     if t0 is None:
@@ -97,15 +98,13 @@ def decode(records: list[Record], *, t0: float | None = None) -> Series:
     controller: int | None = None
     trial_starts: list[int] = []
     for rec in records:
-        m = msgs.get(rec.can_id)
-        if m is None or m.frame_id in (dbc.XCP_MASTER_ID, dbc.XCP_SLAVE_ID):
-            continue
-        if len(rec.data) != m.length:
+        c = codecs.get(rec.can_id)
+        if c is None or len(rec.data) != c.length:
             continue
         k = round((rec.t_s - t0) / PERIOD_S)
         if k < 0:
             continue
-        sig = m.decode(rec.data, decode_choices=False)
+        sig = c.decode(rec.data)
         if rec.can_id == dbc.SETPOINT_ID:
             sp[k] = float(sig["PositionSetpoint"])
             if controller is None and sig["Enable"]:
@@ -129,7 +128,7 @@ def frames_lost(records: list[Record]) -> int:
     lost = 0
     last: dict[int, tuple[float, int]] = {}
     for rec in records:
-        if rec.can_id not in CYCLIC_IDS or len(rec.data) < 2:
+        if rec.can_id not in dbc.CONTROL_FRAME_IDS or len(rec.data) < 2:
             continue
         counter = rec.data[1] & 0x0F
         if rec.can_id in last:
@@ -209,6 +208,13 @@ def _trials(s: Series) -> list[dict[str, Any]]:
     return out
 
 
+def _controller(code: int | None) -> str | None:
+    try:
+        return controller_name(code) if code is not None else None
+    except ValueError:  # a code the DBC does not name
+        return None
+
+
 def _r(x: float | None, nd: int = 4) -> float | None:
     return None if x is None else round(x, nd)
 
@@ -240,7 +246,7 @@ def compute(records: list[Record], series: Series | None = None) -> dict[str, An
         "valve": sum(math.isnan(v) for v in s.valve_v),
     }
     return {
-        "controller": CONTROLLER_NAMES.get(s.controller) if s.controller is not None else None,
+        "controller": _controller(s.controller),
         "sim_time_s": round(len(s.t_s) * PERIOD_S, 6),
         "rise_time_s": first.get("rise_time_s"),
         "overshoot_pct": first.get("overshoot_pct"),

@@ -12,8 +12,8 @@ the order of work within a period, as the in-process bench's tick does.
 Deadlines are kept on ``time.monotonic`` (immune to clock steps); the grid is
 converted once at start.
 
-:class:`GridClock` is injectable (``now`` and ``sleep`` functions): tests
-drive it with a fake clock and never sleep.
+:class:`GridClock` takes its clocks injected (``wall`` and ``mono``
+functions): tests drive it with fake clocks and never sleep.
 """
 
 from __future__ import annotations
@@ -28,9 +28,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from dbc import PERIOD_S
 from host.jsonfile import write_json
 
-PERIOD_S = 0.01
+__all__ = ["OVERRUN_TOLERANCE_S", "PERIOD_S", "GridClock", "Percentiles", "StatsFile",
+           "StopFlag", "announce", "stop_on_signals"]
 OVERRUN_TOLERANCE_S = 0.002
 """A period that starts more than this after its deadline is an overrun."""
 

@@ -4,8 +4,11 @@ Each 100 Hz tick it takes the VALVE_COMMAND frames received since the last
 tick, holds the newest valid voltage over the period that just ended
 (zero-order hold), steps the plant, and sends PLANT_FEEDBACK.
 
-A frame it cannot use (wrong length, bad E2E CRC, repeated alive counter,
-voltage out of range) is counted by reason and ignored.  With no valid
+Frames go through the protocol layer (:mod:`dbc`): the command is decoded
+and range-checked against the DBC, the feedback encoded with the DBC's
+layout and clamped to its signals' ranges, both E2E-protected.  A command
+it cannot use (wrong length, bad E2E CRC, repeated alive counter, voltage
+outside the DBC's range) is counted by reason and ignored.  With no valid
 command for :data:`VALVE_TIMEOUT_PERIODS` periods it applies 0 V, the
 closed-centre neutral that holds position, and sets
 ``PLANT_FEEDBACK.ValveTimeout``.
@@ -19,12 +22,11 @@ from collections.abc import Callable, Iterable
 import can
 
 import dbc
-from firmware_model import e2e
-from sim_bridge.plant import PERIOD_S, Plant, PlantOutput
+from dbc import e2e
+from dbc.codec import codec
+from sim_bridge.plant import Plant, PlantOutput
 
 VALVE_TIMEOUT_PERIODS = 3
-_POS_MIN_M, _POS_MAX_M = -0.001, 0.201
-_P_MAX_PA = 1_600_000.0
 
 
 class BridgeNode:
@@ -46,9 +48,13 @@ class BridgeNode:
         self.bus = bus
         self.plant = plant
         self.payload_kg = payload_kg
-        db = dbc.load()
-        self._fb = db.get_message_by_frame_id(dbc.PLANT_FEEDBACK_ID)
-        self._cmd = db.get_message_by_frame_id(dbc.VALVE_COMMAND_ID)
+        self._fb = codec(dbc.PLANT_FEEDBACK_ID)
+        self._cmd = codec(dbc.VALVE_COMMAND_ID)
+        self._fb_data_id = dbc.e2e_data_id(dbc.PLANT_FEEDBACK_ID)
+        self._cmd_data_id = dbc.e2e_data_id(dbc.VALVE_COMMAND_ID)
+        self._pos_limits = self._fb.limits("RodPosition")
+        self._pa_limits = self._fb.limits("PressureA")
+        self._pb_limits = self._fb.limits("PressureB")
         self.voltage_v = 0.0
         self.valve_timeout = True   # no command seen yet: 0 V
         self.periods_without_command = VALVE_TIMEOUT_PERIODS
@@ -84,13 +90,13 @@ class BridgeNode:
         """Validate one VALVE_COMMAND and hold its voltage; the rejection reason, or None."""
         if len(data) != self._cmd.length:
             return "length"
-        if not e2e.check(dbc.VALVE_COMMAND_ID, data):
+        if not e2e.check(self._cmd_data_id, data):
             return "crc"
-        counter = data[1] & 0x0F
+        counter = e2e.counter(data)
         if counter == self._last_counter:
             return "counter"
-        volts = int.from_bytes(data[2:4], "little", signed=True) / 1000.0
-        if not -12.0 <= volts <= 12.0:
+        volts = self._cmd.decode(data)["ValveVoltage"]
+        if not self._cmd.in_range("ValveVoltage", volts):
             return "range"
         self._last_counter = counter
         self.voltage_v = volts
@@ -118,7 +124,7 @@ class BridgeNode:
         if self.output is None:  # first tick: report the initial state, nothing to integrate
             self.output = self.plant.output()
         else:
-            payload = self.payload_kg(t_s - PERIOD_S) if self.payload_kg else None
+            payload = self.payload_kg(t_s - dbc.PERIOD_S) if self.payload_kg else None
             self.output = self.plant.step(self.voltage_v, payload_kg=payload)
         msg = self.feedback_message(t_s)
         try:
@@ -128,6 +134,7 @@ class BridgeNode:
         return msg
 
     def feedback_message(self, t_s: float) -> can.Message:
+        """PLANT_FEEDBACK of the current output, each value clamped to its signal's range."""
         out = self.output
         assert out is not None
         data = bytearray(self._fb.encode({
@@ -135,11 +142,16 @@ class BridgeNode:
             "AliveCounter": 0,
             "ValveTimeout": int(self.valve_timeout),
             "HardStopContact": int(out.hard_stop_contact),
-            "RodPosition": min(max(out.position_m, _POS_MIN_M), _POS_MAX_M),
-            "PressureA": min(max(out.p_a_pa, 0.0), _P_MAX_PA),
-            "PressureB": min(max(out.p_b_pa, 0.0), _P_MAX_PA),
+            "RodPosition": _clamp(out.position_m, self._pos_limits),
+            "PressureA": _clamp(out.p_a_pa, self._pa_limits),
+            "PressureB": _clamp(out.p_b_pa, self._pb_limits),
         }, strict=False))
-        e2e.protect(dbc.PLANT_FEEDBACK_ID, data, self._tx_counter)
+        e2e.protect(self._fb_data_id, data, self._tx_counter)
         self._tx_counter = (self._tx_counter + 1) & 0x0F
         return can.Message(timestamp=t_s, arbitration_id=dbc.PLANT_FEEDBACK_ID, data=data,
                            is_extended_id=False)
+
+
+def _clamp(value: float, limits: tuple[float, float]) -> float:
+    lo, hi = limits
+    return min(max(value, lo), hi)
