@@ -74,7 +74,11 @@ def bench_laws(steps: int, repeat: int) -> dict[str, dict[str, float]]:
 
 
 class _FloatNode:
-    """Same tick work as FirmwareNode with the float law: the float baseline of a tick."""
+    """Same tick work as FirmwareNode with the float law: the float baseline of a tick.
+
+    Scaling as the DBC gives it (position 1 um with offset -1 mm, voltage 1 mV,
+    tracking error 10 um), rounded as cantools' Python encoder rounds.
+    """
 
     def __init__(self, driver: MemoryDriver) -> None:
         self.driver = driver
@@ -90,19 +94,19 @@ class _FloatNode:
                 continue
             if f.can_id == codec.PLANT_FEEDBACK_FRAME_ID:
                 m = codec.plant_feedback_unpack(d)
-                self.pos = codec.plant_feedback_rod_position_decode(m.rod_position)
+                self.pos = m.rod_position * 1e-06 - 0.001
             elif f.can_id == codec.SETPOINT_FRAME_ID:
                 m = codec.setpoint_unpack(d)
-                self.sp = codec.setpoint_position_setpoint_decode(m.position_setpoint)
+                self.sp = m.position_setpoint * 1e-06 - 0.001
         e = self.sp - self.pos
         u = self.law.step(e)
         self.cnt = (self.cnt + 1) & 0xF
         vc = bytearray(codec.valve_command_pack(
-            codec.ValveCommand(0, self.cnt, codec.valve_command_valve_voltage_encode(u))))
+            codec.ValveCommand(0, self.cnt, round(u / 0.001))))
         vc[0] = e2e.crc8(codec.VALVE_COMMAND_FRAME_ID, vc)
         self.driver.send(CanFrame(codec.VALVE_COMMAND_FRAME_ID, bytes(vc)))
         st = bytearray(codec.controller_status_pack(codec.ControllerStatus(
-            0, self.cnt, 2, 0, 0, codec.controller_status_tracking_error_encode(e), 0, 0, 0)))
+            0, self.cnt, 2, 0, 0, round(e / 1e-05), 0, 0, 0)))
         st[0] = e2e.crc8(codec.CONTROLLER_STATUS_FRAME_ID, st)
         self.driver.send(CanFrame(codec.CONTROLLER_STATUS_FRAME_ID, bytes(st)))
 

@@ -22,7 +22,7 @@ Validation, in this order, reporting the first failure:
    of eq. 55 (``P1 = 9.95e-5``, ``P2 = 0.99 P1``): ``rho = |1 - m0 P1|``;
 3. eq. 52, ``sigma((I - MP) / 2) < 1`` with sigma the largest singular
    value (the definition under eq. 43; eq. 57 prints a Frobenius norm,
-   which is larger, see ``shared/MODELLING.md``).  For the lower-triangular
+   which is larger, see docs/modelling.md).  For the lower-triangular
    ``I - MP = [[a, 0], [-b, a]]`` with ``a = 1 - m0 P1`` and
    ``b = m0 P2 + m1 P1`` the largest singular value is
    ``(|b| + sqrt(4 a^2 + b^2)) / 2``, so the condition is exactly

@@ -1,25 +1,22 @@
-"""Raw frame codec of the firmware's own frames, written as MCU code is.
+"""The firmware's frame codec: raw pack/unpack of the bench's frames, written as MCU code is.
 
-Named like the C that ``cantools generate_c_source`` writes: ``<msg>_pack`` /
-``<msg>_unpack`` work on raw integers only (the MCU never sees a float),
-``<msg>_<sig>_is_in_range`` checks a raw value against the DBC's [min, max].
-Layouts are the DBC's (little-endian, ``@1``); tests/test_codec.py proves them
-bit-for-bit equal to cantools for random raw values over every signal's full
-field width.
+A deliberate twin of the protocol layer (:mod:`dbc`): the MCU cannot load a
+DBC, so its frame ids, lengths, ranges and layouts are constants here, named
+like the C that ``cantools generate_c_source`` writes: ``<msg>_pack`` /
+``<msg>_unpack`` on raw integers only (the MCU never sees a float),
+``<msg>_<sig>_is_in_range`` against the DBC's [min, max].  The whole set is
+kept, as the generated C has it, though the node itself packs only what it
+sends and unpacks only what it receives; tests/test_codec.py proves every
+function bit-for-bit equal to cantools over every signal's full field width,
+and tests/test_protocol_twin.py the constants equal to the protocol layer's.
 
 Pack masks every raw value to its field width (two's complement for signed
 fields), as the generated C does; unpack sign-extends signed fields.
 
-Rounding rule of the float helpers (``<msg>_<sig>_encode`` / ``_decode``, host
-side only, never on the control path): ``raw = round((value - offset) / scale)``
-with Python's round-half-to-even on the double quotient, exactly what cantools'
-Python ``encode`` does, and ``value = raw * scale + offset``.  This is the one
-rule of the project: the host (cantools), this model and the tests use it.
-cantools' *generated C* truncates instead; no C generated from the DBC is used.
-
-Integer views the firmware uses (no float): rod position and setpoint in
-micrometres are ``raw - 1000``; the valve voltage raw value is millivolts; the
-tracking error raw value is 10 um.
+Rounding: physical -> raw happens only on the host (``dbc.codec``, cantools'
+rule: round half to even on the double quotient).  Integer views the firmware
+uses: rod position and setpoint in micrometres are ``raw - 1000``; the valve
+voltage raw value is millivolts; the tracking error raw value is 10 um.
 
 Pure: standard library only.
 """
@@ -52,7 +49,7 @@ CONTROLLER_SELECT_RAW_MAX = 2
 NODE_STATE_RAW_MAX = 4
 TRACKING_ERROR_RAW_MIN = -32_768
 TRACKING_ERROR_RAW_MAX = 32_767
-# CONTROLLER_STATUS.FaultFlags bits (the DBC's comment on the signal)
+# CONTROLLER_STATUS.FaultFlags bits (the DBC's BitNames attribute of the signal)
 FAULT_FB_TIMEOUT = 1 << 0
 FAULT_SP_TIMEOUT = 1 << 1
 FAULT_NVM_DEFAULTS = 1 << 2  # owned by the calibration side
@@ -291,45 +288,3 @@ def controller_timing_unpack(data: bytes | bytearray) -> ControllerTiming:
         (v >> 48) & 0xFF,
         (v >> 56) & 0xFF,
     )
-
-
-# ---------------------------------------------------------------- float helpers (host side)
-# (scale, offset) exactly as the DBC writes them; cantools parses the same literals.
-SCALING: dict[tuple[str, str], tuple[float | int, float | int]] = {
-    ("plant_feedback", "rod_position"): (1e-06, -0.001),
-    ("plant_feedback", "pressure_a"): (100, 0),
-    ("plant_feedback", "pressure_b"): (100, 0),
-    ("valve_command", "valve_voltage"): (0.001, 0),
-    ("setpoint", "position_setpoint"): (1e-06, -0.001),
-    ("controller_status", "tracking_error"): (1e-05, 0),
-}
-
-
-def _encoder(scale: float | int, offset: float | int):  # noqa: ANN202
-    def encode(value: float) -> int:
-        return round((value - offset) / scale)
-
-    encode.__doc__ = f"Physical value -> raw: round((value - {offset}) / {scale}), half to even."
-    return encode
-
-
-def _decoder(scale: float | int, offset: float | int):  # noqa: ANN202
-    def decode(raw: int) -> float:
-        return raw * scale + offset
-
-    decode.__doc__ = f"Raw -> physical value: raw * {scale} + {offset}."
-    return decode
-
-
-plant_feedback_rod_position_encode = _encoder(1e-06, -0.001)
-plant_feedback_rod_position_decode = _decoder(1e-06, -0.001)
-plant_feedback_pressure_a_encode = _encoder(100, 0)
-plant_feedback_pressure_a_decode = _decoder(100, 0)
-plant_feedback_pressure_b_encode = _encoder(100, 0)
-plant_feedback_pressure_b_decode = _decoder(100, 0)
-valve_command_valve_voltage_encode = _encoder(0.001, 0)
-valve_command_valve_voltage_decode = _decoder(0.001, 0)
-setpoint_position_setpoint_encode = _encoder(1e-06, -0.001)
-setpoint_position_setpoint_decode = _decoder(1e-06, -0.001)
-controller_status_tracking_error_encode = _encoder(1e-05, 0)
-controller_status_tracking_error_decode = _decoder(1e-05, 0)

@@ -34,17 +34,31 @@ HEADER_SIZE = _HEADER.size
 IMAGE_SIZE = HEADER_SIZE + CAL_SIZE + 4
 
 
+def _crc32_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        c = byte
+        for _ in range(8):
+            c = (c >> 1) ^ (0xEDB8_8320 & -(c & 1))
+        table.append(c)
+    return tuple(table)
+
+
+CRC32_TABLE: tuple[int, ...] = _crc32_table()
+"""256-entry table of the reflected CRC-32, as the MCU keeps it in flash (1 KiB)."""
+
+
 def crc32(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
     """CRC-32/ISO-HDLC (poly 0x04C11DB7 reflected = 0xEDB88320, init and xorout 0xFFFFFFFF).
 
-    Bitwise, as a table-less C loop would do it; equals ``zlib.crc32``.
-    ``crc`` continues a previous result.
+    Table-driven, byte at a time, as the MCU's C does it; a deliberate twin of
+    ``zlib.crc32`` (which the host uses), tested equal to it.  ``crc``
+    continues a previous result.
     """
+    t = CRC32_TABLE
     c = crc ^ 0xFFFF_FFFF
     for byte in bytes(data):
-        c ^= byte
-        for _ in range(8):
-            c = (c >> 1) ^ (0xEDB8_8320 & -(c & 1))
+        c = t[(c ^ byte) & 0xFF] ^ (c >> 8)
     return c ^ 0xFFFF_FFFF
 
 

@@ -79,13 +79,6 @@ def test_frame_ids_and_lengths_match_the_dbc() -> None:
         assert m.dbc.attributes["E2EDataId"].value == fid
 
 
-def test_scaling_table_matches_the_dbc() -> None:
-    for (mname, field), (scale, offset) in codec.SCALING.items():
-        msg = DB.get_message_by_name(mname.upper())
-        sig = msg.get_signal_by_name("".join(w.capitalize() for w in field.split("_")))
-        assert (sig.scale, sig.offset) == (scale, offset)
-
-
 def test_is_in_range_helpers_match_the_dbc_min_max() -> None:
     cases = [
         ("PLANT_FEEDBACK", "RodPosition", codec.plant_feedback_rod_position_is_in_range),
@@ -105,36 +98,6 @@ def test_is_in_range_helpers_match_the_dbc_min_max() -> None:
             phys = raw * sig.scale + sig.offset
             inside = sig.minimum - 1e-12 <= phys <= sig.maximum + 1e-12
             assert fn(raw) == inside, (sname, raw)
-
-
-ENC = [
-    ("PLANT_FEEDBACK", "RodPosition", codec.plant_feedback_rod_position_encode,
-     codec.plant_feedback_rod_position_decode),
-    ("PLANT_FEEDBACK", "PressureA", codec.plant_feedback_pressure_a_encode,
-     codec.plant_feedback_pressure_a_decode),
-    ("VALVE_COMMAND", "ValveVoltage", codec.valve_command_valve_voltage_encode,
-     codec.valve_command_valve_voltage_decode),
-    ("SETPOINT", "PositionSetpoint", codec.setpoint_position_setpoint_encode,
-     codec.setpoint_position_setpoint_decode),
-    ("CONTROLLER_STATUS", "TrackingError", codec.controller_status_tracking_error_encode,
-     codec.controller_status_tracking_error_decode),
-]
-
-
-@pytest.mark.parametrize("mname,sname,enc,dec", ENC, ids=[e[1] for e in ENC])
-def test_float_helpers_round_exactly_like_cantools(mname, sname, enc, dec) -> None:  # noqa: ANN001
-    """Rule: raw = round((value - offset) / scale), half to even; both directions bit-exact."""
-    sig = DB.get_message_by_name(mname).get_signal_by_name(sname)
-    conv = sig.conversion
-    lo, hi = _field_range(sig)
-    rng = random.Random(sname)
-    for _ in range(5000):
-        raw = rng.randint(lo, hi)
-        assert dec(raw) == conv.raw_to_scaled(raw)
-        # values between grid points too: a random phys inside one LSB of the grid
-        phys = dec(raw) + (rng.random() - 0.5) * sig.scale
-        assert enc(phys) == conv.numeric_scaled_to_raw(phys), phys
-        assert enc(dec(raw)) == raw
 
 
 @given(st.integers(0, 0xFFFF), st.binary(min_size=2, max_size=8), st.integers(0, 15))
