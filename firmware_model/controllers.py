@@ -306,6 +306,10 @@ class LearningIlc:
         if 0 <= self.idx < self.n:
             self.idx += 1
 
+    def invalidate_trial(self) -> None:
+        """The trial in progress saw bad data or a period without control: do not learn from it."""
+        self.cur_valid = False
+
     def _start_trial(self) -> None:
         completed = self.idx >= self.n
         self.learn = completed and self.cur_valid

@@ -68,7 +68,7 @@ from firmware_model.hal import CanDriver, CanFrame
 from firmware_model.params import Params, default_params, range_error
 from firmware_model.timing import TaskTiming
 
-# NodeState values (DBC VAL_ 304 NodeState)
+# NodeState values: a twin of the DBC's value table (dbc.enums.NodeState), tested equal
 STATE_INIT = 0
 STATE_READY = 1
 STATE_RUN = 2
@@ -83,9 +83,8 @@ REJ_CRC = 1
 REJ_COUNTER = 2
 REJ_RANGE = 3
 REJ_RATE = 4
-REJ_NAMES = ("length", "crc", "counter", "range", "rate")
-"""Rejection reasons by index, the order of :attr:`FirmwareNode.rejections`."""
 REJECT_REASONS = ("length", "crc", "counter", "range", "rate")
+"""Rejection reasons by index, the order of :attr:`FirmwareNode.rejections`."""
 
 COUNTER_MAX_DELTA = 3
 """Largest accepted alive-counter step (up to two frames lost in between)."""
@@ -323,17 +322,38 @@ class FirmwareNode:
     # ------------------------------------------------------------------ tick
     def tick(self) -> None:
         """One 100 Hz period (see the module docstring for the order of work)."""
-        p = self.params
+        self._take_commit()
+        fb_ok, sp_ok, fb_bad, fb_frames = self._receive()
+        fb_timed_out, sp_timed_out = self._age(fb_ok, sp_ok)
+        state = self._next_state(fb_ok, fb_timed_out, sp_timed_out)
+        self.state = state
+        if state == STATE_RUN:
+            self._control(fb_bad)
+        else:
+            self._hold_zero(state)
+        self.trial_start = 0
+        self.fault_flags = self._flags(fb_timed_out, sp_timed_out)
+        self.ticks += 1
+        self._transmit()
+        if self.timing is not None and self.timing.close_tick(fb_frames):
+            self._transmit_timing()
+
+    def _take_commit(self) -> None:
+        """Step 1: a committed parameter set becomes active for this whole tick."""
         cal = self.calibration
         if cal is not None:
             new = cal.take_commit()
             if new is not None:
                 self.apply_params(new)
-                p = self.params
 
-        fb_ok = False
-        sp_ok = False
-        fb_bad = False
+    def _receive(self) -> tuple[bool, bool, bool, int]:
+        """Step 2: check every frame taken from the driver.
+
+        Returns whether a valid PLANT_FEEDBACK and a valid SETPOINT arrived,
+        whether a feedback frame was rejected, and how many valid feedback
+        frames the period held.
+        """
+        fb_ok = sp_ok = fb_bad = False
         fb_frames = 0
         for frame in self.driver.receive():
             cid = frame.can_id
@@ -350,6 +370,11 @@ class FirmwareNode:
                     sp_ok = True
             else:
                 self.ignored_frames += 1  # XCP and foreign ids: not ours
+        return fb_ok, sp_ok, fb_bad, fb_frames
+
+    def _age(self, fb_ok: bool, sp_ok: bool) -> tuple[bool, bool]:
+        """Periods since the last valid feedback and setpoint; whether each has timed out."""
+        p = self.params
         if fb_ok:
             self.fb_age = 0
         else:
@@ -360,63 +385,70 @@ class FirmwareNode:
             self.sp_age = 0
         elif self.sp_age < AGE_MAX:
             self.sp_age += 1
-
         fb_timed_out = self.fb_age >= p.fb_timeout_periods
-        sp_timed_out = self.sp_age >= p.sp_timeout_periods
         if fb_timed_out:
             # a later frame starts afresh: any counter, no rate reference
             self._rx_fb.last = -1
             self._pos_ref_um = None
+        return fb_timed_out, self.sp_age >= p.sp_timeout_periods
 
+    def _next_state(self, fb_ok: bool, fb_timed_out: bool, sp_timed_out: bool) -> int:
+        """Step 3: the state machine of the module docstring."""
         state = self.state
         if state == STATE_RUN:
             if fb_timed_out or sp_timed_out:
-                state = self._enter_safe(fb_timed_out)
-            elif self.enable == 0:
-                state = STATE_READY
+                return self._enter_safe(fb_timed_out)
+            if self.enable == 0:
+                return STATE_READY
         elif state == STATE_READY:
             if self.enable and self.fb_age == 0 and not sp_timed_out:
-                state = STATE_RUN
                 self.active_controller = self.select
                 self.laws[self.select].reset()
                 self.u_uv = 0
+                return STATE_RUN
         elif state == STATE_SAFE:
-            if self.valid_run >= p.reenable_frames and self.enable_seen_low and not sp_timed_out:
-                state = STATE_READY
+            if (self.valid_run >= self.params.reenable_frames and self.enable_seen_low
+                    and not sp_timed_out):
+                return STATE_READY
         elif state == STATE_INIT:
             if fb_ok:
-                state = STATE_READY
-        self.state = state
+                return STATE_READY
+        return state
 
-        if state == STATE_RUN:
-            if self.fb_age == 0:
-                e_um = self.sp_um - self.pos_um
-                sel = self.select
-                if sel != self.active_controller:  # bumpless switch
-                    self.laws[sel].track(self.u_uv, self.e_um)
-                    self.active_controller = sel
-                if sel == CTRL_LEARNING_ILC:
-                    if fb_bad:  # a rejected frame this period: do not learn from this trial
-                        self.lilc.cur_valid = False
-                    u_uv = self.lilc.step(e_um, self.trial_start)
-                elif sel == CTRL_PID:
-                    u_uv = self.pid.step(e_um)
-                else:
-                    u_uv = self.ilc.step(e_um)
-                self.u_uv = u_uv
-                self.e_um = e_um
-                self.u_mv = div_round(u_uv, 1000)
-            elif self.active_controller == CTRL_LEARNING_ILC:
-                self.lilc.note_missing()  # stale period: hold the command
-        else:
-            self.u_uv = 0
-            self.u_mv = 0
+    def _control(self, fb_bad: bool) -> None:
+        """Step 4 in RUN: the active law's step on fresh feedback, else hold the command."""
+        if self.fb_age != 0:
             if self.active_controller == CTRL_LEARNING_ILC:
-                self.lilc.cur_valid = False  # the trial in progress saw a period without control
-            if state != STATE_RUN and state != STATE_SAFE:
-                self.active_controller = self.select
-        self.trial_start = 0
+                self.lilc.note_missing()  # stale period: hold the command
+            return
+        e_um = self.sp_um - self.pos_um
+        sel = self.select
+        if sel != self.active_controller:  # bumpless switch
+            self.laws[sel].track(self.u_uv, self.e_um)
+            self.active_controller = sel
+        if sel == CTRL_LEARNING_ILC:
+            if fb_bad:  # a rejected frame this period: do not learn from this trial
+                self.lilc.invalidate_trial()
+            u_uv = self.lilc.step(e_um, self.trial_start)
+        elif sel == CTRL_PID:
+            u_uv = self.pid.step(e_um)
+        else:
+            u_uv = self.ilc.step(e_um)
+        self.u_uv = u_uv
+        self.e_um = e_um
+        self.u_mv = div_round(u_uv, 1000)
 
+    def _hold_zero(self, state: int) -> None:
+        """Step 4 outside RUN: 0 V, laws frozen; the learning ILC's trial is spoilt."""
+        self.u_uv = 0
+        self.u_mv = 0
+        if self.active_controller == CTRL_LEARNING_ILC:
+            self.lilc.invalidate_trial()  # the trial in progress saw a period without control
+        if state != STATE_SAFE:
+            self.active_controller = self.select
+
+    def _flags(self, fb_timed_out: bool, sp_timed_out: bool) -> int:
+        """CONTROLLER_STATUS.FaultFlags of this tick."""
         flags = 0
         if fb_timed_out:
             flags |= FAULT_FB_TIMEOUT
@@ -427,15 +459,11 @@ class FirmwareNode:
             self._overrun_pending = False
         if self.active_controller == CTRL_LEARNING_ILC and self.lilc.trial_frozen:
             flags |= FAULT_LEARNING_FROZEN
-        if state == STATE_FAULT:
+        if self.state == STATE_FAULT:
             flags |= FAULT_PARAMS_INVALID
-        if cal is not None:
-            flags |= cal.fault_flags() & (FAULT_NVM_DEFAULTS | FAULT_CAL_REJECTED)
-        self.fault_flags = flags
-        self.ticks += 1
-        self._transmit()
-        if self.timing is not None and self.timing.close_tick(fb_frames):
-            self._transmit_timing()
+        if self.calibration is not None:
+            flags |= self.calibration.fault_flags() & (FAULT_NVM_DEFAULTS | FAULT_CAL_REJECTED)
+        return flags
 
     def _enter_safe(self, fb_timed_out: bool) -> int:
         if fb_timed_out and self.timeout_count < TIMEOUT_COUNT_MAX:
@@ -443,7 +471,7 @@ class FirmwareNode:
         self.enable_seen_low = False
         self.valid_run = 0
         if self.active_controller == CTRL_LEARNING_ILC:
-            self.lilc.cur_valid = False
+            self.lilc.invalidate_trial()
         return STATE_SAFE
 
     # ------------------------------------------------------------------ tx
