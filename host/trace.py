@@ -21,7 +21,9 @@ import can
 SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4")
 DEFAULT_TRACE = "trace.blf"
 BLF_CONTAINER_BYTES = 4096
-"""Small BLF containers: a killed process loses at most ~100 frames (FIELD-NOTES)."""
+"""Small BLF containers: python-can flushes one when it is full, so a killed writer loses
+at most the unflushed one, about a hundred frames (the default 128 KiB container holds
+about 2,450)."""
 
 
 class Record(NamedTuple):
