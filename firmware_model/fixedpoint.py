@@ -9,7 +9,8 @@ the C behaviour down:
 * ``%`` takes the sign of the divisor, C's ``%`` that of the dividend -> :func:`c_rem`
 * ``round()`` rounds half to even, C's ``lround`` half away from zero -> :func:`rshift_round`,
   :func:`div_round`
-* Python ints never wrap or saturate -> :func:`wrap_i16`, :func:`wrap_i32`, :func:`ssat`
+* Python ints never wrap or saturate -> :func:`ssat` (the firmware saturates; it never
+  relies on wrap-around)
 
 Pure: standard library only, integers only.
 """
@@ -37,17 +38,6 @@ def ssat(x: int, bits: int) -> int:
     if x < lo:
         return lo
     return x
-
-
-def usat(x: int, bits: int) -> int:
-    """Saturate ``x`` to an unsigned ``bits``-bit integer, as ARM ``__USAT(x, bits)``.
-
-    Scaling and overflow: none / saturates to [0, 2**bits - 1]; ``bits`` in 0..63.
-    """
-    if x < 0:
-        return 0
-    hi = (1 << bits) - 1
-    return hi if x > hi else x
 
 
 def clamp(x: int, lo: int, hi: int) -> int:
@@ -79,14 +69,14 @@ def c_rem(a: int, b: int) -> int:
 def div_round(a: int, b: int) -> int:
     """``a / b`` rounded to nearest, half away from zero (C ``lround((double)a / b)``).
 
-    Written as C would do it in integers: ``(a + sign * |b| / 2) / b`` with
-    truncating division.  Exact for every integer pair (no double rounding).
-    Scaling and overflow: none; ``b == 0`` raises ZeroDivisionError.
+    Written as C does it in integers, with truncating division:
+    ``(a + b / 2) / b`` when ``a`` and ``b`` have the same sign, else
+    ``(a - b / 2) / b``.  Exact for every integer pair (no double rounding).
+    Scaling and overflow: none in Python; in C the ``+- b / 2`` needs one bit
+    of headroom.  ``b == 0`` raises ZeroDivisionError.
     """
-    q, r = divmod(abs(a), abs(b))
-    if 2 * r >= abs(b):
-        q += 1
-    return q if (a < 0) == (b < 0) else -q
+    half = c_div(b, 2)
+    return c_div(a + half if (a < 0) == (b < 0) else a - half, b)
 
 
 def rshift_round(x: int, n: int) -> int:
@@ -101,28 +91,3 @@ def rshift_round(x: int, n: int) -> int:
     if x >= 0:
         return (x + h) >> n
     return -((h - x) >> n)
-
-
-def wrap_i16(x: int) -> int:
-    """Two's-complement wrap to int16, as a C cast ``(int16_t)x`` on a Cortex-M."""
-    return ((x + 0x8000) & 0xFFFF) - 0x8000
-
-
-def wrap_i32(x: int) -> int:
-    """Two's-complement wrap to int32, as a C cast ``(int32_t)x`` on a Cortex-M."""
-    return ((x + 0x8000_0000) & 0xFFFF_FFFF) - 0x8000_0000
-
-
-def wrap_u4(x: int) -> int:
-    """Wrap to an unsigned 4-bit field (alive counter), ``x & 0x0F``."""
-    return x & 0x0F
-
-
-def mul_q16(a: int, b_q16: int) -> int:
-    """``a * b`` with ``b`` in Q16.16, rounded, saturated to int32.
-
-    Scaling: int64 product ``a * b_q16`` (Q16), then :func:`rshift_round` by 16.
-    Overflow: the product of two int32 fits int64; the result saturates to int32
-    (CMSIS ``clip_q63_to_q31`` after the shift).
-    """
-    return ssat(rshift_round(a * b_q16, 16), 32)

@@ -19,6 +19,8 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
+from firmware_model.fixedpoint import div_round
+
 CAL_BASE_ADDR = 0x2000_1000
 """Address of the first calibration byte, as an MCU linker script would place it."""
 
@@ -64,11 +66,7 @@ class ParamDef:
 
 def _q16(x_num: int, x_den: int = 1) -> int:
     """Raw Q16.16 of the rational x_num/x_den, rounded half away from zero."""
-    n = x_num * Q16_ONE
-    q, r = divmod(abs(n), x_den)
-    if 2 * r >= x_den:
-        q += 1
-    return q if n >= 0 else -q
+    return div_round(x_num * Q16_ONE, x_den)
 
 
 def _layout(rows: list[tuple[str, str, int, int, str, int, int, int, str]]) -> tuple[ParamDef, ...]:

@@ -9,10 +9,8 @@ Coefficients are computed from the same calibration table, converted with
 
 from __future__ import annotations
 
+from dbc import PERIOD_S as T_S
 from firmware_model.params import Q16_ONE, Params
-
-T_S = 0.01
-"""Sample time in seconds (100 Hz)."""
 
 
 class FloatIlc58:

@@ -19,12 +19,8 @@ from firmware_model.fixedpoint import (
     c_rem,
     clamp,
     div_round,
-    mul_q16,
     rshift_round,
     ssat,
-    usat,
-    wrap_i16,
-    wrap_i32,
 )
 
 i32 = st.integers(INT32_MIN, INT32_MAX)
@@ -101,32 +97,6 @@ def test_ssat_limits() -> None:
     assert ssat(INT16_MAX + 1, 16) == INT16_MAX and ssat(INT16_MIN - 1, 16) == INT16_MIN
     assert ssat(INT32_MAX, 32) == INT32_MAX and ssat(INT32_MIN, 32) == INT32_MIN
     assert ssat(2**40, 32) == INT32_MAX and ssat(-(2**40), 32) == INT32_MIN
-
-
-@given(st.integers(-(2**40), 2**40), st.integers(0, 32))
-def test_usat_is_arm_usat(x: int, bits: int) -> None:
-    assert usat(x, bits) == min(max(x, 0), (1 << bits) - 1)
-
-
-@given(st.integers(-(2**70), 2**70))
-def test_wraps_are_the_c_casts(x: int) -> None:
-    assert wrap_i16(x) == ctypes.c_int16(x & 0xFFFF).value
-    assert wrap_i32(x) == ctypes.c_int32(x & 0xFFFF_FFFF).value
-
-
-def test_wrap_limits() -> None:
-    assert wrap_i16(INT16_MAX + 1) == INT16_MIN and wrap_i16(INT16_MIN - 1) == INT16_MAX
-    assert wrap_i32(INT32_MAX + 1) == INT32_MIN and wrap_i32(INT32_MIN - 1) == INT32_MAX
-
-
-@given(i32, i32)
-def test_mul_q16_rounds_and_saturates(a: int, b: int) -> None:
-    exact = Fraction(a * b, 1 << 16)
-    r = mul_q16(a, b)
-    if INT32_MIN <= exact <= INT32_MAX:
-        assert abs(r - exact) <= Fraction(1, 2)
-    else:
-        assert r == (INT32_MAX if exact > 0 else INT32_MIN)
 
 
 @given(st.integers(-(2**40), 2**40), st.integers(-100, 0), st.integers(0, 100))
