@@ -34,21 +34,31 @@ import math
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
-from sim_bridge.params import PlantParams
-from sim_bridge.valve import (
-    Valve,
-    effective_areas,
-    flow_constants,
-    mass_flow,
-    spool_target_m,
-    valve_geometry,
+from sim_bridge.dynamics import (
+    FREE,
+    M_IN_A,
+    M_IN_B,
+    N_STATES,
+    P_A,
+    P_B,
+    SPOOL,
+    T_A,
+    T_B,
+    V,
+    X,
+    derivatives,
+    model_constants,
 )
+from sim_bridge.params import PlantParams
+from sim_bridge.valve import effective_areas, spool_target_m
+
+__all__ = [
+    "METHODS", "PERIOD_S", "N_STATES", "X", "V", "P_A", "P_B", "T_A", "T_B", "SPOOL", "M_IN_A",
+    "M_IN_B", "Plant", "PlantInputError", "PlantIntegrationError", "PlantOutput",
+]  # fmt: skip
 
 PERIOD_S = 0.01
 """The bridge's period: one :meth:`Plant.step` holds one voltage for this long (s)."""
-
-_N = 9
-_IX, _IV, _IPA, _IPB, _ITA, _ITB, _IS, _IMA, _IMB = range(_N)
 
 METHODS = ("dp54", "bs32")
 
@@ -88,143 +98,6 @@ class PlantOutput(NamedTuple):
     t_a_k: float
     t_b_k: float
     hard_stop_contact: bool
-
-
-class _Model:
-    """Right-hand side and flow functions with every constant precomputed."""
-
-    def __init__(self, p: PlantParams) -> None:
-        self.p = p
-        rz = p.gas_constant_j_kgk * p.compressibility
-        cv = p.cp_j_kgk - rz
-        self.rz = rz
-        self.geometry = geometry = valve_geometry(p)
-        self.valve = Valve(p)
-        self.flow = self.valve.flow
-        v_pipe = 0.0 if p.pipe_lumping == "none" else p.pipe_area_m2 * p.pipe_length_m
-        self.va0 = p.dead_volume_m3 + v_pipe
-        self.vb0 = p.dead_volume_m3 + v_pipe + p.piston_area_m2 * p.stroke_m
-        perimeter = 2.0 * math.sqrt(math.pi * p.piston_area_m2)
-        # wall area of a chamber: two end faces + bore over the gas length
-        wall0 = 2.0 * p.piston_area_m2 + perimeter * p.dead_volume_m3 / p.piston_area_m2
-        bcr, blam, ig, kc, ks, klam = flow_constants(p)
-        flow = mass_flow
-
-        ps = p.supply_abs_pa
-        ts = p.supply_temperature_k
-        patm = p.atmosphere_pa
-        tatm = p.atmosphere_temperature_k
-        cp = p.cp_j_kgk
-        kr = rz / cv
-        kr1 = kr + 1.0
-        ap = p.piston_area_m2
-        stroke = p.stroke_m
-        va0 = self.va0
-        vb0 = self.vb0
-        hw = p.wall_heat_transfer_w_m2k
-        hwa0 = hw * wall0
-        hwp = hw * perimeter
-        tw = p.wall_temperature_k
-        beta = p.viscous_damping_n_s_m
-        khs = p.hard_stop_stiffness_n_m
-        chs = p.hard_stop_damping_n_s_m
-        tau = p.spool_time_constant_s
-        inv_tau = 1.0 / tau if tau > 0.0 else 0.0
-
-        def rhs(
-            y: Sequence[float], ar: Sequence[float], s_target: float, inv_m: float, fg: float
-        ) -> list[float]:
-            """dy/dt.  ``ar``: effective areas (PA, AT, PB, BT) when the spool has no lag."""
-            x, v, pa, pb, ta, tb, s, _, _ = y
-            if inv_tau:
-                a1, a2, a3, a4 = effective_areas(s, geometry)
-                ds = (s_target - s) * inv_tau
-            else:
-                a1, a2, a3, a4 = ar
-                ds = 0.0
-            va = va0 + ap * x
-            vb = vb0 - ap * x
-            dva = ap * v
-            m1 = flow(ps, ts, pa, ta, a1, bcr, blam, ig, kc, ks, klam)
-            m2 = flow(pa, ta, patm, tatm, a2, bcr, blam, ig, kc, ks, klam)
-            m3 = flow(ps, ts, pb, tb, a3, bcr, blam, ig, kc, ks, klam)
-            m4 = flow(pb, tb, patm, tatm, a4, bcr, blam, ig, kc, ks, klam)
-            ha = (ts * m1 if m1 > 0.0 else ta * m1) - (ta * m2 if m2 > 0.0 else tatm * m2)
-            hb = (ts * m3 if m3 > 0.0 else tb * m3) - (tb * m4 if m4 > 0.0 else tatm * m4)
-            qa = (hwa0 + hwp * x) * (tw - ta)
-            qb = (hwa0 + hwp * (stroke - x)) * (tw - tb)
-            mda = m1 - m2
-            mdb = m3 - m4
-            dpa = (kr * (cp * ha + qa) - kr1 * pa * dva) / va
-            dpb = (kr * (cp * hb + qb) + kr1 * pb * dva) / vb
-            dta = ta * (dpa / pa + dva / va - mda * rz * ta / (pa * va))
-            dtb = tb * (dpb / pb - dva / vb - mdb * rz * tb / (pb * vb))
-            f = (pa - pb) * ap - beta * v - fg
-            if x < 0.0:
-                fh = -khs * x - chs * v
-                if fh > 0.0:
-                    f += fh
-            elif x > stroke:
-                fh = khs * (stroke - x) - chs * v
-                if fh < 0.0:
-                    f += fh
-            return [v, f * inv_m, dpa, dpb, dta, dtb, ds, mda, mdb]
-
-        self.rhs = rhs
-
-        def make_clamped(x_stop: float) -> Callable[..., list[float]]:
-            def rhs_clamped(
-                y: Sequence[float], ar: Sequence[float], s_target: float, inv_m: float, fg: float
-            ) -> list[float]:
-                """dy/dt with the rod resting on a stop (quasi-static contact).
-
-                The contact spring is far stiffer than anything else (its mode
-                is ~1 kHz and decays in ~0.1 s), so once its ringing has died
-                out the rod sits where the contact force balances the load:
-                ``x = x_stop + F / k``, and ``v = dx/dt = A (dp_A - dp_B) / k``,
-                solved together with the chambers' pressure equations, which
-                are linear in ``v``.
-                """
-                _, _, pa, pb, ta, tb, s, _, _ = y
-                if inv_tau:
-                    a1, a2, a3, a4 = effective_areas(s, geometry)
-                    ds = (s_target - s) * inv_tau
-                else:
-                    a1, a2, a3, a4 = ar
-                    ds = 0.0
-                x = x_stop + ((pa - pb) * ap - fg) / khs
-                va = va0 + ap * x
-                vb = vb0 - ap * x
-                m1 = flow(ps, ts, pa, ta, a1, bcr, blam, ig, kc, ks, klam)
-                m2 = flow(pa, ta, patm, tatm, a2, bcr, blam, ig, kc, ks, klam)
-                m3 = flow(ps, ts, pb, tb, a3, bcr, blam, ig, kc, ks, klam)
-                m4 = flow(pb, tb, patm, tatm, a4, bcr, blam, ig, kc, ks, klam)
-                ha = (ts * m1 if m1 > 0.0 else ta * m1) - (ta * m2 if m2 > 0.0 else tatm * m2)
-                hb = (ts * m3 if m3 > 0.0 else tb * m3) - (tb * m4 if m4 > 0.0 else tatm * m4)
-                qa = (hwa0 + hwp * x) * (tw - ta)
-                qb = (hwa0 + hwp * (stroke - x)) * (tw - tb)
-                mda = m1 - m2
-                mdb = m3 - m4
-                ca = kr * (cp * ha + qa) / va
-                cb = kr * (cp * hb + qb) / vb
-                da = kr1 * pa * ap / va
-                db = kr1 * pb * ap / vb
-                v = ap * (ca - cb) / (khs + ap * (da + db))
-                dva = ap * v
-                dpa = ca - da * v
-                dpb = cb + db * v
-                dta = ta * (dpa / pa + dva / va - mda * rz * ta / (pa * va))
-                dtb = tb * (dpb / pb - dva / vb - mdb * rz * tb / (pb * vb))
-                return [v, 0.0, dpa, dpb, dta, dtb, ds, mda, mdb]
-
-            return rhs_clamped
-
-        self.rhs_lo = make_clamped(0.0)
-        self.rhs_hi = make_clamped(stroke)
-
-    def areas(self, s: float) -> tuple[float, float, float, float]:
-        """Effective areas (P->A, A->T, P->B, B->T) for spool ``s`` (m^2)."""
-        return effective_areas(s, self.geometry)
 
 
 # Dormand-Prince 5(4) tableau
@@ -286,7 +159,8 @@ class Plant:
         self.method = method
         self.rtol = rtol
         self._atol = atol + (1e-9,)
-        self._model = _Model(self.params)
+        self._constants = model_constants(self.params)
+        self._c = tuple(self._constants)
         self._order = 5 if method == "dp54" else 3
         self.clamp_tolerance_m = clamp_tolerance_m
         self.reset()
@@ -327,18 +201,21 @@ class Plant:
     def chamber_masses_kg(self) -> tuple[float, float]:
         """Air mass in chambers A and B, pipes included (kg), from p V = m z R T."""
         x, _, pa, pb, ta, tb = self._y[:6]
-        m = self._model
+        k = self._constants
         ap = self.params.piston_area_m2
-        return (pa * (m.va0 + ap * x) / (m.rz * ta), pb * (m.vb0 - ap * x) / (m.rz * tb))
+        return (
+            pa * (k.volume_a0_m3 + ap * x) / (k.zr_j_kgk * ta),
+            pb * (k.volume_b0_m3 - ap * x) / (k.zr_j_kgk * tb),
+        )
 
     def valve_mass_in_kg(self) -> tuple[float, float]:
         """Net air mass that entered A and B through the valve since reset (kg)."""
-        return (self._y[_IMA], self._y[_IMB])
+        return (self._y[M_IN_A], self._y[M_IN_B])
 
     def output(self, contact: bool = False) -> PlantOutput:
         """The sensors' view of the current state."""
         y = self._y
-        return PlantOutput(self.time_s, y[0], y[1], y[2], y[3], y[4], y[5], contact)
+        return PlantOutput(self.time_s, y[X], y[V], y[P_A], y[P_B], y[T_A], y[T_B], contact)
 
     # ------------------------------------------------------------------ inputs
     def _inputs(self, voltage_v: float, payload_kg: float | None) -> tuple[float, float]:
@@ -360,10 +237,11 @@ class Plant:
         """``f(t, y)`` with the voltage and payload held: for reference solvers (scipy)."""
         voltage_v, payload_kg = self._inputs(voltage_v, payload_kg)
         s_target, ar, inv_m, fg = self._period_constants(voltage_v, payload_kg)
-        rhs = self._model.rhs
+        c = self._c
+        u = ar + (s_target, inv_m, fg)
 
         def f(t: float, y: Sequence[float]) -> list[float]:
-            return rhs(y, ar, s_target, inv_m, fg)
+            return derivatives(y, c, u, FREE)
 
         return f
 
@@ -372,7 +250,7 @@ class Plant:
     ) -> tuple[float, tuple[float, float, float, float], float, float]:
         p = self.params
         s_target = spool_target_m(p, voltage_v)
-        ar = self._model.areas(s_target)
+        ar = effective_areas(s_target, self._constants.valve)
         mass = p.piston_mass_kg + payload_kg
         fg = mass * p.gravity_m_s2 if p.orientation == "vertical" else 0.0
         return s_target, ar, 1.0 / mass, fg
@@ -410,21 +288,21 @@ class Plant:
     def _advance(self, voltage_v: float, payload_kg: float | None, duration: float) -> bool:
         voltage_v, payload_kg = self._inputs(voltage_v, payload_kg)
         s_target, ar, inv_m, fg = self._period_constants(voltage_v, payload_kg)
-        model = self._model
+        c = self._c
+        u = ar + (s_target, inv_m, fg)
         y = self._y
-        if not model.p.spool_time_constant_s and y[_IS] != s_target:
+        if not self.params.spool_time_constant_s and y[SPOOL] != s_target:
             y = y[:]
-            y[_IS] = s_target
+            y[SPOOL] = s_target
         if payload_kg != self._payload and self._mode:
             # a payload step on a rod resting on a stop excites the contact
             # ringing: back to the full contact model
             self._mode = 0
         key = (voltage_v, payload_kg, self._mode)
         mode = self._mode
-        rhs = (model.rhs, model.rhs_lo, model.rhs_hi)[mode]
         k1 = self._k1 if self._k1_key == key else None
         if k1 is None:
-            k1 = rhs(y, ar, s_target, inv_m, fg)
+            k1 = derivatives(y, c, u, mode)
         try_step = self._try_dp54 if self.method == "dp54" else self._try_bs32
         expo = -1.0 / self._order
         rtol = self.rtol
@@ -436,8 +314,8 @@ class Plant:
         beta = p.viscous_damping_n_s_m
         omega = math.sqrt(khs * inv_m)
         tol2 = self.clamp_tolerance_m**2
-        va0 = model.va0
-        vb0 = model.vb0
+        va0 = self._constants.volume_a0_m3
+        vb0 = self._constants.volume_b0_m3
         h = self._h
         t = 0.0
         contact = mode != 0 or y[0] < 0.0 or y[0] > stroke
@@ -448,7 +326,7 @@ class Plant:
                 break
             clipped = h >= rem
             hh = rem if clipped else h
-            res = try_step(y, k1, hh, rhs, ar, s_target, inv_m, fg)
+            res = try_step(y, k1, hh, c, u, mode)
             if res is None:  # a stage left the physical domain (p or T <= 0)
                 h = hh * 0.25
                 rej += 1
@@ -507,8 +385,7 @@ class Plant:
                         f -= beta * vq
                         if (mode == 1 and f >= 0.0) or (mode == 2 and f <= 0.0):
                             mode = 0  # the load pulls the rod off the stop
-                            rhs = model.rhs
-                            k1 = rhs(y, ar, s_target, inv_m, fg)
+                            k1 = derivatives(y, c, u, mode)
                     elif x < 0.0 or x > stroke:
                         contact = True
                         f = (y[2] - y[3]) * ap - fg
@@ -518,12 +395,11 @@ class Plant:
                             dv = y[1] / omega
                             if (x - xq) ** 2 + dv * dv < tol2:
                                 mode = side
-                                rhs = model.rhs_lo if side == 1 else model.rhs_hi
                                 # the rod jumps by < clamp_tolerance_m onto the
                                 # static balance; keep each chamber's air mass
                                 y[2] *= (va0 + ap * x) / (va0 + ap * xq)
                                 y[3] *= (vb0 - ap * x) / (vb0 - ap * xq)
-                                k1 = rhs(y, ar, s_target, inv_m, fg)
+                                k1 = derivatives(y, c, u, mode)
                                 y[0] = xq
                                 y[1] = k1[0]
                 else:
@@ -542,44 +418,44 @@ class Plant:
         return contact
 
     @staticmethod
-    def _try_dp54(y, k1, h, rhs, ar, st, inv_m, fg):  # noqa: ANN001, ANN205
+    def _try_dp54(y, k1, h, c, u, stop):  # noqa: ANN001, ANN205
         """One Dormand-Prince 5(4) step: (y_new, f(y_new), error vector) or None."""
         y2 = [a + h * _A21 * b for a, b in zip(y, k1, strict=False)]
         if y2[2] <= 0.0 or y2[3] <= 0.0 or y2[4] <= 0.0 or y2[5] <= 0.0:
             return None
-        k2 = rhs(y2, ar, st, inv_m, fg)
+        k2 = derivatives(y2, c, u, stop)
         y3 = [a + h * (_A31 * b + _A32 * c) for a, b, c in zip(y, k1, k2, strict=False)]
         if y3[2] <= 0.0 or y3[3] <= 0.0 or y3[4] <= 0.0 or y3[5] <= 0.0:
             return None
-        k3 = rhs(y3, ar, st, inv_m, fg)
+        k3 = derivatives(y3, c, u, stop)
         y4 = [
             a + h * (_A41 * b + _A42 * c + _A43 * d)
             for a, b, c, d in zip(y, k1, k2, k3, strict=False)
         ]
         if y4[2] <= 0.0 or y4[3] <= 0.0 or y4[4] <= 0.0 or y4[5] <= 0.0:
             return None
-        k4 = rhs(y4, ar, st, inv_m, fg)
+        k4 = derivatives(y4, c, u, stop)
         y5 = [
             a + h * (_A51 * b + _A52 * c + _A53 * d + _A54 * e)
             for a, b, c, d, e in zip(y, k1, k2, k3, k4, strict=False)
         ]
         if y5[2] <= 0.0 or y5[3] <= 0.0 or y5[4] <= 0.0 or y5[5] <= 0.0:
             return None
-        k5 = rhs(y5, ar, st, inv_m, fg)
+        k5 = derivatives(y5, c, u, stop)
         y6 = [
             a + h * (_A61 * b + _A62 * c + _A63 * d + _A64 * e + _A65 * f)
             for a, b, c, d, e, f in zip(y, k1, k2, k3, k4, k5, strict=False)
         ]
         if y6[2] <= 0.0 or y6[3] <= 0.0 or y6[4] <= 0.0 or y6[5] <= 0.0:
             return None
-        k6 = rhs(y6, ar, st, inv_m, fg)
+        k6 = derivatives(y6, c, u, stop)
         yn = [
             a + h * (_B1 * b + _B3 * d + _B4 * e + _B5 * f + _B6 * g)
             for a, b, d, e, f, g in zip(y, k1, k3, k4, k5, k6, strict=False)
         ]
         if yn[2] <= 0.0 or yn[3] <= 0.0 or yn[4] <= 0.0 or yn[5] <= 0.0:
             return None
-        k7 = rhs(yn, ar, st, inv_m, fg)
+        k7 = derivatives(yn, c, u, stop)
         err = [
             h * (_E1 * b + _E3 * d + _E4 * e + _E5 * f + _E6 * g + _E7 * q)
             for b, d, e, f, g, q in zip(k1[:7], k3, k4, k5, k6, k7, strict=False)
@@ -587,23 +463,23 @@ class Plant:
         return yn, k7, err
 
     @staticmethod
-    def _try_bs32(y, k1, h, rhs, ar, st, inv_m, fg):  # noqa: ANN001, ANN205
+    def _try_bs32(y, k1, h, c, u, stop):  # noqa: ANN001, ANN205
         """One Bogacki-Shampine 3(2) step: (y_new, f(y_new), error vector) or None."""
         y2 = [a + h * 0.5 * b for a, b in zip(y, k1, strict=False)]
         if y2[2] <= 0.0 or y2[3] <= 0.0 or y2[4] <= 0.0 or y2[5] <= 0.0:
             return None
-        k2 = rhs(y2, ar, st, inv_m, fg)
+        k2 = derivatives(y2, c, u, stop)
         y3 = [a + h * 0.75 * b for a, b in zip(y, k2, strict=False)]
         if y3[2] <= 0.0 or y3[3] <= 0.0 or y3[4] <= 0.0 or y3[5] <= 0.0:
             return None
-        k3 = rhs(y3, ar, st, inv_m, fg)
+        k3 = derivatives(y3, c, u, stop)
         yn = [
             a + h * (2 / 9 * b + 1 / 3 * c + 4 / 9 * d)
             for a, b, c, d in zip(y, k1, k2, k3, strict=False)
         ]
         if yn[2] <= 0.0 or yn[3] <= 0.0 or yn[4] <= 0.0 or yn[5] <= 0.0:
             return None
-        k4 = rhs(yn, ar, st, inv_m, fg)
+        k4 = derivatives(yn, c, u, stop)
         err = [
             h * (-5 / 72 * a + 1 / 12 * b + 1 / 9 * c - 1 / 8 * d)
             for a, b, c, d in zip(k1[:7], k2, k3, k4, strict=False)

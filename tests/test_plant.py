@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from sim_bridge.params import PlantParams
-from sim_bridge.plant import PERIOD_S, Plant, PlantInputError, PlantOutput, _Model
+from sim_bridge.plant import PERIOD_S, Plant, PlantInputError, PlantOutput
+from sim_bridge.valve import Valve as _Model
 
 UM = 1e-6
 DEFAULT = PlantParams()
