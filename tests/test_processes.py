@@ -288,3 +288,9 @@ def test_report_of_a_process_trace_agrees_with_the_run(tracking_run: Path, tmp_p
     for key in ("rise_time_s", "overshoot_pct", "settling_time_s", "within_2mm"):
         assert rep[key] == run[key], key
     assert rep["ise_m2s"] == pytest.approx(run["ise_m2s"], rel=1e-3)
+
+
+def test_metrics_of_a_process_run_follow_the_schema(tracking_run: Path) -> None:
+    from test_metrics_schema import validate
+
+    validate(metrics_of(tracking_run))

@@ -43,7 +43,7 @@ def firmware_summary(node: FirmwareNode) -> dict[str, Any]:
         "fault_flags": node.fault_flags,
         "rejected": {r: n for r, n in zip(REJECT_REASONS, node.rejections, strict=True) if n},
         "timeouts": node.timeout_count,
-        "overruns": node.overrun_count,
+        "model_overruns": node.overrun_count,  # its own CONTROLLER_STATUS.OverrunCount
         "ignored_frames": node.ignored_frames,
         "tx_failures": node.tx_failures,
     }
@@ -142,8 +142,7 @@ class FirmwareProgram(NodeLoop):
             "watchdog_ticks": self.watchdog_ticks,
             "node_ticks": self.node.ticks,
             "xcp_frames_in": self.xcp.frames_in if self.xcp is not None else 0,
-            # the model's own counter (CONTROLLER_STATUS.OverrunCount, timer trigger only)
-            # under its own name: "overruns" is the loop's, for either trigger
-            **{("model_overruns" if k == "overruns" else k): v
-               for k, v in firmware_summary(self.node).items()},
+            # "overruns" is the loop's (either trigger); the model's own counter
+            # (CONTROLLER_STATUS.OverrunCount, timer trigger only) is "model_overruns"
+            **firmware_summary(self.node),
         }

@@ -1,0 +1,68 @@
+"""metrics.json has one documented shape (host/metrics.schema.json) in every mode.
+
+The lock-step, real-time and report outputs are checked here; ``run --processes``
+in tests/test_processes.py, with its own run.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jsonschema
+import pytest
+
+from host.bench import BenchOptions, run
+from host.cli import main
+from host.clock import WallClock
+from host.results import SCHEMA_PATH
+from host.scenario import load
+
+SCHEMA = json.loads(SCHEMA_PATH.read_text())
+GAIN_CHANGE = Path(__file__).parent / "golden" / "gain-change.toml"
+
+
+def validate(metrics: dict) -> None:
+    jsonschema.validate(metrics, SCHEMA, cls=jsonschema.Draft202012Validator)
+
+
+def test_the_schema_is_a_valid_schema() -> None:
+    jsonschema.Draft202012Validator.check_schema(SCHEMA)
+
+
+@pytest.mark.parametrize("scenario", ["paper-tracking", "repetitive-cycle", str(GAIN_CHANGE)])
+def test_lockstep_runs_follow_the_schema(tmp_path: Path, scenario: str) -> None:
+    res = run(BenchOptions(scenario=load(scenario, duration_s=8.0), out_dir=tmp_path,
+                           plots=False))
+    validate(json.loads(res.metrics_path.read_text()))
+
+
+def test_a_realtime_run_follows_the_schema(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    now = [0.0]
+
+    def perf() -> float:
+        now[0] += 0.0001
+        return now[0]
+
+    def sleep(dt: float) -> None:
+        now[0] += dt
+
+    monkeypatch.setattr("host.bench.WallClock", lambda: WallClock(perf_counter=perf, sleep=sleep))
+    res = run(BenchOptions(scenario=load("paper-tracking", duration_s=0.5), out_dir=tmp_path,
+                           clock="realtime", plots=False))
+    m = json.loads(res.metrics_path.read_text())
+    validate(m)
+    assert m["timing"]["bench"]["period_error_ms"]["n"] == 50
+
+
+def test_a_report_follows_the_schema(tmp_path: Path) -> None:
+    res = run(BenchOptions(scenario=load("paper-tracking", duration_s=2.0),
+                           out_dir=tmp_path / "run", plots=False))
+    assert main(["report", str(res.trace_path), "--out", str(tmp_path / "rep"), "--quiet",
+                 "--no-plots"]) == 0
+    validate(json.loads((tmp_path / "rep" / "metrics.json").read_text()))
+
+
+def test_a_bad_metrics_file_fails_the_schema() -> None:
+    with pytest.raises(jsonschema.ValidationError):
+        validate({"scenario": "x"})
