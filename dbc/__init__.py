@@ -64,10 +64,9 @@ CONTROL_FRAME_IDS = (PLANT_FEEDBACK_ID, VALVE_COMMAND_ID, SETPOINT_ID, CONTROLLE
 
 def _period_s() -> float:
     cycles = {load().get_message_by_frame_id(i).cycle_time for i in CONTROL_FRAME_IDS}
-    if len(cycles) != 1 or None in cycles:
-        raise ImportError(f"{DBC_PATH}: the control frames must share one GenMsgCycleTime, "
-                          f"got {sorted(c for c in cycles if c is not None)} ms")
-    (ms,) = cycles
+    ms = cycles.pop() if len(cycles) == 1 else None
+    if ms is None:
+        raise ImportError(f"{DBC_PATH}: the control frames must share one GenMsgCycleTime")
     return ms / 1000.0
 
 
@@ -77,4 +76,7 @@ PERIOD_S: float = _period_s()
 
 def e2e_data_id(frame_id: int) -> int:
     """The E2E data id of a protected frame (its ``E2EDataId`` attribute)."""
-    return int(load().get_message_by_frame_id(frame_id).dbc.attributes["E2EDataId"].value)
+    specifics = load().get_message_by_frame_id(frame_id).dbc
+    if specifics is None or "E2EDataId" not in specifics.attributes:
+        raise KeyError(f"frame 0x{frame_id:03X} has no E2EDataId in {DBC_PATH.name}")
+    return int(specifics.attributes["E2EDataId"].value)

@@ -34,16 +34,22 @@ def _bit_names(message: str, signal: str) -> dict[str, int]:
     return {name: 1 << bit for bit, name in enumerate(str(text).split())}
 
 
-NodeState: Any = enum.IntEnum("NodeState", _value_table("CONTROLLER_STATUS", "NodeState"))
+def _int_enum(name: str, members: dict[str, int], kind: type[enum.Enum] = enum.IntEnum) -> Any:
+    """An enum class built at import from the DBC (so typed Any: its members are data)."""
+    return kind(name, members)  # type: ignore[call-arg]
+
+
+NodeState: Any = _int_enum("NodeState", _value_table("CONTROLLER_STATUS", "NodeState"))
 """Firmware node state (INIT, READY, RUN, SAFE, FAULT)."""
 
-Controller: Any = enum.IntEnum("Controller", _value_table("SETPOINT", "ControllerSelect"))
+Controller: Any = _int_enum("Controller", _value_table("SETPOINT", "ControllerSelect"))
 """Control law codes of SETPOINT.ControllerSelect and CONTROLLER_STATUS.ActiveController."""
 
-Trigger: Any = enum.IntEnum("Trigger", _value_table("CONTROLLER_TIMING", "Trigger"))
+Trigger: Any = _int_enum("Trigger", _value_table("CONTROLLER_TIMING", "Trigger"))
 """What starts the firmware's control step (TIMER, FRAME)."""
 
-FaultFlag: Any = enum.IntFlag("FaultFlag", _bit_names("CONTROLLER_STATUS", "FaultFlags"))
+FaultFlag: Any = _int_enum("FaultFlag", _bit_names("CONTROLLER_STATUS", "FaultFlags"),
+                           enum.IntFlag)
 """CONTROLLER_STATUS.FaultFlags bits."""
 
 if _value_table("CONTROLLER_STATUS", "ActiveController") != {c.name: c.value for c in Controller}:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from firmware_model.fixedpoint import div_round
 
@@ -149,6 +150,9 @@ class Params:
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, Params) and self.as_dict() == other.as_dict()
+
+    if TYPE_CHECKING:  # the attributes are the table's rows, each a raw int
+        def __getattr__(self, name: str) -> int: ...
 
     def __repr__(self) -> str:
         body = ", ".join(f"{k}={v}" for k, v in self.as_dict().items())

@@ -40,6 +40,7 @@ Pure: standard library only, integers only, no I/O, no clock.
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from enum import IntEnum
 
 from firmware_model.calibration import (
@@ -394,7 +395,7 @@ class XcpSlave:
         return bytes([PID_RES])
 
 
-_HANDLERS = {
+_HANDLERS: dict[int, Callable[[XcpSlave, bytes], bytes]] = {
     Cmd.CONNECT: XcpSlave._connect,
     Cmd.DISCONNECT: XcpSlave._disconnect,
     Cmd.GET_STATUS: XcpSlave._get_status,
