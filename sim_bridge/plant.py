@@ -1,26 +1,30 @@
-"""The nonlinear pneumatic actuator: double-acting cylinder, 4/3 closed-centre valve, two pipes.
+"""The nonlinear pneumatic actuator, stepped one bridge period at a time: :class:`Plant`.
 
-Model (see the README, "Model assumptions", for every assumption and its parameter):
+A double-acting cylinder, a 4/3 closed-centre valve and two pipes (see the
+README, "Model assumptions", for every assumption and its parameter):
 
-- two chambers, each a lumped gas volume with pressure and temperature
-  states (mass and energy balance, eqs. 20-22), heat exchange with a
-  constant-temperature wall;
-- a 4/3 closed-centre valve: four orifices whose area is linear in spool
-  displacement with a leakage floor (eq. 19), compressible nozzle flow with
-  choking and a linearised (laminar) region near pressure ratio 1;
-- each pipe's volume lumped into its chamber and its friction (Darcy,
-  eq. 10) as an orifice in series with the valve orifice;
-- rod: piston + payload, viscous damping, hard stops at 0 and the stroke
-  (spring-damper that never pulls), gravity when vertical.
+- :mod:`sim_bridge.valve`: four orifices whose area is linear in spool
+  displacement with a leakage floor (eq. 19), each in series with its pipe's
+  friction (Darcy, eq. 10) lumped as an orifice; compressible orifice flow
+  with choking and a linearised (laminar) region near pressure ratio 1;
+- :mod:`sim_bridge.dynamics`: the state equations; two chambers, each a
+  lumped gas volume (pipe included) with pressure and temperature states
+  (mass and energy balance, eqs. 20-22) and heat exchange with a
+  constant-temperature wall; the rod (piston + payload, viscous damping,
+  hard stops at 0 and the stroke as a spring-damper that never pulls,
+  gravity when vertical), free or resting on a stop;
+- :mod:`sim_bridge.integrator`: a hand-written embedded Runge-Kutta pair
+  (Bogacki-Shampine 3(2) by default, Dormand-Prince 5(4) selectable) with
+  step-size control carried across periods, impact and lift-off located,
+  and the switch between the free rod and the rod resting on a stop.  The
+  right-hand side is scalar Python float math; the choice of pair is
+  measured in ``benchmarks/plant.py``.
 
-State vector ``y`` (9 floats): position (m), velocity (m/s), p_A, p_B (Pa abs),
-T_A, T_B (K), spool displacement (m), and the cumulative net valve mass into
-A and into B (kg; bookkeeping, not error-controlled).
-
-Integration: a hand-written embedded Runge-Kutta pair (Dormand-Prince 5(4) by
-default, Bogacki-Shampine 3(2) selectable) with step-size control carried
-across periods; the right-hand side is scalar Python float math.  The choice
-is measured in ``benchmarks/plant.py``.
+State vector ``y`` (9 floats; indices :data:`X`, :data:`V`, :data:`P_A`,
+:data:`P_B`, :data:`T_A`, :data:`T_B`, :data:`SPOOL`, :data:`M_IN_A`,
+:data:`M_IN_B`): position (m), velocity (m/s), p_A, p_B (Pa abs), T_A, T_B
+(K), spool displacement (m), and the cumulative net valve mass into A and
+into B (kg; bookkeeping, not error-controlled).
 
 Sign conventions: positive voltage opens P->A and B->T and extends the rod
 (position increases); 0 m is the retracted stop, ``stroke_m`` the extended
@@ -49,6 +53,7 @@ from sim_bridge.dynamics import (
     derivatives,
     model_constants,
 )
+from sim_bridge.integrator import Integrator
 from sim_bridge.params import PlantParams
 from sim_bridge.valve import effective_areas, spool_target_m
 
@@ -100,23 +105,6 @@ class PlantOutput(NamedTuple):
     hard_stop_contact: bool
 
 
-# Dormand-Prince 5(4) tableau
-_DP_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0)
-_A21 = 1 / 5
-_A31, _A32 = 3 / 40, 9 / 40
-_A41, _A42, _A43 = 44 / 45, -56 / 15, 32 / 9
-_A51, _A52, _A53, _A54 = 19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729
-_A61, _A62, _A63, _A64, _A65 = 9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656
-_B1, _B3, _B4, _B5, _B6 = 35 / 384, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84
-# error coefficients: b - b_hat
-_E1 = 71 / 57600
-_E3 = -71 / 16695
-_E4 = 71 / 1920
-_E5 = -17253 / 339200
-_E6 = 22 / 525
-_E7 = -1 / 40
-
-
 class Plant:
     """The actuator, stepped one bridge period at a time.
 
@@ -124,8 +112,9 @@ class Plant:
     ----------
     params : PlantParams
         Physical parameters and modelling choices.
-    method : {"dp54", "bs32"}
-        Embedded Runge-Kutta pair.
+    method : {"bs32", "dp54"}
+        Embedded Runge-Kutta pair: Bogacki-Shampine 3(2) (default) or
+        Dormand-Prince 5(4); read at construction.
     rtol : float > 0
         Relative tolerance of the step-size control.
     atol : sequence of 6 floats > 0, optional
@@ -161,7 +150,7 @@ class Plant:
         self._atol = atol + (1e-9,)
         self._constants = model_constants(self.params)
         self._c = tuple(self._constants)
-        self._order = 5 if method == "dp54" else 3
+        self._integrator = Integrator(self._constants, method, self._atol)
         self.clamp_tolerance_m = clamp_tolerance_m
         self.reset()
 
@@ -177,9 +166,9 @@ class Plant:
         self._extra_s = 0.0
         self._h = 1e-4
         self._k1: list[float] | None = None
-        self._k1_key: tuple[float, float] | None = None
+        self._k1_key: tuple[float, float, int] | None = None  # (voltage, payload, mode) of _k1
         self._payload = p.payload_kg
-        self._mode = 0  # 0 free, 1 resting on the retracted stop, 2 on the extended stop
+        self._stop = FREE  # or resting on a stop: ON_RETRACTED_STOP, ON_EXTENDED_STOP
         self.steps_accepted = 0
         self.steps_rejected = 0
 
@@ -248,6 +237,7 @@ class Plant:
     def _period_constants(
         self, voltage_v: float, payload_kg: float
     ) -> tuple[float, tuple[float, float, float, float], float, float]:
+        """Spool target (m), effective areas (m^2), 1 / moving mass (1/kg), gravity force (N)."""
         p = self.params
         s_target = spool_target_m(p, voltage_v)
         ar = effective_areas(s_target, self._constants.valve)
@@ -286,202 +276,32 @@ class Plant:
         return self.output(contact)
 
     def _advance(self, voltage_v: float, payload_kg: float | None, duration: float) -> bool:
+        """Integrate over ``duration`` (s) with the inputs held; True if the rod touched a stop."""
         voltage_v, payload_kg = self._inputs(voltage_v, payload_kg)
         s_target, ar, inv_m, fg = self._period_constants(voltage_v, payload_kg)
-        c = self._c
-        u = ar + (s_target, inv_m, fg)
         y = self._y
         if not self.params.spool_time_constant_s and y[SPOOL] != s_target:
             y = y[:]
             y[SPOOL] = s_target
-        if payload_kg != self._payload and self._mode:
+        if payload_kg != self._payload and self._stop != FREE:
             # a payload step on a rod resting on a stop excites the contact
             # ringing: back to the full contact model
-            self._mode = 0
-        key = (voltage_v, payload_kg, self._mode)
-        mode = self._mode
-        k1 = self._k1 if self._k1_key == key else None
-        if k1 is None:
-            k1 = derivatives(y, c, u, mode)
-        try_step = self._try_dp54 if self.method == "dp54" else self._try_bs32
-        expo = -1.0 / self._order
-        rtol = self.rtol
-        atol = self._atol
-        p = self.params
-        stroke = p.stroke_m
-        khs = p.hard_stop_stiffness_n_m
-        ap = p.piston_area_m2
-        beta = p.viscous_damping_n_s_m
-        omega = math.sqrt(khs * inv_m)
-        tol2 = self.clamp_tolerance_m**2
-        va0 = self._constants.volume_a0_m3
-        vb0 = self._constants.volume_b0_m3
-        h = self._h
-        t = 0.0
-        contact = mode != 0 or y[0] < 0.0 or y[0] > stroke
-        acc = rej = 0
-        while True:
-            rem = duration - t
-            if rem <= 1e-15:
-                break
-            clipped = h >= rem
-            hh = rem if clipped else h
-            res = try_step(y, k1, hh, c, u, mode)
-            if res is None:  # a stage left the physical domain (p or T <= 0)
-                h = hh * 0.25
-                rej += 1
-            else:
-                yn, kn, e = res
-                err = max(
-                    [
-                        abs(a) / (b + rtol * (c if c > d else d))
-                        for a, b, c, d in zip(
-                            e, atol, [abs(u) for u in y[:7]], [abs(u) for u in yn[:7]], strict=False
-                        )
-                    ]
-                )
-                if err <= 1.0 and not mode:
-                    # impact: the contact force switches on (with a jump in its
-                    # damping part).  Locate it: retry ending just past it.
-                    x0 = y[0]
-                    x1 = yn[0]
-                    if 0.0 <= x0 <= stroke and not 0.0 <= x1 <= stroke:
-                        xs = 0.0 if x1 < 0.0 else stroke
-                        theta = (xs - x0) / (x1 - x0)
-                        if hh * (1.0 - theta) > 1e-5:
-                            h = hh * theta + 2e-6
-                            rej += 1
-                            continue
-                if err <= 1.0 and mode:
-                    # lift-off: the load stops pressing the rod onto the stop
-                    # (f_end crosses 0).  Locate it: retry ending just past it.
-                    f_end = (yn[2] - yn[3]) * ap - fg - beta * kn[0]
-                    if mode == 2:
-                        f_end = -f_end
-                    if f_end >= 0.0:
-                        f_start = (y[2] - y[3]) * ap - fg - beta * k1[0]
-                        if mode == 2:
-                            f_start = -f_start
-                        theta = f_start / (f_start - f_end) if f_start < 0.0 else 0.0
-                        if hh * (1.0 - theta) > 1e-5:
-                            h = hh * theta + 5e-6
-                            rej += 1
-                            continue
-                if err <= 1.0:
-                    fac = 5.0 if err < 1.0e-4 else min(5.0, 0.9 * err**expo)
-                    hn = hh * fac
-                    h = max(h, hn) if clipped else hn
-                    t += hh
-                    acc += 1
-                    y = yn
-                    k1 = kn
-                    x = y[0]
-                    if mode:
-                        # clamped: position and velocity follow the contact balance
-                        f = (y[2] - y[3]) * ap - fg
-                        vq = kn[0]
-                        y[0] = (0.0 if mode == 1 else stroke) + f / khs
-                        y[1] = vq
-                        f -= beta * vq
-                        if (mode == 1 and f >= 0.0) or (mode == 2 and f <= 0.0):
-                            mode = 0  # the load pulls the rod off the stop
-                            k1 = derivatives(y, c, u, mode)
-                    elif x < 0.0 or x > stroke:
-                        contact = True
-                        f = (y[2] - y[3]) * ap - fg
-                        side = 1 if x < 0.0 else 2
-                        xq = (0.0 if side == 1 else stroke) + f / khs
-                        if (side == 1 and f < 0.0) or (side == 2 and f > 0.0):
-                            dv = y[1] / omega
-                            if (x - xq) ** 2 + dv * dv < tol2:
-                                mode = side
-                                # the rod jumps by < clamp_tolerance_m onto the
-                                # static balance; keep each chamber's air mass
-                                y[2] *= (va0 + ap * x) / (va0 + ap * xq)
-                                y[3] *= (vb0 - ap * x) / (vb0 - ap * xq)
-                                k1 = derivatives(y, c, u, mode)
-                                y[0] = xq
-                                y[1] = k1[0]
-                else:
-                    h = hh * max(0.2, 0.9 * err**expo)
-                    rej += 1
-            if h < 1e-12:
-                raise PlantIntegrationError(f"step size collapsed at t = {self.time_s + t} s")
-        self._h = h
-        self.steps_accepted += acc
-        self.steps_rejected += rej
-        self._y = y
-        self._k1 = k1
-        self._mode = mode
-        self._k1_key = (voltage_v, payload_kg, mode)
+            self._stop = FREE
+        k1 = self._k1 if self._k1_key == (voltage_v, payload_kg, self._stop) else None
+        run = self._integrator.advance(
+            y, k1, self._h, duration, self._stop, ar + (s_target, inv_m, fg), self.rtol,
+            self.clamp_tolerance_m,
+        )  # fmt: skip
+        if run.collapsed_at_s is not None:
+            raise PlantIntegrationError(
+                f"step size collapsed at t = {self.time_s + run.collapsed_at_s} s"
+            )
+        self._h = run.h
+        self.steps_accepted += run.accepted
+        self.steps_rejected += run.rejected
+        self._y = run.y
+        self._k1 = run.dydt
+        self._stop = run.stop
+        self._k1_key = (voltage_v, payload_kg, run.stop)
         self._payload = payload_kg
-        return contact
-
-    @staticmethod
-    def _try_dp54(y, k1, h, c, u, stop):  # noqa: ANN001, ANN205
-        """One Dormand-Prince 5(4) step: (y_new, f(y_new), error vector) or None."""
-        y2 = [a + h * _A21 * b for a, b in zip(y, k1, strict=False)]
-        if y2[2] <= 0.0 or y2[3] <= 0.0 or y2[4] <= 0.0 or y2[5] <= 0.0:
-            return None
-        k2 = derivatives(y2, c, u, stop)
-        y3 = [a + h * (_A31 * b + _A32 * c) for a, b, c in zip(y, k1, k2, strict=False)]
-        if y3[2] <= 0.0 or y3[3] <= 0.0 or y3[4] <= 0.0 or y3[5] <= 0.0:
-            return None
-        k3 = derivatives(y3, c, u, stop)
-        y4 = [
-            a + h * (_A41 * b + _A42 * c + _A43 * d)
-            for a, b, c, d in zip(y, k1, k2, k3, strict=False)
-        ]
-        if y4[2] <= 0.0 or y4[3] <= 0.0 or y4[4] <= 0.0 or y4[5] <= 0.0:
-            return None
-        k4 = derivatives(y4, c, u, stop)
-        y5 = [
-            a + h * (_A51 * b + _A52 * c + _A53 * d + _A54 * e)
-            for a, b, c, d, e in zip(y, k1, k2, k3, k4, strict=False)
-        ]
-        if y5[2] <= 0.0 or y5[3] <= 0.0 or y5[4] <= 0.0 or y5[5] <= 0.0:
-            return None
-        k5 = derivatives(y5, c, u, stop)
-        y6 = [
-            a + h * (_A61 * b + _A62 * c + _A63 * d + _A64 * e + _A65 * f)
-            for a, b, c, d, e, f in zip(y, k1, k2, k3, k4, k5, strict=False)
-        ]
-        if y6[2] <= 0.0 or y6[3] <= 0.0 or y6[4] <= 0.0 or y6[5] <= 0.0:
-            return None
-        k6 = derivatives(y6, c, u, stop)
-        yn = [
-            a + h * (_B1 * b + _B3 * d + _B4 * e + _B5 * f + _B6 * g)
-            for a, b, d, e, f, g in zip(y, k1, k3, k4, k5, k6, strict=False)
-        ]
-        if yn[2] <= 0.0 or yn[3] <= 0.0 or yn[4] <= 0.0 or yn[5] <= 0.0:
-            return None
-        k7 = derivatives(yn, c, u, stop)
-        err = [
-            h * (_E1 * b + _E3 * d + _E4 * e + _E5 * f + _E6 * g + _E7 * q)
-            for b, d, e, f, g, q in zip(k1[:7], k3, k4, k5, k6, k7, strict=False)
-        ]
-        return yn, k7, err
-
-    @staticmethod
-    def _try_bs32(y, k1, h, c, u, stop):  # noqa: ANN001, ANN205
-        """One Bogacki-Shampine 3(2) step: (y_new, f(y_new), error vector) or None."""
-        y2 = [a + h * 0.5 * b for a, b in zip(y, k1, strict=False)]
-        if y2[2] <= 0.0 or y2[3] <= 0.0 or y2[4] <= 0.0 or y2[5] <= 0.0:
-            return None
-        k2 = derivatives(y2, c, u, stop)
-        y3 = [a + h * 0.75 * b for a, b in zip(y, k2, strict=False)]
-        if y3[2] <= 0.0 or y3[3] <= 0.0 or y3[4] <= 0.0 or y3[5] <= 0.0:
-            return None
-        k3 = derivatives(y3, c, u, stop)
-        yn = [
-            a + h * (2 / 9 * b + 1 / 3 * c + 4 / 9 * d)
-            for a, b, c, d in zip(y, k1, k2, k3, strict=False)
-        ]
-        if yn[2] <= 0.0 or yn[3] <= 0.0 or yn[4] <= 0.0 or yn[5] <= 0.0:
-            return None
-        k4 = derivatives(yn, c, u, stop)
-        err = [
-            h * (-5 / 72 * a + 1 / 12 * b + 1 / 9 * c - 1 / 8 * d)
-            for a, b, c, d in zip(k1[:7], k2, k3, k4, strict=False)
-        ]
-        return yn, k4, err
+        return run.contact
