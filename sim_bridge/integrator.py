@@ -28,7 +28,7 @@ import math
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
-from sim_bridge.dynamics import (
+from sim_bridge.chambers import (
     FREE,
     M_IN_A,
     ON_EXTENDED_STOP,
@@ -44,7 +44,7 @@ from sim_bridge.dynamics import (
 )
 
 Derivatives = Callable[[Sequence[float], tuple, tuple, int], list[float]]
-"""``f(y, c, u, stop)``, as :func:`sim_bridge.dynamics.derivatives`."""
+"""``f(y, c, u, stop)``, as :func:`sim_bridge.chambers.derivatives`."""
 
 N_CONTROLLED = M_IN_A
 """The states before the valve-mass bookkeeping are error-controlled: x, v, p_A, p_B, T_A, T_B,
@@ -322,7 +322,7 @@ class Integrator:
     Parameters
     ----------
     constants : ModelConstants
-        The model (:func:`sim_bridge.dynamics.model_constants`).
+        The model (:func:`sim_bridge.chambers.model_constants`).
     method : {"bs32", "dp54"}
         Bogacki-Shampine 3(2) or Dormand-Prince 5(4).
     atol : sequence of N_CONTROLLED floats > 0
@@ -348,7 +348,7 @@ class Integrator:
         """Integrate ``y`` over ``duration_s`` with the input ``u`` held.
 
         ``dydt``: ``f(y)`` in mode ``stop`` if known, else None; ``h``: the
-        first step size to try; ``u``: as for :func:`~sim_bridge.dynamics.derivatives`.
+        first step size to try; ``u``: as for :func:`~sim_bridge.chambers.derivatives`.
         A step is clipped to the end of the held input, and a clipped step
         does not shrink the next one.  ``y`` is not modified.
         """

@@ -7,7 +7,7 @@ README, "Model assumptions", for every assumption and its parameter):
   displacement with a leakage floor (eq. 19), each in series with its pipe's
   friction (Darcy, eq. 10) lumped as an orifice; compressible orifice flow
   with choking and a linearised (laminar) region near pressure ratio 1;
-- :mod:`sim_bridge.dynamics`: the state equations; two chambers, each a
+- :mod:`sim_bridge.chambers`: the state equations; two chambers, each a
   lumped gas volume (pipe included) with pressure and temperature states
   (mass and energy balance, eqs. 20-22) and heat exchange with a
   constant-temperature wall; the rod (piston + payload, viscous damping,
@@ -38,7 +38,7 @@ import math
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
-from sim_bridge.dynamics import (
+from sim_bridge.chambers import (
     FREE,
     M_IN_A,
     M_IN_B,

@@ -1,4 +1,4 @@
-"""The actuator's state equations dy/dt: valve flows into two chambers (eqs. 20-22) moving the rod.
+"""The two chambers (eqs. 20-22) and the rod they move: the actuator's state equations dy/dt.
 
 State vector ``y`` (9 floats, indices :data:`X` ... :data:`M_IN_B`): rod
 position (m), velocity (m/s), p_A, p_B (Pa abs), T_A, T_B (K), spool
@@ -21,11 +21,13 @@ contact, :data:`ON_RETRACTED_STOP`, :data:`ON_EXTENDED_STOP`): it sits where
 the contact spring balances the load, and its velocity follows from the
 chambers' pressure equations.
 
-The free rod and the rod resting on a stop share one chamber balance, in one
-function, :func:`derivatives`: it is the hot path of the pure-Python plant,
-and splitting the rod models into functions around a chamber core cost about
-10 % per call.  Everything here is a module-level function of floats and
-tuples (no closures), so that it can also be compiled.
+The rod is here because, resting on a stop, its velocity is solved together
+with the chambers' pressure equations.  The free rod and the rod resting on
+a stop share one chamber balance, in one function, :func:`derivatives`: it
+is the hot path of the pure-Python plant, and two rod functions around a
+chamber-balance function measured about 8 % slower per call.  Everything
+here is a module-level function of floats and tuples (no closures), so that
+it can also be compiled.
 """
 
 from __future__ import annotations
