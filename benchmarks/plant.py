@@ -37,7 +37,7 @@ from scipy.integrate import solve_ivp
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim_bridge.params import PlantParams  # noqa: E402
-from sim_bridge.plant import PERIOD_S, Plant  # noqa: E402
+from sim_bridge.plant import PERIOD_S, SPOOL, Plant  # noqa: E402
 
 DURATION_S = 20.0
 N_PERIODS = round(DURATION_S / PERIOD_S)
@@ -101,7 +101,7 @@ def run_scipy(
     t0 = time.perf_counter()
     for v, m in seq:
         f = plant.derivative_function(v, m)
-        y[6] = plant._period_constants(v, m)[0]  # spool follows the voltage (no lag)
+        y[SPOOL] = plant._period_constants(v, m)[0]  # spool follows the voltage (no lag)
 
         def fun(t, yy, f=f):  # noqa: ANN001, ANN202
             return f(t, yy.tolist())
