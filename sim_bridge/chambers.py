@@ -6,12 +6,13 @@ displacement (m), and the cumulative net valve mass into A and into B (kg;
 bookkeeping, not error-controlled).
 
 Chambers (eqs. 20-22): each is one gas volume, ``V_A = V_A0 + A x`` and
-``V_B = V_B0 - A x`` (dead volume, plus the pipe unless ``pipe_lumping`` is
-``none``), exchanging heat with a wall at constant temperature through
-``h A_wall(x)``.  With the valve's mass flows ``mdot`` (:mod:`sim_bridge.valve`;
-inflow at the upstream temperature, outflow at the chamber's):
+``V_B = V_B0 - A x`` (``V_A0``: dead volume plus the pipe unless
+``pipe_lumping`` is ``none``; ``V_B0`` also the full stroke), exchanging heat
+with a wall at constant temperature through ``h A_wall(x)``.  With the
+valve's mass flows ``mdot`` (:mod:`sim_bridge.valve`; inflow at the upstream
+temperature, outflow at the chamber's):
 
-- ``dp/dt = (R/c_v) (c_p sum(T mdot) + Q) / V - (c_p/c_v) p (dV/dt) / V``
+- ``dp/dt = (zR/c_v) (c_p sum(T mdot) + Q) / V - (c_p/c_v) p (dV/dt) / V``
 - ``dT/dt = T (dp/dt / p + (dV/dt) / V - sum(mdot) zR T / (p V))``
 
 Rod: ``m dv/dt = (p_A - p_B) A - beta v - F_g`` (F_g: gravity when
@@ -179,7 +180,7 @@ def derivatives(y: Sequence[float], c: tuple, u: tuple, stop: int) -> list[float
     # net mass flow into each chamber (kg/s)
     dm_a = m_pa - m_at
     dm_b = m_pb - m_bt
-    # pressure: dp/dt = (e - c_p/c_v p dV/dt) / V with e = (R/c_v) (c_p sum(T mdot) + Q)
+    # pressure: dp/dt = (e - c_p/c_v p dV/dt) / V with e = (zR/c_v) (c_p sum(T mdot) + Q)
     e_a = r_cv * (cp * tm_a + q_a)
     e_b = r_cv * (cp * tm_b + q_b)
     if stop:
