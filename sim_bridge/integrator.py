@@ -192,7 +192,8 @@ def error_norm(
 def grown_step(h: float, err: float, expo: float) -> float:
     """Size of the step after an accepted one of size ``h`` and error norm ``err`` <= 1.
 
-    ``h * 0.9 err^expo`` (``expo = -1 / order``), at most 5 ``h``.
+    ``h * 0.9 err^expo`` (``expo = -1 / order``), at most 5 ``h`` (and 5 ``h`` when
+    ``err < 1e-4``).
     """
     return h * (_MAX_GROWTH if err < _TINY_ERROR else min(_MAX_GROWTH, _SAFETY * err**expo))
 
@@ -251,10 +252,10 @@ def follow_stop(
     y: list[float], dydt: list[float], stop: int, area: float, f_gravity: float, stroke: float,
     k_stop: float,
 ) -> None:  # fmt: skip
-    """Put a rod resting on ``stop`` where the contact spring balances the load, at ``dydt[X]``.
+    """Put a rod resting on ``stop`` where the contact spring balances the load (in place).
 
-    The quasi-static contact integrates the pressures only; position and
-    velocity follow from them (in place).
+    The quasi-static contact integrates the pressures only; the position
+    follows from them and the velocity is ``dydt[X]``.
     """
     x_stop = 0.0 if stop == ON_RETRACTED_STOP else stroke
     y[X] = x_stop + ((y[P_A] - y[P_B]) * area - f_gravity) / k_stop
