@@ -63,7 +63,11 @@ __all__ = [
 ]  # fmt: skip
 
 PERIOD_S = 0.01
-"""The bridge's period: one :meth:`Plant.step` holds one voltage for this long (s)."""
+"""The bridge's period: one :meth:`Plant.step` holds one voltage for this long (s).
+
+A deliberate twin of the bus cycle (``dbc.PERIOD_S``, the DBC's
+GenMsgCycleTime), so that the physics does not depend on the CAN database;
+tests/test_protocol_twin.py holds the two equal."""
 
 METHODS = ("dp54", "bs32")
 

@@ -1,4 +1,4 @@
-"""The firmware's dependency-free constants equal the protocol layer's (the DBC's).
+"""The firmware's (and the plant's) dependency-free constants equal the protocol layer's.
 
 The MCU cannot read the DBC, so firmware_model keeps its own frame ids, value
 codes, fault bits, period and CRCs; each is a deliberate twin, checked here.
@@ -15,6 +15,7 @@ import dbc
 from dbc import e2e as dbc_e2e
 from dbc.enums import Controller, FaultFlag, NodeState, Trigger
 from firmware_model import codec, controllers, e2e, node, nvm
+from sim_bridge import plant
 
 
 def test_frame_ids_lengths_and_data_ids() -> None:
@@ -51,6 +52,7 @@ def test_fault_bits() -> None:
 
 def test_period() -> None:
     assert controllers.PERIOD_HZ * dbc.PERIOD_S == 1.0
+    assert plant.PERIOD_S == dbc.PERIOD_S
 
 
 @given(st.integers(0, 0xFFFF), st.binary(min_size=2, max_size=8))
