@@ -83,15 +83,20 @@ def main() -> None:
         "bare_plant_us_per_tick_median": round(plant_tick_us, 1),
         "bench_overhead_us_per_tick": round(per_tick_us - plant_tick_us, 1),
         "run_over_bare_plant_ratio": round(run_med / plant_med, 2),
-        "metrics_of_run": {k: m[k] for k in ("overshoot_pct", "settling_time_s", "ise_m2s",
-                                             "within_2mm")},
+        "metrics_of_run": {
+            k: m[k] for k in ("overshoot_pct", "settling_time_s", "ise_m2s", "within_2mm")
+        },
     }
     print(f"paper-tracking, {n} ticks, lock-step, BLF logging, median of {args.repeat}")
-    print(f"  whole run        {per_tick_us:8.1f} us/tick   realtime factor "
-          f"{result['realtime_factor_median']:.1f}x")
+    print(
+        f"  whole run        {per_tick_us:8.1f} us/tick   realtime factor "
+        f"{result['realtime_factor_median']:.1f}x"
+    )
     print(f"  bare plant       {plant_tick_us:8.1f} us/tick")
-    print(f"  bench overhead   {per_tick_us - plant_tick_us:8.1f} us/tick   "
-          f"(run / bare plant = {result['run_over_bare_plant_ratio']:.2f})")
+    print(
+        f"  bench overhead   {per_tick_us - plant_tick_us:8.1f} us/tick   "
+        f"(run / bare plant = {result['run_over_bare_plant_ratio']:.2f})"
+    )
     s = io.StringIO()
     pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(15)
     print("\nprofile of one run, top 15 by own time:")

@@ -52,6 +52,7 @@ def bench_laws(steps: int, repeat: int) -> dict[str, dict[str, float]]:
         ("learning_ilc", LearningIlc(p), FloatLearningIlc(p), True),
     ]:
         if learning:
+
             def run_fixed(f=fixed.step):  # noqa: ANN001
                 for e, s in zip(errs, starts, strict=True):
                     f(e, s)
@@ -60,6 +61,7 @@ def bench_laws(steps: int, repeat: int) -> dict[str, dict[str, float]]:
                 for e, s in zip(errs_m, starts, strict=True):
                     f(e, s)
         else:
+
             def run_fixed(f=fixed.step):  # noqa: ANN001
                 for e in errs:
                     f(e)
@@ -67,6 +69,7 @@ def bench_laws(steps: int, repeat: int) -> dict[str, dict[str, float]]:
             def run_ref(f=ref.step):  # noqa: ANN001
                 for e in errs_m:
                     f(e)
+
         fx = _per_step_ns(run_fixed, steps, repeat)
         fl = _per_step_ns(run_ref, steps, repeat)
         out[name] = {"fixed_ns": fx, "float_ns": fl, "ratio": fx / fl}
@@ -101,12 +104,14 @@ class _FloatNode:
         e = self.sp - self.pos
         u = self.law.step(e)
         self.cnt = (self.cnt + 1) & 0xF
-        vc = bytearray(codec.valve_command_pack(
-            codec.ValveCommand(0, self.cnt, round(u / 0.001))))
+        vc = bytearray(codec.valve_command_pack(codec.ValveCommand(0, self.cnt, round(u / 0.001))))
         vc[0] = e2e.crc8(codec.VALVE_COMMAND_FRAME_ID, vc)
         self.driver.send(CanFrame(codec.VALVE_COMMAND_FRAME_ID, bytes(vc)))
-        st = bytearray(codec.controller_status_pack(codec.ControllerStatus(
-            0, self.cnt, 2, 0, 0, round(e / 1e-05), 0, 0, 0)))
+        st = bytearray(
+            codec.controller_status_pack(
+                codec.ControllerStatus(0, self.cnt, 2, 0, 0, round(e / 1e-05), 0, 0, 0)
+            )
+        )
         st[0] = e2e.crc8(codec.CONTROLLER_STATUS_FRAME_ID, st)
         self.driver.send(CanFrame(codec.CONTROLLER_STATUS_FRAME_ID, bytes(st)))
 
@@ -120,8 +125,12 @@ def _frames(steps: int) -> list[tuple[CanFrame, CanFrame]]:
         pos = 50_000 + 1000 + (k % 7) * 10
         fb = bytearray(codec.plant_feedback_pack(codec.PlantFeedback(0, c, 0, 0, pos, 5000, 5000)))
         e2e.protect(codec.PLANT_FEEDBACK_FRAME_ID, fb, c)
-        out.append((CanFrame(codec.SETPOINT_FRAME_ID, bytes(sp)),
-                    CanFrame(codec.PLANT_FEEDBACK_FRAME_ID, bytes(fb))))
+        out.append(
+            (
+                CanFrame(codec.SETPOINT_FRAME_ID, bytes(sp)),
+                CanFrame(codec.PLANT_FEEDBACK_FRAME_ID, bytes(fb)),
+            )
+        )
     return out
 
 
@@ -161,11 +170,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'':14s} {'fixed us':>9s} {'float us':>9s} {'ratio':>6s}   (medians of {a.repeat})")
     for name, r in laws.items():
         print(f"{name:14s} {r['fixed_ns'] / 1e3:9.3f} {r['float_ns'] / 1e3:9.3f} {r['ratio']:6.2f}")
-    print(f"{'node tick':14s} {tick['fixed_ns'] / 1e3:9.3f} {tick['float_ns'] / 1e3:9.3f} "
-          f"{tick['ratio']:6.2f}")
+    print(
+        f"{'node tick':14s} {tick['fixed_ns'] / 1e3:9.3f} {tick['float_ns'] / 1e3:9.3f} "
+        f"{tick['ratio']:6.2f}"
+    )
     if a.json:
-        write_json(a.json, {"laws": laws, "node_tick": tick, "repeat": a.repeat,
-                            "steps": a.steps})
+        write_json(a.json, {"laws": laws, "node_tick": tick, "repeat": a.repeat, "steps": a.steps})
     return 0
 
 

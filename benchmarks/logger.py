@@ -68,6 +68,7 @@ def _stop_flag() -> list[int]:
 
 # -- the reference receiver (its own process) --------------------------------
 
+
 def receiver(url: str, out: Path) -> None:
     """Count every frame until SIGTERM, then until the bus is quiet 0.2 s; figures to ``out``."""
     stop = _stop_flag()
@@ -103,11 +104,13 @@ def receiver(url: str, out: Path) -> None:
                     write_json(progress, {"frames": n})
     finally:
         bus.shutdown()
-    write_json(out, {"frames": n, "first_arrival": first, "last_arrival": last,
-                      "lag_ms": lag.summary()})
+    write_json(
+        out, {"frames": n, "first_arrival": first, "last_arrival": last, "lag_ms": lag.summary()}
+    )
 
 
 # -- the flood sender (its own process) -------------------------------------
+
 
 def sender(url: str, rate: float, duration_s: float, burst: int, out: Path) -> None:
     """Send ``rate`` frames/s for ``duration_s`` in bursts on absolute deadlines."""
@@ -133,8 +136,11 @@ def sender(url: str, rate: float, duration_s: float, burst: int, out: Path) -> N
             else:
                 behind_max = max(behind_max, now - deadline)
             for _ in range(min(burst, total - seq)):
-                msg = can.Message(arbitration_id=FLOOD_ID_BASE + seq % FLOOD_IDS,
-                                  data=SEQ.pack(seq, seq ^ 0xFFFFFFFF), is_extended_id=False)
+                msg = can.Message(
+                    arbitration_id=FLOOD_ID_BASE + seq % FLOOD_IDS,
+                    data=SEQ.pack(seq, seq ^ 0xFFFFFFFF),
+                    is_extended_id=False,
+                )
                 try:
                     bus.send(msg)
                 except can.CanError:
@@ -149,17 +155,27 @@ def sender(url: str, rate: float, duration_s: float, burst: int, out: Path) -> N
         t_end = time.monotonic()
     finally:
         bus.shutdown()  # returns once the server has read everything sent before the close
-    write_json(out, {"sent": seq, "planned": total, "send_errors": send_errors,
-                      "start": t0_wall, "end": t_end_wall, "closed": time.time(),
-                      "burst_s": burst_s,
-                      "rate_fps": round(seq / (t_end - t0), 1) if t_end > t0 else None,
-                      "behind_max_s": round(behind_max, 4), "interrupted": bool(stop)})
+    write_json(
+        out,
+        {
+            "sent": seq,
+            "planned": total,
+            "send_errors": send_errors,
+            "start": t0_wall,
+            "end": t_end_wall,
+            "closed": time.time(),
+            "burst_s": burst_s,
+            "rate_fps": round(seq / (t_end - t0), 1) if t_end > t0 else None,
+            "behind_max_s": round(behind_max, 4),
+            "interrupted": bool(stop),
+        },
+    )
 
 
 # -- the trace, counted against what was sent --------------------------------
 
-def count_trace(path: Path, sent: int, start: float, burst: int,
-                burst_s: float) -> dict[str, Any]:
+
+def count_trace(path: Path, sent: int, start: float, burst: int, burst_s: float) -> dict[str, Any]:
     """Frames in the file; lost, duplicated, out-of-order and corrupt flood frames.
 
     Also the ingest lag: the server's stamp of a frame minus the moment its
@@ -195,13 +211,23 @@ def count_trace(path: Path, sent: int, start: float, burst: int,
             prev = max(prev, seq)
     unique = sum(seen)
     first_missing = seen.find(0) if unique < sent else None
-    return {"frames_in_file": frames, "flood_frames": flood, "other_frames": other,
-            "corrupt": corrupt, "duplicates": dup, "out_of_order": out_of_order,
-            "seq_beyond_sent": beyond, "unique": unique, "lost": sent - unique,
-            "first_missing_seq": first_missing, "ingest_lag_ms": ingest.summary(digits=1)}
+    return {
+        "frames_in_file": frames,
+        "flood_frames": flood,
+        "other_frames": other,
+        "corrupt": corrupt,
+        "duplicates": dup,
+        "out_of_order": out_of_order,
+        "seq_beyond_sent": beyond,
+        "unique": unique,
+        "lost": sent - unique,
+        "first_missing_seq": first_missing,
+        "ingest_lag_ms": ingest.summary(digits=1),
+    }
 
 
 # -- the run -----------------------------------------------------------------
+
 
 class Child:
     """A child process, its stdout lines read by a thread, the wall time it exited."""
@@ -266,18 +292,35 @@ def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, An
         server = Child("bus-server", _cli("bus-server", "--port", "0"))
         children.append(server)
         url = server.wait_first_line()
-        logger = Child("pneubench log", _cli("log", str(trace), "-i", "remote", "-c", url,
-                                             "--stats", str(log_stats)))
+        logger = Child(
+            "pneubench log",
+            _cli("log", str(trace), "-i", "remote", "-c", url, "--stats", str(log_stats)),
+        )
         children.append(logger)
         rx = Child("reference receiver", _self("--receiver-child", url, str(recv_out)))
         children.append(rx)
         for c in (logger, rx):
             if c.wait_first_line() != "ready":
                 raise OSError(f"{c.name} did not print ready: {c.lines[:1]}")
-        print(f"bus {url}; flood {rate:g} frames/s in bursts of {burst} for {duration_s:g} s; "
-              f"pneubench log -> {trace.name} and a reference receiver", flush=True)
-        tx = Child("sender", _self("--sender-child", url, str(send_out), "--rate", str(rate),
-                                   "--duration", str(duration_s), "--burst", str(burst)))
+        print(
+            f"bus {url}; flood {rate:g} frames/s in bursts of {burst} for {duration_s:g} s; "
+            f"pneubench log -> {trace.name} and a reference receiver",
+            flush=True,
+        )
+        tx = Child(
+            "sender",
+            _self(
+                "--sender-child",
+                url,
+                str(send_out),
+                "--rate",
+                str(rate),
+                "--duration",
+                str(duration_s),
+                "--burst",
+                str(burst),
+            ),
+        )
         children.append(tx)
         tx.wait_first_line()
         t0 = time.monotonic()
@@ -294,9 +337,11 @@ def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, An
                 s = read_json(send_out.with_name(send_out.name + ".progress")) or {}
                 lg = read_json(log_stats) or {}
                 r = read_json(recv_out.with_name(recv_out.name + ".progress")) or {}
-                print(f"  {elapsed:5.0f} s  sent {s.get('sent', 0):9d}  logged "
-                      f"{lg.get('frames', 0):9d}  relayed to receiver {r.get('frames', 0):9d}",
-                      flush=True)
+                print(
+                    f"  {elapsed:5.0f} s  sent {s.get('sent', 0):9d}  logged "
+                    f"{lg.get('frames', 0):9d}  relayed to receiver {r.get('frames', 0):9d}",
+                    flush=True,
+                )
         sent_fig = read_json(send_out)
         if tx.proc.returncode != 0 or sent_fig is None:
             raise OSError(f"the sender failed (exit {tx.proc.returncode})")
@@ -311,12 +356,10 @@ def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, An
             c.stop(timeout=10.0)
     if rc_log != 0:
         raise OSError(f"pneubench log exited with {rc_log}")
-    log_final = json.loads(logger.lines[-1]) if logger.lines[1:] else (read_json(log_stats)
-                                                                       or {})
+    log_final = json.loads(logger.lines[-1]) if logger.lines[1:] else (read_json(log_stats) or {})
     rx_fig = read_json(recv_out) or {}
     t_read = time.perf_counter()
-    counted = count_trace(trace, sent_fig["sent"], sent_fig["start"], burst,
-                          sent_fig["burst_s"])
+    counted = count_trace(trace, sent_fig["sent"], sent_fig["start"], burst, sent_fig["burst_s"])
     read_s = time.perf_counter() - t_read
 
     sent = sent_fig["sent"]
@@ -324,17 +367,22 @@ def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, An
     # the logger: exit minus its quiet wait is when it had the last frame
     log_caught_up = t_log_exit - DRAIN_QUIET_S - t_end
     rx_caught_up = (rx_fig["last_arrival"] - t_end) if rx_fig.get("last_arrival") else None
-    rx_span = ((rx_fig["last_arrival"] - rx_fig["first_arrival"])
-               if rx_fig.get("first_arrival") else None)
+    rx_span = (
+        (rx_fig["last_arrival"] - rx_fig["first_arrival"]) if rx_fig.get("first_arrival") else None
+    )
     return {
         "duration_s": duration_s,
         "rate_asked_fps": rate,
         "burst": burst,
-        "sender": {"sent": sent, "planned": sent_fig["planned"],
-                   "send_errors": sent_fig["send_errors"], "rate_fps": sent_fig["rate_fps"],
-                   "behind_max_s": sent_fig["behind_max_s"],
-                   "wall_s": round(t_end - t_start, 3),
-                   "closed_after_last_send_s": round(sent_fig["closed"] - t_end, 3)},
+        "sender": {
+            "sent": sent,
+            "planned": sent_fig["planned"],
+            "send_errors": sent_fig["send_errors"],
+            "rate_fps": sent_fig["rate_fps"],
+            "behind_max_s": sent_fig["behind_max_s"],
+            "wall_s": round(t_end - t_start, 3),
+            "closed_after_last_send_s": round(sent_fig["closed"] - t_end, 3),
+        },
         "server_ingest_lag_ms": counted.pop("ingest_lag_ms"),
         "logger": {
             **counted,
@@ -344,19 +392,24 @@ def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, An
             "exit_after_sigterm_s": round(t_log_exit - t_term, 3),
             "drain_cap_s": DRAIN_MAX_S,
             "drain_cap_hit": t_log_exit - t_term >= DRAIN_MAX_S,
-            "own_figures": {k: log_final.get(k) for k in ("frames", "rate_fps", "bus_errors",
-                                                          "stopped_by")},
+            "own_figures": {
+                k: log_final.get(k) for k in ("frames", "rate_fps", "bus_errors", "stopped_by")
+            },
             "file_bytes": trace.stat().st_size,
             "read_back_s": round(read_s, 2),
         },
         "reference_receiver": {
             "frames": rx_fig.get("frames"),
             "lost": sent - rx_fig.get("frames", 0),
-            "relay_rate_fps": (round(rx_fig["frames"] / (t_end + rx_caught_up - t_start), 1)
-                               if rx_caught_up is not None else None),
+            "relay_rate_fps": (
+                round(rx_fig["frames"] / (t_end + rx_caught_up - t_start), 1)
+                if rx_caught_up is not None
+                else None
+            ),
             "arrival_rate_fps": (round(rx_fig["frames"] / rx_span, 1) if rx_span else None),
-            "caught_up_after_sender_s": (round(rx_caught_up, 3)
-                                         if rx_caught_up is not None else None),
+            "caught_up_after_sender_s": (
+                round(rx_caught_up, 3) if rx_caught_up is not None else None
+            ),
             "lag_ms": rx_fig.get("lag_ms"),
             "exit_after_sigterm_s": round(t_rx_exit - t_term, 3),
         },
@@ -370,47 +423,80 @@ def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, An
 def print_result(r: dict[str, Any]) -> None:
     s, lg, rx = r["sender"], r["logger"], r["reference_receiver"]
     lag = rx["lag_ms"] or {}
-    print(f"\nflood of {r['rate_asked_fps']:g} frames/s asked, bursts of {r['burst']}, "
-          f"{r['duration_s']:g} s")
-    print(f"  sender               sent {s['sent']:>10,d} in {s['wall_s']:.1f} s = "
-          f"{s['rate_fps']:>9,.0f} frames/s (worst {s['behind_max_s'] * 1e3:.1f} ms behind "
-          f"schedule, {s['send_errors']} send errors)")
+    print(
+        f"\nflood of {r['rate_asked_fps']:g} frames/s asked, bursts of {r['burst']}, "
+        f"{r['duration_s']:g} s"
+    )
+    print(
+        f"  sender               sent {s['sent']:>10,d} in {s['wall_s']:.1f} s = "
+        f"{s['rate_fps']:>9,.0f} frames/s (worst {s['behind_max_s'] * 1e3:.1f} ms behind "
+        f"schedule, {s['send_errors']} send errors)"
+    )
     print(f"  {'':20s} {'frames':>10s} {'lost':>8s} {'rate f/s':>10s} {'caught up':>10s}")
-    print(f"  {'pneubench log':20s} {lg['frames_in_file']:10,d} {lg['lost']:8d} "
-          f"{lg['rate_fps']:10,.0f} <={lg['caught_up_after_sender_s']:7.2f}s")
-    print(f"  {'reference receiver':20s} {rx['frames']:10,d} {rx['lost']:8d} "
-          f"{rx['relay_rate_fps'] or 0:10,.0f} {rx['caught_up_after_sender_s'] or 0:9.2f}s")
-    print(f"  trace: {lg['unique']:,d} of {s['sent']:,d} sequence numbers, "
-          f"{lg['duplicates']} duplicates, {lg['out_of_order']} out of order, "
-          f"{lg['corrupt']} corrupt, {lg['other_frames']} other frames; "
-          f"{lg['file_bytes'] / 1e6:.1f} MB, read back in {lg['read_back_s']:.1f} s")
-    print(f"  logger: exit {lg['exit_after_sigterm_s']:.2f} s after SIGTERM (drain cap "
-          f"{lg['drain_cap_s']:g} s{', HIT' if lg['drain_cap_hit'] else ''}); caught up = "
-          f"exit - {DRAIN_QUIET_S:g} s quiet wait")
+    print(
+        f"  {'pneubench log':20s} {lg['frames_in_file']:10,d} {lg['lost']:8d} "
+        f"{lg['rate_fps']:10,.0f} <={lg['caught_up_after_sender_s']:7.2f}s"
+    )
+    print(
+        f"  {'reference receiver':20s} {rx['frames']:10,d} {rx['lost']:8d} "
+        f"{rx['relay_rate_fps'] or 0:10,.0f} {rx['caught_up_after_sender_s'] or 0:9.2f}s"
+    )
+    print(
+        f"  trace: {lg['unique']:,d} of {s['sent']:,d} sequence numbers, "
+        f"{lg['duplicates']} duplicates, {lg['out_of_order']} out of order, "
+        f"{lg['corrupt']} corrupt, {lg['other_frames']} other frames; "
+        f"{lg['file_bytes'] / 1e6:.1f} MB, read back in {lg['read_back_s']:.1f} s"
+    )
+    print(
+        f"  logger: exit {lg['exit_after_sigterm_s']:.2f} s after SIGTERM (drain cap "
+        f"{lg['drain_cap_s']:g} s{', HIT' if lg['drain_cap_hit'] else ''}); caught up = "
+        f"exit - {DRAIN_QUIET_S:g} s quiet wait"
+    )
     ing = r["server_ingest_lag_ms"] or {}
     print(f"  {'lag, ms':28s} {'p50':>8s} {'p99':>8s} {'max':>8s}")
     for label, q in (("server ingest (stamp - due)", ing), ("relay (arrival - stamp)", lag)):
-        print(f"  {label:28s} {q.get('p50', 0):8.1f} {q.get('p99', 0):8.1f} "
-              f"{q.get('max', 0):8.1f}")
-    print(f"  the sender's bus closed {s['closed_after_last_send_s']:.2f} s after its last "
-          f"send (the server had read all it sent)")
-    print(f"  load average {r['loadavg_before']} before, {r['loadavg_after']} after "
-          "(the machine is shared)")
-    print(f"  goal: zero lost {'yes' if r['zero_lost'] else 'NO'}; sent at >= "
-          f"{r['rate_asked_fps']:,.0f} frames/s for {r['duration_s']:g} s "
-          f"{'yes' if r['rate_sustained'] else 'NO'} ({s['rate_fps']:,.0f})")
+        print(f"  {label:28s} {q.get('p50', 0):8.1f} {q.get('p99', 0):8.1f} {q.get('max', 0):8.1f}")
+    print(
+        f"  the sender's bus closed {s['closed_after_last_send_s']:.2f} s after its last "
+        f"send (the server had read all it sent)"
+    )
+    print(
+        f"  load average {r['loadavg_before']} before, {r['loadavg_after']} after "
+        "(the machine is shared)"
+    )
+    print(
+        f"  goal: zero lost {'yes' if r['zero_lost'] else 'NO'}; sent at >= "
+        f"{r['rate_asked_fps']:,.0f} frames/s for {r['duration_s']:g} s "
+        f"{'yes' if r['rate_sustained'] else 'NO'} ({s['rate_fps']:,.0f})"
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=60.0, metavar="S",
-                    help="seconds of flood (default 60)")
-    ap.add_argument("--rate", type=float, default=20000.0, metavar="FPS",
-                    help="frames per second (default 20000)")
-    ap.add_argument("--burst", type=int, default=20, metavar="N",
-                    help="frames per burst (default 20: one burst per ms at 20 k/s)")
-    ap.add_argument("--out", type=Path, default=None, metavar="DIR",
-                    help="keep the trace and figures here (default: a temporary directory)")
+    ap.add_argument(
+        "--duration", type=float, default=60.0, metavar="S", help="seconds of flood (default 60)"
+    )
+    ap.add_argument(
+        "--rate",
+        type=float,
+        default=20000.0,
+        metavar="FPS",
+        help="frames per second (default 20000)",
+    )
+    ap.add_argument(
+        "--burst",
+        type=int,
+        default=20,
+        metavar="N",
+        help="frames per burst (default 20: one burst per ms at 20 k/s)",
+    )
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="keep the trace and figures here (default: a temporary directory)",
+    )
     ap.add_argument("--json", type=Path, default=None, metavar="FILE")
     ap.add_argument("--receiver-child", nargs=2, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--sender-child", nargs=2, default=None, help=argparse.SUPPRESS)
@@ -419,8 +505,9 @@ def main() -> None:
         receiver(args.receiver_child[0], Path(args.receiver_child[1]))
         return
     if args.sender_child:
-        sender(args.sender_child[0], args.rate, args.duration, args.burst,
-               Path(args.sender_child[1]))
+        sender(
+            args.sender_child[0], args.rate, args.duration, args.burst, Path(args.sender_child[1])
+        )
         return
     if args.duration <= 0 or args.rate <= 0 or args.burst <= 0:
         ap.error("--duration, --rate and --burst must be > 0")

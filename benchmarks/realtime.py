@@ -61,6 +61,7 @@ NODES = ("plant", "firmware", "host")
 
 # -- the bare loop (its own process) ---------------------------------------
 
+
 def bare_loop(out: Path, phase_s: float) -> None:
     """Sleep to each deadline of the 10 ms wall grid until SIGTERM; write every lateness.
 
@@ -101,27 +102,51 @@ def _bare_summary(samples: list[tuple[float, float]]) -> dict[str, Any]:
     p = Percentiles()
     for _, late in samples:
         p.add(late)
-    return {"period_error_ms": p.summary(),
-            "misses": sum(1 for _, late in samples if late > OVERRUN_TOLERANCE_S)}
+    return {
+        "period_error_ms": p.summary(),
+        "misses": sum(1 for _, late in samples if late > OVERRUN_TOLERANCE_S),
+    }
 
 
 # -- one measured run ------------------------------------------------------
+
 
 def measure(trigger: str, duration_s: float, out: Path, bare_phase_s: float) -> dict[str, Any]:
     """One ``run --processes`` with the bare loop beside it; the figures of both."""
     out.mkdir(parents=True, exist_ok=True)
     load_before = _loadavg()
     bare_path = out / "bare_loop.json"
-    bare = subprocess.Popen([sys.executable, __file__, "--bare-loop-child", str(bare_path),
-                             "--bare-phase-ms", str(bare_phase_s * 1e3)],
-                            stdout=subprocess.PIPE, text=True)
+    bare = subprocess.Popen(
+        [
+            sys.executable,
+            __file__,
+            "--bare-loop-child",
+            str(bare_path),
+            "--bare-phase-ms",
+            str(bare_phase_s * 1e3),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         if bare.stdout is None or bare.stdout.readline().strip() != "ready":
             raise OSError("the bare loop did not start")
         run_dir = out / f"run-{trigger}"
-        argv = [sys.executable, "-m", "host.cli", "run", "--processes", "--trigger", trigger,
-                "--duration", f"{duration_s:g}", "--out", str(run_dir), "--quiet",
-                "--no-plots"]
+        argv = [
+            sys.executable,
+            "-m",
+            "host.cli",
+            "run",
+            "--processes",
+            "--trigger",
+            trigger,
+            "--duration",
+            f"{duration_s:g}",
+            "--out",
+            str(run_dir),
+            "--quiet",
+            "--no-plots",
+        ]
         print(f"[{trigger}] {' '.join(argv[2:])}  + bare 100 Hz loop", flush=True)
         t0 = time.monotonic()
         run = subprocess.Popen(argv)
@@ -131,11 +156,15 @@ def measure(trigger: str, duration_s: float, out: Path, bare_phase_s: float) -> 
             elapsed = time.monotonic() - t0
             if elapsed >= next_report:
                 next_report += PROGRESS_EVERY_S
-                print(f"[{trigger}] {elapsed:5.0f} s  {_progress_line(run_dir, bare_path)}",
-                      flush=True)
+                print(
+                    f"[{trigger}] {elapsed:5.0f} s  {_progress_line(run_dir, bare_path)}",
+                    flush=True,
+                )
         if run.returncode != 0:
-            raise OSError(f"pneubench run --processes --trigger {trigger} failed "
-                          f"(exit {run.returncode}); see {run_dir}/nodes/*.err")
+            raise OSError(
+                f"pneubench run --processes --trigger {trigger} failed "
+                f"(exit {run.returncode}); see {run_dir}/nodes/*.err"
+            )
     finally:
         bare.send_signal(signal.SIGTERM)
         bare.wait(timeout=10)
@@ -161,8 +190,10 @@ def _progress_line(run_dir: Path, bare_path: Path) -> str:
             s = json.loads((run_dir / "nodes" / f"{name}.json").read_text())
             pe = s["period_error_ms"] or {}
             rl = s.get("reply_latency_ms") or {}
-            parts.append(f"plant p99 {pe.get('p99', math.nan):.3f} ms, overruns "
-                         f"{s['overruns']}, round trip p99 {rl.get('p99', math.nan):.3f} ms")
+            parts.append(
+                f"plant p99 {pe.get('p99', math.nan):.3f} ms, overruns "
+                f"{s['overruns']}, round trip p99 {rl.get('p99', math.nan):.3f} ms"
+            )
         except (OSError, ValueError, KeyError, TypeError):
             parts.append("plant: no figures yet")
     try:
@@ -221,8 +252,9 @@ def feedback_on_bus(records: list[Record]) -> dict[str, float | int] | None:
     return p.summary()
 
 
-def shared_with_bare(events: list[tuple[float, float]],
-                     bare_misses: list[tuple[float, float]]) -> int:
+def shared_with_bare(
+    events: list[tuple[float, float]], bare_misses: list[tuple[float, float]]
+) -> int:
     """How many of ``events`` overlap in time a bare-loop miss (the machine's stall)."""
     n = 0
     for t, late in events:
@@ -231,8 +263,9 @@ def shared_with_bare(events: list[tuple[float, float]],
     return n
 
 
-def analyse(trigger: str, m: dict[str, Any], samples: list[tuple[float, float]],
-            records: list[Record]) -> dict[str, Any]:
+def analyse(
+    trigger: str, m: dict[str, Any], samples: list[tuple[float, float]], records: list[Record]
+) -> dict[str, Any]:
     timing = m["timing"]
     t_first, t_last = records[0].t_s, records[-1].t_s
     epoch = _epoch(records)
@@ -255,8 +288,9 @@ def analyse(trigger: str, m: dict[str, Any], samples: list[tuple[float, float]],
         events = sends[name]
         nodes[name] = {
             "period_error_ms": pe,
-            "p99_over_bare_p99": (round(pe["p99"] / bare_sum["p99"], 2)
-                                  if pe and bare_sum["p99"] > 0 else None),
+            "p99_over_bare_p99": (
+                round(pe["p99"] / bare_sum["p99"], 2) if pe and bare_sum["p99"] > 0 else None
+            ),
             "overruns": t.get("overruns"),
             "skipped_periods": t.get("skipped_periods"),
             "reply_latency_ms": t.get("reply_latency_ms"),
@@ -283,8 +317,9 @@ def analyse(trigger: str, m: dict[str, Any], samples: list[tuple[float, float]],
         "deadline_misses": m.get("deadline_misses"),
         "within_2mm": m.get("within_2mm"),
         "ise_m2s": m.get("ise_m2s"),
-        "max_abs_error_mm": (round(m["max_abs_error_m"] * 1e3, 3)
-                             if m.get("max_abs_error_m") is not None else None),
+        "max_abs_error_mm": (
+            round(m["max_abs_error_m"] * 1e3, 3) if m.get("max_abs_error_m") is not None else None
+        ),
         "interrupted": m.get("interrupted"),
         "goals": {
             "period_p99_ratio_max": worst_ratio,
@@ -297,67 +332,107 @@ def analyse(trigger: str, m: dict[str, Any], samples: list[tuple[float, float]],
 
 # -- report ----------------------------------------------------------------
 
+
 def _f(v: Any, fmt: str = "7.3f") -> str:
     return format(v, fmt) if isinstance(v, (int, float)) else format("-", ">" + fmt.split(".")[0])
 
 
 def print_result(r: dict[str, Any]) -> None:
     b = r["bare_loop"]["period_error_ms"]
-    print(f"\ntrigger {r['trigger']}: paper-tracking {r['duration_s']:g} s across processes "
-          f"(wall {r['wall_time_s']} s), bare 100 Hz loop in the same run")
-    print(f"  {'period error ms':16s} {'n':>6s} {'p50':>7s} {'p99':>7s} {'max':>7s} "
-          f"{'p99/bare':>8s} {'misses':>6s} {'late sends':>10s} {'shared w/ bare':>14s}")
-    print(f"  {'bare loop':16s} {b['n']:6d} {b['p50']:7.3f} {b['p99']:7.3f} {b['max']:7.3f} "
-          f"{1.0:8.2f} {r['bare_loop']['misses']:6d} {'':>10s} {'':>14s}")
+    print(
+        f"\ntrigger {r['trigger']}: paper-tracking {r['duration_s']:g} s across processes "
+        f"(wall {r['wall_time_s']} s), bare 100 Hz loop in the same run"
+    )
+    print(
+        f"  {'period error ms':16s} {'n':>6s} {'p50':>7s} {'p99':>7s} {'max':>7s} "
+        f"{'p99/bare':>8s} {'misses':>6s} {'late sends':>10s} {'shared w/ bare':>14s}"
+    )
+    print(
+        f"  {'bare loop':16s} {b['n']:6d} {b['p50']:7.3f} {b['p99']:7.3f} {b['max']:7.3f} "
+        f"{1.0:8.2f} {r['bare_loop']['misses']:6d} {'':>10s} {'':>14s}"
+    )
     for name, n in r["nodes"].items():
         pe = n["period_error_ms"] or {}
-        print(f"  {name:16s} {_f(pe.get('n'), '6d')} {_f(pe.get('p50'))} {_f(pe.get('p99'))} "
-              f"{_f(pe.get('max'))} {_f(n['p99_over_bare_p99'], '8.2f')} "
-              f"{_f(n['overruns'], '6d')} {n['late_sends']:10d} "
-              f"{n['late_sends_shared_with_bare_loop']:14d}")
+        print(
+            f"  {name:16s} {_f(pe.get('n'), '6d')} {_f(pe.get('p50'))} {_f(pe.get('p99'))} "
+            f"{_f(pe.get('max'))} {_f(n['p99_over_bare_p99'], '8.2f')} "
+            f"{_f(n['overruns'], '6d')} {n['late_sends']:10d} "
+            f"{n['late_sends_shared_with_bare_loop']:14d}"
+        )
     g = r["goals"]
-    print(f"  worst node p99 / bare p99 = {g['period_p99_ratio_max']:.2f} "
-          f"(goal <= {P99_RATIO_GOAL}: {'met' if g['period_p99_ratio_ok'] else 'NOT met'})")
+    print(
+        f"  worst node p99 / bare p99 = {g['period_p99_ratio_max']:.2f} "
+        f"(goal <= {P99_RATIO_GOAL}: {'met' if g['period_p99_ratio_ok'] else 'NOT met'})"
+    )
     pl = r["nodes"]["plant"]["reply_latency_ms"] or {}
     fw = r["nodes"]["firmware"]["reply_latency_ms"] or {}
     bus = r["bus_reply_latency_ms"] or {}
     print(f"  reply latency ms   {'p50':>7s} {'p99':>7s} {'max':>7s}")
     hop = r["feedback_on_bus_after_deadline_ms"] or {}
-    for label, s in (("plant round trip", pl), ("firmware", fw), ("bus (trace)", bus),
-                     ("feedback on bus*", hop)):
+    for label, s in (
+        ("plant round trip", pl),
+        ("firmware", fw),
+        ("bus (trace)", bus),
+        ("feedback on bus*", hop),
+    ):
         print(f"  {label:18s} {_f(s.get('p50'))} {_f(s.get('p99'))} {_f(s.get('max'))}")
     print("  * PLANT_FEEDBACK's bus stamp after the plant's deadline (wake-up + work + hop)")
-    print(f"  round trip p99 = {_f(g['round_trip_p99_ms'], '.3f')} ms "
-          f"(goal <= {REPLY_P99_GOAL_MS:g} ms: {'met' if g['round_trip_p99_ok'] else 'NOT met'})")
+    print(
+        f"  round trip p99 = {_f(g['round_trip_p99_ms'], '.3f')} ms "
+        f"(goal <= {REPLY_P99_GOAL_MS:g} ms: {'met' if g['round_trip_p99_ok'] else 'NOT met'})"
+    )
     per_node = ", ".join(f"{k} {v['overruns']}" for k, v in r["nodes"].items())
-    print(f"  deadline misses: nodes' overruns {r['deadline_misses']} ({per_node}); "
-          f"bare loop {r['bare_loop']['misses']} over the same span "
-          f"({r['bare_loop']['misses_in_scenario']} within the scenario)")
+    print(
+        f"  deadline misses: nodes' overruns {r['deadline_misses']} ({per_node}); "
+        f"bare loop {r['bare_loop']['misses']} over the same span "
+        f"({r['bare_loop']['misses_in_scenario']} within the scenario)"
+    )
     late = sum(n["late_sends"] for n in r["nodes"].values())
     shared = sum(n["late_sends_shared_with_bare_loop"] for n in r["nodes"].values())
-    print(f"  explained: a miss is a period started > {OVERRUN_TOLERANCE_S * 1e3:g} ms late. "
-          f"Of {late} frames sent > 2 ms late (trace), {shared} overlap a bare-loop miss "
-          f"(the machine stalled every process), {late - shared} do not")
-    print(f"    (the bare loop wakes at phase {r['bare_phase_ms']:g} ms only: a shorter stall "
-          "at another node's phase is not seen by it; load average "
-          f"{r['loadavg_before']} before, {r['loadavg_after']} after)")
+    print(
+        f"  explained: a miss is a period started > {OVERRUN_TOLERANCE_S * 1e3:g} ms late. "
+        f"Of {late} frames sent > 2 ms late (trace), {shared} overlap a bare-loop miss "
+        f"(the machine stalled every process), {late - shared} do not"
+    )
+    print(
+        f"    (the bare loop wakes at phase {r['bare_phase_ms']:g} ms only: a shorter stall "
+        "at another node's phase is not seen by it; load average "
+        f"{r['loadavg_before']} before, {r['loadavg_after']} after)"
+    )
     for name, n in r["nodes"].items():
         if "overruns_note" in n:
             print(f"  note: {name} overruns {n['overruns_note']}")
-    print(f"  closed loop: within 2 mm {r['within_2mm']}, ISE {r['ise_m2s']} m^2 s, "
-          f"max |e| {r['max_abs_error_mm']} mm")
+    print(
+        f"  closed loop: within 2 mm {r['within_2mm']}, ISE {r['ise_m2s']} m^2 s, "
+        f"max |e| {r['max_abs_error_mm']} mm"
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=60.0, metavar="S",
-                    help="seconds of each run (default 60)")
-    ap.add_argument("--trigger", choices=("frame", "timer", "both"), default="frame",
-                    help="firmware trigger (default frame; both: one run each)")
-    ap.add_argument("--bare-phase-ms", type=float, default=0.0, metavar="MS",
-                    help="the bare loop's phase in the 10 ms grid (default 0, the plant's)")
-    ap.add_argument("--out", type=Path, default=None, metavar="DIR",
-                    help="keep the runs here (default: a temporary directory)")
+    ap.add_argument(
+        "--duration", type=float, default=60.0, metavar="S", help="seconds of each run (default 60)"
+    )
+    ap.add_argument(
+        "--trigger",
+        choices=("frame", "timer", "both"),
+        default="frame",
+        help="firmware trigger (default frame; both: one run each)",
+    )
+    ap.add_argument(
+        "--bare-phase-ms",
+        type=float,
+        default=0.0,
+        metavar="MS",
+        help="the bare loop's phase in the 10 ms grid (default 0, the plant's)",
+    )
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="keep the runs here (default: a temporary directory)",
+    )
     ap.add_argument("--json", type=Path, default=None, metavar="FILE")
     ap.add_argument("--bare-loop-child", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()

@@ -43,14 +43,32 @@ def _is_int(x: float) -> bool:
 class _Field:
     """One signal's layout and conversion, read from cantools once."""
 
-    __slots__ = ("name", "start", "length", "signed", "mask", "scale", "offset", "kind",
-                 "minimum", "maximum", "tolerance", "choices")
+    __slots__ = (
+        "name",
+        "start",
+        "length",
+        "signed",
+        "mask",
+        "scale",
+        "offset",
+        "kind",
+        "minimum",
+        "maximum",
+        "tolerance",
+        "choices",
+    )
 
     def __init__(self, sig: Any) -> None:
-        if sig.byte_order != "little_endian" or sig.is_float or sig.is_multiplexer \
-                or sig.multiplexer_ids:
-            raise NotImplementedError(f"signal {sig.name}: only little-endian integer signals "
-                                      "without multiplexing are supported")
+        if (
+            sig.byte_order != "little_endian"
+            or sig.is_float
+            or sig.is_multiplexer
+            or sig.multiplexer_ids
+        ):
+            raise NotImplementedError(
+                f"signal {sig.name}: only little-endian integer signals "
+                "without multiplexing are supported"
+            )
         self.name = str(sig.name)
         self.start = int(sig.start)
         self.length = int(sig.length)
@@ -131,23 +149,28 @@ class FrameCodec:
     def _source(self) -> str:
         n = self.length
         pack = " | ".join(f"((v[{f.name!r}] & {f.mask:#x}) << {f.start})" for f in self._fields)
-        pack_phys = " | ".join(f"(({f.to_raw_expr(f'v[{f.name!r}]')} & {f.mask:#x}) << {f.start})"
-                               for f in self._fields)
+        pack_phys = " | ".join(
+            f"(({f.to_raw_expr(f'v[{f.name!r}]')} & {f.mask:#x}) << {f.start})"
+            for f in self._fields
+        )
         raw_items = ", ".join(f"{f.name!r}: {f.unpack_expr('w')}" for f in self._fields)
-        phys_items = ", ".join(f"{f.name!r}: {f.to_phys_expr(f.unpack_expr('w'))}"
-                               for f in self._fields)
-        return "\n".join((
-            "def encode_raw(v):",
-            f"    return ({pack or '0'}).to_bytes({n}, 'little')",
-            "def encode_lax(v):",
-            f"    return ({pack_phys or '0'}).to_bytes({n}, 'little')",
-            "def decode_raw(data):",
-            f"    w = int.from_bytes(data[:{n}], 'little')",
-            f"    return {{{raw_items}}}",
-            "def decode(data):",
-            f"    w = int.from_bytes(data[:{n}], 'little')",
-            f"    return {{{phys_items}}}",
-        ))
+        phys_items = ", ".join(
+            f"{f.name!r}: {f.to_phys_expr(f.unpack_expr('w'))}" for f in self._fields
+        )
+        return "\n".join(
+            (
+                "def encode_raw(v):",
+                f"    return ({pack or '0'}).to_bytes({n}, 'little')",
+                "def encode_lax(v):",
+                f"    return ({pack_phys or '0'}).to_bytes({n}, 'little')",
+                "def decode_raw(data):",
+                f"    w = int.from_bytes(data[:{n}], 'little')",
+                f"    return {{{raw_items}}}",
+                "def decode(data):",
+                f"    w = int.from_bytes(data[:{n}], 'little')",
+                f"    return {{{phys_items}}}",
+            )
+        )
 
     def encode(self, values: Mapping[str, float], *, strict: bool = True) -> bytes:
         """Pack physical values by signal name.
@@ -182,8 +205,9 @@ class FrameCodec:
     def in_range(self, name: str, value: float) -> bool:
         """True if a physical value lies within the signal's [minimum, maximum]."""
         f = self._by_name[name]
-        return ((f.minimum is None or value >= f.minimum - f.tolerance)
-                and (f.maximum is None or value <= f.maximum + f.tolerance))
+        return (f.minimum is None or value >= f.minimum - f.tolerance) and (
+            f.maximum is None or value <= f.maximum + f.tolerance
+        )
 
     def limits(self, name: str) -> tuple[float, float]:
         """The signal's physical [minimum, maximum] as the DBC gives them."""

@@ -48,13 +48,13 @@ Controller: Any = _int_enum("Controller", _value_table("SETPOINT", "ControllerSe
 Trigger: Any = _int_enum("Trigger", _value_table("CONTROLLER_TIMING", "Trigger"))
 """What starts the firmware's control step (TIMER, FRAME)."""
 
-FaultFlag: Any = _int_enum("FaultFlag", _bit_names("CONTROLLER_STATUS", "FaultFlags"),
-                           enum.IntFlag)
+FaultFlag: Any = _int_enum("FaultFlag", _bit_names("CONTROLLER_STATUS", "FaultFlags"), enum.IntFlag)
 """CONTROLLER_STATUS.FaultFlags bits."""
 
 if _value_table("CONTROLLER_STATUS", "ActiveController") != {c.name: c.value for c in Controller}:
-    raise ImportError(f"{dbc.DBC_PATH}: ActiveController and ControllerSelect must share "
-                      "one value table")
+    raise ImportError(
+        f"{dbc.DBC_PATH}: ActiveController and ControllerSelect must share one value table"
+    )
 
 
 def controller_name(code: int) -> str:

@@ -57,8 +57,8 @@ FAULT_CAL_REJECTED = 1 << 3  # owned by the calibration side
 FAULT_OVERRUN = 1 << 4
 FAULT_LEARNING_FROZEN = 1 << 5
 FAULT_PARAMS_INVALID = 1 << 6
-TIMING_P99_RAW_MAX = 1023      # PeriodErrorP99, ReplyLatencyP99: 10 us units
-TIMING_MAX_RAW_MAX = 4095      # PeriodErrorMax: 10 us units
+TIMING_P99_RAW_MAX = 1023  # PeriodErrorP99, ReplyLatencyP99: 10 us units
+TIMING_MAX_RAW_MAX = 4095  # PeriodErrorMax: 10 us units
 
 
 class PlantFeedback(NamedTuple):
@@ -163,11 +163,7 @@ def plant_feedback_pressure_b_is_in_range(raw: int) -> bool:
 # ---------------------------------------------------------------- VALVE_COMMAND
 def valve_command_pack(msg: ValveCommand) -> bytes:
     """Pack raw values into the 4-byte payload (valve_voltage two's complement)."""
-    v = (
-        (msg.crc & 0xFF)
-        | (msg.alive_counter & 0xF) << 8
-        | (msg.valve_voltage & 0xFFFF) << 16
-    )
+    v = (msg.crc & 0xFF) | (msg.alive_counter & 0xF) << 8 | (msg.valve_voltage & 0xFFFF) << 16
     return v.to_bytes(4, "little")
 
 

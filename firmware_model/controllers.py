@@ -130,8 +130,18 @@ class Pid:
     """
 
     __slots__ = (
-        "kp_q16", "ki_t_q32", "a_q30", "b_q16", "i_max_q32", "u_max_uv",
-        "i_q32", "d_uv", "e_prev_um", "primed", "p_uv", "i_uv",
+        "kp_q16",
+        "ki_t_q32",
+        "a_q30",
+        "b_q16",
+        "i_max_q32",
+        "u_max_uv",
+        "i_q32",
+        "d_uv",
+        "e_prev_um",
+        "primed",
+        "p_uv",
+        "i_uv",
     )
 
     def __init__(self, params: Params) -> None:
@@ -245,9 +255,25 @@ class LearningIlc:
     """
 
     __slots__ = (
-        "fb", "fb_select", "params", "lp_q16", "ld_q16", "q_q16", "keep_q16", "lead",
-        "n", "ff_max_uv", "u_max_uv", "uff", "ebuf", "idx", "cur_valid", "learn",
-        "qf_uv", "ff_uv", "trials",
+        "fb",
+        "fb_select",
+        "params",
+        "lp_q16",
+        "ld_q16",
+        "q_q16",
+        "keep_q16",
+        "lead",
+        "n",
+        "ff_max_uv",
+        "u_max_uv",
+        "uff",
+        "ebuf",
+        "idx",
+        "cur_valid",
+        "learn",
+        "qf_uv",
+        "ff_uv",
+        "trials",
     )
 
     def __init__(self, params: Params) -> None:

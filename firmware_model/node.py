@@ -276,8 +276,9 @@ class FirmwareNode:
         return delta
 
     def _rx_feedback(self, data: bytes) -> bool:
-        delta = self._rx_e2e(data, codec.PLANT_FEEDBACK_LENGTH, codec.PLANT_FEEDBACK_FRAME_ID,
-                             self._rx_fb)
+        delta = self._rx_e2e(
+            data, codec.PLANT_FEEDBACK_LENGTH, codec.PLANT_FEEDBACK_FRAME_ID, self._rx_fb
+        )
         if delta == 0:
             return False
         m = codec.plant_feedback_unpack(data)
@@ -407,8 +408,11 @@ class FirmwareNode:
                 self.u_uv = 0
                 return STATE_RUN
         elif state == STATE_SAFE:
-            if (self.valid_run >= self.params.reenable_frames and self.enable_seen_low
-                    and not sp_timed_out):
+            if (
+                self.valid_run >= self.params.reenable_frames
+                and self.enable_seen_low
+                and not sp_timed_out
+            ):
                 return STATE_READY
         elif state == STATE_INIT:
             if fb_ok:
@@ -486,12 +490,20 @@ class FirmwareNode:
         assert tm is not None
         c = (self._tx_counter_tm + 1) & 0x0F
         self._tx_counter_tm = c
-        data = bytearray(codec.controller_timing_pack(codec.ControllerTiming(
-            0, c, self.trigger_frame,
-            min(div_round(tm.p99_period_us, 10), codec.TIMING_P99_RAW_MAX),
-            min(div_round(tm.max_period_us, 10), codec.TIMING_MAX_RAW_MAX),
-            min(div_round(tm.p99_reply_us, 10), codec.TIMING_P99_RAW_MAX),
-            tm.late, tm.missing)))
+        data = bytearray(
+            codec.controller_timing_pack(
+                codec.ControllerTiming(
+                    0,
+                    c,
+                    self.trigger_frame,
+                    min(div_round(tm.p99_period_us, 10), codec.TIMING_P99_RAW_MAX),
+                    min(div_round(tm.max_period_us, 10), codec.TIMING_MAX_RAW_MAX),
+                    min(div_round(tm.p99_reply_us, 10), codec.TIMING_P99_RAW_MAX),
+                    tm.late,
+                    tm.missing,
+                )
+            )
+        )
         self._send_protected(codec.CONTROLLER_TIMING_FRAME_ID, data)
 
     def _transmit(self) -> None:

@@ -72,15 +72,22 @@ class ArrivalCount:
 class TaskTiming:
     """Window figures of the control task and its feedback's since-start counts."""
 
-    __slots__ = ("period_err", "reply", "ticks", "feedback", "p99_period_us", "max_period_us",
-                 "p99_reply_us")
+    __slots__ = (
+        "period_err",
+        "reply",
+        "ticks",
+        "feedback",
+        "p99_period_us",
+        "max_period_us",
+        "p99_reply_us",
+    )
 
     def __init__(self) -> None:
         self.period_err = Top2()
         self.reply = Top2()
         self.ticks = 0
         self.feedback = ArrivalCount()
-        self.p99_period_us = 0   # figures of the last completed window
+        self.p99_period_us = 0  # figures of the last completed window
         self.max_period_us = 0
         self.p99_reply_us = 0
 

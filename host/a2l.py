@@ -58,10 +58,20 @@ _OPTIONAL_CMDS = (
 
 # (name, offset, A2L type, description, max value)
 _STATUS_FIELDS = (
-    ("xcp_commit_state", 0, "UBYTE", "Last commit: 0 idle, 1 pending, 2 applied, 3 rejected",
-     max(CommitState)),
-    ("xcp_commit_rule", 1, "UBYTE", "Rule a rejected commit broke: 1 range, 2 rho, 3 sigma, "
-     "4 saturation", max(Rule)),
+    (
+        "xcp_commit_state",
+        0,
+        "UBYTE",
+        "Last commit: 0 idle, 1 pending, 2 applied, 3 rejected",
+        max(CommitState),
+    ),
+    (
+        "xcp_commit_rule",
+        1,
+        "UBYTE",
+        "Rule a rejected commit broke: 1 range, 2 rho, 3 sigma, 4 saturation",
+        max(Rule),
+    ),
     ("xcp_commit_param", 2, "UBYTE", "Table row index of the rejected parameter (255: none)", 255),
     ("xcp_fault_flags", 3, "UBYTE", "Calibration fault bits: bit2 NVM, bit3 commit rejected", 255),
     ("xcp_commits_applied", 4, "UWORD", "Commits applied at a tick boundary (wraps)", 0xFFFF),
@@ -191,12 +201,18 @@ def render() -> str:
     w(f"        DATA FLASH INTERN 0x{CAL_BASE_ADDR:08X} 0x{CAL_SIZE:X} -1 -1 -1 -1 -1")
     w("        /begin IF_DATA XCP")
     w("          /begin SEGMENT 0 2 0 0 0")
-    w(f"            /begin CHECKSUM XCP_CRC_32 MAX_BLOCK_SIZE 0x{MAX_CHECKSUM_BLOCK:X}"
-      " /end CHECKSUM")
-    w("            /begin PAGE 0 ECU_ACCESS_DONT_CARE XCP_READ_ACCESS_DONT_CARE"
-      " XCP_WRITE_ACCESS_NOT_ALLOWED /end PAGE")
-    w("            /begin PAGE 1 ECU_ACCESS_NOT_ALLOWED XCP_READ_ACCESS_DONT_CARE"
-      " XCP_WRITE_ACCESS_DONT_CARE /end PAGE")
+    w(
+        f"            /begin CHECKSUM XCP_CRC_32 MAX_BLOCK_SIZE 0x{MAX_CHECKSUM_BLOCK:X}"
+        " /end CHECKSUM"
+    )
+    w(
+        "            /begin PAGE 0 ECU_ACCESS_DONT_CARE XCP_READ_ACCESS_DONT_CARE"
+        " XCP_WRITE_ACCESS_NOT_ALLOWED /end PAGE"
+    )
+    w(
+        "            /begin PAGE 1 ECU_ACCESS_NOT_ALLOWED XCP_READ_ACCESS_DONT_CARE"
+        " XCP_WRITE_ACCESS_DONT_CARE /end PAGE"
+    )
     w("          /end SEGMENT")
     w("        /end IF_DATA")
     w("      /end MEMORY_SEGMENT")
@@ -252,8 +268,10 @@ def render() -> str:
     for p in PARAMS:
         t = _A2L_TYPES[p.ctype]
         w(f"    /begin CHARACTERISTIC {p.name} {_string(p.description)}")
-        w(f"      VALUE 0x{p.address:08X} RL_{t} 0 {_compu_name(p)}"
-          f" {_phys(p, p.min_raw)} {_phys(p, p.max_raw)}")
+        w(
+            f"      VALUE 0x{p.address:08X} RL_{t} 0 {_compu_name(p)}"
+            f" {_phys(p, p.min_raw)} {_phys(p, p.max_raw)}"
+        )
         w(f"      PHYS_UNIT {_string(p.unit)}")
         w("    /end CHARACTERISTIC")
 

@@ -99,8 +99,10 @@ def private_bus() -> dict[str, Any]:
 @contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
     """SIGTERM ends the run like Ctrl-C: the trace is closed, nothing logged is lost."""
+
     def handler(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
+
     try:
         previous = signal.signal(signal.SIGTERM, handler)
     except ValueError:  # not the main thread
@@ -122,8 +124,11 @@ def run(opts: BenchOptions) -> BenchResult:
     bus_config = opts.bus_kwargs if opts.bus_kwargs is not None else private_bus()
 
     check_boot_source(opts)
-    cal = (load_calibration(opts.nvm_path) if opts.nvm_path is not None
-           else Calibration(initial_params(sc)))
+    cal = (
+        load_calibration(opts.nvm_path)
+        if opts.nvm_path is not None
+        else Calibration(initial_params(sc))
+    )
     use_xcp = opts.xcp or bool(sc.gain_changes) or opts.nvm_path is not None
     changes = list(sc.gain_changes)
     pusher = GainPusher(lambda: open_bus(bus_config))
@@ -160,8 +165,9 @@ def run(opts: BenchOptions) -> BenchResult:
                 if change is not None and not clock.realtime:
                     pending = pusher.stage(change, k, t)  # commits at this very tick
                 elif change is not None:
-                    thread = threading.Thread(target=pusher.push, args=(change, k, t),
-                                              name="gain-push", daemon=True)
+                    thread = threading.Thread(
+                        target=pusher.push, args=(change, k, t), name="gain-push", daemon=True
+                    )
                     thread.start()
                     push_threads.append(thread)
                 # lock-step frames carry the tick's simulated time; real-time frames the
@@ -199,11 +205,22 @@ def run(opts: BenchOptions) -> BenchResult:
             "late_frames": recorder.late_frames,
         },
     }
-    timing = ({"bench": {"period_error_ms": lateness.summary(), "overruns": deadline_misses}}
-              if clock.realtime else None)
+    timing = (
+        {"bench": {"period_error_ms": lateness.summary(), "overruns": deadline_misses}}
+        if clock.realtime
+        else None
+    )
     m, series = results.assemble(
-        sc, recorder.records, clock=opts.clock, processes=False, wall_s=wall, nodes=nodes,
-        timing=timing, deadline_misses=deadline_misses, gain_changes=pusher.log)
+        sc,
+        recorder.records,
+        clock=opts.clock,
+        processes=False,
+        wall_s=wall,
+        nodes=nodes,
+        timing=timing,
+        deadline_misses=deadline_misses,
+        gain_changes=pusher.log,
+    )
     metrics_path = out / "metrics.json"
     write_json(metrics_path, m)
     plots = []
@@ -215,12 +232,15 @@ def run(opts: BenchOptions) -> BenchResult:
 def check_boot_source(opts: BenchOptions) -> None:
     """The firmware boots from its NVM image or from the scenario's [gains], not both."""
     if opts.nvm_path is not None and opts.scenario.gains:
-        raise ValueError("--nvm boots the firmware from its NVM image; the scenario's [gains] "
-                         "would be ignored: use one or the other")
+        raise ValueError(
+            "--nvm boots the firmware from its NVM image; the scenario's [gains] "
+            "would be ignored: use one or the other"
+        )
 
 
-def plot_results(series: Any, m: dict[str, Any], sc: Scenario, out: Path, *,
-                 title: str) -> list[Path]:
+def plot_results(
+    series: Any, m: dict[str, Any], sc: Scenario, out: Path, *, title: str
+) -> list[Path]:
     """``tracking.png`` with the payload profile, and ``learning.png`` if there were trials."""
     from host.plots import plot_run, plot_trials
 

@@ -18,20 +18,25 @@ import can.cli
 
 _KEYS = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing")
 
-NO_BUS = ("no CAN bus given: pass -i/-c (e.g. -i remote -c ws://127.0.0.1:54701/) or "
-          "configure python-can (CAN_INTERFACE/CAN_CHANNEL, ~/.canrc)")
+NO_BUS = (
+    "no CAN bus given: pass -i/-c (e.g. -i remote -c ws://127.0.0.1:54701/) or "
+    "configure python-can (CAN_INTERFACE/CAN_CHANNEL, ~/.canrc)"
+)
 
 
 def add_bus_options(parser: argparse.ArgumentParser) -> None:
     can.cli.add_bus_arguments(parser, group_title="CAN bus (python-can options)")
     parser.add_argument(
-        "--config-context", metavar="NAME", default=None,
+        "--config-context",
+        metavar="NAME",
+        default=None,
         help="use the [NAME] section of python-can's configuration for every bus",
     )
 
 
-def bus_kwargs(args: argparse.Namespace, *, default: dict[str, Any] | None = None
-               ) -> dict[str, Any] | None:
+def bus_kwargs(
+    args: argparse.Namespace, *, default: dict[str, Any] | None = None
+) -> dict[str, Any] | None:
     """``can.Bus`` keyword arguments from the options, or ``default`` if none given."""
     kwargs: dict[str, Any] = {}
     for key in _KEYS:

@@ -36,8 +36,12 @@ class SimClock:
 class WallClock:
     realtime = True
 
-    def __init__(self, *, perf_counter: Callable[[], float] = time.perf_counter,
-                 sleep: Callable[[float], None] = time.sleep) -> None:
+    def __init__(
+        self,
+        *,
+        perf_counter: Callable[[], float] = time.perf_counter,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
         self._perf = perf_counter
         self._sleep = sleep
         self._t0 = perf_counter()

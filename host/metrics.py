@@ -47,8 +47,17 @@ from dbc.codec import codec
 from dbc.enums import controller_name
 from host.trace import Record
 
-__all__ = ["BAND_2MM_M", "DWELL_S", "PERIOD_S", "STEP_MIN_M", "Series", "compute", "decode",
-           "frames_lost", "tick_origin"]
+__all__ = [
+    "BAND_2MM_M",
+    "DWELL_S",
+    "PERIOD_S",
+    "STEP_MIN_M",
+    "Series",
+    "compute",
+    "decode",
+    "frames_lost",
+    "tick_origin",
+]
 
 STEP_MIN_M = 0.005
 BAND_2MM_M = 0.002
@@ -119,8 +128,17 @@ def decode(records: list[Record], *, t0: float | None = None) -> Series:
             err[k] = float(sig["TrackingError"])
             state[k] = float(sig["NodeState"])
             flags[k] = float(sig["FaultFlags"])
-    return Series([round(t0 + k * PERIOD_S, 9) for k in range(n)], sp, pos, valve, err, state,
-                  flags, trial_starts, controller)
+    return Series(
+        [round(t0 + k * PERIOD_S, 9) for k in range(n)],
+        sp,
+        pos,
+        valve,
+        err,
+        state,
+        flags,
+        trial_starts,
+        controller,
+    )
 
 
 def frames_lost(records: list[Record]) -> int:
@@ -133,7 +151,7 @@ def frames_lost(records: list[Record]) -> int:
         counter = rec.data[1] & 0x0F
         if rec.can_id in last:
             t_prev, c_prev = last[rec.can_id]
-            gap_c = (counter - c_prev - 1) % 16          # lost frames, modulo 16
+            gap_c = (counter - c_prev - 1) % 16  # lost frames, modulo 16
             by_time = max(round((rec.t_s - t_prev) / PERIOD_S) - 1, 0)
             # the count congruent to the counter gap that is nearest the time gap
             wraps = max(round((by_time - gap_c) / 16), 0)
@@ -144,8 +162,11 @@ def frames_lost(records: list[Record]) -> int:
 
 def _steps(sp: list[float]) -> list[tuple[int, int, float, float]]:
     """(start tick, end tick exclusive, from, to) of each setpoint step."""
-    changes = [k for k in range(1, len(sp))
-               if not (math.isnan(sp[k]) or math.isnan(sp[k - 1])) and sp[k] != sp[k - 1]]
+    changes = [
+        k
+        for k in range(1, len(sp))
+        if not (math.isnan(sp[k]) or math.isnan(sp[k - 1])) and sp[k] != sp[k - 1]
+    ]
     steps = []
     for i, k in enumerate(changes):
         if abs(sp[k] - sp[k - 1]) < STEP_MIN_M:
@@ -198,13 +219,21 @@ def _trials(s: Series) -> list[dict[str, Any]]:
     bounds = [*s.trial_starts, len(s.t_s)]
     out = []
     for i, (a, b) in enumerate(zip(bounds, bounds[1:], strict=False)):
-        e = [r - y for r, y in zip(s.setpoint_m[a:b], s.position_m[a:b], strict=True)
-             if not (math.isnan(r) or math.isnan(y))]
+        e = [
+            r - y
+            for r, y in zip(s.setpoint_m[a:b], s.position_m[a:b], strict=True)
+            if not (math.isnan(r) or math.isnan(y))
+        ]
         if not e:
             continue
-        out.append({"trial": i, "t_s": round(a * PERIOD_S, 6),
-                    "ise_m2s": float(f"{sum(x * x for x in e) * PERIOD_S:.6g}"),
-                    "max_abs_error_m": _r(max(abs(x) for x in e), 7)})
+        out.append(
+            {
+                "trial": i,
+                "t_s": round(a * PERIOD_S, 6),
+                "ise_m2s": float(f"{sum(x * x for x in e) * PERIOD_S:.6g}"),
+                "max_abs_error_m": _r(max(abs(x) for x in e), 7),
+            }
+        )
     return out
 
 
@@ -227,14 +256,26 @@ def compute(records: list[Record], series: Series | None = None) -> dict[str, An
     """
     s = decode(records) if series is None else series
     steps = [_step_metrics(s.position_m, *st) for st in _steps(s.setpoint_m)]
-    ise = sum((r - y) ** 2 for r, y in zip(s.setpoint_m, s.position_m, strict=True)
-              if not (math.isnan(r) or math.isnan(y))) * PERIOD_S
+    ise = (
+        sum(
+            (r - y) ** 2
+            for r, y in zip(s.setpoint_m, s.position_m, strict=True)
+            if not (math.isnan(r) or math.isnan(y))
+        )
+        * PERIOD_S
+    )
     first = steps[0] if steps else {}
-    errors = [abs(r - y) for r, y in zip(s.setpoint_m, s.position_m, strict=True)
-              if not (math.isnan(r) or math.isnan(y))]
+    errors = [
+        abs(r - y)
+        for r, y in zip(s.setpoint_m, s.position_m, strict=True)
+        if not (math.isnan(r) or math.isnan(y))
+    ]
     if steps:
-        settled = [st["max_abs_error_after_settling_m"] for st in steps
-                   if st["max_abs_error_after_settling_m"] is not None]
+        settled = [
+            st["max_abs_error_after_settling_m"]
+            for st in steps
+            if st["max_abs_error_after_settling_m"] is not None
+        ]
         max_err = max(settled) if settled else None
         within = all(st["within_2mm"] for st in steps)
     else:

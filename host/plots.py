@@ -28,14 +28,16 @@ def _save(fig: Any, out_dir: Path, name: str) -> Path:
     return path
 
 
-def plot_run(series: Series, out_dir: Path, *, title: str,
-             payload: list[tuple[float, float]] | None = None) -> list[Path]:
+def plot_run(
+    series: Series, out_dir: Path, *, title: str, payload: list[tuple[float, float]] | None = None
+) -> list[Path]:
     """Write ``tracking.png`` (position and reference, valve voltage, error)."""
     plt = _pyplot()
 
     t = series.t_s
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True,
-                             gridspec_kw={"height_ratios": [2, 1, 1]})
+    fig, axes = plt.subplots(
+        3, 1, figsize=(9, 8), sharex=True, gridspec_kw={"height_ratios": [2, 1, 1]}
+    )
     ax = axes[0]
     ax.plot(t, series.setpoint_m, "k--", lw=1.0, label="reference")
     ax.plot(t, series.position_m, "C0", lw=1.3, label="rod position")
@@ -75,8 +77,9 @@ def plot_trials(trials: list[dict], out_dir: Path, *, title: str) -> list[Path]:
     n = [tr["trial"] for tr in trials]
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.semilogy(n, [tr["ise_m2s"] for tr in trials], "o-", label="ISE per trial [m^2 s]")
-    ax.semilogy(n, [tr["max_abs_error_m"] for tr in trials], "s--",
-                label="max |error| per trial [m]")
+    ax.semilogy(
+        n, [tr["max_abs_error_m"] for tr in trials], "s--", label="max |error| per trial [m]"
+    )
     ax.set_xlabel("trial")
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
@@ -85,8 +88,14 @@ def plot_trials(trials: list[dict], out_dir: Path, *, title: str) -> list[Path]:
     return [path]
 
 
-def plot_timing(round_trip: list[tuple[float, float]], feedback_phase: list[tuple[float, float]],
-                out_dir: Path, *, title: str, kills: list[dict] | None = None) -> list[Path]:
+def plot_timing(
+    round_trip: list[tuple[float, float]],
+    feedback_phase: list[tuple[float, float]],
+    out_dir: Path,
+    *,
+    title: str,
+    kills: list[dict] | None = None,
+) -> list[Path]:
     """Write ``timing.png``: a real-time run's round trip and the plant's jitter per period.
 
     Both from the trace's timestamps (s from scenario time 0): the time from
@@ -99,25 +108,42 @@ def plot_timing(round_trip: list[tuple[float, float]], feedback_phase: list[tupl
 
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     for ax, data, label, colour in (
-            (axes[0], round_trip, "feedback -> valve command [ms]", "C0"),
-            (axes[1], feedback_phase, "feedback after its grid point [ms]", "C1")):
+        (axes[0], round_trip, "feedback -> valve command [ms]", "C0"),
+        (axes[1], feedback_phase, "feedback after its grid point [ms]", "C1"),
+    ):
         ms = sorted(v * 1e3 for _, v in data)
         # the scale shows the bulk; stalls beyond it are drawn as triangles on the top edge
         top = max(2.0 * ms[min(len(ms) - 1, int(0.99 * len(ms)))], 1.0) if ms else 1.0
-        ax.plot([t for t, v in data if v * 1e3 <= top],
-                [v * 1e3 for _, v in data if v * 1e3 <= top], ".", ms=2, color=colour)
+        ax.plot(
+            [t for t, v in data if v * 1e3 <= top],
+            [v * 1e3 for _, v in data if v * 1e3 <= top],
+            ".",
+            ms=2,
+            color=colour,
+        )
         over = [t for t, v in data if v * 1e3 > top]
         if over:
-            ax.plot(over, [top] * len(over), "^", ms=4, color="C3",
-                    label=f"{len(over)} beyond {top:.1f} ms (max {ms[-1]:.1f} ms)")
+            ax.plot(
+                over,
+                [top] * len(over),
+                "^",
+                ms=4,
+                color="C3",
+                label=f"{len(over)} beyond {top:.1f} ms (max {ms[-1]:.1f} ms)",
+            )
             ax.legend(loc="upper left", fontsize=8)
         ax.set_ylim(min(0.0, ms[0] if ms else 0.0), top * 1.05)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
         for kill in kills or []:
             ax.axvline(kill["t_s"], color="C3", lw=1.0)
-            ax.annotate(f"SIGKILL {kill['node']}", (kill["t_s"], 0.9), color="C3",
-                        xycoords=("data", "axes fraction"), fontsize=8)
+            ax.annotate(
+                f"SIGKILL {kill['node']}",
+                (kill["t_s"], 0.9),
+                color="C3",
+                xycoords=("data", "axes fraction"),
+                fontsize=8,
+            )
     axes[0].set_title(title)
     axes[1].set_xlabel("time [s]")
     path = _save(fig, out_dir, "timing.png")

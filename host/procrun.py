@@ -81,9 +81,11 @@ def resolve_bus(bus_kwargs: dict[str, Any] | None, context: str | None) -> dict[
             raise ValueError(f"the CAN bus options {given} name no usable interface") from None
         return None
     if config.get("interface") == "virtual":
-        raise ValueError("interface 'virtual' lives inside one process; --processes needs a "
-                         "bus shared between processes (remote, socketcan), or no bus options "
-                         "to start its own server")
+        raise ValueError(
+            "interface 'virtual' lives inside one process; --processes needs a "
+            "bus shared between processes (remote, socketcan), or no bus options "
+            "to start its own server"
+        )
     try:
         json.dumps(config)
     except TypeError as exc:
@@ -98,13 +100,15 @@ class _Child:
         self.name = name
         self.err_path = out_dir / f"{name}.err"
         self._err = open(self.err_path, "wb")  # noqa: SIM115 - closed in close()
-        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self._err, env=env,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            argv, stdout=subprocess.PIPE, stderr=self._err, env=env, start_new_session=True
+        )
         self.ready = threading.Event()
         self.lines: list[str] = []
         self.killed = False
-        self._reader = threading.Thread(target=self._read, args=(self.proc.stdout,),
-                                        daemon=True, name=f"{name}-stdout")
+        self._reader = threading.Thread(
+            target=self._read, args=(self.proc.stdout,), daemon=True, name=f"{name}-stdout"
+        )
         self._reader.start()
 
     def _read(self, stream: IO[bytes] | None) -> None:
@@ -156,8 +160,9 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "host.cli", *args]
 
 
-def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
-                  progress: Callable[[int, int], None] | None = None) -> BenchResult:
+def run_processes(
+    opts: BenchOptions, popts: ProcessOptions, *, progress: Callable[[int, int], None] | None = None
+) -> BenchResult:
     """Run the scenario with one process per node; write the trace, metrics.json and plots."""
     sc = opts.scenario
     progress = progress if progress is not None else opts.progress
@@ -166,8 +171,10 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
         if node not in KILLABLE:
             raise ValueError(f"--kill: unknown node {node!r}; one of {', '.join(KILLABLE)}")
         if not 0 <= t < sc.duration_s:
-            raise ValueError(f"--kill {node}@{t:g}: the time must be within the scenario "
-                             f"(0..{sc.duration_s:g} s)")
+            raise ValueError(
+                f"--kill {node}@{t:g}: the time must be within the scenario "
+                f"(0..{sc.duration_s:g} s)"
+            )
     out = Path(opts.out_dir)
     node_dir = out / "nodes"
     node_dir.mkdir(parents=True, exist_ok=True)
@@ -191,35 +198,45 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
                 bus = {"interface": "remote", "channel": server.first_line()}
             env["CAN_CONFIG"] = json.dumps(bus)
             if popts.announce_bus:
-                print(f"bus: -i {bus.get('interface')} -c {bus.get('channel')}",
-                      file=sys.stderr, flush=True)
+                print(
+                    f"bus: -i {bus.get('interface')} -c {bus.get('channel')}",
+                    file=sys.stderr,
+                    flush=True,
+                )
 
             def start(name: str, *args: str) -> _Child:
-                child = _Child(name, _cli(name, *args, "--stats", str(node_dir / f"{name}.json")),
-                               env, node_dir)
+                child = _Child(
+                    name,
+                    _cli(name, *args, "--stats", str(node_dir / f"{name}.json")),
+                    env,
+                    node_dir,
+                )
                 children[name] = child
                 return child
 
             # scenario time 0 on the 10 ms grid, far enough ahead for every node to start
             epoch = _grid(time.time() + popts.startup_s)
             fw_args = ["--trigger", popts.trigger]
-            fw_args += (["--nvm", str(opts.nvm_path)] if opts.nvm_path is not None
-                        else ["--scenario", scenario_arg])
+            fw_args += (
+                ["--nvm", str(opts.nvm_path)]
+                if opts.nvm_path is not None
+                else ["--scenario", scenario_arg]
+            )
             # the plant and firmware stop by themselves in the scenario's last period,
             # so that neither sees the other fall silent at the end
             until = f"{epoch + sc.n_ticks * PERIOD_S:.3f}"
             start("log", str(trace_path))
-            start("plant", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}", "--until",
-                  until)
+            start("plant", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}", "--until", until)
             start("firmware", *fw_args, "--until", until)
             host = start("host", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}")
             for child in children.values():
                 child.wait_ready(READY_TIMEOUT_S)
             if time.time() > epoch - PERIOD_S:
-                raise OSError(f"the nodes took longer than {popts.startup_s:g} s to start; "
-                              "give them more with --startup-s")
-            _wait_host(host, epoch, sc.n_ticks, stop, popts.kills, children, kills_done,
-                       progress)
+                raise OSError(
+                    f"the nodes took longer than {popts.startup_s:g} s to start; "
+                    "give them more with --startup-s"
+                )
+            _wait_host(host, epoch, sc.n_ticks, stop, popts.kills, children, kills_done, progress)
             for name in ("plant", "firmware"):
                 if not (stop or children[name].killed):
                     _wait_exit(children[name], END_GRACE_S)
@@ -229,8 +246,9 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
                 children[name].send(signal.SIGTERM)
         for name in ("host", "plant", "firmware", "log"):
             if name in children:
-                children[name].stop(timeout=DRAIN_MAX_S + STOP_TIMEOUT_S if name == "log"
-                                    else STOP_TIMEOUT_S)
+                children[name].stop(
+                    timeout=DRAIN_MAX_S + STOP_TIMEOUT_S if name == "log" else STOP_TIMEOUT_S
+                )
         if server is not None:
             server.stop()
             server.close()
@@ -243,14 +261,25 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
     timing_series = TimingSeries()
     host_stats = stats["host"] or {}
     m, series = results.assemble(
-        sc, records, clock="realtime", processes=True, wall_s=wall, nodes=stats,
-        timing=_timing(stats, records, timing_series), t0=0.0,
+        sc,
+        records,
+        clock="realtime",
+        processes=True,
+        wall_s=wall,
+        nodes=stats,
+        timing=_timing(stats, records, timing_series),
+        t0=0.0,
         deadline_misses=sum((s or {}).get("overruns", 0) for s in stats.values()),
         interrupted=bool(stop) or host_stats.get("stopped_by") != "done",
-        gain_changes=host_stats.get("gain_changes") or [], kills=kills_done,
-        extra={"firmware_trigger": popts.trigger,
-               "bus": ({k: v for k, v in bus.items() if k in ("interface", "channel")}
-                       if bus else None)})
+        gain_changes=host_stats.get("gain_changes") or [],
+        kills=kills_done,
+        extra={
+            "firmware_trigger": popts.trigger,
+            "bus": (
+                {k: v for k, v in bus.items() if k in ("interface", "channel")} if bus else None
+            ),
+        },
+    )
     metrics_path = out / "metrics.json"
     write_json(metrics_path, m)
     plots: list[Path] = []
@@ -259,8 +288,13 @@ def run_processes(opts: BenchOptions, popts: ProcessOptions, *,
 
         title = f"{sc.name}: {sc.controller} (processes)"
         plots = plot_results(series, m, sc, out, title=title)
-        plots += plot_timing(timing_series.round_trip, timing_series.feedback_phase, out,
-                             title=title, kills=kills_done)
+        plots += plot_timing(
+            timing_series.round_trip,
+            timing_series.feedback_phase,
+            out,
+            title=title,
+            kills=kills_done,
+        )
     if stop:
         raise KeyboardInterrupt
     return BenchResult(m, trace_path, metrics_path, plots)
@@ -270,10 +304,16 @@ def _grid(t: float) -> float:
     return math.ceil(t / PERIOD_S) * PERIOD_S
 
 
-def _wait_host(host: _Child, epoch: float, n_ticks: int, stop: StopFlag,
-               kills: list[tuple[str, float]], children: dict[str, _Child],
-               kills_done: list[dict[str, Any]],
-               progress: Callable[[int, int], None] | None) -> None:
+def _wait_host(
+    host: _Child,
+    epoch: float,
+    n_ticks: int,
+    stop: StopFlag,
+    kills: list[tuple[str, float]],
+    children: dict[str, _Child],
+    kills_done: list[dict[str, Any]],
+    progress: Callable[[int, int], None] | None,
+) -> None:
     """Wait for the host to finish its scenario; SIGKILL nodes on schedule; report progress."""
     pending = sorted(kills, key=lambda kt: kt[1])
     end_t = n_ticks * PERIOD_S
@@ -330,8 +370,11 @@ class TimingSeries:
     """(t, PLANT_FEEDBACK's stamp after its 10 ms grid point, s)."""
 
 
-def _timing(stats: dict[str, dict[str, Any] | None], records: list[Record],
-            series: TimingSeries | None = None) -> dict[str, Any]:
+def _timing(
+    stats: dict[str, dict[str, Any] | None],
+    records: list[Record],
+    series: TimingSeries | None = None,
+) -> dict[str, Any]:
     """Each node's period error, overruns, latencies and late/missing frames, and the bus's view.
 
     ``records``: the scenario's frames (:func:`_window`).
@@ -363,9 +406,20 @@ def _timing(stats: dict[str, dict[str, Any] | None], records: list[Record],
             if series is not None:
                 series.round_trip.append((fb_t, r.t_s - fb_t))
             fb_t = None
-    keys = ("period_error_ms", "overruns", "skipped_periods", "reply_latency_ms",
-            "missing_commands", "late_commands", "missing_feedback", "late_feedback",
-            "missing_status", "late_status", "watchdog_ticks", "rearms")
+    keys = (
+        "period_error_ms",
+        "overruns",
+        "skipped_periods",
+        "reply_latency_ms",
+        "missing_commands",
+        "late_commands",
+        "missing_feedback",
+        "late_feedback",
+        "missing_status",
+        "late_status",
+        "watchdog_ticks",
+        "rearms",
+    )
     out: dict[str, Any] = {}
     for name, s in stats.items():
         if s is None:

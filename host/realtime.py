@@ -31,8 +31,16 @@ from typing import Any
 from dbc import PERIOD_S
 from host.jsonfile import write_json
 
-__all__ = ["OVERRUN_TOLERANCE_S", "PERIOD_S", "GridClock", "Percentiles", "StatsFile",
-           "StopFlag", "announce", "stop_on_signals"]
+__all__ = [
+    "OVERRUN_TOLERANCE_S",
+    "PERIOD_S",
+    "GridClock",
+    "Percentiles",
+    "StatsFile",
+    "StopFlag",
+    "announce",
+    "stop_on_signals",
+]
 OVERRUN_TOLERANCE_S = 0.002
 """A period that starts more than this after its deadline is an overrun."""
 
@@ -48,9 +56,14 @@ class GridClock:
         ``time.time`` and ``time.monotonic`` unless injected.
     """
 
-    def __init__(self, phase_s: float = 0.0, *, period_s: float = PERIOD_S,
-                 wall: Callable[[], float] = time.time,
-                 mono: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        phase_s: float = 0.0,
+        *,
+        period_s: float = PERIOD_S,
+        wall: Callable[[], float] = time.time,
+        mono: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.phase_s = phase_s
         self.period_s = period_s
         self._mono = mono
@@ -99,16 +112,25 @@ class Percentiles:
         if self.n == 0:
             return [math.nan for _ in qs]
         cumulative = list(itertools.accumulate(self._bins))
-        return [min((bisect.bisect_left(cumulative, max(1, math.ceil(q * self.n))) + 1)
-                    * self.bin_s, self.max) for q in qs]
+        return [
+            min(
+                (bisect.bisect_left(cumulative, max(1, math.ceil(q * self.n))) + 1) * self.bin_s,
+                self.max,
+            )
+            for q in qs
+        ]
 
     def summary(self, scale: float = 1e3, digits: int = 3) -> dict[str, float | int] | None:
         """p50, p99, max in ``1/scale`` units (ms by default); None without samples."""
         if self.n == 0:
             return None
         p50, p99 = self.quantiles(0.50, 0.99)
-        return {"n": self.n, "p50": round(p50 * scale, digits),
-                "p99": round(p99 * scale, digits), "max": round(self.max * scale, digits)}
+        return {
+            "n": self.n,
+            "p50": round(p50 * scale, digits),
+            "p99": round(p99 * scale, digits),
+            "max": round(self.max * scale, digits),
+        }
 
 
 class StopFlag:
@@ -127,8 +149,10 @@ class StopFlag:
 @contextmanager
 def stop_on_signals(flag: StopFlag) -> Iterator[StopFlag]:
     """Route SIGINT and SIGTERM to ``flag`` for the duration (main thread only)."""
+
     def handler(signum: int, frame: object) -> None:
         flag.set(signum)
+
     previous = {}
     try:
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -149,8 +173,9 @@ class StatsFile:
     that stops cleanly writes its final figures.
     """
 
-    def __init__(self, path: Path | None, *, every_s: float = 1.0,
-                 mono: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self, path: Path | None, *, every_s: float = 1.0, mono: Callable[[], float] = time.monotonic
+    ) -> None:
         self.path = Path(path) if path is not None else None
         self.every_s = every_s
         self._mono = mono

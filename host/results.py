@@ -36,12 +36,22 @@ from host.trace import Record
 SCHEMA_PATH = Path(__file__).with_name("metrics.schema.json")
 
 
-def assemble(sc: Scenario | None, records: list[Record], *, clock: str | None,
-             processes: bool, wall_s: float | None, nodes: dict[str, Any] | None,
-             timing: dict[str, Any] | None = None, deadline_misses: int = 0,
-             interrupted: bool = False, gain_changes: list[dict[str, Any]] | None = None,
-             kills: list[dict[str, Any]] | None = None, t0: float | None = None,
-             extra: dict[str, Any] | None = None) -> tuple[dict[str, Any], metrics.Series | None]:
+def assemble(
+    sc: Scenario | None,
+    records: list[Record],
+    *,
+    clock: str | None,
+    processes: bool,
+    wall_s: float | None,
+    nodes: dict[str, Any] | None,
+    timing: dict[str, Any] | None = None,
+    deadline_misses: int = 0,
+    interrupted: bool = False,
+    gain_changes: list[dict[str, Any]] | None = None,
+    kills: list[dict[str, Any]] | None = None,
+    t0: float | None = None,
+    extra: dict[str, Any] | None = None,
+) -> tuple[dict[str, Any], metrics.Series | None]:
     """The run's metrics dict (metrics.json) and the per-tick series it was computed from.
 
     ``records``: the run's frames; ``t0``: time of tick 0 (default: from the

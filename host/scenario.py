@@ -55,8 +55,18 @@ from dbc import PERIOD_S
 from dbc.enums import CONTROLLER_NAMES as CONTROLLERS
 from firmware_model.params import Params
 
-__all__ = ["CONTROLLERS", "PERIOD_S", "GainChange", "Scenario", "ScenarioError", "freeze",
-           "initial_params", "load", "parse", "shipped_names"]
+__all__ = [
+    "CONTROLLERS",
+    "PERIOD_S",
+    "GainChange",
+    "Scenario",
+    "ScenarioError",
+    "freeze",
+    "initial_params",
+    "load",
+    "parse",
+    "shipped_names",
+]
 
 POSITION_MIN_M = 0.0
 POSITION_MAX_M = 0.2
@@ -145,8 +155,15 @@ def load(name_or_path: str, *, duration_s: float | None = None) -> Scenario:
     return parse(data, source=source, duration_s=duration_s)
 
 
-def _num(data: dict[str, Any], key: str, where: str, *, lo: float | None = None,
-         hi: float | None = None, positive: bool = False) -> float:
+def _num(
+    data: dict[str, Any],
+    key: str,
+    where: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    positive: bool = False,
+) -> float:
     value = data[key]
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise ScenarioError(f"{where}.{key}: expected a finite number, got {value!r}")
@@ -164,8 +181,20 @@ def _position(data: dict[str, Any], key: str, where: str) -> float:
     return _num(data, key, where, lo=POSITION_MIN_M, hi=POSITION_MAX_M)
 
 
-_TOP_KEYS = {"name", "description", "duration_s", "controller", "reference", "repeat", "start_m",
-             "trial_s", "payload", "plant", "gains", "gain_change"}
+_TOP_KEYS = {
+    "name",
+    "description",
+    "duration_s",
+    "controller",
+    "reference",
+    "repeat",
+    "start_m",
+    "trial_s",
+    "payload",
+    "plant",
+    "gains",
+    "gain_change",
+}
 _SEG_KINDS = ("hold", "ramp_to", "sine")
 
 
@@ -213,8 +242,9 @@ def _segments(segs: Any, src: str, start: float) -> list[float]:
     return out
 
 
-def parse(data: dict[str, Any], *, source: str = "<scenario>",
-          duration_s: float | None = None) -> Scenario:
+def parse(
+    data: dict[str, Any], *, source: str = "<scenario>", duration_s: float | None = None
+) -> Scenario:
     src = source
     unknown = set(data) - _TOP_KEYS
     if unknown:
@@ -293,9 +323,17 @@ def parse(data: dict[str, Any], *, source: str = "<scenario>",
     changes.sort(key=lambda c: c.t_s)
 
     return Scenario(
-        name=name, description=description, duration_s=n * PERIOD_S, controller=controller,
-        reference=reference, trial_starts=trial_starts, payload=tuple(payload), plant=plant,
-        gains=gains, gain_changes=tuple(changes), source=src,
+        name=name,
+        description=description,
+        duration_s=n * PERIOD_S,
+        controller=controller,
+        reference=reference,
+        trial_starts=trial_starts,
+        payload=tuple(payload),
+        plant=plant,
+        gains=gains,
+        gain_changes=tuple(changes),
+        source=src,
     )
 
 
@@ -353,11 +391,17 @@ def freeze(scenario: Scenario, path: Path) -> Path:
     from host.jsonfile import write_json
 
     data = {
-        "frozen_scenario": 1, "name": scenario.name, "description": scenario.description,
-        "duration_s": scenario.duration_s, "controller": scenario.controller,
-        "reference": list(scenario.reference), "trial_starts": list(scenario.trial_starts),
-        "payload": [list(p) for p in scenario.payload], "plant": scenario.plant,
-        "gains": scenario.gains, "source": scenario.source,
+        "frozen_scenario": 1,
+        "name": scenario.name,
+        "description": scenario.description,
+        "duration_s": scenario.duration_s,
+        "controller": scenario.controller,
+        "reference": list(scenario.reference),
+        "trial_starts": list(scenario.trial_starts),
+        "payload": [list(p) for p in scenario.payload],
+        "plant": scenario.plant,
+        "gains": scenario.gains,
+        "source": scenario.source,
         "gain_changes": [{"t_s": c.t_s, "gains": c.gains} for c in scenario.gain_changes],
     }
     write_json(path, data, indent=None)
@@ -370,16 +414,21 @@ def _load_frozen(path: Path, duration_s: float | None) -> Scenario:
         if d.get("frozen_scenario") != 1:
             raise KeyError("frozen_scenario")
         sc = Scenario(
-            name=str(d["name"]), description=str(d["description"]),
-            duration_s=float(d["duration_s"]), controller=str(d["controller"]),
+            name=str(d["name"]),
+            description=str(d["description"]),
+            duration_s=float(d["duration_s"]),
+            controller=str(d["controller"]),
             reference=tuple(float(v) for v in d["reference"]),
             trial_starts=tuple(int(v) for v in d["trial_starts"]),
             payload=tuple((float(a), float(b)) for a, b in d["payload"]),
-            plant=dict(d["plant"]), gains={str(k): int(v) for k, v in d["gains"].items()},
-            gain_changes=tuple(GainChange(float(c["t_s"]), {str(k): int(v) for k, v in
-                                                            c["gains"].items()})
-                               for c in d["gain_changes"]),
-            source=str(d["source"]))
+            plant=dict(d["plant"]),
+            gains={str(k): int(v) for k, v in d["gains"].items()},
+            gain_changes=tuple(
+                GainChange(float(c["t_s"]), {str(k): int(v) for k, v in c["gains"].items()})
+                for c in d["gain_changes"]
+            ),
+            source=str(d["source"]),
+        )
     except FileNotFoundError:
         raise ScenarioError(f"scenario file not found: {path}") from None
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:

@@ -41,11 +41,12 @@ def print_summary(m: dict[str, Any], console: Console | None = None) -> None:
     for name, ours, ref in rows:
         table.add_row(escape(name), ours, "-" if ref is None else f"{ref:g}")
     table.add_row("within +-2 mm after every step", str(m.get("within_2mm")), "yes")
-    table.add_row(escape("max |error| after settling [mm]"),
-                  _fmt(None if m.get("max_abs_error_m") is None
-                       else m["max_abs_error_m"] * 1e3, ".2f"), "2")
-    table.add_row("frames logged / lost",
-                  f"{m.get('frames_logged')} / {m.get('frames_lost')}", "")
+    table.add_row(
+        escape("max |error| after settling [mm]"),
+        _fmt(None if m.get("max_abs_error_m") is None else m["max_abs_error_m"] * 1e3, ".2f"),
+        "2",
+    )
+    table.add_row("frames logged / lost", f"{m.get('frames_logged')} / {m.get('frames_lost')}", "")
     if "realtime_factor" in m:
         table.add_row("realtime factor", _fmt(m.get("realtime_factor"), ".1f"), "")
         table.add_row("deadline misses", str(m.get("deadline_misses")), "")
@@ -58,12 +59,18 @@ def print_timing(m: dict[str, Any], console: Console) -> None:
     """Per node: period error, overruns, reply latency; the bus's round trip."""
     timing = m.get("timing") or {}
     table = Table(title=f"timing across processes (firmware trigger {m.get('firmware_trigger')})")
-    for col in ("node", "period error p50 / p99 / max [ms]", "overruns",
-                "reply latency p50 / p99 [ms]", "missing / late frames"):
+    for col in (
+        "node",
+        "period error p50 / p99 / max [ms]",
+        "overruns",
+        "reply latency p50 / p99 [ms]",
+        "missing / late frames",
+    ):
         table.add_column(col, justify="left" if col == "node" else "right")
 
     def trio(d: dict[str, Any] | None, keys: tuple[str, ...]) -> str:
         return "-" if not d else " / ".join(f"{d[k]:.2f}" for k in keys)
+
     for node in ("plant", "firmware", "host"):
         t = timing.get(node)
         if not t:
@@ -71,11 +78,16 @@ def print_timing(m: dict[str, Any], console: Console) -> None:
             continue
         missing = sum(v for k, v in t.items() if k.startswith("missing_"))
         late = sum(v for k, v in t.items() if k.startswith("late_"))
-        table.add_row(node, trio(t.get("period_error_ms"), ("p50", "p99", "max")),
-                      str(t.get("overruns")), trio(t.get("reply_latency_ms"), ("p50", "p99")),
-                      f"{missing} / {late}")
-    table.add_row("bus (trace)", "", "", trio(timing.get("bus_reply_latency_ms"), ("p50", "p99")),
-                  "")
+        table.add_row(
+            node,
+            trio(t.get("period_error_ms"), ("p50", "p99", "max")),
+            str(t.get("overruns")),
+            trio(t.get("reply_latency_ms"), ("p50", "p99")),
+            f"{missing} / {late}",
+        )
+    table.add_row(
+        "bus (trace)", "", "", trio(timing.get("bus_reply_latency_ms"), ("p50", "p99")), ""
+    )
     console.print(table)
     for kill in m.get("kills", []):
         console.print(f"SIGKILL {kill['node']} at t = {kill['t_s']:.2f} s")

@@ -40,8 +40,10 @@ def check_trace_path(path: Path) -> None:
     """Reject an unsupported suffix before anything is written."""
     suffix = path.suffix.lower()
     if suffix not in SUFFIXES:
-        raise TraceError(f"{path}: unsupported trace format {suffix or '(none)'!r}; "
-                         f"use one of {', '.join(SUFFIXES)}")
+        raise TraceError(
+            f"{path}: unsupported trace format {suffix or '(none)'!r}; "
+            f"use one of {', '.join(SUFFIXES)}"
+        )
     if suffix == ".mf4" and importlib.util.find_spec("asammdf") is None:
         raise TraceError(f"{path}: MF4 needs asammdf: pip install 'pneubench[mf4]'")
 
@@ -56,8 +58,14 @@ def open_writer(path: Path) -> can.io.generic.MessageWriter:
 
 
 def to_message(rec: Record, *, is_rx: bool = True) -> can.Message:
-    return can.Message(timestamp=rec.t_s, arbitration_id=rec.can_id, data=rec.data,
-                       is_extended_id=rec.can_id > 0x7FF, is_rx=is_rx, channel=0)
+    return can.Message(
+        timestamp=rec.t_s,
+        arbitration_id=rec.can_id,
+        data=rec.data,
+        is_extended_id=rec.can_id > 0x7FF,
+        is_rx=is_rx,
+        channel=0,
+    )
 
 
 def read(path: Path) -> list[Record]:

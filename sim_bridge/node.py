@@ -43,8 +43,9 @@ class BridgeNode:
         Payload profile: the mass during the period starting at ``t_s``.
     """
 
-    def __init__(self, bus: can.BusABC, plant: Plant, *,
-                 payload_kg: Callable[[float], float] | None = None) -> None:
+    def __init__(
+        self, bus: can.BusABC, plant: Plant, *, payload_kg: Callable[[float], float] | None = None
+    ) -> None:
         self.bus = bus
         self.plant = plant
         self.payload_kg = payload_kg
@@ -56,7 +57,7 @@ class BridgeNode:
         self._pa_limits = self._fb.limits("PressureA")
         self._pb_limits = self._fb.limits("PressureB")
         self.voltage_v = 0.0
-        self.valve_timeout = True   # no command seen yet: 0 V
+        self.valve_timeout = True  # no command seen yet: 0 V
         self.periods_without_command = VALVE_TIMEOUT_PERIODS
         self.rejected: Counter[str] = Counter()
         self.commands_used = 0
@@ -137,19 +138,25 @@ class BridgeNode:
         """PLANT_FEEDBACK of the current output, each value clamped to its signal's range."""
         out = self.output
         assert out is not None
-        data = bytearray(self._fb.encode({
-            "Crc": 0,
-            "AliveCounter": 0,
-            "ValveTimeout": int(self.valve_timeout),
-            "HardStopContact": int(out.hard_stop_contact),
-            "RodPosition": _clamp(out.position_m, self._pos_limits),
-            "PressureA": _clamp(out.p_a_pa, self._pa_limits),
-            "PressureB": _clamp(out.p_b_pa, self._pb_limits),
-        }, strict=False))
+        data = bytearray(
+            self._fb.encode(
+                {
+                    "Crc": 0,
+                    "AliveCounter": 0,
+                    "ValveTimeout": int(self.valve_timeout),
+                    "HardStopContact": int(out.hard_stop_contact),
+                    "RodPosition": _clamp(out.position_m, self._pos_limits),
+                    "PressureA": _clamp(out.p_a_pa, self._pa_limits),
+                    "PressureB": _clamp(out.p_b_pa, self._pb_limits),
+                },
+                strict=False,
+            )
+        )
         e2e.protect(self._fb_data_id, data, self._tx_counter)
         self._tx_counter = (self._tx_counter + 1) & 0x0F
-        return can.Message(timestamp=t_s, arbitration_id=dbc.PLANT_FEEDBACK_ID, data=data,
-                           is_extended_id=False)
+        return can.Message(
+            timestamp=t_s, arbitration_id=dbc.PLANT_FEEDBACK_ID, data=data, is_extended_id=False
+        )
 
 
 def _clamp(value: float, limits: tuple[float, float]) -> float:

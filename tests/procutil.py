@@ -65,16 +65,28 @@ def _terminate(proc: subprocess.Popen[Any]) -> None:
 class Proc:
     """One child process; its stdout lines are collected by a thread as they arrive."""
 
-    def __init__(self, name: str, argv: list[str], *, cwd: Path = ROOT,
-                 stdin: int | None = subprocess.DEVNULL) -> None:
+    def __init__(
+        self,
+        name: str,
+        argv: list[str],
+        *,
+        cwd: Path = ROOT,
+        stdin: int | None = subprocess.DEVNULL,
+    ) -> None:
         self.name = name
         self.argv = argv
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         for key in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
             env.pop(key, None)  # the tests name their bus explicitly
-        self.proc = subprocess.Popen(argv, cwd=cwd, env=env, stdin=stdin,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     preexec_fn=_child_setup())
+        self.proc = subprocess.Popen(
+            argv,
+            cwd=cwd,
+            env=env,
+            stdin=stdin,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            preexec_fn=_child_setup(),
+        )
         self.lines: list[str] = []
         self.err_lines: list[str] = []
         self._changed = threading.Condition()
@@ -103,7 +115,8 @@ class Proc:
         """The first stdout line for which ``match`` is true; AssertionError if none comes."""
         with self._changed:
             ok = self._changed.wait_for(
-                lambda: any(match(ln) for ln in self.lines) or self._eof, timeout)
+                lambda: any(match(ln) for ln in self.lines) or self._eof, timeout
+            )
             found = [ln for ln in self.lines if match(ln)]
         if not found:
             why = "exited" if ok else f"gave no such line within {timeout:g} s"
@@ -120,8 +133,9 @@ class Proc:
             rc = self.proc.wait(timeout)
         except subprocess.TimeoutExpired:
             self.kill()
-            raise AssertionError(f"{self.name} did not exit within {timeout:g} s; "
-                                 f"{self.describe()}") from None
+            raise AssertionError(
+                f"{self.name} did not exit within {timeout:g} s; {self.describe()}"
+            ) from None
         self._out.join(timeout=5.0)
         self._err.join(timeout=5.0)
         return rc
@@ -146,8 +160,10 @@ class Proc:
 
     def describe(self) -> str:
         tail = "\n".join(self.err_lines[-15:])
-        return (f"exit status {self.proc.poll()}, argv {self.argv}\n"
-                f"stdout tail: {self.lines[-5:]}\nstderr tail:\n{tail}")
+        return (
+            f"exit status {self.proc.poll()}, argv {self.argv}\n"
+            f"stdout tail: {self.lines[-5:]}\nstderr tail:\n{tail}"
+        )
 
 
 class Procs:
@@ -178,8 +194,9 @@ class Procs:
 class PtyProc:
     """A child on a pseudo-terminal of ``rows`` x ``cols`` (for curses programs)."""
 
-    def __init__(self, name: str, argv: list[str], *, rows: int = 50, cols: int = 160,
-                 cwd: Path = ROOT) -> None:
+    def __init__(
+        self, name: str, argv: list[str], *, rows: int = 50, cols: int = 160, cwd: Path = ROOT
+    ) -> None:
         import fcntl
         import struct
         import termios
@@ -190,9 +207,16 @@ class PtyProc:
         fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
         env = dict(os.environ, TERM="xterm", LINES=str(rows), COLUMNS=str(cols))
         try:
-            self.proc = subprocess.Popen(argv, cwd=cwd, env=env, stdin=slave, stdout=slave,
-                                         stderr=slave, start_new_session=True,
-                                         preexec_fn=_child_setup())
+            self.proc = subprocess.Popen(
+                argv,
+                cwd=cwd,
+                env=env,
+                stdin=slave,
+                stdout=slave,
+                stderr=slave,
+                start_new_session=True,
+                preexec_fn=_child_setup(),
+            )
         finally:
             os.close(slave)
         self.master = master
@@ -222,9 +246,11 @@ class PtyProc:
             if left <= 0 or not self._read(min(left, 1.0)):
                 if match(self.screen):
                     return
-                raise AssertionError(f"{self.name}: the screen never showed what was expected "
-                                     f"(exit status {self.proc.poll()}); last output: "
-                                     f"{self.screen[-1500:]!r}")
+                raise AssertionError(
+                    f"{self.name}: the screen never showed what was expected "
+                    f"(exit status {self.proc.poll()}); last output: "
+                    f"{self.screen[-1500:]!r}"
+                )
 
     def type(self, keys: bytes) -> None:
         os.write(self.master, keys)

@@ -22,8 +22,7 @@ def parsed(tmp_path_factory):
     cwd = os.getcwd()
     os.chdir(out.parent)  # pya2l writes its database beside the working directory
     try:
-        session = pya2l.import_a2l(str(out), in_memory=True, progress_bar=False,
-                                        loglevel="ERROR")
+        session = pya2l.import_a2l(str(out), in_memory=True, progress_bar=False, loglevel="ERROR")
     finally:
         os.chdir(cwd)
     session.setup_ifdata_parser(loglevel="ERROR")

@@ -35,8 +35,12 @@ def test_ilc_reaches_and_holds_2mm_after_every_step(tracking_run) -> None:
 def test_every_cyclic_message_every_10ms_of_simulated_time(tracking_run) -> None:
     records = read(tracking_run.trace_path)
     n = load("paper-tracking").n_ticks
-    for cid in (dbc.SETPOINT_ID, dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID,
-                dbc.CONTROLLER_STATUS_ID):
+    for cid in (
+        dbc.SETPOINT_ID,
+        dbc.PLANT_FEEDBACK_ID,
+        dbc.VALVE_COMMAND_ID,
+        dbc.CONTROLLER_STATUS_ID,
+    ):
         times = [r.t_s for r in records if r.can_id == cid]
         assert len(times) == n, hex(cid)
         gaps = {round(b - a, 6) for a, b in zip(times, times[1:], strict=False)}
@@ -46,10 +50,23 @@ def test_every_cyclic_message_every_10ms_of_simulated_time(tracking_run) -> None
 def test_outputs_written(tracking_run) -> None:
     out = tracking_run.metrics_path.parent
     m = json.loads((out / "metrics.json").read_text())
-    for key in ("scenario", "controller", "sim_time_s", "wall_time_s", "realtime_factor",
-                "rise_time_s", "overshoot_pct", "settling_time_s", "steps", "ise_m2s",
-                "max_abs_error_m", "within_2mm", "frames_logged", "frames_lost",
-                "deadline_misses"):
+    for key in (
+        "scenario",
+        "controller",
+        "sim_time_s",
+        "wall_time_s",
+        "realtime_factor",
+        "rise_time_s",
+        "overshoot_pct",
+        "settling_time_s",
+        "steps",
+        "ise_m2s",
+        "max_abs_error_m",
+        "within_2mm",
+        "frames_logged",
+        "frames_lost",
+        "deadline_misses",
+    ):
         assert key in m, key
     assert (out / "tracking.png").stat().st_size > 10_000
 
@@ -60,19 +77,40 @@ def test_same_scenario_twice_is_identical(tmp_path: Path, tracking_run) -> None:
     b = read(again.trace_path)
     assert a == b
     strip = ("wall_time_s", "realtime_factor")
-    assert ({k: v for k, v in tracking_run.metrics.items() if k not in strip}
-            == {k: v for k, v in again.metrics.items() if k not in strip})
+    assert {k: v for k, v in tracking_run.metrics.items() if k not in strip} == {
+        k: v for k, v in again.metrics.items() if k not in strip
+    }
 
 
 def test_report_equals_run(tmp_path: Path, tracking_run) -> None:
-    rc = main(["report", str(tracking_run.trace_path), "--out", str(tmp_path),
-               "--scenario", "paper-tracking", "--quiet", "--no-plots"])
+    rc = main(
+        [
+            "report",
+            str(tracking_run.trace_path),
+            "--out",
+            str(tmp_path),
+            "--scenario",
+            "paper-tracking",
+            "--quiet",
+            "--no-plots",
+        ]
+    )
     assert rc == 0
     rep = json.loads((tmp_path / "metrics.json").read_text())
     run_m = tracking_run.metrics
-    for key in ("controller", "sim_time_s", "rise_time_s", "overshoot_pct", "settling_time_s",
-                "ise_m2s", "max_abs_error_m", "within_2mm", "steps", "frames_logged",
-                "frames_lost"):
+    for key in (
+        "controller",
+        "sim_time_s",
+        "rise_time_s",
+        "overshoot_pct",
+        "settling_time_s",
+        "ise_m2s",
+        "max_abs_error_m",
+        "within_2mm",
+        "steps",
+        "frames_logged",
+        "frames_lost",
+    ):
         assert rep[key] == run_m[key], key
 
 
@@ -80,12 +118,14 @@ def test_report_equals_run(tmp_path: Path, tracking_run) -> None:
 def test_other_trace_formats_give_the_same_metrics(tmp_path: Path, suffix: str) -> None:
     sc = load("paper-tracking", duration_s=3.0)
     blf = run(BenchOptions(scenario=sc, out_dir=tmp_path / "blf", plots=False))
-    other = run(BenchOptions(scenario=sc, out_dir=tmp_path / "x", trace_name=f"trace{suffix}",
-                             plots=False))
+    other = run(
+        BenchOptions(scenario=sc, out_dir=tmp_path / "x", trace_name=f"trace{suffix}", plots=False)
+    )
     assert other.trace_path.suffix == suffix
     assert other.metrics["ise_m2s"] == blf.metrics["ise_m2s"]
-    assert [(r.can_id, r.data) for r in read(other.trace_path)] == \
-        [(r.can_id, r.data) for r in read(blf.trace_path)]
+    assert [(r.can_id, r.data) for r in read(other.trace_path)] == [
+        (r.can_id, r.data) for r in read(blf.trace_path)
+    ]
 
 
 def test_realtime_clock_paces_on_injected_clock(tmp_path: Path, monkeypatch) -> None:
@@ -101,8 +141,9 @@ def test_realtime_clock_paces_on_injected_clock(tmp_path: Path, monkeypatch) -> 
         now[0] += 0.0001  # each clock read costs 0.1 ms of "work"
         return now[0]
 
-    monkeypatch.setattr("host.bench.WallClock",
-                        lambda: WallClock(perf_counter=perf, sleep=fake_sleep))
+    monkeypatch.setattr(
+        "host.bench.WallClock", lambda: WallClock(perf_counter=perf, sleep=fake_sleep)
+    )
     sc = load("paper-tracking", duration_s=0.5)
     res = run(BenchOptions(scenario=sc, out_dir=tmp_path, clock="realtime", plots=False))
     assert len(sleeps) >= sc.n_ticks - 1
@@ -112,8 +153,21 @@ def test_realtime_clock_paces_on_injected_clock(tmp_path: Path, monkeypatch) -> 
 
 
 def test_cli_run_quiet(tmp_path: Path) -> None:
-    rc = main(["run", "--scenario", "paper-disturbance", "--duration", "2", "--out",
-               str(tmp_path), "--quiet", "--no-plots", "--trace", "t.log"])
+    rc = main(
+        [
+            "run",
+            "--scenario",
+            "paper-disturbance",
+            "--duration",
+            "2",
+            "--out",
+            str(tmp_path),
+            "--quiet",
+            "--no-plots",
+            "--trace",
+            "t.log",
+        ]
+    )
     assert rc == 0
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["scenario"] == "paper-disturbance" and m["sim_time_s"] == 2.0
@@ -153,19 +207,26 @@ def test_bad_scenario_file_names_field(tmp_path: Path, capsys) -> None:
     assert not (tmp_path / "o").exists()
 
 
-def test_scheduled_gain_change_is_pushed_over_xcp_and_applies_at_one_tick(tmp_path: Path
-                                                                         ) -> None:
+def test_scheduled_gain_change_is_pushed_over_xcp_and_applies_at_one_tick(tmp_path: Path) -> None:
     """Lower the saturation to 3 V (and the ILC gains under the bound) at t = 3 s."""
     from host.scenario import parse
 
-    sc = parse({
-        "name": "gain-change", "duration_s": 6.0,
-        "reference": [{"hold": 0.0, "for_s": 0.5}, {"hold": 0.1, "for_s": 2.5},
-                      {"hold": 0.15, "for_s": 3.0}],
-        "plant": dict(load("paper-tracking").plant),
-        "gain_change": [{"t": 3.0, "gains": {"ilc_m0": 15, "ilc_m1": 15, "u_max": 3.0}},
-                        {"t": 4.0, "gains": {"ilc_m0": 500}}],
-    })
+    sc = parse(
+        {
+            "name": "gain-change",
+            "duration_s": 6.0,
+            "reference": [
+                {"hold": 0.0, "for_s": 0.5},
+                {"hold": 0.1, "for_s": 2.5},
+                {"hold": 0.15, "for_s": 3.0},
+            ],
+            "plant": dict(load("paper-tracking").plant),
+            "gain_change": [
+                {"t": 3.0, "gains": {"ilc_m0": 15, "ilc_m1": 15, "u_max": 3.0}},
+                {"t": 4.0, "gains": {"ilc_m0": 500}},
+            ],
+        }
+    )
     res = run(BenchOptions(scenario=sc, out_dir=tmp_path, plots=False))
     first, second = res.metrics["gain_changes"]
     assert first["applied"] is True and first["tick"] == 300
@@ -173,18 +234,25 @@ def test_scheduled_gain_change_is_pushed_over_xcp_and_applies_at_one_tick(tmp_pa
     records = read(res.trace_path)
     assert any(r.can_id == dbc.XCP_MASTER_ID for r in records)
     assert any(r.can_id == dbc.XCP_SLAVE_ID for r in records)
-    volts = {round(r.t_s / 0.01): int.from_bytes(r.data[2:4], "little", signed=True)
-             for r in records if r.can_id == dbc.VALVE_COMMAND_ID}
+    volts = {
+        round(r.t_s / 0.01): int.from_bytes(r.data[2:4], "little", signed=True)
+        for r in records
+        if r.can_id == dbc.VALVE_COMMAND_ID
+    }
     assert max(abs(v) for k, v in volts.items() if k < 300) == 12000
     assert max(abs(v) for k, v in volts.items() if k >= 300) <= 3000
     # The setpoint steps 50 mm at tick 300: the old gains answer with about 3 V
     # (60 V/m * 50 mm, less 0.75 of the previous output), the new ones (15 V/m) with
     # under 1 V, from that very tick.
     assert abs(volts[300]) < 1000
-    base = run(BenchOptions(scenario=sc.replace(gain_changes=()), out_dir=tmp_path / "base",
-                            plots=False))
-    base_v = {round(r.t_s / 0.01): int.from_bytes(r.data[2:4], "little", signed=True)
-              for r in read(base.trace_path) if r.can_id == dbc.VALVE_COMMAND_ID}
+    base = run(
+        BenchOptions(scenario=sc.replace(gain_changes=()), out_dir=tmp_path / "base", plots=False)
+    )
+    base_v = {
+        round(r.t_s / 0.01): int.from_bytes(r.data[2:4], "little", signed=True)
+        for r in read(base.trace_path)
+        if r.can_id == dbc.VALVE_COMMAND_ID
+    }
     assert base_v[300] > 2500
     assert all(volts[k] == base_v[k] for k in range(300))
 
@@ -192,10 +260,21 @@ def test_scheduled_gain_change_is_pushed_over_xcp_and_applies_at_one_tick(tmp_pa
 def test_progress_is_reported_during_the_run(tmp_path: Path) -> None:
     from host.scenario import parse
 
-    sc = parse({"name": "p", "duration_s": 2.5,
-                "reference": [{"hold": 0.0, "for_s": 0.5}, {"hold": 0.05, "for_s": 2.0}],
-                "gain_change": [{"t": 1.0, "gains": {"ilc_m0": 50}}]})
+    sc = parse(
+        {
+            "name": "p",
+            "duration_s": 2.5,
+            "reference": [{"hold": 0.0, "for_s": 0.5}, {"hold": 0.05, "for_s": 2.0}],
+            "gain_change": [{"t": 1.0, "gains": {"ilc_m0": 50}}],
+        }
+    )
     seen: list[tuple[int, int]] = []
-    run(BenchOptions(scenario=sc, out_dir=tmp_path, plots=False,
-                     progress=lambda done, total: seen.append((done, total))))
+    run(
+        BenchOptions(
+            scenario=sc,
+            out_dir=tmp_path,
+            plots=False,
+            progress=lambda done, total: seen.append((done, total)),
+        )
+    )
     assert seen == [(100, 250), (200, 250), (250, 250)]

@@ -26,7 +26,8 @@ def test_paper_gains_sit_exactly_on_the_saturation_bound() -> None:
     # m0 = m1 = 60 V/m and u_max = 12 V: 60 * 0.2 m = 12 V, allowed (<=), one LSB more is not.
     assert calib.validate(with_(ilc_m0_q16=60 * Q16)) is None
     assert calib.validate(with_(ilc_m0_q16=60 * Q16 + 1)) == calib.Rejection(
-        "ilc_m0_q16", calib.Rule.SATURATION)
+        "ilc_m0_q16", calib.Rule.SATURATION
+    )
 
 
 def test_saturation_bound_follows_u_max() -> None:
@@ -52,17 +53,21 @@ def test_m0_zero_gives_rho_one_and_is_rejected() -> None:
 def test_large_m0_with_small_m1_breaks_sigma() -> None:
     # m0 = 20000: rho = |1 - 1.99| = 0.99 < 1, but b = m0*P2 = 1.97 makes sigma > 1.
     assert calib.validate(with_(ilc_m0_q16=20000 * Q16, ilc_m1_q16=0)) == calib.Rejection(
-        "ilc_m1_q16", calib.Rule.SIGMA)
+        "ilc_m1_q16", calib.Rule.SIGMA
+    )
 
 
 def test_large_m0_with_cancelling_m1_passes_eq52_but_not_saturation() -> None:
     # m1 = -m0*P2/P1 = -19800 cancels b: sigma = |a|/2 < 1, then the saturation bound bites.
-    assert calib.validate(with_(ilc_m0_q16=20000 * Q16, ilc_m1_q16=-19800 * Q16)) == \
-        calib.Rejection("ilc_m0_q16", calib.Rule.SATURATION)
+    assert calib.validate(
+        with_(ilc_m0_q16=20000 * Q16, ilc_m1_q16=-19800 * Q16)
+    ) == calib.Rejection("ilc_m0_q16", calib.Rule.SATURATION)
 
 
-@given(st.integers(0, PARAM_BY_NAME["ilc_m0_q16"].max_raw),
-       st.integers(PARAM_BY_NAME["ilc_m1_q16"].min_raw, PARAM_BY_NAME["ilc_m1_q16"].max_raw))
+@given(
+    st.integers(0, PARAM_BY_NAME["ilc_m0_q16"].max_raw),
+    st.integers(PARAM_BY_NAME["ilc_m1_q16"].min_raw, PARAM_BY_NAME["ilc_m1_q16"].max_raw),
+)
 def test_integer_sigma_test_agrees_with_the_singular_value(m0_raw: int, m1_raw: int) -> None:
     import numpy as np
 
@@ -138,8 +143,11 @@ def test_status_block_reports_rule_and_row() -> None:
     cal.write_working(PARAM_BY_NAME["ilc_m0_q16"].offset, (0).to_bytes(4, "little"))
     cal.request_commit()
     state, rule, index, faults = cal.status_image()[:4]
-    assert (state, rule, index) == (calib.CommitState.REJECTED, calib.Rule.RHO,
-                                    calib.param_index("ilc_m0_q16"))
+    assert (state, rule, index) == (
+        calib.CommitState.REJECTED,
+        calib.Rule.RHO,
+        calib.param_index("ilc_m0_q16"),
+    )
     assert faults == calib.FAULT_COMMIT_REJECTED
 
 

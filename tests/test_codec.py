@@ -15,28 +15,75 @@ DB = dbc.load()
 
 # (message name, pack, unpack, NamedTuple type, field -> DBC signal name)
 FRAMES = [
-    ("PLANT_FEEDBACK", codec.plant_feedback_pack, codec.plant_feedback_unpack, codec.PlantFeedback,
-     {"crc": "Crc", "alive_counter": "AliveCounter", "valve_timeout": "ValveTimeout",
-      "hard_stop_contact": "HardStopContact", "rod_position": "RodPosition",
-      "pressure_a": "PressureA", "pressure_b": "PressureB"}),
-    ("VALVE_COMMAND", codec.valve_command_pack, codec.valve_command_unpack, codec.ValveCommand,
-     {"crc": "Crc", "alive_counter": "AliveCounter", "valve_voltage": "ValveVoltage"}),
-    ("SETPOINT", codec.setpoint_pack, codec.setpoint_unpack, codec.Setpoint,
-     {"crc": "Crc", "alive_counter": "AliveCounter", "enable": "Enable",
-      "trial_start": "TrialStart", "controller_select": "ControllerSelect",
-      "position_setpoint": "PositionSetpoint"}),
-    ("CONTROLLER_STATUS", codec.controller_status_pack, codec.controller_status_unpack,
-     codec.ControllerStatus,
-     {"crc": "Crc", "alive_counter": "AliveCounter", "node_state": "NodeState",
-      "active_controller": "ActiveController", "fault_flags": "FaultFlags",
-      "tracking_error": "TrackingError", "rejected_frames": "RejectedFrames",
-      "timeout_count": "TimeoutCount", "overrun_count": "OverrunCount"}),
-    ("CONTROLLER_TIMING", codec.controller_timing_pack, codec.controller_timing_unpack,
-     codec.ControllerTiming,
-     {"crc": "Crc", "alive_counter": "AliveCounter", "trigger": "Trigger",
-      "period_error_p99": "PeriodErrorP99", "period_error_max": "PeriodErrorMax",
-      "reply_latency_p99": "ReplyLatencyP99", "late_frames": "LateFrames",
-      "missing_frames": "MissingFrames"}),
+    (
+        "PLANT_FEEDBACK",
+        codec.plant_feedback_pack,
+        codec.plant_feedback_unpack,
+        codec.PlantFeedback,
+        {
+            "crc": "Crc",
+            "alive_counter": "AliveCounter",
+            "valve_timeout": "ValveTimeout",
+            "hard_stop_contact": "HardStopContact",
+            "rod_position": "RodPosition",
+            "pressure_a": "PressureA",
+            "pressure_b": "PressureB",
+        },
+    ),
+    (
+        "VALVE_COMMAND",
+        codec.valve_command_pack,
+        codec.valve_command_unpack,
+        codec.ValveCommand,
+        {"crc": "Crc", "alive_counter": "AliveCounter", "valve_voltage": "ValveVoltage"},
+    ),
+    (
+        "SETPOINT",
+        codec.setpoint_pack,
+        codec.setpoint_unpack,
+        codec.Setpoint,
+        {
+            "crc": "Crc",
+            "alive_counter": "AliveCounter",
+            "enable": "Enable",
+            "trial_start": "TrialStart",
+            "controller_select": "ControllerSelect",
+            "position_setpoint": "PositionSetpoint",
+        },
+    ),
+    (
+        "CONTROLLER_STATUS",
+        codec.controller_status_pack,
+        codec.controller_status_unpack,
+        codec.ControllerStatus,
+        {
+            "crc": "Crc",
+            "alive_counter": "AliveCounter",
+            "node_state": "NodeState",
+            "active_controller": "ActiveController",
+            "fault_flags": "FaultFlags",
+            "tracking_error": "TrackingError",
+            "rejected_frames": "RejectedFrames",
+            "timeout_count": "TimeoutCount",
+            "overrun_count": "OverrunCount",
+        },
+    ),
+    (
+        "CONTROLLER_TIMING",
+        codec.controller_timing_pack,
+        codec.controller_timing_unpack,
+        codec.ControllerTiming,
+        {
+            "crc": "Crc",
+            "alive_counter": "AliveCounter",
+            "trigger": "Trigger",
+            "period_error_p99": "PeriodErrorP99",
+            "period_error_max": "PeriodErrorMax",
+            "reply_latency_p99": "ReplyLatencyP99",
+            "late_frames": "LateFrames",
+            "missing_frames": "MissingFrames",
+        },
+    ),
 ]
 
 
@@ -48,7 +95,11 @@ def _field_range(sig) -> tuple[int, int]:  # noqa: ANN001
 
 @pytest.mark.parametrize("name,pack,unpack,cls,fields", FRAMES, ids=[f[0] for f in FRAMES])
 def test_pack_and_unpack_equal_cantools_raw_over_the_full_field_width(
-    name, pack, unpack, cls, fields  # noqa: ANN001
+    name,
+    pack,
+    unpack,
+    cls,
+    fields,  # noqa: ANN001
 ) -> None:
     msg = DB.get_message_by_name(name)
     sigs = {s.name: s for s in msg.signals}
@@ -88,8 +139,11 @@ def test_is_in_range_helpers_match_the_dbc_min_max() -> None:
         ("SETPOINT", "ControllerSelect", codec.setpoint_controller_select_is_in_range),
         ("SETPOINT", "PositionSetpoint", codec.setpoint_position_setpoint_is_in_range),
         ("CONTROLLER_STATUS", "NodeState", codec.controller_status_node_state_is_in_range),
-        ("CONTROLLER_STATUS", "ActiveController",
-         codec.controller_status_active_controller_is_in_range),
+        (
+            "CONTROLLER_STATUS",
+            "ActiveController",
+            codec.controller_status_active_controller_is_in_range,
+        ),
     ]
     for mname, sname, fn in cases:
         sig = DB.get_message_by_name(mname).get_signal_by_name(sname)

@@ -8,9 +8,18 @@ from firmware_model.controllers import E_ABS_MAX_UM, LILC_BUFFER_BYTES, Ilc58, L
 from firmware_model.params import PARAM_BY_NAME, Params
 
 UV_PER_V = 1_000_000
-MAX_GAINS = {n: PARAM_BY_NAME[n].max_raw for n in (
-    "ilc_m0_q16", "ilc_m1_q16", "pid_kp_q16", "pid_ki_q16", "pid_kd_q16",
-    "lilc_lp_q16", "lilc_ld_q16")}
+MAX_GAINS = {
+    n: PARAM_BY_NAME[n].max_raw
+    for n in (
+        "ilc_m0_q16",
+        "ilc_m1_q16",
+        "pid_kp_q16",
+        "pid_ki_q16",
+        "pid_kd_q16",
+        "lilc_lp_q16",
+        "lilc_ld_q16",
+    )
+}
 
 
 # ------------------------------------------------------------------ ILC eq. 58
@@ -115,13 +124,21 @@ def test_pid_integrates_out_of_saturation() -> None:
 
 
 def test_pid_accumulators_at_their_limits_saturate_without_overflow() -> None:
-    pid = Pid(Params(**{k: v for k, v in MAX_GAINS.items() if k.startswith("pid")},
-                     pid_tf_q16=PARAM_BY_NAME["pid_tf_q16"].min_raw))
+    pid = Pid(
+        Params(
+            **{k: v for k, v in MAX_GAINS.items() if k.startswith("pid")},
+            pid_tf_q16=PARAM_BY_NAME["pid_tf_q16"].min_raw,
+        )
+    )
     for k in range(200):
         e = E_ABS_MAX_UM if (k // 3) % 2 else -E_ABS_MAX_UM
         de = e - pid.e_prev_um
-        for term in (pid.kp_q16 * e, pid.i_q32 + pid.ki_t_q32 * e,
-                     pid.a_q30 * pid.d_uv, pid.b_q16 * de):
+        for term in (
+            pid.kp_q16 * e,
+            pid.i_q32 + pid.ki_t_q32 * e,
+            pid.a_q30 * pid.d_uv,
+            pid.b_q16 * de,
+        ):
             assert abs(term) < 2**62
         assert abs(pid.step(e)) <= 12 * UV_PER_V
         assert abs(pid.d_uv) <= 24 * UV_PER_V
@@ -206,8 +223,9 @@ def test_a_trial_cut_short_is_not_learned_from() -> None:
 
 def test_feedforward_saturates_at_its_limit() -> None:
     n = 10
-    lilc = LearningIlc(Params(lilc_trial_len=n, lilc_ff_limit_mv=500,
-                              lilc_lp_q16=MAX_GAINS["lilc_lp_q16"]))
+    lilc = LearningIlc(
+        Params(lilc_trial_len=n, lilc_ff_limit_mv=500, lilc_lp_q16=MAX_GAINS["lilc_lp_q16"])
+    )
     for _ in range(5):
         for i in range(n):
             lilc.step(E_ABS_MAX_UM, 1 if i == 0 else 0)

@@ -71,7 +71,9 @@ def test_frame_id_constants_match() -> None:
 def test_cantools_dump_runs_cleanly() -> None:
     r = subprocess.run(
         [sys.executable, "-m", "cantools", "dump", str(dbc.DBC_PATH)],
-        capture_output=True, text=True, timeout=60,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert r.returncode == 0, r.stderr
     assert r.stderr == ""

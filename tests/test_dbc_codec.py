@@ -17,8 +17,11 @@ MESSAGES = [m for m in dbc.load().messages]
 def _raw_values(message, draw):  # noqa: ANN001, ANN202
     out = {}
     for s in message.signals:
-        lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed \
+        lo, hi = (
+            (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1)
+            if s.is_signed
             else (0, (1 << s.length) - 1)
+        )
         out[s.name] = draw(st.integers(lo, hi))
     return out
 

@@ -35,8 +35,7 @@ class TickingFirmware:
             return res
 
         self.cal.request_commit = request_commit  # type: ignore[method-assign]
-        self.adapter = XcpAdapter(XcpSlave(self.cal),
-                                  can.Bus(interface="virtual", channel=channel))
+        self.adapter = XcpAdapter(XcpSlave(self.cal), can.Bus(interface="virtual", channel=channel))
         self._thread = threading.Thread(target=self._run)
 
     def _run(self) -> None:
@@ -73,14 +72,16 @@ def test_get_prints_every_parameter(fw, capsys) -> None:
 
 def test_set_physical_values_changes_them_at_one_tick_and_verifies(fw, capsys) -> None:
     firmware, bus = fw
-    assert main(["gains", "set", "ilc_m0=50", "ilc_m1=50", "pid_kp=120.5", "u_max=11.5",
-                 *bus]) == 0
+    assert main(["gains", "set", "ilc_m0=50", "ilc_m1=50", "pid_kp=120.5", "u_max=11.5", *bus]) == 0
     out = capsys.readouterr().out
     assert "ilc_m0_q16: 60 -> 50 V/m (verified)" in out
     assert "u_max_mv: 12 -> 11.5 V (verified)" in out
     active = firmware.cal.active()
     assert (active.ilc_m0_q16, active.pid_kp_q16, active.u_max_mv) == (
-        50 * Q16, round(120.5 * Q16), 11500)
+        50 * Q16,
+        round(120.5 * Q16),
+        11500,
+    )
 
 
 def test_set_raw_values(fw) -> None:
@@ -102,10 +103,12 @@ def test_rejection_is_one_line_naming_parameter_and_rule(fw, capsys) -> None:
 
 def test_bad_input_is_refused_before_the_bus_is_touched(fw, capsys) -> None:
     firmware, bus = fw
-    for args, text in ((["nosuch=1"], "unknown parameter 'nosuch'"),
-                       (["ilc_m0"], "expected NAME=VALUE"),
-                       (["ilc_m0=abc"], "is not a number"),
-                       (["fb_timeout_periods=2.5"], "not a whole number")):
+    for args, text in (
+        (["nosuch=1"], "unknown parameter 'nosuch'"),
+        (["ilc_m0"], "expected NAME=VALUE"),
+        (["ilc_m0=abc"], "is not a number"),
+        (["fb_timeout_periods=2.5"], "not a whole number"),
+    ):
         assert main(["gains", "set", *args, *bus]) == 2
         assert text in capsys.readouterr().err
     assert firmware.adapter.frames_in == 0
@@ -127,8 +130,9 @@ def test_save_then_load_restores_a_set(fw, tmp_path, capsys) -> None:
 def test_load_rejects_a_file_with_an_unknown_parameter(fw, tmp_path, capsys) -> None:
     firmware, bus = fw
     path = tmp_path / "bad.json"
-    path.write_text(json.dumps({"format": "pneubench-gains", "version": 1,
-                                "params": {"kp": {"raw": 1}}}))
+    path.write_text(
+        json.dumps({"format": "pneubench-gains", "version": 1, "params": {"kp": {"raw": 1}}})
+    )
     assert main(["gains", "load", str(path), *bus]) == 2
     assert "unknown parameter 'kp'" in capsys.readouterr().err
 

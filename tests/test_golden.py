@@ -20,8 +20,7 @@ from make_golden import CASES, case_name, run_case  # noqa: E402
 GOLDEN = json.loads((GOLDEN_DIR / "golden.json").read_text())
 
 
-@pytest.mark.parametrize(("scenario", "controller"), CASES,
-                         ids=[case_name(s, c) for s, c in CASES])
+@pytest.mark.parametrize(("scenario", "controller"), CASES, ids=[case_name(s, c) for s, c in CASES])
 def test_trace_and_metrics_unchanged(tmp_path: Path, scenario: str, controller: str) -> None:
     digest, metrics = run_case(scenario, controller, tmp_path)
     want = GOLDEN[case_name(scenario, controller)]

@@ -11,8 +11,9 @@ from host.metrics import PERIOD_S, compute, frames_lost
 from host.trace import Record
 
 
-def _frames(reference: list[float], position: list[float], drop: set[int] = frozenset()
-            ) -> list[Record]:
+def _frames(
+    reference: list[float], position: list[float], drop: set[int] = frozenset()
+) -> list[Record]:
     db = dbc.load()
     sp = db.get_message_by_frame_id(dbc.SETPOINT_ID)
     fb = db.get_message_by_frame_id(dbc.PLANT_FEEDBACK_ID)
@@ -21,27 +22,60 @@ def _frames(reference: list[float], position: list[float], drop: set[int] = froz
     for k, (r, y) in enumerate(zip(reference, position, strict=True)):
         t = k * PERIOD_S
         c = k & 0xF
-        out.append(Record(t, dbc.SETPOINT_ID, sp.encode(
-            {"Crc": 0, "AliveCounter": c, "Enable": 1, "TrialStart": 0,
-             "ControllerSelect": 1, "PositionSetpoint": r})))
+        out.append(
+            Record(
+                t,
+                dbc.SETPOINT_ID,
+                sp.encode(
+                    {
+                        "Crc": 0,
+                        "AliveCounter": c,
+                        "Enable": 1,
+                        "TrialStart": 0,
+                        "ControllerSelect": 1,
+                        "PositionSetpoint": r,
+                    }
+                ),
+            )
+        )
         if k not in drop:
-            out.append(Record(t, dbc.PLANT_FEEDBACK_ID, fb.encode(
-                {"Crc": 0, "AliveCounter": c, "ValveTimeout": 0, "HardStopContact": 0,
-                 "RodPosition": y, "PressureA": 1e5, "PressureB": 1e5})))
-        out.append(Record(t, dbc.VALVE_COMMAND_ID, vc.encode(
-            {"Crc": 0, "AliveCounter": c, "ValveVoltage": 0.0})))
+            out.append(
+                Record(
+                    t,
+                    dbc.PLANT_FEEDBACK_ID,
+                    fb.encode(
+                        {
+                            "Crc": 0,
+                            "AliveCounter": c,
+                            "ValveTimeout": 0,
+                            "HardStopContact": 0,
+                            "RodPosition": y,
+                            "PressureA": 1e5,
+                            "PressureB": 1e5,
+                        }
+                    ),
+                )
+            )
+        out.append(
+            Record(
+                t,
+                dbc.VALVE_COMMAND_ID,
+                vc.encode({"Crc": 0, "AliveCounter": c, "ValveVoltage": 0.0}),
+            )
+        )
     return out
 
 
-def _step_response(n_before: int, n: int, target: float, tau_s: float,
-                   overshoot: float = 0.0) -> tuple[list[float], list[float]]:
+def _step_response(
+    n_before: int, n: int, target: float, tau_s: float, overshoot: float = 0.0
+) -> tuple[list[float], list[float]]:
     ref = [0.0] * n_before + [target] * n
     pos = [0.0] * n_before
     for k in range(n):
         t = k * PERIOD_S
         y = target * (1 - math.exp(-t / tau_s))
         if overshoot:
-            y += target * overshoot * math.exp(-((t - 0.5) / 0.1) ** 2)
+            y += target * overshoot * math.exp(-(((t - 0.5) / 0.1) ** 2))
         pos.append(y)
     return ref, pos
 
@@ -76,7 +110,7 @@ def test_ise_is_sampled_integral_of_squared_error() -> None:
 
 def test_max_error_after_settling_and_2mm_band() -> None:
     ref, pos = _step_response(10, 400, 0.1, 0.05)
-    pos[300] += 0.0015   # a 1.5 mm blip after settling: inside +-2 mm, outside 2 % band
+    pos[300] += 0.0015  # a 1.5 mm blip after settling: inside +-2 mm, outside 2 % band
     m = compute(_frames(ref, pos))
     assert m["within_2mm"] is True
     assert m["max_abs_error_m"] == pytest.approx(0.0015, abs=2e-6)

@@ -32,8 +32,7 @@ def test_the_schema_is_a_valid_schema() -> None:
 
 @pytest.mark.parametrize("scenario", ["paper-tracking", "repetitive-cycle", str(GAIN_CHANGE)])
 def test_lockstep_runs_follow_the_schema(tmp_path: Path, scenario: str) -> None:
-    res = run(BenchOptions(scenario=load(scenario, duration_s=8.0), out_dir=tmp_path,
-                           plots=False))
+    res = run(BenchOptions(scenario=load(scenario, duration_s=8.0), out_dir=tmp_path, plots=False))
     validate(json.loads(res.metrics_path.read_text()))
 
 
@@ -48,18 +47,31 @@ def test_a_realtime_run_follows_the_schema(tmp_path: Path, monkeypatch) -> None:
         now[0] += dt
 
     monkeypatch.setattr("host.bench.WallClock", lambda: WallClock(perf_counter=perf, sleep=sleep))
-    res = run(BenchOptions(scenario=load("paper-tracking", duration_s=0.5), out_dir=tmp_path,
-                           clock="realtime", plots=False))
+    res = run(
+        BenchOptions(
+            scenario=load("paper-tracking", duration_s=0.5),
+            out_dir=tmp_path,
+            clock="realtime",
+            plots=False,
+        )
+    )
     m = json.loads(res.metrics_path.read_text())
     validate(m)
     assert m["timing"]["bench"]["period_error_ms"]["n"] == 50
 
 
 def test_a_report_follows_the_schema(tmp_path: Path) -> None:
-    res = run(BenchOptions(scenario=load("paper-tracking", duration_s=2.0),
-                           out_dir=tmp_path / "run", plots=False))
-    assert main(["report", str(res.trace_path), "--out", str(tmp_path / "rep"), "--quiet",
-                 "--no-plots"]) == 0
+    res = run(
+        BenchOptions(
+            scenario=load("paper-tracking", duration_s=2.0), out_dir=tmp_path / "run", plots=False
+        )
+    )
+    assert (
+        main(
+            ["report", str(res.trace_path), "--out", str(tmp_path / "rep"), "--quiet", "--no-plots"]
+        )
+        == 0
+    )
     validate(json.loads((tmp_path / "rep" / "metrics.json").read_text()))
 
 

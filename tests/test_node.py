@@ -33,22 +33,28 @@ class Bench:
         self.cs = 0
         self.pos_um = 50_000
 
-    def fb_frame(self, pos_um: int | None = None, counter: int | None = None,
-                 pressure: int = 5000) -> CanFrame:
+    def fb_frame(
+        self, pos_um: int | None = None, counter: int | None = None, pressure: int = 5000
+    ) -> CanFrame:
         if counter is None:
             self.cf = (self.cf + 1) & 0xF
             counter = self.cf
         pos = self.pos_um if pos_um is None else pos_um
-        b = bytearray(codec.plant_feedback_pack(
-            codec.PlantFeedback(0, counter, 0, 0, pos + 1000, pressure, pressure)))
+        b = bytearray(
+            codec.plant_feedback_pack(
+                codec.PlantFeedback(0, counter, 0, 0, pos + 1000, pressure, pressure)
+            )
+        )
         e2e.protect(codec.PLANT_FEEDBACK_FRAME_ID, b, counter)
         return CanFrame(codec.PLANT_FEEDBACK_FRAME_ID, bytes(b))
 
-    def sp_frame(self, sp_um: int = 50_000, enable: int = 1, select: int = 0,
-                 trial: int = 0) -> CanFrame:
+    def sp_frame(
+        self, sp_um: int = 50_000, enable: int = 1, select: int = 0, trial: int = 0
+    ) -> CanFrame:
         self.cs = (self.cs + 1) & 0xF
-        b = bytearray(codec.setpoint_pack(
-            codec.Setpoint(0, self.cs, enable, trial, select, sp_um + 1000)))
+        b = bytearray(
+            codec.setpoint_pack(codec.Setpoint(0, self.cs, enable, trial, select, sp_um + 1000))
+        )
         e2e.protect(codec.SETPOINT_FRAME_ID, b, self.cs)
         return CanFrame(codec.SETPOINT_FRAME_ID, bytes(b))
 

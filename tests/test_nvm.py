@@ -13,8 +13,15 @@ from firmware_model.params import Params
 from host.xcp_adapter import load_calibration, read_nvm, write_nvm_atomic
 
 Q16 = 1 << 16
-CUSTOM = Params(**{**Params().as_dict(), "pid_kp_q16": 150 * Q16, "u_max_mv": 11000,
-                   "ilc_m0_q16": 50 * Q16, "ilc_m1_q16": -40 * Q16})
+CUSTOM = Params(
+    **{
+        **Params().as_dict(),
+        "pid_kp_q16": 150 * Q16,
+        "u_max_mv": 11000,
+        "ilc_m0_q16": 50 * Q16,
+        "ilc_m1_q16": -40 * Q16,
+    }
+)
 
 
 @given(st.binary(max_size=300))

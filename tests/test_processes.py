@@ -68,8 +68,13 @@ def test_the_process_run_writes_the_same_outputs_as_the_bench(tracking_run: Path
     assert (tracking_run / "timing.png").is_file()  # round trip and plant jitter per period
     records = read(tracking_run / "trace.blf")
     ids = {r.can_id for r in records}
-    assert {dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.SETPOINT_ID,
-            dbc.CONTROLLER_STATUS_ID, dbc.CONTROLLER_TIMING_ID} <= ids
+    assert {
+        dbc.PLANT_FEEDBACK_ID,
+        dbc.VALVE_COMMAND_ID,
+        dbc.SETPOINT_ID,
+        dbc.CONTROLLER_STATUS_ID,
+        dbc.CONTROLLER_TIMING_ID,
+    } <= ids
     assert all(e2e.check(r.can_id, r.data) for r in records if r.can_id < 0x7F0)
 
 
@@ -79,8 +84,11 @@ def test_every_node_reports_its_timing(tracking_run: Path) -> None:
         pe = timing[node]["period_error_ms"]
         assert pe["n"] >= 2000 and pe["p50"] <= pe["p99"] <= pe["max"]
         assert isinstance(timing[node]["overruns"], int)
-    for view in (timing["plant"]["reply_latency_ms"], timing["firmware"]["reply_latency_ms"],
-                 timing["bus_reply_latency_ms"]):
+    for view in (
+        timing["plant"]["reply_latency_ms"],
+        timing["firmware"]["reply_latency_ms"],
+        timing["bus_reply_latency_ms"],
+    ):
         assert view["n"] >= 1900 and 0 < view["p50"] <= view["max"]
     reported = timing["firmware_reported"]
     assert reported["frames"] >= 19  # CONTROLLER_TIMING once a second
@@ -88,10 +96,13 @@ def test_every_node_reports_its_timing(tracking_run: Path) -> None:
 
 
 def _start_run(out: Path, *args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(cli("run", "--processes", "--out", str(out), "--quiet",
-                                "--no-plots", *args),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    return subprocess.Popen(
+        cli("run", "--processes", "--out", str(out), "--quiet", "--no-plots", *args),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
 
 
 def _host_has_ticked(out: Path) -> bool:
@@ -102,8 +113,7 @@ def _host_has_ticked(out: Path) -> bool:
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
-def test_a_signal_stops_every_node_cleanly_and_keeps_the_trace(tmp_path: Path,
-                                                               signum: int) -> None:
+def test_a_signal_stops_every_node_cleanly_and_keeps_the_trace(tmp_path: Path, signum: int) -> None:
     out = tmp_path / "run"
     proc = _start_run(out, "--trace", "trace.asc")
     try:
@@ -125,8 +135,18 @@ def test_a_signal_stops_every_node_cleanly_and_keeps_the_trace(tmp_path: Path,
 def _run_killing(tmp_path: Path, node: str) -> tuple[dict, Path]:
     """A 3 s process run in which ``node`` is killed with SIGKILL at t = 1 s: metrics, outputs."""
     out = tmp_path / "run"
-    r = run_cli("run", "--processes", "--duration", "3", "--kill", f"{node}@1.0", "--out",
-                str(out), "--quiet", "--no-plots")
+    r = run_cli(
+        "run",
+        "--processes",
+        "--duration",
+        "3",
+        "--kill",
+        f"{node}@1.0",
+        "--out",
+        str(out),
+        "--quiet",
+        "--no-plots",
+    )
     assert r.returncode == 0, r.stderr
     return metrics_of(out), out
 
@@ -138,8 +158,11 @@ def test_a_killed_firmware_leaves_the_plant_at_0v(tmp_path: Path) -> None:
     assert plant["valve_timeouts"] == 1 and plant["valve_timeout_now"] is True
     assert m["nodes"]["host"]["missing_status"] >= 100  # 1 s and more of silence, counted
     fb = dbc.load().get_message_by_frame_id(dbc.PLANT_FEEDBACK_ID)
-    flags = [fb.decode(r.data)["ValveTimeout"] for r in read(out / "trace.blf")
-             if r.can_id == dbc.PLANT_FEEDBACK_ID]
+    flags = [
+        fb.decode(r.data)["ValveTimeout"]
+        for r in read(out / "trace.blf")
+        if r.can_id == dbc.PLANT_FEEDBACK_ID
+    ]
     assert flags[-1] == 1 and 0 in flags
 
 
@@ -159,15 +182,19 @@ def test_a_killed_host_sends_the_firmware_to_safe(tmp_path: Path) -> None:
     assert fw["state"] == "SAFE" and fw["fault_flags"] & 2  # setpoint timeout
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--kill", "logger@1"], "unknown node"),
-    (["--kill", "firmware@99"], "within the scenario"),
-    (["--kill", "firmware"], "NODE@SECONDS"),
-    (["-i", "virtual", "-c", "x"], "inside one process"),
-    (["--clock", "lockstep"], "wall clock"),
-])
-def test_bad_process_options_are_refused_in_one_line(tmp_path: Path, args: list[str],
-                                                    message: str) -> None:
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--kill", "logger@1"], "unknown node"),
+        (["--kill", "firmware@99"], "within the scenario"),
+        (["--kill", "firmware"], "NODE@SECONDS"),
+        (["-i", "virtual", "-c", "x"], "inside one process"),
+        (["--clock", "lockstep"], "wall clock"),
+    ],
+)
+def test_bad_process_options_are_refused_in_one_line(
+    tmp_path: Path, args: list[str], message: str
+) -> None:
     out = tmp_path / "bad"
     r = run_cli("run", "--processes", "--out", str(out), "--quiet", *args, timeout=60)
     assert r.returncode == 2
@@ -188,8 +215,14 @@ def _env_without_can(home: Path, **extra: str) -> dict[str, str]:
 
 
 def test_a_node_without_bus_options_or_configuration_says_so(tmp_path: Path) -> None:
-    r = subprocess.run(cli("plant", "--duration", "1"), capture_output=True, text=True,
-                       timeout=60, cwd=tmp_path, env=_env_without_can(tmp_path))
+    r = subprocess.run(
+        cli("plant", "--duration", "1"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+        env=_env_without_can(tmp_path),
+    )
     assert r.returncode == 2
     assert "no CAN bus given" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
@@ -213,14 +246,18 @@ def bus_server() -> Iterator[BusServer]:
 
 
 def test_run_processes_joins_the_bus_python_can_configuration_names(
-        tmp_path: Path, bus_server: BusServer) -> None:
+    tmp_path: Path, bus_server: BusServer
+) -> None:
     url = bus_server.url
     assert url.startswith("ws://127.0.0.1:")
     out = tmp_path / "joined"
-    r = subprocess.run(cli("run", "--processes", "--duration", "1", "--out", str(out),
-                           "--quiet", "--no-plots"),
-                       capture_output=True, text=True, timeout=HANG_S,
-                       env=_env_without_can(tmp_path, CAN_INTERFACE="remote", CAN_CHANNEL=url))
+    r = subprocess.run(
+        cli("run", "--processes", "--duration", "1", "--out", str(out), "--quiet", "--no-plots"),
+        capture_output=True,
+        text=True,
+        timeout=HANG_S,
+        env=_env_without_can(tmp_path, CAN_INTERFACE="remote", CAN_CHANNEL=url),
+    )
     assert r.returncode == 0, r.stderr
     m = metrics_of(out)
     assert m["bus"] == {"interface": "remote", "channel": url}
@@ -239,11 +276,15 @@ def test_the_bus_server_listens_on_loopback_only(bus_server: BusServer) -> None:
 
 
 def test_a_node_whose_bus_server_dies_says_so_in_one_line_and_keeps_its_figures(
-        tmp_path: Path, bus_server: BusServer) -> None:
+    tmp_path: Path, bus_server: BusServer
+) -> None:
     stats = tmp_path / "plant.json"
-    plant = subprocess.Popen(cli("plant", "-i", "remote", "-c", bus_server.url, "--stats",
-                                 str(stats)),
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    plant = subprocess.Popen(
+        cli("plant", "-i", "remote", "-c", bus_server.url, "--stats", str(stats)),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         wait_for(stats.exists, "the plant's first figures")
         bus_server.proc.terminate()
@@ -261,15 +302,22 @@ def test_a_node_whose_bus_server_dies_says_so_in_one_line_and_keeps_its_figures(
 
 def test_nodes_take_a_python_can_config_context(tmp_path: Path, bus_server: BusServer) -> None:
     """``--config-context BENCH`` reads ``CAN_INTERFACE_BENCH``/``CAN_CHANNEL_BENCH``."""
-    env = _env_without_can(tmp_path, CAN_INTERFACE_BENCH="remote",
-                           CAN_CHANNEL_BENCH=bus_server.url)
-    plant = subprocess.Popen(cli("plant", "--config-context", "BENCH"),
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    env = _env_without_can(tmp_path, CAN_INTERFACE_BENCH="remote", CAN_CHANNEL_BENCH=bus_server.url)
+    plant = subprocess.Popen(
+        cli("plant", "--config-context", "BENCH"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
     try:
         trace = tmp_path / "five.log"
-        r = subprocess.run(cli("log", str(trace), "--config-context", "BENCH",
-                               "--max-frames", "5"),
-                           capture_output=True, text=True, timeout=HANG_S, env=env)
+        r = subprocess.run(
+            cli("log", str(trace), "--config-context", "BENCH", "--max-frames", "5"),
+            capture_output=True,
+            text=True,
+            timeout=HANG_S,
+            env=env,
+        )
         assert r.returncode == 0, r.stderr
         records = read(trace)
         assert len(records) == 5 and {x.can_id for x in records} == {dbc.PLANT_FEEDBACK_ID}
@@ -278,11 +326,17 @@ def test_nodes_take_a_python_can_config_context(tmp_path: Path, bus_server: BusS
         plant.wait(timeout=30)
 
 
-def test_report_of_a_process_trace_agrees_with_the_run(tracking_run: Path, tmp_path: Path
-                                                       ) -> None:
+def test_report_of_a_process_trace_agrees_with_the_run(tracking_run: Path, tmp_path: Path) -> None:
     """Frames of one period at different phases land in one tick (anchored on the plant's)."""
-    r = run_cli("report", str(tracking_run / "trace.blf"), "--out", str(tmp_path), "--quiet",
-                "--no-plots", timeout=60)
+    r = run_cli(
+        "report",
+        str(tracking_run / "trace.blf"),
+        "--out",
+        str(tmp_path),
+        "--quiet",
+        "--no-plots",
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
     rep, run = metrics_of(tmp_path), metrics_of(tracking_run)
     for key in ("rise_time_s", "overshoot_pct", "settling_time_s", "within_2mm"):

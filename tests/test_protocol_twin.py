@@ -23,10 +23,16 @@ def test_frame_ids_lengths_and_data_ids() -> None:
         (dbc.PLANT_FEEDBACK_ID, codec.PLANT_FEEDBACK_FRAME_ID, codec.PLANT_FEEDBACK_LENGTH),
         (dbc.VALVE_COMMAND_ID, codec.VALVE_COMMAND_FRAME_ID, codec.VALVE_COMMAND_LENGTH),
         (dbc.SETPOINT_ID, codec.SETPOINT_FRAME_ID, codec.SETPOINT_LENGTH),
-        (dbc.CONTROLLER_STATUS_ID, codec.CONTROLLER_STATUS_FRAME_ID,
-         codec.CONTROLLER_STATUS_LENGTH),
-        (dbc.CONTROLLER_TIMING_ID, codec.CONTROLLER_TIMING_FRAME_ID,
-         codec.CONTROLLER_TIMING_LENGTH),
+        (
+            dbc.CONTROLLER_STATUS_ID,
+            codec.CONTROLLER_STATUS_FRAME_ID,
+            codec.CONTROLLER_STATUS_LENGTH,
+        ),
+        (
+            dbc.CONTROLLER_TIMING_ID,
+            codec.CONTROLLER_TIMING_FRAME_ID,
+            codec.CONTROLLER_TIMING_LENGTH,
+        ),
     ):
         assert fw_id == frame_id
         assert fw_len == dbc.load().get_message_by_frame_id(frame_id).length
@@ -34,12 +40,15 @@ def test_frame_ids_lengths_and_data_ids() -> None:
 
 
 def test_value_codes() -> None:
-    assert {n: getattr(node, f"STATE_{n}") for n in NodeState.__members__} == \
-        {s.name: s.value for s in NodeState}
+    assert {n: getattr(node, f"STATE_{n}") for n in NodeState.__members__} == {
+        s.name: s.value for s in NodeState
+    }
     assert node.STATE_NAMES == tuple(s.name for s in sorted(NodeState))
-    assert {"ILC": controllers.CTRL_ILC, "PID": controllers.CTRL_PID,
-            "LEARNING_ILC": controllers.CTRL_LEARNING_ILC} == \
-        {c.name: c.value for c in Controller}
+    assert {
+        "ILC": controllers.CTRL_ILC,
+        "PID": controllers.CTRL_PID,
+        "LEARNING_ILC": controllers.CTRL_LEARNING_ILC,
+    } == {c.name: c.value for c in Controller}
     assert codec.CONTROLLER_SELECT_RAW_MAX == max(Controller)
     assert codec.NODE_STATE_RAW_MAX == max(NodeState)
     assert {t.name: t.value for t in Trigger} == {"TIMER": 0, "FRAME": 1}

@@ -32,8 +32,9 @@ class FakeTime:
 class FakeBus:
     """recv(timeout) advances the fake clock to the next scheduled arrival or by the timeout."""
 
-    def __init__(self, now: FakeTime, arrivals: list[tuple[float, can.Message]] | None = None
-                 ) -> None:
+    def __init__(
+        self, now: FakeTime, arrivals: list[tuple[float, can.Message]] | None = None
+    ) -> None:
         self.now = now
         self.arrivals = sorted(arrivals or [], key=lambda a: a[0])
         self.sent: list[tuple[float, can.Message]] = []
@@ -82,8 +83,9 @@ def test_the_loop_ticks_on_the_grid_until_its_end() -> None:
     now = FakeTime(T0 + 0.0005)
     loop = Recorder(FakeBus(now), clock(now), end_t=T0 + 0.1)
     stats = loop.run()
-    assert [(t - T0) * 1e3 for _, t in loop.at] == pytest.approx([10.0 * i for i in range(1, 10)],
-                                                                 abs=1e-3)
+    assert [(t - T0) * 1e3 for _, t in loop.at] == pytest.approx(
+        [10.0 * i for i in range(1, 10)], abs=1e-3
+    )
     assert stats["ticks"] == 9 and stats["overruns"] == 0 and stats["stopped_by"] == "end"
     assert stats["period_error_ms"]["max"] == 0.0
 
@@ -117,6 +119,7 @@ def test_a_stop_signal_ends_the_loop_with_final_figures() -> None:
             if len(self.at) == 3:
                 stop.set()
             return True
+
     stats = StopAtThird(FakeBus(now), clock(now), stop=stop).run()
     assert stats["ticks"] == 3 and stats["stopped_by"].startswith("signal")
 
@@ -171,19 +174,27 @@ def test_the_plant_measures_the_round_trip_and_holds_the_newest_command() -> Non
 
 
 def _feedback(counter: int, pos_um: int = 50_000) -> can.Message:
-    data = bytearray(codec.plant_feedback_pack(
-        codec.PlantFeedback(0, counter, 0, 0, pos_um + 1000, 5000, 5000)))
+    data = bytearray(
+        codec.plant_feedback_pack(codec.PlantFeedback(0, counter, 0, 0, pos_um + 1000, 5000, 5000))
+    )
     e2e.protect(dbc.PLANT_FEEDBACK_ID, data, counter)
     return can.Message(arbitration_id=dbc.PLANT_FEEDBACK_ID, data=data, is_extended_id=False)
 
 
-def _firmware(now: FakeTime, arrivals: list[tuple[float, can.Message]], trigger: str,
-              phase_s: float) -> tuple[FirmwareProgram, FakeBus]:
+def _firmware(
+    now: FakeTime, arrivals: list[tuple[float, can.Message]], trigger: str, phase_s: float
+) -> tuple[FirmwareProgram, FakeBus]:
     bus = FakeBus(now, arrivals)
     driver = QueuedDriver(bus)  # type: ignore[arg-type]
     node = FirmwareNode(driver)
-    return FirmwareProgram(bus, node, driver, clock(now, phase_s), trigger=trigger,  # type: ignore[arg-type]
-                           end_t=T0 + 0.1), bus
+    return FirmwareProgram(
+        bus,
+        node,
+        driver,
+        clock(now, phase_s),
+        trigger=trigger,  # type: ignore[arg-type]
+        end_t=T0 + 0.1,
+    ), bus
 
 
 def test_the_frame_trigger_replies_on_arrival_and_its_timer_covers_silence() -> None:
@@ -211,8 +222,9 @@ def test_the_timer_trigger_uses_the_newest_position_at_its_tick() -> None:
 
 
 def _status(counter: int, state: int) -> can.Message:
-    data = bytearray(codec.controller_status_pack(
-        codec.ControllerStatus(0, counter, state, 0, 0, 0, 0, 0, 0)))
+    data = bytearray(
+        codec.controller_status_pack(codec.ControllerStatus(0, counter, state, 0, 0, 0, 0, 0, 0))
+    )
     e2e.protect(dbc.CONTROLLER_STATUS_ID, data, counter)
     return can.Message(arbitration_id=dbc.CONTROLLER_STATUS_ID, data=data, is_extended_id=False)
 

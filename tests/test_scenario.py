@@ -18,8 +18,13 @@ def test_shipped_scenarios_load() -> None:
         assert sc.n_ticks == round(sc.duration_s / PERIOD_S)
         assert all(0.0 <= r <= 0.2 for r in sc.reference)
         assert sc.plant, f"{name} must state its plant assumptions"
-        for key in ("orientation", "initial_p_a_pa", "initial_p_b_pa",
-                    "initial_t_a_k", "initial_t_b_k"):
+        for key in (
+            "orientation",
+            "initial_p_a_pa",
+            "initial_p_b_pa",
+            "initial_t_a_k",
+            "initial_t_b_k",
+        ):
             assert key in sc.plant, f"{name} must state {key}"
 
 
@@ -37,8 +42,7 @@ def test_repetitive_cycle_trials_are_one_cycle_each() -> None:
 
 
 def test_ramp_starts_from_previous_value() -> None:
-    sc = parse({"name": "r", "start_m": 0.05,
-                "reference": [{"ramp_to": 0.15, "for_s": 0.1}]})
+    sc = parse({"name": "r", "start_m": 0.05, "reference": [{"ramp_to": 0.15, "for_s": 0.1}]})
     assert sc.reference[0] == pytest.approx(0.06)
     assert sc.reference[9] == pytest.approx(0.15)
 

@@ -42,7 +42,7 @@ def test_late_and_missing_feedback_are_counted_from_the_first_frame() -> None:
     for n in (0, 0, 1, 1, 0, 2, 1, 0, 0, 1):  # two empty ticks before the first frame: not counted
         tm.close_tick(n)
     assert tm.missing == 3  # the 0s after the first frame
-    assert tm.late == 1     # the 2 right after an empty tick
+    assert tm.late == 1  # the 2 right after an empty tick
 
 
 class _Harness:
@@ -53,8 +53,11 @@ class _Harness:
 
     def tick_with_feedback(self) -> None:
         self.counter = (self.counter + 1) & 0xF
-        b = bytearray(codec.plant_feedback_pack(
-            codec.PlantFeedback(0, self.counter, 0, 0, 51_000, 5000, 5000)))
+        b = bytearray(
+            codec.plant_feedback_pack(
+                codec.PlantFeedback(0, self.counter, 0, 0, 51_000, 5000, 5000)
+            )
+        )
         e2e.protect(codec.PLANT_FEEDBACK_FRAME_ID, b, self.counter)
         self.drv.rx.append(CanFrame(codec.PLANT_FEEDBACK_FRAME_ID, bytes(b)))
         self.node.tick()

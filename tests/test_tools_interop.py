@@ -49,8 +49,12 @@ from firmware_model import e2e
 from host.trace import Record, read
 
 DBC_FILE = str(dbc.DBC_PATH)
-CYCLIC_IDS = (dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.SETPOINT_ID,
-              dbc.CONTROLLER_STATUS_ID)
+CYCLIC_IDS = (
+    dbc.PLANT_FEEDBACK_ID,
+    dbc.VALVE_COMMAND_ID,
+    dbc.SETPOINT_ID,
+    dbc.CONTROLLER_STATUS_ID,
+)
 HOLD_M = 0.05
 SCENARIO = f"""\
 name = "interop-hold"
@@ -128,8 +132,9 @@ def live_bench(tmp_path_factory):
         plant.wait_ready()
         firmware.wait_ready()
         epoch = math.ceil((time.time() + EPOCH_LEAD_S) * 100) / 100
-        host = procs.start("host", cli("host", *bus, "--scenario", str(scenario),
-                                       "--epoch", f"{epoch:.2f}"))
+        host = procs.start(
+            "host", cli("host", *bus, "--scenario", str(scenario), "--epoch", f"{epoch:.2f}")
+        )
         assert host.wait() == 0, host.describe()  # the host stops at the scenario's end
         assert plant.stop(signal.SIGTERM) == 0, plant.describe()
         assert firmware.stop(signal.SIGTERM) == 0, firmware.describe()
@@ -179,15 +184,18 @@ def test_alive_counters_in_can_logger_trace_step_by_one_so_no_frame_was_lost(liv
         counter = r.data[1] & 0x0F
         if r.can_id in last:
             assert counter == (last[r.can_id] + 1) % 16, (
-                f"{protected[r.can_id]}: alive counter {last[r.can_id]} then {counter}")
+                f"{protected[r.can_id]}: alive counter {last[r.can_id]} then {counter}"
+            )
         last[r.can_id] = counter
 
 
 def test_can_logger_has_every_setpoint_the_host_sent_at_the_scenario_value(live_bench):
-    sig = dbc.load().get_message_by_frame_id(dbc.SETPOINT_ID).get_signal_by_name(
-        "PositionSetpoint")
-    setpoints = [dbc.load().decode_message(r.can_id, r.data)["PositionSetpoint"]
-                 for r in read(live_bench["can_logger_trace"]) if r.can_id == dbc.SETPOINT_ID]
+    sig = dbc.load().get_message_by_frame_id(dbc.SETPOINT_ID).get_signal_by_name("PositionSetpoint")
+    setpoints = [
+        dbc.load().decode_message(r.can_id, r.data)["PositionSetpoint"]
+        for r in read(live_bench["can_logger_trace"])
+        if r.can_id == dbc.SETPOINT_ID
+    ]
     sent = live_bench["host"]["setpoints_sent"]
     assert sent > 0
     assert len(setpoints) == sent
@@ -195,9 +203,11 @@ def test_can_logger_has_every_setpoint_the_host_sent_at_the_scenario_value(live_
 
 
 def test_can_logger_trace_shows_the_firmware_running_the_loop(live_bench):
-    states = {str(dbc.load().decode_message(r.can_id, r.data)["NodeState"])
-              for r in read(live_bench["can_logger_trace"])
-              if r.can_id == dbc.CONTROLLER_STATUS_ID}
+    states = {
+        str(dbc.load().decode_message(r.can_id, r.data)["NodeState"])
+        for r in read(live_bench["can_logger_trace"])
+        if r.can_id == dbc.CONTROLLER_STATUS_ID
+    }
     assert "RUN" in states, states
 
 
@@ -217,8 +227,9 @@ def test_can_logger_killed_by_sigterm_does_not_close_its_file(procs, tmp_path):
     """
     url = _bus_server(procs)
     trace = tmp_path / "killed.blf"
-    logger = procs.start("can.logger", module("can.logger", "-i", "remote", "-c", url,
-                                              "-f", str(trace)))
+    logger = procs.start(
+        "can.logger", module("can.logger", "-i", "remote", "-c", url, "-f", str(trace))
+    )
     logger.wait_line(lambda ln: ln.startswith("Connected to"))
     with can.Bus(interface="remote", channel=url) as bus:
         for k in range(20):
@@ -234,23 +245,44 @@ def test_can_logger_killed_by_sigterm_does_not_close_its_file(procs, tmp_path):
 def lockstep_trace(tmp_path_factory) -> Path:
     """A candump-format trace of the in-process lock-step bench (1 s, 400 frames)."""
     out = tmp_path_factory.mktemp("lockstep")
-    proc = subprocess.run(cli("run", "--out", str(out), "--trace", "trace.log", "--duration",
-                              "1", "--no-plots", "--quiet"),
-                          cwd=ROOT, capture_output=True, text=True, timeout=HANG_S)
+    proc = subprocess.run(
+        cli(
+            "run",
+            "--out",
+            str(out),
+            "--trace",
+            "trace.log",
+            "--duration",
+            "1",
+            "--no-plots",
+            "--quiet",
+        ),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=HANG_S,
+    )
     assert proc.returncode == 0, proc.stderr
     return out / "trace.log"
 
 
 def _cantools_decode(trace: Path, *options: str) -> str:
     with open(trace, "rb") as stdin:
-        proc = subprocess.run(module("cantools", "decode", *options, DBC_FILE), stdin=stdin,
-                              cwd=ROOT, capture_output=True, timeout=HANG_S)
+        proc = subprocess.run(
+            module("cantools", "decode", *options, DBC_FILE),
+            stdin=stdin,
+            cwd=ROOT,
+            capture_output=True,
+            timeout=HANG_S,
+        )
     assert proc.returncode == 0, proc.stderr.decode(errors="replace")
     return proc.stdout.decode()
 
 
-DECODED_LINE = re.compile(r"^(?P<frame>\(\S+\) \S+ (?P<id>[0-9A-F]{3})#(?P<data>[0-9A-F]*)"
-                          r"(?: [RT])?) :: (?P<name>\w+)\((?P<signals>.*)\)$")
+DECODED_LINE = re.compile(
+    r"^(?P<frame>\(\S+\) \S+ (?P<id>[0-9A-F]{3})#(?P<data>[0-9A-F]*)"
+    r"(?: [RT])?) :: (?P<name>\w+)\((?P<signals>.*)\)$"
+)
 
 
 def test_cantools_decode_names_every_frame_and_signal_as_the_bench_decodes_them(lockstep_trace):
@@ -325,9 +357,14 @@ def test_cantools_monitor_shows_the_live_bench_frames_decoded_and_quits_on_q(pro
     monitor = procs.start_pty("cantools monitor", module("cantools", "monitor", *bus, DBC_FILE))
     db = dbc.load()
     wanted = [dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID]
-    words = [w.encode() for cid in wanted
-             for w in (db.get_message_by_frame_id(cid).name + "(",
-                       *(s.name + ":" for s in db.get_message_by_frame_id(cid).signals))]
+    words = [
+        w.encode()
+        for cid in wanted
+        for w in (
+            db.get_message_by_frame_id(cid).name + "(",
+            *(s.name + ":" for s in db.get_message_by_frame_id(cid).signals),
+        )
+    ]
     monitor.wait_screen(lambda screen: all(w in screen for w in words))
     monitor.type(b"q")
     assert monitor.wait() == 0

@@ -42,7 +42,10 @@ def test_candump_log_decodes_with_cantools_cli(tmp_path: Path) -> None:
     _write(path)
     proc = subprocess.run(
         [sys.executable, "-m", "cantools", "decode", str(dbc.DBC_PATH)],
-        input=path.read_text(), capture_output=True, text=True, check=True,
+        input=path.read_text(),
+        capture_output=True,
+        text=True,
+        check=True,
     )
     assert proc.stdout.count("PLANT_FEEDBACK(") == 50
     assert "RodPosition:" in proc.stdout

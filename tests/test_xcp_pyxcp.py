@@ -120,9 +120,11 @@ def test_out_of_range_value_is_rejected_naming_parameter_and_range(slave, host_b
 
 
 def test_unstable_gains_are_rejected_with_the_eq52_rule(slave, host_bus, cal) -> None:
-    cases = [({"ilc_m0_q16": 0}, "ilc_m0_q16", Rule.RHO, "rho(I - MP)"),
-             ({"ilc_m0_q16": 20000 * Q16, "ilc_m1_q16": 0}, "ilc_m1_q16", Rule.SIGMA, "sigma"),
-             ({"ilc_m0_q16": 61 * Q16}, "ilc_m0_q16", Rule.SATURATION, "u_max / 0.2 m = 60")]
+    cases = [
+        ({"ilc_m0_q16": 0}, "ilc_m0_q16", Rule.RHO, "rho(I - MP)"),
+        ({"ilc_m0_q16": 20000 * Q16, "ilc_m1_q16": 0}, "ilc_m1_q16", Rule.SIGMA, "sigma"),
+        ({"ilc_m0_q16": 61 * Q16}, "ilc_m0_q16", Rule.SATURATION, "u_max / 0.2 m = 60"),
+    ]
     for changes, param, rule, text in cases:
         with pytest.raises(gains.GainsRejected) as info:
             gains.push(host_bus, changes, tick=cal.take_commit, timeout=TIMEOUT)
@@ -147,8 +149,11 @@ def test_download_without_unlock_answers_access_locked(slave, host_bus, cal, cha
 
     monitor = can.Bus(interface="virtual", channel=channel)
     try:
-        master = Master("can", config=gains._pyxcp_config(TIMEOUT, lambda s: s),
-                        transport_layer_interface=host_bus)
+        master = Master(
+            "can",
+            config=gains._pyxcp_config(TIMEOUT, lambda s: s),
+            transport_layer_interface=host_bus,
+        )
         with master:
             master.connect()
             master.setMta(PARAM_BY_NAME["pid_kp_q16"].address)
@@ -178,8 +183,12 @@ def test_lost_frames_mid_write_leave_the_active_set_intact(cal, channel, host_bu
     adapter = start(cal, channel, drop=drop)
     try:
         with pytest.raises(gains.XcpCommError):
-            gains.push(host_bus, {"pid_kp_q16": 300 * Q16, "pid_ki_q16": 30 * Q16},
-                       tick=cal.take_commit, timeout=TIMEOUT)
+            gains.push(
+                host_bus,
+                {"pid_kp_q16": 300 * Q16, "pid_ki_q16": 30 * Q16},
+                tick=cal.take_commit,
+                timeout=TIMEOUT,
+            )
         assert cal.take_commit() is None
         assert cal.active() == Params()
     finally:
@@ -195,8 +204,7 @@ def test_disconnect_mid_write_leaves_the_active_set_intact(slave, host_bus, cal)
     assert cal.take_commit() is None
     assert cal.active() == Params()
     # the next session starts from the active set: its commit carries none of the leftovers
-    result = gains.push(host_bus, {"pid_ki_q16": 11 * Q16}, tick=cal.take_commit,
-                        timeout=TIMEOUT)
+    result = gains.push(host_bus, {"pid_ki_q16": 11 * Q16}, tick=cal.take_commit, timeout=TIMEOUT)
     assert result.after.pid_kp_q16 == Params().pid_kp_q16
     assert result.after.pid_ki_q16 == 11 * Q16
 
@@ -266,12 +274,14 @@ def test_store_writes_the_nvm_file(cal, channel, host_bus, tmp_path) -> None:
     from host.xcp_adapter import load_calibration
 
     path = tmp_path / "cal.nvm"
-    adapter = XcpAdapter(XcpSlave(cal), can.Bus(interface="virtual", channel=channel),
-                         nvm_path=path)
+    adapter = XcpAdapter(
+        XcpSlave(cal), can.Bus(interface="virtual", channel=channel), nvm_path=path
+    )
     adapter.start()
     try:
-        gains.push(host_bus, {"pid_kd_q16": 2 * Q16}, tick=cal.take_commit, timeout=TIMEOUT,
-                   store=True)
+        gains.push(
+            host_bus, {"pid_kd_q16": 2 * Q16}, tick=cal.take_commit, timeout=TIMEOUT, store=True
+        )
     finally:
         adapter.stop()
     assert load_calibration(path).active() == cal.active()

@@ -84,7 +84,7 @@ def test_upload_reads_every_parameter_at_its_address() -> None:
     s = connected()
     img = bytes(pack_image(s.calibration.active()))
     for p in PARAM_BY_NAME.values():
-        assert s.handle(short_upload(p.size, p.address)) == OK + img[p.offset:p.offset + p.size]
+        assert s.handle(short_upload(p.size, p.address)) == OK + img[p.offset : p.offset + p.size]
 
 
 def test_upload_advances_the_mta() -> None:
@@ -200,8 +200,9 @@ def test_rejected_commit_answers_out_of_range_with_rule_and_row() -> None:
     m0 = PARAM_BY_NAME["ilc_m0_q16"]
     s.handle(set_mta(m0.address))
     s.handle(download(struct.pack("<i", 0)))
-    assert s.handle(COPY_COMMIT) == err(xs.Err.OUT_OF_RANGE,
-                                        bytes([Rule.RHO, param_index("ilc_m0_q16")]))
+    assert s.handle(COPY_COMMIT) == err(
+        xs.Err.OUT_OF_RANGE, bytes([Rule.RHO, param_index("ilc_m0_q16")])
+    )
     assert s.calibration.take_commit() is None
 
 

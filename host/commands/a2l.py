@@ -9,12 +9,18 @@ from pathlib import Path
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "a2l", help="write the A2L file (ASAP2) for XCP calibration tools",
+        "a2l",
+        help="write the A2L file (ASAP2) for XCP calibration tools",
         description="Write an A2L file describing every calibration parameter (address, "
         "type, scaling, limits) and the XCP-on-CAN connection, from the parameter table.",
     )
-    p.add_argument("--out", type=Path, default=None, metavar="FILE",
-                   help="output file (default: standard output)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="output file (default: standard output)",
+    )
     p.set_defaults(func=_do_a2l)
 
 

@@ -17,15 +17,24 @@ DEFAULT_PORT = 54701
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "bus-server", help="serve a shared CAN bus to processes (python-can-remote, 127.0.0.1)",
+        "bus-server",
+        help="serve a shared CAN bus to processes (python-can-remote, 127.0.0.1)",
         description="Start a python-can-remote server with a virtual backend, bound to "
         "127.0.0.1 only. Clients: -i remote -c ws://127.0.0.1:PORT/. Prints the channel URL "
         "on its first line; stops on SIGINT/SIGTERM.",
     )
-    p.add_argument("--port", type=int, default=DEFAULT_PORT,
-                   help=f"TCP port (default {DEFAULT_PORT}; 0 picks a free one)")
-    p.add_argument("--channel", default="pneubench", metavar="NAME",
-                   help="name of the virtual channel behind the server")
+    p.add_argument(
+        "--port",
+        type=int,
+        default=DEFAULT_PORT,
+        help=f"TCP port (default {DEFAULT_PORT}; 0 picks a free one)",
+    )
+    p.add_argument(
+        "--channel",
+        default="pneubench",
+        metavar="NAME",
+        help="name of the virtual channel behind the server",
+    )
     p.set_defaults(func=_do_bus_server)
 
 
@@ -43,6 +52,7 @@ def _do_bus_server(args: argparse.Namespace) -> int:
 
     def stop(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
+
     signal.signal(signal.SIGTERM, stop)
     announce(f"ws://{LOOPBACK}:{server.server_port}/")
     try:

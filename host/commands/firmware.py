@@ -10,24 +10,43 @@ from host.nodes.firmware import FRAME_WATCHDOG_PHASE_S, TIMER_PHASE_S, TRIGGERS
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "firmware", help="run the firmware node on a CAN bus",
+        "firmware",
+        help="run the firmware node on a CAN bus",
         description="Run the fixed-point controller as a CAN node on any python-can bus, "
         "100 Hz on the wall clock (PLANT_FEEDBACK and SETPOINT in, VALVE_COMMAND and "
         "CONTROLLER_STATUS out), with its XCP slave on the same connection. Prints 'ready' "
         "once on the bus and its figures as JSON at the end.",
     )
-    p.add_argument("--trigger", choices=TRIGGERS, default="timer",
-                   help="timer: step at its own 100 Hz tick on the newest position (default); "
-                   "frame: step on each PLANT_FEEDBACK arrival")
-    p.add_argument("--phase-ms", type=float, default=None, metavar="MS",
-                   help=f"offset of the timer in the 10 ms grid (default {TIMER_PHASE_S * 1e3:g} "
-                   f"for timer, {FRAME_WATCHDOG_PHASE_S * 1e3:g} for the frame trigger's "
-                   "fallback tick)")
-    p.add_argument("--scenario", default=None, metavar="NAME|FILE",
-                   help="boot with this scenario's [gains] (default: the parameter table's)")
-    p.add_argument("--nvm", type=Path, default=None, metavar="FILE",
-                   help="boot from this NVM image (missing or corrupt: defaults and fault flag); "
-                   "the target of `gains set --store`")
+    p.add_argument(
+        "--trigger",
+        choices=TRIGGERS,
+        default="timer",
+        help="timer: step at its own 100 Hz tick on the newest position (default); "
+        "frame: step on each PLANT_FEEDBACK arrival",
+    )
+    p.add_argument(
+        "--phase-ms",
+        type=float,
+        default=None,
+        metavar="MS",
+        help=f"offset of the timer in the 10 ms grid (default {TIMER_PHASE_S * 1e3:g} "
+        f"for timer, {FRAME_WATCHDOG_PHASE_S * 1e3:g} for the frame trigger's "
+        "fallback tick)",
+    )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME|FILE",
+        help="boot with this scenario's [gains] (default: the parameter table's)",
+    )
+    p.add_argument(
+        "--nvm",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="boot from this NVM image (missing or corrupt: defaults and fault flag); "
+        "the target of `gains set --store`",
+    )
     p.add_argument("--no-xcp", action="store_true", help="do not answer XCP")
     from host.nodes.cli import add_node_options
 
@@ -46,8 +65,10 @@ def _do_firmware(args: argparse.Namespace) -> int:
     from host.xcp_adapter import XcpAdapter, load_calibration
 
     if args.nvm is not None and args.scenario is not None:
-        raise ValueError("--nvm boots the firmware from its NVM image; --scenario's [gains] "
-                         "would be ignored: use one or the other")
+        raise ValueError(
+            "--nvm boots the firmware from its NVM image; --scenario's [gains] "
+            "would be ignored: use one or the other"
+        )
     if args.nvm is not None:
         cal = load_calibration(args.nvm)
     else:
@@ -60,8 +81,21 @@ def _do_firmware(args: argparse.Namespace) -> int:
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
         driver = QueuedDriver(bus)
         node = FirmwareNode(driver, params=cal.active(), calibration=cal)
-        xcp = None if args.no_xcp else XcpAdapter(XcpSlave(cal), bus, nvm_path=args.nvm,
-                                                  filter_bus=False)
-        return FirmwareProgram(bus, node, driver, GridClock(phase_ms / 1e3),
-                               trigger=args.trigger, xcp=xcp, stop=stop, stats=stats, end_t=end)
+        xcp = (
+            None
+            if args.no_xcp
+            else XcpAdapter(XcpSlave(cal), bus, nvm_path=args.nvm, filter_bus=False)
+        )
+        return FirmwareProgram(
+            bus,
+            node,
+            driver,
+            GridClock(phase_ms / 1e3),
+            trigger=args.trigger,
+            xcp=xcp,
+            stop=stop,
+            stats=stats,
+            end_t=end,
+        )
+
     return run_node(args, make)

@@ -23,7 +23,8 @@ from host.busopts import add_bus_options, bus_kwargs, open_bus
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "gains", help="read or change the firmware's calibration over XCP",
+        "gains",
+        help="read or change the firmware's calibration over XCP",
         description="Read, change, save and load calibration parameters of a running "
         "firmware through XCP on CAN (pyxcp).",
     )
@@ -31,8 +32,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     sub.required = True
 
     def common(q: argparse.ArgumentParser) -> None:
-        q.add_argument("--timeout", type=float, default=0.5, metavar="S",
-                       help="XCP response timeout per command (default 0.5 s)")
+        q.add_argument(
+            "--timeout",
+            type=float,
+            default=0.5,
+            metavar="S",
+            help="XCP response timeout per command (default 0.5 s)",
+        )
         add_bus_options(q)
 
     g = sub.add_parser("get", help="print the active parameter set")
@@ -40,12 +46,21 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     common(g)
 
     s = sub.add_parser("set", help="write, commit and verify parameters")
-    s.add_argument("assignments", nargs="+", metavar="NAME=VALUE",
-                   help="physical value in the table's unit (raw integer with --raw)")
+    s.add_argument(
+        "assignments",
+        nargs="+",
+        metavar="NAME=VALUE",
+        help="physical value in the table's unit (raw integer with --raw)",
+    )
     s.add_argument("--raw", action="store_true", help="VALUEs are raw integers")
     s.add_argument("--store", action="store_true", help="also write the new set to NVM")
-    s.add_argument("--apply-timeout", type=float, default=1.0, metavar="S",
-                   help="longest wait for the firmware tick that applies the commit")
+    s.add_argument(
+        "--apply-timeout",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="longest wait for the firmware tick that applies the commit",
+    )
     common(s)
 
     v = sub.add_parser("save", help="save the active set to a JSON file")
@@ -55,8 +70,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     ld = sub.add_parser("load", help="push a set saved by 'gains save'")
     ld.add_argument("file", metavar="FILE")
     ld.add_argument("--store", action="store_true", help="also write the new set to NVM")
-    ld.add_argument("--apply-timeout", type=float, default=1.0, metavar="S",
-                    help="longest wait for the firmware tick that applies the commit")
+    ld.add_argument(
+        "--apply-timeout",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="longest wait for the firmware tick that applies the commit",
+    )
     common(ld)
 
     p.set_defaults(func=_do_gains)
@@ -100,8 +120,9 @@ def _do_gains(args: argparse.Namespace) -> int:
             print(f"saved {len(values.as_dict())} parameters to {args.file}")
             return 0
         assert changes is not None
-        result = gains.push(bus, changes, timeout=args.timeout,
-                            apply_timeout=args.apply_timeout, store=args.store)
+        result = gains.push(
+            bus, changes, timeout=args.timeout, apply_timeout=args.apply_timeout, store=args.store
+        )
     finally:
         bus.shutdown()
 

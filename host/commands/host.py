@@ -9,18 +9,28 @@ from host.scenario import CONTROLLERS, shipped_names
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "host", help="send a scenario's setpoints on a CAN bus (the host node)",
+        "host",
+        help="send a scenario's setpoints on a CAN bus (the host node)",
         description="Send a scenario's SETPOINT frames at 100 Hz on the wall clock from "
         "--epoch on, watch CONTROLLER_STATUS (re-arming the firmware after SAFE), push "
         "scheduled gain changes over XCP, and stop at the scenario's end. Record the bus "
         "with `pneubench log` beside it.",
     )
-    p.add_argument("--scenario", default="paper-tracking", metavar="NAME|FILE",
-                   help=f"shipped scenario ({', '.join(shipped_names())}) or a TOML file")
-    p.add_argument("--controller", choices=sorted(CONTROLLERS), default=None,
-                   help="override the scenario's controller")
-    p.add_argument("--no-rearm", action="store_true",
-                   help="leave the firmware in SAFE (do not toggle Enable)")
+    p.add_argument(
+        "--scenario",
+        default="paper-tracking",
+        metavar="NAME|FILE",
+        help=f"shipped scenario ({', '.join(shipped_names())}) or a TOML file",
+    )
+    p.add_argument(
+        "--controller",
+        choices=sorted(CONTROLLERS),
+        default=None,
+        help="override the scenario's controller",
+    )
+    p.add_argument(
+        "--no-rearm", action="store_true", help="leave the firmware in SAFE (do not toggle Enable)"
+    )
     from host.nodes.cli import add_node_options
 
     add_node_options(p, phase_ms=None)
@@ -40,7 +50,16 @@ def _do_host(args: argparse.Namespace) -> int:
     epoch, end = epoch_of(args), end_of(args)
 
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
-        return HostProgram(bus, sc, GridClock(SETPOINT_PHASE_S), epoch=epoch,
-                           bus_kwargs=bus_kwargs(args, default={}),
-                           rearm=not args.no_rearm, stop=stop, stats=stats, end_t=end)
+        return HostProgram(
+            bus,
+            sc,
+            GridClock(SETPOINT_PHASE_S),
+            epoch=epoch,
+            bus_kwargs=bus_kwargs(args, default={}),
+            rearm=not args.no_rearm,
+            stop=stop,
+            stats=stats,
+            end_t=end,
+        )
+
     return run_node(args, make)

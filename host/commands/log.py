@@ -10,14 +10,14 @@ from host.trace import SUFFIXES
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "log", help="record a CAN bus into a trace file (any python-can format)",
+        "log",
+        help="record a CAN bus into a trace file (any python-can format)",
         description="Record every frame on the bus, with the bus's timestamps, into FILE "
         f"({', '.join(SUFFIXES)} by suffix) until SIGINT/SIGTERM, --duration or "
         "--max-frames; the trace is always closed complete.",
     )
     p.add_argument("file", type=Path, metavar="FILE", help="trace file to write")
-    p.add_argument("--max-frames", type=int, default=None, metavar="N",
-                   help="stop after N frames")
+    p.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
     from host.nodes.cli import add_node_options
 
     add_node_options(p, phase_ms=None, epoch=False)
@@ -35,6 +35,8 @@ def _do_log(args: argparse.Namespace) -> int:
     end = end_of(args)
 
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
-        return LogProgram(bus, args.file, stop=stop, stats=stats, end_t=end,
-                          max_frames=args.max_frames)
+        return LogProgram(
+            bus, args.file, stop=stop, stats=stats, end_t=end, max_frames=args.max_frames
+        )
+
     return run_node(args, make)

@@ -15,8 +15,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "out), until SIGINT/SIGTERM or --duration. Prints 'ready' once on the bus and its "
         "figures as JSON at the end.",
     )
-    p.add_argument("--scenario", default="paper-tracking", metavar="NAME|FILE",
-                   help="scenario whose [plant] parameters and payload schedule to use")
+    p.add_argument(
+        "--scenario",
+        default="paper-tracking",
+        metavar="NAME|FILE",
+        help="scenario whose [plant] parameters and payload schedule to use",
+    )
     p.add_argument(
         "--set", action="append", default=[], metavar="NAME=VALUE", dest="node_overrides",
         help="override a plant parameter (repeatable), after the scenario's [plant]",
@@ -73,8 +77,10 @@ def _do_plant_node(args: argparse.Namespace) -> int:
 
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
         bridge = BridgeNode(bus, Plant(params), payload_kg=sc.payload_at)
-        return PlantProgram(bus, bridge, clock_of(args), epoch=epoch, stop=stop, stats=stats,
-                            end_t=end)
+        return PlantProgram(
+            bus, bridge, clock_of(args), epoch=epoch, stop=stop, stats=stats, end_t=end
+        )
+
     return run_node(args, make)
 
 

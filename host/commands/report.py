@@ -8,13 +8,18 @@ from pathlib import Path
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "report", help="recompute metrics.json and the plots from a CAN trace",
+        "report",
+        help="recompute metrics.json and the plots from a CAN trace",
         description="Decode a trace with the DBC and recompute the run's metrics and plots.",
     )
     p.add_argument("trace", type=Path, help="trace file (.blf, .asc, .log, .csv, .trc, .mf4)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
-    p.add_argument("--scenario", default=None, metavar="NAME",
-                   help="scenario name to record in metrics.json (the trace does not carry it)")
+    p.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME",
+        help="scenario name to record in metrics.json (the trace does not carry it)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no summary")
     p.set_defaults(func=_do_report)
@@ -28,8 +33,15 @@ def _do_report(args: argparse.Namespace) -> int:
     records = read(args.trace)
     if not records:
         raise ValueError(f"{args.trace}: the trace holds no frames")
-    m, series = results.assemble(None, records, clock=None, processes=False, wall_s=None,
-                                 nodes=None, extra={"source": str(args.trace)})
+    m, series = results.assemble(
+        None,
+        records,
+        clock=None,
+        processes=False,
+        wall_s=None,
+        nodes=None,
+        extra={"source": str(args.trace)},
+    )
     m["scenario"] = args.scenario
     write_json(args.out / "metrics.json", m)
     if not args.no_plots and series is not None:

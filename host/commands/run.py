@@ -19,42 +19,94 @@ PROGRESS_MIN_TICKS = 3000
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "run", help="run a scenario on the bench (plant, firmware, host on one bus)",
+        "run",
+        help="run a scenario on the bench (plant, firmware, host on one bus)",
         description="Run a scenario: the plant, firmware and host nodes on one CAN bus. "
         "Writes the trace, metrics.json and plots to --out and prints a summary.",
     )
-    p.add_argument("--scenario", default="paper-tracking", metavar="NAME|FILE",
-                   help=f"shipped scenario ({', '.join(shipped_names())}) or a TOML file")
-    p.add_argument("--controller", choices=sorted(CONTROLLERS), default=None,
-                   help="override the scenario's controller")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="override the scenario's duration (seconds of simulated time)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output directory (default runs/SCENARIO-CONTROLLER)")
-    p.add_argument("--trace", default=DEFAULT_TRACE, metavar="FILE",
-                   help="trace file name in --out; its suffix picks the format "
-                   "(.blf, .asc, .log candump, .csv, .trc, .mf4)")
-    p.add_argument("--clock", choices=("lockstep", "realtime"), default=None,
-                   help="lock-step simulated time (default; realtime with --processes) or "
-                   "100 Hz on the wall clock")
-    p.add_argument("--xcp", action="store_true",
-                   help="put the firmware's XCP slave on the bus (always on with scheduled gain "
-                   "changes or --nvm), for `pneubench gains` on a shared bus")
-    p.add_argument("--nvm", type=Path, default=None, metavar="FILE",
-                   help="firmware NVM image: boot from it (missing or corrupt: defaults and "
-                   "fault flag), and the target of `gains set --store`")
+    p.add_argument(
+        "--scenario",
+        default="paper-tracking",
+        metavar="NAME|FILE",
+        help=f"shipped scenario ({', '.join(shipped_names())}) or a TOML file",
+    )
+    p.add_argument(
+        "--controller",
+        choices=sorted(CONTROLLERS),
+        default=None,
+        help="override the scenario's controller",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="override the scenario's duration (seconds of simulated time)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output directory (default runs/SCENARIO-CONTROLLER)",
+    )
+    p.add_argument(
+        "--trace",
+        default=DEFAULT_TRACE,
+        metavar="FILE",
+        help="trace file name in --out; its suffix picks the format "
+        "(.blf, .asc, .log candump, .csv, .trc, .mf4)",
+    )
+    p.add_argument(
+        "--clock",
+        choices=("lockstep", "realtime"),
+        default=None,
+        help="lock-step simulated time (default; realtime with --processes) or "
+        "100 Hz on the wall clock",
+    )
+    p.add_argument(
+        "--xcp",
+        action="store_true",
+        help="put the firmware's XCP slave on the bus (always on with scheduled gain "
+        "changes or --nvm), for `pneubench gains` on a shared bus",
+    )
+    p.add_argument(
+        "--nvm",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="firmware NVM image: boot from it (missing or corrupt: defaults and "
+        "fault flag), and the target of `gains set --store`",
+    )
     g = p.add_argument_group("one process per node (real time)")
-    g.add_argument("--processes", action="store_true",
-                   help="run every node as its own process on the wall clock, on the bus the "
-                   "options or python-can's configuration name, else on a bus server it starts")
-    g.add_argument("--trigger", choices=("timer", "frame"), default="timer",
-                   help="firmware control step: on its own 100 Hz timer (default) or on each "
-                   "position frame's arrival")
-    g.add_argument("--kill", action="append", default=[], metavar="NODE@S",
-                   help="SIGKILL node plant|firmware|host at scenario time S (repeatable): "
-                   "the others must detect the silence")
-    g.add_argument("--startup-s", type=float, default=2.0, metavar="S",
-                   help="time the node processes get to start before scenario time 0 (default 2)")
+    g.add_argument(
+        "--processes",
+        action="store_true",
+        help="run every node as its own process on the wall clock, on the bus the "
+        "options or python-can's configuration name, else on a bus server it starts",
+    )
+    g.add_argument(
+        "--trigger",
+        choices=("timer", "frame"),
+        default="timer",
+        help="firmware control step: on its own 100 Hz timer (default) or on each "
+        "position frame's arrival",
+    )
+    g.add_argument(
+        "--kill",
+        action="append",
+        default=[],
+        metavar="NODE@S",
+        help="SIGKILL node plant|firmware|host at scenario time S (repeatable): "
+        "the others must detect the silence",
+    )
+    g.add_argument(
+        "--startup-s",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="time the node processes get to start before scenario time 0 (default 2)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     add_bus_options(p)
@@ -82,25 +134,41 @@ def _do_run(args: argparse.Namespace) -> int:
     kills = [_parse_kill(item) for item in args.kill]
     if args.processes and args.startup_s <= 0:
         raise CliError(f"--startup-s must be > 0, got {args.startup_s:g}")
-    opts = BenchOptions(scenario=scenario, out_dir=out, trace_name=args.trace,
-                        clock=args.clock, bus_kwargs=bus_kwargs(args), plots=not args.no_plots,
-                        xcp=args.xcp, nvm_path=args.nvm)
+    opts = BenchOptions(
+        scenario=scenario,
+        out_dir=out,
+        trace_name=args.trace,
+        clock=args.clock,
+        bus_kwargs=bus_kwargs(args),
+        plots=not args.no_plots,
+        xcp=args.xcp,
+        nvm_path=args.nvm,
+    )
     runner: Callable[[BenchOptions], BenchResult] = run
     if args.processes:
         from host.procrun import ProcessOptions, run_processes
 
-        popts = ProcessOptions(trigger=args.trigger, kills=kills,
-                               config_context=args.config_context, startup_s=args.startup_s,
-                               announce_bus=not args.quiet)
+        popts = ProcessOptions(
+            trigger=args.trigger,
+            kills=kills,
+            config_context=args.config_context,
+            startup_s=args.startup_s,
+            announce_bus=not args.quiet,
+        )
         runner = functools.partial(run_processes, popts=popts)
-    show_bar = not args.quiet and (args.clock == "realtime" or args.processes
-                                   or scenario.n_ticks >= PROGRESS_MIN_TICKS)
+    show_bar = not args.quiet and (
+        args.clock == "realtime" or args.processes or scenario.n_ticks >= PROGRESS_MIN_TICKS
+    )
     if show_bar:
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-        with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
-                      TextColumn("{task.completed}/{task.total} ticks"),
-                      TimeRemainingColumn(), transient=True) as bar:
+        with Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total} ticks"),
+            TimeRemainingColumn(),
+            transient=True,
+        ) as bar:
             task = bar.add_task(f"{scenario.name}", total=scenario.n_ticks)
             opts.progress = lambda done, total: bar.update(task, completed=done)
             result = runner(opts)
@@ -110,8 +178,11 @@ def _do_run(args: argparse.Namespace) -> int:
         from host.summary import print_summary
 
         print_summary(result.metrics)
-        print(f"trace {result.trace_path}  metrics {result.metrics_path}  "
-              + "  ".join(f"plot {p}" for p in result.plot_paths), file=sys.stderr)
+        print(
+            f"trace {result.trace_path}  metrics {result.metrics_path}  "
+            + "  ".join(f"plot {p}" for p in result.plot_paths),
+            file=sys.stderr,
+        )
     return 0
 
 

@@ -27,8 +27,24 @@ from host.gains.rules import explain
 from host.gains.units import format_physical, merged, parse_assignments, physical, resolve, to_raw
 
 __all__ = [
-    "CommitStatus", "GainsClient", "GainsRejected", "PushResult", "StagedCommit", "VerifyError",
-    "XcpCommError", "_pyxcp_config", "explain", "format_physical", "load", "merged",
-    "parse_assignments", "physical", "push", "read_active", "resolve", "save", "to_json",
+    "CommitStatus",
+    "GainsClient",
+    "GainsRejected",
+    "PushResult",
+    "StagedCommit",
+    "VerifyError",
+    "XcpCommError",
+    "_pyxcp_config",
+    "explain",
+    "format_physical",
+    "load",
+    "merged",
+    "parse_assignments",
+    "physical",
+    "push",
+    "read_active",
+    "resolve",
+    "save",
+    "to_json",
     "to_raw",
 ]

@@ -63,7 +63,6 @@ POLL_PERIOD_S = 0.002
 """Pause between status polls while waiting for the tick on a real-time bench (s)."""
 
 
-
 def _error_name(code: int | None) -> str:
     """``ERR_OUT_OF_RANGE`` for 0x22: the slave's own error table names the code."""
     try:
@@ -192,7 +191,9 @@ class GainsClient:
         except UnrecoverableError as exc:
             raise XcpCommError(f"{what}: no response from the firmware after retries") from exc
         except NotImplementedError as exc:  # pyxcp's pre-action for ERR_ACCESS_LOCKED
-            raise XcpCommError(f"{what}: firmware answered ERR_ACCESS_LOCKED", Err.ACCESS_LOCKED) from exc
+            raise XcpCommError(
+                f"{what}: firmware answered ERR_ACCESS_LOCKED", Err.ACCESS_LOCKED
+            ) from exc
 
     def __enter__(self) -> GainsClient:
         self._master.__enter__()
@@ -308,8 +309,9 @@ class GainsClient:
                 f"firmware rejected the set: {explain(target, rej)}", rej.param, rej.rule
             ) from None
 
-    def wait_applied(self, before: CommitStatus, *,
-                     timeout: float = DEFAULT_APPLY_TIMEOUT_S) -> CommitStatus:
+    def wait_applied(
+        self, before: CommitStatus, *, timeout: float = DEFAULT_APPLY_TIMEOUT_S
+    ) -> CommitStatus:
         """Poll the status block until the applied counter moves past ``before``'s.
 
         For a firmware on its own timer; gives up after ``timeout`` seconds

@@ -40,8 +40,15 @@ class NodeLoop:
     stats_lead_s = 0.005
     """The stats file is rewritten this long before a deadline: away from the node's replies."""
 
-    def __init__(self, bus: can.BusABC, clock: GridClock, *, stop: StopFlag | None = None,
-                 stats: StatsFile | None = None, end_t: float | None = None) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        clock: GridClock,
+        *,
+        stop: StopFlag | None = None,
+        stats: StatsFile | None = None,
+        end_t: float | None = None,
+    ) -> None:
         self.bus = bus
         self.clock = clock
         self.stop = stop if stop is not None else StopFlag()

@@ -43,8 +43,9 @@ class PendingPush:
 class GainPusher:
     """Pushes gain changes over XCP; ``open_bus()`` gives each push its own connection."""
 
-    def __init__(self, open_bus: Callable[[], can.BusABC], *,
-                 timeout: float = DEFAULT_TIMEOUT_S) -> None:
+    def __init__(
+        self, open_bus: Callable[[], can.BusABC], *, timeout: float = DEFAULT_TIMEOUT_S
+    ) -> None:
         self.open_bus = open_bus
         self.timeout = timeout
         self.log: list[dict[str, Any]] = []

@@ -21,24 +21,49 @@ EPOCH_LEAD_S = 1.0
 """Without ``--epoch``, scenario time 0 is the first whole second at least this far ahead."""
 
 
-def add_node_options(p: argparse.ArgumentParser, *, phase_ms: float | None,
-                     epoch: bool = True) -> None:
+def add_node_options(
+    p: argparse.ArgumentParser, *, phase_ms: float | None, epoch: bool = True
+) -> None:
     """Bus options, ``--stats``, ``--duration``, and ``--epoch`` / ``--phase-ms`` if wanted."""
-    p.add_argument("--stats", type=Path, default=None, metavar="FILE",
-                   help="write the node's figures (timing, counters) as JSON here, "
-                   "every second and at the end")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop after S seconds of wall time (default: until SIGINT/SIGTERM)")
-    p.add_argument("--until", type=float, default=None, metavar="UNIX_S",
-                   help="stop at this wall time (Unix seconds), e.g. a scenario's end")
+    p.add_argument(
+        "--stats",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="write the node's figures (timing, counters) as JSON here, "
+        "every second and at the end",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds of wall time (default: until SIGINT/SIGTERM)",
+    )
+    p.add_argument(
+        "--until",
+        type=float,
+        default=None,
+        metavar="UNIX_S",
+        help="stop at this wall time (Unix seconds), e.g. a scenario's end",
+    )
     if epoch:
-        p.add_argument("--epoch", type=float, default=None, metavar="UNIX_S",
-                       help="wall time of scenario time 0 (the payload schedule and the "
-                       "host's first setpoint); default: the next whole second")
+        p.add_argument(
+            "--epoch",
+            type=float,
+            default=None,
+            metavar="UNIX_S",
+            help="wall time of scenario time 0 (the payload schedule and the "
+            "host's first setpoint); default: the next whole second",
+        )
     if phase_ms is not None:
-        p.add_argument("--phase-ms", type=float, default=phase_ms, metavar="MS",
-                       help=f"offset of this node's deadlines in the 10 ms grid "
-                       f"(default {phase_ms:g})")
+        p.add_argument(
+            "--phase-ms",
+            type=float,
+            default=phase_ms,
+            metavar="MS",
+            help=f"offset of this node's deadlines in the 10 ms grid (default {phase_ms:g})",
+        )
     add_bus_options(p)
 
 
@@ -74,8 +99,12 @@ def _shutdown(bus: can.BusABC) -> None:
         bus._is_shutdown = True  # python-can's flag: no second attempt (and traceback) at exit
 
 
-def run_node(args: argparse.Namespace, make: Callable[[can.BusABC, StopFlag, StatsFile], Any],
-             *, bus_extra: dict[str, Any] | None = None) -> int:
+def run_node(
+    args: argparse.Namespace,
+    make: Callable[[can.BusABC, StopFlag, StatsFile], Any],
+    *,
+    bus_extra: dict[str, Any] | None = None,
+) -> int:
     """Open the bus, build the program, announce ``ready``, run it until stopped.
 
     The final figures go to ``--stats`` and, as one JSON line, to stdout.

@@ -72,9 +72,17 @@ class QueuedDriver(PythonCanDriver):
 class FirmwareProgram(NodeLoop):
     name = "firmware"
 
-    def __init__(self, bus: can.BusABC, node: FirmwareNode, driver: QueuedDriver,
-                 clock: GridClock, *, trigger: str = "timer", xcp: XcpAdapter | None = None,
-                 **kwargs: Any) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        node: FirmwareNode,
+        driver: QueuedDriver,
+        clock: GridClock,
+        *,
+        trigger: str = "timer",
+        xcp: XcpAdapter | None = None,
+        **kwargs: Any,
+    ) -> None:
         if trigger not in TRIGGERS:
             raise ValueError(f"trigger must be one of {', '.join(TRIGGERS)}, got {trigger!r}")
         super().__init__(bus, clock, **kwargs)

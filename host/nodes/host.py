@@ -41,9 +41,17 @@ class HostProgram(NodeLoop):
     stats_lead_s = 0.002
     """Stats written at +5 ms of the plant's period, after the firmware's reply."""
 
-    def __init__(self, bus: can.BusABC, scenario: Scenario, clock: GridClock, *,
-                 epoch: float, bus_kwargs: dict[str, Any] | None = None,
-                 rearm: bool = True, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        scenario: Scenario,
+        clock: GridClock,
+        *,
+        epoch: float,
+        bus_kwargs: dict[str, Any] | None = None,
+        rearm: bool = True,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(bus, clock, **kwargs)
         self.scenario = scenario
         self.epoch = epoch
@@ -86,7 +94,7 @@ class HostProgram(NodeLoop):
         self.feedback.close()
         enable = True
         if self.rearm and self.firmware_state == NodeState.SAFE and not self._rearming:
-            enable = False          # SAFE leaves only after Enable seen 0
+            enable = False  # SAFE leaves only after Enable seen 0
             self._rearming = True
             self.rearms += 1
         elif self.firmware_state != NodeState.SAFE:
@@ -95,8 +103,9 @@ class HostProgram(NodeLoop):
         t_i = i * self.clock.period_s
         if self._changes and self._changes[0].t_s <= t_i + 1e-9:
             change = self._changes.pop(0)
-            pusher = threading.Thread(target=self.pusher.push, args=(change, i, t_i),
-                                      name="gain-push", daemon=True)
+            pusher = threading.Thread(
+                target=self.pusher.push, args=(change, i, t_i), name="gain-push", daemon=True
+            )
             pusher.start()
             self._pushers.append(pusher)
         return True
@@ -115,8 +124,11 @@ class HostProgram(NodeLoop):
             "missing_status": self.status.missing,
             "late_status": self.status.late,
             "missing_feedback": self.feedback.missing,
-            "firmware_state": (NodeState(self.firmware_state).name
-                               if self.firmware_state in NodeState._value2member_map_ else None),
+            "firmware_state": (
+                NodeState(self.firmware_state).name
+                if self.firmware_state in NodeState._value2member_map_
+                else None
+            ),
             "firmware_state_entries": self.states_seen,
             "rearms": self.rearms,
             "gain_changes": list(self.pusher.log),

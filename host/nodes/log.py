@@ -29,9 +29,17 @@ DRAIN_MAX_S = 30.0
 class LogProgram:
     name = "log"
 
-    def __init__(self, bus: can.BusABC, path: Path, *, stop: StopFlag | None = None,
-                 stats: StatsFile | None = None, end_t: float | None = None,
-                 max_frames: int | None = None, now: Any = None) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        path: Path,
+        *,
+        stop: StopFlag | None = None,
+        stats: StatsFile | None = None,
+        end_t: float | None = None,
+        max_frames: int | None = None,
+        now: Any = None,
+    ) -> None:
         import time
 
         self.bus = bus

@@ -29,8 +29,9 @@ class PlantProgram(NodeLoop):
 
     name = "plant"
 
-    def __init__(self, bus: can.BusABC, bridge: BridgeNode, clock: GridClock, *,
-                 epoch: float, **kwargs: Any) -> None:
+    def __init__(
+        self, bus: can.BusABC, bridge: BridgeNode, clock: GridClock, *, epoch: float, **kwargs: Any
+    ) -> None:
         super().__init__(bus, clock, **kwargs)
         self.bridge = bridge
         self.epoch = epoch

@@ -35,16 +35,24 @@ class SetpointSender:
         self.send_errors = 0
 
     def send(self, k: int, t_s: float, *, enable: bool = True) -> can.Message | None:
-        data = bytearray(self._codec.encode({
-            "Crc": 0, "AliveCounter": 0, "Enable": int(enable),
-            "TrialStart": int(k in self._trial_starts),
-            "ControllerSelect": self._controller,
-            "PositionSetpoint": self.scenario.reference[k],
-        }, strict=False))
+        data = bytearray(
+            self._codec.encode(
+                {
+                    "Crc": 0,
+                    "AliveCounter": 0,
+                    "Enable": int(enable),
+                    "TrialStart": int(k in self._trial_starts),
+                    "ControllerSelect": self._controller,
+                    "PositionSetpoint": self.scenario.reference[k],
+                },
+                strict=False,
+            )
+        )
         e2e.protect(self._data_id, data, self._counter)
         self._counter = (self._counter + 1) & 0x0F
-        msg = can.Message(timestamp=t_s, arbitration_id=dbc.SETPOINT_ID, data=data,
-                          is_extended_id=False)
+        msg = can.Message(
+            timestamp=t_s, arbitration_id=dbc.SETPOINT_ID, data=data, is_extended_id=False
+        )
         try:
             self.bus.send(msg)
         except can.CanError:

@@ -27,9 +27,20 @@ CASES = (
 )
 """(scenario, controller): every shipped scenario, and one with XCP pushes in its trace."""
 
-METRIC_KEYS = ("sim_time_s", "rise_time_s", "overshoot_pct", "settling_time_s", "ise_m2s",
-               "max_abs_error_m", "within_2mm", "steps", "trials", "frames_logged",
-               "frames_lost", "ticks_missing")
+METRIC_KEYS = (
+    "sim_time_s",
+    "rise_time_s",
+    "overshoot_pct",
+    "settling_time_s",
+    "ise_m2s",
+    "max_abs_error_m",
+    "within_2mm",
+    "steps",
+    "trials",
+    "frames_logged",
+    "frames_lost",
+    "ticks_missing",
+)
 """The metrics that the trace alone determines (wall time and node naming excluded)."""
 
 
