@@ -4,7 +4,12 @@ Each module exposes ``add_subparser(subparsers)``, which registers its
 subcommand and sets ``func`` on the parsed namespace to a private
 ``_do_<cmd>(args) -> int`` (the cantools CLI layout).  :data:`COMMANDS`
 lists the modules in the order ``pneubench --help`` shows them.
+Options that several commands share are added by the helpers below.
 """
+
+from __future__ import annotations
+
+import argparse
 
 COMMANDS: tuple[str, ...] = (
     "run",
@@ -17,3 +22,21 @@ COMMANDS: tuple[str, ...] = (
     "gains",
     "a2l",
 )
+
+
+def add_scenario_options(p: argparse.ArgumentParser) -> None:
+    """``--scenario NAME|FILE`` (default paper-tracking) and ``--controller NAME``."""
+    from host.scenario import CONTROLLERS, shipped_names
+
+    p.add_argument(
+        "--scenario",
+        default="paper-tracking",
+        metavar="NAME|FILE",
+        help=f"shipped scenario ({', '.join(shipped_names())}) or a TOML file",
+    )
+    p.add_argument(
+        "--controller",
+        choices=sorted(CONTROLLERS),
+        default=None,
+        help="override the scenario's controller",
+    )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from host.scenario import CONTROLLERS, shipped_names
+from host.commands import add_scenario_options
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -16,18 +16,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "scheduled gain changes over XCP, and stop at the scenario's end. Record the bus "
         "with `pneubench log` beside it.",
     )
-    p.add_argument(
-        "--scenario",
-        default="paper-tracking",
-        metavar="NAME|FILE",
-        help=f"shipped scenario ({', '.join(shipped_names())}) or a TOML file",
-    )
-    p.add_argument(
-        "--controller",
-        choices=sorted(CONTROLLERS),
-        default=None,
-        help="override the scenario's controller",
-    )
+    add_scenario_options(p)
     p.add_argument(
         "--no-rearm", action="store_true", help="leave the firmware in SAFE (do not toggle Enable)"
     )

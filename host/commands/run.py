@@ -10,7 +10,8 @@ from pathlib import Path
 
 from host.busopts import add_bus_options, bus_kwargs
 from host.cli import CliError
-from host.scenario import CONTROLLERS, load, shipped_names
+from host.commands import add_scenario_options
+from host.scenario import load
 from host.trace import DEFAULT_TRACE, check_trace_path
 
 PROGRESS_MIN_TICKS = 3000
@@ -24,18 +25,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description="Run a scenario: the plant, firmware and host nodes on one CAN bus. "
         "Writes the trace, metrics.json and plots to --out and prints a summary.",
     )
-    p.add_argument(
-        "--scenario",
-        default="paper-tracking",
-        metavar="NAME|FILE",
-        help=f"shipped scenario ({', '.join(shipped_names())}) or a TOML file",
-    )
-    p.add_argument(
-        "--controller",
-        choices=sorted(CONTROLLERS),
-        default=None,
-        help="override the scenario's controller",
-    )
+    add_scenario_options(p)
     p.add_argument(
         "--duration",
         type=float,
