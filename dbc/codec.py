@@ -13,9 +13,9 @@ values of every signal in both directions):
 - raw -> physical is ``raw * scale + offset`` (the raw integer itself when
   scale is 1 and offset 0);
 - ``strict=True`` rejects what cantools' strict encode rejects: a missing or
-  unknown signal, a non-number, and a value outside the signal's
-  [minimum, maximum] by more than ``|scale| * 1e-6`` (a raw value named in the
-  value table is always allowed);
+  unknown signal, a non-number, a raw value that does not fit its field, and
+  a value outside the signal's [minimum, maximum] by more than
+  ``|scale| * 1e-6`` (a raw value named in the value table is allowed);
 - raw values are masked to their field width on packing (two's complement
   for signed fields) and sign-extended on unpacking.
 
@@ -195,7 +195,15 @@ class FrameCodec:
             v = values[f.name]
             if isinstance(v, bool) or not isinstance(v, int | float):
                 raise EncodeError(f"{self.name}.{f.name}: expected a number, got {v!r}")
-            if f.choices and _raw_of(f, v) in f.choices:
+            raw = _raw_of(f, v)
+            lo, hi = (
+                (-(1 << (f.length - 1)), (1 << (f.length - 1)) - 1) if f.signed else (0, f.mask)
+            )
+            if not lo <= raw <= hi:
+                raise EncodeError(
+                    f"{self.name}.{f.name}: {v} does not fit its {f.length}-bit field"
+                )
+            if f.choices and raw in f.choices:
                 continue
             if f.minimum is not None and v < f.minimum - f.tolerance:
                 raise EncodeError(f"{self.name}.{f.name}: {v} is below its minimum {f.minimum}")
