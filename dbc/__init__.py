@@ -10,7 +10,10 @@ package reads it once and gives the plant and the host what they need:
 - :mod:`dbc.enums`: ``NodeState``, ``Controller``, ``Trigger`` from the
   DBC's value tables and ``FaultFlag`` from the FaultFlags signal's
   ``BitNames`` attribute;
-- :mod:`dbc.e2e`: CRC and alive counter protection of the cyclic frames;
+- :mod:`dbc.e2e`: CRC and alive counter protection of the cyclic frames,
+  and the receiver's rule;
+- :func:`frame_kind`: whether a received frame is one the contract can
+  hold at all (a classic data frame with an 11-bit id);
 - :mod:`dbc.codec`: encode/decode of a frame through bit layouts
   precomputed from the database (bit-exact with cantools, faster).
 
@@ -29,7 +32,7 @@ from __future__ import annotations
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import cantools
 
@@ -80,3 +83,25 @@ def e2e_data_id(frame_id: int) -> int:
     if specifics is None or "E2EDataId" not in specifics.attributes:
         raise KeyError(f"frame 0x{frame_id:03X} has no E2EDataId in {DBC_PATH.name}")
     return int(specifics.attributes["E2EDataId"].value)
+
+
+FRAME_KINDS = ("error", "remote", "extended", "fd")
+"""What :func:`frame_kind` calls a frame that is not a classic 11-bit data frame."""
+
+
+def frame_kind(msg: Any) -> str | None:
+    """None for a classic data frame with an 11-bit id (every frame of this database).
+
+    Otherwise the first of :data:`FRAME_KINDS` that applies to the
+    ``can.Message``: a node drops such a frame whatever its id, and counts it
+    under this name.
+    """
+    if msg.is_error_frame:
+        return "error"
+    if msg.is_remote_frame:
+        return "remote"
+    if msg.is_extended_id:
+        return "extended"
+    if msg.is_fd:
+        return "fd"
+    return None

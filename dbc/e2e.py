@@ -10,13 +10,56 @@ The layout is that of AUTOSAR E2E profile 11 with the data id in both-bytes mode
 The CRC is AUTOSAR's ``Crc_CalculateCRC8`` as the ``autosar-e2e`` package
 implements it (its start and final values are SAE J1850's 0xFF; profile 11
 proper starts from 0x00, so this is profile 11's layout, not its exact CRC).
-The firmware keeps its own table-driven twin (``firmware_model.e2e``), tested
-equal to this one.
+
+:class:`Receiver` is the receiving side of one message: the alive-counter
+rule of every node that takes a protected frame (the plant here; the
+firmware through its twin).  The rule, per period (docs/firmware.md, "E2E
+and validation"):
+
+* each frame of the period, in arrival order: length, then CRC (a failure
+  tells nothing about the sender's sequence: counted, nothing else);
+* then the alive counter against the reference, the counter of the last
+  accepted frame, ``delta = (counter - reference) mod 16``:
+
+  - ``1 <= delta <= MAX_DELTA_COUNTER`` (up to two frames lost): accepted,
+    it becomes the reference, **provided** the counter has not advanced
+    more within this period than the periods elapsed since the last
+    accepted frame; a frame ahead of its time is held back one period
+    (one slot), so that it meets the frame that is really due then;
+  - ``delta = 0``: a repetition.  An exact duplicate of the reference is
+    only counted; a *different* payload under the reference's counter
+    means one of the two is not genuine (a replay 16 frames old, a
+    corrupted sender), and if the reference was accepted in this period,
+    nothing of this period is used;
+  - any other delta: out of sequence (stale, replayed, reordered), counted.
+
+  A rejected frame never moves the reference (AUTOSAR's profile check
+  resynchronises on a wrong sequence; that lets a replayed pair through).
+* after power-on the first frame with a good CRC is accepted as it is;
+  after the receiver's timeout (:meth:`Receiver.lost`, the node's own
+  rule) the first such frame only re-establishes the reference and the
+  next one in sequence is the first used (a frozen counter never is).
+
+The firmware keeps its own table-driven twins of the CRC and of this rule
+(``firmware_model.e2e``), tested equal to this module.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 from e2e.crc import calculate_crc8
+
+MAX_DELTA_COUNTER = 3
+"""Largest accepted alive-counter step: up to two frames lost in between (MaxDeltaCounter)."""
+
+REASONS = ("length", "crc", "counter")
+"""Why :meth:`Receiver.period` refused a frame, as the nodes count it."""
+
+# receiver states (the firmware's twin uses the same values)
+SYNC_POWER_ON = 0
+SYNC_NO_DATA = 1
+SYNC_OK = 2
 
 
 def crc8(data_id: int, data: bytes | bytearray) -> int:
@@ -38,3 +81,106 @@ def check(data_id: int, data: bytes | bytearray) -> bool:
 def counter(data: bytes | bytearray) -> int:
     """The alive counter of a protected frame."""
     return data[1] & 0x0F
+
+
+class Receiver:
+    """The E2E receiver of one message: length, CRC and the alive-counter rule, per period.
+
+    Parameters
+    ----------
+    data_id : int
+        The message's E2E data id.
+    length : int
+        Its DLC; any other length is refused.
+    max_delta : int, 1..14
+        MaxDeltaCounter (:data:`MAX_DELTA_COUNTER`).
+
+    Call :meth:`period` once per period of the receiving node (also with no
+    frames: the periods count), and :meth:`lost` when the node's timeout
+    for this message expires.
+    """
+
+    def __init__(self, data_id: int, length: int, *, max_delta: int = MAX_DELTA_COUNTER) -> None:
+        if not 1 <= max_delta <= 14:
+            raise ValueError(f"max_delta must be in 1..14, got {max_delta}")
+        self.data_id = data_id
+        self.length = length
+        self.max_delta = max_delta
+        self.reset()
+
+    def reset(self) -> None:
+        """Power-on: no reference; the first frame with a good CRC is accepted."""
+        self.sync = SYNC_POWER_ON
+        self._ref: int | None = None
+        self._ref_data = b""
+        self._since = 0
+        self._held: bytes | None = None
+
+    def lost(self) -> None:
+        """The message timed out: the next good frame only re-establishes the reference."""
+        self.sync = SYNC_NO_DATA
+        self._ref = None
+        self._held = None
+
+    def period(self, frames: Iterable[bytes]) -> tuple[list[bytes], list[str]]:
+        """Check one period's frames (oldest first).
+
+        Returns the accepted payloads, oldest first (the newest is the
+        period's data), and one reason of :data:`REASONS` per refused frame.
+        """
+        self._since = min(self._since + 1, 255)
+        pending = [self._held] if self._held is not None else []
+        pending += [bytes(f) for f in frames]
+        self._held = None
+        accepted: list[bytes] = []
+        refused: list[str] = []
+        advance = 0
+        ref_now = False  # the reference was accepted in this period
+        for data in pending:
+            if len(data) != self.length:
+                refused.append("length")
+                continue
+            if not check(self.data_id, data):
+                refused.append("crc")
+                continue
+            c = counter(data)
+            if self.sync == SYNC_POWER_ON:
+                self.sync = SYNC_OK
+                self._ref, self._ref_data = c, data
+                accepted.append(data)
+                ref_now = True
+                continue
+            if self._ref is None:  # no data: this frame is the new reference, not used
+                self._candidate(c, data)
+                refused.append("counter")
+                continue
+            delta = (c - self._ref) & 0x0F
+            if delta == 0:
+                refused.append("counter")
+                if ref_now and data != self._ref_data:  # two payloads under one counter
+                    refused += ["counter"] * len(accepted)
+                    accepted.clear()
+                    ref_now = False
+                continue
+            if delta > self.max_delta:
+                refused.append("counter")
+                if self.sync == SYNC_NO_DATA:  # still looking for a pair in sequence
+                    self._candidate(c, data)
+                continue
+            if advance + delta > self._since:  # ahead of its period: meet the one due then
+                if self._held is not None:
+                    refused.append("counter")
+                self._held = data
+                continue
+            advance += delta
+            self.sync = SYNC_OK
+            self._ref, self._ref_data = c, data
+            accepted.append(data)
+            ref_now = True
+        if accepted:
+            self._since = 0
+        return accepted, refused
+
+    def _candidate(self, c: int, data: bytes) -> None:
+        """A frame that only re-establishes the reference (it may have been due a period ago)."""
+        self._ref, self._ref_data, self._since = c, data, 1

@@ -8,8 +8,11 @@ Profile, in the style of AUTOSAR E2E profile 11 with the data id in both-bytes m
 * a 4-bit alive counter in the low nibble of byte 1, incremented by one (mod 16) per
   transmission; the high nibble of byte 1 belongs to signals.
 
-:func:`check` verifies the CRC only; the counter rule (repetition, jumps) belongs to
-the receiver (``firmware_model.node``).  Pure: standard library only.
+:func:`check` verifies the CRC only; :class:`Receiver` is the receiver's alive-counter
+rule, once per period (docs/firmware.md, "E2E and validation").  Both are twins of
+the protocol layer's (``dbc.e2e``: the CRC by the autosar-e2e package, the
+receiver written for the host and the plant), tested equal in
+tests/test_protocol_twin.py.  Pure: standard library only, integers only.
 """
 
 from __future__ import annotations
@@ -60,3 +63,123 @@ def protect(data_id: int, data: bytearray, counter: int) -> None:
 def check(data_id: int, data: bytes | bytearray) -> bool:
     """True if byte 0 holds the CRC of the rest of the frame (counter not judged here)."""
     return len(data) >= 2 and data[0] == crc8(data_id, data)
+
+
+COUNTER_MAX_DELTA = 3
+"""MaxDeltaCounter: largest accepted alive-counter step (up to two frames lost in between)."""
+
+# rejection reasons of the E2E checks (the first three of the node's REJECT_REASONS)
+REJ_LENGTH = 0
+REJ_CRC = 1
+REJ_COUNTER = 2
+
+# receiver states
+SYNC_POWER_ON = 0
+"""After reset: the first frame with a good CRC is accepted as it is."""
+SYNC_NO_DATA = 1
+"""After the message's timeout: a good frame only re-establishes the reference."""
+SYNC_OK = 2
+"""In sequence: a frame is accepted when its counter is 1..COUNTER_MAX_DELTA ahead."""
+
+COUNTER_AGE_MAX = 255
+
+
+class Receiver:
+    """Alive-counter receiver of one message, checked once per period (the C struct + step).
+
+    State: the reference counter (last accepted frame's, -1 when none) and its
+    payload, the periods since a frame was last accepted (``since``, uint8),
+    and one held frame (a frame ahead of its period waits one period for the
+    frame that is really due then).  :meth:`period` takes the period's frames
+    oldest first and returns the accepted payloads oldest first and one
+    REJ_* code per refused frame; see the module docstring of ``dbc.e2e``
+    for the rule, which this mirrors step for step.
+    """
+
+    __slots__ = ("data_id", "length", "sync", "ref", "ref_data", "since", "held")
+
+    def __init__(self, data_id: int, length: int) -> None:
+        self.data_id = data_id
+        self.length = length
+        self.sync = SYNC_POWER_ON
+        self.ref = -1
+        self.ref_data = b""
+        self.since = 0
+        self.held: bytes | None = None
+
+    def reset(self) -> None:
+        """Power-on state."""
+        self.sync = SYNC_POWER_ON
+        self.ref = -1
+        self.ref_data = b""
+        self.since = 0
+        self.held = None
+
+    def lost(self) -> None:
+        """The node's timeout for this message expired."""
+        self.sync = SYNC_NO_DATA
+        self.ref = -1
+        self.held = None
+
+    def period(self, frames: list[bytes]) -> tuple[list[bytes], list[int]]:
+        """One period's frames, oldest first -> (accepted payloads, REJ_* codes)."""
+        if self.since < COUNTER_AGE_MAX:
+            self.since += 1
+        pending: list[bytes] = [] if self.held is None else [self.held]
+        pending.extend(frames)
+        self.held = None
+        accepted: list[bytes] = []
+        refused: list[int] = []
+        advance = 0
+        ref_now = False
+        for data in pending:
+            if len(data) != self.length:
+                refused.append(REJ_LENGTH)
+                continue
+            if data[0] != crc8(self.data_id, data):
+                refused.append(REJ_CRC)
+                continue
+            c = data[1] & 0x0F
+            if self.sync == SYNC_POWER_ON:
+                self.sync = SYNC_OK
+                self.ref = c
+                self.ref_data = data
+                accepted.append(data)
+                ref_now = True
+                continue
+            if self.ref < 0:  # no data: the new reference, not used
+                self._candidate(c, data)
+                refused.append(REJ_COUNTER)
+                continue
+            delta = (c - self.ref) & 0x0F
+            if delta == 0:
+                refused.append(REJ_COUNTER)
+                if ref_now and data != self.ref_data:  # two payloads under one counter
+                    refused.extend([REJ_COUNTER] * len(accepted))
+                    accepted = []
+                    ref_now = False
+                continue
+            if delta > COUNTER_MAX_DELTA:
+                refused.append(REJ_COUNTER)
+                if self.sync == SYNC_NO_DATA:
+                    self._candidate(c, data)
+                continue
+            if advance + delta > self.since:  # ahead of its period
+                if self.held is not None:
+                    refused.append(REJ_COUNTER)
+                self.held = data
+                continue
+            advance += delta
+            self.sync = SYNC_OK
+            self.ref = c
+            self.ref_data = data
+            accepted.append(data)
+            ref_now = True
+        if accepted:
+            self.since = 0
+        return accepted, refused
+
+    def _candidate(self, c: int, data: bytes) -> None:
+        self.ref = c
+        self.ref_data = data
+        self.since = 1

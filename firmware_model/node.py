@@ -20,7 +20,7 @@ State machine (NodeState values of the DBC)::
     RUN   --Enable=0---------------------------------------------------> READY
     RUN   --no valid feedback for fb_timeout_periods periods----------> SAFE
     RUN   --no valid SETPOINT for sp_timeout_periods periods----------> SAFE
-    SAFE  --reenable_frames consecutive valid feedback frames AND
+    SAFE  --reenable_frames consecutive periods with valid feedback AND
             Enable seen 0 in a valid SETPOINT since entering SAFE------> READY
     any   --active parameter set outside the table's limits------------> FAULT (latched)
 
@@ -31,12 +31,17 @@ laws are not stepped (integrators and learning frozen); entering RUN from READY
 resets the selected law.  In RUN, a period without fresh valid feedback (before
 the timeout) holds the previous command and does not step the law.
 
-Alive counter rule (per received message): delta = (counter - last) mod 16;
-delta = 0 is a repetition (rejected), 1..COUNTER_MAX_DELTA accepted (frames lost
-in between), larger rejected and taken as the new reference (resync).  The
-first frame, and the first after a feedback timeout, is accepted with any counter.
+Alive counter rule (per received message, once per period: :class:`e2e.Receiver`,
+the twin of ``dbc.e2e.Receiver``): delta = (counter - reference) mod 16 against
+the last *accepted* frame; 1..COUNTER_MAX_DELTA accepted if the counter has not
+run ahead of the periods elapsed (a frame ahead waits one period), 0 a
+repetition (a different payload under the reference's counter voids the
+period), anything else refused; a refused frame never moves the reference.
+After power-on the first frame is accepted with any counter; after a feedback
+or setpoint timeout the first good frame only re-establishes the reference.
 Rate rule (PLANT_FEEDBACK only): |position - last valid position| must not exceed
-max_step_um * delta; the reference is cleared on a feedback timeout.
+max_step_um * delta; the reference is cleared on a feedback timeout.  The
+re-enable count is of *periods* with a valid feedback frame and no refused one.
 
 Pure: standard library only, integers only; no I/O beyond the CAN driver given.
 """
@@ -77,20 +82,20 @@ STATE_FAULT = 4
 STATE_NAMES = ("INIT", "READY", "RUN", "SAFE", "FAULT")
 
 
-# rejection reasons, index into FirmwareNode.rejections
-REJ_LENGTH = 0
-REJ_CRC = 1
-REJ_COUNTER = 2
+# rejection reasons, index into FirmwareNode.rejections (the E2E checks' codes first)
+REJ_LENGTH = e2e.REJ_LENGTH
+REJ_CRC = e2e.REJ_CRC
+REJ_COUNTER = e2e.REJ_COUNTER
 REJ_RANGE = 3
 REJ_RATE = 4
 REJECT_REASONS = ("length", "crc", "counter", "range", "rate")
 """Rejection reasons by index, the order of :attr:`FirmwareNode.rejections`."""
 
-COUNTER_MAX_DELTA = 3
-"""Largest accepted alive-counter step (up to two frames lost in between)."""
+COUNTER_MAX_DELTA = e2e.COUNTER_MAX_DELTA
 
 AGE_MAX = 255
 """Period counters since the last valid frame saturate here (uint8)."""
+VALID_RUN_MAX = 255
 
 REJECTED_FRAMES_MAX = 255
 TIMEOUT_COUNT_MAX = 63
@@ -107,28 +112,6 @@ class CalibrationSource(Protocol):
     def fault_flags(self) -> int:
         """FaultFlags bits the calibration side owns: bit2 NVM defaults, bit3 commit rejected."""
         ...
-
-
-class _RxCounter:
-    """Alive-counter reference of one received message."""
-
-    __slots__ = ("last",)
-
-    def __init__(self) -> None:
-        self.last = -1  # -1: no reference, accept any counter
-
-    def check(self, counter: int) -> int:
-        """Return delta (1..COUNTER_MAX_DELTA) if accepted, else 0; updates the reference."""
-        last = self.last
-        self.last = counter
-        if last < 0:
-            return 1
-        delta = (counter - last) & 0x0F
-        if delta == 0:
-            return 0
-        if delta > COUNTER_MAX_DELTA:
-            return 0
-        return delta
 
 
 class FirmwareNode:
@@ -185,19 +168,20 @@ class FirmwareNode:
         self.ticks = 0
         self.fault_flags = 0
         self._overrun_pending = False
-        self._rx_fb = _RxCounter()
-        self._rx_sp = _RxCounter()
+        self._rx_fb = e2e.Receiver(codec.PLANT_FEEDBACK_FRAME_ID, codec.PLANT_FEEDBACK_LENGTH)
+        self._rx_sp = e2e.Receiver(codec.SETPOINT_FRAME_ID, codec.SETPOINT_LENGTH)
         self._tx_counter_vc = 0
         self._tx_counter_st = 0
         self.fb_age = AGE_MAX  # periods since the last valid feedback
         self.sp_age = AGE_MAX
         self.pos_um = 0  # newest valid rod position
         self._pos_ref_um: int | None = None  # reference of the rate check
+        self._rx_fb_last = -1  # counter of the last accepted feedback frame (rate check's delta)
         self.sp_um = 0
         self.enable = 0
         self.trial_start = 0
         self.select = CTRL_ILC
-        self.valid_run = 0  # consecutive valid feedback frames
+        self.valid_run = 0  # consecutive periods with valid feedback and no refused frame
         self.enable_seen_low = False
         self.u_mv = 0
         self.u_uv = 0
@@ -258,29 +242,8 @@ class FirmwareNode:
         if self.rejected_total < REJECTED_FRAMES_MAX:
             self.rejected_total += 1
 
-    def _rx_e2e(self, data: bytes, length: int, frame_id: int, rx: _RxCounter) -> int:
-        """Length, CRC and alive-counter checks shared by every received frame.
-
-        Returns the counter step (> 0) of a frame that passed, or 0 after
-        counting the rejection by its reason.
-        """
-        if len(data) != length:
-            self._reject(REJ_LENGTH)
-            return 0
-        if data[0] != e2e.crc8(frame_id, data):
-            self._reject(REJ_CRC)
-            return 0
-        delta = rx.check(data[1] & 0x0F)
-        if delta == 0:
-            self._reject(REJ_COUNTER)
-        return delta
-
-    def _rx_feedback(self, data: bytes) -> bool:
-        delta = self._rx_e2e(
-            data, codec.PLANT_FEEDBACK_LENGTH, codec.PLANT_FEEDBACK_FRAME_ID, self._rx_fb
-        )
-        if delta == 0:
-            return False
+    def _use_feedback(self, data: bytes, delta: int) -> bool:
+        """Range and rate checks of a feedback frame the E2E receiver accepted; keep it if valid."""
         m = codec.plant_feedback_unpack(data)
         if (
             m.rod_position > codec.ROD_POSITION_RAW_MAX
@@ -301,9 +264,8 @@ class FirmwareNode:
         self.pressure_b = m.pressure_b
         return True
 
-    def _rx_setpoint(self, data: bytes) -> bool:
-        if self._rx_e2e(data, codec.SETPOINT_LENGTH, codec.SETPOINT_FRAME_ID, self._rx_sp) == 0:
-            return False
+    def _use_setpoint(self, data: bytes) -> bool:
+        """Range check of a setpoint frame the E2E receiver accepted; keep it if valid."""
         m = codec.setpoint_unpack(data)
         if (
             m.controller_select > codec.CONTROLLER_SELECT_RAW_MAX
@@ -348,49 +310,74 @@ class FirmwareNode:
                 self.apply_params(new)
 
     def _receive(self) -> tuple[bool, bool, bool, int]:
-        """Step 2: check every frame taken from the driver.
+        """Step 2: check every frame taken from the driver, one period per message.
 
         Returns whether a valid PLANT_FEEDBACK and a valid SETPOINT arrived,
-        whether a feedback frame was rejected, and how many valid feedback
+        whether a feedback frame was refused, and how many valid feedback
         frames the period held.
         """
-        fb_ok = sp_ok = fb_bad = False
-        fb_frames = 0
+        fb: list[bytes] = []
+        sp: list[bytes] = []
         for frame in self.driver.receive():
             cid = frame.can_id
             if cid == codec.PLANT_FEEDBACK_FRAME_ID:
-                if self._rx_feedback(frame.data):
-                    fb_ok = True
-                    fb_frames += 1
-                    self.valid_run += 1
-                else:
-                    fb_bad = True
-                    self.valid_run = 0
+                fb.append(frame.data)
             elif cid == codec.SETPOINT_FRAME_ID:
-                if self._rx_setpoint(frame.data):
-                    sp_ok = True
+                sp.append(frame.data)
             else:
                 self.ignored_frames += 1  # XCP and foreign ids: not ours
+        accepted, refused = self._rx_fb.period(fb)
+        for reason in refused:
+            self._reject(reason)
+        fb_bad = bool(refused)
+        fb_frames = 0
+        last = self._rx_fb_last
+        for data in accepted:
+            counter = data[1] & 0x0F
+            delta = (counter - last) & 0x0F if last >= 0 else 1
+            last = counter
+            if self._use_feedback(data, delta):
+                fb_frames += 1
+            else:
+                fb_bad = True
+        self._rx_fb_last = last
+        accepted, refused = self._rx_sp.period(sp)
+        for reason in refused:
+            self._reject(reason)
+        sp_ok = False
+        for data in accepted:
+            sp_ok = self._use_setpoint(data) or sp_ok
+        fb_ok = fb_frames > 0
+        if fb_ok and not fb_bad:
+            if self.valid_run < VALID_RUN_MAX:
+                self.valid_run += 1
+        else:
+            self.valid_run = 0
         return fb_ok, sp_ok, fb_bad, fb_frames
 
     def _age(self, fb_ok: bool, sp_ok: bool) -> tuple[bool, bool]:
-        """Periods since the last valid feedback and setpoint; whether each has timed out."""
+        """Periods since the last valid feedback and setpoint; whether each has timed out.
+
+        The period a message times out, its E2E receiver is told (the next good
+        frame only re-establishes the counter reference).
+        """
         p = self.params
         if fb_ok:
             self.fb_age = 0
-        else:
-            if self.fb_age < AGE_MAX:
-                self.fb_age += 1
-            self.valid_run = 0
+        elif self.fb_age < AGE_MAX:
+            self.fb_age += 1
+            if self.fb_age == p.fb_timeout_periods:
+                self._rx_fb.lost()
+                self._rx_fb_last = -1
         if sp_ok:
             self.sp_age = 0
         elif self.sp_age < AGE_MAX:
             self.sp_age += 1
+            if self.sp_age == p.sp_timeout_periods:
+                self._rx_sp.lost()
         fb_timed_out = self.fb_age >= p.fb_timeout_periods
         if fb_timed_out:
-            # a later frame starts afresh: any counter, no rate reference
-            self._rx_fb.last = -1
-            self._pos_ref_um = None
+            self._pos_ref_um = None  # a later frame starts afresh: no rate reference
         return fb_timed_out, self.sp_age >= p.sp_timeout_periods
 
     def _next_state(self, fb_ok: bool, fb_timed_out: bool, sp_timed_out: bool) -> int:

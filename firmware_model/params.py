@@ -189,11 +189,11 @@ _ROWS: list[tuple[str, str, int, int, str, int, int, int, str]] = [
         "uint8",
         1,
         1,
-        "frames",
+        "periods",
         1,
         200,
         10,
-        "Consecutive valid feedback frames needed before SAFE may be left",
+        "Consecutive periods with valid feedback (and none refused) before SAFE may be left",
     ),
     (
         "max_step_um",

@@ -144,7 +144,8 @@ def run(opts: BenchOptions) -> BenchResult:
         setpoints = SetpointSender(host_bus, sc)
         recorder = FrameRecorder(host_bus, writer)
         bridge = BridgeNode(plant_bus, Plant(plant_params), payload_kg=sc.payload_at)
-        firmware = FirmwareNode(PythonCanDriver(fw_bus), params=cal.active(), calibration=cal)
+        fw_driver = PythonCanDriver(fw_bus)
+        firmware = FirmwareNode(fw_driver, params=cal.active(), calibration=cal)
         if use_xcp:
             adapter = XcpAdapter(XcpSlave(cal), open_bus(bus_config), nvm_path=opts.nvm_path)
             adapter.start()
@@ -196,9 +197,10 @@ def run(opts: BenchOptions) -> BenchResult:
         "plant": {
             "commands_used": bridge.commands_used,
             "rejected": dict(bridge.rejected),
+            "dropped": dict(bridge.dropped),
             "valve_timeouts": bridge.timeouts,
         },
-        "firmware": firmware_summary(firmware),
+        "firmware": firmware_summary(firmware, fw_driver),
         "host": {
             "setpoints_sent": setpoints.sent,
             "send_errors": setpoints.send_errors,

@@ -6,8 +6,11 @@ wraps any ``can.BusABC`` and satisfies ``firmware_model.hal.CanDriver``.
 
 from __future__ import annotations
 
+from collections import Counter
+
 import can
 
+import dbc
 from firmware_model.hal import CanFrame
 
 
@@ -20,15 +23,17 @@ class PythonCanDriver:
         An open bus; the driver does not own it (the caller shuts it down).
 
     ``receive`` drains every frame already queued (``recv(timeout=0)`` until it
-    returns None); remote, error and extended-id frames are dropped and counted
-    in ``dropped``.  ``send`` returns False on ``can.CanError`` and counts it in
-    ``send_errors``.
+    returns None); a frame that is not a classic data frame (error, remote,
+    extended id, CAN FD: :func:`dbc.frame_kind`) is dropped and counted by kind
+    in ``dropped``, as the MCU's acceptance filter and classic CAN controller
+    would never deliver it.  ``send`` returns False on ``can.CanError`` and
+    counts it in ``send_errors``.
     """
 
     def __init__(self, bus: can.BusABC) -> None:
         self.bus = bus
         self.send_errors = 0
-        self.dropped = 0
+        self.dropped: Counter[str] = Counter()
 
     def send(self, frame: CanFrame) -> bool:
         msg = can.Message(arbitration_id=frame.can_id, data=frame.data, is_extended_id=False)
@@ -41,8 +46,9 @@ class PythonCanDriver:
 
     def frame(self, msg: can.Message) -> CanFrame | None:
         """The classic data frame the node can take, or None (dropped, counted)."""
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-            self.dropped += 1
+        kind = dbc.frame_kind(msg)
+        if kind is not None:
+            self.dropped[kind] += 1
             return None
         return CanFrame(msg.arbitration_id, bytes(msg.data))
 

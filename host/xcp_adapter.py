@@ -32,7 +32,7 @@ from pathlib import Path
 
 import can
 
-from dbc import XCP_MASTER_ID, XCP_SLAVE_ID
+from dbc import XCP_MASTER_ID, XCP_SLAVE_ID, frame_kind
 from firmware_model import nvm
 from firmware_model.calibration import Calibration
 from firmware_model.xcp_slave import XcpSlave
@@ -158,9 +158,7 @@ class XcpAdapter:
 
     def serve_one(self, msg: can.Message) -> bytes | None:
         """Answer one received frame (the thread's body; usable without a thread)."""
-        if msg.arbitration_id != self.master_id or msg.is_extended_id or msg.is_error_frame:
-            return None
-        if msg.is_remote_frame:
+        if msg.arbitration_id != self.master_id or frame_kind(msg) is not None:
             return None
         self.frames_in += 1
         response = self.slave.handle(bytes(msg.data))

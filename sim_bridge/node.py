@@ -4,14 +4,18 @@ Each 100 Hz tick it takes the VALVE_COMMAND frames received since the last
 tick, holds the newest valid voltage over the period that just ended
 (zero-order hold), steps the plant, and sends PLANT_FEEDBACK.
 
-Frames go through the protocol layer (:mod:`dbc`): the command is decoded
-and range-checked against the DBC, the feedback encoded with the DBC's
-layout and clamped to its signals' ranges, both E2E-protected.  A command
-it cannot use (wrong length, bad E2E CRC, repeated alive counter, voltage
-outside the DBC's range) is counted by reason and ignored.  With no valid
-command for :data:`VALVE_TIMEOUT_PERIODS` periods it applies 0 V, the
-closed-centre neutral that holds position, and sets
-``PLANT_FEEDBACK.ValveTimeout``.
+Frames go through the protocol layer (:mod:`dbc`): the command is checked
+by the E2E receiver of :mod:`dbc.e2e` (length, CRC, the alive-counter rule,
+once per period), decoded and range-checked against the DBC; the feedback
+is encoded with the DBC's layout, clamped to its signals' ranges and
+E2E-protected.  A frame that is not a classic data frame (extended id,
+remote, CAN FD, error; :func:`dbc.frame_kind`) is dropped and counted by
+kind in :attr:`BridgeNode.dropped`; a command it cannot use is counted by
+reason in :attr:`BridgeNode.rejected` and ignored.  With no valid command for
+:data:`VALVE_TIMEOUT_PERIODS` periods it applies 0 V, the closed-centre
+neutral that holds position, and sets ``PLANT_FEEDBACK.ValveTimeout``; the
+next good command then only re-establishes the counter reference, and the
+one after it is the first applied.
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ class BridgeNode:
         self._fb = codec(dbc.PLANT_FEEDBACK_ID)
         self._cmd = codec(dbc.VALVE_COMMAND_ID)
         self._fb_data_id = dbc.e2e_data_id(dbc.PLANT_FEEDBACK_ID)
-        self._cmd_data_id = dbc.e2e_data_id(dbc.VALVE_COMMAND_ID)
+        self._rx = e2e.Receiver(dbc.e2e_data_id(dbc.VALVE_COMMAND_ID), self._cmd.length)
         self._pos_limits = self._fb.limits("RodPosition")
         self._pa_limits = self._fb.limits("PressureA")
         self._pb_limits = self._fb.limits("PressureB")
@@ -60,9 +64,9 @@ class BridgeNode:
         self.valve_timeout = True  # no command seen yet: 0 V
         self.periods_without_command = VALVE_TIMEOUT_PERIODS
         self.rejected: Counter[str] = Counter()
+        self.dropped: Counter[str] = Counter()
         self.commands_used = 0
         self.timeouts = 0
-        self._last_counter: int | None = None
         self._tx_counter = 0
         self.output: PlantOutput | None = None
         self.send_errors = 0
@@ -76,33 +80,26 @@ class BridgeNode:
             yield msg
 
     def _take_commands(self, frames: Iterable[can.Message] | None) -> bool:
-        got = False
+        """This period's commands through the E2E receiver; hold the newest valid voltage."""
+        commands = []
         for msg in self._drain() if frames is None else frames:
-            if msg.arbitration_id != dbc.VALVE_COMMAND_ID or msg.is_error_frame:
+            kind = dbc.frame_kind(msg)
+            if kind is not None:
+                self.dropped[kind] += 1
+            elif msg.arbitration_id == dbc.VALVE_COMMAND_ID:
+                commands.append(bytes(msg.data))
+        accepted, refused = self._rx.period(commands)
+        self.rejected.update(refused)
+        got = False
+        for data in accepted:
+            volts = self._cmd.decode(data)["ValveVoltage"]
+            if not self._cmd.in_range("ValveVoltage", volts):
+                self.rejected["range"] += 1
                 continue
-            reason = self._use_command(bytes(msg.data))
-            if reason:
-                self.rejected[reason] += 1
-                continue
+            self.voltage_v = volts
+            self.commands_used += 1
             got = True
         return got
-
-    def _use_command(self, data: bytes) -> str | None:
-        """Validate one VALVE_COMMAND and hold its voltage; the rejection reason, or None."""
-        if len(data) != self._cmd.length:
-            return "length"
-        if not e2e.check(self._cmd_data_id, data):
-            return "crc"
-        counter = e2e.counter(data)
-        if counter == self._last_counter:
-            return "counter"
-        volts = self._cmd.decode(data)["ValveVoltage"]
-        if not self._cmd.in_range("ValveVoltage", volts):
-            return "range"
-        self._last_counter = counter
-        self.voltage_v = volts
-        self.commands_used += 1
-        return None
 
     # -- tick ----------------------------------------------------------
     def tick(self, t_s: float, frames: Iterable[can.Message] | None = None) -> can.Message:
@@ -120,6 +117,7 @@ class BridgeNode:
             if self.periods_without_command >= VALVE_TIMEOUT_PERIODS and not self.valve_timeout:
                 self.valve_timeout = True
                 self.timeouts += 1
+                self._rx.lost()
         if self.valve_timeout:
             self.voltage_v = 0.0
         if self.output is None:  # first tick: report the initial state, nothing to integrate

@@ -76,13 +76,24 @@ def test_bad_command_is_counted_and_never_used(buses, data: bytes, reason: str) 
     assert node.voltage_v == 2.0
 
 
-def test_repeated_counter_is_rejected(buses) -> None:
+def test_a_repeated_counter_is_rejected(buses) -> None:
     plant_bus, fw_bus = buses
     node = node_on(plant_bus)
     send(fw_bus, command(2000, 5))
-    send(fw_bus, command(-3000, 5))
     node.tick(0.0)
-    assert node.rejected == {"counter": 1} and node.voltage_v == 2.0
+    send(fw_bus, command(2000, 5))  # a duplicate
+    send(fw_bus, command(-3000, 5))  # another payload under the same counter
+    node.tick(PERIOD_S)
+    assert node.rejected == {"counter": 2} and node.voltage_v == 2.0
+
+
+def test_two_payloads_under_one_counter_in_one_period_are_both_refused(buses) -> None:
+    plant_bus, fw_bus = buses
+    node = node_on(plant_bus)
+    send(fw_bus, command(2000, 5))
+    send(fw_bus, command(-3000, 5))  # one of the two is not genuine: neither is used
+    node.tick(0.0)
+    assert node.rejected == {"counter": 2} and node.commands_used == 0
 
 
 def test_other_ids_are_ignored(buses) -> None:
@@ -106,6 +117,10 @@ def test_silence_for_three_periods_applies_zero_volts_and_flags_it(buses) -> Non
     node.tick(VALVE_TIMEOUT_PERIODS * PERIOD_S)
     assert feedback(fw_bus)["ValveTimeout"] == 1
     assert node.voltage_v == 0.0 and node.timeouts == 1
-    send(fw_bus, command(-1000, 2))
+    # after the timeout the first command only re-establishes the counter reference
+    send(fw_bus, command(-1000, 5))
     node.tick((VALVE_TIMEOUT_PERIODS + 1) * PERIOD_S)
+    assert feedback(fw_bus)["ValveTimeout"] == 1 and node.rejected == {"counter": 1}
+    send(fw_bus, command(-1000, 6))
+    node.tick((VALVE_TIMEOUT_PERIODS + 2) * PERIOD_S)
     assert feedback(fw_bus)["ValveTimeout"] == 0 and node.voltage_v == -1.0

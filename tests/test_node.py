@@ -157,9 +157,18 @@ def test_xcp_and_foreign_ids_are_ignored_not_rejected(bench: Bench) -> None:
     assert sum(bench.node.rejections) == 0 and bench.node.ignored_frames == 2
 
 
-def test_newest_valid_feedback_of_a_tick_is_used(bench: Bench) -> None:
+def test_a_late_frame_and_the_current_one_in_one_period_the_newest_is_used(bench: Bench) -> None:
+    bench.tick(bench.sp_frame())  # the feedback of this period comes late
     bench.tick(bench.sp_frame(), bench.fb_frame(pos_um=50_100), bench.fb_frame(pos_um=50_200))
-    assert bench.node.pos_um == 50_200
+    assert bench.node.pos_um == 50_200 and sum(bench.node.rejections) == 0
+
+
+def test_a_frame_ahead_of_its_period_waits_for_the_next_one(bench: Bench) -> None:
+    """Two frames in sequence in one period after one in the last: the second is held back."""
+    bench.tick(bench.sp_frame(), bench.fb_frame(pos_um=50_100), bench.fb_frame(pos_um=50_200))
+    assert bench.node.pos_um == 50_100
+    bench.tick(bench.sp_frame())
+    assert bench.node.pos_um == 50_200 and sum(bench.node.rejections) == 0
 
 
 def test_three_periods_without_feedback_enter_safe_at_zero_volts(bench: Bench) -> None:
@@ -191,7 +200,10 @@ def test_leaving_safe_needs_reenable_frames_and_enable_low_then_high(bench: Benc
     assert bench.node.state == STATE_SAFE
     for _ in range(3):  # the count restarts
         bench.tick(bench.sp_frame(enable=0))
-    bench.run(9, enable=0)  # Enable low, 9 consecutive valid frames: not yet
+    # after the timeout the first frame only re-establishes the counter reference
+    bench.run(1, enable=0)
+    assert bench.node.rejections[REJ_COUNTER] == 2
+    bench.run(9, enable=0)  # Enable low, 9 consecutive valid periods: not yet
     assert bench.node.state == STATE_SAFE
     bench.run(1, enable=0)  # the 10th
     assert bench.node.state == STATE_READY

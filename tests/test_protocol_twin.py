@@ -73,3 +73,50 @@ def test_crc8_equals_the_protocol_layers(data_id: int, payload: bytes) -> None:
 def test_nvm_crc32_equals_zlib(data: bytes, start: int) -> None:
     assert nvm.crc32(data) == zlib.crc32(data)
     assert nvm.crc32(data, start) == zlib.crc32(data, start)
+
+
+def _frame(counter: int, value: int, corrupt: bool, short: bool) -> bytes:
+    data = bytearray(4)
+    data[2] = value
+    dbc_e2e.protect(dbc.VALVE_COMMAND_ID, data, counter)
+    if corrupt:
+        data[3] ^= 0x10
+    return bytes(data[:3] if short else data)
+
+
+_periods = st.lists(
+    st.tuples(
+        st.booleans(),  # the receiver's timeout expires before this period
+        st.lists(
+            st.builds(
+                _frame,
+                st.integers(0, 15),
+                st.integers(0, 3),
+                st.booleans(),
+                st.booleans(),
+            ),
+            max_size=4,
+        ),
+    ),
+    max_size=40,
+)
+
+
+@given(_periods)
+def test_the_firmware_receiver_decides_as_the_protocol_layers(periods) -> None:
+    """Same frames, same periods, same timeouts: the same frames accepted and refused, by reason."""
+    host = dbc_e2e.Receiver(dbc.VALVE_COMMAND_ID, 4)
+    fw = e2e.Receiver(codec.VALVE_COMMAND_FRAME_ID, codec.VALVE_COMMAND_LENGTH)
+    assert fw.sync == host.sync == e2e.SYNC_POWER_ON == dbc_e2e.SYNC_POWER_ON
+    assert (e2e.SYNC_NO_DATA, e2e.SYNC_OK) == (dbc_e2e.SYNC_NO_DATA, dbc_e2e.SYNC_OK)
+    assert e2e.COUNTER_MAX_DELTA == dbc_e2e.MAX_DELTA_COUNTER
+    for lost, frames in periods:
+        if lost:
+            host.lost()
+            fw.lost()
+        h_acc, h_ref = host.period(frames)
+        f_acc, f_ref = fw.period(frames)
+        assert f_acc == h_acc
+        assert [dbc_e2e.REASONS[r] for r in f_ref] == h_ref
+        assert fw.sync == host.sync
+    assert node.REJECT_REASONS[: len(dbc_e2e.REASONS)] == dbc_e2e.REASONS

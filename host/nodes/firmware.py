@@ -36,8 +36,8 @@ FRAME_WATCHDOG_PHASE_S = 0.005
 """Phase of the frame trigger's fallback tick: mid-period, away from the frames."""
 
 
-def firmware_summary(node: FirmwareNode) -> dict[str, Any]:
-    """The firmware node's state and counters, as plain data for metrics.json."""
+def firmware_summary(node: FirmwareNode, driver: PythonCanDriver) -> dict[str, Any]:
+    """The firmware node's state and counters, and its driver's dropped frames, for metrics.json."""
     return {
         "state": NodeState(node.state).name,
         "fault_flags": node.fault_flags,
@@ -46,6 +46,7 @@ def firmware_summary(node: FirmwareNode) -> dict[str, Any]:
         "model_overruns": node.overrun_count,  # its own CONTROLLER_STATUS.OverrunCount
         "ignored_frames": node.ignored_frames,
         "tx_failures": node.tx_failures,
+        "dropped": dict(driver.dropped),
     }
 
 
@@ -152,5 +153,5 @@ class FirmwareProgram(NodeLoop):
             "xcp_frames_in": self.xcp.frames_in if self.xcp is not None else 0,
             # "overruns" is the loop's (either trigger); the model's own counter
             # (CONTROLLER_STATUS.OverrunCount, timer trigger only) is "model_overruns"
-            **firmware_summary(self.node),
+            **firmware_summary(self.node, self.driver),
         }

@@ -65,6 +65,7 @@ class PlantProgram(NodeLoop):
             "late_commands": self.commands.late,
             "commands_used": b.commands_used,
             "rejected": dict(b.rejected),
+            "dropped": dict(b.dropped),
             "valve_timeouts": b.timeouts,
             "valve_timeout_now": b.valve_timeout,
             "send_errors": b.send_errors,
