@@ -50,6 +50,7 @@ from enum import IntEnum
 from firmware_model import codec
 from firmware_model.params import (
     CAL_SIZE,
+    PADDING_OFFSETS,
     PARAM_BY_NAME,
     PARAMS,
     Q16_ONE,
@@ -228,9 +229,15 @@ class Calibration:
             return bytes(src[offset : offset + length])
 
     def write_working(self, offset: int, data: bytes) -> None:
-        """Absolute write into the working page (caller checks bounds)."""
+        """Absolute write into the working page (caller checks bounds and padding).
+
+        The struct's padding (:data:`~firmware_model.params.PADDING_OFFSETS`)
+        stays zero: a write that touches it raises IndexError, nothing written.
+        """
         if offset < 0 or offset + len(data) > CAL_SIZE:
             raise IndexError("write outside the calibration image")
+        if touches_padding(offset, len(data)):
+            raise IndexError("write into the calibration struct's padding")
         with self._lock:
             self._working[offset : offset + len(data)] = data
 
@@ -299,6 +306,11 @@ class Calibration:
             return struct.pack(
                 "<BBBBHH", self._state, rule, index, self._faults, self._applied, self._requests
             )
+
+
+def touches_padding(offset: int, length: int) -> bool:
+    """Whether bytes ``[offset, offset+length)`` of the image include struct padding."""
+    return any(o in PADDING_OFFSETS for o in range(offset, offset + length))
 
 
 def param_index(name: str) -> int:

@@ -310,6 +310,11 @@ _ROWS: list[tuple[str, str, int, int, str, int, int, int, str]] = [
 PARAMS: tuple[ParamDef, ...] = _layout(_ROWS)
 PARAM_BY_NAME: dict[str, ParamDef] = {p.name: p for p in PARAMS}
 CAL_SIZE: int = max(p.offset + p.size for p in PARAMS)
+PADDING_OFFSETS: frozenset[int] = frozenset(range(CAL_SIZE)) - {
+    o for p in PARAMS for o in range(p.offset, p.offset + p.size)
+}
+"""Byte offsets of the struct's alignment padding: no parameter lives there, and the
+calibration image keeps them zero (XCP may not write them)."""
 
 
 class Params:

@@ -11,8 +11,10 @@ interrupt; only the commit's swap waits for the tick
 Memory map (byte granularity, Intel byte order):
 
 * ``CAL_BASE_ADDR .. + CAL_SIZE``: calibration segment 0, two pages.
-  Page 1 (working, XCP default) is read/write; page 0 (active, what the
-  controller runs on) is read-only to XCP (``ERR_WRITE_PROTECTED``).
+  Page 1 (working, XCP default) is read/write except the struct's padding
+  bytes (a DOWNLOAD touching one answers ``ERR_ACCESS_DENIED`` and writes
+  nothing; they read 0); page 0 (active, what the controller runs on) is
+  read-only to XCP (``ERR_WRITE_PROTECTED``).
   ``SET_CAL_PAGE`` mode 0x02 selects the page XCP accesses; the ECU
   always runs on page 0 (asking it to run on page 1 gives
   ``ERR_MODE_NOT_VALID``).  ``COPY_CAL_PAGE 0/1 -> 0/0`` is the commit:
@@ -48,6 +50,7 @@ from firmware_model.calibration import (
     PAGE_WORKING,
     STATUS_SIZE,
     Calibration,
+    touches_padding,
 )
 from firmware_model.nvm import crc32
 from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE
@@ -339,6 +342,8 @@ class XcpSlave:
         region = self._region(self._mta, n)
         if region != "cal" or self._xcp_page != PAGE_WORKING:
             raise _XcpError(Err.WRITE_PROTECTED)
+        if touches_padding(self._mta - CAL_BASE_ADDR, n):
+            raise _XcpError(Err.ACCESS_DENIED)  # no parameter there: nothing is written
         self.calibration.write_working(self._mta - CAL_BASE_ADDR, data)
         self._mta = (self._mta + n) & 0xFFFF_FFFF
         return bytes([PID_RES])

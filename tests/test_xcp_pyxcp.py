@@ -295,3 +295,18 @@ def test_no_slave_gives_a_timeout_error(host_bus) -> None:
 
 def test_image_base_address_is_the_table_one() -> None:
     assert PARAMS[0].address == CAL_BASE_ADDR
+
+
+def test_a_write_into_the_padding_is_refused_and_later_pushes_still_verify(
+    slave, host_bus, cal
+) -> None:
+    """Probe (issue 12, finding 3): padding written and committed, then every `gains set`
+    failed with "working page read-back differs" until the firmware restarted."""
+    with gains.GainsClient(host_bus, timeout=TIMEOUT) as client:
+        client._xcp("SET_MTA", client._master.setMta, CAL_BASE_ADDR + 0x26)
+        with pytest.raises(gains.XcpCommError, match="ERR_ACCESS_DENIED"):
+            client._xcp("DOWNLOAD", client._master.download, b"\xaa\xbb")
+        client._xcp("COPY_CAL_PAGE", client._master.copyCalPage, 0, 1, 0, 0)
+    cal.take_commit()
+    result = gains.push(host_bus, {"pid_kp_q16": 120 * Q16}, tick=cal.take_commit, timeout=TIMEOUT)
+    assert result.after.pid_kp_q16 == 120 * Q16 == cal.active().pid_kp_q16

@@ -244,3 +244,27 @@ def test_set_request_store_cal_is_shown_in_get_status() -> None:
 def test_seed_state_must_be_nonzero() -> None:
     with pytest.raises(ValueError):
         xs.XcpSlave(Calibration(), seed_state=0)
+
+
+@pytest.mark.parametrize("offset", [0x26, 0x27, 0x2D, 0x2E, 0x2F])
+def test_padding_of_the_calibration_struct_is_not_writable(offset) -> None:
+    """Probe (issue 12, finding 3): a DOWNLOAD into the padding was acknowledged and, once
+    committed, made every later read-back differ until the firmware restarted."""
+    s = connected()
+    before = s.calibration.read(1, 0, CAL_SIZE)
+    assert s.handle(set_mta(CAL_BASE_ADDR + offset)) == OK
+    assert s.handle(download(b"\xaa")) == err(xs.Err.ACCESS_DENIED)
+    assert s.handle(set_mta(CAL_BASE_ADDR + offset - 1)) == OK
+    assert s.handle(download(b"\x05\xaa")) == err(xs.Err.ACCESS_DENIED)  # straddling: nothing
+    assert s.calibration.read(1, 0, CAL_SIZE) == before
+    assert s.handle(COPY_COMMIT) == OK
+    s.calibration.take_commit()
+    assert s.calibration.read(0, 0, CAL_SIZE) == bytes(pack_image(s.calibration.active()))
+
+
+def test_padding_offsets_are_the_bytes_no_parameter_covers() -> None:
+    from firmware_model.params import PADDING_OFFSETS, PARAMS
+
+    covered = {o for p in PARAMS for o in range(p.offset, p.offset + p.size)}
+    assert PADDING_OFFSETS == frozenset(range(CAL_SIZE)) - covered
+    assert PADDING_OFFSETS == {0x26, 0x27, 0x2D, 0x2E, 0x2F}
