@@ -32,6 +32,17 @@ the key is :func:`compute_key` (CRC-32 of the seed followed by
 :data:`KEY_SALT`, little-endian).  A wrong key answers
 ``ERR_ACCESS_LOCKED`` and ends the session, as the standard prescribes.
 
+One master at a time.  XCP on CAN has one pair of identifiers, so the slave
+cannot tell two masters apart, and a response to one would be taken by the
+other.  While a session is live, a CONNECT is therefore answered only when
+it can be the same master's retry (no other command since the last
+CONNECT); any other CONNECT gets no response at all, so the master in
+session never sees an answer it did not ask for, and the other times out.
+A session is live until DISCONNECT, a wrong key, or
+:data:`SESSION_IDLE_TICKS` control ticks without a command (a master that
+died mid-session), counted on the firmware's tick clock given as
+``ticks`` (without one, only DISCONNECT and a wrong key end it).
+
 Writes are absolute (DOWNLOAD at the MTA), so pyxcp's timeout handling
 (SYNCH, SET_MTA to the same address, DOWNLOAD again) rewrites the same
 bytes: a repeated DOWNLOAD is harmless.
@@ -79,6 +90,8 @@ CHECKSUM_XCP_CRC_32 = 0x09
 
 SEGMENT = 0
 KEY_SALT = b"pneubench"
+SESSION_IDLE_TICKS = 200
+"""Control ticks (2 s) without any command after which a session is no longer live."""
 
 PID_RES = 0xFF
 PID_ERR = 0xFE
@@ -150,10 +163,17 @@ class XcpSlave:
         Whether CAL/PAG is protected at each CONNECT (seed and key needed).
     seed_state : int
         Non-zero 32-bit start state of the xorshift32 seed generator.
+    ticks : callable returning int, optional
+        The firmware's control tick counter (the session's idle clock).
     """
 
     def __init__(
-        self, calibration: Calibration, *, locked: bool = True, seed_state: int = 0x2545_F491
+        self,
+        calibration: Calibration,
+        *,
+        locked: bool = True,
+        seed_state: int = 0x2545_F491,
+        ticks: Callable[[], int] | None = None,
     ) -> None:
         if not 0 < seed_state <= 0xFFFF_FFFF:
             raise ValueError("seed_state must be a non-zero 32-bit value")
@@ -165,6 +185,10 @@ class XcpSlave:
         self._mta = 0
         self._xcp_page = PAGE_WORKING
         self._seed: bytes | None = None
+        self._ticks = ticks
+        self._last_tick = 0
+        self._since_connect = 0  # commands since the last CONNECT answered
+        self.connects_refused = 0
 
     # ---- helpers -----------------------------------------------------------
     def _next_seed(self) -> bytes:
@@ -202,6 +226,14 @@ class XcpSlave:
         code = cto[0]
         if not self.connected and code != Cmd.CONNECT:
             return None
+        now = self._ticks() if self._ticks is not None else 0
+        if code == Cmd.CONNECT and self.connected:
+            idle = self._ticks is not None and now - self._last_tick >= SESSION_IDLE_TICKS
+            if self._since_connect and not idle:
+                self.connects_refused += 1
+                return None  # another master: the one in session keeps its answers
+        self._last_tick = now
+        self._since_connect = 0 if code == Cmd.CONNECT else self._since_connect + 1
         try:
             handler = _HANDLERS.get(code)
             if handler is None:

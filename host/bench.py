@@ -147,7 +147,8 @@ def run(opts: BenchOptions) -> BenchResult:
         fw_driver = PythonCanDriver(fw_bus)
         firmware = FirmwareNode(fw_driver, params=cal.active(), calibration=cal)
         if use_xcp:
-            adapter = XcpAdapter(XcpSlave(cal), open_bus(bus_config), nvm_path=opts.nvm_path)
+            slave = XcpSlave(cal, ticks=lambda: firmware.ticks)
+            adapter = XcpAdapter(slave, open_bus(bus_config), nvm_path=opts.nvm_path)
             adapter.start()
         deadline_misses = 0
         lateness = Percentiles()

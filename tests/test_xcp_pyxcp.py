@@ -13,6 +13,7 @@ from firmware_model.calibration import FAULT_COMMIT_REJECTED, Calibration, Rule
 from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE, PARAM_BY_NAME, PARAMS, Params
 from firmware_model.xcp_slave import XcpSlave
 from host import gains
+from host.gains.lock import MasterBusy
 from host.xcp_adapter import XcpAdapter
 
 Q16 = 1 << 16
@@ -263,11 +264,13 @@ def test_realtime_push_waits_for_a_ticking_firmware(slave, host_bus, cal) -> Non
         t.join()
 
 
-def test_push_without_a_tick_reports_the_pending_commit(slave, host_bus, cal) -> None:
-    with pytest.raises(gains.VerifyError, match="still pending"):
+def test_a_commit_no_tick_takes_is_withdrawn_and_the_failure_is_true(slave, host_bus, cal) -> None:
+    """A push that reports failure must not leave a set behind that a later tick applies."""
+    with pytest.raises(gains.VerifyError, match="still pending.*not applied .verified."):
         gains.push(host_bus, {"reenable_frames": 20}, timeout=TIMEOUT, apply_timeout=0.05)
-    assert cal.active() == Params()  # not applied until the firmware ticks
-    assert cal.take_commit().reenable_frames == 20
+    assert cal.active() == Params()
+    cal.take_commit()  # the firmware ticks again later: the withdrawn set stays out
+    assert cal.active() == Params()
 
 
 def test_store_writes_the_nvm_file(cal, channel, host_bus, tmp_path) -> None:
@@ -310,3 +313,81 @@ def test_a_write_into_the_padding_is_refused_and_later_pushes_still_verify(
     cal.take_commit()
     result = gains.push(host_bus, {"pid_kp_q16": 120 * Q16}, tick=cal.take_commit, timeout=TIMEOUT)
     assert result.after.pid_kp_q16 == 120 * Q16 == cal.active().pid_kp_q16
+
+
+def _ticking_firmware(cal: Calibration):  # noqa: ANN202
+    """A firmware thread that ticks whenever a commit becomes pending (event-driven)."""
+    import threading
+
+    pending = threading.Event()
+    stop = threading.Event()
+    original = cal.request_commit
+
+    def request_commit():  # noqa: ANN202
+        res = original()
+        pending.set()
+        return res
+
+    cal.request_commit = request_commit  # type: ignore[method-assign]
+
+    def firmware() -> None:
+        while not stop.is_set():
+            if pending.wait(0.05):
+                pending.clear()
+                cal.take_commit()
+
+    t = threading.Thread(target=firmware)
+    t.start()
+    return stop, t
+
+
+def test_two_masters_at_once_one_is_told_busy_and_each_tells_the_truth(slave, channel, cal) -> None:
+    """Probe (issue 12, finding 4): two `gains set` at once both failed, or one exited 2
+    while its values were active; responses crossed between the masters."""
+    import threading
+
+    stop, fw = _ticking_firmware(cal)
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(2)]
+    try:
+        for round_ in range(5):
+            kp = {"pid_kp_q16": (150 + round_) * Q16}
+            ki = {"pid_ki_q16": (20 + round_) * Q16}
+            outcome: dict[str, object] = {}
+            barrier = threading.Barrier(2)
+
+            def run(
+                name: str,
+                bus: can.BusABC,
+                change: dict[str, int],
+                barrier: threading.Barrier = barrier,
+                outcome: dict[str, object] = outcome,
+            ) -> None:
+                barrier.wait()
+                try:
+                    outcome[name] = gains.push(bus, change, timeout=TIMEOUT, apply_timeout=2)
+                except (OSError, ValueError) as exc:
+                    outcome[name] = exc
+
+            threads = [
+                threading.Thread(target=run, args=("kp", buses[0], kp)),
+                threading.Thread(target=run, args=("ki", buses[1], ki)),
+            ]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            busy = [n for n, r in outcome.items() if isinstance(r, MasterBusy)]
+            assert len(busy) == 1, outcome
+            active = cal.active()
+            for name, change in (("kp", kp), ("ki", ki)):
+                ((param, raw),) = change.items()
+                if name in busy:
+                    assert getattr(active, param) != raw
+                else:
+                    assert isinstance(outcome[name], gains.PushResult), outcome[name]
+                    assert getattr(active, param) == raw
+    finally:
+        stop.set()
+        fw.join()
+        for b in buses:
+            b.shutdown()

@@ -268,3 +268,20 @@ def test_padding_offsets_are_the_bytes_no_parameter_covers() -> None:
     covered = {o for p in PARAMS for o in range(p.offset, p.offset + p.size)}
     assert PADDING_OFFSETS == frozenset(range(CAL_SIZE)) - covered
     assert PADDING_OFFSETS == {0x26, 0x27, 0x2D, 0x2E, 0x2F}
+
+
+def test_a_second_master_gets_no_answer_while_a_session_is_live() -> None:
+    """Issue 12, finding 4: XCP on CAN is one master at a time (the ids are shared)."""
+    ticks = [0]
+    s = xs.XcpSlave(Calibration(), locked=False, ticks=lambda: ticks[0])
+    assert s.handle(b"\xff\x00")[0] == 0xFF
+    assert s.handle(b"\xff\x00")[0] == 0xFF  # no command since: the same master's retry
+    assert s.handle(bytes([0xFD]))[0] == 0xFF  # GET_STATUS: the session is in use
+    assert s.handle(b"\xff\x00") is None  # another master's CONNECT: silence
+    assert s.connects_refused == 1
+    ticks[0] += xs.SESSION_IDLE_TICKS - 1
+    assert s.handle(b"\xff\x00") is None
+    ticks[0] += xs.SESSION_IDLE_TICKS  # the first master went quiet for 2 s: released
+    assert s.handle(b"\xff\x00")[0] == 0xFF
+    assert s.handle(bytes([0xFE])) == OK  # DISCONNECT
+    assert s.handle(b"\xff\x00")[0] == 0xFF

@@ -84,7 +84,9 @@ def _do_firmware(args: argparse.Namespace) -> int:
         xcp = (
             None
             if args.no_xcp
-            else XcpAdapter(XcpSlave(cal), bus, nvm_path=args.nvm, filter_bus=False)
+            else XcpAdapter(
+                XcpSlave(cal, ticks=lambda: node.ticks), bus, nvm_path=args.nvm, filter_bus=False
+            )
         )
         return FirmwareProgram(
             bus,

@@ -128,6 +128,8 @@ def _do_gains(args: argparse.Namespace) -> int:
 
     from firmware_model.params import PARAM_BY_NAME
 
+    if result.note:
+        print(f"note: an error came on the way ({result.note}); the set was read back")
     changed = [n for n in changes if getattr(result.before, n) != getattr(result.after, n)]
     if not changed:
         print("no change: the active set already had these values (verified)")

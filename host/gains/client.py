@@ -24,6 +24,20 @@ real firmware on its own timer) stays in charge of it:
 :func:`push` does the three for a caller that owns no tick.  Values are raw
 integers keyed by table name (``{"ilc_m0_q16": 60 << 16}``);
 :func:`host.gains.units.parse_assignments` makes them from CLI text.
+
+A session holds the bus's master lock (:mod:`host.gains.lock`) from before
+CONNECT to after DISCONNECT: a second master of this machine fails at once
+with :class:`~host.gains.lock.MasterBusy`, having sent nothing.
+
+Truth after a failure: once the commit has been requested (COPY_CAL_PAGE
+sent, whether or not its answer came back), a failure of any later step
+does not decide the outcome.  :meth:`GainsClient.settle` finds it out:
+a fresh session (reconnect; the working page reloads from the active one),
+a commit still pending after the apply timeout withdrawn (the working page,
+now the active set, committed over it), and the active set read back.  It
+is the pushed set: the push succeeded (the result says what went wrong on
+the way); it is the set before: the push failed, and says so; it cannot be
+read: the error says the outcome is unknown.
 """
 
 from __future__ import annotations
@@ -50,6 +64,7 @@ from firmware_model.xcp_slave import (
     Err,
     compute_key,
 )
+from host.gains.lock import MasterLock
 from host.gains.rules import explain
 from host.gains.units import merged
 
@@ -61,6 +76,10 @@ DEFAULT_APPLY_TIMEOUT_S = 1.0
 """How long a real-time push waits for the firmware tick that applies a commit (s)."""
 POLL_PERIOD_S = 0.002
 """Pause between status polls while waiting for the tick on a real-time bench (s)."""
+DRAIN_MAX_FRAMES = 100_000
+"""Bound on the frames dropped from the bus's queue before a session (a busy bus)."""
+SETTLE_ATTEMPTS = 3
+"""Fresh sessions :meth:`GainsClient.settle` tries before it calls the outcome unknown."""
 
 
 def _error_name(code: int | None) -> str:
@@ -156,6 +175,9 @@ class GainsClient:
         pyxcp response timeout per command (s).
     key : callable
         Seed -> key function (the firmware's documented rule by default).
+
+    ``commit``: ``(before, target)`` once a commit has been requested in this
+    session (the answer may have been lost), for :meth:`settle`.
     """
 
     def __init__(
@@ -165,13 +187,13 @@ class GainsClient:
         timeout: float = DEFAULT_TIMEOUT_S,
         key: Callable[[bytes], bytes] = compute_key,
     ) -> None:
-        from pyxcp.master import Master
-
         self.bus = bus
-        self._master = Master(
-            "can", config=_pyxcp_config(timeout, key), transport_layer_interface=bus
-        )
+        self._timeout = timeout
+        self._key = key
+        self._master: Any = None  # created in __enter__, once the bus is this session's
         self._open = False
+        self._lock = MasterLock(bus)
+        self.commit: tuple[Params, Params] | None = None
 
     # -- plumbing -------------------------------------------------------------
     def _xcp(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
@@ -196,17 +218,64 @@ class GainsClient:
             ) from exc
 
     def __enter__(self) -> GainsClient:
-        self._master.__enter__()
+        from pyxcp.master import Master
+
+        self._lock.acquire()
         try:
-            self._xcp("CONNECT", self._master.connect)
-            self._open = True
-            status = self._xcp("GET_STATUS", self._master.getStatus)
-            if status.resourceProtectionStatus.calpag:
-                self._xcp("unlock CAL/PAG", self._master.cond_unlock, "calpag")
+            # pyxcp's listener starts reading the bus when the master is built: drop what
+            # the bus queued before (another session's answers) first
+            self._drain()
+            self._master = Master(
+                "can",
+                config=_pyxcp_config(self._timeout, self._key),
+                transport_layer_interface=self.bus,
+            )
+            self._master.__enter__()
+        except BaseException:
+            self._lock.release()
+            raise
+        try:
+            self._connect()
         except BaseException:
             self._close()
             raise
         return self
+
+    def _drain(self) -> None:
+        """Drop what the bus queued before the session: another master's answers among them.
+
+        The filters go first: an earlier pyxcp session leaves its own on the bus,
+        and ``recv(timeout=0)`` returns None at the first frame a filter rejects.
+        """
+        self.bus.set_filters(None)
+        for _ in range(DRAIN_MAX_FRAMES):
+            if self.bus.recv(timeout=0) is None:
+                return
+
+    def _connect(self) -> None:
+        try:
+            self._xcp("CONNECT", self._master.connect)
+        except XcpCommError as exc:
+            if exc.error_code is None:
+                raise XcpCommError(
+                    "CONNECT: no response from the firmware (XCP timeout): it is not on this "
+                    "bus, or it is in session with another master"
+                ) from exc
+            raise
+        self._open = True
+        status = self._xcp("GET_STATUS", self._master.getStatus)
+        if status.resourceProtectionStatus.calpag:
+            self._xcp("unlock CAL/PAG", self._master.cond_unlock, "calpag")
+
+    def reconnect(self) -> None:
+        """End the session as well as it goes and open a fresh one (the lock is kept)."""
+        if self._open:
+            try:
+                self._xcp("DISCONNECT", self._master.disconnect)
+            except XcpCommError as e:
+                log.debug("disconnect failed: %s", e)
+            self._open = False
+        self._connect()
 
     def __exit__(self, *exc: object) -> None:
         self._close()
@@ -220,13 +289,16 @@ class GainsClient:
                     log.debug("disconnect failed: %s", e)
         finally:
             self._open = False
-            self._master.close()
-            # pyxcp's CAN transport close() signals its listener thread but does not join
-            # it; a listener left reading the caller's bus would swallow the next
-            # session's first response (measured: a 1-timeout stall per session).
-            listener = getattr(self._master.transport, "listener", None)
-            if listener is not None and listener.is_alive():
-                listener.join(timeout=1.0)
+            try:
+                self._master.close()
+                # pyxcp's CAN transport close() signals its listener thread but does not
+                # join it; a listener left reading the caller's bus would swallow the next
+                # session's first response (measured: a 1-timeout stall per session).
+                listener = getattr(self._master.transport, "listener", None)
+                if listener is not None and listener.is_alive():
+                    listener.join(timeout=1.0)
+            finally:
+                self._lock.release()
 
     # -- memory ---------------------------------------------------------------
     def read(self, address: int, length: int) -> bytes:
@@ -334,7 +406,12 @@ class GainsClient:
         target = changes if isinstance(changes, Params) else merged(before, changes)
         written = self.write_working(target)
         status = self.status()
-        self.request_commit(target)
+        self.commit = (before, target)
+        try:
+            self.request_commit(target)
+        except GainsRejected:
+            self.commit = None  # refused: the firmware changed nothing
+            raise
         return StagedCommit(before, target, tuple(written), status)
 
     def confirm(self, staged: StagedCommit) -> PushResult:
@@ -346,6 +423,57 @@ class GainsClient:
         if after != staged.target:
             raise VerifyError("active set read back after the commit differs from the set pushed")
         return PushResult(staged.before, after, staged.written, status)
+
+    def settle(self, error: Exception, *, apply_timeout: float = 0.0) -> PushResult:
+        """The outcome of a push that failed after its commit was requested (module docstring).
+
+        Returns the result if the pushed set is active; raises the error (with
+        what was verified) if the set before it is; raises XcpCommError if the
+        active set cannot be read.  ``apply_timeout``: how long a pending
+        commit may still take to apply before it is withdrawn (0: at once).
+        """
+        assert self.commit is not None
+        before, target = self.commit
+        deadline = time.monotonic() + apply_timeout
+        last: Exception = error
+        for _ in range(SETTLE_ATTEMPTS):
+            try:
+                self.reconnect()
+                status = self.status()
+                while status.state == calib.CommitState.PENDING:
+                    if time.monotonic() >= deadline:
+                        self._withdraw()
+                        break
+                    time.sleep(POLL_PERIOD_S)
+                    status = self.status()
+                after = self.read_active()
+            except (XcpCommError, VerifyError) as exc:
+                last = exc
+                continue
+            self.commit = None
+            if after == target:
+                written = tuple(
+                    p.name for p in PARAMS if getattr(before, p.name) != getattr(target, p.name)
+                )
+                return PushResult(before, after, written, status, note=f"after: {error}")
+            if after == before:
+                raise type(error)(f"{error}; the set was not applied (verified)") from error
+            raise VerifyError(
+                f"{error}; the active set read back is neither the one before nor the one "
+                "pushed: another tool changed it"
+            ) from error
+        raise XcpCommError(
+            f"{error}; the outcome is unknown (read-back failed: {last}): "
+            "check with `pneubench gains get`"
+        ) from error
+
+    def _withdraw(self) -> None:
+        """Replace a pending commit no tick took by the active set itself (a no-op commit).
+
+        A fresh session's working page is the active page, so committing it
+        makes the pending set the one already running.
+        """
+        self._xcp("COPY_CAL_PAGE (withdraw)", self._master.copyCalPage, 0, 1, 0, 0)
 
     def store(self, *, timeout: float = DEFAULT_APPLY_TIMEOUT_S) -> None:
         """SET_REQUEST STORE_CAL_REQ, then wait until the slave has written its NVM image."""
@@ -376,6 +504,8 @@ class PushResult:
     after: Params
     written: tuple[str, ...]
     status: CommitStatus
+    note: str = ""
+    """What went wrong on the way to a push that succeeded (read back after the error)."""
 
 
 def push(
@@ -416,12 +546,20 @@ def push(
         Unknown parameter name.
     """
     with GainsClient(bus, timeout=timeout) as client:
-        staged = client.stage(changes)
-        if tick is not None:
-            tick()
-        else:
-            client.wait_applied(staged.status, timeout=apply_timeout)
-        result = client.confirm(staged)
+        try:
+            staged = client.stage(changes)
+            if tick is not None:
+                tick()
+            else:
+                client.wait_applied(staged.status, timeout=apply_timeout)
+            result = client.confirm(staged)
+        except (XcpCommError, VerifyError) as exc:
+            if client.commit is None:
+                raise  # no commit was requested: nothing changed
+            if tick is not None:
+                tick()  # the tick that takes a commit still pending (a no-op otherwise)
+            result = client.settle(exc, apply_timeout=0.0 if tick is not None else apply_timeout)
+        client.commit = None
         if store:
             client.store(timeout=apply_timeout)
     return result

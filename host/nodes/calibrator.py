@@ -13,7 +13,9 @@ to drive it:
 
 Every push leaves one entry in :attr:`GainPusher.log`: its time and tick, the
 raw gains, and either ``applied`` with the parameters written, or the
-firmware's reason for refusing the set.
+firmware's reason for refusing the set, or the error (a push whose commit
+had been requested when the error came is settled by reading the active set
+back: ``applied`` is what the firmware runs, never a guess).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from typing import Any
 
 import can
 
-from host.gains import GainsClient, GainsRejected, StagedCommit, XcpCommError
+from host.gains import GainsClient, GainsRejected, StagedCommit, VerifyError, XcpCommError
 from host.gains.client import DEFAULT_TIMEOUT_S
 from host.scenario import GainChange
 
@@ -38,6 +40,8 @@ class PendingPush:
     bus: can.BusABC
     client: GainsClient | None = None
     staged: StagedCommit | None = None
+    error: Exception | None = None
+    """A failure after the commit was requested: the tick decides, :meth:`confirm` reads back."""
 
 
 class GainPusher:
@@ -70,6 +74,12 @@ class GainPusher:
             pending.entry.update(applied=False, rejected=str(exc))
             self._close(pending)  # the session ends before the tick: nothing to confirm
             pending.client = None
+        except (XcpCommError, VerifyError) as exc:
+            if pending.client is None or pending.client.commit is None:
+                pending.entry.update(applied=False, error=str(exc))  # nothing was committed
+                self._close(pending)
+            else:
+                pending.error = exc  # a commit may be pending: settled after the tick
         except BaseException:
             self._close(pending)
             raise
@@ -77,10 +87,23 @@ class GainPusher:
 
     def confirm(self, pending: PendingPush) -> dict[str, Any]:
         """After the tick: verify the commit applied (nothing to verify for a refused set)."""
+        client = pending.client
         try:
-            if pending.client is not None and pending.staged is not None:
-                result = pending.client.confirm(pending.staged)
+            if client is not None and (pending.staged is not None or pending.error is not None):
+                try:
+                    if pending.error is not None:
+                        raise pending.error
+                    assert pending.staged is not None
+                    result = client.confirm(pending.staged)
+                except (XcpCommError, VerifyError) as exc:
+                    try:
+                        result = client.settle(exc)
+                    except (XcpCommError, VerifyError) as final:
+                        pending.entry.update(applied=False, error=str(final))
+                        return self._record(pending.entry)
                 pending.entry.update(applied=True, written=list(result.written))
+                if result.note:
+                    pending.entry["note"] = result.note
         finally:
             self._close(pending)
         return self._record(pending.entry)
