@@ -60,7 +60,7 @@ from host.trace import open_writer
 from host.xcp_adapter import XcpAdapter, load_calibration
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
-from sim_bridge.plant import Plant
+from sim_bridge.plant import Plant, PlantIntegrationError
 
 EXPECTED_EACH_TICK = (dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID)
 """Frames the recorder must have seen by the end of a tick (else one late frame each)."""
@@ -137,10 +137,12 @@ def run(opts: BenchOptions) -> BenchResult:
     buses: list[can.BusABC] = []
     writer = None
     adapter = None
+    partial = partial_trace_path(trace_path)
+    finished = False
     try:
         host_bus, plant_bus, fw_bus = (open_bus(bus_config) for _ in range(3))
         buses += [host_bus, plant_bus, fw_bus]
-        writer = open_writer(trace_path)
+        writer = open_writer(partial)
         setpoints = SetpointSender(host_bus, sc)
         recorder = FrameRecorder(host_bus, writer)
         bridge = BridgeNode(plant_bus, Plant(plant_params), payload_kg=sc.payload_at)
@@ -176,7 +178,13 @@ def run(opts: BenchOptions) -> BenchResult:
                 # run-relative wall time at which the host sent or recorded them
                 stamp = clock.now() if clock.realtime else t
                 recorder.own(setpoints.send(k, stamp), stamp)
-                bridge.tick(t)
+                try:
+                    bridge.tick(t)
+                except PlantIntegrationError as exc:
+                    raise ValueError(
+                        f"the plant could not be integrated at t = {t:.2f} s ({exc}): check the "
+                        f"scenario's [plant] values; the run's trace so far is in {partial}"
+                    ) from None
                 firmware.tick()
                 recorder.collect(clock.now() if clock.realtime else t, expect=EXPECTED_EACH_TICK)
                 if pending is not None:
@@ -186,11 +194,17 @@ def run(opts: BenchOptions) -> BenchResult:
             for thread in push_threads:
                 thread.join()
         wall = time.perf_counter() - wall0
+        finished = True
+    except KeyboardInterrupt:
+        finished = True  # interrupted: the trace so far is the run's, complete and closed
+        raise
     finally:
         if adapter is not None:
             adapter.stop()
         if writer is not None:
             writer.stop()
+            if finished:
+                os.replace(partial, trace_path)
         for bus in buses:
             bus.shutdown()
 
@@ -230,6 +244,15 @@ def run(opts: BenchOptions) -> BenchResult:
     if opts.plots and series is not None:
         plots = plot_results(series, m, sc, out, title=f"{sc.name}: {sc.controller}")
     return BenchResult(m, trace_path, metrics_path, plots)
+
+
+def partial_trace_path(trace_path: Path) -> Path:
+    """Where a run writes its trace until it has finished: ``trace.partial.blf``.
+
+    A finished (or interrupted) run renames it to ``trace_path``; a run that
+    fails leaves it beside an earlier run's trace, which stays untouched.
+    """
+    return trace_path.with_name(f"{trace_path.stem}.partial{trace_path.suffix}")
 
 
 def check_boot_source(opts: BenchOptions) -> None:

@@ -1,4 +1,4 @@
-"""Files that a crash or a kill never leaves half-written, and a JSON reader that tolerates one.
+"""Files a crash or a kill never leaves half-written; readers a hostile file cannot hang.
 
 Every file the tool writes whole (metrics.json, a node's stats, a saved gains
 set, a frozen scenario, an NVM image, a benchmark's figures) goes through
@@ -8,12 +8,17 @@ half of one.  :func:`write_json` and :func:`write_text` are the two common
 cases.  :func:`read_json` returns None for a file that is missing,
 unreadable or not a JSON object, which is how a reader treats the stats of
 a node that never started.
+
+:func:`read_bounded` is how a user's input file is read (a scenario, a saved
+gains set, an NVM image): only a regular file (a FIFO or a device would
+block the read forever), and never more than the caller's limit.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import stat
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -60,3 +65,36 @@ def read_json(path: Path) -> dict[str, Any] | None:
     except (OSError, ValueError):
         return None
     return data if isinstance(data, dict) else None
+
+
+class FileTooLarge(ValueError):
+    """A file larger than its reader's limit; nothing beyond the limit was read."""
+
+
+def read_bounded(path: Path, limit: int) -> bytes:
+    """The bytes of the regular file ``path``, at most ``limit`` of them.
+
+    Raises FileNotFoundError for a missing file, OSError (one line naming the
+    file) for anything that is not a regular file or cannot be read, and
+    :class:`FileTooLarge` for a file longer than ``limit``.  The file is
+    opened non-blocking and checked before the read, so a FIFO never hangs.
+    """
+    path = Path(path)
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise OSError(f"{path}: not a regular file")
+        chunks = []
+        left = limit + 1
+        while left > 0:
+            chunk = os.read(fd, min(left, 1 << 20))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            left -= len(chunk)
+    finally:
+        os.close(fd)
+    data = b"".join(chunks)
+    if len(data) > limit:
+        raise FileTooLarge(f"{path}: larger than {limit} bytes")
+    return data

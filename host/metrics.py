@@ -91,6 +91,26 @@ def tick_origin(records: list[Record]) -> float:
     return anchor - PERIOD_S * max(round((anchor - t_min) / PERIOD_S), 0)
 
 
+def check_timestamps(records: list[Record]) -> None:
+    """ValueError (one line) unless every timestamp is finite and the frames span at most
+    :data:`host.scenario.MAX_DURATION_S`: the series hold one sample per tick of the span."""
+    from host.scenario import MAX_DURATION_S
+
+    t_min = t_max = None
+    for i, r in enumerate(records):
+        if not math.isfinite(r.t_s):
+            raise ValueError(f"frame {i} of the trace has timestamp {r.t_s}: not a time")
+        if t_min is None or r.t_s < t_min:
+            t_min = r.t_s
+        if t_max is None or r.t_s > t_max:
+            t_max = r.t_s
+    if t_min is not None and t_max is not None and t_max - t_min > MAX_DURATION_S + 1.0:
+        raise ValueError(
+            f"the trace's timestamps span {t_max - t_min:.6g} s ({t_min:.6g} to {t_max:.6g}); "
+            f"at most {MAX_DURATION_S:g} s of frames are analysed"
+        )
+
+
 def decode(records: list[Record], *, t0: float | None = None) -> Series:
     """Per-tick series from the frames; ticks indexed by ``round((t - t0) / 10 ms)``.
 
@@ -99,6 +119,7 @@ def decode(records: list[Record], *, t0: float | None = None) -> Series:
     codecs = {i: codec(i) for i in dbc.CONTROL_FRAME_IDS}
     if not records:
         raise ValueError("the trace holds no frames")
+    check_timestamps(records)
     if t0 is None:
         t0 = tick_origin(records)
     n = max(round((r.t_s - t0) / PERIOD_S) for r in records) + 1

@@ -39,12 +39,20 @@ Format (every time in seconds, every position in metres)::
 
 A profile is sampled at the 100 Hz ticks ``t_k = k * 0.01``; a hold
 segment of ``for_s`` covers ``round(for_s / 0.01)`` samples.
+
+Bounds (a file is data from anywhere): ``name`` is a plain name (letters,
+digits, ``.``, ``_``, ``-``; it names the default output directory
+``runs/NAME-CONTROLLER``); ``duration_s``, each ``for_s``, the whole profile
+(``repeat`` times the cycle) and ``trial_s`` lie between one period and
+:data:`MAX_DURATION_S`; the file is at most :data:`MAX_FILE_BYTES`.  Each
+check fails before anything of that size is built.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -70,6 +78,14 @@ __all__ = [
 
 POSITION_MIN_M = 0.0
 POSITION_MAX_M = 0.2
+MAX_DURATION_S = 3600.0
+"""Longest run a scenario may ask for (1 h: 360,000 ticks); also the longest trace analysed."""
+MAX_TICKS = round(MAX_DURATION_S / PERIOD_S)
+MAX_FILE_BYTES = 1 << 20
+"""Largest scenario file read (a TOML scenario is a few hundred bytes)."""
+MAX_FROZEN_BYTES = 64 << 20
+"""Largest frozen (resolved) scenario read: it lists every tick's setpoint."""
+NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
 
 class ScenarioError(ValueError):
@@ -138,7 +154,7 @@ def load(name_or_path: str, *, duration_s: float | None = None) -> Scenario:
     if path.suffix == ".toml" or path.exists():
         if not path.is_file():
             raise ScenarioError(f"scenario file not found: {path}")
-        text = path.read_bytes()
+        text = _read_capped(path, MAX_FILE_BYTES)
         source = str(path)
     else:
         res = resources.files("host.scenarios").joinpath(f"{name_or_path}.toml")
@@ -152,7 +168,34 @@ def load(name_or_path: str, *, duration_s: float | None = None) -> Scenario:
         data = tomllib.loads(text.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: not a scenario: values nested too deeply") from None
     return parse(data, source=source, duration_s=duration_s)
+
+
+def _read_capped(path: Path, limit: int) -> bytes:
+    """The file's bytes; ScenarioError if it is missing, not a regular file or too large."""
+    from host.jsonfile import FileTooLarge, read_bounded
+
+    try:
+        return read_bounded(path, limit)
+    except FileNotFoundError:
+        raise ScenarioError(f"scenario file not found: {path}") from None
+    except FileTooLarge as exc:
+        raise ScenarioError(f"{exc}: not a scenario") from None
+    except OSError as exc:
+        text = str(exc) if exc.strerror is None else f"{path}: {exc.strerror}"
+        raise ScenarioError(text) from None
+
+
+def _ticks(seconds: float, where: str) -> int:
+    """Whole periods in ``seconds``, between one and MAX_TICKS; ScenarioError naming ``where``."""
+    n = round(seconds / PERIOD_S)
+    if n < 1:
+        raise ScenarioError(f"{where}: shorter than one 10 ms period, got {seconds:g} s")
+    if n > MAX_TICKS:
+        raise ScenarioError(f"{where}: longer than {MAX_DURATION_S:g} s, got {seconds:g} s")
+    return n
 
 
 def _num(
@@ -215,9 +258,11 @@ def _segments(segs: Any, src: str, start: float) -> list[float]:
             raise ScenarioError(f"{where}: needs exactly one of {', '.join(_SEG_KINDS)}")
         if "for_s" not in seg:
             raise ScenarioError(f"{where}.for_s: missing")
-        n = round(_num(seg, "for_s", where, positive=True) / PERIOD_S)
-        if n < 1:
-            raise ScenarioError(f"{where}.for_s: shorter than one 10 ms period")
+        n = _ticks(_num(seg, "for_s", where, positive=True), f"{where}.for_s")
+        if len(out) + n > MAX_TICKS:
+            raise ScenarioError(
+                f"{where}.for_s: the reference would last longer than {MAX_DURATION_S:g} s"
+            )
         kind = kinds[0]
         if kind == "hold":
             value = _position(seg, "hold", where)
@@ -253,13 +298,16 @@ def parse(
         if key not in data:
             raise ScenarioError(f"{src}: {key}: missing")
     name = data["name"]
-    if not isinstance(name, str) or not name:
-        raise ScenarioError(f"{src}: name: expected a non-empty string")
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
+        raise ScenarioError(
+            f"{src}: name: expected a plain name (letters, digits, '.', '_', '-'; it names "
+            f"the output directory), got {name!r}"
+        )
     description = data.get("description", "")
     if not isinstance(description, str):
         raise ScenarioError(f"{src}: description: expected a string")
     controller = data.get("controller", "ilc")
-    if controller not in CONTROLLERS:
+    if not isinstance(controller, str) or controller not in CONTROLLERS:
         raise ScenarioError(
             f"{src}: controller: {controller!r} is not one of {', '.join(CONTROLLERS)}"
         )
@@ -268,21 +316,23 @@ def parse(
         raise ScenarioError(f"{src}: repeat: expected an integer in [1, 10000], got {repeat!r}")
     start = _position(data, "start_m", src) if "start_m" in data else 0.0
     cycle = _segments(data["reference"], src, start)
+    if len(cycle) * repeat > MAX_TICKS:
+        raise ScenarioError(
+            f"{src}: repeat: {repeat} cycles of {len(cycle) * PERIOD_S:g} s last longer "
+            f"than {MAX_DURATION_S:g} s"
+        )
     profile = cycle * repeat
     trial_n = len(cycle)
     if "trial_s" in data:
-        trial_n = round(_num(data, "trial_s", src, positive=True) / PERIOD_S)
-    if "duration_s" in data:
-        dur = _num(data, "duration_s", src, positive=True)
-    else:
-        dur = len(profile) * PERIOD_S
+        trial_n = _ticks(_num(data, "trial_s", src, positive=True), f"{src}: trial_s")
     if duration_s is not None:
         if not math.isfinite(duration_s) or duration_s <= 0:
             raise ScenarioError(f"--duration must be > 0 s, got {duration_s}")
-        dur = duration_s
-    n = round(dur / PERIOD_S)
-    if n < 1:
-        raise ScenarioError(f"{src}: duration_s: shorter than one 10 ms period")
+        n = _ticks(duration_s, "--duration")
+    elif "duration_s" in data:
+        n = _ticks(_num(data, "duration_s", src, positive=True), f"{src}: duration_s")
+    else:
+        n = len(profile)
     # Past the profile's end the last value holds.
     reference = tuple(profile[k] if k < len(profile) else profile[-1] for k in range(n))
     trial_starts = tuple(range(0, n, trial_n))
@@ -318,7 +368,7 @@ def parse(
         where = f"{src}: gain_change[{i}]"
         if not isinstance(ch, dict) or set(ch) != {"t", "gains"}:
             raise ScenarioError(f"{where}: needs exactly t and gains")
-        t = _num(ch, "t", where, lo=0.0, hi=dur)
+        t = _num(ch, "t", where, lo=0.0, hi=n * PERIOD_S)
         changes.append(GainChange(t, _gains(ch["gains"], f"{where}.gains")))
     changes.sort(key=lambda c: c.t_s)
 
@@ -410,7 +460,7 @@ def freeze(scenario: Scenario, path: Path) -> Path:
 
 def _load_frozen(path: Path, duration_s: float | None) -> Scenario:
     try:
-        d = json.loads(path.read_text())
+        d = json.loads(_read_capped(path, MAX_FROZEN_BYTES))
         if d.get("frozen_scenario") != 1:
             raise KeyError("frozen_scenario")
         sc = Scenario(
@@ -429,9 +479,9 @@ def _load_frozen(path: Path, duration_s: float | None) -> Scenario:
             ),
             source=str(d["source"]),
         )
-    except FileNotFoundError:
-        raise ScenarioError(f"scenario file not found: {path}") from None
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+    except ScenarioError:
+        raise
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
         raise ScenarioError(f"{path}: not a scenario written by pneubench ({exc})") from None
     if duration_s is not None:
         raise ScenarioError(f"{path}: a frozen scenario's duration cannot be changed")

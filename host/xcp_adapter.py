@@ -36,7 +36,7 @@ from dbc import XCP_MASTER_ID, XCP_SLAVE_ID, frame_kind
 from firmware_model import nvm
 from firmware_model.calibration import Calibration
 from firmware_model.xcp_slave import XcpSlave
-from host.jsonfile import write_bytes
+from host.jsonfile import FileTooLarge, read_bounded, write_bytes
 
 log = logging.getLogger(__name__)
 
@@ -45,11 +45,19 @@ RECV_POLL_S = 0.05
 
 
 def read_nvm(path: str | os.PathLike[str]) -> nvm.NvmLoad:
-    """Read and decode an NVM file; a missing or unreadable file counts as missing."""
+    """Read and decode an NVM file; a missing or unreadable file counts as missing.
+
+    Only a regular file is read (a FIFO or a directory is unreadable, it
+    never blocks the boot), and never more than one byte past an image's
+    size (a huge file is a corrupt image, not a MemoryError).
+    """
+    path = Path(path)
     try:
-        data = Path(path).read_bytes()
+        data = read_bounded(path, nvm.IMAGE_SIZE)
     except FileNotFoundError:
         return nvm.decode(None)
+    except FileTooLarge:
+        return nvm.decode(b"\0" * (nvm.IMAGE_SIZE + 1))  # the length rule says why
     except OSError as exc:
         load = nvm.decode(None)
         return nvm.NvmLoad(load.params, load.fault_flags, f"NVM image unreadable: {exc}")

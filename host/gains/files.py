@@ -18,11 +18,13 @@ from typing import Any
 
 from firmware_model.nvm import layout_id
 from firmware_model.params import PARAM_BY_NAME, PARAMS, Params
-from host.gains.units import format_physical
-from host.jsonfile import write_json
+from host.gains.units import check_raw, format_physical
+from host.jsonfile import FileTooLarge, read_bounded, write_json
 
 SAVE_FORMAT = "pneubench-gains"
 SAVE_VERSION = 1
+MAX_FILE_BYTES = 1 << 20
+"""Largest saved set read (a saved set is about 3 KB)."""
 
 
 def to_json(values: Params) -> dict[str, Any]:
@@ -48,11 +50,21 @@ def save(path: str | os.PathLike[str], values: Params) -> None:
 
 
 def load(path: str | os.PathLike[str]) -> dict[str, int]:
-    """Raw values by table name from a saved file (the raw field is authoritative)."""
+    """Raw values by table name from a saved file (the raw field is authoritative).
+
+    Every value is checked against its C type here, before any bus is opened
+    (the firmware checks the table's ranges when it validates the commit).
+    """
     try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        doc = json.loads(read_bounded(Path(path), MAX_FILE_BYTES).decode("utf-8"))
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not JSON (not UTF-8 text)") from None
+    except RecursionError:
+        raise ValueError(f"{path}: not a {SAVE_FORMAT} file (nested too deeply)") from None
+    except FileTooLarge as exc:
+        raise ValueError(f"{exc}: not a {SAVE_FORMAT} file") from None
     if not isinstance(doc, dict) or doc.get("format") != SAVE_FORMAT:
         raise ValueError(f"{path}: not a {SAVE_FORMAT} file")
     if doc.get("version") != SAVE_VERSION:
@@ -67,5 +79,8 @@ def load(path: str | os.PathLike[str]) -> dict[str, int]:
         raw = entry.get("raw") if isinstance(entry, dict) else None
         if not isinstance(raw, int) or isinstance(raw, bool):
             raise ValueError(f"{path}: {name} has no integer 'raw' value")
-        out[name] = raw
+        try:
+            out[name] = check_raw(PARAM_BY_NAME[name], raw)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
     return out

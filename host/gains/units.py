@@ -77,10 +77,24 @@ def to_raw(p: ParamDef, text: str | int | float | Fraction) -> int:
     if p.scale_num == p.scale_den == 1 and scaled.denominator != 1:
         raise ValueError(f"{p.name}: {text} is not a whole number of {p.unit}")
     raw = div_round(scaled.numerator, scaled.denominator)
+    if not fits(p, raw):
+        raise ValueError(f"{p.name}: {text} {p.unit} does not fit {p.ctype}")
+    return raw
+
+
+def fits(p: ParamDef, raw: int) -> bool:
+    """Whether ``raw`` fits the parameter's C type (its table range is the firmware's check)."""
     try:
         struct.pack(p.fmt, raw)
     except struct.error:
-        raise ValueError(f"{p.name}: {text} {p.unit} does not fit {p.ctype}") from None
+        return False
+    return True
+
+
+def check_raw(p: ParamDef, raw: int) -> int:
+    """``raw`` if it fits the parameter's C type, else ValueError naming both."""
+    if not fits(p, raw):
+        raise ValueError(f"{p.name}: raw value {raw} does not fit {p.ctype}")
     return raw
 
 
@@ -101,6 +115,7 @@ def parse_assignments(items: Iterable[str], *, raw: bool = False) -> dict[str, i
                 v = int(value.strip(), 0)
             except ValueError:
                 raise ValueError(f"{p.name}: raw value {value!r} is not an integer") from None
+            check_raw(p, v)
         else:
             v = to_raw(p, value)
         out[p.name] = v
