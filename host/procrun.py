@@ -19,6 +19,12 @@ the others detect the silence.
 
 The nodes get the bus as python-can configuration in their environment
 (``CAN_CONFIG``), so they open it as ``can.Bus()`` would.
+
+The nodes never outlive the run: each gets the run's pid in its environment
+(:data:`host.realtime.PARENT_PID_ENV`) and asks the kernel for a SIGTERM
+when that parent dies (:func:`host.realtime.die_with_parent`:
+PR_SET_PDEATHSIG, or a parent watch), so a SIGKILLed run still has its
+logger close the trace.  They share one process group of their own.
 """
 
 from __future__ import annotations
@@ -45,7 +51,7 @@ from host import results
 from host.bench import BenchOptions, BenchResult, check_boot_source, plot_results
 from host.jsonfile import read_json, write_json
 from host.nodes.log import DRAIN_MAX_S
-from host.realtime import Percentiles, StopFlag, stop_on_signals
+from host.realtime import PARENT_PID_ENV, Percentiles, StopFlag, stop_on_signals
 from host.scenario import freeze
 from host.trace import Record, read
 
@@ -94,14 +100,22 @@ def resolve_bus(bus_kwargs: dict[str, Any] | None, context: str | None) -> dict[
 
 
 class _Child:
-    """One node process: its command, stdout reader (``ready``, final JSON), and log files."""
+    """One node process: its command, stdout reader (``ready``, final JSON), and log files.
 
-    def __init__(self, name: str, argv: list[str], env: dict[str, str], out_dir: Path) -> None:
+    ``group``: the process group to join (0: start a new one, the run's first
+    child's).  The run's children share one group, apart from the terminal's
+    (so a Ctrl-C reaches the run, which stops them in order) and apart from
+    the run itself: ``kill -TERM -- -PGID`` stops them all.
+    """
+
+    def __init__(
+        self, name: str, argv: list[str], env: dict[str, str], out_dir: Path, *, group: int = 0
+    ) -> None:
         self.name = name
         self.err_path = out_dir / f"{name}.err"
         self._err = open(self.err_path, "wb")  # noqa: SIM115 - closed in close()
         self.proc = subprocess.Popen(
-            argv, stdout=subprocess.PIPE, stderr=self._err, env=env, start_new_session=True
+            argv, stdout=subprocess.PIPE, stderr=self._err, env=env, process_group=group
         )
         self.ready = threading.Event()
         self.lines: list[str] = []
@@ -184,7 +198,9 @@ def run_processes(
 
     env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_KEYS)}
     env["PYTHONUNBUFFERED"] = "1"
+    env[PARENT_PID_ENV] = str(os.getpid())  # each child dies with the run (die_with_parent)
     children: dict[str, _Child] = {}
+    group = 0  # the children's process group: the first child's pid
     stop = StopFlag()
     server: _Child | None = None
     kills_done: list[dict[str, Any]] = []
@@ -194,6 +210,7 @@ def run_processes(
         with stop_on_signals(stop):
             if bus is None:
                 server = _Child("bus-server", _cli("bus-server", "--port", "0"), env, node_dir)
+                group = server.proc.pid
                 server.wait_ready(READY_TIMEOUT_S)
                 bus = {"interface": "remote", "channel": server.first_line()}
             env["CAN_CONFIG"] = json.dumps(bus)
@@ -205,12 +222,15 @@ def run_processes(
                 )
 
             def start(name: str, *args: str) -> _Child:
+                nonlocal group
                 child = _Child(
                     name,
                     _cli(name, *args, "--stats", str(node_dir / f"{name}.json")),
                     env,
                     node_dir,
+                    group=group,
                 )
+                group = group or child.proc.pid
                 children[name] = child
                 return child
 

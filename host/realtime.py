@@ -19,9 +19,14 @@ functions): tests drive it with fake clocks and never sleep.
 from __future__ import annotations
 
 import bisect
+import ctypes
+import ctypes.util
 import itertools
 import math
+import os
 import signal
+import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -32,6 +37,7 @@ from dbc import PERIOD_S
 from host.jsonfile import write_json
 
 __all__ = [
+    "PARENT_PID_ENV",
     "OVERRUN_TOLERANCE_S",
     "PERIOD_S",
     "GridClock",
@@ -39,6 +45,7 @@ __all__ = [
     "StatsFile",
     "StopFlag",
     "announce",
+    "die_with_parent",
     "stop_on_signals",
 ]
 OVERRUN_TOLERANCE_S = 0.002
@@ -164,6 +171,45 @@ def stop_on_signals(flag: StopFlag) -> Iterator[StopFlag]:
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
+
+
+PARENT_PID_ENV = "PNEUBENCH_PARENT_PID"
+"""Set by ``run --processes`` for its children: the pid they must not outlive."""
+PR_SET_PDEATHSIG = 1
+PARENT_WATCH_S = 0.5
+
+
+def die_with_parent(env: dict[str, str] | None = None) -> str | None:
+    """End this process with SIGTERM when the parent named in :data:`PARENT_PID_ENV` dies.
+
+    On Linux the kernel does it: ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` (through
+    ctypes), then a check that the parent has not died already (the race
+    before the call).  Elsewhere a daemon thread watches ``os.getppid()``
+    every :data:`PARENT_WATCH_S` and sends this process SIGTERM itself.
+    Either way the process stops as on any SIGTERM (files closed).  Returns
+    how ("pdeathsig", "watch") or None when no parent is named.
+    """
+    env = os.environ if env is None else env
+    text = env.get(PARENT_PID_ENV)
+    if not text:
+        return None
+    parent = int(text)
+    how = "watch"
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) == 0:
+            how = "pdeathsig"
+    if os.getppid() != parent:  # already orphaned (before the prctl took effect)
+        os.kill(os.getpid(), signal.SIGTERM)
+    elif how == "watch":
+
+        def watch() -> None:
+            while os.getppid() == parent:
+                time.sleep(PARENT_WATCH_S)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+        threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+    return how
 
 
 class StatsFile:

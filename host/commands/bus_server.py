@@ -43,7 +43,7 @@ def _do_bus_server(args: argparse.Namespace) -> int:
 
     from can_remote.server import RemoteServer
 
-    from host.realtime import announce
+    from host.realtime import announce, die_with_parent
 
     if not 0 <= args.port <= 65535:
         raise ValueError(f"--port must be 0..65535, got {args.port}")
@@ -54,6 +54,7 @@ def _do_bus_server(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)
+    die_with_parent()  # a child of `run --processes` stops when the run dies
     announce(f"ws://{LOOPBACK}:{server.server_port}/")
     try:
         server.serve_forever(poll_interval=0.1)

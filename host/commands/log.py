@@ -18,6 +18,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("file", type=Path, metavar="FILE", help="trace file to write")
     p.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
+    p.add_argument(
+        "--flush-interval",
+        type=float,
+        default=None,
+        metavar="S",
+        help="hand written frames to the kernel at most S seconds after writing them, so "
+        "a SIGKILL loses at most S of traffic (default 0.05; 0: only when python-can's "
+        "buffers fill)",
+    )
     from host.nodes.cli import add_node_options
 
     add_node_options(p, phase_ms=None, epoch=False)
@@ -34,9 +43,21 @@ def _do_log(args: argparse.Namespace) -> int:
         raise ValueError(f"--max-frames must be > 0, got {args.max_frames}")
     end = end_of(args)
 
+    from host.nodes.log import FLUSH_S
+
+    flush_s = FLUSH_S if args.flush_interval is None else args.flush_interval
+    if flush_s < 0:
+        raise ValueError(f"--flush-interval must be >= 0 s, got {flush_s:g}")
+
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
         return LogProgram(
-            bus, args.file, stop=stop, stats=stats, end_t=end, max_frames=args.max_frames
+            bus,
+            args.file,
+            stop=stop,
+            stats=stats,
+            end_t=end,
+            max_frames=args.max_frames,
+            flush_s=flush_s,
         )
 
     return run_node(args, make)

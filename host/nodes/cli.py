@@ -15,7 +15,14 @@ import can
 
 from dbc import PERIOD_S
 from host.busopts import add_bus_options, bus_kwargs, open_bus
-from host.realtime import GridClock, StatsFile, StopFlag, announce, stop_on_signals
+from host.realtime import (
+    GridClock,
+    StatsFile,
+    StopFlag,
+    announce,
+    die_with_parent,
+    stop_on_signals,
+)
 
 EPOCH_LEAD_S = 1.0
 """Without ``--epoch``, scenario time 0 is the first whole second at least this far ahead."""
@@ -112,6 +119,7 @@ def run_node(
     stop = StopFlag()
     stats = StatsFile(args.stats)
     with stop_on_signals(stop):
+        die_with_parent()  # a child of `run --processes` stops when the run dies
         bus = open_bus(bus_kwargs(args, default={}), **(bus_extra or {}))
         try:
             program = make(bus, stop, stats)

@@ -3,9 +3,18 @@
 Records every frame on the bus into a trace file in any python-can format
 (suffix: ``.blf``, ``.asc``, ``.log`` candump, ``.csv``, ``.trc``, ``.mf4``),
 with the bus's own timestamps.  It stops on SIGINT, SIGTERM, ``--duration``
-or ``--max-frames`` and always closes the writer, so the trace is complete;
-BLF is written in small containers so that even SIGKILL loses at most ~100
-frames.  Unlike the node programs it has no period: it blocks on the bus.
+or ``--max-frames`` and always closes the writer, so the trace is complete.
+Unlike the node programs it has no period: it blocks on the bus.
+
+SIGKILL cannot be caught, so what it loses is what the process still holds:
+the writer's buffers.  The logger hands them to the kernel (where a killed
+process's data is safe) at most :data:`FLUSH_S` after a frame was written:
+python-can's BLF writer's open container (as a container of its own; BLF
+readers take containers of any size) and the file object's buffer, at a
+frame boundary, so a killed trace ends at a whole frame and reads.  The
+loss is then the frames of the last ``FLUSH_S`` (README, measured by
+``benchmarks/logger_kill.py``).  MF4 (asammdf) keeps everything until it
+closes: a killed MF4 trace is lost whole.
 """
 
 from __future__ import annotations
@@ -24,6 +33,22 @@ DRAIN_QUIET_S = 0.2
 """After a stop, frames already on their way are still written until the bus is this quiet."""
 DRAIN_MAX_S = 30.0
 """Bound on the drain, for a bus that never goes quiet (a flood still running)."""
+FLUSH_S = 0.05
+"""Longest time a written frame stays in the process's buffers (0: python-can's own rule)."""
+
+
+def flush_writer(writer: can.Listener) -> None:
+    """Hand everything the writer holds to the kernel, ending at a frame boundary.
+
+    python-can's writers have no public flush: the BLF writer's open container
+    is written with its ``_flush`` (the method it calls itself when a container
+    is full), and the file object is flushed (text writers write whole lines).
+    """
+    if isinstance(writer, can.BLFWriter):
+        writer._flush()
+    f = getattr(writer, "file", None)
+    if f is not None and not f.closed:
+        f.flush()
 
 
 class LogProgram:
@@ -39,9 +64,15 @@ class LogProgram:
         end_t: float | None = None,
         max_frames: int | None = None,
         now: Any = None,
+        flush_s: float = FLUSH_S,
     ) -> None:
         import time
 
+        if flush_s < 0:
+            raise ValueError(f"--flush-interval must be >= 0 s, got {flush_s:g}")
+        self.flush_s = flush_s
+        self._dirty_at: float | None = None  # when the oldest unflushed frame was written
+        self.flushes = 0
         self.bus = bus
         self.path = Path(path)
         self.stop = stop if stop is not None else StopFlag()
@@ -66,11 +97,30 @@ class LogProgram:
             "span_s": round(span, 6),
             "rate_fps": round(self.frames / span, 1) if span > 0 else None,
             "bus_errors": self.bus_errors,
+            "flushes": self.flushes,
             "stopped_by": self.stopped_by,
         }
 
+    def _timeout(self) -> float:
+        """How long the next ``recv`` may block: until a flush is due, at most POLL_S."""
+        if self._dirty_at is None or not self.flush_s:
+            return POLL_S
+        return min(POLL_S, max(self._dirty_at + self.flush_s - self._now(), 0.0))
+
+    def _maybe_flush(self, writer: can.Listener) -> None:
+        if (
+            self.flush_s
+            and self._dirty_at is not None
+            and self._now() - self._dirty_at >= self.flush_s
+        ):
+            flush_writer(writer)
+            self._dirty_at = None
+            self.flushes += 1
+
     def _write(self, writer: can.Listener, msg: can.Message) -> None:
         writer.on_message_received(msg)
+        if self._dirty_at is None:
+            self._dirty_at = self._now()
         self.frames += 1
         self.by_id[msg.arbitration_id] = self.by_id.get(msg.arbitration_id, 0) + 1
         if self.first_t is None:
@@ -97,14 +147,16 @@ class LogProgram:
                     self.stopped_by = "end"
                     break
                 try:
-                    msg = self.bus.recv(timeout=POLL_S)
+                    msg = self.bus.recv(timeout=self._timeout())
                 except can.CanError:
                     self.bus_errors += 1
                     continue
+                if msg is not None:
+                    self._write(writer, msg)
+                self._maybe_flush(writer)
                 if msg is None:
                     self.stats_file.maybe_write(self.stats)
                     continue
-                self._write(writer, msg)
                 if self.frames & 0x3FF == 0:
                     self.stats_file.maybe_write(self.stats)
                 if self.max_frames is not None and self.frames >= self.max_frames:

@@ -1,0 +1,129 @@
+"""What a killed ``pneubench log`` loses, per format: SIGKILL at random times, SIGTERM once.
+
+One ``pneubench bus-server`` (127.0.0.1); per round, one logger per format
+records a sender's numbered frames at ``--rate`` frames/s (the bench's own
+traffic is about 400); each logger gets SIGKILL at its own random time
+(seeded), and the traces are read back (:mod:`host.faults.kill`).  Rounds
+alternate the baseline, the logger without its periodic flush
+(``--flush-interval 0``: python-can's buffers alone, as on main before), and
+the default (``FLUSH_S``), so both see the same machine.  Last rounds send
+SIGTERM instead: the trace must lack nothing.  The loss counts every frame
+sent before the signal that the trace lacks, so it includes frames still on
+their way through the bus server (on a loaded machine, its relay lags).
+
+Printed per format and setting: kills, traces that read whole, loss median /
+max in frames and ms, and the ratio of the default's max loss to the
+baseline's; the machine's load average.
+
+Usage: python benchmarks/logger_kill.py [--kills 20] [--rate 400] [--seed 1] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from host.faults.kill import Kill, logger_kills
+from host.jsonfile import write_json
+from host.nodes.log import FLUSH_S
+
+FORMATS = (".blf", ".asc", ".log", ".csv", ".trc")
+SETTINGS = {"baseline (no flush)": 0.0, f"default (flush {FLUSH_S * 1e3:g} ms)": None}
+TERM_ROUNDS = 3
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--kills", type=int, default=20, help="SIGKILLs per format and setting")
+    ap.add_argument("--rate", type=float, default=400.0, help="frames/s sent (default 400)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    rng = random.Random(args.seed)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "host.cli", "bus-server", "--port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+    )
+    assert server.stdout is not None
+    url = server.stdout.readline().decode().strip()
+    results: list[dict[str, Any]] = []
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            d = Path(tmp)
+            flushes = list(SETTINGS.values())
+            rounds = args.kills * len(flushes)
+            for r in range(rounds):
+                flush = flushes[r % len(flushes)]
+                kills = [
+                    Kill(d / f"r{r}{suffix}", rng.uniform(1.0, 3.0), flush_s=flush)
+                    for suffix in FORMATS
+                ]
+                results += logger_kills(url, kills, rate_fps=args.rate)
+                print(f"round {r + 1}/{rounds} done", file=sys.stderr, flush=True)
+            for r in range(TERM_ROUNDS):
+                terms = [
+                    Kill(d / f"t{r}{suffix}", rng.uniform(1.0, 3.0), signal.SIGTERM)
+                    for suffix in FORMATS
+                ]
+                results += logger_kills(url, terms, rate_fps=args.rate)
+    finally:
+        server.terminate()
+        server.wait()
+
+    load = os.getloadavg()
+    print(f"\nload average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {args.rate:g} frames/s")
+    print(
+        f"{'format':7} {'setting':24} {'kills':>5} {'read':>5} {'loss med/max frames':>20} "
+        f"{'max ms':>7} {'x baseline':>10}"
+    )
+    summary: dict[str, Any] = {}
+    for suffix in FORMATS:
+        base_max = None
+        for name, flush in SETTINGS.items():
+            rows = [
+                x
+                for x in results
+                if x["format"] == suffix and x["signal"] == "SIGKILL" and x["flush_s"] == flush
+            ]
+            losses = [x["lost"] for x in rows]
+            entry = {
+                "kills": len(rows),
+                "readable": sum(x["readable"] for x in rows),
+                "lost_median": statistics.median(losses),
+                "lost_max": max(losses),
+                "lost_max_ms": max(x["lost_ms"] for x in rows),
+            }
+            if flush == 0.0:
+                base_max = entry["lost_max"]
+            ratio = f"{entry['lost_max'] / base_max:.2f}" if flush != 0.0 and base_max else "-"
+            summary[f"{suffix} {name}"] = entry
+            print(
+                f"{suffix:7} {name:24} {entry['kills']:>5} {entry['readable']:>5} "
+                f"{entry['lost_median']:>9g} / {entry['lost_max']:<8} {entry['lost_max_ms']:>7} "
+                f"{ratio:>10}"
+            )
+    for x in results:
+        if x["signal"] == "SIGTERM":
+            print(
+                f"{x['format']:7} SIGTERM: lost {x['lost']} of {x['sent_before']}, "
+                f"readable {x['readable']}"
+            )
+    if args.json:
+        write_json(
+            args.json,
+            {"rate_fps": args.rate, "load_average": load, "summary": summary, "trials": results},
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,145 @@
+"""Loggers killed mid-traffic: what a SIGKILLed (or SIGTERMed) ``pneubench log`` trace keeps.
+
+:func:`logger_kills` starts one ``pneubench log`` per trace file on a
+python-can-remote bus, sends numbered frames at a steady rate (the bench's
+own traffic is about 400 frames/s), signals each logger at its own time,
+and reads every trace back: whether python-can's reader takes it whole,
+and how many of the frames sent before the signal it lacks (the loss).
+``tests/test_logger_kill.py`` holds the README's bounds to it;
+``benchmarks/logger_kill.py`` measures them per format, many times.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+
+SEQ_ID = 0x2A0
+"""Identifier of the numbered frames (not one of the DBC's)."""
+SEQ = struct.Struct(">I")
+READY_TIMEOUT_S = 30.0
+TAIL_S = 0.2
+"""Traffic keeps flowing this long after the last signal (as a live bus does)."""
+
+
+@dataclass
+class Kill:
+    """One logger and when it gets which signal (seconds after the traffic starts)."""
+
+    trace: Path
+    at_s: float
+    signum: int = signal.SIGKILL
+    flush_s: float | None = None
+    """``--flush-interval`` of the logger (None: its default)."""
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "host.cli", *args]
+
+
+def _start_logger(url: str, kill: Kill) -> subprocess.Popen[bytes]:
+    argv = _cli("log", str(kill.trace), "-i", "remote", "-c", url)
+    if kill.flush_s is not None:
+        argv += ["--flush-interval", f"{kill.flush_s:g}"]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env, start_new_session=True
+    )
+    assert proc.stdout is not None
+    ready = threading.Event()
+
+    def wait_ready() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if line.strip() == b"ready":
+                ready.set()
+                break
+
+    threading.Thread(target=wait_ready, daemon=True).start()
+    if not ready.wait(READY_TIMEOUT_S):
+        proc.kill()
+        raise OSError(f"pneubench log {kill.trace} did not start")
+    return proc
+
+
+def read_sequence(trace: Path) -> tuple[set[int], str | None]:
+    """The sequence numbers in a trace, and python-can's error if its reader fails on it."""
+    seqs: set[int] = set()
+    try:
+        with can.LogReader(trace) as reader:
+            for msg in reader:
+                if msg.arbitration_id == SEQ_ID and len(msg.data) == SEQ.size:
+                    seqs.add(SEQ.unpack(bytes(msg.data))[0])
+    except Exception as exc:  # python-can's readers raise many kinds on a cut file
+        return seqs, f"{type(exc).__name__}: {exc}"
+    return seqs, None
+
+
+def logger_kills(url: str, kills: list[Kill], *, rate_fps: float = 400.0) -> list[dict[str, Any]]:
+    """Run the loggers, signal each at its time, and report what each trace kept.
+
+    Each result: the trace's suffix, the signal, the frames sent before it,
+    how many of those the trace lacks (``lost``, and as time at the rate),
+    whether the trace read whole (``readable``, ``error``).
+    """
+    procs = [_start_logger(url, k) for k in kills]
+    bus = can.Bus(interface="remote", channel=url)
+    sent_at_signal: list[int | None] = [None] * len(kills)
+    order = sorted(range(len(kills)), key=lambda i: kills[i].at_s)
+    try:
+        period = 1.0 / rate_fps
+        t0 = time.monotonic()
+        end = max(k.at_s for k in kills) + TAIL_S
+        seq = 0
+        pending = list(order)
+        while True:
+            now = time.monotonic() - t0
+            while pending and now >= kills[pending[0]].at_s:
+                i = pending.pop(0)
+                sent_at_signal[i] = seq  # frames 0..seq-1 were sent before the signal
+                procs[i].send_signal(kills[i].signum)
+            if now >= end:
+                break
+            due = seq * period
+            if due > now:
+                time.sleep(min(due - now, 0.005))
+                continue
+            bus.send(can.Message(arbitration_id=SEQ_ID, data=SEQ.pack(seq), is_extended_id=False))
+            seq += 1
+    finally:
+        bus.shutdown()
+        for proc in procs:
+            try:
+                proc.wait(timeout=60.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    results = []
+    for kill, sent in zip(kills, sent_at_signal, strict=True):
+        assert sent is not None
+        seqs, error = read_sequence(kill.trace)
+        lost = sum(1 for s in range(sent) if s not in seqs)
+        results.append(
+            {
+                "format": kill.trace.suffix,
+                "signal": signal.Signals(kill.signum).name,
+                "flush_s": kill.flush_s,
+                "at_s": round(kill.at_s, 3),
+                "sent_before": sent,
+                "lost": lost,
+                "lost_ms": round(lost / rate_fps * 1e3, 1),
+                "readable": error is None,
+                "error": error,
+            }
+        )
+    return results

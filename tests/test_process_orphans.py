@@ -1,0 +1,83 @@
+"""Issue 12, finding 8: the node processes of `run --processes` die with their parent.
+
+Probe: SIGKILL of `run --processes` orphaned its nodes; the logger and the bus
+server ran on until killed by hand.  Every child now asks the kernel for a
+SIGTERM when its parent dies (PR_SET_PDEATHSIG; a parent watch where there is
+none) and stops as it would on any SIGTERM (the logger closes its trace).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from procutil import HANG_S, cli
+
+from host.jsonfile import read_json
+from host.trace import read
+
+
+def _children(pid: int) -> set[int]:
+    out = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text().split()
+        out |= {int(p) for p in text}
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_sigkill_of_run_processes_takes_its_nodes_with_it(tmp_path) -> None:
+    out = tmp_path / "run"
+    parent = subprocess.Popen(
+        cli(
+            "run",
+            "--processes",
+            "--quiet",
+            "--no-plots",
+            "--duration",
+            "30",
+            "--startup-s",
+            "8",
+            "--out",
+            str(out),
+        ),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    kids: set[int] = set()
+    try:
+        deadline = time.monotonic() + HANG_S
+        while time.monotonic() < deadline:  # the five children: server, log, plant, firmware, host
+            kids = _children(parent.pid)
+            logged = (read_json(out / "nodes" / "log.json") or {}).get("frames", 0)
+            if len(kids) >= 5 and logged >= 100:  # the loop is running and being logged
+                break
+            time.sleep(0.1)
+        assert len(kids) >= 5, kids
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        deadline = time.monotonic() + HANG_S
+        while time.monotonic() < deadline and any(_alive(p) for p in kids):
+            time.sleep(0.1)
+        assert not [p for p in kids if _alive(p)]
+        # the logger stopped on SIGTERM: its trace is closed whole, with what it had logged
+        assert len(read(out / "trace.blf")) >= 100
+    finally:
+        if parent.poll() is None:
+            kids |= _children(parent.pid)
+            parent.kill()
+        for p in kids:
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)
