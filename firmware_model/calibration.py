@@ -19,7 +19,11 @@ Validation, in this order, reporting the first failure:
 1. every parameter inside its ``[min_raw, max_raw]`` from the table;
 2. eq. 52, ``rho(I - MP) < 1`` for the ILC of eq. 58 with
    ``M = [[m0, 0], [m1, m0]]`` and the nominal ``P = [[P1, 0], [P2, P1]]``
-   of eq. 55 (``P1 = 9.95e-5``, ``P2 = 0.99 P1``): ``rho = |1 - m0 P1|``;
+   of eq. 55 (``P1 = 9.95e-5``, ``P2 = 0.99 P1``): the eigenvalue is
+   ``1 - m0 P1``, and eq. 57 keeps it in ``[0, 1)``: ``0 < m0 <= 1/P1``
+   (10050 V/m; beyond it the eigenvalue turns negative and the trial error
+   alternates in sign, which ``|1 - m0 P1| < 1`` alone would allow up to
+   ``2/P1``);
 3. eq. 52, ``sigma((I - MP) / 2) < 1`` with sigma the largest singular
    value (the definition under eq. 43; eq. 57 prints a Frobenius norm,
    which is larger, see docs/modelling.md).  For the lower-triangular
@@ -95,7 +99,7 @@ class Rule(IntEnum):
 RULE_TEXT: dict[Rule, str] = {
     Rule.NONE: "no rule broken",
     Rule.RANGE: "outside the table's [min, max]",
-    Rule.RHO: "eq. 52: rho(I - MP) < 1 violated (needs 0 < m0*P1 < 2)",
+    Rule.RHO: "eqs. 52/57: rho(I - MP) = 1 - m0*P1 in [0, 1) violated (needs 0 < m0*P1 <= 1)",
     Rule.SIGMA: "eq. 52: sigma((I - MP)/2) < 1 violated",
     Rule.SATURATION: "saturation bound |gain| * 0.2 m <= u_max violated",
 }
@@ -126,8 +130,8 @@ class Rejection:
 
 
 def _rho_ok(m0_raw: int) -> bool:
-    """0 < m0 P1 < 2, i.e. |1 - m0 P1| < 1 (m0 = m0_raw / 2^16)."""
-    return m0_raw > 0 and m0_raw * P1_NUM < 2 * Q16_ONE * P_DEN
+    """0 < m0 P1 <= 1, i.e. the eigenvalue 1 - m0 P1 in [0, 1) (eq. 57; m0 = m0_raw / 2^16)."""
+    return m0_raw > 0 and m0_raw * P1_NUM <= Q16_ONE * P_DEN
 
 
 def _sigma_ok(m0_raw: int, m1_raw: int) -> bool:

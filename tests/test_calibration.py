@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_model import calibration as calib
@@ -50,20 +50,29 @@ def test_m0_zero_gives_rho_one_and_is_rejected() -> None:
     assert calib.validate(with_(ilc_m0_q16=0)) == calib.Rejection("ilc_m0_q16", calib.Rule.RHO)
 
 
-def test_large_m0_with_small_m1_breaks_sigma() -> None:
-    # m0 = 20000: rho = |1 - 1.99| = 0.99 < 1, but b = m0*P2 = 1.97 makes sigma > 1.
+def test_m0_beyond_one_over_p1_breaks_eq57s_rho_bound() -> None:
+    # m0 = 20000: |1 - 1.99| = 0.99 < 1, but the eigenvalue is negative: eq. 57's 0 <= m0 <= 1/P1
     assert calib.validate(with_(ilc_m0_q16=20000 * Q16, ilc_m1_q16=0)) == calib.Rejection(
+        "ilc_m0_q16", calib.Rule.RHO
+    )
+    assert calib._rho_ok(10050 * Q16) and not calib._rho_ok(10051 * Q16)
+
+
+def test_large_m0_with_small_m1_breaks_sigma() -> None:
+    # m0 = 10000: rho = 1 - 0.995 >= 0, but b = m0*P2 + m1*P1 with m1 = 20000 makes sigma > 1.
+    assert calib.validate(with_(ilc_m0_q16=10000 * Q16, ilc_m1_q16=20000 * Q16)) == calib.Rejection(
         "ilc_m1_q16", calib.Rule.SIGMA
     )
 
 
 def test_large_m0_with_cancelling_m1_passes_eq52_but_not_saturation() -> None:
-    # m1 = -m0*P2/P1 = -19800 cancels b: sigma = |a|/2 < 1, then the saturation bound bites.
-    assert calib.validate(
-        with_(ilc_m0_q16=20000 * Q16, ilc_m1_q16=-19800 * Q16)
-    ) == calib.Rejection("ilc_m0_q16", calib.Rule.SATURATION)
+    # m1 = -m0*P2/P1 = -9900 cancels b: sigma = |a|/2 < 1, then the saturation bound bites.
+    assert calib.validate(with_(ilc_m0_q16=10000 * Q16, ilc_m1_q16=-9900 * Q16)) == calib.Rejection(
+        "ilc_m0_q16", calib.Rule.SATURATION
+    )
 
 
+@settings(deadline=None)  # the first example imports numpy
 @given(
     st.integers(0, PARAM_BY_NAME["ilc_m0_q16"].max_raw),
     st.integers(PARAM_BY_NAME["ilc_m1_q16"].min_raw, PARAM_BY_NAME["ilc_m1_q16"].max_raw),
@@ -77,9 +86,9 @@ def test_integer_sigma_test_agrees_with_the_singular_value(m0_raw: int, m1_raw: 
     sigma = np.linalg.svd(x / 2, compute_uv=False)[0]
     if abs(sigma - 1) > 1e-9:  # away from the boundary float and integer must agree
         assert calib._sigma_ok(m0_raw, m1_raw) == (sigma < 1)
-    rho = max(abs(np.linalg.eigvals(x)))
-    if abs(rho - 1) > 1e-9:
-        assert calib._rho_ok(m0_raw) == (rho < 1)
+    eig = float(np.linalg.eigvals(x)[0].real)  # both eigenvalues are 1 - m0 P1
+    if abs(eig) > 1e-9 and abs(eig - 1) > 1e-9:
+        assert calib._rho_ok(m0_raw) == (0 <= eig < 1)
 
 
 def test_paper_sigma_is_one_half() -> None:

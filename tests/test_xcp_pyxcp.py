@@ -123,7 +123,8 @@ def test_out_of_range_value_is_rejected_naming_parameter_and_range(slave, host_b
 def test_unstable_gains_are_rejected_with_the_eq52_rule(slave, host_bus, cal) -> None:
     cases = [
         ({"ilc_m0_q16": 0}, "ilc_m0_q16", Rule.RHO, "rho(I - MP)"),
-        ({"ilc_m0_q16": 20000 * Q16, "ilc_m1_q16": 0}, "ilc_m1_q16", Rule.SIGMA, "sigma"),
+        ({"ilc_m0_q16": 20000 * Q16, "ilc_m1_q16": 0}, "ilc_m0_q16", Rule.RHO, "10050 V/m"),
+        ({"ilc_m0_q16": 10000 * Q16, "ilc_m1_q16": 20000 * Q16}, "ilc_m1_q16", Rule.SIGMA, "sigma"),
         ({"ilc_m0_q16": 61 * Q16}, "ilc_m0_q16", Rule.SATURATION, "u_max / 0.2 m = 60"),
     ]
     for changes, param, rule, text in cases:

@@ -103,6 +103,11 @@ def _do_gains(args: argparse.Namespace) -> int:
         changes = gains.parse_assignments(args.assignments, raw=args.raw)
     elif args.gains_command == "load":
         changes = gains.load(args.file)
+    if changes is not None:
+        from host.gains.rules import advisories
+
+        for line in advisories(changes):
+            print(f"warning: {line}", file=sys.stderr)
 
     bus = open_bus(bus_kwargs(args))
     try:
