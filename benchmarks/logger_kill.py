@@ -9,7 +9,9 @@ alternate the baseline, the logger without its periodic flush
 the default (``FLUSH_S``), so both see the same machine.  Last rounds send
 SIGTERM instead: the trace must lack nothing.  The loss counts every frame
 sent before the signal that the trace lacks, so it includes frames still on
-their way through the bus server (on a loaded machine, its relay lags).
+their way through the bus server (on a loaded machine, its relay lags);
+the "held" loss counts only frames a reference receiver already had at the
+signal, which is what the logger's buffering is answerable for.
 
 Printed per format and setting: kills, traces that read whole, loss median /
 max in frames and ms, and the ratio of the default's max loss to the
@@ -82,8 +84,8 @@ def main() -> int:
     load = os.getloadavg()
     print(f"\nload average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {args.rate:g} frames/s")
     print(
-        f"{'format':7} {'setting':24} {'kills':>5} {'read':>5} {'loss med/max frames':>20} "
-        f"{'max ms':>7} {'x baseline':>10}"
+        f"{'format':7} {'setting':24} {'kills':>5} {'read':>5} {'lost med/max':>13} "
+        f"{'held med/max':>13} {'held max ms':>11} {'x baseline':>10}"
     )
     summary: dict[str, Any] = {}
     for suffix in FORMATS:
@@ -95,21 +97,25 @@ def main() -> int:
                 if x["format"] == suffix and x["signal"] == "SIGKILL" and x["flush_s"] == flush
             ]
             losses = [x["lost"] for x in rows]
+            held = [x["lost_held"] for x in rows]
             entry = {
                 "kills": len(rows),
                 "readable": sum(x["readable"] for x in rows),
                 "lost_median": statistics.median(losses),
                 "lost_max": max(losses),
-                "lost_max_ms": max(x["lost_ms"] for x in rows),
+                "held_median": statistics.median(held),
+                "held_max": max(held),
+                "held_max_ms": max(x["lost_held_ms"] for x in rows),
             }
             if flush == 0.0:
-                base_max = entry["lost_max"]
-            ratio = f"{entry['lost_max'] / base_max:.2f}" if flush != 0.0 and base_max else "-"
+                base_max = entry["held_max"]
+            ratio = f"{entry['held_max'] / base_max:.2f}" if flush != 0.0 and base_max else "-"
             summary[f"{suffix} {name}"] = entry
             print(
                 f"{suffix:7} {name:24} {entry['kills']:>5} {entry['readable']:>5} "
-                f"{entry['lost_median']:>9g} / {entry['lost_max']:<8} {entry['lost_max_ms']:>7} "
-                f"{ratio:>10}"
+                f"{entry['lost_median']:>6g} / {entry['lost_max']:<4} "
+                f"{entry['held_median']:>6g} / {entry['held_max']:<4} "
+                f"{entry['held_max_ms']:>11} {ratio:>10}"
             )
     for x in results:
         if x["signal"] == "SIGTERM":

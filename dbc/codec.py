@@ -222,6 +222,18 @@ class FrameCodec:
         f = self._by_name[name]
         return f.minimum, f.maximum
 
+    def beyond_maximum(self, name: str) -> tuple[int, int] | None:
+        """Raw values an unsigned signal's field carries above its DBC maximum, or None.
+
+        What a faulty sender could put on the bus that a receiver's range check
+        must refuse (the fault layer's ``out-of-range``).
+        """
+        f = self._by_name[name]
+        if f.signed or f.maximum is None:
+            return None
+        top = _raw_of(f, f.maximum)
+        return (top + 1, f.mask) if top < f.mask else None
+
 
 def _raw_of(f: _Field, v: float) -> int:
     if f.kind == "identity":

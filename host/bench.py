@@ -42,12 +42,14 @@ from typing import Any
 import can
 
 import dbc
+from dbc.codec import codec
 from firmware_model.calibration import Calibration
 from firmware_model.node import FirmwareNode
 from firmware_model.xcp_slave import XcpSlave
 from host import results
 from host.busopts import open_bus
 from host.clock import SimClock, WallClock
+from host.faults.spec import FaultSpec
 from host.firmware_hal import PythonCanDriver
 from host.jsonfile import write_json
 from host.nodes.calibrator import GainPusher
@@ -80,6 +82,10 @@ class BenchOptions:
     """Put the firmware's XCP slave on the bus even without scheduled gain changes."""
     nvm_path: Path | None = None
     """Firmware NVM image: loaded at start (missing/corrupt: defaults + fault), STORE target."""
+    faults: tuple[FaultSpec, ...] | None = None
+    """Faults on the nodes' bus connections (None: the scenario's ``[[fault]]`` tables)."""
+    fault_seed: int | None = None
+    """Seed of the faults' random streams (None: the scenario's ``seed``)."""
 
 
 @dataclass
@@ -131,7 +137,14 @@ def run(opts: BenchOptions) -> BenchResult:
     )
     use_xcp = opts.xcp or bool(sc.gain_changes) or opts.nvm_path is not None
     changes = list(sc.gain_changes)
-    pusher = GainPusher(lambda: open_bus(bus_config))
+    faults = NodeFaults(
+        sc.faults if opts.faults is None else opts.faults,
+        sc.seed if opts.fault_seed is None else opts.fault_seed,
+        bus_config,
+        clock.now,
+        sc.duration_s,
+    )
+    pusher = GainPusher(lambda: faults.open("xcp"))
     push_threads: list[threading.Thread] = []
 
     buses: list[can.BusABC] = []
@@ -140,11 +153,12 @@ def run(opts: BenchOptions) -> BenchResult:
     partial = partial_trace_path(trace_path)
     finished = False
     try:
-        host_bus, plant_bus, fw_bus = (open_bus(bus_config) for _ in range(3))
+        host_bus, plant_bus, fw_bus = (faults.open(n) for n in ("host", "plant", "firmware"))
         buses += [host_bus, plant_bus, fw_bus]
         writer = open_writer(partial)
         setpoints = SetpointSender(host_bus, sc)
         recorder = FrameRecorder(host_bus, writer)
+        status = codec(dbc.CONTROLLER_STATUS_ID)
         bridge = BridgeNode(plant_bus, Plant(plant_params), payload_kg=sc.payload_at)
         fw_driver = PythonCanDriver(fw_bus)
         firmware = FirmwareNode(fw_driver, params=cal.active(), calibration=cal)
@@ -186,7 +200,11 @@ def run(opts: BenchOptions) -> BenchResult:
                         f"scenario's [plant] values; the run's trace so far is in {partial}"
                     ) from None
                 firmware.tick()
+                seen = len(recorder.records)
                 recorder.collect(clock.now() if clock.realtime else t, expect=EXPECTED_EACH_TICK)
+                for rec in recorder.records[seen:]:  # the host re-arms a SAFE firmware
+                    if rec.can_id == status.frame_id and len(rec.data) == status.length:
+                        setpoints.note_state(status.decode_raw(rec.data)["NodeState"])
                 if pending is not None:
                     pusher.confirm(pending)
                 if opts.progress is not None and (k % 100 == 99 or k == sc.n_ticks - 1):
@@ -220,6 +238,7 @@ def run(opts: BenchOptions) -> BenchResult:
             "setpoints_sent": setpoints.sent,
             "send_errors": setpoints.send_errors,
             "late_frames": recorder.late_frames,
+            "rearms": setpoints.rearms,
         },
     }
     timing = (
@@ -237,6 +256,7 @@ def run(opts: BenchOptions) -> BenchResult:
         timing=timing,
         deadline_misses=deadline_misses,
         gain_changes=pusher.log,
+        extra={"faults": faults.report()} if faults.specs else None,
     )
     metrics_path = out / "metrics.json"
     write_json(metrics_path, m)
@@ -244,6 +264,72 @@ def run(opts: BenchOptions) -> BenchResult:
     if opts.plots and series is not None:
         plots = plot_results(series, m, sc, out, title=f"{sc.name}: {sc.controller}")
     return BenchResult(m, trace_path, metrics_path, plots)
+
+
+class NodeFaults:
+    """Each node's bus connection, through the fault layer when a fault names the node.
+
+    ``open(node)`` opens the connection of plant, firmware, host or xcp (each
+    gain push's master); with faults on that node it is a
+    :class:`~host.faults.bus.FaultyBus` over the run's bus, on the run's clock.
+    :meth:`report` gathers what every fault did.
+    """
+
+    def __init__(
+        self,
+        specs: tuple[FaultSpec, ...],
+        seed: int,
+        bus_config: dict[str, Any],
+        clock: Callable[[], float],
+        span_s: float,
+    ) -> None:
+        self.specs = tuple(specs)
+        self.seed = seed
+        self.bus_config = bus_config
+        self.clock = clock
+        self.span_s = span_s
+        self.opened: list[tuple[str, Any]] = []
+
+    def open(self, node: str) -> can.BusABC:
+        specs = [f for f in self.specs if f.node == node]
+        if not specs:
+            return open_bus(self.bus_config)
+        n = sum(1 for name, _ in self.opened if name == node)  # each push its own streams
+        bus = open_bus(
+            {
+                "interface": "faulty",
+                "inner": self.bus_config,
+                "faults": specs,
+                "seed": f"{self.seed}/{node}/{n}",
+                "clock": self.clock,
+                "span": self.span_s,
+                "node": node,
+            }
+        )
+        self.opened.append((node, bus))
+        return bus
+
+    def report(self) -> dict[str, Any]:
+        """The faults, their seed, what each did (summed over a node's connections), windows."""
+        by_fault: dict[str, dict[str, Any]] = {}
+        windows: list[dict[str, Any]] = []
+        for node, bus in self.opened:
+            for fault in bus.faults:
+                entry = by_fault.setdefault(
+                    fault.spec.describe(),
+                    {"node": node, "windows": 0, "injected": {}, "affected_periods": []},
+                )
+                for what, n in fault.counts.items():
+                    entry["injected"][what] = entry["injected"].get(what, 0) + n
+                entry["windows"] = len(fault.windows)
+                entry["affected_periods"] += fault.affected()
+        first = {}
+        for node, bus in self.opened:
+            first.setdefault(node, bus)
+        for node, bus in first.items():
+            for name, a, b in bus.windows():
+                windows.append({"fault": name, "node": node, "from_s": a, "to_s": round(b, 6)})
+        return {"seed": self.seed, "faults": by_fault, "windows": windows}
 
 
 def partial_trace_path(trace_path: Path) -> Path:

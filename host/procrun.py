@@ -181,6 +181,11 @@ def run_processes(
     sc = opts.scenario
     progress = progress if progress is not None else opts.progress
     check_boot_source(opts)
+    if sc.faults or opts.faults:
+        raise ValueError(
+            "faults are injected on the in-process bench's connections: run without "
+            "--processes (a node process takes them as -i faulty, see docs/faults.md)"
+        )
     for node, t in popts.kills:
         if node not in KILLABLE:
             raise ValueError(f"--kill: unknown node {node!r}; one of {', '.join(KILLABLE)}")

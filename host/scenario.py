@@ -37,6 +37,12 @@ Format (every time in seconds, every position in metres)::
     t = 10.0
     gains = { ilc_m0 = 40.0 }
 
+    seed = 7                      # of the faults' random streams (default 0)
+    [[fault]]                     # a fault on a node's bus (host/faults/spec.py)
+    name = "drop"
+    p = 0.1
+    ids = [0x100]
+
 A profile is sampled at the 100 Hz ticks ``t_k = k * 0.01``; a hold
 segment of ``for_s`` covers ``round(for_s / 0.01)`` samples.
 
@@ -62,6 +68,7 @@ from typing import Any
 from dbc import PERIOD_S
 from dbc.enums import CONTROLLER_NAMES as CONTROLLERS
 from firmware_model.params import Params
+from host.faults.spec import FaultSpec
 
 __all__ = [
     "CONTROLLERS",
@@ -115,6 +122,10 @@ class Scenario:
     """Starting parameter values, raw, by table name."""
     gain_changes: tuple[GainChange, ...] = field(default=())
     source: str = ""
+    faults: tuple[FaultSpec, ...] = field(default=())
+    """Faults injected on the nodes' bus connections (``[[fault]]``)."""
+    seed: int = 0
+    """Seed of the faults' random streams."""
 
     @property
     def n_ticks(self) -> int:
@@ -237,6 +248,8 @@ _TOP_KEYS = {
     "plant",
     "gains",
     "gain_change",
+    "fault",
+    "seed",
 }
 _SEG_KINDS = ("hold", "ramp_to", "sine")
 
@@ -371,6 +384,10 @@ def parse(
         t = _num(ch, "t", where, lo=0.0, hi=n * PERIOD_S)
         changes.append(GainChange(t, _gains(ch["gains"], f"{where}.gains")))
     changes.sort(key=lambda c: c.t_s)
+    faults = _faults(data.get("fault", []), src)
+    seed = data.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ScenarioError(f"{src}: seed: expected an integer, got {seed!r}")
 
     return Scenario(
         name=name,
@@ -384,7 +401,28 @@ def parse(
         gains=gains,
         gain_changes=tuple(changes),
         source=src,
+        faults=faults,
+        seed=seed,
     )
+
+
+def _faults(tables: Any, src: str) -> tuple[FaultSpec, ...]:
+    """``[[fault]]`` tables: ``name`` and the fault's parameters (host/faults/spec.py)."""
+    from host.faults.spec import FaultSpecError, from_mapping
+
+    if not isinstance(tables, list):
+        raise ScenarioError(f"{src}: fault: expected a list of tables ([[fault]])")
+    out = []
+    for i, table in enumerate(tables):
+        where = f"{src}: fault[{i}]"
+        if not isinstance(table, dict) or not isinstance(table.get("name"), str):
+            raise ScenarioError(f"{where}: a table with a name (the fault)")
+        values = {k: v for k, v in table.items() if k != "name"}
+        try:
+            out.append(from_mapping(table["name"], values, where=where))
+        except FaultSpecError as exc:
+            raise ScenarioError(str(exc)) from None
+    return tuple(out)
 
 
 def _check_commit(gains: dict[str, int], where: str) -> None:

@@ -44,5 +44,5 @@ def test_sigkill_loses_only_the_last_flush_interval_and_sigterm_nothing(bus_url,
         assert r["sent_before"] > 100, r  # the logger was recording when the signal came
         if r["signal"] == "SIGTERM":
             assert r["lost"] == 0, r
-        else:
-            assert r["lost_ms"] <= KILL_LOSS_MS, r
+        else:  # of what the bus had delivered by the kill (a loaded relay lags)
+            assert r["lost_held_ms"] <= KILL_LOSS_MS, r

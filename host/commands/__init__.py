@@ -13,6 +13,7 @@ import argparse
 
 COMMANDS: tuple[str, ...] = (
     "run",
+    "faults",
     "report",
     "plant",
     "firmware",

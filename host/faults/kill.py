@@ -5,6 +5,10 @@ python-can-remote bus, sends numbered frames at a steady rate (the bench's
 own traffic is about 400 frames/s), signals each logger at its own time,
 and reads every trace back: whether python-can's reader takes it whole,
 and how many of the frames sent before the signal it lacks (the loss).
+A reference receiver on its own connection counts what the bus server had
+delivered by each signal: frames still on their way through the server
+(its relay lags on a loaded machine) are told apart from frames the
+logger had and lost (``lost_held``).
 ``tests/test_logger_kill.py`` holds the README's bounds to it;
 ``benchmarks/logger_kill.py`` measures them per format, many times.
 """
@@ -72,6 +76,28 @@ def _start_logger(url: str, kill: Kill) -> subprocess.Popen[bytes]:
     return proc
 
 
+class _Reference:
+    """A bare receiver thread on its own connection: how many numbered frames have arrived."""
+
+    def __init__(self, url: str) -> None:
+        self.bus = can.Bus(interface="remote", channel=url)
+        self.seen = 0  # frames 0..seen-1 arrived (the relay keeps their order)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="reference")
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=0.05)
+            if msg is not None and msg.arbitration_id == SEQ_ID and len(msg.data) == SEQ.size:
+                self.seen = SEQ.unpack(bytes(msg.data))[0] + 1
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.bus.shutdown()
+
+
 def read_sequence(trace: Path) -> tuple[set[int], str | None]:
     """The sequence numbers in a trace, and python-can's error if its reader fails on it."""
     seqs: set[int] = set()
@@ -94,6 +120,8 @@ def logger_kills(url: str, kills: list[Kill], *, rate_fps: float = 400.0) -> lis
     """
     procs = [_start_logger(url, k) for k in kills]
     bus = can.Bus(interface="remote", channel=url)
+    reference = _Reference(url)
+    seen_at_signal: list[int] = [0] * len(kills)
     sent_at_signal: list[int | None] = [None] * len(kills)
     order = sorted(range(len(kills)), key=lambda i: kills[i].at_s)
     try:
@@ -107,6 +135,7 @@ def logger_kills(url: str, kills: list[Kill], *, rate_fps: float = 400.0) -> lis
             while pending and now >= kills[pending[0]].at_s:
                 i = pending.pop(0)
                 sent_at_signal[i] = seq  # frames 0..seq-1 were sent before the signal
+                seen_at_signal[i] = reference.seen
                 procs[i].send_signal(kills[i].signum)
             if now >= end:
                 break
@@ -118,6 +147,7 @@ def logger_kills(url: str, kills: list[Kill], *, rate_fps: float = 400.0) -> lis
             seq += 1
     finally:
         bus.shutdown()
+        reference.stop()
         for proc in procs:
             try:
                 proc.wait(timeout=60.0)
@@ -125,10 +155,11 @@ def logger_kills(url: str, kills: list[Kill], *, rate_fps: float = 400.0) -> lis
                 proc.kill()
                 proc.wait()
     results = []
-    for kill, sent in zip(kills, sent_at_signal, strict=True):
+    for kill, sent, seen in zip(kills, sent_at_signal, seen_at_signal, strict=True):
         assert sent is not None
         seqs, error = read_sequence(kill.trace)
         lost = sum(1 for s in range(sent) if s not in seqs)
+        held = sum(1 for s in range(min(seen, sent)) if s not in seqs)
         results.append(
             {
                 "format": kill.trace.suffix,
@@ -138,6 +169,9 @@ def logger_kills(url: str, kills: list[Kill], *, rate_fps: float = 400.0) -> lis
                 "sent_before": sent,
                 "lost": lost,
                 "lost_ms": round(lost / rate_fps * 1e3, 1),
+                "in_flight": sent - min(seen, sent),
+                "lost_held": held,
+                "lost_held_ms": round(held / rate_fps * 1e3, 1),
                 "readable": error is None,
                 "error": error,
             }

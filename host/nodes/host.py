@@ -55,16 +55,13 @@ class HostProgram(NodeLoop):
         super().__init__(bus, clock, **kwargs)
         self.scenario = scenario
         self.epoch = epoch
-        self.sender = SetpointSender(bus, scenario)
+        self.sender = SetpointSender(bus, scenario, rearm=rearm)
         self.pusher = GainPusher(lambda: open_bus(bus_kwargs))
-        self.rearm = rearm
         self.status = WindowCounter()
         self.feedback = WindowCounter()
         self._status = codec(dbc.CONTROLLER_STATUS_ID)
         self.firmware_state: int | None = None
         self.states_seen: dict[str, int] = {}
-        self.rearms = 0
-        self._rearming = False
         self._changes = list(scenario.gain_changes)
         self._pushers: list[threading.Thread] = []
 
@@ -81,6 +78,7 @@ class HostProgram(NodeLoop):
                 name = NodeState(state).name
                 self.states_seen[name] = self.states_seen.get(name, 0) + 1
             self.firmware_state = state
+            self.sender.note_state(state)
         elif cid == dbc.PLANT_FEEDBACK_ID:
             self.feedback.arrived()
 
@@ -92,14 +90,7 @@ class HostProgram(NodeLoop):
             return False
         self.status.close()
         self.feedback.close()
-        enable = True
-        if self.rearm and self.firmware_state == NodeState.SAFE and not self._rearming:
-            enable = False  # SAFE leaves only after Enable seen 0
-            self._rearming = True
-            self.rearms += 1
-        elif self.firmware_state != NodeState.SAFE:
-            self._rearming = False
-        self.sender.send(i, self.clock.now(), enable=enable)
+        self.sender.send(i, self.clock.now())
         t_i = i * self.clock.period_s
         if self._changes and self._changes[0].t_s <= t_i + 1e-9:
             change = self._changes.pop(0)
@@ -130,6 +121,6 @@ class HostProgram(NodeLoop):
                 else None
             ),
             "firmware_state_entries": self.states_seen,
-            "rearms": self.rearms,
+            "rearms": self.sender.rearms,
             "gain_changes": list(self.pusher.log),
         }
