@@ -29,8 +29,11 @@ from host.trace import open_writer
 
 POLL_S = 0.1
 """How long one ``recv`` blocks before the stop flag is checked again."""
-DRAIN_QUIET_S = 0.2
-"""After a stop, frames already on their way are still written until the bus is this quiet."""
+DRAIN_QUIET_S = 0.5
+"""After a stop, frames already on their way are still written until the bus is this quiet.
+
+0.2 s lost frames on a loaded machine (benchmarks/logger_kill.py at load 8: two SIGTERMs of
+fifteen lost the 0.6 s the bus server's relay stalled); 0.5 s is the margin."""
 DRAIN_MAX_S = 30.0
 """Bound on the drain, for a bus that never goes quiet (a flood still running)."""
 FLUSH_S = 0.05
