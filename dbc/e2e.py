@@ -19,22 +19,19 @@ and validation"):
 * each frame of the period, in arrival order: length, then CRC (a failure
   tells nothing about the sender's sequence: counted, nothing else);
 * then the alive counter against the reference, the counter of the last
-  accepted frame, ``delta = (counter - reference) mod 16``:
-
-  - ``1 <= delta <= MAX_DELTA_COUNTER`` (up to two frames lost): accepted,
-    it becomes the reference, **provided** the counter has not advanced
-    more within this period than the periods elapsed since the last
-    accepted frame; a frame ahead of its time is held back one period
-    (one slot), so that it meets the frame that is really due then;
-  - ``delta = 0``: a repetition.  An exact duplicate of the reference is
-    only counted; a *different* payload under the reference's counter
-    means one of the two is not genuine (a replay 16 frames old, a
-    corrupted sender), and if the reference was accepted in this period,
-    nothing of this period is used;
-  - any other delta: out of sequence (stale, replayed, reordered), counted.
-
-  A rejected frame never moves the reference (AUTOSAR's profile check
-  resynchronises on a wrong sequence; that lets a replayed pair through).
+  accepted frame, ``delta = (counter - reference) mod 16``.  The sender
+  counts one per period, so the counter must advance with time: the
+  period's frames so far, this one included, must have advanced it by the
+  periods elapsed since the last accepted frame, or by one less (a frame up
+  to one period late).  That is MaxDeltaCounter bounded by time, at most
+  :data:`MAX_DELTA_COUNTER`.  Ahead of time is a replay or a frame out of
+  order; behind it is stale (delayed) data: both refused (``counter``);
+* ``delta = 0``: a repetition.  An exact duplicate of the reference is only
+  counted; a *different* payload under the reference's counter means one of
+  the two is not genuine (a frame 16 frames old, a corrupted sender), and if
+  the reference was accepted in this period, nothing of this period is used;
+* a refused frame never moves the reference (AUTOSAR's profile check
+  resynchronises on a wrong sequence; that lets a replayed pair through);
 * after power-on the first frame with a good CRC is accepted as it is;
   after the receiver's timeout (:meth:`Receiver.lost`, the node's own
   rule) the first such frame only re-establishes the reference and the
@@ -50,8 +47,10 @@ from collections.abc import Iterable
 
 from e2e.crc import calculate_crc8
 
-MAX_DELTA_COUNTER = 3
-"""Largest accepted alive-counter step: up to two frames lost in between (MaxDeltaCounter)."""
+MAX_DELTA_COUNTER = 14
+"""Largest alive-counter step ever accepted: beyond it a 4-bit counter wraps into doubt.
+
+The step that is accepted is bounded by time first (the module docstring)."""
 
 REASONS = ("length", "crc", "counter")
 """Why :meth:`Receiver.period` refused a frame, as the nodes count it."""
@@ -92,20 +91,15 @@ class Receiver:
         The message's E2E data id.
     length : int
         Its DLC; any other length is refused.
-    max_delta : int, 1..14
-        MaxDeltaCounter (:data:`MAX_DELTA_COUNTER`).
 
     Call :meth:`period` once per period of the receiving node (also with no
     frames: the periods count), and :meth:`lost` when the node's timeout
     for this message expires.
     """
 
-    def __init__(self, data_id: int, length: int, *, max_delta: int = MAX_DELTA_COUNTER) -> None:
-        if not 1 <= max_delta <= 14:
-            raise ValueError(f"max_delta must be in 1..14, got {max_delta}")
+    def __init__(self, data_id: int, length: int) -> None:
         self.data_id = data_id
         self.length = length
-        self.max_delta = max_delta
         self.reset()
 
     def reset(self) -> None:
@@ -114,13 +108,11 @@ class Receiver:
         self._ref: int | None = None
         self._ref_data = b""
         self._since = 0
-        self._held: bytes | None = None
 
     def lost(self) -> None:
         """The message timed out: the next good frame only re-establishes the reference."""
         self.sync = SYNC_NO_DATA
         self._ref = None
-        self._held = None
 
     def period(self, frames: Iterable[bytes]) -> tuple[list[bytes], list[str]]:
         """Check one period's frames (oldest first).
@@ -129,14 +121,11 @@ class Receiver:
         period's data), and one reason of :data:`REASONS` per refused frame.
         """
         self._since = min(self._since + 1, 255)
-        pending = [self._held] if self._held is not None else []
-        pending += [bytes(f) for f in frames]
-        self._held = None
         accepted: list[bytes] = []
         refused: list[str] = []
         advance = 0
         ref_now = False  # the reference was accepted in this period
-        for data in pending:
+        for data in (bytes(f) for f in frames):
             if len(data) != self.length:
                 refused.append("length")
                 continue
@@ -162,17 +151,13 @@ class Receiver:
                     accepted.clear()
                     ref_now = False
                 continue
-            if delta > self.max_delta:
-                refused.append("counter")
+            total = advance + delta
+            if delta > MAX_DELTA_COUNTER or not self._since - 1 <= total <= self._since:
+                refused.append("counter")  # ahead of time, or behind it
                 if self.sync == SYNC_NO_DATA:  # still looking for a pair in sequence
                     self._candidate(c, data)
                 continue
-            if advance + delta > self._since:  # ahead of its period: meet the one due then
-                if self._held is not None:
-                    refused.append("counter")
-                self._held = data
-                continue
-            advance += delta
+            advance = total
             self.sync = SYNC_OK
             self._ref, self._ref_data = c, data
             accepted.append(data)

@@ -65,8 +65,9 @@ def check(data_id: int, data: bytes | bytearray) -> bool:
     return len(data) >= 2 and data[0] == crc8(data_id, data)
 
 
-COUNTER_MAX_DELTA = 3
-"""MaxDeltaCounter: largest accepted alive-counter step (up to two frames lost in between)."""
+COUNTER_MAX_DELTA = 14
+"""Largest alive-counter step ever accepted (beyond it a 4-bit counter wraps into doubt);
+the accepted step is bounded by the periods elapsed first."""
 
 # rejection reasons of the E2E checks (the first three of the node's REJECT_REASONS)
 REJ_LENGTH = 0
@@ -79,7 +80,7 @@ SYNC_POWER_ON = 0
 SYNC_NO_DATA = 1
 """After the message's timeout: a good frame only re-establishes the reference."""
 SYNC_OK = 2
-"""In sequence: a frame is accepted when its counter is 1..COUNTER_MAX_DELTA ahead."""
+"""In sequence: a frame is accepted when its counter advanced with the periods elapsed."""
 
 COUNTER_AGE_MAX = 255
 
@@ -88,15 +89,14 @@ class Receiver:
     """Alive-counter receiver of one message, checked once per period (the C struct + step).
 
     State: the reference counter (last accepted frame's, -1 when none) and its
-    payload, the periods since a frame was last accepted (``since``, uint8),
-    and one held frame (a frame ahead of its period waits one period for the
-    frame that is really due then).  :meth:`period` takes the period's frames
-    oldest first and returns the accepted payloads oldest first and one
-    REJ_* code per refused frame; see the module docstring of ``dbc.e2e``
-    for the rule, which this mirrors step for step.
+    payload, and the periods since a frame was last accepted (``since``,
+    uint8).  :meth:`period` takes the period's frames oldest first and
+    returns the accepted payloads oldest first and one REJ_* code per refused
+    frame; see the module docstring of ``dbc.e2e`` for the rule, which this
+    mirrors step for step.
     """
 
-    __slots__ = ("data_id", "length", "sync", "ref", "ref_data", "since", "held")
+    __slots__ = ("data_id", "length", "sync", "ref", "ref_data", "since")
 
     def __init__(self, data_id: int, length: int) -> None:
         self.data_id = data_id
@@ -105,7 +105,6 @@ class Receiver:
         self.ref = -1
         self.ref_data = b""
         self.since = 0
-        self.held: bytes | None = None
 
     def reset(self) -> None:
         """Power-on state."""
@@ -113,26 +112,21 @@ class Receiver:
         self.ref = -1
         self.ref_data = b""
         self.since = 0
-        self.held = None
 
     def lost(self) -> None:
         """The node's timeout for this message expired."""
         self.sync = SYNC_NO_DATA
         self.ref = -1
-        self.held = None
 
     def period(self, frames: list[bytes]) -> tuple[list[bytes], list[int]]:
         """One period's frames, oldest first -> (accepted payloads, REJ_* codes)."""
         if self.since < COUNTER_AGE_MAX:
             self.since += 1
-        pending: list[bytes] = [] if self.held is None else [self.held]
-        pending.extend(frames)
-        self.held = None
         accepted: list[bytes] = []
         refused: list[int] = []
         advance = 0
         ref_now = False
-        for data in pending:
+        for data in frames:
             if len(data) != self.length:
                 refused.append(REJ_LENGTH)
                 continue
@@ -159,17 +153,13 @@ class Receiver:
                     accepted = []
                     ref_now = False
                 continue
-            if delta > COUNTER_MAX_DELTA:
-                refused.append(REJ_COUNTER)
+            total = advance + delta
+            if delta > COUNTER_MAX_DELTA or total > self.since or total < self.since - 1:
+                refused.append(REJ_COUNTER)  # ahead of time, or behind it
                 if self.sync == SYNC_NO_DATA:
                     self._candidate(c, data)
                 continue
-            if advance + delta > self.since:  # ahead of its period
-                if self.held is not None:
-                    refused.append(REJ_COUNTER)
-                self.held = data
-                continue
-            advance += delta
+            advance = total
             self.sync = SYNC_OK
             self.ref = c
             self.ref_data = data

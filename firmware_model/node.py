@@ -33,12 +33,13 @@ the timeout) holds the previous command and does not step the law.
 
 Alive counter rule (per received message, once per period: :class:`e2e.Receiver`,
 the twin of ``dbc.e2e.Receiver``): delta = (counter - reference) mod 16 against
-the last *accepted* frame; 1..COUNTER_MAX_DELTA accepted if the counter has not
-run ahead of the periods elapsed (a frame ahead waits one period), 0 a
-repetition (a different payload under the reference's counter voids the
-period), anything else refused; a refused frame never moves the reference.
-After power-on the first frame is accepted with any counter; after a feedback
-or setpoint timeout the first good frame only re-establishes the reference.
+the last *accepted* frame; accepted when the period's frames advanced the
+counter by the periods elapsed since then, or one less (ahead: a replay or a
+reorder; behind: stale), 0 a repetition (a different payload under the
+reference's counter voids the period); a refused frame never moves the
+reference.  After power-on the first frame is accepted with any counter; after
+a feedback or setpoint timeout the first good frame only re-establishes the
+reference.
 Rate rule (PLANT_FEEDBACK only): |position - last valid position| must not exceed
 max_step_um * delta; the reference is cleared on a feedback timeout.  The
 re-enable count is of *periods* with a valid feedback frame and no refused one.

@@ -163,12 +163,18 @@ def test_a_late_frame_and_the_current_one_in_one_period_the_newest_is_used(bench
     assert bench.node.pos_um == 50_200 and sum(bench.node.rejections) == 0
 
 
-def test_a_frame_ahead_of_its_period_waits_for_the_next_one(bench: Bench) -> None:
-    """Two frames in sequence in one period after one in the last: the second is held back."""
+def test_a_frame_ahead_of_time_is_refused(bench: Bench) -> None:
+    """Two new frames in one period after one in the last: the counter ran ahead of time."""
     bench.tick(bench.sp_frame(), bench.fb_frame(pos_um=50_100), bench.fb_frame(pos_um=50_200))
-    assert bench.node.pos_um == 50_100
+    assert bench.node.pos_um == 50_100 and bench.node.rejections[REJ_COUNTER] == 1
+
+
+def test_a_frame_behind_time_is_refused_as_stale(bench: Bench) -> None:
+    """After two periods without feedback, a frame one count on is two periods old."""
     bench.tick(bench.sp_frame())
-    assert bench.node.pos_um == 50_200 and sum(bench.node.rejections) == 0
+    bench.tick(bench.sp_frame())
+    bench.tick(bench.sp_frame(), bench.fb_frame(pos_um=50_100))  # counts on by one: stale
+    assert bench.node.pos_um == 50_000 and bench.node.rejections[REJ_COUNTER] == 1
 
 
 def test_three_periods_without_feedback_enter_safe_at_zero_volts(bench: Bench) -> None:

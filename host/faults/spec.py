@@ -123,6 +123,8 @@ class FaultSpec:
 
     def describe(self) -> str:
         own = ",".join(f"{k}={_fmt(v)}" for k, v in self.params.items())
+        if self.name == "malformed":
+            own = f"kind={self.kind}" + (f",{own}" if own else "")
         ids = "/".join(f"0x{i:03X}" for i in self.ids) if self.ids is not None else "default"
         return f"{self.name}:{own + ',' if own else ''}node={self.node},ids={ids}"
 

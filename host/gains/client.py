@@ -48,6 +48,7 @@ import time
 import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Any
 
 import can
@@ -61,6 +62,7 @@ from firmware_model.xcp_slave import (
     SET_CAL_PAGE_XCP,
     SET_REQUEST_STORE_CAL,
     STATUS_ADDR,
+    Cmd,
     Err,
     compute_key,
 )
@@ -146,7 +148,10 @@ def _pyxcp_config(timeout: float, key: Callable[[bytes], bytes]) -> Any:
     app = create_application_from_config(
         {
             "Transport": {"CAN": {"can_id_master": XCP_MASTER_ID, "can_id_slave": XCP_SLAVE_ID}},
-            "General": {"seed_n_key_function": seed_n_key, "connect_retries": 1},
+            "General": {
+                "seed_n_key_function": seed_n_key,
+                "connect_retries": 1,
+            },
         },
         log_level=logging.CRITICAL,
     )
@@ -198,6 +203,7 @@ class GainsClient:
     # -- plumbing -------------------------------------------------------------
     def _xcp(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
         """Call a pyxcp service; translate its many failure types into XcpCommError."""
+        from construct import ConstructError
         from pyxcp.master.errorhandler import SystemExit as XcpExit
         from pyxcp.master.errorhandler import UnrecoverableError
         from pyxcp.types import XcpResponseError, XcpTimeoutError
@@ -216,6 +222,10 @@ class GainsClient:
             raise XcpCommError(
                 f"{what}: firmware answered ERR_ACCESS_LOCKED", Err.ACCESS_LOCKED
             ) from exc
+        except ConstructError as exc:  # an answer that does not parse as this command's
+            raise XcpCommError(
+                f"{what}: an answer that is not this command's (a late one, after a timeout)"
+            ) from exc
 
     def __enter__(self) -> GainsClient:
         from pyxcp.master import Master
@@ -230,6 +240,12 @@ class GainsClient:
                 config=_pyxcp_config(self._timeout, self._key),
                 transport_layer_interface=self.bus,
             )
+            # pyxcp 0.29's error handler looks its settings up one level too deep
+            # (master.config is already the General section): it finds none, keeps the
+            # error matrix's retry counts (what we want; the General default, -1, would
+            # retry forever) and prints a rich dump of the last frames on stdout at every
+            # timeout (what we do not).  Give it the one setting to find.
+            self._master.config.general = SimpleNamespace(diagnostics_on_failure=False)
             self._master.__enter__()
         except BaseException:
             self._lock.release()
@@ -268,14 +284,37 @@ class GainsClient:
             self._xcp("unlock CAL/PAG", self._master.cond_unlock, "calpag")
 
     def reconnect(self) -> None:
-        """End the session as well as it goes and open a fresh one (the lock is kept)."""
+        """End the session as well as it goes and open a fresh one (the lock is kept).
+
+        Answers still queued for the old session (late ones, after a timeout)
+        are dropped first, so that none is taken for the new session's.
+        """
         if self._open:
-            try:
-                self._xcp("DISCONNECT", self._master.disconnect)
-            except XcpCommError as e:
-                log.debug("disconnect failed: %s", e)
-            self._open = False
+            self._disconnect()
+        transport = self._master.transport
+        with transport.resQueue_condition:
+            transport.resQueue.clear()
         self._connect()
+
+    def _disconnect(self) -> None:
+        """DISCONNECT as one frame, answer not awaited.
+
+        pyxcp's own disconnect retries a lost answer with SYNCH, which a slave
+        that did disconnect never answers: measured to hang for good.  Sent
+        raw, a lost DISCONNECT costs nothing: the slave ends an idle session
+        by itself (:data:`firmware_model.xcp_slave.SESSION_IDLE_TICKS`).
+        """
+        self._open = False
+        try:
+            self.bus.send(
+                can.Message(
+                    arbitration_id=XCP_MASTER_ID,
+                    data=bytes([Cmd.DISCONNECT]),  # as pyxcp sends it: no padding
+                    is_extended_id=False,
+                )
+            )
+        except can.CanError as e:
+            log.debug("disconnect failed: %s", e)
 
     def __exit__(self, *exc: object) -> None:
         self._close()
@@ -283,10 +322,7 @@ class GainsClient:
     def _close(self) -> None:
         try:
             if self._open:
-                try:
-                    self._xcp("DISCONNECT", self._master.disconnect)
-                except XcpCommError as e:
-                    log.debug("disconnect failed: %s", e)
+                self._disconnect()
         finally:
             self._open = False
             try:
