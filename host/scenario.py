@@ -79,6 +79,7 @@ __all__ = [
     "freeze",
     "initial_params",
     "load",
+    "loads",
     "parse",
     "shipped_names",
 ]
@@ -175,6 +176,13 @@ def load(name_or_path: str, *, duration_s: float | None = None) -> Scenario:
             )
         text = res.read_bytes()
         source = name_or_path
+    return loads(text, source=source, duration_s=duration_s)
+
+
+def loads(text: bytes, *, source: str = "<scenario>", duration_s: float | None = None) -> Scenario:
+    """A scenario from the bytes of a TOML file (ScenarioError, one line, if it is none)."""
+    if len(text) > MAX_FILE_BYTES:
+        raise ScenarioError(f"{source}: larger than {MAX_FILE_BYTES} bytes: not a scenario")
     try:
         data = tomllib.loads(text.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

@@ -71,7 +71,7 @@ def test_the_oscillation_thresholds_are_where_the_warnings_say(tmp_path, control
 def test_a_max_step_below_the_rods_speed_sends_the_node_safe(tmp_path) -> None:
     _, ok = _run(tmp_path, "ilc", ["max_step=0.006"], duration_s=5.5)
     _, bad = _run(tmp_path, "ilc", ["max_step=0.005"], duration_s=5.5)
-    assert ok["nodes"]["firmware"]["state"] == "RUN" and not ok["nodes"]["firmware"]["rejected"]
-    assert bad["nodes"]["firmware"]["state"] == "SAFE"
+    assert ok["nodes"]["firmware"]["timeouts"] == 0 and not ok["nodes"]["firmware"]["rejected"]
+    assert bad["nodes"]["firmware"]["timeouts"] > 0  # entries into SAFE (the host re-arms it)
     assert bad["nodes"]["firmware"]["rejected"]["rate"] > 0
     assert 0.005 < ROD_STEP_MAX_M < 0.006

@@ -56,15 +56,23 @@ def load(path: str | os.PathLike[str]) -> dict[str, int]:
     (the firmware checks the table's ranges when it validates the commit).
     """
     try:
-        doc = json.loads(read_bounded(Path(path), MAX_FILE_BYTES).decode("utf-8"))
+        data = read_bounded(Path(path), MAX_FILE_BYTES)
+    except FileTooLarge as exc:
+        raise ValueError(f"{exc}: not a {SAVE_FORMAT} file") from None
+    return loads(data, source=str(path))
+
+
+def loads(data: bytes, *, source: str = "<gains>") -> dict[str, int]:
+    """:func:`load` of a file's bytes (ValueError naming ``source``)."""
+    path = source
+    try:
+        doc = json.loads(data.decode("utf-8"))
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
     except UnicodeDecodeError:
         raise ValueError(f"{path}: not JSON (not UTF-8 text)") from None
     except RecursionError:
         raise ValueError(f"{path}: not a {SAVE_FORMAT} file (nested too deeply)") from None
-    except FileTooLarge as exc:
-        raise ValueError(f"{exc}: not a {SAVE_FORMAT} file") from None
     if not isinstance(doc, dict) or doc.get("format") != SAVE_FORMAT:
         raise ValueError(f"{path}: not a {SAVE_FORMAT} file")
     if doc.get("version") != SAVE_VERSION:

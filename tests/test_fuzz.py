@@ -1,0 +1,31 @@
+"""Random input never raises out of a node or a loader (issue 12, fuzzing).
+
+A few hundred Hypothesis cases per target (host/faults/fuzz.py); the long
+runs, 10^5 cases per target, are benchmarks/fuzz.py.
+"""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+
+from host.faults import fuzz
+
+STRATEGIES = fuzz.strategies()
+
+
+@pytest.mark.parametrize("name", sorted(fuzz.TARGETS))
+def test_target_answers_only_as_documented(name: str) -> None:
+    target = fuzz.TARGETS[name]
+
+    @settings(
+        max_examples=40 if name in ("trace", "plant", "firmware") else 150,
+        deadline=None,
+        suppress_health_check=list(HealthCheck),
+        database=None,
+    )
+    @given(STRATEGIES[name])
+    def run(case) -> None:  # noqa: ANN001
+        target(case)
+
+    run()
