@@ -22,7 +22,7 @@ from dbc.codec import codec
 from dbc.enums import FaultFlag, NodeState
 from host.bench import BenchOptions, run
 from host.faults.crc import undetected_patterns
-from host.faults.run import run_faults
+from host.faults.run import run_faults, stale_ticks
 from host.faults.spec import parse
 from host.faults.xcp import pushes_under_loss
 from host.metrics import Series, decode
@@ -84,9 +84,10 @@ def _check_safe_and_recovery(s: Series, records) -> tuple[int, int]:
     with a position frame, and an Enable = 0 setpoint since the SAFE entry."""
     sp = codec(dbc.SETPOINT_ID)
     enable_low = {
-        round(r.t_s / T) for r in records if r.can_id == dbc.SETPOINT_ID and not
-        sp.decode(r.data)["Enable"]
-    }  # fmt: skip
+        round(r.t_s / T)
+        for r in records
+        if r.can_id == dbc.SETPOINT_ID and not sp.decode(r.data)["Enable"]
+    }
     entries = recoveries = 0
     entered = None
     for k in range(1, len(s.t_s)):
@@ -173,20 +174,6 @@ def test_three_bit_errors_slip_through_at_the_rate_the_crc_allows(tmp_path) -> N
 
 
 # ---------------------------------------------------------------- stale, repeated, replayed
-def _fresh_everywhere(s: Series) -> int:
-    """Ticks whose reported tracking error is not r_k - y_k of that tick's own frames nor the
-    previous tick's report (a held period): the firmware would have used stale data there."""
-    bad = 0
-    for k in range(1, len(s.t_s)):
-        e, r, y = s.tracking_error_m[k], s.setpoint_m[k], s.position_m[k]
-        if math.isnan(e) or math.isnan(r) or math.isnan(y) or s.state[k] != RUN:
-            continue
-        if abs(e - (r - y)) <= 6e-6 or e == s.tracking_error_m[k - 1]:
-            continue
-        bad += 1
-    return bad
-
-
 @pytest.mark.parametrize(
     "fault",
     [
@@ -202,7 +189,7 @@ def _fresh_everywhere(s: Series) -> int:
 )
 def test_stale_repeated_replayed_and_out_of_order_data_is_never_used(tmp_path, fault) -> None:
     m, s, _ = faulted(tmp_path, "paper-tracking", [fault], duration_s=6)
-    assert _fresh_everywhere(s) == 0
+    assert stale_ticks(s) == 0
     (entry,) = m["faults"]["faults"].values()
     assert sum(entry["injected"].values()) > 0
     if not fault.startswith(("duplicate", "delay")):
@@ -260,3 +247,18 @@ def test_calibration_pushes_with_ten_percent_of_responses_lost() -> None:
     assert r["untrue_reports"] == []
     assert r["final_set_right"] and r["mixed_ticks"] == 0
     assert sum(r["outcomes"].values()) + r["outcome_unknown"] == 20
+
+
+def test_the_stale_data_check_sees_a_receiver_that_takes_everything(tmp_path, monkeypatch):
+    """The check above has teeth: without the counter rule, replayed data is used and seen."""
+    from firmware_model import e2e as fw_e2e
+
+    def naive(self, frames):  # noqa: ANN001, ANN202 - every frame with a good CRC accepted
+        ok = [d for d in frames if len(d) == self.length and d[0] == fw_e2e.crc8(self.data_id, d)]
+        return ok, []
+
+    monkeypatch.setattr(fw_e2e.Receiver, "period", naive)
+    _, s, _ = faulted(
+        tmp_path, "paper-tracking", ["replay:p=0.3,age=15,ids=0x100/0x120"], duration_s=6
+    )
+    assert stale_ticks(s) > 10

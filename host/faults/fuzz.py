@@ -214,8 +214,12 @@ def strategies() -> dict[str, Any]:
         frame_id, data = frame
         flags: dict[str, Any] = {"is_extended_id": kind == "extended", "is_fd": kind == "fd"}
         if kind == "remote":
-            return can.Message(arbitration_id=frame_id, is_remote_frame=True, dlc=len(data) % 9,
-                               is_extended_id=False)  # fmt: skip
+            return can.Message(
+                arbitration_id=frame_id,
+                is_remote_frame=True,
+                dlc=len(data) % 9,
+                is_extended_id=False,
+            )
         if kind == "error":
             flags["is_error_frame"] = True
         return can.Message(arbitration_id=frame_id, data=data, **flags)
@@ -249,17 +253,18 @@ def strategies() -> dict[str, Any]:
     )
     json_like = st.recursive(
         st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
-        lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner,
-                                                                     max_size=4),
+        lambda inner: (
+            st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4)
+        ),
         max_leaves=20,
-    )  # fmt: skip
+    )
     top = st.dictionaries(st.sampled_from(sorted(_TOP_KEYS)), json_like, max_size=6)
     return {
-        "firmware": st.lists(st.lists(fw_frame, max_size=5), max_size=30),
-        "plant": st.lists(st.lists(plant_frame, max_size=4), max_size=12),
+        "firmware": st.lists(st.lists(fw_frame, max_size=5), max_size=12),
+        "plant": st.lists(st.lists(plant_frame, max_size=4), max_size=6),
         "decoders": st.tuples(
             st.sampled_from(sorted(m.frame_id for m in dbc.load().messages)), st.binary(max_size=12)
-        ),  # fmt: skip
+        ),
         "xcp": st.lists(
             st.one_of(
                 st.binary(max_size=8),

@@ -37,8 +37,14 @@ def plot_faults(clean: Series, faulted: Series, report: dict[str, Any], out_dir:
     axes[2].set_ylim(-13, 13)
     for i, w in enumerate(report["windows"][:MAX_WINDOWS_DRAWN]):
         for a in axes:
-            a.axvspan(w["from_s"], w["to_s"], color="C1", alpha=0.15, lw=0,
-                      label="fault window" if i == 0 and a is axes[0] else None)  # fmt: skip
+            a.axvspan(
+                w["from_s"],
+                w["to_s"],
+                color="C1",
+                alpha=0.15,
+                lw=0,
+                label="fault window" if i == 0 and a is axes[0] else None,
+            )
     for a in axes:
         a.grid(True, alpha=0.3)
     axes[0].legend(loc="lower right", fontsize=8)

@@ -14,7 +14,12 @@ same seed: once clean, once with the faults on the nodes' bus connections
   three lost position frames: 30 ms), entries with no fault before them,
   and recoveries (SAFE to READY);
 - ``tracking``: ISE and largest error of both runs, and the largest
-  difference between the two runs' rod positions.
+  difference between the two runs' rod positions;
+- ``stale_ticks``: ticks at which the firmware's reported tracking error is
+  neither the setpoint minus the position of that tick's own frames (as
+  the trace, the bus beside the faults, has them) nor the previous tick's
+  report (a held period): where it would have used old data
+  (:func:`stale_ticks`).
 
 The faults' windows are marked on ``faults.png`` (:mod:`host.faults.plot`).
 """
@@ -86,6 +91,24 @@ def _entries(series: Series, state: int) -> list[float]:
         if not math.isnan(s):
             prev = s
     return out
+
+
+ERROR_LSB_M = 1e-5
+"""CONTROLLER_STATUS.TrackingError's resolution."""
+
+
+def stale_ticks(series: Series) -> int:
+    """RUN ticks whose reported error matches neither that tick's frames nor a held period."""
+    run_state = int(NodeState.RUN)
+    bad = 0
+    for k in range(1, len(series.t_s)):
+        e, r, y = series.tracking_error_m[k], series.setpoint_m[k], series.position_m[k]
+        if math.isnan(e) or math.isnan(r) or math.isnan(y) or series.state[k] != run_state:
+            continue
+        if abs(e - (r - y)) <= 0.6 * ERROR_LSB_M or e == series.tracking_error_m[k - 1]:
+            continue
+        bad += 1
+    return bad
 
 
 def _errors(series: Series) -> list[float]:
@@ -189,6 +212,7 @@ def compare(
             },
             "max_position_difference_m": round(max(dy), 7) if dy else None,
         },
+        "stale_ticks": stale_ticks(s_fault),
         "windows": windows[:10_000],
         "runs": {"clean": str(clean.metrics_path), "faulted": str(faulted.metrics_path)},
     }

@@ -230,8 +230,13 @@ def _check(params: dict[str, float], window: dict[str, float], where: str) -> No
                 raise FaultSpecError(f"{where}.{key}: expected a whole number")
     if "p" in params and not 0.0 <= params["p"] <= 1.0:
         raise FaultSpecError(f"{where}.p: a probability in [0, 1], got {params['p']:g}")
-    bounds = {"burst": (1, 10_000), "periods": (1, 1000), "bits": (1, 64), "age": (1, 1000),
-              "rate": (0, MAX_RATE)}  # fmt: skip
+    bounds = {
+        "burst": (1, 10_000),
+        "periods": (1, 1000),
+        "bits": (1, 64),
+        "age": (1, 1000),
+        "rate": (0, MAX_RATE),
+    }
     for key, (lo, hi) in bounds.items():
         if key in params and not lo <= params[key] <= hi:
             raise FaultSpecError(f"{where}.{key}: must be in [{lo}, {hi}], got {params[key]:g}")
