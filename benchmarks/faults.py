@@ -35,16 +35,13 @@ import statistics
 import sys
 import tempfile
 import time
-from itertools import combinations
 from pathlib import Path
 from typing import Any
 
 import dbc
-from dbc import e2e
 from dbc.codec import codec
-from host.bench import BenchOptions, run
-from host.faults.crc import undetected_patterns
-from host.faults.run import run_faults, stale_ticks
+from host.faults.crc import missed_in_frames, undetected_patterns
+from host.faults.run import one_run, run_faults, stale_ticks
 from host.faults.spec import parse
 from host.faults.xcp import pushes_under_loss
 from host.jsonfile import write_json
@@ -52,25 +49,15 @@ from host.metrics import decode
 from host.scenario import load
 from host.trace import read
 
-CYCLIC = (
-    dbc.PLANT_FEEDBACK_ID,
-    dbc.VALVE_COMMAND_ID,
-    dbc.SETPOINT_ID,
-    dbc.CONTROLLER_STATUS_ID,
-    dbc.CONTROLLER_TIMING_ID,
-)
+CYCLIC = dbc.PROTECTED_FRAME_IDS
 
 
 def _faulted(tmp: Path, scenario: str, faults: list[str], duration: float, seed: int = 1):
-    sc = load(scenario, duration_s=duration)
-    r = run(
-        BenchOptions(
-            scenario=sc,
-            out_dir=tmp / faults[0].split(":")[0],
-            plots=False,
-            faults=tuple(parse(f) for f in faults),
-            fault_seed=seed,
-        )
+    r = one_run(
+        load(scenario, duration_s=duration),
+        tuple(map(parse, faults)),
+        seed=seed,
+        out_dir=tmp / faults[0].split(":")[0],
     )
     return r.metrics, decode(read(r.trace_path))
 
@@ -124,22 +111,10 @@ def silent(tmp: Path) -> dict[str, Any]:
 
 
 def bits(tmp: Path) -> dict[str, Any]:
-    import random
 
     out: dict[str, Any] = {"exhaustive_1_2_bit": {}, "three_bit": {}}
-    rng = random.Random(1)
     for frame_id in CYCLIC:
-        n = codec(frame_id).length
-        missed = total = 0
-        for _ in range(4):
-            data = bytearray(rng.getrandbits(8) for _ in range(n))
-            e2e.protect(frame_id, data, rng.randrange(16))
-            for flips in [*((b,) for b in range(8 * n)), *combinations(range(8 * n), 2)]:
-                bad = bytearray(data)
-                for b in flips:
-                    bad[b // 8] ^= 1 << (b % 8)
-                total += 1
-                missed += e2e.check(frame_id, bad)
+        missed, total = missed_in_frames(frame_id, codec(frame_id).length, (1, 2), 4)
         out["exhaustive_1_2_bit"][f"0x{frame_id:03X}"] = {"patterns": total, "missed": missed}
     for n in sorted({codec(i).length for i in CYCLIC}):
         missed, total = undetected_patterns(dbc.PLANT_FEEDBACK_ID, n, 3)

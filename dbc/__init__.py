@@ -65,6 +65,18 @@ CONTROL_FRAME_IDS = (PLANT_FEEDBACK_ID, VALVE_COMMAND_ID, SETPOINT_ID, CONTROLLE
 """The frames of the 100 Hz control loop, one of each per period."""
 
 
+def _protected() -> tuple[int, ...]:
+    return tuple(
+        int(m.frame_id)
+        for m in load().messages
+        if m.dbc is not None and "E2EDataId" in m.dbc.attributes
+    )
+
+
+PROTECTED_FRAME_IDS: tuple[int, ...] = _protected()
+"""The cyclic frames with E2E protection (an ``E2EDataId``): CRC and alive counter."""
+
+
 def _period_s() -> float:
     cycles = {load().get_message_by_frame_id(i).cycle_time for i in CONTROL_FRAME_IDS}
     ms = cycles.pop() if len(cycles) == 1 else None

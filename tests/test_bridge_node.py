@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import can
 import pytest
 
@@ -12,15 +10,6 @@ from firmware_model import e2e
 from sim_bridge.node import VALVE_TIMEOUT_PERIODS, BridgeNode
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import PERIOD_S, Plant
-
-
-@pytest.fixture
-def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
-    a = can.Bus(interface="virtual", channel="bridge-test", preserve_timestamps=True)
-    b = can.Bus(interface="virtual", channel="bridge-test", preserve_timestamps=True)
-    yield a, b
-    a.shutdown()
-    b.shutdown()
 
 
 def command(volts_mv: int, counter: int) -> bytearray:

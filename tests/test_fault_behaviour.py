@@ -10,19 +10,15 @@ from __future__ import annotations
 import json
 import math
 import resource
-from dataclasses import replace
-from itertools import combinations
 from pathlib import Path
 
 import pytest
 
 import dbc
-from dbc import e2e
 from dbc.codec import codec
 from dbc.enums import FaultFlag, NodeState
-from host.bench import BenchOptions, run
-from host.faults.crc import undetected_patterns
-from host.faults.run import run_faults, stale_ticks
+from host.faults.crc import missed_in_frames, undetected_patterns
+from host.faults.run import one_run, run_faults, stale_ticks
 from host.faults.spec import parse
 from host.faults.xcp import pushes_under_loss
 from host.metrics import Series, decode
@@ -33,20 +29,11 @@ RUN, SAFE, READY = int(NodeState.RUN), int(NodeState.SAFE), int(NodeState.READY)
 T = dbc.PERIOD_S
 
 
-def faulted(tmp_path: Path, name: str, faults: list[str], *, seed: int = 1, **sc_changes):
-    duration = sc_changes.pop("duration_s", None)
-    sc = load(name, duration_s=duration)
-    if sc_changes:
-        sc = replace(sc, **sc_changes)
+def faulted(tmp_path: Path, name: str, faults: list[str], *, seed: int = 1, duration_s=None):
+    """One faulted run: its metrics, per-tick series and the trace's records."""
     out = tmp_path / "-".join(f.split(":")[0] for f in faults)
-    r = run(
-        BenchOptions(
-            scenario=sc,
-            out_dir=out,
-            plots=False,
-            faults=tuple(parse(f) for f in faults),
-            fault_seed=seed,
-        )
+    r = one_run(
+        load(name, duration_s=duration_s), tuple(map(parse, faults)), seed=seed, out_dir=out
     )
     records = read(r.trace_path)
     return r.metrics, decode(records), records
@@ -133,30 +120,13 @@ def test_a_silent_plant_freezes_the_learning(tmp_path) -> None:
 
 
 # ---------------------------------------------------------------- bit errors
-CYCLIC = (
-    dbc.PLANT_FEEDBACK_ID,
-    dbc.VALVE_COMMAND_ID,
-    dbc.SETPOINT_ID,
-    dbc.CONTROLLER_STATUS_ID,
-    dbc.CONTROLLER_TIMING_ID,
-)
+CYCLIC = dbc.PROTECTED_FRAME_IDS
 
 
 @pytest.mark.parametrize("frame_id", CYCLIC)
 def test_every_one_and_two_bit_error_in_every_cyclic_frame_is_detected(frame_id) -> None:
-    import random
-
-    rng = random.Random(frame_id)
-    n = codec(frame_id).length
-    bits = range(8 * n)
-    for _ in range(4):  # the code is linear: any frame shows the same, four to be plain
-        data = bytearray(rng.getrandbits(8) for _ in range(n))
-        e2e.protect(frame_id, data, rng.randrange(16))
-        for flips in [*((b,) for b in bits), *combinations(bits, 2)]:
-            bad = bytearray(data)
-            for b in flips:
-                bad[b // 8] ^= 1 << (b % 8)
-            assert not e2e.check(frame_id, bad), flips
+    missed, total = missed_in_frames(frame_id, codec(frame_id).length, (1, 2), 4)
+    assert missed == 0 and total > 0
 
 
 def test_three_bit_errors_slip_through_at_the_rate_the_crc_allows(tmp_path) -> None:

@@ -10,8 +10,6 @@ firmware (firmware_model.e2e.Receiver).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import can
 import pytest
 
@@ -28,15 +26,6 @@ from sim_bridge.plant import PERIOD_S, Plant
 
 
 # ---------------------------------------------------------------- the plant
-@pytest.fixture
-def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
-    a = can.Bus(interface="virtual", channel="hostile-test", preserve_timestamps=True)
-    b = can.Bus(interface="virtual", channel="hostile-test", preserve_timestamps=True)
-    yield a, b
-    a.shutdown()
-    b.shutdown()
-
-
 def command(volts_mv: int, counter: int) -> bytes:
     data = bytearray(4)
     data[2:4] = volts_mv.to_bytes(2, "little", signed=True)

@@ -234,8 +234,8 @@ def test_repeated_download_after_a_lost_response_is_harmless(cal, channel, host_
         adapter.stop()
 
 
-def test_realtime_push_waits_for_a_ticking_firmware(slave, host_bus, cal) -> None:
-    # A firmware thread that ticks whenever a commit becomes pending (event-driven, no sleeps).
+def _ticking_firmware(cal: Calibration):  # noqa: ANN202
+    """A firmware thread that ticks whenever a commit becomes pending (event-driven)."""
     import threading
 
     pending = threading.Event()
@@ -257,6 +257,11 @@ def test_realtime_push_waits_for_a_ticking_firmware(slave, host_bus, cal) -> Non
 
     t = threading.Thread(target=firmware)
     t.start()
+    return stop, t
+
+
+def test_realtime_push_waits_for_a_ticking_firmware(slave, host_bus, cal) -> None:
+    stop, t = _ticking_firmware(cal)
     try:
         result = gains.push(host_bus, {"reenable_frames": 20}, timeout=TIMEOUT, apply_timeout=5)
         assert result.after.reenable_frames == 20 == cal.active().reenable_frames
@@ -314,32 +319,6 @@ def test_a_write_into_the_padding_is_refused_and_later_pushes_still_verify(
     cal.take_commit()
     result = gains.push(host_bus, {"pid_kp_q16": 120 * Q16}, tick=cal.take_commit, timeout=TIMEOUT)
     assert result.after.pid_kp_q16 == 120 * Q16 == cal.active().pid_kp_q16
-
-
-def _ticking_firmware(cal: Calibration):  # noqa: ANN202
-    """A firmware thread that ticks whenever a commit becomes pending (event-driven)."""
-    import threading
-
-    pending = threading.Event()
-    stop = threading.Event()
-    original = cal.request_commit
-
-    def request_commit():  # noqa: ANN202
-        res = original()
-        pending.set()
-        return res
-
-    cal.request_commit = request_commit  # type: ignore[method-assign]
-
-    def firmware() -> None:
-        while not stop.is_set():
-            if pending.wait(0.05):
-                pending.clear()
-                cal.take_commit()
-
-    t = threading.Thread(target=firmware)
-    t.start()
-    return stop, t
 
 
 def test_two_masters_at_once_one_is_told_busy_and_each_tells_the_truth(slave, channel, cal) -> None:

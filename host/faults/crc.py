@@ -16,13 +16,28 @@ from dbc import e2e
 
 def undetected_patterns(data_id: int, length: int, weight: int) -> tuple[int, int]:
     """(patterns of ``weight`` flipped bits the CRC misses, all such patterns) for one frame."""
-    frame = bytearray(length)
-    e2e.protect(data_id, frame, 0)
+    return missed_in_frames(data_id, length, (weight,), 1)
+
+
+def missed_in_frames(
+    data_id: int, length: int, weights: tuple[int, ...], frames: int
+) -> tuple[int, int]:
+    """(patterns missed, patterns tried): every pattern of each weight, on ``frames`` random frames.
+
+    The code is affine, so one frame would do; several make it plain.
+    """
+    import random
+
+    rng = random.Random(data_id)
     missed = total = 0
-    for bits in combinations(range(8 * length), weight):
-        bad = bytearray(frame)
-        for b in bits:
-            bad[b // 8] ^= 1 << (b % 8)
-        total += 1
-        missed += e2e.check(data_id, bad)
+    for _ in range(frames):
+        frame = bytearray(rng.getrandbits(8) for _ in range(length))
+        e2e.protect(data_id, frame, rng.randrange(16))
+        for weight in weights:
+            for bits in combinations(range(8 * length), weight):
+                bad = bytearray(frame)
+                for b in bits:
+                    bad[b // 8] ^= 1 << (b % 8)
+                total += 1
+                missed += e2e.check(data_id, bad)
     return missed, total

@@ -27,7 +27,6 @@ The faults' windows are marked on ``faults.png`` (:mod:`host.faults.plot`).
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -58,11 +57,10 @@ def run_faults(
     if not faults:
         raise ValueError("no fault given: --fault NAME[:key=value,...] or a [[fault]] table")
     out = Path(out_dir)
-    base = BenchOptions(
-        scenario=scenario, out_dir=out / "clean", clock=clock, plots=False, progress=progress
+    clean = one_run(scenario, (), seed=seed, out_dir=out / "clean", clock=clock, progress=progress)
+    faulted = one_run(
+        scenario, faults, seed=seed, out_dir=out / "faulted", clock=clock, progress=progress
     )
-    clean = run(replace(base, faults=(), fault_seed=seed))
-    faulted = run(replace(base, out_dir=out / "faulted", faults=faults, fault_seed=seed))
     s_clean = decode(read(clean.trace_path))
     s_fault = decode(read(faulted.trace_path))
     report = compare(scenario, clean, faulted, s_clean, s_fault)
@@ -74,6 +72,29 @@ def run_faults(
         report["plot"] = str(plot_faults(s_clean, s_fault, report, out))
     write_json(out / "faults.json", report)
     return report
+
+
+def one_run(
+    scenario: Scenario,
+    faults: tuple[FaultSpec, ...],
+    *,
+    seed: int,
+    out_dir: Path,
+    clock: str = "lockstep",
+    progress: Any = None,
+) -> BenchResult:
+    """One bench run of the scenario with exactly these faults (none: the fault-free run)."""
+    return run(
+        BenchOptions(
+            scenario=scenario,
+            out_dir=Path(out_dir),
+            clock=clock,
+            plots=False,
+            progress=progress,
+            faults=tuple(faults),
+            fault_seed=seed,
+        )
+    )
 
 
 def _diff(a: dict[str, int], b: dict[str, int]) -> dict[str, int]:
