@@ -350,13 +350,33 @@ class GainsClient:
         self._xcp(f"SET_CAL_PAGE {page}", self._master.setCalPage, SET_CAL_PAGE_XCP, 0, page)
 
     def read_page(self, page: int) -> bytes:
-        """The calibration image of page 0 (active) or 1 (working)."""
+        """The calibration image of page 0 (active) or 1 (working), checked by its checksum.
+
+        After a lost answer pyxcp resynchronises and repeats the command; an
+        answer that comes after its timeout is then taken for the next command's,
+        and every read after it is one answer out of step, silently (measured
+        with 5 ms timeouts on a loaded machine).  The page's BUILD_CHECKSUM
+        (the slave's CRC-32 of it) is compared with what was read: a page read
+        out of step is a VerifyError, never a set.
+        """
+        return self._checked_page(page)[0]
+
+    def _checked_page(self, page: int) -> tuple[bytes, int]:
         self._select_page(page)
         try:
-            return self.read(CAL_BASE_ADDR, CAL_SIZE)
+            data = self.read(CAL_BASE_ADDR, CAL_SIZE)
+            self._xcp("SET_MTA", self._master.setMta, CAL_BASE_ADDR)
+            res = self._xcp("BUILD_CHECKSUM", self._master.buildChecksum, CAL_SIZE)
         finally:
             if page != calib.PAGE_WORKING:
                 self._select_page(calib.PAGE_WORKING)
+        crc = int(res.checksum)
+        if crc != zlib.crc32(data):
+            raise VerifyError(
+                f"page {page} read back does not match its BUILD_CHECKSUM 0x{crc:08X} "
+                "(answers out of step after a timeout)"
+            )
+        return data, crc
 
     def read_active(self) -> Params:
         return unpack_image(self.read_page(calib.PAGE_ACTIVE))
@@ -365,7 +385,11 @@ class GainsClient:
         return unpack_image(self.read_page(calib.PAGE_WORKING))
 
     def status(self) -> CommitStatus:
-        return CommitStatus.parse(self.read(STATUS_ADDR, calib.STATUS_SIZE))
+        data = self.read(STATUS_ADDR, calib.STATUS_SIZE)
+        try:
+            return CommitStatus.parse(data)
+        except ValueError:  # not a status block: an answer out of step (see read_page)
+            raise XcpCommError(f"status block read back garbled: {data.hex()}") from None
 
     def write_working(self, target: Params) -> list[str]:
         """Write every parameter that differs on the working page; verify the whole page.
@@ -390,17 +414,7 @@ class GainsClient:
 
     def checksum(self, page: int) -> int:
         """BUILD_CHECKSUM (CRC-32) of a page's calibration image, checked against its content."""
-        self._select_page(page)
-        try:
-            self._xcp("SET_MTA", self._master.setMta, CAL_BASE_ADDR)
-            res = self._xcp("BUILD_CHECKSUM", self._master.buildChecksum, CAL_SIZE)
-            data = self.read(CAL_BASE_ADDR, CAL_SIZE)
-        finally:
-            if page != calib.PAGE_WORKING:
-                self._select_page(calib.PAGE_WORKING)
-        if int(res.checksum) != zlib.crc32(data):
-            raise VerifyError(f"BUILD_CHECKSUM 0x{int(res.checksum):08X} != CRC-32 of the page")
-        return int(res.checksum)
+        return self._checked_page(page)[1]
 
     def request_commit(self, target: Params) -> None:
         """COPY_CAL_PAGE working -> active; GainsRejected with the firmware's reason."""
