@@ -1,4 +1,17 @@
 """The fault layer: seeded faults on any bench, and the experiments that measure them.
 
-- :mod:`host.faults.kill`: loggers killed mid-traffic, and what their traces keep.
+- :mod:`host.faults.spec`: the faults and their parameters, from the command
+  line (``drop:p=0.1,ids=0x100``) or a scenario's ``[[fault]]`` tables;
+- :mod:`host.faults.bus`: ``interface = "faulty"``, the python-can bus that
+  passes a node's frames through them (a ``can.interface`` entry point);
+- :mod:`host.faults.run`: a scenario run with faults beside the fault-free
+  run, and the comparison (``pneubench faults``); :mod:`host.faults.plot`
+  draws it;
+- :mod:`host.faults.kill`: loggers killed mid-traffic, and what their traces
+  keep;
+- :mod:`host.faults.xcp`: calibration pushes through a lossy link, checked;
+- :mod:`host.faults.crc`: exhaustive counts of the bit errors the E2E CRC misses;
+- :mod:`host.faults.fuzz`: fuzz targets for the nodes, decoders and loaders.
+
+docs/faults.md is the user's guide.
 """
