@@ -42,7 +42,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import dbc
-from dbc import PERIOD_S, e2e
+from dbc import PERIOD_S
 from dbc.codec import codec
 from dbc.enums import controller_name
 from host.trace import Record
@@ -129,8 +129,8 @@ def decode(records: list[Record], *, t0: float | None = None) -> Series:
     trial_starts: list[int] = []
     for rec in records:
         c = codecs.get(rec.can_id)
-        if c is None or len(rec.data) != c.length or not e2e.check(rec.can_id, rec.data):
-            continue  # not a frame of ours, or a corrupted one: no sample
+        if c is None or len(rec.data) != c.length:
+            continue
         k = round((rec.t_s - t0) / PERIOD_S)
         if k < 0:
             continue
