@@ -12,7 +12,9 @@ package reads it once and gives the plant and the host what they need:
   ``BitNames`` attribute;
 - :mod:`dbc.e2e`: CRC and alive counter protection of the cyclic frames;
 - :mod:`dbc.codec`: encode/decode of a frame through bit layouts
-  precomputed from the database (bit-exact with cantools, faster).
+  precomputed from the database (bit-exact with cantools, faster);
+- :mod:`dbc.experiment`: the experiment frames (EXPERIMENT, EXPERIMENT_INFO)
+  that tell every node, and the trace, which experiment the host runs.
 
 The firmware does not import this package: it is the MCU's code and keeps a
 dependency-free twin of the frames it uses (``firmware_model.codec``),
@@ -55,6 +57,8 @@ VALVE_COMMAND_ID = _frame_id("VALVE_COMMAND")
 SETPOINT_ID = _frame_id("SETPOINT")
 CONTROLLER_STATUS_ID = _frame_id("CONTROLLER_STATUS")
 CONTROLLER_TIMING_ID = _frame_id("CONTROLLER_TIMING")
+EXPERIMENT_ID = _frame_id("EXPERIMENT")
+EXPERIMENT_INFO_ID = _frame_id("EXPERIMENT_INFO")
 XCP_MASTER_ID = _frame_id("XCP_MASTER")
 XCP_SLAVE_ID = _frame_id("XCP_SLAVE")
 
@@ -72,6 +76,11 @@ def _period_s() -> float:
 
 PERIOD_S: float = _period_s()
 """The control period (s): GenMsgCycleTime of the control frames (10 ms)."""
+
+PERIODIC_IDS: tuple[int, ...] = tuple(
+    int(m.frame_id) for m in load().messages if m.cycle_time == round(PERIOD_S * 1000)
+)
+"""Every frame sent once per control period: the control frames and EXPERIMENT."""
 
 
 def e2e_data_id(frame_id: int) -> int:

@@ -37,6 +37,9 @@ Format (every time in seconds, every position in metres)::
     t = 10.0
     gains = { ilc_m0 = 40.0 }
 
+    expect = "clean"              # the run must have no SAFE entry, refused change, dead
+                                  # node or lost data; `pneubench run` exits 1 otherwise
+
 A profile is sampled at the 100 Hz ticks ``t_k = k * 0.01``; a hold
 segment of ``for_s`` covers ``round(for_s / 0.01)`` samples.
 """
@@ -46,6 +49,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+import zlib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -99,6 +103,9 @@ class Scenario:
     """Starting parameter values, raw, by table name."""
     gain_changes: tuple[GainChange, ...] = field(default=())
     source: str = ""
+    expect: str | None = None
+    """``"clean"``: the run must have no SAFE entry, refused change, dead node or lost data
+    (``pneubench run`` exits 1 otherwise); None: nothing declared."""
 
     @property
     def n_ticks(self) -> int:
@@ -194,6 +201,7 @@ _TOP_KEYS = {
     "plant",
     "gains",
     "gain_change",
+    "expect",
 }
 _SEG_KINDS = ("hold", "ramp_to", "sine")
 
@@ -263,6 +271,9 @@ def parse(
         raise ScenarioError(
             f"{src}: controller: {controller!r} is not one of {', '.join(CONTROLLERS)}"
         )
+    expect = data.get("expect")
+    if expect not in (None, "clean"):
+        raise ScenarioError(f'{src}: expect: only "clean" is known, got {expect!r}')
     repeat = data.get("repeat", 1)
     if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= 10000:
         raise ScenarioError(f"{src}: repeat: expected an integer in [1, 10000], got {repeat!r}")
@@ -334,6 +345,7 @@ def parse(
         gains=gains,
         gain_changes=tuple(changes),
         source=src,
+        expect=expect,
     )
 
 
@@ -382,6 +394,31 @@ def _gains(gains: Any, where: str) -> dict[str, int]:
     return out
 
 
+def identity(scenario: Scenario) -> dict[str, Any]:
+    """Every field that defines the experiment, as plain data (what :func:`scenario_hash` hashes).
+
+    Description, source path and ``expect`` are left out: they do not change
+    what the nodes do.
+    """
+    return {
+        "name": scenario.name,
+        "duration_s": scenario.duration_s,
+        "controller": scenario.controller,
+        "reference": list(scenario.reference),
+        "trial_starts": list(scenario.trial_starts),
+        "payload": [list(p) for p in scenario.payload],
+        "plant": scenario.plant,
+        "gains": scenario.gains,
+        "gain_changes": [{"t_s": c.t_s, "gains": c.gains} for c in scenario.gain_changes],
+    }
+
+
+def scenario_hash(scenario: Scenario) -> int:
+    """CRC-32 (zlib) of :func:`identity` as canonical JSON: EXPERIMENT_INFO's ScenarioHash."""
+    text = json.dumps(identity(scenario), sort_keys=True, separators=(",", ":"))
+    return zlib.crc32(text.encode("utf-8"))
+
+
 def freeze(scenario: Scenario, path: Path) -> Path:
     """Write the scenario as resolved (every override applied) to a JSON file, atomically.
 
@@ -392,17 +429,10 @@ def freeze(scenario: Scenario, path: Path) -> Path:
 
     data = {
         "frozen_scenario": 1,
-        "name": scenario.name,
+        **identity(scenario),
         "description": scenario.description,
-        "duration_s": scenario.duration_s,
-        "controller": scenario.controller,
-        "reference": list(scenario.reference),
-        "trial_starts": list(scenario.trial_starts),
-        "payload": [list(p) for p in scenario.payload],
-        "plant": scenario.plant,
-        "gains": scenario.gains,
         "source": scenario.source,
-        "gain_changes": [{"t_s": c.t_s, "gains": c.gains} for c in scenario.gain_changes],
+        "expect": scenario.expect,
     }
     write_json(path, data, indent=None)
     return path
@@ -428,6 +458,7 @@ def _load_frozen(path: Path, duration_s: float | None) -> Scenario:
                 for c in d["gain_changes"]
             ),
             source=str(d["source"]),
+            expect=d.get("expect"),
         )
     except FileNotFoundError:
         raise ScenarioError(f"scenario file not found: {path}") from None

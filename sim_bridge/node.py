@@ -12,6 +12,14 @@ outside the DBC's range) is counted by reason and ignored.  With no valid
 command for :data:`VALVE_TIMEOUT_PERIODS` periods it applies 0 V, the
 closed-centre neutral that holds position, and sets
 ``PLANT_FEEDBACK.ValveTimeout``.
+
+The experiment comes from the host (:mod:`dbc.experiment`): the payload of
+each period is the one EXPERIMENT announced for it (the node's own profile
+only while no EXPERIMENT frame has arrived), and EXPERIMENT_INFO's scenario
+hash is compared with the one the node was configured with: a mismatch is
+recorded (:attr:`BridgeNode.experiment`) and reported once through
+``on_mismatch``.  The valve sees the command plus ``valve_offset_v``; the
+reported position goes through the sensor model (:mod:`sim_bridge.sensor`).
 """
 
 from __future__ import annotations
@@ -24,7 +32,9 @@ import can
 import dbc
 from dbc import e2e
 from dbc.codec import codec
+from dbc.experiment import ExperimentListener
 from sim_bridge.plant import Plant, PlantOutput
+from sim_bridge.sensor import PositionSensor
 
 VALVE_TIMEOUT_PERIODS = 3
 
@@ -40,15 +50,37 @@ class BridgeNode:
     plant : Plant
         The actuator model, stepped once per tick.
     payload_kg : callable(t_s) -> float, optional
-        Payload profile: the mass during the period starting at ``t_s``.
+        The node's own payload profile (the mass during the period starting at
+        ``t_s``), used only until the host's EXPERIMENT frames arrive.
+    scenario_hash : int, optional
+        The hash of the scenario this node was configured with, compared with
+        the host's EXPERIMENT_INFO.
+    on_mismatch : callable(str), optional
+        Called once with a one-line message when the host runs another scenario.
     """
 
     def __init__(
-        self, bus: can.BusABC, plant: Plant, *, payload_kg: Callable[[float], float] | None = None
+        self,
+        bus: can.BusABC,
+        plant: Plant,
+        *,
+        payload_kg: Callable[[float], float] | None = None,
+        scenario_hash: int | None = None,
+        on_mismatch: Callable[[str], None] | None = None,
     ) -> None:
         self.bus = bus
         self.plant = plant
         self.payload_kg = payload_kg
+        self.scenario_hash = scenario_hash
+        self.on_mismatch = on_mismatch
+        self.listener = ExperimentListener()
+        self.sensor = PositionSensor(plant.params)
+        self.valve_offset_v = plant.params.valve_offset_v
+        self.payload_source = "own profile" if payload_kg is not None else "plant parameters"
+        own = f"0x{scenario_hash:08X}" if scenario_hash is not None else None
+        self.experiment: dict[str, object] = {"own_hash": own}
+        """What the node knows of the host's experiment: hashes and whether they match."""
+        self.position_reported_m = plant.params.initial_position_m
         self._fb = codec(dbc.PLANT_FEEDBACK_ID)
         self._cmd = codec(dbc.VALVE_COMMAND_ID)
         self._fb_data_id = dbc.e2e_data_id(dbc.PLANT_FEEDBACK_ID)
@@ -75,10 +107,15 @@ class BridgeNode:
                 return
             yield msg
 
-    def _take_commands(self, frames: Iterable[can.Message] | None) -> bool:
+    def _take_frames(self, frames: Iterable[can.Message] | None) -> bool:
+        """Use the period's frames; True if a valid VALVE_COMMAND was among them."""
         got = False
         for msg in self._drain() if frames is None else frames:
-            if msg.arbitration_id != dbc.VALVE_COMMAND_ID or msg.is_error_frame:
+            if msg.is_error_frame:
+                continue
+            if msg.arbitration_id != dbc.VALVE_COMMAND_ID:
+                if self.listener.take(msg.arbitration_id, msg.data):
+                    self._check_experiment()
                 continue
             reason = self._use_command(bytes(msg.data))
             if reason:
@@ -104,6 +141,29 @@ class BridgeNode:
         self.commands_used += 1
         return None
 
+    def _check_experiment(self) -> None:
+        host_hash = self.listener.hash
+        if host_hash is None or self.scenario_hash is None or "match" in self.experiment:
+            return
+        match = host_hash == self.scenario_hash
+        self.experiment.update(host_hash=f"0x{host_hash:08X}", match=match)
+        if not match and self.on_mismatch is not None:
+            name = self.listener.name or "another scenario"
+            self.on_mismatch(
+                f"the host runs {name} (scenario hash 0x{host_hash:08X}), this "
+                f"plant was configured with hash 0x{self.scenario_hash:08X}: its "
+                "initial state and options are not the host's experiment"
+            )
+
+    def _payload_for(self, t_s: float) -> float | None:
+        """The payload of the period that starts at ``t_s``: the host's, else the node's own."""
+        tick = round(t_s / dbc.PERIOD_S)
+        announced = self.listener.payload_for(tick)
+        if announced is not None:
+            self.payload_source = "EXPERIMENT"
+            return announced
+        return self.payload_kg(t_s) if self.payload_kg else None
+
     # -- tick ----------------------------------------------------------
     def tick(self, t_s: float, frames: Iterable[can.Message] | None = None) -> can.Message:
         """One period: take commands, integrate the period that ended, send feedback.
@@ -112,7 +172,7 @@ class BridgeNode:
         reads the bus itself (a node process stamping arrivals); None drains
         the bus here.
         """
-        if self._take_commands(frames):
+        if self._take_frames(frames):
             self.periods_without_command = 0
             self.valve_timeout = False
         elif self.output is not None:  # a period has passed without a usable command
@@ -124,9 +184,12 @@ class BridgeNode:
             self.voltage_v = 0.0
         if self.output is None:  # first tick: report the initial state, nothing to integrate
             self.output = self.plant.output()
+            self.position_reported_m = self.sensor.read(self.output.position_m)
         else:
-            payload = self.payload_kg(t_s - dbc.PERIOD_S) if self.payload_kg else None
-            self.output = self.plant.step(self.voltage_v, payload_kg=payload)
+            payload = self._payload_for(t_s - dbc.PERIOD_S)
+            volts = self.voltage_v + self.valve_offset_v if self.valve_offset_v else self.voltage_v
+            self.output = self.plant.step(volts, payload_kg=payload)
+            self.position_reported_m = self.sensor.read(self.output.position_m)
         msg = self.feedback_message(t_s)
         try:
             self.bus.send(msg)
@@ -145,7 +208,7 @@ class BridgeNode:
                     "AliveCounter": 0,
                     "ValveTimeout": int(self.valve_timeout),
                     "HardStopContact": int(out.hard_stop_contact),
-                    "RodPosition": _clamp(out.position_m, self._pos_limits),
+                    "RodPosition": _clamp(self.position_reported_m, self._pos_limits),
                     "PressureA": _clamp(out.p_a_pa, self._pa_limits),
                     "PressureB": _clamp(out.p_b_pa, self._pb_limits),
                 },

@@ -36,6 +36,10 @@ _CHOICES: dict[str, tuple[str, ...]] = {
 }
 
 
+SENSOR_MAX_M = 0.0065535
+"""Largest sensor noise or quantum EXPERIMENT_INFO can announce (16 bits of 0.1 um)."""
+
+
 class PlantParamError(ValueError):
     """A plant parameter is missing, unknown or non-physical; the message names it."""
 
@@ -112,6 +116,22 @@ class PlantParams:
         is the cap side (pressure in A extends the rod).
     initial_t_a_k, initial_t_b_k : float > 0
         Chamber gas temperatures at t = 0: 293.15 K.
+
+    Realism options of the bridge's I/O (all off by default; applied by
+    :mod:`sim_bridge.sensor` and :mod:`sim_bridge.node`, announced in
+    EXPERIMENT_INFO):
+
+    sensor_noise_std_m : float in [0, 6.5e-3]
+        Gaussian noise on the reported rod position, standard deviation (m).
+    sensor_quantum_m : float in [0, 6.5e-3]
+        The position sensor's resolution: positions are reported rounded to
+        this step (m); 0: no quantisation beyond the frame's 1 um.
+    sensor_delay_periods : int in [0, 255]
+        Transport delay of the position sensor, whole periods (10 ms each).
+    valve_offset_v : float in [-voltage_max_v, voltage_max_v]
+        Offset of the valve's input: the valve sees the command plus this (V).
+    noise_seed : int in [0, 2**32 - 1]
+        Seed of the sensor noise (the same seed gives the same noise).
     """
 
     supply_pressure_pa: float = 7e5
@@ -155,6 +175,11 @@ class PlantParams:
     initial_p_b_pa: float = 1e5
     initial_t_a_k: float = 293.15
     initial_t_b_k: float = 293.15
+    sensor_noise_std_m: float = 0.0
+    sensor_quantum_m: float = 0.0
+    sensor_delay_periods: float = 0
+    valve_offset_v: float = 0.0
+    noise_seed: float = 0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -192,6 +217,18 @@ class PlantParams:
             "wall_heat_transfer_w_m2k", "payload_kg", "viscous_damping_n_s_m",
             "hard_stop_damping_n_s_m", "gravity_m_s2",
         )  # fmt: skip
+        for name, hi in (("sensor_noise_std_m", SENSOR_MAX_M), ("sensor_quantum_m", SENSOR_MAX_M)):
+            if not 0.0 <= getattr(self, name) <= hi:
+                raise PlantParamError(f"{name} must be in [0, {hi}] m, got {getattr(self, name)!r}")
+        for name, hi in (("sensor_delay_periods", 255), ("noise_seed", 0xFFFF_FFFF)):
+            value = getattr(self, name)
+            if not (value.is_integer() and 0 <= value <= hi):
+                raise PlantParamError(f"{name} must be a whole number in [0, {hi}], got {value!r}")
+        if abs(self.valve_offset_v) > self.voltage_max_v:
+            raise PlantParamError(
+                f"valve_offset_v must be within +-voltage_max_v "
+                f"({self.voltage_max_v} V), got {self.valve_offset_v!r}"
+            )
         for name in non_negative:
             if getattr(self, name) < 0.0:
                 raise PlantParamError(f"{name} must be >= 0, got {getattr(self, name)!r}")

@@ -9,13 +9,14 @@ import cantools
 
 import dbc
 
-CYCLIC = ("PLANT_FEEDBACK", "VALVE_COMMAND", "SETPOINT", "CONTROLLER_STATUS")
+CYCLIC = ("PLANT_FEEDBACK", "VALVE_COMMAND", "SETPOINT", "CONTROLLER_STATUS", "EXPERIMENT")
 
 
 def test_loads_in_strict_mode() -> None:
     db = cantools.database.load_file(str(dbc.DBC_PATH), database_format="dbc", strict=True)
     names = {m.name for m in db.messages}
-    assert names == set(CYCLIC) | {"CONTROLLER_TIMING", "XCP_MASTER", "XCP_SLAVE"}
+    assert names == set(CYCLIC) | {"CONTROLLER_TIMING", "EXPERIMENT_INFO", "XCP_MASTER",
+                                   "XCP_SLAVE"}
 
 
 def test_every_signal_has_unit_min_and_max() -> None:
@@ -55,6 +56,16 @@ def test_timing_message_is_protected_and_once_a_second() -> None:
     assert (msg.get_signal_by_name("Crc").start, msg.get_signal_by_name("Crc").length) == (0, 8)
     cnt = msg.get_signal_by_name("AliveCounter")
     assert (cnt.start, cnt.length) == (8, 4)
+
+
+def test_experiment_info_is_protected_and_multiplexed_by_item() -> None:
+    msg = dbc.load().get_message_by_name("EXPERIMENT_INFO")
+    assert msg.dbc.attributes["E2EDataId"].value == msg.frame_id
+    assert msg.is_multiplexed()
+    # the name's chunks share one signal over items 1..8 (extended multiplexing)
+    for item in range(1, 9):
+        data = msg.encode({"Crc": 0, "AliveCounter": 0, "Item": item, "NameChars": 0x41})
+        assert msg.decode(data)["NameChars"] == 0x41
 
 
 def test_frame_id_constants_match() -> None:

@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 import dbc
 from dbc.codec import EncodeError, codec
 
-MESSAGES = [m for m in dbc.load().messages]
+MESSAGES = [m for m in dbc.load().messages if not m.is_multiplexed()]
+"""Every frame the codec serves (multiplexed frames go through cantools itself)."""
 
 
 def _raw_values(message, draw):  # noqa: ANN001, ANN202

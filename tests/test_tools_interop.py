@@ -49,12 +49,10 @@ from firmware_model import e2e
 from host.trace import Record, read
 
 DBC_FILE = str(dbc.DBC_PATH)
-CYCLIC_IDS = (
-    dbc.PLANT_FEEDBACK_ID,
-    dbc.VALVE_COMMAND_ID,
-    dbc.SETPOINT_ID,
-    dbc.CONTROLLER_STATUS_ID,
-)
+CYCLIC_IDS = dbc.PERIODIC_IDS
+"""The frames of every 10 ms period (the control frames and EXPERIMENT)."""
+INFO_FRAMES = 6
+"""EXPERIMENT_INFO frames at tick 0 of a 1 s run: hash, name chunks, sensor, valve."""
 HOLD_M = 0.05
 SCENARIO = f"""\
 name = "interop-hold"
@@ -170,7 +168,11 @@ def test_every_frame_can_logger_recorded_decodes_with_the_dbc_and_passes_e2e(liv
         msg = db.get_message_by_frame_id(r.can_id)  # KeyError: a frame the DBC does not know
         assert len(r.data) == msg.length, (msg.name, r.data.hex())
         signals = msg.decode(r.data, decode_choices=False)
-        assert set(signals) == {s.name for s in msg.signals}
+        mux = {s.name for s in msg.signals if s.is_multiplexer}
+        expected = {s.name for s in msg.signals
+                    if not s.multiplexer_ids
+                    or any(signals.get(m) in s.multiplexer_ids for m in mux)}
+        assert set(signals) == expected
         if r.can_id in protected:
             assert e2e.check(r.can_id, r.data), f"{msg.name} {r.data.hex()}: E2E CRC wrong"
 
@@ -243,7 +245,7 @@ def test_can_logger_killed_by_sigterm_does_not_close_its_file(procs, tmp_path):
 
 @pytest.fixture(scope="module")
 def lockstep_trace(tmp_path_factory) -> Path:
-    """A candump-format trace of the in-process lock-step bench (1 s, 400 frames)."""
+    """A candump-format trace of the in-process lock-step bench (1 s: 100 periods' frames)."""
     out = tmp_path_factory.mktemp("lockstep")
     proc = subprocess.run(
         cli(
@@ -290,7 +292,7 @@ def test_cantools_decode_names_every_frame_and_signal_as_the_bench_decodes_them(
     db = dbc.load()
     frame_lines = lockstep_trace.read_text().splitlines()
     out = _cantools_decode(lockstep_trace, "--single-line").splitlines()
-    assert len(out) == len(frame_lines) == 400
+    assert len(out) == len(frame_lines) == 100 * len(CYCLIC_IDS) + INFO_FRAMES
     seen = set()
     for frame_line, line in zip(frame_lines, out, strict=True):
         m = DECODED_LINE.match(line)
@@ -299,9 +301,10 @@ def test_cantools_decode_names_every_frame_and_signal_as_the_bench_decodes_them(
         msg = db.get_message_by_frame_id(int(m["id"], 16))
         assert m["name"] == msg.name
         shown = dict(item.split(": ", 1) for item in m["signals"].split(", "))
-        assert list(shown) == [s.name for s in msg.signals]
         expected = msg.decode(bytes.fromhex(m["data"]))
-        for s in msg.signals:
+        present = [s for s in msg.signals if s.name in expected]  # multiplexed: this item's
+        assert list(shown) == [s.name for s in present]
+        for s in present:
             text = shown[s.name]
             value = expected[s.name]
             if s.choices and not isinstance(value, (int, float)):
@@ -310,7 +313,7 @@ def test_cantools_decode_names_every_frame_and_signal_as_the_bench_decodes_them(
                 number = text.removesuffix(f" {s.unit}") if s.unit else text
                 assert float(number) == float(value), (msg.name, s.name, text)
         seen.add(msg.frame_id)
-    assert seen == set(CYCLIC_IDS)
+    assert seen == set(CYCLIC_IDS) | {dbc.EXPERIMENT_INFO_ID}
 
 
 def test_cantools_decode_default_output_shows_each_frame_as_a_signal_block(lockstep_trace):

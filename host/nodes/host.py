@@ -23,7 +23,7 @@ from dbc.enums import NodeState
 from host.busopts import open_bus
 from host.nodes import NodeLoop, WindowCounter
 from host.nodes.calibrator import GainPusher
-from host.nodes.setpoint import SetpointSender
+from host.nodes.sender import HostSender
 from host.realtime import GridClock
 from host.scenario import Scenario
 
@@ -55,7 +55,7 @@ class HostProgram(NodeLoop):
         super().__init__(bus, clock, **kwargs)
         self.scenario = scenario
         self.epoch = epoch
-        self.sender = SetpointSender(bus, scenario)
+        self.sender = HostSender(bus, scenario)
         self.pusher = GainPusher(lambda: open_bus(bus_kwargs))
         self.rearm = rearm
         self.status = WindowCounter()

@@ -2,7 +2,7 @@
 
 The host node's own bus connection sees every other node's frames; the
 recorder takes them once per tick and writes them, and the host's own
-SETPOINT, to the trace writer, keeping a :class:`~host.trace.Record` of each
+SETPOINT and experiment frames, to the trace writer, keeping a :class:`~host.trace.Record` of each
 for the metrics.
 """
 
@@ -26,9 +26,9 @@ class FrameRecorder:
         self.records: list[Record] = []
         self.late_frames = 0
 
-    def own(self, msg: can.Message | None, t_s: float) -> None:
-        """Record a frame this node sent itself (its bus does not echo it back)."""
-        if msg is not None:
+    def own(self, msgs: list[can.Message], t_s: float) -> None:
+        """Record the frames this node sent itself (its bus does not echo them back)."""
+        for msg in msgs:
             self._log(Record(t_s, msg.arbitration_id, bytes(msg.data)), is_rx=False)
 
     def collect(self, t_s: float, *, expect: tuple[int, ...] = ()) -> None:
