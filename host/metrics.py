@@ -22,29 +22,38 @@ the README):
     the step if it is shorter).
 - ``ise_m2s``: the integral of the sampled squared error over the whole
   run, ``sum(e_k^2) * 10 ms`` (the paper's "Error" of Tables 2 and 3).
-- ``max_abs_error_m``: the largest ``|e_k|`` once each step has settled:
-  over the second half of each step that settled (2 %), until the next
-  change.  (Measured from the settling instant itself it would only repeat
-  the band edge.)
+- ``max_abs_error_m``: the largest ``|e_k|`` over the second half of every
+  step, settled or not (a step that never settles shows its full error).
+- ``tracking_within_2mm``: every step settled within +-2 mm as above.  (The
+  run's ``within_2mm`` also needs the control uninterrupted: no SAFE entry,
+  no FAULT, no silent node; :mod:`host.events` decides that.)
 - A run without steps (a hold, ramps, sines) is judged on the whole run:
-  ``within_2mm`` means ``|e_k| <= 2 mm`` at every tick and
+  ``tracking_within_2mm`` means ``|e_k| <= 2 mm`` at every tick and
   ``max_abs_error_m`` is the largest ``|e_k|``.
 - ``trials``: where SETPOINT.TrialStart marks trials of a repetitive
   reference, the ISE and largest error of each trial (the learning curve).
 - ``frames_lost``: per cyclic message, gaps in the E2E alive counter between
   consecutive frames, with the timestamps resolving 16-frame wraps.
+
+The experiment's ticks: when the host's EXPERIMENT frames are in the trace
+(every run since they exist), tick ``k`` is the period of EXPERIMENT tick
+``k``; frames before tick 0 (a live bench's pre-roll) and after the last
+tick are not the experiment's and are left out (:func:`experiment_window`).
+Times are seconds from tick 0.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import statistics
+from dataclasses import dataclass, field
 from typing import Any
 
 import dbc
 from dbc import PERIOD_S
 from dbc.codec import codec
 from dbc.enums import controller_name
+from dbc.experiment import ExperimentListener
 from host.trace import Record
 
 __all__ = [
@@ -55,8 +64,11 @@ __all__ = [
     "Series",
     "compute",
     "decode",
+    "experiment_window",
     "frames_lost",
+    "lost_by_id",
     "tick_origin",
+    "window",
 ]
 
 STEP_MIN_M = 0.005
@@ -66,7 +78,12 @@ DWELL_S = 1.0
 
 @dataclass
 class Series:
-    """Per-tick signals decoded from a trace (NaN where a tick had no frame)."""
+    """Per-tick signals decoded from a trace (NaN where a tick had no frame).
+
+    ``t_s`` is seconds from tick 0; ``t0`` the trace's own time of tick 0.
+    ``present`` holds, per periodic frame id, whether tick k had that frame.
+    ``experiment`` is what the EXPERIMENT_INFO frames said (or an empty listener).
+    """
 
     t_s: list[float]
     setpoint_m: list[float]
@@ -77,59 +94,130 @@ class Series:
     fault_flags: list[float]
     trial_starts: list[int]
     controller: int | None
+    t0: float = 0.0
+    payload_kg: list[float] = field(default_factory=list)
+    enable: list[float] = field(default_factory=list)
+    rejected_frames: list[float] = field(default_factory=list)
+    valve_timeout: list[float] = field(default_factory=list)
+    present: dict[int, list[bool]] = field(default_factory=dict)
+    experiment: ExperimentListener = field(default_factory=lambda: ExperimentListener(keep=None))
+
+
+def _median(values: list[float]) -> float:
+    return statistics.median(values)
+
+
+def experiment_window(records: list[Record]) -> tuple[float, int | None]:
+    """Time of tick 0 and the number of ticks (None if the trace does not say).
+
+    With EXPERIMENT frames: their tick numbers give the grid (the median of
+    ``t - k * 10 ms``), and tick 0 is anchored on the plant's samples (the
+    median of PLANT_FEEDBACK's offset from that grid), so every frame of a
+    period lands in its tick when the nodes run at different phases (the
+    host's frames a few ms before the sample, a timer-driven firmware's
+    command a few ms after) and one late frame cannot move the grid.
+    Without them (a trace from before they existed, or a foreign one): the
+    plant's samples alone, counted from the first frame.
+    """
+    if not records:
+        raise ValueError("the trace holds no frames")
+    exp = codec(dbc.EXPERIMENT_ID)
+    ticks = [
+        (r.t_s, exp.decode_raw(r.data)["ExperimentTick"])
+        for r in records
+        if r.can_id == dbc.EXPERIMENT_ID and len(r.data) == exp.length
+    ]
+    fb = [r.t_s for r in records if r.can_id == dbc.PLANT_FEEDBACK_ID]
+    if ticks:
+        grid = _median([t - k * PERIOD_S for t, k in ticks])
+        n = max(k for _, k in ticks) + 1
+    else:
+        t_min = min(r.t_s for r in records)
+        grid = fb[0] - PERIOD_S * round((fb[0] - t_min) / PERIOD_S) if fb else t_min
+        n = None
+    if fb:
+        offsets = [t - grid - round((t - grid) / PERIOD_S) * PERIOD_S for t in fb]
+        grid += _median(offsets)
+    return grid, n
+
+
+def window(records: list[Record], t0: float, n: int | None) -> list[Record]:
+    """The frames of ticks ``0 .. n-1`` (all from tick 0 on if ``n`` is None)."""
+    hi = math.inf if n is None else n
+    return [r for r in records if 0 <= round((r.t_s - t0) / PERIOD_S) < hi]
+
+
+def clock_of(records: list[Record]) -> str:
+    """``lockstep`` if every plant sample sits on the 10 ms grid to 1 us, else ``realtime``."""
+    fb = [r.t_s for r in records if r.can_id == dbc.PLANT_FEEDBACK_ID]
+    if not fb:
+        return "realtime"
+    t0 = fb[0]
+    on_grid = all(abs((t - t0) - round((t - t0) / PERIOD_S) * PERIOD_S) < 1e-6 for t in fb)
+    return "lockstep" if on_grid else "realtime"
 
 
 def tick_origin(records: list[Record]) -> float:
-    """Time of tick 0: the first PLANT_FEEDBACK, moved back by whole periods to the first frame.
-
-    Anchoring on the plant's sample puts every frame of a period into its
-    tick when the nodes run at different phases (a host's setpoint a few ms
-    before the sample, a timer-driven firmware's command a few ms after).
-    """
-    t_min = min(r.t_s for r in records)
-    anchor = next((r.t_s for r in records if r.can_id == dbc.PLANT_FEEDBACK_ID), t_min)
-    return anchor - PERIOD_S * max(round((anchor - t_min) / PERIOD_S), 0)
+    """Time of tick 0 (see :func:`experiment_window`)."""
+    return experiment_window(records)[0]
 
 
-def decode(records: list[Record], *, t0: float | None = None) -> Series:
+def decode(records: list[Record], *, t0: float | None = None, n: int | None = None) -> Series:
     """Per-tick series from the frames; ticks indexed by ``round((t - t0) / 10 ms)``.
 
-    ``t0`` is :func:`tick_origin` unless given.
+    ``t0`` and ``n`` come from :func:`experiment_window` unless given;
+    frames outside ticks ``0 .. n-1`` are not decoded.
     """
-    codecs = {i: codec(i) for i in dbc.CONTROL_FRAME_IDS}
     if not records:
         raise ValueError("the trace holds no frames")
     if t0 is None:
-        t0 = tick_origin(records)
-    n = max(round((r.t_s - t0) / PERIOD_S) for r in records) + 1
+        t0, found = experiment_window(records)
+        n = found if n is None else n
+    if n is None:
+        n = max(round((r.t_s - t0) / PERIOD_S) for r in records) + 1
+    n = max(n, 1)
+    codecs = {i: codec(i) for i in dbc.PERIODIC_IDS}
     nan = math.nan
-    sp, pos, valve, err, state, flags = ([nan] * n for _ in range(6))
+    sp, pos, valve, err, state, flags, payload, enable, rejected, vtimeout = (
+        [nan] * n for _ in range(10)
+    )
+    present = {i: [False] * n for i in dbc.PERIODIC_IDS}
+    listener = ExperimentListener(keep=None)
     controller: int | None = None
     trial_starts: list[int] = []
     for rec in records:
+        k = round((rec.t_s - t0) / PERIOD_S)
+        if not 0 <= k < n:
+            continue
+        if rec.can_id == dbc.EXPERIMENT_INFO_ID:
+            listener.take(rec.can_id, rec.data)
+            continue
         c = codecs.get(rec.can_id)
         if c is None or len(rec.data) != c.length:
             continue
-        k = round((rec.t_s - t0) / PERIOD_S)
-        if k < 0:
-            continue
+        present[rec.can_id][k] = True
         sig = c.decode(rec.data)
         if rec.can_id == dbc.SETPOINT_ID:
             sp[k] = float(sig["PositionSetpoint"])
+            enable[k] = float(sig["Enable"])
             if controller is None and sig["Enable"]:
                 controller = int(sig["ControllerSelect"])
             if sig["TrialStart"]:
                 trial_starts.append(k)
         elif rec.can_id == dbc.PLANT_FEEDBACK_ID:
             pos[k] = float(sig["RodPosition"])
+            vtimeout[k] = float(sig["ValveTimeout"])
         elif rec.can_id == dbc.VALVE_COMMAND_ID:
             valve[k] = float(sig["ValveVoltage"])
         elif rec.can_id == dbc.CONTROLLER_STATUS_ID:
             err[k] = float(sig["TrackingError"])
             state[k] = float(sig["NodeState"])
             flags[k] = float(sig["FaultFlags"])
+            rejected[k] = float(sig["RejectedFrames"])
+        elif rec.can_id == dbc.EXPERIMENT_ID:
+            payload[k] = float(sig["PayloadMass"])
     return Series(
-        [round(t0 + k * PERIOD_S, 9) for k in range(n)],
+        [round(k * PERIOD_S, 9) for k in range(n)],
         sp,
         pos,
         valve,
@@ -138,15 +226,25 @@ def decode(records: list[Record], *, t0: float | None = None) -> Series:
         flags,
         trial_starts,
         controller,
+        t0=t0,
+        payload_kg=payload,
+        enable=enable,
+        rejected_frames=rejected,
+        valve_timeout=vtimeout,
+        present=present,
+        experiment=listener,
     )
 
 
-def frames_lost(records: list[Record]) -> int:
-    """Frames missing from the cyclic messages, from E2E counters and timestamps."""
-    lost = 0
+def lost_by_id(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
+    """Per periodic frame id, (time, frames missing just before it) of every gap.
+
+    From the E2E alive counters, with the timestamps resolving 16-frame wraps.
+    """
+    gaps: dict[int, list[tuple[float, int]]] = {}
     last: dict[int, tuple[float, int]] = {}
     for rec in records:
-        if rec.can_id not in dbc.CONTROL_FRAME_IDS or len(rec.data) < 2:
+        if rec.can_id not in dbc.PERIODIC_IDS or len(rec.data) < 2:
             continue
         counter = rec.data[1] & 0x0F
         if rec.can_id in last:
@@ -155,9 +253,15 @@ def frames_lost(records: list[Record]) -> int:
             by_time = max(round((rec.t_s - t_prev) / PERIOD_S) - 1, 0)
             # the count congruent to the counter gap that is nearest the time gap
             wraps = max(round((by_time - gap_c) / 16), 0)
-            lost += gap_c + 16 * wraps
+            if gap_c + 16 * wraps:
+                gaps.setdefault(rec.can_id, []).append((rec.t_s, gap_c + 16 * wraps))
         last[rec.can_id] = (rec.t_s, counter)
-    return lost
+    return gaps
+
+
+def frames_lost(records: list[Record]) -> int:
+    """Frames missing from the periodic messages, from E2E counters and timestamps."""
+    return sum(n for gaps in lost_by_id(records).values() for _, n in gaps)
 
 
 def _steps(sp: list[float]) -> list[tuple[int, int, float, float]]:
@@ -198,7 +302,7 @@ def _step_metrics(y: list[float], start: int, end: int, r0: float, r1: float) ->
     dwell_needed = min(DWELL_S, 0.5 * (end - start) * PERIOD_S)
     within = k2mm is not None and (end - k2mm) * PERIOD_S >= dwell_needed - 1e-9
     half = start + (end - start) // 2
-    after = [abs(r1 - v) for k, v in window if k2pct is not None and k >= max(half, k2pct)]
+    second_half = [abs(r1 - v) for k, v in window if k >= half]
     return {
         "t_s": round(start * PERIOD_S, 6),
         "from_m": round(r0, 6),
@@ -208,7 +312,7 @@ def _step_metrics(y: list[float], start: int, end: int, r0: float, r1: float) ->
         "settling_time_s": _r((k2pct - start) * PERIOD_S) if k2pct is not None else None,
         "settled_2mm_s": _r((k2mm - start) * PERIOD_S) if k2mm is not None else None,
         "within_2mm": within,
-        "max_abs_error_after_settling_m": _r(max(after), 7) if after else None,
+        "max_abs_error_second_half_m": _r(max(second_half), 7) if second_half else None,
     }
 
 
@@ -271,12 +375,12 @@ def compute(records: list[Record], series: Series | None = None) -> dict[str, An
         if not (math.isnan(r) or math.isnan(y))
     ]
     if steps:
-        settled = [
-            st["max_abs_error_after_settling_m"]
+        halves = [
+            st["max_abs_error_second_half_m"]
             for st in steps
-            if st["max_abs_error_after_settling_m"] is not None
+            if st["max_abs_error_second_half_m"] is not None
         ]
-        max_err = max(settled) if settled else None
+        max_err = max(halves) if halves else None
         within = all(st["within_2mm"] for st in steps)
     else:
         max_err = _r(max(errors), 7) if errors else None
@@ -286,15 +390,21 @@ def compute(records: list[Record], series: Series | None = None) -> dict[str, An
         "position": sum(math.isnan(v) for v in s.position_m),
         "valve": sum(math.isnan(v) for v in s.valve_v),
     }
+    info = s.experiment
     return {
         "controller": _controller(s.controller),
+        "experiment": (
+            {"name": info.name, "hash": f"0x{info.hash:08X}" if info.hash is not None else None}
+            if info.hash is not None or info.name is not None
+            else None
+        ),
         "sim_time_s": round(len(s.t_s) * PERIOD_S, 6),
         "rise_time_s": first.get("rise_time_s"),
         "overshoot_pct": first.get("overshoot_pct"),
         "settling_time_s": first.get("settling_time_s"),
         "ise_m2s": float(f"{ise:.6g}"),
         "max_abs_error_m": max_err,
-        "within_2mm": within,
+        "tracking_within_2mm": within,
         "steps": steps,
         "trials": _trials(s),
         "frames_logged": len(records),

@@ -21,7 +21,10 @@ Top-level keys beyond the trace metrics:
   ``bench`` for the one loop of the in-process bench) its period error
   p50/p99/max in ms and overruns, and in ``--processes`` the bus's view;
 - ``nodes``: per node (``plant``, ``firmware``, ``host``, and ``log`` in
-  ``--processes``) its counters.
+  ``--processes``) its counters;
+- ``events``: every event of the run (:mod:`host.events`), and the verdict
+  they allow: ``clean``, ``within_2mm`` (tracking and control
+  uninterrupted), ``verdict`` ("pass" or "fail"), ``problems``.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from host import metrics
+from host import events, metrics
 from host.scenario import Scenario
 from host.trace import Record
 
@@ -55,14 +58,24 @@ def assemble(
     """The run's metrics dict (metrics.json) and the per-tick series it was computed from.
 
     ``records``: the run's frames; ``t0``: time of tick 0 (default: from the
-    frames, :func:`host.metrics.tick_origin`).  ``sc`` None (a report of a
-    trace alone): the controller is the one the trace's SETPOINT selected.
-    ``extra`` adds runner-specific keys (``bus``, ``firmware_trigger``...).
+    frames, :func:`host.metrics.experiment_window`); only the experiment's
+    ticks count (a live bench's pre-roll is left out).  ``sc`` None (a
+    report of a trace alone): the controller is the one the trace's SETPOINT
+    selected.  ``extra`` adds runner-specific keys (``bus``, ``firmware_trigger``...).
     """
     m: dict[str, Any] = {"scenario": sc.name if sc is not None else None}
-    series = metrics.decode(records, t0=t0) if records else None
-    if series is not None:
+    series = None
+    trace_events: list[dict[str, Any]] = []
+    if records:
+        n = sc.n_ticks if sc is not None else None
+        if t0 is None:
+            t0, found = metrics.experiment_window(records)
+            n = found if n is None else n
+        records = metrics.window(records, t0, n)
+    if records:
+        series = metrics.decode(records, t0=t0, n=n)
         m.update(metrics.compute(records, series))
+        trace_events = events.from_trace(series, records)
     if sc is not None:
         m["controller"] = sc.controller
     m.setdefault("controller", None)
@@ -78,4 +91,13 @@ def assemble(
     m["timing"] = timing
     m.update(extra or {})
     m["nodes"] = nodes
+    runner_events = events.from_runner(
+        gain_changes=m["gain_changes"],
+        kills=m["kills"],
+        nodes=nodes,
+        interrupted=interrupted,
+        sim_time_s=m.get("sim_time_s"),
+    )
+    m["events"] = events.merge(trace_events, runner_events)
+    m.update(events.verdict(m["events"], bool(m.get("tracking_within_2mm"))))
     return m, series

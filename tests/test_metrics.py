@@ -89,7 +89,7 @@ def test_first_order_step_rise_and_settling() -> None:
     assert m["overshoot_pct"] == pytest.approx(0.0, abs=0.01)
     # 2 % settling: tau * ln 50, to one sample (plus the 1 um position LSB)
     assert m["settling_time_s"] == pytest.approx(tau * math.log(50), abs=2 * PERIOD_S)
-    assert m["within_2mm"] is True
+    assert m["tracking_within_2mm"] is True
     assert len(m["steps"]) == 1 and m["steps"][0]["t_s"] == pytest.approx(0.5)
 
 
@@ -104,7 +104,7 @@ def test_ise_is_sampled_integral_of_squared_error() -> None:
     pos = [0.0] * 100
     m = compute(_frames(ref, pos))
     assert m["ise_m2s"] == pytest.approx(90 * 0.1**2 * PERIOD_S, rel=1e-6)
-    assert m["within_2mm"] is False
+    assert m["tracking_within_2mm"] is False
     assert m["settling_time_s"] is None
 
 
@@ -112,7 +112,7 @@ def test_max_error_after_settling_and_2mm_band() -> None:
     ref, pos = _step_response(10, 400, 0.1, 0.05)
     pos[300] += 0.0015  # a 1.5 mm blip after settling: inside +-2 mm, outside 2 % band
     m = compute(_frames(ref, pos))
-    assert m["within_2mm"] is True
+    assert m["tracking_within_2mm"] is True
     assert m["max_abs_error_m"] == pytest.approx(0.0015, abs=2e-6)
 
 
