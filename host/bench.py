@@ -5,7 +5,8 @@ in-process ``virtual`` channel of its own; any python-can configuration
 otherwise), exactly as separate ECUs share a bus.  Each 10 ms tick runs the
 nodes in a fixed order::
 
-    host      sends SETPOINT (r_k, enable, controller, trial start)
+    host      sends SETPOINT (r_k, enable, controller, trial start) and
+              EXPERIMENT (tick k, payload from t_k on; EXPERIMENT_INFO once a second)
     plant     takes VALVE_COMMAND u_{k-1}, integrates [t_{k-1}, t_k] with it
               held, sends PLANT_FEEDBACK y(t_k)
     firmware  takes the newest valid y and r, computes u_k, sends
@@ -53,9 +54,9 @@ from host.jsonfile import write_json
 from host.nodes.calibrator import GainPusher
 from host.nodes.firmware import firmware_summary
 from host.nodes.recorder import FrameRecorder
-from host.nodes.setpoint import SetpointSender
+from host.nodes.sender import HostSender
 from host.realtime import OVERRUN_TOLERANCE_S, Percentiles
-from host.scenario import Scenario, initial_params
+from host.scenario import Scenario, initial_params, scenario_hash
 from host.trace import open_writer
 from host.xcp_adapter import XcpAdapter, load_calibration
 from sim_bridge.node import BridgeNode
@@ -80,6 +81,10 @@ class BenchOptions:
     """Put the firmware's XCP slave on the bus even without scheduled gain changes."""
     nvm_path: Path | None = None
     """Firmware NVM image: loaded at start (missing/corrupt: defaults + fault), STORE target."""
+    epoch_s: float = 0.0
+    """Unix time of tick 0 that the trace's timestamps count from (``pneubench run`` gives
+    the run's start, whole seconds, so a trace's header carries the day it was made).
+    Traces of the same scenario with the same epoch are byte-identical."""
 
 
 @dataclass
@@ -96,22 +101,41 @@ def private_bus() -> dict[str, Any]:
     return {"interface": "virtual", "channel": channel, "preserve_timestamps": True}
 
 
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM stopped the run; what it wrote (marked interrupted) is in ``result``."""
+
+    def __init__(self, result: BenchResult) -> None:
+        super().__init__("interrupted")
+        self.result = result
+
+
+class _StopRequest:
+    requested = False
+
+
 @contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM ends the run like Ctrl-C: the trace is closed, nothing logged is lost."""
+def _interruptible() -> Iterator[_StopRequest]:
+    """Ctrl-C and SIGTERM end the run after the tick in progress.
+
+    The trace is closed complete, metrics and plots are written and marked
+    interrupted, as ``run --processes`` does.
+    """
+    stop = _StopRequest()
 
     def handler(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
+        stop.requested = True
 
+    previous = {}
     try:
-        previous = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread
-        yield
-        return
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, handler)
+    except ValueError:  # not the main thread: no signal handling here
+        pass
     try:
-        yield
+        yield stop
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 def run(opts: BenchOptions) -> BenchResult:
@@ -122,6 +146,7 @@ def run(opts: BenchOptions) -> BenchResult:
     plant_params = PlantParams.from_mapping(dict(sc.plant))
     clock = WallClock() if opts.clock == "realtime" else SimClock()
     bus_config = opts.bus_kwargs if opts.bus_kwargs is not None else private_bus()
+    epoch = opts.epoch_s
 
     check_boot_source(opts)
     cal = (
@@ -137,13 +162,20 @@ def run(opts: BenchOptions) -> BenchResult:
     buses: list[can.BusABC] = []
     writer = None
     adapter = None
+    interrupted = False
+    ticks_run = 0
     try:
         host_bus, plant_bus, fw_bus = (open_bus(bus_config) for _ in range(3))
         buses += [host_bus, plant_bus, fw_bus]
         writer = open_writer(trace_path)
-        setpoints = SetpointSender(host_bus, sc)
+        sender = HostSender(host_bus, sc)
         recorder = FrameRecorder(host_bus, writer)
-        bridge = BridgeNode(plant_bus, Plant(plant_params), payload_kg=sc.payload_at)
+        bridge = BridgeNode(
+            plant_bus,
+            Plant(plant_params),
+            payload_kg=sc.payload_at,
+            scenario_hash=scenario_hash(sc),
+        )
         firmware = FirmwareNode(PythonCanDriver(fw_bus), params=cal.active(), calibration=cal)
         if use_xcp:
             adapter = XcpAdapter(XcpSlave(cal), open_bus(bus_config), nvm_path=opts.nvm_path)
@@ -151,7 +183,7 @@ def run(opts: BenchOptions) -> BenchResult:
         deadline_misses = 0
         lateness = Percentiles()
         wall0 = time.perf_counter()
-        with _sigterm_as_interrupt():
+        with _interruptible() as stop:
             for k in range(sc.n_ticks):
                 t = k * dbc.PERIOD_S
                 late = clock.wait_until(t)
@@ -171,16 +203,22 @@ def run(opts: BenchOptions) -> BenchResult:
                     thread.start()
                     push_threads.append(thread)
                 # lock-step frames carry the tick's simulated time; real-time frames the
-                # run-relative wall time at which the host sent or recorded them
-                stamp = clock.now() if clock.realtime else t
-                recorder.own(setpoints.send(k, stamp), stamp)
+                # wall time (from the run's start) at which the host sent or recorded them
+                stamp = epoch + (clock.now() if clock.realtime else t)
+                recorder.own(sender.send(k, stamp), stamp)
                 bridge.tick(t)
                 firmware.tick()
-                recorder.collect(clock.now() if clock.realtime else t, expect=EXPECTED_EACH_TICK)
+                recorder.collect(
+                    epoch + (clock.now() if clock.realtime else t), expect=EXPECTED_EACH_TICK
+                )
                 if pending is not None:
                     pusher.confirm(pending)
+                ticks_run = k + 1
                 if opts.progress is not None and (k % 100 == 99 or k == sc.n_ticks - 1):
                     opts.progress(k + 1, sc.n_ticks)
+                if stop.requested:
+                    interrupted = True
+                    break
             for thread in push_threads:
                 thread.join()
         wall = time.perf_counter() - wall0
@@ -200,8 +238,8 @@ def run(opts: BenchOptions) -> BenchResult:
         },
         "firmware": firmware_summary(firmware),
         "host": {
-            "setpoints_sent": setpoints.sent,
-            "send_errors": setpoints.send_errors,
+            "setpoints_sent": sender.sent,
+            "send_errors": sender.send_errors,
             "late_frames": recorder.late_frames,
         },
     }
@@ -211,7 +249,7 @@ def run(opts: BenchOptions) -> BenchResult:
         else None
     )
     m, series = results.assemble(
-        sc,
+        sc.replace(reference=sc.reference[:ticks_run]) if interrupted else sc,
         recorder.records,
         clock=opts.clock,
         processes=False,
@@ -220,12 +258,16 @@ def run(opts: BenchOptions) -> BenchResult:
         timing=timing,
         deadline_misses=deadline_misses,
         gain_changes=pusher.log,
+        interrupted=interrupted,
+        t0=epoch,
     )
     metrics_path = out / "metrics.json"
     write_json(metrics_path, m)
     plots = []
     if opts.plots and series is not None:
-        plots = plot_results(series, m, sc, out, title=f"{sc.name}: {sc.controller}")
+        plots = plot_results(series, m, out, title=title_of(m))
+    if interrupted:
+        raise RunInterrupted(BenchResult(m, trace_path, metrics_path, plots))
     return BenchResult(m, trace_path, metrics_path, plots)
 
 
@@ -238,11 +280,16 @@ def check_boot_source(opts: BenchOptions) -> None:
         )
 
 
-def plot_results(
-    series: Any, m: dict[str, Any], sc: Scenario, out: Path, *, title: str
-) -> list[Path]:
-    """``tracking.png`` with the payload profile, and ``learning.png`` if there were trials."""
+def title_of(m: dict[str, Any]) -> str:
+    """A run's title, as the summary prints it (scenario, controller, clock)."""
+    from host.summary import title
+
+    return title(m)
+
+
+def plot_results(series: Any, m: dict[str, Any], out: Path, *, title: str) -> list[Path]:
+    """``tracking.png`` (events marked, verdict in its title); ``learning.png`` with trials."""
     from host.plots import plot_run, plot_trials
 
-    plots = plot_run(series, out, title=title, payload=list(sc.payload))
+    plots = plot_run(series, out, title=title, metrics=m)
     return plots + plot_trials(m.get("trials", []), out, title=title)

@@ -28,27 +28,72 @@ def _save(fig: Any, out_dir: Path, name: str) -> Path:
     return path
 
 
+def mark_events(axes: list[Any], events: list[dict[str, Any]] | None) -> None:
+    """Vertical lines at the run's events on every axis, labelled on the first (problems red)."""
+    from host.events import KIND_TEXT, PROBLEMS
+
+    seen: set[tuple[str, float]] = set()
+    for e in events or []:
+        key = (e["kind"], round(e["t_s"], 1))
+        if key in seen or e["kind"] in ("overrun",):
+            continue
+        seen.add(key)
+        colour = "C3" if e["kind"] in PROBLEMS else "0.5"
+        for ax in axes:
+            ax.axvline(e["t_s"], color=colour, lw=0.8, ls=":" if colour == "0.5" else "-")
+        axes[0].annotate(
+            KIND_TEXT.get(e["kind"], e["kind"]),
+            (e["t_s"], 1.0),
+            color=colour,
+            xycoords=("data", "axes fraction"),
+            fontsize=7,
+            rotation=90,
+            va="top",
+            ha="right",
+        )
+
+
+def verdict_title(title: str, m: dict[str, Any] | None) -> str:
+    """The plot's title with the run's verdict (and INTERRUPTED when it was)."""
+    if m is None:
+        return title
+    tag = "PASS" if m.get("verdict") == "pass" else "FAIL"
+    if m.get("interrupted"):
+        tag += ", INTERRUPTED"
+    return f"{title}  [{tag}]"
+
+
+ZOOM_MM = 10.0
+"""Half-height of the error panel around the +-2 mm band; the wide panel shows the rest."""
+
+
 def plot_run(
-    series: Series, out_dir: Path, *, title: str, payload: list[tuple[float, float]] | None = None
+    series: Series, out_dir: Path, *, title: str, metrics: dict[str, Any] | None = None
 ) -> list[Path]:
-    """Write ``tracking.png`` (position and reference, valve voltage, error)."""
+    """Write ``tracking.png``: position, reference and payload; valve voltage; the error twice.
+
+    The error is drawn near the +-2 mm band (clipped values marked) and over
+    its whole range, so a large error cannot hide; the run's events are
+    marked on every panel and its verdict is in the title.  Times are
+    seconds from tick 0; the payload is the one the host announced on the
+    bus (EXPERIMENT), so a report shows it too.
+    """
     plt = _pyplot()
 
     t = series.t_s
     fig, axes = plt.subplots(
-        3, 1, figsize=(9, 8), sharex=True, gridspec_kw={"height_ratios": [2, 1, 1]}
+        4, 1, figsize=(9, 10), sharex=True, gridspec_kw={"height_ratios": [2, 1, 1, 1]}
     )
     ax = axes[0]
     ax.plot(t, series.setpoint_m, "k--", lw=1.0, label="reference")
     ax.plot(t, series.position_m, "C0", lw=1.3, label="rod position")
     ax.set_ylabel("position [m]")
-    ax.set_title(title)
+    ax.set_title(verdict_title(title, metrics))
     ax.grid(True, alpha=0.3)
-    if payload and len(payload) > 1:
+    payload = [(ti, kg) for ti, kg in zip(t, series.payload_kg, strict=False) if kg == kg]
+    if len({kg for _, kg in payload}) > 1:
         ax2 = ax.twinx()
-        times = [p[0] for p in payload] + [t[-1]]
-        masses = [p[1] for p in payload] + [payload[-1][1]]
-        ax2.step(times, masses, "C3", where="post", lw=1.0, label="payload")
+        ax2.step([p[0] for p in payload], [p[1] for p in payload], "C3", where="post", lw=1.0)
         ax2.set_ylabel("payload [kg]", color="C3")
     ax.legend(loc="lower right")
     axes[1].plot(t, series.valve_v, "C2", lw=1.0)
@@ -56,14 +101,35 @@ def plot_run(
     axes[1].set_ylim(-13, 13)
     axes[1].grid(True, alpha=0.3)
     err_mm = [(r - y) * 1e3 for r, y in zip(series.setpoint_m, series.position_m, strict=True)]
-    axes[2].plot(t, err_mm, "C1", lw=1.0)
     band = BAND_2MM_M * 1e3
-    axes[2].axhspan(-band, band, color="C2", alpha=0.15, label="+-2 mm")
-    axes[2].set_ylabel("error [mm]")
-    axes[2].set_xlabel("time [s]")
-    axes[2].set_ylim(-25, 25)
-    axes[2].legend(loc="upper right")
-    axes[2].grid(True, alpha=0.3)
+    zoom = axes[2]
+    zoom.plot(t, [min(max(e, -ZOOM_MM), ZOOM_MM) for e in err_mm], "C1", lw=1.0)
+    clipped = [
+        (ti, ZOOM_MM if e > 0 else -ZOOM_MM)
+        for ti, e in zip(t, err_mm, strict=True)
+        if abs(e) > ZOOM_MM
+    ]
+    if clipped:
+        zoom.plot(
+            [c[0] for c in clipped],
+            [c[1] for c in clipped],
+            "|",
+            color="C3",
+            ms=4,
+            label=f"beyond +-{ZOOM_MM:g} mm (see below)",
+        )
+    zoom.axhspan(-band, band, color="C2", alpha=0.15, label="+-2 mm")
+    zoom.set_ylim(-ZOOM_MM * 1.05, ZOOM_MM * 1.05)
+    zoom.set_ylabel("error [mm]")
+    zoom.legend(loc="upper right", fontsize=8)
+    zoom.grid(True, alpha=0.3)
+    wide = axes[3]
+    wide.plot(t, err_mm, "C1", lw=1.0)
+    wide.axhspan(-band, band, color="C2", alpha=0.15)
+    wide.set_ylabel("error, whole range [mm]")
+    wide.set_xlabel("time from the start [s]")
+    wide.grid(True, alpha=0.3)
+    mark_events(list(axes), (metrics or {}).get("events"))
     path = _save(fig, out_dir, "tracking.png")
     return [path]
 
@@ -94,13 +160,14 @@ def plot_timing(
     out_dir: Path,
     *,
     title: str,
-    kills: list[dict] | None = None,
+    metrics: dict[str, Any] | None = None,
 ) -> list[Path]:
     """Write ``timing.png``: a real-time run's round trip and the plant's jitter per period.
 
     Both from the trace's timestamps (s from scenario time 0): the time from
     each PLANT_FEEDBACK to the next VALVE_COMMAND, and how far after its 10 ms
-    grid point each PLANT_FEEDBACK reached the bus.  Killed nodes are marked.
+    grid point each PLANT_FEEDBACK reached the bus.  The run's events (kills,
+    SAFE entries, silent nodes ...) are marked, its verdict is in the title.
     """
     if not round_trip and not feedback_phase:
         return []
@@ -135,16 +202,8 @@ def plot_timing(
         ax.set_ylim(min(0.0, ms[0] if ms else 0.0), top * 1.05)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
-        for kill in kills or []:
-            ax.axvline(kill["t_s"], color="C3", lw=1.0)
-            ax.annotate(
-                f"SIGKILL {kill['node']}",
-                (kill["t_s"], 0.9),
-                color="C3",
-                xycoords=("data", "axes fraction"),
-                fontsize=8,
-            )
-    axes[0].set_title(title)
-    axes[1].set_xlabel("time [s]")
+    mark_events(list(axes), (metrics or {}).get("events"))
+    axes[0].set_title(verdict_title(title, metrics))
+    axes[1].set_xlabel("time from the start [s]")
     path = _save(fig, out_dir, "timing.png")
     return [path]

@@ -42,7 +42,14 @@ import dbc
 from dbc import PERIOD_S
 from dbc.codec import codec
 from host import results
-from host.bench import BenchOptions, BenchResult, check_boot_source, plot_results
+from host.bench import (
+    BenchOptions,
+    BenchResult,
+    RunInterrupted,
+    check_boot_source,
+    plot_results,
+    title_of,
+)
 from host.jsonfile import read_json, write_json
 from host.nodes.log import DRAIN_MAX_S
 from host.realtime import Percentiles, StopFlag, stop_on_signals
@@ -286,18 +293,15 @@ def run_processes(
     if opts.plots and series is not None:
         from host.plots import plot_timing
 
-        title = f"{sc.name}: {sc.controller} (processes)"
-        plots = plot_results(series, m, sc, out, title=title)
+        title = title_of(m)
+        plots = plot_results(series, m, out, title=title)
         plots += plot_timing(
-            timing_series.round_trip,
-            timing_series.feedback_phase,
-            out,
-            title=title,
-            kills=kills_done,
+            timing_series.round_trip, timing_series.feedback_phase, out, title=title, metrics=m
         )
+    result = BenchResult(m, trace_path, metrics_path, plots)
     if stop:
-        raise KeyboardInterrupt
-    return BenchResult(m, trace_path, metrics_path, plots)
+        raise RunInterrupted(result)
+    return result
 
 
 def _grid(t: float) -> float:

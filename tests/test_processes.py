@@ -35,6 +35,21 @@ def metrics_of(out: Path) -> dict:
     return json.loads((out / "metrics.json").read_text())
 
 
+def assert_truthful_exit(r: subprocess.CompletedProcess[str], out: Path) -> dict:
+    """A real-time run on a shared machine may stall into SAFE: then it must say so.
+
+    Exit status 0 exactly when the run was clean (the shipped scenarios expect a
+    clean run), 1 with the problems on stderr when it was not.
+    """
+    m = metrics_of(out)
+    if m["clean"]:
+        assert r.returncode == 0, r.stderr
+    else:
+        assert r.returncode == 1, r.stderr
+        assert "expects a clean run" in r.stderr and m["verdict"] == "fail"
+    return m
+
+
 def wait_for(predicate, what: str, timeout: float = HANG_S) -> None:  # noqa: ANN001
     end = time.monotonic() + timeout
     while not predicate():
@@ -47,7 +62,7 @@ def wait_for(predicate, what: str, timeout: float = HANG_S) -> None:  # noqa: AN
 def tracking_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("processes") / "paper-tracking"
     r = run_cli("run", "--processes", "--out", str(out), "--quiet")
-    assert r.returncode == 0, r.stderr
+    assert_truthful_exit(r, out)
     return out
 
 
@@ -55,10 +70,15 @@ def test_paper_tracking_across_processes_settles_within_2mm(tracking_run: Path) 
     m = metrics_of(tracking_run)
     assert m["processes"] is True and m["interrupted"] is False
     assert m["sim_time_s"] == pytest.approx(20.0)
-    assert m["within_2mm"] is True, (m["steps"], m["nodes"])
-    # a machine stall longer than the 30 ms feedback timeout may send the firmware to SAFE
-    # once; the host re-arms it, and it must end the run in control
+    assert m["tracking_within_2mm"] is True, (m["steps"], m["nodes"])
+    # a machine stall longer than the 30 ms feedback timeout may send the firmware to SAFE;
+    # the host re-arms it, and it must end the run in control; the verdict then says FAIL
     assert m["nodes"]["firmware"]["state"] == "RUN"
+    safe = [e for e in m["events"] if e["kind"] == "safe_entry"]
+    assert len(safe) == m["nodes"]["firmware"]["timeouts"]
+    interrupted = [e for e in m["events"] if e["kind"] in ("safe_entry", "fault", "silent")]
+    assert m["within_2mm"] == (len(interrupted) == 0)
+    assert (m["verdict"] == "pass") is m["clean"]
     assert m["nodes"]["host"]["rearms"] == m["nodes"]["firmware"]["timeouts"]
 
 
@@ -147,8 +167,13 @@ def _run_killing(tmp_path: Path, node: str) -> tuple[dict, Path]:
         "--quiet",
         "--no-plots",
     )
-    assert r.returncode == 0, r.stderr
-    return metrics_of(out), out
+    # the shipped scenario expects a clean run, and a killed node is not one: exit status 1
+    assert r.returncode == 1, r.stderr
+    assert "expects a clean run" in r.stderr and "nodes killed: 1" in r.stderr
+    m = metrics_of(out)
+    assert m["verdict"] == "fail" and m["clean"] is False and m["within_2mm"] is False
+    assert any(e["kind"] == "kill" and e["node"] == node for e in m["events"])
+    return m, out
 
 
 def test_a_killed_firmware_leaves_the_plant_at_0v(tmp_path: Path) -> None:
@@ -258,8 +283,7 @@ def test_run_processes_joins_the_bus_python_can_configuration_names(
         timeout=HANG_S,
         env=_env_without_can(tmp_path, CAN_INTERFACE="remote", CAN_CHANNEL=url),
     )
-    assert r.returncode == 0, r.stderr
-    m = metrics_of(out)
+    m = assert_truthful_exit(r, out)
     assert m["bus"] == {"interface": "remote", "channel": url}
     assert not (out / "nodes" / "bus-server.err").exists()  # it started no server
     assert m["nodes"]["firmware"]["state"] == "RUN"
@@ -341,6 +365,10 @@ def test_report_of_a_process_trace_agrees_with_the_run(tracking_run: Path, tmp_p
     rep, run = metrics_of(tmp_path), metrics_of(tracking_run)
     for key in ("rise_time_s", "overshoot_pct", "settling_time_s", "within_2mm"):
         assert rep[key] == run[key], key
+    # the trace alone says which experiment it was, and on which clock
+    assert rep["scenario"] == "paper-tracking" and rep["clock"] == "realtime"
+    assert rep["sim_time_s"] == run["sim_time_s"]
+    assert rep["ticks_missing"]["setpoint"] == run["ticks_missing"]["setpoint"]
     assert rep["ise_m2s"] == pytest.approx(run["ise_m2s"], rel=1e-3)
 
 

@@ -18,7 +18,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--scenario",
         default=None,
         metavar="NAME",
-        help="scenario name to record in metrics.json (the trace does not carry it)",
+        help="scenario name to record in metrics.json (default: the one the trace's "
+        "EXPERIMENT_INFO frames carry)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no summary")
@@ -26,7 +27,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_report(args: argparse.Namespace) -> int:
-    from host import results
+    from host import metrics, results
     from host.jsonfile import write_json
     from host.trace import read
 
@@ -36,20 +37,18 @@ def _do_report(args: argparse.Namespace) -> int:
     m, series = results.assemble(
         None,
         records,
-        clock=None,
+        clock=metrics.clock_of(records),
         processes=False,
         wall_s=None,
         nodes=None,
         extra={"source": str(args.trace)},
     )
-    m["scenario"] = args.scenario
+    m["scenario"] = args.scenario or (m.get("experiment") or {}).get("name")
     write_json(args.out / "metrics.json", m)
     if not args.no_plots and series is not None:
-        from host.plots import plot_run, plot_trials
+        from host.bench import plot_results, title_of
 
-        title = f"{args.trace.name}: {m.get('controller')}"
-        plot_run(series, args.out, title=title)
-        plot_trials(m["trials"], args.out, title=title)
+        plot_results(series, m, args.out, title=title_of(m))
     if not args.quiet:
         from host.summary import print_summary
 

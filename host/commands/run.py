@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import argparse
 import functools
+import math
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from host.busopts import add_bus_options, bus_kwargs
 from host.cli import CliError
@@ -68,6 +71,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="firmware NVM image: boot from it (missing or corrupt: defaults and "
         "fault flag), and the target of `gains set --store`",
     )
+    p.add_argument(
+        "--epoch",
+        type=float,
+        default=None,
+        metavar="UNIX_S",
+        help="lock-step: the Unix time the trace's timestamps count from (default: the run's "
+        "start, whole seconds; the same scenario with the same --epoch gives a byte-identical "
+        "trace, --epoch 0 the 1970-based times of simulated time alone)",
+    )
     g = p.add_argument_group("one process per node (real time)")
     g.add_argument(
         "--processes",
@@ -109,7 +121,8 @@ def _do_run(args: argparse.Namespace) -> int:
     scenario = load(args.scenario, duration_s=args.duration)
     if args.controller:
         scenario = scenario.replace(controller=args.controller)
-    out = args.out or Path("runs") / f"{scenario.name}-{scenario.controller}"
+    mode = "processes" if args.processes else args.clock or "lockstep"
+    out = args.out or Path("runs") / default_run_name(scenario.name, scenario.controller, mode)
     trace_name = Path(args.trace)
     if trace_name.name != args.trace:
         raise CliError(f"--trace takes a file name inside --out, got {args.trace!r}")
@@ -133,7 +146,11 @@ def _do_run(args: argparse.Namespace) -> int:
         plots=not args.no_plots,
         xcp=args.xcp,
         nvm_path=args.nvm,
+        epoch_s=float(math.floor(time.time())) if args.epoch is None else args.epoch,
     )
+    warnings = _warnings(scenario)
+    for line in warnings:
+        print(f"warning: {line}", file=sys.stderr)
     runner: Callable[[BenchOptions], BenchResult] = run
     if args.processes:
         from host.procrun import ProcessOptions, run_processes
@@ -161,9 +178,14 @@ def _do_run(args: argparse.Namespace) -> int:
         ) as bar:
             task = bar.add_task(f"{scenario.name}", total=scenario.n_ticks)
             opts.progress = lambda done, total: bar.update(task, completed=done)
-            result = runner(opts)
+            result, status = _run_once(runner, opts)
     else:
-        result = runner(opts)
+        result, status = _run_once(runner, opts)
+    if warnings:
+        result.metrics["warnings"] = warnings
+        from host.jsonfile import write_json
+
+        write_json(result.metrics_path, result.metrics)
     if not args.quiet:
         from host.summary import print_summary
 
@@ -173,7 +195,47 @@ def _do_run(args: argparse.Namespace) -> int:
             + "  ".join(f"plot {p}" for p in result.plot_paths),
             file=sys.stderr,
         )
+    if status:
+        print("interrupted: what was written is marked so", file=sys.stderr)
+        return status
+    m = result.metrics
+    if scenario.expect == "clean" and not m.get("clean"):
+        print(
+            f"error: the scenario expects a clean run and this one was not: "
+            f"{'; '.join(m.get('problems') or [])}",
+            file=sys.stderr,
+        )
+        return 1
     return 0
+
+
+def default_run_name(scenario: str, controller: str, mode: str) -> str:
+    """``paper-tracking-ilc`` in lock-step, ``...-realtime`` / ``...-processes`` otherwise,
+    so runs on different clocks never overwrite each other's output."""
+    base = f"{scenario}-{controller}"
+    return base if mode == "lockstep" else f"{base}-{mode}"
+
+
+def _run_once(runner: Callable[[Any], Any], opts: Any) -> tuple[Any, int]:
+    """The result, and 130 if the run was interrupted (its outputs are written and marked)."""
+    from host.bench import RunInterrupted
+
+    try:
+        return runner(opts), 0
+    except RunInterrupted as stopped:
+        return stopped.result, 130
+
+
+def _warnings(scenario: Any) -> list[str]:
+    """What the user should know before trusting this run's numbers."""
+    out = []
+    if scenario.controller == "learning_ilc" and len(scenario.trial_starts) < 2:
+        out.append(
+            f"the learning ILC learns from one trial to the next, and {scenario.name} has one "
+            "trial: it runs on its stabilising feedback alone and learns nothing (set trial_s "
+            "or repeat, or see the repetitive-cycle scenario)"
+        )
+    return out
 
 
 def _parse_kill(item: str) -> tuple[str, float]:
