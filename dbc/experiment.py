@@ -31,6 +31,7 @@ ITEM_VALVE = 10
 NAME_CHUNK = 6
 """Characters of the name per EXPERIMENT_INFO frame (48 characters in all)."""
 NAME_MAX = NAME_CHUNK * (ITEM_NAME_LAST - ITEM_NAME_FIRST + 1)
+"""Bytes for the name, its terminating NUL included (47 characters at most)."""
 INFO_EVERY_TICKS = 100
 """EXPERIMENT_INFO is repeated once a second, so a node that joins late learns it."""
 
@@ -49,10 +50,14 @@ class RealismOptions:
 def info_frames(
     scenario_hash: int, name: str, options: RealismOptions
 ) -> list[dict[str, int | float]]:
-    """The EXPERIMENT_INFO signal values, one dict per frame (Crc and AliveCounter 0)."""
-    raw = name.encode("ascii", "replace")[:NAME_MAX]
-    frames: list[dict[str, int | float]] = [{"Item": ITEM_HASH, "ScenarioHash": scenario_hash}]
-    for i in range(0, max(len(raw), 1), NAME_CHUNK):
+    """The EXPERIMENT_INFO signal values, one dict per frame (Crc and AliveCounter 0).
+
+    The hash comes last, so a node that compares it on arrival already has the
+    name to tell.  The name is NUL-terminated (at most ``NAME_MAX - 1`` characters).
+    """
+    raw = name.encode("ascii", "replace")[: NAME_MAX - 1] + b"\0"
+    frames: list[dict[str, int | float]] = []
+    for i in range(0, len(raw), NAME_CHUNK):
         chunk = raw[i : i + NAME_CHUNK].ljust(NAME_CHUNK, b"\0")
         frames.append(
             {
@@ -71,6 +76,7 @@ def info_frames(
     frames.append(
         {"Item": ITEM_VALVE, "ValveOffset": options.valve_offset_v, "NoiseSeed": options.noise_seed}
     )
+    frames.append({"Item": ITEM_HASH, "ScenarioHash": scenario_hash})
     return [{"Crc": 0, "AliveCounter": 0, **f} for f in frames]
 
 

@@ -160,7 +160,18 @@ def validate(values: Params) -> Rejection | None:
     return None
 
 
-STATUS_SIZE = 8
+class StoreState(IntEnum):
+    """What became of the last NVM store request (XCP SET_REQUEST STORE_CAL_REQ)."""
+
+    NONE = 0
+    STORING = 1
+    STORED = 2
+    NO_NVM = 3
+    """The firmware has no NVM to write (a bench firmware started without an image file)."""
+    FAILED = 4
+
+
+STATUS_SIZE = 10
 """Bytes of :meth:`Calibration.status_image`."""
 
 
@@ -192,6 +203,8 @@ class Calibration:
         self._applied = 0
         self._requests = 0
         self._store_requested = False
+        self._store_state = StoreState.NONE
+        self._stores = 0
 
     # ---- the node's side -------------------------------------------------
     def take_commit(self) -> Params | None:
@@ -263,41 +276,65 @@ class Calibration:
             return None
 
     def request_store(self) -> None:
-        """Ask for the active set to be written to NVM (XCP SET_REQUEST STORE_CAL_REQ)."""
+        """Ask for the active set to be written to NVM (XCP SET_REQUEST STORE_CAL_REQ).
+
+        The request stays pending (GET_STATUS shows STORE_CAL_REQ) until the
+        NVM side reports :meth:`store_done` or :meth:`store_failed`; the
+        status block then says which.
+        """
         with self._lock:
             self._store_requested = True
+            self._store_state = StoreState.STORING
 
     def store_requested(self) -> bool:
         with self._lock:
             return self._store_requested
 
     def take_store(self) -> Params | None:
-        """The active set to store, if a store was requested (clears the request)."""
+        """The active set to store, if a store was requested (it stays pending until the NVM
+        side says :meth:`store_done` or :meth:`store_failed`)."""
         with self._lock:
             if not self._store_requested:
                 return None
-            self._store_requested = False
             img = self._active_img
         return unpack_image(img)
 
     def store_done(self) -> None:
-        """A valid NVM image now exists: clear fault bit 2."""
+        """The NVM image was written: clear fault bit 2 and the request."""
         with self._lock:
             self._faults &= ~FAULT_NVM
+            self._store_requested = False
+            self._store_state = StoreState.STORED
+            self._stores = (self._stores + 1) & 0xFF
+
+    def store_failed(self, state: StoreState) -> None:
+        """The store did not happen (``StoreState.NO_NVM`` or ``FAILED``): end the request."""
+        with self._lock:
+            self._store_requested = False
+            self._store_state = state
 
     def status_image(self) -> bytes:
         """The read-only status block the host reads to explain a commit.
 
         Layout (little-endian): state u8, rule u8, parameter index u8
         (0xFF: none), fault flags u8, commits applied u16, commit requests
-        u16 (both wrap at 2^16).
+        u16 (both wrap at 2^16), NVM store state u8 (:class:`StoreState`),
+        NVM stores done u8 (wraps at 256).
         """
         with self._lock:
             last = self._last
             rule = last.rule if last is not None else Rule.NONE
             index = last.param_index if last is not None else NO_PARAM
             return struct.pack(
-                "<BBBBHH", self._state, rule, index, self._faults, self._applied, self._requests
+                "<BBBBHHBB",
+                self._state,
+                rule,
+                index,
+                self._faults,
+                self._applied,
+                self._requests,
+                self._store_state,
+                self._stores,
             )
 
 

@@ -71,6 +71,7 @@ class PlantFeedback(NamedTuple):
     rod_position: int
     pressure_a: int
     pressure_b: int
+    experiment_mismatch: int = 0
 
 
 class ValveCommand(NamedTuple):
@@ -127,6 +128,7 @@ def plant_feedback_pack(msg: PlantFeedback) -> bytes:
         | (msg.alive_counter & 0xF) << 8
         | (msg.valve_timeout & 0x1) << 12
         | (msg.hard_stop_contact & 0x1) << 13
+        | (msg.experiment_mismatch & 0x1) << 14
         | (msg.rod_position & 0xFFFFF) << 16
         | (msg.pressure_a & 0x3FFF) << 36
         | (msg.pressure_b & 0x3FFF) << 50
@@ -145,6 +147,7 @@ def plant_feedback_unpack(data: bytes | bytearray) -> PlantFeedback:
         (v >> 16) & 0xFFFFF,
         (v >> 36) & 0x3FFF,
         (v >> 50) & 0x3FFF,
+        (v >> 14) & 0x1,
     )
 
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 from fractions import Fraction
 
 from dbc import XCP_MASTER_ID, XCP_SLAVE_ID
-from firmware_model.calibration import STATUS_SIZE, CommitState, Rule
+from firmware_model.calibration import STATUS_SIZE, CommitState, Rule, StoreState
 from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE, PARAMS, ParamDef
 from firmware_model.xcp_slave import MAX_CHECKSUM_BLOCK, MAX_CTO, MAX_DTO, STATUS_ADDR, Cmd
 
@@ -76,6 +76,14 @@ _STATUS_FIELDS = (
     ("xcp_fault_flags", 3, "UBYTE", "Calibration fault bits: bit2 NVM, bit3 commit rejected", 255),
     ("xcp_commits_applied", 4, "UWORD", "Commits applied at a tick boundary (wraps)", 0xFFFF),
     ("xcp_commit_requests", 6, "UWORD", "Commit requests received (wraps)", 0xFFFF),
+    (
+        "xcp_store_state",
+        8,
+        "UBYTE",
+        "Last NVM store: 0 none, 1 storing, 2 stored, 3 no NVM, 4 failed",
+        max(StoreState),
+    ),
+    ("xcp_stores_done", 9, "UBYTE", "NVM images written (wraps)", 0xFF),
 )
 
 _A2ML = """\

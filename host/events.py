@@ -168,6 +168,16 @@ def _counter_events(s: Series) -> list[dict[str, Any]]:
                     f"{int(after - before)} received frame(s) rejected",
                 )
             )
+    if any(v == 1 for v in s.experiment_mismatch):
+        k = s.experiment_mismatch.index(1)
+        out.append(
+            event(
+                s.t_s[k],
+                "plant",
+                "experiment_mismatch",
+                "the plant was configured for another scenario (PLANT_FEEDBACK bit)",
+            )
+        )
     for k, before, after in _edges(s.valve_timeout):
         if after and not before:
             out.append(
@@ -293,6 +303,17 @@ def from_runner(
                     f"{exp.get('host_hash')}",
                 )
             )
+        gains = stats.get("firmware_gains")
+        if isinstance(gains, dict) and gains.get("match") is False:
+            differs = ", ".join(gains.get("differs", []))
+            out.append(
+                event(
+                    0.0,
+                    "firmware",
+                    "experiment_mismatch",
+                    f"the firmware's active set is not the scenario's starting set: {differs}",
+                )
+            )
         rejected = stats.get("rejected") if name == "plant" else None
         if isinstance(rejected, dict) and sum(rejected.values()):
             reasons = ", ".join(f"{n} {r}" for r, n in sorted(rejected.items()) if n)
@@ -317,7 +338,8 @@ def from_runner(
 
 
 def merge(trace: list[dict[str, Any]], runner: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Both lists in time order; a refused commit the runner explains replaces the trace's."""
+    """Both lists in time order; where both saw one thing (a refused commit the runner
+    explains, a plant's experiment mismatch), it is told once."""
     explained = [e["t_s"] for e in runner if e["kind"] == "gain_change_refused"]
     kept = [
         e
@@ -327,6 +349,8 @@ def merge(trace: list[dict[str, Any]], runner: list[dict[str, Any]]) -> list[dic
             and any(abs(e["t_s"] - t) <= 2 * PERIOD_S for t in explained)
         )
     ]
+    seen = {(e["node"], e["kind"]) for e in trace if e["kind"] == "experiment_mismatch"}
+    runner = [e for e in runner if (e["node"], e["kind"]) not in seen]  # the trace's says when
     return sorted(kept + runner, key=lambda e: e["t_s"])
 
 

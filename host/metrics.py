@@ -99,6 +99,7 @@ class Series:
     enable: list[float] = field(default_factory=list)
     rejected_frames: list[float] = field(default_factory=list)
     valve_timeout: list[float] = field(default_factory=list)
+    experiment_mismatch: list[float] = field(default_factory=list)
     present: dict[int, list[bool]] = field(default_factory=dict)
     experiment: ExperimentListener = field(default_factory=lambda: ExperimentListener(keep=None))
 
@@ -178,8 +179,8 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
     n = max(n, 1)
     codecs = {i: codec(i) for i in dbc.PERIODIC_IDS}
     nan = math.nan
-    sp, pos, valve, err, state, flags, payload, enable, rejected, vtimeout = (
-        [nan] * n for _ in range(10)
+    sp, pos, valve, err, state, flags, payload, enable, rejected, vtimeout, mismatch = (
+        [nan] * n for _ in range(11)
     )
     present = {i: [False] * n for i in dbc.PERIODIC_IDS}
     listener = ExperimentListener(keep=None)
@@ -207,6 +208,7 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
         elif rec.can_id == dbc.PLANT_FEEDBACK_ID:
             pos[k] = float(sig["RodPosition"])
             vtimeout[k] = float(sig["ValveTimeout"])
+            mismatch[k] = float(sig["ExperimentMismatch"])
         elif rec.can_id == dbc.VALVE_COMMAND_ID:
             valve[k] = float(sig["ValveVoltage"])
         elif rec.can_id == dbc.CONTROLLER_STATUS_ID:
@@ -231,6 +233,7 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
         enable=enable,
         rejected_frames=rejected,
         valve_timeout=vtimeout,
+        experiment_mismatch=mismatch,
         present=present,
         experiment=listener,
     )

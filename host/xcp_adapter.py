@@ -34,7 +34,7 @@ import can
 
 from dbc import XCP_MASTER_ID, XCP_SLAVE_ID
 from firmware_model import nvm
-from firmware_model.calibration import Calibration
+from firmware_model.calibration import Calibration, StoreState
 from firmware_model.xcp_slave import XcpSlave
 from host.jsonfile import write_bytes
 
@@ -178,11 +178,13 @@ class XcpAdapter:
             return
         if self.nvm_path is None:
             log.warning("STORE_CAL_REQ received but no NVM file configured; nothing written")
+            self.calibration.store_failed(StoreState.NO_NVM)
             return
         try:
             write_nvm_atomic(self.nvm_path, nvm.encode(values))
         except OSError as exc:
             self.store_errors += 1
             log.error("NVM store to %s failed: %s", self.nvm_path, exc)
+            self.calibration.store_failed(StoreState.FAILED)
             return
         self.calibration.store_done()

@@ -208,6 +208,7 @@ class BridgeNode:
                     "AliveCounter": 0,
                     "ValveTimeout": int(self.valve_timeout),
                     "HardStopContact": int(out.hard_stop_contact),
+                    "ExperimentMismatch": int(self.experiment.get("match") is False),
                     "RodPosition": _clamp(self.position_reported_m, self._pos_limits),
                     "PressureA": _clamp(out.p_a_pa, self._pa_limits),
                     "PressureB": _clamp(out.p_b_pa, self._pb_limits),

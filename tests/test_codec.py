@@ -25,6 +25,7 @@ FRAMES = [
             "alive_counter": "AliveCounter",
             "valve_timeout": "ValveTimeout",
             "hard_stop_contact": "HardStopContact",
+            "experiment_mismatch": "ExperimentMismatch",
             "rod_position": "RodPosition",
             "pressure_a": "PressureA",
             "pressure_b": "PressureB",

@@ -120,7 +120,7 @@ def test_save_then_load_restores_a_set(fw, tmp_path, capsys) -> None:
     assert main(["gains", "set", "pid_kd=2", "ilc_alpha=0.5", *bus]) == 0
     assert main(["gains", "save", str(path), *bus]) == 0
     saved = json.loads(path.read_text())
-    assert saved["params"]["pid_kd_q16"] == {"raw": 2 * Q16, "value": "2", "unit": "V*s/m"}
+    assert saved["params"]["pid_kd_q16"] == {"raw": 2 * Q16, "value": 2, "unit": "V*s/m"}
     assert main(["gains", "set", "pid_kd=3", *bus]) == 0
     assert main(["gains", "load", str(path), *bus]) == 0
     assert firmware.cal.active().pid_kd_q16 == 2 * Q16

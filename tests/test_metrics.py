@@ -49,6 +49,7 @@ def _frames(
                             "AliveCounter": c,
                             "ValveTimeout": 0,
                             "HardStopContact": 0,
+                            "ExperimentMismatch": 0,
                             "RodPosition": y,
                             "PressureA": 1e5,
                             "PressureB": 1e5,

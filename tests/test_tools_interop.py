@@ -169,9 +169,11 @@ def test_every_frame_can_logger_recorded_decodes_with_the_dbc_and_passes_e2e(liv
         assert len(r.data) == msg.length, (msg.name, r.data.hex())
         signals = msg.decode(r.data, decode_choices=False)
         mux = {s.name for s in msg.signals if s.is_multiplexer}
-        expected = {s.name for s in msg.signals
-                    if not s.multiplexer_ids
-                    or any(signals.get(m) in s.multiplexer_ids for m in mux)}
+        expected = {
+            s.name
+            for s in msg.signals
+            if not s.multiplexer_ids or any(signals.get(m) in s.multiplexer_ids for m in mux)
+        }
         assert set(signals) == expected
         if r.can_id in protected:
             assert e2e.check(r.can_id, r.data), f"{msg.name} {r.data.hex()}: E2E CRC wrong"

@@ -8,7 +8,7 @@ import zlib
 import pytest
 
 from firmware_model import xcp_slave as xs
-from firmware_model.calibration import Calibration, CommitState, Rule, param_index
+from firmware_model.calibration import Calibration, CommitState, Rule, StoreState, param_index
 from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE, PARAM_BY_NAME, pack_image
 
 Q16 = 1 << 16
@@ -237,7 +237,11 @@ def test_set_request_store_cal_is_shown_in_get_status() -> None:
     assert s.handle(bytes([0xF9, 0x01, 0, 0])) == OK
     assert s.handle(bytes([0xFD]))[1] & xs.SESSION_STORE_CAL_REQ
     assert s.calibration.take_store() == s.calibration.active()
+    # the request stays pending until the NVM side says how the store ended
+    assert s.handle(bytes([0xFD]))[1] & xs.SESSION_STORE_CAL_REQ
+    s.calibration.store_done()
     assert not s.handle(bytes([0xFD]))[1] & xs.SESSION_STORE_CAL_REQ
+    assert s.calibration.status_image()[8] == StoreState.STORED
     assert s.handle(bytes([0xF9, 0x02, 0, 0])) == err(xs.Err.OUT_OF_RANGE)  # no DAQ
 
 

@@ -13,6 +13,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="write the A2L file (ASAP2) for XCP calibration tools",
         description="Write an A2L file describing every calibration parameter (address, "
         "type, scaling, limits) and the XCP-on-CAN connection, from the parameter table.",
+        epilog="example:\n  pneubench a2l --out pneubench.a2l",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
         "--out",

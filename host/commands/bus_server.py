@@ -22,6 +22,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description="Start a python-can-remote server with a virtual backend, bound to "
         "127.0.0.1 only. Clients: -i remote -c ws://127.0.0.1:PORT/. Prints the channel URL "
         "on its first line; stops on SIGINT/SIGTERM.",
+        epilog=(
+            "examples:\n"
+            "  pneubench bus-server --port 54701 &\n"
+            "  pneubench plant -i remote -c ws://127.0.0.1:54701/ &"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
         "--port",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from host.nodes.firmware import FRAME_WATCHDOG_PHASE_S, TIMER_PHASE_S, TRIGGERS
@@ -16,6 +17,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "100 Hz on the wall clock (PLANT_FEEDBACK and SETPOINT in, VALVE_COMMAND and "
         "CONTROLLER_STATUS out), with its XCP slave on the same connection. Prints 'ready' "
         "once on the bus and its figures as JSON at the end.",
+        epilog=(
+            "examples:\n"
+            "  pneubench firmware --scenario paper-tracking -i remote -c ws://127.0.0.1:54701/\n"
+            "  pneubench firmware --nvm fw.nvm --trigger frame -i socketcan -c vcan0"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
         "--trigger",
@@ -61,7 +68,7 @@ def _do_firmware(args: argparse.Namespace) -> int:
     from host.nodes.cli import end_of, run_node
     from host.nodes.firmware import FirmwareProgram, QueuedDriver
     from host.realtime import GridClock
-    from host.scenario import initial_params, load
+    from host.scenario import initial_params, load, scenario_hash
     from host.xcp_adapter import XcpAdapter, load_calibration
 
     if args.nvm is not None and args.scenario is not None:
@@ -69,10 +76,13 @@ def _do_firmware(args: argparse.Namespace) -> int:
             "--nvm boots the firmware from its NVM image; --scenario's [gains] "
             "would be ignored: use one or the other"
         )
+    own_hash = None
     if args.nvm is not None:
         cal = load_calibration(args.nvm)
     else:
-        cal = Calibration(initial_params(load(args.scenario)) if args.scenario else None)
+        sc = load(args.scenario) if args.scenario else None
+        cal = Calibration(initial_params(sc) if sc is not None else None)
+        own_hash = scenario_hash(sc) if sc is not None else None
     phase_ms = args.phase_ms
     if phase_ms is None:
         phase_ms = (TIMER_PHASE_S if args.trigger == "timer" else FRAME_WATCHDOG_PHASE_S) * 1e3
@@ -96,6 +106,8 @@ def _do_firmware(args: argparse.Namespace) -> int:
             stop=stop,
             stats=stats,
             end_t=end,
+            scenario_hash=own_hash,
+            on_mismatch=lambda line: print(f"warning: {line}", file=sys.stderr, flush=True),
         )
 
     return run_node(args, make)

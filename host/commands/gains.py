@@ -20,13 +20,40 @@ from typing import Any
 
 from host.busopts import add_bus_options, bus_kwargs, open_bus
 
+BUS = "-i remote -c ws://127.0.0.1:54701/"
+"""The bus of the examples: a bench's bus server (`pneubench bus-server`)."""
+
+
+def parameter_table() -> str:
+    """Every calibration parameter with its short name, unit, range and default (for --help)."""
+    from firmware_model.params import PARAMS
+    from host.gains.units import format_physical, short_name
+
+    rows = [
+        (
+            short_name(p),
+            p.unit,
+            f"{format_physical(p, p.min_raw)} .. {format_physical(p, p.max_raw)}",
+            format_physical(p, p.default_raw),
+        )
+        for p in PARAMS
+    ]
+    w = [max(len(r[i]) for r in rows) for i in range(4)]
+    lines = [f"  {'name':<{w[0]}}  {'unit':<{w[1]}}  {'range':<{w[2]}}  default"]
+    lines += [f"  {a:<{w[0]}}  {b:<{w[1]}}  {c:<{w[2]}}  {d}" for a, b, c, d in rows]
+    return "\n".join(lines)
+
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "gains",
         help="read or change the firmware's calibration over XCP",
         description="Read, change, save and load calibration parameters of a running "
-        "firmware through XCP on CAN (pyxcp).",
+        "firmware through XCP on CAN (pyxcp). Every change is written to the working page, "
+        "committed (the firmware validates the whole set at once), waited for and read back.",
+        epilog=f"examples:\n  pneubench gains get {BUS}\n  pneubench gains set ilc_m0=50 "
+        f"ilc_m1=50 {BUS}\n  pneubench gains save gains.json {BUS}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = p.add_subparsers(dest="gains_command", metavar="ACTION")
     sub.required = True
@@ -41,11 +68,41 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         )
         add_bus_options(q)
 
-    g = sub.add_parser("get", help="print the active parameter set")
+    def action(
+        name: str, help: str, description: str, example: str, table: bool = False
+    ) -> argparse.ArgumentParser:
+        epilog = f"example:\n  pneubench gains {name} {example}"
+        if table:
+            epilog = (
+                f"parameters (physical values, in their unit):\n{parameter_table()}\n\n{epilog}"
+            )
+        return sub.add_parser(
+            name,
+            help=help,
+            description=description,
+            epilog=epilog,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+
+    g = action(
+        "get",
+        "print the active parameter set",
+        "Print the set the firmware runs on (its active page), physical and raw.",
+        BUS,
+    )
     g.add_argument("--json", action="store_true", help="print JSON instead of a table")
     common(g)
 
-    s = sub.add_parser("set", help="write, commit and verify parameters")
+    s = action(
+        "set",
+        "write, commit and verify parameters",
+        "Change parameters of the running firmware: write them, commit the whole set "
+        "(refused sets change nothing and say why), wait for the tick that applies it, "
+        "read the active set back. --store then writes it to the firmware's NVM and "
+        "checks that it did.",
+        f"ilc_m0=50 ilc_m1=50 --store {BUS}",
+        table=True,
+    )
     s.add_argument(
         "assignments",
         nargs="+",
@@ -53,7 +110,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="physical value in the table's unit (raw integer with --raw)",
     )
     s.add_argument("--raw", action="store_true", help="VALUEs are raw integers")
-    s.add_argument("--store", action="store_true", help="also write the new set to NVM")
+    s.add_argument(
+        "--store",
+        action="store_true",
+        help="also write the new set to NVM, and check that it was written",
+    )
     s.add_argument(
         "--apply-timeout",
         type=float,
@@ -63,13 +124,28 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     common(s)
 
-    v = sub.add_parser("save", help="save the active set to a JSON file")
+    v = action(
+        "save",
+        "save the active set to a JSON file",
+        "Read the active set and write it to FILE (raw values authoritative, physical "
+        "values and units beside them).",
+        f"gains.json {BUS}",
+    )
     v.add_argument("file", metavar="FILE")
     common(v)
 
-    ld = sub.add_parser("load", help="push a set saved by 'gains save'")
+    ld = action(
+        "load",
+        "push a set saved by 'gains save'",
+        "Push every parameter of a saved set, as `gains set` does.",
+        f"gains.json --store {BUS}",
+    )
     ld.add_argument("file", metavar="FILE")
-    ld.add_argument("--store", action="store_true", help="also write the new set to NVM")
+    ld.add_argument(
+        "--store",
+        action="store_true",
+        help="also write the new set to NVM, and check that it was written",
+    )
     ld.add_argument(
         "--apply-timeout",
         type=float,
@@ -120,13 +196,20 @@ def _do_gains(args: argparse.Namespace) -> int:
             print(f"saved {len(values.as_dict())} parameters to {args.file}")
             return 0
         assert changes is not None
-        result = gains.push(
-            bus, changes, timeout=args.timeout, apply_timeout=args.apply_timeout, store=args.store
-        )
+        result = gains.push(bus, changes, timeout=args.timeout, apply_timeout=args.apply_timeout)
+        _print_changes(changes, result)
+        if args.store:
+            with gains.GainsClient(bus, timeout=args.timeout) as client:
+                st = client.store(timeout=args.apply_timeout)
+            print(f"stored to NVM (the firmware reports its image written, store {st.stores})")
     finally:
         bus.shutdown()
+    return 0
 
+
+def _print_changes(changes: dict[str, int], result: Any) -> None:
     from firmware_model.params import PARAM_BY_NAME
+    from host import gains
 
     changed = [n for n in changes if getattr(result.before, n) != getattr(result.after, n)]
     if not changed:
@@ -135,7 +218,4 @@ def _do_gains(args: argparse.Namespace) -> int:
         p = PARAM_BY_NAME[name]
         old = gains.format_physical(p, getattr(result.before, name))
         new = gains.format_physical(p, getattr(result.after, name))
-        print(f"{name}: {old} -> {new} {p.unit} (verified)")
-    if args.store:
-        print("stored to NVM")
-    return 0
+        print(f"{name}: {old} -> {new} {p.unit} (verified)", flush=True)

@@ -15,6 +15,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--epoch on, watch CONTROLLER_STATUS (re-arming the firmware after SAFE), push "
         "scheduled gain changes over XCP, and stop at the scenario's end. Record the bus "
         "with `pneubench log` beside it.",
+        epilog=(
+            "example:\n"
+            "  pneubench host --scenario paper-disturbance -i remote -c ws://127.0.0.1:54701/"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_scenario_options(p)
     p.add_argument(

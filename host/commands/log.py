@@ -15,6 +15,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description="Record every frame on the bus, with the bus's timestamps, into FILE "
         f"({', '.join(SUFFIXES)} by suffix) until SIGINT/SIGTERM, --duration or "
         "--max-frames; the trace is always closed complete.",
+        epilog=(
+            "examples:\n"
+            "  pneubench log bench.blf -i remote -c ws://127.0.0.1:54701/\n"
+            "  pneubench log bench.log --duration 10 -i socketcan -c vcan0"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("file", type=Path, metavar="FILE", help="trace file to write")
     p.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 
@@ -14,6 +15,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "any python-can bus, 100 Hz on the wall clock (VALVE_COMMAND in, PLANT_FEEDBACK "
         "out), until SIGINT/SIGTERM or --duration. Prints 'ready' once on the bus and its "
         "figures as JSON at the end.",
+        epilog=(
+            "examples:\n"
+            "  pneubench plant --scenario paper-tracking -i remote -c ws://127.0.0.1:54701/\n"
+            "  pneubench plant characterize --out runs/characterize"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
         "--scenario",
@@ -35,6 +42,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "characterize",
         help="reproduce the paper's Figs. 6-9 (valve area, mass flow, step, frequency response)",
         description="Write fig6..fig9 PNGs and characterization.json into --out.",
+        epilog=(
+            "example:\n"
+            "  pneubench plant characterize --out runs/characterize --set orientation=horizontal"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     c.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     c.add_argument(
@@ -66,17 +78,28 @@ def parse_overrides(items: list[str]) -> dict[str, float | str]:
 def _do_plant_node(args: argparse.Namespace) -> int:
     from host.nodes.cli import clock_of, end_of, epoch_of, run_node
     from host.nodes.plant import PlantProgram
-    from host.scenario import load
+    from host.scenario import load, scenario_hash
     from sim_bridge.node import BridgeNode
     from sim_bridge.params import PlantParams
     from sim_bridge.plant import Plant
 
     sc = load(args.scenario)
-    params = PlantParams.from_mapping({**dict(sc.plant), **parse_overrides(args.node_overrides)})
+    plant = {**dict(sc.plant), **parse_overrides(args.node_overrides)}
+    params = PlantParams.from_mapping(plant)
+    own = sc.replace(plant=plant)  # --set changes the experiment: its hash says so
     epoch, end = epoch_of(args), end_of(args)
 
+    def warn(line: str) -> None:
+        print(f"warning: {line}", file=sys.stderr, flush=True)
+
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
-        bridge = BridgeNode(bus, Plant(params), payload_kg=sc.payload_at)
+        bridge = BridgeNode(
+            bus,
+            Plant(params),
+            payload_kg=sc.payload_at,
+            scenario_hash=scenario_hash(own),
+            on_mismatch=warn,
+        )
         return PlantProgram(
             bus, bridge, clock_of(args), epoch=epoch, stop=stop, stats=stats, end_t=end
         )

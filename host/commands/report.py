@@ -11,6 +11,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "report",
         help="recompute metrics.json and the plots from a CAN trace",
         description="Decode a trace with the DBC and recompute the run's metrics and plots.",
+        epilog="example:\n  pneubench report runs/paper-tracking-ilc/trace.blf --out runs/report",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("trace", type=Path, help="trace file (.blf, .asc, .log, .csv, .trc, .mf4)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")

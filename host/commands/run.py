@@ -27,6 +27,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="run a scenario on the bench (plant, firmware, host on one bus)",
         description="Run a scenario: the plant, firmware and host nodes on one CAN bus. "
         "Writes the trace, metrics.json and plots to --out and prints a summary.",
+        epilog=(
+            "examples:\n"
+            "  pneubench run\n"
+            "  pneubench run --scenario paper-disturbance --controller pid\n"
+            "  pneubench run --processes --kill firmware@8\n"
+            "  pneubench run --scenario my.toml --trace trace.asc --out runs/mine"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_scenario_options(p)
     p.add_argument(

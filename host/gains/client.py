@@ -83,6 +83,10 @@ class VerifyError(OSError):
     """Read-back after a write or a commit differs from what was sent."""
 
 
+class StoreError(OSError):
+    """The firmware answered a store request but did not write its NVM image."""
+
+
 class GainsRejected(ValueError):
     """The firmware refused a commit; the message names the parameter and the rule."""
 
@@ -105,11 +109,24 @@ class CommitStatus:
     fault_flags: int
     applied: int
     requests: int
+    store_state: calib.StoreState = calib.StoreState.NONE
+    stores: int = 0
 
     @classmethod
     def parse(cls, data: bytes) -> CommitStatus:
-        state, rule, index, faults, applied, requests = struct.unpack("<BBBBHH", data)
-        return cls(calib.CommitState(state), calib.Rule(rule), index, faults, applied, requests)
+        state, rule, index, faults, applied, requests, store, stores = struct.unpack(
+            "<BBBBHHBB", data
+        )
+        return cls(
+            calib.CommitState(state),
+            calib.Rule(rule),
+            index,
+            faults,
+            applied,
+            requests,
+            calib.StoreState(store),
+            stores,
+        )
 
     @property
     def rejection(self) -> calib.Rejection | None:
@@ -347,14 +364,31 @@ class GainsClient:
             raise VerifyError("active set read back after the commit differs from the set pushed")
         return PushResult(staged.before, after, staged.written, status)
 
-    def store(self, *, timeout: float = DEFAULT_APPLY_TIMEOUT_S) -> None:
-        """SET_REQUEST STORE_CAL_REQ, then wait until the slave has written its NVM image."""
+    def store(self, *, timeout: float = DEFAULT_APPLY_TIMEOUT_S) -> CommitStatus:
+        """SET_REQUEST STORE_CAL_REQ; wait for the request to end; check that it stored.
+
+        Raises StoreError when the firmware has no NVM to write or the write
+        failed (the active set is unchanged either way).
+        """
+        before = self.status()
         self._xcp("SET_REQUEST", self._master.setRequest, SET_REQUEST_STORE_CAL, 0)
         deadline = time.monotonic() + timeout
         while self._xcp("GET_STATUS", self._master.getStatus).sessionStatus.storeCalRequest:
             if time.monotonic() >= deadline:
                 raise XcpCommError(f"NVM store not finished after {timeout:g} s")
             time.sleep(POLL_PERIOD_S)
+        st = self.status()
+        if st.store_state == calib.StoreState.STORED and st.stores != before.stores:
+            return st
+        if st.store_state == calib.StoreState.NO_NVM:
+            raise StoreError(
+                "the firmware has no NVM image to write (start it with --nvm FILE)"
+                ": the set is active but not stored"
+            )
+        raise StoreError(
+            f"the firmware did not store the set (store state "
+            f"{st.store_state.name}): the set is active but not stored"
+        )
 
 
 @dataclass(frozen=True, slots=True)

@@ -3,9 +3,11 @@
 Format (version 1)::
 
     {"format": "pneubench-gains", "version": 1, "layout_id": "0x1234ABCD",
-     "params": {"ilc_m0_q16": {"raw": 3932160, "value": "60", "unit": "V/m"}, ...}}
+     "params": {"ilc_m0_q16": {"raw": 3932160, "value": 60, "unit": "V/m"}, ...}}
 
-``raw`` is what is pushed; ``value`` and ``unit`` are for people.  The file
+``raw`` is what is pushed; ``value`` (a JSON number, the exact physical value
+as an integer where it is one, else the double nearest it) and ``unit`` are
+for people and for other tools.  The file
 is written atomically (a crash leaves the old file or the new one).
 """
 
@@ -13,12 +15,13 @@ from __future__ import annotations
 
 import json
 import os
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
 from firmware_model.nvm import layout_id
 from firmware_model.params import PARAM_BY_NAME, PARAMS, Params
-from host.gains.units import format_physical
+from host.gains.units import physical
 from host.jsonfile import write_json
 
 SAVE_FORMAT = "pneubench-gains"
@@ -34,12 +37,16 @@ def to_json(values: Params) -> dict[str, Any]:
         "params": {
             p.name: {
                 "raw": getattr(values, p.name),
-                "value": format_physical(p, getattr(values, p.name)),
+                "value": _number(physical(p, getattr(values, p.name))),
                 "unit": p.unit,
             }
             for p in PARAMS
         },
     }
+
+
+def _number(x: Fraction) -> int | float:
+    return x.numerator if x.denominator == 1 else float(x)
 
 
 def save(path: str | os.PathLike[str], values: Params) -> None:

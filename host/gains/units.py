@@ -38,15 +38,22 @@ def short_name(p: ParamDef) -> str:
     return next((a for a, n in aliases().items() if n == p.name), p.name)
 
 
+class UnknownParameter(KeyError):
+    """A parameter name the table does not have; the message names the known ones."""
+
+    def __str__(self) -> str:  # KeyError would quote the whole message
+        return str(self.args[0])
+
+
 def resolve(name: str) -> ParamDef:
-    """The table row for a table name or its short alias; KeyError naming the choices."""
+    """The table row for a table name or its short alias; UnknownParameter naming the choices."""
     if name in PARAM_BY_NAME:
         return PARAM_BY_NAME[name]
     alias = aliases().get(name)
     if alias is not None:
         return PARAM_BY_NAME[alias]
     choices = ", ".join(short_name(p) for p in PARAMS)
-    raise KeyError(f"unknown parameter {name!r} (known: {choices})")
+    raise UnknownParameter(f"unknown parameter {name!r} (known: {choices})")
 
 
 def physical(p: ParamDef, raw: int) -> Fraction:

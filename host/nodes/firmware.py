@@ -16,12 +16,14 @@ the VALVE_COMMAND computed from it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import can
 
 import dbc
 from dbc.enums import NodeState
+from dbc.experiment import ExperimentListener
 from firmware_model.hal import CanFrame
 from firmware_model.node import REJECT_REASONS, FirmwareNode
 from host.firmware_hal import PythonCanDriver
@@ -81,6 +83,8 @@ class FirmwareProgram(NodeLoop):
         *,
         trigger: str = "timer",
         xcp: XcpAdapter | None = None,
+        scenario_hash: int | None = None,
+        on_mismatch: Callable[[str], None] | None = None,
         **kwargs: Any,
     ) -> None:
         if trigger not in TRIGGERS:
@@ -97,6 +101,11 @@ class FirmwareProgram(NodeLoop):
         self.watchdog_ticks = 0
         self._late_us = 0
         self._reply_us = 0
+        self.scenario_hash = scenario_hash
+        self.on_mismatch = on_mismatch
+        self.listener = ExperimentListener()
+        own = f"0x{scenario_hash:08X}" if scenario_hash is not None else None
+        self.experiment: dict[str, object] = {"own_hash": own}
         node.enable_timing(trigger_frame=trigger == "frame")
         # stats written at +3 ms (frame: watchdog at +5) or +8 ms (timer at +3): no reply pending
         self.stats_lead_s = 0.002 if trigger == "frame" else 0.005
@@ -110,6 +119,8 @@ class FirmwareProgram(NodeLoop):
                 except can.CanError:
                     self.bus_errors += 1
             return
+        if msg.arbitration_id == dbc.EXPERIMENT_INFO_ID:
+            self._check_experiment(msg)
         self.driver.push(msg)
         if msg.arbitration_id == dbc.PLANT_FEEDBACK_ID:
             self.feedback.arrived()
@@ -117,6 +128,25 @@ class FirmwareProgram(NodeLoop):
             if self.trigger == "frame":
                 self._step()
                 self._stepped = True
+
+    def _check_experiment(self, msg: can.Message) -> None:
+        """Compare the host's scenario hash with the one this firmware was booted for."""
+        self.listener.take(msg.arbitration_id, msg.data)
+        host_hash = self.listener.hash
+        if host_hash is None or "match" in self.experiment:
+            return
+        self.experiment["host_hash"] = f"0x{host_hash:08X}"
+        if self.scenario_hash is None:
+            return  # booted from NVM or the table's defaults: nothing to compare here
+        match = host_hash == self.scenario_hash
+        self.experiment["match"] = match
+        if not match and self.on_mismatch is not None:
+            name = self.listener.name or "another scenario"
+            self.on_mismatch(
+                f"the host runs {name} (scenario hash 0x{host_hash:08X}), this "
+                f"firmware was booted with the gains of hash "
+                f"0x{self.scenario_hash:08X}"
+            )
 
     def _step(self) -> None:
         # the MCU's timer figures, in integer us, for the node's CONTROLLER_TIMING
@@ -150,6 +180,7 @@ class FirmwareProgram(NodeLoop):
             "watchdog_ticks": self.watchdog_ticks,
             "node_ticks": self.node.ticks,
             "xcp_frames_in": self.xcp.frames_in if self.xcp is not None else 0,
+            "experiment": dict(self.experiment),
             # "overruns" is the loop's (either trigger); the model's own counter
             # (CONTROLLER_STATUS.OverrunCount, timer trigger only) is "model_overruns"
             **firmware_summary(self.node),

@@ -12,6 +12,7 @@ thread beside the ticking loop, as a calibration tool would.
 
 from __future__ import annotations
 
+import sys
 import threading
 from typing import Any
 
@@ -50,12 +51,16 @@ class HostProgram(NodeLoop):
         epoch: float,
         bus_kwargs: dict[str, Any] | None = None,
         rearm: bool = True,
+        check_gains: bool = True,
         **kwargs: Any,
     ) -> None:
         super().__init__(bus, clock, **kwargs)
         self.scenario = scenario
         self.epoch = epoch
         self.sender = HostSender(bus, scenario)
+        self.check_gains = check_gains
+        self.firmware_gains: dict[str, Any] | None = None
+        """The firmware's active set against the scenario's starting set (read over XCP)."""
         self.pusher = GainPusher(lambda: open_bus(bus_kwargs))
         self.rearm = rearm
         self.status = WindowCounter()
@@ -111,11 +116,43 @@ class HostProgram(NodeLoop):
         return True
 
     def run(self) -> dict[str, Any]:
+        if self.scenario.gains and self.check_gains:
+            checker = threading.Thread(
+                target=self._check_firmware_gains, name="gains-check", daemon=True
+            )
+            checker.start()
+            self._pushers.append(checker)
         try:
             return super().run()
         finally:
             for pusher in self._pushers:
                 pusher.join(timeout=5.0)
+
+    def _check_firmware_gains(self) -> None:
+        """Read the firmware's active set over XCP before the experiment; say if it is not the
+        scenario's starting set (a firmware booted without the scenario)."""
+        from host.gains import read_active
+        from host.scenario import initial_params
+
+        want = initial_params(self.scenario)
+        try:
+            bus = self.pusher.open_bus()
+            try:
+                active = read_active(bus)
+            finally:
+                bus.shutdown()
+        except (OSError, ValueError) as exc:
+            self.firmware_gains = {"checked": False, "why": str(exc)}
+            return
+        differs = [k for k, v in want.as_dict().items() if active.as_dict()[k] != v]
+        self.firmware_gains = {"checked": True, "match": not differs, "differs": differs}
+        if differs:
+            print(
+                f"warning: the firmware does not run {self.scenario.name}'s starting gains "
+                f"({', '.join(differs)} differ): was it booted with --scenario?",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def figures(self) -> dict[str, Any]:
         return {
@@ -132,4 +169,5 @@ class HostProgram(NodeLoop):
             "firmware_state_entries": self.states_seen,
             "rearms": self.rearms,
             "gain_changes": list(self.pusher.log),
+            "firmware_gains": self.firmware_gains,
         }

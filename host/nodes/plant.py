@@ -41,6 +41,9 @@ class PlantProgram(NodeLoop):
         self._fb_sent_at: float | None = None
 
     def on_frame(self, msg: can.Message, t: float) -> None:
+        if msg.arbitration_id in (dbc.EXPERIMENT_ID, dbc.EXPERIMENT_INFO_ID):
+            self.pending.append(msg)  # the host's experiment: the bridge takes it at its tick
+            return
         if msg.arbitration_id != dbc.VALVE_COMMAND_ID:
             return
         self.pending.append(msg)
@@ -68,4 +71,5 @@ class PlantProgram(NodeLoop):
             "valve_timeouts": b.timeouts,
             "valve_timeout_now": b.valve_timeout,
             "send_errors": b.send_errors,
+            "experiment": {**b.experiment, "payload_from": b.payload_source},
         }
