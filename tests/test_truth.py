@@ -16,6 +16,7 @@ import can
 import pytest
 from procutil import cli
 from test_gains_cli import TickingFirmware
+from test_metrics import _frames
 
 import dbc
 from dbc.codec import codec
@@ -84,50 +85,6 @@ def test_an_applied_gain_change_is_an_event_too(tmp_path: Path) -> None:
 
 
 # -- 4. a dead controller cannot hide behind "max |error| after settling" --------------------
-
-
-def _frames(ref: list[float], pos: list[float]) -> list[Record]:
-    sp, fb = codec(dbc.SETPOINT_ID), codec(dbc.PLANT_FEEDBACK_ID)
-    out = []
-    for k, (r, y) in enumerate(zip(ref, pos, strict=True)):
-        t = k * PERIOD_S
-        out.append(
-            Record(
-                t,
-                dbc.SETPOINT_ID,
-                sp.encode(
-                    {
-                        "Crc": 0,
-                        "AliveCounter": k & 15,
-                        "Enable": 1,
-                        "TrialStart": 0,
-                        "ControllerSelect": 0,
-                        "PositionSetpoint": r,
-                    },
-                    strict=False,
-                ),
-            )
-        )
-        out.append(
-            Record(
-                t,
-                dbc.PLANT_FEEDBACK_ID,
-                fb.encode(
-                    {
-                        "Crc": 0,
-                        "AliveCounter": k & 15,
-                        "ValveTimeout": 0,
-                        "HardStopContact": 0,
-                        "ExperimentMismatch": 0,
-                        "RodPosition": y,
-                        "PressureA": 1e5,
-                        "PressureB": 1e5,
-                    },
-                    strict=False,
-                ),
-            )
-        )
-    return out
 
 
 def test_a_step_that_never_settles_shows_its_whole_error() -> None:
