@@ -30,12 +30,10 @@ time (absolute deadlines, late ticks counted as deadline misses).
 from __future__ import annotations
 
 import os
-import signal
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,7 +53,7 @@ from host.nodes.calibrator import GainPusher
 from host.nodes.firmware import firmware_summary
 from host.nodes.recorder import FrameRecorder
 from host.nodes.sender import HostSender
-from host.realtime import OVERRUN_TOLERANCE_S, Percentiles
+from host.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop_on_signals
 from host.scenario import Scenario, initial_params, scenario_hash
 from host.trace import open_writer
 from host.xcp_adapter import XcpAdapter, load_calibration
@@ -109,35 +107,6 @@ class RunInterrupted(KeyboardInterrupt):
         self.result = result
 
 
-class _StopRequest:
-    requested = False
-
-
-@contextmanager
-def _interruptible() -> Iterator[_StopRequest]:
-    """Ctrl-C and SIGTERM end the run after the tick in progress.
-
-    The trace is closed complete, metrics and plots are written and marked
-    interrupted, as ``run --processes`` does.
-    """
-    stop = _StopRequest()
-
-    def handler(signum: int, frame: object) -> None:
-        stop.requested = True
-
-    previous = {}
-    try:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, handler)
-    except ValueError:  # not the main thread: no signal handling here
-        pass
-    try:
-        yield stop
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-
-
 def run(opts: BenchOptions) -> BenchResult:
     """Run a scenario on the bench; write the trace, metrics.json and plots."""
     sc = opts.scenario
@@ -183,7 +152,9 @@ def run(opts: BenchOptions) -> BenchResult:
         deadline_misses = 0
         lateness = Percentiles()
         wall0 = time.perf_counter()
-        with _interruptible() as stop:
+        # Ctrl-C and SIGTERM end the run after the tick in progress: the trace is closed
+        # complete, metrics and plots are written and marked interrupted (as --processes)
+        with stop_on_signals(StopFlag()) as stop:
             for k in range(sc.n_ticks):
                 t = k * dbc.PERIOD_S
                 late = clock.wait_until(t)
@@ -216,7 +187,7 @@ def run(opts: BenchOptions) -> BenchResult:
                 ticks_run = k + 1
                 if opts.progress is not None and (k % 100 == 99 or k == sc.n_ticks - 1):
                     opts.progress(k + 1, sc.n_ticks)
-                if stop.requested:
+                if stop:
                     interrupted = True
                     break
             for thread in push_threads:
