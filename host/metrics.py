@@ -32,6 +32,8 @@ the README):
   ``max_abs_error_m`` is the largest ``|e_k|``.
 - ``trials``: where SETPOINT.TrialStart marks trials of a repetitive
   reference, the ISE and largest error of each trial (the learning curve).
+- ``valve_at_limit_s``: time the valve command sat at the DBC's limit (+-12 V,
+  within 0.5 mV): how long the controller was saturated.
 - ``frames_lost``: per cyclic message, gaps in the E2E alive counter between
   consecutive frames, with the timestamps resolving 16-frame wraps.
 
@@ -388,6 +390,8 @@ def compute(records: list[Record], series: Series | None = None) -> dict[str, An
     else:
         max_err = _r(max(errors), 7) if errors else None
         within = bool(errors) and max(errors) <= BAND_2MM_M
+    u_lim = codec(dbc.VALVE_COMMAND_ID).limits("ValveVoltage")[1] - 0.0005
+    at_limit = sum(1 for u in s.valve_v if not math.isnan(u) and abs(u) >= u_lim) * PERIOD_S
     missing = {
         "setpoint": sum(math.isnan(v) for v in s.setpoint_m),
         "position": sum(math.isnan(v) for v in s.position_m),
@@ -410,6 +414,7 @@ def compute(records: list[Record], series: Series | None = None) -> dict[str, An
         "tracking_within_2mm": within,
         "steps": steps,
         "trials": _trials(s),
+        "valve_at_limit_s": round(at_limit, 6),
         "frames_logged": len(records),
         "frames_lost": frames_lost(records),
         "ticks_missing": missing,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -207,3 +208,180 @@ def plot_timing(
     axes[1].set_xlabel("time from the start [s]")
     path = _save(fig, out_dir, "timing.png")
     return [path]
+
+
+def plot_convergence(
+    evaluations: list[dict[str, Any]], out_dir: Path, *, title: str, refused_cost: float
+) -> list[Path]:
+    """Write ``convergence.png``: every evaluation's cost and the best so far (log scale)."""
+    if not evaluations:
+        return []
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    ran = [(e["n"], e["cost"]) for e in evaluations if e["cost"] < refused_cost]
+    refused = [e["n"] for e in evaluations if e["cost"] >= refused_cost]
+    if ran:
+        ax.semilogy(
+            [n for n, _ in ran], [c for _, c in ran], ".", ms=3, color="0.6", label="evaluation"
+        )
+    best, best_so_far = math.inf, []
+    for e in evaluations:
+        best = min(best, e["cost"])
+        best_so_far.append((e["n"], best))
+    shown = [(n, c) for n, c in best_so_far if c < refused_cost]
+    if shown:
+        ax.semilogy(
+            [n for n, _ in shown], [c for _, c in shown], "C0-", lw=1.5, label="best so far"
+        )
+    if refused:
+        ax.plot(
+            refused,
+            [ax.get_ylim()[1]] * len(refused),
+            "x",
+            color="C3",
+            ms=4,
+            label=f"{len(refused)} refused by the firmware's validation (not run)",
+        )
+    ax.set_xlabel("evaluation")
+    ax.set_ylabel("cost [m^2 s]")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    return [_save(fig, out_dir, "convergence.png")]
+
+
+def plot_pareto(
+    points: list[tuple[float, float, bool]], out_dir: Path, *, title: str, goal: tuple[float, float]
+) -> list[Path]:
+    """Write ``pareto.png``: first-step 2 % settling against overshoot of every run evaluation.
+
+    ``points``: (settling s, overshoot %, held within +-2 mm); the Pareto front
+    (no other point better in both) is drawn, with the goal's corner.
+    """
+    pts = [p for p in points if math.isfinite(p[0]) and math.isfinite(p[1])]
+    if not pts:
+        return []
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 5))
+    held = [p for p in pts if p[2]]
+    other = [p for p in pts if not p[2]]
+    ax.plot(
+        [p[0] for p in other],
+        [p[1] for p in other],
+        ".",
+        color="0.7",
+        ms=3,
+        label="not within +-2 mm after every step",
+    )
+    ax.plot(
+        [p[0] for p in held],
+        [p[1] for p in held],
+        ".",
+        color="C0",
+        ms=4,
+        label="within +-2 mm after every step",
+    )
+    front = sorted(pareto_front([(p[0], p[1]) for p in held]))
+    if front:
+        ax.plot(
+            [p[0] for p in front],
+            [p[1] for p in front],
+            "C1o-",
+            ms=4,
+            lw=1,
+            label="Pareto front (held)",
+        )
+    ax.axvline(goal[0], color="C2", lw=0.8, ls="--")
+    ax.axhline(goal[1], color="C2", lw=0.8, ls="--", label="goal: settling, overshoot")
+    ax.set_xlabel("first step's 2 % settling [s]")
+    ax.set_ylabel("first step's overshoot [%]")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return [_save(fig, out_dir, "pareto.png")]
+
+
+def pareto_front(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The points no other point beats in both coordinates (smaller is better)."""
+    return [p for p in points if not any(q[0] <= p[0] and q[1] <= p[1] and q != p for q in points)]
+
+
+def plot_comparison(
+    runs: list[tuple[str, Series]], out_dir: Path, *, title: str, name: str = "comparison.png"
+) -> list[Path]:
+    """Write ``comparison.png``: position and error of several runs of one scenario on one axis."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    for i, (label, s) in enumerate(runs):
+        if i == 0:
+            axes[0].plot(s.t_s, s.setpoint_m, "k--", lw=1.0, label="reference")
+        axes[0].plot(s.t_s, s.position_m, f"C{i}", lw=1.2, label=label)
+        axes[1].plot(
+            s.t_s,
+            [(r - y) * 1e3 for r, y in zip(s.setpoint_m, s.position_m, strict=True)],
+            f"C{i}",
+            lw=1.0,
+        )
+    band = BAND_2MM_M * 1e3
+    axes[1].axhspan(-band, band, color="C2", alpha=0.15)
+    axes[0].set_ylabel("position [m]")
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(title)
+    axes[1].set_ylabel("error [mm]")
+    axes[1].set_xlabel("time from the start [s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    return [_save(fig, out_dir, name)]
+
+
+def plot_sweep(
+    points: list[dict[str, float]],
+    results: list[dict[str, Any]],
+    names: list[str],
+    out_dir: Path,
+    *,
+    title: str,
+) -> list[Path]:
+    """Write ``sweep.png`` (ISE and largest error against each varied parameter, held runs
+    blue, others red) and ``sweep_hist.png`` (the metrics' histograms)."""
+    ran = [(p, r) for p, r in zip(points, results, strict=True) if "ise_m2s" in r]
+    if not ran:
+        return []
+    plt = _pyplot()
+    rows = (("ise_m2s", "ISE [m^2 s]", 1.0), ("max_abs_error_m", "max |error| [mm]", 1e3))
+    fig, axes = plt.subplots(len(rows), len(names), figsize=(4 * len(names), 6), squeeze=False)
+    for j, name in enumerate(names):
+        for i, (key, label, scale) in enumerate(rows):
+            ax = axes[i][j]
+            for held, colour in ((True, "C0"), (False, "C3")):
+                sel = [
+                    (p[name], r[key] * scale)
+                    for p, r in ran
+                    if bool(r.get("within_2mm")) is held and r.get(key) is not None
+                ]
+                if sel:
+                    ax.plot(
+                        [a for a, _ in sel],
+                        [b for _, b in sel],
+                        ".",
+                        color=colour,
+                        ms=4,
+                        label="within +-2 mm" if held else "not within +-2 mm",
+                    )
+            ax.set_xlabel(name)
+            ax.set_ylabel(label)
+            ax.grid(True, alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    axes[0][0].set_title(title, loc="left")
+    paths = [_save(fig, out_dir, "sweep.png")]
+    fig, axes2 = plt.subplots(1, 3, figsize=(12, 3.5))
+    for ax, (key, label, scale) in zip(
+        axes2, (*rows, ("overshoot_pct", "overshoot [%]", 1.0)), strict=True
+    ):
+        values = [r[key] * scale for _, r in ran if r.get(key) is not None]
+        ax.hist(values, bins=min(30, max(5, len(values) // 5)), color="C0")
+        ax.set_xlabel(label)
+        ax.grid(True, alpha=0.3)
+    axes2[0].set_ylabel("runs")
+    paths.append(_save(fig, out_dir, "sweep_hist.png"))
+    return paths

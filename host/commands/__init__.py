@@ -20,6 +20,8 @@ COMMANDS: tuple[str, ...] = (
     "log",
     "bus-server",
     "gains",
+    "tune",
+    "sweep",
     "a2l",
 )
 
@@ -39,4 +41,24 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
         choices=sorted(CONTROLLERS),
         default=None,
         help="override the scenario's controller",
+    )
+
+
+def add_engine_options(p: argparse.ArgumentParser) -> None:
+    """``--workers N`` (a LocalCluster, default one per core) or ``--scheduler ADDRESS``."""
+    g = p.add_argument_group("parallel engine (dask.distributed)")
+    x = g.add_mutually_exclusive_group()
+    x.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="worker processes of the local cluster (default: one per core)",
+    )
+    x.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="join an existing Dask cluster (tcp://HOST:PORT, started with `dask "
+        "scheduler` and `dask worker`) instead of starting a local one",
     )

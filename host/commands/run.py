@@ -80,6 +80,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "fault flag), and the target of `gains set --store`",
     )
     p.add_argument(
+        "--gains",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="start the firmware with a saved set (`gains save`, `tune`'s best-gains.json) "
+        "instead of the scenario's [gains]",
+    )
+    p.add_argument(
         "--epoch",
         type=float,
         default=None,
@@ -129,6 +137,8 @@ def _do_run(args: argparse.Namespace) -> int:
     scenario = load(args.scenario, duration_s=args.duration)
     if args.controller:
         scenario = scenario.replace(controller=args.controller)
+    if args.gains is not None:
+        scenario = _with_gains(scenario, args.gains)
     mode = "processes" if args.processes else args.clock or "lockstep"
     out = args.out or Path("runs") / default_run_name(scenario.name, scenario.controller, mode)
     trace_name = Path(args.trace)
@@ -215,6 +225,18 @@ def _do_run(args: argparse.Namespace) -> int:
         )
         return 1
     return 0
+
+
+def _with_gains(scenario: Any, path: Path) -> Any:
+    """The scenario started with a saved set; the firmware's own validation must pass it."""
+    from host.evaluation import refusal
+    from host.gains import load as load_gains
+
+    gains = load_gains(path)
+    why = refusal({**scenario.gains, **gains})
+    if why is not None:
+        raise CliError(f"{path}: the firmware would refuse this set: {why}")
+    return scenario.replace(gains={**scenario.gains, **gains})
 
 
 def default_run_name(scenario: str, controller: str, mode: str) -> str:

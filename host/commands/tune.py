@@ -1,0 +1,218 @@
+"""``pneubench tune``: find gains by simulation (differential evolution over bench runs on Dask)."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+from host.commands import add_engine_options, add_scenario_options
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    from host.tune import DEFAULT_SPACES, TuneSettings, Weights
+
+    w = Weights()
+    spaces = "; ".join(
+        f"{c}: " + ", ".join(f"{n}={lo:g}:{hi:g}" for n, (lo, hi) in s.items())
+        for c, s in DEFAULT_SPACES.items()
+    )
+    p = subparsers.add_parser(
+        "tune",
+        help="find gains by simulation: an optimiser over lock-step bench runs on Dask",
+        description="Tune the firmware's gains for a scenario: scipy's differential evolution "
+        "proposes parameter sets, each is run as a whole lock-step bench run (the same code as "
+        "`pneubench run`) on a Dask cluster, and scored by a cost of ISE plus penalties. Sets "
+        "the firmware would refuse are not run. Writes tune.json, convergence.png, pareto.png, "
+        "the best and the starting runs side by side, and the best set as a gains file and a "
+        f"[gains] block. Default parameters: {spaces}.",
+        epilog="examples:\n"
+        "  pneubench tune --scenario paper-tracking --controller pid --budget 400\n"
+        "  pneubench tune --controller ilc --params ilc_m0=20:60 --params ilc_alpha=0:0.9\n"
+        "  pneubench tune --controller pid --scheduler tcp://127.0.0.1:8786\n"
+        "  pneubench tune --controller pid --push '-i remote -c ws://127.0.0.1:54701/'",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_scenario_options(p)
+    p.add_argument(
+        "--params",
+        action="append",
+        default=[],
+        metavar="NAME=LO:HI",
+        help="a parameter to tune and its physical range (repeatable; default: the "
+        "controller's own set)",
+    )
+    p.add_argument(
+        "--budget",
+        type=int,
+        default=TuneSettings.budget,
+        metavar="N",
+        help=f"evaluations at most (default {TuneSettings.budget})",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=TuneSettings.seed,
+        metavar="K",
+        help="the optimiser's seed: the same seed gives the same result",
+    )
+    p.add_argument(
+        "--popsize",
+        type=int,
+        default=TuneSettings.popsize,
+        metavar="P",
+        help=f"population per parameter (default {TuneSettings.popsize})",
+    )
+    g = p.add_argument_group("cost weights (the cost is ISE [m^2 s] plus these)")
+    g.add_argument(
+        "--w-overshoot",
+        type=float,
+        default=w.overshoot_per_pct,
+        metavar="W",
+        help=f"per %% of first-step overshoot above --overshoot-limit "
+        f"(default {w.overshoot_per_pct:g})",
+    )
+    g.add_argument(
+        "--overshoot-limit",
+        type=float,
+        default=w.overshoot_limit_pct,
+        metavar="PCT",
+        help=f"overshoot allowed without penalty (default {w.overshoot_limit_pct:g} %%)",
+    )
+    g.add_argument(
+        "--w-settling",
+        type=float,
+        default=w.settling_per_s,
+        metavar="W",
+        help=f"per s of 2 %% settling summed over the steps (default {w.settling_per_s:g})",
+    )
+    g.add_argument(
+        "--w-unheld",
+        type=float,
+        default=w.unheld_per_step,
+        metavar="W",
+        help=f"per step not held within +-2 mm (default {w.unheld_per_step:g})",
+    )
+    g.add_argument(
+        "--w-saturation",
+        type=float,
+        default=w.saturation_per_s,
+        metavar="W",
+        help=f"per s with the valve at +-12 V (default {w.saturation_per_s:g})",
+    )
+    g.add_argument(
+        "--w-unclean",
+        type=float,
+        default=w.unclean,
+        metavar="W",
+        help=f"for a run that was not clean (default {w.unclean:g})",
+    )
+    p.add_argument(
+        "--push",
+        default=None,
+        metavar="BUS-OPTIONS",
+        help="write the best set to a live firmware over XCP on this bus (python-can "
+        "options in one string), commit, read back and verify",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output directory (default runs/tune-SCENARIO-CONTROLLER)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    add_engine_options(p)
+    p.set_defaults(func=_do_tune)
+
+
+def _do_tune(args: argparse.Namespace) -> int:
+    from host.scenario import load
+    from host.tune import TuneSettings, Weights, parse_space
+
+    sc = load(args.scenario)
+    if args.controller:
+        sc = sc.replace(controller=args.controller)
+    dims = parse_space(args.params, sc.controller)
+    if args.budget < 1 or args.popsize < 2:
+        raise ValueError("--budget must be >= 1 and --popsize >= 2")
+    weights = Weights(
+        args.w_overshoot,
+        args.overshoot_limit,
+        args.w_settling,
+        args.w_unheld,
+        args.w_saturation,
+        args.w_unclean,
+    )
+    if any(
+        v < 0
+        for v in (
+            args.w_overshoot,
+            args.w_settling,
+            args.w_unheld,
+            args.w_saturation,
+            args.w_unclean,
+        )
+    ):
+        raise ValueError("cost weights must be >= 0")
+    push_kwargs = _push_bus(args.push) if args.push is not None else None
+    out = args.out or Path("runs") / f"tune-{sc.name}-{sc.controller}"
+    settings = TuneSettings(args.budget, args.seed, args.popsize)
+    from host.tune_report import tune_and_report
+
+    report = tune_and_report(
+        sc,
+        dims,
+        weights,
+        settings,
+        out,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        quiet=args.quiet,
+    )
+    status = 130 if report["interrupted"] else 0
+    if push_kwargs is not None and report.get("best") is not None:
+        _push(push_kwargs, report)
+    return status
+
+
+def _push_bus(text: str) -> dict[str, Any]:
+    """``"-i remote -c ws://..."`` -> can.Bus keyword arguments (checked before tuning)."""
+    from host.busopts import add_bus_options, bus_kwargs
+
+    parser = argparse.ArgumentParser(prog="--push", add_help=False, exit_on_error=False)
+    add_bus_options(parser)
+    try:
+        ns, extra = parser.parse_known_args(shlex.split(text))
+    except (argparse.ArgumentError, ValueError) as exc:
+        raise ValueError(f"--push: not python-can bus options: {exc}") from None
+    if extra:
+        raise ValueError(f"--push: not python-can bus options: {' '.join(extra)}")
+    return bus_kwargs(ns) or {}
+
+
+def result_base(report: dict[str, Any]) -> Any:
+    from firmware_model.params import Params
+
+    return Params(**report["start"]["gains_raw_all"])
+
+
+def _push(kwargs: dict[str, Any], report: dict[str, Any]) -> None:
+    from firmware_model.params import PARAM_BY_NAME
+    from host import gains
+    from host.busopts import open_bus
+
+    best = report["best"]
+    bus = open_bus(kwargs)
+    try:  # the whole set the tune ran: the scenario's starting set with the tuned values
+        result = gains.push(bus, gains.merged(result_base(report), best["gains_raw"]))
+    finally:
+        bus.shutdown()
+    for name in best["gains_raw"]:
+        p = PARAM_BY_NAME[name]
+        old = gains.format_physical(p, getattr(result.before, name))
+        new = gains.format_physical(p, getattr(result.after, name))
+        print(f"pushed {name}: {old} -> {new} {p.unit} (verified)")
+    print("the best set is active on the firmware (read back and compared)", file=sys.stderr)
