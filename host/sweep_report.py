@@ -41,9 +41,9 @@ def sweep_and_report(
     tasks = [candidate(sc, p, gains) for p in pts]
     results: list[dict[str, Any] | None] = [None] * len(tasks)
     interrupted = False
-    t0 = time.perf_counter()
     with open_client(workers=workers, scheduler=scheduler) as engine:
         engine_text = engine.description
+        t0 = time.perf_counter()  # the runs' throughput, without the cluster's start
         bar, update = _progress(len(tasks), quiet)
 
         def done(i: int, result: dict[str, Any]) -> None:
@@ -59,7 +59,7 @@ def sweep_and_report(
                 engine.map(evaluate, tasks, progress=done)
         except Stopped:
             interrupted = True
-    wall = time.perf_counter() - t0
+        wall = time.perf_counter() - t0
     finished = [(p, r) for p, r in zip(pts, results, strict=True) if r is not None]
     summary = summarize([p for p, _ in finished], [r for _, r in finished])
     report: dict[str, Any] = {
