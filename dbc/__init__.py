@@ -53,6 +53,7 @@ def _frame_id(name: str) -> int:
 PLANT_FEEDBACK_ID = _frame_id("PLANT_FEEDBACK")
 VALVE_COMMAND_ID = _frame_id("VALVE_COMMAND")
 SETPOINT_ID = _frame_id("SETPOINT")
+EXCITATION_ID = _frame_id("EXCITATION")
 CONTROLLER_STATUS_ID = _frame_id("CONTROLLER_STATUS")
 CONTROLLER_TIMING_ID = _frame_id("CONTROLLER_TIMING")
 XCP_MASTER_ID = _frame_id("XCP_MASTER")

@@ -28,12 +28,14 @@ from typing import NamedTuple
 PLANT_FEEDBACK_FRAME_ID = 0x100
 VALVE_COMMAND_FRAME_ID = 0x110
 SETPOINT_FRAME_ID = 0x120
+EXCITATION_FRAME_ID = 0x121
 CONTROLLER_STATUS_FRAME_ID = 0x130
 CONTROLLER_TIMING_FRAME_ID = 0x131
 
 PLANT_FEEDBACK_LENGTH = 8
 VALVE_COMMAND_LENGTH = 4
 SETPOINT_LENGTH = 8
+EXCITATION_LENGTH = 4
 CONTROLLER_STATUS_LENGTH = 8
 CONTROLLER_TIMING_LENGTH = 8
 
@@ -45,7 +47,9 @@ ROD_POSITION_RAW_MAX = 202_000
 PRESSURE_RAW_MAX = 16_000
 VALVE_VOLTAGE_RAW_MIN = -12_000
 VALVE_VOLTAGE_RAW_MAX = 12_000
-CONTROLLER_SELECT_RAW_MAX = 2
+CONTROLLER_SELECT_RAW_MAX = 4
+EXCITATION_VOLTAGE_RAW_MIN = -12_000
+EXCITATION_VOLTAGE_RAW_MAX = 12_000
 NODE_STATE_RAW_MAX = 4
 TRACKING_ERROR_RAW_MIN = -32_768
 TRACKING_ERROR_RAW_MAX = 32_767
@@ -79,6 +83,7 @@ class ValveCommand(NamedTuple):
     crc: int
     alive_counter: int
     valve_voltage: int
+    excitation_applied: int = 0
 
 
 class Setpoint(NamedTuple):
@@ -90,6 +95,14 @@ class Setpoint(NamedTuple):
     trial_start: int
     controller_select: int
     position_setpoint: int
+
+
+class Excitation(NamedTuple):
+    """EXCITATION (0x121, 4 bytes), raw values (excitation_voltage in mV, signed)."""
+
+    crc: int
+    alive_counter: int
+    excitation_voltage: int
 
 
 class ControllerStatus(NamedTuple):
@@ -163,7 +176,12 @@ def plant_feedback_pressure_b_is_in_range(raw: int) -> bool:
 # ---------------------------------------------------------------- VALVE_COMMAND
 def valve_command_pack(msg: ValveCommand) -> bytes:
     """Pack raw values into the 4-byte payload (valve_voltage two's complement)."""
-    v = (msg.crc & 0xFF) | (msg.alive_counter & 0xF) << 8 | (msg.valve_voltage & 0xFFFF) << 16
+    v = (
+        (msg.crc & 0xFF)
+        | (msg.alive_counter & 0xF) << 8
+        | (msg.excitation_applied & 0x1) << 12
+        | (msg.valve_voltage & 0xFFFF) << 16
+    )
     return v.to_bytes(4, "little")
 
 
@@ -171,7 +189,12 @@ def valve_command_unpack(data: bytes | bytearray) -> ValveCommand:
     """Unpack the first 4 bytes of ``data``; valve_voltage sign-extended."""
     v = int.from_bytes(data[:4], "little")
     volt = (v >> 16) & 0xFFFF
-    return ValveCommand(v & 0xFF, (v >> 8) & 0xF, volt - 0x10000 if volt & 0x8000 else volt)
+    return ValveCommand(
+        v & 0xFF,
+        (v >> 8) & 0xF,
+        volt - 0x10000 if volt & 0x8000 else volt,
+        (v >> 12) & 0x1,
+    )
 
 
 def valve_command_valve_voltage_is_in_range(raw: int) -> bool:
@@ -211,6 +234,24 @@ def setpoint_controller_select_is_in_range(raw: int) -> bool:
 
 def setpoint_position_setpoint_is_in_range(raw: int) -> bool:
     return 0 <= raw <= ROD_POSITION_RAW_MAX
+
+
+# ---------------------------------------------------------------- EXCITATION
+def excitation_pack(msg: Excitation) -> bytes:
+    """Pack raw values into the 4-byte payload (excitation_voltage two's complement)."""
+    v = (msg.crc & 0xFF) | (msg.alive_counter & 0xF) << 8 | (msg.excitation_voltage & 0xFFFF) << 16
+    return v.to_bytes(4, "little")
+
+
+def excitation_unpack(data: bytes | bytearray) -> Excitation:
+    """Unpack the first 4 bytes of ``data``; excitation_voltage sign-extended."""
+    v = int.from_bytes(data[:4], "little")
+    volt = (v >> 16) & 0xFFFF
+    return Excitation(v & 0xFF, (v >> 8) & 0xF, volt - 0x10000 if volt & 0x8000 else volt)
+
+
+def excitation_excitation_voltage_is_in_range(raw: int) -> bool:
+    return EXCITATION_VOLTAGE_RAW_MIN <= raw <= EXCITATION_VOLTAGE_RAW_MAX
 
 
 # ---------------------------------------------------------------- CONTROLLER_STATUS

@@ -1,4 +1,4 @@
-"""The three position control laws, in fixed point, as the MCU runs them.
+"""The position control laws, in fixed point, as the MCU runs them.
 
 CMSIS-DSP shape: one instance type per law; :meth:`init` derives runtime
 coefficients from the :class:`~firmware_model.params.Params` struct (done once,
@@ -15,7 +15,14 @@ Units (integer, see docs/firmware.md for the full table):
 ``*_mv``              millivolts, int32 (limits, valve command)
 ``*_q16``             Q16.16, int32 (gains in V/m: gain * um = uV)
 ``*_q30``, ``*_q32``  derived coefficients, Q2.30 int32 / Q32 int64
+``*_q8``              Q8 microvolts (the fuzzy laws' rule outputs)
 ====================  ===========================================
+
+The laws: eq. 58 ILC (:class:`Ilc58`), eq. 60 PID (:class:`Pid`), the
+trial-domain learning ILC (:class:`LearningIlc`), and the paper's two
+comparison controllers, the IT2 T-S fuzzy memory state feedback of eq. 61
+(:class:`It2Fuzzy`) and the T-S fuzzy observer-based controller
+(:class:`TsObserver`).
 
 Every input error is bounded by validation in the node: ``|e_um| <= E_ABS_MAX_UM``
 (both position and setpoint are in [-1000, 201000] um).  With that bound and the
@@ -53,6 +60,43 @@ LILC_BUFFER_BYTES = LILC_N_MAX * (4 + 4)
 CTRL_ILC = 0
 CTRL_PID = 1
 CTRL_LEARNING_ILC = 2
+CTRL_IT2_FUZZY = 3
+CTRL_TS_OBSERVER = 4
+
+Q30_ONE = 1 << 30
+UM_PER_M = 1_000_000
+
+# cos^2(x) = 1 - s (1 - s (1/3 - s (2/45 - s/315))) with s = x^2: its Taylor series to x^8
+COS2_C3_Q30 = 357_913_941  # 1/3 in Q30, rounded
+COS2_C4_Q30 = 47_721_859  # 2/45 in Q30, rounded
+COS2_C5_Q30 = 3_408_704  # 1/315 in Q30, rounded
+
+TRANSFER_KEEP_Q16 = 57_344
+"""Fuzzy laws' take-over: the offset keeps 7/8 per period (a half-life of ~50 ms)."""
+
+
+def cos2_q30(x_q16: int) -> int:
+    """cos^2(x) in Q30 for an error x in metres, given as Q16 micrometres.
+
+    The rule weight of eq. 61, ``eta_1(x) = cos^2(x)``, with x in metres as
+    the gains are in V/m.  |x| is clamped to E_ABS_MAX_UM (0.202 m), where the
+    series to x^8 is exact to 1.6e-11 (its first omitted term, 2 x^10 / 14175).
+
+    Scaling and overflow: x_q30 = |x_q16| * 2^14 / 10^6 <= 2.17e8 (the product
+    1.32e10 * 2^14 < 2^48); s = x_q30^2 >> 30 <= 4.4e7 (product < 2^56); each
+    Horner product s * t <= 4.4e7 * 2^30 < 2^56.  Five roundings of <= 0.5 LSB,
+    damped by s <= 0.041: the result is within 2 LSB (1.9e-9) of cos^2(x).
+    """
+    ax = x_q16 if x_q16 >= 0 else -x_q16
+    lim = E_ABS_MAX_UM * Q16_ONE
+    if ax > lim:
+        ax = lim
+    x_q30 = div_round(ax * (1 << 14), UM_PER_M)
+    s = rshift_round(x_q30 * x_q30, 30)
+    t = COS2_C4_Q30 - rshift_round(s * COS2_C5_Q30, 30)
+    t = COS2_C3_Q30 - rshift_round(s * t, 30)
+    t = Q30_ONE - rshift_round(s * t, 30)
+    return Q30_ONE - rshift_round(s * t, 30)
 
 
 class Ilc58:
@@ -388,4 +432,205 @@ class LearningIlc:
             return lim
         if u < -lim:
             return -lim
+        return u
+
+
+class BumplessTransfer:
+    """Take-over offset for a law without an integrator (the two fuzzy laws).
+
+    A static law cannot set its state to reproduce an applied output, so on a
+    switch (:meth:`arm`) the first output is made equal to the command applied
+    before, and the offset then decays by TRANSFER_KEEP_Q16 (7/8) per period.
+
+    Scaling and overflow: the offset is Q8 uV, |bump| <= (1.2e7 + 4.9e7) * 2^8
+    < 2^34; its decay product bump * 57344 < 2^50, rounded (<= 1/512 uV).
+    """
+
+    __slots__ = ("bump_q8", "pending_uv", "armed")
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.bump_q8 = 0
+        self.pending_uv = 0
+        self.armed = False
+
+    def arm(self, u_uv: int) -> None:
+        """The next output continues from ``u_uv``, the command applied before."""
+        self.pending_uv = u_uv
+        self.armed = True
+
+    def apply(self, u_q8: int) -> int:
+        """The law's output (Q8 uV) plus the take-over offset of this period."""
+        if self.armed:
+            self.bump_q8 = self.pending_uv * 256 - u_q8
+            self.armed = False
+        elif self.bump_q8:
+            self.bump_q8 = rshift_round(self.bump_q8 * TRANSFER_KEEP_Q16, 16)
+        return u_q8 + self.bump_q8
+
+
+def _two_rules_q8(eta1_q30: int, v1_q8: int, v2_q8: int) -> int:
+    """``eta1 v1 + (1 - eta1) v2`` in Q8 uV: the defuzzified output of two rules.
+
+    Scaling and overflow: a convex combination, so |sum| <= 2^30 * max|v| <= 2^30
+    * 6.2e9 < 2^63 (the rule outputs' worst case); one rounding by 30 (<= 0.5 LSB).
+    """
+    return rshift_round(eta1_q30 * v1_q8 + (Q30_ONE - eta1_q30) * v2_q8, 30)
+
+
+class It2Fuzzy:
+    """IT2 T-S fuzzy memory state feedback of eq. 61 with two rules.
+
+    ``u[n] = sat(eta_1(x) (K1 x[n] + G1 x[n-1]) + eta_2(x) (K2 x[n] + G2 x[n-1]))``
+    with the error x in metres, ``eta_1(x) = cos^2(x[n])`` and ``eta_2 = 1 - eta_1``
+    (the type-reduced weights the paper gives for its footprint of uncertainty,
+    Fig. 11), ``[K1, K2] = [5.8123, -5.8122]``, ``[G1, G2] = [9.1279, -9.1278]`` V/m.
+    Near zero error it is the linear law 5.81 x[n] + 9.13 x[n-1] (14.94 V/m
+    at DC); with |x| <= 0.2 m, eta_2 <= 0.04.  ``x[n-1]`` is zero after
+    :meth:`reset`; a switch onto this law is bumpless through
+    :class:`BumplessTransfer`.
+    """
+
+    __slots__ = ("k1_q16", "k2_q16", "g1_q16", "g2_q16", "u_max_uv", "e_prev_um", "transfer")
+
+    def __init__(self, params: Params) -> None:
+        self.transfer = BumplessTransfer()
+        self.init(params)
+        self.reset()
+
+    def init(self, params: Params) -> None:
+        self.k1_q16 = params.it2_k1_q16
+        self.k2_q16 = params.it2_k2_q16
+        self.g1_q16 = params.it2_g1_q16
+        self.g2_q16 = params.it2_g2_q16
+        self.u_max_uv = params.u_max_mv * 1000
+
+    def reset(self) -> None:
+        self.e_prev_um = 0
+        self.transfer.reset()
+
+    def track(self, u_uv: int, e_prev_um: int) -> None:
+        """Take over from an applied output ``u_uv`` and the previous error (bumpless)."""
+        self.e_prev_um = e_prev_um
+        self.transfer.arm(u_uv)
+
+    def step(self, e_um: int) -> int:
+        """One period: error in um -> valve command in uV.
+
+        Scaling and overflow: each rule's ``K e + G e_prev`` is Q16 uV,
+        <= 2 * 3.93e6 * 2.02e5 < 2^41 (|gains| <= 60 V/m), rounded by 8 to
+        Q8 uV (<= 6.2e9); the weighted sum is :func:`_two_rules_q8`.
+        Rounding: 1/512 uV per rule, 2e-9 of the weight, 0.5 uV at the end:
+        within 0.7 uV of the float law.  Output clamped to +-u_max.
+        """
+        e0 = e_um
+        e1 = self.e_prev_um
+        eta1 = cos2_q30(e0 * Q16_ONE)
+        v1 = rshift_round(self.k1_q16 * e0 + self.g1_q16 * e1, 8)
+        v2 = rshift_round(self.k2_q16 * e0 + self.g2_q16 * e1, 8)
+        u = rshift_round(self.transfer.apply(_two_rules_q8(eta1, v1, v2)), 8)
+        lim = self.u_max_uv
+        if u > lim:
+            u = lim
+        elif u < -lim:
+            u = -lim
+        self.e_prev_um = e0
+        return u
+
+
+class TsObserver:
+    """T-S fuzzy observer-based controller with the paper's gain [5.37, -5.37].
+
+    Observer (current estimator) of the error on eq. 54's one-step model
+    ``e[n+1] = a e[n] - b u[n]`` (a = 0.99, b = P1 = 9.95e-5 m/V, the same
+    for both rules, since the paper has one linear model):
+
+    ``e_pred = a e_hat[n-1] - b u[n-1]``,  ``e_hat[n] = e_pred + l (e[n] - e_pred)``
+
+    Control, two rules weighted as in :class:`It2Fuzzy` (Fig. 12 is not given
+    in numbers; see docs/modelling.md): ``u[n] = sat(h_1 K1 e_hat + h_2 K2 e_hat)``
+    with ``h_1 = cos^2(e_hat)``, ``h_2 = 1 - h_1``, ``[K1, K2] = [5.37, -5.37]`` V/m:
+    5.37 V/m near zero error.  ``l`` = 1 makes the observer transparent
+    (e_hat = e).  The first step after :meth:`reset` starts the estimate at the
+    measured error; a switch onto this law starts it at the previous error and
+    is bumpless through :class:`BumplessTransfer`.
+    """
+
+    __slots__ = (
+        "k1_q16",
+        "k2_q16",
+        "a_q16",
+        "b_q16",
+        "l_q16",
+        "u_max_uv",
+        "ehat_q16",
+        "u_prev_uv",
+        "primed",
+        "transfer",
+    )
+
+    def __init__(self, params: Params) -> None:
+        self.transfer = BumplessTransfer()
+        self.init(params)
+        self.reset()
+
+    def init(self, params: Params) -> None:
+        self.k1_q16 = params.tso_k1_q16
+        self.k2_q16 = params.tso_k2_q16
+        self.a_q16 = params.tso_a_q16
+        self.b_q16 = params.tso_b_q16
+        self.l_q16 = params.tso_l_q16
+        self.u_max_uv = params.u_max_mv * 1000
+
+    def reset(self) -> None:
+        self.ehat_q16 = 0
+        self.u_prev_uv = 0
+        self.primed = False
+        self.transfer.reset()
+
+    def track(self, u_uv: int, e_prev_um: int) -> None:
+        """Take over from an applied output ``u_uv`` and the previous error (bumpless)."""
+        self.ehat_q16 = e_prev_um * Q16_ONE
+        self.u_prev_uv = u_uv
+        self.primed = True
+        self.transfer.arm(u_uv)
+
+    def step(self, e_um: int) -> int:
+        """One period: error in um -> valve command in uV.
+
+        Scaling and overflow (|gains| <= 60 V/m, b <= 5000 um/V, a, l <= 1):
+        the estimate is Q16 um, clamped to +-E_ABS_MAX_UM (<= 1.32e10);
+        ``a * e_hat`` <= 2^16 * 1.32e10 < 2^50 and ``b * u`` <= 3.3e8 * 1.2e7
+        < 2^52, each rounded once (the latter by 10^6 to Q16 um);
+        ``l (e - e_pred)`` <= 2^16 * 3.1e10 < 2^51; a rule's ``K e_hat`` is Q32 uV,
+        <= 3.93e6 * 1.32e10 < 2^56, rounded by 24 to Q8 uV; the weighted sum is
+        :func:`_two_rules_q8`.  Output clamped to +-u_max.
+        """
+        e_q16 = e_um * Q16_ONE
+        if self.primed:
+            pred = rshift_round(self.a_q16 * self.ehat_q16, 16) - div_round(
+                self.b_q16 * self.u_prev_uv, UM_PER_M
+            )
+        else:
+            pred = e_q16
+            self.primed = True
+        ehat = pred + rshift_round(self.l_q16 * (e_q16 - pred), 16)
+        lim_e = E_ABS_MAX_UM * Q16_ONE
+        if ehat > lim_e:
+            ehat = lim_e
+        elif ehat < -lim_e:
+            ehat = -lim_e
+        h1 = cos2_q30(ehat)
+        v1 = rshift_round(self.k1_q16 * ehat, 24)
+        v2 = rshift_round(self.k2_q16 * ehat, 24)
+        u = rshift_round(self.transfer.apply(_two_rules_q8(h1, v1, v2)), 8)
+        lim = self.u_max_uv
+        if u > lim:
+            u = lim
+        elif u < -lim:
+            u = -lim
+        self.ehat_q16 = ehat
+        self.u_prev_uv = u
         return u

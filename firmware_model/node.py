@@ -5,10 +5,11 @@ Per tick, in this order (the bench calls it after the plant sent PLANT_FEEDBACK)
 1. calibration: ``CalibrationSource.take_commit()``; a returned parameter set is
    active for this whole tick and after (all or nothing);
 2. drain the CAN driver; validate every frame (length, CRC, alive counter,
-   signal range, plausible rate of change); keep the newest valid PLANT_FEEDBACK
-   and SETPOINT; count each rejection by reason;
+   signal range, plausible rate of change); keep the newest valid PLANT_FEEDBACK,
+   SETPOINT and EXCITATION; count each rejection by reason;
 3. state machine (below);
-4. control step of the active law in RUN, 0 V in every other state;
+4. control step of the active law in RUN, plus the host's identification
+   excitation while it is fresh (EXCITATION, below); 0 V in every other state;
 5. transmit VALVE_COMMAND (applied by the plant during the next period), then
    CONTROLLER_STATUS; once a second, CONTROLLER_TIMING when the runtime keeps
    task timing (:meth:`FirmwareNode.enable_timing`, a node process on a timer).
@@ -38,6 +39,14 @@ first frame, and the first after a feedback timeout, is accepted with any counte
 Rate rule (PLANT_FEEDBACK only): |position - last valid position| must not exceed
 max_step_um * delta; the reference is cleared on a feedback timeout.
 
+Excitation (EXCITATION, ``pneubench identify``): a valid frame (length, CRC,
+alive counter, |voltage| <= exc_limit_mv, else rejected as out of range) sets
+the voltage added to the law's output before the valve saturation, in RUN
+only; the law itself never sees it (its state is its own output).  With no
+valid frame for exc_timeout_periods periods the excitation drops to 0 V and
+the next frame is accepted with any counter.  VALVE_COMMAND.ExcitationApplied
+says whether the command sent includes it.
+
 Pure: standard library only, integers only; no I/O beyond the CAN driver given.
 """
 
@@ -57,13 +66,17 @@ from firmware_model.codec import (  # FaultFlags bits, re-exported for the node'
 )
 from firmware_model.controllers import (
     CTRL_ILC,
+    CTRL_IT2_FUZZY,
     CTRL_LEARNING_ILC,
     CTRL_PID,
+    CTRL_TS_OBSERVER,
     Ilc58,
+    It2Fuzzy,
     LearningIlc,
     Pid,
+    TsObserver,
 )
-from firmware_model.fixedpoint import div_round, ssat
+from firmware_model.fixedpoint import clamp, div_round, ssat
 from firmware_model.hal import CanDriver, CanFrame
 from firmware_model.params import Params, default_params, range_error
 from firmware_model.timing import TaskTiming
@@ -166,7 +179,17 @@ class FirmwareNode:
         self.ilc = Ilc58(params)
         self.pid = Pid(params)
         self.lilc = LearningIlc(params)
-        self.laws = (self.ilc, self.pid, self.lilc)
+        self.it2 = It2Fuzzy(params)
+        self.tso = TsObserver(params)
+        self.laws = (self.ilc, self.pid, self.lilc, self.it2, self.tso)
+        """The laws by ControllerSelect code (CTRL_*)."""
+        self._feedback_laws: dict[int, Ilc58 | Pid | It2Fuzzy | TsObserver] = {
+            CTRL_ILC: self.ilc,
+            CTRL_PID: self.pid,
+            CTRL_IT2_FUZZY: self.it2,
+            CTRL_TS_OBSERVER: self.tso,
+        }
+        """The laws whose step takes the error alone."""
         self.timing: TaskTiming | None = None
         self.trigger_frame = 0
         self.reset()
@@ -206,6 +229,11 @@ class FirmwareNode:
         self.pressure_a = 0
         self.pressure_b = 0
         self._tx_counter_tm = 0
+        self._rx_exc = _RxCounter()
+        self._exc_fresh = False
+        self.exc_age = AGE_MAX  # periods since the last valid EXCITATION
+        self.exc_uv = 0
+        self.exc_applied = 0
         if self.timing is not None:
             self.timing = TaskTiming()
         for law in self.laws:
@@ -249,6 +277,8 @@ class FirmwareNode:
         self.ilc.init(params)
         self.pid.init(params)
         self.lilc.init(params)
+        self.it2.init(params)
+        self.tso.init(params)
         if trial_len_changed:
             self.lilc.reset()
 
@@ -320,12 +350,26 @@ class FirmwareNode:
             self.enable_seen_low = True
         return True
 
+    def _rx_excitation(self, data: bytes) -> None:
+        length, frame_id = codec.EXCITATION_LENGTH, codec.EXCITATION_FRAME_ID
+        if self._rx_e2e(data, length, frame_id, self._rx_exc) == 0:
+            return
+        mv = codec.excitation_unpack(data).excitation_voltage
+        if not codec.excitation_excitation_voltage_is_in_range(mv) or abs(mv) > (
+            self.params.exc_limit_mv
+        ):
+            self._reject(REJ_RANGE)
+            return
+        self.exc_uv = mv * 1000
+        self._exc_fresh = True
+
     # ------------------------------------------------------------------ tick
     def tick(self) -> None:
         """One 100 Hz period (see the module docstring for the order of work)."""
         self._take_commit()
         fb_ok, sp_ok, fb_bad, fb_frames = self._receive()
         fb_timed_out, sp_timed_out = self._age(fb_ok, sp_ok)
+        self._age_excitation()
         state = self._next_state(fb_ok, fb_timed_out, sp_timed_out)
         self.state = state
         if state == STATE_RUN:
@@ -369,6 +413,8 @@ class FirmwareNode:
             elif cid == codec.SETPOINT_FRAME_ID:
                 if self._rx_setpoint(frame.data):
                     sp_ok = True
+            elif cid == codec.EXCITATION_FRAME_ID:
+                self._rx_excitation(frame.data)
             else:
                 self.ignored_frames += 1  # XCP and foreign ids: not ours
         return fb_ok, sp_ok, fb_bad, fb_frames
@@ -392,6 +438,17 @@ class FirmwareNode:
             self._rx_fb.last = -1
             self._pos_ref_um = None
         return fb_timed_out, self.sp_age >= p.sp_timeout_periods
+
+    def _age_excitation(self) -> None:
+        """The excitation is fresh for exc_timeout_periods periods after a valid frame."""
+        if self._exc_fresh:
+            self.exc_age = 0
+            self._exc_fresh = False
+        elif self.exc_age < AGE_MAX:
+            self.exc_age += 1
+        if self.exc_age >= self.params.exc_timeout_periods:
+            self.exc_uv = 0
+            self._rx_exc.last = -1  # a new experiment starts with any counter
 
     def _next_state(self, fb_ok: bool, fb_timed_out: bool, sp_timed_out: bool) -> int:
         """Step 3: the state machine of the module docstring."""
@@ -434,18 +491,23 @@ class FirmwareNode:
             if fb_bad:  # a rejected frame this period: do not learn from this trial
                 self.lilc.invalidate_trial()
             u_uv = self.lilc.step(e_um, self.trial_start)
-        elif sel == CTRL_PID:
-            u_uv = self.pid.step(e_um)
         else:
-            u_uv = self.ilc.step(e_um)
-        self.u_uv = u_uv
+            u_uv = self._feedback_laws[sel].step(e_um)
+        self.u_uv = u_uv  # the law's own output (what a switch takes over from)
         self.e_um = e_um
+        if self.exc_age < self.params.exc_timeout_periods:
+            lim = self.params.u_max_mv * 1000
+            u_uv = clamp(u_uv + self.exc_uv, -lim, lim)
+            self.exc_applied = 1
+        else:
+            self.exc_applied = 0
         self.u_mv = div_round(u_uv, 1000)
 
     def _hold_zero(self, state: int) -> None:
         """Step 4 outside RUN: 0 V, laws frozen; the learning ILC's trial is spoilt."""
         self.u_uv = 0
         self.u_mv = 0
+        self.exc_applied = 0
         if self.active_controller == CTRL_LEARNING_ILC:
             self.lilc.invalidate_trial()  # the trial in progress saw a period without control
         if state != STATE_SAFE:
@@ -509,7 +571,8 @@ class FirmwareNode:
     def _transmit(self) -> None:
         c = (self._tx_counter_vc + 1) & 0x0F
         self._tx_counter_vc = c
-        data = bytearray(codec.valve_command_pack(codec.ValveCommand(0, c, self.u_mv)))
+        command = codec.ValveCommand(0, c, self.u_mv, self.exc_applied)
+        data = bytearray(codec.valve_command_pack(command))
         self._send_protected(codec.VALVE_COMMAND_FRAME_ID, data)
 
         c = (self._tx_counter_st + 1) & 0x0F

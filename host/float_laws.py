@@ -4,12 +4,15 @@ Same equations as ``firmware_model.controllers``, in SI units and doubles, with
 no rounding: errors in metres, outputs in volts.  The fixed-point laws must stay
 within a stated bound of these on the same error sequences (tests/test_controllers_vs_float.py).
 Coefficients are computed from the same calibration table, converted with
-``raw / 2**16``.
+``raw / 2**16``.  The fuzzy laws' rule weight is ``math.cos(x) ** 2`` itself.
 """
 
 from __future__ import annotations
 
+import math
+
 from dbc import PERIOD_S as T_S
+from firmware_model.controllers import E_ABS_MAX_UM, TRANSFER_KEEP_Q16, UM_PER_M
 from firmware_model.params import Q16_ONE, Params
 
 
@@ -159,3 +162,117 @@ class FloatLearningIlc:
             self.idx = i + 1
         u = self.ff + self.fb.step(e)
         return min(max(u, -self.u_max), self.u_max)
+
+
+class FloatTransfer:
+    """Bumpless take-over offset of the fuzzy laws, in volts (BumplessTransfer's twin)."""
+
+    __slots__ = ("bump", "pending", "armed", "keep")
+
+    def __init__(self) -> None:
+        self.keep = TRANSFER_KEEP_Q16 / Q16_ONE
+        self.reset()
+
+    def reset(self) -> None:
+        self.bump = 0.0
+        self.pending = 0.0
+        self.armed = False
+
+    def arm(self, u: float) -> None:
+        self.pending = u
+        self.armed = True
+
+    def apply(self, u: float) -> float:
+        if self.armed:
+            self.bump = self.pending - u
+            self.armed = False
+        else:
+            self.bump *= self.keep
+        return u + self.bump
+
+
+def _sat(u: float, lim: float) -> float:
+    return min(max(u, -lim), lim)
+
+
+class FloatIt2Fuzzy:
+    """Eq. 61: eta1 (K1 x + G1 x_prev) + (1 - eta1) (K2 x + G2 x_prev), eta1 = cos^2 x, in volts."""
+
+    __slots__ = ("k1", "k2", "g1", "g2", "u_max", "e_prev", "transfer")
+
+    def __init__(self, params: Params) -> None:
+        self.k1 = params.it2_k1_q16 / Q16_ONE
+        self.k2 = params.it2_k2_q16 / Q16_ONE
+        self.g1 = params.it2_g1_q16 / Q16_ONE
+        self.g2 = params.it2_g2_q16 / Q16_ONE
+        self.u_max = params.u_max_mv / 1000.0
+        self.transfer = FloatTransfer()
+        self.reset()
+
+    def reset(self) -> None:
+        self.e_prev = 0.0
+        self.transfer.reset()
+
+    def track(self, u: float, e_prev: float) -> None:
+        self.e_prev = e_prev
+        self.transfer.arm(u)
+
+    def step(self, e: float) -> float:
+        """Error in m -> valve command in V."""
+        eta1 = math.cos(e) ** 2
+        v1 = self.k1 * e + self.g1 * self.e_prev
+        v2 = self.k2 * e + self.g2 * self.e_prev
+        self.e_prev = e
+        return _sat(self.transfer.apply(eta1 * v1 + (1.0 - eta1) * v2), self.u_max)
+
+
+class FloatTsObserver:
+    """T-S observer law: e_pred = a e_hat - b u, e_hat = e_pred + l (e - e_pred), in volts."""
+
+    __slots__ = (
+        "k1",
+        "k2",
+        "a",
+        "b",
+        "l",
+        "u_max",
+        "e_max",
+        "ehat",
+        "u_prev",
+        "primed",
+        "transfer",
+    )
+
+    def __init__(self, params: Params) -> None:
+        self.k1 = params.tso_k1_q16 / Q16_ONE
+        self.k2 = params.tso_k2_q16 / Q16_ONE
+        self.a = params.tso_a_q16 / Q16_ONE
+        self.b = params.tso_b_q16 / Q16_ONE / UM_PER_M  # m/V
+        self.l = params.tso_l_q16 / Q16_ONE
+        self.u_max = params.u_max_mv / 1000.0
+        self.e_max = E_ABS_MAX_UM / UM_PER_M
+        self.transfer = FloatTransfer()
+        self.reset()
+
+    def reset(self) -> None:
+        self.ehat = 0.0
+        self.u_prev = 0.0
+        self.primed = False
+        self.transfer.reset()
+
+    def track(self, u: float, e_prev: float) -> None:
+        self.ehat = e_prev
+        self.u_prev = u
+        self.primed = True
+        self.transfer.arm(u)
+
+    def step(self, e: float) -> float:
+        """Error in m -> valve command in V."""
+        pred = self.a * self.ehat - self.b * self.u_prev if self.primed else e
+        self.primed = True
+        ehat = _sat(pred + self.l * (e - pred), self.e_max)
+        h1 = math.cos(ehat) ** 2
+        u = _sat(self.transfer.apply((h1 * self.k1 + (1.0 - h1) * self.k2) * ehat), self.u_max)
+        self.ehat = ehat
+        self.u_prev = u
+        return u

@@ -35,7 +35,19 @@ FRAMES = [
         codec.valve_command_pack,
         codec.valve_command_unpack,
         codec.ValveCommand,
-        {"crc": "Crc", "alive_counter": "AliveCounter", "valve_voltage": "ValveVoltage"},
+        {
+            "crc": "Crc",
+            "alive_counter": "AliveCounter",
+            "valve_voltage": "ValveVoltage",
+            "excitation_applied": "ExcitationApplied",
+        },
+    ),
+    (
+        "EXCITATION",
+        codec.excitation_pack,
+        codec.excitation_unpack,
+        codec.Excitation,
+        {"crc": "Crc", "alive_counter": "AliveCounter", "excitation_voltage": "ExcitationVoltage"},
     ),
     (
         "SETPOINT",
@@ -136,6 +148,7 @@ def test_is_in_range_helpers_match_the_dbc_min_max() -> None:
         ("PLANT_FEEDBACK", "PressureA", codec.plant_feedback_pressure_a_is_in_range),
         ("PLANT_FEEDBACK", "PressureB", codec.plant_feedback_pressure_b_is_in_range),
         ("VALVE_COMMAND", "ValveVoltage", codec.valve_command_valve_voltage_is_in_range),
+        ("EXCITATION", "ExcitationVoltage", codec.excitation_excitation_voltage_is_in_range),
         ("SETPOINT", "ControllerSelect", codec.setpoint_controller_select_is_in_range),
         ("SETPOINT", "PositionSetpoint", codec.setpoint_position_setpoint_is_in_range),
         ("CONTROLLER_STATUS", "NodeState", codec.controller_status_node_state_is_in_range),

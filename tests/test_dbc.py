@@ -15,7 +15,7 @@ CYCLIC = ("PLANT_FEEDBACK", "VALVE_COMMAND", "SETPOINT", "CONTROLLER_STATUS")
 def test_loads_in_strict_mode() -> None:
     db = cantools.database.load_file(str(dbc.DBC_PATH), database_format="dbc", strict=True)
     names = {m.name for m in db.messages}
-    assert names == set(CYCLIC) | {"CONTROLLER_TIMING", "XCP_MASTER", "XCP_SLAVE"}
+    assert names == set(CYCLIC) | {"EXCITATION", "CONTROLLER_TIMING", "XCP_MASTER", "XCP_SLAVE"}
 
 
 def test_every_signal_has_unit_min_and_max() -> None:

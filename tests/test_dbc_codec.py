@@ -66,7 +66,7 @@ def test_strict_encode_names_the_missing_signal() -> None:
     with pytest.raises(EncodeError, match="missing"):
         c.encode({"Crc": 0, "AliveCounter": 0})
     with pytest.raises(EncodeError, match="ValveVoltage"):
-        c.encode({"Crc": 0, "AliveCounter": 0, "ValveVoltage": 12.5})
+        c.encode({"Crc": 0, "AliveCounter": 0, "ExcitationApplied": 0, "ValveVoltage": 12.5})
 
 
 def test_limits_are_the_dbc_ranges() -> None:

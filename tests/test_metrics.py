@@ -60,7 +60,9 @@ def _frames(
             Record(
                 t,
                 dbc.VALVE_COMMAND_ID,
-                vc.encode({"Crc": 0, "AliveCounter": c, "ValveVoltage": 0.0}),
+                vc.encode(
+                    {"Crc": 0, "AliveCounter": c, "ExcitationApplied": 0, "ValveVoltage": 0.0}
+                ),
             )
         )
     return out

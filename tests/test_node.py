@@ -143,7 +143,7 @@ def test_implausible_position_jump_is_rejected_as_rate(bench: Bench) -> None:
 
 
 def test_bad_setpoints_are_rejected(bench: Bench) -> None:
-    f = bench.sp_frame(select=3)
+    f = bench.sp_frame(select=codec.CONTROLLER_SELECT_RAW_MAX + 1)
     bench.tick(f, bench.fb_frame())
     assert bench.node.rejections[REJ_RANGE] == 1
     bad = bytearray(bench.sp_frame().data)

@@ -23,6 +23,7 @@ def test_frame_ids_lengths_and_data_ids() -> None:
         (dbc.PLANT_FEEDBACK_ID, codec.PLANT_FEEDBACK_FRAME_ID, codec.PLANT_FEEDBACK_LENGTH),
         (dbc.VALVE_COMMAND_ID, codec.VALVE_COMMAND_FRAME_ID, codec.VALVE_COMMAND_LENGTH),
         (dbc.SETPOINT_ID, codec.SETPOINT_FRAME_ID, codec.SETPOINT_LENGTH),
+        (dbc.EXCITATION_ID, codec.EXCITATION_FRAME_ID, codec.EXCITATION_LENGTH),
         (
             dbc.CONTROLLER_STATUS_ID,
             codec.CONTROLLER_STATUS_FRAME_ID,
@@ -48,6 +49,8 @@ def test_value_codes() -> None:
         "ILC": controllers.CTRL_ILC,
         "PID": controllers.CTRL_PID,
         "LEARNING_ILC": controllers.CTRL_LEARNING_ILC,
+        "IT2_FUZZY": controllers.CTRL_IT2_FUZZY,
+        "TS_OBSERVER": controllers.CTRL_TS_OBSERVER,
     } == {c.name: c.value for c in Controller}
     assert codec.CONTROLLER_SELECT_RAW_MAX == max(Controller)
     assert codec.NODE_STATE_RAW_MAX == max(NodeState)
