@@ -12,8 +12,15 @@ PAPER_TABLE2: dict[str, tuple[float, float, float | None, float]] = {
     # controller: rise time s, overshoot %, 2 % settling s, ISE m^2 s
     "ilc": (0.2, 13.5, 0.52, 0.0044),
     "pid": (0.26, 0.0, 0.46, 0.0049),
+    "it2_fuzzy": (0.24, 0.0, 0.35, 0.0048),
+    "ts_observer": (0.38, 0.0, None, 0.0081),  # "could not achieve the required precision"
 }
-PAPER_TABLE3_ISE: dict[str, float] = {"ilc": 2.6e-5, "pid": 3.3e-4}
+PAPER_TABLE3_ISE: dict[str, float] = {
+    "ilc": 2.6e-5,
+    "pid": 3.3e-4,
+    "it2_fuzzy": 3.8e-4,
+    "ts_observer": 9.2e-4,
+}
 
 
 def _fmt(x: Any, spec: str) -> str:
