@@ -59,3 +59,36 @@ def plot_compare(
         ax_e.grid(True, alpha=0.3)
         paths.append(_save(fig, out_dir, name))
     return paths
+
+
+def plot_sigma(result: dict[str, Any], out_dir: Path, *, m1_span: float | None = None) -> Path:
+    """Fig. 10: sigma((I - MP)/2) against m1 at the design's m0, within the saturation bound.
+
+    Also drawn: eq. 57's printed (Frobenius) sigma, the limit 1, and the gains given.
+    """
+    import numpy as np
+
+    from host import design
+
+    plt = _pyplot()
+    model = result["model"]
+    p1, p2 = model["p1_m_per_v"], model["p2_m_per_v"]
+    g = result["gains"]
+    span = m1_span if m1_span is not None else result["saturation_gain_v_per_m"]
+    m1 = np.linspace(-span, span, 241)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for i, m0 in enumerate(sorted({g["m0_v_per_m"], span / 2, span / 6})):
+        ax.plot(m1, [design.sigma(m0, x, p1, p2) for x in m1], f"C{i}", label=f"m0 = {m0:g} V/m")
+        if m0 == g["m0_v_per_m"]:
+            ax.plot(m1, [design.sigma_frobenius(m0, x, p1, p2) for x in m1], f"C{i}--",
+                    lw=0.9, label=f"eq. 57 as printed (Frobenius), m0 = {m0:g}")  # fmt: skip
+    ax.plot(
+        [g["m1_v_per_m"]], [result["sigma"]], "ko", label=f"given: sigma = {result['sigma']:.3f}"
+    )
+    ax.axhline(1.0, color="C3", lw=1.0, label="sigma = 1 (eq. 52)")
+    ax.set_xlabel("m1 [V/m]")
+    ax.set_ylabel("sigma((I - MP)/2)")
+    ax.set_title(f"Fig. 10: sigma against m1 ({model['name']}, P1 = {p1:.4g} m/V)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, out_dir, "sigma.png")

@@ -2,7 +2,8 @@
 
 The rules themselves, and the exact integer test of each, are the
 firmware's (:mod:`firmware_model.calibration`); this module only says in
-physical units which one a set broke and by how much.
+physical units which one a set broke and by how much, with the host's one
+computation of rho and sigma (:mod:`host.design`, on eq. 53's nominal P).
 """
 
 from __future__ import annotations
@@ -17,26 +18,25 @@ def explain(values: Params, rejection: calib.Rejection) -> str:
     p = PARAM_BY_NAME[rejection.param]
     raw = getattr(values, p.name)
     shown = f"{p.name} = {format_physical(p, raw)} {p.unit} (raw {raw})"
-    p1 = calib.P1_NUM / calib.P_DEN
-    p2 = calib.P2_NUM / calib.P_DEN
+    from host import design
+
+    p1, p2 = design.P1_EQ53, design.P2_EQ53
     m0 = values.ilc_m0_q16 / Q16_ONE
     m1 = values.ilc_m1_q16 / Q16_ONE
     if rejection.rule == calib.Rule.RANGE:
         lo, hi = format_physical(p, p.min_raw), format_physical(p, p.max_raw)
         return f"{shown} is outside the table range [{lo}, {hi}] {p.unit}"
     if rejection.rule == calib.Rule.RHO:
-        rho = abs(1 - m0 * p1)
+        rho = design.rho(m0, m1, p1, p2)
         return (
             f"{shown}: eq. 52 needs rho(I - MP) = |1 - m0*P1| < 1, got {rho:.4f} "
             f"(0 < m0 < {2 / p1:.0f} V/m)"
         )
     if rejection.rule == calib.Rule.SIGMA:
-        a = 1 - m0 * p1
-        b = m0 * p2 + m1 * p1
-        sigma = (abs(b) + (4 * a * a + b * b) ** 0.5) / 4
+        sigma = design.sigma(m0, m1, p1, p2)
         return f"{shown}: eq. 52 needs sigma((I - MP)/2) < 1, got {sigma:.4f} (m0 = {m0:g} V/m)"
     if rejection.rule == calib.Rule.SATURATION:
-        bound = values.u_max_mv / 1000 / (calib.STROKE_UM / 1e6)
+        bound = design.saturation_gain(values.u_max_mv / 1000)
         return (
             f"{shown}: saturation bound |gain| <= u_max / 0.2 m = {bound:g} V/m "
             f"(u_max = {values.u_max_mv / 1000:g} V)"
