@@ -33,7 +33,7 @@ import signal
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +51,7 @@ from host.clock import SimClock, WallClock
 from host.firmware_hal import PythonCanDriver
 from host.jsonfile import write_json
 from host.nodes.calibrator import GainPusher
+from host.nodes.excitation import ExcitationSender
 from host.nodes.firmware import firmware_summary
 from host.nodes.recorder import FrameRecorder
 from host.nodes.setpoint import SetpointSender
@@ -80,6 +81,10 @@ class BenchOptions:
     """Put the firmware's XCP slave on the bus even without scheduled gain changes."""
     nvm_path: Path | None = None
     """Firmware NVM image: loaded at start (missing/corrupt: defaults + fault), STORE target."""
+    excitation: Sequence[float] | None = None
+    """Identification: EXCITATION voltage per tick (NaN: no frame), sent after SETPOINT."""
+    plant: Any | None = None
+    """A plant with Plant's output()/step() (a test plant); None: Plant(scenario's [plant])."""
 
 
 @dataclass
@@ -143,7 +148,11 @@ def run(opts: BenchOptions) -> BenchResult:
         writer = open_writer(trace_path)
         setpoints = SetpointSender(host_bus, sc)
         recorder = FrameRecorder(host_bus, writer)
-        bridge = BridgeNode(plant_bus, Plant(plant_params), payload_kg=sc.payload_at)
+        plant = opts.plant if opts.plant is not None else Plant(plant_params)
+        bridge = BridgeNode(plant_bus, plant, payload_kg=sc.payload_at)
+        exciter = (
+            ExcitationSender(host_bus, opts.excitation) if opts.excitation is not None else None
+        )
         firmware = FirmwareNode(PythonCanDriver(fw_bus), params=cal.active(), calibration=cal)
         if use_xcp:
             adapter = XcpAdapter(XcpSlave(cal), open_bus(bus_config), nvm_path=opts.nvm_path)
@@ -174,6 +183,8 @@ def run(opts: BenchOptions) -> BenchResult:
                 # run-relative wall time at which the host sent or recorded them
                 stamp = clock.now() if clock.realtime else t
                 recorder.own(setpoints.send(k, stamp), stamp)
+                if exciter is not None:
+                    recorder.own(exciter.send(k, stamp), stamp)
                 bridge.tick(t)
                 firmware.tick()
                 recorder.collect(clock.now() if clock.realtime else t, expect=EXPECTED_EACH_TICK)

@@ -92,3 +92,83 @@ def plot_sigma(result: dict[str, Any], out_dir: Path, *, m1_span: float | None =
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, out_dir, "sigma.png")
+
+
+def plot_bode(result: dict[str, Any], out_dir: Path) -> Path:
+    """Fig. 9 from the bus: one column per amplitude (magnitude, phase, coherence).
+
+    The indirect estimate (poor-coherence bins as grey crosses), H1, the fits,
+    the paper's eq. 53 and, for the bench's plant, its own sine response.
+    """
+    import numpy as np
+
+    from host.identify import PAPER_MODEL, zoh_response
+
+    plt = _pyplot()
+    runs = result["amplitudes"]
+    fig, axes = plt.subplots(3, len(runs), figsize=(5.2 * len(runs), 8.5), sharex=True,
+                             squeeze=False, gridspec_kw={"height_ratios": [3, 2, 1.2]})  # fmt: skip
+    for col, run in enumerate(runs):
+        est = run["estimate"]
+        w = np.asarray(est["omega_rad_s"])
+        good = np.asarray(est["good"], dtype=bool)
+        ax_m, ax_p, ax_c = axes[0][col], axes[1][col], axes[2][col]
+        mag, ph = np.asarray(est["indirect"]["mag_db"]), np.asarray(est["indirect"]["phase_deg"])
+        ax_m.semilogx(w[good], mag[good], "o", ms=3, color="C0", label="indirect S_ry/S_ru")
+        ax_p.semilogx(w[good], ph[good], "o", ms=3, color="C0")
+        if (~good).any():
+            ax_m.semilogx(w[~good], mag[~good], "x", ms=4, color="0.6", label="poor coherence")
+            ax_p.semilogx(w[~good], ph[~good], "x", ms=4, color="0.6")
+        ax_m.semilogx(w, est["h1"]["mag_db"], "-", lw=0.7, color="C7", label="H1 S_uy/S_uu")
+        ax_p.semilogx(w, est["h1"]["phase_deg"], "-", lw=0.7, color="C7")
+        ww = np.geomspace(w.min(), w.max(), 200)
+        for i, (name, f) in enumerate((run["fits"] or {}).items()):
+            if f is None:
+                continue
+            h = zoh_response(f["num"], f["den"], ww)
+            style = "-" if name == "integrator_lag" else ":"
+            ax_m.semilogx(ww, 20 * np.log10(np.abs(h)), style, color=f"C{i + 1}",
+                          label=f"fit {name} ({f['fit_pct']:.0f} %)")  # fmt: skip
+            ax_p.semilogx(ww, np.degrees(np.unwrap(np.angle(h))), style, color=f"C{i + 1}")
+        hp = zoh_response(PAPER_MODEL["num"], PAPER_MODEL["den"], ww)
+        ax_m.semilogx(ww, 20 * np.log10(np.abs(hp)), "k--", lw=0.9, label="paper eq. 53")
+        ax_p.semilogx(ww, np.degrees(np.angle(hp)), "k--", lw=0.9)
+        beside = run.get("plant_response")
+        if beside:
+            wb = 2 * np.pi * np.asarray(beside["frequency_hz"])
+            ax_m.semilogx(wb, beside["mag_db"], "s", mfc="none", color="C3",
+                          label="plant's own sine response")  # fmt: skip
+            ax_p.semilogx(wb, beside["phase_deg"], "s", mfc="none", color="C3")
+        ax_c.semilogx(w, est["coherence_ry"], ".-", ms=2, lw=0.6, label="r -> y")
+        ax_c.semilogx(w, est["coherence_ru"], ".-", ms=2, lw=0.6, label="r -> u")
+        ax_c.axhline(result["coherence_min"], color="C3", lw=0.8)
+        ax_c.set_ylim(0, 1.05)
+        flag = "" if run["valid"] else "  NOT VALID: " + "; ".join(run["problems"])
+        ax_m.set_title(f"{result['experiment']['kind']} {run['amplitude_v']:g} V{flag}",
+                       fontsize=9)  # fmt: skip
+        ax_c.set_xlabel("frequency [rad/s]")
+        for a in (ax_m, ax_p, ax_c):
+            a.grid(True, which="both", alpha=0.3)
+        ax_c.xaxis.set_major_formatter(_plain_ticks())
+        ax_c.xaxis.set_minor_formatter(_plain_ticks(minor=True))
+        if col == 0:
+            ax_m.set_ylabel("|y/u| [dB re 1 m/V]")
+            ax_p.set_ylabel("phase [deg]")
+            ax_c.set_ylabel("coherence")
+            ax_c.legend(fontsize=7, loc="lower left")
+        ax_m.legend(fontsize=6.5, loc="lower left")
+    fig.suptitle("Fig. 9 over CAN: rod position / valve voltage, closed-loop identification")
+    return _save(fig, out_dir, "identify.png")
+
+
+def _plain_ticks(*, minor: bool = False) -> Any:
+    """Log-axis tick labels as plain numbers (minor ones only at 2, 3 and 5 of a decade)."""
+    from matplotlib.ticker import FuncFormatter
+
+    def label(x: float, _pos: int) -> str:
+        lead = x / 10 ** math.floor(math.log10(x)) if x > 0 else 0
+        if minor and round(lead) not in (2, 3, 5):
+            return ""
+        return f"{x:g}"
+
+    return FuncFormatter(label)

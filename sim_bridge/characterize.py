@@ -137,31 +137,48 @@ def step_response(p: PlantParams, progress: Progress = _noop) -> dict[str, Any]:
     }
 
 
+HOLD_MEAN_PRESSURE_PA = 4e5
+"""Mean chamber pressure of the held, pressurised actuator Fig. 9 starts from."""
+
+
+def operating_point(
+    p: PlantParams, position_m: float | None = None, mean_pressure_pa: float = HOLD_MEAN_PRESSURE_PA
+) -> PlantParams:
+    """``p`` starting at rest at ``position_m`` (default mid-stroke), chamber pressures
+    about ``mean_pressure_pa`` whose difference carries the moving mass's weight."""
+    fg = p.moving_mass_kg * p.gravity_m_s2 if p.orientation == "vertical" else 0.0
+    half = fg / p.piston_area_m2 / 2
+    return p.replace(
+        initial_position_m=p.stroke_m / 2 if position_m is None else position_m,
+        initial_velocity_m_s=0.0,
+        initial_p_b_pa=mean_pressure_pa - half,
+        initial_p_a_pa=mean_pressure_pa + half,
+    )
+
+
 def frequency_response(
     p: PlantParams,
     amplitude_v: float = 6.0,
     frequencies_hz: list[float] | None = None,
     cycles: int = 4,
     progress: Progress = _noop,
+    *,
+    position_m: float | None = None,
+    mean_pressure_pa: float = HOLD_MEAN_PRESSURE_PA,
 ) -> dict[str, Any]:
     """Fig. 9: gain and phase from rod position to a sine voltage about 0 V.
 
-    Each frequency starts from mid-stroke, at rest, with chamber pressures
-    that balance gravity around 4 bar (a held, pressurised actuator), and
-    runs ``cycles`` sine cycles after one settling cycle (at least 1 s).
+    Each frequency starts at rest at :func:`operating_point` (mid-stroke and
+    chamber pressures that balance gravity around 4 bar, a held, pressurised
+    actuator, unless given), and runs ``cycles`` sine cycles after one settling
+    cycle (at least 1 s).
     The fundamental is fitted by least squares together with an offset and a
     linear drift (the closed-centre plant integrates, so any asymmetry makes
     it creep).  Voltage is held per 1/(40 f) but at most 1 ms.
     """
     if frequencies_hz is None:
         frequencies_hz = np.geomspace(0.5, 100.0, 16).tolist()
-    fg = p.moving_mass_kg * p.gravity_m_s2 if p.orientation == "vertical" else 0.0
-    start = p.replace(
-        initial_position_m=p.stroke_m / 2,
-        initial_velocity_m_s=0.0,
-        initial_p_b_pa=4e5 - fg / p.piston_area_m2 / 2,
-        initial_p_a_pa=4e5 + fg / p.piston_area_m2 / 2,
-    )
+    start = operating_point(p, position_m, mean_pressure_pa)
     rows = []
     for i, f in enumerate(frequencies_hz):
         plant = Plant(start)

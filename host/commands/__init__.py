@@ -21,6 +21,7 @@ COMMANDS: tuple[str, ...] = (
     "bus-server",
     "gains",
     "a2l",
+    "identify",
     "design",
     "compare",
 )

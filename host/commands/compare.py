@@ -32,10 +32,20 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="also run a `pneubench gains save` file (repeatable): with the controller named, "
         "or with each controller whose parameters it changes",
     )
-    p.add_argument("--out", type=Path, default=Path("runs/compare"), metavar="DIR",
-                   help="output directory (default runs/compare)")  # fmt: skip
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="shorten both scenarios (seconds of simulated time)")  # fmt: skip
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("runs/compare"),
+        metavar="DIR",
+        help="output directory (default runs/compare)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="shorten both scenarios (seconds of simulated time)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar and no tables")
     p.set_defaults(func=_do_compare)
 

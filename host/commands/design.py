@@ -16,20 +16,41 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "sigma against m1 (Fig. 10, sigma.png) and what the firmware's commit check says. "
         "Writes design.json and sigma.png to --out.",
     )
-    p.add_argument("--from", dest="source", type=Path, default=None, metavar="IDENTIFY_JSON",
-                   help="a model fitted by `pneubench identify` (default: eq. 53)")  # fmt: skip
-    p.add_argument("--fit", default="integrator_lag", metavar="NAME",
-                   help="which fitted model of --from (default integrator_lag)")  # fmt: skip
-    p.add_argument("--amplitude", type=float, default=None, metavar="V",
-                   help="which amplitude's fit of --from (default the first)")  # fmt: skip
+    p.add_argument(
+        "--from",
+        dest="source",
+        type=Path,
+        default=None,
+        metavar="IDENTIFY_JSON",
+        help="a model fitted by `pneubench identify` (default: eq. 53)",
+    )
+    p.add_argument(
+        "--fit",
+        default="integrator_lag",
+        metavar="NAME",
+        help="which fitted model of --from (default integrator_lag)",
+    )
+    p.add_argument(
+        "--amplitude",
+        type=float,
+        default=None,
+        metavar="V",
+        help="which amplitude's fit of --from (default the first)",
+    )
     p.add_argument("--m0", type=float, default=60.0, help="ILC gain m0 [V/m] (default 60)")
     p.add_argument("--m1", type=float, default=60.0, help="ILC gain m1 [V/m] (default 60)")
     p.add_argument("--alpha", type=float, default=0.25, help="forgetting factor (default 0.25)")
-    p.add_argument("--u-max", type=float, default=12.0, metavar="V",
-                   help="valve saturation [V] (default 12)")  # fmt: skip
+    p.add_argument(
+        "--u-max", type=float, default=12.0, metavar="V", help="valve saturation [V] (default 12)"
+    )
     p.add_argument("--n", type=int, default=4, help="size of the lifted plant shown (default 4)")
-    p.add_argument("--out", type=Path, default=Path("runs/design"), metavar="DIR",
-                   help="output directory (default runs/design)")  # fmt: skip
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("runs/design"),
+        metavar="DIR",
+        help="output directory (default runs/design)",
+    )
     p.add_argument("--quiet", action="store_true", help="print nothing")
     p.set_defaults(func=_do_design)
 
@@ -82,27 +103,37 @@ def _print(r: dict) -> None:
     p = np.asarray(r["lifted_plant"]) / m["p1_m_per_v"]
     for row in p:
         print("   " + " ".join(f"{v:8.5f}" for v in row))
-    print(f"gains: m0 = {g['m0_v_per_m']:g} V/m, m1 = {g['m1_v_per_m']:g} V/m, "
-          f"alpha = {g['alpha']:g}, u_max = {g['u_max_v']:g} V")  # fmt: skip
+    print(
+        f"gains: m0 = {g['m0_v_per_m']:g} V/m, m1 = {g['m1_v_per_m']:g} V/m, "
+        f"alpha = {g['alpha']:g}, u_max = {g['u_max_v']:g} V"
+    )
     c = r["conditions"]
     yes = {True: "ok", False: "BROKEN"}
     print(f"rho(I - MP)        = {r['rho']:.4f}   (< 1: {yes[c['rho_lt_1']]})")
-    print(f"sigma((I - MP)/2)  = {r['sigma']:.4f}   (< 1: {yes[c['sigma_lt_1']]}; "
-          f"eq. 57 as printed (Frobenius): {r['sigma_frobenius_as_printed']:.4f})")  # fmt: skip
+    print(
+        f"sigma((I - MP)/2)  = {r['sigma']:.4f}   (< 1: {yes[c['sigma_lt_1']]}; "
+        f"eq. 57 as printed (Frobenius): {r['sigma_frobenius_as_printed']:.4f})"
+    )
     sat = r["saturation_gain_v_per_m"]
     print(f"saturation bound   |m0|, |m1| <= {sat:g} V/m   ({yes[c['saturation']]})")
     lo, hi = r["m0_rho_interval"] or (float("nan"), float("nan"))
-    print(f"m0 with rho < 1: ({lo:g}, {hi:.6g}) V/m; within the saturation bound: "
-          f"({max(lo, -sat):g}, {min(hi, sat):g}]")  # fmt: skip
+    print(
+        f"m0 with rho < 1: ({lo:g}, {hi:.6g}) V/m; within the saturation bound: "
+        f"({max(lo, -sat):g}, {min(hi, sat):g}]"
+    )
     m1 = r["m1_sigma_interval"]
     if m1 is None:
         print(f"m1 with sigma < 1 at m0 = {g['m0_v_per_m']:g}: none")
     else:
-        print(f"m1 with sigma < 1 at m0 = {g['m0_v_per_m']:g}: ({m1[0]:.6g}, {m1[1]:.6g}) V/m; "
-              f"within saturation: [{max(m1[0], -sat):g}, {min(m1[1], sat):g}]")  # fmt: skip
+        print(
+            f"m1 with sigma < 1 at m0 = {g['m0_v_per_m']:g}: ({m1[0]:.6g}, {m1[1]:.6g}) V/m; "
+            f"within saturation: [{max(m1[0], -sat):g}, {min(m1[1], sat):g}]"
+        )
     fw = r["firmware"]
     if fw is not None:
-        print("firmware commit check (eq. 53's nominal P): "
-              + ("accepts" if fw["accepted"] else f"REFUSES: {fw['reason']}"))  # fmt: skip
+        print(
+            "firmware commit check (eq. 53's nominal P): "
+            + ("accepts" if fw["accepted"] else f"REFUSES: {fw['reason']}")
+        )
     for w in r["warnings"]:
         print(f"warning: {w}")
