@@ -112,19 +112,28 @@ def run_compare(
     curves: dict[str, dict[str, Any]] = {}
     payloads: dict[str, list[tuple[float, float]]] = {}
     total = len(entries) * len(scenarios)
-    for name in scenarios:
-        base = load(name, duration_s=duration_s)
+    bases = {name: load(name, duration_s=duration_s) for name in scenarios}
+    planned = [
+        (
+            name,
+            entry,
+            base.replace(controller=entry.controller, gains={**base.gains, **entry.gains}),
+        )
+        for name, base in bases.items()
+        for entry in entries
+    ]
+    for _, entry, sc in planned:  # every set checked before anything runs
+        _check_gains(sc, entry)
+    for name, base in bases.items():
         payloads[name] = list(base.payload)
-        for entry in entries:
-            if progress is not None:
-                progress(len(runs), total, f"{name}: {entry.label}")
-            sc = base.replace(controller=entry.controller, gains={**base.gains, **entry.gains})
-            _check_gains(sc, entry)
-            run_dir = out_dir / f"{name}-{_slug(entry.label)}"
-            res = bench_run(BenchOptions(scenario=sc, out_dir=run_dir, plots=False))
-            row, series = _run_row(name, entry, res.metrics_path, res.trace_path)
-            runs.append(row)
-            curves.setdefault(name, {})[entry.label] = series
+    for name, entry, sc in planned:
+        if progress is not None:
+            progress(len(runs), total, f"{name}: {entry.label}")
+        run_dir = out_dir / f"{name}-{_slug(entry.label)}"
+        res = bench_run(BenchOptions(scenario=sc, out_dir=run_dir, plots=False))
+        row, series = _run_row(name, entry, res.metrics_path, res.trace_path)
+        runs.append(row)
+        curves.setdefault(name, {})[entry.label] = series
     if progress is not None:
         progress(total, total, "done")
     from host.figures import plot_compare
