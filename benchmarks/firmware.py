@@ -22,11 +22,17 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from firmware_model import codec, e2e  # noqa: E402
-from firmware_model.controllers import Ilc58, LearningIlc, Pid  # noqa: E402
+from firmware_model.controllers import Ilc58, It2Fuzzy, LearningIlc, Pid, TsObserver  # noqa: E402
 from firmware_model.hal import CanFrame, MemoryDriver  # noqa: E402
 from firmware_model.node import FirmwareNode  # noqa: E402
 from firmware_model.params import Params  # noqa: E402
-from host.float_laws import FloatIlc58, FloatLearningIlc, FloatPid  # noqa: E402
+from host.float_laws import (  # noqa: E402
+    FloatIlc58,
+    FloatIt2Fuzzy,
+    FloatLearningIlc,
+    FloatPid,
+    FloatTsObserver,
+)
 from host.jsonfile import write_json  # noqa: E402
 
 
@@ -50,6 +56,8 @@ def bench_laws(steps: int, repeat: int) -> dict[str, dict[str, float]]:
         ("ilc58", Ilc58(p), FloatIlc58(p), False),
         ("pid", Pid(p), FloatPid(p), False),
         ("learning_ilc", LearningIlc(p), FloatLearningIlc(p), True),
+        ("it2_fuzzy", It2Fuzzy(p), FloatIt2Fuzzy(p), False),
+        ("ts_observer", TsObserver(p), FloatTsObserver(p), False),
     ]:
         if learning:
 

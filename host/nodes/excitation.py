@@ -14,39 +14,21 @@ from collections.abc import Sequence
 import can
 
 import dbc
-from dbc import e2e
-from dbc.codec import codec
+from host.nodes.cyclic import CyclicSender
 
 
-class ExcitationSender:
+class ExcitationSender(CyclicSender):
     """Sends ``volts[k]`` as EXCITATION at tick ``k`` (nothing where it is NaN or past the end)."""
 
     def __init__(self, bus: can.BusABC, volts: Sequence[float]) -> None:
-        self.bus = bus
+        super().__init__(bus, dbc.EXCITATION_ID)
         self.volts = volts
-        self._codec = codec(dbc.EXCITATION_ID)
-        self._data_id = dbc.e2e_data_id(dbc.EXCITATION_ID)
-        self._counter = 0
-        self.sent = 0
-        self.send_errors = 0
 
     def send(self, k: int, t_s: float) -> can.Message | None:
         if k >= len(self.volts) or math.isnan(self.volts[k]):
             return None
+        volts = float(self.volts[k])
         data = bytearray(
-            self._codec.encode(
-                {"Crc": 0, "AliveCounter": 0, "ExcitationVoltage": float(self.volts[k])}
-            )
+            self._codec.encode({"Crc": 0, "AliveCounter": 0, "ExcitationVoltage": volts})
         )
-        e2e.protect(self._data_id, data, self._counter)
-        self._counter = (self._counter + 1) & 0x0F
-        msg = can.Message(
-            timestamp=t_s, arbitration_id=dbc.EXCITATION_ID, data=data, is_extended_id=False
-        )
-        try:
-            self.bus.send(msg)
-        except can.CanError:
-            self.send_errors += 1
-            return None
-        self.sent += 1
-        return msg
+        return self.send_data(data, t_s)

@@ -10,13 +10,12 @@ from __future__ import annotations
 import can
 
 import dbc
-from dbc import e2e
-from dbc.codec import codec
 from dbc.enums import CONTROLLER_NAMES
+from host.nodes.cyclic import CyclicSender
 from host.scenario import Scenario
 
 
-class SetpointSender:
+class SetpointSender(CyclicSender):
     """Sends the scenario's SETPOINT frames on ``bus``.
 
     ``send(k, t_s)`` sends tick ``k``'s frame stamped ``t_s`` and returns it
@@ -24,15 +23,10 @@ class SetpointSender:
     """
 
     def __init__(self, bus: can.BusABC, scenario: Scenario) -> None:
-        self.bus = bus
+        super().__init__(bus, dbc.SETPOINT_ID)
         self.scenario = scenario
-        self._codec = codec(dbc.SETPOINT_ID)
-        self._data_id = dbc.e2e_data_id(dbc.SETPOINT_ID)
         self._controller = CONTROLLER_NAMES[scenario.controller]
         self._trial_starts = frozenset(scenario.trial_starts)
-        self._counter = 0
-        self.sent = 0
-        self.send_errors = 0
 
     def send(self, k: int, t_s: float, *, enable: bool = True) -> can.Message | None:
         data = bytearray(
@@ -48,15 +42,4 @@ class SetpointSender:
                 strict=False,
             )
         )
-        e2e.protect(self._data_id, data, self._counter)
-        self._counter = (self._counter + 1) & 0x0F
-        msg = can.Message(
-            timestamp=t_s, arbitration_id=dbc.SETPOINT_ID, data=data, is_extended_id=False
-        )
-        try:
-            self.bus.send(msg)
-        except can.CanError:
-            self.send_errors += 1
-            return None
-        self.sent += 1
-        return msg
+        return self.send_data(data, t_s)
