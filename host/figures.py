@@ -61,11 +61,10 @@ def plot_compare(
     return paths
 
 
-def plot_sigma(result: dict[str, Any], out_dir: Path, *, m1_span: float | None = None) -> Path:
-    """Fig. 10: sigma((I - MP)/2) against m1 at the design's m0, within the saturation bound.
-
-    Also drawn: eq. 57's printed (Frobenius) sigma, the limit 1, and the gains given.
-    """
+def plot_sigma(result: dict[str, Any], out_dir: Path) -> Path:
+    """Fig. 10: sigma((I - MP)/2) against m1, within the saturation bound (left, as the
+    paper draws it) and out to where sigma reaches 1 (right, with eq. 57's printed
+    Frobenius value and the limit 1); the gains given are marked."""
     import numpy as np
 
     from host import design
@@ -74,23 +73,31 @@ def plot_sigma(result: dict[str, Any], out_dir: Path, *, m1_span: float | None =
     model = result["model"]
     p1, p2 = model["p1_m_per_v"], model["p2_m_per_v"]
     g = result["gains"]
-    span = m1_span if m1_span is not None else result["saturation_gain_v_per_m"]
+    sat = result["saturation_gain_v_per_m"]
+    wide = result["m1_sigma_interval"]
+    span = 1.2 * max(abs(wide[0]), abs(wide[1])) if wide else 10 * sat
+    m0s = sorted({g["m0_v_per_m"], sat / 2, sat / 6})
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    for ax, lim in ((axes[0], sat), (axes[1], span)):
+        m1 = np.linspace(-lim, lim, 241)
+        for i, m0 in enumerate(m0s):
+            ax.plot(
+                m1, [design.sigma(m0, x, p1, p2) for x in m1], f"C{i}", label=f"m0 = {m0:g} V/m"
+            )
+        ax.plot([g["m1_v_per_m"]], [result["sigma"]], "ko",
+                label=f"given: sigma = {result['sigma']:.3f}")  # fmt: skip
+        ax.set_xlabel("m1 [V/m]")
+        ax.grid(True, alpha=0.3)
     m1 = np.linspace(-span, span, 241)
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for i, m0 in enumerate(sorted({g["m0_v_per_m"], span / 2, span / 6})):
-        ax.plot(m1, [design.sigma(m0, x, p1, p2) for x in m1], f"C{i}", label=f"m0 = {m0:g} V/m")
-        if m0 == g["m0_v_per_m"]:
-            ax.plot(m1, [design.sigma_frobenius(m0, x, p1, p2) for x in m1], f"C{i}--",
-                    lw=0.9, label=f"eq. 57 as printed (Frobenius), m0 = {m0:g}")  # fmt: skip
-    ax.plot(
-        [g["m1_v_per_m"]], [result["sigma"]], "ko", label=f"given: sigma = {result['sigma']:.3f}"
-    )
-    ax.axhline(1.0, color="C3", lw=1.0, label="sigma = 1 (eq. 52)")
-    ax.set_xlabel("m1 [V/m]")
-    ax.set_ylabel("sigma((I - MP)/2)")
-    ax.set_title(f"Fig. 10: sigma against m1 ({model['name']}, P1 = {p1:.4g} m/V)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    axes[1].plot(m1, [design.sigma_frobenius(g["m0_v_per_m"], x, p1, p2) for x in m1], "k--",
+                 lw=0.9, label="eq. 57 as printed (Frobenius)")  # fmt: skip
+    axes[1].axhline(1.0, color="C3", lw=1.0, label="sigma = 1 (eq. 52)")
+    axes[1].axvspan(-sat, sat, color="C2", alpha=0.15, label="saturation bound")
+    axes[0].set_ylabel("sigma((I - MP)/2)")
+    axes[0].set_title(f"Fig. 10: within the saturation bound (+-{sat:g} V/m)", fontsize=10)
+    axes[1].set_title(f"{model['name']}, P1 = {p1:.4g} m/V: where sigma reaches 1", fontsize=10)
+    axes[0].legend(fontsize=8)
+    axes[1].legend(fontsize=8)
     return _save(fig, out_dir, "sigma.png")
 
 
