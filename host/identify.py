@@ -474,8 +474,11 @@ def _quiet(task: str, fraction: float) -> None:
     pass
 
 
-def margins(est: dict[str, Any], fitted: dict[str, Any] | None, gains: dict[str, int]) -> dict:
-    """Gain and phase margins of the firmware's linear laws on the fit and on the estimate."""
+def margins(
+    est: dict[str, Any], fitted: dict[str, Any] | None, holding: str, gains: dict[str, int]
+) -> dict:
+    """Gain and phase margins of the firmware's linear laws (at their defaults, and the
+    holding loop's law at its gains) on the fit and on the estimate."""
     import warnings
 
     import control
@@ -486,11 +489,11 @@ def margins(est: dict[str, Any], fitted: dict[str, Any] | None, gains: dict[str,
     good = est["good"]
     w, g = est["omega_rad_s"][good], est["g"][good]
     out: dict[str, Any] = {}
-    for law, params in (
-        *((name, Params()) for name in LINEAR_LAWS),
-        ("holding_loop", Params(**gains)),
-    ):
-        c = law_tf("pid" if law == "holding_loop" else law, params)
+    laws = [(name, name, Params()) for name in LINEAR_LAWS]
+    if holding in LINEAR_LAWS:
+        laws.append(("holding_loop", holding, Params(**gains)))
+    for law, form, params in laws:
+        c = law_tf(form, params)
         row: dict[str, Any] = {}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -537,6 +540,11 @@ class Setup:
     coherence_min: float = 0.9
     noise_seed: int = 7
 
+    @property
+    def holding_gains(self) -> dict[str, float]:
+        """The holding loop's parameters: as given, else P-only 20 V/m (DEFAULT_GAINS)."""
+        return DEFAULT_GAINS if self.gains is None else self.gains
+
 
 def run_one(
     exp: Experiment, setup: Setup, out_dir: Path, progress: Progress | None = None
@@ -547,7 +555,7 @@ def run_one(
     from host.trace import read
     from sim_bridge.testplant import LinearPlant, NoisyPosition
 
-    sc = scenario(exp, setup.controller, setup.gains or DEFAULT_GAINS, setup.plant or {})
+    sc = scenario(exp, setup.controller, setup.holding_gains, setup.plant or {})
     plant: Any = None
     if setup.linear_plant is not None:
         plant = LinearPlant(*setup.linear_plant, position_m=exp.position_m)
@@ -609,7 +617,7 @@ def run_one(
         else None,
         "plant_response": beside,
         "truth": truth,
-        "margins": margins(est, fits["integrator_lag"], raw_gains),
+        "margins": margins(est, fits["integrator_lag"], setup.controller, raw_gains),
     }
 
 
@@ -649,7 +657,7 @@ def identify(
     if not experiments:
         raise ValueError("no amplitude to identify at")
     for exp in experiments:  # every design checked before anything runs
-        sc = scenario(exp, setup.controller, setup.gains or DEFAULT_GAINS, setup.plant or {})
+        sc = scenario(exp, setup.controller, setup.holding_gains, setup.plant or {})
         exp.check(initial_params(sc).exc_limit_mv / 1000)
     if not 0 < setup.coherence_min < 1:
         raise ValueError(f"--coherence-min must be in (0, 1), got {setup.coherence_min:g}")
@@ -669,7 +677,7 @@ def identify(
         "version": 1,
         "experiment": common,
         "holding_controller": setup.controller,
-        "holding_gains": setup.gains or DEFAULT_GAINS,
+        "holding_gains": setup.holding_gains,
         "plant": "linear test plant K / (s (tau s + 1))"
         if setup.linear_plant is not None
         else "the bench's plant (sim_bridge.plant.Plant)",

@@ -131,7 +131,7 @@ def _do_identify(args: argparse.Namespace) -> int:
         )
     if len(args.band) != 2:
         raise ValueError(f"--band takes LO,HI in Hz, got {args.band}")
-    gains = dict(DEFAULT_GAINS) if args.controller == "pid" else {}
+    gains: dict = dict(DEFAULT_GAINS) if args.controller == "pid" else {}
     gains.update(parse_overrides(args.gains))
     out: Path = args.out
     if out.exists() and not out.is_dir():
