@@ -21,7 +21,6 @@ from typing import Any
 
 from dbc.enums import CONTROLLER_NAMES, NodeState
 from firmware_model.params import Params
-from host.summary import PAPER_TABLE2, PAPER_TABLE3_ISE
 
 PAPER_SCENARIOS = ("paper-tracking", "paper-disturbance")
 DEFAULT_CONTROLLERS = ("ilc", "pid", "it2_fuzzy", "ts_observer")
@@ -230,6 +229,8 @@ def _run_row(
 
 
 def _table2(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    from host.summary import PAPER_TABLE2
+
     rows = []
     for r in runs:
         if r["scenario"] != "paper-tracking":
@@ -258,6 +259,8 @@ def _table2(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def _table3(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    from host.summary import PAPER_TABLE3_ISE
+
     return [
         {
             "label": r["label"],

@@ -16,7 +16,7 @@ def _floats(text: str) -> list[float]:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    from host.identify import KINDS, Experiment
+    from host.experiment import KINDS, Experiment
 
     d = Experiment()
     p = subparsers.add_parser(
@@ -123,7 +123,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def _do_identify(args: argparse.Namespace) -> int:
     from dbc.enums import CONTROLLER_NAMES
     from host.commands.plant import parse_overrides
-    from host.identify import DEFAULT_GAINS, Experiment, Setup, identify
+    from host.experiment import DEFAULT_GAINS, Experiment, Setup
+    from host.identify import identify
 
     if args.controller not in CONTROLLER_NAMES:
         raise ValueError(
