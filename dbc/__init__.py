@@ -55,6 +55,7 @@ def _frame_id(name: str) -> int:
 PLANT_FEEDBACK_ID = _frame_id("PLANT_FEEDBACK")
 VALVE_COMMAND_ID = _frame_id("VALVE_COMMAND")
 SETPOINT_ID = _frame_id("SETPOINT")
+EXCITATION_ID = _frame_id("EXCITATION")
 CONTROLLER_STATUS_ID = _frame_id("CONTROLLER_STATUS")
 CONTROLLER_TIMING_ID = _frame_id("CONTROLLER_TIMING")
 EXPERIMENT_ID = _frame_id("EXPERIMENT")
@@ -77,10 +78,9 @@ def _period_s() -> float:
 PERIOD_S: float = _period_s()
 """The control period (s): GenMsgCycleTime of the control frames (10 ms)."""
 
-PERIODIC_IDS: tuple[int, ...] = tuple(
-    int(m.frame_id) for m in load().messages if m.cycle_time == round(PERIOD_S * 1000)
-)
-"""Every frame sent once per control period: the control frames and EXPERIMENT."""
+PERIODIC_IDS: tuple[int, ...] = (*CONTROL_FRAME_IDS, EXPERIMENT_ID)
+"""The frames every run sends once per control period: the control frames and EXPERIMENT
+(EXCITATION is cyclic too, but only while ``pneubench identify`` runs)."""
 
 
 def e2e_data_id(frame_id: int) -> int:

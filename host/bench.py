@@ -33,7 +33,7 @@ import os
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,6 +50,7 @@ from host.clock import SimClock, WallClock
 from host.firmware_hal import PythonCanDriver
 from host.jsonfile import write_json
 from host.nodes.calibrator import GainPusher
+from host.nodes.excitation import ExcitationSender
 from host.nodes.firmware import firmware_summary
 from host.nodes.recorder import FrameRecorder
 from host.nodes.sender import HostSender
@@ -83,6 +84,10 @@ class BenchOptions:
     """Unix time of tick 0 that the trace's timestamps count from (``pneubench run`` gives
     the run's start, whole seconds, so a trace's header carries the day it was made).
     Traces of the same scenario with the same epoch are byte-identical."""
+    excitation: Sequence[float] | None = None
+    """Identification: EXCITATION voltage per tick (NaN: no frame), sent after SETPOINT."""
+    plant: Any | None = None
+    """A plant with Plant's output()/step() (a test plant); None: Plant(scenario's [plant])."""
 
 
 @dataclass
@@ -139,11 +144,16 @@ def run(opts: BenchOptions) -> BenchResult:
         writer = open_writer(trace_path)
         sender = HostSender(host_bus, sc)
         recorder = FrameRecorder(host_bus, writer)
+        plant = opts.plant if opts.plant is not None else Plant(plant_params)
         bridge = BridgeNode(
             plant_bus,
-            Plant(plant_params),
+            plant,
             payload_kg=sc.payload_at,
             scenario_hash=scenario_hash(sc),
+            io_params=plant_params,
+        )
+        exciter = (
+            ExcitationSender(host_bus, opts.excitation) if opts.excitation is not None else None
         )
         firmware = FirmwareNode(PythonCanDriver(fw_bus), params=cal.active(), calibration=cal)
         if use_xcp:
@@ -177,6 +187,9 @@ def run(opts: BenchOptions) -> BenchResult:
                 # wall time (from the run's start) at which the host sent or recorded them
                 stamp = epoch + (clock.now() if clock.realtime else t)
                 recorder.own(sender.send(k, stamp), stamp)
+                if exciter is not None:
+                    sent = exciter.send(k, stamp)
+                    recorder.own([sent] if sent is not None else [], stamp)
                 bridge.tick(t)
                 firmware.tick()
                 recorder.collect(

@@ -72,7 +72,7 @@ class ProcessOptions:
     kills: list[tuple[str, float]] = field(default_factory=list)
     """(node, scenario time s): SIGKILL that node then."""
     config_context: str | None = None
-    startup_s: float = 2.0
+    startup_s: float = 3.0
     """Time allowed for every node to start before scenario time 0."""
     announce_bus: bool = True
     """Say on stderr which bus the nodes share (to join it with `pneubench gains`, a monitor)."""

@@ -33,6 +33,7 @@ import dbc
 from dbc import e2e
 from dbc.codec import codec
 from dbc.experiment import ExperimentListener
+from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant, PlantOutput
 from sim_bridge.sensor import PositionSensor
 
@@ -57,6 +58,9 @@ class BridgeNode:
         the host's EXPERIMENT_INFO.
     on_mismatch : callable(str), optional
         Called once with a one-line message when the host runs another scenario.
+    io_params : PlantParams, optional
+        The sensor and valve-input options (and the initial position); the
+        plant's own parameters if it has them (a test plant may not).
     """
 
     def __init__(
@@ -67,6 +71,7 @@ class BridgeNode:
         payload_kg: Callable[[float], float] | None = None,
         scenario_hash: int | None = None,
         on_mismatch: Callable[[str], None] | None = None,
+        io_params: PlantParams | None = None,
     ) -> None:
         self.bus = bus
         self.plant = plant
@@ -74,13 +79,14 @@ class BridgeNode:
         self.scenario_hash = scenario_hash
         self.on_mismatch = on_mismatch
         self.listener = ExperimentListener()
-        self.sensor = PositionSensor(plant.params)
-        self.valve_offset_v = plant.params.valve_offset_v
+        io = io_params if io_params is not None else getattr(plant, "params", PlantParams())
+        self.sensor = PositionSensor(io)
+        self.valve_offset_v = io.valve_offset_v
         self.payload_source = "own profile" if payload_kg is not None else "plant parameters"
         own = f"0x{scenario_hash:08X}" if scenario_hash is not None else None
         self.experiment: dict[str, object] = {"own_hash": own}
         """What the node knows of the host's experiment: hashes and whether they match."""
-        self.position_reported_m = plant.params.initial_position_m
+        self.position_reported_m = io.initial_position_m
         self._fb = codec(dbc.PLANT_FEEDBACK_ID)
         self._cmd = codec(dbc.VALVE_COMMAND_ID)
         self._fb_data_id = dbc.e2e_data_id(dbc.PLANT_FEEDBACK_ID)

@@ -17,6 +17,7 @@ def test_loads_in_strict_mode() -> None:
     names = {m.name for m in db.messages}
     assert names == set(CYCLIC) | {
         "CONTROLLER_TIMING",
+        "EXCITATION",
         "EXPERIMENT_INFO",
         "XCP_MASTER",
         "XCP_SLAVE",

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 from pathlib import Path
 
@@ -242,7 +243,7 @@ def test_gains_set_help_lists_every_parameter_with_unit_and_range(capsys) -> Non
     with pytest.raises(SystemExit):
         main(["gains", "set", "--help"])
     out = capsys.readouterr().out
-    assert "ilc_m0              V/m      0 .. 20000" in out and "example:" in out
+    assert re.search(r"^  ilc_m0 +V/m +0 \.\. 20000 +60$", out, re.M) and "example:" in out
 
 
 @pytest.mark.parametrize(

@@ -23,6 +23,9 @@ COMMANDS: tuple[str, ...] = (
     "tune",
     "sweep",
     "a2l",
+    "identify",
+    "design",
+    "compare",
 )
 
 

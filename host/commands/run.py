@@ -121,9 +121,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument(
         "--startup-s",
         type=float,
-        default=2.0,
+        default=3.0,
         metavar="S",
-        help="time the node processes get to start before scenario time 0 (default 2)",
+        help="time the node processes get to start before scenario time 0 (default 3)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
