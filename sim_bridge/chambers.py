@@ -59,8 +59,8 @@ stroke (quasi-static contact)."""
 class ModelConstants(NamedTuple):
     """Every constant of :func:`derivatives`, computed once per parameter set (SI units).
 
-    :func:`derivatives` unpacks them in this order; pass it ``tuple(constants)``:
-    a plain tuple unpacks faster than a NamedTuple.
+    :func:`derivatives` unpacks them in this order; pass it
+    :func:`constants_tuple` of them.
     """
 
     supply_pa: float
@@ -126,6 +126,25 @@ def model_constants(p: PlantParams) -> ModelConstants:
         1.0 / tau if tau > 0.0 else 0.0,
         valve_geometry(p),
     )  # fmt: skip
+
+
+def constants_tuple(constants: ModelConstants) -> tuple:
+    """The constants as :func:`derivatives` and the integrator take them.
+
+    Plain tuples all the way down (the valve geometry too): they unpack faster
+    than NamedTuples in pure Python, and a compiled kernel takes them without
+    inspecting their class.
+    """
+    return tuple(constants[:-1]) + (tuple(constants.valve),)
+
+
+_VALVE = ModelConstants._fields.index("valve")
+
+
+def held_input(s_target: float, inv_m: float, f_gravity: float, c: tuple) -> tuple:
+    """The held input ``u`` of :func:`derivatives` (7 floats), from the spool target (m), 1 /
+    moving mass (1/kg) and gravity force (N) of a period, and the constants ``c``."""
+    return effective_areas(s_target, c[_VALVE]) + (s_target, inv_m, f_gravity)
 
 
 def derivatives(y: Sequence[float], c: tuple, u: tuple, stop: int) -> list[float]:

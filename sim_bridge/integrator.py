@@ -13,11 +13,13 @@
 - rod modes: a rod resting on a stop follows the contact balance
   (:func:`follow_stop`); a free rod beyond a stop whose ringing has died out
   comes to rest on it (:func:`settled_stop`, :func:`keep_air_mass`);
-- :class:`Integrator`: the loop over one held input.
+- :func:`advance`: the loop over one held input; :class:`Integrator` binds
+  it to one parameter set (the pure-Python plant; :mod:`sim_bridge.compiled`
+  is the same loop compiled).
 
-The step functions and the event functions are module-level functions of
-floats and lists (no closures, dicts or exceptions), so that they can also be
-compiled; their ``zip`` calls take no ``strict`` argument for that reason.
+Everything but :class:`Integrator` is a module-level function of floats,
+lists and tuples (no closures, dicts or exceptions), so that it can also be
+compiled; the ``zip`` calls take no ``strict`` argument for that reason.
 """
 
 # ruff: noqa: B905
@@ -25,7 +27,7 @@ compiled; their ``zip`` calls take no ``strict`` argument for that reason.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import NamedTuple
 
 from sim_bridge.chambers import (
@@ -40,11 +42,14 @@ from sim_bridge.chambers import (
     ModelConstants,
     V,
     X,
+    constants_tuple,
     derivatives,
+    held_input,
 )
 
-Derivatives = Callable[[Sequence[float], tuple, tuple, int], list[float]]
-"""``f(y, c, u, stop)``, as :func:`sim_bridge.chambers.derivatives`."""
+BS32, DP54 = 0, 1
+"""The embedded Runge-Kutta pairs: Bogacki-Shampine 3(2), Dormand-Prince 5(4)."""
+PAIRS = {"bs32": BS32, "dp54": DP54}
 
 N_CONTROLLED = M_IN_A
 """The states before the valve-mass bookkeeping are error-controlled: x, v, p_A, p_B, T_A, T_B,
@@ -92,9 +97,9 @@ _LIFT_OFF_OVERSHOOT_S = 5e-6
 
 # ---------------------------------------------------------------------- steps
 def bs32_step(
-    f: Derivatives, y: list[float], k1: list[float], h: float, c: tuple, u: tuple, stop: int
+    y: list[float], k1: list[float], h: float, c: tuple, u: tuple, stop: int
 ) -> tuple[bool, list[float], list[float], list[float]]:
-    """One Bogacki-Shampine 3(2) step of size ``h`` from ``y``, ``k1 = f(y, c, u, stop)``.
+    """One Bogacki-Shampine 3(2) step of size ``h`` from ``y``, ``k1 = derivatives(y, c, u, stop)``.
 
     Returns ``(ok, y_new, f(y_new), error)``, ``error`` the difference of the
     3rd- and 2nd-order solutions for the :data:`N_CONTROLLED` states.  ``ok``
@@ -105,16 +110,16 @@ def bs32_step(
     y2 = [a + h2 * b for a, b in zip(y, k1)]
     if y2[P_A] <= 0.0 or y2[P_B] <= 0.0 or y2[T_A] <= 0.0 or y2[T_B] <= 0.0:
         return False, y, k1, k1
-    k2 = f(y2, c, u, stop)
+    k2 = derivatives(y2, c, u, stop)
     h3 = h * 0.75
     y3 = [a + h3 * b for a, b in zip(y, k2)]
     if y3[P_A] <= 0.0 or y3[P_B] <= 0.0 or y3[T_A] <= 0.0 or y3[T_B] <= 0.0:
         return False, y, k1, k1
-    k3 = f(y3, c, u, stop)
+    k3 = derivatives(y3, c, u, stop)
     yn = [a + h * (2 / 9 * b + 1 / 3 * q + 4 / 9 * r) for a, b, q, r in zip(y, k1, k2, k3)]
     if yn[P_A] <= 0.0 or yn[P_B] <= 0.0 or yn[T_A] <= 0.0 or yn[T_B] <= 0.0:
         return False, y, k1, k1
-    k4 = f(yn, c, u, stop)
+    k4 = derivatives(yn, c, u, stop)
     err = [
         h * (-5 / 72 * a + 1 / 12 * b + 1 / 9 * q - 1 / 8 * r)
         for a, b, q, r in zip(k1[:N_CONTROLLED], k2, k3, k4)
@@ -123,9 +128,9 @@ def bs32_step(
 
 
 def dp54_step(
-    f: Derivatives, y: list[float], k1: list[float], h: float, c: tuple, u: tuple, stop: int
+    y: list[float], k1: list[float], h: float, c: tuple, u: tuple, stop: int
 ) -> tuple[bool, list[float], list[float], list[float]]:
-    """One Dormand-Prince 5(4) step of size ``h`` from ``y``, ``k1 = f(y, c, u, stop)``.
+    """One Dormand-Prince 5(4) step of size ``h`` from ``y``, ``k1 = derivatives(y, c, u, stop)``.
 
     Returns ``(ok, y_new, f(y_new), error)`` as :func:`bs32_step` (5th- minus
     4th-order solution).
@@ -134,36 +139,36 @@ def dp54_step(
     y2 = [a + h2 * b for a, b in zip(y, k1)]
     if y2[P_A] <= 0.0 or y2[P_B] <= 0.0 or y2[T_A] <= 0.0 or y2[T_B] <= 0.0:
         return False, y, k1, k1
-    k2 = f(y2, c, u, stop)
+    k2 = derivatives(y2, c, u, stop)
     y3 = [a + h * (_A31 * b + _A32 * q) for a, b, q in zip(y, k1, k2)]
     if y3[P_A] <= 0.0 or y3[P_B] <= 0.0 or y3[T_A] <= 0.0 or y3[T_B] <= 0.0:
         return False, y, k1, k1
-    k3 = f(y3, c, u, stop)
+    k3 = derivatives(y3, c, u, stop)
     y4 = [a + h * (_A41 * b + _A42 * q + _A43 * r) for a, b, q, r in zip(y, k1, k2, k3)]
     if y4[P_A] <= 0.0 or y4[P_B] <= 0.0 or y4[T_A] <= 0.0 or y4[T_B] <= 0.0:
         return False, y, k1, k1
-    k4 = f(y4, c, u, stop)
+    k4 = derivatives(y4, c, u, stop)
     y5 = [
         a + h * (_A51 * b + _A52 * q + _A53 * r + _A54 * s)
         for a, b, q, r, s in zip(y, k1, k2, k3, k4)
     ]
     if y5[P_A] <= 0.0 or y5[P_B] <= 0.0 or y5[T_A] <= 0.0 or y5[T_B] <= 0.0:
         return False, y, k1, k1
-    k5 = f(y5, c, u, stop)
+    k5 = derivatives(y5, c, u, stop)
     y6 = [
         a + h * (_A61 * b + _A62 * q + _A63 * r + _A64 * s + _A65 * w)
         for a, b, q, r, s, w in zip(y, k1, k2, k3, k4, k5)
     ]
     if y6[P_A] <= 0.0 or y6[P_B] <= 0.0 or y6[T_A] <= 0.0 or y6[T_B] <= 0.0:
         return False, y, k1, k1
-    k6 = f(y6, c, u, stop)
+    k6 = derivatives(y6, c, u, stop)
     yn = [
         a + h * (_B1 * b + _B3 * r + _B4 * s + _B5 * w + _B6 * z)
         for a, b, r, s, w, z in zip(y, k1, k3, k4, k5, k6)
     ]
     if yn[P_A] <= 0.0 or yn[P_B] <= 0.0 or yn[T_A] <= 0.0 or yn[T_B] <= 0.0:
         return False, y, k1, k1
-    k7 = f(yn, c, u, stop)
+    k7 = derivatives(yn, c, u, stop)
     err = [
         h * (_E1 * b + _E3 * r + _E4 * s + _E5 * w + _E6 * z + _E7 * q)
         for b, r, s, w, z, q in zip(k1[:N_CONTROLLED], k3, k4, k5, k6, k7)
@@ -277,8 +282,9 @@ def settled_stop(
     side = ON_RETRACTED_STOP if x < 0.0 else ON_EXTENDED_STOP
     x_rest = (0.0 if side == ON_RETRACTED_STOP else stroke) + load / k_stop
     if (side == ON_RETRACTED_STOP and load < 0.0) or (side == ON_EXTENDED_STOP and load > 0.0):
+        dx = x - x_rest
         dv = v / omega
-        if (x - x_rest) ** 2 + dv * dv < tol2:
+        if dx * dx + dv * dv < tol2:
             return side, x_rest
     return FREE, x_rest
 
@@ -296,8 +302,17 @@ def keep_air_mass(
 
 
 # ---------------------------------------------------------------------- the loop
+_STROKE = ModelConstants._fields.index("stroke_m")
+_AREA = ModelConstants._fields.index("piston_area_m2")
+_DAMPING = ModelConstants._fields.index("viscous_damping_n_s_m")
+_K_STOP = ModelConstants._fields.index("stop_stiffness_n_m")
+_VOLUME_A0 = ModelConstants._fields.index("volume_a0_m3")
+_VOLUME_B0 = ModelConstants._fields.index("volume_b0_m3")
+"""Positions of the rod's constants in the constants tuple."""
+
+
 class Advance(NamedTuple):
-    """What :meth:`Integrator.advance` returns."""
+    """What :func:`advance` returns."""
 
     y: list[float]
     """State at the end."""
@@ -312,13 +327,122 @@ class Advance(NamedTuple):
     accepted: int
     rejected: int
     """Steps accepted and rejected (retries for events included)."""
-    collapsed_at_s: float | None
-    """Time into the held input at which the step size collapsed (the other fields are then
-    meaningless), or None."""
+    collapsed: bool
+    """The step size collapsed (the fields above are then meaningless)."""
+    t_s: float
+    """Time into the held input reached: its duration, or where the step size collapsed (s)."""
+
+
+def advance(
+    pair: int, y: list[float], dydt: list[float], h: float, duration_s: float, stop: int,
+    u: tuple, c: tuple, atol: tuple, rtol: float, clamp_tolerance_m: float,
+) -> Advance:  # fmt: skip
+    """Integrate ``y`` over ``duration_s`` with the input ``u`` held.
+
+    Parameters
+    ----------
+    pair : :data:`BS32` or :data:`DP54`
+        The Runge-Kutta pair (:func:`bs32_step`, :func:`dp54_step`).
+    y, dydt : lists of N_STATES floats
+        The state and ``f(y)`` in mode ``stop``; ``y`` is not modified.
+    h : float > 0
+        The first step size to try (s).
+    u, c : tuples
+        The held input and the constants, as for
+        :func:`~sim_bridge.chambers.derivatives`.
+    atol : tuple of N_CONTROLLED floats > 0; rtol : float > 0
+        Tolerances of the step-size control.
+    clamp_tolerance_m : float > 0
+        A free rod beyond a stop comes to rest on it once its ringing is below this (m).
+
+    A step is clipped to the end of the held input, and a clipped step does
+    not shrink the next one.
+    """
+    expo = -1.0 / (5 if pair == DP54 else 3)
+    stroke = c[_STROKE]
+    area = c[_AREA]
+    damping = c[_DAMPING]
+    k_stop = c[_K_STOP]
+    f_gravity = u[6]
+    omega = math.sqrt(k_stop * u[5])
+    tol2 = clamp_tolerance_m * clamp_tolerance_m
+    k1 = dydt
+    contact = stop != FREE or y[X] < 0.0 or y[X] > stroke
+    t = 0.0
+    accepted = rejected = 0
+    pull = 0.0
+    while True:
+        remaining = duration_s - t
+        if remaining <= _END_S:
+            break
+        clipped = h >= remaining
+        hh = remaining if clipped else h
+        if pair == DP54:
+            ok, yn, kn, e = dp54_step(y, k1, hh, c, u, stop)
+        else:
+            ok, yn, kn, e = bs32_step(y, k1, hh, c, u, stop)
+        if not ok:
+            h = hh * _DOMAIN_SHRINK
+            rejected += 1
+        else:
+            err = error_norm(e, y, yn, atol, rtol)
+            if err <= 1.0:
+                if stop == FREE:
+                    retry = impact_retry(hh, y[X], yn[X], stroke)
+                else:
+                    pull = pull_off_force(yn, kn, stop, area, f_gravity, damping)
+                    retry = 0.0
+                    if pull >= 0.0:
+                        pull0 = pull_off_force(y, k1, stop, area, f_gravity, damping)
+                        retry = lift_off_retry(hh, pull0, pull)
+                if retry:
+                    h = retry
+                    rejected += 1
+                    continue
+                h_next = grown_step(hh, err, expo)
+                h = max(h, h_next) if clipped else h_next
+                t += hh
+                accepted += 1
+                y = yn
+                k1 = kn
+                if stop != FREE:
+                    follow_stop(y, kn, stop, area, f_gravity, stroke, k_stop)
+                    if pull >= 0.0:  # the load pulls the rod off the stop
+                        stop = FREE
+                        k1 = derivatives(y, c, u, stop)
+                elif y[X] < 0.0 or y[X] > stroke:
+                    contact = True
+                    stop, k1 = come_to_rest(y, k1, u, c, omega, tol2)
+            else:
+                h = shrunk_step(hh, err, expo)
+                rejected += 1
+        if h < _H_MIN_S:
+            return Advance(y, k1, h, stop, contact, accepted, rejected, True, t)
+    return Advance(y, k1, h, stop, contact, accepted, rejected, False, t)
+
+
+def come_to_rest(
+    y: list[float], dydt: list[float], u: tuple, c: tuple, omega: float, tol2: float
+) -> tuple[int, list[float]]:
+    """A free rod beyond a stop: switch to resting on it if it has settled (in place).
+
+    The rod jumps by less than the clamp tolerance onto its rest position,
+    each chamber keeping its air mass.  Returns the mode and ``f(y)`` in it.
+    """
+    area = c[_AREA]
+    load = (y[P_A] - y[P_B]) * area - u[6]
+    stop, x_rest = settled_stop(y[X], y[V], load, c[_STROKE], c[_K_STOP], omega, tol2)
+    if stop == FREE:
+        return FREE, dydt
+    keep_air_mass(y, x_rest, area, c[_VOLUME_A0], c[_VOLUME_B0])
+    dydt = derivatives(y, c, u, stop)
+    y[X] = x_rest
+    y[V] = dydt[X]
+    return stop, dydt
 
 
 class Integrator:
-    """Integrates the actuator's state over a held input with an embedded Runge-Kutta pair.
+    """The pure-Python integrator: :func:`advance` with one parameter set's constants bound.
 
     Parameters
     ----------
@@ -330,105 +454,24 @@ class Integrator:
         Absolute tolerances of the error-controlled states.
     """
 
+    compiled = False
+
     def __init__(self, constants: ModelConstants, method: str, atol: Sequence[float]) -> None:
-        self._c = tuple(constants)
-        self._step = dp54_step if method == "dp54" else bs32_step
-        self._expo = -1.0 / (5 if method == "dp54" else 3)
+        self._c = constants_tuple(constants)
+        self._pair = PAIRS[method]
         self._atol = tuple(atol)
-        self._stroke = constants.stroke_m
-        self._area = constants.piston_area_m2
-        self._damping = constants.viscous_damping_n_s_m
-        self._k_stop = constants.stop_stiffness_n_m
-        self._volume_a0 = constants.volume_a0_m3
-        self._volume_b0 = constants.volume_b0_m3
 
     def advance(
         self, y: list[float], dydt: list[float] | None, h: float, duration_s: float, stop: int,
-        u: tuple, rtol: float, clamp_tolerance_m: float,
+        s_target: float, inv_m: float, f_gravity: float, rtol: float, clamp_tolerance_m: float,
     ) -> Advance:  # fmt: skip
-        """Integrate ``y`` over ``duration_s`` with the input ``u`` held.
+        """:func:`advance` from ``y`` with the input of :func:`~sim_bridge.chambers.held_input`.
 
-        ``dydt``: ``f(y)`` in mode ``stop`` if known, else None; ``h``: the
-        first step size to try; ``u``: as for :func:`~sim_bridge.chambers.derivatives`.
-        A step is clipped to the end of the held input, and a clipped step
-        does not shrink the next one.  ``y`` is not modified.
+        ``dydt`` is ``f(y)`` in mode ``stop`` if known, else None.
         """
         c = self._c
-        step = self._step
-        expo = self._expo
-        atol = self._atol
-        stroke = self._stroke
-        area = self._area
-        damping = self._damping
-        k_stop = self._k_stop
-        _, _, _, _, _, inv_m, f_gravity = u
-        omega = math.sqrt(k_stop * inv_m)
-        tol2 = clamp_tolerance_m**2
+        u = held_input(s_target, inv_m, f_gravity, c)
         k1 = derivatives(y, c, u, stop) if dydt is None else dydt
-        contact = stop != FREE or y[X] < 0.0 or y[X] > stroke
-        t = 0.0
-        accepted = rejected = 0
-        while True:
-            remaining = duration_s - t
-            if remaining <= _END_S:
-                break
-            clipped = h >= remaining
-            hh = remaining if clipped else h
-            ok, yn, kn, e = step(derivatives, y, k1, hh, c, u, stop)
-            if not ok:
-                h = hh * _DOMAIN_SHRINK
-                rejected += 1
-            else:
-                err = error_norm(e, y, yn, atol, rtol)
-                if err <= 1.0:
-                    if stop == FREE:
-                        retry = impact_retry(hh, y[X], yn[X], stroke)
-                    else:
-                        pull = pull_off_force(yn, kn, stop, area, f_gravity, damping)
-                        retry = 0.0
-                        if pull >= 0.0:
-                            pull0 = pull_off_force(y, k1, stop, area, f_gravity, damping)
-                            retry = lift_off_retry(hh, pull0, pull)
-                    if retry:
-                        h = retry
-                        rejected += 1
-                        continue
-                    h_next = grown_step(hh, err, expo)
-                    h = max(h, h_next) if clipped else h_next
-                    t += hh
-                    accepted += 1
-                    y = yn
-                    k1 = kn
-                    if stop != FREE:
-                        follow_stop(y, kn, stop, area, f_gravity, stroke, k_stop)
-                        if pull >= 0.0:  # the load pulls the rod off the stop
-                            stop = FREE
-                            k1 = derivatives(y, c, u, stop)
-                    elif y[X] < 0.0 or y[X] > stroke:
-                        contact = True
-                        stop, k1 = self._come_to_rest(y, k1, u, f_gravity, omega, tol2)
-                else:
-                    h = shrunk_step(hh, err, expo)
-                    rejected += 1
-            if h < _H_MIN_S:
-                return Advance(y, k1, h, stop, contact, accepted, rejected, t)
-        return Advance(y, k1, h, stop, contact, accepted, rejected, None)
-
-    def _come_to_rest(
-        self, y: list[float], dydt: list[float], u: tuple, f_gravity: float, omega: float,
-        tol2: float,
-    ) -> tuple[int, list[float]]:  # fmt: skip
-        """A free rod beyond a stop: switch to resting on it if it has settled (in place).
-
-        The rod jumps by less than the clamp tolerance onto its rest position,
-        each chamber keeping its air mass.  Returns the mode and ``f(y)`` in it.
-        """
-        load = (y[P_A] - y[P_B]) * self._area - f_gravity
-        stop, x_rest = settled_stop(y[X], y[V], load, self._stroke, self._k_stop, omega, tol2)
-        if stop == FREE:
-            return FREE, dydt
-        keep_air_mass(y, x_rest, self._area, self._volume_a0, self._volume_b0)
-        dydt = derivatives(y, self._c, u, stop)
-        y[X] = x_rest
-        y[V] = dydt[X]
-        return stop, dydt
+        return advance(
+            self._pair, y, k1, h, duration_s, stop, u, c, self._atol, rtol, clamp_tolerance_m
+        )  # fmt: skip

@@ -50,16 +50,20 @@ from sim_bridge.chambers import (
     T_B,
     V,
     X,
+    constants_tuple,
     derivatives,
+    held_input,
     model_constants,
 )
+from sim_bridge.compiled import CompiledIntegrator, CompileUnavailable
 from sim_bridge.integrator import Integrator
 from sim_bridge.params import PlantParams
-from sim_bridge.valve import effective_areas, spool_target_m
+from sim_bridge.valve import spool_target_m
 
 __all__ = [
-    "METHODS", "PERIOD_S", "N_STATES", "X", "V", "P_A", "P_B", "T_A", "T_B", "SPOOL", "M_IN_A",
-    "M_IN_B", "Plant", "PlantInputError", "PlantIntegrationError", "PlantOutput",
+    "IMPLEMENTATIONS", "METHODS", "PERIOD_S", "N_STATES", "X", "V", "P_A", "P_B", "T_A", "T_B",
+    "SPOOL", "M_IN_A", "M_IN_B", "Plant", "PlantInputError", "PlantIntegrationError",
+    "PlantOutput",
 ]  # fmt: skip
 
 PERIOD_S = 0.01
@@ -70,6 +74,7 @@ GenMsgCycleTime), so that the physics does not depend on the CAN database;
 tests/test_protocol_twin.py holds the two equal."""
 
 METHODS = ("dp54", "bs32")
+IMPLEMENTATIONS = ("pure", "compiled", "auto")
 
 
 class PlantInputError(ValueError):
@@ -128,6 +133,14 @@ class Plant:
         A rod pressed against a stop switches to the quasi-static contact
         model once its contact ringing (amplitude about the static
         penetration) is below this (m).
+    implementation : {"pure", "compiled", "auto"}
+        The integrator's code: pure Python (the reference), the same functions
+        compiled with numba (:mod:`sim_bridge.compiled`; raises
+        :class:`~sim_bridge.compiled.CompileUnavailable` where numba cannot
+        run), or compiled where possible and pure Python otherwise.
+
+    Attributes ``implementation`` ("pure" or "compiled": what runs) and
+    ``implementation_note`` (why "auto" runs pure Python, else None).
     """
 
     def __init__(
@@ -138,7 +151,11 @@ class Plant:
         rtol: float = 1e-6,
         atol: Sequence[float] | None = None,
         clamp_tolerance_m: float = 1e-7,
+        implementation: str = "pure",
     ) -> None:
+        if implementation not in IMPLEMENTATIONS:
+            choices = ", ".join(IMPLEMENTATIONS)
+            raise ValueError(f"implementation must be one of {choices}, got {implementation!r}")
         if method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
         if not (math.isfinite(rtol) and rtol > 0.0):
@@ -150,13 +167,28 @@ class Plant:
             raise ValueError(f"atol must be 6 finite numbers > 0, got {atol!r}")
         self.params = params if params is not None else PlantParams()
         self.method = method
-        self.rtol = rtol
+        self.rtol = float(rtol)
         self._atol = atol + (1e-9,)
         self._constants = model_constants(self.params)
-        self._c = tuple(self._constants)
-        self._integrator = Integrator(self._constants, method, self._atol)
-        self.clamp_tolerance_m = clamp_tolerance_m
+        self._c = constants_tuple(self._constants)
+        self._integrator = self._make_integrator(implementation)
+        self.clamp_tolerance_m = float(clamp_tolerance_m)
         self.reset()
+
+    def _make_integrator(self, implementation: str) -> Integrator | CompiledIntegrator:
+        self.implementation = "pure"
+        self.implementation_note: str | None = None
+        if implementation == "pure":
+            return Integrator(self._constants, self.method, self._atol)
+        try:
+            integrator = CompiledIntegrator(self._constants, self.method, self._atol)
+        except CompileUnavailable as exc:
+            if implementation == "compiled":
+                raise
+            self.implementation_note = str(exc)
+            return Integrator(self._constants, self.method, self._atol)
+        self.implementation = "compiled"
+        return integrator
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -229,25 +261,22 @@ class Plant:
     ) -> Callable[[float, Sequence[float]], list[float]]:
         """``f(t, y)`` with the voltage and payload held: for reference solvers (scipy)."""
         voltage_v, payload_kg = self._inputs(voltage_v, payload_kg)
-        s_target, ar, inv_m, fg = self._period_constants(voltage_v, payload_kg)
+        s_target, inv_m, fg = self._period_constants(voltage_v, payload_kg)
         c = self._c
-        u = ar + (s_target, inv_m, fg)
+        u = held_input(s_target, inv_m, fg, c)
 
         def f(t: float, y: Sequence[float]) -> list[float]:
             return derivatives(y, c, u, FREE)
 
         return f
 
-    def _period_constants(
-        self, voltage_v: float, payload_kg: float
-    ) -> tuple[float, tuple[float, float, float, float], float, float]:
-        """Spool target (m), effective areas (m^2), 1 / moving mass (1/kg), gravity force (N)."""
+    def _period_constants(self, voltage_v: float, payload_kg: float) -> tuple[float, float, float]:
+        """Spool target (m), 1 / moving mass (1/kg), gravity force (N)."""
         p = self.params
         s_target = spool_target_m(p, voltage_v)
-        ar = effective_areas(s_target, self._constants.valve)
         mass = p.piston_mass_kg + payload_kg
         fg = mass * p.gravity_m_s2 if p.orientation == "vertical" else 0.0
-        return s_target, ar, 1.0 / mass, fg
+        return s_target, 1.0 / mass, fg
 
     # ------------------------------------------------------------------ stepping
     def step(self, voltage_v: float, payload_kg: float | None = None) -> PlantOutput:
@@ -282,7 +311,7 @@ class Plant:
     def _advance(self, voltage_v: float, payload_kg: float | None, duration: float) -> bool:
         """Integrate over ``duration`` (s) with the inputs held; True if the rod touched a stop."""
         voltage_v, payload_kg = self._inputs(voltage_v, payload_kg)
-        s_target, ar, inv_m, fg = self._period_constants(voltage_v, payload_kg)
+        s_target, inv_m, fg = self._period_constants(voltage_v, payload_kg)
         y = self._y
         if not self.params.spool_time_constant_s and y[SPOOL] != s_target:
             y = y[:]
@@ -293,13 +322,11 @@ class Plant:
             self._stop = FREE
         k1 = self._k1 if self._k1_key == (voltage_v, payload_kg, self._stop) else None
         run = self._integrator.advance(
-            y, k1, self._h, duration, self._stop, ar + (s_target, inv_m, fg), self.rtol,
+            y, k1, self._h, duration, self._stop, s_target, inv_m, fg, self.rtol,
             self.clamp_tolerance_m,
         )  # fmt: skip
-        if run.collapsed_at_s is not None:
-            raise PlantIntegrationError(
-                f"step size collapsed at t = {self.time_s + run.collapsed_at_s} s"
-            )
+        if run.collapsed:
+            raise PlantIntegrationError(f"step size collapsed at t = {self.time_s + run.t_s} s")
         self._h = run.h
         self.steps_accepted += run.accepted
         self.steps_rejected += run.rejected

@@ -15,9 +15,9 @@ from sim_bridge.plant import PERIOD_S, Plant
 
 
 @pytest.fixture
-def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
-    a = can.Bus(interface="virtual", channel="bridge-test", preserve_timestamps=True)
-    b = can.Bus(interface="virtual", channel="bridge-test", preserve_timestamps=True)
+def buses(interface: str) -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    a = can.Bus(interface=interface, channel="bridge-test", preserve_timestamps=True)
+    b = can.Bus(interface=interface, channel="bridge-test", preserve_timestamps=True)
     yield a, b
     a.shutdown()
     b.shutdown()

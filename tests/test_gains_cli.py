@@ -23,7 +23,7 @@ _channels = itertools.count()
 class TickingFirmware:
     """Slave plus a firmware thread that ticks as soon as a commit is pending (no sleeps)."""
 
-    def __init__(self, channel: str) -> None:
+    def __init__(self, interface: str, channel: str) -> None:
         self.cal = Calibration()
         self._pending = threading.Event()
         self._stop = threading.Event()
@@ -35,7 +35,7 @@ class TickingFirmware:
             return res
 
         self.cal.request_commit = request_commit  # type: ignore[method-assign]
-        self.adapter = XcpAdapter(XcpSlave(self.cal), can.Bus(interface="virtual", channel=channel))
+        self.adapter = XcpAdapter(XcpSlave(self.cal), can.Bus(interface=interface, channel=channel))
         self._thread = threading.Thread(target=self._run)
 
     def _run(self) -> None:
@@ -56,10 +56,10 @@ class TickingFirmware:
 
 
 @pytest.fixture
-def fw() -> Iterator[tuple[TickingFirmware, list[str]]]:
+def fw(interface: str) -> Iterator[tuple[TickingFirmware, list[str]]]:
     channel = f"gains-cli-{next(_channels)}"
-    with TickingFirmware(channel) as firmware:
-        yield firmware, ["--interface", "virtual", "--channel", channel, "--timeout", "0.1"]
+    with TickingFirmware(interface, channel) as firmware:
+        yield firmware, ["--interface", interface, "--channel", channel, "--timeout", "0.1"]
 
 
 def test_get_prints_every_parameter(fw, capsys) -> None:

@@ -1,4 +1,8 @@
-"""Physics the plant must obey, and its step interface (sim_bridge.plant)."""
+"""Physics the plant must obey, and its step interface (sim_bridge.plant).
+
+Every test runs twice: on the pure-Python plant (the reference) and on the
+same functions compiled (sim_bridge.compiled).
+"""
 
 from __future__ import annotations
 
@@ -16,6 +20,17 @@ from sim_bridge.valve import Valve as _Model
 
 UM = 1e-6
 DEFAULT = PlantParams()
+
+
+@pytest.fixture(autouse=True, params=["pure", "compiled"])
+def implementation(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Make ``Plant(...)`` in the test build this implementation (and check that it runs it)."""
+    defaults = dict(Plant.__init__.__kwdefaults__)
+    defaults["implementation"] = request.param
+    monkeypatch.setattr(Plant.__init__, "__kwdefaults__", defaults)
+    assert Plant().implementation == request.param  # compiled means compiled: no fallback here
+    return request.param
+
 HORIZONTAL = DEFAULT.replace(orientation="horizontal")
 
 

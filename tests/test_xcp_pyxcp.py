@@ -1,4 +1,4 @@
-"""pyxcp (the real library) against the firmware's XCP slave over python-can's virtual bus."""
+"""pyxcp (the real library) against the firmware's XCP slave over an in-process bus (both kinds)."""
 
 from __future__ import annotations
 
@@ -52,8 +52,9 @@ class LossyBus:
 
 
 @pytest.fixture
-def channel() -> str:
-    return f"xcp-test-{next(_channels)}"
+def channel(interface: str) -> tuple[str, str]:
+    """(interface, channel) of a bus of the test's own."""
+    return interface, f"xcp-test-{next(_channels)}"
 
 
 @pytest.fixture
@@ -62,14 +63,16 @@ def cal() -> Calibration:
 
 
 @pytest.fixture
-def host_bus(channel: str) -> Iterator[can.BusABC]:
-    bus = can.Bus(interface="virtual", channel=channel)
+def host_bus(channel: tuple[str, str]) -> Iterator[can.BusABC]:
+    bus = can.Bus(interface=channel[0], channel=channel[1])
     yield bus
     bus.shutdown()
 
 
-def start(cal: Calibration, channel: str, *, drop=None, locked: bool = True) -> XcpAdapter:
-    bus: can.BusABC = can.Bus(interface="virtual", channel=channel)
+def start(
+    cal: Calibration, channel: tuple[str, str], *, drop=None, locked: bool = True
+) -> XcpAdapter:
+    bus: can.BusABC = can.Bus(interface=channel[0], channel=channel[1])
     if drop is not None:
         bus = LossyBus(bus, drop)  # type: ignore[assignment]
     adapter = XcpAdapter(XcpSlave(cal, locked=locked), bus)
@@ -78,7 +81,7 @@ def start(cal: Calibration, channel: str, *, drop=None, locked: bool = True) -> 
 
 
 @pytest.fixture
-def slave(cal: Calibration, channel: str) -> Iterator[XcpAdapter]:
+def slave(cal: Calibration, channel: tuple[str, str]) -> Iterator[XcpAdapter]:
     adapter = start(cal, channel)
     yield adapter
     adapter.stop()
@@ -147,7 +150,7 @@ def test_locked_write_is_rejected_without_the_key(slave, host_bus, cal) -> None:
 def test_download_without_unlock_answers_access_locked(slave, host_bus, cal, channel) -> None:
     from pyxcp.master import Master
 
-    monitor = can.Bus(interface="virtual", channel=channel)
+    monitor = can.Bus(interface=channel[0], channel=channel[1])
     try:
         master = Master(
             "can",
@@ -275,7 +278,7 @@ def test_store_writes_the_nvm_file(cal, channel, host_bus, tmp_path) -> None:
 
     path = tmp_path / "cal.nvm"
     adapter = XcpAdapter(
-        XcpSlave(cal), can.Bus(interface="virtual", channel=channel), nvm_path=path
+        XcpSlave(cal), can.Bus(interface=channel[0], channel=channel[1]), nvm_path=path
     )
     adapter.start()
     try:

@@ -1,0 +1,182 @@
+"""The plant's integrator compiled with numba: the same functions as the pure-Python plant.
+
+One source: the physics is the module-level functions of :mod:`sim_bridge.valve`,
+:mod:`sim_bridge.chambers` and :mod:`sim_bridge.integrator` (:data:`PHYSICS`).
+:func:`load` makes a copy of each function whose global names point to the
+compiled copies of the others, compiles the copies with ``numba.njit`` and
+leaves the originals untouched: they stay the pure-Python reference, and the
+tests hold the two equal (bit for bit, in practice: no fast-math, the same
+IEEE operations in the same order).
+
+A compiled call is cheap only if its arguments are: tuples of floats (not
+lists, which numba would reflect), plain ints and floats.  The entry point
+(:func:`advance_tuples`) takes the state as tuples, makes the lists the
+physics works on, and returns :class:`~sim_bridge.integrator.Advance`; it
+runs uncompiled too.
+
+Each Runge-Kutta pair gets a compiled copy of its own, in which the other
+pair's step function is this pair's: :func:`~sim_bridge.integrator.advance`
+branches on the pair at run time, and without this numba would compile both
+pairs' steps (seconds) to run one.
+
+Machine code is cached on disk (``cache=True``), under a directory named by
+a hash of the compiled source files (:func:`cache_dir`): numba checks only
+the source file of each function it caches, not those of the functions it
+calls, and a cache per content hash keeps an edit of ``valve.py`` from
+reusing a stale ``derivatives``.  The first use compiles (seconds); later
+processes load the cache.
+
+If numba is not installed, or cannot compile, :func:`load` or
+:class:`CompiledIntegrator` raises :class:`CompileUnavailable` with a
+one-line reason, and :class:`~sim_bridge.plant.Plant` runs in pure Python.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import sys
+import types
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from sim_bridge import chambers, integrator, valve
+from sim_bridge.chambers import ModelConstants, constants_tuple, derivatives, held_input
+from sim_bridge.integrator import PAIRS, Advance, advance
+
+PHYSICS: dict[types.ModuleType, tuple[str, ...]] = {
+    valve: ("orifice_area", "series_area", "effective_areas", "mass_flow"),
+    chambers: ("held_input", "derivatives"),
+    integrator: (
+        "bs32_step", "dp54_step", "error_norm", "grown_step", "shrunk_step", "impact_retry",
+        "pull_off_force", "lift_off_retry", "follow_stop", "settled_stop", "keep_air_mass",
+        "advance", "come_to_rest",
+    ),
+}  # fmt: skip
+"""The functions compiled, by the module that owns them: every function the entry point reaches."""
+
+STEP_FUNCTIONS = {"bs32": "bs32_step", "dp54": "dp54_step"}
+
+
+class CompileUnavailable(RuntimeError):
+    """The compiled plant cannot run here; the message says why in one line."""
+
+
+def advance_tuples(
+    pair: int, y: tuple, dydt: tuple, fresh: bool, h: float, duration_s: float, stop: int,
+    s_target: float, inv_m: float, f_gravity: float, c: tuple, atol: tuple, rtol: float,
+    clamp_tolerance_m: float,
+) -> Advance:  # fmt: skip
+    """:func:`~sim_bridge.integrator.advance` from tuples, the input made by
+    :func:`~sim_bridge.chambers.held_input`.
+
+    ``dydt``: ``f(y)`` in mode ``stop``, unless ``fresh`` (then any tuple of
+    N_STATES floats: it is computed here).
+    """
+    u = held_input(s_target, inv_m, f_gravity, c)
+    ys = [v for v in y]
+    k1 = derivatives(ys, c, u, stop) if fresh else [v for v in dydt]
+    return advance(pair, ys, k1, h, duration_s, stop, u, c, atol, rtol, clamp_tolerance_m)
+
+
+# ---------------------------------------------------------------------- compiling
+def cache_dir() -> Path:
+    """Where the machine code is cached: one directory per content of the compiled sources.
+
+    Under ``$NUMBA_CACHE_DIR`` if set, else the user's cache directory
+    (``$XDG_CACHE_HOME`` or ``~/.cache``): ``pneubench/numba-<hash>``.
+    """
+    digest = hashlib.sha256()
+    for mod in (*PHYSICS, sys.modules[__name__]):
+        digest.update(Path(mod.__file__ or "").read_bytes())
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.environ.get("XDG_CACHE_HOME")
+    root = Path(base) if base else Path.home() / ".cache"
+    return root / "pneubench" / f"numba-{digest.hexdigest()[:16]}"
+
+
+def _writable(path: Path) -> bool:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(path, os.W_OK)
+
+
+@functools.cache
+def load(method: str) -> Callable[..., Advance]:
+    """:func:`advance_tuples` compiled for one pair ("bs32" or "dp54"), once per process.
+
+    The copies compile at their first call, or load from the cache.  Raises
+    :class:`CompileUnavailable` if numba cannot be imported.
+    """
+    try:
+        import numba
+        from numba.core import config
+    except Exception as exc:  # ImportError, or a numba/llvmlite that fails to load
+        raise CompileUnavailable(f"numba is not usable: {type(exc).__name__}: {exc}") from None
+    where = cache_dir()
+    cache = _writable(where)
+    jitted: dict[str, Any] = {}
+    namespaces = []
+    previous = config.CACHE_DIR
+    config.CACHE_DIR = str(where)  # read as each dispatcher below sets up its cache
+    try:
+        for mod, names in (*PHYSICS.items(), (sys.modules[__name__], ("advance_tuples",))):
+            ns = dict(vars(mod))
+            namespaces.append(ns)
+            for name in names:
+                f = ns[name]
+                copy = types.FunctionType(f.__code__, ns, f.__name__, f.__defaults__)
+                copy.__qualname__ = f"{f.__qualname__}_{method}"  # its own cache entry
+                copy.__module__ = f.__module__
+                entry = name == "advance_tuples"
+                jitted[name] = numba.njit(cache=cache, no_cpython_wrapper=not entry)(copy)
+    finally:
+        config.CACHE_DIR = previous
+    for other in STEP_FUNCTIONS.values():
+        jitted[other] = jitted[STEP_FUNCTIONS[method]]
+    for ns in namespaces:
+        ns.update(jitted)
+    return jitted["advance_tuples"]
+
+
+class CompiledIntegrator:
+    """The compiled twin of :class:`sim_bridge.integrator.Integrator` (the same ``advance``).
+
+    Compiles (or loads the cache) on construction, with a first call, so that
+    a failure shows here and not in the middle of a run.
+
+    Raises
+    ------
+    CompileUnavailable
+        numba is not installed or cannot compile the plant here.
+    """
+
+    compiled = True
+
+    def __init__(self, constants: ModelConstants, method: str, atol: Sequence[float]) -> None:
+        self._c = constants_tuple(constants)
+        self._pair = PAIRS[method]
+        self._atol = tuple(float(a) for a in atol)
+        self._entry = load(method)
+        try:  # a zero-length hold: compiles (or loads) without integrating anything
+            y = (0.0, 0.0, 1e5, 1e5, 293.15, 293.15, 0.0, 0.0, 0.0)
+            self._entry(self._pair, y, y, True, 1e-4, 0.0, 0, 0.0, 0.1, 0.0, self._c,
+                        self._atol, 1e-6, 1e-7)  # fmt: skip
+        except Exception as exc:  # numba's errors have many types
+            text = str(exc).strip()
+            first = text.splitlines()[0] if text else type(exc).__name__
+            raise CompileUnavailable(f"numba could not compile the plant: {first}") from None
+
+    def advance(
+        self, y: list[float], dydt: list[float] | None, h: float, duration_s: float, stop: int,
+        s_target: float, inv_m: float, f_gravity: float, rtol: float, clamp_tolerance_m: float,
+    ) -> Advance:  # fmt: skip
+        """As :meth:`sim_bridge.integrator.Integrator.advance`, compiled."""
+        ys = tuple(y)
+        return self._entry(
+            self._pair, ys, ys if dydt is None else tuple(dydt), dydt is None, h, duration_s,
+            stop, s_target, inv_m, f_gravity, self._c, self._atol, rtol, clamp_tolerance_m,
+        )  # fmt: skip
