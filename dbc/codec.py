@@ -9,7 +9,9 @@ values of every signal in both directions):
 
 - physical -> raw is cantools' rule for the signal's conversion:
   ``round((value - offset) / scale)`` with Python's round-half-to-even, and
-  for integer scale and offset cantools' exact ``divmod`` shortcut;
+  for integer scale and offset cantools' exact ``divmod`` shortcut (for a
+  float the plain quotient: exactly what the shortcut gives, as the quotient
+  of an exact multiple is exact);
 - raw -> physical is ``raw * scale + offset`` (the raw integer itself when
   scale is 1 and offset 0);
 - ``strict=True`` rejects what cantools' strict encode rejects: a missing or
@@ -19,13 +21,19 @@ values of every signal in both directions):
 - raw values are masked to their field width on packing (two's complement
   for signed fields) and sign-extended on unpacking.
 
+Hot path: :meth:`FrameCodec.packer` and :meth:`FrameCodec.unpacker` generate
+a function for the signals a node writes or reads, in the order it names
+them (positional arguments, a tuple back: no dict per frame); strict encode
+is generated too (its checks unrolled per signal), and explains a refusal
+through the one readable check, :meth:`FrameCodec.check`.
+
 Supported: little-endian integer signals without multiplexing (every frame
 of this bench); any other layout raises ``NotImplementedError`` at build.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from functools import cache
 from typing import Any
 
@@ -92,8 +100,11 @@ class _Field:
         """Python expression: physical value ``v`` -> raw (cantools' numeric_scaled_to_raw)."""
         if self.kind == "identity":
             return f"round({v})"
-        if self.kind == "integer":
-            return f"_int_raw({v}, {self.offset!r}, {self.scale!r})"
+        if self.kind == "integer":  # a float: the quotient (exact when divmod's would be)
+            return (
+                f"(round(({v} - {self.offset!r}) / {self.scale!r}) if {v}.__class__ is float "
+                f"else _int_raw({v}, {self.offset!r}, {self.scale!r}))"
+            )
         return f"round(({v} - {self.offset!r}) / {self.scale!r})"
 
     def to_phys_expr(self, raw: str) -> str:
@@ -101,6 +112,28 @@ class _Field:
         if self.kind == "identity":
             return raw
         return f"{raw} * {self.scale!r} + {self.offset!r}"
+
+    def strict_lines(self, v: str, raw: str) -> list[str]:
+        """Statements: ``raw`` = the raw value of ``v``, or ``return None`` where
+        :meth:`FrameCodec.check` would refuse ``v`` (the same tests, in its order)."""
+        lo, hi = (-(1 << (self.length - 1)), (1 << (self.length - 1)) - 1) if self.signed else (
+            0, self.mask)  # fmt: skip
+        lines = [
+            f"if {v}.__class__ is bool or not isinstance({v}, _NUMBER): return None",
+            f"{raw} = {self.to_raw_expr(v)}",
+            f"if not {lo} <= {raw} <= {hi}: return None",
+        ]
+        bounds = []
+        if self.minimum is not None:
+            bounds.append(f"{v} < {self.minimum - self.tolerance!r}")
+        if self.maximum is not None:
+            bounds.append(f"{v} > {self.maximum + self.tolerance!r}")
+        if bounds:
+            cond = " or ".join(bounds)
+            if self.choices:
+                cond = f"({cond}) and {raw} not in {sorted(self.choices)!r}"
+            lines.append(f"if {cond}: return None")
+        return lines
 
     def unpack_expr(self, word: str) -> str:
         expr = f"(({word} >> {self.start}) & {self.mask:#x})"
@@ -136,15 +169,22 @@ class FrameCodec:
         self._fields = [_Field(s) for s in message.signals]
         self.signals = tuple(f.name for f in self._fields)
         self._by_name = {f.name: f for f in self._fields}
-        ns: dict[str, Any] = {"_int_raw": _int_raw}
-        exec(self._source(), ns)  # noqa: S102 - code generated from the database's layout
+        self._hot: dict[tuple[str, tuple[str, ...]], Callable[..., Any]] = {}
+        ns = self._compile(self._source())
         self.encode_raw: Callable[[Mapping[str, int]], bytes] = ns["encode_raw"]
         self._encode_lax: Callable[[Mapping[str, float]], bytes] = ns["encode_lax"]
+        self._encode_strict: Callable[[Mapping[str, float]], bytes | None] = ns["encode_strict"]
         self.decode_raw: Callable[[bytes | bytearray], dict[str, int]] = ns["decode_raw"]
         self.decode: Callable[[bytes | bytearray], dict[str, float | int]] = ns["decode"]
         self.encode_raw.__doc__ = "Pack raw integers by signal name (masked to their widths)."
         self.decode_raw.__doc__ = "Raw integers by signal name from the first ``length`` bytes."
         self.decode.__doc__ = "Physical values by signal name (numbers, not value-table names)."
+
+    @staticmethod
+    def _compile(source: str) -> dict[str, Any]:
+        ns: dict[str, Any] = {"_int_raw": _int_raw, "_NUMBER": (int, float)}
+        exec(source, ns)  # noqa: S102 - code generated from the database's layout
+        return ns
 
     def _source(self) -> str:
         n = self.length
@@ -157,10 +197,21 @@ class FrameCodec:
         phys_items = ", ".join(
             f"{f.name!r}: {f.to_phys_expr(f.unpack_expr('w'))}" for f in self._fields
         )
+        strict = [f"    if len(v) != {len(self._fields)}: return None", "    try:"]
+        strict += [f"        x{i} = v[{f.name!r}]" for i, f in enumerate(self._fields)]
+        strict += ["    except KeyError:", "        return None"]
+        for i, f in enumerate(self._fields):
+            strict += [f"    {line}" for line in f.strict_lines(f"x{i}", f"r{i}")]
+        pack_checked = " | ".join(
+            f"((r{i} & {f.mask:#x}) << {f.start})" for i, f in enumerate(self._fields)
+        )
+        strict.append(f"    return ({pack_checked or '0'}).to_bytes({n}, 'little')")
         return "\n".join(
             (
                 "def encode_raw(v):",
                 f"    return ({pack or '0'}).to_bytes({n}, 'little')",
+                "def encode_strict(v):",
+                *strict,
                 "def encode_lax(v):",
                 f"    return ({pack_phys or '0'}).to_bytes({n}, 'little')",
                 "def decode_raw(data):",
@@ -180,9 +231,55 @@ class FrameCodec:
         :class:`EncodeError`.  Without it the values are converted and masked
         to their field widths unchecked.
         """
-        if strict:
+        if not strict:
+            return self._encode_lax(values)
+        data = self._encode_strict(values)
+        if data is None:  # refused: say why
             self.check(values)
-        return self._encode_lax(values)
+            raise AssertionError(f"{self.name}: strict encode refused {values!r}")  # unreachable
+        return data
+
+    def packer(self, names: Sequence[str]) -> Callable[..., bytearray]:
+        """A function packing the physical values of ``names`` (positional, in that order).
+
+        The other signals are 0 (the E2E fields, filled in afterwards).  No
+        range check (as ``encode(strict=False)``): the caller clamps.  Returns
+        a new ``bytearray`` of :attr:`length` bytes.
+        """
+        return self._generated("pack", tuple(names))
+
+    def unpacker(self, names: Sequence[str]) -> Callable[[bytes | bytearray], tuple]:
+        """A function returning the physical values of ``names`` from a payload, as a tuple."""
+        return self._generated("unpack", tuple(names))
+
+    def _generated(self, kind: str, names: tuple[str, ...]) -> Callable[..., Any]:
+        key = (kind, names)
+        f = self._hot.get(key)
+        if f is None:
+            unknown = [n for n in names if n not in self._by_name]
+            if unknown or len(set(names)) != len(names):
+                raise KeyError(f"{self.name}: unknown or repeated signals in {list(names)}")
+            fields = [self._by_name[n] for n in names]
+            args = ", ".join(f"a{i}" for i in range(len(fields)))
+            if kind == "pack":
+                body = " | ".join(
+                    f"(({fl.to_raw_expr(f'a{i}')} & {fl.mask:#x}) << {fl.start})"
+                    for i, fl in enumerate(fields)
+                )
+                src = (
+                    f"def pack({args}):\n"
+                    f"    return bytearray(({body or '0'}).to_bytes({self.length}, 'little'))"
+                )
+            else:
+                items = "".join(f"{fl.to_phys_expr(fl.unpack_expr('w'))}, " for fl in fields)
+                src = (
+                    f"def unpack(data):\n"
+                    f"    w = int.from_bytes(data[:{self.length}], 'little')\n"
+                    f"    return ({items})"
+                )
+            f = self._compile(src)[kind]
+            self._hot[key] = f
+        return f
 
     def check(self, values: Mapping[str, float]) -> None:
         """Raise :class:`EncodeError` for what cantools' strict encode refuses."""

@@ -16,12 +16,24 @@ equal to this one.
 
 from __future__ import annotations
 
+from functools import cache
+
 from e2e.crc import calculate_crc8
 
 
+@cache
+def _after_data_id(data_id: int) -> int:
+    """The CRC's running value after the data id's two bytes (the start of every frame's CRC)."""
+    return int(calculate_crc8(bytes((data_id & 0xFF, (data_id >> 8) & 0xFF))))
+
+
 def crc8(data_id: int, data: bytes | bytearray) -> int:
-    """The CRC of a frame: over ``[data_id & 0xFF, data_id >> 8]`` and ``data[1:]``."""
-    return int(calculate_crc8(bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)) + bytes(data[1:])))
+    """The CRC of a frame: over ``[data_id & 0xFF, data_id >> 8]`` and ``data[1:]``.
+
+    Computed in two calls of the library's CRC (AUTOSAR's ``first_call``
+    sequence): the data id's part once per data id, then the frame's bytes.
+    """
+    return calculate_crc8(data[1:], _after_data_id(data_id), False)
 
 
 def protect(data_id: int, data: bytearray, counter: int) -> None:

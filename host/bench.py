@@ -49,6 +49,7 @@ from host import results
 from host.busopts import open_bus
 from host.clock import SimClock, WallClock
 from host.firmware_hal import PythonCanDriver
+from host.inprocess_bus import INTERFACE
 from host.jsonfile import write_json
 from host.nodes.calibrator import GainPusher
 from host.nodes.firmware import firmware_summary
@@ -56,7 +57,7 @@ from host.nodes.recorder import FrameRecorder
 from host.nodes.setpoint import SetpointSender
 from host.realtime import OVERRUN_TOLERANCE_S, Percentiles
 from host.scenario import Scenario, initial_params
-from host.trace import open_writer
+from host.trace import open_record_writer
 from host.xcp_adapter import XcpAdapter, load_calibration
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
@@ -70,7 +71,8 @@ EXPECTED_EACH_TICK = (dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.CONTROLLE
 class BenchOptions:
     scenario: Scenario
     out_dir: Path
-    trace_name: str = "trace.blf"
+    trace_name: str | None = "trace.blf"
+    """Trace file name in ``out_dir``; None: no trace (metrics from the frames in memory)."""
     clock: str = "lockstep"
     bus_kwargs: dict[str, Any] | None = None
     """Keyword arguments for ``can.Bus`` per node; None: a private virtual channel."""
@@ -80,20 +82,25 @@ class BenchOptions:
     """Put the firmware's XCP slave on the bus even without scheduled gain changes."""
     nvm_path: Path | None = None
     """Firmware NVM image: loaded at start (missing/corrupt: defaults + fault), STORE target."""
+    plant: str = "auto"
+    """The plant's code (``Plant(implementation=...)``): compiled where numba runs, else pure."""
 
 
 @dataclass
 class BenchResult:
     metrics: dict[str, Any]
-    trace_path: Path
+    trace_path: Path | None
+    """None for a run without a trace."""
     metrics_path: Path
     plot_paths: list[Path] = field(default_factory=list)
+    plant_note: str | None = None
+    """Why the plant ran in pure Python though compiled was asked for ("auto"), else None."""
 
 
 def private_bus() -> dict[str, Any]:
     """Bus options of a virtual channel of this run's own (the default bench bus)."""
     channel = f"pneubench-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    return {"interface": "virtual", "channel": channel, "preserve_timestamps": True}
+    return {"interface": INTERFACE, "channel": channel, "preserve_timestamps": True}
 
 
 @contextmanager
@@ -118,7 +125,7 @@ def run(opts: BenchOptions) -> BenchResult:
     """Run a scenario on the bench; write the trace, metrics.json and plots."""
     sc = opts.scenario
     out = Path(opts.out_dir)
-    trace_path = out / opts.trace_name
+    trace_path = out / opts.trace_name if opts.trace_name is not None else None
     plant_params = PlantParams.from_mapping(dict(sc.plant))
     clock = WallClock() if opts.clock == "realtime" else SimClock()
     bus_config = opts.bus_kwargs if opts.bus_kwargs is not None else private_bus()
@@ -140,10 +147,11 @@ def run(opts: BenchOptions) -> BenchResult:
     try:
         host_bus, plant_bus, fw_bus = (open_bus(bus_config) for _ in range(3))
         buses += [host_bus, plant_bus, fw_bus]
-        writer = open_writer(trace_path)
+        writer = open_record_writer(trace_path) if trace_path is not None else None
         setpoints = SetpointSender(host_bus, sc)
         recorder = FrameRecorder(host_bus, writer)
-        bridge = BridgeNode(plant_bus, Plant(plant_params), payload_kg=sc.payload_at)
+        plant = Plant(plant_params, implementation=opts.plant)
+        bridge = BridgeNode(plant_bus, plant, payload_kg=sc.payload_at)
         firmware = FirmwareNode(PythonCanDriver(fw_bus), params=cal.active(), calibration=cal)
         if use_xcp:
             adapter = XcpAdapter(XcpSlave(cal), open_bus(bus_config), nvm_path=opts.nvm_path)
@@ -194,6 +202,7 @@ def run(opts: BenchOptions) -> BenchResult:
 
     nodes = {
         "plant": {
+            "implementation": plant.implementation,
             "commands_used": bridge.commands_used,
             "rejected": dict(bridge.rejected),
             "valve_timeouts": bridge.timeouts,
@@ -226,7 +235,7 @@ def run(opts: BenchOptions) -> BenchResult:
     plots = []
     if opts.plots and series is not None:
         plots = plot_results(series, m, sc, out, title=f"{sc.name}: {sc.controller}")
-    return BenchResult(m, trace_path, metrics_path, plots)
+    return BenchResult(m, trace_path, metrics_path, plots, plant.implementation_note)
 
 
 def check_boot_source(opts: BenchOptions) -> None:

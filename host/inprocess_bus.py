@@ -16,8 +16,9 @@ channel) and shares frames instead:
   with ``is_rx = False``.
 - **no locks in lock-step**: a receive queue is a ``collections.deque``;
   appending and popping are atomic in CPython, so ``send`` and a
-  ``recv(timeout=0)`` that finds a frame take no lock.  Only a ``recv`` that
-  has to wait takes its bus's condition, and a ``send`` wakes it.
+  ``recv(timeout=0)`` take no lock.  Only a ``recv`` that has to wait takes
+  its bus's condition, and a ``send`` wakes it.  Without filters, ``recv``
+  returns a queued frame without going through ``BusABC.recv``'s loop.
 
 Thread safety, precisely:
 
@@ -57,8 +58,11 @@ from random import randint
 from typing import Any
 
 import can
+import can.bus
 from can import CanOperationError, CanProtocol, Message
 from can.broadcastmanager import CyclicSendTaskABC, ThreadBasedCyclicSendTask
+
+_LOG = can.bus.LOG  # BusABC.recv logs each frame received here, at RECV_LOGGING_LEVEL
 
 INTERFACE = "inprocess"
 """The interface name python-can knows this bus by (the entry point in pyproject.toml)."""
@@ -180,6 +184,30 @@ class InProcessBus(can.BusABC):
         )
 
     # ------------------------------------------------------------------ receive
+    def recv(self, timeout: float | None = None) -> Message | None:
+        """:meth:`can.BusABC.recv`, with a fast path for the lock-step loop's drains.
+
+        Without filters, a frame already queued is returned at once, and an
+        empty queue with ``timeout=0`` gives None at once: what ``BusABC.recv``
+        returns then, without its clock reads and its call of
+        :meth:`_recv_internal`.  Everything else (filters, waiting) is
+        ``BusABC.recv``'s.
+        """
+        if self._filters is None and self._open:
+            queue = self._queue
+            if queue:
+                try:
+                    msg = queue.popleft()
+                except IndexError:  # another thread took it
+                    pass
+                else:
+                    if _LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
+                        _LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
+                    return msg
+            elif timeout == 0:
+                return None
+        return super().recv(timeout)
+
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         queue = self._queue
         if queue and self._open:

@@ -7,16 +7,28 @@ installed (``pip install 'pneubench[mf4]'``).
 
 A :class:`Record` is what the analysis needs of one frame: timestamp,
 identifier and data.  In lock-step runs the timestamps are simulated time.
+
+Two writers: :func:`open_writer` (python-can's, fed ``can.Message`` objects:
+the ``pneubench log`` process) and :func:`open_record_writer` (fed records:
+the bench's recorder).  For BLF the latter is :class:`BlfRecordWriter`,
+python-can's BLF writer with the per-frame work cut to one ``struct.pack``
+and each full container compressed and written on a thread of its own; its
+files are byte for byte those of python-can's writer.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import queue
+import struct
+import threading
+import zlib
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import can
+from can.io import blf
 
 SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4")
 DEFAULT_TRACE = "trace.blf"
@@ -30,6 +42,18 @@ class Record(NamedTuple):
     t_s: float
     can_id: int
     data: bytes
+
+
+class RecordWriter(Protocol):
+    """Writes records to a trace file (:func:`open_record_writer`)."""
+
+    def write(self, rec: Record, is_rx: bool = True) -> None:
+        """Append one frame; ``is_rx`` False for a frame the recording node sent itself."""
+        ...
+
+    def stop(self) -> None:
+        """Write everything still held and close the file."""
+        ...
 
 
 class TraceError(ValueError):
@@ -55,6 +79,151 @@ def open_writer(path: Path) -> can.io.generic.MessageWriter:
     if path.suffix.lower() == ".blf":
         kwargs["max_container_size"] = BLF_CONTAINER_BYTES
     return can.Logger(path, **kwargs)  # type: ignore[arg-type]
+
+
+def open_record_writer(path: Path) -> RecordWriter:
+    """A writer of records to ``path``, in the format its suffix names."""
+    check_trace_path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".blf":
+        return BlfRecordWriter(path)
+    return _MessageRecordWriter(open_writer(path))
+
+
+class _MessageRecordWriter:
+    """Records through a python-can writer, one ``can.Message`` each (the text formats)."""
+
+    def __init__(self, writer: can.Listener) -> None:
+        self._writer = writer
+
+    def write(self, rec: Record, is_rx: bool = True) -> None:
+        self._writer.on_message_received(to_message(rec, is_rx=is_rx))
+
+    def stop(self) -> None:
+        self._writer.stop()
+
+
+_CAN_OBJECT = struct.Struct(
+    "<" + "".join(s.format.lstrip("<") for s in (
+        blf.OBJ_HEADER_BASE_STRUCT, blf.OBJ_HEADER_V1_STRUCT, blf.CAN_MSG_STRUCT))
+)  # fmt: skip
+"""One CAN_MESSAGE object as python-can's BLF writer lays it out: base header, v1 header,
+message (48 bytes, a multiple of 4: no padding)."""
+_HEADER_SIZE = blf.OBJ_HEADER_BASE_STRUCT.size + blf.OBJ_HEADER_V1_STRUCT.size
+_CONTAINER_HEADER_SIZE = blf.OBJ_HEADER_BASE_STRUCT.size + blf.LOG_CONTAINER_STRUCT.size
+_CHANNEL = 1
+"""The BLF channel of every frame: python-can's writer numbers from 1, and records carry
+channel 0 (:func:`to_message`)."""
+CONTAINERS_IN_FLIGHT = 2
+"""Full containers handed to the writing thread and not yet in the file: the one it writes and
+at most one waiting (the recorder blocks rather than hold more)."""
+
+
+class BlfRecordWriter(blf.BLFWriter):
+    """python-can's BLF writer, fed records, writing full containers on a thread of its own.
+
+    The bytes are those of ``blf.BLFWriter.on_message_received(to_message(rec))``
+    (tests/test_trace.py compares them): each record becomes one 48-byte
+    CAN_MESSAGE object, nanosecond timestamps from the first frame's
+    millisecond, containers of :data:`BLF_CONTAINER_BYTES` uncompressed
+    bytes, zlib's default level.
+
+    ``write`` packs the object into the current container (one
+    ``struct.pack``).  A full container goes to the writing thread, which
+    compresses it (zlib releases the GIL), writes it and flushes the file to
+    the operating system.  ``stop`` hands over the last, partial container,
+    waits for the thread and writes the file header, as python-can's writer
+    does.  So a SIGTERM handled by the caller's ``stop`` loses nothing, and a
+    SIGKILL loses the container being filled and at most
+    :data:`CONTAINERS_IN_FLIGHT` full ones (4 KiB each: 85 frames).  An
+    error of the thread (a full disk) is raised by the next ``write`` or
+    ``stop``.
+    """
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path, max_container_size=BLF_CONTAINER_BYTES)
+        self._full: queue.Queue[bytes | None] = queue.Queue(maxsize=CONTAINERS_IN_FLIGHT - 1)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._write_full, name="blf-writer", daemon=True)
+        self._thread.start()
+
+    def write(self, rec: Record, is_rx: bool = True) -> None:
+        t = rec.t_s
+        start = self.start_timestamp
+        if start is None:  # python-can's rule: the first frame's time, to the millisecond
+            start = self.start_timestamp = int(t * 1000) / 1000
+        self.stop_timestamp = t
+        ns = int((t - start) * 1e9)
+        can_id = rec.can_id
+        self._buffer.append(
+            _CAN_OBJECT.pack(
+                b"LOBJ", _HEADER_SIZE, 1, _CAN_OBJECT.size, blf.CAN_MESSAGE,
+                blf.TIME_ONE_NANS, 0, 0, ns if ns > 0 else 0,
+                _CHANNEL, 0 if is_rx else blf.DIR, len(rec.data),
+                can_id | blf.CAN_MSG_EXT if can_id > 0x7FF else can_id, rec.data,
+            )
+        )  # fmt: skip
+        self._buffer_size += _CAN_OBJECT.size
+        self.object_count += 1
+        if self._buffer_size >= self.max_container_size:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Hand the next container's bytes to the writing thread (python-can's split)."""
+        if self._error is not None:
+            raise self._error
+        if self.file.closed:
+            return
+        buffer = b"".join(self._buffer)
+        if not buffer:
+            return
+        container = buffer[: self.max_container_size]
+        tail = buffer[self.max_container_size :]
+        self._buffer = [tail]
+        self._buffer_size = len(tail)
+        self.uncompressed_size += _CONTAINER_HEADER_SIZE + len(container)
+        if self._thread.is_alive():
+            self._full.put(container)
+        else:  # stopping: the thread has finished
+            self._write_container(container)
+
+    def _write_full(self) -> None:
+        while (container := self._full.get()) is not None:
+            if self._error is None:
+                try:
+                    self._write_container(container)
+                except BaseException as exc:  # noqa: BLE001 - raised in the caller's thread
+                    self._error = exc
+
+    def _write_container(self, container: bytes) -> None:
+        """python-can's ``_flush`` after the split: compress, write, pad; then flush the file."""
+        if self.compression_level:
+            data = zlib.compress(container, self.compression_level)
+            method = blf.ZLIB_DEFLATE
+        else:
+            data, method = container, blf.NO_COMPRESSION
+        obj_size = _CONTAINER_HEADER_SIZE + len(data)
+        self.file.write(
+            blf.OBJ_HEADER_BASE_STRUCT.pack(
+                b"LOBJ", blf.OBJ_HEADER_BASE_STRUCT.size, 1, obj_size, blf.LOG_CONTAINER
+            )
+        )
+        self.file.write(blf.LOG_CONTAINER_STRUCT.pack(method, len(container)))
+        self.file.write(data)
+        self.file.write(b"\x00" * (obj_size % 4))
+        self.file.flush()
+
+    def stop(self) -> None:
+        try:
+            self._flush()
+        finally:
+            self._full.put(None)
+            self._thread.join()
+            if self._error is not None:
+                self.file.close()
+        if self._error is not None:
+            raise self._error
+        super().stop()  # its _flush finds nothing left; then the header, then close
 
 
 def to_message(rec: Record, *, is_rx: bool = True) -> can.Message:

@@ -53,6 +53,10 @@ class BridgeNode:
         self._cmd = codec(dbc.VALVE_COMMAND_ID)
         self._fb_data_id = dbc.e2e_data_id(dbc.PLANT_FEEDBACK_ID)
         self._cmd_data_id = dbc.e2e_data_id(dbc.VALVE_COMMAND_ID)
+        self._pack_fb = self._fb.packer(  # Crc and AliveCounter 0 until e2e.protect
+            ("ValveTimeout", "HardStopContact", "RodPosition", "PressureA", "PressureB")
+        )
+        self._volts = self._cmd.unpacker(("ValveVoltage",))
         self._pos_limits = self._fb.limits("RodPosition")
         self._pa_limits = self._fb.limits("PressureA")
         self._pb_limits = self._fb.limits("PressureB")
@@ -96,7 +100,7 @@ class BridgeNode:
         counter = e2e.counter(data)
         if counter == self._last_counter:
             return "counter"
-        volts = self._cmd.decode(data)["ValveVoltage"]
+        (volts,) = self._volts(data)
         if not self._cmd.in_range("ValveVoltage", volts):
             return "range"
         self._last_counter = counter
@@ -138,19 +142,12 @@ class BridgeNode:
         """PLANT_FEEDBACK of the current output, each value clamped to its signal's range."""
         out = self.output
         assert out is not None
-        data = bytearray(
-            self._fb.encode(
-                {
-                    "Crc": 0,
-                    "AliveCounter": 0,
-                    "ValveTimeout": int(self.valve_timeout),
-                    "HardStopContact": int(out.hard_stop_contact),
-                    "RodPosition": _clamp(out.position_m, self._pos_limits),
-                    "PressureA": _clamp(out.p_a_pa, self._pa_limits),
-                    "PressureB": _clamp(out.p_b_pa, self._pb_limits),
-                },
-                strict=False,
-            )
+        data = self._pack_fb(
+            int(self.valve_timeout),
+            int(out.hard_stop_contact),
+            _clamp(out.position_m, self._pos_limits),
+            _clamp(out.p_a_pa, self._pa_limits),
+            _clamp(out.p_b_pa, self._pb_limits),
         )
         e2e.protect(self._fb_data_id, data, self._tx_counter)
         self._tx_counter = (self._tx_counter + 1) & 0x0F

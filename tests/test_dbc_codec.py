@@ -72,3 +72,41 @@ def test_strict_encode_names_the_missing_signal() -> None:
 def test_limits_are_the_dbc_ranges() -> None:
     assert codec(dbc.VALVE_COMMAND_ID).limits("ValveVoltage") == (-12, 12)
     assert codec(dbc.PLANT_FEEDBACK_ID).limits("RodPosition") == (-0.001, 0.201)
+
+
+def _physical_value(s, draw):  # noqa: ANN001, ANN202
+    lo = s.minimum if s.minimum is not None else 0
+    hi = s.maximum if s.maximum is not None else (1 << min(s.length, 52)) - 1
+    if s.scale == 1 and s.offset == 0 and draw(st.booleans()):
+        return draw(st.integers(math.ceil(lo), math.floor(hi)))
+    return draw(st.floats(lo, min(hi, 2.0**52), allow_nan=False))  # exact for a 64-bit field
+
+
+@pytest.mark.parametrize("message", MESSAGES, ids=lambda m: m.name)
+@settings(max_examples=100, deadline=None)
+@given(data=st.data())
+def test_packer_and_unpacker_equal_cantools(message, data) -> None:  # noqa: ANN001
+    names = data.draw(st.permutations([s.name for s in message.signals]))
+    names = names[: data.draw(st.integers(1, len(names)))]
+    values = [_physical_value(message.get_signal_by_name(n), data.draw) for n in names]
+    everything = {s.name: s.offset for s in message.signals}  # raw 0 where not named
+    everything.update(zip(names, values, strict=True))
+    want = message.encode(everything, strict=False)
+    c = codec(message.frame_id)
+    packed = c.packer(names)(*values)
+    assert isinstance(packed, bytearray) and bytes(packed) == want
+    decoded = message.decode(want, decode_choices=False)
+    assert c.unpacker(names)(want) == tuple(decoded[n] for n in names)
+
+
+def test_packer_refuses_unknown_or_repeated_signals() -> None:
+    c = codec(dbc.SETPOINT_ID)
+    with pytest.raises(KeyError, match="Speed"):
+        c.packer(["PositionSetpoint", "Speed"])
+    with pytest.raises(KeyError, match="repeated"):
+        c.unpacker(["Enable", "Enable"])
+
+
+def test_generated_functions_are_made_once() -> None:
+    c = codec(dbc.PLANT_FEEDBACK_ID)
+    assert c.packer(["RodPosition"]) is c.packer(("RodPosition",))

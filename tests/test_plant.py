@@ -31,6 +31,7 @@ def implementation(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPat
     assert Plant().implementation == request.param  # compiled means compiled: no fallback here
     return request.param
 
+
 HORIZONTAL = DEFAULT.replace(orientation="horizontal")
 
 

@@ -79,7 +79,8 @@ def test_without_numba_auto_falls_back_to_pure_and_says_why(monkeypatch) -> None
 
 def test_load_names_the_reason_when_numba_cannot_be_imported(monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "numba", None)  # makes `import numba` raise ImportError
-    with pytest.raises(CompileUnavailable, match="^numba is not usable: (ModuleNotFound|Import)Error"):
+    reason = "^numba is not usable: (ModuleNotFound|Import)Error"
+    with pytest.raises(CompileUnavailable, match=reason):
         compiled.load.__wrapped__("bs32")
 
 
@@ -106,7 +107,7 @@ def test_the_cache_directory_follows_the_compiled_sources(monkeypatch, tmp_path)
 def test_a_run_without_numba_says_so_in_one_line(tmp_path) -> None:
     fake = tmp_path / "site"
     (fake / "numba").mkdir(parents=True)
-    (fake / "numba" / "__init__.py").write_text("raise ImportError('numba removed for this test')\n")
+    (fake / "numba" / "__init__.py").write_text("raise ImportError('numba removed for this test')")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(fake), str(ROOT)])}
     out = subprocess.run(
         [sys.executable, "-m", "host.cli", "run", "--duration", "1", "--no-plots",

@@ -13,6 +13,7 @@ from host.cli import CliError
 from host.commands import add_scenario_options
 from host.scenario import load
 from host.trace import DEFAULT_TRACE, check_trace_path
+from sim_bridge.plant import IMPLEMENTATIONS
 
 PROGRESS_MIN_TICKS = 3000
 """Lock-step runs shorter than this (30 s simulated) finish too fast to need a bar."""
@@ -46,6 +47,18 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="FILE",
         help="trace file name in --out; its suffix picks the format "
         "(.blf, .asc, .log candump, .csv, .trc, .mf4)",
+    )
+    p.add_argument(
+        "--no-trace",
+        action="store_true",
+        help="write no trace: metrics from the frames in memory (sweeps, tuning); in-process only",
+    )
+    p.add_argument(
+        "--plant",
+        choices=IMPLEMENTATIONS,
+        default="auto",
+        help="the plant's code: compiled with numba where it runs, else pure Python (auto, "
+        "default), or either one; in-process only",
     )
     p.add_argument(
         "--clock",
@@ -121,18 +134,23 @@ def _do_run(args: argparse.Namespace) -> int:
     args.clock = args.clock or ("realtime" if args.processes else "lockstep")
     if not args.processes and (args.kill or args.trigger != "timer"):
         raise CliError("--kill and --trigger apply to --processes runs only")
+    if args.processes and (args.no_trace or args.plant != "auto"):
+        raise CliError("--no-trace and --plant apply to in-process runs only")
+    if args.no_trace and args.trace != DEFAULT_TRACE:
+        raise CliError("--no-trace writes no trace: drop --trace")
     kills = [_parse_kill(item) for item in args.kill]
     if args.processes and args.startup_s <= 0:
         raise CliError(f"--startup-s must be > 0, got {args.startup_s:g}")
     opts = BenchOptions(
         scenario=scenario,
         out_dir=out,
-        trace_name=args.trace,
+        trace_name=None if args.no_trace else args.trace,
         clock=args.clock,
         bus_kwargs=bus_kwargs(args),
         plots=not args.no_plots,
         xcp=args.xcp,
         nvm_path=args.nvm,
+        plant=args.plant,
     )
     runner: Callable[[BenchOptions], BenchResult] = run
     if args.processes:
@@ -164,12 +182,15 @@ def _do_run(args: argparse.Namespace) -> int:
             result = runner(opts)
     else:
         result = runner(opts)
+    if result.plant_note:
+        print(f"plant: pure Python ({result.plant_note})", file=sys.stderr)
     if not args.quiet:
         from host.summary import print_summary
 
         print_summary(result.metrics)
+        trace = f"trace {result.trace_path}" if result.trace_path is not None else "no trace"
         print(
-            f"trace {result.trace_path}  metrics {result.metrics_path}  "
+            f"{trace}  metrics {result.metrics_path}  "
             + "  ".join(f"plot {p}" for p in result.plot_paths),
             file=sys.stderr,
         )

@@ -1,49 +1,54 @@
-"""The in-process bench's recorder: every frame of the bus into the trace, stamped per tick.
+"""The in-process bench's recorder: every frame of the bus, stamped per tick, kept and traced.
 
 The host node's own bus connection sees every other node's frames; the
-recorder takes them once per tick and writes them, and the host's own
-SETPOINT, to the trace writer, keeping a :class:`~host.trace.Record` of each
-for the metrics.
+recorder takes them once per tick and keeps a :class:`~host.trace.Record` of
+each, and of the host's own SETPOINT, for the metrics; with a trace writer
+(:func:`host.trace.open_record_writer`) it also writes them to the trace.
 """
 
 from __future__ import annotations
 
 import can
 
-from host.trace import Record, to_message
+from host.trace import Record, RecordWriter
 
 
 class FrameRecorder:
-    """Records frames into ``writer`` (a python-can writer) and :attr:`records`.
+    """Records frames into :attr:`records` and, unless ``writer`` is None, the trace.
 
     ``late_frames`` counts expected frame ids that had not arrived by the end
     of their tick (real time: a frame that slipped into the next period).
     """
 
-    def __init__(self, bus: can.BusABC, writer: can.Listener) -> None:
+    def __init__(self, bus: can.BusABC, writer: RecordWriter | None) -> None:
         self.bus = bus
         self.writer = writer
         self.records: list[Record] = []
         self.late_frames = 0
+        self._write = writer.write if writer is not None else None
 
     def own(self, msg: can.Message | None, t_s: float) -> None:
         """Record a frame this node sent itself (its bus does not echo it back)."""
         if msg is not None:
-            self._log(Record(t_s, msg.arbitration_id, bytes(msg.data)), is_rx=False)
+            rec = Record(t_s, msg.arbitration_id, bytes(msg.data))
+            self.records.append(rec)
+            if self._write is not None:
+                self._write(rec, False)
 
     def collect(self, t_s: float, *, expect: tuple[int, ...] = ()) -> None:
         """Record the frames received since the last call, stamped ``t_s``."""
+        recv = self.bus.recv
+        append = self.records.append
+        write = self._write
         seen: set[int] = set()
-        while True:
-            msg = self.bus.recv(timeout=0)
-            if msg is None:
-                break
+        while (msg := recv(timeout=0)) is not None:
             if msg.is_error_frame:
                 continue
-            seen.add(msg.arbitration_id)
-            self._log(Record(t_s, msg.arbitration_id, bytes(msg.data)), is_rx=True)
-        self.late_frames += sum(1 for i in expect if i not in seen)
-
-    def _log(self, rec: Record, *, is_rx: bool) -> None:
-        self.records.append(rec)
-        self.writer.on_message_received(to_message(rec, is_rx=is_rx))
+            can_id = msg.arbitration_id
+            seen.add(can_id)
+            rec = Record(t_s, can_id, bytes(msg.data))
+            append(rec)
+            if write is not None:
+                write(rec, True)
+        if expect:
+            self.late_frames += sum(1 for i in expect if i not in seen)

@@ -27,6 +27,9 @@ class SetpointSender:
         self.bus = bus
         self.scenario = scenario
         self._codec = codec(dbc.SETPOINT_ID)
+        self._pack = self._codec.packer(
+            ("Enable", "TrialStart", "ControllerSelect", "PositionSetpoint")
+        )  # Crc and AliveCounter 0 until e2e.protect
         self._data_id = dbc.e2e_data_id(dbc.SETPOINT_ID)
         self._controller = CONTROLLER_NAMES[scenario.controller]
         self._trial_starts = frozenset(scenario.trial_starts)
@@ -35,18 +38,8 @@ class SetpointSender:
         self.send_errors = 0
 
     def send(self, k: int, t_s: float, *, enable: bool = True) -> can.Message | None:
-        data = bytearray(
-            self._codec.encode(
-                {
-                    "Crc": 0,
-                    "AliveCounter": 0,
-                    "Enable": int(enable),
-                    "TrialStart": int(k in self._trial_starts),
-                    "ControllerSelect": self._controller,
-                    "PositionSetpoint": self.scenario.reference[k],
-                },
-                strict=False,
-            )
+        data = self._pack(
+            int(enable), int(k in self._trial_starts), self._controller, self.scenario.reference[k]
         )
         e2e.protect(self._data_id, data, self._counter)
         self._counter = (self._counter + 1) & 0x0F
