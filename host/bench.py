@@ -1,8 +1,9 @@
 """The in-process bench: plant, firmware and host nodes on one CAN bus, one loop that ticks them.
 
-Every node opens its own bus connection through python-can (by default an
-in-process ``virtual`` channel of its own; any python-can configuration
-otherwise), exactly as separate ECUs share a bus.  Each 10 ms tick runs the
+Every node opens its own bus connection through python-can (by default a
+channel of its own on the zero-copy ``inprocess`` interface,
+:mod:`host.inprocess_bus`; any python-can configuration otherwise), exactly
+as separate ECUs share a bus.  Each 10 ms tick runs the
 nodes in a fixed order::
 
     host      sends SETPOINT (r_k, enable, controller, trial start)
@@ -75,7 +76,7 @@ class BenchOptions:
     """Trace file name in ``out_dir``; None: no trace (metrics from the frames in memory)."""
     clock: str = "lockstep"
     bus_kwargs: dict[str, Any] | None = None
-    """Keyword arguments for ``can.Bus`` per node; None: a private virtual channel."""
+    """Keyword arguments for ``can.Bus`` per node; None: a private channel (:func:`private_bus`)."""
     plots: bool = True
     progress: Callable[[int, int], None] | None = None
     xcp: bool = False
@@ -97,10 +98,13 @@ class BenchResult:
     """Why the plant ran in pure Python though compiled was asked for ("auto"), else None."""
 
 
-def private_bus() -> dict[str, Any]:
-    """Bus options of a virtual channel of this run's own (the default bench bus)."""
+def private_bus(interface: str = INTERFACE) -> dict[str, Any]:
+    """Bus options of an in-process channel of this run's own (the default bench bus).
+
+    ``interface``: the zero-copy ``inprocess`` (default) or python-can's ``virtual``.
+    """
     channel = f"pneubench-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    return {"interface": INTERFACE, "channel": channel, "preserve_timestamps": True}
+    return {"interface": interface, "channel": channel, "preserve_timestamps": True}
 
 
 @contextmanager

@@ -66,6 +66,8 @@ _LOG = can.bus.LOG  # BusABC.recv logs each frame received here, at RECV_LOGGING
 
 INTERFACE = "inprocess"
 """The interface name python-can knows this bus by (the entry point in pyproject.toml)."""
+IN_PROCESS_INTERFACES = ("virtual", INTERFACE)
+"""python-can interfaces whose buses exist only inside one process."""
 
 
 class _Channel:

@@ -43,6 +43,7 @@ from dbc import PERIOD_S
 from dbc.codec import codec
 from host import results
 from host.bench import BenchOptions, BenchResult, check_boot_source, plot_results
+from host.inprocess_bus import IN_PROCESS_INTERFACES
 from host.jsonfile import read_json, write_json
 from host.nodes.log import DRAIN_MAX_S
 from host.realtime import Percentiles, StopFlag, stop_on_signals
@@ -80,9 +81,9 @@ def resolve_bus(bus_kwargs: dict[str, Any] | None, context: str | None) -> dict[
         if given:
             raise ValueError(f"the CAN bus options {given} name no usable interface") from None
         return None
-    if config.get("interface") == "virtual":
+    if config.get("interface") in IN_PROCESS_INTERFACES:
         raise ValueError(
-            "interface 'virtual' lives inside one process; --processes needs a "
+            f"interface {config['interface']!r} lives inside one process; --processes needs a "
             "bus shared between processes (remote, socketcan), or no bus options "
             "to start its own server"
         )

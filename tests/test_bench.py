@@ -278,3 +278,25 @@ def test_progress_is_reported_during_the_run(tmp_path: Path) -> None:
         )
     )
     assert seen == [(100, 250), (200, 250), (250, 250)]
+
+
+def test_no_trace_gives_the_metrics_of_the_trace(tmp_path: Path, tracking_run) -> None:
+    rc = main(["run", "--no-trace", "--out", str(tmp_path), "--quiet", "--no-plots"])
+    assert rc == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.json"]
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    strip = ("wall_time_s", "realtime_factor")
+    assert {k: v for k, v in m.items() if k not in strip} == {
+        k: v for k, v in tracking_run.metrics.items() if k not in strip
+    }
+
+
+def test_the_run_names_the_plants_code(tracking_run) -> None:
+    assert tracking_run.metrics["nodes"]["plant"]["implementation"] == "compiled"
+    assert tracking_run.plant_note is None
+
+
+def test_no_trace_with_a_trace_name_is_refused(tmp_path: Path, capsys) -> None:
+    assert main(["run", "--no-trace", "--trace", "t.asc", "--out", str(tmp_path / "o")]) == 2
+    assert "--no-trace writes no trace" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

@@ -1,7 +1,9 @@
-"""Refactors keep the bench's output: traces byte-identical, metrics equal to the recorded ones.
+"""The bench's output is the recorded one, on the fast path and on the reference path alike.
 
-``tests/golden/golden.json`` was recorded by ``tests/golden/make_golden.py`` before the
-change it guards; a change meant to alter traces rewrites it and says why.
+``tests/golden/golden.json`` was recorded by ``tests/golden/make_golden.py`` on the
+reference path (the pure-Python plant on python-can's ``virtual`` bus); a change meant to
+alter traces rewrites it and says why.  Each case runs both paths: their traces are
+byte-identical and their metrics equal, to each other and to the recorded ones.
 """
 
 from __future__ import annotations
@@ -21,8 +23,12 @@ GOLDEN = json.loads((GOLDEN_DIR / "golden.json").read_text())
 
 
 @pytest.mark.parametrize(("scenario", "controller"), CASES, ids=[case_name(s, c) for s, c in CASES])
-def test_trace_and_metrics_unchanged(tmp_path: Path, scenario: str, controller: str) -> None:
-    digest, metrics = run_case(scenario, controller, tmp_path)
+def test_fast_and_reference_paths_give_the_recorded_trace_and_metrics(
+    tmp_path: Path, scenario: str, controller: str
+) -> None:
     want = GOLDEN[case_name(scenario, controller)]
-    assert metrics == want["metrics"]
-    assert digest == want["trace_sha256"]
+    fast = run_case(scenario, controller, tmp_path / "fast", "fast")
+    reference = run_case(scenario, controller, tmp_path / "reference", "reference")
+    assert fast == reference
+    assert fast[1] == want["metrics"]
+    assert fast[0] == want["trace_sha256"]

@@ -189,6 +189,8 @@ def test_a_killed_host_sends_the_firmware_to_safe(tmp_path: Path) -> None:
         (["--kill", "firmware@99"], "within the scenario"),
         (["--kill", "firmware"], "NODE@SECONDS"),
         (["-i", "virtual", "-c", "x"], "inside one process"),
+        (["-i", "inprocess", "-c", "x"], "inside one process"),
+        (["--no-trace"], "in-process runs only"),
         (["--clock", "lockstep"], "wall clock"),
     ],
 )

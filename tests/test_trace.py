@@ -7,9 +7,22 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import dbc
-from host.trace import Record, TraceError, check_trace_path, open_writer, read, to_message
+from host.trace import (
+    BLF_CONTAINER_BYTES,
+    CONTAINERS_IN_FLIGHT,
+    BlfRecordWriter,
+    Record,
+    TraceError,
+    check_trace_path,
+    open_record_writer,
+    open_writer,
+    read,
+    to_message,
+)
 
 RECORDS = [
     Record(round(k * 0.01, 2), cid, bytes([k & 0xFF, k & 0x0F, 1, 2, 3, 4, 5, 6][:n]))
@@ -63,3 +76,101 @@ def test_missing_and_corrupt_files_are_one_line_errors(tmp_path: Path) -> None:
     bad.write_bytes(b"this is not a BLF file at all" * 10)
     with pytest.raises(TraceError, match="cannot read trace"):
         read(bad)
+
+
+# ---------------------------------------------------------------- the recorder's BLF writer
+records = st.lists(
+    st.tuples(
+        st.floats(0.0, 0.02, allow_nan=False),  # time step to the next frame (s)
+        st.one_of(st.integers(0, 0x7FF), st.integers(0x800, 0x1FFFFFFF)),
+        st.binary(min_size=0, max_size=8),
+        st.booleans(),  # is_rx
+    ),
+    min_size=1,
+    max_size=400,  # up to ~5 containers
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(records, st.floats(0.0, 2e9, allow_nan=False))
+def test_blf_record_writer_writes_python_cans_bytes(tmp_path_factory, frames, t0) -> None:
+    tmp = tmp_path_factory.mktemp("blf")
+    ours, theirs = BlfRecordWriter(tmp / "ours.blf"), open_writer(tmp / "theirs.blf")
+    t = t0
+    for dt, can_id, data, is_rx in frames:
+        t += dt
+        rec = Record(t, can_id, data)
+        ours.write(rec, is_rx)
+        theirs.on_message_received(to_message(rec, is_rx=is_rx))
+    ours.stop()
+    theirs.stop()
+    assert (tmp / "ours.blf").read_bytes() == (tmp / "theirs.blf").read_bytes()
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
+def test_record_writer_round_trips_every_format(tmp_path: Path, suffix: str) -> None:
+    path = tmp_path / f"trace{suffix}"
+    writer = open_record_writer(path)
+    for rec in RECORDS:
+        writer.write(rec)
+    writer.stop()
+    assert [(r.can_id, r.data) for r in read(path)] == [(r.can_id, r.data) for r in RECORDS]
+
+
+class _FailingFile:
+    """A file that takes the header and then refuses every write (a full disk)."""
+
+    def __init__(self, file) -> None:  # noqa: ANN001
+        self._file = file
+        self.closed = False
+
+    def write(self, data: bytes) -> int:
+        raise OSError(28, "No space left on device")
+
+    def close(self) -> None:
+        self.closed = True
+        self._file.close()
+
+    def __getattr__(self, name: str):  # noqa: ANN204
+        return getattr(self._file, name)
+
+
+def test_a_write_error_of_the_writing_thread_is_raised_to_the_caller(tmp_path: Path) -> None:
+    writer = BlfRecordWriter(tmp_path / "full.blf")
+    writer.file = _FailingFile(writer.file)
+    with pytest.raises(OSError, match="No space left"):
+        for k in range(2000):  # ~23 containers: the error comes back on a later write
+            writer.write(Record(k * 0.01, 0x100, bytes(8)))
+        writer.stop()
+
+
+KILL_CHILD = """
+import sys, time
+from pathlib import Path
+from host.trace import BlfRecordWriter, Record
+w = BlfRecordWriter(Path(sys.argv[1]))
+for k in range(int(sys.argv[2])):
+    w.write(Record(k * 0.0025, 0x100 + k % 4, (k & 0xFFFF).to_bytes(2, "little") * 4))
+print("written", flush=True)
+time.sleep(60)
+"""
+
+
+@pytest.mark.parametrize("n", [1000, 4321])
+def test_sigkill_loses_at_most_the_containers_not_yet_written(tmp_path: Path, n: int) -> None:
+    path = tmp_path / "killed.blf"
+    child = subprocess.Popen(
+        [sys.executable, "-c", KILL_CHILD, str(path), str(n)],
+        stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[1],
+    )  # fmt: skip
+    try:
+        assert child.stdout is not None and child.stdout.readline().strip() == "written"
+    finally:
+        child.kill()
+        child.wait(30)
+    kept = read(path)  # a cut BLF file reads: its header was never rewritten
+    per_container = BLF_CONTAINER_BYTES // 48
+    assert n - len(kept) <= (CONTAINERS_IN_FLIGHT + 1) * per_container + 1
+    assert [r.data for r in kept] == [
+        (k & 0xFFFF).to_bytes(2, "little") * 4 for k in range(len(kept))
+    ]

@@ -2,7 +2,7 @@
 
 ``python tests/golden/make_golden.py`` rewrites ``tests/golden/golden.json``: for each
 case, the SHA-256 of its lock-step BLF trace and the deterministic part of its
-metrics.  ``tests/test_golden.py`` runs the same cases and compares.  Rewrite the file
+metrics, from the reference path (:data:`PATHS`).  ``tests/test_golden.py`` runs the same cases and compares.  Rewrite the file
 only for a change that is meant to change the trace, and say why in the commit.
 """
 
@@ -44,12 +44,28 @@ METRIC_KEYS = (
 """The metrics that the trace alone determines (wall time and node naming excluded)."""
 
 
-def run_case(scenario: str, controller: str, out: Path) -> tuple[str, dict]:
-    from host.bench import BenchOptions, run
+PATHS = ("reference", "fast")
+"""The reference path: the pure-Python plant on python-can's ``virtual`` bus (what the
+bench was before it was made fast); the fast path: the bench's default (compiled plant,
+zero-copy ``inprocess`` bus)."""
+
+
+def run_case(
+    scenario: str, controller: str, out: Path, path: str = "reference"
+) -> tuple[str, dict]:
+    from host.bench import BenchOptions, private_bus, run
     from host.scenario import load
 
     sc = load(scenario).replace(controller=controller)
-    res = run(BenchOptions(scenario=sc, out_dir=out, plots=False))
+    if path == "reference":
+        opts = BenchOptions(
+            scenario=sc, out_dir=out, plots=False, plant="pure",
+            bus_kwargs=private_bus(interface="virtual"),
+        )  # fmt: skip
+    else:
+        opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled")
+    res = run(opts)
+    assert res.trace_path is not None
     digest = hashlib.sha256(res.trace_path.read_bytes()).hexdigest()
     return digest, {k: res.metrics[k] for k in METRIC_KEYS}
 
