@@ -1,15 +1,33 @@
-"""Bench speed: how much faster than real time ``pneubench run`` goes, and where the time goes.
+"""Bench speed: the lock-step run against the bare pure-Python plant, measured side by side.
 
-Measured in one run, on this machine, medians of ``--repeat`` runs:
+On ``paper-tracking`` (2000 ticks, lock-step, BLF trace, plots off), in one
+run, ``--repeat`` rounds interleaved, medians:
 
-- the realtime factor of ``paper-tracking`` in lock-step with BLF logging on
-  (plots off: they are drawn once after the loop, not per tick);
-- the bare plant integration of the same run: the same plant stepped with
-  the run's own valve voltages, no bus, no firmware, no logging;
-- the bench's overhead per tick over bare plant integration, and the ratio;
-- a profile summary of one run (cProfile, top functions by own time).
+- **fast run**: ``host.bench.run`` as ``pneubench run`` does it (compiled
+  plant, zero-copy ``inprocess`` bus, the recorder's BLF writer);
+- **reference run**: the pure-Python plant on python-can's ``virtual`` bus
+  (what the bench was before);
+- **bare pure-Python plant**: the reference plant stepped with the run's own
+  valve voltages, no bus, no firmware, no logging (the issue's yardstick);
+- **bare compiled plant**: the same, compiled;
+- **firmware alone**: ``FirmwareNode.tick`` on an in-memory driver, fed the
+  run's own SETPOINT and PLANT_FEEDBACK frames;
+- **where a fast tick goes**: one more fast run with timers around the
+  plant's step, the firmware's tick and the firmware's CAN driver calls
+  (bus work, counted as overhead): plant, firmware, and everything else (bus,
+  codec, E2E, logging, the loop), as shares of the tick.
 
-Usage: python benchmarks/bench.py [--repeat 5] [--json FILE]
+Goals (issue 13), each printed with its figure: the fast run at least 3x
+faster per tick than the bare pure-Python plant; everything that is neither
+the plant's step nor the firmware's at most 25 % of a tick.  Every figure is
+printed with its realtime factor (10 ms of simulated time over the wall time
+of a tick) and the load average when it was measured.
+
+``--first-run`` also times ``pneubench run`` as whole processes: once with an
+empty numba cache (a fresh install: the plant compiles) and once more with
+that cache.
+
+Usage: python benchmarks/bench.py [--repeat 5] [--first-run] [--json FILE]
 """
 
 from __future__ import annotations
@@ -17,92 +35,259 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
+import os
 import pstats
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
-from host import metrics
-from host.bench import BenchOptions, run
-from host.jsonfile import write_json
-from host.scenario import load
-from host.trace import read
-from sim_bridge.params import PlantParams
-from sim_bridge.plant import Plant
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import dbc  # noqa: E402
+from firmware_model.hal import CanFrame, MemoryDriver  # noqa: E402
+from firmware_model.node import FirmwareNode  # noqa: E402
+from host import metrics  # noqa: E402
+from host.bench import BenchOptions, private_bus, run  # noqa: E402
+from host.firmware_hal import PythonCanDriver  # noqa: E402
+from host.jsonfile import write_json  # noqa: E402
+from host.scenario import Scenario, initial_params, load  # noqa: E402
+from host.trace import Record, read  # noqa: E402
+from sim_bridge.params import PlantParams  # noqa: E402
+from sim_bridge.plant import Plant  # noqa: E402
+
+SCENARIO = "paper-tracking"
+PERIOD_US = dbc.PERIOD_S * 1e6
+SPEED_GOAL = 3.0
+"""The fast run's tick at least this many times faster than the bare pure-Python plant's."""
+OVERHEAD_GOAL = 0.25
+"""Bus, codec, E2E, logging and loop: at most this share of a fast tick."""
 
 
-def bench_run(out: Path) -> tuple[float, dict]:
-    sc = load("paper-tracking")
+def load_average() -> float:
+    return os.getloadavg()[0]
+
+
+def timed(f: Callable[[], Any]) -> tuple[float, float, Any]:
+    """(wall seconds, 1-minute load average after, result) of ``f()``."""
     t0 = time.perf_counter()
-    res = run(BenchOptions(scenario=sc, out_dir=out, plots=False))
-    return time.perf_counter() - t0, res.metrics
+    result = f()
+    return time.perf_counter() - t0, load_average(), result
 
 
-def bare_plant(voltages: list[float], plant_cfg: dict) -> float:
-    plant = Plant(PlantParams.from_mapping(plant_cfg))
+def bench_run(sc: Scenario, out: Path, *, reference: bool) -> Any:
+    if reference:
+        opts = BenchOptions(
+            scenario=sc, out_dir=out, plots=False, plant="pure",
+            bus_kwargs=private_bus(interface="virtual"),
+        )  # fmt: skip
+    else:
+        opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled")
+    return run(opts)
+
+
+def bare_plant(sc: Scenario, voltages: list[float], implementation: str) -> float:
+    plant = Plant(PlantParams.from_mapping(dict(sc.plant)), implementation=implementation)
+    step = plant.step
     t0 = time.perf_counter()
     for v in voltages:
-        plant.step(v)
+        step(v)
     return time.perf_counter() - t0
+
+
+def firmware_inputs(records: list[Record]) -> list[list[CanFrame]]:
+    """The SETPOINT and PLANT_FEEDBACK frames of each tick, in bus order."""
+    ticks: dict[int, list[CanFrame]] = {}
+    for r in records:
+        if r.can_id in (dbc.SETPOINT_ID, dbc.PLANT_FEEDBACK_ID):
+            ticks.setdefault(round(r.t_s / dbc.PERIOD_S), []).append(CanFrame(r.can_id, r.data))
+    return [ticks[k] for k in sorted(ticks)]
+
+
+def firmware_alone(sc: Scenario, inputs: list[list[CanFrame]]) -> float:
+    drv = MemoryDriver()
+    node = FirmwareNode(drv, params=initial_params(sc))
+    tick = node.tick
+    t0 = time.perf_counter()
+    for frames in inputs:
+        drv.rx = list(frames)
+        tick()
+        drv.tx.clear()
+    return time.perf_counter() - t0
+
+
+class _Timers:
+    """Timers around the plant's step, the firmware's tick and its driver's calls (bus work)."""
+
+    def __init__(self) -> None:
+        self.plant = self.firmware = self.driver = 0
+        self._saved: list[tuple[type, str, Any]] = []
+
+    def _wrap(self, cls: type, name: str, counter: str) -> None:
+        original = getattr(cls, name)
+        clock = time.perf_counter_ns
+
+        def timed_call(*args: Any, **kwargs: Any) -> Any:
+            t = clock()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                setattr(self, counter, getattr(self, counter) + clock() - t)
+
+        self._saved.append((cls, name, original))
+        setattr(cls, name, timed_call)
+
+    def __enter__(self) -> _Timers:
+        self._wrap(Plant, "step", "plant")
+        self._wrap(FirmwareNode, "tick", "firmware")
+        self._wrap(PythonCanDriver, "receive", "driver")
+        self._wrap(PythonCanDriver, "send", "driver")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for cls, name, original in self._saved:
+            setattr(cls, name, original)
+
+
+def first_runs(tmp: Path) -> dict[str, float]:
+    """Whole-process wall time of ``pneubench run``: empty numba cache, then warm."""
+    cache = tmp / "numba-cache"
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    out: dict[str, float] = {}
+    for label in ("first (compiles)", "second (cache)"):
+        t0 = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-m", "host.cli", "run", "--out", str(tmp / label[:5]), "--quiet"],
+            env=env, check=True, cwd=Path(__file__).resolve().parent.parent,
+        )  # fmt: skip
+        out[label] = time.perf_counter() - t0
+        out[f"{label} load"] = load_average()
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--first-run", action="store_true", help="also time whole first runs")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
 
-    sc = load("paper-tracking")
-    run_walls, plant_walls = [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        for i in range(args.repeat):
-            wall, m = bench_run(Path(tmp) / f"r{i}")
-            run_walls.append(wall)
-        series = metrics.decode(read(Path(tmp) / "r0" / "trace.blf"))
+    sc = load(SCENARIO)
+    n = sc.n_ticks
+    walls: dict[str, list[float]] = {k: [] for k in ("fast", "reference", "pure", "compiled", "fw")}
+    loads: dict[str, list[float]] = {k: [] for k in walls}
+    with tempfile.TemporaryDirectory() as tmp_dir:
+        tmp = Path(tmp_dir)
+        first = bench_run(sc, tmp / "warm-fast", reference=False)  # numba's cache loaded
+        bench_run(sc, tmp / "warm-reference", reference=True)
+        records = read(first.trace_path)
+        series = metrics.decode(records)
         voltages = [0.0 if v != v else v for v in series.valve_v][:-1]
-        for _ in range(args.repeat):
-            plant_walls.append(bare_plant(voltages, dict(sc.plant)))
+        inputs = firmware_inputs(records)
+        for i in range(args.repeat):
+            for key, f in (
+                ("fast", lambda i=i: bench_run(sc, tmp / f"fast{i}", reference=False)),
+                ("reference", lambda i=i: bench_run(sc, tmp / f"ref{i}", reference=True)),
+                ("pure", lambda: bare_plant(sc, voltages, "pure")),
+                ("compiled", lambda: bare_plant(sc, voltages, "compiled")),
+                ("fw", lambda: firmware_alone(sc, inputs)),
+            ):
+                wall, load_avg, result = timed(f)
+                walls[key].append(result if key in ("pure", "compiled", "fw") else wall)
+                loads[key].append(load_avg)
+        with _Timers() as timers:
+            wall, load_inst, res = timed(lambda: bench_run(sc, tmp / "timed", reference=False))
+        loop_s = res.metrics["wall_time_s"]
         prof = cProfile.Profile()
         prof.enable()
-        bench_run(Path(tmp) / "profiled")
+        bench_run(sc, tmp / "profiled", reference=False)
         prof.disable()
+        firsts = first_runs(tmp) if args.first_run else {}
 
-    n = sc.n_ticks
-    run_med = statistics.median(run_walls)
-    plant_med = statistics.median(plant_walls)
-    per_tick_us = run_med / n * 1e6
-    plant_tick_us = plant_med / len(voltages) * 1e6
-    result = {
-        "scenario": sc.name,
-        "ticks": n,
-        "repeat": args.repeat,
-        "run_wall_s_median": round(run_med, 4),
-        "realtime_factor_median": round(sc.duration_s / run_med, 1),
-        "run_us_per_tick_median": round(per_tick_us, 1),
-        "bare_plant_us_per_tick_median": round(plant_tick_us, 1),
-        "bench_overhead_us_per_tick": round(per_tick_us - plant_tick_us, 1),
-        "run_over_bare_plant_ratio": round(run_med / plant_med, 2),
-        "metrics_of_run": {
-            k: m[k] for k in ("overshoot_pct", "settling_time_s", "ise_m2s", "within_2mm")
-        },
+    per_tick = {
+        "fast": statistics.median(walls["fast"]) / n * 1e6,
+        "reference": statistics.median(walls["reference"]) / n * 1e6,
+        "pure": statistics.median(walls["pure"]) / len(voltages) * 1e6,
+        "compiled": statistics.median(walls["compiled"]) / len(voltages) * 1e6,
+        "fw": statistics.median(walls["fw"]) / len(inputs) * 1e6,
     }
-    print(f"paper-tracking, {n} ticks, lock-step, BLF logging, median of {args.repeat}")
+    load_med = {k: statistics.median(v) for k, v in loads.items()}
+    labels = {
+        "fast": "fast run (whole run() call)",
+        "reference": "reference run (pure plant, virtual)",
+        "pure": "bare pure-Python plant",
+        "compiled": "bare compiled plant",
+        "fw": "firmware alone",
+    }
+    tick_us = loop_s / n * 1e6
+    plant_us = timers.plant / n / 1e3
+    fw_us = (timers.firmware - timers.driver) / n / 1e3
+    other_us = tick_us - plant_us - fw_us
+    speed = per_tick["pure"] / per_tick["fast"]
+    share = other_us / tick_us
+
+    def row(label: str, us: float, load_avg: float) -> str:
+        return (
+            f"  {label:38s} {us:8.1f} us/tick {PERIOD_US / us:8.1f}x real time  load {load_avg:.2f}"
+        )
+
+    print(f"{SCENARIO}, {n} ticks, lock-step, BLF trace, medians of {args.repeat} (interleaved)")
+    for key, label in labels.items():
+        print(row(label, per_tick[key], load_med[key]))
     print(
-        f"  whole run        {per_tick_us:8.1f} us/tick   realtime factor "
-        f"{result['realtime_factor_median']:.1f}x"
+        f"  reference run / fast run                {per_tick['reference'] / per_tick['fast']:8.2f}"
     )
-    print(f"  bare plant       {plant_tick_us:8.1f} us/tick")
+    verdict = "met" if speed >= SPEED_GOAL else "NOT met"
     print(
-        f"  bench overhead   {per_tick_us - plant_tick_us:8.1f} us/tick   "
-        f"(run / bare plant = {result['run_over_bare_plant_ratio']:.2f})"
+        f"\ngoal: fast run >= {SPEED_GOAL:g}x faster than the bare pure-Python plant: "
+        f"{speed:.2f}x, {verdict}  (load {load_med['fast']:.2f})"
     )
+    print(f"\nwhere a fast tick goes (one instrumented run, loop only, load {load_inst:.2f}):")
+    for label, us in (
+        ("plant step", plant_us),
+        ("firmware step", fw_us),
+        ("bus, codec, E2E, logging, loop", other_us),
+    ):
+        print(row(f"{label} ({us / tick_us:.0%})", us, load_inst))
+    print(row("whole tick", tick_us, load_inst))
+    verdict = "met" if share <= OVERHEAD_GOAL else "NOT met"
+    print(f"goal: everything else <= {OVERHEAD_GOAL:.0%} of a tick: {share:.0%}, {verdict}")
+    if firsts:
+        print("\npneubench run, whole process:")
+        for label in ("first (compiles)", "second (cache)"):
+            print(f"  {label:18s} {firsts[label]:6.2f} s   load {firsts[f'{label} load']:.2f}")
     s = io.StringIO()
     pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(15)
-    print("\nprofile of one run, top 15 by own time:")
+    print("\nprofile of one fast run, top 15 by own time:")
     print("\n".join(s.getvalue().splitlines()[4:26]))
     if args.json:
-        write_json(args.json, result)
+        write_json(
+            args.json,
+            {
+                "scenario": SCENARIO,
+                "ticks": n,
+                "repeat": args.repeat,
+                "us_per_tick_median": {k: round(v, 2) for k, v in per_tick.items()},
+                "realtime_factor": {k: round(PERIOD_US / v, 1) for k, v in per_tick.items()},
+                "load_average_1min_median": load_med,
+                "speed_vs_bare_pure_plant": round(speed, 3),
+                "speed_goal_met": speed >= SPEED_GOAL,
+                "tick_breakdown_us": {
+                    "plant": round(plant_us, 2),
+                    "firmware": round(fw_us, 2),
+                    "other": round(other_us, 2),
+                    "tick": round(tick_us, 2),
+                    "load_average_1min": load_inst,
+                },
+                "other_share": round(share, 3),
+                "other_share_goal_met": share <= OVERHEAD_GOAL,
+                "first_runs_s": firsts,
+            },
+        )
 
 
 if __name__ == "__main__":

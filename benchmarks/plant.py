@@ -12,8 +12,11 @@ Two 20 s input sequences, each held per 10 ms period (zero-order hold):
 For each sequence and solver: max |position error| over all period ends
 against a tight reference (scipy ``solve_ivp`` DOP853, rtol 1e-10, restarted
 every period, full stiff hard-stop model), wall time per simulated second
-(median of ``--repeats``), median cost of one ``step()`` and the speed ratio
-against scipy LSODA and RK45 at rtol 1e-6 stepped per period in the same run.
+(median of ``--repeats``) and the realtime factor it gives, median cost of one
+``step()`` and the speed ratio against scipy LSODA and RK45 at rtol 1e-6
+stepped per period in the same run.  The plant's pairs run in pure Python
+and compiled (``Plant(implementation="compiled")``, sim_bridge.compiled);
+the load average is printed with each sequence's table.
 
 Usage::
 
@@ -23,8 +26,8 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import math
+import os
 import platform
 import statistics
 import sys
@@ -36,6 +39,7 @@ from scipy.integrate import solve_ivp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from host.jsonfile import write_json  # noqa: E402
 from sim_bridge.params import PlantParams  # noqa: E402
 from sim_bridge.plant import PERIOD_S, SPOOL, Plant  # noqa: E402
 
@@ -135,7 +139,11 @@ def main(argv: list[str] | None = None) -> int:
         "dp54 rtol=1e-7": {"method": "dp54", "rtol": 1e-7},
         "bs32 rtol=1e-6": {"method": "bs32", "rtol": 1e-6},
         "bs32 rtol=1e-5": {"method": "bs32", "rtol": 1e-5},
+        "dp54 rtol=1e-6 compiled": {"method": "dp54", "rtol": 1e-6, "implementation": "compiled"},
+        "bs32 rtol=1e-6 compiled": {"method": "bs32", "rtol": 1e-6, "implementation": "compiled"},
     }
+    for kw in candidates.values():  # compile (or load the cache) before any timing
+        Plant(params, **kw)
     report: dict = {
         "python": platform.python_version(),
         "machine": platform.machine(),
@@ -174,22 +182,27 @@ def main(argv: list[str] | None = None) -> int:
             }
         lsoda = rows["scipy LSODA rtol=1e-6"]["wall_per_sim_s"]
         rk45 = rows["scipy RK45 rtol=1e-6"]["wall_per_sim_s"]
-        print(f"{'solver':24s} {'max |dx| um':>12s} {'wall ms/sim s':>14s} {'step med us':>12s}"
-              f" {'step p99 us':>12s} {'x LSODA':>8s} {'x RK45':>8s}")  # fmt: skip
+        load = os.getloadavg()[0]
+        print(f"load average {load:.2f} (1 min)")
+        print(f"{'solver':26s} {'max |dx| um':>12s} {'wall ms/sim s':>14s} {'x realtime':>11s}"
+              f" {'step med us':>12s} {'step p99 us':>12s} {'x LSODA':>8s} {'x RK45':>8s}")  # fmt: skip
         for label, row in rows.items():
             row["speedup_vs_lsoda"] = lsoda / row["wall_per_sim_s"]
             row["speedup_vs_rk45"] = rk45 / row["wall_per_sim_s"]
+            row["realtime_factor"] = 1.0 / row["wall_per_sim_s"]
             med = row.get("step_median_us", math.nan)
             p99 = row.get("step_p99_us", math.nan)
             print(
-                f"{label:24s} {row['max_position_error_m'] * 1e6:12.4f} "
-                f"{row['wall_per_sim_s'] * 1e3:14.2f} {med:12.1f} {p99:12.1f} "
+                f"{label:26s} {row['max_position_error_m'] * 1e6:12.4f} "
+                f"{row['wall_per_sim_s'] * 1e3:14.2f} {row['realtime_factor']:11.0f} "
+                f"{med:12.1f} {p99:12.1f} "
                 f"{row['speedup_vs_lsoda']:8.1f} {row['speedup_vs_rk45']:8.1f}"
             )
-        report["sequences"][name] = {"reference_wall_s": ref_wall, "solvers": rows}
+        report["sequences"][name] = {
+            "reference_wall_s": ref_wall, "load_average_1min": load, "solvers": rows,
+        }  # fmt: skip
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
+        write_json(args.json, report)
         print(f"\nwrote {args.json}")
     return 0
 

@@ -97,6 +97,12 @@ def decode(records: list[Record], *, t0: float | None = None) -> Series:
     ``t0`` is :func:`tick_origin` unless given.
     """
     codecs = {i: codec(i) for i in dbc.CONTROL_FRAME_IDS}
+    setpoint = codecs[dbc.SETPOINT_ID].unpacker(
+        ("PositionSetpoint", "Enable", "ControllerSelect", "TrialStart")
+    )
+    position = codecs[dbc.PLANT_FEEDBACK_ID].unpacker(("RodPosition",))
+    volts = codecs[dbc.VALVE_COMMAND_ID].unpacker(("ValveVoltage",))
+    status = codecs[dbc.CONTROLLER_STATUS_ID].unpacker(("TrackingError", "NodeState", "FaultFlags"))
     if not records:
         raise ValueError("the trace holds no frames")
     if t0 is None:
@@ -113,21 +119,23 @@ def decode(records: list[Record], *, t0: float | None = None) -> Series:
         k = round((rec.t_s - t0) / PERIOD_S)
         if k < 0:
             continue
-        sig = c.decode(rec.data)
+        data = rec.data
         if rec.can_id == dbc.SETPOINT_ID:
-            sp[k] = float(sig["PositionSetpoint"])
-            if controller is None and sig["Enable"]:
-                controller = int(sig["ControllerSelect"])
-            if sig["TrialStart"]:
+            r, enable, select, trial_start = setpoint(data)
+            sp[k] = float(r)
+            if controller is None and enable:
+                controller = int(select)
+            if trial_start:
                 trial_starts.append(k)
         elif rec.can_id == dbc.PLANT_FEEDBACK_ID:
-            pos[k] = float(sig["RodPosition"])
+            pos[k] = float(position(data)[0])
         elif rec.can_id == dbc.VALVE_COMMAND_ID:
-            valve[k] = float(sig["ValveVoltage"])
+            valve[k] = float(volts(data)[0])
         elif rec.can_id == dbc.CONTROLLER_STATUS_ID:
-            err[k] = float(sig["TrackingError"])
-            state[k] = float(sig["NodeState"])
-            flags[k] = float(sig["FaultFlags"])
+            e, st, fl = status(data)
+            err[k] = float(e)
+            state[k] = float(st)
+            flags[k] = float(fl)
     return Series(
         [round(t0 + k * PERIOD_S, 9) for k in range(n)],
         sp,
