@@ -185,7 +185,8 @@ def main(argv: list[str] | None = None) -> int:
         load = os.getloadavg()[0]
         print(f"load average {load:.2f} (1 min)")
         print(f"{'solver':26s} {'max |dx| um':>12s} {'wall ms/sim s':>14s} {'x realtime':>11s}"
-              f" {'step med us':>12s} {'step p99 us':>12s} {'x LSODA':>8s} {'x RK45':>8s}")  # fmt: skip
+              f" {'step med us':>12s} {'step p99 us':>12s} {'x LSODA':>8s}"
+              f" {'x RK45':>8s}")  # fmt: skip
         for label, row in rows.items():
             row["speedup_vs_lsoda"] = lsoda / row["wall_per_sim_s"]
             row["speedup_vs_rk45"] = rk45 / row["wall_per_sim_s"]
