@@ -58,6 +58,9 @@ PHYSICS: dict[types.ModuleType, tuple[str, ...]] = {
 """The functions compiled, by the module that owns them: every function the entry point reaches."""
 
 STEP_FUNCTIONS = {"bs32": "bs32_step", "dp54": "dp54_step"}
+_LOCALS: dict[str, dict[str, Any]] = {"advance": {"stop": "int64"}}
+"""Local types numba is told: the rod mode assigned a constant (``stop = FREE``) would
+otherwise be a literal, and the calls made with it would compile a second ``derivatives``."""
 
 
 class CompileUnavailable(RuntimeError):
@@ -76,8 +79,8 @@ def advance_tuples(
     N_STATES floats: it is computed here).
     """
     u = held_input(s_target, inv_m, f_gravity, c)
-    ys = [v for v in y]
-    k1 = derivatives(ys, c, u, stop) if fresh else [v for v in dydt]
+    ys = list(y)
+    k1 = derivatives(ys, c, u, stop) if fresh else list(dydt)
     return advance(pair, ys, k1, h, duration_s, stop, u, c, atol, rtol, clamp_tolerance_m)
 
 
@@ -132,7 +135,10 @@ def load(method: str) -> Callable[..., Advance]:
                 copy.__qualname__ = f"{f.__qualname__}_{method}"  # its own cache entry
                 copy.__module__ = f.__module__
                 entry = name == "advance_tuples"
-                jitted[name] = numba.njit(cache=cache, no_cpython_wrapper=not entry)(copy)
+                local_types = {k: getattr(numba, v) for k, v in _LOCALS.get(name, {}).items()}
+                jitted[name] = numba.njit(
+                    cache=cache, no_cpython_wrapper=not entry, locals=local_types
+                )(copy)
     finally:
         config.CACHE_DIR = previous
     for other in STEP_FUNCTIONS.values():

@@ -182,16 +182,16 @@ def error_norm(
 ) -> float:
     """Largest ``|err_i| / (atol_i + rtol max(|y_i|, |yn_i|))`` over the controlled states.
 
-    At most 1 accepts the step.
+    At most 1 accepts the step.  (``zip`` stops at ``err`` and ``atol``: the
+    N_CONTROLLED states; one list, a loop: faster than comprehensions of
+    slices, in pure Python and compiled.)
     """
-    return max(
-        [
-            abs(e) / (a + rtol * (p if p > q else q))
-            for e, a, p, q in zip(
-                err, atol, [abs(v) for v in y[:N_CONTROLLED]], [abs(v) for v in yn[:N_CONTROLLED]]
-            )
-        ]
-    )
+    ratios = []
+    for e, a, p, q in zip(err, atol, y, yn):
+        p = abs(p)
+        q = abs(q)
+        ratios.append(abs(e) / (a + rtol * (p if p > q else q)))
+    return max(ratios)
 
 
 def grown_step(h: float, err: float, expo: float) -> float:
