@@ -52,7 +52,7 @@ import dbc  # noqa: E402
 from firmware_model.hal import CanFrame, MemoryDriver  # noqa: E402
 from firmware_model.node import FirmwareNode  # noqa: E402
 from host import metrics  # noqa: E402
-from host.bench import BenchOptions, private_bus, run  # noqa: E402
+from host.bench import BenchOptions, reference_path, run  # noqa: E402
 from host.firmware_hal import PythonCanDriver  # noqa: E402
 from host.jsonfile import write_json  # noqa: E402
 from host.scenario import Scenario, initial_params, load  # noqa: E402
@@ -80,14 +80,8 @@ def timed(f: Callable[[], Any]) -> tuple[float, float, Any]:
 
 
 def bench_run(sc: Scenario, out: Path, *, reference: bool) -> Any:
-    if reference:
-        opts = BenchOptions(
-            scenario=sc, out_dir=out, plots=False, plant="pure",
-            bus_kwargs=private_bus(interface="virtual"),
-        )  # fmt: skip
-    else:
-        opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled")
-    return run(opts)
+    opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled")
+    return run(reference_path(opts) if reference else opts)
 
 
 def bare_plant(sc: Scenario, voltages: list[float], implementation: str) -> float:

@@ -33,7 +33,8 @@ def crc8(data_id: int, data: bytes | bytearray) -> int:
     Computed in two calls of the library's CRC (AUTOSAR's ``first_call``
     sequence): the data id's part once per data id, then the frame's bytes.
     """
-    return calculate_crc8(data[1:], _after_data_id(data_id), False)
+    # the C function takes any bytes-like object (its docstring), its stub says bytes
+    return calculate_crc8(data[1:], _after_data_id(data_id), False)  # type: ignore[arg-type]
 
 
 def protect(data_id: int, data: bytearray, counter: int) -> None:

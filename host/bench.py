@@ -29,6 +29,7 @@ time (absolute deadlines, late ticks counted as deadline misses).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import threading
@@ -105,6 +106,15 @@ def private_bus(interface: str = INTERFACE) -> dict[str, Any]:
     """
     channel = f"pneubench-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     return {"interface": interface, "channel": channel, "preserve_timestamps": True}
+
+
+def reference_path(opts: BenchOptions) -> BenchOptions:
+    """The same run on the reference path: the pure-Python plant on python-can's ``virtual`` bus.
+
+    What the bench ran before it was made fast; its traces and metrics are
+    the default path's, byte for byte (tests/test_golden.py).
+    """
+    return dataclasses.replace(opts, plant="pure", bus_kwargs=private_bus(interface="virtual"))
 
 
 @contextmanager

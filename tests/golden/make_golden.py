@@ -54,18 +54,12 @@ zero-copy ``inprocess`` bus)."""
 def run_case(
     scenario: str, controller: str, out: Path, path: str = "reference"
 ) -> tuple[str, dict]:
-    from host.bench import BenchOptions, private_bus, run
+    from host.bench import BenchOptions, reference_path, run
     from host.scenario import load
 
     sc = load(scenario).replace(controller=controller)
-    if path == "reference":
-        opts = BenchOptions(
-            scenario=sc, out_dir=out, plots=False, plant="pure",
-            bus_kwargs=private_bus(interface="virtual"),
-        )  # fmt: skip
-    else:
-        opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled")
-    res = run(opts)
+    opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled")
+    res = run(reference_path(opts) if path == "reference" else opts)
     assert res.trace_path is not None
     digest = hashlib.sha256(res.trace_path.read_bytes()).hexdigest()
     return digest, {k: res.metrics[k] for k in METRIC_KEYS}
