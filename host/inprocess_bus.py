@@ -30,16 +30,21 @@ Thread safety, precisely:
   thread read this way.  Each frame goes to exactly one ``recv`` of a bus,
   whichever thread calls it.
 - ``shutdown`` may be called from any thread; a ``recv`` waiting on that bus
-  wakes and raises ``CanOperationError``, as any call on a closed bus does.
+  wakes and raises ``CanOperationError``, as any later call on it does.
 - Opening and shutting down buses of a channel is locked (rare); ``send``
   reads the channel's members as one immutable tuple.
 - Not safe, by contract: changing a ``Message`` after it was sent.
 
-One difference from ``virtual``: a full receive queue (``rx_queue_size``)
-refuses a frame at once, whatever ``send``'s timeout (``virtual`` blocks up to
-the timeout, forever with None): a lock-step run has no other thread to drain
-the queue.  The frame still reaches every other bus, and ``send`` then raises
-``CanOperationError``, as ``virtual`` does.
+Two differences from ``virtual``, both where it would block:
+
+- a full receive queue (``rx_queue_size``) refuses a frame at once, whatever
+  ``send``'s timeout (``virtual`` blocks up to the timeout, forever with
+  None): a lock-step run has no other thread to drain the queue.  The frame
+  still reaches every other bus, and ``send`` then raises
+  ``CanOperationError``, as ``virtual`` does;
+- a ``recv`` waiting on a bus that another thread shuts down raises
+  ``CanOperationError`` at once (``virtual`` returns None at the end of the
+  timeout, and raises on the next call).
 
 Registered under python-can's ``can.interface`` entry point (pyproject.toml),
 so ``can.Bus(interface="inprocess", channel=...)``, ``-i inprocess`` and
