@@ -12,17 +12,14 @@ Two writers: :func:`open_writer` (python-can's, fed ``can.Message`` objects:
 the ``pneubench log`` process) and :func:`open_record_writer` (fed records:
 the bench's recorder).  For BLF the latter is :class:`BlfRecordWriter`,
 python-can's BLF writer with the per-frame work cut to one ``struct.pack``
-and each full container compressed and written on a thread of its own; its
-files are byte for byte those of python-can's writer.
+and each full container flushed to the operating system; its files are byte
+for byte those of python-can's writer.
 """
 
 from __future__ import annotations
 
 import importlib.util
-import queue
 import struct
-import threading
-import zlib
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import NamedTuple, Protocol
@@ -110,42 +107,31 @@ _CAN_OBJECT = struct.Struct(
 """One CAN_MESSAGE object as python-can's BLF writer lays it out: base header, v1 header,
 message (48 bytes, a multiple of 4: no padding)."""
 _HEADER_SIZE = blf.OBJ_HEADER_BASE_STRUCT.size + blf.OBJ_HEADER_V1_STRUCT.size
-_CONTAINER_HEADER_SIZE = blf.OBJ_HEADER_BASE_STRUCT.size + blf.LOG_CONTAINER_STRUCT.size
 _CHANNEL = 1
 """The BLF channel of every frame: python-can's writer numbers from 1, and records carry
 channel 0 (:func:`to_message`)."""
-CONTAINERS_IN_FLIGHT = 2
-"""Full containers handed to the writing thread and not yet in the file: the one it writes and
-at most one waiting (the recorder blocks rather than hold more)."""
 
 
 class BlfRecordWriter(blf.BLFWriter):
-    """python-can's BLF writer, fed records, writing full containers on a thread of its own.
+    """python-can's BLF writer fed records: one ``struct.pack`` per frame, the same bytes.
 
-    The bytes are those of ``blf.BLFWriter.on_message_received(to_message(rec))``
-    (tests/test_trace.py compares them): each record becomes one 48-byte
-    CAN_MESSAGE object, nanosecond timestamps from the first frame's
-    millisecond, containers of :data:`BLF_CONTAINER_BYTES` uncompressed
-    bytes, zlib's default level.
+    The file is byte for byte that of ``blf.BLFWriter.on_message_received(
+    to_message(rec))`` (tests/test_trace.py compares them): each record becomes
+    one 48-byte CAN_MESSAGE object, nanosecond timestamps from the first
+    frame's millisecond, containers of :data:`BLF_CONTAINER_BYTES`
+    uncompressed bytes, zlib's default level.  What the per-frame path saves
+    is python-can's ``Message`` and its generic field handling.
 
-    ``write`` packs the object into the current container (one
-    ``struct.pack``).  A full container goes to the writing thread, which
-    compresses it (zlib releases the GIL), writes it and flushes the file to
-    the operating system.  ``stop`` hands over the last, partial container,
-    waits for the thread and writes the file header, as python-can's writer
-    does.  So a SIGTERM handled by the caller's ``stop`` loses nothing, and a
-    SIGKILL loses the container being filled and at most
-    :data:`CONTAINERS_IN_FLIGHT` full ones (4 KiB each: 85 frames).  An
-    error of the thread (a full disk) is raised by the next ``write`` or
-    ``stop``.
+    A full container is compressed and written at once, and the file flushed
+    to the operating system: a SIGKILL loses only the container being filled
+    (at most 86 frames, 85 whole and one split), where python-can's writer
+    also loses the compressed containers its file buffer holds.  (Compressing
+    on a thread of its own measured no faster here: the handoffs of the GIL
+    cost what the thread saved, and more on a loaded machine.)
     """
 
     def __init__(self, path: Path) -> None:
         super().__init__(path, max_container_size=BLF_CONTAINER_BYTES)
-        self._full: queue.Queue[bytes | None] = queue.Queue(maxsize=CONTAINERS_IN_FLIGHT - 1)
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._write_full, name="blf-writer", daemon=True)
-        self._thread.start()
 
     def write(self, rec: Record, is_rx: bool = True) -> None:
         t = rec.t_s
@@ -169,61 +155,10 @@ class BlfRecordWriter(blf.BLFWriter):
             self._flush()
 
     def _flush(self) -> None:
-        """Hand the next container's bytes to the writing thread (python-can's split)."""
-        if self._error is not None:
-            raise self._error
-        if self.file.closed:
-            return
-        buffer = b"".join(self._buffer)
-        if not buffer:
-            return
-        container = buffer[: self.max_container_size]
-        tail = buffer[self.max_container_size :]
-        self._buffer = [tail]
-        self._buffer_size = len(tail)
-        self.uncompressed_size += _CONTAINER_HEADER_SIZE + len(container)
-        if self._thread.is_alive():
-            self._full.put(container)
-        else:  # stopping: the thread has finished
-            self._write_container(container)
-
-    def _write_full(self) -> None:
-        while (container := self._full.get()) is not None:
-            if self._error is None:
-                try:
-                    self._write_container(container)
-                except BaseException as exc:  # noqa: BLE001 - raised in the caller's thread
-                    self._error = exc
-
-    def _write_container(self, container: bytes) -> None:
-        """python-can's ``_flush`` after the split: compress, write, pad; then flush the file."""
-        if self.compression_level:
-            data = zlib.compress(container, self.compression_level)
-            method = blf.ZLIB_DEFLATE
-        else:
-            data, method = container, blf.NO_COMPRESSION
-        obj_size = _CONTAINER_HEADER_SIZE + len(data)
-        self.file.write(
-            blf.OBJ_HEADER_BASE_STRUCT.pack(
-                b"LOBJ", blf.OBJ_HEADER_BASE_STRUCT.size, 1, obj_size, blf.LOG_CONTAINER
-            )
-        )
-        self.file.write(blf.LOG_CONTAINER_STRUCT.pack(method, len(container)))
-        self.file.write(data)
-        self.file.write(b"\x00" * (obj_size % 4))
-        self.file.flush()
-
-    def stop(self) -> None:
-        try:
-            self._flush()
-        finally:
-            self._full.put(None)
-            self._thread.join()
-            if self._error is not None:
-                self.file.close()
-        if self._error is not None:
-            raise self._error
-        super().stop()  # its _flush finds nothing left; then the header, then close
+        """python-can's ``_flush``, and the file flushed to the operating system."""
+        super()._flush()
+        if not self.file.closed:
+            self.file.flush()
 
 
 def to_message(rec: Record, *, is_rx: bool = True) -> can.Message:

@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 import dbc
 from host.trace import (
     BLF_CONTAINER_BYTES,
-    CONTAINERS_IN_FLIGHT,
     BlfRecordWriter,
     Record,
     TraceError,
@@ -135,13 +134,12 @@ class _FailingFile:
         return getattr(self._file, name)
 
 
-def test_a_write_error_of_the_writing_thread_is_raised_to_the_caller(tmp_path: Path) -> None:
+def test_a_write_error_is_raised_to_the_recorder(tmp_path: Path) -> None:
     writer = BlfRecordWriter(tmp_path / "full.blf")
     writer.file = _FailingFile(writer.file)
     with pytest.raises(OSError, match="No space left"):
-        for k in range(2000):  # ~23 containers: the error comes back on a later write
+        for k in range(100):  # the first full container is written at frame 86
             writer.write(Record(k * 0.01, 0x100, bytes(8)))
-        writer.stop()
 
 
 KILL_CHILD = """
@@ -157,7 +155,7 @@ time.sleep(60)
 
 
 @pytest.mark.parametrize("n", [1000, 4321])
-def test_sigkill_loses_at_most_the_containers_not_yet_written(tmp_path: Path, n: int) -> None:
+def test_sigkill_loses_at_most_the_container_being_filled(tmp_path: Path, n: int) -> None:
     path = tmp_path / "killed.blf"
     child = subprocess.Popen(
         [sys.executable, "-c", KILL_CHILD, str(path), str(n)],
@@ -169,8 +167,7 @@ def test_sigkill_loses_at_most_the_containers_not_yet_written(tmp_path: Path, n:
         child.kill()
         child.wait(30)
     kept = read(path)  # a cut BLF file reads: its header was never rewritten
-    per_container = BLF_CONTAINER_BYTES // 48
-    assert n - len(kept) <= (CONTAINERS_IN_FLIGHT + 1) * per_container + 1
+    assert n - len(kept) <= BLF_CONTAINER_BYTES // 48 + 1  # 85 whole frames and one split
     assert [r.data for r in kept] == [
         (k & 0xFFFF).to_bytes(2, "little") * 4 for k in range(len(kept))
     ]
