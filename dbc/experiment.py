@@ -124,11 +124,11 @@ class ExperimentListener:
                 self.rejected += 1
                 return True
             try:
-                sig = msg.decode(bytes(data), decode_choices=False)
+                info = msg.decode(bytes(data), decode_choices=False)
             except Exception:  # noqa: BLE001 - an item this version does not know
                 self.rejected += 1
                 return True
-            self._take_info(sig)
+            self._take_info(info)  # type: ignore[arg-type]  # a flat dict: not multiplexed further
             return True
         return False
 

@@ -1,8 +1,9 @@
 """The in-process bench: plant, firmware and host nodes on one CAN bus, one loop that ticks them.
 
-Every node opens its own bus connection through python-can (by default an
-in-process ``virtual`` channel of its own; any python-can configuration
-otherwise), exactly as separate ECUs share a bus.  Each 10 ms tick runs the
+Every node opens its own bus connection through python-can (by default a
+channel of its own on the zero-copy ``inprocess`` interface,
+:mod:`host.inprocess_bus`; any python-can configuration otherwise), exactly
+as separate ECUs share a bus.  Each 10 ms tick runs the
 nodes in a fixed order::
 
     host      sends SETPOINT (r_k, enable, controller, trial start) and
@@ -29,6 +30,8 @@ time (absolute deadlines, late ticks counted as deadline misses).
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import os
 import threading
 import time
@@ -48,6 +51,7 @@ from host import results
 from host.busopts import open_bus
 from host.clock import SimClock, WallClock
 from host.firmware_hal import PythonCanDriver
+from host.inprocess_bus import INTERFACE
 from host.jsonfile import write_json
 from host.nodes.calibrator import GainPusher
 from host.nodes.excitation import ExcitationSender
@@ -56,7 +60,7 @@ from host.nodes.recorder import FrameRecorder
 from host.nodes.sender import HostSender
 from host.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop_on_signals
 from host.scenario import Scenario, initial_params, scenario_hash
-from host.trace import open_writer
+from host.trace import open_record_writer
 from host.xcp_adapter import XcpAdapter, load_calibration
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
@@ -70,10 +74,11 @@ EXPECTED_EACH_TICK = (dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.CONTROLLE
 class BenchOptions:
     scenario: Scenario
     out_dir: Path
-    trace_name: str = "trace.blf"
+    trace_name: str | None = "trace.blf"
+    """Trace file name in ``out_dir``; None: no trace (metrics from the frames in memory)."""
     clock: str = "lockstep"
     bus_kwargs: dict[str, Any] | None = None
-    """Keyword arguments for ``can.Bus`` per node; None: a private virtual channel."""
+    """Keyword arguments for ``can.Bus`` per node; None: a private channel (:func:`private_bus`)."""
     plots: bool = True
     progress: Callable[[int, int], None] | None = None
     xcp: bool = False
@@ -86,22 +91,39 @@ class BenchOptions:
     Traces of the same scenario with the same epoch are byte-identical."""
     excitation: Sequence[float] | None = None
     """Identification: EXCITATION voltage per tick (NaN: no frame), sent after SETPOINT."""
-    plant: Any | None = None
+    plant: str = "auto"
+    """The plant's code (``Plant(implementation=...)``): compiled where numba runs, else pure."""
+    plant_model: Any | None = None
     """A plant with Plant's output()/step() (a test plant); None: Plant(scenario's [plant])."""
 
 
 @dataclass
 class BenchResult:
     metrics: dict[str, Any]
-    trace_path: Path
+    trace_path: Path | None
+    """None for a run without a trace."""
     metrics_path: Path
     plot_paths: list[Path] = field(default_factory=list)
+    plant_note: str | None = None
+    """Why the plant ran in pure Python though compiled was asked for ("auto"), else None."""
 
 
-def private_bus() -> dict[str, Any]:
-    """Bus options of a virtual channel of this run's own (the default bench bus)."""
+def private_bus(interface: str = INTERFACE) -> dict[str, Any]:
+    """Bus options of an in-process channel of this run's own (the default bench bus).
+
+    ``interface``: the zero-copy ``inprocess`` (default) or python-can's ``virtual``.
+    """
     channel = f"pneubench-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    return {"interface": "virtual", "channel": channel, "preserve_timestamps": True}
+    return {"interface": interface, "channel": channel, "preserve_timestamps": True}
+
+
+def reference_path(opts: BenchOptions) -> BenchOptions:
+    """The same run on the reference path: the pure-Python plant on python-can's ``virtual`` bus.
+
+    What the bench ran before it was made fast; its traces and metrics are
+    the default path's, byte for byte (tests/test_golden.py).
+    """
+    return dataclasses.replace(opts, plant="pure", bus_kwargs=private_bus(interface="virtual"))
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -116,7 +138,7 @@ def run(opts: BenchOptions) -> BenchResult:
     """Run a scenario on the bench; write the trace, metrics.json and plots."""
     sc = opts.scenario
     out = Path(opts.out_dir)
-    trace_path = out / opts.trace_name
+    trace_path = out / opts.trace_name if opts.trace_name is not None else None
     plant_params = PlantParams.from_mapping(dict(sc.plant))
     clock = WallClock() if opts.clock == "realtime" else SimClock()
     bus_config = opts.bus_kwargs if opts.bus_kwargs is not None else private_bus()
@@ -138,13 +160,22 @@ def run(opts: BenchOptions) -> BenchResult:
     adapter = None
     interrupted = False
     ticks_run = 0
+    # Ctrl-C and SIGTERM end the run after the tick in progress (or at the first tick, if they
+    # come while the nodes start): the trace is closed complete, metrics and plots are written
+    # and marked interrupted (as --processes)
+    signals = contextlib.ExitStack()
+    stop = signals.enter_context(stop_on_signals(StopFlag()))
     try:
         host_bus, plant_bus, fw_bus = (open_bus(bus_config) for _ in range(3))
         buses += [host_bus, plant_bus, fw_bus]
-        writer = open_writer(trace_path)
+        writer = open_record_writer(trace_path) if trace_path is not None else None
         sender = HostSender(host_bus, sc)
         recorder = FrameRecorder(host_bus, writer)
-        plant = opts.plant if opts.plant is not None else Plant(plant_params)
+        plant = (
+            opts.plant_model
+            if opts.plant_model is not None
+            else Plant(plant_params, implementation=opts.plant)
+        )
         bridge = BridgeNode(
             plant_bus,
             plant,
@@ -162,51 +193,49 @@ def run(opts: BenchOptions) -> BenchResult:
         deadline_misses = 0
         lateness = Percentiles()
         wall0 = time.perf_counter()
-        # Ctrl-C and SIGTERM end the run after the tick in progress: the trace is closed
-        # complete, metrics and plots are written and marked interrupted (as --processes)
-        with stop_on_signals(StopFlag()) as stop:
-            for k in range(sc.n_ticks):
-                t = k * dbc.PERIOD_S
-                late = clock.wait_until(t)
-                if clock.realtime:
-                    lateness.add(late)
-                    if late > OVERRUN_TOLERANCE_S:
-                        deadline_misses += 1
-                        firmware.note_overrun()
-                change = changes.pop(0) if changes and changes[0].t_s <= t + 1e-9 else None
-                pending = None
-                if change is not None and not clock.realtime:
-                    pending = pusher.stage(change, k, t)  # commits at this very tick
-                elif change is not None:
-                    thread = threading.Thread(
-                        target=pusher.push, args=(change, k, t), name="gain-push", daemon=True
-                    )
-                    thread.start()
-                    push_threads.append(thread)
-                # lock-step frames carry the tick's simulated time; real-time frames the
-                # wall time (from the run's start) at which the host sent or recorded them
-                stamp = epoch + (clock.now() if clock.realtime else t)
-                recorder.own(sender.send(k, stamp), stamp)
-                if exciter is not None:
-                    sent = exciter.send(k, stamp)
-                    recorder.own([sent] if sent is not None else [], stamp)
-                bridge.tick(t)
-                firmware.tick()
-                recorder.collect(
-                    epoch + (clock.now() if clock.realtime else t), expect=EXPECTED_EACH_TICK
+        for k in range(sc.n_ticks):
+            t = k * dbc.PERIOD_S
+            late = clock.wait_until(t)
+            if clock.realtime:
+                lateness.add(late)
+                if late > OVERRUN_TOLERANCE_S:
+                    deadline_misses += 1
+                    firmware.note_overrun()
+            change = changes.pop(0) if changes and changes[0].t_s <= t + 1e-9 else None
+            pending = None
+            if change is not None and not clock.realtime:
+                pending = pusher.stage(change, k, t)  # commits at this very tick
+            elif change is not None:
+                thread = threading.Thread(
+                    target=pusher.push, args=(change, k, t), name="gain-push", daemon=True
                 )
-                if pending is not None:
-                    pusher.confirm(pending)
-                ticks_run = k + 1
-                if opts.progress is not None and (k % 100 == 99 or k == sc.n_ticks - 1):
-                    opts.progress(k + 1, sc.n_ticks)
-                if stop:
-                    interrupted = True
-                    break
-            for thread in push_threads:
-                thread.join()
+                thread.start()
+                push_threads.append(thread)
+            # lock-step frames carry the tick's simulated time; real-time frames the
+            # wall time (from the run's start) at which the host sent or recorded them
+            stamp = epoch + (clock.now() if clock.realtime else t)
+            recorder.own(sender.send(k, stamp), stamp)
+            if exciter is not None:
+                sent = exciter.send(k, stamp)
+                recorder.own([sent] if sent is not None else [], stamp)
+            bridge.tick(t)
+            firmware.tick()
+            recorder.collect(
+                epoch + (clock.now() if clock.realtime else t), expect=EXPECTED_EACH_TICK
+            )
+            if pending is not None:
+                pusher.confirm(pending)
+            ticks_run = k + 1
+            if opts.progress is not None and (k % 100 == 99 or k == sc.n_ticks - 1):
+                opts.progress(k + 1, sc.n_ticks)
+            if stop:
+                interrupted = True
+                break
+        for thread in push_threads:
+            thread.join()
         wall = time.perf_counter() - wall0
     finally:
+        signals.close()
         if adapter is not None:
             adapter.stop()
         if writer is not None:
@@ -216,6 +245,7 @@ def run(opts: BenchOptions) -> BenchResult:
 
     nodes = {
         "plant": {
+            "implementation": plant.implementation,
             "commands_used": bridge.commands_used,
             "rejected": dict(bridge.rejected),
             "valve_timeouts": bridge.timeouts,
@@ -250,9 +280,10 @@ def run(opts: BenchOptions) -> BenchResult:
     plots = []
     if opts.plots and series is not None:
         plots = plot_results(series, m, out, title=title_of(m))
+    note = getattr(plant, "implementation_note", None)
     if interrupted:
-        raise RunInterrupted(BenchResult(m, trace_path, metrics_path, plots))
-    return BenchResult(m, trace_path, metrics_path, plots)
+        raise RunInterrupted(BenchResult(m, trace_path, metrics_path, plots, note))
+    return BenchResult(m, trace_path, metrics_path, plots, note)
 
 
 def check_boot_source(opts: BenchOptions) -> None:

@@ -501,7 +501,7 @@ def run_one(
             out_dir=run_dir,
             plots=False,
             excitation=excitation_per_tick(exp, sc.n_ticks).tolist(),
-            plant=plant,
+            plant_model=plant,
         )
     )
     data = measured(read(res.trace_path))  # from the trace alone

@@ -180,6 +180,17 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
         n = max(round((r.t_s - t0) / PERIOD_S) for r in records) + 1
     n = max(n, 1)
     codecs = {i: codec(i) for i in dbc.PERIODIC_IDS}
+    setpoint = codecs[dbc.SETPOINT_ID].unpacker(
+        ("PositionSetpoint", "Enable", "ControllerSelect", "TrialStart")
+    )
+    feedback = codecs[dbc.PLANT_FEEDBACK_ID].unpacker(
+        ("RodPosition", "ValveTimeout", "ExperimentMismatch")
+    )
+    volts = codecs[dbc.VALVE_COMMAND_ID].unpacker(("ValveVoltage",))
+    status = codecs[dbc.CONTROLLER_STATUS_ID].unpacker(
+        ("TrackingError", "NodeState", "FaultFlags", "RejectedFrames")
+    )
+    experiment = codecs[dbc.EXPERIMENT_ID].unpacker(("PayloadMass",))
     nan = math.nan
     sp, pos, valve, err, state, flags, payload, enable, rejected, vtimeout, mismatch = (
         [nan] * n for _ in range(11)
@@ -199,27 +210,30 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
         if c is None or len(rec.data) != c.length:
             continue
         present[rec.can_id][k] = True
-        sig = c.decode(rec.data)
+        data = rec.data
         if rec.can_id == dbc.SETPOINT_ID:
-            sp[k] = float(sig["PositionSetpoint"])
-            enable[k] = float(sig["Enable"])
-            if controller is None and sig["Enable"]:
-                controller = int(sig["ControllerSelect"])
-            if sig["TrialStart"]:
+            r, en, select, trial_start = setpoint(data)
+            sp[k] = float(r)
+            enable[k] = float(en)
+            if controller is None and en:
+                controller = int(select)
+            if trial_start:
                 trial_starts.append(k)
         elif rec.can_id == dbc.PLANT_FEEDBACK_ID:
-            pos[k] = float(sig["RodPosition"])
-            vtimeout[k] = float(sig["ValveTimeout"])
-            mismatch[k] = float(sig["ExperimentMismatch"])
+            y, timeout, mism = feedback(data)
+            pos[k] = float(y)
+            vtimeout[k] = float(timeout)
+            mismatch[k] = float(mism)
         elif rec.can_id == dbc.VALVE_COMMAND_ID:
-            valve[k] = float(sig["ValveVoltage"])
+            valve[k] = float(volts(data)[0])
         elif rec.can_id == dbc.CONTROLLER_STATUS_ID:
-            err[k] = float(sig["TrackingError"])
-            state[k] = float(sig["NodeState"])
-            flags[k] = float(sig["FaultFlags"])
-            rejected[k] = float(sig["RejectedFrames"])
+            e, st, fl, rej = status(data)
+            err[k] = float(e)
+            state[k] = float(st)
+            flags[k] = float(fl)
+            rejected[k] = float(rej)
         elif rec.can_id == dbc.EXPERIMENT_ID:
-            payload[k] = float(sig["PayloadMass"])
+            payload[k] = float(experiment(data)[0])
     return Series(
         [round(k * PERIOD_S, 9) for k in range(n)],
         sp,

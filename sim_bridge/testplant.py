@@ -35,6 +35,9 @@ class LinearPlant:
         Initial position (at rest).
     """
 
+    implementation = "linear"
+    """What runs, as the metrics name it (a test plant, not the pneumatic model)."""
+
     def __init__(self, gain_m_per_vs: float, tau_s: float, position_m: float = 0.1) -> None:
         from scipy import signal
 
@@ -82,6 +85,7 @@ class NoisyPosition:
         if not rms_m >= 0:
             raise ValueError(f"noise RMS must be >= 0 m, got {rms_m}")
         self.plant = plant
+        self.implementation = getattr(plant, "implementation", "linear")
         self.rms_m = rms_m
         self._rng = random.Random(seed)
 

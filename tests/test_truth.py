@@ -183,7 +183,7 @@ def test_events_and_verdict_from_a_trace_alone() -> None:
 
 
 def test_store_without_nvm_is_an_error_and_the_change_is_still_reported(capsys) -> None:
-    with TickingFirmware("truth-store") as firmware:
+    with TickingFirmware("virtual", "truth-store") as firmware:
         bus = ["--interface", "virtual", "--channel", "truth-store", "--timeout", "0.2"]
         rc = main(["gains", "set", "ilc_m0=50", "ilc_m1=50", "--store", *bus])
         out, err = capsys.readouterr()
@@ -198,7 +198,7 @@ def test_store_with_nvm_writes_the_image(tmp_path: Path, capsys) -> None:
     from firmware_model import nvm
 
     path = tmp_path / "fw.nvm"
-    with TickingFirmware("truth-store-ok") as firmware:
+    with TickingFirmware("virtual", "truth-store-ok") as firmware:
         firmware.adapter.nvm_path = path
         bus = ["--interface", "virtual", "--channel", "truth-store-ok", "--timeout", "0.2"]
         assert main(["gains", "set", "ilc_m0=50", "ilc_m1=50", "--store", *bus]) == 0

@@ -296,7 +296,7 @@ def test_sweep_refuses_an_unknown_parameter(capsys) -> None:
 def test_push_writes_the_best_set_to_a_live_firmware(
     scenario: Path, tmp_path: Path, capsys
 ) -> None:
-    with TickingFirmware("tune-push") as firmware:
+    with TickingFirmware("virtual", "tune-push") as firmware:
         out = tmp_path / "push"
         assert (
             main(

@@ -59,9 +59,9 @@ def _do_bus_server(args: argparse.Namespace) -> int:
     def stop(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, stop)
-    announce(f"ws://{LOOPBACK}:{server.server_port}/")
-    try:
+    try:  # a SIGTERM just after the announcement (a client's fast stop) ends it cleanly too
+        signal.signal(signal.SIGTERM, stop)
+        announce(f"ws://{LOOPBACK}:{server.server_port}/")
         server.serve_forever(poll_interval=0.1)
     except KeyboardInterrupt:
         pass

@@ -21,7 +21,8 @@ class CyclicSender:
     def __init__(self, bus: can.BusABC, frame_id: int) -> None:
         self.bus = bus
         self.frame_id = frame_id
-        self._codec = codec(frame_id)
+        multiplexed = dbc.load().get_message_by_frame_id(frame_id).is_multiplexed()
+        self._codec = None if multiplexed else codec(frame_id)  # multiplexed: cantools packs
         self._data_id = dbc.e2e_data_id(frame_id)
         self._counter = 0
         self.sent = 0

@@ -9,7 +9,9 @@ Each period ``k`` the host sends, in this order:
 - at tick 0 and once a second, the EXPERIMENT_INFO frames: the scenario's
   hash and name and the plant's realism options (:mod:`dbc.experiment`).
 
-Every frame is E2E-protected with its own alive counter.
+Each frame goes through its :class:`~host.nodes.cyclic.CyclicSender` (E2E
+protection with its own alive counter, counted sends), packed by the
+protocol layer's generated packers.
 """
 
 from __future__ import annotations
@@ -17,10 +19,9 @@ from __future__ import annotations
 import can
 
 import dbc
-from dbc import e2e
-from dbc.codec import codec
 from dbc.enums import CONTROLLER_NAMES
 from dbc.experiment import INFO_EVERY_TICKS, RealismOptions, encode_info, info_frames
+from host.nodes.cyclic import CyclicSender
 from host.scenario import Scenario, scenario_hash
 from sim_bridge.params import PlantParams
 
@@ -41,63 +42,48 @@ class HostSender:
     """Sends the scenario's SETPOINT, EXPERIMENT and EXPERIMENT_INFO frames on ``bus``.
 
     ``send(k, t_s)`` sends tick ``k``'s frames stamped ``t_s`` and returns the
-    ones the bus took (a refused frame is counted in ``send_errors``).
+    ones the bus took; ``sent`` counts SETPOINT frames, ``send_errors`` every
+    frame the bus refused.
     """
 
     def __init__(self, bus: can.BusABC, scenario: Scenario) -> None:
-        self.bus = bus
         self.scenario = scenario
-        self._setpoint = codec(dbc.SETPOINT_ID)
-        self._experiment = codec(dbc.EXPERIMENT_ID)
+        self._setpoint = CyclicSender(bus, dbc.SETPOINT_ID)
+        self._experiment = CyclicSender(bus, dbc.EXPERIMENT_ID)
+        self._info = CyclicSender(bus, dbc.EXPERIMENT_INFO_ID)
+        self._pack_setpoint = self._setpoint._codec.packer(  # type: ignore[union-attr]
+            ("Enable", "TrialStart", "ControllerSelect", "PositionSetpoint")
+        )  # Crc and AliveCounter 0 until the sender protects the frame
+        self._pack_experiment = self._experiment._codec.packer(  # type: ignore[union-attr]
+            ("ExperimentTick", "PayloadMass")
+        )
         self._controller = CONTROLLER_NAMES[scenario.controller]
         self._trial_starts = frozenset(scenario.trial_starts)
-        self._info = info_frames(scenario_hash(scenario), scenario.name, realism_of(scenario))
-        self._counters = {dbc.SETPOINT_ID: 0, dbc.EXPERIMENT_ID: 0, dbc.EXPERIMENT_INFO_ID: 0}
-        self.sent = 0
-        """SETPOINT frames the bus took."""
-        self.send_errors = 0
+        self._info_values = info_frames(
+            scenario_hash(scenario), scenario.name, realism_of(scenario)
+        )
+
+    @property
+    def sent(self) -> int:
+        return self._setpoint.sent
+
+    @property
+    def send_errors(self) -> int:
+        return self._setpoint.send_errors + self._experiment.send_errors + self._info.send_errors
 
     def send(self, k: int, t_s: float, *, enable: bool = True) -> list[can.Message]:
         sc = self.scenario
-        sent = []
-        setpoint = self._setpoint.encode(
-            {
-                "Crc": 0,
-                "AliveCounter": 0,
-                "Enable": int(enable),
-                "TrialStart": int(k in self._trial_starts),
-                "ControllerSelect": self._controller,
-                "PositionSetpoint": sc.reference[k],
-            },
-            strict=False,
-        )
-        if self._send(dbc.SETPOINT_ID, bytearray(setpoint), t_s, sent):
-            self.sent += 1
-        experiment = self._experiment.encode(
-            {
-                "Crc": 0,
-                "AliveCounter": 0,
-                "ExperimentTick": k,
-                "PayloadMass": sc.payload_at(k * dbc.PERIOD_S),
-            },
-            strict=False,
-        )
-        self._send(dbc.EXPERIMENT_ID, bytearray(experiment), t_s, sent)
+        frames = [
+            self._setpoint.send_data(
+                self._pack_setpoint(
+                    int(enable), int(k in self._trial_starts), self._controller, sc.reference[k]
+                ),
+                t_s,
+            ),
+            self._experiment.send_data(
+                self._pack_experiment(k, sc.payload_at(k * dbc.PERIOD_S)), t_s
+            ),
+        ]
         if k % INFO_EVERY_TICKS == 0:
-            for values in self._info:
-                data = encode_info(values, 0)
-                self._send(dbc.EXPERIMENT_INFO_ID, data, t_s, sent)
-        return sent
-
-    def _send(self, frame_id: int, data: bytearray, t_s: float, sent: list[can.Message]) -> bool:
-        counter = self._counters[frame_id]
-        e2e.protect(dbc.e2e_data_id(frame_id), data, counter)
-        self._counters[frame_id] = (counter + 1) & 0x0F
-        msg = can.Message(timestamp=t_s, arbitration_id=frame_id, data=data, is_extended_id=False)
-        try:
-            self.bus.send(msg)
-        except can.CanError:
-            self.send_errors += 1
-            return False
-        sent.append(msg)
-        return True
+            frames += [self._info.send_data(encode_info(v, 0), t_s) for v in self._info_values]
+        return [m for m in frames if m is not None]
