@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from array import array
 
-from firmware_model.fixedpoint import clamp, div_round, rshift_round
+from firmware_model.fixedpoint import c_div, clamp, div_round, rshift_round
 from firmware_model.params import Q16_ONE, Params
 
 PERIOD_HZ = 100
@@ -49,6 +49,9 @@ LILC_N_MAX = 1000
 
 LILC_BUFFER_BYTES = LILC_N_MAX * (4 + 4)
 """Trial memory: one int32 feedforward (uV) and one int32 error (um) per sample = 8000 bytes."""
+
+LILC_MID_SHIFT = 9
+"""Between the Q-filter's two passes the stored trial holds Q7 uV (Q16 >> 9): fits int32."""
 
 CTRL_ILC = 0
 CTRL_PID = 1
@@ -229,63 +232,86 @@ class Pid:
 class LearningIlc:
     """Trial-domain learning ILC (eqs. 44 and 50) beside a stabilising feedback law.
 
-    For trial k + 1 and sample i (0 <= i < N, N = lilc_trial_len):
+    During trial k, at sample i (0 <= i < N, N = lilc_trial_len):
 
-    ``w[i] = (1 - f) uff_k[i] + Lp e_k[i+l] + Ld (e_k[i+l] - e_k[i+l-1])``
-    ``uff_{k+1}[i] = sat(q uff_{k+1}[i-1]' + (1 - q) w[i])``  (first-order Q-filter
-    along the trial; its state starts at w[0])
-    ``u[i] = sat(uff_{k+1}[i] + fb(e_{k+1}[i]))``
+    ``u[i] = sat(uff_k[i] + fb(e_k[i]))``, and ``e_k[i]`` is recorded in place.
 
-    f = lilc_forget (eq. 50's alpha), Lp/Ld = P-/D-type learning gains (PD if both),
-    l = lilc_lead >= 1 samples of lead (indices past N - 1 use e_k[N-1]),
-    fb = eq. 58 ILC (lilc_fb_select = 0) or PID (1), own instance.
+    At the end of a valid trial (its N-th sample) the stored trial is updated
+    for the next one (Bristow, Tharayil and Alleyne, "A survey of iterative
+    learning control", IEEE Control Systems Magazine 26(3), 2006):
+
+    ``w[i] = sat_ff((1 - f) uff_k[i] + Lp e_k[i+l] + Ld (e_k[i+l] - e_k[i+l-1]))``
+    ``uff_{k+1} = Q w``
+
+    * L, the learning filter: a gain Lp (P-type; Ld adds a D-type term) with
+      a lead of l = lilc_lead samples, which matches the phase lag of the
+      closed loop (valve, chambers, rod, feedback) seen from the feedforward;
+      indices past N - 1 read ``e_k[N-1]``;
+    * Q, a zero-phase low-pass: the first-order filter ``v[i] = q v[i-1] +
+      (1 - q) w[i]`` run forward over the trial and then backward (the whole
+      trial is known, so no causality is needed), magnitude
+      ``(1 - q)^2 / (1 - 2 q cos(w) + q^2)``, phase zero, DC gain 1; each pass
+      starts from its first input (``v[0] = w[0]``, backward from ``v[N-1]``);
+    * f = lilc_forget (eq. 50's alpha), sat_ff = +-lilc_ff_limit;
+    * fb = eq. 58 ILC (lilc_fb_select = 0) or PID (1), an instance of its own.
+
+    The error converges monotonically (trial to trial, in the 2-norm) when
+    ``||Q ((1 - f) - z^l L P)||_inf < 1``, P the closed loop from the
+    feedforward to the position; docs/firmware.md gives the design and
+    :mod:`firmware_model.calibration` the commit rule that follows from it.
 
     Memory: one stored trial, ``uff`` (int32 uV) and ``e`` (int32 um),
-    LILC_N_MAX samples each = LILC_BUFFER_BYTES bytes.  The update runs in place,
-    one sample per period (no burst at the trial end): sample i reads
-    uff_k[i], e_k[i+l-1], e_k[i+l] before overwriting uff[i] and e[i].
+    LILC_N_MAX samples each = LILC_BUFFER_BYTES bytes, nothing else per
+    sample.  Work: O(1) per period during a trial (read uff[i], write e[i]);
+    the update runs once, at the trial's end, in place: two passes of N
+    samples (:meth:`learn`), which an MCU does in the 10 ms before the next
+    trial's first sample (at N = 1000, 2000 multiply-accumulates).
 
-    Trials: a trial starts at a sample with TrialStart = 1 and is complete after
-    N samples; after that the last feedforward value is held until the next
-    TrialStart.  A trial is *valid* when it ran all N samples and every sample had
-    fresh valid data (:meth:`note_missing` marks it invalid).  Learning from an
-    invalid trial is frozen: the next trial replays the stored feedforward
-    unchanged (``uff_{k+1} = uff_k``) and only records its errors.  The first
-    trial after :meth:`reset` replays zero feedforward.
+    Trials: a trial starts at a sample with TrialStart = 1 and is complete
+    after N samples; after that the last feedforward value is held until the
+    next TrialStart.  A trial is *valid* when it ran all N samples, every
+    sample had fresh valid data (:meth:`note_missing`, :meth:`invalidate_trial`)
+    and the valve command saturated on at most lilc_sat_pct % of them.  An
+    invalid trial does not update the stored trial (learning is frozen): the
+    next trial replays it unchanged, and learning resumes after the next valid
+    trial.  :meth:`reset` (entering RUN) keeps the stored trial;
+    :meth:`forget` (power-on, a new trial length) clears it, and the first
+    trial after it replays zero feedforward.
     """
 
     __slots__ = (
         "fb",
         "fb_select",
-        "params",
         "lp_q16",
         "ld_q16",
         "q_q16",
         "keep_q16",
         "lead",
         "n",
+        "sat_max",
         "ff_max_uv",
         "u_max_uv",
         "uff",
         "ebuf",
         "idx",
         "cur_valid",
-        "learn",
-        "qf_uv",
+        "sat_count",
         "ff_uv",
         "trials",
+        "updates",
+        "frozen",
     )
 
     def __init__(self, params: Params) -> None:
         self.uff = array("i", bytes(4 * LILC_N_MAX))
         self.ebuf = array("i", bytes(4 * LILC_N_MAX))
         self.fb_select = -1
+        self.n = 0
         self.init(params)
-        self.reset()
+        self.forget()
 
     def init(self, params: Params) -> None:
-        """Derive coefficients; a new trial length discards the stored trial."""
-        self.params = params
+        """Derive coefficients; keeps the stored trial unless the trial length changes."""
         if params.lilc_fb_select != self.fb_select:
             self.fb_select = params.lilc_fb_select
             self.fb: Ilc58 | Pid = Pid(params) if self.fb_select == 1 else Ilc58(params)
@@ -299,22 +325,27 @@ class LearningIlc:
         self.ff_max_uv = params.lilc_ff_limit_mv * 1000
         self.u_max_uv = params.u_max_mv * 1000
         n = min(params.lilc_trial_len, LILC_N_MAX)
-        if getattr(self, "n", n) != n:
+        self.sat_max = c_div(n * params.lilc_sat_pct, 100)
+        if n != self.n:
             self.n = n
-            self.reset()
-        self.n = n
+            self.forget()
 
-    def reset(self) -> None:
-        """Forget the stored trial and any trial in progress; reset the feedback law."""
+    def forget(self) -> None:
+        """Clear the stored trial and the counters, then :meth:`reset`."""
         for i in range(LILC_N_MAX):
             self.uff[i] = 0
             self.ebuf[i] = 0
+        self.trials = 0
+        self.updates = 0
+        self.frozen = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Clear the trial in progress and the feedback law; the stored trial is kept."""
         self.idx = -1  # no trial in progress
         self.cur_valid = False
-        self.learn = False
-        self.qf_uv = 0
+        self.sat_count = 0
         self.ff_uv = 0
-        self.trials = 0
         self.fb.reset()
 
     def track(self, u_uv: int, e_prev_um: int) -> None:
@@ -323,69 +354,110 @@ class LearningIlc:
 
     @property
     def trial_frozen(self) -> bool:
-        """True while the trial in progress has seen missing or invalid data."""
+        """True while the trial in progress is invalid: it will not update the stored trial."""
         return self.idx >= 0 and not self.cur_valid
 
     def note_missing(self) -> None:
         """A period without fresh valid data: the trial is invalid; its clock advances."""
         self.cur_valid = False
         if 0 <= self.idx < self.n:
-            self.idx += 1
+            self._advance()
 
     def invalidate_trial(self) -> None:
         """The trial in progress saw bad data or a period without control: do not learn from it."""
         self.cur_valid = False
 
     def _start_trial(self) -> None:
-        completed = self.idx >= self.n
-        self.learn = completed and self.cur_valid
-        if self.idx >= 0:
-            self.trials += 1
+        if 0 <= self.idx < self.n:
+            self.frozen += 1  # cut short by an early TrialStart: not learned from
+        self.trials += 1
         self.idx = 0
         self.cur_valid = True
+        self.sat_count = 0
+
+    def _advance(self) -> None:
+        """Sample idx is done; after the trial's last one, learn from it if it was valid."""
+        self.idx += 1
+        if self.idx == self.n:
+            if self.cur_valid:
+                self.learn()
+                self.updates += 1
+            else:
+                self.frozen += 1
 
     def step(self, e_um: int, trial_start: int) -> int:
         """One period: error in um (and the TrialStart bit) -> valve command in uV.
 
-        Scaling and overflow: the learning accumulator is int64 in Q16 uV,
-        ``keep * uff + Lp * e1 + Ld * (e1 - e0)`` <= 2**16 * 1.2e7 + 1.3e8 * 2.02e5
-        + 1.3e8 * 4.04e5 < 2**47 (|Lp|, |Ld| <= 2000 V/m), rounded once to uV.
-        The Q-filter ``q * qf + (1 - q) * w`` in Q16 uV is < 2**16 * 2**32: int64.
-        Feedforward clamped to +-lilc_ff_limit, output to +-u_max.
+        Scaling and overflow: the feedforward (|uff| <= lilc_ff_limit <= 12 V)
+        plus the feedback output (<= u_max) is < 2**25 uV; saturated to
+        +-u_max.  A sample at the limit counts against lilc_sat_pct.
         """
         if trial_start:
             self._start_trial()
         i = self.idx
-        n = self.n
-        if 0 <= i < n:
-            uff = self.uff
-            ebuf = self.ebuf
-            if self.learn:
-                j = i + self.lead
-                e1 = ebuf[j] if j < n else ebuf[n - 1]
-                e0 = ebuf[j - 1] if j - 1 < n else ebuf[n - 1]
-                w = rshift_round(
-                    self.keep_q16 * uff[i] + self.lp_q16 * e1 + self.ld_q16 * (e1 - e0), 16
-                )
-                if i == 0:
-                    self.qf_uv = w
-                q = self.q_q16
-                v = rshift_round(q * self.qf_uv + (Q16_ONE - q) * w, 16)
-                ffm = self.ff_max_uv
-                if v > ffm:
-                    v = ffm
-                elif v < -ffm:
-                    v = -ffm
-                self.qf_uv = v
-                uff[i] = v
-            ff = uff[i]
-            ebuf[i] = e_um
-            self.idx = i + 1
-            self.ff_uv = ff
+        in_trial = 0 <= i < self.n
+        if in_trial:
+            self.ff_uv = self.uff[i]
+            self.ebuf[i] = e_um
         u = self.ff_uv + self.fb.step(e_um)
         lim = self.u_max_uv
         if u > lim:
-            return lim
-        if u < -lim:
-            return -lim
+            u = lim
+        elif u < -lim:
+            u = -lim
+        if in_trial:
+            if u == lim or u == -lim:  # at the valve's limit (the feedback law clamps too)
+                self.sat_count += 1
+                if self.sat_count > self.sat_max:
+                    self.cur_valid = False
+            self._advance()
         return u
+
+    def learn(self) -> None:
+        """Update the stored trial from the one just recorded, in place (see the class docstring).
+
+        Forward pass, i = 0 .. N-1: ``w[i]`` from ``uff[i]``, ``e[i+l]``,
+        ``e[i+l-1]``; ``s = q s + (1 - q) w[i]`` (``s = w[0]`` first); ``s``
+        is kept in ``uff[i]`` in Q7 uV.  Backward pass, i = N-1 .. 0:
+        ``s = q s + (1 - q) v[i]`` (``s = v[N-1]`` first), rounded into
+        ``uff[i]`` in uV.  ``e`` is only read.
+
+        Scaling and overflow: ``w`` in Q16 uV, int64: ``keep * uff <= 2**16 *
+        1.2e7 < 2**40``, ``Lp * e <= 1.32e8 * 2.02e5 < 2**45``, ``Ld * de <=
+        1.32e8 * 4.04e5 < 2**46``: the sum < 2**47; then clamped to
+        ``+-ff_max << 16 < 2**40``.  The filter state ``s`` is Q16 uV,
+        int64; ``q * s + (1 - q) * w < 2**16 * 2**40 = 2**56``, rounded by 16
+        (<= 2**-17 uV per step, not fed back beyond int64 precision).  Each
+        pass is a convex combination of its inputs, so ``|s| <= ff_max``
+        throughout.  Between the passes ``s`` is stored rounded to Q7 uV
+        (``rshift_round(s, 9)``, <= 2**-8 uV): ``|s| <= 1.2e7 * 2**7 < 2**31``
+        fits the int32 buffer.  The final rounding to uV is <= 0.5 uV, so every
+        sample is within 1 uV of the exact filter (tests/test_controllers_vs_float.py).
+        """
+        n = self.n
+        uff = self.uff
+        ebuf = self.ebuf
+        keep = self.keep_q16
+        lp = self.lp_q16
+        ld = self.ld_q16
+        q = self.q_q16
+        r = Q16_ONE - q
+        lim = self.ff_max_uv << 16
+        last = n - 1
+        lead = self.lead
+        s = 0
+        for i in range(n):
+            j = i + lead
+            e1 = ebuf[j] if j < n else ebuf[last]
+            e0 = ebuf[j - 1] if j - 1 < n else ebuf[last]
+            w = keep * uff[i] + lp * e1 + ld * (e1 - e0)
+            if w > lim:
+                w = lim
+            elif w < -lim:
+                w = -lim
+            s = w if i == 0 else rshift_round(q * s + r * w, 16)
+            uff[i] = rshift_round(s, LILC_MID_SHIFT)
+        s = uff[last] << LILC_MID_SHIFT
+        for i in range(last, -1, -1):
+            s = rshift_round(q * s + r * (uff[i] << LILC_MID_SHIFT), 16)
+            uff[i] = rshift_round(s, 16)

@@ -28,8 +28,12 @@ Re-enable rule: leaving SAFE is never automatic into RUN; the host must show
 Enable = 0 (then 1 again, which READY turns into RUN).  In SAFE, READY, INIT and
 FAULT the valve command is 0 V (closed centre: holds position) and the control
 laws are not stepped (integrators and learning frozen); entering RUN from READY
-resets the selected law.  In RUN, a period without fresh valid feedback (before
-the timeout) holds the previous command and does not step the law.
+resets the selected law (the learning ILC keeps its stored trial, which only
+power-on and a new lilc_trial_len clear).  In RUN, a period without fresh valid
+feedback (before the timeout) holds the previous command and does not step the
+law.  The learning ILC learns only from a trial without a fault: a SAFE entry,
+a period outside RUN, a stale, rejected or missing feedback or setpoint, a valve
+timeout at the plant, or saturation beyond lilc_sat_pct freezes that trial.
 
 Alive counter rule (per received message): delta = (counter - last) mod 16;
 delta = 0 is a repetition (rejected), 1..COUNTER_MAX_DELTA accepted (frames lost
@@ -210,6 +214,7 @@ class FirmwareNode:
             self.timing = TaskTiming()
         for law in self.laws:
             law.reset()
+        self.lilc.forget()  # RAM at power-on: no stored trial
 
     def enable_timing(self, *, trigger_frame: bool) -> None:
         """Run on a timer of its own: keep task timing and send CONTROLLER_TIMING each second.
@@ -244,13 +249,10 @@ class FirmwareNode:
         if range_error(params) is not None:
             self.state = STATE_FAULT
             return
-        trial_len_changed = params.lilc_trial_len != self.params.lilc_trial_len
         self.params = params
         self.ilc.init(params)
         self.pid.init(params)
-        self.lilc.init(params)
-        if trial_len_changed:
-            self.lilc.reset()
+        self.lilc.init(params)  # keeps the stored trial unless lilc_trial_len changed
 
     # ------------------------------------------------------------------ rx
     def _reject(self, reason: int) -> None:
@@ -329,7 +331,7 @@ class FirmwareNode:
         state = self._next_state(fb_ok, fb_timed_out, sp_timed_out)
         self.state = state
         if state == STATE_RUN:
-            self._control(fb_bad)
+            self._control(fb_bad or not sp_ok or self.valve_timeout != 0)
         else:
             self._hold_zero(state)
         self.trial_start = 0
@@ -419,8 +421,14 @@ class FirmwareNode:
                 return STATE_READY
         return state
 
-    def _control(self, fb_bad: bool) -> None:
-        """Step 4 in RUN: the active law's step on fresh feedback, else hold the command."""
+    def _control(self, data_bad: bool) -> None:
+        """Step 4 in RUN: the active law's step on fresh feedback, else hold the command.
+
+        ``data_bad``: this period a feedback frame was rejected, no valid SETPOINT
+        came, or the plant reported a valve command timeout; the learning ILC does
+        not learn from a trial with such a period (nor from one with a stale
+        period, a period outside RUN or too much saturation: see LearningIlc).
+        """
         if self.fb_age != 0:
             if self.active_controller == CTRL_LEARNING_ILC:
                 self.lilc.note_missing()  # stale period: hold the command
@@ -431,7 +439,7 @@ class FirmwareNode:
             self.laws[sel].track(self.u_uv, self.e_um)
             self.active_controller = sel
         if sel == CTRL_LEARNING_ILC:
-            if fb_bad:  # a rejected frame this period: do not learn from this trial
+            if data_bad:  # this sample's error or command is not the cycle's
                 self.lilc.invalidate_trial()
             u_uv = self.lilc.step(e_um, self.trial_start)
         elif sel == CTRL_PID:

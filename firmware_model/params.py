@@ -225,7 +225,7 @@ _ROWS: list[tuple[str, str, int, int, str, int, int, int, str]] = [
         "V/m",
         _q16(-2000),
         _q16(2000),
-        _q16(100),
+        _q16(600),
         "Learning ILC P-type learning gain Lp on e_k[i+lead]",
     ),
     (
@@ -246,9 +246,10 @@ _ROWS: list[tuple[str, str, int, int, str, int, int, int, str]] = [
         Q16_ONE,
         "1",
         0,
-        Q16_ONE - 1,
+        _q16(99, 100),
         _q16(1, 2),
-        "Learning ILC first-order Q-filter pole q: v[i] = q v[i-1] + (1 - q) w[i]",
+        "Learning ILC zero-phase Q-filter: pole q of v[i] = q v[i-1] + (1 - q) w[i], run "
+        "forward then backward over the trial",
     ),
     (
         "lilc_forget_q16",
@@ -291,7 +292,7 @@ _ROWS: list[tuple[str, str, int, int, str, int, int, int, str]] = [
         "samples",
         1,
         10,
-        4,
+        6,
         "Learning ILC lead l: uff[i] learns from e_k[i+l]",
     ),
     (
@@ -304,6 +305,18 @@ _ROWS: list[tuple[str, str, int, int, str, int, int, int, str]] = [
         1,
         0,
         "Learning ILC stabilising feedback: 0 ILC of eq. 58, 1 PID of eq. 60",
+    ),
+    (
+        "lilc_sat_pct",
+        "uint8",
+        1,
+        1,
+        "%",
+        0,
+        100,
+        25,
+        "Learning ILC: a trial whose valve command saturated on more than this share of "
+        "its samples does not update the stored feedforward",
     ),
 ]
 

@@ -100,7 +100,12 @@ class FloatPid:
 
 
 class FloatLearningIlc:
-    """Trial-domain learning ILC of firmware_model.controllers.LearningIlc, in volts."""
+    """Trial-domain learning ILC of firmware_model.controllers.LearningIlc, in volts.
+
+    The same trials, validity rules and trial-end update (:meth:`learn`: the
+    learning filter with its lead, then the zero-phase Q-filter forward and
+    backward over the trial), in doubles with no rounding.
+    """
 
     def __init__(self, params: Params) -> None:
         self.fb: FloatIlc58 | FloatPid = (
@@ -112,17 +117,18 @@ class FloatLearningIlc:
         self.keep = 1.0 - params.lilc_forget_q16 / Q16_ONE
         self.lead = params.lilc_lead
         self.n = params.lilc_trial_len
+        self.sat_max = self.n * params.lilc_sat_pct // 100
         self.ff_max = params.lilc_ff_limit_mv / 1000.0
         self.u_max = params.u_max_mv / 1000.0
+        self.uff = [0.0] * self.n
+        self.ebuf = [0.0] * self.n
         self.reset()
 
     def reset(self) -> None:
-        self.uff = [0.0] * self.n
-        self.ebuf = [0.0] * self.n
+        """Clear the trial in progress and the feedback law; the stored trial is kept."""
         self.idx = -1
         self.cur_valid = False
-        self.learn = False
-        self.qf = 0.0
+        self.sat_count = 0
         self.ff = 0.0
         self.fb.reset()
 
@@ -132,30 +138,48 @@ class FloatLearningIlc:
     def note_missing(self) -> None:
         self.cur_valid = False
         if 0 <= self.idx < self.n:
-            self.idx += 1
+            self._advance()
+
+    def _advance(self) -> None:
+        self.idx += 1
+        if self.idx == self.n and self.cur_valid:
+            self.learn()
 
     def step(self, e: float, trial_start: int) -> float:
         """Error in m (and the TrialStart bit) -> valve command in V."""
-        n = self.n
         if trial_start:
-            self.learn = self.idx >= n and self.cur_valid
             self.idx = 0
             self.cur_valid = True
+            self.sat_count = 0
         i = self.idx
-        if 0 <= i < n:
-            if self.learn:
-                j = i + self.lead
-                e1 = self.ebuf[min(j, n - 1)]
-                e0 = self.ebuf[min(j - 1, n - 1)]
-                w = self.keep * self.uff[i] + self.lp * e1 + self.ld * (e1 - e0)
-                if i == 0:
-                    self.qf = w
-                v = self.q * self.qf + (1.0 - self.q) * w
-                v = min(max(v, -self.ff_max), self.ff_max)
-                self.qf = v
-                self.uff[i] = v
+        in_trial = 0 <= i < self.n
+        if in_trial:
             self.ff = self.uff[i]
             self.ebuf[i] = e
-            self.idx = i + 1
         u = self.ff + self.fb.step(e)
-        return min(max(u, -self.u_max), self.u_max)
+        u = min(max(u, -self.u_max), self.u_max)
+        saturated = abs(u) == self.u_max
+        if in_trial:
+            if saturated:
+                self.sat_count += 1
+                if self.sat_count > self.sat_max:
+                    self.cur_valid = False
+            self._advance()
+        return u
+
+    def learn(self) -> None:
+        """uff <- Q[sat((1 - f) uff + Lp e(+l) + Ld (e(+l) - e(+l-1)))], Q forward then backward."""
+        n, e, q = self.n, self.ebuf, self.q
+        v = [0.0] * n
+        s = 0.0
+        for i in range(n):
+            e1 = e[min(i + self.lead, n - 1)]
+            e0 = e[min(i + self.lead - 1, n - 1)]
+            w = self.keep * self.uff[i] + self.lp * e1 + self.ld * (e1 - e0)
+            w = min(max(w, -self.ff_max), self.ff_max)
+            s = w if i == 0 else q * s + (1.0 - q) * w
+            v[i] = s
+        s = v[n - 1]
+        for i in range(n - 1, -1, -1):
+            s = q * s + (1.0 - q) * v[i]
+            self.uff[i] = s

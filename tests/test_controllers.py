@@ -152,11 +152,23 @@ def test_pid_track_is_bumpless() -> None:
 
 
 # ------------------------------------------------------------------ learning ILC
-def _linear_plant_trials(lilc: LearningIlc, trials: int, n: int) -> list[float]:
-    """Integrator with 20 ms velocity lag, 0.05 m/s per V; RMS error per trial in um."""
+LINEAR_PLANT_GAINS = {"lilc_lp_q16": 200 << 16, "lilc_lead": 6}
+"""Learning gains designed for the linear test plant below (tests/test_ilc_design.py: its
+convergence condition gives 0.59 < 1 on the plant's exact model)."""
+
+
+LINEAR_PLANT_POLE = math.exp(-0.01 / 0.02)
+"""The linear test plant: an integrator behind a 20 ms velocity lag, 0.05 m/s per V."""
+
+
+def linear_plant_run(
+    lilc: LearningIlc, trials: int, n: int
+) -> tuple[list[float], list[float], list[float]]:
+    """Trials of a cosine cycle on the linear test plant: RMS error per trial (um), and the
+    position (m) and valve command (V) at every tick."""
     y, v, u = 0.05, 0.0, 0
-    a = math.exp(-0.01 / 0.02)
-    out = []
+    a = LINEAR_PLANT_POLE
+    rms, ys, us = [], [], []
     for _ in range(trials):
         se = 0
         for i in range(n):
@@ -165,20 +177,33 @@ def _linear_plant_trials(lilc: LearningIlc, trials: int, n: int) -> list[float]:
             e = round((0.1 - 0.05 * math.cos(2 * math.pi * i / n) - y) * 1e6)
             u = lilc.step(e, 1 if i == 0 else 0)
             se += e * e
-        out.append(math.sqrt(se / n))
-    return out
+            ys.append(y)
+            us.append(u / UV_PER_V)
+        rms.append(math.sqrt(se / n))
+    return rms, ys, us
+
+
+def _linear_plant_trials(lilc: LearningIlc, trials: int, n: int) -> list[float]:
+    return linear_plant_run(lilc, trials, n)[0]
+
+
+def _trials(lilc: LearningIlc, errors: list[int], count: int) -> None:
+    """``count`` trials, each with the same error sequence (one trial = len(errors) samples)."""
+    for _ in range(count):
+        for i, e in enumerate(errors):
+            lilc.step(e, 1 if i == 0 else 0)
 
 
 def test_learning_ilc_buffer_memory_is_stated() -> None:
     assert LILC_BUFFER_BYTES == 8000
 
 
-def test_learning_curve_decreases_on_a_linear_plant() -> None:
+def test_learning_curve_decreases_monotonically_on_a_linear_plant() -> None:
     n = 200
-    rms = _linear_plant_trials(LearningIlc(Params(lilc_trial_len=n)), 12, n)
-    assert rms[3] < 0.5 * rms[0]
-    assert rms[-1] < 0.15 * rms[0]
-    assert all(b < a * 1.05 for a, b in zip(rms[2:], rms[3:], strict=False))
+    rms = _linear_plant_trials(LearningIlc(Params(lilc_trial_len=n, **LINEAR_PLANT_GAINS)), 12, n)
+    assert rms[3] < 0.25 * rms[0]
+    assert rms[-1] < 0.02 * rms[0]
+    assert all(b < a for a, b in zip(rms, rms[1:], strict=False))
 
 
 def test_first_trial_replays_zero_feedforward() -> None:
@@ -189,44 +214,115 @@ def test_first_trial_replays_zero_feedforward() -> None:
     assert outs == [ilc.step(e) for e in errs]
 
 
-def test_learning_is_frozen_for_a_trial_with_missing_data() -> None:
+def test_the_stored_trial_changes_only_at_a_trial_end() -> None:
     n = 20
     lilc = LearningIlc(Params(lilc_trial_len=n))
-    for _ in range(3):  # two complete trials: the third learns
-        for i in range(n):
-            lilc.step(500, 1 if i == 0 else 0)
+    _trials(lilc, [500] * n, 1)
     learned = list(lilc.uff[:n])
-    assert any(learned)
-    lilc.step(500, 1)  # trial 4 starts, learns from trial 3 at sample 0 ...
-    lilc.note_missing()  # ... then loses a period: trial 4 is invalid
+    assert any(learned) and lilc.updates == 1
+    for i in range(n - 1):  # the next trial reads uff[i] and records e[i], nothing else
+        lilc.step(-700, 1 if i == 0 else 0)
+        assert list(lilc.uff[:n]) == learned
+    lilc.step(-700, 0)  # its last sample: the update runs
+    assert list(lilc.uff[:n]) != learned and lilc.updates == 2
+
+
+def test_the_q_filter_is_zero_phase_and_the_lead_shifts_by_l() -> None:
+    n, j, lead = 60, 30, 6
+    lilc = LearningIlc(Params(lilc_trial_len=n, lilc_lead=lead, lilc_ff_limit_mv=12000))
+    lilc.ebuf[j] = 1000  # 1 mm at sample j, nothing else
+    lilc.learn()
+    ff = list(lilc.uff[:n])
+    centre = j - lead
+    assert ff.index(max(ff)) == centre
+    assert all(abs(ff[centre - d] - ff[centre + d]) <= 1 for d in range(1, 20))
+    # DC gain 1: the whole impulse is spread, not lost (600 V/m * 1 mm = 600 mV)
+    assert abs(sum(ff) - 600_000) <= n
+
+
+def test_learning_is_frozen_for_a_trial_with_missing_data_and_resumes_after() -> None:
+    n = 20
+    lilc = LearningIlc(Params(lilc_trial_len=n))
+    _trials(lilc, [500] * n, 1)
+    learned = list(lilc.uff[:n])
+    lilc.step(500, 1)  # trial 2 starts ...
+    lilc.note_missing()  # ... then loses a period: trial 2 is invalid
     assert lilc.trial_frozen
     for _ in range(n - 2):
-        lilc.step(500, 0)
-    after4 = list(lilc.uff[:n])
-    for i in range(n):
-        lilc.step(-700, 1 if i == 0 else 0)  # trial 5: must not learn from trial 4
-    assert list(lilc.uff[:n]) == after4
+        lilc.step(-700, 0)
+    assert list(lilc.uff[:n]) == learned and lilc.frozen == 1 and lilc.updates == 1
+    _trials(lilc, [500] * n, 1)  # trial 3 is valid: learning resumes
+    assert list(lilc.uff[:n]) != learned and lilc.updates == 2
 
 
 def test_a_trial_cut_short_is_not_learned_from() -> None:
     n = 20
     lilc = LearningIlc(Params(lilc_trial_len=n))
-    for i in range(n):
-        lilc.step(500, 1 if i == 0 else 0)
-    for i in range(n // 2):  # trial 2 stops half way: next TrialStart comes early
-        lilc.step(500, 1 if i == 0 else 0)
+    _trials(lilc, [500] * n, 1)
     before = list(lilc.uff[:n])
-    for i in range(n):
-        lilc.step(500, 1 if i == 0 else 0)
-    assert list(lilc.uff[:n]) == before
+    _trials(lilc, [500] * (n // 2), 1)  # stops half way: the next TrialStart comes early
+    lilc.step(500, 1)
+    assert list(lilc.uff[:n]) == before and lilc.frozen == 1
+
+
+def test_a_trial_saturated_beyond_its_share_is_not_learned_from() -> None:
+    n = 20
+    lilc = LearningIlc(Params(lilc_trial_len=n, lilc_sat_pct=25))  # at most 5 saturated samples
+
+    def errors(saturated: int) -> list[int]:
+        # 201 mm saturates eq. 58 at 12 V; -201 mm right after brings it back to 9 V;
+        # 0.5 mm over the trial's second half gives the update something to learn
+        return [201_000] * saturated + [-201_000] + [0] * (9 - saturated) + [500] * 10
+
+    _trials(lilc, errors(5), 1)
+    assert lilc.sat_count == 5 and lilc.updates == 1 and not lilc.trial_frozen
+    learned = list(lilc.uff[:n])
+    assert any(learned)
+    _trials(lilc, errors(6), 1)  # the 6th saturated sample freezes it
+    assert lilc.sat_count == 6 and lilc.frozen == 1 and list(lilc.uff[:n]) == learned
+
+
+def test_reset_keeps_the_stored_trial_forget_and_a_new_length_clear_it() -> None:
+    n = 20
+    lilc = LearningIlc(Params(lilc_trial_len=n))
+    _trials(lilc, [500] * n, 1)
+    learned = list(lilc.uff[:n])
+    lilc.reset()  # entering RUN again
+    lilc.init(Params(lilc_trial_len=n, lilc_lp_q16=300 << 16, pid_kp_q16=50 << 16))
+    assert list(lilc.uff[:n]) == learned
+    lilc.init(Params(lilc_trial_len=n + 1))
+    assert not any(lilc.uff) and lilc.updates == 0
+    _trials(lilc, [500] * (n + 1), 1)
+    lilc.forget()
+    assert not any(lilc.uff)
 
 
 def test_feedforward_saturates_at_its_limit() -> None:
     n = 10
     lilc = LearningIlc(
-        Params(lilc_trial_len=n, lilc_ff_limit_mv=500, lilc_lp_q16=MAX_GAINS["lilc_lp_q16"])
+        Params(
+            lilc_trial_len=n,
+            lilc_ff_limit_mv=500,
+            lilc_lp_q16=MAX_GAINS["lilc_lp_q16"],
+            lilc_sat_pct=100,
+        )
     )
-    for _ in range(5):
-        for i in range(n):
-            lilc.step(E_ABS_MAX_UM, 1 if i == 0 else 0)
+    _trials(lilc, [E_ABS_MAX_UM] * n, 5)
     assert max(lilc.uff[:n]) == 500_000
+
+
+def test_learning_update_at_its_limits_stays_within_int32_and_int64() -> None:
+    n = 50
+    p = Params(
+        lilc_trial_len=n,
+        lilc_lp_q16=MAX_GAINS["lilc_lp_q16"],
+        lilc_ld_q16=MAX_GAINS["lilc_ld_q16"],
+        lilc_q_q16=PARAM_BY_NAME["lilc_q_q16"].max_raw,
+        lilc_sat_pct=100,
+    )
+    lilc = LearningIlc(p)
+    for i in range(n):
+        lilc.uff[i] = 12_000_000 * (-1) ** i
+        lilc.ebuf[i] = E_ABS_MAX_UM * (-1) ** (i // 3)
+    lilc.learn()
+    assert all(abs(v) <= 12_000_000 for v in lilc.uff[:n])

@@ -8,8 +8,12 @@ Stated bounds, in microvolts of controller output (the valve command LSB is 1 mV
   round once each (<= 1 uV, the Q32 integrator is exact to 1e-9); D rounds twice
   per step and its Q16 coefficient b is off by <= 2**-17 V/m, both decaying by
   a = Tf/(Tf+T) = 0.926: <= (1 + 2**-17 * 1e5) / (1 - a) ~= 23 uV.
-* Learning ILC: 20 uV over 4 trials of 30 samples (feedback 2 uV plus <= 1 uV of
-  rounding per sample and trial through the Q-filter, which does not amplify).
+* Learning ILC, the trial-end update alone (:meth:`LearningIlc.learn`): 1 uV, one LSB
+  of the stored feedforward, per sample.  The learning filter is exact in Q16; the
+  Q-filter's two passes keep Q16 in their state and Q7 between them, so the only
+  rounding that matters is the last one, to uV (<= 0.5 uV; see its docstring).
+* Learning ILC, whole trials: 5 uV over 4 trials of 30 samples: the feedback's 2 uV
+  plus <= 1 uV per update (three of them), which the Q-filter does not amplify.
 
 Saturated PID runs are excluded from the PID bound: conditional integration is a
 discontinuous decision, and two outputs within 1 uV of the 12 V limit may freeze
@@ -22,12 +26,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_model.controllers import E_ABS_MAX_UM, Ilc58, LearningIlc, Pid
-from firmware_model.params import Params
+from firmware_model.params import PARAM_BY_NAME, Params
 from host.float_laws import FloatIlc58, FloatLearningIlc, FloatPid
 
 ILC_BOUND_UV = 2.0
 PID_BOUND_UV = 25.0
-LILC_BOUND_UV = 20.0
+LILC_UPDATE_BOUND_UV = 1.0
+LILC_BOUND_UV = 5.0
 
 errors_full = st.lists(st.integers(-E_ABS_MAX_UM, E_ABS_MAX_UM), min_size=1, max_size=300)
 errors_50mm = st.lists(st.integers(-50_000, 50_000), min_size=1, max_size=300)
@@ -61,9 +66,51 @@ def test_pid_bound_holds_on_a_long_slow_ramp() -> None:
 
 @settings(max_examples=100, deadline=None)
 @given(st.lists(st.integers(-20_000, 20_000), min_size=120, max_size=120))
-def test_learning_ilc_fixed_point_stays_within_20_uv_of_float(errs: list[int]) -> None:
-    p = Params(lilc_trial_len=30)
+def test_learning_ilc_fixed_point_stays_within_5_uv_of_float(errs: list[int]) -> None:
+    p = Params(lilc_trial_len=30, lilc_sat_pct=100)
     fx, fl = LearningIlc(p), FloatLearningIlc(p)
     for k, e in enumerate(errs):
         start = 1 if k % 30 == 0 else 0
         assert abs(fx.step(e, start) - fl.step(e * 1e-6, start) * 1e6) <= LILC_BOUND_UV
+
+
+def _raw(name: str) -> st.SearchStrategy[int]:
+    p = PARAM_BY_NAME[name]
+    return st.integers(p.min_raw, p.max_raw)
+
+
+@st.composite
+def learning_trials(draw: st.DrawFn) -> tuple[Params, list[int], list[int]]:
+    """A parameter set, a stored feedforward within its limit and a recorded trial."""
+    n = draw(st.integers(2, 80))
+    ff_max_mv = draw(st.integers(0, 12_000))
+    params = Params(
+        lilc_trial_len=n,
+        lilc_lp_q16=draw(_raw("lilc_lp_q16")),
+        lilc_ld_q16=draw(_raw("lilc_ld_q16")),
+        lilc_q_q16=draw(_raw("lilc_q_q16")),
+        lilc_forget_q16=draw(_raw("lilc_forget_q16")),
+        lilc_lead=draw(_raw("lilc_lead")),
+        lilc_ff_limit_mv=ff_max_mv,
+    )
+    ff = st.integers(-1000 * ff_max_mv, 1000 * ff_max_mv)
+    uff = draw(st.lists(ff, min_size=n, max_size=n))
+    errs = draw(st.lists(st.integers(-E_ABS_MAX_UM, E_ABS_MAX_UM), min_size=n, max_size=n))
+    return params, uff, errs
+
+
+@settings(max_examples=200, deadline=None)
+@given(learning_trials())
+def test_learning_update_equals_its_float_reference_within_one_lsb(
+    case: tuple[Params, list[int], list[int]],
+) -> None:
+    params, uff, errs = case
+    fx, fl = LearningIlc(params), FloatLearningIlc(params)
+    n = params.lilc_trial_len
+    for i in range(n):
+        fx.uff[i], fx.ebuf[i] = uff[i], errs[i]
+        fl.uff[i], fl.ebuf[i] = uff[i] * 1e-6, errs[i] * 1e-6
+    fx.learn()
+    fl.learn()
+    worst = max(abs(fx.uff[i] - fl.uff[i] * 1e6) for i in range(n))
+    assert worst <= LILC_UPDATE_BOUND_UV + 1e-6
