@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_model import calibration as calib
@@ -32,8 +32,14 @@ def test_paper_gains_sit_exactly_on_the_saturation_bound() -> None:
 
 def test_saturation_bound_follows_u_max() -> None:
     # u_max = 6 V halves the bound to 30 V/m: the paper's 60 V/m gains no longer fit.
+    # (m1 = -m0 leaves eq. 58 without DC gain, so the learning ILC must not learn: Lp = 0.)
     assert calib.validate(with_(u_max_mv=6000)).rule == calib.Rule.SATURATION
-    assert calib.validate(with_(u_max_mv=6000, ilc_m0_q16=30 * Q16, ilc_m1_q16=-30 * Q16)) is None
+    assert (
+        calib.validate(
+            with_(u_max_mv=6000, ilc_m0_q16=30 * Q16, ilc_m1_q16=-30 * Q16, lilc_lp_q16=0)
+        )
+        is None
+    )
 
 
 @pytest.mark.parametrize("p", PARAMS, ids=lambda p: p.name)
@@ -64,6 +70,7 @@ def test_large_m0_with_cancelling_m1_passes_eq52_but_not_saturation() -> None:
     ) == calib.Rejection("ilc_m0_q16", calib.Rule.SATURATION)
 
 
+@settings(deadline=None)  # the first example imports numpy: seconds on a loaded machine
 @given(
     st.integers(0, PARAM_BY_NAME["ilc_m0_q16"].max_raw),
     st.integers(PARAM_BY_NAME["ilc_m1_q16"].min_raw, PARAM_BY_NAME["ilc_m1_q16"].max_raw),

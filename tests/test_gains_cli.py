@@ -117,7 +117,8 @@ def test_bad_input_is_refused_before_the_bus_is_touched(fw, capsys) -> None:
 def test_save_then_load_restores_a_set(fw, tmp_path, capsys) -> None:
     firmware, bus = fw
     path = tmp_path / "gains.json"
-    assert main(["gains", "set", "pid_kd=2", "ilc_alpha=0.5", *bus]) == 0
+    # alpha = 0.5 halves eq. 58's DC gain to 240 V/m: the learning gain follows (rule 5)
+    assert main(["gains", "set", "pid_kd=2", "ilc_alpha=0.5", "lilc_lp=400", *bus]) == 0
     assert main(["gains", "save", str(path), *bus]) == 0
     saved = json.loads(path.read_text())
     assert saved["params"]["pid_kd_q16"] == {"raw": 2 * Q16, "value": 2, "unit": "V*s/m"}

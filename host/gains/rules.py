@@ -41,4 +41,25 @@ def explain(values: Params, rejection: calib.Rejection) -> str:
             f"{shown}: saturation bound |gain| <= u_max / 0.2 m = {bound:g} V/m "
             f"(u_max = {values.u_max_mv / 1000:g} V)"
         )
+    if rejection.rule == calib.Rule.LEARNING:
+        return f"{shown}: {_learning_dc(values)}"
     return f"{shown}: rejected ({rejection.rule.name})"
+
+
+def _learning_dc(values: Params) -> str:
+    """Rule 5 in physical units: Lp / C(1) against its bounds, and the largest Lp allowed."""
+    lp = values.lilc_lp_q16 / Q16_ONE
+    f = values.lilc_forget_q16 / Q16_ONE
+    if values.lilc_fb_select == 1:
+        c1 = values.pid_kp_q16 / Q16_ONE
+        fb = "the PID's DC gain C(1) = Kp"
+    else:
+        alpha = values.ilc_alpha_q16 / Q16_ONE
+        c1 = (values.ilc_m0_q16 + values.ilc_m1_q16) / Q16_ONE / alpha
+        fb = "the eq. 58 feedback's DC gain C(1) = (m0 + m1) / alpha"
+    if c1 == 0:
+        return f"{fb} is 0: the learning diverges at DC unless Lp = 0"
+    return (
+        f"the learning diverges at DC: needs {-f + 0.0:g} <= Lp / C(1) < {2 - f:g}, got "
+        f"{lp / c1:.3g} ({fb} = {c1:.4g} V/m: Lp < {(2 - f) * c1:.4g} V/m)"
+    )
