@@ -31,7 +31,8 @@ the README):
   ``tracking_within_2mm`` means ``|e_k| <= 2 mm`` at every tick and
   ``max_abs_error_m`` is the largest ``|e_k|``.
 - ``trials``: where SETPOINT.TrialStart marks trials of a repetitive
-  reference, the ISE and largest error of each trial (the learning curve).
+  reference, the ISE, RMS error (over the trial's samples) and largest error
+  of each trial (the learning curve).
 - ``frames_lost``: per cyclic message, gaps in the E2E alive counter between
   consecutive frames, with the timestamps resolving 16-frame wraps.
 
@@ -320,7 +321,7 @@ def _step_metrics(y: list[float], start: int, end: int, r0: float, r1: float) ->
 
 
 def _trials(s: Series) -> list[dict[str, Any]]:
-    """ISE and largest error of each trial marked by SETPOINT.TrialStart."""
+    """ISE, RMS and largest error of each trial marked by SETPOINT.TrialStart."""
     if len(s.trial_starts) < 2:
         return []
     bounds = [*s.trial_starts, len(s.t_s)]
@@ -338,6 +339,7 @@ def _trials(s: Series) -> list[dict[str, Any]]:
                 "trial": i,
                 "t_s": round(a * PERIOD_S, 6),
                 "ise_m2s": float(f"{sum(x * x for x in e) * PERIOD_S:.6g}"),
+                "rms_error_m": float(f"{math.sqrt(sum(x * x for x in e) / len(e)):.6g}"),
                 "max_abs_error_m": _r(max(abs(x) for x in e), 7),
             }
         )

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from host.metrics import BAND_2MM_M, Series
+from host.metrics import BAND_2MM_M, PERIOD_S, Series
 
 
 def _pyplot() -> Any:
@@ -134,23 +134,77 @@ def plot_run(
     return [path]
 
 
-def plot_trials(trials: list[dict], out_dir: Path, *, title: str) -> list[Path]:
-    """Write ``learning.png``: ISE and largest error per trial (the learning curve)."""
+def plot_trials(
+    trials: list[dict],
+    out_dir: Path,
+    *,
+    title: str,
+    frozen: list[int] | None = None,
+    goal_rms_m: float | None = None,
+) -> list[Path]:
+    """Write ``learning.png``: RMS and largest error per trial, log scale (the learning curve).
+
+    ``frozen``: trials the firmware did not learn from (marked); ``goal_rms_m``:
+    a target RMS drawn as a line (``pneubench learn``'s goal).
+    """
     if len(trials) < 2:
         return []
     plt = _pyplot()
 
     n = [tr["trial"] for tr in trials]
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.semilogy(n, [tr["ise_m2s"] for tr in trials], "o-", label="ISE per trial [m^2 s]")
-    ax.semilogy(
-        n, [tr["max_abs_error_m"] for tr in trials], "s--", label="max |error| per trial [m]"
-    )
+    ax.semilogy(n, [tr["rms_error_m"] * 1e3 for tr in trials], "o-", ms=3, label="RMS error")
+    ax.semilogy(n, [tr["max_abs_error_m"] * 1e3 for tr in trials], "s--", ms=3, label="max |error|")
+    if frozen:
+        by_trial = {tr["trial"]: tr for tr in trials}
+        marked = [k for k in frozen if k in by_trial]
+        ax.semilogy(
+            marked,
+            [by_trial[k]["rms_error_m"] * 1e3 for k in marked],
+            "x",
+            color="C3",
+            ms=8,
+            label="learning frozen",
+        )
+    if goal_rms_m is not None:
+        ax.axhline(goal_rms_m * 1e3, color="C2", lw=0.8, ls=":", label="goal (RMS)")
     ax.set_xlabel("trial")
+    ax.set_ylabel("error per trial [mm]")
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     path = _save(fig, out_dir, "learning.png")
+    return [path]
+
+
+def plot_trial_errors(
+    errors_m: dict[int, list[float]], out_dir: Path, *, title: str, reference_m: list[float]
+) -> list[Path]:
+    """Write ``trials.png``: the error over the cycle of a few trials, and the reference.
+
+    ``errors_m``: trial number -> its per-sample error (m); ``reference_m``: one cycle.
+    """
+    if not errors_m:
+        return []
+    plt = _pyplot()
+
+    t = [k * PERIOD_S for k in range(len(reference_m))]
+    fig, (top, bottom) = plt.subplots(
+        2, 1, figsize=(9, 6), sharex=True, gridspec_kw={"height_ratios": [1, 2]}
+    )
+    top.plot(t, [r * 1e3 for r in reference_m], "k", lw=1)
+    top.set_ylabel("reference [mm]")
+    top.set_title(title)
+    top.grid(True, alpha=0.3)
+    for trial, e in errors_m.items():
+        bottom.plot(t[: len(e)], [x * 1e3 for x in e], lw=1, label=f"trial {trial}")
+    bottom.axhspan(-BAND_2MM_M * 1e3, BAND_2MM_M * 1e3, color="C2", alpha=0.1, label="+-2 mm")
+    bottom.set_yscale("symlog", linthresh=0.1)
+    bottom.set_ylabel("error [mm] (log beyond +-0.1 mm)")
+    bottom.set_xlabel("time in the cycle [s]")
+    bottom.grid(True, which="both", alpha=0.3)
+    bottom.legend(fontsize=8)
+    path = _save(fig, out_dir, "trials.png")
     return [path]
 
 

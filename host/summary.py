@@ -1,5 +1,7 @@
 """The printed summary of a run: its verdict first, then the paper's table, steps, events, trials.
 
+:func:`print_learning` adds ``pneubench learn``'s goals after it.
+
 What is printed comes from metrics.json alone (``run`` and ``report`` print
 the same for the same trace).  The paper's numbers are shown only where the
 paper has the test: Table 2 beside paper-tracking, Table 3 beside
@@ -9,7 +11,6 @@ trace's EXPERIMENT_INFO frames); nothing beside any other scenario.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from rich.console import Console
@@ -58,12 +59,17 @@ def title(m: dict[str, Any]) -> str:
     return f"{scenario_name(m) or 'unnamed scenario'}: {ctrl.upper()} ({clock})"
 
 
+def _console(console: Console | None) -> Console:
+    """The console given, or one to the terminal's width (100 columns into a file or pipe)."""
+    if console is not None:
+        return console
+    console = Console()
+    return console if console.is_terminal else Console(width=100)
+
+
 def print_summary(m: dict[str, Any], console: Console | None = None) -> None:
     """Print the summary (to a terminal's width, or 100 columns into a file or pipe)."""
-    if console is None:
-        console = Console()
-        if not console.is_terminal:
-            console = Console(width=100)
+    console = _console(console)
     console.print(f"[bold]{escape(title(m))}[/bold]")
     _verdict(m, console)
     _paper_table(m, console)
@@ -187,20 +193,13 @@ def _trials(m: dict[str, Any], console: Console) -> None:
         table.add_column(escape(col), justify="right")
     for i in picks:
         tr = trials[i]
-        duration = _trial_duration(trials, i, m)
-        rms = math.sqrt(tr["ise_m2s"] / duration) * 1e3 if duration > 0 else math.nan
         table.add_row(
             str(tr["trial"]),
-            f"{rms:.2f}",
+            f"{tr['rms_error_m'] * 1e3:.2f}",
             f"{tr['max_abs_error_m'] * 1e3:.2f}",
             f"{tr['ise_m2s']:.3g}",
         )
     console.print(table)
-
-
-def _trial_duration(trials: list[dict[str, Any]], i: int, m: dict[str, Any]) -> float:
-    end = trials[i + 1]["t_s"] if i + 1 < len(trials) else m.get("sim_time_s") or 0.0
-    return float(end) - float(trials[i]["t_s"])
 
 
 def _frames(m: dict[str, Any], console: Console) -> None:
@@ -246,3 +245,44 @@ def print_timing(m: dict[str, Any], console: Console) -> None:
         "bus (trace)", "", "", trio(timing.get("bus_reply_latency_ms"), ("p50", "p99")), ""
     )
     console.print(table)
+
+
+def print_learning(report: dict[str, Any], console: Console | None = None) -> None:
+    """``pneubench learn``'s goals beside the measured figures (learn.json), and what they say."""
+    console = _console(console)
+    run = report["run"]
+    firmware = report.get("firmware_learning") or {}
+    frozen = report.get("frozen_trials") or []
+    console.print(
+        f"learning ILC: {report['trials']} trials of {report['trial_samples']} samples"
+        + (
+            f", payload {report['payload_kg']:g} kg (designed on {report['design_payload_kg']:g})"
+            if report.get("robust")
+            else ""
+        )
+        + f"; stored trial updated {firmware.get('updates', '-')} times, frozen on "
+        + (f"trials {', '.join(map(str, frozen))}" if frozen else "no trial")
+    )
+    table = Table(title="learning goals", box=None, pad_edge=False, title_justify="left")
+    for col in ("goal", "measured", "met"):
+        table.add_column(col)
+    for g in report["goals"]:
+        met = g["met"]
+        cell = (
+            "[green]yes[/green]"
+            if met
+            else "[yellow]not evaluated[/yellow]"
+            if met is None
+            else "[red]no[/red]"
+        )
+        table.add_row(escape(g["goal"]), escape(g["measured"]), cell)
+    console.print(table)
+    if not run["clean"]:
+        console.print(
+            "[bold red]learning goals not shown met[/bold red]: the run was not clean "
+            f"({escape('; '.join(run['problems']))}), so its figures are not the learning's alone"
+        )
+    elif report["all_goals_met"]:
+        console.print("[bold green]learning goals met[/bold green]: a clean run, every goal above")
+    else:
+        console.print("[bold red]learning goals not met[/bold red]: a clean run, see the table")

@@ -48,6 +48,11 @@ def firmware_summary(node: FirmwareNode) -> dict[str, Any]:
         "model_overruns": node.overrun_count,  # its own CONTROLLER_STATUS.OverrunCount
         "ignored_frames": node.ignored_frames,
         "tx_failures": node.tx_failures,
+        "learning": {
+            "trials": node.lilc.trials,
+            "updates": node.lilc.updates,
+            "frozen": node.lilc.frozen,
+        },
     }
 
 
