@@ -93,6 +93,8 @@ class BenchResult:
     trace_path: Path
     metrics_path: Path
     plot_paths: list[Path] = field(default_factory=list)
+    series: Any = None
+    """The per-tick signals the metrics were computed from (:class:`host.metrics.Series`)."""
 
 
 def private_bus() -> dict[str, Any]:
@@ -266,9 +268,10 @@ def run(opts: BenchOptions) -> BenchResult:
     plots = []
     if opts.plots and series is not None:
         plots = plot_results(series, m, out, title=title_of(m))
+    result = BenchResult(m, trace_path, metrics_path, plots, series)
     if interrupted:
-        raise RunInterrupted(BenchResult(m, trace_path, metrics_path, plots))
-    return BenchResult(m, trace_path, metrics_path, plots)
+        raise RunInterrupted(result)
+    return result
 
 
 def check_boot_source(opts: BenchOptions) -> None:

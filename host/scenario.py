@@ -70,6 +70,8 @@ __all__ = [
     "load",
     "parse",
     "shipped_names",
+    "trial_samples",
+    "with_trials",
 ]
 
 POSITION_MIN_M = 0.0
@@ -467,6 +469,31 @@ def _load_frozen(path: Path, duration_s: float | None) -> Scenario:
     if duration_s is not None:
         raise ScenarioError(f"{path}: a frozen scenario's duration cannot be changed")
     return sc
+
+
+def trial_samples(scenario: Scenario) -> int:
+    """Samples in one trial: the spacing of ``trial_starts`` (the whole run if it has one)."""
+    starts = scenario.trial_starts
+    return starts[1] - starts[0] if len(starts) > 1 else scenario.n_ticks
+
+
+def with_trials(scenario: Scenario, trials: int) -> Scenario:
+    """The scenario's first trial (the cycle it repeats) played ``trials`` times, one trial each.
+
+    Payload profile, plant, gains and ``expect`` are kept; gain changes after
+    the new end are dropped.  ValueError if ``trials < 1``.
+    """
+    if trials < 1:
+        raise ScenarioError(f"the number of trials must be >= 1, got {trials}")
+    start = scenario.trial_starts[0]
+    cycle = scenario.reference[start : start + trial_samples(scenario)]
+    duration = len(cycle) * trials * PERIOD_S
+    return scenario.replace(
+        reference=cycle * trials,
+        trial_starts=tuple(range(0, len(cycle) * trials, len(cycle))),
+        duration_s=round(duration, 9),
+        gain_changes=tuple(c for c in scenario.gain_changes if c.t_s < duration),
+    )
 
 
 def initial_params(scenario: Scenario) -> Params:

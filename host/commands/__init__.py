@@ -10,9 +10,12 @@ Options that several commands share are added by the helpers below.
 from __future__ import annotations
 
 import argparse
+import sys
+from typing import Any
 
 COMMANDS: tuple[str, ...] = (
     "run",
+    "learn",
     "report",
     "plant",
     "firmware",
@@ -40,3 +43,15 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
         default=None,
         help="override the scenario's controller",
     )
+
+
+def expectation_status(scenario: Any, metrics: dict[str, Any]) -> int:
+    """Exit status 1 (the reason on stderr) if the scenario expects a clean run and it was not."""
+    if scenario.expect == "clean" and not metrics.get("clean"):
+        print(
+            f"error: the scenario expects a clean run and this one was not: "
+            f"{'; '.join(metrics.get('problems') or [])}",
+            file=sys.stderr,
+        )
+        return 1
+    return 0

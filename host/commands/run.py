@@ -13,7 +13,7 @@ from typing import Any
 
 from host.busopts import add_bus_options, bus_kwargs
 from host.cli import CliError
-from host.commands import add_scenario_options
+from host.commands import add_scenario_options, expectation_status
 from host.scenario import load
 from host.trace import DEFAULT_TRACE, check_trace_path
 
@@ -206,15 +206,7 @@ def _do_run(args: argparse.Namespace) -> int:
     if status:
         print("interrupted: what was written is marked so", file=sys.stderr)
         return status
-    m = result.metrics
-    if scenario.expect == "clean" and not m.get("clean"):
-        print(
-            f"error: the scenario expects a clean run and this one was not: "
-            f"{'; '.join(m.get('problems') or [])}",
-            file=sys.stderr,
-        )
-        return 1
-    return 0
+    return expectation_status(scenario, result.metrics)
 
 
 def default_run_name(scenario: str, controller: str, mode: str) -> str:
@@ -236,6 +228,8 @@ def _run_once(runner: Callable[[Any], Any], opts: Any) -> tuple[Any, int]:
 
 def _warnings(scenario: Any) -> list[str]:
     """What the user should know before trusting this run's numbers."""
+    from host.learn import trial_length_problem
+
     out = []
     if scenario.controller == "learning_ilc" and len(scenario.trial_starts) < 2:
         out.append(
@@ -243,6 +237,8 @@ def _warnings(scenario: Any) -> list[str]:
             "trial: it runs on its stabilising feedback alone and learns nothing (set trial_s "
             "or repeat, or see the repetitive-cycle scenario)"
         )
+    elif scenario.controller == "learning_ilc" and trial_length_problem(scenario):
+        out.append(f"{trial_length_problem(scenario)}; it learns a misaligned trial")
     return out
 
 
