@@ -306,9 +306,8 @@ class LearningIlc:
         self.uff = array("i", bytes(4 * LILC_N_MAX))
         self.ebuf = array("i", bytes(4 * LILC_N_MAX))
         self.fb_select = -1
-        self.n = 0
+        self.n = 0  # no trial length yet: init() forgets, which sets up the state
         self.init(params)
-        self.forget()
 
     def init(self, params: Params) -> None:
         """Derive coefficients; keeps the stored trial unless the trial length changes."""
@@ -331,17 +330,21 @@ class LearningIlc:
             self.forget()
 
     def forget(self) -> None:
-        """Clear the stored trial and the counters, then :meth:`reset`."""
+        """:meth:`reset`, then clear the stored trial and the counters."""
+        self.idx = -1
+        self.reset()
         for i in range(LILC_N_MAX):
             self.uff[i] = 0
             self.ebuf[i] = 0
         self.trials = 0
         self.updates = 0
         self.frozen = 0
-        self.reset()
 
     def reset(self) -> None:
-        """Clear the trial in progress and the feedback law; the stored trial is kept."""
+        """Abandon the trial in progress (not learned from), reset the feedback law; the
+        stored trial is kept."""
+        if 0 <= self.idx < self.n:
+            self.frozen += 1
         self.idx = -1  # no trial in progress
         self.cur_valid = False
         self.sat_count = 0
