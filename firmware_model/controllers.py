@@ -264,8 +264,11 @@ class LearningIlc:
     LILC_N_MAX samples each = LILC_BUFFER_BYTES bytes, nothing else per
     sample.  Work: O(1) per period during a trial (read uff[i], write e[i]);
     the update runs once, at the trial's end, in place: two passes of N
-    samples (:meth:`learn`), which an MCU does in the 10 ms before the next
-    trial's first sample (at N = 1000, 2000 multiply-accumulates).
+    samples (:meth:`learn`, started by :meth:`run_due_update` after the last
+    sample's command is out), which an MCU does in the 10 ms before the next
+    trial's first sample (at N = 1000, 2000 multiply-accumulates).  It cannot
+    be spread over the periods of the next trial: the backward pass starts at
+    the trial's last sample and ends at its first, which is needed first.
 
     Trials: a trial starts at a sample with TrialStart = 1 and is complete
     after N samples; after that the last feedforward value is held until the
@@ -300,6 +303,7 @@ class LearningIlc:
         "trials",
         "updates",
         "frozen",
+        "update_due",
     )
 
     def __init__(self, params: Params) -> None:
@@ -332,6 +336,7 @@ class LearningIlc:
     def forget(self) -> None:
         """:meth:`reset`, then clear the stored trial and the counters."""
         self.idx = -1
+        self.update_due = False
         self.reset()
         for i in range(LILC_N_MAX):
             self.uff[i] = 0
@@ -379,14 +384,27 @@ class LearningIlc:
         self.sat_count = 0
 
     def _advance(self) -> None:
-        """Sample idx is done; after the trial's last one, learn from it if it was valid."""
+        """Sample idx is done; after the trial's last one, an update is due if it was valid."""
         self.idx += 1
         if self.idx == self.n:
             if self.cur_valid:
-                self.learn()
-                self.updates += 1
+                self.update_due = True
             else:
                 self.frozen += 1
+
+    def run_due_update(self) -> None:
+        """Run the trial-end update if one is due (:meth:`learn`).
+
+        The node calls it once per period after it has sent the period's
+        command, as an MCU runs the update after the control task's output (in
+        the 10 ms before the next trial's first sample); :meth:`step` runs a
+        due update itself before it reads the stored trial, so the law is
+        complete without the node.
+        """
+        if self.update_due:
+            self.update_due = False
+            self.learn()
+            self.updates += 1
 
     def step(self, e_um: int, trial_start: int) -> int:
         """One period: error in um (and the TrialStart bit) -> valve command in uV.
@@ -395,6 +413,7 @@ class LearningIlc:
         plus the feedback output (<= u_max) is < 2**25 uV; saturated to
         +-u_max.  A sample at the limit counts against lilc_sat_pct.
         """
+        self.run_due_update()
         if trial_start:
             self._start_trial()
         i = self.idx

@@ -11,7 +11,9 @@ Per tick, in this order (the bench calls it after the plant sent PLANT_FEEDBACK)
 4. control step of the active law in RUN, 0 V in every other state;
 5. transmit VALVE_COMMAND (applied by the plant during the next period), then
    CONTROLLER_STATUS; once a second, CONTROLLER_TIMING when the runtime keeps
-   task timing (:meth:`FirmwareNode.enable_timing`, a node process on a timer).
+   task timing (:meth:`FirmwareNode.enable_timing`, a node process on a timer);
+6. after the last sample of a trial, the learning ILC's update of its stored
+   trial (once the command is out, so it does not delay it).
 
 State machine (NodeState values of the DBC)::
 
@@ -338,6 +340,7 @@ class FirmwareNode:
         self.fault_flags = self._flags(fb_timed_out, sp_timed_out)
         self.ticks += 1
         self._transmit()
+        self.lilc.run_due_update()  # the learning ILC's trial-end update, once the command is out
         if self.timing is not None and self.timing.close_tick(fb_frames):
             self._transmit_timing()
 

@@ -188,10 +188,12 @@ def _linear_plant_trials(lilc: LearningIlc, trials: int, n: int) -> list[float]:
 
 
 def _trials(lilc: LearningIlc, errors: list[int], count: int) -> None:
-    """``count`` trials, each with the same error sequence (one trial = len(errors) samples)."""
+    """``count`` trials, each with the same error sequence (one trial = len(errors) samples),
+    the due update run after each period's output as the node does."""
     for _ in range(count):
         for i, e in enumerate(errors):
             lilc.step(e, 1 if i == 0 else 0)
+            lilc.run_due_update()
 
 
 def test_learning_ilc_buffer_memory_is_stated() -> None:
@@ -222,8 +224,11 @@ def test_the_stored_trial_changes_only_at_a_trial_end() -> None:
     assert any(learned) and lilc.updates == 1
     for i in range(n - 1):  # the next trial reads uff[i] and records e[i], nothing else
         lilc.step(-700, 1 if i == 0 else 0)
+        lilc.run_due_update()
         assert list(lilc.uff[:n]) == learned
-    lilc.step(-700, 0)  # its last sample: the update runs
+    lilc.step(-700, 0)  # its last sample: the output first, then the update is due ...
+    assert list(lilc.uff[:n]) == learned and lilc.update_due
+    lilc.run_due_update()  # ... and runs
     assert list(lilc.uff[:n]) != learned and lilc.updates == 2
 
 
