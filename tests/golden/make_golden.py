@@ -23,6 +23,7 @@ CASES = (
     ("paper-disturbance", "ilc"),
     ("paper-disturbance", "pid"),
     ("repetitive-cycle", "learning_ilc"),
+    ("fast-cycle", "learning_ilc"),
     (str(ROOT / "tests" / "golden" / "gain-change.toml"), "ilc"),
 )
 """(scenario, controller): every shipped scenario, and one with XCP pushes in its trace."""
