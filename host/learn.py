@@ -16,7 +16,9 @@ with the learning ILC, and then, from that run alone:
     the plant the gains were not designed on);
   * no growth: from trial :data:`HORIZON` on, no trial's RMS error and no
     trial's largest error more than :data:`GROWTH` above the best of the
-    trials so far;
+    trials since :data:`HORIZON` (the learning has had the first HORIZON
+    trials to converge; the excess over the best of all trials, the first
+    trials' transient included, is reported beside it);
   * the design check (:mod:`host.ilc_design`): ``||Q((1 - f) - z^l L P)||_inf
     < 1`` on the loop identified from this run's trials 1-6;
 
@@ -50,7 +52,7 @@ REDUCTION = 10.0
 REDUCTION_ROBUST = 5.0
 """The same with another payload than the scenario's (the plant the design did not see)."""
 GROWTH = 0.05
-"""From trial :data:`HORIZON` on, no trial's RMS or largest error 5 % above the best so far."""
+"""From trial :data:`HORIZON` on, no trial's RMS or largest error 5 % above the best since."""
 LEARN_JSON = "learn.json"
 
 
@@ -265,27 +267,39 @@ def _reduction(rms: list[float], ratio_goal: float) -> dict[str, Any]:
 
 
 def _growth(values: list[float], goal: str, what: str) -> dict[str, Any]:
-    goal = f"{goal} <= {GROWTH * 100:g} % above the best so far, from trial {HORIZON} on"
+    """From trial HORIZON on, each trial against the best of the trials since HORIZON.
+
+    The learning is given the first HORIZON trials to converge (the reduction
+    goal's horizon); growth after that is what this measures.  The excess over
+    the best of *all* earlier trials, the first trials' transient included, is
+    reported beside it (``worst_excess_all``) but does not decide.
+    """
+    goal = (
+        f"{goal} <= {GROWTH * 100:g} % above the best since trial {HORIZON}, "
+        f"on every trial from {HORIZON} on"
+    )
     if len(values) <= HORIZON:
         return {
             "goal": goal,
             "measured": f"not evaluated: needs more than {HORIZON} trials, ran {len(values)}",
             "met": None,
         }
-    worst, at = 0.0, HORIZON
-    best = min(values[:HORIZON])
+    worst, at, worst_all = 0.0, HORIZON, 0.0
+    best, best_all = math.inf, min(values[:HORIZON])
     for k in range(HORIZON, len(values)):
-        best = min(best, values[k])
-        excess = values[k] / best - 1.0 if best > 0 else 0.0
-        if excess > worst:
-            worst, at = excess, k
-    last = values[-1]
+        best, best_all = min(best, values[k]), min(best_all, values[k])
+        if best > 0 and values[k] / best - 1.0 > worst:
+            worst, at = values[k] / best - 1.0, k
+        if best_all > 0:
+            worst_all = max(worst_all, values[k] / best_all - 1.0)
     return {
         "goal": goal,
-        "measured": f"worst {worst * 100:.1f} % (trial {at}); {what} {values[HORIZON] * 1e3:.3f} "
-        f"mm at trial {HORIZON}, {last * 1e3:.3f} mm at trial {len(values) - 1}",
+        "measured": f"worst {worst * 100:.1f} % (trial {at}); {what} "
+        f"{values[HORIZON] * 1e3:.3f} mm at trial {HORIZON}, {values[-1] * 1e3:.3f} mm at "
+        f"trial {len(values) - 1}; {worst_all * 100:.1f} % above the best of all trials",
         "met": worst <= GROWTH,
         "worst_excess": worst,
+        "worst_excess_all": worst_all,
     }
 
 
