@@ -101,6 +101,20 @@ def test_rejection_is_one_line_naming_parameter_and_rule(fw, capsys) -> None:
     assert firmware.cal.active() == Params()  # pid_kp not applied either
 
 
+def test_a_learning_gain_that_diverges_at_dc_is_refused_with_its_bound(fw, capsys) -> None:
+    # issue 12 found lilc_lp = 2000 V/m accepted and the learning diverging (124 mm)
+    firmware, bus = fw
+    assert main(["gains", "set", "lilc_lp=2000", *bus]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        "error: firmware rejected the set: lilc_lp_q16 = 2000 V/m (raw 131072000): the "
+        "learning diverges at DC: needs 0 <= Lp / C(1) < 2, got 4.17 (the eq. 58 feedback's "
+        "DC gain C(1) = (m0 + m1) / alpha = 480 V/m: Lp < 960 V/m)"
+    )
+    assert firmware.cal.active() == Params()
+    assert main(["gains", "set", "lilc_lp=900", *bus]) == 0
+
+
 def test_bad_input_is_refused_before_the_bus_is_touched(fw, capsys) -> None:
     firmware, bus = fw
     for args, text in (

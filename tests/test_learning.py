@@ -220,3 +220,15 @@ def test_learn_refuses_a_trial_the_firmware_does_not_learn_over(tmp_path: Path, 
         "lilc_trial_len = 90 samples: set [gains] lilc_trial_len = 100 in the scenario"
     ]
     assert not out.exists()
+
+
+def test_run_warns_when_the_firmware_learns_over_another_trial_length() -> None:
+    from host.commands.run import _warnings
+    from host.learn import trial_length_problem
+    from host.scenario import load
+
+    assert trial_length_problem(load("fast-cycle")) is None
+    assert _warnings(load("repetitive-cycle")) == []
+    shorter = load("fast-cycle").replace(gains={})  # the firmware's default N = 400
+    (line,) = _warnings(shorter)
+    assert "a trial is 170 samples (1.7 s)" in line and "lilc_trial_len = 400" in line
