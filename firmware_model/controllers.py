@@ -449,7 +449,8 @@ class LearningIlc:
         1.32e8 * 4.04e5 < 2**46``: the sum < 2**47; then clamped to
         ``+-ff_max << 16 < 2**40``.  The filter state ``s`` is Q16 uV,
         int64; ``q * s + (1 - q) * w < 2**16 * 2**40 = 2**56``, rounded by 16
-        (<= 2**-17 uV per step, not fed back beyond int64 precision).  Each
+        (<= 2**-17 uV per step, which the recursion carries at most
+        ``1 / (1 - q)`` times: <= 8e-4 uV with the table's q <= 0.99).  Each
         pass is a convex combination of its inputs, so ``|s| <= ff_max``
         throughout.  Between the passes ``s`` is stored rounded to Q7 uV
         (``rshift_round(s, 9)``, <= 2**-8 uV): ``|s| <= 1.2e7 * 2**7 < 2**31``
