@@ -25,9 +25,9 @@ with the learning ILC, and then, from that run alone:
 - ``learning.png`` (the curve, log scale), ``trials.png`` (the error of the
   first, a middle and the last trial over the cycle) and ``learn.json``.
 
-The goals are reported, never judged on a run that was not clean: a run with
-a SAFE entry, a refused change, a silent node or lost data is not the learning
-ILC's own figures, and :attr:`LearnResult.good` is False for it.
+A run that was not clean (a SAFE entry, a refused change, a silent node, lost
+data) is never called good, whatever its goals say: its figures are not the
+learning ILC's alone (``good`` in learn.json, :attr:`LearnResult.good`).
 """
 
 from __future__ import annotations
@@ -79,8 +79,8 @@ class LearnResult:
 
     @property
     def good(self) -> bool:
-        """A clean, complete run that met every goal."""
-        return bool(self.report["run"]["clean"]) and self.report["all_goals_met"]
+        """A clean run that met every goal."""
+        return bool(self.report["good"])
 
 
 def learning_scenario(opts: LearnOptions) -> Scenario:
@@ -174,6 +174,7 @@ def build_report(
         "firmware_learning": firmware.get("learning"),
         "goals": goal_list,
         "all_goals_met": all(g["met"] is True for g in goal_list),
+        "good": bool(m.get("clean")) and all(g["met"] is True for g in goal_list),
         "design_check": design,
         "run": {
             "clean": bool(m.get("clean")),
