@@ -202,7 +202,8 @@ def test_the_learning_curve_falls_on_the_bench(tmp_path: Path, capsys) -> None: 
     assert report["firmware_learning"] == {"trials": 5, "updates": 5, "frozen": 0}
     goals = {g["goal"].split(":")[0]: g["met"] for g in report["goals"]}
     assert goals["RMS error 10x lower than trial 0 within 20 trials"] is True
-    assert goals["no growth"] is None  # six trials cannot tell
+    assert goals["no growth"] is None  # six trials cannot tell ...
+    assert report["good"] is False  # ... so the run is not called good
     for name in ("learning.png", "trials.png", "metrics.json", "trace.blf"):
         assert (out / name).stat().st_size > 0
     printed = capsys.readouterr().out
