@@ -29,22 +29,14 @@ Validation, in this order, reporting the first failure:
    ``a^2 < 4 - 2 |b|``;
 4. the saturation bound of the text after eq. 56: a gain times the full
    stroke must not exceed the valve saturation,
-   ``|m0|, |m1| <= u_max / 0.2 m`` (60 V/m for 12 V);
-5. the learning ILC's convergence at low frequency.  Its trial-end update
-   ``uff <- Q((1 - f) uff + z^l L e)`` converges monotonically when
-   ``|Q(w)| |(1 - f) - e^(jwl) L(w) P(w)| < 1`` at every frequency w, P the
-   closed loop from the feedforward to the position (Bristow, Tharayil and
-   Alleyne 2006; docs/firmware.md).  At w = 0 every factor but P is known
-   exactly (the zero-phase Q-filter has DC gain 1, the lead is 1, L(1) = Lp),
-   and so is P: the plant integrates (the rod moves while the valve is
-   open), so ``P(1) = G/(1 + G C) -> 1 / C(1)`` whatever the plant's other
-   parameters, with C(1) the stabilising feedback's DC gain: ``(m0 + m1) /
-   alpha`` for eq. 58 (lilc_fb_select = 0), infinite with an integrator
-   (alpha = 0, or the PID with Ki > 0), Kp for a PID without Ki.  The
-   condition at DC is thus ``-f <= Lp / C(1) < 2 - f``; outside it the learned
-   feedforward grows from trial to trial (with the defaults, Lp >= 960 V/m).
-   The frequencies above DC need the plant's model: ``pneubench learn``
-   checks the whole condition on a model identified from its own run.
+   ``|m0|, |m1| <= u_max / 0.2 m`` (60 V/m for 12 V).
+
+The learning ILC's convergence condition at DC (``-f <= Lp / C(1) < 2 - f``,
+:func:`firmware_model.controllers.learning_dc_ok`) is deliberately not a
+commit rule: eq. 58's gains are also the learning ILC's feedback, and a set
+tuned for ControllerSelect 0 must not be refused for the sake of a learning
+gain it does not use.  The learning ILC checks it itself whenever its
+coefficients are derived, and does not learn while it fails; the host warns.
 
 Every test is exact integer arithmetic on the raw values.
 
@@ -104,7 +96,6 @@ class Rule(IntEnum):
     RHO = 2
     SIGMA = 3
     SATURATION = 4
-    LEARNING = 5
 
 
 RULE_TEXT: dict[Rule, str] = {
@@ -113,7 +104,6 @@ RULE_TEXT: dict[Rule, str] = {
     Rule.RHO: "eq. 52: rho(I - MP) < 1 violated (needs 0 < m0*P1 < 2)",
     Rule.SIGMA: "eq. 52: sigma((I - MP)/2) < 1 violated",
     Rule.SATURATION: "saturation bound |gain| * 0.2 m <= u_max violated",
-    Rule.LEARNING: "learning ILC diverges at DC: needs -f <= Lp / C(1) < 2 - f",
 }
 
 
@@ -159,33 +149,6 @@ def _saturation_ok(gain_raw: int, u_max_mv: int) -> bool:
     return abs(gain_raw) * STROKE_UM <= u_max_mv * Q16_ONE * 1000
 
 
-def _learning_dc_ok(values: Params) -> bool:
-    """Rule 5: ``-f <= x < 2 - f`` for ``x = Lp / C(1)``, exact on the raw values.
-
-    ``x = num / den``: eq. 58, ``x = Lp alpha / (m0 + m1)``, all Q16, so
-    ``num = lp * alpha`` and ``den = 2^16 (m0 + m1)``; PID without Ki,
-    ``x = Lp / Kp``.  With an integrator in the feedback x = 0.  With no DC
-    feedback at all (``den == 0``) P(1) is infinite: only Lp = 0 is safe.
-    """
-    lp = values.lilc_lp_q16
-    f = values.lilc_forget_q16
-    if values.lilc_fb_select == 1:
-        if values.pid_ki_q16 > 0:
-            return True
-        num, den = lp, values.pid_kp_q16
-    else:
-        if values.ilc_alpha_q16 == 0:
-            return True
-        num = lp * values.ilc_alpha_q16
-        den = Q16_ONE * (values.ilc_m0_q16 + values.ilc_m1_q16)
-    if den == 0:
-        return lp == 0
-    if den < 0:
-        num, den = -num, -den
-    # -f / 2^16 <= num / den < (2^17 - f) / 2^16, times 2^16 den > 0
-    return -f * den <= num * Q16_ONE < (2 * Q16_ONE - f) * den
-
-
 def validate(values: Params) -> Rejection | None:
     """Check a whole parameter set; the first broken rule, or None if it may be used."""
     name = range_error(values)
@@ -201,8 +164,6 @@ def validate(values: Params) -> Rejection | None:
     for gain in ("ilc_m0_q16", "ilc_m1_q16"):
         if not _saturation_ok(getattr(values, gain), u_max):
             return Rejection(gain, Rule.SATURATION)
-    if not _learning_dc_ok(values):
-        return Rejection("lilc_lp_q16", Rule.LEARNING)
     return None
 
 

@@ -229,6 +229,42 @@ class Pid:
         return u
 
 
+def learning_dc_ok(params: Params) -> bool:
+    """The learning ILC's convergence condition at DC, exact on the raw values.
+
+    At w = 0 the condition ``|Q| |(1 - f) - e^(jwl) L P| < 1`` needs no model:
+    the zero-phase Q has DC gain 1, the lead is 1, L(1) = Lp, and the plant
+    integrates (the rod moves while the valve is open), so ``P(1) = G / (1 +
+    G C) -> 1 / C(1)`` whatever the plant's other parameters, C(1) being the
+    stabilising feedback's DC gain.  The condition is ``-f <= x < 2 - f``
+    with ``x = Lp / C(1)``; outside it the learned feedforward grows from trial
+    to trial.  In integers ``x = num / (2^16 den)``: eq. 58, C(1) = (m0 + m1) /
+    alpha, so ``num = lp * alpha`` and ``den = m0 + m1`` (all Q16); the PID
+    without Ki, C(1) = Kp, so ``num = lp * 2^16`` and ``den = kp``; with an
+    integrator in the feedback (alpha = 0, or the PID with Ki > 0) x = 0.  With
+    no DC feedback at all (``den == 0``) P(1) is infinite and only Lp = 0 is
+    safe.  The test is then ``-f den <= num < (2^17 - f) den`` for ``den > 0``.
+
+    Scaling and overflow: ``|num| <= 1.32e8 * 2**16 < 2**43``, ``|den| <=
+    2.7e9 < 2**32``, so ``(2**17 - f) * den < 2**49``: int64 throughout.
+    """
+    lp = params.lilc_lp_q16
+    f = params.lilc_forget_q16
+    if params.lilc_fb_select == 1:
+        if params.pid_ki_q16 > 0:
+            return True
+        num, den = lp * Q16_ONE, params.pid_kp_q16
+    else:
+        if params.ilc_alpha_q16 == 0:
+            return True
+        num, den = lp * params.ilc_alpha_q16, params.ilc_m0_q16 + params.ilc_m1_q16
+    if den == 0:
+        return lp == 0
+    if den < 0:
+        num, den = -num, -den
+    return -f * den <= num < (2 * Q16_ONE - f) * den
+
+
 class LearningIlc:
     """Trial-domain learning ILC (eqs. 44 and 50) beside a stabilising feedback law.
 
@@ -257,8 +293,10 @@ class LearningIlc:
 
     The error converges monotonically (trial to trial, in the 2-norm) when
     ``||Q ((1 - f) - z^l L P)||_inf < 1``, P the closed loop from the
-    feedforward to the position; docs/firmware.md gives the design and
-    :mod:`firmware_model.calibration` the commit rule that follows from it.
+    feedforward to the position; docs/firmware.md gives the design.  At DC
+    the condition needs no model (:func:`learning_dc_ok`): with a parameter
+    set that fails it every trial is invalid, so the law never learns (it
+    replays the stored trial and flags each trial frozen).
 
     Memory: one stored trial, ``uff`` (int32 uV) and ``e`` (int32 um),
     LILC_N_MAX samples each = LILC_BUFFER_BYTES bytes, nothing else per
@@ -272,9 +310,10 @@ class LearningIlc:
 
     Trials: a trial starts at a sample with TrialStart = 1 and is complete
     after N samples; after that the last feedforward value is held until the
-    next TrialStart.  A trial is *valid* when it ran all N samples, every
-    sample had fresh valid data (:meth:`note_missing`, :meth:`invalidate_trial`)
-    and the valve command saturated on at most lilc_sat_pct % of them.  An
+    next TrialStart.  A trial is *valid* when the parameters pass
+    :func:`learning_dc_ok`, it ran all N samples, every sample had fresh valid
+    data (:meth:`note_missing`, :meth:`invalidate_trial`) and the valve command
+    saturated on at most lilc_sat_pct % of them.  An
     invalid trial does not update the stored trial (learning is frozen): the
     next trial replays it unchanged, and learning resumes after the next valid
     trial.  :meth:`reset` (entering RUN) keeps the stored trial;
@@ -304,6 +343,7 @@ class LearningIlc:
         "updates",
         "frozen",
         "update_due",
+        "dc_ok",
     )
 
     def __init__(self, params: Params) -> None:
@@ -327,6 +367,9 @@ class LearningIlc:
         self.lead = params.lilc_lead
         self.ff_max_uv = params.lilc_ff_limit_mv * 1000
         self.u_max_uv = params.u_max_mv * 1000
+        self.dc_ok = learning_dc_ok(params)
+        if not self.dc_ok:
+            self.cur_valid = False  # the trial in progress is not learned from either
         n = min(params.lilc_trial_len, LILC_N_MAX)
         self.sat_max = c_div(n * params.lilc_sat_pct, 100)
         if n != self.n:
@@ -380,7 +423,7 @@ class LearningIlc:
             self.frozen += 1  # cut short by an early TrialStart: not learned from
         self.trials += 1
         self.idx = 0
-        self.cur_valid = True
+        self.cur_valid = self.dc_ok  # a set that diverges at DC never learns
         self.sat_count = 0
 
     def _advance(self) -> None:

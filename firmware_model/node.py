@@ -35,7 +35,8 @@ power-on and a new lilc_trial_len clear).  In RUN, a period without fresh valid
 feedback (before the timeout) holds the previous command and does not step the
 law.  The learning ILC learns only from a trial without a fault: a SAFE entry,
 a period outside RUN, a stale, rejected or missing feedback or setpoint, a valve
-timeout at the plant, or saturation beyond lilc_sat_pct freezes that trial.
+timeout at the plant, or saturation beyond lilc_sat_pct freezes that trial (and
+a parameter set on which its learning would diverge at DC freezes every one).
 
 Alive counter rule (per received message): delta = (counter - last) mod 16;
 delta = 0 is a repetition (rejected), 1..COUNTER_MAX_DELTA accepted (frames lost

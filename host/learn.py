@@ -87,7 +87,9 @@ def learning_scenario(opts: LearnOptions) -> Scenario:
     """The scenario as ``learn`` runs it: N trials, the learning ILC, the payload override.
 
     Raises ValueError when the firmware's trial length (lilc_trial_len, from
-    the scenario's [gains] or the default) is not the scenario's trial.
+    the scenario's [gains] or the default) is not the scenario's trial, or
+    when the learning ILC would not learn with the starting set (it diverges
+    at DC, :func:`firmware_model.controllers.learning_dc_ok`).
     """
     sc = with_trials(opts.scenario.replace(controller="learning_ilc"), opts.trials)
     if opts.payload_kg is not None:
@@ -97,6 +99,11 @@ def learning_scenario(opts: LearnOptions) -> Scenario:
     problem = trial_length_problem(sc)
     if problem is not None:
         raise ValueError(problem)
+    from host.gains.rules import learning_warning
+
+    warning = learning_warning(initial_params(sc))
+    if warning is not None:
+        raise ValueError(f"{sc.name}: {warning}")
     return sc
 
 

@@ -208,8 +208,7 @@ def test_bad_scenario_file_names_field(tmp_path: Path, capsys) -> None:
 
 
 def test_scheduled_gain_change_is_pushed_over_xcp_and_applies_at_one_tick(tmp_path: Path) -> None:
-    """Lower the saturation to 3 V (the ILC gains under the bound, the learning gain under
-    its DC bound, Lp < 2 (m0 + m1) / alpha = 240 V/m) at t = 3 s."""
+    """Lower the saturation to 3 V (and the ILC gains under the bound) at t = 3 s."""
     from host.scenario import parse
 
     sc = parse(
@@ -223,7 +222,7 @@ def test_scheduled_gain_change_is_pushed_over_xcp_and_applies_at_one_tick(tmp_pa
             ],
             "plant": dict(load("paper-tracking").plant),
             "gain_change": [
-                {"t": 3.0, "gains": {"ilc_m0": 15, "ilc_m1": 15, "u_max": 3.0, "lilc_lp": 200}},
+                {"t": 3.0, "gains": {"ilc_m0": 15, "ilc_m1": 15, "u_max": 3.0}},
                 {"t": 4.0, "gains": {"ilc_m0": 500}},
             ],
         }

@@ -32,14 +32,8 @@ def test_paper_gains_sit_exactly_on_the_saturation_bound() -> None:
 
 def test_saturation_bound_follows_u_max() -> None:
     # u_max = 6 V halves the bound to 30 V/m: the paper's 60 V/m gains no longer fit.
-    # (m1 = -m0 leaves eq. 58 without DC gain, so the learning ILC must not learn: Lp = 0.)
     assert calib.validate(with_(u_max_mv=6000)).rule == calib.Rule.SATURATION
-    assert (
-        calib.validate(
-            with_(u_max_mv=6000, ilc_m0_q16=30 * Q16, ilc_m1_q16=-30 * Q16, lilc_lp_q16=0)
-        )
-        is None
-    )
+    assert calib.validate(with_(u_max_mv=6000, ilc_m0_q16=30 * Q16, ilc_m1_q16=-30 * Q16)) is None
 
 
 @pytest.mark.parametrize("p", PARAMS, ids=lambda p: p.name)
@@ -50,6 +44,17 @@ def test_each_parameter_one_lsb_outside_its_range_is_rejected_by_name(p) -> None
         except OverflowError:
             continue  # the C type itself cannot hold it
         assert calib.validate(with_(**{p.name: raw})) == calib.Rejection(p.name, calib.Rule.RANGE)
+
+
+def test_a_learning_gain_that_diverges_at_dc_is_not_a_commit_rule() -> None:
+    # eq. 58's gains are shared with the learning ILC's feedback: a set tuned for eq. 58 is
+    # not refused for the learning ILC's sake (it checks the condition itself and does not
+    # learn: tests/test_learning.py)
+    assert calib.validate(with_(lilc_lp_q16=2000 * Q16)) is None
+    assert (
+        calib.validate(with_(ilc_m0_q16=15 * Q16, ilc_m1_q16=15 * Q16, ilc_alpha_q16=Q16 // 2))
+        is None
+    )
 
 
 def test_m0_zero_gives_rho_one_and_is_rejected() -> None:

@@ -310,6 +310,7 @@ def test_feedforward_saturates_at_its_limit() -> None:
             lilc_ff_limit_mv=500,
             lilc_lp_q16=MAX_GAINS["lilc_lp_q16"],
             lilc_sat_pct=100,
+            ilc_alpha_q16=0,  # eq. 58 with an integrator: any Lp converges at DC
         )
     )
     _trials(lilc, [E_ABS_MAX_UM] * n, 5)

@@ -11,6 +11,7 @@ import can
 import pytest
 
 from firmware_model.calibration import Calibration
+from firmware_model.controllers import learning_dc_ok
 from firmware_model.params import Params
 from firmware_model.xcp_slave import XcpSlave
 from host.cli import main
@@ -101,18 +102,22 @@ def test_rejection_is_one_line_naming_parameter_and_rule(fw, capsys) -> None:
     assert firmware.cal.active() == Params()  # pid_kp not applied either
 
 
-def test_a_learning_gain_that_diverges_at_dc_is_refused_with_its_bound(fw, capsys) -> None:
-    # issue 12 found lilc_lp = 2000 V/m accepted and the learning diverging (124 mm)
+def test_a_learning_gain_that_diverges_at_dc_is_taken_with_a_warning(fw, capsys) -> None:
+    # issue 12 found lilc_lp = 2000 V/m accepted and the learning diverging (124 mm): the
+    # firmware takes the set (eq. 58's gains are shared and may be tuned for eq. 58 alone),
+    # but the learning ILC will not learn with it, and the host says so
     firmware, bus = fw
-    assert main(["gains", "set", "lilc_lp=2000", *bus]) == 2
+    assert main(["gains", "set", "lilc_lp=2000", *bus]) == 0
     err = capsys.readouterr().err.strip()
     assert err == (
-        "error: firmware rejected the set: lilc_lp_q16 = 2000 V/m (raw 131072000): the "
-        "learning diverges at DC: needs 0 <= Lp / C(1) < 2, got 4.17 (the eq. 58 feedback's "
-        "DC gain C(1) = (m0 + m1) / alpha = 480 V/m: Lp < 960 V/m)"
+        "warning: the learning ILC will not learn with lilc_lp_q16 = 2000 V/m: it would "
+        "diverge at DC (needs 0 <= Lp / C(1) < 2, got 4.17; the eq. 58 feedback's DC gain "
+        "C(1) = (m0 + m1) / alpha = 480 V/m, so Lp < 960 V/m)"
     )
-    assert firmware.cal.active() == Params()
+    assert firmware.cal.active().lilc_lp_q16 == 2000 << 16
+    assert not learning_dc_ok(firmware.cal.active())
     assert main(["gains", "set", "lilc_lp=900", *bus]) == 0
+    assert capsys.readouterr().err == "" and learning_dc_ok(firmware.cal.active())
 
 
 def test_bad_input_is_refused_before_the_bus_is_touched(fw, capsys) -> None:
@@ -131,8 +136,7 @@ def test_bad_input_is_refused_before_the_bus_is_touched(fw, capsys) -> None:
 def test_save_then_load_restores_a_set(fw, tmp_path, capsys) -> None:
     firmware, bus = fw
     path = tmp_path / "gains.json"
-    # alpha = 0.5 halves eq. 58's DC gain to 240 V/m: the learning gain follows (rule 5)
-    assert main(["gains", "set", "pid_kd=2", "ilc_alpha=0.5", "lilc_lp=400", *bus]) == 0
+    assert main(["gains", "set", "pid_kd=2", "ilc_alpha=0.5", *bus]) == 0
     assert main(["gains", "save", str(path), *bus]) == 0
     saved = json.loads(path.read_text())
     assert saved["params"]["pid_kd_q16"] == {"raw": 2 * Q16, "value": 2, "unit": "V*s/m"}

@@ -8,8 +8,7 @@ from hypothesis import strategies as st
 from scipy import signal
 from test_controllers import LINEAR_PLANT_GAINS, LINEAR_PLANT_POLE, linear_plant_run
 
-from firmware_model import calibration as calib
-from firmware_model.controllers import LearningIlc
+from firmware_model.controllers import LearningIlc, learning_dc_ok
 from firmware_model.params import PARAM_BY_NAME, Params
 from host import ilc_design
 from host.float_laws import FloatIlc58, FloatPid
@@ -74,7 +73,7 @@ def _raw(name: str) -> st.SearchStrategy[int]:
 
 @settings(max_examples=200, deadline=None)
 @given(_raw("lilc_lp_q16"), _raw("lilc_forget_q16"), _raw("ilc_alpha_q16"), st.integers(1, 120))
-def test_the_firmwares_commit_rule_is_the_condition_at_dc(
+def test_the_learning_ilcs_own_check_is_the_condition_at_dc(
     lp: int, forget: int, alpha: int, m1_v_per_m: int
 ) -> None:
     p = Params(
@@ -82,4 +81,4 @@ def test_the_firmwares_commit_rule_is_the_condition_at_dc(
     )
     dc = ilc_design.convergence(p, linear_plant(), n_freq=2).dc
     if abs(dc - 1.0) > 1e-9:  # away from the boundary float and integer must agree
-        assert calib._learning_dc_ok(p) == (dc < 1.0)
+        assert learning_dc_ok(p) == (dc < 1.0)

@@ -125,6 +125,38 @@ def test_a_trial_saturated_beyond_lilc_sat_pct_is_not_learned_from() -> None:
     assert b.node.lilc.updates == 2
 
 
+def test_a_set_that_diverges_at_dc_never_learns_and_a_commit_that_fixes_it_learns_again() -> None:
+    params = Params(lilc_trial_len=N)
+    b = running(params)
+    cal = Calibration(params)
+    b.node.calibration = cal
+    trial(b)
+    learned = stored(b)
+    _commit(cal, lilc_lp_q16=2000 << 16)  # issue 12's case: 2000 / 480 = 4.2 > 2 at DC
+    b.run(1, sp_um=SP_UM, select=2)
+    assert b.node.params.lilc_lp_q16 == 2000 << 16  # accepted: eq. 58 may run with it
+    for _ in range(3):
+        trial(b)
+        assert b.status().fault_flags & FAULT_LEARNING_FROZEN
+    assert stored(b) == learned and b.node.lilc.frozen >= 3
+    _commit(cal, lilc_lp_q16=900 << 16)
+    b.run(1, sp_um=SP_UM, select=2)
+    trial(b)
+    trial(b)
+    assert stored(b) != learned and b.node.lilc.updates == 1 + 2
+
+
+def test_learn_refuses_a_set_the_learning_ilc_would_not_learn_with(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(
+        SHORT_CYCLE.replace("lilc_trial_len = 100", "lilc_trial_len = 100\nlilc_lp = 2000")
+    )
+    assert main(["learn", "--scenario", str(scenario), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: short-cycle: the learning ILC will not learn with lilc_lp_q16")
+    assert "Lp < 960 V/m" in err and not (tmp_path / "o").exists()
+
+
 def _commit(cal: Calibration, **raw: int) -> None:
     for name, value in raw.items():
         p = PARAM_BY_NAME[name]

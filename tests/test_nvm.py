@@ -20,7 +20,6 @@ CUSTOM = Params(
         "u_max_mv": 11000,
         "ilc_m0_q16": 50 * Q16,
         "ilc_m1_q16": -40 * Q16,
-        "lilc_lp_q16": 50 * Q16,  # eq. 58's DC gain is 40 V/m now: Lp < 80 V/m (rule 5)
     }
 )
 

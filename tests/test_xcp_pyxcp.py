@@ -93,10 +93,7 @@ def test_connect_and_read_every_parameter(slave, host_bus, cal) -> None:
 
 
 def test_write_a_set_commit_tick_and_read_back(slave, host_bus, cal) -> None:
-    # eq. 58's DC gain falls to 62 V/m: the learning gain goes under its bound, 124 V/m
-    changes = gains.parse_assignments(
-        ["ilc_m0=45.5", "ilc_m1=-30", "pid_kp=120", "u_max=11.5", "lilc_lp=100"]
-    )
+    changes = gains.parse_assignments(["ilc_m0=45.5", "ilc_m1=-30", "pid_kp=120", "u_max=11.5"])
     result = gains.push(host_bus, changes, tick=cal.take_commit, timeout=TIMEOUT)
     assert result.after == cal.active()
     assert cal.active().ilc_m0_q16 == round(45.5 * Q16)

@@ -198,6 +198,11 @@ def _do_gains(args: argparse.Namespace) -> int:
         assert changes is not None
         result = gains.push(bus, changes, timeout=args.timeout, apply_timeout=args.apply_timeout)
         _print_changes(changes, result)
+        from host.gains.rules import learning_warning
+
+        warning = learning_warning(result.after)
+        if warning is not None:
+            print(f"warning: {warning}", file=sys.stderr)
         if args.store:
             with gains.GainsClient(bus, timeout=args.timeout) as client:
                 st = client.store(timeout=args.apply_timeout)

@@ -228,7 +228,9 @@ def _run_once(runner: Callable[[Any], Any], opts: Any) -> tuple[Any, int]:
 
 def _warnings(scenario: Any) -> list[str]:
     """What the user should know before trusting this run's numbers."""
+    from host.gains.rules import learning_warning
     from host.learn import trial_length_problem
+    from host.scenario import initial_params
 
     out = []
     if scenario.controller == "learning_ilc" and len(scenario.trial_starts) < 2:
@@ -239,6 +241,10 @@ def _warnings(scenario: Any) -> list[str]:
         )
     elif scenario.controller == "learning_ilc" and trial_length_problem(scenario):
         out.append(f"{trial_length_problem(scenario)}; it learns a misaligned trial")
+    if scenario.controller == "learning_ilc":
+        warning = learning_warning(initial_params(scenario))
+        if warning is not None:
+            out.append(f"{warning}: every trial is frozen")
     return out
 
 

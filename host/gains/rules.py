@@ -1,13 +1,16 @@
-"""A commit the firmware refused, explained in one line with its figures.
+"""A commit the firmware refused, explained in one line with its figures; a set it takes but
+the learning ILC will not learn with, said as a warning.
 
 The rules themselves, and the exact integer test of each, are the
-firmware's (:mod:`firmware_model.calibration`); this module only says in
+firmware's (:mod:`firmware_model.calibration`, and the learning ILC's own
+DC condition in :mod:`firmware_model.controllers`); this module only says in
 physical units which one a set broke and by how much.
 """
 
 from __future__ import annotations
 
 from firmware_model import calibration as calib
+from firmware_model.controllers import learning_dc_ok
 from firmware_model.params import PARAM_BY_NAME, Q16_ONE, Params
 from host.gains.units import format_physical
 
@@ -41,13 +44,26 @@ def explain(values: Params, rejection: calib.Rejection) -> str:
             f"{shown}: saturation bound |gain| <= u_max / 0.2 m = {bound:g} V/m "
             f"(u_max = {values.u_max_mv / 1000:g} V)"
         )
-    if rejection.rule == calib.Rule.LEARNING:
-        return f"{shown}: {_learning_dc(values)}"
     return f"{shown}: rejected ({rejection.rule.name})"
 
 
+def learning_warning(values: Params) -> str | None:
+    """Why the learning ILC will not learn with this set, or None.
+
+    The firmware accepts such a set (eq. 58's gains are shared with the
+    learning ILC's feedback and may be tuned for ControllerSelect 0), and the
+    learning ILC then freezes every trial: :func:`firmware_model.controllers.
+    learning_dc_ok`, here in physical units, with the largest Lp it allows.
+    """
+    if learning_dc_ok(values):
+        return None
+    p = PARAM_BY_NAME["lilc_lp_q16"]
+    shown = f"{p.name} = {format_physical(p, values.lilc_lp_q16)} {p.unit}"
+    return f"the learning ILC will not learn with {shown}: {_learning_dc(values)}"
+
+
 def _learning_dc(values: Params) -> str:
-    """Rule 5 in physical units: Lp / C(1) against its bounds, and the largest Lp allowed."""
+    """The DC condition in physical units: Lp / C(1) against its bounds, the largest Lp."""
     lp = values.lilc_lp_q16 / Q16_ONE
     f = values.lilc_forget_q16 / Q16_ONE
     if values.lilc_fb_select == 1:
@@ -58,8 +74,8 @@ def _learning_dc(values: Params) -> str:
         c1 = (values.ilc_m0_q16 + values.ilc_m1_q16) / Q16_ONE / alpha
         fb = "the eq. 58 feedback's DC gain C(1) = (m0 + m1) / alpha"
     if c1 == 0:
-        return f"{fb} is 0: the learning diverges at DC unless Lp = 0"
+        return f"it would diverge at DC ({fb} is 0: only Lp = 0 is safe)"
     return (
-        f"the learning diverges at DC: needs {-f + 0.0:g} <= Lp / C(1) < {2 - f:g}, got "
-        f"{lp / c1:.3g} ({fb} = {c1:.4g} V/m: Lp < {(2 - f) * c1:.4g} V/m)"
+        f"it would diverge at DC (needs {-f + 0.0:g} <= Lp / C(1) < {2 - f:g}, got "
+        f"{lp / c1:.3g}; {fb} = {c1:.4g} V/m, so Lp < {(2 - f) * c1:.4g} V/m)"
     )
