@@ -31,6 +31,13 @@ Validation, in this order, reporting the first failure:
    stroke must not exceed the valve saturation,
    ``|m0|, |m1| <= u_max / 0.2 m`` (60 V/m for 12 V).
 
+The learning ILC's convergence condition at DC (``-f <= Lp / C(1) < 2 - f``,
+:func:`firmware_model.controllers.learning_dc_ok`) is deliberately not a
+commit rule: eq. 58's gains are also the learning ILC's feedback, and a set
+tuned for ControllerSelect 0 must not be refused for the sake of a learning
+gain it does not use.  The learning ILC checks it itself whenever its
+coefficients are derived, and does not learn while it fails; the host warns.
+
 Every test is exact integer arithmetic on the raw values.
 
 Thread safety: the XCP adapter thread calls the write / commit side, the

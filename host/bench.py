@@ -106,6 +106,8 @@ class BenchResult:
     plot_paths: list[Path] = field(default_factory=list)
     plant_note: str | None = None
     """Why the plant ran in pure Python though compiled was asked for ("auto"), else None."""
+    series: Any = None
+    """The per-tick signals the metrics were computed from (:class:`host.metrics.Series`)."""
 
 
 def private_bus(interface: str = INTERFACE) -> dict[str, Any]:
@@ -281,9 +283,10 @@ def run(opts: BenchOptions) -> BenchResult:
     if opts.plots and series is not None:
         plots = plot_results(series, m, out, title=title_of(m))
     note = getattr(plant, "implementation_note", None)
+    result = BenchResult(m, trace_path, metrics_path, plots, note, series)
     if interrupted:
-        raise RunInterrupted(BenchResult(m, trace_path, metrics_path, plots, note))
-    return BenchResult(m, trace_path, metrics_path, plots, note)
+        raise RunInterrupted(result)
+    return result
 
 
 def check_boot_source(opts: BenchOptions) -> None:
