@@ -38,7 +38,7 @@ from typing import Any
 
 from firmware_model.params import PARAM_BY_NAME, ParamDef, Params
 from host.evaluation import Candidate, evaluate, refusal
-from host.gains.units import format_physical, physical, resolve, to_raw
+from host.gains.units import format_physical, physical, resolve, short_name, to_raw
 
 REFUSED_COST = 1e3
 """The cost of a candidate the firmware would refuse (never run)."""
@@ -189,7 +189,9 @@ class Tuner:
             raw = raw_of(self.dims, x)
             entry: dict[str, Any] = {
                 "n": len(self.log.evaluations) + len(entries),
-                "gains": {d.name: float(physical(d.param, raw[d.name])) for d in self.dims},
+                "gains": {
+                    short_name(d.param): float(physical(d.param, raw[d.name])) for d in self.dims
+                },
                 "gains_raw": raw,
             }
             why = refusal({**self.scenario.gains, **raw})

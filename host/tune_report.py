@@ -25,6 +25,7 @@ from typing import Any
 
 from firmware_model.params import Params
 from host.evaluation import Candidate, evaluate
+from host.gains.units import resolve, short_name
 from host.jsonfile import write_json, write_text
 from host.scenario import Scenario
 from host.tune import (
@@ -88,7 +89,7 @@ def tune_and_report(
         "repeats": log.repeats,
         "start": {
             "gains_raw_all": start_raw,
-            "gains": {d.name: _physical(d, start_raw[d.name]) for d in dims},
+            "gains": {short_name(d.param): _physical(d, start_raw[d.name]) for d in dims},
             "cost": start_cost,
             "components": start_parts,
             "metrics": start_result,
@@ -216,13 +217,10 @@ def print_tune(report: dict[str, Any], out: Path) -> None:
     table = Table(box=None, pad_edge=False)
     for col in ("", "start", "best", "goal"):
         table.add_column(escape(col), justify="right" if col else "left")
-    from firmware_model.params import PARAM_BY_NAME
-    from host.gains.units import short_name
-
     for name in best["gains"]:
-        p = PARAM_BY_NAME[name]
+        p = resolve(name)
         table.add_row(
-            f"{short_name(p)} [{p.unit}]",
+            f"{name} [{p.unit}]",
             f"{start['gains'][name]:g}",
             f"{best['gains'][name]:g}",
             "",
