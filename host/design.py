@@ -30,12 +30,13 @@ import numpy as np
 
 from dbc import PERIOD_S
 from firmware_model import calibration as calib
-from firmware_model.params import Params
 
 STROKE_M = calib.STROKE_UM / 1e6
 """The stroke of the saturation bound (0.2 m), as the firmware's check takes it."""
 P1_EQ53 = calib.P1_NUM / calib.P_DEN
 P2_EQ53 = calib.P2_NUM / calib.P_DEN
+PAPER_MODEL = {"num": [0.01], "den": [1.0, 1.0], "description": "paper eq. 53: 0.01/(s + 1) m/V"}
+"""Eq. 53 as a continuous transfer function (m/V), as identify reports it beside its fits."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,15 @@ def eq53_model(n: int = 8) -> Model:
         "paper eq. 53: P(s) = 0.01/(s + 1); eq. 55: P1 = 9.95e-5 m/V, P(k+1)/P(k) = 0.99",
         tuple(P1_EQ53 * ratio**k for k in range(max(n, 2))),
     )
+
+
+def zoh_response(num: list[float], den: list[float], omega: np.ndarray) -> np.ndarray:
+    """Frequency response of the 10 ms zero-order-hold discretisation of num/den."""
+    from scipy import signal
+
+    numd, dend, _ = signal.cont2discrete((num, den), PERIOD_S, method="zoh")
+    _, h = signal.freqz(np.ravel(numd), dend, worN=omega * PERIOD_S)
+    return h
 
 
 def model_from_tf(name: str, num: list[float], den: list[float], n: int = 8) -> Model:
@@ -199,28 +209,22 @@ def gain_ranges(model: Model, u_max_v: float, m0_values: list[float]) -> list[di
     return out
 
 
-def firmware_verdict(m0: float, m1: float, alpha: float, u_max_v: float) -> dict[str, Any]:
-    """What the firmware's commit check says of these gains (exact integers, eq. 53's P)."""
-    from host.gains.rules import explain
-    from host.gains.units import resolve, to_raw
-
-    raw = {}
-    for name, value in (("ilc_m0", m0), ("ilc_m1", m1), ("ilc_alpha", alpha), ("u_max", u_max_v)):
-        p = resolve(name)
-        raw[p.name] = to_raw(p, repr(float(value)))
-    values = Params(**raw)
-    rejection = calib.validate(values)
-    return {
-        "accepted": rejection is None,
-        "raw": raw,
-        "reason": None if rejection is None else explain(values, rejection),
-    }
-
-
 def design(
-    model: Model, *, m0: float, m1: float, alpha: float, u_max_v: float, n: int
+    model: Model,
+    *,
+    m0: float,
+    m1: float,
+    alpha: float,
+    u_max_v: float,
+    n: int,
+    firmware: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Everything ``pneubench design`` reports, as one JSON-ready dict."""
+    """Everything ``pneubench design`` reports, as one JSON-ready dict.
+
+    ``firmware`` is what the firmware's commit check says of the same gains
+    (:func:`host.gains.rules.firmware_verdict`), reported beside the design's
+    own conditions, with a warning where the two disagree.
+    """
     cond = conditions(m0, m1, model, u_max_v)
     g = saturation_gain(u_max_v)
     m0_rho = m0_interval(model)
@@ -239,7 +243,7 @@ def design(
         )
     if not 0.0 <= alpha < 1.0:
         warnings.append(f"eq. 52: alpha must be in [0, 1), got {alpha:g}")
-    fw = firmware_verdict(m0, m1, alpha, u_max_v) if 0.0 <= alpha < 1.0 else None
+    fw = firmware
     if fw is not None and fw["accepted"] != (cond.ok and not warnings):
         warnings.append(
             "the firmware checks against eq. 53's nominal P (P1 = 9.95e-5 m/V), not this "

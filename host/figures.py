@@ -109,7 +109,7 @@ def plot_bode(result: dict[str, Any], out_dir: Path) -> Path:
     """
     import numpy as np
 
-    from host.identify import PAPER_MODEL, zoh_response
+    from host.design import PAPER_MODEL, zoh_response
 
     plt = _pyplot()
     runs = result["amplitudes"]

@@ -53,12 +53,12 @@ import dbc
 from dbc import PERIOD_S
 from dbc.codec import codec
 from dbc.enums import NodeState
+from host.design import PAPER_MODEL, zoh_response
 from host.experiment import DEFAULT_GAINS, FS_HZ, KINDS, Experiment, Setup
 
 __all__ = ["DEFAULT_GAINS", "KINDS", "Experiment", "Setup", "identify"]
 
 FORMAT = "pneubench-identify"
-PAPER_MODEL = {"num": [0.01], "den": [1.0, 1.0], "description": "paper eq. 53: 0.01/(s + 1) m/V"}
 LOG_LO, LOG_HI = math.log(1e-9), math.log(1e6)
 """Bounds of every fitted parameter (they are fitted as logarithms: all positive)."""
 MAX_WEIGHT = 30.0
@@ -252,15 +252,6 @@ def estimate(data: dict[str, np.ndarray], exp: Experiment, coherence_min: float)
 
 
 # ------------------------------------------------------------------ models
-def zoh_response(num: list[float], den: list[float], omega: np.ndarray) -> np.ndarray:
-    """Frequency response of the 10 ms zero-order-hold discretisation of num/den."""
-    from scipy import signal
-
-    numd, dend, _ = signal.cont2discrete((num, den), PERIOD_S, method="zoh")
-    _, h = signal.freqz(np.ravel(numd), dend, worN=omega * PERIOD_S)
-    return h
-
-
 MODELS: dict[str, dict[str, Any]] = {
     "integrator_lag": {
         "form": "K / (s (tau s + 1))",

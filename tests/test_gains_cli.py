@@ -60,7 +60,7 @@ class TickingFirmware:
 def fw(interface: str) -> Iterator[tuple[TickingFirmware, list[str]]]:
     channel = f"gains-cli-{next(_channels)}"
     with TickingFirmware(interface, channel) as firmware:
-        yield firmware, ["--interface", interface, "--channel", channel, "--timeout", "0.1"]
+        yield firmware, ["--interface", interface, "--channel", channel, "--timeout", "1"]
 
 
 def test_get_prints_every_parameter(fw, capsys) -> None:

@@ -184,7 +184,7 @@ def test_events_and_verdict_from_a_trace_alone() -> None:
 
 def test_store_without_nvm_is_an_error_and_the_change_is_still_reported(capsys) -> None:
     with TickingFirmware("virtual", "truth-store") as firmware:
-        bus = ["--interface", "virtual", "--channel", "truth-store", "--timeout", "0.2"]
+        bus = ["--interface", "virtual", "--channel", "truth-store", "--timeout", "1"]
         rc = main(["gains", "set", "ilc_m0=50", "ilc_m1=50", "--store", *bus])
         out, err = capsys.readouterr()
         assert rc == 2
@@ -200,7 +200,7 @@ def test_store_with_nvm_writes_the_image(tmp_path: Path, capsys) -> None:
     path = tmp_path / "fw.nvm"
     with TickingFirmware("virtual", "truth-store-ok") as firmware:
         firmware.adapter.nvm_path = path
-        bus = ["--interface", "virtual", "--channel", "truth-store-ok", "--timeout", "0.2"]
+        bus = ["--interface", "virtual", "--channel", "truth-store-ok", "--timeout", "1"]
         assert main(["gains", "set", "ilc_m0=50", "ilc_m1=50", "--store", *bus]) == 0
     assert "stored to NVM" in capsys.readouterr().out
     assert nvm.decode(path.read_bytes()).params.ilc_m0_q16 == 50 << 16

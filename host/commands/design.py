@@ -60,6 +60,7 @@ def _do_design(args: argparse.Namespace) -> int:
 
     from host import design
     from host.figures import plot_sigma
+    from host.gains.rules import firmware_verdict
     from host.jsonfile import write_json
 
     for name in ("m0", "m1", "alpha", "u_max"):
@@ -78,8 +79,19 @@ def _do_design(args: argparse.Namespace) -> int:
         if args.source is None
         else design.load_identified(str(args.source), args.fit, args.amplitude, n=n_markov)
     )
+    verdict = (
+        firmware_verdict(args.m0, args.m1, args.alpha, args.u_max)
+        if 0.0 <= args.alpha < 1.0
+        else None
+    )
     result = design.design(
-        model, m0=args.m0, m1=args.m1, alpha=args.alpha, u_max_v=args.u_max, n=args.n
+        model,
+        m0=args.m0,
+        m1=args.m1,
+        alpha=args.alpha,
+        u_max_v=args.u_max,
+        n=args.n,
+        firmware=verdict,
     )
     write_json(out / "design.json", result)
     plot = plot_sigma(result, out)

@@ -10,10 +10,12 @@ computation of rho and sigma (:mod:`host.design`, on eq. 53's nominal P).
 
 from __future__ import annotations
 
+from typing import Any
+
 from firmware_model import calibration as calib
 from firmware_model.controllers import learning_dc_ok
 from firmware_model.params import PARAM_BY_NAME, Q16_ONE, Params
-from host.gains.units import format_physical
+from host.gains.units import format_physical, resolve, to_raw
 
 
 def explain(values: Params, rejection: calib.Rejection) -> str:
@@ -45,6 +47,21 @@ def explain(values: Params, rejection: calib.Rejection) -> str:
             f"(u_max = {values.u_max_mv / 1000:g} V)"
         )
     return f"{shown}: rejected ({rejection.rule.name})"
+
+
+def firmware_verdict(m0: float, m1: float, alpha: float, u_max_v: float) -> dict[str, Any]:
+    """What the firmware's commit check says of these gains (exact integers, eq. 53's P)."""
+    raw = {}
+    for name, value in (("ilc_m0", m0), ("ilc_m1", m1), ("ilc_alpha", alpha), ("u_max", u_max_v)):
+        p = resolve(name)
+        raw[p.name] = to_raw(p, repr(float(value)))
+    values = Params(**raw)
+    rejection = calib.validate(values)
+    return {
+        "accepted": rejection is None,
+        "raw": raw,
+        "reason": None if rejection is None else explain(values, rejection),
+    }
 
 
 def learning_warning(values: Params) -> str | None:
