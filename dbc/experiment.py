@@ -165,11 +165,16 @@ class ExperimentListener:
         return out.split(b"\0", 1)[0].decode("ascii", "replace") or None
 
     def payload_for(self, tick: int) -> float | None:
-        """The payload announced for ``tick``, else the last one announced before it."""
+        """The payload announced for ``tick``, else the host's latest announced one.
+
+        In lock-step the node's period numbers are the host's, so a period's own
+        announcement is found (the latest one stands in for a lost frame). A
+        node process counts from its own epoch, which is not the host's: the
+        latest announcement is then the host's current period.
+        """
         if tick in self.ticks:
             return self.ticks[tick]
-        before = [k for k in self.ticks if k <= tick]
-        return self.ticks[max(before)] if before else None
+        return self.ticks[max(self.ticks)] if self.ticks else None
 
     def take_all(self, frames: Iterable[tuple[int, bytes]]) -> None:
         for can_id, data in frames:

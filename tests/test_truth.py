@@ -457,3 +457,17 @@ def test_a_plant_configured_for_another_scenario_says_so_and_the_run_is_marked(
     assert m["scenario"] == "host-side" and m["clean"] is False
     s = decode(read(trace))
     assert s.payload_kg[50] == 10.0 and s.payload_kg[150] == 12.0  # the host's payload profile
+
+
+def test_a_plant_on_its_own_epoch_follows_the_hosts_latest_payload() -> None:
+    """A plant process counts periods from its own epoch, not the host's: when its period
+    number is not among the announced ones (it started later, or earlier by more than the
+    listener keeps), it takes the host's latest announced payload, not its own profile."""
+    from dbc.experiment import ExperimentListener
+
+    listener = ExperimentListener()
+    listener.ticks.update({500: 12.0, 501: 12.5})
+    assert listener.payload_for(500) == 12.0  # lock-step: the period's own announcement
+    assert listener.payload_for(10) == 12.5  # a plant behind the host's numbering
+    assert listener.payload_for(900) == 12.5  # ahead of it
+    assert ExperimentListener().payload_for(3) is None  # nothing announced yet
