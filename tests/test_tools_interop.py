@@ -215,11 +215,23 @@ def test_can_logger_trace_shows_the_firmware_running_the_loop(live_bench):
     assert "RUN" in states, states
 
 
-def test_can_logger_and_pneubench_log_record_the_same_frames_in_the_same_order(live_bench):
+def test_can_logger_and_pneubench_log_record_the_same_frames_in_each_senders_order(live_bench):
+    """Both recorders hold every frame, and each node's frames in the order it sent them.
+
+    The order *between* nodes is not the bus server's to keep: python-can's
+    ``virtual`` backend copies a frame into each client's queue in a loop without a
+    lock, so two senders' frames sent within microseconds of each other can reach
+    two clients interleaved differently (seen once in CI: one adjacent pair swapped).
+    Each frame id has one sender here, so its sequence is the sender's order.
+    """
     theirs = _frames(read(live_bench["can_logger_trace"]))
     ours = _frames(read(live_bench["bench_log_trace"]))
     assert len(theirs) == len(ours)
-    assert theirs == ours
+    assert sorted(theirs) == sorted(ours)
+    for can_id in sorted({i for i, _ in theirs}):
+        assert [d for i, d in theirs if i == can_id] == [d for i, d in ours if i == can_id], (
+            f"0x{can_id:03X}: the two recorders hold its frames in different orders"
+        )
 
 
 def test_can_logger_killed_by_sigterm_does_not_close_its_file(procs, tmp_path):
