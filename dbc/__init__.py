@@ -15,7 +15,9 @@ package reads it once and gives the plant and the host what they need:
 - :func:`frame_kind`: whether a received frame is one the contract can
   hold at all (a classic data frame with an 11-bit id);
 - :mod:`dbc.codec`: encode/decode of a frame through bit layouts
-  precomputed from the database (bit-exact with cantools, faster).
+  precomputed from the database (bit-exact with cantools, faster);
+- :mod:`dbc.experiment`: the experiment frames (EXPERIMENT, EXPERIMENT_INFO)
+  that tell every node, and the trace, which experiment the host runs.
 
 The firmware does not import this package: it is the MCU's code and keeps a
 dependency-free twin of the frames it uses (``firmware_model.codec``),
@@ -56,8 +58,11 @@ def _frame_id(name: str) -> int:
 PLANT_FEEDBACK_ID = _frame_id("PLANT_FEEDBACK")
 VALVE_COMMAND_ID = _frame_id("VALVE_COMMAND")
 SETPOINT_ID = _frame_id("SETPOINT")
+EXCITATION_ID = _frame_id("EXCITATION")
 CONTROLLER_STATUS_ID = _frame_id("CONTROLLER_STATUS")
 CONTROLLER_TIMING_ID = _frame_id("CONTROLLER_TIMING")
+EXPERIMENT_ID = _frame_id("EXPERIMENT")
+EXPERIMENT_INFO_ID = _frame_id("EXPERIMENT_INFO")
 XCP_MASTER_ID = _frame_id("XCP_MASTER")
 XCP_SLAVE_ID = _frame_id("XCP_SLAVE")
 
@@ -87,6 +92,10 @@ def _period_s() -> float:
 
 PERIOD_S: float = _period_s()
 """The control period (s): GenMsgCycleTime of the control frames (10 ms)."""
+
+PERIODIC_IDS: tuple[int, ...] = (*CONTROL_FRAME_IDS, EXPERIMENT_ID)
+"""The frames every run sends once per control period: the control frames and EXPERIMENT
+(EXCITATION is cyclic too, but only while ``pneubench identify`` runs)."""
 
 
 def e2e_data_id(frame_id: int) -> int:

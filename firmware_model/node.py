@@ -5,13 +5,16 @@ Per tick, in this order (the bench calls it after the plant sent PLANT_FEEDBACK)
 1. calibration: ``CalibrationSource.take_commit()``; a returned parameter set is
    active for this whole tick and after (all or nothing);
 2. drain the CAN driver; validate every frame (length, CRC, alive counter,
-   signal range, plausible rate of change); keep the newest valid PLANT_FEEDBACK
-   and SETPOINT; count each rejection by reason;
+   signal range, plausible rate of change); keep the newest valid PLANT_FEEDBACK,
+   SETPOINT and EXCITATION; count each rejection by reason;
 3. state machine (below);
-4. control step of the active law in RUN, 0 V in every other state;
+4. control step of the active law in RUN, plus the host's identification
+   excitation while it is fresh (EXCITATION, below); 0 V in every other state;
 5. transmit VALVE_COMMAND (applied by the plant during the next period), then
    CONTROLLER_STATUS; once a second, CONTROLLER_TIMING when the runtime keeps
-   task timing (:meth:`FirmwareNode.enable_timing`, a node process on a timer).
+   task timing (:meth:`FirmwareNode.enable_timing`, a node process on a timer);
+6. after the last sample of a trial, the learning ILC's update of its stored
+   trial (once the command is out, so it does not delay it).
 
 State machine (NodeState values of the DBC)::
 
@@ -28,8 +31,13 @@ Re-enable rule: leaving SAFE is never automatic into RUN; the host must show
 Enable = 0 (then 1 again, which READY turns into RUN).  In SAFE, READY, INIT and
 FAULT the valve command is 0 V (closed centre: holds position) and the control
 laws are not stepped (integrators and learning frozen); entering RUN from READY
-resets the selected law.  In RUN, a period without fresh valid feedback (before
-the timeout) holds the previous command and does not step the law.
+resets the selected law (the learning ILC keeps its stored trial, which only
+power-on and a new lilc_trial_len clear).  In RUN, a period without fresh valid
+feedback (before the timeout) holds the previous command and does not step the
+law.  The learning ILC learns only from a trial without a fault: a SAFE entry,
+a period outside RUN, a stale, rejected or missing feedback or setpoint, a valve
+timeout at the plant, or saturation beyond lilc_sat_pct freezes that trial (and
+a parameter set on which its learning would diverge at DC freezes every one).
 
 Alive counter rule (per received message, once per period: :class:`e2e.Receiver`,
 the twin of ``dbc.e2e.Receiver``): delta = (counter - reference) mod 16 against
@@ -38,11 +46,19 @@ counter by the periods elapsed since then, or one less (ahead: a replay or a
 reorder; behind: stale), 0 a repetition (a different payload under the
 reference's counter voids the period); a refused frame never moves the
 reference.  After power-on the first frame is accepted with any counter; after
-a feedback or setpoint timeout the first good frame only re-establishes the
-reference.
+a feedback, setpoint or excitation timeout the first good frame only
+re-establishes the reference.
 Rate rule (PLANT_FEEDBACK only): |position - last valid position| must not exceed
 max_step_um * delta; the reference is cleared on a feedback timeout.  The
 re-enable count is of *periods* with a valid feedback frame and no refused one.
+
+Excitation (EXCITATION, ``pneubench identify``): a valid frame (length, CRC,
+alive counter, |voltage| <= exc_limit_mv, else rejected as out of range) sets
+the voltage added to the law's output before the valve saturation, in RUN
+only; the law itself never sees it (its state is its own output).  With no
+valid frame for exc_timeout_periods periods the excitation drops to 0 V and
+the next experiment's first frame only resynchronises the alive counter.
+VALVE_COMMAND.ExcitationApplied says whether the command sent includes it.
 
 Pure: standard library only, integers only; no I/O beyond the CAN driver given.
 """
@@ -63,13 +79,17 @@ from firmware_model.codec import (  # FaultFlags bits, re-exported for the node'
 )
 from firmware_model.controllers import (
     CTRL_ILC,
+    CTRL_IT2_FUZZY,
     CTRL_LEARNING_ILC,
     CTRL_PID,
+    CTRL_TS_OBSERVER,
     Ilc58,
+    It2Fuzzy,
     LearningIlc,
     Pid,
+    TsObserver,
 )
-from firmware_model.fixedpoint import div_round, ssat
+from firmware_model.fixedpoint import clamp, div_round, ssat
 from firmware_model.hal import CanDriver, CanFrame
 from firmware_model.params import Params, default_params, range_error
 from firmware_model.timing import TaskTiming
@@ -150,7 +170,17 @@ class FirmwareNode:
         self.ilc = Ilc58(params)
         self.pid = Pid(params)
         self.lilc = LearningIlc(params)
-        self.laws = (self.ilc, self.pid, self.lilc)
+        self.it2 = It2Fuzzy(params)
+        self.tso = TsObserver(params)
+        self.laws = (self.ilc, self.pid, self.lilc, self.it2, self.tso)
+        """The laws by ControllerSelect code (CTRL_*)."""
+        self._feedback_laws: dict[int, Ilc58 | Pid | It2Fuzzy | TsObserver] = {
+            CTRL_ILC: self.ilc,
+            CTRL_PID: self.pid,
+            CTRL_IT2_FUZZY: self.it2,
+            CTRL_TS_OBSERVER: self.tso,
+        }
+        """The laws whose step takes the error alone."""
         self.timing: TaskTiming | None = None
         self.trigger_frame = 0
         self.reset()
@@ -191,10 +221,16 @@ class FirmwareNode:
         self.pressure_a = 0
         self.pressure_b = 0
         self._tx_counter_tm = 0
+        self._rx_exc = e2e.Receiver(codec.EXCITATION_FRAME_ID, codec.EXCITATION_LENGTH)
+        self._exc_fresh = False
+        self.exc_age = AGE_MAX  # periods since the last valid EXCITATION
+        self.exc_uv = 0
+        self.exc_applied = 0
         if self.timing is not None:
             self.timing = TaskTiming()
         for law in self.laws:
             law.reset()
+        self.lilc.forget()  # RAM at power-on: no stored trial
 
     def enable_timing(self, *, trigger_frame: bool) -> None:
         """Run on a timer of its own: keep task timing and send CONTROLLER_TIMING each second.
@@ -229,13 +265,12 @@ class FirmwareNode:
         if range_error(params) is not None:
             self.state = STATE_FAULT
             return
-        trial_len_changed = params.lilc_trial_len != self.params.lilc_trial_len
         self.params = params
         self.ilc.init(params)
         self.pid.init(params)
-        self.lilc.init(params)
-        if trial_len_changed:
-            self.lilc.reset()
+        self.lilc.init(params)  # keeps the stored trial unless lilc_trial_len changed
+        self.it2.init(params)
+        self.tso.init(params)
 
     # ------------------------------------------------------------------ rx
     def _reject(self, reason: int) -> None:
@@ -283,22 +318,35 @@ class FirmwareNode:
             self.enable_seen_low = True
         return True
 
+    def _use_excitation(self, data: bytes) -> None:
+        """Range check of an excitation frame the E2E receiver accepted; keep it if valid."""
+        mv = codec.excitation_unpack(data).excitation_voltage
+        if not codec.excitation_excitation_voltage_is_in_range(mv) or abs(mv) > (
+            self.params.exc_limit_mv
+        ):
+            self._reject(REJ_RANGE)
+            return
+        self.exc_uv = mv * 1000
+        self._exc_fresh = True
+
     # ------------------------------------------------------------------ tick
     def tick(self) -> None:
         """One 100 Hz period (see the module docstring for the order of work)."""
         self._take_commit()
         fb_ok, sp_ok, fb_bad, fb_frames = self._receive()
         fb_timed_out, sp_timed_out = self._age(fb_ok, sp_ok)
+        self._age_excitation()
         state = self._next_state(fb_ok, fb_timed_out, sp_timed_out)
         self.state = state
         if state == STATE_RUN:
-            self._control(fb_bad)
+            self._control(fb_bad or not sp_ok or self.valve_timeout != 0)
         else:
             self._hold_zero(state)
         self.trial_start = 0
         self.fault_flags = self._flags(fb_timed_out, sp_timed_out)
         self.ticks += 1
         self._transmit()
+        self.lilc.run_due_update()  # the learning ILC's trial-end update, once the command is out
         if self.timing is not None and self.timing.close_tick(fb_frames):
             self._transmit_timing()
 
@@ -319,12 +367,15 @@ class FirmwareNode:
         """
         fb: list[bytes] = []
         sp: list[bytes] = []
+        exc: list[bytes] = []
         for frame in self.driver.receive():
             cid = frame.can_id
             if cid == codec.PLANT_FEEDBACK_FRAME_ID:
                 fb.append(frame.data)
             elif cid == codec.SETPOINT_FRAME_ID:
                 sp.append(frame.data)
+            elif cid == codec.EXCITATION_FRAME_ID:
+                exc.append(frame.data)
             else:
                 self.ignored_frames += 1  # XCP and foreign ids: not ours
         accepted, refused = self._rx_fb.period(fb)
@@ -348,6 +399,11 @@ class FirmwareNode:
         sp_ok = False
         for data in accepted:
             sp_ok = self._use_setpoint(data) or sp_ok
+        accepted, refused = self._rx_exc.period(exc)
+        for reason in refused:
+            self._reject(reason)
+        for data in accepted:
+            self._use_excitation(data)
         fb_ok = fb_frames > 0
         if fb_ok and not fb_bad:
             if self.valid_run < VALID_RUN_MAX:
@@ -381,6 +437,18 @@ class FirmwareNode:
             self._pos_ref_um = None  # a later frame starts afresh: no rate reference
         return fb_timed_out, self.sp_age >= p.sp_timeout_periods
 
+    def _age_excitation(self) -> None:
+        """The excitation is fresh for exc_timeout_periods periods after a valid frame."""
+        if self._exc_fresh:
+            self.exc_age = 0
+            self._exc_fresh = False
+        elif self.exc_age < AGE_MAX:
+            self.exc_age += 1
+            if self.exc_age == self.params.exc_timeout_periods:
+                self._rx_exc.lost()  # the next experiment's first frame resynchronises
+        if self.exc_age >= self.params.exc_timeout_periods:
+            self.exc_uv = 0
+
     def _next_state(self, fb_ok: bool, fb_timed_out: bool, sp_timed_out: bool) -> int:
         """Step 3: the state machine of the module docstring."""
         state = self.state
@@ -407,8 +475,14 @@ class FirmwareNode:
                 return STATE_READY
         return state
 
-    def _control(self, fb_bad: bool) -> None:
-        """Step 4 in RUN: the active law's step on fresh feedback, else hold the command."""
+    def _control(self, data_bad: bool) -> None:
+        """Step 4 in RUN: the active law's step on fresh feedback, else hold the command.
+
+        ``data_bad``: this period a feedback frame was rejected, no valid SETPOINT
+        came, or the plant reported a valve command timeout; the learning ILC does
+        not learn from a trial with such a period (nor from one with a stale
+        period, a period outside RUN or too much saturation: see LearningIlc).
+        """
         if self.fb_age != 0:
             if self.active_controller == CTRL_LEARNING_ILC:
                 self.lilc.note_missing()  # stale period: hold the command
@@ -419,21 +493,26 @@ class FirmwareNode:
             self.laws[sel].track(self.u_uv, self.e_um)
             self.active_controller = sel
         if sel == CTRL_LEARNING_ILC:
-            if fb_bad:  # a rejected frame this period: do not learn from this trial
+            if data_bad:  # this sample's error or command is not the cycle's
                 self.lilc.invalidate_trial()
             u_uv = self.lilc.step(e_um, self.trial_start)
-        elif sel == CTRL_PID:
-            u_uv = self.pid.step(e_um)
         else:
-            u_uv = self.ilc.step(e_um)
-        self.u_uv = u_uv
+            u_uv = self._feedback_laws[sel].step(e_um)
+        self.u_uv = u_uv  # the law's own output (what a switch takes over from)
         self.e_um = e_um
+        if self.exc_age < self.params.exc_timeout_periods:
+            lim = self.params.u_max_mv * 1000
+            u_uv = clamp(u_uv + self.exc_uv, -lim, lim)
+            self.exc_applied = 1
+        else:
+            self.exc_applied = 0
         self.u_mv = div_round(u_uv, 1000)
 
     def _hold_zero(self, state: int) -> None:
         """Step 4 outside RUN: 0 V, laws frozen; the learning ILC's trial is spoilt."""
         self.u_uv = 0
         self.u_mv = 0
+        self.exc_applied = 0
         if self.active_controller == CTRL_LEARNING_ILC:
             self.lilc.invalidate_trial()  # the trial in progress saw a period without control
         if state != STATE_SAFE:
@@ -497,7 +576,8 @@ class FirmwareNode:
     def _transmit(self) -> None:
         c = (self._tx_counter_vc + 1) & 0x0F
         self._tx_counter_vc = c
-        data = bytearray(codec.valve_command_pack(codec.ValveCommand(0, c, self.u_mv)))
+        command = codec.ValveCommand(0, c, self.u_mv, self.exc_applied)
+        data = bytearray(codec.valve_command_pack(command))
         self._send_protected(codec.VALVE_COMMAND_FRAME_ID, data)
 
         c = (self._tx_counter_st + 1) & 0x0F

@@ -1,11 +1,13 @@
 """The in-process bench: plant, firmware and host nodes on one CAN bus, one loop that ticks them.
 
-Every node opens its own bus connection through python-can (by default an
-in-process ``virtual`` channel of its own; any python-can configuration
-otherwise), exactly as separate ECUs share a bus.  Each 10 ms tick runs the
+Every node opens its own bus connection through python-can (by default a
+channel of its own on the zero-copy ``inprocess`` interface,
+:mod:`host.inprocess_bus`; any python-can configuration otherwise), exactly
+as separate ECUs share a bus.  Each 10 ms tick runs the
 nodes in a fixed order::
 
-    host      sends SETPOINT (r_k, enable, controller, trial start)
+    host      sends SETPOINT (r_k, enable, controller, trial start) and
+              EXPERIMENT (tick k, payload from t_k on; EXPERIMENT_INFO once a second)
     plant     takes VALVE_COMMAND u_{k-1}, integrates [t_{k-1}, t_k] with it
               held, sends PLANT_FEEDBACK y(t_k)
     firmware  takes the newest valid y and r, computes u_k, sends
@@ -28,13 +30,13 @@ time (absolute deadlines, late ticks counted as deadline misses).
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import os
-import signal
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,14 +53,16 @@ from host.busopts import open_bus
 from host.clock import SimClock, WallClock
 from host.faults.spec import FaultSpec
 from host.firmware_hal import PythonCanDriver
+from host.inprocess_bus import INTERFACE
 from host.jsonfile import write_json
 from host.nodes.calibrator import GainPusher
+from host.nodes.excitation import ExcitationSender
 from host.nodes.firmware import firmware_summary
 from host.nodes.recorder import FrameRecorder
-from host.nodes.setpoint import SetpointSender
-from host.realtime import OVERRUN_TOLERANCE_S, Percentiles
-from host.scenario import Scenario, initial_params
-from host.trace import open_writer
+from host.nodes.sender import HostSender
+from host.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop_on_signals
+from host.scenario import Scenario, initial_params, scenario_hash
+from host.trace import open_record_writer
 from host.xcp_adapter import XcpAdapter, load_calibration
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
@@ -72,16 +76,27 @@ EXPECTED_EACH_TICK = (dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.CONTROLLE
 class BenchOptions:
     scenario: Scenario
     out_dir: Path
-    trace_name: str = "trace.blf"
+    trace_name: str | None = "trace.blf"
+    """Trace file name in ``out_dir``; None: no trace (metrics from the frames in memory)."""
     clock: str = "lockstep"
     bus_kwargs: dict[str, Any] | None = None
-    """Keyword arguments for ``can.Bus`` per node; None: a private virtual channel."""
+    """Keyword arguments for ``can.Bus`` per node; None: a private channel (:func:`private_bus`)."""
     plots: bool = True
     progress: Callable[[int, int], None] | None = None
     xcp: bool = False
     """Put the firmware's XCP slave on the bus even without scheduled gain changes."""
     nvm_path: Path | None = None
     """Firmware NVM image: loaded at start (missing/corrupt: defaults + fault), STORE target."""
+    epoch_s: float = 0.0
+    """Unix time of tick 0 that the trace's timestamps count from (``pneubench run`` gives
+    the run's start, whole seconds, so a trace's header carries the day it was made).
+    Traces of the same scenario with the same epoch are byte-identical."""
+    excitation: Sequence[float] | None = None
+    """Identification: EXCITATION voltage per tick (NaN: no frame), sent after SETPOINT."""
+    plant: str = "auto"
+    """The plant's code (``Plant(implementation=...)``): compiled where numba runs, else pure."""
+    plant_model: Any | None = None
+    """A plant with Plant's output()/step() (a test plant); None: Plant(scenario's [plant])."""
     faults: tuple[FaultSpec, ...] | None = None
     """Faults on the nodes' bus connections (None: the scenario's ``[[fault]]`` tables)."""
     fault_seed: int | None = None
@@ -91,43 +106,51 @@ class BenchOptions:
 @dataclass
 class BenchResult:
     metrics: dict[str, Any]
-    trace_path: Path
+    trace_path: Path | None
+    """None for a run without a trace."""
     metrics_path: Path
     plot_paths: list[Path] = field(default_factory=list)
+    plant_note: str | None = None
+    """Why the plant ran in pure Python though compiled was asked for ("auto"), else None."""
+    series: Any = None
+    """The per-tick signals the metrics were computed from (:class:`host.metrics.Series`)."""
 
 
-def private_bus() -> dict[str, Any]:
-    """Bus options of a virtual channel of this run's own (the default bench bus)."""
+def private_bus(interface: str = INTERFACE) -> dict[str, Any]:
+    """Bus options of an in-process channel of this run's own (the default bench bus).
+
+    ``interface``: the zero-copy ``inprocess`` (default) or python-can's ``virtual``.
+    """
     channel = f"pneubench-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    return {"interface": "virtual", "channel": channel, "preserve_timestamps": True}
+    return {"interface": interface, "channel": channel, "preserve_timestamps": True}
 
 
-@contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM ends the run like Ctrl-C: the trace is closed, nothing logged is lost."""
+def reference_path(opts: BenchOptions) -> BenchOptions:
+    """The same run on the reference path: the pure-Python plant on python-can's ``virtual`` bus.
 
-    def handler(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
+    What the bench ran before it was made fast; its traces and metrics are
+    the default path's, byte for byte (tests/test_golden.py).
+    """
+    return dataclasses.replace(opts, plant="pure", bus_kwargs=private_bus(interface="virtual"))
 
-    try:
-        previous = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM stopped the run; what it wrote (marked interrupted) is in ``result``."""
+
+    def __init__(self, result: BenchResult) -> None:
+        super().__init__("interrupted")
+        self.result = result
 
 
 def run(opts: BenchOptions) -> BenchResult:
     """Run a scenario on the bench; write the trace, metrics.json and plots."""
     sc = opts.scenario
     out = Path(opts.out_dir)
-    trace_path = out / opts.trace_name
+    trace_path = out / opts.trace_name if opts.trace_name is not None else None
     plant_params = PlantParams.from_mapping(dict(sc.plant))
     clock = WallClock() if opts.clock == "realtime" else SimClock()
     bus_config = opts.bus_kwargs if opts.bus_kwargs is not None else private_bus()
+    epoch = opts.epoch_s
 
     check_boot_source(opts)
     cal = (
@@ -150,16 +173,37 @@ def run(opts: BenchOptions) -> BenchResult:
     buses: list[can.BusABC] = []
     writer = None
     adapter = None
-    partial = partial_trace_path(trace_path)
+    interrupted = False
+    ticks_run = 0
+    partial = partial_trace_path(trace_path) if trace_path is not None else None
     finished = False
+    # Ctrl-C and SIGTERM end the run after the tick in progress (or at the first tick, if they
+    # come while the nodes start): the trace is closed complete, metrics and plots are written
+    # and marked interrupted (as --processes)
+    signals = contextlib.ExitStack()
+    stop = signals.enter_context(stop_on_signals(StopFlag()))
     try:
         host_bus, plant_bus, fw_bus = (faults.open(n) for n in ("host", "plant", "firmware"))
         buses += [host_bus, plant_bus, fw_bus]
-        writer = open_writer(partial)
-        setpoints = SetpointSender(host_bus, sc)
+        writer = open_record_writer(partial) if partial is not None else None
+        sender = HostSender(host_bus, sc)
         recorder = FrameRecorder(host_bus, writer)
         status = codec(dbc.CONTROLLER_STATUS_ID)
-        bridge = BridgeNode(plant_bus, Plant(plant_params), payload_kg=sc.payload_at)
+        plant = (
+            opts.plant_model
+            if opts.plant_model is not None
+            else Plant(plant_params, implementation=opts.plant)
+        )
+        bridge = BridgeNode(
+            plant_bus,
+            plant,
+            payload_kg=sc.payload_at,
+            scenario_hash=scenario_hash(sc),
+            io_params=plant_params,
+        )
+        exciter = (
+            ExcitationSender(host_bus, opts.excitation) if opts.excitation is not None else None
+        )
         fw_driver = PythonCanDriver(fw_bus)
         firmware = FirmwareNode(fw_driver, params=cal.active(), calibration=cal)
         if use_xcp:
@@ -169,76 +213,83 @@ def run(opts: BenchOptions) -> BenchResult:
         deadline_misses = 0
         lateness = Percentiles()
         wall0 = time.perf_counter()
-        with _sigterm_as_interrupt():
-            for k in range(sc.n_ticks):
-                t = k * dbc.PERIOD_S
-                late = clock.wait_until(t)
-                if clock.realtime:
-                    lateness.add(late)
-                    if late > OVERRUN_TOLERANCE_S:
-                        deadline_misses += 1
-                        firmware.note_overrun()
-                change = changes.pop(0) if changes and changes[0].t_s <= t + 1e-9 else None
-                pending = None
-                if change is not None and not clock.realtime:
-                    pending = pusher.stage(change, k, t)  # commits at this very tick
-                elif change is not None:
-                    thread = threading.Thread(
-                        target=pusher.push, args=(change, k, t), name="gain-push", daemon=True
-                    )
-                    thread.start()
-                    push_threads.append(thread)
-                # lock-step frames carry the tick's simulated time; real-time frames the
-                # run-relative wall time at which the host sent or recorded them
-                stamp = clock.now() if clock.realtime else t
-                recorder.own(setpoints.send(k, stamp), stamp)
-                try:
-                    bridge.tick(t)
-                except PlantIntegrationError as exc:
-                    raise ValueError(
-                        f"the plant could not be integrated at t = {t:.2f} s ({exc}): check the "
-                        f"scenario's [plant] values; the run's trace so far is in {partial}"
-                    ) from None
-                firmware.tick()
-                seen = len(recorder.records)
-                recorder.collect(clock.now() if clock.realtime else t, expect=EXPECTED_EACH_TICK)
-                for rec in recorder.records[seen:]:  # the host re-arms a SAFE firmware
-                    if rec.can_id == status.frame_id and len(rec.data) == status.length:
-                        setpoints.note_state(status.decode_raw(rec.data)["NodeState"])
-                if pending is not None:
-                    pusher.confirm(pending)
-                if opts.progress is not None and (k % 100 == 99 or k == sc.n_ticks - 1):
-                    opts.progress(k + 1, sc.n_ticks)
-            for thread in push_threads:
-                thread.join()
+        for k in range(sc.n_ticks):
+            t = k * dbc.PERIOD_S
+            late = clock.wait_until(t)
+            if clock.realtime:
+                lateness.add(late)
+                if late > OVERRUN_TOLERANCE_S:
+                    deadline_misses += 1
+                    firmware.note_overrun()
+            change = changes.pop(0) if changes and changes[0].t_s <= t + 1e-9 else None
+            pending = None
+            if change is not None and not clock.realtime:
+                pending = pusher.stage(change, k, t)  # commits at this very tick
+            elif change is not None:
+                thread = threading.Thread(
+                    target=pusher.push, args=(change, k, t), name="gain-push", daemon=True
+                )
+                thread.start()
+                push_threads.append(thread)
+            # lock-step frames carry the tick's simulated time; real-time frames the
+            # wall time (from the run's start) at which the host sent or recorded them
+            stamp = epoch + (clock.now() if clock.realtime else t)
+            recorder.own(sender.send(k, stamp), stamp)
+            if exciter is not None:
+                sent = exciter.send(k, stamp)
+                recorder.own([sent] if sent is not None else [], stamp)
+            try:
+                bridge.tick(t)
+            except PlantIntegrationError as exc:
+                raise ValueError(
+                    f"the plant could not be integrated at t = {t:.2f} s ({exc}): check the "
+                    f"scenario's [plant] values; the run's trace so far is in {partial}"
+                ) from None
+            firmware.tick()
+            seen = len(recorder.records)
+            recorder.collect(
+                epoch + (clock.now() if clock.realtime else t), expect=EXPECTED_EACH_TICK
+            )
+            for rec in recorder.records[seen:]:  # the host re-arms a SAFE firmware
+                if rec.can_id == status.frame_id and len(rec.data) == status.length:
+                    sender.note_state(status.decode_raw(rec.data)["NodeState"])
+            if pending is not None:
+                pusher.confirm(pending)
+            ticks_run = k + 1
+            if opts.progress is not None and (k % 100 == 99 or k == sc.n_ticks - 1):
+                opts.progress(k + 1, sc.n_ticks)
+            if stop:
+                interrupted = True
+                break
+        for thread in push_threads:
+            thread.join()
         wall = time.perf_counter() - wall0
-        finished = True
-    except KeyboardInterrupt:
-        finished = True  # interrupted: the trace so far is the run's, complete and closed
-        raise
+        finished = True  # complete, or interrupted between two ticks: the trace is the run's
     finally:
+        signals.close()
         if adapter is not None:
             adapter.stop()
         if writer is not None:
             writer.stop()
-            if finished:
+            if finished and partial is not None and trace_path is not None:
                 os.replace(partial, trace_path)
         for bus in buses:
             bus.shutdown()
 
     nodes = {
         "plant": {
+            "implementation": plant.implementation,
             "commands_used": bridge.commands_used,
             "rejected": dict(bridge.rejected),
-            "dropped": dict(bridge.dropped),
             "valve_timeouts": bridge.timeouts,
+            "dropped": dict(bridge.dropped),
         },
         "firmware": firmware_summary(firmware, fw_driver),
         "host": {
-            "setpoints_sent": setpoints.sent,
-            "send_errors": setpoints.send_errors,
+            "setpoints_sent": sender.sent,
+            "send_errors": sender.send_errors,
             "late_frames": recorder.late_frames,
-            "rearms": setpoints.rearms,
+            "rearms": sender.rearms,
         },
     }
     timing = (
@@ -247,7 +298,7 @@ def run(opts: BenchOptions) -> BenchResult:
         else None
     )
     m, series = results.assemble(
-        sc,
+        sc.replace(reference=sc.reference[:ticks_run]) if interrupted else sc,
         recorder.records,
         clock=opts.clock,
         processes=False,
@@ -256,14 +307,44 @@ def run(opts: BenchOptions) -> BenchResult:
         timing=timing,
         deadline_misses=deadline_misses,
         gain_changes=pusher.log,
+        interrupted=interrupted,
+        t0=epoch,
         extra={"faults": faults.report()} if faults.specs else None,
     )
     metrics_path = out / "metrics.json"
     write_json(metrics_path, m)
     plots = []
     if opts.plots and series is not None:
-        plots = plot_results(series, m, sc, out, title=f"{sc.name}: {sc.controller}")
-    return BenchResult(m, trace_path, metrics_path, plots)
+        plots = plot_results(series, m, out, title=title_of(m))
+    note = getattr(plant, "implementation_note", None)
+    result = BenchResult(m, trace_path, metrics_path, plots, note, series)
+    if interrupted:
+        raise RunInterrupted(result)
+    return result
+
+
+def check_boot_source(opts: BenchOptions) -> None:
+    """The firmware boots from its NVM image or from the scenario's [gains], not both."""
+    if opts.nvm_path is not None and opts.scenario.gains:
+        raise ValueError(
+            "--nvm boots the firmware from its NVM image; the scenario's [gains] "
+            "would be ignored: use one or the other"
+        )
+
+
+def title_of(m: dict[str, Any]) -> str:
+    """A run's title, as the summary prints it (scenario, controller, clock)."""
+    from host.summary import title
+
+    return title(m)
+
+
+def plot_results(series: Any, m: dict[str, Any], out: Path, *, title: str) -> list[Path]:
+    """``tracking.png`` (events marked, verdict in its title); ``learning.png`` with trials."""
+    from host.plots import plot_run, plot_trials
+
+    plots = plot_run(series, out, title=title, metrics=m)
+    return plots + plot_trials(m.get("trials", []), out, title=title)
 
 
 class NodeFaults:
@@ -339,22 +420,3 @@ def partial_trace_path(trace_path: Path) -> Path:
     fails leaves it beside an earlier run's trace, which stays untouched.
     """
     return trace_path.with_name(f"{trace_path.stem}.partial{trace_path.suffix}")
-
-
-def check_boot_source(opts: BenchOptions) -> None:
-    """The firmware boots from its NVM image or from the scenario's [gains], not both."""
-    if opts.nvm_path is not None and opts.scenario.gains:
-        raise ValueError(
-            "--nvm boots the firmware from its NVM image; the scenario's [gains] "
-            "would be ignored: use one or the other"
-        )
-
-
-def plot_results(
-    series: Any, m: dict[str, Any], sc: Scenario, out: Path, *, title: str
-) -> list[Path]:
-    """``tracking.png`` with the payload profile, and ``learning.png`` if there were trials."""
-    from host.plots import plot_run, plot_trials
-
-    plots = plot_run(series, out, title=title, payload=list(sc.payload))
-    return plots + plot_trials(m.get("trials", []), out, title=title)

@@ -48,7 +48,15 @@ import dbc
 from dbc import PERIOD_S
 from dbc.codec import codec
 from host import results
-from host.bench import BenchOptions, BenchResult, check_boot_source, plot_results
+from host.bench import (
+    BenchOptions,
+    BenchResult,
+    RunInterrupted,
+    check_boot_source,
+    plot_results,
+    title_of,
+)
+from host.inprocess_bus import IN_PROCESS_INTERFACES
 from host.jsonfile import read_json, write_json
 from host.nodes.log import DRAIN_MAX_S
 from host.realtime import PARENT_PID_ENV, Percentiles, StopFlag, stop_on_signals
@@ -71,7 +79,7 @@ class ProcessOptions:
     kills: list[tuple[str, float]] = field(default_factory=list)
     """(node, scenario time s): SIGKILL that node then."""
     config_context: str | None = None
-    startup_s: float = 2.0
+    startup_s: float = 3.0
     """Time allowed for every node to start before scenario time 0."""
     announce_bus: bool = True
     """Say on stderr which bus the nodes share (to join it with `pneubench gains`, a monitor)."""
@@ -86,9 +94,9 @@ def resolve_bus(bus_kwargs: dict[str, Any] | None, context: str | None) -> dict[
         if given:
             raise ValueError(f"the CAN bus options {given} name no usable interface") from None
         return None
-    if config.get("interface") == "virtual":
+    if config.get("interface") in IN_PROCESS_INTERFACES:
         raise ValueError(
-            "interface 'virtual' lives inside one process; --processes needs a "
+            f"interface {config['interface']!r} lives inside one process; --processes needs a "
             "bus shared between processes (remote, socketcan), or no bus options "
             "to start its own server"
         )
@@ -311,18 +319,15 @@ def run_processes(
     if opts.plots and series is not None:
         from host.plots import plot_timing
 
-        title = f"{sc.name}: {sc.controller} (processes)"
-        plots = plot_results(series, m, sc, out, title=title)
+        title = title_of(m)
+        plots = plot_results(series, m, out, title=title)
         plots += plot_timing(
-            timing_series.round_trip,
-            timing_series.feedback_phase,
-            out,
-            title=title,
-            kills=kills_done,
+            timing_series.round_trip, timing_series.feedback_phase, out, title=title, metrics=m
         )
+    result = BenchResult(m, trace_path, metrics_path, plots)
     if stop:
-        raise KeyboardInterrupt
-    return BenchResult(m, trace_path, metrics_path, plots)
+        raise RunInterrupted(result)
+    return result
 
 
 def _grid(t: float) -> float:

@@ -42,6 +42,8 @@ Format (every time in seconds, every position in metres)::
     name = "drop"
     p = 0.1
     ids = [0x100]
+    expect = "clean"              # the run must have no SAFE entry, refused change, dead
+                                  # node or lost data; `pneubench run` exits 1 otherwise
 
 A profile is sampled at the 100 Hz ticks ``t_k = k * 0.01``; a hold
 segment of ``for_s`` covers ``round(for_s / 0.01)`` samples.
@@ -60,6 +62,7 @@ import json
 import math
 import re
 import tomllib
+import zlib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -82,6 +85,8 @@ __all__ = [
     "loads",
     "parse",
     "shipped_names",
+    "trial_samples",
+    "with_trials",
 ]
 
 POSITION_MIN_M = 0.0
@@ -127,6 +132,9 @@ class Scenario:
     """Faults injected on the nodes' bus connections (``[[fault]]``)."""
     seed: int = 0
     """Seed of the faults' random streams."""
+    expect: str | None = None
+    """``"clean"``: the run must have no SAFE entry, refused change, dead node or lost data
+    (``pneubench run`` exits 1 otherwise); None: nothing declared."""
 
     @property
     def n_ticks(self) -> int:
@@ -258,6 +266,7 @@ _TOP_KEYS = {
     "gain_change",
     "fault",
     "seed",
+    "expect",
 }
 _SEG_KINDS = ("hold", "ramp_to", "sine")
 
@@ -332,6 +341,9 @@ def parse(
         raise ScenarioError(
             f"{src}: controller: {controller!r} is not one of {', '.join(CONTROLLERS)}"
         )
+    expect = data.get("expect")
+    if expect not in (None, "clean"):
+        raise ScenarioError(f'{src}: expect: only "clean" is known, got {expect!r}')
     repeat = data.get("repeat", 1)
     if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= 10000:
         raise ScenarioError(f"{src}: repeat: expected an integer in [1, 10000], got {repeat!r}")
@@ -411,6 +423,7 @@ def parse(
         source=src,
         faults=faults,
         seed=seed,
+        expect=expect,
     )
 
 
@@ -478,6 +491,31 @@ def _gains(gains: Any, where: str) -> dict[str, int]:
     return out
 
 
+def identity(scenario: Scenario) -> dict[str, Any]:
+    """Every field that defines the experiment, as plain data (what :func:`scenario_hash` hashes).
+
+    Description, source path and ``expect`` are left out: they do not change
+    what the nodes do.
+    """
+    return {
+        "name": scenario.name,
+        "duration_s": scenario.duration_s,
+        "controller": scenario.controller,
+        "reference": list(scenario.reference),
+        "trial_starts": list(scenario.trial_starts),
+        "payload": [list(p) for p in scenario.payload],
+        "plant": scenario.plant,
+        "gains": scenario.gains,
+        "gain_changes": [{"t_s": c.t_s, "gains": c.gains} for c in scenario.gain_changes],
+    }
+
+
+def scenario_hash(scenario: Scenario) -> int:
+    """CRC-32 (zlib) of :func:`identity` as canonical JSON: EXPERIMENT_INFO's ScenarioHash."""
+    text = json.dumps(identity(scenario), sort_keys=True, separators=(",", ":"))
+    return zlib.crc32(text.encode("utf-8"))
+
+
 def freeze(scenario: Scenario, path: Path) -> Path:
     """Write the scenario as resolved (every override applied) to a JSON file, atomically.
 
@@ -488,17 +526,10 @@ def freeze(scenario: Scenario, path: Path) -> Path:
 
     data = {
         "frozen_scenario": 1,
-        "name": scenario.name,
+        **identity(scenario),
         "description": scenario.description,
-        "duration_s": scenario.duration_s,
-        "controller": scenario.controller,
-        "reference": list(scenario.reference),
-        "trial_starts": list(scenario.trial_starts),
-        "payload": [list(p) for p in scenario.payload],
-        "plant": scenario.plant,
-        "gains": scenario.gains,
         "source": scenario.source,
-        "gain_changes": [{"t_s": c.t_s, "gains": c.gains} for c in scenario.gain_changes],
+        "expect": scenario.expect,
     }
     write_json(path, data, indent=None)
     return path
@@ -524,6 +555,7 @@ def _load_frozen(path: Path, duration_s: float | None) -> Scenario:
                 for c in d["gain_changes"]
             ),
             source=str(d["source"]),
+            expect=d.get("expect"),
         )
     except ScenarioError:
         raise
@@ -532,6 +564,31 @@ def _load_frozen(path: Path, duration_s: float | None) -> Scenario:
     if duration_s is not None:
         raise ScenarioError(f"{path}: a frozen scenario's duration cannot be changed")
     return sc
+
+
+def trial_samples(scenario: Scenario) -> int:
+    """Samples in one trial: the spacing of ``trial_starts`` (the whole run if it has one)."""
+    starts = scenario.trial_starts
+    return starts[1] - starts[0] if len(starts) > 1 else scenario.n_ticks
+
+
+def with_trials(scenario: Scenario, trials: int) -> Scenario:
+    """The scenario's first trial (the cycle it repeats) played ``trials`` times, one trial each.
+
+    Payload profile, plant, gains and ``expect`` are kept; gain changes after
+    the new end are dropped.  ValueError if ``trials < 1``.
+    """
+    if trials < 1:
+        raise ScenarioError(f"the number of trials must be >= 1, got {trials}")
+    start = scenario.trial_starts[0]
+    cycle = scenario.reference[start : start + trial_samples(scenario)]
+    duration = len(cycle) * trials * PERIOD_S
+    return scenario.replace(
+        reference=cycle * trials,
+        trial_starts=tuple(range(0, len(cycle) * trials, len(cycle))),
+        duration_s=round(duration, 9),
+        gain_changes=tuple(c for c in scenario.gain_changes if c.t_s < duration),
+    )
 
 
 def initial_params(scenario: Scenario) -> Params:

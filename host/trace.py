@@ -7,16 +7,25 @@ installed (``pip install 'pneubench[mf4]'``).
 
 A :class:`Record` is what the analysis needs of one frame: timestamp,
 identifier and data.  In lock-step runs the timestamps are simulated time.
+
+Two writers: :func:`open_writer` (python-can's, fed ``can.Message`` objects:
+the ``pneubench log`` process) and :func:`open_record_writer` (fed records:
+the bench's recorder).  For BLF the latter is :class:`BlfRecordWriter`,
+python-can's BLF writer with the per-frame work cut to one ``struct.pack``
+and each full container flushed to the operating system; its files are byte
+for byte those of python-can's writer.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import struct
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import can
+from can.io import blf
 
 SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4")
 DEFAULT_TRACE = "trace.blf"
@@ -30,6 +39,18 @@ class Record(NamedTuple):
     t_s: float
     can_id: int
     data: bytes
+
+
+class RecordWriter(Protocol):
+    """Writes records to a trace file (:func:`open_record_writer`)."""
+
+    def write(self, rec: Record, is_rx: bool = True) -> None:
+        """Append one frame; ``is_rx`` False for a frame the recording node sent itself."""
+        ...
+
+    def stop(self) -> None:
+        """Write everything still held and close the file."""
+        ...
 
 
 class TraceError(ValueError):
@@ -55,6 +76,89 @@ def open_writer(path: Path) -> can.io.generic.MessageWriter:
     if path.suffix.lower() == ".blf":
         kwargs["max_container_size"] = BLF_CONTAINER_BYTES
     return can.Logger(path, **kwargs)  # type: ignore[arg-type]
+
+
+def open_record_writer(path: Path) -> RecordWriter:
+    """A writer of records to ``path``, in the format its suffix names."""
+    check_trace_path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".blf":
+        return BlfRecordWriter(path)
+    return _MessageRecordWriter(open_writer(path))
+
+
+class _MessageRecordWriter:
+    """Records through a python-can writer, one ``can.Message`` each (the text formats)."""
+
+    def __init__(self, writer: can.Listener) -> None:
+        self._writer = writer
+
+    def write(self, rec: Record, is_rx: bool = True) -> None:
+        self._writer.on_message_received(to_message(rec, is_rx=is_rx))
+
+    def stop(self) -> None:
+        self._writer.stop()
+
+
+_CAN_OBJECT = struct.Struct(
+    "<" + "".join(s.format.lstrip("<") for s in (
+        blf.OBJ_HEADER_BASE_STRUCT, blf.OBJ_HEADER_V1_STRUCT, blf.CAN_MSG_STRUCT))
+)  # fmt: skip
+"""One CAN_MESSAGE object as python-can's BLF writer lays it out: base header, v1 header,
+message (48 bytes, a multiple of 4: no padding)."""
+_HEADER_SIZE = blf.OBJ_HEADER_BASE_STRUCT.size + blf.OBJ_HEADER_V1_STRUCT.size
+_CHANNEL = 1
+"""The BLF channel of every frame: python-can's writer numbers from 1, and records carry
+channel 0 (:func:`to_message`)."""
+
+
+class BlfRecordWriter(blf.BLFWriter):
+    """python-can's BLF writer fed records: one ``struct.pack`` per frame, the same bytes.
+
+    The file is byte for byte that of ``blf.BLFWriter.on_message_received(
+    to_message(rec))`` (tests/test_trace.py compares them): each record becomes
+    one 48-byte CAN_MESSAGE object, nanosecond timestamps from the first
+    frame's millisecond, containers of :data:`BLF_CONTAINER_BYTES`
+    uncompressed bytes, zlib's default level.  What the per-frame path saves
+    is python-can's ``Message`` and its generic field handling.
+
+    A full container is compressed and written at once, and the file flushed
+    to the operating system: a SIGKILL loses only the container being filled
+    (at most 86 frames, 85 whole and one split), where python-can's writer
+    also loses the compressed containers its file buffer holds.  (Compressing
+    on a thread of its own measured no faster here: the handoffs of the GIL
+    cost what the thread saved, and more on a loaded machine.)
+    """
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path, max_container_size=BLF_CONTAINER_BYTES)
+
+    def write(self, rec: Record, is_rx: bool = True) -> None:
+        t = rec.t_s
+        start = self.start_timestamp
+        if start is None:  # python-can's rule: the first frame's time, to the millisecond
+            start = self.start_timestamp = int(t * 1000) / 1000
+        self.stop_timestamp = t
+        ns = int((t - start) * 1e9)
+        can_id = rec.can_id
+        self._buffer.append(
+            _CAN_OBJECT.pack(
+                b"LOBJ", _HEADER_SIZE, 1, _CAN_OBJECT.size, blf.CAN_MESSAGE,
+                blf.TIME_ONE_NANS, 0, 0, ns if ns > 0 else 0,
+                _CHANNEL, 0 if is_rx else blf.DIR, len(rec.data),
+                can_id | blf.CAN_MSG_EXT if can_id > 0x7FF else can_id, rec.data,
+            )
+        )  # fmt: skip
+        self._buffer_size += _CAN_OBJECT.size
+        self.object_count += 1
+        if self._buffer_size >= self.max_container_size:
+            self._flush()
+
+    def _flush(self) -> None:
+        """python-can's ``_flush``, and the file flushed to the operating system."""
+        super()._flush()
+        if not self.file.closed:
+            self.file.flush()
 
 
 def to_message(rec: Record, *, is_rx: bool = True) -> can.Message:

@@ -46,6 +46,17 @@ def test_each_parameter_one_lsb_outside_its_range_is_rejected_by_name(p) -> None
         assert calib.validate(with_(**{p.name: raw})) == calib.Rejection(p.name, calib.Rule.RANGE)
 
 
+def test_a_learning_gain_that_diverges_at_dc_is_not_a_commit_rule() -> None:
+    # eq. 58's gains are shared with the learning ILC's feedback: a set tuned for eq. 58 is
+    # not refused for the learning ILC's sake (it checks the condition itself and does not
+    # learn: tests/test_learning.py)
+    assert calib.validate(with_(lilc_lp_q16=2000 * Q16)) is None
+    assert (
+        calib.validate(with_(ilc_m0_q16=15 * Q16, ilc_m1_q16=15 * Q16, ilc_alpha_q16=Q16 // 2))
+        is None
+    )
+
+
 def test_m0_zero_gives_rho_one_and_is_rejected() -> None:
     assert calib.validate(with_(ilc_m0_q16=0)) == calib.Rejection("ilc_m0_q16", calib.Rule.RHO)
 
@@ -72,7 +83,7 @@ def test_large_m0_with_cancelling_m1_passes_eq52_but_not_saturation() -> None:
     )
 
 
-@settings(deadline=None)  # the first example imports numpy
+@settings(deadline=None)  # the first example imports numpy: seconds on a loaded machine
 @given(
     st.integers(0, PARAM_BY_NAME["ilc_m0_q16"].max_raw),
     st.integers(PARAM_BY_NAME["ilc_m1_q16"].min_raw, PARAM_BY_NAME["ilc_m1_q16"].max_raw),

@@ -10,10 +10,13 @@ Options that several commands share are added by the helpers below.
 from __future__ import annotations
 
 import argparse
+import sys
+from typing import Any
 
 COMMANDS: tuple[str, ...] = (
     "run",
     "faults",
+    "learn",
     "report",
     "plant",
     "firmware",
@@ -21,7 +24,12 @@ COMMANDS: tuple[str, ...] = (
     "log",
     "bus-server",
     "gains",
+    "tune",
+    "sweep",
     "a2l",
+    "identify",
+    "design",
+    "compare",
 )
 
 
@@ -41,3 +49,35 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
         default=None,
         help="override the scenario's controller",
     )
+
+
+def add_engine_options(p: argparse.ArgumentParser) -> None:
+    """``--workers N`` (a LocalCluster, default one per core) or ``--scheduler ADDRESS``."""
+    g = p.add_argument_group("parallel engine (dask.distributed)")
+    x = g.add_mutually_exclusive_group()
+    x.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="worker processes of the local cluster (default: one per core)",
+    )
+    x.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="join an existing Dask cluster (tcp://HOST:PORT, started with `dask "
+        "scheduler` and `dask worker`) instead of starting a local one",
+    )
+
+
+def expectation_status(scenario: Any, metrics: dict[str, Any]) -> int:
+    """Exit status 1 (the reason on stderr) if the scenario expects a clean run and it was not."""
+    if scenario.expect == "clean" and not metrics.get("clean"):
+        print(
+            f"error: the scenario expects a clean run and this one was not: "
+            f"{'; '.join(metrics.get('problems') or [])}",
+            file=sys.stderr,
+        )
+        return 1
+    return 0

@@ -22,6 +22,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description="Start a python-can-remote server with a virtual backend, bound to "
         "127.0.0.1 only. Clients: -i remote -c ws://127.0.0.1:PORT/. Prints the channel URL "
         "on its first line; stops on SIGINT/SIGTERM.",
+        epilog=(
+            "examples:\n"
+            "  pneubench bus-server --port 54701 &\n"
+            "  pneubench plant -i remote -c ws://127.0.0.1:54701/ &"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
         "--port",
@@ -53,10 +59,10 @@ def _do_bus_server(args: argparse.Namespace) -> int:
     def stop(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, stop)
-    die_with_parent()  # a child of `run --processes` stops when the run dies
-    announce(f"ws://{LOOPBACK}:{server.server_port}/")
-    try:
+    try:  # a SIGTERM just after the announcement (a client's fast stop) ends it cleanly too
+        signal.signal(signal.SIGTERM, stop)
+        die_with_parent()  # a child of `run --processes` stops when the run dies
+        announce(f"ws://{LOOPBACK}:{server.server_port}/")
         server.serve_forever(poll_interval=0.1)
     except KeyboardInterrupt:
         pass

@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import argparse
 import functools
+import math
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from host.busopts import add_bus_options, bus_kwargs
 from host.cli import CliError
-from host.commands import add_scenario_options
+from host.commands import add_scenario_options, expectation_status
 from host.scenario import load
 from host.trace import DEFAULT_TRACE, check_trace_path
+from sim_bridge.plant import IMPLEMENTATIONS
 
 PROGRESS_MIN_TICKS = 3000
 """Lock-step runs shorter than this (30 s simulated) finish too fast to need a bar."""
@@ -24,6 +28,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="run a scenario on the bench (plant, firmware, host on one bus)",
         description="Run a scenario: the plant, firmware and host nodes on one CAN bus. "
         "Writes the trace, metrics.json and plots to --out and prints a summary.",
+        epilog=(
+            "examples:\n"
+            "  pneubench run\n"
+            "  pneubench run --scenario paper-disturbance --controller pid\n"
+            "  pneubench run --processes --kill firmware@8\n"
+            "  pneubench run --scenario my.toml --trace trace.asc --out runs/mine"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_scenario_options(p)
     p.add_argument(
@@ -48,6 +60,18 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "(.blf, .asc, .log candump, .csv, .trc, .mf4)",
     )
     p.add_argument(
+        "--no-trace",
+        action="store_true",
+        help="write no trace: metrics from the frames in memory (sweeps, tuning); in-process only",
+    )
+    p.add_argument(
+        "--plant",
+        choices=IMPLEMENTATIONS,
+        default="auto",
+        help="the plant's code: compiled with numba where it runs, else pure Python (auto, "
+        "default), or either one; in-process only",
+    )
+    p.add_argument(
         "--clock",
         choices=("lockstep", "realtime"),
         default=None,
@@ -67,6 +91,23 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="FILE",
         help="firmware NVM image: boot from it (missing or corrupt: defaults and "
         "fault flag), and the target of `gains set --store`",
+    )
+    p.add_argument(
+        "--gains",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="start the firmware with a saved set (`gains save`, `tune`'s best-gains.json) "
+        "instead of the scenario's [gains]",
+    )
+    p.add_argument(
+        "--epoch",
+        type=float,
+        default=None,
+        metavar="UNIX_S",
+        help="lock-step: the Unix time the trace's timestamps count from (default: the run's "
+        "start, whole seconds; the same scenario with the same --epoch gives a byte-identical "
+        "trace, --epoch 0 the 1970-based times of simulated time alone)",
     )
     g = p.add_argument_group("one process per node (real time)")
     g.add_argument(
@@ -93,9 +134,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument(
         "--startup-s",
         type=float,
-        default=2.0,
+        default=3.0,
         metavar="S",
-        help="time the node processes get to start before scenario time 0 (default 2)",
+        help="time the node processes get to start before scenario time 0 (default 3)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
@@ -109,7 +150,10 @@ def _do_run(args: argparse.Namespace) -> int:
     scenario = load(args.scenario, duration_s=args.duration)
     if args.controller:
         scenario = scenario.replace(controller=args.controller)
-    out = args.out or Path("runs") / f"{scenario.name}-{scenario.controller}"
+    if args.gains is not None:
+        scenario = _with_gains(scenario, args.gains)
+    mode = "processes" if args.processes else args.clock or "lockstep"
+    out = args.out or Path("runs") / default_run_name(scenario.name, scenario.controller, mode)
     trace_name = Path(args.trace)
     if trace_name.name != args.trace:
         raise CliError(f"--trace takes a file name inside --out, got {args.trace!r}")
@@ -121,19 +165,28 @@ def _do_run(args: argparse.Namespace) -> int:
     args.clock = args.clock or ("realtime" if args.processes else "lockstep")
     if not args.processes and (args.kill or args.trigger != "timer"):
         raise CliError("--kill and --trigger apply to --processes runs only")
+    if args.processes and (args.no_trace or args.plant != "auto"):
+        raise CliError("--no-trace and --plant apply to in-process runs only")
+    if args.no_trace and args.trace != DEFAULT_TRACE:
+        raise CliError("--no-trace writes no trace: drop --trace")
     kills = [_parse_kill(item) for item in args.kill]
     if args.processes and args.startup_s <= 0:
         raise CliError(f"--startup-s must be > 0, got {args.startup_s:g}")
     opts = BenchOptions(
         scenario=scenario,
         out_dir=out,
-        trace_name=args.trace,
+        trace_name=None if args.no_trace else args.trace,
         clock=args.clock,
         bus_kwargs=bus_kwargs(args),
         plots=not args.no_plots,
         xcp=args.xcp,
         nvm_path=args.nvm,
+        epoch_s=float(math.floor(time.time())) if args.epoch is None else args.epoch,
+        plant=args.plant,
     )
+    warnings = _warnings(scenario)
+    for line in warnings:
+        print(f"warning: {line}", file=sys.stderr)
     runner: Callable[[BenchOptions], BenchResult] = run
     if args.processes:
         from host.procrun import ProcessOptions, run_processes
@@ -161,19 +214,81 @@ def _do_run(args: argparse.Namespace) -> int:
         ) as bar:
             task = bar.add_task(f"{scenario.name}", total=scenario.n_ticks)
             opts.progress = lambda done, total: bar.update(task, completed=done)
-            result = runner(opts)
+            result, status = _run_once(runner, opts)
     else:
-        result = runner(opts)
+        result, status = _run_once(runner, opts)
+    if warnings:
+        result.metrics["warnings"] = warnings
+        from host.jsonfile import write_json
+
+        write_json(result.metrics_path, result.metrics)
+    if result.plant_note:
+        print(f"plant: pure Python ({result.plant_note})", file=sys.stderr)
     if not args.quiet:
         from host.summary import print_summary
 
         print_summary(result.metrics)
+        trace = f"trace {result.trace_path}" if result.trace_path is not None else "no trace"
         print(
-            f"trace {result.trace_path}  metrics {result.metrics_path}  "
+            f"{trace}  metrics {result.metrics_path}  "
             + "  ".join(f"plot {p}" for p in result.plot_paths),
             file=sys.stderr,
         )
-    return 0
+    if status:
+        print("interrupted: what was written is marked so", file=sys.stderr)
+        return status
+    return expectation_status(scenario, result.metrics)
+
+
+def _with_gains(scenario: Any, path: Path) -> Any:
+    """The scenario started with a saved set; the firmware's own validation must pass it."""
+    from host.evaluation import refusal
+    from host.gains import load as load_gains
+
+    gains = load_gains(path)
+    why = refusal({**scenario.gains, **gains})
+    if why is not None:
+        raise CliError(f"{path}: the firmware would refuse this set: {why}")
+    return scenario.replace(gains={**scenario.gains, **gains})
+
+
+def default_run_name(scenario: str, controller: str, mode: str) -> str:
+    """``paper-tracking-ilc`` in lock-step, ``...-realtime`` / ``...-processes`` otherwise,
+    so runs on different clocks never overwrite each other's output."""
+    base = f"{scenario}-{controller}"
+    return base if mode == "lockstep" else f"{base}-{mode}"
+
+
+def _run_once(runner: Callable[[Any], Any], opts: Any) -> tuple[Any, int]:
+    """The result, and 130 if the run was interrupted (its outputs are written and marked)."""
+    from host.bench import RunInterrupted
+
+    try:
+        return runner(opts), 0
+    except RunInterrupted as stopped:
+        return stopped.result, 130
+
+
+def _warnings(scenario: Any) -> list[str]:
+    """What the user should know before trusting this run's numbers."""
+    from host.gains.rules import learning_warning
+    from host.learn import trial_length_problem
+    from host.scenario import initial_params
+
+    out = []
+    if scenario.controller == "learning_ilc" and len(scenario.trial_starts) < 2:
+        out.append(
+            f"the learning ILC learns from one trial to the next, and {scenario.name} has one "
+            "trial: it runs on its stabilising feedback alone and learns nothing (set trial_s "
+            "or repeat, or see the repetitive-cycle scenario)"
+        )
+    elif scenario.controller == "learning_ilc" and trial_length_problem(scenario):
+        out.append(f"{trial_length_problem(scenario)}; it learns a misaligned trial")
+    if scenario.controller == "learning_ilc":
+        warning = learning_warning(initial_params(scenario))
+        if warning is not None:
+            out.append(f"{warning}: every trial is frozen")
+    return out
 
 
 def _parse_kill(item: str) -> tuple[str, float]:

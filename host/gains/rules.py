@@ -1,13 +1,18 @@
-"""A commit the firmware refused, explained in one line; values it accepts but should not get.
+"""A commit the firmware refused, explained in one line with its figures; values it takes but
+should not get, said as warnings.
 
 The rules themselves, and the exact integer test of each, are the
-firmware's (:mod:`firmware_model.calibration`); :func:`explain` only says in
-physical units which one a set broke and by how much.
+firmware's (:mod:`firmware_model.calibration`, and the learning ILC's own
+DC condition in :mod:`firmware_model.controllers`); this module only says in
+physical units which one a set broke and by how much, with the host's one
+computation of rho and sigma (:mod:`host.design`, on eq. 53's nominal P).
 
-:func:`advisories` is the other side: values that no design condition of the
-paper excludes (so the firmware accepts them) but which this bench measured
-to misbehave.  ``gains set`` and ``gains load`` print each as a warning with
-its reason, and push anyway.  The thresholds are measurements of the shipped
+:func:`learning_warning` and :func:`advisories` are the other side: sets the
+firmware accepts but which misbehave.  The learning ILC will not learn with
+a set that fails its DC condition.  :func:`advisories` covers values that no
+design condition of the paper excludes but which this bench measured to
+misbehave; ``gains set`` and ``gains load`` print each as a warning with its
+reason, and push anyway.  The thresholds are measurements of the shipped
 scenarios in lock-step (the default plant), re-measured by
 tests/test_gains_advice.py:
 
@@ -28,10 +33,12 @@ tests/test_gains_advice.py:
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 from firmware_model import calibration as calib
+from firmware_model.controllers import learning_dc_ok
 from firmware_model.params import PARAM_BY_NAME, Q16_ONE, Params
-from host.gains.units import format_physical, resolve
+from host.gains.units import format_physical, resolve, to_raw
 
 PID_KP_LIMIT_CYCLE_V_M = 1200
 """pid_kp (V/m) from which paper-tracking's PID limit-cycles (measured; 1100 holds)."""
@@ -46,8 +53,9 @@ def explain(values: Params, rejection: calib.Rejection) -> str:
     p = PARAM_BY_NAME[rejection.param]
     raw = getattr(values, p.name)
     shown = f"{p.name} = {format_physical(p, raw)} {p.unit} (raw {raw})"
-    p1 = calib.P1_NUM / calib.P_DEN
-    p2 = calib.P2_NUM / calib.P_DEN
+    from host import design
+
+    p1, p2 = design.P1_EQ53, design.P2_EQ53
     m0 = values.ilc_m0_q16 / Q16_ONE
     m1 = values.ilc_m1_q16 / Q16_ONE
     if rejection.rule == calib.Rule.RANGE:
@@ -60,12 +68,10 @@ def explain(values: Params, rejection: calib.Rejection) -> str:
             f"(0 < m0 <= {1 / p1:.0f} V/m)"
         )
     if rejection.rule == calib.Rule.SIGMA:
-        a = 1 - m0 * p1
-        b = m0 * p2 + m1 * p1
-        sigma = (abs(b) + (4 * a * a + b * b) ** 0.5) / 4
+        sigma = design.sigma(m0, m1, p1, p2)
         return f"{shown}: eq. 52 needs sigma((I - MP)/2) < 1, got {sigma:.4f} (m0 = {m0:g} V/m)"
     if rejection.rule == calib.Rule.SATURATION:
-        bound = values.u_max_mv / 1000 / (calib.STROKE_UM / 1e6)
+        bound = design.saturation_gain(values.u_max_mv / 1000)
         return (
             f"{shown}: saturation bound |gain| <= u_max / 0.2 m = {bound:g} V/m "
             f"(u_max = {values.u_max_mv / 1000:g} V)"
@@ -100,3 +106,52 @@ def advisories(changes: Mapping[str, int]) -> list[str]:
                 "node goes SAFE (5 mm does on paper-tracking's first step)"
             )
     return out
+
+
+def firmware_verdict(m0: float, m1: float, alpha: float, u_max_v: float) -> dict[str, Any]:
+    """What the firmware's commit check says of these gains (exact integers, eq. 53's P)."""
+    raw = {}
+    for name, value in (("ilc_m0", m0), ("ilc_m1", m1), ("ilc_alpha", alpha), ("u_max", u_max_v)):
+        p = resolve(name)
+        raw[p.name] = to_raw(p, repr(float(value)))
+    values = Params(**raw)
+    rejection = calib.validate(values)
+    return {
+        "accepted": rejection is None,
+        "raw": raw,
+        "reason": None if rejection is None else explain(values, rejection),
+    }
+
+
+def learning_warning(values: Params) -> str | None:
+    """Why the learning ILC will not learn with this set, or None.
+
+    The firmware accepts such a set (eq. 58's gains are shared with the
+    learning ILC's feedback and may be tuned for ControllerSelect 0), and the
+    learning ILC then freezes every trial: :func:`firmware_model.controllers.
+    learning_dc_ok`, here in physical units, with the largest Lp it allows.
+    """
+    if learning_dc_ok(values):
+        return None
+    p = PARAM_BY_NAME["lilc_lp_q16"]
+    shown = f"{p.name} = {format_physical(p, values.lilc_lp_q16)} {p.unit}"
+    return f"the learning ILC will not learn with {shown}: {_learning_dc(values)}"
+
+
+def _learning_dc(values: Params) -> str:
+    """The DC condition in physical units: Lp / C(1) against its bounds, the largest Lp."""
+    lp = values.lilc_lp_q16 / Q16_ONE
+    f = values.lilc_forget_q16 / Q16_ONE
+    if values.lilc_fb_select == 1:
+        c1 = values.pid_kp_q16 / Q16_ONE
+        fb = "the PID's DC gain C(1) = Kp"
+    else:
+        alpha = values.ilc_alpha_q16 / Q16_ONE
+        c1 = (values.ilc_m0_q16 + values.ilc_m1_q16) / Q16_ONE / alpha
+        fb = "the eq. 58 feedback's DC gain C(1) = (m0 + m1) / alpha"
+    if c1 == 0:
+        return f"it would diverge at DC ({fb} is 0: only Lp = 0 is safe)"
+    return (
+        f"it would diverge at DC (needs {-f + 0.0:g} <= Lp / C(1) < {2 - f:g}, got "
+        f"{lp / c1:.3g}; {fb} = {c1:.4g} V/m, so Lp < {(2 - f) * c1:.4g} V/m)"
+    )

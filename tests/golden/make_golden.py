@@ -2,8 +2,9 @@
 
 ``python tests/golden/make_golden.py`` rewrites ``tests/golden/golden.json``: for each
 case, the SHA-256 of its lock-step BLF trace and the deterministic part of its
-metrics.  ``tests/test_golden.py`` runs the same cases and compares.  Rewrite the file
-only for a change that is meant to change the trace, and say why in the commit.
+metrics, from the reference path (:data:`PATHS`).  ``tests/test_golden.py`` runs the
+same cases on both paths and compares.  Rewrite the file only for a change that is meant
+to change the trace, and say why in the commit.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ CASES = (
     ("paper-disturbance", "ilc"),
     ("paper-disturbance", "pid"),
     ("repetitive-cycle", "learning_ilc"),
+    ("fast-cycle", "learning_ilc"),
     (str(ROOT / "tests" / "golden" / "gain-change.toml"), "ilc"),
 )
 """(scenario, controller): every shipped scenario, and one with XCP pushes in its trace."""
@@ -44,12 +46,22 @@ METRIC_KEYS = (
 """The metrics that the trace alone determines (wall time and node naming excluded)."""
 
 
-def run_case(scenario: str, controller: str, out: Path) -> tuple[str, dict]:
-    from host.bench import BenchOptions, run
+PATHS = ("reference", "fast")
+"""The reference path: the pure-Python plant on python-can's ``virtual`` bus (what the
+bench was before it was made fast); the fast path: the bench's default (compiled plant,
+zero-copy ``inprocess`` bus)."""
+
+
+def run_case(
+    scenario: str, controller: str, out: Path, path: str = "reference"
+) -> tuple[str, dict]:
+    from host.bench import BenchOptions, reference_path, run
     from host.scenario import load
 
     sc = load(scenario).replace(controller=controller)
-    res = run(BenchOptions(scenario=sc, out_dir=out, plots=False))
+    opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled")
+    res = run(reference_path(opts) if path == "reference" else opts)
+    assert res.trace_path is not None
     digest = hashlib.sha256(res.trace_path.read_bytes()).hexdigest()
     return digest, {k: res.metrics[k] for k in METRIC_KEYS}
 

@@ -1,0 +1,116 @@
+"""The host's cyclic frames: SETPOINT for the firmware and the experiment for every node.
+
+Used by the in-process bench for its host node and by ``pneubench host``.
+Each period ``k`` the host sends, in this order:
+
+- SETPOINT: ``r_k``, Enable, the scenario's controller code, and TrialStart
+  at the first tick of every trial;
+- EXPERIMENT: the tick ``k`` and the payload on the rod from ``t_k`` on;
+- at tick 0 and once a second, the EXPERIMENT_INFO frames: the scenario's
+  hash and name and the plant's realism options (:mod:`dbc.experiment`).
+
+Each frame goes through its :class:`~host.nodes.cyclic.CyclicSender` (E2E
+protection with its own alive counter, counted sends), packed by the
+protocol layer's generated packers.
+
+Re-arming: the firmware leaves SAFE only after it has seen Enable = 0
+(docs/firmware.md, "State machine").  The sender is told the firmware's
+state from each CONTROLLER_STATUS (:meth:`HostSender.note_state`); when it
+reports SAFE the next SETPOINT carries Enable = 0, once per SAFE entry, then
+Enable = 1 again (counted in ``rearms``).
+"""
+
+from __future__ import annotations
+
+import can
+
+import dbc
+from dbc.enums import CONTROLLER_NAMES, NodeState
+from dbc.experiment import INFO_EVERY_TICKS, RealismOptions, encode_info, info_frames
+from host.nodes.cyclic import CyclicSender
+from host.scenario import Scenario, scenario_hash
+from sim_bridge.params import PlantParams
+
+
+def realism_of(scenario: Scenario) -> RealismOptions:
+    """The plant's realism options a scenario sets (defaults: all off)."""
+    p = PlantParams.from_mapping(dict(scenario.plant))
+    return RealismOptions(
+        p.sensor_noise_std_m,
+        p.sensor_quantum_m,
+        int(p.sensor_delay_periods),
+        p.valve_offset_v,
+        int(p.noise_seed),
+    )
+
+
+class HostSender:
+    """Sends the scenario's SETPOINT, EXPERIMENT and EXPERIMENT_INFO frames on ``bus``.
+
+    ``send(k, t_s)`` sends tick ``k``'s frames stamped ``t_s`` and returns the
+    ones the bus took; ``sent`` counts SETPOINT frames, ``send_errors`` every
+    frame the bus refused.  ``rearm``: answer SAFE with one period of
+    Enable = 0 (module docstring).
+    """
+
+    def __init__(self, bus: can.BusABC, scenario: Scenario, *, rearm: bool = True) -> None:
+        self.scenario = scenario
+        self.rearm = rearm
+        self.rearms = 0
+        self.firmware_state: int | None = None
+        self._rearming = False
+        self._setpoint = CyclicSender(bus, dbc.SETPOINT_ID)
+        self._experiment = CyclicSender(bus, dbc.EXPERIMENT_ID)
+        self._info = CyclicSender(bus, dbc.EXPERIMENT_INFO_ID)
+        self._pack_setpoint = self._setpoint._codec.packer(  # type: ignore[union-attr]
+            ("Enable", "TrialStart", "ControllerSelect", "PositionSetpoint")
+        )  # Crc and AliveCounter 0 until the sender protects the frame
+        self._pack_experiment = self._experiment._codec.packer(  # type: ignore[union-attr]
+            ("ExperimentTick", "PayloadMass")
+        )
+        self._controller = CONTROLLER_NAMES[scenario.controller]
+        self._trial_starts = frozenset(scenario.trial_starts)
+        self._info_values = info_frames(
+            scenario_hash(scenario), scenario.name, realism_of(scenario)
+        )
+
+    @property
+    def sent(self) -> int:
+        return self._setpoint.sent
+
+    @property
+    def send_errors(self) -> int:
+        return self._setpoint.send_errors + self._experiment.send_errors + self._info.send_errors
+
+    def note_state(self, state: int) -> None:
+        """The firmware's NodeState from a CONTROLLER_STATUS frame."""
+        self.firmware_state = state
+
+    def _enable(self) -> bool:
+        if self.rearm and self.firmware_state == NodeState.SAFE and not self._rearming:
+            self._rearming = True  # SAFE is left only after Enable seen 0
+            self.rearms += 1
+            return False
+        if self.firmware_state != NodeState.SAFE:
+            self._rearming = False
+        return True
+
+    def send(self, k: int, t_s: float, *, enable: bool | None = None) -> list[can.Message]:
+        """Tick ``k``'s frames; ``enable`` None: the re-arm rule decides."""
+        if enable is None:
+            enable = self._enable()
+        sc = self.scenario
+        frames = [
+            self._setpoint.send_data(
+                self._pack_setpoint(
+                    int(enable), int(k in self._trial_starts), self._controller, sc.reference[k]
+                ),
+                t_s,
+            ),
+            self._experiment.send_data(
+                self._pack_experiment(k, sc.payload_at(k * dbc.PERIOD_S)), t_s
+            ),
+        ]
+        if k % INFO_EVERY_TICKS == 0:
+            frames += [self._info.send_data(encode_info(v, 0), t_s) for v in self._info_values]
+        return [m for m in frames if m is not None]
