@@ -39,7 +39,6 @@ from pathlib import Path
 from typing import Any
 
 import dbc
-from dbc.codec import codec
 from host.faults.crc import missed_in_frames, undetected_patterns
 from host.faults.run import one_run, run_faults, stale_ticks
 from host.faults.spec import parse
@@ -114,9 +113,9 @@ def bits(tmp: Path) -> dict[str, Any]:
 
     out: dict[str, Any] = {"exhaustive_1_2_bit": {}, "three_bit": {}}
     for frame_id in CYCLIC:
-        missed, total = missed_in_frames(frame_id, codec(frame_id).length, (1, 2), 4)
+        missed, total = missed_in_frames(frame_id, dbc.frame_length(frame_id), (1, 2), 4)
         out["exhaustive_1_2_bit"][f"0x{frame_id:03X}"] = {"patterns": total, "missed": missed}
-    for n in sorted({codec(i).length for i in CYCLIC}):
+    for n in sorted({dbc.frame_length(i) for i in CYCLIC}):
         missed, total = undetected_patterns(dbc.PLANT_FEEDBACK_ID, n, 3)
         out["three_bit"][f"{n} bytes"] = {
             "patterns": total,

@@ -98,6 +98,11 @@ PERIODIC_IDS: tuple[int, ...] = (*CONTROL_FRAME_IDS, EXPERIMENT_ID)
 (EXCITATION is cyclic too, but only while ``pneubench identify`` runs)."""
 
 
+def frame_length(frame_id: int) -> int:
+    """The data length of a frame of the database (multiplexed ones included)."""
+    return int(load().get_message_by_frame_id(frame_id).length)
+
+
 def e2e_data_id(frame_id: int) -> int:
     """The E2E data id of a protected frame (its ``E2EDataId`` attribute)."""
     specifics = load().get_message_by_frame_id(frame_id).dbc

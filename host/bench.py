@@ -290,6 +290,7 @@ def run(opts: BenchOptions) -> BenchResult:
             "send_errors": sender.send_errors,
             "late_frames": recorder.late_frames,
             "rearms": sender.rearms,
+            "rearm_retries": sender.rearm_retries,
         },
     }
     timing = (

@@ -125,14 +125,14 @@ CYCLIC = dbc.PROTECTED_FRAME_IDS
 
 @pytest.mark.parametrize("frame_id", CYCLIC)
 def test_every_one_and_two_bit_error_in_every_cyclic_frame_is_detected(frame_id) -> None:
-    missed, total = missed_in_frames(frame_id, codec(frame_id).length, (1, 2), 4)
+    missed, total = missed_in_frames(frame_id, dbc.frame_length(frame_id), (1, 2), 4)
     assert missed == 0 and total > 0
 
 
 def test_three_bit_errors_slip_through_at_the_rate_the_crc_allows(tmp_path) -> None:
     """Exhaustive count of undetected 3-bit patterns per frame length, against 2^-8, and the
     rate measured on the bench with 3-bit flips injected into the firmware's frames."""
-    for n in {codec(i).length for i in CYCLIC}:  # the CRC is affine: the length decides
+    for n in {dbc.frame_length(i) for i in CYCLIC}:  # the CRC is affine: the length decides
         undetected, total = undetected_patterns(dbc.PLANT_FEEDBACK_ID, n, 3)
         assert 0 < undetected / total < 2 * 2**-8
     m, _, _ = faulted(tmp_path, "paper-tracking", ["bitflip:bits=3,p=0.3"], duration_s=20)

@@ -26,7 +26,7 @@ from host.trace import read
 
 
 def test_gains_set_warns_with_the_reason_and_still_pushes(capsys) -> None:
-    with TickingFirmware("advice-test") as fw:
+    with TickingFirmware("virtual", "advice-test") as fw:
         args = ["gains", "set", "pid_kp=10000", "ilc_alpha=0", "max_step=0.0001"]
         assert main([*args, "-i", "virtual", "-c", "advice-test"]) == 0
         assert fw.cal.active().pid_kp_q16 == 10000 << 16

@@ -69,7 +69,11 @@ def test_stale_excitation_drops_to_zero_after_its_timeout() -> None:
         applied.append(b.command().excitation_applied)
     assert applied == [1, 1, 0, 0]
     assert b.command().valve_voltage == 0
-    b.tick(b.sp_frame(), b.fb_frame(), b.exc_frame(300, counter=9))  # any counter after a timeout
+    # after the timeout a frame with any counter only resynchronises (the E2E rule of every
+    # protected message): the next one in sequence is the first applied
+    b.tick(b.sp_frame(), b.fb_frame(), b.exc_frame(300, counter=9))
+    assert b.command().valve_voltage == 0
+    b.tick(b.sp_frame(), b.fb_frame(), b.exc_frame(300, counter=10))
     assert b.command().valve_voltage == 300
 
 

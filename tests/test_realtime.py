@@ -244,3 +244,24 @@ def test_the_host_starts_at_the_epoch_and_rearms_a_safe_firmware_once() -> None:
     enables = [codec.setpoint_unpack(m.data).enable for _, m in setpoints]
     assert enables.count(0) == 1 and stats["rearms"] == 1
     assert stats["firmware_state_entries"] == {"RUN": 2, "SAFE": 1, "READY": 1}
+
+
+def test_a_re_arm_pulse_that_did_not_get_through_is_repeated_while_safe_persists() -> None:
+    """Seen in a loaded CI-like run: the one Enable = 0 frame was refused in the burst after
+    a machine stall, and the firmware ended the run in SAFE with the host sending Enable = 1."""
+    from host.nodes.sender import REARM_RETRY_PERIODS, HostSender
+
+    sc = load("paper-tracking", duration_s=5.0)
+    bus = can.Bus(interface="virtual", channel="rearm-retry", receive_own_messages=False)
+    try:
+        sender = HostSender(bus, sc)
+        enables = []
+        for k in range(2 * REARM_RETRY_PERIODS + 10):
+            sender.note_state(STATE_SAFE if 5 <= k < 2 * REARM_RETRY_PERIODS + 5 else STATE_RUN)
+            (sp, *_) = sender.send(k, k * dbc.PERIOD_S)
+            enables.append(codec.setpoint_unpack(bytes(sp.data)).enable)
+    finally:
+        bus.shutdown()
+    pulses = [k for k, e in enumerate(enables) if e == 0]
+    assert pulses == [5, 5 + REARM_RETRY_PERIODS]
+    assert sender.rearms == 1 and sender.rearm_retries == 1

@@ -378,8 +378,9 @@ def test_ctrl_c_of_an_in_process_run_writes_marked_outputs(tmp_path: Path) -> No
         text=True,
     )
     trace = tmp_path / "trace.blf"
+    partial = tmp_path / "trace.partial.blf"  # the trace's name while the run writes it
     deadline = time.monotonic() + HANG_S
-    while not trace.exists() and time.monotonic() < deadline:
+    while not partial.exists() and time.monotonic() < deadline:
         time.sleep(0.05)  # waiting for an event (the run has started), not timing anything
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=HANG_S)
@@ -387,7 +388,8 @@ def test_ctrl_c_of_an_in_process_run_writes_marked_outputs(tmp_path: Path) -> No
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["interrupted"] is True and m["verdict"] == "fail"
     assert any(e["kind"] == "interrupted" for e in m["events"])
-    assert read(trace)  # the trace was closed complete
+    assert read(trace)  # the trace was closed complete, under its own name
+    assert not partial.exists()
 
 
 def test_results_assemble_marks_an_interruption() -> None:

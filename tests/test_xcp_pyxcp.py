@@ -330,7 +330,7 @@ def test_two_masters_at_once_one_is_told_busy_and_each_tells_the_truth(slave, ch
     import threading
 
     stop, fw = _ticking_firmware(cal)
-    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(2)]
+    buses = [can.Bus(interface=channel[0], channel=channel[1]) for _ in range(2)]
     try:
         for round_ in range(5):
             kp = {"pid_kp_q16": (150 + round_) * Q16}

@@ -36,6 +36,7 @@ def _do_report(args: argparse.Namespace) -> int:
     records = read(args.trace)
     if not records:
         raise ValueError(f"{args.trace}: the trace holds no frames")
+    metrics.check_timestamps(records)  # before anything spans them (one line, not a traceback)
     m, series = results.assemble(
         None,
         records,

@@ -230,8 +230,10 @@ class ActiveFault:
     def _out_of_range(self, msg: can.Message) -> can.Message | None:
         """The frame with one signal beyond its DBC maximum, E2E intact (None if none can be)."""
         data_id = _data_id(msg.arbitration_id)
+        if data_id is None or msg.arbitration_id == dbc.EXPERIMENT_INFO_ID:
+            return None  # unprotected, or multiplexed (its items have no common layout)
         c = codec(msg.arbitration_id)
-        if data_id is None or len(msg.data) != c.length:
+        if len(msg.data) != c.length:
             return None
         raw = c.decode_raw(msg.data)
         room = [
@@ -276,7 +278,7 @@ class ActiveFault:
             )
         cid = rng.choice(sorted(self.ids))
         template = self._last.get(cid)
-        length = codec(cid).length if cid in KNOWN_IDS and _data_id(cid) is not None else 8
+        length = dbc.frame_length(cid) if cid in KNOWN_IDS and _data_id(cid) is not None else 8
         data = bytes(template.data) if template is not None else bytes(length)
         base = can.Message(timestamp=t, arbitration_id=cid, data=data, is_extended_id=False)
         kind = self.spec.kind

@@ -28,6 +28,7 @@ import can
 import dbc
 from dbc import e2e
 from dbc.codec import codec
+from dbc.experiment import ExperimentListener
 from firmware_model import codec as fw_codec
 from firmware_model.calibration import Calibration
 from firmware_model.hal import CanFrame, MemoryDriver
@@ -95,6 +96,9 @@ def plant(periods: list[list[can.Message]]) -> None:
 def decoders(frame: tuple[int, bytes]) -> None:
     """Every codec on any bytes: the protocol layer's decode, the firmware's unpack."""
     frame_id, data = frame
+    if frame_id == dbc.EXPERIMENT_INFO_ID:  # multiplexed: the nodes' own decoder
+        ExperimentListener(keep=1).take(frame_id, data)
+        return
     c = codec(frame_id)
     c.decode(data)
     c.decode_raw(data)

@@ -159,6 +159,7 @@ class HostProgram(NodeLoop):
             ),
             "firmware_state_entries": self.states_seen,
             "rearms": self.sender.rearms,
+            "rearm_retries": self.sender.rearm_retries,
             "gain_changes": list(self.pusher.log),
             "firmware_gains": self.firmware_gains,
         }

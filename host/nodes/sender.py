@@ -17,7 +17,9 @@ Re-arming: the firmware leaves SAFE only after it has seen Enable = 0
 (docs/firmware.md, "State machine").  The sender is told the firmware's
 state from each CONTROLLER_STATUS (:meth:`HostSender.note_state`); when it
 reports SAFE the next SETPOINT carries Enable = 0, once per SAFE entry, then
-Enable = 1 again (counted in ``rearms``).
+Enable = 1 again (counted in ``rearms``).  That one frame may itself be lost or
+refused (a burst after a machine stall): while the firmware still reports SAFE
+:data:`REARM_RETRY_PERIODS` later, the pulse is sent again (``rearm_retries``).
 """
 
 from __future__ import annotations
@@ -30,6 +32,13 @@ from dbc.experiment import INFO_EVERY_TICKS, RealismOptions, encode_info, info_f
 from host.nodes.cyclic import CyclicSender
 from host.scenario import Scenario, scenario_hash
 from sim_bridge.params import PlantParams
+
+REARM_RETRY_PERIODS = 100
+"""Periods after a re-arm pulse before it is repeated while the firmware still reports SAFE.
+
+The firmware latches the pulse, so a repeat while it counts its ``reenable_frames``
+periods of good feedback changes nothing; one that crosses its READY status keeps it in
+READY one period more."""
 
 
 def realism_of(scenario: Scenario) -> RealismOptions:
@@ -57,8 +66,10 @@ class HostSender:
         self.scenario = scenario
         self.rearm = rearm
         self.rearms = 0
+        self.rearm_retries = 0
         self.firmware_state: int | None = None
         self._rearming = False
+        self._since_pulse = 0
         self._setpoint = CyclicSender(bus, dbc.SETPOINT_ID)
         self._experiment = CyclicSender(bus, dbc.EXPERIMENT_ID)
         self._info = CyclicSender(bus, dbc.EXPERIMENT_INFO_ID)
@@ -87,12 +98,19 @@ class HostSender:
         self.firmware_state = state
 
     def _enable(self) -> bool:
-        if self.rearm and self.firmware_state == NodeState.SAFE and not self._rearming:
-            self._rearming = True  # SAFE is left only after Enable seen 0
-            self.rearms += 1
-            return False
-        if self.firmware_state != NodeState.SAFE:
+        if not self.rearm or self.firmware_state != NodeState.SAFE:
             self._rearming = False
+            return True
+        if not self._rearming:  # SAFE is left only after Enable seen 0
+            self._rearming = True
+            self.rearms += 1
+            self._since_pulse = 0
+            return False
+        self._since_pulse += 1
+        if self._since_pulse >= REARM_RETRY_PERIODS:  # the pulse did not get through
+            self._since_pulse = 0
+            self.rearm_retries += 1
+            return False
         return True
 
     def send(self, k: int, t_s: float, *, enable: bool | None = None) -> list[can.Message]:
