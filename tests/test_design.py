@@ -86,7 +86,12 @@ near = st.integers(-4 * Q16_ONE, 4 * Q16_ONE)
 
 @settings(max_examples=500, deadline=None)
 @given(
-    st.one_of(m0_raw, near.map(lambda d: 60 * Q16_ONE + d), near.map(abs)),
+    st.one_of(
+        m0_raw,
+        near.map(lambda d: 60 * Q16_ONE + d),
+        near.map(abs),
+        near.map(lambda d: 10050 * Q16_ONE + d),  # eq. 57's 1/P1, where |1 - m0 P1| < 1 is not
+    ),
     st.one_of(m1_raw, near.map(lambda d: 60 * Q16_ONE + d), near.map(lambda d: -60 * Q16_ONE + d)),
     st.integers(1, 12000),
 )
@@ -99,6 +104,9 @@ def test_design_verdict_equals_the_firmware_commit_check(m0: int, m1: int, u_max
     g0, g1 = m0 / Q16_ONE, m1 / Q16_ONE
     c = design.conditions(g0, g1, model, u_max_mv / 1000)
     sat = design.saturation_gain(u_max_mv / 1000)
-    if min(abs(c.rho - 1), abs(c.sigma - 1), abs(abs(g0) - sat), abs(abs(g1) - sat)) < 1e-9:
+    edges = (c.rho - 1, g0 * model.p1 - 1, c.sigma - 1, abs(g0) - sat, abs(g1) - sat)
+    if min(map(abs, edges)) < 1e-9:
         return  # on a boundary the float and the exact integers may round apart
     assert c.ok == (rejection is None), (c, rejection)
+    # rho is the first ILC rule the firmware checks: the two agree on it alone too
+    assert c.rho_ok == (rejection is None or rejection.rule != Rule.RHO), (c, rejection)

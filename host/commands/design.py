@@ -130,7 +130,7 @@ def _print(r: dict) -> None:
     print(f"saturation bound   |m0|, |m1| <= {sat:g} V/m   ({yes[c['saturation']]})")
     lo, hi = r["m0_rho_interval"] or (float("nan"), float("nan"))
     print(
-        f"m0 with rho < 1: ({lo:g}, {hi:.6g}) V/m; within the saturation bound: "
+        f"m0 with 1 - m0 P1 in [0, 1): ({lo:g}, {hi:.6g}] V/m; within the saturation bound: "
         f"({max(lo, -sat):g}, {min(hi, sat):g}]"
     )
     m1 = r["m1_sigma_interval"]
