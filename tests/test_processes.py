@@ -197,8 +197,8 @@ def test_a_killed_plant_sends_the_firmware_to_safe(tmp_path: Path) -> None:
     assert fw["state"] == "SAFE" and fw["timeouts"] == 1
     assert fw["fault_flags"] & 1  # feedback timeout
     assert m["nodes"]["host"]["firmware_state"] == "SAFE"
-    # one SAFE entry re-armed (the pulse repeated each second); SAFE holds without feedback
-    assert m["nodes"]["host"]["rearms"] == 1 and m["nodes"]["host"]["rearm_retries"] >= 0
+    # one SAFE entry re-armed (its pulse repeated each second); SAFE holds without feedback
+    assert m["nodes"]["host"]["rearms"] == 1
 
 
 def test_a_killed_host_sends_the_firmware_to_safe(tmp_path: Path) -> None:
