@@ -189,11 +189,11 @@ _ROWS: list[tuple[str, str, int, int, str, int, int, int, str]] = [
         "uint8",
         1,
         1,
-        "frames",
+        "periods",
         1,
         200,
         10,
-        "Consecutive valid feedback frames needed before SAFE may be left",
+        "Consecutive periods with valid feedback (and none refused) before SAFE may be left",
     ),
     (
         "max_step_um",
@@ -444,6 +444,11 @@ _ROWS: list[tuple[str, str, int, int, str, int, int, int, str]] = [
 PARAMS: tuple[ParamDef, ...] = _layout(_ROWS)
 PARAM_BY_NAME: dict[str, ParamDef] = {p.name: p for p in PARAMS}
 CAL_SIZE: int = max(p.offset + p.size for p in PARAMS)
+PADDING_OFFSETS: frozenset[int] = frozenset(range(CAL_SIZE)) - {
+    o for p in PARAMS for o in range(p.offset, p.offset + p.size)
+}
+"""Byte offsets of the struct's alignment padding: no parameter lives there, and the
+calibration image keeps them zero (XCP may not write them)."""
 
 
 class Params:

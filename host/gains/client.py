@@ -24,6 +24,20 @@ real firmware on its own timer) stays in charge of it:
 :func:`push` does the three for a caller that owns no tick.  Values are raw
 integers keyed by table name (``{"ilc_m0_q16": 60 << 16}``);
 :func:`host.gains.units.parse_assignments` makes them from CLI text.
+
+A session holds the bus's master lock (:mod:`host.gains.lock`) from before
+CONNECT to after DISCONNECT: a second master of this machine fails at once
+with :class:`~host.gains.lock.MasterBusy`, having sent nothing.
+
+Truth after a failure: once the commit has been requested (COPY_CAL_PAGE
+sent, whether or not its answer came back), a failure of any later step
+does not decide the outcome.  :meth:`GainsClient.settle` finds it out:
+a fresh session (reconnect; the working page reloads from the active one),
+a commit still pending after the apply timeout withdrawn (the working page,
+now the active set, committed over it), and the active set read back.  It
+is the pushed set: the push succeeded (the result says what went wrong on
+the way); it is the set before: the push failed, and says so; it cannot be
+read: the error says the outcome is unknown.
 """
 
 from __future__ import annotations
@@ -34,6 +48,7 @@ import time
 import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Any
 
 import can
@@ -47,9 +62,11 @@ from firmware_model.xcp_slave import (
     SET_CAL_PAGE_XCP,
     SET_REQUEST_STORE_CAL,
     STATUS_ADDR,
+    Cmd,
     Err,
     compute_key,
 )
+from host.gains.lock import MasterLock
 from host.gains.rules import explain
 from host.gains.units import merged
 
@@ -61,6 +78,10 @@ DEFAULT_APPLY_TIMEOUT_S = 1.0
 """How long a real-time push waits for the firmware tick that applies a commit (s)."""
 POLL_PERIOD_S = 0.002
 """Pause between status polls while waiting for the tick on a real-time bench (s)."""
+DRAIN_MAX_FRAMES = 100_000
+"""Bound on the frames dropped from the bus's queue before a session (a busy bus)."""
+SETTLE_ATTEMPTS = 3
+"""Fresh sessions :meth:`GainsClient.settle` tries before it calls the outcome unknown."""
 
 
 def _error_name(code: int | None) -> str:
@@ -144,7 +165,10 @@ def _pyxcp_config(timeout: float, key: Callable[[bytes], bytes]) -> Any:
     app = create_application_from_config(
         {
             "Transport": {"CAN": {"can_id_master": XCP_MASTER_ID, "can_id_slave": XCP_SLAVE_ID}},
-            "General": {"seed_n_key_function": seed_n_key, "connect_retries": 1},
+            "General": {
+                "seed_n_key_function": seed_n_key,
+                "connect_retries": 1,
+            },
         },
         log_level=logging.CRITICAL,
     )
@@ -173,6 +197,9 @@ class GainsClient:
         pyxcp response timeout per command (s).
     key : callable
         Seed -> key function (the firmware's documented rule by default).
+
+    ``commit``: ``(before, target)`` once a commit has been requested in this
+    session (the answer may have been lost), for :meth:`settle`.
     """
 
     def __init__(
@@ -182,17 +209,18 @@ class GainsClient:
         timeout: float = DEFAULT_TIMEOUT_S,
         key: Callable[[bytes], bytes] = compute_key,
     ) -> None:
-        from pyxcp.master import Master
-
         self.bus = bus
-        self._master = Master(
-            "can", config=_pyxcp_config(timeout, key), transport_layer_interface=bus
-        )
+        self._timeout = timeout
+        self._key = key
+        self._master: Any = None  # created in __enter__, once the bus is this session's
         self._open = False
+        self._lock = MasterLock(bus)
+        self.commit: tuple[Params, Params] | None = None
 
     # -- plumbing -------------------------------------------------------------
     def _xcp(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
         """Call a pyxcp service; translate its many failure types into XcpCommError."""
+        from construct import ConstructError
         from pyxcp.master.errorhandler import SystemExit as XcpExit
         from pyxcp.master.errorhandler import UnrecoverableError
         from pyxcp.types import XcpResponseError, XcpTimeoutError
@@ -211,19 +239,99 @@ class GainsClient:
             raise XcpCommError(
                 f"{what}: firmware answered ERR_ACCESS_LOCKED", Err.ACCESS_LOCKED
             ) from exc
+        except ConstructError as exc:  # an answer that does not parse as this command's
+            raise XcpCommError(
+                f"{what}: an answer that is not this command's (a late one, after a timeout)"
+            ) from exc
 
     def __enter__(self) -> GainsClient:
-        self._master.__enter__()
+        from pyxcp.master import Master
+
+        self._lock.acquire()
         try:
-            self._xcp("CONNECT", self._master.connect)
-            self._open = True
-            status = self._xcp("GET_STATUS", self._master.getStatus)
-            if status.resourceProtectionStatus.calpag:
-                self._xcp("unlock CAL/PAG", self._master.cond_unlock, "calpag")
+            # pyxcp's listener starts reading the bus when the master is built: drop what
+            # the bus queued before (another session's answers) first
+            self._drain()
+            self._master = Master(
+                "can",
+                config=_pyxcp_config(self._timeout, self._key),
+                transport_layer_interface=self.bus,
+            )
+            # pyxcp 0.29's error handler looks its settings up one level too deep
+            # (master.config is already the General section): it finds none, keeps the
+            # error matrix's retry counts (what we want; the General default, -1, would
+            # retry forever) and prints a rich dump of the last frames on stdout at every
+            # timeout (what we do not).  Give it the one setting to find.
+            self._master.config.general = SimpleNamespace(diagnostics_on_failure=False)
+            self._master.__enter__()
+        except BaseException:
+            self._lock.release()
+            raise
+        try:
+            self._connect()
         except BaseException:
             self._close()
             raise
         return self
+
+    def _drain(self) -> None:
+        """Drop what the bus queued before the session: another master's answers among them.
+
+        The filters go first: an earlier pyxcp session leaves its own on the bus,
+        and ``recv(timeout=0)`` returns None at the first frame a filter rejects.
+        """
+        self.bus.set_filters(None)
+        for _ in range(DRAIN_MAX_FRAMES):
+            if self.bus.recv(timeout=0) is None:
+                return
+
+    def _connect(self) -> None:
+        try:
+            self._xcp("CONNECT", self._master.connect)
+        except XcpCommError as exc:
+            if exc.error_code is None:
+                raise XcpCommError(
+                    "CONNECT: no response from the firmware (XCP timeout): it is not on this "
+                    "bus, or it is in session with another master"
+                ) from exc
+            raise
+        self._open = True
+        status = self._xcp("GET_STATUS", self._master.getStatus)
+        if status.resourceProtectionStatus.calpag:
+            self._xcp("unlock CAL/PAG", self._master.cond_unlock, "calpag")
+
+    def reconnect(self) -> None:
+        """End the session as well as it goes and open a fresh one (the lock is kept).
+
+        Answers still queued for the old session (late ones, after a timeout)
+        are dropped first, so that none is taken for the new session's.
+        """
+        if self._open:
+            self._disconnect()
+        transport = self._master.transport
+        with transport.resQueue_condition:
+            transport.resQueue.clear()
+        self._connect()
+
+    def _disconnect(self) -> None:
+        """DISCONNECT as one frame, answer not awaited.
+
+        pyxcp's own disconnect retries a lost answer with SYNCH, which a slave
+        that did disconnect never answers: measured to hang for good.  Sent
+        raw, a lost DISCONNECT costs nothing: the slave ends an idle session
+        by itself (:data:`firmware_model.xcp_slave.SESSION_IDLE_TICKS`).
+        """
+        self._open = False
+        try:
+            self.bus.send(
+                can.Message(
+                    arbitration_id=XCP_MASTER_ID,
+                    data=bytes([Cmd.DISCONNECT]),  # as pyxcp sends it: no padding
+                    is_extended_id=False,
+                )
+            )
+        except can.CanError as e:
+            log.debug("disconnect failed: %s", e)
 
     def __exit__(self, *exc: object) -> None:
         self._close()
@@ -231,19 +339,19 @@ class GainsClient:
     def _close(self) -> None:
         try:
             if self._open:
-                try:
-                    self._xcp("DISCONNECT", self._master.disconnect)
-                except XcpCommError as e:
-                    log.debug("disconnect failed: %s", e)
+                self._disconnect()
         finally:
             self._open = False
-            self._master.close()
-            # pyxcp's CAN transport close() signals its listener thread but does not join
-            # it; a listener left reading the caller's bus would swallow the next
-            # session's first response (measured: a 1-timeout stall per session).
-            listener = getattr(self._master.transport, "listener", None)
-            if listener is not None and listener.is_alive():
-                listener.join(timeout=1.0)
+            try:
+                self._master.close()
+                # pyxcp's CAN transport close() signals its listener thread but does not
+                # join it; a listener left reading the caller's bus would swallow the next
+                # session's first response (measured: a 1-timeout stall per session).
+                listener = getattr(self._master.transport, "listener", None)
+                if listener is not None and listener.is_alive():
+                    listener.join(timeout=1.0)
+            finally:
+                self._lock.release()
 
     # -- memory ---------------------------------------------------------------
     def read(self, address: int, length: int) -> bytes:
@@ -259,13 +367,33 @@ class GainsClient:
         self._xcp(f"SET_CAL_PAGE {page}", self._master.setCalPage, SET_CAL_PAGE_XCP, 0, page)
 
     def read_page(self, page: int) -> bytes:
-        """The calibration image of page 0 (active) or 1 (working)."""
+        """The calibration image of page 0 (active) or 1 (working), checked by its checksum.
+
+        After a lost answer pyxcp resynchronises and repeats the command; an
+        answer that comes after its timeout is then taken for the next command's,
+        and every read after it is one answer out of step, silently (measured
+        with 5 ms timeouts on a loaded machine).  The page's BUILD_CHECKSUM
+        (the slave's CRC-32 of it) is compared with what was read: a page read
+        out of step is a VerifyError, never a set.
+        """
+        return self._checked_page(page)[0]
+
+    def _checked_page(self, page: int) -> tuple[bytes, int]:
         self._select_page(page)
         try:
-            return self.read(CAL_BASE_ADDR, CAL_SIZE)
+            data = self.read(CAL_BASE_ADDR, CAL_SIZE)
+            self._xcp("SET_MTA", self._master.setMta, CAL_BASE_ADDR)
+            res = self._xcp("BUILD_CHECKSUM", self._master.buildChecksum, CAL_SIZE)
         finally:
             if page != calib.PAGE_WORKING:
                 self._select_page(calib.PAGE_WORKING)
+        crc = int(res.checksum)
+        if crc != zlib.crc32(data):
+            raise VerifyError(
+                f"page {page} read back does not match its BUILD_CHECKSUM 0x{crc:08X} "
+                "(answers out of step after a timeout)"
+            )
+        return data, crc
 
     def read_active(self) -> Params:
         return unpack_image(self.read_page(calib.PAGE_ACTIVE))
@@ -274,7 +402,11 @@ class GainsClient:
         return unpack_image(self.read_page(calib.PAGE_WORKING))
 
     def status(self) -> CommitStatus:
-        return CommitStatus.parse(self.read(STATUS_ADDR, calib.STATUS_SIZE))
+        data = self.read(STATUS_ADDR, calib.STATUS_SIZE)
+        try:
+            return CommitStatus.parse(data)
+        except ValueError:  # not a status block: an answer out of step (see read_page)
+            raise XcpCommError(f"status block read back garbled: {data.hex()}") from None
 
     def write_working(self, target: Params) -> list[str]:
         """Write every parameter that differs on the working page; verify the whole page.
@@ -299,17 +431,7 @@ class GainsClient:
 
     def checksum(self, page: int) -> int:
         """BUILD_CHECKSUM (CRC-32) of a page's calibration image, checked against its content."""
-        self._select_page(page)
-        try:
-            self._xcp("SET_MTA", self._master.setMta, CAL_BASE_ADDR)
-            res = self._xcp("BUILD_CHECKSUM", self._master.buildChecksum, CAL_SIZE)
-            data = self.read(CAL_BASE_ADDR, CAL_SIZE)
-        finally:
-            if page != calib.PAGE_WORKING:
-                self._select_page(calib.PAGE_WORKING)
-        if int(res.checksum) != zlib.crc32(data):
-            raise VerifyError(f"BUILD_CHECKSUM 0x{int(res.checksum):08X} != CRC-32 of the page")
-        return int(res.checksum)
+        return self._checked_page(page)[1]
 
     def request_commit(self, target: Params) -> None:
         """COPY_CAL_PAGE working -> active; GainsRejected with the firmware's reason."""
@@ -351,7 +473,12 @@ class GainsClient:
         target = changes if isinstance(changes, Params) else merged(before, changes)
         written = self.write_working(target)
         status = self.status()
-        self.request_commit(target)
+        self.commit = (before, target)
+        try:
+            self.request_commit(target)
+        except GainsRejected:
+            self.commit = None  # refused: the firmware changed nothing
+            raise
         return StagedCommit(before, target, tuple(written), status)
 
     def confirm(self, staged: StagedCommit) -> PushResult:
@@ -363,6 +490,57 @@ class GainsClient:
         if after != staged.target:
             raise VerifyError("active set read back after the commit differs from the set pushed")
         return PushResult(staged.before, after, staged.written, status)
+
+    def settle(self, error: Exception, *, apply_timeout: float = 0.0) -> PushResult:
+        """The outcome of a push that failed after its commit was requested (module docstring).
+
+        Returns the result if the pushed set is active; raises the error (with
+        what was verified) if the set before it is; raises XcpCommError if the
+        active set cannot be read.  ``apply_timeout``: how long a pending
+        commit may still take to apply before it is withdrawn (0: at once).
+        """
+        assert self.commit is not None
+        before, target = self.commit
+        deadline = time.monotonic() + apply_timeout
+        last: Exception = error
+        for _ in range(SETTLE_ATTEMPTS):
+            try:
+                self.reconnect()
+                status = self.status()
+                while status.state == calib.CommitState.PENDING:
+                    if time.monotonic() >= deadline:
+                        self._withdraw()
+                        break
+                    time.sleep(POLL_PERIOD_S)
+                    status = self.status()
+                after = self.read_active()
+            except (XcpCommError, VerifyError) as exc:
+                last = exc
+                continue
+            self.commit = None
+            if after == target:
+                written = tuple(
+                    p.name for p in PARAMS if getattr(before, p.name) != getattr(target, p.name)
+                )
+                return PushResult(before, after, written, status, note=f"after: {error}")
+            if after == before:
+                raise type(error)(f"{error}; the set was not applied (verified)") from error
+            raise VerifyError(
+                f"{error}; the active set read back is neither the one before nor the one "
+                "pushed: another tool changed it"
+            ) from error
+        raise XcpCommError(
+            f"{error}; the outcome is unknown (read-back failed: {last}): "
+            "check with `pneubench gains get`"
+        ) from error
+
+    def _withdraw(self) -> None:
+        """Replace a pending commit no tick took by the active set itself (a no-op commit).
+
+        A fresh session's working page is the active page, so committing it
+        makes the pending set the one already running.
+        """
+        self._xcp("COPY_CAL_PAGE (withdraw)", self._master.copyCalPage, 0, 1, 0, 0)
 
     def store(self, *, timeout: float = DEFAULT_APPLY_TIMEOUT_S) -> CommitStatus:
         """SET_REQUEST STORE_CAL_REQ; wait for the request to end; check that it stored.
@@ -410,6 +588,8 @@ class PushResult:
     after: Params
     written: tuple[str, ...]
     status: CommitStatus
+    note: str = ""
+    """What went wrong on the way to a push that succeeded (read back after the error)."""
 
 
 def push(
@@ -450,12 +630,20 @@ def push(
         Unknown parameter name.
     """
     with GainsClient(bus, timeout=timeout) as client:
-        staged = client.stage(changes)
-        if tick is not None:
-            tick()
-        else:
-            client.wait_applied(staged.status, timeout=apply_timeout)
-        result = client.confirm(staged)
+        try:
+            staged = client.stage(changes)
+            if tick is not None:
+                tick()
+            else:
+                client.wait_applied(staged.status, timeout=apply_timeout)
+            result = client.confirm(staged)
+        except (XcpCommError, VerifyError) as exc:
+            if client.commit is None:
+                raise  # no commit was requested: nothing changed
+            if tick is not None:
+                tick()  # the tick that takes a commit still pending (a no-op otherwise)
+            result = client.settle(exc, apply_timeout=0.0 if tick is not None else apply_timeout)
+        client.commit = None
         if store:
             client.store(timeout=apply_timeout)
     return result
