@@ -79,8 +79,9 @@ class ProcessOptions:
     kills: list[tuple[str, float]] = field(default_factory=list)
     """(node, scenario time s): SIGKILL that node then."""
     config_context: str | None = None
-    startup_s: float = 3.0
-    """Time allowed for every node to start before scenario time 0."""
+    startup_s: float = 5.0
+    """Time allowed for every node to start before scenario time 0 (each is a Python process
+    importing python-can, cantools and numpy: 1.5-2.5 s on a 2-core machine at load 2-3)."""
     announce_bus: bool = True
     """Say on stderr which bus the nodes share (to join it with `pneubench gains`, a monitor)."""
 

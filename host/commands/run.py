@@ -134,9 +134,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument(
         "--startup-s",
         type=float,
-        default=3.0,
+        default=None,
         metavar="S",
-        help="time the node processes get to start before scenario time 0 (default 3)",
+        help="time the node processes get to start before scenario time 0 "
+        "(default: ProcessOptions.startup_s, 5 s)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
@@ -170,7 +171,7 @@ def _do_run(args: argparse.Namespace) -> int:
     if args.no_trace and args.trace != DEFAULT_TRACE:
         raise CliError("--no-trace writes no trace: drop --trace")
     kills = [_parse_kill(item) for item in args.kill]
-    if args.processes and args.startup_s <= 0:
+    if args.processes and args.startup_s is not None and args.startup_s <= 0:
         raise CliError(f"--startup-s must be > 0, got {args.startup_s:g}")
     opts = BenchOptions(
         scenario=scenario,
@@ -195,9 +196,10 @@ def _do_run(args: argparse.Namespace) -> int:
             trigger=args.trigger,
             kills=kills,
             config_context=args.config_context,
-            startup_s=args.startup_s,
             announce_bus=not args.quiet,
         )
+        if args.startup_s is not None:
+            popts.startup_s = args.startup_s
         runner = functools.partial(run_processes, popts=popts)
     show_bar = not args.quiet and (
         args.clock == "realtime" or args.processes or scenario.n_ticks >= PROGRESS_MIN_TICKS
