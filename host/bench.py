@@ -44,10 +44,7 @@ from typing import Any
 import can
 
 import dbc
-from firmware_model.calibration import Calibration
-from firmware_model.node import FirmwareNode
-from firmware_model.xcp_slave import XcpSlave
-from host import results
+from host import firmware_impl, results
 from host.busopts import open_bus
 from host.clock import SimClock, WallClock
 from host.firmware_hal import PythonCanDriver
@@ -61,7 +58,7 @@ from host.nodes.sender import HostSender
 from host.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop_on_signals
 from host.scenario import Scenario, initial_params, scenario_hash
 from host.trace import open_record_writer
-from host.xcp_adapter import XcpAdapter, load_calibration
+from host.xcp_adapter import XcpAdapter
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant
@@ -95,6 +92,8 @@ class BenchOptions:
     """The plant's code (``Plant(implementation=...)``): compiled where numba runs, else pure."""
     plant_model: Any | None = None
     """A plant with Plant's output()/step() (a test plant); None: Plant(scenario's [plant])."""
+    firmware: str = "python"
+    """The firmware's implementation (:mod:`host.firmware_impl`): the Python model or its C twin."""
 
 
 @dataclass
@@ -147,10 +146,11 @@ def run(opts: BenchOptions) -> BenchResult:
     epoch = opts.epoch_s
 
     check_boot_source(opts)
+    fw = firmware_impl.get(opts.firmware)
     cal = (
-        load_calibration(opts.nvm_path)
+        fw.load_calibration(opts.nvm_path)
         if opts.nvm_path is not None
-        else Calibration(initial_params(sc))
+        else fw.calibration(initial_params(sc))
     )
     use_xcp = opts.xcp or bool(sc.gain_changes) or opts.nvm_path is not None
     changes = list(sc.gain_changes)
@@ -188,9 +188,14 @@ def run(opts: BenchOptions) -> BenchResult:
         exciter = (
             ExcitationSender(host_bus, opts.excitation) if opts.excitation is not None else None
         )
-        firmware = FirmwareNode(PythonCanDriver(fw_bus), params=cal.active(), calibration=cal)
+        firmware = fw.node(PythonCanDriver(fw_bus), params=cal.active(), calibration=cal)
         if use_xcp:
-            adapter = XcpAdapter(XcpSlave(cal), open_bus(bus_config), nvm_path=opts.nvm_path)
+            adapter = XcpAdapter(
+                fw.xcp_slave(cal),
+                open_bus(bus_config),
+                nvm_path=opts.nvm_path,
+                encode=fw.nvm_encode,
+            )
             adapter.start()
         deadline_misses = 0
         lateness = Percentiles()

@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import can
 
@@ -44,16 +46,22 @@ RECV_POLL_S = 0.05
 """How long the Notifier's ``recv`` blocks before it checks for a stop (s)."""
 
 
-def read_nvm(path: str | os.PathLike[str]) -> nvm.NvmLoad:
-    """Read and decode an NVM file; a missing or unreadable file counts as missing."""
+def read_nvm(
+    path: str | os.PathLike[str], *, decode: Callable[[bytes | None], nvm.NvmLoad] = nvm.decode
+) -> nvm.NvmLoad:
+    """Read and decode an NVM file; a missing or unreadable file counts as missing.
+
+    ``decode``: the firmware's decoder (the model's, or the C firmware's,
+    :func:`host.firmware_c.nvm_decode`).
+    """
     try:
         data = Path(path).read_bytes()
     except FileNotFoundError:
-        return nvm.decode(None)
+        return decode(None)
     except OSError as exc:
-        load = nvm.decode(None)
+        load = decode(None)
         return nvm.NvmLoad(load.params, load.fault_flags, f"NVM image unreadable: {exc}")
-    return nvm.decode(data)
+    return decode(data)
 
 
 def write_nvm_atomic(path: str | os.PathLike[str], data: bytes) -> None:
@@ -61,14 +69,23 @@ def write_nvm_atomic(path: str | os.PathLike[str], data: bytes) -> None:
     write_bytes(Path(path), data)
 
 
-def load_calibration(nvm_path: str | os.PathLike[str] | None) -> Calibration:
-    """The calibration a firmware starts with: the NVM set, or defaults plus fault bit 2."""
+def load_calibration(
+    nvm_path: str | os.PathLike[str] | None,
+    *,
+    decode: Callable[[bytes | None], nvm.NvmLoad] = nvm.decode,
+    calibration: Callable[..., Any] = Calibration,
+) -> Any:
+    """The calibration a firmware starts with: the NVM set, or defaults plus fault bit 2.
+
+    ``decode`` and ``calibration``: the firmware's own NVM decoder and pages (the
+    model's by default; :func:`host.firmware_c.load_calibration` passes the C's).
+    """
     if nvm_path is None:
-        return Calibration()
-    load = read_nvm(nvm_path)
+        return calibration()
+    load = read_nvm(nvm_path, decode=decode)
     if not load.ok:
         log.warning("%s: %s; defaults in use", nvm_path, load.reason)
-    return Calibration(load.params, fault_flags=load.fault_flags)
+    return calibration(load.params, fault_flags=load.fault_flags)
 
 
 class _Listener(can.Listener):
@@ -101,6 +118,9 @@ class XcpAdapter:
         request is acknowledged but nothing is written (logged).
     master_id, slave_id : int
         CAN identifiers, by default the DBC's XCP_MASTER / XCP_SLAVE.
+    encode : callable, optional
+        The firmware's NVM encoder (the model's by default; the C firmware's is
+        :func:`host.firmware_c.nvm_encode`).
     filter_bus : bool
         Set a receive filter on ``bus`` (its own connection).  False when the
         bus is shared with the node, which then calls :meth:`serve_one` for
@@ -116,9 +136,11 @@ class XcpAdapter:
         nvm_path: str | os.PathLike[str] | None = None,
         master_id: int = XCP_MASTER_ID,
         slave_id: int = XCP_SLAVE_ID,
+        encode: Callable[[Any], bytes] = nvm.encode,
         filter_bus: bool = True,
     ) -> None:
         self.slave = slave
+        self.encode = encode
         self.bus = bus
         self.nvm_path = Path(nvm_path) if nvm_path is not None else None
         self.master_id = master_id
@@ -181,7 +203,7 @@ class XcpAdapter:
             self.calibration.store_failed(StoreState.NO_NVM)
             return
         try:
-            write_nvm_atomic(self.nvm_path, nvm.encode(values))
+            write_nvm_atomic(self.nvm_path, self.encode(values))
         except OSError as exc:
             self.store_errors += 1
             log.error("NVM store to %s failed: %s", self.nvm_path, exc)

@@ -39,8 +39,12 @@ FRAME_WATCHDOG_PHASE_S = 0.005
 
 
 def firmware_summary(node: FirmwareNode) -> dict[str, Any]:
-    """The firmware node's state and counters, as plain data for metrics.json."""
+    """The firmware node's state and counters, as plain data for metrics.json.
+
+    ``implementation``: "c" for the C firmware's node (its class says so), else "python".
+    """
     return {
+        "implementation": getattr(node, "implementation", "python"),
         "state": NodeState(node.state).name,
         "fault_flags": node.fault_flags,
         "rejected": {r: n for r, n in zip(REJECT_REASONS, node.rejections, strict=True) if n},

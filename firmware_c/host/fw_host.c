@@ -1,0 +1,83 @@
+/**
+ * @file fw_host.c
+ * @brief The host build's CAN driver over packed frame buffers.
+ */
+#include "fw_host.h"
+
+#include <string.h>
+
+#include "fw_e2e.h"
+
+static bool host_receive(void *ctx, fw_can_frame_t *frame)
+{
+    fw_host_driver_t *d = (fw_host_driver_t *)ctx;
+    const uint8_t *rec;
+    if (d->rx_next >= d->rx_count) {
+        return false;
+    }
+    rec = &d->rx[d->rx_next * FW_HOST_FRAME_BYTES];
+    d->rx_next++;
+    frame->id = (uint16_t)((uint16_t)rec[0] | (uint16_t)((uint16_t)rec[1] << 8));
+    frame->len = (rec[2] <= FW_CAN_MAX_DLEN) ? rec[2] : (uint8_t)FW_CAN_MAX_DLEN;
+    memcpy(frame->data, &rec[3], FW_CAN_MAX_DLEN);
+    return true;
+}
+
+static bool host_send(void *ctx, const fw_can_frame_t *frame)
+{
+    fw_host_driver_t *d = (fw_host_driver_t *)ctx;
+    uint8_t *rec;
+    if (d->tx_count >= FW_HOST_TX_MAX) {
+        return false; /* every mailbox full */
+    }
+    rec = &d->tx[d->tx_count * FW_HOST_FRAME_BYTES];
+    d->tx_count++;
+    rec[0] = (uint8_t)(frame->id & 0xFFu);
+    rec[1] = (uint8_t)(frame->id >> 8);
+    rec[2] = frame->len;
+    memcpy(&rec[3], frame->data, FW_CAN_MAX_DLEN);
+    return true;
+}
+
+void fw_host_driver_init(fw_host_driver_t *d)
+{
+    memset(d, 0, sizeof(*d));
+    d->driver.send = host_send;
+    d->driver.receive = host_receive;
+    d->driver.ctx = d;
+}
+
+uint32_t fw_host_tick(fw_node_t *n, fw_host_driver_t *d, const uint8_t *rx, uint32_t rx_count)
+{
+    d->rx = rx;
+    d->rx_count = rx_count;
+    d->rx_next = 0u;
+    d->tx_count = 0u;
+    fw_node_tick(n);
+    d->rx = NULL;
+    d->rx_count = 0u;
+    return d->tx_count;
+}
+
+uint32_t fw_host_run(fw_node_t *n, fw_host_driver_t *d, uint8_t *rx, uint32_t rx_count,
+                     uint32_t ticks)
+{
+    uint32_t sum = 0u;
+    uint32_t k;
+    uint32_t i;
+    for (k = 0u; k < ticks; k++) {
+        for (i = 0u; i < rx_count; i++) {
+            uint8_t *rec = &rx[i * FW_HOST_FRAME_BYTES];
+            const uint16_t id = (uint16_t)((uint16_t)rec[0] | (uint16_t)((uint16_t)rec[1] << 8));
+            const uint8_t len = (rec[2] <= FW_CAN_MAX_DLEN) ? rec[2] : (uint8_t)FW_CAN_MAX_DLEN;
+            if (len >= 2u) {
+                fw_e2e_protect(id, &rec[3], len, (uint8_t)((rec[4] + 1u) & 0x0Fu));
+            }
+        }
+        (void)fw_host_tick(n, d, rx, rx_count);
+        for (i = 0u; i < d->tx_count * FW_HOST_FRAME_BYTES; i++) {
+            sum = sum * 31u + d->tx[i];
+        }
+    }
+    return sum;
+}

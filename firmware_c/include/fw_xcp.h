@@ -1,0 +1,58 @@
+/**
+ * @file fw_xcp.h
+ * @brief XCP slave (ASAM MCD-1 XCP 1.x, CAN transport) over the calibration memory
+ * (firmware_model/xcp_slave.py).
+ *
+ * fw_xcp_handle takes one command packet (the payload of an XCP_MASTER frame) and
+ * writes the response packet for an XCP_SLAVE frame; it returns the response's length,
+ * 0 when the protocol sends nothing (any command but CONNECT while disconnected). It
+ * never blocks and needs no control tick, as it runs in the CAN receive interrupt;
+ * only the commit's swap waits for the tick (fw_cal_take_commit).
+ *
+ * Memory map (byte granularity, Intel byte order): FW_CAL_BASE_ADDR, FW_CAL_SIZE
+ * bytes, two pages (1 working, read/write, the XCP default; 0 active, read-only);
+ * FW_XCP_STATUS_ADDR, the commit status block, read-only. CAL/PAG is locked at every
+ * CONNECT when built locked; key = CRC-32(seed + "pneubench"), little-endian.
+ */
+#ifndef FW_XCP_H
+#define FW_XCP_H
+
+#include <stdbool.h>
+#include <stdint.h>
+
+#include "fw_calibration.h"
+
+#define FW_XCP_STATUS_ADDR (0x20002000u)
+#define FW_XCP_MAX_CTO (8u)
+#define FW_XCP_MAX_DTO (8u)
+#define FW_XCP_MAX_DOWNLOAD (FW_XCP_MAX_CTO - 2u)
+#define FW_XCP_MAX_UPLOAD (FW_XCP_MAX_CTO - 1u)
+#define FW_XCP_MAX_CHECKSUM_BLOCK (0x10000u)
+#define FW_XCP_SEED_DEFAULT (0x2545F491u)
+
+#if FW_CAL_BASE_ADDR + FW_CAL_SIZE > FW_XCP_STATUS_ADDR
+#error "calibration image overlaps the XCP status block"
+#endif
+
+typedef struct {
+    fw_cal_t *cal;
+    bool locked_by_default;
+    uint32_t seed_state; /**< xorshift32 state, non-zero */
+    bool connected;
+    uint8_t protection;
+    uint32_t mta;
+    uint8_t xcp_page;
+    bool has_seed;
+    uint8_t seed[4];
+} fw_xcp_t;
+
+/** A slave over `cal`; false (and nothing set up) for a zero seed state. */
+bool fw_xcp_init(fw_xcp_t *x, fw_cal_t *cal, bool locked, uint32_t seed_state);
+
+/** One command packet of `len` bytes -> response length in `resp` (0: no response). */
+uint8_t fw_xcp_handle(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t resp[FW_XCP_MAX_CTO]);
+
+/** The unlock key for a seed: CRC-32(seed + "pneubench"), little-endian. */
+void fw_xcp_compute_key(const uint8_t seed[4], uint8_t key[4]);
+
+#endif /* FW_XCP_H */

@@ -1,0 +1,488 @@
+/**
+ * @file fw_xcp.c
+ * @brief The XCP command handler: CONNECT .. COPY_CAL_PAGE, as firmware_model/xcp_slave.py.
+ */
+#include "fw_xcp.h"
+
+#include <string.h>
+
+#include "fw_nvm.h"
+
+#define PID_RES (0xFFu)
+#define PID_ERR (0xFEu)
+#define RESOURCE_CALPAG (0x01u)
+#define SESSION_STORE_CAL_REQ (0x01u)
+#define SET_REQUEST_STORE_CAL (0x01u)
+#define SET_CAL_PAGE_ECU (0x01u)
+#define SET_CAL_PAGE_XCP (0x02u)
+#define SET_CAL_PAGE_ALL (0x80u)
+#define CHECKSUM_XCP_CRC_32 (0x09u)
+#define SEGMENT (0u)
+#define PROTOCOL_LAYER_VERSION (1u)
+#define TRANSPORT_LAYER_VERSION (1u)
+#define DRIVER_VERSION (0x10u)
+#define COMM_MODE_BASIC (0x80u) /* Intel byte order, byte granularity, GET_COMM_MODE_INFO */
+
+/* command codes */
+#define CMD_CONNECT (0xFFu)
+#define CMD_DISCONNECT (0xFEu)
+#define CMD_GET_STATUS (0xFDu)
+#define CMD_SYNCH (0xFCu)
+#define CMD_GET_COMM_MODE_INFO (0xFBu)
+#define CMD_SET_REQUEST (0xF9u)
+#define CMD_GET_SEED (0xF8u)
+#define CMD_UNLOCK (0xF7u)
+#define CMD_SET_MTA (0xF6u)
+#define CMD_UPLOAD (0xF5u)
+#define CMD_SHORT_UPLOAD (0xF4u)
+#define CMD_BUILD_CHECKSUM (0xF3u)
+#define CMD_DOWNLOAD (0xF0u)
+#define CMD_SET_CAL_PAGE (0xEBu)
+#define CMD_GET_CAL_PAGE (0xEAu)
+#define CMD_GET_PAG_PROCESSOR_INFO (0xE9u)
+#define CMD_COPY_CAL_PAGE (0xE4u)
+
+/* error codes */
+#define ERR_CMD_SYNCH (0x00u)
+#define ERR_CMD_UNKNOWN (0x20u)
+#define ERR_CMD_SYNTAX (0x21u)
+#define ERR_OUT_OF_RANGE (0x22u)
+#define ERR_WRITE_PROTECTED (0x23u)
+#define ERR_ACCESS_DENIED (0x24u)
+#define ERR_ACCESS_LOCKED (0x25u)
+#define ERR_PAGE_NOT_VALID (0x26u)
+#define ERR_MODE_NOT_VALID (0x27u)
+#define ERR_SEGMENT_NOT_VALID (0x28u)
+#define ERR_SEQUENCE (0x29u)
+
+#define REGION_NONE (0)
+#define REGION_CAL (1)
+#define REGION_STATUS (2)
+
+static const uint8_t key_salt[9] = {'p', 'n', 'e', 'u', 'b', 'e', 'n', 'c', 'h'};
+
+static uint32_t ld_u32(const uint8_t *b)
+{
+    return (uint32_t)b[0] | ((uint32_t)b[1] << 8) | ((uint32_t)b[2] << 16) |
+           ((uint32_t)b[3] << 24);
+}
+
+static void st_u32(uint8_t *b, uint32_t v)
+{
+    b[0] = (uint8_t)(v & 0xFFu);
+    b[1] = (uint8_t)((v >> 8) & 0xFFu);
+    b[2] = (uint8_t)((v >> 16) & 0xFFu);
+    b[3] = (uint8_t)(v >> 24);
+}
+
+static uint8_t err(uint8_t resp[FW_XCP_MAX_CTO], uint8_t code)
+{
+    resp[0] = PID_ERR;
+    resp[1] = code;
+    return 2u;
+}
+
+static uint8_t ok(uint8_t resp[FW_XCP_MAX_CTO])
+{
+    resp[0] = PID_RES;
+    return 1u;
+}
+
+void fw_xcp_compute_key(const uint8_t seed[4], uint8_t key[4])
+{
+    st_u32(key, fw_crc32(key_salt, (uint32_t)sizeof(key_salt), fw_crc32(seed, 4u, 0u)));
+}
+
+bool fw_xcp_init(fw_xcp_t *x, fw_cal_t *cal, bool locked, uint32_t seed_state)
+{
+    if (seed_state == 0u) {
+        return false;
+    }
+    memset(x, 0, sizeof(*x));
+    x->cal = cal;
+    x->locked_by_default = locked;
+    x->seed_state = seed_state;
+    x->xcp_page = FW_PAGE_WORKING;
+    return true;
+}
+
+static void next_seed(fw_xcp_t *x)
+{
+    uint32_t s = x->seed_state;
+    s ^= s << 13;
+    s ^= s >> 17;
+    s ^= s << 5;
+    x->seed_state = s;
+    st_u32(x->seed, s);
+    x->has_seed = true;
+}
+
+/** The region [address, address + length) lies inside, else REGION_NONE. */
+static int region(uint32_t address, uint32_t length)
+{
+    const uint64_t end = (uint64_t)address + length;
+    if (address >= FW_CAL_BASE_ADDR && end <= (uint64_t)FW_CAL_BASE_ADDR + FW_CAL_SIZE) {
+        return REGION_CAL;
+    }
+    if (address >= FW_XCP_STATUS_ADDR && end <= (uint64_t)FW_XCP_STATUS_ADDR + FW_CAL_STATUS_SIZE) {
+        return REGION_STATUS;
+    }
+    return REGION_NONE;
+}
+
+/** Copy a readable block (checked by region()) into dst. */
+static void read_block(fw_xcp_t *x, int where, uint32_t address, uint8_t *dst, uint32_t length)
+{
+    if (where == REGION_CAL) {
+        fw_cal_read(x->cal, x->xcp_page, address - FW_CAL_BASE_ADDR, dst, length);
+    } else {
+        uint8_t status[FW_CAL_STATUS_SIZE];
+        fw_cal_status_image(x->cal, status);
+        memcpy(dst, &status[address - FW_XCP_STATUS_ADDR], length);
+    }
+}
+
+static uint8_t cmd_connect(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp)
+{
+    if (len < 2u) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    x->connected = true;
+    x->protection = x->locked_by_default ? RESOURCE_CALPAG : 0u;
+    x->mta = 0u;
+    x->xcp_page = FW_PAGE_WORKING;
+    x->has_seed = false;
+    fw_cal_reset_working(x->cal);
+    (void)cto;
+    resp[0] = PID_RES;
+    resp[1] = RESOURCE_CALPAG;
+    resp[2] = COMM_MODE_BASIC;
+    resp[3] = FW_XCP_MAX_CTO;
+    resp[4] = (uint8_t)(FW_XCP_MAX_DTO & 0xFFu);
+    resp[5] = (uint8_t)(FW_XCP_MAX_DTO >> 8);
+    resp[6] = PROTOCOL_LAYER_VERSION;
+    resp[7] = TRANSPORT_LAYER_VERSION;
+    return 8u;
+}
+
+static uint8_t cmd_get_status(fw_xcp_t *x, uint8_t *resp)
+{
+    resp[0] = PID_RES;
+    resp[1] = fw_cal_store_requested(x->cal) ? SESSION_STORE_CAL_REQ : 0u;
+    resp[2] = x->protection;
+    resp[3] = 0u;
+    resp[4] = 0u;
+    resp[5] = 0u;
+    return 6u;
+}
+
+static uint8_t cmd_set_request(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp)
+{
+    if (len < 2u) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    if (cto[1] != SET_REQUEST_STORE_CAL) {
+        return err(resp, ERR_OUT_OF_RANGE);
+    }
+    if ((x->protection & RESOURCE_CALPAG) != 0u) {
+        return err(resp, ERR_ACCESS_LOCKED);
+    }
+    fw_cal_request_store(x->cal);
+    return ok(resp);
+}
+
+static uint8_t cmd_get_seed(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp)
+{
+    if (len < 3u) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    if (cto[1] != 0u) {
+        return err(resp, ERR_OUT_OF_RANGE); /* the whole seed fits one frame */
+    }
+    if (cto[2] != RESOURCE_CALPAG) {
+        return err(resp, ERR_OUT_OF_RANGE);
+    }
+    if ((x->protection & cto[2]) == 0u) {
+        x->has_seed = false;
+        resp[0] = PID_RES;
+        resp[1] = 0u;
+        return 2u;
+    }
+    next_seed(x);
+    resp[0] = PID_RES;
+    resp[1] = 4u;
+    memcpy(&resp[2], x->seed, 4u);
+    return 6u;
+}
+
+static uint8_t cmd_unlock(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp)
+{
+    uint8_t expected[4];
+    if (len < 2u) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    if (!x->has_seed) {
+        return err(resp, ERR_SEQUENCE);
+    }
+    if (cto[1] != 4u || len < 6u) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    fw_xcp_compute_key(x->seed, expected);
+    x->has_seed = false;
+    if (memcmp(&cto[2], expected, 4u) != 0) {
+        x->connected = false; /* wrong key: the slave goes to the disconnected state */
+        return err(resp, ERR_ACCESS_LOCKED);
+    }
+    x->protection = (uint8_t)(x->protection & ~RESOURCE_CALPAG);
+    resp[0] = PID_RES;
+    resp[1] = x->protection;
+    return 2u;
+}
+
+static uint8_t cmd_set_mta(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp)
+{
+    if (len < 8u) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    if (cto[3] != 0u) {
+        return err(resp, ERR_OUT_OF_RANGE); /* only address extension 0 */
+    }
+    x->mta = ld_u32(&cto[4]);
+    return ok(resp);
+}
+
+static uint8_t upload_from(fw_xcp_t *x, uint32_t address, uint8_t n, uint8_t *resp)
+{
+    const int where = region(address, n);
+    if (where == REGION_NONE) {
+        return err(resp, ERR_ACCESS_DENIED);
+    }
+    read_block(x, where, address, &resp[1], n);
+    x->mta = address + n;
+    resp[0] = PID_RES;
+    return (uint8_t)(1u + n);
+}
+
+static uint8_t cmd_upload(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp)
+{
+    if (len < 2u) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    if (cto[1] < 1u || cto[1] > FW_XCP_MAX_UPLOAD) {
+        return err(resp, ERR_OUT_OF_RANGE); /* no slave block mode on CAN here */
+    }
+    return upload_from(x, x->mta, cto[1], resp);
+}
+
+static uint8_t cmd_short_upload(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp)
+{
+    if (len < 8u) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    if (cto[1] < 1u || cto[1] > FW_XCP_MAX_UPLOAD) {
+        return err(resp, ERR_OUT_OF_RANGE);
+    }
+    if (cto[3] != 0u) {
+        return err(resp, ERR_OUT_OF_RANGE);
+    }
+    return upload_from(x, ld_u32(&cto[4]), cto[1], resp);
+}
+
+static uint8_t cmd_build_checksum(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp)
+{
+    uint8_t block[FW_CAL_SIZE > FW_CAL_STATUS_SIZE ? FW_CAL_SIZE : FW_CAL_STATUS_SIZE];
+    uint32_t size;
+    int where;
+    if (len < 8u) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    size = ld_u32(&cto[4]);
+    if (size < 1u || size > FW_XCP_MAX_CHECKSUM_BLOCK) {
+        resp[0] = PID_ERR;
+        resp[1] = ERR_OUT_OF_RANGE;
+        resp[2] = 0u;
+        resp[3] = 0u;
+        st_u32(&resp[4], FW_XCP_MAX_CHECKSUM_BLOCK);
+        return 8u;
+    }
+    where = region(x->mta, size);
+    if (where == REGION_NONE) {
+        return err(resp, ERR_ACCESS_DENIED);
+    }
+    read_block(x, where, x->mta, block, size); /* a region holds at most sizeof(block) */
+    x->mta += size;
+    resp[0] = PID_RES;
+    resp[1] = CHECKSUM_XCP_CRC_32;
+    resp[2] = 0u;
+    resp[3] = 0u;
+    st_u32(&resp[4], fw_crc32(block, size, 0u));
+    return 8u;
+}
+
+static uint8_t cmd_download(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp)
+{
+    uint8_t n;
+    int where;
+    if ((x->protection & RESOURCE_CALPAG) != 0u) {
+        return err(resp, ERR_ACCESS_LOCKED);
+    }
+    if (len < 2u) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    n = cto[1];
+    if (n < 1u || n > FW_XCP_MAX_DOWNLOAD) {
+        return err(resp, ERR_OUT_OF_RANGE); /* no master block mode */
+    }
+    if ((uint32_t)len < 2u + n) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    where = region(x->mta, n);
+    if (where == REGION_NONE) {
+        return err(resp, ERR_ACCESS_DENIED);
+    }
+    if (where != REGION_CAL || x->xcp_page != FW_PAGE_WORKING) {
+        return err(resp, ERR_WRITE_PROTECTED);
+    }
+    (void)fw_cal_write_working(x->cal, x->mta - FW_CAL_BASE_ADDR, &cto[2], n);
+    x->mta += n;
+    return ok(resp);
+}
+
+static uint8_t cmd_set_cal_page(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp)
+{
+    uint8_t mode;
+    uint8_t page;
+    if (len < 4u) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    if ((x->protection & RESOURCE_CALPAG) != 0u) {
+        return err(resp, ERR_ACCESS_LOCKED);
+    }
+    mode = cto[1];
+    page = cto[3];
+    if ((mode & SET_CAL_PAGE_ALL) == 0u && cto[2] != SEGMENT) {
+        return err(resp, ERR_SEGMENT_NOT_VALID);
+    }
+    if (page != FW_PAGE_ACTIVE && page != FW_PAGE_WORKING) {
+        return err(resp, ERR_PAGE_NOT_VALID);
+    }
+    if ((mode & (SET_CAL_PAGE_ECU | SET_CAL_PAGE_XCP)) == 0u || (mode & ~0x83u) != 0u) {
+        return err(resp, ERR_MODE_NOT_VALID);
+    }
+    if ((mode & SET_CAL_PAGE_ECU) != 0u && page != FW_PAGE_ACTIVE) {
+        return err(resp, ERR_MODE_NOT_VALID); /* the controller only runs on the active page */
+    }
+    if ((mode & SET_CAL_PAGE_XCP) != 0u) {
+        x->xcp_page = page;
+    }
+    return ok(resp);
+}
+
+static uint8_t cmd_get_cal_page(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp)
+{
+    uint8_t page;
+    if (len < 3u) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    if (cto[2] != SEGMENT) {
+        return err(resp, ERR_SEGMENT_NOT_VALID);
+    }
+    if (cto[1] == SET_CAL_PAGE_ECU) {
+        page = FW_PAGE_ACTIVE;
+    } else if (cto[1] == SET_CAL_PAGE_XCP) {
+        page = x->xcp_page;
+    } else {
+        return err(resp, ERR_MODE_NOT_VALID);
+    }
+    resp[0] = PID_RES;
+    resp[1] = 0u;
+    resp[2] = 0u;
+    resp[3] = page;
+    return 4u;
+}
+
+static uint8_t cmd_copy_cal_page(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp)
+{
+    fw_rejection_t bad;
+    if (len < 5u) {
+        return err(resp, ERR_CMD_SYNTAX);
+    }
+    if ((x->protection & RESOURCE_CALPAG) != 0u) {
+        return err(resp, ERR_ACCESS_LOCKED);
+    }
+    if (cto[1] != SEGMENT || cto[3] != SEGMENT) {
+        return err(resp, ERR_SEGMENT_NOT_VALID);
+    }
+    if (cto[2] == FW_PAGE_ACTIVE && cto[4] == FW_PAGE_WORKING) {
+        fw_cal_reset_working(x->cal);
+        return ok(resp);
+    }
+    if (cto[2] != FW_PAGE_WORKING || cto[4] != FW_PAGE_ACTIVE) {
+        return err(resp, ERR_PAGE_NOT_VALID);
+    }
+    bad = fw_cal_request_commit(x->cal);
+    if (bad.rule != (uint8_t)FW_RULE_NONE) {
+        resp[0] = PID_ERR;
+        resp[1] = ERR_OUT_OF_RANGE;
+        resp[2] = bad.rule;
+        resp[3] = bad.param;
+        return 4u;
+    }
+    return ok(resp);
+}
+
+uint8_t fw_xcp_handle(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t resp[FW_XCP_MAX_CTO])
+{
+    if (len == 0u) {
+        return 0u;
+    }
+    if (!x->connected && cto[0] != CMD_CONNECT) {
+        return 0u;
+    }
+    switch (cto[0]) {
+    case CMD_CONNECT:
+        return cmd_connect(x, cto, len, resp);
+    case CMD_DISCONNECT:
+        x->connected = false;
+        x->has_seed = false;
+        return ok(resp);
+    case CMD_GET_STATUS:
+        return cmd_get_status(x, resp);
+    case CMD_SYNCH:
+        return err(resp, ERR_CMD_SYNCH);
+    case CMD_GET_COMM_MODE_INFO:
+        memset(resp, 0, FW_XCP_MAX_CTO);
+        resp[0] = PID_RES;
+        resp[7] = DRIVER_VERSION;
+        return 8u;
+    case CMD_SET_REQUEST:
+        return cmd_set_request(x, cto, len, resp);
+    case CMD_GET_SEED:
+        return cmd_get_seed(x, cto, len, resp);
+    case CMD_UNLOCK:
+        return cmd_unlock(x, cto, len, resp);
+    case CMD_SET_MTA:
+        return cmd_set_mta(x, cto, len, resp);
+    case CMD_UPLOAD:
+        return cmd_upload(x, cto, len, resp);
+    case CMD_SHORT_UPLOAD:
+        return cmd_short_upload(x, cto, len, resp);
+    case CMD_BUILD_CHECKSUM:
+        return cmd_build_checksum(x, cto, len, resp);
+    case CMD_DOWNLOAD:
+        return cmd_download(x, cto, len, resp);
+    case CMD_SET_CAL_PAGE:
+        return cmd_set_cal_page(x, cto, len, resp);
+    case CMD_GET_CAL_PAGE:
+        return cmd_get_cal_page(x, cto, len, resp);
+    case CMD_GET_PAG_PROCESSOR_INFO:
+        resp[0] = PID_RES;
+        resp[1] = 1u; /* one segment */
+        resp[2] = 0u; /* no freeze mode */
+        return 3u;
+    case CMD_COPY_CAL_PAGE:
+        return cmd_copy_cal_page(x, cto, len, resp);
+    default:
+        return err(resp, ERR_CMD_UNKNOWN);
+    }
+}

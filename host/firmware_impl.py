@@ -1,0 +1,59 @@
+"""Which firmware a bench runs: the Python model (the reference, the default) or its C twin.
+
+One place chooses; the bench (:mod:`host.bench`) and the firmware node process
+(``pneubench firmware``) build the node, its calibration pages, the XCP slave
+over them and the NVM codec through the :class:`Firmware` it returns, so the
+two implementations run on the same bus with the same XCP calibration, NVM
+and timing behaviour.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+IMPLEMENTATIONS = ("python", "c")
+"""``--firmware`` / ``--impl`` choices: firmware_model, or firmware_c through host.firmware_c."""
+
+
+@dataclass(frozen=True)
+class Firmware:
+    """The constructors of one implementation (the model's signatures)."""
+
+    name: str
+    node: Callable[..., Any]
+    """``node(driver, params=..., calibration=...)``: FirmwareNode's."""
+    calibration: Callable[..., Any]
+    """``calibration(active=None, *, fault_flags=0)``: Calibration's."""
+    load_calibration: Callable[[Any], Any]
+    """``load_calibration(nvm_path)``: the pages a firmware boots with from its NVM image."""
+    xcp_slave: Callable[..., Any]
+    """``xcp_slave(calibration, *, locked=True)``: XcpSlave's."""
+    nvm_encode: Callable[[Any], bytes]
+    """The NVM image of a parameter set, as a store writes it."""
+
+
+def get(name: str) -> Firmware:
+    """The implementation called ``name``; ValueError (one line) if unknown or not built here."""
+    if name == "python":
+        from firmware_model import nvm
+        from firmware_model.calibration import Calibration
+        from firmware_model.node import FirmwareNode
+        from firmware_model.xcp_slave import XcpSlave
+        from host.xcp_adapter import load_calibration
+
+        return Firmware("python", FirmwareNode, Calibration, load_calibration, XcpSlave, nvm.encode)
+    if name == "c":
+        from host import firmware_c
+
+        firmware_c.require()
+        return Firmware(
+            "c",
+            firmware_c.CFirmwareNode,
+            firmware_c.CCalibration,
+            firmware_c.load_calibration,
+            firmware_c.CXcpSlave,
+            firmware_c.nvm_encode,
+        )
+    raise ValueError(f"unknown firmware {name!r}; one of {', '.join(IMPLEMENTATIONS)}")
