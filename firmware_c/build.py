@@ -122,6 +122,10 @@ uint32_t fw_host_tick(fw_node_t *n, fw_host_driver_t *d, const uint8_t *rx, uint
 uint32_t fw_host_run(fw_node_t *n, fw_host_driver_t *d, uint8_t *rx, uint32_t rx_count,
                      uint32_t ticks);
 
+int64_t fw_host_ssat(int64_t x, unsigned bits);
+int64_t fw_host_div_round(int64_t a, int64_t b);
+int64_t fw_host_rshift_round(int64_t x, unsigned n);
+
 int32_t fw_cos2_q30(int64_t x_q16);
 void fw_ilc58_init(fw_ilc58_t *s, const fw_params_t *p);
 void fw_ilc58_reset(fw_ilc58_t *s);

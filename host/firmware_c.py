@@ -296,13 +296,9 @@ class CLearning:
     idx = property(lambda self: int(self._c.idx))
     trial_frozen = property(lambda self: self._c.idx >= 0 and not self._c.cur_valid)
 
-    @property
-    def uff(self) -> list[int]:
-        return list(self._ffi.unpack(self._c.uff, len(self._c.uff)))
-
-    @property
-    def ebuf(self) -> list[int]:
-        return list(self._ffi.unpack(self._c.ebuf, len(self._c.ebuf)))
+    def buffers(self) -> tuple[bytes, bytes]:
+        """The stored feedforward (int32 uV) and recorded error (int32 um), as machine bytes."""
+        return bytes(self._ffi.buffer(self._c.uff)), bytes(self._ffi.buffer(self._c.ebuf))
 
 
 class CFirmwareNode:

@@ -3,7 +3,10 @@
 ``tests/golden/golden.json`` was recorded by ``tests/golden/make_golden.py`` on the
 reference path (the pure-Python plant on python-can's ``virtual`` bus); a change meant to
 alter traces rewrites it and says why.  Each case runs both paths: their traces are
-byte-identical and their metrics equal, to each other and to the recorded ones.
+byte-identical and their metrics equal, to each other and to the recorded ones.  The C
+firmware (``--firmware c``, firmware_c/) on the fast path gives the same bytes: the recorded
+traces are the Python model's, so this is the C and the model compared over every shipped
+scenario, XCP gain pushes included.
 """
 
 from __future__ import annotations
@@ -32,3 +35,16 @@ def test_fast_and_reference_paths_give_the_recorded_trace_and_metrics(
     assert fast == reference
     assert fast[1] == want["metrics"]
     assert fast[0] == want["trace_sha256"]
+
+
+@pytest.mark.parametrize(("scenario", "controller"), CASES, ids=[case_name(s, c) for s, c in CASES])
+def test_the_c_firmware_gives_the_recorded_trace_byte_for_byte(
+    tmp_path: Path, scenario: str, controller: str
+) -> None:
+    from c_twin import need_c
+
+    need_c()
+    want = GOLDEN[case_name(scenario, controller)]
+    digest, metrics = run_case(scenario, controller, tmp_path / "c", "fast", firmware="c")
+    assert digest == want["trace_sha256"]
+    assert metrics == want["metrics"]

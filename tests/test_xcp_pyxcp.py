@@ -51,6 +51,21 @@ class LossyBus:
         return getattr(self._bus, name)
 
 
+CASES = [("virtual", "model"), ("inprocess", "model"), ("inprocess", "c-twin")]
+"""(transport, slave): the model's slave on both in-process transports; the model and the C
+firmware's slave at once (tests/c_twin.py: every response and both pages compared)."""
+
+
+@pytest.fixture(params=CASES, ids=[f"{t}-{s}" for t, s in CASES])
+def case(request: pytest.FixtureRequest) -> tuple[str, str]:
+    return request.param
+
+
+@pytest.fixture
+def interface(case: tuple[str, str]) -> str:
+    return case[0]
+
+
 @pytest.fixture
 def channel(interface: str) -> tuple[str, str]:
     """(interface, channel) of a bus of the test's own."""
@@ -58,8 +73,24 @@ def channel(interface: str) -> tuple[str, str]:
 
 
 @pytest.fixture
-def cal() -> Calibration:
-    return Calibration()
+def cal(case: tuple[str, str]) -> Iterator[Calibration]:
+    if case[1] == "model":
+        yield Calibration()
+        return
+    from c_twin import TwinCalibration
+
+    twin = TwinCalibration()
+    yield twin  # type: ignore[misc]
+    assert twin.mismatches == []
+
+
+def slave_of(cal: Calibration, *, locked: bool = True) -> XcpSlave:
+    """The model's slave over a Calibration, the model's and the C's over a TwinCalibration."""
+    if isinstance(cal, Calibration):
+        return XcpSlave(cal, locked=locked)
+    from c_twin import TwinSlave
+
+    return TwinSlave(cal, locked=locked)  # type: ignore[return-value]
 
 
 @pytest.fixture
@@ -75,7 +106,7 @@ def start(
     bus: can.BusABC = can.Bus(interface=channel[0], channel=channel[1])
     if drop is not None:
         bus = LossyBus(bus, drop)  # type: ignore[assignment]
-    adapter = XcpAdapter(XcpSlave(cal, locked=locked), bus)
+    adapter = XcpAdapter(slave_of(cal, locked=locked), bus)
     adapter.start()
     return adapter
 
@@ -241,14 +272,15 @@ def test_realtime_push_waits_for_a_ticking_firmware(slave, host_bus, cal) -> Non
 
     pending = threading.Event()
     stop = threading.Event()
-    original = cal.request_commit
+    hooked = getattr(cal, "py", cal)  # the pages the slave calls (the model's, in a twin)
+    original = hooked.request_commit
 
     def request_commit():  # noqa: ANN202
         res = original()
         pending.set()
         return res
 
-    cal.request_commit = request_commit  # type: ignore[method-assign]
+    hooked.request_commit = request_commit  # type: ignore[method-assign]
 
     def firmware() -> None:
         while not stop.is_set():
@@ -278,7 +310,7 @@ def test_store_writes_the_nvm_file(cal, channel, host_bus, tmp_path) -> None:
 
     path = tmp_path / "cal.nvm"
     adapter = XcpAdapter(
-        XcpSlave(cal), can.Bus(interface=channel[0], channel=channel[1]), nvm_path=path
+        slave_of(cal), can.Bus(interface=channel[0], channel=channel[1]), nvm_path=path
     )
     adapter.start()
     try:

@@ -10,8 +10,22 @@ import pytest
 from firmware_model import xcp_slave as xs
 from firmware_model.calibration import Calibration, CommitState, Rule, StoreState, param_index
 from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE, PARAM_BY_NAME, pack_image
+from firmware_model.xcp_slave import XcpSlave
 
 Q16 = 1 << 16
+
+
+@pytest.fixture(autouse=True, params=["model", "c-twin"])
+def _implementation(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every sequence below on the model alone, and on the model and the C firmware's slave
+    at once (tests/c_twin.py: each response and both pages compared after every command)."""
+    if request.param == "c-twin":
+        from c_twin import TwinCalibration, TwinSlave
+
+        monkeypatch.setitem(globals(), "XcpSlave", TwinSlave)
+        monkeypatch.setitem(globals(), "Calibration", TwinCalibration)
+
+
 OK = bytes([0xFF])
 
 
@@ -34,13 +48,13 @@ def download(data: bytes) -> bytes:
 COPY_COMMIT = bytes([0xE4, 0, 1, 0, 0])
 
 
-def connected(locked: bool = False) -> xs.XcpSlave:
-    s = xs.XcpSlave(Calibration(), locked=locked)
+def connected(locked: bool = False) -> XcpSlave:
+    s = XcpSlave(Calibration(), locked=locked)
     assert s.handle(b"\xff\x00")[0] == 0xFF
     return s
 
 
-def unlock(s: xs.XcpSlave) -> None:
+def unlock(s: XcpSlave) -> None:
     seed_res = s.handle(bytes([0xF8, 0, xs.RESOURCE_CALPAG]))
     assert seed_res[:2] == bytes([0xFF, 4])
     key = xs.compute_key(seed_res[2:6])
@@ -48,13 +62,13 @@ def unlock(s: xs.XcpSlave) -> None:
 
 
 def test_silent_until_connect() -> None:
-    s = xs.XcpSlave(Calibration())
+    s = XcpSlave(Calibration())
     assert s.handle(bytes([0xFD])) is None
     assert s.handle(short_upload(4, CAL_BASE_ADDR)) is None
 
 
 def test_connect_response_layout() -> None:
-    s = xs.XcpSlave(Calibration())
+    s = XcpSlave(Calibration())
     res = s.handle(b"\xff\x00")
     assert res == bytes([0xFF, 0x01, 0x80, 8, 8, 0, 1, 1])  # CAL/PAG, Intel, byte AG, 8/8
 
@@ -247,4 +261,4 @@ def test_set_request_store_cal_is_shown_in_get_status() -> None:
 
 def test_seed_state_must_be_nonzero() -> None:
     with pytest.raises(ValueError):
-        xs.XcpSlave(Calibration(), seed_state=0)
+        XcpSlave(Calibration(), seed_state=0)

@@ -7,6 +7,7 @@
 #include <string.h>
 
 #include "fw_e2e.h"
+#include "fw_fixedpoint.h"
 
 static bool host_receive(void *ctx, fw_can_frame_t *frame)
 {
@@ -18,7 +19,7 @@ static bool host_receive(void *ctx, fw_can_frame_t *frame)
     rec = &d->rx[d->rx_next * FW_HOST_FRAME_BYTES];
     d->rx_next++;
     frame->id = (uint16_t)((uint16_t)rec[0] | (uint16_t)((uint16_t)rec[1] << 8));
-    frame->len = (rec[2] <= FW_CAN_MAX_DLEN) ? rec[2] : (uint8_t)FW_CAN_MAX_DLEN;
+    frame->len = rec[2]; /* as received: a longer (CAN FD) payload fails the length check */
     memcpy(frame->data, &rec[3], FW_CAN_MAX_DLEN);
     return true;
 }
@@ -80,4 +81,19 @@ uint32_t fw_host_run(fw_node_t *n, fw_host_driver_t *d, uint8_t *rx, uint32_t rx
         }
     }
     return sum;
+}
+
+int64_t fw_host_ssat(int64_t x, unsigned bits)
+{
+    return fw_ssat(x, bits);
+}
+
+int64_t fw_host_div_round(int64_t a, int64_t b)
+{
+    return fw_div_round(a, b);
+}
+
+int64_t fw_host_rshift_round(int64_t x, unsigned n)
+{
+    return fw_rshift_round(x, n);
 }

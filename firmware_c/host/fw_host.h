@@ -42,4 +42,9 @@ uint32_t fw_host_tick(fw_node_t *n, fw_host_driver_t *d, const uint8_t *rx, uint
 uint32_t fw_host_run(fw_node_t *n, fw_host_driver_t *d, uint8_t *rx, uint32_t rx_count,
                      uint32_t ticks);
 
+/* The fixed-point primitives (static inline in fw_fixedpoint.h), callable from the tests. */
+int64_t fw_host_ssat(int64_t x, unsigned bits);
+int64_t fw_host_div_round(int64_t a, int64_t b);
+int64_t fw_host_rshift_round(int64_t x, unsigned n);
+
 #endif /* FW_HOST_H */

@@ -18,7 +18,11 @@
 
 #define FW_CAN_MAX_DLEN (8u)
 
-/** One classic CAN data frame: 11-bit identifier and 0..8 payload bytes. */
+/**
+ * One CAN data frame: 11-bit identifier and its payload. `len` is the received length;
+ * a driver that can receive longer (CAN FD) payloads reports their length and the first
+ * 8 bytes, and the node refuses them on the length check before it reads a byte.
+ */
 typedef struct {
     uint16_t id;
     uint8_t len;

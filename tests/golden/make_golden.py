@@ -53,13 +53,13 @@ zero-copy ``inprocess`` bus)."""
 
 
 def run_case(
-    scenario: str, controller: str, out: Path, path: str = "reference"
+    scenario: str, controller: str, out: Path, path: str = "reference", firmware: str = "python"
 ) -> tuple[str, dict]:
     from host.bench import BenchOptions, reference_path, run
     from host.scenario import load
 
     sc = load(scenario).replace(controller=controller)
-    opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled")
+    opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled", firmware=firmware)
     res = run(reference_path(opts) if path == "reference" else opts)
     assert res.trace_path is not None
     digest = hashlib.sha256(res.trace_path.read_bytes()).hexdigest()
