@@ -48,7 +48,8 @@ class OptionalBuildExt(build_ext):
             path = root / "firmware_c" / NOTE
             if text is None:
                 path.unlink(missing_ok=True)
-            elif path.parent.is_dir():
+            else:
+                path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_text(text + "\n")
 
 

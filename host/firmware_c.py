@@ -107,7 +107,7 @@ def require() -> Any:
     """The compiled module; ValueError (one line, why) when the C firmware is unavailable."""
     mod = _load()
     if mod is None:
-        raise ValueError(f"--firmware c: {_reason}")
+        raise ValueError(f"C firmware unavailable: {_reason}")
     return mod
 
 

@@ -224,7 +224,7 @@ def run_processes(
 
             # scenario time 0 on the 10 ms grid, far enough ahead for every node to start
             epoch = _grid(time.time() + popts.startup_s)
-            fw_args = ["--trigger", popts.trigger]
+            fw_args = ["--trigger", popts.trigger, "--impl", opts.firmware]
             fw_args += (
                 ["--nvm", str(opts.nvm_path)]
                 if opts.nvm_path is not None

@@ -378,3 +378,28 @@ def test_metrics_of_a_process_run_follow_the_schema(tracking_run: Path) -> None:
     from test_metrics_schema import validate
 
     validate(metrics_of(tracking_run))
+
+
+def test_the_c_firmware_across_processes_keeps_within_2mm_and_takes_xcp_pushes(
+    tmp_path: Path,
+) -> None:
+    """``--firmware c`` in its own process (``pneubench firmware --impl c``) on the wall clock:
+    the same loop within +-2 mm as the model, one push applied and one refused over XCP."""
+    from c_twin import need_c
+    from procutil import ROOT
+
+    need_c()
+    out = tmp_path / "c-firmware"
+    scenario = str(ROOT / "tests" / "golden" / "gain-change.toml")
+    r = run_cli("run", "--processes", "--firmware", "c", "--scenario", scenario, "--out", str(out))
+    assert r.returncode == 0, r.stderr  # the scenario expects no clean run: it refuses a push
+    m = metrics_of(out)
+    fw = m["nodes"]["firmware"]
+    assert fw["implementation"] == "c" and fw["xcp_frames_in"] > 0
+    assert m["tracking_within_2mm"] is True, (m["steps"], fw)
+    assert fw["state"] == "RUN"
+    safe = [e for e in m["events"] if e["kind"] == "safe_entry"]
+    assert len(safe) == fw["timeouts"] == m["nodes"]["host"]["rearms"]
+    applied, refused = m["gain_changes"]
+    assert applied["applied"] is True
+    assert refused["applied"] is False and "saturation bound" in refused["rejected"]

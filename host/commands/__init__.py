@@ -19,6 +19,7 @@ COMMANDS: tuple[str, ...] = (
     "report",
     "plant",
     "firmware",
+    "firmware-c",
     "host",
     "log",
     "bus-server",

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.firmware_impl import IMPLEMENTATIONS
 from host.nodes.firmware import FRAME_WATCHDOG_PHASE_S, TIMER_PHASE_S, TRIGGERS
 
 
@@ -20,7 +21,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         epilog=(
             "examples:\n"
             "  pneubench firmware --scenario paper-tracking -i remote -c ws://127.0.0.1:54701/\n"
-            "  pneubench firmware --nvm fw.nvm --trigger frame -i socketcan -c vcan0"
+            "  pneubench firmware --nvm fw.nvm --trigger frame -i socketcan -c vcan0\n"
+            "  pneubench firmware --impl c --scenario paper-tracking -i remote -c ws://127.0.0.1:54701/"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -55,6 +57,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "the target of `gains set --store`",
     )
     p.add_argument("--no-xcp", action="store_true", help="do not answer XCP")
+    p.add_argument(
+        "--impl",
+        choices=IMPLEMENTATIONS,
+        default="python",
+        help="the firmware's code: the Python model (default) or its C twin (firmware_c/, "
+        "compiled at install), with the same XCP, NVM and timing",
+    )
     from host.nodes.cli import add_node_options
 
     add_node_options(p, phase_ms=None, epoch=False)
@@ -62,15 +71,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_firmware(args: argparse.Namespace) -> int:
-    from firmware_model.calibration import Calibration
-    from firmware_model.node import FirmwareNode
-    from firmware_model.xcp_slave import XcpSlave
+    from host import firmware_impl
     from host.nodes.cli import end_of, run_node
     from host.nodes.firmware import FirmwareProgram, QueuedDriver
     from host.realtime import GridClock
     from host.scenario import initial_params, load, scenario_hash
-    from host.xcp_adapter import XcpAdapter, load_calibration
+    from host.xcp_adapter import XcpAdapter
 
+    fw = firmware_impl.get(args.impl)
     if args.nvm is not None and args.scenario is not None:
         raise ValueError(
             "--nvm boots the firmware from its NVM image; --scenario's [gains] "
@@ -78,10 +86,10 @@ def _do_firmware(args: argparse.Namespace) -> int:
         )
     own_hash = None
     if args.nvm is not None:
-        cal = load_calibration(args.nvm)
+        cal = fw.load_calibration(args.nvm)
     else:
         sc = load(args.scenario) if args.scenario else None
-        cal = Calibration(initial_params(sc) if sc is not None else None)
+        cal = fw.calibration(initial_params(sc) if sc is not None else None)
         own_hash = scenario_hash(sc) if sc is not None else None
     phase_ms = args.phase_ms
     if phase_ms is None:
@@ -90,11 +98,17 @@ def _do_firmware(args: argparse.Namespace) -> int:
 
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
         driver = QueuedDriver(bus)
-        node = FirmwareNode(driver, params=cal.active(), calibration=cal)
+        node = fw.node(driver, params=cal.active(), calibration=cal)
         xcp = (
             None
             if args.no_xcp
-            else XcpAdapter(XcpSlave(cal), bus, nvm_path=args.nvm, filter_bus=False)
+            else XcpAdapter(
+                fw.xcp_slave(cal),
+                bus,
+                nvm_path=args.nvm,
+                encode=fw.nvm_encode,
+                filter_bus=False,
+            )
         )
         return FirmwareProgram(
             bus,
