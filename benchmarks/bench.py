@@ -12,6 +12,9 @@ run, ``--repeat`` rounds interleaved, medians:
 - **bare compiled plant**: the same, compiled;
 - **firmware alone**: ``FirmwareNode.tick`` on an in-memory driver, fed the
   run's own SETPOINT and PLANT_FEEDBACK frames;
+- **fast run, C firmware** and **C firmware alone**: the same two with the C
+  firmware (``--firmware c``, host.firmware_c.CFirmwareNode), side by side with
+  the Python firmware's (issue 17), when the C is built here;
 - **where a fast tick goes**: one more fast run with timers around the
   plant's step, the firmware's tick and the firmware's CAN driver calls
   (bus work, counted as overhead): plant, firmware, and everything else (bus,
@@ -79,8 +82,8 @@ def timed(f: Callable[[], Any]) -> tuple[float, float, Any]:
     return time.perf_counter() - t0, load_average(), result
 
 
-def bench_run(sc: Scenario, out: Path, *, reference: bool) -> Any:
-    opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled")
+def bench_run(sc: Scenario, out: Path, *, reference: bool, firmware: str = "python") -> Any:
+    opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled", firmware=firmware)
     return run(reference_path(opts) if reference else opts)
 
 
@@ -102,9 +105,9 @@ def firmware_inputs(records: list[Record]) -> list[list[CanFrame]]:
     return [ticks[k] for k in sorted(ticks)]
 
 
-def firmware_alone(sc: Scenario, inputs: list[list[CanFrame]]) -> float:
+def firmware_alone(sc: Scenario, inputs: list[list[CanFrame]], make: Any = FirmwareNode) -> float:
     drv = MemoryDriver()
-    node = FirmwareNode(drv, params=initial_params(sc))
+    node = make(drv, params=initial_params(sc))
     tick = node.tick
     t0 = time.perf_counter()
     for frames in inputs:
@@ -170,9 +173,13 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
 
+    from host import firmware_c
+
+    with_c = firmware_c.available()
     sc = load(SCENARIO)
     n = sc.n_ticks
-    walls: dict[str, list[float]] = {k: [] for k in ("fast", "reference", "pure", "compiled", "fw")}
+    keys = ("fast", "reference", "pure", "compiled", "fw") + (("fast_c", "fw_c") if with_c else ())
+    walls: dict[str, list[float]] = {k: [] for k in keys}
     loads: dict[str, list[float]] = {k: [] for k in walls}
     with tempfile.TemporaryDirectory() as tmp_dir:
         tmp = Path(tmp_dir)
@@ -182,16 +189,22 @@ def main() -> None:
         series = metrics.decode(records)
         voltages = [0.0 if v != v else v for v in series.valve_v][:-1]
         inputs = firmware_inputs(records)
+        rounds: list[tuple[str, Callable[..., Any]]] = [
+            ("fast", lambda i: bench_run(sc, tmp / f"fast{i}", reference=False)),
+            ("reference", lambda i: bench_run(sc, tmp / f"ref{i}", reference=True)),
+            ("pure", lambda i: bare_plant(sc, voltages, "pure")),
+            ("compiled", lambda i: bare_plant(sc, voltages, "compiled")),
+            ("fw", lambda i: firmware_alone(sc, inputs)),
+        ]
+        if with_c:
+            rounds += [
+                ("fast_c", lambda i: bench_run(sc, tmp / f"c{i}", reference=False, firmware="c")),
+                ("fw_c", lambda i: firmware_alone(sc, inputs, firmware_c.CFirmwareNode)),
+            ]
         for i in range(args.repeat):
-            for key, f in (
-                ("fast", lambda i=i: bench_run(sc, tmp / f"fast{i}", reference=False)),
-                ("reference", lambda i=i: bench_run(sc, tmp / f"ref{i}", reference=True)),
-                ("pure", lambda: bare_plant(sc, voltages, "pure")),
-                ("compiled", lambda: bare_plant(sc, voltages, "compiled")),
-                ("fw", lambda: firmware_alone(sc, inputs)),
-            ):
-                wall, load_avg, result = timed(f)
-                walls[key].append(result if key in ("pure", "compiled", "fw") else wall)
+            for key, f in rounds:
+                wall, load_avg, result = timed(lambda f=f, i=i: f(i))
+                walls[key].append(result if key in ("pure", "compiled", "fw", "fw_c") else wall)
                 loads[key].append(load_avg)
         with _Timers() as timers:
             wall, load_inst, res = timed(lambda: bench_run(sc, tmp / "timed", reference=False))
@@ -209,6 +222,9 @@ def main() -> None:
         "compiled": statistics.median(walls["compiled"]) / len(voltages) * 1e6,
         "fw": statistics.median(walls["fw"]) / len(inputs) * 1e6,
     }
+    if with_c:
+        per_tick["fast_c"] = statistics.median(walls["fast_c"]) / n * 1e6
+        per_tick["fw_c"] = statistics.median(walls["fw_c"]) / len(inputs) * 1e6
     load_med = {k: statistics.median(v) for k, v in loads.items()}
     labels = {
         "fast": "fast run (whole run() call)",
@@ -216,7 +232,10 @@ def main() -> None:
         "pure": "bare pure-Python plant",
         "compiled": "bare compiled plant",
         "fw": "firmware alone",
+        "fast_c": "fast run, C firmware",
+        "fw_c": "C firmware alone (binding)",
     }
+    labels = {k: v for k, v in labels.items() if k in per_tick}
     tick_us = loop_s / n * 1e6
     plant_us = timers.plant / n / 1e3
     fw_us = (timers.firmware - timers.driver) / n / 1e3
@@ -235,6 +254,14 @@ def main() -> None:
     print(
         f"  reference run / fast run                {per_tick['reference'] / per_tick['fast']:8.2f}"
     )
+    if with_c:
+        print(
+            f"  fast run: Python firmware / C firmware  "
+            f"{per_tick['fast'] / per_tick['fast_c']:8.2f}\n"
+            f"  firmware alone: Python / C (binding)    {per_tick['fw'] / per_tick['fw_c']:8.2f}"
+        )
+    else:
+        print(f"  C firmware: not measured ({firmware_c.unavailable_reason()})")
     verdict = "met" if speed >= SPEED_GOAL else "NOT met"
     print(
         f"\ngoal: fast run >= {SPEED_GOAL:g}x faster than the bare pure-Python plant: "

@@ -4,7 +4,13 @@ Prints, per law, the median cost of one step of the fixed-point law (firmware_mo
 and of the float reference (host.float_laws) on the same error sequence, and their
 ratio (goal <= 2).  Then the whole node tick (drain two frames, validate and decode
 them, state machine, control step, encode and send two frames) beside a float
-"node" doing the same work with the float law and cantools-free float decode.
+"node" doing the same work with the float law and cantools-free float decode, and
+beside the C firmware's node tick (firmware_c, issue 17's goal: at least 10x faster
+than the Python node's), measured two ways in the same run: the C tick alone (a loop
+in C, ``fw_host_run``: the frames' counters and CRCs renewed each tick, no Python in
+the loop), and through the bench's binding (host.firmware_c.CFirmwareNode on the
+same in-memory driver and frames as the Python node: the frames cross into C and
+back each tick).  The load average is printed with the figures.
 Writes the figures as JSON with --json PATH.
 
     python benchmarks/firmware.py [--repeat 15] [--steps 2000] [--json out.json]
@@ -13,8 +19,10 @@ Writes the figures as JSON with --json PATH.
 from __future__ import annotations
 
 import argparse
+import os
 import random
 import statistics
+import struct
 import sys
 import time
 from pathlib import Path
@@ -34,6 +42,9 @@ from host.float_laws import (  # noqa: E402
     FloatTsObserver,
 )
 from host.jsonfile import write_json  # noqa: E402
+
+C_SPEED_GOAL = 10.0
+"""Issue 17: the C node tick at least this many times faster than the Python node tick."""
 
 
 def _per_step_ns(fn, n: int, repeat: int) -> float:  # noqa: ANN001
@@ -142,10 +153,43 @@ def _frames(steps: int) -> list[tuple[CanFrame, CanFrame]]:
     return out
 
 
+def _c_makers() -> list[tuple[str, object]]:
+    from host import firmware_c
+
+    return [("c_binding_ns", firmware_c.CFirmwareNode)] if firmware_c.available() else []
+
+
+def bench_c_tick_alone(steps: int, repeat: int) -> float | None:
+    """Median ns of one C node tick in a C loop (fw_host_run), or None without the C build."""
+    from host import firmware_c
+
+    if not firmware_c.available():
+        return None
+    mod = firmware_c.require()
+    ffi, lib = mod.ffi, mod.lib
+    sp, fb = _frames(1)[0]
+    rec = b"".join(
+        struct.pack("<HB8s", f.can_id, len(f.data), f.data) for f in (sp, fb)
+    )  # the packed records of firmware_c/host/fw_host.h
+    samples = []
+    for _ in range(repeat):
+        node = ffi.new("fw_node_t *")
+        host = ffi.new("fw_host_driver_t *")
+        lib.fw_host_driver_init(host)
+        lib.fw_node_init(node, ffi.addressof(host, "driver"), ffi.NULL, ffi.NULL)
+        rx = ffi.new("uint8_t[]", rec)
+        t0 = time.perf_counter_ns()
+        lib.fw_host_run(node, host, rx, 2, steps)
+        samples.append((time.perf_counter_ns() - t0) / steps)
+        assert node.state == 2  # RUN: the law ran every tick
+    return statistics.median(samples)
+
+
 def bench_tick(steps: int, repeat: int) -> dict[str, float]:
     frames = _frames(steps)
     res = {}
-    for name, make in [("fixed_ns", FirmwareNode), ("float_ns", _FloatNode)]:
+    makers = [("fixed_ns", FirmwareNode), ("float_ns", _FloatNode), *_c_makers()]
+    for name, make in makers:
         samples = []
         for _ in range(repeat):
             drv = MemoryDriver()
@@ -161,6 +205,11 @@ def bench_tick(steps: int, repeat: int) -> dict[str, float]:
             samples.append((time.perf_counter_ns() - t0) / steps)
         res[name] = statistics.median(samples)
     res["ratio"] = res["fixed_ns"] / res["float_ns"]
+    c_alone = bench_c_tick_alone(steps, repeat)
+    if c_alone is not None:
+        res["c_alone_ns"] = c_alone
+        res["python_over_c_alone"] = res["fixed_ns"] / c_alone
+        res["python_over_c_binding"] = res["fixed_ns"] / res["c_binding_ns"]
     return res
 
 
@@ -182,8 +231,36 @@ def main(argv: list[str] | None = None) -> int:
         f"{'node tick':14s} {tick['fixed_ns'] / 1e3:9.3f} {tick['float_ns'] / 1e3:9.3f} "
         f"{tick['ratio']:6.2f}"
     )
+    load = os.getloadavg()
+    if "c_alone_ns" in tick:
+        ratio = tick["python_over_c_alone"]
+        print(
+            f"\nnode tick, Python model {tick['fixed_ns'] / 1e3:.3f} us; C firmware "
+            f"{tick['c_alone_ns'] / 1e3:.3f} us alone (a loop in C), "
+            f"{tick['c_binding_ns'] / 1e3:.3f} us through the binding"
+        )
+        print(
+            f"goal: the C node tick >= {C_SPEED_GOAL:g}x faster than the Python node tick: "
+            f"{ratio:.1f}x, {'met' if ratio >= C_SPEED_GOAL else 'NOT met'} "
+            f"(through the binding, frames crossing each tick: "
+            f"{tick['python_over_c_binding']:.1f}x)"
+        )
+    else:
+        from host import firmware_c
+
+        print(f"\nC firmware: not measured ({firmware_c.unavailable_reason()})")
+    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     if a.json:
-        write_json(a.json, {"laws": laws, "node_tick": tick, "repeat": a.repeat, "steps": a.steps})
+        write_json(
+            a.json,
+            {
+                "laws": laws,
+                "node_tick": tick,
+                "repeat": a.repeat,
+                "steps": a.steps,
+                "load_average": list(load),
+            },
+        )
     return 0
 
 

@@ -44,6 +44,7 @@ from firmware_model.params import CAL_SIZE, PARAMS, Params, pack_image, unpack_i
 
 _FRAME = struct.Struct("<HB8s")
 """One packed frame record of firmware_c/host/fw_host.h: id, length, 8 data bytes."""
+_FRAME_SIZE = _FRAME.size
 
 _NVM_REASONS = {
     0: "ok",
@@ -349,10 +350,11 @@ class CFirmwareNode:
         """One 100 Hz period: the driver's frames in, the C's tick, its frames out."""
         frames = self.driver.receive()
         pack = _FRAME.pack
-        rx = b"".join([pack(f.can_id, min(len(f.data), 255), bytes(f.data)) for f in frames])
+        # a CAN payload is at most 64 bytes: its length fits the record's length byte
+        rx = b"".join([pack(f.can_id, len(f.data), f.data) for f in frames])
         with self.lock:
             n_tx = self._lib.fw_host_tick(self.c, self._host, rx, len(frames))
-            tx = self._tx_buf[: n_tx * _FRAME.size]
+            tx = self._tx_buf[: n_tx * _FRAME_SIZE]
         send = self.driver.send
         for can_id, length, data in _FRAME.iter_unpack(tx):
             if not send(CanFrame(can_id, data[:length])):

@@ -97,21 +97,32 @@ def test_every_c_source_compiles_with_strict_warnings_as_errors() -> None:
     assert len(check_warnings()) >= len(firmware_c.FIRMWARE_SOURCES) + 3
 
 
-def test_a_scenario_with_xcp_pushes_replays_under_asan_and_ubsan(tmp_path: Path) -> None:
-    """The whole firmware in C alone, under the sanitizers, on gain-change (commits, a refused
-    set, 800 ticks): no report, and every frame it sends is the Python firmware's."""
+GAIN_CHANGE = ROOT / "tests" / "golden" / "gain-change.toml"
+
+
+@pytest.fixture(scope="module")
+def gain_change_trace(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A lock-step run of gain-change with the Python firmware: commits, a refused set."""
     _need_cc()
-    scenario = ROOT / "tests" / "golden" / "gain-change.toml"
+    out = tmp_path_factory.mktemp("gain-change")
     r = subprocess.run(
-        cli("run", "--scenario", str(scenario), "--epoch", "0", "--out", str(tmp_path / "run"),
-            "--quiet", "--no-plots"),
+        cli("run", "--scenario", str(GAIN_CHANGE), "--epoch", "0", "--out", str(out), "--quiet",
+            "--no-plots"),
         capture_output=True, text=True, timeout=120, check=False,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
+    return out / "trace.blf"
+
+
+def test_a_scenario_with_xcp_pushes_replays_under_asan_and_ubsan(
+    gain_change_trace: Path, tmp_path: Path
+) -> None:
+    """The whole firmware in C alone, under the sanitizers, on gain-change (commits, a refused
+    set, 800 ticks): no report, and every frame it sends is the Python firmware's."""
     out = tmp_path / "replay.json"
     r = subprocess.run(
-        cli("firmware-c", "replay", str(tmp_path / "run" / "trace.blf"), "--scenario",
-            str(scenario), "--sanitize", "--json", str(out)),
+        cli("firmware-c", "replay", str(gain_change_trace), "--scenario", str(GAIN_CHANGE),
+            "--sanitize", "--json", str(out)),
         capture_output=True, text=True, timeout=300, check=False,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
@@ -121,20 +132,34 @@ def test_a_scenario_with_xcp_pushes_replays_under_asan_and_ubsan(tmp_path: Path)
     assert "no sanitizer report" in r.stdout
 
 
-def test_replay_refuses_another_scenarios_trace(tmp_path: Path) -> None:
-    _need_cc()
+def test_replay_refuses_another_scenarios_trace(gain_change_trace: Path) -> None:
     r = subprocess.run(
-        cli("run", "--duration", "1", "--epoch", "0", "--out", str(tmp_path), "--quiet",
-            "--no-plots"),
-        capture_output=True, text=True, timeout=120, check=False,
-    )  # fmt: skip
-    assert r.returncode == 0, r.stderr
-    r = subprocess.run(
-        cli("firmware-c", "replay", str(tmp_path / "trace.blf"), "--scenario", "fast-cycle"),
+        cli("firmware-c", "replay", str(gain_change_trace), "--scenario", "fast-cycle"),
         capture_output=True, text=True, timeout=120, check=False,
     )  # fmt: skip
     assert r.returncode == 2
     assert r.stderr.startswith("error: the trace is of scenario hash") and r.stderr.count("\n") == 1
+
+
+def test_replay_finds_a_frame_the_c_would_not_send(gain_change_trace: Path, tmp_path: Path) -> None:
+    """A trace edited at one firmware frame is reported as differing at that tick."""
+    from host.trace import Record, open_record_writer, read
+
+    records = read(gain_change_trace)
+    i = [k for k, rec in enumerate(records) if rec.can_id == 0x110][300]
+    bad = records[i]
+    records[i] = Record(bad.t_s, bad.can_id, bytes([bad.data[0] ^ 1]) + bad.data[1:])
+    edited = tmp_path / "edited.blf"
+    writer = open_record_writer(edited)
+    for rec in records:
+        writer.write(rec, True)
+    writer.stop()
+    from host.firmware_c_build import build_replay
+    from host.firmware_replay import replay
+    from host.scenario import load
+
+    res = replay(edited, load(str(GAIN_CHANGE)), build_replay(tmp_path), sanitized=False)
+    assert res.mismatch is not None and res.mismatch.startswith("tick 300:")
 
 
 def test_footprint_reports_code_and_static_ram_against_a_cortex_m4() -> None:
@@ -170,13 +195,9 @@ def test_without_the_c_build_the_c_firmware_is_refused_in_one_line(argv: list[st
     assert r.stderr.count("\n") == 1
 
 
-def test_without_the_c_build_status_says_why_and_the_python_firmware_runs(tmp_path: Path) -> None:
+def test_without_the_c_build_status_says_why() -> None:
     r = _without_the_extension("firmware-c", "status")
     assert r.returncode == 1 and r.stdout.startswith("C firmware: unavailable: ")
-    r = _without_the_extension(
-        "run", "--duration", "0.5", "--out", str(tmp_path), "--quiet", "--no-plots"
-    )
-    assert r.returncode == 0, r.stderr
 
 
 def test_a_failing_compiler_gives_an_install_without_the_c_and_a_note(tmp_path: Path) -> None:

@@ -113,12 +113,14 @@ def _replay(args: argparse.Namespace) -> int:
     import tempfile
 
     from host.firmware_c_build import build_replay
-    from host.firmware_replay import replay
-    from host.scenario import load
+    from host.firmware_replay import check_experiment, replay
+    from host.scenario import load, scenario_hash
+    from host.trace import read
 
     sc = load(args.scenario)
     if args.controller:
         sc = sc.replace(controller=args.controller)
+    check_experiment(read(args.trace), scenario_hash(sc))  # before the compiler runs
     with tempfile.TemporaryDirectory() as tmp:
         harness = build_replay(Path(tmp), sanitize=args.sanitize)
         res = replay(args.trace, sc, harness, sanitized=args.sanitize)
