@@ -41,9 +41,16 @@ from host.jsonfile import write_json  # noqa: E402
 def bit_exact(steps: int, chunk: int, seed: int) -> dict[str, object]:
     from c_twin import NodeTwin, RandomBench, random_valid_params
 
+    from firmware_model.node import REJECT_REASONS, STATE_NAMES
+
     master = random.Random(seed)
     done = 0
     chunks = 0
+    seen: dict[str, int] = {f"rejected_{r}": 0 for r in REJECT_REASONS}
+    seen.update({"safe_entries": 0, "commits_requested": 0, "commits_applied": 0,
+                 "trial_updates": 0, "trials_frozen": 0, "timing_frames": 0})  # fmt: skip
+    states = dict.fromkeys(STATE_NAMES, 0)
+    laws = dict.fromkeys(range(5), 0)
     t0 = time.perf_counter()
     with Progress(transient=True) as bar:
         task = bar.add_task("C vs model, random ticks", total=steps)
@@ -53,8 +60,13 @@ def bit_exact(steps: int, chunk: int, seed: int) -> dict[str, object]:
             rng = random.Random(chunk_seed)
             fault = rng.choice([0.0, 0.01, 0.03, 0.1, 0.3])
             twin = NodeTwin(random_valid_params(rng), timing=rng.choice([None, False, True]))
+            bench = RandomBench(rng, fault_rate=fault)
             try:
-                RandomBench(rng, fault_rate=fault).run(twin, n)
+                for _ in range(n):
+                    bench.run(twin, 1)
+                    states[STATE_NAMES[twin.py.state]] += 1
+                    if twin.py.state == 2:
+                        laws[twin.py.active_controller] += 1
             except AssertionError as exc:
                 return {
                     "steps": done + twin.ticks,
@@ -64,10 +76,24 @@ def bit_exact(steps: int, chunk: int, seed: int) -> dict[str, object]:
                 }
             done += n
             chunks += 1
+            node, status = twin.py, twin.py_cal.status_image()
+            for r, count in zip(REJECT_REASONS, node.rejections, strict=True):
+                seen[f"rejected_{r}"] += count
+            seen["safe_entries"] += node.timeout_count
+            seen["commits_applied"] += int.from_bytes(status[4:6], "little")
+            seen["commits_requested"] += int.from_bytes(status[6:8], "little")
+            seen["trial_updates"] += node.lilc.updates
+            seen["trials_frozen"] += node.lilc.frozen
+            seen["timing_frames"] += bench.timing_frames
             bar.update(task, completed=done)
     return {
         "steps": done,
         "chunks": chunks,
+        "exercised": {
+            **seen,
+            "ticks_by_state": states,
+            "run_ticks_by_controller": {str(k): v for k, v in laws.items()},
+        },  # fmt: skip
         "identical": True,
         "first_difference": None,
         "wall_s": time.perf_counter() - t0,
@@ -118,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
         f"random node ticks, C firmware vs Python model: {exact['steps']:,} compared in "
         f"{exact['wall_s']:.0f} s: {verdict}  (load {load[0]:.2f})"
     )
+    if exact["identical"]:
+        print(f"  what the traffic exercised: {exact['exercised']}")
     scenarios = [] if a.no_sanitize else sanitized_scenarios()
     for s in scenarios:
         ok = s["identical"] and s["sanitizer_report"] is None

@@ -156,29 +156,38 @@ def _protected(frame_id: int, payload: bytes, counter: int) -> bytes:
 
 
 class RandomBench:
-    """Seeded lock-step traffic with faults for a :class:`NodeTwin` (one frame list per tick)."""
+    """Seeded lock-step traffic with faults for a :class:`NodeTwin` (one frame list per tick).
 
-    def __init__(self, rng: random.Random, *, fault_rate: float = 0.05) -> None:
+    The rod integrates the node's own valve command (1 mV moves it 0.05 um per period,
+    plus noise), so the loop closes and the learning ILC's trials can be clean; the
+    setpoint repeats a small ramp every trial (TrialStart at the node's trial length);
+    the host re-arms a node in SAFE (Enable low, then high), as the bench's host does.
+    ``fault_rate`` sets how often each fault is injected.
+    """
+
+    def __init__(self, rng: random.Random, *, fault_rate: float = 0.05, trial_len: int = 7) -> None:
         self.rng = rng
         self.fault = fault_rate
         self.pos_um = rng.randint(0, 200_000)
-        self.sp_um = rng.randint(0, 200_000)
-        self.select = rng.choice([0, 0, 1, 2, 2, 3, 4])
+        self.base_um = rng.randint(10_000, 190_000)
+        self.select = rng.choice([0, 0, 1, 2, 2, 2, 3, 4])
         self.enable = 1
         self.c_fb = rng.randrange(16)
         self.c_sp = rng.randrange(16)
         self.c_exc = rng.randrange(16)
         self.k = 0
-        self.trial_len = rng.choice([2, 3, 7, 20, 40])
+        self.trial_len = trial_len
         self.exciting = False
+        self.u_mv = 0
+        self.timing_frames = 0
+        self.node_state = 0
 
     def _counter(self, c: int) -> int:
-        r = self.rng.random()
-        if r < self.fault:
+        if self.rng.random() < self.fault:
             return (c + self.rng.choice([0, 0, 2, 3, 4, 9])) & 0xF  # repeat or jump
         return (c + 1) & 0xF
 
-    def _corrupt(self, frame_id: int, data: bytes) -> bytes:
+    def _corrupt(self, data: bytes) -> bytes:
         r = self.rng.random()
         if r < self.fault / 3:
             return bytes([data[0] ^ (1 << self.rng.randrange(8))]) + data[1:]  # CRC
@@ -190,11 +199,11 @@ class RandomBench:
 
     def feedback(self) -> CanFrame:
         rng = self.rng
-        u = rng.random()
-        if u < self.fault:
+        if rng.random() < self.fault:
             self.pos_um = rng.randint(-1000, 201_000)  # a jump (rate check)
         else:
-            self.pos_um = max(-1000, min(201_000, self.pos_um + rng.randint(-3000, 3000)))
+            step = self.u_mv // 20 + rng.randint(-30, 30)
+            self.pos_um = max(-1000, min(201_000, self.pos_um + step))
         raw = self.pos_um + codec.POSITION_OFFSET_UM
         pa = rng.randint(0, 16_383 if rng.random() < self.fault else 16_000)
         pb = rng.randint(0, 16_000)
@@ -204,25 +213,30 @@ class RandomBench:
         vt = 1 if rng.random() < self.fault / 2 else 0
         msg = codec.PlantFeedback(0, self.c_fb, vt, rng.randrange(2), raw, pa, pb)
         data = _protected(codec.PLANT_FEEDBACK_FRAME_ID, codec.plant_feedback_pack(msg), self.c_fb)
-        return CanFrame(codec.PLANT_FEEDBACK_FRAME_ID, self._corrupt(0x100, data))
+        return CanFrame(codec.PLANT_FEEDBACK_FRAME_ID, self._corrupt(data))
 
     def setpoint(self) -> CanFrame:
         rng = self.rng
-        if rng.random() < 0.02:
-            self.sp_um = rng.randint(0, 200_000)
-        if rng.random() < 0.01:
+        if rng.random() < 0.001 + self.fault / 20:
+            self.base_um = rng.randint(10_000, 190_000)
+        if rng.random() < 0.002 + self.fault / 10:
             self.enable ^= 1
-        if rng.random() < 0.01:
+        if self.node_state == 3:  # SAFE: the host re-arms (Enable low, then high in READY)
+            self.enable = 0
+        elif self.node_state == 1 and self.enable == 0 and rng.random() < 0.5:
+            self.enable = 1
+        if rng.random() < 0.002 + self.fault / 10:
             self.select = rng.randrange(5)
         select = rng.randint(5, 15) if rng.random() < self.fault / 4 else self.select
-        sp_raw = self.sp_um + codec.POSITION_OFFSET_UM
+        phase = self.k % self.trial_len
+        sp_raw = self.base_um + 3000 * phase // self.trial_len + codec.POSITION_OFFSET_UM
         if rng.random() < self.fault / 4:
             sp_raw = rng.randint(202_001, 0xFFFFF)
-        trial = 1 if self.k % self.trial_len == 0 else 0
+        trial = 1 if phase == 0 else 0
         self.c_sp = self._counter(self.c_sp)
         msg = codec.Setpoint(0, self.c_sp, self.enable, trial, select, sp_raw)
         data = _protected(codec.SETPOINT_FRAME_ID, codec.setpoint_pack(msg), self.c_sp)
-        return CanFrame(codec.SETPOINT_FRAME_ID, self._corrupt(0x120, data))
+        return CanFrame(codec.SETPOINT_FRAME_ID, self._corrupt(data))
 
     def excitation(self) -> CanFrame:
         rng = self.rng
@@ -233,7 +247,7 @@ class RandomBench:
             codec.excitation_pack(codec.Excitation(0, self.c_exc, mv)),
             self.c_exc,
         )
-        return CanFrame(codec.EXCITATION_FRAME_ID, self._corrupt(0x121, data))
+        return CanFrame(codec.EXCITATION_FRAME_ID, self._corrupt(data))
 
     def frames(self) -> list[CanFrame]:
         """One tick's frames, oldest first."""
@@ -241,15 +255,16 @@ class RandomBench:
         out = []
         if rng.random() > self.fault / 2:
             out.append(self.setpoint())
-        if rng.random() < 0.01:
+        if rng.random() < 0.005:
             self.exciting = not self.exciting
         if self.exciting:
             out.append(self.excitation())
-        for _ in range(rng.choice([1] * 30 + [0, 0, 2])):  # lost, late and doubled feedback
-            out.append(self.feedback())
+        r = rng.random()
+        n_fb = 0 if r < self.fault / 2 else 2 if r < self.fault else 1  # lost, doubled feedback
+        out += [self.feedback() for _ in range(n_fb)]
         if rng.random() < self.fault:
             out.append(CanFrame(rng.choice([0x7F0, 0x140, 0x141, 0x555]), bytes(8)))
-        if rng.random() < 0.05:
+        if rng.random() < self.fault:
             rng.shuffle(out)
         self.k += 1
         return out
@@ -258,9 +273,9 @@ class RandomBench:
         """Now and then a commit: a random set (valid or not), or a valid set's bit flip."""
         rng = self.rng
         r = rng.random()
-        if r < 0.004:
+        if r < 0.002:
             twin.commit(bytes(pack_image(random_params(rng))))
-        elif r < 0.006:
+        elif r < 0.003:
             img = bytearray(twin.py_cal.read(0, 0, len(pack_image(Params()))))
             img[rng.randrange(len(img))] ^= 1 << rng.randrange(8)
             twin.commit(bytes(img))
@@ -269,10 +284,17 @@ class RandomBench:
         rng = self.rng
         for _ in range(ticks):
             self.maybe_commit(twin)
-            if rng.random() < 0.01:
+            if rng.random() < self.fault / 5:
                 twin.note_overrun()
             twin.note_timing(rng.randint(-500, 20_000), rng.randint(0, 12_000))
-            twin.tick(self.frames())
+            self.trial_len = max(2, twin.py.lilc.n)
+            for f in twin.tick(self.frames()):
+                if f.can_id == codec.VALVE_COMMAND_FRAME_ID:
+                    self.u_mv = codec.valve_command_unpack(f.data).valve_voltage
+                elif f.can_id == codec.CONTROLLER_STATUS_FRAME_ID:
+                    self.node_state = codec.controller_status_unpack(f.data).node_state
+                elif f.can_id == codec.CONTROLLER_TIMING_FRAME_ID:
+                    self.timing_frames += 1
 
 
 # ------------------------------------------------------------------ calibration and XCP
