@@ -155,6 +155,8 @@ def params_sources() -> dict[str, str]:
         "",
         "#include <string.h>",
         "",
+        '#include "fw_le.h"',
+        "",
         "const fw_params_t fw_params_defaults = {",
     ]
     for p in PARAMS:
@@ -172,7 +174,6 @@ def params_sources() -> dict[str, str]:
         + "};",
         f"#define FW_PADDING_COUNT ({len(padding)}u)",
         "",
-        *_helpers({p.ctype for p in PARAMS}),
         "void fw_params_unpack(fw_params_t *p, const uint8_t *img)",
         "{",
     ]
@@ -224,67 +225,6 @@ def params_sources() -> dict[str, str]:
         "",
     ]
     return {"fw_params.h": "\n".join(h), "fw_params.c": "\n".join(c)}
-
-
-_LOAD_STORE: dict[str, list[str]] = {
-    "uint8": [
-        "static uint8_t fw_ld_u8(const uint8_t *b) { return b[0]; }",
-        "static void fw_st_u8(uint8_t *b, uint8_t v) { b[0] = v; }",
-    ],
-    "uint16": [
-        "static uint16_t fw_ld_u16(const uint8_t *b)",
-        "{",
-        "    return (uint16_t)((uint16_t)b[0] | (uint16_t)((uint16_t)b[1] << 8));",
-        "}",
-        "static void fw_st_u16(uint8_t *b, uint16_t v)",
-        "{",
-        "    b[0] = (uint8_t)(v & 0xFFu);",
-        "    b[1] = (uint8_t)(v >> 8);",
-        "}",
-    ],
-    "int16": [
-        "static int16_t fw_ld_i16(const uint8_t *b)",
-        "{",
-        "    const uint16_t u = fw_ld_u16(b);",
-        "    return (int16_t)((u & 0x8000u) ? (int32_t)u - 65536 : (int32_t)u);",
-        "}",
-        "static void fw_st_i16(uint8_t *b, int16_t v) { fw_st_u16(b, (uint16_t)v); }",
-    ],
-    "uint32": [
-        "static uint32_t fw_ld_u32(const uint8_t *b)",
-        "{",
-        "    return (uint32_t)b[0] | ((uint32_t)b[1] << 8) | ((uint32_t)b[2] << 16) |",
-        "           ((uint32_t)b[3] << 24);",
-        "}",
-        "static void fw_st_u32(uint8_t *b, uint32_t v)",
-        "{",
-        "    b[0] = (uint8_t)(v & 0xFFu);",
-        "    b[1] = (uint8_t)((v >> 8) & 0xFFu);",
-        "    b[2] = (uint8_t)((v >> 16) & 0xFFu);",
-        "    b[3] = (uint8_t)(v >> 24);",
-        "}",
-    ],
-    "int32": [
-        "static int32_t fw_ld_i32(const uint8_t *b)",
-        "{",
-        "    const uint32_t u = fw_ld_u32(b);",
-        "    return (u & 0x80000000u) ? (int32_t)(u - 0x80000000u) - 2147483647 - 1 : (int32_t)u;",
-        "}",
-        "static void fw_st_i32(uint8_t *b, int32_t v) { fw_st_u32(b, (uint32_t)v); }",
-    ],
-}
-"""Little-endian loads and stores per C type, portable to any byte order."""
-_NEEDS = {"int16": "uint16", "int32": "uint32"}
-
-
-def _helpers(ctypes: set[str]) -> list[str]:
-    """The load/store helpers the table's types use (an unused static is a -Werror)."""
-    want = set(ctypes) | {_NEEDS[t] for t in ctypes if t in _NEEDS}
-    out: list[str] = []
-    for ctype in ("uint8", "uint16", "int16", "uint32", "int32"):
-        if ctype in want:
-            out += [*_LOAD_STORE[ctype], ""]
-    return out
 
 
 def sources() -> dict[str, str]:

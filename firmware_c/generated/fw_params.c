@@ -9,6 +9,8 @@
 
 #include <string.h>
 
+#include "fw_le.h"
+
 const fw_params_t fw_params_defaults = {
     3932160, /* ilc_m0_q16 */
     3932160, /* ilc_m1_q16 */
@@ -56,39 +58,6 @@ const uint8_t fw_params_size[FW_PARAM_COUNT] = {
 /* Padding bytes of the struct (XCP may not write them; they stay zero). */
 static const uint16_t fw_padding[5] = {38u, 39u, 45u, 46u, 47u};
 #define FW_PADDING_COUNT (5u)
-
-static uint8_t fw_ld_u8(const uint8_t *b) { return b[0]; }
-static void fw_st_u8(uint8_t *b, uint8_t v) { b[0] = v; }
-
-static uint16_t fw_ld_u16(const uint8_t *b)
-{
-    return (uint16_t)((uint16_t)b[0] | (uint16_t)((uint16_t)b[1] << 8));
-}
-static void fw_st_u16(uint8_t *b, uint16_t v)
-{
-    b[0] = (uint8_t)(v & 0xFFu);
-    b[1] = (uint8_t)(v >> 8);
-}
-
-static uint32_t fw_ld_u32(const uint8_t *b)
-{
-    return (uint32_t)b[0] | ((uint32_t)b[1] << 8) | ((uint32_t)b[2] << 16) |
-           ((uint32_t)b[3] << 24);
-}
-static void fw_st_u32(uint8_t *b, uint32_t v)
-{
-    b[0] = (uint8_t)(v & 0xFFu);
-    b[1] = (uint8_t)((v >> 8) & 0xFFu);
-    b[2] = (uint8_t)((v >> 16) & 0xFFu);
-    b[3] = (uint8_t)(v >> 24);
-}
-
-static int32_t fw_ld_i32(const uint8_t *b)
-{
-    const uint32_t u = fw_ld_u32(b);
-    return (u & 0x80000000u) ? (int32_t)(u - 0x80000000u) - 2147483647 - 1 : (int32_t)u;
-}
-static void fw_st_i32(uint8_t *b, int32_t v) { fw_st_u32(b, (uint32_t)v); }
 
 void fw_params_unpack(fw_params_t *p, const uint8_t *img)
 {

@@ -8,6 +8,7 @@
 
 #include "fw_e2e.h"
 #include "fw_fixedpoint.h"
+#include "fw_le.h"
 
 static bool host_receive(void *ctx, fw_can_frame_t *frame)
 {
@@ -18,7 +19,7 @@ static bool host_receive(void *ctx, fw_can_frame_t *frame)
     }
     rec = &d->rx[d->rx_next * FW_HOST_FRAME_BYTES];
     d->rx_next++;
-    frame->id = (uint16_t)((uint16_t)rec[0] | (uint16_t)((uint16_t)rec[1] << 8));
+    frame->id = fw_ld_u16(rec);
     frame->len = rec[2]; /* as received: a longer (CAN FD) payload fails the length check */
     memcpy(frame->data, &rec[3], FW_CAN_MAX_DLEN);
     return true;
@@ -33,8 +34,7 @@ static bool host_send(void *ctx, const fw_can_frame_t *frame)
     }
     rec = &d->tx[d->tx_count * FW_HOST_FRAME_BYTES];
     d->tx_count++;
-    rec[0] = (uint8_t)(frame->id & 0xFFu);
-    rec[1] = (uint8_t)(frame->id >> 8);
+    fw_st_u16(rec, frame->id);
     rec[2] = frame->len;
     memcpy(&rec[3], frame->data, FW_CAN_MAX_DLEN);
     return true;
@@ -69,7 +69,7 @@ uint32_t fw_host_run(fw_node_t *n, fw_host_driver_t *d, uint8_t *rx, uint32_t rx
     for (k = 0u; k < ticks; k++) {
         for (i = 0u; i < rx_count; i++) {
             uint8_t *rec = &rx[i * FW_HOST_FRAME_BYTES];
-            const uint16_t id = (uint16_t)((uint16_t)rec[0] | (uint16_t)((uint16_t)rec[1] << 8));
+            const uint16_t id = fw_ld_u16(rec);
             const uint8_t len = (rec[2] <= FW_CAN_MAX_DLEN) ? rec[2] : (uint8_t)FW_CAN_MAX_DLEN;
             if (len >= 2u) {
                 fw_e2e_protect(id, &rec[3], len, (uint8_t)((rec[4] + 1u) & 0x0Fu));

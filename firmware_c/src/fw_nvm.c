@@ -6,6 +6,8 @@
 
 #include <string.h>
 
+#include "fw_le.h"
+
 /* The reflected CRC-32 table, in flash (1 KiB): firmware_model/nvm.py's CRC32_TABLE */
 static const uint32_t fw_crc32_table[256] = {
     0x00000000u, 0x77073096u, 0xEE0E612Cu, 0x990951BAu, 0x076DC419u, 0x706AF48Fu,
@@ -65,36 +67,14 @@ uint32_t fw_crc32(const uint8_t *data, uint32_t length, uint32_t crc)
     return c ^ 0xFFFFFFFFu;
 }
 
-static void st_u16(uint8_t *b, uint32_t v)
-{
-    b[0] = (uint8_t)(v & 0xFFu);
-    b[1] = (uint8_t)((v >> 8) & 0xFFu);
-}
-
-static void st_u32(uint8_t *b, uint32_t v)
-{
-    st_u16(b, v & 0xFFFFu);
-    st_u16(&b[2], v >> 16);
-}
-
-static uint32_t ld_u16(const uint8_t *b)
-{
-    return (uint32_t)b[0] | ((uint32_t)b[1] << 8);
-}
-
-static uint32_t ld_u32(const uint8_t *b)
-{
-    return ld_u16(b) | (ld_u16(&b[2]) << 16);
-}
-
 void fw_nvm_encode(uint8_t out[FW_NVM_IMAGE_SIZE], const fw_params_t *values)
 {
     memcpy(out, fw_nvm_magic, 4u);
-    st_u16(&out[4], FW_NVM_VERSION);
-    st_u16(&out[6], FW_CAL_SIZE);
-    st_u32(&out[8], FW_NVM_LAYOUT_ID);
+    fw_st_u16(&out[4], (uint16_t)FW_NVM_VERSION);
+    fw_st_u16(&out[6], (uint16_t)FW_CAL_SIZE);
+    fw_st_u32(&out[8], FW_NVM_LAYOUT_ID);
     fw_params_pack(&out[FW_NVM_HEADER_SIZE], values);
-    st_u32(&out[FW_NVM_IMAGE_SIZE - 4u], fw_crc32(out, FW_NVM_IMAGE_SIZE - 4u, 0u));
+    fw_st_u32(&out[FW_NVM_IMAGE_SIZE - 4u], fw_crc32(out, FW_NVM_IMAGE_SIZE - 4u, 0u));
 }
 
 static void defaults(fw_nvm_load_t *load, fw_nvm_reason_t reason)
@@ -120,12 +100,12 @@ void fw_nvm_decode(fw_nvm_load_t *load, const uint8_t *data, uint32_t length)
         defaults(load, FW_NVM_BAD_MAGIC);
         return;
     }
-    if (fw_crc32(data, FW_NVM_IMAGE_SIZE - 4u, 0u) != ld_u32(&data[FW_NVM_IMAGE_SIZE - 4u])) {
+    if (fw_crc32(data, FW_NVM_IMAGE_SIZE - 4u, 0u) != fw_ld_u32(&data[FW_NVM_IMAGE_SIZE - 4u])) {
         defaults(load, FW_NVM_BAD_CRC);
         return;
     }
-    if (ld_u16(&data[4]) != FW_NVM_VERSION || ld_u16(&data[6]) != FW_CAL_SIZE ||
-        ld_u32(&data[8]) != FW_NVM_LAYOUT_ID) {
+    if (fw_ld_u16(&data[4]) != FW_NVM_VERSION || fw_ld_u16(&data[6]) != FW_CAL_SIZE ||
+        fw_ld_u32(&data[8]) != FW_NVM_LAYOUT_ID) {
         defaults(load, FW_NVM_OTHER_LAYOUT);
         return;
     }

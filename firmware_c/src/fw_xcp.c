@@ -6,6 +6,7 @@
 
 #include <string.h>
 
+#include "fw_le.h"
 #include "fw_nvm.h"
 
 #define PID_RES (0xFFu)
@@ -61,20 +62,6 @@
 
 static const uint8_t key_salt[9] = {'p', 'n', 'e', 'u', 'b', 'e', 'n', 'c', 'h'};
 
-static uint32_t ld_u32(const uint8_t *b)
-{
-    return (uint32_t)b[0] | ((uint32_t)b[1] << 8) | ((uint32_t)b[2] << 16) |
-           ((uint32_t)b[3] << 24);
-}
-
-static void st_u32(uint8_t *b, uint32_t v)
-{
-    b[0] = (uint8_t)(v & 0xFFu);
-    b[1] = (uint8_t)((v >> 8) & 0xFFu);
-    b[2] = (uint8_t)((v >> 16) & 0xFFu);
-    b[3] = (uint8_t)(v >> 24);
-}
-
 static uint8_t err(uint8_t resp[FW_XCP_MAX_CTO], uint8_t code)
 {
     resp[0] = PID_ERR;
@@ -90,7 +77,7 @@ static uint8_t ok(uint8_t resp[FW_XCP_MAX_CTO])
 
 void fw_xcp_compute_key(const uint8_t seed[4], uint8_t key[4])
 {
-    st_u32(key, fw_crc32(key_salt, (uint32_t)sizeof(key_salt), fw_crc32(seed, 4u, 0u)));
+    fw_st_u32(key, fw_crc32(key_salt, (uint32_t)sizeof(key_salt), fw_crc32(seed, 4u, 0u)));
 }
 
 bool fw_xcp_init(fw_xcp_t *x, fw_cal_t *cal, bool locked, uint32_t seed_state)
@@ -113,7 +100,7 @@ static void next_seed(fw_xcp_t *x)
     s ^= s >> 17;
     s ^= s << 5;
     x->seed_state = s;
-    st_u32(x->seed, s);
+    fw_st_u32(x->seed, s);
     x->has_seed = true;
 }
 
@@ -247,7 +234,7 @@ static uint8_t cmd_set_mta(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t
     if (cto[3] != 0u) {
         return err(resp, ERR_OUT_OF_RANGE); /* only address extension 0 */
     }
-    x->mta = ld_u32(&cto[4]);
+    x->mta = fw_ld_u32(&cto[4]);
     return ok(resp);
 }
 
@@ -285,7 +272,7 @@ static uint8_t cmd_short_upload(fw_xcp_t *x, const uint8_t *cto, uint8_t len, ui
     if (cto[3] != 0u) {
         return err(resp, ERR_OUT_OF_RANGE);
     }
-    return upload_from(x, ld_u32(&cto[4]), cto[1], resp);
+    return upload_from(x, fw_ld_u32(&cto[4]), cto[1], resp);
 }
 
 static uint8_t cmd_build_checksum(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp)
@@ -296,13 +283,13 @@ static uint8_t cmd_build_checksum(fw_xcp_t *x, const uint8_t *cto, uint8_t len, 
     if (len < 8u) {
         return err(resp, ERR_CMD_SYNTAX);
     }
-    size = ld_u32(&cto[4]);
+    size = fw_ld_u32(&cto[4]);
     if (size < 1u || size > FW_XCP_MAX_CHECKSUM_BLOCK) {
         resp[0] = PID_ERR;
         resp[1] = ERR_OUT_OF_RANGE;
         resp[2] = 0u;
         resp[3] = 0u;
-        st_u32(&resp[4], FW_XCP_MAX_CHECKSUM_BLOCK);
+        fw_st_u32(&resp[4], FW_XCP_MAX_CHECKSUM_BLOCK);
         return 8u;
     }
     where = region(x->mta, size);
@@ -315,7 +302,7 @@ static uint8_t cmd_build_checksum(fw_xcp_t *x, const uint8_t *cto, uint8_t len, 
     resp[1] = CHECKSUM_XCP_CRC_32;
     resp[2] = 0u;
     resp[3] = 0u;
-    st_u32(&resp[4], fw_crc32(block, size, 0u));
+    fw_st_u32(&resp[4], fw_crc32(block, size, 0u));
     return 8u;
 }
 

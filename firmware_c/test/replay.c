@@ -19,6 +19,7 @@
 #include <string.h>
 
 #include "fw_host.h"
+#include "fw_le.h"
 #include "fw_node.h"
 #include "fw_xcp.h"
 
@@ -127,8 +128,7 @@ int main(void)
             }
             rec = &rx[n_rx * FW_HOST_FRAME_BYTES];
             memset(rec, 0, FW_HOST_FRAME_BYTES);
-            rec[0] = (uint8_t)(id & 0xFFu);
-            rec[1] = (uint8_t)((id >> 8) & 0xFFu);
+            fw_st_u16(rec, (uint16_t)(id & 0xFFFFu));
             rec[2] = (uint8_t)(len & 0xFFu);
             memset(buf, 0, sizeof(buf));
             if (parse_hex(&line[2 + at], buf, (int)sizeof(buf)) < 0) {
@@ -141,7 +141,7 @@ int main(void)
             uint32_t i;
             for (i = 0u; i < n_tx; i++) {
                 const uint8_t *rec = &drv.tx[i * FW_HOST_FRAME_BYTES];
-                printf("O %x %x ", (unsigned)(rec[0] | (rec[1] << 8)), (unsigned)rec[2]);
+                printf("O %x %x ", (unsigned)fw_ld_u16(rec), (unsigned)rec[2]);
                 print_hex(&rec[3], rec[2]);
                 printf("\n");
             }
