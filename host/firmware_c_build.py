@@ -100,6 +100,7 @@ class Footprint:
     note: str
     objects: dict[str, dict[str, int]] = field(default_factory=dict)
     max_stack_bytes: int | None = None
+    """The largest single function's stack frame (gcc -fstack-usage), not a call chain's depth."""
     max_stack_function: str | None = None
 
     @property

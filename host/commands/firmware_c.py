@@ -157,7 +157,8 @@ def _footprint(json_path: Path | None) -> int:
         f"{'total':18s} {fp.text:7d} {fp.data:6d} {fp.bss:6d}\n"
         f"flash (text + data) {fp.flash} B = {100 * fp.flash / M4_FLASH_BYTES:.1f} % of 256 KiB; "
         f"static RAM (data + bss) {fp.static_ram} B = {100 * fp.static_ram / M4_RAM_BYTES:.1f} % "
-        f"of 64 KiB; deepest stack frame {fp.max_stack_bytes} B ({fp.max_stack_function})"
+        f"of 64 KiB; largest stack frame {fp.max_stack_bytes} B ({fp.max_stack_function}; "
+        "one function's frame, not a call chain's depth)"
     )
     out = fp.as_dict()
     if firmware_c.available():
