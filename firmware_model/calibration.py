@@ -19,7 +19,11 @@ Validation, in this order, reporting the first failure:
 1. every parameter inside its ``[min_raw, max_raw]`` from the table;
 2. eq. 52, ``rho(I - MP) < 1`` for the ILC of eq. 58 with
    ``M = [[m0, 0], [m1, m0]]`` and the nominal ``P = [[P1, 0], [P2, P1]]``
-   of eq. 55 (``P1 = 9.95e-5``, ``P2 = 0.99 P1``): ``rho = |1 - m0 P1|``;
+   of eq. 55 (``P1 = 9.95e-5``, ``P2 = 0.99 P1``): the eigenvalue is
+   ``1 - m0 P1``, and eq. 57 keeps it in ``[0, 1)``: ``0 < m0 <= 1/P1``
+   (10050 V/m; beyond it the eigenvalue turns negative and the trial error
+   alternates in sign, which ``|1 - m0 P1| < 1`` alone would allow up to
+   ``2/P1``);
 3. eq. 52, ``sigma((I - MP) / 2) < 1`` with sigma the largest singular
    value (the definition under eq. 43; eq. 57 prints a Frobenius norm,
    which is larger, see docs/modelling.md).  For the lower-triangular
@@ -57,6 +61,7 @@ from enum import IntEnum
 from firmware_model import codec
 from firmware_model.params import (
     CAL_SIZE,
+    PADDING_OFFSETS,
     PARAM_BY_NAME,
     PARAMS,
     Q16_ONE,
@@ -101,7 +106,7 @@ class Rule(IntEnum):
 RULE_TEXT: dict[Rule, str] = {
     Rule.NONE: "no rule broken",
     Rule.RANGE: "outside the table's [min, max]",
-    Rule.RHO: "eq. 52: rho(I - MP) < 1 violated (needs 0 < m0*P1 < 2)",
+    Rule.RHO: "eqs. 52/57: rho(I - MP) = 1 - m0*P1 in [0, 1) violated (needs 0 < m0*P1 <= 1)",
     Rule.SIGMA: "eq. 52: sigma((I - MP)/2) < 1 violated",
     Rule.SATURATION: "saturation bound |gain| * 0.2 m <= u_max violated",
 }
@@ -132,8 +137,8 @@ class Rejection:
 
 
 def _rho_ok(m0_raw: int) -> bool:
-    """0 < m0 P1 < 2, i.e. |1 - m0 P1| < 1 (m0 = m0_raw / 2^16)."""
-    return m0_raw > 0 and m0_raw * P1_NUM < 2 * Q16_ONE * P_DEN
+    """0 < m0 P1 <= 1, i.e. the eigenvalue 1 - m0 P1 in [0, 1) (eq. 57; m0 = m0_raw / 2^16)."""
+    return m0_raw > 0 and m0_raw * P1_NUM <= Q16_ONE * P_DEN
 
 
 def _sigma_ok(m0_raw: int, m1_raw: int) -> bool:
@@ -248,9 +253,15 @@ class Calibration:
             return bytes(src[offset : offset + length])
 
     def write_working(self, offset: int, data: bytes) -> None:
-        """Absolute write into the working page (caller checks bounds)."""
+        """Absolute write into the working page (caller checks bounds and padding).
+
+        The struct's padding (:data:`~firmware_model.params.PADDING_OFFSETS`)
+        stays zero: a write that touches it raises IndexError, nothing written.
+        """
         if offset < 0 or offset + len(data) > CAL_SIZE:
             raise IndexError("write outside the calibration image")
+        if touches_padding(offset, len(data)):
+            raise IndexError("write into the calibration struct's padding")
         with self._lock:
             self._working[offset : offset + len(data)] = data
 
@@ -343,6 +354,11 @@ class Calibration:
                 self._store_state,
                 self._stores,
             )
+
+
+def touches_padding(offset: int, length: int) -> bool:
+    """Whether bytes ``[offset, offset+length)`` of the image include struct padding."""
+    return any(o in PADDING_OFFSETS for o in range(offset, offset + length))
 
 
 def param_index(name: str) -> int:

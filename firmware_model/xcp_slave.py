@@ -11,8 +11,10 @@ interrupt; only the commit's swap waits for the tick
 Memory map (byte granularity, Intel byte order):
 
 * ``CAL_BASE_ADDR .. + CAL_SIZE``: calibration segment 0, two pages.
-  Page 1 (working, XCP default) is read/write; page 0 (active, what the
-  controller runs on) is read-only to XCP (``ERR_WRITE_PROTECTED``).
+  Page 1 (working, XCP default) is read/write except the struct's padding
+  bytes (a DOWNLOAD touching one answers ``ERR_ACCESS_DENIED`` and writes
+  nothing; they read 0); page 0 (active, what the controller runs on) is
+  read-only to XCP (``ERR_WRITE_PROTECTED``).
   ``SET_CAL_PAGE`` mode 0x02 selects the page XCP accesses; the ECU
   always runs on page 0 (asking it to run on page 1 gives
   ``ERR_MODE_NOT_VALID``).  ``COPY_CAL_PAGE 0/1 -> 0/0`` is the commit:
@@ -29,6 +31,17 @@ built with ``locked=True`` (the default).  GET_SEED returns a 4-byte seed;
 the key is :func:`compute_key` (CRC-32 of the seed followed by
 :data:`KEY_SALT`, little-endian).  A wrong key answers
 ``ERR_ACCESS_LOCKED`` and ends the session, as the standard prescribes.
+
+One master at a time.  XCP on CAN has one pair of identifiers, so the slave
+cannot tell two masters apart, and a response to one would be taken by the
+other.  While a session is live, a CONNECT is therefore answered only when
+it can be the same master's retry (no other command since the last
+CONNECT); any other CONNECT gets no response at all, so the master in
+session never sees an answer it did not ask for, and the other times out.
+A session is live until DISCONNECT, a wrong key, or
+:data:`SESSION_IDLE_TICKS` control ticks without a command (a master that
+died mid-session), counted on the firmware's tick clock given as
+``ticks`` (without one, only DISCONNECT and a wrong key end it).
 
 Writes are absolute (DOWNLOAD at the MTA), so pyxcp's timeout handling
 (SYNCH, SET_MTA to the same address, DOWNLOAD again) rewrites the same
@@ -48,6 +61,7 @@ from firmware_model.calibration import (
     PAGE_WORKING,
     STATUS_SIZE,
     Calibration,
+    touches_padding,
 )
 from firmware_model.nvm import crc32
 from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE
@@ -76,6 +90,8 @@ CHECKSUM_XCP_CRC_32 = 0x09
 
 SEGMENT = 0
 KEY_SALT = b"pneubench"
+SESSION_IDLE_TICKS = 200
+"""Control ticks (2 s) without any command after which a session is no longer live."""
 
 PID_RES = 0xFF
 PID_ERR = 0xFE
@@ -147,10 +163,17 @@ class XcpSlave:
         Whether CAL/PAG is protected at each CONNECT (seed and key needed).
     seed_state : int
         Non-zero 32-bit start state of the xorshift32 seed generator.
+    ticks : callable returning int, optional
+        The firmware's control tick counter (the session's idle clock).
     """
 
     def __init__(
-        self, calibration: Calibration, *, locked: bool = True, seed_state: int = 0x2545_F491
+        self,
+        calibration: Calibration,
+        *,
+        locked: bool = True,
+        seed_state: int = 0x2545_F491,
+        ticks: Callable[[], int] | None = None,
     ) -> None:
         if not 0 < seed_state <= 0xFFFF_FFFF:
             raise ValueError("seed_state must be a non-zero 32-bit value")
@@ -162,6 +185,10 @@ class XcpSlave:
         self._mta = 0
         self._xcp_page = PAGE_WORKING
         self._seed: bytes | None = None
+        self._ticks = ticks
+        self._last_tick = 0
+        self._since_connect = 0  # commands since the last CONNECT answered
+        self.connects_refused = 0
 
     # ---- helpers -----------------------------------------------------------
     def _next_seed(self) -> bytes:
@@ -199,6 +226,14 @@ class XcpSlave:
         code = cto[0]
         if not self.connected and code != Cmd.CONNECT:
             return None
+        now = self._ticks() if self._ticks is not None else 0
+        if code == Cmd.CONNECT and self.connected:
+            idle = self._ticks is not None and now - self._last_tick >= SESSION_IDLE_TICKS
+            if self._since_connect and not idle:
+                self.connects_refused += 1
+                return None  # another master: the one in session keeps its answers
+        self._last_tick = now
+        self._since_connect = 0 if code == Cmd.CONNECT else self._since_connect + 1
         try:
             handler = _HANDLERS.get(code)
             if handler is None:
@@ -339,6 +374,8 @@ class XcpSlave:
         region = self._region(self._mta, n)
         if region != "cal" or self._xcp_page != PAGE_WORKING:
             raise _XcpError(Err.WRITE_PROTECTED)
+        if touches_padding(self._mta - CAL_BASE_ADDR, n):
+            raise _XcpError(Err.ACCESS_DENIED)  # no parameter there: nothing is written
         self.calibration.write_working(self._mta - CAL_BASE_ADDR, data)
         self._mta = (self._mta + n) & 0xFFFF_FFFF
         return bytes([PID_RES])

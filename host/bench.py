@@ -44,9 +44,11 @@ from typing import Any
 import can
 
 import dbc
+from dbc.codec import codec
 from host import firmware_impl, results
 from host.busopts import open_bus
 from host.clock import SimClock, WallClock
+from host.faults.spec import FaultSpec
 from host.firmware_hal import PythonCanDriver
 from host.inprocess_bus import INTERFACE
 from host.jsonfile import write_json
@@ -61,7 +63,7 @@ from host.trace import open_record_writer
 from host.xcp_adapter import XcpAdapter
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
-from sim_bridge.plant import Plant
+from sim_bridge.plant import Plant, PlantIntegrationError
 
 EXPECTED_EACH_TICK = (dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID)
 """Frames the recorder must have seen by the end of a tick (else one late frame each)."""
@@ -94,6 +96,10 @@ class BenchOptions:
     """A plant with Plant's output()/step() (a test plant); None: Plant(scenario's [plant])."""
     firmware: str = "python"
     """The firmware's implementation (:mod:`host.firmware_impl`): the Python model or its C twin."""
+    faults: tuple[FaultSpec, ...] | None = None
+    """Faults on the nodes' bus connections (None: the scenario's ``[[fault]]`` tables)."""
+    fault_seed: int | None = None
+    """Seed of the faults' random streams (None: the scenario's ``seed``)."""
 
 
 @dataclass
@@ -154,7 +160,14 @@ def run(opts: BenchOptions) -> BenchResult:
     )
     use_xcp = opts.xcp or bool(sc.gain_changes) or opts.nvm_path is not None
     changes = list(sc.gain_changes)
-    pusher = GainPusher(lambda: open_bus(bus_config))
+    faults = NodeFaults(
+        sc.faults if opts.faults is None else opts.faults,
+        sc.seed if opts.fault_seed is None else opts.fault_seed,
+        bus_config,
+        clock.now,
+        sc.duration_s,
+    )
+    pusher = GainPusher(lambda: faults.open("xcp"))
     push_threads: list[threading.Thread] = []
 
     buses: list[can.BusABC] = []
@@ -162,17 +175,20 @@ def run(opts: BenchOptions) -> BenchResult:
     adapter = None
     interrupted = False
     ticks_run = 0
+    partial = partial_trace_path(trace_path) if trace_path is not None else None
+    finished = False
     # Ctrl-C and SIGTERM end the run after the tick in progress (or at the first tick, if they
     # come while the nodes start): the trace is closed complete, metrics and plots are written
     # and marked interrupted (as --processes)
     signals = contextlib.ExitStack()
     stop = signals.enter_context(stop_on_signals(StopFlag()))
     try:
-        host_bus, plant_bus, fw_bus = (open_bus(bus_config) for _ in range(3))
+        host_bus, plant_bus, fw_bus = (faults.open(n) for n in ("host", "plant", "firmware"))
         buses += [host_bus, plant_bus, fw_bus]
-        writer = open_record_writer(trace_path) if trace_path is not None else None
+        writer = open_record_writer(partial) if partial is not None else None
         sender = HostSender(host_bus, sc)
         recorder = FrameRecorder(host_bus, writer)
+        status = codec(dbc.CONTROLLER_STATUS_ID)
         plant = (
             opts.plant_model
             if opts.plant_model is not None
@@ -188,10 +204,11 @@ def run(opts: BenchOptions) -> BenchResult:
         exciter = (
             ExcitationSender(host_bus, opts.excitation) if opts.excitation is not None else None
         )
-        firmware = fw.node(PythonCanDriver(fw_bus), params=cal.active(), calibration=cal)
+        fw_driver = PythonCanDriver(fw_bus)
+        firmware = fw.node(fw_driver, params=cal.active(), calibration=cal)
         if use_xcp:
             adapter = XcpAdapter(
-                fw.xcp_slave(cal),
+                fw.xcp_slave(cal, ticks=lambda: firmware.ticks),
                 open_bus(bus_config),
                 nvm_path=opts.nvm_path,
                 encode=fw.nvm_encode,
@@ -225,11 +242,21 @@ def run(opts: BenchOptions) -> BenchResult:
             if exciter is not None:
                 sent = exciter.send(k, stamp)
                 recorder.own([sent] if sent is not None else [], stamp)
-            bridge.tick(t)
+            try:
+                bridge.tick(t)
+            except PlantIntegrationError as exc:
+                raise ValueError(
+                    f"the plant could not be integrated at t = {t:.2f} s ({exc}): check the "
+                    f"scenario's [plant] values; the run's trace so far is in {partial}"
+                ) from None
             firmware.tick()
+            seen = len(recorder.records)
             recorder.collect(
                 epoch + (clock.now() if clock.realtime else t), expect=EXPECTED_EACH_TICK
             )
+            for rec in recorder.records[seen:]:  # the host re-arms a SAFE firmware
+                if rec.can_id == status.frame_id and len(rec.data) == status.length:
+                    sender.note_state(status.decode_raw(rec.data)["NodeState"])
             if pending is not None:
                 pusher.confirm(pending)
             ticks_run = k + 1
@@ -241,12 +268,15 @@ def run(opts: BenchOptions) -> BenchResult:
         for thread in push_threads:
             thread.join()
         wall = time.perf_counter() - wall0
+        finished = True  # complete, or interrupted between two ticks: the trace is the run's
     finally:
         signals.close()
         if adapter is not None:
             adapter.stop()
         if writer is not None:
             writer.stop()
+            if finished and partial is not None and trace_path is not None:
+                os.replace(partial, trace_path)
         for bus in buses:
             bus.shutdown()
 
@@ -256,12 +286,15 @@ def run(opts: BenchOptions) -> BenchResult:
             "commands_used": bridge.commands_used,
             "rejected": dict(bridge.rejected),
             "valve_timeouts": bridge.timeouts,
+            "dropped": dict(bridge.dropped),
         },
-        "firmware": firmware_summary(firmware),
+        "firmware": firmware_summary(firmware, fw_driver),
         "host": {
             "setpoints_sent": sender.sent,
             "send_errors": sender.send_errors,
             "late_frames": recorder.late_frames,
+            "rearms": sender.rearms,
+            "rearm_retries": sender.rearm_retries,
         },
     }
     timing = (
@@ -281,6 +314,7 @@ def run(opts: BenchOptions) -> BenchResult:
         gain_changes=pusher.log,
         interrupted=interrupted,
         t0=epoch,
+        extra={"faults": faults.report()} if faults.specs else None,
     )
     metrics_path = out / "metrics.json"
     write_json(metrics_path, m)
@@ -316,3 +350,78 @@ def plot_results(series: Any, m: dict[str, Any], out: Path, *, title: str) -> li
 
     plots = plot_run(series, out, title=title, metrics=m)
     return plots + plot_trials(m.get("trials", []), out, title=title)
+
+
+class NodeFaults:
+    """Each node's bus connection, through the fault layer when a fault names the node.
+
+    ``open(node)`` opens the connection of plant, firmware, host or xcp (each
+    gain push's master); with faults on that node it is a
+    :class:`~host.faults.bus.FaultyBus` over the run's bus, on the run's clock.
+    :meth:`report` gathers what every fault did.
+    """
+
+    def __init__(
+        self,
+        specs: tuple[FaultSpec, ...],
+        seed: int,
+        bus_config: dict[str, Any],
+        clock: Callable[[], float],
+        span_s: float,
+    ) -> None:
+        self.specs = tuple(specs)
+        self.seed = seed
+        self.bus_config = bus_config
+        self.clock = clock
+        self.span_s = span_s
+        self.opened: list[tuple[str, Any]] = []
+
+    def open(self, node: str) -> can.BusABC:
+        specs = [f for f in self.specs if f.node == node]
+        if not specs:
+            return open_bus(self.bus_config)
+        n = sum(1 for name, _ in self.opened if name == node)  # each push its own streams
+        bus = open_bus(
+            {
+                "interface": "faulty",
+                "inner": self.bus_config,
+                "faults": specs,
+                "seed": f"{self.seed}/{node}/{n}",
+                "clock": self.clock,
+                "span": self.span_s,
+                "node": node,
+            }
+        )
+        self.opened.append((node, bus))
+        return bus
+
+    def report(self) -> dict[str, Any]:
+        """The faults, their seed, what each did (summed over a node's connections), windows."""
+        by_fault: dict[str, dict[str, Any]] = {}
+        windows: list[dict[str, Any]] = []
+        for node, bus in self.opened:
+            for fault in bus.faults:
+                entry = by_fault.setdefault(
+                    fault.spec.describe(),
+                    {"node": node, "windows": 0, "injected": {}, "affected_periods": []},
+                )
+                for what, n in fault.counts.items():
+                    entry["injected"][what] = entry["injected"].get(what, 0) + n
+                entry["windows"] = len(fault.windows)
+                entry["affected_periods"] += fault.affected()
+        first = {}
+        for node, bus in self.opened:
+            first.setdefault(node, bus)
+        for node, bus in first.items():
+            for name, a, b in bus.windows():
+                windows.append({"fault": name, "node": node, "from_s": a, "to_s": round(b, 6)})
+        return {"seed": self.seed, "faults": by_fault, "windows": windows}
+
+
+def partial_trace_path(trace_path: Path) -> Path:
+    """Where a run writes its trace until it has finished: ``trace.partial.blf``.
+
+    A finished (or interrupted) run renames it to ``trace_path``; a run that
+    fails leaves it beside an earlier run's trace, which stays untouched.
+    """
+    return trace_path.with_name(f"{trace_path.stem}.partial{trace_path.suffix}")

@@ -6,7 +6,10 @@ eq. 55 is the lower-triangular Toeplitz matrix of the Markov parameters
 ``P2 = h_2``).  The paper keeps N = 2 (eq. 57): ``M = [[m0, 0], [m1, m0]]``,
 ``I - MP = [[a, 0], [-b, a]]`` with ``a = 1 - m0 P1``, ``b = m0 P2 + m1 P1``, and
 
-* eq. 52: ``rho(I - MP) < 1`` (spectral radius, here ``|a|``);
+* eq. 52: ``rho(I - MP) < 1`` (spectral radius, here ``|a|``), read as eq. 57
+  does, with the eigenvalue ``a`` itself in ``[0, 1)``: ``0 < m0 P1 <= 1``
+  (``|a| < 1`` alone would allow ``m0 P1`` up to 2, with a negative eigenvalue:
+  a trial error that alternates in sign; the firmware refuses it too);
 * eq. 52: ``sigma((I - MP) / 2) < 1``, sigma the largest singular value (eq. 57
   prints the Frobenius norm, which this module reports beside it);
 * the saturation bound of the text after eq. 56: ``|m0|, |m1| <= u_max / stroke``.
@@ -145,22 +148,23 @@ def conditions(m0: float, m1: float, model: Model, u_max_v: float) -> Conditions
     """Eq. 52's two conditions and the saturation bound for gains (m0, m1) on ``model``."""
     r = rho(m0, m1, model.p1, model.p2)
     s = sigma(m0, m1, model.p1, model.p2)
+    a = 1.0 - m0 * model.p1  # the eigenvalue of I - MP
     g = saturation_gain(u_max_v)
     return Conditions(
         rho=r,
         sigma=s,
         sigma_frobenius=sigma_frobenius(m0, m1, model.p1, model.p2),
-        rho_ok=r < 1.0,
+        rho_ok=r < 1.0 and a >= 0.0,
         sigma_ok=s < 1.0,
         saturation_ok=abs(m0) <= g + 1e-12 and abs(m1) <= g + 1e-12,
     )
 
 
 def m0_interval(model: Model) -> tuple[float, float] | None:
-    """The open interval of m0 with rho < 1: ``0 < m0 P1 < 2`` (rho = |1 - m0 P1|)."""
+    """The m0 with the eigenvalue ``1 - m0 P1`` in [0, 1): ``0 < m0 P1 <= 1`` (module docstring)."""
     if model.p1 == 0:
         return None
-    lo, hi = sorted((0.0, 2.0 / model.p1))
+    lo, hi = sorted((0.0, 1.0 / model.p1))
     return lo, hi
 
 
@@ -192,7 +196,7 @@ def gain_ranges(model: Model, u_max_v: float, m0_values: list[float]) -> list[di
     g = saturation_gain(u_max_v)
     out = []
     for m0 in m0_values:
-        r_ok = rho(m0, 0.0, model.p1, model.p2) < 1
+        r_ok = 0.0 <= 1.0 - m0 * model.p1 < 1.0
         m1 = m1_interval(m0, model)
         inside = None
         if m1 is not None and r_ok and abs(m0) <= g:
@@ -231,7 +235,8 @@ def design(
     warnings = []
     if not cond.rho_ok:
         warnings.append(
-            f"eq. 52: rho(I - MP) = {cond.rho:.4f} >= 1 (needs 0 < m0 P1 < 2, "
+            f"eqs. 52/57: the eigenvalue 1 - m0 P1 = {1 - m0 * model.p1:.4f} is outside [0, 1) "
+            f"(rho = {cond.rho:.4f}; needs 0 < m0 P1 <= 1, "
             f"P1 = {model.p1:.4g} m/V)"
         )
     if not cond.sigma_ok:

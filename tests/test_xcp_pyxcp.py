@@ -13,6 +13,7 @@ from firmware_model.calibration import FAULT_COMMIT_REJECTED, Calibration, Rule
 from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE, PARAM_BY_NAME, PARAMS, Params
 from firmware_model.xcp_slave import XcpSlave
 from host import gains
+from host.gains.lock import MasterBusy
 from host.xcp_adapter import XcpAdapter
 
 Q16 = 1 << 16
@@ -156,7 +157,8 @@ def test_out_of_range_value_is_rejected_naming_parameter_and_range(slave, host_b
 def test_unstable_gains_are_rejected_with_the_eq52_rule(slave, host_bus, cal) -> None:
     cases = [
         ({"ilc_m0_q16": 0}, "ilc_m0_q16", Rule.RHO, "rho(I - MP)"),
-        ({"ilc_m0_q16": 20000 * Q16, "ilc_m1_q16": 0}, "ilc_m1_q16", Rule.SIGMA, "sigma"),
+        ({"ilc_m0_q16": 20000 * Q16, "ilc_m1_q16": 0}, "ilc_m0_q16", Rule.RHO, "10050 V/m"),
+        ({"ilc_m0_q16": 10000 * Q16, "ilc_m1_q16": 20000 * Q16}, "ilc_m1_q16", Rule.SIGMA, "sigma"),
         ({"ilc_m0_q16": 61 * Q16}, "ilc_m0_q16", Rule.SATURATION, "u_max / 0.2 m = 60"),
     ]
     for changes, param, rule, text in cases:
@@ -266,8 +268,8 @@ def test_repeated_download_after_a_lost_response_is_harmless(cal, channel, host_
         adapter.stop()
 
 
-def test_realtime_push_waits_for_a_ticking_firmware(slave, host_bus, cal) -> None:
-    # A firmware thread that ticks whenever a commit becomes pending (event-driven, no sleeps).
+def _ticking_firmware(cal: Calibration):  # noqa: ANN202
+    """A firmware thread that ticks whenever a commit becomes pending (event-driven)."""
     import threading
 
     pending = threading.Event()
@@ -290,6 +292,11 @@ def test_realtime_push_waits_for_a_ticking_firmware(slave, host_bus, cal) -> Non
 
     t = threading.Thread(target=firmware)
     t.start()
+    return stop, t
+
+
+def test_realtime_push_waits_for_a_ticking_firmware(slave, host_bus, cal) -> None:
+    stop, t = _ticking_firmware(cal)
     try:
         result = gains.push(host_bus, {"reenable_frames": 20}, timeout=TIMEOUT, apply_timeout=5)
         assert result.after.reenable_frames == 20 == cal.active().reenable_frames
@@ -298,11 +305,13 @@ def test_realtime_push_waits_for_a_ticking_firmware(slave, host_bus, cal) -> Non
         t.join()
 
 
-def test_push_without_a_tick_reports_the_pending_commit(slave, host_bus, cal) -> None:
-    with pytest.raises(gains.VerifyError, match="still pending"):
+def test_a_commit_no_tick_takes_is_withdrawn_and_the_failure_is_true(slave, host_bus, cal) -> None:
+    """A push that reports failure must not leave a set behind that a later tick applies."""
+    with pytest.raises(gains.VerifyError, match="still pending.*not applied .verified."):
         gains.push(host_bus, {"reenable_frames": 20}, timeout=TIMEOUT, apply_timeout=0.05)
-    assert cal.active() == Params()  # not applied until the firmware ticks
-    assert cal.take_commit().reenable_frames == 20
+    assert cal.active() == Params()
+    cal.take_commit()  # the firmware ticks again later: the withdrawn set stays out
+    assert cal.active() == Params()
 
 
 def test_store_writes_the_nvm_file(cal, channel, host_bus, tmp_path) -> None:
@@ -330,3 +339,70 @@ def test_no_slave_gives_a_timeout_error(host_bus) -> None:
 
 def test_image_base_address_is_the_table_one() -> None:
     assert PARAMS[0].address == CAL_BASE_ADDR
+
+
+def test_a_write_into_the_padding_is_refused_and_later_pushes_still_verify(
+    slave, host_bus, cal
+) -> None:
+    """Probe (issue 12, finding 3): padding written and committed, then every `gains set`
+    failed with "working page read-back differs" until the firmware restarted."""
+    with gains.GainsClient(host_bus, timeout=TIMEOUT) as client:
+        client._xcp("SET_MTA", client._master.setMta, CAL_BASE_ADDR + 0x26)
+        with pytest.raises(gains.XcpCommError, match="ERR_ACCESS_DENIED"):
+            client._xcp("DOWNLOAD", client._master.download, b"\xaa\xbb")
+        client._xcp("COPY_CAL_PAGE", client._master.copyCalPage, 0, 1, 0, 0)
+    cal.take_commit()
+    result = gains.push(host_bus, {"pid_kp_q16": 120 * Q16}, tick=cal.take_commit, timeout=TIMEOUT)
+    assert result.after.pid_kp_q16 == 120 * Q16 == cal.active().pid_kp_q16
+
+
+def test_two_masters_at_once_one_is_told_busy_and_each_tells_the_truth(slave, channel, cal) -> None:
+    """Probe (issue 12, finding 4): two `gains set` at once both failed, or one exited 2
+    while its values were active; responses crossed between the masters."""
+    import threading
+
+    stop, fw = _ticking_firmware(cal)
+    buses = [can.Bus(interface=channel[0], channel=channel[1]) for _ in range(2)]
+    try:
+        for round_ in range(5):
+            kp = {"pid_kp_q16": (150 + round_) * Q16}
+            ki = {"pid_ki_q16": (20 + round_) * Q16}
+            outcome: dict[str, object] = {}
+            barrier = threading.Barrier(2)
+
+            def run(
+                name: str,
+                bus: can.BusABC,
+                change: dict[str, int],
+                barrier: threading.Barrier = barrier,
+                outcome: dict[str, object] = outcome,
+            ) -> None:
+                barrier.wait()
+                try:
+                    outcome[name] = gains.push(bus, change, timeout=TIMEOUT, apply_timeout=2)
+                except (OSError, ValueError) as exc:
+                    outcome[name] = exc
+
+            threads = [
+                threading.Thread(target=run, args=("kp", buses[0], kp)),
+                threading.Thread(target=run, args=("ki", buses[1], ki)),
+            ]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            busy = [n for n, r in outcome.items() if isinstance(r, MasterBusy)]
+            assert len(busy) == 1, outcome
+            active = cal.active()
+            for name, change in (("kp", kp), ("ki", ki)):
+                ((param, raw),) = change.items()
+                if name in busy:
+                    assert getattr(active, param) != raw
+                else:
+                    assert isinstance(outcome[name], gains.PushResult), outcome[name]
+                    assert getattr(active, param) == raw
+    finally:
+        stop.set()
+        fw.join()
+        for b in buses:
+            b.shutdown()

@@ -15,6 +15,7 @@ from typing import Any
 
 COMMANDS: tuple[str, ...] = (
     "run",
+    "faults",
     "learn",
     "report",
     "plant",

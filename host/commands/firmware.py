@@ -103,7 +103,7 @@ def _do_firmware(args: argparse.Namespace) -> int:
             None
             if args.no_xcp
             else XcpAdapter(
-                fw.xcp_slave(cal),
+                fw.xcp_slave(cal, ticks=lambda: node.ticks),
                 bus,
                 nvm_path=args.nvm,
                 encode=fw.nvm_encode,

@@ -179,6 +179,11 @@ def _do_gains(args: argparse.Namespace) -> int:
         changes = gains.parse_assignments(args.assignments, raw=args.raw)
     elif args.gains_command == "load":
         changes = gains.load(args.file)
+    if changes is not None:
+        from host.gains.rules import advisories
+
+        for line in advisories(changes):
+            print(f"warning: {line}", file=sys.stderr)
 
     bus = open_bus(bus_kwargs(args))
     try:
@@ -216,6 +221,8 @@ def _print_changes(changes: dict[str, int], result: Any) -> None:
     from firmware_model.params import PARAM_BY_NAME
     from host import gains
 
+    if result.note:
+        print(f"note: an error came on the way ({result.note}); the set was read back")
     changed = [n for n in changes if getattr(result.before, n) != getattr(result.after, n)]
     if not changed:
         print("no change: the active set already had these values (verified)")

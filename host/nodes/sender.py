@@ -12,6 +12,14 @@ Each period ``k`` the host sends, in this order:
 Each frame goes through its :class:`~host.nodes.cyclic.CyclicSender` (E2E
 protection with its own alive counter, counted sends), packed by the
 protocol layer's generated packers.
+
+Re-arming: the firmware leaves SAFE only after it has seen Enable = 0
+(docs/firmware.md, "State machine").  The sender is told the firmware's
+state from each CONTROLLER_STATUS (:meth:`HostSender.note_state`); when it
+reports SAFE the next SETPOINT carries Enable = 0, once per SAFE entry, then
+Enable = 1 again (counted in ``rearms``).  That one frame may itself be lost or
+refused (a burst after a machine stall): while the firmware still reports SAFE
+:data:`REARM_RETRY_PERIODS` later, the pulse is sent again (``rearm_retries``).
 """
 
 from __future__ import annotations
@@ -19,11 +27,18 @@ from __future__ import annotations
 import can
 
 import dbc
-from dbc.enums import CONTROLLER_NAMES
+from dbc.enums import CONTROLLER_NAMES, NodeState
 from dbc.experiment import INFO_EVERY_TICKS, RealismOptions, encode_info, info_frames
 from host.nodes.cyclic import CyclicSender
 from host.scenario import Scenario, scenario_hash
 from sim_bridge.params import PlantParams
+
+REARM_RETRY_PERIODS = 100
+"""Periods after a re-arm pulse before it is repeated while the firmware still reports SAFE.
+
+The firmware latches the pulse, so a repeat while it counts its ``reenable_frames``
+periods of good feedback changes nothing; one that crosses its READY status keeps it in
+READY one period more."""
 
 
 def realism_of(scenario: Scenario) -> RealismOptions:
@@ -43,11 +58,18 @@ class HostSender:
 
     ``send(k, t_s)`` sends tick ``k``'s frames stamped ``t_s`` and returns the
     ones the bus took; ``sent`` counts SETPOINT frames, ``send_errors`` every
-    frame the bus refused.
+    frame the bus refused.  ``rearm``: answer SAFE with one period of
+    Enable = 0 (module docstring).
     """
 
-    def __init__(self, bus: can.BusABC, scenario: Scenario) -> None:
+    def __init__(self, bus: can.BusABC, scenario: Scenario, *, rearm: bool = True) -> None:
         self.scenario = scenario
+        self.rearm = rearm
+        self.rearms = 0
+        self.rearm_retries = 0
+        self.firmware_state: int | None = None
+        self._rearming = False
+        self._since_pulse = 0
         self._setpoint = CyclicSender(bus, dbc.SETPOINT_ID)
         self._experiment = CyclicSender(bus, dbc.EXPERIMENT_ID)
         self._info = CyclicSender(bus, dbc.EXPERIMENT_INFO_ID)
@@ -71,7 +93,30 @@ class HostSender:
     def send_errors(self) -> int:
         return self._setpoint.send_errors + self._experiment.send_errors + self._info.send_errors
 
-    def send(self, k: int, t_s: float, *, enable: bool = True) -> list[can.Message]:
+    def note_state(self, state: int) -> None:
+        """The firmware's NodeState from a CONTROLLER_STATUS frame."""
+        self.firmware_state = state
+
+    def _enable(self) -> bool:
+        if not self.rearm or self.firmware_state != NodeState.SAFE:
+            self._rearming = False
+            return True
+        if not self._rearming:  # SAFE is left only after Enable seen 0
+            self._rearming = True
+            self.rearms += 1
+            self._since_pulse = 0
+            return False
+        self._since_pulse += 1
+        if self._since_pulse >= REARM_RETRY_PERIODS:  # the pulse did not get through
+            self._since_pulse = 0
+            self.rearm_retries += 1
+            return False
+        return True
+
+    def send(self, k: int, t_s: float, *, enable: bool | None = None) -> list[can.Message]:
+        """Tick ``k``'s frames; ``enable`` None: the re-arm rule decides."""
+        if enable is None:
+            enable = self._enable()
         sc = self.scenario
         frames = [
             self._setpoint.send_data(
