@@ -39,7 +39,7 @@ typedef struct {
 
 typedef struct {
     bool connected; uint8_t protection; uint32_t mta; uint8_t xcp_page; uint32_t seed_state;
-    ...;
+    uint32_t connects_refused; ...;
 } fw_xcp_t;
 
 typedef struct { int32_t u_uv; int32_t e_prev_um; ...; } fw_ilc58_t;
@@ -58,6 +58,12 @@ typedef struct {
     int32_t ff_uv; uint32_t trials; uint32_t updates; uint32_t frozen; bool update_due;
     bool dc_ok; ...;
 } fw_lilc_t;
+
+#define FW_E2E_ACCEPT_MAX ...
+#define FW_E2E_ACCEPTED ...
+typedef struct {
+    uint8_t sync; int8_t ref; uint8_t since; uint8_t n_accepted; uint8_t accepted[3][8]; ...;
+} fw_e2e_rx_t;
 
 typedef struct {
     fw_params_t params; fw_ilc58_t ilc; fw_pid_t pid; fw_lilc_t lilc; fw_it2_t it2; fw_tso_t tso;
@@ -102,11 +108,17 @@ uint32_t fw_crc32(const uint8_t *data, uint32_t length, uint32_t crc);
 void fw_nvm_encode(uint8_t *out, const fw_params_t *values);
 void fw_nvm_decode(fw_nvm_load_t *load, const uint8_t *data, uint32_t length);
 
-bool fw_xcp_init(fw_xcp_t *x, fw_cal_t *cal, bool locked, uint32_t seed_state);
+bool fw_xcp_init(fw_xcp_t *x, fw_cal_t *cal, bool locked, uint32_t seed_state,
+                 const volatile uint32_t *ticks);
 uint8_t fw_xcp_handle(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp);
 void fw_xcp_compute_key(const uint8_t *seed, uint8_t *key);
 
 uint8_t fw_crc8(uint16_t data_id, const uint8_t *data, uint8_t len);
+void fw_e2e_rx_init(fw_e2e_rx_t *rx, uint16_t data_id, uint8_t length);
+void fw_e2e_rx_lost(fw_e2e_rx_t *rx);
+void fw_e2e_rx_begin(fw_e2e_rx_t *rx);
+uint8_t fw_e2e_rx_frame(fw_e2e_rx_t *rx, const uint8_t *data, uint8_t len, uint8_t *voided);
+void fw_e2e_rx_end(fw_e2e_rx_t *rx);
 
 int fw_node_init(fw_node_t *n, const fw_can_driver_t *driver, fw_cal_t *calibration,
                  const fw_params_t *params);

@@ -33,6 +33,7 @@ import shutil
 import struct
 import sysconfig
 import threading
+from collections.abc import Callable
 from importlib import resources
 from typing import Any
 
@@ -210,12 +211,12 @@ class CCalibration:
         return bytes(self._ffi.buffer(buf, length))
 
     def write_working(self, offset: int, data: bytes) -> None:
-        if offset < 0:
+        if offset < 0 or offset + len(data) > CAL_SIZE:
             raise IndexError("write outside the calibration image")
         with self.lock:
             ok = self._lib.fw_cal_write_working(self.c, offset, bytes(data), len(data))
-        if not ok:
-            raise IndexError("write outside the calibration image")
+        if not ok:  # inside the image, so the C refused the struct's padding
+            raise IndexError("write into the calibration struct's padding")
 
     def reset_working(self) -> None:
         with self.lock:
@@ -259,7 +260,12 @@ class CXcpSlave:
     """``fw_xcp_t``: one XCP slave session over a :class:`CCalibration` (XcpSlave.handle)."""
 
     def __init__(
-        self, calibration: CCalibration, *, locked: bool = True, seed_state: int = 0x2545_F491
+        self,
+        calibration: CCalibration,
+        *,
+        locked: bool = True,
+        seed_state: int = 0x2545_F491,
+        ticks: Callable[[], int] | None = None,
     ) -> None:
         mod = require()
         if not 0 < seed_state <= 0xFFFF_FFFF:
@@ -268,15 +274,25 @@ class CXcpSlave:
         self.calibration = calibration
         self.c = self._ffi.new("fw_xcp_t *")
         self._resp = self._ffi.new("uint8_t[]", self._lib.FW_XCP_MAX_CTO)
-        self._lib.fw_xcp_init(self.c, calibration.c, locked, seed_state)
+        # the session's idle clock: the C reads a tick count, set from ``ticks`` per command
+        self._ticks = ticks
+        self._now = self._ffi.new("uint32_t *")
+        clock = self._now if ticks is not None else self._ffi.NULL
+        self._lib.fw_xcp_init(self.c, calibration.c, locked, seed_state, clock)
 
     @property
     def connected(self) -> bool:
         return bool(self.c.connected)
 
+    @property
+    def connects_refused(self) -> int:
+        return int(self.c.connects_refused)
+
     def handle(self, cto: bytes | bytearray) -> bytes | None:
         """Process one command packet; the response packet, or None for no response."""
         cto = bytes(cto)[:255]
+        if self._ticks is not None:
+            self._now[0] = self._ticks() & 0xFFFF_FFFF
         with self.calibration.lock:
             n = self._lib.fw_xcp_handle(self.c, cto, len(cto), self._resp)
             return bytes(self._ffi.buffer(self._resp, n)) if n else None
@@ -394,6 +410,13 @@ class CFirmwareNode:
     e_um = property(lambda self: int(self.c.e_um))
     ticks = property(lambda self: int(self.c.ticks))
     ignored_frames = property(lambda self: int(self.c.ignored_frames))
+    pos_um = property(lambda self: int(self.c.pos_um))
+    sp_um = property(lambda self: int(self.c.sp_um))
+    enable = property(lambda self: int(self.c.enable))
+    select = property(lambda self: int(self.c.select))
+    valid_run = property(lambda self: int(self.c.valid_run))
+    fb_age = property(lambda self: int(self.c.fb_age))
+    sp_age = property(lambda self: int(self.c.sp_age))
 
     @property
     def tx_failures(self) -> int:

@@ -29,7 +29,7 @@ class Firmware:
     load_calibration: Callable[[Any], Any]
     """``load_calibration(nvm_path)``: the pages a firmware boots with from its NVM image."""
     xcp_slave: Callable[..., Any]
-    """``xcp_slave(calibration, *, locked=True)``: XcpSlave's."""
+    """``xcp_slave(calibration, *, locked=True, ticks=None)``: XcpSlave's."""
     nvm_encode: Callable[[Any], bytes]
     """The NVM image of a parameter set, as a store writes it."""
 

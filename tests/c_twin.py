@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import random
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import pytest
@@ -55,6 +56,13 @@ SNAPSHOT = (
     "e_um",
     "ticks",
     "ignored_frames",
+    "pos_um",
+    "sp_um",
+    "enable",
+    "select",
+    "valid_run",
+    "fb_age",
+    "sp_age",
     "tx_failures",
 )
 
@@ -114,7 +122,7 @@ class NodeTwin:
         """Write a whole working page and request its commit, on both."""
         for cal in (self.py_cal, self.c_cal):
             cal.reset_working()
-            cal.write_working(0, image)
+            write_image(cal, image)
         assert self.c_cal.request_commit() == self.py_cal.request_commit()
 
     def note_overrun(self) -> None:
@@ -124,6 +132,12 @@ class NodeTwin:
     def note_timing(self, late_us: int, reply_us: int) -> None:
         self.py.note_timing(late_us, reply_us)
         self.c.note_timing(late_us, reply_us)
+
+
+def write_image(cal: Any, image: bytes) -> None:
+    """A whole working page into ``cal``, parameter by parameter (the padding is not writable)."""
+    for p in PARAMS:
+        cal.write_working(p.offset, image[p.offset : p.offset + p.size])
 
 
 # ------------------------------------------------------------------ random traffic
@@ -162,7 +176,11 @@ class RandomBench:
     plus noise), so the loop closes and the learning ILC's trials can be clean; the
     setpoint repeats a small ramp every trial (TrialStart at the node's trial length);
     the host re-arms a node in SAFE (Enable low, then high), as the bench's host does.
-    ``fault_rate`` sets how often each fault is injected.
+    ``fault_rate`` sets how often each fault is injected: broken, short and long frames,
+    counters repeated or jumping, lost, doubled and reordered frames, out-of-range and
+    implausible values, foreign ids, and issue 12's hostile input: old frames replayed,
+    a period's frames held back and delivered with a later one's (a burst), and a
+    second payload under a feedback frame's counter.
     """
 
     def __init__(self, rng: random.Random, *, fault_rate: float = 0.05, trial_len: int = 7) -> None:
@@ -181,6 +199,8 @@ class RandomBench:
         self.u_mv = 0
         self.timing_frames = 0
         self.node_state = 0
+        self.history: list[CanFrame] = []  # the last frames sent, for replays
+        self.held: list[CanFrame] = []  # frames held back, delivered with a later period's
 
     def _counter(self, c: int) -> int:
         if self.rng.random() < self.fault:
@@ -262,10 +282,24 @@ class RandomBench:
         r = rng.random()
         n_fb = 0 if r < self.fault / 2 else 2 if r < self.fault else 1  # lost, doubled feedback
         out += [self.feedback() for _ in range(n_fb)]
+        if n_fb and rng.random() < self.fault / 4:  # another payload under the same counter
+            twin = bytearray(out[-1].data)
+            if len(twin) == codec.PLANT_FEEDBACK_LENGTH:
+                twin[4] ^= 1 << rng.randrange(8)
+                e2e.protect(codec.PLANT_FEEDBACK_FRAME_ID, twin, twin[1] & 0xF)
+                out.append(CanFrame(codec.PLANT_FEEDBACK_FRAME_ID, bytes(twin)))
+        self.history = (self.history + out)[-48:]
         if rng.random() < self.fault:
             out.append(CanFrame(rng.choice([0x7F0, 0x140, 0x141, 0x555]), bytes(8)))
+        if self.history and rng.random() < self.fault / 2:  # a replay of an old frame
+            out.append(rng.choice(self.history))
         if rng.random() < self.fault:
             rng.shuffle(out)
+        if rng.random() < self.fault / 3:  # held back: none this period, a burst later
+            self.held += out
+            out = []
+        elif self.held:
+            out, self.held = self.held + out, []
         self.k += 1
         return out
 
@@ -379,18 +413,27 @@ class TwinSlave:
     """XcpSlave's API on the model's slave and the C's at once (over a TwinCalibration)."""
 
     def __init__(
-        self, calibration: TwinCalibration, *, locked: bool = True, seed_state: int = 0x2545_F491
+        self,
+        calibration: TwinCalibration,
+        *,
+        locked: bool = True,
+        seed_state: int = 0x2545_F491,
+        ticks: Callable[[], int] | None = None,
     ) -> None:
         from firmware_model.xcp_slave import XcpSlave
 
         fc = need_c()
         self.calibration = calibration
-        self.py = XcpSlave(calibration.py, locked=locked, seed_state=seed_state)
-        self.c = fc.CXcpSlave(calibration.c, locked=locked, seed_state=seed_state)
+        self.py = XcpSlave(calibration.py, locked=locked, seed_state=seed_state, ticks=ticks)
+        self.c = fc.CXcpSlave(calibration.c, locked=locked, seed_state=seed_state, ticks=ticks)
 
     @property
     def connected(self) -> bool:
         return self.py.connected
+
+    @property
+    def connects_refused(self) -> int:
+        return self.py.connects_refused
 
     def handle(self, cto: bytes | bytearray) -> bytes | None:
         with self.calibration.lock:
@@ -399,7 +442,11 @@ class TwinSlave:
     def _handle(self, cto: bytes | bytearray) -> bytes | None:
         want = self.py.handle(cto)
         got = self.c.handle(cto)
-        if got != want or self.c.connected != self.py.connected:
+        if (
+            got != want
+            or self.c.connected != self.py.connected
+            or self.c.connects_refused != self.py.connects_refused
+        ):
             self.calibration.fail(f"XCP {bytes(cto).hex()}: model {want!r}, C {got!r}")
         self.calibration.same_state(f"XCP {bytes(cto).hex()}")
         return want

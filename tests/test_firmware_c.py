@@ -13,12 +13,19 @@ import random
 import zlib
 
 import pytest
-from c_twin import NodeTwin, RandomBench, need_c, random_params, random_valid_params
+from c_twin import (
+    NodeTwin,
+    RandomBench,
+    need_c,
+    random_params,
+    random_valid_params,
+    write_image,
+)
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from firmware_model import codec, e2e, nvm
-from firmware_model.calibration import Calibration, validate
+from firmware_model.calibration import Calibration, touches_padding, validate
 from firmware_model.controllers import (
     E_ABS_MAX_UM,
     Ilc58,
@@ -71,6 +78,72 @@ def test_rounding_ties_go_away_from_zero(fc) -> None:
 @settings(max_examples=200)
 def test_crc8_equals_the_model(fc, data: bytes, data_id: int) -> None:
     assert fc.require().lib.fw_crc8(data_id, data, len(data)) == e2e.crc8(data_id, data)
+
+
+def _rx_frame(counter: int, value: int, fault: int) -> bytes:
+    """A SETPOINT-sized protected frame; fault 1: CRC broken, 2: short, 3: long."""
+    data = bytearray(codec.SETPOINT_LENGTH)
+    data[2] = value
+    e2e.protect(codec.SETPOINT_FRAME_ID, data, counter & 0xF)
+    if fault == 1:
+        data[3] ^= 0x10
+    return bytes(data[:5] if fault == 2 else data + b"\x00" if fault == 3 else data)
+
+
+# periods of a sender one count per period, with the hostile input of issue 12: frames
+# late or early (offset), repeated, under one counter with another payload (value),
+# bursts of several per period, broken ones, and the node's timeouts (lost)
+_rx_periods = st.lists(
+    st.tuples(
+        st.sampled_from([False] * 9 + [True]),  # the node's timeout expires before this period
+        st.integers(0, 2),  # periods the sender skips (frames lost)
+        st.lists(
+            st.tuples(
+                st.sampled_from([0, 0, 0, 0, -1, -2, 1, 2, -15, -16, 7]),  # counter offset
+                st.integers(0, 2),  # payload variant
+                st.sampled_from([0] * 12 + [1, 2, 3]),
+            ),
+            max_size=5,
+        ),
+    ),
+    min_size=1,
+    max_size=60,
+)
+
+
+@given(_rx_periods)
+@settings(max_examples=300, deadline=None)
+def test_e2e_receiver_decides_as_the_model(fc, periods) -> None:
+    """The same periods through firmware_model's Receiver and the C's: the same frames accepted
+    and refused, by reason, the same state; and never more accepted than the C keeps."""
+    mod = fc.require()
+    ffi, lib = mod.ffi, mod.lib
+    py = e2e.Receiver(codec.SETPOINT_FRAME_ID, codec.SETPOINT_LENGTH)
+    c = ffi.new("fw_e2e_rx_t *")
+    lib.fw_e2e_rx_init(c, codec.SETPOINT_FRAME_ID, codec.SETPOINT_LENGTH)
+    voided = ffi.new("uint8_t *")
+    sent = 0
+    for lost, skipped, frames in periods:
+        if lost:
+            py.lost()
+            lib.fw_e2e_rx_lost(c)
+        sent += 1 + skipped
+        datas = [_rx_frame(sent + off, value, fault) for off, value, fault in frames]
+        accepted, refused = py.period(datas)
+        lib.fw_e2e_rx_begin(c)
+        c_refused = []
+        for data in datas:
+            got = lib.fw_e2e_rx_frame(c, data, len(data), voided)
+            c_refused += [e2e.REJ_COUNTER] * voided[0]
+            if got != lib.FW_E2E_ACCEPTED:
+                c_refused.append(got)
+        lib.fw_e2e_rx_end(c)
+        assert len(accepted) <= lib.FW_E2E_ACCEPT_MAX
+        n = codec.SETPOINT_LENGTH
+        c_accepted = [bytes(ffi.buffer(c.accepted[i], n)) for i in range(c.n_accepted)]
+        assert c_accepted == accepted
+        assert sorted(c_refused) == sorted(refused)
+        assert (c.sync, c.ref, c.since) == (py.sync, py.ref, py.since)
 
 
 @given(data=st.binary(max_size=300), start=st.integers(0, 0xFFFF_FFFF))
@@ -371,21 +444,23 @@ def test_calibration_pages_commits_and_stores_equal_the_model(fc, seed: int) -> 
         if r < 0.4:
             offset = rng.randrange(CAL_SIZE)
             blob = bytes(rng.randrange(256) for _ in range(rng.randint(1, 6)))
+            taken = []
             for cal in (py, c):
                 try:
                     cal.write_working(offset, blob)
-                    ok = True
+                    taken.append(True)
                 except IndexError:
-                    ok = False
-            assert ok == (offset + len(blob) <= CAL_SIZE)
+                    taken.append(False)
+            inside = offset + len(blob) <= CAL_SIZE
+            assert taken == [inside and not touches_padding(offset, len(blob))] * 2
         elif r < 0.55:
             assert c.request_commit() == py.request_commit()
         elif r < 0.65:
             assert c.take_commit() == py.take_commit()
         elif r < 0.7:
             img = bytes(pack_image(random_params(rng)))
-            py.write_working(0, img)
-            c.write_working(0, img)
+            write_image(py, img)
+            write_image(c, img)
         elif r < 0.75:
             py.reset_working()
             c.reset_working()

@@ -30,7 +30,7 @@ typedef struct {
     int32_t pid_i_limit_mv; /* +28 V x 1/1000: PID integrator limit (anti-windup clamp) */
     int32_t u_max_mv; /* +32 V x 1/1000: Valve command saturation, symmetric */
     uint8_t fb_timeout_periods; /* +36 periods x 1/1: Periods without a valid PLANT_FEEDBACK before the node enters SAFE */
-    uint8_t reenable_frames; /* +37 frames x 1/1: Consecutive valid feedback frames needed before SAFE may be left */
+    uint8_t reenable_frames; /* +37 periods x 1/1: Consecutive periods with valid feedback (and none refused) before SAFE may be left */
     int32_t max_step_um; /* +40 m x 1/1000000: Largest plausible rod position change between two feedback frames */
     uint8_t sp_timeout_periods; /* +44 periods x 1/1: Periods without a valid SETPOINT before a running node enters SAFE */
     int32_t lilc_lp_q16; /* +48 V/m x 1/65536: Learning ILC P-type learning gain Lp on e_k[i+lead] */

@@ -6,7 +6,8 @@
  * A commit (XCP COPY_CAL_PAGE 1 -> 0) validates the whole working page; a valid set is
  * pending until the node takes it at the start of its next tick (fw_cal_take_commit),
  * so no control step runs on a mixed set. Validation, first failure reported: each
- * row's [min, max]; eq. 52 rho(I - MP) < 1; eq. 52 sigma((I - MP)/2) < 1 (largest
+ * row's [min, max]; eqs. 52/57 rho(I - MP) = 1 - m0 P1 in [0, 1), i.e. 0 < m0 <= 1/P1;
+ * eq. 52 sigma((I - MP)/2) < 1 (largest
  * singular value, exactly a^2 < 4 - 2|b|); the saturation bound |m0|, |m1| <= u_max /
  * 0.2 m. Every test is exact integer arithmetic on the raw values (the sigma test in
  * 96-bit, with a portable 64x64 -> 128-bit multiply).

@@ -19,4 +19,76 @@ uint8_t fw_crc8(uint16_t data_id, const uint8_t *data, uint8_t len);
 /** Write the alive counter (low nibble of byte 1, high nibble kept), then the CRC in byte 0. */
 void fw_e2e_protect(uint16_t data_id, uint8_t *data, uint8_t len, uint8_t counter);
 
+/* ------------------------------------------------------------------ the receiver */
+/*
+ * The alive-counter receiver of one message, checked once per period (firmware_model/e2e.py's
+ * Receiver, the rule in dbc/e2e.py's docstring): each frame of the period in arrival order,
+ * length, then CRC, then the counter against the reference (the last accepted frame's):
+ * accepted when the period's frames advanced it by the periods elapsed since then, or one
+ * less; a repetition (delta 0) refused, and a different payload under the reference's
+ * counter refuses every frame the period had accepted; a refused frame never moves the
+ * reference. After power-on the first good frame is accepted as it is; after a timeout
+ * (fw_e2e_rx_lost) the first good frame only re-establishes the reference.
+ *
+ * Streamed, as an MCU takes frames: fw_e2e_rx_begin at the start of the period, then
+ * fw_e2e_rx_frame per frame, then fw_e2e_rx_end; the accepted payloads are kept until the
+ * next begin (the node uses them once the period's frames are all in, because a later
+ * frame may still refuse them).
+ */
+
+/** Largest alive-counter step ever accepted (the step is bounded by the periods first). */
+#define FW_E2E_COUNTER_MAX_DELTA (14)
+/** Periods since the last accepted frame saturate here (uint8). */
+#define FW_E2E_COUNTER_AGE_MAX (255u)
+/**
+ * Frames one period can accept: after power-on the first good frame, then two more at most
+ * (the first after it must reach the periods elapsed, or one less, and only a step of one
+ * can follow). After a timeout, two (no first frame taken as it is).
+ */
+#define FW_E2E_ACCEPT_MAX (3u)
+#define FW_E2E_MAX_LEN (8u)
+
+/* receiver states (firmware_model/e2e.py's SYNC_*) */
+#define FW_E2E_SYNC_POWER_ON (0u) /**< after reset: the first good frame accepted as it is */
+#define FW_E2E_SYNC_NO_DATA (1u)  /**< after a timeout: a good frame only re-establishes */
+#define FW_E2E_SYNC_OK (2u)       /**< in sequence */
+
+/* what fw_e2e_rx_frame says of a frame: accepted, or the node's rejection reason */
+#define FW_E2E_ACCEPTED (0xFFu)
+#define FW_E2E_REJ_LENGTH (0u)
+#define FW_E2E_REJ_CRC (1u)
+#define FW_E2E_REJ_COUNTER (2u)
+
+typedef struct {
+    uint16_t data_id;
+    uint8_t length; /**< the message's DLC */
+    uint8_t sync;
+    int8_t ref; /**< the reference counter, -1 when none */
+    uint8_t ref_data[FW_E2E_MAX_LEN];
+    uint8_t since; /**< periods since a frame was last accepted, saturating */
+    /* the period in progress */
+    int32_t advance; /**< counter steps the period's accepted frames made */
+    bool ref_now;    /**< the reference was accepted in this period */
+    uint8_t n_accepted;
+    uint8_t accepted[FW_E2E_ACCEPT_MAX][FW_E2E_MAX_LEN];
+} fw_e2e_rx_t;
+
+/** A receiver of `length`-byte frames of `data_id`, in its power-on state. */
+void fw_e2e_rx_init(fw_e2e_rx_t *rx, uint16_t data_id, uint8_t length);
+/** Power-on state. */
+void fw_e2e_rx_reset(fw_e2e_rx_t *rx);
+/** The node's timeout for this message expired: the next good frame only resynchronises. */
+void fw_e2e_rx_lost(fw_e2e_rx_t *rx);
+/** A period starts (the age counts on, nothing accepted yet). */
+void fw_e2e_rx_begin(fw_e2e_rx_t *rx);
+/**
+ * One frame of the period: FW_E2E_ACCEPTED (its payload appended to `accepted`) or the
+ * FW_E2E_REJ_* code that refuses it. `*voided` is set to how many frames the period had
+ * accepted and this one refuses as well (a different payload under the reference's counter):
+ * they are counter rejections too, and `accepted` is emptied.
+ */
+uint8_t fw_e2e_rx_frame(fw_e2e_rx_t *rx, const uint8_t *data, uint8_t len, uint8_t *voided);
+/** The period's frames are all in: an accepted frame restarts the age. */
+void fw_e2e_rx_end(fw_e2e_rx_t *rx);
+
 #endif /* FW_E2E_H */

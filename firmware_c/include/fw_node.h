@@ -3,8 +3,9 @@
  * @brief The firmware's main loop body: one fw_node_tick per 100 Hz period
  * (firmware_model/node.py in C).
  *
- * Per tick: take a committed calibration; drain the CAN driver and validate every
- * frame (length, CRC, alive counter, range, rate); the state machine; the active
+ * Per tick: take a committed calibration; drain the CAN driver and validate the
+ * period's frames (length, CRC and alive counter by each message's E2E receiver, then
+ * range and rate); the state machine; the active
  * law's step in RUN plus a fresh identification excitation, 0 V otherwise; transmit
  * VALVE_COMMAND then CONTROLLER_STATUS (and CONTROLLER_TIMING once a second with
  * task timing on); then the learning ILC's trial-end update, once the command is out.
@@ -18,6 +19,7 @@
 
 #include "fw_calibration.h"
 #include "fw_controllers.h"
+#include "fw_e2e.h"
 #include "fw_hal.h"
 #include "fw_params.h"
 #include "fw_timing.h"
@@ -29,10 +31,10 @@
 #define FW_STATE_SAFE (3u)
 #define FW_STATE_FAULT (4u)
 
-/* rejection reasons, the index into rejections[] */
-#define FW_REJ_LENGTH (0u)
-#define FW_REJ_CRC (1u)
-#define FW_REJ_COUNTER (2u)
+/* rejection reasons, the index into rejections[] (the E2E receiver's codes first) */
+#define FW_REJ_LENGTH FW_E2E_REJ_LENGTH
+#define FW_REJ_CRC FW_E2E_REJ_CRC
+#define FW_REJ_COUNTER FW_E2E_REJ_COUNTER
 #define FW_REJ_RANGE (3u)
 #define FW_REJ_RATE (4u)
 #define FW_REJ_COUNT (5u)
@@ -46,7 +48,6 @@
 #define FW_FAULT_LEARNING_FROZEN (1u << 5)
 #define FW_FAULT_PARAMS_INVALID (1u << 6)
 
-#define FW_COUNTER_MAX_DELTA (3u)
 #define FW_AGE_MAX (255u)
 #define FW_REJECTED_FRAMES_MAX (255u)
 #define FW_TIMEOUT_COUNT_MAX (63u)
@@ -60,11 +61,6 @@
 #define FW_CONTROLLER_SELECT_RAW_MAX (4u)
 #define FW_TIMING_P99_RAW_MAX (1023)
 #define FW_TIMING_MAX_RAW_MAX (4095)
-
-/** Alive-counter reference of one received message (-1: none, any counter accepted). */
-typedef struct {
-    int8_t last;
-} fw_rx_counter_t;
 
 typedef struct {
     const fw_can_driver_t *driver;
@@ -90,9 +86,9 @@ typedef struct {
     uint32_t ticks;
     uint8_t fault_flags;
     bool overrun_pending;
-    fw_rx_counter_t rx_fb;
-    fw_rx_counter_t rx_sp;
-    fw_rx_counter_t rx_exc;
+    fw_e2e_rx_t rx_fb; /**< the E2E receivers, once per period */
+    fw_e2e_rx_t rx_sp;
+    fw_e2e_rx_t rx_exc;
     uint8_t tx_counter_vc;
     uint8_t tx_counter_st;
     uint8_t tx_counter_tm;
@@ -101,11 +97,12 @@ typedef struct {
     int32_t pos_um; /**< newest valid rod position */
     bool has_pos_ref;
     int32_t pos_ref_um; /**< reference of the rate check */
+    int8_t rx_fb_last;  /**< counter of the last accepted feedback (the rate check's step), -1 */
     int32_t sp_um;
     uint8_t enable;
     uint8_t trial_start;
     uint8_t select;
-    uint32_t valid_run; /**< consecutive valid feedback frames, saturating */
+    uint32_t valid_run; /**< consecutive periods with valid feedback, none refused; saturating */
     bool enable_seen_low;
     int16_t u_mv;
     int32_t u_uv;

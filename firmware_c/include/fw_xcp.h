@@ -12,7 +12,15 @@
  * Memory map (byte granularity, Intel byte order): FW_CAL_BASE_ADDR, FW_CAL_SIZE
  * bytes, two pages (1 working, read/write, the XCP default; 0 active, read-only);
  * FW_XCP_STATUS_ADDR, the commit status block, read-only. CAL/PAG is locked at every
- * CONNECT when built locked; key = CRC-32(seed + "pneubench"), little-endian.
+ * CONNECT when built locked; key = CRC-32(seed + "pneubench"), little-endian. A
+ * DOWNLOAD that touches the calibration struct's padding answers ERR_ACCESS_DENIED and
+ * writes nothing.
+ *
+ * One master at a time: while a session is live, a CONNECT is answered only when it can
+ * be the same master's retry (no other command since the last CONNECT); any other gets
+ * no response. A session is live until DISCONNECT, a wrong key, or FW_XCP_SESSION_IDLE_TICKS
+ * control ticks without a command, counted on the node's tick counter the slave is given
+ * (without one, only DISCONNECT and a wrong key end it).
  */
 #ifndef FW_XCP_H
 #define FW_XCP_H
@@ -29,6 +37,8 @@
 #define FW_XCP_MAX_UPLOAD (FW_XCP_MAX_CTO - 1u)
 #define FW_XCP_MAX_CHECKSUM_BLOCK (0x10000u)
 #define FW_XCP_SEED_DEFAULT (0x2545F491u)
+/** Control ticks (2 s) without any command after which a session is no longer live. */
+#define FW_XCP_SESSION_IDLE_TICKS (200)
 
 #if FW_CAL_BASE_ADDR + FW_CAL_SIZE > FW_XCP_STATUS_ADDR
 #error "calibration image overlaps the XCP status block"
@@ -44,10 +54,18 @@ typedef struct {
     uint8_t xcp_page;
     bool has_seed;
     uint8_t seed[4];
+    const volatile uint32_t *ticks; /**< the node's tick counter (the idle clock), or NULL */
+    uint32_t last_tick;             /**< *ticks at the last command answered */
+    uint32_t since_connect;         /**< commands since the last CONNECT answered, saturating */
+    uint32_t connects_refused;      /**< CONNECTs left unanswered while a session was live */
 } fw_xcp_t;
 
-/** A slave over `cal`; false (and nothing set up) for a zero seed state. */
-bool fw_xcp_init(fw_xcp_t *x, fw_cal_t *cal, bool locked, uint32_t seed_state);
+/**
+ * A slave over `cal`, its session's idle clock read from `ticks` (the node's tick counter;
+ * NULL: none); false (and nothing set up) for a zero seed state.
+ */
+bool fw_xcp_init(fw_xcp_t *x, fw_cal_t *cal, bool locked, uint32_t seed_state,
+                 const volatile uint32_t *ticks);
 
 /** One command packet of `len` bytes -> response length in `resp` (0: no response). */
 uint8_t fw_xcp_handle(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t resp[FW_XCP_MAX_CTO]);

@@ -59,7 +59,12 @@ static bool driver_receive(void *ctx, fw_can_frame_t *frame)
 
 static const fw_can_driver_t driver = {driver_send, driver_receive, 0};
 
-/** CAN receive interrupt: XCP is answered at once; every other frame waits for the tick. */
+/**
+ * CAN receive interrupt: XCP is answered at once; every other frame waits for the tick.
+ * The board's controller is set up for classic 11-bit data frames (extended-id, remote,
+ * CAN FD and error frames never reach this ISR), as the bench's driver drops them and
+ * counts them by kind.
+ */
 void fw_board_can_rx_isr(const fw_can_frame_t *frame)
 {
     if (frame->id == PNEUBENCH_XCP_MASTER_FRAME_ID) {
@@ -105,7 +110,7 @@ int main(void)
     const uint32_t n = fw_board_nvm_read(image, FW_NVM_IMAGE_SIZE);
     fw_nvm_decode(&load, (n > 0u) ? image : 0, n);
     (void)fw_cal_init(&cal, &load.params, load.fault_flags); /* a decoded set is valid */
-    (void)fw_xcp_init(&xcp, &cal, true, FW_XCP_SEED_DEFAULT);
+    (void)fw_xcp_init(&xcp, &cal, true, FW_XCP_SEED_DEFAULT, &node.ticks); /* idle clock */
     (void)fw_node_init(&node, &driver, &cal, &load.params);
     fw_node_enable_timing(&node, false);
     due_us = fw_board_time_us() + PERIOD_US;

@@ -52,11 +52,13 @@ static uint64_t mag(int64_t x)
 }
 
 /* ---------------------------------------------------------------- the rules */
-/** 0 < m0 P1 < 2, i.e. |1 - m0 P1| < 1 (m0 = m0_raw / 2^16). */
+/**
+ * 0 < m0 P1 <= 1, i.e. the eigenvalue 1 - m0 P1 in [0, 1) (eq. 57; m0 = m0_raw / 2^16).
+ * Scaling and overflow: m0_raw < 2^31 times P1_NUM (< 2^17) < 2^48 in an int64.
+ */
 static bool rho_ok(int32_t m0_raw)
 {
-    return m0_raw > 0 &&
-           (int64_t)m0_raw * FW_P1_NUM < 2 * (int64_t)FW_Q16_ONE * FW_P_DEN;
+    return m0_raw > 0 && (int64_t)m0_raw * FW_P1_NUM <= (int64_t)FW_Q16_ONE * FW_P_DEN;
 }
 
 /** a^2 < 4 - 2|b| scaled by D = 2^16 * 1e9: a_n^2 + 2 |b_n| D < 4 D^2 (up to 2^95). */
@@ -165,6 +167,9 @@ bool fw_cal_write_working(fw_cal_t *cal, uint32_t offset, const uint8_t *src, ui
 {
     if (offset > FW_CAL_SIZE || length > FW_CAL_SIZE - offset) {
         return false;
+    }
+    if (fw_params_touches_padding(offset, length)) {
+        return false; /* the struct's padding stays zero: no parameter lives there */
     }
     FW_CRITICAL_ENTER();
     memcpy(&cal->working[offset], src, length);

@@ -4,6 +4,8 @@
  */
 #include "fw_e2e.h"
 
+#include <string.h>
+
 /* firmware_model/e2e.py's CRC8_TABLE (tests/test_firmware_c.py holds them equal) */
 static const uint8_t fw_crc8_table[256] = {
     0x00u, 0x1Du, 0x3Au, 0x27u, 0x74u, 0x69u, 0x4Eu, 0x53u, 0xE8u, 0xF5u, 0xD2u, 0xCFu, 0x9Cu,
@@ -43,4 +45,113 @@ void fw_e2e_protect(uint16_t data_id, uint8_t *data, uint8_t len, uint8_t counte
 {
     data[1] = (uint8_t)((data[1] & 0xF0u) | (counter & 0x0Fu));
     data[0] = fw_crc8(data_id, data, len);
+}
+
+void fw_e2e_rx_init(fw_e2e_rx_t *rx, uint16_t data_id, uint8_t length)
+{
+    memset(rx, 0, sizeof(*rx));
+    rx->data_id = data_id;
+    rx->length = (length <= FW_E2E_MAX_LEN) ? length : (uint8_t)FW_E2E_MAX_LEN;
+    fw_e2e_rx_reset(rx);
+}
+
+void fw_e2e_rx_reset(fw_e2e_rx_t *rx)
+{
+    rx->sync = FW_E2E_SYNC_POWER_ON;
+    rx->ref = -1;
+    memset(rx->ref_data, 0, sizeof(rx->ref_data));
+    rx->since = 0u;
+    rx->advance = 0;
+    rx->ref_now = false;
+    rx->n_accepted = 0u;
+}
+
+void fw_e2e_rx_lost(fw_e2e_rx_t *rx)
+{
+    rx->sync = FW_E2E_SYNC_NO_DATA;
+    rx->ref = -1;
+}
+
+void fw_e2e_rx_begin(fw_e2e_rx_t *rx)
+{
+    if (rx->since < FW_E2E_COUNTER_AGE_MAX) {
+        rx->since++;
+    }
+    rx->advance = 0;
+    rx->ref_now = false;
+    rx->n_accepted = 0u;
+}
+
+/** The new reference, not used: the next frame in sequence is the first accepted. */
+static void candidate(fw_e2e_rx_t *rx, uint8_t counter, const uint8_t *data)
+{
+    rx->ref = (int8_t)counter;
+    memcpy(rx->ref_data, data, rx->length);
+    rx->since = 1u;
+}
+
+static uint8_t accept(fw_e2e_rx_t *rx, uint8_t counter, const uint8_t *data, int32_t advance)
+{
+    if (rx->n_accepted >= FW_E2E_ACCEPT_MAX) {
+        return FW_E2E_REJ_COUNTER; /* unreachable: FW_E2E_ACCEPT_MAX is the rule's bound */
+    }
+    rx->advance = advance;
+    rx->sync = FW_E2E_SYNC_OK;
+    rx->ref = (int8_t)counter;
+    memcpy(rx->ref_data, data, rx->length);
+    memcpy(rx->accepted[rx->n_accepted], data, rx->length);
+    rx->n_accepted++;
+    rx->ref_now = true;
+    return FW_E2E_ACCEPTED;
+}
+
+/**
+ * Scaling and overflow: counters are 4-bit, delta = (c - ref) mod 16 in 0..15; the advance
+ * is at most `since` (<= 255) once accepted, so advance + delta <= 270 in an int32.
+ */
+uint8_t fw_e2e_rx_frame(fw_e2e_rx_t *rx, const uint8_t *data, uint8_t len, uint8_t *voided)
+{
+    uint8_t c;
+    int32_t delta;
+    int32_t total;
+    *voided = 0u;
+    if (len != rx->length) {
+        return FW_E2E_REJ_LENGTH;
+    }
+    if (data[0] != fw_crc8(rx->data_id, data, len)) {
+        return FW_E2E_REJ_CRC;
+    }
+    c = (uint8_t)(data[1] & 0x0Fu);
+    if (rx->sync == FW_E2E_SYNC_POWER_ON) {
+        return accept(rx, c, data, rx->advance); /* the first after power-on, as it is */
+    }
+    if (rx->ref < 0) {
+        candidate(rx, c, data); /* no data: the new reference, not used */
+        return FW_E2E_REJ_COUNTER;
+    }
+    delta = (int32_t)((uint8_t)(c - (uint8_t)rx->ref) & 0x0Fu);
+    if (delta == 0) {
+        if (rx->ref_now && memcmp(data, rx->ref_data, rx->length) != 0) {
+            *voided = rx->n_accepted; /* two payloads under one counter: none is used */
+            rx->n_accepted = 0u;
+            rx->ref_now = false;
+        }
+        return FW_E2E_REJ_COUNTER;
+    }
+    total = rx->advance + delta;
+    if (delta > FW_E2E_COUNTER_MAX_DELTA || total > (int32_t)rx->since ||
+        total < (int32_t)rx->since - 1) {
+        if (rx->sync == FW_E2E_SYNC_NO_DATA) {
+            candidate(rx, c, data);
+        }
+        return FW_E2E_REJ_COUNTER; /* ahead of time, or behind it */
+    }
+    return accept(rx, c, data, total);
+}
+
+void fw_e2e_rx_end(fw_e2e_rx_t *rx)
+{
+    if (rx->n_accepted > 0u) {
+        rx->since = 0u;
+    }
 }

@@ -51,9 +51,9 @@ void fw_node_reset(fw_node_t *n)
     n->ticks = 0u;
     n->fault_flags = 0u;
     n->overrun_pending = false;
-    n->rx_fb.last = -1;
-    n->rx_sp.last = -1;
-    n->rx_exc.last = -1;
+    fw_e2e_rx_init(&n->rx_fb, PNEUBENCH_PLANT_FEEDBACK_FRAME_ID, PNEUBENCH_PLANT_FEEDBACK_LENGTH);
+    fw_e2e_rx_init(&n->rx_sp, PNEUBENCH_SETPOINT_FRAME_ID, PNEUBENCH_SETPOINT_LENGTH);
+    fw_e2e_rx_init(&n->rx_exc, PNEUBENCH_EXCITATION_FRAME_ID, PNEUBENCH_EXCITATION_LENGTH);
     n->tx_counter_vc = 0u;
     n->tx_counter_st = 0u;
     n->tx_counter_tm = 0u;
@@ -62,6 +62,7 @@ void fw_node_reset(fw_node_t *n)
     n->pos_um = 0;
     n->has_pos_ref = false;
     n->pos_ref_um = 0;
+    n->rx_fb_last = -1;
     n->sp_um = 0;
     n->enable = 0u;
     n->trial_start = 0u;
@@ -192,51 +193,29 @@ static void reject(fw_node_t *n, uint8_t reason)
     }
 }
 
-/** Delta 1..FW_COUNTER_MAX_DELTA if accepted, else 0; the reference moves to `counter`. */
-static uint8_t rx_counter_check(fw_rx_counter_t *rx, uint8_t counter)
+/** One frame into a message's E2E receiver; what it refuses is counted by reason. */
+static bool rx_e2e(fw_node_t *n, fw_e2e_rx_t *rx, const fw_can_frame_t *f)
 {
-    const int8_t last = rx->last;
-    uint8_t delta;
-    rx->last = (int8_t)counter;
-    if (last < 0) {
-        return 1u;
-    }
-    delta = (uint8_t)((counter - (uint8_t)last) & 0x0Fu);
-    if (delta == 0u || delta > FW_COUNTER_MAX_DELTA) {
-        return 0u;
-    }
-    return delta;
-}
-
-/** Length, CRC and alive-counter checks of every received frame: the step, or 0. */
-static uint8_t rx_e2e(fw_node_t *n, const fw_can_frame_t *f, uint8_t length, fw_rx_counter_t *rx)
-{
-    uint8_t delta;
-    if (f->len != length) {
-        reject(n, FW_REJ_LENGTH);
-        return 0u;
-    }
-    if (f->data[0] != fw_crc8(f->id, f->data, f->len)) {
-        reject(n, FW_REJ_CRC);
-        return 0u;
-    }
-    delta = rx_counter_check(rx, (uint8_t)(f->data[1] & 0x0Fu));
-    if (delta == 0u) {
+    uint8_t voided;
+    const uint8_t got = fw_e2e_rx_frame(rx, f->data, f->len, &voided);
+    while (voided > 0u) {
         reject(n, FW_REJ_COUNTER);
+        voided--;
     }
-    return delta;
+    if (got == FW_E2E_ACCEPTED) {
+        return true;
+    }
+    reject(n, got);
+    return false;
 }
 
-static bool rx_feedback(fw_node_t *n, const fw_can_frame_t *f)
+/** Range and rate checks of a feedback frame the receiver accepted; keep it if valid. */
+static bool use_feedback(fw_node_t *n, const uint8_t *data, uint8_t delta)
 {
     struct pneubench_plant_feedback_t m;
     int32_t pos_um;
     int32_t step_um;
-    const uint8_t delta = rx_e2e(n, f, PNEUBENCH_PLANT_FEEDBACK_LENGTH, &n->rx_fb);
-    if (delta == 0u) {
-        return false;
-    }
-    (void)pneubench_plant_feedback_unpack(&m, f->data, f->len);
+    (void)pneubench_plant_feedback_unpack(&m, data, PNEUBENCH_PLANT_FEEDBACK_LENGTH);
     if (!pneubench_plant_feedback_rod_position_is_in_range(m.rod_position) ||
         !pneubench_plant_feedback_pressure_a_is_in_range(m.pressure_a) ||
         !pneubench_plant_feedback_pressure_b_is_in_range(m.pressure_b)) {
@@ -260,13 +239,11 @@ static bool rx_feedback(fw_node_t *n, const fw_can_frame_t *f)
     return true;
 }
 
-static bool rx_setpoint(fw_node_t *n, const fw_can_frame_t *f)
+/** Range check of a setpoint frame the receiver accepted; keep it if valid. */
+static bool use_setpoint(fw_node_t *n, const uint8_t *data)
 {
     struct pneubench_setpoint_t m;
-    if (rx_e2e(n, f, PNEUBENCH_SETPOINT_LENGTH, &n->rx_sp) == 0u) {
-        return false;
-    }
-    (void)pneubench_setpoint_unpack(&m, f->data, f->len);
+    (void)pneubench_setpoint_unpack(&m, data, PNEUBENCH_SETPOINT_LENGTH);
     if (!pneubench_setpoint_controller_select_is_in_range(m.controller_select) ||
         !pneubench_setpoint_position_setpoint_is_in_range(m.position_setpoint)) {
         reject(n, FW_REJ_RANGE);
@@ -282,14 +259,12 @@ static bool rx_setpoint(fw_node_t *n, const fw_can_frame_t *f)
     return true;
 }
 
-static void rx_excitation(fw_node_t *n, const fw_can_frame_t *f)
+/** Range check of an excitation frame the receiver accepted; keep it if valid. */
+static void use_excitation(fw_node_t *n, const uint8_t *data)
 {
     struct pneubench_excitation_t m;
     int32_t mv;
-    if (rx_e2e(n, f, PNEUBENCH_EXCITATION_LENGTH, &n->rx_exc) == 0u) {
-        return;
-    }
-    (void)pneubench_excitation_unpack(&m, f->data, f->len);
+    (void)pneubench_excitation_unpack(&m, data, PNEUBENCH_EXCITATION_LENGTH);
     mv = m.excitation_voltage;
     if (!pneubench_excitation_excitation_voltage_is_in_range(m.excitation_voltage) ||
         ((mv >= 0) ? mv : -mv) > n->params.exc_limit_mv) {
@@ -307,57 +282,95 @@ typedef struct {
     uint32_t fb_frames;
 } rx_result_t;
 
-/** Step 2: check every frame taken from the driver. */
+/**
+ * Step 2: every frame taken from the driver into its message's receiver, one period per
+ * message; then the accepted frames, feedback, setpoint, excitation, each oldest first.
+ */
 static rx_result_t receive(fw_node_t *n)
 {
     rx_result_t r = {false, false, false, 0u};
     fw_can_frame_t f;
+    int8_t last;
+    uint8_t i;
+    fw_e2e_rx_begin(&n->rx_fb);
+    fw_e2e_rx_begin(&n->rx_sp);
+    fw_e2e_rx_begin(&n->rx_exc);
     while (n->driver->receive(n->driver->ctx, &f)) {
         if (f.id == PNEUBENCH_PLANT_FEEDBACK_FRAME_ID) {
-            if (rx_feedback(n, &f)) {
-                r.fb_ok = true;
-                r.fb_frames++;
-                if (n->valid_run < FW_VALID_RUN_MAX) {
-                    n->valid_run++;
-                }
-            } else {
+            if (!rx_e2e(n, &n->rx_fb, &f)) {
                 r.fb_bad = true;
-                n->valid_run = 0u;
             }
         } else if (f.id == PNEUBENCH_SETPOINT_FRAME_ID) {
-            if (rx_setpoint(n, &f)) {
-                r.sp_ok = true;
-            }
+            (void)rx_e2e(n, &n->rx_sp, &f);
         } else if (f.id == PNEUBENCH_EXCITATION_FRAME_ID) {
-            rx_excitation(n, &f);
+            (void)rx_e2e(n, &n->rx_exc, &f);
         } else {
             n->ignored_frames++; /* XCP and foreign ids: not ours */
         }
     }
+    fw_e2e_rx_end(&n->rx_fb);
+    fw_e2e_rx_end(&n->rx_sp);
+    fw_e2e_rx_end(&n->rx_exc);
+    last = n->rx_fb_last;
+    for (i = 0u; i < n->rx_fb.n_accepted; i++) {
+        const uint8_t *data = n->rx_fb.accepted[i];
+        const uint8_t counter = (uint8_t)(data[1] & 0x0Fu);
+        const uint8_t delta =
+            (last >= 0) ? (uint8_t)((uint8_t)(counter - (uint8_t)last) & 0x0Fu) : 1u;
+        last = (int8_t)counter;
+        if (use_feedback(n, data, delta)) {
+            r.fb_frames++;
+        } else {
+            r.fb_bad = true;
+        }
+    }
+    n->rx_fb_last = last;
+    for (i = 0u; i < n->rx_sp.n_accepted; i++) {
+        if (use_setpoint(n, n->rx_sp.accepted[i])) {
+            r.sp_ok = true;
+        }
+    }
+    for (i = 0u; i < n->rx_exc.n_accepted; i++) {
+        use_excitation(n, n->rx_exc.accepted[i]);
+    }
+    r.fb_ok = r.fb_frames > 0u;
+    if (r.fb_ok && !r.fb_bad) {
+        if (n->valid_run < FW_VALID_RUN_MAX) {
+            n->valid_run++;
+        }
+    } else {
+        n->valid_run = 0u;
+    }
     return r;
 }
 
-/** Periods since the last valid feedback and setpoint; whether each has timed out. */
+/**
+ * Periods since the last valid feedback and setpoint; whether each has timed out. The
+ * period a message times out, its receiver is told (the next good frame only
+ * re-establishes the counter reference).
+ */
 static void age(fw_node_t *n, const rx_result_t *r, bool *fb_timed_out, bool *sp_timed_out)
 {
     if (r->fb_ok) {
         n->fb_age = 0u;
-    } else {
-        if (n->fb_age < FW_AGE_MAX) {
-            n->fb_age++;
+    } else if (n->fb_age < FW_AGE_MAX) {
+        n->fb_age++;
+        if (n->fb_age == n->params.fb_timeout_periods) {
+            fw_e2e_rx_lost(&n->rx_fb);
+            n->rx_fb_last = -1;
         }
-        n->valid_run = 0u;
     }
     if (r->sp_ok) {
         n->sp_age = 0u;
     } else if (n->sp_age < FW_AGE_MAX) {
         n->sp_age++;
+        if (n->sp_age == n->params.sp_timeout_periods) {
+            fw_e2e_rx_lost(&n->rx_sp);
+        }
     }
     *fb_timed_out = n->fb_age >= n->params.fb_timeout_periods;
     if (*fb_timed_out) {
-        /* a later frame starts afresh: any counter, no rate reference */
-        n->rx_fb.last = -1;
-        n->has_pos_ref = false;
+        n->has_pos_ref = false; /* a later frame starts afresh: no rate reference */
     }
     *sp_timed_out = n->sp_age >= n->params.sp_timeout_periods;
 }
@@ -370,10 +383,12 @@ static void age_excitation(fw_node_t *n)
         n->exc_fresh = false;
     } else if (n->exc_age < FW_AGE_MAX) {
         n->exc_age++;
+        if (n->exc_age == n->params.exc_timeout_periods) {
+            fw_e2e_rx_lost(&n->rx_exc); /* the next experiment's first frame resynchronises */
+        }
     }
     if (n->exc_age >= n->params.exc_timeout_periods) {
         n->exc_uv = 0;
-        n->rx_exc.last = -1; /* a new experiment starts with any counter */
     }
 }
 

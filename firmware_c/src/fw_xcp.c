@@ -80,7 +80,8 @@ void fw_xcp_compute_key(const uint8_t seed[4], uint8_t key[4])
     fw_st_u32(key, fw_crc32(key_salt, (uint32_t)sizeof(key_salt), fw_crc32(seed, 4u, 0u)));
 }
 
-bool fw_xcp_init(fw_xcp_t *x, fw_cal_t *cal, bool locked, uint32_t seed_state)
+bool fw_xcp_init(fw_xcp_t *x, fw_cal_t *cal, bool locked, uint32_t seed_state,
+                 const volatile uint32_t *ticks)
 {
     if (seed_state == 0u) {
         return false;
@@ -90,6 +91,7 @@ bool fw_xcp_init(fw_xcp_t *x, fw_cal_t *cal, bool locked, uint32_t seed_state)
     x->locked_by_default = locked;
     x->seed_state = seed_state;
     x->xcp_page = FW_PAGE_WORKING;
+    x->ticks = ticks;
     return true;
 }
 
@@ -330,6 +332,9 @@ static uint8_t cmd_download(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_
     if (where != REGION_CAL || x->xcp_page != FW_PAGE_WORKING) {
         return err(resp, ERR_WRITE_PROTECTED);
     }
+    if (fw_params_touches_padding(x->mta - FW_CAL_BASE_ADDR, n)) {
+        return err(resp, ERR_ACCESS_DENIED); /* no parameter there: nothing is written */
+    }
     (void)fw_cal_write_working(x->cal, x->mta - FW_CAL_BASE_ADDR, &cto[2], n);
     x->mta += n;
     return ok(resp);
@@ -418,6 +423,32 @@ static uint8_t cmd_copy_cal_page(fw_xcp_t *x, const uint8_t *cto, uint8_t len, u
     return ok(resp);
 }
 
+/**
+ * One master at a time: a CONNECT while a session is live is answered only as the same
+ * master's retry (no command since the last CONNECT) or after the session went idle.
+ * Scaling and overflow: the idle time is the signed 64-bit difference of two uint32 tick
+ * counts, so a tick counter restarted from 0 is never taken for an idle session.
+ */
+static bool session_admits(fw_xcp_t *x, uint8_t code)
+{
+    const uint32_t now = (x->ticks != NULL) ? *x->ticks : 0u;
+    if (code == CMD_CONNECT && x->connected) {
+        const bool idle = x->ticks != NULL &&
+                          (int64_t)now - (int64_t)x->last_tick >= FW_XCP_SESSION_IDLE_TICKS;
+        if (x->since_connect != 0u && !idle) {
+            x->connects_refused++;
+            return false;
+        }
+    }
+    x->last_tick = now;
+    if (code == CMD_CONNECT) {
+        x->since_connect = 0u;
+    } else if (x->since_connect < UINT32_MAX) {
+        x->since_connect++;
+    }
+    return true;
+}
+
 uint8_t fw_xcp_handle(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t resp[FW_XCP_MAX_CTO])
 {
     if (len == 0u) {
@@ -425,6 +456,9 @@ uint8_t fw_xcp_handle(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t resp
     }
     if (!x->connected && cto[0] != CMD_CONNECT) {
         return 0u;
+    }
+    if (!session_admits(x, cto[0])) {
+        return 0u; /* another master: the one in session keeps its answers */
     }
     switch (cto[0]) {
     case CMD_CONNECT:

@@ -93,7 +93,7 @@ int main(void)
             }
             fw_params_unpack(&p, img);
             if (fw_cal_init(&cal, &p, 0u).rule != (uint8_t)FW_RULE_NONE ||
-                !fw_xcp_init(&xcp, &cal, true, FW_XCP_SEED_DEFAULT)) {
+                !fw_xcp_init(&xcp, &cal, true, FW_XCP_SEED_DEFAULT, &node.ticks)) {
                 return fail("the boot set is refused", lineno);
             }
             fw_host_driver_init(&drv);
