@@ -89,12 +89,22 @@ def test_plant_uses_a_counter_only_when_it_moves_forward(buses) -> None:
 
 
 # ---------------------------------------------------------------- the firmware
+@pytest.fixture(params=["model", "c"])
+def firmware(request: pytest.FixtureRequest) -> type:
+    """The node class: the model's, and the C firmware's (firmware_c/, the same rule in C)."""
+    if request.param == "model":
+        return FirmwareNode
+    from c_twin import need_c
+
+    return need_c().CFirmwareNode
+
+
 class Link:
     """A firmware node fed frame by frame: SETPOINT and PLANT_FEEDBACK with E2E."""
 
-    def __init__(self) -> None:
+    def __init__(self, firmware: type = FirmwareNode) -> None:
         self.drv = MemoryDriver()
-        self.node = FirmwareNode(self.drv)
+        self.node = firmware(self.drv)
         self.c_fb = 0
         self.c_sp = 0
         self.sent_sp: list[CanFrame] = []
@@ -120,9 +130,9 @@ class Link:
         self.node.tick()
 
 
-def test_a_replayed_pair_of_setpoints_is_never_used() -> None:
+def test_a_replayed_pair_of_setpoints_is_never_used(firmware) -> None:
     """Probe: a rejected frame became the reference, so a replayed pair got its second through."""
-    link = Link()
+    link = Link(firmware)
     for _ in range(5):
         link.tick(link.sp(100_000), link.fb())
     old_pair = link.sent_sp[-2:]  # setpoint 0.10 m, counters 4 and 5
@@ -137,9 +147,11 @@ def test_a_replayed_pair_of_setpoints_is_never_used() -> None:
 
 
 @pytest.mark.parametrize("replay_first", [True, False])
-def test_a_frame_sixteen_counts_old_beside_the_fresh_one_is_never_used(replay_first) -> None:
+def test_a_frame_sixteen_counts_old_beside_the_fresh_one_is_never_used(
+    firmware, replay_first
+) -> None:
     """Probe: a setpoint frame 16 frames old was accepted (its counter wraps onto the fresh one)."""
-    link = Link()
+    link = Link(firmware)
     for _ in range(3):
         link.tick(link.sp(100_000), link.fb())
     old = link.sent_sp[-1]  # 0.10 m
@@ -154,9 +166,11 @@ def test_a_frame_sixteen_counts_old_beside_the_fresh_one_is_never_used(replay_fi
         assert link.node.sp_um == 150_000
 
 
-def test_ten_feedback_frames_in_one_period_count_as_one_period_towards_leaving_safe() -> None:
+def test_ten_feedback_frames_in_one_period_count_as_one_period_towards_leaving_safe(
+    firmware,
+) -> None:
     """Probe: ten feedback frames in one tick took SAFE to READY (the rule counted frames)."""
-    link = Link()
+    link = Link(firmware)
     link.tick(link.sp(50_000), link.fb())
     link.tick(link.sp(50_000), link.fb())
     assert link.node.state == STATE_RUN
