@@ -129,3 +129,29 @@ def test_a_faulted_runs_metrics_follow_the_schema(tmp_path) -> None:
     metrics = json.loads((out / "faulted" / "metrics.json").read_text())
     jsonschema.validate(metrics, schema)
     assert metrics["faults"]["faults"]
+
+
+def test_pneubench_faults_on_the_c_firmware_gives_the_python_firmwares_runs(tmp_path) -> None:
+    """`--firmware c`: the same seeded faults hit the C firmware, and every frame of both runs
+    (clean and faulted) is the one the Python firmware's runs had, so are the findings."""
+    from c_twin import need_c
+
+    need_c()
+    faults = ["drop:p=0.2,burst=2", "bitflip:p=0.05", "replay:p=0.1", "delay:p=0.1"]
+    faults += ["duplicate:p=0.1", "reorder:p=0.1", "malformed:rate=1,kind=fd", "flood:rate=3"]
+    reports, frames = {}, {}
+    for firmware in ("python", "c"):
+        out = tmp_path / firmware
+        args = ["faults", "--duration", "3", "--firmware", firmware, "--out", str(out)]
+        args += [a for f in faults for a in ("--fault", f)]
+        assert main([*args, "--seed", "7", "--quiet", "--no-plots"]) == 0
+        reports[firmware] = json.loads((out / "faults.json").read_text())
+        frames[firmware] = [
+            [(m.arbitration_id, bytes(m.data)) for m in can.BLFReader(out / run / "trace.blf")]
+            for run in ("clean", "faulted")
+        ]
+    assert reports["c"].pop("firmware") == "c" and reports["python"].pop("firmware") == "python"
+    assert frames["c"] == frames["python"]
+    for key in ("injected", "detected", "safe", "stale_ticks"):
+        assert reports["c"][key] == reports["python"][key], key
+    assert reports["c"]["safe"]["entries"] > 0 and reports["c"]["detected"]["firmware"]

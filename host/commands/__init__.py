@@ -52,6 +52,26 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_firmware_option(p: argparse.ArgumentParser) -> None:
+    """``--firmware python|c``: the firmware on the bench (:mod:`host.firmware_impl`)."""
+    from host.firmware_impl import IMPLEMENTATIONS
+
+    p.add_argument(
+        "--firmware",
+        choices=IMPLEMENTATIONS,
+        default="python",
+        help="the firmware on the bench: the Python model (default, the reference) or its C "
+        "twin (firmware_c/, compiled at install), with the same XCP, NVM and timing",
+    )
+
+
+def check_firmware(name: str) -> None:
+    """ValueError (one line, why) before anything runs if that firmware is not built here."""
+    from host.firmware_impl import get
+
+    get(name)
+
+
 def add_engine_options(p: argparse.ArgumentParser) -> None:
     """``--workers N`` (a LocalCluster, default one per core) or ``--scheduler ADDRESS``."""
     g = p.add_argument_group("parallel engine (dask.distributed)")

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from host.commands import add_scenario_options
+from host.commands import add_firmware_option, add_scenario_options, check_firmware
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -24,6 +24,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         f"Faults: {', '.join(KINDS)} (host/faults/spec.py, docs/faults.md).",
     )
     add_scenario_options(p)
+    add_firmware_option(p)
     p.add_argument(
         "--fault",
         action="append",
@@ -55,12 +56,19 @@ def _do_faults(args: argparse.Namespace) -> int:
     faults = tuple(scenario.faults) + tuple(parse(text) for text in args.fault)
     if not faults:
         raise ValueError("no fault given: --fault NAME[:key=value,...] or a [[fault]] table")
+    check_firmware(args.firmware)
     seed = scenario.seed if args.seed is None else args.seed
     out = args.out or Path("runs") / f"faults-{scenario.name}-{faults[0].name}"
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} exists and is not a directory")
     report = run_faults(
-        scenario, faults, seed=seed, out_dir=out, clock=args.clock, plots=not args.no_plots
+        scenario,
+        faults,
+        seed=seed,
+        out_dir=out,
+        clock=args.clock,
+        plots=not args.no_plots,
+        firmware=args.firmware,
     )
     if args.json:
         json.dump(report, sys.stdout, indent=2)
@@ -76,7 +84,9 @@ def print_report(r: dict[str, Any]) -> None:
     from rich.table import Table
 
     console = Console()
-    table = Table(title=f"{r['scenario']}: {r['controller']}, seed {r['seed']}")
+    table = Table(
+        title=f"{r['scenario']}: {r['controller']}, {r['firmware']} firmware, seed {r['seed']}"
+    )
     table.add_column("fault")
     table.add_column("windows", justify="right")
     table.add_column("injected")

@@ -13,8 +13,12 @@ from typing import Any
 
 from host.busopts import add_bus_options, bus_kwargs
 from host.cli import CliError
-from host.commands import add_scenario_options, expectation_status
-from host.firmware_impl import IMPLEMENTATIONS as FIRMWARES
+from host.commands import (
+    add_firmware_option,
+    add_scenario_options,
+    check_firmware,
+    expectation_status,
+)
 from host.scenario import load
 from host.trace import DEFAULT_TRACE, check_trace_path
 from sim_bridge.plant import IMPLEMENTATIONS
@@ -72,13 +76,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="the plant's code: compiled with numba where it runs, else pure Python (auto, "
         "default), or either one; in-process only",
     )
-    p.add_argument(
-        "--firmware",
-        choices=FIRMWARES,
-        default="python",
-        help="the firmware on the bench: the Python model (default, the reference) or its C "
-        "twin (firmware_c/, compiled at install), with the same XCP, NVM and timing",
-    )
+    add_firmware_option(p)
     p.add_argument(
         "--clock",
         choices=("lockstep", "realtime"),
@@ -178,10 +176,7 @@ def _do_run(args: argparse.Namespace) -> int:
     if args.no_trace and args.trace != DEFAULT_TRACE:
         raise CliError("--no-trace writes no trace: drop --trace")
     kills = [_parse_kill(item) for item in args.kill]
-    if args.firmware != "python":
-        from host.firmware_impl import get
-
-        get(args.firmware)  # not built here: one line why, before anything runs
+    check_firmware(args.firmware)
     if args.processes and args.startup_s <= 0:
         raise CliError(f"--startup-s must be > 0, got {args.startup_s:g}")
     opts = BenchOptions(

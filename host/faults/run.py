@@ -52,20 +52,24 @@ def run_faults(
     clock: str = "lockstep",
     plots: bool = True,
     progress: Any = None,
+    firmware: str = "python",
 ) -> dict[str, Any]:
-    """Run clean and faulted; write ``clean/``, ``faulted/``, ``faults.json`` (and the plot)."""
+    """Run clean and faulted; write ``clean/``, ``faulted/``, ``faults.json`` (and the plot).
+
+    ``firmware``: the firmware both runs use (:mod:`host.firmware_impl`).
+    """
     if not faults:
         raise ValueError("no fault given: --fault NAME[:key=value,...] or a [[fault]] table")
     out = Path(out_dir)
-    clean = one_run(scenario, (), seed=seed, out_dir=out / "clean", clock=clock, progress=progress)
-    faulted = one_run(
-        scenario, faults, seed=seed, out_dir=out / "faulted", clock=clock, progress=progress
-    )
+    both = {"seed": seed, "clock": clock, "progress": progress, "firmware": firmware}
+    clean = one_run(scenario, (), out_dir=out / "clean", **both)
+    faulted = one_run(scenario, faults, out_dir=out / "faulted", **both)
     s_clean = decode(read(clean.trace_path))
     s_fault = decode(read(faulted.trace_path))
     report = compare(scenario, clean, faulted, s_clean, s_fault)
     report["seed"] = seed
     report["clock"] = clock
+    report["firmware"] = firmware
     if plots:
         from host.faults.plot import plot_faults
 
@@ -82,6 +86,7 @@ def one_run(
     out_dir: Path,
     clock: str = "lockstep",
     progress: Any = None,
+    firmware: str = "python",
 ) -> BenchResult:
     """One bench run of the scenario with exactly these faults (none: the fault-free run)."""
     return run(
@@ -93,6 +98,7 @@ def one_run(
             progress=progress,
             faults=tuple(faults),
             fault_seed=seed,
+            firmware=firmware,
         )
     )
 
