@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import struct
+import threading
 from collections.abc import Callable, Iterator
 
 import can
@@ -50,6 +51,21 @@ class LossyBus:
 
     def __getattr__(self, name: str):  # noqa: ANN204 - the rest of the bus, as it is
         return getattr(self._bus, name)
+
+
+class LateDisconnectBus(LossyBus):
+    """The adapter's bus, sending the answer to DISCONNECT ``late_s`` after the slave gave it:
+    a slave a little slower than the master's next step (a real one over a real bus)."""
+
+    def __init__(self, bus: can.BusABC, late_s: float) -> None:
+        super().__init__(bus, lambda msg, cmd: False)
+        self._late_s = late_s
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._last_cmd[:1] == b"\xfe":  # the answer to DISCONNECT
+            threading.Timer(self._late_s, self._bus.send, (msg, timeout)).start()
+            return
+        self._bus.send(msg, timeout)
 
 
 CASES = [("virtual", "model"), ("inprocess", "model"), ("inprocess", "c-twin")]
@@ -311,6 +327,25 @@ def test_a_commit_no_tick_takes_is_withdrawn_and_the_failure_is_true(slave, host
         gains.push(host_bus, {"reenable_frames": 20}, timeout=TIMEOUT, apply_timeout=0.05)
     assert cal.active() == Params()
     cal.take_commit()  # the firmware ticks again later: the withdrawn set stays out
+    assert cal.active() == Params()
+
+
+def test_a_late_answer_to_disconnect_is_not_taken_for_the_next_sessions(
+    cal, channel, host_bus
+) -> None:
+    """A push that settles over a new session (a commit no tick takes) on a slave whose
+    DISCONNECT answer comes 5 ms late: the new session's CONNECT must not take it (found with
+    the C twin's slower slave: every later answer was one out of step, and the read-back
+    failed on ERR_ACCESS_LOCKED)."""
+    bus = LateDisconnectBus(can.Bus(interface=channel[0], channel=channel[1]), late_s=0.005)
+    adapter = XcpAdapter(slave_of(cal), bus)  # type: ignore[arg-type]
+    adapter.start()
+    try:
+        with pytest.raises(gains.VerifyError, match="still pending.*not applied .verified."):
+            gains.push(host_bus, {"reenable_frames": 20}, timeout=TIMEOUT, apply_timeout=0.05)
+        assert gains.read_active(host_bus, timeout=TIMEOUT) == Params()  # a session after it
+    finally:
+        adapter.stop()
     assert cal.active() == Params()
 
 

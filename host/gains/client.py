@@ -308,20 +308,28 @@ class GainsClient:
         """
         if self._open:
             self._disconnect()
+        self._clear_answers()
+        self._connect()
+
+    def _clear_answers(self) -> None:
+        """Drop the answers pyxcp's listener queued and no command has taken."""
         transport = self._master.transport
         with transport.resQueue_condition:
             transport.resQueue.clear()
-        self._connect()
 
     def _disconnect(self) -> None:
-        """DISCONNECT as one frame, answer not awaited.
+        """DISCONNECT as one frame, its answer awaited up to the timeout but never retried.
 
         pyxcp's own disconnect retries a lost answer with SYNCH, which a slave
         that did disconnect never answers: measured to hang for good.  Sent
-        raw, a lost DISCONNECT costs nothing: the slave ends an idle session
-        by itself (:data:`firmware_model.xcp_slave.SESSION_IDLE_TICKS`).
+        raw, a lost DISCONNECT costs one timeout: the slave ends an idle
+        session by itself (:data:`firmware_model.xcp_slave.SESSION_IDLE_TICKS`).
+        The answer is awaited so that it cannot arrive after the next CONNECT
+        and be taken for its answer, which puts every later answer one out of
+        step (measured with a slave whose answer came 5 ms late).
         """
         self._open = False
+        self._clear_answers()
         try:
             self.bus.send(
                 can.Message(
@@ -332,6 +340,17 @@ class GainsClient:
             )
         except can.CanError as e:
             log.debug("disconnect failed: %s", e)
+            return
+        transport = self._master.transport
+        deadline = time.monotonic() + self._timeout
+        with transport.resQueue_condition:
+            while not transport.resQueue:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    log.debug("no answer to DISCONNECT within %g s", self._timeout)
+                    break
+                transport.resQueue_condition.wait(timeout=left)
+            transport.resQueue.clear()
 
     def __exit__(self, *exc: object) -> None:
         self._close()
