@@ -399,8 +399,10 @@ def test_the_c_firmware_across_processes_keeps_within_2mm_and_takes_xcp_pushes(
     assert fw["implementation"] == "c" and fw["xcp_frames_in"] > 0
     assert m["tracking_within_2mm"] is True, (m["steps"], fw)
     assert fw["state"] == "RUN"
+    # a machine stall may send it to SAFE (a feedback or a setpoint timeout; only the first
+    # is counted in timeouts); the host re-arms every entry, and it ends the run in control
     safe = [e for e in m["events"] if e["kind"] == "safe_entry"]
-    assert len(safe) == fw["timeouts"] == m["nodes"]["host"]["rearms"]
+    assert len(safe) == m["nodes"]["host"]["rearms"] >= fw["timeouts"]
     applied, refused = m["gain_changes"]
     assert applied["applied"] is True
     assert refused["applied"] is False and "saturation bound" in refused["rejected"]
