@@ -237,4 +237,9 @@ if __name__ == "__main__":  # python firmware_c/build.py: the module in place, f
     import os
 
     os.chdir(ROOT)
-    ffibuilder.compile(verbose=True)
+    built = Path(ffibuilder.compile(verbose=True))
+    # under the name pip gives it (cffi builds for the stable ABI): a second name beside it
+    # would shadow the next install's build (the interpreter's own suffix is looked up first)
+    target = built.with_name("_fwc.abi3.so")
+    os.replace(built, target)
+    print(f"wrote {target}")
