@@ -45,10 +45,7 @@ import can
 
 import dbc
 from dbc.codec import codec
-from firmware_model.calibration import Calibration
-from firmware_model.node import FirmwareNode
-from firmware_model.xcp_slave import XcpSlave
-from host import results
+from host import firmware_impl, results
 from host.busopts import open_bus
 from host.clock import SimClock, WallClock
 from host.faults.spec import FaultSpec
@@ -63,7 +60,7 @@ from host.nodes.sender import HostSender
 from host.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop_on_signals
 from host.scenario import Scenario, initial_params, scenario_hash
 from host.trace import open_record_writer
-from host.xcp_adapter import XcpAdapter, load_calibration
+from host.xcp_adapter import XcpAdapter
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant, PlantIntegrationError
@@ -97,6 +94,8 @@ class BenchOptions:
     """The plant's code (``Plant(implementation=...)``): compiled where numba runs, else pure."""
     plant_model: Any | None = None
     """A plant with Plant's output()/step() (a test plant); None: Plant(scenario's [plant])."""
+    firmware: str = "python"
+    """The firmware's implementation (:mod:`host.firmware_impl`): the Python model or its C twin."""
     faults: tuple[FaultSpec, ...] | None = None
     """Faults on the nodes' bus connections (None: the scenario's ``[[fault]]`` tables)."""
     fault_seed: int | None = None
@@ -153,10 +152,11 @@ def run(opts: BenchOptions) -> BenchResult:
     epoch = opts.epoch_s
 
     check_boot_source(opts)
+    fw = firmware_impl.get(opts.firmware)
     cal = (
-        load_calibration(opts.nvm_path)
+        fw.load_calibration(opts.nvm_path)
         if opts.nvm_path is not None
-        else Calibration(initial_params(sc))
+        else fw.calibration(initial_params(sc))
     )
     use_xcp = opts.xcp or bool(sc.gain_changes) or opts.nvm_path is not None
     changes = list(sc.gain_changes)
@@ -205,10 +205,14 @@ def run(opts: BenchOptions) -> BenchResult:
             ExcitationSender(host_bus, opts.excitation) if opts.excitation is not None else None
         )
         fw_driver = PythonCanDriver(fw_bus)
-        firmware = FirmwareNode(fw_driver, params=cal.active(), calibration=cal)
+        firmware = fw.node(fw_driver, params=cal.active(), calibration=cal)
         if use_xcp:
-            slave = XcpSlave(cal, ticks=lambda: firmware.ticks)
-            adapter = XcpAdapter(slave, open_bus(bus_config), nvm_path=opts.nvm_path)
+            adapter = XcpAdapter(
+                fw.xcp_slave(cal, ticks=lambda: firmware.ticks),
+                open_bus(bus_config),
+                nvm_path=opts.nvm_path,
+                encode=fw.nvm_encode,
+            )
             adapter.start()
         deadline_misses = 0
         lateness = Percentiles()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import struct
+import threading
 from collections.abc import Callable, Iterator
 
 import can
@@ -52,6 +53,36 @@ class LossyBus:
         return getattr(self._bus, name)
 
 
+class LateDisconnectBus(LossyBus):
+    """The adapter's bus, sending the answer to DISCONNECT ``late_s`` after the slave gave it:
+    a slave a little slower than the master's next step (a real one over a real bus)."""
+
+    def __init__(self, bus: can.BusABC, late_s: float) -> None:
+        super().__init__(bus, lambda msg, cmd: False)
+        self._late_s = late_s
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._last_cmd[:1] == b"\xfe":  # the answer to DISCONNECT
+            threading.Timer(self._late_s, self._bus.send, (msg, timeout)).start()
+            return
+        self._bus.send(msg, timeout)
+
+
+CASES = [("virtual", "model"), ("inprocess", "model"), ("inprocess", "c-twin")]
+"""(transport, slave): the model's slave on both in-process transports; the model and the C
+firmware's slave at once (tests/c_twin.py: every response and both pages compared)."""
+
+
+@pytest.fixture(params=CASES, ids=[f"{t}-{s}" for t, s in CASES])
+def case(request: pytest.FixtureRequest) -> tuple[str, str]:
+    return request.param
+
+
+@pytest.fixture
+def interface(case: tuple[str, str]) -> str:
+    return case[0]
+
+
 @pytest.fixture
 def channel(interface: str) -> tuple[str, str]:
     """(interface, channel) of a bus of the test's own."""
@@ -59,8 +90,24 @@ def channel(interface: str) -> tuple[str, str]:
 
 
 @pytest.fixture
-def cal() -> Calibration:
-    return Calibration()
+def cal(case: tuple[str, str]) -> Iterator[Calibration]:
+    if case[1] == "model":
+        yield Calibration()
+        return
+    from c_twin import TwinCalibration
+
+    twin = TwinCalibration()
+    yield twin  # type: ignore[misc]
+    assert twin.mismatches == []
+
+
+def slave_of(cal: Calibration, *, locked: bool = True) -> XcpSlave:
+    """The model's slave over a Calibration, the model's and the C's over a TwinCalibration."""
+    if isinstance(cal, Calibration):
+        return XcpSlave(cal, locked=locked)
+    from c_twin import TwinSlave
+
+    return TwinSlave(cal, locked=locked)  # type: ignore[return-value]
 
 
 @pytest.fixture
@@ -76,7 +123,7 @@ def start(
     bus: can.BusABC = can.Bus(interface=channel[0], channel=channel[1])
     if drop is not None:
         bus = LossyBus(bus, drop)  # type: ignore[assignment]
-    adapter = XcpAdapter(XcpSlave(cal, locked=locked), bus)
+    adapter = XcpAdapter(slave_of(cal, locked=locked), bus)
     adapter.start()
     return adapter
 
@@ -243,14 +290,15 @@ def _ticking_firmware(cal: Calibration):  # noqa: ANN202
 
     pending = threading.Event()
     stop = threading.Event()
-    original = cal.request_commit
+    hooked = getattr(cal, "py", cal)  # the pages the slave calls (the model's, in a twin)
+    original = hooked.request_commit
 
     def request_commit():  # noqa: ANN202
         res = original()
         pending.set()
         return res
 
-    cal.request_commit = request_commit  # type: ignore[method-assign]
+    hooked.request_commit = request_commit  # type: ignore[method-assign]
 
     def firmware() -> None:
         while not stop.is_set():
@@ -282,12 +330,31 @@ def test_a_commit_no_tick_takes_is_withdrawn_and_the_failure_is_true(slave, host
     assert cal.active() == Params()
 
 
+def test_a_late_answer_to_disconnect_is_not_taken_for_the_next_sessions(
+    cal, channel, host_bus
+) -> None:
+    """A push that settles over a new session (a commit no tick takes) on a slave whose
+    DISCONNECT answer comes 5 ms late: the new session's CONNECT must not take it (found with
+    the C twin's slower slave: every later answer was one out of step, and the read-back
+    failed on ERR_ACCESS_LOCKED)."""
+    bus = LateDisconnectBus(can.Bus(interface=channel[0], channel=channel[1]), late_s=0.005)
+    adapter = XcpAdapter(slave_of(cal), bus)  # type: ignore[arg-type]
+    adapter.start()
+    try:
+        with pytest.raises(gains.VerifyError, match="still pending.*not applied .verified."):
+            gains.push(host_bus, {"reenable_frames": 20}, timeout=TIMEOUT, apply_timeout=0.05)
+        assert gains.read_active(host_bus, timeout=TIMEOUT) == Params()  # a session after it
+    finally:
+        adapter.stop()
+    assert cal.active() == Params()
+
+
 def test_store_writes_the_nvm_file(cal, channel, host_bus, tmp_path) -> None:
     from host.xcp_adapter import load_calibration
 
     path = tmp_path / "cal.nvm"
     adapter = XcpAdapter(
-        XcpSlave(cal), can.Bus(interface=channel[0], channel=channel[1]), nvm_path=path
+        slave_of(cal), can.Bus(interface=channel[0], channel=channel[1]), nvm_path=path
     )
     adapter.start()
     try:

@@ -13,7 +13,12 @@ from typing import Any
 
 from host.busopts import add_bus_options, bus_kwargs
 from host.cli import CliError
-from host.commands import add_scenario_options, expectation_status
+from host.commands import (
+    add_firmware_option,
+    add_scenario_options,
+    check_firmware,
+    expectation_status,
+)
 from host.scenario import load
 from host.trace import DEFAULT_TRACE, check_trace_path
 from sim_bridge.plant import IMPLEMENTATIONS
@@ -71,6 +76,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="the plant's code: compiled with numba where it runs, else pure Python (auto, "
         "default), or either one; in-process only",
     )
+    add_firmware_option(p)
     p.add_argument(
         "--clock",
         choices=("lockstep", "realtime"),
@@ -171,6 +177,7 @@ def _do_run(args: argparse.Namespace) -> int:
     if args.no_trace and args.trace != DEFAULT_TRACE:
         raise CliError("--no-trace writes no trace: drop --trace")
     kills = [_parse_kill(item) for item in args.kill]
+    check_firmware(args.firmware)
     if args.processes and args.startup_s is not None and args.startup_s <= 0:
         raise CliError(f"--startup-s must be > 0, got {args.startup_s:g}")
     opts = BenchOptions(
@@ -184,6 +191,7 @@ def _do_run(args: argparse.Namespace) -> int:
         nvm_path=args.nvm,
         epoch_s=float(math.floor(time.time())) if args.epoch is None else args.epoch,
         plant=args.plant,
+        firmware=args.firmware,
     )
     warnings = _warnings(scenario)
     for line in warnings:
