@@ -74,12 +74,14 @@ def test_paper_tracking_across_processes_settles_within_2mm(tracking_run: Path) 
     # a machine stall longer than the 30 ms feedback timeout may send the firmware to SAFE;
     # the host re-arms it, and it must end the run in control; the verdict then says FAIL
     assert m["nodes"]["firmware"]["state"] == "RUN"
+    # every SAFE entry the trace shows was re-armed by the host; the firmware's `timeouts`
+    # counts feedback timeouts only, so a stall that timed the setpoint out first is not in it
     safe = [e for e in m["events"] if e["kind"] == "safe_entry"]
-    assert len(safe) == m["nodes"]["firmware"]["timeouts"]
+    assert m["nodes"]["host"]["rearms"] == len(safe)
+    assert m["nodes"]["firmware"]["timeouts"] <= len(safe)
     interrupted = [e for e in m["events"] if e["kind"] in ("safe_entry", "fault", "silent")]
     assert m["within_2mm"] == (len(interrupted) == 0)
     assert (m["verdict"] == "pass") is m["clean"]
-    assert m["nodes"]["host"]["rearms"] == m["nodes"]["firmware"]["timeouts"]
 
 
 def test_the_process_run_writes_the_same_outputs_as_the_bench(tracking_run: Path) -> None:
