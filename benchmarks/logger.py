@@ -273,7 +273,9 @@ class Child:
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "host.cli", *args]
+    from host.cli import self_command
+
+    return self_command(*args)
 
 
 def _self(*args: str) -> list[str]:

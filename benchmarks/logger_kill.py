@@ -33,6 +33,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from host.cli import self_command
 from host.faults.kill import Kill, logger_kills
 from host.jsonfile import write_json
 from host.nodes.log import FLUSH_S
@@ -51,7 +52,7 @@ def main() -> int:
     args = ap.parse_args()
     rng = random.Random(args.seed)
     server = subprocess.Popen(
-        [sys.executable, "-m", "host.cli", "bus-server", "--port", "0"],
+        self_command("bus-server", "--port", "0"),
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
     )

@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 import dbc
+from host.cli import self_command
 from host.jsonfile import write_json
 from host.nodes.firmware import TIMER_PHASE_S
 from host.nodes.host import SETPOINT_PHASE_S
@@ -133,9 +134,7 @@ def measure(trigger: str, duration_s: float, out: Path, bare_phase_s: float) -> 
             raise OSError("the bare loop did not start")
         run_dir = out / f"run-{trigger}"
         argv = [
-            sys.executable,
-            "-m",
-            "host.cli",
+            *self_command(),
             "run",
             "--processes",
             "--trigger",

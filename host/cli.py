@@ -21,6 +21,16 @@ class CliError(Exception):
     """A user-facing error: printed as one line, exit status 2."""
 
 
+def self_command(*args: str) -> list[str]:
+    """``pneubench ARGS`` as a child process of this interpreter.
+
+    ``-P``: the child's working directory is not put first on its import path,
+    so a child started inside a source checkout imports the installed package
+    (whose ``firmware_c`` holds the compiled C), not the checkout's sources.
+    """
+    return [sys.executable, "-P", "-m", "host.cli", *args]
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="pneubench",

@@ -180,7 +180,9 @@ class _Child:
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "host.cli", *args]
+    from host.cli import self_command
+
+    return self_command(*args)
 
 
 def run_processes(

@@ -24,7 +24,9 @@ HANG_S = 30.0
 
 def cli(*args: str) -> list[str]:
     """``pneubench ARGS`` as this interpreter runs it (the console script may not be on PATH)."""
-    return [sys.executable, "-m", "host.cli", *args]
+    from host.cli import self_command
+
+    return self_command(*args)
 
 
 def module(name: str, *args: str) -> list[str]:

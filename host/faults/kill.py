@@ -19,7 +19,6 @@ import os
 import signal
 import struct
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -48,7 +47,9 @@ class Kill:
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "host.cli", *args]
+    from host.cli import self_command
+
+    return self_command(*args)
 
 
 def _start_logger(url: str, kill: Kill) -> subprocess.Popen[bytes]:
