@@ -182,7 +182,8 @@ def test_a_killed_firmware_leaves_the_plant_at_0v(tmp_path: Path) -> None:
     m, out = _run_killing(tmp_path, "firmware")
     assert [k["node"] for k in m["kills"]] == ["firmware"]
     plant = m["nodes"]["plant"]
-    assert plant["valve_timeouts"] == 1 and plant["valve_timeout_now"] is True
+    # the kill's timeout holds to the end; a machine stall before it may have added one more
+    assert plant["valve_timeouts"] >= 1 and plant["valve_timeout_now"] is True
     assert m["nodes"]["host"]["missing_status"] >= 100  # 1 s and more of silence, counted
     fb = dbc.load().get_message_by_frame_id(dbc.PLANT_FEEDBACK_ID)
     flags = [

@@ -251,7 +251,8 @@ def test_can_logger_killed_by_sigterm_does_not_close_its_file(procs, tmp_path):
         for k in range(20):
             bus.send(can.Message(arbitration_id=0x123, data=[k], is_extended_id=False))
     assert logger.stop(signal.SIGTERM) == -signal.SIGTERM
-    assert trace.stat().st_size < can.io.blf.FILE_HEADER_STRUCT.size
+    # not even the header (or, when the signal beat the logger's writer, no file at all)
+    assert not trace.exists() or trace.stat().st_size < can.io.blf.FILE_HEADER_STRUCT.size
 
 
 # -- cantools decode reads the bench's candump trace --------------------------------------
