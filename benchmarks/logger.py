@@ -44,6 +44,7 @@ from typing import IO, Any
 
 import can
 
+from host.cli import self_command
 from host.jsonfile import read_json, write_json
 from host.nodes.log import DRAIN_MAX_S, DRAIN_QUIET_S
 from host.realtime import Percentiles
@@ -272,12 +273,6 @@ class Child:
         return time.time()
 
 
-def _cli(*args: str) -> list[str]:
-    from host.cli import self_command
-
-    return self_command(*args)
-
-
 def _self(*args: str) -> list[str]:
     return [sys.executable, __file__, *args]
 
@@ -291,12 +286,12 @@ def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, An
     send_out = out / "sender.json"
     children: list[Child] = []
     try:
-        server = Child("bus-server", _cli("bus-server", "--port", "0"))
+        server = Child("bus-server", self_command("bus-server", "--port", "0"))
         children.append(server)
         url = server.wait_first_line()
         logger = Child(
             "pneubench log",
-            _cli("log", str(trace), "-i", "remote", "-c", url, "--stats", str(log_stats)),
+            self_command("log", str(trace), "-i", "remote", "-c", url, "--stats", str(log_stats)),
         )
         children.append(logger)
         rx = Child("reference receiver", _self("--receiver-child", url, str(recv_out)))

@@ -56,6 +56,7 @@ from host.bench import (
     plot_results,
     title_of,
 )
+from host.cli import self_command
 from host.inprocess_bus import IN_PROCESS_INTERFACES
 from host.jsonfile import read_json, write_json
 from host.nodes.log import DRAIN_MAX_S
@@ -179,12 +180,6 @@ class _Child:
         self._err.close()
 
 
-def _cli(*args: str) -> list[str]:
-    from host.cli import self_command
-
-    return self_command(*args)
-
-
 def run_processes(
     opts: BenchOptions, popts: ProcessOptions, *, progress: Callable[[int, int], None] | None = None
 ) -> BenchResult:
@@ -225,7 +220,9 @@ def run_processes(
     try:
         with stop_on_signals(stop):
             if bus is None:
-                server = _Child("bus-server", _cli("bus-server", "--port", "0"), env, node_dir)
+                server = _Child(
+                    "bus-server", self_command("bus-server", "--port", "0"), env, node_dir
+                )
                 group = server.proc.pid
                 server.wait_ready(READY_TIMEOUT_S)
                 bus = {"interface": "remote", "channel": server.first_line()}
@@ -241,7 +238,7 @@ def run_processes(
                 nonlocal group
                 child = _Child(
                     name,
-                    _cli(name, *args, "--stats", str(node_dir / f"{name}.json")),
+                    self_command(name, *args, "--stats", str(node_dir / f"{name}.json")),
                     env,
                     node_dir,
                     group=group,

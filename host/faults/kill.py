@@ -27,6 +27,8 @@ from typing import Any
 
 import can
 
+from host.cli import self_command
+
 SEQ_ID = 0x2A0
 """Identifier of the numbered frames (not one of the DBC's)."""
 SEQ = struct.Struct(">I")
@@ -46,14 +48,8 @@ class Kill:
     """``--flush-interval`` of the logger (None: its default)."""
 
 
-def _cli(*args: str) -> list[str]:
-    from host.cli import self_command
-
-    return self_command(*args)
-
-
 def _start_logger(url: str, kill: Kill) -> subprocess.Popen[bytes]:
-    argv = _cli("log", str(kill.trace), "-i", "remote", "-c", url)
+    argv = self_command("log", str(kill.trace), "-i", "remote", "-c", url)
     if kill.flush_s is not None:
         argv += ["--flush-interval", f"{kill.flush_s:g}"]
     env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
