@@ -189,6 +189,7 @@ def run(opts: BenchOptions) -> BenchResult:
         sender = HostSender(host_bus, sc)
         recorder = FrameRecorder(host_bus, writer)
         status = codec(dbc.CONTROLLER_STATUS_ID)
+        node_state = status.unpacker(("NodeState",))
         plant = (
             opts.plant_model
             if opts.plant_model is not None
@@ -256,7 +257,7 @@ def run(opts: BenchOptions) -> BenchResult:
             )
             for rec in recorder.records[seen:]:  # the host re-arms a SAFE firmware
                 if rec.can_id == status.frame_id and len(rec.data) == status.length:
-                    sender.note_state(status.decode_raw(rec.data)["NodeState"])
+                    sender.note_state(node_state(rec.data)[0])
             if pending is not None:
                 pusher.confirm(pending)
             ticks_run = k + 1
