@@ -22,10 +22,14 @@ and validation"):
   accepted frame, ``delta = (counter - reference) mod 16``.  The sender
   counts one per period, so the counter must advance with time: the
   period's frames so far, this one included, must have advanced it by the
-  periods elapsed since the last accepted frame, or by one less (a frame up
-  to one period late).  That is MaxDeltaCounter bounded by time, at most
-  :data:`MAX_DELTA_COUNTER`.  Ahead of time is a replay or a frame out of
-  order; behind it is stale (delayed) data: both refused (``counter``);
+  periods elapsed since the last accepted frame was due, or by one less (a
+  frame up to one period late).  The reference's own lateness counts: after a
+  frame taken a period late, the next frame is measured from the period that
+  frame was due in, so an on-time frame after a late one is on time, and a
+  frame is used exactly when it is at most one period late.  That is
+  MaxDeltaCounter bounded by time, at most :data:`MAX_DELTA_COUNTER`.  Ahead
+  of time is a replay or a frame out of order; behind it is stale (delayed)
+  data: both refused (``counter``);
 * ``delta = 0``: a repetition.  An exact duplicate of the reference is only
   counted; a *different* payload under the reference's counter means one of
   the two is not genuine (a frame 16 frames old, a corrupted sender), and if
@@ -126,16 +130,23 @@ class Receiver:
         self.sync = SYNC_NO_DATA
         self._ref = None
 
-    def period(self, frames: Iterable[bytes]) -> tuple[list[bytes], list[str]]:
+    def period(
+        self, frames: Iterable[bytes], new_period: bool = True
+    ) -> tuple[list[bytes], list[str]]:
         """Check one period's frames (oldest first).
 
         Returns the accepted payloads, oldest first (the newest is the
         period's data), and one reason of :data:`REASONS` per refused frame.
+        ``new_period`` False: a second check in the period that had one (a
+        node that steps on each frame as well as on a timer); the age does
+        not count on.
         """
-        self._since = min(self._since + 1, 255)
+        if new_period:
+            self._since = min(self._since + 1, 255)
         accepted: list[bytes] = []
         refused: list[str] = []
         advance = 0
+        late = 0  # periods the newest accepted frame was late (0 or 1)
         ref_now = False  # the reference was accepted in this period
         for data in (bytes(f) for f in frames):
             if len(data) != self.length:
@@ -170,14 +181,21 @@ class Receiver:
                     self._candidate(c, data)
                 continue
             advance = total
+            late = self._since - total
             self.sync = SYNC_OK
             self._ref, self._ref_data = c, data
             accepted.append(data)
             ref_now = True
         if accepted:
-            self._since = 0
+            # the age of the reference from the period it was due in, not from its arrival
+            self._since = late
         return accepted, refused
 
     def _candidate(self, c: int, data: bytes) -> None:
-        """A frame that only re-establishes the reference (it may have been due a period ago)."""
-        self._ref, self._ref_data, self._since = c, data, 1
+        """A frame that only re-establishes the reference, taken as on time.
+
+        Its lateness is not known; taken as none, a later frame shows whether it
+        was late (an on-time frame then looks ahead, is refused and becomes the
+        candidate in its turn), and stale data is never taken as fresh.
+        """
+        self._ref, self._ref_data, self._since = c, data, 0

@@ -116,7 +116,7 @@ void fw_xcp_compute_key(const uint8_t *seed, uint8_t *key);
 uint8_t fw_crc8(uint16_t data_id, const uint8_t *data, uint8_t len);
 void fw_e2e_rx_init(fw_e2e_rx_t *rx, uint16_t data_id, uint8_t length);
 void fw_e2e_rx_lost(fw_e2e_rx_t *rx);
-void fw_e2e_rx_begin(fw_e2e_rx_t *rx);
+void fw_e2e_rx_begin(fw_e2e_rx_t *rx, bool new_period);
 uint8_t fw_e2e_rx_frame(fw_e2e_rx_t *rx, const uint8_t *data, uint8_t len, uint8_t *voided);
 void fw_e2e_rx_end(fw_e2e_rx_t *rx);
 
@@ -124,13 +124,15 @@ int fw_node_init(fw_node_t *n, const fw_can_driver_t *driver, fw_cal_t *calibrat
                  const fw_params_t *params);
 void fw_node_reset(fw_node_t *n);
 void fw_node_tick(fw_node_t *n);
+void fw_node_tick_same_period(fw_node_t *n);
 void fw_node_enable_timing(fw_node_t *n, bool trigger_frame);
 void fw_node_note_timing(fw_node_t *n, int32_t period_err_us, int32_t reply_us);
 void fw_node_note_overrun(fw_node_t *n);
 void fw_node_apply_params(fw_node_t *n, const fw_params_t *params);
 
 void fw_host_driver_init(fw_host_driver_t *d);
-uint32_t fw_host_tick(fw_node_t *n, fw_host_driver_t *d, const uint8_t *rx, uint32_t rx_count);
+uint32_t fw_host_tick(fw_node_t *n, fw_host_driver_t *d, const uint8_t *rx, uint32_t rx_count,
+                      bool new_period);
 uint32_t fw_host_run(fw_node_t *n, fw_host_driver_t *d, uint8_t *rx, uint32_t rx_count,
                      uint32_t ticks);
 

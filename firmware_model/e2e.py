@@ -89,11 +89,12 @@ class Receiver:
     """Alive-counter receiver of one message, checked once per period (the C struct + step).
 
     State: the reference counter (last accepted frame's, -1 when none) and its
-    payload, and the periods since a frame was last accepted (``since``,
-    uint8).  :meth:`period` takes the period's frames oldest first and
-    returns the accepted payloads oldest first and one REJ_* code per refused
-    frame; see the module docstring of ``dbc.e2e`` for the rule, which this
-    mirrors step for step.
+    payload, and the reference's age in periods (``since``, uint8: the periods
+    since it was accepted, one more when it came a period late).
+    :meth:`period` takes the period's frames oldest first and returns the
+    accepted payloads oldest first and one REJ_* code per refused frame; see
+    the module docstring of ``dbc.e2e`` for the rule, which this mirrors step
+    for step.
     """
 
     __slots__ = ("data_id", "length", "sync", "ref", "ref_data", "since")
@@ -118,13 +119,18 @@ class Receiver:
         self.sync = SYNC_NO_DATA
         self.ref = -1
 
-    def period(self, frames: list[bytes]) -> tuple[list[bytes], list[int]]:
-        """One period's frames, oldest first -> (accepted payloads, REJ_* codes)."""
-        if self.since < COUNTER_AGE_MAX:
+    def period(self, frames: list[bytes], new_period: bool = True) -> tuple[list[bytes], list[int]]:
+        """One tick's frames, oldest first -> (accepted payloads, REJ_* codes).
+
+        ``new_period`` False: a second tick in the period that had one (the
+        frame trigger's position after its watchdog); the age does not count on.
+        """
+        if new_period and self.since < COUNTER_AGE_MAX:
             self.since += 1
         accepted: list[bytes] = []
         refused: list[int] = []
         advance = 0
+        late = 0  # periods the newest accepted frame was late (0 or 1)
         ref_now = False
         for data in frames:
             if len(data) != self.length:
@@ -160,16 +166,17 @@ class Receiver:
                     self._candidate(c, data)
                 continue
             advance = total
+            late = self.since - total
             self.sync = SYNC_OK
             self.ref = c
             self.ref_data = data
             accepted.append(data)
             ref_now = True
         if accepted:
-            self.since = 0
+            self.since = late  # the reference's age from the period it was due in
         return accepted, refused
 
     def _candidate(self, c: int, data: bytes) -> None:
         self.ref = c
         self.ref_data = data
-        self.since = 1
+        self.since = 0  # taken as on time (dbc.e2e.Receiver._candidate)

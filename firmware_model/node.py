@@ -330,10 +330,16 @@ class FirmwareNode:
         self._exc_fresh = True
 
     # ------------------------------------------------------------------ tick
-    def tick(self) -> None:
-        """One 100 Hz period (see the module docstring for the order of work)."""
+    def tick(self, new_period: bool = True) -> None:
+        """One 100 Hz period (see the module docstring for the order of work).
+
+        ``new_period`` False: a second tick in the period that had one (the
+        frame trigger: a position frame after the watchdog's tick); the same
+        step, but the E2E receivers do not count a period (the C's
+        ``fw_node_tick_same_period``).
+        """
         self._take_commit()
-        fb_ok, sp_ok, fb_bad, fb_frames = self._receive()
+        fb_ok, sp_ok, fb_bad, fb_frames = self._receive(new_period)
         fb_timed_out, sp_timed_out = self._age(fb_ok, sp_ok)
         self._age_excitation()
         state = self._next_state(fb_ok, fb_timed_out, sp_timed_out)
@@ -358,7 +364,7 @@ class FirmwareNode:
             if new is not None:
                 self.apply_params(new)
 
-    def _receive(self) -> tuple[bool, bool, bool, int]:
+    def _receive(self, new_period: bool) -> tuple[bool, bool, bool, int]:
         """Step 2: check every frame taken from the driver, one period per message.
 
         Returns whether a valid PLANT_FEEDBACK and a valid SETPOINT arrived,
@@ -378,7 +384,7 @@ class FirmwareNode:
                 exc.append(frame.data)
             else:
                 self.ignored_frames += 1  # XCP and foreign ids: not ours
-        accepted, refused = self._rx_fb.period(fb)
+        accepted, refused = self._rx_fb.period(fb, new_period)
         for reason in refused:
             self._reject(reason)
         fb_bad = bool(refused)
@@ -393,13 +399,13 @@ class FirmwareNode:
             else:
                 fb_bad = True
         self._rx_fb_last = last
-        accepted, refused = self._rx_sp.period(sp)
+        accepted, refused = self._rx_sp.period(sp, new_period)
         for reason in refused:
             self._reject(reason)
         sp_ok = False
         for data in accepted:
             sp_ok = self._use_setpoint(data) or sp_ok
-        accepted, refused = self._rx_exc.period(exc)
+        accepted, refused = self._rx_exc.period(exc, new_period)
         for reason in refused:
             self._reject(reason)
         for data in accepted:

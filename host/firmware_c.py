@@ -362,14 +362,17 @@ class CFirmwareNode:
         self._tx_buf = self._ffi.buffer(self._host.tx)
 
     # ---- the tick and the runtime's calls
-    def tick(self) -> None:
-        """One 100 Hz period: the driver's frames in, the C's tick, its frames out."""
+    def tick(self, new_period: bool = True) -> None:
+        """One 100 Hz period: the driver's frames in, the C's tick, its frames out.
+
+        ``new_period`` False: ``fw_node_tick_same_period`` (the model's ``tick(False)``).
+        """
         frames = self.driver.receive()
         pack = _FRAME.pack
         # a CAN payload is at most 64 bytes: its length fits the record's length byte
         rx = b"".join([pack(f.can_id, len(f.data), f.data) for f in frames])
         with self.lock:
-            n_tx = self._lib.fw_host_tick(self.c, self._host, rx, len(frames))
+            n_tx = self._lib.fw_host_tick(self.c, self._host, rx, len(frames), new_period)
             tx = self._tx_buf[: n_tx * _FRAME_SIZE]
         send = self.driver.send
         for can_id, length, data in _FRAME.iter_unpack(tx):

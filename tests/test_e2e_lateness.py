@@ -98,7 +98,11 @@ def test_frames_at_most_one_period_late_are_all_used(make, lateness: list[int]) 
 def test_a_frame_is_used_exactly_when_it_is_at_most_one_period_late(
     make, lateness: list[int]
 ) -> None:
-    # no frame is lost, so the counter never steps past the rule's bound; the receiver
-    # never times out here (that is the node's rule, not the receiver's)
+    # the receiver never times out here (that is the node's rule, not the receiver's), so
+    # a 4-bit counter more than MAX_DELTA_COUNTER counts past the last frame used is in doubt
+    expected = [0]  # the first frame after power-on is on time
+    for k, late in enumerate(lateness[1:], start=1):
+        if late <= 1 and k - expected[-1] <= dbc_e2e.MAX_DELTA_COUNTER:
+            expected.append(k)
     used, _ = _run(make(), _periods(lateness))
-    assert used == [k for k, late in enumerate(lateness) if late <= 1]
+    assert used == expected

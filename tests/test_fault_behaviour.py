@@ -223,7 +223,7 @@ def test_the_stale_data_check_sees_a_receiver_that_takes_everything(tmp_path, mo
     """The check above has teeth: without the counter rule, replayed data is used and seen."""
     from firmware_model import e2e as fw_e2e
 
-    def naive(self, frames):  # noqa: ANN001, ANN202 - every frame with a good CRC accepted
+    def naive(self, frames, new_period=True):  # noqa: ANN001, ANN202 - every good CRC accepted
         ok = [d for d in frames if len(d) == self.length and d[0] == fw_e2e.crc8(self.data_id, d)]
         return ok, []
 

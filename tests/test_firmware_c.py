@@ -96,6 +96,7 @@ def _rx_frame(counter: int, value: int, fault: int) -> bytes:
 _rx_periods = st.lists(
     st.tuples(
         st.sampled_from([False] * 9 + [True]),  # the node's timeout expires before this period
+        st.sampled_from([True] * 5 + [False]),  # a new period (False: a second tick in it)
         st.integers(0, 2),  # periods the sender skips (frames lost)
         st.lists(
             st.tuples(
@@ -123,14 +124,14 @@ def test_e2e_receiver_decides_as_the_model(fc, periods) -> None:
     lib.fw_e2e_rx_init(c, codec.SETPOINT_FRAME_ID, codec.SETPOINT_LENGTH)
     voided = ffi.new("uint8_t *")
     sent = 0
-    for lost, skipped, frames in periods:
+    for lost, new_period, skipped, frames in periods:
         if lost:
             py.lost()
             lib.fw_e2e_rx_lost(c)
         sent += 1 + skipped
         datas = [_rx_frame(sent + off, value, fault) for off, value, fault in frames]
-        accepted, refused = py.period(datas)
-        lib.fw_e2e_rx_begin(c)
+        accepted, refused = py.period(datas, new_period)
+        lib.fw_e2e_rx_begin(c, new_period)
         c_refused = []
         for data in datas:
             got = lib.fw_e2e_rx_frame(c, data, len(data), voided)

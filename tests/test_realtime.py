@@ -221,6 +221,33 @@ def test_the_timer_trigger_uses_the_newest_position_at_its_tick() -> None:
     assert fw.node.state == STATE_READY
 
 
+def test_the_timer_trigger_takes_an_on_time_position_after_late_ones() -> None:
+    """Seen in a run of separate processes: positions 6 and 7 came just after the firmware's
+    tick, position 8 on time beside 7; every later position was refused until the feedback
+    timed out (SAFE), although none was lost or more than a period late."""
+    now = FakeTime(T0)
+    late = {6: 0.0035, 7: 0.0035}
+    arrivals = [(T0 + 0.01 * i + late.get(i, 0.0004), _feedback(i)) for i in range(1, 10)]
+    fw, _ = _firmware(now, arrivals, "timer", 0.003)
+    stats = fw.run()
+    assert stats["rejected"] == {} and stats["timeouts"] == 0
+    assert fw.node.state == STATE_READY
+
+
+def test_the_frame_triggers_second_step_in_a_period_is_not_a_period() -> None:
+    """Positions 3 and 6 come after the watchdog's tick (+5 ms) and get their own steps: two
+    steps in each of those periods, and every position is still on time for the alive-counter
+    rule (counted as periods, the two extra steps made the last positions look stale)."""
+    now = FakeTime(T0)
+    late = {3: 0.0068, 6: 0.0068}
+    arrivals = [(T0 + 0.01 * i + late.get(i, 0.0003), _feedback(i)) for i in range(1, 10)]
+    fw, _ = _firmware(now, arrivals, "frame", 0.005)
+    stats = fw.run()
+    assert stats["watchdog_ticks"] >= 2  # periods 3 and 6: the watchdog ran before the position
+    assert stats["rejected"] == {} and stats["timeouts"] == 0
+    assert fw.node.state == STATE_READY
+
+
 def _status(counter: int, state: int) -> can.Message:
     data = bytearray(
         codec.controller_status_pack(codec.ControllerStatus(0, counter, state, 0, 0, 0, 0, 0, 0))

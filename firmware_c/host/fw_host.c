@@ -48,13 +48,18 @@ void fw_host_driver_init(fw_host_driver_t *d)
     d->driver.ctx = d;
 }
 
-uint32_t fw_host_tick(fw_node_t *n, fw_host_driver_t *d, const uint8_t *rx, uint32_t rx_count)
+uint32_t fw_host_tick(fw_node_t *n, fw_host_driver_t *d, const uint8_t *rx, uint32_t rx_count,
+                      bool new_period)
 {
     d->rx = rx;
     d->rx_count = rx_count;
     d->rx_next = 0u;
     d->tx_count = 0u;
-    fw_node_tick(n);
+    if (new_period) {
+        fw_node_tick(n);
+    } else {
+        fw_node_tick_same_period(n);
+    }
     d->rx = NULL;
     d->rx_count = 0u;
     return d->tx_count;
@@ -75,7 +80,7 @@ uint32_t fw_host_run(fw_node_t *n, fw_host_driver_t *d, uint8_t *rx, uint32_t rx
                 fw_e2e_protect(id, &rec[3], len, (uint8_t)((rec[4] + 1u) & 0x0Fu));
             }
         }
-        (void)fw_host_tick(n, d, rx, rx_count);
+        (void)fw_host_tick(n, d, rx, rx_count, true);
         for (i = 0u; i < d->tx_count * FW_HOST_FRAME_BYTES; i++) {
             sum = sum * 31u + d->tx[i];
         }

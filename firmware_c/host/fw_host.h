@@ -31,8 +31,12 @@ typedef struct {
 
 void fw_host_driver_init(fw_host_driver_t *d);
 
-/** Hand the node `rx_count` packed frames, tick it once; the number of frames it sent. */
-uint32_t fw_host_tick(fw_node_t *n, fw_host_driver_t *d, const uint8_t *rx, uint32_t rx_count);
+/**
+ * Hand the node `rx_count` packed frames, tick it once (`new_period` false: a second tick in
+ * the period, fw_node_tick_same_period); the number of frames it sent.
+ */
+uint32_t fw_host_tick(fw_node_t *n, fw_host_driver_t *d, const uint8_t *rx, uint32_t rx_count,
+                      bool new_period);
 
 /**
  * `ticks` ticks, each fed the same `rx_count` packed frames with their alive counters

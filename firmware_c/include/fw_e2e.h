@@ -24,8 +24,9 @@ void fw_e2e_protect(uint16_t data_id, uint8_t *data, uint8_t len, uint8_t counte
  * The alive-counter receiver of one message, checked once per period (firmware_model/e2e.py's
  * Receiver, the rule in dbc/e2e.py's docstring): each frame of the period in arrival order,
  * length, then CRC, then the counter against the reference (the last accepted frame's):
- * accepted when the period's frames advanced it by the periods elapsed since then, or one
- * less; a repetition (delta 0) refused, and a different payload under the reference's
+ * accepted when the period's frames advanced it by the periods elapsed since it was due, or
+ * one less (the reference's age counts its own lateness: used exactly when at most one
+ * period late); a repetition (delta 0) refused, and a different payload under the reference's
  * counter refuses every frame the period had accepted; a refused frame never moves the
  * reference. After power-on the first good frame is accepted as it is; after a timeout
  * (fw_e2e_rx_lost) the first good frame only re-establishes the reference.
@@ -38,7 +39,7 @@ void fw_e2e_protect(uint16_t data_id, uint8_t *data, uint8_t len, uint8_t counte
 
 /** Largest alive-counter step ever accepted (the step is bounded by the periods first). */
 #define FW_E2E_COUNTER_MAX_DELTA (14)
-/** Periods since the last accepted frame saturate here (uint8). */
+/** The reference's age in periods saturates here (uint8). */
 #define FW_E2E_COUNTER_AGE_MAX (255u)
 /**
  * Frames one period can accept: after power-on the first good frame, then two more at most
@@ -65,9 +66,10 @@ typedef struct {
     uint8_t sync;
     int8_t ref; /**< the reference counter, -1 when none */
     uint8_t ref_data[FW_E2E_MAX_LEN];
-    uint8_t since; /**< periods since a frame was last accepted, saturating */
+    uint8_t since; /**< the reference's age in periods (from when it was due), saturating */
     /* the period in progress */
     int32_t advance; /**< counter steps the period's accepted frames made */
+    uint8_t late;    /**< periods the newest accepted frame was late (0 or 1) */
     bool ref_now;    /**< the reference was accepted in this period */
     uint8_t n_accepted;
     uint8_t accepted[FW_E2E_ACCEPT_MAX][FW_E2E_MAX_LEN];
@@ -79,8 +81,11 @@ void fw_e2e_rx_init(fw_e2e_rx_t *rx, uint16_t data_id, uint8_t length);
 void fw_e2e_rx_reset(fw_e2e_rx_t *rx);
 /** The node's timeout for this message expired: the next good frame only resynchronises. */
 void fw_e2e_rx_lost(fw_e2e_rx_t *rx);
-/** A period starts (the age counts on, nothing accepted yet). */
-void fw_e2e_rx_begin(fw_e2e_rx_t *rx);
+/**
+ * A tick starts, nothing accepted yet; the age counts on when `new_period` (false: a second
+ * tick in the period that had one, as the frame trigger's position after its watchdog).
+ */
+void fw_e2e_rx_begin(fw_e2e_rx_t *rx, bool new_period);
 /**
  * One frame of the period: FW_E2E_ACCEPTED (its payload appended to `accepted`) or the
  * FW_E2E_REJ_* code that refuses it. `*voided` is set to how many frames the period had
@@ -88,7 +93,7 @@ void fw_e2e_rx_begin(fw_e2e_rx_t *rx);
  * they are counter rejections too, and `accepted` is emptied.
  */
 uint8_t fw_e2e_rx_frame(fw_e2e_rx_t *rx, const uint8_t *data, uint8_t len, uint8_t *voided);
-/** The period's frames are all in: an accepted frame restarts the age. */
+/** The period's frames are all in: an accepted frame restarts the age (at its lateness). */
 void fw_e2e_rx_end(fw_e2e_rx_t *rx);
 
 #endif /* FW_E2E_H */

@@ -127,6 +127,11 @@ int fw_node_init(fw_node_t *n, const fw_can_driver_t *driver, fw_cal_t *calibrat
 void fw_node_reset(fw_node_t *n);
 /** One 100 Hz period. */
 void fw_node_tick(fw_node_t *n);
+/**
+ * A second tick in the period that had one (the frame trigger: a position frame that came
+ * after the watchdog's tick): the same step, but the E2E receivers do not count a period.
+ */
+void fw_node_tick_same_period(fw_node_t *n);
 /** Run on a timer of its own: keep task timing and send CONTROLLER_TIMING each second. */
 void fw_node_enable_timing(fw_node_t *n, bool trigger_frame);
 /** The timer's figures for the coming tick: its lateness and the last reply latency (us). */

@@ -62,6 +62,7 @@ void fw_e2e_rx_reset(fw_e2e_rx_t *rx)
     memset(rx->ref_data, 0, sizeof(rx->ref_data));
     rx->since = 0u;
     rx->advance = 0;
+    rx->late = 0u;
     rx->ref_now = false;
     rx->n_accepted = 0u;
 }
@@ -72,12 +73,13 @@ void fw_e2e_rx_lost(fw_e2e_rx_t *rx)
     rx->ref = -1;
 }
 
-void fw_e2e_rx_begin(fw_e2e_rx_t *rx)
+void fw_e2e_rx_begin(fw_e2e_rx_t *rx, bool new_period)
 {
-    if (rx->since < FW_E2E_COUNTER_AGE_MAX) {
+    if (new_period && rx->since < FW_E2E_COUNTER_AGE_MAX) {
         rx->since++;
     }
     rx->advance = 0;
+    rx->late = 0u;
     rx->ref_now = false;
     rx->n_accepted = 0u;
 }
@@ -87,15 +89,17 @@ static void candidate(fw_e2e_rx_t *rx, uint8_t counter, const uint8_t *data)
 {
     rx->ref = (int8_t)counter;
     memcpy(rx->ref_data, data, rx->length);
-    rx->since = 1u;
+    rx->since = 0u; /* taken as on time: a later frame shows whether it was late */
 }
 
-static uint8_t accept(fw_e2e_rx_t *rx, uint8_t counter, const uint8_t *data, int32_t advance)
+static uint8_t accept(fw_e2e_rx_t *rx, uint8_t counter, const uint8_t *data, int32_t advance,
+                      uint8_t late)
 {
     if (rx->n_accepted >= FW_E2E_ACCEPT_MAX) {
         return FW_E2E_REJ_COUNTER; /* unreachable: FW_E2E_ACCEPT_MAX is the rule's bound */
     }
     rx->advance = advance;
+    rx->late = late;
     rx->sync = FW_E2E_SYNC_OK;
     rx->ref = (int8_t)counter;
     memcpy(rx->ref_data, data, rx->length);
@@ -123,7 +127,7 @@ uint8_t fw_e2e_rx_frame(fw_e2e_rx_t *rx, const uint8_t *data, uint8_t len, uint8
     }
     c = (uint8_t)(data[1] & 0x0Fu);
     if (rx->sync == FW_E2E_SYNC_POWER_ON) {
-        return accept(rx, c, data, rx->advance); /* the first after power-on, as it is */
+        return accept(rx, c, data, rx->advance, 0u); /* the first after power-on, as it is */
     }
     if (rx->ref < 0) {
         candidate(rx, c, data); /* no data: the new reference, not used */
@@ -146,12 +150,13 @@ uint8_t fw_e2e_rx_frame(fw_e2e_rx_t *rx, const uint8_t *data, uint8_t len, uint8
         }
         return FW_E2E_REJ_COUNTER; /* ahead of time, or behind it */
     }
-    return accept(rx, c, data, total);
+    /* total is since - 1 or since here: the frame is 1 or 0 periods late */
+    return accept(rx, c, data, total, (uint8_t)((int32_t)rx->since - total));
 }
 
 void fw_e2e_rx_end(fw_e2e_rx_t *rx)
 {
     if (rx->n_accepted > 0u) {
-        rx->since = 0u;
+        rx->since = rx->late; /* the reference's age from the period it was due in */
     }
 }

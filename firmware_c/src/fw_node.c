@@ -286,15 +286,15 @@ typedef struct {
  * Step 2: every frame taken from the driver into its message's receiver, one period per
  * message; then the accepted frames, feedback, setpoint, excitation, each oldest first.
  */
-static rx_result_t receive(fw_node_t *n)
+static rx_result_t receive(fw_node_t *n, bool new_period)
 {
     rx_result_t r = {false, false, false, 0u};
     fw_can_frame_t f;
     int8_t last;
     uint8_t i;
-    fw_e2e_rx_begin(&n->rx_fb);
-    fw_e2e_rx_begin(&n->rx_sp);
-    fw_e2e_rx_begin(&n->rx_exc);
+    fw_e2e_rx_begin(&n->rx_fb, new_period);
+    fw_e2e_rx_begin(&n->rx_sp, new_period);
+    fw_e2e_rx_begin(&n->rx_exc, new_period);
     while (n->driver->receive(n->driver->ctx, &f)) {
         if (f.id == PNEUBENCH_PLANT_FEEDBACK_FRAME_ID) {
             if (!rx_e2e(n, &n->rx_fb, &f)) {
@@ -581,7 +581,7 @@ static void transmit_timing(fw_node_t *n)
 }
 
 /* ------------------------------------------------------------------ tick */
-void fw_node_tick(fw_node_t *n)
+static void tick(fw_node_t *n, bool new_period)
 {
     rx_result_t r;
     bool fb_timed_out;
@@ -593,7 +593,7 @@ void fw_node_tick(fw_node_t *n)
     if (n->calibration != NULL && fw_cal_take_commit(n->calibration, &committed)) {
         fw_node_apply_params(n, &committed);
     }
-    r = receive(n);
+    r = receive(n, new_period);
     age(n, &r, &fb_timed_out, &sp_timed_out);
     age_excitation(n);
     state = next_state(n, r.fb_ok, fb_timed_out, sp_timed_out);
@@ -611,4 +611,14 @@ void fw_node_tick(fw_node_t *n)
     if (n->timing_on && fw_timing_close_tick(&n->timing, r.fb_frames)) {
         transmit_timing(n);
     }
+}
+
+void fw_node_tick(fw_node_t *n)
+{
+    tick(n, true);
+}
+
+void fw_node_tick_same_period(fw_node_t *n)
+{
+    tick(n, false);
 }

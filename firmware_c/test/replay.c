@@ -137,7 +137,7 @@ int main(void)
             memcpy(&rec[3], buf, FW_CAN_MAX_DLEN);
             n_rx++;
         } else if (line[0] == 'T') {
-            const uint32_t n_tx = fw_host_tick(&node, &drv, rx, n_rx);
+            const uint32_t n_tx = fw_host_tick(&node, &drv, rx, n_rx, true);
             uint32_t i;
             for (i = 0u; i < n_tx; i++) {
                 const uint8_t *rec = &drv.tx[i * FW_HOST_FRAME_BYTES];
