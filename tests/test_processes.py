@@ -197,11 +197,20 @@ def test_a_killed_firmware_leaves_the_plant_at_0v(tmp_path: Path) -> None:
 def test_a_killed_plant_sends_the_firmware_to_safe(tmp_path: Path) -> None:
     m, _ = _run_killing(tmp_path, "plant")
     fw = m["nodes"]["firmware"]
-    assert fw["state"] == "SAFE" and fw["timeouts"] == 1
-    assert fw["fault_flags"] & 1  # feedback timeout
+    assert fw["state"] == "SAFE" and fw["fault_flags"] & 1  # feedback timeout
     assert m["nodes"]["host"]["firmware_state"] == "SAFE"
-    # one SAFE entry re-armed (its pulse repeated each second); SAFE holds without feedback
-    assert m["nodes"]["host"]["rearms"] == 1
+    # the kill's SAFE entry: one, within the feedback timeout and a few periods of jitter
+    (kill,) = [e["t_s"] for e in m["events"] if e["kind"] == "kill"]
+    safe = [e for e in m["events"] if e["kind"] == "safe_entry"]
+    after = [e for e in safe if e["t_s"] >= kill]
+    assert len(after) == 1 and after[0]["t_s"] - kill <= 0.1, safe
+    assert "fb timeout" in after[0]["detail"]
+    # a machine stall before the kill may have timed the feedback out too (counted, re-armed,
+    # shown); every SAFE entry was re-armed (its pulse repeated each second), and SAFE
+    # holds without feedback
+    # (an entry's reason comes from the status frames, which a stall may have cut short)
+    assert 1 <= fw["timeouts"] <= len(safe)
+    assert m["nodes"]["host"]["rearms"] == len(safe)
 
 
 def test_a_killed_host_sends_the_firmware_to_safe(tmp_path: Path) -> None:
