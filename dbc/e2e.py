@@ -36,7 +36,12 @@ and validation"):
   the reference was accepted in this period, nothing of this period is used;
 * a refused frame never moves the reference (AUTOSAR's profile check
   resynchronises on a wrong sequence; that lets a replayed pair through);
-* after power-on the first frame with a good CRC is accepted as it is;
+* after power-on the first frame with a good CRC is accepted as it is, and
+  the frames after it in its period that continue its sequence (the newest
+  :data:`ACCEPT_MAX` of them kept); the newest is taken as on time (had
+  the periods before the first frame counted, a node that took two frames
+  in its first period held the stream a period late from then on, and
+  refused the next frame that came a period late as stale);
   after the receiver's timeout (:meth:`Receiver.lost`, the node's own
   rule) the first such frame only re-establishes the reference and the
   next one in sequence is the first used (a frozen counter never is).
@@ -56,6 +61,10 @@ MAX_DELTA_COUNTER = 14
 """Largest alive-counter step ever accepted: beyond it a 4-bit counter wraps into doubt.
 
 The step that is accepted is bounded by time first (the module docstring)."""
+
+ACCEPT_MAX = 3
+"""Frames one period can accept: the first after power-on and two more in sequence, or two
+in step with time (one a period late, the next on time).  The firmware's C keeps this many."""
 
 REASONS = ("length", "crc", "counter")
 """Why :meth:`Receiver.period` refused a frame, as the nodes count it."""
@@ -148,6 +157,7 @@ class Receiver:
         advance = 0
         late = 0  # periods the newest accepted frame was late (0 or 1)
         ref_now = False  # the reference was accepted in this period
+        first = False  # this period took the first frame after power-on
         for data in (bytes(f) for f in frames):
             if len(data) != self.length:
                 refused.append("length")
@@ -160,7 +170,7 @@ class Receiver:
                 self.sync = SYNC_OK
                 self._ref, self._ref_data = c, data
                 accepted.append(data)
-                ref_now = True
+                ref_now = first = True
                 continue
             if self._ref is None:  # no data: this frame is the new reference, not used
                 self._candidate(c, data)
@@ -173,6 +183,17 @@ class Receiver:
                     refused += ["counter"] * len(accepted)
                     accepted.clear()
                     ref_now = False
+                continue
+            if first:  # after the first frame, its period's frames in sequence; the newest on time
+                if delta != 1:
+                    refused.append("counter")
+                    continue
+                if len(accepted) == ACCEPT_MAX:  # the newest kept: the oldest goes
+                    accepted.pop(0)
+                    refused.append("counter")
+                self._ref, self._ref_data = c, data
+                accepted.append(data)
+                ref_now = True
                 continue
             total = advance + delta
             if delta > MAX_DELTA_COUNTER or not self._since - 1 <= total <= self._since:

@@ -83,6 +83,8 @@ SYNC_OK = 2
 """In sequence: a frame is accepted when its counter advanced with the periods elapsed."""
 
 COUNTER_AGE_MAX = 255
+ACCEPT_MAX = 3
+"""Frames one period can accept (the C's buffer): see ``dbc.e2e.ACCEPT_MAX``."""
 
 
 class Receiver:
@@ -132,6 +134,7 @@ class Receiver:
         advance = 0
         late = 0  # periods the newest accepted frame was late (0 or 1)
         ref_now = False
+        first = False  # this period took the first frame after power-on
         for data in frames:
             if len(data) != self.length:
                 refused.append(REJ_LENGTH)
@@ -146,6 +149,7 @@ class Receiver:
                 self.ref_data = data
                 accepted.append(data)
                 ref_now = True
+                first = True
                 continue
             if self.ref < 0:  # no data: the new reference, not used
                 self._candidate(c, data)
@@ -158,6 +162,18 @@ class Receiver:
                     refused.extend([REJ_COUNTER] * len(accepted))
                     accepted = []
                     ref_now = False
+                continue
+            if first:  # after the first frame, its period's frames in sequence; the newest on time
+                if delta != 1:
+                    refused.append(REJ_COUNTER)
+                    continue
+                if len(accepted) == ACCEPT_MAX:  # the newest kept: the oldest goes
+                    accepted.pop(0)
+                    refused.append(REJ_COUNTER)
+                self.ref = c
+                self.ref_data = data
+                accepted.append(data)
+                ref_now = True
                 continue
             total = advance + delta
             if delta > COUNTER_MAX_DELTA or total > self.since or total < self.since - 1:

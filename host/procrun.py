@@ -301,7 +301,11 @@ def run_processes(
         wall_s=wall,
         nodes=stats,
         timing=_timing(stats, records, timing_series),
-        t0=0.0,
+        # tick 0 anchored on the plant's samples, as `pneubench report` anchors the same trace.
+        # On the epoch (measured, load 1) the positions came 2.7 ms into their tick (99 % by
+        # 3.4 ms, the latest 4.8) and the firmware's commands 5.7 ms, past the rounding point:
+        # a position 2.3 ms late fell into the next tick, and run and report disagreed
+        t0=None,
         deadline_misses=sum((s or {}).get("overruns", 0) for s in stats.values()),
         interrupted=bool(stop) or host_stats.get("stopped_by") != "done",
         gain_changes=host_stats.get("gain_changes") or [],

@@ -106,3 +106,21 @@ def test_a_frame_is_used_exactly_when_it_is_at_most_one_period_late(
             expected.append(k)
     used, _ = _run(make(), _periods(lateness))
     assert used == expected
+
+
+@pytest.mark.parametrize("make", RECEIVERS.values(), ids=RECEIVERS.keys())
+def test_a_node_that_takes_two_frames_in_its_first_period_holds_the_stream_on_time(make) -> None:
+    # seen at the plant of a run of separate processes: it started a period before the
+    # firmware's first command, took commands 1 and 2 together, and from then on refused
+    # every command that came a period late (taken as two periods late)
+    periods = [[], [1, 2], [3], [4], [], [5, 6], [7], [], [8, 9], [10]]
+    used, refused = _run(make(), periods)
+    assert refused == 0 and used == list(range(1, 11))
+
+
+@pytest.mark.parametrize("make", RECEIVERS.values(), ids=RECEIVERS.keys())
+def test_the_first_period_takes_its_frames_in_sequence_up_to_the_bound(make) -> None:
+    # four queued before the node's first period: the newest three kept (the C's buffer), the
+    # oldest refused, and the stream goes on from the newest
+    used, refused = _run(make(), [[0, 1, 2, 3], [4], [5]])
+    assert used == [1, 2, 3, 4, 5] and refused == 1

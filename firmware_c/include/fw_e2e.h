@@ -28,7 +28,8 @@ void fw_e2e_protect(uint16_t data_id, uint8_t *data, uint8_t len, uint8_t counte
  * one less (the reference's age counts its own lateness: used exactly when at most one
  * period late); a repetition (delta 0) refused, and a different payload under the reference's
  * counter refuses every frame the period had accepted; a refused frame never moves the
- * reference. After power-on the first good frame is accepted as it is; after a timeout
+ * reference. After power-on the first good frame is accepted as it is, with the frames after
+ * it in its period that continue its sequence (the newest taken as on time); after a timeout
  * (fw_e2e_rx_lost) the first good frame only re-establishes the reference.
  *
  * Streamed, as an MCU takes frames: fw_e2e_rx_begin at the start of the period, then
@@ -42,9 +43,10 @@ void fw_e2e_protect(uint16_t data_id, uint8_t *data, uint8_t len, uint8_t counte
 /** The reference's age in periods saturates here (uint8). */
 #define FW_E2E_COUNTER_AGE_MAX (255u)
 /**
- * Frames one period can accept: after power-on the first good frame, then two more at most
- * (the first after it must reach the periods elapsed, or one less, and only a step of one
- * can follow). After a timeout, two (no first frame taken as it is).
+ * Frames one period can accept: in step with time, two at most (the first must reach the
+ * periods elapsed, or one less, and only a step of one can follow); in the period of the
+ * first frame after power-on, that frame and the ones continuing its sequence, the newest of
+ * them up to this bound (an older one is refused: tests/test_firmware_c.py checks the bound).
  */
 #define FW_E2E_ACCEPT_MAX (3u)
 #define FW_E2E_MAX_LEN (8u)
@@ -71,6 +73,7 @@ typedef struct {
     int32_t advance; /**< counter steps the period's accepted frames made */
     uint8_t late;    /**< periods the newest accepted frame was late (0 or 1) */
     bool ref_now;    /**< the reference was accepted in this period */
+    bool first_now;  /**< this period took the first frame after power-on */
     uint8_t n_accepted;
     uint8_t accepted[FW_E2E_ACCEPT_MAX][FW_E2E_MAX_LEN];
 } fw_e2e_rx_t;
@@ -89,8 +92,9 @@ void fw_e2e_rx_begin(fw_e2e_rx_t *rx, bool new_period);
 /**
  * One frame of the period: FW_E2E_ACCEPTED (its payload appended to `accepted`) or the
  * FW_E2E_REJ_* code that refuses it. `*voided` is set to how many frames the period had
- * accepted and this one refuses as well (a different payload under the reference's counter):
- * they are counter rejections too, and `accepted` is emptied.
+ * accepted and this one refuses as well (a different payload under the reference's counter:
+ * `accepted` is emptied; or, in the first period after power-on, the oldest of a full
+ * `accepted`, which goes): they are counter rejections too.
  */
 uint8_t fw_e2e_rx_frame(fw_e2e_rx_t *rx, const uint8_t *data, uint8_t len, uint8_t *voided);
 /** The period's frames are all in: an accepted frame restarts the age (at its lateness). */

@@ -64,6 +64,7 @@ void fw_e2e_rx_reset(fw_e2e_rx_t *rx)
     rx->advance = 0;
     rx->late = 0u;
     rx->ref_now = false;
+    rx->first_now = false;
     rx->n_accepted = 0u;
 }
 
@@ -81,6 +82,7 @@ void fw_e2e_rx_begin(fw_e2e_rx_t *rx, bool new_period)
     rx->advance = 0;
     rx->late = 0u;
     rx->ref_now = false;
+    rx->first_now = false;
     rx->n_accepted = 0u;
 }
 
@@ -127,6 +129,7 @@ uint8_t fw_e2e_rx_frame(fw_e2e_rx_t *rx, const uint8_t *data, uint8_t len, uint8
     }
     c = (uint8_t)(data[1] & 0x0Fu);
     if (rx->sync == FW_E2E_SYNC_POWER_ON) {
+        rx->first_now = true;
         return accept(rx, c, data, rx->advance, 0u); /* the first after power-on, as it is */
     }
     if (rx->ref < 0) {
@@ -141,6 +144,19 @@ uint8_t fw_e2e_rx_frame(fw_e2e_rx_t *rx, const uint8_t *data, uint8_t len, uint8
             rx->ref_now = false;
         }
         return FW_E2E_REJ_COUNTER;
+    }
+    if (rx->first_now) {
+        /* after the first frame, its period's frames in sequence; the newest taken as on time */
+        if (delta != 1) {
+            return FW_E2E_REJ_COUNTER;
+        }
+        if (rx->n_accepted == FW_E2E_ACCEPT_MAX) { /* the newest kept: the oldest goes */
+            memmove(rx->accepted[0], rx->accepted[1],
+                    sizeof(rx->accepted[0]) * (FW_E2E_ACCEPT_MAX - 1u));
+            rx->n_accepted--;
+            *voided = 1u;
+        }
+        return accept(rx, c, data, rx->advance, 0u);
     }
     total = rx->advance + delta;
     if (delta > FW_E2E_COUNTER_MAX_DELTA || total > (int32_t)rx->since ||
