@@ -204,11 +204,11 @@ def test_a_killed_plant_sends_the_firmware_to_safe(tmp_path: Path) -> None:
     safe = [e for e in m["events"] if e["kind"] == "safe_entry"]
     after = [e for e in safe if e["t_s"] >= kill]
     assert len(after) == 1 and after[0]["t_s"] - kill <= 0.1, safe
-    assert "fb timeout" in after[0]["detail"]
     # a machine stall before the kill may have timed the feedback out too (counted, re-armed,
     # shown); every SAFE entry was re-armed (its pulse repeated each second), and SAFE
     # holds without feedback
-    # (an entry's reason comes from the status frames, which a stall may have cut short)
+    # (an entry's reason comes from the status frames, which a stall may have cut short, so
+    # the fault flags above say why; the count of feedback timeouts is the firmware's own)
     assert 1 <= fw["timeouts"] <= len(safe)
     assert m["nodes"]["host"]["rearms"] == len(safe)
 
