@@ -18,7 +18,12 @@ from host.gains.lock import MasterBusy
 from host.xcp_adapter import XcpAdapter
 
 Q16 = 1 << 16
-TIMEOUT = 0.1  # s, pyxcp response timeout: the slave answers in well under 1 ms here
+TIMEOUT = 1.0
+"""s, pyxcp response timeout where every answer comes: the slave answers in well under 1 ms
+here, but a loaded machine stalled its thread past 0.1 s (a retried command then took the
+late answer of the one before, and the test failed on a bench that had worked)."""
+LOSS_TIMEOUT = 0.1
+"""s, where answers are lost on purpose (each costs a timeout) or come late by design."""
 _channels = itertools.count()
 
 
@@ -239,7 +244,7 @@ def test_lost_frames_mid_write_leave_the_active_set_intact(cal, channel, host_bu
                 host_bus,
                 {"pid_kp_q16": 300 * Q16, "pid_ki_q16": 30 * Q16},
                 tick=cal.take_commit,
-                timeout=TIMEOUT,
+                timeout=LOSS_TIMEOUT,
             )
         assert cal.take_commit() is None
         assert cal.active() == Params()
@@ -276,7 +281,7 @@ def test_repeated_download_after_a_lost_response_is_harmless(cal, channel, host_
     adapter = start(cal, channel, drop=drop)
     try:
         target = {"pid_kp_q16": 321 * Q16}
-        result = gains.push(host_bus, target, tick=cal.take_commit, timeout=TIMEOUT)
+        result = gains.push(host_bus, target, tick=cal.take_commit, timeout=LOSS_TIMEOUT)
         assert state["downloads"] == 2  # the slave saw the same DOWNLOAD twice
         expected = Params(**{**Params().as_dict(), **target})
         assert result.after == expected == cal.active()
@@ -342,8 +347,8 @@ def test_a_late_answer_to_disconnect_is_not_taken_for_the_next_sessions(
     adapter.start()
     try:
         with pytest.raises(gains.VerifyError, match="still pending.*not applied .verified."):
-            gains.push(host_bus, {"reenable_frames": 20}, timeout=TIMEOUT, apply_timeout=0.05)
-        assert gains.read_active(host_bus, timeout=TIMEOUT) == Params()  # a session after it
+            gains.push(host_bus, {"reenable_frames": 20}, timeout=LOSS_TIMEOUT, apply_timeout=0.05)
+        assert gains.read_active(host_bus, timeout=LOSS_TIMEOUT) == Params()  # a session after it
     finally:
         adapter.stop()
     assert cal.active() == Params()
