@@ -111,6 +111,11 @@ def _name(state: float) -> str:
 
 
 def _flag_events(s: Series) -> list[dict[str, Any]]:
+    # the bits as plain ints: IntFlag's operators cost more than the loop's other work
+    cal_rejected = int(FaultFlag.CAL_REJECTED)
+    nvm_defaults = int(FaultFlag.NVM_DEFAULTS)
+    learning_frozen = int(FaultFlag.LEARNING_FROZEN)
+    overrun = int(FaultFlag.OVERRUN)
     out = []
     prev = 0
     overruns = 0
@@ -121,13 +126,13 @@ def _flag_events(s: Series) -> list[dict[str, Any]]:
         flags = int(v)
         rising = flags & ~prev
         t = s.t_s[k]
-        if rising & FaultFlag.CAL_REJECTED:
+        if rising & cal_rejected:
             out.append(
                 event(
                     t, "firmware", "commit_refused", "calibration commit refused (FaultFlags bit 3)"
                 )
             )
-        if rising & FaultFlag.NVM_DEFAULTS:
+        if rising & nvm_defaults:
             out.append(
                 event(
                     t,
@@ -136,11 +141,11 @@ def _flag_events(s: Series) -> list[dict[str, Any]]:
                     "NVM image missing or corrupt: the firmware runs on defaults",
                 )
             )
-        if rising & FaultFlag.LEARNING_FROZEN:
+        if rising & learning_frozen:
             out.append(
                 event(t, "firmware", "learning_frozen", "learning frozen for the trial in progress")
             )
-        if flags & FaultFlag.OVERRUN:
+        if flags & overrun:
             overruns += 1
             first_overrun = t if first_overrun is None else first_overrun
         prev = flags

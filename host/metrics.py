@@ -52,6 +52,8 @@ import statistics
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 import dbc
 from dbc import PERIOD_S
 from dbc.codec import codec
@@ -280,24 +282,39 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
 def lost_by_id(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
     """Per periodic frame id, (time, frames missing just before it) of every gap.
 
-    From the E2E alive counters, with the timestamps resolving 16-frame wraps.
+    From the E2E alive counters, with the timestamps resolving 16-frame wraps:
+    between two frames of an id, ``(counter - previous - 1) mod 16`` were lost,
+    plus the multiple of 16 that brings the count nearest the periods the time
+    gap spans.  Each id's frames are taken as arrays (numpy rounds half to
+    even, as ``round`` does, so the counts are those of the frame-by-frame rule).
     """
-    gaps: dict[int, list[tuple[float, int]]] = {}
-    last: dict[int, tuple[float, int]] = {}
-    for rec in records:
-        if rec.can_id not in dbc.PERIODIC_IDS or len(rec.data) < 2:
+    per_id: dict[int, tuple[list[int], list[float], list[int]]] = {
+        i: ([], [], []) for i in dbc.PERIODIC_IDS
+    }
+    for index, rec in enumerate(records):
+        lists = per_id.get(rec.can_id)
+        if lists is not None and len(rec.data) >= 2:
+            lists[0].append(index)
+            lists[1].append(rec.t_s)
+            lists[2].append(rec.data[1] & 0x0F)
+    found: list[tuple[int, int, list[tuple[float, int]]]] = []
+    for can_id, (indices, ts, cs) in per_id.items():
+        if len(ts) < 2:
             continue
-        counter = rec.data[1] & 0x0F
-        if rec.can_id in last:
-            t_prev, c_prev = last[rec.can_id]
-            gap_c = (counter - c_prev - 1) % 16  # lost frames, modulo 16
-            by_time = max(round((rec.t_s - t_prev) / PERIOD_S) - 1, 0)
-            # the count congruent to the counter gap that is nearest the time gap
-            wraps = max(round((by_time - gap_c) / 16), 0)
-            if gap_c + 16 * wraps:
-                gaps.setdefault(rec.can_id, []).append((rec.t_s, gap_c + 16 * wraps))
-        last[rec.can_id] = (rec.t_s, counter)
-    return gaps
+        t = np.asarray(ts, dtype=np.float64)
+        c = np.asarray(cs, dtype=np.int64)
+        gap_c = (c[1:] - c[:-1] - 1) % 16  # lost frames, modulo 16
+        by_time = np.maximum(np.round((t[1:] - t[:-1]) / PERIOD_S) - 1, 0)
+        # the count congruent to the counter gap that is nearest the time gap
+        wraps = np.maximum(np.round((by_time - gap_c) / 16), 0)
+        lost = gap_c + 16 * wraps.astype(np.int64)
+        (at,) = np.nonzero(lost)
+        if at.size:
+            first = indices[1 + int(at[0])]  # the record that showed this id's first gap
+            pairs = zip(t[1:][at].tolist(), lost[at].tolist(), strict=True)
+            found.append((first, can_id, list(pairs)))
+    # ids in the order their first gaps appear in the records (as frame by frame)
+    return {can_id: gaps for _, can_id, gaps in sorted(found)}
 
 
 def frames_lost(records: list[Record]) -> int:

@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import dbc
-from host.metrics import PERIOD_S, compute, frames_lost
+from host.metrics import PERIOD_S, compute, frames_lost, lost_by_id
 from host.trace import Record
 
 
@@ -126,6 +128,49 @@ def test_frames_lost_counts_counter_gaps_and_wraps() -> None:
     # 16 consecutive drops leave the counter in step: only the timestamps show them
     assert frames_lost(_frames(ref, pos, drop=set(range(30, 46)))) == 16
     assert compute(_frames(ref, pos, drop={5}))["ticks_missing"]["position"] == 1
+
+
+def _lost_frame_by_frame(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
+    """The gap rule of ``lost_by_id``, frame by frame (as it was before it took arrays)."""
+    gaps: dict[int, list[tuple[float, int]]] = {}
+    last: dict[int, tuple[float, int]] = {}
+    for rec in records:
+        if rec.can_id not in dbc.PERIODIC_IDS or len(rec.data) < 2:
+            continue
+        counter = rec.data[1] & 0x0F
+        if rec.can_id in last:
+            t_prev, c_prev = last[rec.can_id]
+            gap_c = (counter - c_prev - 1) % 16
+            by_time = max(round((rec.t_s - t_prev) / PERIOD_S) - 1, 0)
+            n = gap_c + 16 * max(round((by_time - gap_c) / 16), 0)
+            if n:
+                gaps.setdefault(rec.can_id, []).append((rec.t_s, n))
+        last[rec.can_id] = (rec.t_s, counter)
+    return gaps
+
+
+_gap_traces = st.lists(
+    st.tuples(
+        # time steps that land on and beside the rounding points of both rounds
+        st.sampled_from([0.0, 0.001, 0.005, 0.01, 0.015, 0.02, 0.085, 0.16, 0.165, 0.4, 2.5]),
+        st.sampled_from([*dbc.PERIODIC_IDS, 0x7FF]),
+        st.binary(max_size=8),
+    ),
+    max_size=200,
+)
+
+
+@given(steps=_gap_traces, start=st.floats(-10, 10))
+@settings(max_examples=300, deadline=None)
+def test_lost_by_id_on_arrays_counts_as_frame_by_frame(steps, start: float) -> None:
+    records, t = [], start
+    for dt, can_id, data in steps:
+        t += dt
+        records.append(Record(t, can_id, data))
+    got = lost_by_id(records)
+    expected = _lost_frame_by_frame(records)
+    assert got == expected and list(got) == list(expected)  # the same ids in the same order
+    assert all(type(t) is float and type(n) is int for g in got.values() for t, n in g)
 
 
 def test_empty_trace_is_an_error() -> None:
