@@ -335,8 +335,12 @@ class FirmwareNode:
 
         ``new_period`` False: a second tick in the period that had one (the
         frame trigger: a position frame after the watchdog's tick); the same
-        step, but the E2E receivers do not count a period (the C's
-        ``fw_node_tick_same_period``).
+        step, but the E2E receivers do not count a period and nothing is sent:
+        the period's VALVE_COMMAND and CONTROLLER_STATUS went out with its
+        first tick, and a second pair, two counts ahead in one period, would
+        be refused as ahead of time by the plant and the host (the C's
+        ``fw_node_tick_same_period``).  The step's command goes out with the
+        next period's tick.
         """
         self._take_commit()
         fb_ok, sp_ok, fb_bad, fb_frames = self._receive(new_period)
@@ -351,7 +355,8 @@ class FirmwareNode:
         self.trial_start = 0
         self.fault_flags = self._flags(fb_timed_out, sp_timed_out)
         self.ticks += 1
-        self._transmit()
+        if new_period:
+            self._transmit()
         self.lilc.run_due_update()  # the learning ILC's trial-end update, once the command is out
         if self.timing is not None and self.timing.close_tick(fb_frames):
             self._transmit_timing()

@@ -101,11 +101,11 @@ class NodeTwin:
         self.ticks = 0
         self.check()
 
-    def tick(self, frames: list[CanFrame]) -> list[CanFrame]:
+    def tick(self, frames: list[CanFrame], new_period: bool = True) -> list[CanFrame]:
         self.py_drv.rx.extend(frames)
         self.c_drv.rx.extend(frames)
-        self.py.tick()
-        self.c.tick()
+        self.py.tick(new_period)
+        self.c.tick(new_period)
         self.ticks += 1
         py_tx, self.py_drv.tx = self.py_drv.tx, []
         c_tx, self.c_drv.tx = self.c_drv.tx, []
@@ -198,6 +198,7 @@ class RandomBench:
         self.exciting = False
         self.u_mv = 0
         self.timing_frames = 0
+        self.same_period_ticks = 0
         self.node_state = 0
         self.history: list[CanFrame] = []  # the last frames sent, for replays
         self.held: list[CanFrame] = []  # frames held back, delivered with a later period's
@@ -322,7 +323,15 @@ class RandomBench:
                 twin.note_overrun()
             twin.note_timing(rng.randint(-500, 20_000), rng.randint(0, 12_000))
             self.trial_len = max(2, twin.py.lilc.n)
-            for f in twin.tick(self.frames()):
+            sent = twin.tick(self.frames())
+            if rng.random() < self.fault / 2:  # a second tick in the period: a late position
+                late = [self.feedback()] if rng.random() < 0.8 else []
+                again = twin.tick(late, new_period=False)
+                cyclic = (codec.VALVE_COMMAND_FRAME_ID, codec.CONTROLLER_STATUS_FRAME_ID)
+                assert not [f for f in again if f.can_id in cyclic]  # not twice in a period
+                sent += again  # CONTROLLER_TIMING may close with this tick
+                self.same_period_ticks += 1
+            for f in sent:
                 if f.can_id == codec.VALVE_COMMAND_FRAME_ID:
                     self.u_mv = codec.valve_command_unpack(f.data).valve_voltage
                 elif f.can_id == codec.CONTROLLER_STATUS_FRAME_ID:

@@ -405,8 +405,9 @@ def test_node_on_random_traffic_with_faults_and_commits(fc, seed: int, fault: fl
 def test_node_with_task_timing_sends_the_same_timing_frames(fc, trigger_frame: bool) -> None:
     rng = random.Random(7)
     twin = NodeTwin(Params(), timing=trigger_frame)
-    RandomBench(rng, fault_rate=0.02).run(twin, 450)
-    assert twin.py.ticks == 450
+    bench = RandomBench(rng, fault_rate=0.02)
+    bench.run(twin, 450)
+    assert twin.py.ticks == 450 + bench.same_period_ticks
 
 
 def test_node_refuses_an_initial_set_outside_the_limits_alike(fc) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import can
 import pytest
 
@@ -241,11 +243,17 @@ def test_the_frame_triggers_second_step_in_a_period_is_not_a_period() -> None:
     now = FakeTime(T0)
     late = {3: 0.0068, 6: 0.0068}
     arrivals = [(T0 + 0.01 * i + late.get(i, 0.0003), _feedback(i)) for i in range(1, 10)]
-    fw, _ = _firmware(now, arrivals, "frame", 0.005)
+    fw, bus = _firmware(now, arrivals, "frame", 0.005)
     stats = fw.run()
     assert stats["watchdog_ticks"] >= 2  # periods 3 and 6: the watchdog ran before the position
     assert stats["rejected"] == {} and stats["timeouts"] == 0
     assert fw.node.state == STATE_READY
+    # one VALVE_COMMAND a period: the late position's step sends nothing (two in one period,
+    # two counts ahead, are refused as ahead of time by the plant, and so is what follows)
+    periods = [
+        math.floor((t - T0) / 0.01) for t, m in bus.sent if m.arbitration_id == dbc.VALVE_COMMAND_ID
+    ]
+    assert len(periods) == len(set(periods)) and {3, 6} <= set(periods)
 
 
 def _status(counter: int, state: int) -> can.Message:

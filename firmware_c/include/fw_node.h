@@ -129,7 +129,9 @@ void fw_node_reset(fw_node_t *n);
 void fw_node_tick(fw_node_t *n);
 /**
  * A second tick in the period that had one (the frame trigger: a position frame that came
- * after the watchdog's tick): the same step, but the E2E receivers do not count a period.
+ * after the watchdog's tick): the same step, but the E2E receivers do not count a period and
+ * nothing is sent (the period's VALVE_COMMAND and CONTROLLER_STATUS went out with its first
+ * tick; a second pair, two counts ahead, would be refused as ahead of time).
  */
 void fw_node_tick_same_period(fw_node_t *n);
 /** Run on a timer of its own: keep task timing and send CONTROLLER_TIMING each second. */

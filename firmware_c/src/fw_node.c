@@ -606,7 +606,9 @@ static void tick(fw_node_t *n, bool new_period)
     n->trial_start = 0u;
     n->fault_flags = flags(n, fb_timed_out, sp_timed_out);
     n->ticks++;
-    transmit(n);
+    if (new_period) {
+        transmit(n); /* a second tick in the period sends nothing: its pair went out */
+    }
     fw_lilc_run_due_update(&n->lilc); /* the trial-end update, once the command is out */
     if (n->timing_on && fw_timing_close_tick(&n->timing, r.fb_frames)) {
         transmit_timing(n);
