@@ -28,8 +28,7 @@ from typing import Any
 import dbc
 from dbc import PERIOD_S
 from dbc.enums import FaultFlag, NodeState, fault_names
-from host.metrics import Series, lost_by_id
-from host.trace import Record
+from host.metrics import Series
 
 SILENT_TICKS = 3
 """A node with no frame for this many periods in a row is silent (the firmware's own
@@ -246,14 +245,14 @@ def _merge_silence(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def _lost_events(records: list[Record], t0: float) -> list[dict[str, Any]]:
+def _lost_events(s: Series) -> list[dict[str, Any]]:
     out = []
-    for frame_id, gaps in lost_by_id(records).items():
+    for frame_id, gaps in s.lost.items():
         name = dbc.load().get_message_by_frame_id(frame_id).name
         for t, count in gaps:
             out.append(
                 event(
-                    t - t0,
+                    t - s.t0,
                     _NODE_OF.get(frame_id, "?"),
                     "frames_lost",
                     f"{count} {name} frame(s) missing (alive counter)",
@@ -262,14 +261,14 @@ def _lost_events(records: list[Record], t0: float) -> list[dict[str, Any]]:
     return out
 
 
-def from_trace(s: Series, records: list[Record]) -> list[dict[str, Any]]:
-    """Every event the trace shows, in time order."""
+def from_trace(s: Series) -> list[dict[str, Any]]:
+    """Every event the trace shows (its decoded series), in time order."""
     out = (
         _state_events(s)
         + _flag_events(s)
         + _counter_events(s)
         + _silence_events(s)
-        + _lost_events(records, s.t0)
+        + _lost_events(s)
     )
     return sorted(out, key=lambda e: e["t_s"])
 

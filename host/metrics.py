@@ -88,6 +88,8 @@ class Series:
     ``t_s`` is seconds from tick 0; ``t0`` the trace's own time of tick 0.
     ``present`` holds, per periodic frame id, whether tick k had that frame.
     ``experiment`` is what the EXPERIMENT_INFO frames said (or an empty listener).
+    ``lost`` is :func:`lost_by_id` of the decoded frames (counted once, for the
+    metrics and the events both).
     """
 
     t_s: list[float]
@@ -107,6 +109,7 @@ class Series:
     experiment_mismatch: list[float] = field(default_factory=list)
     present: dict[int, list[bool]] = field(default_factory=dict)
     experiment: ExperimentListener = field(default_factory=lambda: ExperimentListener(keep=None))
+    lost: dict[int, list[tuple[float, int]]] = field(default_factory=dict)
 
 
 def _median(values: list[float]) -> float:
@@ -276,6 +279,7 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
         experiment_mismatch=mismatch,
         present=present,
         experiment=listener,
+        lost=lost_by_id(records),
     )
 
 
@@ -319,7 +323,11 @@ def lost_by_id(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
 
 def frames_lost(records: list[Record]) -> int:
     """Frames missing from the periodic messages, from E2E counters and timestamps."""
-    return sum(n for gaps in lost_by_id(records).values() for _, n in gaps)
+    return _total(lost_by_id(records))
+
+
+def _total(lost: dict[int, list[tuple[float, int]]]) -> int:
+    return sum(n for gaps in lost.values() for _, n in gaps)
 
 
 def _steps(sp: list[float]) -> list[tuple[int, int, float, float]]:
@@ -470,6 +478,6 @@ def compute(records: list[Record], series: Series | None = None) -> dict[str, An
         "trials": _trials(s),
         "valve_at_limit_s": round(at_limit, 6),
         "frames_logged": len(records),
-        "frames_lost": frames_lost(records),
+        "frames_lost": _total(s.lost),
         "ticks_missing": missing,
     }

@@ -75,7 +75,7 @@ def assemble(
     if records:
         series = metrics.decode(records, t0=t0, n=n)
         m.update(metrics.compute(records, series))
-        trace_events = events.from_trace(series, records)
+        trace_events = events.from_trace(series)
     if sc is not None:
         m["controller"] = sc.controller
     m.setdefault("controller", None)

@@ -167,7 +167,7 @@ def test_events_and_verdict_from_a_trace_alone() -> None:
             )
         )
     s = decode(records, t0=0.0)
-    found = events.from_trace(s, records)
+    found = events.from_trace(s)
     assert [(e["t_s"], e["kind"]) for e in found] == [(0.05, "safe_entry"), (0.1, "safe_exit")]
     assert "fb timeout" in found[0]["detail"]
     v = events.verdict(found, tracking_within_2mm=True)
