@@ -16,7 +16,6 @@ the VALVE_COMMAND computed from it.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any
 
@@ -109,11 +108,7 @@ class FirmwareProgram(NodeLoop):
         self.reply_latency = Percentiles()
         self._fb_at: float | None = None  # arrival of the newest position not yet used
         self._stepped = False  # frame trigger: a step ran since the last timer tick
-        # the windows the positions are due in start at the plant's send, this many
-        # seconds before the node's own phase (the defaults' relation)
-        lead = FRAME_WATCHDOG_PHASE_S if trigger == "frame" else TIMER_PHASE_S
-        self._window_origin_s = clock.phase_s - lead
-        self._last_window: int | None = None
+        self._last_window: int | None = None  # frame trigger: the period of the last step
         self.watchdog_ticks = 0
         self._late_us = 0
         self._reply_us = 0
@@ -164,18 +159,17 @@ class FirmwareProgram(NodeLoop):
                 f"0x{self.scenario_hash:08X}"
             )
 
-    def _window(self) -> int:
-        """The period the node is in, counted from the plant's sends (position frames' windows)."""
-        return math.floor((self.clock.now() - self._window_origin_s) / self.clock.period_s)
-
     def _step(self) -> None:
         # the MCU's timer figures, in integer us, for the node's CONTROLLER_TIMING
         self.node.note_timing(self._late_us, self._reply_us)
-        # the frame trigger steps twice in a period when a position comes after the
-        # watchdog's tick: the second step is not a period for the alive-counter rule
-        window = self._window()
-        new_period = self.trigger == "timer" or window != self._last_window
-        self._last_window = window
+        new_period = True
+        if self.trigger == "frame":
+            # two steps in a period when a position comes after the watchdog's tick: the
+            # second is not a period for the alive-counter rule. A period is the window that
+            # starts at the plant's send, FRAME_WATCHDOG_PHASE_S before the watchdog's phase
+            window = self.clock.index_after(self.clock.now() + FRAME_WATCHDOG_PHASE_S)
+            new_period = window != self._last_window
+            self._last_window = window
         self.node.tick(new_period)
         if self._fb_at is not None:
             reply = self.clock.now() - self._fb_at
