@@ -205,10 +205,9 @@ def test_a_killed_plant_sends_the_firmware_to_safe(tmp_path: Path) -> None:
     after = [e for e in safe if e["t_s"] >= kill]
     assert len(after) == 1 and after[0]["t_s"] - kill <= 0.1, safe
     # a machine stall before the kill may have timed the feedback out too (counted, re-armed,
-    # shown); every SAFE entry was re-armed (its pulse repeated each second), and SAFE
-    # holds without feedback
-    # (an entry's reason comes from the status frames, which a stall may have cut short, so
-    # the fault flags above say why; the count of feedback timeouts is the firmware's own)
+    # shown). Every SAFE entry was re-armed (its pulse repeated each second) and SAFE holds
+    # without feedback. Why the kill's entry came is the fault flags' to say: an event's
+    # reason comes from status frames, which a stall may have cut short
     assert 1 <= fw["timeouts"] <= len(safe)
     assert m["nodes"]["host"]["rearms"] == len(safe)
 
