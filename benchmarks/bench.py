@@ -26,9 +26,12 @@ the plant's step nor the firmware's at most 25 % of a tick.  Every figure is
 printed with its realtime factor (10 ms of simulated time over the wall time
 of a tick) and the load average when it was measured.
 
-``--first-run`` also times ``pneubench run`` as whole processes: once with an
-empty numba cache (a fresh install: the plant compiles) and once more with
-that cache.
+``--first-run`` also times ``pneubench run`` as whole processes after a
+fresh install (:func:`first_runs`): the first run on an empty numba cache
+(the pure plant, while the compile runs in the background), when the cache
+was ready, the next run on it, and a run that waits for the compile
+(``--plant compiled``, the first run as it was before).  Goal: the first run
+at most 10 s.
 
 Usage: python benchmarks/bench.py [--repeat 5] [--first-run] [--json FILE]
 """
@@ -69,6 +72,8 @@ SPEED_GOAL = 3.0
 """The fast run's tick at least this many times faster than the bare pure-Python plant's."""
 OVERHEAD_GOAL = 0.25
 """Bus, codec, E2E, logging and loop: at most this share of a fast tick."""
+FIRST_RUN_GOAL_S = 10.0
+"""The first ``pneubench run`` after an install, whole process, at most this long."""
 
 
 def load_average() -> float:
@@ -150,19 +155,67 @@ class _Timers:
             setattr(cls, name, original)
 
 
+FIRST_RUNS = (
+    "first run (empty cache)",
+    "compile ready after",
+    "second run (cache)",
+    "--plant compiled, empty cache",
+)
+
+
 def first_runs(tmp: Path) -> dict[str, float]:
-    """Whole-process wall time of ``pneubench run``: empty numba cache, then warm."""
-    cache = tmp / "numba-cache"
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
-    out: dict[str, float] = {}
-    for label in ("first (compiles)", "second (cache)"):
+    """Whole-process wall times of ``pneubench run`` after a fresh install, in seconds.
+
+    The first run on an empty numba cache (the pure plant, the compile
+    started in the background), how long after that run's start the
+    background compile had the cache ready, the next run (on the cache), and
+    a run that waits for the compile (``--plant compiled``: the first run as
+    it was before the background compile) on an empty cache of its own.
+    """
+    from sim_bridge import compiled
+    from sim_bridge.plant import DEFAULT_METHOD
+
+    def pneubench(cache: Path, name: str, *extra: str) -> float:
         t0 = time.perf_counter()
         subprocess.run(
-            [sys.executable, "-m", "host.cli", "run", "--out", str(tmp / label[:5]), "--quiet"],
-            env=env, check=True, cwd=Path(__file__).resolve().parent.parent,
+            [sys.executable, "-m", "host.cli", "run", "--out", str(tmp / name), "--quiet", *extra],
+            env={**os.environ, "NUMBA_CACHE_DIR": str(cache)}, check=True,
+            cwd=Path(__file__).resolve().parent.parent,
         )  # fmt: skip
-        out[label] = time.perf_counter() - t0
-        out[f"{label} load"] = load_average()
+        return time.perf_counter() - t0
+
+    def ready_file(cache: Path) -> Path:
+        saved = os.environ.get("NUMBA_CACHE_DIR")
+        os.environ["NUMBA_CACHE_DIR"] = str(cache)
+        try:
+            return compiled.cache_dir() / f"ready-{DEFAULT_METHOD}"
+        finally:
+            if saved is None:
+                del os.environ["NUMBA_CACHE_DIR"]
+            else:
+                os.environ["NUMBA_CACHE_DIR"] = saved
+
+    cache = tmp / "numba-cache"
+    walls: list[float] = []
+    loads: list[float] = []
+    t0 = time.perf_counter()
+    walls.append(pneubench(cache, "first"))
+    loads.append(load_average())
+    ready = ready_file(cache)
+    while not ready.is_file():  # the compile the first run started, in a process of its own
+        if time.perf_counter() - t0 > 600:
+            raise SystemExit(f"the background compile did not finish in 10 minutes: {ready}")
+        time.sleep(0.1)
+    walls.append(time.perf_counter() - t0)
+    loads.append(load_average())
+    walls.append(pneubench(cache, "second"))
+    loads.append(load_average())
+    walls.append(pneubench(tmp / "numba-cache-2", "waits", "--plant", "compiled"))
+    loads.append(load_average())
+    out: dict[str, float] = {}
+    for label, wall, load_avg in zip(FIRST_RUNS, walls, loads, strict=True):
+        out[label] = round(wall, 2)
+        out[f"{label} load"] = load_avg
     return out
 
 
@@ -279,8 +332,11 @@ def main() -> None:
     print(f"goal: everything else <= {OVERHEAD_GOAL:.0%} of a tick: {share:.0%}, {verdict}")
     if firsts:
         print("\npneubench run, whole process:")
-        for label in ("first (compiles)", "second (cache)"):
-            print(f"  {label:18s} {firsts[label]:6.2f} s   load {firsts[f'{label} load']:.2f}")
+        for label in FIRST_RUNS:
+            print(f"  {label:30s} {firsts[label]:6.2f} s   load {firsts[f'{label} load']:.2f}")
+        first = firsts[FIRST_RUNS[0]]
+        verdict = "met" if first <= FIRST_RUN_GOAL_S else "NOT met"
+        print(f"goal: the first run <= {FIRST_RUN_GOAL_S:g} s: {first:.2f} s, {verdict}")
     s = io.StringIO()
     pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(15)
     print("\nprofile of one fast run, top 15 by own time:")
@@ -307,6 +363,9 @@ def main() -> None:
                 "other_share": round(share, 3),
                 "other_share_goal_met": share <= OVERHEAD_GOAL,
                 "first_runs_s": firsts,
+                "first_run_goal_met": (
+                    firsts[FIRST_RUNS[0]] <= FIRST_RUN_GOAL_S if firsts else None
+                ),
             },
         )
 

@@ -29,13 +29,23 @@ processes load the cache.
 If numba is not installed, or cannot compile, :func:`load` or
 :class:`CompiledIntegrator` raises :class:`CompileUnavailable` with a
 one-line reason, and :class:`~sim_bridge.plant.Plant` runs in pure Python.
+
+A compile takes longer than a whole run of a shipped scenario with the
+pure-Python plant, and the two give the same trace.  So a command that
+would otherwise wait for it can ask :func:`choose` instead: the compiled
+plant if its machine code is cached (:func:`ready`), else the pure plant for
+this run while a process of its own compiles the cache for the next runs
+(:func:`compile_in_background`, one at a time per cache, under a lock).
 """
 
 from __future__ import annotations
 
+import fcntl
 import functools
 import hashlib
+import importlib.util
 import os
+import subprocess
 import sys
 import types
 from collections.abc import Callable, Sequence
@@ -148,6 +158,142 @@ def load(method: str) -> Callable[..., Advance]:
     return jitted["advance_tuples"]
 
 
+# ---------------------------------------------------------------------- compiling in the background
+def _ready_file(method: str) -> Path:
+    return cache_dir() / f"ready-{method}"
+
+
+def _failed_file(method: str) -> Path:
+    return cache_dir() / f"failed-{method}"
+
+
+def _lock_file() -> Path:
+    return cache_dir() / "compile.lock"
+
+
+def log_file(method: str) -> Path:
+    """What the background compile of ``method`` printed (numba's warnings, a failure)."""
+    return cache_dir() / f"compile-{method}.log"
+
+
+def ready(method: str) -> bool:
+    """Whether ``method``'s machine code is in the cache (a process loads it in about a second).
+
+    Marked by the first :class:`CompiledIntegrator` of ``method`` that ran in
+    this cache, so a compile killed halfway is not taken for a cache.
+    """
+    return _ready_file(method).is_file()
+
+
+def _mark(path: Path, text: str) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError:  # a read-only cache: the next process compiles again (as numba would)
+        pass
+
+
+def compiling() -> int | None:
+    """The pid of the process compiling in this cache now, or None."""
+    try:
+        fd = os.open(_lock_file(), os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError:
+        text = os.pread(fd, 32, 0).decode(errors="replace").strip()
+        return int(text) if text.isdigit() else -1
+    finally:
+        os.close(fd)
+    return None
+
+
+def compile_in_background(method: str) -> int | None:
+    """Start a process that compiles ``method`` into the cache; its pid (None: one runs already).
+
+    The process runs at a lower priority (nice 10), in a session of its own (it
+    outlives the command that started it, as a build would), writes
+    :func:`log_file`, and exits at once if another holds the cache's lock.
+    """
+    if compiling() is not None:
+        return None
+    where = cache_dir()
+    where.mkdir(parents=True, exist_ok=True)
+    root = str(Path(__file__).resolve().parent.parent)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        p for p in (root, os.environ.get("PYTHONPATH", "")) if p)}  # fmt: skip
+    with open(log_file(method), "wb") as log:
+        child = subprocess.Popen(
+            [sys.executable, "-c", "import os, sys; os.nice(10); "
+             "from sim_bridge.compiled import warm; sys.exit(warm(sys.argv[1]))", method],
+            stdin=subprocess.DEVNULL, stdout=log, stderr=log, env=env,
+            start_new_session=True, close_fds=True,
+        )  # fmt: skip
+    return child.pid
+
+
+def warm(method: str) -> int:
+    """The background compile: ``method``'s machine code into the cache, under the cache's lock.
+
+    Exit status 0 when compiled (or another process holds the lock), 1 when
+    numba cannot compile here (the reason in ``failed-METHOD``, which
+    :func:`choose` reports instead of compiling again).
+    """
+    path = _lock_file()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return 0  # another process compiles this cache
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        from sim_bridge.chambers import model_constants
+        from sim_bridge.params import PlantParams
+
+        try:
+            CompiledIntegrator(model_constants(PlantParams()), method, (1e-8,) * 7)
+        except CompileUnavailable as exc:
+            _mark(_failed_file(method), str(exc))
+            print(exc, file=sys.stderr)
+            return 1
+        return 0
+    finally:
+        os.ftruncate(fd, 0)
+        os.close(fd)
+
+
+def choose(method: str, *, start: Callable[[str], int | None] | None = None) -> tuple[str, str]:
+    """The plant a run should use now: ("compiled" | "pure", a one-line note, "" for none).
+
+    Compiled if ``method``'s machine code is cached; pure Python if numba is
+    not installed or failed to compile in this cache; otherwise pure Python
+    for this run while :func:`compile_in_background` (or ``start``) builds
+    the cache for the next runs.
+    """
+    if ready(method):
+        return "compiled", ""
+    if importlib.util.find_spec("numba") is None:
+        return "pure", "numba is not installed"
+    failed = _failed_file(method)
+    if failed.is_file():
+        reason = failed.read_text(errors="replace").strip().splitlines()[:1]
+        return "pure", f"{reason[0] if reason else 'numba could not compile the plant'} ({failed})"
+    running = compiling()
+    if running is not None:
+        who = f"pid {running}" if running > 0 else "another process"
+        return "pure", f"its compiled code is not cached yet; {who} is compiling it"
+    pid = (start or compile_in_background)(method)
+    return "pure", (
+        f"its compiled code is not cached yet: compiling it in the background for the next "
+        f"runs, pid {pid}, log {log_file(method)}; --plant compiled waits for it"
+    )
+
+
 class CompiledIntegrator:
     """The compiled twin of :class:`sim_bridge.integrator.Integrator` (the same ``advance``).
 
@@ -175,6 +321,8 @@ class CompiledIntegrator:
             text = str(exc).strip()
             first = text.splitlines()[0] if text else type(exc).__name__
             raise CompileUnavailable(f"numba could not compile the plant: {first}") from None
+        if not ready(method):
+            _mark(_ready_file(method), f"{os.getpid()}\n")
 
     def advance(
         self, y: list[float], dydt: list[float] | None, h: float, duration_s: float, stop: int,

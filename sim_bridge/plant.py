@@ -61,9 +61,9 @@ from sim_bridge.params import PlantParams
 from sim_bridge.valve import spool_target_m
 
 __all__ = [
-    "IMPLEMENTATIONS", "METHODS", "PERIOD_S", "N_STATES", "X", "V", "P_A", "P_B", "T_A", "T_B",
-    "SPOOL", "M_IN_A", "M_IN_B", "Plant", "PlantInputError", "PlantIntegrationError",
-    "PlantOutput",
+    "DEFAULT_METHOD", "IMPLEMENTATIONS", "METHODS", "PERIOD_S", "N_STATES", "X", "V", "P_A",
+    "P_B", "T_A", "T_B", "SPOOL", "M_IN_A", "M_IN_B", "Plant", "PlantInputError",
+    "PlantIntegrationError", "PlantOutput",
 ]  # fmt: skip
 
 PERIOD_S = 0.01
@@ -74,6 +74,7 @@ GenMsgCycleTime), so that the physics does not depend on the CAN database;
 tests/test_protocol_twin.py holds the two equal."""
 
 METHODS = ("dp54", "bs32")
+DEFAULT_METHOD = "bs32"
 IMPLEMENTATIONS = ("pure", "compiled", "auto")
 
 
@@ -147,7 +148,7 @@ class Plant:
         self,
         params: PlantParams | None = None,
         *,
-        method: str = "bs32",
+        method: str = DEFAULT_METHOD,
         rtol: float = 1e-6,
         atol: Sequence[float] | None = None,
         clamp_tolerance_m: float = 1e-7,

@@ -1,4 +1,5 @@
-"""Shared fixtures: the in-process transports every bus-facing test runs on, a bus pair."""
+"""Shared fixtures: the in-process transports every bus-facing test runs on, a bus pair;
+the compiled plant's cache made before the first test."""
 
 from __future__ import annotations
 
@@ -10,6 +11,19 @@ import pytest
 TRANSPORTS = ("virtual", "inprocess")
 """python-can's ``virtual`` interface and the project's zero-copy ``inprocess`` one
 (host.inprocess_bus): a bus-facing test that takes the ``interface`` fixture runs on both."""
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_plant_cached() -> None:
+    """The compiled plant compiled (or loaded) once, before any test, and its cache marked ready.
+
+    ``pneubench run`` picks the compiled plant only once its cache is ready
+    (sim_bridge.compiled.choose); without this, the suite's first runs would
+    take the pure plant and start a compile in the background.
+    """
+    from sim_bridge.plant import Plant
+
+    Plant(implementation="auto")
 
 
 @pytest.fixture(params=TRANSPORTS)

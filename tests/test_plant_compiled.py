@@ -23,6 +23,8 @@ from sim_bridge.plant import Plant
 
 NM = 1e-9
 ROOT = Path(__file__).resolve().parents[1]
+SESSION_CACHE = compiled.cache_dir()
+"""The suite's numba cache (conftest's compiled_plant_cached fills it)."""
 
 segments = st.lists(
     st.tuples(
@@ -118,3 +120,78 @@ def test_a_run_without_numba_says_so_in_one_line(tmp_path) -> None:
     lines = [line for line in out.stderr.splitlines() if line.startswith("plant:")]
     assert lines == ["plant: pure Python (numba is not usable: ImportError: numba removed for "
                      "this test)"]  # fmt: skip
+
+
+# ---------------------------------------------------------------------- the cache before the run
+@pytest.fixture
+def empty_cache(monkeypatch, tmp_path) -> Path:
+    """A numba cache directory of its own, with nothing compiled in it."""
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "numba"))
+    return compiled.cache_dir()
+
+
+def test_an_empty_cache_runs_pure_and_compiles_in_the_background(empty_cache) -> None:
+    started: list[str] = []
+    choice, note = compiled.choose("bs32", start=lambda m: started.append(m) or 4242)
+    assert choice == "pure" and started == ["bs32"]
+    assert "compiling it in the background for the next runs, pid 4242" in note
+    assert str(compiled.log_file("bs32")) in note
+
+
+def test_a_plant_that_ran_compiled_marks_its_cache_ready(empty_cache) -> None:
+    Plant(implementation="compiled")  # this process has it loaded: no compile, the mark only
+    assert compiled.ready("bs32") and not compiled.ready("dp54")
+    assert compiled.choose("bs32", start=pytest.fail) == ("compiled", "")
+
+
+def test_a_compile_under_way_is_not_started_twice(empty_cache) -> None:
+    import fcntl
+
+    empty_cache.mkdir(parents=True)
+    with open(empty_cache / "compile.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        lock.write("31337")
+        lock.flush()
+        assert compiled.compiling() == 31337
+        assert compiled.choose("bs32", start=pytest.fail) == (
+            "pure",
+            "its compiled code is not cached yet; pid 31337 is compiling it",
+        )
+        assert compiled.warm("bs32") == 0  # the lock is taken: it leaves at once
+        assert compiled.compile_in_background("bs32") is None
+        assert not compiled.ready("bs32")
+    assert compiled.compiling() is None  # fmt: skip
+
+
+def test_a_failed_compile_is_reported_not_retried(empty_cache) -> None:
+    empty_cache.mkdir(parents=True)
+    (empty_cache / "failed-bs32").write_text("numba could not compile the plant: boom\n")
+    choice, note = compiled.choose("bs32", start=pytest.fail)
+    assert choice == "pure" and note.startswith("numba could not compile the plant: boom (")
+
+
+def test_the_background_compile_fills_the_cache(empty_cache) -> None:
+    """A real child process: it loads a copy of this session's cache and marks it ready."""
+    import shutil
+
+    shutil.copytree(SESSION_CACHE, empty_cache, ignore=shutil.ignore_patterns("ready-*", "*.lock"))
+    assert not compiled.ready("bs32")
+    pid = compiled.compile_in_background("bs32")
+    assert pid is not None
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0, compiled.log_file("bs32").read_text()
+    assert compiled.ready("bs32") and compiled.compiling() is None
+
+
+def test_the_first_cli_run_says_it_runs_pure(empty_cache, monkeypatch, tmp_path, capsys) -> None:
+    import json
+
+    from host.cli import main
+
+    monkeypatch.setattr(compiled, "compile_in_background", lambda method: 4242)
+    out = tmp_path / "run"
+    assert main(["run", "--duration", "1", "--no-plots", "--quiet", "--out", str(out)]) == 0
+    lines = [x for x in capsys.readouterr().err.splitlines() if x.startswith("plant:")]
+    assert len(lines) == 1 and lines[0].startswith("plant: pure Python (its compiled code is not")
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["nodes"]["plant"]["implementation"] == "pure"

@@ -21,7 +21,7 @@ from host.commands import (
 )
 from host.scenario import load
 from host.trace import DEFAULT_TRACE, check_trace_path
-from sim_bridge.plant import IMPLEMENTATIONS
+from sim_bridge.plant import DEFAULT_METHOD, IMPLEMENTATIONS
 
 PROGRESS_MIN_TICKS = 3000
 """Lock-step runs shorter than this (30 s simulated) finish too fast to need a bar."""
@@ -73,8 +73,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--plant",
         choices=IMPLEMENTATIONS,
         default="auto",
-        help="the plant's code: compiled with numba where it runs, else pure Python (auto, "
-        "default), or either one; in-process only",
+        help="the plant's code: auto (default) runs it compiled with numba once the "
+        "compiled code is cached, and pure Python (the same trace) while it compiles in the "
+        "background after an install or an update; compiled waits for the compile; "
+        "in-process only",
     )
     add_firmware_option(p)
     p.add_argument(
@@ -180,6 +182,14 @@ def _do_run(args: argparse.Namespace) -> int:
     check_firmware(args.firmware)
     if args.processes and args.startup_s is not None and args.startup_s <= 0:
         raise CliError(f"--startup-s must be > 0, got {args.startup_s:g}")
+    plant = args.plant
+    if plant == "auto" and not args.processes:
+        from sim_bridge import compiled
+
+        choice, note = compiled.choose(DEFAULT_METHOD)
+        plant = "auto" if choice == "compiled" else "pure"  # auto: a broken cache falls back
+        if note:
+            print(f"plant: pure Python ({note})", file=sys.stderr)
     opts = BenchOptions(
         scenario=scenario,
         out_dir=out,
@@ -190,7 +200,7 @@ def _do_run(args: argparse.Namespace) -> int:
         xcp=args.xcp,
         nvm_path=args.nvm,
         epoch_s=float(math.floor(time.time())) if args.epoch is None else args.epoch,
-        plant=args.plant,
+        plant=plant,
         firmware=args.firmware,
     )
     warnings = _warnings(scenario)
