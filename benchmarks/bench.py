@@ -15,6 +15,9 @@ run, ``--repeat`` rounds interleaved, medians:
 - **fast run, C firmware** and **C firmware alone**: the same two with the C
   firmware (``--firmware c``, host.firmware_c.CFirmwareNode), side by side with
   the Python firmware's (issue 17), when the C is built here;
+- **bus floor**: what the frames of a tick cost on the ``inprocess`` bus
+  and nothing else (:func:`bus_floor`): the least any design that keeps
+  every node on python-can's bus API pays per tick;
 - **where a fast tick goes**: one more fast run with timers around the
   plant's step, the firmware's tick and the firmware's CAN driver calls
   (bus work, counted as overhead): plant, firmware, and everything else (bus,
@@ -53,6 +56,8 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import can  # noqa: E402
 
 import dbc  # noqa: E402
 from firmware_model.hal import CanFrame, MemoryDriver  # noqa: E402
@@ -120,6 +125,36 @@ def firmware_alone(sc: Scenario, inputs: list[list[CanFrame]], make: Any = Firmw
         tick()
         drv.tx.clear()
     return time.perf_counter() - t0
+
+
+def bus_floor(frames_per_tick: float, members: int, n: int = 20000) -> float:
+    """Seconds per tick of the least a frame costs on this bench's bus, nothing else done.
+
+    Per frame: a ``can.Message`` built, sent on the zero-copy ``inprocess``
+    channel, and received by each of the ``members - 1`` other connections
+    (as the host, plant and firmware nodes are); no codec, no E2E, no
+    trace.  The floor that any node written against python-can's bus API
+    pays, however fast the rest is made.
+    """
+    from host.bench import private_bus
+
+    config = private_bus()
+    buses = [can.Bus(**config) for _ in range(members)]
+    sender, receivers = buses[0], buses[1:]
+    make = can.Message
+    data = bytes(8)
+    try:
+        t0 = time.perf_counter()
+        for i in range(n):
+            sender.send(make(timestamp=i * 1e-3, arbitration_id=0x100, data=data,
+                             is_extended_id=False))  # fmt: skip
+            for bus in receivers:
+                bus.recv(timeout=0)
+        wall = time.perf_counter() - t0
+    finally:
+        for bus in buses:
+            bus.shutdown()
+    return wall / n * frames_per_tick
 
 
 class _Timers:
@@ -231,7 +266,8 @@ def main() -> None:
     with_c = firmware_c.available()
     sc = load(SCENARIO)
     n = sc.n_ticks
-    keys = ("fast", "reference", "pure", "compiled", "fw") + (("fast_c", "fw_c") if with_c else ())
+    keys = ("fast", "reference", "pure", "compiled", "fw", "floor")
+    keys += ("fast_c", "fw_c") if with_c else ()
     walls: dict[str, list[float]] = {k: [] for k in keys}
     loads: dict[str, list[float]] = {k: [] for k in walls}
     with tempfile.TemporaryDirectory() as tmp_dir:
@@ -242,12 +278,14 @@ def main() -> None:
         series = metrics.decode(records)
         voltages = [0.0 if v != v else v for v in series.valve_v][:-1]
         inputs = firmware_inputs(records)
+        frames_per_tick = len(records) / n
         rounds: list[tuple[str, Callable[..., Any]]] = [
             ("fast", lambda i: bench_run(sc, tmp / f"fast{i}", reference=False)),
             ("reference", lambda i: bench_run(sc, tmp / f"ref{i}", reference=True)),
             ("pure", lambda i: bare_plant(sc, voltages, "pure")),
             ("compiled", lambda i: bare_plant(sc, voltages, "compiled")),
             ("fw", lambda i: firmware_alone(sc, inputs)),
+            ("floor", lambda i: bus_floor(frames_per_tick, 3)),
         ]
         if with_c:
             rounds += [
@@ -257,7 +295,8 @@ def main() -> None:
         for i in range(args.repeat):
             for key, f in rounds:
                 wall, load_avg, result = timed(lambda f=f, i=i: f(i))
-                walls[key].append(result if key in ("pure", "compiled", "fw", "fw_c") else wall)
+                timed_alone = ("pure", "compiled", "fw", "fw_c", "floor")
+                walls[key].append(result if key in timed_alone else wall)
                 loads[key].append(load_avg)
         with _Timers() as timers:
             wall, load_inst, res = timed(lambda: bench_run(sc, tmp / "timed", reference=False))
@@ -274,6 +313,7 @@ def main() -> None:
         "pure": statistics.median(walls["pure"]) / len(voltages) * 1e6,
         "compiled": statistics.median(walls["compiled"]) / len(voltages) * 1e6,
         "fw": statistics.median(walls["fw"]) / len(inputs) * 1e6,
+        "floor": statistics.median(walls["floor"]) * 1e6,
     }
     if with_c:
         per_tick["fast_c"] = statistics.median(walls["fast_c"]) / n * 1e6
@@ -287,6 +327,7 @@ def main() -> None:
         "fw": "firmware alone",
         "fast_c": "fast run, C firmware",
         "fw_c": "C firmware alone (binding)",
+        "floor": f"bus floor ({frames_per_tick:.2f} frames/tick)",
     }
     labels = {k: v for k, v in labels.items() if k in per_tick}
     tick_us = loop_s / n * 1e6
@@ -330,6 +371,13 @@ def main() -> None:
     print(row("whole tick", tick_us, load_inst))
     verdict = "met" if share <= OVERHEAD_GOAL else "NOT met"
     print(f"goal: everything else <= {OVERHEAD_GOAL:.0%} of a tick: {share:.0%}, {verdict}")
+    budget = per_tick["pure"] / SPEED_GOAL * OVERHEAD_GOAL
+    print(
+        f"the goals' budget for everything else: {budget:.1f} us/tick "
+        f"({OVERHEAD_GOAL:.0%} of the bare pure-Python plant's tick / {SPEED_GOAL:g}); the bus "
+        f"floor alone (python-can messages sent and received, nothing else) is "
+        f"{per_tick['floor']:.1f} us/tick, {per_tick['floor'] / budget:.1f}x that budget"
+    )
     if firsts:
         print("\npneubench run, whole process:")
         for label in FIRST_RUNS:
@@ -362,6 +410,8 @@ def main() -> None:
                 },
                 "other_share": round(share, 3),
                 "other_share_goal_met": share <= OVERHEAD_GOAL,
+                "other_budget_us": round(budget, 2),
+                "bus_floor_over_budget": round(per_tick["floor"] / budget, 2),
                 "first_runs_s": firsts,
                 "first_run_goal_met": (
                     firsts[FIRST_RUNS[0]] <= FIRST_RUN_GOAL_S if firsts else None
