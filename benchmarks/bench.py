@@ -3,8 +3,10 @@
 On ``paper-tracking`` (2000 ticks, lock-step, BLF trace, plots off), in one
 run, ``--repeat`` rounds interleaved, medians:
 
-- **fast run**: ``host.bench.run`` as ``pneubench run`` does it (compiled
-  plant, zero-copy ``inprocess`` bus, the recorder's BLF writer);
+- **fast run**: ``host.bench.run`` on the fast path (compiled plant,
+  zero-copy ``inprocess`` bus, the recorder's BLF writer), as ``pneubench
+  run`` runs a long scenario, and **fast run, pure plant**, as it runs this
+  one (``sim_bridge.compiled.WORTH_TICKS``);
 - **reference run**: the pure-Python plant on python-can's ``virtual`` bus
   (what the bench was before);
 - **bare pure-Python plant**: the reference plant stepped with the run's own
@@ -92,8 +94,10 @@ def timed(f: Callable[[], Any]) -> tuple[float, float, Any]:
     return time.perf_counter() - t0, load_average(), result
 
 
-def bench_run(sc: Scenario, out: Path, *, reference: bool, firmware: str = "python") -> Any:
-    opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled", firmware=firmware)
+def bench_run(
+    sc: Scenario, out: Path, *, reference: bool, firmware: str = "python", plant: str = "compiled"
+) -> Any:
+    opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant=plant, firmware=firmware)
     return run(reference_path(opts) if reference else opts)
 
 
@@ -192,8 +196,8 @@ class _Timers:
 
 FIRST_RUNS = (
     "first run (empty cache)",
-    "compile ready after",
-    "second run (cache)",
+    "background compile",
+    "--plant compiled, cache",
     "--plant compiled, empty cache",
 )
 
@@ -201,11 +205,12 @@ FIRST_RUNS = (
 def first_runs(tmp: Path) -> dict[str, float]:
     """Whole-process wall times of ``pneubench run`` after a fresh install, in seconds.
 
-    The first run on an empty numba cache (the pure plant, the compile
-    started in the background), how long after that run's start the
-    background compile had the cache ready, the next run (on the cache), and
-    a run that waits for the compile (``--plant compiled``: the first run as
-    it was before the background compile) on an empty cache of its own.
+    The first run on an empty numba cache (``--plant auto``: paper-tracking
+    is too short to want the compiled plant, so the pure one, no numba); the
+    background compile a longer run would start (its process started here,
+    timed until the cache is ready); a run with the compiled plant on that
+    cache; and one that waits for the compile (``--plant compiled`` on an
+    empty cache of its own: the first run as it was before).
     """
     from sim_bridge import compiled
     from sim_bridge.plant import DEFAULT_METHOD
@@ -233,17 +238,23 @@ def first_runs(tmp: Path) -> dict[str, float]:
     cache = tmp / "numba-cache"
     walls: list[float] = []
     loads: list[float] = []
-    t0 = time.perf_counter()
     walls.append(pneubench(cache, "first"))
     loads.append(load_average())
     ready = ready_file(cache)
-    while not ready.is_file():  # the compile the first run started, in a process of its own
+    t0 = time.perf_counter()
+    subprocess.run(
+        [sys.executable, "-c", "from sim_bridge.compiled import compile_in_background as c; "
+         f"c({DEFAULT_METHOD!r})"],
+        env={**os.environ, "NUMBA_CACHE_DIR": str(cache)}, check=True,
+        cwd=Path(__file__).resolve().parent.parent,
+    )  # fmt: skip
+    while not ready.is_file():  # the compile, in a process of its own
         if time.perf_counter() - t0 > 600:
             raise SystemExit(f"the background compile did not finish in 10 minutes: {ready}")
         time.sleep(0.1)
     walls.append(time.perf_counter() - t0)
     loads.append(load_average())
-    walls.append(pneubench(cache, "second"))
+    walls.append(pneubench(cache, "second", "--plant", "compiled"))
     loads.append(load_average())
     walls.append(pneubench(tmp / "numba-cache-2", "waits", "--plant", "compiled"))
     loads.append(load_average())
@@ -266,7 +277,7 @@ def main() -> None:
     with_c = firmware_c.available()
     sc = load(SCENARIO)
     n = sc.n_ticks
-    keys = ("fast", "reference", "pure", "compiled", "fw", "floor")
+    keys = ("fast", "fast_pure", "reference", "pure", "compiled", "fw", "floor")
     keys += ("fast_c", "fw_c") if with_c else ()
     walls: dict[str, list[float]] = {k: [] for k in keys}
     loads: dict[str, list[float]] = {k: [] for k in walls}
@@ -281,6 +292,7 @@ def main() -> None:
         frames_per_tick = len(records) / n
         rounds: list[tuple[str, Callable[..., Any]]] = [
             ("fast", lambda i: bench_run(sc, tmp / f"fast{i}", reference=False)),
+            ("fast_pure", lambda i: bench_run(sc, tmp / f"fp{i}", reference=False, plant="pure")),
             ("reference", lambda i: bench_run(sc, tmp / f"ref{i}", reference=True)),
             ("pure", lambda i: bare_plant(sc, voltages, "pure")),
             ("compiled", lambda i: bare_plant(sc, voltages, "compiled")),
@@ -309,6 +321,7 @@ def main() -> None:
 
     per_tick = {
         "fast": statistics.median(walls["fast"]) / n * 1e6,
+        "fast_pure": statistics.median(walls["fast_pure"]) / n * 1e6,
         "reference": statistics.median(walls["reference"]) / n * 1e6,
         "pure": statistics.median(walls["pure"]) / len(voltages) * 1e6,
         "compiled": statistics.median(walls["compiled"]) / len(voltages) * 1e6,
@@ -321,6 +334,7 @@ def main() -> None:
     load_med = {k: statistics.median(v) for k, v in loads.items()}
     labels = {
         "fast": "fast run (whole run() call)",
+        "fast_pure": "fast run, pure plant",
         "reference": "reference run (pure plant, virtual)",
         "pure": "bare pure-Python plant",
         "compiled": "bare compiled plant",

@@ -267,14 +267,30 @@ def warm(method: str) -> int:
         os.close(fd)
 
 
-def choose(method: str, *, start: Callable[[str], int | None] | None = None) -> tuple[str, str]:
+WORTH_TICKS = 20_000
+"""The fewest periods a run needs for the compiled plant to repay loading it.
+
+Loading numba and the cached plant takes a process about 1.1 s; in the
+bench the compiled plant saves about 56 us a period (paper-tracking: 264
+against 320 us a tick), so a run shorter than about 200 s of simulated time
+finishes sooner with the pure plant (whole process, ``pneubench run`` of
+paper-tracking: 3.0 s against 4.0 s, and 95 against 213 MiB)."""
+
+
+def choose(
+    method: str, *, ticks: int | None = None, start: Callable[[str], int | None] | None = None
+) -> tuple[str, str]:
     """The plant a run should use now: ("compiled" | "pure", a one-line note, "" for none).
 
-    Compiled if ``method``'s machine code is cached; pure Python if numba is
-    not installed or failed to compile in this cache; otherwise pure Python
-    for this run while :func:`compile_in_background` (or ``start``) builds
-    the cache for the next runs.
+    Pure Python, without a note, for a run of fewer than :data:`WORTH_TICKS`
+    ``ticks`` (None: a run of unknown length, worth it); else compiled if
+    ``method``'s machine code is cached; pure Python if numba is not
+    installed or failed to compile in this cache; otherwise pure Python for
+    this run while :func:`compile_in_background` (or ``start``) builds the
+    cache for the next runs.
     """
+    if ticks is not None and ticks < WORTH_TICKS:
+        return "pure", ""
     if ready(method):
         return "compiled", ""
     if importlib.util.find_spec("numba") is None:

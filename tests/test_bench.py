@@ -281,7 +281,18 @@ def test_progress_is_reported_during_the_run(tmp_path: Path) -> None:
 
 
 def test_no_trace_gives_the_metrics_of_the_trace(tmp_path: Path, tracking_run) -> None:
-    rc = main(["run", "--no-trace", "--out", str(tmp_path), "--quiet", "--no-plots"])
+    rc = main(
+        [
+            "run",
+            "--no-trace",
+            "--out",
+            str(tmp_path),
+            "--quiet",
+            "--no-plots",
+            "--plant",
+            "compiled",
+        ]
+    )
     assert rc == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.json"]
     m = json.loads((tmp_path / "metrics.json").read_text())

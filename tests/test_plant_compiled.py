@@ -107,19 +107,28 @@ def test_the_cache_directory_follows_the_compiled_sources(monkeypatch, tmp_path)
 
 
 def test_a_run_without_numba_says_so_in_one_line(tmp_path) -> None:
+    """A short run needs no numba (it runs pure, silently); one that asks for it is told."""
     fake = tmp_path / "site"
     (fake / "numba").mkdir(parents=True)
     (fake / "numba" / "__init__.py").write_text("raise ImportError('numba removed for this test')")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(fake), str(ROOT)])}
-    out = subprocess.run(
-        [sys.executable, "-m", "host.cli", "run", "--duration", "1", "--no-plots",
-         "--out", str(tmp_path / "run")],
-        capture_output=True, text=True, env=env, timeout=120, check=False,
-    )  # fmt: skip
+
+    def run(*extra: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, "-m", "host.cli", "run", "--duration", "1", "--no-plots",
+             "--out", str(tmp_path / "run"), *extra],
+            capture_output=True, text=True, env=env, timeout=120, check=False,
+        )  # fmt: skip
+
+    out = run()
     assert out.returncode == 0, out.stderr
-    lines = [line for line in out.stderr.splitlines() if line.startswith("plant:")]
-    assert lines == ["plant: pure Python (numba is not usable: ImportError: numba removed for "
-                     "this test)"]  # fmt: skip
+    assert [line for line in out.stderr.splitlines() if line.startswith("plant:")] == []
+    out = run("--plant", "compiled")
+    assert out.returncode == 2
+    assert out.stderr.splitlines() == [
+        "error: --plant compiled: numba is not usable: ImportError: numba removed for this test; "
+        "--plant auto or pure runs the pure plant"
+    ]
 
 
 # ---------------------------------------------------------------------- the cache before the run
@@ -183,15 +192,40 @@ def test_the_background_compile_fills_the_cache(empty_cache) -> None:
     assert compiled.ready("bs32") and compiled.compiling() is None
 
 
-def test_the_first_cli_run_says_it_runs_pure(empty_cache, monkeypatch, tmp_path, capsys) -> None:
+def test_a_short_run_takes_the_pure_plant_cache_or_not(empty_cache) -> None:
+    Plant(implementation="compiled")  # marks the test's cache ready
+    assert compiled.ready("bs32")
+    short = compiled.WORTH_TICKS - 1
+    assert compiled.choose("bs32", ticks=short, start=pytest.fail) == ("pure", "")
+    assert compiled.choose("bs32", ticks=short + 1, start=pytest.fail) == ("compiled", "")
+
+
+def _cli_run(tmp_path: Path, capsys) -> tuple[list[str], str]:
+    """``pneubench run`` of one second: its ``plant:`` lines and the plant that ran."""
     import json
 
     from host.cli import main
 
-    monkeypatch.setattr(compiled, "compile_in_background", lambda method: 4242)
     out = tmp_path / "run"
     assert main(["run", "--duration", "1", "--no-plots", "--quiet", "--out", str(out)]) == 0
     lines = [x for x in capsys.readouterr().err.splitlines() if x.startswith("plant:")]
-    assert len(lines) == 1 and lines[0].startswith("plant: pure Python (its compiled code is not")
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["nodes"]["plant"]["implementation"] == "pure"
+    return lines, metrics["nodes"]["plant"]["implementation"]
+
+
+def test_a_cli_run_too_short_to_repay_numba_runs_pure_silently(empty_cache, tmp_path, capsys):
+    Plant(implementation="compiled")  # the cache is ready: the length decides
+    assert _cli_run(tmp_path, capsys) == ([], "pure")
+
+
+def test_a_cli_run_on_an_empty_cache_runs_pure_and_says_so(
+    empty_cache, monkeypatch, tmp_path, capsys
+) -> None:
+    started: list[str] = []
+    monkeypatch.setattr(compiled, "compile_in_background", lambda m: started.append(m) or 4242)
+    monkeypatch.setattr(compiled, "WORTH_TICKS", 50)  # one second, 100 ticks: worth it here
+    lines, implementation = _cli_run(tmp_path, capsys)
+    assert implementation == "pure" and started == ["bs32"] and len(lines) == 1
+    assert lines[0].startswith("plant: pure Python (its compiled code is not cached yet: compil")
+    Plant(implementation="compiled")  # now the cache is ready
+    assert _cli_run(tmp_path, capsys) == ([], "compiled")

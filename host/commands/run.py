@@ -73,10 +73,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--plant",
         choices=IMPLEMENTATIONS,
         default="auto",
-        help="the plant's code: auto (default) runs it compiled with numba once the "
-        "compiled code is cached, and pure Python (the same trace) while it compiles in the "
-        "background after an install or an update; compiled waits for the compile; "
-        "in-process only",
+        help="the plant's code (the same trace from each): auto (default) runs pure Python "
+        "for runs under 200 s of simulated time, which end sooner without loading numba, "
+        "and longer ones compiled with numba once its code is cached (pure, while it "
+        "compiles in the background); compiled waits for a compile; in-process only",
     )
     add_firmware_option(p)
     p.add_argument(
@@ -186,7 +186,7 @@ def _do_run(args: argparse.Namespace) -> int:
     if plant == "auto" and not args.processes:
         from sim_bridge import compiled
 
-        choice, note = compiled.choose(DEFAULT_METHOD)
+        choice, note = compiled.choose(DEFAULT_METHOD, ticks=scenario.n_ticks)
         plant = "auto" if choice == "compiled" else "pure"  # auto: a broken cache falls back
         if note:
             print(f"plant: pure Python ({note})", file=sys.stderr)
@@ -282,11 +282,16 @@ def default_run_name(scenario: str, controller: str, mode: str) -> str:
 def _run_once(runner: Callable[[Any], Any], opts: Any) -> tuple[Any, int]:
     """The result, and 130 if the run was interrupted (its outputs are written and marked)."""
     from host.bench import RunInterrupted
+    from sim_bridge.compiled import CompileUnavailable
 
     try:
         return runner(opts), 0
     except RunInterrupted as stopped:
         return stopped.result, 130
+    except CompileUnavailable as exc:  # --plant compiled where numba cannot run
+        raise CliError(
+            f"--plant compiled: {exc}; --plant auto or pure runs the pure plant"
+        ) from None
 
 
 def _warnings(scenario: Any) -> list[str]:
