@@ -74,7 +74,8 @@ def evaluate(candidate: Candidate) -> dict[str, Any]:
         return {"refused": why}
     with tempfile.TemporaryDirectory(prefix="pneubench-eval-") as tmp:
         try:
-            res = run(BenchOptions(scenario=sc, out_dir=Path(tmp), plots=False))
+            # no trace: the metrics from the frames in memory, the traced run's (11 % sooner)
+            res = run(BenchOptions(scenario=sc, out_dir=Path(tmp), plots=False, trace_name=None))
         except (PlantParamError, PlantIntegrationError, ValueError) as exc:
             return {"error": f"{type(exc).__name__}: {exc}"}
     m = res.metrics

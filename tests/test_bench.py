@@ -311,3 +311,22 @@ def test_no_trace_with_a_trace_name_is_refused(tmp_path: Path, capsys) -> None:
     assert main(["run", "--no-trace", "--trace", "t.asc", "--out", str(tmp_path / "o")]) == 2
     assert "--no-trace writes no trace" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_an_evaluation_writes_no_trace_and_gives_the_traced_runs_figures(
+    tracking_run, monkeypatch
+) -> None:
+    """Tuning and sweeps run the bench without a trace, and score it as the traced run."""
+    import host.bench
+    from host.evaluation import KEYS, Candidate, evaluate
+
+    def no_trace(path: Path) -> None:
+        raise AssertionError(f"an evaluation opened a trace: {path}")
+
+    monkeypatch.setattr(host.bench, "open_record_writer", no_trace)
+    out = evaluate(Candidate(load("paper-tracking")))
+    m = tracking_run.metrics
+    assert {k: out[k] for k in KEYS} == {k: m.get(k) for k in KEYS}
+    assert [s["settling_time_s"] for s in out["steps"]] == [
+        s["settling_time_s"] for s in m["steps"]
+    ]
