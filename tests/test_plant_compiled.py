@@ -167,6 +167,7 @@ def test_a_compile_under_way_is_not_started_twice(empty_cache) -> None:
             "its compiled code is not cached yet; pid 31337 is compiling it",
         )
         assert compiled.warm("bs32") == 0  # the lock is taken: it leaves at once
+        assert compiled.compiling() == 31337  # and leaves the holder's pid alone
         assert compiled.compile_in_background("bs32") is None
         assert not compiled.ready("bs32")
     assert compiled.compiling() is None  # fmt: skip
