@@ -285,7 +285,8 @@ def choose(
 
     Pure Python, without a note, for a run of fewer than :data:`WORTH_TICKS`
     ``ticks`` (None: a run of unknown length, worth it); else compiled if
-    ``method``'s machine code is cached; pure Python if numba is not
+    ``method``'s machine code is cached, or if the cache cannot be written
+    (each run compiles for itself, as numba does then); pure Python if numba is not
     installed or failed to compile in this cache; otherwise pure Python for
     this run while :func:`compile_in_background` (or ``start``) builds the
     cache for the next runs.
@@ -293,6 +294,8 @@ def choose(
     if ticks is not None and ticks < WORTH_TICKS:
         return "pure", ""
     if ready(method):
+        return "compiled", ""
+    if not _writable(cache_dir()):  # nothing a background compile could keep: compile here
         return "compiled", ""
     if importlib.util.find_spec("numba") is None:
         return "pure", "numba is not installed"

@@ -230,3 +230,9 @@ def test_a_cli_run_on_an_empty_cache_runs_pure_and_says_so(
     assert lines[0].startswith("plant: pure Python (its compiled code is not cached yet: compil")
     Plant(implementation="compiled")  # now the cache is ready
     assert _cli_run(tmp_path, capsys) == ([], "compiled")
+
+
+def test_a_cache_that_cannot_be_written_compiles_in_the_run(empty_cache, monkeypatch) -> None:
+    """No background compile that could keep nothing: the run compiles for itself, as before."""
+    monkeypatch.setattr(compiled, "_writable", lambda path: False)
+    assert compiled.choose("bs32", start=pytest.fail) == ("compiled", "")
