@@ -52,9 +52,10 @@ The firmware keeps its own table-driven twins of the CRC and of this rule
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from functools import cache
 
+import numpy as np
 from e2e.crc import calculate_crc8
 
 MAX_DELTA_COUNTER = 14
@@ -100,6 +101,38 @@ def protect(data_id: int, data: bytearray, counter: int) -> None:
 def check(data_id: int, data: bytes | bytearray) -> bool:
     """True if byte 0 holds the CRC of the rest of the frame (the counter is the receiver's)."""
     return len(data) >= 2 and data[0] == crc8(data_id, data)
+
+
+@cache
+def _crc_table() -> np.ndarray:
+    """The CRC's byte step from the library: entry ``r`` is the register after one byte ``r``.
+
+    AUTOSAR's CRC continued from a previous result ``s`` (``first_call`` False)
+    starts its register at ``s ^ 0xFF`` and ends with ``^ 0xFF``, so from
+    ``s = 0xFF`` (register 0) one byte ``b`` gives ``table[b] ^ 0xFF``.
+    """
+    return np.array(
+        [calculate_crc8(bytes((b,)), 0xFF, False) ^ 0xFF for b in range(256)], dtype=np.uint8
+    )
+
+
+def check_many(data_id: int, frames: Sequence[bytes]) -> np.ndarray:
+    """:func:`check` of many frames of one length at once: a bool array, frame by frame.
+
+    The same CRC, one byte position of every frame per step (a trace's analysis
+    checks every periodic frame it decodes).
+    """
+    if not frames:
+        return np.zeros(0, dtype=bool)
+    length = len(frames[0])
+    if length < 2 or any(len(f) != length for f in frames):
+        raise ValueError("check_many takes frames of one length, at least 2 bytes")
+    data = np.frombuffer(b"".join(frames), dtype=np.uint8).reshape(len(frames), length)
+    table = _crc_table()
+    reg = np.full(len(frames), _after_data_id(data_id) ^ 0xFF, dtype=np.uint8)
+    for j in range(1, length):
+        reg = table[reg ^ data[:, j]]
+    return np.asarray((reg ^ 0xFF) == data[:, 0])
 
 
 def counter(data: bytes | bytearray) -> int:

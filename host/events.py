@@ -43,6 +43,7 @@ PROBLEMS = frozenset(
         "gain_change_failed",
         "silent",
         "frames_lost",
+        "frames_corrupt",
         "frames_rejected",
         "valve_timeout",
         "experiment_mismatch",
@@ -261,6 +262,22 @@ def _lost_events(s: Series) -> list[dict[str, Any]]:
     return out
 
 
+def _corrupt_events(s: Series) -> list[dict[str, Any]]:
+    out = []
+    for frame_id, times in s.corrupt.items():
+        name = dbc.load().get_message_by_frame_id(frame_id).name
+        for t in times:
+            out.append(
+                event(
+                    t - s.t0,
+                    _NODE_OF.get(frame_id, "?"),
+                    "frames_corrupt",
+                    f"a {name} frame whose E2E CRC does not check (not used)",
+                )
+            )
+    return out
+
+
 def from_trace(s: Series) -> list[dict[str, Any]]:
     """Every event the trace shows (its decoded series), in time order."""
     out = (
@@ -268,6 +285,7 @@ def from_trace(s: Series) -> list[dict[str, Any]]:
         + _flag_events(s)
         + _counter_events(s)
         + _silence_events(s)
+        + _corrupt_events(s)
         + _lost_events(s)
     )
     return sorted(out, key=lambda e: e["t_s"])
@@ -386,6 +404,7 @@ KIND_TEXT = {
     "gain_change_failed": "gain pushes failed",
     "silent": "silent nodes",
     "frames_lost": "frames lost",
+    "frames_corrupt": "frames failing their E2E check",
     "frames_rejected": "frames rejected",
     "valve_timeout": "valve command timeouts",
     "experiment_mismatch": "nodes configured for another scenario",

@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 
 import dbc
-from dbc import PERIOD_S
+from dbc import PERIOD_S, e2e
 from dbc.codec import codec
 from dbc.enums import controller_name
 from dbc.experiment import ExperimentListener
@@ -89,7 +89,9 @@ class Series:
     ``present`` holds, per periodic frame id, whether tick k had that frame.
     ``experiment`` is what the EXPERIMENT_INFO frames said (or an empty listener).
     ``lost`` is :func:`lost_by_id` of the decoded frames (counted once, for the
-    metrics and the events both).
+    metrics and the events both).  ``corrupt`` holds, per periodic frame id,
+    the times of the frames whose E2E CRC did not check: they are not decoded
+    (their ticks have no sample) and count as lost.
     """
 
     t_s: list[float]
@@ -110,6 +112,7 @@ class Series:
     present: dict[int, list[bool]] = field(default_factory=dict)
     experiment: ExperimentListener = field(default_factory=lambda: ExperimentListener(keep=None))
     lost: dict[int, list[tuple[float, int]]] = field(default_factory=dict)
+    corrupt: dict[int, list[float]] = field(default_factory=dict)
 
 
 def _median(values: list[float]) -> float:
@@ -195,11 +198,14 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
     """Per-tick series from the frames; ticks indexed by ``round((t - t0) / 10 ms)``.
 
     ``t0`` and ``n`` come from :func:`experiment_window` unless given;
-    frames outside ticks ``0 .. n-1`` are not decoded.
+    frames outside ticks ``0 .. n-1`` are not decoded, nor are frames whose
+    E2E CRC does not check (``Series.corrupt``; a receiving node would refuse
+    them too).
     """
     if not records:
         raise ValueError("the trace holds no frames")
     check_timestamps(records)
+    records, corrupt = _checked(records)
     if t0 is None:
         t0, found = experiment_window(records)
         n = found if n is None else n
@@ -280,7 +286,29 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
         present=present,
         experiment=listener,
         lost=lost_by_id(records),
+        corrupt=corrupt,
     )
+
+
+def _checked(records: list[Record]) -> tuple[list[Record], dict[int, list[float]]]:
+    """The records without the periodic frames whose E2E CRC fails, and those frames' times."""
+    lengths = {i: dbc.frame_length(i) for i in dbc.PERIODIC_IDS}
+    per_id: dict[int, list[int]] = {i: [] for i in dbc.PERIODIC_IDS}
+    for index, rec in enumerate(records):
+        length = lengths.get(rec.can_id)
+        if length is not None and len(rec.data) == length:
+            per_id[rec.can_id].append(index)
+    bad: list[int] = []
+    for frame_id, indices in per_id.items():
+        ok = e2e.check_many(dbc.e2e_data_id(frame_id), [records[i].data for i in indices])
+        bad += [indices[j] for j in np.flatnonzero(~ok)]
+    if not bad:
+        return records, {}
+    corrupt: dict[int, list[float]] = {}
+    for i in sorted(bad):
+        corrupt.setdefault(records[i].can_id, []).append(records[i].t_s)
+    dropped = set(bad)
+    return [r for i, r in enumerate(records) if i not in dropped], corrupt
 
 
 def lost_by_id(records: list[Record]) -> dict[int, list[tuple[float, int]]]:

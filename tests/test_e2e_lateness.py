@@ -17,6 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import dbc
 from dbc import e2e as dbc_e2e
 from firmware_model import codec
 from firmware_model import e2e as fw_e2e
@@ -124,3 +125,22 @@ def test_the_first_period_takes_its_frames_in_sequence_up_to_the_bound(make) -> 
     # oldest refused, and the stream goes on from the newest
     used, refused = _run(make(), [[0, 1, 2, 3], [4], [5]])
     assert used == [1, 2, 3, 4, 5] and refused == 1
+
+
+# ---------------------------------------------------------------------- many frames at once
+@given(
+    st.sampled_from(dbc.PERIODIC_IDS),
+    st.lists(st.tuples(st.binary(min_size=7, max_size=7), st.booleans()), max_size=40),
+)
+def test_checking_many_frames_at_once_decides_as_frame_by_frame(frame_id, items) -> None:
+    """A trace's analysis checks each id's frames as one array: the same verdicts as check()."""
+    data_id = dbc.e2e_data_id(frame_id)
+    frames = []
+    for payload, protected in items:
+        data = bytearray(b"\x00" + payload)
+        if protected:
+            dbc_e2e.protect(data_id, data, data[1] & 0x0F)
+        frames.append(bytes(data))
+    got = dbc_e2e.check_many(data_id, frames)
+    assert got.tolist() == [dbc_e2e.check(data_id, f) for f in frames]
+    assert all(got[i] for i, (_, protected) in enumerate(items) if protected)

@@ -9,8 +9,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import dbc
+from dbc import e2e
 from host.metrics import PERIOD_S, compute, frames_lost, lost_by_id
 from host.trace import Record
+
+
+def _protected(frame_id: int, data: bytes) -> bytes:
+    """``data`` with its E2E CRC in byte 0, as the sending node would have put it."""
+    out = bytearray(data)
+    e2e.protect(dbc.e2e_data_id(frame_id), out, out[1] & 0x0F)
+    return bytes(out)
 
 
 def _frames(
@@ -68,7 +76,7 @@ def _frames(
                 ),
             )
         )
-    return out
+    return [Record(r.t_s, r.can_id, _protected(r.can_id, r.data)) for r in out]
 
 
 def _step_response(

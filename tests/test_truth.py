@@ -17,7 +17,7 @@ import can
 import pytest
 from procutil import cli
 from test_gains_cli import TickingFirmware
-from test_metrics import _frames
+from test_metrics import _frames, _protected
 
 import dbc
 from dbc.codec import codec
@@ -166,6 +166,7 @@ def test_events_and_verdict_from_a_trace_alone() -> None:
                 ),
             )
         )
+    records = [Record(r.t_s, r.can_id, _protected(r.can_id, r.data)) for r in records]
     s = decode(records, t0=0.0)
     found = events.from_trace(s)
     assert [(e["t_s"], e["kind"]) for e in found] == [(0.05, "safe_entry"), (0.1, "safe_exit")]
@@ -177,6 +178,55 @@ def test_events_and_verdict_from_a_trace_alone() -> None:
         "verdict": "fail",
         "problems": ["SAFE entries: 1"],
     }
+
+
+def test_a_frame_failing_its_e2e_check_is_not_taken_as_data() -> None:
+    """A trace's frame whose CRC does not check (a sender's fault, a hostile file) is counted
+    and reported, never decoded into the series: its tick has no sample."""
+    records = _frames([0.01] * 20, [0.01] * 20)
+    k = 7
+    i = next(j for j, r in enumerate(records) if r.can_id == dbc.PLANT_FEEDBACK_ID and
+             round(r.t_s / PERIOD_S) == k)  # fmt: skip
+    bad = bytearray(records[i].data)
+    bad[3] ^= 0x40  # a position bit: the frame now says another position
+    records[i] = Record(records[i].t_s, records[i].can_id, bytes(bad))
+    s = decode(records, t0=0.0)
+    assert math.isnan(s.position_m[k]) and s.position_m[k - 1] == pytest.approx(0.01)
+    assert s.corrupt == {dbc.PLANT_FEEDBACK_ID: [k * PERIOD_S]}
+    found = events.from_trace(s)
+    assert [(e["t_s"], e["node"], e["kind"]) for e in found] == [
+        (k * PERIOD_S, "plant", "frames_corrupt"),
+        ((k + 1) * PERIOD_S, "plant", "frames_lost"),  # the gap, seen at the next frame
+    ]
+    v = events.verdict(found, tracking_within_2mm=True)
+    assert v["verdict"] == "fail"
+    assert v["problems"] == ["frames failing their E2E check: 1", "frames lost: 1"]
+
+
+def test_report_of_a_trace_with_a_corrupt_frame_fails_and_says_why(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    from host.trace import open_record_writer
+
+    res = run(
+        BenchOptions(scenario=load("paper-tracking", duration_s=2.0), out_dir=tmp_path / "run",
+                     plots=False)
+    )  # fmt: skip
+    records = read(res.trace_path)
+    i = [j for j, r in enumerate(records) if r.can_id == dbc.PLANT_FEEDBACK_ID][100]
+    bad = bytearray(records[i].data)
+    bad[3] ^= 0x40
+    records[i] = Record(records[i].t_s, records[i].can_id, bytes(bad))
+    writer = open_record_writer(tmp_path / "bad.blf")
+    for r in records:
+        writer.write(r)
+    writer.stop()
+    out_dir = tmp_path / "rep"
+    assert main(["report", str(tmp_path / "bad.blf"), "--out", str(out_dir), "--no-plots"]) == 0
+    out = capsys.readouterr().out  # report describes; the verdict is in its summary and JSON
+    assert out.startswith("FAIL") or "\nFAIL" in out
+    assert "frames failing their E2E check: 1" in out
+    m = json.loads((out_dir / "metrics.json").read_text())
+    assert m["verdict"] == "fail" and "frames failing their E2E check: 1" in m["problems"]
+    assert [e["node"] for e in m["events"] if e["kind"] == "frames_corrupt"] == ["plant"]
 
 
 # -- 2. --store without an NVM image is an error, after the verified change --------------------
