@@ -44,7 +44,6 @@ from typing import Any
 import can
 
 import dbc
-from dbc.codec import codec
 from host import firmware_impl, results
 from host.busopts import open_bus
 from host.clock import SimClock, WallClock
@@ -188,8 +187,6 @@ def run(opts: BenchOptions) -> BenchResult:
         writer = open_record_writer(partial) if partial is not None else None
         sender = HostSender(host_bus, sc)
         recorder = FrameRecorder(host_bus, writer)
-        status = codec(dbc.CONTROLLER_STATUS_ID)
-        node_state = status.unpacker(("NodeState",))
         plant = (
             opts.plant_model
             if opts.plant_model is not None
@@ -256,8 +253,7 @@ def run(opts: BenchOptions) -> BenchResult:
                 epoch + (clock.now() if clock.realtime else t), expect=EXPECTED_EACH_TICK
             )
             for rec in recorder.records[seen:]:  # the host re-arms a SAFE firmware
-                if rec.can_id == status.frame_id and len(rec.data) == status.length:
-                    sender.note_state(node_state(rec.data)[0])
+                sender.take_status(rec.can_id, rec.data)
             if pending is not None:
                 pusher.confirm(pending)
             ticks_run = k + 1

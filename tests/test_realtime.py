@@ -300,3 +300,34 @@ def test_a_re_arm_pulse_that_did_not_get_through_is_repeated_while_safe_persists
     pulses = [k for k, e in enumerate(enables) if e == 0]
     assert pulses == [5, 5 + REARM_RETRY_PERIODS]
     assert sender.rearms == 1 and sender.rearm_retries == 1
+
+
+def test_a_status_frame_failing_its_e2e_check_does_not_start_a_re_arm() -> None:
+    """A corrupt CONTROLLER_STATUS saying SAFE is not the firmware's word: no Enable = 0 pulse
+    (it would interrupt a running controller); the same frame intact starts one."""
+    from dbc import e2e
+    from dbc.codec import codec as dbc_codec
+    from host.nodes.sender import HostSender
+
+    status = dbc_codec(dbc.CONTROLLER_STATUS_ID)
+    fields = {"Crc": 0, "AliveCounter": 3, "NodeState": STATE_SAFE, "ActiveController": 0,
+              "FaultFlags": 1, "TrackingError": 0, "RejectedFrames": 0, "TimeoutCount": 0,
+              "OverrunCount": 0}  # fmt: skip
+    safe = bytearray(status.encode(fields))
+    e2e.protect(dbc.e2e_data_id(dbc.CONTROLLER_STATUS_ID), safe, 3)
+    corrupt = bytearray(safe)
+    corrupt[4] ^= 0x01
+    sc = load("paper-tracking", duration_s=1.0)
+    bus = can.Bus(interface="virtual", channel="status-e2e", receive_own_messages=False)
+    try:
+        sender = HostSender(bus, sc)
+        assert sender.take_status(dbc.CONTROLLER_STATUS_ID, bytes(corrupt)) is None
+        assert sender.take_status(dbc.CONTROLLER_STATUS_ID, bytes(safe[:-1])) is None
+        assert sender.take_status(dbc.SETPOINT_ID, bytes(safe)) is None
+        (sp, *_) = sender.send(0, 0.0)
+        assert codec.setpoint_unpack(bytes(sp.data)).enable == 1 and sender.rearms == 0
+        assert sender.take_status(dbc.CONTROLLER_STATUS_ID, bytes(safe)) == STATE_SAFE
+        (sp, *_) = sender.send(1, dbc.PERIOD_S)
+        assert codec.setpoint_unpack(bytes(sp.data)).enable == 0 and sender.rearms == 1
+    finally:
+        bus.shutdown()

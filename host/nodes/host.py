@@ -78,12 +78,13 @@ class HostProgram(NodeLoop):
         cid = msg.arbitration_id
         if cid == dbc.CONTROLLER_STATUS_ID and len(msg.data) == self._status.length:
             self.status.arrived()
-            state = self._status.decode_raw(msg.data)["NodeState"]
+            state = self.sender.take_status(cid, msg.data)
+            if state is None:  # a failed E2E check: not the firmware's word
+                return
             if state != self.firmware_state and state in NodeState._value2member_map_:
                 name = NodeState(state).name
                 self.states_seen[name] = self.states_seen.get(name, 0) + 1
             self.firmware_state = state
-            self.sender.note_state(state)
         elif cid == dbc.PLANT_FEEDBACK_ID:
             self.feedback.arrived()
 

@@ -15,7 +15,8 @@ protocol layer's generated packers.
 
 Re-arming: the firmware leaves SAFE only after it has seen Enable = 0
 (docs/firmware.md, "State machine").  The sender is told the firmware's
-state from each CONTROLLER_STATUS (:meth:`HostSender.note_state`); when it
+state from each CONTROLLER_STATUS whose E2E check passes
+(:meth:`HostSender.take_status`); when it
 reports SAFE the next SETPOINT carries Enable = 0, once per SAFE entry, then
 Enable = 1 again (counted in ``rearms``).  That one frame may itself be lost or
 refused (a burst after a machine stall): while the firmware still reports SAFE
@@ -27,6 +28,8 @@ from __future__ import annotations
 import can
 
 import dbc
+from dbc import e2e
+from dbc.codec import codec
 from dbc.enums import CONTROLLER_NAMES, NodeState
 from dbc.experiment import INFO_EVERY_TICKS, RealismOptions, encode_info, info_frames
 from host.nodes.cyclic import CyclicSender
@@ -84,6 +87,10 @@ class HostSender:
         self._info_values = info_frames(
             scenario_hash(scenario), scenario.name, realism_of(scenario)
         )
+        status = codec(dbc.CONTROLLER_STATUS_ID)
+        self._node_state = status.unpacker(("NodeState",))
+        self._status_length = status.length
+        self._status_data_id = dbc.e2e_data_id(dbc.CONTROLLER_STATUS_ID)
 
     @property
     def sent(self) -> int:
@@ -96,6 +103,23 @@ class HostSender:
     def note_state(self, state: int) -> None:
         """The firmware's NodeState from a CONTROLLER_STATUS frame."""
         self.firmware_state = state
+
+    def take_status(self, can_id: int, data: bytes | bytearray) -> int | None:
+        """Note the NodeState of a CONTROLLER_STATUS frame whose length and E2E CRC check.
+
+        Returns that state, or None for any other frame (a corrupt status is
+        not taken as the firmware's word: it could start a re-arm pulse that
+        interrupts a running controller).
+        """
+        if (
+            can_id != dbc.CONTROLLER_STATUS_ID
+            or len(data) != self._status_length
+            or not e2e.check(self._status_data_id, data)
+        ):
+            return None
+        (state,) = self._node_state(data)
+        self.note_state(state)
+        return int(state)
 
     def _enable(self) -> bool:
         if not self.rearm or self.firmware_state != NodeState.SAFE:
