@@ -246,36 +246,34 @@ def _merge_silence(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def _lost_events(s: Series) -> list[dict[str, Any]]:
+def _frame_events(
+    s: Series, kind: str, per_id: dict[int, list[tuple[float, str]]]
+) -> list[dict[str, Any]]:
+    """One ``kind`` event per (time, detail) of each frame id; ``{name}``: the message's name."""
     out = []
-    for frame_id, gaps in s.lost.items():
+    for frame_id, items in per_id.items():
         name = dbc.load().get_message_by_frame_id(frame_id).name
-        for t, count in gaps:
-            out.append(
-                event(
-                    t - s.t0,
-                    _NODE_OF.get(frame_id, "?"),
-                    "frames_lost",
-                    f"{count} {name} frame(s) missing (alive counter)",
-                )
-            )
+        node = _NODE_OF.get(frame_id, "?")
+        out += [event(t - s.t0, node, kind, text.format(name=name)) for t, text in items]
     return out
+
+
+def _lost_events(s: Series) -> list[dict[str, Any]]:
+    return _frame_events(
+        s,
+        "frames_lost",
+        {
+            i: [(t, f"{count} {{name}} frame(s) missing (alive counter)") for t, count in gaps]
+            for i, gaps in s.lost.items()
+        },
+    )
 
 
 def _corrupt_events(s: Series) -> list[dict[str, Any]]:
-    out = []
-    for frame_id, times in s.corrupt.items():
-        name = dbc.load().get_message_by_frame_id(frame_id).name
-        for t in times:
-            out.append(
-                event(
-                    t - s.t0,
-                    _NODE_OF.get(frame_id, "?"),
-                    "frames_corrupt",
-                    f"a {name} frame whose E2E CRC does not check (not used)",
-                )
-            )
-    return out
+    text = "a {name} frame whose E2E CRC does not check (not used)"
+    return _frame_events(
+        s, "frames_corrupt", {i: [(t, text) for t in times] for i, times in s.corrupt.items()}
+    )
 
 
 def from_trace(s: Series) -> list[dict[str, Any]]:
