@@ -36,7 +36,8 @@ the README):
 - ``valve_at_limit_s``: time the valve command sat at the DBC's limit (+-12 V,
   within 0.5 mV): how long the controller was saturated.
 - ``frames_lost``: per cyclic message, gaps in the E2E alive counter between
-  consecutive frames, with the timestamps resolving 16-frame wraps.
+  consecutive frames, with the timestamps resolving 16-frame wraps; a frame
+  whose E2E CRC fails is not decoded and counts as lost.
 
 The experiment's ticks: when the host's EXPERIMENT frames are in the trace
 (every run since they exist), tick ``k`` is the period of EXPERIMENT tick
@@ -70,7 +71,6 @@ __all__ = [
     "compute",
     "decode",
     "experiment_window",
-    "frames_lost",
     "lost_by_id",
     "tick_origin",
     "window",
@@ -347,11 +347,6 @@ def lost_by_id(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
             found.append((first, can_id, list(pairs)))
     # ids in the order their first gaps appear in the records (as frame by frame)
     return {can_id: gaps for _, can_id, gaps in sorted(found)}
-
-
-def frames_lost(records: list[Record]) -> int:
-    """Frames missing from the periodic messages, from E2E counters and timestamps."""
-    return _total(lost_by_id(records))
 
 
 def _total(lost: dict[int, list[tuple[float, int]]]) -> int:

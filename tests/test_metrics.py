@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 import dbc
 from dbc import e2e
-from host.metrics import PERIOD_S, compute, frames_lost, lost_by_id
+from host.metrics import PERIOD_S, compute, lost_by_id
 from host.trace import Record
 
 
@@ -131,10 +131,10 @@ def test_max_error_after_settling_and_2mm_band() -> None:
 
 def test_frames_lost_counts_counter_gaps_and_wraps() -> None:
     ref, pos = _step_response(10, 90, 0.1, 0.05)
-    assert frames_lost(_frames(ref, pos)) == 0
-    assert frames_lost(_frames(ref, pos, drop={20, 21, 22})) == 3
+    assert compute(_frames(ref, pos))["frames_lost"] == 0
+    assert compute(_frames(ref, pos, drop={20, 21, 22}))["frames_lost"] == 3
     # 16 consecutive drops leave the counter in step: only the timestamps show them
-    assert frames_lost(_frames(ref, pos, drop=set(range(30, 46)))) == 16
+    assert compute(_frames(ref, pos, drop=set(range(30, 46))))["frames_lost"] == 16
     assert compute(_frames(ref, pos, drop={5}))["ticks_missing"]["position"] == 1
 
 
