@@ -65,7 +65,6 @@ class HostProgram(NodeLoop):
         self.status = WindowCounter()
         self.feedback = WindowCounter()
         self._status = codec(dbc.CONTROLLER_STATUS_ID)
-        self.firmware_state: int | None = None
         self.states_seen: dict[str, int] = {}
         self._changes = list(scenario.gain_changes)
         self._pushers: list[threading.Thread] = []
@@ -78,13 +77,13 @@ class HostProgram(NodeLoop):
         cid = msg.arbitration_id
         if cid == dbc.CONTROLLER_STATUS_ID and len(msg.data) == self._status.length:
             self.status.arrived()
+            previous = self.sender.firmware_state
             state = self.sender.take_status(cid, msg.data)
             if state is None:  # a failed E2E check: not the firmware's word
                 return
-            if state != self.firmware_state and state in NodeState._value2member_map_:
+            if state != previous and state in NodeState._value2member_map_:
                 name = NodeState(state).name
                 self.states_seen[name] = self.states_seen.get(name, 0) + 1
-            self.firmware_state = state
         elif cid == dbc.PLANT_FEEDBACK_ID:
             self.feedback.arrived()
 
@@ -154,8 +153,8 @@ class HostProgram(NodeLoop):
             "late_status": self.status.late,
             "missing_feedback": self.feedback.missing,
             "firmware_state": (
-                NodeState(self.firmware_state).name
-                if self.firmware_state in NodeState._value2member_map_
+                NodeState(self.sender.firmware_state).name
+                if self.sender.firmware_state in NodeState._value2member_map_
                 else None
             ),
             "firmware_state_entries": self.states_seen,
