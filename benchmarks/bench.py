@@ -224,35 +224,27 @@ def first_runs(tmp: Path) -> dict[str, float]:
         )  # fmt: skip
         return time.perf_counter() - t0
 
-    def ready_file(cache: Path) -> Path:
-        saved = os.environ.get("NUMBA_CACHE_DIR")
-        os.environ["NUMBA_CACHE_DIR"] = str(cache)
-        try:
-            return compiled.cache_dir() / f"ready-{DEFAULT_METHOD}"
-        finally:
-            if saved is None:
-                del os.environ["NUMBA_CACHE_DIR"]
-            else:
-                os.environ["NUMBA_CACHE_DIR"] = saved
-
     cache = tmp / "numba-cache"
     walls: list[float] = []
     loads: list[float] = []
     walls.append(pneubench(cache, "first"))
     loads.append(load_average())
-    ready = ready_file(cache)
-    t0 = time.perf_counter()
-    subprocess.run(
-        [sys.executable, "-c", "from sim_bridge.compiled import compile_in_background as c; "
-         f"c({DEFAULT_METHOD!r})"],
-        env={**os.environ, "NUMBA_CACHE_DIR": str(cache)}, check=True,
-        cwd=Path(__file__).resolve().parent.parent,
-    )  # fmt: skip
-    while not ready.is_file():  # the compile, in a process of its own
-        if time.perf_counter() - t0 > 600:
-            raise SystemExit(f"the background compile did not finish in 10 minutes: {ready}")
-        time.sleep(0.1)
-    walls.append(time.perf_counter() - t0)
+    saved = os.environ.get("NUMBA_CACHE_DIR")
+    os.environ["NUMBA_CACHE_DIR"] = str(cache)  # the cache's paths here and the child's
+    try:
+        t0 = time.perf_counter()
+        pid = compiled.compile_in_background(DEFAULT_METHOD)
+        if pid is None:
+            raise SystemExit(f"another process is compiling in {cache}")
+        _, status = os.waitpid(pid, 0)  # the compile, in a process of its own
+        walls.append(time.perf_counter() - t0)
+        if os.waitstatus_to_exitcode(status) != 0 or not compiled.ready(DEFAULT_METHOD):
+            raise SystemExit(f"the compile failed: {compiled.log_file(DEFAULT_METHOD)}")
+    finally:
+        if saved is None:
+            del os.environ["NUMBA_CACHE_DIR"]
+        else:
+            os.environ["NUMBA_CACHE_DIR"] = saved
     loads.append(load_average())
     walls.append(pneubench(cache, "second", "--plant", "compiled"))
     loads.append(load_average())
