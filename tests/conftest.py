@@ -17,9 +17,9 @@ TRANSPORTS = ("virtual", "inprocess")
 def compiled_plant_cached() -> None:
     """The compiled plant compiled (or loaded) once, before any test, and its cache marked ready.
 
-    ``pneubench run`` picks the compiled plant only once its cache is ready
-    (sim_bridge.compiled.choose); without this, the suite's first runs would
-    take the pure plant and start a compile in the background.
+    The compile (seconds) happens here, not inside whichever test first builds
+    a compiled plant, and tests/test_plant_compiled.py copies a cache that is
+    ready (sim_bridge.compiled.ready).
     """
     from sim_bridge.plant import Plant
 
