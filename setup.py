@@ -2,7 +2,7 @@
 
 Everything else is in pyproject.toml.  The extension is optional: where no C compiler
 works, the install still succeeds without it, and firmware_c/BUILD_FAILED.txt says why
-(host.firmware_c reports the C twin unavailable with that line).
+(firmware_c.binding reports the C twin unavailable with that line).
 """
 
 from __future__ import annotations

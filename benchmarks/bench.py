@@ -3,7 +3,7 @@
 On ``paper-tracking`` (2000 ticks, lock-step, BLF trace, plots off), in one
 run, ``--repeat`` rounds interleaved, medians:
 
-- **fast run**: ``host.bench.run`` on the fast path (compiled plant,
+- **fast run**: ``host.bench.lockstep.run`` on the fast path (compiled plant,
   zero-copy ``inprocess`` bus, the recorder's BLF writer), as ``pneubench
   run`` runs a long scenario, and **fast run, pure plant**, as it runs this
   one (``sim_bridge.compiled.WORTH_TICKS``);
@@ -15,7 +15,7 @@ run, ``--repeat`` rounds interleaved, medians:
 - **firmware alone**: ``FirmwareNode.tick`` on an in-memory driver, fed the
   run's own SETPOINT and PLANT_FEEDBACK frames;
 - **fast run, C firmware** and **C firmware alone**: the same two with the C
-  firmware (``--firmware c``, host.firmware_c.CFirmwareNode), side by side with
+  firmware (``--firmware c``, firmware_c.binding.CFirmwareNode), side by side with
   the Python firmware's (issue 17), when the C is built here;
 - **bus floor**: what the frames of a tick cost on the ``inprocess`` bus
   and nothing else (:func:`bus_floor`): the least any design that keeps
@@ -64,12 +64,12 @@ import can  # noqa: E402
 import dbc  # noqa: E402
 from firmware_model.hal import CanFrame, MemoryDriver  # noqa: E402
 from firmware_model.node import FirmwareNode  # noqa: E402
-from host import metrics  # noqa: E402
-from host.bench import BenchOptions, reference_path, run  # noqa: E402
-from host.firmware_hal import PythonCanDriver  # noqa: E402
+from host.analysis import metrics  # noqa: E402
+from host.analysis.trace import Record, read  # noqa: E402
+from host.bench.lockstep import BenchOptions, reference_path, run  # noqa: E402
 from host.jsonfile import write_json  # noqa: E402
+from host.nodes.hal import PythonCanDriver  # noqa: E402
 from host.scenario import Scenario, initial_params, load  # noqa: E402
-from host.trace import Record, read  # noqa: E402
 from sim_bridge.params import PlantParams  # noqa: E402
 from sim_bridge.plant import Plant  # noqa: E402
 
@@ -140,7 +140,7 @@ def bus_floor(frames_per_tick: float, members: int, n: int = 20000) -> float:
     trace.  The floor that any node written against python-can's bus API
     pays, however fast the rest is made.
     """
-    from host.bench import private_bus
+    from host.bench.lockstep import private_bus
 
     config = private_bus()
     buses = [can.Bus(**config) for _ in range(members)]
@@ -218,7 +218,7 @@ def first_runs(tmp: Path) -> dict[str, float]:
     def pneubench(cache: Path, name: str, *extra: str) -> float:
         t0 = time.perf_counter()
         subprocess.run(
-            [sys.executable, "-m", "host.cli", "run", "--out", str(tmp / name), "--quiet", *extra],
+            [sys.executable, "-m", "host", "run", "--out", str(tmp / name), "--quiet", *extra],
             env={**os.environ, "NUMBA_CACHE_DIR": str(cache)}, check=True,
             cwd=Path(__file__).resolve().parent.parent,
         )  # fmt: skip
@@ -264,7 +264,7 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
 
-    from host import firmware_c
+    from firmware_c import binding as firmware_c
 
     with_c = firmware_c.available()
     sc = load(SCENARIO)

@@ -39,14 +39,14 @@ from pathlib import Path
 from typing import Any
 
 import dbc
-from host.faults.crc import missed_in_frames, undetected_patterns
-from host.faults.run import one_run, run_faults, stale_ticks
-from host.faults.spec import parse
-from host.faults.xcp import pushes_under_loss
+from host.analysis.metrics import decode
+from host.analysis.trace import read
+from host.interfaces.faultspec import parse
 from host.jsonfile import write_json
-from host.metrics import decode
 from host.scenario import load
-from host.trace import read
+from host.studies.faults.crc import missed_in_frames, undetected_patterns
+from host.studies.faults.run import one_run, run_faults, stale_ticks
+from host.studies.faults.xcp import pushes_under_loss
 
 CYCLIC = dbc.PROTECTED_FRAME_IDS
 

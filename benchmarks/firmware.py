@@ -1,14 +1,14 @@
 """Cost of the fixed-point firmware beside its float reference, measured in the same run.
 
 Prints, per law, the median cost of one step of the fixed-point law (firmware_model)
-and of the float reference (host.float_laws) on the same error sequence, and their
+and of the float reference (tests/helpers/float_laws.py) on the same error sequence, and their
 ratio (goal <= 2).  Then the whole node tick (drain two frames, validate and decode
 them, state machine, control step, encode and send two frames) beside a float
 "node" doing the same work with the float law and cantools-free float decode, and
 beside the C firmware's node tick (firmware_c, issue 17's goal: at least 10x faster
 than the Python node's), measured two ways in the same run: the C tick alone (a loop
 in C, ``fw_host_run``: the frames' counters and CRCs renewed each tick, no Python in
-the loop), and through the bench's binding (host.firmware_c.CFirmwareNode on the
+the loop), and through the bench's binding (firmware_c.binding.CFirmwareNode on the
 same in-memory driver and frames as the Python node: the frames cross into C and
 back each tick).  The load average is printed with the figures.
 Writes the figures as JSON with --json PATH.
@@ -34,14 +34,14 @@ from firmware_model.controllers import Ilc58, It2Fuzzy, LearningIlc, Pid, TsObse
 from firmware_model.hal import CanFrame, MemoryDriver  # noqa: E402
 from firmware_model.node import FirmwareNode  # noqa: E402
 from firmware_model.params import Params  # noqa: E402
-from host.float_laws import (  # noqa: E402
+from host.jsonfile import write_json  # noqa: E402
+from tests.helpers.float_laws import (  # noqa: E402
     FloatIlc58,
     FloatIt2Fuzzy,
     FloatLearningIlc,
     FloatPid,
     FloatTsObserver,
 )
-from host.jsonfile import write_json  # noqa: E402
 
 C_SPEED_GOAL = 10.0
 """Issue 17: the C node tick at least this many times faster than the Python node tick."""
@@ -154,14 +154,14 @@ def _frames(steps: int) -> list[tuple[CanFrame, CanFrame]]:
 
 
 def _c_makers() -> list[tuple[str, object]]:
-    from host import firmware_c
+    from firmware_c import binding as firmware_c
 
     return [("c_binding_ns", firmware_c.CFirmwareNode)] if firmware_c.available() else []
 
 
 def bench_c_tick_alone(steps: int, repeat: int) -> float | None:
     """Median ns of one C node tick in a C loop (fw_host_run), or None without the C build."""
-    from host import firmware_c
+    from firmware_c import binding as firmware_c
 
     if not firmware_c.available():
         return None
@@ -246,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{tick['python_over_c_binding']:.1f}x)"
         )
     else:
-        from host import firmware_c
+        from firmware_c import binding as firmware_c
 
         print(f"\nC firmware: not measured ({firmware_c.unavailable_reason()})")
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")

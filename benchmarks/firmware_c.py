@@ -39,7 +39,7 @@ from host.jsonfile import write_json  # noqa: E402
 
 
 def bit_exact(steps: int, chunk: int, seed: int) -> dict[str, object]:
-    from c_twin import NodeTwin, RandomBench, random_valid_params
+    from helpers.c_twin import NodeTwin, RandomBench, random_valid_params
 
     from firmware_model.node import REJECT_REASONS, STATE_NAMES
 
@@ -103,9 +103,9 @@ def bit_exact(steps: int, chunk: int, seed: int) -> dict[str, object]:
 def sanitized_scenarios() -> list[dict[str, object]]:
     from make_golden import CASES, case_name
 
-    from host.bench import BenchOptions, run
-    from host.firmware_c_build import build_replay
-    from host.firmware_replay import replay
+    from firmware_c.toolchain import build_replay
+    from host.bench.lockstep import BenchOptions, run
+    from host.bench.replay import replay
     from host.scenario import load
 
     out = []
@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.steps < 0 or a.chunk < 1:
         print("error: --steps must be >= 0 and --chunk >= 1", file=sys.stderr)
         return 2
-    from host import firmware_c
+    from firmware_c import binding as firmware_c
 
     if not firmware_c.available():
         print(f"error: {firmware_c.unavailable_reason()}", file=sys.stderr)

@@ -1,6 +1,6 @@
 """Long fuzzing runs: 10^5 cases per target, the rate, and what broke.
 
-Every target of :mod:`host.faults.fuzz` (both nodes, every frame codec, the
+Every target of :mod:`host.studies.faults.fuzz` (both nodes, every frame codec, the
 XCP slave, the scenario and gains-file loaders, the trace reader and the
 report's metrics) gets ``--cases`` Hypothesis cases (generation only, no
 shrinking, no database, so the count is the count of inputs tried).  The
@@ -35,9 +35,9 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 import dbc
 from firmware_model.params import Params
-from host.faults import fuzz
 from host.gains.files import to_json
 from host.jsonfile import write_json
+from host.studies.faults import fuzz
 
 
 def seeds() -> dict[str, list[Any]]:

@@ -1,6 +1,6 @@
 """The learning ILC's goals over long runs, and what its trial-end update costs.
 
-Runs ``pneubench learn``'s work (:func:`host.learn.run_learning`: the lock-step
+Runs ``pneubench learn``'s work (:func:`host.studies.learn.run_learning`: the lock-step
 bench, BLF trace and all) for each case below, ``--trials`` trials each
 (default 200), and prints the goals of issue 16 beside the measured figures:
 
@@ -40,8 +40,8 @@ from rich.table import Table  # noqa: E402
 from firmware_model.controllers import LILC_N_MAX, LearningIlc  # noqa: E402
 from firmware_model.params import Params  # noqa: E402
 from host.jsonfile import write_json  # noqa: E402
-from host.learn import LearnOptions, run_learning  # noqa: E402
 from host.scenario import load  # noqa: E402
+from host.studies.learn import LearnOptions, run_learning  # noqa: E402
 
 CASES: dict[str, list[tuple[str, float | None]]] = {
     "design": [("repetitive-cycle", None), ("fast-cycle", None)],

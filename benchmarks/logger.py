@@ -44,10 +44,10 @@ from typing import IO, Any
 
 import can
 
-from host.cli import self_command
+from host.bench.processes import self_command
 from host.jsonfile import read_json, write_json
 from host.nodes.log import DRAIN_MAX_S, DRAIN_QUIET_S
-from host.realtime import Percentiles
+from host.nodes.realtime import Percentiles
 
 FLOOD_ID_BASE = 0x200
 FLOOD_IDS = 0x100

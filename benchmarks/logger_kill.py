@@ -3,7 +3,7 @@
 One ``pneubench bus-server`` (127.0.0.1); per round, one logger per format
 records a sender's numbered frames at ``--rate`` frames/s (the bench's own
 traffic is about 400); each logger gets SIGKILL at its own random time
-(seeded), and the traces are read back (:mod:`host.faults.kill`).  Rounds
+(seeded), and the traces are read back (:mod:`host.studies.faults.kill`).  Rounds
 alternate the baseline, the logger without its periodic flush
 (``--flush-interval 0``: python-can's buffers alone, as on main before), and
 the default (``FLUSH_S``), so both see the same machine.  Last rounds send
@@ -33,10 +33,10 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from host.cli import self_command
-from host.faults.kill import Kill, logger_kills
+from host.bench.processes import self_command
 from host.jsonfile import write_json
 from host.nodes.log import FLUSH_S
+from host.studies.faults.kill import Kill, logger_kills
 
 FORMATS = (".blf", ".asc", ".log", ".csv", ".trc")
 SETTINGS = {"baseline (no flush)": 0.0, f"default (flush {FLUSH_S * 1e3:g} ms)": None}

@@ -45,12 +45,12 @@ from pathlib import Path
 from typing import Any
 
 import dbc
-from host.cli import self_command
+from host.analysis.trace import Record, read
+from host.bench.processes import self_command
 from host.jsonfile import write_json
 from host.nodes.firmware import TIMER_PHASE_S
 from host.nodes.host import SETPOINT_PHASE_S
-from host.realtime import OVERRUN_TOLERANCE_S, PERIOD_S, Percentiles
-from host.trace import Record, read
+from host.nodes.realtime import OVERRUN_TOLERANCE_S, PERIOD_S, Percentiles
 
 P99_RATIO_GOAL = 1.5
 REPLY_P99_GOAL_MS = 2.0

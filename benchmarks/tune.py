@@ -33,10 +33,10 @@ sys.path.insert(0, str(ROOT))
 
 from host.jsonfile import write_json  # noqa: E402
 from host.scenario import load  # noqa: E402
-from host.sweep import Axis, points  # noqa: E402
-from host.sweep_report import sweep_and_report  # noqa: E402
-from host.tune import TuneSettings, Weights, parse_space  # noqa: E402
-from host.tune_report import tune_and_report  # noqa: E402
+from host.studies.sweep import Axis, points  # noqa: E402
+from host.studies.sweep_report import sweep_and_report  # noqa: E402
+from host.studies.tune import TuneSettings, Weights, parse_space  # noqa: E402
+from host.studies.tune_report import tune_and_report  # noqa: E402
 
 PAPER = {"rise_time_s": 0.2, "overshoot_pct": 13.5, "settling_time_s": 0.52, "ise_m2s": 0.0044}
 PAPER_PID = {"rise_time_s": 0.26, "overshoot_pct": 0.0, "settling_time_s": 0.46, "ise_m2s": 0.0049}

@@ -2,7 +2,7 @@
 
 ``setup.py`` names it in ``cffi_modules``; ``pip install .`` compiles it with the
 machine's C compiler.  The declarations below are what the binding
-(:mod:`host.firmware_c`) touches; ``...`` leaves the rest of each struct to the
+(:mod:`firmware_c.binding`) touches; ``...`` leaves the rest of each struct to the
 compiler, so its layout always comes from the headers.
 """
 

@@ -4,7 +4,7 @@ Pure Python that mirrors microcontroller C: integers only, standard library
 only, no I/O, no clock, no python-can, no DBC.  The node talks to the bus
 through its own small CAN driver interface (the HAL); the python-can
 implementation of that driver lives outside this package
-(``host.firmware_hal``).  What the MCU cannot read from the DBC (frame ids,
+(``host.nodes.hal``).  What the MCU cannot read from the DBC (frame ids,
 layouts, value codes, the E2E CRC) it keeps as constants, tested equal to the
 protocol layer (:mod:`dbc`).
 

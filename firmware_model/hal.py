@@ -2,7 +2,7 @@
 
 The node only ever calls :meth:`CanDriver.send` and :meth:`CanDriver.receive`.
 The bench's implementation on python-can lives outside this package
-(``host.firmware_hal.PythonCanDriver``); tests use an in-memory driver.
+(``host.nodes.hal.PythonCanDriver``); tests use an in-memory driver.
 Pure: standard library only.
 """
 

@@ -14,7 +14,7 @@ Layout (little-endian)::
 out-of-date image (another table layout) or one whose set fails
 :func:`firmware_model.calibration.validate` gives the default set plus
 :data:`firmware_model.calibration.FAULT_NVM`, with a one-line reason.
-The file I/O (atomic write) lives in :mod:`host.xcp_adapter`.
+The file I/O (atomic write) lives in :mod:`host.nodes.xcp_adapter`.
 
 Pure: standard library only, integers only, no I/O.
 """

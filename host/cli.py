@@ -15,20 +15,7 @@ from collections.abc import Sequence
 import can
 
 from host.commands import COMMANDS
-
-
-class CliError(Exception):
-    """A user-facing error: printed as one line, exit status 2."""
-
-
-def self_command(*args: str) -> list[str]:
-    """``pneubench ARGS`` as a child process of this interpreter.
-
-    ``-P``: the child's working directory is not put first on its import path,
-    so a child started inside a source checkout imports the installed package
-    (whose ``firmware_c`` holds the compiled C), not the checkout's sources.
-    """
-    return [sys.executable, "-P", "-m", "host.cli", *args]
+from host.errors import UsageError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,16 +39,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (CliError, ValueError, OSError, LookupError, can.CanError) as exc:
+    except (UsageError, ValueError, OSError, LookupError, can.CanError) as exc:
         if args.debug:
             raise
         print(f"error: {exc}", file=sys.stderr)
         return 2
-
-
-if __name__ == "__main__":  # pragma: no cover
-    # ``python -m host.cli``: run the imported module's main, so that the commands'
-    # ``host.cli.CliError`` is the class caught there (not a ``__main__`` copy)
-    from host.cli import main as _main
-
-    sys.exit(_main())

@@ -70,8 +70,12 @@ from typing import Any
 
 from dbc import PERIOD_S
 from dbc.enums import CONTROLLER_NAMES as CONTROLLERS
+from firmware_model.calibration import validate
 from firmware_model.params import Params
-from host.faults.spec import FaultSpec
+from host.gains.units import format_physical, resolve, to_raw
+from host.interfaces.faultspec import FaultSpec, FaultSpecError, from_mapping
+from host.jsonfile import FileTooLarge, read_bounded, write_json
+from sim_bridge.params import PlantParamError, PlantParams
 
 __all__ = [
     "CONTROLLERS",
@@ -202,7 +206,6 @@ def loads(text: bytes, *, source: str = "<scenario>", duration_s: float | None =
 
 def _read_capped(path: Path, limit: int) -> bytes:
     """The file's bytes; ScenarioError if it is missing, not a regular file or too large."""
-    from host.jsonfile import FileTooLarge, read_bounded
 
     try:
         return read_bounded(path, limit)
@@ -429,7 +432,6 @@ def parse(
 
 def _faults(tables: Any, src: str) -> tuple[FaultSpec, ...]:
     """``[[fault]]`` tables: ``name`` and the fault's parameters (host/faults/spec.py)."""
-    from host.faults.spec import FaultSpecError, from_mapping
 
     if not isinstance(tables, list):
         raise ScenarioError(f"{src}: fault: expected a list of tables ([[fault]])")
@@ -448,7 +450,6 @@ def _faults(tables: Any, src: str) -> tuple[FaultSpec, ...]:
 
 def _check_commit(gains: dict[str, int], where: str) -> None:
     """A starting set must pass the firmware's own commit validation (eqs. 52, 57)."""
-    from firmware_model.calibration import validate
 
     rejection = validate(Params(**gains))
     if rejection is not None:
@@ -456,7 +457,6 @@ def _check_commit(gains: dict[str, int], where: str) -> None:
 
 
 def _check_plant(plant: dict[str, Any], src: str) -> None:
-    from sim_bridge.params import PlantParamError, PlantParams
 
     try:
         PlantParams.from_mapping(plant)
@@ -466,7 +466,6 @@ def _check_plant(plant: dict[str, Any], src: str) -> None:
 
 def _gains(gains: Any, where: str) -> dict[str, int]:
     """Parameter name (table or short name) = physical value -> raw values by table name."""
-    from host.gains.units import format_physical, resolve, to_raw
 
     if not isinstance(gains, dict):
         raise ScenarioError(f"{where}: expected a table of parameter = value")
@@ -522,7 +521,6 @@ def freeze(scenario: Scenario, path: Path) -> Path:
     ``run --processes`` hands this file to each node, so that they all run
     exactly the scenario the run was given; :func:`load` reads it back.
     """
-    from host.jsonfile import write_json
 
     data = {
         "frozen_scenario": 1,

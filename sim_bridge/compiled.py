@@ -53,8 +53,15 @@ from pathlib import Path
 from typing import Any
 
 from sim_bridge import chambers, integrator, valve
-from sim_bridge.chambers import ModelConstants, constants_tuple, derivatives, held_input
+from sim_bridge.chambers import (
+    ModelConstants,
+    constants_tuple,
+    derivatives,
+    held_input,
+    model_constants,
+)
 from sim_bridge.integrator import PAIRS, Advance, advance
+from sim_bridge.params import PlantParams
 
 PHYSICS: dict[types.ModuleType, tuple[str, ...]] = {
     valve: ("orifice_area", "series_area", "effective_areas", "mass_flow"),
@@ -253,8 +260,6 @@ def warm(method: str) -> int:
     try:
         os.ftruncate(fd, 0)
         os.pwrite(fd, str(os.getpid()).encode(), 0)
-        from sim_bridge.chambers import model_constants
-        from sim_bridge.params import PlantParams
 
         try:
             CompiledIntegrator(model_constants(PlantParams()), method, (1e-8,) * 7)

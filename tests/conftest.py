@@ -10,7 +10,7 @@ import pytest
 
 TRANSPORTS = ("virtual", "inprocess")
 """python-can's ``virtual`` interface and the project's zero-copy ``inprocess`` one
-(host.inprocess_bus): a bus-facing test that takes the ``interface`` fixture runs on both."""
+(host.interfaces.inprocess): a bus-facing test that takes the ``interface`` fixture runs on both."""
 
 
 @pytest.fixture(scope="session", autouse=True)

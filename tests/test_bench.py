@@ -8,11 +8,11 @@ from pathlib import Path
 import pytest
 
 import dbc
-from host.bench import BenchOptions, run
+from host.analysis.trace import read
+from host.bench.clock import WallClock
+from host.bench.lockstep import BenchOptions, run
 from host.cli import main
-from host.clock import WallClock
 from host.scenario import load
-from host.trace import read
 
 
 @pytest.fixture(scope="module")
@@ -142,7 +142,7 @@ def test_realtime_clock_paces_on_injected_clock(tmp_path: Path, monkeypatch) -> 
         return now[0]
 
     monkeypatch.setattr(
-        "host.bench.WallClock", lambda: WallClock(perf_counter=perf, sleep=fake_sleep)
+        "host.bench.lockstep.WallClock", lambda: WallClock(perf_counter=perf, sleep=fake_sleep)
     )
     sc = load("paper-tracking", duration_s=0.5)
     res = run(BenchOptions(scenario=sc, out_dir=tmp_path, clock="realtime", plots=False))
@@ -317,13 +317,13 @@ def test_an_evaluation_writes_no_trace_and_gives_the_traced_runs_figures(
     tracking_run, monkeypatch
 ) -> None:
     """Tuning and sweeps run the bench without a trace, and score it as the traced run."""
-    import host.bench
-    from host.evaluation import KEYS, Candidate, evaluate
+    import host.bench.lockstep
+    from host.studies.evaluation import KEYS, Candidate, evaluate
 
     def no_trace(path: Path) -> None:
         raise AssertionError(f"an evaluation opened a trace: {path}")
 
-    monkeypatch.setattr(host.bench, "open_record_writer", no_trace)
+    monkeypatch.setattr(host.bench.lockstep, "open_record_writer", no_trace)
     out = evaluate(Candidate(load("paper-tracking")))
     m = tracking_run.metrics
     assert {k: out[k] for k in KEYS} == {k: m.get(k) for k in KEYS}

@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 
 from firmware_model.params import Params
+from host.analysis.summary import PAPER_TABLE2, PAPER_TABLE3_ISE
 from host.cli import main
 from host.gains.files import save
 from host.gains.units import resolve, to_raw
-from host.summary import PAPER_TABLE2, PAPER_TABLE3_ISE
 
 
 @pytest.fixture(scope="module")

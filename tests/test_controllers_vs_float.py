@@ -1,4 +1,4 @@
-"""Fixed-point laws against their float reference (host.float_laws) on the same errors.
+"""Fixed-point laws against their float reference (helpers.float_laws) on the same errors.
 
 Stated bounds, in microvolts of controller output (the valve command LSB is 1 mV):
 
@@ -22,12 +22,12 @@ the integrator in one model and not in the other.
 
 from __future__ import annotations
 
+from helpers.float_laws import FloatIlc58, FloatLearningIlc, FloatPid
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_model.controllers import E_ABS_MAX_UM, Ilc58, LearningIlc, Pid
 from firmware_model.params import PARAM_BY_NAME, Params
-from host.float_laws import FloatIlc58, FloatLearningIlc, FloatPid
 
 ILC_BOUND_UV = 2.0
 PID_BOUND_UV = 25.0

@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 
 from firmware_model.calibration import Rule, validate
 from firmware_model.params import PARAM_BY_NAME, Q16_ONE, Params
-from host import design
 from host.cli import main
+from host.design import ilc as design
 
 
 def test_paper_gains_give_rho_0994_and_sigma_05_with_eq53(tmp_path: Path) -> None:

@@ -17,13 +17,13 @@ import pytest
 import dbc
 from dbc.codec import codec
 from dbc.enums import FaultFlag, NodeState
-from host.faults.crc import missed_in_frames, undetected_patterns
-from host.faults.run import one_run, run_faults, stale_ticks
-from host.faults.spec import parse
-from host.faults.xcp import pushes_under_loss
-from host.metrics import Series, decode
+from host.analysis.metrics import Series, decode
+from host.analysis.trace import read
+from host.interfaces.faultspec import parse
 from host.scenario import load
-from host.trace import read
+from host.studies.faults.crc import missed_in_frames, undetected_patterns
+from host.studies.faults.run import one_run, run_faults, stale_ticks
+from host.studies.faults.xcp import pushes_under_loss
 
 RUN, SAFE, READY = int(NodeState.RUN), int(NodeState.SAFE), int(NodeState.READY)
 T = dbc.PERIOD_S

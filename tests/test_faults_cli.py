@@ -9,8 +9,8 @@ import can
 import pytest
 
 from host.cli import main
-from host.faults.bus import FaultyBus
-from host.faults.spec import FaultSpecError, parse
+from host.interfaces.faultspec import FaultSpecError, parse
+from host.interfaces.faulty import FaultyBus
 
 
 @pytest.mark.parametrize(
@@ -42,7 +42,7 @@ def test_at_n_windows_leave_room_to_recover() -> None:
 
 def test_the_faulty_interface_comes_from_python_cans_configuration(monkeypatch) -> None:
     """`-i faulty` is a python-can interface: CAN_CONFIG (or ~/.canrc) can name it."""
-    from host.busopts import open_bus
+    from host.interfaces.busopts import open_bus
 
     monkeypatch.setenv(
         "CAN_CONFIG",
@@ -106,7 +106,7 @@ def test_faults_command_errors_are_one_line(tmp_path, capsys, args) -> None:
 def test_a_faulted_runs_metrics_follow_the_schema(tmp_path) -> None:
     import jsonschema
 
-    from host.results import SCHEMA_PATH
+    from host.analysis.results import SCHEMA_PATH
 
     out = tmp_path / "f"
     assert (
@@ -134,7 +134,7 @@ def test_a_faulted_runs_metrics_follow_the_schema(tmp_path) -> None:
 def test_pneubench_faults_on_the_c_firmware_gives_the_python_firmwares_runs(tmp_path) -> None:
     """`--firmware c`: the same seeded faults hit the C firmware, and every frame of both runs
     (clean and faulted) is the one the Python firmware's runs had, so are the findings."""
-    from c_twin import need_c
+    from helpers.c_twin import need_c
 
     need_c()
     faults = ["drop:p=0.2,burst=2", "bitflip:p=0.05", "replay:p=0.1", "delay:p=0.1"]

@@ -1,7 +1,7 @@
 """The C firmware is bit-exact with the Python model: primitives, laws, tables, NVM, codec, node.
 
 Every test runs the same inputs through firmware_model and through the compiled
-C (host.firmware_c) and compares every output and every piece of state the two
+C (firmware_c.binding) and compares every output and every piece of state the two
 expose.  Random inputs come from Hypothesis (modest example counts; the 10^6-step
 run is benchmarks/firmware_c.py).  Without a C compiler these tests skip with the
 reason; with one and no C built, they fail (tests/c_twin.py, need_c).
@@ -13,7 +13,7 @@ import random
 import zlib
 
 import pytest
-from c_twin import (
+from helpers.c_twin import (
     NodeTwin,
     RandomBench,
     need_c,

@@ -14,15 +14,15 @@ import sys
 from pathlib import Path
 
 import pytest
-from c_twin import need_c
-from procutil import ROOT, cli
+from helpers.c_twin import need_c
+from helpers.procutil import ROOT, cli
 
 import firmware_c
 from firmware_c import codegen
 
 
 def _need_cc() -> str:
-    from host.firmware_c_build import BuildError, cc
+    from firmware_c.toolchain import BuildError, cc
 
     try:
         return cc()
@@ -92,7 +92,7 @@ def test_the_tracking_error_rounds_half_away_from_zero_in_both() -> None:
 # ------------------------------------------------------------------ clean C, sanitizers
 def test_every_c_source_compiles_with_strict_warnings_as_errors() -> None:
     _need_cc()
-    from host.firmware_c_build import check_warnings
+    from firmware_c.toolchain import check_warnings
 
     assert len(check_warnings()) >= len(firmware_c.FIRMWARE_SOURCES) + 3
 
@@ -143,7 +143,7 @@ def test_replay_refuses_another_scenarios_trace(gain_change_trace: Path) -> None
 
 def test_replay_finds_a_frame_the_c_would_not_send(gain_change_trace: Path, tmp_path: Path) -> None:
     """A trace edited at one firmware frame is reported as differing at that tick."""
-    from host.trace import Record, open_record_writer, read
+    from host.analysis.trace import Record, open_record_writer, read
 
     records = read(gain_change_trace)
     i = [k for k, rec in enumerate(records) if rec.can_id == 0x110][300]
@@ -154,8 +154,8 @@ def test_replay_finds_a_frame_the_c_would_not_send(gain_change_trace: Path, tmp_
     for rec in records:
         writer.write(rec, True)
     writer.stop()
-    from host.firmware_c_build import build_replay
-    from host.firmware_replay import replay
+    from firmware_c.toolchain import build_replay
+    from host.bench.replay import replay
     from host.scenario import load
 
     res = replay(edited, load(str(GAIN_CHANGE)), build_replay(tmp_path), sanitized=False)
@@ -164,7 +164,7 @@ def test_replay_finds_a_frame_the_c_would_not_send(gain_change_trace: Path, tmp_
 
 def test_footprint_reports_code_and_static_ram_against_a_cortex_m4() -> None:
     _need_cc()
-    from host.firmware_c_build import footprint
+    from firmware_c.toolchain import footprint
 
     fp = footprint()
     assert fp.flash < 256 * 1024 and fp.static_ram < 64 * 1024
@@ -202,7 +202,7 @@ def test_without_the_c_build_status_says_why() -> None:
 
 def test_a_failing_compiler_gives_an_install_without_the_c_and_a_note(tmp_path: Path) -> None:
     """setup.py's build_ext with a compiler that cannot run: the build succeeds without the
-    extension and firmware_c/BUILD_FAILED.txt says why (what host.firmware_c then reports)."""
+    extension and firmware_c/BUILD_FAILED.txt says why (what firmware_c.binding then reports)."""
     env = {**os.environ, "CC": str(tmp_path / "no-such-cc")}
     r = subprocess.run(
         [sys.executable, "setup.py", "-q", "build_ext", "--build-lib", str(tmp_path / "lib"),

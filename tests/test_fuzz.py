@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import HealthCheck, given, settings
 
-from host.faults import fuzz
+from host.studies.faults import fuzz
 
 STRATEGIES = fuzz.strategies()
 

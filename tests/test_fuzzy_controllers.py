@@ -1,6 +1,6 @@
 """The two comparison laws of the paper (eq. 61 IT2 T-S fuzzy, T-S fuzzy observer) in fixed point.
 
-Against their float references (host.float_laws) within one LSB (1 uV) at every
+Against their float references (helpers.float_laws) within one LSB (1 uV) at every
 step of random error sequences, with take-overs; and no int64 overflow at the
 worst cases their "Scaling and overflow" notes name: every product of these laws
 goes through ``rshift_round`` / ``div_round``, so the tests wrap those two and
@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import pytest
+from helpers.float_laws import FloatIt2Fuzzy, FloatTsObserver
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -26,7 +27,6 @@ from firmware_model.controllers import (
 )
 from firmware_model.fixedpoint import INT64_MAX
 from firmware_model.params import PARAM_BY_NAME, Q16_ONE, Params
-from host.float_laws import FloatIt2Fuzzy, FloatTsObserver
 
 LSB_UV = 1.0
 """The bound: one LSB of the controllers' output (1 uV)."""

@@ -16,13 +16,13 @@ import math
 import pytest
 from test_gains_cli import TickingFirmware
 
-from host.bench import BenchOptions, run
+from host.analysis.metrics import decode
+from host.analysis.trace import read
+from host.bench.lockstep import BenchOptions, run
 from host.cli import main
 from host.gains.rules import ILC_ALPHA_MIN, PID_KP_LIMIT_CYCLE_V_M, ROD_STEP_MAX_M, advisories
 from host.gains.units import parse_assignments
-from host.metrics import decode
 from host.scenario import load
-from host.trace import read
 
 
 def test_gains_set_warns_with_the_reason_and_still_pushes(capsys) -> None:

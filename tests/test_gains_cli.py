@@ -15,7 +15,7 @@ from firmware_model.controllers import learning_dc_ok
 from firmware_model.params import Params
 from firmware_model.xcp_slave import XcpSlave
 from host.cli import main
-from host.xcp_adapter import XcpAdapter
+from host.nodes.xcp_adapter import XcpAdapter
 
 Q16 = 1 << 16
 _channels = itertools.count()

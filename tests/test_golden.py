@@ -41,7 +41,7 @@ def test_fast_and_reference_paths_give_the_recorded_trace_and_metrics(
 def test_the_c_firmware_gives_the_recorded_trace_byte_for_byte(
     tmp_path: Path, scenario: str, controller: str
 ) -> None:
-    from c_twin import need_c
+    from helpers.c_twin import need_c
 
     need_c()
     want = GOLDEN[case_name(scenario, controller)]

@@ -19,7 +19,7 @@ from firmware_model import codec
 from firmware_model import e2e as fw_e2e
 from firmware_model.hal import CanFrame, MemoryDriver
 from firmware_model.node import STATE_READY, STATE_RUN, STATE_SAFE, FirmwareNode
-from host.firmware_hal import PythonCanDriver
+from host.nodes.hal import PythonCanDriver
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import PERIOD_S, Plant
@@ -94,7 +94,7 @@ def firmware(request: pytest.FixtureRequest) -> type:
     """The node class: the model's, and the C firmware's (firmware_c/, the same rule in C)."""
     if request.param == "model":
         return FirmwareNode
-    from c_twin import need_c
+    from helpers.c_twin import need_c
 
     return need_c().CFirmwareNode
 

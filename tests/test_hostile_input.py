@@ -122,7 +122,7 @@ def test_a_gains_file_with_a_raw_value_beyond_its_c_type_is_refused(tmp_path, ca
 # ---------------------------------------------------------------- NVM files
 def test_run_nvm_on_a_huge_file_does_not_read_it(tmp_path, capsys) -> None:
     """Probe: a 4 GiB file was read whole before the size check (MemoryError)."""
-    from host.xcp_adapter import load_calibration
+    from host.nodes.xcp_adapter import load_calibration
 
     big = tmp_path / "big.nvm"
     with open(big, "wb") as f:

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from dbc.enums import NodeState
+from host.analysis.trace import read
 from host.cli import main
-from host.identify import Experiment, Setup, excitation, health, identify, kept, measured
-from host.trace import read
+from host.studies.identify import Experiment, Setup, excitation, health, identify, kept, measured
 
 K, TAU = 0.02, 0.05
 """The known linear test plant: 0.02 m/(V s), 50 ms lag (corner at 3.2 Hz, inside the band)."""

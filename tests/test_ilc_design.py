@@ -1,8 +1,9 @@
-"""The learning ILC's design check (host.ilc_design) against what the learning does."""
+"""The learning ILC's design check (host.design.learning) against what the learning does."""
 
 from __future__ import annotations
 
 import numpy as np
+from helpers.float_laws import FloatIlc58, FloatPid
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal
@@ -10,8 +11,7 @@ from test_controllers import LINEAR_PLANT_GAINS, LINEAR_PLANT_POLE, linear_plant
 
 from firmware_model.controllers import LearningIlc, learning_dc_ok
 from firmware_model.params import PARAM_BY_NAME, Params
-from host import ilc_design
-from host.float_laws import FloatIlc58, FloatPid
+from host.design import learning as ilc_design
 
 N = 200
 

@@ -19,9 +19,9 @@ from conftest import TRANSPORTS
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from host.busopts import bus_kwargs, open_bus
 from host.cli import build_parser
-from host.inprocess_bus import InProcessBus
+from host.interfaces.busopts import bus_kwargs, open_bus
+from host.interfaces.inprocess import InProcessBus
 
 _channels = itertools.count()
 WAIT = 5.0  # s: a recv that must get a frame sent from another thread; returns at once

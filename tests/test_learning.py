@@ -257,8 +257,8 @@ def test_learn_refuses_a_trial_the_firmware_does_not_learn_over(tmp_path: Path, 
 
 def test_run_warns_when_the_firmware_learns_over_another_trial_length() -> None:
     from host.commands.run import _warnings
-    from host.learn import trial_length_problem
     from host.scenario import load
+    from host.studies.learn import trial_length_problem
 
     assert trial_length_problem(load("fast-cycle")) is None
     assert _warnings(load("repetitive-cycle")) == []

@@ -16,10 +16,10 @@ import signal
 
 import can
 import pytest
-from procutil import Procs, cli
+from helpers.procutil import Procs, cli
 
-from host.faults.kill import SEQ, SEQ_ID, Kill, logger_kills, read_sequence
 from host.nodes.log import FLUSH_S, LogProgram
+from host.studies.faults.kill import SEQ, SEQ_ID, Kill, logger_kills, read_sequence
 
 FORMATS = (".blf", ".asc", ".log", ".csv", ".trc")
 

@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 
 import dbc
 from dbc import e2e
-from host.metrics import PERIOD_S, compute, lost_by_id
-from host.trace import Record
+from host.analysis.metrics import PERIOD_S, compute, lost_by_id
+from host.analysis.trace import Record
 
 
 def _protected(frame_id: int, data: bytes) -> bytes:

@@ -12,10 +12,10 @@ from pathlib import Path
 import jsonschema
 import pytest
 
-from host.bench import BenchOptions, run
+from host.analysis.results import SCHEMA_PATH
+from host.bench.clock import WallClock
+from host.bench.lockstep import BenchOptions, run
 from host.cli import main
-from host.clock import WallClock
-from host.results import SCHEMA_PATH
 from host.scenario import load
 
 SCHEMA = json.loads(SCHEMA_PATH.read_text())
@@ -46,7 +46,9 @@ def test_a_realtime_run_follows_the_schema(tmp_path: Path, monkeypatch) -> None:
     def sleep(dt: float) -> None:
         now[0] += dt
 
-    monkeypatch.setattr("host.bench.WallClock", lambda: WallClock(perf_counter=perf, sleep=sleep))
+    monkeypatch.setattr(
+        "host.bench.lockstep.WallClock", lambda: WallClock(perf_counter=perf, sleep=sleep)
+    )
     res = run(
         BenchOptions(
             scenario=load("paper-tracking", duration_s=0.5),

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from firmware_model import nvm
 from firmware_model.calibration import FAULT_NVM
 from firmware_model.params import Params
-from host.xcp_adapter import load_calibration, read_nvm, write_nvm_atomic
+from host.nodes.xcp_adapter import load_calibration, read_nvm, write_nvm_atomic
 
 Q16 = 1 << 16
 CUSTOM = Params(

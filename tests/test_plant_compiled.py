@@ -115,7 +115,7 @@ def test_a_run_without_numba_says_so_in_one_line(tmp_path) -> None:
 
     def run(*extra: str) -> subprocess.CompletedProcess:
         return subprocess.run(
-            [sys.executable, "-m", "host.cli", "run", "--duration", "1", "--no-plots",
+            [sys.executable, "-m", "host", "run", "--duration", "1", "--no-plots",
              "--out", str(tmp_path / "run"), *extra],
             capture_output=True, text=True, env=env, timeout=120, check=False,
         )  # fmt: skip

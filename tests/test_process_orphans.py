@@ -15,10 +15,10 @@ import time
 from pathlib import Path
 
 import pytest
-from procutil import HANG_S, cli
+from helpers.procutil import HANG_S, cli
 
+from host.analysis.trace import read
 from host.jsonfile import read_json
-from host.trace import read
 
 
 def _children(pid: int) -> set[int]:

@@ -18,11 +18,11 @@ from pathlib import Path
 from typing import NamedTuple
 
 import pytest
-from procutil import cli
+from helpers.procutil import cli
 
 import dbc
 from firmware_model import e2e
-from host.trace import read
+from host.analysis.trace import read
 
 HANG_S = 120.0
 
@@ -397,8 +397,8 @@ def test_the_c_firmware_across_processes_keeps_within_2mm_and_takes_xcp_pushes(
 ) -> None:
     """``--firmware c`` in its own process (``pneubench firmware --impl c``) on the wall clock:
     the same loop within +-2 mm as the model, one push applied and one refused over XCP."""
-    from c_twin import need_c
-    from procutil import ROOT
+    from helpers.c_twin import need_c
+    from helpers.procutil import ROOT
 
     need_c()
     out = tmp_path / "c-firmware"

@@ -14,7 +14,7 @@ from host.nodes import CATCH_UP_PERIODS, NodeLoop, WindowCounter
 from host.nodes.firmware import FirmwareProgram, QueuedDriver
 from host.nodes.host import SETPOINT_PHASE_S, HostProgram
 from host.nodes.plant import PlantProgram
-from host.realtime import GridClock, Percentiles, StopFlag
+from host.nodes.realtime import GridClock, Percentiles, StopFlag
 from host.scenario import load
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams

@@ -6,9 +6,9 @@ import pytest
 
 import dbc
 from dbc.experiment import ExperimentListener, RealismOptions, encode_info, info_frames
-from host.bench import BenchOptions, run
+from host.analysis.trace import read
+from host.bench.lockstep import BenchOptions, run
 from host.scenario import load
-from host.trace import read
 from sim_bridge.params import PlantParams
 from sim_bridge.sensor import PositionSensor
 

@@ -42,11 +42,11 @@ from pathlib import Path
 
 import can
 import pytest
-from procutil import HANG_S, ROOT, Procs, cli, module
+from helpers.procutil import HANG_S, ROOT, Procs, cli, module
 
 import dbc
 from firmware_model import e2e
-from host.trace import Record, read
+from host.analysis.trace import Record, read
 
 DBC_FILE = str(dbc.DBC_PATH)
 CYCLIC_IDS = dbc.PERIODIC_IDS

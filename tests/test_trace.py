@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import dbc
-from host.trace import (
+from host.analysis.trace import (
     BLF_CONTAINER_BYTES,
     BlfRecordWriter,
     Record,
@@ -145,7 +145,7 @@ def test_a_write_error_is_raised_to_the_recorder(tmp_path: Path) -> None:
 KILL_CHILD = """
 import sys, time
 from pathlib import Path
-from host.trace import BlfRecordWriter, Record
+from host.analysis.trace import BlfRecordWriter, Record
 w = BlfRecordWriter(Path(sys.argv[1]))
 for k in range(int(sys.argv[2])):
     w.write(Record(k * 0.0025, 0x100 + k % 4, (k & 0xFFFF).to_bytes(2, "little") * 4))

@@ -15,19 +15,19 @@ from pathlib import Path
 
 import can
 import pytest
-from procutil import cli
+from helpers.procutil import cli
 from test_gains_cli import TickingFirmware
 from test_metrics import _frames, _protected
 
 import dbc
 from dbc.codec import codec
 from dbc.enums import NodeState
-from host import events, results
-from host.bench import BenchOptions, run
+from host.analysis import events, results
+from host.analysis.metrics import PERIOD_S, compute, decode
+from host.analysis.trace import Record, read
+from host.bench.lockstep import BenchOptions, run
 from host.cli import main
-from host.metrics import PERIOD_S, compute, decode
 from host.scenario import load, parse
-from host.trace import Record, read
 
 HANG_S = 120.0
 
@@ -121,7 +121,7 @@ class SilentFor:
 def test_a_safe_entry_fails_the_run_though_it_tracks_within_2mm(
     tmp_path: Path, monkeypatch
 ) -> None:  # noqa: ANN001
-    from host import bench
+    from host.bench import lockstep as bench
 
     real = bench.BridgeNode
 
@@ -204,7 +204,7 @@ def test_a_frame_failing_its_e2e_check_is_not_taken_as_data() -> None:
 
 
 def test_report_of_a_trace_with_a_corrupt_frame_fails_and_says_why(tmp_path: Path, capsys) -> None:  # noqa: ANN001
-    from host.trace import open_record_writer
+    from host.analysis.trace import open_record_writer
 
     res = run(
         BenchOptions(scenario=load("paper-tracking", duration_s=2.0), out_dir=tmp_path / "run",
@@ -327,7 +327,7 @@ def test_report_of_a_trace_names_its_scenario_clock_and_paper_table(tmp_path: Pa
 
 
 def test_a_scenario_the_paper_does_not_have_gets_no_paper_column(capsys) -> None:
-    from host.summary import print_summary
+    from host.analysis.summary import print_summary
 
     res = run(
         BenchOptions(
@@ -463,7 +463,7 @@ def test_a_plant_configured_for_another_scenario_says_so_and_the_run_is_marked(
     import signal
     import time
 
-    from procutil import Procs
+    from helpers.procutil import Procs
 
     host_sc = _scenario_file(tmp_path, "host-side", duration=2.0)
     plant_sc = _scenario_file(tmp_path, "plant-side", duration=2.0)

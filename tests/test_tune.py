@@ -15,7 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from procutil import Procs, cli
+from helpers.procutil import Procs, cli
 from test_gains_cli import TickingFirmware
 
 from host.cli import main

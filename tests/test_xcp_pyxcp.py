@@ -15,7 +15,7 @@ from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE, PARAM_BY_NAME, PARAMS
 from firmware_model.xcp_slave import XcpSlave
 from host import gains
 from host.gains.lock import MasterBusy
-from host.xcp_adapter import XcpAdapter
+from host.nodes.xcp_adapter import XcpAdapter
 
 Q16 = 1 << 16
 TIMEOUT = 1.0
@@ -99,7 +99,7 @@ def cal(case: tuple[str, str]) -> Iterator[Calibration]:
     if case[1] == "model":
         yield Calibration()
         return
-    from c_twin import TwinCalibration
+    from helpers.c_twin import TwinCalibration
 
     twin = TwinCalibration()
     yield twin  # type: ignore[misc]
@@ -110,7 +110,7 @@ def slave_of(cal: Calibration, *, locked: bool = True) -> XcpSlave:
     """The model's slave over a Calibration, the model's and the C's over a TwinCalibration."""
     if isinstance(cal, Calibration):
         return XcpSlave(cal, locked=locked)
-    from c_twin import TwinSlave
+    from helpers.c_twin import TwinSlave
 
     return TwinSlave(cal, locked=locked)  # type: ignore[return-value]
 
@@ -355,7 +355,7 @@ def test_a_late_answer_to_disconnect_is_not_taken_for_the_next_sessions(
 
 
 def test_store_writes_the_nvm_file(cal, channel, host_bus, tmp_path) -> None:
-    from host.xcp_adapter import load_calibration
+    from host.nodes.xcp_adapter import load_calibration
 
     path = tmp_path / "cal.nvm"
     adapter = XcpAdapter(

@@ -13,6 +13,9 @@ import argparse
 import sys
 from typing import Any
 
+from host.bench.firmware import IMPLEMENTATIONS, get
+from host.scenario import CONTROLLERS, shipped_names
+
 COMMANDS: tuple[str, ...] = (
     "run",
     "faults",
@@ -36,7 +39,6 @@ COMMANDS: tuple[str, ...] = (
 
 def add_scenario_options(p: argparse.ArgumentParser) -> None:
     """``--scenario NAME|FILE`` (default paper-tracking) and ``--controller NAME``."""
-    from host.scenario import CONTROLLERS, shipped_names
 
     p.add_argument(
         "--scenario",
@@ -53,8 +55,7 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_firmware_option(p: argparse.ArgumentParser) -> None:
-    """``--firmware python|c``: the firmware on the bench (:mod:`host.firmware_impl`)."""
-    from host.firmware_impl import IMPLEMENTATIONS
+    """``--firmware python|c``: the firmware on the bench (:mod:`host.bench.firmware`)."""
 
     p.add_argument(
         "--firmware",
@@ -67,7 +68,6 @@ def add_firmware_option(p: argparse.ArgumentParser) -> None:
 
 def check_firmware(name: str) -> None:
     """ValueError (one line, why) before anything runs if that firmware is not built here."""
-    from host.firmware_impl import get
 
     get(name)
 

@@ -6,6 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.gains.a2l import render
+from host.jsonfile import write_text
+
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -27,8 +30,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_a2l(args: argparse.Namespace) -> int:
-    from host.a2l import render
-    from host.jsonfile import write_text
 
     text = render()
     if args.out is None:

@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import logging
 
+from host.nodes.realtime import announce, die_with_parent
+
 LOOPBACK = "127.0.0.1"
 DEFAULT_PORT = 54701
 
@@ -48,8 +50,6 @@ def _do_bus_server(args: argparse.Namespace) -> int:
     import signal
 
     from can_remote.server import RemoteServer
-
-    from host.realtime import announce, die_with_parent
 
     if not 0 <= args.port <= 65535:
         raise ValueError(f"--port must be 0..65535, got {args.port}")

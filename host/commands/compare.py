@@ -6,9 +6,16 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.studies.compare import (
+    DEFAULT_CONTROLLERS,
+    default_entries,
+    print_tables,
+    run_compare,
+    tuned_entries,
+)
+
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    from host.compare import DEFAULT_CONTROLLERS
 
     p = subparsers.add_parser(
         "compare",
@@ -51,7 +58,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_compare(args: argparse.Namespace) -> int:
-    from host.compare import default_entries, print_tables, run_compare, tuned_entries
 
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     entries = default_entries(names)

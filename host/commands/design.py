@@ -5,6 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from host.analysis.figures import plot_sigma
+from host.design import ilc as design
+from host.gains.rules import firmware_verdict
+from host.jsonfile import write_json
+
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -57,11 +62,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def _do_design(args: argparse.Namespace) -> int:
     import math
-
-    from host import design
-    from host.figures import plot_sigma
-    from host.gains.rules import firmware_verdict
-    from host.jsonfile import write_json
 
     for name in ("m0", "m1", "alpha", "u_max"):
         if not math.isfinite(getattr(args, name)):

@@ -9,10 +9,12 @@ from pathlib import Path
 from typing import Any
 
 from host.commands import add_firmware_option, add_scenario_options, check_firmware
+from host.interfaces.faultspec import KINDS, parse
+from host.scenario import load
+from host.studies.faults.run import run_faults
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    from host.faults.spec import KINDS
 
     p = subparsers.add_parser(
         "faults",
@@ -46,9 +48,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_faults(args: argparse.Namespace) -> int:
-    from host.faults.run import run_faults
-    from host.faults.spec import parse
-    from host.scenario import load
 
     scenario = load(args.scenario, duration_s=args.duration)
     if args.controller:

@@ -6,8 +6,19 @@ import argparse
 import sys
 from pathlib import Path
 
-from host.firmware_impl import IMPLEMENTATIONS
-from host.nodes.firmware import FRAME_WATCHDOG_PHASE_S, TIMER_PHASE_S, TRIGGERS
+from host.bench import firmware as firmware_impl
+from host.bench.firmware import IMPLEMENTATIONS
+from host.nodes.cli import add_node_options, end_of, run_node
+from host.nodes.firmware import (
+    FRAME_WATCHDOG_PHASE_S,
+    TIMER_PHASE_S,
+    TRIGGERS,
+    FirmwareProgram,
+    QueuedDriver,
+)
+from host.nodes.realtime import GridClock
+from host.nodes.xcp_adapter import XcpAdapter
+from host.scenario import initial_params, load, scenario_hash
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -64,19 +75,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="the firmware's code: the Python model (default) or its C twin (firmware_c/, "
         "compiled at install), with the same XCP, NVM and timing",
     )
-    from host.nodes.cli import add_node_options
 
     add_node_options(p, phase_ms=None, epoch=False)
     p.set_defaults(func=_do_firmware)
 
 
 def _do_firmware(args: argparse.Namespace) -> int:
-    from host import firmware_impl
-    from host.nodes.cli import end_of, run_node
-    from host.nodes.firmware import FirmwareProgram, QueuedDriver
-    from host.realtime import GridClock
-    from host.scenario import initial_params, load, scenario_hash
-    from host.xcp_adapter import XcpAdapter
 
     fw = firmware_impl.get(args.impl)
     if args.nvm is not None and args.scenario is not None:

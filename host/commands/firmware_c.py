@@ -7,6 +7,23 @@ import json
 import sys
 from pathlib import Path
 
+import firmware_c as pkg
+from firmware_c import STRICT_CFLAGS, codegen
+from firmware_c import binding as firmware_c
+from firmware_c.toolchain import (
+    M4_FLASH_BYTES,
+    M4_RAM_BYTES,
+    build_replay,
+    check_warnings,
+    footprint,
+)
+from host.analysis.trace import read
+from host.bench.replay import check_experiment, replay
+from host.commands import add_scenario_options
+from host.errors import UsageError
+from host.jsonfile import write_json, write_text
+from host.scenario import load, scenario_hash
+
 ACTIONS = ("status", "generate", "check", "replay", "footprint")
 
 
@@ -41,7 +58,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="generate: write here instead of firmware_c/generated/",
     )
-    from host.commands import add_scenario_options
 
     add_scenario_options(p)
     p.add_argument(
@@ -54,10 +70,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_firmware_c(args: argparse.Namespace) -> int:
-    from host.cli import CliError
 
     if args.action != "replay" and args.trace is not None:
-        raise CliError(f"firmware-c {args.action} takes no trace")
+        raise UsageError(f"firmware-c {args.action} takes no trace")
     if args.action == "status":
         return _status()
     if args.action == "generate":
@@ -66,17 +81,14 @@ def _do_firmware_c(args: argparse.Namespace) -> int:
         return _check()
     if args.action == "replay":
         if args.trace is None:
-            raise CliError("firmware-c replay needs a trace (a lock-step run's trace.blf)")
+            raise UsageError("firmware-c replay needs a trace (a lock-step run's trace.blf)")
         return _replay(args)
     return _footprint(args.json)
 
 
 def _status() -> int:
-    from host import firmware_c
 
     if firmware_c.available():
-        import firmware_c as pkg
-
         print(f"C firmware: built ({pkg.C_DIR}), --firmware c and --impl c run it")
         return 0
     print(f"C firmware: unavailable: {firmware_c.unavailable_reason()}")
@@ -84,16 +96,15 @@ def _status() -> int:
 
 
 def _generate(out: Path | None) -> int:
-    from firmware_c import codegen
 
-    for path in codegen.write(out or codegen.GENERATED_DIR):
+    for name, text in codegen.sources().items():
+        path = Path(out or codegen.GENERATED_DIR) / name
+        write_text(path, text)
         print(f"wrote {path}")
     return 0
 
 
 def _check() -> int:
-    from firmware_c import STRICT_CFLAGS, codegen
-    from host.firmware_c_build import check_warnings
 
     stale = codegen.stale()
     if stale:
@@ -112,11 +123,6 @@ def _check() -> int:
 def _replay(args: argparse.Namespace) -> int:
     import tempfile
 
-    from host.firmware_c_build import build_replay
-    from host.firmware_replay import check_experiment, replay
-    from host.scenario import load, scenario_hash
-    from host.trace import read
-
     sc = load(args.scenario)
     if args.controller:
         sc = sc.replace(controller=args.controller)
@@ -125,8 +131,6 @@ def _replay(args: argparse.Namespace) -> int:
         harness = build_replay(Path(tmp), sanitize=args.sanitize)
         res = replay(args.trace, sc, harness, sanitized=args.sanitize)
     if args.json is not None:
-        from host.jsonfile import write_json
-
         write_json(args.json, res.as_dict())
     san = "under ASan/UBSan, " if args.sanitize else ""
     if res.sanitizer_report is not None:
@@ -145,8 +149,6 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _footprint(json_path: Path | None) -> int:
-    from host import firmware_c
-    from host.firmware_c_build import M4_FLASH_BYTES, M4_RAM_BYTES, footprint
 
     fp = footprint()
     print(f"footprint ({fp.compiler} -Os, {fp.target}): {fp.note}")
@@ -169,8 +171,6 @@ def _footprint(json_path: Path | None) -> int:
             + ", ".join(f"{k} {v} B" for k, v in out["sizeof"].items())
         )
     if json_path is not None:
-        from host.jsonfile import write_json
-
         write_json(json_path, out)
     json.dumps(out)  # plain data only
     return 0

@@ -18,7 +18,11 @@ import json
 import sys
 from typing import Any
 
-from host.busopts import add_bus_options, bus_kwargs, open_bus
+from firmware_model.params import PARAM_BY_NAME, PARAMS
+from host import gains
+from host.gains.rules import advisories, learning_warning
+from host.gains.units import format_physical, short_name
+from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 
 BUS = "-i remote -c ws://127.0.0.1:54701/"
 """The bus of the examples: a bench's bus server (`pneubench bus-server`)."""
@@ -26,8 +30,6 @@ BUS = "-i remote -c ws://127.0.0.1:54701/"
 
 def parameter_table() -> str:
     """Every calibration parameter with its short name, unit, range and default (for --help)."""
-    from firmware_model.params import PARAMS
-    from host.gains.units import format_physical, short_name
 
     rows = [
         (
@@ -159,8 +161,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _print_table(values: Any) -> None:
-    from firmware_model.params import PARAMS
-    from host.gains import format_physical
 
     width = max(len(p.name) for p in PARAMS)
     for p in PARAMS:
@@ -169,7 +169,6 @@ def _print_table(values: Any) -> None:
 
 
 def _do_gains(args: argparse.Namespace) -> int:
-    from host import gains
 
     if args.timeout <= 0:
         raise ValueError("--timeout must be > 0")
@@ -180,8 +179,6 @@ def _do_gains(args: argparse.Namespace) -> int:
     elif args.gains_command == "load":
         changes = gains.load(args.file)
     if changes is not None:
-        from host.gains.rules import advisories
-
         for line in advisories(changes):
             print(f"warning: {line}", file=sys.stderr)
 
@@ -203,7 +200,6 @@ def _do_gains(args: argparse.Namespace) -> int:
         assert changes is not None
         result = gains.push(bus, changes, timeout=args.timeout, apply_timeout=args.apply_timeout)
         _print_changes(changes, result)
-        from host.gains.rules import learning_warning
 
         warning = learning_warning(result.after)
         if warning is not None:
@@ -218,8 +214,6 @@ def _do_gains(args: argparse.Namespace) -> int:
 
 
 def _print_changes(changes: dict[str, int], result: Any) -> None:
-    from firmware_model.params import PARAM_BY_NAME
-    from host import gains
 
     if result.note:
         print(f"note: an error came on the way ({result.note}); the set was read back")

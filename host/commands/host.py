@@ -5,6 +5,11 @@ from __future__ import annotations
 import argparse
 
 from host.commands import add_scenario_options
+from host.interfaces.busopts import bus_kwargs
+from host.nodes.cli import add_node_options, end_of, epoch_of, run_node
+from host.nodes.host import SETPOINT_PHASE_S, HostProgram
+from host.nodes.realtime import GridClock
+from host.scenario import load
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -25,18 +30,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--no-rearm", action="store_true", help="leave the firmware in SAFE (do not toggle Enable)"
     )
-    from host.nodes.cli import add_node_options
 
     add_node_options(p, phase_ms=None)
     p.set_defaults(func=_do_host)
 
 
 def _do_host(args: argparse.Namespace) -> int:
-    from host.busopts import bus_kwargs
-    from host.nodes.cli import end_of, epoch_of, run_node
-    from host.nodes.host import SETPOINT_PHASE_S, HostProgram
-    from host.realtime import GridClock
-    from host.scenario import load
 
     sc = load(args.scenario, duration_s=None)
     if args.controller:

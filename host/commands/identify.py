@@ -5,6 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from dbc.enums import CONTROLLER_NAMES
+from host.commands.plant import parse_overrides
+from host.design.experiment import DEFAULT_GAINS, KINDS, Experiment, Setup
+from host.studies.identify import identify
+
 
 def _floats(text: str) -> list[float]:
     try:
@@ -16,7 +21,6 @@ def _floats(text: str) -> list[float]:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    from host.experiment import KINDS, Experiment
 
     d = Experiment()
     p = subparsers.add_parser(
@@ -121,10 +125,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_identify(args: argparse.Namespace) -> int:
-    from dbc.enums import CONTROLLER_NAMES
-    from host.commands.plant import parse_overrides
-    from host.experiment import DEFAULT_GAINS, Experiment, Setup
-    from host.identify import identify
 
     if args.controller not in CONTROLLER_NAMES:
         raise ValueError(

@@ -8,8 +8,11 @@ import sys
 import time
 from pathlib import Path
 
-from host.cli import CliError
+from host.analysis.summary import print_learning, print_summary
 from host.commands import expectation_status
+from host.errors import UsageError
+from host.scenario import load
+from host.studies.learn import LearnOptions, learning_scenario, run_learning
 
 DEFAULT_TRIALS = 30
 """Enough to evaluate every goal (the growth goals need more than 20 trials)."""
@@ -72,11 +75,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_learn(args: argparse.Namespace) -> int:
-    from host.learn import LearnOptions, learning_scenario, run_learning
-    from host.scenario import load
 
     if not 1 <= args.trials <= 10000:
-        raise CliError(f"--trials must be in [1, 10000], got {args.trials}")
+        raise UsageError(f"--trials must be in [1, 10000], got {args.trials}")
     scenario = load(args.scenario)
     out = args.out
     if out is None:
@@ -85,7 +86,7 @@ def _do_learn(args: argparse.Namespace) -> int:
             name += f"-{args.payload:g}kg"
         out = Path("runs") / name
     if out.exists() and not out.is_dir():
-        raise CliError(f"--out {out} exists and is not a directory")
+        raise UsageError(f"--out {out} exists and is not a directory")
     opts = LearnOptions(
         scenario=scenario,
         trials=args.trials,
@@ -113,8 +114,6 @@ def _do_learn(args: argparse.Namespace) -> int:
             )
             result = run_learning(opts)
     if not args.quiet:
-        from host.summary import print_learning, print_summary
-
         print_summary(result.metrics)
         print_learning(result.report)
         print("  ".join(f"{p}" for p in result.paths), file=sys.stderr)

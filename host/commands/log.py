@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from host.trace import SUFFIXES
+from host.analysis.trace import SUFFIXES, check_trace_path
+from host.nodes.cli import add_node_options, end_of, run_node
+from host.nodes.log import FLUSH_S, LogProgram
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -33,23 +35,17 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "a SIGKILL loses at most S of traffic (default 0.05; 0: only when python-can's "
         "buffers fill)",
     )
-    from host.nodes.cli import add_node_options
 
     add_node_options(p, phase_ms=None, epoch=False)
     p.set_defaults(func=_do_log)
 
 
 def _do_log(args: argparse.Namespace) -> int:
-    from host.nodes.cli import end_of, run_node
-    from host.nodes.log import LogProgram
-    from host.trace import check_trace_path
 
     check_trace_path(args.file)
     if args.max_frames is not None and args.max_frames <= 0:
         raise ValueError(f"--max-frames must be > 0, got {args.max_frames}")
     end = end_of(args)
-
-    from host.nodes.log import FLUSH_S
 
     flush_s = FLUSH_S if args.flush_interval is None else args.flush_interval
     if flush_s < 0:

@@ -6,6 +6,15 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.jsonfile import write_json
+from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, run_node
+from host.nodes.plant import PlantProgram
+from host.scenario import load, scenario_hash
+from sim_bridge.characterize import characterize, write_plots
+from sim_bridge.node import BridgeNode
+from sim_bridge.params import PlantParams
+from sim_bridge.plant import Plant
+
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -32,7 +41,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--set", action="append", default=[], metavar="NAME=VALUE", dest="node_overrides",
         help="override a plant parameter (repeatable), after the scenario's [plant]",
     )  # fmt: skip
-    from host.nodes.cli import add_node_options
 
     add_node_options(p, phase_ms=0.0)
     p.set_defaults(func=_do_plant_node)
@@ -76,12 +84,6 @@ def parse_overrides(items: list[str]) -> dict[str, float | str]:
 
 
 def _do_plant_node(args: argparse.Namespace) -> int:
-    from host.nodes.cli import clock_of, end_of, epoch_of, run_node
-    from host.nodes.plant import PlantProgram
-    from host.scenario import load, scenario_hash
-    from sim_bridge.node import BridgeNode
-    from sim_bridge.params import PlantParams
-    from sim_bridge.plant import Plant
 
     sc = load(args.scenario)
     plant = {**dict(sc.plant), **parse_overrides(args.node_overrides)}
@@ -108,9 +110,6 @@ def _do_plant_node(args: argparse.Namespace) -> int:
 
 
 def _do_characterize(args: argparse.Namespace) -> int:
-    from host.jsonfile import write_json
-    from sim_bridge.characterize import characterize, write_plots
-    from sim_bridge.params import PlantParams
 
     params = PlantParams.from_mapping(parse_overrides(args.overrides))
     out_dir: Path = args.out

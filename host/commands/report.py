@@ -5,6 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from host.analysis import metrics, results
+from host.analysis.summary import print_summary
+from host.analysis.trace import read
+from host.bench.lockstep import plot_results, title_of
+from host.jsonfile import write_json
+
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -29,9 +35,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_report(args: argparse.Namespace) -> int:
-    from host import metrics, results
-    from host.jsonfile import write_json
-    from host.trace import read
 
     records = read(args.trace)
     if not records:
@@ -49,11 +52,7 @@ def _do_report(args: argparse.Namespace) -> int:
     m["scenario"] = args.scenario or (m.get("experiment") or {}).get("name")
     write_json(args.out / "metrics.json", m)
     if not args.no_plots and series is not None:
-        from host.bench import plot_results, title_of
-
         plot_results(series, m, args.out, title=title_of(m))
     if not args.quiet:
-        from host.summary import print_summary
-
         print_summary(m)
     return 0

@@ -11,16 +11,26 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from host.busopts import add_bus_options, bus_kwargs
-from host.cli import CliError
+from host.analysis.summary import print_summary
+from host.analysis.trace import DEFAULT_TRACE, check_trace_path
+from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, run
+from host.bench.processes import ProcessOptions, run_processes
 from host.commands import (
     add_firmware_option,
     add_scenario_options,
     check_firmware,
     expectation_status,
 )
-from host.scenario import load
-from host.trace import DEFAULT_TRACE, check_trace_path
+from host.errors import UsageError
+from host.gains import load as load_gains
+from host.gains.rules import learning_warning
+from host.interfaces.busopts import add_bus_options, bus_kwargs
+from host.jsonfile import write_json
+from host.scenario import initial_params, load
+from host.studies.evaluation import refusal
+from host.studies.learn import trial_length_problem
+from sim_bridge import compiled
+from sim_bridge.compiled import CompileUnavailable
 from sim_bridge.plant import DEFAULT_METHOD, IMPLEMENTATIONS
 
 PROGRESS_MIN_TICKS = 3000
@@ -154,7 +164,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_run(args: argparse.Namespace) -> int:
-    from host.bench import BenchOptions, BenchResult, run
 
     scenario = load(args.scenario, duration_s=args.duration)
     if args.controller:
@@ -165,27 +174,25 @@ def _do_run(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / default_run_name(scenario.name, scenario.controller, mode)
     trace_name = Path(args.trace)
     if trace_name.name != args.trace:
-        raise CliError(f"--trace takes a file name inside --out, got {args.trace!r}")
+        raise UsageError(f"--trace takes a file name inside --out, got {args.trace!r}")
     check_trace_path(trace_name)
     if out.exists() and not out.is_dir():
-        raise CliError(f"--out {out} exists and is not a directory")
+        raise UsageError(f"--out {out} exists and is not a directory")
     if args.processes and args.clock == "lockstep":
-        raise CliError("--processes runs on the wall clock; --clock lockstep is in-process only")
+        raise UsageError("--processes runs on the wall clock; --clock lockstep is in-process only")
     args.clock = args.clock or ("realtime" if args.processes else "lockstep")
     if not args.processes and (args.kill or args.trigger != "timer"):
-        raise CliError("--kill and --trigger apply to --processes runs only")
+        raise UsageError("--kill and --trigger apply to --processes runs only")
     if args.processes and (args.no_trace or args.plant != "auto"):
-        raise CliError("--no-trace and --plant apply to in-process runs only")
+        raise UsageError("--no-trace and --plant apply to in-process runs only")
     if args.no_trace and args.trace != DEFAULT_TRACE:
-        raise CliError("--no-trace writes no trace: drop --trace")
+        raise UsageError("--no-trace writes no trace: drop --trace")
     kills = [_parse_kill(item) for item in args.kill]
     check_firmware(args.firmware)
     if args.processes and args.startup_s is not None and args.startup_s <= 0:
-        raise CliError(f"--startup-s must be > 0, got {args.startup_s:g}")
+        raise UsageError(f"--startup-s must be > 0, got {args.startup_s:g}")
     plant = args.plant
     if plant == "auto" and not args.processes:
-        from sim_bridge import compiled
-
         choice, note = compiled.choose(DEFAULT_METHOD, ticks=scenario.n_ticks)
         plant = "auto" if choice == "compiled" else "pure"  # auto: a broken cache falls back
         if note:
@@ -208,8 +215,6 @@ def _do_run(args: argparse.Namespace) -> int:
         print(f"warning: {line}", file=sys.stderr)
     runner: Callable[[BenchOptions], BenchResult] = run
     if args.processes:
-        from host.procrun import ProcessOptions, run_processes
-
         popts = ProcessOptions(
             trigger=args.trigger,
             kills=kills,
@@ -239,14 +244,11 @@ def _do_run(args: argparse.Namespace) -> int:
         result, status = _run_once(runner, opts)
     if warnings:
         result.metrics["warnings"] = warnings
-        from host.jsonfile import write_json
 
         write_json(result.metrics_path, result.metrics)
     if result.plant_note:
         print(f"plant: pure Python ({result.plant_note})", file=sys.stderr)
     if not args.quiet:
-        from host.summary import print_summary
-
         print_summary(result.metrics)
         trace = f"trace {result.trace_path}" if result.trace_path is not None else "no trace"
         print(
@@ -262,13 +264,11 @@ def _do_run(args: argparse.Namespace) -> int:
 
 def _with_gains(scenario: Any, path: Path) -> Any:
     """The scenario started with a saved set; the firmware's own validation must pass it."""
-    from host.evaluation import refusal
-    from host.gains import load as load_gains
 
     gains = load_gains(path)
     why = refusal({**scenario.gains, **gains})
     if why is not None:
-        raise CliError(f"{path}: the firmware would refuse this set: {why}")
+        raise UsageError(f"{path}: the firmware would refuse this set: {why}")
     return scenario.replace(gains={**scenario.gains, **gains})
 
 
@@ -281,24 +281,19 @@ def default_run_name(scenario: str, controller: str, mode: str) -> str:
 
 def _run_once(runner: Callable[[Any], Any], opts: Any) -> tuple[Any, int]:
     """The result, and 130 if the run was interrupted (its outputs are written and marked)."""
-    from host.bench import RunInterrupted
-    from sim_bridge.compiled import CompileUnavailable
 
     try:
         return runner(opts), 0
     except RunInterrupted as stopped:
         return stopped.result, 130
     except CompileUnavailable as exc:  # --plant compiled where numba cannot run
-        raise CliError(
+        raise UsageError(
             f"--plant compiled: {exc}; --plant auto or pure runs the pure plant"
         ) from None
 
 
 def _warnings(scenario: Any) -> list[str]:
     """What the user should know before trusting this run's numbers."""
-    from host.gains.rules import learning_warning
-    from host.learn import trial_length_problem
-    from host.scenario import initial_params
 
     out = []
     if scenario.controller == "learning_ilc" and len(scenario.trial_starts) < 2:
@@ -324,4 +319,4 @@ def _parse_kill(item: str) -> tuple[str, float]:
             raise ValueError
         return name.strip(), float(t)
     except ValueError:
-        raise CliError(f"--kill expects NODE@SECONDS (e.g. firmware@5), got {item!r}") from None
+        raise UsageError(f"--kill expects NODE@SECONDS (e.g. firmware@5), got {item!r}") from None

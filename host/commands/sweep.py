@@ -6,6 +6,10 @@ import argparse
 from pathlib import Path
 
 from host.commands import add_engine_options, add_scenario_options
+from host.gains import load as load_gains
+from host.scenario import load
+from host.studies.sweep import parse_vary, points
+from host.studies.sweep_report import sweep_and_report
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -68,21 +72,16 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_sweep(args: argparse.Namespace) -> int:
-    from host.scenario import load
-    from host.sweep import parse_vary, points
 
     sc = load(args.scenario)
     if args.controller:
         sc = sc.replace(controller=args.controller)
     gains: dict[str, int] = {}
     if args.gains is not None:
-        from host.gains import load as load_gains
-
         gains = load_gains(args.gains)
     axes = parse_vary(args.vary, sc)
     pts = points(axes, samples=args.samples, grid=args.grid, seed=args.seed, random=args.random)
     out = args.out or Path("runs") / f"sweep-{sc.name}-{sc.controller}"
-    from host.sweep_report import sweep_and_report
 
     report = sweep_and_report(
         sc,

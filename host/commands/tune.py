@@ -8,11 +8,16 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from firmware_model.params import PARAM_BY_NAME, Params
+from host import gains
 from host.commands import add_engine_options, add_scenario_options
+from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
+from host.scenario import load
+from host.studies.tune import DEFAULT_SPACES, TuneSettings, Weights, parse_space
+from host.studies.tune_report import tune_and_report
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    from host.tune import DEFAULT_SPACES, TuneSettings, Weights
 
     w = Weights()
     spaces = "; ".join(
@@ -129,8 +134,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_tune(args: argparse.Namespace) -> int:
-    from host.scenario import load
-    from host.tune import TuneSettings, Weights, parse_space
 
     sc = load(args.scenario)
     if args.controller:
@@ -160,7 +163,6 @@ def _do_tune(args: argparse.Namespace) -> int:
     push_kwargs = _push_bus(args.push) if args.push is not None else None
     out = args.out or Path("runs") / f"tune-{sc.name}-{sc.controller}"
     settings = TuneSettings(args.budget, args.seed, args.popsize)
-    from host.tune_report import tune_and_report
 
     report = tune_and_report(
         sc,
@@ -180,7 +182,6 @@ def _do_tune(args: argparse.Namespace) -> int:
 
 def _push_bus(text: str) -> dict[str, Any]:
     """``"-i remote -c ws://..."`` -> can.Bus keyword arguments (checked before tuning)."""
-    from host.busopts import add_bus_options, bus_kwargs
 
     parser = argparse.ArgumentParser(prog="--push", add_help=False, exit_on_error=False)
     add_bus_options(parser)
@@ -194,15 +195,11 @@ def _push_bus(text: str) -> dict[str, Any]:
 
 
 def result_base(report: dict[str, Any]) -> Any:
-    from firmware_model.params import Params
 
     return Params(**report["start"]["gains_raw_all"])
 
 
 def _push(kwargs: dict[str, Any], report: dict[str, Any]) -> None:
-    from firmware_model.params import PARAM_BY_NAME
-    from host import gains
-    from host.busopts import open_bus
 
     best = report["best"]
     bus = open_bus(kwargs)

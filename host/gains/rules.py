@@ -5,7 +5,7 @@ The rules themselves, and the exact integer test of each, are the
 firmware's (:mod:`firmware_model.calibration`, and the learning ILC's own
 DC condition in :mod:`firmware_model.controllers`); this module only says in
 physical units which one a set broke and by how much, with the host's one
-computation of rho and sigma (:mod:`host.design`, on eq. 53's nominal P).
+computation of rho and sigma (:mod:`host.design.ilc`, on eq. 53's nominal P).
 
 :func:`learning_warning` and :func:`advisories` are the other side: sets the
 firmware accepts but which misbehave.  The learning ILC will not learn with
@@ -38,6 +38,7 @@ from typing import Any
 from firmware_model import calibration as calib
 from firmware_model.controllers import learning_dc_ok
 from firmware_model.params import PARAM_BY_NAME, Q16_ONE, Params
+from host.design import ilc as design
 from host.gains.units import format_physical, resolve, to_raw
 
 PID_KP_LIMIT_CYCLE_V_M = 1200
@@ -53,7 +54,6 @@ def explain(values: Params, rejection: calib.Rejection) -> str:
     p = PARAM_BY_NAME[rejection.param]
     raw = getattr(values, p.name)
     shown = f"{p.name} = {format_physical(p, raw)} {p.unit} (raw {raw})"
-    from host import design
 
     p1, p2 = design.P1_EQ53, design.P2_EQ53
     m0 = values.ilc_m0_q16 / Q16_ONE

@@ -7,7 +7,7 @@ starts them together.  Every program:
 - opens its bus with python-can (options, config context, or python-can's
   configuration as ``can.Bus()`` reads it);
 - keeps its own 100 Hz clock with absolute deadlines on the shared grid
-  (:mod:`host.realtime`), waiting on the bus between deadlines so that every
+  (:mod:`host.nodes.realtime`), waiting on the bus between deadlines so that every
   received frame is stamped on arrival;
 - prints ``ready`` on stdout once its bus is open, and stops cleanly on
   SIGINT or SIGTERM (the period in progress ends, files are closed);
@@ -22,7 +22,7 @@ from typing import Any
 import can
 
 from firmware_model.timing import ArrivalCount
-from host.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles, StatsFile, StopFlag
+from host.nodes.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles, StatsFile, StopFlag
 
 CATCH_UP_PERIODS = 10
 """A node this many periods behind skips ahead (counted) instead of catching up."""

@@ -27,7 +27,7 @@ from typing import Any
 
 import can
 
-from host.gains import GainsClient, GainsRejected, StagedCommit, VerifyError, XcpCommError
+from host.gains import GainsClient, GainsRejected, StagedCommit, VerifyError, XcpCommError, push
 from host.gains.client import DEFAULT_TIMEOUT_S
 from host.scenario import GainChange
 
@@ -110,7 +110,6 @@ class GainPusher:
 
     def push(self, change: GainChange, k: int, t: float) -> dict[str, Any]:
         """The whole push against a firmware that ticks by itself (real time)."""
-        from host.gains import push
 
         entry = self._entry(change, k, t)
         bus = self.open_bus()

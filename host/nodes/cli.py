@@ -14,8 +14,8 @@ from typing import Any
 import can
 
 from dbc import PERIOD_S
-from host.busopts import add_bus_options, bus_kwargs, open_bus
-from host.realtime import (
+from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
+from host.nodes.realtime import (
     GridClock,
     StatsFile,
     StopFlag,

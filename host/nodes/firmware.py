@@ -26,10 +26,10 @@ from dbc.enums import NodeState
 from dbc.experiment import ExperimentListener
 from firmware_model.hal import CanFrame
 from firmware_model.node import REJECT_REASONS, FirmwareNode
-from host.firmware_hal import PythonCanDriver
 from host.nodes import NodeLoop, WindowCounter
-from host.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles
-from host.xcp_adapter import XcpAdapter
+from host.nodes.hal import PythonCanDriver
+from host.nodes.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles
+from host.nodes.xcp_adapter import XcpAdapter
 
 TRIGGERS = ("timer", "frame")
 TIMER_PHASE_S = 0.003

@@ -21,12 +21,13 @@ import can
 import dbc
 from dbc.codec import codec
 from dbc.enums import NodeState
-from host.busopts import open_bus
+from host.gains import read_active
+from host.interfaces.busopts import open_bus
 from host.nodes import NodeLoop, WindowCounter
 from host.nodes.calibrator import GainPusher
+from host.nodes.realtime import GridClock
 from host.nodes.sender import HostSender
-from host.realtime import GridClock
-from host.scenario import Scenario
+from host.scenario import Scenario, initial_params
 
 SETPOINT_PHASE_S = -0.003
 
@@ -122,8 +123,6 @@ class HostProgram(NodeLoop):
     def _check_firmware_gains(self) -> None:
         """Read the firmware's active set over XCP before the experiment; say if it is not the
         scenario's starting set (a firmware booted without the scenario)."""
-        from host.gains import read_active
-        from host.scenario import initial_params
 
         want = initial_params(self.scenario)
         try:

@@ -24,8 +24,8 @@ from typing import Any
 
 import can
 
-from host.realtime import StatsFile, StopFlag
-from host.trace import open_writer
+from host.analysis.trace import open_writer
+from host.nodes.realtime import StatsFile, StopFlag
 
 POLL_S = 0.1
 """How long one ``recv`` blocks before the stop flag is checked again."""

@@ -16,7 +16,7 @@ import can
 
 import dbc
 from host.nodes import NodeLoop, WindowCounter
-from host.realtime import GridClock, Percentiles
+from host.nodes.realtime import GridClock, Percentiles
 from sim_bridge.node import BridgeNode
 
 

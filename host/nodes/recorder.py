@@ -1,9 +1,9 @@
 """The in-process bench's recorder: every frame of the bus, stamped per tick, kept and traced.
 
 The host node's own bus connection sees every other node's frames; the
-recorder takes them once per tick and keeps a :class:`~host.trace.Record` of
+recorder takes them once per tick and keeps a :class:`~host.analysis.trace.Record` of
 each, and of the host's own SETPOINT and experiment frames, for the metrics;
-with a trace writer (:func:`host.trace.open_record_writer`) it also writes
+with a trace writer (:func:`host.analysis.trace.open_record_writer`) it also writes
 them to the trace.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import can
 
-from host.trace import Record, RecordWriter
+from host.analysis.trace import Record, RecordWriter
 
 
 class FrameRecorder:

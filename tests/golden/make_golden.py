@@ -55,7 +55,7 @@ zero-copy ``inprocess`` bus)."""
 def run_case(
     scenario: str, controller: str, out: Path, path: str = "reference", firmware: str = "python"
 ) -> tuple[str, dict]:
-    from host.bench import BenchOptions, reference_path, run
+    from host.bench.lockstep import BenchOptions, reference_path, run
     from host.scenario import load
 
     sc = load(scenario).replace(controller=controller)

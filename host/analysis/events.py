@@ -1,0 +1,416 @@
+"""The run's events, and the verdict they allow: nothing that went wrong can be hidden.
+
+An event is ``{"t_s", "node", "kind", "detail"}`` (seconds from tick 0).
+:func:`from_trace` finds them in the trace alone (so ``report`` sees what
+``run`` saw); :func:`from_runner` adds what only the runner knows (gain
+pushes and the firmware's reason for a refusal, kills, the nodes' own
+counters, an experiment mismatch, an interruption).
+
+Kinds that make a run **not clean** (:data:`PROBLEMS`): a SAFE entry, a FAULT,
+a refused or failed calibration change, a silent node (no frame of its
+for :data:`SILENT_TICKS` periods or more; ``detail`` says whether it came
+back), lost frames, rejected frames, a valve command timeout at the plant,
+an experiment mismatch, a kill, an interrupted run.  The rest are told, not
+judged: a SAFE exit, a re-arm (the host's Enable low after SAFE), an applied
+gain change, the firmware on NVM defaults, overruns, a frozen learning trial.
+
+:func:`verdict`: ``clean`` (no problem event), ``within_2mm`` (the tracking
+criterion and the control uninterrupted: no SAFE entry, no FAULT, no silent
+node), ``verdict`` ("pass" only if both) and one line per problem kind.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from typing import Any
+
+import dbc
+from dbc import PERIOD_S
+from dbc.enums import FaultFlag, NodeState, fault_names
+from host.analysis.metrics import Series
+
+SILENT_TICKS = 3
+"""A node with no frame for this many periods in a row is silent (the firmware's own
+feedback timeout is 3 periods)."""
+
+PROBLEMS = frozenset(
+    {
+        "safe_entry",
+        "fault",
+        "commit_refused",
+        "gain_change_refused",
+        "gain_change_failed",
+        "silent",
+        "frames_lost",
+        "frames_corrupt",
+        "frames_rejected",
+        "valve_timeout",
+        "experiment_mismatch",
+        "kill",
+        "interrupted",
+    }
+)
+INTERRUPTING = frozenset({"safe_entry", "fault", "silent"})
+"""Problems that interrupt the control: a run with one cannot be within +-2 mm."""
+
+_NODE_OF = {
+    dbc.PLANT_FEEDBACK_ID: "plant",
+    dbc.VALVE_COMMAND_ID: "firmware",
+    dbc.CONTROLLER_STATUS_ID: "firmware",
+    dbc.SETPOINT_ID: "host",
+    dbc.EXPERIMENT_ID: "host",
+}
+
+
+def event(t_s: float, node: str, kind: str, detail: str) -> dict[str, Any]:
+    return {"t_s": round(t_s, 4), "node": node, "kind": kind, "detail": detail}
+
+
+def _edges(values: list[float]) -> list[tuple[int, float, float]]:
+    """(tick, before, after) wherever a per-tick value changes (NaN ticks skipped)."""
+    out = []
+    prev = math.nan
+    for k, v in enumerate(values):
+        if math.isnan(v):
+            continue
+        if not math.isnan(prev) and v != prev:
+            out.append((k, prev, v))
+        prev = v
+    return out
+
+
+def _state_events(s: Series) -> list[dict[str, Any]]:
+    out = []
+    flags_at = s.fault_flags
+    for k, before, after in _edges(s.state):
+        t = s.t_s[k]
+        state = int(after)
+        if state == NodeState.SAFE:
+            why = ", ".join(n.lower().replace("_", " ") for n in fault_names(int(flags_at[k])))
+            out.append(
+                event(
+                    t,
+                    "firmware",
+                    "safe_entry",
+                    f"SAFE from {_name(before)}" + (f": {why}" if why else ""),
+                )
+            )
+        elif int(before) == NodeState.SAFE:
+            out.append(event(t, "firmware", "safe_exit", f"SAFE -> {_name(after)}"))
+        if state == NodeState.FAULT:
+            out.append(event(t, "firmware", "fault", "FAULT: the active parameter set is invalid"))
+    return out
+
+
+def _name(state: float) -> str:
+    try:
+        return str(NodeState(int(state)).name)
+    except ValueError:
+        return f"state {int(state)}"
+
+
+def _flag_events(s: Series) -> list[dict[str, Any]]:
+    # the bits as plain ints: IntFlag's operators cost more than the loop's other work
+    cal_rejected = int(FaultFlag.CAL_REJECTED)
+    nvm_defaults = int(FaultFlag.NVM_DEFAULTS)
+    learning_frozen = int(FaultFlag.LEARNING_FROZEN)
+    overrun = int(FaultFlag.OVERRUN)
+    out = []
+    prev = 0
+    overruns = 0
+    first_overrun = None
+    for k, v in enumerate(s.fault_flags):
+        if math.isnan(v):
+            continue
+        flags = int(v)
+        rising = flags & ~prev
+        t = s.t_s[k]
+        if rising & cal_rejected:
+            out.append(
+                event(
+                    t, "firmware", "commit_refused", "calibration commit refused (FaultFlags bit 3)"
+                )
+            )
+        if rising & nvm_defaults:
+            out.append(
+                event(
+                    t,
+                    "firmware",
+                    "nvm_defaults",
+                    "NVM image missing or corrupt: the firmware runs on defaults",
+                )
+            )
+        if rising & learning_frozen:
+            out.append(
+                event(t, "firmware", "learning_frozen", "learning frozen for the trial in progress")
+            )
+        if flags & overrun:
+            overruns += 1
+            first_overrun = t if first_overrun is None else first_overrun
+        prev = flags
+    if overruns:
+        out.append(
+            event(
+                first_overrun or 0.0,
+                "firmware",
+                "overrun",
+                f"{overruns} control ticks started late",
+            )
+        )
+    return out
+
+
+def _counter_events(s: Series) -> list[dict[str, Any]]:
+    out = []
+    for k, before, after in _edges(s.rejected_frames):
+        if after > before:
+            out.append(
+                event(
+                    s.t_s[k],
+                    "firmware",
+                    "frames_rejected",
+                    f"{int(after - before)} received frame(s) rejected",
+                )
+            )
+    if any(v == 1 for v in s.experiment_mismatch):
+        k = s.experiment_mismatch.index(1)
+        out.append(
+            event(
+                s.t_s[k],
+                "plant",
+                "experiment_mismatch",
+                "the plant was configured for another scenario (PLANT_FEEDBACK bit)",
+            )
+        )
+    for k, before, after in _edges(s.valve_timeout):
+        if after and not before:
+            out.append(
+                event(
+                    s.t_s[k],
+                    "plant",
+                    "valve_timeout",
+                    "no valid VALVE_COMMAND for 3 periods: 0 V applied",
+                )
+            )
+    enable = s.enable
+    for k, before, after in _edges(enable):
+        if before and not after and _safe_before(s, k):
+            out.append(event(s.t_s[k], "host", "rearm", "Enable low after SAFE (re-arm)"))
+    return out
+
+
+def _safe_before(s: Series, k: int) -> bool:
+    for j in range(k, max(k - 5, -1), -1):
+        if not math.isnan(s.state[j]):
+            return int(s.state[j]) == NodeState.SAFE
+    return False
+
+
+def _silence_events(s: Series) -> list[dict[str, Any]]:
+    out = []
+    n = len(s.t_s)
+    for frame_id, node in _NODE_OF.items():
+        present = s.present.get(frame_id)
+        if not present or not any(present):
+            continue
+        first = present.index(True)
+        k = first
+        while k < n:
+            if present[k]:
+                k += 1
+                continue
+            start = k
+            while k < n and not present[k]:
+                k += 1
+            if k - start >= SILENT_TICKS:
+                name = dbc.load().get_message_by_frame_id(frame_id).name
+                back = (
+                    f"back after {(k - start) * PERIOD_S:.2f} s"
+                    if k < n
+                    else "never came back (dead node)"
+                )
+                out.append(event(s.t_s[start], node, "silent", f"no {name}: {back}"))
+    return _merge_silence(out)
+
+
+def _merge_silence(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One event per node and start time (the firmware's two frames fall silent together)."""
+    seen: set[tuple[str, float]] = set()
+    out = []
+    for e in events:
+        key = (e["node"], e["t_s"])
+        if key not in seen:
+            seen.add(key)
+            out.append(e)
+    return out
+
+
+def _frame_events(
+    s: Series, kind: str, per_id: dict[int, list[tuple[float, str]]]
+) -> list[dict[str, Any]]:
+    """One ``kind`` event per (time, detail) of each frame id; ``{name}``: the message's name."""
+    out = []
+    for frame_id, items in per_id.items():
+        name = dbc.load().get_message_by_frame_id(frame_id).name
+        node = _NODE_OF.get(frame_id, "?")
+        out += [event(t - s.t0, node, kind, text.format(name=name)) for t, text in items]
+    return out
+
+
+def _lost_events(s: Series) -> list[dict[str, Any]]:
+    return _frame_events(
+        s,
+        "frames_lost",
+        {
+            i: [(t, f"{count} {{name}} frame(s) missing (alive counter)") for t, count in gaps]
+            for i, gaps in s.lost.items()
+        },
+    )
+
+
+def _corrupt_events(s: Series) -> list[dict[str, Any]]:
+    text = "a {name} frame whose E2E CRC does not check (not used)"
+    return _frame_events(
+        s, "frames_corrupt", {i: [(t, text) for t in times] for i, times in s.corrupt.items()}
+    )
+
+
+def from_trace(s: Series) -> list[dict[str, Any]]:
+    """Every event the trace shows (its decoded series), in time order."""
+    out = (
+        _state_events(s)
+        + _flag_events(s)
+        + _counter_events(s)
+        + _silence_events(s)
+        + _corrupt_events(s)
+        + _lost_events(s)
+    )
+    return sorted(out, key=lambda e: e["t_s"])
+
+
+def from_runner(
+    *,
+    gain_changes: list[dict[str, Any]],
+    kills: list[dict[str, Any]],
+    nodes: dict[str, Any] | None,
+    interrupted: bool,
+    sim_time_s: float | None,
+) -> list[dict[str, Any]]:
+    """The events only the runner knows: pushes, kills, node counters, mismatch, interruption."""
+    out = []
+    for g in gain_changes:
+        names = ", ".join(sorted(g.get("gains_raw", {})))
+        if g.get("applied"):
+            out.append(event(g["t_s"], "host", "gain_change", f"applied: {names}"))
+        elif "rejected" in g:
+            out.append(event(g["t_s"], "host", "gain_change_refused", g["rejected"]))
+        else:
+            out.append(event(g["t_s"], "host", "gain_change_failed", g.get("error", "push failed")))
+    for kill in kills:
+        out.append(event(kill["t_s"], kill["node"], "kill", "SIGKILL (--kill)"))
+    for name, stats in (nodes or {}).items():
+        if not isinstance(stats, dict):
+            continue
+        exp = stats.get("experiment")
+        if isinstance(exp, dict) and exp.get("match") is False:
+            out.append(
+                event(
+                    0.0,
+                    name,
+                    "experiment_mismatch",
+                    f"configured for scenario {exp.get('own_hash')}, the host runs "
+                    f"{exp.get('host_hash')}",
+                )
+            )
+        gains = stats.get("firmware_gains")
+        if isinstance(gains, dict) and gains.get("match") is False:
+            differs = ", ".join(gains.get("differs", []))
+            out.append(
+                event(
+                    0.0,
+                    "firmware",
+                    "experiment_mismatch",
+                    f"the firmware's active set is not the scenario's starting set: {differs}",
+                )
+            )
+        rejected = stats.get("rejected") if name == "plant" else None
+        if isinstance(rejected, dict) and sum(rejected.values()):
+            reasons = ", ".join(f"{n} {r}" for r, n in sorted(rejected.items()) if n)
+            out.append(
+                event(
+                    0.0,
+                    "plant",
+                    "frames_rejected",
+                    f"VALVE_COMMAND rejected by the plant: {reasons}",
+                )
+            )
+    if interrupted:
+        out.append(
+            event(
+                sim_time_s or 0.0,
+                "host",
+                "interrupted",
+                "the run was stopped before the scenario's end",
+            )
+        )
+    return sorted(out, key=lambda e: e["t_s"])
+
+
+def merge(trace: list[dict[str, Any]], runner: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Both lists in time order; where both saw one thing (a refused commit the runner
+    explains, a plant's experiment mismatch), it is told once."""
+    explained = [e["t_s"] for e in runner if e["kind"] == "gain_change_refused"]
+    kept = [
+        e
+        for e in trace
+        if not (
+            e["kind"] == "commit_refused"
+            and any(abs(e["t_s"] - t) <= 2 * PERIOD_S for t in explained)
+        )
+    ]
+    seen = {(e["node"], e["kind"]) for e in trace if e["kind"] == "experiment_mismatch"}
+    runner = [e for e in runner if (e["node"], e["kind"]) not in seen]  # the trace's says when
+    return sorted(kept + runner, key=lambda e: e["t_s"])
+
+
+def verdict(events: list[dict[str, Any]], tracking_within_2mm: bool) -> dict[str, Any]:
+    """``clean``, ``within_2mm``, ``verdict`` and ``problems`` (one line per problem kind)."""
+    kinds = Counter(e["kind"] for e in events if e["kind"] in PROBLEMS)
+    clean = not kinds
+    within = tracking_within_2mm and not (set(kinds) & INTERRUPTING)
+    problems = [f"{KIND_TEXT.get(k, k)}: {n}" for k, n in sorted(kinds.items())]
+    if not tracking_within_2mm:
+        problems.append(
+            "not within +-2 mm (after every step, or at every tick of a run without steps)"
+        )
+    return {
+        "clean": clean,
+        "within_2mm": within,
+        "verdict": "pass" if clean and within else "fail",
+        "problems": problems,
+    }
+
+
+KIND_TEXT = {
+    "safe_entry": "SAFE entries",
+    "safe_exit": "SAFE exits",
+    "fault": "FAULT entries",
+    "commit_refused": "calibration commits refused",
+    "gain_change": "gain changes applied",
+    "gain_change_refused": "gain changes refused",
+    "gain_change_failed": "gain pushes failed",
+    "silent": "silent nodes",
+    "frames_lost": "frames lost",
+    "frames_corrupt": "frames failing their E2E check",
+    "frames_rejected": "frames rejected",
+    "valve_timeout": "valve command timeouts",
+    "experiment_mismatch": "nodes configured for another scenario",
+    "kill": "nodes killed",
+    "interrupted": "interrupted",
+    "rearm": "re-arms",
+    "nvm_defaults": "NVM defaults in use",
+    "overrun": "overrun reports",
+    "learning_frozen": "learning trials frozen",
+}
+"""What each kind is called in the summary."""

@@ -1,0 +1,288 @@
+"""The printed summary of a run: its verdict first, then the paper's table, steps, events, trials.
+
+:func:`print_learning` adds ``pneubench learn``'s goals after it.
+
+What is printed comes from metrics.json alone (``run`` and ``report`` print
+the same for the same trace).  The paper's numbers are shown only where the
+paper has the test: Table 2 beside paper-tracking, Table 3 beside
+paper-disturbance, chosen by the scenario's name (from the run, or from the
+trace's EXPERIMENT_INFO frames); nothing beside any other scenario.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from host.analysis.events import KIND_TEXT, PROBLEMS
+
+PAPER_TABLE2: dict[str, tuple[float, float, float | None, float]] = {
+    # controller: rise time s, overshoot %, 2 % settling s, ISE m^2 s
+    "ilc": (0.2, 13.5, 0.52, 0.0044),
+    "pid": (0.26, 0.0, 0.46, 0.0049),
+    "it2_fuzzy": (0.24, 0.0, 0.35, 0.0048),
+    "ts_observer": (0.38, 0.0, None, 0.0081),  # "could not achieve the required precision"
+}
+PAPER_TABLE3_ISE: dict[str, float] = {
+    "ilc": 2.6e-5,
+    "pid": 3.3e-4,
+    "it2_fuzzy": 3.8e-4,
+    "ts_observer": 9.2e-4,
+}
+PAPER_TESTS = {"paper-tracking": "Table 2", "paper-disturbance": "Table 3"}
+"""The scenarios the paper has, and the table each is compared with."""
+
+TRIAL_ROWS = 12
+"""At most this many trials are listed (first, evenly spaced, last)."""
+
+
+def _fmt(x: Any, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def scenario_name(m: dict[str, Any]) -> str | None:
+    """The run's scenario: as the runner named it, else as the trace's EXPERIMENT_INFO did."""
+    exp = m.get("experiment") or {}
+    return m.get("scenario") or exp.get("name")
+
+
+def title(m: dict[str, Any]) -> str:
+    ctrl = m.get("controller") or "controller unknown"
+    clock = {"lockstep": "lock-step", "realtime": "real time"}.get(
+        m.get("clock") or "", "from its trace"
+    )
+    if m.get("processes"):
+        clock += ", one process per node"
+    return f"{scenario_name(m) or 'unnamed scenario'}: {ctrl.upper()} ({clock})"
+
+
+def _console(console: Console | None) -> Console:
+    """The console given, or one to the terminal's width (100 columns into a file or pipe)."""
+    if console is not None:
+        return console
+    console = Console()
+    return console if console.is_terminal else Console(width=100)
+
+
+def print_summary(m: dict[str, Any], console: Console | None = None) -> None:
+    """Print the summary (to a terminal's width, or 100 columns into a file or pipe)."""
+    console = _console(console)
+    console.print(f"[bold]{escape(title(m))}[/bold]")
+    _verdict(m, console)
+    _paper_table(m, console)
+    _steps(m, console)
+    _events(m, console)
+    _trials(m, console)
+    _frames(m, console)
+    if m.get("processes"):
+        print_timing(m, console)
+
+
+def _verdict(m: dict[str, Any], console: Console) -> None:
+    if m.get("verdict") == "pass":
+        console.print("[bold green]PASS[/bold green]: clean run, within +-2 mm after every step")
+        return
+    problems = "; ".join(m.get("problems") or []) or "see the events"
+    console.print(f"[bold red]FAIL[/bold red]: {escape(problems)}")
+
+
+def _paper_table(m: dict[str, Any], console: Console) -> None:
+    ctrl = m.get("controller") or "?"
+    table_name = PAPER_TESTS.get(scenario_name(m) or "")
+    table = Table(box=None, pad_edge=False)
+    table.add_column("metric")
+    table.add_column("this run", justify="right")
+    paper2 = PAPER_TABLE2.get(ctrl) if table_name == "Table 2" else None
+    if table_name:
+        table.add_column(f"paper {table_name} ({ctrl.upper()})", justify="right")
+    rows = [
+        ("rise time (10-90 %) [s]", _fmt(m.get("rise_time_s"), ".3f"), paper2 and paper2[0]),
+        ("overshoot [%]", _fmt(m.get("overshoot_pct"), ".1f"), paper2 and paper2[1]),
+        ("2 % settling [s]", _fmt(m.get("settling_time_s"), ".3f"), paper2 and paper2[2]),
+        (
+            "ISE [m^2 s]",
+            _fmt(m.get("ise_m2s"), ".3g"),
+            paper2[3]
+            if paper2
+            else PAPER_TABLE3_ISE.get(ctrl)
+            if table_name == "Table 3"
+            else None,
+        ),
+    ]
+    err = m.get("max_abs_error_m")
+    label = "max |error|, 2nd half of each step [mm]" if m.get("steps") else "max |error| [mm]"
+    rows.append((label, _fmt(None if err is None else err * 1e3, ".2f"), None))
+    for name, ours, ref in rows:
+        cells = [escape(name), ours]
+        if table_name:
+            cells.append("-" if ref is None else f"{ref:g}")
+        table.add_row(*cells)
+    console.print(table)
+
+
+def _steps(m: dict[str, Any], console: Console) -> None:
+    steps = m.get("steps") or []
+    if not steps:
+        if m.get("sim_time_s"):
+            ok = m.get("tracking_within_2mm")
+            console.print(f"no steps: |error| <= 2 mm at every tick: {'yes' if ok else 'no'}")
+        return
+    table = Table(title="steps", box=None, pad_edge=False, title_justify="left")
+    for col in (
+        "t [s]",
+        "step [m]",
+        "rise [s]",
+        "overshoot [%]",
+        "2 % settle [s]",
+        "max|e| [mm]",
+        "+-2 mm",
+    ):
+        table.add_column(escape(col), justify="right")
+    for st in steps:
+        e2 = st.get("max_abs_error_second_half_m")
+        ok = st.get("within_2mm")
+        table.add_row(
+            f"{st['t_s']:.2f}",
+            f"{st['from_m']:.3f}->{st['to_m']:.3f}",
+            _fmt(st.get("rise_time_s"), ".2f"),
+            _fmt(st.get("overshoot_pct"), ".1f"),
+            _fmt(st.get("settling_time_s"), ".2f"),
+            _fmt(None if e2 is None else e2 * 1e3, ".2f"),
+            "[green]yes[/green]" if ok else "[red]no[/red]",
+        )
+    console.print(table)
+
+
+def _events(m: dict[str, Any], console: Console) -> None:
+    events = m.get("events") or []
+    if not events:
+        console.print("events: none")
+        return
+    by_kind: dict[str, list[dict[str, Any]]] = {}
+    for e in events:
+        by_kind.setdefault(e["kind"], []).append(e)
+    console.print("events:")
+    for kind, items in by_kind.items():
+        first = items[0]
+        colour = "red" if kind in PROBLEMS else "default"
+        more = f" (and {len(items) - 1} more)" if len(items) > 1 else ""
+        console.print(
+            f"  [{colour}]{escape(KIND_TEXT.get(kind, kind))}: {len(items)}[/{colour}]"
+            f", first at {first['t_s']:.2f} s ({escape(first['node'])}): "
+            f"{escape(first['detail'])}{more}"
+        )
+
+
+def _trials(m: dict[str, Any], console: Console) -> None:
+    trials = m.get("trials") or []
+    if len(trials) < 2:
+        return
+    n = len(trials)
+    picks = sorted(
+        {round(i * (n - 1) / (TRIAL_ROWS - 1)) for i in range(TRIAL_ROWS)}
+        if n > TRIAL_ROWS
+        else range(n)
+    )
+    table = Table(
+        title=f"learning curve ({n} trials)", box=None, pad_edge=False, title_justify="left"
+    )
+    for col in ("trial", "RMS error [mm]", "max |error| [mm]", "ISE [m^2 s]"):
+        table.add_column(escape(col), justify="right")
+    for i in picks:
+        tr = trials[i]
+        table.add_row(
+            str(tr["trial"]),
+            f"{tr['rms_error_m'] * 1e3:.2f}",
+            f"{tr['max_abs_error_m'] * 1e3:.2f}",
+            f"{tr['ise_m2s']:.3g}",
+        )
+    console.print(table)
+
+
+def _frames(m: dict[str, Any], console: Console) -> None:
+    line = f"frames logged {m.get('frames_logged')}, lost {m.get('frames_lost')}"
+    if m.get("realtime_factor") is not None:
+        line += f"; {m['realtime_factor']:.1f}x real time"
+    if m.get("clock") == "realtime":
+        line += f"; deadline misses {m.get('deadline_misses')}"
+    console.print(line)
+
+
+def print_timing(m: dict[str, Any], console: Console) -> None:
+    """Per node: period error, overruns, reply latency; the bus's round trip."""
+    timing = m.get("timing") or {}
+    table = Table(title=f"timing across processes (firmware trigger {m.get('firmware_trigger')})")
+    for col in (
+        "node",
+        "period error p50 / p99 / max [ms]",
+        "overruns",
+        "reply latency p50 / p99 [ms]",
+        "missing / late frames",
+    ):
+        table.add_column(escape(col), justify="left" if col == "node" else "right")
+
+    def trio(d: dict[str, Any] | None, keys: tuple[str, ...]) -> str:
+        return "-" if not d else " / ".join(f"{d[k]:.2f}" for k in keys)
+
+    for node in ("plant", "firmware", "host"):
+        t = timing.get(node)
+        if not t:
+            table.add_row(node, "no figures", "", "", "")
+            continue
+        missing = sum(v for k, v in t.items() if k.startswith("missing_"))
+        late = sum(v for k, v in t.items() if k.startswith("late_"))
+        table.add_row(
+            node,
+            trio(t.get("period_error_ms"), ("p50", "p99", "max")),
+            str(t.get("overruns")),
+            trio(t.get("reply_latency_ms"), ("p50", "p99")),
+            f"{missing} / {late}",
+        )
+    table.add_row(
+        "bus (trace)", "", "", trio(timing.get("bus_reply_latency_ms"), ("p50", "p99")), ""
+    )
+    console.print(table)
+
+
+def print_learning(report: dict[str, Any], console: Console | None = None) -> None:
+    """``pneubench learn``'s goals beside the measured figures (learn.json), and what they say."""
+    console = _console(console)
+    run = report["run"]
+    firmware = report.get("firmware_learning") or {}
+    frozen = report.get("frozen_trials") or []
+    console.print(
+        f"learning ILC: {report['trials']} trials of {report['trial_samples']} samples"
+        + (
+            f", payload {report['payload_kg']:g} kg (designed on {report['design_payload_kg']:g})"
+            if report.get("robust")
+            else ""
+        )
+        + f"; stored trial updated {firmware.get('updates', '-')} times, frozen on "
+        + (f"trials {', '.join(map(str, frozen))}" if frozen else "no trial")
+    )
+    table = Table(title="learning goals", box=None, pad_edge=False, title_justify="left")
+    for col in ("goal", "measured", "met"):
+        table.add_column(col)
+    for g in report["goals"]:
+        met = g["met"]
+        cell = (
+            "[green]yes[/green]"
+            if met
+            else "[yellow]not evaluated[/yellow]"
+            if met is None
+            else "[red]no[/red]"
+        )
+        table.add_row(escape(g["goal"]), escape(g["measured"]), cell)
+    console.print(table)
+    if not run["clean"]:
+        console.print(
+            "[bold red]learning goals not shown met[/bold red]: the run was not clean "
+            f"({escape('; '.join(run['problems']))}), so its figures are not the learning's alone"
+        )
+    elif report["all_goals_met"]:
+        console.print("[bold green]learning goals met[/bold green]: a clean run, every goal above")
+    else:
+        console.print("[bold red]learning goals not met[/bold red]: a clean run, see the table")

@@ -1,0 +1,344 @@
+"""``pneubench learn``: the learning ILC over N trials of a scenario's cycle, held to its goals.
+
+:func:`run_learning` runs the bench (:func:`host.bench.lockstep.run`, lock-step) on the
+scenario's first trial played N times (:func:`host.scenario.with_trials`),
+with the learning ILC, and then, from that run alone:
+
+- the learning curve: RMS and largest error of every trial (metrics.json's
+  ``trials``) and the trials the firmware did not learn from (FaultFlags
+  bit 5 in CONTROLLER_STATUS during the trial);
+- the goals (:func:`goals`), each met, not met, or not evaluated when the
+  run has too few trials to tell:
+
+  * the RMS error at least :data:`REDUCTION` times lower than in trial 0
+    within the first :data:`HORIZON` trials (:data:`REDUCTION_ROBUST` times
+    when ``payload_kg`` puts another payload on the rod than the scenario's,
+    the plant the gains were not designed on);
+  * no growth: from trial :data:`HORIZON` on, no trial's RMS error and no
+    trial's largest error more than :data:`GROWTH` above the best of the
+    trials since :data:`HORIZON` (the learning has had the first HORIZON
+    trials to converge; the excess over the best of all trials, the first
+    trials' transient included, is reported beside it);
+  * the design check (:mod:`host.design.learning`): ``||Q((1 - f) - z^l L P)||_inf
+    < 1`` on the loop identified from this run's trials 1-6;
+
+- ``learning.png`` (the curve, log scale), ``trials.png`` (the error of the
+  first, a middle and the last trial over the cycle) and ``learn.json``.
+
+A run that was not clean (a SAFE entry, a refused change, a silent node, lost
+data) is never called good, whatever its goals say: its figures are not the
+learning ILC's alone (``good`` in learn.json, :attr:`LearnResult.good`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from dbc import PERIOD_S
+from dbc.enums import FaultFlag
+from firmware_model.params import PARAMS
+from host.analysis.plots import plot_trial_errors, plot_trials
+from host.bench.lockstep import BenchOptions, RunInterrupted, run
+from host.design import learning as ilc_design
+from host.gains.rules import learning_warning
+from host.gains.units import format_physical
+from host.jsonfile import write_json
+from host.scenario import Scenario, initial_params, trial_samples, with_trials
+
+HORIZON = 20
+"""Trials within which the error must have fallen (trials 0 .. HORIZON - 1)."""
+REDUCTION = 10.0
+"""RMS error of trial 0 over the best RMS within :data:`HORIZON`, on the scenario's own payload."""
+REDUCTION_ROBUST = 5.0
+"""The same with another payload than the scenario's (the plant the design did not see)."""
+GROWTH = 0.05
+"""From trial :data:`HORIZON` on, no trial's RMS or largest error 5 % above the best since."""
+LEARN_JSON = "learn.json"
+
+
+@dataclass
+class LearnOptions:
+    scenario: Scenario
+    """As loaded; its first trial is the cycle that is repeated."""
+    trials: int
+    out_dir: Path
+    payload_kg: float | None = None
+    """A constant payload instead of the scenario's profile (a robustness run)."""
+    epoch_s: float = 0.0
+    progress: Callable[[int, int], None] | None = None
+    """Called with (ticks done, ticks in all) as the bench runs."""
+
+
+@dataclass
+class LearnResult:
+    report: dict[str, Any]
+    """What learn.json holds."""
+    metrics: dict[str, Any]
+    paths: list[Path] = field(default_factory=list)
+    interrupted: bool = False
+
+    @property
+    def good(self) -> bool:
+        """A clean run that met every goal."""
+        return bool(self.report["good"])
+
+
+def learning_scenario(opts: LearnOptions) -> Scenario:
+    """The scenario as ``learn`` runs it: N trials, the learning ILC, the payload override.
+
+    Raises ValueError when the firmware's trial length (lilc_trial_len, from
+    the scenario's [gains] or the default) is not the scenario's trial, or
+    when the learning ILC would not learn with the starting set (it diverges
+    at DC, :func:`firmware_model.controllers.learning_dc_ok`).
+    """
+    sc = with_trials(opts.scenario.replace(controller="learning_ilc"), opts.trials)
+    if opts.payload_kg is not None:
+        if not (math.isfinite(opts.payload_kg) and 0.0 <= opts.payload_kg <= 1000.0):
+            raise ValueError(f"--payload must be in [0, 1000] kg, got {opts.payload_kg:g}")
+        sc = sc.replace(payload=((0.0, float(opts.payload_kg)),))
+    problem = trial_length_problem(sc)
+    if problem is not None:
+        raise ValueError(problem)
+
+    warning = learning_warning(initial_params(sc))
+    if warning is not None:
+        raise ValueError(f"{sc.name}: {warning}")
+    return sc
+
+
+def trial_length_problem(sc: Scenario) -> str | None:
+    """Why the firmware's learning trial does not match the scenario's trial, or None."""
+    n = trial_samples(sc)
+    fw = initial_params(sc).lilc_trial_len
+    if fw == n:
+        return None
+    return (
+        f"{sc.name}: a trial is {n} samples ({n * PERIOD_S:g} s) but the firmware learns over "
+        f"lilc_trial_len = {fw} samples: set [gains] lilc_trial_len = {n} in the scenario"
+    )
+
+
+def run_learning(opts: LearnOptions) -> LearnResult:
+    """Run the trials on the bench and write learn.json, learning.png and trials.png."""
+
+    sc = learning_scenario(opts)
+    bench = BenchOptions(
+        scenario=sc,
+        out_dir=opts.out_dir,
+        plots=False,
+        progress=opts.progress,
+        epoch_s=opts.epoch_s,
+    )
+    interrupted = False
+    try:
+        res = run(bench)
+    except RunInterrupted as stopped:
+        res = stopped.result
+        interrupted = True
+    m = res.metrics
+    report = build_report(sc, opts, m, res.series)
+    report["interrupted"] = interrupted
+    paths = [res.trace_path, res.metrics_path]
+    out = Path(opts.out_dir)
+    path = out / LEARN_JSON
+    write_json(path, report)
+    paths.append(path)
+    paths += _plots(sc, report, res.series, out)
+    return LearnResult(report, m, paths, interrupted)
+
+
+def build_report(
+    sc: Scenario, opts: LearnOptions, m: dict[str, Any], series: Any
+) -> dict[str, Any]:
+    """learn.json: the curve, the goals, the design check, the run's cleanliness."""
+    trials = m.get("trials") or []
+    rms = [tr["rms_error_m"] for tr in trials]
+    peak = [tr["max_abs_error_m"] for tr in trials]
+    n = trial_samples(sc)
+    robust = opts.payload_kg is not None and opts.payload_kg != opts.scenario.payload_at(0.0)
+    frozen = frozen_trials(series, n) if series is not None else []
+    design = design_check(sc, series)
+    goal_list = goals(rms, peak, robust=robust, design=design)
+    params = initial_params(sc)
+    firmware = (m.get("nodes") or {}).get("firmware") or {}
+    return {
+        "scenario": sc.name,
+        "trials": opts.trials,
+        "trial_samples": n,
+        "payload_kg": opts.payload_kg,
+        "design_payload_kg": opts.scenario.payload_at(0.0),
+        "robust": robust,
+        "params": {
+            p.name: format_physical(p, getattr(params, p.name))
+            for p in PARAMS
+            if p.name.startswith("lilc_")
+        },
+        "rms_error_m": rms,
+        "max_abs_error_m": peak,
+        "frozen_trials": frozen,
+        "firmware_learning": firmware.get("learning"),
+        "goals": goal_list,
+        "all_goals_met": all(g["met"] is True for g in goal_list),
+        "good": bool(m.get("clean")) and all(g["met"] is True for g in goal_list),
+        "design_check": design,
+        "run": {
+            "clean": bool(m.get("clean")),
+            "problems": list(m.get("problems") or []),
+            "metrics": "metrics.json",
+        },
+    }
+
+
+def frozen_trials(series: Any, trial_samples: int) -> list[int]:
+    """Trials during which the firmware flagged its learning frozen (FaultFlags bit 5)."""
+    out: set[int] = set()
+    for k, v in enumerate(series.fault_flags):
+        if not math.isnan(v) and int(v) & FaultFlag.LEARNING_FROZEN:
+            out.add(k // trial_samples)
+    return sorted(out)
+
+
+def design_check(sc: Scenario, series: Any) -> dict[str, Any]:
+    """The monotonic-convergence condition on the loop identified from this run."""
+
+    if series is None:
+        return {"done": False, "reason": "no trace to identify the loop from"}
+    try:
+        model = ilc_design.identify(
+            series.position_m, series.valve_v, list(sc.trial_starts[: ilc_design.IDENT_PAIRS + 2])
+        )
+    except ValueError as exc:
+        return {"done": False, "reason": str(exc)}
+    conv = ilc_design.convergence(initial_params(sc), model.tf())
+    return {
+        "done": True,
+        "model_fit": round(model.fit, 4),
+        "model_trials": [f"{k}-{k + 1}" for k in model.trials],
+        "loop_stable": conv.loop_stable,
+        "norm": round(conv.norm, 4),
+        "norm_at_hz": round(conv.at_hz, 2),
+        "norm_at_dc": round(conv.dc, 4),
+        "converges": conv.converges,
+    }
+
+
+def goals(
+    rms: list[float], peak: list[float], *, robust: bool, design: dict[str, Any]
+) -> list[dict[str, Any]]:
+    """The goals of the module docstring on a learning curve; ``met`` None: not evaluated."""
+    ratio_goal = REDUCTION_ROBUST if robust else REDUCTION
+    out = [_reduction(rms, ratio_goal)]
+    word = "bounded" if robust else "no growth"
+    out.append(_growth(rms, f"{word}: RMS error", "RMS"))
+    out.append(_growth(peak, f"{word}: largest error", "largest error"))
+    if design.get("done"):
+        out.append(
+            {
+                "goal": "design check: ||Q((1-f) - z^l L P)||inf < 1 on the identified loop",
+                "measured": f"{design['norm']:.2f} at {design['norm_at_hz']:.1f} Hz "
+                f"(model fit {design['model_fit'] * 100:.0f} %, trials "
+                f"{', '.join(design['model_trials'])})",
+                "met": bool(design["converges"]),
+            }
+        )
+    else:
+        out.append(
+            {
+                "goal": "design check: ||Q((1-f) - z^l L P)||inf < 1 on the identified loop",
+                "measured": f"not done: {design['reason']}",
+                "met": None,
+            }
+        )
+    return out
+
+
+def _reduction(rms: list[float], ratio_goal: float) -> dict[str, Any]:
+    goal = f"RMS error {ratio_goal:g}x lower than trial 0 within {HORIZON} trials"
+    window = rms[1:HORIZON]
+    if not window or rms[0] <= 0:
+        return {"goal": goal, "measured": "not evaluated: fewer than 2 trials", "met": None}
+    best = min(window)
+    k = 1 + window.index(best)
+    ratio = rms[0] / best if best > 0 else math.inf
+    met: bool | None = ratio >= ratio_goal
+    measured = f"{ratio:.1f}x ({rms[0] * 1e3:.2f} -> {best * 1e3:.3f} mm at trial {k})"
+    if met:
+        first = next(j for j, v in enumerate(rms) if v * ratio_goal <= rms[0])
+        measured += f"; {ratio_goal:g}x from trial {first}"
+    if not met and len(rms) < HORIZON:
+        met = None
+        measured += f"; only {len(rms)} trials run"
+    return {"goal": goal, "measured": measured, "met": met, "ratio": ratio}
+
+
+def _growth(values: list[float], goal: str, what: str) -> dict[str, Any]:
+    """From trial HORIZON on, each trial against the best of the trials since HORIZON.
+
+    The learning is given the first HORIZON trials to converge (the reduction
+    goal's horizon); growth after that is what this measures.  The excess over
+    the best of *all* earlier trials, the first trials' transient included, is
+    reported beside it (``worst_excess_all``) but does not decide.
+    """
+    goal = (
+        f"{goal} <= {GROWTH * 100:g} % above the best since trial {HORIZON}, "
+        f"on every trial from {HORIZON} on"
+    )
+    if len(values) <= HORIZON:
+        return {
+            "goal": goal,
+            "measured": f"not evaluated: needs more than {HORIZON} trials, ran {len(values)}",
+            "met": None,
+        }
+    worst, at, worst_all = 0.0, HORIZON, 0.0
+    best, best_all = math.inf, min(values[:HORIZON])
+    for k in range(HORIZON, len(values)):
+        best, best_all = min(best, values[k]), min(best_all, values[k])
+        if best > 0 and values[k] / best - 1.0 > worst:
+            worst, at = values[k] / best - 1.0, k
+        if best_all > 0:
+            worst_all = max(worst_all, values[k] / best_all - 1.0)
+    return {
+        "goal": goal,
+        "measured": f"worst {worst * 100:.1f} % (trial {at}); {what} "
+        f"{values[HORIZON] * 1e3:.3f} mm at trial {HORIZON}, {values[-1] * 1e3:.3f} mm at "
+        f"trial {len(values) - 1}; {worst_all * 100:.1f} % above the best of all trials",
+        "met": worst <= GROWTH,
+        "worst_excess": worst,
+        "worst_excess_all": worst_all,
+    }
+
+
+def _plots(sc: Scenario, report: dict[str, Any], series: Any, out: Path) -> list[Path]:
+
+    title = f"{sc.name}: learning ILC, {report['trials']} trials"
+    if report.get("payload_kg") is not None:
+        title += f", payload {report['payload_kg']:g} kg"
+    pairs = zip(report["rms_error_m"], report["max_abs_error_m"], strict=True)
+    trials = [
+        {"trial": k, "rms_error_m": r, "max_abs_error_m": p} for k, (r, p) in enumerate(pairs)
+    ]
+    rms = report["rms_error_m"]
+    goal = rms[0] / (REDUCTION_ROBUST if report["robust"] else REDUCTION) if rms else None
+    paths = plot_trials(trials, out, title=title, frozen=report["frozen_trials"], goal_rms_m=goal)
+    if series is None or not rms:
+        return paths
+    n = report["trial_samples"]
+    count = len(rms)
+    picks = sorted({0, count // 2, count - 1})
+    errors = {
+        k: [
+            r - y
+            for r, y in zip(
+                series.setpoint_m[k * n : (k + 1) * n],
+                series.position_m[k * n : (k + 1) * n],
+                strict=True,
+            )
+        ]
+        for k in picks
+    }
+    paths += plot_trial_errors(errors, out, title=title, reference_m=list(sc.reference[:n]))
+    return paths
