@@ -29,9 +29,11 @@ FIRMWARE_SOURCES = [
     C_DIR / "src" / "fw_timing.c",
     C_DIR / "src" / "fw_calibration.c",
     C_DIR / "src" / "fw_nvm.c",
+    C_DIR / "src" / "fw_daq.c",
     C_DIR / "src" / "fw_xcp.c",
     C_DIR / "src" / "fw_node.c",
     C_DIR / "generated" / "fw_params.c",
+    C_DIR / "generated" / "fw_meas.c",
     C_DIR / "generated" / "pneubench.c",
 ]
 """What goes onto the MCU (plus a board's ``mcu/main.c``-like glue)."""

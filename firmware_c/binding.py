@@ -259,6 +259,7 @@ class CXcpSlave:
         locked: bool = True,
         seed_state: int = 0x2545_F491,
         ticks: Callable[[], int] | None = None,
+        daq: bool = True,
     ) -> None:
         mod = require()
         if not 0 < seed_state <= 0xFFFF_FFFF:
@@ -266,12 +267,15 @@ class CXcpSlave:
         self._ffi, self._lib = mod.ffi, mod.lib
         self.calibration = calibration
         self.c = self._ffi.new("fw_xcp_t *")
+        self._dtos = self._ffi.new("fw_daq_dto_t[]", self._lib.FW_DAQ_EVENT_DTO_LIMIT)
         self._resp = self._ffi.new("uint8_t[]", self._lib.FW_XCP_MAX_CTO)
         # the session's idle clock: the C reads a tick count, set from ``ticks`` per command
         self._ticks = ticks
         self._now = self._ffi.new("uint32_t *")
         clock = self._now if ticks is not None else self._ffi.NULL
         self._lib.fw_xcp_init(self.c, calibration.c, locked, seed_state, clock)
+        if not daq:
+            self._lib.fw_xcp_offer_daq(self.c, False)
 
     @property
     def connected(self) -> bool:
@@ -289,6 +293,27 @@ class CXcpSlave:
         with self.calibration.lock:
             n = self._lib.fw_xcp_handle(self.c, cto, len(cto), self._resp)
             return bytes(self._ffi.buffer(self._resp, n)) if n else None
+
+    @property
+    def daq_pool_used(self) -> int:
+        """Bytes of the DAQ pool the configuration takes (``DaqProcessor.pool_used``)."""
+        with self.calibration.lock:
+            return int(self._lib.fw_daq_pool_used(self._ffi.addressof(self.c, "daq")))
+
+    def daq_event(self, event: int, sample: Callable[[], bytes], timestamp: int) -> list[bytes]:
+        """The DTO packets of DAQ event ``event`` (XcpSlave.daq_event), computed by the C.
+
+        ``sample`` (the node's measurement block) is called only when a list runs on the
+        event, and outside the calibration's lock, which the C node's own call takes.
+        """
+        with self.calibration.lock:
+            if not self._lib.fw_xcp_daq_active(self.c, event):
+                return []
+        image = sample()
+        ts = timestamp & 0xFFFF
+        with self.calibration.lock:
+            n = self._lib.fw_xcp_daq_event(self.c, event, image, ts, self._dtos)
+            return [bytes(self._dtos[i].data[0 : self._dtos[i].len]) for i in range(n)]
 
 
 # ------------------------------------------------------------------ node
@@ -413,6 +438,15 @@ class CFirmwareNode:
     valid_run = property(lambda self: int(self.c.valid_run))
     fb_age = property(lambda self: int(self.c.fb_age))
     sp_age = property(lambda self: int(self.c.sp_age))
+
+    timing_reports = property(lambda self: int(self.c.timing_reports))
+
+    def measurement_image(self) -> bytes:
+        """The node's measurement block now, as the C's fw_meas_sample fills it."""
+        buf = self._ffi.new("uint8_t[]", self._lib.FW_MEAS_SIZE)
+        with self.lock:
+            self._lib.fw_meas_sample(buf, self.c)
+        return bytes(self._ffi.buffer(buf))
 
     @property
     def tx_failures(self) -> int:

@@ -26,6 +26,13 @@ CDEF = """
 #define FW_HOST_FRAME_BYTES ...
 #define FW_HOST_TX_MAX ...
 #define FW_XCP_MAX_CTO ...
+#define FW_MEAS_SIZE ...
+#define FW_MEAS_BASE_ADDR ...
+#define FW_MEAS_STATUS_ADDR ...
+#define FW_DAQ_EVENT_DTO_LIMIT ...
+#define FW_DAQ_POOL_BYTES ...
+#define FW_DAQ_EVENT_CONTROL ...
+#define FW_DAQ_EVENT_TIMING ...
 #define FW_REJ_COUNT ...
 
 typedef struct { ...; } fw_params_t;
@@ -37,9 +44,12 @@ typedef struct {
     uint8_t stores; ...;
 } fw_cal_t;
 
+typedef struct { uint8_t len; uint8_t data[8]; } fw_daq_dto_t;
+typedef struct { uint16_t list_count; uint16_t odt_count; uint16_t entry_count; ...; } fw_daq_t;
+
 typedef struct {
     bool connected; uint8_t protection; uint32_t mta; uint8_t xcp_page; uint32_t seed_state;
-    uint32_t connects_refused; ...;
+    uint32_t connects_refused; bool daq_on; fw_daq_t daq; ...;
 } fw_xcp_t;
 
 typedef struct { int32_t u_uv; int32_t e_prev_um; ...; } fw_ilc58_t;
@@ -72,7 +82,7 @@ typedef struct {
     uint32_t ticks; uint8_t fault_flags; uint8_t fb_age; uint8_t sp_age; int32_t pos_um;
     int32_t sp_um; uint8_t enable; uint8_t select; uint32_t valid_run; bool enable_seen_low;
     int16_t u_mv; int32_t u_uv; int32_t e_um; uint8_t valve_timeout; uint8_t exc_age;
-    int32_t exc_uv; uint8_t exc_applied; bool timing_on; ...;
+    int32_t exc_uv; uint8_t exc_applied; bool timing_on; uint32_t timing_reports; ...;
 } fw_node_t;
 
 typedef struct { ...; } fw_can_driver_t;
@@ -112,6 +122,12 @@ bool fw_xcp_init(fw_xcp_t *x, fw_cal_t *cal, bool locked, uint32_t seed_state,
                  const volatile uint32_t *ticks);
 uint8_t fw_xcp_handle(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *resp);
 void fw_xcp_compute_key(const uint8_t *seed, uint8_t *key);
+void fw_xcp_offer_daq(fw_xcp_t *x, bool on);
+bool fw_xcp_daq_active(const fw_xcp_t *x, uint16_t event);
+uint8_t fw_xcp_daq_event(fw_xcp_t *x, uint16_t event, const uint8_t *meas, uint16_t timestamp,
+                         fw_daq_dto_t *out);
+uint32_t fw_daq_pool_used(const fw_daq_t *d);
+void fw_meas_sample(uint8_t *img, const fw_node_t *n);
 
 uint8_t fw_crc8(uint16_t data_id, const uint8_t *data, uint8_t len);
 void fw_e2e_rx_init(fw_e2e_rx_t *rx, uint16_t data_id, uint8_t length);
@@ -212,6 +228,7 @@ SOURCE = """
 #include "fw_node.h"
 #include "fw_nvm.h"
 #include "fw_xcp.h"
+#include "fw_meas.h"
 #include "fw_host.h"
 #include "pneubench.h"
 """

@@ -151,7 +151,8 @@ class FirmwareNode:
     ``rejections`` (list by reason, see REJECT_REASONS), ``rejected_total``,
     ``timeout_count``, ``overrun_count``, ``u_mv`` (last valve command),
     ``e_um`` (last tracking error), ``ticks``, ``ignored_frames``,
-    ``tx_failures``.
+    ``tx_failures``, ``timing_reports`` (CONTROLLER_TIMING frames sent).
+    :mod:`firmware_model.measurements` lists what XCP DAQ can read of it.
     """
 
     def __init__(
@@ -221,6 +222,7 @@ class FirmwareNode:
         self.pressure_a = 0
         self.pressure_b = 0
         self._tx_counter_tm = 0
+        self.timing_reports = 0  # CONTROLLER_TIMING frames sent (the DAQ's timing event)
         self._rx_exc = e2e.Receiver(codec.EXCITATION_FRAME_ID, codec.EXCITATION_LENGTH)
         self._exc_fresh = False
         self.exc_age = AGE_MAX  # periods since the last valid EXCITATION
@@ -568,6 +570,7 @@ class FirmwareNode:
         assert tm is not None
         c = (self._tx_counter_tm + 1) & 0x0F
         self._tx_counter_tm = c
+        self.timing_reports = (self.timing_reports + 1) & 0xFFFF_FFFF
         data = bytearray(
             codec.controller_timing_pack(
                 codec.ControllerTiming(

@@ -25,6 +25,16 @@ Memory map (byte granularity, Intel byte order):
   session never commits leftovers of an interrupted one.
 * ``STATUS_ADDR .. + STATUS_SIZE``: read-only commit status
   (:meth:`~firmware_model.calibration.Calibration.status_image`).
+* ``MEAS_BASE_ADDR .. + MEAS_SIZE``: the node's measurement block
+  (:mod:`firmware_model.measurements`), read only through DAQ.
+
+DAQ (built with ``daq=True``, the default): CONNECT announces the DAQ
+resource beside CAL/PAG, and the dynamic DAQ commands go to the slave's
+:class:`~firmware_model.daq.DaqProcessor` (its docstring has the rules);
+:meth:`XcpSlave.daq_event` makes an event's DTOs.  CONNECT, DISCONNECT and
+a wrong key stop and free every DAQ list; GET_STATUS shows DAQ_RUNNING.  A
+measuring master sends no commands, so it keeps its session live with one
+now and then (the host's GET_DAQ_CLOCK each second).
 
 Resource protection: CAL/PAG is locked at every CONNECT when the slave is
 built with ``locked=True`` (the default).  GET_SEED returns a 4-byte seed;
@@ -54,7 +64,6 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
-from enum import IntEnum
 
 from firmware_model.calibration import (
     PAGE_ACTIVE,
@@ -63,16 +72,15 @@ from firmware_model.calibration import (
     Calibration,
     touches_padding,
 )
+from firmware_model.daq import DAQ_COMMANDS, MAX_DTO, DaqProcessor
+from firmware_model.measurements import STATUS_ADDR
 from firmware_model.nvm import crc32
 from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE
+from firmware_model.xcp_codes import PID_ERR, PID_RES, Cmd, Err, XcpError
 
-STATUS_ADDR = 0x2000_2000
-"""Address of the read-only commit status block."""
-if CAL_BASE_ADDR + CAL_SIZE > STATUS_ADDR:  # pragma: no cover - guards future table growth
-    raise ImportError("calibration image overlaps the XCP status block")
+__all__ = ["PID_ERR", "PID_RES", "STATUS_ADDR", "Cmd", "Err", "XcpSlave", "compute_key"]
 
 MAX_CTO = 8
-MAX_DTO = 8
 PROTOCOL_LAYER_VERSION = 1
 TRANSPORT_LAYER_VERSION = 1
 DRIVER_VERSION = 0x10
@@ -81,7 +89,9 @@ MAX_UPLOAD = MAX_CTO - 1
 MAX_CHECKSUM_BLOCK = 0x1_0000
 
 RESOURCE_CALPAG = 0x01
+RESOURCE_DAQ = 0x04
 SESSION_STORE_CAL_REQ = 0x01
+SESSION_DAQ_RUNNING = 0x40
 SET_REQUEST_STORE_CAL = 0x01
 SET_CAL_PAGE_ECU = 0x01
 SET_CAL_PAGE_XCP = 0x02
@@ -93,48 +103,6 @@ KEY_SALT = b"pneubench"
 SESSION_IDLE_TICKS = 200
 """Control ticks (2 s) without any command after which a session is no longer live."""
 
-PID_RES = 0xFF
-PID_ERR = 0xFE
-
-
-class Cmd(IntEnum):
-    """Command codes implemented here (XCP 1.x)."""
-
-    CONNECT = 0xFF
-    DISCONNECT = 0xFE
-    GET_STATUS = 0xFD
-    SYNCH = 0xFC
-    GET_COMM_MODE_INFO = 0xFB
-    SET_REQUEST = 0xF9
-    GET_SEED = 0xF8
-    UNLOCK = 0xF7
-    SET_MTA = 0xF6
-    UPLOAD = 0xF5
-    SHORT_UPLOAD = 0xF4
-    BUILD_CHECKSUM = 0xF3
-    DOWNLOAD = 0xF0
-    SET_CAL_PAGE = 0xEB
-    GET_CAL_PAGE = 0xEA
-    GET_PAG_PROCESSOR_INFO = 0xE9
-    COPY_CAL_PAGE = 0xE4
-
-
-class Err(IntEnum):
-    """XCP error codes (second byte of an ERR packet)."""
-
-    CMD_SYNCH = 0x00
-    CMD_BUSY = 0x10
-    CMD_UNKNOWN = 0x20
-    CMD_SYNTAX = 0x21
-    OUT_OF_RANGE = 0x22
-    WRITE_PROTECTED = 0x23
-    ACCESS_DENIED = 0x24
-    ACCESS_LOCKED = 0x25
-    PAGE_NOT_VALID = 0x26
-    MODE_NOT_VALID = 0x27
-    SEGMENT_NOT_VALID = 0x28
-    SEQUENCE = 0x29
-
 
 def compute_key(seed: bytes) -> bytes:
     """The unlock key for a seed: CRC-32(seed + KEY_SALT), 4 bytes little-endian.
@@ -143,13 +111,6 @@ def compute_key(seed: bytes) -> bytes:
     not security.
     """
     return struct.pack("<I", crc32(bytes(seed) + KEY_SALT))
-
-
-class _XcpError(Exception):
-    def __init__(self, code: Err, extra: bytes = b"") -> None:
-        super().__init__(code)
-        self.code = code
-        self.extra = extra
 
 
 class XcpSlave:
@@ -164,7 +125,11 @@ class XcpSlave:
     seed_state : int
         Non-zero 32-bit start state of the xorshift32 seed generator.
     ticks : callable returning int, optional
-        The firmware's control tick counter (the session's idle clock).
+        The firmware's control tick counter (the session's idle clock and the DAQ clock).
+    daq : bool
+        Offer dynamic DAQ (:mod:`firmware_model.daq`): CONNECT announces the DAQ
+        resource and the DAQ commands are answered; without it they answer
+        ``ERR_CMD_UNKNOWN``, as a build without DAQ would.
     """
 
     def __init__(
@@ -174,6 +139,7 @@ class XcpSlave:
         locked: bool = True,
         seed_state: int = 0x2545_F491,
         ticks: Callable[[], int] | None = None,
+        daq: bool = True,
     ) -> None:
         if not 0 < seed_state <= 0xFFFF_FFFF:
             raise ValueError("seed_state must be a non-zero 32-bit value")
@@ -189,6 +155,7 @@ class XcpSlave:
         self._last_tick = 0
         self._since_connect = 0  # commands since the last CONNECT answered
         self.connects_refused = 0
+        self.daq = DaqProcessor(clock=ticks) if daq else None
 
     # ---- helpers -----------------------------------------------------------
     def _next_seed(self) -> bytes:
@@ -201,7 +168,7 @@ class XcpSlave:
 
     def _require_unlocked(self) -> None:
         if self._protection & RESOURCE_CALPAG:
-            raise _XcpError(Err.ACCESS_LOCKED)
+            raise XcpError(Err.ACCESS_LOCKED)
 
     def _region(self, address: int, length: int) -> str:
         """'cal' or 'status' if [address, address+length) lies inside one region."""
@@ -209,7 +176,7 @@ class XcpSlave:
             return "cal"
         if STATUS_ADDR <= address and address + length <= STATUS_ADDR + STATUS_SIZE:
             return "status"
-        raise _XcpError(Err.ACCESS_DENIED)
+        raise XcpError(Err.ACCESS_DENIED)
 
     def _read(self, address: int, length: int) -> bytes:
         if self._region(address, length) == "cal":
@@ -235,28 +202,48 @@ class XcpSlave:
         self._last_tick = now
         self._since_connect = 0 if code == Cmd.CONNECT else self._since_connect + 1
         try:
+            if code in DAQ_COMMANDS and self.daq is not None:
+                return self.daq.handle(code, cto)
             handler = _HANDLERS.get(code)
             if handler is None:
-                raise _XcpError(Err.CMD_UNKNOWN)
+                raise XcpError(Err.CMD_UNKNOWN)
             return handler(self, cto)
-        except _XcpError as exc:
+        except XcpError as exc:
             return bytes([PID_ERR, exc.code]) + exc.extra
+
+    def daq_event(self, event: int, sample: Callable[[], bytes], timestamp: int) -> list[bytes]:
+        """The DTO packets of DAQ event ``event`` (:meth:`firmware_model.daq.DaqProcessor.event`).
+
+        The firmware calls it at the end of the event's task: ``sample`` gives
+        the node's measurement block then (:func:`firmware_model.measurements.sample`),
+        ``timestamp`` the DAQ clock at the task's start.  Nothing while
+        disconnected or without DAQ.
+        """
+        if self.daq is None or not self.connected:
+            return []
+        return self.daq.event(event, sample, self.calibration.status_image, timestamp)
+
+    def _end_daq(self) -> None:
+        if self.daq is not None:
+            self.daq.reset()
 
     # ---- commands --------------------------------------------------------------
     def _connect(self, cto: bytes) -> bytes:
         if len(cto) < 2:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         self.connected = True
         self._protection = RESOURCE_CALPAG if self.locked_by_default else 0
         self._mta = 0
         self._xcp_page = PAGE_WORKING
         self._seed = None
         self.calibration.reset_working()
+        self._end_daq()
         comm_mode_basic = 0x80  # Intel byte order, byte granularity, GET_COMM_MODE_INFO available
+        resources = RESOURCE_CALPAG | (RESOURCE_DAQ if self.daq is not None else 0)
         return struct.pack(
             "<BBBBHBB",
             PID_RES,
-            RESOURCE_CALPAG,
+            resources,
             comm_mode_basic,
             MAX_CTO,
             MAX_DTO,
@@ -267,36 +254,39 @@ class XcpSlave:
     def _disconnect(self, cto: bytes) -> bytes:
         self.connected = False
         self._seed = None
+        self._end_daq()
         return bytes([PID_RES])
 
     def _get_status(self, cto: bytes) -> bytes:
         session = SESSION_STORE_CAL_REQ if self.calibration.store_requested() else 0
+        if self.daq is not None and self.daq.running():
+            session |= SESSION_DAQ_RUNNING
         return struct.pack("<BBBBH", PID_RES, session, self._protection, 0, 0)
 
     def _synch(self, cto: bytes) -> bytes:
-        raise _XcpError(Err.CMD_SYNCH)
+        raise XcpError(Err.CMD_SYNCH)
 
     def _get_comm_mode_info(self, cto: bytes) -> bytes:
         return bytes([PID_RES, 0, 0, 0, 0, 0, 0, DRIVER_VERSION])
 
     def _set_request(self, cto: bytes) -> bytes:
         if len(cto) < 2:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         mode = cto[1]
         if mode != SET_REQUEST_STORE_CAL:
-            raise _XcpError(Err.OUT_OF_RANGE)
+            raise XcpError(Err.OUT_OF_RANGE)
         self._require_unlocked()
         self.calibration.request_store()
         return bytes([PID_RES])
 
     def _get_seed(self, cto: bytes) -> bytes:
         if len(cto) < 3:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         mode, resource = cto[1], cto[2]
         if mode != 0:
-            raise _XcpError(Err.OUT_OF_RANGE)  # the whole seed fits one frame
+            raise XcpError(Err.OUT_OF_RANGE)  # the whole seed fits one frame
         if resource != RESOURCE_CALPAG:
-            raise _XcpError(Err.OUT_OF_RANGE)
+            raise XcpError(Err.OUT_OF_RANGE)
         if not self._protection & resource:
             self._seed = None
             return bytes([PID_RES, 0])
@@ -305,47 +295,48 @@ class XcpSlave:
 
     def _unlock(self, cto: bytes) -> bytes:
         if len(cto) < 2:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         if self._seed is None:
-            raise _XcpError(Err.SEQUENCE)
+            raise XcpError(Err.SEQUENCE)
         length = cto[1]
         key = cto[2 : 2 + length]
         if length != 4 or len(key) != 4:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         expected = compute_key(self._seed)
         self._seed = None
         if key != expected:
             self.connected = False  # wrong key: the slave goes to the disconnected state
-            raise _XcpError(Err.ACCESS_LOCKED)
+            self._end_daq()
+            raise XcpError(Err.ACCESS_LOCKED)
         self._protection &= ~RESOURCE_CALPAG
         return bytes([PID_RES, self._protection])
 
     def _set_mta(self, cto: bytes) -> bytes:
         if len(cto) < 8:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         if cto[3] != 0:
-            raise _XcpError(Err.OUT_OF_RANGE)  # only address extension 0
+            raise XcpError(Err.OUT_OF_RANGE)  # only address extension 0
         (self._mta,) = struct.unpack_from("<I", cto, 4)
         return bytes([PID_RES])
 
     def _upload(self, cto: bytes) -> bytes:
         if len(cto) < 2:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         n = cto[1]
         if not 1 <= n <= MAX_UPLOAD:
-            raise _XcpError(Err.OUT_OF_RANGE)  # no slave block mode on CAN here
+            raise XcpError(Err.OUT_OF_RANGE)  # no slave block mode on CAN here
         data = self._read(self._mta, n)
         self._mta = (self._mta + n) & 0xFFFF_FFFF
         return bytes([PID_RES]) + data
 
     def _short_upload(self, cto: bytes) -> bytes:
         if len(cto) < 8:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         n = cto[1]
         if not 1 <= n <= MAX_UPLOAD:
-            raise _XcpError(Err.OUT_OF_RANGE)
+            raise XcpError(Err.OUT_OF_RANGE)
         if cto[3] != 0:
-            raise _XcpError(Err.OUT_OF_RANGE)
+            raise XcpError(Err.OUT_OF_RANGE)
         (address,) = struct.unpack_from("<I", cto, 4)
         data = self._read(address, n)
         self._mta = (address + n) & 0xFFFF_FFFF
@@ -353,10 +344,10 @@ class XcpSlave:
 
     def _build_checksum(self, cto: bytes) -> bytes:
         if len(cto) < 8:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         (size,) = struct.unpack_from("<I", cto, 4)
         if not 1 <= size <= MAX_CHECKSUM_BLOCK:
-            raise _XcpError(Err.OUT_OF_RANGE, b"\x00\x00" + struct.pack("<I", MAX_CHECKSUM_BLOCK))
+            raise XcpError(Err.OUT_OF_RANGE, b"\x00\x00" + struct.pack("<I", MAX_CHECKSUM_BLOCK))
         crc = crc32(self._read(self._mta, size))
         self._mta = (self._mta + size) & 0xFFFF_FFFF
         return struct.pack("<BBHI", PID_RES, CHECKSUM_XCP_CRC_32, 0, crc)
@@ -364,51 +355,51 @@ class XcpSlave:
     def _download(self, cto: bytes) -> bytes:
         self._require_unlocked()
         if len(cto) < 2:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         n = cto[1]
         if not 1 <= n <= MAX_DOWNLOAD:
-            raise _XcpError(Err.OUT_OF_RANGE)  # no master block mode
+            raise XcpError(Err.OUT_OF_RANGE)  # no master block mode
         data = cto[2 : 2 + n]
         if len(data) != n:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         region = self._region(self._mta, n)
         if region != "cal" or self._xcp_page != PAGE_WORKING:
-            raise _XcpError(Err.WRITE_PROTECTED)
+            raise XcpError(Err.WRITE_PROTECTED)
         if touches_padding(self._mta - CAL_BASE_ADDR, n):
-            raise _XcpError(Err.ACCESS_DENIED)  # no parameter there: nothing is written
+            raise XcpError(Err.ACCESS_DENIED)  # no parameter there: nothing is written
         self.calibration.write_working(self._mta - CAL_BASE_ADDR, data)
         self._mta = (self._mta + n) & 0xFFFF_FFFF
         return bytes([PID_RES])
 
     def _set_cal_page(self, cto: bytes) -> bytes:
         if len(cto) < 4:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         self._require_unlocked()
         mode, segment, page = cto[1], cto[2], cto[3]
         if not mode & SET_CAL_PAGE_ALL and segment != SEGMENT:
-            raise _XcpError(Err.SEGMENT_NOT_VALID)
+            raise XcpError(Err.SEGMENT_NOT_VALID)
         if page not in (PAGE_ACTIVE, PAGE_WORKING):
-            raise _XcpError(Err.PAGE_NOT_VALID)
+            raise XcpError(Err.PAGE_NOT_VALID)
         if not mode & (SET_CAL_PAGE_ECU | SET_CAL_PAGE_XCP) or mode & ~0x83:
-            raise _XcpError(Err.MODE_NOT_VALID)
+            raise XcpError(Err.MODE_NOT_VALID)
         if mode & SET_CAL_PAGE_ECU and page != PAGE_ACTIVE:
-            raise _XcpError(Err.MODE_NOT_VALID)  # the controller only runs on the active page
+            raise XcpError(Err.MODE_NOT_VALID)  # the controller only runs on the active page
         if mode & SET_CAL_PAGE_XCP:
             self._xcp_page = page
         return bytes([PID_RES])
 
     def _get_cal_page(self, cto: bytes) -> bytes:
         if len(cto) < 3:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         mode, segment = cto[1], cto[2]
         if segment != SEGMENT:
-            raise _XcpError(Err.SEGMENT_NOT_VALID)
+            raise XcpError(Err.SEGMENT_NOT_VALID)
         if mode == SET_CAL_PAGE_ECU:
             page = PAGE_ACTIVE
         elif mode == SET_CAL_PAGE_XCP:
             page = self._xcp_page
         else:
-            raise _XcpError(Err.MODE_NOT_VALID)
+            raise XcpError(Err.MODE_NOT_VALID)
         return bytes([PID_RES, 0, 0, page])
 
     def _get_pag_processor_info(self, cto: bytes) -> bytes:
@@ -416,19 +407,19 @@ class XcpSlave:
 
     def _copy_cal_page(self, cto: bytes) -> bytes:
         if len(cto) < 5:
-            raise _XcpError(Err.CMD_SYNTAX)
+            raise XcpError(Err.CMD_SYNTAX)
         self._require_unlocked()
         src_seg, src_page, dst_seg, dst_page = cto[1], cto[2], cto[3], cto[4]
         if src_seg != SEGMENT or dst_seg != SEGMENT:
-            raise _XcpError(Err.SEGMENT_NOT_VALID)
+            raise XcpError(Err.SEGMENT_NOT_VALID)
         if (src_page, dst_page) == (PAGE_ACTIVE, PAGE_WORKING):
             self.calibration.reset_working()
             return bytes([PID_RES])
         if (src_page, dst_page) != (PAGE_WORKING, PAGE_ACTIVE):
-            raise _XcpError(Err.PAGE_NOT_VALID)
+            raise XcpError(Err.PAGE_NOT_VALID)
         bad = self.calibration.request_commit()
         if bad is not None:
-            raise _XcpError(Err.OUT_OF_RANGE, bytes([bad.rule, bad.param_index]))
+            raise XcpError(Err.OUT_OF_RANGE, bytes([bad.rule, bad.param_index]))
         return bytes([PID_RES])
 
 

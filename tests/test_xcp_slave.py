@@ -70,7 +70,13 @@ def test_silent_until_connect() -> None:
 def test_connect_response_layout() -> None:
     s = XcpSlave(Calibration())
     res = s.handle(b"\xff\x00")
-    assert res == bytes([0xFF, 0x01, 0x80, 8, 8, 0, 1, 1])  # CAL/PAG, Intel, byte AG, 8/8
+    assert res == bytes([0xFF, 0x05, 0x80, 8, 8, 0, 1, 1])  # CAL/PAG + DAQ, Intel, byte AG, 8/8
+
+
+def test_a_slave_without_daq_announces_calpag_alone() -> None:
+    s = XcpSlave(Calibration(), daq=False)
+    assert s.handle(b"\xff\x00") == bytes([0xFF, 0x01, 0x80, 8, 8, 0, 1, 1])
+    assert s.handle(bytes([0xDA])) == err(xs.Err.CMD_UNKNOWN)  # GET_DAQ_PROCESSOR_INFO
 
 
 def test_get_status_shows_calpag_locked_by_default() -> None:

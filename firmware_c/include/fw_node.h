@@ -92,6 +92,7 @@ typedef struct {
     uint8_t tx_counter_vc;
     uint8_t tx_counter_st;
     uint8_t tx_counter_tm;
+    uint32_t timing_reports; /**< CONTROLLER_TIMING frames sent (the DAQ's timing event) */
     uint8_t fb_age; /**< periods since the last valid feedback, saturating */
     uint8_t sp_age;
     int32_t pos_um; /**< newest valid rod position */

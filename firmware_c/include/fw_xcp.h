@@ -14,7 +14,8 @@
  * FW_XCP_STATUS_ADDR, the commit status block, read-only. CAL/PAG is locked at every
  * CONNECT when built locked; key = CRC-32(seed + "pneubench"), little-endian. A
  * DOWNLOAD that touches the calibration struct's padding answers ERR_ACCESS_DENIED and
- * writes nothing.
+ * writes nothing. With DAQ offered (the default, fw_xcp_offer_daq), the dynamic DAQ commands
+ * go to fw_daq.c; CONNECT, DISCONNECT and a wrong key stop and free every list.
  *
  * One master at a time: while a session is live, a CONNECT is answered only when it can
  * be the same master's retry (no other command since the last CONNECT); any other gets
@@ -29,6 +30,7 @@
 #include <stdint.h>
 
 #include "fw_calibration.h"
+#include "fw_daq.h"
 
 #define FW_XCP_STATUS_ADDR (0x20002000u)
 #define FW_XCP_MAX_CTO (8u)
@@ -58,6 +60,8 @@ typedef struct {
     uint32_t last_tick;             /**< *ticks at the last command answered */
     uint32_t since_connect;         /**< commands since the last CONNECT answered, saturating */
     uint32_t connects_refused;      /**< CONNECTs left unanswered while a session was live */
+    bool daq_on;                    /**< DAQ offered (CONNECT's DAQ resource, the commands) */
+    fw_daq_t daq;
 } fw_xcp_t;
 
 /**
@@ -69,6 +73,23 @@ bool fw_xcp_init(fw_xcp_t *x, fw_cal_t *cal, bool locked, uint32_t seed_state,
 
 /** One command packet of `len` bytes -> response length in `resp` (0: no response). */
 uint8_t fw_xcp_handle(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t resp[FW_XCP_MAX_CTO]);
+
+/**
+ * Offer DAQ or not (fw_xcp_init offers it): without, CONNECT announces CAL/PAG alone and
+ * the DAQ commands answer ERR_CMD_UNKNOWN, as a build without DAQ. Frees every DAQ list.
+ */
+void fw_xcp_offer_daq(fw_xcp_t *x, bool on);
+
+/** Whether a DAQ list runs on `event` in a live session (sample the memory only then). */
+bool fw_xcp_daq_active(const fw_xcp_t *x, uint16_t event);
+
+/**
+ * At the end of `event`'s task: its DTOs into `out` (their number), from the node's
+ * measurement block `meas` (FW_MEAS_SIZE bytes, fw_meas_sample) and the status block read
+ * now; `timestamp` is the DAQ clock (the tick counter) at the task's start.
+ */
+uint8_t fw_xcp_daq_event(fw_xcp_t *x, uint16_t event, const uint8_t *meas, uint16_t timestamp,
+                         fw_daq_dto_t out[FW_DAQ_EVENT_DTO_LIMIT]);
 
 /** The unlock key for a seed: CRC-32(seed + "pneubench"), little-endian. */
 void fw_xcp_compute_key(const uint8_t seed[4], uint8_t key[4]);

@@ -57,6 +57,7 @@ void fw_node_reset(fw_node_t *n)
     n->tx_counter_vc = 0u;
     n->tx_counter_st = 0u;
     n->tx_counter_tm = 0u;
+    n->timing_reports = 0u;
     n->fb_age = FW_AGE_MAX;
     n->sp_age = FW_AGE_MAX;
     n->pos_um = 0;
@@ -569,6 +570,7 @@ static void transmit_timing(fw_node_t *n)
     struct pneubench_controller_timing_t tm;
     tm.crc = 0u;
     tm.alive_counter = next_counter(&n->tx_counter_tm);
+    n->timing_reports++;
     tm.trigger = n->trigger_frame;
     tm.period_error_p99 = timing_raw(n->timing.p99_period_us, FW_TIMING_P99_RAW_MAX);
     tm.period_error_max = timing_raw(n->timing.max_period_us, FW_TIMING_MAX_RAW_MAX);

@@ -1,18 +1,23 @@
 /**
  * @file fw_xcp.c
- * @brief The XCP command handler: CONNECT .. COPY_CAL_PAGE, as firmware_model/xcp_slave.py.
+ * @brief The XCP command handler: CONNECT .. COPY_CAL_PAGE and the DAQ commands (fw_daq.c), as
+ * firmware_model/xcp_slave.py.
  */
 #include "fw_xcp.h"
 
 #include <string.h>
 
 #include "fw_le.h"
+#include "fw_meas.h"
 #include "fw_nvm.h"
+#include "fw_xcp_codes.h"
 
-#define PID_RES (0xFFu)
-#define PID_ERR (0xFEu)
+#define PID_RES FW_XCP_PID_RES
+#define PID_ERR FW_XCP_PID_ERR
 #define RESOURCE_CALPAG (0x01u)
+#define RESOURCE_DAQ (0x04u)
 #define SESSION_STORE_CAL_REQ (0x01u)
+#define SESSION_DAQ_RUNNING (0x40u)
 #define SET_REQUEST_STORE_CAL (0x01u)
 #define SET_CAL_PAGE_ECU (0x01u)
 #define SET_CAL_PAGE_XCP (0x02u)
@@ -24,37 +29,9 @@
 #define DRIVER_VERSION (0x10u)
 #define COMM_MODE_BASIC (0x80u) /* Intel byte order, byte granularity, GET_COMM_MODE_INFO */
 
-/* command codes */
-#define CMD_CONNECT (0xFFu)
-#define CMD_DISCONNECT (0xFEu)
-#define CMD_GET_STATUS (0xFDu)
-#define CMD_SYNCH (0xFCu)
-#define CMD_GET_COMM_MODE_INFO (0xFBu)
-#define CMD_SET_REQUEST (0xF9u)
-#define CMD_GET_SEED (0xF8u)
-#define CMD_UNLOCK (0xF7u)
-#define CMD_SET_MTA (0xF6u)
-#define CMD_UPLOAD (0xF5u)
-#define CMD_SHORT_UPLOAD (0xF4u)
-#define CMD_BUILD_CHECKSUM (0xF3u)
-#define CMD_DOWNLOAD (0xF0u)
-#define CMD_SET_CAL_PAGE (0xEBu)
-#define CMD_GET_CAL_PAGE (0xEAu)
-#define CMD_GET_PAG_PROCESSOR_INFO (0xE9u)
-#define CMD_COPY_CAL_PAGE (0xE4u)
-
-/* error codes */
-#define ERR_CMD_SYNCH (0x00u)
-#define ERR_CMD_UNKNOWN (0x20u)
-#define ERR_CMD_SYNTAX (0x21u)
-#define ERR_OUT_OF_RANGE (0x22u)
-#define ERR_WRITE_PROTECTED (0x23u)
-#define ERR_ACCESS_DENIED (0x24u)
-#define ERR_ACCESS_LOCKED (0x25u)
-#define ERR_PAGE_NOT_VALID (0x26u)
-#define ERR_MODE_NOT_VALID (0x27u)
-#define ERR_SEGMENT_NOT_VALID (0x28u)
-#define ERR_SEQUENCE (0x29u)
+#if FW_XCP_STATUS_ADDR != FW_MEAS_STATUS_ADDR
+#error "the status block's address differs from the measurement table's"
+#endif
 
 #define REGION_NONE (0)
 #define REGION_CAL (1)
@@ -92,7 +69,21 @@ bool fw_xcp_init(fw_xcp_t *x, fw_cal_t *cal, bool locked, uint32_t seed_state,
     x->seed_state = seed_state;
     x->xcp_page = FW_PAGE_WORKING;
     x->ticks = ticks;
+    x->daq_on = true;
+    fw_daq_reset(&x->daq);
     return true;
+}
+
+void fw_xcp_offer_daq(fw_xcp_t *x, bool on)
+{
+    x->daq_on = on;
+    fw_daq_reset(&x->daq);
+}
+
+/** The session ended or restarted: every DAQ list stopped and freed. */
+static void end_daq(fw_xcp_t *x)
+{
+    fw_daq_reset(&x->daq);
 }
 
 static void next_seed(fw_xcp_t *x)
@@ -142,9 +133,10 @@ static uint8_t cmd_connect(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t
     x->xcp_page = FW_PAGE_WORKING;
     x->has_seed = false;
     fw_cal_reset_working(x->cal);
+    end_daq(x);
     (void)cto;
     resp[0] = PID_RES;
-    resp[1] = RESOURCE_CALPAG;
+    resp[1] = (uint8_t)(RESOURCE_CALPAG | (x->daq_on ? RESOURCE_DAQ : 0u));
     resp[2] = COMM_MODE_BASIC;
     resp[3] = FW_XCP_MAX_CTO;
     resp[4] = (uint8_t)(FW_XCP_MAX_DTO & 0xFFu);
@@ -158,6 +150,9 @@ static uint8_t cmd_get_status(fw_xcp_t *x, uint8_t *resp)
 {
     resp[0] = PID_RES;
     resp[1] = fw_cal_store_requested(x->cal) ? SESSION_STORE_CAL_REQ : 0u;
+    if (x->daq_on && fw_daq_running(&x->daq)) {
+        resp[1] = (uint8_t)(resp[1] | SESSION_DAQ_RUNNING);
+    }
     resp[2] = x->protection;
     resp[3] = 0u;
     resp[4] = 0u;
@@ -220,6 +215,7 @@ static uint8_t cmd_unlock(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t 
     x->has_seed = false;
     if (memcmp(&cto[2], expected, 4u) != 0) {
         x->connected = false; /* wrong key: the slave goes to the disconnected state */
+        end_daq(x);
         return err(resp, ERR_ACCESS_LOCKED);
     }
     x->protection = (uint8_t)(x->protection & ~RESOURCE_CALPAG);
@@ -460,12 +456,17 @@ uint8_t fw_xcp_handle(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t resp
     if (!session_admits(x, cto[0])) {
         return 0u; /* another master: the one in session keeps its answers */
     }
+    if (x->daq_on && fw_daq_is_command(cto[0])) {
+        const uint32_t clock = (x->ticks != NULL) ? *x->ticks : 0u;
+        return fw_daq_handle(&x->daq, cto, len, resp, clock);
+    }
     switch (cto[0]) {
     case CMD_CONNECT:
         return cmd_connect(x, cto, len, resp);
     case CMD_DISCONNECT:
         x->connected = false;
         x->has_seed = false;
+        end_daq(x);
         return ok(resp);
     case CMD_GET_STATUS:
         return cmd_get_status(x, resp);
@@ -506,4 +507,20 @@ uint8_t fw_xcp_handle(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t resp
     default:
         return err(resp, ERR_CMD_UNKNOWN);
     }
+}
+
+bool fw_xcp_daq_active(const fw_xcp_t *x, uint16_t event)
+{
+    return x->daq_on && x->connected && fw_daq_active(&x->daq, event);
+}
+
+uint8_t fw_xcp_daq_event(fw_xcp_t *x, uint16_t event, const uint8_t *meas, uint16_t timestamp,
+                         fw_daq_dto_t out[FW_DAQ_EVENT_DTO_LIMIT])
+{
+    uint8_t status[FW_CAL_STATUS_SIZE];
+    if (!x->daq_on || !x->connected || !fw_daq_active(&x->daq, event)) {
+        return 0u;
+    }
+    fw_cal_status_image(x->cal, status);
+    return fw_daq_event(&x->daq, event, meas, status, timestamp, out);
 }

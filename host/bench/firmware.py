@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from firmware_model import nvm
+from firmware_model import measurements, nvm
 from firmware_model.calibration import Calibration
 from firmware_model.node import FirmwareNode
 from firmware_model.xcp_slave import XcpSlave
@@ -37,15 +37,26 @@ class Firmware:
     load_calibration: Callable[[Any], Any]
     """``load_calibration(nvm_path)``: the pages a firmware boots with from its NVM image."""
     xcp_slave: Callable[..., Any]
-    """``xcp_slave(calibration, *, locked=True, ticks=None)``: XcpSlave's."""
+    """``xcp_slave(calibration, *, locked=True, ticks=None, daq=True)``: XcpSlave's."""
     nvm_encode: Callable[[Any], bytes]
     """The NVM image of a parameter set, as a store writes it."""
+    sample: Callable[[Any], bytes]
+    """``sample(node)``: the node's measurement block, as the end of its control task
+    writes it (what XCP DAQ reads, :mod:`firmware_model.measurements`)."""
 
 
 def get(name: str) -> Firmware:
     """The implementation called ``name``; ValueError (one line) if unknown or not built here."""
     if name == "python":
-        return Firmware("python", FirmwareNode, Calibration, load_calibration, XcpSlave, nvm.encode)
+        return Firmware(
+            "python",
+            FirmwareNode,
+            Calibration,
+            load_calibration,
+            XcpSlave,
+            nvm.encode,
+            measurements.sample,
+        )
     if name == "c":
         # deferred: loads the compiled extension, which only --firmware c needs
         from firmware_c import binding as firmware_c
@@ -60,5 +71,6 @@ def get(name: str) -> Firmware:
             ),
             firmware_c.CXcpSlave,
             firmware_c.nvm_encode,
+            firmware_c.CFirmwareNode.measurement_image,
         )
     raise UsageError(f"unknown firmware {name!r}; one of {', '.join(IMPLEMENTATIONS)}")

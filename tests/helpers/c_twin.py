@@ -428,13 +428,18 @@ class TwinSlave:
         locked: bool = True,
         seed_state: int = 0x2545_F491,
         ticks: Callable[[], int] | None = None,
+        daq: bool = True,
     ) -> None:
         from firmware_model.xcp_slave import XcpSlave
 
         fc = need_c()
         self.calibration = calibration
-        self.py = XcpSlave(calibration.py, locked=locked, seed_state=seed_state, ticks=ticks)
-        self.c = fc.CXcpSlave(calibration.c, locked=locked, seed_state=seed_state, ticks=ticks)
+        self.py = XcpSlave(
+            calibration.py, locked=locked, seed_state=seed_state, ticks=ticks, daq=daq
+        )
+        self.c = fc.CXcpSlave(
+            calibration.c, locked=locked, seed_state=seed_state, ticks=ticks, daq=daq
+        )
 
     @property
     def connected(self) -> bool:
@@ -457,5 +462,25 @@ class TwinSlave:
             or self.c.connects_refused != self.py.connects_refused
         ):
             self.calibration.fail(f"XCP {bytes(cto).hex()}: model {want!r}, C {got!r}")
+        self.same_daq(f"XCP {bytes(cto).hex()}")
         self.calibration.same_state(f"XCP {bytes(cto).hex()}")
         return want
+
+    @property
+    def daq(self) -> Any:
+        return self.py.daq
+
+    def same_daq(self, what: str) -> None:
+        py_used = self.py.daq.pool_used if self.py.daq is not None else 0
+        if self.c.daq_pool_used != py_used:
+            c_used = self.c.daq_pool_used
+            self.calibration.fail(f"{what}: DAQ pool use, model {py_used}, C {c_used}")
+
+    def daq_event(self, event: int, sample: Callable[[], bytes], timestamp: int) -> list[bytes]:
+        """Both slaves' DTOs of an event over the same memory, compared."""
+        with self.calibration.lock:
+            want = self.py.daq_event(event, sample, timestamp)
+            got = self.c.daq_event(event, sample, timestamp)
+            if got != want:
+                self.calibration.fail(f"DAQ event {event}: model {want!r}, C {got!r}")
+            return want
