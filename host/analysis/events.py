@@ -10,7 +10,8 @@ Kinds that make a run **not clean** (:data:`PROBLEMS`): a SAFE entry, a FAULT,
 a refused or failed calibration change, a silent node (no frame of its
 for :data:`SILENT_TICKS` periods or more; ``detail`` says whether it came
 back), lost frames, rejected frames, a valve command timeout at the plant,
-an experiment mismatch, a kill, an interrupted run.  The rest are told, not
+an experiment mismatch, a kill, an interrupted run, a measurement that lost
+data (DTOs not decoded, samples missing).  The rest are told, not
 judged: a SAFE exit, a re-arm (the host's Enable low after SAFE), an applied
 gain change, the firmware on NVM defaults, overruns, a frozen learning trial.
 
@@ -49,6 +50,7 @@ PROBLEMS = frozenset(
         "experiment_mismatch",
         "kill",
         "interrupted",
+        "measurement_lost",
     }
 )
 INTERRUPTING = frozenset({"safe_entry", "fault", "silent"})
@@ -296,9 +298,13 @@ def from_runner(
     nodes: dict[str, Any] | None,
     interrupted: bool,
     sim_time_s: float | None,
+    measurement: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
-    """The events only the runner knows: pushes, kills, node counters, mismatch, interruption."""
+    """The events only the runner knows: pushes, kills, node counters, mismatch, interruption,
+    and what an XCP DAQ measurement lost (metrics.json's ``measurement.problems``)."""
     out = []
+    for line in (measurement or {}).get("problems", []):
+        out.append(event(sim_time_s or 0.0, "host", "measurement_lost", line))
     for g in gain_changes:
         names = ", ".join(sorted(g.get("gains_raw", {})))
         if g.get("applied"):
@@ -393,6 +399,7 @@ def verdict(events: list[dict[str, Any]], tracking_within_2mm: bool) -> dict[str
 
 
 KIND_TEXT = {
+    "measurement_lost": "measurement data lost",
     "safe_entry": "SAFE entries",
     "safe_exit": "SAFE exits",
     "fault": "FAULT entries",

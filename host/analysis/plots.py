@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from host.analysis.events import KIND_TEXT, PROBLEMS
+from host.analysis.measurement import Measurement
 from host.analysis.metrics import BAND_2MM_M, PERIOD_S, Series
 
 
@@ -439,3 +440,48 @@ def plot_sweep(
     axes2[0].set_ylabel("runs")
     paths.append(_save(fig, out_dir, "sweep_hist.png"))
     return paths
+
+
+MEASUREMENT_PANELS_MAX = 12
+"""Variables drawn in measurements.png (the rest are in the MF4 file)."""
+
+
+def plot_measurement(
+    series: Series,
+    measurement: Measurement,
+    out_dir: Path,
+    *,
+    title: str,
+    metrics: dict[str, Any] | None = None,
+    t0_abs: float | None = None,
+) -> list[Path]:
+    """Write ``measurements.png``: the bus's position and setpoint, then each measured variable.
+
+    The firmware's internal variables (XCP DAQ, physical units) under the bus
+    signals on one time axis, seconds from tick 0; ``t0_abs`` is the Unix time
+    of the series' tick 0 (default ``series.t0``, a trace whose stamps are Unix
+    times).  The run's events are marked on every panel.
+    """
+    plt = _pyplot()
+    t0 = series.t0 if t0_abs is None else t0_abs
+    names = measurement.names[:MEASUREMENT_PANELS_MAX]
+    fig, axes = plt.subplots(
+        len(names) + 1, 1, figsize=(9, 2.0 + 1.6 * len(names)), sharex=True, squeeze=False
+    )
+    axes = [row[0] for row in axes]
+    ax = axes[0]
+    ax.plot(series.t_s, series.setpoint_m, "k--", lw=1.0, label="reference (bus)")
+    ax.plot(series.t_s, series.position_m, "C0", lw=1.2, label="rod position (bus)")
+    ax.set_ylabel("position [m]")
+    ax.set_title(verdict_title(f"{title}: XCP DAQ", metrics))
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(True, alpha=0.3)
+    for i, (name, axis) in enumerate(zip(names, axes[1:], strict=True)):
+        t, ch = measurement.channel(name)
+        x = [measurement.epoch_s + ti - t0 for ti in t]
+        axis.step(x, ch.physical(), where="post", color=f"C{(i + 1) % 10}", lw=1.0)
+        axis.set_ylabel(f"{name}\n[{ch.unit}]", fontsize=8)
+        axis.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time from the start [s]")
+    mark_events(axes, (metrics or {}).get("events"))
+    return [_save(fig, out_dir, "measurements.png")]

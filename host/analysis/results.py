@@ -22,6 +22,9 @@ Top-level keys beyond the trace metrics:
   p50/p99/max in ms and overruns, and in ``--processes`` the bus's view;
 - ``nodes``: per node (``plant``, ``firmware``, ``host``, and ``log`` in
   ``--processes``) its counters;
+- ``measurement`` (``--measure``): the XCP DAQ measurement's figures
+  (:meth:`host.analysis.measurement.Measurement.summary`): variables, lists,
+  DTOs sent and decoded, the DAQ's frames per second and bus load, ranges;
 - ``events``: every event of the run (:mod:`host.analysis.events`), and the verdict
   they allow: ``clean``, ``within_2mm`` (tracking and control
   uninterrupted), ``verdict`` ("pass" or "fail"), ``problems``.
@@ -97,6 +100,7 @@ def assemble(
         nodes=nodes,
         interrupted=interrupted,
         sim_time_s=m.get("sim_time_s"),
+        measurement=m.get("measurement"),
     )
     m["events"] = events.merge(trace_events, runner_events)
     m.update(events.verdict(m["events"], bool(m.get("tracking_within_2mm"))))

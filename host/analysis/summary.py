@@ -77,6 +77,7 @@ def print_summary(m: dict[str, Any], console: Console | None = None) -> None:
     _events(m, console)
     _trials(m, console)
     _frames(m, console)
+    _measurement(m, console)
     if m.get("processes"):
         print_timing(m, console)
 
@@ -209,6 +210,30 @@ def _frames(m: dict[str, Any], console: Console) -> None:
     if m.get("clock") == "realtime":
         line += f"; deadline misses {m.get('deadline_misses')}"
     console.print(line)
+
+
+def _measurement(m: dict[str, Any], console: Console) -> None:
+    """The XCP DAQ's line: what was measured, its frames per second and bus load."""
+    meas = m.get("measurement")
+    if not meas:
+        return
+    lists = ", ".join(
+        f"{lst['name']} {lst['dtos_per_sample'] or '?'} DTO(s) x {lst['samples']} samples"
+        for lst in meas.get("lists", [])
+    )
+    bus = meas.get("bus_load_pct")
+    line = (
+        f"XCP DAQ of {len(meas.get('variables', []))} variables ({lists}): "
+        f"{meas.get('daq_frames_per_s', 0):g} frames/s, "
+        f"{meas.get('daq_bus_load_pct', 0):g} % of {meas.get('bitrate', 0) / 1000:g} kbit/s"
+    )
+    if bus is not None:
+        line += f" (whole bus {bus:g} %)"
+    if meas.get("dtos_sent") is not None:
+        line += f"; DTOs sent {meas['dtos_sent']}, decoded {meas.get('dtos_received')}"
+    if meas.get("pid_integrator_at_clamp_s") is not None:
+        line += f"; PID integrator at its clamp {meas['pid_integrator_at_clamp_s']:g} s"
+    console.print(escape(line))
 
 
 def print_timing(m: dict[str, Any], console: Console) -> None:

@@ -44,12 +44,15 @@ from typing import Any
 import can
 
 import dbc
+from firmware_model.measurements import MeasDef
 from host.analysis import results
-from host.analysis.plots import plot_run, plot_trials
+from host.analysis.measurement import DEFAULT_BITRATE, MF4_NAME, Measurement
+from host.analysis.plots import plot_measurement, plot_run, plot_trials
 from host.analysis.summary import title
 from host.analysis.trace import open_record_writer
 from host.bench import firmware as firmware_impl
 from host.bench.clock import SimClock, WallClock
+from host.bench.measure import BenchMeasurement, check_variables
 from host.interfaces.busopts import open_bus
 from host.interfaces.faultspec import FaultSpec
 from host.interfaces.inprocess import INTERFACE
@@ -102,6 +105,11 @@ class BenchOptions:
     """Faults on the nodes' bus connections (None: the scenario's ``[[fault]]`` tables)."""
     fault_seed: int | None = None
     """Seed of the faults' random streams (None: the scenario's ``seed``)."""
+    measure: tuple[MeasDef, ...] = ()
+    """XCP DAQ of these firmware variables (:mod:`host.bench.measure`), written beside the
+    trace as measurements.mf4; empty: no measurement (the slave offers no DAQ then)."""
+    measure_prescaler: int = 1
+    """Sample the measurement at every N-th event occurrence."""
 
 
 @dataclass
@@ -115,6 +123,9 @@ class BenchResult:
     """Why the plant ran in pure Python though compiled was asked for ("auto"), else None."""
     series: Any = None
     """The per-tick signals the metrics came from (:class:`host.analysis.metrics.Series`)."""
+    measurement: Measurement | None = None
+    """The run's XCP DAQ measurement (``--measure``), None without one."""
+    measurement_path: Path | None = None
 
 
 def private_bus(interface: str = INTERFACE) -> dict[str, Any]:
@@ -154,13 +165,17 @@ def run(opts: BenchOptions) -> BenchResult:
     epoch = opts.epoch_s
 
     check_boot_source(opts)
+    check_measure(opts)
     fw = firmware_impl.get(opts.firmware)
     cal = (
         fw.load_calibration(opts.nvm_path)
         if opts.nvm_path is not None
         else fw.calibration(initial_params(sc))
     )
-    use_xcp = opts.xcp or bool(sc.gain_changes) or opts.nvm_path is not None
+    use_xcp = opts.xcp or bool(sc.gain_changes) or opts.nvm_path is not None or bool(opts.measure)
+    # DAQ is offered where a master may ask for it: a run that puts the slave on the bus only
+    # for its own gain pushes or NVM keeps the calibration-only slave (and its traces)
+    offer_daq = opts.xcp or bool(opts.measure)
     changes = list(sc.gain_changes)
     faults = NodeFaults(
         sc.faults if opts.faults is None else opts.faults,
@@ -175,6 +190,8 @@ def run(opts: BenchOptions) -> BenchResult:
     buses: list[can.BusABC] = []
     writer = None
     adapter = None
+    daq: BenchMeasurement | None = None
+    measured: Measurement | None = None
     interrupted = False
     ticks_run = 0
     partial = partial_trace_path(trace_path) if trace_path is not None else None
@@ -209,12 +226,23 @@ def run(opts: BenchOptions) -> BenchResult:
         firmware = fw.node(fw_driver, params=cal.active(), calibration=cal)
         if use_xcp:
             adapter = XcpAdapter(
-                fw.xcp_slave(cal, ticks=lambda: firmware.ticks),
+                fw.xcp_slave(cal, ticks=lambda: firmware.ticks, daq=offer_daq),
                 open_bus(bus_config),
                 nvm_path=opts.nvm_path,
                 encode=fw.nvm_encode,
             )
             adapter.start()
+        if opts.measure:
+            assert adapter is not None
+            daq = BenchMeasurement(
+                opts.measure,
+                prescaler=opts.measure_prescaler,
+                open_bus=lambda: open_bus(bus_config),
+                adapter=adapter,
+                node=firmware,
+                sample=fw.sample,
+            )
+            daq.start()
         deadline_misses = 0
         lateness = Percentiles()
         wall0 = time.perf_counter()
@@ -251,10 +279,11 @@ def run(opts: BenchOptions) -> BenchResult:
                     f"scenario's [plant] values; the run's trace so far is in {partial}"
                 ) from None
             firmware.tick()
+            tick_stamp = epoch + (clock.now() if clock.realtime else t)
+            if daq is not None:
+                daq.tick(k, tick_stamp)  # the DAQ events at the control task's end
             seen = len(recorder.records)
-            recorder.collect(
-                epoch + (clock.now() if clock.realtime else t), expect=EXPECTED_EACH_TICK
-            )
+            recorder.collect(tick_stamp, expect=EXPECTED_EACH_TICK)
             for rec in recorder.records[seen:]:  # the host re-arms a SAFE firmware
                 sender.take_status(rec.can_id, rec.data)
             if pending is not None:
@@ -267,10 +296,14 @@ def run(opts: BenchOptions) -> BenchResult:
                 break
         for thread in push_threads:
             thread.join()
+        if daq is not None:
+            measured = daq.finish(epoch_s=epoch)
         wall = time.perf_counter() - wall0
         finished = True  # complete, or interrupted between two ticks: the trace is the run's
     finally:
         signals.close()
+        if daq is not None:
+            daq.close()
         if adapter is not None:
             adapter.stop()
         if writer is not None:
@@ -297,11 +330,22 @@ def run(opts: BenchOptions) -> BenchResult:
             "rearm_retries": sender.rearm_retries,
         },
     }
+    if adapter is not None and offer_daq:
+        nodes["firmware"]["daq_dtos_sent"] = adapter.dtos_sent
     timing = (
         {"bench": {"period_error_ms": lateness.summary(), "overruns": deadline_misses}}
         if clock.realtime
         else None
     )
+    extra: dict[str, Any] = {}
+    if faults.specs:
+        extra["faults"] = faults.report()
+    if measured is not None:
+        extra["measurement"] = measured.summary(
+            bitrate=int((opts.bus_kwargs or {}).get("bitrate") or DEFAULT_BITRATE),
+            params=cal.active(),
+            records=recorder.records,
+        )
     m, series = results.assemble(
         sc.replace(reference=sc.reference[:ticks_run]) if interrupted else sc,
         recorder.records,
@@ -314,18 +358,41 @@ def run(opts: BenchOptions) -> BenchResult:
         gain_changes=pusher.log,
         interrupted=interrupted,
         t0=epoch,
-        extra={"faults": faults.report()} if faults.specs else None,
+        extra=extra or None,
     )
     metrics_path = out / "metrics.json"
     write_json(metrics_path, m)
+    measurement_path = measured.write_mf4(out / MF4_NAME) if measured is not None else None
     plots = []
     if opts.plots and series is not None:
         plots = plot_results(series, m, out, title=title_of(m))
+        if measured is not None:
+            plots += plot_measurement(series, measured, out, title=title_of(m), metrics=m)
     note = getattr(plant, "implementation_note", None)
-    result = BenchResult(m, trace_path, metrics_path, plots, note, series)
+    result = BenchResult(
+        m, trace_path, metrics_path, plots, note, series, measured, measurement_path
+    )
     if interrupted:
         raise RunInterrupted(result)
     return result
+
+
+def check_measure(opts: BenchOptions, *, timing_task: bool = False) -> None:
+    """``--measure`` holds the firmware's one XCP session: no scheduled gain pushes beside it.
+
+    ``timing_task``: the firmware runs its 1 s timing task (a node process on a timer).
+    """
+    if not opts.measure:
+        return
+    if opts.scenario.gain_changes:
+        raise ValueError(
+            "--measure keeps the firmware's XCP session for the whole run, and the "
+            f"scenario's {len(opts.scenario.gain_changes)} gain change(s) each need a "
+            "session of their own (XCP on CAN has one master at a time): run them apart"
+        )
+    if not 1 <= opts.measure_prescaler <= 255:
+        raise ValueError(f"--prescaler must be 1..255, got {opts.measure_prescaler}")
+    check_variables(opts.measure, timing_task=timing_task)
 
 
 def check_boot_source(opts: BenchOptions) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import importlib.util
 import math
 import sys
 import time
@@ -21,8 +22,10 @@ from host.commands import (
     check_firmware,
     expectation_status,
 )
-from host.errors import UsageError
+from firmware_model.measurements import MeasDef
+from host.errors import UnavailableError, UsageError
 from host.gains import load as load_gains
+from host.gains.daq import UnknownMeasurement, parse_names
 from host.gains.rules import learning_warning
 from host.interfaces.busopts import add_bus_options, bus_kwargs
 from host.jsonfile import write_json
@@ -48,6 +51,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench run\n"
             "  pneubench run --scenario paper-disturbance --controller pid\n"
             "  pneubench run --processes --kill firmware@8\n"
+            "  pneubench run --measure ilc_memory,pid_integrator,law_output\n"
             "  pneubench run --scenario my.toml --trace trace.asc --out runs/mine"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -101,6 +105,22 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="put the firmware's XCP slave on the bus (always on with scheduled gain "
         "changes or --nvm), for `pneubench gains` on a shared bus",
+    )
+    p.add_argument(
+        "--measure",
+        default=None,
+        metavar="NAMES",
+        help="measure these firmware variables over XCP DAQ (comma-separated, e.g. "
+        "ilc_memory,pid_integrator,law_output; `pneubench a2l` and docs/measurement.md "
+        "list them): written beside the trace as measurements.mf4 (needs the [mf4] extra), "
+        "plotted, summed up in metrics.json",
+    )
+    p.add_argument(
+        "--prescaler",
+        type=int,
+        default=1,
+        metavar="N",
+        help="with --measure: sample at every N-th event (1..255)",
     )
     p.add_argument(
         "--nvm",
@@ -189,6 +209,7 @@ def _do_run(args: argparse.Namespace) -> int:
         raise UsageError("--no-trace writes no trace: drop --trace")
     kills = [_parse_kill(item) for item in args.kill]
     check_firmware(args.firmware)
+    measure = _measure(args)
     if args.processes and args.startup_s is not None and args.startup_s <= 0:
         raise UsageError(f"--startup-s must be > 0, got {args.startup_s:g}")
     plant = args.plant
@@ -209,6 +230,8 @@ def _do_run(args: argparse.Namespace) -> int:
         epoch_s=float(math.floor(time.time())) if args.epoch is None else args.epoch,
         plant=plant,
         firmware=args.firmware,
+        measure=measure,
+        measure_prescaler=args.prescaler,
     )
     warnings = _warnings(scenario)
     for line in warnings:
@@ -251,8 +274,13 @@ def _do_run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print_summary(result.metrics)
         trace = f"trace {result.trace_path}" if result.trace_path is not None else "no trace"
+        measured = (
+            f"  measurement {result.measurement_path}"
+            if result.measurement_path is not None
+            else ""
+        )
         print(
-            f"{trace}  metrics {result.metrics_path}  "
+            f"{trace}  metrics {result.metrics_path}{measured}  "
             + "  ".join(f"plot {p}" for p in result.plot_paths),
             file=sys.stderr,
         )
@@ -260,6 +288,24 @@ def _do_run(args: argparse.Namespace) -> int:
         print("interrupted: what was written is marked so", file=sys.stderr)
         return status
     return expectation_status(scenario, result.metrics)
+
+
+def _measure(args: argparse.Namespace) -> tuple[MeasDef, ...]:
+    """The ``--measure`` variables (checked against the table); () without the option."""
+    if args.measure is None:
+        if args.prescaler != 1:
+            raise UsageError("--prescaler applies to --measure")
+        return ()
+    if args.no_trace:
+        raise UsageError("--measure records beside the trace: drop --no-trace")
+    if importlib.util.find_spec("asammdf") is None:
+        raise UnavailableError(
+            "--measure writes measurements.mf4, which needs asammdf: pip install 'pneubench[mf4]'"
+        )
+    try:
+        return tuple(parse_names(args.measure))
+    except UnknownMeasurement as exc:
+        raise UsageError(f"--measure: {exc}") from None
 
 
 def _with_gains(scenario: Any, path: Path) -> Any:

@@ -197,6 +197,8 @@ class GainsClient:
         pyxcp response timeout per command (s).
     key : callable
         Seed -> key function (the firmware's documented rule by default).
+    policy : pyxcp frame acquisition policy, optional
+        Handed to pyxcp's ``Master`` (a DAQ processor: :mod:`host.gains.daq`).
 
     ``commit``: ``(before, target)`` once a commit has been requested in this
     session (the answer may have been lost), for :meth:`settle`.
@@ -208,16 +210,27 @@ class GainsClient:
         *,
         timeout: float = DEFAULT_TIMEOUT_S,
         key: Callable[[bytes], bytes] = compute_key,
+        policy: Any = None,
     ) -> None:
         self.bus = bus
         self._timeout = timeout
         self._key = key
+        self._policy = policy
         self._master: Any = None  # created in __enter__, once the bus is this session's
         self._open = False
         self._lock = MasterLock(bus)
         self.commit: tuple[Params, Params] | None = None
 
     # -- plumbing -------------------------------------------------------------
+    @property
+    def master(self) -> Any:
+        """pyxcp's ``Master`` of the open session."""
+        return self._master
+
+    def call(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
+        """Call a pyxcp service of this session; its failures as :class:`XcpCommError`."""
+        return self._xcp(what, fn, *args)
+
     def _xcp(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
         """Call a pyxcp service; translate its many failure types into XcpCommError."""
         from construct import ConstructError
@@ -256,6 +269,7 @@ class GainsClient:
                 "can",
                 config=_pyxcp_config(self._timeout, self._key),
                 transport_layer_interface=self.bus,
+                policy=self._policy,
             )
             # pyxcp 0.29's error handler looks its settings up one level too deep
             # (master.config is already the General section): it finds none, keeps the

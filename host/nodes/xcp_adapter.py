@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,7 @@ import can
 from dbc import XCP_MASTER_ID, XCP_SLAVE_ID, frame_kind
 from firmware_model import nvm
 from firmware_model.calibration import Calibration, StoreState
+from firmware_model.daq import EVENT_CONTROL, EVENT_TIMING
 from firmware_model.xcp_slave import XcpSlave
 from host.jsonfile import FileTooLarge, read_bounded, write_bytes
 
@@ -153,9 +155,12 @@ class XcpAdapter:
         self.slave_id = slave_id
         self.frames_in = 0
         self.frames_out = 0
+        self.dtos_sent = 0
+        self.dto_errors = 0
         self.store_errors = 0
         self.errors = 0
         self._notifier: can.Notifier | None = None
+        self._lock = threading.Lock()  # the slave's commands and its DAQ events, one at a time
         if filter_bus:
             bus.set_filters([{"can_id": master_id, "can_mask": 0x7FF, "extended": False}])
 
@@ -189,14 +194,44 @@ class XcpAdapter:
         if msg.arbitration_id != self.master_id or frame_kind(msg) is not None:
             return None
         self.frames_in += 1
-        response = self.slave.handle(bytes(msg.data))
-        if response is not None:
-            self.bus.send(
-                can.Message(arbitration_id=self.slave_id, is_extended_id=False, data=response)
-            )
-            self.frames_out += 1
+        with self._lock:
+            response = self.slave.handle(bytes(msg.data))
+            if response is not None:
+                self.bus.send(
+                    can.Message(arbitration_id=self.slave_id, is_extended_id=False, data=response)
+                )
+                self.frames_out += 1
         self._maybe_store()
         return response
+
+    def daq_event(
+        self,
+        event: int,
+        sample: Callable[[], bytes],
+        timestamp: int,
+        *,
+        stamp: float | None = None,
+    ) -> int:
+        """Send the DTOs of DAQ event ``event`` (``XcpSlave.daq_event``); how many were sent.
+
+        ``stamp``: the frames' timestamp (lock-step: the tick's simulated time, so
+        that a DAQ master reads the measurement on the trace's time base); None:
+        the bus's own.  A DTO the bus refuses is counted in ``dto_errors``, never
+        retried (a real slave's DTO queue drops it the same way).
+        """
+        with self._lock:
+            dtos = self.slave.daq_event(event, sample, timestamp)
+            for data in dtos:
+                msg = can.Message(arbitration_id=self.slave_id, is_extended_id=False, data=data)
+                if stamp is not None:
+                    msg.timestamp = stamp
+                try:
+                    self.bus.send(msg)
+                except can.CanError:
+                    self.dto_errors += 1
+                    continue
+                self.dtos_sent += 1
+        return len(dtos)
 
     def _maybe_store(self) -> None:
         values = self.calibration.take_store()
@@ -214,3 +249,32 @@ class XcpAdapter:
             self.calibration.store_failed(StoreState.FAILED)
             return
         self.calibration.store_done()
+
+
+class DaqEvents:
+    """The firmware's DAQ events, run after each control tick, as its task's end runs them.
+
+    Each tick ends with the control task's event; a tick that closed a task
+    timing window (it sent CONTROLLER_TIMING: the node's ``timing_reports``
+    moved) also ends the timing task's.  Each event's DTOs go out through the
+    adapter, stamped with the DAQ clock at the task's start (the node's tick
+    counter before this tick).
+    """
+
+    def __init__(self, adapter: XcpAdapter, node: Any, sample: Callable[[Any], bytes]) -> None:
+        self.adapter = adapter
+        self.node = node
+        self._sample = sample
+        self._reports = node.timing_reports
+
+    def after_tick(self, *, stamp: float | None = None) -> int:
+        """Run the events of the tick just ended; the DTOs sent."""
+        node = self.node
+        take = lambda: self._sample(node)  # noqa: E731 - sampled only when a list is due
+        clock = (node.ticks - 1) & 0xFFFF_FFFF
+        n = self.adapter.daq_event(EVENT_CONTROL, take, clock, stamp=stamp)
+        reports = node.timing_reports
+        if reports != self._reports:
+            self._reports = reports
+            n += self.adapter.daq_event(EVENT_TIMING, take, clock, stamp=stamp)
+        return n

@@ -1,0 +1,139 @@
+"""``--measure`` on the in-process bench: the firmware's DAQ events each tick, a pyxcp master
+recording them, the measurement written beside the trace.
+
+:class:`BenchMeasurement` is the loop's one hook, three calls: :meth:`start`
+before tick 0 (a DAQ master of its own bus connection sets the lists up and
+starts them), :meth:`tick` after the firmware's tick (the slave's DAQ events:
+their DTOs are frames of that tick, stamped with its time; and, every second
+of simulated time, the master's GET_DAQ_CLOCK that keeps its session live),
+:meth:`finish` after the last tick (every DTO sent is waited for, the lists are
+stopped, the session closed).  Everything it sends between two ticks is
+answered before the loop goes on, so a lock-step trace with a measurement is
+as reproducible as one without.
+
+Real time (``--clock realtime``) works the same way: the events run in the
+loop's thread right after the firmware's tick, the DTOs carry the wall time the
+trace gives the tick's frames.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import can
+
+from dbc import PERIOD_S
+from firmware_model.daq import EVENT_CONTROL
+from firmware_model.measurements import MeasDef
+from host.analysis.measurement import Measurement
+from host.gains.daq import DaqMaster, event_of
+from host.nodes.xcp_adapter import DaqEvents, XcpAdapter
+
+KEEPALIVE_TICKS = 100
+"""The master's GET_DAQ_CLOCK every this many ticks (1 s; the slave's idle limit is 2 s)."""
+DRAIN_TIMEOUT_S = 10.0
+"""How long :meth:`BenchMeasurement.finish` waits for the last DTOs to be decoded (wall s)."""
+
+
+class BenchMeasurement:
+    """The DAQ of one bench run (see the module docstring).
+
+    Parameters
+    ----------
+    variables : sequence of MeasDef
+        What to measure.
+    prescaler : int >= 1
+        Sample at every ``prescaler``-th event occurrence.
+    open_bus : callable
+        Opens the master's own bus connection (closed by :meth:`finish`).
+    adapter : XcpAdapter
+        The firmware's XCP slave on the bus.
+    node, sample
+        The firmware node and its measurement block's sampler
+        (:attr:`host.bench.firmware.Firmware.sample`).
+    """
+
+    def __init__(
+        self,
+        variables: Sequence[MeasDef],
+        *,
+        prescaler: int,
+        open_bus: Callable[[], can.BusABC],
+        adapter: XcpAdapter,
+        node: Any,
+        sample: Callable[[Any], bytes],
+    ) -> None:
+        self.variables = list(variables)
+        self.prescaler = prescaler
+        self._open_bus = open_bus
+        self.events = DaqEvents(adapter, node, sample)
+        self.adapter = adapter
+        self._bus: can.BusABC | None = None
+        self._master: DaqMaster | None = None
+        self.ticks = 0
+        self.drained = True
+
+    def start(self) -> None:
+        """Connect, set the lists up and start them (before tick 0)."""
+        self._bus = self._open_bus()
+        try:
+            master = DaqMaster(self._bus, self.variables, prescaler=self.prescaler)
+            self._master = master.__enter__()
+            master.start()
+        except BaseException:
+            self.close()
+            raise
+
+    def tick(self, k: int, stamp: float) -> None:
+        """After tick ``k``: its DAQ events, the DTOs stamped ``stamp`` (the time the loop
+        gives the tick's frames in the trace); the session's keep-alive."""
+        self.events.after_tick(stamp=stamp)
+        self.ticks = k + 1
+        if self._master is not None and k % KEEPALIVE_TICKS == KEEPALIVE_TICKS - 1:
+            self._master.keepalive(force=True)
+
+    def finish(self, *, epoch_s: float) -> Measurement:
+        """Wait for every DTO, stop, disconnect; the measurement on the trace's time base.
+
+        ``epoch_s``: the Unix time of tick 0 (the trace's timestamps count from it).
+        """
+        master = self._master
+        assert master is not None, "start() first"
+        try:
+            self.drained = master.wait_for(self.adapter.dtos_sent, DRAIN_TIMEOUT_S)
+            master.stop()
+        finally:
+            self.close()
+        return Measurement.from_lists(
+            master.results(),
+            epoch_s=epoch_s,
+            dtos_sent=self.adapter.dtos_sent,
+            dtos_received=master.frames,
+            send_errors=self.adapter.dto_errors,
+            duration_s=self.ticks * PERIOD_S,
+        )
+
+    def close(self) -> None:
+        """End the session and close the master's bus (idempotent)."""
+        master, self._master = self._master, None
+        try:
+            if master is not None:
+                master.__exit__(None, None, None)
+        finally:
+            bus, self._bus = self._bus, None
+            if bus is not None:
+                bus.shutdown()
+
+
+def check_variables(variables: Sequence[MeasDef], *, timing_task: bool) -> None:
+    """ValueError naming the variables a bench without task timing can never sample."""
+    if timing_task:
+        return
+    never = [m.name for m in variables if event_of(m) != EVENT_CONTROL]
+    if never:
+        raise ValueError(
+            f"{', '.join(never)}: sampled by the firmware's 1 s timing task, which runs only "
+            "on a timer of its own (pneubench run --processes); the in-process bench's "
+            "firmware keeps no task timing"
+        )
