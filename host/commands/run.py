@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from firmware_model.measurements import MeasDef
 from host.analysis.summary import print_summary
 from host.analysis.trace import DEFAULT_TRACE, check_trace_path
 from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, run
@@ -22,7 +23,6 @@ from host.commands import (
     check_firmware,
     expectation_status,
 )
-from firmware_model.measurements import MeasDef
 from host.errors import UnavailableError, UsageError
 from host.gains import load as load_gains
 from host.gains.daq import UnknownMeasurement, parse_names
