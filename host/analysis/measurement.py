@@ -23,12 +23,14 @@ the PID's integrator sat at its clamp).
 from __future__ import annotations
 
 import datetime
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
+from xml.etree import ElementTree
 
 from firmware_model import daq as slave_daq
 from firmware_model.measurements import MEAS_BY_NAME
@@ -122,6 +124,8 @@ class Measurement:
     """DTOs pyxcp's processor decoded."""
     send_errors: int = 0
     duration_s: float | None = None
+    calibration: dict[str, int] | None = None
+    """The raw parameter set the firmware ran on (the MF4 header's comment keeps it)."""
 
     @classmethod
     def from_lists(
@@ -133,6 +137,7 @@ class Measurement:
         dtos_received: int,
         send_errors: int = 0,
         duration_s: float | None = None,
+        calibration: dict[str, int] | None = None,
     ) -> Measurement:
         """What a :class:`~host.gains.daq.DaqMaster` measured, on the trace's time base.
 
@@ -159,7 +164,7 @@ class Measurement:
                 )
             groups.append(Group(lst.name, lst.event, lst.prescaler, t, clock, channels,
                                 list(lst.dto_bytes)))  # fmt: skip
-        return cls(epoch_s, groups, dtos_sent, dtos_received, send_errors, duration_s)
+        return cls(epoch_s, groups, dtos_sent, dtos_received, send_errors, duration_s, calibration)
 
     def channel(self, name: str) -> tuple[list[float], Channel]:
         """The sample times and the channel of a variable; KeyError if not measured."""
@@ -203,10 +208,13 @@ class Measurement:
             mdf.append(
                 signals,
                 acq_name=g.name,
-                comment=f"XCP DAQ list on event {g.event} ({slave_daq.EVENTS[g.event].name}), "
-                f"prescaler {g.prescaler}",
+                comment=f"XCP DAQ list on event {g.event} ({slave_daq.EVENTS[g.event].name}); "
+                f"prescaler {g.prescaler}; DTO bytes {' '.join(map(str, g.dto_bytes))}",
             )
         mdf.header.start_time = datetime.datetime.fromtimestamp(self.epoch_s, tz=datetime.UTC)
+        mdf.header.comment = json.dumps(
+            {"source": "pneubench XCP DAQ", "calibration": self.calibration}, sort_keys=True
+        )
         path.parent.mkdir(parents=True, exist_ok=True)
         partial = path.with_name(f"{path.stem}.partial{path.suffix}")  # asammdf keeps .mf4
         mdf.save(partial, overwrite=True)
@@ -224,6 +232,7 @@ class Measurement:
             raise InputError(f"{path}: not a readable MF4 measurement ({exc})") from None
         try:
             epoch = mdf.header.start_time.timestamp()
+            calibration = _header_calibration(mdf.header.comment)
             groups = []
             for index, grp in enumerate(mdf.groups):
                 name = grp.channel_group.acq_name or f"group{index}"
@@ -252,10 +261,11 @@ class Measurement:
                             [int(v) for v in sig.samples],
                         )  # fmt: skip
                     )
-                groups.append(Group(name, event, _prescaler(grp), t, clock, chans))
+                prescaler, dto_bytes = _layout(grp)
+                groups.append(Group(name, event, prescaler, t, clock, chans, dto_bytes))
         finally:
             mdf.close()
-        return cls(epoch, groups)
+        return cls(epoch, groups, calibration=calibration)
 
     # ------------------------------------------------------------------ metrics
     def summary(
@@ -265,7 +275,12 @@ class Measurement:
         params: Params | None = None,
         records: Sequence[Record] | None = None,
     ) -> dict[str, Any]:
-        """metrics.json's ``measurement`` (see the module docstring)."""
+        """metrics.json's ``measurement`` (see the module docstring).
+
+        ``params``: the set the firmware ran on (default: :attr:`calibration`).
+        """
+        if params is None and self.calibration is not None:
+            params = Params(**self.calibration)
         duration = self.duration_s or max((g.t_s[-1] for g in self.groups if g.t_s), default=0.0)
         configured_fps = 0.0
         configured_bits = 0.0
@@ -335,6 +350,8 @@ class Measurement:
     def problems(self) -> list[str]:
         """What was lost: DTOs the master never decoded, samples missing, sends refused."""
         out = []
+        if not self.groups:
+            out.append("no measurement was written (the DAQ master failed or was stopped)")
         if self.dtos_sent is not None and self.dtos_received is not None:
             if self.dtos_received < self.dtos_sent:
                 out.append(
@@ -356,10 +373,41 @@ def _phys(ch: Channel, raw: int) -> float:
     return float(x)
 
 
-def _prescaler(grp: Any) -> int:
+def _header_calibration(comment: object) -> dict[str, int] | None:
+    """The calibration :meth:`Measurement.write_mf4` put in the header's comment (MF4 XML)."""
+    text = str(comment or "")
+    if text.lstrip().startswith("<"):
+        try:
+            node = ElementTree.fromstring(text).find("TX")
+        except ElementTree.ParseError:
+            return None
+        text = node.text or "" if node is not None else ""
+    try:
+        cal = json.loads(text).get("calibration")
+    except (ValueError, AttributeError):
+        return None
+    if not isinstance(cal, dict):
+        return None
+    known = {k: int(v) for k, v in cal.items() if isinstance(v, int)}
+    try:
+        Params(**known)
+    except KeyError:  # written for another parameter table
+        return None
+    return known
+
+
+def _layout(grp: Any) -> tuple[int, list[int]]:
+    """A channel group's prescaler and DTO sizes, from the comment :meth:`write_mf4` gave it."""
     comment = str(getattr(grp.channel_group, "comment", "") or "")
-    tail = comment.rpartition("prescaler ")[2]
-    return int(tail) if tail.isdigit() else 1
+    prescaler = 1
+    sizes: list[int] = []
+    for part in comment.split(";"):
+        key, _, value = part.strip().rpartition(" ") if "DTO" not in part else ("", "", "")
+        if part.strip().startswith("prescaler ") and value.isdigit():
+            prescaler = int(value)
+        elif part.strip().startswith("DTO bytes"):
+            sizes = [int(v) for v in part.strip()[len("DTO bytes") :].split() if v.isdigit()]
+    return prescaler, sizes
 
 
 def _bus_load(records: Sequence[Record], bitrate: int) -> float | None:

@@ -343,7 +343,6 @@ def run(opts: BenchOptions) -> BenchResult:
     if measured is not None:
         extra["measurement"] = measured.summary(
             bitrate=int((opts.bus_kwargs or {}).get("bitrate") or DEFAULT_BITRATE),
-            params=cal.active(),
             records=recorder.records,
         )
     m, series = results.assemble(

@@ -112,6 +112,7 @@ class BenchMeasurement:
             dtos_received=master.frames,
             send_errors=self.adapter.dto_errors,
             duration_s=self.ticks * PERIOD_S,
+            calibration=master.calibration,
         )
 
     def close(self) -> None:

@@ -48,23 +48,27 @@ import dbc
 from dbc import PERIOD_S
 from dbc.codec import codec
 from host.analysis import results
-from host.analysis.plots import plot_timing
+from host.analysis.measurement import DEFAULT_BITRATE, MF4_NAME, Measurement
+from host.analysis.plots import plot_measurement, plot_timing
 from host.analysis.trace import Record, read
 from host.bench.lockstep import (
     BenchOptions,
     BenchResult,
     RunInterrupted,
     check_boot_source,
+    check_measure,
     plot_results,
     title_of,
 )
 from host.interfaces.inprocess import IN_PROCESS_INTERFACES
 from host.jsonfile import read_json, write_json
 from host.nodes.log import DRAIN_MAX_S
+from host.nodes.measure import START_LEAD_S
 from host.nodes.realtime import PARENT_PID_ENV, Percentiles, StopFlag, stop_on_signals
 from host.scenario import freeze
 
 NODES = ("log", "plant", "firmware", "host")
+"""The nodes every run starts (``measure`` joins them with ``--measure``)."""
 KILLABLE = ("plant", "firmware", "host")
 READY_TIMEOUT_S = 20.0
 """A node that has not printed ``ready`` by then fails the run (its stderr is shown)."""
@@ -197,6 +201,7 @@ def run_processes(
     sc = opts.scenario
     progress = progress if progress is not None else opts.progress
     check_boot_source(opts)
+    check_measure(opts, timing_task=True)
     if sc.faults or opts.faults:
         raise ValueError(
             "faults are injected on the in-process bench's connections: run without "
@@ -271,6 +276,20 @@ def run_processes(
             start("log", str(trace_path))
             start("plant", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}", "--until", until)
             start("firmware", *fw_args, "--until", until)
+            if opts.measure:
+                # stops after the firmware's last tick (phase 3 ms), before the firmware exits
+                start(
+                    "measure",
+                    ",".join(m.name for m in opts.measure),
+                    "--out",
+                    str(out / MF4_NAME),
+                    "--prescaler",
+                    str(opts.measure_prescaler),
+                    "--epoch",
+                    f"{epoch:.2f}",
+                    "--until",
+                    f"{epoch + sc.n_ticks * PERIOD_S - START_LEAD_S:.3f}",
+                )
             host = start("host", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}")
             for child in children.values():
                 child.wait_ready(READY_TIMEOUT_S)
@@ -280,14 +299,14 @@ def run_processes(
                     "give them more with --startup-s"
                 )
             _wait_host(host, epoch, sc.n_ticks, stop, popts.kills, children, kills_done, progress)
-            for name in ("plant", "firmware"):
-                if not (stop or children[name].killed):
+            for name in ("plant", "firmware", "measure"):
+                if name in children and not (stop or children[name].killed):
                     _wait_exit(children[name], END_GRACE_S)
     finally:
-        for name in ("host", "plant", "firmware"):
+        for name in ("host", "plant", "firmware", "measure"):
             if name in children:
                 children[name].send(signal.SIGTERM)
-        for name in ("host", "plant", "firmware", "log"):
+        for name in ("host", "plant", "firmware", "measure", "log"):
             if name in children:
                 children[name].stop(
                     timeout=DRAIN_MAX_S + STOP_TIMEOUT_S if name == "log" else STOP_TIMEOUT_S
@@ -301,6 +320,9 @@ def run_processes(
 
     stats = {name: read_json(node_dir / f"{name}.json") for name in NODES}
     records = _window(read(trace_path), epoch, sc.duration_s)
+    if opts.measure:
+        stats["measure"] = read_json(node_dir / "measure.json")
+    measured = _measurement(opts, out, stats, stats.get("measure"))
     timing_series = TimingSeries()
     host_stats = stats["host"] or {}
     m, series = results.assemble(
@@ -325,6 +347,16 @@ def run_processes(
             "bus": (
                 {k: v for k, v in bus.items() if k in ("interface", "channel")} if bus else None
             ),
+            **(
+                {
+                    "measurement": measured.summary(
+                        bitrate=int((bus or {}).get("bitrate") or DEFAULT_BITRATE),
+                        records=records,
+                    )
+                }
+                if measured is not None
+                else {}
+            ),
         },
     )
     metrics_path = out / "metrics.json"
@@ -336,10 +368,47 @@ def run_processes(
         plots += plot_timing(
             timing_series.round_trip, timing_series.feedback_phase, out, title=title, metrics=m
         )
-    result = BenchResult(m, trace_path, metrics_path, plots)
+        if measured is not None:
+            plots += plot_measurement(
+                series, measured, out, title=title, metrics=m, t0_abs=epoch + series.t0
+            )
+    result = BenchResult(
+        m,
+        trace_path,
+        metrics_path,
+        plots,
+        measurement=measured,
+        measurement_path=out / MF4_NAME if measured is not None else None,
+    )
     if stop:
         raise RunInterrupted(result)
     return result
+
+
+def _measurement(
+    opts: BenchOptions,
+    out: Path,
+    stats: dict[str, dict[str, Any] | None],
+    measure_stats: dict[str, Any] | None,
+) -> Measurement | None:
+    """The ``measure`` node's MF4, with the DTOs the firmware sent and the master decoded.
+
+    A measurement asked for and not written (the node failed or was killed) is a
+    :class:`Measurement` without groups: its problems say so.
+    """
+    if not opts.measure:
+        return None
+    path = out / MF4_NAME
+    fw = stats.get("firmware") or {}
+    sent = fw.get("daq_dtos_sent")
+    received = (measure_stats or {}).get("dtos_received")
+    if not path.exists():
+        return Measurement(0.0, [], dtos_sent=sent, dtos_received=received or 0)
+    measured = Measurement.read_mf4(path)
+    measured.dtos_sent = sent
+    measured.dtos_received = received
+    measured.duration_s = opts.scenario.duration_s
+    return measured
 
 
 def _grid(t: float) -> float:

@@ -26,6 +26,7 @@ COMMANDS: tuple[str, ...] = (
     "firmware-c",
     "host",
     "log",
+    "measure",
     "bus-server",
     "gains",
     "tune",

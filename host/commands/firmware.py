@@ -17,7 +17,7 @@ from host.nodes.firmware import (
     QueuedDriver,
 )
 from host.nodes.realtime import GridClock
-from host.nodes.xcp_adapter import XcpAdapter
+from host.nodes.xcp_adapter import DaqEvents, XcpAdapter
 from host.scenario import initial_params, load, scenario_hash
 
 
@@ -27,8 +27,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="run the firmware node on a CAN bus",
         description="Run the fixed-point controller as a CAN node on any python-can bus, "
         "100 Hz on the wall clock (PLANT_FEEDBACK and SETPOINT in, VALVE_COMMAND and "
-        "CONTROLLER_STATUS out), with its XCP slave on the same connection. Prints 'ready' "
-        "once on the bus and its figures as JSON at the end.",
+        "CONTROLLER_STATUS out), with its XCP slave (calibration and DAQ) on the same "
+        "connection. Prints 'ready' once on the bus and its figures as JSON at the end.",
         epilog=(
             "examples:\n"
             "  pneubench firmware --scenario paper-tracking -i remote -c ws://127.0.0.1:54701/\n"
@@ -121,6 +121,7 @@ def _do_firmware(args: argparse.Namespace) -> int:
             GridClock(phase_ms / 1e3),
             trigger=args.trigger,
             xcp=xcp,
+            daq=DaqEvents(xcp, node, fw.sample) if xcp is not None else None,
             stop=stop,
             stats=stats,
             end_t=end,

@@ -1,14 +1,18 @@
-"""``pneubench report TRACE``: metrics.json and plots from a trace file alone."""
+"""``pneubench report TRACE``: metrics.json and plots from a trace file (and its measurement)."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from host.analysis import metrics, results
+from host.analysis.measurement import MF4_NAME, Measurement
+from host.analysis.plots import plot_measurement
 from host.analysis.summary import print_summary
 from host.analysis.trace import read
 from host.bench.lockstep import plot_results, title_of
+from host.errors import InputError, UnavailableError
 from host.jsonfile import write_json
 
 
@@ -29,6 +33,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="scenario name to record in metrics.json (default: the one the trace's "
         "EXPERIMENT_INFO frames carry)",
     )
+    p.add_argument(
+        "--measurement",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the run's XCP DAQ measurement (MF4) to plot with the bus signals and sum up in "
+        f"metrics.json (default: {MF4_NAME} beside the trace, if there)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no summary")
     p.set_defaults(func=_do_report)
@@ -40,6 +52,10 @@ def _do_report(args: argparse.Namespace) -> int:
     if not records:
         raise ValueError(f"{args.trace}: the trace holds no frames")
     metrics.check_timestamps(records)  # before anything spans them (one line, not a traceback)
+    measured = _measurement(args.trace, args.measurement)
+    extra: dict[str, object] = {"source": str(args.trace)}
+    if measured is not None:
+        extra["measurement"] = measured.summary(records=records)
     m, series = results.assemble(
         None,
         records,
@@ -47,12 +63,34 @@ def _do_report(args: argparse.Namespace) -> int:
         processes=False,
         wall_s=None,
         nodes=None,
-        extra={"source": str(args.trace)},
+        extra=extra,
     )
     m["scenario"] = args.scenario or (m.get("experiment") or {}).get("name")
     write_json(args.out / "metrics.json", m)
     if not args.no_plots and series is not None:
         plot_results(series, m, args.out, title=title_of(m))
+        if measured is not None:
+            plot_measurement(series, measured, args.out, title=title_of(m), metrics=m)
     if not args.quiet:
         print_summary(m)
     return 0
+
+
+def _measurement(trace: Path, given: Path | None) -> Measurement | None:
+    """The measurement named, else the one beside the trace; None if there is none.
+
+    One beside the trace that cannot be read here (no asammdf) is said in a note
+    and left out; a named one must be read.
+    """
+    path = given if given is not None else trace.parent / MF4_NAME
+    if given is None and not path.exists():
+        return None
+    if given is not None and not path.is_file():
+        raise InputError(f"--measurement {path}: no such file")
+    try:
+        return Measurement.read_mf4(path)
+    except UnavailableError as exc:
+        if given is not None:
+            raise
+        print(f"note: {path} not read: {exc}", file=sys.stderr)
+        return None

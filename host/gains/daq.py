@@ -9,7 +9,8 @@ session whose pyxcp ``Master`` carries a DAQ processor (pyxcp's
 other variable to the 10 ms control task's), set up by pyxcp itself
 (GET_DAQ_PROCESSOR_INFO, GET_DAQ_RESOLUTION_INFO, FREE_DAQ, ALLOC_DAQ,
 ALLOC_ODT, ALLOC_ODT_ENTRY, SET_DAQ_PTR, WRITE_DAQ, SET_DAQ_LIST_MODE,
-START_STOP_DAQ_LIST select), started with START_STOP_SYNCH.  pyxcp's
+START_STOP_DAQ_LIST select), started with START_STOP_SYNCH; before the setup
+it reads the firmware's active parameter set, which the measurement keeps.  pyxcp's
 processor decodes every DTO; this module keeps each sample with the bus
 timestamp of the DTO that completed it and the firmware's DAQ clock.
 
@@ -225,11 +226,15 @@ class DaqMaster:
         self.client = GainsClient(bus, timeout=timeout, policy=self._recorder)
         self._last_keepalive = 0.0
         self.started = False
+        self.calibration: dict[str, int] | None = None
+        """The firmware's active parameter set (raw), read at the session's start."""
 
     # -- session ---------------------------------------------------------------
     def __enter__(self) -> DaqMaster:
         self.client.__enter__()
         try:
+            # the set the measurement runs on, kept with it (as a calibration tool does)
+            self.calibration = self.client.read_active().as_dict()
             self._setup()
         except BaseException:
             self.client.__exit__(None, None, None)

@@ -29,7 +29,7 @@ from firmware_model.node import REJECT_REASONS, FirmwareNode
 from host.nodes import NodeLoop, WindowCounter
 from host.nodes.hal import PythonCanDriver
 from host.nodes.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles
-from host.nodes.xcp_adapter import XcpAdapter
+from host.nodes.xcp_adapter import DaqEvents, XcpAdapter
 
 TRIGGERS = ("timer", "frame")
 TIMER_PHASE_S = 0.003
@@ -93,6 +93,7 @@ class FirmwareProgram(NodeLoop):
         *,
         trigger: str = "timer",
         xcp: XcpAdapter | None = None,
+        daq: DaqEvents | None = None,
         scenario_hash: int | None = None,
         on_mismatch: Callable[[str], None] | None = None,
         **kwargs: Any,
@@ -104,6 +105,7 @@ class FirmwareProgram(NodeLoop):
         self.driver = driver
         self.trigger = trigger
         self.xcp = xcp
+        self.daq = daq
         self.feedback = WindowCounter()
         self.reply_latency = Percentiles()
         self._fb_at: float | None = None  # arrival of the newest position not yet used
@@ -171,6 +173,11 @@ class FirmwareProgram(NodeLoop):
             new_period = window != self._last_window
             self._last_window = window
         self.node.tick(new_period)
+        if self.daq is not None:
+            try:
+                self.daq.after_tick()  # the DAQ events at the control task's end
+            except can.CanError:
+                self.bus_errors += 1
         if self._fb_at is not None:
             reply = self.clock.now() - self._fb_at
             self.reply_latency.add(reply)
@@ -199,6 +206,7 @@ class FirmwareProgram(NodeLoop):
             "watchdog_ticks": self.watchdog_ticks,
             "node_ticks": self.node.ticks,
             "xcp_frames_in": self.xcp.frames_in if self.xcp is not None else 0,
+            "daq_dtos_sent": self.xcp.dtos_sent if self.xcp is not None else 0,
             "experiment": dict(self.experiment),
             # "overruns" is the loop's (either trigger); the model's own counter
             # (CONTROLLER_STATUS.OverrunCount, timer trigger only) is "model_overruns"

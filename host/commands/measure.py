@@ -1,0 +1,70 @@
+"""``pneubench measure``: XCP DAQ of the firmware's internal variables, into an MF4 file."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+from pathlib import Path
+
+from host.errors import UnavailableError, UsageError
+from host.gains.daq import UnknownMeasurement, parse_names
+from host.nodes.cli import add_node_options, end_of, epoch_of, run_node
+from host.nodes.measure import MeasureProgram
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "measure",
+        help="measure the firmware's internal variables over XCP DAQ into an MF4 file",
+        description="Connect to the firmware's XCP slave, set DAQ lists up for NAMES with "
+        "pyxcp (the 10 ms control task's event; the timing task's figures at its 1 s event), "
+        "start them at --epoch and record every sample until --until, --duration or "
+        "SIGINT/SIGTERM; then write FILE (MF4, the [mf4] extra): sample times are seconds "
+        "after the epoch, as the run's trace. Prints 'ready' once the lists are set up.",
+        epilog=(
+            "examples:\n"
+            "  pneubench measure ilc_memory,pid_integrator --out m.mf4 --duration 10 "
+            "-i remote -c ws://127.0.0.1:54701/\n"
+            "  pneubench measure law_output,node_state --prescaler 10 --out m.mf4 "
+            "-i socketcan -c vcan0"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("names", metavar="NAMES", help="variables, comma-separated (short names ok)")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE", help="MF4 file to write")
+    p.add_argument(
+        "--prescaler", type=int, default=1, metavar="N", help="sample at every N-th event (1..255)"
+    )
+    add_node_options(p, phase_ms=None)
+    p.set_defaults(func=_do_measure)
+
+
+def _do_measure(args: argparse.Namespace) -> int:
+
+    if importlib.util.find_spec("asammdf") is None:
+        raise UnavailableError(
+            "measure writes MF4, which needs asammdf: pip install 'pneubench[mf4]'"
+        )
+    if args.out.suffix.lower() != ".mf4":
+        raise UsageError(f"--out {args.out}: the measurement is written as MF4 (.mf4)")
+    if not 1 <= args.prescaler <= 255:
+        raise UsageError(f"--prescaler must be 1..255, got {args.prescaler}")
+    try:
+        variables = parse_names(args.names)
+    except UnknownMeasurement as exc:
+        raise UsageError(str(exc)) from None
+    epoch, end = epoch_of(args), end_of(args)
+
+    def make(bus, stop, stats):  # type: ignore[no-untyped-def]
+        return MeasureProgram(
+            bus,
+            variables,
+            args.out,
+            epoch=epoch,
+            prescaler=args.prescaler,
+            stop=stop,
+            stats=stats,
+            end_t=end,
+        )
+
+    return run_node(args, make)

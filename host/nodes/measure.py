@@ -1,0 +1,127 @@
+"""The measurement tool as its own process: ``pneubench measure``, an XCP DAQ master on the bus.
+
+Like a calibration tool's measurement beside a running ECU: at start it
+connects to the firmware and sets its DAQ lists up (:class:`~host.gains.daq.DaqMaster`;
+a refusal is the process's one-line error, before ``ready``), starts them at
+scenario time 0 (``--epoch``, just before the firmware's tick there), keeps
+its session live while it measures, and at ``--until``, ``--duration``,
+SIGINT or SIGTERM stops them, disconnects and writes the MF4 file
+(:mod:`host.analysis.measurement`): sample times are the DTOs' arrival on the
+bus, seconds after the epoch, the time base of the run's trace.
+
+A stop or disconnect the firmware no longer answers (it stopped first) does
+not lose the samples: they are written, and the stats say what failed.
+SIGKILL loses the whole measurement (MF4 is written at the end).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import can
+
+from dbc import PERIOD_S
+from firmware_model.measurements import MeasDef
+from host.analysis.measurement import Measurement
+from host.gains.client import XcpCommError
+from host.gains.daq import DaqMaster
+from host.nodes.realtime import StatsFile, StopFlag
+
+POLL_S = 0.02
+"""The wait loop's step (wall s): the stop flag, the end and the keep-alive are checked."""
+START_LEAD_S = PERIOD_S / 2
+"""The lists start this long before the epoch, so the first sample is the tick at the epoch."""
+
+
+class MeasureProgram:
+    """One measurement (see the module docstring)."""
+
+    name = "measure"
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        variables: Sequence[MeasDef],
+        out: Path,
+        *,
+        epoch: float,
+        prescaler: int = 1,
+        stop: StopFlag | None = None,
+        stats: StatsFile | None = None,
+        end_t: float | None = None,
+        now: Callable[[], float] = time.time,
+    ) -> None:
+        self.out = out
+        self.epoch = epoch
+        self.stop = stop if stop is not None else StopFlag()
+        self.stats_file = stats if stats is not None else StatsFile(None)
+        self.end_t = end_t
+        self._now = now
+        self.master = DaqMaster(bus, variables, prescaler=prescaler)
+        self.master.__enter__()  # connect and set up now: a refusal fails the start
+        self.started_at: float | None = None
+        self.stopped_by: str | None = None
+        self.notes: list[str] = []
+        self.samples = 0
+
+    def figures(self) -> dict[str, Any]:
+        return {
+            "node": self.name,
+            "variables": [m.name for m in self.master.variables],
+            "started_at": self.started_at,
+            "dtos_received": self.master.frames,
+            "samples": self.samples,
+            "file": str(self.out),
+            "stopped_by": self.stopped_by,
+            "notes": list(self.notes),
+        }
+
+    def _wait(self, until: float | None, *, keepalive: bool) -> bool:
+        """Sleep until ``until`` (wall s) or a stop; False if stopped first."""
+        while not self.stop:
+            now = self._now()
+            if until is not None and now >= until:
+                return True
+            if self.stats_file.due():
+                self.stats_file.write(self.figures())
+            if keepalive:
+                self.master.keepalive()
+            time.sleep(POLL_S if until is None else max(min(POLL_S, until - now), 0.0))
+        return False
+
+    def run(self) -> dict[str, Any]:
+        try:
+            if self._wait(self.epoch - START_LEAD_S, keepalive=False):
+                self.master.start()
+                self.started_at = self._now()
+                finished = self._wait(self.end_t, keepalive=True)
+                self.stopped_by = "end" if finished else f"signal {self.stop.signal}"
+            else:
+                self.stopped_by = f"signal {self.stop.signal} (before the start)"
+            self._finish()
+        finally:
+            final = self.figures()
+            self.stats_file.write(final)
+        return final
+
+    def _finish(self) -> None:
+        try:
+            self.master.stop()
+        except XcpCommError as exc:
+            self.notes.append(f"DAQ stop: {exc}")
+        try:
+            self.master.__exit__(None, None, None)
+        except XcpCommError as exc:  # pragma: no cover - the disconnect swallows its errors
+            self.notes.append(f"disconnect: {exc}")
+        measured = Measurement.from_lists(
+            self.master.results(),
+            epoch_s=self.epoch,
+            dtos_sent=None,
+            dtos_received=self.master.frames,
+            calibration=self.master.calibration,
+        )
+        self.samples = sum(len(g.t_s) for g in measured.groups)
+        measured.write_mf4(self.out)
