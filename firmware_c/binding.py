@@ -303,13 +303,14 @@ class CXcpSlave:
     def daq_event(self, event: int, sample: Callable[[], bytes], timestamp: int) -> list[bytes]:
         """The DTO packets of DAQ event ``event`` (XcpSlave.daq_event), computed by the C.
 
-        ``sample`` (the node's measurement block) is called only when a list runs on the
-        event, and outside the calibration's lock, which the C node's own call takes.
+        ``sample`` (the node's measurement block) is called only when a list is due, and
+        outside the calibration's lock, which the C node's own call takes.
         """
         with self.calibration.lock:
             if not self._lib.fw_xcp_daq_active(self.c, event):
                 return []
-        image = sample()
+            due = self._lib.fw_xcp_daq_due(self.c, event)
+        image = sample() if due else self._ffi.NULL
         ts = timestamp & 0xFFFF
         with self.calibration.lock:
             n = self._lib.fw_xcp_daq_event(self.c, event, image, ts, self._dtos)

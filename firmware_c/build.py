@@ -124,6 +124,7 @@ uint8_t fw_xcp_handle(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t *res
 void fw_xcp_compute_key(const uint8_t *seed, uint8_t *key);
 void fw_xcp_offer_daq(fw_xcp_t *x, bool on);
 bool fw_xcp_daq_active(const fw_xcp_t *x, uint16_t event);
+bool fw_xcp_daq_due(const fw_xcp_t *x, uint16_t event);
 uint8_t fw_xcp_daq_event(fw_xcp_t *x, uint16_t event, const uint8_t *meas, uint16_t timestamp,
                          fw_daq_dto_t *out);
 uint32_t fw_daq_pool_used(const fw_daq_t *d);

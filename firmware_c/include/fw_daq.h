@@ -77,13 +77,17 @@ bool fw_daq_running(const fw_daq_t *d);
 /** Whether a list is running on `event` (a caller samples the memory only then). */
 bool fw_daq_active(const fw_daq_t *d, uint16_t event);
 
+/** Whether a list running on `event` samples at its next occurrence (its prescaler came round). */
+bool fw_daq_due(const fw_daq_t *d, uint16_t event);
+
 /** Bytes of the pool the configuration takes. */
 uint32_t fw_daq_pool_used(const fw_daq_t *d);
 
 /**
  * The DTOs of `event` now into `out`, in list then ODT order; their number (0: nothing due).
  * `meas` is the node's measurement block (FW_MEAS_SIZE bytes), `status` the status block
- * (FW_CAL_STATUS_SIZE bytes), `timestamp` the DAQ clock at the task's start.
+ * (FW_CAL_STATUS_SIZE bytes), `timestamp` the DAQ clock at the task's start. Both may be NULL
+ * when fw_daq_due says no list is due (the prescalers count, nothing is sent).
  */
 uint8_t fw_daq_event(fw_daq_t *d, uint16_t event, const uint8_t *meas, const uint8_t *status,
                      uint16_t timestamp, fw_daq_dto_t out[FW_DAQ_EVENT_DTO_LIMIT]);

@@ -80,13 +80,17 @@ uint8_t fw_xcp_handle(fw_xcp_t *x, const uint8_t *cto, uint8_t len, uint8_t resp
  */
 void fw_xcp_offer_daq(fw_xcp_t *x, bool on);
 
-/** Whether a DAQ list runs on `event` in a live session (sample the memory only then). */
+/** Whether a DAQ list runs on `event` in a live session. */
 bool fw_xcp_daq_active(const fw_xcp_t *x, uint16_t event);
+
+/** Whether a list is due at `event`'s occurrence now: the memory needs sampling only then. */
+bool fw_xcp_daq_due(const fw_xcp_t *x, uint16_t event);
 
 /**
  * At the end of `event`'s task: its DTOs into `out` (their number), from the node's
- * measurement block `meas` (FW_MEAS_SIZE bytes, fw_meas_sample) and the status block read
- * now; `timestamp` is the DAQ clock (the tick counter) at the task's start.
+ * measurement block `meas` (FW_MEAS_SIZE bytes, fw_meas_sample; NULL when fw_xcp_daq_due
+ * said no) and the status block read now; `timestamp` is the DAQ clock (the tick counter) at
+ * the task's start.
  */
 uint8_t fw_xcp_daq_event(fw_xcp_t *x, uint16_t event, const uint8_t *meas, uint16_t timestamp,
                          fw_daq_dto_t out[FW_DAQ_EVENT_DTO_LIMIT]);

@@ -117,6 +117,19 @@ bool fw_daq_active(const fw_daq_t *d, uint16_t event)
     return false;
 }
 
+bool fw_daq_due(const fw_daq_t *d, uint16_t event)
+{
+    uint32_t i;
+    for (i = 0u; i < d->list_count; i++) {
+        const uint8_t *l = clist_at(d, i);
+        if ((l[L_FLAGS] & LF_RUNNING) != 0u && fw_ld_u16(&l[L_EVENT]) == event &&
+            l[L_COUNTER] == 0u) {
+            return true;
+        }
+    }
+    return false;
+}
+
 bool fw_daq_is_command(uint8_t code)
 {
     switch (code) {
@@ -644,7 +657,7 @@ uint8_t fw_daq_event(fw_daq_t *d, uint16_t event, const uint8_t *meas, const uin
         if ((l[L_FLAGS] & LF_RUNNING) == 0u || fw_ld_u16(&l[L_EVENT]) != event) {
             continue;
         }
-        due = l[L_COUNTER] == 0u;
+        due = l[L_COUNTER] == 0u && meas != NULL && status != NULL;
         l[L_COUNTER] = (uint8_t)((l[L_COUNTER] + 1u) % l[L_PRESCALER]);
         if (due) {
             const uint32_t first_odt = fw_ld_u16(&l[L_FIRST_ODT]);

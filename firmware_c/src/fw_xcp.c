@@ -514,12 +514,20 @@ bool fw_xcp_daq_active(const fw_xcp_t *x, uint16_t event)
     return x->daq_on && x->connected && fw_daq_active(&x->daq, event);
 }
 
+bool fw_xcp_daq_due(const fw_xcp_t *x, uint16_t event)
+{
+    return x->daq_on && x->connected && fw_daq_due(&x->daq, event);
+}
+
 uint8_t fw_xcp_daq_event(fw_xcp_t *x, uint16_t event, const uint8_t *meas, uint16_t timestamp,
                          fw_daq_dto_t out[FW_DAQ_EVENT_DTO_LIMIT])
 {
     uint8_t status[FW_CAL_STATUS_SIZE];
     if (!x->daq_on || !x->connected || !fw_daq_active(&x->daq, event)) {
         return 0u;
+    }
+    if (meas == NULL) {
+        return fw_daq_event(&x->daq, event, NULL, NULL, timestamp, out); /* prescalers count */
     }
     fw_cal_status_image(x->cal, status);
     return fw_daq_event(&x->daq, event, meas, status, timestamp, out);

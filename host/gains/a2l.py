@@ -1,20 +1,27 @@
-"""A2L (ASAM MCD-2 MC, ASAP2 1.71) description of the firmware's calibration memory.
+"""A2L (ASAM MCD-2 MC, ASAP2 1.71) description of the firmware's calibration and measurable memory.
 
-Everything comes from the parameter table (:mod:`firmware_model.params`)
-and the slave's constants (:mod:`firmware_model.xcp_slave`):
+Everything comes from the parameter table (:mod:`firmware_model.params`),
+the measurement table (:mod:`firmware_model.measurements`) and the slave's
+constants (:mod:`firmware_model.xcp_slave`, :mod:`firmware_model.daq`):
 
 * one CHARACTERISTIC (VALUE) per table row at its address, with a
   RAT_FUNC COMPU_METHOD per distinct scaling (``raw = phys * den / num``,
   exact integer coefficients: Q16.16 gains, millivolts, micrometres,
   counts) and physical limits from the raw min/max;
 * one RECORD_LAYOUT per C type used;
-* MEASUREMENTs for the read-only commit status block;
-* MOD_PAR with two MEMORY_SEGMENTs (calibration, status); the
+* one MEASUREMENT per measurement table row (the node's variables and the
+  commit status block's fields) at its address, with its scaling to physical
+  units and its type's physical limits (any variable can be measured at any
+  event; the host's rule puts the timing task's figures on its 1 s event);
+* MOD_PAR with three MEMORY_SEGMENTs (calibration, status, measurement); the
   calibration one carries an XCP SEGMENT with two PAGEs (0 active, not
   writable by XCP; 1 working, not used by the ECU) and the CRC-32
   checksum;
 * IF_DATA XCP with the protocol layer (MAX_CTO / MAX_DTO, byte order,
-  optional commands) and XCP_ON_CAN with the DBC's identifiers.
+  optional commands), the DAQ block (dynamic, MAX_DAQ, the identification
+  field, the ODT entry size, the prescaler, the fixed 16-bit timestamp in
+  10 ms units, one EVENT per event channel), so that a CANape-style tool can
+  set the lists up itself, and XCP_ON_CAN with the DBC's identifiers.
 
 The A2ML block declares exactly the IF_DATA subset written here, with
 the keyword structure of the XCP standard's A2ML, so generic parsers can
@@ -26,7 +33,9 @@ from __future__ import annotations
 from fractions import Fraction
 
 from dbc import XCP_MASTER_ID, XCP_SLAVE_ID
-from firmware_model.calibration import STATUS_SIZE, CommitState, Rule, StoreState
+from firmware_model import daq
+from firmware_model.calibration import STATUS_SIZE
+from firmware_model.measurements import MEAS_BASE_ADDR, MEAS_SIZE, MEASUREMENTS, MeasDef
 from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE, PARAMS, ParamDef
 from firmware_model.xcp_slave import MAX_CHECKSUM_BLOCK, MAX_CTO, MAX_DTO, STATUS_ADDR, Cmd
 
@@ -54,37 +63,24 @@ _OPTIONAL_CMDS = (
     Cmd.GET_CAL_PAGE,
     Cmd.GET_PAG_PROCESSOR_INFO,
     Cmd.COPY_CAL_PAGE,
+    Cmd.GET_DAQ_LIST_MODE,
+    Cmd.GET_DAQ_CLOCK,
+    Cmd.GET_DAQ_PROCESSOR_INFO,
+    Cmd.GET_DAQ_RESOLUTION_INFO,
+    Cmd.GET_DAQ_EVENT_INFO,
+    Cmd.FREE_DAQ,
+    Cmd.ALLOC_DAQ,
+    Cmd.ALLOC_ODT,
+    Cmd.ALLOC_ODT_ENTRY,
 )
 
-# (name, offset, A2L type, description, max value)
-_STATUS_FIELDS = (
-    (
-        "xcp_commit_state",
-        0,
-        "UBYTE",
-        "Last commit: 0 idle, 1 pending, 2 applied, 3 rejected",
-        max(CommitState),
-    ),
-    (
-        "xcp_commit_rule",
-        1,
-        "UBYTE",
-        "Rule a rejected commit broke: 1 range, 2 rho, 3 sigma, 4 saturation",
-        max(Rule),
-    ),
-    ("xcp_commit_param", 2, "UBYTE", "Table row index of the rejected parameter (255: none)", 255),
-    ("xcp_fault_flags", 3, "UBYTE", "Calibration fault bits: bit2 NVM, bit3 commit rejected", 255),
-    ("xcp_commits_applied", 4, "UWORD", "Commits applied at a tick boundary (wraps)", 0xFFFF),
-    ("xcp_commit_requests", 6, "UWORD", "Commit requests received (wraps)", 0xFFFF),
-    (
-        "xcp_store_state",
-        8,
-        "UBYTE",
-        "Last NVM store: 0 none, 1 storing, 2 stored, 3 no NVM, 4 failed",
-        max(StoreState),
-    ),
-    ("xcp_stores_done", 9, "UBYTE", "NVM images written (wraps)", 0xFF),
-)
+_TYPE_LIMITS = {
+    "uint8": (0, 0xFF),
+    "int16": (-0x8000, 0x7FFF),
+    "uint16": (0, 0xFFFF),
+    "int32": (-0x8000_0000, 0x7FFF_FFFF),
+    "uint32": (0, 0xFFFF_FFFF),
+}
 
 _A2ML = """\
     /begin A2ML
@@ -103,10 +99,67 @@ _A2ML = """\
             "GET_COMM_MODE_INFO" = 251, "SET_REQUEST" = 249, "GET_SEED" = 248,
             "UNLOCK" = 247, "SHORT_UPLOAD" = 244, "BUILD_CHECKSUM" = 243,
             "SET_CAL_PAGE" = 235, "GET_CAL_PAGE" = 234, "GET_PAG_PROCESSOR_INFO" = 233,
-            "COPY_CAL_PAGE" = 228
+            "COPY_CAL_PAGE" = 228, "GET_DAQ_LIST_MODE" = 223, "GET_DAQ_CLOCK" = 220,
+            "GET_DAQ_PROCESSOR_INFO" = 218, "GET_DAQ_RESOLUTION_INFO" = 217,
+            "GET_DAQ_EVENT_INFO" = 215, "FREE_DAQ" = 214, "ALLOC_DAQ" = 213,
+            "ALLOC_ODT" = 212, "ALLOC_ODT_ENTRY" = 211
           })*;
         };
       };
+      struct Event {
+        char[101];
+        char[9];
+        uint;
+        enum { "DAQ" = 1, "STIM" = 2, "DAQ_STIM" = 3 };
+        uchar;
+        uchar;
+        uchar;
+        uchar;
+      };
+      struct Daq {
+        enum { "STATIC" = 0, "DYNAMIC" = 1 };
+        uint;
+        uint;
+        uchar;
+        enum {
+          "OPTIMISATION_TYPE_DEFAULT" = 0, "OPTIMISATION_TYPE_ODT_TYPE_16" = 1,
+          "OPTIMISATION_TYPE_ODT_TYPE_32" = 2, "OPTIMISATION_TYPE_ODT_TYPE_64" = 3,
+          "OPTIMISATION_TYPE_ODT_TYPE_ALIGNMENT" = 4, "OPTIMISATION_TYPE_MAX_ENTRY_SIZE" = 5
+        };
+        enum {
+          "ADDRESS_EXTENSION_FREE" = 0, "ADDRESS_EXTENSION_ODT" = 1, "ADDRESS_EXTENSION_DAQ" = 3
+        };
+        enum {
+          "IDENTIFICATION_FIELD_TYPE_ABSOLUTE" = 0,
+          "IDENTIFICATION_FIELD_TYPE_RELATIVE_BYTE" = 1,
+          "IDENTIFICATION_FIELD_TYPE_RELATIVE_WORD" = 2,
+          "IDENTIFICATION_FIELD_TYPE_RELATIVE_WORD_ALIGNED" = 3
+        };
+        enum {
+          "GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE" = 1, "GRANULARITY_ODT_ENTRY_SIZE_DAQ_WORD" = 2,
+          "GRANULARITY_ODT_ENTRY_SIZE_DAQ_DWORD" = 4, "GRANULARITY_ODT_ENTRY_SIZE_DAQ_DLONG" = 8
+        };
+        uchar;
+        enum {
+          "NO_OVERLOAD_INDICATION" = 0, "OVERLOAD_INDICATION_PID" = 1,
+          "OVERLOAD_INDICATION_EVENT" = 2
+        };
+        taggedstruct {
+          "PRESCALER_SUPPORTED";
+          block "TIMESTAMP_SUPPORTED" struct {
+            uint;
+            enum { "NO_TIME_STAMP" = 0, "SIZE_BYTE" = 1, "SIZE_WORD" = 2, "SIZE_DWORD" = 4 };
+            enum {
+              "UNIT_1NS" = 0, "UNIT_10NS" = 1, "UNIT_100NS" = 2, "UNIT_1US" = 3,
+              "UNIT_10US" = 4, "UNIT_100US" = 5, "UNIT_1MS" = 6, "UNIT_10MS" = 7,
+              "UNIT_100MS" = 8, "UNIT_1S" = 9
+            };
+            taggedstruct { "TIMESTAMP_FIXED"; };
+          };
+          (block "EVENT" struct Event)*;
+        };
+      };
+
       struct Checksum {
         enum { "XCP_CRC_32" = 9 };
         taggedstruct { "MAX_BLOCK_SIZE" ulong; };
@@ -151,6 +204,7 @@ _A2ML = """\
       taggedstruct Common_Parameters {
         block "PROTOCOL_LAYER" struct Protocol_Layer;
         block "SEGMENT" struct Segment;
+        block "DAQ" struct Daq;
         block "PAG" struct Pag;
       };
       block "IF_DATA" taggedunion if_data {
@@ -173,20 +227,56 @@ def _string(text: str) -> str:
     return '"' + text.encode("ascii", "replace").decode("ascii").replace('"', '""') + '"'
 
 
-def _compu_name(p: ParamDef) -> str:
+def _compu_name(p: ParamDef | MeasDef) -> str:
     f = Fraction(p.scale_num, p.scale_den)
     unit = "".join(c if c.isalnum() else "_" for c in p.unit)
     return f"CM_{f.numerator}_{f.denominator}_{unit}"
 
 
-def _phys(p: ParamDef, raw: int) -> str:
+def _phys(p: ParamDef | MeasDef, raw: int) -> str:
     x = Fraction(raw * p.scale_num, p.scale_den)
     return str(x.numerator) if x.denominator == 1 else repr(float(x))
 
 
-def _format(p: ParamDef) -> str:
+def _format(p: ParamDef | MeasDef) -> str:
     den = Fraction(p.scale_num, p.scale_den).denominator
     return '"%12.6"' if den > 1 else '"%8.0"'
+
+
+def _daq_block() -> list[str]:
+    """IF_DATA XCP's DAQ block: the slave's DAQ processor and its event channels."""
+    unit = {daq.TIMESTAMP_UNIT_10MS: "UNIT_10MS"}[daq.TIMESTAMP_UNIT_10MS]
+    out = [
+        "      /begin DAQ",
+        f"        DYNAMIC {daq.MAX_DAQ} {len(daq.EVENTS)} 0 OPTIMISATION_TYPE_DEFAULT",
+        "        ADDRESS_EXTENSION_DAQ IDENTIFICATION_FIELD_TYPE_ABSOLUTE",
+        f"        GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE {daq.MAX_ODT_ENTRY_SIZE}",
+        "        NO_OVERLOAD_INDICATION",
+        "        PRESCALER_SUPPORTED",
+        f"        /begin TIMESTAMP_SUPPORTED {daq.TIMESTAMP_TICKS} SIZE_WORD {unit}"
+        " TIMESTAMP_FIXED /end TIMESTAMP_SUPPORTED",
+    ]
+    for ev in daq.EVENTS:
+        out.append(
+            f"        /begin EVENT {_string(ev.name)} {_string(ev.short_name)} {ev.number} DAQ"
+            f" {daq.EVENT_MAX_LISTS} {ev.cycle} {ev.unit} {ev.priority} /end EVENT"
+        )
+    out.append("      /end DAQ")
+    return out
+
+
+def _measurement(m: MeasDef) -> list[str]:
+    """One MEASUREMENT: type, scaling, the type's physical limits, address, unit."""
+    t = _A2L_TYPES[m.ctype]
+    lo, hi = _TYPE_LIMITS[m.ctype]
+    compu = "CM_IDENTICAL" if m.scale_num == m.scale_den else _compu_name(m)
+    return [
+        f"    /begin MEASUREMENT {m.name} {_string(m.description)}",
+        f"      {t} {compu} 0 0 {_phys(m, lo)} {_phys(m, hi)}",
+        f"      ECU_ADDRESS 0x{m.address:08X}",
+        f"      PHYS_UNIT {_string(m.unit)}",
+        "    /end MEASUREMENT",
+    ]
 
 
 def render() -> str:
@@ -227,6 +317,10 @@ def render() -> str:
     w(f"      /begin MEMORY_SEGMENT STATUS {_string('Read-only commit status block')}")
     w(f"        DATA RAM INTERN 0x{STATUS_ADDR:08X} 0x{STATUS_SIZE:X} -1 -1 -1 -1 -1")
     w("      /end MEMORY_SEGMENT")
+    desc = _string("The node's variables, sampled at the end of the control task (read-only)")
+    w(f"      /begin MEMORY_SEGMENT MEAS_RAM {desc}")
+    w(f"        VARIABLES RAM INTERN 0x{MEAS_BASE_ADDR:08X} 0x{MEAS_SIZE:X} -1 -1 -1 -1 -1")
+    w("      /end MEMORY_SEGMENT")
     w("    /end MOD_PAR")
 
     w(f"    /begin MOD_COMMON {_string('Cortex-M style: little-endian, natural alignment')}")
@@ -243,6 +337,7 @@ def render() -> str:
     for cmd in _OPTIONAL_CMDS:
         w(f"        OPTIONAL_CMD {cmd.name}")
     w("      /end PROTOCOL_LAYER")
+    lines.extend(_daq_block())
     w("      /begin PAG 1 /end PAG")
     w("      /begin XCP_ON_CAN 0x0100")
     w(f"        CAN_ID_MASTER 0x{XCP_MASTER_ID:X}")
@@ -252,7 +347,9 @@ def render() -> str:
     w("    /end IF_DATA")
 
     seen: set[str] = set()
-    for p in PARAMS:
+    for p in (*PARAMS, *MEASUREMENTS):
+        if isinstance(p, MeasDef) and p.scale_num == p.scale_den:
+            continue  # counts, states, flags: CM_IDENTICAL
         name = _compu_name(p)
         if name in seen:
             continue
@@ -283,11 +380,8 @@ def render() -> str:
         w(f"      PHYS_UNIT {_string(p.unit)}")
         w("    /end CHARACTERISTIC")
 
-    for name, offset, t, desc, hi in _STATUS_FIELDS:
-        w(f"    /begin MEASUREMENT {name} {_string(desc)}")
-        w(f"      {t} CM_IDENTICAL 0 0 0 {int(hi)}")
-        w(f"      ECU_ADDRESS 0x{STATUS_ADDR + offset:08X}")
-        w("    /end MEASUREMENT")
+    for m in MEASUREMENTS:
+        lines.extend(_measurement(m))
 
     w("  /end MODULE")
     w("/end PROJECT")
