@@ -56,8 +56,10 @@ u8 = st.integers(0, 255).map(lambda v: bytes([v]))
 u16 = st.one_of(small, st.integers(0, 0xFFFF)).map(lambda v: struct.pack("<H", v))
 commands = st.one_of(
     st.just(bytes([0xD6])),  # FREE_DAQ
-    st.builds(lambda n: _cmd(0xD5, b"\0", struct.pack("<H", n)), st.one_of(small, counts,
-              st.integers(0, 0xFFFF))),  # fmt: skip
+    st.builds(
+        lambda n: _cmd(0xD5, b"\0", struct.pack("<H", n)),
+        st.one_of(small, counts, st.integers(0, 0xFFFF)),
+    ),  # fmt: skip
     st.builds(lambda d, n: _cmd(0xD4, b"\0", d, bytes([n])), u16, counts),
     st.builds(lambda d, o, n: _cmd(0xD3, b"\0", d, bytes([o, n])), u16, counts, counts),
     st.builds(lambda d, o, e: _cmd(0xE2, b"\0", d, bytes([o, e])), u16, counts, counts),
@@ -69,8 +71,9 @@ commands = st.one_of(
         addresses,
     ),
     st.builds(
-        lambda mode, d, ev, pre, prio: _cmd(0xE0, bytes([mode]), d, struct.pack("<H", ev),
-                                             bytes([pre, prio])),  # fmt: skip
+        lambda mode, d, ev, pre, prio: _cmd(
+            0xE0, bytes([mode]), d, struct.pack("<H", ev), bytes([pre, prio])
+        ),  # fmt: skip
         st.sampled_from([0x10, 0x00, 0x10, 0x01, 0x02, 0x20, 0xFF]),
         u16,
         st.integers(0, 3),
@@ -83,8 +86,11 @@ commands = st.one_of(
     st.sampled_from([bytes([0xDC]), bytes([0xDA]), bytes([0xD9]), bytes([0xFD])]),
     st.builds(lambda e: _cmd(0xD7, b"\0", e), u16),
     # truncated and random packets with a DAQ command code
-    st.builds(lambda c, tail: bytes([c]) + tail, st.sampled_from(sorted(daq.DAQ_COMMANDS)),
-              st.binary(max_size=7)),  # fmt: skip
+    st.builds(
+        lambda c, tail: bytes([c]) + tail,
+        st.sampled_from(sorted(daq.DAQ_COMMANDS)),
+        st.binary(max_size=7),
+    ),  # fmt: skip
     st.sampled_from([b"\xfe", b"\xff\x00"]),  # DISCONNECT, CONNECT
     st.binary(min_size=1, max_size=8),  # anything at all
 )

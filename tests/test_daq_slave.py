@@ -69,7 +69,9 @@ def start_list(daq_list: int, mode: int = 1) -> bytes:
 ADDR = {name: m.address for name, m in MEAS_BY_NAME.items()}
 
 
-def configure(s: XcpSlave, odts: list[list[tuple[int, int]]], *, event: int = 0, prescaler: int = 1):
+def configure(
+    s: XcpSlave, odts: list[list[tuple[int, int]]], *, event: int = 0, prescaler: int = 1
+) -> None:
     """One list with the given ODTs of (size, address) entries, mode set (not started)."""
     assert s.handle(bytes([0xD6])) == OK
     assert s.handle(alloc_daq(1)) == OK
