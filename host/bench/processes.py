@@ -75,6 +75,9 @@ READY_TIMEOUT_S = 20.0
 STOP_TIMEOUT_S = 10.0
 END_GRACE_S = 2.0
 """How long the plant and firmware get to stop by themselves at the scenario's end."""
+MEASURE_STARTUP_S = 3.0
+"""Start-up time added with ``--measure``: the DAQ master process connects, reads the active
+set and sets its lists up before it says ``ready`` (2-4 s at load 10 on 2 cores)."""
 ENV_KEYS = ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG")
 
 
@@ -263,7 +266,8 @@ def run_processes(
                 return child
 
             # scenario time 0 on the 10 ms grid, far enough ahead for every node to start
-            epoch = _grid(time.time() + popts.startup_s)
+            startup_s = popts.startup_s + (MEASURE_STARTUP_S if opts.measure else 0.0)
+            epoch = _grid(time.time() + startup_s)
             fw_args = ["--trigger", popts.trigger, "--impl", opts.firmware]
             fw_args += (
                 ["--nvm", str(opts.nvm_path)]
@@ -295,7 +299,7 @@ def run_processes(
                 child.wait_ready(READY_TIMEOUT_S)
             if time.time() > epoch - PERIOD_S:
                 raise OSError(
-                    f"the nodes took longer than {popts.startup_s:g} s to start; "
+                    f"the nodes took longer than {startup_s:g} s to start; "
                     "give them more with --startup-s"
                 )
             _wait_host(host, epoch, sc.n_ticks, stop, popts.kills, children, kills_done, progress)
