@@ -214,3 +214,29 @@ def test_a_failing_compiler_gives_an_install_without_the_c_and_a_note(tmp_path: 
     note = tmp_path / "lib" / "firmware_c" / firmware_c.BUILD_FAILURE_NOTE
     assert note.read_text().strip()
     assert not list((tmp_path / "lib").rglob("_fwc*.so"))
+
+
+@pytest.mark.slow
+@pytest.mark.c
+def test_a_measured_run_replays_under_asan_and_ubsan_with_every_dto(tmp_path: Path) -> None:
+    """A --measure run of the Python firmware: the C's DAQ (setup, events, DTOs) under the
+    sanitizers, every DTO byte for byte the model slave's."""
+    _need_cc()
+    out = tmp_path / "measured"
+    r = subprocess.run(
+        cli("run", "--scenario", "paper-tracking", "--epoch", "0", "--out", str(out), "--quiet",
+            "--no-plots", "--measure", "law_output,ilc_memory,node_state,xcp_commits_applied"),
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    res_path = tmp_path / "replay.json"
+    r = subprocess.run(
+        cli("firmware-c", "replay", str(out / "trace.blf"), "--scenario", "paper-tracking",
+            "--sanitize", "--json", str(res_path)),
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    res = json.loads(res_path.read_text())
+    assert res["identical"] and res["sanitizer_report"] is None
+    sent = json.loads((out / "metrics.json").read_text())["measurement"]["dtos_sent"]
+    assert res["ticks"] == 2000 and res["dtos_compared"] == sent > 2000

@@ -1,7 +1,8 @@
 /**
  * @file main.c
  * @brief How a board runs the firmware: static instances, the CAN receive interrupt, the
- * 100 Hz timer interrupt, the NVM store in the main loop.
+ * 100 Hz timer interrupt (the control task, then its XCP DAQ events), the NVM store in the
+ * main loop.
  *
  * The template for an MCU port; `pneubench firmware-c footprint` compiles it with the
  * firmware so that the static RAM it reports is the instances below. The board
@@ -11,9 +12,11 @@
  */
 #include <stdbool.h>
 #include <stdint.h>
+#include <string.h>
 
 #include "fw_calibration.h"
 #include "fw_hal.h"
+#include "fw_meas.h"
 #include "fw_node.h"
 #include "fw_nvm.h"
 #include "fw_xcp.h"
@@ -39,6 +42,8 @@ static uint32_t feedback_at_us;   /* arrival of the newest PLANT_FEEDBACK */
 static bool feedback_pending;
 static uint32_t due_us;
 static int32_t reply_us;
+static uint8_t meas[FW_MEAS_SIZE];                /* the measurable memory, the task's end */
+static fw_daq_dto_t dtos[FW_DAQ_EVENT_DTO_LIMIT]; /* one event's DTOs */
 
 static bool driver_send(void *ctx, const fw_can_frame_t *frame)
 {
@@ -86,17 +91,47 @@ void fw_board_can_rx_isr(const fw_can_frame_t *frame)
     } /* else: the FIFO overflowed, the frame is lost (the node sees a missing period) */
 }
 
+/**
+ * One XCP DAQ event at the end of its task: sample the measurable memory if a list is due,
+ * send the DTOs (the XCP handler runs in the CAN receive interrupt: masked meanwhile).
+ */
+static void daq_event(uint16_t event)
+{
+    const uint8_t *img = 0;
+    uint8_t n;
+    uint8_t i;
+    FW_CRITICAL_ENTER();
+    if (fw_xcp_daq_due(&xcp, event)) {
+        fw_meas_sample(meas, &node);
+        img = meas;
+    }
+    n = fw_xcp_daq_event(&xcp, event, img, (uint16_t)((node.ticks - 1u) & 0xFFFFu), dtos);
+    FW_CRITICAL_EXIT();
+    for (i = 0u; i < n; i++) {
+        fw_can_frame_t f;
+        f.id = PNEUBENCH_XCP_SLAVE_FRAME_ID;
+        f.len = dtos[i].len;
+        memcpy(f.data, dtos[i].data, dtos[i].len);
+        (void)fw_board_can_send(&f); /* a full mailbox drops the DTO, as a DAQ queue would */
+    }
+}
+
 /** 100 Hz timer interrupt: the control task, with its lateness and last reply latency. */
 void fw_board_timer_isr(void)
 {
     const uint32_t now = fw_board_time_us();
     const int32_t late_us = (int32_t)(now - due_us);
+    const uint32_t reports = node.timing_reports;
     due_us += PERIOD_US;
     if (late_us > 2000) {
         fw_node_note_overrun(&node);
     }
     fw_node_note_timing(&node, late_us, reply_us);
     fw_node_tick(&node);
+    daq_event(FW_DAQ_EVENT_CONTROL);
+    if (node.timing_reports != reports) {
+        daq_event(FW_DAQ_EVENT_TIMING); /* the 1 s timing window closed */
+    }
     if (feedback_pending) {
         reply_us = (int32_t)(fw_board_time_us() - feedback_at_us);
         feedback_pending = false;

@@ -8,9 +8,13 @@
  * calibration, XCP handler) under the sanitizers without Python in the process.
  *
  *   P <hex>             boot: the calibration image (FW_CAL_SIZE bytes), fault flags 0
+ *   D <0|1>             whether the XCP slave offers DAQ (after P; it does by default)
  *   X <hex>             an XCP_MASTER packet  -> "R <hex>" (or "R -": no response)
  *   F <id> <len> <hex>  a frame the node receives this period (id and len in hex)
- *   T                   tick                  -> "O <id> <len> <hex>" per frame sent, then "E"
+ *   T                   tick                  -> "O <id> <len> <hex>" per frame sent, then
+ *                                                "Q <hex>" per DTO of the tick's DAQ events
+ *                                                (as host/nodes/xcp_adapter.py's DaqEvents
+ *                                                runs them), then "E"
  *
  * Exit status 0 after the last line; 2 on malformed input or a refused boot set.
  */
@@ -20,6 +24,7 @@
 
 #include "fw_host.h"
 #include "fw_le.h"
+#include "fw_meas.h"
 #include "fw_node.h"
 #include "fw_xcp.h"
 
@@ -31,6 +36,8 @@ static fw_xcp_t xcp;
 static fw_node_t node;
 static fw_host_driver_t drv;
 static uint8_t rx[MAX_RX * FW_HOST_FRAME_BYTES];
+static uint8_t meas[FW_MEAS_SIZE];
+static fw_daq_dto_t dtos[FW_DAQ_EVENT_DTO_LIMIT];
 
 static int hex_nibble(char c)
 {
@@ -70,6 +77,24 @@ static void print_hex(const uint8_t *data, uint32_t n)
     }
 }
 
+/** One DAQ event at the end of the tick just run: its DTOs as "Q" lines. */
+static void daq_event(uint16_t event)
+{
+    const uint8_t *img = NULL;
+    uint8_t n;
+    uint8_t i;
+    if (fw_xcp_daq_due(&xcp, event)) {
+        fw_meas_sample(meas, &node);
+        img = meas;
+    }
+    n = fw_xcp_daq_event(&xcp, event, img, (uint16_t)((node.ticks - 1u) & 0xFFFFu), dtos);
+    for (i = 0u; i < n; i++) {
+        printf("Q ");
+        print_hex(dtos[i].data, dtos[i].len);
+        printf("\n");
+    }
+}
+
 static int fail(const char *why, long line)
 {
     fprintf(stderr, "replay: line %ld: %s\n", line, why);
@@ -103,6 +128,8 @@ int main(void)
             booted = 1;
         } else if (!booted) {
             return fail("no P line first", lineno);
+        } else if (line[0] == 'D') {
+            fw_xcp_offer_daq(&xcp, line[2] == '1');
         } else if (line[0] == 'X') {
             uint8_t resp[FW_XCP_MAX_CTO];
             const int n = parse_hex(&line[2], buf, (int)sizeof(buf));
@@ -137,6 +164,7 @@ int main(void)
             memcpy(&rec[3], buf, FW_CAN_MAX_DLEN);
             n_rx++;
         } else if (line[0] == 'T') {
+            const uint32_t reports = node.timing_reports;
             const uint32_t n_tx = fw_host_tick(&node, &drv, rx, n_rx, true);
             uint32_t i;
             for (i = 0u; i < n_tx; i++) {
@@ -144,6 +172,10 @@ int main(void)
                 printf("O %x %x ", (unsigned)fw_ld_u16(rec), (unsigned)rec[2]);
                 print_hex(&rec[3], rec[2]);
                 printf("\n");
+            }
+            daq_event(FW_DAQ_EVENT_CONTROL);
+            if (node.timing_reports != reports) {
+                daq_event(FW_DAQ_EVENT_TIMING);
             }
             printf("E\n");
             n_rx = 0u;

@@ -5,8 +5,9 @@ staged or confirmed between two ticks, PLANT_FEEDBACK, then the firmware's
 VALVE_COMMAND and CONTROLLER_STATUS.  :func:`replay` cuts a trace into ticks at
 each CONTROLLER_STATUS, boots the replay harness (firmware_c/test/replay.c) on
 the scenario's starting set, hands it each tick's XCP packets (answered at once,
-before the tick, as the adapter did) and received frames, ticks it, and compares
-every response and every frame sent with the trace.  Equal frames at every tick
+before the tick, as the adapter did) and received frames, ticks it, runs its DAQ
+events (a ``--measure`` run's DTOs), and compares every response, every frame
+sent and every DTO with the trace.  Equal frames at every tick
 mean the C firmware in the loop would have produced this very trace: it is the
 same closed loop.  Built with the sanitizers, the harness runs the whole
 firmware under ASan and UBSan with every report fatal.
@@ -39,6 +40,8 @@ class ReplayResult:
     sanitized: bool
     sanitizer_report: str | None
     """The harness's stderr when it failed (a sanitizer report aborts it), else None."""
+    dtos_compared: int = 0
+    """XCP DAQ DTOs of the trace (a ``--measure`` run's), each compared with the C's."""
 
     @property
     def ok(self) -> bool:
@@ -49,6 +52,7 @@ class ReplayResult:
             "ticks": self.ticks,
             "frames_compared": self.frames_compared,
             "xcp_compared": self.xcp_compared,
+            "dtos_compared": self.dtos_compared,
             "identical": self.mismatch is None,
             "mismatch": self.mismatch,
             "sanitized": self.sanitized,
@@ -68,8 +72,28 @@ def _ticks(records: list[Record]) -> tuple[list[list[Record]], list[Record]]:
     return ticks, cur
 
 
-def _input(boot: bytes, ticks: list[list[Record]], tail: list[Record]) -> str:
-    lines = [f"P {boot.hex()}"]
+def _is_response(rec: Record) -> bool:
+    """An XCP_SLAVE frame that answers a command (RES, ERR, EV, SERV), not a DTO."""
+    return rec.can_id == dbc.XCP_SLAVE_ID and len(rec.data) > 0 and rec.data[0] >= 0xFC
+
+
+def _is_dto(rec: Record) -> bool:
+    return rec.can_id == dbc.XCP_SLAVE_ID and len(rec.data) > 0 and rec.data[0] < 0xFC
+
+
+def offers_daq(records: list[Record]) -> bool:
+    """Whether the slave that made the trace offered DAQ: its first CONNECT answer says so."""
+    last_cmd = b""
+    for r in records:
+        if r.can_id == dbc.XCP_MASTER_ID:
+            last_cmd = r.data
+        elif _is_response(r) and last_cmd[:1] == b"\xff" and r.data[:1] == b"\xff":
+            return len(r.data) > 1 and bool(r.data[1] & 0x04)
+    return False
+
+
+def _input(boot: bytes, ticks: list[list[Record]], tail: list[Record], daq: bool) -> str:
+    lines = [f"P {boot.hex()}", f"D {int(daq)}"]
     for group in [*ticks, tail]:
         lines += [f"X {r.data.hex()}" for r in group if r.can_id == dbc.XCP_MASTER_ID]
         if group is tail:
@@ -107,7 +131,7 @@ def replay(trace: Path, scenario: Any, harness: Path, *, sanitized: bool) -> Rep
     try:
         r = subprocess.run(
             [str(harness)],
-            input=_input(boot, ticks, tail),
+            input=_input(boot, ticks, tail, offers_daq(records)),
             capture_output=True,
             text=True,
             timeout=TIMEOUT_S,
@@ -119,15 +143,21 @@ def replay(trace: Path, scenario: Any, harness: Path, *, sanitized: bool) -> Rep
     report = r.stderr.strip() or (f"exit status {r.returncode}" if r.returncode else None)
     out = r.stdout.splitlines()
     responses = [ln[2:] for ln in out if ln.startswith("R ") and ln != "R -"]
-    want_responses = [
-        r.data.hex() for group in [*ticks, tail] for r in group if r.can_id == dbc.XCP_SLAVE_ID
-    ]
+    want_responses = [r.data.hex() for group in [*ticks, tail] for r in group if _is_response(r)]
+    dtos = [ln[2:] for ln in out if ln.startswith("Q ")]
+    want_dtos = [r.data.hex() for group in [*ticks, tail] for r in group if _is_dto(r)]
     mismatch = None
     if responses != want_responses:
         mismatch = f"XCP responses differ: C {len(responses)}, trace {len(want_responses)}"
         for i, (a, b) in enumerate(zip(responses, want_responses, strict=False)):
             if a != b:
                 mismatch = f"XCP response {i}: C {a}, trace {b}"
+                break
+    if mismatch is None and dtos != want_dtos:
+        mismatch = f"DAQ DTOs differ: C {len(dtos)}, trace {len(want_dtos)}"
+        for i, (a, b) in enumerate(zip(dtos, want_dtos, strict=False)):
+            if a != b:
+                mismatch = f"DTO {i}: C {a}, trace {b}"
                 break
     sent: list[list[str]] = [[]]
     for ln in out:
@@ -147,6 +177,7 @@ def replay(trace: Path, scenario: Any, harness: Path, *, sanitized: bool) -> Rep
         ticks=len(ticks),
         frames_compared=compared,
         xcp_compared=len(want_responses),
+        dtos_compared=len(want_dtos),
         mismatch=mismatch,
         sanitized=sanitized,
         sanitizer_report=report,

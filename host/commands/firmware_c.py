@@ -143,7 +143,8 @@ def _replay(args: argparse.Namespace) -> int:
     report = "no sanitizer report; " if args.sanitize else ""
     print(
         f"replay {san}{res.ticks} ticks: {report}every frame the C firmware sent equals the "
-        f"trace's ({res.frames_compared} frames, {res.xcp_compared} XCP responses)"
+        f"trace's ({res.frames_compared} frames, {res.xcp_compared} XCP responses, "
+        f"{res.dtos_compared} DAQ DTOs)"
     )
     return 0
 
