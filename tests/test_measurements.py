@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import random
 import struct
+from pathlib import Path
 
 import pytest
 from helpers.c_twin import NodeTwin, RandomBench, random_valid_params
@@ -100,3 +101,12 @@ def test_the_c_measurement_block_equals_the_models_at_every_tick(seed: int, timi
         twin.tick(bench.frames())
         assert twin.c.measurement_image() == meas.sample(twin.py), f"tick {k}"
         assert twin.c.timing_reports == twin.py.timing_reports
+
+
+def test_the_docs_list_of_measurable_variables_is_current() -> None:
+    """docs/measurement.md's table is `pneubench measure --list`'s (regenerate it from there)."""
+    page = (Path(__file__).parent.parent / "docs" / "measurement.md").read_text()
+    begin = "<!-- BEGIN GENERATED: pneubench measure --list -->\n"
+    head, _, rest = page.partition(begin)
+    table, _, _ = rest.partition("<!-- END GENERATED -->")
+    assert head and table == host_daq.variables_markdown()

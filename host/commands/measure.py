@@ -7,7 +7,7 @@ import importlib.util
 from pathlib import Path
 
 from host.errors import UnavailableError, UsageError
-from host.gains.daq import UnknownMeasurement, parse_names
+from host.gains.daq import UnknownMeasurement, parse_names, variables_markdown
 from host.nodes.cli import add_node_options, end_of, epoch_of, run_node
 from host.nodes.measure import MeasureProgram
 
@@ -30,8 +30,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("names", metavar="NAMES", help="variables, comma-separated (short names ok)")
-    p.add_argument("--out", type=Path, required=True, metavar="FILE", help="MF4 file to write")
+    p.add_argument(
+        "names", nargs="?", metavar="NAMES", help="variables, comma-separated (short names ok)"
+    )
+    p.add_argument("--out", type=Path, default=None, metavar="FILE", help="MF4 file to write")
+    p.add_argument(
+        "--list",
+        action="store_true",
+        help="print the measurable variables (a Markdown table: docs/measurement.md's) and exit",
+    )
     p.add_argument(
         "--prescaler", type=int, default=1, metavar="N", help="sample at every N-th event (1..255)"
     )
@@ -41,6 +48,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def _do_measure(args: argparse.Namespace) -> int:
 
+    if args.list:
+        print(variables_markdown(), end="")
+        return 0
+    if args.names is None or args.out is None:
+        raise UsageError("measure needs NAMES and --out FILE (or --list)")
     if importlib.util.find_spec("asammdf") is None:
         raise UnavailableError(
             "measure writes MF4, which needs asammdf: pip install 'pneubench[mf4]'"

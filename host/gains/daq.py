@@ -70,6 +70,28 @@ def short_name(m: MeasDef) -> str:
     return next((a for a, n in aliases().items() if n == m.name), m.name)
 
 
+def variables_markdown() -> str:
+    """The measurable variables as a Markdown table (docs/measurement.md's list, generated).
+
+    One row per table row: name (short name), address, type, unit and scaling, the
+    event it is measured at, the description.
+    """
+    lines = [
+        "| name (short) | address | type | unit | scale | event | description |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in MEASUREMENTS:
+        short = short_name(m)
+        name = f"`{m.name}`" + (f" ({short})" if short != m.name else "")
+        scale = "1" if m.scale_num == m.scale_den else f"{m.scale_num}/{m.scale_den}"
+        event = slave_daq.EVENTS[event_of(m)].short_name
+        desc = m.description.replace("|", "\\|")
+        lines.append(
+            f"| {name} | 0x{m.address:08X} | {m.ctype} | {m.unit} | {scale} | {event} | {desc} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 class UnknownMeasurement(KeyError):
     """A variable the measurement table does not have; the message names the known ones."""
 
