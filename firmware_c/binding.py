@@ -105,11 +105,15 @@ def compiler() -> str | None:
     return shutil.which(cc) or shutil.which("cc") or shutil.which("gcc")
 
 
+class CUnavailable(RuntimeError):
+    """The C firmware is not built here (the message says why, in one line)."""
+
+
 def require() -> Any:
-    """The compiled module; ValueError (one line, why) when the C firmware is unavailable."""
+    """The compiled module; :class:`CUnavailable` (one line, why) when it is not built."""
     mod = _load()
     if mod is None:
-        raise ValueError(f"C firmware unavailable: {_reason}")
+        raise CUnavailable(f"C firmware unavailable: {_reason}")
     return mod
 
 

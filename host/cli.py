@@ -12,10 +12,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-import can
-
 from host.commands import COMMANDS
-from host.errors import UsageError
+from host.errors import PneubenchError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,7 +37,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (UsageError, ValueError, OSError, LookupError, can.CanError) as exc:
+    except PneubenchError as exc:
         if args.debug:
             raise
         print(f"error: {exc}", file=sys.stderr)

@@ -63,6 +63,7 @@ import math
 import re
 import tomllib
 import zlib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -72,6 +73,7 @@ from dbc import PERIOD_S
 from dbc.enums import CONTROLLER_NAMES as CONTROLLERS
 from firmware_model.calibration import validate
 from firmware_model.params import Params
+from host.errors import InputError
 from host.gains.units import format_physical, resolve, to_raw
 from host.interfaces.faultspec import FaultSpec, FaultSpecError, from_mapping
 from host.jsonfile import FileTooLarge, read_bounded, write_json
@@ -105,7 +107,7 @@ MAX_FROZEN_BYTES = 64 << 20
 NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """A scenario file that cannot be used; the message names the field."""
 
 
@@ -457,11 +459,16 @@ def _check_commit(gains: dict[str, int], where: str) -> None:
 
 
 def _check_plant(plant: dict[str, Any], src: str) -> None:
+    plant_params(plant, where=f"{src}: plant")
 
+
+def plant_params(plant: Mapping[str, Any], *, where: str = "plant") -> PlantParams:
+    """The plant's parameters from a scenario's ``[plant]`` table or ``--set`` overrides;
+    :class:`ScenarioError` (one line, ``where`` first) for a name or value the plant refuses."""
     try:
-        PlantParams.from_mapping(plant)
+        return PlantParams.from_mapping(dict(plant))
     except PlantParamError as exc:
-        raise ScenarioError(f"{src}: plant: {exc}") from None
+        raise ScenarioError(f"{where}: {exc}") from None
 
 
 def _gains(gains: Any, where: str) -> dict[str, int]:

@@ -61,6 +61,7 @@ from dbc.codec import codec
 from dbc.enums import controller_name
 from dbc.experiment import ExperimentListener
 from host.analysis.trace import Record
+from host.errors import InputError
 from host.scenario import MAX_DURATION_S
 
 __all__ = [
@@ -133,7 +134,7 @@ def experiment_window(records: list[Record]) -> tuple[float, int | None]:
     plant's samples alone, counted from the first frame.
     """
     if not records:
-        raise ValueError("the trace holds no frames")
+        raise InputError("the trace holds no frames")
     exp = codec(dbc.EXPERIMENT_ID)
     ticks = [
         (r.t_s, exp.decode_raw(r.data)["ExperimentTick"])
@@ -182,13 +183,13 @@ def check_timestamps(records: list[Record]) -> None:
     t_min = t_max = None
     for i, r in enumerate(records):
         if not math.isfinite(r.t_s):
-            raise ValueError(f"frame {i} of the trace has timestamp {r.t_s}: not a time")
+            raise InputError(f"frame {i} of the trace has timestamp {r.t_s}: not a time")
         if t_min is None or r.t_s < t_min:
             t_min = r.t_s
         if t_max is None or r.t_s > t_max:
             t_max = r.t_s
     if t_min is not None and t_max is not None and t_max - t_min > MAX_DURATION_S + 1.0:
-        raise ValueError(
+        raise InputError(
             f"the trace's timestamps span {t_max - t_min:.6g} s ({t_min:.6g} to {t_max:.6g}); "
             f"at most {MAX_DURATION_S:g} s of frames are analysed"
         )
@@ -203,7 +204,7 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
     them too).
     """
     if not records:
-        raise ValueError("the trace holds no frames")
+        raise InputError("the trace holds no frames")
     check_timestamps(records)
     records, corrupt = _checked(records)
     if t0 is None:

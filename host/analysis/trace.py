@@ -27,6 +27,8 @@ from typing import NamedTuple, Protocol
 import can
 from can.io import blf
 
+from host.errors import InputError
+
 SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4")
 DEFAULT_TRACE = "trace.blf"
 BLF_CONTAINER_BYTES = 4096
@@ -53,7 +55,7 @@ class RecordWriter(Protocol):
         ...
 
 
-class TraceError(ValueError):
+class TraceError(InputError):
     """A trace that cannot be written or read; one line naming the file."""
 
 

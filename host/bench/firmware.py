@@ -18,7 +18,7 @@ from firmware_model import nvm
 from firmware_model.calibration import Calibration
 from firmware_model.node import FirmwareNode
 from firmware_model.xcp_slave import XcpSlave
-from host.errors import UsageError
+from host.errors import UnavailableError, UsageError
 from host.nodes.xcp_adapter import load_calibration
 
 IMPLEMENTATIONS = ("python", "c")
@@ -50,7 +50,10 @@ def get(name: str) -> Firmware:
         # deferred: loads the compiled extension, which only --firmware c needs
         from firmware_c import binding as firmware_c
 
-        firmware_c.require()
+        try:
+            firmware_c.require()
+        except firmware_c.CUnavailable as exc:
+            raise UnavailableError(str(exc)) from None
         return Firmware(
             "c",
             firmware_c.CFirmwareNode,

@@ -50,6 +50,7 @@ from host.analysis.summary import title
 from host.analysis.trace import open_record_writer
 from host.bench import firmware as firmware_impl
 from host.bench.clock import SimClock, WallClock
+from host.errors import BenchError, UsageError
 from host.interfaces.busopts import open_bus
 from host.interfaces.faultspec import FaultSpec
 from host.interfaces.inprocess import INTERFACE
@@ -246,7 +247,7 @@ def run(opts: BenchOptions) -> BenchResult:
             try:
                 bridge.tick(t)
             except PlantIntegrationError as exc:
-                raise ValueError(
+                raise BenchError(
                     f"the plant could not be integrated at t = {t:.2f} s ({exc}): check the "
                     f"scenario's [plant] values; the run's trace so far is in {partial}"
                 ) from None
@@ -331,7 +332,7 @@ def run(opts: BenchOptions) -> BenchResult:
 def check_boot_source(opts: BenchOptions) -> None:
     """The firmware boots from its NVM image or from the scenario's [gains], not both."""
     if opts.nvm_path is not None and opts.scenario.gains:
-        raise ValueError(
+        raise UsageError(
             "--nvm boots the firmware from its NVM image; the scenario's [gains] "
             "would be ignored: use one or the other"
         )

@@ -58,6 +58,7 @@ from host.bench.lockstep import (
     plot_results,
     title_of,
 )
+from host.errors import BenchError, UsageError
 from host.interfaces.inprocess import IN_PROCESS_INTERFACES
 from host.jsonfile import read_json, write_json
 from host.nodes.log import DRAIN_MAX_S
@@ -104,10 +105,10 @@ def resolve_bus(bus_kwargs: dict[str, Any] | None, context: str | None) -> dict[
         config = dict(can.util.load_config(config=given, context=context))
     except can.CanInterfaceNotImplementedError:
         if given:
-            raise ValueError(f"the CAN bus options {given} name no usable interface") from None
+            raise UsageError(f"the CAN bus options {given} name no usable interface") from None
         return None
     if config.get("interface") in IN_PROCESS_INTERFACES:
-        raise ValueError(
+        raise UsageError(
             f"interface {config['interface']!r} lives inside one process; --processes needs a "
             "bus shared between processes (remote, socketcan), or no bus options "
             "to start its own server"
@@ -115,7 +116,7 @@ def resolve_bus(bus_kwargs: dict[str, Any] | None, context: str | None) -> dict[
     try:
         json.dumps(config)
     except TypeError as exc:
-        raise ValueError(f"the bus configuration cannot be passed to the nodes: {exc}") from None
+        raise UsageError(f"the bus configuration cannot be passed to the nodes: {exc}") from None
     return config
 
 
@@ -159,7 +160,7 @@ class _Child:
     def wait_ready(self, timeout: float) -> None:
         if not self.ready.wait(timeout) or self.proc.poll() is not None and not self.lines:
             self.stop(signal.SIGKILL)
-            raise OSError(f"node {self.name} did not start: {self.last_error()}")
+            raise BenchError(f"node {self.name} did not start: {self.last_error()}")
 
     def last_error(self) -> str:
         self._err.flush()
@@ -198,15 +199,15 @@ def run_processes(
     progress = progress if progress is not None else opts.progress
     check_boot_source(opts)
     if sc.faults or opts.faults:
-        raise ValueError(
+        raise UsageError(
             "faults are injected on the in-process bench's connections: run without "
             "--processes (a node process takes them as -i faulty, see docs/faults.md)"
         )
     for node, t in popts.kills:
         if node not in KILLABLE:
-            raise ValueError(f"--kill: unknown node {node!r}; one of {', '.join(KILLABLE)}")
+            raise UsageError(f"--kill: unknown node {node!r}; one of {', '.join(KILLABLE)}")
         if not 0 <= t < sc.duration_s:
-            raise ValueError(
+            raise UsageError(
                 f"--kill {node}@{t:g}: the time must be within the scenario "
                 f"(0..{sc.duration_s:g} s)"
             )
@@ -275,7 +276,7 @@ def run_processes(
             for child in children.values():
                 child.wait_ready(READY_TIMEOUT_S)
             if time.time() > epoch - PERIOD_S:
-                raise OSError(
+                raise BenchError(
                     f"the nodes took longer than {popts.startup_s:g} s to start; "
                     "give them more with --startup-s"
                 )

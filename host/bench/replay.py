@@ -23,6 +23,7 @@ import dbc
 from dbc.experiment import ExperimentListener
 from firmware_model.params import pack_image
 from host.analysis.trace import Record, read
+from host.errors import BenchError, InputError
 from host.scenario import initial_params, scenario_hash
 
 FIRMWARE_SENDS = (dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID, dbc.CONTROLLER_TIMING_ID)
@@ -87,9 +88,9 @@ def check_experiment(records: list[Record], scenario_hash: int) -> None:
     listener = ExperimentListener()
     listener.take_all((r.can_id, r.data) for r in records if r.can_id == dbc.EXPERIMENT_INFO_ID)
     if listener.hash is None:
-        raise ValueError("the trace has no EXPERIMENT_INFO: it is not a bench run's trace")
+        raise InputError("the trace has no EXPERIMENT_INFO: it is not a bench run's trace")
     if listener.hash != scenario_hash:
-        raise ValueError(
+        raise InputError(
             f"the trace is of scenario hash 0x{listener.hash:08X} "
             f"({listener.name or 'unnamed'}), not this scenario's 0x{scenario_hash:08X}"
         )
@@ -102,7 +103,7 @@ def replay(trace: Path, scenario: Any, harness: Path, *, sanitized: bool) -> Rep
     check_experiment(records, scenario_hash(scenario))
     ticks, tail = _ticks(records)
     if not ticks:
-        raise ValueError(f"{trace}: no CONTROLLER_STATUS: the firmware never ticked in it")
+        raise InputError(f"{trace}: no CONTROLLER_STATUS: the firmware never ticked in it")
     boot = bytes(pack_image(initial_params(scenario)))
     try:
         r = subprocess.run(
@@ -114,7 +115,7 @@ def replay(trace: Path, scenario: Any, harness: Path, *, sanitized: bool) -> Rep
             check=False,
         )
     except OSError as exc:
-        raise OSError(f"{harness}: {exc}") from None
+        raise BenchError(f"{harness}: {exc}") from None
     # a sanitizer report aborts the harness (-fno-sanitize-recover); any stderr is a report
     report = r.stderr.strip() or (f"exit status {r.returncode}" if r.returncode else None)
     out = r.stdout.splitlines()

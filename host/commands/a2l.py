@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.errors import UsageError
 from host.gains.a2l import render
 from host.jsonfile import write_text
 
@@ -30,13 +31,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_a2l(args: argparse.Namespace) -> int:
-
     text = render()
     if args.out is None:
         sys.stdout.write(text)
         return 0
     if args.out.is_dir():
-        raise ValueError(f"--out {args.out} is a directory")
+        raise UsageError(f"--out {args.out} is a directory")
     write_text(args.out, text)
     print(f"wrote {args.out}", file=sys.stderr)
     return 0

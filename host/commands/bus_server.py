@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 
+from host.errors import UsageError
 from host.nodes.realtime import announce, die_with_parent
 
 LOOPBACK = "127.0.0.1"
@@ -52,7 +53,7 @@ def _do_bus_server(args: argparse.Namespace) -> int:
     from can_remote.server import RemoteServer
 
     if not 0 <= args.port <= 65535:
-        raise ValueError(f"--port must be 0..65535, got {args.port}")
+        raise UsageError(f"--port must be 0..65535, got {args.port}")
     logging.getLogger("can_remote").setLevel(logging.WARNING)
     server = RemoteServer(LOOPBACK, args.port, bustype="virtual", channel=args.channel)
 

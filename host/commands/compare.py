@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.errors import UsageError
 from host.studies.compare import (
     DEFAULT_CONTROLLERS,
     default_entries,
@@ -58,16 +59,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_compare(args: argparse.Namespace) -> int:
-
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     entries = default_entries(names)
     for spec in args.include_tuned:
         entries += tuned_entries(spec)
     if not entries:
-        raise ValueError("nothing to compare: --controllers is empty and no --include-tuned")
+        raise UsageError("nothing to compare: --controllers is empty and no --include-tuned")
     out: Path = args.out
     if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"--out {out} exists and is not a directory")
+        raise UsageError(f"--out {out} exists and is not a directory")
     if args.quiet:
         result = run_compare(entries, out, duration_s=args.duration)
     else:

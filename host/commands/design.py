@@ -7,6 +7,7 @@ from pathlib import Path
 
 from host.analysis.figures import plot_sigma
 from host.design import ilc as design
+from host.errors import UsageError
 from host.gains.rules import firmware_verdict
 from host.jsonfile import write_json
 
@@ -65,14 +66,14 @@ def _do_design(args: argparse.Namespace) -> int:
 
     for name in ("m0", "m1", "alpha", "u_max"):
         if not math.isfinite(getattr(args, name)):
-            raise ValueError(f"--{name.replace('_', '-')} must be a finite number")
+            raise UsageError(f"--{name.replace('_', '-')} must be a finite number")
     if not 2 <= args.n <= 50:
-        raise ValueError(f"--n must be in [2, 50], got {args.n}")
+        raise UsageError(f"--n must be in [2, 50], got {args.n}")
     if args.u_max <= 0:
-        raise ValueError(f"--u-max must be > 0 V, got {args.u_max:g}")
+        raise UsageError(f"--u-max must be > 0 V, got {args.u_max:g}")
     out: Path = args.out
     if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"--out {out} exists and is not a directory")
+        raise UsageError(f"--out {out} exists and is not a directory")
     n_markov = max(args.n, 8)
     model = (
         design.eq53_model(n_markov)

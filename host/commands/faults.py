@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from host.commands import add_firmware_option, add_scenario_options, check_firmware
+from host.errors import UsageError
 from host.interfaces.faultspec import KINDS, parse
 from host.scenario import load
 from host.studies.faults.run import run_faults
@@ -48,18 +49,17 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_faults(args: argparse.Namespace) -> int:
-
     scenario = load(args.scenario, duration_s=args.duration)
     if args.controller:
         scenario = scenario.replace(controller=args.controller)
     faults = tuple(scenario.faults) + tuple(parse(text) for text in args.fault)
     if not faults:
-        raise ValueError("no fault given: --fault NAME[:key=value,...] or a [[fault]] table")
+        raise UsageError("no fault given: --fault NAME[:key=value,...] or a [[fault]] table")
     check_firmware(args.firmware)
     seed = scenario.seed if args.seed is None else args.seed
     out = args.out or Path("runs") / f"faults-{scenario.name}-{faults[0].name}"
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} exists and is not a directory")
+        raise UsageError(f"--out {out} exists and is not a directory")
     report = run_faults(
         scenario,
         faults,

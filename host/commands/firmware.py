@@ -8,6 +8,7 @@ from pathlib import Path
 
 from host.bench import firmware as firmware_impl
 from host.bench.firmware import IMPLEMENTATIONS
+from host.errors import UsageError
 from host.nodes.cli import add_node_options, end_of, run_node
 from host.nodes.firmware import (
     FRAME_WATCHDOG_PHASE_S,
@@ -81,10 +82,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_firmware(args: argparse.Namespace) -> int:
-
     fw = firmware_impl.get(args.impl)
     if args.nvm is not None and args.scenario is not None:
-        raise ValueError(
+        raise UsageError(
             "--nvm boots the firmware from its NVM image; --scenario's [gains] "
             "would be ignored: use one or the other"
         )

@@ -149,7 +149,6 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _footprint(json_path: Path | None) -> int:
-
     fp = footprint()
     print(f"footprint ({fp.compiler} -Os, {fp.target}): {fp.note}")
     print(f"{'object':18s} {'text':>7s} {'data':>6s} {'bss':>6s}")

@@ -20,6 +20,7 @@ from typing import Any
 
 from firmware_model.params import PARAM_BY_NAME, PARAMS
 from host import gains
+from host.errors import UsageError
 from host.gains.rules import advisories, learning_warning
 from host.gains.units import format_physical, short_name
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
@@ -171,7 +172,7 @@ def _print_table(values: Any) -> None:
 def _do_gains(args: argparse.Namespace) -> int:
 
     if args.timeout <= 0:
-        raise ValueError("--timeout must be > 0")
+        raise UsageError("--timeout must be > 0")
     # Parse and check everything the user typed before touching the bus.
     changes: dict[str, int] | None = None
     if args.gains_command == "set":
@@ -214,7 +215,6 @@ def _do_gains(args: argparse.Namespace) -> int:
 
 
 def _print_changes(changes: dict[str, int], result: Any) -> None:
-
     if result.note:
         print(f"note: an error came on the way ({result.note}); the set was read back")
     changed = [n for n in changes if getattr(result.before, n) != getattr(result.after, n)]

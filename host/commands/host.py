@@ -36,7 +36,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_host(args: argparse.Namespace) -> int:
-
     sc = load(args.scenario, duration_s=None)
     if args.controller:
         sc = sc.replace(controller=args.controller)

@@ -8,6 +8,7 @@ from pathlib import Path
 from dbc.enums import CONTROLLER_NAMES
 from host.commands.plant import parse_overrides
 from host.design.experiment import DEFAULT_GAINS, KINDS, Experiment, Setup
+from host.errors import UsageError
 from host.studies.identify import identify
 
 
@@ -125,18 +126,17 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_identify(args: argparse.Namespace) -> int:
-
     if args.controller not in CONTROLLER_NAMES:
-        raise ValueError(
+        raise UsageError(
             f"--controller: unknown {args.controller!r} (known: {', '.join(CONTROLLER_NAMES)})"
         )
     if len(args.band) != 2:
-        raise ValueError(f"--band takes LO,HI in Hz, got {args.band}")
+        raise UsageError(f"--band takes LO,HI in Hz, got {args.band}")
     gains: dict = dict(DEFAULT_GAINS) if args.controller == "pid" else {}
     gains.update(parse_overrides(args.gains))
     out: Path = args.out
     if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"--out {out} exists and is not a directory")
+        raise UsageError(f"--out {out} exists and is not a directory")
     experiments = [
         Experiment(
             kind=args.signal,

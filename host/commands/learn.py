@@ -75,7 +75,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_learn(args: argparse.Namespace) -> int:
-
     if not 1 <= args.trials <= 10000:
         raise UsageError(f"--trials must be in [1, 10000], got {args.trials}")
     scenario = load(args.scenario)

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from host.analysis.trace import SUFFIXES, check_trace_path
+from host.errors import UsageError
 from host.nodes.cli import add_node_options, end_of, run_node
 from host.nodes.log import FLUSH_S, LogProgram
 
@@ -41,15 +42,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_log(args: argparse.Namespace) -> int:
-
     check_trace_path(args.file)
     if args.max_frames is not None and args.max_frames <= 0:
-        raise ValueError(f"--max-frames must be > 0, got {args.max_frames}")
+        raise UsageError(f"--max-frames must be > 0, got {args.max_frames}")
     end = end_of(args)
 
     flush_s = FLUSH_S if args.flush_interval is None else args.flush_interval
     if flush_s < 0:
-        raise ValueError(f"--flush-interval must be >= 0 s, got {flush_s:g}")
+        raise UsageError(f"--flush-interval must be >= 0 s, got {flush_s:g}")
 
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
         return LogProgram(

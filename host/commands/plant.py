@@ -6,13 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.errors import UsageError
 from host.jsonfile import write_json
 from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, run_node
 from host.nodes.plant import PlantProgram
-from host.scenario import load, scenario_hash
+from host.scenario import load, plant_params, scenario_hash
 from sim_bridge.characterize import characterize, write_plots
 from sim_bridge.node import BridgeNode
-from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant
 
 
@@ -74,7 +74,7 @@ def parse_overrides(items: list[str]) -> dict[str, float | str]:
         name, sep, value = item.partition("=")
         name = name.strip()
         if not sep or not name:
-            raise ValueError(f"--set expects NAME=VALUE, got {item!r}")
+            raise UsageError(f"--set expects NAME=VALUE, got {item!r}")
         value = value.strip()
         try:
             out[name] = float(value)
@@ -87,7 +87,7 @@ def _do_plant_node(args: argparse.Namespace) -> int:
 
     sc = load(args.scenario)
     plant = {**dict(sc.plant), **parse_overrides(args.node_overrides)}
-    params = PlantParams.from_mapping(plant)
+    params = plant_params(plant)
     own = sc.replace(plant=plant)  # --set changes the experiment: its hash says so
     epoch, end = epoch_of(args), end_of(args)
 
@@ -110,11 +110,10 @@ def _do_plant_node(args: argparse.Namespace) -> int:
 
 
 def _do_characterize(args: argparse.Namespace) -> int:
-
-    params = PlantParams.from_mapping(parse_overrides(args.overrides))
+    params = plant_params(parse_overrides(args.overrides))
     out_dir: Path = args.out
     if out_dir.exists() and not out_dir.is_dir():
-        raise NotADirectoryError(f"--out {out_dir} exists and is not a directory")
+        raise UsageError(f"--out {out_dir} exists and is not a directory")
     out_dir.mkdir(parents=True, exist_ok=True)
     if args.quiet:
         result = characterize(params, quick=args.quick)

@@ -9,6 +9,7 @@ from host.analysis import metrics, results
 from host.analysis.summary import print_summary
 from host.analysis.trace import read
 from host.bench.lockstep import plot_results, title_of
+from host.errors import UsageError
 from host.jsonfile import write_json
 
 
@@ -35,10 +36,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_report(args: argparse.Namespace) -> int:
-
     records = read(args.trace)
     if not records:
-        raise ValueError(f"{args.trace}: the trace holds no frames")
+        raise UsageError(f"{args.trace}: the trace holds no frames")
     metrics.check_timestamps(records)  # before anything spans them (one line, not a traceback)
     m, series = results.assemble(
         None,

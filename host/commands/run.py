@@ -164,7 +164,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_run(args: argparse.Namespace) -> int:
-
     scenario = load(args.scenario, duration_s=args.duration)
     if args.controller:
         scenario = scenario.replace(controller=args.controller)

@@ -72,7 +72,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_sweep(args: argparse.Namespace) -> int:
-
     sc = load(args.scenario)
     if args.controller:
         sc = sc.replace(controller=args.controller)

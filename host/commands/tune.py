@@ -11,6 +11,7 @@ from typing import Any
 from firmware_model.params import PARAM_BY_NAME, Params
 from host import gains
 from host.commands import add_engine_options, add_scenario_options
+from host.errors import UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.scenario import load
 from host.studies.tune import DEFAULT_SPACES, TuneSettings, Weights, parse_space
@@ -140,7 +141,7 @@ def _do_tune(args: argparse.Namespace) -> int:
         sc = sc.replace(controller=args.controller)
     dims = parse_space(args.params, sc.controller)
     if args.budget < 1 or args.popsize < 2:
-        raise ValueError("--budget must be >= 1 and --popsize >= 2")
+        raise UsageError("--budget must be >= 1 and --popsize >= 2")
     weights = Weights(
         args.w_overshoot,
         args.overshoot_limit,
@@ -159,7 +160,7 @@ def _do_tune(args: argparse.Namespace) -> int:
             args.w_unclean,
         )
     ):
-        raise ValueError("cost weights must be >= 0")
+        raise UsageError("cost weights must be >= 0")
     push_kwargs = _push_bus(args.push) if args.push is not None else None
     out = args.out or Path("runs") / f"tune-{sc.name}-{sc.controller}"
     settings = TuneSettings(args.budget, args.seed, args.popsize)
@@ -188,9 +189,9 @@ def _push_bus(text: str) -> dict[str, Any]:
     try:
         ns, extra = parser.parse_known_args(shlex.split(text))
     except (argparse.ArgumentError, ValueError) as exc:
-        raise ValueError(f"--push: not python-can bus options: {exc}") from None
+        raise UsageError(f"--push: not python-can bus options: {exc}") from None
     if extra:
-        raise ValueError(f"--push: not python-can bus options: {' '.join(extra)}")
+        raise UsageError(f"--push: not python-can bus options: {' '.join(extra)}")
     return bus_kwargs(ns) or {}
 
 
@@ -200,7 +201,6 @@ def result_base(report: dict[str, Any]) -> Any:
 
 
 def _push(kwargs: dict[str, Any], report: dict[str, Any]) -> None:
-
     best = report["best"]
     bus = open_bus(kwargs)
     try:  # the whole set the tune ran: the scenario's starting set with the tuned values

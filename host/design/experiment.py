@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from dbc import PERIOD_S
+from host.errors import UsageError
 
 KINDS = ("sweep", "multisine")
 FS_HZ = 1.0 / PERIOD_S
@@ -36,29 +37,29 @@ class Experiment:
     def check(self, exc_limit_v: float) -> None:
         """ValueError naming the option for a design that cannot run or estimate."""
         if self.kind not in KINDS:
-            raise ValueError(f"--signal must be one of {', '.join(KINDS)}, got {self.kind!r}")
+            raise UsageError(f"--signal must be one of {', '.join(KINDS)}, got {self.kind!r}")
         if not 0 < self.amplitude_v <= exc_limit_v:
-            raise ValueError(
+            raise UsageError(
                 f"--amplitudes: {self.amplitude_v:g} V is outside (0, {exc_limit_v:g}] V "
                 "(the firmware's exc_limit_mv)"
             )
         nyquist = FS_HZ / 2
         if not 0 < self.f_lo_hz < self.f_hi_hz < nyquist:
-            raise ValueError(
+            raise UsageError(
                 f"--band must satisfy 0 < low < high < {nyquist:g} Hz (the 100 Hz bus's "
                 f"Nyquist), got {self.f_lo_hz:g}-{self.f_hi_hz:g}"
             )
         if self.f_lo_hz < 2.0 / self.period_s:
-            raise ValueError(
+            raise UsageError(
                 f"--period {self.period_s:g} s is too short for a band from {self.f_lo_hz:g} Hz "
                 f"(needs >= {2.0 / self.f_lo_hz:g} s: two cycles of the lowest frequency)"
             )
         if self.periods < 2:
-            raise ValueError(
+            raise UsageError(
                 f"--periods must be >= 2 (coherence needs averages), got {self.periods}"
             )
         if not 0.01 <= self.position_m <= 0.19:
-            raise ValueError(f"--position must be in [0.01, 0.19] m, got {self.position_m:g}")
+            raise UsageError(f"--position must be in [0.01, 0.19] m, got {self.position_m:g}")
 
     @property
     def n_period(self) -> int:

@@ -33,6 +33,7 @@ import numpy as np
 
 from dbc import PERIOD_S
 from firmware_model import calibration as calib
+from host.errors import InputError
 
 STROKE_M = calib.STROKE_UM / 1e6
 """The stroke of the saturation bound (0.2 m), as the firmware's check takes it."""
@@ -95,7 +96,7 @@ def model_from_tf(name: str, num: list[float], den: list[float], n: int = 8) -> 
 def lifted(model: Model, n: int) -> np.ndarray:
     """Eq. 55: the N x N lifted plant, ``P[i, j] = h_(i - j + 1)`` below the diagonal."""
     if len(model.markov) < n:
-        raise ValueError(f"{model.name}: {len(model.markov)} Markov parameters, need {n}")
+        raise InputError(f"{model.name}: {len(model.markov)} Markov parameters, need {n}")
     p = np.zeros((n, n))
     for i in range(n):
         for j in range(i + 1):
@@ -299,9 +300,9 @@ def load_identified(path: str, fit: str, amplitude_v: float | None, *, n: int = 
     try:
         doc = json.loads(Path(path).read_text())
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not JSON ({exc.msg})") from None
+        raise InputError(f"{path}: not JSON ({exc.msg})") from None
     if not isinstance(doc, dict) or doc.get("format") != "pneubench-identify":
-        raise ValueError(f"{path}: not an identify.json written by pneubench identify")
+        raise InputError(f"{path}: not an identify.json written by pneubench identify")
     runs = doc["amplitudes"]
     if amplitude_v is None:
         run = runs[0]
@@ -309,11 +310,11 @@ def load_identified(path: str, fit: str, amplitude_v: float | None, *, n: int = 
         matches = [r for r in runs if math.isclose(r["amplitude_v"], amplitude_v, rel_tol=1e-6)]
         if not matches:
             have = ", ".join(f"{r['amplitude_v']:g}" for r in runs)
-            raise ValueError(f"{path}: no run at {amplitude_v:g} V (has {have} V)")
+            raise InputError(f"{path}: no run at {amplitude_v:g} V (has {have} V)")
         run = matches[0]
     fits = run["fits"]
     if fit not in fits:
-        raise ValueError(f"{path}: no fit {fit!r} (has {', '.join(fits)})")
+        raise InputError(f"{path}: no fit {fit!r} (has {', '.join(fits)})")
     f = fits[fit]
     return model_from_tf(
         f"{fit} @ {run['amplitude_v']:g} V ({Path(path).name})", f["num"], f["den"], n

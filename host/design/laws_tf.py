@@ -14,6 +14,7 @@ from typing import Any
 from dbc import PERIOD_S as T_S
 from firmware_model.controllers import UM_PER_M
 from firmware_model.params import Q16_ONE, Params
+from host.errors import UsageError
 
 LINEAR_LAWS = ("ilc", "pid", "it2_fuzzy", "ts_observer")
 
@@ -38,4 +39,4 @@ def law_tf(name: str, params: Params) -> Any:
         k1, obs_l = params.tso_k1_q16 / q, params.tso_l_q16 / q
         a, b = params.tso_a_q16 / q, params.tso_b_q16 / q / UM_PER_M
         return control.tf([k1 * obs_l, 0], [1, -(1 - obs_l) * (a - b * k1)], T_S)
-    raise ValueError(f"no linear form for controller {name!r} (have {', '.join(LINEAR_LAWS)})")
+    raise UsageError(f"no linear form for controller {name!r} (have {', '.join(LINEAR_LAWS)})")

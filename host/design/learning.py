@@ -38,6 +38,7 @@ import numpy as np
 
 from dbc import PERIOD_S
 from firmware_model.params import Q16_ONE, Params
+from host.errors import InputError
 
 IDENT_TAPS = 30
 """Velocity impulse response length of the plant model: 0.3 s (a valve pulse's effect is over)."""
@@ -106,10 +107,10 @@ def identify(
     u = np.asarray(valve_v, dtype=float)
     starts = list(trial_starts)
     if len(starts) < 3:
-        raise ValueError("identifying the loop needs at least 3 trials (pairs from trial 1 on)")
+        raise InputError("identifying the loop needs at least 3 trials (pairs from trial 1 on)")
     n = starts[1] - starts[0]
     if any(b - a != n for a, b in zip(starts, starts[1:], strict=False)):
-        raise ValueError("identifying the loop needs trials of one length")
+        raise InputError("identifying the loop needs trials of one length")
     used = [k for k in range(1, len(starts) - 1) if starts[k + 1] + n <= len(y)][:pairs]
     rows: list[np.ndarray] = []
     target: list[float] = []
@@ -125,7 +126,7 @@ def identify(
                 rows.append(reg)
                 target.append(dv)
     if len(rows) <= taps:
-        raise ValueError("too few complete samples to identify the loop")
+        raise InputError("too few complete samples to identify the loop")
     a_mat = np.array(rows)
     b_vec = np.array(target)
     g, *_ = np.linalg.lstsq(a_mat, b_vec, rcond=None)

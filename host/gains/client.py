@@ -66,6 +66,7 @@ from firmware_model.xcp_slave import (
     Err,
     compute_key,
 )
+from host.errors import DeviceError, InputError
 from host.gains.lock import MasterLock
 from host.gains.rules import explain
 from host.gains.units import merged
@@ -92,7 +93,7 @@ def _error_name(code: int | None) -> str:
         return f"0x{code:02X}"
 
 
-class XcpCommError(OSError):
+class XcpCommError(DeviceError):
     """The XCP conversation failed: timeout, negative response, lost session."""
 
     def __init__(self, message: str, error_code: int | None = None) -> None:
@@ -100,15 +101,15 @@ class XcpCommError(OSError):
         self.error_code = error_code
 
 
-class VerifyError(OSError):
+class VerifyError(DeviceError):
     """Read-back after a write or a commit differs from what was sent."""
 
 
-class StoreError(OSError):
+class StoreError(DeviceError):
     """The firmware answered a store request but did not write its NVM image."""
 
 
-class GainsRejected(ValueError):
+class GainsRejected(InputError):
     """The firmware refused a commit; the message names the parameter and the rule."""
 
     def __init__(self, message: str, param: str, rule: calib.Rule) -> None:

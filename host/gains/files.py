@@ -21,6 +21,7 @@ from typing import Any
 
 from firmware_model.nvm import layout_id
 from firmware_model.params import PARAM_BY_NAME, PARAMS, Params
+from host.errors import InputError
 from host.gains.units import check_raw, physical
 from host.jsonfile import FileTooLarge, read_bounded, write_json
 
@@ -65,7 +66,7 @@ def load(path: str | os.PathLike[str]) -> dict[str, int]:
     try:
         data = read_bounded(Path(path), MAX_FILE_BYTES)
     except FileTooLarge as exc:
-        raise ValueError(f"{exc}: not a {SAVE_FORMAT} file") from None
+        raise InputError(f"{exc}: not a {SAVE_FORMAT} file") from None
     return loads(data, source=str(path))
 
 
@@ -75,27 +76,27 @@ def loads(data: bytes, *, source: str = "<gains>") -> dict[str, int]:
     try:
         doc = json.loads(data.decode("utf-8"))
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
+        raise InputError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
     except UnicodeDecodeError:
-        raise ValueError(f"{path}: not JSON (not UTF-8 text)") from None
+        raise InputError(f"{path}: not JSON (not UTF-8 text)") from None
     except RecursionError:
-        raise ValueError(f"{path}: not a {SAVE_FORMAT} file (nested too deeply)") from None
+        raise InputError(f"{path}: not a {SAVE_FORMAT} file (nested too deeply)") from None
     if not isinstance(doc, dict) or doc.get("format") != SAVE_FORMAT:
-        raise ValueError(f"{path}: not a {SAVE_FORMAT} file")
+        raise InputError(f"{path}: not a {SAVE_FORMAT} file")
     if doc.get("version") != SAVE_VERSION:
-        raise ValueError(f"{path}: unsupported version {doc.get('version')!r}")
+        raise InputError(f"{path}: unsupported version {doc.get('version')!r}")
     params = doc.get("params")
     if not isinstance(params, dict):
-        raise ValueError(f"{path}: no 'params' object")
+        raise InputError(f"{path}: no 'params' object")
     out: dict[str, int] = {}
     for name, entry in params.items():
         if name not in PARAM_BY_NAME:
-            raise ValueError(f"{path}: unknown parameter {name!r}")
+            raise InputError(f"{path}: unknown parameter {name!r}")
         raw = entry.get("raw") if isinstance(entry, dict) else None
         if not isinstance(raw, int) or isinstance(raw, bool):
-            raise ValueError(f"{path}: {name} has no integer 'raw' value")
+            raise InputError(f"{path}: {name} has no integer 'raw' value")
         try:
             out[name] = check_raw(PARAM_BY_NAME[name], raw)
         except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
+            raise InputError(f"{path}: {exc}") from None
     return out

@@ -30,10 +30,12 @@ from pathlib import Path
 
 import can
 
+from host.errors import DeviceError
+
 LOCK_DIR_NAME = "pneubench-xcp"
 
 
-class MasterBusy(OSError):
+class MasterBusy(DeviceError):
     """Another master of this machine is in session with the firmware on this bus."""
 
 

@@ -17,6 +17,7 @@ from functools import lru_cache
 
 from firmware_model.fixedpoint import div_round
 from firmware_model.params import PARAM_BY_NAME, PARAMS, ParamDef, Params
+from host.errors import InputError
 
 SUFFIXES = ("q16", "mv", "um")
 """Format suffixes a short name leaves out."""
@@ -38,7 +39,7 @@ def short_name(p: ParamDef) -> str:
     return next((a for a, n in aliases().items() if n == p.name), p.name)
 
 
-class UnknownParameter(KeyError):
+class UnknownParameter(InputError, KeyError):
     """A parameter name the table does not have; the message names the known ones."""
 
     def __str__(self) -> str:  # KeyError would quote the whole message
@@ -79,13 +80,13 @@ def to_raw(p: ParamDef, text: str | int | float | Fraction) -> int:
     try:
         x = text if isinstance(text, Fraction) else Fraction(str(text).strip())
     except (ValueError, ZeroDivisionError):
-        raise ValueError(f"{p.name}: {text!r} is not a number") from None
+        raise InputError(f"{p.name}: {text!r} is not a number") from None
     scaled = x * p.scale_den / p.scale_num
     if p.scale_num == p.scale_den == 1 and scaled.denominator != 1:
-        raise ValueError(f"{p.name}: {text} is not a whole number of {p.unit}")
+        raise InputError(f"{p.name}: {text} is not a whole number of {p.unit}")
     raw = div_round(scaled.numerator, scaled.denominator)
     if not fits(p, raw):
-        raise ValueError(f"{p.name}: {text} {p.unit} does not fit {p.ctype}")
+        raise InputError(f"{p.name}: {text} {p.unit} does not fit {p.ctype}")
     return raw
 
 
@@ -101,7 +102,7 @@ def fits(p: ParamDef, raw: int) -> bool:
 def check_raw(p: ParamDef, raw: int) -> int:
     """``raw`` if it fits the parameter's C type, else ValueError naming both."""
     if not fits(p, raw):
-        raise ValueError(f"{p.name}: raw value {raw} does not fit {p.ctype}")
+        raise InputError(f"{p.name}: raw value {raw} does not fit {p.ctype}")
     return raw
 
 
@@ -115,13 +116,13 @@ def parse_assignments(items: Iterable[str], *, raw: bool = False) -> dict[str, i
     for item in items:
         name, sep, value = item.partition("=")
         if not sep or not name.strip() or not value.strip():
-            raise ValueError(f"expected NAME=VALUE, got {item!r}")
+            raise InputError(f"expected NAME=VALUE, got {item!r}")
         p = resolve(name.strip())
         if raw:
             try:
                 v = int(value.strip(), 0)
             except ValueError:
-                raise ValueError(f"{p.name}: raw value {value!r} is not an integer") from None
+                raise InputError(f"{p.name}: raw value {value!r} is not an integer") from None
             check_raw(p, v)
         else:
             v = to_raw(p, value)

@@ -16,6 +16,8 @@ from typing import Any
 import can
 import can.cli
 
+from host.errors import BusError
+
 _KEYS = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing")
 
 NO_BUS = (
@@ -61,7 +63,7 @@ def open_bus(kwargs: dict[str, Any] | None, **extra: Any) -> can.BusABC:
         return can.Bus(**kwargs, **extra)
     except can.CanInterfaceNotImplementedError as exc:
         if not kwargs or set(kwargs) == {"config_context"}:
-            raise ValueError(NO_BUS) from None
-        raise ValueError(f"cannot open the CAN bus: {exc}") from None
+            raise BusError(NO_BUS) from None
+        raise BusError(f"cannot open the CAN bus: {exc}") from None
     except (can.CanError, ImportError, NotImplementedError) as exc:
-        raise OSError(f"cannot open the CAN bus: {exc}") from None
+        raise BusError(f"cannot open the CAN bus: {exc}") from None

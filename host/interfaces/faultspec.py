@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import dbc
+from host.errors import InputError
 
 NODES = ("plant", "firmware", "host", "xcp")
 RX_IDS: dict[str, tuple[int, ...]] = {
@@ -87,7 +88,7 @@ WINDOW_KEYS = ("from", "to", "at", "for")
 INT_PARAMS = ("burst", "periods", "bits", "age", "rate", "at")
 
 
-class FaultSpecError(ValueError):
+class FaultSpecError(InputError):
     """A fault that cannot be used; one line naming it and the parameter."""
 
 

@@ -46,6 +46,7 @@ import can
 import dbc
 from dbc import e2e
 from dbc.codec import codec
+from host.errors import UsageError
 from host.interfaces.faultspec import KINDS, RX_IDS, FaultSpec, parse_many
 
 PERIOD_S = dbc.PERIOD_S
@@ -345,10 +346,10 @@ class FaultyBus(can.BusABC):
             config.setdefault("channel", channel)
         config.update(kwargs)
         if config.get("interface") in (None, "faulty"):
-            raise ValueError("interface 'faulty' needs inner_interface (the bus it wraps)")
+            raise UsageError("interface 'faulty' needs inner_interface (the bus it wraps)")
         specs = parse_many(faults) if isinstance(faults, str) else list(faults)
         if node not in RX_IDS:
-            raise ValueError(f"node must be one of {', '.join(RX_IDS)}, got {node!r}")
+            raise UsageError(f"node must be one of {', '.join(RX_IDS)}, got {node!r}")
         span = float(span)  # from a configuration file, every value is text
         self.inner = can.Bus(**config)
         if clock is None:

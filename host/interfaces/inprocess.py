@@ -67,6 +67,8 @@ import can.bus
 from can import CanOperationError, CanProtocol, Message
 from can.broadcastmanager import CyclicSendTaskABC, ThreadBasedCyclicSendTask
 
+from host.errors import UsageError
+
 _LOG = can.bus.LOG  # BusABC.recv logs each frame received here, at RECV_LOGGING_LEVEL
 
 INTERFACE = "inprocess"
@@ -117,7 +119,7 @@ class InProcessBus(can.BusABC):
         **kwargs: Any,
     ) -> None:
         if rx_queue_size < 0:
-            raise ValueError(f"rx_queue_size must be >= 0, got {rx_queue_size}")
+            raise UsageError(f"rx_queue_size must be >= 0, got {rx_queue_size}")
         super().__init__(channel=channel, receive_own_messages=receive_own_messages, **kwargs)
         self.channel_id = channel
         self.channel_info = f"In-process bus channel {channel}"

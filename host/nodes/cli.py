@@ -14,6 +14,7 @@ from typing import Any
 import can
 
 from dbc import PERIOD_S
+from host.errors import BusError, UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.nodes.realtime import (
     GridClock,
@@ -89,7 +90,7 @@ def end_of(args: argparse.Namespace, *, now: Callable[[], float] = time.time) ->
     ends = []
     if args.duration is not None:
         if args.duration <= 0:
-            raise ValueError(f"--duration must be > 0 s, got {args.duration:g}")
+            raise UsageError(f"--duration must be > 0 s, got {args.duration:g}")
         ends.append(now() + args.duration)
     if args.until is not None:
         ends.append(args.until)
@@ -127,7 +128,7 @@ def run_node(
             try:
                 final = program.run()
             except OSError as exc:  # the connection itself broke (a bus server stopped)
-                raise OSError(f"the CAN bus failed: {exc}") from None
+                raise BusError(f"the CAN bus failed: {exc}") from None
         finally:
             _shutdown(bus)
     print(json.dumps(final), file=sys.stdout, flush=True)

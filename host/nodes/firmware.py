@@ -26,6 +26,7 @@ from dbc.enums import NodeState
 from dbc.experiment import ExperimentListener
 from firmware_model.hal import CanFrame
 from firmware_model.node import REJECT_REASONS, FirmwareNode
+from host.errors import UsageError
 from host.nodes import NodeLoop, WindowCounter
 from host.nodes.hal import PythonCanDriver
 from host.nodes.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles
@@ -98,7 +99,7 @@ class FirmwareProgram(NodeLoop):
         **kwargs: Any,
     ) -> None:
         if trigger not in TRIGGERS:
-            raise ValueError(f"trigger must be one of {', '.join(TRIGGERS)}, got {trigger!r}")
+            raise UsageError(f"trigger must be one of {', '.join(TRIGGERS)}, got {trigger!r}")
         super().__init__(bus, clock, **kwargs)
         self.node = node
         self.driver = driver

@@ -25,6 +25,7 @@ from typing import Any
 import can
 
 from host.analysis.trace import open_writer
+from host.errors import UsageError
 from host.nodes.realtime import StatsFile, StopFlag
 
 POLL_S = 0.1
@@ -72,7 +73,7 @@ class LogProgram:
         import time
 
         if flush_s < 0:
-            raise ValueError(f"--flush-interval must be >= 0 s, got {flush_s:g}")
+            raise UsageError(f"--flush-interval must be >= 0 s, got {flush_s:g}")
         self.flush_s = flush_s
         self._dirty_at: float | None = None  # when the oldest unflushed frame was written
         self.flushes = 0

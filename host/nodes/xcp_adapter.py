@@ -38,6 +38,7 @@ from dbc import XCP_MASTER_ID, XCP_SLAVE_ID, frame_kind
 from firmware_model import nvm
 from firmware_model.calibration import Calibration, StoreState
 from firmware_model.xcp_slave import XcpSlave
+from host.errors import InputError
 from host.jsonfile import FileTooLarge, read_bounded, write_bytes
 
 log = logging.getLogger(__name__)
@@ -64,7 +65,7 @@ def read_nvm(
         return decode(None)
     except FileTooLarge:
         return decode(b"\0" * (nvm.IMAGE_SIZE + 1))  # the length rule says why
-    except OSError as exc:
+    except (OSError, InputError) as exc:  # unreadable, or not a regular file
         load = decode(None)
         return nvm.NvmLoad(load.params, load.fault_flags, f"NVM image unreadable: {exc}")
     return decode(data)

@@ -28,6 +28,7 @@ from host.analysis.summary import PAPER_TABLE2, PAPER_TABLE3_ISE
 from host.analysis.trace import read
 from host.bench.lockstep import BenchOptions
 from host.bench.lockstep import run as bench_run
+from host.errors import UsageError
 from host.gains.files import load as load_gains
 from host.gains.rules import explain
 from host.jsonfile import write_json
@@ -66,7 +67,7 @@ def default_entries(controllers: list[str]) -> list[Entry]:
     """Each controller at the table's defaults (the paper's gains)."""
     unknown = [c for c in controllers if c not in CONTROLLER_NAMES]
     if unknown:
-        raise ValueError(
+        raise UsageError(
             f"--controllers: unknown {', '.join(unknown)} (known: {', '.join(CONTROLLER_NAMES)})"
         )
     return [Entry(c, c) for c in controllers]
@@ -93,7 +94,7 @@ def tuned_entries(spec: str) -> list[Entry]:
             c for c, prefix in PARAM_PREFIX.items() if any(k.startswith(prefix) for k in gains)
         ]
     if not chosen:
-        raise ValueError(
+        raise UsageError(
             f"--include-tuned {path}: no controller's parameters differ from the defaults "
             "(name one: FILE:CONTROLLER)"
         )
@@ -113,7 +114,7 @@ def run_compare(
 
     labels = [e.label for e in entries]
     if len(set(labels)) != len(labels):
-        raise ValueError(f"two entries share a label: {labels}")
+        raise UsageError(f"two entries share a label: {labels}")
     runs: list[dict[str, Any]] = []
     curves: dict[str, dict[str, Any]] = {}
     payloads: dict[str, list[tuple[float, float]]] = {}
@@ -166,7 +167,7 @@ def _check_gains(sc: Any, entry: Entry) -> None:
     values = Params(**sc.gains)
     rejection = validate(values)
     if rejection is not None:
-        raise ValueError(
+        raise UsageError(
             f"{entry.label}: the firmware would refuse this set: {explain(values, rejection)}"
         )
 
@@ -259,7 +260,6 @@ def _table2(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def _table3(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
-
     return [
         {
             "label": r["label"],

@@ -22,6 +22,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
+from host.errors import BenchError, UsageError
 from host.nodes.realtime import StopFlag, stop_on_signals
 
 LOOPBACK = "127.0.0.1"
@@ -35,7 +36,7 @@ class Stopped(KeyboardInterrupt):
         self.done = done
 
 
-class EngineError(OSError):
+class EngineError(BenchError):
     """The cluster could not be started or reached (one line, for the CLI)."""
 
 
@@ -97,13 +98,13 @@ def open_client(*, workers: int | None = None, scheduler: str | None = None) -> 
     except ImportError as exc:  # pragma: no cover - a dependency of the project
         raise EngineError(f"dask.distributed is not installed: {exc}") from None
     if workers is not None and workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {workers}")
+        raise UsageError(f"--workers must be >= 1, got {workers}")
     if scheduler is not None and workers is not None:
-        raise ValueError("--workers and --scheduler exclude each other: a cluster has its own")
+        raise UsageError("--workers and --scheduler exclude each other: a cluster has its own")
     with stop_on_signals(StopFlag()) as stop:
         if scheduler is not None:
             if not scheduler.startswith(("tcp://", "tls://", "inproc://")):
-                raise ValueError(f"--scheduler expects tcp://HOST:PORT, got {scheduler!r}")
+                raise UsageError(f"--scheduler expects tcp://HOST:PORT, got {scheduler!r}")
             try:
                 client = Client(scheduler, timeout=10)
             except OSError as exc:

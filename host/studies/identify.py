@@ -62,10 +62,10 @@ from host.bench.lockstep import run as bench_run
 from host.design.experiment import DEFAULT_GAINS, FS_HZ, KINDS, Experiment, Setup
 from host.design.ilc import PAPER_MODEL, zoh_response
 from host.design.laws_tf import LINEAR_LAWS, law_tf
+from host.errors import UsageError
 from host.jsonfile import write_json
-from host.scenario import initial_params, parse
+from host.scenario import initial_params, parse, plant_params
 from sim_bridge.characterize import frequency_response, operating_point
-from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant
 from sim_bridge.testplant import LinearPlant, NoisyPosition
 
@@ -120,7 +120,7 @@ def scenario(
     """The bench scenario of the experiment: hold ``position_m``, 10 kg, chambers at the
     operating point Fig. 9 starts from (plant overrides after)."""
 
-    base = PlantParams.from_mapping(plant)
+    base = plant_params(plant)
     start = operating_point(base, exp.position_m)
     n_total = exp.k_start + exp.n_period * len(excitation(exp)[1]) + round(0.5 / PERIOD_S)
     return parse(
@@ -377,7 +377,7 @@ def plant_response(
     idx = np.unique(np.round(np.geomspace(1, n, COMPARE_POINTS)).astype(int) - 1)
     freqs = [float(f) for f in est["frequency_hz"][idx]]
     fr = frequency_response(
-        PlantParams.from_mapping(plant),
+        plant_params(plant),
         amplitude_v=exp.amplitude_v,
         frequencies_hz=freqs,
         cycles=4,
@@ -480,7 +480,7 @@ def run_one(
         plant = LinearPlant(*setup.linear_plant, position_m=exp.position_m)
     if setup.noise_rms_m > 0:
         if plant is None:
-            plant = Plant(PlantParams.from_mapping(dict(sc.plant)))
+            plant = Plant(plant_params(sc.plant))
         plant = NoisyPosition(plant, setup.noise_rms_m, seed=setup.noise_seed)
     run_dir = out_dir / f"{exp.kind}-{exp.amplitude_v:g}V"
     res = bench_run(
@@ -567,16 +567,16 @@ def identify(
     """Every amplitude's run, identify.json and identify.png in ``out_dir``."""
 
     if not experiments:
-        raise ValueError("no amplitude to identify at")
+        raise UsageError("no amplitude to identify at")
     for exp in experiments:  # every design checked before anything runs
         sc = scenario(exp, setup.controller, setup.holding_gains, setup.plant or {})
         exp.check(initial_params(sc).exc_limit_mv / 1000)
     if not 0 < setup.coherence_min < 1:
-        raise ValueError(f"--coherence-min must be in (0, 1), got {setup.coherence_min:g}")
+        raise UsageError(f"--coherence-min must be in (0, 1), got {setup.coherence_min:g}")
     if setup.linear_plant is not None and min(setup.linear_plant) <= 0:
-        raise ValueError(f"--linear-plant K TAU must both be > 0, got {setup.linear_plant}")
+        raise UsageError(f"--linear-plant K TAU must both be > 0, got {setup.linear_plant}")
     if not setup.noise_rms_m >= 0:
-        raise ValueError(f"--noise-rms-m must be >= 0, got {setup.noise_rms_m:g}")
+        raise UsageError(f"--noise-rms-m must be >= 0, got {setup.noise_rms_m:g}")
     runs = []
     for i, exp in enumerate(experiments):
         if progress is not None:

@@ -44,6 +44,7 @@ from firmware_model.params import PARAMS
 from host.analysis.plots import plot_trial_errors, plot_trials
 from host.bench.lockstep import BenchOptions, RunInterrupted, run
 from host.design import learning as ilc_design
+from host.errors import UsageError
 from host.gains.rules import learning_warning
 from host.gains.units import format_physical
 from host.jsonfile import write_json
@@ -98,15 +99,15 @@ def learning_scenario(opts: LearnOptions) -> Scenario:
     sc = with_trials(opts.scenario.replace(controller="learning_ilc"), opts.trials)
     if opts.payload_kg is not None:
         if not (math.isfinite(opts.payload_kg) and 0.0 <= opts.payload_kg <= 1000.0):
-            raise ValueError(f"--payload must be in [0, 1000] kg, got {opts.payload_kg:g}")
+            raise UsageError(f"--payload must be in [0, 1000] kg, got {opts.payload_kg:g}")
         sc = sc.replace(payload=((0.0, float(opts.payload_kg)),))
     problem = trial_length_problem(sc)
     if problem is not None:
-        raise ValueError(problem)
+        raise UsageError(problem)
 
     warning = learning_warning(initial_params(sc))
     if warning is not None:
-        raise ValueError(f"{sc.name}: {warning}")
+        raise UsageError(f"{sc.name}: {warning}")
     return sc
 
 
@@ -313,7 +314,6 @@ def _growth(values: list[float], goal: str, what: str) -> dict[str, Any]:
 
 
 def _plots(sc: Scenario, report: dict[str, Any], series: Any, out: Path) -> list[Path]:
-
     title = f"{sc.name}: learning ILC, {report['trials']} trials"
     if report.get("payload_kg") is not None:
         title += f", payload {report['payload_kg']:g} kg"

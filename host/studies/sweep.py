@@ -24,6 +24,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from host.errors import UsageError
 from host.scenario import Scenario
 from host.studies.evaluation import Candidate
 from sim_bridge.params import PlantParams
@@ -44,7 +45,7 @@ def parse_vary(items: Sequence[str], sc: Scenario) -> list[Axis]:
     """``["payload=5:15", "supply_pressure_pa=6.3e5:7.7e5"]`` -> axes; one-line errors."""
 
     if not items:
-        raise ValueError("give at least one --vary NAME=LO:HI")
+        raise UsageError("give at least one --vary NAME=LO:HI")
     fields = set(PlantParams().to_dict())
     axes = []
     for item in items:
@@ -52,23 +53,23 @@ def parse_vary(items: Sequence[str], sc: Scenario) -> list[Axis]:
         lo_s, sep2, hi_s = rng.partition(":")
         name = name.strip()
         if not (sep and sep2):
-            raise ValueError(f"--vary expects NAME=LO:HI, got {item!r}")
+            raise UsageError(f"--vary expects NAME=LO:HI, got {item!r}")
         if name != PAYLOAD and name not in fields:
-            raise ValueError(
+            raise UsageError(
                 f"--vary {name}: not a plant parameter nor 'payload' "
                 "(plant parameters are sim_bridge.params.PlantParams' fields)"
             )
         try:
             lo, hi = float(lo_s), float(hi_s)
         except ValueError:
-            raise ValueError(f"--vary {item}: LO and HI must be numbers") from None
+            raise UsageError(f"--vary {item}: LO and HI must be numbers") from None
         if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-            raise ValueError(f"--vary {name}: need LO <= HI, got {lo_s}:{hi_s}")
+            raise UsageError(f"--vary {name}: need LO <= HI, got {lo_s}:{hi_s}")
         if name == PAYLOAD and lo < 0:
-            raise ValueError(f"--vary payload: the payload cannot be negative, got {lo:g}")
+            raise UsageError(f"--vary payload: the payload cannot be negative, got {lo:g}")
         axes.append(Axis(name, lo, hi))
     if len({a.name for a in axes}) != len(axes):
-        raise ValueError("--vary names a parameter twice")
+        raise UsageError("--vary names a parameter twice")
     return axes
 
 
@@ -81,7 +82,7 @@ def points(
 
     if grid is not None:
         if grid < 1 or grid ** len(axes) > 100_000:
-            raise ValueError(f"--grid {grid}: 1 or more, and at most 100000 points in all")
+            raise UsageError(f"--grid {grid}: 1 or more, and at most 100000 points in all")
         values = [np.linspace(a.lo, a.hi, grid) if grid > 1 else [a.lo] for a in axes]
         return [
             {a.name: float(v) for a, v in zip(axes, combo, strict=True)}
@@ -89,7 +90,7 @@ def points(
         ]
     n = samples if samples is not None else 200
     if not 1 <= n <= 100_000:
-        raise ValueError(f"--samples must be in 1..100000, got {n}")
+        raise UsageError(f"--samples must be in 1..100000, got {n}")
     if random:
         unit = np.random.default_rng(seed).random((n, len(axes)))
     else:

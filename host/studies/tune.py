@@ -37,6 +37,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from firmware_model.params import PARAM_BY_NAME, ParamDef, Params
+from host.errors import UsageError
 from host.gains.units import format_physical, physical, resolve, short_name, to_raw
 from host.studies.engine import Stopped
 from host.studies.evaluation import Candidate, evaluate, refusal
@@ -85,7 +86,7 @@ def parse_space(items: Sequence[str], controller: str) -> list[Dimension]:
     """``["ilc_m0=1:60", ...]`` (or the controller's default space) -> dimensions."""
     if not items:
         if controller not in DEFAULT_SPACES:
-            raise ValueError(
+            raise UsageError(
                 f"no default parameters to tune for controller {controller!r}: "
                 "give them with --params NAME=LO:HI"
             )
@@ -96,20 +97,20 @@ def parse_space(items: Sequence[str], controller: str) -> list[Dimension]:
             name, sep, rng = item.partition("=")
             lo_s, sep2, hi_s = rng.partition(":")
             if not (sep and sep2):
-                raise ValueError(f"--params expects NAME=LO:HI, got {item!r}")
+                raise UsageError(f"--params expects NAME=LO:HI, got {item!r}")
             try:
                 lo, hi = float(lo_s), float(hi_s)
             except ValueError:
-                raise ValueError(f"--params {item}: LO and HI must be numbers") from None
+                raise UsageError(f"--params {item}: LO and HI must be numbers") from None
             pairs[name.strip()] = (lo, hi)
     dims = []
     for name, (lo, hi) in pairs.items():
         p = resolve(name)
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-            raise ValueError(f"--params {name}: need LO < HI, got {lo:g}:{hi:g}")
+            raise UsageError(f"--params {name}: need LO < HI, got {lo:g}:{hi:g}")
         plo, phi = float(physical(p, p.min_raw)), float(physical(p, p.max_raw))
         if lo < plo or hi > phi:
-            raise ValueError(
+            raise UsageError(
                 f"--params {name}: {lo:g}:{hi:g} leaves the table's range "
                 f"[{plo:g}, {phi:g}] {p.unit}"
             )

@@ -135,7 +135,6 @@ def tune_and_report(
 
 
 def _physical(d: Dimension, raw: int) -> float:
-
     return float(physical(d.param, raw))
 
 

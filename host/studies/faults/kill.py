@@ -28,6 +28,7 @@ from typing import Any
 import can
 
 from host.bench.processes import self_command
+from host.errors import BenchError
 
 SEQ_ID = 0x2A0
 """Identifier of the numbered frames (not one of the DBC's)."""
@@ -69,7 +70,7 @@ def _start_logger(url: str, kill: Kill) -> subprocess.Popen[bytes]:
     threading.Thread(target=wait_ready, daemon=True).start()
     if not ready.wait(READY_TIMEOUT_S):
         proc.kill()
-        raise OSError(f"pneubench log {kill.trace} did not start")
+        raise BenchError(f"pneubench log {kill.trace} did not start")
     return proc
 
 

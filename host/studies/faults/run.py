@@ -35,6 +35,7 @@ from dbc.enums import NodeState
 from host.analysis.metrics import Series, decode
 from host.analysis.trace import read
 from host.bench.lockstep import BenchOptions, BenchResult, run
+from host.errors import UsageError
 from host.interfaces.faultspec import FaultSpec
 from host.jsonfile import write_json
 from host.scenario import Scenario
@@ -60,7 +61,7 @@ def run_faults(
     ``firmware``: the firmware both runs use (:mod:`host.bench.firmware`).
     """
     if not faults:
-        raise ValueError("no fault given: --fault NAME[:key=value,...] or a [[fault]] table")
+        raise UsageError("no fault given: --fault NAME[:key=value,...] or a [[fault]] table")
     out = Path(out_dir)
     both = {"seed": seed, "clock": clock, "progress": progress, "firmware": firmware}
     clean = one_run(scenario, (), out_dir=out / "clean", **both)
