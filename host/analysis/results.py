@@ -29,14 +29,37 @@ Top-level keys beyond the trace metrics:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from host.analysis import events, metrics
+from host.analysis.metrics import Series
 from host.analysis.trace import Record
 from host.scenario import Scenario
 
 SCHEMA_PATH = Path(__file__).with_name("metrics.schema.json")
+
+Metrics = dict[str, Any]
+"""metrics.json as it flows in memory (its shape: ``metrics.schema.json``)."""
+
+
+@dataclass
+class RunResult:
+    """What a run computed: its metrics and the series they came from; nothing written yet.
+
+    :func:`host.analysis.artifacts.write_artifacts` writes it out.
+    """
+
+    metrics: Metrics
+    series: Series | None
+    """The per-tick signals the metrics came from; None for a run without frames."""
+    trace_path: Path | None = None
+    """The trace streamed while the run ran (None: no trace)."""
+    plant_note: str | None = None
+    """Why the plant ran in pure Python though compiled was asked for ("auto"), else None."""
+    timing_samples: tuple[list[tuple[float, float]], list[tuple[float, float]]] | None = None
+    """A process run's per-period round trip and feedback phase (``timing.png``)."""
 
 
 def assemble(

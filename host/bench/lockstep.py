@@ -3,8 +3,8 @@
 Every node opens its own bus connection through python-can (by default a
 channel of its own on the zero-copy ``inprocess`` interface,
 :mod:`host.interfaces.inprocess`; any python-can configuration otherwise), exactly
-as separate ECUs share a bus.  Each 10 ms tick runs the
-nodes in a fixed order::
+as separate ECUs share a bus.  Each node on the bench has one verb, ``tick(k, t)``
+(:class:`LockstepNode`), and each 10 ms tick runs them in a fixed order::
 
     host      sends SETPOINT (r_k, enable, controller, trial start) and
               EXPERIMENT (tick k, payload from t_k on; EXPERIMENT_INFO once a second)
@@ -12,10 +12,17 @@ nodes in a fixed order::
               held, sends PLANT_FEEDBACK y(t_k)
     firmware  takes the newest valid y and r, computes u_k, sends
               VALVE_COMMAND and CONTROLLER_STATUS
-    host      records every frame of the tick into the trace
+    recorder  records every frame of the tick into the trace (and tells the
+              host the firmware's state, for its re-arm rule)
 
 so the command computed from ``y(t_k)`` is applied from ``t_k`` on, as with
 an MCU whose control task runs right after the position sample arrives.
+
+:class:`Bench` is the loop, one tick at a time (a test or a tool can step it);
+:func:`simulate` runs a scenario through it and returns a
+:class:`~host.analysis.results.RunResult` without writing anything but the
+trace it streams; :func:`run` is ``pneubench run``: simulate, then
+:func:`~host.analysis.artifacts.write_artifacts`.
 
 The loop owns every tick.  A scheduled gain change in lock-step is staged
 over XCP between two ticks (written and committed, see
@@ -30,32 +37,31 @@ time (absolute deadlines, late ticks counted as deadline misses).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import os
 import threading
 import time
-import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from types import TracebackType
+from typing import Any, Protocol
 
 import can
 
 import dbc
+from firmware_model.node import FirmwareNode
 from host.analysis import results
-from host.analysis.plots import plot_run, plot_trials
-from host.analysis.summary import title
-from host.analysis.trace import open_record_writer
+from host.analysis.artifacts import write_artifacts
+from host.analysis.results import Metrics, RunResult
+from host.analysis.trace import RecordWriter, open_record_writer
 from host.bench import firmware as firmware_impl
 from host.bench.clock import SimClock, WallClock
+from host.bench.wiring import BusConfig, NodeFaults, private_bus
 from host.errors import BenchError, UsageError
 from host.interfaces.busopts import open_bus
 from host.interfaces.faultspec import FaultSpec
-from host.interfaces.inprocess import INTERFACE
-from host.jsonfile import write_json
-from host.nodes.calibrator import GainPusher
+from host.nodes.calibrator import GainPusher, PendingPush
 from host.nodes.excitation import ExcitationSender
 from host.nodes.firmware import firmware_summary
 from host.nodes.hal import PythonCanDriver
@@ -63,10 +69,23 @@ from host.nodes.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop
 from host.nodes.recorder import FrameRecorder
 from host.nodes.sender import HostSender
 from host.nodes.xcp_adapter import XcpAdapter
-from host.scenario import Scenario, initial_params, scenario_hash
+from host.scenario import GainChange, Scenario, initial_params, scenario_hash
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant, PlantIntegrationError
+
+__all__ = [
+    "Bench",
+    "BenchOptions",
+    "BenchResult",
+    "LockstepNode",
+    "RunInterrupted",
+    "partial_trace_path",
+    "private_bus",
+    "reference_path",
+    "run",
+    "simulate",
+]
 
 EXPECTED_EACH_TICK = (dbc.PLANT_FEEDBACK_ID, dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID)
 """Frames the recorder must have seen by the end of a tick (else one late frame each)."""
@@ -79,7 +98,7 @@ class BenchOptions:
     trace_name: str | None = "trace.blf"
     """Trace file name in ``out_dir``; None: no trace (metrics from the frames in memory)."""
     clock: str = "lockstep"
-    bus_kwargs: dict[str, Any] | None = None
+    bus_kwargs: BusConfig | None = None
     """Keyword arguments for ``can.Bus`` per node; None: a private channel (:func:`private_bus`)."""
     plots: bool = True
     progress: Callable[[int, int], None] | None = None
@@ -103,11 +122,15 @@ class BenchOptions:
     """Faults on the nodes' bus connections (None: the scenario's ``[[fault]]`` tables)."""
     fault_seed: int | None = None
     """Seed of the faults' random streams (None: the scenario's ``seed``)."""
+    warnings: tuple[str, ...] = ()
+    """What the user was warned of before the run (kept in metrics.json)."""
 
 
 @dataclass
 class BenchResult:
-    metrics: dict[str, Any]
+    """A run written out: its result and the files :func:`run` wrote."""
+
+    metrics: Metrics
     trace_path: Path | None
     """None for a run without a trace."""
     metrics_path: Path
@@ -116,15 +139,6 @@ class BenchResult:
     """Why the plant ran in pure Python though compiled was asked for ("auto"), else None."""
     series: Any = None
     """The per-tick signals the metrics came from (:class:`host.analysis.metrics.Series`)."""
-
-
-def private_bus(interface: str = INTERFACE) -> dict[str, Any]:
-    """Bus options of an in-process channel of this run's own (the default bench bus).
-
-    ``interface``: the zero-copy ``inprocess`` (default) or python-can's ``virtual``.
-    """
-    channel = f"pneubench-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    return {"interface": interface, "channel": channel, "preserve_timestamps": True}
 
 
 def reference_path(opts: BenchOptions) -> BenchOptions:
@@ -137,196 +151,361 @@ def reference_path(opts: BenchOptions) -> BenchOptions:
 
 
 class RunInterrupted(KeyboardInterrupt):
-    """Ctrl-C or SIGTERM stopped the run; what it wrote (marked interrupted) is in ``result``."""
+    """Ctrl-C or SIGTERM stopped the run; what it computed (marked interrupted) is in ``result``
+    (a :class:`~host.analysis.results.RunResult` from :func:`simulate`, a
+    :class:`BenchResult` from :func:`run`)."""
 
-    def __init__(self, result: BenchResult) -> None:
+    def __init__(self, result: Any) -> None:
         super().__init__("interrupted")
         self.result = result
 
 
-def run(opts: BenchOptions) -> BenchResult:
-    """Run a scenario on the bench; write the trace, metrics.json and plots."""
-    sc = opts.scenario
-    out = Path(opts.out_dir)
-    trace_path = out / opts.trace_name if opts.trace_name is not None else None
-    plant_params = PlantParams.from_mapping(dict(sc.plant))
-    clock = WallClock() if opts.clock == "realtime" else SimClock()
-    bus_config = opts.bus_kwargs if opts.bus_kwargs is not None else private_bus()
-    epoch = opts.epoch_s
+class LockstepNode(Protocol):
+    """What the loop calls on each node, once per tick, in the bench's order."""
 
-    check_boot_source(opts)
-    fw = firmware_impl.get(opts.firmware)
-    cal = (
-        fw.load_calibration(opts.nvm_path)
-        if opts.nvm_path is not None
-        else fw.calibration(initial_params(sc))
-    )
-    use_xcp = opts.xcp or bool(sc.gain_changes) or opts.nvm_path is not None
-    changes = list(sc.gain_changes)
-    faults = NodeFaults(
-        sc.faults if opts.faults is None else opts.faults,
-        sc.seed if opts.fault_seed is None else opts.fault_seed,
-        bus_config,
-        clock.now,
-        sc.duration_s,
-    )
-    pusher = GainPusher(lambda: faults.open("xcp"))
-    push_threads: list[threading.Thread] = []
+    def tick(self, k: int, t: float) -> None:
+        """Do tick ``k``'s work; ``t`` = k * 10 ms of simulated time."""
 
-    buses: list[can.BusABC] = []
-    writer = None
-    adapter = None
-    interrupted = False
-    ticks_run = 0
-    partial = partial_trace_path(trace_path) if trace_path is not None else None
-    finished = False
-    # Ctrl-C and SIGTERM end the run after the tick in progress (or at the first tick, if they
-    # come while the nodes start): the trace is closed complete, metrics and plots are written
-    # and marked interrupted (as --processes)
-    signals = contextlib.ExitStack()
-    stop = signals.enter_context(stop_on_signals(StopFlag()))
-    try:
-        host_bus, plant_bus, fw_bus = (faults.open(n) for n in ("host", "plant", "firmware"))
-        buses += [host_bus, plant_bus, fw_bus]
-        writer = open_record_writer(partial) if partial is not None else None
-        sender = HostSender(host_bus, sc)
-        recorder = FrameRecorder(host_bus, writer)
-        plant = (
+
+class HostTick:
+    """The host node: the tick's SETPOINT, EXPERIMENT (and EXCITATION) frames, recorded as sent."""
+
+    def __init__(
+        self,
+        sender: HostSender,
+        recorder: FrameRecorder,
+        stamp: Callable[[float], float],
+        exciter: ExcitationSender | None = None,
+    ) -> None:
+        self.sender = sender
+        self.recorder = recorder
+        self.stamp = stamp
+        self.exciter = exciter
+
+    def tick(self, k: int, t: float) -> None:
+        stamp = self.stamp(t)
+        self.recorder.own(self.sender.send(k, stamp), stamp)
+        if self.exciter is not None:
+            sent = self.exciter.send(k, stamp)
+            self.recorder.own([sent] if sent is not None else [], stamp)
+
+
+class PlantTick:
+    """The bridge node: the plant integrated over the period, its feedback sent."""
+
+    def __init__(self, bridge: BridgeNode, trace_note: str) -> None:
+        self.bridge = bridge
+        self.trace_note = trace_note
+
+    def tick(self, k: int, t: float) -> None:
+        try:
+            self.bridge.tick(t)
+        except PlantIntegrationError as exc:
+            raise BenchError(
+                f"the plant could not be integrated at t = {t:.2f} s ({exc}): check the "
+                f"scenario's [plant] values; {self.trace_note}"
+            ) from None
+
+
+class FirmwareTick:
+    """The firmware node's control task."""
+
+    def __init__(self, firmware: FirmwareNode) -> None:
+        self.firmware = firmware
+
+    def tick(self, k: int, t: float) -> None:
+        self.firmware.tick()
+
+
+class RecorderTick:
+    """Every frame of the tick into the trace; the firmware's state to the host's re-arm rule."""
+
+    def __init__(
+        self, recorder: FrameRecorder, sender: HostSender, stamp: Callable[[float], float]
+    ) -> None:
+        self.recorder = recorder
+        self.sender = sender
+        self.stamp = stamp
+
+    def tick(self, k: int, t: float) -> None:
+        recorder = self.recorder
+        seen = len(recorder.records)
+        recorder.collect(self.stamp(t), expect=EXPECTED_EACH_TICK)
+        for rec in recorder.records[seen:]:  # the host re-arms a SAFE firmware
+            self.sender.take_status(rec.can_id, rec.data)
+
+
+class Bench:
+    """A lock-step bench, open: its nodes on their buses, ticked one period at a time.
+
+    Use as a context manager (the buses, the XCP slave and the trace are closed on the
+    way out; the trace keeps its final name only if the bench was :meth:`finish`-ed).
+    :meth:`tick` runs the next period, :meth:`finish` waits for pushes in flight,
+    :meth:`result` computes the run's metrics from the frames recorded so far.
+    """
+
+    def __init__(self, opts: BenchOptions) -> None:
+        check_boot_source(opts)
+        self.opts = opts
+        sc = self.scenario = opts.scenario
+        self.clock: SimClock | WallClock = WallClock() if opts.clock == "realtime" else SimClock()
+        self.bus_config = opts.bus_kwargs if opts.bus_kwargs is not None else private_bus()
+        self.trace_path = (
+            Path(opts.out_dir) / opts.trace_name if opts.trace_name is not None else None
+        )
+        self.partial = partial_trace_path(self.trace_path) if self.trace_path else None
+        self.firmware_impl = firmware_impl.get(opts.firmware)
+        self.faults = NodeFaults(
+            sc.faults if opts.faults is None else opts.faults,
+            sc.seed if opts.fault_seed is None else opts.fault_seed,
+            self.bus_config,
+            self.clock.now,
+            sc.duration_s,
+        )
+        self.pusher = GainPusher(lambda: self.faults.open("xcp"))
+        self.k = 0
+        self.finished = False
+        self.deadline_misses = 0
+        self.lateness = Percentiles()
+        self._changes: list[GainChange] = list(sc.gain_changes)
+        self._push_threads: list[threading.Thread] = []
+        self._buses: list[can.BusABC] = []
+        self._writer: RecordWriter | None = None
+        self._adapter: XcpAdapter | None = None
+        self._wall0 = time.perf_counter()
+        self.wall_s = 0.0
+
+    # -- building ------------------------------------------------------------------------
+    def __enter__(self) -> Bench:
+        try:
+            self._build()
+        except BaseException:
+            self._close()
+            raise
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self._close()
+
+    def _build(self) -> None:
+        opts, sc = self.opts, self.scenario
+        plant_params = PlantParams.from_mapping(dict(sc.plant))
+        host_bus, plant_bus, fw_bus = (self.faults.open(n) for n in ("host", "plant", "firmware"))
+        self._buses += [host_bus, plant_bus, fw_bus]
+        if self.partial is not None:
+            self._writer = open_record_writer(self.partial)
+        self.sender = HostSender(host_bus, sc)
+        self.recorder = FrameRecorder(host_bus, self._writer)
+        self.plant = (
             opts.plant_model
             if opts.plant_model is not None
             else Plant(plant_params, implementation=opts.plant)
         )
-        bridge = BridgeNode(
+        self.bridge = BridgeNode(
             plant_bus,
-            plant,
+            self.plant,
             payload_kg=sc.payload_at,
             scenario_hash=scenario_hash(sc),
             io_params=plant_params,
         )
+        self.fw_driver = PythonCanDriver(fw_bus)
+        cal = self._calibration()
+        self.firmware = self.firmware_impl.node(
+            self.fw_driver, params=cal.active(), calibration=cal
+        )
+        if opts.xcp or self._changes or opts.nvm_path is not None:
+            self._adapter = XcpAdapter(
+                self.firmware_impl.xcp_slave(cal, ticks=lambda: self.firmware.ticks),
+                open_bus(self.bus_config),
+                nvm_path=opts.nvm_path,
+                encode=self.firmware_impl.nvm_encode,
+            )
+            self._adapter.start()
         exciter = (
             ExcitationSender(host_bus, opts.excitation) if opts.excitation is not None else None
         )
-        fw_driver = PythonCanDriver(fw_bus)
-        firmware = fw.node(fw_driver, params=cal.active(), calibration=cal)
-        if use_xcp:
-            adapter = XcpAdapter(
-                fw.xcp_slave(cal, ticks=lambda: firmware.ticks),
-                open_bus(bus_config),
-                nvm_path=opts.nvm_path,
-                encode=fw.nvm_encode,
-            )
-            adapter.start()
-        deadline_misses = 0
-        lateness = Percentiles()
-        wall0 = time.perf_counter()
-        for k in range(sc.n_ticks):
-            t = k * dbc.PERIOD_S
-            late = clock.wait_until(t)
-            if clock.realtime:
-                lateness.add(late)
-                if late > OVERRUN_TOLERANCE_S:
-                    deadline_misses += 1
-                    firmware.note_overrun()
-            change = changes.pop(0) if changes and changes[0].t_s <= t + 1e-9 else None
-            pending = None
-            if change is not None and not clock.realtime:
-                pending = pusher.stage(change, k, t)  # commits at this very tick
-            elif change is not None:
-                thread = threading.Thread(
-                    target=pusher.push, args=(change, k, t), name="gain-push", daemon=True
-                )
-                thread.start()
-                push_threads.append(thread)
-            # lock-step frames carry the tick's simulated time; real-time frames the
-            # wall time (from the run's start) at which the host sent or recorded them
-            stamp = epoch + (clock.now() if clock.realtime else t)
-            recorder.own(sender.send(k, stamp), stamp)
-            if exciter is not None:
-                sent = exciter.send(k, stamp)
-                recorder.own([sent] if sent is not None else [], stamp)
-            try:
-                bridge.tick(t)
-            except PlantIntegrationError as exc:
-                raise BenchError(
-                    f"the plant could not be integrated at t = {t:.2f} s ({exc}): check the "
-                    f"scenario's [plant] values; the run's trace so far is in {partial}"
-                ) from None
-            firmware.tick()
-            seen = len(recorder.records)
-            recorder.collect(
-                epoch + (clock.now() if clock.realtime else t), expect=EXPECTED_EACH_TICK
-            )
-            for rec in recorder.records[seen:]:  # the host re-arms a SAFE firmware
-                sender.take_status(rec.can_id, rec.data)
-            if pending is not None:
-                pusher.confirm(pending)
-            ticks_run = k + 1
-            if opts.progress is not None and (k % 100 == 99 or k == sc.n_ticks - 1):
-                opts.progress(k + 1, sc.n_ticks)
-            if stop:
-                interrupted = True
-                break
-        for thread in push_threads:
+        note = f"the run's trace so far is in {self.partial}"
+        self.nodes: list[LockstepNode] = [
+            HostTick(self.sender, self.recorder, self._stamp, exciter),
+            PlantTick(self.bridge, note),
+            FirmwareTick(self.firmware),
+            RecorderTick(self.recorder, self.sender, self._stamp),
+        ]
+        self._wall0 = time.perf_counter()
+
+    def _calibration(self) -> Any:
+        """The pages the firmware boots with (the model's Calibration or the C's)."""
+        fw, opts = self.firmware_impl, self.opts
+        if opts.nvm_path is not None:
+            return fw.load_calibration(opts.nvm_path)
+        return fw.calibration(initial_params(self.scenario))
+
+    def _stamp(self, t: float) -> float:
+        """A frame's timestamp: the tick's simulated time, or (real time) the wall time
+        from the run's start at which the host sent or recorded it; both from the epoch."""
+        return self.opts.epoch_s + (self.clock.now() if self.clock.realtime else t)
+
+    # -- running -------------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        """Every tick of the scenario has run."""
+        return self.k >= self.scenario.n_ticks
+
+    def tick(self) -> None:
+        """Run the next tick: keep time, apply a scheduled gain change, tick every node."""
+        k = self.k
+        t = k * dbc.PERIOD_S
+        self._keep_time(t)
+        pending = self._gain_change(k, t)
+        for node in self.nodes:
+            node.tick(k, t)
+        if pending is not None:
+            self.pusher.confirm(pending)
+        self.k = k + 1
+
+    def _keep_time(self, t: float) -> None:
+        late = self.clock.wait_until(t)
+        if self.clock.realtime:
+            self.lateness.add(late)
+            if late > OVERRUN_TOLERANCE_S:
+                self.deadline_misses += 1
+                self.firmware.note_overrun()
+
+    def _gain_change(self, k: int, t: float) -> PendingPush | None:
+        """A change due at this tick: staged to commit at it (lock-step), or pushed beside."""
+        changes = self._changes
+        if not changes or changes[0].t_s > t + 1e-9:
+            return None
+        change = changes.pop(0)
+        if not self.clock.realtime:
+            return self.pusher.stage(change, k, t)  # commits at this very tick
+        thread = threading.Thread(
+            target=self.pusher.push, args=(change, k, t), name="gain-push", daemon=True
+        )
+        thread.start()
+        self._push_threads.append(thread)
+        return None
+
+    def finish(self) -> None:
+        """The run is over (complete, or interrupted between two ticks): pushes joined, and the
+        trace is the run's (it takes its final name when the bench closes)."""
+        for thread in self._push_threads:
             thread.join()
-        wall = time.perf_counter() - wall0
-        finished = True  # complete, or interrupted between two ticks: the trace is the run's
-    finally:
-        signals.close()
-        if adapter is not None:
-            adapter.stop()
-        if writer is not None:
-            writer.stop()
-            if finished and partial is not None and trace_path is not None:
-                os.replace(partial, trace_path)
-        for bus in buses:
+        self.wall_s = time.perf_counter() - self._wall0
+        self.finished = True
+
+    def _close(self) -> None:
+        if self._adapter is not None:
+            self._adapter.stop()
+        if self._writer is not None:
+            self._writer.stop()
+            if self.finished and self.partial is not None and self.trace_path is not None:
+                os.replace(self.partial, self.trace_path)
+        for bus in self._buses:
             bus.shutdown()
 
-    nodes = {
-        "plant": {
-            "implementation": plant.implementation,
-            "commands_used": bridge.commands_used,
-            "rejected": dict(bridge.rejected),
-            "valve_timeouts": bridge.timeouts,
-            "dropped": dict(bridge.dropped),
-        },
-        "firmware": firmware_summary(firmware, fw_driver),
-        "host": {
-            "setpoints_sent": sender.sent,
-            "send_errors": sender.send_errors,
-            "late_frames": recorder.late_frames,
-            "rearms": sender.rearms,
-            "rearm_retries": sender.rearm_retries,
-        },
-    }
-    timing = (
-        {"bench": {"period_error_ms": lateness.summary(), "overruns": deadline_misses}}
-        if clock.realtime
-        else None
-    )
-    m, series = results.assemble(
-        sc.replace(reference=sc.reference[:ticks_run]) if interrupted else sc,
-        recorder.records,
-        clock=opts.clock,
-        processes=False,
-        wall_s=wall,
-        nodes=nodes,
-        timing=timing,
-        deadline_misses=deadline_misses,
-        gain_changes=pusher.log,
-        interrupted=interrupted,
-        t0=epoch,
-        extra={"faults": faults.report()} if faults.specs else None,
-    )
-    metrics_path = out / "metrics.json"
-    write_json(metrics_path, m)
-    plots = []
-    if opts.plots and series is not None:
-        plots = plot_results(series, m, out, title=title_of(m))
-    note = getattr(plant, "implementation_note", None)
-    result = BenchResult(m, trace_path, metrics_path, plots, note, series)
-    if interrupted:
+    # -- the result ----------------------------------------------------------------------
+    def node_counters(self) -> dict[str, Any]:
+        """Each node's own counters, for metrics.json's ``nodes``."""
+        bridge, sender, recorder = self.bridge, self.sender, self.recorder
+        return {
+            "plant": {
+                "implementation": self.plant.implementation,
+                "commands_used": bridge.commands_used,
+                "rejected": dict(bridge.rejected),
+                "valve_timeouts": bridge.timeouts,
+                "dropped": dict(bridge.dropped),
+            },
+            "firmware": firmware_summary(self.firmware, self.fw_driver),
+            "host": {
+                "setpoints_sent": sender.sent,
+                "send_errors": sender.send_errors,
+                "late_frames": recorder.late_frames,
+                "rearms": sender.rearms,
+                "rearm_retries": sender.rearm_retries,
+            },
+        }
+
+    def result(self, *, interrupted: bool = False) -> RunResult:
+        """The run's metrics from the frames recorded so far (its first ``k`` ticks)."""
+        sc, opts = self.scenario, self.opts
+        timing = (
+            {
+                "bench": {
+                    "period_error_ms": self.lateness.summary(),
+                    "overruns": self.deadline_misses,
+                }
+            }
+            if self.clock.realtime
+            else None
+        )
+        extra: dict[str, Any] = {"faults": self.faults.report()} if self.faults.specs else {}
+        if opts.warnings:
+            extra["warnings"] = list(opts.warnings)
+        m, series = results.assemble(
+            sc.replace(reference=sc.reference[: self.k]) if interrupted else sc,
+            self.recorder.records,
+            clock=opts.clock,
+            processes=False,
+            wall_s=self.wall_s,
+            nodes=self.node_counters(),
+            timing=timing,
+            deadline_misses=self.deadline_misses,
+            gain_changes=self.pusher.log,
+            interrupted=interrupted,
+            t0=opts.epoch_s,
+            extra=extra or None,
+        )
+        note = getattr(self.plant, "implementation_note", None)
+        return RunResult(m, series, self.trace_path, note)
+
+
+def simulate(opts: BenchOptions) -> RunResult:
+    """Run ``opts.scenario`` on the lock-step bench; its result, nothing written but the trace.
+
+    Ctrl-C and SIGTERM end the run after the tick in progress (or at the first tick, if
+    they come while the nodes start): the trace is closed complete and the result, marked
+    interrupted, comes in :class:`RunInterrupted`.
+    """
+    n = opts.scenario.n_ticks
+    with stop_on_signals(StopFlag()) as stop, Bench(opts) as bench:
+        while not bench.done:
+            bench.tick()
+            if opts.progress is not None and (bench.k % 100 == 0 or bench.done):
+                opts.progress(bench.k, n)
+            if stop:
+                break
+        bench.finish()
+    result = bench.result(interrupted=bool(stop))
+    if stop:
         raise RunInterrupted(result)
     return result
+
+
+def run(opts: BenchOptions) -> BenchResult:
+    """``pneubench run``: :func:`simulate`, then metrics.json and the plots in ``opts.out_dir``."""
+    try:
+        result = simulate(opts)
+    except RunInterrupted as stopped:
+        raise RunInterrupted(_written(stopped.result, opts)) from None
+    return _written(result, opts)
+
+
+def _written(result: RunResult, opts: BenchOptions) -> BenchResult:
+    files = write_artifacts(result, Path(opts.out_dir), plots=opts.plots)
+    return BenchResult(
+        result.metrics,
+        result.trace_path,
+        files.metrics_path,
+        files.plot_paths,
+        result.plant_note,
+        result.series,
+    )
 
 
 def check_boot_source(opts: BenchOptions) -> None:
@@ -336,85 +515,6 @@ def check_boot_source(opts: BenchOptions) -> None:
             "--nvm boots the firmware from its NVM image; the scenario's [gains] "
             "would be ignored: use one or the other"
         )
-
-
-def title_of(m: dict[str, Any]) -> str:
-    """A run's title, as the summary prints it (scenario, controller, clock)."""
-
-    return title(m)
-
-
-def plot_results(series: Any, m: dict[str, Any], out: Path, *, title: str) -> list[Path]:
-    """``tracking.png`` (events marked, verdict in its title); ``learning.png`` with trials."""
-
-    plots = plot_run(series, out, title=title, metrics=m)
-    return plots + plot_trials(m.get("trials", []), out, title=title)
-
-
-class NodeFaults:
-    """Each node's bus connection, through the fault layer when a fault names the node.
-
-    ``open(node)`` opens the connection of plant, firmware, host or xcp (each
-    gain push's master); with faults on that node it is a
-    :class:`~host.interfaces.faulty.FaultyBus` over the run's bus, on the run's clock.
-    :meth:`report` gathers what every fault did.
-    """
-
-    def __init__(
-        self,
-        specs: tuple[FaultSpec, ...],
-        seed: int,
-        bus_config: dict[str, Any],
-        clock: Callable[[], float],
-        span_s: float,
-    ) -> None:
-        self.specs = tuple(specs)
-        self.seed = seed
-        self.bus_config = bus_config
-        self.clock = clock
-        self.span_s = span_s
-        self.opened: list[tuple[str, Any]] = []
-
-    def open(self, node: str) -> can.BusABC:
-        specs = [f for f in self.specs if f.node == node]
-        if not specs:
-            return open_bus(self.bus_config)
-        n = sum(1 for name, _ in self.opened if name == node)  # each push its own streams
-        bus = open_bus(
-            {
-                "interface": "faulty",
-                "inner": self.bus_config,
-                "faults": specs,
-                "seed": f"{self.seed}/{node}/{n}",
-                "clock": self.clock,
-                "span": self.span_s,
-                "node": node,
-            }
-        )
-        self.opened.append((node, bus))
-        return bus
-
-    def report(self) -> dict[str, Any]:
-        """The faults, their seed, what each did (summed over a node's connections), windows."""
-        by_fault: dict[str, dict[str, Any]] = {}
-        windows: list[dict[str, Any]] = []
-        for node, bus in self.opened:
-            for fault in bus.faults:
-                entry = by_fault.setdefault(
-                    fault.spec.describe(),
-                    {"node": node, "windows": 0, "injected": {}, "affected_periods": []},
-                )
-                for what, n in fault.counts.items():
-                    entry["injected"][what] = entry["injected"].get(what, 0) + n
-                entry["windows"] = len(fault.windows)
-                entry["affected_periods"] += fault.affected()
-        first = {}
-        for node, bus in self.opened:
-            first.setdefault(node, bus)
-        for node, bus in first.items():
-            for name, a, b in bus.windows():
-                windows.append({"fault": name, "node": node, "from_s": a, "to_s": round(b, 6)})
-        return {"seed": self.seed, "faults": by_fault, "windows": windows}
 
 
 def partial_trace_path(trace_path: Path) -> Path:

@@ -48,19 +48,13 @@ import dbc
 from dbc import PERIOD_S
 from dbc.codec import codec
 from host.analysis import results
-from host.analysis.plots import plot_timing
+from host.analysis.artifacts import write_artifacts
+from host.analysis.results import RunResult
 from host.analysis.trace import Record, read
-from host.bench.lockstep import (
-    BenchOptions,
-    BenchResult,
-    RunInterrupted,
-    check_boot_source,
-    plot_results,
-    title_of,
-)
+from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, check_boot_source
 from host.errors import BenchError, UsageError
 from host.interfaces.inprocess import IN_PROCESS_INTERFACES
-from host.jsonfile import read_json, write_json
+from host.jsonfile import read_json
 from host.nodes.log import DRAIN_MAX_S
 from host.nodes.realtime import PARENT_PID_ENV, Percentiles, StopFlag, stop_on_signals
 from host.scenario import freeze
@@ -322,22 +316,21 @@ def run_processes(
         gain_changes=host_stats.get("gain_changes") or [],
         kills=kills_done,
         extra={
+            **({"warnings": list(opts.warnings)} if opts.warnings else {}),
             "firmware_trigger": popts.trigger,
             "bus": (
                 {k: v for k, v in bus.items() if k in ("interface", "channel")} if bus else None
             ),
         },
     )
-    metrics_path = out / "metrics.json"
-    write_json(metrics_path, m)
-    plots: list[Path] = []
-    if opts.plots and series is not None:
-        title = title_of(m)
-        plots = plot_results(series, m, out, title=title)
-        plots += plot_timing(
-            timing_series.round_trip, timing_series.feedback_phase, out, title=title, metrics=m
-        )
-    result = BenchResult(m, trace_path, metrics_path, plots)
+    run = RunResult(
+        m,
+        series,
+        trace_path,
+        timing_samples=(timing_series.round_trip, timing_series.feedback_phase),
+    )
+    files = write_artifacts(run, out, plots=opts.plots)
+    result = BenchResult(m, trace_path, files.metrics_path, files.plot_paths, series=series)
     if stop:
         raise RunInterrupted(result)
     return result

@@ -6,11 +6,11 @@ import argparse
 from pathlib import Path
 
 from host.analysis import metrics, results
+from host.analysis.artifacts import write_artifacts
+from host.analysis.results import RunResult
 from host.analysis.summary import print_summary
 from host.analysis.trace import read
-from host.bench.lockstep import plot_results, title_of
 from host.errors import UsageError
-from host.jsonfile import write_json
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -50,9 +50,7 @@ def _do_report(args: argparse.Namespace) -> int:
         extra={"source": str(args.trace)},
     )
     m["scenario"] = args.scenario or (m.get("experiment") or {}).get("name")
-    write_json(args.out / "metrics.json", m)
-    if not args.no_plots and series is not None:
-        plot_results(series, m, args.out, title=title_of(m))
+    write_artifacts(RunResult(m, series, args.trace), args.out, plots=not args.no_plots)
     if not args.quiet:
         print_summary(m)
     return 0

@@ -25,7 +25,6 @@ from host.errors import UsageError
 from host.gains import load as load_gains
 from host.gains.rules import learning_warning
 from host.interfaces.busopts import add_bus_options, bus_kwargs
-from host.jsonfile import write_json
 from host.scenario import initial_params, load
 from host.studies.evaluation import refusal
 from host.studies.learn import trial_length_problem
@@ -208,9 +207,9 @@ def _do_run(args: argparse.Namespace) -> int:
         epoch_s=float(math.floor(time.time())) if args.epoch is None else args.epoch,
         plant=plant,
         firmware=args.firmware,
+        warnings=tuple(_warnings(scenario)),
     )
-    warnings = _warnings(scenario)
-    for line in warnings:
+    for line in opts.warnings:
         print(f"warning: {line}", file=sys.stderr)
     runner: Callable[[BenchOptions], BenchResult] = run
     if args.processes:
@@ -241,10 +240,6 @@ def _do_run(args: argparse.Namespace) -> int:
             result, status = _run_once(runner, opts)
     else:
         result, status = _run_once(runner, opts)
-    if warnings:
-        result.metrics["warnings"] = warnings
-
-        write_json(result.metrics_path, result.metrics)
     if result.plant_note:
         print(f"plant: pure Python ({result.plant_note})", file=sys.stderr)
     if not args.quiet:

@@ -11,14 +11,14 @@ commit validation, applied before anything runs.
 
 from __future__ import annotations
 
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from firmware_model.calibration import validate
 from firmware_model.params import Params
-from host.bench.lockstep import BenchOptions, run
+from host.bench.lockstep import BenchOptions, simulate
+from host.errors import PneubenchError
 from host.scenario import Scenario
 from sim_bridge.params import PlantParamError
 from sim_bridge.plant import PlantIntegrationError
@@ -72,12 +72,11 @@ def evaluate(candidate: Candidate) -> dict[str, Any]:
     why = refusal(sc.gains)
     if why is not None:
         return {"refused": why}
-    with tempfile.TemporaryDirectory(prefix="pneubench-eval-") as tmp:
-        try:
-            # no trace: the metrics from the frames in memory, the traced run's (11 % sooner)
-            res = run(BenchOptions(scenario=sc, out_dir=Path(tmp), plots=False, trace_name=None))
-        except (PlantParamError, PlantIntegrationError, ValueError) as exc:
-            return {"error": f"{type(exc).__name__}: {exc}"}
+    try:
+        # no trace and no files: the metrics from the frames in memory, the traced run's
+        res = simulate(BenchOptions(scenario=sc, out_dir=Path("."), plots=False, trace_name=None))
+    except (PlantParamError, PlantIntegrationError, PneubenchError) as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
     m = res.metrics
     out: dict[str, Any] = {k: m.get(k) for k in KEYS}
     out["steps"] = [
