@@ -29,7 +29,7 @@ Top-level keys beyond the trace metrics:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +60,10 @@ class RunResult:
     """Why the plant ran in pure Python though compiled was asked for ("auto"), else None."""
     timing_samples: tuple[list[tuple[float, float]], list[tuple[float, float]]] | None = None
     """A process run's per-period round trip and feedback phase (``timing.png``)."""
+    records: list[Record] = field(default_factory=list)
+    """Every frame of the run, as recorded (what expectations are judged on)."""
+    t0: float = 0.0
+    """The records' time of tick 0."""
 
 
 def assemble(

@@ -462,7 +462,9 @@ class Bench:
             extra=extra or None,
         )
         note = getattr(self.plant, "implementation_note", None)
-        return RunResult(m, series, self.trace_path, note)
+        return RunResult(
+            m, series, self.trace_path, note, records=self.recorder.records, t0=opts.epoch_s
+        )
 
 
 def simulate(opts: BenchOptions) -> RunResult:

@@ -328,6 +328,8 @@ def run_processes(
         series,
         trace_path,
         timing_samples=(timing_series.round_trip, timing_series.feedback_phase),
+        records=records,
+        t0=series.t0 if series is not None else epoch,
     )
     files = write_artifacts(run, out, plots=opts.plots)
     result = BenchResult(m, trace_path, files.metrics_path, files.plot_paths, series=series)
