@@ -47,12 +47,15 @@ def _dbc_path() -> Path:
 def codec_sources() -> dict[str, str]:
     """``pneubench.h`` and ``pneubench.c`` as cantools generates them (time stamp replaced)."""
     from cantools.database import load_file
+    from cantools.database.can import Database
     from cantools.database.can.c_source import generate
 
     path = _dbc_path()
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    db = load_file(str(path))
+    assert isinstance(db, Database), "a DBC file loads as a CAN database"
     header, source, _, _ = generate(
-        load_file(str(path)),
+        db,
         DBC_NAME,
         f"{DBC_NAME}.h",
         f"{DBC_NAME}.c",

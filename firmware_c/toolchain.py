@@ -41,9 +41,11 @@ class BuildError(OSError):
 
 def cc() -> str:
     """The host C compiler: $CC, else cc / gcc on the PATH."""
-    for name in (os.environ.get("CC", "").split() or [None])[:1] + ["cc", "gcc"]:
-        if name and shutil.which(name):
-            return str(shutil.which(name))
+    given = os.environ.get("CC", "").split()[:1]
+    for name in [*given, "cc", "gcc"]:
+        found = shutil.which(name)
+        if found:
+            return found
     raise BuildError("no C compiler found (set CC or put cc/gcc on the PATH)")
 
 
@@ -154,7 +156,7 @@ def footprint(*, opt: str = "-Os") -> Footprint:
         note = "Cortex-M4 Thumb-2 objects (arm-none-eabi-gcc)"
     else:
         compiler, flags, target = cc(), [], "host"
-        size = shutil.which("size")
+        size = shutil.which("size") or "size"
         note = (
             f"no {ARM_CC} here: objects for this host ({os.uname().machine}), not for the M4: "
             "x86-64 code is larger than Thumb-2's, and its pointers take 8 bytes, not 4"

@@ -179,7 +179,7 @@ def frequency_response(
     if frequencies_hz is None:
         frequencies_hz = np.geomspace(0.5, 100.0, 16).tolist()
     start = operating_point(p, position_m, mean_pressure_pa)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for i, f in enumerate(frequencies_hz):
         plant = Plant(start)
         dt = min(1e-3, 1.0 / (40.0 * f))

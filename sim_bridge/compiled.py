@@ -140,8 +140,8 @@ def load(method: str) -> Callable[..., Advance]:
     cache = _writable(where)
     jitted: dict[str, Any] = {}
     namespaces = []
-    previous = config.CACHE_DIR
-    config.CACHE_DIR = str(where)  # read as each dispatcher below sets up its cache
+    previous = config.CACHE_DIR  # type: ignore[attr-defined]
+    config.CACHE_DIR = str(where)  # type: ignore[attr-defined]  # read as each dispatcher below sets up its cache
     try:
         for mod, names in (*PHYSICS.items(), (sys.modules[__name__], ("advance_tuples",))):
             ns = dict(vars(mod))
@@ -153,11 +153,11 @@ def load(method: str) -> Callable[..., Advance]:
                 copy.__module__ = f.__module__
                 entry = name == "advance_tuples"
                 local_types = {k: getattr(numba, v) for k, v in _LOCALS.get(name, {}).items()}
-                jitted[name] = numba.njit(
+                jitted[name] = numba.njit(  # type: ignore[call-overload]
                     cache=cache, no_cpython_wrapper=not entry, locals=local_types
                 )(copy)
     finally:
-        config.CACHE_DIR = previous
+        config.CACHE_DIR = previous  # type: ignore[attr-defined]
     for other in STEP_FUNCTIONS.values():
         jitted[other] = jitted[STEP_FUNCTIONS[method]]
     for ns in namespaces:

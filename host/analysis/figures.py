@@ -13,7 +13,7 @@ from typing import Any
 from host.analysis.metrics import BAND_2MM_M
 from host.analysis.plots import _pyplot, _save
 from host.design import ilc as design
-from host.design.ilc import PAPER_MODEL, zoh_response
+from host.design.ilc import PAPER_DEN, PAPER_NUM, zoh_response
 
 SCENARIO_FIGURES = {
     "paper-tracking": ("compare_tracking.png", "Figs. 13 and 14: reference tracking"),
@@ -135,7 +135,7 @@ def plot_bode(result: dict[str, Any], out_dir: Path) -> Path:
             ax_m.semilogx(ww, 20 * np.log10(np.abs(h)), style, color=f"C{i + 1}",
                           label=f"fit {name} ({f['fit_pct']:.0f} %)")  # fmt: skip
             ax_p.semilogx(ww, np.degrees(np.unwrap(np.angle(h))), style, color=f"C{i + 1}")
-        hp = zoh_response(PAPER_MODEL["num"], PAPER_MODEL["den"], ww)
+        hp = zoh_response(PAPER_NUM, PAPER_DEN, ww)
         ax_m.semilogx(ww, 20 * np.log10(np.abs(hp)), "k--", lw=0.9, label="paper eq. 53")
         ax_p.semilogx(ww, np.degrees(np.angle(hp)), "k--", lw=0.9)
         beside = run.get("plant_response")

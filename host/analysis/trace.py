@@ -77,7 +77,7 @@ def open_writer(path: Path) -> can.io.generic.MessageWriter:
     kwargs: dict[str, object] = {}
     if path.suffix.lower() == ".blf":
         kwargs["max_container_size"] = BLF_CONTAINER_BYTES
-    return can.Logger(path, **kwargs)  # type: ignore[arg-type]
+    return can.Logger(path, **kwargs)
 
 
 def open_record_writer(path: Path) -> RecordWriter:

@@ -42,7 +42,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Protocol
@@ -52,7 +52,8 @@ import can
 import dbc
 from firmware_model.node import FirmwareNode
 from host.analysis import results
-from host.analysis.artifacts import write_artifacts
+from host.analysis.artifacts import Artifacts, write_artifacts
+from host.analysis.metrics import Series
 from host.analysis.results import Metrics, RunResult
 from host.analysis.trace import RecordWriter, open_record_writer
 from host.bench import firmware as firmware_impl
@@ -126,19 +127,39 @@ class BenchOptions:
     """What the user was warned of before the run (kept in metrics.json)."""
 
 
-@dataclass
+@dataclass(frozen=True)
 class BenchResult:
-    """A run written out: its result and the files :func:`run` wrote."""
+    """A run written out: what it computed (:attr:`run`) and the files :func:`run` wrote."""
 
-    metrics: Metrics
-    trace_path: Path | None
-    """None for a run without a trace."""
-    metrics_path: Path
-    plot_paths: list[Path] = field(default_factory=list)
-    plant_note: str | None = None
-    """Why the plant ran in pure Python though compiled was asked for ("auto"), else None."""
-    series: Any = None
-    """The per-tick signals the metrics came from (:class:`host.analysis.metrics.Series`)."""
+    run: RunResult
+    files: Artifacts
+
+    @property
+    def metrics(self) -> Metrics:
+        return self.run.metrics
+
+    @property
+    def series(self) -> Series | None:
+        """The per-tick signals the metrics came from."""
+        return self.run.series
+
+    @property
+    def trace_path(self) -> Path | None:
+        """The trace (None for a run without one)."""
+        return self.run.trace_path
+
+    @property
+    def plant_note(self) -> str | None:
+        """Why the plant ran in pure Python though compiled was asked for ("auto"), else None."""
+        return self.run.plant_note
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.files.metrics_path
+
+    @property
+    def plot_paths(self) -> list[Path]:
+        return self.files.plot_paths
 
 
 def reference_path(opts: BenchOptions) -> BenchOptions:
@@ -499,15 +520,7 @@ def run(opts: BenchOptions) -> BenchResult:
 
 
 def _written(result: RunResult, opts: BenchOptions) -> BenchResult:
-    files = write_artifacts(result, Path(opts.out_dir), plots=opts.plots)
-    return BenchResult(
-        result.metrics,
-        result.trace_path,
-        files.metrics_path,
-        files.plot_paths,
-        result.plant_note,
-        result.series,
-    )
+    return BenchResult(result, write_artifacts(result, Path(opts.out_dir), plots=opts.plots))
 
 
 def check_boot_source(opts: BenchOptions) -> None:

@@ -208,6 +208,8 @@ def run_processes(
     out = Path(opts.out_dir)
     node_dir = out / "nodes"
     node_dir.mkdir(parents=True, exist_ok=True)
+    if opts.trace_name is None:
+        raise UsageError("a process run always writes its trace (the log node's file)")
     trace_path = out / opts.trace_name
     scenario_arg = str(freeze(sc, node_dir / "scenario.json"))
     bus = resolve_bus(opts.bus_kwargs, popts.config_context)
@@ -331,8 +333,7 @@ def run_processes(
         records=records,
         t0=series.t0 if series is not None else epoch,
     )
-    files = write_artifacts(run, out, plots=opts.plots)
-    result = BenchResult(m, trace_path, files.metrics_path, files.plot_paths, series=series)
+    result = BenchResult(run, write_artifacts(run, out, plots=opts.plots))
     if stop:
         raise RunInterrupted(result)
     return result

@@ -89,7 +89,7 @@ class NodeFaults:
                     entry["injected"][what] = entry["injected"].get(what, 0) + n
                 entry["windows"] = len(fault.windows)
                 entry["affected_periods"] += fault.affected()
-        first = {}
+        first: dict[str, Any] = {}
         for node, bus in self.opened:
             first.setdefault(node, bus)
         for node, bus in first.items():

@@ -17,7 +17,6 @@ from host.studies.compare import (
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-
     p = subparsers.add_parser(
         "compare",
         help="run paper-tracking and paper-disturbance for each controller: Tables 2 and 3",

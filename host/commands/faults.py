@@ -16,7 +16,6 @@ from host.studies.faults.run import run_faults
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-
     p = subparsers.add_parser(
         "faults",
         help="run a scenario with seeded faults beside the fault-free run, and compare",

@@ -70,7 +70,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_firmware_c(args: argparse.Namespace) -> int:
-
     if args.action != "replay" and args.trace is not None:
         raise UsageError(f"firmware-c {args.action} takes no trace")
     if args.action == "status":
@@ -87,7 +86,6 @@ def _do_firmware_c(args: argparse.Namespace) -> int:
 
 
 def _status() -> int:
-
     if firmware_c.available():
         print(f"C firmware: built ({pkg.C_DIR}), --firmware c and --impl c run it")
         return 0
@@ -96,7 +94,6 @@ def _status() -> int:
 
 
 def _generate(out: Path | None) -> int:
-
     for name, text in codegen.sources().items():
         path = Path(out or codegen.GENERATED_DIR) / name
         write_text(path, text)
@@ -105,7 +102,6 @@ def _generate(out: Path | None) -> int:
 
 
 def _check() -> int:
-
     stale = codegen.stale()
     if stale:
         print(

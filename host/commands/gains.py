@@ -162,7 +162,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _print_table(values: Any) -> None:
-
     width = max(len(p.name) for p in PARAMS)
     for p in PARAMS:
         raw = getattr(values, p.name)
@@ -170,7 +169,6 @@ def _print_table(values: Any) -> None:
 
 
 def _do_gains(args: argparse.Namespace) -> int:
-
     if args.timeout <= 0:
         raise UsageError("--timeout must be > 0")
     # Parse and check everything the user typed before touching the bus.

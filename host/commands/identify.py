@@ -22,7 +22,6 @@ def _floats(text: str) -> list[float]:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-
     d = Experiment()
     p = subparsers.add_parser(
         "identify",

@@ -84,7 +84,6 @@ def parse_overrides(items: list[str]) -> dict[str, float | str]:
 
 
 def _do_plant_node(args: argparse.Namespace) -> int:
-
     sc = load(args.scenario)
     plant = {**dict(sc.plant), **parse_overrides(args.node_overrides)}
     params = plant_params(plant)
@@ -118,10 +117,10 @@ def _do_characterize(args: argparse.Namespace) -> int:
     if args.quiet:
         result = characterize(params, quick=args.quick)
     else:
-        from rich.progress import Progress
+        from rich.progress import Progress, TaskID
 
         with Progress(transient=True) as bar:
-            tasks: dict[str, int] = {}
+            tasks: dict[str, TaskID] = {}
 
             def progress(name: str, fraction: float) -> None:
                 if name not in tasks:

@@ -19,7 +19,6 @@ from host.studies.tune_report import tune_and_report
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-
     w = Weights()
     spaces = "; ".join(
         f"{c}: " + ", ".join(f"{n}={lo:g}:{hi:g}" for n, (lo, hi) in s.items())
@@ -135,7 +134,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_tune(args: argparse.Namespace) -> int:
-
     sc = load(args.scenario)
     if args.controller:
         sc = sc.replace(controller=args.controller)
@@ -177,7 +175,7 @@ def _do_tune(args: argparse.Namespace) -> int:
     )
     status = 130 if report["interrupted"] else 0
     if push_kwargs is not None and report.get("best") is not None:
-        _push(push_kwargs, report)
+        _push(push_kwargs, Params(**sc.gains), report)
     return status
 
 
@@ -195,16 +193,11 @@ def _push_bus(text: str) -> dict[str, Any]:
     return bus_kwargs(ns) or {}
 
 
-def result_base(report: dict[str, Any]) -> Any:
-
-    return Params(**report["start"]["gains_raw_all"])
-
-
-def _push(kwargs: dict[str, Any], report: dict[str, Any]) -> None:
+def _push(kwargs: dict[str, Any], start: Params, report: dict[str, Any]) -> None:
     best = report["best"]
     bus = open_bus(kwargs)
     try:  # the whole set the tune ran: the scenario's starting set with the tuned values
-        result = gains.push(bus, gains.merged(result_base(report), best["gains_raw"]))
+        result = gains.push(bus, gains.merged(start, best["gains_raw"]))
     finally:
         bus.shutdown()
     for name in best["gains_raw"]:

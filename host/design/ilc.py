@@ -39,8 +39,11 @@ STROKE_M = calib.STROKE_UM / 1e6
 """The stroke of the saturation bound (0.2 m), as the firmware's check takes it."""
 P1_EQ53 = calib.P1_NUM / calib.P_DEN
 P2_EQ53 = calib.P2_NUM / calib.P_DEN
-PAPER_MODEL = {"num": [0.01], "den": [1.0, 1.0], "description": "paper eq. 53: 0.01/(s + 1) m/V"}
-"""Eq. 53 as a continuous transfer function (m/V), as identify reports it beside its fits."""
+PAPER_NUM: list[float] = [0.01]
+PAPER_DEN: list[float] = [1.0, 1.0]
+PAPER_MODEL = {"num": PAPER_NUM, "den": PAPER_DEN, "description": "paper eq. 53: 0.01/(s + 1) m/V"}
+"""Eq. 53 as a continuous transfer function (m/V), as identify reports it beside its fits
+(:data:`PAPER_NUM` / :data:`PAPER_DEN`)."""
 
 
 @dataclass(frozen=True)

@@ -111,7 +111,7 @@ class InProcessBus(can.BusABC):
 
     def __init__(
         self,
-        channel: Hashable = "channel-0",
+        channel: str | int = "channel-0",
         receive_own_messages: bool = False,
         rx_queue_size: int = 0,
         preserve_timestamps: bool = False,

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import can
 
 import dbc
+from dbc.codec import codec
 from host.nodes.cyclic import CyclicSender
 
 
@@ -29,6 +30,8 @@ class ExcitationSender(CyclicSender):
             return None
         volts = float(self.volts[k])
         data = bytearray(
-            self._codec.encode({"Crc": 0, "AliveCounter": 0, "ExcitationVoltage": volts})
+            codec(dbc.EXCITATION_ID).encode(
+                {"Crc": 0, "AliveCounter": 0, "ExcitationVoltage": volts}
+            )
         )
         return self.send_data(data, t_s)

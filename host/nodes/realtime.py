@@ -189,8 +189,7 @@ def die_with_parent(env: dict[str, str] | None = None) -> str | None:
     Either way the process stops as on any SIGTERM (files closed).  Returns
     how ("pdeathsig", "watch") or None when no parent is named.
     """
-    env = os.environ if env is None else env
-    text = env.get(PARENT_PID_ENV)
+    text = (os.environ if env is None else env).get(PARENT_PID_ENV)
     if not text:
         return None
     parent = int(text)

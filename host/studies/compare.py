@@ -12,7 +12,6 @@ of periods in which the valve was open at all (outside its dead band).
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -23,12 +22,11 @@ from dbc.enums import CONTROLLER_NAMES, NodeState
 from firmware_model.calibration import validate
 from firmware_model.params import Params
 from host.analysis.figures import plot_compare
-from host.analysis.metrics import decode
+from host.analysis.metrics import Series
 from host.analysis.summary import PAPER_TABLE2, PAPER_TABLE3_ISE
-from host.analysis.trace import read
-from host.bench.lockstep import BenchOptions
+from host.bench.lockstep import BenchOptions, BenchResult
 from host.bench.lockstep import run as bench_run
-from host.errors import UsageError
+from host.errors import BenchError, UsageError
 from host.gains.files import load as load_gains
 from host.gains.rules import explain
 from host.jsonfile import write_json
@@ -138,7 +136,7 @@ def run_compare(
             progress(len(runs), total, f"{name}: {entry.label}")
         run_dir = out_dir / f"{name}-{_slug(entry.label)}"
         res = bench_run(BenchOptions(scenario=sc, out_dir=run_dir, plots=False))
-        row, series = _run_row(name, entry, res.metrics_path, res.trace_path)
+        row, series = _run_row(name, entry, res)
         runs.append(row)
         curves.setdefault(name, {})[entry.label] = series
     if progress is not None:
@@ -163,7 +161,6 @@ def run_compare(
 
 
 def _check_gains(sc: Any, entry: Entry) -> None:
-
     values = Params(**sc.gains)
     rejection = validate(values)
     if rejection is not None:
@@ -177,18 +174,15 @@ def _slug(label: str) -> str:
 
 
 def _dead_band_v() -> float:
-
     return float(PlantParams().dead_band_v)
 
 
-def _run_row(
-    scenario: str, entry: Entry, metrics_path: Path, trace_path: Path
-) -> tuple[dict[str, Any], Any]:
-    """One run as the tables use it (its metrics.json's figures, its health, its valve
-    evidence) and the per-tick series decoded from its trace, for the plots."""
-
-    m = json.loads(metrics_path.read_text())
-    series = decode(read(trace_path))
+def _run_row(scenario: str, entry: Entry, res: BenchResult) -> tuple[dict[str, Any], Series]:
+    """One run as the tables use it (its metrics' figures, its health, its valve
+    evidence) and the per-tick series its metrics came from, for the plots."""
+    m, series = res.metrics, res.series
+    if series is None:
+        raise BenchError(f"{scenario} with {entry.label}: the run recorded no frames")
     states = [int(s) for s in series.state if not math.isnan(s)]
     safe = int(NodeState.SAFE)
     safe_entries = sum(1 for a, b in zip([-1, *states], states, strict=False) if b == safe != a)
@@ -210,8 +204,8 @@ def _run_row(
         "label": entry.label,
         "controller": entry.controller,
         "tuned_from": entry.tuned_from,
-        "metrics_path": str(metrics_path),
-        "trace_path": str(trace_path),
+        "metrics_path": str(res.metrics_path),
+        "trace_path": str(res.trace_path),
         "rise_time_s": m["rise_time_s"],
         "overshoot_pct": m["overshoot_pct"],
         "settling_time_s": m["settling_time_s"],
@@ -231,7 +225,6 @@ def _run_row(
 
 
 def _table2(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
-
     rows = []
     for r in runs:
         if r["scenario"] != "paper-tracking":

@@ -17,6 +17,7 @@ from typing import Any
 
 from firmware_model.calibration import validate
 from firmware_model.params import Params
+from host.analysis.results import Metrics
 from host.bench.lockstep import BenchOptions, simulate
 from host.errors import PneubenchError
 from host.scenario import Scenario
@@ -77,7 +78,11 @@ def evaluate(candidate: Candidate) -> dict[str, Any]:
         res = simulate(BenchOptions(scenario=sc, out_dir=Path("."), plots=False, trace_name=None))
     except (PlantParamError, PlantIntegrationError, PneubenchError) as exc:
         return {"error": f"{type(exc).__name__}: {exc}"}
-    m = res.metrics
+    return evaluation_metrics(res.metrics)
+
+
+def evaluation_metrics(m: Metrics) -> dict[str, Any]:
+    """A run's metrics as an evaluation returns them (:data:`KEYS`, and per-step results)."""
     out: dict[str, Any] = {k: m.get(k) for k in KEYS}
     out["steps"] = [
         {

@@ -56,11 +56,10 @@ from dbc.enums import NodeState
 from firmware_model.params import Params
 from host.analysis.figures import plot_bode
 from host.analysis.metrics import tick_origin
-from host.analysis.trace import read
 from host.bench.lockstep import BenchOptions
 from host.bench.lockstep import run as bench_run
 from host.design.experiment import DEFAULT_GAINS, FS_HZ, KINDS, Experiment, Setup
-from host.design.ilc import PAPER_MODEL, zoh_response
+from host.design.ilc import PAPER_DEN, PAPER_MODEL, PAPER_NUM, zoh_response
 from host.design.laws_tf import LINEAR_LAWS, law_tf
 from host.errors import UsageError
 from host.jsonfile import write_json
@@ -492,7 +491,7 @@ def run_one(
             plant_model=plant,
         )
     )
-    data = measured(read(res.trace_path))  # from the trace alone
+    data = measured(res.run.records)  # from the frames alone, as a trace holds them
     problems = health(data, exp)
     est = estimate(data, exp, setup.coherence_min)
     fits = {name: fit(est, name) for name in MODELS}
@@ -527,9 +526,7 @@ def run_one(
         "mean_chamber_pressure_pa": p_mean,
         "estimate": _estimate_json(est),
         "fits": fits,
-        "paper_model_misfit": quality(PAPER_MODEL["num"], PAPER_MODEL["den"], est)
-        if est["good"].sum()
-        else None,
+        "paper_model_misfit": quality(PAPER_NUM, PAPER_DEN, est) if est["good"].sum() else None,
         "plant_response": beside,
         "truth": truth,
         "margins": margins(est, fits["integrator_lag"], setup.controller, raw_gains),

@@ -143,7 +143,7 @@ def run_learning(opts: LearnOptions) -> LearnResult:
     m = res.metrics
     report = build_report(sc, opts, m, res.series)
     report["interrupted"] = interrupted
-    paths = [res.trace_path, res.metrics_path]
+    paths = [p for p in (res.trace_path, res.metrics_path) if p is not None]
     out = Path(opts.out_dir)
     path = out / LEARN_JSON
     write_json(path, report)

@@ -185,7 +185,7 @@ class Tuner:
 
     def map(self, func: Callable[..., float], xs: Sequence[Sequence[float]]) -> list[float]:
         """scipy's ``workers`` protocol: the costs of a generation, in order (``func`` unused)."""
-        entries = []
+        entries: list[dict[str, Any]] = []
         todo: list[tuple[int, dict[str, int]]] = []
         for x in xs:
             raw = raw_of(self.dims, x)

@@ -24,16 +24,15 @@ from pathlib import Path
 from typing import Any
 
 from firmware_model.params import Params
-from host.analysis.metrics import decode
 from host.analysis.plots import plot_comparison, plot_convergence, plot_pareto
-from host.analysis.trace import read
-from host.bench.lockstep import BenchOptions, run
+from host.bench.lockstep import BenchOptions, BenchResult, run
+from host.errors import BenchError
 from host.gains import save
 from host.gains.units import physical, resolve, short_name
 from host.jsonfile import write_json, write_text
 from host.scenario import Scenario
 from host.studies.engine import open_client
-from host.studies.evaluation import Candidate, evaluate
+from host.studies.evaluation import evaluation_metrics
 from host.studies.tune import (
     REFUSED_COST,
     Dimension,
@@ -62,7 +61,6 @@ def tune_and_report(
     scheduler: str | None,
     quiet: bool,
 ) -> dict[str, Any]:
-
     out.mkdir(parents=True, exist_ok=True)
     start_raw = Params(**sc.gains).as_dict()
     with open_client(workers=workers, scheduler=scheduler) as engine:
@@ -78,7 +76,9 @@ def tune_and_report(
             engine_text = engine.description
     log = tuner.log
     best_entry = log.best
-    start_result = evaluate(Candidate(sc))
+    # the starting set once, with its trace (start/): its metrics are the evaluation's
+    start_run = run(BenchOptions(scenario=sc, out_dir=out / "start", plots=True))
+    start_result = evaluation_metrics(start_run.metrics)
     start_cost, start_parts = cost_of(start_result, weights)
     report: dict[str, Any] = {
         "scenario": sc.name,
@@ -113,7 +113,7 @@ def tune_and_report(
             "metrics": best_entry["metrics"],
             "evaluation": best_entry["n"],
         }
-        plots += _rerun_and_compare(sc, full, out)
+        plots += _compare_with_best(sc, start_run, full, out)
 
         save(out / "best-gains.json", full)
         write_text(out / "best-gains.toml", gains_block(full, [d.name for d in dims]))
@@ -179,13 +179,14 @@ def _pareto_points(evaluations: list[dict[str, Any]]) -> list[tuple[float, float
     return pts
 
 
-def _rerun_and_compare(sc: Scenario, best: Params, out: Path) -> list[Path]:
-    """The starting and the best set as bench runs with traces; both on one plot."""
-
+def _compare_with_best(sc: Scenario, start: BenchResult, best: Params, out: Path) -> list[Path]:
+    """The best set as a bench run with its trace (best/), beside the starting run, on one plot."""
     runs = []
-    for label, scenario in (("start", sc), ("best", sc.replace(gains=best.as_dict()))):
-        res = run(BenchOptions(scenario=scenario, out_dir=out / label, plots=True))
-        runs.append((f"{label} (ISE {res.metrics['ise_m2s']:.3g})", decode(read(res.trace_path))))
+    best_run = run(BenchOptions(scenario=sc.replace(gains=best.as_dict()), out_dir=out / "best"))
+    for label, res in (("start", start), ("best", best_run)):
+        if res.series is None:
+            raise BenchError(f"the {label} run recorded no frames")
+        runs.append((f"{label} (ISE {res.metrics['ise_m2s']:.3g})", res.series))
     return plot_comparison(runs, out, title=f"{sc.name}: starting and tuned gains")
 
 

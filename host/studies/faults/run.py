@@ -32,10 +32,9 @@ from typing import Any
 
 from dbc import PERIOD_S
 from dbc.enums import NodeState
-from host.analysis.metrics import Series, decode
-from host.analysis.trace import read
+from host.analysis.metrics import Series
 from host.bench.lockstep import BenchOptions, BenchResult, run
-from host.errors import UsageError
+from host.errors import BenchError, UsageError
 from host.interfaces.faultspec import FaultSpec
 from host.jsonfile import write_json
 from host.scenario import Scenario
@@ -66,8 +65,9 @@ def run_faults(
     both = {"seed": seed, "clock": clock, "progress": progress, "firmware": firmware}
     clean = one_run(scenario, (), out_dir=out / "clean", **both)
     faulted = one_run(scenario, faults, out_dir=out / "faulted", **both)
-    s_clean = decode(read(clean.trace_path))
-    s_fault = decode(read(faulted.trace_path))
+    s_clean, s_fault = clean.series, faulted.series
+    if s_clean is None or s_fault is None:
+        raise BenchError(f"{scenario.name}: a run recorded no frames to compare")
     report = compare(scenario, clean, faulted, s_clean, s_fault)
     report["seed"] = seed
     report["clock"] = clock
