@@ -1,4 +1,4 @@
-"""The fault behaviour of issue 12, measured at full length: the README's figures.
+"""The fault behaviour of issue 12, measured at full length: docs/faults.md's figures.
 
 Each experiment runs on the in-process bench in lock-step (deterministic,
 seeded) beside the fault-free run where a comparison is asked for:

@@ -11,7 +11,7 @@
 2. **Every shipped scenario under ASan/UBSan**: each golden case (tests/golden)
    runs in lock-step with the Python firmware, and its trace is replayed into
    the C firmware alone built with ``-fsanitize=address,undefined`` (every
-   report fatal): no report, and every frame equal (host/firmware_replay.py).
+   report fatal): no report, and every frame equal (host/bench/replay.py).
 
 Prints the figures, the wall time and the load average; ``--json FILE`` writes them.
 

@@ -7,7 +7,7 @@ compiler on the same sources for the three things the binding cannot show:
   ``-std=c99 -Wall -Wextra -Wconversion -Werror`` (firmware_c.STRICT_CFLAGS);
 * :func:`build_replay`: the replay harness (firmware_c/test/replay.c) with the
   whole firmware, optionally under ``-fsanitize=address,undefined`` with every
-  report fatal (host/firmware_replay.py drives it);
+  report fatal (host/bench/replay.py drives it);
 * :func:`footprint`: ``size`` of the firmware's objects with a board's glue
   (firmware_c/mcu/main.c: the static instances), code and static RAM against a
   Cortex-M4's 256 KiB flash and 64 KiB RAM.  With ``arm-none-eabi-gcc`` on the

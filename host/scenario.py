@@ -11,7 +11,7 @@ Format (every time in seconds, every position in metres)::
     name = "paper-tracking"
     description = "..."
     duration_s = 20.0
-    controller = "ilc"            # ilc | pid | learning_ilc
+    controller = "ilc"            # ilc | pid | learning_ilc | it2_fuzzy | ts_observer
     start_m = 0.0                 # reference value before the first segment (ramps start here)
     repeat = 1                    # play the segment list this many times
     trial_s = 4.0                 # learning ILC: trial length (default: one cycle)
@@ -38,7 +38,7 @@ Format (every time in seconds, every position in metres)::
     gains = { ilc_m0 = 40.0 }
 
     seed = 7                      # of the faults' random streams (default 0)
-    [[fault]]                     # a fault on a node's bus (host/faults/spec.py)
+    [[fault]]                     # a fault on a node's bus (host/interfaces/faultspec.py)
     name = "drop"
     p = 0.1
     ids = [0x100]
@@ -431,7 +431,7 @@ def parse(
 
 
 def _faults(tables: Any, src: str) -> tuple[FaultSpec, ...]:
-    """``[[fault]]`` tables: ``name`` and the fault's parameters (host/faults/spec.py)."""
+    """``[[fault]]`` tables: ``name`` and the fault's parameters (host/interfaces/faultspec.py)."""
 
     if not isinstance(tables, list):
         raise ScenarioError(f"{src}: fault: expected a list of tables ([[fault]])")

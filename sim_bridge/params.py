@@ -2,8 +2,8 @@
 
 One frozen dataclass, :class:`PlantParams`, holds every number the plant
 uses.  Defaults are the paper's Table 1 (Rwafa & Ghayoor); where the paper is
-silent the choice is a named field with a documented default, listed in the
-README ("Model assumptions"); ``docs/modelling.md`` gives each open question
+silent the choice is a named field with a documented default, listed in
+docs/plant.md ("Model assumptions"); ``docs/modelling.md`` gives each open question
 of the paper, the choice made and its reason.  Values are validated on
 construction (and therefore also on :meth:`PlantParams.replace` and
 :func:`dataclasses.replace`); a bad value raises :class:`PlantParamError`

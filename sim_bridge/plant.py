@@ -1,7 +1,7 @@
 """The nonlinear pneumatic actuator, stepped one bridge period at a time: :class:`Plant`.
 
-A double-acting cylinder, a 4/3 closed-centre valve and two pipes (see the
-README, "Model assumptions", for every assumption and its parameter):
+A double-acting cylinder, a 4/3 closed-centre valve and two pipes (see
+docs/plant.md, "Model assumptions", for every assumption and its parameter):
 
 - :mod:`sim_bridge.valve`: four orifices whose area is linear in spool
   displacement with a leakage floor (eq. 19), each in series with its pipe's

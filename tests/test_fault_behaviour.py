@@ -1,7 +1,7 @@
 """The behaviour issue 12 requires under faults, each measured on the bench (lock-step).
 
 The long versions (60 s floods, 1000 calibration pushes) are in
-benchmarks/faults.py, which prints the README's figures; these runs are the
+benchmarks/faults.py, which prints docs/faults.md's figures; these runs are the
 same experiments, shorter.
 """
 

@@ -1,6 +1,6 @@
 """Random input never raises out of a node or a loader (issue 12, fuzzing).
 
-A few hundred Hypothesis cases per target (host/faults/fuzz.py); the long
+A few hundred Hypothesis cases per target (host/studies/faults/fuzz.py); the long
 runs, 10^5 cases per target, are benchmarks/fuzz.py.
 """
 

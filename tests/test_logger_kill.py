@@ -95,7 +95,7 @@ def _on_disk(tmp_path, suffix: str, data: bytes) -> set[int]:  # noqa: ANN001
 
 @pytest.mark.parametrize("suffix", FORMATS)
 def test_every_frame_is_on_disk_one_flush_interval_after_it_was_written(tmp_path, suffix) -> None:
-    """The bound the README states, on an injected clock: at any instant the file on disk
+    """The bound docs/processes.md states, on an injected clock: at any instant the file on disk
     (what a SIGKILL leaves) holds every frame written more than ``FLUSH_S`` earlier; with
     python-can's buffers alone (``flush_s = 0``) it lacks far more."""
     rate, n = 400, 800

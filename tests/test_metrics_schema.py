@@ -1,4 +1,4 @@
-"""metrics.json has one documented shape (host/metrics.schema.json) in every mode.
+"""metrics.json has one documented shape (host/analysis/metrics.schema.json) in every mode.
 
 The lock-step, real-time and report outputs are checked here; ``run --processes``
 in tests/test_processes.py, with its own run.

@@ -24,7 +24,7 @@ names and signal names and the exit on "q"; not the updating).
 python-can 4.6's ``can.logger`` closes its file only on SIGINT (Ctrl-C,
 KeyboardInterrupt); it has no SIGTERM handler, so SIGTERM kills it before
 the writer is closed.  The tests stop it with SIGINT, and one test pins the
-SIGTERM behaviour down so that the README's advice stays true.  A background
+SIGTERM behaviour down so that docs/processes.md's advice stays true.  A background
 job of a non-interactive shell inherits SIGINT ignored (``can.logger ... &`` in
 a script then cannot be stopped cleanly at all); ``set -m`` in the script, or
 ``tests/procutil.py``'s reset of SIGINT in the child, avoids that.
@@ -235,7 +235,7 @@ def test_can_logger_and_pneubench_log_record_the_same_frames_in_each_senders_ord
 
 
 def test_can_logger_killed_by_sigterm_does_not_close_its_file(procs, tmp_path):
-    """python-can 4.6 behaviour the README's recipe depends on: stop can.logger with SIGINT.
+    """python-can 4.6 behaviour docs/processes.md's recipe depends on: stop can.logger with SIGINT.
 
     SIGTERM ends it by the signal's default action (exit status -15: no handler ran,
     no ``finally``), so its BLF writer never wrote even the file header.  (A

@@ -457,7 +457,7 @@ def test_results_assemble_marks_an_interruption() -> None:
 def test_a_plant_configured_for_another_scenario_says_so_and_the_run_is_marked(
     tmp_path: Path,
 ) -> None:
-    """The host runs one scenario; the plant was started with another (the README's recipe
+    """The host runs one scenario; the plant was started with another (docs/processes.md's recipe
     with a forgotten --scenario): the plant warns in one line, follows the host's payload,
     flags PLANT_FEEDBACK, and the report of the trace fails the run on it."""
     import signal

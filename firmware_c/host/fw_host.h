@@ -4,7 +4,7 @@
  * buffer, the sent frames into a small transmit mailbox the binding drains.
  *
  * The software-in-the-loop side of fw_hal.h, used by the Python binding
- * (host/firmware_c.py) and by the replay harness (firmware_c/test/replay.c). Frames
+ * (firmware_c/binding.py) and by the replay harness (firmware_c/test/replay.c). Frames
  * cross as packed records of FW_HOST_FRAME_BYTES bytes: id (u16 little-endian),
  * length, 8 data bytes.
  */

@@ -2,7 +2,7 @@
  * @file replay.c
  * @brief Replay harness: the C firmware alone, fed a recorded bench run's inputs, tick by tick.
  *
- * A host program (not firmware): host/firmware_replay.py turns a lock-step trace into
+ * A host program (not firmware): host/bench/replay.py turns a lock-step trace into
  * these lines on stdin and compares what comes back with the frames the trace holds.
  * Built with -fsanitize=address,undefined it runs the whole firmware (node, laws,
  * calibration, XCP handler) under the sanitizers without Python in the process.

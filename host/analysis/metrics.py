@@ -2,7 +2,7 @@
 
 ``pneubench run`` and ``pneubench report`` both call :func:`compute` on the
 frames of the run, so the two agree by construction.  Definitions (also in
-the README):
+docs/results.md):
 
 - The signals are sampled per 100 Hz tick ``k`` (``t_k = k * 10 ms``):
   setpoint ``r_k`` from SETPOINT, position ``y_k`` from PLANT_FEEDBACK,

@@ -23,7 +23,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "clean and with faults on the nodes' bus connections, and report what was "
         "injected, detected and refused (by reason), SAFE entries and the time to SAFE, "
         "and the tracking-error cost; writes faults.json and faults.png to --out. "
-        f"Faults: {', '.join(KINDS)} (host/faults/spec.py, docs/faults.md).",
+        f"Faults: {', '.join(KINDS)} (host/interfaces/faultspec.py, docs/faults.md).",
     )
     add_scenario_options(p)
     add_firmware_option(p)

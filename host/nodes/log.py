@@ -12,7 +12,7 @@ process's data is safe) at most :data:`FLUSH_S` after a frame was written:
 python-can's BLF writer's open container (as a container of its own; BLF
 readers take containers of any size) and the file object's buffer, at a
 frame boundary, so a killed trace ends at a whole frame and reads.  The
-loss is then the frames of the last ``FLUSH_S`` (README, measured by
+loss is then the frames of the last ``FLUSH_S`` (docs/processes.md, measured by
 ``benchmarks/logger_kill.py``).  MF4 (asammdf) keeps everything until it
 closes: a killed MF4 trace is lost whole.
 """
