@@ -1,16 +1,42 @@
-"""Shared fixtures: the in-process transports every bus-facing test runs on, a bus pair;
-the compiled plant's cache made before the first test."""
+"""What every test shares: the transports, a bus pair, Hypothesis profiles, one Dask cluster,
+the compiled plant cached before the first test, and a check that no bus was left open.
+
+Tiers (markers, registered in pyproject.toml): ``pytest -m "not slow"`` is the unit tier;
+``slow``, ``processes``, ``realtime``, ``dask``, ``c``, ``socketcan``, ``qemu``, ``browser``
+name what a test needs.
+
+Hypothesis: the profile comes from ``HYPOTHESIS_PROFILE`` (``dev`` by default, ``ci`` in
+.ci/run, ``thorough`` for a long run); a test says how heavy one example is
+(:func:`helpers.hyp.heavy`), never how many examples it takes.
+"""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 
 import can
 import pytest
+from hypothesis import HealthCheck, settings
+
+from host.interfaces import inprocess
 
 TRANSPORTS = ("virtual", "inprocess")
 """python-can's ``virtual`` interface and the project's zero-copy ``inprocess`` one
-(host.interfaces.inprocess): a bus-facing test that takes the ``interface`` fixture runs on both."""
+(host.interfaces.inprocess): a bus-facing test that takes the ``interface`` fixture runs on
+both."""
+
+settings.register_profile("dev", max_examples=50, deadline=None)
+settings.register_profile(
+    "ci",
+    max_examples=100,
+    deadline=None,
+    derandomize=True,  # the same examples on every CI run: a failure reproduces
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.register_profile("thorough", max_examples=1000, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -26,10 +52,24 @@ def compiled_plant_cached() -> None:
     Plant(implementation="auto")
 
 
+@pytest.fixture(autouse=True)
+def no_inprocess_bus_left_open(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Every ``inprocess`` bus a test opens is shut down by its end (python-can's conftest
+    checks its ``virtual`` channels the same way): a leaked bus keeps receiving frames."""
+    before = {key: set(map(id, ch.members)) for key, ch in inprocess._channels.items()}
+    yield
+    leaked = [
+        str(key)
+        for key, ch in list(inprocess._channels.items())
+        if any(id(b) not in before.get(key, set()) for b in ch.members)
+    ]
+    assert not leaked, f"{request.node.nodeid} left inprocess buses open on {leaked}"
+
+
 @pytest.fixture(params=TRANSPORTS)
 def interface(request: pytest.FixtureRequest) -> str:
     """The python-can interface name of an in-process transport."""
-    return request.param
+    return str(request.param)
 
 
 @pytest.fixture
@@ -40,3 +80,20 @@ def buses(interface: str) -> Iterator[tuple[can.BusABC, can.BusABC]]:
     yield a, b
     a.shutdown()
     b.shutdown()
+
+
+@pytest.fixture(scope="session")
+def dask_scheduler() -> Iterator[str]:
+    """The address of one local Dask cluster (2 worker processes on 127.0.0.1) that every
+    Dask test of this session shares (``--scheduler ADDRESS``), started once."""
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    )
+    try:
+        with Client(cluster) as client:
+            client.wait_for_workers(2, timeout=120)
+        yield str(cluster.scheduler_address)
+    finally:
+        cluster.close()

@@ -5,7 +5,8 @@ from __future__ import annotations
 import threading
 
 import pytest
-from hypothesis import given, settings
+from helpers.hyp import light
+from hypothesis import given
 from hypothesis import strategies as st
 
 from firmware_model import calibration as calib
@@ -83,7 +84,7 @@ def test_large_m0_with_cancelling_m1_passes_eq52_but_not_saturation() -> None:
     )
 
 
-@settings(deadline=None)  # the first example imports numpy: seconds on a loaded machine
+@light
 @given(
     st.integers(0, PARAM_BY_NAME["ilc_m0_q16"].max_raw),
     st.integers(PARAM_BY_NAME["ilc_m1_q16"].min_raw, PARAM_BY_NAME["ilc_m1_q16"].max_raw),

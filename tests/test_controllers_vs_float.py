@@ -23,7 +23,8 @@ the integrator in one model and not in the other.
 from __future__ import annotations
 
 from helpers.float_laws import FloatIlc58, FloatLearningIlc, FloatPid
-from hypothesis import given, settings
+from helpers.hyp import light
+from hypothesis import given
 from hypothesis import strategies as st
 
 from firmware_model.controllers import E_ABS_MAX_UM, Ilc58, LearningIlc, Pid
@@ -42,13 +43,13 @@ def _max_dev(fixed, ref, errs: list[int]) -> float:  # noqa: ANN001
     return max(abs(fixed.step(e) - ref.step(e * 1e-6) * 1e6) for e in errs)
 
 
-@settings(max_examples=300, deadline=None)
+@light
 @given(errors_full)
 def test_ilc_fixed_point_stays_within_2_uv_of_float(errs: list[int]) -> None:
     assert _max_dev(Ilc58(Params()), FloatIlc58(Params()), errs) <= ILC_BOUND_UV + 1e-6
 
 
-@settings(max_examples=300, deadline=None)
+@light
 @given(errors_50mm)
 def test_pid_fixed_point_stays_within_25_uv_of_float_unsaturated(errs: list[int]) -> None:
     fx, fl = Pid(Params()), FloatPid(Params())
@@ -64,7 +65,7 @@ def test_pid_bound_holds_on_a_long_slow_ramp() -> None:
     assert _max_dev(Pid(Params()), FloatPid(Params()), errs) <= PID_BOUND_UV
 
 
-@settings(max_examples=100, deadline=None)
+@light
 @given(st.lists(st.integers(-20_000, 20_000), min_size=120, max_size=120))
 def test_learning_ilc_fixed_point_stays_within_5_uv_of_float(errs: list[int]) -> None:
     p = Params(lilc_trial_len=30, lilc_sat_pct=100)
@@ -99,7 +100,7 @@ def learning_trials(draw: st.DrawFn) -> tuple[Params, list[int], list[int]]:
     return params, uff, errs
 
 
-@settings(max_examples=200, deadline=None)
+@light
 @given(learning_trials())
 def test_learning_update_equals_its_float_reference_within_one_lsb(
     case: tuple[Params, list[int], list[int]],

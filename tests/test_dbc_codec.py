@@ -5,7 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given, settings
+from helpers.hyp import light
+from hypothesis import given
 from hypothesis import strategies as st
 
 import dbc
@@ -28,7 +29,7 @@ def _raw_values(message, draw):  # noqa: ANN001, ANN202
 
 
 @pytest.mark.parametrize("message", MESSAGES, ids=lambda m: m.name)
-@settings(max_examples=300, deadline=None)
+@light
 @given(data=st.data())
 def test_raw_pack_and_unpack_equal_cantools(message, data) -> None:  # noqa: ANN001
     raw = _raw_values(message, data.draw)
@@ -40,7 +41,7 @@ def test_raw_pack_and_unpack_equal_cantools(message, data) -> None:  # noqa: ANN
 
 
 @pytest.mark.parametrize("message", MESSAGES, ids=lambda m: m.name)
-@settings(max_examples=300, deadline=None)
+@light
 @given(data=st.data())
 def test_physical_encode_equals_cantools_strict(message, data) -> None:  # noqa: ANN001
     values = {}
@@ -84,7 +85,7 @@ def _physical_value(s, draw):  # noqa: ANN001, ANN202
 
 
 @pytest.mark.parametrize("message", MESSAGES, ids=lambda m: m.name)
-@settings(max_examples=100, deadline=None)
+@light
 @given(data=st.data())
 def test_packer_and_unpacker_equal_cantools(message, data) -> None:  # noqa: ANN001
     names = data.draw(st.permutations([s.name for s in message.signals]))

@@ -7,7 +7,8 @@ import math
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from helpers.hyp import light
+from hypothesis import given
 from hypothesis import strategies as st
 
 from firmware_model.calibration import Rule, validate
@@ -84,7 +85,7 @@ m1_raw = st.integers(PARAM_BY_NAME["ilc_m1_q16"].min_raw, PARAM_BY_NAME["ilc_m1_
 near = st.integers(-4 * Q16_ONE, 4 * Q16_ONE)
 
 
-@settings(max_examples=500, deadline=None)
+@light
 @given(
     st.one_of(
         m0_raw,

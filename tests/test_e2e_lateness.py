@@ -14,7 +14,8 @@ frame after it, until the feedback timed out and the firmware went to SAFE
 from __future__ import annotations
 
 import pytest
-from hypothesis import given, settings
+from helpers.hyp import light
+from hypothesis import given
 from hypothesis import strategies as st
 
 import dbc
@@ -87,7 +88,7 @@ def _in_order(max_late: int):
 
 @pytest.mark.parametrize("make", RECEIVERS.values(), ids=RECEIVERS.keys())
 @given(lateness=_in_order(1))
-@settings(max_examples=300, deadline=None)
+@light
 def test_frames_at_most_one_period_late_are_all_used(make, lateness: list[int]) -> None:
     used, refused = _run(make(), _periods(lateness))
     assert refused == 0 and used == list(range(len(lateness)))
@@ -95,7 +96,7 @@ def test_frames_at_most_one_period_late_are_all_used(make, lateness: list[int]) 
 
 @pytest.mark.parametrize("make", RECEIVERS.values(), ids=RECEIVERS.keys())
 @given(lateness=_in_order(4))
-@settings(max_examples=300, deadline=None)
+@light
 def test_a_frame_is_used_exactly_when_it_is_at_most_one_period_late(
     make, lateness: list[int]
 ) -> None:

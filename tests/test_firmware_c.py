@@ -21,7 +21,8 @@ from helpers.c_twin import (
     random_valid_params,
     write_image,
 )
-from hypothesis import HealthCheck, given, settings
+from helpers.hyp import heavy, light
+from hypothesis import given
 from hypothesis import strategies as st
 
 from firmware_model import codec, e2e, nvm
@@ -39,7 +40,7 @@ from firmware_model.controllers import (
 from firmware_model.fixedpoint import div_round, rshift_round, ssat
 from firmware_model.params import CAL_SIZE, PARAMS, Params, pack_image, range_error
 
-SLOW = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SLOW = heavy
 I62 = st.integers(-(1 << 61), (1 << 61) - 1)
 ERR = st.integers(-E_ABS_MAX_UM, E_ABS_MAX_UM)
 
@@ -55,7 +56,7 @@ def _params(data: st.DataObject) -> Params:
 
 # ------------------------------------------------------------------ primitives and tables
 @given(x=I62, n=st.integers(1, 60), bits=st.integers(1, 63))
-@settings(max_examples=300)
+@light
 def test_rounding_and_saturation_primitives_equal_the_model(fc, x: int, n: int, bits: int) -> None:
     lib = fc.require().lib
     assert lib.fw_host_rshift_round(x, n) == rshift_round(x, n)
@@ -63,7 +64,7 @@ def test_rounding_and_saturation_primitives_equal_the_model(fc, x: int, n: int, 
 
 
 @given(a=I62, b=st.integers(-(1 << 40), 1 << 40).filter(bool))
-@settings(max_examples=300)
+@light
 def test_div_round_is_half_away_from_zero_like_the_model(fc, a: int, b: int) -> None:
     assert fc.require().lib.fw_host_div_round(a, b) == div_round(a, b)
 
@@ -75,7 +76,7 @@ def test_rounding_ties_go_away_from_zero(fc) -> None:
 
 
 @given(data=st.binary(min_size=1, max_size=8), data_id=st.integers(0, 0xFFFF))
-@settings(max_examples=200)
+@light
 def test_crc8_equals_the_model(fc, data: bytes, data_id: int) -> None:
     assert fc.require().lib.fw_crc8(data_id, data, len(data)) == e2e.crc8(data_id, data)
 
@@ -113,7 +114,7 @@ _rx_periods = st.lists(
 
 
 @given(_rx_periods)
-@settings(max_examples=300, deadline=None)
+@light
 def test_e2e_receiver_decides_as_the_model(fc, periods) -> None:
     """The same periods through firmware_model's Receiver and the C's: the same frames accepted
     and refused, by reason, the same state; and never more accepted than the C keeps."""
@@ -148,20 +149,20 @@ def test_e2e_receiver_decides_as_the_model(fc, periods) -> None:
 
 
 @given(data=st.binary(max_size=300), start=st.integers(0, 0xFFFF_FFFF))
-@settings(max_examples=200)
+@light
 def test_crc32_equals_zlib(fc, data: bytes, start: int) -> None:
     assert fc.require().lib.fw_crc32(data, len(data), start) == zlib.crc32(data, start)
 
 
 @given(x=st.integers(-2 * E_ABS_MAX_UM << 16, 2 * E_ABS_MAX_UM << 16))
-@settings(max_examples=300)
+@light
 def test_cos2_q30_equals_the_model(fc, x: int) -> None:
     assert fc.require().lib.fw_cos2_q30(x) == cos2_q30(x)
 
 
 # ------------------------------------------------------------------ the parameter struct
 @given(data=st.data())
-@settings(max_examples=100)
+@light
 def test_parameter_image_and_range_check_equal_the_table(fc, data: st.DataObject) -> None:
     from firmware_model.params import _CTYPES
 
@@ -178,7 +179,7 @@ def test_parameter_image_and_range_check_equal_the_table(fc, data: st.DataObject
     m1=st.integers(-(2**31), 2**31 - 1) | st.integers(-20000 << 16, 20000 << 16),
     u_max=st.integers(0, 12000),
 )
-@settings(max_examples=300)
+@light
 def test_commit_validation_equals_the_model(fc, m0: int, m1: int, u_max: int) -> None:
     values = Params(ilc_m0_q16=m0, ilc_m1_q16=m1, u_max_mv=u_max)
     assert fc.validate(values) == validate(values)
@@ -224,7 +225,7 @@ LAWS = {
 
 @pytest.mark.parametrize("law", sorted(LAWS))
 @given(data=st.data())
-@settings(max_examples=40, deadline=None)
+@heavy
 def test_each_law_step_for_step(fc, law: str, data: st.DataObject) -> None:
     py_cls, prefix, ctype, state = LAWS[law]
     mod = fc.require()
@@ -268,7 +269,7 @@ def _py_state(law: str, py) -> tuple:  # noqa: ANN001
 
 
 @given(data=st.data())
-@settings(max_examples=40, deadline=None)
+@heavy
 def test_learning_ilc_outputs_and_stored_trial_step_for_step(fc, data: st.DataObject) -> None:
     mod = fc.require()
     lib, ffi = mod.lib, mod.ffi
@@ -314,7 +315,7 @@ def test_learning_ilc_outputs_and_stored_trial_step_for_step(fc, data: st.DataOb
 
 
 @given(data=st.data())
-@settings(max_examples=300)
+@light
 def test_learning_dc_condition_equals_the_model(fc, data: st.DataObject) -> None:
     params = _params(data)
     assert bool(fc.require().lib.fw_learning_dc_ok(fc.c_params(params))) == learning_dc_ok(params)
@@ -322,7 +323,7 @@ def test_learning_dc_condition_equals_the_model(fc, data: st.DataObject) -> None
 
 # ------------------------------------------------------------------ NVM
 @given(data=st.data())
-@settings(max_examples=60)
+@heavy
 def test_nvm_image_and_decode_equal_the_model(fc, data: st.DataObject) -> None:
     params = random_valid_params(random.Random(data.draw(st.integers(0, 2**32))))
     image = nvm.encode(params)
@@ -335,7 +336,7 @@ def test_nvm_image_and_decode_equal_the_model(fc, data: st.DataObject) -> None:
 
 
 @given(blob=st.binary(max_size=200))
-@settings(max_examples=100)
+@light
 def test_nvm_decode_of_arbitrary_bytes_equals_the_model(fc, blob: bytes) -> None:
     assert fc.nvm_decode(blob) == nvm.decode(blob)
 
@@ -351,7 +352,7 @@ def test_nvm_image_of_an_invalid_set_is_refused_alike(fc) -> None:
 
 # ------------------------------------------------------------------ the generated codec
 @given(data=st.data())
-@settings(max_examples=200)
+@light
 def test_generated_codec_equals_the_firmware_codec(fc, data: st.DataObject) -> None:
     mod = fc.require()
     lib, ffi = mod.lib, mod.ffi
@@ -434,7 +435,7 @@ def test_a_set_outside_the_limits_applied_latches_fault_alike(fc) -> None:
 
 # ------------------------------------------------------------------ calibration pages
 @given(seed=st.integers(0, 2**32))
-@settings(max_examples=40, deadline=None)
+@heavy
 def test_calibration_pages_commits_and_stores_equal_the_model(fc, seed: int) -> None:
     rng = random.Random(seed)
     start = random_valid_params(rng)

@@ -7,7 +7,8 @@ runs, 10^5 cases per target, are benchmarks/fuzz.py.
 from __future__ import annotations
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from helpers.hyp import heavy, light
+from hypothesis import given
 
 from host.studies.faults import fuzz
 
@@ -18,12 +19,7 @@ STRATEGIES = fuzz.strategies()
 def test_target_answers_only_as_documented(name: str) -> None:
     target = fuzz.TARGETS[name]
 
-    @settings(
-        max_examples=40 if name in ("trace", "plant", "firmware") else 150,
-        deadline=None,
-        suppress_health_check=list(HealthCheck),
-        database=None,
-    )
+    @(heavy if name in ("trace", "plant", "firmware") else light)
     @given(STRATEGIES[name])
     def run(case) -> None:  # noqa: ANN001
         target(case)

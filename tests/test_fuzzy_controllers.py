@@ -13,7 +13,8 @@ import math
 
 import pytest
 from helpers.float_laws import FloatIt2Fuzzy, FloatTsObserver
-from hypothesis import given, settings
+from helpers.hyp import light
+from hypothesis import given
 from hypothesis import strategies as st
 
 from firmware_model import controllers
@@ -65,7 +66,7 @@ def test_it2_near_zero_is_the_linear_law_k1_plus_g1() -> None:
     assert abs(law.step(1000) - (5.8123 + 9.1279) * 1000) <= 1  # cos^2(1 mm) = 1 - 1e-6
 
 
-@settings(max_examples=200, deadline=None)
+@light
 @given(st.tuples(gain, gain, gain, gain), steps)
 def test_it2_stays_within_one_lsb_of_float_at_every_step(gains, seq) -> None:  # noqa: ANN001
     names = ("it2_k1_q16", "it2_k2_q16", "it2_g1_q16", "it2_g2_q16")
@@ -73,7 +74,7 @@ def test_it2_stays_within_one_lsb_of_float_at_every_step(gains, seq) -> None:  #
     assert _drive(It2Fuzzy(p), FloatIt2Fuzzy(p), seq) <= LSB_UV
 
 
-@settings(max_examples=200, deadline=None)
+@light
 @given(gain, gain, st.integers(0, Q16_ONE), steps)
 def test_ts_observer_stays_within_one_lsb_of_float_at_every_step(k1, k2, obs_l, seq) -> None:  # noqa: ANN001
     # the observer's model is eq. 54's (the defaults); gains and correction at random
@@ -175,7 +176,7 @@ def _table_value(name: str) -> st.SearchStrategy[int]:
 FUZZY_PARAMS = [n for n in PARAM_BY_NAME if n.startswith(("it2_", "tso_"))]
 
 
-@settings(max_examples=100, deadline=None)
+@light
 @given(st.fixed_dictionaries({n: _table_value(n) for n in FUZZY_PARAMS}), steps)
 def test_fuzzy_laws_never_overflow_at_random_table_values(raw, seq) -> None:  # noqa: ANN001
     with pytest.MonkeyPatch.context() as mp:

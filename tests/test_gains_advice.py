@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from test_gains_cli import TickingFirmware
+from helpers.firmware import TickingFirmware
 
 from host.analysis.metrics import decode
 from host.analysis.trace import read

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 from helpers.float_laws import FloatIlc58, FloatPid
-from hypothesis import given, settings
+from helpers.hyp import heavy, light
+from helpers.linear import LINEAR_PLANT_GAINS, LINEAR_PLANT_POLE, linear_plant_run
+from hypothesis import given
 from hypothesis import strategies as st
 from scipy import signal
-from test_controllers import LINEAR_PLANT_GAINS, LINEAR_PLANT_POLE, linear_plant_run
 
 from firmware_model.controllers import LearningIlc, learning_dc_ok
 from firmware_model.params import PARAM_BY_NAME, Params
@@ -22,7 +23,7 @@ def linear_plant() -> tuple[np.ndarray, np.ndarray]:
     return np.array([0.0, 0.0, 0.01 * 0.05 * (1 - a)]), np.convolve([1.0, -1.0], [1.0, -a])
 
 
-@settings(max_examples=30, deadline=None)
+@heavy
 @given(st.lists(st.floats(-0.01, 0.01), min_size=1, max_size=60))
 def test_feedback_transfer_functions_are_the_float_laws(errors: list[float]) -> None:
     for select, law in ((0, FloatIlc58), (1, FloatPid)):
@@ -71,7 +72,7 @@ def _raw(name: str) -> st.SearchStrategy[int]:
     return st.integers(p.min_raw, p.max_raw)
 
 
-@settings(max_examples=200, deadline=None)
+@light
 @given(_raw("lilc_lp_q16"), _raw("lilc_forget_q16"), _raw("ilc_alpha_q16"), st.integers(1, 120))
 def test_the_learning_ilcs_own_check_is_the_condition_at_dc(
     lp: int, forget: int, alpha: int, m1_v_per_m: int

@@ -16,7 +16,8 @@ from collections.abc import Callable, Iterator
 import can
 import pytest
 from conftest import TRANSPORTS
-from hypothesis import given, settings
+from helpers.hyp import heavy
+from hypothesis import given
 from hypothesis import strategies as st
 
 from host.cli import build_parser
@@ -268,7 +269,7 @@ def test_periodic_send_delivers_each_modification(open_buses) -> None:
         max_size=30,
     )
 )
-@settings(max_examples=30, deadline=None)
+@heavy
 @pytest.mark.parametrize("interface", TRANSPORTS)
 def test_any_frames_arrive_unchanged(interface: str, frames: list[tuple[int, bytes]]) -> None:
     channel = f"b2b-h-{next(_channels)}"

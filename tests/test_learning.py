@@ -8,7 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from test_node import Bench, _bad_frames
+from helpers.node import Bench, bad_frames
 
 from firmware_model import codec, e2e
 from firmware_model.calibration import Calibration
@@ -49,7 +49,7 @@ def _no_feedback(b: Bench) -> None:
 
 
 def _rejected_feedback(b: Bench) -> None:
-    b.tick(b.sp_frame(sp_um=SP_UM, select=2), _bad_frames(b)[REJ_CRC])
+    b.tick(b.sp_frame(sp_um=SP_UM, select=2), bad_frames(b)[REJ_CRC])
 
 
 def _no_setpoint(b: Bench) -> None:

@@ -5,78 +5,14 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given, settings
+from helpers.frames import frames_of
+from helpers.hyp import light
+from hypothesis import given
 from hypothesis import strategies as st
 
 import dbc
-from dbc import e2e
 from host.analysis.metrics import PERIOD_S, compute, lost_by_id
 from host.analysis.trace import Record
-
-
-def _protected(frame_id: int, data: bytes) -> bytes:
-    """``data`` with its E2E CRC in byte 0, as the sending node would have put it."""
-    out = bytearray(data)
-    e2e.protect(dbc.e2e_data_id(frame_id), out, out[1] & 0x0F)
-    return bytes(out)
-
-
-def _frames(
-    reference: list[float], position: list[float], drop: set[int] = frozenset()
-) -> list[Record]:
-    db = dbc.load()
-    sp = db.get_message_by_frame_id(dbc.SETPOINT_ID)
-    fb = db.get_message_by_frame_id(dbc.PLANT_FEEDBACK_ID)
-    vc = db.get_message_by_frame_id(dbc.VALVE_COMMAND_ID)
-    out = []
-    for k, (r, y) in enumerate(zip(reference, position, strict=True)):
-        t = k * PERIOD_S
-        c = k & 0xF
-        out.append(
-            Record(
-                t,
-                dbc.SETPOINT_ID,
-                sp.encode(
-                    {
-                        "Crc": 0,
-                        "AliveCounter": c,
-                        "Enable": 1,
-                        "TrialStart": 0,
-                        "ControllerSelect": 1,
-                        "PositionSetpoint": r,
-                    }
-                ),
-            )
-        )
-        if k not in drop:
-            out.append(
-                Record(
-                    t,
-                    dbc.PLANT_FEEDBACK_ID,
-                    fb.encode(
-                        {
-                            "Crc": 0,
-                            "AliveCounter": c,
-                            "ValveTimeout": 0,
-                            "HardStopContact": 0,
-                            "ExperimentMismatch": 0,
-                            "RodPosition": y,
-                            "PressureA": 1e5,
-                            "PressureB": 1e5,
-                        }
-                    ),
-                )
-            )
-        out.append(
-            Record(
-                t,
-                dbc.VALVE_COMMAND_ID,
-                vc.encode(
-                    {"Crc": 0, "AliveCounter": c, "ExcitationApplied": 0, "ValveVoltage": 0.0}
-                ),
-            )
-        )
-    return [Record(r.t_s, r.can_id, _protected(r.can_id, r.data)) for r in out]
 
 
 def _step_response(
@@ -96,7 +32,7 @@ def _step_response(
 def test_first_order_step_rise_and_settling() -> None:
     tau = 0.1
     ref, pos = _step_response(50, 500, 0.1, tau)
-    m = compute(_frames(ref, pos))
+    m = compute(frames_of(ref, pos))
     # 10-90 % of a first-order lag: tau * ln 9, to one sample
     assert m["rise_time_s"] == pytest.approx(tau * math.log(9), abs=PERIOD_S)
     assert m["overshoot_pct"] == pytest.approx(0.0, abs=0.01)
@@ -108,14 +44,14 @@ def test_first_order_step_rise_and_settling() -> None:
 
 def test_overshoot_in_percent_of_the_step() -> None:
     ref, pos = _step_response(10, 300, 0.1, 0.05, overshoot=0.135)
-    m = compute(_frames(ref, pos))
+    m = compute(frames_of(ref, pos))
     assert m["overshoot_pct"] == pytest.approx(13.5, abs=0.1)
 
 
 def test_ise_is_sampled_integral_of_squared_error() -> None:
     ref = [0.0] * 10 + [0.1] * 90
     pos = [0.0] * 100
-    m = compute(_frames(ref, pos))
+    m = compute(frames_of(ref, pos))
     assert m["ise_m2s"] == pytest.approx(90 * 0.1**2 * PERIOD_S, rel=1e-6)
     assert m["tracking_within_2mm"] is False
     assert m["settling_time_s"] is None
@@ -124,18 +60,18 @@ def test_ise_is_sampled_integral_of_squared_error() -> None:
 def test_max_error_after_settling_and_2mm_band() -> None:
     ref, pos = _step_response(10, 400, 0.1, 0.05)
     pos[300] += 0.0015  # a 1.5 mm blip after settling: inside +-2 mm, outside 2 % band
-    m = compute(_frames(ref, pos))
+    m = compute(frames_of(ref, pos))
     assert m["tracking_within_2mm"] is True
     assert m["max_abs_error_m"] == pytest.approx(0.0015, abs=2e-6)
 
 
 def test_frames_lost_counts_counter_gaps_and_wraps() -> None:
     ref, pos = _step_response(10, 90, 0.1, 0.05)
-    assert compute(_frames(ref, pos))["frames_lost"] == 0
-    assert compute(_frames(ref, pos, drop={20, 21, 22}))["frames_lost"] == 3
+    assert compute(frames_of(ref, pos))["frames_lost"] == 0
+    assert compute(frames_of(ref, pos, drop={20, 21, 22}))["frames_lost"] == 3
     # 16 consecutive drops leave the counter in step: only the timestamps show them
-    assert compute(_frames(ref, pos, drop=set(range(30, 46))))["frames_lost"] == 16
-    assert compute(_frames(ref, pos, drop={5}))["ticks_missing"]["position"] == 1
+    assert compute(frames_of(ref, pos, drop=set(range(30, 46))))["frames_lost"] == 16
+    assert compute(frames_of(ref, pos, drop={5}))["ticks_missing"]["position"] == 1
 
 
 def _lost_frame_by_frame(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
@@ -169,7 +105,7 @@ _gap_traces = st.lists(
 
 
 @given(steps=_gap_traces, start=st.floats(-10, 10))
-@settings(max_examples=300, deadline=None)
+@light
 def test_lost_by_id_on_arrays_counts_as_frame_by_frame(steps, start: float) -> None:
     records, t = [], start
     for dt, can_id, data in steps:

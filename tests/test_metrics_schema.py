@@ -11,6 +11,7 @@ from pathlib import Path
 
 import jsonschema
 import pytest
+from helpers.schema import validate
 
 from host.analysis.results import SCHEMA_PATH
 from host.bench.clock import WallClock
@@ -20,10 +21,6 @@ from host.scenario import load
 
 SCHEMA = json.loads(SCHEMA_PATH.read_text())
 GAIN_CHANGE = Path(__file__).parent / "golden" / "gain-change.toml"
-
-
-def validate(metrics: dict) -> None:
-    jsonschema.validate(metrics, SCHEMA, cls=jsonschema.Draft202012Validator)
 
 
 def test_the_schema_is_a_valid_schema() -> None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from test_node import Bench
+from helpers.node import Bench
 
 from firmware_model import codec, e2e
 from firmware_model.controllers import CTRL_IT2_FUZZY, CTRL_TS_OBSERVER, It2Fuzzy, TsObserver

@@ -10,7 +10,8 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from helpers.hyp import heavy
+from hypothesis import given
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
@@ -165,7 +166,7 @@ def test_rod_stays_within_the_stroke_up_to_the_stop_compliance(orientation):
     assert contacts > 100
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@heavy
 @given(
     st.lists(
         st.tuples(

@@ -13,7 +13,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from helpers.hyp import heavy
+from hypothesis import given
 from hypothesis import strategies as st
 
 from sim_bridge import compiled
@@ -37,7 +38,7 @@ segments = st.lists(
 )
 
 
-@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@heavy
 @given(segments, st.sampled_from(["vertical", "horizontal"]), st.sampled_from(["bs32", "dp54"]))
 def test_compiled_equals_pure_within_1nm_per_period(seq, orientation, method) -> None:
     params = PlantParams(orientation=orientation)

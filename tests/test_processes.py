@@ -387,7 +387,7 @@ def test_report_of_a_process_trace_agrees_with_the_run(tracking_run: Path, tmp_p
 
 
 def test_metrics_of_a_process_run_follow_the_schema(tracking_run: Path) -> None:
-    from test_metrics_schema import validate
+    from helpers.schema import validate
 
     validate(metrics_of(tracking_run))
 

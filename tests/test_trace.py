@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from helpers.hyp import heavy
+from hypothesis import given
 from hypothesis import strategies as st
 
 import dbc
@@ -90,7 +91,7 @@ records = st.lists(
 )
 
 
-@settings(max_examples=40, deadline=None)
+@heavy
 @given(records, st.floats(0.0, 2e9, allow_nan=False))
 def test_blf_record_writer_writes_python_cans_bytes(tmp_path_factory, frames, t0) -> None:
     tmp = tmp_path_factory.mktemp("blf")

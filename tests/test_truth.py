@@ -15,9 +15,9 @@ from pathlib import Path
 
 import can
 import pytest
+from helpers.firmware import TickingFirmware
+from helpers.frames import frames_of, protected
 from helpers.procutil import cli
-from test_gains_cli import TickingFirmware
-from test_metrics import _frames, _protected
 
 import dbc
 from dbc.codec import codec
@@ -92,7 +92,7 @@ def test_a_step_that_never_settles_shows_its_whole_error() -> None:
     # settled steps, then one the rod never follows (its controller died)
     ref = [0.1] * 200 + [0.15] * 300 + [0.05] * 300
     pos = [0.1] * 200 + [0.15] * 300 + [0.15] * 300
-    m = compute(_frames(ref, pos), decode(_frames(ref, pos), t0=0.0))
+    m = compute(frames_of(ref, pos), decode(frames_of(ref, pos), t0=0.0))
     assert m["tracking_within_2mm"] is False
     assert m["max_abs_error_m"] == pytest.approx(0.1, abs=1e-5)
     assert [s["within_2mm"] for s in m["steps"]] == [True, False]
@@ -166,7 +166,7 @@ def test_events_and_verdict_from_a_trace_alone() -> None:
                 ),
             )
         )
-    records = [Record(r.t_s, r.can_id, _protected(r.can_id, r.data)) for r in records]
+    records = [Record(r.t_s, r.can_id, protected(r.can_id, r.data)) for r in records]
     s = decode(records, t0=0.0)
     found = events.from_trace(s)
     assert [(e["t_s"], e["kind"]) for e in found] == [(0.05, "safe_entry"), (0.1, "safe_exit")]
@@ -183,7 +183,7 @@ def test_events_and_verdict_from_a_trace_alone() -> None:
 def test_a_frame_failing_its_e2e_check_is_not_taken_as_data() -> None:
     """A trace's frame whose CRC does not check (a sender's fault, a hostile file) is counted
     and reported, never decoded into the series: its tick has no sample."""
-    records = _frames([0.01] * 20, [0.01] * 20)
+    records = frames_of([0.01] * 20, [0.01] * 20)
     k = 7
     i = next(j for j, r in enumerate(records) if r.can_id == dbc.PLANT_FEEDBACK_ID and
              round(r.t_s / PERIOD_S) == k)  # fmt: skip
@@ -444,7 +444,7 @@ def test_ctrl_c_of_an_in_process_run_writes_marked_outputs(tmp_path: Path) -> No
 
 def test_results_assemble_marks_an_interruption() -> None:
     sc = parse({"name": "x", "reference": [{"hold": 0.1, "for_s": 0.1}]})
-    records = _frames([0.1] * 10, [0.1] * 10)
+    records = frames_of([0.1] * 10, [0.1] * 10)
     m, _ = results.assemble(
         sc, records, clock="lockstep", processes=False, wall_s=1.0, nodes=None, interrupted=True
     )

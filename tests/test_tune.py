@@ -15,8 +15,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from helpers.firmware import TickingFirmware
 from helpers.procutil import Procs, cli
-from test_gains_cli import TickingFirmware
 
 from host.cli import main
 
