@@ -97,3 +97,16 @@ def dask_scheduler() -> Iterator[str]:
         yield str(cluster.scheduler_address)
     finally:
         cluster.close()
+
+
+IMPLY_SLOW = ("processes", "realtime", "dask", "socketcan", "qemu", "browser")
+"""Markers whose tests are never in the unit tier (they start processes, clusters, VMs, a
+browser, or run on the wall clock)."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if any(item.get_closest_marker(m) for m in IMPLY_SLOW) and not item.get_closest_marker(
+            "slow"
+        ):
+            item.add_marker(pytest.mark.slow)

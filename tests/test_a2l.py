@@ -29,6 +29,7 @@ def parsed(tmp_path_factory):
     return session, model, out
 
 
+@pytest.mark.slow
 def test_parser_reports_no_error(tmp_path, capfd) -> None:
     out = tmp_path / "x.a2l"
     assert main(["a2l", "--out", str(out)]) == 0
@@ -44,6 +45,7 @@ def test_parser_reports_no_error(tmp_path, capfd) -> None:
     assert "[warning]" not in captured.out + captured.err
 
 
+@pytest.mark.slow
 def test_one_characteristic_per_parameter_at_its_address(parsed) -> None:
     session, model, _ = parsed
     chars = {c.name: c for c in session.query(model.Characteristic).all()}

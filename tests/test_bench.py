@@ -21,6 +21,7 @@ def tracking_run(tmp_path_factory: pytest.TempPathFactory):
     return run(BenchOptions(scenario=load("paper-tracking"), out_dir=out, plots=True))
 
 
+@pytest.mark.slow
 def test_ilc_reaches_and_holds_2mm_after_every_step(tracking_run) -> None:
     m = tracking_run.metrics
     assert len(m["steps"]) == 4
@@ -174,6 +175,7 @@ def test_cli_run_quiet(tmp_path: Path) -> None:
     assert (tmp_path / "t.log").is_file()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
@@ -207,6 +209,7 @@ def test_bad_scenario_file_names_field(tmp_path: Path, capsys) -> None:
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_scheduled_gain_change_is_pushed_over_xcp_and_applies_at_one_tick(tmp_path: Path) -> None:
     """Lower the saturation to 3 V (and the ILC gains under the bound) at t = 3 s."""
     from host.scenario import parse

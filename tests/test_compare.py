@@ -27,6 +27,7 @@ def compared(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     return out, json.loads((out / "compare.json").read_text())
 
 
+@pytest.mark.slow
 def test_every_entry_runs_both_paper_scenarios(compared: tuple[Path, dict]) -> None:
     _, doc = compared
     labels = [e["label"] for e in doc["entries"]]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 from helpers.linear import LINEAR_PLANT_GAINS, linear_plant_run
 
 from firmware_model.controllers import E_ABS_MAX_UM, LILC_BUFFER_BYTES, Ilc58, LearningIlc, Pid
@@ -102,6 +103,7 @@ def test_pid_integrator_clamps_at_its_limit() -> None:
     assert u == 1_000_000
 
 
+@pytest.mark.slow
 def test_pid_anti_windup_freezes_the_integrator_in_saturation_and_recovers_at_once() -> None:
     pid = Pid(Params())
     pid.step(150_000)  # 15 V of P alone: saturated from the first sample

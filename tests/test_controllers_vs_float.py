@@ -22,6 +22,7 @@ the integrator in one model and not in the other.
 
 from __future__ import annotations
 
+import pytest
 from helpers.float_laws import FloatIlc58, FloatLearningIlc, FloatPid
 from helpers.hyp import light
 from hypothesis import given
@@ -49,6 +50,7 @@ def test_ilc_fixed_point_stays_within_2_uv_of_float(errs: list[int]) -> None:
     assert _max_dev(Ilc58(Params()), FloatIlc58(Params()), errs) <= ILC_BOUND_UV + 1e-6
 
 
+@pytest.mark.slow
 @light
 @given(errors_50mm)
 def test_pid_fixed_point_stays_within_25_uv_of_float_unsaturated(errs: list[int]) -> None:
@@ -65,6 +67,7 @@ def test_pid_bound_holds_on_a_long_slow_ramp() -> None:
     assert _max_dev(Pid(Params()), FloatPid(Params()), errs) <= PID_BOUND_UV
 
 
+@pytest.mark.slow
 @light
 @given(st.lists(st.integers(-20_000, 20_000), min_size=120, max_size=120))
 def test_learning_ilc_fixed_point_stays_within_5_uv_of_float(errs: list[int]) -> None:
@@ -100,6 +103,7 @@ def learning_trials(draw: st.DrawFn) -> tuple[Params, list[int], list[int]]:
     return params, uff, errs
 
 
+@pytest.mark.slow
 @light
 @given(learning_trials())
 def test_learning_update_equals_its_float_reference_within_one_lsb(

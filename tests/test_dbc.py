@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import cantools
+import pytest
 
 import dbc
 
@@ -84,6 +85,7 @@ def test_frame_id_constants_match() -> None:
     assert db.get_message_by_name("XCP_SLAVE").frame_id == dbc.XCP_SLAVE_ID
 
 
+@pytest.mark.slow
 def test_cantools_dump_runs_cleanly() -> None:
     r = subprocess.run(
         [sys.executable, "-m", "cantools", "dump", str(dbc.DBC_PATH)],

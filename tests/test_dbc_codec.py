@@ -28,6 +28,7 @@ def _raw_values(message, draw):  # noqa: ANN001, ANN202
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("message", MESSAGES, ids=lambda m: m.name)
 @light
 @given(data=st.data())
@@ -40,6 +41,7 @@ def test_raw_pack_and_unpack_equal_cantools(message, data) -> None:  # noqa: ANN
     assert c.decode(packed) == message.decode(packed, decode_choices=False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("message", MESSAGES, ids=lambda m: m.name)
 @light
 @given(data=st.data())
@@ -84,6 +86,7 @@ def _physical_value(s, draw):  # noqa: ANN001, ANN202
     return draw(st.floats(lo, min(hi, 2.0**52), allow_nan=False))  # exact for a 64-bit field
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("message", MESSAGES, ids=lambda m: m.name)
 @light
 @given(data=st.data())

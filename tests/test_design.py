@@ -17,6 +17,7 @@ from host.cli import main
 from host.design import ilc as design
 
 
+@pytest.mark.slow
 def test_paper_gains_give_rho_0994_and_sigma_05_with_eq53(tmp_path: Path) -> None:
     assert main(["design", "--out", str(tmp_path), "--quiet"]) == 0
     doc = json.loads((tmp_path / "design.json").read_text())
@@ -85,6 +86,7 @@ m1_raw = st.integers(PARAM_BY_NAME["ilc_m1_q16"].min_raw, PARAM_BY_NAME["ilc_m1_
 near = st.integers(-4 * Q16_ONE, 4 * Q16_ONE)
 
 
+@pytest.mark.slow
 @light
 @given(
     st.one_of(

@@ -94,6 +94,7 @@ def _check_safe_and_recovery(s: Series, records) -> tuple[int, int]:
     return entries, recoveries
 
 
+@pytest.mark.slow
 def test_plant_silent_at_100_random_instants(tmp_path) -> None:
     """SAFE (0 V) within 3 periods plus one every time; recovery only by the documented rule."""
     m, s, records = faulted(
@@ -175,6 +176,7 @@ FLOODS = [
 ]
 
 
+@pytest.mark.slow
 def test_floods_at_the_rate_a_1_mbit_bus_takes_change_nothing(tmp_path) -> None:
     """75 frames per period at the firmware (a 1 Mbit/s CAN bus carries about 74 8-byte frames
     per 10 ms) and 10 at the plant: every one counted and refused, no exception, memory
@@ -211,6 +213,7 @@ def test_floods_at_the_rate_a_1_mbit_bus_takes_change_nothing(tmp_path) -> None:
 
 
 # ---------------------------------------------------------------- calibration
+@pytest.mark.slow
 def test_calibration_pushes_with_ten_percent_of_responses_lost() -> None:
     r = pushes_under_loss(20, loss=0.1, seed=4, timeout=0.005)
     assert r["responses_lost"] > 0

@@ -40,6 +40,8 @@ from firmware_model.controllers import (
 from firmware_model.fixedpoint import div_round, rshift_round, ssat
 from firmware_model.params import CAL_SIZE, PARAMS, Params, pack_image, range_error
 
+pytestmark = [pytest.mark.c]
+
 SLOW = heavy
 I62 = st.integers(-(1 << 61), (1 << 61) - 1)
 ERR = st.integers(-E_ABS_MAX_UM, E_ABS_MAX_UM)
@@ -113,6 +115,7 @@ _rx_periods = st.lists(
 )
 
 
+@pytest.mark.slow
 @given(_rx_periods)
 @light
 def test_e2e_receiver_decides_as_the_model(fc, periods) -> None:
@@ -161,6 +164,7 @@ def test_cos2_q30_equals_the_model(fc, x: int) -> None:
 
 
 # ------------------------------------------------------------------ the parameter struct
+@pytest.mark.slow
 @given(data=st.data())
 @light
 def test_parameter_image_and_range_check_equal_the_table(fc, data: st.DataObject) -> None:
@@ -394,6 +398,7 @@ def test_generated_codec_equals_the_firmware_codec(fc, data: st.DataObject) -> N
 
 
 # ------------------------------------------------------------------ the node
+@pytest.mark.slow
 @given(seed=st.integers(0, 2**32), fault=st.sampled_from([0.0, 0.02, 0.1, 0.3]))
 @SLOW
 def test_node_on_random_traffic_with_faults_and_commits(fc, seed: int, fault: float) -> None:

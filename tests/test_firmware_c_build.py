@@ -20,6 +20,8 @@ from helpers.procutil import ROOT, cli
 import firmware_c
 from firmware_c import codegen
 
+pytestmark = [pytest.mark.c]
+
 
 def _need_cc() -> str:
     from firmware_c.toolchain import BuildError, cc
@@ -90,6 +92,7 @@ def test_the_tracking_error_rounds_half_away_from_zero_in_both() -> None:
 
 
 # ------------------------------------------------------------------ clean C, sanitizers
+@pytest.mark.slow
 def test_every_c_source_compiles_with_strict_warnings_as_errors() -> None:
     _need_cc()
     from firmware_c.toolchain import check_warnings
@@ -114,6 +117,7 @@ def gain_change_trace(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out / "trace.blf"
 
 
+@pytest.mark.slow
 def test_a_scenario_with_xcp_pushes_replays_under_asan_and_ubsan(
     gain_change_trace: Path, tmp_path: Path
 ) -> None:
@@ -132,6 +136,7 @@ def test_a_scenario_with_xcp_pushes_replays_under_asan_and_ubsan(
     assert "no sanitizer report" in r.stdout
 
 
+@pytest.mark.slow
 def test_replay_refuses_another_scenarios_trace(gain_change_trace: Path) -> None:
     r = subprocess.run(
         cli("firmware-c", "replay", str(gain_change_trace), "--scenario", "fast-cycle"),
@@ -141,6 +146,7 @@ def test_replay_refuses_another_scenarios_trace(gain_change_trace: Path) -> None
     assert r.stderr.startswith("error: the trace is of scenario hash") and r.stderr.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_replay_finds_a_frame_the_c_would_not_send(gain_change_trace: Path, tmp_path: Path) -> None:
     """A trace edited at one firmware frame is reported as differing at that tick."""
     from host.analysis.trace import Record, open_record_writer, read
@@ -162,6 +168,7 @@ def test_replay_finds_a_frame_the_c_would_not_send(gain_change_trace: Path, tmp_
     assert res.mismatch is not None and res.mismatch.startswith("tick 300:")
 
 
+@pytest.mark.slow
 def test_footprint_reports_code_and_static_ram_against_a_cortex_m4() -> None:
     _need_cc()
     from firmware_c.toolchain import footprint
@@ -184,6 +191,7 @@ def _without_the_extension(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "argv",
     [["run", "--firmware", "c", "--quiet"], ["firmware", "--impl", "c", "--until", "0"]],
@@ -195,11 +203,13 @@ def test_without_the_c_build_the_c_firmware_is_refused_in_one_line(argv: list[st
     assert r.stderr.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_without_the_c_build_status_says_why() -> None:
     r = _without_the_extension("firmware-c", "status")
     assert r.returncode == 1 and r.stdout.startswith("C firmware: unavailable: ")
 
 
+@pytest.mark.slow
 def test_a_failing_compiler_gives_an_install_without_the_c_and_a_note(tmp_path: Path) -> None:
     """setup.py's build_ext with a compiler that cannot run: the build succeeds without the
     extension and firmware_c/BUILD_FAILED.txt says why (what firmware_c.binding then reports)."""

@@ -15,6 +15,7 @@ from host.studies.faults import fuzz
 STRATEGIES = fuzz.strategies()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(fuzz.TARGETS))
 def test_target_answers_only_as_documented(name: str) -> None:
     target = fuzz.TARGETS[name]

@@ -66,6 +66,7 @@ def test_it2_near_zero_is_the_linear_law_k1_plus_g1() -> None:
     assert abs(law.step(1000) - (5.8123 + 9.1279) * 1000) <= 1  # cos^2(1 mm) = 1 - 1e-6
 
 
+@pytest.mark.slow
 @light
 @given(st.tuples(gain, gain, gain, gain), steps)
 def test_it2_stays_within_one_lsb_of_float_at_every_step(gains, seq) -> None:  # noqa: ANN001
@@ -74,6 +75,7 @@ def test_it2_stays_within_one_lsb_of_float_at_every_step(gains, seq) -> None:  #
     assert _drive(It2Fuzzy(p), FloatIt2Fuzzy(p), seq) <= LSB_UV
 
 
+@pytest.mark.slow
 @light
 @given(gain, gain, st.integers(0, Q16_ONE), steps)
 def test_ts_observer_stays_within_one_lsb_of_float_at_every_step(k1, k2, obs_l, seq) -> None:  # noqa: ANN001
@@ -176,6 +178,7 @@ def _table_value(name: str) -> st.SearchStrategy[int]:
 FUZZY_PARAMS = [n for n in PARAM_BY_NAME if n.startswith(("it2_", "tso_"))]
 
 
+@pytest.mark.slow
 @light
 @given(st.fixed_dictionaries({n: _table_value(n) for n in FUZZY_PARAMS}), steps)
 def test_fuzzy_laws_never_overflow_at_random_table_values(raw, seq) -> None:  # noqa: ANN001

@@ -54,6 +54,7 @@ def _last_hold_peak_to_peak_m(series) -> float:
     return max(y) - min(y)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("controller", "below", "at"),
     [

@@ -94,6 +94,7 @@ def test_bad_input_is_refused_before_the_bus_is_touched(fw, capsys) -> None:
     assert firmware.adapter.frames_in == 0
 
 
+@pytest.mark.slow
 def test_save_then_load_restores_a_set(fw, tmp_path, capsys) -> None:
     firmware, bus = fw
     path = tmp_path / "gains.json"

@@ -25,6 +25,7 @@ from make_golden import CASES, case_name, run_case  # noqa: E402
 GOLDEN = json.loads((GOLDEN_DIR / "golden.json").read_text())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("scenario", "controller"), CASES, ids=[case_name(s, c) for s, c in CASES])
 def test_fast_and_reference_paths_give_the_recorded_trace_and_metrics(
     tmp_path: Path, scenario: str, controller: str
@@ -37,6 +38,8 @@ def test_fast_and_reference_paths_give_the_recorded_trace_and_metrics(
     assert fast[0] == want["trace_sha256"]
 
 
+@pytest.mark.c
+@pytest.mark.slow
 @pytest.mark.parametrize(("scenario", "controller"), CASES, ids=[case_name(s, c) for s, c in CASES])
 def test_the_c_firmware_gives_the_recorded_trace_byte_for_byte(
     tmp_path: Path, scenario: str, controller: str

@@ -38,6 +38,7 @@ def test_report_on_a_trace_with_a_hostile_timestamp(tmp_path, capsys, stamp) -> 
 
 
 # ---------------------------------------------------------------- scenarios
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("text", "field"),
     [

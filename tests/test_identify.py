@@ -25,6 +25,7 @@ def noise_free(tmp_path_factory: pytest.TempPathFactory) -> dict:
     return identify([SHORT], Setup(linear_plant=(K, TAU)), out)
 
 
+@pytest.mark.slow
 def test_a_noise_free_linear_plant_is_recovered_exactly(noise_free: dict) -> None:
     run = noise_free["amplitudes"][0]
     assert run["valid"], run["problems"]
@@ -33,6 +34,7 @@ def test_a_noise_free_linear_plant_is_recovered_exactly(noise_free: dict) -> Non
     assert all(run["estimate"]["good"])  # linear and noise-free: coherent everywhere
 
 
+@pytest.mark.slow
 def test_known_plant_with_10_percent_noise_is_recovered_within_5_percent(
     noise_free: dict, tmp_path: Path
 ) -> None:
@@ -52,6 +54,7 @@ def test_known_plant_with_10_percent_noise_is_recovered_within_5_percent(
     assert (tmp_path / "identify.png").read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.slow
 def test_the_bench_plant_matches_its_own_sine_response_within_3_db(tmp_path: Path) -> None:
     exp = Experiment(amplitude_v=3.0, period_s=10.0, periods=2)
     run = identify([exp], Setup(), tmp_path)["amplitudes"][0]

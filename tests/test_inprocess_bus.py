@@ -195,6 +195,7 @@ def test_a_shut_down_bus_leaves_the_channel(open_buses) -> None:
     assert stays.recv(timeout=0) is not None
 
 
+@pytest.mark.slow
 def test_shutdown_ends_a_recv_waiting_in_another_thread(open_buses) -> None:
     bus = open_buses()
     ended = threading.Event()

@@ -218,6 +218,7 @@ initial_p_a_pa = 3.0e5
 """
 
 
+@pytest.mark.slow
 def test_the_learning_curve_falls_on_the_bench(tmp_path: Path, capsys) -> None:  # noqa: ANN001
     scenario = tmp_path / "short.toml"
     scenario.write_text(SHORT_CYCLE)

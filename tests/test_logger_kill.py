@@ -21,6 +21,8 @@ from helpers.procutil import Procs, cli
 from host.nodes.log import FLUSH_S, LogProgram
 from host.studies.faults.kill import SEQ, SEQ_ID, Kill, logger_kills, read_sequence
 
+pytestmark = [pytest.mark.processes]
+
 FORMATS = (".blf", ".asc", ".log", ".csv", ".trc")
 
 
@@ -34,6 +36,7 @@ def bus_url():
         procs.close()
 
 
+@pytest.mark.slow
 def test_a_sigkilled_trace_reads_and_sigterm_loses_nothing_delivered(bus_url, tmp_path) -> None:
     rng = random.Random(12)
     kills = [Kill(tmp_path / f"kill{s}", rng.uniform(0.6, 1.4)) for s in FORMATS]
@@ -93,6 +96,7 @@ def _on_disk(tmp_path, suffix: str, data: bytes) -> set[int]:  # noqa: ANN001
     return read_sequence(snap)[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("suffix", FORMATS)
 def test_every_frame_is_on_disk_one_flush_interval_after_it_was_written(tmp_path, suffix) -> None:
     """The bound docs/processes.md states, on an injected clock: at any instant the file on disk

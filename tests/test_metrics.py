@@ -104,6 +104,7 @@ _gap_traces = st.lists(
 )
 
 
+@pytest.mark.slow
 @given(steps=_gap_traces, start=st.floats(-10, 10))
 @light
 def test_lost_by_id_on_arrays_counts_as_frame_by_frame(steps, start: float) -> None:

@@ -27,6 +27,7 @@ def test_the_schema_is_a_valid_schema() -> None:
     jsonschema.Draft202012Validator.check_schema(SCHEMA)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["paper-tracking", "repetitive-cycle", str(GAIN_CHANGE)])
 def test_lockstep_runs_follow_the_schema(tmp_path: Path, scenario: str) -> None:
     res = run(BenchOptions(scenario=load(scenario, duration_s=8.0), out_dir=tmp_path, plots=False))

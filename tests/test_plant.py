@@ -100,6 +100,7 @@ def test_full_voltage_crosses_the_stroke_in_about_the_papers_2_s():
     assert 0.5 < t90 < 3.0
 
 
+@pytest.mark.slow
 def test_mirrored_voltages_give_mirrored_motion_when_horizontal():
     params = HORIZONTAL.replace(initial_position_m=0.1, initial_p_a_pa=3e5, initial_p_b_pa=3e5)
     rng = np.random.default_rng(7)
@@ -134,6 +135,7 @@ def test_chamber_mass_changes_only_by_the_valve_flows():
     assert _worst_mass_mismatch(Plant(DEFAULT)) < 2e-5
 
 
+@pytest.mark.slow
 def test_chamber_mass_mismatch_shrinks_with_the_integration_tolerance():
     tight = Plant(DEFAULT, rtol=1e-9, atol=(1e-11, 1e-9, 1e-3, 1e-3, 1e-6, 1e-6))
     assert _worst_mass_mismatch(tight) < 2e-7
@@ -166,6 +168,7 @@ def test_rod_stays_within_the_stroke_up_to_the_stop_compliance(orientation):
     assert contacts > 100
 
 
+@pytest.mark.slow
 @heavy
 @given(
     st.lists(

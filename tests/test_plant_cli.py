@@ -16,6 +16,7 @@ def characterized(tmp_path_factory):
     return out, json.loads((out / "characterization.json").read_text())
 
 
+@pytest.mark.slow
 def test_characterize_writes_four_plots_and_one_json(characterized):
     out, _ = characterized
     names = sorted(p.name for p in out.iterdir())
@@ -69,6 +70,7 @@ def test_fig9_falls_with_frequency_like_an_integrator(characterized):
     assert -100.0 < f9["points"][0]["phase_deg"] < -80.0
 
 
+@pytest.mark.slow
 def test_characterize_takes_plant_overrides_and_reports_what_it_wrote(tmp_path, capsys):
     argv = ["plant", "characterize", "--out", str(tmp_path), "--quick",
             "--set", "orientation=horizontal", "--set", "payload_kg=2"]  # fmt: skip

@@ -38,6 +38,7 @@ segments = st.lists(
 )
 
 
+@pytest.mark.slow
 @heavy
 @given(segments, st.sampled_from(["vertical", "horizontal"]), st.sampled_from(["bs32", "dp54"]))
 def test_compiled_equals_pure_within_1nm_per_period(seq, orientation, method) -> None:
@@ -107,6 +108,7 @@ def test_the_cache_directory_follows_the_compiled_sources(monkeypatch, tmp_path)
     assert compiled.cache_dir() != first
 
 
+@pytest.mark.slow
 def test_a_run_without_numba_says_so_in_one_line(tmp_path) -> None:
     """A short run needs no numba (it runs pure, silently); one that asks for it is told."""
     fake = tmp_path / "site"
@@ -181,6 +183,7 @@ def test_a_failed_compile_is_reported_not_retried(empty_cache) -> None:
     assert choice == "pure" and note.startswith("numba could not compile the plant: boom (")
 
 
+@pytest.mark.slow
 def test_the_background_compile_fills_the_cache(empty_cache) -> None:
     """A real child process: it loads a copy of this session's cache and marks it ready."""
     import shutil

@@ -20,6 +20,8 @@ from helpers.procutil import HANG_S, cli
 from host.analysis.trace import read
 from host.jsonfile import read_json
 
+pytestmark = [pytest.mark.processes]
+
 
 def _children(pid: int) -> set[int]:
     out = set()
@@ -37,6 +39,7 @@ def _alive(pid: int) -> bool:
     return state not in ("Z", "X")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
 def test_sigkill_of_run_processes_takes_its_nodes_with_it(tmp_path) -> None:
     out = tmp_path / "run"

@@ -24,6 +24,8 @@ import dbc
 from firmware_model import e2e
 from host.analysis.trace import read
 
+pytestmark = [pytest.mark.processes, pytest.mark.realtime]
+
 HANG_S = 120.0
 
 
@@ -66,6 +68,7 @@ def tracking_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_paper_tracking_across_processes_settles_within_2mm(tracking_run: Path) -> None:
     m = metrics_of(tracking_run)
     assert m["processes"] is True and m["interrupted"] is False
@@ -134,6 +137,7 @@ def _host_has_ticked(out: Path) -> bool:
         return False
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_stops_every_node_cleanly_and_keeps_the_trace(tmp_path: Path, signum: int) -> None:
     out = tmp_path / "run"
@@ -178,6 +182,7 @@ def _run_killing(tmp_path: Path, node: str) -> tuple[dict, Path]:
     return m, out
 
 
+@pytest.mark.slow
 def test_a_killed_firmware_leaves_the_plant_at_0v(tmp_path: Path) -> None:
     m, out = _run_killing(tmp_path, "firmware")
     assert [k["node"] for k in m["kills"]] == ["firmware"]
@@ -194,6 +199,7 @@ def test_a_killed_firmware_leaves_the_plant_at_0v(tmp_path: Path) -> None:
     assert flags[-1] == 1 and 0 in flags
 
 
+@pytest.mark.slow
 def test_a_killed_plant_sends_the_firmware_to_safe(tmp_path: Path) -> None:
     m, _ = _run_killing(tmp_path, "plant")
     fw = m["nodes"]["firmware"]
@@ -212,6 +218,7 @@ def test_a_killed_plant_sends_the_firmware_to_safe(tmp_path: Path) -> None:
     assert m["nodes"]["host"]["rearms"] == len(safe)
 
 
+@pytest.mark.slow
 def test_a_killed_host_sends_the_firmware_to_safe(tmp_path: Path) -> None:
     m, _ = _run_killing(tmp_path, "host")
     assert m["interrupted"] is True  # the scenario did not finish
@@ -219,6 +226,7 @@ def test_a_killed_host_sends_the_firmware_to_safe(tmp_path: Path) -> None:
     assert fw["state"] == "SAFE" and fw["fault_flags"] & 2  # setpoint timeout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -241,6 +249,7 @@ def test_bad_process_options_are_refused_in_one_line(
     assert not (out / "metrics.json").exists()
 
 
+@pytest.mark.slow
 def test_kill_needs_processes(tmp_path: Path) -> None:
     r = run_cli("run", "--kill", "plant@1", "--out", str(tmp_path / "x"), "--quiet", timeout=60)
     assert r.returncode == 2 and "--processes" in r.stderr
@@ -253,6 +262,7 @@ def _env_without_can(home: Path, **extra: str) -> dict[str, str]:
     return env
 
 
+@pytest.mark.slow
 def test_a_node_without_bus_options_or_configuration_says_so(tmp_path: Path) -> None:
     r = subprocess.run(
         cli("plant", "--duration", "1"),
@@ -284,6 +294,7 @@ def bus_server() -> Iterator[BusServer]:
             proc.wait(timeout=30)
 
 
+@pytest.mark.slow
 def test_run_processes_joins_the_bus_python_can_configuration_names(
     tmp_path: Path, bus_server: BusServer
 ) -> None:
@@ -303,6 +314,7 @@ def test_run_processes_joins_the_bus_python_can_configuration_names(
     assert m["nodes"]["firmware"]["state"] == "RUN"
 
 
+@pytest.mark.slow
 def test_the_bus_server_listens_on_loopback_only(bus_server: BusServer) -> None:
     port = int(bus_server.url.rsplit(":", 1)[1].rstrip("/"))
     listening = Path("/proc/net/tcp").read_text().splitlines()[1:]
@@ -313,6 +325,7 @@ def test_the_bus_server_listens_on_loopback_only(bus_server: BusServer) -> None:
     assert bus_server.proc.wait(timeout=30) == 0
 
 
+@pytest.mark.slow
 def test_a_node_whose_bus_server_dies_says_so_in_one_line_and_keeps_its_figures(
     tmp_path: Path, bus_server: BusServer
 ) -> None:
@@ -338,6 +351,7 @@ def test_a_node_whose_bus_server_dies_says_so_in_one_line_and_keeps_its_figures(
     assert json.loads(stats.read_text())["ticks"] > 0
 
 
+@pytest.mark.slow
 def test_nodes_take_a_python_can_config_context(tmp_path: Path, bus_server: BusServer) -> None:
     """``--config-context BENCH`` reads ``CAN_INTERFACE_BENCH``/``CAN_CHANNEL_BENCH``."""
     env = _env_without_can(tmp_path, CAN_INTERFACE_BENCH="remote", CAN_CHANNEL_BENCH=bus_server.url)
@@ -392,6 +406,7 @@ def test_metrics_of_a_process_run_follow_the_schema(tracking_run: Path) -> None:
     validate(metrics_of(tracking_run))
 
 
+@pytest.mark.slow
 def test_the_c_firmware_across_processes_keeps_within_2mm_and_takes_xcp_pushes(
     tmp_path: Path,
 ) -> None:

@@ -54,6 +54,7 @@ def test_the_options_travel_in_experiment_info() -> None:
     assert got.sensor_noise_std_m == pytest.approx(2e-5) and got.valve_offset_v == -0.25
 
 
+@pytest.mark.slow
 def test_a_noisy_run_is_deterministic_and_differs_from_a_clean_one(tmp_path) -> None:
     base = load("paper-tracking", duration_s=2.0)
     noisy = base.replace(

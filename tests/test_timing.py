@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -14,6 +15,7 @@ from firmware_model.node import FirmwareNode
 from firmware_model.timing import WINDOW_TICKS, TaskTiming, Top2
 
 
+@pytest.mark.slow
 @given(st.lists(st.integers(0, 100_000), min_size=WINDOW_TICKS, max_size=WINDOW_TICKS))
 def test_second_largest_of_a_window_is_its_nearest_rank_p99(values: list[int]) -> None:
     top = Top2()

@@ -48,6 +48,8 @@ import dbc
 from firmware_model import e2e
 from host.analysis.trace import Record, read
 
+pytestmark = [pytest.mark.processes]
+
 DBC_FILE = str(dbc.DBC_PATH)
 CYCLIC_IDS = dbc.PERIODIC_IDS
 """The frames of every 10 ms period (the control frames and EXPERIMENT)."""
@@ -149,6 +151,7 @@ def live_bench(tmp_path_factory):
         procs.close()
 
 
+@pytest.mark.slow
 def test_can_logger_stops_on_sigint_with_status_0(live_bench):
     assert live_bench["can_logger_rc"] == 0, live_bench["can_logger"].describe()
 
@@ -234,6 +237,7 @@ def test_can_logger_and_pneubench_log_record_the_same_frames_in_each_senders_ord
         )
 
 
+@pytest.mark.slow
 def test_can_logger_killed_by_sigterm_does_not_close_its_file(procs, tmp_path):
     """python-can 4.6 behaviour docs/processes.md's recipe depends on: stop can.logger with SIGINT.
 
@@ -302,6 +306,7 @@ DECODED_LINE = re.compile(
 )
 
 
+@pytest.mark.slow
 def test_cantools_decode_names_every_frame_and_signal_as_the_bench_decodes_them(lockstep_trace):
     """Single-line output: one decoded line per frame, the same values as the bench's codec."""
     db = dbc.load()
@@ -331,6 +336,7 @@ def test_cantools_decode_names_every_frame_and_signal_as_the_bench_decodes_them(
     assert seen == set(CYCLIC_IDS) | {dbc.EXPERIMENT_INFO_ID}
 
 
+@pytest.mark.slow
 def test_cantools_decode_default_output_shows_each_frame_as_a_signal_block(lockstep_trace):
     frames = read(lockstep_trace)
     text = _cantools_decode(lockstep_trace)
@@ -347,6 +353,7 @@ def test_cantools_decode_default_output_shows_each_frame_as_a_signal_block(locks
 # -- python -m can.player replays a trace into the bus -------------------------------------
 
 
+@pytest.mark.slow
 def test_can_player_replays_a_bench_trace_frame_for_frame(procs, tmp_path, lockstep_trace):
     """Replayed with its own timing (the player's default) into a bus ``pneubench log``
     records: the same identifiers and data, in the same order."""
@@ -365,6 +372,7 @@ def test_can_player_replays_a_bench_trace_frame_for_frame(procs, tmp_path, locks
 # -- cantools monitor shows the live bus ---------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cantools_monitor_shows_the_live_bench_frames_decoded_and_quits_on_q(procs):
     url = _bus_server(procs)
     bus = ["-i", "remote", "-c", url]

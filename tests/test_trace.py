@@ -50,6 +50,7 @@ def test_round_trip(tmp_path: Path, suffix: str) -> None:
     assert [round(r.t_s - t0, 4) for r in back] == [r.t_s for r in RECORDS]
 
 
+@pytest.mark.slow
 def test_candump_log_decodes_with_cantools_cli(tmp_path: Path) -> None:
     path = tmp_path / "trace.log"
     _write(path)
@@ -155,6 +156,7 @@ time.sleep(60)
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [1000, 4321])
 def test_sigkill_loses_at_most_the_container_being_filled(tmp_path: Path, n: int) -> None:
     path = tmp_path / "killed.blf"

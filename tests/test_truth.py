@@ -57,6 +57,7 @@ def _scenario_file(tmp_path: Path, name: str, duration: float = 3.0, extra: str 
 # -- 3. a refused gain change is visible everywhere ------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_refused_gain_change_fails_a_clean_run_and_is_told(tmp_path: Path, capsys) -> None:
     path = _scenario_file(
         tmp_path, "refused", extra="[[gain_change]]\nt = 1.0\ngains = { ilc_m0 = 4000.0 }\n"
@@ -349,6 +350,7 @@ def test_the_trace_carries_the_payload_the_plant_was_given(tmp_path: Path) -> No
     assert len(s.payload_kg) == sc.n_ticks and not any(math.isnan(p) for p in s.payload_kg)
 
 
+@pytest.mark.slow
 def test_cli_lockstep_traces_are_dated_today(tmp_path: Path) -> None:
     r = subprocess.run(
         cli(
@@ -407,6 +409,7 @@ def test_learning_ilc_without_trials_says_it_learns_nothing(tmp_path: Path, caps
     assert "learns nothing" in json.loads((tmp_path / "metrics.json").read_text())["warnings"][0]
 
 
+@pytest.mark.slow
 def test_ctrl_c_of_an_in_process_run_writes_marked_outputs(tmp_path: Path) -> None:
     import signal
     import time
@@ -454,6 +457,7 @@ def test_results_assemble_marks_an_interruption() -> None:
 # -- 1. the manual multi-process recipe, with the plant on another experiment -----------------
 
 
+@pytest.mark.slow
 def test_a_plant_configured_for_another_scenario_says_so_and_the_run_is_marked(
     tmp_path: Path,
 ) -> None:

@@ -65,6 +65,8 @@ def local_tune(scenario: Path, tmp_path_factory: pytest.TempPathFactory) -> dict
     return _tune(scenario, tmp_path_factory.mktemp("local"), "--workers", "2", "--seed", "3")
 
 
+@pytest.mark.dask
+@pytest.mark.slow
 def test_a_tune_improves_on_the_starting_gains(local_tune: dict) -> None:
     assert local_tune["best"]["cost"] < local_tune["start"]["cost"]
     assert local_tune["evaluations_run"] >= 8 and len(local_tune["evaluations"]) <= 16
@@ -73,6 +75,7 @@ def test_a_tune_improves_on_the_starting_gains(local_tune: dict) -> None:
     assert local_tune["best"]["cost"] == pytest.approx(sum(components.values()))
 
 
+@pytest.mark.dask
 def test_the_tuned_set_gives_the_same_metrics_in_pneubench_run(
     local_tune: dict, scenario: Path, tmp_path: Path
 ) -> None:
@@ -108,6 +111,8 @@ def test_the_tuned_set_gives_the_same_metrics_in_pneubench_run(
         assert (out / name).stat().st_size > 5_000, name
 
 
+@pytest.mark.dask
+@pytest.mark.slow
 def test_the_same_seed_gives_the_same_result_with_one_worker(
     local_tune: dict, scenario: Path, tmp_path: Path
 ) -> None:
@@ -118,6 +123,8 @@ def test_the_same_seed_gives_the_same_result_with_one_worker(
     ]
 
 
+@pytest.mark.dask
+@pytest.mark.slow
 def test_refused_candidates_never_run(scenario: Path, tmp_path: Path) -> None:
     # ILC gains above the saturation bound (60 V/m for 12 V over the stroke) are refused
     report = json.loads((_tune_ilc(scenario, tmp_path) / "tune.json").read_text())
@@ -225,6 +232,8 @@ def dask_cluster(tmp_path: Path) -> Iterator[str]:
         procs.close()
 
 
+@pytest.mark.dask
+@pytest.mark.slow
 def test_a_tune_on_a_dask_cluster_equals_the_local_one(
     dask_cluster: str, local_tune: dict, scenario: Path, tmp_path: Path
 ) -> None:
@@ -238,6 +247,8 @@ def test_a_tune_on_a_dask_cluster_equals_the_local_one(
 # -- sweep ----------------------------------------------------------------------------------------
 
 
+@pytest.mark.dask
+@pytest.mark.slow
 def test_a_sweep_reports_distributions_and_its_worst_case_reproduces(
     scenario: Path, tmp_path: Path
 ) -> None:
@@ -293,6 +304,8 @@ def test_sweep_refuses_an_unknown_parameter(capsys) -> None:
 # -- --push: the best set written to a live firmware, verified ---------------------------------
 
 
+@pytest.mark.dask
+@pytest.mark.slow
 def test_push_writes_the_best_set_to_a_live_firmware(
     scenario: Path, tmp_path: Path, capsys
 ) -> None:

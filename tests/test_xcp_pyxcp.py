@@ -190,6 +190,7 @@ def test_unstable_gains_are_rejected_with_the_eq52_rule(slave, host_bus, cal) ->
         assert cal.active() == Params()
 
 
+@pytest.mark.slow
 def test_locked_write_is_rejected_without_the_key(slave, host_bus, cal) -> None:
     def wrong_key(seed: bytes) -> bytes:
         return bytes(4)
@@ -316,6 +317,7 @@ def _ticking_firmware(cal: Calibration):  # noqa: ANN202
     return stop, t
 
 
+@pytest.mark.realtime
 def test_realtime_push_waits_for_a_ticking_firmware(slave, host_bus, cal) -> None:
     stop, t = _ticking_firmware(cal)
     try:
@@ -396,6 +398,7 @@ def test_a_write_into_the_padding_is_refused_and_later_pushes_still_verify(
     assert result.after.pid_kp_q16 == 120 * Q16 == cal.active().pid_kp_q16
 
 
+@pytest.mark.slow
 def test_two_masters_at_once_one_is_told_busy_and_each_tells_the_truth(slave, channel, cal) -> None:
     """Probe (issue 12, finding 4): two `gains set` at once both failed, or one exited 2
     while its values were active; responses crossed between the masters."""

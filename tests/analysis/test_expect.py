@@ -29,6 +29,7 @@ def _run(positions: list[float], **kw: bool) -> RunFrames:
     return RunFrames(records, 100.0, len(positions) * dbc.PERIOD_S)
 
 
+@pytest.mark.slow
 def test_the_worst_verdict_wins_and_sets_the_exit_status() -> None:
     assert worst([Verdict.PASS, Verdict.INCONCLUSIVE]) is Verdict.INCONCLUSIVE
     assert worst([Verdict.INCONCLUSIVE, Verdict.FAIL]) is Verdict.FAIL
