@@ -14,6 +14,7 @@ from __future__ import annotations
 import struct
 
 import pytest
+from helpers.hyp import light
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -140,6 +141,7 @@ steps = st.lists(
 @pytest.mark.slow
 @pytest.mark.parametrize("implementation", ["model", pytest.param("c-twin", marks=pytest.mark.c)])
 @given(sequence=steps)
+@light
 def test_random_daq_traffic_never_crashes_overflows_or_touches_the_calibration(
     implementation: str, sequence: list
 ) -> None:

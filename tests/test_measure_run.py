@@ -110,7 +110,7 @@ def test_missing_samples_are_the_gaps_in_the_firmwares_clock() -> None:
 @pytest.mark.slow
 def test_a_measured_run_writes_the_mf4_beside_the_trace_with_every_tick(tmp_path: Path) -> None:
     res = _run(tmp_path)
-    assert res.measurement_path == tmp_path / "measurements.mf4" and res.trace_path.exists()
+    assert res.files.measurement_path == tmp_path / "measurements.mf4" and res.trace_path.exists()
     m = res.metrics
     jsonschema.validate(m, SCHEMA, cls=jsonschema.Draft202012Validator)
     meas = m["measurement"]
@@ -121,7 +121,7 @@ def test_a_measured_run_writes_the_mf4_beside_the_trace_with_every_tick(tmp_path
     assert meas["dtos_sent"] == meas["dtos_received"] == 600 and meas["problems"] == []
     assert meas["daq_frames_per_s"] == 300.0
     assert m["clean"]
-    back = Measurement.read_mf4(res.measurement_path)
+    back = Measurement.read_mf4(res.files.measurement_path)
     t, ch = back.channel("law_output_uv")
     assert t == [round(k * 0.01, 6) for k in range(200)]
     assert back.calibration is not None and back.calibration["u_max_mv"] == 12000
@@ -145,7 +145,8 @@ def test_a_measured_run_is_reproducible_and_a_run_without_is_unchanged(tmp_path:
     assert a.trace_path.read_bytes() == b.trace_path.read_bytes()
     sc = load("paper-tracking", duration_s=2.0)
     plain = run(BenchOptions(sc, tmp_path / "plain", plots=False, epoch_s=1_800_000_000.0))
-    assert plain.measurement is None and "measurement" not in plain.metrics
+    assert plain.run.measurement is None and "measurement" not in plain.metrics
+    assert plain.files.measurement_path is None
     assert plain.trace_path.read_bytes() != a.trace_path.read_bytes()  # the DTOs are frames
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 from helpers.c_twin import NodeTwin, RandomBench, random_valid_params
+from helpers.hyp import heavy, light
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -62,6 +63,7 @@ def test_an_unknown_name_lists_the_measurable_ones() -> None:
 
 
 @given(seed=st.integers(0, 2**32))
+@light
 def test_the_sample_is_each_rows_node_value_in_its_type(seed: int) -> None:
     """Packed from the node's attributes, read back field by field: every row's own value."""
     rng = random.Random(seed)
@@ -89,6 +91,7 @@ def test_task_timing_reads_zero_on_a_node_without_it() -> None:
 @pytest.mark.c
 @pytest.mark.slow
 @given(seed=st.integers(0, 2**32), timing=st.sampled_from([None, False, True]))
+@heavy
 def test_the_c_measurement_block_equals_the_models_at_every_tick(seed: int, timing) -> None:
     """The generated fw_meas_sample on the C node, byte for byte the model's sample, on
     traffic with faults, commits, overruns and timing figures."""

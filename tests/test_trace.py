@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from helpers.hyp import heavy
+from hypothesis import given
 from hypothesis import strategies as st
 
 import dbc
@@ -49,6 +50,7 @@ def test_round_trip(tmp_path: Path, suffix: str) -> None:
     assert [round(r.t_s - t0, 4) for r in back] == [r.t_s for r in RECORDS]
 
 
+@pytest.mark.slow
 def test_candump_log_decodes_with_cantools_cli(tmp_path: Path) -> None:
     path = tmp_path / "trace.log"
     _write(path)
@@ -90,7 +92,7 @@ records = st.lists(
 )
 
 
-@settings(max_examples=40, deadline=None)
+@heavy
 @given(records, st.floats(0.0, 2e9, allow_nan=False))
 def test_blf_record_writer_writes_python_cans_bytes(tmp_path_factory, frames, t0) -> None:
     tmp = tmp_path_factory.mktemp("blf")
@@ -154,6 +156,7 @@ time.sleep(60)
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [1000, 4321])
 def test_sigkill_loses_at_most_the_container_being_filled(tmp_path: Path, n: int) -> None:
     path = tmp_path / "killed.blf"

@@ -27,6 +27,7 @@ from dbc import PERIOD_S
 from firmware_model.daq import EVENT_CONTROL
 from firmware_model.measurements import MeasDef
 from host.analysis.measurement import Measurement
+from host.errors import UsageError
 from host.gains.daq import DaqMaster, event_of
 from host.nodes.xcp_adapter import DaqEvents, XcpAdapter
 
@@ -52,6 +53,9 @@ class BenchMeasurement:
     node, sample
         The firmware node and its measurement block's sampler
         (:attr:`host.bench.firmware.Firmware.sample`).
+    stamp : callable
+        A tick's time (s of simulated time) -> the timestamp its frames carry in the
+        trace (the bench's own stamping, lock-step or real time).
     """
 
     def __init__(
@@ -63,12 +67,14 @@ class BenchMeasurement:
         adapter: XcpAdapter,
         node: Any,
         sample: Callable[[Any], bytes],
+        stamp: Callable[[float], float],
     ) -> None:
         self.variables = list(variables)
         self.prescaler = prescaler
         self._open_bus = open_bus
         self.events = DaqEvents(adapter, node, sample)
         self.adapter = adapter
+        self._stamp = stamp
         self._bus: can.BusABC | None = None
         self._master: DaqMaster | None = None
         self.ticks = 0
@@ -85,10 +91,10 @@ class BenchMeasurement:
             self.close()
             raise
 
-    def tick(self, k: int, stamp: float) -> None:
-        """After tick ``k``: its DAQ events, the DTOs stamped ``stamp`` (the time the loop
-        gives the tick's frames in the trace); the session's keep-alive."""
-        self.events.after_tick(stamp=stamp)
+    def tick(self, k: int, t: float) -> None:
+        """After the firmware's tick ``k`` (a bench node): its DAQ events, the DTOs stamped as
+        the trace stamps the tick's frames; the session's keep-alive."""
+        self.events.after_tick(stamp=self._stamp(t))
         self.ticks = k + 1
         if self._master is not None and k % KEEPALIVE_TICKS == KEEPALIVE_TICKS - 1:
             self._master.keepalive(force=True)
@@ -128,12 +134,12 @@ class BenchMeasurement:
 
 
 def check_variables(variables: Sequence[MeasDef], *, timing_task: bool) -> None:
-    """ValueError naming the variables a bench without task timing can never sample."""
+    """UsageError naming the variables a bench without task timing can never sample."""
     if timing_task:
         return
     never = [m.name for m in variables if event_of(m) != EVENT_CONTROL]
     if never:
-        raise ValueError(
+        raise UsageError(
             f"{', '.join(never)}: sampled by the firmware's 1 s timing task, which runs only "
             "on a timer of its own (pneubench run --processes); the in-process bench's "
             "firmware keeps no task timing"

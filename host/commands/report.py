@@ -7,13 +7,12 @@ import sys
 from pathlib import Path
 
 from host.analysis import metrics, results
+from host.analysis.artifacts import write_artifacts
 from host.analysis.measurement import MF4_NAME, Measurement
-from host.analysis.plots import plot_measurement
+from host.analysis.results import RunResult
 from host.analysis.summary import print_summary
 from host.analysis.trace import read
-from host.bench.lockstep import plot_results, title_of
-from host.errors import InputError, UnavailableError
-from host.jsonfile import write_json
+from host.errors import InputError, UnavailableError, UsageError
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -47,12 +46,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_report(args: argparse.Namespace) -> int:
-
     records = read(args.trace)
     if not records:
-        raise ValueError(f"{args.trace}: the trace holds no frames")
+        raise UsageError(f"{args.trace}: the trace holds no frames")
     metrics.check_timestamps(records)  # before anything spans them (one line, not a traceback)
-    measured = _measurement(args.trace, args.measurement)
+    measured, measured_path = _measurement(args.trace, args.measurement)
     extra: dict[str, object] = {"source": str(args.trace)}
     if measured is not None:
         extra["measurement"] = measured.summary(records=records)
@@ -66,31 +64,30 @@ def _do_report(args: argparse.Namespace) -> int:
         extra=extra,
     )
     m["scenario"] = args.scenario or (m.get("experiment") or {}).get("name")
-    write_json(args.out / "metrics.json", m)
-    if not args.no_plots and series is not None:
-        plot_results(series, m, args.out, title=title_of(m))
-        if measured is not None:
-            plot_measurement(series, measured, args.out, title=title_of(m), metrics=m)
+    result = RunResult(
+        m, series, args.trace, measurement=measured, measurement_path=measured_path
+    )  # the measurement is read, not written again
+    write_artifacts(result, args.out, plots=not args.no_plots)
     if not args.quiet:
         print_summary(m)
     return 0
 
 
-def _measurement(trace: Path, given: Path | None) -> Measurement | None:
-    """The measurement named, else the one beside the trace; None if there is none.
+def _measurement(trace: Path, given: Path | None) -> tuple[Measurement | None, Path | None]:
+    """The measurement named, else the one beside the trace, and its file; None if none.
 
     One beside the trace that cannot be read here (no asammdf) is said in a note
     and left out; a named one must be read.
     """
     path = given if given is not None else trace.parent / MF4_NAME
     if given is None and not path.exists():
-        return None
+        return None, None
     if given is not None and not path.is_file():
         raise InputError(f"--measurement {path}: no such file")
     try:
-        return Measurement.read_mf4(path)
+        return Measurement.read_mf4(path), path
     except UnavailableError as exc:
         if given is not None:
             raise
         print(f"note: {path} not read: {exc}", file=sys.stderr)
-        return None
+        return None, None

@@ -28,7 +28,6 @@ from host.gains import load as load_gains
 from host.gains.daq import UnknownMeasurement, parse_names
 from host.gains.rules import learning_warning
 from host.interfaces.busopts import add_bus_options, bus_kwargs
-from host.jsonfile import write_json
 from host.scenario import initial_params, load
 from host.studies.evaluation import refusal
 from host.studies.learn import trial_length_problem
@@ -111,9 +110,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar="NAMES",
         help="measure these firmware variables over XCP DAQ (comma-separated, e.g. "
-        "ilc_memory,pid_integrator,law_output; `pneubench a2l` and docs/measurement.md "
-        "list them): written beside the trace as measurements.mf4 (needs the [mf4] extra), "
-        "plotted, summed up in metrics.json",
+        "ilc_memory,pid_integrator,law_output; `pneubench measure --list` and "
+        "docs/measurement.md list them): written beside the trace as measurements.mf4 "
+        "(needs the [mf4] extra), plotted, summed up in metrics.json",
     )
     p.add_argument(
         "--prescaler",
@@ -184,7 +183,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_run(args: argparse.Namespace) -> int:
-
     scenario = load(args.scenario, duration_s=args.duration)
     if args.controller:
         scenario = scenario.replace(controller=args.controller)
@@ -209,7 +207,6 @@ def _do_run(args: argparse.Namespace) -> int:
         raise UsageError("--no-trace writes no trace: drop --trace")
     kills = [_parse_kill(item) for item in args.kill]
     check_firmware(args.firmware)
-    measure = _measure(args)
     if args.processes and args.startup_s is not None and args.startup_s <= 0:
         raise UsageError(f"--startup-s must be > 0, got {args.startup_s:g}")
     plant = args.plant
@@ -230,11 +227,11 @@ def _do_run(args: argparse.Namespace) -> int:
         epoch_s=float(math.floor(time.time())) if args.epoch is None else args.epoch,
         plant=plant,
         firmware=args.firmware,
-        measure=measure,
+        warnings=tuple(_warnings(scenario)),
+        measure=_measure(args),
         measure_prescaler=args.prescaler,
     )
-    warnings = _warnings(scenario)
-    for line in warnings:
+    for line in opts.warnings:
         print(f"warning: {line}", file=sys.stderr)
     runner: Callable[[BenchOptions], BenchResult] = run
     if args.processes:
@@ -265,22 +262,13 @@ def _do_run(args: argparse.Namespace) -> int:
             result, status = _run_once(runner, opts)
     else:
         result, status = _run_once(runner, opts)
-    if warnings:
-        result.metrics["warnings"] = warnings
-
-        write_json(result.metrics_path, result.metrics)
     if result.plant_note:
         print(f"plant: pure Python ({result.plant_note})", file=sys.stderr)
     if not args.quiet:
         print_summary(result.metrics)
         trace = f"trace {result.trace_path}" if result.trace_path is not None else "no trace"
-        measured = (
-            f"  measurement {result.measurement_path}"
-            if result.measurement_path is not None
-            else ""
-        )
         print(
-            f"{trace}  metrics {result.metrics_path}{measured}  "
+            f"{trace}  metrics {result.metrics_path}{_measured(result)}  "
             + "  ".join(f"plot {p}" for p in result.plot_paths),
             file=sys.stderr,
         )
@@ -288,24 +276,6 @@ def _do_run(args: argparse.Namespace) -> int:
         print("interrupted: what was written is marked so", file=sys.stderr)
         return status
     return expectation_status(scenario, result.metrics)
-
-
-def _measure(args: argparse.Namespace) -> tuple[MeasDef, ...]:
-    """The ``--measure`` variables (checked against the table); () without the option."""
-    if args.measure is None:
-        if args.prescaler != 1:
-            raise UsageError("--prescaler applies to --measure")
-        return ()
-    if args.no_trace:
-        raise UsageError("--measure records beside the trace: drop --no-trace")
-    if importlib.util.find_spec("asammdf") is None:
-        raise UnavailableError(
-            "--measure writes measurements.mf4, which needs asammdf: pip install 'pneubench[mf4]'"
-        )
-    try:
-        return tuple(parse_names(args.measure))
-    except UnknownMeasurement as exc:
-        raise UsageError(f"--measure: {exc}") from None
 
 
 def _with_gains(scenario: Any, path: Path) -> Any:
@@ -366,3 +336,26 @@ def _parse_kill(item: str) -> tuple[str, float]:
         return name.strip(), float(t)
     except ValueError:
         raise UsageError(f"--kill expects NODE@SECONDS (e.g. firmware@5), got {item!r}") from None
+
+
+def _measure(args: argparse.Namespace) -> tuple[MeasDef, ...]:
+    """The ``--measure`` variables (checked against the table); () without the option."""
+    if args.measure is None:
+        if args.prescaler != 1:
+            raise UsageError("--prescaler applies to --measure")
+        return ()
+    if args.no_trace:
+        raise UsageError("--measure records beside the trace: drop --no-trace")
+    if importlib.util.find_spec("asammdf") is None:
+        raise UnavailableError(
+            "--measure writes measurements.mf4, which needs asammdf: pip install 'pneubench[mf4]'"
+        )
+    try:
+        return tuple(parse_names(args.measure))
+    except UnknownMeasurement as exc:
+        raise UsageError(f"--measure: {exc}") from None
+
+
+def _measured(result: BenchResult) -> str:
+    path = result.files.measurement_path
+    return f"  measurement {path}" if path is not None else ""

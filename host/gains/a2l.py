@@ -347,7 +347,8 @@ def render() -> str:
     w("    /end IF_DATA")
 
     seen: set[str] = set()
-    for p in (*PARAMS, *MEASUREMENTS):
+    scaled: tuple[ParamDef | MeasDef, ...] = (*PARAMS, *MEASUREMENTS)
+    for p in scaled:
         if isinstance(p, MeasDef) and p.scale_num == p.scale_den:
             continue  # counts, states, flags: CM_IDENTICAL
         name = _compu_name(p)

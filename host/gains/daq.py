@@ -164,7 +164,7 @@ def _policy_class() -> type:
 
     daq_category = int(FrameCategory.DAQ)
 
-    class Recorder(DaqOnlinePolicy):  # type: ignore[misc]
+    class Recorder(DaqOnlinePolicy):
         """pyxcp's DAQ processor, keeping each decoded sample with its DTO's bus timestamp."""
 
         def __init__(self, lists: list[Any]) -> None:

@@ -12,7 +12,7 @@ process's data is safe) at most :data:`FLUSH_S` after a frame was written:
 python-can's BLF writer's open container (as a container of its own; BLF
 readers take containers of any size) and the file object's buffer, at a
 frame boundary, so a killed trace ends at a whole frame and reads.  The
-loss is then the frames of the last ``FLUSH_S`` (README, measured by
+loss is then the frames of the last ``FLUSH_S`` (docs/processes.md, measured by
 ``benchmarks/logger_kill.py``).  MF4 (asammdf) keeps everything until it
 closes: a killed MF4 trace is lost whole.
 """
@@ -25,6 +25,7 @@ from typing import Any
 import can
 
 from host.analysis.trace import open_writer
+from host.errors import UsageError
 from host.nodes.realtime import StatsFile, StopFlag
 
 POLL_S = 0.1
@@ -72,7 +73,7 @@ class LogProgram:
         import time
 
         if flush_s < 0:
-            raise ValueError(f"--flush-interval must be >= 0 s, got {flush_s:g}")
+            raise UsageError(f"--flush-interval must be >= 0 s, got {flush_s:g}")
         self.flush_s = flush_s
         self._dirty_at: float | None = None  # when the oldest unflushed frame was written
         self.flushes = 0

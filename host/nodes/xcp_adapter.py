@@ -40,6 +40,7 @@ from firmware_model import nvm
 from firmware_model.calibration import Calibration, StoreState
 from firmware_model.daq import EVENT_CONTROL, EVENT_TIMING
 from firmware_model.xcp_slave import XcpSlave
+from host.errors import InputError
 from host.jsonfile import FileTooLarge, read_bounded, write_bytes
 
 log = logging.getLogger(__name__)
@@ -66,7 +67,7 @@ def read_nvm(
         return decode(None)
     except FileTooLarge:
         return decode(b"\0" * (nvm.IMAGE_SIZE + 1))  # the length rule says why
-    except OSError as exc:
+    except (OSError, InputError) as exc:  # unreadable, or not a regular file
         load = decode(None)
         return nvm.NvmLoad(load.params, load.fault_flags, f"NVM image unreadable: {exc}")
     return decode(data)
