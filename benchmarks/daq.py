@@ -26,6 +26,7 @@ import argparse
 import os
 import random
 import statistics
+import struct
 import sys
 import tempfile
 import time
@@ -40,15 +41,17 @@ from helpers.c_twin import (  # noqa: E402
     RandomBench,
     TwinCalibration,
     TwinSlave,
-    random_valid_params,  # noqa: E402
+    random_valid_params,
 )
+from helpers.daq_rig import DaqRig  # noqa: E402
 
+from firmware_c import binding  # noqa: E402
 from firmware_model import daq  # noqa: E402
 from firmware_model import measurements as meas  # noqa: E402
 from firmware_model.calibration import Calibration  # noqa: E402
 from firmware_model.xcp_slave import XcpSlave  # noqa: E402
 from host.bench.lockstep import BenchOptions, run  # noqa: E402
-from host.gains.daq import parse_names  # noqa: E402
+from host.gains.daq import DaqMaster, parse_names  # noqa: E402
 from host.jsonfile import write_json  # noqa: E402
 from host.scenario import load  # noqa: E402
 
@@ -64,6 +67,9 @@ def runs(repeat: int) -> dict[str, object]:
         walls: dict[str, list[float]] = {"plain": [], "measured": []}
         figures: dict[str, object] = {}
         with tempfile.TemporaryDirectory() as tmp:
+            # a first run, not timed: the compiled plant's cache, the imports, the C's module
+            run(BenchOptions(scenario=sc, out_dir=Path(tmp) / "warm", plots=False,
+                             firmware=firmware, plant="compiled", measure=measure))  # fmt: skip
             for i in range(repeat):
                 for kind in ("plain", "measured"):
                     opts = BenchOptions(
@@ -96,8 +102,6 @@ def runs(repeat: int) -> dict[str, object]:
 
 def _configured(slave: object, n_dtos: int) -> None:
     """A list of ``n_dtos`` ODTs of one 4-byte entry each, started on the control event."""
-    import struct
-
     row = meas.MEAS_BY_NAME["law_output_uv"]
     h = slave.handle  # type: ignore[attr-defined]
     cmds = [bytes([0xFF, 0]), bytes([0xD6]), bytes([0xD5, 0, 1, 0]), bytes([0xD4, 0, 0, 0, n_dtos])]
@@ -113,8 +117,6 @@ def _configured(slave: object, n_dtos: int) -> None:
 
 def event_cost(events: int) -> dict[str, object]:
     """Median time of one control event sending EVENT_DTO_LIMIT DTOs, model and C."""
-    from firmware_c import binding
-
     image = bytes(range(meas.MEAS_SIZE))
     out: dict[str, object] = {}
     slaves = {"python": XcpSlave(Calibration(), locked=False),
@@ -138,10 +140,6 @@ def event_cost(events: int) -> dict[str, object]:
 def session_cost(repeat: int) -> dict[str, object]:
     """Wall time of a DAQ session with no tick: connect, read the active set, set up, start,
     stop, disconnect (the fixed part of a measured run's extra time)."""
-    from helpers.daq_rig import DaqRig
-
-    from host.gains.daq import DaqMaster
-
     rows = parse_names(NAMES)
     times = []
     rig = DaqRig("model", seed=9)
@@ -159,12 +157,8 @@ def session_cost(repeat: int) -> dict[str, object]:
 
 def decode_rate(burst: int) -> dict[str, object]:
     """DTOs/s the DAQ master decodes from a burst the slave's adapter sends at once."""
-    from helpers.daq_rig import DaqRig
-
     rig = DaqRig("model", seed=5)
     try:
-        from host.gains.daq import DaqMaster
-
         rows = parse_names("law_output,ilc_memory,pid_integrator,error")
         with DaqMaster(rig.master_bus, rows, timeout=2.0) as master:
             master.start()
@@ -202,8 +196,6 @@ def identical_dtos(ticks: int, seed: int) -> dict[str, object]:
 
 def _configured_rows(slave: object, rows: list) -> None:
     """One ODT per variable, started on the control event."""
-    import struct
-
     h = slave.handle  # type: ignore[attr-defined]
     n = len(rows)
     cmds = [bytes([0xFF, 0]), bytes([0xD6]), bytes([0xD5, 0, 1, 0]), bytes([0xD4, 0, 0, 0, n])]

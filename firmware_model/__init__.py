@@ -20,6 +20,9 @@ Modules:
 - ``calibration``: active and working pages, the validated all-or-nothing commit;
 - ``nvm``: the non-volatile image of the calibration, with its CRC-32;
 - ``xcp_slave``: the XCP command handler over the calibration memory;
+- ``daq``: the slave's dynamic DAQ (lists, ODTs, events, DTOs) over the
+  measurable memory; ``measurements``: the table of that memory (every internal
+  variable XCP DAQ can read); ``xcp_codes``: the XCP codes both share;
 - ``timing``: the control task's timing figures, kept as an MCU keeps them.
 
 Where things go: a new control law is a class in ``controllers`` with

@@ -1,11 +1,14 @@
-"""The host's side of calibration: parameter names and units, the XCP client, saved sets.
+"""The host's side of calibration and measurement: names and units, the XCP client, saved sets.
 
 - :mod:`host.gains.units`: table names and short names, physical <-> raw
   values (``ilc_m0=60`` -> ``{"ilc_m0_q16": 3932160}``);
 - :mod:`host.gains.rules`: a rejected commit explained with its figures;
 - :mod:`host.gains.client`: the pyxcp session with a firmware (read, stage a
   commit, confirm it, push, store);
-- :mod:`host.gains.files`: the JSON format of ``gains save`` / ``gains load``.
+- :mod:`host.gains.files`: the JSON format of ``gains save`` / ``gains load``;
+- :mod:`host.gains.daq`: the DAQ master (pyxcp's DaqList and DAQ processor) measuring
+  the firmware's internal variables, and their names;
+- :mod:`host.gains.a2l`: the A2L of the calibration and measurable memory.
 
 The parameter table itself is the firmware's (:mod:`firmware_model.params`).
 """

@@ -1,8 +1,8 @@
 """Node programs: one bench node per process, on any python-can bus.
 
 ``pneubench plant``, ``pneubench firmware``, ``pneubench host`` and
-``pneubench log`` each run one of these; ``pneubench run --processes``
-starts them together.  Every program:
+``pneubench log`` each run one of these (``pneubench measure``, the DAQ
+master, too); ``pneubench run --processes`` starts them together.  Every program:
 
 - opens its bus with python-can (options, config context, or python-can's
   configuration as ``can.Bus()`` reads it);
