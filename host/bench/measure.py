@@ -1,13 +1,14 @@
 """``--measure`` on the in-process bench: the firmware's DAQ events each tick, a pyxcp master
 recording them, the measurement written beside the trace.
 
-:class:`BenchMeasurement` is the loop's one hook, three calls: :meth:`start`
-before tick 0 (a DAQ master of its own bus connection sets the lists up and
-starts them), :meth:`tick` after the firmware's tick (the slave's DAQ events:
-their DTOs are frames of that tick, stamped with its time; and, every second
-of simulated time, the master's GET_DAQ_CLOCK that keeps its session live),
-:meth:`finish` after the last tick (every DTO sent is waited for, the lists are
-stopped, the session closed).  Everything it sends between two ticks is
+:class:`BenchMeasurement` is a bench node (``tick(k, t)``, run right after the
+firmware's) with a call on each side of the loop: :meth:`start` before tick 0 (a
+DAQ master on a bus connection of its own sets the lists up and starts them),
+:meth:`tick` (the slave's DAQ events: their DTOs are frames of that tick,
+stamped as the trace stamps it; and, every second of simulated time, the
+master's GET_DAQ_CLOCK that keeps its session live), :meth:`finish` after the
+last tick (every DTO sent is waited for, the lists are stopped, the session
+closed).  Everything it sends between two ticks is
 answered before the loop goes on, so a lock-step trace with a measurement is
 as reproducible as one without.
 
