@@ -42,8 +42,15 @@ typedef struct {
  * Critical section around the calibration pages, which the XCP handler (CAN receive
  * interrupt) and the control tick (timer interrupt) share: an MCU masks interrupts
  * (__disable_irq / __enable_irq, restoring PRIMASK). The host build serialises its
- * calls in the binding instead, so the default is empty.
+ * calls in the binding instead, so the default is empty. A board that defines
+ * FW_BOARD_CRITICAL provides the two functions below (nestable; mcu/mps2_an386/board.c).
  */
+#ifdef FW_BOARD_CRITICAL
+void fw_board_critical_enter(void);
+void fw_board_critical_exit(void);
+#define FW_CRITICAL_ENTER() fw_board_critical_enter()
+#define FW_CRITICAL_EXIT() fw_board_critical_exit()
+#endif
 #ifndef FW_CRITICAL_ENTER
 #define FW_CRITICAL_ENTER() ((void)0)
 #define FW_CRITICAL_EXIT() ((void)0)

@@ -1,17 +1,31 @@
 /**
  * @file main.c
  * @brief How a board runs the firmware: static instances, the CAN receive interrupt, the
- * 100 Hz timer interrupt, the NVM store in the main loop.
+ * control task (on the 100 Hz timer, or in lock-step on each position frame), the NVM store
+ * in the main loop, and the tick probe.
  *
- * The template for an MCU port; `pneubench firmware-c footprint` compiles it with the
- * firmware so that the static RAM it reports is the instances below. The board
- * provides the fw_board_* functions (its CAN controller, a microsecond timer, the
- * flash page that holds the NVM image) and calls the two ISR entry points. Nothing is
- * allocated at run time.
+ * The runtime of an MCU port; `pneubench firmware-c footprint` compiles it with the
+ * firmware, and `pneubench firmware-c build --target cortex-m4` links it with a board
+ * (mcu/mps2_an386/). The board provides the fw_board_* functions of fw_board.h (its CAN
+ * controller, a microsecond clock and a cycle counter, the NVM page, its timer) and calls
+ * the three entry points. Nothing is allocated at run time.
+ *
+ * Two triggers, chosen by the board at boot (fw_board_frame_trigger):
+ *
+ * - the timer (real time): the control task is the 100 Hz timer interrupt. Its phase is
+ *   aligned to the bus once per run: the first position frame (or the first after a second
+ *   without one) sets the next interrupt TIMER_PHASE_US after it, as the bench's node
+ *   processes keep their timers 3 ms after the plant's send on the shared grid. Task timing
+ *   is on (CONTROLLER_TIMING once a second).
+ * - the frame (lock-step): the control task runs on each PLANT_FEEDBACK, pended at once
+ *   from the receive interrupt, and never on the timer; no task timing. This is the
+ *   in-process bench's firmware tick, frame for frame, for a bench that waits for the
+ *   firmware's answer before its next period.
  */
 #include <stdbool.h>
 #include <stdint.h>
 
+#include "fw_board.h"
 #include "fw_calibration.h"
 #include "fw_hal.h"
 #include "fw_node.h"
@@ -19,26 +33,26 @@
 #include "fw_xcp.h"
 #include "pneubench.h"
 
-/* ---- provided by the board */
-extern bool fw_board_can_send(const fw_can_frame_t *frame);
-extern uint32_t fw_board_time_us(void);
-extern uint32_t fw_board_nvm_read(uint8_t *dst, uint32_t capacity); /* bytes read, 0: none */
-extern bool fw_board_nvm_write(const uint8_t *src, uint32_t length);
-extern void fw_board_wait_for_interrupt(void);
-
 #define RX_FIFO_FRAMES (16u) /* a power of two */
 #define PERIOD_US (10000u)
+#define TIMER_PHASE_US (3000u)     /* the timer's interrupt after the position frame */
+#define REALIGN_GAP_US (1000000u)  /* a position frame after this long without one: a new run */
+#define OVERRUN_LATE_US (2000)     /* a control task this late is an overrun */
 
 static fw_cal_t cal;
 static fw_xcp_t xcp;
 static fw_node_t node;
 static fw_can_frame_t rx_fifo[RX_FIFO_FRAMES];
 static volatile uint32_t rx_head; /* written by the CAN interrupt */
-static volatile uint32_t rx_tail; /* written by the control tick */
-static uint32_t feedback_at_us;   /* arrival of the newest PLANT_FEEDBACK */
+static volatile uint32_t rx_tail; /* written by the control task */
+static bool frame_trigger;
+static bool feedback_seen;
+static uint32_t feedback_at_us; /* arrival of the newest PLANT_FEEDBACK */
 static bool feedback_pending;
 static uint32_t due_us;
 static int32_t reply_us;
+
+volatile fw_tick_probe_t fw_tick_probe;
 
 static bool driver_send(void *ctx, const fw_can_frame_t *frame)
 {
@@ -59,6 +73,34 @@ static bool driver_receive(void *ctx, fw_can_frame_t *frame)
 
 static const fw_can_driver_t driver = {driver_send, driver_receive, 0};
 
+static void probe_note(uint32_t cost)
+{
+    volatile fw_tick_probe_t *p = &fw_tick_probe;
+    const uint32_t lo = p->sum_lo + cost;
+    if (p->ticks == 0u || cost < p->min) {
+        p->min = cost;
+    }
+    if (p->ticks == 0u || cost > p->max) {
+        p->max = cost;
+        p->max_tick = p->ticks;
+    }
+    p->last = cost;
+    if (lo < p->sum_lo) {
+        p->sum_hi = p->sum_hi + 1u;
+    }
+    p->sum_lo = lo;
+    p->ticks = p->ticks + 1u;
+}
+
+/** One control tick, measured; then its frames go out. */
+static void control_step(void)
+{
+    const uint32_t start = fw_board_cycles();
+    fw_node_tick(&node);
+    probe_note(fw_board_cycles() - start);
+    fw_board_can_flush();
+}
+
 /**
  * CAN receive interrupt: XCP is answered at once; every other frame waits for the tick.
  * The board's controller is set up for classic 11-bit data frames (extended-id, remote,
@@ -73,17 +115,29 @@ void fw_board_can_rx_isr(const fw_can_frame_t *frame)
         resp.len = fw_xcp_handle(&xcp, frame->data, frame->len, resp.data);
         if (resp.len > 0u) {
             (void)fw_board_can_send(&resp);
+            fw_board_can_flush();
         }
         return;
     }
     if (frame->id == PNEUBENCH_PLANT_FEEDBACK_FRAME_ID) {
-        feedback_at_us = fw_board_time_us();
+        const uint32_t now = fw_board_time_us();
+        if (!frame_trigger && (!feedback_seen || now - feedback_at_us > REALIGN_GAP_US)) {
+            fw_board_timer_align(TIMER_PHASE_US);
+            due_us = now + TIMER_PHASE_US;
+        }
+        feedback_seen = true;
+        feedback_at_us = now;
         feedback_pending = true;
     }
     if (rx_head - rx_tail < RX_FIFO_FRAMES) {
         rx_fifo[rx_head & (RX_FIFO_FRAMES - 1u)] = *frame;
         rx_head = rx_head + 1u;
-    } /* else: the FIFO overflowed, the frame is lost (the node sees a missing period) */
+    } else { /* the FIFO overflowed, the frame is lost (the node sees a missing period) */
+        fw_tick_probe.rx_overflows = fw_tick_probe.rx_overflows + 1u;
+    }
+    if (frame_trigger && frame->id == PNEUBENCH_PLANT_FEEDBACK_FRAME_ID) {
+        fw_board_pend_tick();
+    }
 }
 
 /** 100 Hz timer interrupt: the control task, with its lateness and last reply latency. */
@@ -91,15 +145,26 @@ void fw_board_timer_isr(void)
 {
     const uint32_t now = fw_board_time_us();
     const int32_t late_us = (int32_t)(now - due_us);
+    if (frame_trigger) {
+        return; /* lock-step: the position frames tick the node, never the timer */
+    }
     due_us += PERIOD_US;
-    if (late_us > 2000) {
+    if (late_us > OVERRUN_LATE_US) {
         fw_node_note_overrun(&node);
     }
     fw_node_note_timing(&node, late_us, reply_us);
-    fw_node_tick(&node);
+    control_step();
     if (feedback_pending) {
         reply_us = (int32_t)(fw_board_time_us() - feedback_at_us);
         feedback_pending = false;
+    }
+}
+
+/** Lock-step: the control task pended by the position frame's arrival. */
+void fw_board_tick_isr(void)
+{
+    if (frame_trigger) {
+        control_step();
     }
 }
 
@@ -108,12 +173,18 @@ int main(void)
     static uint8_t image[FW_NVM_IMAGE_SIZE];
     fw_nvm_load_t load;
     const uint32_t n = fw_board_nvm_read(image, FW_NVM_IMAGE_SIZE);
+    frame_trigger = fw_board_frame_trigger();
     fw_nvm_decode(&load, (n > 0u) ? image : 0, n);
     (void)fw_cal_init(&cal, &load.params, load.fault_flags); /* a decoded set is valid */
     (void)fw_xcp_init(&xcp, &cal, true, FW_XCP_SEED_DEFAULT, &node.ticks); /* idle clock */
     (void)fw_node_init(&node, &driver, &cal, &load.params);
-    fw_node_enable_timing(&node, false);
-    due_us = fw_board_time_us() + PERIOD_US;
+    fw_tick_probe.magic = FW_TICK_PROBE_MAGIC;
+    if (!frame_trigger) {
+        fw_node_enable_timing(&node, false);
+        due_us = fw_board_time_us() + PERIOD_US;
+        fw_board_timer_start();
+    }
+    fw_board_can_start();
     for (;;) {
         fw_params_t active;
         if (fw_cal_take_store(&cal, &active)) { /* XCP SET_REQUEST STORE_CAL_REQ */
