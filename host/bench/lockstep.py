@@ -50,6 +50,7 @@ from host.analysis.summary import title
 from host.analysis.trace import open_record_writer
 from host.bench import firmware as firmware_impl
 from host.bench.clock import SimClock, WallClock
+from host.errors import UsageError
 from host.interfaces.busopts import open_bus
 from host.interfaces.faultspec import FaultSpec
 from host.interfaces.inprocess import INTERFACE
@@ -57,7 +58,9 @@ from host.jsonfile import write_json
 from host.nodes.calibrator import GainPusher
 from host.nodes.excitation import ExcitationSender
 from host.nodes.firmware import firmware_summary
+from host.nodes.gateway import ExternalFirmware
 from host.nodes.hal import PythonCanDriver
+from host.nodes.qemu import EmulatedMcu
 from host.nodes.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop_on_signals
 from host.nodes.recorder import FrameRecorder
 from host.nodes.sender import HostSender
@@ -102,6 +105,11 @@ class BenchOptions:
     """Faults on the nodes' bus connections (None: the scenario's ``[[fault]]`` tables)."""
     fault_seed: int | None = None
     """Seed of the faults' random streams (None: the scenario's ``seed``)."""
+    firmware_bus: dict[str, Any] | None = None
+    """python-can configuration of an external firmware's own link (a board behind an slcan
+    adapter, an emulated MCU started with ``pneubench firmware --target qemu --trigger
+    frame``): the bench's nodes reach it through a gateway and wait for its answer each
+    period (:mod:`host.nodes.gateway`).  ``firmware="qemu"`` starts one for the run."""
 
 
 @dataclass
@@ -154,13 +162,16 @@ def run(opts: BenchOptions) -> BenchResult:
     epoch = opts.epoch_s
 
     check_boot_source(opts)
-    fw = firmware_impl.get(opts.firmware)
+    external = is_external(opts)
+    if external:
+        check_external(opts)
+    fw = firmware_impl.get("python" if external else opts.firmware)
     cal = (
         fw.load_calibration(opts.nvm_path)
         if opts.nvm_path is not None
         else fw.calibration(initial_params(sc))
     )
-    use_xcp = opts.xcp or bool(sc.gain_changes) or opts.nvm_path is not None
+    use_xcp = not external and (opts.xcp or bool(sc.gain_changes) or opts.nvm_path is not None)
     changes = list(sc.gain_changes)
     faults = NodeFaults(
         sc.faults if opts.faults is None else opts.faults,
@@ -175,6 +186,8 @@ def run(opts: BenchOptions) -> BenchResult:
     buses: list[can.BusABC] = []
     writer = None
     adapter = None
+    mcu: EmulatedMcu | None = None
+    firmware: Any = None
     interrupted = False
     ticks_run = 0
     partial = partial_trace_path(trace_path) if trace_path is not None else None
@@ -206,7 +219,11 @@ def run(opts: BenchOptions) -> BenchResult:
             ExcitationSender(host_bus, opts.excitation) if opts.excitation is not None else None
         )
         fw_driver = PythonCanDriver(fw_bus)
-        firmware = fw.node(fw_driver, params=cal.active(), calibration=cal)
+        if external:
+            mcu, link = start_external(opts, fw.nvm_encode(cal.active()))
+            firmware = ExternalFirmware(fw_bus, link, describe=describe_link(opts, mcu)).start()
+        else:
+            firmware = fw.node(fw_driver, params=cal.active(), calibration=cal)
         if use_xcp:
             adapter = XcpAdapter(
                 fw.xcp_slave(cal, ticks=lambda: firmware.ticks),
@@ -273,6 +290,14 @@ def run(opts: BenchOptions) -> BenchResult:
         signals.close()
         if adapter is not None:
             adapter.stop()
+        mcu_figures = None
+        if isinstance(firmware, ExternalFirmware):
+            firmware.stop()
+            with contextlib.suppress(can.CanError, OSError):  # a link already gone
+                firmware.gateway.device.shutdown()
+        if mcu is not None:
+            mcu_figures = mcu.figures().as_dict() if mcu.alive() and finished else None
+            mcu.stop()
         if writer is not None:
             writer.stop()
             if finished and partial is not None and trace_path is not None:
@@ -288,7 +313,11 @@ def run(opts: BenchOptions) -> BenchResult:
             "valve_timeouts": bridge.timeouts,
             "dropped": dict(bridge.dropped),
         },
-        "firmware": firmware_summary(firmware, fw_driver),
+        "firmware": (
+            {**firmware.summary(), "mcu": mcu_figures}
+            if isinstance(firmware, ExternalFirmware)
+            else firmware_summary(firmware, fw_driver)
+        ),
         "host": {
             "setpoints_sent": sender.sent,
             "send_errors": sender.send_errors,
@@ -326,6 +355,54 @@ def run(opts: BenchOptions) -> BenchResult:
     if interrupted:
         raise RunInterrupted(result)
     return result
+
+
+def is_external(opts: BenchOptions) -> bool:
+    """The firmware is a device on a link of its own (the emulated MCU, or a board)."""
+    return opts.firmware == "qemu" or opts.firmware_bus is not None
+
+
+def check_external(opts: BenchOptions) -> None:
+    """What a lock-step run against an external firmware cannot do, refused before it starts."""
+    if opts.clock != "lockstep":
+        raise UsageError(
+            "an external firmware keeps real time on its own timer: run it with --processes "
+            "(lock-step here waits for its answer each period)"
+        )
+    if opts.scenario.faults or opts.faults:
+        raise UsageError(
+            "faults are injected on the in-process firmware's connections; an external "
+            "firmware ticks on each feedback frame, which a fault may drop: run without faults"
+        )
+    if opts.firmware == "qemu" and opts.firmware_bus is not None:
+        raise UsageError("--firmware qemu starts its own emulated MCU: drop the firmware bus")
+
+
+def start_external(opts: BenchOptions, boot_image: bytes) -> tuple[EmulatedMcu | None, can.BusABC]:
+    """The emulated MCU for this run (booted from the scenario's set, or from --nvm) and its
+    link, or the link to the external firmware the options name."""
+    mcu = None
+    config = opts.firmware_bus
+    if opts.firmware == "qemu":
+        mcu = EmulatedMcu(
+            trigger="frame",
+            nvm=opts.nvm_path,
+            boot_image=None if opts.nvm_path is not None else boot_image,
+        ).start()
+        config = mcu.bus_config()
+    try:
+        return mcu, open_bus(config)
+    except BaseException:
+        if mcu is not None:
+            mcu.stop()
+        raise
+
+
+def describe_link(opts: BenchOptions, mcu: EmulatedMcu | None) -> str:
+    if mcu is not None:
+        return f"the emulated MCU on {mcu.channel}"
+    cfg = opts.firmware_bus or {}
+    return f"the firmware on -i {cfg.get('interface')} -c {cfg.get('channel')}"
 
 
 def check_boot_source(opts: BenchOptions) -> None:

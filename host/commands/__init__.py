@@ -54,21 +54,40 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def add_firmware_option(p: argparse.ArgumentParser) -> None:
-    """``--firmware python|c``: the firmware on the bench (:mod:`host.bench.firmware`)."""
+EMULATED = "qemu"
+"""``--firmware qemu``: the C firmware on the emulated Cortex-M4, over its slcan link."""
 
+
+def add_firmware_option(p: argparse.ArgumentParser, *, emulated: bool = False) -> None:
+    """``--firmware python|c`` (and ``qemu`` where ``emulated``): the firmware on the bench
+    (:mod:`host.bench.firmware`; ``qemu``: :mod:`host.nodes.qemu`)."""
+
+    choices = (*IMPLEMENTATIONS, EMULATED) if emulated else IMPLEMENTATIONS
+    extra = (
+        "; qemu: the C cross-compiled for a Cortex-M4, run in QEMU's mps2-an386 and reached "
+        "over its UART as an slcan adapter (docs/firmware_c.md)"
+        if emulated
+        else ""
+    )
     p.add_argument(
         "--firmware",
-        choices=IMPLEMENTATIONS,
+        choices=choices,
         default="python",
         help="the firmware on the bench: the Python model (default, the reference) or its C "
-        "twin (firmware_c/, compiled at install), with the same XCP, NVM and timing",
+        f"twin (firmware_c/, compiled at install), with the same XCP, NVM and timing{extra}",
     )
 
 
 def check_firmware(name: str) -> None:
     """ValueError (one line, why) before anything runs if that firmware is not built here."""
 
+    if name == EMULATED:
+        # deferred: the emulator's module (and its QMP client) only --firmware qemu needs
+        from host.nodes.qemu import prepared_image, require_qemu
+
+        require_qemu()
+        prepared_image()
+        return
     get(name)
 
 

@@ -11,6 +11,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import can
+import can.cli
+
 from host.analysis.summary import print_summary
 from host.analysis.trace import DEFAULT_TRACE, check_trace_path
 from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, run
@@ -48,6 +51,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench run\n"
             "  pneubench run --scenario paper-disturbance --controller pid\n"
             "  pneubench run --processes --kill firmware@8\n"
+            "  pneubench run --firmware qemu                 # the C on an emulated Cortex-M4\n"
+            "  pneubench run --firmware-interface slcan --firmware-channel /dev/ttyACM0\n"
             "  pneubench run --scenario my.toml --trace trace.asc --out runs/mine"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -88,7 +93,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "and longer ones compiled with numba once its code is cached (pure, while it "
         "compiles in the background); compiled waits for a compile; in-process only",
     )
-    add_firmware_option(p)
+    add_firmware_option(p, emulated=True)
+    can.cli.add_bus_arguments(
+        p, prefix="firmware", group_title="an external firmware's own CAN link (lock-step)"
+    )
     p.add_argument(
         "--clock",
         choices=("lockstep", "realtime"),
@@ -209,6 +217,7 @@ def _do_run(args: argparse.Namespace) -> int:
         epoch_s=float(math.floor(time.time())) if args.epoch is None else args.epoch,
         plant=plant,
         firmware=args.firmware,
+        firmware_bus=firmware_bus(args),
     )
     warnings = _warnings(scenario)
     for line in warnings:
@@ -260,6 +269,25 @@ def _do_run(args: argparse.Namespace) -> int:
         print("interrupted: what was written is marked so", file=sys.stderr)
         return status
     return expectation_status(scenario, result.metrics)
+
+
+def firmware_bus(args: argparse.Namespace) -> dict[str, Any] | None:
+    """python-can configuration of the external firmware's link (``--firmware-interface``,
+    ``--firmware-channel``, ...), or None.  An slcan link on a socket (the emulated MCU) gets
+    ``sleep_after_open=0`` unless given: the 2 s wait of python-can's slcan is for a USB
+    adapter that resets when opened."""
+    config: dict[str, Any] = {}
+    for key in ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing"):
+        if f"firmware_{key}" in args:
+            config[key] = getattr(args, f"firmware_{key}")
+    config.update(getattr(args, "firmware_bus_kwargs", {}))
+    if not config:
+        return None
+    if "interface" not in config or "channel" not in config:
+        raise UsageError("an external firmware needs --firmware-interface and --firmware-channel")
+    if config["interface"] == "slcan" and str(config["channel"]).startswith("socket://"):
+        config.setdefault("sleep_after_open", 0)
+    return config
 
 
 def _with_gains(scenario: Any, path: Path) -> Any:

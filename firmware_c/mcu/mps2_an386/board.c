@@ -54,6 +54,7 @@
 #define SYST_CVR REG(0xE000E018u)
 #define SYST_CSR_RUN (0x7u) /* ENABLE | TICKINT | CLKSOURCE (the 25 MHz processor clock) */
 #define NVIC_ISER0 REG(0xE000E100u)
+#define NVIC_ISPR0 REG(0xE000E200u)
 #define NVIC_IPR_BYTE(irq) (*(volatile uint8_t *)(0xE000E400u + (irq)))
 #define SCB_ICSR REG(0xE000ED04u)
 #define SCB_ICSR_PENDSVSET (1u << 28)
@@ -166,7 +167,7 @@ void board_init(void)
     TIMER0_VALUE = 0xFFFFFFFFu;
     TIMER0_CTRL = 1u; /* enabled, no interrupt: free-running at 25 MHz */
     UART_BAUDDIV = 16u; /* the smallest divider the UART takes (its baud rate is not emulated) */
-    UART_CTRL = UART_CTRL_TX_EN | UART_CTRL_RX_EN | UART_CTRL_TX_INTEN;
+    UART_CTRL = UART_CTRL_TX_EN | UART_CTRL_TX_INTEN; /* receive: from fw_board_can_start */
     NVIC_IPR_BYTE(UART0_RX_IRQ) = 0x40u;
     NVIC_IPR_BYTE(UART0_TX_IRQ) = 0x40u;
     SCB_SHPR3 = (0x80u << 24) | (0xC0u << 16); /* SysTick, PendSV */
@@ -175,8 +176,11 @@ void board_init(void)
 
 void fw_board_can_start(void)
 {
+    /* the receiver and its interrupt together: a byte taken with the interrupt off would
+     * sit in the 1-byte buffer with no interrupt ever raised for it, and the line stall */
     UART_CTRL = UART_CTRL_TX_EN | UART_CTRL_RX_EN | UART_CTRL_TX_INTEN | UART_CTRL_RX_INTEN;
     NVIC_ISER0 = (1u << UART0_RX_IRQ) | (1u << UART0_TX_IRQ);
+    NVIC_ISPR0 = (1u << UART0_RX_IRQ); /* and look once, for a byte already there */
 }
 
 /** Queue bytes for the line, all or none; call with the critical section held. */

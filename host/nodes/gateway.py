@@ -1,0 +1,198 @@
+"""A firmware behind a CAN link of its own (an MCU behind an slcan adapter): the frames both
+ways between it and the bench's bus, and the lock-step wait for its answer.
+
+:class:`Gateway` forwards every frame between two python-can buses, each direction
+in a thread of its own, in order: the bench's frames to the device, the device's
+to the bench (the device link is point to point, as an slcan adapter is, so the
+bench's nodes, its recorder and its XCP master all reach the device through it).
+
+:class:`ExternalFirmware` is the lock-step bench's firmware node for such a
+device: its :meth:`~ExternalFirmware.tick` waits until the device has answered
+the period's PLANT_FEEDBACK with its CONTROLLER_STATUS (the frame trigger: the
+device ticks on the feedback's arrival), with a deadline, so the loop's next
+period starts only after the device's last frame of this one is on the bench's
+bus.  A device that sends CONTROLLER_TIMING runs on its own timer, not in
+lock-step: refused in one line.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+from typing import Any
+
+import can
+
+import dbc
+from dbc.codec import codec
+from dbc.enums import NodeState
+from host.errors import DeviceError
+
+POLL_S = 0.05
+"""How often a forwarding thread looks at its stop flag while its bus is quiet."""
+ANSWER_TIMEOUT_S = 5.0
+"""Lock-step: the device must answer a period's feedback this soon."""
+
+
+class Gateway:
+    """Frames both ways between ``bench`` and ``device`` (see the module docstring).
+
+    ``on_device_frame`` sees every frame from the device after it was put on the bench's
+    bus (in the device thread).  A link error ends both directions; :attr:`error` says it.
+    """
+
+    def __init__(
+        self,
+        bench: can.BusABC,
+        device: can.BusABC,
+        *,
+        name: str = "device",
+        on_device_frame: Any = None,
+    ) -> None:
+        self.bench = bench
+        self.device = device
+        self.name = name
+        self.on_device_frame = on_device_frame
+        self.to_device = 0
+        self.from_device = 0
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._run, args=(bench, device, True), daemon=True,
+                             name=f"{name}-out"),
+            threading.Thread(target=self._run, args=(device, bench, False), daemon=True,
+                             name=f"{name}-in"),
+        ]  # fmt: skip
+
+    def start(self) -> Gateway:
+        for t in self._threads:
+            t.start()
+        return self
+
+    def _run(self, src: can.BusABC, dst: can.BusABC, outbound: bool) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = src.recv(timeout=POLL_S)
+                if msg is None or msg.is_error_frame:
+                    continue
+                dst.send(msg)
+            except (can.CanError, OSError, ValueError) as exc:
+                if not self._stop.is_set():
+                    side = "to" if outbound else "from"
+                    self.error = f"the link {side} the {self.name} failed: {exc}"
+                    self._stop.set()
+                return
+            if outbound:
+                self.to_device += 1
+            else:
+                self.from_device += 1
+                if self.on_device_frame is not None:
+                    self.on_device_frame(msg)
+
+    @property
+    def running(self) -> bool:
+        return not self._stop.is_set()
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            if t.is_alive() and t is not threading.current_thread():
+                t.join(timeout=2.0)
+
+    def figures(self) -> dict[str, Any]:
+        return {"to_device": self.to_device, "from_device": self.from_device, "error": self.error}
+
+
+class ExternalFirmware:
+    """The lock-step bench's firmware node for a device on its own link (see the module doc).
+
+    Parameters
+    ----------
+    bench, device : can.BusABC
+        The bench's bus (a connection of the firmware's own) and the device's link; neither
+        is owned (the caller shuts them down).
+    describe : str
+        How errors name the device (``the firmware on socket://127.0.0.1:PORT``).
+    answer_timeout_s : float > 0
+        How long :meth:`tick` waits for the device's CONTROLLER_STATUS (s).
+    """
+
+    implementation = "external"
+
+    def __init__(
+        self,
+        bench: can.BusABC,
+        device: can.BusABC,
+        *,
+        describe: str,
+        answer_timeout_s: float = ANSWER_TIMEOUT_S,
+    ) -> None:
+        self.describe = describe
+        self.answer_timeout_s = answer_timeout_s
+        self.ticks = 0
+        self.statuses = 0
+        self.timing_frames = 0
+        self.last_status: dict[str, float] | None = None
+        self.frames: Counter[int] = Counter()
+        self._cond = threading.Condition()
+        self._status_codec = codec(dbc.CONTROLLER_STATUS_ID)
+        self.gateway = Gateway(bench, device, name="firmware", on_device_frame=self._seen)
+
+    def start(self) -> ExternalFirmware:
+        self.gateway.start()
+        return self
+
+    def _seen(self, msg: can.Message) -> None:
+        with self._cond:
+            self.frames[msg.arbitration_id] += 1
+            if msg.arbitration_id == dbc.CONTROLLER_STATUS_ID:
+                self.statuses += 1
+                if len(msg.data) == self._status_codec.length:
+                    self.last_status = self._status_codec.decode(bytes(msg.data))
+                self._cond.notify_all()
+            elif msg.arbitration_id == dbc.CONTROLLER_TIMING_ID:
+                self.timing_frames += 1
+                self._cond.notify_all()
+
+    def tick(self) -> None:
+        """Wait for the device's CONTROLLER_STATUS of this period (it ticks on the feedback)."""
+        want = self.ticks + 1
+        deadline = time.monotonic() + self.answer_timeout_s
+        with self._cond:
+            while self.statuses < want:
+                if self.timing_frames:
+                    raise DeviceError(
+                        f"{self.describe} sends CONTROLLER_TIMING: it runs on its own timer, not "
+                        "in lock-step (start it with the frame trigger: pneubench firmware "
+                        "--target qemu --trigger frame)"
+                    )
+                if not self.gateway.running:
+                    raise DeviceError(self.gateway.error or f"the link to {self.describe} stopped")
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise DeviceError(
+                        f"{self.describe} did not answer period {self.ticks} within "
+                        f"{self.answer_timeout_s:g} s (no CONTROLLER_STATUS after the feedback)"
+                    )
+                self._cond.wait(min(left, POLL_S))
+        self.ticks = want
+
+    def stop(self) -> None:
+        self.gateway.stop()
+
+    def summary(self) -> dict[str, Any]:
+        """What its status frames said last, and the link's counters, for metrics.json."""
+        st = self.last_status or {}
+        state = int(st.get("NodeState", -1))
+        return {
+            "implementation": self.implementation,
+            "link": self.describe,
+            "state": NodeState(state).name if state in NodeState._value2member_map_ else None,
+            "fault_flags": int(st.get("FaultFlags", 0)),
+            "rejected_frames": int(st.get("RejectedFrames", 0)),
+            "timeouts": int(st.get("TimeoutCount", 0)),
+            "model_overruns": int(st.get("OverrunCount", 0)),
+            "status_frames": self.statuses,
+            "gateway": self.gateway.figures(),
+        }
