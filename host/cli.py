@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import can
 
 from host.commands import COMMANDS
-from host.errors import UsageError
+from host.errors import PneubenchError, UsageError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,7 +39,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (UsageError, ValueError, OSError, LookupError, can.CanError) as exc:
+    except (PneubenchError, UsageError, ValueError, OSError, LookupError, can.CanError) as exc:
         if args.debug:
             raise
         print(f"error: {exc}", file=sys.stderr)

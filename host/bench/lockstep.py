@@ -55,6 +55,7 @@ from host.interfaces.busopts import open_bus
 from host.interfaces.faultspec import FaultSpec
 from host.interfaces.inprocess import INTERFACE
 from host.jsonfile import write_json
+from host.gains import read_active
 from host.nodes.calibrator import GainPusher
 from host.nodes.excitation import ExcitationSender
 from host.nodes.firmware import firmware_summary
@@ -221,7 +222,10 @@ def run(opts: BenchOptions) -> BenchResult:
         fw_driver = PythonCanDriver(fw_bus)
         if external:
             mcu, link = start_external(opts, fw.nvm_encode(cal.active()))
-            firmware = ExternalFirmware(fw_bus, link, describe=describe_link(opts, mcu)).start()
+            firmware = ExternalFirmware(fw_bus, link, describe=describe_link(opts, mcu))
+            if mcu is None:  # the emulated MCU was booted from the scenario's set by this run
+                firmware.firmware_gains = check_external_gains(link, sc)
+            firmware.start()
         else:
             firmware = fw.node(fw_driver, params=cal.active(), calibration=cal)
         if use_xcp:
@@ -376,6 +380,26 @@ def check_external(opts: BenchOptions) -> None:
         )
     if opts.firmware == "qemu" and opts.firmware_bus is not None:
         raise UsageError("--firmware qemu starts its own emulated MCU: drop the firmware bus")
+    if opts.firmware_bus is not None and opts.nvm_path is not None:
+        raise UsageError("an external firmware boots from its own NVM: drop --nvm")
+
+
+def check_external_gains(link: can.BusABC, sc: Scenario) -> dict[str, Any]:
+    """The external firmware's active set read over XCP on its own link, before the gateway
+    starts (so these frames stay out of the trace), against the scenario's starting set.
+
+    The session takes a GET_SEED: the firmware's later seeds (a gain change's unlock) are
+    then one further on than a freshly booted firmware's, in the trace's XCP frames only.
+    """
+    want = initial_params(sc)
+    try:
+        active = read_active(link)
+    except (OSError, ValueError) as exc:
+        return {"checked": False, "why": str(exc)}
+    finally:
+        link.set_filters(None)  # pyxcp leaves its own (the XCP answers only) on the bus
+    differs = [k for k, v in want.as_dict().items() if active.as_dict()[k] != v]
+    return {"checked": True, "match": not differs, "differs": differs}
 
 
 def start_external(opts: BenchOptions, boot_image: bytes) -> tuple[EmulatedMcu | None, can.BusABC]:

@@ -202,6 +202,17 @@ def run_processes(
             "faults are injected on the in-process bench's connections: run without "
             "--processes (a node process takes them as -i faulty, see docs/faults.md)"
         )
+    if opts.firmware == "qemu" and popts.trigger != "timer":
+        raise ValueError(
+            "the emulated MCU's frame trigger is lock-step (a tick per position frame, no "
+            "timer): run it without --processes; in real time it ticks on its SysTick"
+        )
+    if opts.firmware_bus is not None:
+        raise ValueError(
+            "--processes starts the firmware's node itself; an external firmware on its own "
+            "link runs lock-step (without --processes), or joins the run's bus through "
+            "`pneubench firmware --target qemu --bridge`"
+        )
     for node, t in popts.kills:
         if node not in KILLABLE:
             raise ValueError(f"--kill: unknown node {node!r}; one of {', '.join(KILLABLE)}")
@@ -259,7 +270,12 @@ def run_processes(
 
             # scenario time 0 on the 10 ms grid, far enough ahead for every node to start
             epoch = _grid(time.time() + popts.startup_s)
-            fw_args = ["--trigger", popts.trigger, "--impl", opts.firmware]
+            fw_args = ["--trigger", popts.trigger]
+            fw_args += (
+                ["--target", "qemu", "--bridge"]  # the emulated MCU on its own SysTick
+                if opts.firmware == "qemu"
+                else ["--impl", opts.firmware]
+            )
             fw_args += (
                 ["--nvm", str(opts.nvm_path)]
                 if opts.nvm_path is not None

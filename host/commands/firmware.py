@@ -1,4 +1,5 @@
-"""``pneubench firmware``: the firmware node as its own process on a CAN bus."""
+"""``pneubench firmware``: the firmware node as its own process on a CAN bus, or the emulated
+MCU running it (``--target qemu``)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import sys
 from pathlib import Path
 
 from host.bench import firmware as firmware_impl
+from host.errors import UsageError
+from host.interfaces.busopts import bus_kwargs
 from host.bench.firmware import IMPLEMENTATIONS
 from host.nodes.cli import add_node_options, end_of, run_node
 from host.nodes.firmware import (
@@ -16,6 +19,7 @@ from host.nodes.firmware import (
     FirmwareProgram,
     QueuedDriver,
 )
+from host.nodes.mcu_program import McuNodeOptions, run_mcu_node
 from host.nodes.realtime import GridClock
 from host.nodes.xcp_adapter import XcpAdapter
 from host.scenario import initial_params, load, scenario_hash
@@ -33,7 +37,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "examples:\n"
             "  pneubench firmware --scenario paper-tracking -i remote -c ws://127.0.0.1:54701/\n"
             "  pneubench firmware --nvm fw.nvm --trigger frame -i socketcan -c vcan0\n"
-            "  pneubench firmware --impl c --scenario paper-tracking -i remote -c ws://127.0.0.1:54701/"
+            "  pneubench firmware --impl c --scenario paper-tracking -i remote -c ws://127.0.0.1:54701/\n"
+            "  pneubench firmware --target qemu --scenario paper-tracking --trigger frame\n"
+            "      (then: pneubench run --firmware-interface slcan --firmware-channel "
+            "socket://127.0.0.1:PORT)\n"
+            "  pneubench firmware --target qemu --port 5555 --nvm fw.nvm"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -76,12 +84,40 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "compiled at install), with the same XCP, NVM and timing",
     )
 
+    g = p.add_argument_group("the emulated MCU (--target qemu)")
+    g.add_argument(
+        "--target",
+        choices=("host", "qemu"),
+        default="host",
+        help="host: this process runs the firmware (default); qemu: the C cross-compiled for a "
+        "Cortex-M4 runs in qemu-system-arm (mps2-an386), its UART an slcan adapter on "
+        "127.0.0.1 (printed: -i slcan -c socket://127.0.0.1:PORT); --trigger timer: its "
+        "SysTick, real time; --trigger frame: lock-step, a tick per PLANT_FEEDBACK",
+    )
+    g.add_argument(
+        "--port",
+        type=int,
+        default=0,
+        metavar="N",
+        help="the UART's TCP port on 127.0.0.1 (default 0: any free one, printed)",
+    )
+    g.add_argument(
+        "--bridge",
+        action="store_true",
+        help="also join the bench's bus (the bus options or python-can's configuration) and "
+        "forward frames both ways (how `run --processes --firmware qemu` runs it)",
+    )
+
     add_node_options(p, phase_ms=None, epoch=False)
     p.set_defaults(func=_do_firmware)
 
 
 def _do_firmware(args: argparse.Namespace) -> int:
 
+    if args.target == "qemu":
+        return _do_emulated(args)
+    if args.bridge or args.port:
+        raise UsageError("--bridge and --port are the emulated MCU's (--target qemu)")
     fw = firmware_impl.get(args.impl)
     if args.nvm is not None and args.scenario is not None:
         raise ValueError(
@@ -129,3 +165,29 @@ def _do_firmware(args: argparse.Namespace) -> int:
         )
 
     return run_node(args, make)
+
+
+def _do_emulated(args: argparse.Namespace) -> int:
+    """The emulated MCU as a node (:mod:`host.nodes.mcu_program`)."""
+    if args.no_xcp or args.phase_ms is not None or args.impl != "python":
+        raise UsageError(
+            "--no-xcp, --phase-ms and --impl are the host firmware's: the emulated MCU runs the "
+            "C, answers XCP, and aligns its SysTick to the first position frame"
+        )
+    if args.nvm is not None and args.scenario is not None:
+        raise UsageError("--nvm boots the MCU from its NVM image; --scenario from the scenario's "
+                         "gains: use one or the other")  # fmt: skip
+    boot = None
+    if args.scenario is not None:
+        boot = firmware_impl.get("python").nvm_encode(initial_params(load(args.scenario)))
+    opts = McuNodeOptions(
+        trigger=args.trigger,
+        nvm=args.nvm,
+        boot_image=boot,
+        port=args.port,
+        bridge=args.bridge,
+        bus_kwargs=bus_kwargs(args, default={}),
+        end_t=end_of(args),
+        stats=args.stats,
+    )
+    return run_mcu_node(opts)

@@ -1,4 +1,5 @@
-"""``pneubench firmware-c``: the C firmware's sources: generate, check, replay, footprint."""
+"""``pneubench firmware-c``: the C firmware's sources: generate, check, replay, footprint, and
+its Cortex-M4 image: build, footprint by module, instructions per tick."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import sys
 from pathlib import Path
 
 import firmware_c as pkg
-from firmware_c import STRICT_CFLAGS, codegen
+from firmware_c import STRICT_CFLAGS, codegen, target
 from firmware_c import binding as firmware_c
 from firmware_c.toolchain import (
     M4_FLASH_BYTES,
@@ -20,11 +21,13 @@ from firmware_c.toolchain import (
 from host.analysis.trace import read
 from host.bench.replay import check_experiment, replay
 from host.commands import add_scenario_options
-from host.errors import UsageError
+from host.errors import UnavailableError, UsageError
 from host.jsonfile import write_json, write_text
 from host.scenario import load, scenario_hash
 
-ACTIONS = ("status", "generate", "check", "replay", "footprint")
+ACTIONS = ("status", "generate", "check", "replay", "footprint", "build", "cycles")
+BOARD_MODULES = ("main", "fw_slcan", "board", "startup", "semihost", "libc")
+"""The image's modules beside the firmware's: the runtime (main) and the board."""
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -37,7 +40,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "check: the C compiles warning-free (-std=c99 -Wall -Wextra -Wconversion -Werror) and "
         "the generated files are fresh; replay: feed a lock-step trace into the C alone "
         "(optionally under ASan/UBSan) and compare every frame; footprint: code and static "
-        "RAM against a Cortex-M4's 256 KiB flash / 64 KiB RAM.",
+        "RAM against a Cortex-M4's 256 KiB flash / 64 KiB RAM (with --target cortex-m4: "
+        "the linked image's, by module, from its map file); build --target cortex-m4: the "
+        "image for QEMU's mps2-an386 (a Cortex-M4), which `pneubench firmware --target qemu` "
+        "runs; cycles: instructions per control tick and the stack's high-water mark per "
+        "controller, on the emulated MCU in lock-step.",
         epilog=(
             "examples:\n"
             "  pneubench firmware-c status\n"
@@ -45,7 +52,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench firmware-c check\n"
             "  pneubench run --epoch 0 --out runs/t && pneubench firmware-c replay "
             "runs/t/trace.blf --sanitize\n"
-            "  pneubench firmware-c footprint --json footprint.json"
+            "  pneubench firmware-c footprint --json footprint.json\n"
+            "  pneubench firmware-c build --target cortex-m4 --out build/m4\n"
+            "  pneubench firmware-c footprint --target cortex-m4\n"
+            "  pneubench firmware-c cycles --json cycles.json"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -56,7 +66,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         type=Path,
         default=None,
         metavar="DIR",
-        help="generate: write here instead of firmware_c/generated/",
+        help="generate: write here instead of firmware_c/generated/; build: the image's "
+        "directory (default: the cache, ~/.cache/pneubench/cortex-m4-HASH/)",
+    )
+    p.add_argument(
+        "--target",
+        choices=target.TARGETS,
+        default=None,
+        help="build, footprint: the processor (the MPS2 AN386 board's Cortex-M4, as QEMU "
+        "emulates it); footprint without it: the unlinked objects",
     )
 
     add_scenario_options(p)
@@ -79,6 +97,12 @@ def _do_firmware_c(args: argparse.Namespace) -> int:
         return _generate(args.out)
     if args.action == "check":
         return _check()
+    if args.action == "build":
+        return _build(args)
+    if args.action == "cycles":
+        return _cycles(args)
+    if args.action == "footprint" and args.target is not None:
+        return _image_footprint(_image(None), args.json)
     if args.action == "replay":
         if args.trace is None:
             raise UsageError("firmware-c replay needs a trace (a lock-step run's trace.blf)")
@@ -173,4 +197,78 @@ def _footprint(json_path: Path | None) -> int:
     if json_path is not None:
         write_json(json_path, out)
     json.dumps(out)  # plain data only
+    return 0
+
+
+def _image(out: Path | None) -> target.Image:
+    """The image (built into ``out``, else the cache's); UnavailableError without a toolchain."""
+    try:
+        return target.build(out) if out is not None else target.image()
+    except target.ToolchainMissing as exc:
+        raise UnavailableError(str(exc)) from None
+
+
+def _build(args: argparse.Namespace) -> int:
+    if args.target is None:
+        raise UsageError("firmware-c build needs --target (cortex-m4)")
+    img = _image(args.out)
+    print(f"built {img.elf} ({img.compiler}, {target.BOARD}; map {img.map_file.name}, sha256 "
+          f"{img.sha256[:16]})")  # fmt: skip
+    return _image_footprint(img, args.json)
+
+
+def _image_footprint(img: target.Image, json_path: Path | None) -> int:
+    fp = target.footprint(img)
+    print(f"footprint of {img.elf.name} ({img.compiler} -Os, Cortex-M4 Thumb-2; the map file, "
+          "checked against arm-none-eabi-size)")  # fmt: skip
+    print(f"{'module':16s} {'code':>6s} {'const':>6s} {'data':>5s} {'bss':>6s} {'flash':>6s}")
+    order = [*(m for m in fp.modules if m in target.FIRMWARE_MODULES),
+             *(m for m in BOARD_MODULES if m in fp.modules),
+             *(m for m in fp.modules if m not in target.FIRMWARE_MODULES
+               and m not in BOARD_MODULES)]  # fmt: skip
+    for name in order:
+        m = fp.modules[name]
+        print(f"{name:16s} {m.code:6d} {m.const:6d} {m.data:5d} {m.bss:6d} {m.flash:6d}")
+    groups = {
+        "the firmware": fp.group(target.FIRMWARE_MODULES),
+        "runtime+board": fp.group(set(BOARD_MODULES)),
+    }
+    for label, g in groups.items():
+        print(f"{label:16s} {g.code:6d} {g.const:6d} {g.data:5d} {g.bss:6d} {g.flash:6d}")
+    print(
+        f"image: flash {fp.flash} B = {100 * fp.flash / target.FLASH_BYTES:.1f} % of 256 KiB "
+        f"(padding {fp.flash_padding} B); RAM {fp.ram} B = {100 * fp.ram / target.RAM_BYTES:.1f} "
+        f"% of 64 KiB, of which the stack {fp.stack_bytes} B (its high-water mark after a run: "
+        "`pneubench firmware-c cycles`)"
+    )
+    if json_path is not None:
+        write_json(json_path, {"elf": str(img.elf), "sha256": img.sha256,
+                               "compiler": img.compiler, **fp.as_dict()})  # fmt: skip
+    return 0
+
+
+def _cycles(args: argparse.Namespace) -> int:
+    # deferred: the lock-step bench, the emulator and its QMP client, which cycles alone needs
+    from host.studies import mcu_cost
+    from host.nodes.qemu import prepared_image, require_qemu
+
+    require_qemu()
+    prepared_image()
+    controllers = [args.controller] if args.controller else list(mcu_cost.PLAN)
+    scenario = args.scenario if args.scenario != "paper-tracking" or args.controller else None
+    print(f"instructions per control tick on the emulated Cortex-M4 (QEMU -icount, lock-step; "
+          f"the 10 ms period is {mcu_cost.PERIOD_CYCLES} cycles at 25 MHz)")  # fmt: skip
+    print(f"{'controller':13s} {'scenario':15s} {'ticks':>6s} {'mean':>7s} {'max':>6s} "
+          f"{'at tick':>7s} {'max/period':>10s} {'stack':>6s}")  # fmt: skip
+    rows = []
+    for name in controllers:
+        c = mcu_cost.measure(name, scenario)
+        rows.append(c.as_dict())
+        print(f"{c.controller:13s} {c.scenario:15s} {c.ticks:6d} {c.instructions_mean:7.1f} "
+              f"{c.instructions_max:6d} {c.worst_tick:7d} {100 * c.share_of_period:9.2f}% "
+              f"{c.stack_high_water_bytes:5d}B" + ("" if c.clean else "  (run not clean)"))  # fmt: skip
+    print("stack: the high-water mark of the painted 4 KiB stack after the run (every "
+          "interrupt included); max/period: at one instruction a cycle, a lower bound")  # fmt: skip
+    if args.json is not None:
+        write_json(args.json, {"rows": rows})
     return 0

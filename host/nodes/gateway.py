@@ -135,6 +135,8 @@ class ExternalFirmware:
         self.timing_frames = 0
         self.last_status: dict[str, float] | None = None
         self.frames: Counter[int] = Counter()
+        self.firmware_gains: dict[str, Any] | None = None
+        """The active set checked against the scenario's before the run (None: not checked)."""
         self._cond = threading.Condition()
         self._status_codec = codec(dbc.CONTROLLER_STATUS_ID)
         self.gateway = Gateway(bench, device, name="firmware", on_device_frame=self._seen)
@@ -195,4 +197,5 @@ class ExternalFirmware:
             "model_overruns": int(st.get("OverrunCount", 0)),
             "status_frames": self.statuses,
             "gateway": self.gateway.figures(),
+            "firmware_gains": self.firmware_gains,
         }

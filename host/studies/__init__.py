@@ -7,5 +7,7 @@ trials, identification and the fault experiments.
   worker runs;
 - :mod:`host.studies.tune`, :mod:`host.studies.sweep`, :mod:`host.studies.compare`,
   :mod:`host.studies.learn`, :mod:`host.studies.identify`: the studies, and their reports;
-- :mod:`host.studies.faults`: runs under seeded faults, kills, lossy calibration, fuzzing.
+- :mod:`host.studies.faults`: runs under seeded faults, kills, lossy calibration, fuzzing;
+- :mod:`host.studies.mcu_cost`: instructions per tick and stack per controller, on the
+  emulated Cortex-M4.
 """

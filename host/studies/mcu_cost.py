@@ -1,0 +1,91 @@
+"""What the firmware costs on the processor: instructions per control tick and the stack's
+high-water mark, per controller, measured on the emulated Cortex-M4 in lock-step.
+
+Each controller runs a scenario in lock-step against the emulated MCU
+(``--firmware qemu``, QEMU counting instructions), with no trace written; the
+MCU's tick probe (mcu/main.c: every ``fw_node_tick``, from the frames' arrival
+in the receive FIFO to the last frame queued) and its painted stack are read from
+its memory at the end.  Every figure is deterministic: the same sources and
+compiler give the same counts on any machine, at any load.
+
+Against the period: a tick of N instructions is at least N cycles of a
+Cortex-M4 (one instruction a cycle at best; loads and taken branches take 2-3,
+so silicon may need up to about twice as many), stated as a share of the 10 ms
+period at the MPS2 AN386's 25 MHz (250,000 cycles).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dbc import PERIOD_S
+from firmware_c.target import CLOCK_HZ
+from host.bench.lockstep import BenchOptions, run
+from host.errors import DeviceError
+from host.scenario import load
+
+PLAN = {
+    "ilc": "paper-tracking",
+    "pid": "paper-tracking",
+    "learning_ilc": "fast-cycle",
+    "it2_fuzzy": "paper-tracking",
+    "ts_observer": "paper-tracking",
+}
+"""Each controller's scenario: paper-tracking, and for the learning ILC one with trials to
+learn from (its trial-end update is its worst tick)."""
+PERIOD_CYCLES = round(CLOCK_HZ * PERIOD_S)
+
+
+@dataclass(frozen=True)
+class ControllerCost:
+    """One controller's lock-step run on the emulated MCU."""
+
+    controller: str
+    scenario: str
+    ticks: int
+    instructions_mean: float
+    instructions_max: int
+    worst_tick: int
+    stack_high_water_bytes: int
+    stack_bytes: int
+    clean: bool
+
+    @property
+    def share_of_period(self) -> float:
+        """The worst tick's instructions over the 10 ms period's cycles at 25 MHz (>= share)."""
+        return self.instructions_max / PERIOD_CYCLES
+
+    def as_dict(self) -> dict[str, Any]:
+        return {**vars(self), "period_cycles_at_25mhz": PERIOD_CYCLES,
+                "share_of_period": round(self.share_of_period, 5)}  # fmt: skip
+
+
+def measure(controller: str, scenario: str | None = None) -> ControllerCost:
+    """Run ``controller`` (on its :data:`PLAN` scenario unless given) against the emulated MCU."""
+    name = scenario or PLAN.get(controller, "paper-tracking")
+    sc = load(name).replace(controller=controller)
+    with tempfile.TemporaryDirectory() as tmp:
+        res = run(
+            BenchOptions(
+                scenario=sc, out_dir=Path(tmp), trace_name=None, plots=False, firmware="qemu"
+            )
+        )
+    fw = res.metrics["nodes"]["firmware"]
+    mcu = fw.get("mcu") or {}
+    instr = mcu.get("instructions_per_tick")
+    if not instr:
+        raise DeviceError(f"{controller}: the emulated MCU's tick probe could not be read")
+    return ControllerCost(
+        controller=controller,
+        scenario=name,
+        ticks=int(mcu["ticks"]),
+        instructions_mean=float(instr["mean"]),
+        instructions_max=int(instr["max"]),
+        worst_tick=int(instr["max_tick"]),
+        stack_high_water_bytes=int(mcu["stack_high_water_bytes"]),
+        stack_bytes=int(mcu["stack_bytes"]),
+        clean=bool(res.metrics.get("clean")),
+    )
