@@ -1,0 +1,253 @@
+"""Issue 29: the firmware on a processor: the Cortex-M4 image, its footprint, the emulated MCU on
+its slcan link, lock-step and real time against it, and no QEMU left behind.
+
+Every test here needs Debian's cross toolchain and qemu-system-arm (marker ``qemu``;
+``.ci/run`` installs them where missing, so a missing tool fails these tests with the
+packages to install rather than skipping them).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import can
+import pytest
+from helpers.procutil import HANG_S, cli
+
+import dbc
+from firmware_c import target
+from firmware_model import nvm
+from host.analysis.trace import read
+from host.bench.lockstep import BenchOptions, run
+from host.cli import main
+from host.errors import DeviceError
+from host.gains import push
+from host.nodes.qemu import EmulatedMcu, emulated_mcu
+from host.scenario import initial_params, load
+
+pytestmark = pytest.mark.qemu
+
+
+@pytest.fixture(scope="module")
+def image() -> target.Image:
+    return target.image()
+
+
+def _recv(bus: can.BusABC, can_id: int, timeout: float = 2.0) -> can.Message | None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        msg = bus.recv(timeout=0.1)
+        if msg is not None and msg.arbitration_id == can_id:
+            return msg
+    return None
+
+
+# ---- the image and its footprint ---------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_the_maps_modules_add_up_to_arm_none_eabi_size(image: target.Image) -> None:
+    fp = target.footprint(image)  # raises if the map file and `size` disagree
+    assert fp.flash == fp.size_totals["text"] + fp.size_totals["data"]
+    assert fp.flash <= target.FLASH_BYTES and fp.ram <= target.RAM_BYTES
+    for module in target.FIRMWARE_MODULES:
+        assert fp.modules[module].code > 0, module  # every firmware source is in the image
+
+
+@pytest.mark.slow
+def test_the_image_links_no_c_library(image: target.Image) -> None:
+    archives = {
+        line.split("(")[0].strip().rsplit("/", 1)[-1]
+        for line in image.map_file.read_text().splitlines()
+        if ".a(" in line
+    }
+    assert archives <= {"libgcc.a"}, archives
+
+
+def test_no_cross_toolchain_is_one_line_naming_the_debian_packages(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    monkeypatch.setenv("PATH", str(tmp_path))  # no arm-none-eabi-* here
+    assert main(["firmware-c", "build", "--target", "cortex-m4", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ")
+    for package in target.DEBIAN_PACKAGES:
+        assert package in err[0]
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["run", "--firmware", "qemu", "--quiet"], ["firmware", "--target", "qemu", "--duration", "1"]],
+)
+def test_no_qemu_is_one_line_naming_the_debian_package(
+    argv: list[str], monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+) -> None:  # fmt: skip
+    monkeypatch.setenv("PATH", str(tmp_path))
+    assert main([*argv, *(["--out", str(tmp_path / "r")] if argv[0] == "run" else [])]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "qemu-system-arm" in err[0] and "apt-get install" in err[0]
+    assert not (tmp_path / "r").exists()
+
+
+# ---- the link ----------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_python_cans_slcan_interface_reaches_the_firmware(image: target.Image) -> None:
+    with emulated_mcu(trigger="frame") as mcu:
+        bus = can.Bus(**mcu.bus_config())
+        try:
+            assert bus.get_version(2.0) == (1, 1)
+            bus.send(can.Message(arbitration_id=dbc.XCP_MASTER_ID, data=b"\xff\x00",
+                                 is_extended_id=False))  # fmt: skip
+            answer = _recv(bus, dbc.XCP_SLAVE_ID)
+            assert answer is not None and answer.data[0] == 0xFF  # XCP CONNECT: positive
+            # frames a classic controller would not deliver: answered, never given to the node
+            bus.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=True))
+            bus.send(can.Message(arbitration_id=0x12, is_remote_frame=True, is_extended_id=False))
+            bus.send(can.Message(arbitration_id=0x12, data=bytes(12), is_fd=True,
+                                 is_extended_id=False))  # fmt: skip
+            bus.send(can.Message(arbitration_id=dbc.XCP_MASTER_ID, data=b"\xfe",
+                                 is_extended_id=False))  # DISCONNECT, after those  # fmt: skip
+            assert _recv(bus, dbc.XCP_SLAVE_ID) is not None
+        finally:
+            bus.shutdown()
+        counters = mcu.figures().slcan
+    assert counters["dropped_extended"] == 1
+    assert counters["dropped_remote"] == 1
+    assert counters["dropped_fd"] == 1
+    assert counters["frames_in"] == 2  # the two XCP commands
+
+
+@pytest.mark.slow
+def test_an_image_that_does_not_boot_fails_with_one_line_in_time(tmp_path: Path) -> None:
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / target.ELF_NAME).write_bytes(b"\x7fELF" + bytes(60))
+    img = target.Image(broken, {}, "0" * 64, "none")
+    t0 = time.monotonic()
+    with pytest.raises(DeviceError, match="emulated MCU .* exited"):
+        EmulatedMcu(image=img).start(timeout_s=5.0)
+    assert time.monotonic() - t0 < 5.0 + 2.0
+
+
+@pytest.mark.slow
+def test_a_uart_that_never_answers_fails_at_the_deadline(tmp_path: Path) -> None:
+    src = tmp_path / "spin.c"
+    src.write_text(
+        "void reset(void) { for (;;) { } }\n"
+        "__attribute__((section(\".vectors\"), used)) static void (*const v[2])(void) =\n"
+        "    {(void (*)(void))0x20001000, reset};\n"
+    )
+    out = tmp_path / "spin"
+    out.mkdir()
+    subprocess.run([target.CC, *target.ARCH_FLAGS, "-nostdlib", "-T", str(target.LINKER_SCRIPT),
+                    str(src), "-o", str(out / target.ELF_NAME)], check=True)  # fmt: skip
+    img = target.Image(out, {}, "0" * 64, "none")
+    t0 = time.monotonic()
+    with pytest.raises(DeviceError, match="did not answer on its UART"):
+        EmulatedMcu(image=img).start(timeout_s=1.5)
+    assert 1.5 <= time.monotonic() - t0 < 1.5 + 3.0
+
+
+# ---- lock-step, calibration, counts ------------------------------------------------------
+
+
+def _lockstep(tmp: Path, firmware: str, **kw: object) -> tuple[Path, dict[str, object]]:
+    sc = load("paper-tracking", **kw)  # type: ignore[arg-type]
+    res = run(BenchOptions(scenario=sc, out_dir=tmp, plots=False, firmware=firmware, epoch_s=0.0))
+    assert res.trace_path is not None
+    return res.trace_path, res.metrics
+
+
+@pytest.mark.slow
+def test_lockstep_against_the_emulated_mcu_gives_the_model_firmwares_trace(
+    tmp_path: Path,
+) -> None:
+    qemu_trace, m = _lockstep(tmp_path / "qemu", "qemu")
+    model_trace, _ = _lockstep(tmp_path / "model", "python")
+    ours, theirs = read(qemu_trace), read(model_trace)
+    assert len(ours) == len(theirs) > 0
+    assert [(r.t_s, r.can_id, r.data) for r in ours] == [(r.t_s, r.can_id, r.data) for r in theirs]
+    assert m["clean"]
+    fw = m["nodes"]["firmware"]  # type: ignore[index]
+    assert fw["implementation"] == "external" and fw["mcu"]["ticks"] == 2000
+
+
+@pytest.mark.slow
+def test_instructions_per_tick_are_the_same_in_every_run(tmp_path: Path) -> None:
+    counts = []
+    for i in range(2):
+        _, m = _lockstep(tmp_path / str(i), "qemu", duration_s=1.0)
+        counts.append(m["nodes"]["firmware"]["mcu"]["instructions_per_tick"])  # type: ignore[index]
+    assert counts[0] == counts[1]
+    assert 0 < counts[0]["min"] <= counts[0]["mean"] <= counts[0]["max"]
+
+
+@pytest.mark.slow
+def test_xcp_calibration_and_store_over_the_slcan_link(tmp_path: Path) -> None:
+    image = tmp_path / "fw.nvm"
+    start = initial_params(load("paper-tracking"))
+    image.write_bytes(nvm.encode(start))
+    kp = start.as_dict()["pid_kp_q16"] + (1 << 16)
+    with emulated_mcu(trigger="timer", nvm=image) as mcu:
+        bus = can.Bus(**mcu.bus_config())
+        try:
+            result = push(bus, {"pid_kp_q16": kp}, store=True)  # applied on its SysTick tick
+        finally:
+            bus.shutdown()
+    assert result.after.as_dict()["pid_kp_q16"] == kp
+    stored = nvm.decode(image.read_bytes())  # written by the MCU through semihosting
+    assert stored.reason == "ok"
+    assert stored.params.as_dict()["pid_kp_q16"] == kp
+
+
+# ---- no QEMU left behind -----------------------------------------------------------------
+
+
+def _children(pid: int) -> set[int]:
+    out: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out |= {int(p) for p in (task / "children").read_text().split()}
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_sigkill_of_the_mcu_node_takes_qemu_with_it(image: target.Image) -> None:
+    parent = subprocess.Popen(
+        cli("firmware", "--target", "qemu", "--duration", "60"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+    )
+    kids: set[int] = set()
+    try:
+        assert parent.stdout is not None
+        assert parent.stdout.readline().strip() == b"ready"
+        kids = _children(parent.pid)
+        assert any("qemu-system-arm" in Path(f"/proc/{k}/cmdline").read_text() for k in kids)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        deadline = time.monotonic() + HANG_S
+        while time.monotonic() < deadline and any(_alive(k) for k in kids):
+            time.sleep(0.05)
+        assert not [k for k in kids if _alive(k)]
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+        for k in kids:
+            if _alive(k):
+                os.kill(k, signal.SIGKILL)
