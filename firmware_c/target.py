@@ -190,10 +190,24 @@ def build(out_dir: Path) -> Image:
         _run([CC, *flags, *extra, "-c", str(src), "-o", str(obj)])
         objects.append(obj)
     elf = out_dir / ELF_NAME
-    _run([CC, *ARCH_FLAGS, *LINK_FLAGS, "-T", str(LINKER_SCRIPT),
-          f"-Wl,-Map={out_dir / MAP_NAME}", *map(str, objects), "-lgcc", "-o", str(elf)])  # fmt: skip
+    _run(
+        [
+            CC,
+            *ARCH_FLAGS,
+            *LINK_FLAGS,
+            "-T",
+            str(LINKER_SCRIPT),
+            f"-Wl,-Map={out_dir / MAP_NAME}",
+            *map(str, objects),
+            "-lgcc",
+            "-o",
+            str(elf),
+        ]
+    )
     symbols = _symbols(elf)
-    image = Image(out_dir, symbols, hashlib.sha256(elf.read_bytes()).hexdigest(), compiler_version())
+    image = Image(
+        out_dir, symbols, hashlib.sha256(elf.read_bytes()).hexdigest(), compiler_version()
+    )
     manifest = {
         "board": BOARD,
         "compiler": image.compiler,
@@ -339,7 +353,7 @@ _KEPT = {".text": "code", ".ARM.exidx": "code", ".data": "data", ".bss": "bss"}
 
 
 def _module(path: str) -> str:
-    """``libgcc`` for an archive member (``.../libgcc.a(_udivmoddi4.o)``), else the object's stem."""
+    """``libgcc`` for an archive member (``libgcc.a(_udivmoddi4.o)``), else the object's stem."""
     if "(" in path and path.endswith(")"):
         return Path(path.split("(", 1)[0]).stem
     return Path(path).stem

@@ -8,6 +8,7 @@ packages to install rather than skipping them).
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -16,7 +17,7 @@ from pathlib import Path
 
 import can
 import pytest
-from helpers.procutil import HANG_S, cli
+from helpers.procutil import HANG_S, ROOT, cli
 
 import dbc
 from firmware_c import target
@@ -84,9 +85,11 @@ def test_no_cross_toolchain_is_one_line_naming_the_debian_packages(
     [["run", "--firmware", "qemu", "--quiet"], ["firmware", "--target", "qemu", "--duration", "1"]],
 )
 def test_no_qemu_is_one_line_naming_the_debian_package(
-    argv: list[str], monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+    argv: list[str],
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
     tmp_path: Path,
-) -> None:  # fmt: skip
+) -> None:
     monkeypatch.setenv("PATH", str(tmp_path))
     assert main([*argv, *(["--out", str(tmp_path / "r")] if argv[0] == "run" else [])]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -103,17 +106,22 @@ def test_python_cans_slcan_interface_reaches_the_firmware(image: target.Image) -
         bus = can.Bus(**mcu.bus_config())
         try:
             assert bus.get_version(2.0) == (1, 1)
-            bus.send(can.Message(arbitration_id=dbc.XCP_MASTER_ID, data=b"\xff\x00",
-                                 is_extended_id=False))  # fmt: skip
+            bus.send(
+                can.Message(
+                    arbitration_id=dbc.XCP_MASTER_ID, data=b"\xff\x00", is_extended_id=False
+                )
+            )
             answer = _recv(bus, dbc.XCP_SLAVE_ID)
             assert answer is not None and answer.data[0] == 0xFF  # XCP CONNECT: positive
             # frames a classic controller would not deliver: answered, never given to the node
             bus.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=True))
             bus.send(can.Message(arbitration_id=0x12, is_remote_frame=True, is_extended_id=False))
-            bus.send(can.Message(arbitration_id=0x12, data=bytes(12), is_fd=True,
-                                 is_extended_id=False))  # fmt: skip
-            bus.send(can.Message(arbitration_id=dbc.XCP_MASTER_ID, data=b"\xfe",
-                                 is_extended_id=False))  # DISCONNECT, after those  # fmt: skip
+            bus.send(
+                can.Message(arbitration_id=0x12, data=bytes(12), is_fd=True, is_extended_id=False)
+            )
+            bus.send(
+                can.Message(arbitration_id=dbc.XCP_MASTER_ID, data=b"\xfe", is_extended_id=False)
+            )  # DISCONNECT, after those
             assert _recv(bus, dbc.XCP_SLAVE_ID) is not None
         finally:
             bus.shutdown()
@@ -141,13 +149,24 @@ def test_a_uart_that_never_answers_fails_at_the_deadline(tmp_path: Path) -> None
     src = tmp_path / "spin.c"
     src.write_text(
         "void reset(void) { for (;;) { } }\n"
-        "__attribute__((section(\".vectors\"), used)) static void (*const v[2])(void) =\n"
+        '__attribute__((section(".vectors"), used)) static void (*const v[2])(void) =\n'
         "    {(void (*)(void))0x20001000, reset};\n"
     )
     out = tmp_path / "spin"
     out.mkdir()
-    subprocess.run([target.CC, *target.ARCH_FLAGS, "-nostdlib", "-T", str(target.LINKER_SCRIPT),
-                    str(src), "-o", str(out / target.ELF_NAME)], check=True)  # fmt: skip
+    subprocess.run(
+        [
+            target.CC,
+            *target.ARCH_FLAGS,
+            "-nostdlib",
+            "-T",
+            str(target.LINKER_SCRIPT),
+            str(src),
+            "-o",
+            str(out / target.ELF_NAME),
+        ],
+        check=True,
+    )
     img = target.Image(out, {}, "0" * 64, "none")
     t0 = time.monotonic()
     with pytest.raises(DeviceError, match="did not answer on its UART"):
@@ -158,8 +177,10 @@ def test_a_uart_that_never_answers_fails_at_the_deadline(tmp_path: Path) -> None
 # ---- lock-step, calibration, counts ------------------------------------------------------
 
 
-def _lockstep(tmp: Path, firmware: str, **kw: object) -> tuple[Path, dict[str, object]]:
-    sc = load("paper-tracking", **kw)  # type: ignore[arg-type]
+def _lockstep(
+    tmp: Path, firmware: str, scenario: str = "paper-tracking", **kw: object
+) -> tuple[Path, dict[str, object]]:
+    sc = load(scenario, **kw)  # type: ignore[arg-type]
     res = run(BenchOptions(scenario=sc, out_dir=tmp, plots=False, firmware=firmware, epoch_s=0.0))
     assert res.trace_path is not None
     return res.trace_path, res.metrics
@@ -177,6 +198,21 @@ def test_lockstep_against_the_emulated_mcu_gives_the_model_firmwares_trace(
     assert m["clean"]
     fw = m["nodes"]["firmware"]  # type: ignore[index]
     assert fw["implementation"] == "external" and fw["mcu"]["ticks"] == 2000
+
+
+@pytest.mark.slow
+def test_gain_pushes_over_the_link_give_the_model_firmwares_trace(tmp_path: Path) -> None:
+    """XCP calibration in lock-step over the slcan link: one push applied, one refused, and
+    every frame (the XCP exchanges among them) the model firmware's."""
+    scenario = str(ROOT / "tests" / "golden" / "gain-change.toml")
+    qemu_trace, m = _lockstep(tmp_path / "qemu", "qemu", scenario)
+    model_trace, m_model = _lockstep(tmp_path / "model", "python", scenario)
+    ours, theirs = read(qemu_trace), read(model_trace)
+    assert [(r.t_s, r.can_id, r.data) for r in ours] == [(r.t_s, r.can_id, r.data) for r in theirs]
+    assert sum(1 for r in ours if r.can_id == dbc.XCP_SLAVE_ID) > 0
+    assert m["gain_changes"] == m_model["gain_changes"]
+    applied, refused = m["gain_changes"]  # type: ignore[misc]
+    assert applied["applied"] is True and refused["applied"] is False
 
 
 @pytest.mark.slow
@@ -251,3 +287,51 @@ def test_sigkill_of_the_mcu_node_takes_qemu_with_it(image: target.Image) -> None
         for k in kids:
             if _alive(k):
                 os.kill(k, signal.SIGKILL)
+
+
+# ---- real time, on its SysTick -----------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.processes
+@pytest.mark.realtime
+def test_the_emulated_mcu_runs_among_the_node_processes_on_its_systick(tmp_path: Path) -> None:
+    out = tmp_path / "rt"
+    r = subprocess.run(
+        cli(
+            "run",
+            "--processes",
+            "--firmware",
+            "qemu",
+            "--duration",
+            "6",
+            "--startup-s",
+            "10",
+            "--out",
+            str(out),
+            "--quiet",
+            "--no-plots",
+        ),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    if r.returncode == 2 and "took longer than" in r.stderr:
+        pytest.skip(f"the nodes could not start in time here: {r.stderr.strip()}")
+    m = json.loads((out / "metrics.json").read_text())
+    assert r.returncode == (0 if m["clean"] else 1), r.stderr
+    fw = m["nodes"]["firmware"]
+    assert fw["implementation"] == "external" and fw["status_frames"] > 0
+    assert fw["mcu"]["trigger"] == "timer" and fw["mcu"]["ticks"] > 0
+    assert fw["mcu"]["instructions_per_tick"] is None  # real time: no instruction counting
+    commands = [rec for rec in read(out / "trace.blf") if rec.can_id == dbc.VALVE_COMMAND_ID]
+    assert commands, "no VALVE_COMMAND from the emulated MCU in the trace"
+    worst = max(
+        (m["timing"][n]["period_error_ms"] or {}).get("p99", 0.0) for n in ("plant", "host")
+    )
+    if worst > 2.0 or not m["clean"]:
+        pytest.skip(
+            f"the bench could not keep time here (the plant's and host's period error p99 up to "
+            f"{worst:.1f} ms; problems: {m['problems']}): tracking not judged"
+        )
+    assert m["tracking_within_2mm"] is True

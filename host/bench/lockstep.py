@@ -51,11 +51,11 @@ from host.analysis.trace import open_record_writer
 from host.bench import firmware as firmware_impl
 from host.bench.clock import SimClock, WallClock
 from host.errors import UsageError
+from host.gains import read_active
 from host.interfaces.busopts import open_bus
 from host.interfaces.faultspec import FaultSpec
 from host.interfaces.inprocess import INTERFACE
 from host.jsonfile import write_json
-from host.gains import read_active
 from host.nodes.calibrator import GainPusher
 from host.nodes.excitation import ExcitationSender
 from host.nodes.firmware import firmware_summary

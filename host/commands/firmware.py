@@ -8,9 +8,9 @@ import sys
 from pathlib import Path
 
 from host.bench import firmware as firmware_impl
+from host.bench.firmware import IMPLEMENTATIONS
 from host.errors import UsageError
 from host.interfaces.busopts import bus_kwargs
-from host.bench.firmware import IMPLEMENTATIONS
 from host.nodes.cli import add_node_options, end_of, run_node
 from host.nodes.firmware import (
     FRAME_WATCHDOG_PHASE_S,
@@ -175,8 +175,10 @@ def _do_emulated(args: argparse.Namespace) -> int:
             "C, answers XCP, and aligns its SysTick to the first position frame"
         )
     if args.nvm is not None and args.scenario is not None:
-        raise UsageError("--nvm boots the MCU from its NVM image; --scenario from the scenario's "
-                         "gains: use one or the other")  # fmt: skip
+        raise UsageError(
+            "--nvm boots the MCU from its NVM image; --scenario from the scenario's "
+            "gains: use one or the other"
+        )
     boot = None
     if args.scenario is not None:
         boot = firmware_impl.get("python").nvm_encode(initial_params(load(args.scenario)))

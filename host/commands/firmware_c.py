@@ -212,20 +212,25 @@ def _build(args: argparse.Namespace) -> int:
     if args.target is None:
         raise UsageError("firmware-c build needs --target (cortex-m4)")
     img = _image(args.out)
-    print(f"built {img.elf} ({img.compiler}, {target.BOARD}; map {img.map_file.name}, sha256 "
-          f"{img.sha256[:16]})")  # fmt: skip
+    print(
+        f"built {img.elf} ({img.compiler}, {target.BOARD}; map {img.map_file.name}, sha256 "
+        f"{img.sha256[:16]})"
+    )
     return _image_footprint(img, args.json)
 
 
 def _image_footprint(img: target.Image, json_path: Path | None) -> int:
     fp = target.footprint(img)
-    print(f"footprint of {img.elf.name} ({img.compiler} -Os, Cortex-M4 Thumb-2; the map file, "
-          "checked against arm-none-eabi-size)")  # fmt: skip
+    print(
+        f"footprint of {img.elf.name} ({img.compiler} -Os, Cortex-M4 Thumb-2; the map file, "
+        "checked against arm-none-eabi-size)"
+    )
     print(f"{'module':16s} {'code':>6s} {'const':>6s} {'data':>5s} {'bss':>6s} {'flash':>6s}")
-    order = [*(m for m in fp.modules if m in target.FIRMWARE_MODULES),
-             *(m for m in BOARD_MODULES if m in fp.modules),
-             *(m for m in fp.modules if m not in target.FIRMWARE_MODULES
-               and m not in BOARD_MODULES)]  # fmt: skip
+    order = [
+        *(m for m in fp.modules if m in target.FIRMWARE_MODULES),
+        *(m for m in BOARD_MODULES if m in fp.modules),
+        *(m for m in fp.modules if m not in target.FIRMWARE_MODULES and m not in BOARD_MODULES),
+    ]
     for name in order:
         m = fp.modules[name]
         print(f"{name:16s} {m.code:6d} {m.const:6d} {m.data:5d} {m.bss:6d} {m.flash:6d}")
@@ -242,33 +247,43 @@ def _image_footprint(img: target.Image, json_path: Path | None) -> int:
         "`pneubench firmware-c cycles`)"
     )
     if json_path is not None:
-        write_json(json_path, {"elf": str(img.elf), "sha256": img.sha256,
-                               "compiler": img.compiler, **fp.as_dict()})  # fmt: skip
+        write_json(
+            json_path,
+            {"elf": str(img.elf), "sha256": img.sha256, "compiler": img.compiler, **fp.as_dict()},
+        )
     return 0
 
 
 def _cycles(args: argparse.Namespace) -> int:
     # deferred: the lock-step bench, the emulator and its QMP client, which cycles alone needs
-    from host.studies import mcu_cost
     from host.nodes.qemu import prepared_image, require_qemu
+    from host.studies import mcu_cost
 
     require_qemu()
     prepared_image()
     controllers = [args.controller] if args.controller else list(mcu_cost.PLAN)
     scenario = args.scenario if args.scenario != "paper-tracking" or args.controller else None
-    print(f"instructions per control tick on the emulated Cortex-M4 (QEMU -icount, lock-step; "
-          f"the 10 ms period is {mcu_cost.PERIOD_CYCLES} cycles at 25 MHz)")  # fmt: skip
-    print(f"{'controller':13s} {'scenario':15s} {'ticks':>6s} {'mean':>7s} {'max':>6s} "
-          f"{'at tick':>7s} {'max/period':>10s} {'stack':>6s}")  # fmt: skip
+    print(
+        f"instructions per control tick on the emulated Cortex-M4 (QEMU -icount, lock-step; "
+        f"the 10 ms period is {mcu_cost.PERIOD_CYCLES} cycles at 25 MHz)"
+    )
+    print(
+        f"{'controller':13s} {'scenario':15s} {'ticks':>6s} {'mean':>7s} {'max':>6s} "
+        f"{'at tick':>7s} {'max/period':>10s} {'stack':>6s}"
+    )
     rows = []
     for name in controllers:
         c = mcu_cost.measure(name, scenario)
         rows.append(c.as_dict())
-        print(f"{c.controller:13s} {c.scenario:15s} {c.ticks:6d} {c.instructions_mean:7.1f} "
-              f"{c.instructions_max:6d} {c.worst_tick:7d} {100 * c.share_of_period:9.2f}% "
-              f"{c.stack_high_water_bytes:5d}B" + ("" if c.clean else "  (run not clean)"))  # fmt: skip
-    print("stack: the high-water mark of the painted 4 KiB stack after the run (every "
-          "interrupt included); max/period: at one instruction a cycle, a lower bound")  # fmt: skip
+        print(
+            f"{c.controller:13s} {c.scenario:15s} {c.ticks:6d} {c.instructions_mean:7.1f} "
+            f"{c.instructions_max:6d} {c.worst_tick:7d} {100 * c.share_of_period:9.2f}% "
+            f"{c.stack_high_water_bytes:5d}B" + ("" if c.clean else "  (run not clean)")
+        )
+    print(
+        "stack: the high-water mark of the painted 4 KiB stack after the run (every "
+        "interrupt included); max/period: at one instruction a cycle, a lower bound"
+    )
     if args.json is not None:
         write_json(args.json, {"rows": rows})
     return 0

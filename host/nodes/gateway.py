@@ -59,11 +59,13 @@ class Gateway:
         self.error: str | None = None
         self._stop = threading.Event()
         self._threads = [
-            threading.Thread(target=self._run, args=(bench, device, True), daemon=True,
-                             name=f"{name}-out"),
-            threading.Thread(target=self._run, args=(device, bench, False), daemon=True,
-                             name=f"{name}-in"),
-        ]  # fmt: skip
+            threading.Thread(
+                target=self._run, args=(bench, device, True), daemon=True, name=f"{name}-out"
+            ),
+            threading.Thread(
+                target=self._run, args=(device, bench, False), daemon=True, name=f"{name}-in"
+            ),
+        ]
 
     def start(self) -> Gateway:
         for t in self._threads:

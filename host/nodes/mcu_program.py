@@ -107,7 +107,9 @@ def _wait(opts: McuNodeOptions, stop: StopFlag, stats: StatsFile, figures: Any) 
     return f"signal {stop.signal}"
 
 
-def _figures(mcu: EmulatedMcu, fw: ExternalFirmware | None, stopped_by: str | None) -> dict[str, Any]:
+def _figures(
+    mcu: EmulatedMcu, fw: ExternalFirmware | None, stopped_by: str | None
+) -> dict[str, Any]:
     if not mcu.alive():
         raise DeviceError(f"the emulated MCU stopped: {mcu.last_words() or 'no word from QEMU'}")
     out: dict[str, Any] = {

@@ -353,7 +353,12 @@ class EmulatedMcu:
         fig = McuFigures(self.trigger, ticks, stack_bytes=self.image.stack_bytes)
         if ticks:
             mean = ((hi << 32) | lo) / ticks
-            fig.tick_counts = {"min": tmin, "mean": round(mean, 1), "max": tmax, "max_tick": max_tick}
+            fig.tick_counts = {
+                "min": tmin,
+                "mean": round(mean, 1),
+                "max": tmax,
+                "max_tick": max_tick,
+            }
             if self.trigger == "frame":
                 per = NS_PER_COUNT / (1 << ICOUNT_SHIFT)
                 fig.instructions = {

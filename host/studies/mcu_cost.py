@@ -59,8 +59,11 @@ class ControllerCost:
         return self.instructions_max / PERIOD_CYCLES
 
     def as_dict(self) -> dict[str, Any]:
-        return {**vars(self), "period_cycles_at_25mhz": PERIOD_CYCLES,
-                "share_of_period": round(self.share_of_period, 5)}  # fmt: skip
+        return {
+            **vars(self),
+            "period_cycles_at_25mhz": PERIOD_CYCLES,
+            "share_of_period": round(self.share_of_period, 5),
+        }
 
 
 def measure(controller: str, scenario: str | None = None) -> ControllerCost:
