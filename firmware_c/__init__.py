@@ -10,9 +10,11 @@ bench uses is :mod:`firmware_c.binding`.
 
 Layout: ``include/`` and ``src/`` the firmware, ``generated/`` the generated
 codec and parameter struct, ``host/`` the host build's CAN driver (the
-binding's side of ``fw_hal.h``), ``mcu/`` how a board wires it up (its timer
-and CAN interrupts, static instances), ``test/`` the replay harness for the
-sanitizer build.
+binding's side of ``fw_hal.h``), ``mcu/`` how a board wires it up (the runtime
+``main.c``: static instances, CAN and timer interrupts, the tick probe; the slcan
+line ``fw_slcan.c``; ``mps2_an386/``, the Cortex-M4 board QEMU emulates, which
+:mod:`firmware_c.target` builds), ``test/`` the replay harness for the sanitizer
+build.
 
 This module only names files and flags (the build imports it); it imports nothing.
 """
@@ -38,6 +40,8 @@ FIRMWARE_SOURCES = [
 HOST_SOURCES = [C_DIR / "host" / "fw_host.c"]
 """The host build's CAN driver (the binding and the replay harness)."""
 MCU_EXAMPLE = C_DIR / "mcu" / "main.c"
+MCU_PORTABLE = [C_DIR / "mcu" / "fw_slcan.c"]
+"""The board-independent parts of mcu/ (the slcan line), compiled on the host by the check too."""
 REPLAY_HARNESS = C_DIR / "test" / "replay.c"
 STRICT_CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wconversion", "-Werror"]
 """The warnings the firmware compiles clean with (tests/test_firmware_c_build.py)."""

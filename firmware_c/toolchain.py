@@ -48,7 +48,7 @@ def cc() -> str:
 
 
 def _includes() -> list[str]:
-    return [f"-I{d}" for d in firmware_c.INCLUDE_DIRS]
+    return [f"-I{d}" for d in [*firmware_c.INCLUDE_DIRS, firmware_c.C_DIR / "mcu"]]
 
 
 def _run(argv: list[str]) -> subprocess.CompletedProcess[str]:
@@ -69,6 +69,7 @@ def check_warnings(compiler: str | None = None) -> list[Path]:
         *firmware_c.FIRMWARE_SOURCES,
         *firmware_c.HOST_SOURCES,
         firmware_c.MCU_EXAMPLE,
+        *firmware_c.MCU_PORTABLE,
         firmware_c.REPLAY_HARNESS,
     ]
     with tempfile.TemporaryDirectory() as tmp:

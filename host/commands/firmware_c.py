@@ -236,8 +236,12 @@ def _image_footprint(img: target.Image, json_path: Path | None) -> int:
         print(f"{name:16s} {m.code:6d} {m.const:6d} {m.data:5d} {m.bss:6d} {m.flash:6d}")
     groups = {
         "the firmware": fp.group(target.FIRMWARE_MODULES),
-        "runtime+board": fp.group(set(BOARD_MODULES)),
+        "runtime, board": fp.group(set(BOARD_MODULES)),
     }
+    print(
+        "(main's bss is the firmware's static instances: the node, its calibration pages, "
+        "the XCP session, the receive FIFO)"
+    )
     for label, g in groups.items():
         print(f"{label:16s} {g.code:6d} {g.const:6d} {g.data:5d} {g.bss:6d} {g.flash:6d}")
     print(

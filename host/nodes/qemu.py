@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import ctypes.util
 import os
 import re
 import shutil
@@ -112,11 +111,14 @@ def prepared_image() -> target.Image:
         raise UnavailableError(f"the Cortex-M4 image does not build: {exc}") from None
 
 
+_PRCTL = ctypes.CDLL(None, use_errno=True).prctl if sys.platform.startswith("linux") else None
+"""libc's prctl, looked up here: the child between fork and exec only calls it."""
+
+
 def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the starting thread dies; a group of its own."""
-    if sys.platform.startswith("linux"):
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    """In the child before exec: SIGTERM when the thread that started it dies."""
+    if _PRCTL is not None:
+        _PRCTL(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
 
 
 @dataclass
@@ -223,7 +225,7 @@ class EmulatedMcu:
                 stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=subprocess.STDOUT,
-                preexec_fn=_die_with_parent,  # noqa: PLW1509 - prctl only, before exec
+                preexec_fn=_die_with_parent,  # one prctl call between fork and exec
                 process_group=0,
             )
         finally:
