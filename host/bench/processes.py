@@ -48,18 +48,13 @@ import dbc
 from dbc import PERIOD_S
 from dbc.codec import codec
 from host.analysis import results
-from host.analysis.plots import plot_timing
+from host.analysis.artifacts import write_artifacts
+from host.analysis.results import RunResult
 from host.analysis.trace import Record, read
-from host.bench.lockstep import (
-    BenchOptions,
-    BenchResult,
-    RunInterrupted,
-    check_boot_source,
-    plot_results,
-    title_of,
-)
+from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, check_boot_source
+from host.errors import BenchError, UsageError
 from host.interfaces.inprocess import IN_PROCESS_INTERFACES
-from host.jsonfile import read_json, write_json
+from host.jsonfile import read_json
 from host.nodes.log import DRAIN_MAX_S
 from host.nodes.realtime import PARENT_PID_ENV, Percentiles, StopFlag, stop_on_signals
 from host.scenario import freeze
@@ -104,10 +99,10 @@ def resolve_bus(bus_kwargs: dict[str, Any] | None, context: str | None) -> dict[
         config = dict(can.util.load_config(config=given, context=context))
     except can.CanInterfaceNotImplementedError:
         if given:
-            raise ValueError(f"the CAN bus options {given} name no usable interface") from None
+            raise UsageError(f"the CAN bus options {given} name no usable interface") from None
         return None
     if config.get("interface") in IN_PROCESS_INTERFACES:
-        raise ValueError(
+        raise UsageError(
             f"interface {config['interface']!r} lives inside one process; --processes needs a "
             "bus shared between processes (remote, socketcan), or no bus options "
             "to start its own server"
@@ -115,7 +110,7 @@ def resolve_bus(bus_kwargs: dict[str, Any] | None, context: str | None) -> dict[
     try:
         json.dumps(config)
     except TypeError as exc:
-        raise ValueError(f"the bus configuration cannot be passed to the nodes: {exc}") from None
+        raise UsageError(f"the bus configuration cannot be passed to the nodes: {exc}") from None
     return config
 
 
@@ -159,7 +154,7 @@ class _Child:
     def wait_ready(self, timeout: float) -> None:
         if not self.ready.wait(timeout) or self.proc.poll() is not None and not self.lines:
             self.stop(signal.SIGKILL)
-            raise OSError(f"node {self.name} did not start: {self.last_error()}")
+            raise BenchError(f"node {self.name} did not start: {self.last_error()}")
 
     def last_error(self) -> str:
         self._err.flush()
@@ -198,32 +193,34 @@ def run_processes(
     progress = progress if progress is not None else opts.progress
     check_boot_source(opts)
     if sc.faults or opts.faults:
-        raise ValueError(
+        raise UsageError(
             "faults are injected on the in-process bench's connections: run without "
             "--processes (a node process takes them as -i faulty, see docs/faults.md)"
         )
     if opts.firmware == "qemu" and popts.trigger != "timer":
-        raise ValueError(
+        raise UsageError(
             "the emulated MCU's frame trigger is lock-step (a tick per position frame, no "
             "timer): run it without --processes; in real time it ticks on its SysTick"
         )
     if opts.firmware_bus is not None:
-        raise ValueError(
+        raise UsageError(
             "--processes starts the firmware's node itself; an external firmware on its own "
             "link runs lock-step (without --processes), or joins the run's bus through "
             "`pneubench firmware --target qemu --bridge`"
         )
     for node, t in popts.kills:
         if node not in KILLABLE:
-            raise ValueError(f"--kill: unknown node {node!r}; one of {', '.join(KILLABLE)}")
+            raise UsageError(f"--kill: unknown node {node!r}; one of {', '.join(KILLABLE)}")
         if not 0 <= t < sc.duration_s:
-            raise ValueError(
+            raise UsageError(
                 f"--kill {node}@{t:g}: the time must be within the scenario "
                 f"(0..{sc.duration_s:g} s)"
             )
     out = Path(opts.out_dir)
     node_dir = out / "nodes"
     node_dir.mkdir(parents=True, exist_ok=True)
+    if opts.trace_name is None:
+        raise UsageError("a process run always writes its trace (the log node's file)")
     trace_path = out / opts.trace_name
     scenario_arg = str(freeze(sc, node_dir / "scenario.json"))
     bus = resolve_bus(opts.bus_kwargs, popts.config_context)
@@ -291,7 +288,7 @@ def run_processes(
             for child in children.values():
                 child.wait_ready(READY_TIMEOUT_S)
             if time.time() > epoch - PERIOD_S:
-                raise OSError(
+                raise BenchError(
                     f"the nodes took longer than {popts.startup_s:g} s to start; "
                     "give them more with --startup-s"
                 )
@@ -337,22 +334,22 @@ def run_processes(
         gain_changes=host_stats.get("gain_changes") or [],
         kills=kills_done,
         extra={
+            **({"warnings": list(opts.warnings)} if opts.warnings else {}),
             "firmware_trigger": popts.trigger,
             "bus": (
                 {k: v for k, v in bus.items() if k in ("interface", "channel")} if bus else None
             ),
         },
     )
-    metrics_path = out / "metrics.json"
-    write_json(metrics_path, m)
-    plots: list[Path] = []
-    if opts.plots and series is not None:
-        title = title_of(m)
-        plots = plot_results(series, m, out, title=title)
-        plots += plot_timing(
-            timing_series.round_trip, timing_series.feedback_phase, out, title=title, metrics=m
-        )
-    result = BenchResult(m, trace_path, metrics_path, plots)
+    run = RunResult(
+        m,
+        series,
+        trace_path,
+        timing_samples=(timing_series.round_trip, timing_series.feedback_phase),
+        records=records,
+        t0=series.t0 if series is not None else epoch,
+    )
+    result = BenchResult(run, write_artifacts(run, out, plots=opts.plots))
     if stop:
         raise RunInterrupted(result)
     return result

@@ -113,14 +113,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_firmware(args: argparse.Namespace) -> int:
-
     if args.target == "qemu":
         return _do_emulated(args)
     if args.bridge or args.port:
         raise UsageError("--bridge and --port are the emulated MCU's (--target qemu)")
     fw = firmware_impl.get(args.impl)
     if args.nvm is not None and args.scenario is not None:
-        raise ValueError(
+        raise UsageError(
             "--nvm boots the firmware from its NVM image; --scenario's [gains] "
             "would be ignored: use one or the other"
         )

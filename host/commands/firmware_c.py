@@ -88,7 +88,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_firmware_c(args: argparse.Namespace) -> int:
-
     if args.action != "replay" and args.trace is not None:
         raise UsageError(f"firmware-c {args.action} takes no trace")
     if args.action == "status":
@@ -111,7 +110,6 @@ def _do_firmware_c(args: argparse.Namespace) -> int:
 
 
 def _status() -> int:
-
     if firmware_c.available():
         print(f"C firmware: built ({pkg.C_DIR}), --firmware c and --impl c run it")
         return 0
@@ -120,7 +118,6 @@ def _status() -> int:
 
 
 def _generate(out: Path | None) -> int:
-
     for name, text in codegen.sources().items():
         path = Path(out or codegen.GENERATED_DIR) / name
         write_text(path, text)
@@ -129,7 +126,6 @@ def _generate(out: Path | None) -> int:
 
 
 def _check() -> int:
-
     stale = codegen.stale()
     if stale:
         print(
@@ -173,7 +169,6 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _footprint(json_path: Path | None) -> int:
-
     fp = footprint()
     print(f"footprint ({fp.compiler} -Os, {fp.target}): {fp.note}")
     print(f"{'object':18s} {'text':>7s} {'data':>6s} {'bss':>6s}")
@@ -206,6 +201,8 @@ def _image(out: Path | None) -> target.Image:
         return target.build(out) if out is not None else target.image()
     except target.ToolchainMissing as exc:
         raise UnavailableError(str(exc)) from None
+    except target.TargetBuildError as exc:
+        raise UnavailableError(f"the Cortex-M4 image does not build: {exc}") from None
 
 
 def _build(args: argparse.Namespace) -> int:
@@ -220,7 +217,10 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _image_footprint(img: target.Image, json_path: Path | None) -> int:
-    fp = target.footprint(img)
+    try:
+        fp = target.footprint(img)
+    except target.TargetBuildError as exc:
+        raise UnavailableError(str(exc)) from None
     print(
         f"footprint of {img.elf.name} ({img.compiler} -Os, Cortex-M4 Thumb-2; the map file, "
         "checked against arm-none-eabi-size)"

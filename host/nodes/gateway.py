@@ -159,8 +159,11 @@ class ExternalFirmware:
                 self.timing_frames += 1
                 self._cond.notify_all()
 
-    def tick(self) -> None:
-        """Wait for the device's CONTROLLER_STATUS of this period (it ticks on the feedback)."""
+    def tick(self, k: int = 0, t: float = 0.0) -> None:
+        """Wait for the device's CONTROLLER_STATUS of this period (it ticks on the feedback).
+
+        The lock-step bench's node verb (:class:`~host.bench.lockstep.LockstepNode`); the
+        period is counted here, ``k`` and ``t`` are not needed."""
         want = self.ticks + 1
         deadline = time.monotonic() + self.answer_timeout_s
         with self._cond:

@@ -338,8 +338,11 @@ class EmulatedMcu:
         if self._qmp is None or self._dir is None or not self.alive():
             raise self._failed(self._exited() or "is not running")
         out = self._dir / "mem.bin"
-        self._qmp.cmd("pmemsave", val=address, size=length, filename=str(out))
-        data = out.read_bytes()
+        try:
+            self._qmp.cmd("pmemsave", val=address, size=length, filename=str(out))
+            data = out.read_bytes()
+        except Exception as exc:  # noqa: BLE001 - QMP's many kinds: one line for the user
+            raise self._failed(f"could not give its memory ({exc})") from None
         if len(data) != length:
             raise self._failed(f"gave {len(data)} of {length} bytes of its memory")
         return data

@@ -9,7 +9,7 @@ A reference receiver on its own connection counts what the bus server had
 delivered by each signal: frames still on their way through the server
 (its relay lags on a loaded machine) are told apart from frames the
 logger had and lost (``lost_held``).
-``tests/test_logger_kill.py`` holds the README's bounds to it;
+``tests/test_logger_kill.py`` holds docs/processes.md's bounds to it;
 ``benchmarks/logger_kill.py`` measures them per format, many times.
 """
 
@@ -28,6 +28,7 @@ from typing import Any
 import can
 
 from host.bench.processes import self_command
+from host.errors import BenchError
 
 SEQ_ID = 0x2A0
 """Identifier of the numbered frames (not one of the DBC's)."""
@@ -69,7 +70,7 @@ def _start_logger(url: str, kill: Kill) -> subprocess.Popen[bytes]:
     threading.Thread(target=wait_ready, daemon=True).start()
     if not ready.wait(READY_TIMEOUT_S):
         proc.kill()
-        raise OSError(f"pneubench log {kill.trace} did not start")
+        raise BenchError(f"pneubench log {kill.trace} did not start")
     return proc
 
 
