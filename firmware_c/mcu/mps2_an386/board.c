@@ -48,6 +48,10 @@
 #define TIMER0_CTRL REG(TIMER0_BASE + 0x00u)
 #define TIMER0_VALUE REG(TIMER0_BASE + 0x04u)
 #define TIMER0_RELOAD REG(TIMER0_BASE + 0x08u)
+#define TIMER1_BASE (0x40001000u)
+#define TIMER1_CTRL REG(TIMER1_BASE + 0x00u)
+#define TIMER1_VALUE REG(TIMER1_BASE + 0x04u)
+#define TIMER1_RELOAD REG(TIMER1_BASE + 0x08u)
 
 #define SYST_CSR REG(0xE000E010u)
 #define SYST_RVR REG(0xE000E014u)
@@ -166,6 +170,9 @@ void board_init(void)
     TIMER0_RELOAD = 0xFFFFFFFFu;
     TIMER0_VALUE = 0xFFFFFFFFu;
     TIMER0_CTRL = 1u; /* enabled, no interrupt: free-running at 25 MHz */
+    TIMER1_RELOAD = 0xFFFFFFFFu;
+    TIMER1_VALUE = 0xFFFFFFFFu;
+    TIMER1_CTRL = 1u; /* the tick probe's cycle counter, restarted as each control task starts */
     UART_BAUDDIV = 16u; /* the smallest divider the UART takes (its baud rate is not emulated) */
     UART_CTRL = UART_CTRL_TX_EN | UART_CTRL_TX_INTEN; /* receive: from fw_board_can_start */
     NVIC_IPR_BYTE(UART0_RX_IRQ) = 0x40u;
@@ -255,9 +262,17 @@ void Uart0Rx_Handler(void)
     }
 }
 
+/* The tick probe's counter: timer 1 at 25 MHz (40 ns a count), restarted at the entry of
+ * each control task (PendSV, SysTick), so that under QEMU's instruction counting its counts
+ * keep the same phase against the instructions every tick: the same code, the same counts. */
 uint32_t fw_board_cycles(void)
 {
-    return 0xFFFFFFFFu - TIMER0_VALUE;
+    return 0xFFFFFFFFu - TIMER1_VALUE;
+}
+
+static void cycles_restart(void)
+{
+    TIMER1_VALUE = 0xFFFFFFFFu;
 }
 
 uint32_t fw_board_time_us(void)
@@ -265,7 +280,7 @@ uint32_t fw_board_time_us(void)
     uint32_t now;
     uint32_t us;
     fw_board_critical_enter(); /* called at least every 10 ms in real time: no lost wrap */
-    now = fw_board_cycles();
+    now = 0xFFFFFFFFu - TIMER0_VALUE;
     clock_counts += (uint32_t)(now - clock_last);
     clock_last = now;
     us = (uint32_t)(clock_counts / COUNTS_PER_US);
@@ -295,6 +310,7 @@ void fw_board_pend_tick(void)
 
 void PendSV_Handler(void)
 {
+    cycles_restart();
     fw_board_tick_isr();
 }
 
@@ -316,6 +332,7 @@ void fw_board_timer_align(uint32_t in_us)
 
 void SysTick_Handler(void)
 {
+    cycles_restart();
     if (realigned) { /* the short period ran out: 10 ms from this interrupt on */
         SYST_RVR = PERIOD_COUNTS - 1u;
         SYST_CVR = 0u;

@@ -4,8 +4,8 @@
  *
  * The board (board.c) implements fw_board.h for the runtime (mcu/main.c): its "CAN
  * controller" is UART0 speaking slcan (fw_slcan.h) on a 1-byte receive buffer, its
- * clocks are the 25 MHz CMSDK timer 0 (free-running: microseconds and the tick probe's
- * cycles) and SysTick (100 Hz, from the 25 MHz processor clock), the control task in
+ * clocks are the 25 MHz CMSDK timers 0 (free-running: microseconds) and 1 (the tick probe's
+ * cycles, restarted as each control task starts) and SysTick (100 Hz, from the 25 MHz processor clock), the control task in
  * lock-step is PendSV, and its NVM page a host file through semihosting.
  */
 #ifndef BOARD_H
