@@ -13,6 +13,12 @@ starts them together.  Every program:
   SIGINT or SIGTERM (the period in progress ends, files are closed);
 - keeps its figures in a JSON stats file, rewritten every second (a node
   killed with SIGKILL leaves its last second's figures).
+
+The firmware on a processor of its own: :mod:`host.nodes.qemu` (the emulated
+Cortex-M4, its UART an slcan adapter on a loopback port),
+:mod:`host.nodes.gateway` (frames between the bench's bus and a device's own
+link, and the lock-step wait for its answer), :mod:`host.nodes.mcu_program`
+(``pneubench firmware --target qemu``).
 """
 
 from __future__ import annotations
