@@ -39,6 +39,7 @@ time (absolute deadlines, late ticks counted as deadline misses).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import threading
@@ -65,12 +66,15 @@ from host.bench.clock import SimClock, WallClock
 from host.bench.measure import BenchMeasurement, check_variables
 from host.bench.wiring import BusConfig, NodeFaults, private_bus
 from host.errors import BenchError, UsageError
+from host.gains import read_active
 from host.interfaces.busopts import open_bus
 from host.interfaces.faultspec import FaultSpec
 from host.nodes.calibrator import GainPusher, PendingPush
 from host.nodes.excitation import ExcitationSender
 from host.nodes.firmware import firmware_summary
+from host.nodes.gateway import ExternalFirmware
 from host.nodes.hal import PythonCanDriver
+from host.nodes.qemu import EmulatedMcu
 from host.nodes.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop_on_signals
 from host.nodes.recorder import FrameRecorder
 from host.nodes.sender import HostSender
@@ -130,6 +134,11 @@ class BenchOptions:
     """Seed of the faults' random streams (None: the scenario's ``seed``)."""
     warnings: tuple[str, ...] = ()
     """What the user was warned of before the run (kept in metrics.json)."""
+    firmware_bus: BusConfig | None = None
+    """python-can configuration of an external firmware's own link (a board behind an slcan
+    adapter, an emulated MCU started with ``pneubench firmware --target qemu --trigger
+    frame``): the bench's nodes reach it through a gateway and wait for its answer each
+    period (:mod:`host.nodes.gateway`).  ``firmware="qemu"`` starts one for the run."""
     measure: tuple[MeasDef, ...] = ()
     """XCP DAQ of these firmware variables (:mod:`host.bench.measure`), written beside the
     trace as measurements.mf4; empty: no measurement (the slave offers no DAQ then)."""
@@ -286,7 +295,13 @@ class Bench:
             Path(opts.out_dir) / opts.trace_name if opts.trace_name is not None else None
         )
         self.partial = partial_trace_path(self.trace_path) if self.trace_path else None
-        self.firmware_impl = firmware_impl.get(opts.firmware)
+        self.external = is_external(opts)
+        if self.external:
+            check_external(opts)
+        # an external firmware is the C on its own processor: the model's NVM codec boots it
+        self.firmware_impl = firmware_impl.get("python" if self.external else opts.firmware)
+        self._mcu: EmulatedMcu | None = None
+        self._mcu_figures: dict[str, Any] | None = None
         self.faults = NodeFaults(
             sc.faults if opts.faults is None else opts.faults,
             sc.seed if opts.fault_seed is None else opts.fault_seed,
@@ -353,10 +368,22 @@ class Bench:
         )
         self.fw_driver = PythonCanDriver(fw_bus)
         cal = self._calibration()
-        self.firmware = self.firmware_impl.node(
-            self.fw_driver, params=cal.active(), calibration=cal
-        )
-        if opts.xcp or self._changes or opts.nvm_path is not None or opts.measure:
+        firmware_node: LockstepNode
+        if self.external:
+            self._mcu, link = start_external(opts, self.firmware_impl.nvm_encode(cal.active()))
+            self.firmware = ExternalFirmware(fw_bus, link, describe=describe_link(opts, self._mcu))
+            if self._mcu is None:  # the emulated MCU was booted from the scenario's set here
+                self.firmware.firmware_gains = check_external_gains(link, sc)
+            self.firmware.start()
+            firmware_node = self.firmware
+        else:
+            self.firmware = self.firmware_impl.node(
+                self.fw_driver, params=cal.active(), calibration=cal
+            )
+            firmware_node = FirmwareTick(self.firmware)
+        if not self.external and (
+            opts.xcp or self._changes or opts.nvm_path is not None or opts.measure
+        ):
             self._adapter = XcpAdapter(
                 self.firmware_impl.xcp_slave(
                     cal, ticks=lambda: self.firmware.ticks, daq=self._offer_daq
@@ -385,7 +412,7 @@ class Bench:
         self.nodes: list[LockstepNode] = [
             HostTick(self.sender, self.recorder, self._stamp, exciter),
             PlantTick(self.bridge, note),
-            FirmwareTick(self.firmware),
+            firmware_node,
             *([self._daq] if self._daq is not None else []),
             RecorderTick(self.recorder, self.sender, self._stamp),
         ]
@@ -427,7 +454,8 @@ class Bench:
             self.lateness.add(late)
             if late > OVERRUN_TOLERANCE_S:
                 self.deadline_misses += 1
-                self.firmware.note_overrun()
+                if not isinstance(self.firmware, ExternalFirmware):  # lock-step only anyway
+                    self.firmware.note_overrun()
 
     def _gain_change(self, k: int, t: float) -> PendingPush | None:
         """A change due at this tick: staged to commit at it (lock-step), or pushed beside."""
@@ -459,6 +487,14 @@ class Bench:
             self._daq.close()
         if self._adapter is not None:
             self._adapter.stop()
+        if isinstance(getattr(self, "firmware", None), ExternalFirmware):
+            self.firmware.stop()
+            with contextlib.suppress(can.CanError, OSError):  # a link already gone
+                self.firmware.gateway.device.shutdown()
+        if self._mcu is not None:
+            if self.finished and self._mcu.alive():
+                self._mcu_figures = self._mcu.figures().as_dict()
+            self._mcu.stop()
         if self._writer is not None:
             self._writer.stop()
             if self.finished and self.partial is not None and self.trace_path is not None:
@@ -478,14 +514,18 @@ class Bench:
                 "valve_timeouts": bridge.timeouts,
                 "dropped": dict(bridge.dropped),
             },
-            "firmware": {
-                **firmware_summary(self.firmware, self.fw_driver),
-                **(
-                    {"daq_dtos_sent": self._adapter.dtos_sent}
-                    if self._adapter is not None and self._offer_daq
-                    else {}
-                ),
-            },
+            "firmware": (
+                {**self.firmware.summary(), "mcu": self._mcu_figures}
+                if isinstance(self.firmware, ExternalFirmware)
+                else {
+                    **firmware_summary(self.firmware, self.fw_driver),
+                    **(
+                        {"daq_dtos_sent": self._adapter.dtos_sent}
+                        if self._adapter is not None and self._offer_daq
+                        else {}
+                    ),
+                }
+            ),
             "host": {
                 "setpoints_sent": sender.sent,
                 "send_errors": sender.send_errors,
@@ -584,6 +624,11 @@ def check_measure(opts: BenchOptions, *, timing_task: bool = False) -> None:
     """
     if not opts.measure:
         return
+    if not timing_task and is_external(opts):
+        raise UsageError(
+            "--measure in lock-step needs the bench's own firmware (--firmware python or c): "
+            "an external firmware in lock-step runs the calibration-only slave"
+        )
     if opts.scenario.gain_changes:
         raise UsageError(
             "--measure keeps the firmware's XCP session for the whole run, and the "
@@ -611,3 +656,71 @@ def partial_trace_path(trace_path: Path) -> Path:
     fails leaves it beside an earlier run's trace, which stays untouched.
     """
     return trace_path.with_name(f"{trace_path.stem}.partial{trace_path.suffix}")
+
+
+def is_external(opts: BenchOptions) -> bool:
+    """The firmware is a device on a link of its own (the emulated MCU, or a board)."""
+    return opts.firmware == "qemu" or opts.firmware_bus is not None
+
+
+def check_external(opts: BenchOptions) -> None:
+    """What a lock-step run against an external firmware cannot do, refused before it starts."""
+    if opts.clock != "lockstep":
+        raise UsageError(
+            "an external firmware keeps real time on its own timer: run it with --processes "
+            "(lock-step here waits for its answer each period)"
+        )
+    if opts.scenario.faults or opts.faults:
+        raise UsageError(
+            "faults are injected on the in-process firmware's connections; an external "
+            "firmware ticks on each feedback frame, which a fault may drop: run without faults"
+        )
+    if opts.firmware == "qemu" and opts.firmware_bus is not None:
+        raise UsageError("--firmware qemu starts its own emulated MCU: drop the firmware bus")
+    if opts.firmware_bus is not None and opts.nvm_path is not None:
+        raise UsageError("an external firmware boots from its own NVM: drop --nvm")
+
+
+def check_external_gains(link: can.BusABC, sc: Scenario) -> dict[str, Any]:
+    """The external firmware's active set read over XCP on its own link, before the gateway
+    starts (so these frames stay out of the trace), against the scenario's starting set.
+
+    The session takes a GET_SEED: the firmware's later seeds (a gain change's unlock) are
+    then one further on than a freshly booted firmware's, in the trace's XCP frames only.
+    """
+    want = initial_params(sc)
+    try:
+        active = read_active(link)
+    except (OSError, ValueError) as exc:
+        return {"checked": False, "why": str(exc)}
+    finally:
+        link.set_filters(None)  # pyxcp leaves its own (the XCP answers only) on the bus
+    differs = [k for k, v in want.as_dict().items() if active.as_dict()[k] != v]
+    return {"checked": True, "match": not differs, "differs": differs}
+
+
+def start_external(opts: BenchOptions, boot_image: bytes) -> tuple[EmulatedMcu | None, can.BusABC]:
+    """The emulated MCU for this run (booted from the scenario's set, or from --nvm) and its
+    link, or the link to the external firmware the options name."""
+    mcu = None
+    config = opts.firmware_bus
+    if opts.firmware == "qemu":
+        mcu = EmulatedMcu(
+            trigger="frame",
+            nvm=opts.nvm_path,
+            boot_image=None if opts.nvm_path is not None else boot_image,
+        ).start()
+        config = mcu.bus_config()
+    try:
+        return mcu, open_bus(config)
+    except BaseException:
+        if mcu is not None:
+            mcu.stop()
+        raise
+
+
+def describe_link(opts: BenchOptions, mcu: EmulatedMcu | None) -> str:
+    if mcu is not None:
+        return f"the emulated MCU on {mcu.channel}"
+    cfg = opts.firmware_bus or {}
+    return f"the firmware on -i {cfg.get('interface')} -c {cfg.get('channel')}"
