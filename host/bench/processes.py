@@ -164,7 +164,9 @@ class _Child:
         return self.lines[0] if self.lines else ""
 
     def wait_ready(self, timeout: float) -> None:
-        if not self.ready.wait(timeout) or self.proc.poll() is not None and not self.lines:
+        # no line at all means its stdout closed first: it exited (or is exiting) unready,
+        # whether or not it has been reaped yet
+        if not self.ready.wait(timeout) or not self.lines:
             self.stop(signal.SIGKILL)
             raise BenchError(f"node {self.name} did not start: {self.last_error()}")
 

@@ -32,6 +32,10 @@ from host.nodes.realtime import StatsFile, StopFlag
 
 POLL_S = 0.02
 """The wait loop's step (wall s): the stop flag, the end and the keep-alive are checked."""
+CONNECT_RETRY_S = 0.5
+"""Between two tries to reach a firmware that does not answer CONNECT yet (still booting, or
+in another master's session): tried until :data:`CONNECT_MARGIN_S` before the start."""
+CONNECT_MARGIN_S = 1.0
 START_LEAD_S = PERIOD_S / 2
 """The lists start this long before the epoch, so the first sample is the tick at the epoch."""
 
@@ -60,12 +64,24 @@ class MeasureProgram:
         self.stats_file = stats if stats is not None else StatsFile(None)
         self.end_t = end_t
         self._now = now
-        self.master = DaqMaster(bus, variables, prescaler=prescaler)
-        self.master.__enter__()  # connect and set up now: a refusal fails the start
+        self.master = self._connect(bus, variables, prescaler)
         self.started_at: float | None = None
         self.stopped_by: str | None = None
         self.notes: list[str] = []
         self.samples = 0
+
+    def _connect(self, bus: can.BusABC, variables: Sequence[MeasDef], prescaler: int) -> DaqMaster:
+        """Connect and set the lists up now (a refusal fails the start at once); a firmware
+        that does not answer yet is tried again until shortly before the start."""
+        deadline = self.epoch - START_LEAD_S - CONNECT_MARGIN_S
+        while True:
+            master = DaqMaster(bus, variables, prescaler=prescaler)
+            try:
+                return master.__enter__()
+            except XcpCommError as exc:
+                if exc.error_code is not None or self.stop or self._now() >= deadline:
+                    raise
+            time.sleep(CONNECT_RETRY_S)
 
     def figures(self) -> dict[str, Any]:
         return {
