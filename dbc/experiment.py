@@ -8,8 +8,10 @@ does it in two frames of the database:
   each period from it, so a plant started without the scenario still carries
   the host's load; a trace of the bus holds the payload profile.
 - EXPERIMENT_INFO (at tick 0 and once a second, one frame per item): the
-  scenario's hash and name, and the plant's realism options.  A node
-  configured for another scenario sees another hash and says so.
+  scenario's hash and name, the plant's realism options, and the
+  experiment's length in periods.  A node configured for another scenario
+  sees another hash and says so; a trace that ends before the length it
+  announces is not the whole run.
 
 :func:`info_frames` builds the INFO payloads, :class:`ExperimentListener`
 decodes both frames (E2E-checked) into what the nodes and the report need.
@@ -28,6 +30,7 @@ ITEM_HASH = 0
 ITEM_NAME_FIRST, ITEM_NAME_LAST = 1, 8
 ITEM_SENSOR = 9
 ITEM_VALVE = 10
+ITEM_TICKS = 11
 NAME_CHUNK = 6
 """Characters of the name per EXPERIMENT_INFO frame (48 characters in all)."""
 NAME_MAX = NAME_CHUNK * (ITEM_NAME_LAST - ITEM_NAME_FIRST + 1)
@@ -48,12 +51,13 @@ class RealismOptions:
 
 
 def info_frames(
-    scenario_hash: int, name: str, options: RealismOptions
+    scenario_hash: int, name: str, options: RealismOptions, *, ticks: int
 ) -> list[dict[str, int | float]]:
     """The EXPERIMENT_INFO signal values, one dict per frame (Crc and AliveCounter 0).
 
-    The hash comes last, so a node that compares it on arrival already has the
-    name to tell.  The name is NUL-terminated (at most ``NAME_MAX - 1`` characters).
+    ``ticks``: the experiment's length in periods.  The hash comes last, so a node
+    that compares it on arrival already has the name to tell.  The name is
+    NUL-terminated (at most ``NAME_MAX - 1`` characters).
     """
     raw = name.encode("ascii", "replace")[: NAME_MAX - 1] + b"\0"
     frames: list[dict[str, int | float]] = []
@@ -76,6 +80,7 @@ def info_frames(
     frames.append(
         {"Item": ITEM_VALVE, "ValveOffset": options.valve_offset_v, "NoiseSeed": options.noise_seed}
     )
+    frames.append({"Item": ITEM_TICKS, "ExperimentTicks": ticks})
     frames.append({"Item": ITEM_HASH, "ScenarioHash": scenario_hash})
     return [{"Crc": 0, "AliveCounter": 0, **f} for f in frames]
 
@@ -93,13 +98,15 @@ class ExperimentListener:
     """What the experiment frames seen so far say (frames with a bad length or CRC are counted).
 
     ``ticks``: scenario tick -> payload (kg) of the EXPERIMENT frames, oldest
-    first, at most ``keep`` of them; ``hash`` and ``name`` from EXPERIMENT_INFO
-    once seen (the name when all of its chunks arrived).
+    first, at most ``keep`` of them; ``hash``, ``name`` and ``duration_ticks``
+    (the experiment's length in periods) from EXPERIMENT_INFO once seen (the
+    name when all of its chunks arrived).
     """
 
     keep: int | None = 64
     ticks: dict[int, float] = field(default_factory=dict)
     hash: int | None = None
+    duration_ticks: int | None = None
     options: RealismOptions | None = None
     rejected: int = 0
     _chunks: dict[int, bytes] = field(default_factory=dict)
@@ -142,6 +149,8 @@ class ExperimentListener:
             self._sensor = {k: sig[k] for k in ("SensorNoiseStd", "SensorQuantum", "SensorDelay")}
         elif item == ITEM_VALVE:
             self._valve = {k: sig[k] for k in ("ValveOffset", "NoiseSeed")}
+        elif item == ITEM_TICKS:
+            self.duration_ticks = int(sig["ExperimentTicks"])
         if self._sensor and self._valve:
             self.options = RealismOptions(
                 float(self._sensor["SensorNoiseStd"]),

@@ -45,7 +45,7 @@ def test_noise_is_seeded_and_has_the_standard_deviation() -> None:
 def test_the_options_travel_in_experiment_info() -> None:
     opts = RealismOptions(2e-5, 1e-5, 3, -0.25, 12345)
     listener = ExperimentListener()
-    for values in info_frames(0xDEADBEEF, "noisy", opts):
+    for values in info_frames(0xDEADBEEF, "noisy", opts, ticks=100):
         listener.take(dbc.EXPERIMENT_INFO_ID, encode_info(values, 0))
     assert listener.hash == 0xDEADBEEF and listener.name == "noisy"
     got = listener.options

@@ -51,8 +51,8 @@ from host.analysis.trace import Record, read
 DBC_FILE = str(dbc.DBC_PATH)
 CYCLIC_IDS = dbc.PERIODIC_IDS
 """The frames of every 10 ms period (the control frames and EXPERIMENT)."""
-INFO_FRAMES = 6
-"""EXPERIMENT_INFO frames at tick 0 of a 1 s run: hash, name chunks, sensor, valve."""
+INFO_FRAMES = 7
+"""EXPERIMENT_INFO frames at tick 0 of a 1 s run: hash, name chunks, sensor, valve, length."""
 HOLD_M = 0.05
 SCENARIO = f"""\
 name = "interop-hold"

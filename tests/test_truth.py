@@ -169,9 +169,14 @@ def test_events_and_verdict_from_a_trace_alone() -> None:
     records = [Record(r.t_s, r.can_id, _protected(r.can_id, r.data)) for r in records]
     s = decode(records, t0=0.0)
     found = events.from_trace(s)
-    assert [(e["t_s"], e["kind"]) for e in found] == [(0.05, "safe_entry"), (0.1, "safe_exit")]
-    assert "fb timeout" in found[0]["detail"]
-    v = events.verdict(found, tracking_within_2mm=True)
+    states = [e for e in found if e["kind"] != "silent"]
+    assert [(e["t_s"], e["kind"]) for e in states] == [(0.05, "safe_entry"), (0.1, "safe_exit")]
+    assert "fb timeout" in states[0]["detail"]
+    # a trace of CONTROLLER_STATUS alone: the plant, the host and the firmware's commands
+    # were never heard from
+    silent = sorted(e["node"] for e in found if e["kind"] == "silent")
+    assert silent == ["firmware", "host", "plant"]
+    v = events.verdict(states, tracking_within_2mm=True)
     assert v == {
         "clean": False,
         "within_2mm": False,
@@ -193,7 +198,8 @@ def test_a_frame_failing_its_e2e_check_is_not_taken_as_data() -> None:
     s = decode(records, t0=0.0)
     assert math.isnan(s.position_m[k]) and s.position_m[k - 1] == pytest.approx(0.01)
     assert s.corrupt == {dbc.PLANT_FEEDBACK_ID: [k * PERIOD_S]}
-    found = events.from_trace(s)
+    # (the synthetic trace has no CONTROLLER_STATUS: the firmware's status is never heard)
+    found = [e for e in events.from_trace(s) if e["kind"] != "silent"]
     assert [(e["t_s"], e["node"], e["kind"]) for e in found] == [
         (k * PERIOD_S, "plant", "frames_corrupt"),
         ((k + 1) * PERIOD_S, "plant", "frames_lost"),  # the gap, seen at the next frame

@@ -7,16 +7,34 @@ pushes and the firmware's reason for a refusal, kills, the nodes' own
 counters, an experiment mismatch, an interruption).
 
 Kinds that make a run **not clean** (:data:`PROBLEMS`): a SAFE entry, a FAULT,
-a refused or failed calibration change, a silent node (no frame of its
-for :data:`SILENT_TICKS` periods or more; ``detail`` says whether it came
-back), lost frames, rejected frames, a valve command timeout at the plant,
-an experiment mismatch, a kill, an interrupted run.  The rest are told, not
-judged: a SAFE exit, a re-arm (the host's Enable low after SAFE), an applied
-gain change, the firmware on NVM defaults, overruns, a frozen learning trial.
+a refused or failed calibration change, a silent node, a firmware that does
+not run when asked to, lost, late or rejected frames, a valve command timeout
+at the plant, an experiment mismatch, a kill, an interrupted run, a truncated
+trace.  The rest are told, not judged: a SAFE exit, a re-arm (the host's
+Enable low after SAFE), an applied gain change, the firmware on NVM defaults,
+overruns, a frozen learning trial.
+
+The silence rule: every node is due from tick 0 (the host's SETPOINT and
+EXPERIMENT, the plant's PLANT_FEEDBACK, the firmware's VALVE_COMMAND and
+CONTROLLER_STATUS are sent every period from the first), so a frame of
+theirs missing for :data:`SILENT_TICKS` periods in a row is a silent node,
+whether the gap is at the start (``detail``: when it was first heard, or
+never), in the middle (when it came back) or at the end (a dead node).
+EXPERIMENT is due only where the trace shows the experiment frames at all (or
+the runner says the trace is its own): a trace from before they existed has
+none.
+
+The running rule: a firmware that reports INIT or READY for
+:data:`NOT_RUNNING_TICKS` periods while the host's SETPOINT asks for RUN
+(Enable = 1) is ``not_running`` (``detail``: its fault flags, e.g. a
+setpoint timeout); and a plant whose PLANT_FEEDBACK says ValveTimeout from
+tick 0 on for :data:`SILENT_TICKS` periods has had no usable command from the
+start (``valve_timeout``), as one whose commands stop later has.
 
 :func:`verdict`: ``clean`` (no problem event), ``within_2mm`` (the tracking
 criterion and the control uninterrupted: no SAFE entry, no FAULT, no silent
-node), ``verdict`` ("pass" only if both) and one line per problem kind.
+node, no firmware that did not run), ``verdict`` ("pass" only if both) and one
+line per problem kind.
 """
 
 from __future__ import annotations
@@ -32,7 +50,12 @@ from host.analysis.metrics import Series
 
 SILENT_TICKS = 3
 """A node with no frame for this many periods in a row is silent (the firmware's own
-feedback timeout is 3 periods)."""
+feedback timeout is 3 periods, and so is the plant's valve command timeout)."""
+NOT_RUNNING_TICKS = 10
+"""Periods a firmware asked for RUN may report INIT or READY before it is ``not_running``:
+READY turns into RUN at the first period with Enable = 1 and fresh frames (one or two
+periods as a node process starts or after a re-arm); its own timeouts are 3 periods, so 10
+is a stall that no start-up or scheduling jitter explains."""
 
 PROBLEMS = frozenset(
     {
@@ -42,16 +65,19 @@ PROBLEMS = frozenset(
         "gain_change_refused",
         "gain_change_failed",
         "silent",
+        "not_running",
         "frames_lost",
+        "frames_late",
         "frames_corrupt",
         "frames_rejected",
         "valve_timeout",
         "experiment_mismatch",
         "kill",
         "interrupted",
+        "truncated",
     }
 )
-INTERRUPTING = frozenset({"safe_entry", "fault", "silent"})
+INTERRUPTING = frozenset({"safe_entry", "fault", "silent", "not_running"})
 """Problems that interrupt the control: a run with one cannot be within +-2 mm."""
 
 _NODE_OF = {
@@ -183,16 +209,7 @@ def _counter_events(s: Series) -> list[dict[str, Any]]:
                 "the plant was configured for another scenario (PLANT_FEEDBACK bit)",
             )
         )
-    for k, before, after in _edges(s.valve_timeout):
-        if after and not before:
-            out.append(
-                event(
-                    s.t_s[k],
-                    "plant",
-                    "valve_timeout",
-                    "no valid VALVE_COMMAND for 3 periods: 0 V applied",
-                )
-            )
+    out += _valve_timeout_events(s)
     enable = s.enable
     for k, before, after in _edges(enable):
         if before and not after and _safe_before(s, k):
@@ -207,31 +224,125 @@ def _safe_before(s: Series, k: int) -> bool:
     return False
 
 
-def _silence_events(s: Series) -> list[dict[str, Any]]:
+def _valve_timeout_events(s: Series) -> list[dict[str, Any]]:
+    """The plant's ValveTimeout: set again after a command (an edge), or never cleared after
+    the start (it is set until the first command, so its first periods are no event)."""
+    out = []
+    flags = s.valve_timeout
+    known = [k for k, v in enumerate(flags) if not math.isnan(v)]
+    first_clear = next((k for k in known if not flags[k]), None)
+    if known and flags[known[0]]:
+        end = first_clear if first_clear is not None else len(flags)
+        if end - known[0] >= SILENT_TICKS:
+            since = "for the whole run"
+            if first_clear is not None:
+                since = f"until {s.t_s[first_clear]:.2f} s"
+            out.append(
+                event(
+                    s.t_s[known[0]],
+                    "plant",
+                    "valve_timeout",
+                    f"no valid VALVE_COMMAND from the start ({since}): 0 V applied",
+                )
+            )
+    for k, before, after in _edges(flags):
+        if after and not before:
+            out.append(
+                event(
+                    s.t_s[k],
+                    "plant",
+                    "valve_timeout",
+                    "no valid VALVE_COMMAND for 3 periods: 0 V applied",
+                )
+            )
+    return out
+
+
+def _gaps(present: list[bool]) -> list[tuple[int, int]]:
+    """[start, end) of every run of ticks without the frame."""
+    out = []
+    n = len(present)
+    k = 0
+    while k < n:
+        if present[k]:
+            k += 1
+            continue
+        start = k
+        while k < n and not present[k]:
+            k += 1
+        out.append((start, k))
+    return out
+
+
+def _due(s: Series, ours: bool) -> dict[int, str]:
+    """The periodic frames this trace must hold every period, and whose they are."""
+    if ours or any(s.present.get(dbc.EXPERIMENT_ID, ())) or s.experiment.hash is not None:
+        return _NODE_OF
+    return {i: node for i, node in _NODE_OF.items() if i != dbc.EXPERIMENT_ID}
+
+
+def _silence_events(s: Series, *, ours: bool = False) -> list[dict[str, Any]]:
     out = []
     n = len(s.t_s)
-    for frame_id, node in _NODE_OF.items():
-        present = s.present.get(frame_id)
-        if not present or not any(present):
-            continue
-        first = present.index(True)
-        k = first
-        while k < n:
-            if present[k]:
-                k += 1
+    for frame_id, node in _due(s, ours).items():
+        present = s.present.get(frame_id) or [False] * n
+        name = dbc.load().get_message_by_frame_id(frame_id).name
+        for start, end in _gaps(present):
+            if end - start < SILENT_TICKS and not (start == 0 and end == n):
                 continue
-            start = k
-            while k < n and not present[k]:
-                k += 1
-            if k - start >= SILENT_TICKS:
-                name = dbc.load().get_message_by_frame_id(frame_id).name
-                back = (
-                    f"back after {(k - start) * PERIOD_S:.2f} s"
-                    if k < n
-                    else "never came back (dead node)"
-                )
-                out.append(event(s.t_s[start], node, "silent", f"no {name}: {back}"))
+            if start == 0 and end == n:
+                detail = f"no {name} in the whole run (never heard from)"
+            elif start == 0:
+                detail = f"no {name} from the start: first at {s.t_s[end]:.2f} s"
+            elif end == n:
+                detail = f"no {name}: never came back (dead node)"
+            else:
+                detail = f"no {name}: back after {(end - start) * PERIOD_S:.2f} s"
+            out.append(event(s.t_s[start], node, "silent", detail))
     return _merge_silence(out)
+
+
+def _not_running_events(s: Series) -> list[dict[str, Any]]:
+    """The firmware in INIT or READY for NOT_RUNNING_TICKS periods while asked for RUN."""
+    waiting = (NodeState.INIT, NodeState.READY)
+    out = []
+    enable = math.nan
+    start: int | None = None
+    flags = 0
+    n = len(s.t_s)
+    enables = s.enable or [math.nan] * n
+    for k in range(n + 1):
+        if k < n:
+            if not math.isnan(enables[k]):
+                enable = enables[k]
+            state = s.state[k]
+            if math.isnan(state):
+                continue  # no status this tick: the silence rule's business
+            asked = enable == 1 and int(state) in waiting
+            if asked:
+                if start is None:
+                    start, flags = k, 0
+                if not math.isnan(s.fault_flags[k]):
+                    flags |= int(s.fault_flags[k])
+                continue
+        if start is not None:
+            if k - start >= NOT_RUNNING_TICKS:
+                out.append(_not_running(s, start, k, flags))
+            start = None
+    return out
+
+
+def _not_running(s: Series, start: int, end: int, flags: int) -> dict[str, Any]:
+    state = _name(s.state[start])
+    why = ", ".join(n.lower().replace("_", " ") for n in fault_names(flags))
+    until = f"until {s.t_s[end]:.2f} s" if end < len(s.t_s) else "to the end of the run"
+    return event(
+        s.t_s[start],
+        "firmware",
+        "not_running",
+        f"asked for RUN (Enable = 1), the firmware stayed in {state} {until}"
+        + (f": {why}" if why else ""),
+    )
 
 
 def _merge_silence(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -276,17 +387,34 @@ def _corrupt_events(s: Series) -> list[dict[str, Any]]:
     )
 
 
-def from_trace(s: Series) -> list[dict[str, Any]]:
-    """Every event the trace shows (its decoded series), in time order."""
+def from_trace(s: Series, *, ours: bool = False) -> list[dict[str, Any]]:
+    """Every event the trace shows (its decoded series), in time order.
+
+    ``ours``: the runner that made the trace says so (every frame of the bench was due,
+    EXPERIMENT included); a trace alone is judged on the frames its own protocol shows.
+    """
     out = (
         _state_events(s)
         + _flag_events(s)
         + _counter_events(s)
-        + _silence_events(s)
+        + _silence_events(s, ours=ours)
+        + _not_running_events(s)
         + _corrupt_events(s)
         + _lost_events(s)
     )
     return sorted(out, key=lambda e: e["t_s"])
+
+
+def truncated(t_end_s: float, ticks: int, declared_ticks: int, frames: int) -> dict[str, Any]:
+    """The trace ends at ``t_end_s`` after ``ticks`` periods, before its experiment's
+    ``declared_ticks``: what it holds is not the whole run."""
+    return event(
+        t_end_s,
+        "trace",
+        "truncated",
+        f"the trace ends at {ticks * PERIOD_S:.2f} s, before its experiment's end at "
+        f"{declared_ticks * PERIOD_S:.2f} s ({frames} frames): not the whole run",
+    )
 
 
 def from_runner(
@@ -296,8 +424,11 @@ def from_runner(
     nodes: dict[str, Any] | None,
     interrupted: bool,
     sim_time_s: float | None,
+    trace_error: str | None = None,
 ) -> list[dict[str, Any]]:
-    """The events only the runner knows: pushes, kills, node counters, mismatch, interruption."""
+    """The events only the runner knows: pushes, kills, node counters, mismatch, interruption,
+    a trace file that could not be written to the end (``trace_error``: why, and what it holds).
+    """
     out = []
     for g in gain_changes:
         names = ", ".join(sorted(g.get("gains_raw", {})))
@@ -312,6 +443,17 @@ def from_runner(
     for name, stats in (nodes or {}).items():
         if not isinstance(stats, dict):
             continue
+        late = stats.get("late_frames") if name == "host" else None
+        if isinstance(late, int) and late > 0:
+            out.append(
+                event(
+                    0.0,
+                    "host",
+                    "frames_late",
+                    f"{late} frame(s) of the plant or the firmware had not arrived by the end of "
+                    "their period",
+                )
+            )
         exp = stats.get("experiment")
         if isinstance(exp, dict) and exp.get("match") is False:
             out.append(
@@ -354,6 +496,8 @@ def from_runner(
                 "the run was stopped before the scenario's end",
             )
         )
+    if trace_error is not None:
+        out.append(event(sim_time_s or 0.0, "trace", "truncated", trace_error))
     return sorted(out, key=lambda e: e["t_s"])
 
 
@@ -401,13 +545,16 @@ KIND_TEXT = {
     "gain_change_refused": "gain changes refused",
     "gain_change_failed": "gain pushes failed",
     "silent": "silent nodes",
+    "not_running": "firmware not running when asked to",
     "frames_lost": "frames lost",
+    "frames_late": "frames late",
     "frames_corrupt": "frames failing their E2E check",
     "frames_rejected": "frames rejected",
     "valve_timeout": "valve command timeouts",
     "experiment_mismatch": "nodes configured for another scenario",
     "kill": "nodes killed",
     "interrupted": "interrupted",
+    "truncated": "truncated trace",
     "rearm": "re-arms",
     "nvm_defaults": "NVM defaults in use",
     "overrun": "overrun reports",

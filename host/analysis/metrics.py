@@ -155,6 +155,29 @@ def experiment_window(records: list[Record]) -> tuple[float, int | None]:
     return grid, n
 
 
+def declared_ticks(records: list[Record]) -> int | None:
+    """The experiment's length in periods as its EXPERIMENT_INFO frames announce it (None: the
+    trace does not say, a trace from before the item existed or without INFO frames)."""
+    listener = ExperimentListener(keep=0)
+    for rec in records:
+        if rec.can_id == dbc.EXPERIMENT_INFO_ID:
+            listener.take(rec.can_id, rec.data)
+            if listener.duration_ticks is not None:
+                return listener.duration_ticks
+    return None
+
+
+def covered_ticks(records: list[Record], t0: float, n: int | None) -> int:
+    """Ticks from 0 up to the last one of ``0 .. n-1`` that holds any frame, that one included."""
+    hi = math.inf if n is None else n
+    last = -1
+    for r in records:
+        k = round((r.t_s - t0) / PERIOD_S)
+        if last < k < hi:
+            last = k
+    return last + 1
+
+
 def window(records: list[Record], t0: float, n: int | None) -> list[Record]:
     """The frames of ticks ``0 .. n-1`` (all from tick 0 on if ``n`` is None)."""
     hi = math.inf if n is None else n

@@ -81,6 +81,7 @@ def assemble(
     kills: list[dict[str, Any]] | None = None,
     t0: float | None = None,
     extra: dict[str, Any] | None = None,
+    trace_error: str | None = None,
 ) -> tuple[dict[str, Any], metrics.Series | None]:
     """The run's metrics dict (metrics.json) and the per-tick series it was computed from.
 
@@ -89,20 +90,20 @@ def assemble(
     ticks count (a live bench's pre-roll is left out).  ``sc`` None (a
     report of a trace alone): the controller is the one the trace's SETPOINT
     selected.  ``extra`` adds runner-specific keys (``bus``, ``firmware_trigger``...).
+    ``trace_error``: the trace file could not be written to the end (why, and what it
+    holds): kept as ``trace_error`` and told as a ``truncated`` event.
     """
     m: dict[str, Any] = {"scenario": sc.name if sc is not None else None}
     series = None
     trace_events: list[dict[str, Any]] = []
     if records:
-        n = sc.n_ticks if sc is not None else None
-        if t0 is None:
-            t0, found = metrics.experiment_window(records)
-            n = found if n is None else n
-        records = metrics.window(records, t0, n)
+        records, t0, n, cut = _experiment_frames(sc, records, t0, interrupted=interrupted)
+        if cut is not None:
+            trace_events.append(cut)
     if records:
         series = metrics.decode(records, t0=t0, n=n)
         m.update(metrics.compute(records, series))
-        trace_events = events.from_trace(series)
+        trace_events += events.from_trace(series, ours=sc is not None)
     if sc is not None:
         m["controller"] = sc.controller
     m.setdefault("controller", None)
@@ -118,13 +119,40 @@ def assemble(
     m["timing"] = timing
     m.update(extra or {})
     m["nodes"] = nodes
+    if trace_error is not None:
+        m["trace_error"] = trace_error
     runner_events = events.from_runner(
         gain_changes=m["gain_changes"],
         kills=m["kills"],
         nodes=nodes,
         interrupted=interrupted,
         sim_time_s=m.get("sim_time_s"),
+        trace_error=trace_error,
     )
     m["events"] = events.merge(trace_events, runner_events)
     m.update(events.verdict(m["events"], bool(m.get("tracking_within_2mm"))))
     return m, series
+
+
+def _experiment_frames(
+    sc: Scenario | None, records: list[Record], t0: float | None, *, interrupted: bool
+) -> tuple[list[Record], float, int | None, dict[str, Any] | None]:
+    """The experiment's frames, its tick 0 and ticks, and a ``truncated`` event or None.
+
+    The experiment lasts the scenario's ticks (a run), else what the trace's
+    EXPERIMENT_INFO announces, else up to its last EXPERIMENT tick (a trace
+    alone).  A trace whose frames end before that is cut there and told as
+    truncated (the nodes did not all fall silent: the trace stopped).
+    """
+    n = sc.n_ticks if sc is not None else None
+    if t0 is None:
+        t0, found = metrics.experiment_window(records)
+        n = n if n is not None else metrics.declared_ticks(records) or found
+    covered = metrics.covered_ticks(records, t0, n)
+    cut = None
+    if n is not None and covered < n:
+        if not interrupted:
+            kept = metrics.window(records, t0, covered)
+            cut = events.truncated(covered * metrics.PERIOD_S, covered, n, len(kept))
+        n = covered
+    return metrics.window(records, t0, n), t0, n, cut

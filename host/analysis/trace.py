@@ -27,7 +27,7 @@ from typing import NamedTuple, Protocol
 import can
 from can.io import blf
 
-from host.errors import InputError
+from host.errors import InputError, StorageError
 
 SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4")
 DEFAULT_TRACE = "trace.blf"
@@ -59,6 +59,21 @@ class TraceError(InputError):
     """A trace that cannot be written or read; one line naming the file."""
 
 
+class TraceWriteError(StorageError):
+    """The trace file could not be written (a full disk, a file system gone): one line naming
+    it and why; ``frames_written`` frames are known to be in the file (None: not known)."""
+
+    def __init__(self, path: Path, why: str, frames_written: int | None) -> None:
+        super().__init__(f"{path}: cannot write the trace: {why}")
+        self.path = path
+        self.why = why
+        self.frames_written = frames_written
+
+
+def _why(exc: OSError) -> str:
+    return exc.strerror or str(exc)
+
+
 def check_trace_path(path: Path) -> None:
     """Reject an unsupported suffix before anything is written."""
     suffix = path.suffix.lower()
@@ -86,20 +101,39 @@ def open_record_writer(path: Path) -> RecordWriter:
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix.lower() == ".blf":
         return BlfRecordWriter(path)
-    return _MessageRecordWriter(open_writer(path))
+    try:
+        writer = open_writer(path)
+    except OSError as exc:
+        raise TraceWriteError(path, _why(exc), 0) from None
+    return _MessageRecordWriter(writer, path)
 
 
 class _MessageRecordWriter:
-    """Records through a python-can writer, one ``can.Message`` each (the text formats)."""
+    """Records through a python-can writer, one ``can.Message`` each (the text formats).
 
-    def __init__(self, writer: can.Listener) -> None:
+    A failed write raises :class:`TraceWriteError` (how many frames reached the file is
+    not known: the writer buffers); ``stop`` after one closes the file without retrying.
+    """
+
+    def __init__(self, writer: can.Listener, path: Path) -> None:
         self._writer = writer
+        self._path = path
+        self._failed = False
 
     def write(self, rec: Record, is_rx: bool = True) -> None:
-        self._writer.on_message_received(to_message(rec, is_rx=is_rx))
+        try:
+            self._writer.on_message_received(to_message(rec, is_rx=is_rx))
+        except OSError as exc:
+            self._failed = True
+            raise TraceWriteError(self._path, _why(exc), None) from None
 
     def stop(self) -> None:
-        self._writer.stop()
+        try:
+            self._writer.stop()
+        except OSError as exc:
+            if not self._failed:
+                self._failed = True
+                raise TraceWriteError(self._path, _why(exc), None) from None
 
 
 _CAN_OBJECT = struct.Struct(
@@ -130,10 +164,22 @@ class BlfRecordWriter(blf.BLFWriter):
     also loses the compressed containers its file buffer holds.  (Compressing
     on a thread of its own measured no faster here: the handoffs of the GIL
     cost what the thread saved, and more on a loaded machine.)
+
+    A write the file system refuses (a full disk) raises :class:`TraceWriteError`
+    with ``frames_written``, the frames whole in the file's flushed containers; the
+    file is then closed as it is (its header still the placeholder: readers take the
+    containers up to the failed one).
     """
 
     def __init__(self, path: Path) -> None:
-        super().__init__(path, max_container_size=BLF_CONTAINER_BYTES)
+        self.path = Path(path)
+        self.frames_written = 0
+        """Frames whole in the containers flushed to the operating system so far."""
+        self._failed = False
+        try:
+            super().__init__(path, max_container_size=BLF_CONTAINER_BYTES)
+        except OSError as exc:
+            raise TraceWriteError(self.path, _why(exc), 0) from None
 
     def write(self, rec: Record, is_rx: bool = True) -> None:
         t = rec.t_s
@@ -158,9 +204,38 @@ class BlfRecordWriter(blf.BLFWriter):
 
     def _flush(self) -> None:
         """python-can's ``_flush``, and the file flushed to the operating system."""
-        super()._flush()
-        if not self.file.closed:
-            self.file.flush()
+        if self._failed:
+            return
+        try:
+            super()._flush()
+            if not self.file.closed:
+                self.file.flush()
+        except OSError as exc:
+            self._failed = True
+            raise TraceWriteError(self.path, _why(exc), self.frames_written) from None
+        split = -(-self._buffer_size // _CAN_OBJECT.size)  # objects (partly) left in the tail
+        self.frames_written = self.object_count - split
+
+    def stop(self) -> None:
+        """python-can's ``stop``; after a failed write, the file closed as it is."""
+        if self._failed:
+            try:
+                self.file.close()  # the buffered bytes of the failed write may fail again
+            except OSError:
+                pass
+            return
+        try:
+            super().stop()
+        except TraceWriteError:
+            raise
+        except OSError as exc:
+            self._failed = True
+            try:
+                self.file.close()
+            except OSError:
+                pass
+            raise TraceWriteError(self.path, _why(exc), self.frames_written) from None
+        self.frames_written = self.object_count
 
 
 def to_message(rec: Record, *, is_rx: bool = True) -> can.Message:

@@ -37,6 +37,7 @@ time (absolute deadlines, late ticks counted as deadline misses).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import threading
@@ -54,11 +55,11 @@ from firmware_model.node import FirmwareNode
 from host.analysis import results
 from host.analysis.artifacts import write_artifacts
 from host.analysis.results import Metrics, RunResult
-from host.analysis.trace import RecordWriter, open_record_writer
+from host.analysis.trace import RecordWriter, TraceWriteError, open_record_writer
 from host.bench import firmware as firmware_impl
 from host.bench.clock import SimClock, WallClock
 from host.bench.wiring import BusConfig, NodeFaults, private_bus
-from host.errors import BenchError, UsageError
+from host.errors import BenchError, StorageError, UsageError
 from host.interfaces.busopts import open_bus
 from host.interfaces.faultspec import FaultSpec
 from host.nodes.calibrator import GainPusher, PendingPush
@@ -69,6 +70,7 @@ from host.nodes.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop
 from host.nodes.recorder import FrameRecorder
 from host.nodes.sender import HostSender
 from host.nodes.xcp_adapter import XcpAdapter
+from host.outdir import claim
 from host.scenario import GainChange, Scenario, initial_params, scenario_hash
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
@@ -80,6 +82,7 @@ __all__ = [
     "BenchResult",
     "LockstepNode",
     "RunInterrupted",
+    "TraceFailed",
     "partial_trace_path",
     "private_bus",
     "reference_path",
@@ -272,12 +275,17 @@ class Bench:
         self._buses: list[can.BusABC] = []
         self._writer: RecordWriter | None = None
         self._adapter: XcpAdapter | None = None
+        self._claims = contextlib.ExitStack()
+        self.trace_failed: TraceWriteError | None = None
+        """The trace write that failed (the run stopped there), else None."""
         self._wall0 = time.perf_counter()
         self.wall_s = 0.0
 
     # -- building ------------------------------------------------------------------------
     def __enter__(self) -> Bench:
         try:
+            if self.trace_path is not None:  # one writer per output folder (host.outdir)
+                self._claims.enter_context(claim(self.trace_path.parent))
             self._build()
         except BaseException:
             self._close()
@@ -400,14 +408,32 @@ class Bench:
         self.finished = True
 
     def _close(self) -> None:
-        if self._adapter is not None:
-            self._adapter.stop()
-        if self._writer is not None:
-            self._writer.stop()
-            if self.finished and self.partial is not None and self.trace_path is not None:
+        """Everything closed whatever fails on the way (a full disk: the trace's last write);
+        the trace takes its final name only if the run finished and it was written whole."""
+        try:
+            if self._adapter is not None:
+                self._adapter.stop()
+            if self._writer is not None:
+                try:
+                    self._writer.stop()
+                except TraceWriteError as exc:
+                    self.trace_failed = self.trace_failed or exc
+                if self.finished and self.trace_failed is None:
+                    self.keep_trace()
+        finally:
+            for bus in self._buses:
+                bus.shutdown()
+            self._claims.close()
+
+    def keep_trace(self) -> None:
+        """The partial trace renamed to its final name (it is this run's, for its metrics)."""
+        if self.partial is not None and self.trace_path is not None:
+            try:
                 os.replace(self.partial, self.trace_path)
-        for bus in self._buses:
-            bus.shutdown()
+            except OSError as exc:
+                raise StorageError(
+                    f"cannot rename {self.partial} to {self.trace_path.name}: {exc.strerror or exc}"
+                ) from None
 
     # -- the result ----------------------------------------------------------------------
     def node_counters(self) -> dict[str, Any]:
@@ -431,8 +457,9 @@ class Bench:
             },
         }
 
-    def result(self, *, interrupted: bool = False) -> RunResult:
-        """The run's metrics from the frames recorded so far (its first ``k`` ticks)."""
+    def result(self, *, interrupted: bool = False, trace_error: str | None = None) -> RunResult:
+        """The run's metrics from the frames recorded so far (its first ``k`` ticks);
+        ``trace_error``: why the trace file does not hold them all."""
         sc, opts = self.scenario, self.opts
         timing = (
             {
@@ -460,6 +487,7 @@ class Bench:
             interrupted=interrupted,
             t0=opts.epoch_s,
             extra=extra or None,
+            trace_error=trace_error,
         )
         note = getattr(self.plant, "implementation_note", None)
         return RunResult(
@@ -473,29 +501,86 @@ def simulate(opts: BenchOptions) -> RunResult:
     Ctrl-C and SIGTERM end the run after the tick in progress (or at the first tick, if
     they come while the nodes start): the trace is closed complete and the result, marked
     interrupted, comes in :class:`RunInterrupted`.
+    A trace write that fails (a full disk) ends the run at that tick: the result, marked
+    interrupted and saying what the trace holds, comes in :class:`TraceFailed` (the trace
+    keeps its partial name).
     """
     n = opts.scenario.n_ticks
     with stop_on_signals(StopFlag()) as stop, Bench(opts) as bench:
-        while not bench.done:
-            bench.tick()
-            if opts.progress is not None and (bench.k % 100 == 0 or bench.done):
-                opts.progress(bench.k, n)
-            if stop:
-                break
+        try:
+            while not bench.done:
+                bench.tick()
+                if opts.progress is not None and (bench.k % 100 == 0 or bench.done):
+                    opts.progress(bench.k, n)
+                if stop:
+                    break
+        except TraceWriteError as exc:  # the run cannot go on logging: it stops here
+            bench.trace_failed = exc
         bench.finish()
+    failed = bench.trace_failed
+    if failed is not None:
+        why = trace_failure(failed, bench.k)
+        raise TraceFailed(f"{failed.path}: {why}", bench.result(interrupted=True, trace_error=why))
     result = bench.result(interrupted=bool(stop))
     if stop:
         raise RunInterrupted(result)
     return result
 
 
+class TraceFailed(StorageError):
+    """The trace could not be written to the end; ``result`` is what the run computed."""
+
+    def __init__(self, message: str, result: RunResult) -> None:
+        super().__init__(message)
+        self.result = result
+
+
+def trace_failure(exc: TraceWriteError, ticks: int) -> str:
+    """One line: where the trace stopped, why, and what its file holds."""
+    held = (
+        f"the first {exc.frames_written} frames"
+        if exc.frames_written is not None
+        else "at most the frames before it"
+    )
+    return (
+        f"the trace could not be written past {ticks * dbc.PERIOD_S:.2f} s ({exc.why}): "
+        f"the run stopped there and its file holds {held}"
+    )
+
+
 def run(opts: BenchOptions) -> BenchResult:
-    """``pneubench run``: :func:`simulate`, then metrics.json and the plots in ``opts.out_dir``."""
+    """``pneubench run``: :func:`simulate`, then metrics.json and the plots in ``opts.out_dir``.
+
+    The folder is held from before the trace's first frame to after the plots
+    (:func:`host.outdir.claim`): a second run into it fails at once, writing nothing.
+    """
+    with claim(Path(opts.out_dir)):
+        try:
+            result = simulate(opts)
+        except RunInterrupted as stopped:
+            raise RunInterrupted(_written(stopped.result, opts)) from None
+        except TraceFailed as failed:
+            raise _after_trace_failure(failed, opts) from None
+        return _written(result, opts)
+
+
+def _after_trace_failure(failed: TraceFailed, opts: BenchOptions) -> StorageError:
+    """metrics.json of what was run, if it can be written (then the partial trace takes the
+    final name: the folder is this run's, and says it is incomplete); the one line to tell."""
+    out = Path(opts.out_dir)
     try:
-        result = simulate(opts)
-    except RunInterrupted as stopped:
-        raise RunInterrupted(_written(stopped.result, opts)) from None
-    return _written(result, opts)
+        files = write_artifacts(failed.result, out, plots=False)
+    except StorageError as exc:
+        return StorageError(f"{failed}; metrics.json could not be written either ({exc})")
+    trace = failed.result.trace_path
+    kept = ""
+    if trace is not None:
+        try:
+            os.replace(partial_trace_path(trace), trace)
+            kept = f"; kept as {trace.name}"
+        except OSError:
+            pass
+    return StorageError(f"{failed}{kept}; {files.metrics_path} says what was run and written")
 
 
 def _written(result: RunResult, opts: BenchOptions) -> BenchResult:

@@ -57,6 +57,7 @@ from host.interfaces.inprocess import IN_PROCESS_INTERFACES
 from host.jsonfile import read_json
 from host.nodes.log import DRAIN_MAX_S
 from host.nodes.realtime import PARENT_PID_ENV, Percentiles, StopFlag, stop_on_signals
+from host.outdir import claim
 from host.scenario import freeze
 
 NODES = ("log", "plant", "firmware", "host")
@@ -188,7 +189,17 @@ class _Child:
 def run_processes(
     opts: BenchOptions, popts: ProcessOptions, *, progress: Callable[[int, int], None] | None = None
 ) -> BenchResult:
-    """Run the scenario with one process per node; write the trace, metrics.json and plots."""
+    """Run the scenario with one process per node; write the trace, metrics.json and plots.
+
+    The output folder is held for the whole run (:func:`host.outdir.claim`).
+    """
+    with claim(Path(opts.out_dir)):
+        return _run_processes(opts, popts, progress=progress)
+
+
+def _run_processes(
+    opts: BenchOptions, popts: ProcessOptions, *, progress: Callable[[int, int], None] | None
+) -> BenchResult:
     sc = opts.scenario
     progress = progress if progress is not None else opts.progress
     check_boot_source(opts)

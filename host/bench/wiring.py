@@ -70,6 +70,8 @@ class NodeFaults:
                 "clock": self.clock,
                 "span": self.span_s,
                 "node": node,
+                # the recorder traces the host's own frames: those that reached the bus
+                "keep_sent": node == "host",
             }
         )
         self.opened.append((node, bus))

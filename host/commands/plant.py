@@ -10,6 +10,7 @@ from host.errors import UsageError
 from host.jsonfile import write_json
 from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, run_node
 from host.nodes.plant import PlantProgram
+from host.outdir import claim
 from host.scenario import load, plant_params, scenario_hash
 from sim_bridge.characterize import characterize, write_plots
 from sim_bridge.node import BridgeNode
@@ -129,9 +130,10 @@ def _do_characterize(args: argparse.Namespace) -> int:
                 bar.update(tasks[name], completed=fraction)
 
             result = characterize(params, quick=args.quick, progress=progress)
-    paths = write_plots(result, out_dir)
-    json_path = out_dir / "characterization.json"
-    write_json(json_path, result, indent=1)
+    with claim(out_dir):  # the plots and the JSON of one characterisation, never two
+        paths = write_plots(result, out_dir)
+        json_path = out_dir / "characterization.json"
+        write_json(json_path, result, indent=1)
     if not args.quiet:
         f8 = result["fig8_step_response"]["segments"]
         f9 = result["fig9_frequency_response"]

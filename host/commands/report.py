@@ -11,6 +11,7 @@ from host.analysis.results import RunResult
 from host.analysis.summary import print_summary
 from host.analysis.trace import read
 from host.errors import UsageError
+from host.outdir import claim
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -50,7 +51,8 @@ def _do_report(args: argparse.Namespace) -> int:
         extra={"source": str(args.trace)},
     )
     m["scenario"] = args.scenario or (m.get("experiment") or {}).get("name")
-    write_artifacts(RunResult(m, series, args.trace), args.out, plots=not args.no_plots)
+    with claim(args.out):
+        write_artifacts(RunResult(m, series, args.trace), args.out, plots=not args.no_plots)
     if not args.quiet:
         print_summary(m)
     return 0

@@ -23,7 +23,11 @@ or the text form of :func:`host.interfaces.faultspec.parse_many`; a fault's
 comes from ``clock`` (a callable returning seconds: the bench injects its
 own, so lock-step runs are exact), else the wall clock from ``epoch`` (Unix
 s, default: when the bus opened); ``span`` is the length of the run the
-``at=N`` windows are spread over (s, default 60).
+``at=N`` windows are spread over (s, default 60).  ``keep_sent`` (the bench's
+host connection, whose own frames its recorder traces) keeps every frame that
+reached the inner bus, in order, for :meth:`FaultyBus.take_sent`: a frame a
+send-side fault dropped or still holds is not among them, a held one is once
+it is released.
 
 Receive-side faults change what :meth:`recv` returns; send-side faults what
 reaches the inner bus.  Everything injected is counted in :attr:`log`
@@ -337,6 +341,7 @@ class FaultyBus(can.BusABC):
         epoch: float | None = None,
         span: float = 60.0,
         node: str = "firmware",
+        keep_sent: bool = False,
         **kwargs: Any,
     ) -> None:
         config = dict(inner or {})
@@ -363,6 +368,7 @@ class FaultyBus(can.BusABC):
         self._rx = [f for f in self.faults if KINDS[f.spec.name].side == "rx"]
         self._tx = [f for f in self.faults if KINDS[f.spec.name].side == "tx"]
         self._ready: deque[can.Message] = deque()
+        self._sent: list[can.Message] | None = [] if keep_sent else None
         self.channel_info = f"faulty on {self.inner.channel_info}"
         super().__init__(channel=channel)
 
@@ -384,6 +390,16 @@ class FaultyBus(can.BusABC):
             frames = [m for frame in frames for m in fault.on_tx(frame, t)]
         for frame in out + frames:
             self.inner.send(frame, timeout)
+            if self._sent is not None:
+                self._sent.append(frame)
+
+    def take_sent(self) -> list[can.Message] | None:
+        """The frames that reached the inner bus since the last call, in order; None
+        unless the bus was opened with ``keep_sent``."""
+        if self._sent is None:
+            return None
+        out, self._sent = self._sent, []
+        return out
 
     # -- receive ---------------------------------------------------------
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
@@ -394,6 +410,8 @@ class FaultyBus(can.BusABC):
         for fault in self._tx:  # a stall ends even while the node only listens
             for frame in fault.release(t):
                 self.inner.send(frame)
+                if self._sent is not None:
+                    self._sent.append(frame)
         wait = timeout
         while not self._ready:
             msg = self.inner.recv(wait)

@@ -29,7 +29,16 @@ class FrameRecorder:
         self._write = writer.write if writer is not None else None
 
     def own(self, msgs: list[can.Message], t_s: float) -> None:
-        """Record the frames this node sent itself (its bus does not echo them back)."""
+        """Record the frames this node sent itself (its bus does not echo them back).
+
+        On a connection through the fault layer (:class:`~host.interfaces.faulty.FaultyBus`
+        with ``keep_sent``) the frames recorded are those that reached the bus, whatever
+        ``msgs`` says was sent: a frame a fault dropped is not logged as delivered.
+        """
+        take_sent = getattr(self.bus, "take_sent", None)
+        delivered = take_sent() if take_sent is not None else None
+        if delivered is not None:
+            msgs = delivered
         for msg in msgs:
             rec = Record(t_s, msg.arbitration_id, bytes(msg.data))
             self.records.append(rec)

@@ -7,7 +7,8 @@ Each period ``k`` the host sends, in this order:
   at the first tick of every trial;
 - EXPERIMENT: the tick ``k`` and the payload on the rod from ``t_k`` on;
 - at tick 0 and once a second, the EXPERIMENT_INFO frames: the scenario's
-  hash and name and the plant's realism options (:mod:`dbc.experiment`).
+  hash and name, the plant's realism options and the experiment's length
+  (:mod:`dbc.experiment`).
 
 Each frame goes through its :class:`~host.nodes.cyclic.CyclicSender` (E2E
 protection with its own alive counter, counted sends), packed by the
@@ -85,7 +86,7 @@ class HostSender:
         self._controller = CONTROLLER_NAMES[scenario.controller]
         self._trial_starts = frozenset(scenario.trial_starts)
         self._info_values = info_frames(
-            scenario_hash(scenario), scenario.name, realism_of(scenario)
+            scenario_hash(scenario), scenario.name, realism_of(scenario), ticks=scenario.n_ticks
         )
         status = codec(dbc.CONTROLLER_STATUS_ID)
         self._node_state = status.unpacker(("NodeState",))

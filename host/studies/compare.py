@@ -32,6 +32,7 @@ from host.errors import UsageError
 from host.gains.files import load as load_gains
 from host.gains.rules import explain
 from host.jsonfile import write_json
+from host.outdir import writes_into
 from host.scenario import load
 from sim_bridge.params import PlantParams
 
@@ -102,6 +103,7 @@ def tuned_entries(spec: str) -> list[Entry]:
     return [Entry(f"{c} ({name})", c, gains, str(path)) for c in chosen]
 
 
+@writes_into("out_dir")
 def run_compare(
     entries: list[Entry],
     out_dir: Path,

@@ -64,6 +64,7 @@ from host.design.ilc import PAPER_MODEL, zoh_response
 from host.design.laws_tf import LINEAR_LAWS, law_tf
 from host.errors import UsageError
 from host.jsonfile import write_json
+from host.outdir import writes_into
 from host.scenario import initial_params, parse, plant_params
 from sim_bridge.characterize import frequency_response, operating_point
 from sim_bridge.plant import Plant
@@ -558,6 +559,7 @@ def _estimate_json(est: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+@writes_into("out_dir")
 def identify(
     experiments: list[Experiment],
     setup: Setup,

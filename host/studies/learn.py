@@ -48,6 +48,7 @@ from host.errors import UsageError
 from host.gains.rules import learning_warning
 from host.gains.units import format_physical
 from host.jsonfile import write_json
+from host.outdir import writes_into
 from host.scenario import Scenario, initial_params, trial_samples, with_trials
 
 HORIZON = 20
@@ -123,6 +124,7 @@ def trial_length_problem(sc: Scenario) -> str | None:
     )
 
 
+@writes_into("opts.out_dir")
 def run_learning(opts: LearnOptions) -> LearnResult:
     """Run the trials on the bench and write learn.json, learning.png and trials.png."""
 

@@ -16,12 +16,14 @@ from typing import Any
 
 from host.analysis.plots import plot_sweep
 from host.jsonfile import write_json
+from host.outdir import writes_into
 from host.scenario import Scenario, freeze
 from host.studies.engine import Stopped, open_client
 from host.studies.evaluation import evaluate
 from host.studies.sweep import Axis, candidate, summarize
 
 
+@writes_into("out")
 def sweep_and_report(
     sc: Scenario,
     gains: dict[str, int],

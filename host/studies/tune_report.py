@@ -31,6 +31,7 @@ from host.bench.lockstep import BenchOptions, run
 from host.gains import save
 from host.gains.units import physical, resolve, short_name
 from host.jsonfile import write_json, write_text
+from host.outdir import writes_into
 from host.scenario import Scenario
 from host.studies.engine import open_client
 from host.studies.evaluation import Candidate, evaluate
@@ -51,6 +52,7 @@ GOAL_SETTLING_S = 0.5
 GOAL_OVERSHOOT_PCT = 5.0
 
 
+@writes_into("out")
 def tune_and_report(
     sc: Scenario,
     dims: list[Dimension],

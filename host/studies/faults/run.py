@@ -8,11 +8,13 @@ same seed: once clean, once with the faults on the nodes' bus connections
 - ``injected``: what each fault did (frames dropped, delayed, corrupted,
   injected ...) and in how many windows;
 - ``detected``: what the nodes counted beyond the clean run: frames refused
-  by reason, dropped by kind, timeouts, transmit failures, re-arms;
+  by reason, dropped by kind, timeouts, transmit failures, re-arms; and the
+  problem events of the run's verdict (:data:`host.analysis.events.PROBLEMS`:
+  a silent node, a firmware that did not run, ...) beyond the clean run's;
 - ``safe``: entries into SAFE, when, and for each the time since the run of
   consecutive periods the faults acted in that led to it began (a burst of
   three lost position frames: 30 ms), entries with no fault before them,
-  and recoveries (SAFE to READY);
+  and recoveries (SAFE to READY, counted in the faulted run: never negative);
 - ``tracking``: ISE and largest error of both runs, and the largest
   difference between the two runs' rod positions;
 - ``stale_ticks``: ticks at which the firmware's reported tracking error is
@@ -32,12 +34,14 @@ from typing import Any
 
 from dbc import PERIOD_S
 from dbc.enums import NodeState
+from host.analysis.events import PROBLEMS
 from host.analysis.metrics import Series, decode
 from host.analysis.trace import read
 from host.bench.lockstep import BenchOptions, BenchResult, run
 from host.errors import UsageError
 from host.interfaces.faultspec import FaultSpec
 from host.jsonfile import write_json
+from host.outdir import writes_into
 from host.scenario import Scenario
 from host.studies.faults.plot import plot_faults
 
@@ -45,6 +49,7 @@ SAFE = int(NodeState.SAFE)
 READY = int(NodeState.READY)
 
 
+@writes_into("out_dir")
 def run_faults(
     scenario: Scenario,
     faults: tuple[FaultSpec, ...],
@@ -106,6 +111,27 @@ def one_run(
 def _diff(a: dict[str, int], b: dict[str, int]) -> dict[str, int]:
     keys = sorted(set(a) | set(b))
     return {k: b.get(k, 0) - a.get(k, 0) for k in keys if b.get(k, 0) != a.get(k, 0)}
+
+
+def _problems(m: dict[str, Any]) -> dict[str, int]:
+    """Problem events of a run by kind."""
+    out: dict[str, int] = {}
+    for e in m.get("events") or []:
+        if e["kind"] in PROBLEMS:
+            out[e["kind"]] = out.get(e["kind"], 0) + 1
+    return out
+
+
+def _recoveries(series: Series) -> int:
+    """Times the firmware went from SAFE to READY (a re-armed recovery)."""
+    out = 0
+    prev = math.nan
+    for s in series.state:
+        if math.isnan(s):
+            continue
+        out += int(prev == SAFE and s == READY)
+        prev = s
+    return out
 
 
 def _entries(series: Series, state: int) -> list[float]:
@@ -176,6 +202,7 @@ def compare(
         "send_errors": nodes_f["host"]["send_errors"] - nodes_c["host"]["send_errors"],
         "rearms": nodes_f["host"]["rearms"] - nodes_c["host"]["rearms"],
     }
+    detected["events"] = _diff(_problems(mc), _problems(mf))
     fault_info = mf.get("faults") or {"faults": {}, "windows": []}
     windows = fault_info["windows"]
     safe_times = _entries(s_fault, SAFE)
@@ -214,7 +241,7 @@ def compare(
             "clean_entries": len(_entries(s_clean, SAFE)),
             "entries": len(safe_times),
             "entry_times_s": safe_times[:1000],
-            "recoveries": len(_entries(s_fault, READY)) - len(_entries(s_clean, READY)),
+            "recoveries": _recoveries(s_fault),
             "windows": len(windows),
             "time_to_safe_s": {
                 "max": max(reached) if reached else None,
