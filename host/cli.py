@@ -2,7 +2,8 @@
 
 Errors end as one line ``error: ...`` on stderr and exit status 2 (bad
 usage or bad input) unless ``--debug`` is given, in which case the
-traceback is shown.
+traceback is shown; argparse's own refusals (an unknown option, a number out of
+its option's range) are one line too (:class:`Parser`).
 """
 
 from __future__ import annotations
@@ -11,13 +12,22 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from host.commands import COMMANDS
 from host.errors import PneubenchError
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse, with its errors in the CLI's one line: ``error: pneubench CMD: argument
+    --opt: why`` (the usage is ``--help``'s); its subcommands' parsers are of this class too."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"error: {self.prog}: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="pneubench",
         description="Virtual CAN bench for a pneumatic position controller.",
     )

@@ -61,8 +61,16 @@ def write_text(path: Path, text: str, *, fsync: bool = False) -> None:
 
 
 def write_json(path: Path, data: Any, *, indent: int | None = 2) -> None:
-    """Write ``data`` as JSON atomically (see :func:`write_bytes`)."""
-    write_text(path, json.dumps(data, indent=indent) + "\n")
+    """Write ``data`` as JSON atomically (see :func:`write_bytes`).
+
+    JSON has no NaN or infinity: a value that is one is refused (StorageError naming the
+    file), never written as the ``NaN`` token other readers reject.
+    """
+    try:
+        text = json.dumps(data, indent=indent, allow_nan=False)
+    except ValueError as exc:
+        raise StorageError(f"cannot write {path}: {exc} (a NaN or an infinity)") from None
+    write_text(path, text + "\n")
 
 
 def read_json(path: Path) -> dict[str, Any] | None:

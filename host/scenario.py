@@ -199,7 +199,7 @@ def loads(text: bytes, *, source: str = "<scenario>", duration_s: float | None =
         raise ScenarioError(f"{source}: larger than {MAX_FILE_BYTES} bytes: not a scenario")
     try:
         data = tomllib.loads(text.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+    except (ValueError, UnicodeDecodeError) as exc:  # TOMLDecodeError, or an int of 4301 digits
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
     except RecursionError:
         raise ScenarioError(f"{source}: not a scenario: values nested too deeply") from None

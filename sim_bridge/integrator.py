@@ -85,6 +85,12 @@ _H_MIN_S = 1e-12
 """Below this step size the integration has collapsed (s)."""
 _END_S = 1e-15
 """A remainder of the held input this short is not integrated (s)."""
+MAX_STEPS_PER_S = 1_000_000
+"""The integrator's work budget: steps (accepted and rejected) per second of held input,
+10,000 per 10 ms period, plus :data:`MAX_STEPS_MIN` for any hold.  The stiffest bench the
+parameters' ranges allow measured 702 in a period; a run that needs more is refused as
+collapsed rather than left to crawl (a probe's damping of 1e8 N s/m took 1.2 s a period)."""
+MAX_STEPS_MIN = 1000
 
 # events
 _EVENT_MARGIN_S = 1e-5
@@ -356,7 +362,9 @@ def advance(
         A free rod beyond a stop comes to rest on it once its ringing is below this (m).
 
     A step is clipped to the end of the held input, and a clipped step does
-    not shrink the next one.
+    not shrink the next one.  The integration has collapsed (``collapsed``) when the
+    step size falls below :data:`_H_MIN_S` or the steps exceed the work budget
+    (:data:`MAX_STEPS_PER_S`).
     """
     expo = -1.0 / (5 if pair == DP54 else 3)
     stroke = c[_STROKE]
@@ -370,6 +378,7 @@ def advance(
     contact = stop != FREE or y[X] < 0.0 or y[X] > stroke
     t = 0.0
     accepted = rejected = 0
+    budget = MAX_STEPS_MIN + int(duration_s * MAX_STEPS_PER_S)
     pull = 0.0
     while True:
         remaining = duration_s - t
@@ -416,7 +425,7 @@ def advance(
             else:
                 h = shrunk_step(hh, err, expo)
                 rejected += 1
-        if h < _H_MIN_S:
+        if h < _H_MIN_S or accepted + rejected >= budget:
             return Advance(y, k1, h, stop, contact, accepted, rejected, True, t)
     return Advance(y, k1, h, stop, contact, accepted, rejected, False, t)
 

@@ -7,7 +7,10 @@ README ("Model assumptions"); ``docs/modelling.md`` gives each open question
 of the paper, the choice made and its reason.  Values are validated on
 construction (and therefore also on :meth:`PlantParams.replace` and
 :func:`dataclasses.replace`); a bad value raises :class:`PlantParamError`
-naming the field.
+naming the field.  Every number has a physical range (:data:`UPPER_BOUNDS`
+beside the signs and relations checked below): a cylinder's damping of
+1e12 N s/m or a supply of 1e300 Pa describes no bench, and would only make the
+integrator take ever smaller steps.
 
 All quantities are SI; pressures are absolute unless the name says gauge.
 """
@@ -38,6 +41,32 @@ _CHOICES: dict[str, tuple[str, ...]] = {
 
 SENSOR_MAX_M = 0.0065535
 """Largest sensor noise or quantum EXPERIMENT_INFO can announce (16 bits of 0.1 um)."""
+
+UPPER_BOUNDS: dict[str, float] = {
+    # pressures: 100 bar; temperatures: 1000 K (both far beyond pneumatics' few bar, 300 K)
+    "supply_pressure_pa": 1e7, "atmosphere_pa": 1e7, "initial_p_a_pa": 1e7,
+    "initial_p_b_pa": 1e7, "supply_temperature_k": 1000.0,
+    "atmosphere_temperature_k": 1000.0, "wall_temperature_k": 1000.0,
+    "initial_t_a_k": 1000.0, "initial_t_b_k": 1000.0,
+    # gases: hydrogen has R = 4124 J/(kg K), c_p = 14300 J/(kg K); gamma of a monatomic 5/3
+    "gas_constant_j_kgk": 1e4, "compressibility": 2.0, "cp_j_kgk": 1e5, "gamma": 2.0,
+    # the valve and pipes: 1 dm^2 of orifice, 10 cm of spool travel, 100 m of pipe
+    "orifice_area_max_m2": 1e-2, "orifice_area_leak_m2": 1e-2, "spool_leak_m": 0.1,
+    "spool_max_m": 0.1, "voltage_max_v": 1000.0, "spool_time_constant_s": 10.0,
+    "pipe_length_m": 100.0, "pipe_area_m2": 1e-2, "pipe_roughness_m": 1e-2,
+    "pipe_equivalent_length_fraction": 100.0, "pipe_reference_reynolds": 1e9,
+    # the cylinder and its load: 10 m of stroke, 1 m^2 of piston, a tonne
+    "stroke_m": 10.0, "piston_area_m2": 1.0, "dead_volume_m3": 1.0,
+    "wall_heat_transfer_w_m2k": 1e5, "piston_mass_kg": 1000.0, "payload_kg": 1000.0,
+    "viscous_damping_n_s_m": 1e5, "hard_stop_stiffness_n_m": 1e10,
+    "hard_stop_damping_n_s_m": 1e6, "gravity_m_s2": 100.0,
+    "initial_velocity_m_s": 100.0,
+}  # fmt: skip
+"""The largest value of each number (``initial_velocity_m_s``: of its magnitude), far beyond
+any pneumatic bench; each keeps the integrator's work per period small (viscous damping:
+1e5 N s/m costs 45 integration steps per period, 1e7 costs 3,600, the 1e12 of a probe
+would cost billions; a rod pushed with 1e-3 kg of mass and 1e10 N/m of stops stays under
+the integrator's step budget, :data:`sim_bridge.integrator.MAX_STEPS_PER_S`)."""
 
 
 class PlantParamError(ValueError):
@@ -196,6 +225,12 @@ class PlantParams:
                 raise PlantParamError(f"{f.name} must be finite, got {value!r}")
             # store floats (an int from a TOML file is fine)
             object.__setattr__(self, f.name, float(value))
+            hi = UPPER_BOUNDS.get(f.name)
+            if hi is not None and (abs(value) if f.name == "initial_velocity_m_s" else value) > hi:
+                within = f"within +-{hi:g}" if f.name == "initial_velocity_m_s" else f"<= {hi:g}"
+                raise PlantParamError(
+                    f"{f.name} must be {within} (a physical range), got {value!r}"
+                )
         self._check()
 
     def _check(self) -> None:

@@ -56,7 +56,7 @@ from sim_bridge.chambers import (
     model_constants,
 )
 from sim_bridge.compiled import CompiledIntegrator, CompileUnavailable
-from sim_bridge.integrator import Integrator
+from sim_bridge.integrator import MAX_STEPS_MIN, MAX_STEPS_PER_S, Integrator
 from sim_bridge.params import PlantParams
 from sim_bridge.valve import spool_target_m
 
@@ -327,7 +327,13 @@ class Plant:
             self.clamp_tolerance_m,
         )  # fmt: skip
         if run.collapsed:
-            raise PlantIntegrationError(f"step size collapsed at t = {self.time_s + run.t_s} s")
+            at = f"t = {self.time_s + run.t_s:.6g} s"
+            if run.accepted + run.rejected >= MAX_STEPS_MIN + int(duration * MAX_STEPS_PER_S):
+                raise PlantIntegrationError(
+                    f"more than {MAX_STEPS_PER_S * PERIOD_S:,.0f} integration steps per 10 ms "
+                    f"period at {at}: the model is too stiff to integrate"
+                )
+            raise PlantIntegrationError(f"step size collapsed at {at}")
         self._h = run.h
         self.steps_accepted += run.accepted
         self.steps_rejected += run.rejected

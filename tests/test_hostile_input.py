@@ -85,7 +85,13 @@ def test_a_plant_that_cannot_be_integrated_is_one_line_and_keeps_the_earlier_tra
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "b"\n[plant]\nhard_stop_stiffness_n_m = 1e300\n' + HOLD)
     line = run_cli(["run", "--scenario", str(bad), "--out", str(out), "--quiet"], capsys)
-    assert "plant" in line
+    assert "hard_stop_stiffness_n_m must be <= 1e+10 (a physical range)" in line  # up front
+    # within every range, yet too stiff to integrate (a gram of piston, the damping's top):
+    # the integrator's step budget ends it at the first periods, in one line
+    stiff = 'name = "b"\npayload = [[0.0, 0.0]]\n' + HOLD
+    bad.write_text(stiff + "[plant]\nviscous_damping_n_s_m = 1e5\npiston_mass_kg = 1e-3\n")
+    line = run_cli(["run", "--scenario", str(bad), "--out", str(out), "--quiet"], capsys)
+    assert "plant" in line and "too stiff to integrate" in line
     assert (out / "trace.blf").read_bytes() == before
     partial = out / "trace.partial.blf"
     assert partial.exists() and str(partial) in line

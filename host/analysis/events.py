@@ -69,6 +69,7 @@ PROBLEMS = frozenset(
         "frames_lost",
         "frames_late",
         "frames_corrupt",
+        "frames_malformed",
         "frames_rejected",
         "valve_timeout",
         "experiment_mismatch",
@@ -380,6 +381,17 @@ def _lost_events(s: Series) -> list[dict[str, Any]]:
     )
 
 
+def _malformed_events(s: Series) -> list[dict[str, Any]]:
+    per_id = {}
+    for frame_id, items in s.malformed.items():
+        want = dbc.frame_length(frame_id)
+        per_id[frame_id] = [
+            (t, f"a {{name}} frame of {n} bytes where the DBC has {want} (not used)")
+            for t, n in items
+        ]
+    return _frame_events(s, "frames_malformed", per_id)
+
+
 def _corrupt_events(s: Series) -> list[dict[str, Any]]:
     text = "a {name} frame whose E2E CRC does not check (not used)"
     return _frame_events(
@@ -400,6 +412,7 @@ def from_trace(s: Series, *, ours: bool = False) -> list[dict[str, Any]]:
         + _silence_events(s, ours=ours)
         + _not_running_events(s)
         + _corrupt_events(s)
+        + _malformed_events(s)
         + _lost_events(s)
     )
     return sorted(out, key=lambda e: e["t_s"])
@@ -549,6 +562,7 @@ KIND_TEXT = {
     "frames_lost": "frames lost",
     "frames_late": "frames late",
     "frames_corrupt": "frames failing their E2E check",
+    "frames_malformed": "frames of a wrong length",
     "frames_rejected": "frames rejected",
     "valve_timeout": "valve command timeouts",
     "experiment_mismatch": "nodes configured for another scenario",

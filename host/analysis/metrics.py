@@ -37,7 +37,9 @@ the README):
   within 0.5 mV): how long the controller was saturated.
 - ``frames_lost``: per cyclic message, gaps in the E2E alive counter between
   consecutive frames, with the timestamps resolving 16-frame wraps; a frame
-  whose E2E CRC fails is not decoded and counts as lost.
+  whose E2E CRC fails is not decoded and counts as lost, and a frame of a
+  cyclic id whose length is not the DBC's (a malformed one, as a fault layer
+  injects) is neither decoded nor counted: its byte 1 is no alive counter.
 
 The experiment's ticks: when the host's EXPERIMENT frames are in the trace
 (every run since they exist), tick ``k`` is the period of EXPERIMENT tick
@@ -93,7 +95,8 @@ class Series:
     ``lost`` is :func:`lost_by_id` of the decoded frames (counted once, for the
     metrics and the events both).  ``corrupt`` holds, per periodic frame id,
     the times of the frames whose E2E CRC did not check: they are not decoded
-    (their ticks have no sample) and count as lost.
+    (their ticks have no sample) and count as lost.  ``malformed``: per periodic
+    frame id, (time, length) of the frames whose length is not the DBC's.
     """
 
     t_s: list[float]
@@ -115,6 +118,7 @@ class Series:
     experiment: ExperimentListener = field(default_factory=lambda: ExperimentListener(keep=None))
     lost: dict[int, list[tuple[float, int]]] = field(default_factory=dict)
     corrupt: dict[int, list[float]] = field(default_factory=dict)
+    malformed: dict[int, list[tuple[float, int]]] = field(default_factory=dict)
 
 
 def _median(values: list[float]) -> float:
@@ -229,12 +233,14 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
     if not records:
         raise InputError("the trace holds no frames")
     check_timestamps(records)
+    given = records
     records, corrupt = _checked(records)
+    grid = records or given  # every frame corrupt: the ticks are still the frames' ticks
     if t0 is None:
-        t0, found = experiment_window(records)
+        t0, found = experiment_window(grid)
         n = found if n is None else n
     if n is None:
-        n = max(round((r.t_s - t0) / PERIOD_S) for r in records) + 1
+        n = max(round((r.t_s - t0) / PERIOD_S) for r in grid) + 1
     n = max(n, 1)
     codecs = {i: codec(i) for i in dbc.PERIODIC_IDS}
     setpoint = codecs[dbc.SETPOINT_ID].unpacker(
@@ -311,7 +317,19 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
         experiment=listener,
         lost=lost_by_id(records),
         corrupt=corrupt,
+        malformed=_malformed(records),
     )
+
+
+def _malformed(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
+    """(time, length) per periodic id of the frames whose length is not the DBC's."""
+    lengths = {i: dbc.frame_length(i) for i in dbc.PERIODIC_IDS}
+    out: dict[int, list[tuple[float, int]]] = {}
+    for rec in records:
+        length = lengths.get(rec.can_id)
+        if length is not None and len(rec.data) != length:
+            out.setdefault(rec.can_id, []).append((rec.t_s, len(rec.data)))
+    return out
 
 
 def _checked(records: list[Record]) -> tuple[list[Record], dict[int, list[float]]]:
@@ -338,7 +356,8 @@ def _checked(records: list[Record]) -> tuple[list[Record], dict[int, list[float]
 def lost_by_id(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
     """Per periodic frame id, (time, frames missing just before it) of every gap.
 
-    From the E2E alive counters, with the timestamps resolving 16-frame wraps:
+    From the E2E alive counters of the frames of the DBC's length (a malformed frame's
+    byte 1 is no counter), with the timestamps resolving 16-frame wraps:
     between two frames of an id, ``(counter - previous - 1) mod 16`` were lost,
     plus the multiple of 16 that brings the count nearest the periods the time
     gap spans.  Each id's frames are taken as arrays (numpy rounds half to
@@ -347,9 +366,10 @@ def lost_by_id(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
     per_id: dict[int, tuple[list[int], list[float], list[int]]] = {
         i: ([], [], []) for i in dbc.PERIODIC_IDS
     }
+    lengths = {i: dbc.frame_length(i) for i in dbc.PERIODIC_IDS}
     for index, rec in enumerate(records):
         lists = per_id.get(rec.can_id)
-        if lists is not None and len(rec.data) >= 2:
+        if lists is not None and len(rec.data) == lengths[rec.can_id]:
             lists[0].append(index)
             lists[1].append(rec.t_s)
             lists[2].append(rec.data[1] & 0x0F)

@@ -252,8 +252,10 @@ def to_message(rec: Record, *, is_rx: bool = True) -> can.Message:
 def read(path: Path) -> list[Record]:
     """All frames of a trace file, in file order."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise TraceError(f"{path}: no such trace file")
+    if not path.is_file():  # a FIFO would block the read, a device never end it
+        raise TraceError(f"{path}: not a regular file (a directory, FIFO or device): not a trace")
     check_trace_path(path)
     try:
         with can.LogReader(path) as reader:

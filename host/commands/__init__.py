@@ -4,7 +4,9 @@ Each module exposes ``add_subparser(subparsers)``, which registers its
 subcommand and sets ``func`` on the parsed namespace to a private
 ``_do_<cmd>(args) -> int`` (the cantools CLI layout).  :data:`COMMANDS`
 lists the modules in the order ``pneubench --help`` shows them.
-Options that several commands share are added by the helpers below.
+Options that several commands share are added by the helpers below; every numeric
+option's ``type`` is one of the bounded number types of :mod:`host.argtypes`, re-exported
+here (finite, in the option's range, refused in one line naming the option).
 """
 
 from __future__ import annotations
@@ -13,8 +15,45 @@ import argparse
 import sys
 from typing import Any
 
+from host.argtypes import (
+    DURATION,
+    GAIN_V_M,
+    PHASE_MS,
+    PORT,
+    SEED,
+    STARTUP,
+    TIMEOUT,
+    UNIX_TIME,
+    WEIGHT,
+    Number,
+    Numbers,
+    count,
+    seconds,
+)
 from host.bench.firmware import IMPLEMENTATIONS, get
 from host.scenario import CONTROLLERS, shipped_names
+
+__all__ = [
+    "COMMANDS",
+    "DURATION",
+    "GAIN_V_M",
+    "PHASE_MS",
+    "PORT",
+    "SEED",
+    "STARTUP",
+    "TIMEOUT",
+    "UNIX_TIME",
+    "WEIGHT",
+    "Number",
+    "Numbers",
+    "add_engine_options",
+    "add_firmware_option",
+    "add_scenario_options",
+    "check_firmware",
+    "count",
+    "expectation_status",
+    "seconds",
+]
 
 COMMANDS: tuple[str, ...] = (
     "run",
@@ -78,7 +117,7 @@ def add_engine_options(p: argparse.ArgumentParser) -> None:
     x = g.add_mutually_exclusive_group()
     x.add_argument(
         "--workers",
-        type=int,
+        type=count(1, 1024),
         default=None,
         metavar="N",
         help="worker processes of the local cluster (default: one per core)",

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 
+from host.commands import PORT
 from host.errors import UsageError
 from host.nodes.realtime import announce, die_with_parent
 
@@ -34,7 +35,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--port",
-        type=int,
+        type=PORT,
         default=DEFAULT_PORT,
         help=f"TCP port (default {DEFAULT_PORT}; 0 picks a free one)",
     )

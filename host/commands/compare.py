@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.commands import DURATION
 from host.errors import UsageError
 from host.studies.compare import (
     DEFAULT_CONTROLLERS,
@@ -49,7 +50,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--duration",
-        type=float,
+        type=DURATION,
         default=None,
         metavar="S",
         help="shorten both scenarios (seconds of simulated time)",

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from host.analysis.figures import plot_sigma
+from host.commands import GAIN_V_M, Number, count
 from host.design import ilc as design
 from host.errors import UsageError
 from host.gains.rules import firmware_verdict
@@ -38,18 +39,26 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--amplitude",
-        type=float,
+        type=Number(0.0, 12.0, lo_open=True, unit="V"),
         default=None,
         metavar="V",
         help="which amplitude's fit of --from (default the first)",
     )
-    p.add_argument("--m0", type=float, default=60.0, help="ILC gain m0 [V/m] (default 60)")
-    p.add_argument("--m1", type=float, default=60.0, help="ILC gain m1 [V/m] (default 60)")
-    p.add_argument("--alpha", type=float, default=0.25, help="forgetting factor (default 0.25)")
+    p.add_argument("--m0", type=GAIN_V_M, default=60.0, help="ILC gain m0 [V/m] (default 60)")
+    p.add_argument("--m1", type=GAIN_V_M, default=60.0, help="ILC gain m1 [V/m] (default 60)")
     p.add_argument(
-        "--u-max", type=float, default=12.0, metavar="V", help="valve saturation [V] (default 12)"
+        "--alpha", type=Number(0.0, 1.0), default=0.25, help="forgetting factor (default 0.25)"
     )
-    p.add_argument("--n", type=int, default=4, help="size of the lifted plant shown (default 4)")
+    p.add_argument(
+        "--u-max",
+        type=Number(0.0, 12.0, lo_open=True, unit="V"),
+        default=12.0,
+        metavar="V",
+        help="valve saturation [V] (default 12)",
+    )
+    p.add_argument(
+        "--n", type=count(1, 200), default=4, help="size of the lifted plant shown (default 4)"
+    )
     p.add_argument(
         "--out",
         type=Path,

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from host.commands import add_firmware_option, add_scenario_options, check_firmware
+from host.commands import DURATION, SEED, add_firmware_option, add_scenario_options, check_firmware
 from host.errors import UsageError
 from host.interfaces.faultspec import KINDS, parse
 from host.scenario import load
@@ -36,8 +36,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="a fault, e.g. drop:p=0.1,ids=0x100 or silent:at=100,for=0.05 (repeatable; "
         "added to the scenario's [[fault]] tables)",
     )
-    p.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's, 0)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="override")
+    p.add_argument("--seed", type=SEED, default=None, help="seed (default: the scenario's, 0)")
+    p.add_argument("--duration", type=DURATION, default=None, metavar="S", help="override")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="output directory")
     p.add_argument(
         "--clock", choices=("lockstep", "realtime"), default="lockstep", help="(default lockstep)"

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from host.bench import firmware as firmware_impl
 from host.bench.firmware import IMPLEMENTATIONS
+from host.commands import PHASE_MS
 from host.errors import UsageError
 from host.nodes.cli import add_node_options, end_of, run_node
 from host.nodes.firmware import (
@@ -47,7 +48,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--phase-ms",
-        type=float,
+        type=PHASE_MS,
         default=None,
         metavar="MS",
         help=f"offset of the timer in the 10 ms grid (default {TIMER_PHASE_S * 1e3:g} "

@@ -20,6 +20,7 @@ from typing import Any
 
 from firmware_model.params import PARAM_BY_NAME, PARAMS
 from host import gains
+from host.commands import TIMEOUT
 from host.errors import UsageError
 from host.gains.rules import advisories, learning_warning
 from host.gains.units import format_physical, short_name
@@ -64,7 +65,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     def common(q: argparse.ArgumentParser) -> None:
         q.add_argument(
             "--timeout",
-            type=float,
+            type=TIMEOUT,
             default=0.5,
             metavar="S",
             help="XCP response timeout per command (default 0.5 s)",
@@ -120,7 +121,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     s.add_argument(
         "--apply-timeout",
-        type=float,
+        type=TIMEOUT,
         default=1.0,
         metavar="S",
         help="longest wait for the firmware tick that applies the commit",
@@ -151,7 +152,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     ld.add_argument(
         "--apply-timeout",
-        type=float,
+        type=TIMEOUT,
         default=1.0,
         metavar="S",
         help="longest wait for the firmware tick that applies the commit",

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from dbc.enums import CONTROLLER_NAMES
+from host.commands import Number, Numbers, count, seconds
 from host.commands.plant import parse_overrides
 from host.design.experiment import DEFAULT_GAINS, KINDS, Experiment, Setup
 from host.errors import UsageError
@@ -38,35 +39,35 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--signal", choices=KINDS, default=d.kind, help="excitation (default sweep)")
     p.add_argument(
         "--amplitudes",
-        type=_floats,
+        type=Numbers(Number(0.0, 12.0, lo_open=True, unit="V")),
         default=[1.0, 3.0],
         metavar="V,...",
         help="peak excitation voltages, one run each (default 1,3)",
     )
     p.add_argument(
         "--band",
-        type=_floats,
+        type=Numbers(Number(0.0, 50.0, lo_open=True, unit="Hz"), 2),
         default=[d.f_lo_hz, d.f_hi_hz],
         metavar="LO,HI",
         help=f"excited band in Hz (default {d.f_lo_hz:g},{d.f_hi_hz:g})",
     )
     p.add_argument(
         "--period",
-        type=float,
+        type=seconds(600.0),
         default=d.period_s,
         metavar="S",
         help=f"one sweep / multisine period (default {d.period_s:g} s)",
     )
     p.add_argument(
         "--periods",
-        type=int,
+        type=count(1, 1000),
         default=d.periods,
         metavar="N",
         help=f"periods averaged (default {d.periods})",
     )
     p.add_argument(
         "--position",
-        type=float,
+        type=Number(0.0, 0.2, unit="m"),
         default=d.position_m,
         metavar="M",
         help=f"hold position (default {d.position_m:g} m)",
@@ -94,7 +95,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--linear-plant",
-        type=float,
+        type=Number(0.0, 1e6, lo_open=True),
         nargs=2,
         default=None,
         metavar=("K", "TAU"),
@@ -102,14 +103,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--noise-rms-m",
-        type=float,
+        type=Number(0.0, 0.01, unit="m"),
         default=0.0,
         metavar="M",
         help="white noise on the reported position, RMS in m (default 0)",
     )
     p.add_argument(
         "--coherence-min",
-        type=float,
+        type=Number(0.0, 1.0),
         default=0.9,
         metavar="C",
         help="bins below this coherence are marked poor and not fitted (default 0.9)",

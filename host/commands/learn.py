@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from host.analysis.summary import print_learning, print_summary
-from host.commands import expectation_status
+from host.commands import UNIX_TIME, Number, count, expectation_status
 from host.errors import UsageError
 from host.scenario import load
 from host.studies.learn import LearnOptions, learning_scenario, run_learning
@@ -44,14 +44,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--trials",
-        type=int,
+        type=count(1, 10000),
         default=DEFAULT_TRIALS,
         metavar="N",
         help=f"number of trials (default {DEFAULT_TRIALS})",
     )
     p.add_argument(
         "--payload",
-        type=float,
+        type=Number(0.0, 1000.0, unit="kg"),
         default=None,
         metavar="KG",
         help="a constant payload instead of the scenario's (a robustness run)",
@@ -65,7 +65,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--epoch",
-        type=float,
+        type=UNIX_TIME,
         default=None,
         metavar="UNIX_S",
         help="the Unix time the trace's timestamps count from (default: the run's start)",

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from host.analysis.trace import SUFFIXES, check_trace_path
+from host.commands import Number, count
 from host.errors import UsageError
 from host.nodes.cli import add_node_options, end_of, run_node
 from host.nodes.log import FLUSH_S, LogProgram
@@ -26,10 +27,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("file", type=Path, metavar="FILE", help="trace file to write")
-    p.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
+    p.add_argument(
+        "--max-frames", type=count(1, 10**12), default=None, metavar="N", help="stop after N frames"
+    )
     p.add_argument(
         "--flush-interval",
-        type=float,
+        type=Number(0.0, 3600.0, unit="s"),
         default=None,
         metavar="S",
         help="hand written frames to the kernel at most S seconds after writing them, so "

@@ -16,6 +16,9 @@ from host.analysis.trace import DEFAULT_TRACE, check_trace_path
 from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, run
 from host.bench.processes import ProcessOptions, run_processes
 from host.commands import (
+    DURATION,
+    STARTUP,
+    UNIX_TIME,
     add_firmware_option,
     add_scenario_options,
     check_firmware,
@@ -54,7 +57,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_scenario_options(p)
     p.add_argument(
         "--duration",
-        type=float,
+        type=DURATION,
         default=None,
         metavar="S",
         help="override the scenario's duration (seconds of simulated time)",
@@ -119,7 +122,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--epoch",
-        type=float,
+        type=UNIX_TIME,
         default=None,
         metavar="UNIX_S",
         help="lock-step: the Unix time the trace's timestamps count from (default: the run's "
@@ -150,7 +153,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     g.add_argument(
         "--startup-s",
-        type=float,
+        type=STARTUP,
         default=None,
         metavar="S",
         help="time the node processes get to start before scenario time 0 "

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from host.commands import add_engine_options, add_scenario_options
+from host.commands import SEED, add_engine_options, add_scenario_options, count
 from host.gains import load as load_gains
 from host.scenario import load
 from host.studies.sweep import parse_vary, points
@@ -47,18 +47,22 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument(
         "--samples",
-        type=int,
+        type=count(1, 1_000_000),
         default=None,
         metavar="N",
         help="points of a Latin hypercube (default 200)",
     )
     g.add_argument(
-        "--grid", type=int, default=None, metavar="N", help="a full grid of N values per parameter"
+        "--grid",
+        type=count(1, 1000),
+        default=None,
+        metavar="N",
+        help="a full grid of N values per parameter",
     )
     p.add_argument(
         "--random", action="store_true", help="plain random points instead of a Latin hypercube"
     )
-    p.add_argument("--seed", type=int, default=1, metavar="K", help="seed of the points")
+    p.add_argument("--seed", type=SEED, default=1, metavar="K", help="seed of the points")
     p.add_argument(
         "--out",
         type=Path,

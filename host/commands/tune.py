@@ -10,7 +10,7 @@ from typing import Any
 
 from firmware_model.params import PARAM_BY_NAME, Params
 from host import gains
-from host.commands import add_engine_options, add_scenario_options
+from host.commands import SEED, WEIGHT, Number, add_engine_options, add_scenario_options, count
 from host.errors import UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.scenario import load
@@ -52,21 +52,21 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--budget",
-        type=int,
+        type=count(1, 1_000_000),
         default=TuneSettings.budget,
         metavar="N",
         help=f"evaluations at most (default {TuneSettings.budget})",
     )
     p.add_argument(
         "--seed",
-        type=int,
+        type=SEED,
         default=TuneSettings.seed,
         metavar="K",
         help="the optimiser's seed: the same seed gives the same result",
     )
     p.add_argument(
         "--popsize",
-        type=int,
+        type=count(2, 1000),
         default=TuneSettings.popsize,
         metavar="P",
         help=f"population per parameter (default {TuneSettings.popsize})",
@@ -74,7 +74,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     g = p.add_argument_group("cost weights (the cost is ISE [m^2 s] plus these)")
     g.add_argument(
         "--w-overshoot",
-        type=float,
+        type=WEIGHT,
         default=w.overshoot_per_pct,
         metavar="W",
         help=f"per %% of first-step overshoot above --overshoot-limit "
@@ -82,35 +82,35 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     g.add_argument(
         "--overshoot-limit",
-        type=float,
+        type=Number(0.0, 1000.0, unit="%"),
         default=w.overshoot_limit_pct,
         metavar="PCT",
         help=f"overshoot allowed without penalty (default {w.overshoot_limit_pct:g} %%)",
     )
     g.add_argument(
         "--w-settling",
-        type=float,
+        type=WEIGHT,
         default=w.settling_per_s,
         metavar="W",
         help=f"per s of 2 %% settling summed over the steps (default {w.settling_per_s:g})",
     )
     g.add_argument(
         "--w-unheld",
-        type=float,
+        type=WEIGHT,
         default=w.unheld_per_step,
         metavar="W",
         help=f"per step not held within +-2 mm (default {w.unheld_per_step:g})",
     )
     g.add_argument(
         "--w-saturation",
-        type=float,
+        type=WEIGHT,
         default=w.saturation_per_s,
         metavar="W",
         help=f"per s with the valve at +-12 V (default {w.saturation_per_s:g})",
     )
     g.add_argument(
         "--w-unclean",
-        type=float,
+        type=WEIGHT,
         default=w.unclean,
         metavar="W",
         help=f"for a run that was not clean (default {w.unclean:g})",
@@ -175,10 +175,19 @@ def _do_tune(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
         quiet=args.quiet,
     )
-    status = 130 if report["interrupted"] else 0
-    if push_kwargs is not None and report.get("best") is not None:
+    if report["interrupted"]:
+        return 130
+    if report.get("best") is None:  # tune.json says what each candidate was and why
+        print(
+            f"error: no candidate could be run and costed ({report['refused']} refused by the "
+            f"firmware's validation, {report['evaluations_run']} run): no best set, nothing "
+            "written to push",
+            file=sys.stderr,
+        )
+        return 1
+    if push_kwargs is not None:
         _push(push_kwargs, report)
-    return status
+    return 0
 
 
 def _push_bus(text: str) -> dict[str, Any]:

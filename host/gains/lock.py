@@ -1,14 +1,21 @@
-"""One XCP master at a time: a lock file per bus channel for the masters of this machine.
+"""One XCP master at a time: a lock file per bus for the masters of this machine.
 
 XCP on CAN has one pair of identifiers per slave, so two masters on one bus
 take each other's responses (measured on the bench: two ``gains set`` at once
 failed, or reported failure for a set that was active).  Every pneubench
 master (``pneubench gains``, the bench's gain pushes, ``pneubench host``)
-takes an exclusive ``flock`` on a file named after the bus's channel
-before it sends CONNECT, and holds it for the whole session; a second one
-fails at once with :class:`MasterBusy`, before anything is sent.  The
-kernel drops the lock when its holder exits or is killed, so a crashed
-master never leaves the bus locked.
+takes an exclusive ``flock`` on a file named after the bus before it sends
+CONNECT, and holds it for the whole session; a second one fails at once with
+:class:`MasterBusy`, before anything is sent.  The kernel drops the lock when
+its holder exits or is killed, so a crashed master never leaves the bus
+locked.
+
+The lock is keyed on what the bus is, not on how it was named
+(:func:`channel_key`): a bus server reached as ``ws://127.0.0.1:P/`` or
+``ws://localhost:P/`` is one bus (the key is the address the connection
+actually reached, any loopback address as one, and the server's own channel);
+a bus through the fault layer is its inner bus; an in-process channel is this
+process's.
 
 Masters on other machines (or tools that do not take the lock) are the
 slave's side of the rule: it answers no CONNECT while a session is live
@@ -23,8 +30,10 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
+import ipaddress
 import os
 import re
+import socket
 import tempfile
 from pathlib import Path
 
@@ -44,23 +53,47 @@ def lock_dir() -> Path:
     return Path(base) / LOCK_DIR_NAME
 
 
-IN_PROCESS_BUSES = ("VirtualBus",)
-"""Bus classes whose channels live inside one process (python-can's ``virtual``)."""
+IN_PROCESS_BUSES = ("VirtualBus", "InProcessBus")
+"""Bus classes whose channels live inside one process (python-can's ``virtual``, the
+project's ``inprocess``)."""
 
 
 def channel_key(bus: can.BusABC) -> str:
-    """What names a bus for the lock: the interface class and its channel description.
+    """What names a bus for the lock: what it is, however the user spelt it.
 
-    A channel that lives inside one process (``virtual``) is that process's:
-    its key carries the pid, so that two processes' channels of one name do
-    not lock each other.
+    A connection to a bus server (python-can-remote) is keyed on the address its
+    socket reached (every loopback address as ``loopback``) and the channel the
+    server reports; a wrapper (the fault layer) on its inner bus; a channel that
+    lives inside one process (``virtual``, ``inprocess``) carries the pid, so that
+    two processes' channels of one name do not lock each other; any other bus on
+    its interface class and channel description.
     """
     inner = getattr(bus, "inner", None)  # a wrapper (the fault layer) locks its inner bus
     if isinstance(inner, can.BusABC):
         return channel_key(inner)
     name = type(bus).__name__
+    remote = _remote_key(bus)
+    if remote is not None:
+        return remote
     key = f"{name}:{bus.channel_info}"
     return f"{key}:pid{os.getpid()}" if name in IN_PROCESS_BUSES else key
+
+
+def _remote_key(bus: can.BusABC) -> str | None:
+    """``remote:<server's channel>@<address>:<port>`` of a bus-server connection, else None."""
+    sock = getattr(bus, "socket", None)
+    if not isinstance(sock, socket.socket):
+        return None
+    try:
+        host, port = sock.getpeername()[:2]
+    except OSError:
+        return None
+    address = ipaddress.ip_address(host.split("%")[0])
+    if isinstance(address, ipaddress.IPv6Address) and address.ipv4_mapped is not None:
+        address = address.ipv4_mapped
+    where = "loopback" if address.is_loopback else str(address)
+    served = str(bus.channel_info).rsplit(" on ", 1)[0]  # "<server's bus> on <url as typed>"
+    return f"remote:{served}@{where}:{port}"
 
 
 def lock_path(bus: can.BusABC) -> Path:

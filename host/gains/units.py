@@ -10,6 +10,8 @@ nearest raw value, half away from zero (the firmware's own rounding rule,
 
 from __future__ import annotations
 
+import math
+import re
 import struct
 from collections.abc import Iterable, Mapping
 from fractions import Fraction
@@ -21,6 +23,12 @@ from host.errors import InputError
 
 SUFFIXES = ("q16", "mv", "um")
 """Format suffixes a short name leaves out."""
+MAX_TEXT = 64
+"""Longest text read as a value (the shortest repr of any double is 24 characters)."""
+MAX_EXPONENT = 400
+"""A decimal exponent beyond this is read through ``float`` (0 or infinite, at once): the
+exact fraction of ``1e99999999`` is a number of a hundred million digits, minutes to build."""
+_EXPONENT = re.compile(r"[eE]\s*([+-]?\d+)\s*$")
 
 
 @lru_cache(maxsize=1)
@@ -77,10 +85,7 @@ def to_raw(p: ParamDef, text: str | int | float | Fraction) -> int:
     ValueError with the parameter's name on bad text or a value outside
     the parameter's C type.
     """
-    try:
-        x = text if isinstance(text, Fraction) else Fraction(str(text).strip())
-    except (ValueError, ZeroDivisionError):
-        raise InputError(f"{p.name}: {text!r} is not a number") from None
+    x = text if isinstance(text, Fraction) else _exact(p, str(text).strip())
     scaled = x * p.scale_den / p.scale_num
     if p.scale_num == p.scale_den == 1 and scaled.denominator != 1:
         raise InputError(f"{p.name}: {text} is not a whole number of {p.unit}")
@@ -88,6 +93,22 @@ def to_raw(p: ParamDef, text: str | int | float | Fraction) -> int:
     if not fits(p, raw):
         raise InputError(f"{p.name}: {text} {p.unit} does not fit {p.ctype}")
     return raw
+
+
+def _exact(p: ParamDef, text: str) -> Fraction:
+    """The exact value of a number's text, at a cost bounded whatever its spelling."""
+    if len(text) > MAX_TEXT:
+        raise InputError(f"{p.name}: a value of {len(text)} characters is not a number")
+    exponent = _EXPONENT.search(text)
+    try:
+        if exponent is None or abs(int(exponent.group(1))) <= MAX_EXPONENT:
+            return Fraction(text)
+        x = float(text)  # 0, or beyond any C type
+    except (ValueError, ZeroDivisionError):
+        raise InputError(f"{p.name}: {text!r} is not a number") from None
+    if not math.isfinite(x):
+        raise InputError(f"{p.name}: {text} {p.unit} does not fit {p.ctype}")
+    return Fraction(x)
 
 
 def fits(p: ParamDef, raw: int) -> bool:

@@ -142,6 +142,8 @@ def parse(text: str) -> FaultSpec:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise FaultSpecError(f"fault {text!r}: expected key=value, got {item!r}")
+        if key.strip() in values:  # the last would win unseen
+            raise FaultSpecError(f"fault {text!r}: {key.strip()!r} given twice")
         values[key.strip()] = value.strip()
     return from_mapping(name.strip(), values, where=f"fault {name.strip()!r}")
 

@@ -14,6 +14,7 @@ from typing import Any
 import can
 
 from dbc import PERIOD_S
+from host.argtypes import PHASE_MS, UNIX_TIME, WALL_DURATION
 from host.errors import BusError, UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.nodes.realtime import (
@@ -43,14 +44,14 @@ def add_node_options(
     )
     p.add_argument(
         "--duration",
-        type=float,
+        type=WALL_DURATION,
         default=None,
         metavar="S",
         help="stop after S seconds of wall time (default: until SIGINT/SIGTERM)",
     )
     p.add_argument(
         "--until",
-        type=float,
+        type=UNIX_TIME,
         default=None,
         metavar="UNIX_S",
         help="stop at this wall time (Unix seconds), e.g. a scenario's end",
@@ -58,7 +59,7 @@ def add_node_options(
     if epoch:
         p.add_argument(
             "--epoch",
-            type=float,
+            type=UNIX_TIME,
             default=None,
             metavar="UNIX_S",
             help="wall time of scenario time 0 (the payload schedule and the "
@@ -67,7 +68,7 @@ def add_node_options(
     if phase_ms is not None:
         p.add_argument(
             "--phase-ms",
-            type=float,
+            type=PHASE_MS,
             default=phase_ms,
             metavar="MS",
             help=f"offset of this node's deadlines in the 10 ms grid (default {phase_ms:g})",

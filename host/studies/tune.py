@@ -145,7 +145,10 @@ def cost_of(result: dict[str, Any], weights: Weights) -> tuple[float, dict[str, 
         "saturation": weights.saturation_per_s * float(result.get("valve_at_limit_s") or 0.0),
         "unclean": 0.0 if result.get("clean") else weights.unclean,
     }
-    return sum(parts.values()), parts
+    total = sum(parts.values())
+    if not math.isfinite(total):  # a candidate no cost can be said of is no candidate
+        return REFUSED_COST, {"not_finite": REFUSED_COST}
+    return total, parts
 
 
 @dataclass
@@ -160,8 +163,21 @@ class TuneLog:
 
     @property
     def best(self) -> dict[str, Any] | None:
-        ran = [e for e in self.evaluations if "metrics" in e]
+        """The lowest cost of the candidates that ran and were costed (None if none was)."""
+        ran = [e for e in self.evaluations if costed(e)]
         return min(ran, key=lambda e: e["cost"]) if ran else None
+
+
+def costed(entry: dict[str, Any]) -> bool:
+    """An evaluation that ran to its end and has a finite cost (not refused, failed or NaN)."""
+    metrics = entry.get("metrics")
+    return (
+        isinstance(metrics, dict)
+        and "refused" not in metrics
+        and "error" not in metrics
+        and "not_finite" not in entry.get("components", {})
+        and math.isfinite(entry["cost"])
+    )
 
 
 class Tuner:
