@@ -8,9 +8,10 @@ waits for a NaN deadline and no integer conversion of an infinity traces back.  
 text is parsed with ``float`` or ``int`` after a length check, so a number of any
 spelling costs nothing to refuse (``1e99999999`` is ``inf`` at once).
 
-:mod:`host.commands` re-exports these for the subcommands; the node programs' shared
-options (:mod:`host.nodes.cli`) use them too, which is why they live below both (just
-above :mod:`host.scenario`, whose longest duration they take).
+:mod:`host.commands` re-exports these for the subcommands (with ``DURATION``, a
+scenario's); the node programs' shared options (:mod:`host.nodes.cli`) and python-can's
+bus options (:mod:`host.interfaces.busopts`) use them too, which is why they live at the
+bottom, beside :mod:`host.errors`.
 """
 
 from __future__ import annotations
@@ -18,8 +19,6 @@ from __future__ import annotations
 import argparse
 import math
 from dataclasses import dataclass
-
-from host.scenario import MAX_DURATION_S
 
 MAX_TEXT = 64
 """Longest text read as a number (a float's shortest repr is at most 24 characters)."""
@@ -114,8 +113,6 @@ def unix_time() -> Number:
 
 SEED = Number(0, 2**32 - 1, integer=True)
 """A random seed: what numpy's and Python's generators take whole."""
-DURATION = seconds(MAX_DURATION_S)
-"""A scenario's duration (simulated time): what a scenario file may ask for."""
 TIMEOUT = seconds(TIMEOUT_MAX_S)
 STARTUP = seconds(600.0)
 """Time node processes get to start (10 minutes at most)."""
@@ -126,6 +123,8 @@ PHASE_MS = Number(0.0, 10.0, unit="ms")
 PORT = Number(0, 65535, integer=True)
 GAIN_V_M = Number(0.0, 20000.0, unit="V/m")
 """An ILC gain, within the firmware table's range for m0 and m1."""
+BITRATE = Number(1, 10_000_000, integer=True, unit="bit/s")
+"""A CAN (FD data phase: up to 10 Mbit/s) bit rate."""
 WEIGHT = Number(0.0, 1e9)
 """A cost weight: >= 0, and small enough that a weighted cost stays a finite float."""
 

@@ -222,6 +222,8 @@ def _read_capped(path: Path, limit: int) -> bytes:
 
 def _ticks(seconds: float, where: str) -> int:
     """Whole periods in ``seconds``, between one and MAX_TICKS; ScenarioError naming ``where``."""
+    if seconds > MAX_DURATION_S + PERIOD_S:  # before any rounding: 1e308 s has no tick count
+        raise ScenarioError(f"{where}: longer than {MAX_DURATION_S:g} s, got {seconds:g} s")
     n = round(seconds / PERIOD_S)
     if n < 1:
         raise ScenarioError(f"{where}: shorter than one 10 ms period, got {seconds:g} s")

@@ -1,12 +1,20 @@
 """Shared fixtures: the in-process transports every bus-facing test runs on, a bus pair;
-the compiled plant's cache made before the first test."""
+the compiled plant's cache made before the first test; the Hypothesis profiles."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 
 import can
 import pytest
+from hypothesis import settings
+
+# Example budgets: dev (the default: the unit tier stays quick) and ci
+# (HYPOTHESIS_PROFILE=ci); a test that sets its own max_examples keeps it.
+settings.register_profile("dev", max_examples=25, deadline=None)
+settings.register_profile("ci", max_examples=200, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
 TRANSPORTS = ("virtual", "inprocess")
 """python-can's ``virtual`` interface and the project's zero-copy ``inprocess`` one

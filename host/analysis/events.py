@@ -8,9 +8,11 @@ counters, an experiment mismatch, an interruption).
 
 Kinds that make a run **not clean** (:data:`PROBLEMS`): a SAFE entry, a FAULT,
 a refused or failed calibration change, a silent node, a firmware that does
-not run when asked to, lost, late or rejected frames, a valve command timeout
-at the plant, an experiment mismatch, a kill, an interrupted run, a truncated
-trace.  The rest are told, not judged: a SAFE exit, a re-arm (the host's
+not run when asked to, lost, late, rejected, corrupt or malformed frames, a
+valve command timeout at the plant, an experiment mismatch, a kill, an
+interrupted run, a truncated trace (it ends before the experiment's length as
+the scenario or EXPERIMENT_INFO gives it, :func:`truncated`, or could not be
+written to its end).  The rest are told, not judged: a SAFE exit, a re-arm (the host's
 Enable low after SAFE), an applied gain change, the firmware on NVM defaults,
 overruns, a frozen learning trial.
 

@@ -419,13 +419,13 @@ class Bench:
                 except TraceWriteError as exc:
                     self.trace_failed = self.trace_failed or exc
                 if self.finished and self.trace_failed is None:
-                    self.keep_trace()
+                    self._keep_trace()
         finally:
             for bus in self._buses:
                 bus.shutdown()
             self._claims.close()
 
-    def keep_trace(self) -> None:
+    def _keep_trace(self) -> None:
         """The partial trace renamed to its final name (it is this run's, for its metrics)."""
         if self.partial is not None and self.trace_path is not None:
             try:

@@ -16,7 +16,6 @@ import sys
 from typing import Any
 
 from host.argtypes import (
-    DURATION,
     GAIN_V_M,
     PHASE_MS,
     PORT,
@@ -31,7 +30,7 @@ from host.argtypes import (
     seconds,
 )
 from host.bench.firmware import IMPLEMENTATIONS, get
-from host.scenario import CONTROLLERS, shipped_names
+from host.scenario import CONTROLLERS, MAX_DURATION_S, shipped_names
 
 __all__ = [
     "COMMANDS",
@@ -54,6 +53,9 @@ __all__ = [
     "expectation_status",
     "seconds",
 ]
+
+DURATION = seconds(MAX_DURATION_S)
+"""A scenario's duration (simulated time): what a scenario file may ask for."""
 
 COMMANDS: tuple[str, ...] = (
     "run",

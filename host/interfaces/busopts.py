@@ -4,6 +4,8 @@ The options are python-can's own (``can.cli.add_bus_arguments``: ``-i``,
 ``-c``, ``-b``, ``--bus-kwargs`` ...) plus ``--config-context NAME``, which
 selects a section of python-can's configuration (``~/.canrc``,
 ``CAN_INTERFACE_<NAME>`` variables), as ``can.Bus(config_context=NAME)``.
+python-can's bit rates are parsed as every numeric option is (:data:`host.argtypes.BITRATE`:
+a whole number of bit/s, refused in one line beyond 10 Mbit/s or below 1).
 :func:`open_bus` is the one place a bus is opened from them, with the same
 one-line error everywhere when no bus is given.
 """
@@ -16,6 +18,7 @@ from typing import Any
 import can
 import can.cli
 
+from host.argtypes import BITRATE
 from host.errors import BusError
 
 _KEYS = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing")
@@ -26,8 +29,14 @@ NO_BUS = (
 )
 
 
+RATE_OPTIONS = ("--bitrate", "--data-bitrate")
+
+
 def add_bus_options(parser: argparse.ArgumentParser) -> None:
     can.cli.add_bus_arguments(parser, group_title="CAN bus (python-can options)")
+    for action in parser._actions:  # python-can's plain int, bounded as every number here
+        if any(o in RATE_OPTIONS for o in action.option_strings):
+            action.type = BITRATE
     parser.add_argument(
         "--config-context",
         metavar="NAME",
