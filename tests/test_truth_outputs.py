@@ -44,7 +44,11 @@ def scenario(tmp_path: Path) -> Path:
     return path
 
 
-HOLDER = "import sys\nfrom host.outdir import claim\nwith claim(sys.argv[1]):\n    print('held', flush=True)\n    sys.stdin.read()\n"
+HOLDER = (
+    "import sys\nfrom host.outdir import claim\n"
+    "with claim(sys.argv[1]):\n    print('held', flush=True)\n    sys.stdin.read()\n"
+)
+"""A process that holds a folder until its stdin closes."""
 
 
 def test_a_second_writer_of_a_folder_fails_at_once_and_writes_nothing(
@@ -104,8 +108,17 @@ def test_an_ilc_and_a_pid_run_into_one_folder_never_contradict_each_other(
     out = tmp_path / "shared"
     runs = [
         subprocess.Popen(
-            cli("run", "--scenario", str(scenario), "--controller", c, "--out", str(out),
-                "--no-plots", "--quiet"),
+            cli(
+                "run",
+                "--scenario",
+                str(scenario),
+                "--controller",
+                c,
+                "--out",
+                str(out),
+                "--no-plots",
+                "--quiet",
+            ),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,

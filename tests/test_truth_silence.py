@@ -19,7 +19,7 @@ import dbc
 from dbc import PERIOD_S
 from dbc.codec import codec
 from dbc.enums import NodeState
-from host.analysis import events, results
+from host.analysis import results
 from host.analysis.results import RunResult
 from host.analysis.trace import Record, open_record_writer, read
 from host.bench.lockstep import BenchOptions, simulate
