@@ -121,8 +121,9 @@ WALL_DURATION = seconds(WALL_MAX_S)
 PHASE_MS = Number(0.0, 10.0, unit="ms")
 """An offset within the 10 ms period."""
 PORT = Number(0, 65535, integer=True)
-GAIN_V_M = Number(0.0, 20000.0, unit="V/m")
-"""An ILC gain, within the firmware table's range for m0 and m1."""
+GAIN_V_M = Number(-20000.0, 20000.0, unit="V/m")
+"""An ILC gain, within the firmware table's widest range (m1's; m0's own check is the
+design's)."""
 BITRATE = Number(1, 10_000_000, integer=True, unit="bit/s")
 """A CAN (FD data phase: up to 10 Mbit/s) bit rate."""
 WEIGHT = Number(0.0, 1e9)

@@ -15,15 +15,16 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from host.commands import COMMANDS
-from host.errors import PneubenchError
+from host.errors import PneubenchError, UsageError
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse, with its errors in the CLI's one line: ``error: pneubench CMD: argument
-    --opt: why`` (the usage is ``--help``'s); its subcommands' parsers are of this class too."""
+    """argparse, with its refusals as :class:`~host.errors.UsageError`: the CLI's one line
+    ``error: pneubench CMD: argument --opt: why``, exit status 2 (the usage is ``--help``'s);
+    its subcommands' parsers are of this class too."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(2, f"error: {self.prog}: {message}\n")
+        raise UsageError(f"{self.prog}: {message}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -41,7 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

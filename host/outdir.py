@@ -9,7 +9,9 @@ second one fails at once, in one line naming the holder where the system says
 the lock when its holder exits or is killed, so a crashed run never leaves the folder
 locked, and the folder holds no lock file.  A process may claim a folder it already
 holds (a command, then the run it makes inside): the claim is counted and the lock goes
-when the outermost claim ends.
+when the outermost claim ends.  A folder the claim made and that is still empty when it
+ends (bad input refused before anything was written) is removed again, with the parents
+the claim made: a refusal changes nothing.
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ def claim(out_dir: Path) -> Iterator[Path]:
         The folder cannot be made or opened.
     """
     out = Path(out_dir)
+    made = _missing(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
         key = out.resolve()
@@ -83,8 +86,27 @@ def claim(out_dir: Path) -> Iterator[Path]:
         yield out
     finally:
         del _held[key]
+        _remove_if_empty(out, made)
         fcntl.flock(fd, fcntl.LOCK_UN)
         os.close(fd)
+
+
+def _missing(path: Path) -> list[Path]:
+    """``path`` and its ancestors that do not exist yet, deepest first."""
+    out = []
+    while not path.exists() and path != path.parent:
+        out.append(path)
+        path = path.parent
+    return out
+
+
+def _remove_if_empty(out: Path, made: list[Path]) -> None:
+    """The folders the claim made, deepest first, as long as each is empty."""
+    for path in made:
+        try:
+            path.rmdir()  # only an empty directory goes
+        except OSError:
+            return
 
 
 def _holder(st: os.stat_result) -> str:

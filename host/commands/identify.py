@@ -46,7 +46,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--band",
-        type=Numbers(Number(0.0, 50.0, lo_open=True, unit="Hz"), 2),
+        type=Numbers(Number(0.0, 1e6, lo_open=True, unit="Hz"), 2),
         default=[d.f_lo_hz, d.f_hi_hz],
         metavar="LO,HI",
         help=f"excited band in Hz (default {d.f_lo_hz:g},{d.f_hi_hz:g})",
