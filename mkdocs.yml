@@ -49,6 +49,7 @@ nav:
       - Scenarios: scenarios.md
   - Reading results:
       - metrics.json, events, verdicts: results.md
+      - Events and what makes a run not clean: events.md
       - Beside the paper: paper.md
   - Calibration (XCP, A2L, NVM): xcp.md
   - Measurement (XCP DAQ, MF4): measurement.md

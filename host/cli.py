@@ -2,7 +2,8 @@
 
 Errors end as one line ``error: ...`` on stderr and exit status 2 (bad
 usage or bad input) unless ``--debug`` is given, in which case the
-traceback is shown.
+traceback is shown; argparse's own refusals (an unknown option, a number out of
+its option's range) are one line too (:class:`Parser`).
 """
 
 from __future__ import annotations
@@ -11,13 +12,23 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from host.commands import COMMANDS
-from host.errors import PneubenchError
+from host.errors import PneubenchError, UsageError
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, with its refusals as :class:`~host.errors.UsageError`: the CLI's one line
+    ``error: pneubench CMD: argument --opt: why``, exit status 2 (the usage is ``--help``'s);
+    its subcommands' parsers are of this class too."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{self.prog}: {message}")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="pneubench",
         description="Virtual CAN bench for a pneumatic position controller.",
     )
@@ -31,7 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

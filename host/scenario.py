@@ -199,7 +199,7 @@ def loads(text: bytes, *, source: str = "<scenario>", duration_s: float | None =
         raise ScenarioError(f"{source}: larger than {MAX_FILE_BYTES} bytes: not a scenario")
     try:
         data = tomllib.loads(text.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+    except (ValueError, UnicodeDecodeError) as exc:  # TOMLDecodeError, or an int of 4301 digits
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
     except RecursionError:
         raise ScenarioError(f"{source}: not a scenario: values nested too deeply") from None
@@ -222,6 +222,8 @@ def _read_capped(path: Path, limit: int) -> bytes:
 
 def _ticks(seconds: float, where: str) -> int:
     """Whole periods in ``seconds``, between one and MAX_TICKS; ScenarioError naming ``where``."""
+    if seconds > MAX_DURATION_S + PERIOD_S:  # before any rounding: 1e308 s has no tick count
+        raise ScenarioError(f"{where}: longer than {MAX_DURATION_S:g} s, got {seconds:g} s")
     n = round(seconds / PERIOD_S)
     if n < 1:
         raise ScenarioError(f"{where}: shorter than one 10 ms period, got {seconds:g} s")

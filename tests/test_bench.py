@@ -195,9 +195,9 @@ def test_cli_errors_are_one_line(argv, message, tmp_path: Path, capsys, monkeypa
 
 
 def test_cli_bad_flag_exits_2(capsys) -> None:
-    with pytest.raises(SystemExit) as exc:
-        main(["run", "--clock", "sundial"])
-    assert exc.value.code == 2
+    assert main(["run", "--clock", "sundial"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "argument --clock" in err, err
 
 
 def test_bad_scenario_file_names_field(tmp_path: Path, capsys) -> None:

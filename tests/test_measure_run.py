@@ -175,7 +175,7 @@ def test_run_then_report_show_the_measurement(tmp_path: Path, capsys) -> None:
         (["--measure", "no_such_thing"], "unknown variable 'no_such_thing'"),
         (["--measure", "law_output", "--no-trace"], "drop --no-trace"),
         (["--prescaler", "3"], "--prescaler applies to --measure"),
-        (["--measure", "law_output", "--prescaler", "0"], "--prescaler must be 1..255"),
+        (["--measure", "law_output", "--prescaler", "0"], "argument --prescaler"),
         (["--measure", "timing_p99_period", "--duration", "1"], "1 s timing task"),
         (["--measure", "law_output", "--scenario", str(GAIN_CHANGE)], "one master at a time"),
     ],

@@ -170,7 +170,7 @@ def test_bad_options_are_one_line_and_run_nothing(capsys, tmp_path: Path) -> Non
         (["--params", "pid_kp=-5:10"], "leaves the table's range"),
         (["--controller", "learning_ilc"], "no default parameters"),
         (["--push=--no-such-option"], "--push"),
-        (["--workers", "0"], "--workers must be >= 1"),
+        (["--workers", "0"], "argument --workers"),
     ):
         assert main(["tune", *args, "--out", str(tmp_path), "--quiet"]) == 2, args
         assert text in capsys.readouterr().err, args

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from host.bench import firmware as firmware_impl
 from host.bench.firmware import IMPLEMENTATIONS
+from host.commands import PHASE_MS, PORT
 from host.errors import UsageError
 from host.interfaces.busopts import bus_kwargs
 from host.nodes.cli import add_node_options, end_of, run_node
@@ -54,7 +55,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--phase-ms",
-        type=float,
+        type=PHASE_MS,
         default=None,
         metavar="MS",
         help=f"offset of the timer in the 10 ms grid (default {TIMER_PHASE_S * 1e3:g} "
@@ -96,7 +97,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     g.add_argument(
         "--port",
-        type=int,
+        type=PORT,
         default=0,
         metavar="N",
         help="the UART's TCP port on 127.0.0.1 (default 0: any free one, printed)",

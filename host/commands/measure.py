@@ -6,6 +6,7 @@ import argparse
 import importlib.util
 from pathlib import Path
 
+from host.commands import PRESCALER
 from host.errors import UnavailableError, UsageError
 from host.gains.daq import UnknownMeasurement, parse_names, variables_markdown
 from host.nodes.cli import add_node_options, end_of, epoch_of, run_node
@@ -40,7 +41,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="print the measurable variables (a Markdown table: docs/measurement.md's) and exit",
     )
     p.add_argument(
-        "--prescaler", type=int, default=1, metavar="N", help="sample at every N-th event (1..255)"
+        "--prescaler",
+        type=PRESCALER,
+        default=1,
+        metavar="N",
+        help="sample at every N-th event (1..255)",
     )
     add_node_options(p, phase_ms=None)
     p.set_defaults(func=_do_measure)
@@ -59,8 +64,6 @@ def _do_measure(args: argparse.Namespace) -> int:
         )
     if args.out.suffix.lower() != ".mf4":
         raise UsageError(f"--out {args.out}: the measurement is written as MF4 (.mf4)")
-    if not 1 <= args.prescaler <= 255:
-        raise UsageError(f"--prescaler must be 1..255, got {args.prescaler}")
     try:
         variables = parse_names(args.names)
     except UnknownMeasurement as exc:

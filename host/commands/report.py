@@ -13,6 +13,7 @@ from host.analysis.results import RunResult
 from host.analysis.summary import print_summary
 from host.analysis.trace import read
 from host.errors import InputError, UnavailableError, UsageError
+from host.outdir import claim
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -67,7 +68,8 @@ def _do_report(args: argparse.Namespace) -> int:
     result = RunResult(
         m, series, args.trace, measurement=measured, measurement_path=measured_path
     )  # the measurement is read, not written again
-    write_artifacts(result, args.out, plots=not args.no_plots)
+    with claim(args.out):
+        write_artifacts(result, args.out, plots=not args.no_plots)
     if not args.quiet:
         print_summary(m)
     return 0

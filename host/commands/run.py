@@ -12,15 +12,16 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import can
-import can.cli
-
 from firmware_model.measurements import MeasDef
 from host.analysis.summary import print_summary
 from host.analysis.trace import DEFAULT_TRACE, check_trace_path
 from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, run
 from host.bench.processes import ProcessOptions, run_processes
 from host.commands import (
+    DURATION,
+    PRESCALER,
+    STARTUP,
+    UNIX_TIME,
     add_firmware_option,
     add_scenario_options,
     check_firmware,
@@ -30,7 +31,7 @@ from host.errors import UnavailableError, UsageError
 from host.gains import load as load_gains
 from host.gains.daq import UnknownMeasurement, parse_names
 from host.gains.rules import learning_warning
-from host.interfaces.busopts import add_bus_options, bus_kwargs
+from host.interfaces.busopts import add_bus_options, add_can_arguments, bus_kwargs
 from host.scenario import initial_params, load
 from host.studies.evaluation import refusal
 from host.studies.learn import trial_length_problem
@@ -63,7 +64,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_scenario_options(p)
     p.add_argument(
         "--duration",
-        type=float,
+        type=DURATION,
         default=None,
         metavar="S",
         help="override the scenario's duration (seconds of simulated time)",
@@ -97,9 +98,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "compiles in the background); compiled waits for a compile; in-process only",
     )
     add_firmware_option(p, emulated=True)
-    can.cli.add_bus_arguments(
-        p, prefix="firmware", group_title="an external firmware's own CAN link (lock-step)"
-    )
+    add_can_arguments(p, prefix="firmware", title="an external firmware's own CAN link (lock-step)")
     p.add_argument(
         "--clock",
         choices=("lockstep", "realtime"),
@@ -124,7 +123,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--prescaler",
-        type=int,
+        type=PRESCALER,
         default=1,
         metavar="N",
         help="with --measure: sample at every N-th event (1..255)",
@@ -147,7 +146,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--epoch",
-        type=float,
+        type=UNIX_TIME,
         default=None,
         metavar="UNIX_S",
         help="lock-step: the Unix time the trace's timestamps count from (default: the run's "
@@ -178,7 +177,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     g.add_argument(
         "--startup-s",
-        type=float,
+        type=STARTUP,
         default=None,
         metavar="S",
         help="time the node processes get to start before scenario time 0 "
