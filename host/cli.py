@@ -2,13 +2,16 @@
 
 Errors end as one line ``error: ...`` on stderr and exit status 2 (bad
 usage or bad input) unless ``--debug`` is given, in which case the
-traceback is shown.
+traceback is shown.  Output piped into a reader that stops early (``| head``)
+ends the command quietly, as Unix tools end: status 141 (128 + SIGPIPE), no message.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -31,14 +34,32 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except BrokenPipeError:  # --help into a closed pipe
+        return _reader_gone()
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        return _reader_gone()
+    except SystemExit as exc:  # rich's console exits 1 on a broken pipe: the same quiet end
+        if isinstance(exc.__context__, BrokenPipeError):
+            return _reader_gone()
+        raise
     except PneubenchError as exc:
         if args.debug:
             raise
         print(f"error: {exc}", file=sys.stderr)
         return 2
+
+
+def _reader_gone() -> int:
+    """The reader of stdout went away: nothing more can be said there, and nothing is said
+    elsewhere (stdout points at /dev/null, so the interpreter's last flush is silent)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+    return 128 + signal.SIGPIPE

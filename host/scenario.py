@@ -42,8 +42,18 @@ Format (every time in seconds, every position in metres)::
     name = "drop"
     p = 0.1
     ids = [0x100]
-    expect = "clean"              # the run must have no SAFE entry, refused change, dead
-                                  # node or lost data; `pneubench run` exits 1 otherwise
+    [expect]                      # what the run must show (docs/expectations.md); the
+    clean = true                  # verdict and the exit status follow it.  Default: clean
+    settle_within_m = 0.002       # (no SAFE entry, refused change, silent node, lost data);
+    [[expect.band]]               # `expect = "clean"` is short for clean alone
+    signal = "RodPosition"
+    lo = 0.098
+    hi = 0.102
+    from_s = 6.0
+    to_s = 9.0
+    [expect.learning]
+    rms_reduction = 10.0
+    final_rms_m = 0.001
 
 A profile is sampled at the 100 Hz ticks ``t_k = k * 0.01``; a hold
 segment of ``for_s`` covers ``round(for_s / 0.01)`` samples.
@@ -82,7 +92,10 @@ from sim_bridge.params import PlantParamError, PlantParams
 __all__ = [
     "CONTROLLERS",
     "PERIOD_S",
+    "Band",
+    "Expectations",
     "GainChange",
+    "LearningGoal",
     "Scenario",
     "ScenarioError",
     "freeze",
@@ -100,6 +113,8 @@ POSITION_MAX_M = 0.2
 MAX_DURATION_S = 3600.0
 """Longest run a scenario may ask for (1 h: 360,000 ticks); also the longest trace analysed."""
 MAX_TICKS = round(MAX_DURATION_S / PERIOD_S)
+STEP_MIN_M = 0.005
+"""A setpoint jump of at least this between two ticks is a step (metrics.json's ``steps``)."""
 MAX_FILE_BYTES = 1 << 20
 """Largest scenario file read (a TOML scenario is a few hundred bytes)."""
 MAX_FROZEN_BYTES = 64 << 20
@@ -109,6 +124,64 @@ NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
 class ScenarioError(InputError):
     """A scenario file that cannot be used; the message names the field."""
+
+
+@dataclass(frozen=True)
+class Band:
+    """``signal`` (a DBC signal name) within ``[lo, hi]`` (its unit) over ``[from_s, to_s)``."""
+
+    signal: str
+    lo: float
+    hi: float
+    from_s: float = 0.0
+    to_s: float | None = None
+    """None: to the end of the run."""
+    name: str = ""
+    """What the band means, in the user's words (default: the band as written)."""
+
+
+@dataclass(frozen=True)
+class LearningGoal:
+    """Over the trials marked by SETPOINT.TrialStart (metrics.json's ``trials``)."""
+
+    rms_reduction: float | None = None
+    """Trial 0's RMS error over the best later trial's RMS error, at least this."""
+    final_rms_m: float | None = None
+    """The last trial's RMS error at most this (m)."""
+
+
+@dataclass(frozen=True)
+class Expectations:
+    """What a run of the scenario must show (``expect``); its verdict is judged on these alone.
+
+    Everything else the run shows is a note beside the verdict.  A scenario that
+    declares nothing is judged on ``clean`` alone: no run is called good that had a
+    SAFE entry, a refused change, a silent node or lost data, unless its scenario says
+    ``clean = false`` (a fault test, judged on what it declares instead).
+    """
+
+    clean: bool = True
+    """No problem event (:data:`host.analysis.events.PROBLEMS`)."""
+    settle_within_m: float | None = None
+    """After every setpoint step the position enters ``target +- this`` and stays (1 s, or
+    half the step if shorter): metrics.json's per-step rule, at this width."""
+    bands: tuple[Band, ...] = ()
+    learning: LearningGoal | None = None
+    declared: bool = False
+    """The scenario had an ``expect`` key (False: the default, clean alone)."""
+
+    def to_toml_dict(self) -> dict[str, Any]:
+        """The ``[expect]`` table that :func:`parse` reads back as these expectations."""
+        out: dict[str, Any] = {"clean": self.clean}
+        if self.settle_within_m is not None:
+            out["settle_within_m"] = self.settle_within_m
+        if self.bands:
+            out["band"] = [
+                {k: v for k, v in vars(b).items() if v is not None and v != ""} for b in self.bands
+            ]
+        if self.learning is not None:
+            out["learning"] = {k: v for k, v in vars(self.learning).items() if v is not None}
+        return out
 
 
 @dataclass(frozen=True)
@@ -138,9 +211,8 @@ class Scenario:
     """Faults injected on the nodes' bus connections (``[[fault]]``)."""
     seed: int = 0
     """Seed of the faults' random streams."""
-    expect: str | None = None
-    """``"clean"``: the run must have no SAFE entry, refused change, dead node or lost data
-    (``pneubench run`` exits 1 otherwise); None: nothing declared."""
+    expect: Expectations = field(default_factory=Expectations)
+    """What a run must show: the verdict is judged on these (``[expect]``)."""
 
     @property
     def n_ticks(self) -> int:
@@ -346,9 +418,6 @@ def parse(
         raise ScenarioError(
             f"{src}: controller: {controller!r} is not one of {', '.join(CONTROLLERS)}"
         )
-    expect = data.get("expect")
-    if expect not in (None, "clean"):
-        raise ScenarioError(f'{src}: expect: only "clean" is known, got {expect!r}')
     repeat = data.get("repeat", 1)
     if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= 10000:
         raise ScenarioError(f"{src}: repeat: expected an integer in [1, 10000], got {repeat!r}")
@@ -409,6 +478,12 @@ def parse(
         t = _num(ch, "t", where, lo=0.0, hi=n * PERIOD_S)
         changes.append(GainChange(t, _gains(ch["gains"], f"{where}.gains")))
     changes.sort(key=lambda c: c.t_s)
+    expect = expectations(data.get("expect"), f"{src}: expect", duration_s=n * PERIOD_S)
+    if expect.settle_within_m is not None and not _has_step(reference):
+        raise ScenarioError(
+            f"{src}: expect.settle_within_m: the reference has no setpoint step "
+            f"(a jump of {STEP_MIN_M * 1e3:g} mm or more between two ticks) to settle after"
+        )
     faults = _faults(data.get("fault", []), src)
     seed = data.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int):
@@ -430,6 +505,99 @@ def parse(
         seed=seed,
         expect=expect,
     )
+
+
+_EXPECT_KEYS = {"clean", "settle_within_m", "band", "learning"}
+_BAND_KEYS = {"signal", "lo", "hi", "from_s", "to_s", "name"}
+_LEARNING_KEYS = {"rms_reduction", "final_rms_m"}
+
+
+def expectations(value: Any, where: str, *, duration_s: float | None = None) -> Expectations:
+    """``expect`` as written (absent, ``"clean"`` or a table) -> :class:`Expectations`.
+
+    ScenarioError (one line naming the field) for anything else; a band's window must
+    start before ``duration_s`` (the scenario's own length) when given.
+    """
+    if value is None:
+        return Expectations()
+    if value == "clean":
+        return Expectations(clean=True, declared=True)
+    if not isinstance(value, dict):
+        raise ScenarioError(f'{where}: expected "clean" or a table [expect], got {value!r}')
+    unknown = set(value) - _EXPECT_KEYS
+    if unknown:
+        raise ScenarioError(
+            f"{where}: unknown field {sorted(unknown)[0]!r} (known: {', '.join(sorted(_EXPECT_KEYS))})"
+        )
+    clean = value.get("clean", True)
+    if not isinstance(clean, bool):
+        raise ScenarioError(f"{where}.clean: expected true or false, got {clean!r}")
+    settle = None
+    if "settle_within_m" in value:
+        settle = _num(value, "settle_within_m", where, positive=True, hi=POSITION_MAX_M)
+    bands = value.get("band", [])
+    if not isinstance(bands, list):
+        raise ScenarioError(f"{where}.band: expected a list of tables ([[expect.band]])")
+    learning = None
+    if "learning" in value:
+        learning = _learning_goal(value["learning"], f"{where}.learning")
+    return Expectations(
+        clean=clean,
+        settle_within_m=settle,
+        bands=tuple(_band(b, f"{where}.band[{i}]", duration_s) for i, b in enumerate(bands)),
+        learning=learning,
+        declared=True,
+    )
+
+
+def _band(table: Any, where: str, duration_s: float | None) -> Band:
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where}: expected a table")
+    unknown = set(table) - _BAND_KEYS
+    if unknown:
+        raise ScenarioError(f"{where}: unknown field {sorted(unknown)[0]!r}")
+    for key in ("signal", "lo", "hi"):
+        if key not in table:
+            raise ScenarioError(f"{where}.{key}: missing")
+    signal, name = table["signal"], table.get("name", "")
+    if not isinstance(signal, str) or not signal:
+        raise ScenarioError(f"{where}.signal: expected a DBC signal name, got {signal!r}")
+    if not isinstance(name, str):
+        raise ScenarioError(f"{where}.name: expected a string")
+    lo, hi = _num(table, "lo", where), _num(table, "hi", where)
+    if lo > hi:
+        raise ScenarioError(f"{where}: lo must be <= hi, got {lo:g} > {hi:g}")
+    start = _num(table, "from_s", where, lo=0.0, hi=MAX_DURATION_S) if "from_s" in table else 0.0
+    end = None
+    if "to_s" in table:
+        end = _num(table, "to_s", where, lo=0.0, hi=MAX_DURATION_S)
+        if end <= start:
+            raise ScenarioError(f"{where}.to_s: must be > from_s ({start:g}), got {end:g}")
+    if duration_s is not None and start >= duration_s:
+        raise ScenarioError(
+            f"{where}.from_s: {start:g} s is not before the run's end ({duration_s:g} s)"
+        )
+    return Band(signal, lo, hi, start, end, name)
+
+
+def _learning_goal(table: Any, where: str) -> LearningGoal:
+    if not isinstance(table, dict) or not table:
+        raise ScenarioError(
+            f"{where}: expected a table with {' and/or '.join(sorted(_LEARNING_KEYS))}"
+        )
+    unknown = set(table) - _LEARNING_KEYS
+    if unknown:
+        raise ScenarioError(f"{where}: unknown field {sorted(unknown)[0]!r}")
+    reduction = final = None
+    if "rms_reduction" in table:
+        reduction = _num(table, "rms_reduction", where, lo=1.0, hi=1e6)
+    if "final_rms_m" in table:
+        final = _num(table, "final_rms_m", where, positive=True, hi=POSITION_MAX_M)
+    return LearningGoal(reduction, final)
+
+
+def _has_step(reference: tuple[float, ...]) -> bool:
+    return any(abs(b - a) >= STEP_MIN_M for a, b in zip(reference, reference[1:], strict=False))
 
 
 def _faults(tables: Any, src: str) -> tuple[FaultSpec, ...]:
@@ -534,7 +702,7 @@ def freeze(scenario: Scenario, path: Path) -> Path:
         **identity(scenario),
         "description": scenario.description,
         "source": scenario.source,
-        "expect": scenario.expect,
+        "expect": scenario.expect.to_toml_dict() if scenario.expect.declared else None,
     }
     write_json(path, data, indent=None)
     return path
@@ -560,7 +728,7 @@ def _load_frozen(path: Path, duration_s: float | None) -> Scenario:
                 for c in d["gain_changes"]
             ),
             source=str(d["source"]),
-            expect=d.get("expect"),
+            expect=expectations(d.get("expect"), f"{path}: expect"),
         )
     except ScenarioError:
         raise

@@ -6,7 +6,20 @@ The primitives that scenario expectations and bench tests are both written in:
   sample at all in the window is a FAIL: the node that sends it was silent);
 - :class:`Reaches`: a signal meets a condition (``<``, ``<=``, ``==``, ``!=``, ``>=``,
   ``>``, or in a band) by a deadline, after a start time;
-- :class:`Absent`: no frame of a message in a window.
+- :class:`Absent`: no frame of a message in a window;
+
+and the expectations a scenario declares (``[expect]``, docs/expectations.md), on the
+run's metrics and series:
+
+- :class:`Clean`: no problem event (:data:`host.analysis.events.PROBLEMS`), one check per
+  kind of problem found;
+- :class:`SettlesAfterSteps`: after every setpoint step the position settles within
+  ``+- band_m`` and stays (the ``within_2mm`` rule of :mod:`host.analysis.metrics`);
+- :class:`LearningGoal`: the trials' RMS error falls by a factor, or to a level;
+- :class:`BenchHealth`: in real time, the bench kept its deadlines and delivered every
+  frame on time (else INCONCLUSIVE, naming the side that missed: the bench's own loop or
+  node processes, or the firmware's own timer as its CONTROLLER_TIMING and overrun
+  reports tell).
 
 A :class:`Condition` compares a signal with a number or with a value-table name
 (``NodeState == "SAFE"``).  Each expectation records when it was decided, the measured
@@ -18,10 +31,14 @@ from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections import Counter
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
-from host.analysis.results import RunResult
+from host.analysis import metrics as run_metrics
+from host.analysis.events import KIND_TEXT, PROBLEMS
+from host.analysis.metrics import Series
 from host.analysis.signals import Samples, SignalRef, frame_times, message_id, resolve, samples
 from host.analysis.trace import Record
 from host.analysis.verdict import Check, Verdict
@@ -37,22 +54,41 @@ OPERATORS: dict[str, Callable[[float, float], bool]] = {
 }
 
 
+class HasFrames(Protocol):
+    """A run's result as expectations need it (:class:`host.analysis.results.RunResult`)."""
+
+    records: list[Record]
+    t0: float
+    metrics: dict[str, Any]
+    series: Series | None
+
+
 @dataclass(frozen=True)
 class RunFrames:
-    """The frames expectations are judged on: the records and the time of tick 0."""
+    """What expectations are judged on: the records, the time of tick 0, and (for the
+    scenario's expectations) the run's metrics and per-tick series."""
 
     records: list[Record]
     t0: float
     end_s: float
     """The end of the recorded run, seconds from tick 0 (a window's default end)."""
+    metrics: Mapping[str, Any] = field(default_factory=dict)
+    series: Series | None = None
 
     @classmethod
-    def of(cls, result: RunResult) -> RunFrames:
+    def of(cls, result: HasFrames) -> RunFrames:
         """The frames of a run's result (its ticks' span is the default window)."""
-        return cls(result.records, result.t0, float(result.metrics.get("sim_time_s") or 0.0))
+        m = result.metrics
+        return cls(result.records, result.t0, float(m.get("sim_time_s") or 0.0), m, result.series)
 
     def samples(self, ref: SignalRef) -> Samples:
         return samples(self.records, ref, t0=self.t0)
+
+    def decoded(self) -> Series:
+        """The per-tick series (decoded from the records if the run did not keep it)."""
+        if self.series is not None:
+            return self.series
+        return run_metrics.decode(self.records, t0=self.t0, n=round(self.end_s / 0.01) or None)
 
 
 def _finite(x: float, what: str) -> float:
@@ -198,5 +234,196 @@ class Absent:
         return Check(title, Verdict.PASS, "none", measured=0.0, limit="== 0")
 
 
-Expectation = InBand | Reaches | Absent
+@dataclass(frozen=True)
+class Clean:
+    """No problem event: PASS, or one FAIL check per kind of problem the run had."""
+
+    name: str = "clean run"
+
+    def judge_all(self, run: RunFrames) -> list[Check]:
+        return [check for _, check in self.judge_kinds(run)]
+
+    def judge_kinds(self, run: RunFrames) -> list[tuple[str | None, Check]]:
+        """Each check with the kind of problem it is about (None: the PASS check)."""
+        events = [e for e in run.metrics.get("events") or [] if e["kind"] in PROBLEMS]
+        if not events:
+            return [
+                (None, Check(
+                    self.name, Verdict.PASS, "no SAFE entry, FAULT, refused change, silent node, "
+                    "lost or rejected frame", measured=0.0, limit="== 0",
+                ))
+            ]  # fmt: skip
+        out = []
+        for kind, n in Counter(e["kind"] for e in events).items():
+            first = next(e for e in events if e["kind"] == kind)
+            nodes = sorted({e["node"] for e in events if e["kind"] == kind})
+            detail = (
+                f"{KIND_TEXT.get(kind, kind)}: {n}, first at {first['t_s']:.2f} s "
+                f"({', '.join(nodes)}): {first['detail']}"
+            )
+            check = Check(self.name, Verdict.FAIL, detail, float(n), "== 0", t_s=first["t_s"])
+            out.append((kind, check))
+        return out
+
+
+@dataclass(frozen=True)
+class SettlesAfterSteps:
+    """After every setpoint step the position enters ``target +- band_m`` and stays there
+    (1 s, or half the step if shorter): the rule of metrics.json's ``within_2mm``."""
+
+    band_m: float = run_metrics.BAND_2MM_M
+    name: str = ""
+
+    def judge(self, run: RunFrames) -> Check:
+        mm = self.band_m * 1e3
+        title = self.name or f"within +-{mm:g} mm after every step"
+        steps = run_metrics.settling(run.decoded(), self.band_m)
+        if not steps:
+            return Check(title, Verdict.FAIL, "the run has no setpoint step", limit=">= 1 step")
+        missed = [st for st in steps if not st.held]
+        limit = f"== {len(steps)}"
+        if not missed:
+            last = max(st.settled_s or 0.0 for st in steps)
+            return Check(
+                title, Verdict.PASS, f"{len(steps)} of {len(steps)} steps held; the slowest "
+                f"settled {last:.2f} s after its step", float(len(steps)), limit,
+            )  # fmt: skip
+        first = missed[0]
+        how = (
+            "never settled"
+            if first.settled_s is None
+            else f"settled only {first.settled_s:.2f} s after it, "
+            f"{first.end_s - first.t_s - first.settled_s:.2f} s before the next"
+        )
+        return Check(
+            title, Verdict.FAIL, f"{len(missed)} of {len(steps)} steps not held; the first, "
+            f"{first.from_m:.3f} -> {first.to_m:.3f} m at {first.t_s:.2f} s, {how}",
+            float(len(steps) - len(missed)), limit, t_s=first.t_s,
+        )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class LearningGoal:
+    """Over the trials (metrics.json's ``trials``): trial 0's RMS error over the best later
+    trial's at least ``rms_reduction``, and/or the last trial's RMS error at most
+    ``final_rms_m``.  Fewer than two trials: INCONCLUSIVE (nothing to learn from)."""
+
+    rms_reduction: float | None = None
+    final_rms_m: float | None = None
+
+    def judge_all(self, run: RunFrames) -> list[Check]:
+        rms = [float(t["rms_error_m"]) for t in run.metrics.get("trials") or []]
+        out = []
+        if self.rms_reduction is not None:
+            title = f"learning: RMS error {self.rms_reduction:g}x lower than trial 0"
+            if len(rms) < 2:
+                out.append(
+                    Check(title, Verdict.INCONCLUSIVE, f"{len(rms)} trial(s): none to compare")
+                )
+            else:
+                best = min(rms[1:])
+                k = 1 + rms[1:].index(best)
+                ratio = rms[0] / best if best > 0 else math.inf
+                verdict = Verdict.PASS if ratio >= self.rms_reduction else Verdict.FAIL
+                out.append(
+                    Check(
+                        title,
+                        verdict,
+                        f"{ratio:.1f}x: {rms[0] * 1e3:.2f} mm in trial 0, "
+                        f"{best * 1e3:.2f} mm in trial {k}",
+                        ratio,
+                        f">= {self.rms_reduction:g}",
+                    )  # fmt: skip
+                )
+        if self.final_rms_m is not None:
+            title = f"learning: last trial's RMS error <= {self.final_rms_m * 1e3:g} mm"
+            if not rms:
+                out.append(Check(title, Verdict.INCONCLUSIVE, "no trial in the run"))
+            else:
+                verdict = Verdict.PASS if rms[-1] <= self.final_rms_m else Verdict.FAIL
+                out.append(
+                    Check(
+                        title,
+                        verdict,
+                        f"{rms[-1] * 1e3:.2f} mm in trial {len(rms) - 1}",
+                        rms[-1],
+                        f"<= {self.final_rms_m:g}",
+                        unit="m",
+                    )  # fmt: skip
+                )
+        return out
+
+
+@dataclass(frozen=True)
+class BenchHealth:
+    """In real time: the bench kept its deadlines and made no frame late, else INCONCLUSIVE.
+
+    Two sides can miss, and the check names each: the bench (its own loop's deadline misses
+    and the frames its loop made late, in-process; the plant's, host's and logger's
+    processes' overruns and skipped periods with ``--processes``) and the firmware (its own
+    timer's overruns and its CONTROLLER_TIMING reports, from a firmware on its own timer).
+    Both run on this machine's scheduler, so either makes the run INCONCLUSIVE: what the
+    firmware would have done with its deadlines kept cannot be told.  Lock-step: PASS
+    (simulated time has no deadline).
+    """
+
+    name: str = "bench kept real time"
+
+    def judge(self, run: RunFrames) -> Check:
+        bench, firmware = bench_misses(run.metrics)
+        if not bench and not firmware:
+            if run.metrics.get("clock") != "realtime":
+                return Check(self.name, Verdict.PASS, "lock-step: simulated time")
+            return Check(self.name, Verdict.PASS, "no deadline missed, no frame late", 0.0, "== 0")
+        parts = []
+        if bench:
+            parts.append("the bench missed: " + ", ".join(bench))
+        if firmware:
+            parts.append("the firmware missed: " + ", ".join(firmware))
+        return Check(self.name, Verdict.INCONCLUSIVE, "; ".join(parts), limit="== 0")
+
+
+def bench_misses(m: Mapping[str, Any]) -> tuple[list[str], list[str]]:
+    """What the bench's side and the firmware's side missed in a real-time run, in words."""
+    if m.get("clock") != "realtime":
+        return [], []
+    timing = m.get("timing") or {}
+    nodes = m.get("nodes") or {}
+    bench: list[str] = []
+    firmware: list[str] = []
+    if not m.get("processes"):
+        loop = timing.get("bench") or {}
+        misses = int(loop.get("overruns") or m.get("deadline_misses") or 0)
+        worst = (loop.get("period_error_ms") or {}).get("max")
+        if misses:
+            late = f", up to {worst:.1f} ms late" if worst is not None else ""
+            bench.append(f"its loop {misses} deadline(s) of 10 ms{late}")
+        late_frames = int(((nodes.get("host") or {}).get("late_frames")) or 0)
+        if late_frames:
+            bench.append(f"{late_frames} frame(s) not in by the end of their tick")
+        return bench, firmware
+    for name in ("plant", "host", "log"):
+        t = timing.get(name) or {}
+        n = int(t.get("overruns") or 0) + int(t.get("skipped_periods") or 0)
+        if n:
+            bench.append(f"the {name} process {n} deadline(s)")
+    reported = timing.get("firmware_reported") or {}
+    late_fb = int(reported.get("late_frames") or 0) + int(reported.get("missing_frames") or 0)
+    if late_fb:
+        bench.append(f"{late_fb} feedback frame(s) late or missing at the firmware (its "
+                     "CONTROLLER_TIMING)")  # fmt: skip
+    fw = timing.get("firmware") or {}
+    own = int(fw.get("overruns") or 0) + int(fw.get("skipped_periods") or 0)
+    if own:
+        firmware.append(f"its timer {own} deadline(s) (its own count)")
+    late_out = sum(
+        int((timing.get(node) or {}).get(key) or 0)
+        for node, key in (("plant", "late_commands"), ("host", "late_status"))
+    )
+    if late_out:  # the firmware's frames came late: its own lateness, else the bus's relay
+        (firmware if own else bench).append(f"{late_out} of the firmware's frame(s) late")
+    return bench, firmware
+
+
+Expectation = InBand | Reaches | Absent | SettlesAfterSteps | BenchHealth
 """Anything with ``judge(RunFrames) -> Check``."""

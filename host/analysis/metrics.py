@@ -62,7 +62,7 @@ from dbc.enums import controller_name
 from dbc.experiment import ExperimentListener
 from host.analysis.trace import Record
 from host.errors import InputError
-from host.scenario import MAX_DURATION_S
+from host.scenario import MAX_DURATION_S, STEP_MIN_M
 
 __all__ = [
     "BAND_2MM_M",
@@ -78,7 +78,6 @@ __all__ = [
     "window",
 ]
 
-STEP_MIN_M = 0.005
 BAND_2MM_M = 0.002
 DWELL_S = 1.0
 
@@ -153,6 +152,17 @@ def experiment_window(records: list[Record]) -> tuple[float, int | None]:
         offsets = [t - grid - round((t - grid) / PERIOD_S) * PERIOD_S for t in fb]
         grid += _median(offsets)
     return grid, n
+
+
+def experiment_name(records: list[Record]) -> str | None:
+    """The scenario's name as the trace's EXPERIMENT_INFO frames carry it (None: no name)."""
+    listener = ExperimentListener(keep=None)
+    for r in records:
+        if r.can_id == dbc.EXPERIMENT_INFO_ID:
+            listener.take(r.can_id, r.data)
+            if listener.name is not None:
+                return listener.name
+    return None
 
 
 def window(records: list[Record], t0: float, n: int | None) -> list[Record]:
@@ -370,6 +380,58 @@ def _steps(sp: list[float]) -> list[tuple[int, int, float, float]]:
     return steps
 
 
+def _settle_tick(window: list[tuple[int, float]], start: int, r1: float, band: float) -> int | None:
+    """Tick after the last sample outside ``r1 +- band``; None if the step ends outside."""
+    if not window or abs(window[-1][1] - r1) > band:
+        return None
+    outside = [k for k, v in window if abs(v - r1) > band]
+    return outside[-1] + 1 if outside else start
+
+
+def _held(settled: int | None, start: int, end: int) -> bool:
+    """Settled at tick ``settled`` and held for :data:`DWELL_S` (half a shorter step) to its end."""
+    dwell_needed = min(DWELL_S, 0.5 * (end - start) * PERIOD_S)
+    return settled is not None and (end - settled) * PERIOD_S >= dwell_needed - 1e-9
+
+
+@dataclass(frozen=True)
+class StepSettling:
+    """One setpoint step judged at a band's width (:func:`settling`)."""
+
+    t_s: float
+    from_m: float
+    to_m: float
+    end_s: float
+    settled_s: float | None
+    """Seconds after the step at which the position entered the band for good; None: never."""
+    held: bool
+    """Settled and held for :data:`DWELL_S` (half the step if shorter) to the step's end."""
+
+
+def settling(s: Series, band_m: float) -> list[StepSettling]:
+    """Every setpoint step of ``s`` judged by the ``within_2mm`` rule at ``band_m`` (m).
+
+    At ``band_m`` = :data:`BAND_2MM_M` each ``held`` is its step's ``within_2mm``.
+    """
+    out = []
+    for start, end, r0, r1 in _steps(s.setpoint_m):
+        window = [
+            (k, s.position_m[k]) for k in range(start, end) if not math.isnan(s.position_m[k])
+        ]
+        k = _settle_tick(window, start, r1, band_m)
+        out.append(
+            StepSettling(
+                round(start * PERIOD_S, 6),
+                round(r0, 6),
+                round(r1, 6),
+                round(end * PERIOD_S, 6),
+                None if k is None else round((k - start) * PERIOD_S, 6),
+                _held(k, start, end),
+            )
+        )
+    return out
+
+
 def _step_metrics(y: list[float], start: int, end: int, r0: float, r1: float) -> dict[str, Any]:
     d = r1 - r0
     sgn = 1.0 if d > 0 else -1.0
@@ -380,17 +442,9 @@ def _step_metrics(y: list[float], start: int, end: int, r0: float, r1: float) ->
     peak = max((sgn * (v - r1) for _, v in window), default=0.0)
     overshoot = max(peak, 0.0) / abs(d) * 100.0
 
-    def settle(band: float) -> int | None:
-        """Tick after the last sample outside the band; None if it ends outside."""
-        if not window or abs(window[-1][1] - r1) > band:
-            return None
-        outside = [k for k, v in window if abs(v - r1) > band]
-        return outside[-1] + 1 if outside else start
-
-    k2pct = settle(0.02 * abs(d))
-    k2mm = settle(BAND_2MM_M)
-    dwell_needed = min(DWELL_S, 0.5 * (end - start) * PERIOD_S)
-    within = k2mm is not None and (end - k2mm) * PERIOD_S >= dwell_needed - 1e-9
+    k2pct = _settle_tick(window, start, r1, 0.02 * abs(d))
+    k2mm = _settle_tick(window, start, r1, BAND_2MM_M)
+    within = _held(k2mm, start, end)
     half = start + (end - start) // 2
     second_half = [abs(r1 - v) for k, v in window if k >= half]
     return {

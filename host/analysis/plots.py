@@ -58,7 +58,7 @@ def verdict_title(title: str, m: dict[str, Any] | None) -> str:
     """The plot's title with the run's verdict (and INTERRUPTED when it was)."""
     if m is None:
         return title
-    tag = "PASS" if m.get("verdict") == "pass" else "FAIL"
+    tag = str(m.get("verdict") or "not judged")
     if m.get("interrupted"):
         tag += ", INTERRUPTED"
     return f"{title}  [{tag}]"

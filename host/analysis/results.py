@@ -22,9 +22,11 @@ Top-level keys beyond the trace metrics:
   p50/p99/max in ms and overruns, and in ``--processes`` the bus's view;
 - ``nodes``: per node (``plant``, ``firmware``, ``host``, and ``log`` in
   ``--processes``) its counters;
-- ``events``: every event of the run (:mod:`host.analysis.events`), and the verdict
-  they allow: ``clean``, ``within_2mm`` (tracking and control
-  uninterrupted), ``verdict`` ("pass" or "fail"), ``problems``.
+- ``events``: every event of the run (:mod:`host.analysis.events`), and what they
+  say: ``clean``, ``within_2mm`` (tracking and control uninterrupted), ``problems``;
+- ``judgement``: the scenario's declared expectations judged (:mod:`host.analysis.judge`):
+  ``verdict`` (PASS, FAIL, INCONCLUSIVE or ERROR; null for a report that only
+  describes), ``checks`` and ``notes``; ``verdict`` at the top level is the same.
 """
 
 from __future__ import annotations
@@ -34,9 +36,11 @@ from pathlib import Path
 from typing import Any
 
 from host.analysis import events, metrics
+from host.analysis.expect import RunFrames
+from host.analysis.judge import described, judge
 from host.analysis.metrics import Series
 from host.analysis.trace import Record
-from host.scenario import Scenario
+from host.scenario import Expectations, Scenario
 
 SCHEMA_PATH = Path(__file__).with_name("metrics.schema.json")
 
@@ -81,6 +85,8 @@ def assemble(
     kills: list[dict[str, Any]] | None = None,
     t0: float | None = None,
     extra: dict[str, Any] | None = None,
+    expectations: Expectations | None = None,
+    judged: bool = True,
 ) -> tuple[dict[str, Any], metrics.Series | None]:
     """The run's metrics dict (metrics.json) and the per-tick series it was computed from.
 
@@ -89,6 +95,8 @@ def assemble(
     ticks count (a live bench's pre-roll is left out).  ``sc`` None (a
     report of a trace alone): the controller is the one the trace's SETPOINT
     selected.  ``extra`` adds runner-specific keys (``bus``, ``firmware_trigger``...).
+    ``expectations``: what the run is judged on (default: the scenario's ``expect``; with
+    no scenario, clean alone); ``judged`` False: every check a note, no verdict.
     """
     m: dict[str, Any] = {"scenario": sc.name if sc is not None else None}
     series = None
@@ -126,5 +134,14 @@ def assemble(
         sim_time_s=m.get("sim_time_s"),
     )
     m["events"] = events.merge(trace_events, runner_events)
-    m.update(events.verdict(m["events"], bool(m.get("tracking_within_2mm"))))
+    told = events.verdict(m["events"], bool(m.get("tracking_within_2mm")))
+    m.update({k: v for k, v in told.items() if k != "verdict"})
+    if expectations is None and sc is not None:
+        expectations = sc.expect
+    frames = RunFrames(records, t0 or 0.0, float(m.get("sim_time_s") or 0.0), m, series)
+    judgement = judge(frames, expectations)
+    if not judged:
+        judgement = described(judgement)
+    m["judgement"] = judgement.to_json()
+    m["verdict"] = m["judgement"]["verdict"] = judgement.verdict.name if judged else None
     return m, series

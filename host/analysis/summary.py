@@ -81,12 +81,47 @@ def print_summary(m: dict[str, Any], console: Console | None = None) -> None:
         print_timing(m, console)
 
 
+VERDICT_STYLE = {"PASS": "bold green", "FAIL": "bold red", "INCONCLUSIVE": "bold yellow"}
+
+
+def verdict_lines(m: dict[str, Any]) -> list[tuple[str, str]]:
+    """The verdict as (style, text) lines: the verdict and its first reason first, then
+    the other reasons, then the notes (observed, not declared: never judged)."""
+    j = m.get("judgement") or {}
+    checks, notes = j.get("checks") or [], j.get("notes") or []
+    verdict = j.get("verdict")
+    lines: list[tuple[str, str]] = []
+    if verdict is None:
+        lines.append(("bold", "described, not judged (report --describe)"))
+    else:
+        bad = [c for c in checks if c["verdict"] != "PASS"]
+        style = VERDICT_STYLE.get(verdict, "bold red")
+        if not bad:
+            names = "; ".join(c["name"] for c in checks)
+            if len(checks) > 2 or len(names) > 80:
+                names = f"{len(checks)} of {len(checks)} expectations met"
+            lines.append((style, f"{verdict}: {names}"))
+            if len(checks) > 2:
+                lines += [("", f"  met: {c['name']}") for c in checks]
+        else:
+            lines.append((style, f"{verdict}: {_reason(bad[0])}"))
+            lines += [("", f"  also {c['verdict']}: {_reason(c)}") for c in bad[1:]]
+            met = [c["name"] for c in checks if c["verdict"] == "PASS"]
+            if met:
+                lines.append(("", f"  met: {'; '.join(met)}"))
+    for c in notes:
+        seen = "yes" if c["verdict"] == "PASS" else "no"
+        lines.append(("dim", f"  note, not judged: {c['name']}: {seen} ({c['detail']})"))
+    return lines
+
+
+def _reason(c: dict[str, Any]) -> str:
+    return f"{c['name']}: {c['detail']}" if c.get("detail") else c["name"]
+
+
 def _verdict(m: dict[str, Any], console: Console) -> None:
-    if m.get("verdict") == "pass":
-        console.print("[bold green]PASS[/bold green]: clean run, within +-2 mm after every step")
-        return
-    problems = "; ".join(m.get("problems") or []) or "see the events"
-    console.print(f"[bold red]FAIL[/bold red]: {escape(problems)}")
+    for style, text in verdict_lines(m):
+        console.print(f"[{style}]{escape(text)}[/{style}]" if style else escape(text))
 
 
 def _paper_table(m: dict[str, Any], console: Console) -> None:
@@ -277,12 +312,3 @@ def print_learning(report: dict[str, Any], console: Console | None = None) -> No
         )
         table.add_row(escape(g["goal"]), escape(g["measured"]), cell)
     console.print(table)
-    if not run["clean"]:
-        console.print(
-            "[bold red]learning goals not shown met[/bold red]: the run was not clean "
-            f"({escape('; '.join(run['problems']))}), so its figures are not the learning's alone"
-        )
-    elif report["all_goals_met"]:
-        console.print("[bold green]learning goals met[/bold green]: a clean run, every goal above")
-    else:
-        console.print("[bold red]learning goals not met[/bold red]: a clean run, see the table")

@@ -13,6 +13,7 @@ import argparse
 import sys
 from typing import Any
 
+from host.analysis.verdict import Verdict, exit_status
 from host.bench.firmware import IMPLEMENTATIONS, get
 from host.scenario import CONTROLLERS, shipped_names
 
@@ -92,13 +93,19 @@ def add_engine_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def expectation_status(scenario: Any, metrics: dict[str, Any]) -> int:
-    """Exit status 1 (the reason on stderr) if the scenario expects a clean run and it was not."""
-    if scenario.expect == "clean" and not metrics.get("clean"):
-        print(
-            f"error: the scenario expects a clean run and this one was not: "
-            f"{'; '.join(metrics.get('problems') or [])}",
-            file=sys.stderr,
-        )
-        return 1
-    return 0
+def verdict_status(metrics: dict[str, Any], *, say: bool = True) -> int:
+    """The exit status the run's verdict gives (PASS 0, FAIL 1, ERROR 2, INCONCLUSIVE 3;
+    :func:`host.analysis.verdict.exit_status`); ``say``: the reasons on stderr when not PASS
+    (for ``--quiet``, where no summary printed them)."""
+    name = metrics.get("verdict")
+    if name is None:  # described, not judged
+        return 0
+    verdict = Verdict.parse(name)
+    if say and verdict is not Verdict.PASS:
+        reasons = [
+            f"{c['name']}: {c['detail']}"
+            for c in (metrics.get("judgement") or {}).get("checks", [])
+            if c["verdict"] != "PASS"
+        ]
+        print(f"{verdict}: {'; '.join(reasons)}", file=sys.stderr)
+    return exit_status(verdict)

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from host.analysis.summary import print_learning, print_summary
-from host.commands import expectation_status
+from host.commands import verdict_status
 from host.errors import UsageError
 from host.scenario import load
 from host.studies.learn import LearnOptions, learning_scenario, run_learning
@@ -119,4 +119,4 @@ def _do_learn(args: argparse.Namespace) -> int:
     if result.interrupted:
         print("interrupted: what was written is marked so", file=sys.stderr)
         return 130
-    return expectation_status(scenario, result.metrics)
+    return verdict_status(result.metrics, say=args.quiet)

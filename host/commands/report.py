@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
+from typing import Any
 
 from host.analysis import metrics, results
 from host.analysis.artifacts import write_artifacts
 from host.analysis.results import RunResult
+from host.analysis.judge import check_declared
 from host.analysis.summary import print_summary
-from host.analysis.trace import read
+from host.analysis.trace import Record, read
+from host.commands import verdict_status
 from host.errors import UsageError
+from host.scenario import load, shipped_names
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -26,9 +31,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--scenario",
         default=None,
-        metavar="NAME",
-        help="scenario name to record in metrics.json (default: the one the trace's "
-        "EXPERIMENT_INFO frames carry)",
+        metavar="NAME|FILE",
+        help="the scenario whose expectations ([expect]) judge the trace, and its name in "
+        "metrics.json (default: the shipped scenario the trace's EXPERIMENT_INFO frames name; "
+        "a trace of no shipped scenario is judged on clean alone)",
+    )
+    p.add_argument(
+        "--describe",
+        action="store_true",
+        help="describe the run without judging it: every check a note, no verdict, exit 0",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no summary")
@@ -40,6 +51,7 @@ def _do_report(args: argparse.Namespace) -> int:
     if not records:
         raise UsageError(f"{args.trace}: the trace holds no frames")
     metrics.check_timestamps(records)  # before anything spans them (one line, not a traceback)
+    name, expect, why = _expectations(args.scenario, records)
     m, series = results.assemble(
         None,
         records,
@@ -48,9 +60,28 @@ def _do_report(args: argparse.Namespace) -> int:
         wall_s=None,
         nodes=None,
         extra={"source": str(args.trace)},
+        expectations=expect,
+        judged=not args.describe,
     )
-    m["scenario"] = args.scenario or (m.get("experiment") or {}).get("name")
+    m["scenario"] = name or (m.get("experiment") or {}).get("name")
+    if why:
+        m.setdefault("warnings", []).append(why)
     write_artifacts(RunResult(m, series, args.trace), args.out, plots=not args.no_plots)
     if not args.quiet:
+        if why:
+            print(f"note: {why}", file=sys.stderr)
         print_summary(m)
-    return 0
+    return verdict_status(m, say=args.quiet)
+
+
+def _expectations(scenario: str | None, records: list[Record]) -> tuple[str | None, Any, str]:
+    """The scenario's name, its expectations, and a note of where they came from."""
+    if scenario is not None:
+        sc = load(scenario)
+        check_declared(sc.expect)
+        return sc.name, sc.expect, ""
+    named = metrics.experiment_name(records)
+    if named is not None and named in shipped_names():
+        return named, load(named).expect, ""
+    what = f"scenario {named!r} is not a shipped one" if named else "the trace names no scenario"
+    return named, None, f"{what}: judged on clean alone (--scenario FILE gives its expectations)"

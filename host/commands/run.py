@@ -11,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from host.analysis.judge import check_declared
 from host.analysis.summary import print_summary
 from host.analysis.trace import DEFAULT_TRACE, check_trace_path
 from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, run
@@ -19,7 +20,7 @@ from host.commands import (
     add_firmware_option,
     add_scenario_options,
     check_firmware,
-    expectation_status,
+    verdict_status,
 )
 from host.errors import UsageError
 from host.gains import load as load_gains
@@ -164,6 +165,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def _do_run(args: argparse.Namespace) -> int:
     scenario = load(args.scenario, duration_s=args.duration)
+    check_declared(scenario.expect)
     if args.controller:
         scenario = scenario.replace(controller=args.controller)
     if args.gains is not None:
@@ -253,7 +255,7 @@ def _do_run(args: argparse.Namespace) -> int:
     if status:
         print("interrupted: what was written is marked so", file=sys.stderr)
         return status
-    return expectation_status(scenario, result.metrics)
+    return verdict_status(result.metrics, say=args.quiet)
 
 
 def _with_gains(scenario: Any, path: Path) -> Any:

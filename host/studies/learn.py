@@ -41,14 +41,19 @@ from typing import Any
 from dbc import PERIOD_S
 from dbc.enums import FaultFlag
 from firmware_model.params import PARAMS
+from host.analysis.artifacts import write_artifacts
+from host.analysis.expect import RunFrames
+from host.analysis.judge import judge
 from host.analysis.plots import plot_trial_errors, plot_trials
-from host.bench.lockstep import BenchOptions, RunInterrupted, run
+from host.analysis.results import RunResult
+from host.analysis.verdict import Check, Judgement, Verdict
+from host.bench.lockstep import BenchOptions, RunInterrupted, simulate
 from host.design import learning as ilc_design
 from host.errors import UsageError
 from host.gains.rules import learning_warning
 from host.gains.units import format_physical
 from host.jsonfile import write_json
-from host.scenario import Scenario, initial_params, trial_samples, with_trials
+from host.scenario import Expectations, Scenario, initial_params, trial_samples, with_trials
 
 HORIZON = 20
 """Trials within which the error must have fallen (trials 0 .. HORIZON - 1)."""
@@ -136,20 +141,56 @@ def run_learning(opts: LearnOptions) -> LearnResult:
     )
     interrupted = False
     try:
-        res = run(bench)
+        res = simulate(bench)
     except RunInterrupted as stopped:
         res = stopped.result
         interrupted = True
     m = res.metrics
     report = build_report(sc, opts, m, res.series)
     report["interrupted"] = interrupted
-    paths = [res.trace_path, res.metrics_path]
+    verdict = learning_judgement(res, report)
+    m["judgement"] = report["judgement"] = verdict.to_json()
+    m["verdict"] = report["verdict"] = verdict.verdict.name
     out = Path(opts.out_dir)
+    files = write_artifacts(res, out, plots=False)
+    paths = [p for p in (res.trace_path, files.metrics_path) if p is not None]
     path = out / LEARN_JSON
     write_json(path, report)
     paths.append(path)
     paths += _plots(sc, report, res.series, out)
     return LearnResult(report, m, paths, interrupted)
+
+
+def learning_judgement(res: RunResult, report: dict[str, Any]) -> Judgement:
+    """One verdict on the learning goals: the run clean, each goal met (not evaluated:
+    INCONCLUSIVE); the tracking and trial 0's error (before any learning) as notes."""
+    base = judge(RunFrames.of(res), Expectations(clean=True))
+    goals = [
+        Check(
+            g["goal"],
+            Verdict.PASS
+            if g["met"] is True
+            else Verdict.FAIL
+            if g["met"] is False
+            else Verdict.INCONCLUSIVE,
+            g["measured"],
+        )
+        for g in report["goals"]
+    ]
+    notes: list[Check] = []
+    rms, peak = report["rms_error_m"], report["max_abs_error_m"]
+    if rms:
+        notes.append(
+            Check(
+                "trial 0 (before any learning)",
+                Verdict.PASS,
+                f"RMS error {rms[0] * 1e3:.2f} mm, largest {peak[0] * 1e3:.2f} mm",
+                rms[0],
+                unit="m",
+                note=True,
+            )
+        )
+    return Judgement(base.judged + tuple(goals) + base.notes + tuple(notes))
 
 
 def build_report(
