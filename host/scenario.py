@@ -478,8 +478,13 @@ def parse(
         t = _num(ch, "t", where, lo=0.0, hi=n * PERIOD_S)
         changes.append(GainChange(t, _gains(ch["gains"], f"{where}.gains")))
     changes.sort(key=lambda c: c.t_s)
-    expect = expectations(data.get("expect"), f"{src}: expect", duration_s=n * PERIOD_S)
-    if expect.settle_within_m is not None and not _has_step(reference):
+    # the scenario's own length and reference (not --duration's) bound what it may expect
+    own_n = len(profile)
+    if "duration_s" in data:
+        own_n = _ticks(_num(data, "duration_s", src, positive=True), f"{src}: duration_s")
+    own_reference = [profile[min(k, len(profile) - 1)] for k in range(own_n)]
+    expect = expectations(data.get("expect"), f"{src}: expect", duration_s=own_n * PERIOD_S)
+    if expect.settle_within_m is not None and not _has_step(own_reference):
         raise ScenarioError(
             f"{src}: expect.settle_within_m: the reference has no setpoint step "
             f"(a jump of {STEP_MIN_M * 1e3:g} mm or more between two ticks) to settle after"
@@ -526,9 +531,8 @@ def expectations(value: Any, where: str, *, duration_s: float | None = None) -> 
         raise ScenarioError(f'{where}: expected "clean" or a table [expect], got {value!r}')
     unknown = set(value) - _EXPECT_KEYS
     if unknown:
-        raise ScenarioError(
-            f"{where}: unknown field {sorted(unknown)[0]!r} (known: {', '.join(sorted(_EXPECT_KEYS))})"
-        )
+        known = ", ".join(sorted(_EXPECT_KEYS))
+        raise ScenarioError(f"{where}: unknown field {sorted(unknown)[0]!r} (known: {known})")
     clean = value.get("clean", True)
     if not isinstance(clean, bool):
         raise ScenarioError(f"{where}.clean: expected true or false, got {clean!r}")
@@ -596,7 +600,7 @@ def _learning_goal(table: Any, where: str) -> LearningGoal:
     return LearningGoal(reduction, final)
 
 
-def _has_step(reference: tuple[float, ...]) -> bool:
+def _has_step(reference: list[float]) -> bool:
     return any(abs(b - a) >= STEP_MIN_M for a, b in zip(reference, reference[1:], strict=False))
 
 

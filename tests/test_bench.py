@@ -168,7 +168,7 @@ def test_cli_run_quiet(tmp_path: Path) -> None:
             "t.log",
         ]
     )
-    assert rc == 0
+    assert rc == 3  # its first band (the rest at 0.1 m, to 5 s) was cut short at 2 s
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["scenario"] == "paper-disturbance" and m["sim_time_s"] == 2.0
     assert (tmp_path / "t.log").is_file()

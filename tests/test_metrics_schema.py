@@ -65,7 +65,7 @@ def test_a_realtime_run_follows_the_schema(tmp_path: Path, monkeypatch) -> None:
 def test_a_report_follows_the_schema(tmp_path: Path) -> None:
     res = run(
         BenchOptions(
-            scenario=load("paper-tracking", duration_s=2.0), out_dir=tmp_path / "run", plots=False
+            scenario=load("paper-tracking", duration_s=3.0), out_dir=tmp_path / "run", plots=False
         )
     )
     assert (

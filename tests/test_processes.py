@@ -23,6 +23,7 @@ from helpers.procutil import cli
 import dbc
 from firmware_model import e2e
 from host.analysis.trace import read
+from host.analysis.verdict import Verdict, exit_status
 
 HANG_S = 120.0
 
@@ -38,15 +39,15 @@ def metrics_of(out: Path) -> dict:
 def assert_truthful_exit(r: subprocess.CompletedProcess[str], out: Path) -> dict:
     """A real-time run on a shared machine may stall into SAFE: then it must say so.
 
-    Exit status 0 exactly when the run was clean (the shipped scenarios expect a
-    clean run), 1 with the problems on stderr when it was not.
+    The exit status is the verdict's (PASS 0, FAIL 1, INCONCLUSIVE 3 where the bench missed
+    its deadlines), the reasons on stderr when it is not PASS; never PASS unless clean.
     """
     m = metrics_of(out)
-    if m["clean"]:
-        assert r.returncode == 0, r.stderr
-    else:
-        assert r.returncode == 1, r.stderr
-        assert "expects a clean run" in r.stderr and m["verdict"] == "fail"
+    verdict = Verdict.parse(m["verdict"])
+    assert r.returncode == exit_status(verdict), r.stderr
+    if verdict is not Verdict.PASS:
+        assert r.stderr.startswith(verdict.name) or f"\n{verdict.name}:" in r.stderr, r.stderr
+    assert m["clean"] or verdict is not Verdict.PASS
     return m
 
 
@@ -81,7 +82,7 @@ def test_paper_tracking_across_processes_settles_within_2mm(tracking_run: Path) 
     assert m["nodes"]["firmware"]["timeouts"] <= len(safe)
     interrupted = [e for e in m["events"] if e["kind"] in ("safe_entry", "fault", "silent")]
     assert m["within_2mm"] == (len(interrupted) == 0)
-    assert (m["verdict"] == "pass") is m["clean"]
+    assert m["clean"] or m["verdict"] != "PASS"
 
 
 def test_the_process_run_writes_the_same_outputs_as_the_bench(tracking_run: Path) -> None:
@@ -169,11 +170,12 @@ def _run_killing(tmp_path: Path, node: str) -> tuple[dict, Path]:
         "--quiet",
         "--no-plots",
     )
-    # the shipped scenario expects a clean run, and a killed node is not one: exit status 1
+    # the shipped scenario expects a clean run, and a killed node is not one: a FAIL the
+    # bench's timing cannot excuse (a kill is no late frame), exit status 1
     assert r.returncode == 1, r.stderr
-    assert "expects a clean run" in r.stderr and "nodes killed: 1" in r.stderr
+    assert "FAIL" in r.stderr and "nodes killed: 1" in r.stderr
     m = metrics_of(out)
-    assert m["verdict"] == "fail" and m["clean"] is False and m["within_2mm"] is False
+    assert m["verdict"] == "FAIL" and m["clean"] is False and m["within_2mm"] is False
     assert any(e["kind"] == "kill" and e["node"] == node for e in m["events"])
     return m, out
 

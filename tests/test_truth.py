@@ -64,12 +64,11 @@ def test_a_refused_gain_change_fails_a_clean_run_and_is_told(tmp_path: Path, cap
     out = tmp_path / "run"
     rc = main(["run", "--scenario", str(path), "--out", str(out), "--epoch", "0"])
     captured = capsys.readouterr()
-    assert rc == 1  # the scenario expects a clean run
-    assert "FAIL" in captured.out and "gain changes refused: 1" in captured.out
+    assert rc == 1  # a scenario is judged clean unless it says otherwise: FAIL, status 1
+    assert captured.out.splitlines()[1].startswith("FAIL: clean run: gain changes refused: 1")
     assert "saturation bound" in captured.out  # the firmware's reason, in the summary
-    assert "expects a clean run" in captured.err
     m = json.loads((out / "metrics.json").read_text())
-    assert m["verdict"] == "fail" and m["clean"] is False
+    assert m["verdict"] == "FAIL" and m["clean"] is False
     refused = [e for e in m["events"] if e["kind"] == "gain_change_refused"]
     assert len(refused) == 1 and refused[0]["t_s"] == 1.0
     assert (out / "tracking.png").stat().st_size > 10_000
@@ -136,7 +135,7 @@ def test_a_safe_entry_fails_the_run_though_it_tracks_within_2mm(
     assert "safe_entry" in kinds and "silent" in kinds
     safe = next(e for e in m["events"] if e["kind"] == "safe_entry")
     assert safe["t_s"] == pytest.approx(4.02, abs=0.03) and "fb timeout" in safe["detail"]
-    assert m["within_2mm"] is False and m["verdict"] == "fail" and m["clean"] is False
+    assert m["within_2mm"] is False and m["verdict"] == "FAIL" and m["clean"] is False
     assert any("SAFE entries: 1" in p for p in m["problems"])
 
 
@@ -220,12 +219,12 @@ def test_report_of_a_trace_with_a_corrupt_frame_fails_and_says_why(tmp_path: Pat
         writer.write(r)
     writer.stop()
     out_dir = tmp_path / "rep"
-    assert main(["report", str(tmp_path / "bad.blf"), "--out", str(out_dir), "--no-plots"]) == 0
-    out = capsys.readouterr().out  # report describes; the verdict is in its summary and JSON
-    assert out.startswith("FAIL") or "\nFAIL" in out
-    assert "frames failing their E2E check: 1" in out
+    rc = main(["report", str(tmp_path / "bad.blf"), "--out", str(out_dir), "--no-plots"])
+    assert rc == 1  # the exit status follows the verdict, as for run
+    out = capsys.readouterr().out
+    assert out.splitlines()[1].startswith("FAIL: clean run: frames failing their E2E check: 1")
     m = json.loads((out_dir / "metrics.json").read_text())
-    assert m["verdict"] == "fail" and "frames failing their E2E check: 1" in m["problems"]
+    assert m["verdict"] == "FAIL" and "frames failing their E2E check: 1" in m["problems"]
     assert [e["node"] for e in m["events"] if e["kind"] == "frames_corrupt"] == ["plant"]
 
 
@@ -317,8 +316,10 @@ def test_report_of_a_trace_names_its_scenario_clock_and_paper_table(tmp_path: Pa
             plots=False,
         )
     )
-    assert main(["report", str(res.trace_path), "--out", str(tmp_path / "rep"), "--no-plots"]) == 0
+    rc = main(["report", str(res.trace_path), "--out", str(tmp_path / "rep"), "--no-plots"])
     out = capsys.readouterr().out
+    # judged on the shipped scenario's bands: the 6 s run ended before the later windows
+    assert rc == 3 and "INCONCLUSIVE" in out.splitlines()[1], out
     assert out.startswith("paper-disturbance: ILC (lock-step)")
     assert "paper Table 3 (ILC)" in out and "Table 2" not in out
     m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
@@ -366,7 +367,8 @@ def test_cli_lockstep_traces_are_dated_today(tmp_path: Path) -> None:
         text=True,
         timeout=HANG_S,
     )
-    assert r.returncode == 0, r.stderr
+    # 0.3 s of paper-tracking ends before its first step: nothing to settle, INCONCLUSIVE
+    assert r.returncode == 3, r.stderr
     block = next(
         line
         for line in (tmp_path / "trace.asc").read_text().splitlines()
@@ -436,7 +438,7 @@ def test_ctrl_c_of_an_in_process_run_writes_marked_outputs(tmp_path: Path) -> No
     _, err = proc.communicate(timeout=HANG_S)
     assert proc.returncode == 130, err
     m = json.loads((tmp_path / "metrics.json").read_text())
-    assert m["interrupted"] is True and m["verdict"] == "fail"
+    assert m["interrupted"] is True and m["verdict"] == "INCONCLUSIVE"  # it did not finish
     assert any(e["kind"] == "interrupted" for e in m["events"])
     assert read(trace)  # the trace was closed complete, under its own name
     assert not partial.exists()
@@ -448,7 +450,7 @@ def test_results_assemble_marks_an_interruption() -> None:
     m, _ = results.assemble(
         sc, records, clock="lockstep", processes=False, wall_s=1.0, nodes=None, interrupted=True
     )
-    assert m["interrupted"] is True and m["clean"] is False and m["verdict"] == "fail"
+    assert m["interrupted"] is True and m["clean"] is False and m["verdict"] == "INCONCLUSIVE"
 
 
 # -- 1. the manual multi-process recipe, with the plant on another experiment -----------------

@@ -279,7 +279,10 @@ class SettlesAfterSteps:
         title = self.name or f"within +-{mm:g} mm after every step"
         steps = run_metrics.settling(run.decoded(), self.band_m)
         if not steps:
-            return Check(title, Verdict.FAIL, "the run has no setpoint step", limit=">= 1 step")
+            return Check(
+                title, Verdict.INCONCLUSIVE, "the run has no setpoint step (it ended before "
+                "the first?)", limit=">= 1 step",
+            )  # fmt: skip
         missed = [st for st in steps if not st.held]
         limit = f"== {len(steps)}"
         if not missed:
@@ -337,8 +340,10 @@ class LearningGoal:
                 )
         if self.final_rms_m is not None:
             title = f"learning: last trial's RMS error <= {self.final_rms_m * 1e3:g} mm"
-            if not rms:
-                out.append(Check(title, Verdict.INCONCLUSIVE, "no trial in the run"))
+            if len(rms) < 2:
+                out.append(
+                    Check(title, Verdict.INCONCLUSIVE, f"{len(rms)} trial(s): nothing learned yet")
+                )
             else:
                 verdict = Verdict.PASS if rms[-1] <= self.final_rms_m else Verdict.FAIL
                 out.append(

@@ -58,6 +58,9 @@ def judge(run: RunFrames, expect: Expectations | None) -> Judgement:
     judged: list[tuple[Check, bool]] = []  # (check, could late frames have caused it)
     notes: list[Check] = []
     if not run.records:
+        if run.metrics.get("interrupted"):
+            why = "interrupted before its first tick: nothing to judge"
+            return Judgement((Check("frames recorded", Verdict.INCONCLUSIVE, why),))
         return Judgement((Check("frames recorded", Verdict.ERROR, "the run recorded no frame"),))
     for kind, check in Clean().judge_kinds(run):
         if kind in INCONCLUSIVE_KINDS:

@@ -285,7 +285,6 @@ def print_timing(m: dict[str, Any], console: Console) -> None:
 def print_learning(report: dict[str, Any], console: Console | None = None) -> None:
     """``pneubench learn``'s goals beside the measured figures (learn.json), and what they say."""
     console = _console(console)
-    run = report["run"]
     firmware = report.get("firmware_learning") or {}
     frozen = report.get("frozen_trials") or []
     console.print(

@@ -9,8 +9,8 @@ from typing import Any
 
 from host.analysis import metrics, results
 from host.analysis.artifacts import write_artifacts
-from host.analysis.results import RunResult
 from host.analysis.judge import check_declared
+from host.analysis.results import RunResult
 from host.analysis.summary import print_summary
 from host.analysis.trace import Record, read
 from host.commands import verdict_status
