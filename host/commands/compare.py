@@ -6,6 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+from host.analysis.verdict import exit_status
 from host.errors import UsageError
 from host.studies.compare import (
     DEFAULT_CONTROLLERS,
@@ -13,6 +16,7 @@ from host.studies.compare import (
     print_tables,
     run_compare,
     tuned_entries,
+    verdict_of,
 )
 
 
@@ -71,12 +75,11 @@ def _do_compare(args: argparse.Namespace) -> int:
     if args.quiet:
         result = run_compare(entries, out, duration_s=args.duration)
     else:
-        from rich.progress import BarColumn, Progress, TextColumn
-
         with Progress(
             TextColumn("[bold]{task.description}"),
             BarColumn(),
             TextColumn("{task.completed}/{task.total} runs"),
+            TimeRemainingColumn(),
             transient=True,
         ) as bar:
             task = bar.add_task("compare", total=2 * len(entries))
@@ -87,4 +90,4 @@ def _do_compare(args: argparse.Namespace) -> int:
             result = run_compare(entries, out, duration_s=args.duration, progress=progress)
         print_tables(result)
         print(f"wrote {out / 'compare.json'}  " + "  ".join(result["plots"]), file=sys.stderr)
-    return 0
+    return exit_status(verdict_of(result))

@@ -19,6 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
 from dbc.enums import CONTROLLER_NAMES, NodeState
 from firmware_model.calibration import validate
 from firmware_model.params import Params
@@ -26,6 +30,7 @@ from host.analysis.figures import plot_compare
 from host.analysis.metrics import decode
 from host.analysis.summary import PAPER_TABLE2, PAPER_TABLE3_ISE
 from host.analysis.trace import read
+from host.analysis.verdict import Verdict, worst
 from host.bench.lockstep import BenchOptions
 from host.bench.lockstep import run as bench_run
 from host.errors import UsageError
@@ -226,8 +231,29 @@ def _run_row(
         "frames_lost": m["frames_lost"],
         "clean": not problems,
         "problems": problems,
+        "verdict": m["verdict"],
+        "reasons": [
+            f"{c['name']}: {c['detail']}"
+            for c in m["judgement"]["checks"]
+            if c["verdict"] != "PASS"
+        ],
+        "tracks": tracking_words(m),
     }
     return row, series
+
+
+def tracking_words(m: dict[str, Any]) -> str | None:
+    """ "does not track: ..." when a step's 90 % level is never reached (the law barely moves
+    the rod), in the row's own words; None when every step was followed."""
+    steps = m.get("steps") or []
+    lost = [st for st in steps if st.get("rise_time_s") is None]
+    if not lost:
+        return None
+    worst = max(float(st.get("max_abs_error_second_half_m") or 0.0) for st in lost)
+    return (
+        f"does not track: {len(lost)} of {len(steps)} steps never reach 90 % of their "
+        f"change, up to {worst * 1e3:.1f} mm from the setpoint in a step's second half"
+    )
 
 
 def _table2(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -245,6 +271,7 @@ def _table2(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "settling_time_s": r["settling_time_s"],
                 "ise_m2s": r["ise_m2s"],
                 "clean": r["clean"],
+                "verdict": r["verdict"],
                 "paper": None
                 if paper is None
                 else dict(
@@ -266,6 +293,7 @@ def _table3(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "ise_m2s": r["ise_m2s"],
             "max_abs_error_m": r["max_abs_error_m"],
             "clean": r["clean"],
+            "verdict": r["verdict"],
             "paper_ise_m2s": PAPER_TABLE3_ISE.get(r["controller"])
             if r["tuned_from"] is None
             else None,
@@ -298,66 +326,77 @@ def _ordering(runs: list[dict[str, Any]]) -> dict[str, Any] | None:
     }
 
 
-def print_tables(result: dict[str, Any], console: Any = None) -> None:
-    """Tables 2 and 3 beside the paper's values (rich)."""
-    from rich.console import Console
-    from rich.markup import escape
-    from rich.table import Table
+def verdict_of(result: dict[str, Any]) -> Verdict:
+    """The comparison's verdict: the worst of its rows' (each judged on its scenario's
+    declared expectations)."""
+    return worst(Verdict.parse(r["verdict"]) for r in result["runs"])
 
+
+def print_tables(result: dict[str, Any], console: Console | None = None) -> None:
+    """Tables 2 and 3 beside the paper's values, each row its verdict (80 columns)."""
     console = console or Console()
 
     def fmt(x: Any, spec: str) -> str:
         return "-" if x is None else format(x, spec)
 
-    def status(row: dict[str, Any]) -> str:
-        return "ok" if row["clean"] else "NOT CLEAN"
+    def pair(ours: Any, paper: Any, spec: str) -> str:
+        return f"{fmt(ours, spec)}/{fmt(paper, 'g')}"
 
-    t2 = Table(title="Table 2: tracking (paper-tracking); ours / paper")
-    for col in (
-        "controller",
-        "rise [s]",
-        "overshoot [%]",
-        "2 % settling [s]",
-        "ISE [m^2 s]",
-        "run",
-    ):
+    t2 = Table(
+        title="Table 2, paper-tracking (ours/paper)", box=None, pad_edge=False,
+        title_justify="left",
+    )  # fmt: skip
+    for col in ("controller", "rise s", "overshoot %", "2 % settle s", "ISE m^2 s", "verdict"):
         t2.add_column(escape(col), justify="left" if col == "controller" else "right")
     for row in result["table2"]:
         p = row["paper"] or {}
         t2.add_row(
-            row["label"],
-            f"{fmt(row['rise_time_s'], '.2f')} / {fmt(p.get('rise_time_s'), 'g')}",
-            f"{fmt(row['overshoot_pct'], '.1f')} / {fmt(p.get('overshoot_pct'), 'g')}",
-            f"{fmt(row['settling_time_s'], '.2f')} / {fmt(p.get('settling_time_s'), 'g')}",
-            f"{fmt(row['ise_m2s'], '.3g')} / {fmt(p.get('ise_m2s'), 'g')}",
-            status(row),
+            escape(row["label"]),
+            pair(row["rise_time_s"], p.get("rise_time_s"), ".2f"),
+            pair(row["overshoot_pct"], p.get("overshoot_pct"), ".1f"),
+            pair(row["settling_time_s"], p.get("settling_time_s"), ".2f"),
+            pair(row["ise_m2s"], p.get("ise_m2s"), ".3g"),
+            _styled(row["verdict"]),
         )
     console.print(t2)
-    t3 = Table(title="Table 3: disturbance rejection (paper-disturbance); ours / paper")
-    for col in ("controller", "ISE [m^2 s]", "peak |error| [mm]", "run"):
+    t3 = Table(
+        title="Table 3, paper-disturbance (ours/paper)", box=None, pad_edge=False,
+        title_justify="left",
+    )  # fmt: skip
+    for col in ("controller", "ISE m^2 s", "peak |error| mm", "verdict"):
         t3.add_column(escape(col), justify="left" if col == "controller" else "right")
     for row in result["table3"]:
         err = row["max_abs_error_m"]
         t3.add_row(
-            row["label"],
-            f"{fmt(row['ise_m2s'], '.3g')} / {fmt(row['paper_ise_m2s'], 'g')}",
+            escape(row["label"]),
+            pair(row["ise_m2s"], row["paper_ise_m2s"], ".3g"),
             fmt(None if err is None else err * 1e3, ".2f"),
-            status(row),
+            _styled(row["verdict"]),
         )
     console.print(t3)
     order = result["table3_ordering"]
     if order is not None:
-        verdict = "reproduced" if order["reproduced"] else "NOT reproduced"
+        said = "reproduced" if order["reproduced"] else "NOT reproduced"
         ties = "".join(f"; {a} and {b} tie" for a, b in order["ties"])
         console.print(
-            f"Table 3 ordering {verdict}: paper {' < '.join(order['paper'])}, "
+            f"Table 3 ordering {said}: paper {' < '.join(order['paper'])}, "
             f"here {' < '.join(order['measured'])}{ties}"
         )
     for r in result["runs"]:
+        head = f"{r['scenario']}, {r['label']}"
+        if r.get("tracks"):
+            console.print(escape(f"{head}: {r['tracks']}"))
         if r["valve_open_fraction"] is not None and r["valve_open_fraction"] == 0:
             console.print(
-                f"{r['scenario']}, {r['label']}: the valve never left its dead band "
+                f"{head}: the valve never left its dead band "
                 f"(+-{result['dead_band_v']:.2f} V; largest command {r['max_abs_valve_v']:.3f} V)"
             )
-        if not r["clean"]:
-            console.print(f"{r['scenario']}, {r['label']}: {', '.join(r['problems'])}")
+        reasons = r.get("reasons") or []
+        if reasons:
+            more = f" (and {len(reasons) - 1} more)" if len(reasons) > 1 else ""
+            console.print(escape(f"{head}: {r['verdict']}: {reasons[0]}{more}"))
+
+
+def _styled(verdict: str) -> str:
+    style = {"PASS": "green", "FAIL": "red", "INCONCLUSIVE": "yellow"}.get(verdict, "red")
+    return f"[{style}]{verdict}[/{style}]"
