@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from host.commands import add_firmware_option, add_scenario_options, check_firmware
+from host.analysis.summary import verdict_lines
+from host.commands import add_firmware_option, add_scenario_options, check_firmware, verdict_status
 from host.errors import UsageError
 from host.interfaces.faultspec import KINDS, parse
 from host.scenario import load
@@ -75,14 +76,17 @@ def _do_faults(args: argparse.Namespace) -> int:
     elif not args.quiet:
         print_report(report)
         print(f"report {out / 'faults.json'}", file=sys.stderr)
-    return 0
+    return verdict_status(report, say=args.quiet or args.json)
 
 
 def print_report(r: dict[str, Any]) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     console = Console()
+    for style, text in verdict_lines(r):
+        console.print(f"[{style}]{escape(text)}[/{style}]" if style else escape(text))
     table = Table(
         title=f"{r['scenario']}: {r['controller']}, {r['firmware']} firmware, seed {r['seed']}"
     )
@@ -97,7 +101,7 @@ def print_report(r: dict[str, Any]) -> None:
     det.add_column("node")
     det.add_column("refused by reason / dropped by kind / counters")
     for node, d in r["detected"].items():
-        det.add_row(node, ", ".join(f"{k} {v}" for k, v in d.items() if v) or "nothing")
+        det.add_row(node, _detected(d))
     console.print(det)
     s, tr = r["safe"], r["tracking"]
     tts = s["time_to_safe_s"]
@@ -112,6 +116,19 @@ def print_report(r: dict[str, Any]) -> None:
         f"settled error {_mm(settled['clean'])} -> {_mm(settled['faulted'])}; largest "
         f"position difference {_mm(tr['max_position_difference_m'])}"
     )
+
+
+def _detected(d: dict[str, Any]) -> str:
+    """``rejected: counter 1; timeouts 1``: counts by reason, in words (no Python dicts)."""
+    parts = []
+    for key, value in d.items():
+        if isinstance(value, dict):
+            inner = ", ".join(f"{reason} {n}" for reason, n in sorted(value.items()) if n)
+            if inner:
+                parts.append(f"{key}: {inner}")
+        elif value:
+            parts.append(f"{key.replace('_', ' ')} {value}")
+    return "; ".join(parts) or "nothing"
 
 
 def _ms(x: float | None) -> str:

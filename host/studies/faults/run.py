@@ -22,6 +22,13 @@ same seed: once clean, once with the faults on the nodes' bus connections
   (:func:`stale_ticks`).
 
 The faults' windows are marked on ``faults.png`` (:mod:`host.studies.faults.plot`).
+
+The experiment's verdict (:func:`judge_faults`, ``judgement`` and ``verdict`` in
+faults.json; the command's exit status follows it) is on what the firmware promises under
+faults, not on the faulted run's own expectations (a faulted run is not clean by design:
+its verdict is a note): the fault-free run meets its scenario's expectations; no tick used
+old data; every SAFE entry had a fault before it; each came within the firmware's longest
+timeout and one period of the faults' onset; the firmware never entered FAULT.
 """
 
 from __future__ import annotations
@@ -34,11 +41,12 @@ from dbc import PERIOD_S
 from dbc.enums import NodeState
 from host.analysis.metrics import Series, decode
 from host.analysis.trace import read
+from host.analysis.verdict import Check, Judgement, Verdict
 from host.bench.lockstep import BenchOptions, BenchResult, run
 from host.errors import UsageError
 from host.interfaces.faultspec import FaultSpec
 from host.jsonfile import write_json
-from host.scenario import Scenario
+from host.scenario import Scenario, initial_params
 from host.studies.faults.plot import plot_faults
 
 SAFE = int(NodeState.SAFE)
@@ -72,10 +80,73 @@ def run_faults(
     report["seed"] = seed
     report["clock"] = clock
     report["firmware"] = firmware
+    verdict = judge_faults(scenario, report, clean.metrics, faulted.metrics)
+    report["judgement"] = verdict.to_json()
+    report["verdict"] = verdict.verdict.name
     if plots:
         report["plot"] = str(plot_faults(s_clean, s_fault, report, out))
     write_json(out / "faults.json", report)
     return report
+
+
+def judge_faults(
+    scenario: Scenario, report: dict[str, Any], clean: dict[str, Any], faulted: dict[str, Any]
+) -> Judgement:
+    """What the firmware promises under faults, judged (the module docstring)."""
+    params = initial_params(scenario)
+    periods = max(params.fb_timeout_periods, params.sp_timeout_periods) + 1
+    limit_s = round(periods * PERIOD_S, 6)
+    safe = report["safe"]
+    times = safe["time_to_safe_s"]
+    checks = [
+        Check(
+            "the fault-free run meets its scenario's expectations",
+            Verdict.parse(clean["verdict"]) if clean["verdict"] else Verdict.INCONCLUSIVE,
+            "; ".join(_failed(clean)) or "as declared",
+        ),
+        _count("no tick used old data", report["stale_ticks"], "tick(s) used old data"),
+        _count(
+            "every SAFE entry had a fault before it",
+            safe["entries_without_fault_before"],
+            "SAFE entr(ies) with no fault in the period or the one before",
+        ),
+        Check(
+            f"SAFE within {periods} periods of the faults' onset",
+            Verdict.PASS
+            if times["max"] is None or times["max"] <= limit_s + 1e-9
+            else Verdict.FAIL,
+            "no SAFE entry"
+            if times["max"] is None
+            else f"at most {times['max'] * 1e3:.0f} ms "
+            f"after the onset (limit {limit_s * 1e3:.0f} ms: the longest timeout, "
+            f"{periods - 1} periods, and one)",
+            times["max"],
+            f"<= {limit_s:g}",
+            "s",
+        ),
+        _count(
+            "the firmware never entered FAULT",
+            sum(1 for e in faulted["events"] if e["kind"] == "fault"),
+            "FAULT entr(ies)",
+        ),
+    ]
+    noted = Check(
+        "the faulted run's own expectations (not clean by design)",
+        Verdict.parse(faulted["verdict"]) if faulted["verdict"] else Verdict.PASS,
+        "; ".join(_failed(faulted)) or "met",
+        note=True,
+    )
+    return Judgement((*checks, noted))
+
+
+def _failed(m: dict[str, Any]) -> list[str]:
+    return [
+        f"{c['name']}: {c['detail']}" for c in m["judgement"]["checks"] if c["verdict"] != "PASS"
+    ]
+
+
+def _count(name: str, n: int, what: str) -> Check:
+    return Check(name, Verdict.FAIL if n else Verdict.PASS, f"{n} {what}", float(n), "== 0")
 
 
 def one_run(
