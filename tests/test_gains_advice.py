@@ -33,9 +33,9 @@ def test_gains_set_warns_with_the_reason_and_still_pushes(capsys) -> None:
     err = capsys.readouterr().err
     warnings = [ln for ln in err.splitlines() if ln.startswith("warning: ")]
     assert len(warnings) == 3
-    assert "pid_kp_q16 = 10000 V/m" in warnings[0] and "limit-cycles" in warnings[0]
-    assert "ilc_alpha_q16 = 0" in warnings[1] and "oscillate" in warnings[1]
-    assert "max_step_um = 0.0001 m" in warnings[2] and "SAFE" in warnings[2]
+    assert "pid_kp = 10000 V/m" in warnings[0] and "limit-cycles" in warnings[0]
+    assert "ilc_alpha = 0" in warnings[1] and "oscillate" in warnings[1]
+    assert "max_step = 0.0001 m" in warnings[2] and "SAFE" in warnings[2]
 
 
 def test_the_paper_values_get_no_warning() -> None:

@@ -67,16 +67,30 @@ def test_get_prints_every_parameter(fw, capsys) -> None:
     firmware, bus = fw
     assert main(["gains", "get", *bus]) == 0
     out = capsys.readouterr().out
-    assert "ilc_m0_q16" in out and "60 V/m" in out and "raw 3932160" in out
-    assert len(out.strip().splitlines()) == len(Params().as_dict())
+    lines = out.strip().splitlines()
+    assert lines[0].split() == ["name", "value", "unit", "raw"]
+    assert len(lines) == 1 + len(Params().as_dict())
+    assert lines[1].split() == ["ilc_m0", "60", "V/m", "3932160"]  # the name `set` takes
+    assert "_q16" not in out and "_mv" not in out
+
+
+def test_get_rounds_to_the_resolution_and_aligns_the_columns(fw, capsys) -> None:
+    _, bus = fw
+    assert main(["gains", "get", *bus]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    row = next(ln for ln in lines if ln.startswith("it2_k1 "))
+    assert row.split()[1] == "5.8123"  # not 5.8123016357421875
+    unit_at = {ln.index(ln.split()[2], len(ln.split()[0]) + 1) for ln in lines[1:]}
+    points = {ln.index(".") for ln in lines[1:] if "." in ln.split()[1]}
+    assert len(unit_at) == 1 and len(points) == 1  # units in one column, decimal points too
 
 
 def test_set_physical_values_changes_them_at_one_tick_and_verifies(fw, capsys) -> None:
     firmware, bus = fw
     assert main(["gains", "set", "ilc_m0=50", "ilc_m1=50", "pid_kp=120.5", "u_max=11.5", *bus]) == 0
     out = capsys.readouterr().out
-    assert "ilc_m0_q16: 60 -> 50 V/m (verified)" in out
-    assert "u_max_mv: 12 -> 11.5 V (verified)" in out
+    assert "ilc_m0: 60 -> 50 V/m (verified)" in out
+    assert "u_max: 12 -> 11.5 V (verified)" in out
     active = firmware.cal.active()
     assert (active.ilc_m0_q16, active.pid_kp_q16, active.u_max_mv) == (
         50 * Q16,
@@ -97,7 +111,7 @@ def test_rejection_is_one_line_naming_parameter_and_rule(fw, capsys) -> None:
     assert main(["gains", "set", "ilc_m0=0", "pid_kp=1", *bus]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
-    assert err.startswith("error: firmware rejected the set: ilc_m0_q16 = 0 V/m")
+    assert err.startswith("error: firmware rejected the set: ilc_m0 = 0 V/m")
     assert "rho(I - MP)" in err
     assert firmware.cal.active() == Params()  # pid_kp not applied either
 
@@ -110,7 +124,7 @@ def test_a_learning_gain_that_diverges_at_dc_is_taken_with_a_warning(fw, capsys)
     assert main(["gains", "set", "lilc_lp=2000", *bus]) == 0
     err = capsys.readouterr().err.strip()
     assert err == (
-        "warning: the learning ILC will not learn with lilc_lp_q16 = 2000 V/m: it would "
+        "warning: the learning ILC will not learn with lilc_lp = 2000 V/m: it would "
         "diverge at DC (needs 0 <= Lp / C(1) < 2, got 4.17; the eq. 58 feedback's DC gain "
         "C(1) = (m0 + m1) / alpha = 480 V/m, so Lp < 960 V/m)"
     )
@@ -161,3 +175,15 @@ def test_no_firmware_on_the_bus_is_a_one_line_timeout(capsys) -> None:
     assert main(["gains", "get", *bus]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: CONNECT: no response from the firmware")
+
+
+def test_the_help_shows_the_range_the_firmware_accepts_and_why(capsys) -> None:
+    """ilc_m0's table range is 0 .. 20000 V/m, but the commit refuses anything above the
+    saturation bound u_max / 0.2 m (60 V/m at 12 V): the help shows that range, and why."""
+    with pytest.raises(SystemExit):
+        main(["gains", "set", "--help"])
+    out = capsys.readouterr().out
+    row = next(ln for ln in out.splitlines() if ln.split()[:1] == ["ilc_m0"])
+    assert row.split()[2:5] == ["> 0", "..", "60"] or row.split()[2:6] == [">", "0", "..", "60"]
+    assert "20000" not in row
+    assert "saturation bound |gain| <= u_max / 0.2 m = 60 V/m at u_max = 12 V" in out

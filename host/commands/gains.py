@@ -18,10 +18,10 @@ import json
 import sys
 from typing import Any
 
-from firmware_model.params import PARAM_BY_NAME, PARAMS
+from firmware_model.params import PARAM_BY_NAME, PARAMS, Params
 from host import gains
 from host.errors import UsageError
-from host.gains.rules import advisories, learning_warning
+from host.gains.rules import accepted_range, advisories, learning_warning
 from host.gains.units import format_physical, short_name
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 
@@ -30,20 +30,30 @@ BUS = "-i remote -c ws://127.0.0.1:54701/"
 
 
 def parameter_table() -> str:
-    """Every calibration parameter with its short name, unit, range and default (for --help)."""
+    """Every calibration parameter: its name, unit, the range the firmware's commit accepts
+    (at the other defaults), the default, and why a range is narrower than the table's."""
 
-    rows = [
-        (
-            short_name(p),
-            p.unit,
-            f"{format_physical(p, p.min_raw)} .. {format_physical(p, p.max_raw)}",
-            format_physical(p, p.default_raw),
+    rows, notes = [], []
+    for p in PARAMS:
+        lo, hi, why = accepted_range(p)
+        mark = ""
+        if why:
+            notes.append(why)
+            mark = " " + "*" * len(notes)
+        rows.append(
+            (
+                short_name(p),
+                p.unit,
+                f"{'> 0' if lo == 1 and p.min_raw == 0 else format_physical(p, lo)} .. "
+                f"{format_physical(p, hi)}{mark}",
+                format_physical(p, p.default_raw),
+            )
         )
-        for p in PARAMS
-    ]
-    w = [max(len(r[i]) for r in rows) for i in range(4)]
-    lines = [f"  {'name':<{w[0]}}  {'unit':<{w[1]}}  {'range':<{w[2]}}  default"]
+    head = ("name", "unit", "accepted", "default")
+    w = [max(len(r[i]) for r in [head, *rows]) for i in range(4)]
+    lines = [f"  {head[0]:<{w[0]}}  {head[1]:<{w[1]}}  {head[2]:<{w[2]}}  {head[3]}"]
     lines += [f"  {a:<{w[0]}}  {b:<{w[1]}}  {c:<{w[2]}}  {d}" for a, b, c, d in rows]
+    lines += [f"  {'*' * (i + 1)} {why}" for i, why in enumerate(notes)]
     return "\n".join(lines)
 
 
@@ -161,12 +171,33 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_do_gains)
 
 
-def _print_table(values: Any) -> None:
-
-    width = max(len(p.name) for p in PARAMS)
-    for p in PARAMS:
-        raw = getattr(values, p.name)
-        print(f"{p.name:<{width}}  {format_physical(p, raw):>14} {p.unit:<9} raw {raw}")
+def value_table(values: Params) -> str:
+    """The set as ``gains get`` prints it: one name per parameter (the one ``set``, ``tune``
+    and the scenario's [gains] take), the value at its resolution, its unit, the raw value;
+    columns aligned, numbers right-aligned on their decimal point."""
+    rows = [
+        (
+            short_name(p),
+            format_physical(p, getattr(values, p.name)),
+            p.unit,
+            str(getattr(values, p.name)),
+        )
+        for p in PARAMS
+    ]
+    head = ("name", "value", "unit", "raw")
+    whole = [r[1].split(".")[0] for r in rows]
+    frac = [r[1].partition(".")[2] for r in rows]
+    wi, wf = max(len(x) for x in whole), max(len(x) for x in frac)
+    values_col = [
+        f"{a:>{wi}}{'.' if b else ' '}{b:<{wf}}" for a, b in zip(whole, frac, strict=True)
+    ]
+    wn = max(len(head[0]), *(len(r[0]) for r in rows))
+    wv = max(len(head[1]), *(len(v) for v in values_col))
+    wu = max(len(head[2]), *(len(r[2]) for r in rows))
+    lines = [f"{head[0]:<{wn}}  {head[1]:>{wv}}  {head[2]:<{wu}}  {head[3]:>12}"]
+    for r, v in zip(rows, values_col, strict=True):
+        lines.append(f"{r[0]:<{wn}}  {v:>{wv}}  {r[2]:<{wu}}  {r[3]:>12}")
+    return "\n".join(lines)
 
 
 def _do_gains(args: argparse.Namespace) -> int:
@@ -191,7 +222,7 @@ def _do_gains(args: argparse.Namespace) -> int:
                 json.dump(gains.to_json(values), sys.stdout, indent=2)
                 print()
             else:
-                _print_table(values)
+                print(value_table(values))
             return 0
         if args.gains_command == "save":
             values = gains.read_active(bus, timeout=args.timeout)
@@ -224,4 +255,4 @@ def _print_changes(changes: dict[str, int], result: Any) -> None:
         p = PARAM_BY_NAME[name]
         old = gains.format_physical(p, getattr(result.before, name))
         new = gains.format_physical(p, getattr(result.after, name))
-        print(f"{name}: {old} -> {new} {p.unit} (verified)", flush=True)
+        print(f"{short_name(p)}: {old} -> {new} {p.unit} (verified)", flush=True)

@@ -37,9 +37,9 @@ from typing import Any
 
 from firmware_model import calibration as calib
 from firmware_model.controllers import learning_dc_ok
-from firmware_model.params import PARAM_BY_NAME, Q16_ONE, Params
+from firmware_model.params import PARAM_BY_NAME, Q16_ONE, ParamDef, Params
 from host.design import ilc as design
-from host.gains.units import format_physical, resolve, to_raw
+from host.gains.units import format_physical, resolve, short_name, to_raw
 
 PID_KP_LIMIT_CYCLE_V_M = 1200
 """pid_kp (V/m) from which paper-tracking's PID limit-cycles (measured; 1100 holds)."""
@@ -53,7 +53,7 @@ def explain(values: Params, rejection: calib.Rejection) -> str:
     """One line: which parameter, which rule, with the figures."""
     p = PARAM_BY_NAME[rejection.param]
     raw = getattr(values, p.name)
-    shown = f"{p.name} = {format_physical(p, raw)} {p.unit} (raw {raw})"
+    shown = f"{short_name(p)} = {format_physical(p, raw)} {p.unit} (raw {raw})"
 
     p1, p2 = design.P1_EQ53, design.P2_EQ53
     m0 = values.ilc_m0_q16 / Q16_ONE
@@ -79,13 +79,38 @@ def explain(values: Params, rejection: calib.Rejection) -> str:
     return f"{shown}: rejected ({rejection.rule.name})"
 
 
+def accepted_range(p: ParamDef, values: Params | None = None) -> tuple[int, int, str]:
+    """The raw range a commit of ``p`` passes with the other parameters at ``values``
+    (default: the table's defaults), and why it is narrower than the table's ('' if not).
+
+    The ILC gains are bounded by the saturation bound of eqs. 52/57 (``|gain| * 0.2 m <=
+    u_max``: 60 V/m at 12 V), ``ilc_m0`` also by rho (``m0 > 0``); sigma < 1 allows far
+    more than the saturation bound at the default gains (see ``pneubench design``).
+    """
+    values = values if values is not None else Params()
+    lo, hi = p.min_raw, p.max_raw
+    if p.name not in ("ilc_m0_q16", "ilc_m1_q16"):
+        return lo, hi, ""
+    u_max = values.u_max_mv
+    bound = u_max * Q16_ONE * 1000 // calib.STROKE_UM  # the largest |raw| the firmware takes
+    lo, hi = max(lo, -bound), min(hi, bound)
+    why = (
+        f"saturation bound |gain| <= u_max / 0.2 m = {design.saturation_gain(u_max / 1000):g} "
+        f"V/m at u_max = {u_max / 1000:g} V"
+    )
+    if p.name == "ilc_m0_q16":
+        lo = max(lo, 1)
+        why += "; rho needs m0 > 0"
+    return lo, hi, why
+
+
 def advisories(changes: Mapping[str, int]) -> list[str]:
     """One warning per raw value (by table or short name) that the bench measured to misbehave."""
     out = []
     for name, raw in changes.items():
         p = resolve(name)
         value = raw * p.scale_num / p.scale_den
-        shown = f"{p.name} = {format_physical(p, raw)} {p.unit}"
+        shown = f"{short_name(p)} = {format_physical(p, raw)} {p.unit}"
         if p.name == "pid_kp_q16" and value >= PID_KP_LIMIT_CYCLE_V_M:
             out.append(
                 f"{shown}: no design condition bounds Kp, but from {PID_KP_LIMIT_CYCLE_V_M} V/m "
@@ -134,7 +159,7 @@ def learning_warning(values: Params) -> str | None:
     if learning_dc_ok(values):
         return None
     p = PARAM_BY_NAME["lilc_lp_q16"]
-    shown = f"{p.name} = {format_physical(p, values.lilc_lp_q16)} {p.unit}"
+    shown = f"{short_name(p)} = {format_physical(p, values.lilc_lp_q16)} {p.unit}"
     return f"the learning ILC will not learn with {shown}: {_learning_dc(values)}"
 
 

@@ -62,11 +62,25 @@ def physical(p: ParamDef, raw: int) -> Fraction:
     return Fraction(raw * p.scale_num, p.scale_den)
 
 
+def decimals(p: ParamDef) -> int:
+    """Decimal places that resolve one LSB (Q16.16: 5, millivolts in V: 3, counts: 0)."""
+    lsb = Fraction(p.scale_num, p.scale_den)
+    d = 0
+    while Fraction(1, 10**d) > lsb:
+        d += 1
+    return d
+
+
 def format_physical(p: ParamDef, raw: int) -> str:
-    """Shortest text that parses back to the same raw value."""
+    """The value rounded to the parameter's resolution: the fewest decimals that parse back
+    to the same raw value (``5.8123``, not ``5.8123016357421875``; ``60``, ``0.25``)."""
     x = physical(p, raw)
     if x.denominator == 1:
         return str(x.numerator)
+    for d in range(1, decimals(p) + 2):
+        text = f"{float(x):.{d}f}"
+        if to_raw(p, text) == raw:
+            return text.rstrip("0").rstrip(".")
     return repr(float(x))
 
 
