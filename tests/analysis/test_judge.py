@@ -134,8 +134,12 @@ def test_a_band_left_is_a_fail_at_the_sample() -> None:
 
 @pytest.mark.parametrize(
     ("rms_mm", "verdict"),
-    [((6.75, 5.9, 0.35), Verdict.PASS), ((6.75, 5.9, 1.2), Verdict.FAIL), ((6.75,), Verdict.INCONCLUSIVE)],
-)  # fmt: skip
+    [
+        ((6.75, 5.9, 0.35), Verdict.PASS),
+        ((6.75, 5.9, 1.2), Verdict.FAIL),
+        ((6.75,), Verdict.INCONCLUSIVE),
+    ],
+)
 def test_the_learning_goal_is_judged_on_the_trials(rms_mm: tuple, verdict: Verdict) -> None:
     trials = [{"rms_error_m": r * 1e-3} for r in rms_mm]
     goal = LearningGoal(rms_reduction=10.0, final_rms_m=0.001)
