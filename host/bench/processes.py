@@ -266,7 +266,8 @@ def run_processes(
             start("log", str(trace_path))
             start("plant", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}", "--until", until)
             start("firmware", *fw_args, "--until", until)
-            host = start("host", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}")
+            host_args = ["--no-gains-check"] if opts.nvm_path is not None else []
+            host = start("host", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}", *host_args)
             for child in children.values():
                 child.wait_ready(READY_TIMEOUT_S)
             if time.time() > epoch - PERIOD_S:

@@ -30,6 +30,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--no-rearm", action="store_true", help="leave the firmware in SAFE (do not toggle Enable)"
     )
+    p.add_argument(
+        "--no-gains-check",
+        action="store_true",
+        help="do not read the firmware's active set over XCP before the start (by default the "
+        "host warns when it is not the scenario's starting set: its [gains] over the table's "
+        "defaults); for a firmware booted from an NVM image on purpose",
+    )
 
     add_node_options(p, phase_ms=None)
     p.set_defaults(func=_do_host)
@@ -49,6 +56,7 @@ def _do_host(args: argparse.Namespace) -> int:
             epoch=epoch,
             bus_kwargs=bus_kwargs(args, default={}),
             rearm=not args.no_rearm,
+            check_gains=not args.no_gains_check,
             stop=stop,
             stats=stats,
             end_t=end,

@@ -108,7 +108,7 @@ class HostProgram(NodeLoop):
         return True
 
     def run(self) -> dict[str, Any]:
-        if self.scenario.gains and self.check_gains:
+        if self.check_gains:  # a scenario without [gains] starts from the table's defaults
             checker = threading.Thread(
                 target=self._check_firmware_gains, name="gains-check", daemon=True
             )

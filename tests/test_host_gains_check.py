@@ -1,0 +1,64 @@
+"""The host warns when the firmware's active set is not the scenario's starting set, also for
+a scenario without [gains] (it starts from the table's defaults)."""
+
+from __future__ import annotations
+
+import can
+import pytest
+
+from firmware_model.calibration import Calibration
+from firmware_model.params import Params
+from firmware_model.xcp_slave import XcpSlave
+from host.nodes import host as host_node
+from host.nodes.host import HostProgram
+from host.nodes.realtime import GridClock
+from host.nodes.xcp_adapter import XcpAdapter
+from host.scenario import load
+
+Q16 = 1 << 16
+
+
+def _program(channel: str, scenario: str = "paper-tracking", **kw: object) -> HostProgram:
+    bus = can.Bus(interface="virtual", channel=channel)
+    return HostProgram(
+        bus, load(scenario), GridClock(-0.003), epoch=0.0,
+        bus_kwargs={"interface": "virtual", "channel": channel}, **kw,
+    )  # fmt: skip
+
+
+def test_three_gains_changed_over_xcp_are_named_against_the_defaults(capsys) -> None:  # noqa: ANN001
+    changed = Params(
+        **{**Params().as_dict(), "ilc_m0_q16": 50 * Q16, "ilc_m1_q16": 50 * Q16,
+           "pid_kp_q16": 120 * Q16}
+    )  # fmt: skip
+    adapter = XcpAdapter(XcpSlave(Calibration(changed)), can.Bus(interface="virtual",
+                                                                 channel="gains-check-1"))  # fmt: skip
+    adapter.start()
+    program = _program("gains-check-1")
+    try:
+        program._check_firmware_gains()
+    finally:
+        adapter.stop()
+        program.bus.shutdown()
+    assert program.firmware_gains == {
+        "checked": True,
+        "match": False,
+        "differs": ["ilc_m0_q16", "ilc_m1_q16", "pid_kp_q16"],
+    }
+    assert "does not run paper-tracking's starting gains" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("flag", "runs"), [(True, 1), (False, 0)])
+def test_the_check_runs_for_a_scenario_without_gains_unless_turned_off(
+    monkeypatch: pytest.MonkeyPatch, flag: bool, runs: int
+) -> None:
+    called: list[int] = []
+    monkeypatch.setattr(host_node.NodeLoop, "run", lambda self: {})
+    monkeypatch.setattr(HostProgram, "_check_firmware_gains", lambda self: called.append(1))
+    program = _program(f"gains-check-gate-{flag}", check_gains=flag)
+    try:
+        assert not program.scenario.gains  # paper-tracking has no [gains] block
+        program.run()
+    finally:
+        program.bus.shutdown()
+    assert len(called) == runs
