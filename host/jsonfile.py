@@ -4,7 +4,8 @@ Every file the tool writes whole (metrics.json, a node's stats, a saved gains
 set, a frozen scenario, an NVM image, a benchmark's figures) goes through
 :func:`write_bytes`: a temporary file beside the target, flushed to disk,
 then an atomic rename, so a reader sees the old content or the new, never
-half of one.  :func:`write_json` and :func:`write_text` are the two common
+half of one.  The file gets the mode a plain ``open(path, "w")`` would give it (0666
+less the user's umask: results are meant to be shared), not the temporary file's 0600.  :func:`write_json` and :func:`write_text` are the two common
 cases.  :func:`read_json` returns None for a file that is missing,
 unreadable or not a JSON object, which is how a reader treats the stats of
 a node that never started.
@@ -39,6 +40,7 @@ def write_bytes(path: Path, data: bytes, *, fsync: bool = True) -> None:
     except OSError as exc:
         raise StorageError(f"cannot write {path}: {exc.strerror or exc}") from None
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             if fsync:
@@ -53,6 +55,19 @@ def write_bytes(path: Path, data: bytes, *, fsync: bool = True) -> None:
         if isinstance(exc, OSError):
             raise StorageError(f"cannot write {path}: {exc.strerror or exc}") from None
         raise
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it (Linux: /proc; elsewhere set and reset)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)  # not thread-safe, but only where /proc is missing
+    os.umask(mask)
+    return mask
 
 
 def write_text(path: Path, text: str, *, fsync: bool = False) -> None:

@@ -31,8 +31,8 @@ def test_three_gains_changed_over_xcp_are_named_against_the_defaults(capsys) -> 
         **{**Params().as_dict(), "ilc_m0_q16": 50 * Q16, "ilc_m1_q16": 50 * Q16,
            "pid_kp_q16": 120 * Q16}
     )  # fmt: skip
-    adapter = XcpAdapter(XcpSlave(Calibration(changed)), can.Bus(interface="virtual",
-                                                                 channel="gains-check-1"))  # fmt: skip
+    slave_bus = can.Bus(interface="virtual", channel="gains-check-1")
+    adapter = XcpAdapter(XcpSlave(Calibration(changed)), slave_bus)
     adapter.start()
     program = _program("gains-check-1")
     try:
