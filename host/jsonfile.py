@@ -4,11 +4,11 @@ Every file the tool writes whole (metrics.json, a node's stats, a saved gains
 set, a frozen scenario, an NVM image, a benchmark's figures) goes through
 :func:`write_bytes`: a temporary file beside the target, flushed to disk,
 then an atomic rename, so a reader sees the old content or the new, never
-half of one.  The file gets the mode a plain ``open(path, "w")`` would give it (0666
-less the user's umask: results are meant to be shared), not the temporary file's 0600.  :func:`write_json` and :func:`write_text` are the two common
-cases.  :func:`read_json` returns None for a file that is missing,
-unreadable or not a JSON object, which is how a reader treats the stats of
-a node that never started.
+half of one.  The file gets the mode a plain ``open(path, "w")`` would give it
+(0666 less the user's umask: results are meant to be shared), not the temporary
+file's 0600.  :func:`write_json` and :func:`write_text` are the two common cases.
+:func:`read_json` returns None for a file that is missing, unreadable or not a
+JSON object, which is how a reader treats the stats of a node that never started.
 
 :func:`read_bounded` is how a user's input file is read (a scenario, a saved
 gains set, an NVM image): only a regular file (a FIFO or a device would

@@ -330,3 +330,18 @@ def test_an_evaluation_writes_no_trace_and_gives_the_traced_runs_figures(
     assert [s["settling_time_s"] for s in out["steps"]] == [
         s["settling_time_s"] for s in m["steps"]
     ]
+
+
+def test_a_scenario_file_gets_its_own_default_output_folder(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    """A sweep's worst-case.json names paper-tracking inside; it must not write over
+    runs/paper-tracking-ilc/, the nominal run."""
+    from host.scenario import freeze
+
+    monkeypatch.chdir(tmp_path)
+    frozen = freeze(load("paper-tracking", duration_s=0.2), tmp_path / "sweep" / "worst-case.json")
+    main(["run", "--scenario", str(frozen), "--quiet", "--no-plots"])
+    main(["run", "--duration", "0.2", "--quiet", "--no-plots"])
+    assert (tmp_path / "runs" / "worst-case-ilc" / "metrics.json").is_file()
+    assert (tmp_path / "runs" / "paper-tracking-ilc" / "metrics.json").is_file()
+    m = json.loads((tmp_path / "runs" / "worst-case-ilc" / "metrics.json").read_text())
+    assert m["scenario"] == "paper-tracking"  # its name inside, its own folder outside

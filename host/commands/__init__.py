@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
 from host.analysis.verdict import Verdict, exit_status
@@ -53,6 +54,16 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
         default=None,
         help="override the scenario's controller",
     )
+
+
+def scenario_label(arg: str, scenario: Any) -> str:
+    """What names a scenario's default output folder: a shipped scenario's name, a scenario
+    file's stem (``runs/sweep-x/worst-case.json`` -> ``worst-case``), so that a file never
+    writes over the run of the scenario it was made from (its ``name`` may be that one's)."""
+    path = Path(arg)
+    if path.suffix.lower() in (".toml", ".json") or path.exists():
+        return path.stem
+    return str(scenario.name)
 
 
 def add_firmware_option(p: argparse.ArgumentParser) -> None:

@@ -9,7 +9,13 @@ from pathlib import Path
 from typing import Any
 
 from host.analysis.summary import verdict_lines
-from host.commands import add_firmware_option, add_scenario_options, check_firmware, verdict_status
+from host.commands import (
+    add_firmware_option,
+    add_scenario_options,
+    check_firmware,
+    scenario_label,
+    verdict_status,
+)
 from host.errors import UsageError
 from host.interfaces.faultspec import KINDS, parse
 from host.scenario import load
@@ -58,7 +64,10 @@ def _do_faults(args: argparse.Namespace) -> int:
         raise UsageError("no fault given: --fault NAME[:key=value,...] or a [[fault]] table")
     check_firmware(args.firmware)
     seed = scenario.seed if args.seed is None else args.seed
-    out = args.out or Path("runs") / f"faults-{scenario.name}-{faults[0].name}"
+    out = (
+        args.out
+        or Path("runs") / f"faults-{scenario_label(args.scenario, scenario)}-{faults[0].name}"
+    )
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a directory")
     report = run_faults(

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from host.analysis.summary import print_learning, print_summary
-from host.commands import verdict_status
+from host.commands import scenario_label, verdict_status
 from host.errors import UsageError
 from host.scenario import load
 from host.studies.learn import LearnOptions, learning_scenario, run_learning
@@ -80,7 +80,7 @@ def _do_learn(args: argparse.Namespace) -> int:
     scenario = load(args.scenario)
     out = args.out
     if out is None:
-        name = f"learn-{scenario.name}"
+        name = f"learn-{scenario_label(args.scenario, scenario)}"
         if args.payload is not None:
             name += f"-{args.payload:g}kg"
         out = Path("runs") / name

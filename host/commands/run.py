@@ -20,6 +20,7 @@ from host.commands import (
     add_firmware_option,
     add_scenario_options,
     check_firmware,
+    scenario_label,
     verdict_status,
 )
 from host.errors import UsageError
@@ -171,7 +172,9 @@ def _do_run(args: argparse.Namespace) -> int:
     if args.gains is not None:
         scenario = _with_gains(scenario, args.gains)
     mode = "processes" if args.processes else args.clock or "lockstep"
-    out = args.out or Path("runs") / default_run_name(scenario.name, scenario.controller, mode)
+    out = args.out or Path("runs") / default_run_name(
+        scenario_label(args.scenario, scenario), scenario.controller, mode
+    )
     trace_name = Path(args.trace)
     if trace_name.name != args.trace:
         raise UsageError(f"--trace takes a file name inside --out, got {args.trace!r}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from host.commands import add_engine_options, add_scenario_options
+from host.commands import add_engine_options, add_scenario_options, scenario_label
 from host.gains import load as load_gains
 from host.scenario import load
 from host.studies.sweep import parse_vary, points
@@ -80,7 +80,7 @@ def _do_sweep(args: argparse.Namespace) -> int:
         gains = load_gains(args.gains)
     axes = parse_vary(args.vary, sc)
     pts = points(axes, samples=args.samples, grid=args.grid, seed=args.seed, random=args.random)
-    out = args.out or Path("runs") / f"sweep-{sc.name}-{sc.controller}"
+    out = args.out or Path("runs") / f"sweep-{scenario_label(args.scenario, sc)}-{sc.controller}"
 
     report = sweep_and_report(
         sc,

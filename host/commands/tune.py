@@ -10,7 +10,7 @@ from typing import Any
 
 from firmware_model.params import PARAM_BY_NAME, Params
 from host import gains
-from host.commands import add_engine_options, add_scenario_options
+from host.commands import add_engine_options, add_scenario_options, scenario_label
 from host.errors import UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.scenario import load
@@ -162,7 +162,7 @@ def _do_tune(args: argparse.Namespace) -> int:
     ):
         raise UsageError("cost weights must be >= 0")
     push_kwargs = _push_bus(args.push) if args.push is not None else None
-    out = args.out or Path("runs") / f"tune-{sc.name}-{sc.controller}"
+    out = args.out or Path("runs") / f"tune-{scenario_label(args.scenario, sc)}-{sc.controller}"
     settings = TuneSettings(args.budget, args.seed, args.popsize)
 
     report = tune_and_report(

@@ -78,7 +78,9 @@ def sweep_and_report(
     worst = summary["worst"]
     if worst is not None:
         path = freeze(candidate(sc, worst["point"], gains).resolved(), out / "worst-case.json")
-        report["worst"]["command"] = f"pneubench run --scenario {path}"
+        report["worst"]["command"] = (
+            f"pneubench run --scenario {path} --out {path.with_name('worst-case-run')}"
+        )
     write_json(out / "sweep.json", report)
 
     plot_sweep(
