@@ -73,7 +73,7 @@ def test_missing_and_corrupt_files_are_one_line_errors(tmp_path: Path) -> None:
         read(tmp_path / "nope.blf")
     bad = tmp_path / "bad.blf"
     bad.write_bytes(b"this is not a BLF file at all" * 10)
-    with pytest.raises(TraceError, match="cannot read trace"):
+    with pytest.raises(TraceError, match="that python-can can read"):
         read(bad)
 
 

@@ -3,7 +3,7 @@
 The format is chosen by the file suffix through python-can's own writers
 and readers: ``.blf`` (default), ``.asc``, ``.log`` (candump -L, readable by
 ``cantools decode``), ``.csv``, ``.trc``, and ``.mf4`` where asammdf is
-installed (``pip install 'pneubench[mf4]'``).
+installed (``pip install asammdf``, or the ``mf4`` extra).
 
 A :class:`Record` is what the analysis needs of one frame: timestamp,
 identifier and data.  In lock-step runs the timestamps are simulated time.
@@ -19,6 +19,8 @@ for byte those of python-can's writer.
 from __future__ import annotations
 
 import importlib.util
+import logging
+import os
 import struct
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -30,6 +32,15 @@ from can.io import blf
 from host.errors import InputError
 
 SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4")
+FORMATS = {
+    ".blf": "BLF (Vector binary logging)",
+    ".asc": "ASC (Vector ASCII)",
+    ".log": "candump -L log",
+    ".csv": "python-can CSV",
+    ".trc": "PCAN-View TRC",
+    ".mf4": "ASAM MDF 4",
+}
+"""What each suffix's file must be (python-can reads it by its suffix)."""
 DEFAULT_TRACE = "trace.blf"
 BLF_CONTAINER_BYTES = 4096
 """Small BLF containers: python-can flushes one when it is full, so a killed writer loses
@@ -68,25 +79,34 @@ def check_trace_path(path: Path) -> None:
             f"use one of {', '.join(SUFFIXES)}"
         )
     if suffix == ".mf4" and importlib.util.find_spec("asammdf") is None:
-        raise TraceError(f"{path}: MF4 needs asammdf: pip install 'pneubench[mf4]'")
+        raise TraceError(
+            f"{path}: MF4 needs asammdf: pip install asammdf (or the mf4 extra: "
+            "pip install '.[mf4]' in a pneubench checkout, 'pneubench[mf4]' from an index)"
+        )
 
 
-def open_writer(path: Path) -> can.io.generic.MessageWriter:
+def open_writer(path: Path, *, final: Path | None = None) -> can.io.generic.MessageWriter:
+    """python-can's writer for ``path``'s suffix; ``final``: the name the file will have
+    once renamed (a .trc header records its file's name: the final one, not the partial)."""
     check_trace_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     kwargs: dict[str, object] = {}
     if path.suffix.lower() == ".blf":
         kwargs["max_container_size"] = BLF_CONTAINER_BYTES
-    return can.Logger(path, **kwargs)  # type: ignore[arg-type]
+    writer = can.Logger(path, **kwargs)  # type: ignore[arg-type]
+    if final is not None and hasattr(writer, "filepath"):  # TRCWriter: the header's name
+        writer.filepath = os.path.abspath(final)
+    return writer
 
 
-def open_record_writer(path: Path) -> RecordWriter:
-    """A writer of records to ``path``, in the format its suffix names."""
+def open_record_writer(path: Path, *, final: Path | None = None) -> RecordWriter:
+    """A writer of records to ``path``, in the format its suffix names (``final``: see
+    :func:`open_writer`)."""
     check_trace_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix.lower() == ".blf":
         return BlfRecordWriter(path)
-    return _MessageRecordWriter(open_writer(path))
+    return _MessageRecordWriter(open_writer(path, final=final))
 
 
 class _MessageRecordWriter:
@@ -180,13 +200,22 @@ def read(path: Path) -> list[Record]:
     if not path.is_file():
         raise TraceError(f"{path}: no such trace file")
     check_trace_path(path)
+    quiet = logging.getLogger("can")  # its readers log each bad line; one error says it all
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)
     try:
         with can.LogReader(path) as reader:
             return list(_records(reader))
     except TraceError:
         raise
     except Exception as exc:  # python-can's readers raise many kinds on corrupt input
-        raise TraceError(f"{path}: cannot read trace: {type(exc).__name__}: {exc}") from None
+        what = FORMATS.get(path.suffix.lower(), path.suffix)
+        raise TraceError(
+            f"{path}: not a {what} trace that python-can can read ({type(exc).__name__}: {exc}); "
+            f"is it a trace? (the suffix picks the format: {', '.join(SUFFIXES)})"
+        ) from None
+    finally:
+        quiet.setLevel(level)
 
 
 def _records(messages: Iterable[can.Message]) -> Iterator[Record]:

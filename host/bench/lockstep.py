@@ -298,7 +298,7 @@ class Bench:
         host_bus, plant_bus, fw_bus = (self.faults.open(n) for n in ("host", "plant", "firmware"))
         self._buses += [host_bus, plant_bus, fw_bus]
         if self.partial is not None:
-            self._writer = open_record_writer(self.partial)
+            self._writer = open_record_writer(self.partial, final=self.trace_path)
         self.sender = HostSender(host_bus, sc)
         self.recorder = FrameRecorder(host_bus, self._writer)
         self.plant = (

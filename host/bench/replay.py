@@ -22,6 +22,7 @@ from typing import Any
 import dbc
 from dbc.experiment import ExperimentListener
 from firmware_model.params import pack_image
+from host.analysis.metrics import clock_of
 from host.analysis.trace import Record, read
 from host.errors import BenchError, InputError
 from host.scenario import initial_params, scenario_hash
@@ -83,6 +84,17 @@ def _input(boot: bytes, ticks: list[list[Record]], tail: list[Record]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def check_lockstep(records: list[Record]) -> None:
+    """InputError unless the trace is a lock-step run's: a replay feeds the C the frames of
+    each 10 ms tick, and a real-time trace's frames are on the wall clock, not on ticks."""
+    if records and clock_of(records) != "lockstep":
+        raise InputError(
+            "replay needs a lock-step trace (every plant sample on the 10 ms grid); this one "
+            "was recorded on the wall clock (run --clock realtime or --processes): record it "
+            "with `pneubench run --epoch 0`"
+        )
+
+
 def check_experiment(records: list[Record], scenario_hash: int) -> None:
     """The trace must be this scenario's run (its EXPERIMENT_INFO hash); ValueError if not."""
     listener = ExperimentListener()
@@ -100,6 +112,7 @@ def replay(trace: Path, scenario: Any, harness: Path, *, sanitized: bool) -> Rep
     """Replay ``trace`` (a lock-step run of ``scenario``) through ``harness`` and compare."""
 
     records = read(trace)
+    check_lockstep(records)
     check_experiment(records, scenario_hash(scenario))
     ticks, tail = _ticks(records)
     if not ticks:

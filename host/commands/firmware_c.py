@@ -18,7 +18,7 @@ from firmware_c.toolchain import (
     footprint,
 )
 from host.analysis.trace import read
-from host.bench.replay import check_experiment, replay
+from host.bench.replay import check_experiment, check_lockstep, replay
 from host.commands import add_scenario_options
 from host.errors import UsageError
 from host.jsonfile import write_json, write_text
@@ -95,10 +95,28 @@ def _status() -> int:
     return 1
 
 
+def checkout_generated_dir(cwd: Path | None = None) -> Path:
+    """Where ``generate`` writes: the generated/ folder of the pneubench checkout it is run
+    from (the working directory, or the checkout an editable install points into), never an
+    installed package's; UsageError (one line) where there is no checkout."""
+    here = Path.cwd() if cwd is None else cwd
+    for root in (here, *here.parents, pkg.C_DIR.parent):
+        if (root / "pyproject.toml").is_file() and (root / "firmware_c" / "src").is_dir():
+            if "site-packages" not in root.parts and "dist-packages" not in root.parts:
+                return root / "firmware_c" / "generated"
+    raise UsageError(
+        f"firmware-c generate rewrites the generated sources of a pneubench checkout, and "
+        f"there is none here ({here}) and this one is installed ({pkg.C_DIR}): run it in a "
+        "clone (a plain `pip install .` copies the sources; regenerate in the clone and "
+        "install again), or give --out DIR"
+    )
+
+
 def _generate(out: Path | None) -> int:
 
+    target = out if out is not None else checkout_generated_dir()
     for name, text in codegen.sources().items():
-        path = Path(out or codegen.GENERATED_DIR) / name
+        path = Path(target) / name
         write_text(path, text)
         print(f"wrote {path}")
     return 0
@@ -126,7 +144,9 @@ def _replay(args: argparse.Namespace) -> int:
     sc = load(args.scenario)
     if args.controller:
         sc = sc.replace(controller=args.controller)
-    check_experiment(read(args.trace), scenario_hash(sc))  # before the compiler runs
+    records = read(args.trace)
+    check_lockstep(records)  # before the compiler runs
+    check_experiment(records, scenario_hash(sc))
     with tempfile.TemporaryDirectory() as tmp:
         harness = build_replay(Path(tmp), sanitize=args.sanitize)
         res = replay(args.trace, sc, harness, sanitized=args.sanitize)

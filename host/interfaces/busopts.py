@@ -66,4 +66,25 @@ def open_bus(kwargs: dict[str, Any] | None, **extra: Any) -> can.BusABC:
             raise BusError(NO_BUS) from None
         raise BusError(f"cannot open the CAN bus: {exc}") from None
     except (can.CanError, ImportError, NotImplementedError) as exc:
-        raise BusError(f"cannot open the CAN bus: {exc}") from None
+        raise BusError(f"cannot open the CAN bus {describe(kwargs)}: {exc}") from None
+    except OSError as exc:  # python-can-remote's socket, a serial port, ...: the OS refused
+        hint = ""
+        if kwargs.get("interface") == "remote":
+            hint = (
+                "; is a bus server running there? start one with `pneubench bus-server "
+                "--port PORT` (it prints its URL)"
+            )
+        reason = exc.strerror or str(exc)
+        raise BusError(f"cannot open the CAN bus {describe(kwargs)}: {reason}{hint}") from None
+
+
+def describe(kwargs: dict[str, Any]) -> str:
+    """``-i remote -c ws://127.0.0.1:54701/``: the bus as the options name it."""
+    parts = []
+    if kwargs.get("interface"):
+        parts.append(f"-i {kwargs['interface']}")
+    if kwargs.get("channel") is not None:
+        parts.append(f"-c {kwargs['channel']}")
+    if kwargs.get("config_context"):
+        parts.append(f"--config-context {kwargs['config_context']}")
+    return " ".join(parts) or "of python-can's configuration"
