@@ -71,6 +71,30 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="P",
         help=f"population per parameter (default {TuneSettings.popsize})",
     )
+    c = p.add_argument_group("when to stop (before the budget)")
+    c.add_argument(
+        "--tol",
+        type=float,
+        default=TuneSettings.tol,
+        metavar="T",
+        help="scipy's convergence: stop when the population's costs spread less than T times "
+        f"their mean (default {TuneSettings.tol:g}; 0: never)",
+    )
+    c.add_argument(
+        "--patience",
+        type=int,
+        default=TuneSettings.patience,
+        metavar="G",
+        help="stop when the best cost improved by less than --min-improvement over G "
+        f"generations (default {TuneSettings.patience}; 0: never)",
+    )
+    c.add_argument(
+        "--min-improvement",
+        type=float,
+        default=TuneSettings.min_improvement,
+        metavar="R",
+        help=f"relative improvement that counts (default {TuneSettings.min_improvement:g})",
+    )
     g = p.add_argument_group("cost weights (the cost is ISE [m^2 s] plus these)")
     g.add_argument(
         "--w-overshoot",
@@ -142,6 +166,11 @@ def _do_tune(args: argparse.Namespace) -> int:
     dims = parse_space(args.params, sc.controller)
     if args.budget < 1 or args.popsize < 2:
         raise UsageError("--budget must be >= 1 and --popsize >= 2")
+    if not (0 <= args.tol < 1e6) or args.patience < 0 or not (0 <= args.min_improvement < 1):
+        raise UsageError(
+            "--tol must be >= 0, --patience >= 0 and --min-improvement in [0, 1), got "
+            f"{args.tol:g}, {args.patience}, {args.min_improvement:g}"
+        )
     weights = Weights(
         args.w_overshoot,
         args.overshoot_limit,
@@ -163,7 +192,9 @@ def _do_tune(args: argparse.Namespace) -> int:
         raise UsageError("cost weights must be >= 0")
     push_kwargs = _push_bus(args.push) if args.push is not None else None
     out = args.out or Path("runs") / f"tune-{scenario_label(args.scenario, sc)}-{sc.controller}"
-    settings = TuneSettings(args.budget, args.seed, args.popsize)
+    settings = TuneSettings(
+        args.budget, args.seed, args.popsize, args.tol, args.patience, args.min_improvement
+    )
 
     report = tune_and_report(
         sc,

@@ -98,7 +98,13 @@ def sweep_and_report(
 def _progress(total: int, quiet: bool) -> tuple[Any, Any]:
     if quiet:
         return None, None
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import (  # deferred: as the module's other rich imports
+        BarColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     bar = Progress(
         TextColumn("[bold]sweep"),
@@ -106,6 +112,7 @@ def _progress(total: int, quiet: bool) -> tuple[Any, Any]:
         TextColumn("{task.completed}/{task.total} runs"),
         TextColumn("{task.fields[held]} within +-2 mm"),
         TimeElapsedColumn(),
+        TimeRemainingColumn(),
         transient=True,
     )
     task = bar.add_task("sweep", total=total, held=0)

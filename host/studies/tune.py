@@ -237,15 +237,42 @@ class TuneSettings:
     seed: int = 1
     popsize: int = 10
     """Population per dimension (scipy's ``popsize``): the population is popsize x dims."""
+    tol: float = 0.01
+    """scipy's relative tolerance: stop when the population's costs spread less than this
+    times their mean (``std <= tol * |mean|``; scipy's default)."""
+    patience: int = 5
+    """Stop when the best cost improved by less than :attr:`min_improvement` over this many
+    generations (0: never)."""
+    min_improvement: float = 0.01
+    """Relative improvement of the best cost that counts (1 %)."""
+
+
+@dataclass
+class Stall:
+    """The best cost after each generation, and whether it stopped improving."""
+
+    patience: int
+    min_improvement: float
+    best: list[float] = field(default_factory=list)
+
+    def __call__(self, intermediate_result: Any) -> bool:
+        """scipy's callback (after each generation): True stops the search."""
+        self.best.append(float(intermediate_result.fun))
+        if self.patience <= 0 or len(self.best) <= self.patience:
+            return False
+        before, now = self.best[-1 - self.patience], self.best[-1]
+        return now > before * (1.0 - self.min_improvement)
 
 
 def run_tune(tuner: Tuner, settings: TuneSettings) -> dict[str, Any]:
-    """Run differential evolution until the budget is spent (or it converges, or Ctrl-C)."""
-    from scipy.optimize import differential_evolution
+    """Run differential evolution until it converges, stalls, spends the budget, or Ctrl-C;
+    ``stopped`` says which, in words."""
+    from scipy.optimize import differential_evolution  # deferred: scipy.optimize loads slowly
 
     dims = tuner.dims
     pop = settings.popsize * len(dims)
     generations = max(settings.budget // pop - 1, 1)
+    stall = Stall(settings.patience, settings.min_improvement)
     t0 = time.perf_counter()
     stopped = False
     result = None
@@ -260,24 +287,62 @@ def run_tune(tuner: Tuner, settings: TuneSettings) -> dict[str, Any]:
             init="latinhypercube",
             updating="deferred",
             workers=tuner.map,
-            tol=0.0,
+            tol=settings.tol,
             atol=0.0,
+            callback=stall,
         )
     except Stopped:
         stopped = True
     return {
         "wall_s": round(time.perf_counter() - t0, 2),
         "interrupted": stopped,
+        "stopped": _why_stopped(stopped, result, stall, settings, generations),
         "optimizer": {
             "name": "scipy.optimize.differential_evolution",
             "strategy": "best1bin",
             "popsize": settings.popsize,
             "population": pop,
             "generations": generations,
+            "generations_run": len(stall.best),
             "seed": settings.seed,
             "budget": settings.budget,
+            "tol": settings.tol,
+            "patience": settings.patience,
+            "min_improvement": settings.min_improvement,
             "message": None if result is None else str(result.message),
         },
+    }
+
+
+def _why_stopped(
+    interrupted: bool, result: Any, stall: Stall, settings: TuneSettings, generations: int
+) -> dict[str, str]:
+    """Why the search ended: interrupted, stalled, converged (scipy's tol) or the budget."""
+    done = len(stall.best)
+    if interrupted or result is None:
+        return {"reason": "interrupted", "text": "interrupted (Ctrl-C): the best so far is kept"}
+    if (
+        settings.patience > 0
+        and done > settings.patience
+        and stall.best[-1] > stall.best[-1 - settings.patience] * (1.0 - settings.min_improvement)
+    ):
+        a, b = stall.best[-1 - settings.patience], stall.best[-1]
+        return {
+            "reason": "stalled",
+            "text": f"the best cost improved by {100 * (a - b) / a:.2f} % (< "
+            f"{100 * settings.min_improvement:g} %) over the last {settings.patience} "
+            f"generations ({a:.6g} -> {b:.6g}), after {done} of {generations}",
+        }
+    if done < generations and bool(getattr(result, "success", False)):
+        return {
+            "reason": "converged",
+            "text": f"converged after {done} generations: the population's costs spread less "
+            f"than scipy's tol = {settings.tol:g} of their mean",
+        }
+    return {
+        "reason": "budget",
+        "text": f"the budget was spent ({settings.budget} evaluations, {generations} "
+        "generations) before the search converged",
     }
 
 

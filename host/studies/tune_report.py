@@ -23,13 +23,24 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import (
+    BarColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
 from firmware_model.params import Params
 from host.analysis.metrics import decode
 from host.analysis.plots import plot_comparison, plot_convergence, plot_pareto
 from host.analysis.trace import read
 from host.bench.lockstep import BenchOptions, run
 from host.gains import save
-from host.gains.units import physical, resolve, short_name
+from host.gains.units import format_physical, physical, resolve, short_name
 from host.jsonfile import write_json, write_text
 from host.scenario import Scenario
 from host.studies.engine import open_client
@@ -81,6 +92,7 @@ def tune_and_report(
     start_result = evaluate(Candidate(sc))
     start_cost, start_parts = cost_of(start_result, weights)
     report: dict[str, Any] = {
+        "better_on_both_plotted_goals": [],
         "scenario": sc.name,
         "controller": sc.controller,
         "space": dims_json(dims),
@@ -94,6 +106,7 @@ def tune_and_report(
         "repeats": log.repeats,
         "start": {
             "gains_raw_all": start_raw,
+            "gains_raw": {d.name: start_raw[d.name] for d in dims},
             "gains": {short_name(d.param): _physical(d, start_raw[d.name]) for d in dims},
             "cost": start_cost,
             "components": start_parts,
@@ -114,6 +127,10 @@ def tune_and_report(
             "evaluation": best_entry["n"],
         }
         plots += _rerun_and_compare(sc, full, out)
+        report["better_on_both_plotted_goals"] = dominating(log.evaluations, best_entry)
+        if report["better_on_both_plotted_goals"]:
+            point = report["better_on_both_plotted_goals"][0]
+            save(out / "pareto-gains.json", Params(**{**start_raw, **point["gains_raw"]}))
 
         save(out / "best-gains.json", full)
         write_text(out / "best-gains.toml", gains_block(full, [d.name for d in dims]))
@@ -141,14 +158,14 @@ def _physical(d: Dimension, raw: int) -> float:
 def _progress(budget: int, quiet: bool) -> tuple[Any, Any]:
     if quiet:
         return None, None
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     bar = Progress(
         TextColumn("[bold]tune"),
         BarColumn(),
         TextColumn("{task.completed}/{task.total} evaluations"),
         TextColumn("best cost {task.fields[best]}"),
         TimeElapsedColumn(),
+        TextColumn("at most"),
+        TimeRemainingColumn(),
         transient=True,
     )
     task = bar.add_task("tune", total=budget, best="-")
@@ -160,6 +177,55 @@ def _progress(budget: int, quiet: bool) -> tuple[Any, Any]:
         bar.update(task, advance=1, best=shown)
 
     return bar, update
+
+
+def dominating(evaluations: list[dict[str, Any]], best: dict[str, Any]) -> list[dict[str, Any]]:
+    """Runs better than the best set on both goals ``pareto.png`` plots (first-step settling
+    and overshoot), held within +-2 mm and clean, fewest cost first (at most 5): the cost
+    weighs ISE and the summed settling too, so it may pick a set these beat on both."""
+    bm = best["metrics"]
+    b_settle, b_os = bm.get("settling_time_s"), float(bm.get("overshoot_pct") or 0.0)
+    if b_settle is None:
+        return []
+    out = []
+    for e in evaluations:
+        m = e.get("metrics") or {}
+        settle = m.get("settling_time_s")
+        if e.get("repeat") or "refused" in m or "error" in m or settle is None:
+            continue
+        if not (m.get("tracking_within_2mm") and m.get("clean")):
+            continue
+        if settle < b_settle and float(m.get("overshoot_pct") or 0.0) < b_os:
+            out.append(
+                {
+                    "evaluation": e["n"],
+                    "gains": e["gains"],
+                    "gains_raw": e["gains_raw"],
+                    "settling_time_s": settle,
+                    "overshoot_pct": m.get("overshoot_pct"),
+                    "ise_m2s": m.get("ise_m2s"),
+                    "cost": e["cost"],
+                }
+            )
+    return sorted(out, key=lambda d: d["cost"])[:5]
+
+
+def goals_met(metrics: dict[str, Any]) -> list[tuple[str, bool]]:
+    """The summary's goals, each met or not by a run's metrics."""
+    ise, settle = metrics.get("ise_m2s"), metrics.get("settling_time_s")
+    return [
+        ("ISE <= 0.0044 m^2 s (the paper's ILC)", ise is not None and ise <= 0.0044),
+        (
+            f"first step 2 % settling <= {GOAL_SETTLING_S} s",
+            settle is not None and settle <= GOAL_SETTLING_S,
+        ),
+        (
+            f"first step overshoot <= {GOAL_OVERSHOOT_PCT:g} %",
+            float(metrics.get("overshoot_pct") or 0.0) <= GOAL_OVERSHOOT_PCT,
+        ),
+        ("within +-2 mm after every step", bool(metrics.get("tracking_within_2mm"))),
+        ("clean run", bool(metrics.get("clean"))),
+    ]
 
 
 def _pareto_points(evaluations: list[dict[str, Any]]) -> list[tuple[float, float, bool]]:
@@ -190,10 +256,6 @@ def _rerun_and_compare(sc: Scenario, best: Params, out: Path) -> list[Path]:
 
 
 def print_tune(report: dict[str, Any], out: Path) -> None:
-    from rich.console import Console
-    from rich.markup import escape
-    from rich.table import Table
-
     console = Console()
     if not console.is_terminal:
         console = Console(width=100)
@@ -207,69 +269,91 @@ def print_tune(report: dict[str, Any], out: Path) -> None:
         f"{report['evaluations_run']} runs, {report['refused']} candidates refused by "
         f"the firmware's validation (not run), {report['repeats']} repeats"
     )
+    console.print(escape(f"stopped: {report['stopped']['text']}"))
     best, start = report["best"], report["start"]
     if best is None:
         console.print("[red]no candidate could be run[/red]")
         return
     table = Table(box=None, pad_edge=False)
-    for col in ("", "start", "best", "goal"):
+    for col in ("", "start", "best", "goal", "best meets"):
         table.add_column(escape(col), justify="right" if col else "left")
     for name in best["gains"]:
         p = resolve(name)
         table.add_row(
             f"{name} [{p.unit}]",
-            f"{start['gains'][name]:g}",
-            f"{best['gains'][name]:g}",
+            format_physical(p, start["gains_raw"][p.name])
+            if "gains_raw" in start
+            else f"{start['gains'][name]:g}",
+            format_physical(p, best["gains_raw"][p.name]),
+            "",
             "",
         )
     sm, bm = start["metrics"], best["metrics"]
+    met = dict(goals_met(bm))
     rows = (
-        ("cost", start["cost"], best["cost"], ".4g", ""),
-        ("ISE [m^2 s]", sm.get("ise_m2s"), bm.get("ise_m2s"), ".3g", "<= 0.0044"),
-        (
-            "first step 2 % settling [s]",
-            sm.get("settling_time_s"),
-            bm.get("settling_time_s"),
-            ".2f",
-            f"<= {GOAL_SETTLING_S}",
-        ),
-        (
-            "first step overshoot [%]",
-            sm.get("overshoot_pct"),
-            bm.get("overshoot_pct"),
-            ".1f",
-            f"<= {GOAL_OVERSHOOT_PCT:g}",
-        ),
-        (
-            "max |error| [mm]",
-            _mm(sm.get("max_abs_error_m")),
-            _mm(bm.get("max_abs_error_m")),
-            ".2f",
-            "",
-        ),
-    )
-    for label, a, b, spec, goal in rows:
+        ("cost", start["cost"], best["cost"], ".4g", "", None),
+        ("ISE [m^2 s]", sm.get("ise_m2s"), bm.get("ise_m2s"), ".3g", "<= 0.0044",
+         "ISE <= 0.0044 m^2 s (the paper's ILC)"),
+        ("first step 2 % settling [s]", sm.get("settling_time_s"), bm.get("settling_time_s"),
+         ".2f", f"<= {GOAL_SETTLING_S}", f"first step 2 % settling <= {GOAL_SETTLING_S} s"),
+        ("first step overshoot [%]", sm.get("overshoot_pct"), bm.get("overshoot_pct"), ".1f",
+         f"<= {GOAL_OVERSHOOT_PCT:g}", f"first step overshoot <= {GOAL_OVERSHOOT_PCT:g} %"),
+        ("max |error| [mm]", _mm(sm.get("max_abs_error_m")), _mm(bm.get("max_abs_error_m")),
+         ".2f", "", None),
+    )  # fmt: skip
+    for label, a, b, spec, goal, key in rows:
         table.add_row(
             escape(label),
             "-" if a is None else format(a, spec),
             "-" if b is None else format(b, spec),
             escape(goal),
+            "" if key is None else _met(met[key]),
         )
-    table.add_row(
-        "within +-2 mm after every step",
-        _yes(sm.get("tracking_within_2mm")),
-        _yes(bm.get("tracking_within_2mm")),
-        "yes",
-    )
-    table.add_row("clean run", _yes(sm.get("clean")), _yes(bm.get("clean")), "yes")
+    for label in ("within +-2 mm after every step", "clean run"):
+        key = "tracking_within_2mm" if label.startswith("within") else "clean"
+        table.add_row(label, _yes(sm.get(key)), _yes(bm.get(key)), "yes", _met(met[label]))
     console.print(table)
+    n_met = sum(met.values())
+    missed = [g for g, ok in met.items() if not ok]
+    console.print(
+        f"the best set meets {n_met} of {len(met)} goals"
+        + (escape(f"; not: {', '.join(missed)}") if missed else "")
+    )
     parts = ", ".join(f"{k} {v:.3g}" for k, v in best["components"].items())
     console.print(f"best cost = {parts}")
+    _print_dominating(console, report)
     console.print(
         f"wrote {out / 'tune.json'}, {out / 'best-gains.json'} (pneubench run "
         f"--gains), {out / 'best-gains.toml'}, convergence.png, pareto.png, "
-        "comparison.png"
+        "comparison.png" + (", pareto-gains.json" if report.get("better_on_both_plotted_goals")
+                            else "")
+    )  # fmt: skip
+
+
+def _print_dominating(console: Console, report: dict[str, Any]) -> None:
+    better = report.get("better_on_both_plotted_goals") or []
+    if not better:
+        return
+    b = report["best"]["metrics"]
+    d = better[0]
+    gains = ", ".join(
+        f"{k} {format_physical(resolve(k), d['gains_raw'][resolve(k).name])}" for k in d["gains"]
     )
+    console.print(
+        escape(
+            f"{len(better)} run(s) beat the best on both goals pareto.png plots; the cheapest, "
+            f"evaluation {d['evaluation']} ({gains}): settling {d['settling_time_s']:.2f} s, "
+            f"overshoot {d['overshoot_pct']:.1f} % against {b['settling_time_s']:.2f} s, "
+            f"{b['overshoot_pct']:.1f} %, at a cost of {d['cost']:.4g} against "
+            f"{report['best']['cost']:.4g} (ISE {d['ise_m2s']:.3g} against "
+            f"{b['ise_m2s']:.3g}; the cost also sums every step's settling): its set is "
+            "pareto-gains.json (pneubench run --gains)"
+        )
+    )
+
+
+def _met(ok: bool) -> str:
+    return "[green]yes[/green]" if ok else "[red]no[/red]"
 
 
 def _mm(x: float | None) -> float | None:
