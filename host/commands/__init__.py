@@ -23,6 +23,7 @@ COMMANDS: tuple[str, ...] = (
     "faults",
     "learn",
     "report",
+    "export",
     "plant",
     "firmware",
     "firmware-c",
