@@ -316,20 +316,22 @@ def write_plots(result: dict[str, Any], out_dir: Path) -> list[Path]:
 
     f9 = result["fig9_frequency_response"]
     pts = f9["points"]
-    w = np.asarray([r["omega_rad_s"] for r in pts])
+    f = np.asarray([r["omega_rad_s"] for r in pts]) / (2 * np.pi)  # Hz, as the sweep is given
     g = np.asarray([r["gain_m_per_v"] for r in pts])
     ph = np.asarray([r["phase_deg"] for r in pts])
-    ww = np.geomspace(w.min() / 2, w.max() * 2, 200)
-    paper = 0.01 / (1j * ww + 1.0)
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
-    ax1.semilogx(w, 20 * np.log10(g), "o-", label=f"this plant, {f9['amplitude_v']:g} V sine")
-    ax1.semilogx(ww, 20 * np.log10(np.abs(paper)), "--", label="paper eq. 53: 0.01/(s+1)")
+    ff = np.geomspace(f.min() / 2, f.max() * 2, 200)
+    paper = 0.01 / (1j * 2 * np.pi * ff + 1.0)
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(6, 5.4), sharex=True)
+    ax1.semilogx(f, 20 * np.log10(g), "o-", label=f"this plant, {f9['amplitude_v']:g} V sine")
+    ax1.semilogx(ff, 20 * np.log10(np.abs(paper)), "--", label="paper eq. 53: 0.01/(s+1)")
     ax1.set_ylabel("gain (dB re 1 m/V)")
     ax1.legend(fontsize=7)
-    ax2.semilogx(w, ph, "o-")
-    ax2.semilogx(ww, np.degrees(np.angle(paper)), "--")
+    top = ax1.secondary_xaxis("top", functions=(lambda x: 2 * np.pi * x, lambda w: w / (2 * np.pi)))
+    top.set_xlabel("frequency (rad/s)")
+    ax2.semilogx(f, ph, "o-")
+    ax2.semilogx(ff, np.degrees(np.angle(paper)), "--")
     ax2.set_ylabel("phase (deg)")
-    ax2.set_xlabel("frequency (rad/s)")
+    ax2.set_xlabel("frequency (Hz)")
     ax1.set_title("Fig. 9: rod position / valve voltage")
     for a in (ax1, ax2):
         a.grid(True, which="both", alpha=0.3)

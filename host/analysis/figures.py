@@ -105,9 +105,15 @@ def plot_bode(result: dict[str, Any], out_dir: Path) -> Path:
     """Fig. 9 from the bus: one column per amplitude (magnitude, phase, coherence).
 
     The indirect estimate (poor-coherence bins as grey crosses), H1, the fits,
-    the paper's eq. 53 and, for the bench's plant, its own sine response.
+    the paper's eq. 53 and, for the bench's plant, its own sine response.  Frequencies
+    in Hz, the unit ``identify --band`` takes (bottom axis), and in rad/s (top axis).
     """
-    import numpy as np
+    return _save(bode_figure(result), out_dir, "identify.png")
+
+
+def bode_figure(result: dict[str, Any]) -> Any:
+    """The figure of :func:`plot_bode` (matplotlib), not saved."""
+    import numpy as np  # deferred: with matplotlib, only where a figure is drawn
 
     plt = _pyplot()
     runs = result["amplitudes"]
@@ -115,7 +121,7 @@ def plot_bode(result: dict[str, Any], out_dir: Path) -> Path:
                              squeeze=False, gridspec_kw={"height_ratios": [3, 2, 1.2]})  # fmt: skip
     for col, run in enumerate(runs):
         est = run["estimate"]
-        w = np.asarray(est["omega_rad_s"])
+        w = np.asarray(est["omega_rad_s"]) / (2 * np.pi)  # Hz, as --band takes them
         good = np.asarray(est["good"], dtype=bool)
         ax_m, ax_p, ax_c = axes[0][col], axes[1][col], axes[2][col]
         mag, ph = np.asarray(est["indirect"]["mag_db"]), np.asarray(est["indirect"]["phase_deg"])
@@ -130,17 +136,17 @@ def plot_bode(result: dict[str, Any], out_dir: Path) -> Path:
         for i, (name, f) in enumerate((run["fits"] or {}).items()):
             if f is None:
                 continue
-            h = zoh_response(f["num"], f["den"], ww)
+            h = zoh_response(f["num"], f["den"], 2 * np.pi * ww)
             style = "-" if name == "integrator_lag" else ":"
             ax_m.semilogx(ww, 20 * np.log10(np.abs(h)), style, color=f"C{i + 1}",
                           label=f"fit {name} ({f['fit_pct']:.0f} %)")  # fmt: skip
             ax_p.semilogx(ww, np.degrees(np.unwrap(np.angle(h))), style, color=f"C{i + 1}")
-        hp = zoh_response(PAPER_MODEL["num"], PAPER_MODEL["den"], ww)
+        hp = zoh_response(PAPER_MODEL["num"], PAPER_MODEL["den"], 2 * np.pi * ww)
         ax_m.semilogx(ww, 20 * np.log10(np.abs(hp)), "k--", lw=0.9, label="paper eq. 53")
         ax_p.semilogx(ww, np.degrees(np.angle(hp)), "k--", lw=0.9)
         beside = run.get("plant_response")
         if beside:
-            wb = 2 * np.pi * np.asarray(beside["frequency_hz"])
+            wb = np.asarray(beside["frequency_hz"])
             ax_m.semilogx(wb, beside["mag_db"], "s", mfc="none", color="C3",
                           label="plant's own sine response")  # fmt: skip
             ax_p.semilogx(wb, beside["phase_deg"], "s", mfc="none", color="C3")
@@ -151,7 +157,11 @@ def plot_bode(result: dict[str, Any], out_dir: Path) -> Path:
         flag = "" if run["valid"] else "  NOT VALID: " + "; ".join(run["problems"])
         ax_m.set_title(f"{result['experiment']['kind']} {run['amplitude_v']:g} V{flag}",
                        fontsize=9)  # fmt: skip
-        ax_c.set_xlabel("frequency [rad/s]")
+        ax_c.set_xlabel("frequency [Hz]")
+        top = ax_m.secondary_xaxis(
+            "top", functions=(lambda f: 2 * np.pi * f, lambda om: om / (2 * np.pi))
+        )
+        top.set_xlabel("frequency [rad/s]")
         for a in (ax_m, ax_p, ax_c):
             a.grid(True, which="both", alpha=0.3)
         ax_c.xaxis.set_major_formatter(_plain_ticks())
@@ -163,7 +173,7 @@ def plot_bode(result: dict[str, Any], out_dir: Path) -> Path:
             ax_c.legend(fontsize=7, loc="lower left")
         ax_m.legend(fontsize=6.5, loc="lower left")
     fig.suptitle("Fig. 9 over CAN: rod position / valve voltage, closed-loop identification")
-    return _save(fig, out_dir, "identify.png")
+    return fig
 
 
 def _plain_ticks(*, minor: bool = False) -> Any:
