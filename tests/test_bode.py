@@ -1,4 +1,4 @@
-"""Bode plots in the unit the options take: Hz on the bottom axis, rad/s on the top, both labelled."""
+"""Bode plots in the unit the options take: Hz below, rad/s on top, both axes labelled."""
 
 from __future__ import annotations
 
