@@ -382,9 +382,9 @@ class BenchHealth:
             return Check(self.name, Verdict.PASS, "no deadline missed, no frame late", 0.0, "== 0")
         parts = []
         if bench:
-            parts.append("the bench missed: " + ", ".join(bench))
+            parts.append("the bench missed " + ", ".join(bench))
         if firmware:
-            parts.append("the firmware missed: " + ", ".join(firmware))
+            parts.append("the firmware missed " + ", ".join(firmware))
         return Check(self.name, Verdict.INCONCLUSIVE, "; ".join(parts), limit="== 0")
 
 
@@ -401,8 +401,8 @@ def bench_misses(m: Mapping[str, Any]) -> tuple[list[str], list[str]]:
         misses = int(loop.get("overruns") or m.get("deadline_misses") or 0)
         worst = (loop.get("period_error_ms") or {}).get("max")
         if misses:
-            late = f", up to {worst:.1f} ms late" if worst is not None else ""
-            bench.append(f"its loop {misses} deadline(s) of 10 ms{late}")
+            late = f" (up to {worst:.1f} ms late)" if worst is not None else ""
+            bench.append(f"{misses} deadline(s) of its 10 ms loop{late}")
         late_frames = int(((nodes.get("host") or {}).get("late_frames")) or 0)
         if late_frames:
             bench.append(f"{late_frames} frame(s) not in by the end of their tick")
@@ -411,7 +411,7 @@ def bench_misses(m: Mapping[str, Any]) -> tuple[list[str], list[str]]:
         t = timing.get(name) or {}
         n = int(t.get("overruns") or 0) + int(t.get("skipped_periods") or 0)
         if n:
-            bench.append(f"the {name} process {n} deadline(s)")
+            bench.append(f"{n} deadline(s) of the {name} process")
     reported = timing.get("firmware_reported") or {}
     late_fb = int(reported.get("late_frames") or 0) + int(reported.get("missing_frames") or 0)
     if late_fb:
@@ -420,7 +420,7 @@ def bench_misses(m: Mapping[str, Any]) -> tuple[list[str], list[str]]:
     fw = timing.get("firmware") or {}
     own = int(fw.get("overruns") or 0) + int(fw.get("skipped_periods") or 0)
     if own:
-        firmware.append(f"its timer {own} deadline(s) (its own count)")
+        firmware.append(f"{own} deadline(s) of its own timer (its count)")
     late_out = sum(
         int((timing.get(node) or {}).get(key) or 0)
         for node, key in (("plant", "late_commands"), ("host", "late_status"))

@@ -109,9 +109,10 @@ def verdict_lines(m: dict[str, Any]) -> list[tuple[str, str]]:
             met = [c["name"] for c in checks if c["verdict"] == "PASS"]
             if met:
                 lines.append(("", f"  met: {'; '.join(met)}"))
-    for c in notes:
-        seen = "yes" if c["verdict"] == "PASS" else "no"
-        lines.append(("dim", f"  note, not judged: {c['name']}: {seen} ({c['detail']})"))
+    for c in notes:  # an observation against a limit says whether it held; the rest inform
+        seen = ("yes" if c["verdict"] == "PASS" else "no") if c.get("limit") else ""
+        said = f"{seen} ({c['detail']})" if seen else c["detail"]
+        lines.append(("dim", f"  note, not judged: {c['name']}: {said}"))
     return lines
 
 

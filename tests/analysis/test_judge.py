@@ -108,8 +108,8 @@ def test_across_processes_each_side_is_named() -> None:
     check = BenchHealth().judge(_run({"clock": "realtime", "processes": True, "timing": timing}))
     assert check.verdict is Verdict.INCONCLUSIVE
     bench, firmware = check.detail.split("; ")
-    assert "the plant process 1 deadline(s)" in bench and "2 feedback frame(s)" in bench
-    assert "the firmware missed: its timer 3 deadline(s)" in firmware
+    assert "1 deadline(s) of the plant process" in bench and "2 feedback frame(s)" in bench
+    assert firmware == "the firmware missed 3 deadline(s) of its own timer (its count)"
 
 
 def test_lock_step_needs_no_health_check() -> None:
