@@ -77,9 +77,7 @@ def test_a_bench_stall_in_real_time_is_inconclusive_and_names_the_bench() -> Non
     j = judge(_run(m), None)
     assert j.verdict is Verdict.INCONCLUSIVE
     health = next(c for c in j.judged if c.name == "bench kept real time")
-    assert (
-        "the bench missed: its loop 9 deadline(s)" in health.detail and "71.6 ms" in health.detail
-    )
+    assert health.detail == "the bench missed 9 deadline(s) of its 10 ms loop (up to 71.6 ms late)"
     assert "not the firmware's" in next(c for c in j.judged if c.name == "clean run").detail
 
 
