@@ -161,10 +161,7 @@ def _paper_table(m: dict[str, Any], console: Console) -> None:
 
 def _steps(m: dict[str, Any], console: Console) -> None:
     steps = m.get("steps") or []
-    if not steps:
-        if m.get("sim_time_s"):
-            ok = m.get("tracking_within_2mm")
-            console.print(f"no steps: |error| <= 2 mm at every tick: {'yes' if ok else 'no'}")
+    if not steps:  # the +-2 mm observation is in the verdict's lines (a check or a note)
         return
     table = Table(title="steps", box=None, pad_edge=False, title_justify="left")
     for col in (
