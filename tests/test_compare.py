@@ -9,6 +9,7 @@ import pytest
 
 from firmware_model.params import Params
 from host.analysis.summary import PAPER_TABLE2, PAPER_TABLE3_ISE
+from host.analysis.verdict import Verdict, exit_status
 from host.cli import main
 from host.gains.files import save
 from host.gains.units import resolve, to_raw
@@ -23,8 +24,11 @@ def compared(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     save(tuned, Params(**raw))
     argv = ["compare", "--controllers", "ilc,it2_fuzzy", "--include-tuned", str(tuned),
             "--duration", "2", "--out", str(out), "--quiet"]  # fmt: skip
-    assert main(argv) == 0
-    return out, json.loads((out / "compare.json").read_text())
+    rc = main(argv)
+    doc = json.loads((out / "compare.json").read_text())
+    worst = max((Verdict.parse(r["verdict"]) for r in doc["runs"]), default=Verdict.PASS)
+    assert rc == exit_status(worst)  # the comparison's verdict: the worst row's
+    return out, doc
 
 
 def test_every_entry_runs_both_paper_scenarios(compared: tuple[Path, dict]) -> None:
@@ -84,3 +88,24 @@ def test_a_tuned_set_the_firmware_refuses_is_an_error(tmp_path: Path, capsys) ->
 def test_unknown_controller_is_an_error(tmp_path: Path, capsys) -> None:  # noqa: ANN001
     assert main(["compare", "--controllers", "ilc,nope", "--out", str(tmp_path), "--quiet"]) == 2
     assert "unknown nope" in capsys.readouterr().err
+
+
+def test_each_row_has_its_verdict_and_says_when_a_law_does_not_track(
+    compared: tuple[Path, dict], capsys
+) -> None:  # noqa: ANN001
+    """IT2 at the paper's gains ends tens of mm from the setpoints: its row says so, and no
+    row says "ok" for it."""
+    from rich.console import Console
+
+    from host.studies.compare import print_tables
+
+    _, doc = compared
+    it2 = next(r for r in doc["runs"] if r["scenario"] == "paper-tracking" and r["label"] ==
+               "it2_fuzzy")  # fmt: skip
+    assert it2["verdict"] == "FAIL" and it2["tracks"].startswith("does not track")
+    ilc = next(r for r in doc["runs"] if r["scenario"] == "paper-tracking" and r["label"] == "ilc")
+    assert ilc["tracks"] is None
+    print_tables(doc, Console(width=80, force_terminal=False))
+    out = capsys.readouterr().out
+    assert all(len(line) <= 80 for line in out.splitlines())
+    assert "paper-tracking, it2_fuzzy: does not track" in " ".join(out.split())

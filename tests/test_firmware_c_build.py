@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 from helpers.c_twin import need_c
 from helpers.procutil import ROOT, cli
+from helpers.verdicts import status_of
 
 import firmware_c
 from firmware_c import codegen
@@ -110,7 +111,7 @@ def gain_change_trace(tmp_path_factory: pytest.TempPathFactory) -> Path:
             "--no-plots"),
         capture_output=True, text=True, timeout=120, check=False,
     )  # fmt: skip
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == status_of(out / "metrics.json") == 1, r.stderr  # a refused set
     return out / "trace.blf"
 
 

@@ -3,6 +3,8 @@ a scenario without [gains] (it starts from the table's defaults)."""
 
 from __future__ import annotations
 
+import time
+
 import can
 import pytest
 
@@ -18,10 +20,12 @@ from host.scenario import load
 Q16 = 1 << 16
 
 
-def _program(channel: str, scenario: str = "paper-tracking", **kw: object) -> HostProgram:
+def _program(
+    channel: str, scenario: str = "paper-tracking", epoch: float = 0.0, **kw: object
+) -> HostProgram:
     bus = can.Bus(interface="virtual", channel=channel)
     return HostProgram(
-        bus, load(scenario), GridClock(-0.003), epoch=0.0,
+        bus, load(scenario), GridClock(-0.003), epoch=epoch,
         bus_kwargs={"interface": "virtual", "channel": channel}, **kw,
     )  # fmt: skip
 
@@ -55,10 +59,25 @@ def test_the_check_runs_for_a_scenario_without_gains_unless_turned_off(
     called: list[int] = []
     monkeypatch.setattr(host_node.NodeLoop, "run", lambda self: {})
     monkeypatch.setattr(HostProgram, "_check_firmware_gains", lambda self: called.append(1))
-    program = _program(f"gains-check-gate-{flag}", check_gains=flag)
+    program = _program(f"gains-check-gate-{flag}", epoch=time.time() + 60, check_gains=flag)
     try:
         assert not program.scenario.gains  # paper-tracking has no [gains] block
         program.run()
     finally:
         program.bus.shutdown()
     assert len(called) == runs
+
+
+def test_the_check_never_runs_beside_the_experiment(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With less lead before the epoch than the read needs, the host says it did not check
+    rather than read over XCP beside its 100 Hz loop."""
+    called: list[int] = []
+    monkeypatch.setattr(host_node.NodeLoop, "run", lambda self: {})
+    monkeypatch.setattr(HostProgram, "_check_firmware_gains", lambda self: called.append(1))
+    program = _program("gains-check-late", epoch=time.time() + 0.5)
+    try:
+        program.run()
+    finally:
+        program.bus.shutdown()
+    assert called == [] and program.firmware_gains is not None
+    assert program.firmware_gains["checked"] is False and "--epoch" in program.firmware_gains["why"]

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 
 import pytest
+from helpers.verdicts import status_of
 
 from host.cli import main
 
@@ -80,7 +81,8 @@ def test_a_plant_that_cannot_be_integrated_is_one_line_and_keeps_the_earlier_tra
     out = tmp_path / "out"
     good = tmp_path / "good.toml"
     good.write_text('name = "g"\n' + HOLD)
-    assert main(["run", "--scenario", str(good), "--out", str(out), "--quiet", "--no-plots"]) == 0
+    rc = main(["run", "--scenario", str(good), "--out", str(out), "--quiet", "--no-plots"])
+    assert rc == status_of(out / "metrics.json")
     before = (out / "trace.blf").read_bytes()
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "b"\n[plant]\nhard_stop_stiffness_n_m = 1e300\n' + HOLD)
@@ -140,6 +142,7 @@ def test_run_nvm_on_a_fifo_boots_on_defaults_instead_of_hanging(tmp_path, capsys
     os.mkfifo(fifo)
     out = tmp_path / "out"
     args = ["run", "--nvm", str(fifo), "--duration", "0.05", "--quiet", "--no-plots"]
-    assert main([*args, "--out", str(out)]) == 0
+    rc = main([*args, "--out", str(out)])
     metrics = json.loads((out / "metrics.json").read_text())
+    assert rc == status_of(metrics)
     assert metrics["nodes"]["firmware"]["fault_flags"] & 0x04

@@ -153,7 +153,7 @@ def test_learn_refuses_a_set_the_learning_ilc_would_not_learn_with(tmp_path: Pat
     )
     assert main(["learn", "--scenario", str(scenario), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("error: short-cycle: the learning ILC will not learn with lilc_lp_q16")
+    assert err.startswith("error: short-cycle: the learning ILC will not learn with lilc_lp =")
     assert "Lp < 960 V/m" in err and not (tmp_path / "o").exists()
 
 
@@ -223,7 +223,8 @@ def test_the_learning_curve_falls_on_the_bench(tmp_path: Path, capsys) -> None: 
     scenario.write_text(SHORT_CYCLE)
     out = tmp_path / "out"
     args = ["learn", "--scenario", str(scenario), "--trials", "6", "--out", str(out)]
-    assert main([*args, "--epoch", "0"]) == 0
+    # 6 trials: the growth goals need more than 20, so the verdict is INCONCLUSIVE (3)
+    assert main([*args, "--epoch", "0"]) == 3
     report = json.loads((out / "learn.json").read_text())
     rms = report["rms_error_m"]
     assert len(rms) == 6

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers.verdicts import status_of
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -121,7 +122,7 @@ def test_a_run_without_numba_says_so_in_one_line(tmp_path) -> None:
         )  # fmt: skip
 
     out = run()
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == status_of(tmp_path / "run" / "metrics.json"), out.stderr
     assert [line for line in out.stderr.splitlines() if line.startswith("plant:")] == []
     out = run("--plant", "compiled")
     assert out.returncode == 2
@@ -208,7 +209,8 @@ def _cli_run(tmp_path: Path, capsys) -> tuple[list[str], str]:
     from host.cli import main
 
     out = tmp_path / "run"
-    assert main(["run", "--duration", "1", "--no-plots", "--quiet", "--out", str(out)]) == 0
+    rc = main(["run", "--duration", "1", "--no-plots", "--quiet", "--out", str(out)])
+    assert rc == status_of(out / "metrics.json")
     lines = [x for x in capsys.readouterr().err.splitlines() if x.startswith("plant:")]
     metrics = json.loads((out / "metrics.json").read_text())
     return lines, metrics["nodes"]["plant"]["implementation"]

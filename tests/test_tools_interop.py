@@ -43,6 +43,7 @@ from pathlib import Path
 import can
 import pytest
 from helpers.procutil import HANG_S, ROOT, Procs, cli, module
+from helpers.verdicts import status_of
 
 import dbc
 from firmware_model import e2e
@@ -279,7 +280,7 @@ def lockstep_trace(tmp_path_factory) -> Path:
         text=True,
         timeout=HANG_S,
     )
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == status_of(out / "metrics.json"), proc.stderr
     return out / "trace.log"
 
 

@@ -237,7 +237,7 @@ def test_store_without_nvm_is_an_error_and_the_change_is_still_reported(capsys) 
         rc = main(["gains", "set", "ilc_m0=50", "ilc_m1=50", "--store", *bus])
         out, err = capsys.readouterr()
         assert rc == 2
-        assert "ilc_m0_q16: 60 -> 50 V/m (verified)" in out  # the change it made, told
+        assert "ilc_m0: 60 -> 50 V/m (verified)" in out  # the change it made, told
         assert "stored to NVM" not in out
         assert err.startswith("error: the firmware has no NVM image to write")
         assert firmware.cal.active().ilc_m0_q16 == 50 << 16
@@ -292,7 +292,8 @@ def test_gains_set_help_lists_every_parameter_with_unit_and_range(capsys) -> Non
     with pytest.raises(SystemExit):
         main(["gains", "set", "--help"])
     out = capsys.readouterr().out
-    assert re.search(r"^  ilc_m0 +V/m +0 \.\. 20000 +60$", out, re.M) and "example:" in out
+    # the range the firmware accepts (the saturation bound), not the table's 0 .. 20000
+    assert re.search(r"^  ilc_m0 +V/m +> 0 \.\. 60 \* +60$", out, re.M) and "example:" in out
 
 
 @pytest.mark.parametrize(

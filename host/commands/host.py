@@ -7,7 +7,7 @@ import argparse
 from host.commands import add_scenario_options
 from host.interfaces.busopts import bus_kwargs
 from host.nodes.cli import add_node_options, end_of, epoch_of, run_node
-from host.nodes.host import SETPOINT_PHASE_S, HostProgram
+from host.nodes.host import GAINS_CHECK_LEAD_S, SETPOINT_PHASE_S, HostProgram
 from host.nodes.realtime import GridClock
 from host.scenario import load
 
@@ -47,6 +47,8 @@ def _do_host(args: argparse.Namespace) -> int:
     if args.controller:
         sc = sc.replace(controller=args.controller)
     epoch, end = epoch_of(args), end_of(args)
+    if args.epoch is None and not args.no_gains_check:
+        epoch += GAINS_CHECK_LEAD_S  # time to read the firmware's gains before tick 0
 
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
         return HostProgram(

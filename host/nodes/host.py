@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from typing import Any
 
 import can
@@ -30,6 +31,11 @@ from host.nodes.sender import HostSender
 from host.scenario import Scenario, initial_params
 
 SETPOINT_PHASE_S = -0.003
+GAINS_CHECK_LEAD_S = 2.0
+"""The firmware's active set is read over XCP before the experiment, never during it (the
+XCP session beside the 100 Hz loop made the host's period error p99 30 ms instead of 8 at
+load 13); the read needs up to about 1.5 s on a loaded machine, so it runs only with this
+much time left before the epoch (a host without ``--epoch`` starts this much later)."""
 
 
 class HostProgram(NodeLoop):
@@ -109,11 +115,15 @@ class HostProgram(NodeLoop):
 
     def run(self) -> dict[str, Any]:
         if self.check_gains:  # a scenario without [gains] starts from the table's defaults
-            checker = threading.Thread(
-                target=self._check_firmware_gains, name="gains-check", daemon=True
-            )
-            checker.start()
-            self._pushers.append(checker)
+            lead = self.epoch - time.time()
+            if lead >= GAINS_CHECK_LEAD_S:
+                self._check_firmware_gains()
+            else:
+                self.firmware_gains = {
+                    "checked": False,
+                    "why": f"{lead:.1f} s before the experiment's start, less than the "
+                    f"{GAINS_CHECK_LEAD_S:g} s the check needs: give --epoch further ahead",
+                }
         try:
             return super().run()
         finally:

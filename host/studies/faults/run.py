@@ -26,9 +26,11 @@ The faults' windows are marked on ``faults.png`` (:mod:`host.studies.faults.plot
 The experiment's verdict (:func:`judge_faults`, ``judgement`` and ``verdict`` in
 faults.json; the command's exit status follows it) is on what the firmware promises under
 faults, not on the faulted run's own expectations (a faulted run is not clean by design:
-its verdict is a note): the fault-free run meets its scenario's expectations; no tick used
-old data; every SAFE entry had a fault before it; each came within the firmware's longest
-timeout and one period of the faults' onset; the firmware never entered FAULT.
+its verdict is a note, as is the fault-free run's): the fault-free run is clean; no tick used
+old data; every SAFE entry had a fault before it; the firmware never entered FAULT.  The
+time from the faults' onset to each SAFE entry is a note: the onset is the start of the
+faults' consecutive periods, which dense faults make long before the frames stopped being
+valid.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from dbc import PERIOD_S
 from dbc.enums import NodeState
 from host.analysis.metrics import Series, decode
 from host.analysis.trace import read
-from host.analysis.verdict import Check, Judgement, Verdict
+from host.analysis.verdict import Check, Judgement, Verdict, worst
 from host.bench.lockstep import BenchOptions, BenchResult, run
 from host.errors import UsageError
 from host.interfaces.faultspec import FaultSpec
@@ -98,11 +100,12 @@ def judge_faults(
     limit_s = round(periods * PERIOD_S, 6)
     safe = report["safe"]
     times = safe["time_to_safe_s"]
+    baseline = [c for c in clean["judgement"]["checks"] if c["name"] == "clean run"]
     checks = [
         Check(
-            "the fault-free run meets its scenario's expectations",
-            Verdict.parse(clean["verdict"]) if clean["verdict"] else Verdict.INCONCLUSIVE,
-            "; ".join(_failed(clean)) or "as declared",
+            "the fault-free run is clean",
+            worst(Verdict.parse(c["verdict"]) for c in baseline),
+            "; ".join(c["detail"] for c in baseline if c["verdict"] != "PASS") or "clean",
         ),
         _count("no tick used old data", report["stale_ticks"], "tick(s) used old data"),
         _count(
@@ -110,6 +113,13 @@ def judge_faults(
             safe["entries_without_fault_before"],
             "SAFE entr(ies) with no fault in the period or the one before",
         ),
+        _count(
+            "the firmware never entered FAULT",
+            sum(1 for e in faulted["events"] if e["kind"] == "fault"),
+            "FAULT entr(ies)",
+        ),
+    ]
+    onset = [
         Check(
             f"SAFE within {periods} periods of the faults' onset",
             Verdict.PASS
@@ -123,20 +133,20 @@ def judge_faults(
             times["max"],
             f"<= {limit_s:g}",
             "s",
-        ),
-        _count(
-            "the firmware never entered FAULT",
-            sum(1 for e in faulted["events"] if e["kind"] == "fault"),
-            "FAULT entr(ies)",
-        ),
+            note=True,  # from the start of the faults' consecutive periods: dense faults
+        ),  # (one every period) make that onset long before the frames stopped being valid
     ]
-    noted = Check(
-        "the faulted run's own expectations (not clean by design)",
-        Verdict.parse(faulted["verdict"]) if faulted["verdict"] else Verdict.PASS,
-        "; ".join(_failed(faulted)) or "met",
-        note=True,
-    )
-    return Judgement((*checks, noted))
+    noted = [
+        Check(
+            f"the {name} run's own expectations" + (" (not clean by design)" if bad else ""),
+            Verdict.parse(m["verdict"]) if m["verdict"] else Verdict.PASS,
+            "; ".join(_failed(m)) or "met",
+            limit="as declared",
+            note=True,
+        )
+        for name, m, bad in (("fault-free", clean, False), ("faulted", faulted, True))
+    ]
+    return Judgement((*checks, *noted, *onset))
 
 
 def _failed(m: dict[str, Any]) -> list[str]:
