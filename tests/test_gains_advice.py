@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from test_gains_cli import TickingFirmware
+from helpers.firmware import TickingFirmware
 
 from host.analysis.metrics import decode
 from host.analysis.trace import read
@@ -54,6 +54,7 @@ def _last_hold_peak_to_peak_m(series) -> float:
     return max(y) - min(y)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("controller", "below", "at"),
     [

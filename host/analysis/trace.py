@@ -93,8 +93,8 @@ def open_writer(path: Path, *, final: Path | None = None) -> can.io.generic.Mess
     kwargs: dict[str, object] = {}
     if path.suffix.lower() == ".blf":
         kwargs["max_container_size"] = BLF_CONTAINER_BYTES
-    writer = can.Logger(path, **kwargs)  # type: ignore[arg-type]
-    if final is not None and hasattr(writer, "filepath"):  # TRCWriter: the header's name
+    writer = can.Logger(path, **kwargs)
+    if final is not None and isinstance(writer, can.TRCWriter):  # its header names its file
         writer.filepath = os.path.abspath(final)
     return writer
 

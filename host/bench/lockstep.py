@@ -37,12 +37,13 @@ time (absolute deadlines, late ticks counted as deadline misses).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Protocol
@@ -52,19 +53,23 @@ import can
 import dbc
 from firmware_model.node import FirmwareNode
 from host.analysis import results
-from host.analysis.artifacts import write_artifacts
+from host.analysis.artifacts import Artifacts, write_artifacts
+from host.analysis.metrics import Series
 from host.analysis.results import Metrics, RunResult
 from host.analysis.trace import RecordWriter, open_record_writer
 from host.bench import firmware as firmware_impl
 from host.bench.clock import SimClock, WallClock
 from host.bench.wiring import BusConfig, NodeFaults, private_bus
 from host.errors import BenchError, UsageError
+from host.gains import read_active
 from host.interfaces.busopts import open_bus
 from host.interfaces.faultspec import FaultSpec
 from host.nodes.calibrator import GainPusher, PendingPush
 from host.nodes.excitation import ExcitationSender
 from host.nodes.firmware import firmware_summary
+from host.nodes.gateway import ExternalFirmware
 from host.nodes.hal import PythonCanDriver
+from host.nodes.qemu import EmulatedMcu
 from host.nodes.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop_on_signals
 from host.nodes.recorder import FrameRecorder
 from host.nodes.sender import HostSender
@@ -124,21 +129,46 @@ class BenchOptions:
     """Seed of the faults' random streams (None: the scenario's ``seed``)."""
     warnings: tuple[str, ...] = ()
     """What the user was warned of before the run (kept in metrics.json)."""
+    firmware_bus: BusConfig | None = None
+    """python-can configuration of an external firmware's own link (a board behind an slcan
+    adapter, an emulated MCU started with ``pneubench firmware --target qemu --trigger
+    frame``): the bench's nodes reach it through a gateway and wait for its answer each
+    period (:mod:`host.nodes.gateway`).  ``firmware="qemu"`` starts one for the run."""
 
 
-@dataclass
+@dataclass(frozen=True)
 class BenchResult:
-    """A run written out: its result and the files :func:`run` wrote."""
+    """A run written out: what it computed (:attr:`run`) and the files :func:`run` wrote."""
 
-    metrics: Metrics
-    trace_path: Path | None
-    """None for a run without a trace."""
-    metrics_path: Path
-    plot_paths: list[Path] = field(default_factory=list)
-    plant_note: str | None = None
-    """Why the plant ran in pure Python though compiled was asked for ("auto"), else None."""
-    series: Any = None
-    """The per-tick signals the metrics came from (:class:`host.analysis.metrics.Series`)."""
+    run: RunResult
+    files: Artifacts
+
+    @property
+    def metrics(self) -> Metrics:
+        return self.run.metrics
+
+    @property
+    def series(self) -> Series | None:
+        """The per-tick signals the metrics came from."""
+        return self.run.series
+
+    @property
+    def trace_path(self) -> Path | None:
+        """The trace (None for a run without one)."""
+        return self.run.trace_path
+
+    @property
+    def plant_note(self) -> str | None:
+        """Why the plant ran in pure Python though compiled was asked for ("auto"), else None."""
+        return self.run.plant_note
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.files.metrics_path
+
+    @property
+    def plot_paths(self) -> list[Path]:
+        return self.files.plot_paths
 
 
 def reference_path(opts: BenchOptions) -> BenchOptions:
@@ -254,7 +284,13 @@ class Bench:
             Path(opts.out_dir) / opts.trace_name if opts.trace_name is not None else None
         )
         self.partial = partial_trace_path(self.trace_path) if self.trace_path else None
-        self.firmware_impl = firmware_impl.get(opts.firmware)
+        self.external = is_external(opts)
+        if self.external:
+            check_external(opts)
+        # an external firmware is the C on its own processor: the model's NVM codec boots it
+        self.firmware_impl = firmware_impl.get("python" if self.external else opts.firmware)
+        self._mcu: EmulatedMcu | None = None
+        self._mcu_figures: dict[str, Any] | None = None
         self.faults = NodeFaults(
             sc.faults if opts.faults is None else opts.faults,
             sc.seed if opts.fault_seed is None else opts.fault_seed,
@@ -315,10 +351,20 @@ class Bench:
         )
         self.fw_driver = PythonCanDriver(fw_bus)
         cal = self._calibration()
-        self.firmware = self.firmware_impl.node(
-            self.fw_driver, params=cal.active(), calibration=cal
-        )
-        if opts.xcp or self._changes or opts.nvm_path is not None:
+        firmware_node: LockstepNode
+        if self.external:
+            self._mcu, link = start_external(opts, self.firmware_impl.nvm_encode(cal.active()))
+            self.firmware = ExternalFirmware(fw_bus, link, describe=describe_link(opts, self._mcu))
+            if self._mcu is None:  # the emulated MCU was booted from the scenario's set here
+                self.firmware.firmware_gains = check_external_gains(link, sc)
+            self.firmware.start()
+            firmware_node = self.firmware
+        else:
+            self.firmware = self.firmware_impl.node(
+                self.fw_driver, params=cal.active(), calibration=cal
+            )
+            firmware_node = FirmwareTick(self.firmware)
+        if not self.external and (opts.xcp or self._changes or opts.nvm_path is not None):
             self._adapter = XcpAdapter(
                 self.firmware_impl.xcp_slave(cal, ticks=lambda: self.firmware.ticks),
                 open_bus(self.bus_config),
@@ -333,7 +379,7 @@ class Bench:
         self.nodes: list[LockstepNode] = [
             HostTick(self.sender, self.recorder, self._stamp, exciter),
             PlantTick(self.bridge, note),
-            FirmwareTick(self.firmware),
+            firmware_node,
             RecorderTick(self.recorder, self.sender, self._stamp),
         ]
         self._wall0 = time.perf_counter()
@@ -374,7 +420,8 @@ class Bench:
             self.lateness.add(late)
             if late > OVERRUN_TOLERANCE_S:
                 self.deadline_misses += 1
-                self.firmware.note_overrun()
+                if not isinstance(self.firmware, ExternalFirmware):  # lock-step only anyway
+                    self.firmware.note_overrun()
 
     def _gain_change(self, k: int, t: float) -> PendingPush | None:
         """A change due at this tick: staged to commit at it (lock-step), or pushed beside."""
@@ -402,6 +449,14 @@ class Bench:
     def _close(self) -> None:
         if self._adapter is not None:
             self._adapter.stop()
+        if isinstance(getattr(self, "firmware", None), ExternalFirmware):
+            self.firmware.stop()
+            with contextlib.suppress(can.CanError, OSError):  # a link already gone
+                self.firmware.gateway.device.shutdown()
+        if self._mcu is not None:
+            if self.finished and self._mcu.alive():
+                self._mcu_figures = self._mcu.figures().as_dict()
+            self._mcu.stop()
         if self._writer is not None:
             self._writer.stop()
             if self.finished and self.partial is not None and self.trace_path is not None:
@@ -421,7 +476,11 @@ class Bench:
                 "valve_timeouts": bridge.timeouts,
                 "dropped": dict(bridge.dropped),
             },
-            "firmware": firmware_summary(self.firmware, self.fw_driver),
+            "firmware": (
+                {**self.firmware.summary(), "mcu": self._mcu_figures}
+                if isinstance(self.firmware, ExternalFirmware)
+                else firmware_summary(self.firmware, self.fw_driver)
+            ),
             "host": {
                 "setpoints_sent": sender.sent,
                 "send_errors": sender.send_errors,
@@ -499,15 +558,7 @@ def run(opts: BenchOptions) -> BenchResult:
 
 
 def _written(result: RunResult, opts: BenchOptions) -> BenchResult:
-    files = write_artifacts(result, Path(opts.out_dir), plots=opts.plots)
-    return BenchResult(
-        result.metrics,
-        result.trace_path,
-        files.metrics_path,
-        files.plot_paths,
-        result.plant_note,
-        result.series,
-    )
+    return BenchResult(result, write_artifacts(result, Path(opts.out_dir), plots=opts.plots))
 
 
 def check_boot_source(opts: BenchOptions) -> None:
@@ -526,3 +577,71 @@ def partial_trace_path(trace_path: Path) -> Path:
     fails leaves it beside an earlier run's trace, which stays untouched.
     """
     return trace_path.with_name(f"{trace_path.stem}.partial{trace_path.suffix}")
+
+
+def is_external(opts: BenchOptions) -> bool:
+    """The firmware is a device on a link of its own (the emulated MCU, or a board)."""
+    return opts.firmware == "qemu" or opts.firmware_bus is not None
+
+
+def check_external(opts: BenchOptions) -> None:
+    """What a lock-step run against an external firmware cannot do, refused before it starts."""
+    if opts.clock != "lockstep":
+        raise UsageError(
+            "an external firmware keeps real time on its own timer: run it with --processes "
+            "(lock-step here waits for its answer each period)"
+        )
+    if opts.scenario.faults or opts.faults:
+        raise UsageError(
+            "faults are injected on the in-process firmware's connections; an external "
+            "firmware ticks on each feedback frame, which a fault may drop: run without faults"
+        )
+    if opts.firmware == "qemu" and opts.firmware_bus is not None:
+        raise UsageError("--firmware qemu starts its own emulated MCU: drop the firmware bus")
+    if opts.firmware_bus is not None and opts.nvm_path is not None:
+        raise UsageError("an external firmware boots from its own NVM: drop --nvm")
+
+
+def check_external_gains(link: can.BusABC, sc: Scenario) -> dict[str, Any]:
+    """The external firmware's active set read over XCP on its own link, before the gateway
+    starts (so these frames stay out of the trace), against the scenario's starting set.
+
+    The session takes a GET_SEED: the firmware's later seeds (a gain change's unlock) are
+    then one further on than a freshly booted firmware's, in the trace's XCP frames only.
+    """
+    want = initial_params(sc)
+    try:
+        active = read_active(link)
+    except (OSError, ValueError) as exc:
+        return {"checked": False, "why": str(exc)}
+    finally:
+        link.set_filters(None)  # pyxcp leaves its own (the XCP answers only) on the bus
+    differs = [k for k, v in want.as_dict().items() if active.as_dict()[k] != v]
+    return {"checked": True, "match": not differs, "differs": differs}
+
+
+def start_external(opts: BenchOptions, boot_image: bytes) -> tuple[EmulatedMcu | None, can.BusABC]:
+    """The emulated MCU for this run (booted from the scenario's set, or from --nvm) and its
+    link, or the link to the external firmware the options name."""
+    mcu = None
+    config = opts.firmware_bus
+    if opts.firmware == "qemu":
+        mcu = EmulatedMcu(
+            trigger="frame",
+            nvm=opts.nvm_path,
+            boot_image=None if opts.nvm_path is not None else boot_image,
+        ).start()
+        config = mcu.bus_config()
+    try:
+        return mcu, open_bus(config)
+    except BaseException:
+        if mcu is not None:
+            mcu.stop()
+        raise
+
+
+def describe_link(opts: BenchOptions, mcu: EmulatedMcu | None) -> str:
+    if mcu is not None:
+        return f"the emulated MCU on {mcu.channel}"
+    cfg = opts.firmware_bus or {}
+    return f"the firmware on -i {cfg.get('interface')} -c {cfg.get('channel')}"

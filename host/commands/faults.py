@@ -23,7 +23,6 @@ from host.studies.faults.run import run_faults
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-
     p = subparsers.add_parser(
         "faults",
         help="run a scenario with seeded faults beside the fault-free run, and compare",
@@ -31,7 +30,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "clean and with faults on the nodes' bus connections, and report what was "
         "injected, detected and refused (by reason), SAFE entries and the time to SAFE, "
         "and the tracking-error cost; writes faults.json and faults.png to --out. "
-        f"Faults: {', '.join(KINDS)} (host/faults/spec.py, docs/faults.md).",
+        f"Faults: {', '.join(KINDS)} (host/interfaces/faultspec.py, docs/faults.md).",
     )
     add_scenario_options(p)
     add_firmware_option(p)

@@ -201,7 +201,6 @@ def value_table(values: Params) -> str:
 
 
 def _do_gains(args: argparse.Namespace) -> int:
-
     if args.timeout <= 0:
         raise UsageError("--timeout must be > 0")
     # Parse and check everything the user typed before touching the bus.
