@@ -49,6 +49,8 @@ nav:
       - Scenarios: scenarios.md
   - Reading results:
       - metrics.json, events, verdicts: results.md
+      - Verdicts and what a scenario expects: expectations.md
+      - Exporting signals (CSV, MATLAB, Parquet): export.md
       - Beside the paper: paper.md
   - Calibration (XCP, A2L, NVM): xcp.md
   - Studies:
