@@ -341,8 +341,8 @@ def _why_stopped(
         }
     return {
         "reason": "budget",
-        "text": f"the budget was spent ({settings.budget} evaluations, {generations} "
-        "generations) before the search converged",
+        "text": f"the budget was spent (--budget {settings.budget}: the initial population "
+        f"and {generations} generation(s)) before the search converged or stalled",
     }
 
 
