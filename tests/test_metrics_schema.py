@@ -78,3 +78,16 @@ def test_a_report_follows_the_schema(tmp_path: Path) -> None:
 def test_a_bad_metrics_file_fails_the_schema() -> None:
     with pytest.raises(jsonschema.ValidationError):
         validate({"scenario": "x"})
+
+
+def test_the_judgement_is_in_the_schema_and_the_old_verdict_words_are_not(tmp_path: Path) -> None:
+    res = run(BenchOptions(scenario=load("paper-tracking", duration_s=3.0), out_dir=tmp_path,
+                           plots=False))  # fmt: skip
+    m = json.loads(res.metrics_path.read_text())
+    validate(m)
+    assert m["verdict"] == m["judgement"]["verdict"] == "PASS"
+    names = [c["name"] for c in m["judgement"]["checks"]]
+    assert names == ["clean run", "within +-2 mm after every step"]
+    for bad in ({**m, "verdict": "pass"}, {**m, "judgement": {**m["judgement"], "verdict": "ok"}}):
+        with pytest.raises(jsonschema.ValidationError):
+            validate(bad)
