@@ -88,7 +88,8 @@ class RunFrames:
         """The per-tick series (decoded from the records if the run did not keep it)."""
         if self.series is not None:
             return self.series
-        return run_metrics.decode(self.records, t0=self.t0, n=round(self.end_s / 0.01) or None)
+        n = round(self.end_s / run_metrics.PERIOD_S) or None
+        return run_metrics.decode(self.records, t0=self.t0, n=n)
 
 
 def _finite(x: float, what: str) -> float:

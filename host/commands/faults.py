@@ -8,6 +8,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
 from host.analysis.summary import verdict_lines
 from host.commands import (
     add_firmware_option,
@@ -88,10 +92,6 @@ def _do_faults(args: argparse.Namespace) -> int:
 
 
 def print_report(r: dict[str, Any]) -> None:
-    from rich.console import Console
-    from rich.markup import escape
-    from rich.table import Table
-
     console = Console()
     for style, text in verdict_lines(r):
         console.print(f"[{style}]{escape(text)}[/{style}]" if style else escape(text))

@@ -14,6 +14,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
 from host.analysis.plots import plot_sweep
 from host.jsonfile import write_json
 from host.scenario import Scenario, freeze
@@ -98,14 +103,6 @@ def sweep_and_report(
 def _progress(total: int, quiet: bool) -> tuple[Any, Any]:
     if quiet:
         return None, None
-    from rich.progress import (  # deferred: as the module's other rich imports
-        BarColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
     bar = Progress(
         TextColumn("[bold]sweep"),
         BarColumn(),
@@ -126,10 +123,6 @@ def _progress(total: int, quiet: bool) -> tuple[Any, Any]:
 
 
 def print_sweep(report: dict[str, Any], out: Path) -> None:
-    from rich.console import Console
-    from rich.markup import escape
-    from rich.table import Table
-
     console = Console()
     if not console.is_terminal:
         console = Console(width=100)
