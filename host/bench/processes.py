@@ -284,8 +284,11 @@ def run_processes(
             start("log", str(trace_path))
             start("plant", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}", "--until", until)
             start("firmware", *fw_args, "--until", until)
-            host_args = ["--no-gains-check"] if opts.nvm_path is not None else []
-            host = start("host", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}", *host_args)
+            # no gains check: this runner boots the firmware itself, from the same frozen
+            # scenario (or --nvm), and an XCP session near the epoch would disturb the loop
+            host = start(
+                "host", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}", "--no-gains-check"
+            )
             for child in children.values():
                 child.wait_ready(READY_TIMEOUT_S)
             if time.time() > epoch - PERIOD_S:
