@@ -50,6 +50,8 @@ nav:
   - Reading results:
       - metrics.json, events, verdicts: results.md
       - Events and what makes a run not clean: events.md
+      - Verdicts and what a scenario expects: expectations.md
+      - Exporting signals (CSV, MATLAB, Parquet): export.md
       - Beside the paper: paper.md
   - Calibration (XCP, A2L, NVM): xcp.md
   - Measurement (XCP DAQ, MF4): measurement.md

@@ -25,9 +25,11 @@ Top-level keys beyond the trace metrics:
 - ``measurement`` (``--measure``): the XCP DAQ measurement's figures
   (:meth:`host.analysis.measurement.Measurement.summary`): variables, lists,
   DTOs sent and decoded, the DAQ's frames per second and bus load, ranges;
-- ``events``: every event of the run (:mod:`host.analysis.events`), and the verdict
-  they allow: ``clean``, ``within_2mm`` (tracking and control
-  uninterrupted), ``verdict`` ("pass" or "fail"), ``problems``.
+- ``events``: every event of the run (:mod:`host.analysis.events`), and what they
+  say: ``clean``, ``within_2mm`` (tracking and control uninterrupted), ``problems``;
+- ``judgement``: the scenario's declared expectations judged (:mod:`host.analysis.judge`):
+  ``verdict`` (PASS, FAIL, INCONCLUSIVE or ERROR; null for a report that only
+  describes), ``checks`` and ``notes``; ``verdict`` at the top level is the same.
 """
 
 from __future__ import annotations
@@ -37,10 +39,12 @@ from pathlib import Path
 from typing import Any
 
 from host.analysis import events, metrics
+from host.analysis.expect import RunFrames
+from host.analysis.judge import described, judge
 from host.analysis.measurement import Measurement
 from host.analysis.metrics import Series
 from host.analysis.trace import Record
-from host.scenario import Scenario
+from host.scenario import Expectations, Scenario
 
 SCHEMA_PATH = Path(__file__).with_name("metrics.schema.json")
 
@@ -94,6 +98,8 @@ def assemble(
     t0: float | None = None,
     extra: dict[str, Any] | None = None,
     trace_error: str | None = None,
+    expectations: Expectations | None = None,
+    judged: bool = True,
 ) -> tuple[dict[str, Any], metrics.Series | None]:
     """The run's metrics dict (metrics.json) and the per-tick series it was computed from.
 
@@ -104,6 +110,8 @@ def assemble(
     selected.  ``extra`` adds runner-specific keys (``bus``, ``firmware_trigger``...).
     ``trace_error``: the trace file could not be written to the end (why, and what it
     holds): kept as ``trace_error`` and told as a ``truncated`` event.
+    ``expectations``: what the run is judged on (default: the scenario's ``expect``; with
+    no scenario, clean alone); ``judged`` False: every check a note, no verdict.
     """
     m: dict[str, Any] = {"scenario": sc.name if sc is not None else None}
     series = None
@@ -143,7 +151,16 @@ def assemble(
         trace_error=trace_error,
     )
     m["events"] = events.merge(trace_events, runner_events)
-    m.update(events.verdict(m["events"], bool(m.get("tracking_within_2mm"))))
+    told = events.verdict(m["events"], bool(m.get("tracking_within_2mm")))
+    m.update({k: v for k, v in told.items() if k != "verdict"})
+    if expectations is None and sc is not None:
+        expectations = sc.expect
+    frames = RunFrames(records, t0 or 0.0, float(m.get("sim_time_s") or 0.0), m, series)
+    judgement = judge(frames, expectations)
+    if not judged:
+        judgement = described(judgement)
+    m["judgement"] = judgement.to_json()
+    m["verdict"] = m["judgement"]["verdict"] = judgement.verdict.name if judged else None
     return m, series
 
 

@@ -82,12 +82,48 @@ def print_summary(m: dict[str, Any], console: Console | None = None) -> None:
         print_timing(m, console)
 
 
+VERDICT_STYLE = {"PASS": "bold green", "FAIL": "bold red", "INCONCLUSIVE": "bold yellow"}
+
+
+def verdict_lines(m: dict[str, Any]) -> list[tuple[str, str]]:
+    """The verdict as (style, text) lines: the verdict and its first reason first, then
+    the other reasons, then the notes (observed, not declared: never judged)."""
+    j = m.get("judgement") or {}
+    checks, notes = j.get("checks") or [], j.get("notes") or []
+    verdict = j.get("verdict")
+    lines: list[tuple[str, str]] = []
+    if verdict is None:
+        lines.append(("bold", "described, not judged (report --describe)"))
+    else:
+        bad = [c for c in checks if c["verdict"] != "PASS"]
+        style = VERDICT_STYLE.get(verdict, "bold red")
+        if not bad:
+            names = "; ".join(c["name"] for c in checks)
+            if len(checks) > 2 or len(names) > 80:
+                names = f"{len(checks)} of {len(checks)} expectations met"
+            lines.append((style, f"{verdict}: {names}"))
+            if len(checks) > 2:
+                lines += [("", f"  met: {c['name']}") for c in checks]
+        else:
+            lines.append((style, f"{verdict}: {_reason(bad[0])}"))
+            lines += [("", f"  also {c['verdict']}: {_reason(c)}") for c in bad[1:]]
+            met = [c["name"] for c in checks if c["verdict"] == "PASS"]
+            if met:
+                lines.append(("", f"  met: {'; '.join(met)}"))
+    for c in notes:  # an observation against a limit says whether it held; the rest inform
+        seen = ("yes" if c["verdict"] == "PASS" else "no") if c.get("limit") else ""
+        said = f"{seen} ({c['detail']})" if seen else c["detail"]
+        lines.append(("dim", f"  note, not judged: {c['name']}: {said}"))
+    return lines
+
+
+def _reason(c: dict[str, Any]) -> str:
+    return f"{c['name']}: {c['detail']}" if c.get("detail") else c["name"]
+
+
 def _verdict(m: dict[str, Any], console: Console) -> None:
-    if m.get("verdict") == "pass":
-        console.print("[bold green]PASS[/bold green]: clean run, within +-2 mm after every step")
-        return
-    problems = "; ".join(m.get("problems") or []) or "see the events"
-    console.print(f"[bold red]FAIL[/bold red]: {escape(problems)}")
+    for style, text in verdict_lines(m):
+        console.print(f"[{style}]{escape(text)}[/{style}]" if style else escape(text))
 
 
 def _paper_table(m: dict[str, Any], console: Console) -> None:
@@ -126,10 +162,7 @@ def _paper_table(m: dict[str, Any], console: Console) -> None:
 
 def _steps(m: dict[str, Any], console: Console) -> None:
     steps = m.get("steps") or []
-    if not steps:
-        if m.get("sim_time_s"):
-            ok = m.get("tracking_within_2mm")
-            console.print(f"no steps: |error| <= 2 mm at every tick: {'yes' if ok else 'no'}")
+    if not steps:  # the +-2 mm observation is in the verdict's lines (a check or a note)
         return
     table = Table(title="steps", box=None, pad_edge=False, title_justify="left")
     for col in (
@@ -275,7 +308,6 @@ def print_timing(m: dict[str, Any], console: Console) -> None:
 def print_learning(report: dict[str, Any], console: Console | None = None) -> None:
     """``pneubench learn``'s goals beside the measured figures (learn.json), and what they say."""
     console = _console(console)
-    run = report["run"]
     firmware = report.get("firmware_learning") or {}
     frozen = report.get("frozen_trials") or []
     console.print(
@@ -302,12 +334,3 @@ def print_learning(report: dict[str, Any], console: Console | None = None) -> No
         )
         table.add_row(escape(g["goal"]), escape(g["measured"]), cell)
     console.print(table)
-    if not run["clean"]:
-        console.print(
-            "[bold red]learning goals not shown met[/bold red]: the run was not clean "
-            f"({escape('; '.join(run['problems']))}), so its figures are not the learning's alone"
-        )
-    elif report["all_goals_met"]:
-        console.print("[bold green]learning goals met[/bold green]: a clean run, every goal above")
-    else:
-        console.print("[bold red]learning goals not met[/bold red]: a clean run, see the table")

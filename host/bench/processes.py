@@ -325,7 +325,11 @@ def _run_processes(
                     "--until",
                     f"{epoch + sc.n_ticks * PERIOD_S - START_LEAD_S:.3f}",
                 )
-            host = start("host", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}")
+            # no gains check: this runner boots the firmware itself, from the same frozen
+            # scenario (or --nvm), and an XCP session near the epoch would disturb the loop
+            host = start(
+                "host", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}", "--no-gains-check"
+            )
             for child in children.values():
                 child.wait_ready(READY_TIMEOUT_S)
             if time.time() > epoch - PERIOD_S:

@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
+from host.analysis.verdict import Verdict, exit_status
 from host.argtypes import (
     GAIN_V_M,
     PHASE_MS,
@@ -52,8 +54,9 @@ __all__ = [
     "add_scenario_options",
     "check_firmware",
     "count",
-    "expectation_status",
+    "scenario_label",
     "seconds",
+    "verdict_status",
 ]
 
 DURATION = seconds(MAX_DURATION_S)
@@ -64,6 +67,7 @@ COMMANDS: tuple[str, ...] = (
     "faults",
     "learn",
     "report",
+    "export",
     "plant",
     "firmware",
     "firmware-c",
@@ -100,6 +104,16 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
 
 EMULATED = "qemu"
 """``--firmware qemu``: the C firmware on the emulated Cortex-M4, over its slcan link."""
+
+
+def scenario_label(arg: str, scenario: Any) -> str:
+    """What names a scenario's default output folder: a shipped scenario's name, a scenario
+    file's stem (``runs/sweep-x/worst-case.json`` -> ``worst-case``), so that a file never
+    writes over the run of the scenario it was made from (its ``name`` may be that one's)."""
+    path = Path(arg)
+    if path.suffix.lower() in (".toml", ".json") or path.exists():
+        return path.stem
+    return str(scenario.name)
 
 
 def add_firmware_option(p: argparse.ArgumentParser, *, emulated: bool = False) -> None:
@@ -155,13 +169,19 @@ def add_engine_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def expectation_status(scenario: Any, metrics: dict[str, Any]) -> int:
-    """Exit status 1 (the reason on stderr) if the scenario expects a clean run and it was not."""
-    if scenario.expect == "clean" and not metrics.get("clean"):
-        print(
-            f"error: the scenario expects a clean run and this one was not: "
-            f"{'; '.join(metrics.get('problems') or [])}",
-            file=sys.stderr,
-        )
-        return 1
-    return 0
+def verdict_status(metrics: dict[str, Any], *, say: bool = True) -> int:
+    """The exit status the run's verdict gives (PASS 0, FAIL 1, ERROR 2, INCONCLUSIVE 3;
+    :func:`host.analysis.verdict.exit_status`); ``say``: the reasons on stderr when not PASS
+    (for ``--quiet``, where no summary printed them)."""
+    name = metrics.get("verdict")
+    if name is None:  # described, not judged
+        return 0
+    verdict = Verdict.parse(name)
+    if say and verdict is not Verdict.PASS:
+        reasons = [
+            f"{c['name']}: {c['detail']}"
+            for c in (metrics.get("judgement") or {}).get("checks", [])
+            if c["verdict"] != "PASS"
+        ]
+        print(f"{verdict}: {'; '.join(reasons)}", file=sys.stderr)
+    return exit_status(verdict)

@@ -7,7 +7,7 @@ import argparse
 from host.commands import add_scenario_options
 from host.interfaces.busopts import bus_kwargs
 from host.nodes.cli import add_node_options, end_of, epoch_of, run_node
-from host.nodes.host import SETPOINT_PHASE_S, HostProgram
+from host.nodes.host import GAINS_CHECK_LEAD_S, SETPOINT_PHASE_S, HostProgram
 from host.nodes.realtime import GridClock
 from host.scenario import load
 
@@ -30,6 +30,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--no-rearm", action="store_true", help="leave the firmware in SAFE (do not toggle Enable)"
     )
+    p.add_argument(
+        "--no-gains-check",
+        action="store_true",
+        help="do not read the firmware's active set over XCP before the start (by default the "
+        "host warns when it is not the scenario's starting set: its [gains] over the table's "
+        "defaults); for a firmware booted from an NVM image on purpose",
+    )
 
     add_node_options(p, phase_ms=None)
     p.set_defaults(func=_do_host)
@@ -40,6 +47,8 @@ def _do_host(args: argparse.Namespace) -> int:
     if args.controller:
         sc = sc.replace(controller=args.controller)
     epoch, end = epoch_of(args), end_of(args)
+    if args.epoch is None and not args.no_gains_check:
+        epoch += GAINS_CHECK_LEAD_S  # time to read the firmware's gains before tick 0
 
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
         return HostProgram(
@@ -49,6 +58,7 @@ def _do_host(args: argparse.Namespace) -> int:
             epoch=epoch,
             bus_kwargs=bus_kwargs(args, default={}),
             rearm=not args.no_rearm,
+            check_gains=not args.no_gains_check,
             stop=stop,
             stats=stats,
             end_t=end,

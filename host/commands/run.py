@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware_model.measurements import MeasDef
+from host.analysis.judge import check_declared
 from host.analysis.summary import print_summary
 from host.analysis.trace import DEFAULT_TRACE, check_trace_path
 from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, run
@@ -25,7 +26,8 @@ from host.commands import (
     add_firmware_option,
     add_scenario_options,
     check_firmware,
-    expectation_status,
+    scenario_label,
+    verdict_status,
 )
 from host.errors import UnavailableError, UsageError
 from host.gains import load as load_gains
@@ -191,12 +193,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def _do_run(args: argparse.Namespace) -> int:
     scenario = load(args.scenario, duration_s=args.duration)
+    check_declared(scenario.expect)
     if args.controller:
         scenario = scenario.replace(controller=args.controller)
     if args.gains is not None:
         scenario = _with_gains(scenario, args.gains)
     mode = "processes" if args.processes else args.clock or "lockstep"
-    out = args.out or Path("runs") / default_run_name(scenario.name, scenario.controller, mode)
+    out = args.out or Path("runs") / default_run_name(
+        scenario_label(args.scenario, scenario), scenario.controller, mode
+    )
     trace_name = Path(args.trace)
     if trace_name.name != args.trace:
         raise UsageError(f"--trace takes a file name inside --out, got {args.trace!r}")
@@ -283,7 +288,7 @@ def _do_run(args: argparse.Namespace) -> int:
     if status:
         print("interrupted: what was written is marked so", file=sys.stderr)
         return status
-    return expectation_status(scenario, result.metrics)
+    return verdict_status(result.metrics, say=args.quiet)
 
 
 def firmware_bus(args: argparse.Namespace) -> dict[str, Any] | None:

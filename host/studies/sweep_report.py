@@ -14,6 +14,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
 from host.analysis.plots import plot_sweep
 from host.jsonfile import write_json
 from host.outdir import writes_into
@@ -80,7 +85,9 @@ def sweep_and_report(
     worst = summary["worst"]
     if worst is not None:
         path = freeze(candidate(sc, worst["point"], gains).resolved(), out / "worst-case.json")
-        report["worst"]["command"] = f"pneubench run --scenario {path}"
+        report["worst"]["command"] = (
+            f"pneubench run --scenario {path} --out {path.with_name('worst-case-run')}"
+        )
     write_json(out / "sweep.json", report)
 
     plot_sweep(
@@ -98,14 +105,13 @@ def sweep_and_report(
 def _progress(total: int, quiet: bool) -> tuple[Any, Any]:
     if quiet:
         return None, None
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     bar = Progress(
         TextColumn("[bold]sweep"),
         BarColumn(),
         TextColumn("{task.completed}/{task.total} runs"),
         TextColumn("{task.fields[held]} within +-2 mm"),
         TimeElapsedColumn(),
+        TimeRemainingColumn(),
         transient=True,
     )
     task = bar.add_task("sweep", total=total, held=0)
@@ -119,10 +125,6 @@ def _progress(total: int, quiet: bool) -> tuple[Any, Any]:
 
 
 def print_sweep(report: dict[str, Any], out: Path) -> None:
-    from rich.console import Console
-    from rich.markup import escape
-    from rich.table import Table
-
     console = Console()
     if not console.is_terminal:
         console = Console(width=100)

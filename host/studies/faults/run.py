@@ -24,6 +24,15 @@ same seed: once clean, once with the faults on the nodes' bus connections
   (:func:`stale_ticks`).
 
 The faults' windows are marked on ``faults.png`` (:mod:`host.studies.faults.plot`).
+
+The experiment's verdict (:func:`judge_faults`, ``judgement`` and ``verdict`` in
+faults.json; the command's exit status follows it) is on what the firmware promises under
+faults, not on the faulted run's own expectations (a faulted run is not clean by design:
+its verdict is a note, as is the fault-free run's): the fault-free run is clean; no tick used
+old data; every SAFE entry had a fault before it; the firmware never entered FAULT.  The
+time from the faults' onset to each SAFE entry is a note: the onset is the start of the
+faults' consecutive periods, which dense faults make long before the frames stopped being
+valid.
 """
 
 from __future__ import annotations
@@ -36,12 +45,13 @@ from dbc import PERIOD_S
 from dbc.enums import NodeState
 from host.analysis.events import PROBLEMS
 from host.analysis.metrics import Series
+from host.analysis.verdict import Check, Judgement, Verdict, worst
 from host.bench.lockstep import BenchOptions, BenchResult, run
 from host.errors import BenchError, UsageError
 from host.interfaces.faultspec import FaultSpec
 from host.jsonfile import write_json
 from host.outdir import writes_into
-from host.scenario import Scenario
+from host.scenario import Scenario, initial_params
 from host.studies.faults.plot import plot_faults
 
 SAFE = int(NodeState.SAFE)
@@ -77,10 +87,81 @@ def run_faults(
     report["seed"] = seed
     report["clock"] = clock
     report["firmware"] = firmware
+    verdict = judge_faults(scenario, report, clean.metrics, faulted.metrics)
+    report["judgement"] = verdict.to_json()
+    report["verdict"] = verdict.verdict.name
     if plots:
         report["plot"] = str(plot_faults(s_clean, s_fault, report, out))
     write_json(out / "faults.json", report)
     return report
+
+
+def judge_faults(
+    scenario: Scenario, report: dict[str, Any], clean: dict[str, Any], faulted: dict[str, Any]
+) -> Judgement:
+    """What the firmware promises under faults, judged (the module docstring)."""
+    params = initial_params(scenario)
+    periods = max(params.fb_timeout_periods, params.sp_timeout_periods) + 1
+    limit_s = round(periods * PERIOD_S, 6)
+    safe = report["safe"]
+    times = safe["time_to_safe_s"]
+    baseline = [c for c in clean["judgement"]["checks"] if c["name"] == "clean run"]
+    checks = [
+        Check(
+            "the fault-free run is clean",
+            worst(Verdict.parse(c["verdict"]) for c in baseline),
+            "; ".join(c["detail"] for c in baseline if c["verdict"] != "PASS") or "clean",
+        ),
+        _count("no tick used old data", report["stale_ticks"], "tick(s) used old data"),
+        _count(
+            "every SAFE entry had a fault before it",
+            safe["entries_without_fault_before"],
+            "SAFE entr(ies) with no fault in the period or the one before",
+        ),
+        _count(
+            "the firmware never entered FAULT",
+            sum(1 for e in faulted["events"] if e["kind"] == "fault"),
+            "FAULT entr(ies)",
+        ),
+    ]
+    onset = [
+        Check(
+            f"SAFE within {periods} periods of the faults' onset",
+            Verdict.PASS
+            if times["max"] is None or times["max"] <= limit_s + 1e-9
+            else Verdict.FAIL,
+            "no SAFE entry"
+            if times["max"] is None
+            else f"at most {times['max'] * 1e3:.0f} ms "
+            f"after the onset (limit {limit_s * 1e3:.0f} ms: the longest timeout, "
+            f"{periods - 1} periods, and one)",
+            times["max"],
+            f"<= {limit_s:g}",
+            "s",
+            note=True,  # from the start of the faults' consecutive periods: dense faults
+        ),  # (one every period) make that onset long before the frames stopped being valid
+    ]
+    noted = [
+        Check(
+            f"the {name} run's own expectations" + (" (not clean by design)" if bad else ""),
+            Verdict.parse(m["verdict"]) if m["verdict"] else Verdict.PASS,
+            "; ".join(_failed(m)) or "met",
+            limit="as declared",
+            note=True,
+        )
+        for name, m, bad in (("fault-free", clean, False), ("faulted", faulted, True))
+    ]
+    return Judgement((*checks, *noted, *onset))
+
+
+def _failed(m: dict[str, Any]) -> list[str]:
+    return [
+        f"{c['name']}: {c['detail']}" for c in m["judgement"]["checks"] if c["verdict"] != "PASS"
+    ]
+
+
+def _count(name: str, n: int, what: str) -> Check:
+    return Check(name, Verdict.FAIL if n else Verdict.PASS, f"{n} {what}", float(n), "== 0")
 
 
 def one_run(
