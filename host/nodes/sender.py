@@ -25,6 +25,9 @@ refused (a burst after a machine stall): while the firmware still reports SAFE
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Protocol
+
 import can
 
 import dbc
@@ -56,18 +59,72 @@ def realism_of(scenario: Scenario) -> RealismOptions:
     )
 
 
+@dataclass(frozen=True, slots=True)
+class HostCommand:
+    """What the host sends in one period, in the DBC's terms.
+
+    ``setpoint_m``: SETPOINT.PositionSetpoint (m); ``controller``: the
+    ControllerSelect code; ``trial_start``: SETPOINT.TrialStart; ``payload_kg``:
+    EXPERIMENT.PayloadMass; ``enable``: SETPOINT.Enable, None to let the re-arm
+    rule decide (Enable = 1 but for the re-arm pulse).
+    """
+
+    setpoint_m: float
+    controller: int
+    trial_start: bool
+    payload_kg: float
+    enable: bool | None = None
+
+
+class HostSource(Protocol):
+    """Where the host's command of each period comes from."""
+
+    def command(self, k: int) -> HostCommand:
+        """The command of period ``k``."""
+        ...
+
+
+class ScenarioSource:
+    """A scenario's reference, controller, trial starts and payload profile, period by period."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self._controller = CONTROLLER_NAMES[scenario.controller]
+        self._trial_starts = frozenset(scenario.trial_starts)
+
+    def command(self, k: int) -> HostCommand:
+        sc = self.scenario
+        return HostCommand(
+            sc.reference[k],
+            self._controller,
+            k in self._trial_starts,
+            sc.payload_at(k * dbc.PERIOD_S),
+        )
+
+
 class HostSender:
     """Sends the scenario's SETPOINT, EXPERIMENT and EXPERIMENT_INFO frames on ``bus``.
 
     ``send(k, t_s)`` sends tick ``k``'s frames stamped ``t_s`` and returns the
     ones the bus took; ``sent`` counts SETPOINT frames, ``send_errors`` every
     frame the bus refused.  ``rearm``: answer SAFE with one period of
-    Enable = 0 (module docstring).
+    Enable = 0 (module docstring).  ``source``: where each period's command
+    comes from (default: the scenario's profiles, :class:`ScenarioSource`; a
+    bench test drives its own, :class:`host.benchtest`); the scenario still names
+    the experiment in EXPERIMENT_INFO.
     """
 
-    def __init__(self, bus: can.BusABC, scenario: Scenario, *, rearm: bool = True) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        scenario: Scenario,
+        *,
+        rearm: bool = True,
+        source: HostSource | None = None,
+    ) -> None:
         self.scenario = scenario
         self.rearm = rearm
+        self.source: HostSource = source if source is not None else ScenarioSource(scenario)
         self.rearms = 0
         self.rearm_retries = 0
         self.firmware_state: int | None = None
@@ -82,8 +139,6 @@ class HostSender:
         self._pack_experiment = self._experiment._codec.packer(  # type: ignore[union-attr]
             ("ExperimentTick", "PayloadMass")
         )
-        self._controller = CONTROLLER_NAMES[scenario.controller]
-        self._trial_starts = frozenset(scenario.trial_starts)
         self._info_values = info_frames(
             scenario_hash(scenario), scenario.name, realism_of(scenario)
         )
@@ -138,20 +193,20 @@ class HostSender:
         return True
 
     def send(self, k: int, t_s: float, *, enable: bool | None = None) -> list[can.Message]:
-        """Tick ``k``'s frames; ``enable`` None: the re-arm rule decides."""
+        """Tick ``k``'s frames; ``enable`` None: the source's, else the re-arm rule decides."""
+        cmd = self.source.command(k)
+        if enable is None:
+            enable = cmd.enable
         if enable is None:
             enable = self._enable()
-        sc = self.scenario
         frames = [
             self._setpoint.send_data(
                 self._pack_setpoint(
-                    int(enable), int(k in self._trial_starts), self._controller, sc.reference[k]
+                    int(enable), int(cmd.trial_start), cmd.controller, cmd.setpoint_m
                 ),
                 t_s,
             ),
-            self._experiment.send_data(
-                self._pack_experiment(k, sc.payload_at(k * dbc.PERIOD_S)), t_s
-            ),
+            self._experiment.send_data(self._pack_experiment(k, cmd.payload_kg), t_s),
         ]
         if k % INFO_EVERY_TICKS == 0:
             frames += [self._info.send_data(encode_info(v, 0), t_s) for v in self._info_values]
