@@ -67,7 +67,7 @@ from host.nodes.firmware import firmware_summary
 from host.nodes.hal import PythonCanDriver
 from host.nodes.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop_on_signals
 from host.nodes.recorder import FrameRecorder
-from host.nodes.sender import HostSender
+from host.nodes.sender import HostSender, HostSource
 from host.nodes.xcp_adapter import XcpAdapter
 from host.scenario import GainChange, Scenario, initial_params, scenario_hash
 from sim_bridge.node import BridgeNode
@@ -78,6 +78,7 @@ __all__ = [
     "Bench",
     "BenchOptions",
     "BenchResult",
+    "DeviceSlot",
     "LockstepNode",
     "RunInterrupted",
     "partial_trace_path",
@@ -124,6 +125,17 @@ class BenchOptions:
     """Seed of the faults' random streams (None: the scenario's ``seed``)."""
     warnings: tuple[str, ...] = ()
     """What the user was warned of before the run (kept in metrics.json)."""
+    host_source: HostSource | None = None
+    """Where the host's command of each period comes from (None: the scenario's profiles);
+    a bench test drives the setpoint, enable, controller and payload itself."""
+    rearm: bool = True
+    """The host re-arms a SAFE firmware (Enable = 0 for one period) by itself."""
+    firmware_node: Callable[..., Any] | None = None
+    """Builds the firmware node in place of the implementation's (the model's signature:
+    ``node(driver, params=..., calibration=...)``): a team's own model, a changed firmware."""
+    device: DeviceSlot | None = None
+    """The firmware lives outside this process (a node program, a device on a bus): what
+    stands in its place in the loop.  None: the firmware runs here (``firmware``)."""
 
 
 @dataclass
@@ -165,6 +177,30 @@ class LockstepNode(Protocol):
 
     def tick(self, k: int, t: float) -> None:
         """Do tick ``k``'s work; ``t`` = k * 10 ms of simulated time."""
+
+
+class DeviceSlot(Protocol):
+    """The firmware's place in the loop when the firmware is not in this process."""
+
+    def open(self, bus: can.BusABC, clock: SimClock | WallClock) -> LockstepNode:
+        """Start the device behind ``bus`` (the firmware's connection); its lock-step node."""
+        ...
+
+    def reboot(self) -> None:
+        """Power-cycle the device (it boots from its NVM image again)."""
+        ...
+
+    def summary(self) -> dict[str, Any]:
+        """The device's figures for metrics.json's ``nodes.firmware``."""
+        ...
+
+    def note_overrun(self) -> None:
+        """The bench's tick started late (real time)."""
+        ...
+
+    def close(self) -> None:
+        """Stop the device and release what it holds (idempotent)."""
+        ...
 
 
 class HostTick:
@@ -299,7 +335,7 @@ class Bench:
         self._buses += [host_bus, plant_bus, fw_bus]
         if self.partial is not None:
             self._writer = open_record_writer(self.partial)
-        self.sender = HostSender(host_bus, sc)
+        self.sender = HostSender(host_bus, sc, rearm=opts.rearm, source=opts.host_source)
         self.recorder = FrameRecorder(host_bus, self._writer)
         self.plant = (
             opts.plant_model
@@ -314,18 +350,12 @@ class Bench:
             io_params=plant_params,
         )
         self.fw_driver = PythonCanDriver(fw_bus)
-        cal = self._calibration()
-        self.firmware = self.firmware_impl.node(
-            self.fw_driver, params=cal.active(), calibration=cal
-        )
-        if opts.xcp or self._changes or opts.nvm_path is not None:
-            self._adapter = XcpAdapter(
-                self.firmware_impl.xcp_slave(cal, ticks=lambda: self.firmware.ticks),
-                open_bus(self.bus_config),
-                nvm_path=opts.nvm_path,
-                encode=self.firmware_impl.nvm_encode,
-            )
-            self._adapter.start()
+        self.firmware: Any = None
+        if opts.device is not None:
+            fw_node = opts.device.open(fw_bus, self.clock)
+        else:
+            self._boot_firmware()
+            fw_node = FirmwareTick(self.firmware)
         exciter = (
             ExcitationSender(host_bus, opts.excitation) if opts.excitation is not None else None
         )
@@ -333,10 +363,41 @@ class Bench:
         self.nodes: list[LockstepNode] = [
             HostTick(self.sender, self.recorder, self._stamp, exciter),
             PlantTick(self.bridge, note),
-            FirmwareTick(self.firmware),
+            fw_node,
             RecorderTick(self.recorder, self.sender, self._stamp),
         ]
         self._wall0 = time.perf_counter()
+
+    def _boot_firmware(self) -> None:
+        """Build the in-process firmware node (and its XCP slave) from its boot pages."""
+        opts = self.opts
+        cal = self._calibration()
+        build = opts.firmware_node if opts.firmware_node is not None else self.firmware_impl.node
+        self.firmware = build(self.fw_driver, params=cal.active(), calibration=cal)
+        if opts.xcp or self._changes or opts.nvm_path is not None:
+            firmware = self.firmware
+            self._adapter = XcpAdapter(
+                self.firmware_impl.xcp_slave(cal, ticks=lambda: firmware.ticks),
+                open_bus(self.bus_config),
+                nvm_path=opts.nvm_path,
+                encode=self.firmware_impl.nvm_encode,
+            )
+            self._adapter.start()
+
+    def reboot_firmware(self) -> None:
+        """Power-cycle the firmware between two ticks: RAM lost, it boots from its NVM image
+        (or the scenario's gains) again, with a fresh XCP slave; the bus stays as it is."""
+        if self.opts.device is not None:
+            self.opts.device.reboot()
+            return
+        if self._adapter is not None:
+            self._adapter.stop()
+            self._adapter = None
+        self.fw_driver.receive()  # frames queued for the old node die with its RAM
+        self._boot_firmware()
+        for node in self.nodes:
+            if isinstance(node, FirmwareTick):
+                node.firmware = self.firmware
 
     def _calibration(self) -> Any:
         """The pages the firmware boots with (the model's Calibration or the C's)."""
@@ -374,7 +435,10 @@ class Bench:
             self.lateness.add(late)
             if late > OVERRUN_TOLERANCE_S:
                 self.deadline_misses += 1
-                self.firmware.note_overrun()
+                if self.opts.device is not None:
+                    self.opts.device.note_overrun()
+                else:
+                    self.firmware.note_overrun()
 
     def _gain_change(self, k: int, t: float) -> PendingPush | None:
         """A change due at this tick: staged to commit at it (lock-step), or pushed beside."""
@@ -400,6 +464,8 @@ class Bench:
         self.finished = True
 
     def _close(self) -> None:
+        if self.opts.device is not None:
+            self.opts.device.close()
         if self._adapter is not None:
             self._adapter.stop()
         if self._writer is not None:
@@ -421,7 +487,11 @@ class Bench:
                 "valve_timeouts": bridge.timeouts,
                 "dropped": dict(bridge.dropped),
             },
-            "firmware": firmware_summary(self.firmware, self.fw_driver),
+            "firmware": (
+                self.opts.device.summary()
+                if self.opts.device is not None
+                else firmware_summary(self.firmware, self.fw_driver)
+            ),
             "host": {
                 "setpoints_sent": sender.sent,
                 "send_errors": sender.send_errors,

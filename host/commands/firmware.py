@@ -77,7 +77,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "compiled at install), with the same XCP, NVM and timing",
     )
 
-    add_node_options(p, phase_ms=None, epoch=False)
+    add_node_options(p, phase_ms=None, epoch=False, step=True)
     p.set_defaults(func=_do_firmware)
 
 
@@ -126,6 +126,7 @@ def _do_firmware(args: argparse.Namespace) -> int:
             end_t=end,
             scenario_hash=own_hash,
             on_mismatch=lambda line: print(f"warning: {line}", file=sys.stderr, flush=True),
+            timing=not args.step,
         )
 
     return run_node(args, make)

@@ -42,7 +42,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="override a plant parameter (repeatable), after the scenario's [plant]",
     )  # fmt: skip
 
-    add_node_options(p, phase_ms=0.0)
+    add_node_options(p, phase_ms=0.0, step=True)
     p.set_defaults(func=_do_plant_node)
     sub = p.add_subparsers(title="plant commands", dest="plant_command", metavar="PLANT_COMMAND")
     sub.required = False

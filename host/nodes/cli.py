@@ -24,15 +24,17 @@ from host.nodes.realtime import (
     die_with_parent,
     stop_on_signals,
 )
+from host.nodes.stepped import CountingBus, SteppedLoop
 
 EPOCH_LEAD_S = 1.0
 """Without ``--epoch``, scenario time 0 is the first whole second at least this far ahead."""
 
 
 def add_node_options(
-    p: argparse.ArgumentParser, *, phase_ms: float | None, epoch: bool = True
+    p: argparse.ArgumentParser, *, phase_ms: float | None, epoch: bool = True, step: bool = False
 ) -> None:
-    """Bus options, ``--stats``, ``--duration``, and ``--epoch`` / ``--phase-ms`` if wanted."""
+    """Bus options, ``--stats``, ``--duration``, and ``--epoch`` / ``--phase-ms`` / ``--step``
+    if wanted."""
     p.add_argument(
         "--stats",
         type=Path,
@@ -71,6 +73,13 @@ def add_node_options(
             default=phase_ms,
             metavar="MS",
             help=f"offset of this node's deadlines in the 10 ms grid (default {phase_ms:g})",
+        )
+    if step:
+        p.add_argument(
+            "--step",
+            action="store_true",
+            help="lock-step: tick on the bench's commands on stdin, not on the wall clock "
+            "(a bench test's process device; host/nodes/stepped.py)",
         )
     add_bus_options(p)
 
@@ -115,7 +124,9 @@ def run_node(
 ) -> int:
     """Open the bus, build the program, announce ``ready``, run it until stopped.
 
-    The final figures go to ``--stats`` and, as one JSON line, to stdout.
+    The final figures go to ``--stats`` and, as one JSON line, to stdout.  With
+    ``--step`` the program is driven by the bench's tick commands on stdin
+    (:class:`~host.nodes.stepped.SteppedLoop`), its sends counted.
     """
     stop = StopFlag()
     stats = StatsFile(args.stats)
@@ -123,10 +134,14 @@ def run_node(
         die_with_parent()  # a child of `run --processes` stops when the run dies
         bus = open_bus(bus_kwargs(args, default={}), **(bus_extra or {}))
         try:
-            program = make(bus, stop, stats)
+            stepped = CountingBus(bus) if getattr(args, "step", False) else None
+            program = make(stepped if stepped is not None else bus, stop, stats)
             announce("ready")
             try:
-                final = program.run()
+                if stepped is not None:
+                    final = SteppedLoop(program, stepped, sys.stdin, sys.stdout).run()
+                else:
+                    final = program.run()
             except OSError as exc:  # the connection itself broke (a bus server stopped)
                 raise BusError(f"the CAN bus failed: {exc}") from None
         finally:

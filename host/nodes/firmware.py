@@ -96,6 +96,7 @@ class FirmwareProgram(NodeLoop):
         xcp: XcpAdapter | None = None,
         scenario_hash: int | None = None,
         on_mismatch: Callable[[str], None] | None = None,
+        timing: bool = True,
         **kwargs: Any,
     ) -> None:
         if trigger not in TRIGGERS:
@@ -118,7 +119,8 @@ class FirmwareProgram(NodeLoop):
         self.listener = ExperimentListener()
         own = f"0x{scenario_hash:08X}" if scenario_hash is not None else None
         self.experiment: dict[str, object] = {"own_hash": own}
-        node.enable_timing(trigger_frame=trigger == "frame")
+        if timing:  # stepped by a bench (--step): no timer of its own, no CONTROLLER_TIMING
+            node.enable_timing(trigger_frame=trigger == "frame")
         # stats written at +3 ms (frame: watchdog at +5) or +8 ms (timer at +3): no reply pending
         self.stats_lead_s = 0.002 if trigger == "frame" else 0.005
 
