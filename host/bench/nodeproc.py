@@ -353,7 +353,9 @@ class ProcessNode:
     def _start(self) -> None:
         assert self.server is not None
         self.boots += 1
-        self.proc = NodeProcess(self.name, self.argv(self.stepped), self.server.config, self.log_dir)
+        self.proc = NodeProcess(
+            self.name, self.argv(self.stepped), self.server.config, self.log_dir
+        )
         try:
             self.proc.wait_ready(self.ready_timeout_s)
         except BaseException:
