@@ -6,12 +6,20 @@ The primitives that scenario expectations and bench tests are both written in:
   sample at all in the window is a FAIL: the node that sends it was silent);
 - :class:`Reaches`: a signal meets a condition (``<``, ``<=``, ``==``, ``!=``, ``>=``,
   ``>``, or in a band) by a deadline, after a start time;
-- :class:`Absent`: no frame of a message in a window.
+- :class:`Absent`: no frame of a message in a window;
+- :class:`Always`: a condition holds at every sample of a window (no sample: FAIL);
+- :class:`Tracks`: one signal follows another within a tolerance at every sample of a
+  window (``RodPosition`` against ``PositionSetpoint``, each sample against the newest
+  sample of the reference at or before it);
+- :class:`Value`: a number the test computed from the frames (a trial's RMS error, a
+  count's increase) against a limit.
 
 A :class:`Condition` compares a signal with a number or with a value-table name
-(``NodeState == "SAFE"``).  Each expectation records when it was decided, the measured
-value and its limit, in the signal's unit.  Times are seconds from tick 0; a window
-``[start_s, end_s)``; ``end_s`` None runs to the end of the recorded frames.
+(``NodeState == "SAFE"``), or tests bits of a bit-field signal by the DBC's names
+(``FaultFlags has "LEARNING_FROZEN"``, ``lacks``).  Each expectation records when it
+was decided, the measured value and its limit, in the signal's unit.  Times are seconds
+from tick 0; a window ``[start_s, end_s)``; ``end_s`` None runs to the end of the
+recorded frames.
 """
 
 from __future__ import annotations
@@ -35,6 +43,11 @@ OPERATORS: dict[str, Callable[[float, float], bool]] = {
     ">=": operator.ge,
     ">": operator.gt,
 }
+BIT_OPERATORS: dict[str, Callable[[float, float], bool]] = {
+    "has": lambda x, mask: int(x) & int(mask) == int(mask),
+    "lacks": lambda x, mask: int(x) & int(mask) == 0,
+}
+"""Bit tests of a bit-field signal: every bit of the mask set, or none of them."""
 
 
 @dataclass(frozen=True)
@@ -73,8 +86,14 @@ class Condition:
     @classmethod
     def of(cls, signal: str, op: str, value: float | str, hi: float | None = None) -> Condition:
         ref = resolve(signal)
-        if op not in (*OPERATORS, "in"):
-            raise InputError(f"unknown comparison {op!r}; one of {', '.join(OPERATORS)}, in")
+        if op not in (*OPERATORS, "in", *BIT_OPERATORS):
+            raise InputError(
+                f"unknown comparison {op!r}; one of {', '.join(OPERATORS)}, in, has, lacks"
+            )
+        if op in BIT_OPERATORS:
+            if not isinstance(value, str):
+                raise InputError(f"{ref.name} {op} needs bit names, got {value!r}")
+            return cls(ref, op, float(ref.mask_of(value)))
         v = ref.value_of(value) if isinstance(value, str) else _finite(value, f"{ref.name} limit")
         if op == "in":
             if hi is None:
@@ -88,12 +107,18 @@ class Condition:
         if self.op == "in":
             assert self.hi is not None
             return self.value <= x <= self.hi
+        if self.op in BIT_OPERATORS:
+            return BIT_OPERATORS[self.op](x, self.value)
         return OPERATORS[self.op](x, self.value)
 
     @property
     def limit(self) -> str:
         if self.op == "in":
             return f"in [{self.value:g}, {self.hi:g}]"
+        if self.op in BIT_OPERATORS:
+            mask = int(self.value)
+            names = [b for i, b in enumerate(self.ref.bits) if mask >> i & 1]
+            return f"{self.op} {'|'.join(names)}"
         named = dict(self.ref.choices).get(int(self.value)) if self.ref.choices else None
         return f"{self.op} {named or format(self.value, 'g')}"
 
@@ -102,6 +127,9 @@ class Condition:
 
 
 def _label(ref: SignalRef, x: float) -> str:
+    if ref.bits and float(x).is_integer():
+        names = [b for i, b in enumerate(ref.bits) if int(x) >> i & 1]
+        return f"{int(x)} ({'|'.join(names) or 'none'})"
     named = dict(ref.choices).get(int(x)) if ref.choices and float(x).is_integer() else None
     return named or f"{x:g}"
 
@@ -198,5 +226,126 @@ class Absent:
         return Check(title, Verdict.PASS, "none", measured=0.0, limit="== 0")
 
 
-Expectation = InBand | Reaches | Absent
+@dataclass(frozen=True)
+class Always:
+    """``signal OP value`` (or in ``[value, hi]``) at every sample of ``[start_s, end_s)``."""
+
+    signal: str
+    op: str
+    value: float | str
+    start_s: float = 0.0
+    end_s: float | None = None
+    hi: float | None = None
+    name: str = ""
+
+    def judge(self, run: RunFrames) -> Check:
+        cond = Condition.of(self.signal, self.op, self.value, self.hi)
+        ref = cond.ref
+        end = run.end_s if self.end_s is None else self.end_s
+        title = self.name or f"{cond.text()} from {self.start_s:g} to {end:g} s"
+        got = run.samples(ref).between(self.start_s, end)
+        if not got.values:
+            return Check(
+                title, Verdict.FAIL, f"no {ref.message} frame in the window", limit=cond.limit,
+                unit=ref.unit, t_s=self.start_s,
+            )  # fmt: skip
+        for t, x in zip(got.t_s, got.values, strict=True):
+            if not cond.holds(x):
+                return Check(
+                    title, Verdict.FAIL, f"{ref.signal} = {_label(ref, x)} {ref.unit} at {t:g} s",
+                    measured=x, limit=cond.limit, unit=ref.unit, t_s=t,
+                )  # fmt: skip
+        x = got.values[-1]
+        return Check(
+            title, Verdict.PASS, f"{len(got.values)} samples, the last {_label(ref, x)}",
+            measured=x, limit=cond.limit, unit=ref.unit, t_s=got.t_s[-1],
+        )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Tracks:
+    """``|signal - reference| <= tol`` at every sample of ``signal`` in ``[start_s, end_s)``.
+
+    Each sample is paired with the newest ``reference`` sample at or before it (in
+    lock-step the same tick's).  Both signals must share a unit.
+    """
+
+    signal: str
+    reference: str
+    tol: float
+    start_s: float = 0.0
+    end_s: float | None = None
+    name: str = ""
+
+    def judge(self, run: RunFrames) -> Check:
+        ref, against = resolve(self.signal), resolve(self.reference)
+        tol = _finite(self.tol, f"{ref.name} tolerance")
+        if ref.unit != against.unit:
+            raise InputError(
+                f"{ref.name} ({ref.unit}) cannot track {against.name} ({against.unit})"
+            )
+        end = run.end_s if self.end_s is None else self.end_s
+        title = self.name or (
+            f"{ref.signal} within +-{tol:g} {ref.unit} of {against.signal} "
+            f"from {self.start_s:g} to {end:g} s"
+        )
+        limit = f"<= {tol:g}"
+        got = run.samples(ref).between(self.start_s, end)
+        refs = run.samples(against)
+        if not got.values:
+            return Check(
+                title, Verdict.FAIL, f"no {ref.message} frame in the window", limit=limit,
+                unit=ref.unit, t_s=self.start_s,
+            )  # fmt: skip
+        worst_err, worst_t, j = 0.0, got.t_s[0], -1
+        for t, x in zip(got.t_s, got.values, strict=True):
+            while j + 1 < len(refs.t_s) and refs.t_s[j + 1] <= t + 1e-9:
+                j += 1
+            if j < 0:
+                return Check(
+                    title, Verdict.FAIL, f"no {against.signal} before {t:g} s", limit=limit,
+                    unit=ref.unit, t_s=t,
+                )  # fmt: skip
+            err = abs(x - refs.values[j])
+            if err > worst_err:
+                worst_err, worst_t = err, t
+            if err > tol + 1e-12:
+                return Check(
+                    title, Verdict.FAIL,
+                    f"{err:.6g} {ref.unit} off at {t:g} s ({ref.signal} {x:g}, "
+                    f"{against.signal} {refs.values[j]:g})",
+                    measured=err, limit=limit, unit=ref.unit, t_s=t,
+                )  # fmt: skip
+        return Check(
+            title, Verdict.PASS, f"{len(got.values)} samples, largest {worst_err:.6g} {ref.unit}",
+            measured=worst_err, limit=limit, unit=ref.unit, t_s=worst_t,
+        )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Value:
+    """A number computed from the frames (``measured``, in ``unit``) ``OP limit``."""
+
+    name: str
+    measured: float
+    op: str
+    limit: float
+    unit: str = ""
+    t_s: float | None = None
+
+    def judge(self, run: RunFrames | None = None) -> Check:
+        if self.op not in OPERATORS:
+            raise InputError(f"unknown comparison {self.op!r}; one of {', '.join(OPERATORS)}")
+        x = _finite(self.measured, self.name)
+        lim = _finite(self.limit, f"{self.name} limit")
+        ok = OPERATORS[self.op](x, lim)
+        unit = f" {self.unit}" if self.unit else ""
+        return Check(
+            self.name, Verdict.PASS if ok else Verdict.FAIL,
+            f"{x:.6g}{unit} ({'meets' if ok else 'misses'} {self.op} {lim:g}{unit})",
+            measured=x, limit=f"{self.op} {lim:g}", unit=self.unit, t_s=self.t_s,
+        )  # fmt: skip
+
+
+Expectation = InBand | Reaches | Absent | Always | Tracks | Value
 """Anything with ``judge(RunFrames) -> Check``."""

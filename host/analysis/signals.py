@@ -34,6 +34,8 @@ class SignalRef:
     maximum: float | None
     choices: tuple[tuple[int, str], ...] = ()
     """The value table (raw value, name), for enum signals such as NodeState."""
+    bits: tuple[str, ...] = ()
+    """The names of a bit-field signal's bits, bit 0 first (the DBC's ``BitNames``)."""
 
     @property
     def name(self) -> str:
@@ -47,6 +49,16 @@ class SignalRef:
         names = ", ".join(label for _, label in self.choices) or "none"
         raise InputError(f"{self.name} has no value {text!r} (its values: {names})")
 
+    def mask_of(self, text: str) -> int:
+        """The mask of bit names (``"LEARNING_FROZEN"``, ``"FB_TIMEOUT|SP_TIMEOUT"``)."""
+        mask = 0
+        for name in (n.strip() for n in text.split("|")):
+            if name not in self.bits:
+                names = ", ".join(self.bits) or "none: not a bit field"
+                raise InputError(f"{self.name} has no bit {name!r} (its bits: {names})")
+            mask |= 1 << self.bits.index(name)
+        return mask
+
 
 @cache
 def _table() -> tuple[dict[str, SignalRef], dict[str, list[SignalRef]]]:
@@ -58,6 +70,8 @@ def _table() -> tuple[dict[str, SignalRef], dict[str, list[SignalRef]]]:
             choices = tuple(
                 sorted((int(raw), str(label)) for raw, label in (sig.choices or {}).items())
             )
+            attrs = sig.dbc.attributes if sig.dbc is not None else {}
+            bits = tuple(str(attrs["BitNames"].value).split()) if "BitNames" in attrs else ()
             ref = SignalRef(
                 str(msg.name),
                 str(sig.name),
@@ -66,6 +80,7 @@ def _table() -> tuple[dict[str, SignalRef], dict[str, list[SignalRef]]]:
                 None if sig.minimum is None else float(sig.minimum),
                 None if sig.maximum is None else float(sig.maximum),
                 choices,
+                bits,
             )
             full[ref.name] = ref
             bare.setdefault(ref.signal, []).append(ref)
