@@ -192,7 +192,8 @@ class Reaches:
             if cond.holds(x):
                 return Check(
                     title, Verdict.PASS, f"at {t:g} s ({t - self.after_s:.3f} s after the start)",
-                    measured=t - self.after_s, limit=f"<= {self.by_s - self.after_s:g}", unit="s",
+                    measured=round(t - self.after_s, 9), limit=f"<= {self.by_s - self.after_s:g}",
+                    unit="s",
                     t_s=t,
                 )  # fmt: skip
         last = f"; last {_label(ref, got.values[-1])} {ref.unit}" if got.values else ""

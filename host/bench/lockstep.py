@@ -302,6 +302,8 @@ class Bench:
         self.k = 0
         self.finished = False
         self.deadline_misses = 0
+        self.missed: list[tuple[float, float]] = []
+        """Real time: (t, how late, s) of every tick that started past the tolerance."""
         self.lateness = Percentiles()
         self._changes: list[GainChange] = list(sc.gain_changes)
         self._push_threads: list[threading.Thread] = []
@@ -406,6 +408,10 @@ class Bench:
             return fw.load_calibration(opts.nvm_path)
         return fw.calibration(initial_params(self.scenario))
 
+    def stamp(self, t: float) -> float:
+        """The timestamp of a frame sent at tick time ``t`` (:meth:`_stamp`)."""
+        return self._stamp(t)
+
     def _stamp(self, t: float) -> float:
         """A frame's timestamp: the tick's simulated time, or (real time) the wall time
         from the run's start at which the host sent or recorded it; both from the epoch."""
@@ -435,6 +441,7 @@ class Bench:
             self.lateness.add(late)
             if late > OVERRUN_TOLERANCE_S:
                 self.deadline_misses += 1
+                self.missed.append((t, late))
                 if self.opts.device is not None:
                     self.opts.device.note_overrun()
                 else:

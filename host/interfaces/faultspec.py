@@ -16,6 +16,10 @@ name                side  what it does (its own parameters)
 ``bitflip``         rx    flips ``bits`` [1] distinct bits of the payload, probability ``p``
 ``freeze-counter``  rx    the sender's alive counter stuck (CRC recomputed: only the
                           counter is wrong), in the windows
+``skip-counter``    rx    the alive counter runs ahead of time: ``step`` [2] counts per
+                          frame from the window's first frame on (CRC recomputed)
+``bad-crc``         rx    the CRC byte wrong (payload and counter intact), probability
+                          ``p`` [1]
 ``replay``          rx    beside the frame, a copy of the one ``age`` [15] frames older of
                           its id, probability ``p``, before or after it at random
 ``out-of-range``    rx    a signal beyond its DBC range, E2E intact, probability ``p``
@@ -76,6 +80,8 @@ KINDS: dict[str, FaultKind] = {
     "reorder": FaultKind("rx", "firmware", {"p": 0.1}),
     "bitflip": FaultKind("rx", "firmware", {"p": 0.1, "bits": 1}),
     "freeze-counter": FaultKind("rx", "firmware", {}),
+    "skip-counter": FaultKind("rx", "firmware", {"step": 2}),
+    "bad-crc": FaultKind("rx", "firmware", {"p": 1.0}),
     "replay": FaultKind("rx", "firmware", {"p": 0.1, "age": 15}),
     "out-of-range": FaultKind("rx", "firmware", {"p": 0.1}),
     "flood": FaultKind("rx", "firmware", {"rate": 20}),
@@ -85,7 +91,7 @@ KINDS: dict[str, FaultKind] = {
     "stall": FaultKind("tx", "firmware", {}),
 }
 WINDOW_KEYS = ("from", "to", "at", "for")
-INT_PARAMS = ("burst", "periods", "bits", "age", "rate", "at")
+INT_PARAMS = ("burst", "periods", "bits", "age", "rate", "at", "step")
 
 
 class FaultSpecError(InputError):
@@ -237,6 +243,7 @@ def _check(params: dict[str, float], window: dict[str, float], where: str) -> No
         "bits": (1, 64),
         "age": (1, 1000),
         "rate": (0, MAX_RATE),
+        "step": (2, 15),
     }
     for key, (lo, hi) in bounds.items():
         if key in params and not lo <= params[key] <= hi:

@@ -98,6 +98,7 @@ class ActiveFault:
         self._reorder: dict[int, can.Message] = {}
         self._history: dict[int, deque[can.Message]] = {}
         self._frozen: dict[int, int] = {}
+        self._skipped: dict[int, int] = {}
         self._last: dict[int, can.Message] = {}
         self._period = -1
         self.periods: list[int] = []
@@ -205,6 +206,8 @@ class ActiveFault:
             e2e.protect(data_id, data, frozen)
             self._count("frozen", t)
             return [_copy(msg, data)]
+        if name in ("skip-counter", "bad-crc"):
+            return self._protection(msg, t)
         if name == "replay":
             out = [msg]
             hist = self._history.get(cid)
@@ -223,6 +226,26 @@ class ActiveFault:
                     return [bad]
             return [msg]
         return [msg]
+
+    def _protection(self, msg: can.Message, t: float) -> list[can.Message]:
+        """skip-counter (the counter ahead of time) or bad-crc (the CRC byte wrong)."""
+        data_id = _data_id(msg.arbitration_id)
+        if data_id is None or len(msg.data) < 2:
+            return [msg]
+        data = bytearray(msg.data)
+        cid = msg.arbitration_id
+        if self.spec.name == "bad-crc":
+            if not self._hit():
+                return [msg]
+            data[0] ^= 0xA5  # any other byte: the payload is intact, its protection is not
+            self._count("corrupted", t)
+            return [_copy(msg, data)]
+        first = self._frozen.setdefault(cid, e2e.counter(msg.data))
+        k = self._skipped.get(cid, 0)
+        self._skipped[cid] = k + 1
+        e2e.protect(data_id, data, (first + int(self.spec.params["step"]) * k) & 0x0F)
+        self._count("skipped", t)
+        return [_copy(msg, data)]
 
     def _remember(self, msg: can.Message) -> None:
         hist = self._history.setdefault(msg.arbitration_id, deque(maxlen=HISTORY_MAX))

@@ -1,0 +1,1 @@
+"""Example bench files shipped with pneubench (``pneubench test --bench NAME``)."""

@@ -1,0 +1,1 @@
+"""The firmware's requirements as bench tests: a suite a team copies (``pneubench test --init``)."""
