@@ -71,7 +71,7 @@ class BusServer:
     def __init__(self) -> None:
         logging.getLogger("can_remote").setLevel(logging.WARNING)
         self.server = RemoteServer(
-            LOOPBACK, 0, bustype="virtual", channel=f"pneubench-link-{uuid.uuid4().hex[:8]}"
+            LOOPBACK, 0, interface="virtual", channel=f"pneubench-link-{uuid.uuid4().hex[:8]}"
         )
         self.thread = threading.Thread(
             target=self.server.serve_forever,
@@ -341,6 +341,9 @@ class ProcessNode:
         self.finals: list[dict[str, Any]] = []
         self.overruns = 0
         self.boots = 0
+        self._up0 = 0
+        self._down0 = 0
+        """The link's counts when the running program started (its counts start at 0)."""
 
     # -- DeviceSlot --------------------------------------------------------------------
     def open(self, bus: can.BusABC, clock: SimClock | WallClock) -> ProcessNode:
@@ -361,20 +364,21 @@ class ProcessNode:
         except BaseException:
             self.proc.stop()
             raise
+        if self.link is not None:
+            self._up0 = self.link.pump()  # what came before it was on the bus is not its
+            self._down0 = self.link.down
 
     def tick(self, k: int, t: float) -> None:
         link, proc = self.link, self.proc
         assert link is not None and proc is not None
-        n = link.pump()
+        n = link.pump() - self._up0
         if self.stepped:
             m = proc.step(k, n, self.step_timeout_s)
-            link.wait_down(m, self.step_timeout_s)
+            link.wait_down(self._down0 + m, self.step_timeout_s)
 
     def reboot(self) -> None:
         """Stop the program and start it again (it boots from its NVM image)."""
         self._stop_proc()
-        if self.link is not None:
-            self.link.pump()  # what was on its way to the old program is lost with it
         self._start()
 
     def _stop_proc(self) -> None:

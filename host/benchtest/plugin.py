@@ -34,6 +34,7 @@ JUnit (``--junitxml``): each test's properties ``requirement`` (one per id), ``v
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -56,6 +57,10 @@ MARKERS = (
 KEY = pytest.StashKey["BenchPlugin"]()
 SESSION = pytest.StashKey[Any]()
 DEFAULT_OUT = "bench-results"
+COLLECTED = ".collected"
+"""Each collecting process's ``{nodeid: requirement ids}`` under the output folder: with
+xdist the controller collects nothing, and the report needs every test's requirements (the
+deselected ones too) to tell a requirement no test covers from one whose tests did not run."""
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -104,6 +109,8 @@ def pytest_configure(config: pytest.Config) -> None:
     plugin = BenchPlugin(config)
     config.stash[KEY] = plugin
     config.pluginmanager.register(plugin, "pneubench-benchtest")
+    if not plugin.worker:  # before any xdist worker collects: this session's lists only
+        shutil.rmtree(plugin.out / COLLECTED, ignore_errors=True)
 
 
 def requirement_ids(item: pytest.Item) -> tuple[str, ...]:
@@ -187,7 +194,7 @@ class BenchPlugin:
         return self.requirements
 
     # -- collection: requirement selection ----------------------------------------------
-    @pytest.hookimpl(trylast=True)
+    @pytest.hookimpl(tryfirst=True)
     def pytest_collection_modifyitems(
         self, session: pytest.Session, config: pytest.Config, items: list[pytest.Item]
     ) -> None:
@@ -205,6 +212,7 @@ class BenchPlugin:
                 except PneubenchError as exc:
                     raise pytest.UsageError(str(exc)) from None
             self.collected[item.nodeid] = ids
+        self._write_collected()
         if any("bench" in getattr(i, "fixturenames", ()) for i in uses):
             self.spec()  # a bench file that cannot be used fails here, before any test
         patterns = config.getoption("bench_req")
@@ -220,6 +228,26 @@ class BenchPlugin:
         if drop:
             config.hook.pytest_deselected(items=drop)
             items[:] = keep
+
+    def _write_collected(self) -> None:
+        from host.jsonfile import write_json  # deferred: light start
+
+        worker = getattr(self.config, "workerinput", {}).get("workerid", "main")
+        write_json(
+            self.out / COLLECTED / f"{worker}.json",
+            {k: list(v) for k, v in self.collected.items()},
+        )
+
+    def all_collected(self) -> dict[str, tuple[str, ...]]:
+        """Every test collected in this session (any process) with its requirements."""
+        out = dict(self.collected)
+        for path in sorted((self.out / COLLECTED).glob("*.json")):
+            try:
+                data = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            out.update({k: tuple(v) for k, v in data.items()})
+        return out
 
     # -- each test -------------------------------------------------------------------------
     def folder(self, nodeid: str) -> Path:
@@ -354,10 +382,15 @@ class BenchPlugin:
         tests = list(self.results.values())
         for t in tests:
             t.data = load_checks(Path(t.folder)) if t.folder else {}
-        name = self._spec.name if self._spec is not None else self.bench_name
-        write_summary(tests, reqs, self.out / "results.json", bench=name)
+        names = [t.data["bench"] for t in tests if t.data.get("bench")]
+        name = names[0] if names else self.bench_name
+        collected = self.all_collected()
+        write_summary(tests, reqs, self.out / "results.json", bench=name, collected=collected)
         if self.config.getoption("bench_report"):
-            write_html(tests, reqs, self.out / "report.html", bench=name, notes=_load_note())
+            write_html(
+                tests, reqs, self.out / "report.html", bench=name, notes=_load_note(),
+                collected=collected,
+            )  # fmt: skip
 
     def verdict(self) -> Verdict:
         """The session's worst verdict (PASS for no bench test)."""
@@ -368,20 +401,17 @@ class BenchPlugin:
     def pytest_terminal_summary(self, terminalreporter: Any) -> None:
         if self.worker or not self.results:
             return
+        from host.benchtest.report import by_requirement  # deferred: light start
+
         tr = terminalreporter
         reqs = self.load_requirements()
-        by_req: dict[str, list[str]] = {}
-        for t in self.results.values():
-            for rid in t.requirements:
-                by_req.setdefault(rid, []).append(t.verdict)
-        from host.benchtest.report import worst as worst_name  # deferred: light start
-
+        verdicts = by_requirement(list(self.results.values()), reqs, self.all_collected())
         tr.section("bench tests: verdicts by requirement")
-        for rid in [r.id for r in reqs.items] + sorted(set(by_req) - set(reqs.by_id)):
-            got = by_req.get(rid, [])
+        for rid, (verdict, mine) in verdicts.items():
             title = reqs.by_id[rid].title if rid in reqs.by_id else "(not in the requirements file)"
-            tests = f"{len(got)} test{'s' if len(got) != 1 else ''}" if got else "no test"
-            tr.write_line(f"{rid:<14} {worst_name(got):<13} {tests:<9} {title}")
+            n = len(mine)
+            tests = f"{n} test{'s' if n != 1 else ''}" if n else "-"
+            tr.write_line(f"{rid:<14} {verdict:<13} {tests:<9} {title}")
         for t in self.results.values():
             if t.verdict in ("INCONCLUSIVE", "FAIL", "ERROR"):
                 tr.write_line(f"{t.verdict}: {t.nodeid}: {t.message.splitlines()[0][:200]}")

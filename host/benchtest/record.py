@@ -35,6 +35,8 @@ class Event:
     t_s: float
     text: str
     kind: str = "drive"
+    until_s: float | None = None
+    """A window's end (a fault's), None for an instant."""
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ import html
 import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +41,7 @@ COLOURS = {
 }
 ORDER = ("PASS", "SKIPPED", "NOT RUN", "INCONCLUSIVE", "FAIL", "ERROR")
 """The worst of a requirement's tests wins (a skipped test neither passes nor fails it)."""
+EMPTY = {"NOT RUN": "its tests did not run (deselected)", "UNCOVERED": "no test covers it"}
 MAX_PLOTS = 8
 PAD_S = 0.15
 
@@ -72,6 +73,31 @@ class TestResult:
 
 def worst(verdicts: Sequence[str]) -> str:
     return max(verdicts, key=ORDER.index) if verdicts else "UNCOVERED"
+
+
+def by_requirement(
+    tests: Sequence[TestResult], reqs: Requirements, collected: Mapping[str, Sequence[str]]
+) -> dict[str, tuple[str, list[TestResult]]]:
+    """Each requirement (the file's, then ids only tests name) -> its verdict and its tests.
+
+    The verdict is the worst of the tests that ran; NOT RUN when tests cover it but none
+    ran (deselected); UNCOVERED when no test in the session names it.
+    """
+    ran: dict[str, list[TestResult]] = {}
+    for t in tests:
+        for rid in t.requirements:
+            ran.setdefault(rid, []).append(t)
+    named = {rid for ids in collected.values() for rid in ids} | set(ran)
+    out: dict[str, tuple[str, list[TestResult]]] = {}
+    for rid in [r.id for r in reqs.items] + sorted(named - set(reqs.by_id)):
+        mine = ran.get(rid, [])
+        verdict = (
+            worst([t.verdict for t in mine])
+            if mine
+            else ("NOT RUN" if rid in named else "UNCOVERED")
+        )
+        out[rid] = (verdict, mine)
+    return out
 
 
 # -- plots -------------------------------------------------------------------------------
@@ -135,6 +161,9 @@ def _plot_one(
         ax.axvline(check["t_s"], color=colour, lw=1.6)
     for e in events:
         t = e["t_s"]
+        until = e.get("until_s")
+        if e["kind"] == "fault" and until is not None and t < b and until > a:
+            ax.axvspan(max(t, a), min(until, b), color="C3", alpha=0.08, zorder=0)
         if a <= t <= b:
             ax.axvline(t, color="C3" if e["kind"] == "fault" else "0.45", lw=0.8, ls=":")
             ax.annotate(
@@ -164,7 +193,8 @@ th{background:#f6f8fa}td.num{text-align:right;font-variant-numeric:tabular-nums}
 .v{display:inline-block;color:#fff;border-radius:4px;padding:0 6px;font-weight:600;font-size:12px}
 .meta{color:#57606a;font-size:13px}.msg{white-space:pre-wrap;font-family:ui-monospace,monospace;
 font-size:12px;background:#fff8c5;padding:6px;border-radius:4px}
-img{max-width:100%;border:1px solid #d0d7de;margin:4px 0}section.test{border-top:1px solid #d0d7de}
+img{width:49%;border:1px solid #d0d7de;margin:2px 0;vertical-align:top}
+section.test{border-top:1px solid #d0d7de}
 """
 
 
@@ -185,17 +215,12 @@ def _num(x: Any) -> str:
     return html.escape(str(x))
 
 
-def _requirement_rows(tests: list[TestResult], reqs: Requirements) -> list[str]:
-    by_req: dict[str, list[TestResult]] = {}
-    for t in tests:
-        for rid in t.requirements:
-            by_req.setdefault(rid, []).append(t)
-    ids = [r.id for r in reqs.items] + sorted(set(by_req) - set(reqs.by_id))
+def _requirement_rows(
+    verdicts: dict[str, tuple[str, list[TestResult]]], reqs: Requirements
+) -> list[str]:
     rows = []
-    for rid in ids:
+    for rid, (verdict, mine) in verdicts.items():
         req = reqs.by_id.get(rid)
-        mine = by_req.get(rid, [])
-        verdict = worst([t.verdict for t in mine])
         title = html.escape(req.title) if req else "<em>not in the requirements file</em>"
         links = " ".join(
             f'<a href="#{_anchor(t.nodeid)}">{_badge(t.verdict)}</a> '
@@ -206,7 +231,7 @@ def _requirement_rows(tests: list[TestResult], reqs: Requirements) -> list[str]:
         rows.append(
             f"<tr><td><b>{html.escape(rid)}</b></td><td>{title}"
             f'<div class="meta">{source}</div></td><td>{_badge(verdict)}</td>'
-            f"<td>{links or 'no test covers it'}</td></tr>"
+            f"<td>{links or EMPTY.get(verdict, '')}</td></tr>"
         )
     return rows
 
@@ -255,18 +280,20 @@ def write_html(
     *,
     bench: str,
     notes: Sequence[str] = (),
+    collected: Mapping[str, Sequence[str]] | None = None,
 ) -> Path:
-    """The report (module docstring), written to ``path``."""
+    """The report (module docstring), written to ``path``; ``collected``: every test of the
+    session (deselected ones too) with its requirement ids."""
     path.parent.mkdir(parents=True, exist_ok=True)
     base = path.parent
     counts: dict[str, int] = {}
     for t in tests:
         counts[t.verdict] = counts.get(t.verdict, 0) + 1
     summary = " ".join(f"{_badge(v)} {n}" for v, n in sorted(counts.items()))
-    covered = {rid for t in tests for rid in t.requirements}
-    uncovered = [r.id for r in reqs.items if r.id not in covered]
+    verdicts = by_requirement(tests, reqs, collected or {})
+    uncovered = [rid for rid, (v, _) in verdicts.items() if v == "UNCOVERED"]
     sections = []
-    for t in tests:
+    for t in sorted(tests, key=lambda t: (-ORDER.index(t.verdict), t.nodeid)):
         folder = Path(t.folder) if t.folder else None
         plots = sorted(folder.glob("plot-*.png"), key=_plot_no) if folder else []
         sections.append(_test_section(t, base, plots))
@@ -285,7 +312,7 @@ def write_html(
         if reqs.items
         else "<p class=meta>no requirements file given (--requirements)</p>",
         "<table><tr><th>requirement</th><th>what</th><th>verdict</th><th>tests</th></tr>",
-        *_requirement_rows(tests, reqs),
+        *_requirement_rows(verdicts, reqs),
         "</table><h2>Tests</h2>",
         *sections,
         "</body></html>",
@@ -301,20 +328,21 @@ def _plot_no(p: Path) -> int:
         return 0
 
 
-def write_summary(tests: list[TestResult], reqs: Requirements, path: Path, *, bench: str) -> Path:
-    """The verdicts as JSON: per test, per requirement (uncovered ones too)."""
-    by_req: dict[str, list[str]] = {}
-    for t in tests:
-        for rid in t.requirements:
-            by_req.setdefault(rid, []).append(t.verdict)
+def write_summary(
+    tests: list[TestResult],
+    reqs: Requirements,
+    path: Path,
+    *,
+    bench: str,
+    collected: Mapping[str, Sequence[str]] | None = None,
+) -> Path:
+    """The verdicts as JSON: per test, per requirement (uncovered and not-run ones too)."""
+    verdicts = by_requirement(tests, reqs, collected or {})
     data = {
         "bench": bench,
         "tests": [t.to_json() for t in tests],
-        "requirements": {
-            rid: worst(by_req.get(rid, []))
-            for rid in [r.id for r in reqs.items] + sorted(set(by_req) - set(reqs.by_id))
-        },
-        "unknown_requirements": sorted(set(by_req) - set(reqs.by_id)) if reqs.items else [],
+        "requirements": {rid: v for rid, (v, _) in verdicts.items()},
+        "unknown_requirements": sorted(set(verdicts) - set(reqs.by_id)) if reqs.items else [],
     }
     write_json(path, data)
     return path

@@ -61,7 +61,7 @@ from host.bench.external import ExternalDevice
 from host.bench.lockstep import Bench, BenchOptions, DeviceSlot
 from host.bench.nodeproc import ProcessNode, firmware_argv
 from host.benchtest.benchfile import BenchSpec
-from host.benchtest.record import Event, Evidence, Judged, RequirementFailed
+from host.benchtest.record import Event, Evidence, Judged, RequirementFailed, Unsupported
 from host.benchtest.source import LiveSource
 from host.benchtest.xcp import GainsAccess
 from host.errors import BenchError, InputError
@@ -133,7 +133,8 @@ class BenchSession:
         self.source = LiveSource()
         self.judged: list[Judged] = []
         self.events: list[Event] = [
-            Event(f.t_from, f"fault {f.describe()}", "fault") for f in self.faults
+            Event(f.t_from, f"fault {fault_text(f)}", "fault", min(f.t_to, span_s))
+            for f in self.faults
         ]
         self.nvm_path: Path | None = None
         self._bench: Bench | None = None
@@ -613,11 +614,14 @@ class BenchSession:
             "bench_file": str(self.spec.path) if self.spec.path else None,
             "firmware": self.spec.device.firmware,
             "clock": self.spec.clock,
-            "faults": [f.describe() for f in self.faults],
+            "faults": [fault_text(f) for f in self.faults],
             "verdict": self.verdict.name,
             "trace": str(self.trace_path) if self.trace_path.exists() else None,
             "checks": [j.to_json() for j in self.judged],
-            "events": [{"t_s": e.t_s, "text": e.text, "kind": e.kind} for e in self.events],
+            "events": [
+                {"t_s": e.t_s, "text": e.text, "kind": e.kind, "until_s": e.until_s}
+                for e in self.events
+            ],
             "sim_time_s": self.now if self._bench is not None else None,
         }
 
@@ -634,6 +638,14 @@ class BenchSession:
         finally:
             conn.shutdown()
             bus.shutdown()
+
+
+def fault_text(f: FaultSpec) -> str:
+    """A fault as written, with its window (``at=N`` windows are drawn at random)."""
+    if f.at:
+        return f"{f.describe()} at {f.at} random windows of {f.for_s:g} s"
+    end = "the end" if math.isinf(f.t_to) else f"{f.t_to:g} s"
+    return f"{f.describe()} from {f.t_from:g} s to {end}"
 
 
 def _duration(seconds: float, what: str) -> float:

@@ -133,8 +133,8 @@ def run_node(
     with stop_on_signals(stop):
         die_with_parent()  # a child of `run --processes` stops when the run dies
         bus = open_bus(bus_kwargs(args, default={}), **(bus_extra or {}))
+        stepped = CountingBus(bus) if getattr(args, "step", False) else None
         try:
-            stepped = CountingBus(bus) if getattr(args, "step", False) else None
             program = make(stepped if stepped is not None else bus, stop, stats)
             announce("ready")
             try:
@@ -145,6 +145,8 @@ def run_node(
             except OSError as exc:  # the connection itself broke (a bus server stopped)
                 raise BusError(f"the CAN bus failed: {exc}") from None
         finally:
+            if stepped is not None:
+                stepped.shutdown()
             _shutdown(bus)
     print(json.dumps(final), file=sys.stdout, flush=True)
     return 0
