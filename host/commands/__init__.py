@@ -34,6 +34,7 @@ COMMANDS: tuple[str, ...] = (
     "identify",
     "design",
     "compare",
+    "test",
 )
 
 
