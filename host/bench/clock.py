@@ -14,6 +14,7 @@ sleep in a test.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
@@ -48,6 +49,16 @@ class WallClock:
 
     def now(self) -> float:
         return self._perf() - self._t0
+
+    def restart(
+        self, *, align_s: float | None = None, wall: Callable[[], float] = time.time
+    ) -> None:
+        """Time 0 is now, or (``align_s``) the next multiple of ``align_s`` of the wall clock
+        (Unix time): the grid a node process keeps its own deadlines on."""
+        self._t0 = self._perf()
+        if align_s:
+            unix = wall()
+            self._t0 += math.ceil(unix / align_s) * align_s - unix
 
     def wait_until(self, t_s: float) -> float:
         remaining = t_s - self.now()

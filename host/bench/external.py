@@ -3,9 +3,11 @@
 :class:`ExternalDevice` stands at the firmware's place in the loop
 (:class:`~host.bench.lockstep.DeviceSlot`) with the firmware's connection on that bus:
 
-- **real time**: the device keeps its own clock; the slot only checks, when the bench
-  opens, that the device is there (a CONTROLLER_STATUS within ``answer_timeout_s``) and
-  drains its connection every tick;
+- **real time**: the device keeps its own clock; the slot checks, when the bench opens,
+  that the device is there (a CONTROLLER_STATUS within ``answer_timeout_s``), and each tick
+  waits up to :data:`REPLY_WAIT_S` for the device's reply of the period, so that the
+  recorder, which collects after it, stamps the reply within a millisecond of its arrival
+  (a later one is recorded with the next tick and counted in ``late_replies``);
 - **lock-step**: for a device that steps on the arriving feedback frame (an emulated MCU
   on its frame trigger), each tick waits until the device's VALVE_COMMAND and
   CONTROLLER_STATUS have come (``reply_timeout_s`` each tick, ``answer_timeout_s`` for the
@@ -27,7 +29,9 @@ import dbc
 from host.bench.clock import SimClock, WallClock
 from host.errors import BenchError
 
-SETTLE_S = 0.002
+REPLY_WAIT_S = 0.006
+"""Real time: how long a tick waits for the device's reply of its period."""
+SETTLE_S = 0.001
 """Lock-step: after the device's reply on the slot's connection, time for the recorder's
 connection on the same bus to have it too (a late one is counted as a late frame)."""
 REPLY_IDS = frozenset((dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID))
@@ -46,6 +50,9 @@ class ExternalDevice:
         self.stepped = False
         self.answered = False
         self.silent_ticks = 0
+        self.late_replies = 0
+        self.late_at: list[float] = []
+        """Real time: the ticks (s from tick 0) whose reply came after the wait."""
         self.overruns = 0
 
     def open(self, bus: can.BusABC, clock: SimClock | WallClock) -> ExternalDevice:
@@ -83,7 +90,12 @@ class ExternalDevice:
 
     def tick(self, k: int, t: float) -> None:
         assert self.bus is not None
-        if not self.stepped:
+        if not self.stepped:  # the reply of this period, so the recorder stamps it on arrival
+            if self._await(set(REPLY_IDS), REPLY_WAIT_S):
+                time.sleep(SETTLE_S)
+            else:
+                self.late_replies += 1
+                self.late_at.append(t)
             while self.bus.recv(timeout=0) is not None:
                 pass  # the recorder has its own connection: this one only must not fill up
             return
@@ -99,7 +111,11 @@ class ExternalDevice:
         raise BenchError(f"the device on {self.where} is power-cycled by its rig, not the bench")
 
     def summary(self) -> dict[str, Any]:
-        return {"external": self.where, "silent_ticks": self.silent_ticks}
+        return {
+            "external": self.where,
+            "silent_ticks": self.silent_ticks,
+            "late_replies": self.late_replies,
+        }
 
     def note_overrun(self) -> None:
         self.overruns += 1

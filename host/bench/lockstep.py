@@ -368,6 +368,8 @@ class Bench:
             fw_node,
             RecorderTick(self.recorder, self.sender, self._stamp),
         ]
+        if isinstance(self.clock, WallClock):  # tick 0 now, on the 10 ms grid node programs keep
+            self.clock.restart(align_s=dbc.PERIOD_S)
         self._wall0 = time.perf_counter()
 
     def _boot_firmware(self) -> None:

@@ -45,6 +45,7 @@ from typing import IO, Any
 import can
 from can_remote.server import RemoteServer
 
+import dbc
 from host.bench.clock import SimClock, WallClock
 from host.bench.processes import ENV_KEYS, self_command
 from host.errors import BenchError
@@ -59,6 +60,10 @@ STEP_TIMEOUT_S = 10.0
 """Longest wait for a stepped program's answer to one tick, and for the frames it sent."""
 STOP_TIMEOUT_S = 5.0
 RECV_POLL_S = 0.05
+REPLY_WAIT_S = 0.007
+"""Real time: how long a tick waits for the program's VALVE_COMMAND and CONTROLLER_STATUS of
+its period (it replies 3 ms after the bench's tick); a later one is the next tick's."""
+REPLY_IDS = (dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID)
 
 
 class BusServer:
@@ -252,6 +257,8 @@ class Link:
         self.far = far
         self.up = 0
         self.down = 0
+        self.down_by_id: dict[int, int] = {}
+        """Frames come down, by id (what a real-time tick waits on)."""
         self.errors: list[str] = []
         self._near_lock = threading.Lock()
         self._down_cond = threading.Condition()
@@ -282,6 +289,8 @@ class Link:
                         self.errors.append(str(exc))
                 with self._down_cond:
                     self.down += 1
+                    cid = msg.arbitration_id
+                    self.down_by_id[cid] = self.down_by_id.get(cid, 0) + 1
                     self._down_cond.notify_all()
         except (can.CanError, OSError) as exc:
             if not self._stop.is_set():
@@ -302,6 +311,21 @@ class Link:
                         + (f" ({self.errors[-1]})" if self.errors else "")
                     )
                 self._down_cond.wait(timeout=left)
+
+    def counts(self, ids: Sequence[int]) -> tuple[int, ...]:
+        with self._down_cond:
+            return tuple(self.down_by_id.get(i, 0) for i in ids)
+
+    def wait_ids(self, ids: Sequence[int], before: tuple[int, ...], timeout: float) -> bool:
+        """Wait until a frame of each of ``ids`` came down since ``before`` (their counts)."""
+        deadline = time.monotonic() + timeout
+        with self._down_cond:
+            while any(self.down_by_id.get(i, 0) <= n for i, n in zip(ids, before, strict=True)):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._down_cond.wait(timeout=left)
+        return True
 
     def master_bus(self, inner: can.BusABC) -> can.BusABC:
         """``inner`` (a connection on the bench's bus) with every send forwarded at once."""
@@ -340,6 +364,9 @@ class ProcessNode:
         self.stepped = True
         self.finals: list[dict[str, Any]] = []
         self.overruns = 0
+        self.late_replies = 0
+        self.late_at: list[float] = []
+        """Real time: the ticks (s from tick 0) whose reply came after the wait."""
         self.boots = 0
         self._up0 = 0
         self._down0 = 0
@@ -371,10 +398,14 @@ class ProcessNode:
     def tick(self, k: int, t: float) -> None:
         link, proc = self.link, self.proc
         assert link is not None and proc is not None
+        before = link.counts(REPLY_IDS)
         n = link.pump() - self._up0
         if self.stepped:
             m = proc.step(k, n, self.step_timeout_s)
             link.wait_down(self._down0 + m, self.step_timeout_s)
+        elif not link.wait_ids(REPLY_IDS, before, REPLY_WAIT_S):
+            self.late_replies += 1  # its own clock: the reply comes with the next tick
+            self.late_at.append(t)
 
     def reboot(self) -> None:
         """Stop the program and start it again (it boots from its NVM image)."""
@@ -390,7 +421,12 @@ class ProcessNode:
 
     def summary(self) -> dict[str, Any]:
         final = self.finals[-1] if self.finals else {}
-        return {"process": self.name, "boots": self.boots, **final}
+        return {
+            "process": self.name,
+            "boots": self.boots,
+            "late_replies": self.late_replies,
+            **final,
+        }
 
     def note_overrun(self) -> None:
         self.overruns += 1

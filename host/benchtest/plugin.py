@@ -414,7 +414,9 @@ class BenchPlugin:
             tr.write_line(f"{rid:<14} {verdict:<13} {tests:<9} {title}")
         for t in self.results.values():
             if t.verdict in ("INCONCLUSIVE", "FAIL", "ERROR"):
-                tr.write_line(f"{t.verdict}: {t.nodeid}: {t.message.splitlines()[0][:200]}")
+                first = t.message.splitlines()[0] if t.message else ""
+                first = first.removeprefix(f"{t.verdict}: ")
+                tr.write_line(f"{t.verdict}: {t.nodeid}: {first[:200]}")
         tr.write_line(f"session verdict: {self.verdict().name}; results in {self.out}")
 
 

@@ -21,11 +21,14 @@ connections (:mod:`host.interfaces.faulty`).  In the DBC's terms:
 Verdicts: a check that FAILs raises :class:`RequirementFailed` (an ``AssertionError``: the
 test stops there, as pytest's own asserts do).  In real time a check is INCONCLUSIVE,
 whatever it measured, when the bench could not hold its clock: a tick of the bench that
-started late (a missed deadline), or, for a firmware that runs on this machine, an
-overrun of the firmware's own timer, inside the check's window (for a PASS) or at any
-time before its decision (for a FAIL, whose cause may lie earlier).  The device is never
-blamed for the bench's machine.  Signal and message names are checked against the DBC at
-first use; an unknown one is an :class:`~host.errors.InputError` naming the nearest.
+started late (a missed deadline), a device's reply that came too late to be stamped on
+arrival, or, for a firmware that runs on this machine, an overrun of the firmware's own
+timer; inside the check's window for a PASS on an in-process firmware (whose frames a
+late bench only stamps later), at any time before the decision for a FAIL (whose cause
+may lie earlier) and for a device on its own clock (which a stalled bench starved of its
+inputs).  The device is never blamed for the bench's machine.  Signal and message names
+are checked against the DBC at first use; an unknown one is an
+:class:`~host.errors.InputError` naming the nearest.
 """
 
 from __future__ import annotations
@@ -569,14 +572,18 @@ class BenchSession:
         return check
 
     def bench_misses(self, start_s: float, end_s: float) -> list[tuple[float, float]]:
-        """Real time: (t, how late) of the bench's missed deadlines in ``[start_s, end_s]``, and,
-        for a firmware that runs on this machine, its own timer's overruns."""
+        """Real time: (t, how late, s; NaN when not known) in ``[start_s, end_s]`` of the
+        bench's missed deadlines, of a device's replies that came too late to be stamped on
+        arrival, and, for a firmware that runs on this machine, of its own timer's overruns."""
         if not self.realtime:
             return []
         bench = self._bench if self._bench is not None else self._closed
         if bench is None:
             return []
-        out = [(t, late) for t, late in bench.missed if start_s - PERIOD_S <= t <= end_s + EPS_S]
+        a, b = start_s - PERIOD_S, end_s + EPS_S
+        out = [(t, late) for t, late in bench.missed if a <= t <= b]
+        late_at: list[float] = getattr(bench.opts.device, "late_at", [])
+        out += [(t, math.nan) for t in late_at if a <= t <= b]
         if self.spec.simulated and self.spec.device.firmware == "process":
             got = self.samples("OverrunCount", start_s, end_s + PERIOD_S)
             previous = None
@@ -590,7 +597,10 @@ class BenchSession:
         if not self.realtime or check.verdict not in (Verdict.PASS, Verdict.FAIL):
             return check
         decided = check.t_s if check.t_s is not None else self.now
-        since = 0.0 if check.verdict is Verdict.FAIL else start_s
+        # a FAIL may have its cause before its window; so may anything a device on its own
+        # clock did (a bench that stalled starved it of feedback: it may have gone SAFE)
+        own_clock = self.spec.device.firmware in ("process", "external")
+        since = 0.0 if check.verdict is Verdict.FAIL or own_clock else start_s
         misses = self.bench_misses(since, max(decided, self.now))
         if not misses:
             return check
