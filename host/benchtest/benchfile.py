@@ -279,7 +279,10 @@ def _device(t: dict[str, Any], src: str) -> DeviceSpec:
 
 def _plant_params(t: dict[str, Any], src: str) -> dict[str, Any]:
     params = dict(t) if t else dict(load_scenario("paper-tracking").plant)
-    plant_params(params, where=f"{src}: [plant]")  # the plant's own checks, its words
+    try:
+        plant_params(params, where=f"{src}: [plant]")  # the plant's own checks, its words
+    except InputError as exc:
+        raise BenchFileError(str(exc)) from None
     return params
 
 

@@ -106,6 +106,10 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 def pytest_configure(config: pytest.Config) -> None:
     for line in MARKERS:
         config.addinivalue_line("markers", line)
+    # pyxcp warns of "TOML configuration" whenever a .toml is on the command line: a bench file
+    config.addinivalue_line(
+        "filterwarnings", "ignore:TOML configuration is deprecated:DeprecationWarning"
+    )
     plugin = BenchPlugin(config)
     config.stash[KEY] = plugin
     config.pluginmanager.register(plugin, "pneubench-benchtest")
