@@ -182,3 +182,22 @@ def test_an_external_device_on_its_own_bus_is_tested_in_real_time(tmp_path: Path
             if proc is not None:
                 proc.terminate()
                 proc.wait(10)
+
+
+@pytest.mark.slow
+@pytest.mark.processes
+def test_a_plant_process_in_lockstep_gives_the_in_process_plant_s_frames(tmp_path: Path) -> None:
+    faults = (parse("silent:node=plant,from=0.5,to=0.6"),)
+
+    def frames(plant: str) -> list[tuple[float, int, bytes]]:
+        text = f'name = "plant"\n[device]\nfirmware = "model"\n[plant]\nrun = "{plant}"\n'
+        with BenchSession(loads(text.encode()), tmp_path / plant, faults=faults) as bench:
+            bench.start()
+            bench.run(1.0)
+            bench.drive(payload=15.0)
+            bench.run(0.5)
+        return [tuple(r) for r in bench.records]
+
+    here, there = frames("bench"), frames("process")
+    assert len(here) > 700
+    assert here == there

@@ -122,3 +122,36 @@ class ExternalDevice:
 
     def close(self) -> None:
         self.bus = None  # the bench owns and shuts the connection
+
+
+class RigPlant:
+    """The plant's place in the loop on a rig with its own cylinder: nothing runs here.
+
+    The rig's own node sends PLANT_FEEDBACK on the bus; the slot only drains the plant's
+    connection (nobody else reads it) and says so in the run's figures.
+    """
+
+    def __init__(self, where: str) -> None:
+        self.where = where
+        self.bus: can.BusABC | None = None
+
+    def open(self, bus: can.BusABC, clock: SimClock | WallClock) -> RigPlant:
+        self.bus = bus
+        return self
+
+    def tick(self, k: int, t: float) -> None:
+        assert self.bus is not None
+        while self.bus.recv(timeout=0) is not None:
+            pass
+
+    def reboot(self) -> None:
+        raise BenchError(f"the plant on {self.where} is the rig's own")
+
+    def summary(self) -> dict[str, Any]:
+        return {"rig": self.where}
+
+    def note_overrun(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self.bus = None

@@ -136,6 +136,9 @@ class BenchOptions:
     device: DeviceSlot | None = None
     """The firmware lives outside this process (a node program, a device on a bus): what
     stands in its place in the loop.  None: the firmware runs here (``firmware``)."""
+    plant_device: DeviceSlot | None = None
+    """The plant lives outside this process (a node program, a rig's own cylinder): what
+    stands in its place in the loop.  None: the plant runs here."""
 
 
 @dataclass
@@ -339,18 +342,7 @@ class Bench:
             self._writer = open_record_writer(self.partial)
         self.sender = HostSender(host_bus, sc, rearm=opts.rearm, source=opts.host_source)
         self.recorder = FrameRecorder(host_bus, self._writer)
-        self.plant = (
-            opts.plant_model
-            if opts.plant_model is not None
-            else Plant(plant_params, implementation=opts.plant)
-        )
-        self.bridge = BridgeNode(
-            plant_bus,
-            self.plant,
-            payload_kg=sc.payload_at,
-            scenario_hash=scenario_hash(sc),
-            io_params=plant_params,
-        )
+        plant_node = self._build_plant(plant_bus, plant_params)
         self.fw_driver = PythonCanDriver(fw_bus)
         self.firmware: Any = None
         if opts.device is not None:
@@ -361,16 +353,36 @@ class Bench:
         exciter = (
             ExcitationSender(host_bus, opts.excitation) if opts.excitation is not None else None
         )
-        note = f"the run's trace so far is in {self.partial}"
         self.nodes: list[LockstepNode] = [
             HostTick(self.sender, self.recorder, self._stamp, exciter),
-            PlantTick(self.bridge, note),
+            plant_node,
             fw_node,
             RecorderTick(self.recorder, self.sender, self._stamp),
         ]
         if isinstance(self.clock, WallClock):  # tick 0 now, on the 10 ms grid node programs keep
             self.clock.restart(align_s=dbc.PERIOD_S)
         self._wall0 = time.perf_counter()
+
+    def _build_plant(self, bus: can.BusABC, params: PlantParams) -> LockstepNode:
+        """The plant and its bridge node here, or the plant's slot (``plant_device``)."""
+        opts, sc = self.opts, self.scenario
+        self.plant: Any = None
+        self.bridge: Any = None
+        if opts.plant_device is not None:
+            return opts.plant_device.open(bus, self.clock)
+        self.plant = (
+            opts.plant_model
+            if opts.plant_model is not None
+            else Plant(params, implementation=opts.plant)
+        )
+        self.bridge = BridgeNode(
+            bus,
+            self.plant,
+            payload_kg=sc.payload_at,
+            scenario_hash=scenario_hash(sc),
+            io_params=params,
+        )
+        return PlantTick(self.bridge, f"the run's trace so far is in {self.partial}")
 
     def _boot_firmware(self) -> None:
         """Build the in-process firmware node (and its XCP slave) from its boot pages."""
@@ -473,8 +485,9 @@ class Bench:
         self.finished = True
 
     def _close(self) -> None:
-        if self.opts.device is not None:
-            self.opts.device.close()
+        for slot in (self.opts.device, self.opts.plant_device):
+            if slot is not None:
+                slot.close()
         if self._adapter is not None:
             self._adapter.stop()
         if self._writer is not None:
@@ -488,14 +501,19 @@ class Bench:
     def node_counters(self) -> dict[str, Any]:
         """Each node's own counters, for metrics.json's ``nodes``."""
         bridge, sender, recorder = self.bridge, self.sender, self.recorder
+        plant_slot = self.opts.plant_device
         return {
-            "plant": {
-                "implementation": self.plant.implementation,
-                "commands_used": bridge.commands_used,
-                "rejected": dict(bridge.rejected),
-                "valve_timeouts": bridge.timeouts,
-                "dropped": dict(bridge.dropped),
-            },
+            "plant": (
+                plant_slot.summary()
+                if plant_slot is not None
+                else {
+                    "implementation": self.plant.implementation,
+                    "commands_used": bridge.commands_used,
+                    "rejected": dict(bridge.rejected),
+                    "valve_timeouts": bridge.timeouts,
+                    "dropped": dict(bridge.dropped),
+                }
+            ),
             "firmware": (
                 self.opts.device.summary()
                 if self.opts.device is not None

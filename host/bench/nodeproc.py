@@ -64,6 +64,7 @@ REPLY_WAIT_S = 0.007
 """Real time: how long a tick waits for the program's VALVE_COMMAND and CONTROLLER_STATUS of
 its period (it replies 3 ms after the bench's tick); a later one is the next tick's."""
 REPLY_IDS = (dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID)
+"""A firmware's reply of its period; a plant's is ``(PLANT_FEEDBACK_ID,)``."""
 
 
 class BusServer:
@@ -352,8 +353,10 @@ class ProcessNode:
         *,
         ready_timeout_s: float = READY_TIMEOUT_S,
         step_timeout_s: float = STEP_TIMEOUT_S,
+        reply_ids: Sequence[int] = REPLY_IDS,
     ) -> None:
         self.name = name
+        self.reply_ids = tuple(reply_ids)
         self.argv = argv
         self.log_dir = log_dir
         self.ready_timeout_s = ready_timeout_s
@@ -398,12 +401,12 @@ class ProcessNode:
     def tick(self, k: int, t: float) -> None:
         link, proc = self.link, self.proc
         assert link is not None and proc is not None
-        before = link.counts(REPLY_IDS)
+        before = link.counts(self.reply_ids)
         n = link.pump() - self._up0
         if self.stepped:
             m = proc.step(k, n, self.step_timeout_s)
             link.wait_down(self._down0 + m, self.step_timeout_s)
-        elif not link.wait_ids(REPLY_IDS, before, REPLY_WAIT_S):
+        elif not link.wait_ids(self.reply_ids, before, REPLY_WAIT_S):
             self.late_replies += 1  # its own clock: the reply comes with the next tick
             self.late_at.append(t)
 

@@ -60,9 +60,9 @@ from host.analysis.expect import (
 )
 from host.analysis.signals import Samples, message_id, resolve, samples
 from host.analysis.verdict import Check, Judgement, Verdict
-from host.bench.external import ExternalDevice
+from host.bench.external import ExternalDevice, RigPlant
 from host.bench.lockstep import Bench, BenchOptions, DeviceSlot
-from host.bench.nodeproc import ProcessNode, firmware_argv
+from host.bench.nodeproc import ProcessNode, firmware_argv, plant_argv
 from host.benchtest.benchfile import BenchSpec
 from host.benchtest.record import Event, Evidence, Judged, RequirementFailed, Unsupported
 from host.benchtest.source import LiveSource
@@ -70,7 +70,7 @@ from host.benchtest.xcp import GainsAccess
 from host.errors import BenchError, InputError
 from host.interfaces.faultspec import FaultSpec
 from host.jsonfile import write_bytes
-from host.scenario import MAX_DURATION_S, Scenario
+from host.scenario import MAX_DURATION_S, Scenario, freeze
 from host.scenario import load as load_scenario
 
 PERIOD_S = dbc.PERIOD_S
@@ -169,8 +169,9 @@ class BenchSession:
                 answer_timeout_s=spec.device.answer_timeout_s,
                 reply_timeout_s=spec.device.reply_timeout_s,
             )
+        scenario = bench_scenario(spec, self.span_s)
         opts = BenchOptions(
-            scenario=bench_scenario(spec, self.span_s),
+            scenario=scenario,
             out_dir=self.out_dir,
             clock=spec.clock,
             bus_kwargs=dict(spec.bus) if spec.device.firmware == "external" else None,
@@ -184,11 +185,29 @@ class BenchSession:
             rearm=False,
             firmware_node=spec.node_factory(),
             device=device,
+            plant_device=self._plant_slot(scenario),
         )
         bench = Bench(opts)
         bench.__enter__()
         self._bench = bench
         return self
+
+    def _plant_slot(self, scenario: Scenario) -> DeviceSlot | None:
+        """The plant as a program of its own (``[plant] run = "process"``) or the rig's."""
+        if self.spec.plant == "process":
+            nodes = self.out_dir / "nodes"
+            nodes.mkdir(parents=True, exist_ok=True)
+            path = freeze(scenario, nodes / "plant-scenario.json")
+            return ProcessNode(
+                "plant",
+                plant_argv(path),
+                nodes,
+                ready_timeout_s=self.spec.device.ready_timeout_s,
+                reply_ids=(dbc.PLANT_FEEDBACK_ID,),
+            )
+        if self.spec.plant == "none":
+            return RigPlant(", ".join(f"{k}={v}" for k, v in self.spec.bus.items()) or "the bus")
+        return None
 
     def close(self) -> None:
         """Finish the bench: its trace keeps its final name whatever the test's outcome."""
