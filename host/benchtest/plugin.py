@@ -218,7 +218,13 @@ class BenchPlugin:
             self.collected[item.nodeid] = ids
         self._write_collected()
         if any("bench" in getattr(i, "fixturenames", ()) for i in uses):
-            self.spec()  # a bench file that cannot be used fails here, before any test
+            spec = self.spec()  # a bench file that cannot be used fails here, before any test
+            workers = int(getattr(config, "workerinput", {}).get("workercount", 1))
+            if spec.device.firmware == "external" and workers > 1:
+                raise pytest.UsageError(
+                    f"{spec.label}: an external device is one device on one bus: run its tests "
+                    f"one at a time (without -n; {workers} workers were started)"
+                )
         patterns = config.getoption("bench_req")
         tags = config.getoption("bench_req_tag")
         if not (patterns or tags):

@@ -449,7 +449,10 @@ class BenchSession:
         return self.nvm_path
 
     def reboot(self) -> None:
-        """Power-cycle the firmware: it boots from its NVM image (RAM, counters, trials lost)."""
+        """Power-cycle the firmware: it boots from its NVM image (RAM, counters, trials lost);
+        Unsupported for an external device (its rig power-cycles it)."""
+        if self.spec.device.firmware == "external":
+            raise Unsupported("the device is power-cycled by its rig, not by the bench")
         self.bench.reboot_firmware()
         self.events.append(Event(self.now, "reboot", "reboot"))
 

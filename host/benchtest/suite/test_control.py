@@ -86,13 +86,13 @@ def test_the_learning_ilc_learns_from_trial_to_trial(bench):
 
 
 @pytest.mark.requirement("FW-LILC-02")
-@pytest.mark.faults("silent:node=plant,from=9.0,to=9.05")
+@pytest.mark.faults("silent:node=plant,from=9.0,to=9.4")
 def test_a_trial_with_a_safe_entry_is_not_learned_from(bench):
     start = _learning_run(bench)
-    bench.run_to(9.0)  # trial 2; the feedback stops for 50 ms
+    bench.run_to(9.0)  # trial 2; the feedback stops for 0.4 s
     bench.expect("FaultFlags", "has", "LEARNING_FROZEN", within=0.05)
-    bench.expect("NodeState", "==", "SAFE", within=0.05, since=9.0)
-    bench.run_to(9.2)  # re-arm: Enable = 0 for one period, then 1
+    bench.expect("NodeState", "==", "SAFE", within=0.4, since=9.0)  # how fast: FW-SAFE-01
+    bench.run_to(9.6)  # re-arm after the feedback is back: Enable = 0 for one period, then 1
     bench.drive(enable=False)
     bench.run(PERIOD_S)
     bench.drive(enable=True)
