@@ -228,7 +228,7 @@ class _MasterBus(can.BusABC):
         self.inner = inner
         self._link = link
         self.channel_info = inner.channel_info
-        super().__init__(channel=None)
+        super().__init__(channel=inner.channel_info)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.inner.send(msg, timeout)

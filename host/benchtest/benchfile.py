@@ -395,4 +395,4 @@ def load_object(ref: str, base_dir: Path, *, where: str) -> Callable[..., Any]:
     obj = getattr(module, attr, None)
     if obj is None or not callable(obj):
         raise BenchFileError(f"{where}: {module_name} has no callable {attr!r}")
-    return obj  # type: ignore[no-any-return]
+    return obj

@@ -230,7 +230,8 @@ class BenchPlugin:
         if not (patterns or tags):
             return
         tagged = {rid for t in tags for rid in reqs.tagged(t)}
-        keep, drop = [], []
+        keep: list[pytest.Item] = []
+        drop: list[pytest.Item] = []
         for item in items:
             ids = requirement_ids(item)
             hit = (patterns and matches(ids, patterns)) or bool(tagged & set(ids))

@@ -351,6 +351,7 @@ def write_summary(
 def load_checks(folder: Path) -> dict[str, Any]:
     """A test's ``checks.json`` (empty if it wrote none: a test that did not get its bench)."""
     try:
-        return json.loads((folder / "checks.json").read_text())  # type: ignore[no-any-return]
+        data: dict[str, Any] = json.loads((folder / "checks.json").read_text())
+        return data
     except (OSError, ValueError):
         return {}

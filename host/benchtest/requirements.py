@@ -58,7 +58,7 @@ class Requirements:
         return {r.id for r in self.items if tag in r.tags}
 
 
-def check_id(text: str, where: str) -> str:
+def check_id(text: object, where: str) -> str:
     if not isinstance(text, str) or not ID_RE.fullmatch(text):
         raise InputError(f"{where}: not a requirement id: {text!r} (letters, digits, . _ -)")
     return text
@@ -89,7 +89,7 @@ def load(path: Path) -> Requirements:
         unknown = set(entry) - set(_KEYS)
         if unknown:
             raise InputError(f"{where}: unknown key {sorted(unknown)[0]!r} (known: {_KEYS})")
-        rid = check_id(entry.get("id"), f"{where}.id")
+        rid = check_id(entry.get("id", ""), f"{where}.id")
         if rid in seen:
             raise InputError(f"{where}.id: {rid} appears twice")
         seen.add(rid)

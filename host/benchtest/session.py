@@ -325,7 +325,8 @@ class BenchSession:
         thread.join()
         if "error" in box:
             raise box["error"]
-        return box["value"]  # type: ignore[no-any-return]
+        value: T = box["value"]
+        return value
 
     def during(self, fn: Callable[[], T]) -> T:
         """``fn`` (an XCP exchange): between two ticks in lock-step, beside them in real time."""

@@ -34,8 +34,10 @@ T = TypeVar("T")
 class Calibrated(Protocol):
     """What the calibration needs of the bench (:class:`~host.benchtest.session.BenchSession`)."""
 
-    realtime: bool
     events: list[Event]
+
+    @property
+    def realtime(self) -> bool: ...
 
     @property
     def now(self) -> float: ...

@@ -53,7 +53,7 @@ class CountingBus(can.BusABC):
         self.sent = 0
         self._lock = threading.Lock()
         self.channel_info = f"counting on {inner.channel_info}"
-        super().__init__(channel=None)
+        super().__init__(channel=inner.channel_info)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         with self._lock:

@@ -9,12 +9,16 @@ from __future__ import annotations
 
 import pytest
 
+from host.benchtest.session import BenchSession
+
 PERIOD_S = 0.01
 
 
 @pytest.mark.requirement("FW-CAL-01")
 @pytest.mark.parametrize("changes", [{"fb_timeout_periods": 0}, {"u_max": 12.5}, {"lilc_lead": 11}])
-def test_a_value_outside_its_range_is_refused_and_the_set_kept(running, changes):
+def test_a_value_outside_its_range_is_refused_and_the_set_kept(
+    running: BenchSession, changes: dict[str, float]
+) -> None:
     running.gains.expect_refused(changes, rule="RANGE")
     running.expect("FaultFlags", "has", "CAL_REJECTED", within=2 * PERIOD_S)
     running.expect_band("RodPosition", 0.098, 0.102, for_s=0.5, name="control goes on")
@@ -22,13 +26,13 @@ def test_a_value_outside_its_range_is_refused_and_the_set_kept(running, changes)
 
 @pytest.mark.requirement("FW-CAL-02")
 @pytest.mark.parametrize("m0", [0.0, 20000.0], ids=["m0=0", "m0=20000"])
-def test_m0_outside_eq52_rho_is_refused(running, m0):
+def test_m0_outside_eq52_rho_is_refused(running: BenchSession, m0: float) -> None:
     running.gains.expect_refused({"ilc_m0": m0}, rule="RHO")
 
 
 @pytest.mark.requirement("FW-CAL-03")
 @pytest.mark.parametrize("m1", [20000.0, -20000.0], ids=["m1=20000", "m1=-20000"])
-def test_m1_beyond_eq52_sigma_is_refused(running, m1):
+def test_m1_beyond_eq52_sigma_is_refused(running: BenchSession, m1: float) -> None:
     running.gains.expect_refused({"ilc_m1": m1}, rule="SIGMA")
 
 
@@ -36,12 +40,14 @@ def test_m1_beyond_eq52_sigma_is_refused(running, m1):
 @pytest.mark.parametrize(
     "changes", [{"ilc_m0": 61.0}, {"ilc_m1": -61.0}, {"u_max": 6.0}], ids=["m0", "m1", "u_max"]
 )
-def test_gains_that_could_saturate_inside_the_stroke_are_refused(running, changes):
+def test_gains_that_could_saturate_inside_the_stroke_are_refused(
+    running: BenchSession, changes: dict[str, float]
+) -> None:
     running.gains.expect_refused(changes, rule="SATURATION")
 
 
 @pytest.mark.requirement("FW-CAL-05")
-def test_a_valid_set_applies_whole_and_clears_the_rejection(running):
+def test_a_valid_set_applies_whole_and_clears_the_rejection(running: BenchSession) -> None:
     running.gains.expect_refused({"ilc_m0": 61.0}, rule="SATURATION")
     running.expect("FaultFlags", "has", "CAL_REJECTED", within=2 * PERIOD_S)
     running.gains.expect_applied({"ilc_m0": 50.0, "ilc_m1": 50.0, "ilc_alpha": 0.25})
@@ -53,7 +59,7 @@ def test_a_valid_set_applies_whole_and_clears_the_rejection(running):
 
 
 @pytest.mark.requirement("FW-NVM-01")
-def test_a_stored_set_survives_a_reboot(running):
+def test_a_stored_set_survives_a_reboot(running: BenchSession) -> None:
     running.gains.push({"ilc_m0": 50.0, "pid_kp": 120.0}, store=True)
     running.reboot()
     running.expect("NodeState", "==", "READY", within=0.05, name="boots and sees feedback")
@@ -67,7 +73,7 @@ def test_a_stored_set_survives_a_reboot(running):
 
 
 @pytest.mark.requirement("FW-NVM-02")
-def test_a_corrupt_image_boots_the_defaults_and_says_so(running):
+def test_a_corrupt_image_boots_the_defaults_and_says_so(running: BenchSession) -> None:
     running.gains.push({"ilc_m0": 50.0}, store=True)
     image = running.nvm_file()
     data = bytearray(image.read_bytes())
@@ -80,7 +86,7 @@ def test_a_corrupt_image_boots_the_defaults_and_says_so(running):
 
 
 @pytest.mark.requirement("FW-XCP-01")
-def test_a_second_master_gets_no_answer_while_a_session_is_open(running):
+def test_a_second_master_gets_no_answer_while_a_session_is_open(running: BenchSession) -> None:
     with running.gains.session() as first:
         running.run(PERIOD_S)  # the session's own answers are on the bus before this
         # another master's CONNECT (0xFF, mode 0), as from a tool on another machine

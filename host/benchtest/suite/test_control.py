@@ -12,6 +12,7 @@ import math
 import pytest
 
 from host.analysis.expect import Always, Tracks
+from host.benchtest.session import BenchSession
 from host.scenario import load, with_trials
 
 PERIOD_S = 0.01
@@ -21,7 +22,7 @@ SETTLE_S = 2.0
 TRIAL_S = 4.0
 
 
-def rms_error(bench, start_s: float, end_s: float) -> float:
+def rms_error(bench: BenchSession, start_s: float, end_s: float) -> float:
     """RMS of PositionSetpoint - RodPosition over the window, m (the same tick's pairs)."""
     r = bench.samples("PositionSetpoint", start_s, end_s)
     sp = dict(zip(r.t_s, r.values, strict=True))
@@ -31,7 +32,7 @@ def rms_error(bench, start_s: float, end_s: float) -> float:
 
 
 @pytest.mark.requirement("FW-TRK-01")
-def test_paper_tracking_settles_within_2mm_after_every_step(bench):
+def test_paper_tracking_settles_within_2mm_after_every_step(bench: BenchSession) -> None:
     bench.drive(enable=True)
     start, end = bench.play("paper-tracking")
     sc = load("paper-tracking")
@@ -50,7 +51,7 @@ def test_paper_tracking_settles_within_2mm_after_every_step(bench):
 
 @pytest.mark.requirement("FW-DIST-01")
 @pytest.mark.parametrize("payload_kg", [15.0, 5.0], ids=["+5kg", "-5kg"])
-def test_a_payload_step_is_rejected(running, payload_kg):
+def test_a_payload_step_is_rejected(running: BenchSession, payload_kg: float) -> None:
     t = 3.0
     running.run_to(t)
     running.drive(payload=payload_kg)
@@ -62,7 +63,7 @@ def test_a_payload_step_is_rejected(running, payload_kg):
     )  # fmt: skip
 
 
-def _learning_run(bench, trials: int = 5) -> float:
+def _learning_run(bench: BenchSession, trials: int = 5) -> float:
     """Enable and play repetitive-cycle's cycle ``trials`` times, one trial each, without
     running it; its start."""
     bench.drive(enable=True)
@@ -71,7 +72,7 @@ def _learning_run(bench, trials: int = 5) -> float:
 
 
 @pytest.mark.requirement("FW-LILC-01")
-def test_the_learning_ilc_learns_from_trial_to_trial(bench):
+def test_the_learning_ilc_learns_from_trial_to_trial(bench: BenchSession) -> None:
     start = _learning_run(bench)
     bench.run_to(start + 5 * TRIAL_S)
     rms = [rms_error(bench, start + i * TRIAL_S, start + (i + 1) * TRIAL_S) for i in range(5)]
@@ -87,7 +88,7 @@ def test_the_learning_ilc_learns_from_trial_to_trial(bench):
 
 @pytest.mark.requirement("FW-LILC-02")
 @pytest.mark.faults("silent:node=plant,from=9.0,to=9.4")
-def test_a_trial_with_a_safe_entry_is_not_learned_from(bench):
+def test_a_trial_with_a_safe_entry_is_not_learned_from(bench: BenchSession) -> None:
     start = _learning_run(bench)
     bench.run_to(9.0)  # trial 2; the feedback stops for 0.4 s
     bench.expect("FaultFlags", "has", "LEARNING_FROZEN", within=0.05)
@@ -103,7 +104,7 @@ def test_a_trial_with_a_safe_entry_is_not_learned_from(bench):
 
 
 @pytest.mark.requirement("FW-LILC-02")
-def test_a_set_failing_the_dc_condition_freezes_every_trial(bench):
+def test_a_set_failing_the_dc_condition_freezes_every_trial(bench: BenchSession) -> None:
     # Lp = 2000 V/m > 2 C(1) = 960 V/m: the commit is taken, the law must not learn with it
     bench.gains.expect_applied({"lilc_lp": 2000.0})
     start = _learning_run(bench, trials=4)
@@ -118,7 +119,9 @@ def test_a_set_failing_the_dc_condition_freezes_every_trial(bench):
 
 @pytest.mark.requirement("FW-CTRL-01")
 @pytest.mark.parametrize("controller", ["ILC", "PID", "LEARNING_ILC", "IT2_FUZZY", "TS_OBSERVER"])
-def test_each_controller_select_takes_effect_bumplessly(running, controller):
+def test_each_controller_select_takes_effect_bumplessly(
+    running: BenchSession, controller: str
+) -> None:
     if controller == "ILC":  # from another law: the one running now is the ILC
         running.drive(controller="PID")
         running.expect("ActiveController", "==", "PID", within=2 * PERIOD_S)

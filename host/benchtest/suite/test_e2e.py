@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import pytest
 
+from host.benchtest.session import BenchSession
+
 PERIOD_S = 0.01
 AS_IF_SILENT_S = 0.5
 """SAFE within this of the first refused frame: the node took none of them."""
@@ -20,7 +22,7 @@ WINDOW_S = 0.3
 """Each fault's window: 30 frames of its message."""
 
 
-def rejected_since(bench, t_s: float) -> float:
+def rejected_since(bench: BenchSession, t_s: float) -> float:
     """How much CONTROLLER_STATUS.RejectedFrames rose from ``t_s`` to now (it saturates at 255)."""
     got = bench.samples("RejectedFrames", t_s)
     return got.values[-1] - got.values[0] if got.values else 0.0
@@ -28,7 +30,7 @@ def rejected_since(bench, t_s: float) -> float:
 
 @pytest.mark.requirement("FW-E2E-01")
 @pytest.mark.faults("bad-crc:ids=0x100,from=2.5,to=2.8")
-def test_feedback_with_a_bad_crc_is_refused(running):
+def test_feedback_with_a_bad_crc_is_refused(running: BenchSession) -> None:
     running.run_to(2.5)
     running.expect("NodeState", "==", "SAFE", within=AS_IF_SILENT_S)
     running.run_to(2.5 + WINDOW_S + PERIOD_S)
@@ -40,14 +42,14 @@ def test_feedback_with_a_bad_crc_is_refused(running):
 
 @pytest.mark.requirement("FW-E2E-01")
 @pytest.mark.faults("bad-crc:ids=0x120,from=2.5,to=2.8")
-def test_setpoint_with_a_bad_crc_is_refused(running):
+def test_setpoint_with_a_bad_crc_is_refused(running: BenchSession) -> None:
     running.run_to(2.5)
     running.expect("NodeState", "==", "SAFE", within=AS_IF_SILENT_S)
 
 
 @pytest.mark.requirement("FW-E2E-02")
 @pytest.mark.faults("freeze-counter:ids=0x100,from=2.5,to=2.8")
-def test_a_frozen_alive_counter_is_refused(running):
+def test_a_frozen_alive_counter_is_refused(running: BenchSession) -> None:
     running.run_to(2.5)  # the first frozen frame carries its true counter; none after it is used
     running.expect("NodeState", "==", "SAFE", within=AS_IF_SILENT_S)
     running.expect_value(
@@ -58,7 +60,7 @@ def test_a_frozen_alive_counter_is_refused(running):
 
 @pytest.mark.requirement("FW-E2E-03")
 @pytest.mark.faults("skip-counter:step=2,ids=0x100,from=2.5,to=2.6")
-def test_an_alive_counter_ahead_of_time_is_refused(running):
+def test_an_alive_counter_ahead_of_time_is_refused(running: BenchSession) -> None:
     # the first frame is on time, the nine after it two counts a period ahead (within 14
     # periods no multiple of 2 lands on the elapsed count); a firmware whose feedback
     # timeout is longer than that would see the counter wrap into doubt (docs/firmware.md)
@@ -71,7 +73,7 @@ def test_an_alive_counter_ahead_of_time_is_refused(running):
 
 @pytest.mark.requirement("FW-E2E-03")
 @pytest.mark.faults("drop:p=1,ids=0x100,from=2.5,to=2.52")
-def test_a_counter_that_skipped_lost_frames_is_accepted(running):
+def test_a_counter_that_skipped_lost_frames_is_accepted(running: BenchSession) -> None:
     before = running.latest("RejectedFrames")
     running.run_to(2.5)  # two frames lost: the third's counter is two ahead, as time is
     running.expect_always("NodeState", "==", "RUN", for_s=0.5)
@@ -83,7 +85,7 @@ def test_a_counter_that_skipped_lost_frames_is_accepted(running):
     "silent:node=plant,from=2.5,to=2.8",
     "malformed:kind=length,rate=1,ids=0x100,from=2.5,to=2.8",
 )
-def test_feedback_of_the_wrong_length_is_refused(running):
+def test_feedback_of_the_wrong_length_is_refused(running: BenchSession) -> None:
     running.run_to(2.5)  # only wrong-length feedback comes from here on
     running.expect("NodeState", "==", "SAFE", within=AS_IF_SILENT_S)
     running.run_to(2.5 + WINDOW_S + PERIOD_S)
@@ -102,7 +104,7 @@ def test_feedback_of_the_wrong_length_is_refused(running):
     ],
     ids=["extended", "fd"],
 )
-def test_extended_and_fd_frames_never_reach_the_checks(running):
+def test_extended_and_fd_frames_never_reach_the_checks(running: BenchSession) -> None:
     running.run_to(2.5)  # three frames a period with the feedback's and setpoint's ids
     before = running.latest("RejectedFrames")
     running.expect_always("NodeState", "==", "RUN", for_s=1.0)
