@@ -141,6 +141,7 @@ def test_inconclusive_can_fail_a_strict_ci(suite: pytest.Pytester) -> None:
     res.assert_outcomes(failed=1)
 
 
+@pytest.mark.slow
 def test_a_bench_file_that_cannot_be_used_stops_pytest_in_one_line(
     suite: pytest.Pytester,
 ) -> None:
@@ -169,6 +170,7 @@ def test_pneubench_test_exits_with_the_worst_verdict(
     assert res.returncode == status, res.stdout[-2000:] + res.stderr[-2000:]
 
 
+@pytest.mark.slow
 def test_init_copies_the_suite_and_refuses_a_folder_in_use(tmp_path: Path) -> None:
     res = _pneubench("--init", str(tmp_path / "fw"), cwd=tmp_path)
     assert res.returncode == 0, res.stderr

@@ -5,7 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given, settings
+from helpers.hyp import light
+from hypothesis import given
 from hypothesis import strategies as st
 
 import dbc
@@ -27,8 +28,9 @@ def _raw_values(message, draw):  # noqa: ANN001, ANN202
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("message", MESSAGES, ids=lambda m: m.name)
-@settings(max_examples=300, deadline=None)
+@light
 @given(data=st.data())
 def test_raw_pack_and_unpack_equal_cantools(message, data) -> None:  # noqa: ANN001
     raw = _raw_values(message, data.draw)
@@ -39,8 +41,9 @@ def test_raw_pack_and_unpack_equal_cantools(message, data) -> None:  # noqa: ANN
     assert c.decode(packed) == message.decode(packed, decode_choices=False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("message", MESSAGES, ids=lambda m: m.name)
-@settings(max_examples=300, deadline=None)
+@light
 @given(data=st.data())
 def test_physical_encode_equals_cantools_strict(message, data) -> None:  # noqa: ANN001
     values = {}
@@ -83,8 +86,9 @@ def _physical_value(s, draw):  # noqa: ANN001, ANN202
     return draw(st.floats(lo, min(hi, 2.0**52), allow_nan=False))  # exact for a 64-bit field
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("message", MESSAGES, ids=lambda m: m.name)
-@settings(max_examples=100, deadline=None)
+@light
 @given(data=st.data())
 def test_packer_and_unpacker_equal_cantools(message, data) -> None:  # noqa: ANN001
     names = data.draw(st.permutations([s.name for s in message.signals]))

@@ -7,7 +7,8 @@ import math
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from helpers.hyp import light
+from hypothesis import given
 from hypothesis import strategies as st
 
 from firmware_model.calibration import Rule, validate
@@ -16,6 +17,7 @@ from host.cli import main
 from host.design import ilc as design
 
 
+@pytest.mark.slow
 def test_paper_gains_give_rho_0994_and_sigma_05_with_eq53(tmp_path: Path) -> None:
     assert main(["design", "--out", str(tmp_path), "--quiet"]) == 0
     doc = json.loads((tmp_path / "design.json").read_text())
@@ -84,7 +86,8 @@ m1_raw = st.integers(PARAM_BY_NAME["ilc_m1_q16"].min_raw, PARAM_BY_NAME["ilc_m1_
 near = st.integers(-4 * Q16_ONE, 4 * Q16_ONE)
 
 
-@settings(max_examples=500, deadline=None)
+@pytest.mark.slow
+@light
 @given(
     st.one_of(
         m0_raw,

@@ -1,4 +1,4 @@
-"""metrics.json has one documented shape (host/metrics.schema.json) in every mode.
+"""metrics.json has one documented shape (host/analysis/metrics.schema.json) in every mode.
 
 The lock-step, real-time and report outputs are checked here; ``run --processes``
 in tests/test_processes.py, with its own run.
@@ -11,6 +11,7 @@ from pathlib import Path
 
 import jsonschema
 import pytest
+from helpers.schema import validate
 
 from host.analysis.results import SCHEMA_PATH
 from host.bench.clock import WallClock
@@ -22,14 +23,11 @@ SCHEMA = json.loads(SCHEMA_PATH.read_text())
 GAIN_CHANGE = Path(__file__).parent / "golden" / "gain-change.toml"
 
 
-def validate(metrics: dict) -> None:
-    jsonschema.validate(metrics, SCHEMA, cls=jsonschema.Draft202012Validator)
-
-
 def test_the_schema_is_a_valid_schema() -> None:
     jsonschema.Draft202012Validator.check_schema(SCHEMA)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["paper-tracking", "repetitive-cycle", str(GAIN_CHANGE)])
 def test_lockstep_runs_follow_the_schema(tmp_path: Path, scenario: str) -> None:
     res = run(BenchOptions(scenario=load(scenario, duration_s=8.0), out_dir=tmp_path, plots=False))

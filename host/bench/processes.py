@@ -197,6 +197,17 @@ def run_processes(
             "faults are injected on the in-process bench's connections: run without "
             "--processes (a node process takes them as -i faulty, see docs/faults.md)"
         )
+    if opts.firmware == "qemu" and popts.trigger != "timer":
+        raise UsageError(
+            "the emulated MCU's frame trigger is lock-step (a tick per position frame, no "
+            "timer): run it without --processes; in real time it ticks on its SysTick"
+        )
+    if opts.firmware_bus is not None:
+        raise UsageError(
+            "--processes starts the firmware's node itself; an external firmware on its own "
+            "link runs lock-step (without --processes), or joins the run's bus through "
+            "`pneubench firmware --target qemu --bridge`"
+        )
     for node, t in popts.kills:
         if node not in KILLABLE:
             raise UsageError(f"--kill: unknown node {node!r}; one of {', '.join(KILLABLE)}")
@@ -208,6 +219,8 @@ def run_processes(
     out = Path(opts.out_dir)
     node_dir = out / "nodes"
     node_dir.mkdir(parents=True, exist_ok=True)
+    if opts.trace_name is None:
+        raise UsageError("a process run always writes its trace (the log node's file)")
     trace_path = out / opts.trace_name
     scenario_arg = str(freeze(sc, node_dir / "scenario.json"))
     bus = resolve_bus(opts.bus_kwargs, popts.config_context)
@@ -254,7 +267,12 @@ def run_processes(
 
             # scenario time 0 on the 10 ms grid, far enough ahead for every node to start
             epoch = _grid(time.time() + popts.startup_s)
-            fw_args = ["--trigger", popts.trigger, "--impl", opts.firmware]
+            fw_args = ["--trigger", popts.trigger]
+            fw_args += (
+                ["--target", "qemu", "--bridge"]  # the emulated MCU on its own SysTick
+                if opts.firmware == "qemu"
+                else ["--impl", opts.firmware]
+            )
             fw_args += (
                 ["--nvm", str(opts.nvm_path)]
                 if opts.nvm_path is not None
@@ -331,8 +349,7 @@ def run_processes(
         records=records,
         t0=series.t0 if series is not None else epoch,
     )
-    files = write_artifacts(run, out, plots=opts.plots)
-    result = BenchResult(m, trace_path, files.metrics_path, files.plot_paths, series=series)
+    result = BenchResult(run, write_artifacts(run, out, plots=opts.plots))
     if stop:
         raise RunInterrupted(result)
     return result
