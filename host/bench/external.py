@@ -1,127 +1,95 @@
 """A device the bench does not start: a firmware on the bus given, as a real MCU on an adapter is.
 
-:class:`ExternalDevice` stands at the firmware's place in the loop
-(:class:`~host.bench.lockstep.DeviceSlot`) with the firmware's connection on that bus:
+:class:`ExternalDevice` stands at the firmware's place in a real-time loop
+(:class:`~host.bench.lockstep.DeviceSlot`): a :class:`~host.bench.nodeproc.Link` joins the
+firmware's connection on the bench's own bus to the device's bus (any python-can
+configuration: a board behind socketcan, slcan or PCAN, an emulated MCU), so a point-to-point
+link (an slcan adapter) works as well as a shared bus.  The device keeps its own clock; the
+bench's frames go to it at the firmware's slot of each tick, its frames come back as they
+arrive, stamped then with the bench's clock (the recorder takes those stamps for the frames
+a firmware sends, :attr:`ExternalDevice.sends`).  When the bench opens, the device must show
+itself: a CONTROLLER_STATUS within ``answer_timeout_s``, else a
+:class:`~host.errors.BenchError` naming its bus, never a hang.  In lock-step a device that
+ticks on each feedback frame is reached through :mod:`host.nodes.gateway` instead
+(``BenchOptions.firmware_bus``).
 
-- **real time**: the device keeps its own clock; the slot checks, when the bench opens,
-  that the device is there (a CONTROLLER_STATUS within ``answer_timeout_s``), and each tick
-  waits up to :data:`REPLY_WAIT_S` for the device's reply of the period, so that the
-  recorder, which collects after it, stamps the reply within a millisecond of its arrival
-  (a later one is recorded with the next tick and counted in ``late_replies``);
-- **lock-step**: for a device that steps on the arriving feedback frame (an emulated MCU
-  on its frame trigger), each tick waits until the device's VALVE_COMMAND and
-  CONTROLLER_STATUS have come (``reply_timeout_s`` each tick, ``answer_timeout_s`` for the
-  first), then leaves :data:`SETTLE_S` for the other connections on the bus to have them.
-  A tick without a reply is counted (``silent_ticks``), not waited for again.
-
-A device that never answers is a :class:`~host.errors.BenchError` naming the bus, once,
-within the deadline: never a hang.
+:class:`RigPlant` is the plant's place on a rig with its own cylinder: nothing runs here.
 """
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import can
 
 import dbc
 from host.bench.clock import SimClock, WallClock
+from host.bench.nodeproc import FIRMWARE_SENDS, PLANT_SENDS, Link
 from host.errors import BenchError
-
-REPLY_WAIT_S = 0.006
-"""Real time: how long a tick waits for the device's reply of its period."""
-SETTLE_S = 0.001
-"""Lock-step: after the device's reply on the slot's connection, time for the recorder's
-connection on the same bus to have it too (a late one is counted as a late frame)."""
-REPLY_IDS = frozenset((dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID))
+from host.interfaces.busopts import open_bus
 
 
 class ExternalDevice:
-    """The firmware's place in the loop for a device on a bus of its own (module docstring)."""
+    """The firmware's place in a real-time loop for a device on a bus of its own."""
 
     def __init__(
-        self, where: str, *, answer_timeout_s: float = 2.0, reply_timeout_s: float = 0.5
+        self,
+        config: dict[str, Any],
+        where: str,
+        *,
+        answer_timeout_s: float = 2.0,
+        plant_too: bool = False,
     ) -> None:
+        self.config = dict(config)
         self.where = where
         self.answer_timeout_s = answer_timeout_s
-        self.reply_timeout_s = reply_timeout_s
-        self.bus: can.BusABC | None = None
-        self.stepped = False
-        self.answered = False
-        self.silent_ticks = 0
-        self.late_replies = 0
-        self.late_at: list[float] = []
-        """Real time: the ticks (s from tick 0) whose reply came after the wait."""
+        self.sends = FIRMWARE_SENDS | (PLANT_SENDS if plant_too else frozenset())
+        """What comes from the device's bus: the firmware's frames (and a rig's plant's)."""
+        self.link: Link | None = None
         self.overruns = 0
 
     def open(self, bus: can.BusABC, clock: SimClock | WallClock) -> ExternalDevice:
-        self.bus = bus
-        self.stepped = not clock.realtime
-        if not self.stepped:
-            self._await({dbc.CONTROLLER_STATUS_ID}, self.answer_timeout_s)
-            if not self.answered:
-                raise self._silent("sent no CONTROLLER_STATUS")
+        if not clock.realtime:
+            raise BenchError(
+                f"the device on {self.where} keeps its own clock: lock-step reaches a device "
+                "that ticks on each feedback frame through the gateway (firmware_bus)"
+            )
+        self.link = Link(bus, open_bus(self.config), stamp=clock.now)
+        if not self.link.wait_id(dbc.CONTROLLER_STATUS_ID, self.answer_timeout_s):
+            raise BenchError(
+                f"the device on {self.where} sent no CONTROLLER_STATUS within "
+                f"{self.answer_timeout_s:g} s: is it powered, on this bus, at this bitrate? "
+                "([device].answer_timeout_s)"
+            )
         return self
 
-    def _silent(self, what: str) -> BenchError:
-        wait = self.answer_timeout_s
-        return BenchError(
-            f"the device on {self.where} {what} within {wait:g} s: is it powered, on this "
-            "bus, at this bitrate? ([device].answer_timeout_s)"
-        )
-
-    def _await(self, ids: set[int], timeout: float) -> bool:
-        """Take frames until every id in ``ids`` came or ``timeout`` passed."""
-        assert self.bus is not None
-        want = set(ids)
-        deadline = time.monotonic() + timeout
-        while want:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return False
-            msg = self.bus.recv(timeout=left)
-            if msg is None:
-                continue
-            if msg.arbitration_id == dbc.CONTROLLER_STATUS_ID:
-                self.answered = True
-            want.discard(msg.arbitration_id)
-        return True
-
     def tick(self, k: int, t: float) -> None:
-        assert self.bus is not None
-        if not self.stepped:  # the reply of this period, so the recorder stamps it on arrival
-            if self._await(set(REPLY_IDS), REPLY_WAIT_S):
-                time.sleep(SETTLE_S)
-            else:
-                self.late_replies += 1
-                self.late_at.append(t)
-            while self.bus.recv(timeout=0) is not None:
-                pass  # the recorder has its own connection: this one only must not fill up
-            return
-        timeout = self.reply_timeout_s if self.answered else self.answer_timeout_s
-        if self._await(set(REPLY_IDS), timeout):
-            time.sleep(SETTLE_S)
-            return
-        if not self.answered:
-            raise self._silent("did not answer the bench's PLANT_FEEDBACK")
-        self.silent_ticks += 1
+        assert self.link is not None
+        self.link.pump()
+
+    def master_bus(self, inner: can.BusABC) -> can.BusABC:
+        assert self.link is not None
+        return self.link.master_bus(inner)
 
     def reboot(self) -> None:
         raise BenchError(f"the device on {self.where} is power-cycled by its rig, not the bench")
 
     def summary(self) -> dict[str, Any]:
+        link = self.link
         return {
             "external": self.where,
-            "silent_ticks": self.silent_ticks,
-            "late_replies": self.late_replies,
+            "to_device": link.up if link else 0,
+            "from_device": link.down if link else 0,
+            "link_errors": list(link.errors) if link else [],
         }
 
     def note_overrun(self) -> None:
         self.overruns += 1
 
     def close(self) -> None:
-        self.bus = None  # the bench owns and shuts the connection
+        if self.link is not None:
+            self.link.close()
+            self.link = None
 
 
 class RigPlant:

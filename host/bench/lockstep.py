@@ -378,7 +378,13 @@ class Bench:
         if self.partial is not None:
             self._writer = open_record_writer(self.partial)
         self.sender = HostSender(host_bus, sc, rearm=opts.rearm, source=opts.host_source)
-        self.recorder = FrameRecorder(host_bus, self._writer)
+        arrival: frozenset[int] = frozenset()
+        if opts.clock == "realtime":  # devices on their own clock: their frames' arrival
+            for slot in (opts.device, opts.plant_device):
+                arrival |= getattr(slot, "sends", frozenset())
+        self.recorder = FrameRecorder(
+            host_bus, self._writer, arrival_ids=arrival, epoch_s=opts.epoch_s
+        )
         plant_node = self._build_plant(plant_bus, plant_params)
         self.fw_driver = PythonCanDriver(fw_bus)
         self.firmware: Any = None

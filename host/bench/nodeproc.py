@@ -15,7 +15,8 @@ as on an in-process node's):
   the in-process node's: the same frames, in the same order, in the same period.
 - **real time**: the program keeps its own 100 Hz clock; the link forwards each way
   as frames come (the bench's frames at the node's slot of each tick, the program's
-  by a thread, at once).
+  by a thread, at once, each stamped with the bench's clock as it arrives: the recorder
+  takes those stamps for the frames the node sends, :attr:`ProcessNode.sends`).
 
 XCP masters reach a process firmware through :meth:`Link.master_bus`: a connection on
 the bench's bus whose every send is forwarded at once (a calibration tool's request
@@ -60,11 +61,11 @@ STEP_TIMEOUT_S = 10.0
 """Longest wait for a stepped program's answer to one tick, and for the frames it sent."""
 STOP_TIMEOUT_S = 5.0
 RECV_POLL_S = 0.05
-REPLY_WAIT_S = 0.007
-"""Real time: how long a tick waits for the program's VALVE_COMMAND and CONTROLLER_STATUS of
-its period (it replies 3 ms after the bench's tick); a later one is the next tick's."""
-REPLY_IDS = (dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID)
-"""A firmware's reply of its period; a plant's is ``(PLANT_FEEDBACK_ID,)``."""
+FIRMWARE_SENDS = frozenset(
+    (dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID, dbc.CONTROLLER_TIMING_ID, dbc.XCP_SLAVE_ID)
+)
+"""What a firmware sends (the DBC's FIRMWARE node): real time stamps them on arrival."""
+PLANT_SENDS = frozenset((dbc.PLANT_FEEDBACK_ID,))
 
 
 class BusServer:
@@ -175,8 +176,12 @@ class NodeProcess:
             line = self.lines.get(timeout=timeout)
         except queue.Empty:
             raise self._broke(f"{what} (no answer within {timeout:g} s)") from None
-        if line is None:
+        if line is None:  # its stdout closed: it is exiting; its status comes a moment later
             self.lines.put(None)
+            try:
+                self.proc.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                pass
             raise self._broke(what)
         return line
 
@@ -253,9 +258,13 @@ class Link:
     way since the start (the step protocol's counts).
     """
 
-    def __init__(self, near: can.BusABC, far: can.BusABC) -> None:
+    def __init__(
+        self, near: can.BusABC, far: can.BusABC, *, stamp: Callable[[], float] | None = None
+    ) -> None:
         self.near = near
         self.far = far
+        self.stamp = stamp
+        """Real time: the bench's clock, stamped on each frame as it comes down."""
         self.up = 0
         self.down = 0
         self.down_by_id: dict[int, int] = {}
@@ -283,6 +292,8 @@ class Link:
                 msg = self.far.recv(timeout=RECV_POLL_S)
                 if msg is None:
                     continue
+                if self.stamp is not None:
+                    msg.timestamp = self.stamp()
                 with self._near_lock:
                     try:
                         self.near.send(msg)
@@ -313,15 +324,11 @@ class Link:
                     )
                 self._down_cond.wait(timeout=left)
 
-    def counts(self, ids: Sequence[int]) -> tuple[int, ...]:
-        with self._down_cond:
-            return tuple(self.down_by_id.get(i, 0) for i in ids)
-
-    def wait_ids(self, ids: Sequence[int], before: tuple[int, ...], timeout: float) -> bool:
-        """Wait until a frame of each of ``ids`` came down since ``before`` (their counts)."""
+    def wait_id(self, frame_id: int, timeout: float) -> bool:
+        """Wait until a frame with ``frame_id`` has come down (at any time since the start)."""
         deadline = time.monotonic() + timeout
         with self._down_cond:
-            while any(self.down_by_id.get(i, 0) <= n for i, n in zip(ids, before, strict=True)):
+            while not self.down_by_id.get(frame_id):
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False
@@ -353,10 +360,11 @@ class ProcessNode:
         *,
         ready_timeout_s: float = READY_TIMEOUT_S,
         step_timeout_s: float = STEP_TIMEOUT_S,
-        reply_ids: Sequence[int] = REPLY_IDS,
+        sends: frozenset[int] = FIRMWARE_SENDS,
     ) -> None:
         self.name = name
-        self.reply_ids = tuple(reply_ids)
+        self.sends = sends
+        """The frames the program sends (stamped on arrival in real time)."""
         self.argv = argv
         self.log_dir = log_dir
         self.ready_timeout_s = ready_timeout_s
@@ -367,9 +375,6 @@ class ProcessNode:
         self.stepped = True
         self.finals: list[dict[str, Any]] = []
         self.overruns = 0
-        self.late_replies = 0
-        self.late_at: list[float] = []
-        """Real time: the ticks (s from tick 0) whose reply came after the wait."""
         self.boots = 0
         self._up0 = 0
         self._down0 = 0
@@ -379,7 +384,9 @@ class ProcessNode:
     def open(self, bus: can.BusABC, clock: SimClock | WallClock) -> ProcessNode:
         self.stepped = not clock.realtime
         self.server = BusServer()
-        self.link = Link(bus, open_bus(self.server.config))
+        self.link = Link(
+            bus, open_bus(self.server.config), stamp=clock.now if not self.stepped else None
+        )
         self._start()
         return self
 
@@ -401,14 +408,10 @@ class ProcessNode:
     def tick(self, k: int, t: float) -> None:
         link, proc = self.link, self.proc
         assert link is not None and proc is not None
-        before = link.counts(self.reply_ids)
         n = link.pump() - self._up0
         if self.stepped:
             m = proc.step(k, n, self.step_timeout_s)
             link.wait_down(self._down0 + m, self.step_timeout_s)
-        elif not link.wait_ids(self.reply_ids, before, REPLY_WAIT_S):
-            self.late_replies += 1  # its own clock: the reply comes with the next tick
-            self.late_at.append(t)
 
     def reboot(self) -> None:
         """Stop the program and start it again (it boots from its NVM image)."""
@@ -424,12 +427,7 @@ class ProcessNode:
 
     def summary(self) -> dict[str, Any]:
         final = self.finals[-1] if self.finals else {}
-        return {
-            "process": self.name,
-            "boots": self.boots,
-            "late_replies": self.late_replies,
-            **final,
-        }
+        return {"process": self.name, "boots": self.boots, **final}
 
     def note_overrun(self) -> None:
         self.overruns += 1

@@ -21,14 +21,13 @@ connections (:mod:`host.interfaces.faulty`).  In the DBC's terms:
 Verdicts: a check that FAILs raises :class:`RequirementFailed` (an ``AssertionError``: the
 test stops there, as pytest's own asserts do).  In real time a check is INCONCLUSIVE,
 whatever it measured, when the bench could not hold its clock: a tick of the bench that
-started late (a missed deadline), a device's reply that came too late to be stamped on
-arrival, or, for a firmware that runs on this machine, an overrun of the firmware's own
-timer; inside the check's window for a PASS on an in-process firmware (whose frames a
-late bench only stamps later), at any time before the decision for a FAIL (whose cause
-may lie earlier) and for a device on its own clock (which a stalled bench starved of its
-inputs).  The device is never blamed for the bench's machine.  Signal and message names
-are checked against the DBC at first use; an unknown one is an
-:class:`~host.errors.InputError` naming the nearest.
+started late (a missed deadline) or, for a firmware that runs on this machine, an overrun
+of the firmware's own timer (CONTROLLER_STATUS.OverrunCount): inside the check's window
+for a PASS on an in-process firmware (whose frames a late bench only stamps later), at any
+time before the decision for a FAIL (whose cause may lie earlier) and for a device on its
+own clock (which a stalled bench starved of its inputs).  The device is never blamed for
+the bench's machine.  Signal and message names are checked against the DBC at first use;
+an unknown one is an :class:`~host.errors.InputError` naming the nearest.
 """
 
 from __future__ import annotations
@@ -62,7 +61,7 @@ from host.analysis.signals import Samples, message_id, resolve, samples
 from host.analysis.verdict import Check, Judgement, Verdict
 from host.bench.external import ExternalDevice, RigPlant
 from host.bench.lockstep import Bench, BenchOptions, DeviceSlot
-from host.bench.nodeproc import ProcessNode, firmware_argv, plant_argv
+from host.bench.nodeproc import PLANT_SENDS, ProcessNode, firmware_argv, plant_argv
 from host.benchtest.benchfile import BenchSpec
 from host.benchtest.record import Event, Evidence, Judged, RequirementFailed, Unsupported
 from host.benchtest.source import LiveSource
@@ -162,19 +161,27 @@ class BenchSession:
                 self.out_dir / "nodes",
                 ready_timeout_s=spec.device.ready_timeout_s,
             )
-        elif spec.device.firmware == "external":
+        elif spec.device.firmware == "external" and spec.realtime:
             where = ", ".join(f"{k}={v}" for k, v in spec.bus.items()) or "python-can's default"
             device = ExternalDevice(
+                spec.bus,
                 where,
                 answer_timeout_s=spec.device.answer_timeout_s,
-                reply_timeout_s=spec.device.reply_timeout_s,
+                plant_too=spec.plant == "none",
+            )
+        elif spec.device.firmware == "external" and self.faults:
+            raise Unsupported(
+                "a lock-step external device ticks on each feedback frame, which a fault may "
+                "drop: faults need its real-time bench file"
             )
         scenario = bench_scenario(spec, self.span_s)
         opts = BenchOptions(
             scenario=scenario,
             out_dir=self.out_dir,
             clock=spec.clock,
-            bus_kwargs=dict(spec.bus) if spec.device.firmware == "external" else None,
+            firmware_bus=(
+                dict(spec.bus) if spec.device.firmware == "external" and not spec.realtime else None
+            ),
             plots=False,
             xcp=True,
             nvm_path=self.nvm_path,
@@ -203,7 +210,7 @@ class BenchSession:
                 plant_argv(path),
                 nodes,
                 ready_timeout_s=self.spec.device.ready_timeout_s,
-                reply_ids=(dbc.PLANT_FEEDBACK_ID,),
+                sends=PLANT_SENDS,
             )
         if self.spec.plant == "none":
             return RigPlant(", ".join(f"{k}={v}" for k, v in self.spec.bus.items()) or "the bus")
@@ -596,8 +603,8 @@ class BenchSession:
 
     def bench_misses(self, start_s: float, end_s: float) -> list[tuple[float, float]]:
         """Real time: (t, how late, s; NaN when not known) in ``[start_s, end_s]`` of the
-        bench's missed deadlines, of a device's replies that came too late to be stamped on
-        arrival, and, for a firmware that runs on this machine, of its own timer's overruns."""
+        bench's missed deadlines and, for a firmware that runs on this machine, of its own
+        timer's overruns."""
         if not self.realtime:
             return []
         bench = self._bench if self._bench is not None else self._closed
@@ -605,8 +612,6 @@ class BenchSession:
             return []
         a, b = start_s - PERIOD_S, end_s + EPS_S
         out = [(t, late) for t, late in bench.missed if a <= t <= b]
-        late_at: list[float] = getattr(bench.opts.device, "late_at", [])
-        out += [(t, math.nan) for t in late_at if a <= t <= b]
         if self.spec.simulated and self.spec.device.firmware == "process":
             got = self.samples("OverrunCount", start_s, end_s + PERIOD_S)
             previous = None

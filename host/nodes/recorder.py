@@ -21,9 +21,20 @@ class FrameRecorder:
     of their tick (real time: a frame that slipped into the next period).
     """
 
-    def __init__(self, bus: can.BusABC, writer: RecordWriter | None) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        writer: RecordWriter | None,
+        *,
+        arrival_ids: frozenset[int] = frozenset(),
+        epoch_s: float = 0.0,
+    ) -> None:
         self.bus = bus
         self.writer = writer
+        self.arrival_ids = arrival_ids
+        """Frames stamped on their arrival by whoever put them on this bus (a link from a
+        device on its own clock, in real time): recorded at ``epoch_s`` + that stamp."""
+        self.epoch_s = epoch_s
         self.records: list[Record] = []
         self.late_frames = 0
         self._write = writer.write if writer is not None else None
@@ -42,12 +53,14 @@ class FrameRecorder:
         append = self.records.append
         write = self._write
         seen: set[int] = set()
+        arrival = self.arrival_ids
         while (msg := recv(timeout=0)) is not None:
             if msg.is_error_frame:
                 continue
             can_id = msg.arbitration_id
             seen.add(can_id)
-            rec = Record(t_s, can_id, bytes(msg.data))
+            t = self.epoch_s + msg.timestamp if arrival and can_id in arrival else t_s
+            rec = Record(t, can_id, bytes(msg.data))
             append(rec)
             if write is not None:
                 write(rec, True)
