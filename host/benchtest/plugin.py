@@ -461,6 +461,7 @@ def bench(request: pytest.FixtureRequest, bench_faults: Any) -> Iterator[Any]:
     """A bench of the test's own (:class:`host.benchtest.session.BenchSession`), built from the
     bench file on a private bus, the test's faults on its connections; its trace, checks and
     plots kept in the test's folder under ``--bench-out``."""
+    from host.benchtest.record import Unsupported  # deferred: light start
     from host.benchtest.report import plot_checks  # deferred: light start
     from host.benchtest.session import BenchSession  # deferred: light start
     from host.jsonfile import write_json  # deferred: light start
@@ -477,6 +478,9 @@ def bench(request: pytest.FixtureRequest, bench_faults: Any) -> Iterator[Any]:
     node.stash[SESSION] = session
     try:
         session.open()
+    except Unsupported as exc:
+        session.close()
+        pytest.skip(f"not on this bench: {exc}")
     except PneubenchError as exc:
         session.close()
         pytest.fail(f"the bench did not start: {exc}", pytrace=False)

@@ -113,9 +113,17 @@ class GainsAccess:
 
     @contextmanager
     def session(self) -> Iterator[GainsClient]:
-        """An XCP session held open (connected and unlocked) for the block."""
-        with self.bench.master() as bus, GainsClient(bus) as client:
-            yield client
+        """An XCP session held open (connected and unlocked) for the block; opened and closed
+        between two ticks in lock-step, beside the ticking bench in real time (its calls in
+        the block go through :meth:`~host.benchtest.session.BenchSession.during` likewise)."""
+        b = self.bench
+        with b.master() as bus:
+            client = GainsClient(bus)
+            b.during(client.__enter__)
+            try:
+                yield client
+            finally:
+                b.during(lambda: client.__exit__(None, None, None))
 
     def expect_applied(self, changes: Mapping[str, float], *, name: str = "") -> Check:
         """The firmware takes ``changes``: applied at a tick boundary and read back."""
