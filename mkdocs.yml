@@ -61,6 +61,7 @@ nav:
       - The learning ILC: learning.md
       - Identification and design: identification.md
   - Faults and hostile input: faults.md
+  - Testing your firmware on the bench: benchtests.md
   - Firmware:
       - The firmware model: firmware.md
       - The firmware in C: firmware_c.md

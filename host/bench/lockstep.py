@@ -77,7 +77,7 @@ from host.nodes.hal import PythonCanDriver
 from host.nodes.qemu import EmulatedMcu
 from host.nodes.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop_on_signals
 from host.nodes.recorder import FrameRecorder
-from host.nodes.sender import HostSender
+from host.nodes.sender import HostSender, HostSource
 from host.nodes.xcp_adapter import XcpAdapter
 from host.outdir import claim
 from host.scenario import GainChange, Scenario, initial_params, scenario_hash
@@ -89,6 +89,7 @@ __all__ = [
     "Bench",
     "BenchOptions",
     "BenchResult",
+    "DeviceSlot",
     "LockstepNode",
     "RunInterrupted",
     "TraceFailed",
@@ -146,6 +147,21 @@ class BenchOptions:
     trace as measurements.mf4; empty: no measurement (the slave offers no DAQ then)."""
     measure_prescaler: int = 1
     """Sample the measurement at every N-th event occurrence."""
+    host_source: HostSource | None = None
+    """Where the host's command of each period comes from (None: the scenario's profiles);
+    a bench test drives the setpoint, enable, controller and payload itself."""
+    rearm: bool = True
+    """The host re-arms a SAFE firmware (Enable = 0 for one period) by itself."""
+    firmware_node: Callable[..., Any] | None = None
+    """Builds the firmware node in place of the implementation's (the model's signature:
+    ``node(driver, params=..., calibration=...)``): a team's own model, a changed firmware."""
+    device: DeviceSlot | None = None
+    """The firmware lives outside this process (a node program, a device on a bus): what
+    stands in its place in the loop.  None: the firmware runs here (``firmware``), or behind
+    the gateway of ``firmware_bus``."""
+    plant_device: DeviceSlot | None = None
+    """The plant lives outside this process (a node program, a rig's own cylinder): what
+    stands in its place in the loop.  None: the plant runs here."""
 
 
 @dataclass(frozen=True)
@@ -207,6 +223,30 @@ class LockstepNode(Protocol):
 
     def tick(self, k: int, t: float) -> None:
         """Do tick ``k``'s work; ``t`` = k * 10 ms of simulated time."""
+
+
+class DeviceSlot(Protocol):
+    """The firmware's place in the loop when the firmware is not in this process."""
+
+    def open(self, bus: can.BusABC, clock: SimClock | WallClock) -> LockstepNode:
+        """Start the device behind ``bus`` (the firmware's connection); its lock-step node."""
+        ...
+
+    def reboot(self) -> None:
+        """Power-cycle the device (it boots from its NVM image again)."""
+        ...
+
+    def summary(self) -> dict[str, Any]:
+        """The device's figures for metrics.json's ``nodes.firmware``."""
+        ...
+
+    def note_overrun(self) -> None:
+        """The bench's tick started late (real time)."""
+        ...
+
+    def close(self) -> None:
+        """Stop the device and release what it holds (idempotent)."""
+        ...
 
 
 class HostTick:
@@ -315,6 +355,8 @@ class Bench:
         self.k = 0
         self.finished = False
         self.deadline_misses = 0
+        self.missed: list[tuple[float, float]] = []
+        """Real time: (t, how late, s) of every tick that started past the tolerance."""
         self.lateness = Percentiles()
         self._changes: list[GainChange] = list(sc.gain_changes)
         self._push_threads: list[threading.Thread] = []
@@ -359,24 +401,22 @@ class Bench:
         self._buses += [host_bus, plant_bus, fw_bus]
         if self.partial is not None:
             self._writer = open_record_writer(self.partial, final=self.trace_path)
-        self.sender = HostSender(host_bus, sc)
-        self.recorder = FrameRecorder(host_bus, self._writer)
-        self.plant = (
-            opts.plant_model
-            if opts.plant_model is not None
-            else Plant(plant_params, implementation=opts.plant)
+        self.sender = HostSender(host_bus, sc, rearm=opts.rearm, source=opts.host_source)
+        arrival: frozenset[int] = frozenset()
+        if opts.clock == "realtime":  # devices on their own clock: their frames' arrival
+            for slot in (opts.device, opts.plant_device):
+                arrival |= getattr(slot, "sends", frozenset())
+        self.recorder = FrameRecorder(
+            host_bus, self._writer, arrival_ids=arrival, epoch_s=opts.epoch_s
         )
-        self.bridge = BridgeNode(
-            plant_bus,
-            self.plant,
-            payload_kg=sc.payload_at,
-            scenario_hash=scenario_hash(sc),
-            io_params=plant_params,
-        )
+        plant_node = self._build_plant(plant_bus, plant_params)
         self.fw_driver = PythonCanDriver(fw_bus)
-        cal = self._calibration()
+        self.firmware: Any = None
         firmware_node: LockstepNode
-        if self.external:
+        if opts.device is not None:
+            firmware_node = opts.device.open(fw_bus, self.clock)
+        elif self.external:
+            cal = self._calibration()
             self._mcu, link = start_external(opts, self.firmware_impl.nvm_encode(cal.active()))
             self.firmware = ExternalFirmware(fw_bus, link, describe=describe_link(opts, self._mcu))
             if self._mcu is None:  # the emulated MCU was booted from the scenario's set here
@@ -384,46 +424,96 @@ class Bench:
             self.firmware.start()
             firmware_node = self.firmware
         else:
-            self.firmware = self.firmware_impl.node(
-                self.fw_driver, params=cal.active(), calibration=cal
-            )
-            firmware_node = FirmwareTick(self.firmware)
-        if not self.external and (
-            opts.xcp or self._changes or opts.nvm_path is not None or opts.measure
-        ):
+            firmware_node = FirmwareTick(self._boot_firmware())
+        if opts.measure:
+            self._start_measurement()
+        exciter = (
+            ExcitationSender(host_bus, opts.excitation) if opts.excitation is not None else None
+        )
+        self.nodes: list[LockstepNode] = [
+            HostTick(self.sender, self.recorder, self._stamp, exciter),
+            plant_node,
+            firmware_node,
+            *([self._daq] if self._daq is not None else []),
+            RecorderTick(self.recorder, self.sender, self._stamp),
+        ]
+        if isinstance(self.clock, WallClock):  # tick 0 now, on the 10 ms grid node programs keep
+            self.clock.restart(align_s=dbc.PERIOD_S)
+        self._wall0 = time.perf_counter()
+
+    def _build_plant(self, bus: can.BusABC, params: PlantParams) -> LockstepNode:
+        """The plant and its bridge node here, or the plant's slot (``plant_device``)."""
+        opts, sc = self.opts, self.scenario
+        self.plant: Any = None
+        self.bridge: Any = None
+        if opts.plant_device is not None:
+            return opts.plant_device.open(bus, self.clock)
+        self.plant = (
+            opts.plant_model
+            if opts.plant_model is not None
+            else Plant(params, implementation=opts.plant)
+        )
+        self.bridge = BridgeNode(
+            bus,
+            self.plant,
+            payload_kg=sc.payload_at,
+            scenario_hash=scenario_hash(sc),
+            io_params=params,
+        )
+        return PlantTick(self.bridge, f"the run's trace so far is in {self.partial}")
+
+    def _boot_firmware(self) -> Any:
+        """Build the in-process firmware node (and its XCP slave) from its boot pages; the node
+        (the model's FirmwareNode or the C's)."""
+        opts = self.opts
+        cal = self._calibration()
+        build = opts.firmware_node if opts.firmware_node is not None else self.firmware_impl.node
+        self.firmware = build(self.fw_driver, params=cal.active(), calibration=cal)
+        if opts.xcp or self._changes or opts.nvm_path is not None or opts.measure:
+            firmware = self.firmware
             self._adapter = XcpAdapter(
                 self.firmware_impl.xcp_slave(
-                    cal, ticks=lambda: self.firmware.ticks, daq=self._offer_daq
+                    cal, ticks=lambda: firmware.ticks, daq=self._offer_daq
                 ),
                 open_bus(self.bus_config),
                 nvm_path=opts.nvm_path,
                 encode=self.firmware_impl.nvm_encode,
             )
             self._adapter.start()
-        if opts.measure:
-            assert self._adapter is not None
-            self._daq = BenchMeasurement(
-                opts.measure,
-                prescaler=opts.measure_prescaler,
-                open_bus=lambda: open_bus(self.bus_config),
-                adapter=self._adapter,
-                node=self.firmware,
-                sample=self.firmware_impl.sample,
-                stamp=self._stamp,
-            )
-            self._daq.start()
-        exciter = (
-            ExcitationSender(host_bus, opts.excitation) if opts.excitation is not None else None
+        return self.firmware
+
+    def reboot_firmware(self) -> None:
+        """Power-cycle the firmware between two ticks: RAM lost, it boots from its NVM image
+        (or the scenario's gains) again, with a fresh XCP slave; the bus stays as it is."""
+        if self.opts.device is not None:
+            self.opts.device.reboot()
+            return
+        if self.external:
+            raise BenchError("an external firmware is power-cycled on its own link, not here")
+        if self._adapter is not None:
+            self._adapter.stop()
+            self._adapter = None
+        self.fw_driver.receive()  # frames queued for the old node die with its RAM
+        self._boot_firmware()
+        for node in self.nodes:
+            if isinstance(node, FirmwareTick):
+                node.firmware = self.firmware
+
+    def _start_measurement(self) -> None:
+        """The XCP DAQ node (``--measure``) after the firmware's tick, on the slave here."""
+        opts = self.opts
+        if self._adapter is None:
+            raise UsageError("--measure needs the firmware in the bench's process (model or c)")
+        self._daq = BenchMeasurement(
+            opts.measure,
+            prescaler=opts.measure_prescaler,
+            open_bus=lambda: open_bus(self.bus_config),
+            adapter=self._adapter,
+            node=self.firmware,
+            sample=self.firmware_impl.sample,
+            stamp=self._stamp,
         )
-        note = f"the run's trace so far is in {self.partial}"
-        self.nodes: list[LockstepNode] = [
-            HostTick(self.sender, self.recorder, self._stamp, exciter),
-            PlantTick(self.bridge, note),
-            firmware_node,
-            *([self._daq] if self._daq is not None else []),
-            RecorderTick(self.recorder, self.sender, self._stamp),
-        ]
-        self._wall0 = time.perf_counter()
+        self._daq.start()
 
     def _calibration(self) -> Any:
         """The pages the firmware boots with (the model's Calibration or the C's)."""
@@ -431,6 +521,10 @@ class Bench:
         if opts.nvm_path is not None:
             return fw.load_calibration(opts.nvm_path)
         return fw.calibration(initial_params(self.scenario))
+
+    def stamp(self, t: float) -> float:
+        """The timestamp of a frame sent at tick time ``t`` (:meth:`_stamp`)."""
+        return self._stamp(t)
 
     def _stamp(self, t: float) -> float:
         """A frame's timestamp: the tick's simulated time, or (real time) the wall time
@@ -461,7 +555,10 @@ class Bench:
             self.lateness.add(late)
             if late > OVERRUN_TOLERANCE_S:
                 self.deadline_misses += 1
-                if not isinstance(self.firmware, ExternalFirmware):  # lock-step only anyway
+                self.missed.append((t, late))
+                if self.opts.device is not None:
+                    self.opts.device.note_overrun()
+                elif not isinstance(self.firmware, ExternalFirmware):  # lock-step only anyway
                     self.firmware.note_overrun()
 
     def _gain_change(self, k: int, t: float) -> PendingPush | None:
@@ -493,6 +590,9 @@ class Bench:
         """Everything closed whatever fails on the way (a full disk: the trace's last write);
         the trace takes its final name only if the run finished and it was written whole."""
         try:
+            for slot in (self.opts.device, self.opts.plant_device):
+                if slot is not None:
+                    slot.close()
             if self._daq is not None:
                 self._daq.close()
             if self._adapter is not None:
@@ -531,16 +631,23 @@ class Bench:
     def node_counters(self) -> dict[str, Any]:
         """Each node's own counters, for metrics.json's ``nodes``."""
         bridge, sender, recorder = self.bridge, self.sender, self.recorder
+        plant_slot, device = self.opts.plant_device, self.opts.device
         return {
-            "plant": {
-                "implementation": self.plant.implementation,
-                "commands_used": bridge.commands_used,
-                "rejected": dict(bridge.rejected),
-                "valve_timeouts": bridge.timeouts,
-                "dropped": dict(bridge.dropped),
-            },
+            "plant": (
+                plant_slot.summary()
+                if plant_slot is not None
+                else {
+                    "implementation": self.plant.implementation,
+                    "commands_used": bridge.commands_used,
+                    "rejected": dict(bridge.rejected),
+                    "valve_timeouts": bridge.timeouts,
+                    "dropped": dict(bridge.dropped),
+                }
+            ),
             "firmware": (
-                {**self.firmware.summary(), "mcu": self._mcu_figures}
+                device.summary()
+                if device is not None
+                else {**self.firmware.summary(), "mcu": self._mcu_figures}
                 if isinstance(self.firmware, ExternalFirmware)
                 else {
                     **firmware_summary(self.firmware, self.fw_driver),

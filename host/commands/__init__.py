@@ -82,6 +82,7 @@ COMMANDS: tuple[str, ...] = (
     "identify",
     "design",
     "compare",
+    "test",
 )
 
 

@@ -109,7 +109,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "forward frames both ways (how `run --processes --firmware qemu` runs it)",
     )
 
-    add_node_options(p, phase_ms=None, epoch=False)
+    add_node_options(p, phase_ms=None, epoch=False, step=True)
     p.set_defaults(func=_do_firmware)
 
 
@@ -163,6 +163,7 @@ def _do_firmware(args: argparse.Namespace) -> int:
             end_t=end,
             scenario_hash=own_hash,
             on_mismatch=lambda line: print(f"warning: {line}", file=sys.stderr, flush=True),
+            timing=not args.step,
         )
 
     return run_node(args, make)
