@@ -245,6 +245,38 @@ def print_timing(m: dict[str, Any], console: Console) -> None:
         "bus (trace)", "", "", trio(timing.get("bus_reply_latency_ms"), ("p50", "p99")), ""
     )
     console.print(table)
+    _sides(m, console)
+
+
+def _sides(m: dict[str, Any], console: Console) -> None:
+    """What scheduling the nodes got, and which side made the late frames and misses late."""
+    sched = m.get("scheduling") or {}
+    if sched.get("note"):
+        console.print(f"scheduling: {escape(sched['note'])}")
+    timing = m.get("timing") or {}
+    if "missed_by" not in timing:
+        return
+    sides = timing.get("sides") or {}
+    if not sides:
+        console.print("late frames: none; deadline misses in the scenario: none")
+    else:
+        parts = [
+            f"{side} {v['late_frames']} late frame(s), {v['deadline_misses']} deadline miss(es)"
+            for side, v in sides.items()
+        ]
+        console.print(f"missed by: {escape('; '.join(parts))}")
+        first = (timing.get("late_frames") or [None])[0]
+        if first:
+            console.print(
+                f"  first: {escape(first['frame'])} {escape(first['what'])} at the "
+                f"{escape(first['at'])} at {first['t_s']:.2f} s: {escape(first['cause'])}"
+            )
+    load = m.get("load_average")
+    machine = m.get("machine") or {}
+    if load:
+        steal = machine.get("steal_s")
+        extra = f"; the hypervisor took {steal:.2f} s of CPU (steal)" if steal else ""
+        console.print(f"load average {', '.join(f'{x:g}' for x in load)}{extra}")
 
 
 def print_learning(report: dict[str, Any], console: Console | None = None) -> None:

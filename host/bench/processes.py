@@ -4,8 +4,17 @@ The run starts a bus server (``pneubench bus-server --port 0``, waiting for
 its URL) unless python-can options or configuration already name a bus, in
 which case every node joins that bus.  Then it starts ``pneubench log``
 (the run's trace), ``pneubench plant``, ``pneubench firmware`` and
-``pneubench host`` together, with scenario time 0 (the epoch) on the 10 ms
-grid ``startup_s`` ahead, and waits for every ``ready``.
+``pneubench host`` together and waits for every ``ready`` (however long a
+busy machine takes to import them, up to ``ready_timeout_s``); only then is
+scenario time 0 (the epoch) fixed, on the 10 ms grid ``startup_s`` ahead,
+and sent to each node in its start line (``--wait-start``).
+
+Each node process (and the bus server) asks the OS for real-time scheduling
+after its start-up (``ProcessOptions.sched``, :mod:`host.nodes.sched`); what
+each got is kept in its figures, and the run says it in one line
+(metrics.json's ``scheduling``).  Every late frame and every missed deadline
+is attributed to the side that missed (:mod:`host.analysis.lateness`), from
+the nodes' event logs and the trace (metrics.json's ``timing``).
 
 The host sends its first setpoint at the epoch and exits after the last;
 the plant and the firmware stop by themselves in the scenario's last period
@@ -51,18 +60,29 @@ from host.analysis import results
 from host.analysis.artifacts import write_artifacts
 from host.analysis.results import RunResult
 from host.analysis.trace import Record, read
+from host.bench import lateness
 from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, check_boot_source
 from host.errors import BenchError, UsageError
 from host.interfaces.inprocess import IN_PROCESS_INTERFACES
 from host.jsonfile import read_json
 from host.nodes.log import DRAIN_MAX_S
-from host.nodes.realtime import PARENT_PID_ENV, Percentiles, StopFlag, stop_on_signals
+from host.nodes.realtime import (
+    PARENT_PID_ENV,
+    Percentiles,
+    StopFlag,
+    events_path,
+    read_events,
+    stop_on_signals,
+)
+from host.nodes.sched import SchedRequest
 from host.scenario import freeze
 
 NODES = ("log", "plant", "firmware", "host")
 KILLABLE = ("plant", "firmware", "host")
-READY_TIMEOUT_S = 20.0
-"""A node that has not printed ``ready`` by then fails the run (its stderr is shown)."""
+READY_TIMEOUT_S = 90.0
+"""A node that has not printed ``ready`` by then fails the run (its stderr is shown): a
+bound on a hang, not on a busy machine (four nodes importing python-can, cantools and
+numpy at once took 3-20 s at a load average of 10-13 on 2 cores)."""
 STOP_TIMEOUT_S = 10.0
 END_GRACE_S = 2.0
 """How long the plant and firmware get to stop by themselves at the scenario's end."""
@@ -75,9 +95,12 @@ class ProcessOptions:
     kills: list[tuple[str, float]] = field(default_factory=list)
     """(node, scenario time s): SIGKILL that node then."""
     config_context: str | None = None
-    startup_s: float = 5.0
-    """Time allowed for every node to start before scenario time 0 (each is a Python process
-    importing python-can, cantools and numpy: 1.5-2.5 s on a 2-core machine at load 2-3)."""
+    startup_s: float = 1.0
+    """Scenario time 0 is this long after the last node said ``ready`` (the plant's feedback
+    reaches the firmware, which is READY by the host's first setpoint)."""
+    ready_timeout_s: float = READY_TIMEOUT_S
+    sched: SchedRequest = field(default_factory=SchedRequest)
+    """What every node process and the bus server ask the OS for (``--sched`` ...)."""
     announce_bus: bool = True
     """Say on stderr which bus the nodes share (to join it with `pneubench gains`, a monitor)."""
 
@@ -124,13 +147,27 @@ class _Child:
     """
 
     def __init__(
-        self, name: str, argv: list[str], env: dict[str, str], out_dir: Path, *, group: int = 0
+        self,
+        name: str,
+        argv: list[str],
+        env: dict[str, str],
+        out_dir: Path,
+        *,
+        group: int = 0,
+        stdin: bool = False,
     ) -> None:
         self.name = name
         self.err_path = out_dir / f"{name}.err"
         self._err = open(self.err_path, "wb")  # noqa: SIM115 - closed in close()
+        self.started = time.monotonic()
+        self.ready_s: float | None = None
         self.proc = subprocess.Popen(
-            argv, stdout=subprocess.PIPE, stderr=self._err, env=env, process_group=group
+            argv,
+            stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=self._err,
+            env=env,
+            process_group=group,
         )
         self.ready = threading.Event()
         self.lines: list[str] = []
@@ -145,6 +182,8 @@ class _Child:
         for raw in stream:
             line = raw.decode(errors="replace").rstrip("\n")
             self.lines.append(line)
+            if self.ready_s is None:
+                self.ready_s = time.monotonic() - self.started
             self.ready.set()
         self.ready.set()  # EOF: wake a waiter; it checks whether the child is alive
 
@@ -152,9 +191,26 @@ class _Child:
         return self.lines[0] if self.lines else ""
 
     def wait_ready(self, timeout: float) -> None:
-        if not self.ready.wait(timeout) or self.proc.poll() is not None and not self.lines:
+        """Until the first line; BenchError (saying how long, and how busy the machine was)."""
+        left = max(timeout - (time.monotonic() - self.started), 0.0)
+        if not self.ready.wait(left):
+            self.stop(signal.SIGKILL)
+            raise BenchError(
+                f"node {self.name} did not start within {timeout:g} s (load average "
+                f"{_load()}): {self.last_error()}"
+            )
+        if self.proc.poll() is not None and not self.lines:
             self.stop(signal.SIGKILL)
             raise BenchError(f"node {self.name} did not start: {self.last_error()}")
+
+    def send_line(self, line: str) -> None:
+        """One line to the child's stdin (its start line)."""
+        assert self.proc.stdin is not None
+        try:
+            self.proc.stdin.write(line.encode() + b"\n")
+            self.proc.stdin.flush()
+        except (BrokenPipeError, OSError):
+            pass  # it died: its exit and stderr say why
 
     def last_error(self) -> str:
         self._err.flush()
@@ -182,7 +238,27 @@ class _Child:
         return rc
 
     def close(self) -> None:
+        if self.proc.stdin is not None:
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
         self._err.close()
+
+
+def _steal_s() -> float | None:
+    """The machine's steal time so far (s, all CPUs; ``/proc/stat``), None where unknown."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _load() -> str:
+    """The 1, 5 and 15 min load averages, for a message about a busy machine."""
+    return ", ".join(f"{x:.1f}" for x in os.getloadavg())
 
 
 def run_processes(
@@ -191,6 +267,67 @@ def run_processes(
     """Run the scenario with one process per node; write the trace, metrics.json and plots."""
     sc = opts.scenario
     progress = progress if progress is not None else opts.progress
+    _check(opts, popts)
+    out = Path(opts.out_dir)
+    node_dir = out / "nodes"
+    node_dir.mkdir(parents=True, exist_ok=True)
+    for stale in [*node_dir.glob("*.events.jsonl"), node_dir / "bus-server.json"]:
+        stale.unlink(missing_ok=True)  # an earlier run's, in the same --out
+    if opts.trace_name is None:
+        raise UsageError("a process run always writes its trace (the log node's file)")
+    trace_path = out / opts.trace_name
+    scenario_arg = str(freeze(sc, node_dir / "scenario.json"))
+    bus = resolve_bus(opts.bus_kwargs, popts.config_context)
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_KEYS)}
+    env["PYTHONUNBUFFERED"] = "1"
+    env[PARENT_PID_ENV] = str(os.getpid())  # each child dies with the run (die_with_parent)
+    nodes = _Nodes(env, node_dir, popts)
+    stop = StopFlag()
+    kills_done: list[dict[str, Any]] = []
+    epoch = math.nan
+    t_wall0 = time.perf_counter()
+    try:
+        with stop_on_signals(stop):
+            bus = nodes.bus(bus)
+            fw_args = ["--trigger", popts.trigger, "--impl", opts.firmware]
+            fw_args += (
+                ["--nvm", str(opts.nvm_path)]
+                if opts.nvm_path is not None
+                else ["--scenario", scenario_arg]
+            )
+            nodes.start("log", str(trace_path))
+            nodes.start("plant", "--scenario", scenario_arg, waits=True)
+            nodes.start("firmware", *fw_args, waits=True)
+            nodes.start("host", "--scenario", scenario_arg, waits=True)
+            nodes.wait_ready()
+            # scenario time 0 on the 10 ms grid, once every node is up. The plant and firmware
+            # stop by themselves in the scenario's last period, so that neither sees the other
+            # fall silent at the end
+            epoch = _grid(time.time() + popts.startup_s)
+            until = f"{epoch + sc.n_ticks * PERIOD_S:.3f}"
+            for name in ("plant", "firmware"):
+                nodes.children[name].send_line(f"start {epoch:.2f} {until}")
+            nodes.children["host"].send_line(f"start {epoch:.2f} -")
+            children = nodes.children
+            host = children["host"]
+            _wait_host(host, epoch, sc.n_ticks, stop, popts.kills, children, kills_done, progress)
+            for name in ("plant", "firmware"):
+                if not (stop or children[name].killed):
+                    _wait_exit(children[name], END_GRACE_S)
+    finally:
+        nodes.stop_all()
+    wall = time.perf_counter() - t_wall0
+    run = _result(opts, popts, nodes, bus, epoch, wall, trace_path, stop, kills_done)
+    result = BenchResult(run, write_artifacts(run, out, plots=opts.plots))
+    if stop:
+        raise RunInterrupted(result)
+    return result
+
+
+def _check(opts: BenchOptions, popts: ProcessOptions) -> None:
+    """Refuse what a process run cannot do, before anything starts."""
+    sc = opts.scenario
     check_boot_source(opts)
     if sc.faults or opts.faults:
         raise UsageError(
@@ -205,82 +342,80 @@ def run_processes(
                 f"--kill {node}@{t:g}: the time must be within the scenario "
                 f"(0..{sc.duration_s:g} s)"
             )
-    out = Path(opts.out_dir)
-    node_dir = out / "nodes"
-    node_dir.mkdir(parents=True, exist_ok=True)
-    if opts.trace_name is None:
-        raise UsageError("a process run always writes its trace (the log node's file)")
-    trace_path = out / opts.trace_name
-    scenario_arg = str(freeze(sc, node_dir / "scenario.json"))
-    bus = resolve_bus(opts.bus_kwargs, popts.config_context)
 
-    env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_KEYS)}
-    env["PYTHONUNBUFFERED"] = "1"
-    env[PARENT_PID_ENV] = str(os.getpid())  # each child dies with the run (die_with_parent)
-    children: dict[str, _Child] = {}
-    group = 0  # the children's process group: the first child's pid
-    stop = StopFlag()
-    server: _Child | None = None
-    kills_done: list[dict[str, Any]] = []
-    epoch = math.nan
-    t_wall0 = time.perf_counter()
-    try:
-        with stop_on_signals(stop):
-            if bus is None:
-                server = _Child(
-                    "bus-server", self_command("bus-server", "--port", "0"), env, node_dir
-                )
-                group = server.proc.pid
-                server.wait_ready(READY_TIMEOUT_S)
-                bus = {"interface": "remote", "channel": server.first_line()}
-            env["CAN_CONFIG"] = json.dumps(bus)
-            if popts.announce_bus:
-                print(
-                    f"bus: -i {bus.get('interface')} -c {bus.get('channel')}",
-                    file=sys.stderr,
-                    flush=True,
-                )
 
-            def start(name: str, *args: str) -> _Child:
-                nonlocal group
-                child = _Child(
-                    name,
-                    self_command(name, *args, "--stats", str(node_dir / f"{name}.json")),
-                    env,
-                    node_dir,
-                    group=group,
-                )
-                group = group or child.proc.pid
-                children[name] = child
-                return child
+class _Nodes:
+    """The run's child processes: the bus server, then the nodes in one process group."""
 
-            # scenario time 0 on the 10 ms grid, far enough ahead for every node to start
-            epoch = _grid(time.time() + popts.startup_s)
-            fw_args = ["--trigger", popts.trigger, "--impl", opts.firmware]
-            fw_args += (
-                ["--nvm", str(opts.nvm_path)]
-                if opts.nvm_path is not None
-                else ["--scenario", scenario_arg]
+    def __init__(self, env: dict[str, str], node_dir: Path, popts: ProcessOptions) -> None:
+        self.env = env
+        self.node_dir = node_dir
+        self.popts = popts
+        self.children: dict[str, _Child] = {}
+        self.server: _Child | None = None
+        self.group = 0  # the children's process group: the first child's pid
+        self._steal0 = _steal_s()
+        self._steal1: float | None = None
+
+    def bus(self, bus: dict[str, Any] | None) -> dict[str, Any]:
+        """The bus every node joins: ``bus``, or a bus server started here."""
+        if bus is None:
+            stats = self.node_dir / "bus-server.json"
+            # one priority above the nodes: every frame of every node passes through it
+            relay = self.popts.sched.above()
+            argv = self_command("bus-server", "--port", "0", "--stats", str(stats), *relay.args())
+            self.server = _Child("bus-server", argv, self.env, self.node_dir)
+            self.group = self.server.proc.pid
+            self.server.wait_ready(self.popts.ready_timeout_s)
+            bus = {"interface": "remote", "channel": self.server.first_line()}
+        self.env["CAN_CONFIG"] = json.dumps(bus)
+        if self.popts.announce_bus:
+            print(
+                f"bus: -i {bus.get('interface')} -c {bus.get('channel')}",
+                file=sys.stderr,
+                flush=True,
             )
-            # the plant and firmware stop by themselves in the scenario's last period,
-            # so that neither sees the other fall silent at the end
-            until = f"{epoch + sc.n_ticks * PERIOD_S:.3f}"
-            start("log", str(trace_path))
-            start("plant", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}", "--until", until)
-            start("firmware", *fw_args, "--until", until)
-            host = start("host", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}")
-            for child in children.values():
-                child.wait_ready(READY_TIMEOUT_S)
-            if time.time() > epoch - PERIOD_S:
-                raise BenchError(
-                    f"the nodes took longer than {popts.startup_s:g} s to start; "
-                    "give them more with --startup-s"
-                )
-            _wait_host(host, epoch, sc.n_ticks, stop, popts.kills, children, kills_done, progress)
-            for name in ("plant", "firmware"):
-                if not (stop or children[name].killed):
-                    _wait_exit(children[name], END_GRACE_S)
-    finally:
+        return bus
+
+    def start(self, name: str, *args: str, waits: bool = False) -> _Child:
+        """Start node ``name``; ``waits``: it takes its epoch from a start line."""
+        argv = [*args, "--stats", str(self.node_dir / f"{name}.json"), *self.popts.sched.args()]
+        if waits:
+            argv.append("--wait-start")
+        child = _Child(
+            name, self_command(name, *argv), self.env, self.node_dir, group=self.group, stdin=waits
+        )
+        self.group = self.group or child.proc.pid
+        self.children[name] = child
+        return child
+
+    def wait_ready(self) -> None:
+        for child in self.children.values():
+            child.wait_ready(self.popts.ready_timeout_s)
+
+    def server_figures(self) -> dict[str, Any] | None:
+        """The bus server's grant and its threads' waits (None: no server of the run's own)."""
+        if self.server is None:
+            return None
+        return read_json(self.node_dir / "bus-server.json")
+
+    def start_up(self) -> dict[str, float | None]:
+        """Seconds from each process's start to its ``ready`` (a busy machine shows here)."""
+        out = {name: c.ready_s for name, c in self.children.items()}
+        if self.server is not None:
+            out["bus-server"] = self.server.ready_s
+        return {k: round(v, 2) if v is not None else None for k, v in out.items()}
+
+    def steal_s(self) -> float | None:
+        """CPU time the hypervisor took from this machine while the nodes ran (s)."""
+        if self._steal0 is None or self._steal1 is None:
+            return None
+        return round(self._steal1 - self._steal0, 2)
+
+    def stop_all(self) -> None:
+        """SIGTERM to every node, the logger last (it drains), then the bus server."""
+        self._steal1 = _steal_s()
+        children = self.children
         for name in ("host", "plant", "firmware"):
             if name in children:
                 children[name].send(signal.SIGTERM)
@@ -289,17 +424,48 @@ def run_processes(
                 children[name].stop(
                     timeout=DRAIN_MAX_S + STOP_TIMEOUT_S if name == "log" else STOP_TIMEOUT_S
                 )
-        if server is not None:
-            server.stop()
-            server.close()
+        if self.server is not None:
+            self.server.stop()
+            self.server.close()
         for child in children.values():
             child.close()
-    wall = time.perf_counter() - t_wall0
 
+
+def _result(
+    opts: BenchOptions,
+    popts: ProcessOptions,
+    nodes: _Nodes,
+    bus: dict[str, Any] | None,
+    epoch: float,
+    wall: float,
+    trace_path: Path,
+    stop: StopFlag,
+    kills_done: list[dict[str, Any]],
+) -> RunResult:
+    """The run's metrics from the trace, the nodes' figures and their event logs."""
+    sc = opts.scenario
+    node_dir = nodes.node_dir
     stats = {name: read_json(node_dir / f"{name}.json") for name in NODES}
+    events = {name: read_events(events_path(node_dir / f"{name}.json")) for name in NODES}
+    server = nodes.server_figures()
     records = _window(read(trace_path), epoch, sc.duration_s)
     timing_series = TimingSeries()
     host_stats = stats["host"] or {}
+    timing = _timing(stats, records, timing_series)
+    found = lateness.attribute(
+        stats,
+        events,
+        records,
+        epoch=epoch,
+        duration_s=sc.duration_s,
+        trigger=popts.trigger,
+        kills=kills_done,
+    )
+    timing.update(found.timing())
+    for name in NODES:
+        if timing.get(name) is not None:
+            timing[name].update(found.per_node(name))
+    scheduling = lateness.scheduling_note(stats, server)
     m, series = results.assemble(
         sc,
         records,
@@ -307,13 +473,13 @@ def run_processes(
         processes=True,
         wall_s=wall,
         nodes=stats,
-        timing=_timing(stats, records, timing_series),
+        timing=timing,
         # tick 0 anchored on the plant's samples, as `pneubench report` anchors the same trace.
         # On the epoch (measured, load 1) the positions came 2.7 ms into their tick (99 % by
         # 3.4 ms, the latest 4.8) and the firmware's commands 5.7 ms, past the rounding point:
         # a position 2.3 ms late fell into the next tick, and run and report disagreed
         t0=None,
-        deadline_misses=sum((s or {}).get("overruns", 0) for s in stats.values()),
+        deadline_misses=found.deadline_misses,
         interrupted=bool(stop) or host_stats.get("stopped_by") != "done",
         gain_changes=host_stats.get("gain_changes") or [],
         kills=kills_done,
@@ -323,9 +489,13 @@ def run_processes(
             "bus": (
                 {k: v for k, v in bus.items() if k in ("interface", "channel")} if bus else None
             ),
+            "scheduling": scheduling,
+            "start_up_s": nodes.start_up(),
+            "load_average": [round(x, 2) for x in os.getloadavg()],
+            "machine": {"steal_s": nodes.steal_s(), "cpus": os.cpu_count()},
         },
     )
-    run = RunResult(
+    return RunResult(
         m,
         series,
         trace_path,
@@ -333,10 +503,6 @@ def run_processes(
         records=records,
         t0=series.t0 if series is not None else epoch,
     )
-    result = BenchResult(run, write_artifacts(run, out, plots=opts.plots))
-    if stop:
-        raise RunInterrupted(result)
-    return result
 
 
 def _grid(t: float) -> float:
@@ -448,6 +614,13 @@ def _timing(
     keys = (
         "period_error_ms",
         "overruns",
+        "overruns_not_scheduled",
+        "overruns_own_work",
+        "not_scheduled_ms",
+        "work_ms",
+        "step_cpu_ms",
+        "slow_steps",
+        "yields",
         "skipped_periods",
         "reply_latency_ms",
         "missing_commands",
@@ -465,6 +638,9 @@ def _timing(
             out[name] = None
             continue
         out[name] = {k: s[k] for k in keys if k in s}
+        sched = s.get("sched")
+        if isinstance(sched, dict):
+            out[name]["sched"] = sched.get("note")
     out["bus_reply_latency_ms"] = bus_latency.summary()
     out["firmware_reported"] = reported
     return out

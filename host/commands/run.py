@@ -25,6 +25,8 @@ from host.errors import UsageError
 from host.gains import load as load_gains
 from host.gains.rules import learning_warning
 from host.interfaces.busopts import add_bus_options, bus_kwargs
+from host.nodes.cli import add_sched_options, sched_of
+from host.nodes.sched import RT_PRIORITY
 from host.scenario import initial_params, load
 from host.studies.evaluation import refusal
 from host.studies.learn import trial_length_problem
@@ -153,9 +155,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         type=float,
         default=None,
         metavar="S",
-        help="time the node processes get to start before scenario time 0 "
-        "(default: ProcessOptions.startup_s, 5 s)",
+        help="time from the node processes' start-up to scenario time 0, "
+        "after the last of them said 'ready' (default 1 s)",
     )
+    add_sched_options(g)
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     add_bus_options(p)
@@ -181,6 +184,9 @@ def _do_run(args: argparse.Namespace) -> int:
     args.clock = args.clock or ("realtime" if args.processes else "lockstep")
     if not args.processes and (args.kill or args.trigger != "timer"):
         raise UsageError("--kill and --trigger apply to --processes runs only")
+    asked = args.sched != "fifo" or args.cpus or args.rt_priority != RT_PRIORITY
+    if not args.processes and asked:
+        raise UsageError("--sched, --rt-priority and --cpus apply to --processes runs only")
     if args.processes and (args.no_trace or args.plant != "auto"):
         raise UsageError("--no-trace and --plant apply to in-process runs only")
     if args.no_trace and args.trace != DEFAULT_TRACE:
@@ -218,6 +224,7 @@ def _do_run(args: argparse.Namespace) -> int:
             kills=kills,
             config_context=args.config_context,
             announce_bus=not args.quiet,
+            sched=sched_of(args),
         )
         if args.startup_s is not None:
             popts.startup_s = args.startup_s

@@ -17,15 +17,33 @@ starts them together.  Every program:
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from typing import Any
 
 import can
 
 from firmware_model.timing import ArrivalCount
-from host.nodes.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles, StatsFile, StopFlag
+from host.nodes.realtime import (
+    OVERRUN_TOLERANCE_S,
+    EventLog,
+    GridClock,
+    Percentiles,
+    StatsFile,
+    StopFlag,
+)
+from host.nodes.sched import Granted, QuietCollector, RunQueue
 
 CATCH_UP_PERIODS = 10
 """A node this many periods behind skips ahead (counted) instead of catching up."""
+GC_IDLE_S = 0.003
+"""The collector runs after a tick only with at least this long to the next deadline."""
+YIELD_S = 0.0002
+"""A real-time loop that ends a period past its next deadline sleeps this long first, so
+that a loop that keeps overrunning still lets every other process run."""
+NOT_SCHEDULED_SHARE = 0.5
+"""A late period whose run-queue wait is at least this share of its lateness was late
+because the process was not scheduled."""
 
 
 class NodeLoop:
@@ -34,6 +52,16 @@ class NodeLoop:
     Subclasses implement :meth:`on_frame` (every received frame, with its
     arrival time) and :meth:`on_tick` (each deadline of the node's grid), and
     may end the loop by returning False from :meth:`on_tick`.
+
+    Every period's lateness is explained as it is measured: the kernel's
+    run-queue wait since the previous period (:class:`~host.nodes.sched.RunQueue`:
+    the process wanted to run and was not scheduled), the CPU time of the
+    node's own work, and the rest (the timer, or a stall of the machine
+    outside this process).  A period that starts more than
+    :data:`~host.nodes.realtime.OVERRUN_TOLERANCE_S` late is written to the
+    node's event log with all three (``overrun``), as are the frames a node
+    expected and did not get in time (``missing``, ``late``, from
+    :class:`WindowCounter`) and anything a subclass notes (:meth:`note_event`).
     """
 
     name = "node"
@@ -48,19 +76,35 @@ class NodeLoop:
         stop: StopFlag | None = None,
         stats: StatsFile | None = None,
         end_t: float | None = None,
+        cpu: Callable[[], float] = time.thread_time,
+        runq: RunQueue | None = None,
     ) -> None:
         self.bus = bus
         self.clock = clock
         self.stop = stop if stop is not None else StopFlag()
         self.stats_file = stats if stats is not None else StatsFile(None)
+        self.events: EventLog = self.stats_file.events
         self.end_t = end_t
+        self.scenario_epoch: float | None = None
+        """Wall time of scenario time 0, where the node knows it."""
+        self._cpu = cpu
+        self._runq = runq
         self.period_error = Percentiles()
+        self.not_scheduled = Percentiles()
+        self.work = Percentiles()
         self.ticks = 0
         self.overruns = 0
+        self.overruns_not_scheduled = 0
+        self.overruns_own_work = 0
         self.skipped_periods = 0
+        self.yields = 0
         self.frames_received = 0
         self.bus_errors = 0
         self.stopped_by: str | None = None
+        self.granted: Granted | None = None
+        self.collector = QuietCollector()
+        self._work_end = -1.0  # when the previous tick's work ended (clock time)
+        self._work_cpu = 0.0  # its CPU time, s
 
     # -- hooks ---------------------------------------------------------
     def on_frame(self, msg: can.Message, t: float) -> None:
@@ -74,17 +118,41 @@ class NodeLoop:
         """Node-specific figures for the stats file."""
         return {}
 
+    def start_at(self, epoch: float, end_t: float | None) -> None:
+        """Scenario time 0 and the end, given once every node is up (``--wait-start``)."""
+        self.scenario_epoch = epoch
+        if end_t is not None:
+            self.end_t = end_t
+
+    def note_event(self, t: float, kind: str, **fields: object) -> None:
+        """One entry of the node's event log: ``t`` the period's deadline (Unix s)."""
+        self.events.add(t, kind, **fields)
+
+    def counter(self, frame: str) -> WindowCounter:
+        """A :class:`WindowCounter` for ``frame`` whose late and missing periods are logged."""
+        return WindowCounter(frame, self.note_event)
+
     # -- loop ----------------------------------------------------------
     def stats(self) -> dict[str, Any]:
         return {
             "node": self.name,
+            "phase_ms": round(self.clock.phase_s * 1e3, 3),
+            "epoch": self.scenario_epoch,
             "ticks": self.ticks,
             "period_error_ms": self.period_error.summary(),
             "overruns": self.overruns,
+            "overruns_not_scheduled": self.overruns_not_scheduled,
+            "overruns_own_work": self.overruns_own_work,
+            "not_scheduled_ms": self.not_scheduled.summary(),
+            "work_ms": self.work.summary(),
             "skipped_periods": self.skipped_periods,
+            "yields": self.yields,
             "frames_received": self.frames_received,
             "bus_errors": self.bus_errors,
             "stopped_by": self.stopped_by,
+            "sched": self.granted.to_json() if self.granted is not None else None,
+            "gc": self.collector.figures(),
+            "events": self.events.figures(),
             **self.figures(),
         }
 
@@ -108,10 +176,55 @@ class NodeLoop:
             self.frames_received += 1
             self.on_frame(msg, clock.now())
 
-    def run(self) -> dict[str, Any]:
-        """Tick until stopped, :attr:`end_t` or :meth:`on_tick` says so; the final stats."""
+    def _begin(self, granted: Granted | None) -> None:
+        """Quiet the collector (unless nothing was asked) and measure the run queue."""
+        self.granted = granted
+        if granted is None:
+            return
+        if granted.asked != "off":
+            self.collector.start()
+        if self._runq is None:
+            self._runq = RunQueue()
+
+    def _explain(self, deadline: float, late: float, waited: float | None) -> None:
+        """Count and log one overrun with what made it late."""
+        self.overruns += 1
+        own = max(self._work_end - deadline, 0.0)
+        if waited is not None and waited >= NOT_SCHEDULED_SHARE * late:
+            cause = "not_scheduled"
+            self.overruns_not_scheduled += 1
+        elif own >= NOT_SCHEDULED_SHARE * late and self._work_cpu >= NOT_SCHEDULED_SHARE * own:
+            cause = "own_work"
+            self.overruns_own_work += 1
+        else:
+            cause = "machine"
+        self.note_event(
+            deadline,
+            "overrun",
+            late_ms=round(late * 1e3, 3),
+            waited_ms=round(waited * 1e3, 3) if waited is not None else None,
+            work_cpu_ms=round(self._work_cpu * 1e3, 3),
+            cause=cause,
+        )
+
+    def run(self, granted: Granted | None = None) -> dict[str, Any]:
+        """Tick until stopped, :attr:`end_t` or :meth:`on_tick` says so; the final stats.
+
+        ``granted``: what :func:`~host.nodes.sched.request` got for this thread (None: a
+        loop on a fake clock, no run-queue figures, the collector left alone).
+        """
+        self._begin(granted)
+        try:
+            return self._loop()
+        finally:
+            self.collector.stop()
+            if self._runq is not None:
+                self._runq.close()
+
+    def _loop(self) -> dict[str, Any]:
         clock = self.clock
         k = self.first_index()
+        reading = self._runq.read() if self._runq is not None else None
         try:
             while not self.stop:
                 deadline = clock.deadline(k)
@@ -124,18 +237,32 @@ class NodeLoop:
                 self.receive_until(deadline)
                 if self.stop:
                     break
-                late = clock.now() - deadline
+                woke = clock.now()
+                late = woke - deadline
+                previous, reading = reading, self._runq.read() if self._runq else None
+                waited = reading[1] - previous[1] if reading and previous else None
                 self.period_error.add(late)
+                if waited is not None:
+                    self.not_scheduled.add(waited)
                 if late > OVERRUN_TOLERANCE_S:
-                    self.overruns += 1
+                    self._explain(deadline, late, waited)
+                elif waited is not None and waited > OVERRUN_TOLERANCE_S:
+                    self.note_event(deadline, "waited", waited_ms=round(waited * 1e3, 3))
                 self.ticks += 1
-                if not self.on_tick(k, late):
+                c0 = self._cpu()
+                more = self.on_tick(k, late)
+                self._work_end = clock.now()
+                self._work_cpu = self._cpu() - c0
+                self.work.add(self._work_end - woke)
+                if not more:
                     self.stopped_by = "done"
                     break
                 k += 1
+                self._after_tick(clock.deadline(k))
                 behind = clock.index_after(clock.now()) - k
                 if behind > CATCH_UP_PERIODS:
                     self.skipped_periods += behind
+                    self.note_event(clock.deadline(k), "skipped", periods=behind)
                     k += behind
         finally:
             if self.stop and self.stopped_by is None:
@@ -144,15 +271,28 @@ class NodeLoop:
             self.stats_file.write(final)
         return final
 
+    def _after_tick(self, next_deadline: float) -> None:
+        """The idle part of the period: the collector, or (behind, in real time) a yield."""
+        left = next_deadline - self.clock.now()
+        if left >= GC_IDLE_S or self.collector.overdue():
+            self.collector.idle()
+        elif left < 0 and self.granted is not None and self.granted.real_time:
+            self.yields += 1
+            time.sleep(YIELD_S)
+
 
 class WindowCounter:
     """Arrivals of one expected frame, counted one by one and closed at each tick.
 
     The missing/late rule is the firmware's own (:class:`ArrivalCount`),
-    without its saturation.
+    without its saturation.  With ``note``, every missing and late period is
+    told to it as ``note(t, "missing" | "late", frame=frame)`` (``t`` as
+    given to :meth:`close`).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, frame: str = "", note: Callable[..., None] | None = None) -> None:
+        self.frame = frame
+        self.note = note
         self.count = 0
         self.periods = ArrivalCount(limit=None)
 
@@ -167,8 +307,14 @@ class WindowCounter:
     def arrived(self) -> None:
         self.count += 1
 
-    def close(self) -> int:
-        """End the period; the number of frames it held."""
+    def close(self, t: float | None = None) -> int:
+        """End the period (its deadline ``t``, Unix s); the number of frames it held."""
         n, self.count = self.count, 0
+        missing, late = self.periods.missing, self.periods.late
         self.periods.close(n)
+        if self.note is not None and t is not None:
+            if self.periods.missing > missing:
+                self.note(t, "missing", frame=self.frame)
+            if self.periods.late > late:
+                self.note(t, "late", frame=self.frame)
         return n

@@ -5,16 +5,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import select
+import signal
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import can
 
 from dbc import PERIOD_S
-from host.errors import BusError, UsageError
+from host.errors import BenchError, BusError, UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.nodes.realtime import (
     GridClock,
@@ -23,6 +25,16 @@ from host.nodes.realtime import (
     announce,
     die_with_parent,
     stop_on_signals,
+)
+from host.nodes.sched import (
+    NICE,
+    POLICIES,
+    RT_PRIORITY,
+    Granted,
+    SchedRequest,
+    current,
+    parse_cpus,
+    request,
 )
 
 EPOCH_LEAD_S = 1.0
@@ -64,6 +76,14 @@ def add_node_options(
             help="wall time of scenario time 0 (the payload schedule and the "
             "host's first setpoint); default: the next whole second",
         )
+    p.add_argument(
+        "--wait-start",
+        action="store_true",
+        help="after 'ready', wait for one line 'start EPOCH [UNTIL]' on stdin (Unix seconds; "
+        "UNTIL may be '-'), which replaces --epoch and --until: how run --processes starts "
+        "every node on one epoch once all are up",
+    )
+    add_sched_options(p)
     if phase_ms is not None:
         p.add_argument(
             "--phase-ms",
@@ -73,6 +93,96 @@ def add_node_options(
             help=f"offset of this node's deadlines in the 10 ms grid (default {phase_ms:g})",
         )
     add_bus_options(p)
+
+
+def add_sched_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--sched``, ``--rt-priority``, ``--cpus``: what the node's loop asks the OS for
+    (in a group of their own on a parser; into ``p`` itself if it is a group)."""
+    g = (
+        p.add_argument_group("real-time scheduling (docs/realtime.md)")
+        if isinstance(p, argparse.ArgumentParser)
+        else p
+    )
+    g.add_argument(
+        "--sched",
+        choices=POLICIES,
+        default="fifo",
+        help="the loop's scheduling: fifo or rr (a real-time class at --rt-priority where "
+        f"the OS grants it, else nice {NICE}), nice (never a real-time class), off (ask "
+        "nothing); memory locked where allowed; the grant is said in one line",
+    )
+    g.add_argument(
+        "--rt-priority",
+        type=int,
+        default=RT_PRIORITY,
+        metavar="N",
+        help=f"real-time priority 1..99 (default {RT_PRIORITY})",
+    )
+    g.add_argument(
+        "--cpus",
+        default=None,
+        metavar="LIST",
+        help="run on these CPUs only (e.g. 1 or 0-1 or 0,2; default: any)",
+    )
+
+
+def sched_of(args: argparse.Namespace) -> SchedRequest:
+    """The node's :class:`SchedRequest` from its options; UsageError if they are wrong."""
+    try:
+        cpus = parse_cpus(args.cpus) if args.cpus is not None else None
+        return SchedRequest(args.sched, args.rt_priority, cpus=cpus)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def ask(sched: SchedRequest, stop: StopFlag) -> Granted:
+    """Ask the OS for ``sched`` for this thread; its watchdog stops the node (SIGXCPU)."""
+    if sched.policy == "off":
+        return current()
+    return request(sched, on_watchdog=lambda: stop.set(signal.SIGXCPU))
+
+
+START_WAIT_S = 120.0
+"""How long a node started with --wait-start waits for its start line."""
+
+
+def read_start(
+    stop: StopFlag, *, stream: IO[str] | None = None, timeout: float = START_WAIT_S
+) -> tuple[float, float | None] | None:
+    """The ``start EPOCH [UNTIL]`` line on stdin; None if a stop signal came first.
+
+    Raises UsageError for a malformed line, BusError (the run is gone) at EOF
+    or after ``timeout`` seconds without one.
+    """
+    stream = stream if stream is not None else sys.stdin
+    end = time.monotonic() + timeout
+    while not stop:
+        left = end - time.monotonic()
+        if left <= 0:
+            raise BenchError(f"no start line on stdin within {timeout:g} s")
+        ready, _, _ = select.select([stream], [], [], min(left, 0.1))
+        if not ready:
+            continue
+        line = stream.readline()
+        if not line:
+            raise BenchError("stdin closed before the start line came")
+        return parse_start(line)
+    return None
+
+
+def parse_start(line: str) -> tuple[float, float | None]:
+    """``"start 1700000000.00 1700000020.00"`` -> (epoch, until); until ``-`` or absent: None."""
+    parts = line.split()
+    try:
+        if len(parts) not in (2, 3) or parts[0] != "start":
+            raise ValueError
+        epoch = float(parts[1])
+        until = float(parts[2]) if len(parts) == 3 and parts[2] != "-" else None
+    except ValueError:
+        raise UsageError(f"expected 'start EPOCH [UNTIL]' on stdin, got {line.strip()!r}") from None
+    if not (math.isfinite(epoch) and (until is None or math.isfinite(until))):
+        raise UsageError(f"expected finite times in the start line, got {line.strip()!r}")
+    return round(epoch / PERIOD_S) * PERIOD_S, until
 
 
 def epoch_of(args: argparse.Namespace, *, now: Callable[[], float] = time.time) -> float:
@@ -115,20 +225,32 @@ def run_node(
 ) -> int:
     """Open the bus, build the program, announce ``ready``, run it until stopped.
 
-    The final figures go to ``--stats`` and, as one JSON line, to stdout.
+    With ``--wait-start`` the program then waits for its start line
+    (:func:`read_start`).  The loop asks for its scheduling (``--sched``) just
+    before its first period, after the imports and the bus are done, and says
+    what it got on stderr in one line.  The final figures go to ``--stats``
+    and, as one JSON line, to stdout.
     """
     stop = StopFlag()
     stats = StatsFile(args.stats)
+    sched = sched_of(args)
     with stop_on_signals(stop):
         die_with_parent()  # a child of `run --processes` stops when the run dies
         bus = open_bus(bus_kwargs(args, default={}), **(bus_extra or {}))
         try:
             program = make(bus, stop, stats)
             announce("ready")
+            start = read_start(stop) if getattr(args, "wait_start", False) else None
+            if start is not None:
+                program.start_at(*start)
+            granted = ask(sched, stop)
+            print(f"scheduling: {granted.note()}", file=sys.stderr, flush=True)
             try:
-                final = program.run()
+                final = program.run(granted)
             except OSError as exc:  # the connection itself broke (a bus server stopped)
                 raise BusError(f"the CAN bus failed: {exc}") from None
+            finally:
+                stats.events.close()
         finally:
             _shutdown(bus)
     print(json.dumps(final), file=sys.stdout, flush=True)

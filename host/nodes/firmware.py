@@ -27,7 +27,7 @@ from dbc.experiment import ExperimentListener
 from firmware_model.hal import CanFrame
 from firmware_model.node import REJECT_REASONS, FirmwareNode
 from host.errors import UsageError
-from host.nodes import NodeLoop, WindowCounter
+from host.nodes import NodeLoop
 from host.nodes.hal import PythonCanDriver
 from host.nodes.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles
 from host.nodes.xcp_adapter import XcpAdapter
@@ -105,8 +105,11 @@ class FirmwareProgram(NodeLoop):
         self.driver = driver
         self.trigger = trigger
         self.xcp = xcp
-        self.feedback = WindowCounter()
+        self.feedback = self.counter("PLANT_FEEDBACK")
         self.reply_latency = Percentiles()
+        self.step_cpu = Percentiles()
+        self.slow_steps = 0
+        self._rejected_seen: dict[str, int] = {}
         self._fb_at: float | None = None  # arrival of the newest position not yet used
         self._stepped = False  # frame trigger: a step ran since the last timer tick
         self._last_window: int | None = None  # frame trigger: the period of the last step
@@ -171,15 +174,33 @@ class FirmwareProgram(NodeLoop):
             window = self.clock.index_after(self.clock.now() + FRAME_WATCHDOG_PHASE_S)
             new_period = window != self._last_window
             self._last_window = window
+        rejected = sum(self.node.rejections)
+        c0 = self._cpu()
         self.node.tick(new_period)
+        cpu = self._cpu() - c0
+        if sum(self.node.rejections) != rejected:
+            self._note_rejections()
+        self.step_cpu.add(cpu)
+        if cpu > OVERRUN_TOLERANCE_S:  # the firmware's own work, not the bench's scheduling
+            self.slow_steps += 1
+            self.note_event(self.clock.now(), "slow_step", cpu_ms=round(cpu * 1e3, 3))
         if self._fb_at is not None:
             reply = self.clock.now() - self._fb_at
             self.reply_latency.add(reply)
             self._reply_us = round(reply * 1e6)
             self._fb_at = None
 
+    def _note_rejections(self) -> None:
+        """Log the frames this step rejected, by reason (the firmware's own counters)."""
+        now = dict(zip(REJECT_REASONS, self.node.rejections, strict=True))
+        for reason, n in now.items():
+            new = n - self._rejected_seen.get(reason, 0)
+            if new > 0:
+                self.note_event(self.clock.now(), "rejected", reason=reason, n=new)
+        self._rejected_seen = now
+
     def on_tick(self, k: int, late_s: float) -> bool:
-        self.feedback.close()
+        self.feedback.close(self.clock.deadline(k))
         self._late_us = round(late_s * 1e6)
         if self.trigger == "timer":
             if late_s > OVERRUN_TOLERANCE_S:
@@ -198,6 +219,8 @@ class FirmwareProgram(NodeLoop):
             "missing_feedback": self.feedback.missing,
             "late_feedback": self.feedback.late,
             "watchdog_ticks": self.watchdog_ticks,
+            "step_cpu_ms": self.step_cpu.summary(),
+            "slow_steps": self.slow_steps,
             "node_ticks": self.node.ticks,
             "xcp_frames_in": self.xcp.frames_in if self.xcp is not None else 0,
             "experiment": dict(self.experiment),

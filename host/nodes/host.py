@@ -23,9 +23,10 @@ from dbc.codec import codec
 from dbc.enums import NodeState
 from host.gains import read_active
 from host.interfaces.busopts import open_bus
-from host.nodes import NodeLoop, WindowCounter
+from host.nodes import NodeLoop
 from host.nodes.calibrator import GainPusher
 from host.nodes.realtime import GridClock
+from host.nodes.sched import Granted
 from host.nodes.sender import HostSender
 from host.scenario import Scenario, initial_params
 
@@ -58,13 +59,14 @@ class HostProgram(NodeLoop):
         super().__init__(bus, clock, **kwargs)
         self.scenario = scenario
         self.epoch = epoch
+        self.scenario_epoch = epoch
         self.sender = HostSender(bus, scenario, rearm=rearm)
         self.check_gains = check_gains
         self.firmware_gains: dict[str, Any] | None = None
         """The firmware's active set against the scenario's starting set (read over XCP)."""
         self.pusher = GainPusher(lambda: open_bus(bus_kwargs))
-        self.status = WindowCounter()
-        self.feedback = WindowCounter()
+        self.status = self.counter("CONTROLLER_STATUS")
+        self.feedback = self.counter("PLANT_FEEDBACK")
         self._status = codec(dbc.CONTROLLER_STATUS_ID)
         self.states_seen: dict[str, int] = {}
         self._changes = list(scenario.gain_changes)
@@ -88,14 +90,19 @@ class HostProgram(NodeLoop):
         elif cid == dbc.PLANT_FEEDBACK_ID:
             self.feedback.arrived()
 
+    def start_at(self, epoch: float, end_t: float | None) -> None:
+        super().start_at(epoch, end_t)
+        self.epoch = epoch
+
     def on_tick(self, k: int, late_s: float) -> bool:
         i = round((self.clock.deadline(k) - SETPOINT_PHASE_S - self.epoch) / self.clock.period_s)
         if i < 0:
             return True
         if i >= self.scenario.n_ticks:
             return False
-        self.status.close()
-        self.feedback.close()
+        deadline = self.clock.deadline(k)
+        self.status.close(deadline)
+        self.feedback.close(deadline)
         self.sender.send(i, self.clock.now())
         t_i = i * self.clock.period_s
         if self._changes and self._changes[0].t_s <= t_i + 1e-9:
@@ -107,7 +114,7 @@ class HostProgram(NodeLoop):
             self._pushers.append(pusher)
         return True
 
-    def run(self) -> dict[str, Any]:
+    def run(self, granted: Granted | None = None) -> dict[str, Any]:
         if self.scenario.gains and self.check_gains:
             checker = threading.Thread(
                 target=self._check_firmware_gains, name="gains-check", daemon=True
@@ -115,7 +122,7 @@ class HostProgram(NodeLoop):
             checker.start()
             self._pushers.append(checker)
         try:
-            return super().run()
+            return super().run(granted)
         finally:
             for pusher in self._pushers:
                 pusher.join(timeout=5.0)

@@ -27,6 +27,7 @@ import can
 from host.analysis.trace import open_writer
 from host.errors import UsageError
 from host.nodes.realtime import StatsFile, StopFlag
+from host.nodes.sched import Granted
 
 POLL_S = 0.1
 """How long one ``recv`` blocks before the stop flag is checked again."""
@@ -90,6 +91,7 @@ class LogProgram:
         self.last_t: float | None = None
         self.bus_errors = 0
         self.stopped_by: str | None = None
+        self.granted: Granted | None = None
 
     def stats(self) -> dict[str, Any]:
         span = (self.last_t - self.first_t) if self.first_t is not None and self.last_t else 0.0
@@ -103,6 +105,7 @@ class LogProgram:
             "bus_errors": self.bus_errors,
             "flushes": self.flushes,
             "stopped_by": self.stopped_by,
+            "sched": self.granted.to_json() if self.granted is not None else None,
         }
 
     def _timeout(self) -> float:
@@ -143,7 +146,14 @@ class LogProgram:
                 return
             self._write(writer, msg)
 
-    def run(self) -> dict[str, Any]:
+    def start_at(self, epoch: float, end_t: float | None) -> None:
+        """The run's start line: the logger records from the start, so only the end counts."""
+        if end_t is not None:
+            self.end_t = end_t
+
+    def run(self, granted: Granted | None = None) -> dict[str, Any]:
+        """Write every frame until stopped; ``granted``: the scheduling, kept in the stats."""
+        self.granted = granted
         writer = open_writer(self.path)
         try:
             while not self.stop:

@@ -15,7 +15,7 @@ from typing import Any
 import can
 
 import dbc
-from host.nodes import NodeLoop, WindowCounter
+from host.nodes import NodeLoop
 from host.nodes.realtime import GridClock, Percentiles
 from sim_bridge.node import BridgeNode
 
@@ -35,10 +35,12 @@ class PlantProgram(NodeLoop):
         super().__init__(bus, clock, **kwargs)
         self.bridge = bridge
         self.epoch = epoch
+        self.scenario_epoch = epoch
         self.pending: list[can.Message] = []
-        self.commands = WindowCounter()
+        self.commands = self.counter("VALVE_COMMAND")
         self.reply_latency = Percentiles()
         self._fb_sent_at: float | None = None
+        self._rejected_seen: dict[str, int] = {}
 
     def on_frame(self, msg: can.Message, t: float) -> None:
         if msg.arbitration_id in (dbc.EXPERIMENT_ID, dbc.EXPERIMENT_INFO_ID):
@@ -52,13 +54,30 @@ class PlantProgram(NodeLoop):
             self.reply_latency.add(t - self._fb_sent_at)
             self._fb_sent_at = None
 
+    def start_at(self, epoch: float, end_t: float | None) -> None:
+        super().start_at(epoch, end_t)
+        self.epoch = epoch
+
     def on_tick(self, k: int, late_s: float) -> bool:
-        self.commands.close()
+        deadline = self.clock.deadline(k)
+        self.commands.close(deadline)
         frames, self.pending = self.pending, []
-        t_rel = max(self.clock.deadline(k) - self.epoch, 0.0)
+        t_rel = max(deadline - self.epoch, 0.0)
+        rejected = sum(self.bridge.rejected.values())
         self.bridge.tick(t_rel, frames)
+        if sum(self.bridge.rejected.values()) != rejected:
+            self._note_rejections(deadline)
         self._fb_sent_at = self.clock.now()
         return True
+
+    def _note_rejections(self, deadline: float) -> None:
+        """Log the VALVE_COMMAND frames this period rejected, by reason."""
+        now = dict(self.bridge.rejected)
+        for reason, n in now.items():
+            new = n - self._rejected_seen.get(reason, 0)
+            if new > 0:
+                self.note_event(deadline, "rejected", frame="VALVE_COMMAND", reason=reason, n=new)
+        self._rejected_seen = now
 
     def figures(self) -> dict[str, Any]:
         b = self.bridge

@@ -22,6 +22,7 @@ import bisect
 import ctypes
 import ctypes.util
 import itertools
+import json
 import math
 import os
 import signal
@@ -40,6 +41,7 @@ __all__ = [
     "PARENT_PID_ENV",
     "OVERRUN_TOLERANCE_S",
     "PERIOD_S",
+    "EventLog",
     "GridClock",
     "Percentiles",
     "StatsFile",
@@ -211,11 +213,90 @@ def die_with_parent(env: dict[str, str] | None = None) -> str | None:
     return how
 
 
+class EventLog:
+    """A node's timed events (an overrun, a missing frame), appended to a JSON-lines file.
+
+    Each line is ``{"t": Unix s, "kind": ..., **fields}``, ``t`` the deadline of
+    the period it belongs to.  Lines are kept in memory and appended when
+    :meth:`flush` is called (the stats file does, once a second and at the end),
+    so a period never waits on the disk and a node killed with SIGKILL loses
+    at most its last second.  At most ``limit`` events are written; the rest
+    are counted (``dropped``).  Without a path nothing is written, but the
+    events are still counted by kind.
+    """
+
+    LIMIT = 100_000
+
+    def __init__(self, path: Path | None, *, limit: int = LIMIT) -> None:
+        self.path = Path(path) if path is not None else None
+        self.limit = limit
+        self.written = 0
+        self.dropped = 0
+        self.by_kind: dict[str, int] = {}
+        self._pending: list[str] = []
+        self._file: Any = None
+
+    def add(self, t: float, kind: str, **fields: object) -> None:
+        self.by_kind[kind] = self.by_kind.get(kind, 0) + 1
+        if self.path is None:
+            return
+        if self.written + len(self._pending) >= self.limit:
+            self.dropped += 1
+            return
+        self._pending.append(json.dumps({"t": round(t, 4), "kind": kind, **fields}))
+
+    def flush(self) -> None:
+        if not self._pending or self.path is None:
+            return
+        if self._file is None:
+            self._file = open(self.path, "w", encoding="utf-8")  # noqa: SIM115 - closed in close()
+        self._file.write("\n".join(self._pending) + "\n")
+        self._file.flush()
+        self.written += len(self._pending)
+        self._pending = []
+
+    def close(self) -> None:
+        self.flush()
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def figures(self) -> dict[str, Any]:
+        return {
+            "file": self.path.name if self.path is not None else None,
+            "by_kind": dict(self.by_kind),
+            "dropped": self.dropped,
+        }
+
+
+def read_events(path: Path) -> list[dict[str, Any]]:
+    """A node's event log (:class:`EventLog`); a cut last line (a killed node) is left out."""
+    out = []
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError:
+        return []
+    for line in text.splitlines():
+        try:
+            item = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(item, dict) and "t" in item and "kind" in item:
+            out.append(item)
+    return out
+
+
+def events_path(stats_path: Path) -> Path:
+    """Where a node whose stats file is ``NAME.json`` writes its events: ``NAME.events.jsonl``."""
+    return stats_path.with_name(f"{stats_path.stem}.events.jsonl")
+
+
 class StatsFile:
     """A node's figures as JSON, rewritten atomically about once a second.
 
     A node killed with SIGKILL leaves the figures of its last second; a node
-    that stops cleanly writes its final figures.
+    that stops cleanly writes its final figures.  Its :class:`EventLog`
+    (``events``, beside it: :func:`events_path`) is flushed with every write.
     """
 
     def __init__(
@@ -225,6 +306,7 @@ class StatsFile:
         self.every_s = every_s
         self._mono = mono
         self._last = -math.inf
+        self.events = EventLog(events_path(self.path) if self.path is not None else None)
 
     def due(self) -> bool:
         """True once a second (never without a path)."""
@@ -238,6 +320,7 @@ class StatsFile:
         if self.path is None:
             return
         self._last = self._mono()
+        self.events.flush()
         write_json(self.path, data)
 
 

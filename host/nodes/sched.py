@@ -1,0 +1,476 @@
+"""What a real-time node process asks the OS for, and says it got: scheduling, memory, CPUs.
+
+A hardware-in-the-loop bench holds its period because it asks the operating
+system for it.  :func:`request` asks, in this order, and never fails:
+
+1. a watchdog first (``RLIMIT_RTTIME``, soft :data:`WATCHDOG_SOFT_S`, hard
+   :data:`WATCHDOG_HARD_S` of CPU time without a blocking call): a real-time
+   loop that runs away is demoted and stopped at the soft limit (SIGXCPU,
+   :func:`watchdog`), killed by the kernel at the hard one, and can never
+   starve the machine (this kernel's RT throttling may be off:
+   ``sched_rt_runtime_us`` = ``sched_rt_period_us``);
+2. ``SCHED_FIFO`` (or ``SCHED_RR``) at :data:`RT_PRIORITY` for the calling
+   thread (threads it starts later inherit it), granted to root, to
+   CAP_SYS_NICE and under an ``RLIMIT_RTPRIO`` limit;
+3. otherwise a negative nice, :data:`NICE` (root, CAP_SYS_NICE, ``RLIMIT_NICE``);
+4. its memory locked (``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)``:
+   pages stay resident once touched, nothing untouched is pulled in) where
+   CAP_IPC_LOCK or an unlimited ``RLIMIT_MEMLOCK`` allows it: with a limit,
+   ``MCL_FUTURE`` would turn a later allocation past it into a MemoryError;
+5. the CPUs of ``cpus`` (``sched_setaffinity``), when given.
+
+What was granted comes back as :class:`Granted`, whose :meth:`Granted.note`
+is the one line a run prints and keeps in metrics.json.
+
+:class:`QuietCollector` keeps Python's cyclic garbage collector out of the
+ticks: everything alive after start-up is frozen (``gc.freeze``: never
+scanned again), automatic collection is off, and the loop collects the
+young generations in the idle part of each period, as the automatic
+thresholds would have, only later and never inside a deadline.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import dataclasses
+import gc
+import os
+import resource
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from host.nodes.realtime import Percentiles
+
+__all__ = [
+    "NICE",
+    "POLICIES",
+    "RT_PRIORITY",
+    "Granted",
+    "QuietCollector",
+    "SchedRequest",
+    "request",
+]
+
+POLICIES = ("fifo", "rr", "nice", "off")
+"""``fifo``/``rr``: a real-time class, else a negative nice; ``nice``: never a real-time
+class; ``off``: ask for nothing (the run as before this module)."""
+RT_PRIORITY = 10
+"""Real-time priority of the node loops (1-99): above every ordinary process, below the
+kernel's threaded interrupt handlers (50) and its watchdog and migration threads (99)."""
+NICE = -10
+"""Nice value asked for where no real-time class is granted (-20..19; lower runs first)."""
+WATCHDOG_SOFT_S = 0.5
+"""CPU time a real-time loop may run without blocking before it is demoted and stopped.
+A node blocks on its bus every period (10 ms); its longest work, the learning ILC's
+trial-end update, takes 1-3 ms."""
+WATCHDOG_HARD_S = 2.0
+"""The kernel's SIGKILL, for a loop stuck where the soft limit's handler cannot run."""
+
+MCL_CURRENT, MCL_FUTURE, MCL_ONFAULT = 1, 2, 4
+CAP_SYS_NICE, CAP_IPC_LOCK = 23, 14
+_POLICY_NAMES = {
+    getattr(os, "SCHED_OTHER", 0): "SCHED_OTHER",
+    getattr(os, "SCHED_FIFO", 1): "SCHED_FIFO",
+    getattr(os, "SCHED_RR", 2): "SCHED_RR",
+}
+
+
+@dataclass(frozen=True)
+class SchedRequest:
+    """What a node asks for (the node programs' ``--sched``, ``--rt-priority``, ``--cpus``).
+
+    Parameters
+    ----------
+    policy : {"fifo", "rr", "nice", "off"}
+        See :data:`POLICIES`.
+    priority : int, 1..99
+        The real-time priority asked for (:data:`RT_PRIORITY`).
+    nice : int, -20..19
+        The nice value asked for where no real-time class is granted (:data:`NICE`).
+    cpus : frozenset of int or None
+        CPUs to run on; None: wherever the OS puts it.
+    lock_memory : bool
+        Ask for locked memory.
+    watchdog_s : (float, float)
+        Soft and hard CPU time without blocking, s (``RLIMIT_RTTIME``).
+    """
+
+    policy: str = "fifo"
+    priority: int = RT_PRIORITY
+    nice: int = NICE
+    cpus: frozenset[int] | None = None
+    lock_memory: bool = True
+    watchdog_s: tuple[float, float] = (WATCHDOG_SOFT_S, WATCHDOG_HARD_S)
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ValueError(f"scheduling policy must be one of {', '.join(POLICIES)}")
+        if not 1 <= self.priority <= 99:
+            raise ValueError(f"real-time priority must be 1..99, got {self.priority}")
+        if not -20 <= self.nice <= 19:
+            raise ValueError(f"nice must be -20..19, got {self.nice}")
+        if self.cpus is not None and not self.cpus:
+            raise ValueError("cpus: name at least one CPU")
+
+    def above(self, steps: int = 1) -> SchedRequest:
+        """The same request ``steps`` real-time priorities higher (at most 99)."""
+        return dataclasses.replace(self, priority=min(self.priority + steps, 99))
+
+    def args(self) -> list[str]:
+        """The node programs' command-line options that ask for this (for a child process)."""
+        out = ["--sched", self.policy, "--rt-priority", str(self.priority)]
+        if self.cpus is not None:
+            out += ["--cpus", format_cpus(self.cpus)]
+        return out
+
+
+@dataclass
+class Granted:
+    """What the OS granted a node process; :meth:`note` says it in one line."""
+
+    asked: str
+    policy: str
+    priority: int
+    nice: int
+    memory_locked: bool
+    cpus: tuple[int, ...]
+    refused: list[str] = field(default_factory=list)
+    """One phrase per thing asked for and refused, with the OS's reason."""
+    watchdog_s: tuple[float, float] | None = None
+    watchdog_fired: bool = False
+
+    @property
+    def real_time(self) -> bool:
+        """A real-time scheduling class was granted."""
+        return self.policy in ("SCHED_FIFO", "SCHED_RR")
+
+    @property
+    def complete(self) -> bool:
+        """Everything asked for was granted (``off`` asks for nothing, so it is complete)."""
+        return not self.refused
+
+    def note(self) -> str:
+        """One line: ``SCHED_FIFO priority 10, memory locked, cpus 0-1, watchdog 0.5/2 s``."""
+        if self.real_time:
+            parts = [f"{self.policy} priority {self.priority}"]
+        else:
+            parts = [f"{self.policy} nice {self.nice}"]
+        parts.append("memory locked" if self.memory_locked else "memory not locked")
+        parts.append(f"cpus {format_cpus(self.cpus)}")
+        if self.watchdog_s is not None:
+            parts.append(f"watchdog {self.watchdog_s[0]:g}/{self.watchdog_s[1]:g} s")
+        text = ", ".join(parts)
+        if self.asked == "off":
+            return f"{text} (nothing asked: --sched off)"
+        if self.refused:
+            text += "; refused: " + "; ".join(self.refused)
+        if self.watchdog_fired:
+            text += "; the watchdog fired (demoted to SCHED_OTHER)"
+        return text
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "asked": self.asked,
+            "policy": self.policy,
+            "priority": self.priority,
+            "nice": self.nice,
+            "memory_locked": self.memory_locked,
+            "cpus": list(self.cpus),
+            "refused": list(self.refused),
+            "watchdog_s": list(self.watchdog_s) if self.watchdog_s else None,
+            "watchdog_fired": self.watchdog_fired,
+            "real_time": self.real_time,
+            "note": self.note(),
+        }
+
+
+def format_cpus(cpus: frozenset[int] | tuple[int, ...] | set[int]) -> str:
+    """``{0, 1, 2, 5}`` -> ``"0-2,5"`` (the kernel's list format)."""
+    out: list[str] = []
+    for c in sorted(cpus):
+        if out and "-" not in out[-1] and int(out[-1]) == c - 1:
+            out[-1] = f"{out[-1]}-{c}"
+        elif out and "-" in out[-1] and int(out[-1].split("-")[1]) == c - 1:
+            out[-1] = f"{out[-1].split('-')[0]}-{c}"
+        else:
+            out.append(str(c))
+    return ",".join(out)
+
+
+def parse_cpus(text: str) -> frozenset[int]:
+    """``"0-2,5"`` -> ``{0, 1, 2, 5}``; ValueError on anything else."""
+    cpus: set[int] = set()
+    for part in text.split(","):
+        lo, sep, hi = part.strip().partition("-")
+        if not lo.isdigit() or (sep and not hi.isdigit()):
+            raise ValueError(f"not a CPU list: {text!r} (e.g. 0 or 0-1 or 0,2)")
+        cpus.update(range(int(lo), int(hi if sep else lo) + 1))
+    if not cpus:
+        raise ValueError(f"not a CPU list: {text!r}")
+    return frozenset(cpus)
+
+
+def _has_capability(bit: int) -> bool:
+    """The effective capability ``bit`` (linux/capability.h) of this process."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("CapEff:"):
+                    return bool(int(line.split()[1], 16) >> bit & 1)
+    except OSError:
+        pass
+    return False
+
+
+def _libc() -> ctypes.CDLL | None:
+    if not sys.platform.startswith("linux"):
+        return None
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
+def _reason(exc: OSError) -> str:
+    return exc.strerror or str(exc)
+
+
+def _set_watchdog(soft_s: float, hard_s: float) -> str | None:
+    """``RLIMIT_RTTIME`` (us); the refusal's reason, or None when set."""
+    try:
+        resource.setrlimit(resource.RLIMIT_RTTIME, (round(soft_s * 1e6), round(hard_s * 1e6)))
+    except (OSError, ValueError, AttributeError) as exc:
+        return f"watchdog (RLIMIT_RTTIME): {exc}"
+    return None
+
+
+def _lock_memory() -> str | None:
+    """mlockall where it cannot turn later allocations into MemoryErrors; why not, or None."""
+    soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
+    if not _has_capability(CAP_IPC_LOCK) and soft != resource.RLIM_INFINITY:
+        return f"memory lock: no CAP_IPC_LOCK and RLIMIT_MEMLOCK is {soft // 1024} KiB"
+    libc = _libc()
+    if libc is None:
+        return "memory lock: not on Linux"
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) != 0:
+        err = ctypes.get_errno()
+        return f"memory lock: {os.strerror(err)}"
+    return None
+
+
+def request(req: SchedRequest, *, on_watchdog: Callable[[], None] | None = None) -> Granted:
+    """Ask for ``req`` for the calling thread (and the threads it starts later); never raises.
+
+    ``on_watchdog``: called (from the SIGXCPU handler, main thread only) when
+    the soft watchdog fires, after the thread has been demoted to SCHED_OTHER.
+    """
+    refused: list[str] = []
+    watchdog: tuple[float, float] | None = None
+    locked = False
+    if req.cpus is not None:
+        try:
+            os.sched_setaffinity(0, req.cpus)
+        except OSError as exc:
+            refused.append(f"cpus {format_cpus(req.cpus)}: {_reason(exc)}")
+    if req.policy in ("fifo", "rr"):
+        why = _set_watchdog(*req.watchdog_s)
+        if why is None:
+            watchdog = req.watchdog_s
+        else:
+            refused.append(why)
+        name = "SCHED_FIFO" if req.policy == "fifo" else "SCHED_RR"
+        policy = os.SCHED_FIFO if req.policy == "fifo" else os.SCHED_RR
+        if watchdog is not None:  # never real time without the watchdog
+            try:
+                os.sched_setscheduler(0, policy, os.sched_param(req.priority))
+            except OSError as exc:
+                refused.append(f"{name} priority {req.priority}: {_reason(exc)}")
+    granted = Granted(req.policy, "", 0, 0, False, (), refused)
+    if req.policy != "off":
+        if not _current_is_real_time():
+            watchdog = None
+            _ask_nice(req.nice, refused)
+        if req.lock_memory:
+            why = _lock_memory()
+            locked = why is None
+            if why is not None:
+                refused.append(why)
+    granted.memory_locked = locked
+    granted.watchdog_s = watchdog
+    _fill_current(granted)
+    if granted.real_time:
+        _install_watchdog_handler(granted, on_watchdog)
+    return granted
+
+
+def _ask_nice(nice: int, refused: list[str]) -> None:
+    try:
+        current = os.getpriority(os.PRIO_PROCESS, 0)
+        if current > nice:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except OSError as exc:
+        refused.append(f"nice {nice}: {_reason(exc)}")
+
+
+def _current_is_real_time() -> bool:
+    return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
+
+
+def _fill_current(granted: Granted) -> None:
+    """The policy, priority, nice and CPUs this thread has now."""
+    policy = os.sched_getscheduler(0)
+    granted.policy = _POLICY_NAMES.get(policy, f"policy {policy}")
+    granted.priority = os.sched_getparam(0).sched_priority
+    granted.nice = os.getpriority(os.PRIO_PROCESS, 0)
+    granted.cpus = tuple(sorted(os.sched_getaffinity(0)))
+
+
+def current() -> Granted:
+    """What this thread runs with now, nothing asked (a node with ``--sched off``)."""
+    granted = Granted("off", "", 0, 0, _memory_locked(), ())
+    _fill_current(granted)
+    return granted
+
+
+def _memory_locked() -> bool:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmLck:"):
+                    return int(line.split()[1]) > 0
+    except OSError:
+        pass
+    return False
+
+
+def _install_watchdog_handler(granted: Granted, then: Callable[[], None] | None) -> None:
+    """SIGXCPU (the soft RLIMIT_RTTIME): demote to SCHED_OTHER, say so once, call ``then``."""
+
+    def fired(signum: int, frame: object) -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
+        granted.watchdog_fired = True
+        granted.policy = "SCHED_OTHER"
+        print(
+            f"warning: the real-time watchdog fired ({granted.watchdog_s} s of CPU without "
+            "blocking): demoted to SCHED_OTHER, stopping",
+            file=sys.stderr,
+            flush=True,
+        )
+        if then is not None:
+            then()
+
+    try:
+        signal.signal(signal.SIGXCPU, fired)
+    except (ValueError, AttributeError):  # not the main thread: the kernel's SIGXCPU ends it
+        pass
+
+
+class QuietCollector:
+    """Python's cyclic collector kept out of the ticks (see the module docstring).
+
+    :meth:`start` after start-up (collect, freeze, disable); :meth:`idle` in
+    the idle part of each period (collects what the automatic thresholds
+    would have asked for); :meth:`stop` gives the collector back.  The cost
+    of each collection is kept (``cost``, percentiles).
+    """
+
+    FORCE_FACTOR = 10
+    """Collect even outside the idle part once a generation is this far over its threshold
+    (a loop that is never idle must not grow without bound)."""
+
+    def __init__(self, *, perf: Callable[[], float] = time.perf_counter) -> None:
+        self._perf = perf
+        self.thresholds = gc.get_threshold()
+        self.collections = [0, 0, 0]
+        self.cost = Percentiles()
+        self.frozen = 0
+        self.active = False
+
+    def start(self) -> None:
+        gc.collect()
+        gc.freeze()
+        self.frozen = gc.get_freeze_count()
+        gc.disable()
+        self.active = True
+
+    def due(self) -> int | None:
+        """The oldest generation whose count is over its threshold, or None."""
+        counts = gc.get_count()
+        for gen in (2, 1, 0):
+            if self.thresholds[gen] and counts[gen] >= self.thresholds[gen]:
+                return gen
+        return None
+
+    def overdue(self) -> bool:
+        counts = gc.get_count()
+        return bool(self.thresholds[0]) and counts[0] >= self.FORCE_FACTOR * self.thresholds[0]
+
+    def idle(self) -> float:
+        """Collect what is due (called with time to spare); the cost in seconds (0: nothing)."""
+        if not self.active:
+            return 0.0
+        gen = self.due()
+        if gen is None:
+            return 0.0
+        t0 = self._perf()
+        gc.collect(gen)
+        cost = self._perf() - t0
+        self.collections[gen] += 1
+        self.cost.add(cost)
+        return cost
+
+    def stop(self) -> None:
+        if self.active:
+            gc.enable()
+            self.active = False
+
+    def figures(self) -> dict[str, Any]:
+        return {
+            "quiet": self.active,
+            "frozen_objects": self.frozen,
+            "collections": list(self.collections),
+            "cost_ms": self.cost.summary(),
+        }
+
+
+class RunQueue:
+    """How long this thread waited to run while it could (s): the kernel's run-queue delay.
+
+    Linux keeps, per thread, the time spent on a CPU and the time spent
+    runnable but waiting for one (``/proc/thread-self/schedstat``, ns); the
+    difference between two readings is how long the process was not
+    scheduled though it had work.  Open in the thread to be measured; a
+    reading costs about a microsecond.  Elsewhere :meth:`read` gives None.
+    """
+
+    PATH = "/proc/thread-self/schedstat"
+
+    def __init__(self, path: str = PATH) -> None:
+        try:
+            self._fd: int | None = os.open(path, os.O_RDONLY)
+        except OSError:
+            self._fd = None
+
+    @property
+    def available(self) -> bool:
+        return self._fd is not None
+
+    def read(self) -> tuple[float, float] | None:
+        """(on a CPU, waiting for one), seconds since the thread started; None if unknown."""
+        if self._fd is None:
+            return None
+        try:
+            fields = os.pread(self._fd, 96, 0).split()
+            return int(fields[0]) * 1e-9, int(fields[1]) * 1e-9
+        except (OSError, ValueError, IndexError):
+            return None
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
