@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import can
 import pytest
@@ -331,3 +332,136 @@ def test_a_status_frame_failing_its_e2e_check_does_not_start_a_re_arm() -> None:
         assert codec.setpoint_unpack(bytes(sp.data)).enable == 0 and sender.rearms == 1
     finally:
         bus.shutdown()
+
+
+# -- every late period explained, and logged with its time -------------------------------
+
+
+class FakeRunQueue:
+    """Run-queue readings a test scripts: ``waits[i]`` seconds waited before wake ``i``."""
+
+    def __init__(self, waits: dict[int, float]) -> None:
+        self.waits = waits
+        self.i = 0
+        self.total = 0.0
+
+    def read(self) -> tuple[float, float]:
+        self.total += self.waits.get(self.i, 0.0)
+        self.i += 1
+        return 0.0, self.total
+
+    def close(self) -> None:
+        pass
+
+
+class Stalled(Recorder):
+    """A tick that takes ``work_s`` of wall time, ``cpu_s`` of it on the CPU."""
+
+    def __init__(self, *args, cpu_s: dict[int, float] | None = None, **kwargs) -> None:  # noqa: ANN002, ANN003
+        self.cpu_used = 0.0
+        self.cpu_s = cpu_s or {}
+        super().__init__(*args, cpu=lambda: self.cpu_used, **kwargs)
+
+    def on_tick(self, k: int, late_s: float) -> bool:
+        self.cpu_used += self.cpu_s.get(len(self.at) + 1, 0.0)
+        return super().on_tick(k, late_s)
+
+
+def _run_stalled(tmp_path, **kwargs):  # noqa: ANN001, ANN003, ANN202
+    from host.nodes.realtime import StatsFile, events_path, read_events
+    from host.nodes.sched import Granted
+
+    now = FakeTime(T0)
+    stats = StatsFile(tmp_path / "n.json", mono=now)
+    runq = kwargs.pop("runq", FakeRunQueue({}))
+    loop = Stalled(FakeBus(now), clock(now), end_t=T0 + 0.1, stats=stats, runq=runq, **kwargs)
+    granted = Granted("fifo", "SCHED_FIFO", 10, 0, True, (0, 1))
+    final = loop.run(granted)
+    stats.events.close()
+    return final, read_events(events_path(tmp_path / "n.json"))
+
+
+def test_a_period_late_because_the_process_waited_to_run_is_not_scheduled(tmp_path) -> None:  # noqa: ANN001
+    # wake 3 comes 5 ms late, and the kernel says the process waited 4.5 ms to run
+    final, events = _run_stalled(tmp_path, work_s={2: 0.015}, runq=FakeRunQueue({3: 0.0045}))
+    (e,) = [e for e in events if e["kind"] == "overrun"]
+    assert e["cause"] == "not_scheduled" and e["late_ms"] == pytest.approx(5.0)
+    assert e["waited_ms"] == pytest.approx(4.5)
+    assert final["overruns"] == final["overruns_not_scheduled"] == 1
+
+
+def test_a_period_late_after_the_nodes_own_work_is_its_own(tmp_path) -> None:  # noqa: ANN001
+    final, events = _run_stalled(tmp_path, work_s={2: 0.015}, cpu_s={2: 0.015})
+    (e,) = [e for e in events if e["kind"] == "overrun"]
+    assert e["cause"] == "own_work" and e["work_cpu_ms"] == pytest.approx(15.0)
+    assert final["overruns_own_work"] == 1
+
+
+def test_a_period_late_with_neither_a_wait_nor_work_is_the_machines(tmp_path) -> None:  # noqa: ANN001
+    # the tick took 15 ms of wall time but no CPU, and the process never waited: a stall
+    final, events = _run_stalled(tmp_path, work_s={2: 0.015})
+    (e,) = [e for e in events if e["kind"] == "overrun"]
+    assert e["cause"] == "machine"
+    assert e["t"] == pytest.approx(T0 + 0.03, abs=1e-4)  # the deadline it missed
+
+
+def test_a_wait_that_did_not_make_the_period_late_is_logged_too(tmp_path) -> None:  # noqa: ANN001
+    final, events = _run_stalled(tmp_path, runq=FakeRunQueue({4: 0.003}))
+    assert [e["kind"] for e in events] == ["waited"] and final["overruns"] == 0
+
+
+def test_late_and_missing_frames_are_logged_at_their_periods() -> None:
+    seen: list[tuple[float, str, str]] = []
+    w = WindowCounter("PLANT_FEEDBACK", lambda t, kind, frame: seen.append((t, kind, frame)))
+    for i, n in enumerate((1, 0, 2, 1, 0, 0, 1)):
+        for _ in range(n):
+            w.arrived()
+        w.close(T0 + i * 0.01)
+    assert [(round((t - T0) * 100), kind) for t, kind, _ in seen] == [
+        (1, "missing"), (2, "late"), (4, "missing"), (5, "missing"),
+    ]  # fmt: skip
+    assert {f for _, _, f in seen} == {"PLANT_FEEDBACK"}
+
+
+def test_the_event_log_keeps_a_bounded_number_and_a_cut_line_is_left_out(tmp_path) -> None:  # noqa: ANN001
+    from host.nodes.realtime import EventLog, read_events
+
+    path = tmp_path / "e.jsonl"
+    log = EventLog(path, limit=3)
+    for i in range(5):
+        log.add(T0 + i, "overrun", late_ms=float(i))
+    log.close()
+    assert [e["late_ms"] for e in read_events(path)] == [0.0, 1.0, 2.0]
+    assert log.dropped == 2 and log.figures()["by_kind"] == {"overrun": 5}
+    with path.open("a") as f:
+        f.write('{"t": 1, "kind": "ov')  # a node killed mid-line
+    assert len(read_events(path)) == 3
+
+
+def test_the_start_line_gives_epoch_and_end_on_the_grid() -> None:
+    from host.errors import UsageError
+    from host.nodes.cli import parse_start
+
+    assert parse_start("start 1700000000.004 1700000020.5\n") == (
+        pytest.approx(1700000000.00), 1700000020.5,
+    )  # fmt: skip
+    assert parse_start("start 1700000000.01 -")[1] is None
+    for bad in ("go 1 2", "start", "start x", "start 1 2 3", "start nan"):
+        with pytest.raises(UsageError):
+            parse_start(bad)
+
+
+def test_a_node_waiting_for_its_start_line_stops_on_a_signal_or_its_deadline() -> None:
+    from host.errors import BenchError
+    from host.nodes.cli import read_start
+
+    r, w = os.pipe()
+    with os.fdopen(r) as stream, os.fdopen(w, "w") as writer:
+        stop = StopFlag()
+        stop.set()
+        assert read_start(stop, stream=stream, timeout=5.0) is None
+        with pytest.raises(BenchError, match="no start line"):
+            read_start(StopFlag(), stream=stream, timeout=0.05)
+        writer.write("start 1700000000.0 -\n")
+        writer.flush()
+        assert read_start(StopFlag(), stream=stream, timeout=5.0) == (1700000000.0, None)

@@ -265,7 +265,7 @@ def late_sends(records: list[Record], trigger: str) -> list[tuple[float, str, fl
         if r.can_id not in grid:
             continue
         frame, phase = grid[r.can_id]
-        moment = math.floor((r.t_s - phase) / PERIOD_S) * PERIOD_S + phase
+        moment = math.floor((r.t_s - phase) / PERIOD_S + 1e-6) * PERIOD_S + phase
         if r.t_s - moment > OVERRUN_TOLERANCE_S:
             out.append((moment, frame, r.t_s - moment))
     return out
