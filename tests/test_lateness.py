@@ -264,3 +264,18 @@ def test_an_on_time_trace_has_no_late_send_whatever_the_trigger(trigger: str) ->
             for r in records
         ]
     assert late_sends(sorted(records), trigger) == []
+
+
+def test_the_sides_misses_are_given_as_merged_spans() -> None:
+    a = run(
+        {
+            "plant": [
+                ev(50, "overrun", late_ms=6.0, waited_ms=5.5, cause="not_scheduled"),
+                ev(55, "overrun", late_ms=3.0, waited_ms=3.0, cause="not_scheduled"),
+                ev(150, "overrun", late_ms=3.0, waited_ms=3.0, cause="not_scheduled"),
+            ],
+            "firmware": [ev(100 + 0.33, "slow_step", cpu_ms=4.0)],
+        }
+    )
+    assert a.timing()["bench_missed_s"] == [[0.5, 0.553], [1.5, 1.503]]
+    assert a.timing()["firmware_missed_s"] == []  # a slow step that made no frame late

@@ -279,6 +279,32 @@ def _sides(m: dict[str, Any], console: Console) -> None:
         console.print(f"load average {', '.join(f'{x:g}' for x in load)}{extra}")
 
 
+def _learning_bench(report: dict[str, Any], console: Console) -> None:
+    """Across processes: the scheduling, the trials the bench disturbed, who froze what."""
+    bench = report.get("bench")
+    if not bench:
+        return
+    console.print(f"scheduling: {escape(str(bench.get('scheduling')))}")
+    disturbed = bench.get("disturbed_trials") or []
+    frac = bench.get("disturbed_fraction")
+    share = f" ({frac * 100:.0f} %)" if frac is not None else ""
+    console.print(
+        f"trials disturbed by the bench: {len(disturbed)} of {report['trials']}{share}"
+        + (f": {', '.join(map(str, disturbed[:20]))}" if disturbed else "")
+        + (" ..." if len(disturbed) > 20 else "")
+        + "; the goals are judged on the others"
+    )
+    by_bench, by_fw = bench.get("frozen_by_bench") or [], bench.get("frozen_by_firmware") or []
+    console.print(
+        f"frozen by the bench's late frames: {len(by_bench)}; frozen by the firmware's own "
+        f"rules in undisturbed trials: {len(by_fw)}"
+        + (f" ({', '.join(map(str, by_fw))})" if by_fw else "")
+    )
+    first = next(iter((bench.get("disturbed_why") or {}).items()), None)
+    if first:
+        console.print(f"  first: trial {first[0]}: {escape(first[1])}")
+
+
 def print_learning(report: dict[str, Any], console: Console | None = None) -> None:
     """``pneubench learn``'s goals beside the measured figures (learn.json), and what they say."""
     console = _console(console)
@@ -295,6 +321,7 @@ def print_learning(report: dict[str, Any], console: Console | None = None) -> No
         + f"; stored trial updated {firmware.get('updates', '-')} times, frozen on "
         + (f"trials {', '.join(map(str, frozen))}" if frozen else "no trial")
     )
+    _learning_bench(report, console)
     table = Table(title="learning goals", box=None, pad_edge=False, title_justify="left")
     for col in ("goal", "measured", "met"):
         table.add_column(col)

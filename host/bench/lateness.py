@@ -163,6 +163,19 @@ class Attribution:
         ]
         return out
 
+    def spans(self, sides: Iterable[str], gap_s: float = 0.1) -> list[list[float]]:
+        """When ``sides`` missed, as [start, end] s merged across gaps under ``gap_s``."""
+        want = set(sides)
+        items = [(c.t_s, max(c.end_s, c.t_s)) for c in self.misses if c.side in want]
+        items += [(f.t_s, f.t_s) for f in self.frames if f.side in want]
+        out: list[list[float]] = []
+        for t0, t1 in sorted(items):
+            if out and t0 - out[-1][1] <= gap_s:
+                out[-1][1] = max(out[-1][1], t1)
+            else:
+                out.append([t0, t1])
+        return [[round(a, 3), round(b, 3)] for a, b in out]
+
     def per_node(self, name: str) -> dict[str, Any]:
         """A node's misses by cause and side, and the late frames it saw, by side."""
         mine = [c for c in self.misses if c.node == name]
@@ -185,6 +198,8 @@ class Attribution:
             "deadline_misses_in_scenario": self.deadline_misses,
             "deadline_misses_before_epoch": self.pre_roll_misses,
             "no_figures": list(self.no_figures),
+            "bench_missed_s": self.spans((BENCH, UNKNOWN)),
+            "firmware_missed_s": self.spans((FIRMWARE,)),
         }
 
 

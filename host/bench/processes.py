@@ -378,8 +378,13 @@ class _Nodes:
         return bus
 
     def start(self, name: str, *args: str, waits: bool = False) -> _Child:
-        """Start node ``name``; ``waits``: it takes its epoch from a start line."""
-        argv = [*args, "--stats", str(self.node_dir / f"{name}.json"), *self.popts.sched.args()]
+        """Start node ``name``; ``waits``: it takes its epoch from a start line.
+
+        The logger asks one real-time priority below the nodes: it has no deadline (the
+        trace's stamps are the relay's), and must not keep a node from its own.
+        """
+        sched = self.popts.sched.above(-1) if name == "log" else self.popts.sched
+        argv = [*args, "--stats", str(self.node_dir / f"{name}.json"), *sched.args()]
         if waits:
             argv.append("--wait-start")
         child = _Child(

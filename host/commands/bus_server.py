@@ -16,7 +16,7 @@ from typing import Any
 
 from host.errors import UsageError
 from host.jsonfile import write_json
-from host.nodes.cli import add_sched_options, sched_of
+from host.nodes.cli import SWITCH_INTERVAL_S, add_sched_options, sched_of
 from host.nodes.realtime import announce, die_with_parent
 from host.nodes.sched import current, request
 
@@ -82,6 +82,8 @@ def _do_bus_server(args: argparse.Namespace) -> int:
         die_with_parent()  # a child of `run --processes` stops when the run dies
         # the relay's threads start per client, after this: they inherit the grant
         granted = current() if sched.policy == "off" else request(sched)
+        if sched.policy != "off":
+            sys.setswitchinterval(SWITCH_INTERVAL_S)  # a frame's thread gets the GIL in time
         figures["sched"] = granted.to_json()
         _write(args.stats, figures)
         print(f"scheduling: {granted.note()}", file=sys.stderr, flush=True)

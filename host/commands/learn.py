@@ -9,8 +9,10 @@ import time
 from pathlib import Path
 
 from host.analysis.summary import print_learning, print_summary
-from host.commands import expectation_status
+from host.bench.processes import ProcessOptions
+from host.commands import add_firmware_option, check_firmware, expectation_status
 from host.errors import UsageError
+from host.nodes.cli import add_sched_options, sched_of
 from host.scenario import load
 from host.studies.learn import LearnOptions, learning_scenario, run_learning
 
@@ -31,7 +33,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "examples:\n"
             "  pneubench learn\n"
             "  pneubench learn --scenario fast-cycle --trials 200\n"
-            "  pneubench learn --scenario repetitive-cycle --trials 40 --payload 15"
+            "  pneubench learn --scenario repetitive-cycle --trials 40 --payload 15\n"
+            "  pneubench learn --scenario fast-cycle --trials 50 --processes"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -70,6 +73,21 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="UNIX_S",
         help="the Unix time the trace's timestamps count from (default: the run's start)",
     )
+    add_firmware_option(p)
+    g = p.add_argument_group("one process per node (real time)")
+    g.add_argument(
+        "--processes",
+        action="store_true",
+        help="run every node as its own process on the wall clock (as run --processes): "
+        "trials the bench disturbed are marked and left out of the goals",
+    )
+    g.add_argument(
+        "--trigger",
+        choices=("timer", "frame"),
+        default="timer",
+        help="the firmware's control step: its own 100 Hz timer (default) or each position",
+    )
+    add_sched_options(g)
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     p.set_defaults(func=_do_learn)
 
@@ -83,15 +101,28 @@ def _do_learn(args: argparse.Namespace) -> int:
         name = f"learn-{scenario.name}"
         if args.payload is not None:
             name += f"-{args.payload:g}kg"
+        if args.processes:
+            name += "-processes"
         out = Path("runs") / name
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a directory")
+    if not args.processes and (args.trigger != "timer" or args.sched != "fifo" or args.cpus):
+        raise UsageError("--trigger, --sched and --cpus apply to --processes runs only")
+    if args.processes and args.epoch is not None:
+        raise UsageError("--epoch is for lock-step runs: --processes runs on the wall clock")
+    check_firmware(args.firmware)
     opts = LearnOptions(
         scenario=scenario,
         trials=args.trials,
         out_dir=out,
         payload_kg=args.payload,
         epoch_s=float(math.floor(time.time())) if args.epoch is None else args.epoch,
+        firmware=args.firmware,
+        processes=(
+            ProcessOptions(trigger=args.trigger, sched=sched_of(args), announce_bus=not args.quiet)
+            if args.processes
+            else None
+        ),
     )
     sc = learning_scenario(opts)  # bad input fails here, before anything is written
     if args.quiet:

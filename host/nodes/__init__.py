@@ -124,6 +124,12 @@ class NodeLoop:
         if end_t is not None:
             self.end_t = end_t
 
+    def quiet(self) -> None:
+        """After start-up, before real time: a full collection, then the collector kept out of
+        the ticks (:class:`~host.nodes.sched.QuietCollector`)."""
+        if not self.collector.active:
+            self.collector.start()
+
     def note_event(self, t: float, kind: str, **fields: object) -> None:
         """One entry of the node's event log: ``t`` the period's deadline (Unix s)."""
         self.events.add(t, kind, **fields)
@@ -182,7 +188,7 @@ class NodeLoop:
         if granted is None:
             return
         if granted.asked != "off":
-            self.collector.start()
+            self.quiet()
         if self._runq is None:
             self._runq = RunQueue()
 

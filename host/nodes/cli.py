@@ -142,6 +142,9 @@ def ask(sched: SchedRequest, stop: StopFlag) -> Granted:
     return request(sched, on_watchdog=lambda: stop.set(signal.SIGXCPU))
 
 
+SWITCH_INTERVAL_S = 0.0005
+"""A real-time node's thread waiting for the GIL gets it within this (Python's default is
+5 ms: a gain push or an XCP thread could hold a node's loop a whole half period)."""
 START_WAIT_S = 120.0
 """How long a node started with --wait-start waits for its start line."""
 
@@ -239,6 +242,11 @@ def run_node(
         bus = open_bus(bus_kwargs(args, default={}), **(bus_extra or {}))
         try:
             program = make(bus, stop, stats)
+            if sched.policy != "off":
+                # the full collection and the freeze before real time is asked for: done
+                # at a real-time priority, they kept the other nodes waiting (60 ms measured)
+                program.quiet()
+                sys.setswitchinterval(SWITCH_INTERVAL_S)
             announce("ready")
             start = read_start(stop) if getattr(args, "wait_start", False) else None
             if start is not None:

@@ -59,6 +59,9 @@ def flush_writer(writer: can.Listener) -> None:
 class LogProgram:
     name = "log"
 
+    def quiet(self) -> None:
+        """Nothing: the logger has no period, and its collections keep no deadline waiting."""
+
     def __init__(
         self,
         bus: can.BusABC,

@@ -118,8 +118,8 @@ class SchedRequest:
             raise ValueError("cpus: name at least one CPU")
 
     def above(self, steps: int = 1) -> SchedRequest:
-        """The same request ``steps`` real-time priorities higher (at most 99)."""
-        return dataclasses.replace(self, priority=min(self.priority + steps, 99))
+        """The same request ``steps`` real-time priorities higher (within 1..99)."""
+        return dataclasses.replace(self, priority=min(max(self.priority + steps, 1), 99))
 
     def args(self) -> list[str]:
         """The node programs' command-line options that ask for this (for a child process)."""

@@ -28,6 +28,16 @@ with the learning ILC, and then, from that run alone:
 A run that was not clean (a SAFE entry, a refused change, a silent node, lost
 data) is never called good, whatever its goals say: its figures are not the
 learning ILC's alone (``good`` in learn.json, :attr:`LearnResult.good`).
+
+Across processes (``LearnOptions.processes``: :func:`host.bench.processes.run_processes`,
+every node its own process on the wall clock) the firmware keeps the rule an MCU
+has: it sees only late frames, and freezes the trial they fall in.  The bench knows
+more: a trial in which the bench's side missed (a node process not scheduled, the
+machine, the bus relay: metrics.json's ``timing.bench_missed_s``) is *disturbed*
+(:func:`disturbed_trials`), and the goals are judged on the undisturbed trials
+only, so a trial the bench spoilt is neither the learning's success nor its
+failure.  learn.json's ``bench`` says which trials were disturbed and why, and
+which frozen trials the bench froze and which the firmware froze by itself.
 """
 
 from __future__ import annotations
@@ -43,6 +53,7 @@ from dbc.enums import FaultFlag
 from firmware_model.params import PARAMS
 from host.analysis.plots import plot_trial_errors, plot_trials
 from host.bench.lockstep import BenchOptions, RunInterrupted, run
+from host.bench.processes import ProcessOptions, run_processes
 from host.design import learning as ilc_design
 from host.errors import UsageError
 from host.gains.rules import learning_warning
@@ -72,6 +83,11 @@ class LearnOptions:
     epoch_s: float = 0.0
     progress: Callable[[int, int], None] | None = None
     """Called with (ticks done, ticks in all) as the bench runs."""
+    processes: ProcessOptions | None = None
+    """Run every node as its own process on the wall clock with these options (None: the
+    lock-step bench)."""
+    firmware: str = "python"
+    """The firmware's implementation (``--firmware``)."""
 
 
 @dataclass
@@ -133,10 +149,13 @@ def run_learning(opts: LearnOptions) -> LearnResult:
         plots=False,
         progress=opts.progress,
         epoch_s=opts.epoch_s,
+        firmware=opts.firmware,
     )
+    if opts.processes is not None:
+        bench.clock = "realtime"
     interrupted = False
     try:
-        res = run(bench)
+        res = run(bench) if opts.processes is None else run_processes(bench, opts.processes)
     except RunInterrupted as stopped:
         res = stopped.result
         interrupted = True
@@ -163,7 +182,8 @@ def build_report(
     robust = opts.payload_kg is not None and opts.payload_kg != opts.scenario.payload_at(0.0)
     frozen = frozen_trials(series, n) if series is not None else []
     design = design_check(sc, series)
-    goal_list = goals(rms, peak, robust=robust, design=design)
+    disturbed = disturbed_trials(sc, m) if m.get("processes") else {}
+    goal_list = goals(rms, peak, robust=robust, design=design, skip=set(disturbed))
     params = initial_params(sc)
     firmware = (m.get("nodes") or {}).get("firmware") or {}
     return {
@@ -182,6 +202,7 @@ def build_report(
         "max_abs_error_m": peak,
         "frozen_trials": frozen,
         "firmware_learning": firmware.get("learning"),
+        "bench": bench_report(m, disturbed, frozen, len(rms)) if m.get("processes") else None,
         "goals": goal_list,
         "all_goals_met": all(g["met"] is True for g in goal_list),
         "good": bool(m.get("clean")) and all(g["met"] is True for g in goal_list),
@@ -191,6 +212,50 @@ def build_report(
             "problems": list(m.get("problems") or []),
             "metrics": "metrics.json",
         },
+    }
+
+
+def disturbed_trials(sc: Scenario, m: dict[str, Any]) -> dict[int, str]:
+    """Trials in which the bench's side missed, each with the first thing it missed.
+
+    From metrics.json's ``timing``: ``bench_missed_s`` (when the bench or a node
+    without figures missed) and ``late_frames`` (the first of them, with causes).
+    """
+    timing = m.get("timing") or {}
+    spans = [(float(a), float(b)) for a, b in timing.get("bench_missed_s") or []]
+    frames = [f for f in timing.get("late_frames") or [] if f.get("side") in ("bench", "unknown")]
+    starts = list(sc.trial_starts) + [sc.n_ticks]
+    out: dict[int, str] = {}
+    for i, (k0, k1) in enumerate(zip(starts[:-1], starts[1:], strict=True)):
+        t0, t1 = k0 * PERIOD_S, k1 * PERIOD_S
+        hits = [(a, b) for a, b in spans if a < t1 and b >= t0]
+        if not hits:
+            continue
+        first = next((f for f in frames if t0 <= f["t_s"] < t1), None)
+        out[i] = (
+            f"{first['frame']} {first['what']} at the {first['at']} at {first['t_s']:.2f} s: "
+            f"{first['cause']}"
+            if first is not None
+            else f"the bench missed at {max(hits[0][0], t0):.2f} s"
+        )
+    return out
+
+
+def bench_report(
+    m: dict[str, Any], disturbed: dict[int, str], frozen: list[int], trials: int
+) -> dict[str, Any]:
+    """learn.json's ``bench``: the scheduling, the disturbed trials, who froze which trial."""
+    sched = m.get("scheduling") or {}
+    return {
+        "scheduling": sched.get("note"),
+        "real_time": sched.get("real_time"),
+        "load_average": m.get("load_average"),
+        "disturbed_trials": sorted(disturbed),
+        "disturbed_why": {str(k): v for k, v in sorted(disturbed.items())},
+        "disturbed_fraction": round(len(disturbed) / trials, 4) if trials else None,
+        "frozen_by_bench": [k for k in frozen if k in disturbed],
+        "frozen_by_firmware": [k for k in frozen if k not in disturbed],
+        "undisturbed_trials": trials - len(disturbed),
     }
 
 
@@ -228,14 +293,27 @@ def design_check(sc: Scenario, series: Any) -> dict[str, Any]:
 
 
 def goals(
-    rms: list[float], peak: list[float], *, robust: bool, design: dict[str, Any]
+    rms: list[float],
+    peak: list[float],
+    *,
+    robust: bool,
+    design: dict[str, Any],
+    skip: set[int] | None = None,
 ) -> list[dict[str, Any]]:
-    """The goals of the module docstring on a learning curve; ``met`` None: not evaluated."""
+    """The goals of the module docstring on a learning curve; ``met`` None: not evaluated.
+
+    ``skip``: trials the bench disturbed, left out of every goal (their indices kept).
+    """
+    skip = skip or set()
     ratio_goal = REDUCTION_ROBUST if robust else REDUCTION
-    out = [_reduction(rms, ratio_goal)]
+    out = [_reduction(rms, ratio_goal, skip)]
     word = "bounded" if robust else "no growth"
-    out.append(_growth(rms, f"{word}: RMS error", "RMS"))
-    out.append(_growth(peak, f"{word}: largest error", "largest error"))
+    out.append(_growth(rms, f"{word}: RMS error", "RMS", skip))
+    out.append(_growth(peak, f"{word}: largest error", "largest error", skip))
+    if skip:
+        for g in out:
+            g["measured"] += f" (on the {len(rms) - len(skip & set(range(len(rms))))} trials "
+            g["measured"] += "the bench did not disturb)"
     if design.get("done"):
         out.append(
             {
@@ -257,18 +335,19 @@ def goals(
     return out
 
 
-def _reduction(rms: list[float], ratio_goal: float) -> dict[str, Any]:
+def _reduction(rms: list[float], ratio_goal: float, skip: set[int]) -> dict[str, Any]:
     goal = f"RMS error {ratio_goal:g}x lower than trial 0 within {HORIZON} trials"
-    window = rms[1:HORIZON]
+    if 0 in skip and rms:
+        return {"goal": goal, "measured": "not evaluated: the bench disturbed trial 0", "met": None}
+    window = [(k, v) for k, v in enumerate(rms[1:HORIZON], start=1) if k not in skip]
     if not window or rms[0] <= 0:
         return {"goal": goal, "measured": "not evaluated: fewer than 2 trials", "met": None}
-    best = min(window)
-    k = 1 + window.index(best)
+    k, best = min(window, key=lambda kv: kv[1])
     ratio = rms[0] / best if best > 0 else math.inf
     met: bool | None = ratio >= ratio_goal
     measured = f"{ratio:.1f}x ({rms[0] * 1e3:.2f} -> {best * 1e3:.3f} mm at trial {k})"
     if met:
-        first = next(j for j, v in enumerate(rms) if v * ratio_goal <= rms[0])
+        first = next(j for j, v in enumerate(rms) if v * ratio_goal <= rms[0] and j not in skip)
         measured += f"; {ratio_goal:g}x from trial {first}"
     if not met and len(rms) < HORIZON:
         met = None
@@ -276,7 +355,7 @@ def _reduction(rms: list[float], ratio_goal: float) -> dict[str, Any]:
     return {"goal": goal, "measured": measured, "met": met, "ratio": ratio}
 
 
-def _growth(values: list[float], goal: str, what: str) -> dict[str, Any]:
+def _growth(values: list[float], goal: str, what: str, skip: set[int]) -> dict[str, Any]:
     """From trial HORIZON on, each trial against the best of the trials since HORIZON.
 
     The learning is given the first HORIZON trials to converge (the reduction
@@ -294,9 +373,14 @@ def _growth(values: list[float], goal: str, what: str) -> dict[str, Any]:
             "measured": f"not evaluated: needs more than {HORIZON} trials, ran {len(values)}",
             "met": None,
         }
-    worst, at, worst_all = 0.0, HORIZON, 0.0
-    best, best_all = math.inf, min(values[:HORIZON])
-    for k in range(HORIZON, len(values)):
+    kept = [k for k in range(HORIZON, len(values)) if k not in skip]
+    if not kept:
+        return {"goal": goal, "measured": "not evaluated: the bench disturbed every trial "
+                f"from {HORIZON} on", "met": None}  # fmt: skip
+    early = [v for k, v in enumerate(values[:HORIZON]) if k not in skip] or values[:HORIZON]
+    worst, at, worst_all = 0.0, kept[0], 0.0
+    best, best_all = math.inf, min(early)
+    for k in kept:
         best, best_all = min(best, values[k]), min(best_all, values[k])
         if best > 0 and values[k] / best - 1.0 > worst:
             worst, at = values[k] / best - 1.0, k
@@ -305,8 +389,8 @@ def _growth(values: list[float], goal: str, what: str) -> dict[str, Any]:
     return {
         "goal": goal,
         "measured": f"worst {worst * 100:.1f} % (trial {at}); {what} "
-        f"{values[HORIZON] * 1e3:.3f} mm at trial {HORIZON}, {values[-1] * 1e3:.3f} mm at "
-        f"trial {len(values) - 1}; {worst_all * 100:.1f} % above the best of all trials",
+        f"{values[kept[0]] * 1e3:.3f} mm at trial {kept[0]}, {values[kept[-1]] * 1e3:.3f} mm at "
+        f"trial {kept[-1]}; {worst_all * 100:.1f} % above the best of all trials",
         "met": worst <= GROWTH,
         "worst_excess": worst,
         "worst_excess_all": worst_all,
