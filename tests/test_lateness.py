@@ -279,3 +279,12 @@ def test_the_sides_misses_are_given_as_merged_spans() -> None:
     )
     assert a.timing()["bench_missed_s"] == [[0.5, 0.553], [1.5, 1.503]]
     assert a.timing()["firmware_missed_s"] == []  # a slow step that made no frame late
+
+
+def test_a_frame_late_on_the_bus_but_in_time_for_its_receiver_disturbs_nothing() -> None:
+    a = run(
+        {"host": [ev(10 - 0.3, "overrun", late_ms=2.5, waited_ms=0.0, cause="machine")]},
+        trace(shift={(dbc.SETPOINT_ID, 10): 0.0025}),
+    )
+    assert [f.what for f in a.frames] == ["late_send 2.5 ms"]
+    assert a.timing()["bench_missed_s"] != [] and a.timing()["bench_disturbed_s"] == []

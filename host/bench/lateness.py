@@ -110,6 +110,14 @@ class LateFrame:
     side: str
     cause: str
 
+    @property
+    def reached_a_node(self) -> bool:
+        """A node used what came late: it was missing, a period late, or rejected there (a
+        frame late on the bus but in time for its receiver changed nothing)."""
+        return self.what.startswith(("missing", "late", "rejected")) and not self.what.startswith(
+            ("late_send", "late_start")
+        )
+
     def to_json(self) -> dict[str, Any]:
         return {
             "t_s": round(self.t_s, 3),
@@ -163,11 +171,20 @@ class Attribution:
         ]
         return out
 
-    def spans(self, sides: Iterable[str], gap_s: float = 0.1) -> list[list[float]]:
-        """When ``sides`` missed, as [start, end] s merged across gaps under ``gap_s``."""
+    def spans(
+        self, sides: Iterable[str], *, reached: bool = False, gap_s: float = 0.1
+    ) -> list[list[float]]:
+        """When ``sides`` missed, as [start, end] s merged across gaps under ``gap_s``;
+        ``reached``: only the late frames a node used (no deadline miss, no bus stamp)."""
         want = set(sides)
-        items = [(c.t_s, max(c.end_s, c.t_s)) for c in self.misses if c.side in want]
-        items += [(f.t_s, f.t_s) for f in self.frames if f.side in want]
+        items = (
+            [] if reached else [(c.t_s, max(c.end_s, c.t_s)) for c in self.misses if c.side in want]
+        )
+        items += [
+            (f.t_s, f.t_s)
+            for f in self.frames
+            if f.side in want and (f.reached_a_node or not reached)
+        ]
         out: list[list[float]] = []
         for t0, t1 in sorted(items):
             if out and t0 - out[-1][1] <= gap_s:
@@ -199,6 +216,7 @@ class Attribution:
             "deadline_misses_before_epoch": self.pre_roll_misses,
             "no_figures": list(self.no_figures),
             "bench_missed_s": self.spans((BENCH, UNKNOWN)),
+            "bench_disturbed_s": self.spans((BENCH, UNKNOWN), reached=True),
             "firmware_missed_s": self.spans((FIRMWARE,)),
         }
 

@@ -247,12 +247,14 @@ def run_node(
                 # at a real-time priority, they kept the other nodes waiting (60 ms measured)
                 program.quiet()
                 sys.setswitchinterval(SWITCH_INTERVAL_S)
+            # asked during start-up, not at the start line: locking the memory takes tens
+            # of milliseconds, and the loop then only waits on its bus until the start
+            granted = ask(sched, stop)
+            print(f"scheduling: {granted.note()}", file=sys.stderr, flush=True)
             announce("ready")
             start = read_start(stop) if getattr(args, "wait_start", False) else None
             if start is not None:
                 program.start_at(*start)
-            granted = ask(sched, stop)
-            print(f"scheduling: {granted.note()}", file=sys.stderr, flush=True)
             try:
                 final = program.run(granted)
             except OSError as exc:  # the connection itself broke (a bus server stopped)

@@ -3,7 +3,8 @@
 A hardware-in-the-loop bench holds its period because it asks the operating
 system for it.  :func:`request` asks, in this order, and never fails:
 
-1. a watchdog first (``RLIMIT_RTTIME``, soft :data:`WATCHDOG_SOFT_S`, hard
+1. its memory locked, first (``mlockall`` takes tens of milliseconds: not at a
+   real-time priority), then a watchdog (``RLIMIT_RTTIME``, soft :data:`WATCHDOG_SOFT_S`, hard
    :data:`WATCHDOG_HARD_S` of CPU time without a blocking call): a real-time
    loop that runs away is demoted and stopped at the soft limit (SIGXCPU,
    :func:`watchdog`), killed by the kernel at the hard one, and can never
@@ -13,11 +14,12 @@ system for it.  :func:`request` asks, in this order, and never fails:
    thread (threads it starts later inherit it), granted to root, to
    CAP_SYS_NICE and under an ``RLIMIT_RTPRIO`` limit;
 3. otherwise a negative nice, :data:`NICE` (root, CAP_SYS_NICE, ``RLIMIT_NICE``);
-4. its memory locked (``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)``:
-   pages stay resident once touched, nothing untouched is pulled in) where
-   CAP_IPC_LOCK or an unlimited ``RLIMIT_MEMLOCK`` allows it: with a limit,
-   ``MCL_FUTURE`` would turn a later allocation past it into a MemoryError;
-5. the CPUs of ``cpus`` (``sched_setaffinity``), when given.
+4. the CPUs of ``cpus`` (``sched_setaffinity``), when given.
+
+Memory is locked with ``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)`` (pages
+stay resident once touched, nothing untouched is pulled in) where CAP_IPC_LOCK or
+an unlimited ``RLIMIT_MEMLOCK`` allows it: with a limit, ``MCL_FUTURE`` would turn
+a later allocation past it into a MemoryError.
 
 What was granted comes back as :class:`Granted`, whose :meth:`Granted.note`
 is the one line a run prints and keeps in metrics.json.
@@ -274,6 +276,11 @@ def request(req: SchedRequest, *, on_watchdog: Callable[[], None] | None = None)
             os.sched_setaffinity(0, req.cpus)
         except OSError as exc:
             refused.append(f"cpus {format_cpus(req.cpus)}: {_reason(exc)}")
+    if req.policy != "off" and req.lock_memory:  # before real time: it takes tens of ms
+        why = _lock_memory()
+        locked = why is None
+        if why is not None:
+            refused.append(why)
     if req.policy in ("fifo", "rr"):
         why = _set_watchdog(*req.watchdog_s)
         if why is None:
@@ -287,18 +294,10 @@ def request(req: SchedRequest, *, on_watchdog: Callable[[], None] | None = None)
                 os.sched_setscheduler(0, policy, os.sched_param(req.priority))
             except OSError as exc:
                 refused.append(f"{name} priority {req.priority}: {_reason(exc)}")
-    granted = Granted(req.policy, "", 0, 0, False, (), refused)
-    if req.policy != "off":
-        if not _current_is_real_time():
-            watchdog = None
-            _ask_nice(req.nice, refused)
-        if req.lock_memory:
-            why = _lock_memory()
-            locked = why is None
-            if why is not None:
-                refused.append(why)
-    granted.memory_locked = locked
-    granted.watchdog_s = watchdog
+    if req.policy != "off" and not _current_is_real_time():
+        watchdog = None
+        _ask_nice(req.nice, refused)
+    granted = Granted(req.policy, "", 0, 0, locked, (), refused, watchdog)
     _fill_current(granted)
     if granted.real_time:
         _install_watchdog_handler(granted, on_watchdog)

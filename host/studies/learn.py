@@ -218,12 +218,21 @@ def build_report(
 def disturbed_trials(sc: Scenario, m: dict[str, Any]) -> dict[int, str]:
     """Trials in which the bench's side missed, each with the first thing it missed.
 
-    From metrics.json's ``timing``: ``bench_missed_s`` (when the bench or a node
-    without figures missed) and ``late_frames`` (the first of them, with causes).
+    The bench's side missed in a trial when a frame the bench made late reached a node
+    late (missing in its period, a period late, or rejected as stale): what the firmware
+    and the plant computed was then not what the experiment asked.  A deadline the bench
+    missed with every frame still in time changed nothing, and does not disturb.  From
+    metrics.json's ``timing``: ``bench_disturbed_s`` and ``late_frames`` (the first of
+    them, with its cause).
     """
     timing = m.get("timing") or {}
-    spans = [(float(a), float(b)) for a, b in timing.get("bench_missed_s") or []]
-    frames = [f for f in timing.get("late_frames") or [] if f.get("side") in ("bench", "unknown")]
+    spans = [(float(a), float(b)) for a, b in timing.get("bench_disturbed_s") or []]
+    frames = [
+        f
+        for f in timing.get("late_frames") or []
+        if f.get("side") in ("bench", "unknown")
+        and not str(f.get("what", "")).startswith(("late_send", "late_start"))
+    ]
     starts = list(sc.trial_starts) + [sc.n_ticks]
     out: dict[int, str] = {}
     for i, (k0, k1) in enumerate(zip(starts[:-1], starts[1:], strict=True)):
