@@ -69,7 +69,10 @@ PRODUCER = {
     "SETPOINT": "host",
 }
 _FIRMWARE_INPUTS = ("PLANT_FEEDBACK", "SETPOINT")
-_BENCH_NODES = ("plant", "host", "log")
+RELAY = (
+    "delayed between the nodes, both ends on time (the bus relay, or the machine stalled "
+    "while only the relay had work)"
+)
 
 
 @dataclass(frozen=True)
@@ -377,7 +380,7 @@ class _Judge:
                 side, why = self.side(ti, f, "firmware")
                 return side, f"its input {f} came late at {ti:.2f} s: {why}"
             return FIRMWARE, "the firmware did not send it in time (its process on time)"
-        return BENCH, "delayed by the bus relay (both ends on time)"
+        return BENCH, RELAY
 
 
 def attribute(

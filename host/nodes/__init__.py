@@ -246,7 +246,9 @@ class NodeLoop:
                 woke = clock.now()
                 late = woke - deadline
                 previous, reading = reading, self._runq.read() if self._runq else None
-                waited = reading[1] - previous[1] if reading and previous else None
+                # the first wake's wait spans the idle wait before the loop: not a period
+                first = self.ticks == 0
+                waited = reading[1] - previous[1] if reading and previous and not first else None
                 self.period_error.add(late)
                 if waited is not None:
                     self.not_scheduled.add(waited)
