@@ -232,25 +232,47 @@ def test_with_the_firmwares_work_never_slow_and_its_frames_on_the_bus_nothing_is
     assert all(c.side == BENCH for c in a.misses)
 
 
-def test_the_scheduling_note_names_who_got_what_and_says_when_real_time_was_not_granted() -> None:
-    fifo = {"note": "SCHED_FIFO priority 10, memory locked", "real_time": True, "refused": []}
-    other = {
-        "note": "SCHED_OTHER nice 0, memory not locked; refused: SCHED_FIFO priority 10: "
-        "Operation not permitted",
-        "real_time": False,
-        "refused": ["SCHED_FIFO priority 10: Operation not permitted"],
+def _grant(policy: str, priority: int, *, refused: tuple[str, ...] = ()) -> dict[str, Any]:
+    rt = policy == "SCHED_FIFO"
+    return {
         "asked": "fifo",
+        "policy": policy,
+        "priority": priority if rt else 0,
+        "nice": 0,
+        "memory_locked": rt,
+        "cpus": [0, 1],
+        "refused": list(refused),
+        "watchdog_s": [0.5, 2.0] if rt else None,
+        "real_time": rt,
     }
-    good = scheduling_note({"plant": {"sched": fifo}, "host": {"sched": fifo}}, None)
-    assert good["note"] == "SCHED_FIFO priority 10, memory locked (plant, host)"
-    assert good["real_time"] is True
-    bad = scheduling_note({"plant": {"sched": other}}, {"sched": other})
-    assert (
-        bad["note"].startswith("NOT real time: SCHED_OTHER")
-        and "(plant, bus-server)" in bad["note"]
+
+
+def test_the_scheduling_note_names_who_got_what_in_one_line() -> None:
+    good = scheduling_note(
+        {"log": {"sched": _grant("SCHED_FIFO", 9)}, "plant": {"sched": _grant("SCHED_FIFO", 10)},
+         "host": {"sched": _grant("SCHED_FIFO", 10)}},
+        {"sched": _grant("SCHED_FIFO", 11)},
+    )  # fmt: skip
+    assert good["note"] == (
+        "SCHED_FIFO priority 11 (bus-server), priority 10 (plant, host), priority 9 (log); "
+        "memory locked; cpus 0-1; watchdog 0.5/2 s"
+    )
+    assert good["real_time"] is True and good["complete"] is True
+
+
+def test_a_run_without_privileges_says_not_real_time_and_each_refusal_once() -> None:
+    why = ("SCHED_FIFO priority 10: Operation not permitted", "nice -10: Permission denied")
+    relay = ("SCHED_FIFO priority 11: Operation not permitted", "nice -10: Permission denied")
+    bad = scheduling_note(
+        {"plant": {"sched": _grant("SCHED_OTHER", 0, refused=why)},
+         "host": {"sched": _grant("SCHED_OTHER", 0, refused=why)}},
+        {"sched": _grant("SCHED_OTHER", 0, refused=relay)},
+    )  # fmt: skip
+    assert bad["note"] == (
+        "NOT real time: SCHED_OTHER nice 0 (plant, host, bus-server); memory not locked; "
+        "cpus 0-1; refused: SCHED_FIFO: Operation not permitted; nice -10: Permission denied"
     )
     assert bad["real_time"] is False and bad["complete"] is False
-    assert "\n" not in bad["note"]
 
 
 @pytest.mark.parametrize("trigger", ["timer", "frame"])

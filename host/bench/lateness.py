@@ -36,6 +36,7 @@ late.
 from __future__ import annotations
 
 import math
+import re
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -49,6 +50,7 @@ from host.analysis.trace import Record
 from host.nodes.firmware import TIMER_PHASE_S
 from host.nodes.host import SETPOINT_PHASE_S
 from host.nodes.realtime import OVERRUN_TOLERANCE_S
+from host.nodes.sched import format_cpus
 
 BENCH, FIRMWARE, KILL, UNKNOWN = "bench", "firmware", "kill", "unknown"
 SIDES = (BENCH, FIRMWARE, KILL, UNKNOWN)
@@ -434,6 +436,8 @@ def attribute(
         frames.append(LateFrame(t, frame, "bus", f"late_send {late * 1e3:.1f} ms", side, why))
     window = WINDOW_TICKS * PERIOD_S
     for t, worst in late_starts(records):
+        if t < -SLACK_S:  # a window mostly before the epoch (the start-up's)
+            continue
         side, why = judge.side(
             t + window, "CONTROLLER_TIMING", "firmware", lookback=window, own_report=True
         )
@@ -451,8 +455,10 @@ def scheduling_note(
 ) -> dict[str, Any]:
     """What the OS granted each process, in one line (metrics.json's ``scheduling``).
 
-    The line names the processes that share a grant; a grant short of what was
-    asked starts with ``NOT real time``.
+    ``SCHED_FIFO priority 11 (bus-server), 10 (plant, firmware, host), 9 (log); memory
+    locked; cpus 0-1; watchdog 0.5/2 s``, or, short of what was asked, ``NOT real time:
+    SCHED_OTHER nice 0 (...); memory not locked; ...; refused: ...`` with each refusal
+    once.
     """
     grants: dict[str, dict[str, Any]] = {}
     for name, s in {**stats, "bus-server": server}.items():
@@ -462,14 +468,43 @@ def scheduling_note(
     if not grants:
         return {"note": "not known (no node reported its scheduling)", "real_time": False,
                 "complete": False, "nodes": {}}  # fmt: skip
-    by_note: dict[str, list[str]] = {}
+    by_class: dict[str, dict[str, list[str]]] = {}
     for name, g in grants.items():
-        by_note.setdefault(str(g.get("note")), []).append(name)
-    parts = [f"{note} ({', '.join(names)})" for note, names in by_note.items()]
+        rt = bool(g.get("real_time"))
+        level = f"priority {g.get('priority')}" if rt else f"nice {g.get('nice')}"
+        by_class.setdefault(str(g.get("policy")), {}).setdefault(level, []).append(name)
+    parts = []
+    for policy, levels in by_class.items():
+        items = sorted(levels.items(), key=lambda kv: -int(kv[0].split()[1]))
+        text = ", ".join(f"{lv} ({', '.join(names)})" for lv, names in items)
+        parts.append(f"{policy} {text}")
+    locked = {bool(g.get("memory_locked")) for g in grants.values()}
+    parts.append(
+        "memory locked" if locked == {True} else "memory not locked" if locked == {False}
+        else "memory locked in some"
+    )  # fmt: skip
+    cpus = {tuple(g.get("cpus") or ()) for g in grants.values()}
+    if len(cpus) == 1:
+        parts.append(f"cpus {format_cpus(set(next(iter(cpus))))}")
+    watchdogs = {tuple(g["watchdog_s"]) for g in grants.values() if g.get("watchdog_s")}
+    if len(watchdogs) == 1:
+        soft, hard = next(iter(watchdogs))
+        parts.append(f"watchdog {soft:g}/{hard:g} s")
+    refused: list[str] = []
+    for g in grants.values():
+        for r in g.get("refused") or []:
+            r = re.sub(r" priority \d+", "", str(r))
+            if r not in refused:
+                refused.append(r)
     real_time = all(g.get("real_time") for g in grants.values())
-    complete = all(not g.get("refused") for g in grants.values())
     asked_off = all(g.get("asked") == "off" for g in grants.values())
     line = "; ".join(parts)
-    if not real_time and not asked_off:
+    if refused:
+        line += "; refused: " + "; ".join(refused)
+    if asked_off:
+        line += " (nothing asked: --sched off)"
+    elif not real_time:
         line = "NOT real time: " + line
-    return {"note": line, "real_time": real_time, "complete": complete, "nodes": grants}
+    if any(g.get("watchdog_fired") for g in grants.values()):
+        line += "; the watchdog fired"
+    return {"note": line, "real_time": real_time, "complete": not refused, "nodes": grants}
