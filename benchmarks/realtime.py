@@ -1,33 +1,40 @@
-"""Real time across processes: each node's 100 Hz clock beside a bare sleep loop, same run.
+"""Real time across processes on a busy machine: with and without a CPU hog, with and without
+the scheduling, and without the privileges; a bare 100 Hz loop beside every run.
 
-Runs ``pneubench run --processes`` (plant, firmware, host, logger and a bus
-server, each its own process; paper-tracking for ``--duration`` seconds of
-wall time) and, started alongside as another process for the same time, a
-bare 100 Hz loop: absolute deadlines on ``time.monotonic`` on the same 10 ms
-wall-clock grid as the nodes (phase ``--bare-phase-ms``, default 0: the
-plant's deadlines), sleeping to each and recording how late it woke.  The
-bare loop has no bus and no work, so it measures what the machine alone
-does to a sleeping process at that moment.
+Issue 25's goals, measured in one run of this script.  For each *load* (no hog, then a hog
+of ``--hog`` busy processes at nice 0, ``python -c 'while True: pass'``, started and
+stopped here) and each *condition*:
 
-Measured, per firmware trigger:
+- ``fifo``: ``--sched fifo`` (the default: SCHED_FIFO where granted, memory locked, the
+  collector out of the ticks);
+- ``off``: ``--sched off`` (nothing asked: the bench as it was before);
+- ``unprivileged``: ``--sched fifo`` with CAP_SYS_NICE and CAP_IPC_LOCK dropped
+  (``capsh --drop=...``: root without the privileges real time needs; run as a user
+  without them, this script's ``fifo`` is the same condition);
 
-- period error p50/p99/max of each node (its own figures) beside the bare
-  loop's over the same span, and the ratio node p99 / bare p99 (goal <= 1.5);
-- reply latency p99: the plant's round trip (PLANT_FEEDBACK sent ->
-  VALVE_COMMAND received; goal <= 2 ms), the firmware's (position arrived ->
-  valve frame sent) and the bus's view (trace stamps, feedback -> command);
-- deadline misses: each node's overruns (a period started > 2 ms late) beside
-  the bare loop's own misses (> 2 ms late) in the same run.  The nodes count
-  their overruns without times, so the trace explains them: every frame a
-  node sends on its grid (the plant's feedback at phase 0, the host's setpoint
-  at -3 ms, the timer firmware's command at +3 ms; the frame-triggered
-  firmware's command after its feedback) that is > 2 ms late is a *late
-  send*; one whose lateness overlaps a bare-loop miss in time was the
-  machine's stall, not the node's;
-- the closed loop: whether paper-tracking stayed within 2 mm, and its ISE.
+it runs:
 
-Usage: python benchmarks/realtime.py [--duration 60] [--trigger frame|timer|both]
-       [--bare-phase-ms 0] [--out DIR] [--json FILE]
+1. ``pneubench run --processes`` paper-tracking, ``--duration`` s (default 60) with
+   ``--trigger`` (default frame: the reply goal is feedback in, command out; the timer
+   trigger waits for its +3 ms timer by design), and beside it, for the same time, a
+   bare 100 Hz sleep loop at the same scheduling (its own process, no bus, no work: what
+   the machine alone does to a sleeping process then).  Figures: period error p99 per
+   node and of the bare loop; deadline misses in the scenario with their causes and
+   side; late frames (those that reached a node late, and those only late on the bus) by
+   side; rejected frames; the verdict; the reply latency p99 three ways (the plant's
+   round trip through the relay and the firmware, the firmware's own from the position's
+   arrival to its command, and the bus's view from the relay's stamps); the load average
+   before and after; the CPU time the hypervisor took (steal).
+2. ``pneubench learn --processes --scenario fast-cycle --trials`` ``--learn-trials``
+   (default 50; 0: none): the trials the bench disturbed, those it froze, those the
+   firmware froze by itself, and the learning curve against the lock-step one (run once
+   here): for each undisturbed trial ``j``, its RMS error over the lock-step RMS of the
+   trial with as many updates before it (``u_j`` = ``j`` minus the frozen trials before
+   ``j``: a frozen trial replays the stored one, so the curve shifts, it does not bend).
+
+Usage: python benchmarks/realtime.py [--duration 60] [--trigger frame|timer] [--hog 2]
+       [--conditions fifo,off,unprivileged] [--loads none,hog] [--learn-trials 50]
+       [--out DIR] [--json FILE]
 """
 
 from __future__ import annotations
@@ -36,7 +43,9 @@ import argparse
 import json
 import math
 import os
+import shutil
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -44,43 +53,38 @@ import time
 from pathlib import Path
 from typing import Any
 
-import dbc
-from host.analysis.trace import Record, read
-from host.bench.processes import self_command
-from host.jsonfile import write_json
-from host.nodes.firmware import TIMER_PHASE_S
-from host.nodes.host import SETPOINT_PHASE_S
-from host.nodes.realtime import OVERRUN_TOLERANCE_S, PERIOD_S, Percentiles
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-P99_RATIO_GOAL = 1.5
-REPLY_P99_GOAL_MS = 2.0
+from host.bench.processes import self_command  # noqa: E402
+from host.jsonfile import write_json  # noqa: E402
+from host.nodes.realtime import OVERRUN_TOLERANCE_S, PERIOD_S, Percentiles  # noqa: E402
+from host.nodes.sched import SchedRequest, request  # noqa: E402
+
 CATCH_UP_PERIODS = 10
-"""As the nodes' loop: this many periods behind, skip ahead (counted) instead of catching up."""
-PROGRESS_EVERY_S = 10.0
-NODES = ("plant", "firmware", "host")
+CONDITIONS = ("fifo", "off", "unprivileged")
+LOADS = ("none", "hog")
+GOAL_P99_MS = 1.0
+GOAL_REPLY_P99_MS = 1.0
+GOAL_CURVE = 0.10
+DROP = ("capsh", "--drop=cap_sys_nice,cap_ipc_lock", "--", "-c", 'exec "$0" "$@"')
+"""Runs its command as this user without the privileges real time needs."""
 
 
 # -- the bare loop (its own process) ---------------------------------------
 
 
-def bare_loop(out: Path, phase_s: float) -> None:
-    """Sleep to each deadline of the 10 ms wall grid until SIGTERM; write every lateness.
-
-    Writes ``out`` as JSON: ``samples`` = [[deadline (Unix s), lateness (s)], ...],
-    ``skipped``; and ``out.progress`` (n, p99, misses so far) about once a second.
-    """
-    stop = []
+def bare_loop(out: Path, sched: str) -> None:
+    """Sleep to each deadline of the 10 ms wall grid until SIGTERM; write every lateness."""
+    stop: list[int] = []
     signal.signal(signal.SIGTERM, lambda signum, frame: stop.append(signum))
     signal.signal(signal.SIGINT, lambda signum, frame: stop.append(signum))
-    offset = time.time() - time.monotonic()  # wall = mono + offset, fixed for the run
-    k = math.floor((time.monotonic() + offset - phase_s) / PERIOD_S) + 1
+    granted = request(SchedRequest(sched)) if sched != "off" else None
+    offset = time.time() - time.monotonic()
+    k = math.floor((time.monotonic() + offset) / PERIOD_S) + 1
     samples: list[tuple[float, float]] = []
-    skipped = 0
-    progress = out.with_name(out.name + ".progress")
-    last_progress = time.monotonic()
     print("ready", flush=True)
     while not stop:
-        deadline = k * PERIOD_S + phase_s - offset  # on the monotonic clock
+        deadline = k * PERIOD_S - offset
         remaining = deadline - time.monotonic()
         if remaining > 0:
             time.sleep(remaining)
@@ -89,369 +93,351 @@ def bare_loop(out: Path, phase_s: float) -> None:
         now = time.monotonic()
         samples.append((deadline + offset, now - deadline))
         k += 1
-        behind = math.floor((now + offset - phase_s) / PERIOD_S) + 1 - k
+        behind = math.floor((now + offset) / PERIOD_S) + 1 - k
         if behind > CATCH_UP_PERIODS:
-            skipped += behind
             k += behind
-        if now - last_progress >= 1.0:
-            last_progress = now
-            write_json(progress, _bare_summary(samples))
-    write_json(out, {"phase_s": phase_s, "samples": samples, "skipped": skipped})
+    write_json(out, {"samples": samples, "sched": granted.note() if granted else "off"})
 
 
-def _bare_summary(samples: list[tuple[float, float]]) -> dict[str, Any]:
-    p = Percentiles()
-    for _, late in samples:
-        p.add(late)
-    return {
-        "period_error_ms": p.summary(),
-        "misses": sum(1 for _, late in samples if late > OVERRUN_TOLERANCE_S),
-    }
+class Bare:
+    """The bare loop beside a run, at the run's scheduling and privileges."""
 
-
-# -- one measured run ------------------------------------------------------
-
-
-def measure(trigger: str, duration_s: float, out: Path, bare_phase_s: float) -> dict[str, Any]:
-    """One ``run --processes`` with the bare loop beside it; the figures of both."""
-    out.mkdir(parents=True, exist_ok=True)
-    load_before = _loadavg()
-    bare_path = out / "bare_loop.json"
-    bare = subprocess.Popen(
-        [
+    def __init__(self, out: Path, sched: str, prefix: tuple[str, ...]) -> None:
+        self.path = out
+        argv = [
+            *prefix,
             sys.executable,
             __file__,
             "--bare-loop-child",
-            str(bare_path),
-            "--bare-phase-ms",
-            str(bare_phase_s * 1e3),
-        ],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        if bare.stdout is None or bare.stdout.readline().strip() != "ready":
-            raise OSError("the bare loop did not start")
-        run_dir = out / f"run-{trigger}"
-        argv = [
-            *self_command(),
-            "run",
-            "--processes",
-            "--trigger",
-            trigger,
-            "--duration",
-            f"{duration_s:g}",
-            "--out",
-            str(run_dir),
-            "--quiet",
-            "--no-plots",
+            str(out),
+            "--bare-sched",
+            sched,
         ]
-        print(f"[{trigger}] {' '.join(argv[2:])}  + bare 100 Hz loop", flush=True)
-        t0 = time.monotonic()
-        run = subprocess.Popen(argv)
-        next_report = PROGRESS_EVERY_S
-        while run.poll() is None:
-            time.sleep(0.2)
-            elapsed = time.monotonic() - t0
-            if elapsed >= next_report:
-                next_report += PROGRESS_EVERY_S
-                print(
-                    f"[{trigger}] {elapsed:5.0f} s  {_progress_line(run_dir, bare_path)}",
-                    flush=True,
-                )
-        if run.returncode != 0:
-            raise OSError(
-                f"pneubench run --processes --trigger {trigger} failed "
-                f"(exit {run.returncode}); see {run_dir}/nodes/*.err"
-            )
-    finally:
-        bare.send_signal(signal.SIGTERM)
-        bare.wait(timeout=10)
-    m = json.loads((run_dir / "metrics.json").read_text())
-    samples = [(d, late) for d, late in json.loads(bare_path.read_text())["samples"]]
-    records = read(run_dir / "trace.blf")
-    result = analyse(trigger, m, samples, records)
-    result["bare_phase_ms"] = bare_phase_s * 1e3
-    result["loadavg_before"] = load_before
-    result["loadavg_after"] = _loadavg()
-    return result
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
+        assert self.proc.stdout is not None
+        if self.proc.stdout.readline().strip() != "ready":
+            raise OSError("the bare loop did not start")
+
+    def stop(self) -> dict[str, Any]:
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(timeout=30)
+        return json.loads(self.path.read_text())
 
 
-def _loadavg() -> list[float]:
-    """1, 5, 15 min load averages: the machine is shared, this says how busy it was."""
+def bare_figures(bare: dict[str, Any], t0: float, t1: float) -> dict[str, Any]:
+    p = Percentiles()
+    misses = 0
+    for d, late in bare["samples"]:
+        if t0 <= d < t1:
+            p.add(late)
+            misses += late > OVERRUN_TOLERANCE_S
+    return {"period_error_ms": p.summary(), "misses": misses, "sched": bare["sched"]}
+
+
+# -- the hog ---------------------------------------------------------------
+
+
+class Hog:
+    """``n`` busy processes at nice 0 (``python -c 'while True: pass'``), stopped on exit."""
+
+    def __init__(self, n: int) -> None:
+        self.procs = [
+            subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)
+        ]
+
+    def stop(self) -> None:
+        for p in self.procs:
+            p.kill()
+        for p in self.procs:
+            p.wait()
+
+
+def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-def _progress_line(run_dir: Path, bare_path: Path) -> str:
-    parts = []
-    for name in ("plant",):
-        try:
-            s = json.loads((run_dir / "nodes" / f"{name}.json").read_text())
-            pe = s["period_error_ms"] or {}
-            rl = s.get("reply_latency_ms") or {}
-            parts.append(
-                f"plant p99 {pe.get('p99', math.nan):.3f} ms, overruns "
-                f"{s['overruns']}, round trip p99 {rl.get('p99', math.nan):.3f} ms"
-            )
-        except (OSError, ValueError, KeyError, TypeError):
-            parts.append("plant: no figures yet")
-    try:
-        b = json.loads(bare_path.with_name(bare_path.name + ".progress").read_text())
-        parts.append(f"bare p99 {b['period_error_ms']['p99']:.3f} ms, misses {b['misses']}")
-    except (OSError, ValueError, KeyError, TypeError):
-        parts.append("bare: no figures yet")
-    return " | ".join(parts)
+# -- one paper-tracking run ------------------------------------------------
 
 
-def _epoch(records: list[Record]) -> float:
-    """Scenario time 0: the host's first setpoint goes out at the epoch + SETPOINT_PHASE_S."""
-    for r in records:
-        if r.can_id == dbc.SETPOINT_ID:
-            return round((r.t_s - SETPOINT_PHASE_S) / PERIOD_S) * PERIOD_S
-    raise ValueError("the trace holds no SETPOINT frame: the host never ran")
-
-
-def late_sends(records: list[Record], trigger: str) -> dict[str, list[tuple[float, float]]]:
-    """Per node, the frames it sent more than 2 ms after their grid moment: (moment, lateness).
-
-    The trace's stamps are the bus server's, taken as each frame entered the
-    bus, so a frame's lateness is its node's wake-up lateness plus its work
-    and one hop.  Lateness is taken modulo nothing: a frame more than one
-    period late is attributed to the period it lands in.
-    """
-    grid = {dbc.PLANT_FEEDBACK_ID: ("plant", 0.0), dbc.SETPOINT_ID: ("host", SETPOINT_PHASE_S)}
-    if trigger == "timer":
-        grid[dbc.VALVE_COMMAND_ID] = ("firmware", TIMER_PHASE_S)
-    out: dict[str, list[tuple[float, float]]] = {n: [] for n in NODES}
-    fb_t: float | None = None
-    for r in records:
-        if r.can_id == dbc.PLANT_FEEDBACK_ID:
-            fb_t = r.t_s
-        if r.can_id == dbc.VALVE_COMMAND_ID and trigger == "frame":
-            if fb_t is not None and r.t_s - fb_t > OVERRUN_TOLERANCE_S:
-                out["firmware"].append((fb_t, r.t_s - fb_t))
-            fb_t = None
-            continue
-        if r.can_id not in grid:
-            continue
-        name, phase = grid[r.can_id]
-        moment = math.floor((r.t_s - phase) / PERIOD_S) * PERIOD_S + phase
-        late = r.t_s - moment
-        if late > OVERRUN_TOLERANCE_S:
-            out[name].append((moment, late))
-    return out
-
-
-def feedback_on_bus(records: list[Record]) -> dict[str, float | int] | None:
-    """PLANT_FEEDBACK's bus stamp minus the plant's deadline: its wake-up, work and one hop."""
-    p = Percentiles()
-    for r in records:
-        if r.can_id == dbc.PLANT_FEEDBACK_ID:
-            p.add(r.t_s - math.floor(r.t_s / PERIOD_S) * PERIOD_S)
-    return p.summary()
-
-
-def shared_with_bare(
-    events: list[tuple[float, float]], bare_misses: list[tuple[float, float]]
-) -> int:
-    """How many of ``events`` overlap in time a bare-loop miss (the machine's stall)."""
-    n = 0
-    for t, late in events:
-        if any(b < t + late and t < b + bl for b, bl in bare_misses):
-            n += 1
-    return n
-
-
-def analyse(
-    trigger: str, m: dict[str, Any], samples: list[tuple[float, float]], records: list[Record]
-) -> dict[str, Any]:
-    timing = m["timing"]
-    t_first, t_last = records[0].t_s, records[-1].t_s
-    epoch = _epoch(records)
-    span = [(d, late) for d, late in samples if t_first <= d <= t_last]
-    bare = Percentiles()  # the nodes' own summary, so both sides round alike
-    for _, late in span:
-        bare.add(late)
-    bare_sum = bare.summary()
-    if bare_sum is None:
-        raise ValueError("the bare loop has no samples within the run")
-    bare_misses = [(d, late) for d, late in span if late > OVERRUN_TOLERANCE_S]
-    in_scenario = [(d, late) for d, late in bare_misses if epoch <= d < epoch + m["sim_time_s"]]
-    scenario = [r for r in records if epoch <= r.t_s < epoch + m["sim_time_s"]]
-    sends = late_sends(scenario, trigger)
-    nodes: dict[str, Any] = {}
-    for name in NODES:
-        t = timing.get(name) or {}
-        pe = t.get("period_error_ms")
-        stats = (m.get("nodes") or {}).get(name) or {}
-        events = sends[name]
-        nodes[name] = {
-            "period_error_ms": pe,
-            "p99_over_bare_p99": (
-                round(pe["p99"] / bare_sum["p99"], 2) if pe and bare_sum["p99"] > 0 else None
-            ),
-            "overruns": t.get("overruns"),
-            "skipped_periods": t.get("skipped_periods"),
-            "reply_latency_ms": t.get("reply_latency_ms"),
-            "late_sends": len(events),
-            "late_sends_shared_with_bare_loop": shared_with_bare(events, in_scenario),
-            "late_send_times_s": [round(ts - epoch, 3) for ts, _ in events][:50],
-            "ticks": stats.get("ticks"),
-        }
-    plant_rt = (nodes["plant"]["reply_latency_ms"] or {}).get("p99")
-    worst_ratio = max((n["p99_over_bare_p99"] or 0.0) for n in nodes.values())
-    return {
-        "trigger": trigger,
-        "duration_s": m["sim_time_s"],
-        "wall_time_s": m.get("wall_time_s"),
-        "bare_loop": {
-            "period_error_ms": bare_sum,
-            "misses": len(bare_misses),
-            "misses_in_scenario": len(in_scenario),
-            "miss_times_s": [round(d - epoch, 3) for d, _ in bare_misses][:50],
-        },
-        "nodes": nodes,
-        "bus_reply_latency_ms": timing.get("bus_reply_latency_ms"),
-        "feedback_on_bus_after_deadline_ms": feedback_on_bus(scenario),
-        "deadline_misses": m.get("deadline_misses"),
-        "within_2mm": m.get("within_2mm"),
-        "ise_m2s": m.get("ise_m2s"),
-        "max_abs_error_mm": (
-            round(m["max_abs_error_m"] * 1e3, 3) if m.get("max_abs_error_m") is not None else None
+def measure_run(condition: str, trigger: str, duration_s: float, out: Path) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    sched = "off" if condition == "off" else "fifo"
+    prefix = DROP if condition == "unprivileged" and os.geteuid() == 0 else ()
+    load_before = _load()
+    bare = Bare(out / "bare_loop.json", sched, prefix)
+    run_dir = out / "run"
+    argv = [
+        *prefix,
+        *self_command(
+            "run", "--processes", "--scenario", "paper-tracking", "--trigger", trigger,
+            "--duration", f"{duration_s:g}", "--sched", sched, "--out", str(run_dir),
+            "--quiet", "--no-plots",
         ),
-        "interrupted": m.get("interrupted"),
-        "goals": {
-            "period_p99_ratio_max": worst_ratio,
-            "period_p99_ratio_ok": worst_ratio <= P99_RATIO_GOAL,
-            "round_trip_p99_ms": plant_rt,
-            "round_trip_p99_ok": plant_rt is not None and plant_rt <= REPLY_P99_GOAL_MS,
+    ]  # fmt: skip
+    t_start = time.time()
+    try:
+        r = subprocess.run(argv, capture_output=True, text=True, timeout=duration_s + 600)
+    finally:
+        bare_data = bare.stop()
+    m = json.loads((run_dir / "metrics.json").read_text())
+    epoch = _epoch_of(run_dir)
+    return {
+        "condition": condition,
+        "exit_status": r.returncode,
+        "wall_s": round(time.time() - t_start, 1),
+        "load_before": load_before,
+        "load_after": _load(),
+        **run_figures(m),
+        "bare_loop": bare_figures(bare_data, epoch, epoch + m.get("sim_time_s", duration_s)),
+    }
+
+
+def _epoch_of(run_dir: Path) -> float:
+    """Scenario time 0 of a process run: the plant's epoch in its figures."""
+    plant = json.loads((run_dir / "nodes" / "plant.json").read_text())
+    return float(plant.get("epoch") or 0.0)
+
+
+def run_figures(m: dict[str, Any]) -> dict[str, Any]:
+    t = m["timing"]
+    nodes = {}
+    for name in ("plant", "firmware", "host"):
+        n = t.get(name) or {}
+        nodes[name] = {
+            "period_error_ms": n.get("period_error_ms"),
+            "not_scheduled_ms": n.get("not_scheduled_ms"),
+            "overruns_in_scenario": n.get("overruns_in_scenario"),
+            "overrun_causes": n.get("overrun_causes"),
+            "missed_by": n.get("missed_by"),
+        }
+    frames = t.get("late_frames") or []
+    reached = [f for f in frames if not f["what"].startswith(("late_send", "late_start"))]
+    by_side: dict[str, dict[str, int]] = {}
+    for f in frames:
+        key = "reached_a_node" if f in reached else "bus_only"
+        side = by_side.setdefault(f["side"], {"reached_a_node": 0, "bus_only": 0})
+        side[key] += 1
+    fw = m["nodes"].get("firmware") or {}
+    plant = m["nodes"].get("plant") or {}
+    rejected = sum((fw.get("rejected") or {}).values()) + sum(
+        (plant.get("rejected") or {}).values()
+    )
+    return {
+        "scheduling": (m.get("scheduling") or {}).get("note"),
+        "real_time": (m.get("scheduling") or {}).get("real_time"),
+        "nodes": nodes,
+        "deadline_misses": m.get("deadline_misses"),
+        "missed_by": t.get("missed_by"),
+        "late_frames_by_side": by_side,
+        "late_frames_reached_a_node": len(reached),
+        "rejected_frames": rejected,
+        "verdict": m.get("verdict"),
+        "clean": m.get("clean"),
+        "problems": m.get("problems"),
+        "reply_ms": {
+            "plant_round_trip": (t.get("plant") or {}).get("reply_latency_ms"),
+            "firmware_own": (t.get("firmware") or {}).get("reply_latency_ms"),
+            "bus_view": t.get("bus_reply_latency_ms"),
         },
+        "steal_s": (m.get("machine") or {}).get("steal_s"),
+        "start_up_s": m.get("start_up_s"),
+    }
+
+
+# -- one learning run ------------------------------------------------------
+
+
+def measure_learn(condition: str, trials: int, out: Path, lockstep: list[float]) -> dict[str, Any]:
+    sched = "off" if condition == "off" else "fifo"
+    prefix = DROP if condition == "unprivileged" and os.geteuid() == 0 else ()
+    argv = [
+        *prefix,
+        *self_command(
+            "learn", "--processes", "--scenario", "fast-cycle", "--trials", str(trials),
+            "--sched", sched, "--out", str(out), "--quiet",
+        ),
+    ]  # fmt: skip
+    load_before = _load()
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=trials * 10 + 600)
+    report = json.loads((out / "learn.json").read_text())
+    bench = report["bench"] or {}
+    return {
+        "condition": condition,
+        "exit_status": r.returncode,
+        "load_before": load_before,
+        "load_after": _load(),
+        "scheduling": bench.get("scheduling"),
+        "disturbed_fraction": bench.get("disturbed_fraction"),
+        "disturbed_trials": bench.get("disturbed_trials"),
+        "frozen_by_bench": bench.get("frozen_by_bench"),
+        "frozen_by_firmware": bench.get("frozen_by_firmware"),
+        "curve": compare_curves(
+            report["rms_error_m"],
+            report["frozen_trials"],
+            bench.get("disturbed_trials") or [],
+            lockstep,
+        ),
+    }
+
+
+def compare_curves(
+    rms: list[float], frozen: list[int], disturbed: list[int], lockstep: list[float]
+) -> dict[str, Any]:
+    """Each undisturbed trial's RMS over the lock-step RMS at the same number of updates."""
+    frozen_set, disturbed_set = set(frozen), set(disturbed)
+    ratios = []
+    for j, v in enumerate(rms):
+        updates = j - sum(1 for f in frozen_set if f < j)
+        if j in disturbed_set or updates >= len(lockstep) or lockstep[updates] <= 0:
+            continue
+        ratios.append((j, v / lockstep[updates]))
+    if not ratios:
+        return {"compared": 0}
+    dev = [abs(r - 1.0) for _, r in ratios]
+    worst = max(ratios, key=lambda jr: abs(jr[1] - 1.0))
+    tail = [r for j, r in ratios if j >= len(rms) - 10]
+    return {
+        "compared": len(ratios),
+        "median_abs_dev": round(statistics.median(dev), 4),
+        "worst_abs_dev": round(abs(worst[1] - 1.0), 4),
+        "worst_trial": worst[0],
+        "last10_ratio": round(statistics.mean(tail), 4) if tail else None,
+        "within_goal": max(dev) <= GOAL_CURVE,
     }
 
 
 # -- report ----------------------------------------------------------------
 
 
-def _f(v: Any, fmt: str = "7.3f") -> str:
-    return format(v, fmt) if isinstance(v, (int, float)) else format("-", ">" + fmt.split(".")[0])
+def _f(v: Any, fmt: str = ".3f") -> str:
+    return format(v, fmt) if isinstance(v, (int, float)) else "-"
 
 
-def print_result(r: dict[str, Any]) -> None:
-    b = r["bare_loop"]["period_error_ms"]
+def print_run(load: str, r: dict[str, Any]) -> None:
     print(
-        f"\ntrigger {r['trigger']}: paper-tracking {r['duration_s']:g} s across processes "
-        f"(wall {r['wall_time_s']} s), bare 100 Hz loop in the same run"
+        f"\n[{load} / {r['condition']}] paper-tracking, exit {r['exit_status']}, verdict "
+        f"{r['verdict']}, load {r['load_before']} -> {r['load_after']}, steal {r['steal_s']} s"
     )
+    print(f"  scheduling: {r['scheduling']}")
+    b = r["bare_loop"]
+    bp = b["period_error_ms"] or {}
+    print(f"  {'period error ms':18s} {'p50':>7s} {'p99':>7s} {'max':>8s}  misses (causes)")
     print(
-        f"  {'period error ms':16s} {'n':>6s} {'p50':>7s} {'p99':>7s} {'max':>7s} "
-        f"{'p99/bare':>8s} {'misses':>6s} {'late sends':>10s} {'shared w/ bare':>14s}"
-    )
-    print(
-        f"  {'bare loop':16s} {b['n']:6d} {b['p50']:7.3f} {b['p99']:7.3f} {b['max']:7.3f} "
-        f"{1.0:8.2f} {r['bare_loop']['misses']:6d} {'':>10s} {'':>14s}"
+        f"  {'bare loop':18s} {_f(bp.get('p50'), '7.3f')} {_f(bp.get('p99'), '7.3f')} "
+        f"{_f(bp.get('max'), '8.2f')}  {b['misses']}  ({b['sched']})"
     )
     for name, n in r["nodes"].items():
         pe = n["period_error_ms"] or {}
         print(
-            f"  {name:16s} {_f(pe.get('n'), '6d')} {_f(pe.get('p50'))} {_f(pe.get('p99'))} "
-            f"{_f(pe.get('max'))} {_f(n['p99_over_bare_p99'], '8.2f')} "
-            f"{_f(n['overruns'], '6d')} {n['late_sends']:10d} "
-            f"{n['late_sends_shared_with_bare_loop']:14d}"
+            f"  {name:18s} {_f(pe.get('p50'), '7.3f')} {_f(pe.get('p99'), '7.3f')} "
+            f"{_f(pe.get('max'), '8.2f')}  {n['overruns_in_scenario']}  ({n['overrun_causes']})"
         )
-    g = r["goals"]
     print(
-        f"  worst node p99 / bare p99 = {g['period_p99_ratio_max']:.2f} "
-        f"(goal <= {P99_RATIO_GOAL}: {'met' if g['period_p99_ratio_ok'] else 'NOT met'})"
+        f"  deadline misses {r['deadline_misses']}; late frames reaching a node "
+        f"{r['late_frames_reached_a_node']}, by side {r['late_frames_by_side']}; rejected "
+        f"{r['rejected_frames']}; missed by {r['missed_by']}"
     )
-    pl = r["nodes"]["plant"]["reply_latency_ms"] or {}
-    fw = r["nodes"]["firmware"]["reply_latency_ms"] or {}
-    bus = r["bus_reply_latency_ms"] or {}
-    print(f"  reply latency ms   {'p50':>7s} {'p99':>7s} {'max':>7s}")
-    hop = r["feedback_on_bus_after_deadline_ms"] or {}
-    for label, s in (
-        ("plant round trip", pl),
-        ("firmware", fw),
-        ("bus (trace)", bus),
-        ("feedback on bus*", hop),
-    ):
-        print(f"  {label:18s} {_f(s.get('p50'))} {_f(s.get('p99'))} {_f(s.get('max'))}")
-    print("  * PLANT_FEEDBACK's bus stamp after the plant's deadline (wake-up + work + hop)")
+    rp = r["reply_ms"]
     print(
-        f"  round trip p99 = {_f(g['round_trip_p99_ms'], '.3f')} ms "
-        f"(goal <= {REPLY_P99_GOAL_MS:g} ms: {'met' if g['round_trip_p99_ok'] else 'NOT met'})"
+        "  reply p50/p99 ms: plant round trip "
+        + " / ".join(_f((rp["plant_round_trip"] or {}).get(k)) for k in ("p50", "p99"))
+        + ", firmware's own "
+        + " / ".join(_f((rp["firmware_own"] or {}).get(k)) for k in ("p50", "p99"))
+        + ", bus view "
+        + " / ".join(_f((rp["bus_view"] or {}).get(k)) for k in ("p50", "p99"))
     )
-    per_node = ", ".join(f"{k} {v['overruns']}" for k, v in r["nodes"].items())
+    worst = max(((n["period_error_ms"] or {}).get("p99") or math.inf) for n in r["nodes"].values())
+    rt = (rp["plant_round_trip"] or {}).get("p99")
+    goals = [
+        ("period p99 <= 1 ms", worst <= GOAL_P99_MS),
+        ("0 deadline misses", r["deadline_misses"] == 0),
+        (
+            "0 late or rejected frames",
+            r["late_frames_reached_a_node"] == 0 and not r["rejected_frames"],
+        ),
+        ("clean PASS", r["verdict"] == "pass"),
+        ("round trip p99 <= 1 ms", rt is not None and rt <= GOAL_REPLY_P99_MS),
+    ]
+    print("  goals: " + "; ".join(f"{g} {'met' if ok else 'NOT met'}" for g, ok in goals))
+
+
+def print_learn(load: str, r: dict[str, Any]) -> None:
+    c = r["curve"]
+    frac = r["disturbed_fraction"]
     print(
-        f"  deadline misses: nodes' overruns {r['deadline_misses']} ({per_node}); "
-        f"bare loop {r['bare_loop']['misses']} over the same span "
-        f"({r['bare_loop']['misses_in_scenario']} within the scenario)"
+        f"\n[{load} / {r['condition']}] learn --processes fast-cycle: disturbed "
+        f"{_f(frac * 100 if frac is not None else None, '.0f')} % "
+        f"of trials; frozen by the bench {len(r['frozen_by_bench'] or [])}, by the firmware "
+        f"{len(r['frozen_by_firmware'] or [])}; load {r['load_before']} -> {r['load_after']}"
     )
-    late = sum(n["late_sends"] for n in r["nodes"].values())
-    shared = sum(n["late_sends_shared_with_bare_loop"] for n in r["nodes"].values())
+    print(f"  scheduling: {r['scheduling']}")
     print(
-        f"  explained: a miss is a period started > {OVERRUN_TOLERANCE_S * 1e3:g} ms late. "
-        f"Of {late} frames sent > 2 ms late (trace), {shared} overlap a bare-loop miss "
-        f"(the machine stalled every process), {late - shared} do not"
-    )
-    print(
-        f"    (the bare loop wakes at phase {r['bare_phase_ms']:g} ms only: a shorter stall "
-        "at another node's phase is not seen by it; load average "
-        f"{r['loadavg_before']} before, {r['loadavg_after']} after)"
-    )
-    for name, n in r["nodes"].items():
-        if "overruns_note" in n:
-            print(f"  note: {name} overruns {n['overruns_note']}")
-    print(
-        f"  closed loop: within 2 mm {r['within_2mm']}, ISE {r['ise_m2s']} m^2 s, "
-        f"max |e| {r['max_abs_error_mm']} mm"
+        f"  curve vs lock-step on {c.get('compared')} undisturbed trials: median |dev| "
+        f"{_f(c.get('median_abs_dev'), '.1%')}, worst {_f(c.get('worst_abs_dev'), '.1%')} "
+        f"(trial {c.get('worst_trial')}), last 10 ratio {_f(c.get('last10_ratio'), '.3f')}; "
+        f"within {GOAL_CURVE:.0%}: {'met' if c.get('within_goal') else 'NOT met'}"
     )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument(
-        "--duration", type=float, default=60.0, metavar="S", help="seconds of each run (default 60)"
-    )
-    ap.add_argument(
-        "--trigger",
-        choices=("frame", "timer", "both"),
-        default="frame",
-        help="firmware trigger (default frame; both: one run each)",
-    )
-    ap.add_argument(
-        "--bare-phase-ms",
-        type=float,
-        default=0.0,
-        metavar="MS",
-        help="the bare loop's phase in the 10 ms grid (default 0, the plant's)",
-    )
-    ap.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="keep the runs here (default: a temporary directory)",
-    )
+    ap.add_argument("--duration", type=float, default=60.0, metavar="S")
+    ap.add_argument("--trigger", choices=("frame", "timer"), default="frame")
+    ap.add_argument("--hog", type=int, default=2, metavar="N", help="busy processes (default 2)")
+    ap.add_argument("--conditions", default=",".join(CONDITIONS))
+    ap.add_argument("--loads", default=",".join(LOADS))
+    ap.add_argument("--learn-trials", type=int, default=50, metavar="N")
+    ap.add_argument("--out", type=Path, default=None, metavar="DIR")
     ap.add_argument("--json", type=Path, default=None, metavar="FILE")
     ap.add_argument("--bare-loop-child", type=Path, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--bare-sched", default="fifo", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.bare_loop_child is not None:
-        bare_loop(args.bare_loop_child, args.bare_phase_ms / 1e3)
+        bare_loop(args.bare_loop_child, args.bare_sched)
         return
-    if args.duration <= 0:
-        ap.error(f"--duration must be > 0, got {args.duration:g}")
-    if not 0 <= args.bare_phase_ms < PERIOD_S * 1e3:
-        ap.error(f"--bare-phase-ms must be within 0..10, got {args.bare_phase_ms:g}")
-    triggers = ("frame", "timer") if args.trigger == "both" else (args.trigger,)
-    results = []
+    conditions = [c for c in args.conditions.split(",") if c]
+    loads = [x for x in args.loads.split(",") if x]
+    if not set(conditions) <= set(CONDITIONS) or not set(loads) <= set(LOADS):
+        ap.error(f"--conditions from {CONDITIONS}, --loads from {LOADS}")
+    if "unprivileged" in conditions and os.geteuid() == 0 and shutil.which("capsh") is None:
+        ap.error("the unprivileged condition needs capsh (Debian: libcap2-bin) as root")
+    results: dict[str, Any] = {"trigger": args.trigger, "hog": args.hog, "runs": [], "learn": []}
     with tempfile.TemporaryDirectory(prefix="pneubench-rt-") as tmp:
         out = args.out if args.out is not None else Path(tmp)
-        for trig in triggers:
-            r = measure(trig, args.duration, out / trig, args.bare_phase_ms / 1e3)
-            print_result(r)
-            results.append(r)
+        lockstep: list[float] = []
+        if args.learn_trials:
+            subprocess.run(
+                self_command("learn", "--scenario", "fast-cycle", "--trials",
+                             str(args.learn_trials), "--out", str(out / "learn-lockstep"),
+                             "--quiet"),
+                capture_output=True, timeout=3600,
+            )  # fmt: skip
+            lockstep = json.loads((out / "learn-lockstep" / "learn.json").read_text())[
+                "rms_error_m"
+            ]
+            results["lockstep_rms_m"] = lockstep
+        for load in loads:
+            hog = Hog(args.hog) if load == "hog" else None
+            try:
+                for cond in conditions:
+                    print(f"[{load} / {cond}] paper-tracking {args.duration:g} s ...", flush=True)
+                    r = measure_run(cond, args.trigger, args.duration, out / load / cond)
+                    r["load"] = load
+                    print_run(load, r)
+                    results["runs"].append(r)
+                    if args.learn_trials:
+                        print(f"[{load} / {cond}] learn {args.learn_trials} trials ...", flush=True)
+                        lr = measure_learn(
+                            cond, args.learn_trials, out / load / f"{cond}-learn", lockstep
+                        )
+                        lr["load"] = load
+                        print_learn(load, lr)
+                        results["learn"].append(lr)
+            finally:
+                if hog is not None:
+                    hog.stop()
     if args.json:
-        write_json(args.json, {"bare_phase_ms": args.bare_phase_ms, "runs": results})
+        write_json(args.json, results)
 
 
 if __name__ == "__main__":

@@ -310,3 +310,17 @@ def test_a_frame_late_on_the_bus_but_in_time_for_its_receiver_disturbs_nothing()
     )
     assert [f.what for f in a.frames] == ["late_send 2.5 ms"]
     assert a.timing()["bench_missed_s"] != [] and a.timing()["bench_disturbed_s"] == []
+
+
+def test_a_period_catching_up_takes_the_side_of_the_overrun_it_follows() -> None:
+    a = run(
+        {
+            "firmware": [
+                ev(30 + 0.3, "overrun", late_ms=25.0, cause="own_work"),
+                ev(31 + 0.3, "overrun", late_ms=15.0, cause="catching_up"),
+                ev(60 + 0.3, "overrun", late_ms=25.0, waited_ms=24.0, cause="not_scheduled"),
+                ev(61 + 0.3, "overrun", late_ms=15.0, cause="catching_up"),
+            ]
+        }
+    )
+    assert [c.side for c in a.misses] == [FIRMWARE, FIRMWARE, BENCH, BENCH]

@@ -465,3 +465,11 @@ def test_a_node_waiting_for_its_start_line_stops_on_a_signal_or_its_deadline() -
         writer.write("start 1700000000.0 -\n")
         writer.flush()
         assert read_start(StopFlag(), stream=stream, timeout=5.0) == (1700000000.0, None)
+
+
+def test_periods_started_late_back_to_back_after_an_overrun_are_catching_up(tmp_path) -> None:  # noqa: ANN001
+    # a 35 ms stall in tick 2 with the process waiting the whole time: tick 3 is not
+    # scheduled, ticks 4 and 5 run back to back without waiting, catching up
+    final, events = _run_stalled(tmp_path, work_s={2: 0.035}, runq=FakeRunQueue({3: 0.035}))
+    causes = [e["cause"] for e in events if e["kind"] == "overrun"]
+    assert causes == ["not_scheduled", "catching_up", "catching_up"]

@@ -11,7 +11,8 @@ only for the last.  The evidence, all measured while the run went:
   process wanted to run and was not scheduled: ``not_scheduled``), the CPU
   time of the node's own work that ran into the deadline (``own_work``), or
   neither (``machine``: the timer or a stall outside the process); a period
-  in which the process waited to run without starting late (``waited``);
+  in which the process waited to run without starting late (``waited``); periods
+  started late back to back after an overrun (``catching_up``, the first one's side);
   periods skipped after a long stall (``skipped``); a firmware step whose own
   CPU time exceeded the tolerance (``slow_step``); a node killed on purpose;
 - *effects*: every frame a node expected in a period and did not get
@@ -95,6 +96,7 @@ class Cause:
             "waited": f"waited{ms} to be scheduled",
             "machine": f"late{ms} with no wait of its own (the machine stalled)",
             "own_work": f"late{ms} after its own work",
+            "catching_up": f"late{ms}, catching up after an overrun",
             "slow_step": f"its control step took{ms} of CPU",
             "skipped": "skipped periods after a stall",
             "kill": "killed (--kill)",
@@ -232,13 +234,18 @@ def _causes(
     """A node's causes (seconds from the epoch): (every one, its deadline misses)."""
     all_: list[Cause] = []
     misses: list[Cause] = []
+    first_side = BENCH  # a period catching up takes the side of the overrun it follows
     for e in events:
         t = float(e["t"]) - epoch
         kind = e["kind"]
         if kind == "overrun":
             cause = str(e.get("cause") or "machine")
             late = float(e.get("late_ms") or 0.0)
-            side = FIRMWARE if name == "firmware" and cause == "own_work" else BENCH
+            if cause == "catching_up":
+                side = first_side
+            else:
+                side = FIRMWARE if name == "firmware" and cause == "own_work" else BENCH
+                first_side = side
             c = Cause(t, t + late / 1e3, name, cause, side, late)
             all_.append(c)
             misses.append(c)

@@ -104,6 +104,8 @@ class NodeLoop:
         self.granted: Granted | None = None
         self.collector = QuietCollector()
         self._work_end = -1.0  # when the previous tick's work ended (clock time)
+        self._blocked = False  # the loop waited on its bus since the last tick
+        self._late_cause: str | None = None  # the previous period's, if it overran
         self._work_cpu = 0.0  # its CPU time, s
 
     # -- hooks ---------------------------------------------------------
@@ -172,6 +174,7 @@ class NodeLoop:
             remaining = deadline - clock.now()
             if remaining <= 0:
                 return
+            self._blocked = True
             try:
                 msg = self.bus.recv(timeout=remaining)
             except can.CanError:
@@ -193,10 +196,17 @@ class NodeLoop:
             self._runq = RunQueue()
 
     def _explain(self, deadline: float, late: float, waited: float | None) -> None:
-        """Count and log one overrun with what made it late."""
+        """Count and log one overrun with what made it late.
+
+        A period that starts late without the loop having waited at all since the last
+        one, right after an overrun, is the loop catching up (``catching_up``): its cause
+        is the first one's.
+        """
         self.overruns += 1
         own = max(self._work_end - deadline, 0.0)
-        if waited is not None and waited >= NOT_SCHEDULED_SHARE * late:
+        if self._late_cause is not None and not self._blocked:
+            cause = "catching_up"
+        elif waited is not None and waited >= NOT_SCHEDULED_SHARE * late:
             cause = "not_scheduled"
             self.overruns_not_scheduled += 1
         elif own >= NOT_SCHEDULED_SHARE * late and self._work_cpu >= NOT_SCHEDULED_SHARE * own:
@@ -204,6 +214,8 @@ class NodeLoop:
             self.overruns_own_work += 1
         else:
             cause = "machine"
+        if cause != "catching_up":
+            self._late_cause = cause
         self.note_event(
             deadline,
             "overrun",
@@ -254,8 +266,11 @@ class NodeLoop:
                     self.not_scheduled.add(waited)
                 if late > OVERRUN_TOLERANCE_S:
                     self._explain(deadline, late, waited)
-                elif waited is not None and waited > OVERRUN_TOLERANCE_S:
-                    self.note_event(deadline, "waited", waited_ms=round(waited * 1e3, 3))
+                else:
+                    self._late_cause = None
+                    if waited is not None and waited > OVERRUN_TOLERANCE_S:
+                        self.note_event(deadline, "waited", waited_ms=round(waited * 1e3, 3))
+                self._blocked = False
                 self.ticks += 1
                 c0 = self._cpu()
                 more = self.on_tick(k, late)
