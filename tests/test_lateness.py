@@ -198,7 +198,7 @@ def test_the_trace_shows_frames_sent_late_by_their_grid_moment() -> None:
     ),
     st.lists(
         st.tuples(
-            st.integers(0, N - 1),
+            st.integers(1, N - 1),
             st.sampled_from(
                 [
                     ("firmware", "PLANT_FEEDBACK"),
@@ -224,8 +224,9 @@ def test_with_the_firmwares_work_never_slow_and_its_frames_on_the_bus_nothing_is
         events.setdefault(node, []).append(
             ev(k, kind, late_ms=5.0, waited_ms=4.0, cause=cause, periods=12)
         )
+    phase = {"plant": 0.0, "firmware": 0.3, "host": -0.3}  # in periods: each node's deadlines
     for k, (at, frame), what in effects:
-        events.setdefault(at, []).append(ev(k, what, frame=frame))
+        events.setdefault(at, []).append(ev(k + phase[at], what, frame=frame))
     a = run(events)
     assert all(f.side in SIDES for f in a.frames)
     assert not [f for f in a.frames if f.side == FIRMWARE]
