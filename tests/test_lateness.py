@@ -325,3 +325,15 @@ def test_a_period_catching_up_takes_the_side_of_the_overrun_it_follows() -> None
         }
     )
     assert [c.side for c in a.misses] == [FIRMWARE, FIRMWARE, BENCH, BENCH]
+
+
+def test_a_command_not_sent_because_the_firmware_process_was_held_mid_step_is_the_benches() -> None:
+    a = run(
+        {
+            "firmware": [ev(120 + 0.3, "stalled", wall_ms=9.0, cpu_ms=0.2)],
+            "plant": [ev(121, "missing", frame="VALVE_COMMAND")],
+        },
+        trace(drop={(dbc.VALVE_COMMAND_ID, 120)}),
+    )
+    (f,) = a.frames
+    assert f.side == BENCH and "held 9.0 ms in the middle of its work" in f.cause

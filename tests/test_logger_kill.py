@@ -16,9 +16,9 @@ import signal
 
 import can
 import pytest
-from helpers.procutil import Procs, cli
+from helpers.procutil import Procs, cli, load_average
 
-from host.nodes.log import FLUSH_S, LogProgram
+from host.nodes.log import DRAIN_QUIET_S, FLUSH_S, LogProgram
 from host.studies.faults.kill import SEQ, SEQ_ID, Kill, logger_kills, read_sequence
 
 FORMATS = (".blf", ".asc", ".log", ".csv", ".trc")
@@ -41,9 +41,20 @@ def test_a_sigkilled_trace_reads_and_sigterm_loses_nothing_delivered(bus_url, tm
     results = logger_kills(bus_url, kills)
     for r in results:
         assert r["readable"], r
-        assert r["sent_before"] > 100, r  # the logger was recording when the signal came
-        if r["signal"] == "SIGTERM":  # of what the bus had delivered by the signal
-            assert r["lost_held"] == 0, r
+    for r in results:
+        if r["sent_before"] <= 100:  # 0.6 s at 400 frames/s is 240: the sender was held
+            pytest.skip(
+                f"the test's sender sent {r['sent_before']} frames in {r['at_s']} s (400/s "
+                f"asked), not enough for the check; load average {load_average()}"
+            )
+        if r["signal"] == "SIGTERM" and r["lost_held"]:  # of what the bus had delivered
+            if r["relay_gap_ms"] >= DRAIN_QUIET_S * 1e3:
+                pytest.skip(
+                    f"the bus relay delivered nothing for {r['relay_gap_ms']:.0f} ms, longer "
+                    f"than the logger's {DRAIN_QUIET_S:g} s drain: {r}; load average "
+                    f"{load_average()}"
+                )
+            pytest.fail(f"a SIGTERMed logger lost frames the bus had delivered: {r}")
 
 
 class _ClockedBus:

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import pytest
-from helpers.procutil import cli
+from helpers.procutil import bench_missed, cli, expect_in_real_time, run_processes_cli
 
 import dbc
 from firmware_model import e2e
@@ -29,6 +29,11 @@ HANG_S = 120.0
 
 def run_cli(*args: str, timeout: float = HANG_S) -> subprocess.CompletedProcess[str]:
     return subprocess.run(cli(*args), capture_output=True, text=True, timeout=timeout)
+
+
+def run_processes(*args: str, timeout: float = HANG_S) -> subprocess.CompletedProcess[str]:
+    """``pneubench run --processes ARGS``: skipped where the nodes could not start in time."""
+    return run_processes_cli("run", "--processes", *args, timeout=timeout)
 
 
 def metrics_of(out: Path) -> dict:
@@ -61,7 +66,7 @@ def wait_for(predicate, what: str, timeout: float = HANG_S) -> None:  # noqa: AN
 @pytest.fixture(scope="module")
 def tracking_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("processes") / "paper-tracking"
-    r = run_cli("run", "--processes", "--out", str(out), "--quiet")
+    r = run_processes("--out", str(out), "--quiet")
     assert_truthful_exit(r, out)
     return out
 
@@ -70,18 +75,18 @@ def test_paper_tracking_across_processes_settles_within_2mm(tracking_run: Path) 
     m = metrics_of(tracking_run)
     assert m["processes"] is True and m["interrupted"] is False
     assert m["sim_time_s"] == pytest.approx(20.0)
-    assert m["tracking_within_2mm"] is True, (m["steps"], m["nodes"])
-    # a machine stall longer than the 30 ms feedback timeout may send the firmware to SAFE;
-    # the host re-arms it, and it must end the run in control; the verdict then says FAIL
-    assert m["nodes"]["firmware"]["state"] == "RUN"
+    interrupted = [e for e in m["events"] if e["kind"] in ("safe_entry", "fault", "silent")]
+    assert m["within_2mm"] == (m["tracking_within_2mm"] and len(interrupted) == 0)
+    assert (m["verdict"] == "pass") is (m["clean"] and m["within_2mm"])
     # every SAFE entry the trace shows was re-armed by the host; the firmware's `timeouts`
     # counts feedback timeouts only, so a stall that timed the setpoint out first is not in it
     safe = [e for e in m["events"] if e["kind"] == "safe_entry"]
-    assert m["nodes"]["host"]["rearms"] == len(safe)
     assert m["nodes"]["firmware"]["timeouts"] <= len(safe)
-    interrupted = [e for e in m["events"] if e["kind"] in ("safe_entry", "fault", "silent")]
-    assert m["within_2mm"] == (len(interrupted) == 0)
-    assert (m["verdict"] == "pass") is m["clean"]
+    expect_in_real_time(m["nodes"]["host"]["rearms"] == len(safe), "every SAFE re-armed", m)
+    # a machine stall longer than the 30 ms feedback timeout may send the firmware to SAFE;
+    # the host re-arms it, and it ends the run in control
+    expect_in_real_time(m["nodes"]["firmware"]["state"] == "RUN", "the firmware ends in RUN", m)
+    expect_in_real_time(m["tracking_within_2mm"] is True, "tracking within +-2 mm", m)
 
 
 def test_the_process_run_writes_the_same_outputs_as_the_bench(tracking_run: Path) -> None:
@@ -101,20 +106,47 @@ def test_the_process_run_writes_the_same_outputs_as_the_bench(tracking_run: Path
 
 
 def test_every_node_reports_its_timing(tracking_run: Path) -> None:
-    timing = metrics_of(tracking_run)["timing"]
+    m = metrics_of(tracking_run)
+    timing = m["timing"]
     for node in ("plant", "firmware", "host"):
         pe = timing[node]["period_error_ms"]
-        assert pe["n"] >= 2000 and pe["p50"] <= pe["p99"] <= pe["max"]
-        assert isinstance(timing[node]["overruns"], int)
+        assert pe["p50"] <= pe["p99"] <= pe["max"] and isinstance(timing[node]["overruns"], int)
+        ns = timing[node]["not_scheduled_ms"]  # the kernel's run-queue wait, every period
+        assert ns["n"] == pe["n"] - 1 and ns["p50"] <= ns["max"]
+        expect_in_real_time(pe["n"] >= 2000, f"{node}: 2000 periods", m)
     for view in (
         timing["plant"]["reply_latency_ms"],
         timing["firmware"]["reply_latency_ms"],
         timing["bus_reply_latency_ms"],
     ):
-        assert view["n"] >= 1900 and 0 < view["p50"] <= view["max"]
+        assert 0 < view["p50"] <= view["max"]
+        expect_in_real_time(view["n"] >= 1900, "a reply in 1900 of 2000 periods", m)
     reported = timing["firmware_reported"]
     assert reported["frames"] >= 19  # CONTROLLER_TIMING once a second
     assert reported["worst_PeriodErrorMax_ms"] >= reported["worst_PeriodErrorP99_ms"] >= 0
+
+
+def test_the_run_says_what_scheduling_it_got_and_who_made_each_late_frame_late(
+    tracking_run: Path,
+) -> None:
+    m = metrics_of(tracking_run)
+    sched = m["scheduling"]
+    assert set(sched["nodes"]) == {"log", "plant", "firmware", "host", "bus-server"}
+    assert "\n" not in sched["note"]
+    assert sched["note"].startswith("NOT real time") is (not sched["real_time"])
+    timing = m["timing"]
+    frames = timing["late_frames"]
+    assert timing["late_frames_total"] == sum(v["late_frames"] for v in timing["sides"].values())
+    assert all(f["side"] in ("bench", "firmware", "kill", "unknown") and f["cause"] for f in frames)
+    assert (
+        m["deadline_misses"]
+        == timing["deadline_misses_in_scenario"]
+        == sum(v["deadline_misses"] for v in timing["sides"].values())
+    )
+    nobody = bench_missed(m) is None and "firmware" not in timing["sides"]
+    assert (timing["missed_by"] is None) is nobody
+    # the run's own model firmware, stepped in microseconds: nothing is its side's
+    assert "firmware" not in timing["sides"], frames[:5]
 
 
 def _start_run(out: Path, *args: str) -> subprocess.Popen[str]:
@@ -157,9 +189,7 @@ def test_a_signal_stops_every_node_cleanly_and_keeps_the_trace(tmp_path: Path, s
 def _run_killing(tmp_path: Path, node: str) -> tuple[dict, Path]:
     """A 3 s process run in which ``node`` is killed with SIGKILL at t = 1 s: metrics, outputs."""
     out = tmp_path / "run"
-    r = run_cli(
-        "run",
-        "--processes",
+    r = run_processes(
         "--duration",
         "3",
         "--kill",
@@ -203,7 +233,8 @@ def test_a_killed_plant_sends_the_firmware_to_safe(tmp_path: Path) -> None:
     (kill,) = [e["t_s"] for e in m["events"] if e["kind"] == "kill"]
     safe = [e for e in m["events"] if e["kind"] == "safe_entry"]
     after = [e for e in safe if e["t_s"] >= kill]
-    assert len(after) == 1 and after[0]["t_s"] - kill <= 0.1, safe
+    assert len(after) == 1, safe
+    expect_in_real_time(after[0]["t_s"] - kill <= 0.1, "SAFE within 0.1 s of the kill", m)
     # a machine stall before the kill may have timed the feedback out too (counted, re-armed,
     # shown). Every SAFE entry was re-armed (its pulse repeated each second) and SAFE holds
     # without feedback. Why the kill's entry came is the fault flags' to say: an event's
@@ -297,10 +328,12 @@ def test_run_processes_joins_the_bus_python_can_configuration_names(
         timeout=HANG_S,
         env=_env_without_can(tmp_path, CAN_INTERFACE="remote", CAN_CHANNEL=url),
     )
+    if r.returncode == 2 and "did not start within" in r.stderr:
+        pytest.skip(f"the node processes did not start in time here: {r.stderr.strip()}")
     m = assert_truthful_exit(r, out)
     assert m["bus"] == {"interface": "remote", "channel": url}
     assert not (out / "nodes" / "bus-server.err").exists()  # it started no server
-    assert m["nodes"]["firmware"]["state"] == "RUN"
+    expect_in_real_time(m["nodes"]["firmware"]["state"] == "RUN", "the firmware in RUN", m)
 
 
 def test_the_bus_server_listens_on_loopback_only(bus_server: BusServer) -> None:
@@ -403,17 +436,19 @@ def test_the_c_firmware_across_processes_keeps_within_2mm_and_takes_xcp_pushes(
     need_c()
     out = tmp_path / "c-firmware"
     scenario = str(ROOT / "tests" / "golden" / "gain-change.toml")
-    r = run_cli("run", "--processes", "--firmware", "c", "--scenario", scenario, "--out", str(out))
+    r = run_processes("--firmware", "c", "--scenario", scenario, "--out", str(out))
     assert r.returncode == 0, r.stderr  # the scenario expects no clean run: it refuses a push
     m = metrics_of(out)
     fw = m["nodes"]["firmware"]
     assert fw["implementation"] == "c" and fw["xcp_frames_in"] > 0
-    assert m["tracking_within_2mm"] is True, (m["steps"], fw)
-    assert fw["state"] == "RUN"
+    assert "firmware" not in m["timing"]["sides"], m["timing"]["late_frames"][:5]
     # a machine stall may send it to SAFE (a feedback or a setpoint timeout; only the first
     # is counted in timeouts); the host re-arms every entry, and it ends the run in control
     safe = [e for e in m["events"] if e["kind"] == "safe_entry"]
-    assert len(safe) == m["nodes"]["host"]["rearms"] >= fw["timeouts"]
+    assert len(safe) >= fw["timeouts"]
+    expect_in_real_time(len(safe) == m["nodes"]["host"]["rearms"], "every SAFE re-armed", m)
+    expect_in_real_time(m["tracking_within_2mm"] is True, "tracking within +-2 mm", m)
+    expect_in_real_time(fw["state"] == "RUN", "the C firmware ends in RUN", m)
     applied, refused = m["gain_changes"]
     assert applied["applied"] is True
     assert refused["applied"] is False and "saturation bound" in refused["rejected"]

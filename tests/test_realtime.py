@@ -473,3 +473,9 @@ def test_periods_started_late_back_to_back_after_an_overrun_are_catching_up(tmp_
     final, events = _run_stalled(tmp_path, work_s={2: 0.035}, runq=FakeRunQueue({3: 0.035}))
     causes = [e["cause"] for e in events if e["kind"] == "overrun"]
     assert causes == ["not_scheduled", "catching_up", "catching_up"]
+
+
+def test_work_held_in_its_middle_is_logged_as_a_stall(tmp_path) -> None:  # noqa: ANN001
+    final, events = _run_stalled(tmp_path, work_s={5: 0.004})  # 4 ms of wall, no CPU
+    (e,) = [e for e in events if e["kind"] == "stalled"]
+    assert e["wall_ms"] == pytest.approx(4.0) and e["cpu_ms"] == 0.0

@@ -33,11 +33,9 @@ a script then cannot be stopped cleanly at all); ``set -m`` in the script, or
 from __future__ import annotations
 
 import json
-import math
 import re
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import can
@@ -68,8 +66,8 @@ for_s = 1.0
 [plant]
 orientation = "vertical"
 """
-EPOCH_LEAD_S = 1.5
-"""Scenario time 0 this far after the plant and firmware are up (the host's start-up)."""
+EPOCH_LEAD_S = 0.5
+"""Scenario time 0 this far after every node is up (the firmware READY by then)."""
 
 
 def _e2e_ids() -> dict[int, str]:
@@ -127,12 +125,15 @@ def live_bench(tmp_path_factory):
         bench_log.wait_ready()
         plant = procs.start("plant", cli("plant", *bus, "--scenario", str(scenario)))
         firmware = procs.start("firmware", cli("firmware", *bus, "--scenario", str(scenario)))
+        host = procs.start(
+            "host",
+            cli("host", *bus, "--scenario", str(scenario), "--wait-start"),
+            stdin=subprocess.PIPE,
+        )
         plant.wait_ready()
         firmware.wait_ready()
-        epoch = math.ceil((time.time() + EPOCH_LEAD_S) * 100) / 100
-        host = procs.start(
-            "host", cli("host", *bus, "--scenario", str(scenario), "--epoch", f"{epoch:.2f}")
-        )
+        host.wait_ready()
+        host.start_at(EPOCH_LEAD_S)  # scenario time 0 once every node is up
         assert host.wait() == 0, host.describe()  # the host stops at the scenario's end
         assert plant.stop(signal.SIGTERM) == 0, plant.describe()
         assert firmware.stop(signal.SIGTERM) == 0, firmware.describe()

@@ -461,7 +461,6 @@ def test_a_plant_configured_for_another_scenario_says_so_and_the_run_is_marked(
     with a forgotten --scenario): the plant warns in one line, follows the host's payload,
     flags PLANT_FEEDBACK, and the report of the trace fails the run on it."""
     import signal
-    import time
 
     from helpers.procutil import Procs
 
@@ -479,12 +478,15 @@ def test_a_plant_configured_for_another_scenario_says_so_and_the_run_is_marked(
             "plant", cli("plant", *bus, "--scenario", str(plant_sc), "--stats", str(stats))
         )
         firmware = procs.start("firmware", cli("firmware", *bus, "--scenario", str(host_sc)))
+        host = procs.start(
+            "host",
+            cli("host", *bus, "--scenario", str(host_sc), "--wait-start"),
+            stdin=subprocess.PIPE,
+        )
         plant.wait_ready()
         firmware.wait_ready()
-        epoch = math.ceil((time.time() + 1.0) * 100) / 100
-        host = procs.start(
-            "host", cli("host", *bus, "--scenario", str(host_sc), "--epoch", f"{epoch:.2f}")
-        )
+        host.wait_ready()
+        host.start_at(0.5)  # scenario time 0 once every node is up
         assert host.wait() == 0, host.describe()
         assert plant.stop(signal.SIGTERM) == 0, plant.describe()
         assert firmware.stop(signal.SIGTERM) == 0, firmware.describe()

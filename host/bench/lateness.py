@@ -13,7 +13,8 @@ only for the last.  The evidence, all measured while the run went:
   neither (``machine``: the timer or a stall outside the process); a period
   in which the process waited to run without starting late (``waited``); periods
   started late back to back after an overrun (``catching_up``, the first one's side);
-  periods skipped after a long stall (``skipped``); a firmware step whose own
+  periods skipped after a long stall (``skipped``); work held in its middle, its
+  wall time far above its CPU time (``stalled``); a firmware step whose own
   CPU time exceeded the tolerance (``slow_step``); a node killed on purpose;
 - *effects*: every frame a node expected in a period and did not get
   (``missing``) or got a period late (``late``), every frame the alive-counter
@@ -97,6 +98,7 @@ class Cause:
             "machine": f"late{ms} with no wait of its own (the machine stalled)",
             "own_work": f"late{ms} after its own work",
             "catching_up": f"late{ms}, catching up after an overrun",
+            "stalled": f"held{ms} in the middle of its work (not on a CPU)",
             "slow_step": f"its control step took{ms} of CPU",
             "skipped": "skipped periods after a stall",
             "kill": "killed (--kill)",
@@ -257,6 +259,9 @@ def _causes(
             c = Cause(t - n * PERIOD_S, t, name, "skipped", BENCH, n * PERIOD_S * 1e3)
             all_.append(c)
             misses.append(c)
+        elif kind == "stalled":
+            ms = float(e.get("wall_ms") or 0.0)
+            all_.append(Cause(t, t + ms / 1e3 + PERIOD_S, name, "stalled", BENCH, ms))
         elif kind == "slow_step":
             ms = float(e.get("cpu_ms") or 0.0)
             all_.append(Cause(t - ms / 1e3, t, name, "slow_step", FIRMWARE, ms))

@@ -136,6 +136,14 @@ class NodeLoop:
         """One entry of the node's event log: ``t`` the period's deadline (Unix s)."""
         self.events.add(t, kind, **fields)
 
+    def note_stall(self, t: float, wall_s: float, cpu_s: float) -> None:
+        """Work that took ``wall_s`` with only ``cpu_s`` of it on a CPU: the process was held
+        in the middle of it (not scheduled, or the machine stalled), logged as ``stalled``."""
+        if wall_s > OVERRUN_TOLERANCE_S and cpu_s < NOT_SCHEDULED_SHARE * wall_s:
+            self.note_event(
+                t, "stalled", wall_ms=round(wall_s * 1e3, 3), cpu_ms=round(cpu_s * 1e3, 3)
+            )
+
     def counter(self, frame: str) -> WindowCounter:
         """A :class:`WindowCounter` for ``frame`` whose late and missing periods are logged."""
         return WindowCounter(frame, self.note_event)
@@ -277,6 +285,7 @@ class NodeLoop:
                 self._work_end = clock.now()
                 self._work_cpu = self._cpu() - c0
                 self.work.add(self._work_end - woke)
+                self.note_stall(deadline, self._work_end - woke, self._work_cpu)
                 if not more:
                     self.stopped_by = "done"
                     break

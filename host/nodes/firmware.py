@@ -175,9 +175,11 @@ class FirmwareProgram(NodeLoop):
             new_period = window != self._last_window
             self._last_window = window
         rejected = sum(self.node.rejections)
-        c0 = self._cpu()
+        c0, w0 = self._cpu(), self.clock.now()
         self.node.tick(new_period)
         cpu = self._cpu() - c0
+        if self.trigger == "frame":  # the timer's steps are within the loop's own measure
+            self.note_stall(w0, self.clock.now() - w0, cpu)
         if sum(self.node.rejections) != rejected:
             self._note_rejections()
         self.step_cpu.add(cpu)

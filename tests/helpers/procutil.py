@@ -4,6 +4,13 @@ A test never sleeps for timing: it waits on an event (a line on the child's
 stdout, the child's exit), with a generous timeout that only bounds a hang.
 :class:`Procs` is a pytest fixture's companion: every child it started is
 stopped at teardown (SIGTERM, then SIGKILL), even when the test failed.
+
+Real time on a shared machine: :func:`expect_in_real_time` holds a timing result
+where the bench kept time and skips it, with the measured reason (the bench's
+late frames and deadline misses, their causes, the scheduling granted, the load
+average), where the bench's own processes did not; a miss on the firmware's side
+always fails.  :func:`run_processes_cli` skips a run whose node processes could not
+start within its bound, saying how long they took and how busy the machine was.
 """
 
 from __future__ import annotations
@@ -17,9 +24,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 HANG_S = 30.0
 """Bound on any wait: only a hung child reaches it."""
+START_S = 120.0
+"""Bound on a node's start-up (``ready``): four Python processes importing python-can,
+cantools and numpy at once took 3-20 s at a load average of 10-13 on 2 cores."""
 
 
 def cli(*args: str) -> list[str]:
@@ -125,9 +137,35 @@ class Proc:
             raise AssertionError(f"{self.name} {why}; {self.describe()}")
         return found[0]
 
-    def wait_ready(self, timeout: float = HANG_S) -> None:
-        """A pneubench node's ``ready`` line."""
-        self.wait_line(lambda ln: ln == "ready", timeout)
+    def wait_ready(self, timeout: float = START_S) -> None:
+        """A pneubench node's ``ready`` line; a skip, with the load, where a busy machine took
+        longer than ``timeout`` to start it (a failure on a machine that was not busy)."""
+        try:
+            self.wait_line(lambda ln: ln == "ready", timeout)
+        except AssertionError:
+            busy = os.getloadavg()[0] >= (os.cpu_count() or 1)
+            if self.proc.poll() is None and busy:
+                pytest.skip(
+                    f"{self.name} did not start within {timeout:g} s on a busy machine "
+                    f"(load average {load_average()} on {os.cpu_count()} CPUs)"
+                )
+            raise
+
+    def send_line(self, line: str) -> None:
+        """One line to the child's stdin (started with ``stdin=subprocess.PIPE``)."""
+        assert self.proc.stdin is not None, f"{self.name} was started without a stdin pipe"
+        self.proc.stdin.write(line.encode() + b"\n")
+        self.proc.stdin.flush()
+
+    def start_at(self, lead_s: float = 0.5) -> float:
+        """Send a node started with ``--wait-start`` its start line: scenario time 0 on the
+        10 ms grid ``lead_s`` from now, no end; the epoch."""
+        import math
+        import time
+
+        epoch = math.ceil((time.time() + lead_s) * 100) / 100
+        self.send_line(f"start {epoch:.2f} -")
+        return epoch
 
     def wait(self, timeout: float = HANG_S) -> int:
         """The exit status; AssertionError (after SIGKILL) if the child does not exit in time."""
@@ -156,7 +194,7 @@ class Proc:
         _terminate(self.proc)
         self._out.join(timeout=2.0)
         self._err.join(timeout=2.0)
-        for stream in (self.proc.stdout, self.proc.stderr):
+        for stream in (self.proc.stdin, self.proc.stdout, self.proc.stderr):
             if stream is not None:
                 stream.close()
 
@@ -278,3 +316,71 @@ class PtyProc:
             os.close(self.master)
         except OSError:
             pass
+
+
+# -- real time on a busy machine: skip with the measured reason, never fail for it ------------
+
+
+def load_average() -> str:
+    return ", ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def bench_missed(m: dict[str, Any]) -> str | None:
+    """Why the bench's side could not keep real time in this process run, measured; None if
+    it kept it (no deadline miss or late frame of its side in metrics.json's ``timing``)."""
+    timing = m.get("timing") or {}
+    sides = timing.get("sides") or {}
+    bench = {k: v for k, v in sides.items() if k in ("bench", "unknown")}
+    if not bench:
+        return None
+    counts = "; ".join(
+        f"{side}: {v['late_frames']} late frame(s), {v['deadline_misses']} deadline miss(es)"
+        for side, v in bench.items()
+    )
+    first = next((f for f in timing.get("late_frames") or [] if f.get("side") in bench), None)
+    where = (
+        f"; first {first['frame']} {first['what']} at the {first['at']} at {first['t_s']:.2f} s: "
+        f"{first['cause']}"
+        if first
+        else ""
+    )
+    sched = (m.get("scheduling") or {}).get("note", "scheduling not reported")
+    load = m.get("load_average") or os.getloadavg()
+    return (
+        f"the bench missed real time ({counts}{where}); {sched}; load average "
+        f"{', '.join(f'{x:.1f}' for x in load)}"
+    )
+
+
+def firmware_missed(m: dict[str, Any]) -> str | None:
+    """What the firmware's own side missed in a process run (its slow steps, its frames not
+    sent with its process on time), or None."""
+    sides = (m.get("timing") or {}).get("sides") or {}
+    fw = sides.get("firmware")
+    if not fw:
+        return None
+    return f"{fw['late_frames']} late frame(s), {fw['deadline_misses']} deadline miss(es)"
+
+
+def expect_in_real_time(ok: bool, what: str, m: dict[str, Any]) -> None:
+    """``what`` held; else skip if the bench's side missed real time (with the measured
+    reason), and fail if it did not, or if the firmware missed too: a busy machine may
+    excuse a timing result, never a firmware's miss."""
+    if ok:
+        return
+    fw = firmware_missed(m)
+    if fw is not None:
+        pytest.fail(f"{what}: not so, and the firmware missed: {fw}")
+    why = bench_missed(m)
+    if why is None:
+        pytest.fail(f"{what}: not so, with the bench on time (a firmware or bench bug)")
+    pytest.skip(f"{what}: not checked, {why}")
+
+
+def run_processes_cli(*args: str, timeout: float) -> subprocess.CompletedProcess[str]:
+    """``pneubench ARGS`` (a process run); skip, with the figures, where the machine could not
+    start the node processes within the run's bound (not what the tests here are about)."""
+    r = subprocess.run(cli(*args), capture_output=True, text=True, timeout=timeout)
+    if r.returncode == 2 and "did not start within" in r.stderr:
+        pytest.skip(f"the node processes did not start in time here: {r.stderr.strip()}")
+    return r

@@ -75,11 +75,14 @@ def _start_logger(url: str, kill: Kill) -> subprocess.Popen[bytes]:
 
 
 class _Reference:
-    """A bare receiver thread on its own connection: how many numbered frames have arrived."""
+    """A bare receiver thread on its own connection: how many numbered frames have arrived,
+    and the longest the relay delivered none of them (``gap_s``, once they flow)."""
 
     def __init__(self, url: str) -> None:
         self.bus = can.Bus(interface="remote", channel=url)
         self.seen = 0  # frames 0..seen-1 arrived (the relay keeps their order)
+        self.gap_s = 0.0
+        self._last: float | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True, name="reference")
         self._thread.start()
@@ -89,6 +92,10 @@ class _Reference:
             msg = self.bus.recv(timeout=0.05)
             if msg is not None and msg.arbitration_id == SEQ_ID and len(msg.data) == SEQ.size:
                 self.seen = SEQ.unpack(bytes(msg.data))[0] + 1
+                now = time.monotonic()
+                if self._last is not None:
+                    self.gap_s = max(self.gap_s, now - self._last)
+                self._last = now
 
     def stop(self) -> None:
         self._stop.set()
@@ -114,7 +121,9 @@ def logger_kills(url: str, kills: list[Kill], *, rate_fps: float = 400.0) -> lis
 
     Each result: the trace's suffix, the signal, the frames sent before it,
     how many of those the trace lacks (``lost``, and as time at the rate),
-    whether the trace read whole (``readable``, ``error``).
+    whether the trace read whole (``readable``, ``error``), and the longest the
+    relay delivered nothing to the reference receiver (``relay_gap_ms``: a
+    stalled relay, on a busy machine, is a reason for a loss the logger is not).
     """
     procs = [_start_logger(url, k) for k in kills]
     bus = can.Bus(interface="remote", channel=url)
@@ -172,6 +181,7 @@ def logger_kills(url: str, kills: list[Kill], *, rate_fps: float = 400.0) -> lis
                 "lost_held_ms": round(held / rate_fps * 1e3, 1),
                 "readable": error is None,
                 "error": error,
+                "relay_gap_ms": round(reference.gap_s * 1e3, 1),
             }
         )
     return results

@@ -1,0 +1,106 @@
+"""The learning ILC across processes: trials the bench disturbed are marked and left out of the
+goals; the firmware's own freeze rule is untouched (host/studies/learn.py)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+from helpers.procutil import cli, expect_in_real_time, run_processes_cli
+
+from host.scenario import load, with_trials
+from host.studies.learn import bench_report, disturbed_trials, goals
+
+TRIALS = 30
+
+
+def _metrics(spans: list[list[float]], frames: list[dict]) -> dict:
+    return {
+        "processes": True,
+        "timing": {"bench_disturbed_s": spans, "late_frames": frames},
+        "scheduling": {"note": "SCHED_FIFO priority 10 (plant)", "real_time": True},
+    }
+
+
+def test_a_trial_is_disturbed_where_a_frame_the_bench_made_late_reached_a_node() -> None:
+    sc = with_trials(load("fast-cycle"), 5)  # trials of 170 periods: 1.7 s
+    frame = {
+        "t_s": 3.5, "frame": "PLANT_FEEDBACK", "at": "firmware", "what": "missing",
+        "side": "bench", "cause": "the plant process not scheduled 9.0 ms at 3.49 s",
+    }  # fmt: skip
+    m = _metrics([[3.49, 3.5], [6.79, 6.81]], [frame])
+    found = disturbed_trials(sc, m)
+    # 3.49-3.5 s lies in trial 2 (3.4-5.1 s); 6.79-6.81 s spans the end of trial 3 and
+    # the start of trial 4 (6.8 s)
+    assert sorted(found) == [2, 3, 4]
+    assert "PLANT_FEEDBACK missing at the firmware at 3.50 s" in found[2]
+    assert found[3].startswith("the bench missed at 6.79 s")
+
+
+def test_only_the_benches_late_frames_disturb_not_its_bus_stamps() -> None:
+    sc = with_trials(load("fast-cycle"), 3)
+    late_send = {
+        "t_s": 0.5, "frame": "SETPOINT", "at": "bus", "what": "late_send 2.4 ms",
+        "side": "bench", "cause": "the host process late",
+    }  # fmt: skip
+    assert disturbed_trials(sc, _metrics([], [late_send])) == {}
+
+
+def test_the_goals_leave_the_disturbed_trials_out() -> None:
+    rms = [10.0, 5.0, 2.0, 0.5] + [0.5] * 20 + [0.9] + [0.5] * 5  # trial 24: a bench stall
+    peak = [3 * v for v in rms]
+    design = {"done": False, "reason": "not here"}
+    kept = goals(rms, peak, robust=False, design=design, skip={24})
+    every = goals(rms, peak, robust=False, design=design)
+    assert [g["met"] for g in kept[:3]] == [True, True, True]
+    assert every[1]["met"] is False  # the stall's 80 % growth, had it been counted
+    assert "the bench did not disturb" in kept[1]["measured"]
+    assert goals(rms, peak, robust=False, design=design, skip={0})[0]["met"] is None
+
+
+def test_the_bench_report_tells_who_froze_which_trial() -> None:
+    report = bench_report(_metrics([], []), {2: "why", 5: "why"}, [2, 7], trials=10)
+    assert report["frozen_by_bench"] == [2] and report["frozen_by_firmware"] == [7]
+    assert report["disturbed_fraction"] == 0.2 and report["undisturbed_trials"] == 8
+
+
+@pytest.mark.slow
+@pytest.mark.processes
+@pytest.mark.realtime
+def test_learn_across_processes_marks_disturbed_trials_and_learns(tmp_path: Path) -> None:
+    out = tmp_path / "learn"
+    r = run_processes_cli(
+        "learn", "--processes", "--scenario", "fast-cycle", "--trials", str(TRIALS),
+        "--out", str(out), "--quiet", timeout=600,
+    )  # fmt: skip
+    assert r.returncode in (0, 1), r.stderr
+    report = json.loads((out / "learn.json").read_text())
+    m = json.loads((out / "metrics.json").read_text())
+    bench = report["bench"]
+    assert bench["scheduling"] and len(report["rms_error_m"]) == TRIALS
+    assert set(bench["frozen_by_bench"]) <= set(bench["disturbed_trials"])
+    # the firmware froze nothing of its own in an undisturbed trial: the learning is sound
+    assert bench["frozen_by_firmware"] == [], bench
+    kept = [v for k, v in enumerate(report["rms_error_m"]) if k not in bench["disturbed_trials"]]
+    expect_in_real_time(len(kept) >= TRIALS // 2, "half of the trials undisturbed", m)
+    assert min(kept) * 5 < report["rms_error_m"][0] or 0 in bench["disturbed_trials"]
+    spans = m["timing"]["bench_disturbed_s"]
+    assert (spans == []) is (bench["disturbed_trials"] == [])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "args, message",
+    [(["--sched", "off"], "--processes runs only"), (["--processes", "--epoch", "0"], "--epoch")],
+)
+def test_learn_refuses_real_time_options_where_they_do_not_apply(
+    tmp_path: Path, args: list[str], message: str
+) -> None:
+    r = subprocess.run(
+        cli("learn", *args, "--out", str(tmp_path / "x"), "--quiet"),
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "x").exists()
