@@ -154,11 +154,16 @@ class Attribution:
         return len(self.misses)
 
     def sides(self) -> dict[str, dict[str, int]]:
-        """Per side: late frames and deadline misses."""
+        """Per side: late frames (and how many of them reached a node late) and misses."""
         frames = Counter(f.side for f in self.frames)
+        reached = Counter(f.side for f in self.frames if f.reached_a_node)
         misses = Counter(c.side for c in self.misses)
         return {
-            side: {"late_frames": frames.get(side, 0), "deadline_misses": misses.get(side, 0)}
+            side: {
+                "late_frames": frames.get(side, 0),
+                "reached_a_node": reached.get(side, 0),
+                "deadline_misses": misses.get(side, 0),
+            }
             for side in SIDES
             if frames.get(side) or misses.get(side)
         }
