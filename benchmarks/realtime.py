@@ -11,6 +11,9 @@ stopped here) and each *condition*:
 - ``unprivileged``: ``--sched fifo`` with CAP_SYS_NICE and CAP_IPC_LOCK dropped
   (``capsh --drop=...``: root without the privileges real time needs; run as a user
   without them, this script's ``fifo`` is the same condition);
+- ``peers``: ``--sched fifo`` on the ``peers`` bus (host/interfaces/peers.py: UDP on
+  127.0.0.1 between the node processes, no relay process), where the others run on
+  python-can-remote's server: what the relay costs the reply latency;
 
 it runs:
 
@@ -61,7 +64,7 @@ from host.nodes.realtime import OVERRUN_TOLERANCE_S, PERIOD_S, Percentiles  # no
 from host.nodes.sched import SchedRequest, request  # noqa: E402
 
 CATCH_UP_PERIODS = 10
-CONDITIONS = ("fifo", "off", "unprivileged")
+CONDITIONS = ("fifo", "off", "unprivileged", "peers")
 LOADS = ("none", "hog")
 GOAL_P99_MS = 1.0
 GOAL_REPLY_P99_MS = 1.0
@@ -166,12 +169,13 @@ def measure_run(condition: str, trigger: str, duration_s: float, out: Path) -> d
     load_before = _load()
     bare = Bare(out / "bare_loop.json", sched, prefix)
     run_dir = out / "run"
+    bus = ["-i", "peers", "-c", str(out / "peers")] if condition == "peers" else []
     argv = [
         *prefix,
         *self_command(
             "run", "--processes", "--scenario", "paper-tracking", "--trigger", trigger,
             "--duration", f"{duration_s:g}", "--sched", sched, "--out", str(run_dir),
-            "--quiet", "--no-plots",
+            "--quiet", "--no-plots", *bus,
         ),
     ]  # fmt: skip
     t_start = time.time()
@@ -210,13 +214,14 @@ def run_figures(m: dict[str, Any]) -> dict[str, Any]:
             "overrun_causes": n.get("overrun_causes"),
             "missed_by": n.get("missed_by"),
         }
-    frames = t.get("late_frames") or []
-    reached = [f for f in frames if not f["what"].startswith(("late_send", "late_start"))]
-    by_side: dict[str, dict[str, int]] = {}
-    for f in frames:
-        key = "reached_a_node" if f in reached else "bus_only"
-        side = by_side.setdefault(f["side"], {"reached_a_node": 0, "bus_only": 0})
-        side[key] += 1
+    sides = t.get("sides") or {}
+    by_side = {
+        side: {
+            "reached_a_node": v["reached_a_node"],
+            "bus_only": v["late_frames"] - v["reached_a_node"],
+        }
+        for side, v in sides.items()
+    }
     fw = m["nodes"].get("firmware") or {}
     plant = m["nodes"].get("plant") or {}
     rejected = sum((fw.get("rejected") or {}).values()) + sum(
@@ -229,7 +234,7 @@ def run_figures(m: dict[str, Any]) -> dict[str, Any]:
         "deadline_misses": m.get("deadline_misses"),
         "missed_by": t.get("missed_by"),
         "late_frames_by_side": by_side,
-        "late_frames_reached_a_node": len(reached),
+        "late_frames_reached_a_node": sum(v["reached_a_node"] for v in sides.values()),
         "rejected_frames": rejected,
         "verdict": m.get("verdict"),
         "clean": m.get("clean"),
@@ -250,11 +255,12 @@ def run_figures(m: dict[str, Any]) -> dict[str, Any]:
 def measure_learn(condition: str, trials: int, out: Path, lockstep: list[float]) -> dict[str, Any]:
     sched = "off" if condition == "off" else "fifo"
     prefix = DROP if condition == "unprivileged" and os.geteuid() == 0 else ()
+    bus = ["-i", "peers", "-c", str(out / "peers")] if condition == "peers" else []
     argv = [
         *prefix,
         *self_command(
             "learn", "--processes", "--scenario", "fast-cycle", "--trials", str(trials),
-            "--sched", sched, "--out", str(out), "--quiet",
+            "--sched", sched, "--out", str(out), "--quiet", *bus,
         ),
     ]  # fmt: skip
     load_before = _load()

@@ -12,6 +12,7 @@ from host.analysis.summary import print_learning, print_summary
 from host.bench.processes import ProcessOptions
 from host.commands import add_firmware_option, check_firmware, expectation_status
 from host.errors import UsageError
+from host.interfaces.busopts import add_bus_options, bus_kwargs
 from host.nodes.cli import add_sched_options, sched_of
 from host.scenario import load
 from host.studies.learn import LearnOptions, learning_scenario, run_learning
@@ -89,6 +90,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     add_sched_options(g)
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    add_bus_options(p)
     p.set_defaults(func=_do_learn)
 
 
@@ -118,6 +120,7 @@ def _do_learn(args: argparse.Namespace) -> int:
         payload_kg=args.payload,
         epoch_s=float(math.floor(time.time())) if args.epoch is None else args.epoch,
         firmware=args.firmware,
+        bus_kwargs=bus_kwargs(args),
         processes=(
             ProcessOptions(trigger=args.trigger, sched=sched_of(args), announce_bus=not args.quiet)
             if args.processes

@@ -54,6 +54,7 @@ from firmware_model.params import PARAMS
 from host.analysis.plots import plot_trial_errors, plot_trials
 from host.bench.lockstep import BenchOptions, RunInterrupted, run
 from host.bench.processes import ProcessOptions, run_processes
+from host.bench.wiring import BusConfig
 from host.design import learning as ilc_design
 from host.errors import UsageError
 from host.gains.rules import learning_warning
@@ -88,6 +89,9 @@ class LearnOptions:
     lock-step bench)."""
     firmware: str = "python"
     """The firmware's implementation (``--firmware``)."""
+    bus_kwargs: BusConfig | None = None
+    """The bus the nodes share (python-can options); None: a private one (lock-step) or a
+    bus server of the run's own (``processes``)."""
 
 
 @dataclass
@@ -150,6 +154,7 @@ def run_learning(opts: LearnOptions) -> LearnResult:
         progress=opts.progress,
         epoch_s=opts.epoch_s,
         firmware=opts.firmware,
+        bus_kwargs=opts.bus_kwargs,
     )
     if opts.processes is not None:
         bench.clock = "realtime"
