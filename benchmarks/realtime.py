@@ -69,6 +69,8 @@ LOADS = ("none", "hog")
 GOAL_P99_MS = 1.0
 GOAL_REPLY_P99_MS = 1.0
 GOAL_CURVE = 0.10
+CURVE_FROM = 20
+"""The learning curve is held to the lock-step one from this trial on (HORIZON)."""
 DROP = ("capsh", "--drop=cap_sys_nice,cap_ipc_lock", "--", "-c", 'exec "$0" "$@"')
 """Runs its command as this user without the privileges real time needs."""
 
@@ -252,7 +254,9 @@ def run_figures(m: dict[str, Any]) -> dict[str, Any]:
 # -- one learning run ------------------------------------------------------
 
 
-def measure_learn(condition: str, trials: int, out: Path, lockstep: list[float]) -> dict[str, Any]:
+def measure_learn(
+    condition: str, trials: int, out: Path, lockstep: dict[str, Any]
+) -> dict[str, Any]:
     sched = "off" if condition == "off" else "fifo"
     prefix = DROP if condition == "unprivileged" and os.geteuid() == 0 else ()
     bus = ["-i", "peers", "-c", str(out / "peers")] if condition == "peers" else []
@@ -286,29 +290,64 @@ def measure_learn(condition: str, trials: int, out: Path, lockstep: list[float])
     }
 
 
+def updates_before(trials: int, firmware_trials: int, frozen: list[int]) -> list[int]:
+    """Per trial, how many stored-trial updates the firmware had made before it.
+
+    The firmware's first trial is the bench's trial ``trials - firmware_trials`` (in
+    lock-step it is in READY at tick 0 and starts learning from trial 1); each trial it
+    ran and did not freeze updated the stored trial at its end.
+    """
+    first = trials - firmware_trials
+    out, n = [], 0
+    for j in range(trials):
+        out.append(n)
+        if j >= first and j not in frozen:
+            n += 1
+    return out
+
+
 def compare_curves(
-    rms: list[float], frozen: list[int], disturbed: list[int], lockstep: list[float]
+    report: dict[str, Any], disturbed: list[int], lockstep: dict[str, Any]
 ) -> dict[str, Any]:
-    """Each undisturbed trial's RMS over the lock-step RMS at the same number of updates."""
-    frozen_set, disturbed_set = set(frozen), set(disturbed)
+    """Each undisturbed trial's RMS over the lock-step RMS at the same number of updates.
+
+    A frozen trial replays the stored one, so the learning curve of a run with frozen
+    trials is the lock-step one shifted, not bent: trial ``j`` is set against the
+    lock-step trial with as many updates before it.  Trial 0 (the start, before any
+    learning, whose first periods differ with the start-up) is left out.  The goal is
+    judged from trial :data:`CURVE_FROM` on, as the learning goals' growth check is: the
+    transient before it depends on whether the firmware learned from trial 0 (across
+    processes it is in RUN at tick 0, having had the setpoint 6 ms before its tick; in
+    lock-step it starts learning from trial 1), not on real time.
+    """
+    rms, ls_rms = report["rms_error_m"], lockstep["rms_error_m"]
+    mine = updates_before(len(rms), report["firmware_learning"]["trials"], report["frozen_trials"])
+    theirs = updates_before(
+        len(ls_rms), lockstep["firmware_learning"]["trials"], lockstep["frozen_trials"]
+    )
+    at = {}
+    for i, u in enumerate(theirs):
+        at.setdefault(u, i)
     ratios = []
     for j, v in enumerate(rms):
-        updates = j - sum(1 for f in frozen_set if f < j)
-        if j in disturbed_set or updates >= len(lockstep) or lockstep[updates] <= 0:
+        i = at.get(mine[j])
+        if j == 0 or j in disturbed or i is None or ls_rms[i] <= 0:
             continue
-        ratios.append((j, v / lockstep[updates]))
+        ratios.append((j, v / ls_rms[i]))
     if not ratios:
         return {"compared": 0}
     dev = [abs(r - 1.0) for _, r in ratios]
     worst = max(ratios, key=lambda jr: abs(jr[1] - 1.0))
     tail = [r for j, r in ratios if j >= len(rms) - 10]
+    judged = [abs(r - 1.0) for j, r in ratios if j >= CURVE_FROM]
     return {
         "compared": len(ratios),
         "median_abs_dev": round(statistics.median(dev), 4),
         "worst_abs_dev": round(abs(worst[1] - 1.0), 4),
         "worst_trial": worst[0],
+        "worst_abs_dev_from_20": round(max(judged), 4) if judged else None,
         "last10_ratio": round(statistics.mean(tail), 4) if tail else None,
-        "within_goal": max(dev) <= GOAL_CURVE,
+        "within_goal": bool(judged) and max(judged) <= GOAL_CURVE,
     }
 
 
@@ -380,8 +419,10 @@ def print_learn(load: str, r: dict[str, Any]) -> None:
     print(
         f"  curve vs lock-step on {c.get('compared')} undisturbed trials: median |dev| "
         f"{_f(c.get('median_abs_dev'), '.1%')}, worst {_f(c.get('worst_abs_dev'), '.1%')} "
-        f"(trial {c.get('worst_trial')}), last 10 ratio {_f(c.get('last10_ratio'), '.3f')}; "
-        f"within {GOAL_CURVE:.0%}: {'met' if c.get('within_goal') else 'NOT met'}"
+        f"(trial {c.get('worst_trial')}), worst from trial {CURVE_FROM} "
+        f"{_f(c.get('worst_abs_dev_from_20'), '.1%')}, last 10 ratio "
+        f"{_f(c.get('last10_ratio'), '.3f')}; within {GOAL_CURVE:.0%} from trial {CURVE_FROM}: "
+        f"{'met' if c.get('within_goal') else 'NOT met'}"
     )
 
 
@@ -410,7 +451,7 @@ def main() -> None:
     results: dict[str, Any] = {"trigger": args.trigger, "hog": args.hog, "runs": [], "learn": []}
     with tempfile.TemporaryDirectory(prefix="pneubench-rt-") as tmp:
         out = args.out if args.out is not None else Path(tmp)
-        lockstep: list[float] = []
+        lockstep: dict[str, Any] = {}
         if args.learn_trials:
             subprocess.run(
                 self_command("learn", "--scenario", "fast-cycle", "--trials",
@@ -418,10 +459,8 @@ def main() -> None:
                              "--quiet"),
                 capture_output=True, timeout=3600,
             )  # fmt: skip
-            lockstep = json.loads((out / "learn-lockstep" / "learn.json").read_text())[
-                "rms_error_m"
-            ]
-            results["lockstep_rms_m"] = lockstep
+            lockstep = json.loads((out / "learn-lockstep" / "learn.json").read_text())
+            results["lockstep_rms_m"] = lockstep["rms_error_m"]
         for load in loads:
             hog = Hog(args.hog) if load == "hog" else None
             try:

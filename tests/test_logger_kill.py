@@ -34,6 +34,9 @@ def bus_url():
         procs.close()
 
 
+@pytest.mark.slow
+@pytest.mark.processes
+@pytest.mark.realtime
 def test_a_sigkilled_trace_reads_and_sigterm_loses_nothing_delivered(bus_url, tmp_path) -> None:
     rng = random.Random(12)
     kills = [Kill(tmp_path / f"kill{s}", rng.uniform(0.6, 1.4)) for s in FORMATS]

@@ -20,6 +20,7 @@ from helpers.procutil import HANG_S, cli, load_average
 from host.analysis.trace import read
 from host.jsonfile import read_json
 
+pytestmark = [pytest.mark.slow, pytest.mark.processes]
 START_S = 120.0
 """How long the run gets to have its nodes up and logging (a bound, not a figure)."""
 

@@ -25,6 +25,7 @@ from firmware_model import e2e
 from host.analysis.trace import read
 
 HANG_S = 120.0
+pytestmark = [pytest.mark.slow, pytest.mark.processes, pytest.mark.realtime]
 
 
 def run_cli(*args: str, timeout: float = HANG_S) -> subprocess.CompletedProcess[str]:
@@ -452,3 +453,28 @@ def test_the_c_firmware_across_processes_keeps_within_2mm_and_takes_xcp_pushes(
     applied, refused = m["gain_changes"]
     assert applied["applied"] is True
     assert refused["applied"] is False and "saturation bound" in refused["rejected"]
+
+
+def test_nodes_slower_to_start_than_the_lead_still_start_together_on_one_epoch(
+    tmp_path: Path,
+) -> None:
+    """Issue 25: at a load average of 7-13 the node processes took longer to start than the
+    5 s the run allowed, and the run failed ("the nodes took longer than 5 s to start").
+    Every node here takes 6 s more to start (a sitecustomize that sleeps), and the run
+    allows 0.5 s after the last ``ready``: scenario time 0 is fixed once every node is up."""
+    slow = tmp_path / "slow"
+    slow.mkdir()
+    (slow / "sitecustomize.py").write_text("import time\ntime.sleep(6.0)\n")
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=str(slow))
+    r = subprocess.run(
+        cli("run", "--processes", "--duration", "1", "--startup-s", "0.5", "--out", str(out),
+            "--quiet", "--no-plots"),
+        capture_output=True, text=True, timeout=HANG_S + 60, env=env,
+    )  # fmt: skip
+    if r.returncode == 2 and "did not start within" in r.stderr:
+        pytest.skip(f"the node processes did not start in time here: {r.stderr.strip()}")
+    assert "took longer" not in r.stderr, r.stderr
+    m = assert_truthful_exit(r, out)
+    assert all(t is not None and t >= 6.0 for t in m["start_up_s"].values()), m["start_up_s"]
+    assert m["interrupted"] is False and m["nodes"]["host"]["setpoints_sent"] == 100

@@ -46,6 +46,7 @@ import dbc
 from firmware_model import e2e
 from host.analysis.trace import Record, read
 
+pytestmark = [pytest.mark.slow, pytest.mark.processes]
 DBC_FILE = str(dbc.DBC_PATH)
 CYCLIC_IDS = dbc.PERIODIC_IDS
 """The frames of every 10 ms period (the control frames and EXPERIMENT)."""

@@ -454,6 +454,8 @@ def test_results_assemble_marks_an_interruption() -> None:
 # -- 1. the manual multi-process recipe, with the plant on another experiment -----------------
 
 
+@pytest.mark.slow
+@pytest.mark.processes
 def test_a_plant_configured_for_another_scenario_says_so_and_the_run_is_marked(
     tmp_path: Path,
 ) -> None:
