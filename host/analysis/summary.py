@@ -303,6 +303,64 @@ def print_timing(m: dict[str, Any], console: Console) -> None:
         "bus (trace)", "", "", trio(timing.get("bus_reply_latency_ms"), ("p50", "p99")), ""
     )
     console.print(table)
+    _sides(m, console)
+
+
+def _sides(m: dict[str, Any], console: Console) -> None:
+    """What scheduling the nodes got, and which side made the late frames and misses late."""
+    sched = m.get("scheduling") or {}
+    if sched.get("note"):
+        console.print(f"scheduling: {escape(sched['note'])}")
+    timing = m.get("timing") or {}
+    if "missed_by" not in timing:
+        return
+    sides = timing.get("sides") or {}
+    if not sides:
+        console.print("late frames: none; deadline misses in the scenario: none")
+    else:
+        parts = [
+            f"{side} {v['late_frames']} late frame(s), {v['deadline_misses']} deadline miss(es)"
+            for side, v in sides.items()
+        ]
+        console.print(f"missed by: {escape('; '.join(parts))}")
+        first = (timing.get("late_frames") or [None])[0]
+        if first:
+            console.print(
+                f"  first: {escape(first['frame'])} {escape(first['what'])} at the "
+                f"{escape(first['at'])} at {first['t_s']:.2f} s: {escape(first['cause'])}"
+            )
+    load = m.get("load_average")
+    machine = m.get("machine") or {}
+    if load:
+        steal = machine.get("steal_s")
+        extra = f"; the hypervisor took {steal:.2f} s of CPU (steal)" if steal else ""
+        console.print(f"load average {', '.join(f'{x:g}' for x in load)}{extra}")
+
+
+def _learning_bench(report: dict[str, Any], console: Console) -> None:
+    """Across processes: the scheduling, the trials the bench disturbed, who froze what."""
+    bench = report.get("bench")
+    if not bench:
+        return
+    console.print(f"scheduling: {escape(str(bench.get('scheduling')))}")
+    disturbed = bench.get("disturbed_trials") or []
+    frac = bench.get("disturbed_fraction")
+    share = f" ({frac * 100:.0f} %)" if frac is not None else ""
+    console.print(
+        f"trials disturbed by the bench: {len(disturbed)} of {report['trials']}{share}"
+        + (f": {', '.join(map(str, disturbed[:20]))}" if disturbed else "")
+        + (" ..." if len(disturbed) > 20 else "")
+        + "; the goals are judged on the others"
+    )
+    by_bench, by_fw = bench.get("frozen_by_bench") or [], bench.get("frozen_by_firmware") or []
+    console.print(
+        f"frozen by the bench's late frames: {len(by_bench)}; frozen by the firmware's own "
+        f"rules in undisturbed trials: {len(by_fw)}"
+        + (f" ({', '.join(map(str, by_fw))})" if by_fw else "")
+    )
+    first = next(iter((bench.get("disturbed_why") or {}).items()), None)
+    if first:
+        console.print(f"  first: trial {first[0]}: {escape(first[1])}")
 
 
 def print_learning(report: dict[str, Any], console: Console | None = None) -> None:
@@ -320,6 +378,7 @@ def print_learning(report: dict[str, Any], console: Console | None = None) -> No
         + f"; stored trial updated {firmware.get('updates', '-')} times, frozen on "
         + (f"trials {', '.join(map(str, frozen))}" if frozen else "no trial")
     )
+    _learning_bench(report, console)
     table = Table(title="learning goals", box=None, pad_edge=False, title_justify="left")
     for col in ("goal", "measured", "met"):
         table.add_column(col)

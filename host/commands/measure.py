@@ -80,6 +80,7 @@ def _do_measure(args: argparse.Namespace) -> int:
             stop=stop,
             stats=stats,
             end_t=end,
+            connect_now=not args.wait_start,
         )
 
     return run_node(args, make)

@@ -16,6 +16,7 @@ SIGKILL loses the whole measurement (MF4 is written at the end).
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -57,6 +58,7 @@ class MeasureProgram:
         stats: StatsFile | None = None,
         end_t: float | None = None,
         now: Callable[[], float] = time.time,
+        connect_now: bool = True,
     ) -> None:
         self.out = out
         self.epoch = epoch
@@ -64,15 +66,19 @@ class MeasureProgram:
         self.stats_file = stats if stats is not None else StatsFile(None)
         self.end_t = end_t
         self._now = now
-        self.master = self._connect(bus, variables, prescaler)
+        self._setup = (bus, tuple(variables), prescaler)
+        # with a start line to come (--wait-start) the firmware answers only once it runs:
+        # the session is opened in run(), once the epoch is known
+        self.master: DaqMaster | None = self._connect() if connect_now else None
         self.started_at: float | None = None
         self.stopped_by: str | None = None
         self.notes: list[str] = []
         self.samples = 0
 
-    def _connect(self, bus: can.BusABC, variables: Sequence[MeasDef], prescaler: int) -> DaqMaster:
+    def _connect(self) -> DaqMaster:
         """Connect and set the lists up now (a refusal fails the start at once); a firmware
         that does not answer yet is tried again until shortly before the start."""
+        bus, variables, prescaler = self._setup
         deadline = self.epoch - START_LEAD_S - CONNECT_MARGIN_S
         while True:
             master = DaqMaster(bus, variables, prescaler=prescaler)
@@ -86,9 +92,9 @@ class MeasureProgram:
     def figures(self) -> dict[str, Any]:
         return {
             "node": self.name,
-            "variables": [m.name for m in self.master.variables],
+            "variables": [m.name for m in self._setup[1]],
             "started_at": self.started_at,
-            "dtos_received": self.master.frames,
+            "dtos_received": self.master.frames if self.master is not None else 0,
             "samples": self.samples,
             "file": str(self.out),
             "stopped_by": self.stopped_by,
@@ -103,14 +109,31 @@ class MeasureProgram:
                 return True
             if self.stats_file.due():
                 self.stats_file.write(self.figures())
-            if keepalive:
+            if keepalive and self.master is not None:
                 self.master.keepalive()
             time.sleep(POLL_S if until is None else max(min(POLL_S, until - now), 0.0))
         return False
 
-    def run(self) -> dict[str, Any]:
+    def start_at(self, epoch: float, end_t: float | None) -> None:
+        """Scenario time 0 and the end, from the start line (``--wait-start``)."""
+        self.epoch = epoch
+        if end_t is not None:
+            self.end_t = end_t
+
+    def quiet(self) -> None:
+        """Before real time is asked for: a full collection, and what is alive kept out of
+        later ones (the master's work is in pyxcp's threads; this loop only waits)."""
+        gc.collect()
+        gc.freeze()
+
+    def run(self, granted: object = None) -> dict[str, Any]:
+        """Measure from shortly before the epoch to the end; ``granted``: the scheduling the
+        node got (the loop only waits, so nothing of it is used here)."""
+        if self.master is None:
+            self.master = self._connect()
         try:
             if self._wait(self.epoch - START_LEAD_S, keepalive=False):
+                assert self.master is not None
                 self.master.start()
                 self.started_at = self._now()
                 finished = self._wait(self.end_t, keepalive=True)
@@ -124,6 +147,7 @@ class MeasureProgram:
         return final
 
     def _finish(self) -> None:
+        assert self.master is not None
         try:
             self.master.stop()
         except XcpCommError as exc:
