@@ -107,6 +107,13 @@ class _Field:
             )
         return f"round(({v} - {self.offset!r}) / {self.scale!r})"
 
+    def float_raw_expr(self, v: str) -> str:
+        """Python expression: physical value ``v``, taken as a float -> raw (:meth:`to_raw_expr`'s
+        rule for a float, in plain arithmetic)."""
+        if self.kind == "identity":
+            return f"round(float({v}))"
+        return f"round((float({v}) - {self.offset!r}) / {self.scale!r})"
+
     def to_phys_expr(self, raw: str) -> str:
         """Python expression: raw -> physical value (cantools' raw_to_scaled)."""
         if self.kind == "identity":
@@ -280,6 +287,55 @@ class FrameCodec:
             f = self._compile(src)[kind]
             self._hot[key] = f
         return f
+
+    def array_packer_source(self, fn_name: str, names: Sequence[str]) -> str:
+        """Source of :meth:`packer` for a compiled loop: ``fn_name(out, at, a0, a1, ...)``.
+
+        Writes the frame's :attr:`length` bytes into the byte array ``out`` from
+        index ``at``, the other signals 0 (as :meth:`packer`).  Plain integer
+        arithmetic on a 64-bit word (numba compiles it; Python runs it too):
+        each argument is converted as a float would be by :meth:`packer`
+        (``round`` of ``(value - offset) / scale``, half to even; an integer
+        argument is taken as that float, exact below 2**53).
+        """
+        fields = self._named(names)
+        args = ", ".join(f"a{i}" for i in range(len(fields)))
+        terms = " | ".join(
+            f"(({fl.float_raw_expr(f'a{i}')} & {fl.mask:#x}) << {fl.start})"
+            for i, fl in enumerate(fields)
+        )
+        return "\n".join(
+            (
+                f"def {fn_name}(out, at, {args}):",
+                f"    w = {terms or '0'}",
+                f"    for i in range({self.length}):",
+                "        out[at + i] = (w >> (8 * i)) & 0xFF",
+            )
+        )
+
+    def array_unpacker_source(self, fn_name: str, names: Sequence[str]) -> str:
+        """Source of :meth:`unpacker` for a compiled loop: ``fn_name(data, at)`` -> a tuple.
+
+        Reads the frame from the byte array ``data`` at index ``at``; the
+        values are :meth:`unpacker`'s (the same shifts, masks and scaling).
+        """
+        fields = self._named(names)
+        items = "".join(f"{fl.to_phys_expr(fl.unpack_expr('w'))}, " for fl in fields)
+        return "\n".join(
+            (
+                f"def {fn_name}(data, at):",
+                "    w = 0",
+                f"    for i in range({self.length}):",
+                "        w |= int(data[at + i]) << (8 * i)",
+                f"    return ({items})",
+            )
+        )
+
+    def _named(self, names: Sequence[str]) -> list[_Field]:
+        unknown = [n for n in names if n not in self._by_name]
+        if unknown or len(set(names)) != len(names):
+            raise KeyError(f"{self.name}: unknown or repeated signals in {list(names)}")
+        return [self._by_name[n] for n in names]
 
     def check(self, values: Mapping[str, float]) -> None:
         """Raise :class:`EncodeError` for what cantools' strict encode refuses."""

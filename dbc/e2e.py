@@ -116,6 +116,37 @@ def _crc_table() -> np.ndarray:
     )
 
 
+def crc_table() -> np.ndarray:
+    """The CRC's byte step (:func:`_crc_table`, from the library), for :func:`protect_in`."""
+    return _crc_table()
+
+
+def crc_start(data_id: int) -> int:
+    """The register :func:`protect_in` starts a frame's CRC from (the data id's bytes in)."""
+    return _after_data_id(data_id) ^ 0xFF
+
+
+# functions of integers and byte arrays: the compiled bench loop (host/bench/kernel_loop.py)
+# compiles these same functions
+def crc_in(table: np.ndarray, start: int, buf: np.ndarray, at: int, length: int) -> int:
+    """:func:`crc8` of the ``length``-byte frame at ``buf[at:]``, through the byte step ``table``.
+
+    ``table``: :func:`crc_table`; ``start``: :func:`crc_start` of the frame's data id.
+    """
+    reg = start
+    for j in range(at + 1, at + length):
+        reg = table[reg ^ buf[j]]
+    return reg ^ 0xFF
+
+
+def protect_in(
+    table: np.ndarray, start: int, buf: np.ndarray, at: int, length: int, counter: int
+) -> None:
+    """:func:`protect` of the frame at ``buf[at:]``: its alive counter, then its CRC."""
+    buf[at + 1] = (buf[at + 1] & 0xF0) | (counter & 0x0F)
+    buf[at] = crc_in(table, start, buf, at, length)
+
+
 def check_many(data_id: int, frames: Sequence[bytes]) -> np.ndarray:
     """:func:`check` of many frames of one length at once: a bool array, frame by frame.
 

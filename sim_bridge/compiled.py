@@ -124,12 +124,21 @@ def _writable(path: Path) -> bool:
     return os.access(path, os.W_OK)
 
 
-@functools.cache
 def load(method: str) -> Callable[..., Advance]:
     """:func:`advance_tuples` compiled for one pair ("bs32" or "dp54"), once per process.
 
     The copies compile at their first call, or load from the cache.  Raises
     :class:`CompileUnavailable` if numba cannot be imported.
+    """
+    return functions(method)["advance_tuples"]  # type: ignore[no-any-return]
+
+
+@functools.cache
+def functions(method: str) -> dict[str, Any]:
+    """Every compiled copy of :data:`PHYSICS` and :func:`advance_tuples` for one pair, by name.
+
+    numba dispatchers, once per process: what :func:`load` returns, and what a
+    compiled loop that steps the plant itself calls (host/bench/kernel_loop.py).
     """
     try:
         import numba
@@ -162,7 +171,7 @@ def load(method: str) -> Callable[..., Advance]:
         jitted[other] = jitted[STEP_FUNCTIONS[method]]
     for ns in namespaces:
         ns.update(jitted)
-    return jitted["advance_tuples"]
+    return jitted
 
 
 # ---------------------------------------------------------------------- compiling in the background

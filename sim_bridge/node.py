@@ -42,6 +42,14 @@ from sim_bridge.plant import Plant, PlantOutput
 from sim_bridge.sensor import PositionSensor
 
 VALVE_TIMEOUT_PERIODS = 3
+FEEDBACK_SIGNALS = (
+    "ValveTimeout", "HardStopContact", "ExperimentMismatch", "RodPosition", "PressureA",
+    "PressureB",
+)  # fmt: skip
+"""The PLANT_FEEDBACK signals the node packs, in the order it passes them (the E2E fields
+are written by :func:`dbc.e2e.protect`)."""
+COMMAND_SIGNALS = ("ValveVoltage",)
+"""The VALVE_COMMAND signal the node reads."""
 
 
 class BridgeNode:
@@ -95,17 +103,9 @@ class BridgeNode:
         self._cmd = codec(dbc.VALVE_COMMAND_ID)
         self._fb_data_id = dbc.e2e_data_id(dbc.PLANT_FEEDBACK_ID)
         self._rx = e2e.Receiver(dbc.e2e_data_id(dbc.VALVE_COMMAND_ID), self._cmd.length)
-        self._pack_fb = self._fb.packer(  # Crc and AliveCounter 0 until e2e.protect
-            (
-                "ValveTimeout",
-                "HardStopContact",
-                "ExperimentMismatch",
-                "RodPosition",
-                "PressureA",
-                "PressureB",
-            )
-        )
-        self._volts = self._cmd.unpacker(("ValveVoltage",))
+        # Crc and AliveCounter 0 until e2e.protect
+        self._pack_fb = self._fb.packer(FEEDBACK_SIGNALS)
+        self._volts = self._cmd.unpacker(COMMAND_SIGNALS)
         self._pos_limits = self._fb.limits("RodPosition")
         self._pa_limits = self._fb.limits("PressureA")
         self._pb_limits = self._fb.limits("PressureB")
@@ -187,15 +187,15 @@ class BridgeNode:
         reads the bus itself (a node process stamping arrivals); None drains
         the bus here.
         """
-        if self._take_frames(frames):
-            self.periods_without_command = 0
-            self.valve_timeout = False
-        elif self.output is not None:  # a period has passed without a usable command
-            self.periods_without_command += 1
-            if self.periods_without_command >= VALVE_TIMEOUT_PERIODS and not self.valve_timeout:
-                self.valve_timeout = True
-                self.timeouts += 1
-                self._rx.lost()
+        self.periods_without_command, self.valve_timeout, expired = valve_watchdog(
+            self._take_frames(frames),
+            self.output is not None,
+            self.periods_without_command,
+            self.valve_timeout,
+        )
+        if expired:
+            self.timeouts += 1
+            self._rx.lost()
         if self.valve_timeout:
             self.voltage_v = 0.0
         if self.output is None:  # first tick: report the initial state, nothing to integrate
@@ -221,9 +221,9 @@ class BridgeNode:
             int(self.valve_timeout),
             int(out.hard_stop_contact),
             int(self.experiment.get("match") is False),
-            _clamp(self.position_reported_m, self._pos_limits),
-            _clamp(out.p_a_pa, self._pa_limits),
-            _clamp(out.p_b_pa, self._pb_limits),
+            clamp(self.position_reported_m, self._pos_limits),
+            clamp(out.p_a_pa, self._pa_limits),
+            clamp(out.p_b_pa, self._pb_limits),
         )
         e2e.protect(self._fb_data_id, data, self._tx_counter)
         self._tx_counter = (self._tx_counter + 1) & 0x0F
@@ -232,6 +232,29 @@ class BridgeNode:
         )
 
 
-def _clamp(value: float, limits: tuple[float, float]) -> float:
+# module-level functions of numbers and tuples: the compiled bench loop
+# (host/bench/kernel_loop.py) compiles these same functions
+def valve_watchdog(
+    got_command: bool, started: bool, periods_without: int, timed_out: bool
+) -> tuple[int, bool, bool]:
+    """The valve's timeout after a period: (periods without a command, timed out, expired now).
+
+    A usable command ends a timeout; once the node has reported a state
+    (``started``), every period without one counts, and the
+    :data:`VALVE_TIMEOUT_PERIODS`-th expires the command (``expired now``:
+    the node counts it and tells its E2E receiver).
+    """
+    if got_command:
+        return 0, False, False
+    if not started:
+        return periods_without, timed_out, False
+    periods_without += 1
+    if periods_without >= VALVE_TIMEOUT_PERIODS and not timed_out:
+        return periods_without, True, True
+    return periods_without, timed_out, False
+
+
+def clamp(value: float, limits: tuple[float, float]) -> float:
+    """``value`` within ``limits`` (lo, hi)."""
     lo, hi = limits
     return min(max(value, lo), hi)

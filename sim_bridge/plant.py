@@ -58,7 +58,7 @@ from sim_bridge.chambers import (
 from sim_bridge.compiled import CompiledIntegrator, CompileUnavailable
 from sim_bridge.integrator import Integrator
 from sim_bridge.params import PlantParams
-from sim_bridge.valve import spool_target_m
+from sim_bridge.valve import spool_target
 
 __all__ = [
     "DEFAULT_METHOD", "IMPLEMENTATIONS", "METHODS", "PERIOD_S", "N_STATES", "X", "V", "P_A",
@@ -76,6 +76,49 @@ tests/test_protocol_twin.py holds the two equal."""
 METHODS = ("dp54", "bs32")
 DEFAULT_METHOD = "bs32"
 IMPLEMENTATIONS = ("pure", "compiled", "auto")
+
+
+NO_HOLD = (math.nan, math.nan, -1)
+"""The held input of no period (before the first): :func:`same_hold` is False for it."""
+
+
+# ---------------------------------------------------------------------- a period's bookkeeping
+# module-level functions of floats, lists and tuples: the compiled bench loop
+# (host/bench/kernel_loop.py) compiles these same functions
+def period_constants(
+    voltage_v: float, payload_kg: float, voltage_max_v: float, spool_max_m: float,
+    piston_mass_kg: float, gravity_m_s2: float, vertical: bool,
+) -> tuple[float, float, float]:  # fmt: skip
+    """Spool target (m), 1 / moving mass (1/kg) and gravity force (N) of a held period."""
+    s_target = spool_target(voltage_v, voltage_max_v, spool_max_m)
+    mass = piston_mass_kg + payload_kg
+    fg = mass * gravity_m_s2 if vertical else 0.0
+    return s_target, 1.0 / mass, fg
+
+
+def period_start(
+    y: list[float], stop: int, s_target: float, spool_lags: bool, payload_changed: bool
+) -> tuple[list[float], int]:
+    """The state and rod mode a period starts from (``y`` is not modified).
+
+    A spool without lag is at its target at once; a payload step on a rod
+    resting on a stop excites the contact ringing: back to the full contact
+    model (the free rod).
+    """
+    if not spool_lags and y[SPOOL] != s_target:
+        y = y[:]
+        y[SPOOL] = s_target
+    if payload_changed and stop != FREE:
+        stop = FREE
+    return y, stop
+
+
+def same_hold(key: tuple[float, float, int], voltage_v: float, payload_kg: float, stop: int) -> bool:
+    """Whether a period holds the input of ``key`` (voltage, payload, rod mode) again.
+
+    Then the derivative the last period ended with is this one's first stage.
+    """
+    return key[0] == voltage_v and key[1] == payload_kg and key[2] == stop
 
 
 class PlantInputError(ValueError):
@@ -203,7 +246,7 @@ class Plant:
         self._extra_s = 0.0
         self._h = 1e-4
         self._k1: list[float] | None = None
-        self._k1_key: tuple[float, float, int] | None = None  # (voltage, payload, mode) of _k1
+        self._k1_key: tuple[float, float, int] = NO_HOLD  # (voltage, payload, mode) of _k1
         self._payload = p.payload_kg
         self._stop = FREE  # or resting on a stop: ON_RETRACTED_STOP, ON_EXTENDED_STOP
         self.steps_accepted = 0
@@ -274,10 +317,10 @@ class Plant:
     def _period_constants(self, voltage_v: float, payload_kg: float) -> tuple[float, float, float]:
         """Spool target (m), 1 / moving mass (1/kg), gravity force (N)."""
         p = self.params
-        s_target = spool_target_m(p, voltage_v)
-        mass = p.piston_mass_kg + payload_kg
-        fg = mass * p.gravity_m_s2 if p.orientation == "vertical" else 0.0
-        return s_target, 1.0 / mass, fg
+        return period_constants(
+            voltage_v, payload_kg, p.voltage_max_v, p.spool_max_m, p.piston_mass_kg,
+            p.gravity_m_s2, p.orientation == "vertical",
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ stepping
     def step(self, voltage_v: float, payload_kg: float | None = None) -> PlantOutput:
@@ -313,15 +356,11 @@ class Plant:
         """Integrate over ``duration`` (s) with the inputs held; True if the rod touched a stop."""
         voltage_v, payload_kg = self._inputs(voltage_v, payload_kg)
         s_target, inv_m, fg = self._period_constants(voltage_v, payload_kg)
-        y = self._y
-        if not self.params.spool_time_constant_s and y[SPOOL] != s_target:
-            y = y[:]
-            y[SPOOL] = s_target
-        if payload_kg != self._payload and self._stop != FREE:
-            # a payload step on a rod resting on a stop excites the contact
-            # ringing: back to the full contact model
-            self._stop = FREE
-        k1 = self._k1 if self._k1_key == (voltage_v, payload_kg, self._stop) else None
+        y, self._stop = period_start(
+            self._y, self._stop, s_target, bool(self.params.spool_time_constant_s),
+            payload_kg != self._payload,
+        )  # fmt: skip
+        k1 = self._k1 if same_hold(self._k1_key, voltage_v, payload_kg, self._stop) else None
         run = self._integrator.advance(
             y, k1, self._h, duration, self._stop, s_target, inv_m, fg, self.rtol,
             self.clamp_tolerance_m,

@@ -17,7 +17,6 @@ bit for bit.
 from __future__ import annotations
 
 import random
-from collections import deque
 
 from sim_bridge.params import PlantParams
 
@@ -30,7 +29,8 @@ class PositionSensor:
         self.noise_std_m = params.sensor_noise_std_m
         self.quantum_m = params.sensor_quantum_m
         self._rng = random.Random(int(params.noise_seed))
-        self._line: deque[float] = deque()
+        self._line = [0.0] * (self.delay + 1)
+        self._reads = 0
 
     @property
     def active(self) -> bool:
@@ -40,10 +40,39 @@ class PositionSensor:
         """The reading of this period (call once per period, in order)."""
         x = true_position_m
         if self.delay:
-            self._line.append(x)
-            x = self._line[0] if len(self._line) <= self.delay else self._line.popleft()
+            x = delayed(self._line, self._reads, x, self.delay)
+        self._reads += 1
         if self.noise_std_m:
-            x += self._rng.gauss(0.0, self.noise_std_m)
+            x += self._draw()
         if self.quantum_m:
-            x = round(x / self.quantum_m) * self.quantum_m
+            x = quantised(x, self.quantum_m)
         return x
+
+    def _draw(self) -> float:
+        return self._rng.gauss(0.0, self.noise_std_m)
+
+    def noise(self, n: int) -> list[float]:
+        """The noise of the next ``n`` readings, drawn now (0.0 each without noise).
+
+        The compiled bench loop reads the sensor with these draws: the
+        generator, its seed and the order of the draws are this class's.
+        """
+        return [self._draw() for _ in range(n)] if self.noise_std_m else [0.0] * n
+
+
+# module-level functions of floats and lists: the compiled bench loop
+# (host/bench/kernel_loop.py) compiles these same functions
+def delayed(line: list[float], count: int, x: float, delay: int) -> float:
+    """Reading ``count`` (from 0) of a sensor ``delay`` >= 1 periods late: the true position
+    ``delay`` readings ago, the first one's until there is one.
+
+    ``line`` holds the last ``delay + 1`` true positions (written here, ``x`` into it).
+    """
+    n = delay + 1
+    line[count % n] = x
+    return line[0] if count < delay else line[(count - delay) % n]
+
+
+def quantised(x: float, quantum_m: float) -> float:
+    """``x`` rounded to a multiple of ``quantum_m`` (half to even, as Python's round)."""
+    return round(x / quantum_m) * quantum_m

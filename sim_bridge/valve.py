@@ -58,8 +58,13 @@ class FlowConstants(NamedTuple):
 
 def spool_target_m(p: PlantParams, voltage_v: float) -> float:
     """Spool displacement commanded by a voltage: linear, clipped at +-voltage_max_v (m)."""
-    v = min(max(voltage_v, -p.voltage_max_v), p.voltage_max_v)
-    return v / p.voltage_max_v * p.spool_max_m
+    return spool_target(voltage_v, p.voltage_max_v, p.spool_max_m)
+
+
+def spool_target(voltage_v: float, voltage_max_v: float, spool_max_m: float) -> float:
+    """:func:`spool_target_m` from plain floats (the compiled bench loop calls it too)."""
+    v = min(max(voltage_v, -voltage_max_v), voltage_max_v)
+    return v / voltage_max_v * spool_max_m
 
 
 def darcy_factor(reynolds: float, roughness_m: float, diameter_m: float) -> float:

@@ -83,7 +83,7 @@ def test_load_names_the_reason_when_numba_cannot_be_imported(monkeypatch) -> Non
     monkeypatch.setitem(sys.modules, "numba", None)  # makes `import numba` raise ImportError
     reason = "^numba is not usable: (ModuleNotFound|Import)Error"
     with pytest.raises(CompileUnavailable, match=reason):
-        compiled.load.__wrapped__("bs32")
+        compiled.functions.__wrapped__("bs32")
 
 
 def test_unknown_implementation_is_rejected() -> None:

@@ -25,10 +25,15 @@ class ExcitationSender(CyclicSender):
         self.volts = volts
 
     def send(self, k: int, t_s: float) -> can.Message | None:
+        data = self.payload(k)
+        return None if data is None else self.send_data(data, t_s)
+
+    def payload(self, k: int) -> bytearray | None:
+        """Tick ``k``'s payload before its E2E fields are written (None: no frame this tick)."""
         if k >= len(self.volts) or math.isnan(self.volts[k]):
             return None
         volts = float(self.volts[k])
-        data = bytearray(
+        assert self._codec is not None  # EXCITATION is not multiplexed
+        return bytearray(
             self._codec.encode({"Crc": 0, "AliveCounter": 0, "ExcitationVoltage": volts})
         )
-        return self.send_data(data, t_s)

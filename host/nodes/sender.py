@@ -44,6 +44,15 @@ periods of good feedback changes nothing; one that crosses its READY status keep
 READY one period more."""
 
 
+SETPOINT_SIGNALS = ("Enable", "TrialStart", "ControllerSelect", "PositionSetpoint")
+"""The SETPOINT signals the host packs, in the order it passes them (the E2E fields are
+written by its :class:`~host.nodes.cyclic.CyclicSender`)."""
+EXPERIMENT_SIGNALS = ("ExperimentTick", "PayloadMass")
+"""The EXPERIMENT signals the host packs, in that order."""
+STATUS_SIGNALS = ("NodeState",)
+"""The CONTROLLER_STATUS signal the host reads."""
+
+
 def realism_of(scenario: Scenario) -> RealismOptions:
     """The plant's realism options a scenario sets (defaults: all off)."""
     p = PlantParams.from_mapping(dict(scenario.plant))
@@ -75,20 +84,15 @@ class HostSender:
         self._since_pulse = 0
         self._setpoint = CyclicSender(bus, dbc.SETPOINT_ID)
         self._experiment = CyclicSender(bus, dbc.EXPERIMENT_ID)
-        self._info = CyclicSender(bus, dbc.EXPERIMENT_INFO_ID)
-        self._pack_setpoint = self._setpoint._codec.packer(  # type: ignore[union-attr]
-            ("Enable", "TrialStart", "ControllerSelect", "PositionSetpoint")
-        )  # Crc and AliveCounter 0 until the sender protects the frame
-        self._pack_experiment = self._experiment._codec.packer(  # type: ignore[union-attr]
-            ("ExperimentTick", "PayloadMass")
-        )
+        self._info_sender = CyclicSender(bus, dbc.EXPERIMENT_INFO_ID)
+        # Crc and AliveCounter 0 until the sender protects the frame
+        self._pack_setpoint = codec(dbc.SETPOINT_ID).packer(SETPOINT_SIGNALS)
+        self._pack_experiment = codec(dbc.EXPERIMENT_ID).packer(EXPERIMENT_SIGNALS)
         self._controller = CONTROLLER_NAMES[scenario.controller]
         self._trial_starts = frozenset(scenario.trial_starts)
-        self._info_values = info_frames(
-            scenario_hash(scenario), scenario.name, realism_of(scenario)
-        )
+        self._info = info_payloads(scenario)
         status = codec(dbc.CONTROLLER_STATUS_ID)
-        self._node_state = status.unpacker(("NodeState",))
+        self._node_state = status.unpacker(STATUS_SIGNALS)
         self._status_length = status.length
         self._status_data_id = dbc.e2e_data_id(dbc.CONTROLLER_STATUS_ID)
 
@@ -98,7 +102,7 @@ class HostSender:
 
     @property
     def send_errors(self) -> int:
-        return self._setpoint.send_errors + self._experiment.send_errors + self._info.send_errors
+        return self._setpoint.send_errors + self._experiment.send_errors + self._info_sender.send_errors
 
     def note_state(self, state: int) -> None:
         """The firmware's NodeState from a CONTROLLER_STATUS frame."""
@@ -122,20 +126,13 @@ class HostSender:
         return int(state)
 
     def _enable(self) -> bool:
-        if not self.rearm or self.firmware_state != NodeState.SAFE:
-            self._rearming = False
-            return True
-        if not self._rearming:  # SAFE is left only after Enable seen 0
-            self._rearming = True
-            self.rearms += 1
-            self._since_pulse = 0
-            return False
-        self._since_pulse += 1
-        if self._since_pulse >= REARM_RETRY_PERIODS:  # the pulse did not get through
-            self._since_pulse = 0
-            self.rearm_retries += 1
-            return False
-        return True
+        safe = self.rearm and self.firmware_state == NodeState.SAFE
+        enable, self._rearming, self._since_pulse, pulse, retry = rearm_step(
+            safe, self._rearming, self._since_pulse
+        )
+        self.rearms += pulse
+        self.rearm_retries += retry
+        return enable
 
     def send(self, k: int, t_s: float, *, enable: bool | None = None) -> list[can.Message]:
         """Tick ``k``'s frames; ``enable`` None: the re-arm rule decides."""
@@ -154,5 +151,33 @@ class HostSender:
             ),
         ]
         if k % INFO_EVERY_TICKS == 0:
-            frames += [self._info.send_data(encode_info(v, 0), t_s) for v in self._info_values]
+            frames += [self._info_sender.send_data(bytearray(v), t_s) for v in self._info]
         return [m for m in frames if m is not None]
+
+
+def info_payloads(scenario: Scenario) -> list[bytes]:
+    """The scenario's EXPERIMENT_INFO payloads, in sending order (alive counter 0, its CRC).
+
+    The sender writes each frame's own counter and CRC when it sends it.
+    """
+    values = info_frames(scenario_hash(scenario), scenario.name, realism_of(scenario))
+    return [bytes(encode_info(v, 0)) for v in values]
+
+
+# a function of booleans and ints: the compiled bench loop (host/bench/kernel_loop.py)
+# compiles this same function
+def rearm_step(safe: bool, rearming: bool, since_pulse: int) -> tuple[bool, bool, int, int, int]:
+    """The re-arm rule for one SETPOINT (module docstring).
+
+    ``safe``: the firmware's last status was SAFE (and re-arming is on).
+    Returns (Enable, rearming, periods since the pulse, pulses started (0/1),
+    pulses repeated (0/1)).
+    """
+    if not safe:
+        return True, False, since_pulse, 0, 0
+    if not rearming:  # SAFE is left only after Enable seen 0
+        return False, True, 0, 1, 0
+    since_pulse += 1
+    if since_pulse >= REARM_RETRY_PERIODS:  # the pulse did not get through
+        return False, True, 0, 0, 1
+    return True, True, since_pulse, 0, 0
