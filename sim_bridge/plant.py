@@ -113,7 +113,9 @@ def period_start(
     return y, stop
 
 
-def same_hold(key: tuple[float, float, int], voltage_v: float, payload_kg: float, stop: int) -> bool:
+def same_hold(
+    key: tuple[float, float, int], voltage_v: float, payload_kg: float, stop: int
+) -> bool:
     """Whether a period holds the input of ``key`` (voltage, payload, rod mode) again.
 
     Then the derivative the last period ended with is this one's first stage.

@@ -102,7 +102,11 @@ class HostSender:
 
     @property
     def send_errors(self) -> int:
-        return self._setpoint.send_errors + self._experiment.send_errors + self._info_sender.send_errors
+        return (
+            self._setpoint.send_errors
+            + self._experiment.send_errors
+            + self._info_sender.send_errors
+        )
 
     def note_state(self, state: int) -> None:
         """The firmware's NodeState from a CONTROLLER_STATUS frame."""
