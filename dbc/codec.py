@@ -33,6 +33,7 @@ of this bench); any other layout raises ``NotImplementedError`` at build.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from functools import cache
 from typing import Any
@@ -365,10 +366,18 @@ class FrameCodec:
 
     def in_range(self, name: str, value: float) -> bool:
         """True if a physical value lies within the signal's [minimum, maximum]."""
+        lo, hi = self.range_bounds(name)
+        return lo <= value <= hi
+
+    def range_bounds(self, name: str) -> tuple[float, float]:
+        """What :meth:`in_range` accepts: [minimum, maximum] widened by ``|scale| * 1e-6``.
+
+        -inf or inf where the DBC gives no bound (a compiled loop checks against these).
+        """
         f = self._by_name[name]
-        return (f.minimum is None or value >= f.minimum - f.tolerance) and (
-            f.maximum is None or value <= f.maximum + f.tolerance
-        )
+        lo = -math.inf if f.minimum is None else f.minimum - f.tolerance
+        hi = math.inf if f.maximum is None else f.maximum + f.tolerance
+        return lo, hi
 
     def limits(self, name: str) -> tuple[float, float]:
         """The signal's physical [minimum, maximum] as the DBC gives them."""

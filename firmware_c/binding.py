@@ -350,6 +350,8 @@ class CFirmwareNode:
             assert params is not None
             name = PARAMS[bad].name
             raise ValueError(f"parameter {name}={getattr(params, name)} is outside its limits")
+        self.host_driver = self._host
+        """The ``fw_host_driver_t`` the node's driver reads (the compiled bench loop fills it)."""
         self.lilc = CLearning(self._ffi.addressof(self.c, "lilc"), self._ffi)
         self._tx_refused = 0
         self._tx_buf = self._ffi.buffer(self._host.tx)

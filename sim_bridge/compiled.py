@@ -140,36 +140,68 @@ def functions(method: str) -> dict[str, Any]:
     numba dispatchers, once per process: what :func:`load` returns, and what a
     compiled loop that steps the plant itself calls (host/bench/kernel_loop.py).
     """
+    groups = [*PHYSICS.items(), (sys.modules[__name__], ("advance_tuples",))]
+    jitted = jit_copies(
+        groups, method, cache_dir(), entries=("advance_tuples",), cached=None, locals_=_LOCALS
+    )
+    for other in STEP_FUNCTIONS.values():  # this pair's step in place of the other's
+        jitted[other] = jitted[STEP_FUNCTIONS[method]]
+    for ns in {id(f.py_func.__globals__): f.py_func.__globals__ for f in jitted.values()}.values():
+        ns.update(jitted)
+    return jitted
+
+
+def jit_copies(
+    groups: Sequence[tuple[types.ModuleType, Sequence[str]]],
+    suffix: str,
+    where: Path,
+    *,
+    entries: Sequence[str],
+    cached: Sequence[str] | None,
+    locals_: dict[str, dict[str, str]] | None = None,
+    bound: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """numba copies of module-level functions, calling each other's copies; the originals kept.
+
+    Each copy runs in a copy of its module's namespace in which every name of
+    the copies (and of ``bound``: other dispatchers, constants) means the
+    compiled one, so the Python functions stay the pure-Python reference.
+    ``suffix`` names the copies' cache entries (``qualname_suffix``);
+    ``entries`` get a CPython wrapper (callable from Python); ``cached``: the
+    ones whose machine code is cached in ``where`` (None: all), if it can be
+    written there.  Raises :class:`CompileUnavailable` if numba cannot be imported.
+    """
     try:
-        import numba
+        import numba  # deferred: numba is optional (the pure plant runs without it)
         from numba.core import config
     except Exception as exc:  # ImportError, or a numba/llvmlite that fails to load
         raise CompileUnavailable(f"numba is not usable: {type(exc).__name__}: {exc}") from None
-    where = cache_dir()
     cache = _writable(where)
     jitted: dict[str, Any] = {}
     namespaces = []
     previous = config.CACHE_DIR
     config.CACHE_DIR = str(where)  # read as each dispatcher below sets up its cache
     try:
-        for mod, names in (*PHYSICS.items(), (sys.modules[__name__], ("advance_tuples",))):
+        for mod, names in groups:
             ns = dict(vars(mod))
             namespaces.append(ns)
             for name in names:
                 f = ns[name]
                 copy = types.FunctionType(f.__code__, ns, f.__name__, f.__defaults__)
-                copy.__qualname__ = f"{f.__qualname__}_{method}"  # its own cache entry
+                copy.__qualname__ = f"{f.__qualname__}_{suffix}"  # its own cache entry
                 copy.__module__ = f.__module__
-                entry = name == "advance_tuples"
-                local_types = {k: getattr(numba, v) for k, v in _LOCALS.get(name, {}).items()}
+                local_types = {
+                    k: getattr(numba, v) for k, v in (locals_ or {}).get(name, {}).items()
+                }
                 jitted[name] = numba.njit(
-                    cache=cache, no_cpython_wrapper=not entry, locals=local_types
+                    cache=cache and (cached is None or name in cached),
+                    no_cpython_wrapper=name not in entries,
+                    locals=local_types,
                 )(copy)
     finally:
         config.CACHE_DIR = previous
-    for other in STEP_FUNCTIONS.values():
-        jitted[other] = jitted[STEP_FUNCTIONS[method]]
     for ns in namespaces:
+        ns.update(bound or {})
         ns.update(jitted)
     return jitted
 

@@ -78,6 +78,8 @@ DEFAULT_METHOD = "bs32"
 IMPLEMENTATIONS = ("pure", "compiled", "auto")
 
 
+FIRST_STEP_S = 1e-4
+"""The step size the integration of the first period tries (s); then the last one's."""
 NO_HOLD = (math.nan, math.nan, -1)
 """The held input of no period (before the first): :func:`same_hold` is False for it."""
 
@@ -129,6 +131,21 @@ class PlantInputError(ValueError):
 
 class PlantIntegrationError(RuntimeError):
     """The integrator could not make progress (step size collapsed); state is left unchanged."""
+
+
+class Integration(NamedTuple):
+    """How a :class:`Plant` integrates: what a compiled loop that steps it itself needs."""
+
+    method: str
+    """The Runge-Kutta pair ("bs32" or "dp54")."""
+    constants: tuple
+    """:func:`~sim_bridge.chambers.constants_tuple` of the model."""
+    atol: tuple[float, ...]
+    """Absolute tolerances of the N_CONTROLLED states."""
+    rtol: float
+    clamp_tolerance_m: float
+    first_step_s: float
+    """The step size the first period tries (s)."""
 
 
 class PlantOutput(NamedTuple):
@@ -236,6 +253,12 @@ class Plant:
         self.implementation = "compiled"
         return integrator
 
+    def integration(self) -> Integration:
+        """The integrator's method, constants and tolerances (:class:`Integration`)."""
+        return Integration(
+            self.method, self._c, self._atol, self.rtol, self.clamp_tolerance_m, FIRST_STEP_S
+        )
+
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Back to the initial state given by the parameters (time 0)."""
@@ -246,7 +269,7 @@ class Plant:
         ]  # fmt: skip
         self._periods = 0
         self._extra_s = 0.0
-        self._h = 1e-4
+        self._h = FIRST_STEP_S
         self._k1: list[float] | None = None
         self._k1_key: tuple[float, float, int] = NO_HOLD  # (voltage, payload, mode) of _k1
         self._payload = p.payload_kg

@@ -314,7 +314,7 @@ def run(opts: BenchOptions) -> BenchResult:
         gain_changes=pusher.log,
         interrupted=interrupted,
         t0=epoch,
-        extra={"faults": faults.report()} if faults.specs else None,
+        extra={"engine": "bus", **({"faults": faults.report()} if faults.specs else {})},
     )
     metrics_path = out / "metrics.json"
     write_json(metrics_path, m)

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import can
 
 import dbc
+from dbc.codec import codec
 from host.nodes.cyclic import CyclicSender
 
 
@@ -30,10 +31,16 @@ class ExcitationSender(CyclicSender):
 
     def payload(self, k: int) -> bytearray | None:
         """Tick ``k``'s payload before its E2E fields are written (None: no frame this tick)."""
-        if k >= len(self.volts) or math.isnan(self.volts[k]):
-            return None
-        volts = float(self.volts[k])
-        assert self._codec is not None  # EXCITATION is not multiplexed
-        return bytearray(
-            self._codec.encode({"Crc": 0, "AliveCounter": 0, "ExcitationVoltage": volts})
+        return excitation_payload(self.volts, k)
+
+
+def excitation_payload(volts: Sequence[float], k: int) -> bytearray | None:
+    """EXCITATION of tick ``k`` with its alive counter and CRC 0 (None where ``volts[k]`` is NaN
+    or past the end); strict encode: a voltage beyond the DBC's range raises."""
+    if k >= len(volts) or math.isnan(volts[k]):
+        return None
+    return bytearray(
+        codec(dbc.EXCITATION_ID).encode(
+            {"Crc": 0, "AliveCounter": 0, "ExcitationVoltage": float(volts[k])}
         )
+    )
