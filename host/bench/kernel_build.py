@@ -3,7 +3,7 @@
 :func:`loop` makes numba copies of the loop and of every function it calls
 (:func:`sim_bridge.compiled.jit_copies`): the plant's physics
 (:func:`sim_bridge.compiled.functions`), the nodes' own module-level
-functions, and the packers generated from the DBC (:func:`codec_source`);
+functions, and the packers generated from the DBC (:mod:`host.bench.kernel_codec`);
 binds the DBC's constants, the C structs' offsets and the C firmware's entry
 points, and caches the loop's machine code.
 
@@ -29,7 +29,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import sys
-import types
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -39,24 +38,10 @@ from dbc import e2e
 from dbc.codec import codec
 from dbc.enums import NodeState
 from dbc.experiment import INFO_EVERY_TICKS
-from host.bench import kernel_loop
+from host.bench import kernel_codec, kernel_loop
 from host.nodes import sender
-from host.nodes.sender import EXPERIMENT_SIGNALS, SETPOINT_SIGNALS, STATUS_SIGNALS
 from sim_bridge import compiled, node, plant, sensor, valve
-from sim_bridge.node import COMMAND_SIGNALS, FEEDBACK_SIGNALS
-
-PAYLOAD_SIGNALS = ("PayloadMass",)
-"""What the bridge's experiment listener reads of EXPERIMENT."""
-
-CODEC: dict[str, tuple[int, str, tuple[str, ...]]] = {
-    "pack_setpoint": (dbc.SETPOINT_ID, "pack", SETPOINT_SIGNALS),
-    "pack_experiment": (dbc.EXPERIMENT_ID, "pack", EXPERIMENT_SIGNALS),
-    "pack_feedback": (dbc.PLANT_FEEDBACK_ID, "pack", FEEDBACK_SIGNALS),
-    "unpack_payload": (dbc.EXPERIMENT_ID, "unpack", PAYLOAD_SIGNALS),
-    "unpack_volts": (dbc.VALVE_COMMAND_ID, "unpack", COMMAND_SIGNALS),
-    "unpack_state": (dbc.CONTROLLER_STATUS_ID, "unpack", STATUS_SIGNALS),
-}
-"""The loop's generated codec: name -> (frame, direction, the node's signals in its order)."""
+from sim_bridge.node import COMMAND_SIGNALS
 
 SHARED: tuple[tuple[Any, tuple[str, ...]], ...] = (
     (plant, ("period_constants", "period_start", "same_hold")),
@@ -78,16 +63,6 @@ C_FUNCTIONS = {
     "fw_e2e_rx_lost": ("void", ("voidptr",)),
 }
 """The C firmware's entry points the loop calls: (return, parameters) as numba types."""
-
-
-def codec_source() -> str:
-    """The loop's packers and unpackers, generated from the DBC's layouts (:data:`CODEC`)."""
-    parts = []
-    for name, (frame_id, kind, names) in CODEC.items():
-        c = codec(frame_id)
-        make = c.array_packer_source if kind == "pack" else c.array_unpacker_source
-        parts.append(make(name, names))
-    return "\n\n".join(parts) + "\n"
 
 
 def constants(mod: Any) -> dict[str, Any]:
@@ -132,7 +107,7 @@ def constants(mod: Any) -> dict[str, Any]:
 
 def _sources() -> list[Path]:
     mods = [*compiled.PHYSICS, compiled, kernel_loop, sys.modules[__name__]]
-    mods += [m for m, _ in SHARED] + [sys.modules["dbc.codec"]]
+    mods += [m for m, _ in SHARED] + [kernel_codec, sys.modules["dbc.codec"]]
     return [Path(m.__file__ or "") for m in mods] + [dbc.DBC_PATH]
 
 
@@ -143,7 +118,7 @@ def cache_dir(bound: dict[str, Any]) -> Path:
     digest = hashlib.sha256(numba.__version__.encode())
     for path in _sources():
         digest.update(path.read_bytes())
-    digest.update(codec_source().encode())
+    digest.update(kernel_codec.source().encode())
     digest.update(repr(sorted(bound.items())).encode())
     return compiled.cache_dir().parent / f"kernel-{digest.hexdigest()[:16]}"
 
@@ -192,11 +167,10 @@ def loop(method: str) -> Callable[..., tuple[int, int]]:
     physics = compiled.functions(method)  # CompileUnavailable where numba cannot run
     bound = constants(mod)
     where = cache_dir(bound)
-    generated = types.ModuleType("dbc_codec_generated", "the loop's codec, from the DBC")
-    exec(compile(codec_source(), "<dbc.codec, generated>", "exec"), vars(generated))  # noqa: S102
     shared = compiled.jit_copies(
-        (*SHARED, (generated, tuple(CODEC))), method, where, entries=(), cached=()
-    )
+        (*SHARED, (kernel_codec, tuple(kernel_codec.CODEC))), method, where, entries=(),
+        cached=(),
+    )  # fmt: skip
     externals = {**_c_functions(mod), "voidptr": _voidptr()}
     jitted = compiled.jit_copies(
         ((kernel_loop, LOOP),),

@@ -13,6 +13,8 @@ import argparse
 import sys
 from typing import Any
 
+from host.bench.engines import DEFAULT as DEFAULT_ENGINE
+from host.bench.engines import ENGINES
 from host.bench.firmware import IMPLEMENTATIONS, get
 from host.scenario import CONTROLLERS, shipped_names
 
@@ -70,6 +72,26 @@ def check_firmware(name: str) -> None:
     """ValueError (one line, why) before anything runs if that firmware is not built here."""
 
     get(name)
+
+
+def add_bench_engine_options(p: argparse.ArgumentParser) -> None:
+    """``--engine kernel|bus`` and ``--firmware c|python`` of a study's bench runs."""
+
+    g = p.add_argument_group("bench engine (the same frames either way)")
+    g.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default=DEFAULT_ENGINE,
+        help="kernel: every run in one compiled loop with the C firmware (default, fast); "
+        "bus: every node on python-can, the reference. The kernel falls back to the bus where "
+        "it cannot run (the Python firmware, no C compiler or numba) and says so once",
+    )
+    g.add_argument(
+        "--firmware",
+        choices=IMPLEMENTATIONS,
+        default=None,
+        help="the firmware: C on the kernel, the Python model on the bus unless named",
+    )
 
 
 def add_engine_options(p: argparse.ArgumentParser) -> None:

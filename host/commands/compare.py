@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.commands import add_bench_engine_options
 from host.studies.compare import (
     DEFAULT_CONTROLLERS,
     default_entries,
@@ -54,6 +55,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="shorten both scenarios (seconds of simulated time)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar and no tables")
+    add_bench_engine_options(p)
     p.set_defaults(func=_do_compare)
 
 
@@ -69,7 +71,9 @@ def _do_compare(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"--out {out} exists and is not a directory")
     if args.quiet:
-        result = run_compare(entries, out, duration_s=args.duration)
+        result = run_compare(
+            entries, out, duration_s=args.duration, engine=args.engine, firmware=args.firmware
+        )
     else:
         from rich.progress import BarColumn, Progress, TextColumn
 
@@ -84,7 +88,14 @@ def _do_compare(args: argparse.Namespace) -> int:
             def progress(done: int, total: int, what: str) -> None:
                 bar.update(task, completed=done, total=total, description=what)
 
-            result = run_compare(entries, out, duration_s=args.duration, progress=progress)
+            result = run_compare(
+                entries,
+                out,
+                duration_s=args.duration,
+                progress=progress,
+                engine=args.engine,
+                firmware=args.firmware,
+            )
         print_tables(result)
         print(f"wrote {out / 'compare.json'}  " + "  ".join(result["plots"]), file=sys.stderr)
     return 0

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from dbc.enums import CONTROLLER_NAMES
+from host.commands import add_bench_engine_options
 from host.commands.plant import parse_overrides
 from host.design.experiment import DEFAULT_GAINS, KINDS, Experiment, Setup
 from host.studies.identify import identify
@@ -121,6 +122,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="output directory (default runs/identify)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    add_bench_engine_options(p)
     p.set_defaults(func=_do_identify)
 
 
@@ -158,7 +160,7 @@ def _do_identify(args: argparse.Namespace) -> int:
         coherence_min=args.coherence_min,
     )
     if args.quiet:
-        result = identify(experiments, setup, out)
+        result = identify(experiments, setup, out, engine=args.engine, firmware=args.firmware)
     else:
         from rich.progress import Progress
 
@@ -168,7 +170,9 @@ def _do_identify(args: argparse.Namespace) -> int:
             def progress(what: str, fraction: float) -> None:
                 bar.update(task, description=what, completed=fraction)
 
-            result = identify(experiments, setup, out, progress)
+            result = identify(
+                experiments, setup, out, progress, engine=args.engine, firmware=args.firmware
+            )
         _print(result, out)
     return 0 if all(r["valid"] for r in result["amplitudes"]) else 1
 

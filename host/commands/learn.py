@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from host.analysis.summary import print_learning, print_summary
-from host.commands import expectation_status
+from host.commands import add_bench_engine_options, expectation_status
 from host.errors import UsageError
 from host.scenario import load
 from host.studies.learn import LearnOptions, learning_scenario, run_learning
@@ -71,6 +71,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="the Unix time the trace's timestamps count from (default: the run's start)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    add_bench_engine_options(p)
     p.set_defaults(func=_do_learn)
 
 
@@ -93,6 +94,8 @@ def _do_learn(args: argparse.Namespace) -> int:
         out_dir=out,
         payload_kg=args.payload,
         epoch_s=float(math.floor(time.time())) if args.epoch is None else args.epoch,
+        engine=args.engine,
+        firmware=args.firmware,
     )
     sc = learning_scenario(opts)  # bad input fails here, before anything is written
     if args.quiet:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from host.commands import add_engine_options, add_scenario_options
+from host.commands import add_bench_engine_options, add_engine_options, add_scenario_options
 from host.gains import load as load_gains
 from host.scenario import load
 from host.studies.sweep import parse_vary, points
@@ -68,6 +68,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     add_engine_options(p)
+    add_bench_engine_options(p)
     p.set_defaults(func=_do_sweep)
 
 
@@ -92,6 +93,8 @@ def _do_sweep(args: argparse.Namespace) -> int:
         workers=args.workers,
         scheduler=args.scheduler,
         quiet=args.quiet,
+        bench_engine=args.engine,
+        firmware=args.firmware,
         gains_file=args.gains,
         seed=args.seed,
     )

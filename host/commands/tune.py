@@ -10,7 +10,7 @@ from typing import Any
 
 from firmware_model.params import PARAM_BY_NAME, Params
 from host import gains
-from host.commands import add_engine_options, add_scenario_options
+from host.commands import add_bench_engine_options, add_engine_options, add_scenario_options
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.scenario import load
 from host.studies.tune import DEFAULT_SPACES, TuneSettings, Weights, parse_space
@@ -130,6 +130,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     add_engine_options(p)
+    add_bench_engine_options(p)
     p.set_defaults(func=_do_tune)
 
 
@@ -173,6 +174,8 @@ def _do_tune(args: argparse.Namespace) -> int:
         workers=args.workers,
         scheduler=args.scheduler,
         quiet=args.quiet,
+        bench_engine=args.engine,
+        firmware=args.firmware,
     )
     status = 130 if report["interrupted"] else 0
     if push_kwargs is not None and report.get("best") is not None:

@@ -26,8 +26,8 @@ from host.analysis.figures import plot_compare
 from host.analysis.metrics import decode
 from host.analysis.summary import PAPER_TABLE2, PAPER_TABLE3_ISE
 from host.analysis.trace import read
+from host.bench import engines
 from host.bench.lockstep import BenchOptions
-from host.bench.lockstep import run as bench_run
 from host.gains.files import load as load_gains
 from host.gains.rules import explain
 from host.jsonfile import write_json
@@ -108,8 +108,13 @@ def run_compare(
     scenarios: tuple[str, ...] = PAPER_SCENARIOS,
     duration_s: float | None = None,
     progress: Progress | None = None,
+    engine: str = engines.DEFAULT,
+    firmware: str | None = None,
 ) -> dict[str, Any]:
-    """Run every entry on every scenario; write each run's files and ``compare.json``."""
+    """Run every entry on every scenario; write each run's files and ``compare.json``.
+
+    ``engine``, ``firmware``: the bench engine (:func:`host.bench.engines.resolve`).
+    """
 
     labels = [e.label for e in entries]
     if len(set(labels)) != len(labels):
@@ -132,11 +137,14 @@ def run_compare(
         _check_gains(sc, entry)
     for name, base in bases.items():
         payloads[name] = list(base.payload)
+    bench = engines.resolve(engine, firmware, BenchOptions(scenario=planned[0][2], out_dir=out_dir))
+    engines.say(bench)
     for name, entry, sc in planned:
         if progress is not None:
             progress(len(runs), total, f"{name}: {entry.label}")
         run_dir = out_dir / f"{name}-{_slug(entry.label)}"
-        res = bench_run(BenchOptions(scenario=sc, out_dir=run_dir, plots=False))
+        opts = BenchOptions(scenario=sc, out_dir=run_dir, plots=False, firmware=bench.firmware)
+        res = engines.run(opts, bench.engine)
         row, series = _run_row(name, entry, res.metrics_path, res.trace_path)
         runs.append(row)
         curves.setdefault(name, {})[entry.label] = series
@@ -150,6 +158,7 @@ def run_compare(
             {"label": e.label, "controller": e.controller, "tuned_from": e.tuned_from}
             for e in entries
         ],
+        "bench_engine": bench.as_json(),
         "dead_band_v": _dead_band_v(),
         "runs": runs,
         "table2": _table2(runs),

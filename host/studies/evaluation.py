@@ -2,8 +2,10 @@
 
 :func:`evaluate` is what tuning and sweeps run on the workers: it takes plain
 data (a :class:`Candidate`: the scenario, the starting gains, plant
-overrides) and runs exactly what ``pneubench run`` runs (the fixed-point
-firmware model through the DBC frames, lock-step, the same code path), so a
+overrides, the bench engine and firmware its study resolved,
+:func:`host.bench.engines.resolve`) and runs it lock-step, on the compiled
+kernel or on the bus path; the two give the frames ``pneubench run`` gives
+(the kernel with the C firmware, which is the model's twin bit for bit), so a
 candidate's metrics are the ones ``pneubench run`` gives for the same
 scenario and gains, to the last digit.  :func:`refusal` is the firmware's own
 commit validation, applied before anything runs.
@@ -18,7 +20,8 @@ from typing import Any
 
 from firmware_model.calibration import validate
 from firmware_model.params import Params
-from host.bench.lockstep import BenchOptions, run
+from host.bench import engines
+from host.bench.lockstep import BenchOptions
 from host.scenario import Scenario
 from sim_bridge.params import PlantParamError
 from sim_bridge.plant import PlantIntegrationError
@@ -40,6 +43,10 @@ class Candidate:
     plant: dict[str, Any] = field(default_factory=dict)
     payload_shift_kg: float = 0.0
     """Added to every entry of the scenario's payload profile (a sweep's ``payload``)."""
+    engine: str = "bus"
+    """The bench engine (:data:`host.bench.engines.ENGINES`), as the study resolved it."""
+    firmware: str = "python"
+    """The firmware (``python`` or ``c``), as the study resolved it."""
 
     def resolved(self) -> Scenario:
         """The scenario as it runs: gains, plant overrides and payload applied."""
@@ -61,6 +68,17 @@ def refusal(gains: dict[str, int]) -> str | None:
     return None if rejection is None else str(rejection)
 
 
+def options(candidate: Candidate, out_dir: Path) -> BenchOptions:
+    """The bench options a candidate runs with: no trace, no plots, its firmware."""
+    return BenchOptions(
+        scenario=candidate.resolved(),
+        out_dir=out_dir,
+        plots=False,
+        trace_name=None,
+        firmware=candidate.firmware,
+    )
+
+
 def evaluate(candidate: Candidate) -> dict[str, Any]:
     """Run the candidate; its metrics (:data:`KEYS` and per-step results), or why it was refused.
 
@@ -75,7 +93,7 @@ def evaluate(candidate: Candidate) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="pneubench-eval-") as tmp:
         try:
             # no trace: the metrics from the frames in memory, the traced run's (11 % sooner)
-            res = run(BenchOptions(scenario=sc, out_dir=Path(tmp), plots=False, trace_name=None))
+            res = engines.run(options(candidate, Path(tmp)), candidate.engine)
         except (PlantParamError, PlantIntegrationError, ValueError) as exc:
             return {"error": f"{type(exc).__name__}: {exc}"}
     m = res.metrics

@@ -41,6 +41,7 @@ python-control (``control.frd``, ``stability_margins``).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import asdict
@@ -57,8 +58,8 @@ from firmware_model.params import Params
 from host.analysis.figures import plot_bode
 from host.analysis.metrics import tick_origin
 from host.analysis.trace import read
+from host.bench import engines
 from host.bench.lockstep import BenchOptions
-from host.bench.lockstep import run as bench_run
 from host.design.experiment import DEFAULT_GAINS, FS_HZ, KINDS, Experiment, Setup
 from host.design.ilc import PAPER_MODEL, zoh_response
 from host.design.laws_tf import LINEAR_LAWS, law_tf
@@ -469,10 +470,8 @@ def _margin_row(m: tuple) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------ the command's work
-def run_one(
-    exp: Experiment, setup: Setup, out_dir: Path, progress: Progress | None = None
-) -> dict[str, Any]:
-    """Run one amplitude's experiment on the bench, read its trace back, estimate and fit."""
+def bench_options(exp: Experiment, setup: Setup, run_dir: Path) -> BenchOptions:
+    """One amplitude's bench run: the holding scenario, the excitation, a test plant if any."""
 
     sc = scenario(exp, setup.controller, setup.holding_gains, setup.plant or {})
     plant: Any = None
@@ -482,16 +481,32 @@ def run_one(
         if plant is None:
             plant = Plant(PlantParams.from_mapping(dict(sc.plant)))
         plant = NoisyPosition(plant, setup.noise_rms_m, seed=setup.noise_seed)
-    run_dir = out_dir / f"{exp.kind}-{exp.amplitude_v:g}V"
-    res = bench_run(
-        BenchOptions(
-            scenario=sc,
-            out_dir=run_dir,
-            plots=False,
-            excitation=excitation_per_tick(exp, sc.n_ticks).tolist(),
-            plant_model=plant,
-        )
+    return BenchOptions(
+        scenario=sc,
+        out_dir=run_dir,
+        plots=False,
+        excitation=excitation_per_tick(exp, sc.n_ticks).tolist(),
+        plant_model=plant,
     )
+
+
+def run_one(
+    exp: Experiment,
+    setup: Setup,
+    out_dir: Path,
+    progress: Progress | None = None,
+    bench: engines.Resolved | None = None,
+) -> dict[str, Any]:
+    """Run one amplitude's experiment on the bench, read its trace back, estimate and fit.
+
+    ``bench``: the engine and firmware (None: the bus path, the Python model).
+    """
+
+    run_dir = out_dir / f"{exp.kind}-{exp.amplitude_v:g}V"
+    opts = bench_options(exp, setup, run_dir)
+    sc = opts.scenario
+    bench = bench if bench is not None else engines.Resolved("bus", "python", "bus")
+    res = engines.run(dataclasses.replace(opts, firmware=bench.firmware), bench.engine)
     data = measured(read(res.trace_path))  # from the trace alone
     problems = health(data, exp)
     est = estimate(data, exp, setup.coherence_min)
@@ -563,8 +578,14 @@ def identify(
     setup: Setup,
     out_dir: Path,
     progress: Progress | None = None,
+    engine: str = engines.DEFAULT,
+    firmware: str | None = None,
 ) -> dict[str, Any]:
-    """Every amplitude's run, identify.json and identify.png in ``out_dir``."""
+    """Every amplitude's run, identify.json and identify.png in ``out_dir``.
+
+    ``engine``, ``firmware``: the runs' bench engine (:func:`host.bench.engines.resolve`;
+    a test plant runs on the bus path).
+    """
 
     if not experiments:
         raise ValueError("no amplitude to identify at")
@@ -577,11 +598,13 @@ def identify(
         raise ValueError(f"--linear-plant K TAU must both be > 0, got {setup.linear_plant}")
     if not setup.noise_rms_m >= 0:
         raise ValueError(f"--noise-rms-m must be >= 0, got {setup.noise_rms_m:g}")
+    bench = engines.resolve(engine, firmware, bench_options(experiments[0], setup, out_dir))
+    engines.say(bench)
     runs = []
     for i, exp in enumerate(experiments):
         if progress is not None:
             progress(f"identify {exp.amplitude_v:g} V", i / len(experiments))
-        runs.append(run_one(exp, setup, out_dir, progress))
+        runs.append(run_one(exp, setup, out_dir, progress, bench))
     common = asdict(experiments[0])
     del common["amplitude_v"]
     result = {
@@ -598,6 +621,7 @@ def identify(
         "coherence_min": setup.coherence_min,
         "paper_model": PAPER_MODEL,
         "amplitudes": runs,
+        "bench_engine": bench.as_json(),
     }
     result["plot"] = str(plot_bode(result, out_dir))
     write_json(out_dir / "identify.json", result)

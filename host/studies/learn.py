@@ -1,6 +1,7 @@
 """``pneubench learn``: the learning ILC over N trials of a scenario's cycle, held to its goals.
 
-:func:`run_learning` runs the bench (:func:`host.bench.lockstep.run`, lock-step) on the
+:func:`run_learning` runs the bench (lock-step, on the compiled kernel by default,
+:mod:`host.bench.engines`) on the
 scenario's first trial played N times (:func:`host.scenario.with_trials`),
 with the learning ILC, and then, from that run alone:
 
@@ -32,6 +33,7 @@ learning ILC's alone (``good`` in learn.json, :attr:`LearnResult.good`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -42,7 +44,8 @@ from dbc import PERIOD_S
 from dbc.enums import FaultFlag
 from firmware_model.params import PARAMS
 from host.analysis.plots import plot_trial_errors, plot_trials
-from host.bench.lockstep import BenchOptions, RunInterrupted, run
+from host.bench import engines
+from host.bench.lockstep import BenchOptions, RunInterrupted
 from host.design import learning as ilc_design
 from host.gains.rules import learning_warning
 from host.gains.units import format_physical
@@ -71,6 +74,9 @@ class LearnOptions:
     epoch_s: float = 0.0
     progress: Callable[[int, int], None] | None = None
     """Called with (ticks done, ticks in all) as the bench runs."""
+    engine: str = engines.DEFAULT
+    """The bench engine asked for (:func:`host.bench.engines.resolve`)."""
+    firmware: str | None = None
 
 
 @dataclass
@@ -133,15 +139,19 @@ def run_learning(opts: LearnOptions) -> LearnResult:
         progress=opts.progress,
         epoch_s=opts.epoch_s,
     )
+    resolved = engines.resolve(opts.engine, opts.firmware, bench)
+    engines.say(resolved)
+    bench = dataclasses.replace(bench, firmware=resolved.firmware)
     interrupted = False
     try:
-        res = run(bench)
+        res = engines.run(bench, resolved.engine)
     except RunInterrupted as stopped:
         res = stopped.result
         interrupted = True
     m = res.metrics
     report = build_report(sc, opts, m, res.series)
     report["interrupted"] = interrupted
+    report["bench_engine"] = resolved.as_json()
     paths = [res.trace_path, res.metrics_path]
     out = Path(opts.out_dir)
     path = out / LEARN_JSON

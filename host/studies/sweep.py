@@ -6,8 +6,8 @@ entry of the scenario's payload profile, so a profile keeps its steps; a
 constant payload becomes the value's offset from it) and its range.  The
 points are a Latin hypercube (``--samples N``, scipy.stats.qmc, seeded), plain
 random (``--random``), or a full grid of ``--grid N`` values per parameter.
-Each point is one lock-step bench run (:func:`host.studies.evaluation.evaluate`) on
-the engine (:mod:`host.studies.engine`).
+Each point is one lock-step bench run (:func:`host.studies.evaluation.evaluate`, on
+the compiled kernel by default) on the engine (:mod:`host.studies.engine`).
 
 The result: each metric's distribution (percentiles), the fraction of runs
 within +-2 mm after every step (and clean), the worst case with its
@@ -24,6 +24,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from host.bench.engines import Resolved
 from host.scenario import Scenario
 from host.studies.evaluation import Candidate
 from sim_bridge.params import PlantParams
@@ -100,12 +101,15 @@ def points(
     return [{a.name: float(v) for a, v in zip(axes, row, strict=True)} for row in scaled]
 
 
-def candidate(sc: Scenario, point: dict[str, float], gains: dict[str, int]) -> Candidate:
-    """The bench run of one point: plant overrides and the payload shift."""
+def candidate(
+    sc: Scenario, point: dict[str, float], gains: dict[str, int], bench: Resolved | None = None
+) -> Candidate:
+    """The bench run of one point: plant overrides and the payload shift, on ``bench``'s engine."""
     base_payload = sc.payload[0][1]
     plant = {k: v for k, v in point.items() if k != PAYLOAD}
     shift = point[PAYLOAD] - base_payload if PAYLOAD in point else 0.0
-    return Candidate(sc, gains=gains, plant=plant, payload_shift_kg=shift)
+    engine = {} if bench is None else {"engine": bench.engine, "firmware": bench.firmware}
+    return Candidate(sc, gains=gains, plant=plant, payload_shift_kg=shift, **engine)
 
 
 def summarize(pts: list[dict[str, float]], results: list[dict[str, Any]]) -> dict[str, Any]:

@@ -15,10 +15,11 @@ from pathlib import Path
 from typing import Any
 
 from host.analysis.plots import plot_sweep
+from host.bench import engines
 from host.jsonfile import write_json
 from host.scenario import Scenario, freeze
 from host.studies.engine import Stopped, open_client
-from host.studies.evaluation import evaluate
+from host.studies.evaluation import Candidate, evaluate, options
 from host.studies.sweep import Axis, candidate, summarize
 
 
@@ -34,11 +35,16 @@ def sweep_and_report(
     quiet: bool,
     gains_file: Path | None,
     seed: int,
+    bench_engine: str = engines.DEFAULT,
+    firmware: str | None = None,
 ) -> dict[str, Any]:
     import time
 
     out.mkdir(parents=True, exist_ok=True)
-    tasks = [candidate(sc, p, gains) for p in pts]
+    probe = candidate(sc, pts[0], gains) if pts else Candidate(sc, gains=gains)
+    bench = engines.resolve(bench_engine, firmware, options(probe, out))
+    engines.say(bench)
+    tasks = [candidate(sc, p, gains, bench) for p in pts]
     results: list[dict[str, Any] | None] = [None] * len(tasks)
     interrupted = False
     with open_client(workers=workers, scheduler=scheduler) as engine:
@@ -69,6 +75,7 @@ def sweep_and_report(
         "axes": {a.name: {"lo": a.lo, "hi": a.hi} for a in axes},
         "seed": seed,
         "engine": engine_text,
+        "bench_engine": bench.as_json(),
         "wall_s": round(wall, 2),
         "runs_per_s": round(len(finished) / wall, 3) if wall > 0 else None,
         "interrupted": interrupted,
@@ -127,7 +134,8 @@ def print_sweep(report: dict[str, Any], out: Path) -> None:
     frac = report["within_2mm_fraction"]
     console.print(
         f"[bold]sweep {report['scenario']}: {report['controller'].upper()}[/bold] "
-        f"{report['runs']} runs ({report['engine']}, {report['wall_s']:.1f} s, "
+        f"{report['runs']} runs ({report['bench_engine']['engine']} engine, "
+        f"{report['engine']}, {report['wall_s']:.1f} s, "
         f"{report['runs_per_s']} runs/s)" + (", INTERRUPTED" if report["interrupted"] else "")
     )
     if frac is not None:

@@ -1,9 +1,9 @@
 """``pneubench tune``: gains found by simulation, with scipy's differential evolution on the engine.
 
 Every evaluation is a whole lock-step bench run of the scenario with the
-candidate's starting gains (:func:`host.studies.evaluation.evaluate`: the fixed-point
-firmware model through the DBC frames, exactly what ``pneubench run`` runs),
-on the Dask engine (:mod:`host.studies.engine`).  The optimiser is
+candidate's starting gains (:func:`host.studies.evaluation.evaluate`: on the
+compiled kernel with the C firmware by default, or on the bus path, the same
+frames as ``pneubench run``), on the Dask engine (:mod:`host.studies.engine`).  The optimiser is
 ``scipy.optimize.differential_evolution`` with ``updating="deferred"`` and the
 engine as its ``workers`` map; with the same seed it proposes the same
 candidates whatever the number of workers, and the results come back in
@@ -37,6 +37,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from firmware_model.params import PARAM_BY_NAME, ParamDef, Params
+from host.bench.engines import Resolved
 from host.gains.units import format_physical, physical, resolve, short_name, to_raw
 from host.studies.engine import Stopped
 from host.studies.evaluation import Candidate, evaluate, refusal
@@ -174,12 +175,14 @@ class Tuner:
         engine: Any,
         *,
         progress: Callable[[dict[str, Any]], None] | None = None,
+        bench: Resolved | None = None,
     ):
         self.scenario = scenario
         self.dims = dims
         self.weights = weights
         self.engine = engine
         self.progress = progress
+        self.bench = bench if bench is not None else Resolved("bus", "python", "bus")
         self.log = TuneLog(dims)
 
     def map(self, func: Callable[..., float], xs: Sequence[Sequence[float]]) -> list[float]:
@@ -206,7 +209,11 @@ class Tuner:
             else:
                 todo.append((len(entries), raw))
             entries.append(entry)
-        tasks = [Candidate(self.scenario, gains=raw) for _, raw in todo]
+        bench = self.bench
+        tasks = [
+            Candidate(self.scenario, gains=raw, engine=bench.engine, firmware=bench.firmware)
+            for _, raw in todo
+        ]
 
         def done(i: int, result: dict[str, Any]) -> None:
             entry = entries[todo[i][0]]

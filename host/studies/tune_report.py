@@ -27,13 +27,14 @@ from firmware_model.params import Params
 from host.analysis.metrics import decode
 from host.analysis.plots import plot_comparison, plot_convergence, plot_pareto
 from host.analysis.trace import read
-from host.bench.lockstep import BenchOptions, run
+from host.bench import engines
+from host.bench.lockstep import BenchOptions
 from host.gains import save
 from host.gains.units import physical, resolve, short_name
 from host.jsonfile import write_json, write_text
 from host.scenario import Scenario
 from host.studies.engine import open_client
-from host.studies.evaluation import Candidate, evaluate
+from host.studies.evaluation import Candidate, evaluate, options
 from host.studies.tune import (
     REFUSED_COST,
     Dimension,
@@ -61,13 +62,17 @@ def tune_and_report(
     workers: int | None,
     scheduler: str | None,
     quiet: bool,
+    bench_engine: str = engines.DEFAULT,
+    firmware: str | None = None,
 ) -> dict[str, Any]:
 
     out.mkdir(parents=True, exist_ok=True)
     start_raw = Params(**sc.gains).as_dict()
+    bench = engines.resolve(bench_engine, firmware, options(Candidate(sc), out))
+    engines.say(bench)
     with open_client(workers=workers, scheduler=scheduler) as engine:
         bar, update = _progress(settings.budget, quiet)
-        tuner = Tuner(sc, dims, weights, engine, progress=update)
+        tuner = Tuner(sc, dims, weights, engine, progress=update, bench=bench)
         try:
             if bar is not None:
                 with bar:
@@ -78,7 +83,7 @@ def tune_and_report(
             engine_text = engine.description
     log = tuner.log
     best_entry = log.best
-    start_result = evaluate(Candidate(sc))
+    start_result = evaluate(Candidate(sc, engine=bench.engine, firmware=bench.firmware))
     start_cost, start_parts = cost_of(start_result, weights)
     report: dict[str, Any] = {
         "scenario": sc.name,
@@ -86,6 +91,7 @@ def tune_and_report(
         "space": dims_json(dims),
         "weights": weights_json(weights),
         "engine": engine_text,
+        "bench_engine": bench.as_json(),
         **info,
         "evaluations_run": sum(
             1 for e in log.evaluations if "metrics" in e and not e.get("repeat")
@@ -113,7 +119,7 @@ def tune_and_report(
             "metrics": best_entry["metrics"],
             "evaluation": best_entry["n"],
         }
-        plots += _rerun_and_compare(sc, full, out)
+        plots += _rerun_and_compare(sc, full, out, bench)
 
         save(out / "best-gains.json", full)
         write_text(out / "best-gains.toml", gains_block(full, [d.name for d in dims]))
@@ -180,12 +186,17 @@ def _pareto_points(evaluations: list[dict[str, Any]]) -> list[tuple[float, float
     return pts
 
 
-def _rerun_and_compare(sc: Scenario, best: Params, out: Path) -> list[Path]:
+def _rerun_and_compare(
+    sc: Scenario, best: Params, out: Path, bench: engines.Resolved
+) -> list[Path]:
     """The starting and the best set as bench runs with traces; both on one plot."""
 
     runs = []
     for label, scenario in (("start", sc), ("best", sc.replace(gains=best.as_dict()))):
-        res = run(BenchOptions(scenario=scenario, out_dir=out / label, plots=True))
+        opts = BenchOptions(
+            scenario=scenario, out_dir=out / label, plots=True, firmware=bench.firmware
+        )
+        res = engines.run(opts, bench.engine)
         runs.append((f"{label} (ISE {res.metrics['ise_m2s']:.3g})", decode(read(res.trace_path))))
     return plot_comparison(runs, out, title=f"{sc.name}: starting and tuned gains")
 
@@ -200,7 +211,8 @@ def print_tune(report: dict[str, Any], out: Path) -> None:
         console = Console(width=100)
     console.print(
         f"[bold]tune {report['scenario']}: {report['controller'].upper()}[/bold] "
-        f"({report['engine']}, {report['wall_s']:.1f} s"
+        f"({report['bench_engine']['engine']} engine, {report['bench_engine']['firmware']} "
+        f"firmware, {report['engine']}, {report['wall_s']:.1f} s"
         + (", INTERRUPTED" if report["interrupted"] else "")
         + ")"
     )

@@ -1,0 +1,89 @@
+"""Which engine runs a study's bench runs: the compiled kernel or the python-can bus path.
+
+Two engines give the same frames (tests/test_golden.py):
+
+- ``kernel`` (:mod:`host.bench.kernel`): one compiled loop, the C firmware;
+  for many runs (tune, sweep, compare, learn, identify's runs);
+- ``bus`` (:mod:`host.bench.lockstep`): every node on python-can; the
+  reference, and what ``pneubench run``, the fault experiments, real time and
+  every real bus use.
+
+:func:`resolve` decides once per study, in the process that starts it:
+the kernel where it can run (the options, the C firmware, numba, and its loop
+compiled or loaded from the cache here, so that workers load it), else the
+bus path with a one-line note of why, which :func:`say` prints once.  Every
+run of the study then names the engine it was given (:func:`run`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from dataclasses import dataclass
+
+from host.bench import kernel
+from host.bench.firmware import IMPLEMENTATIONS
+from host.bench.lockstep import BenchOptions, BenchResult
+from host.bench.lockstep import run as bus_run
+
+ENGINES = ("kernel", "bus")
+DEFAULT = "kernel"
+
+_said: set[str] = set()
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """The engine and firmware a study's runs use, and why not the engine asked for."""
+
+    engine: str
+    firmware: str
+    asked: str
+    note: str | None = None
+
+    def as_json(self) -> dict[str, str | None]:
+        return dataclasses.asdict(self)
+
+
+def resolve(asked: str, firmware: str | None, probe: BenchOptions) -> Resolved:
+    """The engine for runs like ``probe`` (its scenario and options), ``asked`` if it can.
+
+    ``firmware`` None: the C firmware on the kernel, the Python model on the bus
+    (the bus path's default); a firmware asked for by name is kept, so the
+    kernel falls back to the bus for ``python``.  Compiles the kernel's loop
+    here when it is not cached.
+    """
+    if asked not in ENGINES:
+        raise ValueError(f"unknown engine {asked!r}; one of {', '.join(ENGINES)}")
+    if firmware is not None and firmware not in IMPLEMENTATIONS:
+        raise ValueError(f"unknown firmware {firmware!r}; one of {', '.join(IMPLEMENTATIONS)}")
+    if asked == "bus":
+        return Resolved("bus", firmware or "python", asked)
+    why = kernel.unsupported(dataclasses.replace(probe, firmware=firmware or "c"))
+    if why is None:
+        try:
+            kernel.prepare()
+        except kernel.KernelUnavailable as exc:
+            why = f"its loop cannot be compiled here: {exc}"
+    if why is None:
+        return Resolved("kernel", firmware or "c", asked)
+    return Resolved(
+        "bus", firmware or "python", asked, f"the kernel engine cannot run this: {why}; "
+        "these runs go on the bus path (the same frames, slower)",
+    )  # fmt: skip
+
+
+def say(resolved: Resolved) -> None:
+    """Print the fallback's note to stderr, once per process and note."""
+    if resolved.note is not None and resolved.note not in _said:
+        _said.add(resolved.note)
+        print(f"note: {resolved.note}", file=sys.stderr)
+
+
+def run(opts: BenchOptions, engine: str) -> BenchResult:
+    """One bench run on ``engine`` (as :func:`resolve` gave it), with ``opts``' firmware."""
+    if engine == "kernel":
+        return kernel.run(opts)
+    if engine == "bus":
+        return bus_run(opts)
+    raise ValueError(f"unknown engine {engine!r}; one of {', '.join(ENGINES)}")
