@@ -46,21 +46,30 @@ METRIC_KEYS = (
 """The metrics that the trace alone determines (wall time and node naming excluded)."""
 
 
-PATHS = ("reference", "fast")
+PATHS = ("reference", "fast", "kernel")
 """The reference path: the pure-Python plant on python-can's ``virtual`` bus (what the
 bench was before it was made fast); the fast path: the bench's default (compiled plant,
-zero-copy ``inprocess`` bus)."""
+zero-copy ``inprocess`` bus); the kernel: the many-run engine, no bus (its C firmware)."""
 
 
 def run_case(
     scenario: str, controller: str, out: Path, path: str = "reference", firmware: str = "python"
 ) -> tuple[str, dict]:
+    """(SHA-256 of the trace, the metrics of METRIC_KEYS) of a case on a path.
+
+    ``path``: "reference", "fast" (the bus path's two) or "kernel" (the compiled loop,
+    host.bench.kernel, which runs the C firmware).
+    """
+    from host.bench import kernel
     from host.bench.lockstep import BenchOptions, reference_path, run
     from host.scenario import load
 
     sc = load(scenario).replace(controller=controller)
     opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled", firmware=firmware)
-    res = run(reference_path(opts) if path == "reference" else opts)
+    if path == "kernel":
+        res = kernel.run(opts)
+    else:
+        res = run(reference_path(opts) if path == "reference" else opts)
     assert res.trace_path is not None
     digest = hashlib.sha256(res.trace_path.read_bytes()).hexdigest()
     return digest, {k: res.metrics[k] for k in METRIC_KEYS}
