@@ -130,7 +130,8 @@ def load(method: str) -> Callable[..., Advance]:
     The copies compile at their first call, or load from the cache.  Raises
     :class:`CompileUnavailable` if numba cannot be imported.
     """
-    return functions(method)["advance_tuples"]  # type: ignore[no-any-return]
+    entry: Callable[..., Advance] = functions(method)["advance_tuples"]
+    return entry
 
 
 @functools.cache
@@ -179,8 +180,8 @@ def jit_copies(
     cache = _writable(where)
     jitted: dict[str, Any] = {}
     namespaces = []
-    previous = config.CACHE_DIR
-    config.CACHE_DIR = str(where)  # read as each dispatcher below sets up its cache
+    previous = config.CACHE_DIR  # type: ignore[attr-defined]
+    config.CACHE_DIR = str(where)  # type: ignore[attr-defined]  # read as each dispatcher sets up its cache
     try:
         for mod, names in groups:
             ns = dict(vars(mod))
@@ -193,13 +194,13 @@ def jit_copies(
                 local_types = {
                     k: getattr(numba, v) for k, v in (locals_ or {}).get(name, {}).items()
                 }
-                jitted[name] = numba.njit(
+                jitted[name] = numba.njit(  # type: ignore[call-overload]
                     cache=cache and (cached is None or name in cached),
                     no_cpython_wrapper=name not in entries,
                     locals=local_types,
                 )(copy)
     finally:
-        config.CACHE_DIR = previous
+        config.CACHE_DIR = previous  # type: ignore[attr-defined]
     for ns in namespaces:
         ns.update(bound or {})
         ns.update(jitted)

@@ -6,7 +6,9 @@ alter traces rewrites it and says why.  Each case runs both paths: their traces 
 byte-identical and their metrics equal, to each other and to the recorded ones.  The C
 firmware (``--firmware c``, firmware_c/) on the fast path gives the same bytes: the recorded
 traces are the Python model's, so this is the C and the model compared over every shipped
-scenario, XCP gain pushes included.
+scenario, XCP gain pushes included.  The kernel engine (host.bench.kernel, no bus, the C
+firmware) gives them too, and equals the bus path on drawn scenarios: it holds the kernel's
+twin of the lock-step tick (host/bench/kernel_loop.py) equal to the bus path.
 """
 
 from __future__ import annotations
@@ -16,16 +18,18 @@ import sys
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
 GOLDEN_DIR = Path(__file__).parent / "golden"
 sys.path.insert(0, str(GOLDEN_DIR))
 
+from helpers.hyp import heavy  # noqa: E402
 from make_golden import CASES, case_name, run_case  # noqa: E402
 
 from host.bench import kernel  # noqa: E402
 from host.bench.lockstep import BenchOptions, run  # noqa: E402
+from host.errors import PneubenchError  # noqa: E402
 from host.scenario import ScenarioError, load, parse  # noqa: E402
 
 GOLDEN = json.loads((GOLDEN_DIR / "golden.json").read_text())
@@ -87,7 +91,7 @@ def _both(sc, tmp_path: Path) -> tuple[tuple[bytes, dict] | str, tuple[bytes, di
         opts = BenchOptions(scenario=sc, out_dir=tmp_path / name, plots=False, firmware="c")
         try:
             res = runner(opts)
-        except ValueError as exc:  # a plant that cannot be integrated: an error on both
+        except PneubenchError as exc:  # a plant that cannot be integrated: an error on both
             out.append(type(exc).__name__)
             continue
         assert res.trace_path is not None
@@ -157,7 +161,7 @@ def fault_free_scenarios(draw: st.DrawFn) -> dict:
 
 @pytest.mark.c
 @pytest.mark.slow
-@settings(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@heavy
 @given(table=fault_free_scenarios())
 def test_the_kernel_equals_the_bus_path_on_drawn_scenarios(tmp_path_factory, table: dict) -> None:
     """Drawn gains, payloads, plant parameters (sensor, spool lag, valve offset) and references:

@@ -11,20 +11,21 @@ import math
 from collections import deque
 from pathlib import Path
 
-import jsonschema
 import numpy as np
 import pytest
 from helpers.c_twin import need_c
-from hypothesis import HealthCheck, given, settings
+from helpers.hyp import heavy, light
+from helpers.schema import validate
+from hypothesis import given
 from hypothesis import strategies as st
 
 import dbc
 from dbc import e2e
 from dbc.codec import codec
-from host.analysis.results import SCHEMA_PATH
 from host.bench import engines, kernel, kernel_codec
 from host.bench.lockstep import BenchOptions
 from host.bench.lockstep import run as bus_run
+from host.errors import BenchError, UsageError
 from host.interfaces.faultspec import from_mapping
 from host.scenario import GainChange, load, parse
 from sim_bridge.sensor import delayed
@@ -37,7 +38,7 @@ def _physical(frame_id: int, name: str) -> st.SearchStrategy[float]:
     return st.floats(float(lo), float(hi))
 
 
-@settings(deadline=None)
+@light
 @given(data=st.data())
 def test_the_generated_packers_are_the_nodes_packers_bit_for_bit(data: st.DataObject) -> None:
     """Each packer the loop calls writes what the node's dbc.codec packer writes."""
@@ -51,7 +52,7 @@ def test_the_generated_packers_are_the_nodes_packers_bit_for_bit(data: st.DataOb
         assert bytes(out[: len(want)]) == bytes(want), name
 
 
-@settings(deadline=None)
+@light
 @given(raw=st.binary(min_size=8, max_size=8))
 def test_the_generated_unpackers_are_the_nodes_unpackers(raw: bytes) -> None:
     for name, (frame_id, kind, names) in kernel_codec.CODEC.items():
@@ -60,7 +61,7 @@ def test_the_generated_unpackers_are_the_nodes_unpackers(raw: bytes) -> None:
             assert getattr(kernel_codec, name)(buf, 0) == codec(frame_id).unpacker(names)(raw)
 
 
-@settings(deadline=None)
+@light
 @given(
     frame_id=st.sampled_from(dbc.PROTECTED_FRAME_IDS),
     raw=st.binary(min_size=8, max_size=8),
@@ -156,7 +157,7 @@ def test_asking_the_kernel_for_the_python_firmware_falls_back_and_says_why_once(
 
 
 def test_an_unknown_engine_is_refused(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="unknown engine"):
+    with pytest.raises(UsageError, match="unknown engine"):
         engines.resolve("gpu", None, _opts(tmp_path))
 
 
@@ -193,7 +194,7 @@ def test_a_plant_that_cannot_be_integrated_fails_as_on_the_bus_with_the_same_par
     sc = parse({**HOLD, "plant": {"hard_stop_stiffness_n_m": 1e300}})
     errors = []
     for name, runner in (("bus", bus_run), ("kernel", kernel.run)):
-        with pytest.raises(ValueError, match="could not be integrated") as info:
+        with pytest.raises(BenchError, match="could not be integrated") as info:
             runner(_opts(tmp_path / name, scenario=sc))
         errors.append(str(info.value).replace(str(tmp_path / name), "DIR"))
     assert errors[0] == errors[1]
@@ -214,15 +215,18 @@ def test_the_kernel_reports_progress_to_the_end(tmp_path: Path) -> None:
 
 
 @pytest.mark.c
-@settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@heavy
 @given(seconds=st.floats(0.01, 1.5))
-def test_a_kernel_run_writes_what_the_bus_run_writes(tmp_path: Path, seconds: float) -> None:
+def test_a_kernel_run_writes_what_the_bus_run_writes(
+    tmp_path_factory: pytest.TempPathFactory, seconds: float
+) -> None:
     """metrics.json and the trace file by the same names, the metrics valid by the schema."""
 
     need_c()
     sc = parse({**HOLD, "duration_s": seconds})
+    tmp_path = tmp_path_factory.mktemp("run")
     res = kernel.run(_opts(tmp_path, scenario=sc))
     assert res.trace_path == tmp_path / "trace.blf" and res.trace_path.is_file()
     written = json.loads(res.metrics_path.read_text())
-    jsonschema.validate(written, json.loads(SCHEMA_PATH.read_text()))
+    validate(written)
     assert written["engine"] == "kernel" and written["sim_time_s"] == round(sc.n_ticks * 0.01, 6)

@@ -20,11 +20,13 @@ from __future__ import annotations
 import dataclasses
 import sys
 from dataclasses import dataclass
+from typing import Any
 
-from host.bench import kernel
+from host.analysis.results import RunResult
+from host.bench import kernel, lockstep
 from host.bench.firmware import IMPLEMENTATIONS
 from host.bench.lockstep import BenchOptions, BenchResult
-from host.bench.lockstep import run as bus_run
+from host.errors import UsageError
 
 ENGINES = ("kernel", "bus")
 DEFAULT = "kernel"
@@ -54,9 +56,9 @@ def resolve(asked: str, firmware: str | None, probe: BenchOptions) -> Resolved:
     here when it is not cached.
     """
     if asked not in ENGINES:
-        raise ValueError(f"unknown engine {asked!r}; one of {', '.join(ENGINES)}")
+        raise UsageError(f"unknown engine {asked!r}; one of {', '.join(ENGINES)}")
     if firmware is not None and firmware not in IMPLEMENTATIONS:
-        raise ValueError(f"unknown firmware {firmware!r}; one of {', '.join(IMPLEMENTATIONS)}")
+        raise UsageError(f"unknown firmware {firmware!r}; one of {', '.join(IMPLEMENTATIONS)}")
     if asked == "bus":
         return Resolved("bus", firmware or "python", asked)
     why = kernel.unsupported(dataclasses.replace(probe, firmware=firmware or "c"))
@@ -80,10 +82,19 @@ def say(resolved: Resolved) -> None:
         print(f"note: {resolved.note}", file=sys.stderr)
 
 
+def simulate(opts: BenchOptions, engine: str) -> RunResult:
+    """One run's result on ``engine`` (as :func:`resolve` gave it), nothing written but a trace."""
+    return _module(engine).simulate(opts)
+
+
 def run(opts: BenchOptions, engine: str) -> BenchResult:
-    """One bench run on ``engine`` (as :func:`resolve` gave it), with ``opts``' firmware."""
+    """One bench run on ``engine``, its metrics.json and plots written (``pneubench run``'s)."""
+    return _module(engine).run(opts)
+
+
+def _module(engine: str) -> Any:
     if engine == "kernel":
-        return kernel.run(opts)
+        return kernel
     if engine == "bus":
-        return bus_run(opts)
-    raise ValueError(f"unknown engine {engine!r}; one of {', '.join(ENGINES)}")
+        return lockstep
+    raise UsageError(f"unknown engine {engine!r}; one of {', '.join(ENGINES)}")

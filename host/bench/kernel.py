@@ -32,6 +32,7 @@ on the bus path; :mod:`host.bench.engines` chooses and says so once.
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import math
 import os
 import time
@@ -45,6 +46,8 @@ import dbc
 from dbc import e2e
 from dbc.enums import CONTROLLER_NAMES
 from host.analysis import results
+from host.analysis.artifacts import write_artifacts
+from host.analysis.results import RunResult
 from host.analysis.trace import Record, open_record_writer
 from host.bench import firmware as firmware_impl
 from host.bench import kernel_loop as L
@@ -54,12 +57,10 @@ from host.bench.lockstep import (
     RunInterrupted,
     check_boot_source,
     partial_trace_path,
-    plot_results,
-    private_bus,
-    title_of,
 )
+from host.bench.wiring import private_bus
+from host.errors import BenchError, UnavailableError
 from host.interfaces.busopts import open_bus
-from host.jsonfile import write_json
 from host.nodes.calibrator import GainPusher
 from host.nodes.excitation import excitation_payload
 from host.nodes.firmware import firmware_summary
@@ -80,7 +81,7 @@ SEGMENT_TICKS = 500
 ENGINE = "kernel"
 
 
-class KernelUnavailable(RuntimeError):
+class KernelUnavailable(UnavailableError):
     """The kernel cannot run these options here; the message says why in one line."""
 
 
@@ -109,8 +110,6 @@ def unsupported(opts: BenchOptions) -> str | None:
     why = binding.unavailable_reason()
     if why is not None:
         return f"C firmware unavailable: {why}"
-    import importlib.util
-
     if importlib.util.find_spec("numba") is None:
         return "numba is not installed"
     return None
@@ -142,16 +141,28 @@ def _probe_scenario() -> Scenario:
         {"hold": 0.0, "for_s": 0.02}]})  # fmt: skip
 
 
-def run(opts: BenchOptions) -> BenchResult:
-    """The bench run of ``opts`` in the compiled loop (:func:`host.bench.lockstep.run`'s result).
+def simulate(opts: BenchOptions) -> RunResult:
+    """The bench run of ``opts`` in the compiled loop: :func:`host.bench.lockstep.simulate`'s
+    result (nothing written but the trace).
 
     Raises :class:`KernelUnavailable` when :func:`unsupported` says why; the
-    bus path's errors otherwise (a plant that cannot be integrated: ValueError).
+    bus path's errors otherwise (a plant that cannot be integrated: BenchError),
+    and :class:`~host.bench.lockstep.RunInterrupted` on Ctrl-C, as it does.
     """
     why = unsupported(opts)
     if why is not None:
         raise KernelUnavailable(why)
     return _Run(opts).finish()
+
+
+def run(opts: BenchOptions) -> BenchResult:
+    """:func:`simulate`, then metrics.json and the plots (:func:`host.bench.lockstep.run`'s)."""
+    try:
+        result = simulate(opts)
+    except RunInterrupted as stopped:
+        files = write_artifacts(stopped.result, Path(opts.out_dir), plots=opts.plots)
+        raise RunInterrupted(BenchResult(stopped.result, files)) from None
+    return BenchResult(result, write_artifacts(result, Path(opts.out_dir), plots=opts.plots))
 
 
 @dataclass
@@ -321,9 +332,10 @@ class _Run:
         self.frames = new
 
     def _collapsed(self, k: int) -> None:
-        t_fail = (self.ist[L.I_PERIODS] * dbc.PERIOD_S) + self.fst[L.F_T_FAILED]
+        """lockstep's PlantTick: the plant's own error, the trace so far kept aside."""
+        t_fail = self.ist[L.I_PERIODS] * dbc.PERIOD_S + self.fst[L.F_T_FAILED]
         where = self._write_partial()
-        raise ValueError(
+        raise BenchError(
             f"the plant could not be integrated at t = {k * dbc.PERIOD_S:.2f} s (step size "
             f"collapsed at t = {t_fail} s): check the scenario's [plant] values; the run's "
             f"trace so far is in {where}"
@@ -404,19 +416,21 @@ class _Run:
             },
         }
 
-    def finish(self) -> BenchResult:
-        """Run, then write what lockstep.run writes: the trace, metrics.json, the plots."""
+    def finish(self) -> RunResult:
+        """Run, then what lockstep.simulate gives: the trace written, the metrics assembled."""
         opts = self.opts
-        out = Path(opts.out_dir)
         self.run()
         count = int(self.ist[L.I_FRAMES])
         records, _ = self.frames.records(count, opts.epoch_s)
-        trace_path = out / opts.trace_name if opts.trace_name is not None else None
+        trace_path = Path(opts.out_dir) / opts.trace_name if opts.trace_name is not None else None
         if trace_path is not None:
             partial = partial_trace_path(trace_path)
             self._write_trace(partial)
             os.replace(partial, trace_path)
         sc = self.sc
+        extra: dict[str, Any] = {"engine": ENGINE}
+        if opts.warnings:
+            extra["warnings"] = list(opts.warnings)
         m, series = results.assemble(
             sc.replace(reference=sc.reference[: self.ticks_run]) if self.interrupted else sc,
             records,
@@ -427,14 +441,9 @@ class _Run:
             gain_changes=self.xcp.pusher.log if self.xcp is not None else [],
             interrupted=self.interrupted,
             t0=opts.epoch_s,
-            extra={"engine": ENGINE},
+            extra=extra,
         )
-        metrics_path = out / "metrics.json"
-        write_json(metrics_path, m)
-        plots = []
-        if opts.plots and series is not None:
-            plots = plot_results(series, m, out, title=title_of(m))
-        result = BenchResult(m, trace_path, metrics_path, plots, None, series)
+        result = RunResult(m, series, trace_path, None, records=records, t0=opts.epoch_s)
         if self.interrupted:
             raise RunInterrupted(result)
         return result

@@ -11,6 +11,7 @@ from typing import Any
 from firmware_model.params import PARAM_BY_NAME, Params
 from host import gains
 from host.commands import add_bench_engine_options, add_engine_options, add_scenario_options
+from host.errors import UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.scenario import load
 from host.studies.tune import DEFAULT_SPACES, TuneSettings, Weights, parse_space
@@ -18,7 +19,6 @@ from host.studies.tune_report import tune_and_report
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-
     w = Weights()
     spaces = "; ".join(
         f"{c}: " + ", ".join(f"{n}={lo:g}:{hi:g}" for n, (lo, hi) in s.items())
@@ -135,13 +135,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_tune(args: argparse.Namespace) -> int:
-
     sc = load(args.scenario)
     if args.controller:
         sc = sc.replace(controller=args.controller)
     dims = parse_space(args.params, sc.controller)
     if args.budget < 1 or args.popsize < 2:
-        raise ValueError("--budget must be >= 1 and --popsize >= 2")
+        raise UsageError("--budget must be >= 1 and --popsize >= 2")
     weights = Weights(
         args.w_overshoot,
         args.overshoot_limit,
@@ -160,7 +159,7 @@ def _do_tune(args: argparse.Namespace) -> int:
             args.w_unclean,
         )
     ):
-        raise ValueError("cost weights must be >= 0")
+        raise UsageError("cost weights must be >= 0")
     push_kwargs = _push_bus(args.push) if args.push is not None else None
     out = args.out or Path("runs") / f"tune-{sc.name}-{sc.controller}"
     settings = TuneSettings(args.budget, args.seed, args.popsize)
@@ -179,7 +178,7 @@ def _do_tune(args: argparse.Namespace) -> int:
     )
     status = 130 if report["interrupted"] else 0
     if push_kwargs is not None and report.get("best") is not None:
-        _push(push_kwargs, report)
+        _push(push_kwargs, Params(**sc.gains), report)
     return status
 
 
@@ -191,23 +190,17 @@ def _push_bus(text: str) -> dict[str, Any]:
     try:
         ns, extra = parser.parse_known_args(shlex.split(text))
     except (argparse.ArgumentError, ValueError) as exc:
-        raise ValueError(f"--push: not python-can bus options: {exc}") from None
+        raise UsageError(f"--push: not python-can bus options: {exc}") from None
     if extra:
-        raise ValueError(f"--push: not python-can bus options: {' '.join(extra)}")
+        raise UsageError(f"--push: not python-can bus options: {' '.join(extra)}")
     return bus_kwargs(ns) or {}
 
 
-def result_base(report: dict[str, Any]) -> Any:
-
-    return Params(**report["start"]["gains_raw_all"])
-
-
-def _push(kwargs: dict[str, Any], report: dict[str, Any]) -> None:
-
+def _push(kwargs: dict[str, Any], start: Params, report: dict[str, Any]) -> None:
     best = report["best"]
     bus = open_bus(kwargs)
     try:  # the whole set the tune ran: the scenario's starting set with the tuned values
-        result = gains.push(bus, gains.merged(result_base(report), best["gains_raw"]))
+        result = gains.push(bus, gains.merged(start, best["gains_raw"]))
     finally:
         bus.shutdown()
     for name in best["gains_raw"]:

@@ -5,7 +5,7 @@ data (a :class:`Candidate`: the scenario, the starting gains, plant
 overrides, the bench engine and firmware its study resolved,
 :func:`host.bench.engines.resolve`) and runs it lock-step, on the compiled
 kernel or on the bus path; the two give the frames ``pneubench run`` gives
-(the kernel with the C firmware, which is the model's twin bit for bit), so a
+(the kernel with the C firmware, the model's twin bit for bit), so a
 candidate's metrics are the ones ``pneubench run`` gives for the same
 scenario and gains, to the last digit.  :func:`refusal` is the firmware's own
 commit validation, applied before anything runs.
@@ -13,15 +13,16 @@ commit validation, applied before anything runs.
 
 from __future__ import annotations
 
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from firmware_model.calibration import validate
 from firmware_model.params import Params
+from host.analysis.results import Metrics
 from host.bench import engines
 from host.bench.lockstep import BenchOptions
+from host.errors import PneubenchError
 from host.scenario import Scenario
 from sim_bridge.params import PlantParamError
 from sim_bridge.plant import PlantIntegrationError
@@ -68,7 +69,7 @@ def refusal(gains: dict[str, int]) -> str | None:
     return None if rejection is None else str(rejection)
 
 
-def options(candidate: Candidate, out_dir: Path) -> BenchOptions:
+def options(candidate: Candidate, out_dir: Path = Path(".")) -> BenchOptions:
     """The bench options a candidate runs with: no trace, no plots, its firmware."""
     return BenchOptions(
         scenario=candidate.resolved(),
@@ -90,13 +91,16 @@ def evaluate(candidate: Candidate) -> dict[str, Any]:
     why = refusal(sc.gains)
     if why is not None:
         return {"refused": why}
-    with tempfile.TemporaryDirectory(prefix="pneubench-eval-") as tmp:
-        try:
-            # no trace: the metrics from the frames in memory, the traced run's (11 % sooner)
-            res = engines.run(options(candidate, Path(tmp)), candidate.engine)
-        except (PlantParamError, PlantIntegrationError, ValueError) as exc:
-            return {"error": f"{type(exc).__name__}: {exc}"}
-    m = res.metrics
+    try:
+        # no trace and no files: the metrics from the frames in memory, the traced run's
+        res = engines.simulate(options(candidate), candidate.engine)
+    except (PlantParamError, PlantIntegrationError, PneubenchError) as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
+    return evaluation_metrics(res.metrics)
+
+
+def evaluation_metrics(m: Metrics) -> dict[str, Any]:
+    """A run's metrics as an evaluation returns them (:data:`KEYS`, and per-step results)."""
     out: dict[str, Any] = {k: m.get(k) for k in KEYS}
     out["steps"] = [
         {
