@@ -28,8 +28,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "tune",
         help="find gains by simulation: an optimiser over lock-step bench runs on Dask",
         description="Tune the firmware's gains for a scenario: scipy's differential evolution "
-        "proposes parameter sets, each is run as a whole lock-step bench run (the same code as "
-        "`pneubench run`) on a Dask cluster, and scored by a cost of ISE plus penalties. Sets "
+        "proposes parameter sets, each is run as a whole lock-step bench run (on the compiled "
+        "kernel, or with --engine bus on the python-can path `pneubench run` uses: the same "
+        "frames) on a Dask cluster, and scored by a cost of ISE plus penalties. Sets "
         "the firmware would refuse are not run. Writes tune.json, convergence.png, pareto.png, "
         "the best and the starting runs side by side, and the best set as a gains file and a "
         f"[gains] block. Default parameters: {spaces}.",

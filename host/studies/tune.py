@@ -54,8 +54,22 @@ DEFAULT_SPACES: dict[str, dict[str, tuple[float, float]]] = {
         "pid_kd": (0.0, 50.0),
         "pid_tf": (0.01, 0.5),
     },
+    "it2_fuzzy": {
+        "it2_k1": (-60.0, 60.0),
+        "it2_k2": (-60.0, 60.0),
+        "it2_g1": (-60.0, 60.0),
+        "it2_g2": (-60.0, 60.0),
+    },
+    "ts_observer": {
+        "tso_k1": (-60.0, 60.0),
+        "tso_k2": (-60.0, 60.0),
+        "tso_a": (0.0, 1.0),
+        "tso_b": (0.0, 0.005),
+        "tso_l": (0.0, 1.0),
+    },
 }
-"""The parameters tuned when ``--params`` is not given, physical ranges."""
+"""The parameters tuned when ``--params`` is not given, physical ranges (the fuzzy laws' and
+the observer's: the whole of their table rows, the firmware's own bounds)."""
 
 
 @dataclass(frozen=True)
