@@ -1,0 +1,236 @@
+"""The paper's ILC law (eq. 58) against the tuning goals, over >= 20,000 evaluations on the kernel.
+
+Goals (issue 28), on paper-tracking, the first step from rest to 0.1 m:
+2 % settling <= 0.45 s, overshoot <= 5 %, within +-2 mm after every step,
+and robust: >= 95 % of 200 runs over payload 5-15 kg and supply pressure
++-10 % within +-2 mm after every step.
+
+The law has three parameters, ``u = (1 - alpha) u[n-1] + m0 e[n] + m1 e[n-1]``
+(saturated at u_max); the firmware's commit validation bounds them (below).
+Evaluated, each a whole lock-step run on the kernel engine (Dask,
+``--workers``), every set the firmware's validation accepts:
+
+1. a scrambled Sobol sample (``--sample``) of the bounds the firmware's
+   validation leaves (:data:`BOUNDS`: eq. 56's saturation bound keeps |m0|,
+   |m1| <= u_max / 0.2 m = 60 V/m), alpha denser near 0;
+2. differential evolution (:mod:`host.studies.tune`, ``--budget``) over the
+   same bounds (its cost: ISE and the goals' penalties);
+3. the Pareto front of first-step settling against overshoot, among the runs
+   held within +-2 mm after every step and clean; the best sets by settling
+   with overshoot <= 5 % and by overshoot with settling <= 0.45 s;
+4. robustness: 200 runs of each best set over payload x supply (Latin
+   hypercube), the fraction within +-2 mm after every step and the fraction
+   meeting all three nominal goals.
+
+Writes ``front.json`` and ``pareto.png`` into ``--out``; prints the verdicts
+with the wall time and load average.
+
+Usage: nice -n 10 python benchmarks/ilc_front.py [--sample 16384] [--budget 6000]
+       [--workers 2] [--out runs/ilc-front]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from host.analysis.plots import pareto_front, plot_pareto  # noqa: E402
+from host.bench import engines  # noqa: E402
+from host.gains.units import physical  # noqa: E402
+from host.jsonfile import write_json  # noqa: E402
+from host.scenario import load  # noqa: E402
+from host.studies.engine import open_client  # noqa: E402
+from host.studies.evaluation import Candidate, evaluate, options, refusal  # noqa: E402
+from host.studies.sweep import Axis, candidate, points, summarize  # noqa: E402
+from host.studies.tune import (  # noqa: E402
+    Tuner,
+    TuneSettings,
+    Weights,
+    parse_space,
+    raw_of,
+    run_tune,
+)
+
+SETTLE_GOAL_S = 0.45
+OVERSHOOT_GOAL_PCT = 5.0
+ROBUST_GOAL = 0.95
+ROBUST_AXES = [Axis("payload", 5.0, 15.0), Axis("supply_pressure_pa", 6.3e5, 7.7e5)]
+
+
+def load_avg() -> float:
+    return os.getloadavg()[0]
+
+
+BOUNDS = {"ilc_m0": (0.001, 60.0), "ilc_m1": (-60.0, 60.0), "ilc_alpha": (0.0, 0.9999)}
+"""The law's parameters as the firmware's validation bounds them (u_max 12 V): eq. 56's
+saturation bound |m0|, |m1| <= u_max / 0.2 m = 60 V/m, eq. 52's rho (m0 > 0) and sigma."""
+
+
+def sobol_sets(n: int, seed: int) -> list[dict[str, int]]:
+    """Raw (m0, m1, alpha) sets of a scrambled Sobol sample of :data:`BOUNDS`, alpha denser
+    near 0 (the integrating end of the law: alpha = u^2)."""
+    from scipy.stats import qmc
+
+    dims = parse_space([f"{k}={lo:g}:{hi:g}" for k, (lo, hi) in BOUNDS.items()], "ilc")
+    unit = qmc.Sobol(d=3, scramble=True, seed=seed).random(n)
+    (m0_lo, m0_hi), (m1_lo, m1_hi), (_, a_hi) = BOUNDS.values()
+    return [
+        raw_of(dims, (m0_lo + u0 * (m0_hi - m0_lo), m1_lo + u1 * (m1_hi - m1_lo), a_hi * u2**2))
+        for u0, u1, u2 in unit
+    ]
+
+
+def goals_met(m: dict[str, Any]) -> bool:
+    s, o = m.get("settling_time_s"), m.get("overshoot_pct")
+    return bool(
+        m.get("tracking_within_2mm") and m.get("clean") and s is not None and o is not None
+        and s <= SETTLE_GOAL_S and o <= OVERSHOOT_GOAL_PCT
+    )  # fmt: skip
+
+
+def held(m: dict[str, Any]) -> bool:
+    return bool(m.get("tracking_within_2mm") and m.get("clean"))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sample", type=int, default=16384, help="Sobol points (a power of 2 best)")
+    ap.add_argument("--budget", type=int, default=6000, help="differential evolution's budget")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--robust", type=int, default=200, help="runs per robustness sweep")
+    ap.add_argument("--out", type=Path, default=Path("runs/ilc-front"))
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    sc = load("paper-tracking").replace(controller="ilc")
+    bench = engines.resolve("kernel", None, options(Candidate(sc)))
+    engines.say(bench)
+    evaluations: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    with open_client(workers=args.workers) as engine:
+        # 1: the sample
+        sets = [g for g in sobol_sets(args.sample, args.seed) if refusal({**sc.gains, **g}) is None]
+        refused = args.sample - len(sets)
+        tasks = [Candidate(sc, gains=g, engine=bench.engine, firmware=bench.firmware) for g in sets]
+        results = engine.map(evaluate, tasks)
+        evaluations += [{"stage": "sample", "gains_raw": g, "metrics": m}
+                        for g, m in zip(sets, results, strict=True)]  # fmt: skip
+        t_sample = time.perf_counter() - t0
+        # 2: differential evolution over the same bounds, from its own seed
+        dims = parse_space([f"{k}={lo:g}:{hi:g}" for k, (lo, hi) in BOUNDS.items()], "ilc")
+        tuner = Tuner(sc, dims, Weights(), engine, bench=bench)
+        info = run_tune(tuner, TuneSettings(budget=args.budget, seed=args.seed))
+        evaluations += [{"stage": "evolution", "gains_raw": e["gains_raw"], "metrics": e["metrics"]}
+                        for e in tuner.log.evaluations
+                        if "metrics" in e and not e.get("repeat")]  # fmt: skip
+        t_search = time.perf_counter() - t0
+        best = _best(evaluations)
+        # 4: robustness of the best sets
+        robust = {}
+        pts = points(ROBUST_AXES, samples=args.robust, grid=None, seed=args.seed)
+        for label, entry in best.items():
+            if entry is None:
+                continue
+            gains = entry["gains_raw"]
+            runs = engine.map(evaluate, [candidate(sc, p, gains, bench) for p in pts])
+            summary = summarize(pts, runs)
+            summary["all_goals_fraction"] = sum(goals_met(r) for r in runs) / len(runs)
+            summary.pop("worst", None)
+            robust[label] = summary
+    wall = time.perf_counter() - t0
+    ran = [e for e in evaluations if "refused" not in e["metrics"] and "error" not in e["metrics"]]
+    front_pts = [(e["metrics"]["settling_time_s"], e["metrics"]["overshoot_pct"]) for e in ran
+                 if held(e["metrics"]) and e["metrics"]["settling_time_s"] is not None]  # fmt: skip
+    front = sorted(pareto_front(front_pts))
+    plot_pareto(
+        [(e["metrics"]["settling_time_s"] if e["metrics"]["settling_time_s"] is not None
+          else math.inf, float(e["metrics"]["overshoot_pct"] or 0.0), held(e["metrics"]))
+         for e in ran],
+        args.out, title=f"paper-tracking, ILC (eq. 58): {len(ran)} runs",
+        goal=(SETTLE_GOAL_S, OVERSHOOT_GOAL_PCT),
+    )  # fmt: skip
+    report = {
+        "evaluations": len(evaluations),
+        "refused_before_running": refused,
+        "errors": sum(1 for e in evaluations if "error" in e["metrics"]),
+        "held_runs": len(front_pts),
+        "goals_met_nominal": sum(goals_met(e["metrics"]) for e in ran),
+        "front": [{"settling_time_s": s, "overshoot_pct": o} for s, o in front],
+        "best": {
+            k: (None if v is None else {**v, "gains": _physical(v["gains_raw"])})
+            for k, v in best.items()
+        },  # fmt: skip
+        "robust": robust,
+        "evolution": info,
+        "bounds": BOUNDS,
+        "wall_s": {
+            "sample": round(t_sample, 1),
+            "search": round(t_search, 1),
+            "all": round(wall, 1),
+        },  # fmt: skip
+        "load_average_end": round(load_avg(), 2),
+        "bench_engine": bench.as_json(),
+    }
+    write_json(args.out / "front.json", report)
+    _print(report)
+
+
+def _physical(raw: dict[str, int]) -> dict[str, float]:
+    from firmware_model.params import PARAM_BY_NAME
+
+    return {k.removesuffix("_q16"): float(physical(PARAM_BY_NAME[k], v)) for k, v in raw.items()}
+
+
+def _best(evaluations: list[dict[str, Any]]) -> dict[str, dict[str, Any] | None]:
+    """The fastest set with overshoot <= 5 %, the flattest with settling <= 0.45 s, and the
+    one nearest the goal's corner (largest shortfall, each relative to its goal, least)."""
+    ran = [e for e in evaluations if held(e["metrics"]) and e["metrics"]["settling_time_s"]]
+
+    def s(e: dict[str, Any]) -> float:
+        return float(e["metrics"]["settling_time_s"])
+
+    def o(e: dict[str, Any]) -> float:
+        return float(e["metrics"]["overshoot_pct"] or 0.0)
+
+    by_settling = [e for e in ran if o(e) <= OVERSHOOT_GOAL_PCT]
+    by_overshoot = [e for e in ran if s(e) <= SETTLE_GOAL_S]
+    nearest = min(ran, key=lambda e: max(s(e) / SETTLE_GOAL_S, o(e) / OVERSHOOT_GOAL_PCT),
+                  default=None)  # fmt: skip
+    return {
+        "fastest_within_overshoot": min(by_settling, key=s, default=None),
+        "flattest_within_settling": min(by_overshoot, key=o, default=None),
+        "nearest_the_goal": nearest,
+    }
+
+
+def _print(r: dict[str, Any]) -> None:
+    print(f"{r['evaluations']} evaluations ({r['refused_before_running']} sets refused by the "
+          f"firmware before running, {r['errors']} errors), {r['held_runs']} held within +-2 mm "
+          f"and clean; wall {r['wall_s']['all']} s, load {r['load_average_end']}")  # fmt: skip
+    print(f"nominal goals (settling <= {SETTLE_GOAL_S} s, overshoot <= {OVERSHOOT_GOAL_PCT} %, "
+          f"within +-2 mm): met by {r['goals_met_nominal']} sets")  # fmt: skip
+    for label, b in r["best"].items():
+        if b is None:
+            print(f"  {label}: none")
+            continue
+        m = b["metrics"]
+        rob = r["robust"].get(label) or {}
+        print(f"  {label}: {b['gains']}: settling {m['settling_time_s']} s, overshoot "
+              f"{m['overshoot_pct']} %; robust: {rob.get('within_2mm_fraction')} within +-2 mm, "
+              f"{rob.get('all_goals_fraction')} all goals")  # fmt: skip
+    print(
+        "front (settling s, overshoot %):",
+        ", ".join(f"({p['settling_time_s']:.2f}, {p['overshoot_pct']:.1f})" for p in r["front"]),
+    )
+
+
+if __name__ == "__main__":
+    main()
