@@ -38,6 +38,8 @@ from collections.abc import Callable, Mapping, Sequence
 from functools import cache
 from typing import Any
 
+import numpy as np
+
 import dbc
 
 
@@ -108,6 +110,15 @@ class _Field:
             )
         return f"round(({v} - {self.offset!r}) / {self.scale!r})"
 
+    def column_expr(self, w: str) -> str:
+        """numpy expression: the physical values of this signal from a ``uint64`` word array."""
+        raw = (
+            f"(({w} >> _np.uint64({self.start})) & _np.uint64({self.mask:#x})).astype(_np.int64)"
+        )
+        if self.signed:
+            raw = f"_signed({raw}, {self.length})"
+        return raw if self.kind == "identity" else f"({raw} * {self.scale!r} + {self.offset!r})"
+
     def float_raw_expr(self, v: str) -> str:
         """Python expression: physical value ``v``, taken as a float -> raw (:meth:`to_raw_expr`'s
         rule for a float, in plain arithmetic)."""
@@ -149,6 +160,11 @@ class _Field:
             half = 1 << (self.length - 1)
             expr = f"(((({word} >> {self.start}) + {half:#x}) & {self.mask:#x}) - {half:#x})"
         return expr
+
+
+def _signed(raw: Any, length: int) -> Any:
+    """Two's complement of ``length``-bit raw values (an int64 array), sign-extended."""
+    return raw - ((raw >> (length - 1)) << length)
 
 
 def _int_raw(value: float, offset: int, scale: int) -> int:
@@ -331,6 +347,27 @@ class FrameCodec:
                 f"    return ({items})",
             )
         )
+
+    def column_unpacker(self, names: Sequence[str]) -> Callable[[Any], tuple[Any, ...]]:
+        """:meth:`unpacker` over many frames at once: ``f(words)`` -> one array per signal.
+
+        ``words``: each frame's first 8 bytes as a little-endian ``uint64`` array
+        (the frames zero-padded to 8 bytes).  Each signal's array holds what
+        :meth:`unpacker` gives frame by frame: int64 raw values where the
+        signal has no scaling (or an integer one), float64 ``raw * scale +
+        offset`` otherwise, the same IEEE operations.
+        """
+        key = ("column", tuple(names))
+        f = self._hot.get(key)
+        if f is None:
+            fields = self._named(names)
+            items = "".join(f"{fl.column_expr('w')}, " for fl in fields)
+            src = f"def unpack(w):\n    return ({items})"
+            ns: dict[str, Any] = {"_np": np, "_signed": _signed}
+            exec(src, ns)  # noqa: S102 - code generated from the database's layout
+            f = ns["unpack"]
+            self._hot[key] = f
+        return f
 
     def _named(self, names: Sequence[str]) -> list[_Field]:
         unknown = [n for n in names if n not in self._by_name]

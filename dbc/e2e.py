@@ -159,9 +159,14 @@ def check_many(data_id: int, frames: Sequence[bytes]) -> np.ndarray:
     if length < 2 or any(len(f) != length for f in frames):
         raise ValueError("check_many takes frames of one length, at least 2 bytes")
     data = np.frombuffer(b"".join(frames), dtype=np.uint8).reshape(len(frames), length)
+    return check_rows(data_id, data)
+
+
+def check_rows(data_id: int, data: np.ndarray) -> np.ndarray:
+    """:func:`check` of each row of a ``uint8`` array (one frame of one length per row)."""
     table = _crc_table()
-    reg = np.full(len(frames), _after_data_id(data_id) ^ 0xFF, dtype=np.uint8)
-    for j in range(1, length):
+    reg = np.full(len(data), _after_data_id(data_id) ^ 0xFF, dtype=np.uint8)
+    for j in range(1, data.shape[1]):
         reg = table[reg ^ data[:, j]]
     return np.asarray((reg ^ 0xFF) == data[:, 0])
 

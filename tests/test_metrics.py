@@ -2,17 +2,24 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
+import helpers.metrics_reference as reference
 import pytest
 from helpers.frames import frames_of
-from helpers.hyp import light
+from helpers.hyp import heavy, light
 from hypothesis import given
 from hypothesis import strategies as st
 
 import dbc
+from host.analysis import metrics
+from host.analysis.frames import FrameTable
 from host.analysis.metrics import PERIOD_S, compute, lost_by_id
 from host.analysis.trace import Record
+from host.bench.lockstep import BenchOptions, simulate
+from host.scenario import parse
 
 
 def _step_response(
@@ -120,3 +127,79 @@ def test_lost_by_id_on_arrays_counts_as_frame_by_frame(steps, start: float) -> N
 def test_empty_trace_is_an_error() -> None:
     with pytest.raises(ValueError, match="no frames"):
         compute([])
+
+
+# ---------------------------------------------------------------------- decoding as arrays
+# decode, window, experiment_window and lost_by_id run on the frames as arrays
+# (host.analysis.frames.FrameTable); tests/helpers/metrics_reference.py keeps the
+# frame-by-frame decoding they replaced, and these hold the two equal on drawn traces.
+
+
+@pytest.fixture(scope="module")
+def base_trace() -> list[Record]:
+    """A short bench run's frames (a step, INFO frames, every periodic id)."""
+    sc = parse({"name": "base", "duration_s": 1.3, "reference": [
+        {"hold": 0.0, "for_s": 0.3}, {"hold": 0.05, "for_s": 1.0}]})  # fmt: skip
+    opts = BenchOptions(scenario=sc, out_dir=Path("."), trace_name=None, plots=False)
+    return simulate(opts).records
+
+
+def _mangled(data: st.DataObject, base: list[Record]) -> list[Record]:
+    """``base`` with frames dropped, repeated, corrupted, cut, moved, and foreign ones added."""
+    out: list[Record] = []
+    for rec in base:
+        what = data.draw(st.sampled_from(["keep"] * 12 + ["drop", "twice", "flip", "cut", "move",
+                                                          "foreign"]))  # fmt: skip
+        if what == "drop":
+            continue
+        if what == "flip":
+            at = data.draw(st.integers(0, len(rec.data) - 1))
+            raw = bytearray(rec.data)
+            raw[at] ^= 1 << data.draw(st.integers(0, 7))
+            rec = Record(rec.t_s, rec.can_id, bytes(raw))
+        elif what == "cut":
+            rec = Record(rec.t_s, rec.can_id, rec.data[: data.draw(st.integers(0, len(rec.data)))])
+        elif what == "move":
+            rec = Record(rec.t_s + data.draw(st.sampled_from([-0.006, -0.01, 0.004, 0.01, 0.3])),
+                         rec.can_id, rec.data)  # fmt: skip
+        out.append(rec)
+        if what == "twice":
+            out.append(rec)
+        if what == "foreign":
+            out.append(Record(rec.t_s, data.draw(st.integers(0, 0x7FF)),
+                              data.draw(st.binary(min_size=0, max_size=12))))  # fmt: skip
+    return out
+
+
+def _same(a: object, b: object) -> bool:
+    """Equal, NaN equal to NaN (lists of floats, dicts, dataclasses)."""
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return list(a) == list(b) and all(_same(a[k], b[k]) for k in a)
+    if dataclasses.is_dataclass(a) and dataclasses.is_dataclass(b):
+        return type(a) is type(b) and _same(vars(a), vars(b))
+    return type(a) is type(b) and a == b
+
+
+@heavy
+@given(data=st.data(), t0=st.sampled_from([None, 0.0, 0.05]))
+def test_decoding_as_arrays_is_the_frame_by_frame_decoding(
+    base_trace: list[Record], data: st.DataObject, t0: float | None
+) -> None:
+    records = _mangled(data, base_trace)
+    assert _same(metrics.lost_by_id(records), reference.lost_by_id(records))
+    assert metrics.experiment_window(records) == reference.experiment_window(records)
+    start = 0.0 if t0 is None else t0
+    assert metrics.window(records, start, 100).records() == reference.window(records, start, 100)
+    assert _same(metrics.decode(records, t0=t0), reference.decode(records, t0=t0))
+
+
+def test_a_trace_given_as_a_table_gives_the_metrics_of_its_records(
+    base_trace: list[Record],
+) -> None:
+    table = FrameTable.from_records(base_trace)
+    assert table.records() == base_trace
+    assert compute(table) == compute(base_trace)

@@ -60,6 +60,7 @@ from dbc import PERIOD_S, e2e
 from dbc.codec import codec
 from dbc.enums import controller_name
 from dbc.experiment import ExperimentListener
+from host.analysis.frames import Frames, FrameTable, as_table
 from host.analysis.trace import Record
 from host.errors import InputError
 from host.scenario import MAX_DURATION_S
@@ -121,7 +122,7 @@ def _median(values: list[float]) -> float:
     return statistics.median(values)
 
 
-def experiment_window(records: list[Record]) -> tuple[float, int | None]:
+def experiment_window(records: Frames) -> tuple[float, int | None]:
     """Time of tick 0 and the number of ticks (None if the trace does not say).
 
     With EXPERIMENT frames: their tick numbers give the grid (the median of
@@ -133,20 +134,19 @@ def experiment_window(records: list[Record]) -> tuple[float, int | None]:
     Without them (a trace from before they existed, or a foreign one): the
     plant's samples alone, counted from the first frame.
     """
-    if not records:
+    tab = as_table(records)
+    if not len(tab):
         raise InputError("the trace holds no frames")
     exp = codec(dbc.EXPERIMENT_ID)
-    ticks = [
-        (r.t_s, exp.decode_raw(r.data)["ExperimentTick"])
-        for r in records
-        if r.can_id == dbc.EXPERIMENT_ID and len(r.data) == exp.length
-    ]
-    fb = [r.t_s for r in records if r.can_id == dbc.PLANT_FEEDBACK_ID]
+    is_exp = (tab.can_id == dbc.EXPERIMENT_ID) & (tab.length == exp.length)
+    (tick_col,) = exp.column_unpacker(("ExperimentTick",))(tab.words()[is_exp])
+    ticks = list(zip(tab.t_s[is_exp].tolist(), tick_col.tolist(), strict=True))
+    fb = tab.t_s[tab.can_id == dbc.PLANT_FEEDBACK_ID].tolist()
     if ticks:
         grid = _median([t - k * PERIOD_S for t, k in ticks])
         n = max(k for _, k in ticks) + 1
     else:
-        t_min = min(r.t_s for r in records)
+        t_min = float(tab.t_s.min())
         grid = fb[0] - PERIOD_S * round((fb[0] - t_min) / PERIOD_S) if fb else t_min
         n = None
     if fb:
@@ -155,10 +155,17 @@ def experiment_window(records: list[Record]) -> tuple[float, int | None]:
     return grid, n
 
 
-def window(records: list[Record], t0: float, n: int | None) -> list[Record]:
+def _ticks(tab: FrameTable, t0: float) -> np.ndarray:
+    """Each frame's tick, ``round((t - t0) / 10 ms)`` (numpy rounds half to even, as round)."""
+    return np.round((tab.t_s - t0) / PERIOD_S)
+
+
+def window(records: Frames, t0: float, n: int | None) -> FrameTable:
     """The frames of ticks ``0 .. n-1`` (all from tick 0 on if ``n`` is None)."""
-    hi = math.inf if n is None else n
-    return [r for r in records if 0 <= round((r.t_s - t0) / PERIOD_S) < hi]
+    tab = as_table(records)
+    k = _ticks(tab, t0)
+    keep = k >= 0 if n is None else (k >= 0) & (k < n)
+    return tab.take(keep)
 
 
 def clock_of(records: list[Record]) -> str:
@@ -176,98 +183,82 @@ def tick_origin(records: list[Record]) -> float:
     return experiment_window(records)[0]
 
 
-def check_timestamps(records: list[Record]) -> None:
+def check_timestamps(records: Frames) -> None:
     """ValueError (one line) unless every timestamp is finite and the frames span at most
     :data:`host.scenario.MAX_DURATION_S`: the series hold one sample per tick of the span."""
 
-    t_min = t_max = None
-    for i, r in enumerate(records):
-        if not math.isfinite(r.t_s):
-            raise InputError(f"frame {i} of the trace has timestamp {r.t_s}: not a time")
-        if t_min is None or r.t_s < t_min:
-            t_min = r.t_s
-        if t_max is None or r.t_s > t_max:
-            t_max = r.t_s
-    if t_min is not None and t_max is not None and t_max - t_min > MAX_DURATION_S + 1.0:
+    t = as_table(records).t_s
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        i = int(bad[0])
+        raise InputError(f"frame {i} of the trace has timestamp {float(t[i])}: not a time")
+    if t.size and float(t.max()) - float(t.min()) > MAX_DURATION_S + 1.0:
+        t_min, t_max = float(t.min()), float(t.max())
         raise InputError(
             f"the trace's timestamps span {t_max - t_min:.6g} s ({t_min:.6g} to {t_max:.6g}); "
             f"at most {MAX_DURATION_S:g} s of frames are analysed"
         )
 
 
-def decode(records: list[Record], *, t0: float | None = None, n: int | None = None) -> Series:
+_DECODED = {
+    dbc.SETPOINT_ID: ("PositionSetpoint", "Enable", "ControllerSelect", "TrialStart"),
+    dbc.PLANT_FEEDBACK_ID: ("RodPosition", "ValveTimeout", "ExperimentMismatch"),
+    dbc.VALVE_COMMAND_ID: ("ValveVoltage",),
+    dbc.CONTROLLER_STATUS_ID: ("TrackingError", "NodeState", "FaultFlags", "RejectedFrames"),
+    dbc.EXPERIMENT_ID: ("PayloadMass",),
+}
+"""The signals each periodic frame gives the series, in the order :func:`decode` reads them."""
+
+
+def decode(records: Frames, *, t0: float | None = None, n: int | None = None) -> Series:
     """Per-tick series from the frames; ticks indexed by ``round((t - t0) / 10 ms)``.
 
     ``t0`` and ``n`` come from :func:`experiment_window` unless given;
     frames outside ticks ``0 .. n-1`` are not decoded, nor are frames whose
     E2E CRC does not check (``Series.corrupt``; a receiving node would refuse
-    them too).
+    them too).  Where a tick has two frames of an id, the later one's values
+    stand.  Decoded frame by frame in the order recorded, as arrays.
     """
-    if not records:
+    tab = as_table(records)
+    if not len(tab):
         raise InputError("the trace holds no frames")
-    check_timestamps(records)
-    records, corrupt = _checked(records)
+    check_timestamps(tab)
+    tab, corrupt = _checked(tab)
     if t0 is None:
-        t0, found = experiment_window(records)
+        t0, found = experiment_window(tab)
         n = found if n is None else n
+    k_all = _ticks(tab, t0)
     if n is None:
-        n = max(round((r.t_s - t0) / PERIOD_S) for r in records) + 1
+        n = int(k_all.max()) + 1
     n = max(n, 1)
-    codecs = {i: codec(i) for i in dbc.PERIODIC_IDS}
-    setpoint = codecs[dbc.SETPOINT_ID].unpacker(
-        ("PositionSetpoint", "Enable", "ControllerSelect", "TrialStart")
-    )
-    feedback = codecs[dbc.PLANT_FEEDBACK_ID].unpacker(
-        ("RodPosition", "ValveTimeout", "ExperimentMismatch")
-    )
-    volts = codecs[dbc.VALVE_COMMAND_ID].unpacker(("ValveVoltage",))
-    status = codecs[dbc.CONTROLLER_STATUS_ID].unpacker(
-        ("TrackingError", "NodeState", "FaultFlags", "RejectedFrames")
-    )
-    experiment = codecs[dbc.EXPERIMENT_ID].unpacker(("PayloadMass",))
-    nan = math.nan
-    sp, pos, valve, err, state, flags, payload, enable, rejected, vtimeout, mismatch = (
-        [nan] * n for _ in range(11)
-    )
-    present = {i: [False] * n for i in dbc.PERIODIC_IDS}
+    inside = (k_all >= 0) & (k_all < n)
+    k_int = np.where(inside, k_all, 0).astype(np.int64)
+    words = tab.words()
     listener = ExperimentListener(keep=None)
-    controller: int | None = None
-    trial_starts: list[int] = []
-    for rec in records:
-        k = round((rec.t_s - t0) / PERIOD_S)
-        if not 0 <= k < n:
-            continue
-        if rec.can_id == dbc.EXPERIMENT_INFO_ID:
-            listener.take(rec.can_id, rec.data)
-            continue
-        c = codecs.get(rec.can_id)
-        if c is None or len(rec.data) != c.length:
-            continue
-        present[rec.can_id][k] = True
-        data = rec.data
-        if rec.can_id == dbc.SETPOINT_ID:
-            r, en, select, trial_start = setpoint(data)
-            sp[k] = float(r)
-            enable[k] = float(en)
-            if controller is None and en:
-                controller = int(select)
-            if trial_start:
-                trial_starts.append(k)
-        elif rec.can_id == dbc.PLANT_FEEDBACK_ID:
-            y, timeout, mism = feedback(data)
-            pos[k] = float(y)
-            vtimeout[k] = float(timeout)
-            mismatch[k] = float(mism)
-        elif rec.can_id == dbc.VALVE_COMMAND_ID:
-            valve[k] = float(volts(data)[0])
-        elif rec.can_id == dbc.CONTROLLER_STATUS_ID:
-            e, st, fl, rej = status(data)
-            err[k] = float(e)
-            state[k] = float(st)
-            flags[k] = float(fl)
-            rejected[k] = float(rej)
-        elif rec.can_id == dbc.EXPERIMENT_ID:
-            payload[k] = float(experiment(data)[0])
+    for i in np.flatnonzero(inside & (tab.can_id == dbc.EXPERIMENT_INFO_ID)).tolist():
+        listener.take(dbc.EXPERIMENT_INFO_ID, tab.payload(i))
+    cols: dict[int, tuple[np.ndarray, tuple[np.ndarray, ...]]] = {}
+    present = {}
+    for frame_id in dbc.PERIODIC_IDS:
+        c = codec(frame_id)
+        idx = np.flatnonzero(inside & (tab.can_id == frame_id) & (tab.length == c.length))
+        ks = k_int[idx]
+        here = np.zeros(n, bool)
+        here[ks] = True
+        present[frame_id] = here.tolist()
+        names = _DECODED.get(frame_id)
+        if names is not None:
+            cols[frame_id] = (ks, c.column_unpacker(names)(words[idx]))
+    series = {fid: [_per_tick(ks, col, n) for col in values] for fid, (ks, values) in cols.items()}
+    sp_ks, (_, en_col, select_col, trial_col) = cols[dbc.SETPOINT_ID]
+    enabled = np.flatnonzero(en_col)
+    controller = int(select_col[enabled[0]]) if enabled.size else None
+    trial_starts = sp_ks[trial_col != 0].tolist()
+    sp, enable, _, _ = series[dbc.SETPOINT_ID]
+    pos, vtimeout, mismatch = series[dbc.PLANT_FEEDBACK_ID]
+    (valve,) = series[dbc.VALVE_COMMAND_ID]
+    err, state, flags, rejected = series[dbc.CONTROLLER_STATUS_ID]
+    (payload,) = series[dbc.EXPERIMENT_ID]
     return Series(
         [round(k * PERIOD_S, 9) for k in range(n)],
         sp,
@@ -286,33 +277,39 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
         experiment_mismatch=mismatch,
         present=present,
         experiment=listener,
-        lost=lost_by_id(records),
+        lost=lost_by_id(tab),
         corrupt=corrupt,
     )
 
 
-def _checked(records: list[Record]) -> tuple[list[Record], dict[int, list[float]]]:
-    """The records without the periodic frames whose E2E CRC fails, and those frames' times."""
-    lengths = {i: dbc.frame_length(i) for i in dbc.PERIODIC_IDS}
-    per_id: dict[int, list[int]] = {i: [] for i in dbc.PERIODIC_IDS}
-    for index, rec in enumerate(records):
-        length = lengths.get(rec.can_id)
-        if length is not None and len(rec.data) == length:
-            per_id[rec.can_id].append(index)
-    bad: list[int] = []
-    for frame_id, indices in per_id.items():
-        ok = e2e.check_many(dbc.e2e_data_id(frame_id), [records[i].data for i in indices])
-        bad += [indices[j] for j in np.flatnonzero(~ok)]
-    if not bad:
-        return records, {}
+def _per_tick(ks: np.ndarray, values: np.ndarray, n: int) -> list[float]:
+    """One float per tick, NaN where no frame; of two frames in a tick, the later one's."""
+    out = np.full(n, math.nan)
+    if ks.size:
+        last = ks.size - 1 - np.unique(ks[::-1], return_index=True)[1]
+        out[ks[last]] = values[last]
+    values_list: list[float] = out.tolist()
+    return values_list
+
+
+def _checked(tab: FrameTable) -> tuple[FrameTable, dict[int, list[float]]]:
+    """The frames without the periodic ones whose E2E CRC fails, and those frames' times."""
+    ok = np.ones(len(tab), bool)
+    for frame_id in dbc.PERIODIC_IDS:
+        length = dbc.frame_length(frame_id)
+        idx = np.flatnonzero((tab.can_id == frame_id) & (tab.length == length))
+        if idx.size:
+            good = e2e.check_rows(dbc.e2e_data_id(frame_id), tab.data[idx, :length])
+            ok[idx[~good]] = False
+    if ok.all():
+        return tab, {}
     corrupt: dict[int, list[float]] = {}
-    for i in sorted(bad):
-        corrupt.setdefault(records[i].can_id, []).append(records[i].t_s)
-    dropped = set(bad)
-    return [r for i, r in enumerate(records) if i not in dropped], corrupt
+    for i in np.flatnonzero(~ok).tolist():
+        corrupt.setdefault(int(tab.can_id[i]), []).append(float(tab.t_s[i]))
+    return tab.take(ok), corrupt
 
 
-def lost_by_id(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
+def lost_by_id(records: Frames) -> dict[int, list[tuple[float, int]]]:
     """Per periodic frame id, (time, frames missing just before it) of every gap.
 
     From the E2E alive counters, with the timestamps resolving 16-frame wraps:
@@ -321,21 +318,14 @@ def lost_by_id(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
     gap spans.  Each id's frames are taken as arrays (numpy rounds half to
     even, as ``round`` does, so the counts are those of the frame-by-frame rule).
     """
-    per_id: dict[int, tuple[list[int], list[float], list[int]]] = {
-        i: ([], [], []) for i in dbc.PERIODIC_IDS
-    }
-    for index, rec in enumerate(records):
-        lists = per_id.get(rec.can_id)
-        if lists is not None and len(rec.data) >= 2:
-            lists[0].append(index)
-            lists[1].append(rec.t_s)
-            lists[2].append(rec.data[1] & 0x0F)
+    tab = as_table(records)
     found: list[tuple[int, int, list[tuple[float, int]]]] = []
-    for can_id, (indices, ts, cs) in per_id.items():
-        if len(ts) < 2:
+    for can_id in dbc.PERIODIC_IDS:
+        indices = np.flatnonzero((tab.can_id == can_id) & (tab.length >= 2))
+        if indices.size < 2:
             continue
-        t = np.asarray(ts, dtype=np.float64)
-        c = np.asarray(cs, dtype=np.int64)
+        t = tab.t_s[indices]
+        c = (tab.data[indices, 1] & 0x0F).astype(np.int64)
         gap_c = (c[1:] - c[:-1] - 1) % 16  # lost frames, modulo 16
         by_time = np.maximum(np.round((t[1:] - t[:-1]) / PERIOD_S) - 1, 0)
         # the count congruent to the counter gap that is nearest the time gap
@@ -343,10 +333,10 @@ def lost_by_id(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
         lost = gap_c + 16 * wraps.astype(np.int64)
         (at,) = np.nonzero(lost)
         if at.size:
-            first = indices[1 + int(at[0])]  # the record that showed this id's first gap
+            first = int(indices[1 + int(at[0])])  # the frame that showed this id's first gap
             pairs = zip(t[1:][at].tolist(), lost[at].tolist(), strict=True)
             found.append((first, can_id, list(pairs)))
-    # ids in the order their first gaps appear in the records (as frame by frame)
+    # ids in the order their first gaps appear in the frames (as frame by frame)
     return {can_id: gaps for _, can_id, gaps in sorted(found)}
 
 
@@ -443,7 +433,7 @@ def _r(x: float | None, nd: int = 4) -> float | None:
     return None if x is None else round(x, nd)
 
 
-def compute(records: list[Record], series: Series | None = None) -> dict[str, Any]:
+def compute(records: Frames, series: Series | None = None) -> dict[str, Any]:
     """Every metric that the trace alone determines.
 
     ``series`` is ``decode(records)`` if the caller already has it (the

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from host.analysis import events, metrics
+from host.analysis.frames import Frames
 from host.analysis.metrics import Series
 from host.analysis.trace import Record
 from host.scenario import Scenario
@@ -68,7 +69,7 @@ class RunResult:
 
 def assemble(
     sc: Scenario | None,
-    records: list[Record],
+    records: Frames,
     *,
     clock: str | None,
     processes: bool,
@@ -84,7 +85,8 @@ def assemble(
 ) -> tuple[dict[str, Any], metrics.Series | None]:
     """The run's metrics dict (metrics.json) and the per-tick series it was computed from.
 
-    ``records``: the run's frames; ``t0``: time of tick 0 (default: from the
+    ``records``: the run's frames (records, or their :class:`~host.analysis.frames.FrameTable`:
+    the kernel engine's arrays); ``t0``: time of tick 0 (default: from the
     frames, :func:`host.analysis.metrics.experiment_window`); only the experiment's
     ticks count (a live bench's pre-roll is left out).  ``sc`` None (a
     report of a trace alone): the controller is the one the trace's SETPOINT

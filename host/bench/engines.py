@@ -82,8 +82,14 @@ def say(resolved: Resolved) -> None:
         print(f"note: {resolved.note}", file=sys.stderr)
 
 
-def simulate(opts: BenchOptions, engine: str) -> RunResult:
-    """One run's result on ``engine`` (as :func:`resolve` gave it), nothing written but a trace."""
+def simulate(opts: BenchOptions, engine: str, *, keep_records: bool = True) -> RunResult:
+    """One run's result on ``engine`` (as :func:`resolve` gave it), nothing written but a trace.
+
+    ``keep_records`` False: the kernel leaves the result's records out (the bus path
+    has them anyway); for a caller that reads the metrics only.
+    """
+    if engine == "kernel":
+        return kernel.simulate(opts, keep_records=keep_records)
     return _module(engine).simulate(opts)
 
 

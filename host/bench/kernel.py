@@ -17,6 +17,10 @@ plant through a numba ``cfunc`` pointer and carry the host's and the
 bridge's frame rules in C, a second source of each.  The figures are in
 benchmarks/kernel.py (kernel tick against the bare compiled plant's).
 
+The metrics are computed from the loop's frame arrays as they are
+(:class:`~host.analysis.frames.FrameTable`), through the results function every
+run goes through (:func:`host.analysis.results.assemble`).
+
 The Python side runs what happens between ticks: the segments of
 :data:`SEGMENT_TICKS` ticks (progress and Ctrl-C are looked at between them),
 and a scheduled gain change, pushed over XCP exactly as the bus path pushes it
@@ -47,6 +51,7 @@ from dbc import e2e
 from dbc.enums import CONTROLLER_NAMES
 from host.analysis import results
 from host.analysis.artifacts import write_artifacts
+from host.analysis.frames import FrameTable
 from host.analysis.results import RunResult
 from host.analysis.trace import Record, open_record_writer
 from host.bench import firmware as firmware_impl
@@ -141,9 +146,12 @@ def _probe_scenario() -> Scenario:
         {"hold": 0.0, "for_s": 0.02}]})  # fmt: skip
 
 
-def simulate(opts: BenchOptions) -> RunResult:
+def simulate(opts: BenchOptions, *, keep_records: bool = True) -> RunResult:
     """The bench run of ``opts`` in the compiled loop: :func:`host.bench.lockstep.simulate`'s
     result (nothing written but the trace).
+
+    ``keep_records`` False: the result's ``records`` left empty (an evaluation reads
+    its metrics only; they come from the frame arrays either way).
 
     Raises :class:`KernelUnavailable` when :func:`unsupported` says why; the
     bus path's errors otherwise (a plant that cannot be integrated: BenchError),
@@ -152,7 +160,7 @@ def simulate(opts: BenchOptions) -> RunResult:
     why = unsupported(opts)
     if why is not None:
         raise KernelUnavailable(why)
-    return _Run(opts).finish()
+    return _Run(opts, keep_records=keep_records).finish()
 
 
 def run(opts: BenchOptions) -> BenchResult:
@@ -182,15 +190,18 @@ class _Frames:
             np.zeros(n, np.uint8), np.zeros((n, 8), np.uint8),
         )  # fmt: skip
 
+    def table(self, count: int, epoch: float) -> FrameTable:
+        """The first ``count`` frames as the metrics read them (timestamps as the recorder's)."""
+        t = epoch + self.ftick[:count] * dbc.PERIOD_S
+        return FrameTable.of(t, self.fid[:count], self.flen[:count], self.fdata[:count])
+
     def records(self, count: int, epoch: float) -> tuple[list[Record], list[bool]]:
         """The first ``count`` frames as the recorder's records, and whether each was received."""
         t = (epoch + self.ftick[:count] * dbc.PERIOD_S).tolist()
-        ids = self.fid[:count].tolist()
-        lens = self.flen[:count].tolist()
         rows = self.fdata[:count].tobytes()
-        recs = [
-            Record(t[i], ids[i], rows[8 * i : 8 * i + lens[i]]) for i in range(count)
-        ]  # fmt: skip
+        starts = range(0, 8 * count, 8)
+        data = [rows[a : a + n] for a, n in zip(starts, self.flen[:count].tolist(), strict=True)]
+        recs = list(map(Record, t, self.fid[:count].tolist(), data))
         return recs, (self.fown[:count] == 0).tolist()
 
 
@@ -213,11 +224,12 @@ def change_ticks(changes: tuple[GainChange, ...], n_ticks: int) -> list[tuple[in
 class _Run:
     """One kernel run: its inputs, state arrays, C structs and frames, and what it leaves."""
 
-    def __init__(self, opts: BenchOptions) -> None:
+    def __init__(self, opts: BenchOptions, *, keep_records: bool = True) -> None:
         from firmware_c import binding  # deferred: the compiled extension
         from host.bench import kernel_build  # deferred: numba
 
         self.opts = opts
+        self.keep_records = keep_records
         sc = self.sc = opts.scenario
         params = PlantParams.from_mapping(dict(sc.plant))
         check_boot_source(opts)
@@ -421,7 +433,7 @@ class _Run:
         opts = self.opts
         self.run()
         count = int(self.ist[L.I_FRAMES])
-        records, _ = self.frames.records(count, opts.epoch_s)
+        records = self.frames.records(count, opts.epoch_s)[0] if self.keep_records else []
         trace_path = Path(opts.out_dir) / opts.trace_name if opts.trace_name is not None else None
         if trace_path is not None:
             partial = partial_trace_path(trace_path)
@@ -433,7 +445,7 @@ class _Run:
             extra["warnings"] = list(opts.warnings)
         m, series = results.assemble(
             sc.replace(reference=sc.reference[: self.ticks_run]) if self.interrupted else sc,
-            records,
+            self.frames.table(count, opts.epoch_s),  # the arrays, through the one results function
             clock="lockstep",
             processes=False,
             wall_s=self.wall,

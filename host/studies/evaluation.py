@@ -93,7 +93,7 @@ def evaluate(candidate: Candidate) -> dict[str, Any]:
         return {"refused": why}
     try:
         # no trace and no files: the metrics from the frames in memory, the traced run's
-        res = engines.simulate(options(candidate), candidate.engine)
+        res = engines.simulate(options(candidate), candidate.engine, keep_records=False)
     except (PlantParamError, PlantIntegrationError, PneubenchError) as exc:
         return {"error": f"{type(exc).__name__}: {exc}"}
     return evaluation_metrics(res.metrics)
