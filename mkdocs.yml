@@ -64,5 +64,6 @@ nav:
       - The plant model: plant.md
       - Modelling notes: modelling.md
   - Speed and benchmarks: speed.md
+  - Engines (kernel and bus): engines.md
   - Architecture: architecture.md
   - Development: development.md

@@ -63,6 +63,12 @@ def resolve(asked: str, firmware: str | None, probe: BenchOptions) -> Resolved:
         return Resolved("bus", firmware or "python", asked)
     why = kernel.unsupported(dataclasses.replace(probe, firmware=firmware or "c"))
     if why is None:
+        if not kernel.cached():
+            print(
+                "note: compiling the kernel engine's loop (once, some seconds; later runs load "
+                "it from the cache)",
+                file=sys.stderr,
+            )
         try:
             kernel.prepare()
         except kernel.KernelUnavailable as exc:

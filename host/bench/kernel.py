@@ -139,6 +139,13 @@ def prepare(method: str = "bs32") -> float:
     return time.perf_counter() - t0
 
 
+def cached(method: str = "bs32") -> bool:
+    """Whether the loop is compiled in the cache already (:func:`prepare` then only loads it)."""
+    from host.bench import kernel_build  # deferred: numba
+
+    return kernel_build.cached(method)
+
+
 def _probe_scenario() -> Scenario:
     from host.scenario import parse  # a two-tick hold: compiles every branch's code
 

@@ -123,6 +123,20 @@ def cache_dir(bound: dict[str, Any]) -> Path:
     return compiled.cache_dir().parent / f"kernel-{digest.hexdigest()[:16]}"
 
 
+def cached(method: str) -> bool:
+    """Whether the loop's machine code for ``method`` is in this process's cache (a load, not
+    a compile, at the first call); False where the C firmware or numba is missing."""
+    from firmware_c import binding  # deferred: the compiled extension
+
+    if not binding.available():
+        return False
+    try:
+        where = cache_dir(constants(binding.require()))
+    except ImportError:
+        return False
+    return any(where.glob(f"**/kernel_loop.run_ticks_{method}-*.nbi"))
+
+
 def _c_functions(mod: Any) -> dict[str, Any]:
     """The C entry points as numba external functions, their symbols registered with LLVM."""
     import llvmlite.binding as llvm  # deferred: numba's, optional
