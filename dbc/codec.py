@@ -112,10 +112,10 @@ class _Field:
 
     def column_expr(self, w: str) -> str:
         """numpy expression: the physical values of this signal from a ``uint64`` word array."""
-        raw = (
-            f"(({w} >> _np.uint64({self.start})) & _np.uint64({self.mask:#x})).astype(_np.int64)"
-        )
-        if self.signed:
+        raw = f"(({w} >> _np.uint64({self.start})) & _np.uint64({self.mask:#x}))"
+        if self.length < 64 or self.signed:  # a 64-bit unsigned field stays uint64
+            raw = f"{raw}.astype(_np.int64)"  # a 64-bit signed one is its two's complement
+        if self.signed and self.length < 64:
             raw = f"_signed({raw}, {self.length})"
         return raw if self.kind == "identity" else f"({raw} * {self.scale!r} + {self.offset!r})"
 
@@ -354,8 +354,8 @@ class FrameCodec:
         ``words``: each frame's first 8 bytes as a little-endian ``uint64`` array
         (the frames zero-padded to 8 bytes).  Each signal's array holds what
         :meth:`unpacker` gives frame by frame: int64 raw values where the
-        signal has no scaling (or an integer one), float64 ``raw * scale +
-        offset`` otherwise, the same IEEE operations.
+        signal has no scaling (or an integer one; uint64 for a 64-bit unsigned
+        one), float64 ``raw * scale + offset`` otherwise, the same IEEE operations.
         """
         key = ("column", tuple(names))
         f = self._hot.get(key)

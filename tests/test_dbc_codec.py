@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from helpers.hyp import light
 from hypothesis import given
@@ -112,3 +113,19 @@ def test_packer_refuses_unknown_or_repeated_signals() -> None:
 def test_generated_functions_are_made_once() -> None:
     c = codec(dbc.PLANT_FEEDBACK_ID)
     assert c.packer(["RodPosition"]) is c.packer(("RodPosition",))
+
+
+@pytest.mark.parametrize("message", MESSAGES, ids=lambda m: m.name)
+@given(frames=st.lists(st.binary(min_size=8, max_size=8), min_size=1, max_size=20))
+@light
+def test_column_unpacker_gives_the_unpackers_values_and_types(message, frames) -> None:  # noqa: ANN001
+    """Many frames at once (the metrics' arrays) give what the unpacker gives one by one."""
+    c = codec(message.frame_id)
+    names = c.signals
+    words = np.frombuffer(b"".join(frames), "<u8")
+    columns = c.column_unpacker(names)(words)
+    for i, frame in enumerate(frames):
+        got = tuple(col[i].item() for col in columns)
+        want = c.unpacker(names)(frame[: c.length])
+        assert got == want
+        assert [type(v) for v in got] == [type(v) for v in want]
