@@ -16,8 +16,11 @@
 4. **learn**: ``pneubench learn --trials 200`` (repetitive-cycle, 80,000
    ticks, its trace, plots and learn.json), a whole process.  Goal: <= 30 s.
 
-The kernel's loop is compiled (or loaded from the cache) before anything is
-timed; each whole process still loads it (about a second).  ``--skip-bus``
+Each whole process is timed by the wall clock and by the CPU time of its
+process tree (user + system, its Dask workers included): on a shared machine
+the CPU seconds are what a command costs, the wall time what it took beside
+the other tenants.  The kernel's loop is compiled (or loaded from the cache)
+before anything is timed; each whole process still loads it (about a second).  ``--skip-bus``
 leaves out the bus engine's tune (minutes).
 
 Usage: python benchmarks/kernel.py [--repeat 5] [--skip-bus] [--json FILE]
@@ -28,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -102,12 +106,24 @@ def ticks(repeat: int, tmp: Path) -> dict[str, Any]:
     }
 
 
+CPU_S: list[float] = []
+"""The CPU seconds (user + system) of each :func:`pneubench` process tree, in call order."""
+
+
 def pneubench(*args: str) -> tuple[float, float]:
-    """(wall seconds, load average after) of ``pneubench ARGS`` as a whole process."""
+    """(wall seconds, load average after) of ``pneubench ARGS`` as a whole process.
+
+    The CPU time of the process and every process it reaped (its Dask workers)
+    goes into :data:`CPU_S`: what the command costs whatever else the machine runs.
+    """
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "host", *args], cwd=ROOT, check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
-    return time.perf_counter() - t0, load_avg()
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    CPU_S.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+    return wall, load_avg()
 
 
 def tune(tmp: Path, engine: str) -> dict[str, Any]:
@@ -118,6 +134,7 @@ def tune(tmp: Path, engine: str) -> dict[str, Any]:
     best = report["best"]
     return {
         "wall_s": round(wall, 1),
+        "cpu_s": round(CPU_S[-1], 1),
         "load": round(after, 2),
         "evaluations": len(report["evaluations"]),
         "best_gains_raw": best["gains_raw"],
@@ -133,16 +150,16 @@ def sweep(tmp: Path) -> dict[str, Any]:
                             "supply_pressure_pa=6.3e5:7.7e5", "--samples", "1000", "--workers",
                             "2", "--quiet", "--out", str(out))  # fmt: skip
     report = json.loads((out / "sweep.json").read_text())
-    return {"wall_s": round(wall, 1), "load": round(after, 2), "runs": report["runs"],
-            "runs_per_s": report["runs_per_s"]}  # fmt: skip
+    return {"wall_s": round(wall, 1), "cpu_s": round(CPU_S[-1], 1), "load": round(after, 2),
+            "runs": report["runs"], "runs_per_s": report["runs_per_s"]}  # fmt: skip
 
 
 def learn(tmp: Path) -> dict[str, Any]:
     out = tmp / "learn"
     wall, after = pneubench("learn", "--trials", "200", "--quiet", "--out", str(out))
     report = json.loads((out / "learn.json").read_text())
-    return {"wall_s": round(wall, 1), "load": round(after, 2), "trials": report["trials"],
-            "good": report["good"]}  # fmt: skip
+    return {"wall_s": round(wall, 1), "cpu_s": round(CPU_S[-1], 1), "load": round(after, 2),
+            "trials": report["trials"], "good": report["good"]}  # fmt: skip
 
 
 def verdict(ok: bool) -> str:
@@ -173,8 +190,8 @@ def main() -> None:
               f"{t['ratio_bus_to_kernel']}x")  # fmt: skip
         tk = out["tune_kernel"] = tune(tmp, "kernel")
         print(f"\ntune --controller pid (defaults, {tk['evaluations']} evaluations), 2 workers, "
-              f"kernel: {tk['wall_s']} s, load {tk['load']}; goal <= {TUNE_GOAL_S:g} s: "
-              f"{verdict(tk['wall_s'] <= TUNE_GOAL_S)}")  # fmt: skip
+              f"kernel: {tk['wall_s']} s ({tk['cpu_s']} CPU s), load {tk['load']}; goal <= "
+              f"{TUNE_GOAL_S:g} s: {verdict(tk['wall_s'] <= TUNE_GOAL_S)}")  # fmt: skip
         print(
             f"  best {tk['best_gains_raw']}: settling {tk['best_settling_s']} s, "
             f"overshoot {tk['best_overshoot_pct']} %"
@@ -182,17 +199,17 @@ def main() -> None:
         if not args.skip_bus:
             tb = out["tune_bus"] = tune(tmp, "bus")
             same = tb["best_gains_raw"] == tk["best_gains_raw"]
-            print(f"  bus engine: {tb['wall_s']} s, load {tb['load']} "
+            print(f"  bus engine: {tb['wall_s']} s ({tb['cpu_s']} CPU s), load {tb['load']} "
                   f"({tb['wall_s'] / tk['wall_s']:.1f}x the kernel's); same best gains: "
                   f"{'yes' if same else 'NO'}")  # fmt: skip
         s = out["sweep"] = sweep(tmp)
-        print(f"\nsweep, {s['runs']} runs, 2 workers: {s['wall_s']} s ({s['runs_per_s']} runs/s "
-              f"in the map), load {s['load']}; goal <= {SWEEP_GOAL_S:g} s: "
-              f"{verdict(s['wall_s'] <= SWEEP_GOAL_S)}")  # fmt: skip
+        print(f"\nsweep, {s['runs']} runs, 2 workers: {s['wall_s']} s ({s['cpu_s']} CPU s, "
+              f"{s['runs_per_s']} runs/s in the map), load {s['load']}; goal <= "
+              f"{SWEEP_GOAL_S:g} s: {verdict(s['wall_s'] <= SWEEP_GOAL_S)}")  # fmt: skip
         le = out["learn"] = learn(tmp)
         print(
-            f"\nlearn --trials 200: {le['wall_s']} s, load {le['load']}; goal <= "
-            f"{LEARN_GOAL_S:g} s: {verdict(le['wall_s'] <= LEARN_GOAL_S)}"
+            f"\nlearn --trials 200: {le['wall_s']} s ({le['cpu_s']} CPU s), load {le['load']}; "
+            f"goal <= {LEARN_GOAL_S:g} s: {verdict(le['wall_s'] <= LEARN_GOAL_S)}"
         )
     if args.json:
         write_json(args.json, out)
