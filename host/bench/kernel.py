@@ -238,6 +238,7 @@ class _Run:
         self.opts = opts
         self.keep_records = keep_records
         sc = self.sc = opts.scenario
+        self.n = sc.n_ticks
         params = PlantParams.from_mapping(dict(sc.plant))
         check_boot_source(opts)
         fw = self.fw = firmware_impl.get("c")
@@ -247,11 +248,19 @@ class _Run:
         model = Plant(params, implementation="pure")
         integ = model.integration()
         self.loop = kernel_build.loop(integ.method)
-        mod = binding.require()
-        self.ffi, lib = mod.ffi, mod.lib
-        n = sc.n_ticks
-        self.n = n
-        # ---- the inputs
+        self.ffi = binding.require().ffi
+        self._host_inputs()
+        self._plant_inputs(params, model)
+        self._c_structs(binding.require().lib)
+        self.changes = change_ticks(sc.gain_changes, self.n)
+        self.xcp: _Xcp | None = None
+        self.ticks_run = 0
+        self.wall = 0.0
+        self.interrupted = False
+
+    def _host_inputs(self) -> None:
+        """What the host sends, per tick: reference, trial starts, payload, INFO, EXCITATION."""
+        sc, n = self.sc, self.n
         self.reference = np.asarray(sc.reference, np.float64)
         self.trial = np.zeros(n, np.uint8)
         self.trial[[k for k in sc.trial_starts if 0 <= k < n]] = 1
@@ -261,7 +270,7 @@ class _Run:
         self.info_len = np.array([len(b) for b in info], np.uint8)
         for j, b in enumerate(info):
             self.info[j, : len(b)] = np.frombuffer(b, np.uint8)
-        volts = opts.excitation or ()
+        volts = self.opts.excitation or ()
         self.exc = np.zeros((len(volts), 8), np.uint8)
         self.exc_on = np.zeros(len(volts), np.uint8)
         for k in range(min(len(volts), n)):
@@ -269,9 +278,14 @@ class _Run:
             if data is not None:
                 self.exc[k, : len(data)] = np.frombuffer(bytes(data), np.uint8)
                 self.exc_on[k] = 1
+        self.table = e2e.crc_table()
+
+    def _plant_inputs(self, params: PlantParams, model: Plant) -> None:
+        """The plant's constants, the sensor's options and draws, and the initial state."""
+        integ = model.integration()
         sensor = PositionSensor(params)
         self.sensor = (sensor.delay, bool(sensor.noise_std_m), float(sensor.quantum_m))
-        self.noise = np.asarray(sensor.noise(n), np.float64)
+        self.noise = np.asarray(sensor.noise(self.n), np.float64)
         self.line = np.zeros(sensor.delay + 1, np.float64)
         self.plant = (
             PAIRS[integ.method], params.voltage_max_v, params.spool_max_m, params.piston_mass_kg,
@@ -280,8 +294,6 @@ class _Run:
             integ.clamp_tolerance_m,
         )  # fmt: skip
         self.valve_offset = float(params.valve_offset_v)
-        self.table = e2e.crc_table()
-        # ---- the state
         self.ist = np.zeros(L.N_INT, np.int64)
         self.ist[L.I_STOP] = FREE
         self.ist[L.I_KEY_STOP] = -1
@@ -293,27 +305,25 @@ class _Run:
         self.fst[L.F_H] = integ.first_step_s
         self.fst[L.F_KEY_V] = self.fst[L.F_KEY_P] = math.nan
         self.fst[L.F_PAYLOAD] = model.payload_kg
-        # ---- the C structs: the node's own host driver, the bridge's E2E receiver
-        self.node_addr = int(self.ffi.cast("uintptr_t", self.node.c))
+
+    def _c_structs(self, lib: Any) -> None:
+        """The node's own host driver, the bridge's C E2E receiver, the frame arrays."""
+        ffi = self.ffi
+        self.node_addr = int(ffi.cast("uintptr_t", self.node.c))
         host = self.node.host_driver
-        self.host_addr = int(self.ffi.cast("uintptr_t", host))
-        self.hostv = np.frombuffer(self.ffi.buffer(host), np.uint8)
-        self.rx = self.ffi.new("fw_e2e_rx_t *")
+        self.host_addr = int(ffi.cast("uintptr_t", host))
+        self.hostv = np.frombuffer(ffi.buffer(host), np.uint8)
+        self.rx = ffi.new("fw_e2e_rx_t *")
         lib.fw_e2e_rx_init(self.rx, dbc.e2e_data_id(dbc.VALVE_COMMAND_ID),
                            dbc.frame_length(dbc.VALVE_COMMAND_ID))  # fmt: skip
-        self.rx_addr = int(self.ffi.cast("uintptr_t", self.rx))
-        self.rxv = np.frombuffer(self.ffi.buffer(self.rx), np.uint8)
+        self.rx_addr = int(ffi.cast("uintptr_t", self.rx))
+        self.rxv = np.frombuffer(ffi.buffer(self.rx), np.uint8)
         self.cmd = np.zeros((4, 8), np.uint8)
         self.cmd_len = np.zeros(4, np.uint8)
         self.voided = np.zeros(1, np.uint8)
-        per_tick = 3 + int(lib.FW_HOST_TX_MAX) + (1 if len(volts) else 0)
-        capacity = n * per_tick + (n // 100 + 1) * len(info) + 64
+        per_tick = 3 + int(lib.FW_HOST_TX_MAX) + (1 if len(self.exc_on) else 0)
+        capacity = self.n * per_tick + (self.n // 100 + 1) * len(self.info) + 64
         self.frames = _Frames.empty(capacity)
-        self.changes = change_ticks(sc.gain_changes, n)
-        self.xcp: _Xcp | None = None
-        self.ticks_run = 0
-        self.wall = 0.0
-        self.interrupted = False
 
     # ------------------------------------------------------------------ the ticks
     def _segment(self, k0: int, k1: int, foreign: list[Record]) -> None:
