@@ -230,3 +230,17 @@ def test_a_kernel_run_writes_what_the_bus_run_writes(
     written = json.loads(res.metrics_path.read_text())
     validate(written)
     assert written["engine"] == "kernel" and written["sim_time_s"] == round(sc.n_ticks * 0.01, 6)
+
+
+@pytest.mark.c
+def test_an_evaluation_leaves_the_records_out_and_its_metrics_unchanged(tmp_path: Path) -> None:
+    """The metrics come from the frame arrays whether or not the records are built."""
+    need_c()
+    opts = _opts(tmp_path, scenario=parse(HOLD), trace_name=None)
+    kept = engines.simulate(opts, "kernel")
+    lean = engines.simulate(opts, "kernel", keep_records=False)
+    assert lean.records == [] and len(kept.records) == kept.metrics["frames_logged"]
+    strip = {"wall_time_s", "realtime_factor"}
+    assert {k: v for k, v in lean.metrics.items() if k not in strip} == {
+        k: v for k, v in kept.metrics.items() if k not in strip
+    }
