@@ -33,9 +33,12 @@ of this bench); any other layout raises ``NotImplementedError`` at build.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from functools import cache
 from typing import Any
+
+import numpy as np
 
 import dbc
 
@@ -107,6 +110,22 @@ class _Field:
             )
         return f"round(({v} - {self.offset!r}) / {self.scale!r})"
 
+    def column_expr(self, w: str) -> str:
+        """numpy expression: the physical values of this signal from a ``uint64`` word array."""
+        raw = f"(({w} >> _np.uint64({self.start})) & _np.uint64({self.mask:#x}))"
+        if self.length < 64 or self.signed:  # a 64-bit unsigned field stays uint64
+            raw = f"{raw}.astype(_np.int64)"  # a 64-bit signed one is its two's complement
+        if self.signed and self.length < 64:
+            raw = f"_signed({raw}, {self.length})"
+        return raw if self.kind == "identity" else f"({raw} * {self.scale!r} + {self.offset!r})"
+
+    def float_raw_expr(self, v: str) -> str:
+        """Python expression: physical value ``v``, taken as a float -> raw (:meth:`to_raw_expr`'s
+        rule for a float, in plain arithmetic)."""
+        if self.kind == "identity":
+            return f"round(float({v}))"
+        return f"round((float({v}) - {self.offset!r}) / {self.scale!r})"
+
     def to_phys_expr(self, raw: str) -> str:
         """Python expression: raw -> physical value (cantools' raw_to_scaled)."""
         if self.kind == "identity":
@@ -141,6 +160,11 @@ class _Field:
             half = 1 << (self.length - 1)
             expr = f"(((({word} >> {self.start}) + {half:#x}) & {self.mask:#x}) - {half:#x})"
         return expr
+
+
+def _signed(raw: Any, length: int) -> Any:
+    """Two's complement of ``length``-bit raw values (an int64 array), sign-extended."""
+    return raw - ((raw >> (length - 1)) << length)
 
 
 def _int_raw(value: float, offset: int, scale: int) -> int:
@@ -281,6 +305,76 @@ class FrameCodec:
             self._hot[key] = f
         return f
 
+    def array_packer_source(self, fn_name: str, names: Sequence[str]) -> str:
+        """Source of :meth:`packer` for a compiled loop: ``fn_name(out, at, a0, a1, ...)``.
+
+        Writes the frame's :attr:`length` bytes into the byte array ``out`` from
+        index ``at``, the other signals 0 (as :meth:`packer`).  Plain integer
+        arithmetic on a 64-bit word (numba compiles it; Python runs it too):
+        each argument is converted as a float would be by :meth:`packer`
+        (``round`` of ``(value - offset) / scale``, half to even; an integer
+        argument is taken as that float, exact below 2**53).
+        """
+        fields = self._named(names)
+        args = ", ".join(f"a{i}" for i in range(len(fields)))
+        terms = " | ".join(
+            f"(({fl.float_raw_expr(f'a{i}')} & {fl.mask:#x}) << {fl.start})"
+            for i, fl in enumerate(fields)
+        )
+        return "\n".join(
+            (
+                f"def {fn_name}(out, at, {args}):",
+                f"    w = {terms or '0'}",
+                f"    for i in range({self.length}):",
+                "        out[at + i] = (w >> (8 * i)) & 0xFF",
+            )
+        )
+
+    def array_unpacker_source(self, fn_name: str, names: Sequence[str]) -> str:
+        """Source of :meth:`unpacker` for a compiled loop: ``fn_name(data, at)`` -> a tuple.
+
+        Reads the frame from the byte array ``data`` at index ``at``; the
+        values are :meth:`unpacker`'s (the same shifts, masks and scaling).
+        """
+        fields = self._named(names)
+        items = "".join(f"{fl.to_phys_expr(fl.unpack_expr('w'))}, " for fl in fields)
+        return "\n".join(
+            (
+                f"def {fn_name}(data, at):",
+                "    w = 0",
+                f"    for i in range({self.length}):",
+                "        w |= int(data[at + i]) << (8 * i)",
+                f"    return ({items})",
+            )
+        )
+
+    def column_unpacker(self, names: Sequence[str]) -> Callable[[Any], tuple[Any, ...]]:
+        """:meth:`unpacker` over many frames at once: ``f(words)`` -> one array per signal.
+
+        ``words``: each frame's first 8 bytes as a little-endian ``uint64`` array
+        (the frames zero-padded to 8 bytes).  Each signal's array holds what
+        :meth:`unpacker` gives frame by frame: int64 raw values where the
+        signal has no scaling (or an integer one; uint64 for a 64-bit unsigned
+        one), float64 ``raw * scale + offset`` otherwise, the same IEEE operations.
+        """
+        key = ("column", tuple(names))
+        f = self._hot.get(key)
+        if f is None:
+            fields = self._named(names)
+            items = "".join(f"{fl.column_expr('w')}, " for fl in fields)
+            src = f"def unpack(w):\n    return ({items})"
+            ns: dict[str, Any] = {"_np": np, "_signed": _signed}
+            exec(src, ns)  # noqa: S102 - code generated from the database's layout
+            f = ns["unpack"]
+            self._hot[key] = f
+        return f
+
+    def _named(self, names: Sequence[str]) -> list[_Field]:
+        unknown = [n for n in names if n not in self._by_name]
+        if unknown or len(set(names)) != len(names):
+            raise KeyError(f"{self.name}: unknown or repeated signals in {list(names)}")
+        return [self._by_name[n] for n in names]
+
     def check(self, values: Mapping[str, float]) -> None:
         """Raise :class:`EncodeError` for what cantools' strict encode refuses."""
         missing = [s for s in self.signals if s not in values]
@@ -309,10 +403,18 @@ class FrameCodec:
 
     def in_range(self, name: str, value: float) -> bool:
         """True if a physical value lies within the signal's [minimum, maximum]."""
+        lo, hi = self.range_bounds(name)
+        return lo <= value <= hi
+
+    def range_bounds(self, name: str) -> tuple[float, float]:
+        """What :meth:`in_range` accepts: [minimum, maximum] widened by ``|scale| * 1e-6``.
+
+        -inf or inf where the DBC gives no bound (a compiled loop checks against these).
+        """
         f = self._by_name[name]
-        return (f.minimum is None or value >= f.minimum - f.tolerance) and (
-            f.maximum is None or value <= f.maximum + f.tolerance
-        )
+        lo = -math.inf if f.minimum is None else f.minimum - f.tolerance
+        hi = math.inf if f.maximum is None else f.maximum + f.tolerance
+        return lo, hi
 
     def limits(self, name: str) -> tuple[float, float]:
         """The signal's physical [minimum, maximum] as the DBC gives them."""

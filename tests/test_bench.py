@@ -180,7 +180,7 @@ def test_cli_run_quiet(tmp_path: Path) -> None:
     ("argv", "message"),
     [
         (["run", "--scenario", "nope", "--quiet"], "unknown scenario 'nope'"),
-        (["run", "--duration", "-1", "--quiet"], "--duration must be > 0"),
+        (["run", "--duration", "-1", "--quiet"], "argument --duration"),
         (["run", "--trace", "trace.txt", "--quiet"], "unsupported trace format"),
         (["run", "--trace", "a/b.blf", "--quiet"], "--trace takes a file name"),
         (["report", "missing.blf", "--out", "x"], "no such trace file"),

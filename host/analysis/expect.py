@@ -40,12 +40,13 @@ from __future__ import annotations
 import math
 import operator
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from host.analysis import metrics as run_metrics
 from host.analysis.events import KIND_TEXT, PROBLEMS
+from host.analysis.frames import Frames, FrameTable
 from host.analysis.metrics import Series
 from host.analysis.signals import Samples, SignalRef, frame_times, message_id, resolve, samples
 from host.analysis.trace import Record
@@ -81,7 +82,8 @@ class RunFrames:
     """What expectations are judged on: the records, the time of tick 0, and (for the
     scenario's expectations) the run's metrics and per-tick series."""
 
-    records: list[Record]
+    records: Frames
+    """The run's frames: records, or the kernel engine's :class:`FrameTable`."""
     t0: float
     end_s: float
     """The end of the recorded run, seconds from tick 0 (a window's default end)."""
@@ -94,8 +96,13 @@ class RunFrames:
         m = result.metrics
         return cls(result.records, result.t0, float(m.get("sim_time_s") or 0.0), m, result.series)
 
+    def record_list(self) -> Sequence[Record]:
+        """The frames as records (a frame table's made only when a check reads frames)."""
+        r = self.records
+        return r.records() if isinstance(r, FrameTable) else r
+
     def samples(self, ref: SignalRef) -> Samples:
-        return samples(self.records, ref, t0=self.t0)
+        return samples(self.record_list(), ref, t0=self.t0)
 
     def decoded(self) -> Series:
         """The per-tick series (decoded from the records if the run did not keep it)."""
@@ -254,7 +261,9 @@ class Absent:
         end = run.end_s if self.end_s is None else self.end_s
         title = self.name or f"no {self.message} from {self.start_s:g} to {end:g} s"
         times = [
-            t for t in frame_times(run.records, frame_id, t0=run.t0) if self.start_s <= t < end
+            t
+            for t in frame_times(run.record_list(), frame_id, t0=run.t0)
+            if self.start_s <= t < end
         ]
         if times:
             return Check(

@@ -40,6 +40,7 @@ from typing import Any
 
 from host.analysis import events, metrics
 from host.analysis.expect import RunFrames
+from host.analysis.frames import Frames, FrameTable
 from host.analysis.judge import described, judge
 from host.analysis.measurement import Measurement
 from host.analysis.metrics import Series
@@ -84,7 +85,7 @@ class RunResult:
 
 def assemble(
     sc: Scenario | None,
-    records: list[Record],
+    records: Frames,
     *,
     clock: str | None,
     processes: bool,
@@ -103,7 +104,8 @@ def assemble(
 ) -> tuple[dict[str, Any], metrics.Series | None]:
     """The run's metrics dict (metrics.json) and the per-tick series it was computed from.
 
-    ``records``: the run's frames; ``t0``: time of tick 0 (default: from the
+    ``records``: the run's frames (records, or their :class:`~host.analysis.frames.FrameTable`:
+    the kernel engine's arrays); ``t0``: time of tick 0 (default: from the
     frames, :func:`host.analysis.metrics.experiment_window`); only the experiment's
     ticks count (a live bench's pre-roll is left out).  ``sc`` None (a
     report of a trace alone): the controller is the one the trace's SETPOINT
@@ -165,8 +167,8 @@ def assemble(
 
 
 def _experiment_frames(
-    sc: Scenario | None, records: list[Record], t0: float | None, *, interrupted: bool
-) -> tuple[list[Record], float, int | None, dict[str, Any] | None]:
+    sc: Scenario | None, records: Frames, t0: float | None, *, interrupted: bool
+) -> tuple[FrameTable, float, int | None, dict[str, Any] | None]:
     """The experiment's frames, its tick 0 and ticks, and a ``truncated`` event or None.
 
     The experiment lasts the scenario's ticks (a run), else what the trace's

@@ -12,6 +12,7 @@ tick 0, through the codec generated from the DBC (:mod:`dbc.codec`).
 from __future__ import annotations
 
 import difflib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
 
@@ -132,7 +133,7 @@ class Samples:
         )
 
 
-def samples(records: list[Record], ref: SignalRef, *, t0: float) -> Samples:
+def samples(records: Sequence[Record], ref: SignalRef, *, t0: float) -> Samples:
     """Every sample of ``ref`` in ``records`` (E2E-checked frames of its length only)."""
     c = codec(ref.frame_id)
     unpack = c.unpacker((ref.signal,))  # generated once per signal set, cached
@@ -150,6 +151,6 @@ def samples(records: list[Record], ref: SignalRef, *, t0: float) -> Samples:
     return Samples(ref, tuple(t_out), tuple(v_out))
 
 
-def frame_times(records: list[Record], frame_id: int, *, t0: float) -> list[float]:
+def frame_times(records: Sequence[Record], frame_id: int, *, t0: float) -> list[float]:
     """The time from tick 0 of every frame with ``frame_id`` (whatever its content)."""
     return [round(r.t_s - t0, 9) for r in records if r.can_id == frame_id]

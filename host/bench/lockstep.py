@@ -681,7 +681,9 @@ class Bench:
             if self.clock.realtime
             else None
         )
-        extra: dict[str, Any] = {"faults": self.faults.report()} if self.faults.specs else {}
+        extra: dict[str, Any] = {"engine": "bus"}
+        if self.faults.specs:
+            extra["faults"] = self.faults.report()
         if opts.warnings:
             extra["warnings"] = list(opts.warnings)
         if self.measurement is not None:

@@ -32,6 +32,8 @@ from host.argtypes import (
     count,
     seconds,
 )
+from host.bench.engines import DEFAULT as DEFAULT_ENGINE
+from host.bench.engines import ENGINES
 from host.bench.firmware import IMPLEMENTATIONS, get
 from host.scenario import CONTROLLERS, MAX_DURATION_S, shipped_names
 
@@ -148,6 +150,26 @@ def check_firmware(name: str) -> None:
         prepared_image()
         return
     get(name)
+
+
+def add_bench_engine_options(p: argparse.ArgumentParser) -> None:
+    """``--engine kernel|bus`` and ``--firmware c|python`` of a study's bench runs."""
+
+    g = p.add_argument_group("bench engine (the same frames either way)")
+    g.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default=DEFAULT_ENGINE,
+        help="kernel: every run in one compiled loop with the C firmware (default, fast); "
+        "bus: every node on python-can, the reference. The kernel falls back to the bus where "
+        "it cannot run (the Python firmware, no C compiler or numba) and says so once",
+    )
+    g.add_argument(
+        "--firmware",
+        choices=IMPLEMENTATIONS,
+        default=None,
+        help="the firmware: C on the kernel, the Python model on the bus unless named",
+    )
 
 
 def add_engine_options(p: argparse.ArgumentParser) -> None:

@@ -13,8 +13,7 @@ from host.bench.processes import ProcessOptions
 from host.commands import (
     UNIX_TIME,
     Number,
-    add_firmware_option,
-    check_firmware,
+    add_bench_engine_options,
     count,
     scenario_label,
     verdict_status,
@@ -82,7 +81,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="UNIX_S",
         help="the Unix time the trace's timestamps count from (default: the run's start)",
     )
-    add_firmware_option(p)
     g = p.add_argument_group("one process per node (real time)")
     g.add_argument(
         "--processes",
@@ -99,6 +97,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_sched_options(g)
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     add_bus_options(p)
+    add_bench_engine_options(p)
     p.set_defaults(func=_do_learn)
 
 
@@ -120,7 +119,6 @@ def _do_learn(args: argparse.Namespace) -> int:
         raise UsageError("--trigger, --sched and --cpus apply to --processes runs only")
     if args.processes and args.epoch is not None:
         raise UsageError("--epoch is for lock-step runs: --processes runs on the wall clock")
-    check_firmware(args.firmware)
     opts = LearnOptions(
         scenario=scenario,
         trials=args.trials,
@@ -134,6 +132,7 @@ def _do_learn(args: argparse.Namespace) -> int:
             if args.processes
             else None
         ),
+        engine=args.engine,
     )
     sc = learning_scenario(opts)  # bad input fails here, before anything is written
     if args.quiet:

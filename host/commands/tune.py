@@ -14,6 +14,7 @@ from host.commands import (
     SEED,
     WEIGHT,
     Number,
+    add_bench_engine_options,
     add_engine_options,
     add_scenario_options,
     count,
@@ -36,8 +37,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "tune",
         help="find gains by simulation: an optimiser over lock-step bench runs on Dask",
         description="Tune the firmware's gains for a scenario: scipy's differential evolution "
-        "proposes parameter sets, each is run as a whole lock-step bench run (the same code as "
-        "`pneubench run`) on a Dask cluster, and scored by a cost of ISE plus penalties. Sets "
+        "proposes parameter sets, each is run as a whole lock-step bench run (on the compiled "
+        "kernel, or with --engine bus on the python-can path `pneubench run` uses: the same "
+        "frames) on a Dask cluster, and scored by a cost of ISE plus penalties. Sets "
         "the firmware would refuse are not run. Writes tune.json, convergence.png, pareto.png, "
         "the best and the starting runs side by side, and the best set as a gains file and a "
         f"[gains] block. Default parameters: {spaces}.",
@@ -162,6 +164,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     add_engine_options(p)
+    add_bench_engine_options(p)
     p.set_defaults(func=_do_tune)
 
 
@@ -211,6 +214,8 @@ def _do_tune(args: argparse.Namespace) -> int:
         workers=args.workers,
         scheduler=args.scheduler,
         quiet=args.quiet,
+        bench_engine=args.engine,
+        firmware=args.firmware,
     )
     if report["interrupted"]:
         return 130

@@ -26,12 +26,21 @@ class ExcitationSender(CyclicSender):
         self.volts = volts
 
     def send(self, k: int, t_s: float) -> can.Message | None:
-        if k >= len(self.volts) or math.isnan(self.volts[k]):
-            return None
-        volts = float(self.volts[k])
-        data = bytearray(
-            codec(dbc.EXCITATION_ID).encode(
-                {"Crc": 0, "AliveCounter": 0, "ExcitationVoltage": volts}
-            )
+        data = self.payload(k)
+        return None if data is None else self.send_data(data, t_s)
+
+    def payload(self, k: int) -> bytearray | None:
+        """Tick ``k``'s payload before its E2E fields are written (None: no frame this tick)."""
+        return excitation_payload(self.volts, k)
+
+
+def excitation_payload(volts: Sequence[float], k: int) -> bytearray | None:
+    """EXCITATION of tick ``k`` with its alive counter and CRC 0 (None where ``volts[k]`` is NaN
+    or past the end); strict encode: a voltage beyond the DBC's range raises."""
+    if k >= len(volts) or math.isnan(volts[k]):
+        return None
+    return bytearray(
+        codec(dbc.EXCITATION_ID).encode(
+            {"Crc": 0, "AliveCounter": 0, "ExcitationVoltage": float(volts[k])}
         )
-        return self.send_data(data, t_s)
+    )

@@ -281,7 +281,14 @@ class EmulatedMcu:
 
     def _uart_port(self) -> int:
         assert self._qmp is not None
-        for dev in self._qmp.cmd("query-chardev"):  # type: ignore[attr-defined]
+        try:
+            devices = self._qmp.cmd("query-chardev")  # type: ignore[attr-defined]
+        except Exception as exc:  # noqa: BLE001 - QEMU went away under the monitor
+            deadline = time.monotonic() + 2.0  # its exit status, once it is reaped
+            while self._exited() is None and time.monotonic() < deadline:
+                time.sleep(0.02)
+            raise self._failed(self._exited() or f"lost its monitor: {exc}") from None
+        for dev in devices:
             if dev.get("label") == "uart0":
                 m = re.search(r":(\d+),server", dev.get("filename", ""))
                 if m:

@@ -1,6 +1,7 @@
 """``pneubench learn``: the learning ILC over N trials of a scenario's cycle, held to its goals.
 
-:func:`run_learning` runs the bench (:func:`host.bench.lockstep.run`, lock-step) on the
+:func:`run_learning` runs the bench (lock-step, on the compiled kernel by default,
+:mod:`host.bench.engines`) on the
 scenario's first trial played N times (:func:`host.scenario.with_trials`),
 with the learning ILC, and then, from that run alone:
 
@@ -42,6 +43,7 @@ which frozen trials the bench froze and which the firmware froze by itself.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -57,7 +59,8 @@ from host.analysis.judge import judge
 from host.analysis.plots import plot_trial_errors, plot_trials
 from host.analysis.results import RunResult
 from host.analysis.verdict import Check, Judgement, Verdict
-from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, simulate
+from host.bench import engines
+from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted
 from host.bench.processes import ProcessOptions, run_processes
 from host.bench.wiring import BusConfig
 from host.design import learning as ilc_design
@@ -93,8 +96,10 @@ class LearnOptions:
     processes: ProcessOptions | None = None
     """Run every node as its own process on the wall clock with these options (None: the
     lock-step bench)."""
-    firmware: str = "python"
-    """The firmware's implementation (``--firmware``)."""
+    engine: str = engines.DEFAULT
+    """The bench engine asked for (:func:`host.bench.engines.resolve`)."""
+    firmware: str | None = None
+    """The firmware's implementation (``--firmware``; None: the engine's default)."""
     bus_kwargs: BusConfig | None = None
     """The bus the nodes share (python-can options); None: a private one (lock-step) or a
     bus server of the run's own (``processes``)."""
@@ -160,17 +165,22 @@ def run_learning(opts: LearnOptions) -> LearnResult:
         plots=False,
         progress=opts.progress,
         epoch_s=opts.epoch_s,
-        firmware=opts.firmware,
+        firmware=opts.firmware or "python",
         bus_kwargs=opts.bus_kwargs,
     )
     if opts.processes is not None:
         bench.clock = "realtime"
+    resolved = engines.resolve(
+        "bus" if opts.processes is not None else opts.engine, opts.firmware, bench
+    )
+    engines.say(resolved)
+    bench = dataclasses.replace(bench, firmware=resolved.firmware)
     interrupted = False
     try:
-        # the processes' runner writes its files as it ends; learn.json's judgement is added below
-        res = (
-            simulate(bench) if opts.processes is None else run_processes(bench, opts.processes).run
-        )
+        if opts.processes is None:
+            res = engines.simulate(bench, resolved.engine)
+        else:  # the processes' runner writes its files as it ends; the judgement follows
+            res = run_processes(bench, opts.processes).run
     except RunInterrupted as stopped:
         res = stopped.result.run if isinstance(stopped.result, BenchResult) else stopped.result
         interrupted = True
@@ -180,6 +190,7 @@ def run_learning(opts: LearnOptions) -> LearnResult:
     verdict = learning_judgement(res, report)
     m["judgement"] = report["judgement"] = verdict.to_json()
     m["verdict"] = report["verdict"] = verdict.verdict.name
+    report["bench_engine"] = resolved.as_json()
     out = Path(opts.out_dir)
     files = write_artifacts(res, out, plots=False)
     paths = [p for p in (res.trace_path, files.metrics_path) if p is not None]

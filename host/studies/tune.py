@@ -1,9 +1,9 @@
 """``pneubench tune``: gains found by simulation, with scipy's differential evolution on the engine.
 
 Every evaluation is a whole lock-step bench run of the scenario with the
-candidate's starting gains (:func:`host.studies.evaluation.evaluate`: the fixed-point
-firmware model through the DBC frames, exactly what ``pneubench run`` runs),
-on the Dask engine (:mod:`host.studies.engine`).  The optimiser is
+candidate's starting gains (:func:`host.studies.evaluation.evaluate`: on the
+compiled kernel with the C firmware by default, or on the bus path, the same
+frames as ``pneubench run``), on the Dask engine (:mod:`host.studies.engine`).  The optimiser is
 ``scipy.optimize.differential_evolution`` with ``updating="deferred"`` and the
 engine as its ``workers`` map; with the same seed it proposes the same
 candidates whatever the number of workers, and the results come back in
@@ -37,6 +37,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from firmware_model.params import PARAM_BY_NAME, ParamDef, Params
+from host.bench.engines import Resolved
 from host.errors import UsageError
 from host.gains.units import format_physical, physical, resolve, short_name, to_raw
 from host.studies.engine import Stopped
@@ -53,8 +54,22 @@ DEFAULT_SPACES: dict[str, dict[str, tuple[float, float]]] = {
         "pid_kd": (0.0, 50.0),
         "pid_tf": (0.01, 0.5),
     },
+    "it2_fuzzy": {
+        "it2_k1": (-60.0, 60.0),
+        "it2_k2": (-60.0, 60.0),
+        "it2_g1": (-60.0, 60.0),
+        "it2_g2": (-60.0, 60.0),
+    },
+    "ts_observer": {
+        "tso_k1": (-60.0, 60.0),
+        "tso_k2": (-60.0, 60.0),
+        "tso_a": (0.0, 1.0),
+        "tso_b": (0.0, 0.005),
+        "tso_l": (0.0, 1.0),
+    },
 }
-"""The parameters tuned when ``--params`` is not given, physical ranges."""
+"""The parameters tuned when ``--params`` is not given, physical ranges (the fuzzy laws' and
+the observer's: the whole of their table rows, the firmware's own bounds)."""
 
 
 @dataclass(frozen=True)
@@ -191,12 +206,14 @@ class Tuner:
         engine: Any,
         *,
         progress: Callable[[dict[str, Any]], None] | None = None,
+        bench: Resolved | None = None,
     ):
         self.scenario = scenario
         self.dims = dims
         self.weights = weights
         self.engine = engine
         self.progress = progress
+        self.bench = bench if bench is not None else Resolved("bus", "python", "bus")
         self.log = TuneLog(dims)
 
     def map(self, func: Callable[..., float], xs: Sequence[Sequence[float]]) -> list[float]:
@@ -223,7 +240,11 @@ class Tuner:
             else:
                 todo.append((len(entries), raw))
             entries.append(entry)
-        tasks = [Candidate(self.scenario, gains=raw) for _, raw in todo]
+        bench = self.bench
+        tasks = [
+            Candidate(self.scenario, gains=raw, engine=bench.engine, firmware=bench.firmware)
+            for _, raw in todo
+        ]
 
         def done(i: int, result: dict[str, Any]) -> None:
             entry = entries[todo[i][0]]

@@ -36,7 +36,8 @@ from rich.table import Table
 
 from firmware_model.params import Params
 from host.analysis.plots import plot_comparison, plot_convergence, plot_pareto
-from host.bench.lockstep import BenchOptions, BenchResult, run
+from host.bench import engines
+from host.bench.lockstep import BenchOptions, BenchResult
 from host.errors import BenchError
 from host.gains import save
 from host.gains.units import format_physical, physical, resolve, short_name
@@ -44,7 +45,7 @@ from host.jsonfile import write_json, write_text
 from host.outdir import writes_into
 from host.scenario import Scenario
 from host.studies.engine import open_client
-from host.studies.evaluation import evaluation_metrics
+from host.studies.evaluation import Candidate, evaluation_metrics, options
 from host.studies.tune import (
     REFUSED_COST,
     Dimension,
@@ -73,12 +74,16 @@ def tune_and_report(
     workers: int | None,
     scheduler: str | None,
     quiet: bool,
+    bench_engine: str = engines.DEFAULT,
+    firmware: str | None = None,
 ) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     start_raw = Params(**sc.gains).as_dict()
+    bench = engines.resolve(bench_engine, firmware, options(Candidate(sc), out))
+    engines.say(bench)
     with open_client(workers=workers, scheduler=scheduler) as engine:
         bar, update = _progress(settings.budget, quiet)
-        tuner = Tuner(sc, dims, weights, engine, progress=update)
+        tuner = Tuner(sc, dims, weights, engine, progress=update, bench=bench)
         try:
             if bar is not None:
                 with bar:
@@ -90,7 +95,7 @@ def tune_and_report(
     log = tuner.log
     best_entry = log.best
     # the starting set once, with its trace (start/): its metrics are the evaluation's
-    start_run = run(BenchOptions(scenario=sc, out_dir=out / "start", plots=True))
+    start_run = engines.run(_traced(sc, out / "start", bench), bench.engine)
     start_result = evaluation_metrics(start_run.metrics)
     start_cost, start_parts = cost_of(start_result, weights)
     report: dict[str, Any] = {
@@ -100,6 +105,7 @@ def tune_and_report(
         "space": dims_json(dims),
         "weights": weights_json(weights),
         "engine": engine_text,
+        "bench_engine": bench.as_json(),
         **info,
         "evaluations_run": sum(
             1 for e in log.evaluations if "metrics" in e and not e.get("repeat")
@@ -128,7 +134,7 @@ def tune_and_report(
             "metrics": best_entry["metrics"],
             "evaluation": best_entry["n"],
         }
-        plots += _compare_with_best(sc, start_run, full, out)
+        plots += _compare_with_best(sc, start_run, full, out, bench)
         report["better_on_both_plotted_goals"] = dominating(log.evaluations, best_entry)
         if report["better_on_both_plotted_goals"]:
             point = report["better_on_both_plotted_goals"][0]
@@ -247,10 +253,19 @@ def _pareto_points(evaluations: list[dict[str, Any]]) -> list[tuple[float, float
     return pts
 
 
-def _compare_with_best(sc: Scenario, start: BenchResult, best: Params, out: Path) -> list[Path]:
+def _traced(sc: Scenario, out: Path, bench: engines.Resolved) -> BenchOptions:
+    """A run of the tune's own with its trace and plots, on the tune's engine and firmware."""
+    return BenchOptions(scenario=sc, out_dir=out, plots=True, firmware=bench.firmware)
+
+
+def _compare_with_best(
+    sc: Scenario, start: BenchResult, best: Params, out: Path, bench: engines.Resolved
+) -> list[Path]:
     """The best set as a bench run with its trace (best/), beside the starting run, on one plot."""
     runs = []
-    best_run = run(BenchOptions(scenario=sc.replace(gains=best.as_dict()), out_dir=out / "best"))
+    best_run = engines.run(
+        _traced(sc.replace(gains=best.as_dict()), out / "best", bench), bench.engine
+    )
     for label, res in (("start", start), ("best", best_run)):
         if res.series is None:
             raise BenchError(f"the {label} run recorded no frames")
@@ -264,7 +279,8 @@ def print_tune(report: dict[str, Any], out: Path) -> None:
         console = Console(width=100)
     console.print(
         f"[bold]tune {report['scenario']}: {report['controller'].upper()}[/bold] "
-        f"({report['engine']}, {report['wall_s']:.1f} s"
+        f"({report['bench_engine']['engine']} engine, {report['bench_engine']['firmware']} "
+        f"firmware, {report['engine']}, {report['wall_s']:.1f} s"
         + (", INTERRUPTED" if report["interrupted"] else "")
         + ")"
     )
