@@ -282,7 +282,7 @@ class EmulatedMcu:
     def _uart_port(self) -> int:
         assert self._qmp is not None
         try:
-            devices = self._qmp.cmd("query-chardev")  # type: ignore[attr-defined]
+            devices: list[dict[str, str]] = self._qmp.cmd("query-chardev")  # type: ignore[assignment]
         except Exception as exc:  # noqa: BLE001 - QEMU went away under the monitor
             deadline = time.monotonic() + 2.0  # its exit status, once it is reaped
             while self._exited() is None and time.monotonic() < deadline:
