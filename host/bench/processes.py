@@ -66,8 +66,6 @@ from host.scenario import freeze
 
 NODES = ("log", "plant", "firmware", "host")
 KILLABLE = ("plant", "firmware", "host")
-READY_TIMEOUT_S = 20.0
-"""A node that has not printed ``ready`` by then fails the run (its stderr is shown)."""
 STOP_TIMEOUT_S = 10.0
 END_GRACE_S = 2.0
 """How long the plant and firmware get to stop by themselves at the scenario's end."""
@@ -156,10 +154,23 @@ class _Child:
     def first_line(self) -> str:
         return self.lines[0] if self.lines else ""
 
-    def wait_ready(self, timeout: float) -> None:
-        if not self.ready.wait(timeout) or self.proc.poll() is not None and not self.lines:
+    def wait_ready(self, deadline: float, startup_s: float) -> None:
+        """Wait for the first stdout line until ``deadline`` (``time.monotonic``).
+
+        OSError (one line) if the child exits first (its last stderr line) or is
+        not ready by then (it is killed; the line names ``--startup-s``).
+        """
+        came = self.ready.wait(max(deadline - time.monotonic(), 0.0))
+        if came and (self.lines or self.proc.poll() is None):
+            return
+        if not came:
             self.stop(signal.SIGKILL)
-            raise OSError(f"node {self.name} did not start: {self.last_error()}")
+            raise OSError(
+                f"node {self.name} was not ready within the {startup_s:g} s of --startup-s; "
+                "give the nodes more time with --startup-s"
+            )
+        self.stop(signal.SIGKILL)
+        raise OSError(f"node {self.name} did not start: {self.last_error()}")
 
     def last_error(self) -> str:
         self._err.flush()
@@ -234,7 +245,7 @@ def run_processes(
                     "bus-server", self_command("bus-server", "--port", "0"), env, node_dir
                 )
                 group = server.proc.pid
-                server.wait_ready(READY_TIMEOUT_S)
+                server.wait_ready(time.monotonic() + popts.startup_s, popts.startup_s)
                 bus = {"interface": "remote", "channel": server.first_line()}
             env["CAN_CONFIG"] = json.dumps(bus)
             if popts.announce_bus:
@@ -272,8 +283,11 @@ def run_processes(
             start("plant", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}", "--until", until)
             start("firmware", *fw_args, "--until", until)
             host = start("host", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}")
+            # every node is ready by the epoch's period, or the run fails: the one wait
+            # of the start-up, --startup-s long from the nodes' start
+            ready_by = time.monotonic() + (epoch - PERIOD_S - time.time())
             for child in children.values():
-                child.wait_ready(READY_TIMEOUT_S)
+                child.wait_ready(ready_by, popts.startup_s)
             if time.time() > epoch - PERIOD_S:
                 raise OSError(
                     f"the nodes took longer than {popts.startup_s:g} s to start; "
