@@ -48,6 +48,7 @@ Times are seconds from tick 0.
 
 from __future__ import annotations
 
+import itertools
 import math
 import statistics
 from dataclasses import dataclass, field
@@ -152,6 +153,32 @@ def experiment_window(records: list[Record]) -> tuple[float, int | None]:
         offsets = [t - grid - round((t - grid) / PERIOD_S) * PERIOD_S for t in fb]
         grid += _median(offsets)
     return grid, n
+
+
+def experiment_period_s(records: list[Record]) -> float | None:
+    """The trace's period as its EXPERIMENT frames show it: the median time per tick between
+    consecutive ones (s); None with fewer than two.
+
+    10 ms for a lock-step or real-time trace; ``F`` times that for a run on a
+    slowed clock (``run --processes --time-scale F``).
+    """
+    exp = codec(dbc.EXPERIMENT_ID)
+    ticks = [
+        (r.t_s, exp.decode_raw(r.data)["ExperimentTick"])
+        for r in records
+        if r.can_id == dbc.EXPERIMENT_ID and len(r.data) == exp.length
+    ]
+    steps = [(t1 - t0) / (k1 - k0) for (t0, k0), (t1, k1) in itertools.pairwise(ticks) if k1 > k0]
+    return _median(steps) if steps else None
+
+
+def rescaled(records: list[Record], time_scale: float) -> list[Record]:
+    """The frames of a run on a clock ``time_scale`` times slower, in scenario time: every
+    span from the first frame divided by ``time_scale`` (1: the records themselves)."""
+    if time_scale == 1.0 or not records:
+        return records
+    t0 = records[0].t_s
+    return [Record(t0 + (r.t_s - t0) / time_scale, r.can_id, r.data) for r in records]
 
 
 def window(records: list[Record], t0: float, n: int | None) -> list[Record]:

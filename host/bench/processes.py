@@ -83,6 +83,9 @@ class ProcessOptions:
     importing python-can, cantools and numpy: 1.5-2.5 s on a 2-core machine at load 2-3)."""
     announce_bus: bool = True
     """Say on stderr which bus the nodes share (to join it with `pneubench gains`, a monitor)."""
+    time_scale: float = 1.0
+    """Wall seconds per second of scenario time for every node (``--time-scale``): 1 is real
+    time; more for a machine too slow for the 10 ms grid (the socketcan VM runs with 4)."""
 
 
 def self_command(*args: str) -> list[str]:
@@ -268,9 +271,11 @@ def run_processes(
                 children[name] = child
                 return child
 
-            # scenario time 0 on the 10 ms grid, far enough ahead for every node to start
-            epoch = _grid(time.time() + popts.startup_s)
-            fw_args = ["--trigger", popts.trigger, "--impl", opts.firmware]
+            # scenario time 0 on the (scaled) 10 ms grid, far enough ahead for every node to start
+            scale = popts.time_scale
+            epoch = _grid(time.time() + popts.startup_s, PERIOD_S * scale)
+            clock_args = ["--time-scale", f"{scale:g}"]
+            fw_args = ["--trigger", popts.trigger, "--impl", opts.firmware, *clock_args]
             fw_args += (
                 ["--nvm", str(opts.nvm_path)]
                 if opts.nvm_path is not None
@@ -278,11 +283,12 @@ def run_processes(
             )
             # the plant and firmware stop by themselves in the scenario's last period,
             # so that neither sees the other fall silent at the end
-            until = f"{epoch + sc.n_ticks * PERIOD_S:.3f}"
+            until = f"{epoch + sc.n_ticks * PERIOD_S * scale:.3f}"
+            at = ["--epoch", f"{epoch:.3f}", *clock_args]
             start("log", str(trace_path))
-            start("plant", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}", "--until", until)
+            start("plant", "--scenario", scenario_arg, *at, "--until", until)
             start("firmware", *fw_args, "--until", until)
-            host = start("host", "--scenario", scenario_arg, "--epoch", f"{epoch:.2f}")
+            host = start("host", "--scenario", scenario_arg, *at)
             # every node is ready by the epoch's period, or the run fails: the one wait
             # of the start-up, --startup-s long from the nodes' start
             ready_by = time.monotonic() + (epoch - PERIOD_S - time.time())
@@ -293,7 +299,9 @@ def run_processes(
                     f"the nodes took longer than {popts.startup_s:g} s to start; "
                     "give them more with --startup-s"
                 )
-            _wait_host(host, epoch, sc.n_ticks, stop, popts.kills, children, kills_done, progress)
+            _wait_host(
+                host, epoch, scale, sc.n_ticks, stop, popts.kills, children, kills_done, progress
+            )
             for name in ("plant", "firmware"):
                 if not (stop or children[name].killed):
                     _wait_exit(children[name], END_GRACE_S)
@@ -314,7 +322,7 @@ def run_processes(
     wall = time.perf_counter() - t_wall0
 
     stats = {name: read_json(node_dir / f"{name}.json") for name in NODES}
-    records = _window(read(trace_path), epoch, sc.duration_s)
+    records = _window(read(trace_path), epoch, sc.duration_s, popts.time_scale)
     timing_series = TimingSeries()
     host_stats = stats["host"] or {}
     m, series = results.assemble(
@@ -324,7 +332,7 @@ def run_processes(
         processes=True,
         wall_s=wall,
         nodes=stats,
-        timing=_timing(stats, records, timing_series),
+        timing=_timing(stats, records, timing_series, popts.time_scale),
         # tick 0 anchored on the plant's samples, as `pneubench report` anchors the same trace.
         # On the epoch (measured, load 1) the positions came 2.7 ms into their tick (99 % by
         # 3.4 ms, the latest 4.8) and the firmware's commands 5.7 ms, past the rounding point:
@@ -335,6 +343,7 @@ def run_processes(
         gain_changes=host_stats.get("gain_changes") or [],
         kills=kills_done,
         extra={
+            "time_scale": popts.time_scale,
             "firmware_trigger": popts.trigger,
             "bus": (
                 {k: v for k, v in bus.items() if k in ("interface", "channel")} if bus else None
@@ -356,13 +365,14 @@ def run_processes(
     return result
 
 
-def _grid(t: float) -> float:
-    return math.ceil(t / PERIOD_S) * PERIOD_S
+def _grid(t: float, period_s: float = PERIOD_S) -> float:
+    return math.ceil(t / period_s) * period_s
 
 
 def _wait_host(
     host: _Child,
     epoch: float,
+    scale: float,
     n_ticks: int,
     stop: StopFlag,
     kills: list[tuple[str, float]],
@@ -377,11 +387,11 @@ def _wait_host(
         try:
             host.proc.wait(timeout=0.05)
             # a killed host: the others run on to the scenario's end, seeing its silence
-            if not host.killed or time.time() - epoch >= end_t:
+            if not host.killed or (time.time() - epoch) / scale >= end_t:
                 break
         except subprocess.TimeoutExpired:
             pass
-        t = time.time() - epoch
+        t = (time.time() - epoch) / scale
         while pending and t >= pending[0][1]:
             name, t_kill = pending.pop(0)
             child = children[name]
@@ -405,12 +415,17 @@ WINDOW_LEAD_S = 0.005
 """Frames of tick k lie in [t_k - 5 ms, t_k + 5 ms): the host's setpoint at -3 ms included."""
 
 
-def _window(records: list[Record], epoch: float, duration_s: float) -> list[Record]:
-    """The scenario's frames, timestamps made relative to its epoch (pre-roll dropped)."""
+def _window(
+    records: list[Record], epoch: float, duration_s: float, scale: float = 1.0
+) -> list[Record]:
+    """The scenario's frames, timestamps made scenario time from its epoch (pre-roll dropped).
+
+    ``scale``: the run's ``--time-scale`` (wall seconds per scenario second).
+    """
     lo, hi = -WINDOW_LEAD_S, duration_s - WINDOW_LEAD_S
     out = []
     for r in records:
-        t = r.t_s - epoch
+        t = (r.t_s - epoch) / scale
         if lo <= t < hi:
             out.append(Record(t, r.can_id, r.data))
     return out
@@ -430,10 +445,12 @@ def _timing(
     stats: dict[str, dict[str, Any] | None],
     records: list[Record],
     series: TimingSeries | None = None,
+    scale: float = 1.0,
 ) -> dict[str, Any]:
     """Each node's period error, overruns, latencies and late/missing frames, and the bus's view.
 
-    ``records``: the scenario's frames (:func:`_window`).
+    ``records``: the scenario's frames (:func:`_window`, in scenario time); the
+    latencies and phases are wall time (``scale``: the run's ``--time-scale``).
 
     ``bus_reply_latency_ms``: PLANT_FEEDBACK to the next VALVE_COMMAND as the
     trace's timestamps show them (a bus analyser's view), within the scenario.
@@ -456,11 +473,12 @@ def _timing(
         elif r.can_id == dbc.PLANT_FEEDBACK_ID:
             fb_t = r.t_s
             if series is not None:
-                series.feedback_phase.append((r.t_s, r.t_s - round(r.t_s / PERIOD_S) * PERIOD_S))
+                phase = (r.t_s - round(r.t_s / PERIOD_S) * PERIOD_S) * scale
+                series.feedback_phase.append((r.t_s, phase))
         elif r.can_id == dbc.VALVE_COMMAND_ID and fb_t is not None:
-            bus_latency.add(r.t_s - fb_t)
+            bus_latency.add((r.t_s - fb_t) * scale)
             if series is not None:
-                series.round_trip.append((fb_t, r.t_s - fb_t))
+                series.round_trip.append((fb_t, (r.t_s - fb_t) * scale))
             fb_t = None
     keys = (
         "period_error_ms",

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from host.bench import firmware as firmware_impl
 from host.bench.firmware import IMPLEMENTATIONS
-from host.nodes.cli import add_node_options, end_of, run_node
+from host.nodes.cli import add_node_options, clock_of, end_of, run_node
 from host.nodes.firmware import (
     FRAME_WATCHDOG_PHASE_S,
     TIMER_PHASE_S,
@@ -16,7 +16,6 @@ from host.nodes.firmware import (
     FirmwareProgram,
     QueuedDriver,
 )
-from host.nodes.realtime import GridClock
 from host.nodes.xcp_adapter import XcpAdapter
 from host.scenario import initial_params, load, scenario_hash
 
@@ -99,6 +98,7 @@ def _do_firmware(args: argparse.Namespace) -> int:
     if phase_ms is None:
         phase_ms = (TIMER_PHASE_S if args.trigger == "timer" else FRAME_WATCHDOG_PHASE_S) * 1e3
     end = end_of(args)
+    clock = clock_of(args, phase_ms / 1e3)  # before the bus opens: a bad --time-scale is one line
 
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
         driver = QueuedDriver(bus)
@@ -118,7 +118,7 @@ def _do_firmware(args: argparse.Namespace) -> int:
             bus,
             node,
             driver,
-            GridClock(phase_ms / 1e3),
+            clock,
             trigger=args.trigger,
             xcp=xcp,
             stop=stop,

@@ -6,9 +6,8 @@ import argparse
 
 from host.commands import add_scenario_options
 from host.interfaces.busopts import bus_kwargs
-from host.nodes.cli import add_node_options, end_of, epoch_of, run_node
+from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, run_node
 from host.nodes.host import SETPOINT_PHASE_S, HostProgram
-from host.nodes.realtime import GridClock
 from host.scenario import load
 
 
@@ -46,7 +45,7 @@ def _do_host(args: argparse.Namespace) -> int:
         return HostProgram(
             bus,
             sc,
-            GridClock(SETPOINT_PHASE_S),
+            clock_of(args, SETPOINT_PHASE_S),
             epoch=epoch,
             bus_kwargs=bus_kwargs(args, default={}),
             rearm=not args.no_rearm,

@@ -36,7 +36,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "buffers fill)",
     )
 
-    add_node_options(p, phase_ms=None, epoch=False)
+    add_node_options(p, phase_ms=None, epoch=False, clock=False)
     p.set_defaults(func=_do_log)
 
 

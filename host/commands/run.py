@@ -26,6 +26,7 @@ from host.gains import load as load_gains
 from host.gains.rules import learning_warning
 from host.interfaces.busopts import add_bus_options, bus_kwargs
 from host.jsonfile import write_json
+from host.nodes.realtime import check_time_scale
 from host.scenario import initial_params, load
 from host.studies.evaluation import refusal
 from host.studies.learn import trial_length_problem
@@ -157,6 +158,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="time the node processes get to start before scenario time 0 "
         "(default: ProcessOptions.startup_s, 5 s)",
     )
+    g.add_argument(
+        "--time-scale",
+        type=float,
+        default=None,
+        metavar="F",
+        help="wall seconds per second of scenario time on every node: each 10 ms period "
+        "lasts F times as long, for a machine too slow to keep the 10 ms grid (an emulated "
+        "one); the metrics stay in scenario time (default 1: real time)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     add_bus_options(p)
@@ -191,6 +201,13 @@ def _do_run(args: argparse.Namespace) -> int:
     check_firmware(args.firmware)
     if args.processes and args.startup_s is not None and args.startup_s <= 0:
         raise UsageError(f"--startup-s must be > 0, got {args.startup_s:g}")
+    if args.time_scale is not None:
+        if not args.processes:
+            raise UsageError("--time-scale applies to --processes runs only")
+        try:
+            check_time_scale(args.time_scale)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
     plant = args.plant
     if plant == "auto" and not args.processes:
         choice, note = compiled.choose(DEFAULT_METHOD, ticks=scenario.n_ticks)
@@ -223,6 +240,8 @@ def _do_run(args: argparse.Namespace) -> int:
         )
         if args.startup_s is not None:
             popts.startup_s = args.startup_s
+        if args.time_scale is not None:
+            popts.time_scale = args.time_scale
         runner = functools.partial(run_processes, popts=popts)
     show_bar = not args.quiet and (
         args.clock == "realtime" or args.processes or scenario.n_ticks >= PROGRESS_MIN_TICKS

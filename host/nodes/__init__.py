@@ -22,7 +22,7 @@ from typing import Any
 import can
 
 from firmware_model.timing import ArrivalCount
-from host.nodes.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles, StatsFile, StopFlag
+from host.nodes.realtime import GridClock, Percentiles, StatsFile, StopFlag
 
 CATCH_UP_PERIODS = 10
 """A node this many periods behind skips ahead (counted) instead of catching up."""
@@ -126,7 +126,7 @@ class NodeLoop:
                     break
                 late = clock.now() - deadline
                 self.period_error.add(late)
-                if late > OVERRUN_TOLERANCE_S:
+                if late > clock.overrun_tolerance_s:
                     self.overruns += 1
                 self.ticks += 1
                 if not self.on_tick(k, late):

@@ -20,6 +20,7 @@ from host.nodes.realtime import (
     StatsFile,
     StopFlag,
     announce,
+    check_time_scale,
     die_with_parent,
     stop_on_signals,
 )
@@ -29,9 +30,10 @@ EPOCH_LEAD_S = 1.0
 
 
 def add_node_options(
-    p: argparse.ArgumentParser, *, phase_ms: float | None, epoch: bool = True
+    p: argparse.ArgumentParser, *, phase_ms: float | None, epoch: bool = True, clock: bool = True
 ) -> None:
-    """Bus options, ``--stats``, ``--duration``, and ``--epoch`` / ``--phase-ms`` if wanted."""
+    """Bus options, ``--stats``, ``--duration``, and ``--epoch`` / ``--phase-ms`` /
+    ``--time-scale`` (``clock``) if wanted."""
     p.add_argument(
         "--stats",
         type=Path,
@@ -63,6 +65,16 @@ def add_node_options(
             help="wall time of scenario time 0 (the payload schedule and the "
             "host's first setpoint); default: the next whole second",
         )
+    if clock:
+        p.add_argument(
+            "--time-scale",
+            type=float,
+            default=1.0,
+            metavar="F",
+            help="wall seconds per second of scenario time: every 10 ms period lasts F times "
+            "as long (a machine too slow for the 10 ms grid, e.g. an emulated one); every "
+            "node of the bench must run with the same F (default 1: real time)",
+        )
     if phase_ms is not None:
         p.add_argument(
             "--phase-ms",
@@ -75,13 +87,24 @@ def add_node_options(
 
 
 def epoch_of(args: argparse.Namespace, *, now: Callable[[], float] = time.time) -> float:
-    """Scenario time 0 on the wall clock, on the 10 ms grid."""
+    """Scenario time 0 on the wall clock, on the grid (10 ms times ``--time-scale``)."""
     epoch = args.epoch if args.epoch is not None else math.ceil(now() + EPOCH_LEAD_S)
-    return round(epoch / PERIOD_S) * PERIOD_S
+    period = PERIOD_S * time_scale_of(args)
+    return round(epoch / period) * period
 
 
-def clock_of(args: argparse.Namespace) -> GridClock:
-    return GridClock(getattr(args, "phase_ms", 0.0) / 1e3)
+def time_scale_of(args: argparse.Namespace) -> float:
+    """``--time-scale`` (1 where the command has none), checked (ValueError, one line)."""
+    scale = float(getattr(args, "time_scale", 1.0))
+    check_time_scale(scale)
+    return scale
+
+
+def clock_of(args: argparse.Namespace, phase_s: float | None = None) -> GridClock:
+    """The node's grid clock: ``phase_s`` (default ``--phase-ms``, else 0), ``--time-scale``."""
+    if phase_s is None:
+        phase_s = getattr(args, "phase_ms", 0.0) / 1e3
+    return GridClock(phase_s, time_scale=time_scale_of(args))
 
 
 def end_of(args: argparse.Namespace, *, now: Callable[[], float] = time.time) -> float | None:

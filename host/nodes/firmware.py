@@ -28,7 +28,7 @@ from firmware_model.hal import CanFrame
 from firmware_model.node import REJECT_REASONS, FirmwareNode
 from host.nodes import NodeLoop, WindowCounter
 from host.nodes.hal import PythonCanDriver
-from host.nodes.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles
+from host.nodes.realtime import GridClock, Percentiles
 from host.nodes.xcp_adapter import XcpAdapter
 
 TRIGGERS = ("timer", "frame")
@@ -167,7 +167,8 @@ class FirmwareProgram(NodeLoop):
             # two steps in a period when a position comes after the watchdog's tick: the
             # second is not a period for the alive-counter rule. A period is the window that
             # starts at the plant's send, FRAME_WATCHDOG_PHASE_S before the watchdog's phase
-            window = self.clock.index_after(self.clock.now() + FRAME_WATCHDOG_PHASE_S)
+            lead = FRAME_WATCHDOG_PHASE_S * self.clock.time_scale
+            window = self.clock.index_after(self.clock.now() + lead)
             new_period = window != self._last_window
             self._last_window = window
         self.node.tick(new_period)
@@ -181,7 +182,7 @@ class FirmwareProgram(NodeLoop):
         self.feedback.close()
         self._late_us = round(late_s * 1e6)
         if self.trigger == "timer":
-            if late_s > OVERRUN_TOLERANCE_S:
+            if late_s > self.clock.overrun_tolerance_s:
                 self.node.note_overrun()
             self._step()
         elif not self._stepped:

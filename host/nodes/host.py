@@ -71,7 +71,7 @@ class HostProgram(NodeLoop):
         self._pushers: list[threading.Thread] = []
 
     def first_index(self) -> int:
-        k0 = self.clock.index_after(self.epoch + SETPOINT_PHASE_S - self.clock.period_s)
+        k0 = self.clock.index_after(self.epoch + self.clock.phase_s - self.clock.period_s)
         return max(k0, super().first_index())
 
     def on_frame(self, msg: can.Message, t: float) -> None:
@@ -89,7 +89,7 @@ class HostProgram(NodeLoop):
             self.feedback.arrived()
 
     def on_tick(self, k: int, late_s: float) -> bool:
-        i = round((self.clock.deadline(k) - SETPOINT_PHASE_S - self.epoch) / self.clock.period_s)
+        i = round((self.clock.deadline(k) - self.clock.phase_s - self.epoch) / self.clock.period_s)
         if i < 0:
             return True
         if i >= self.scenario.n_ticks:

@@ -55,7 +55,7 @@ class PlantProgram(NodeLoop):
     def on_tick(self, k: int, late_s: float) -> bool:
         self.commands.close()
         frames, self.pending = self.pending, []
-        t_rel = max(self.clock.deadline(k) - self.epoch, 0.0)
+        t_rel = max(self.clock.scenario_s(self.clock.deadline(k) - self.epoch), 0.0)
         self.bridge.tick(t_rel, frames)
         self._fb_sent_at = self.clock.now()
         return True

@@ -40,11 +40,13 @@ __all__ = [
     "PARENT_PID_ENV",
     "OVERRUN_TOLERANCE_S",
     "PERIOD_S",
+    "MAX_TIME_SCALE",
     "GridClock",
     "Percentiles",
     "StatsFile",
     "StopFlag",
     "announce",
+    "check_time_scale",
     "die_with_parent",
     "stop_on_signals",
 ]
@@ -58,7 +60,15 @@ class GridClock:
     Parameters
     ----------
     phase_s : float
-        Offset of this node's deadlines from the grid (may be negative).
+        Offset of this node's deadlines from the grid (may be negative), in
+        seconds of scenario time.
+    period_s : float > 0
+        The grid's period in scenario time (10 ms).
+    time_scale : float >= 1
+        Wall seconds per second of scenario time: 1 is real time; 4 makes
+        every period (and every phase) last four times as long on the wall
+        clock, for a machine too slow to keep the 10 ms grid (an emulated
+        one).  :attr:`period_s` and :attr:`phase_s` are the wall figures.
     wall, mono : callables returning seconds
         ``time.time`` and ``time.monotonic`` unless injected.
     """
@@ -68,11 +78,16 @@ class GridClock:
         phase_s: float = 0.0,
         *,
         period_s: float = PERIOD_S,
+        time_scale: float = 1.0,
         wall: Callable[[], float] = time.time,
         mono: Callable[[], float] = time.monotonic,
     ) -> None:
-        self.phase_s = phase_s
-        self.period_s = period_s
+        check_time_scale(time_scale)
+        self.time_scale = time_scale
+        self.phase_s = phase_s * time_scale
+        self.period_s = period_s * time_scale
+        self.overrun_tolerance_s = OVERRUN_TOLERANCE_S * time_scale
+        """A period that starts more than this after its deadline is an overrun (wall s)."""
         self._mono = mono
         self._offset = wall() - mono()  # wall = mono + offset, fixed for the run
 
@@ -86,6 +101,21 @@ class GridClock:
     def index_after(self, t: float) -> int:
         """The first grid index whose deadline is strictly after ``t``."""
         return math.floor((t - self.phase_s) / self.period_s) + 1
+
+    def scenario_s(self, wall_s: float) -> float:
+        """A wall-clock span (s) in scenario time."""
+        return wall_s / self.time_scale
+
+
+MAX_TIME_SCALE = 100.0
+
+
+def check_time_scale(time_scale: float) -> None:
+    """ValueError (one line) unless 1 <= ``time_scale`` <= :data:`MAX_TIME_SCALE`."""
+    if not 1.0 <= time_scale <= MAX_TIME_SCALE:
+        raise ValueError(
+            f"--time-scale must be between 1 (real time) and {MAX_TIME_SCALE:g}, got {time_scale:g}"
+        )
 
 
 class Percentiles:
