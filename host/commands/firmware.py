@@ -8,6 +8,7 @@ from pathlib import Path
 
 from host.bench import firmware as firmware_impl
 from host.bench.firmware import IMPLEMENTATIONS
+from host.interfaces.canbus import acceptance_filters
 from host.nodes.cli import add_node_options, clock_of, end_of, run_node
 from host.nodes.firmware import (
     FRAME_WATCHDOG_PHASE_S,
@@ -128,4 +129,4 @@ def _do_firmware(args: argparse.Namespace) -> int:
             on_mismatch=lambda line: print(f"warning: {line}", file=sys.stderr, flush=True),
         )
 
-    return run_node(args, make)
+    return run_node(args, make, bus_extra={"can_filters": acceptance_filters("firmware")})

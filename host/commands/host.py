@@ -6,6 +6,7 @@ import argparse
 
 from host.commands import add_scenario_options
 from host.interfaces.busopts import bus_kwargs
+from host.interfaces.canbus import acceptance_filters
 from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, run_node
 from host.nodes.host import SETPOINT_PHASE_S, HostProgram
 from host.scenario import load
@@ -54,4 +55,4 @@ def _do_host(args: argparse.Namespace) -> int:
             end_t=end,
         )
 
-    return run_node(args, make)
+    return run_node(args, make, bus_extra={"can_filters": acceptance_filters("host")})

@@ -8,7 +8,10 @@ starts them together.  Every program:
   configuration as ``can.Bus()`` reads it);
 - keeps its own 100 Hz clock with absolute deadlines on the shared grid
   (:mod:`host.nodes.realtime`), waiting on the bus between deadlines so that every
-  received frame is stamped on arrival;
+  received frame is stamped on arrival (on SocketCAN with the kernel's receive
+  time, :mod:`host.interfaces.canbus`);
+- counts the error frames its bus reports, by class (bus-off among them), and
+  keeps running through them;
 - prints ``ready`` on stdout once its bus is open, and stops cleanly on
   SIGINT or SIGTERM (the period in progress ends, files are closed);
 - keeps its figures in a JSON stats file, rewritten every second (a node
@@ -17,11 +20,14 @@ starts them together.  Every program:
 
 from __future__ import annotations
 
+import time
+from collections import Counter
 from typing import Any
 
 import can
 
 from firmware_model.timing import ArrivalCount
+from host.interfaces.canbus import error_classes, kernel_stamped
 from host.nodes.realtime import GridClock, Percentiles, StatsFile, StopFlag
 
 CATCH_UP_PERIODS = 10
@@ -60,6 +66,9 @@ class NodeLoop:
         self.skipped_periods = 0
         self.frames_received = 0
         self.bus_errors = 0
+        self.error_frames: Counter[str] = Counter()
+        self.kernel_stamps = kernel_stamped(bus)
+        """Frames carry the kernel's receive time (SocketCAN): arrivals are stamped with it."""
         self.stopped_by: str | None = None
 
     # -- hooks ---------------------------------------------------------
@@ -84,6 +93,8 @@ class NodeLoop:
             "skipped_periods": self.skipped_periods,
             "frames_received": self.frames_received,
             "bus_errors": self.bus_errors,
+            "error_frames": dict(self.error_frames),
+            "receive_stamps": "kernel" if self.kernel_stamps else "node",
             "stopped_by": self.stopped_by,
             **self.figures(),
         }
@@ -92,7 +103,13 @@ class NodeLoop:
         return self.clock.index_after(self.clock.now())
 
     def receive_until(self, deadline: float) -> None:
-        """Take frames until ``deadline`` (wall seconds), stamping each on arrival."""
+        """Take frames until ``deadline`` (wall seconds), stamping each on arrival.
+
+        The arrival is the kernel's receive time where the bus gives it (its
+        age, on the wall clock, taken from this node's clock), else the moment
+        ``recv`` returned it.  Error frames are counted by class, then passed on
+        like any frame (the nodes' drivers drop and count them as ``error``).
+        """
         clock = self.clock
         while not self.stop:
             remaining = deadline - clock.now()
@@ -106,7 +123,12 @@ class NodeLoop:
             if msg is None:
                 continue
             self.frames_received += 1
-            self.on_frame(msg, clock.now())
+            t = clock.now()
+            if self.kernel_stamps:
+                t -= max(time.time() - msg.timestamp, 0.0)
+            if msg.is_error_frame:
+                self.error_frames.update(error_classes(msg))
+            self.on_frame(msg, t)
 
     def run(self) -> dict[str, Any]:
         """Tick until stopped, :attr:`end_t` or :meth:`on_tick` says so; the final stats."""

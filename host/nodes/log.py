@@ -19,12 +19,14 @@ closes: a killed MF4 trace is lost whole.
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import can
 
 from host.analysis.trace import open_writer
+from host.interfaces.canbus import error_classes
 from host.nodes.realtime import StatsFile, StopFlag
 
 POLL_S = 0.1
@@ -88,6 +90,8 @@ class LogProgram:
         self.first_t: float | None = None
         self.last_t: float | None = None
         self.bus_errors = 0
+        self.error_frames: Counter[str] = Counter()
+        """Error frames recorded (they are in the trace too), by class."""
         self.stopped_by: str | None = None
 
     def stats(self) -> dict[str, Any]:
@@ -100,6 +104,7 @@ class LogProgram:
             "span_s": round(span, 6),
             "rate_fps": round(self.frames / span, 1) if span > 0 else None,
             "bus_errors": self.bus_errors,
+            "error_frames": dict(self.error_frames),
             "flushes": self.flushes,
             "stopped_by": self.stopped_by,
         }
@@ -129,6 +134,8 @@ class LogProgram:
         if self.first_t is None:
             self.first_t = msg.timestamp
         self.last_t = msg.timestamp
+        if msg.is_error_frame:
+            self.error_frames.update(error_classes(msg))
 
     def _drain(self, writer: can.Listener) -> None:
         """Write the frames already on their way when the stop came (the trace is complete)."""
