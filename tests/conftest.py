@@ -27,10 +27,10 @@ def vcan_up(channel: str = VCAN) -> bool:
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Tests marked ``socketcan`` skip, with one reason, where vcan0 is not up: the normal
     run never boots a VM; `.ci/run` runs the tier inside one (.ci/vm/boot)."""
-    if any("socketcan" in item.keywords for item in items) and not vcan_up():
+    if any(item.get_closest_marker("socketcan") for item in items) and not vcan_up():
         skip = pytest.mark.skip(reason=NO_VCAN)
         for item in items:
-            if "socketcan" in item.keywords:
+            if item.get_closest_marker("socketcan"):
                 item.add_marker(skip)
 
 
@@ -48,7 +48,7 @@ def compiled_plant_cached(request: pytest.FixtureRequest) -> None:
     ready (sim_bridge.compiled.ready).  Not for the socketcan tier alone (`-m
     socketcan`, inside the VM): none of its tests builds a compiled plant.
     """
-    if all("socketcan" in item.keywords for item in request.session.items):
+    if all(item.get_closest_marker("socketcan") for item in request.session.items):
         return
     from sim_bridge.plant import Plant
 
