@@ -229,6 +229,8 @@ def test_a_killed_host_sends_the_firmware_to_safe(tmp_path: Path) -> None:
         (["-i", "inprocess", "-c", "x"], "inside one process"),
         (["--no-trace"], "in-process runs only"),
         (["--clock", "lockstep"], "wall clock"),
+        (["--startup-s", "0.05"], "was not ready within the 0.05 s of --startup-s"),
+        (["--time-scale", "0.5"], "--time-scale must be between 1"),
     ],
 )
 def test_bad_process_options_are_refused_in_one_line(
