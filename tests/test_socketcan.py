@@ -53,10 +53,23 @@ pytestmark = [pytest.mark.socketcan, pytest.mark.slow]
 TIME_SCALE = float(os.environ.get("PNEUBENCH_TIME_SCALE", "1"))
 """``--time-scale`` of the real-time tests: wall seconds per second of scenario time."""
 HANG_S = 900.0
-STARTUP_S = float(os.environ.get("PNEUBENCH_STARTUP_S", "240"))
-"""``--startup-s`` of the process runs: every node imports python-can, cantools and numpy
-through the VM's kernel (half a minute each at load 15, four at once).  A run whose nodes
-were not ready by then skips, saying so: the machine was too slow, not the bench wrong."""
+STARTUP_FACTOR = 6.0
+"""``--startup-s`` of a process run: this many times one node's start measured just before
+(four nodes start at once, on the VM's one CPU), at least :data:`STARTUP_MIN_S`; or
+``PNEUBENCH_STARTUP_S``.  Every node imports python-can, cantools and numpy through the
+VM's kernel (half a minute each at load 15).  A run whose nodes were not ready by then
+skips, saying so: the machine was too slow, not the bench wrong."""
+STARTUP_MIN_S = 20.0
+
+
+def startup_s() -> float:
+    if "PNEUBENCH_STARTUP_S" in os.environ:
+        return float(os.environ["PNEUBENCH_STARTUP_S"])
+    t0 = time.monotonic()
+    subprocess.run(cli("plant", "--help"), check=True, capture_output=True, timeout=HANG_S)
+    return max(STARTUP_MIN_S, round(STARTUP_FACTOR * (time.monotonic() - t0)))
+
+
 BUS = ["-i", "socketcan", "-c", VCAN]
 SOCKETCAN = {"interface": "socketcan", "channel": VCAN}
 
@@ -186,6 +199,7 @@ def process_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     can_utils("candump")
     tmp = tmp_path_factory.mktemp("processes")
     out = tmp / "run"
+    startup = startup_s()
     procs = Procs()
     try:
         candump = procs.start("candump", ["candump", "-L", VCAN])
@@ -197,7 +211,7 @@ def process_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
             status = main(
                 [
                     "run", "--processes", *BUS, "--time-scale", f"{TIME_SCALE:g}",
-                    "--startup-s", f"{STARTUP_S:g}", "--out", str(out), "--quiet", "--no-plots",
+                    "--startup-s", f"{startup:g}", "--out", str(out), "--quiet", "--no-plots",
                 ]
             )  # fmt: skip
         if status == 2 and "was not ready within" in err.getvalue():
@@ -320,7 +334,8 @@ def hostile(tmp_path_factory: pytest.TempPathFactory) -> dict:
         valve = dbc.VALVE_COMMAND_ID
         can_util("cansend", VCAN, f"{valve:08X}#0000000000000000")  # 29 bits, the command's id
         can_util("cansend", VCAN, _frame(valve, b"\x00"))  # a command one byte long
-        can_util("cangen", VCAN, "-I", "7A0", "-L", "8", "-n", "200", "-g", "0")  # foreign burst
+        # a burst of a foreign identifier, 1 ms apart: 100 frames fit every socket's buffer
+        can_util("cangen", VCAN, "-I", "7A0", "-L", "8", "-n", "100", "-g", "1")
         fb_id, fb_len = f"{dbc.PLANT_FEEDBACK_ID:03X}", str(fb.length)
         can_util("cangen", VCAN, "-I", fb_id, "-L", fb_len, "-D", "r", "-n", "100", "-g", "0")
         can_util("cansend", VCAN, "20000040#0000000000000000")  # an error frame: bus-off
@@ -359,9 +374,9 @@ def test_a_command_of_the_wrong_length_is_rejected_and_counted(hostile) -> None:
 
 
 def test_foreign_identifiers_stop_at_the_kernels_filter_and_reach_the_logger(hostile) -> None:
-    assert hostile["final"]["log"]["frames_by_id"]["0x7A0"] == 200
+    assert hostile["final"]["log"]["frames_by_id"]["0x7A0"] == 100
     assert hostile["final"]["firmware"]["ignored_frames"] == 0
-    assert sum(1 for r in hostile["trace"] if r.can_id == 0x7A0) == 200
+    assert sum(1 for r in hostile["trace"] if r.can_id == 0x7A0) == 100
 
 
 def test_a_burst_of_random_feedback_is_rejected_and_counted(hostile) -> None:
