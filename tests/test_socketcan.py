@@ -202,7 +202,8 @@ def process_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     startup = startup_s()
     procs = Procs()
     try:
-        candump = procs.start("candump", ["candump", "-L", VCAN])
+        # line-buffered (its stdout is a pipe), a 1 MiB socket buffer: nothing lost to a stall
+        candump = procs.start("candump", ["stdbuf", "-oL", "candump", "-L", "-r", "1048576", VCAN])
         with can.Bus(**SOCKETCAN) as bus:  # a marker: candump is listening once it shows it
             bus.send(can.Message(arbitration_id=0x7FF, data=b"up", is_extended_id=False))
         candump.wait_line(lambda ln: "7FF#" in ln, timeout=HANG_S)
