@@ -95,6 +95,7 @@ class NodeLoop:
             "bus_errors": self.bus_errors,
             "error_frames": dict(self.error_frames),
             "receive_stamps": "kernel" if self.kernel_stamps else "node",
+            "acceptance_filter": _filtered_by(self.bus),
             "stopped_by": self.stopped_by,
             **self.figures(),
         }
@@ -165,6 +166,14 @@ class NodeLoop:
             final = self.stats()
             self.stats_file.write(final)
         return final
+
+
+def _filtered_by(bus: can.BusABC) -> str | None:
+    """Who applies the node's ``can_filters``: "kernel" (SocketCAN), "python-can" (in
+    software, every other bus), None without filters."""
+    if not bus.filters:
+        return None
+    return "kernel" if getattr(bus, "_is_filtered", False) else "python-can"
 
 
 class WindowCounter:
