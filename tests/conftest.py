@@ -1,14 +1,27 @@
-"""Shared fixtures: the in-process transports every bus-facing test runs on, a bus pair;
-the compiled plant's cache made before the first test; the socketcan tier skipped where
-there is no vcan0 (everywhere but the VM that `.ci/run` boots for it)."""
+"""What every test shares: the transports, a bus pair, Hypothesis profiles, one Dask cluster,
+the compiled plant cached before the first test, and a check that no bus was left open.
+
+Tiers (markers, registered in pyproject.toml): ``pytest -m "not slow"`` is the unit tier;
+``slow``, ``processes``, ``realtime``, ``dask``, ``c``, ``socketcan``, ``qemu``, ``browser``
+name what a test needs; the socketcan tier skips where there is no vcan0 (everywhere but the
+VM that `.ci/run` boots for it).
+
+Hypothesis: the profile comes from ``HYPOTHESIS_PROFILE`` (``dev`` by default, ``ci`` in
+.ci/run, ``thorough`` for a long run); a test says how heavy one example is
+(:func:`helpers.hyp.heavy`), never how many examples it takes.
+"""
 
 from __future__ import annotations
 
+import os
 import socket
 from collections.abc import Iterator
 
 import can
 import pytest
+from hypothesis import HealthCheck, settings
+
+from host.interfaces import inprocess
 
 VCAN = "vcan0"
 NO_VCAN = "no vcan here (runs in the VM tier)"
@@ -24,19 +37,22 @@ def vcan_up(channel: str = VCAN) -> bool:
     return True
 
 
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Tests marked ``socketcan`` skip, with one reason, where vcan0 is not up: the normal
-    run never boots a VM; `.ci/run` runs the tier inside one (.ci/vm/boot)."""
-    if any(item.get_closest_marker("socketcan") for item in items) and not vcan_up():
-        skip = pytest.mark.skip(reason=NO_VCAN)
-        for item in items:
-            if item.get_closest_marker("socketcan"):
-                item.add_marker(skip)
-
-
 TRANSPORTS = ("virtual", "inprocess")
 """python-can's ``virtual`` interface and the project's zero-copy ``inprocess`` one
-(host.interfaces.inprocess): a bus-facing test that takes the ``interface`` fixture runs on both."""
+(host.interfaces.inprocess): a bus-facing test that takes the ``interface`` fixture runs on
+both."""
+
+settings.register_profile("dev", max_examples=50, deadline=None)
+settings.register_profile(
+    "ci",
+    max_examples=100,
+    deadline=None,
+    derandomize=True,  # the same examples on every CI run: a failure reproduces
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.register_profile("thorough", max_examples=1000, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -55,10 +71,24 @@ def compiled_plant_cached(request: pytest.FixtureRequest) -> None:
     Plant(implementation="auto")
 
 
+@pytest.fixture(autouse=True)
+def no_inprocess_bus_left_open(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Every ``inprocess`` bus a test opens is shut down by its end (python-can's conftest
+    checks its ``virtual`` channels the same way): a leaked bus keeps receiving frames."""
+    before = {key: set(map(id, ch.members)) for key, ch in inprocess._channels.items()}
+    yield
+    leaked = [
+        str(key)
+        for key, ch in list(inprocess._channels.items())
+        if any(id(b) not in before.get(key, set()) for b in ch.members)
+    ]
+    assert not leaked, f"{request.node.nodeid} left inprocess buses open on {leaked}"
+
+
 @pytest.fixture(params=TRANSPORTS)
 def interface(request: pytest.FixtureRequest) -> str:
     """The python-can interface name of an in-process transport."""
-    return request.param
+    return str(request.param)
 
 
 @pytest.fixture
@@ -69,3 +99,41 @@ def buses(interface: str) -> Iterator[tuple[can.BusABC, can.BusABC]]:
     yield a, b
     a.shutdown()
     b.shutdown()
+
+
+@pytest.fixture(scope="session")
+def dask_scheduler() -> Iterator[str]:
+    """The address of one local Dask cluster (2 worker processes on 127.0.0.1) that every
+    Dask test of this session shares (``--scheduler ADDRESS``), started once."""
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    )
+    try:
+        with Client(cluster) as client:
+            client.wait_for_workers(2, timeout=120)
+        yield str(cluster.scheduler_address)
+    finally:
+        cluster.close()
+
+
+IMPLY_SLOW = ("processes", "realtime", "dask", "socketcan", "qemu", "browser")
+"""Markers whose tests are never in the unit tier (they start processes, clusters, VMs, a
+browser, or run on the wall clock)."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The markers that imply ``slow`` add it; tests marked ``socketcan`` skip, with one
+    reason, where vcan0 is not up: the normal run never boots a VM; `.ci/run` runs the
+    tier inside one (.ci/vm/boot)."""
+    for item in items:
+        if any(item.get_closest_marker(m) for m in IMPLY_SLOW) and not item.get_closest_marker(
+            "slow"
+        ):
+            item.add_marker(pytest.mark.slow)
+    if any(item.get_closest_marker("socketcan") for item in items) and not vcan_up():
+        skip = pytest.mark.skip(reason=NO_VCAN)
+        for item in items:
+            if item.get_closest_marker("socketcan"):
+                item.add_marker(skip)

@@ -27,6 +27,8 @@ from typing import NamedTuple, Protocol
 import can
 from can.io import blf
 
+from host.errors import InputError
+
 SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4")
 DEFAULT_TRACE = "trace.blf"
 BLF_CONTAINER_BYTES = 4096
@@ -53,7 +55,7 @@ class RecordWriter(Protocol):
         ...
 
 
-class TraceError(ValueError):
+class TraceError(InputError):
     """A trace that cannot be written or read; one line naming the file."""
 
 
@@ -75,7 +77,7 @@ def open_writer(path: Path) -> can.io.generic.MessageWriter:
     kwargs: dict[str, object] = {}
     if path.suffix.lower() == ".blf":
         kwargs["max_container_size"] = BLF_CONTAINER_BYTES
-    return can.Logger(path, **kwargs)  # type: ignore[arg-type]
+    return can.Logger(path, **kwargs)
 
 
 def open_record_writer(path: Path) -> RecordWriter:

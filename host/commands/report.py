@@ -7,11 +7,11 @@ from pathlib import Path
 
 from dbc import PERIOD_S
 from host.analysis import metrics, results
+from host.analysis.artifacts import write_artifacts
+from host.analysis.results import RunResult
 from host.analysis.summary import print_summary
 from host.analysis.trace import Record, read
-from host.bench.lockstep import plot_results, title_of
 from host.errors import UsageError
-from host.jsonfile import write_json
 from host.nodes.realtime import check_time_scale
 
 
@@ -46,14 +46,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_report(args: argparse.Namespace) -> int:
-
-    try:
-        check_time_scale(args.time_scale)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    check_time_scale(args.time_scale)
     records = read(args.trace)
     if not records:
-        raise ValueError(f"{args.trace}: the trace holds no frames")
+        raise UsageError(f"{args.trace}: the trace holds no frames")
     metrics.check_timestamps(records)  # before anything spans them (one line, not a traceback)
     records = metrics.rescaled(records, args.time_scale)
     _check_period(args.trace, records, args.time_scale)
@@ -67,9 +63,7 @@ def _do_report(args: argparse.Namespace) -> int:
         extra={"source": str(args.trace), "time_scale": args.time_scale},
     )
     m["scenario"] = args.scenario or (m.get("experiment") or {}).get("name")
-    write_json(args.out / "metrics.json", m)
-    if not args.no_plots and series is not None:
-        plot_results(series, m, args.out, title=title_of(m))
+    write_artifacts(RunResult(m, series, args.trace), args.out, plots=not args.no_plots)
     if not args.quiet:
         print_summary(m)
     return 0

@@ -14,6 +14,7 @@ from typing import Any
 import can
 
 from dbc import PERIOD_S
+from host.errors import BusError, UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.nodes.realtime import (
     GridClock,
@@ -94,7 +95,7 @@ def epoch_of(args: argparse.Namespace, *, now: Callable[[], float] = time.time) 
 
 
 def time_scale_of(args: argparse.Namespace) -> float:
-    """``--time-scale`` (1 where the command has none), checked (ValueError, one line)."""
+    """``--time-scale`` (1 where the command has none), checked (UsageError, one line)."""
     scale = float(getattr(args, "time_scale", 1.0))
     check_time_scale(scale)
     return scale
@@ -112,7 +113,7 @@ def end_of(args: argparse.Namespace, *, now: Callable[[], float] = time.time) ->
     ends = []
     if args.duration is not None:
         if args.duration <= 0:
-            raise ValueError(f"--duration must be > 0 s, got {args.duration:g}")
+            raise UsageError(f"--duration must be > 0 s, got {args.duration:g}")
         ends.append(now() + args.duration)
     if args.until is not None:
         ends.append(args.until)
@@ -150,7 +151,7 @@ def run_node(
             try:
                 final = program.run()
             except OSError as exc:  # the connection itself broke (a bus server stopped)
-                raise OSError(f"the CAN bus failed: {exc}") from None
+                raise BusError(f"the CAN bus failed: {exc}") from None
         finally:
             _shutdown(bus)
     print(json.dumps(final), file=sys.stdout, flush=True)

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from dbc import PERIOD_S
+from host.errors import UsageError
 from host.jsonfile import write_json
 
 __all__ = [
@@ -111,9 +112,9 @@ MAX_TIME_SCALE = 100.0
 
 
 def check_time_scale(time_scale: float) -> None:
-    """ValueError (one line) unless 1 <= ``time_scale`` <= :data:`MAX_TIME_SCALE`."""
+    """UsageError (one line) unless 1 <= ``time_scale`` <= :data:`MAX_TIME_SCALE`."""
     if not 1.0 <= time_scale <= MAX_TIME_SCALE:
-        raise ValueError(
+        raise UsageError(
             f"--time-scale must be between 1 (real time) and {MAX_TIME_SCALE:g}, got {time_scale:g}"
         )
 
@@ -219,8 +220,7 @@ def die_with_parent(env: dict[str, str] | None = None) -> str | None:
     Either way the process stops as on any SIGTERM (files closed).  Returns
     how ("pdeathsig", "watch") or None when no parent is named.
     """
-    env = os.environ if env is None else env
-    text = env.get(PARENT_PID_ENV)
+    text = (os.environ if env is None else env).get(PARENT_PID_ENV)
     if not text:
         return None
     parent = int(text)
