@@ -177,7 +177,7 @@ class NodeLoop:
 def _filtered_by(bus: can.BusABC) -> str | None:
     """Who applies the node's ``can_filters``: "kernel" (SocketCAN), "python-can" (in
     software, every other bus), None without filters."""
-    if not bus.filters:
+    if not getattr(bus, "filters", None):  # a test's stand-in bus may have none
         return None
     return "kernel" if getattr(bus, "_is_filtered", False) else "python-can"
 
