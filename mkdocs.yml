@@ -45,6 +45,7 @@ nav:
   - Running the bench:
       - In lock-step: running.md
       - Across processes and on real buses: processes.md
+      - On a Linux machine with SocketCAN: socketcan.md
       - Frames and the tick: frames.md
       - Scenarios: scenarios.md
   - Reading results:
