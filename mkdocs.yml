@@ -46,6 +46,7 @@ nav:
       - In lock-step: running.md
       - Across processes and on real buses: processes.md
       - Real time on a busy machine: realtime.md
+      - On a Linux machine with SocketCAN: socketcan.md
       - Frames and the tick: frames.md
       - Scenarios: scenarios.md
   - Reading results:

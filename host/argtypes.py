@@ -123,6 +123,8 @@ PHASE_MS = Number(0.0, 10.0, unit="ms")
 PORT = Number(0, 65535, integer=True)
 PRESCALER = Number(1, 255, integer=True)
 """An XCP DAQ list's prescaler (its byte)."""
+TIME_SCALE = Number(1.0, 100.0)
+"""Wall seconds per second of scenario time (host.nodes.realtime.MAX_TIME_SCALE)."""
 GAIN_V_M = Number(-20000.0, 20000.0, unit="V/m")
 """An ILC gain, within the firmware table's widest range (m1's; m0's own check is the
 design's)."""

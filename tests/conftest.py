@@ -3,7 +3,8 @@ the compiled plant cached before the first test, and a check that no bus was lef
 
 Tiers (markers, registered in pyproject.toml): ``pytest -m "not slow"`` is the unit tier;
 ``slow``, ``processes``, ``realtime``, ``dask``, ``c``, ``socketcan``, ``qemu``, ``browser``
-name what a test needs.
+name what a test needs; the socketcan tier skips where there is no vcan0 (everywhere but the
+VM that `.ci/run` boots for it).
 
 Hypothesis: the profile comes from ``HYPOTHESIS_PROFILE`` (``dev`` by default, ``ci`` in
 .ci/run, ``thorough`` for a long run); a test says how heavy one example is
@@ -13,6 +14,7 @@ Hypothesis: the profile comes from ``HYPOTHESIS_PROFILE`` (``dev`` by default, `
 from __future__ import annotations
 
 import os
+import socket
 from collections.abc import Iterator
 
 import can
@@ -20,6 +22,20 @@ import pytest
 from hypothesis import HealthCheck, settings
 
 from host.interfaces import inprocess
+
+VCAN = "vcan0"
+NO_VCAN = "no vcan here (runs in the VM tier)"
+
+
+def vcan_up(channel: str = VCAN) -> bool:
+    """Whether a raw CAN socket can be bound to ``channel`` (a kernel with vcan, the link up)."""
+    try:
+        with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as sock:
+            sock.bind((channel,))
+    except (AttributeError, OSError):  # no AF_CAN in this Python or this kernel, no vcan0
+        return False
+    return True
+
 
 TRANSPORTS = ("virtual", "inprocess")
 """python-can's ``virtual`` interface and the project's zero-copy ``inprocess`` one
@@ -40,13 +56,16 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
 
 @pytest.fixture(scope="session", autouse=True)
-def compiled_plant_cached() -> None:
+def compiled_plant_cached(request: pytest.FixtureRequest) -> None:
     """The compiled plant compiled (or loaded) once, before any test, and its cache marked ready.
 
     The compile (seconds) happens here, not inside whichever test first builds
     a compiled plant, and tests/test_plant_compiled.py copies a cache that is
-    ready (sim_bridge.compiled.ready).
+    ready (sim_bridge.compiled.ready).  Not for the socketcan tier alone (`-m
+    socketcan`, inside the VM): none of its tests builds a compiled plant.
     """
+    if all(item.get_closest_marker("socketcan") for item in request.session.items):
+        return
     from sim_bridge.plant import Plant
 
     Plant(implementation="auto")
@@ -105,8 +124,16 @@ browser, or run on the wall clock)."""
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The markers that imply ``slow`` add it; tests marked ``socketcan`` skip, with one
+    reason, where vcan0 is not up: the normal run never boots a VM; `.ci/run` runs the
+    tier inside one (.ci/vm/boot)."""
     for item in items:
         if any(item.get_closest_marker(m) for m in IMPLY_SLOW) and not item.get_closest_marker(
             "slow"
         ):
             item.add_marker(pytest.mark.slow)
+    if any(item.get_closest_marker("socketcan") for item in items) and not vcan_up():
+        skip = pytest.mark.skip(reason=NO_VCAN)
+        for item in items:
+            if item.get_closest_marker("socketcan"):
+                item.add_marker(skip)

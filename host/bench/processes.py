@@ -116,6 +116,9 @@ class ProcessOptions:
     """What every node process and the bus server ask the OS for (``--sched`` ...)."""
     announce_bus: bool = True
     """Say on stderr which bus the nodes share (to join it with `pneubench gains`, a monitor)."""
+    time_scale: float = 1.0
+    """Wall seconds per second of scenario time for every node (``--time-scale``): 1 is real
+    time; more for a machine too slow for the 10 ms grid (the socketcan VM runs with 4)."""
 
 
 def self_command(*args: str) -> list[str]:
@@ -204,13 +207,15 @@ class _Child:
         return self.lines[0] if self.lines else ""
 
     def wait_ready(self, timeout: float) -> None:
-        """Until the first line; BenchError (saying how long, and how busy the machine was)."""
+        """Until the first line, ``timeout`` s from the child's start; BenchError (one line,
+        saying how long, how busy the machine was, and ``--startup-s``) if it is not ready by
+        then (it is killed) or exits first (its last stderr line)."""
         left = max(timeout - (time.monotonic() - self.started), 0.0)
         if not self.ready.wait(left):
             self.stop(signal.SIGKILL)
             raise BenchError(
                 f"node {self.name} did not start within {timeout:g} s (load average "
-                f"{_load()}): {self.last_error()}"
+                f"{_load()}): {self.last_error()}; give the nodes more time with --startup-s"
             )
         # no line at all means its stdout closed first: it exited (or is exiting) unready,
         # whether or not it has been reaped yet
@@ -315,11 +320,13 @@ def _run_processes(
     try:
         with stop_on_signals(stop):
             bus = nodes.bus(bus)
+            scale = popts.time_scale
+            clock_args = ["--time-scale", f"{scale:g}"]
             fw_args = ["--trigger", popts.trigger]
             fw_args += (
                 ["--target", "qemu", "--bridge"]  # the emulated MCU on its own SysTick
                 if opts.firmware == "qemu"
-                else ["--impl", opts.firmware]
+                else ["--impl", opts.firmware, *clock_args]
             )
             fw_args += (
                 ["--nvm", str(opts.nvm_path)]
@@ -327,7 +334,7 @@ def _run_processes(
                 else ["--scenario", scenario_arg]
             )
             nodes.start("log", str(trace_path))
-            nodes.start("plant", "--scenario", scenario_arg, waits=True)
+            nodes.start("plant", "--scenario", scenario_arg, *clock_args, waits=True)
             nodes.start("firmware", *fw_args, waits=True)
             if opts.measure:
                 names = ",".join(m.name for m in opts.measure)
@@ -336,23 +343,27 @@ def _run_processes(
                 nodes.start("measure", names, "--out", mf4, "--prescaler", prescaler, waits=True)
             # no gains check: this runner boots the firmware itself, from the same frozen
             # scenario (or --nvm), and an XCP session near the epoch would disturb the loop
-            nodes.start("host", "--scenario", scenario_arg, "--no-gains-check", waits=True)
+            nodes.start(
+                "host", "--scenario", scenario_arg, "--no-gains-check", *clock_args, waits=True
+            )
             nodes.wait_ready()
-            # scenario time 0 on the 10 ms grid, once every node is up (the DAQ master then
+            # scenario time 0 on the (scaled) 10 ms grid, once every node is up (the DAQ master then
             # connects and sets its lists up before it). The plant and firmware stop by
             # themselves in the scenario's last period, so that neither sees the other fall
             # silent at the end; the DAQ master after the firmware's last tick (phase 3 ms)
             lead = popts.startup_s + (MEASURE_STARTUP_S if opts.measure else 0.0)
-            epoch = _grid(time.time() + lead)
-            end = epoch + sc.n_ticks * PERIOD_S
+            epoch = _grid(time.time() + lead, PERIOD_S * scale)
+            end = epoch + sc.n_ticks * PERIOD_S * scale
             for name in ("plant", "firmware"):
-                nodes.children[name].send_line(f"start {epoch:.2f} {end:.3f}")
+                nodes.children[name].send_line(f"start {epoch:.3f} {end:.3f}")
             if opts.measure:
-                nodes.children["measure"].send_line(f"start {epoch:.2f} {end - START_LEAD_S:.3f}")
-            nodes.children["host"].send_line(f"start {epoch:.2f} -")
+                nodes.children["measure"].send_line(f"start {epoch:.3f} {end - START_LEAD_S:.3f}")
+            nodes.children["host"].send_line(f"start {epoch:.3f} -")
             children = nodes.children
             host = children["host"]
-            _wait_host(host, epoch, sc.n_ticks, stop, popts.kills, children, kills_done, progress)
+            _wait_host(
+                host, epoch, scale, sc.n_ticks, stop, popts.kills, children, kills_done, progress
+            )
             for name in ("plant", "firmware", "measure"):
                 if name in children and not (stop or children[name].killed):
                     _wait_exit(children[name], END_GRACE_S)
@@ -380,6 +391,16 @@ def _check(opts: BenchOptions, popts: ProcessOptions) -> None:
         raise UsageError(
             "the emulated MCU's frame trigger is lock-step (a tick per position frame, no "
             "timer): run it without --processes; in real time it ticks on its SysTick"
+        )
+    if opts.firmware == "qemu" and popts.time_scale != 1.0:
+        raise UsageError(
+            "the emulated MCU keeps its own 10 ms SysTick: --time-scale runs the host's "
+            "firmware (--firmware python or c) only"
+        )
+    if opts.measure and popts.time_scale != 1.0:
+        raise UsageError(
+            "--measure samples the firmware's 10 ms task on the wall clock: run it without "
+            "--time-scale"
         )
     if opts.firmware_bus is not None:
         raise UsageError(
@@ -419,7 +440,7 @@ class _Nodes:
             argv = self_command("bus-server", "--port", "0", "--stats", str(stats), *relay.args())
             self.server = _Child("bus-server", argv, self.env, self.node_dir)
             self.group = self.server.proc.pid
-            self.server.wait_ready(self.popts.ready_timeout_s)
+            self.server.wait_ready(self.popts.ready_timeout_s + self.popts.startup_s)
             bus = {"interface": "remote", "channel": self.server.first_line()}
         self.env["CAN_CONFIG"] = json.dumps(bus)
         if self.popts.announce_bus:
@@ -449,7 +470,7 @@ class _Nodes:
 
     def wait_ready(self) -> None:
         for child in self.children.values():
-            child.wait_ready(self.popts.ready_timeout_s)
+            child.wait_ready(self.popts.ready_timeout_s + self.popts.startup_s)
 
     def server_figures(self) -> dict[str, Any] | None:
         """The bus server's grant and its threads' waits (None: no server of the run's own)."""
@@ -506,14 +527,14 @@ def _result(
     stats = {name: read_json(node_dir / f"{name}.json") for name in NODES}
     events = {name: read_events(events_path(node_dir / f"{name}.json")) for name in NODES}
     server = nodes.server_figures()
-    records = _window(read(trace_path), epoch, sc.duration_s)
+    records = _window(read(trace_path), epoch, sc.duration_s, popts.time_scale)
     if opts.measure:
         stats["measure"] = read_json(node_dir / "measure.json")
     out = Path(opts.out_dir)
     measured = _measurement(opts, out, stats, stats.get("measure"))
     timing_series = TimingSeries()
     host_stats = stats["host"] or {}
-    timing = _timing(stats, records, timing_series)
+    timing = _timing(stats, records, timing_series, popts.time_scale)
     found = lateness.attribute(
         stats,
         events,
@@ -547,6 +568,7 @@ def _result(
         kills=kills_done,
         extra={
             **({"warnings": list(opts.warnings)} if opts.warnings else {}),
+            "time_scale": popts.time_scale,
             "firmware_trigger": popts.trigger,
             "bus": (
                 {k: v for k, v in bus.items() if k in ("interface", "channel")} if bus else None
@@ -606,13 +628,14 @@ def _measurement(
     return measured
 
 
-def _grid(t: float) -> float:
-    return math.ceil(t / PERIOD_S) * PERIOD_S
+def _grid(t: float, period_s: float = PERIOD_S) -> float:
+    return math.ceil(t / period_s) * period_s
 
 
 def _wait_host(
     host: _Child,
     epoch: float,
+    scale: float,
     n_ticks: int,
     stop: StopFlag,
     kills: list[tuple[str, float]],
@@ -627,11 +650,11 @@ def _wait_host(
         try:
             host.proc.wait(timeout=0.05)
             # a killed host: the others run on to the scenario's end, seeing its silence
-            if not host.killed or time.time() - epoch >= end_t:
+            if not host.killed or (time.time() - epoch) / scale >= end_t:
                 break
         except subprocess.TimeoutExpired:
             pass
-        t = time.time() - epoch
+        t = (time.time() - epoch) / scale
         while pending and t >= pending[0][1]:
             name, t_kill = pending.pop(0)
             child = children[name]
@@ -655,12 +678,17 @@ WINDOW_LEAD_S = 0.005
 """Frames of tick k lie in [t_k - 5 ms, t_k + 5 ms): the host's setpoint at -3 ms included."""
 
 
-def _window(records: list[Record], epoch: float, duration_s: float) -> list[Record]:
-    """The scenario's frames, timestamps made relative to its epoch (pre-roll dropped)."""
+def _window(
+    records: list[Record], epoch: float, duration_s: float, scale: float = 1.0
+) -> list[Record]:
+    """The scenario's frames, timestamps made scenario time from its epoch (pre-roll dropped).
+
+    ``scale``: the run's ``--time-scale`` (wall seconds per scenario second).
+    """
     lo, hi = -WINDOW_LEAD_S, duration_s - WINDOW_LEAD_S
     out = []
     for r in records:
-        t = r.t_s - epoch
+        t = (r.t_s - epoch) / scale
         if lo <= t < hi:
             out.append(Record(t, r.can_id, r.data))
     return out
@@ -680,10 +708,12 @@ def _timing(
     stats: dict[str, dict[str, Any] | None],
     records: list[Record],
     series: TimingSeries | None = None,
+    scale: float = 1.0,
 ) -> dict[str, Any]:
     """Each node's period error, overruns, latencies and late/missing frames, and the bus's view.
 
-    ``records``: the scenario's frames (:func:`_window`).
+    ``records``: the scenario's frames (:func:`_window`, in scenario time); the
+    latencies and phases are wall time (``scale``: the run's ``--time-scale``).
 
     ``bus_reply_latency_ms``: PLANT_FEEDBACK to the next VALVE_COMMAND as the
     trace's timestamps show them (a bus analyser's view), within the scenario.
@@ -706,11 +736,12 @@ def _timing(
         elif r.can_id == dbc.PLANT_FEEDBACK_ID:
             fb_t = r.t_s
             if series is not None:
-                series.feedback_phase.append((r.t_s, r.t_s - round(r.t_s / PERIOD_S) * PERIOD_S))
+                phase = (r.t_s - round(r.t_s / PERIOD_S) * PERIOD_S) * scale
+                series.feedback_phase.append((r.t_s, phase))
         elif r.can_id == dbc.VALVE_COMMAND_ID and fb_t is not None:
-            bus_latency.add(r.t_s - fb_t)
+            bus_latency.add((r.t_s - fb_t) * scale)
             if series is not None:
-                series.round_trip.append((fb_t, r.t_s - fb_t))
+                series.round_trip.append((fb_t, (r.t_s - fb_t) * scale))
             fb_t = None
     keys = (
         "period_error_ms",

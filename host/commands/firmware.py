@@ -12,7 +12,8 @@ from host.bench.firmware import IMPLEMENTATIONS
 from host.commands import PHASE_MS, PORT
 from host.errors import UsageError
 from host.interfaces.busopts import bus_kwargs
-from host.nodes.cli import add_node_options, end_of, run_node
+from host.interfaces.canbus import acceptance_filters
+from host.nodes.cli import add_node_options, clock_of, end_of, run_node
 from host.nodes.firmware import (
     FRAME_WATCHDOG_PHASE_S,
     TIMER_PHASE_S,
@@ -21,7 +22,6 @@ from host.nodes.firmware import (
     QueuedDriver,
 )
 from host.nodes.mcu_program import McuNodeOptions, run_mcu_node
-from host.nodes.realtime import GridClock
 from host.nodes.xcp_adapter import DaqEvents, XcpAdapter
 from host.scenario import initial_params, load, scenario_hash
 
@@ -135,6 +135,7 @@ def _do_firmware(args: argparse.Namespace) -> int:
     if phase_ms is None:
         phase_ms = (TIMER_PHASE_S if args.trigger == "timer" else FRAME_WATCHDOG_PHASE_S) * 1e3
     end = end_of(args)
+    clock = clock_of(args, phase_ms / 1e3)  # before the bus opens: a bad --time-scale is one line
 
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
         driver = QueuedDriver(bus)
@@ -154,7 +155,7 @@ def _do_firmware(args: argparse.Namespace) -> int:
             bus,
             node,
             driver,
-            GridClock(phase_ms / 1e3),
+            clock,
             trigger=args.trigger,
             xcp=xcp,
             daq=DaqEvents(xcp, node, fw.sample) if xcp is not None else None,
@@ -166,7 +167,7 @@ def _do_firmware(args: argparse.Namespace) -> int:
             timing=not args.step,
         )
 
-    return run_node(args, make)
+    return run_node(args, make, bus_extra={"can_filters": acceptance_filters("firmware")})
 
 
 def _do_emulated(args: argparse.Namespace) -> int:

@@ -6,9 +6,9 @@ import argparse
 
 from host.commands import add_scenario_options
 from host.interfaces.busopts import bus_kwargs
-from host.nodes.cli import add_node_options, end_of, epoch_of, run_node
+from host.interfaces.canbus import acceptance_filters
+from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, run_node
 from host.nodes.host import GAINS_CHECK_LEAD_S, SETPOINT_PHASE_S, HostProgram
-from host.nodes.realtime import GridClock
 from host.scenario import load
 
 
@@ -54,7 +54,7 @@ def _do_host(args: argparse.Namespace) -> int:
         return HostProgram(
             bus,
             sc,
-            GridClock(SETPOINT_PHASE_S),
+            clock_of(args, SETPOINT_PHASE_S),
             epoch=epoch,
             bus_kwargs=bus_kwargs(args, default={}),
             rearm=not args.no_rearm,
@@ -64,4 +64,4 @@ def _do_host(args: argparse.Namespace) -> int:
             end_t=end,
         )
 
-    return run_node(args, make)
+    return run_node(args, make, bus_extra={"can_filters": acceptance_filters("host")})

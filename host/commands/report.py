@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from dbc import PERIOD_S
 from host.analysis import metrics, results
 from host.analysis.artifacts import write_artifacts
 from host.analysis.judge import check_declared
@@ -14,8 +15,9 @@ from host.analysis.measurement import MF4_NAME, Measurement
 from host.analysis.results import RunResult
 from host.analysis.summary import print_summary
 from host.analysis.trace import Record, read
-from host.commands import verdict_status
+from host.commands import TIME_SCALE, verdict_status
 from host.errors import InputError, UnavailableError, UsageError
+from host.nodes.realtime import check_time_scale
 from host.outdir import claim
 from host.scenario import load, shipped_names
 
@@ -51,12 +53,21 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="the run's XCP DAQ measurement (MF4) to plot with the bus signals and sum up in "
         f"metrics.json (default: {MF4_NAME} beside the trace, if there)",
     )
+    p.add_argument(
+        "--time-scale",
+        type=TIME_SCALE,
+        default=1.0,
+        metavar="F",
+        help="the trace is of a run on a clock F times slower than real time "
+        "(`run --processes --time-scale F`): its spans are divided by F (default 1)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no summary")
     p.set_defaults(func=_do_report)
 
 
 def _do_report(args: argparse.Namespace) -> int:
+    check_time_scale(args.time_scale)
     records = read(args.trace)
     if not records:
         raise UsageError(f"{args.trace}: the trace holds no frames")
@@ -65,6 +76,8 @@ def _do_report(args: argparse.Namespace) -> int:
     extra: dict[str, object] = {"source": str(args.trace)}
     if measured is not None:
         extra["measurement"] = measured.summary(records=records)
+    records = metrics.rescaled(records, args.time_scale)
+    _check_period(args.trace, records, args.time_scale)
     name, expect, why = _expectations(args.scenario, records)
     m, series = results.assemble(
         None,
@@ -73,7 +86,7 @@ def _do_report(args: argparse.Namespace) -> int:
         processes=False,
         wall_s=None,
         nodes=None,
-        extra=extra,
+        extra={**extra, "time_scale": args.time_scale},
         expectations=expect,
         judged=not args.describe,
     )
@@ -123,3 +136,21 @@ def _measurement(trace: Path, given: Path | None) -> tuple[Measurement | None, P
             raise
         print(f"note: {path} not read: {exc}", file=sys.stderr)
         return None, None
+
+
+PERIOD_TOLERANCE = 0.2
+"""A trace whose EXPERIMENT frames come more than 20 % off 10 ms (after --time-scale) is
+refused: its metrics would be computed on the wrong time base."""
+
+
+def _check_period(trace: Path, records: list[Record], time_scale: float) -> None:
+    seen = metrics.experiment_period_s(records)
+    if seen is None or abs(seen / PERIOD_S - 1.0) <= PERIOD_TOLERANCE:
+        return
+    raw = seen * time_scale
+    raise UsageError(
+        f"{trace}: its EXPERIMENT frames come every {raw * 1e3:.3g} ms of the trace's time, "
+        f"so the run's clock was {raw / PERIOD_S:.3g} times slower than real time: pass "
+        f"--time-scale {raw / PERIOD_S:.3g}"
+        + (f" (not {time_scale:g})" if time_scale != 1.0 else "")
+    )

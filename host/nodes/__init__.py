@@ -8,7 +8,10 @@ master, too); ``pneubench run --processes`` starts them together.  Every program
   configuration as ``can.Bus()`` reads it);
 - keeps its own 100 Hz clock with absolute deadlines on the shared grid
   (:mod:`host.nodes.realtime`), waiting on the bus between deadlines so that every
-  received frame is stamped on arrival;
+  received frame is stamped on arrival (on SocketCAN with the kernel's receive
+  time, :mod:`host.interfaces.canbus`);
+- counts the error frames its bus reports, by class (bus-off among them), and
+  keeps running through them;
 - prints ``ready`` on stdout once its bus is open, and stops cleanly on
   SIGINT or SIGTERM (the period in progress ends, files are closed);
 - keeps its figures in a JSON stats file, rewritten every second (a node
@@ -24,12 +27,14 @@ link, and the lock-step wait for its answer), :mod:`host.nodes.mcu_program`
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
 import can
 
 from firmware_model.timing import ArrivalCount
+from host.interfaces.canbus import error_classes, kernel_stamped
 from host.nodes.realtime import (
     OVERRUN_TOLERANCE_S,
     EventLog,
@@ -106,6 +111,9 @@ class NodeLoop:
         self.yields = 0
         self.frames_received = 0
         self.bus_errors = 0
+        self.error_frames: Counter[str] = Counter()
+        self.kernel_stamps = kernel_stamped(bus)
+        """Frames carry the kernel's receive time (SocketCAN): arrivals are stamped with it."""
         self.stopped_by: str | None = None
         self.granted: Granted | None = None
         self.collector = QuietCollector()
@@ -171,6 +179,9 @@ class NodeLoop:
             "yields": self.yields,
             "frames_received": self.frames_received,
             "bus_errors": self.bus_errors,
+            "error_frames": dict(self.error_frames),
+            "receive_stamps": "kernel" if self.kernel_stamps else "node",
+            "acceptance_filter": _filtered_by(self.bus),
             "stopped_by": self.stopped_by,
             "sched": self.granted.to_json() if self.granted is not None else None,
             "gc": self.collector.figures(),
@@ -182,7 +193,13 @@ class NodeLoop:
         return self.clock.index_after(self.clock.now())
 
     def receive_until(self, deadline: float) -> None:
-        """Take frames until ``deadline`` (wall seconds), stamping each on arrival."""
+        """Take frames until ``deadline`` (wall seconds), stamping each on arrival.
+
+        The arrival is the kernel's receive time where the bus gives it (its
+        age, on the wall clock, taken from this node's clock), else the moment
+        ``recv`` returned it.  Error frames are counted by class, then passed on
+        like any frame (the nodes' drivers drop and count them as ``error``).
+        """
         clock = self.clock
         while not self.stop:
             remaining = deadline - clock.now()
@@ -197,7 +214,12 @@ class NodeLoop:
             if msg is None:
                 continue
             self.frames_received += 1
-            self.on_frame(msg, clock.now())
+            t = clock.now()
+            if self.kernel_stamps:
+                t -= max(time.time() - msg.timestamp, 0.0)
+            if msg.is_error_frame:
+                self.error_frames.update(error_classes(msg))
+            self.on_frame(msg, t)
 
     def _begin(self, granted: Granted | None) -> None:
         """Quiet the collector (unless nothing was asked) and measure the run queue."""
@@ -278,11 +300,11 @@ class NodeLoop:
                 self.period_error.add(late)
                 if waited is not None:
                     self.not_scheduled.add(waited)
-                if late > OVERRUN_TOLERANCE_S:
+                if late > clock.overrun_tolerance_s:
                     self._explain(deadline, late, waited)
                 else:
                     self._late_cause = None
-                    if waited is not None and waited > OVERRUN_TOLERANCE_S:
+                    if waited is not None and waited > clock.overrun_tolerance_s:
                         self.note_event(deadline, "waited", waited_ms=round(waited * 1e3, 3))
                 self._blocked = False
                 self.ticks += 1
@@ -317,6 +339,14 @@ class NodeLoop:
         elif left < 0 and self.granted is not None and self.granted.real_time:
             self.yields += 1
             time.sleep(YIELD_S)
+
+
+def _filtered_by(bus: can.BusABC) -> str | None:
+    """Who applies the node's ``can_filters``: "kernel" (SocketCAN), "python-can" (in
+    software, every other bus), None without filters."""
+    if not getattr(bus, "filters", None):  # a test's stand-in bus may have none
+        return None
+    return "kernel" if getattr(bus, "_is_filtered", False) else "python-can"
 
 
 class WindowCounter:

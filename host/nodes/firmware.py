@@ -175,7 +175,8 @@ class FirmwareProgram(NodeLoop):
             # two steps in a period when a position comes after the watchdog's tick: the
             # second is not a period for the alive-counter rule. A period is the window that
             # starts at the plant's send, FRAME_WATCHDOG_PHASE_S before the watchdog's phase
-            window = self.clock.index_after(self.clock.now() + FRAME_WATCHDOG_PHASE_S)
+            lead = FRAME_WATCHDOG_PHASE_S * self.clock.time_scale
+            window = self.clock.index_after(self.clock.now() + lead)
             new_period = window != self._last_window
             self._last_window = window
         rejected = sum(self.node.rejections)
@@ -214,7 +215,7 @@ class FirmwareProgram(NodeLoop):
         self.feedback.close(self.clock.deadline(k))
         self._late_us = round(late_s * 1e6)
         if self.trigger == "timer":
-            if late_s > OVERRUN_TOLERANCE_S:
+            if late_s > self.clock.overrun_tolerance_s:
                 self.node.note_overrun()
             self._step()
         elif not self._stepped:

@@ -19,6 +19,7 @@ closes: a killed MF4 trace is lost whole.
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,7 @@ import can
 
 from host.analysis.trace import open_writer
 from host.errors import UsageError
+from host.interfaces.canbus import error_classes
 from host.nodes.realtime import StatsFile, StopFlag
 from host.nodes.sched import Granted
 
@@ -93,6 +95,8 @@ class LogProgram:
         self.first_t: float | None = None
         self.last_t: float | None = None
         self.bus_errors = 0
+        self.error_frames: Counter[str] = Counter()
+        """Error frames recorded (they are in the trace too), by class."""
         self.stopped_by: str | None = None
         self.granted: Granted | None = None
 
@@ -106,6 +110,7 @@ class LogProgram:
             "span_s": round(span, 6),
             "rate_fps": round(self.frames / span, 1) if span > 0 else None,
             "bus_errors": self.bus_errors,
+            "error_frames": dict(self.error_frames),
             "flushes": self.flushes,
             "stopped_by": self.stopped_by,
             "sched": self.granted.to_json() if self.granted is not None else None,
@@ -136,6 +141,8 @@ class LogProgram:
         if self.first_t is None:
             self.first_t = msg.timestamp
         self.last_t = msg.timestamp
+        if msg.is_error_frame:
+            self.error_frames.update(error_classes(msg))
 
     def _drain(self, writer: can.Listener) -> None:
         """Write the frames already on their way when the stop came (the trace is complete)."""

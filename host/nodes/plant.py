@@ -62,7 +62,7 @@ class PlantProgram(NodeLoop):
         deadline = self.clock.deadline(k)
         self.commands.close(deadline)
         frames, self.pending = self.pending, []
-        t_rel = max(deadline - self.epoch, 0.0)
+        t_rel = max(self.clock.scenario_s(self.clock.deadline(k) - self.epoch), 0.0)
         rejected = sum(self.bridge.rejected.values())
         self.bridge.tick(t_rel, frames)
         if sum(self.bridge.rejected.values()) != rejected:
