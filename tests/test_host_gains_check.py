@@ -57,7 +57,7 @@ def test_the_check_runs_for_a_scenario_without_gains_unless_turned_off(
     monkeypatch: pytest.MonkeyPatch, flag: bool, runs: int
 ) -> None:
     called: list[int] = []
-    monkeypatch.setattr(host_node.NodeLoop, "run", lambda self: {})
+    monkeypatch.setattr(host_node.NodeLoop, "run", lambda self, granted=None: {})
     monkeypatch.setattr(HostProgram, "_check_firmware_gains", lambda self: called.append(1))
     program = _program(f"gains-check-gate-{flag}", epoch=time.time() + 60, check_gains=flag)
     try:
@@ -72,7 +72,7 @@ def test_the_check_never_runs_beside_the_experiment(monkeypatch: pytest.MonkeyPa
     """With less lead before the epoch than the read needs, the host says it did not check
     rather than read over XCP beside its 100 Hz loop."""
     called: list[int] = []
-    monkeypatch.setattr(host_node.NodeLoop, "run", lambda self: {})
+    monkeypatch.setattr(host_node.NodeLoop, "run", lambda self, granted=None: {})
     monkeypatch.setattr(HostProgram, "_check_firmware_gains", lambda self: called.append(1))
     program = _program("gains-check-late", epoch=time.time() + 0.5)
     try:

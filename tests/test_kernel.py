@@ -28,6 +28,7 @@ from host.bench.lockstep import run as bus_run
 from host.errors import BenchError, UsageError
 from host.interfaces.faultspec import from_mapping
 from host.scenario import GainChange, load, parse
+from sim_bridge import params as plant_params
 from sim_bridge.sensor import delayed
 
 HOLD = {"name": "hold", "duration_s": 0.3, "reference": [{"hold": 0.05, "for_s": 0.3}]}
@@ -188,9 +189,12 @@ def test_a_burst_beyond_the_frame_arrays_grows_them_and_keeps_every_frame(
 
 @pytest.mark.c
 def test_a_plant_that_cannot_be_integrated_fails_as_on_the_bus_with_the_same_partial_trace(
-    tmp_path: Path,
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     need_c()
+    # no scenario within the plant's physical ranges fails to integrate (sim_bridge/params.py):
+    # the range is lifted here to reach the integrator's own refusal on both engines
+    monkeypatch.delitem(plant_params.UPPER_BOUNDS, "hard_stop_stiffness_n_m")
     sc = parse({**HOLD, "plant": {"hard_stop_stiffness_n_m": 1e300}})
     errors = []
     for name, runner in (("bus", bus_run), ("kernel", kernel.run)):

@@ -25,7 +25,7 @@ from dbc.enums import NodeState
 from host.analysis import events, results
 from host.analysis.metrics import PERIOD_S, compute, decode
 from host.analysis.trace import Record, read
-from host.bench.lockstep import BenchOptions, run
+from host.bench.lockstep import BenchOptions, run, simulate
 from host.cli import main
 from host.scenario import load, parse
 
@@ -456,7 +456,8 @@ def test_ctrl_c_of_an_in_process_run_writes_marked_outputs(tmp_path: Path) -> No
 
 def test_results_assemble_marks_an_interruption() -> None:
     sc = parse({"name": "x", "reference": [{"hold": 0.1, "for_s": 0.1}]})
-    records = frames_of([0.1] * 10, [0.1] * 10)
+    # every node's frames, as a run that was then stopped recorded them
+    records = simulate(BenchOptions(scenario=sc, out_dir=Path("unused"), trace_name=None)).records
     m, _ = results.assemble(
         sc, records, clock="lockstep", processes=False, wall_s=1.0, nodes=None, interrupted=True
     )

@@ -63,7 +63,7 @@ def hold(duration: float = N * PERIOD_S, extra: str = "") -> Scenario:
 def whole() -> RunResult:
     """One clean run's frames (in memory, no files)."""
     res = simulate(BenchOptions(scenario=hold(), out_dir=Path("unused"), trace_name=None))
-    assert res.metrics["clean"] is True and res.metrics["verdict"] == "pass"
+    assert res.metrics["clean"] is True and res.metrics["verdict"] == "PASS"
     return res
 
 
@@ -107,7 +107,7 @@ def test_a_silent_node_is_an_event_from_the_start_in_the_middle_and_to_the_end(
         "end": "never came back (dead node)",
     }[where]
     assert expected in detail
-    assert m["clean"] is False and m["verdict"] == "fail"
+    assert m["clean"] is False and m["verdict"] == "FAIL"
     assert "silent nodes: 1" in m["problems"]
 
 
@@ -259,7 +259,7 @@ def test_a_node_silenced_from_tick_0_fails_a_clean_run(tmp_path: Path, node: str
     printed = capsys.readouterr().out
     assert rc != 0 and "PASS" not in printed and "silent nodes: 1" in printed
     m = json.loads((out / "metrics.json").read_text())
-    assert m["clean"] is False and m["verdict"] == "fail"
+    assert m["clean"] is False and m["verdict"] == "FAIL"
     silent = [e for e in m["events"] if e["kind"] == "silent"]
     assert [(e["node"], e["t_s"]) for e in silent] == [(node, 0.0)]
     main(["report", str(out / "trace.blf"), "--out", str(tmp_path / "rep"), "--no-plots"])
@@ -280,7 +280,7 @@ def test_a_firmware_silent_for_most_of_the_run_fails_it() -> None:
     silent = [e for e in m["events"] if e["kind"] == "silent"]
     assert [(e["node"], e["t_s"]) for e in silent] == [("firmware", 0.0)]
     assert "first at 1.50 s" in silent[0]["detail"]
-    assert m["clean"] is False and m["verdict"] == "fail"
+    assert m["clean"] is False and m["verdict"] == "FAIL"
 
 
 @pytest.mark.slow

@@ -320,12 +320,14 @@ def decode(records: Frames, *, t0: float | None = None, n: int | None = None) ->
 
 
 def _malformed(tab: FrameTable) -> dict[int, list[tuple[float, int]]]:
-    """(time, length) per periodic id of the frames whose length is not the DBC's."""
-    out: dict[int, list[tuple[float, int]]] = {}
+    """(time, length) per periodic id of the frames whose length is not the DBC's, in the
+    order recorded."""
+    bad = np.zeros(len(tab), bool)
     for frame_id in dbc.PERIODIC_IDS:
-        idx = np.flatnonzero((tab.can_id == frame_id) & (tab.length != dbc.frame_length(frame_id)))
-        if idx.size:
-            out[frame_id] = [(float(tab.t_s[i]), int(tab.length[i])) for i in idx.tolist()]
+        bad |= (tab.can_id == frame_id) & (tab.length != dbc.frame_length(frame_id))
+    out: dict[int, list[tuple[float, int]]] = {}
+    for i in np.flatnonzero(bad).tolist():
+        out.setdefault(int(tab.can_id[i]), []).append((float(tab.t_s[i]), int(tab.length[i])))
     return out
 
 

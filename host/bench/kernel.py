@@ -366,7 +366,7 @@ class _Run:
         where = self._write_partial()
         raise BenchError(
             f"the plant could not be integrated at t = {k * dbc.PERIOD_S:.2f} s (step size "
-            f"collapsed at t = {t_fail} s): check the scenario's [plant] values; the run's "
+            f"collapsed at t = {t_fail:.6g} s): check the scenario's [plant] values; the run's "
             f"trace so far is in {where}"
         )
 
@@ -502,7 +502,10 @@ class _Xcp:
     def __init__(self, owner: _Run) -> None:
         config = private_bus()
         self.tap = open_bus(config)
-        slave = owner.fw.xcp_slave(owner.cal, ticks=lambda: owner.node.ticks)
+        # DAQ offered as the bus path offers it: only to a master the run invites (--xcp)
+        slave = owner.fw.xcp_slave(
+            owner.cal, ticks=lambda: owner.node.ticks, daq=bool(owner.opts.xcp)
+        )
         self.adapter = XcpAdapter(slave, open_bus(config), encode=owner.fw.nvm_encode)
         self.pusher = GainPusher(lambda: open_bus(config))
 

@@ -437,8 +437,8 @@ class Bench:
             *([self._daq] if self._daq is not None else []),
             RecorderTick(self.recorder, self.sender, self._stamp),
         ]
-        if isinstance(self.clock, WallClock):  # tick 0 now, on the 10 ms grid node programs keep
-            self.clock.restart(align_s=dbc.PERIOD_S)
+        if self.clock.realtime:  # tick 0 now, on the 10 ms grid node programs keep
+            self.clock.restart(align_s=dbc.PERIOD_S)  # type: ignore[union-attr]
         self._wall0 = time.perf_counter()
 
     def _build_plant(self, bus: can.BusABC, params: PlantParams) -> LockstepNode:

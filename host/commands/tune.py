@@ -83,7 +83,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     c = p.add_argument_group("when to stop (before the budget)")
     c.add_argument(
         "--tol",
-        type=float,
+        type=Number(0.0, 1.0),
         default=TuneSettings.tol,
         metavar="T",
         help="scipy's convergence: stop when the population's costs spread less than T times "
@@ -91,7 +91,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     c.add_argument(
         "--patience",
-        type=int,
+        type=count(0, 10_000),
         default=TuneSettings.patience,
         metavar="G",
         help="stop when the best cost improved by less than --min-improvement over G "
@@ -99,7 +99,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     c.add_argument(
         "--min-improvement",
-        type=float,
+        type=Number(0.0, 1.0),
         default=TuneSettings.min_improvement,
         metavar="R",
         help=f"relative improvement that counts (default {TuneSettings.min_improvement:g})",

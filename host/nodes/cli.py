@@ -16,7 +16,7 @@ from typing import IO, Any
 import can
 
 from dbc import PERIOD_S
-from host.argtypes import PHASE_MS, UNIX_TIME, WALL_DURATION
+from host.argtypes import PHASE_MS, UNIX_TIME, WALL_DURATION, Number
 from host.errors import BenchError, BusError, UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.nodes.realtime import (
@@ -38,6 +38,9 @@ from host.nodes.sched import (
     request,
 )
 from host.nodes.stepped import CountingBus, SteppedLoop
+
+RT_PRIORITY_ARG = Number(1, 99, integer=True)
+"""A real-time priority (SCHED_FIFO and SCHED_RR take 1..99 on Linux)."""
 
 EPOCH_LEAD_S = 1.0
 """Without ``--epoch``, scenario time 0 is the first whole second at least this far ahead."""
@@ -123,7 +126,7 @@ def add_sched_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> N
     )
     g.add_argument(
         "--rt-priority",
-        type=int,
+        type=RT_PRIORITY_ARG,
         default=RT_PRIORITY,
         metavar="N",
         help=f"real-time priority 1..99 (default {RT_PRIORITY})",

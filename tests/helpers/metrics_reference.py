@@ -99,12 +99,14 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
     if not records:
         raise InputError("the trace holds no frames")
     check_timestamps(records)
+    given = records
     records, corrupt = _checked(records)
+    grid = records or given  # every frame corrupt: the ticks are still the frames' ticks
     if t0 is None:
-        t0, found = experiment_window(records)
+        t0, found = experiment_window(grid)
         n = found if n is None else n
     if n is None:
-        n = max(round((r.t_s - t0) / PERIOD_S) for r in records) + 1
+        n = max(round((r.t_s - t0) / PERIOD_S) for r in grid) + 1
     n = max(n, 1)
     codecs = {i: codec(i) for i in dbc.PERIODIC_IDS}
     setpoint = codecs[dbc.SETPOINT_ID].unpacker(
@@ -181,7 +183,19 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
         experiment=listener,
         lost=lost_by_id(records),
         corrupt=corrupt,
+        malformed=_malformed(records),
     )
+
+
+def _malformed(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
+    """(time, length) per periodic id of the frames whose length is not the DBC's."""
+    lengths = {i: dbc.frame_length(i) for i in dbc.PERIODIC_IDS}
+    out: dict[int, list[tuple[float, int]]] = {}
+    for rec in records:
+        length = lengths.get(rec.can_id)
+        if length is not None and len(rec.data) != length:
+            out.setdefault(rec.can_id, []).append((rec.t_s, len(rec.data)))
+    return out
 
 
 def _checked(records: list[Record]) -> tuple[list[Record], dict[int, list[float]]]:
@@ -208,7 +222,8 @@ def _checked(records: list[Record]) -> tuple[list[Record], dict[int, list[float]
 def lost_by_id(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
     """Per periodic frame id, (time, frames missing just before it) of every gap.
 
-    From the E2E alive counters, with the timestamps resolving 16-frame wraps:
+    From the E2E alive counters of the frames of the DBC's length (a malformed frame's
+    byte 1 is no counter), with the timestamps resolving 16-frame wraps:
     between two frames of an id, ``(counter - previous - 1) mod 16`` were lost,
     plus the multiple of 16 that brings the count nearest the periods the time
     gap spans.  Each id's frames are taken as arrays (numpy rounds half to
@@ -217,9 +232,10 @@ def lost_by_id(records: list[Record]) -> dict[int, list[tuple[float, int]]]:
     per_id: dict[int, tuple[list[int], list[float], list[int]]] = {
         i: ([], [], []) for i in dbc.PERIODIC_IDS
     }
+    lengths = {i: dbc.frame_length(i) for i in dbc.PERIODIC_IDS}
     for index, rec in enumerate(records):
         lists = per_id.get(rec.can_id)
-        if lists is not None and len(rec.data) >= 2:
+        if lists is not None and len(rec.data) == lengths[rec.can_id]:
             lists[0].append(index)
             lists[1].append(rec.t_s)
             lists[2].append(rec.data[1] & 0x0F)
