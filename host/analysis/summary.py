@@ -89,15 +89,12 @@ def _verdict(m: dict[str, Any], console: Console) -> None:
     console.print(f"[bold red]FAIL[/bold red]: {escape(problems)}")
 
 
-def _paper_table(m: dict[str, Any], console: Console) -> None:
+def paper_rows(m: dict[str, Any]) -> tuple[str | None, list[tuple[str, str, str | None]]]:
+    """The run's figures beside the paper's: the paper's table (None if it has not this test)
+    and rows of (metric, this run, the paper's value or None); the live page shows the same."""
     ctrl = m.get("controller") or "?"
     table_name = PAPER_TESTS.get(scenario_name(m) or "")
-    table = Table(box=None, pad_edge=False)
-    table.add_column("metric")
-    table.add_column("this run", justify="right")
     paper2 = PAPER_TABLE2.get(ctrl) if table_name == "Table 2" else None
-    if table_name:
-        table.add_column(f"paper {table_name} ({ctrl.upper()})", justify="right")
     rows = [
         ("rise time (10-90 %) [s]", _fmt(m.get("rise_time_s"), ".3f"), paper2 and paper2[0]),
         ("overshoot [%]", _fmt(m.get("overshoot_pct"), ".1f"), paper2 and paper2[1]),
@@ -115,10 +112,22 @@ def _paper_table(m: dict[str, Any], console: Console) -> None:
     err = m.get("max_abs_error_m")
     label = "max |error|, 2nd half of each step [mm]" if m.get("steps") else "max |error| [mm]"
     rows.append((label, _fmt(None if err is None else err * 1e3, ".2f"), None))
+    out = [(name, ours, None if ref is None else f"{ref:g}") for name, ours, ref in rows]
+    return table_name, out
+
+
+def _paper_table(m: dict[str, Any], console: Console) -> None:
+    ctrl = m.get("controller") or "?"
+    table_name, rows = paper_rows(m)
+    table = Table(box=None, pad_edge=False)
+    table.add_column("metric")
+    table.add_column("this run", justify="right")
+    if table_name:
+        table.add_column(f"paper {table_name} ({ctrl.upper()})", justify="right")
     for name, ours, ref in rows:
         cells = [escape(name), ours]
         if table_name:
-            cells.append("-" if ref is None else f"{ref:g}")
+            cells.append("-" if ref is None else ref)
         table.add_row(*cells)
     console.print(table)
 

@@ -55,6 +55,7 @@ from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, check
 from host.errors import BenchError, UsageError
 from host.interfaces.inprocess import IN_PROCESS_INTERFACES
 from host.jsonfile import read_json
+from host.nodes.calibrator import GainPusher
 from host.nodes.log import DRAIN_MAX_S
 from host.nodes.realtime import PARENT_PID_ENV, Percentiles, StopFlag, stop_on_signals
 from host.scenario import freeze
@@ -80,6 +81,15 @@ class ProcessOptions:
     importing python-can, cantools and numpy: 1.5-2.5 s on a 2-core machine at load 2-3)."""
     announce_bus: bool = True
     """Say on stderr which bus the nodes share (to join it with `pneubench gains`, a monitor)."""
+    stop: StopFlag | None = None
+    """Set it to stop the run as SIGINT would (a caller that runs it off the main thread, where
+    no signal reaches it: the live page's Stop)."""
+    on_bus: Callable[[dict[str, Any]], None] | None = None
+    """Called with the bus's python-can configuration once it is known, before any node
+    starts (the live view joins the bus as a node of its own)."""
+    pusher: GainPusher | None = None
+    """Pushes made beside the run by its caller (the live page's calibration): their entries
+    join the host's scheduled ones in metrics.json's ``gain_changes``."""
 
 
 def self_command(*args: str) -> list[str]:
@@ -230,7 +240,7 @@ def run_processes(
     env[PARENT_PID_ENV] = str(os.getpid())  # each child dies with the run (die_with_parent)
     children: dict[str, _Child] = {}
     group = 0  # the children's process group: the first child's pid
-    stop = StopFlag()
+    stop = popts.stop if popts.stop is not None else StopFlag()
     server: _Child | None = None
     kills_done: list[dict[str, Any]] = []
     epoch = math.nan
@@ -245,6 +255,8 @@ def run_processes(
                 server.wait_ready(READY_TIMEOUT_S)
                 bus = {"interface": "remote", "channel": server.first_line()}
             env["CAN_CONFIG"] = json.dumps(bus)
+            if popts.on_bus is not None:
+                popts.on_bus(dict(bus))
             if popts.announce_bus:
                 print(
                     f"bus: -i {bus.get('interface')} -c {bus.get('channel')}",
@@ -310,6 +322,8 @@ def run_processes(
             server.close()
         for child in children.values():
             child.close()
+    if popts.pusher is not None:
+        popts.pusher.wait_idle()  # a push in flight as the run ended: its entry counts
     wall = time.perf_counter() - t_wall0
 
     stats = {name: read_json(node_dir / f"{name}.json") for name in NODES}
@@ -331,7 +345,10 @@ def run_processes(
         t0=None,
         deadline_misses=sum((s or {}).get("overruns", 0) for s in stats.values()),
         interrupted=bool(stop) or host_stats.get("stopped_by") != "done",
-        gain_changes=host_stats.get("gain_changes") or [],
+        gain_changes=sorted(
+            [*(host_stats.get("gain_changes") or []), *(popts.pusher.log if popts.pusher else [])],
+            key=lambda g: g["t_s"],
+        ),
         kills=kills_done,
         extra={
             **({"warnings": list(opts.warnings)} if opts.warnings else {}),

@@ -18,6 +18,7 @@ from host.scenario import CONTROLLERS, shipped_names
 
 COMMANDS: tuple[str, ...] = (
     "run",
+    "live",
     "faults",
     "learn",
     "report",

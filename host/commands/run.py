@@ -24,6 +24,7 @@ from host.commands import (
     check_firmware,
     expectation_status,
 )
+from host.commands.live import add_live_options, run_live
 from host.errors import UsageError
 from host.gains import load as load_gains
 from host.gains.rules import learning_warning
@@ -166,8 +167,32 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="watch the run on the live page (pneubench live) and calibrate it from there; "
+        "the page stays up after the run until Ctrl-C",
+    )
+    add_live_options(p, prefix="live-")
     add_bus_options(p)
     p.set_defaults(func=_do_run)
+
+
+LIVE_ONLY_DEFAULTS = ("clock", "nvm", "gains", "epoch", "startup_s")
+"""Options `run --live` does not take (the page's run has its own clock, boot set and epoch)."""
+
+
+def _live(args: argparse.Namespace, out: Path, kills: list[tuple[str, float]]) -> int:
+    given = [f"--{n.replace('_', '-')}" for n in LIVE_ONLY_DEFAULTS if getattr(args, n) is not None]
+    given += ["--no-trace"] if args.no_trace else []
+    given += ["--trace"] if args.trace != DEFAULT_TRACE else []
+    given += ["--trigger"] if args.trigger != "timer" else []
+    given += ["bus options"] if bus_kwargs(args) or firmware_bus(args) else []
+    given += ["--xcp"] if args.xcp else []
+    given += ["--plant"] if args.plant != "auto" else []
+    if given:
+        raise UsageError(f"--live runs the page's bench: drop {', '.join(given)}")
+    return run_live(args, out, tuple(kills))
 
 
 def _do_run(args: argparse.Namespace) -> int:
@@ -184,6 +209,8 @@ def _do_run(args: argparse.Namespace) -> int:
     check_trace_path(trace_name)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a directory")
+    if args.live:
+        return _live(args, out, [_parse_kill(item) for item in args.kill])
     if args.processes and args.clock == "lockstep":
         raise UsageError("--processes runs on the wall clock; --clock lockstep is in-process only")
     args.clock = args.clock or ("realtime" if args.processes else "lockstep")
@@ -194,6 +221,8 @@ def _do_run(args: argparse.Namespace) -> int:
     if args.no_trace and args.trace != DEFAULT_TRACE:
         raise UsageError("--no-trace writes no trace: drop --trace")
     kills = [_parse_kill(item) for item in args.kill]
+    if args.speed != "1x" or args.udp is not None:
+        raise UsageError("--speed and --udp are the live page's: add --live")
     check_firmware(args.firmware)
     if args.processes and args.startup_s is not None and args.startup_s <= 0:
         raise UsageError(f"--startup-s must be > 0, got {args.startup_s:g}")

@@ -136,3 +136,24 @@ def merged(base: Params, changes: Mapping[str, int]) -> Params:
     for name, v in changes.items():
         values[resolve(name).name] = int(v)
     return Params(**values)
+
+
+def range_text(p: ParamDef) -> str:
+    """The table range in physical units, ``0 .. 20000 V/m``."""
+    unit = f" {p.unit}" if p.unit else ""
+    return f"{format_physical(p, p.min_raw)} .. {format_physical(p, p.max_raw)}{unit}"
+
+
+def to_raw_in_range(p: ParamDef, text: str) -> int:
+    """The raw value of ``text`` if it is a number inside the table's range, else InputError
+    with the range (a tool that checks before it sends: the firmware checks again)."""
+    try:
+        raw = to_raw(p, text)
+    except InputError as exc:
+        raise InputError(f"{exc} (range {range_text(p)})") from None
+    if not p.min_raw <= raw <= p.max_raw:
+        unit = f" {p.unit}" if p.unit else ""
+        raise InputError(
+            f"{p.name}: {str(text).strip()}{unit} is outside its range {range_text(p)}"
+        )
+    return raw

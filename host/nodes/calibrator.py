@@ -54,6 +54,7 @@ class GainPusher:
         self.timeout = timeout
         self.log: list[dict[str, Any]] = []
         self._lock = threading.Lock()
+        self._pushing = threading.Lock()
 
     @staticmethod
     def _entry(change: GainChange, k: int, t: float) -> dict[str, Any]:
@@ -108,17 +109,42 @@ class GainPusher:
             self._close(pending)
         return self._record(pending.entry)
 
-    def push(self, change: GainChange, k: int, t: float) -> dict[str, Any]:
-        """The whole push against a firmware that ticks by itself (real time)."""
+    def push(
+        self, change: GainChange, k: int, t: float, *, source: str | None = None
+    ) -> dict[str, Any]:
+        """The whole push against a firmware that ticks by itself (real time).
 
+        ``source``: who asked for it, kept in the entry (``"live"``: the live page); a
+        scenario's scheduled changes have none.  Every outcome is logged: applied,
+        refused with the firmware's reason, or failed with the error (a failed
+        read-back, another master holding the bus, a lost answer).
+        """
+
+        with self._pushing:
+            return self._push(change, k, t, source)
+
+    def wait_idle(self) -> None:
+        """Return once no :meth:`push` is in flight (its entry is then in :attr:`log`)."""
+        with self._pushing:
+            pass
+
+    def _push(self, change: GainChange, k: int, t: float, source: str | None) -> dict[str, Any]:
         entry = self._entry(change, k, t)
-        bus = self.open_bus()
+        if source is not None:
+            entry["source"] = source
+        try:
+            bus = self.open_bus()
+        except (can.CanError, OSError, ValueError) as exc:
+            entry.update(applied=False, error=f"the bus could not be opened: {exc}")
+            return self._record(entry)
         try:
             result = push(bus, change.gains, timeout=self.timeout)
             entry.update(applied=True, written=list(result.written))
+            if result.note:
+                entry["note"] = result.note
         except GainsRejected as exc:
             entry.update(applied=False, rejected=str(exc))
-        except (XcpCommError, OSError) as exc:
+        except (XcpCommError, VerifyError, OSError) as exc:  # MasterBusy is an OSError
             entry.update(applied=False, error=str(exc))
         finally:
             bus.shutdown()

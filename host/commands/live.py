@@ -1,0 +1,177 @@
+"""``pneubench live``: the bench in a browser, watched and calibrated while it runs.
+
+Serves the live page (:mod:`host.live`) on 127.0.0.1; runs are started, stopped and
+chosen from the page (or at once with ``--start``).  ``pneubench run --live`` is the
+same page with the run its options describe started at once (:func:`run_live`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from host.analysis.summary import print_summary
+from host.commands import (
+    add_firmware_option,
+    add_scenario_options,
+    check_firmware,
+    expectation_status,
+)
+from host.errors import UsageError
+from host.live import runs
+from host.live.server import DEFAULT_PORT, require_bokeh, serve
+from host.live.session import LiveBench, RunRequest
+from host.live.udp import DEFAULT_PORT as UDP_PORT
+
+
+def add_live_options(p: argparse.ArgumentParser, *, prefix: str = "") -> None:
+    """``--port`` (``--live-port`` on ``run``), ``--speed``, ``--udp [PORT]``."""
+    g = p.add_argument_group("the live page")
+    g.add_argument(
+        f"--{prefix}port",
+        dest="live_port",
+        type=int,
+        default=DEFAULT_PORT,
+        metavar="PORT",
+        help="the page's port on 127.0.0.1 (0: a free one)",
+    )
+    g.add_argument(
+        "--speed",
+        choices=tuple(runs.SPEEDS),
+        default="1x",
+        help="lock-step pacing: 1x real time, 10x, or max (as fast as it goes); the page "
+        "decimates to keep up, the bench never waits for it",
+    )
+    g.add_argument(
+        "--udp",
+        type=int,
+        nargs="?",
+        const=UDP_PORT,
+        default=None,
+        metavar="PORT",
+        help=f"also send every tick as one JSON object to 127.0.0.1:PORT (default {UDP_PORT}, "
+        "PlotJuggler's UDP server)",
+    )
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "live",
+        help="watch and calibrate a running bench in the browser (127.0.0.1)",
+        description="Serve the live page on 127.0.0.1: scrolling plots, the state and "
+        "events of the run, its verdict so far and its metrics at the end; calibration of "
+        "the firmware over XCP; start, stop, scenario, controller and speed from the page. "
+        "Every run writes what `pneubench run` writes, in a folder of its own under --out.",
+        epilog=(
+            "examples:\n"
+            "  pneubench live                          # then open http://127.0.0.1:5006/\n"
+            "  pneubench live --start --speed 10x\n"
+            "  pneubench live --start --processes --udp   # real time; PlotJuggler on 9870\n"
+            "  pneubench run --live --scenario paper-disturbance"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_scenario_options(p)
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="override the scenario's duration (s)",
+    )
+    p.add_argument(
+        "--processes",
+        action="store_true",
+        help="one process per node on the wall clock (else lock-step, paced)",
+    )
+    add_firmware_option(p)
+    p.add_argument("--start", action="store_true", help="start a run at once")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("runs") / "live",
+        metavar="DIR",
+        help="each run writes into a folder of its own here",
+    )
+    add_live_options(p)
+    p.set_defaults(func=_do_live)
+
+
+def request_of(args: argparse.Namespace, kills: tuple[tuple[str, float], ...] = ()) -> RunRequest:
+    """The run the options describe, checked before anything starts."""
+    check_firmware(args.firmware)
+    if args.processes and args.speed != "1x":
+        raise UsageError("--processes runs in real time: --speed applies to lock-step only")
+    if kills and not args.processes:
+        raise UsageError("--kill applies to --processes runs only")
+    req = RunRequest(
+        scenario=args.scenario,
+        controller=args.controller,
+        processes=args.processes,
+        speed=args.speed,
+        duration_s=args.duration,
+        firmware=args.firmware,
+        kills=kills,
+    )
+    req.scenario_obj()  # one line now if the scenario or controller cannot run
+    return req
+
+
+def _do_live(args: argparse.Namespace) -> int:
+    require_bokeh()
+    req = request_of(args)
+    bench = LiveBench(args.out, udp_port=args.udp)
+    bench.request = req
+
+    def then(server: Any) -> None:
+        if args.start:
+            bench.start(req)
+
+    serve(bench, args.live_port, then=then)
+    return 0
+
+
+def run_live(args: argparse.Namespace, out: Path, kills: tuple[tuple[str, float], ...]) -> int:
+    """``pneubench run --live``: the run started at once with the page, into ``out``.
+
+    When the run ends its summary is printed and the page stays up (its final metrics)
+    until Ctrl-C; the exit status is the run's (130 if it was stopped).
+    """
+    require_bokeh()
+    req = request_of(args, kills)
+    bench = LiveBench(out.parent, udp_port=args.udp)
+    bench.request = req
+    status = {"code": 0}
+    reporter: list[threading.Thread] = []
+
+    def then(server: Any) -> None:
+        run = bench.start(req, out_dir=out)
+
+        def report() -> None:
+            run.join()
+            bench.wait(30.0)
+            if run.result is not None:
+                if not args.quiet:
+                    print_summary(run.result.metrics)
+                status["code"] = 130 if run.state == "stopped" else _expectation(run)
+            else:
+                print(f"error: {run.error}", file=sys.stderr)
+                status["code"] = 2
+            print("live: the run has ended; the page stays up until Ctrl-C", file=sys.stderr)
+
+        thread = threading.Thread(target=report, name="live-report", daemon=True)
+        reporter.append(thread)
+        thread.start()
+
+    serve(bench, args.live_port, then=then)
+    for thread in reporter:  # stopped by Ctrl-C: the run was written, its status follows
+        thread.join(timeout=60.0)
+    return status["code"]
+
+
+def _expectation(run: runs.LiveRun) -> int:
+    assert run.result is not None
+    return expectation_status(run.scenario, run.result.metrics)

@@ -1,0 +1,109 @@
+"""The verdict so far: what a run's metrics say of its finished part, while it runs.
+
+The judgement is the one a finished run gets (:func:`host.analysis.results.assemble`:
+its events and its verdict), on the frames recorded so far, with the scenario cut
+where the part that can be judged ends:
+
+- a scenario with steps: at the last setpoint step that has begun, so that every
+  step judged is a whole step (the one in progress has not had its time to settle);
+- a scenario without steps (holds, ramps, sines): at the newest complete tick (it is
+  judged tick by tick).
+
+So a SAFE entry, a silent node, a refused commit shows as it happens (at the next
+judgement), and a step that did not settle within +-2 mm shows once the next step
+begins.  :class:`Pacer` keeps the judgement's cost to a share of one core: the next
+one waits at least ``COST_FACTOR`` times as long as the last took.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from host.analysis.metrics import STEP_MIN_M
+from host.analysis.results import assemble
+from host.analysis.trace import Record
+from host.scenario import Scenario
+
+COST_FACTOR = 10.0
+"""A judgement is made at most every ``COST_FACTOR`` times its own cost (<= 10 % of a core)."""
+MIN_INTERVAL_S = 0.5
+"""...and at most twice a second."""
+
+
+@dataclass(frozen=True)
+class SoFar:
+    """The judgement of a run's first ``ticks`` ticks."""
+
+    ticks: int
+    """Ticks judged (tick 0 to ``ticks - 1``)."""
+    verdict: str
+    """``pass`` or ``fail``, as metrics.json's ``verdict`` would say of that part."""
+    problems: list[str]
+    events: list[dict[str, Any]]
+    steps_judged: int
+    metrics: dict[str, Any] = field(repr=False)
+
+
+def step_starts(reference: Sequence[float]) -> list[int]:
+    """Ticks at which the setpoint jumps by :data:`STEP_MIN_M` or more (a step begins)."""
+    return [
+        k for k in range(1, len(reference)) if abs(reference[k] - reference[k - 1]) >= STEP_MIN_M
+    ]
+
+
+def judged_ticks(sc: Scenario, done: int) -> tuple[int, int]:
+    """How many ticks can be judged when ``done`` ticks are complete, and the steps in them."""
+    starts = step_starts(sc.reference)
+    if not starts:
+        return done, 0
+    begun = [k for k in starts if k <= done]
+    if not begun:
+        return 0, 0
+    return begun[-1], len(begun) - 1
+
+
+def so_far(
+    sc: Scenario,
+    records: Sequence[Record],
+    *,
+    done: int,
+    t0: float | None,
+    gain_changes: list[dict[str, Any]] | None = None,
+) -> SoFar | None:
+    """The judgement of the run's judgeable part (None while nothing can be judged)."""
+    n, steps = judged_ticks(sc, done)
+    if n <= 0 or not records:
+        return None
+    m, _ = assemble(
+        sc.replace(reference=sc.reference[:n]),
+        list(records),
+        clock=None,
+        processes=False,
+        wall_s=None,
+        nodes=None,
+        gain_changes=[g for g in gain_changes or [] if g.get("tick", 0) < n],
+        t0=t0,
+    )
+    return SoFar(n, str(m["verdict"]), list(m["problems"]), list(m["events"]), steps, m)
+
+
+class Pacer:
+    """When the next judgement is due (see the module docstring); clocks injectable."""
+
+    def __init__(self, *, clock: Any = time.monotonic) -> None:
+        self._clock = clock
+        self._next = 0.0
+
+    def due(self) -> bool:
+        return self._clock() >= self._next
+
+    def measure(self, started: float) -> None:
+        """A judgement that began at ``started`` (this pacer's clock) has ended."""
+        now = self._clock()
+        self._next = now + max(MIN_INTERVAL_S, COST_FACTOR * (now - started))
+
+    def now(self) -> float:
+        return float(self._clock())

@@ -1,0 +1,116 @@
+"""The live page's server: Bokeh's, on 127.0.0.1 only, every asset from the installed package.
+
+Why Bokeh's server: it is made for this.  A document per tab lives on the server, a
+``ColumnDataSource.stream`` sends only the new points (with a rollover that bounds what
+a tab keeps), widgets call Python back on the server (the calibration, Start, Stop),
+and periodic callbacks run on its Tornado loop; BokehJS is served by the same server
+from the wheel (no CDN, no internet).  Panel is built on it and would add a layer the
+page does not need; Dash polls from the browser (``dcc.Interval``) and would send the
+data to each client on its request, where Bokeh pushes only what changed.
+
+:func:`serve` binds 127.0.0.1 (never another address), says where on stdout
+(``live: http://127.0.0.1:PORT/``, flushed: what a script or a test waits for), and
+runs until SIGINT or SIGTERM; then the run is stopped (its outputs written, marked
+interrupted) before the server goes.  A port already taken is one line naming it.
+"""
+
+from __future__ import annotations
+
+import errno
+import functools
+import signal
+import socket
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from host.errors import UnavailableError, UsageError
+from host.live.session import LiveBench
+
+HOST = "127.0.0.1"
+DEFAULT_PORT = 5006
+"""Bokeh's own default port."""
+EXTRA = "pip install 'pneubench[live]'"
+
+
+def require_bokeh() -> None:
+    """UnavailableError (one line, naming the extra) where Bokeh is not installed."""
+    try:
+        # deferred: Bokeh (the [live] extra) is imported by the live page alone
+        import bokeh.server.server  # noqa: F401
+    except ImportError:
+        raise UnavailableError(f"the live page needs Bokeh: {EXTRA}") from None
+
+
+def free_port() -> int:
+    """A port free on 127.0.0.1 now (for ``--port 0``)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((HOST, 0))
+        return int(s.getsockname()[1])
+
+
+def make_server(bench: LiveBench, port: int) -> Any:
+    """Bokeh's server for ``bench`` on 127.0.0.1:``port`` (0: a free one), not started."""
+    require_bokeh()
+    # deferred: Bokeh (the [live] extra)
+    from bokeh.application import Application
+    from bokeh.application.handlers.function import FunctionHandler
+    from bokeh.server.server import Server
+
+    from host.live import page
+
+    if not 0 <= port <= 65535:
+        raise UsageError(f"--port must be 0..65535, got {port}")
+    port = port or free_port()
+    app = Application(FunctionHandler(functools.partial(page.build, bench)))
+    try:
+        return Server(
+            {"/": app},
+            address=HOST,
+            port=port,
+            allow_websocket_origin=[f"{HOST}:{port}", f"localhost:{port}"],
+            num_procs=1,
+        )
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            raise UsageError(
+                f"port {port} on {HOST} is taken (another pneubench live?): choose another "
+                "with --port, or --port 0 for a free one"
+            ) from None
+        raise
+
+
+def serve(
+    bench: LiveBench,
+    port: int,
+    *,
+    on_ready: Callable[[str], None] | None = None,
+    then: Callable[[Any], None] | None = None,
+) -> None:
+    """Serve ``bench``'s page until SIGINT or SIGTERM; the run is stopped and written first.
+
+    ``on_ready(url)`` once the server listens; ``then(server)`` on its loop right after
+    (``run --live`` starts its run there).
+    """
+    server = make_server(bench, port)
+    url = f"http://{HOST}:{server.port}/"
+    loop = server.io_loop
+
+    def stop(signum: int, frame: object) -> None:
+        loop.add_callback_from_signal(loop.stop)
+
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        server.start()
+        print(f"live: {url}", flush=True)
+        if on_ready is not None:
+            on_ready(url)
+        if then is not None:
+            loop.add_callback(then, server)
+        loop.start()
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+        print("live: stopping (the run's outputs are written first)", file=sys.stderr, flush=True)
+        bench.close()
+        server.stop()
