@@ -43,7 +43,7 @@ from host.errors import DeviceError, PneubenchError, UsageError
 from host.gains import read_active
 from host.gains.units import format_physical
 from host.interfaces.busopts import open_bus
-from host.live.taps import BusTap, ListTap
+from host.live.taps import BusTap, ListTap, shutdown_quietly
 from host.nodes.calibrator import GainPusher
 from host.nodes.realtime import StopFlag
 from host.scenario import GainChange, Scenario
@@ -89,6 +89,7 @@ class LiveRun:
         self.tap: ListTap | BusTap | None = None
         self.pusher = GainPusher(self._xcp_bus)
         self._push_lock = threading.Lock()
+        self._state_lock = threading.Lock()
         self._thread = threading.Thread(target=self._main, name="live-run", daemon=True)
 
     # -- life ------------------------------------------------------------------------
@@ -108,19 +109,28 @@ class LiveRun:
     def ended(self) -> bool:
         return self.state in ("finished", "stopped", "failed")
 
+    def set_running(self) -> None:
+        """Starting -> running (the bench is built, or its first tick is on the bus)."""
+        with self._state_lock:
+            if self.state == "starting":
+                self.state = "running"
+
+    def _end(self, state: str, error: str | None = None) -> None:
+        with self._state_lock:
+            self.error = error
+            self.state = state
+
     def _main(self) -> None:
         try:
             self.result = self._run()
-            self.state = "stopped" if self.stop_flag else "finished"
+            self._end("stopped" if self.stop_flag else "finished")
         except RunInterrupted as stopped:
             self.result = stopped.result
-            self.state = "stopped"
+            self._end("stopped")
         except (PneubenchError, OSError, ValueError) as exc:
-            self.error = str(exc)
-            self.state = "failed"
+            self._end("failed", str(exc))
         except BaseException as exc:  # a bug: said on the page, not lost in a thread
-            self.error = f"{type(exc).__name__}: {exc}"
-            self.state = "failed"
+            self._end("failed", f"{type(exc).__name__}: {exc}")
             raise
 
     def _run(self) -> BenchResult:
@@ -143,7 +153,7 @@ class LiveRun:
         try:
             return read_active(bus)
         finally:
-            bus.shutdown()
+            shutdown_quietly(bus)
 
     def push(self, changes: Mapping[str, int]) -> PushOutcome:
         """Write, commit and verify ``changes`` (raw, by table name) on the running firmware."""
@@ -239,7 +249,7 @@ class LockstepRun(LiveRun):
         with Bench(opts) as bench:
             self.pusher = bench.pusher  # the page's pushes in the run's gain_changes
             self.bench = bench
-            self.state = "running"
+            self.set_running()
             self._paced(bench)
             self.wait_pushes()
             bench.finish()
@@ -292,9 +302,9 @@ class ProcessRun(LiveRun):
         return open_bus(self.bus)
 
     def _on_bus(self, config: dict[str, Any]) -> None:
+        """The bus is up, no node yet: the view joins it (``running`` once frames come)."""
         self.bus = config
         self.tap = BusTap(open_bus(config))
-        self.state = "running"
 
     def _run(self) -> BenchResult:
         opts = BenchOptions(scenario=self.scenario, out_dir=self.out_dir, firmware=self.firmware)

@@ -43,6 +43,8 @@ from host.live.stream import SampleStore, TickDecoder
 from host.live.udp import UdpStream
 from host.scenario import CONTROLLERS, Scenario, load
 
+PROCESS_STARTUP_S = 10.0
+"""Time the node processes get to start before tick 0 (the page shows the run starting)."""
 FEED_PERIOD_S = 0.02
 """How often the feed takes the run's new frames."""
 READ_RETRY_S = 0.5
@@ -156,6 +158,8 @@ class Feed:
         rows = decoder.feed(records)
         if self.run.t0 is None and decoder.t0 is not None:
             self.run.t0 = decoder.t0
+        if rows:
+            self.run.set_running()  # a node process run: its first tick is on the bus
         for source in self.sources:
             for t_s, values in source():
                 rows += decoder.merge(t_s, values)
@@ -242,7 +246,13 @@ class LiveBench:
             )
             run: LiveRun
             if request.processes:
-                run = ProcessRun(sc, out, firmware=request.firmware, kills=request.kills)
+                run = ProcessRun(
+                    sc,
+                    out,
+                    firmware=request.firmware,
+                    kills=request.kills,
+                    startup_s=PROCESS_STARTUP_S,
+                )
             else:
                 run = LockstepRun(
                     sc, out, speed=request.speed, firmware=request.firmware, plant=self.plant
@@ -353,7 +363,10 @@ class LiveBench:
 
     def _work(self) -> None:
         while (job := self._jobs.get()) is not None:
-            job()
+            try:
+                job()
+            except Exception as exc:  # noqa: BLE001 - said on the page; the worker goes on
+                self._note("failed", f"{type(exc).__name__}: {exc}")
 
     def _note(self, status: str, detail: str) -> Note:
         note = Note(datetime.now().strftime("%H:%M:%S"), status, detail)

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Callable, Sequence
 
@@ -19,8 +20,21 @@ import can
 
 from host.analysis.trace import Record
 
+log = logging.getLogger(__name__)
+
 RECV_TIMEOUT_S = 0.1
 """How long the tap's reader blocks in one ``recv`` (it checks for a stop between)."""
+GIVE_UP_ERRORS = 20
+"""Errors in a row after which the tap takes the bus for gone (its server stopped)."""
+
+
+def shutdown_quietly(bus: can.BusABC) -> None:
+    """Shut ``bus`` down; a connection whose far end is already gone may raise anything from
+    its backend (python-can-remote raises its own websocket errors): logged, not raised."""
+    try:
+        bus.shutdown()
+    except Exception as exc:  # noqa: BLE001 - any backend's error on a dead connection
+        log.debug("shutdown of %s: %s", bus, exc)
 
 
 class ListTap:
@@ -67,15 +81,20 @@ class BusTap:
 
     def _read(self) -> None:
         recv = self.bus.recv
+        in_row = 0
         while not self._stop.is_set():
             try:
                 msg = recv(timeout=RECV_TIMEOUT_S)
-            except (can.CanError, OSError, ValueError):
+            except Exception:  # noqa: BLE001 - a backend's error: the bus is going or gone
                 if self._stop.is_set():
                     return
                 self.errors += 1
+                in_row += 1
+                if in_row >= GIVE_UP_ERRORS:
+                    return
                 self._stop.wait(RECV_TIMEOUT_S)
                 continue
+            in_row = 0
             if msg is None or msg.is_error_frame:
                 continue
             rec = Record(float(msg.timestamp), int(msg.arbitration_id), bytes(msg.data))
@@ -90,4 +109,4 @@ class BusTap:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
-        self.bus.shutdown()
+        shutdown_quietly(self.bus)

@@ -147,7 +147,10 @@ class GainPusher:
         except (XcpCommError, VerifyError, OSError) as exc:  # MasterBusy is an OSError
             entry.update(applied=False, error=str(exc))
         finally:
-            bus.shutdown()
+            try:
+                bus.shutdown()
+            except Exception as exc:  # noqa: BLE001 - a backend's error on a dead connection
+                entry.setdefault("note", f"the bus connection closed with an error: {exc}")
         return self._record(entry)
 
     @staticmethod

@@ -1,0 +1,73 @@
+"""The verdict so far: a finished run's judgement of the part of a run that can be judged."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from helpers.hyp import light
+from hypothesis import given
+from hypothesis import strategies as st
+
+from host.bench.lockstep import BenchOptions, simulate
+from host.live.judge import COST_FACTOR, MIN_INTERVAL_S, Pacer, judged_ticks, so_far, step_starts
+from host.scenario import GainChange, load
+
+SC = load("paper-tracking")
+
+
+@given(done=st.integers(0, SC.n_ticks))
+@light
+def test_only_whole_steps_are_judged(done: int) -> None:
+    n, steps = judged_ticks(SC, done)
+    starts = step_starts(SC.reference)
+    assert n <= done
+    assert n == 0 or n in starts  # the cut is where a step begins: every step before is whole
+    assert steps == sum(1 for k in starts if k < n)
+
+
+def test_a_scenario_without_steps_is_judged_to_the_newest_tick() -> None:
+    hold = SC.replace(reference=(SC.reference[0],) * 500)
+    assert judged_ticks(hold, 321) == (321, 0)
+
+
+@pytest.fixture(scope="module")
+def refused_run(tmp_path_factory: pytest.TempPathFactory):
+    """paper-tracking whose gain change at 1 s the firmware refuses (saturation rule)."""
+    sc = load("paper-tracking", duration_s=8.0).replace(
+        gain_changes=(GainChange(1.0, {"ilc_m0_q16": 5000 << 16}),)
+    )
+    out = Path(tmp_path_factory.mktemp("refused"))
+    return sc, simulate(BenchOptions(sc, out, trace_name=None, plots=False, plant="pure"))
+
+
+def test_a_refused_commit_shows_in_the_verdict_so_far(refused_run) -> None:
+    sc, result = refused_run
+    first_step = step_starts(sc.reference)[1]
+    judged = so_far(sc, result.records, done=first_step + 1, t0=result.t0,
+                    gain_changes=result.metrics["gain_changes"])  # fmt: skip
+    assert judged is not None
+    assert judged.verdict == "fail"
+    assert any(e["kind"] == "gain_change_refused" for e in judged.events)
+    assert result.metrics["verdict"] == "fail"
+
+
+def test_nothing_is_judged_before_the_first_step_has_begun(refused_run) -> None:
+    sc, result = refused_run
+    assert so_far(sc, result.records, done=10, t0=result.t0) is None
+
+
+def test_the_judgement_waits_ten_times_its_own_cost() -> None:
+    now = [100.0]
+    pacer = Pacer(clock=lambda: now[0])
+    assert pacer.due()
+    started = pacer.now()
+    now[0] += 0.2  # a judgement that took 0.2 s
+    pacer.measure(started)
+    now[0] += COST_FACTOR * 0.2 - 0.01
+    assert not pacer.due()
+    now[0] += 0.02
+    assert pacer.due()
+    pacer.measure(pacer.now())  # a cheap one: at most twice a second all the same
+    now[0] += MIN_INTERVAL_S / 2
+    assert not pacer.due()
