@@ -55,15 +55,23 @@ from host.live.session import (
 from host.live.stream import ERROR_KEY
 from host.scenario import CONTROLLERS, shipped_names
 
-UPDATE_MS = 200
+UPDATE_MS = 500
+"""How often a tab is updated: twice a second keeps a software-rendered page (a loaded
+machine, no GPU) drawing its four plots, and is as often as an eye follows a table."""
 WINDOW_S = 20.0
 """Seconds of simulated time the plots follow."""
-POINTS_PER_UPDATE = 60
-"""At most this many points per line per update (300 a second at 200 ms)."""
+POINTS_PER_UPDATE = 100
+"""At most this many points per line per update (200 a second: every tick at 1x, every
+5th at 10x, decimated further as fast as it goes)."""
 CATCHUP_POINTS = 2000
 """...and this many in a tab's first update (a page opened mid-run: the run so far)."""
-ROLLOVER = 6000
-"""Points each plot keeps (older ones scroll out)."""
+ROLLOVER = 4000
+"""Points each plot keeps (older ones scroll out): the 20 s window at 1x twice over."""
+DIV_SIZES = {"verdict": 56, "state_table": 250, "metrics": 130, "cal_note": 40,
+             "gains_note": 20, "cal_log": 130, "control_note": 20, "range": 20}  # fmt: skip
+"""Fixed heights (px) of the page's text blocks: a text that changes then never moves the
+rest of the page (no relayout of every plot at each update)."""
+SIDE_WIDTH = 560
 SCENARIO_DEFAULT = "(the scenario's)"
 
 # plot: (title, y label, [(key, legend, scale, color)])
@@ -99,6 +107,9 @@ def _options(items: Any) -> list[str | None]:
 
 
 def _div(name: str, text: str = "", **kw: Any) -> Div:
+    if name in DIV_SIZES:
+        kw.setdefault("width", SIDE_WIDTH - 10)
+        kw.setdefault("height", DIV_SIZES[name])
     return Div(text=text, name=name, css_classes=[f"pb-{name}"], **kw)
 
 
@@ -154,22 +165,32 @@ class LivePage:
     def _controls(self) -> None:
         req = self.bench.request
         self.scenario = Select(
-            title="scenario", value=req.scenario, options=_options(shipped_names()), name="scenario"
+            title="scenario",
+            value=req.scenario,
+            options=_options(shipped_names()),
+            name="scenario",
+            css_classes=["pb-scenario"],
         )
         self.controller = Select(
             title="controller",
             value=req.controller or SCENARIO_DEFAULT,
             options=_options([SCENARIO_DEFAULT, *sorted(CONTROLLERS)]),
             name="controller",
+            css_classes=["pb-controller"],
         )
         self.mode = Select(
             title="clock",
             value="real time, one process per node" if req.processes else "lock-step",
             options=_options(["lock-step", "real time, one process per node"]),
             name="mode",
+            css_classes=["pb-mode"],
         )
         self.speed = Select(
-            title="speed (lock-step)", value=req.speed, options=_options(SPEEDS), name="speed"
+            title="speed (lock-step)",
+            value=req.speed,
+            options=_options(SPEEDS),
+            name="speed",
+            css_classes=["pb-speed"],
         )
         self.speed.on_change("value", lambda attr, old, new: self._set_speed(new))
         self.start = Button(
@@ -237,7 +258,7 @@ class LivePage:
         )  # fmt: skip
         side = column(
             self.verdict, self.state_table, self.metrics_div, Div(text="<b>events</b>"),
-            self.events_table, calibration, width=560,
+            self.events_table, calibration, width=SIDE_WIDTH,
         )  # fmt: skip
         plots = column(*self.plots, self.daq_plot, sizing_mode="stretch_width")
         head = _div("title", "<h2 style='margin:4px 0'>pneubench live</h2>")
