@@ -72,6 +72,7 @@ from host.bench.lockstep import (
 from host.errors import BenchError, UsageError
 from host.interfaces.inprocess import IN_PROCESS_INTERFACES
 from host.jsonfile import read_json
+from host.nodes.calibrator import GainPusher
 from host.nodes.log import DRAIN_MAX_S
 from host.nodes.measure import START_LEAD_S
 from host.nodes.realtime import (
@@ -119,6 +120,15 @@ class ProcessOptions:
     time_scale: float = 1.0
     """Wall seconds per second of scenario time for every node (``--time-scale``): 1 is real
     time; more for a machine too slow for the 10 ms grid (the socketcan VM runs with 4)."""
+    stop: StopFlag | None = None
+    """Set it to stop the run as SIGINT would (a caller that runs it off the main thread, where
+    no signal reaches it: the live page's Stop)."""
+    on_bus: Callable[[dict[str, Any]], None] | None = None
+    """Called with the bus's python-can configuration once it is known, before any node
+    starts (the live view joins the bus as a node of its own)."""
+    pusher: GainPusher | None = None
+    """Pushes made beside the run by its caller (the live page's calibration): their entries
+    join the host's scheduled ones in metrics.json's ``gain_changes``."""
 
 
 def self_command(*args: str) -> list[str]:
@@ -313,7 +323,7 @@ def _run_processes(
     env["PYTHONUNBUFFERED"] = "1"
     env[PARENT_PID_ENV] = str(os.getpid())  # each child dies with the run (die_with_parent)
     nodes = _Nodes(env, node_dir, popts)
-    stop = StopFlag()
+    stop = popts.stop if popts.stop is not None else StopFlag()
     kills_done: list[dict[str, Any]] = []
     epoch = math.nan
     t_wall0 = time.perf_counter()
@@ -369,6 +379,8 @@ def _run_processes(
                     _wait_exit(children[name], END_GRACE_S)
     finally:
         nodes.stop_all()
+    if popts.pusher is not None:
+        popts.pusher.wait_idle()  # a push in flight as the run ended: its entry counts
     wall = time.perf_counter() - t_wall0
     run = _result(opts, popts, nodes, bus, epoch, wall, trace_path, stop, kills_done)
     result = BenchResult(run, write_artifacts(run, out, plots=opts.plots))
@@ -443,6 +455,8 @@ class _Nodes:
             self.server.wait_ready(self.popts.ready_timeout_s + self.popts.startup_s)
             bus = {"interface": "remote", "channel": self.server.first_line()}
         self.env["CAN_CONFIG"] = json.dumps(bus)
+        if self.popts.on_bus is not None:
+            self.popts.on_bus(dict(bus))
         if self.popts.announce_bus:
             print(
                 f"bus: -i {bus.get('interface')} -c {bus.get('channel')}",
@@ -564,7 +578,10 @@ def _result(
         t0=None,
         deadline_misses=found.deadline_misses,
         interrupted=bool(stop) or host_stats.get("stopped_by") != "done",
-        gain_changes=host_stats.get("gain_changes") or [],
+        gain_changes=sorted(
+            [*(host_stats.get("gain_changes") or []), *(popts.pusher.log if popts.pusher else [])],
+            key=lambda g: g["t_s"],
+        ),
         kills=kills_done,
         extra={
             **({"warnings": list(opts.warnings)} if opts.warnings else {}),

@@ -68,6 +68,7 @@ DURATION = seconds(MAX_DURATION_S)
 
 COMMANDS: tuple[str, ...] = (
     "run",
+    "live",
     "faults",
     "learn",
     "report",
