@@ -18,7 +18,7 @@ from host.commands import (
     add_firmware_option,
     add_scenario_options,
     check_firmware,
-    expectation_status,
+    verdict_status,
 )
 from host.errors import UsageError
 from host.live import runs
@@ -174,4 +174,4 @@ def run_live(args: argparse.Namespace, out: Path, kills: tuple[tuple[str, float]
 
 def _expectation(run: runs.LiveRun) -> int:
     assert run.result is not None
-    return expectation_status(run.scenario, run.result.metrics)
+    return verdict_status(run.result.metrics)

@@ -146,8 +146,9 @@ def _docs_shots(out: Path) -> None:  # pragma: no cover - run by hand for docs/l
 
     procs = Procs()
     try:
-        server = procs.start("live", cli("live", "--port", "0", "--start", "--out", "/tmp/live-docs",
-                                        "--scenario", "paper-tracking", "--duration", "40"))  # fmt: skip
+        argv = ["live", "--port", "0", "--start", "--out", "/tmp/live-docs"]
+        argv += ["--scenario", "paper-tracking", "--duration", "40"]
+        server = procs.start("live", cli(*argv))
         url = server.wait_line(lambda ln: ln.startswith("live: ")).split(" ", 1)[1]
         with browser() as b:
             page = open_page(b, url)
