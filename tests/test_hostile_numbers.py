@@ -100,7 +100,10 @@ def _check_option(
 ) -> None:
     option = action.option_strings[-1]
     n = action.nargs if isinstance(action.nargs, int) else 1
-    argv = [*path, *_positionals(parser), option, *([text] * n)]
+    # an optional value (nargs "?", e.g. --udp [PORT]) is given as --opt=VALUE, as a user
+    # gives one that starts with "-"
+    given = [f"{option}={text}"] if action.nargs == "?" else [option, *([text] * n)]
+    argv = [*path, *_positionals(parser), *given]
     if path[:1] == ("gains",):  # options before the NAME=VALUE positionals
         argv = [*path, option, *([text] * n), *_positionals(parser)]
     code, err, ns = _parse(argv)

@@ -46,7 +46,7 @@ def test_a_time_scale_out_of_range_is_refused(bad: float) -> None:
     "args, message",
     [
         (["--time-scale", "4"], "--processes runs only"),
-        (["--processes", "--time-scale", "0.5"], "--time-scale must be between 1"),
+        (["--processes", "--time-scale", "0.5"], "argument --time-scale"),
     ],
 )
 def test_bad_time_scale_options_are_one_line(tmp_path: Path, capsys, args, message) -> None:

@@ -15,6 +15,8 @@ from typing import Any
 
 from host.analysis.summary import print_summary
 from host.commands import (
+    DURATION,
+    PORT,
     add_firmware_option,
     add_scenario_options,
     check_firmware,
@@ -33,7 +35,7 @@ def add_live_options(p: argparse.ArgumentParser, *, prefix: str = "") -> None:
     g.add_argument(
         f"--{prefix}port",
         dest="live_port",
-        type=int,
+        type=PORT,
         default=DEFAULT_PORT,
         metavar="PORT",
         help="the page's port on 127.0.0.1 (0: a free one)",
@@ -47,7 +49,7 @@ def add_live_options(p: argparse.ArgumentParser, *, prefix: str = "") -> None:
     )
     g.add_argument(
         "--udp",
-        type=int,
+        type=PORT,
         nargs="?",
         const=UDP_PORT,
         default=None,
@@ -77,7 +79,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_scenario_options(p)
     p.add_argument(
         "--duration",
-        type=float,
+        type=DURATION,
         default=None,
         metavar="S",
         help="override the scenario's duration (s)",
