@@ -8,7 +8,12 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from helpers.procutil import cli, expect_in_real_time, run_processes_cli
+from helpers.procutil import (
+    assert_verdict_or_bench_missed,
+    cli,
+    expect_in_real_time,
+    run_processes_cli,
+)
 
 from host.scenario import load, with_trials
 from host.studies.learn import bench_report, disturbed_trials, goals
@@ -75,9 +80,9 @@ def test_learn_across_processes_marks_disturbed_trials_and_learns(tmp_path: Path
         "learn", "--processes", "--scenario", "fast-cycle", "--trials", str(TRIALS),
         "--out", str(out), "--quiet", timeout=600,
     )  # fmt: skip
-    assert r.returncode in (0, 1), r.stderr
     report = json.loads((out / "learn.json").read_text())
     m = json.loads((out / "metrics.json").read_text())
+    assert_verdict_or_bench_missed(r, m, allowed=("PASS", "FAIL"))
     bench = report["bench"]
     assert bench["scheduling"] and len(report["rms_error_m"]) == TRIALS
     assert set(bench["frozen_by_bench"]) <= set(bench["disturbed_trials"])

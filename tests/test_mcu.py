@@ -17,7 +17,7 @@ from pathlib import Path
 
 import can
 import pytest
-from helpers.procutil import HANG_S, ROOT, cli
+from helpers.procutil import HANG_S, ROOT, assert_verdict_or_bench_missed, cli
 
 import dbc
 from firmware_c import target
@@ -304,7 +304,7 @@ def test_the_emulated_mcu_runs_among_the_node_processes_on_its_systick(tmp_path:
             "--firmware",
             "qemu",
             "--duration",
-            "6",
+            "5",  # paper-tracking's first step, whole (the next begins at 5.5 s)
             "--startup-s",
             "10",
             "--out",
@@ -316,10 +316,10 @@ def test_the_emulated_mcu_runs_among_the_node_processes_on_its_systick(tmp_path:
         text=True,
         timeout=120,
     )
-    if r.returncode == 2 and "took longer than" in r.stderr:
+    if r.returncode == 2 and "did not start within" in r.stderr:
         pytest.skip(f"the nodes could not start in time here: {r.stderr.strip()}")
     m = json.loads((out / "metrics.json").read_text())
-    assert r.returncode == (0 if m["clean"] else 1), r.stderr
+    assert_verdict_or_bench_missed(r, m, allowed=("PASS", "FAIL"))
     fw = m["nodes"]["firmware"]
     assert fw["implementation"] == "external" and fw["status_frames"] > 0
     assert fw["mcu"]["trigger"] == "timer" and fw["mcu"]["ticks"] > 0

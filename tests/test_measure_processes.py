@@ -13,7 +13,7 @@ from pathlib import Path
 
 import jsonschema
 import pytest
-from helpers.procutil import cli
+from helpers.procutil import assert_verdict_or_bench_missed, cli
 
 from dbc import PERIOD_S
 from host.analysis.measurement import Measurement
@@ -34,7 +34,7 @@ def _measured(out: Path, *firmware: str) -> tuple[subprocess.CompletedProcess[st
     if r.returncode == 2 and ("took longer than" in r.stderr or "did not start" in r.stderr):
         pytest.skip(f"the nodes could not start in time here: {r.stderr.strip()}")
     m = json.loads((out / "metrics.json").read_text())
-    assert r.returncode == (0 if m["clean"] else 1), r.stderr  # truthful exit status
+    assert_verdict_or_bench_missed(r, m, allowed=("PASS", "FAIL"))  # truthful exit status
     return r, m
 
 

@@ -154,13 +154,17 @@ def test_a_measured_run_is_reproducible_and_a_run_without_is_unchanged(tmp_path:
 @pytest.mark.slow
 def test_run_then_report_show_the_measurement(tmp_path: Path, capsys) -> None:
     out = tmp_path / "run"
-    assert main(["run", "--measure", NAMES, "--duration", "2", "--out", str(out),
-                 "--epoch", "0"]) == 0  # fmt: skip
+    status = main(["run", "--measure", NAMES, "--duration", "2", "--out", str(out),
+                   "--epoch", "0"])  # fmt: skip
+    judged = json.loads((out / "metrics.json").read_text())
+    # 2 s of paper-tracking may miss its settling expectation: the exit status is the verdict's
+    assert status == {"PASS": 0, "FAIL": 1}[judged["verdict"]]
+    assert not [e for e in judged["events"] if e["kind"] == "measurement_lost"]
     printed = capsys.readouterr()
     assert "XCP DAQ of 3 variables" in printed.out and "300 frames/s" in printed.out
     assert {"measurements.mf4", "measurements.png", "trace.blf"} <= {p.name for p in out.iterdir()}
     rep = tmp_path / "rep"
-    assert main(["report", str(out / "trace.blf"), "--out", str(rep), "--quiet"]) == 0
+    assert main(["report", str(out / "trace.blf"), "--out", str(rep), "--quiet"]) == status
     assert (rep / "measurements.png").exists()
     m = json.loads((rep / "metrics.json").read_text())
     jsonschema.validate(m, SCHEMA, cls=jsonschema.Draft202012Validator)

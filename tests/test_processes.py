@@ -18,7 +18,13 @@ from pathlib import Path
 from typing import NamedTuple
 
 import pytest
-from helpers.procutil import bench_missed, cli, expect_in_real_time, run_processes_cli
+from helpers.procutil import (
+    assert_verdict_or_bench_missed,
+    bench_missed,
+    cli,
+    expect_in_real_time,
+    run_processes_cli,
+)
 
 import dbc
 from firmware_model import e2e
@@ -274,8 +280,7 @@ def test_a_killed_host_sends_the_firmware_to_safe(tmp_path: Path) -> None:
         (["-i", "inprocess", "-c", "x"], "inside one process"),
         (["--no-trace"], "in-process runs only"),
         (["--clock", "lockstep"], "wall clock"),
-        (["--startup-s", "0.05"], "was not ready within the 0.05 s of --startup-s"),
-        (["--time-scale", "0.5"], "--time-scale must be between 1"),
+        (["--time-scale", "0.5"], "argument --time-scale"),
     ],
 )
 def test_bad_process_options_are_refused_in_one_line(
@@ -460,8 +465,12 @@ def test_the_c_firmware_across_processes_keeps_within_2mm_and_takes_xcp_pushes(
     out = tmp_path / "c-firmware"
     scenario = str(ROOT / "tests" / "golden" / "gain-change.toml")
     r = run_processes("--firmware", "c", "--scenario", scenario, "--out", str(out))
-    assert r.returncode == 0, r.stderr  # the scenario expects no clean run: it refuses a push
     m = metrics_of(out)
+    # the scenario expects a clean run by default, and the firmware refuses one of its pushes:
+    # FAIL, on the refusal alone (a miss of the bench's leaves its other checks unjudged)
+    assert_verdict_or_bench_missed(r, m, allowed=("FAIL",))
+    failed = [c for c in m["judgement"]["checks"] if c["verdict"] == "FAIL"]
+    assert failed and all("refused" in c["detail"] for c in failed), failed
     fw = m["nodes"]["firmware"]
     assert fw["implementation"] == "c" and fw["xcp_frames_in"] > 0
     assert "firmware" not in m["timing"]["sides"], m["timing"]["late_frames"][:5]

@@ -88,7 +88,8 @@ def test_without_privileges_the_grant_falls_back_and_names_every_refusal() -> No
     assert g["policy"] == "SCHED_OTHER" and g["watchdog_s"] is None
     refused = " | ".join(g["refused"])
     assert "SCHED_FIFO priority 10" in refused and "nice -10" in refused
-    assert g["note"].startswith("SCHED_OTHER nice ") and "refused: SCHED_FIFO" in g["note"]
+    assert g["note"].startswith("SCHED_OTHER nice ")
+    assert "SCHED_FIFO priority 10: " in g["note"].split("refused: ", 1)[1]
 
 
 @pytest.mark.slow

@@ -41,6 +41,7 @@ from helpers.procutil import Procs, cli
 import dbc
 from dbc.codec import codec
 from host.analysis.trace import Record, read
+from host.analysis.verdict import Verdict, exit_status
 from host.bench.lockstep import BenchOptions, private_bus, run
 from host.cli import main
 from host.interfaces.canbus import acceptance_filters
@@ -215,9 +216,9 @@ def process_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
                     "--startup-s", f"{startup:g}", "--out", str(out), "--quiet", "--no-plots",
                 ]
             )  # fmt: skip
-        if status == 2 and "was not ready within" in err.getvalue():
+        if status == 2 and "did not start within" in err.getvalue():
             pytest.skip(f"{err.getvalue().strip()} (load {os.getloadavg()[0]:.1f})")
-        assert status in (0, 1), err.getvalue()
+        assert status in (0, 1, 3), err.getvalue()  # PASS, FAIL, or the bench missed
         assert candump.stop(signal.SIGINT, timeout=HANG_S) in (0, -signal.SIGINT)
         lines = [ln for ln in candump.lines if ln.strip() and "7FF#" not in ln]
     finally:
@@ -229,12 +230,12 @@ def process_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
 
 def test_processes_on_vcan0_say_truthfully_how_the_run_went(process_run) -> None:
     m = metrics_of(process_run["out"])
-    # exit status 0 exactly when the run was clean (a stall on a loaded machine may have sent
-    # the firmware to SAFE: then 1 and the problems said)
-    assert process_run["status"] == (0 if m["clean"] else 1), m["problems"]
+    # the exit status is the verdict's; a PASS only of a clean run (a stall on a loaded machine
+    # may have sent the firmware to SAFE: then not PASS, and the problems said)
+    assert process_run["status"] == exit_status(Verdict.parse(m["verdict"])), m["problems"]
     assert m["processes"] is True and m["interrupted"] is False
     assert m["bus"] == SOCKETCAN and m["time_scale"] == TIME_SCALE
-    assert (m["verdict"] == "pass") is m["clean"]
+    assert m["verdict"] != "PASS" or m["clean"]
 
 
 def test_processes_on_vcan0_keep_paper_tracking_within_2mm(process_run) -> None:

@@ -520,7 +520,7 @@ def test_a_plant_configured_for_another_scenario_says_so_and_the_run_is_marked(
         text=True,
         timeout=HANG_S,
     )
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == 1, r.stderr  # the exit status is the verdict's: FAIL
     assert "FAIL" in r.stdout and "nodes configured for another scenario: 1" in r.stdout
     m = json.loads((out / "metrics.json").read_text())
     assert m["scenario"] == "host-side" and m["clean"] is False

@@ -12,8 +12,7 @@ from host.bench.firmware import IMPLEMENTATIONS
 from host.commands import PHASE_MS, PORT
 from host.errors import UsageError
 from host.interfaces.busopts import bus_kwargs
-from host.interfaces.canbus import acceptance_filters
-from host.nodes.cli import add_node_options, clock_of, end_of, run_node
+from host.nodes.cli import add_node_options, clock_of, end_of, node_filters, run_node
 from host.nodes.firmware import (
     FRAME_WATCHDOG_PHASE_S,
     TIMER_PHASE_S,
@@ -167,7 +166,7 @@ def _do_firmware(args: argparse.Namespace) -> int:
             timing=not args.step,
         )
 
-    return run_node(args, make, bus_extra={"can_filters": acceptance_filters("firmware")})
+    return run_node(args, make, bus_extra=node_filters(args, "firmware"))
 
 
 def _do_emulated(args: argparse.Namespace) -> int:

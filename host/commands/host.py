@@ -6,8 +6,7 @@ import argparse
 
 from host.commands import add_scenario_options
 from host.interfaces.busopts import bus_kwargs
-from host.interfaces.canbus import acceptance_filters
-from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, run_node
+from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, node_filters, run_node
 from host.nodes.host import GAINS_CHECK_LEAD_S, SETPOINT_PHASE_S, HostProgram
 from host.scenario import load
 
@@ -64,4 +63,4 @@ def _do_host(args: argparse.Namespace) -> int:
             end_t=end,
         )
 
-    return run_node(args, make, bus_extra={"can_filters": acceptance_filters("host")})
+    return run_node(args, make, bus_extra=node_filters(args, "host"))

@@ -7,9 +7,8 @@ import sys
 from pathlib import Path
 
 from host.errors import UsageError
-from host.interfaces.canbus import acceptance_filters
 from host.jsonfile import write_json
-from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, run_node
+from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, node_filters, run_node
 from host.nodes.plant import PlantProgram
 from host.outdir import claim
 from host.scenario import load, plant_params, scenario_hash
@@ -107,7 +106,7 @@ def _do_plant_node(args: argparse.Namespace) -> int:
             bus, bridge, clock_of(args), epoch=epoch, stop=stop, stats=stats, end_t=end
         )
 
-    return run_node(args, make, bus_extra={"can_filters": acceptance_filters("plant")})
+    return run_node(args, make, bus_extra=node_filters(args, "plant"))
 
 
 def _do_characterize(args: argparse.Namespace) -> int:

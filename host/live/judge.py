@@ -59,6 +59,8 @@ def judged_ticks(sc: Scenario, done: int) -> tuple[int, int]:
     starts = step_starts(sc.reference)
     if not starts:
         return done, 0
+    if done >= len(sc.reference):  # the run is over: its last step ran to the end
+        return done, len(starts)
     begun = [k for k in starts if k <= done]
     if not begun:
         return 0, 0

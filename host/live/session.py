@@ -124,7 +124,8 @@ class Feed:
         self.done_ticks = 0
         self.so_far: SoFar | None = None
         self.complete = threading.Event()
-        """Set once the run has ended and every frame of it is in the store."""
+        """Set once the run has ended, every frame of it is in the store, and the whole run has
+        been judged (:attr:`so_far`)."""
         self.sources: list[Callable[[], list[tuple[float, dict[str, float]]]]] = []
         """Other decoded streams (time on the frames' clock, values): merged into the ticks."""
         self._stop = threading.Event()
@@ -149,6 +150,7 @@ class Feed:
                 self._take([], final=True)
                 if isinstance(self.run, ProcessRun):
                     self.run.close_tap()
+                self._judge_once()  # the whole run, its last step too, before it is complete
                 self.complete.set()
                 return
             self._stop.wait(FEED_PERIOD_S)
@@ -183,23 +185,28 @@ class Feed:
             if not pacer.due() or self.done_ticks == judged:
                 continue
             started = pacer.now()
-            done = self.done_ticks
-            with self._lock:
-                records = list(self.records)
-            try:
-                result = so_far(
-                    self.run.scenario,
-                    records,
-                    done=done,
-                    t0=self.decoder.t0,
-                    gain_changes=list(self.run.pusher.log),
-                )
-            except PneubenchError:
-                result = None  # too few frames to place the ticks yet
-            if result is not None:
-                self.so_far = result
-            judged = done
+            judged = self._judge_once()
             pacer.measure(started)
+
+    def _judge_once(self) -> int:
+        """Judge the ticks done so far (:func:`host.live.judge.so_far`); the ticks judged."""
+        done = self.done_ticks
+        with self._lock:
+            records = list(self.records)
+        try:
+            result = so_far(
+                self.run.scenario,
+                records,
+                done=done,
+                t0=self.decoder.t0,
+                gain_changes=list(self.run.pusher.log),
+            )
+        except PneubenchError:
+            result = None  # too few frames to place the ticks yet
+        with self._lock:  # a judgement of fewer ticks, finished later, never replaces it
+            if result is not None and (self.so_far is None or result.ticks >= self.so_far.ticks):
+                self.so_far = result
+        return done
 
 
 class LiveBench:

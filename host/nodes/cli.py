@@ -19,6 +19,7 @@ from dbc import PERIOD_S
 from host.argtypes import PHASE_MS, TIME_SCALE, UNIX_TIME, WALL_DURATION, Number
 from host.errors import BenchError, BusError, UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
+from host.interfaces.canbus import acceptance_filters
 from host.nodes.realtime import (
     GridClock,
     StatsFile,
@@ -260,6 +261,15 @@ def _shutdown(bus: can.BusABC) -> None:
         bus._is_shutdown = True  # python-can's flag: no second attempt (and traceback) at exit
 
 
+def node_filters(args: argparse.Namespace, node: str) -> dict[str, Any] | None:
+    """The bus options that pass only ``node``'s identifiers (``can_filters``: in the kernel on
+    SocketCAN, in python-can elsewhere); None with ``--step``, whose protocol counts every
+    frame the bench sent on the node's connection."""
+    if getattr(args, "step", False):
+        return None
+    return {"can_filters": acceptance_filters(node)}
+
+
 def run_node(
     args: argparse.Namespace,
     make: Callable[[can.BusABC, StopFlag, StatsFile], Any],
@@ -283,6 +293,8 @@ def run_node(
         die_with_parent()  # a child of `run --processes` stops when the run dies
         bus = open_bus(bus_kwargs(args, default={}), **(bus_extra or {}))
         stepped = CountingBus(bus) if getattr(args, "step", False) else None
+        if stepped is not None:  # lock-step: no deadline; a real-time class would only starve
+            sched = SchedRequest("off")  # the bench that steps it (it polls for its frames)
         try:
             program = make(stepped if stepped is not None else bus, stop, stats)
             if sched.policy != "off":

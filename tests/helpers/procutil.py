@@ -26,6 +26,8 @@ from typing import Any
 
 import pytest
 
+from host.analysis.verdict import Verdict, exit_status
+
 ROOT = Path(__file__).resolve().parents[2]
 HANG_S = 30.0
 """Bound on any wait: only a hung child reaches it."""
@@ -375,6 +377,21 @@ def expect_in_real_time(ok: bool, what: str, m: dict[str, Any]) -> None:
     if why is None:
         pytest.fail(f"{what}: not so, with the bench on time (a firmware or bench bug)")
     pytest.skip(f"{what}: not checked, {why}")
+
+
+def assert_verdict_or_bench_missed(
+    r: subprocess.CompletedProcess[str], m: dict[str, Any], allowed: tuple[str, ...] = ("PASS",)
+) -> None:
+    """The exit status is the verdict's, and the verdict one of ``allowed``, or INCONCLUSIVE
+    because the bench (this machine's scheduler) missed real time, as its 'bench kept real
+    time' check says: a busy machine may leave a real-time run unjudged, never failed."""
+    verdict = Verdict.parse(m["verdict"])
+    assert r.returncode == exit_status(verdict), r.stderr
+    if verdict is Verdict.INCONCLUSIVE:
+        health = [c for c in m["judgement"]["checks"] if c["name"] == "bench kept real time"]
+        assert health and health[0]["verdict"] == "INCONCLUSIVE", r.stderr
+        return
+    assert verdict.name in allowed, r.stderr
 
 
 def run_processes_cli(*args: str, timeout: float) -> subprocess.CompletedProcess[str]:

@@ -22,6 +22,9 @@ def test_only_whole_steps_are_judged(done: int) -> None:
     n, steps = judged_ticks(SC, done)
     starts = step_starts(SC.reference)
     assert n <= done
+    if done == SC.n_ticks:  # the run is over: every step is whole, the last one too
+        assert (n, steps) == (done, len(starts))
+        return
     assert n == 0 or n in starts  # the cut is where a step begins: every step before is whole
     assert steps == sum(1 for k in starts if k < n)
 
@@ -47,9 +50,9 @@ def test_a_refused_commit_shows_in_the_verdict_so_far(refused_run) -> None:
     judged = so_far(sc, result.records, done=first_step + 1, t0=result.t0,
                     gain_changes=result.metrics["gain_changes"])  # fmt: skip
     assert judged is not None
-    assert judged.verdict == "fail"
+    assert judged.verdict == "FAIL"
     assert any(e["kind"] == "gain_change_refused" for e in judged.events)
-    assert result.metrics["verdict"] == "fail"
+    assert result.metrics["verdict"] == "FAIL"
 
 
 def test_nothing_is_judged_before_the_first_step_has_begun(refused_run) -> None:

@@ -93,15 +93,16 @@ def test_a_value_out_of_range_or_not_a_number_is_refused_on_the_page(
 ) -> None:
     before = gain_shown(page, "ilc_m0")
     push(page, "ilc_m0", typed)
-    note = wait_text(page, "cal_note", "refused on the page")
-    assert shown in note
+    # the note of the previous refusal says "refused on the page" too: wait for this one's
+    note = wait_text(page, "cal_note", shown)
+    assert note.startswith("refused on the page")
     assert gain_shown(page, "ilc_m0") == before
 
 
 def test_a_set_the_firmware_refuses_shows_its_reason(page: Any) -> None:
     push(page, "ilc_m0", "5000")
     note = wait_text(page, "cal_note", "firmware rejected the set")
-    assert "ilc_m0_q16 = 5000 V/m" in note and "saturation bound" in note
+    assert "ilc_m0 = 5000 V/m" in note and "saturation bound" in note
     assert gain_shown(page, "ilc_m0") == "60"  # refused: the active set is unchanged
     page.wait_for_function(
         "() => Bokeh.documents[0].get_model_by_name('event_rows').data.kind"

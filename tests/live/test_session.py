@@ -98,7 +98,7 @@ def test_a_push_is_committed_and_read_back_over_xcp(calibrated) -> None:
 @pytest.mark.slow
 def test_a_set_the_firmware_refuses_shows_its_reason(calibrated) -> None:
     detail = calibrated["refused"].detail
-    assert detail.startswith("firmware rejected the set: ilc_m0_q16 = 5000 V/m")
+    assert detail.startswith("firmware rejected the set: ilc_m0 = 5000 V/m")
     assert "saturation bound" in detail
     active = calibrated["snapshot"].active
     assert active.ilc_m0_q16 == 50 << 16  # the refused set changed nothing
@@ -117,7 +117,7 @@ def test_a_stopped_run_writes_whole_results_with_the_pushes(calibrated) -> None:
     m = json.loads((out / "metrics.json").read_text())
     validate(m)
     assert m["interrupted"] is True
-    assert m["verdict"] == "fail"  # interrupted, and a refused change
+    assert m["verdict"] == "FAIL"  # interrupted, and a refused change
     pushes = [(g["gains_raw"], g["applied"], g.get("source")) for g in m["gain_changes"]]
     assert pushes == [
         ({"ilc_m0_q16": 50 << 16}, True, "live"),
@@ -139,7 +139,7 @@ def test_as_fast_as_it_goes_every_tick_is_a_sample(tmp_path: Path) -> None:
         snap = bench.snapshot()
         assert snap.state == "finished"
         assert len(bench.feed.store) == 500 == snap.n_ticks
-        assert snap.metrics["verdict"] == "pass"
-        assert snap.so_far is not None and snap.so_far.verdict == "pass"
+        assert snap.metrics["verdict"] == "PASS"
+        assert snap.so_far is not None and snap.so_far.verdict == "PASS"
     finally:
         bench.close()
