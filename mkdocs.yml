@@ -47,6 +47,7 @@ nav:
       - Across processes and on real buses: processes.md
       - Real time on a busy machine: realtime.md
       - On a Linux machine with SocketCAN: socketcan.md
+      - The live bench in a browser: live.md
       - Frames and the tick: frames.md
       - Scenarios: scenarios.md
   - Reading results:

@@ -86,6 +86,8 @@ def pipe_effective_area_m2(p: PlantParams) -> float:
     d = math.sqrt(4.0 * p.pipe_area_m2 / math.pi)
     f = darcy_factor(p.pipe_reference_reynolds, p.pipe_roughness_m, d)
     k = f * p.pipe_length_m * (1.0 + p.pipe_equivalent_length_fraction) / d
+    if not k > 0.0:  # a pipe too short to lose anything (a length of 5e-324 m): no friction
+        return math.inf
     return p.pipe_area_m2 / math.sqrt(k)
 
 

@@ -326,12 +326,8 @@ def test_the_emulated_mcu_runs_among_the_node_processes_on_its_systick(tmp_path:
     assert fw["mcu"]["instructions_per_tick"] is None  # real time: no instruction counting
     commands = [rec for rec in read(out / "trace.blf") if rec.can_id == dbc.VALVE_COMMAND_ID]
     assert commands, "no VALVE_COMMAND from the emulated MCU in the trace"
-    worst = max(
-        (m["timing"][n]["period_error_ms"] or {}).get("p99", 0.0) for n in ("plant", "host")
-    )
-    if worst > 2.0 or not m["clean"]:
-        pytest.skip(
-            f"the bench could not keep time here (the plant's and host's period error p99 up to "
-            f"{worst:.1f} ms; problems: {m['problems']}): tracking not judged"
-        )
+    health = next(c for c in m["judgement"]["checks"] if c["name"] == "bench kept real time")
+    if health["verdict"] == "INCONCLUSIVE":  # QEMU's SysTick is this machine's scheduler too
+        pytest.skip(f"real time not kept here ({health['detail']}): tracking not judged")
+    assert m["clean"], m["problems"]
     assert m["tracking_within_2mm"] is True

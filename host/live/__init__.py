@@ -17,8 +17,7 @@ reads the run as another node would, never from inside the control loop:
   (PlotJuggler's UDP server);
 - :mod:`host.live.session`: the bench the page shows: the current run, its feed,
   its calibration, independent of any page;
-- :mod:`host.live.page` and :mod:`host.live.server`: the Bokeh document and server
-  (the ``[live]`` extra).
+- :mod:`host.live.page` and :mod:`host.live.server`: the Bokeh document and server.
 
 Imports: ``live/`` sits beside ``studies/``, above ``bench/``: it runs benches and
 reads their frames, and nothing below it imports it.

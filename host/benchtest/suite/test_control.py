@@ -7,6 +7,7 @@ makes the controller worse fails them, the bench's own numbers pass them.
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import pytest
@@ -23,11 +24,16 @@ TRIAL_S = 4.0
 
 
 def rms_error(bench: BenchSession, start_s: float, end_s: float) -> float:
-    """RMS of PositionSetpoint - RodPosition over the window, m (the same tick's pairs)."""
+    """RMS of PositionSetpoint - RodPosition over the window, m: each position against the
+    newest setpoint at or before it (in lock-step the same tick's; in real time each frame
+    has its own stamp); inf where the window holds no pair."""
     r = bench.samples("PositionSetpoint", start_s, end_s)
-    sp = dict(zip(r.t_s, r.values, strict=True))
     y = bench.samples("RodPosition", start_s, end_s)
-    errors = [sp[t] - v for t, v in zip(y.t_s, y.values, strict=True) if t in sp]
+    errors = []
+    for t, v in zip(y.t_s, y.values, strict=True):
+        i = bisect.bisect_right(r.t_s, t + 1e-9) - 1
+        if i >= 0:
+            errors.append(r.values[i] - v)
     return math.sqrt(sum(e * e for e in errors) / len(errors)) if errors else math.inf
 
 
