@@ -17,7 +17,7 @@ from host.gains.units import format_physical, short_name
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
-COMMANDS = ["pip install . && pneubench run", "pip install '.[test]' && pytest"]
+COMMANDS = ["pip install . && pneubench run", "pip install '.[test]' && pytest -n auto"]
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 TABLE_HEAD = "| name (short) | address | type | unit | min | max | default | description |"
 

@@ -54,21 +54,18 @@ pytestmark = [pytest.mark.socketcan, pytest.mark.slow]
 TIME_SCALE = float(os.environ.get("PNEUBENCH_TIME_SCALE", "1"))
 """``--time-scale`` of the real-time tests: wall seconds per second of scenario time."""
 HANG_S = 900.0
-STARTUP_FACTOR = 6.0
-"""``--startup-s`` of a process run: this many times one node's start measured just before
-(four nodes start at once, on the VM's one CPU), at least :data:`STARTUP_MIN_S`; or
-``PNEUBENCH_STARTUP_S``.  Every node imports python-can, cantools and numpy through the
-VM's kernel (half a minute each at load 15).  A run whose nodes were not ready by then
-skips, saying so: the machine was too slow, not the bench wrong."""
-STARTUP_MIN_S = 20.0
+STARTUP_LEAD_S = 5.0
+"""``--startup-s`` of a process run, times ``--time-scale``: scenario time 0 this long after
+the last node said 'ready' (every node imports python-can, cantools and numpy through the
+VM's kernel first; the runner waits for that up to 90 s plus this lead).  A run whose
+nodes were not ready by then skips, saying so: the machine was too slow, not the bench
+wrong.  ``PNEUBENCH_STARTUP_S`` overrides it."""
 
 
 def startup_s() -> float:
     if "PNEUBENCH_STARTUP_S" in os.environ:
         return float(os.environ["PNEUBENCH_STARTUP_S"])
-    t0 = time.monotonic()
-    subprocess.run(cli("plant", "--help"), check=True, capture_output=True, timeout=HANG_S)
-    return max(STARTUP_MIN_S, round(STARTUP_FACTOR * (time.monotonic() - t0)))
+    return STARTUP_LEAD_S * TIME_SCALE
 
 
 BUS = ["-i", "socketcan", "-c", VCAN]
@@ -205,9 +202,18 @@ def process_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     try:
         # line-buffered (its stdout is a pipe), a 1 MiB socket buffer: nothing lost to a stall
         candump = procs.start("candump", ["stdbuf", "-oL", "candump", "-L", "-r", "1048576", VCAN])
-        with can.Bus(**SOCKETCAN) as bus:  # a marker: candump is listening once it shows it
-            bus.send(can.Message(arbitration_id=0x7FF, data=b"up", is_extended_id=False))
-        candump.wait_line(lambda ln: "7FF#" in ln, timeout=HANG_S)
+        # a marker, sent until candump shows it: it is listening then (a frame sent before
+        # its socket is bound never reaches it)
+        with can.Bus(**SOCKETCAN) as bus:
+            deadline = time.monotonic() + HANG_S
+            while True:
+                bus.send(can.Message(arbitration_id=0x7FF, data=b"up", is_extended_id=False))
+                try:
+                    candump.wait_line(lambda ln: "7FF#" in ln, timeout=0.5)
+                    break
+                except AssertionError:
+                    if time.monotonic() > deadline or candump.proc.poll() is not None:
+                        raise
         err = io.StringIO()
         with contextlib.redirect_stderr(err):
             status = main(
