@@ -139,7 +139,8 @@ class FirmwareProgram(NodeLoop):
                     self.bus_errors += 1
             return
         if msg.arbitration_id == dbc.EXPERIMENT_INFO_ID:
-            self._check_experiment(msg)
+            self._check_experiment(msg)  # the program's, not the firmware's: not passed on
+            return
         self.driver.push(msg)
         if msg.arbitration_id == dbc.PLANT_FEEDBACK_ID:
             self.feedback.arrived()
