@@ -15,13 +15,22 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import can
 import pytest
 from hypothesis import HealthCheck, settings
 
 from host.interfaces import inprocess
+
+_ROOT = Path(__file__).resolve().parents[1]
+# the suite tests the installed package: the checkout's own folder off the import path. A
+# pytest-xdist worker (``python -c``) starts with its working directory first on it, and the
+# processes it spawns (Dask's workers) inherit that, importing a clean clone's firmware_c/
+# without the C built at install
+sys.path[:] = [p for p in sys.path if p not in ("", ".") and Path(p).resolve() != _ROOT]
 
 VCAN = "vcan0"
 NO_VCAN = "no vcan here (runs in the VM tier)"

@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from helpers.procutil import cli
 
 HELPERS = Path(__file__).parent / "helpers"
 
@@ -19,8 +20,7 @@ HELPERS = Path(__file__).parent / "helpers"
 def run_suite(bench: str, out: Path, *extra: str, timeout_s: float = 1800) -> dict:
     """``pneubench test --bench BENCH -n 2``: its exit status and results.json."""
     res = subprocess.run(
-        [sys.executable, "-m", "host", "test", "--bench", bench, "-n", "2", "-q",
-         "--bench-out", str(out), *extra],
+        cli("test", "--bench", bench, "-n", "2", "-q", "--bench-out", str(out), *extra),
         capture_output=True, text=True, timeout=timeout_s,
     )  # fmt: skip
     data = json.loads((out / "results.json").read_text())
