@@ -189,6 +189,7 @@ def dask_cluster(tmp_path: Path) -> Iterator[str]:
             "scheduler",
             [
                 sys.executable,
+                "-P",  # the installed package, not the checkout's folder
                 "-m",
                 "distributed.cli.dask_scheduler",
                 "--host",
@@ -205,6 +206,7 @@ def dask_cluster(tmp_path: Path) -> Iterator[str]:
                 f"worker{i}",
                 [
                     sys.executable,
+                    "-P",
                     "-m",
                     "distributed.cli.dask_worker",
                     "--scheduler-file",

@@ -44,8 +44,9 @@ def cli(*args: str) -> list[str]:
 
 
 def module(name: str, *args: str) -> list[str]:
-    """``python -m NAME ARGS`` with this interpreter (``can.logger``, ``cantools``, ...)."""
-    return [sys.executable, "-m", name, *args]
+    """``python -P -m NAME ARGS`` with this interpreter (``can.logger``, ``cantools``, ...):
+    the installed packages, not the checkout's folder (``-P``)."""
+    return [sys.executable, "-P", "-m", name, *args]
 
 
 def _sigint_default() -> None:
