@@ -29,12 +29,16 @@ ValueError with it (``pneubench run --firmware c`` prints it as its error).
 from __future__ import annotations
 
 import importlib
+import importlib.metadata
+import importlib.util
 import shutil
 import struct
+import sys
 import sysconfig
 import threading
 from collections.abc import Callable
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 from firmware_model import nvm
@@ -68,8 +72,35 @@ def _load() -> Any:
         try:
             _module = importlib.import_module("firmware_c._fwc")
         except ImportError as exc:
-            _reason = _why_missing(exc)
+            _module = _installed()
+            if _module is None:
+                _reason = _why_missing(exc)
     return _module
+
+
+def _installed() -> Any:
+    """The installed distribution's compiled module, where the ``firmware_c`` imported is a
+    checkout's source folder that shadows the installed package (a clean clone first on the
+    import path: a ``python -c`` child started inside it); None if there is none."""
+    try:
+        dist = importlib.metadata.distribution("pneubench")
+    except importlib.metadata.PackageNotFoundError:
+        return None
+    for file in dist.files or ():
+        if file.parts[:1] != ("firmware_c",) or not file.name.startswith("_fwc."):
+            continue
+        path = Path(str(dist.locate_file(file)))
+        spec = importlib.util.spec_from_file_location("firmware_c._fwc", path)
+        if not path.is_file() or spec is None or spec.loader is None:
+            continue
+        module = importlib.util.module_from_spec(spec)
+        try:
+            spec.loader.exec_module(module)
+        except ImportError:
+            continue
+        sys.modules["firmware_c._fwc"] = module
+        return module
+    return None
 
 
 def _why_missing(exc: ImportError) -> str:
