@@ -82,24 +82,21 @@ def _installed() -> Any:
     """The installed distribution's compiled module, where the ``firmware_c`` imported is a
     checkout's source folder that shadows the installed package (a clean clone first on the
     import path: a ``python -c`` child started inside it); None if there is none."""
-    try:
-        dist = importlib.metadata.distribution("pneubench")
-    except importlib.metadata.PackageNotFoundError:
-        return None
-    for file in dist.files or ():
-        if file.parts[:1] != ("firmware_c",) or not file.name.startswith("_fwc."):
-            continue
-        path = Path(str(dist.locate_file(file)))
-        spec = importlib.util.spec_from_file_location("firmware_c._fwc", path)
-        if not path.is_file() or spec is None or spec.loader is None:
-            continue
-        module = importlib.util.module_from_spec(spec)
-        try:
-            spec.loader.exec_module(module)
-        except ImportError:
-            continue
-        sys.modules["firmware_c._fwc"] = module
-        return module
+    for dist in importlib.metadata.distributions(name="pneubench"):  # the checkout's egg-info too
+        for file in dist.files or ():
+            if file.parts[:1] != ("firmware_c",) or not file.name.startswith("_fwc."):
+                continue
+            path = Path(str(dist.locate_file(file)))
+            spec = importlib.util.spec_from_file_location("firmware_c._fwc", path)
+            if not path.is_file() or spec is None or spec.loader is None:
+                continue
+            module = importlib.util.module_from_spec(spec)
+            try:
+                spec.loader.exec_module(module)
+            except ImportError:
+                continue
+            sys.modules["firmware_c._fwc"] = module
+            return module
     return None
 
 
