@@ -81,7 +81,10 @@ def _load() -> Any:
 def _installed() -> Any:
     """The installed distribution's compiled module, where the ``firmware_c`` imported is a
     checkout's source folder that shadows the installed package (a clean clone first on the
-    import path: a ``python -c`` child started inside it); None if there is none."""
+    import path: a ``python -c`` child started inside it); None if there is none, or if the
+    module is blocked on purpose (``sys.modules["firmware_c._fwc"] = None``)."""
+    if "firmware_c._fwc" in sys.modules and sys.modules["firmware_c._fwc"] is None:
+        return None
     for dist in importlib.metadata.distributions(name="pneubench"):  # the checkout's egg-info too
         for file in dist.files or ():
             if file.parts[:1] != ("firmware_c",) or not file.name.startswith("_fwc."):
