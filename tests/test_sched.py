@@ -161,7 +161,9 @@ def test_the_quiet_collector_freezes_start_up_and_collects_only_when_asked() -> 
     c = QuietCollector()
     try:
         c.start()
-        assert not gc.isenabled() and c.frozen > 0 and gc.get_freeze_count() == c.frozen
+        # frozen objects that die later leave the permanent generation (another thread of
+        # a pytest-xdist worker frees some): the count only falls from what start froze
+        assert not gc.isenabled() and c.frozen > 0 and 0 < gc.get_freeze_count() <= c.frozen
         junk = [[i] for i in range(3 * c.thresholds[0])]  # more than generation 0's threshold
         assert c.due() is not None and gc.get_count()[0] >= c.thresholds[0]
         cost = c.idle()
