@@ -178,6 +178,29 @@ def _label(ref: SignalRef, x: float) -> str:
     return named or f"{x:g}"
 
 
+def _every_sample(
+    cond: Condition, run: RunFrames, start_s: float, end_s: float | None, name: str
+) -> tuple[str, Samples, Check | None]:
+    """The window's title and samples, and the FAIL check if a sample of ``[start_s, end_s)``
+    breaks ``cond`` or the window holds none (None: every sample holds it)."""
+    ref = cond.ref
+    end = run.end_s if end_s is None else end_s
+    title = name or f"{cond.text()} from {start_s:g} to {end:g} s"
+    got = run.samples(ref).between(start_s, end)
+    if not got.values:
+        return title, got, Check(
+            title, Verdict.FAIL, f"no {ref.message} frame in the window", limit=cond.limit,
+            unit=ref.unit, t_s=start_s,
+        )  # fmt: skip
+    for t, x in zip(got.t_s, got.values, strict=True):
+        if not cond.holds(x):
+            return title, got, Check(
+                title, Verdict.FAIL, f"{ref.signal} = {_label(ref, x)} {ref.unit} at {t:g} s",
+                measured=x, limit=cond.limit, unit=ref.unit, t_s=t,
+            )  # fmt: skip
+    return title, got, None
+
+
 @dataclass(frozen=True)
 class InBand:
     """``signal`` within ``[lo, hi]`` at every sample of ``[start_s, end_s)``."""
@@ -192,22 +215,11 @@ class InBand:
     def judge(self, run: RunFrames) -> Check:
         cond = Condition.of(self.signal, "in", self.lo, self.hi)
         ref = cond.ref
-        end = run.end_s if self.end_s is None else self.end_s
-        title = self.name or f"{cond.text()} from {self.start_s:g} to {end:g} s"
-        got = run.samples(ref).between(self.start_s, end)
-        if not got.values:
-            return Check(
-                title, Verdict.FAIL, f"no {ref.message} frame in the window", limit=cond.limit,
-                unit=ref.unit, t_s=self.start_s,
-            )  # fmt: skip
+        title, got, failed = _every_sample(cond, run, self.start_s, self.end_s, self.name)
+        if failed is not None:
+            return failed
         centre = (self.lo + self.hi) / 2
         worst_i = max(range(len(got.values)), key=lambda i: abs(got.values[i] - centre))
-        for t, x in zip(got.t_s, got.values, strict=True):
-            if not cond.holds(x):
-                return Check(
-                    title, Verdict.FAIL, f"{ref.signal} = {_label(ref, x)} {ref.unit} at {t:g} s",
-                    measured=x, limit=cond.limit, unit=ref.unit, t_s=t,
-                )  # fmt: skip
         x = got.values[worst_i]
         return Check(
             title, Verdict.PASS, f"{len(got.values)} samples, farthest {x:g} {ref.unit}",
@@ -359,20 +371,9 @@ class Always:
     def judge(self, run: RunFrames) -> Check:
         cond = Condition.of(self.signal, self.op, self.value, self.hi)
         ref = cond.ref
-        end = run.end_s if self.end_s is None else self.end_s
-        title = self.name or f"{cond.text()} from {self.start_s:g} to {end:g} s"
-        got = run.samples(ref).between(self.start_s, end)
-        if not got.values:
-            return Check(
-                title, Verdict.FAIL, f"no {ref.message} frame in the window", limit=cond.limit,
-                unit=ref.unit, t_s=self.start_s,
-            )  # fmt: skip
-        for t, x in zip(got.t_s, got.values, strict=True):
-            if not cond.holds(x):
-                return Check(
-                    title, Verdict.FAIL, f"{ref.signal} = {_label(ref, x)} {ref.unit} at {t:g} s",
-                    measured=x, limit=cond.limit, unit=ref.unit, t_s=t,
-                )  # fmt: skip
+        title, got, failed = _every_sample(cond, run, self.start_s, self.end_s, self.name)
+        if failed is not None:
+            return failed
         x = got.values[-1]
         return Check(
             title, Verdict.PASS, f"{len(got.values)} samples, the last {_label(ref, x)}",
