@@ -48,7 +48,7 @@ from can_remote.server import RemoteServer
 
 import dbc
 from host.bench.clock import SimClock, WallClock
-from host.bench.processes import ENV_KEYS, self_command
+from host.bench.processes import ENV_KEYS, last_error, self_command
 from host.errors import BenchError
 from host.interfaces.busopts import open_bus
 from host.nodes.realtime import PARENT_PID_ENV
@@ -159,12 +159,7 @@ class NodeProcess:
         self.lines.put(None)
 
     def last_error(self) -> str:
-        self._err.flush()
-        try:
-            lines = [ln for ln in self.err_path.read_text(errors="replace").splitlines() if ln]
-        except OSError:
-            lines = []
-        return lines[-1] if lines else f"exit status {self.proc.poll()}"
+        return last_error(self._err, self.err_path, self.proc)
 
     def _broke(self, what: str) -> BenchError:
         rc = self.proc.poll()

@@ -243,12 +243,7 @@ class _Child:
             pass  # it died: its exit and stderr say why
 
     def last_error(self) -> str:
-        self._err.flush()
-        try:
-            lines = [ln for ln in self.err_path.read_text(errors="replace").splitlines() if ln]
-        except OSError:
-            lines = []
-        return lines[-1] if lines else f"exit status {self.proc.poll()}"
+        return last_error(self._err, self.err_path, self.proc)
 
     def send(self, signum: int) -> None:
         if self.proc.poll() is None:
@@ -284,6 +279,17 @@ def _steal_s() -> float | None:
         return int(fields[8]) / os.sysconf("SC_CLK_TCK")
     except (OSError, ValueError, IndexError):
         return None
+
+
+def last_error(err: IO[bytes], err_path: Path, proc: subprocess.Popen[Any]) -> str:
+    """A child's last stderr line (``err``, the file ``err_path`` it writes), else its exit
+    status."""
+    err.flush()
+    try:
+        lines = [ln for ln in err_path.read_text(errors="replace").splitlines() if ln]
+    except OSError:
+        lines = []
+    return lines[-1] if lines else f"exit status {proc.poll()}"
 
 
 def _load() -> str:
