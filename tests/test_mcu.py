@@ -331,3 +331,105 @@ def test_the_emulated_mcu_runs_among_the_node_processes_on_its_systick(tmp_path:
         pytest.skip(f"real time not kept here ({health['detail']}): tracking not judged")
     assert m["clean"], m["problems"]
     assert m["tracking_within_2mm"] is True
+
+
+# ---- the shipped bench suite on the emulated MCU -----------------------------------------
+
+FRAME_TRIGGER_SKIPS = {
+    "test_safe.py::test_feedback_loss_gives_safe_and_0v_within_the_timeout",
+    "test_safe.py::test_safe_is_not_left_while_enable_stays_high",
+    "test_safe.py::test_safe_is_left_after_enable_low_and_good_feedback_then_runs",
+    "test_control.py::test_a_trial_with_a_safe_entry_is_not_learned_from",
+    "test_e2e.py::test_a_counter_that_skipped_lost_frames_is_accepted",
+    "test_e2e.py::test_feedback_of_the_wrong_length_is_refused",
+}
+"""The shipped tests whose faults withhold the plant's feedback or add feedback frames: the
+MCU's clock in lock-step (the frame trigger) would stop or tick twice."""
+
+
+@pytest.mark.slow
+def test_the_shipped_suite_on_the_qemu_bench_file_gives_each_tests_true_verdict(
+    tmp_path: Path,
+) -> None:
+    """`pneubench test --bench qemu`: every shipped test PASSes on the emulated MCU, but for
+    those that need its clock to run without feedback (a declared skip, with the reason)."""
+    out = tmp_path / "out"
+    res = subprocess.run(
+        cli("test", "--bench", "qemu", "-n", "2", "-q", "--no-bench-report",
+            "--bench-out", str(out)),
+        capture_output=True, text=True, timeout=3600,
+    )  # fmt: skip
+    data = json.loads((out / "results.json").read_text())
+    assert res.returncode == 0, res.stdout + res.stderr  # PASS: skips do not make it worse
+    tests = {t["nodeid"]: t for t in data["tests"]}
+    assert len(tests) >= 35 and {t["firmware"] for t in tests.values()} == {"qemu"}
+    skipped = {n for n, t in tests.items() if t["verdict"] == "SKIPPED"}
+    assert skipped == FRAME_TRIGGER_SKIPS
+    for n in skipped:
+        assert "frame trigger" in tests[n]["message"], tests[n]["message"]
+    assert {t["verdict"] for n, t in tests.items() if n not in skipped} == {"PASS"}
+    # a requirement with a skipped test is SKIPPED, never shown as passed
+    assert (
+        {r for r, v in data["requirements"].items() if v != "PASS"}
+        == {r for n in skipped for r in tests[n]["requirements"]}
+        == {"FW-SAFE-01", "FW-SAFE-03", "FW-E2E-03", "FW-E2E-04", "FW-LILC-02"}
+    )
+
+
+def test_the_frame_trigger_refuses_exactly_the_faults_that_change_its_clock() -> None:
+    from host.interfaces.faultspec import parse
+    from host.nodes.gateway import frame_trigger_refusal
+
+    refused = [
+        "silent:node=plant,from=2.5,to=3.0",
+        "drop:p=1,ids=0x100,from=2.5,to=2.52",
+        "delay:p=1,ids=0x100",
+        "duplicate:p=0.5",
+        "malformed:kind=length,rate=3,ids=0x100",
+        "send-fail:p=0.1",
+    ]
+    kept = [
+        "bad-crc:ids=0x100,from=2.5,to=2.8",
+        "freeze-counter:ids=0x100",
+        "skip-counter:step=2,ids=0x100",
+        "silent:node=host,ids=0x120",
+        "drop:p=1,ids=0x120",
+        "malformed:kind=extended,rate=3,ids=0x100/0x120",
+        "malformed:kind=fd,rate=3,ids=0x100/0x120",
+        "flood:rate=20",
+    ]
+    for text in refused:
+        why = frame_trigger_refusal([parse(text)])
+        assert why is not None and "frame trigger" in why, text
+    assert frame_trigger_refusal([parse(t) for t in kept]) is None
+
+
+def test_a_qemu_bench_file_in_real_time_is_refused_in_one_line(tmp_path: Path) -> None:
+    from host.benchtest.benchfile import BenchFileError, loads
+
+    with pytest.raises(BenchFileError, match=r"realtime with firmware = qemu.*--target qemu"):
+        loads(
+            b'[device]\nfirmware = "qemu"\n[clock]\nmode = "realtime"\n', path=tmp_path / "q.toml"
+        )
+    assert loads(b'[device]\nfirmware = "qemu"\n').device.firmware == "qemu"
+
+
+# ---- the README's table ------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_the_readmes_processor_table_is_the_one_measured_now(image: target.Image) -> None:
+    """The README's table is `pneubench firmware-c cycles --markdown`'s, measured here (the
+    counts are QEMU's deterministic instruction counts: the same at any load)."""
+    from host.studies import mcu_cost
+
+    lines = (ROOT / "README.md").read_text().splitlines()
+    start = lines.index(mcu_cost.TABLE_HEAD)
+    shown = []
+    for line in lines[start:]:
+        if not line.startswith("|"):
+            break
+        shown.append(line)
+    costs = [mcu_cost.measure(name) for name in mcu_cost.PLAN]
+    assert all(c.clean for c in costs)
+    assert shown == mcu_cost.summary_table(target.footprint(image), image.compiler, costs)

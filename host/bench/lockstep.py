@@ -72,7 +72,7 @@ from host.interfaces.faultspec import FaultSpec
 from host.nodes.calibrator import GainPusher, PendingPush
 from host.nodes.excitation import ExcitationSender
 from host.nodes.firmware import firmware_summary
-from host.nodes.gateway import ExternalFirmware
+from host.nodes.gateway import ExternalFirmware, frame_trigger_refusal
 from host.nodes.hal import PythonCanDriver
 from host.nodes.qemu import EmulatedMcu
 from host.nodes.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop_on_signals
@@ -488,6 +488,11 @@ class Bench:
         if self.opts.device is not None:
             self.opts.device.reboot()
             return
+        if self._mcu is not None:  # the emulated MCU: a board reset, the link opened again
+            self.firmware.pause()
+            self._mcu.reset(self.firmware.gateway.device)
+            self.firmware.resume()
+            return
         if self.external:
             raise BenchError("an external firmware is power-cycled on its own link, not here")
         if self._adapter is not None:
@@ -863,11 +868,9 @@ def check_external(opts: BenchOptions) -> None:
             "an external firmware keeps real time on its own timer: run it with --processes "
             "(lock-step here waits for its answer each period)"
         )
-    if opts.scenario.faults or opts.faults:
-        raise UsageError(
-            "faults are injected on the in-process firmware's connections; an external "
-            "firmware ticks on each feedback frame, which a fault may drop: run without faults"
-        )
+    refusal = frame_trigger_refusal(opts.scenario.faults if opts.faults is None else opts.faults)
+    if refusal is not None:
+        raise UsageError(f"{refusal}: run it without that fault")
     if opts.firmware == "qemu" and opts.firmware_bus is not None:
         raise UsageError("--firmware qemu starts its own emulated MCU: drop the firmware bus")
     if opts.firmware_bus is not None and opts.nvm_path is not None:

@@ -8,7 +8,7 @@ its model to its C build to its hardware.  A bench file (every key optional but
     description = "..."
 
     [device]
-    firmware = "c"                   # model | c | process | external
+    firmware = "c"                   # model | c | process | external | qemu
     node = "my_fw.model:MyNode"      # model/c: build the node with this class instead
                                      # ("module:attr" or "file.py:attr", beside this file)
     implementation = "python"        # process: the program's firmware code, python | c
@@ -65,10 +65,10 @@ from host.jsonfile import FileTooLarge, read_bounded
 from host.scenario import load as load_scenario
 from host.scenario import plant_params
 
-FIRMWARES = ("model", "c", "process", "external")
+FIRMWARES = ("model", "c", "process", "external", "qemu")
 PLANTS = ("bench", "process", "none")
 CLOCKS = ("lockstep", "realtime")
-SIMULATED = ("model", "c", "process")
+SIMULATED = ("model", "c", "process", "qemu")
 """Firmwares that run on this machine: their missed deadlines are the bench's, never theirs."""
 MAX_FILE_BYTES = 1 << 16
 SHIPPED_PACKAGE = "host.benchtest.benches"
@@ -360,6 +360,17 @@ def _combination(spec: BenchSpec, src: str) -> None:
     if spec.plant == "process" and fw == "external" and spec.clock == "lockstep":
         raise BenchFileError(
             f"{src}: [plant].run = process with an external device needs [clock].mode = realtime"
+        )
+    if fw == "qemu" and spec.clock != "lockstep":
+        raise BenchFileError(
+            f"{src}: [clock].mode = realtime with firmware = qemu: the emulated MCU runs "
+            "lock-step on its frame trigger here; for its SysTick, start it with `pneubench "
+            "firmware --target qemu` and name its link in a firmware = external bench file"
+        )
+    if fw == "qemu" and spec.plant != "bench":
+        raise BenchFileError(
+            f"{src}: [plant].run = {spec.plant} with firmware = qemu: the emulated MCU in "
+            "lock-step needs the bench's own plant (run = bench)"
         )
     if fw == "external" and spec.plant == "none" and spec.clock == "lockstep":
         raise BenchFileError(

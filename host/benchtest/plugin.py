@@ -67,7 +67,7 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     g = parser.getgroup("pneubench", "pneubench bench tests")
     g.addoption(
         "--bench", dest="bench_file", default=None, metavar="FILE|NAME",
-        help="the bench file (TOML), or a shipped one: model, c, process, external "
+        help="the bench file (TOML), or a shipped one: model, c, process, external, qemu "
         "(default: ini bench_file, else model)",
     )  # fmt: skip
     g.addoption(

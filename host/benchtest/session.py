@@ -69,6 +69,7 @@ from host.benchtest.xcp import GainsAccess
 from host.errors import BenchError, InputError
 from host.interfaces.faultspec import FaultSpec
 from host.jsonfile import write_bytes
+from host.nodes.gateway import frame_trigger_refusal
 from host.scenario import MAX_DURATION_S, Scenario, freeze
 from host.scenario import load as load_scenario
 
@@ -149,7 +150,7 @@ class BenchSession:
         spec = self.spec
         self.out_dir.mkdir(parents=True, exist_ok=True)
         device: DeviceSlot | None = None
-        firmware = "c" if spec.device.firmware == "c" else "python"
+        firmware = spec.device.firmware if spec.device.firmware in ("c", "qemu") else "python"
         if spec.device.firmware != "external":
             self.nvm_path = self.out_dir / "fw.nvm"
             write_bytes(self.nvm_path, nvm.encode(starting_set(spec)))
@@ -169,11 +170,10 @@ class BenchSession:
                 answer_timeout_s=spec.device.answer_timeout_s,
                 plant_too=spec.plant == "none",
             )
-        elif spec.device.firmware == "external" and self.faults:
-            raise Unsupported(
-                "a lock-step external device ticks on each feedback frame, which a fault may "
-                "drop: faults need its real-time bench file"
-            )
+        elif spec.device.firmware in ("external", "qemu") and not spec.realtime:
+            refusal = frame_trigger_refusal(self.faults)
+            if refusal is not None:
+                raise Unsupported(f"{refusal}; a bench file in real time can test it")
         scenario = bench_scenario(spec, self.span_s)
         opts = BenchOptions(
             scenario=scenario,
@@ -457,8 +457,9 @@ class BenchSession:
         return self.nvm_path
 
     def reboot(self) -> None:
-        """Power-cycle the firmware: it boots from its NVM image (RAM, counters, trials lost);
-        Unsupported for an external device (its rig power-cycles it)."""
+        """Power-cycle the firmware: it boots from its NVM image (RAM, counters, trials lost;
+        the emulated MCU: a board reset); Unsupported for an external device (its rig
+        power-cycles it)."""
         if self.spec.device.firmware == "external":
             raise Unsupported("the device is power-cycled by its rig, not by the bench")
         self.bench.reboot_firmware()

@@ -55,7 +55,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench firmware-c footprint --json footprint.json\n"
             "  pneubench firmware-c build --target cortex-m4 --out build/m4\n"
             "  pneubench firmware-c footprint --target cortex-m4\n"
-            "  pneubench firmware-c cycles --json cycles.json"
+            "  pneubench firmware-c cycles --json cycles.json\n"
+            "  pneubench firmware-c cycles --markdown   # the README's table"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -84,6 +85,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="replay: build the harness with -fsanitize=address,undefined (every report fatal)",
     )
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the figures")
+    p.add_argument(
+        "--markdown",
+        action="store_true",
+        help="cycles: also print the README's table (the image's flash and RAM, each "
+        "controller's worst tick, the stack's high-water mark)",
+    )
     p.set_defaults(func=_do_firmware_c)
 
 
@@ -298,8 +305,10 @@ def _cycles(args: argparse.Namespace) -> int:
         f"{'at tick':>7s} {'max/period':>10s} {'stack':>6s}"
     )
     rows = []
+    costs = []
     for name in controllers:
         c = mcu_cost.measure(name, scenario)
+        costs.append(c)
         rows.append(c.as_dict())
         print(
             f"{c.controller:13s} {c.scenario:15s} {c.ticks:6d} {c.instructions_mean:7.1f} "
@@ -312,4 +321,8 @@ def _cycles(args: argparse.Namespace) -> int:
     )
     if args.json is not None:
         write_json(args.json, {"rows": rows})
+    if args.markdown:
+        img = prepared_image()
+        print()
+        print("\n".join(mcu_cost.summary_table(target.footprint(img), img.compiler, costs)))
     return 0

@@ -30,12 +30,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="run the firmware's requirements as bench tests (pytest)",
         description="Run bench tests with pytest: the shipped suite of the firmware's "
         "requirements, or the tests given, against the bench file chosen (model, c, "
-        "process, external, or a TOML file). Any other argument goes to pytest. Exit "
+        "process, external, qemu, or a TOML file). Any other argument goes to pytest. Exit "
         "status: PASS 0, FAIL 1, ERROR 2, INCONCLUSIVE 3.",
         epilog=(
             "examples:\n"
             "  pneubench test                          # the shipped suite on the model\n"
             "  pneubench test --bench c -n 2           # on the C build, two workers\n"
+            "  pneubench test --bench qemu -n 2        # on the emulated Cortex-M4\n"
             "  pneubench test --bench rig.toml --req 'FW-SAFE-*' --junitxml=safe.xml\n"
             "  pneubench test --init fw-tests          # a copy to start your own from\n"
             "  pneubench test fw-tests/ --bench fw-tests/benches/process.toml"
@@ -46,7 +47,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--bench",
         default=None,
         metavar="FILE|NAME",
-        help="the bench file (TOML), or a shipped one: model (default), c, process, external",
+        help="the bench file (TOML), or a shipped one: model (default), c, process, external, "
+        "qemu (the emulated Cortex-M4 over slcan)",
     )
     p.add_argument(
         "--init",

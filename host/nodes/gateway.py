@@ -13,6 +13,12 @@ device ticks on the feedback's arrival), with a deadline, so the loop's next
 period starts only after the device's last frame of this one is on the bench's
 bus.  A device that sends CONTROLLER_TIMING runs on its own timer, not in
 lock-step: refused in one line.
+
+:func:`frame_trigger_refusal` says which faults such a device cannot be tested
+with: the frame trigger is its clock, so a fault may change a frame's contents
+(a bad CRC, a frozen counter: the device ticks on it and refuses it) but not how
+many PLANT_FEEDBACK frames reach it each period (a lost or held feedback stops
+its clock; an extra one ticks it twice).
 """
 
 from __future__ import annotations
@@ -28,11 +34,46 @@ import dbc
 from dbc.codec import codec
 from dbc.enums import NodeState
 from host.errors import DeviceError
+from host.interfaces.faultspec import FaultSpec
 
 POLL_S = 0.05
 """How often a forwarding thread looks at its stop flag while its bus is quiet."""
 ANSWER_TIMEOUT_S = 5.0
 """Lock-step: the device must answer a period's feedback this soon."""
+
+
+IN_PLACE_FAULTS = frozenset(
+    {"bitflip", "freeze-counter", "skip-counter", "bad-crc", "out-of-range"}
+)
+"""Faults that change a received frame's contents, never whether it arrives."""
+UNSEEN_MALFORMED = frozenset({"extended", "fd", "remote", "error"})
+"""Malformed frames a classic controller never delivers (the board's slcan HAL drops them,
+the gateway does not forward error frames): the device never ticks on them."""
+
+
+def frame_trigger_refusal(faults: tuple[FaultSpec, ...] | list[FaultSpec]) -> str | None:
+    """Why a device ticked by each arriving PLANT_FEEDBACK (the frame trigger) cannot run
+    with ``faults`` in lock-step, or None if every fault keeps one feedback a period."""
+    fb = dbc.PLANT_FEEDBACK_ID
+    for f in faults:
+        on_feedback = f.ids is None or fb in f.ids
+        if f.node == "plant" and f.side == "tx" and on_feedback:
+            why = "withholds the plant's feedback"
+        elif f.node == "firmware" and f.side == "rx" and on_feedback:
+            if f.name in IN_PLACE_FAULTS or (f.name == "flood" and f.ids is None):
+                continue
+            if f.name == "malformed" and f.kind in UNSEEN_MALFORMED:
+                continue
+            why = "changes how many feedback frames reach the device"
+        elif f.node == "firmware" and f.name == "send-fail":
+            why = "breaks the device's link (a send that raises ends the gateway)"
+        else:
+            continue
+        return (
+            f"the fault {f.describe()} {why}: a device ticked by each feedback frame (the "
+            "frame trigger) would stop or tick twice, not time out as on its own timer"
+        )
+    return None
 
 
 class Gateway:
@@ -146,6 +187,19 @@ class ExternalFirmware:
     def start(self) -> ExternalFirmware:
         self.gateway.start()
         return self
+
+    def pause(self) -> None:
+        """Stop forwarding (the device's link is the caller's until :meth:`resume`)."""
+        self.gateway.stop()
+
+    def resume(self) -> None:
+        """Forward again, through a new gateway on the same two buses."""
+        old = self.gateway
+        if old.error is not None:
+            raise DeviceError(old.error)
+        self.gateway = Gateway(old.bench, old.device, name=old.name, on_device_frame=self._seen)
+        self.gateway.to_device, self.gateway.from_device = old.to_device, old.from_device
+        self.gateway.start()
 
     def _seen(self, msg: can.Message) -> None:
         with self._cond:

@@ -394,6 +394,35 @@ class EmulatedMcu:
         )
         return fig
 
+    def reset(self, link: Any, *, timeout_s: float = BOOT_TIMEOUT_S) -> None:
+        """Power-cycle the MCU (QMP ``system_reset``: the board resets, the image boots again
+        and reads its NVM page) and open its slcan channel again on ``link`` (python-can's
+        slcan bus on its UART, which nothing else may read meanwhile).
+
+        Its RAM starts over: the tick probe and the stack's high-water mark count from the
+        reset.  DeviceError (one line) if it does not answer by ``timeout_s``.
+        """
+        if self._qmp is None or not self.alive():
+            raise self._failed(self._exited() or "is not running")
+        deadline = time.monotonic() + timeout_s
+        try:
+            self._qmp.clear_events()
+            self._qmp.cmd("system_reset")
+            while not any(e.get("event") == "RESET" for e in self._qmp.get_events(wait=0.2)):
+                if time.monotonic() > deadline:
+                    raise self._failed("did not reset in time (no RESET event)")
+        except DeviceError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - QMP's many kinds: one line for the user
+            raise self._failed(self._exited() or f"could not be reset ({exc})") from None
+        while link.get_version(0.2) == (None, None):  # its UART answers: it has booted
+            if time.monotonic() > deadline or not self.alive():
+                raise self._failed(
+                    self._exited()
+                    or f"did not answer on its UART within {timeout_s:g} s of its reset"
+                )
+        link.open()  # the channel a reset closed (python-can opened it at connect)
+
     # -- stop ----------------------------------------------------------
     def stop(self) -> int | None:
         """End QEMU (QMP quit, SIGTERM, SIGKILL) and remove its files; its exit status."""

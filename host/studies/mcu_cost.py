@@ -17,12 +17,13 @@ period at the MPS2 AN386's 25 MHz (250,000 cycles).
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from dbc import PERIOD_S
-from firmware_c.target import CLOCK_HZ
+from firmware_c.target import CLOCK_HZ, FIRMWARE_MODULES, FLASH_BYTES, RAM_BYTES, ImageFootprint
 from host.bench.lockstep import BenchOptions, run
 from host.errors import DeviceError
 from host.scenario import load
@@ -92,3 +93,31 @@ def measure(controller: str, scenario: str | None = None) -> ControllerCost:
         stack_bytes=int(mcu["stack_bytes"]),
         clean=bool(res.metrics.get("clean")),
     )
+
+
+TABLE_HEAD = "| the Cortex-M4 image, measured | bytes, instructions |"
+"""The first line of :func:`summary_table` (how the README's copy is found)."""
+
+
+def summary_table(fp: ImageFootprint, compiler: str, costs: Sequence[ControllerCost]) -> list[str]:
+    """The short table the README shows: the image's flash and RAM, the worst control tick of
+    each controller against the period, the stack's high-water mark (Markdown lines)."""
+    own = fp.group(FIRMWARE_MODULES).flash
+    marks = sorted(c.stack_high_water_bytes for c in costs)
+    stack = f"{marks[0]:,} B" if marks[0] == marks[-1] else f"{marks[0]:,}-{marks[-1]:,} B"
+    lines = [
+        TABLE_HEAD,
+        "|---|---:|",
+        f"| flash ({compiler} -Os; the firmware's own modules {own:,} B) | "
+        f"{fp.flash:,} B = {100 * fp.flash / FLASH_BYTES:.1f} % of 256 KiB |",
+        f"| RAM (static data and the {fp.stack_bytes:,} B stack) | "
+        f"{fp.ram:,} B = {100 * fp.ram / RAM_BYTES:.1f} % of 64 KiB |",
+    ]
+    lines += [
+        f"| worst tick: {c.controller} ({c.scenario}, {c.ticks:,} ticks) | "
+        f"{c.instructions_max:,} instructions = {100 * c.share_of_period:.2f} % of 10 ms at "
+        f"{CLOCK_HZ // 1_000_000} MHz |"
+        for c in costs
+    ]
+    lines.append(f"| stack high-water mark after the run | {stack} of {fp.stack_bytes:,} B |")
+    return lines
