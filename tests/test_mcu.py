@@ -324,6 +324,10 @@ def test_the_emulated_mcu_runs_among_the_node_processes_on_its_systick(tmp_path:
     assert fw["implementation"] == "external" and fw["status_frames"] > 0
     assert fw["mcu"]["trigger"] == "timer" and fw["mcu"]["ticks"] > 0
     assert fw["mcu"]["instructions_per_tick"] is None  # real time: no instruction counting
+    # the MCU's node and QEMU (which inherits it) get what the other nodes were granted
+    sched = m["scheduling"]["nodes"]
+    assert sched["firmware"]["policy"] == sched["plant"]["policy"], sched
+    assert sched["firmware"]["priority"] == sched["plant"]["priority"], sched
     commands = [rec for rec in read(out / "trace.blf") if rec.can_id == dbc.VALVE_COMMAND_ID]
     assert commands, "no VALVE_COMMAND from the emulated MCU in the trace"
     health = next(c for c in m["judgement"]["checks"] if c["name"] == "bench kept real time")

@@ -38,9 +38,18 @@ from host.analysis.verdict import Check, Judgement, Verdict
 from host.scenario import Band, Expectations
 
 TIMING_KINDS = frozenset(
-    {"safe_entry", "silent", "frames_lost", "frames_rejected", "valve_timeout", "rearm"}
+    {
+        "safe_entry",
+        "silent",
+        "frames_lost",
+        "frames_rejected",
+        "valve_timeout",
+        "rearm",
+        "not_running",
+    }
 )
-"""Problems that frames made late by the bench can cause (a timeout, a gap, a refusal)."""
+"""Problems that frames made late by the bench can cause (a timeout, a gap, a refusal, a
+firmware held in READY by its input timeouts)."""
 INCONCLUSIVE_KINDS = frozenset({"interrupted"})
 """Problems that leave the run unfinished rather than failed."""
 

@@ -12,7 +12,7 @@ from host.bench.firmware import IMPLEMENTATIONS
 from host.commands import PHASE_MS, PORT
 from host.errors import UsageError
 from host.interfaces.busopts import bus_kwargs
-from host.nodes.cli import add_node_options, clock_of, end_of, node_filters, run_node
+from host.nodes.cli import add_node_options, clock_of, end_of, node_filters, run_node, sched_of
 from host.nodes.firmware import (
     FRAME_WATCHDOG_PHASE_S,
     TIMER_PHASE_S,
@@ -193,5 +193,6 @@ def _do_emulated(args: argparse.Namespace) -> int:
         bus_kwargs=bus_kwargs(args, default={}),
         end_t=end_of(args),
         stats=args.stats,
+        sched=sched_of(args) if args.trigger == "timer" else None,  # lock-step: no deadline
     )
     return run_mcu_node(opts)

@@ -9,6 +9,10 @@ python-can's configuration, as every node process) and forwards the frames both
 ways (:class:`~host.nodes.gateway.Gateway`): how ``pneubench run --processes
 --firmware qemu`` puts the MCU among its node processes, on its own SysTick.
 
+In real time (the timer trigger) the node asks the OS for its scheduling
+(``--sched``: SCHED_FIFO where granted) before it starts QEMU, which inherits it
+with the bridge's threads: the emulator's SysTick is this machine's scheduler.
+
 It prints ``ready`` once the MCU answers (and the bridge is up), and its figures
 as one JSON line at the end; ``--stats`` is rewritten every second.  The figures
 are an external firmware's (metrics.schema.json, ``external_firmware``): its
@@ -31,6 +35,7 @@ from host.interfaces.busopts import open_bus
 from host.nodes.gateway import ExternalFirmware
 from host.nodes.qemu import EmulatedMcu
 from host.nodes.realtime import StatsFile, StopFlag, announce, die_with_parent, stop_on_signals
+from host.nodes.sched import Granted, SchedRequest, request
 
 WAIT_S = 0.1
 
@@ -46,6 +51,9 @@ class McuNodeOptions:
     end_t: float | None = None
     """Wall time (Unix s) to stop at; None: until a signal."""
     stats: Path | None = None
+    sched: SchedRequest | None = None
+    """Real time: what the node asks the OS for before it starts QEMU, which inherits it
+    (its threads too: the bridge's); None: nothing asked."""
 
 
 def describe(mcu: EmulatedMcu) -> str:
@@ -59,6 +67,7 @@ def run_mcu_node(opts: McuNodeOptions) -> int:
     stats = StatsFile(opts.stats)
     with stop_on_signals(stop):
         die_with_parent()  # a child of `run --processes` stops when the run dies
+        granted = _ask(opts.sched, stop)
         mcu = EmulatedMcu(
             trigger=opts.trigger, nvm=opts.nvm, boot_image=opts.boot_image, port=opts.port
         )
@@ -80,8 +89,8 @@ def run_mcu_node(opts: McuNodeOptions) -> int:
                 fw = ExternalFirmware(bench, link, describe=f"the emulated MCU on {mcu.channel}")
                 fw.start()
             announce("ready")
-            stopped_by = _wait(opts, stop, stats, lambda: _figures(mcu, fw, None))
-            final = _figures(mcu, fw, stopped_by)
+            stopped_by = _wait(opts, stop, stats, lambda: _figures(mcu, fw, None, granted))
+            final = _figures(mcu, fw, stopped_by, granted)
         finally:
             if fw is not None:
                 fw.stop()
@@ -97,6 +106,16 @@ def run_mcu_node(opts: McuNodeOptions) -> int:
     return 0
 
 
+def _ask(sched: SchedRequest | None, stop: StopFlag) -> Granted | None:
+    """Ask for ``sched`` before QEMU and the bridge start: both inherit it (a fork keeps the
+    policy, the priority and the real-time CPU watchdog; locked memory is the node's own)."""
+    if sched is None or sched.policy == "off":
+        return None
+    granted = request(sched, on_watchdog=lambda: stop.set(24))  # SIGXCPU
+    print(f"scheduling (the node and QEMU): {granted.note()}", file=sys.stderr, flush=True)
+    return granted
+
+
 def _wait(opts: McuNodeOptions, stop: StopFlag, stats: StatsFile, figures: Any) -> str:
     """Until the end, a signal or the MCU's death; why it ended."""
     while not stop:
@@ -108,7 +127,10 @@ def _wait(opts: McuNodeOptions, stop: StopFlag, stats: StatsFile, figures: Any) 
 
 
 def _figures(
-    mcu: EmulatedMcu, fw: ExternalFirmware | None, stopped_by: str | None
+    mcu: EmulatedMcu,
+    fw: ExternalFirmware | None,
+    stopped_by: str | None,
+    granted: Granted | None = None,
 ) -> dict[str, Any]:
     if not mcu.alive():
         raise DeviceError(f"the emulated MCU stopped: {mcu.last_words() or 'no word from QEMU'}")
@@ -117,6 +139,7 @@ def _figures(
         "stopped_by": stopped_by,
         "link": f"the emulated MCU on {mcu.channel}",
         "mcu": mcu.figures().as_dict(),
+        "sched": granted.to_json() if granted is not None else None,
     }
     if fw is not None:
         summary = fw.summary()

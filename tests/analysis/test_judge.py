@@ -81,6 +81,21 @@ def test_a_bench_stall_in_real_time_is_inconclusive_and_names_the_bench() -> Non
     assert "not the firmware's" in next(c for c in j.judged if c.name == "clean run").detail
 
 
+def test_a_firmware_kept_out_of_run_by_a_stalled_bench_is_inconclusive() -> None:
+    """The emulated MCU's case (issue 29): asked for RUN, it stayed in READY with its feedback
+    and setpoint timeouts set while the bench missed its deadlines: not the firmware's FAIL."""
+    m = {
+        "clock": "realtime",
+        "timing": {"bench": {"overruns": 5, "period_error_ms": {"max": 30.0}}},
+        "events": [_event("not_running", 0.02, "firmware")],
+    }
+    j = judge(_run(m), None)
+    assert j.verdict is Verdict.INCONCLUSIVE
+    assert "not the firmware's" in next(c for c in j.judged if c.name == "clean run").detail
+    kept = m | {"timing": {"bench": {"overruns": 0}}, "nodes": {"host": {}}}
+    assert judge(_run(kept), None).verdict is Verdict.FAIL  # on a bench that kept time: FAIL
+
+
 def test_a_failure_timing_cannot_cause_stays_the_firmwares_fail() -> None:
     m = {
         "clock": "realtime",
