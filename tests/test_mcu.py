@@ -216,6 +216,42 @@ def test_gain_pushes_over_the_link_give_the_model_firmwares_trace(tmp_path: Path
 
 
 @pytest.mark.slow
+def test_faults_that_keep_one_feedback_a_period_give_the_model_firmwares_trace(
+    tmp_path: Path,
+) -> None:
+    """A bad CRC on the feedback and a lost setpoint, through the gateway to the MCU: every
+    frame the model firmware's under the same faults; a silent plant is refused in one line."""
+    from host.errors import UsageError
+    from host.interfaces.faultspec import parse
+
+    faults = (
+        parse("bad-crc:ids=0x100,from=1.0,to=1.3"),
+        parse("silent:node=host,ids=0x120,from=2.0,to=2.3"),
+    )
+    traces = []
+    for fw in ("qemu", "python"):
+        sc = load("paper-tracking", duration_s=3.0)
+        opts = BenchOptions(
+            scenario=sc, out_dir=tmp_path / fw, plots=False, firmware=fw, faults=faults, epoch_s=0.0
+        )
+        res = run(opts)
+        assert res.trace_path is not None
+        traces.append([(r.t_s, r.can_id, r.data) for r in read(res.trace_path)])
+    assert traces[0] == traces[1] and len(traces[0]) > 0
+    with pytest.raises(UsageError, match="withholds the plant's feedback.*frame trigger"):
+        run(
+            BenchOptions(
+                scenario=load("paper-tracking", duration_s=1.0),
+                out_dir=tmp_path / "refused",
+                plots=False,
+                firmware="qemu",
+                faults=(parse("silent:node=plant,from=0.5,to=0.6"),),
+            )
+        )
+    assert not (tmp_path / "refused" / "trace.blf").exists()
+
+
+@pytest.mark.slow
 def test_instructions_per_tick_are_the_same_in_every_run(tmp_path: Path) -> None:
     counts = []
     for i in range(2):
