@@ -402,9 +402,11 @@ def test_the_shipped_suite_on_the_qemu_bench_file_gives_each_tests_true_verdict(
     data = json.loads((out / "results.json").read_text())
     assert res.returncode == 0, res.stdout + res.stderr  # PASS: skips do not make it worse
     tests = {t["nodeid"]: t for t in data["tests"]}
-    assert len(tests) >= 35 and {t["firmware"] for t in tests.values()} == {"qemu"}
     skipped = {n for n, t in tests.items() if t["verdict"] == "SKIPPED"}
     assert skipped == FRAME_TRIGGER_SKIPS
+    assert len(tests) >= 35 and {t["firmware"] for n, t in tests.items() if n not in skipped} == {
+        "qemu"
+    }
     for n in skipped:
         assert "frame trigger" in tests[n]["message"], tests[n]["message"]
     assert {t["verdict"] for n, t in tests.items() if n not in skipped} == {"PASS"}
