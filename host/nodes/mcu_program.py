@@ -33,7 +33,7 @@ import can
 from host.errors import DeviceError
 from host.interfaces.busopts import open_bus
 from host.nodes.gateway import ExternalFirmware
-from host.nodes.qemu import EmulatedMcu
+from host.nodes.qemu import EmulatedMcu, prepared_image, require_qemu
 from host.nodes.realtime import StatsFile, StopFlag, announce, die_with_parent, stop_on_signals
 from host.nodes.sched import Granted, SchedRequest, request
 
@@ -67,9 +67,15 @@ def run_mcu_node(opts: McuNodeOptions) -> int:
     stats = StatsFile(opts.stats)
     with stop_on_signals(stop):
         die_with_parent()  # a child of `run --processes` stops when the run dies
+        require_qemu()  # what is missing is said before anything is asked of the OS
+        image = prepared_image()
         granted = _ask(opts.sched, stop)
         mcu = EmulatedMcu(
-            trigger=opts.trigger, nvm=opts.nvm, boot_image=opts.boot_image, port=opts.port
+            trigger=opts.trigger,
+            nvm=opts.nvm,
+            boot_image=opts.boot_image,
+            port=opts.port,
+            image=image,
         )
         mcu.start()
         bench: can.BusABC | None = None
