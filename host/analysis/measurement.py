@@ -37,7 +37,8 @@ from firmware_model.measurements import MEAS_BY_NAME
 from firmware_model.params import Params
 from host.analysis.trace import Record
 from host.errors import InputError, UnavailableError
-from host.gains.daq import ListResult
+from host.gains.daq import DaqSample, ListResult
+from host.gains.journal import Journal, journal_path, read_journal
 
 MF4_NAME = "measurements.mf4"
 """The measurement's file name beside the trace."""
@@ -126,6 +127,47 @@ class Measurement:
     duration_s: float | None = None
     calibration: dict[str, int] | None = None
     """The raw parameter set the firmware ran on (the MF4 header's comment keeps it)."""
+    journal: Path | None = None
+    """The journal the master kept of these samples (:mod:`host.gains.journal`): removed once
+    the MF4 beside it is written whole."""
+    recovered: str | None = None
+    """Set when the samples come from the journal of a master that did not finish (killed):
+    what was recovered, in one line (a problem: the measurement is cut)."""
+
+    @classmethod
+    def from_journal(cls, path: Path) -> Measurement:
+        """The measurement a master's journal holds (every sample it wrote before it stopped).
+
+        A journal without its end record is a master that was killed or crashed: the
+        measurement is :attr:`recovered` (a problem, with how far it goes).
+        """
+        journal = read_journal(path)
+        lists = [
+            ListResult(
+                name=lst.name,
+                event=lst.event,
+                prescaler=lst.prescaler,
+                variables=list(lst.variables),
+                odts=len(lst.dto_bytes),
+                dto_bytes=list(lst.dto_bytes),
+                samples=[DaqSample(rx, fw, values) for rx, fw, values in samples],
+            )
+            for lst, samples in zip(journal.lists, journal.samples, strict=True)
+        ]
+        end = journal.end or {}
+        measured = cls.from_lists(
+            lists,
+            epoch_s=journal.epoch_s,
+            dtos_sent=_count(end.get("dtos_sent")),
+            dtos_received=_count(end.get("dtos_received")) or 0,
+            duration_s=None,
+            calibration=journal.calibration,
+        )
+        if not journal.complete:
+            measured.dtos_received = None
+        measured.journal = Path(path)
+        measured.recovered = _recovery_note(journal, measured)
+        return measured
 
     @classmethod
     def from_lists(
@@ -220,6 +262,9 @@ class Measurement:
         mdf.save(partial, overwrite=True)
         mdf.close()
         partial.replace(path)
+        if self.journal is not None and self.journal.resolve() == journal_path(path).resolve():
+            self.journal.unlink(missing_ok=True)  # the file now holds every sample it held
+            self.journal = None
         return path
 
     @classmethod
@@ -350,6 +395,8 @@ class Measurement:
     def problems(self) -> list[str]:
         """What was lost: DTOs the master never decoded, samples missing, sends refused."""
         out = []
+        if self.recovered is not None:
+            out.append(self.recovered)
         if not self.groups:
             out.append("no measurement was written (the DAQ master failed or was stopped)")
         if self.dtos_sent is not None and self.dtos_received is not None:
@@ -366,6 +413,23 @@ class Measurement:
         if self.send_errors:
             out.append(f"{self.send_errors} DTOs refused by the bus")
         return out
+
+
+def _count(value: object) -> int | None:
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
+
+
+def _recovery_note(journal: Journal, measured: Measurement) -> str | None:
+    """What a journal without its end holds, in one line (None for a finished one)."""
+    if journal.complete:
+        return None
+    n = sum(len(s) for s in journal.samples)
+    last = max((g.t_s[-1] for g in measured.groups if g.t_s), default=None)
+    upto = f" up to {last:.3f} s" if last is not None else ""
+    return (
+        f"the DAQ master stopped without finishing (killed?): {n} samples{upto} recovered "
+        f"from its journal {journal.path.name}"
+    )
 
 
 def _phys(ch: Channel, raw: int) -> float:

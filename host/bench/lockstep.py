@@ -57,7 +57,7 @@ from firmware_model.measurements import MeasDef
 from firmware_model.node import FirmwareNode
 from host.analysis import results
 from host.analysis.artifacts import Artifacts, write_artifacts
-from host.analysis.measurement import DEFAULT_BITRATE, Measurement
+from host.analysis.measurement import DEFAULT_BITRATE, MF4_NAME, Measurement
 from host.analysis.metrics import Series
 from host.analysis.results import Metrics, RunResult
 from host.analysis.trace import RecordWriter, TraceWriteError, open_record_writer
@@ -67,6 +67,7 @@ from host.bench.measure import BenchMeasurement, check_variables
 from host.bench.wiring import BusConfig, NodeFaults, private_bus
 from host.errors import BenchError, StorageError, UsageError
 from host.gains import read_active
+from host.gains.journal import journal_path
 from host.interfaces.busopts import open_bus
 from host.interfaces.faultspec import FaultSpec
 from host.nodes.calibrator import GainPusher, PendingPush
@@ -512,8 +513,15 @@ class Bench:
             node=self.firmware,
             sample=self.firmware_impl.sample,
             stamp=self._stamp,
+            journal=Path(opts.out_dir) / journal_path(Path(MF4_NAME)) if opts.out_dir else None,
+            epoch_s=opts.epoch_s,
         )
         self._daq.start()
+
+    @property
+    def daq_node(self) -> BenchMeasurement | None:
+        """The ``--measure`` node (:class:`~host.bench.measure.BenchMeasurement`), None without."""
+        return self._daq
 
     def _calibration(self) -> Any:
         """The pages the firmware boots with (the model's Calibration or the C's)."""

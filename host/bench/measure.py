@@ -12,6 +12,12 @@ closed).  Everything it sends between two ticks is
 answered before the loop goes on, so a lock-step trace with a measurement is
 as reproducible as one without.
 
+Every sample is also appended to the measurement's journal as it is decoded
+(:mod:`host.gains.journal`, ``measurements.journal.jsonl`` in the run's folder):
+a run killed before it writes measurements.mf4 loses at most its last 0.1 s of
+samples, and ``pneubench report`` or ``pneubench measure --recover`` writes the
+MF4 from the journal.
+
 Real time (``--clock realtime``) works the same way: the events run in the
 loop's thread right after the firmware's tick, the DTOs carry the wall time the
 trace gives the tick's frames.
@@ -20,6 +26,7 @@ trace gives the tick's frames.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import can
@@ -30,6 +37,7 @@ from firmware_model.measurements import MeasDef
 from host.analysis.measurement import Measurement
 from host.errors import UsageError
 from host.gains.daq import DaqMaster, event_of
+from host.gains.journal import JournalWriter
 from host.nodes.xcp_adapter import DaqEvents, XcpAdapter
 
 KEEPALIVE_TICKS = 100
@@ -57,6 +65,10 @@ class BenchMeasurement:
     stamp : callable
         A tick's time (s of simulated time) -> the timestamp its frames carry in the
         trace (the bench's own stamping, lock-step or real time).
+    journal : Path, optional
+        The journal to append each sample to (None: none kept).
+    epoch_s : float
+        The Unix time of tick 0 (the journal's header keeps it).
     """
 
     def __init__(
@@ -69,6 +81,8 @@ class BenchMeasurement:
         node: Any,
         sample: Callable[[Any], bytes],
         stamp: Callable[[float], float],
+        journal: Path | None = None,
+        epoch_s: float = 0.0,
     ) -> None:
         self.variables = list(variables)
         self.prescaler = prescaler
@@ -80,6 +94,14 @@ class BenchMeasurement:
         self._master: DaqMaster | None = None
         self.ticks = 0
         self.drained = True
+        self.journal_path = journal
+        self.epoch_s = epoch_s
+        self.journal: JournalWriter | None = None
+
+    @property
+    def master(self) -> DaqMaster | None:
+        """The DAQ master while the measurement runs (its samples so far: ``results()``)."""
+        return self._master
 
     def start(self) -> None:
         """Connect, set the lists up and start them (before tick 0)."""
@@ -87,10 +109,23 @@ class BenchMeasurement:
         try:
             master = DaqMaster(self._bus, self.variables, prescaler=self.prescaler)
             self._master = master.__enter__()
-            master.start()
+            if self.journal_path is not None:
+                self.journal = JournalWriter(
+                    self.journal_path,
+                    master.journal_lists(),
+                    epoch_s=self.epoch_s,
+                    calibration=master.calibration,
+                )
+            master.start(self.journal)
         except BaseException:
             self.close()
             raise
+
+    def drain(self) -> bool:
+        """Wait until pyxcp has decoded every DTO the slave sent so far (False: not in
+        :data:`DRAIN_TIMEOUT_S`)."""
+        master = self._master
+        return master is None or master.wait_for(self.adapter.dtos_sent, DRAIN_TIMEOUT_S)
 
     def tick(self, k: int, t: float) -> None:
         """After the firmware's tick ``k`` (a bench node): its DAQ events, the DTOs stamped as
@@ -108,11 +143,15 @@ class BenchMeasurement:
         master = self._master
         assert master is not None, "start() first"
         try:
-            self.drained = master.wait_for(self.adapter.dtos_sent, DRAIN_TIMEOUT_S)
+            self.drained = self.drain()
             master.stop()
         finally:
+            journal, self.journal = self.journal, None
+            if journal is not None:
+                journal.close(end={"dtos_sent": self.adapter.dtos_sent,
+                                   "dtos_received": master.frames})  # fmt: skip
             self.close()
-        return Measurement.from_lists(
+        measured = Measurement.from_lists(
             master.results(),
             epoch_s=epoch_s,
             dtos_sent=self.adapter.dtos_sent,
@@ -121,9 +160,15 @@ class BenchMeasurement:
             duration_s=self.ticks * PERIOD_S,
             calibration=master.calibration,
         )
+        measured.journal = journal.path if journal is not None else None
+        return measured
 
     def close(self) -> None:
-        """End the session and close the master's bus (idempotent)."""
+        """End the session and close the master's bus (idempotent); a journal not finished
+        is closed as it is (no end record: what it holds is a cut measurement)."""
+        journal, self.journal = self.journal, None
+        if journal is not None:
+            journal.close()
         master, self._master = self._master, None
         try:
             if master is not None:

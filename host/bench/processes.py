@@ -70,6 +70,7 @@ from host.bench.lockstep import (
     check_measure,
 )
 from host.errors import BenchError, UsageError
+from host.gains.journal import journal_path
 from host.interfaces.inprocess import IN_PROCESS_INTERFACES
 from host.jsonfile import read_json
 from host.nodes.calibrator import GainPusher
@@ -633,8 +634,9 @@ def _measurement(
 ) -> Measurement | None:
     """The ``measure`` node's MF4, with the DTOs the firmware sent and the master decoded.
 
-    A measurement asked for and not written (the node failed or was killed) is a
-    :class:`Measurement` without groups: its problems say so.
+    A node killed before it wrote the file left its journal: the samples it holds are
+    recovered (the MF4 written from them, the measurement marked cut).  A measurement asked
+    for and not written at all is a :class:`Measurement` without groups: its problems say so.
     """
     if not opts.measure:
         return None
@@ -643,7 +645,15 @@ def _measurement(
     sent = fw.get("daq_dtos_sent")
     received = (measure_stats or {}).get("dtos_received")
     if not path.exists():
-        return Measurement(0.0, [], dtos_sent=sent, dtos_received=received or 0)
+        journal = journal_path(path)
+        if not journal.exists():
+            return Measurement(0.0, [], dtos_sent=sent, dtos_received=received or 0)
+        # the node was killed before it wrote the MF4: its samples so far, from its journal
+        measured = Measurement.from_journal(journal)
+        measured.dtos_sent = sent
+        measured.duration_s = opts.scenario.duration_s
+        measured.write_mf4(path)
+        return measured
     measured = Measurement.read_mf4(path)
     measured.dtos_sent = sent
     measured.dtos_received = received

@@ -53,6 +53,8 @@ from host.errors import PneubenchError
 MARKERS = (
     "requirement(*ids): the requirements this test covers (ids of the requirements file)",
     "faults(*specs, seed=0): faults on the bench's connections (host/interfaces/faultspec.py)",
+    "measure(*names, prescaler=1): the firmware's internal variables measured over XCP DAQ "
+    "all through the test (host/benchtest/daq.py)",
 )
 KEY = pytest.StashKey["BenchPlugin"]()
 SESSION = pytest.StashKey[Any]()
@@ -456,6 +458,19 @@ def bench_faults(request: pytest.FixtureRequest) -> tuple[Any, ...]:
     return tuple(f for m in request.node.iter_markers("faults") for f in as_faults(list(m.args)))
 
 
+def _measure_marks(node: pytest.Item) -> tuple[tuple[str, ...], int]:
+    """The ``measure`` markers' names and prescaler (one prescaler for the test)."""
+    names: list[str] = []
+    prescalers = {m.kwargs.get("prescaler", 1) for m in node.iter_markers("measure")} or {1}
+    for mark in node.iter_markers("measure"):
+        names += list(mark.args)
+    if len(prescalers) > 1:
+        from host.errors import InputError  # deferred: light start
+
+        raise InputError(f"@pytest.mark.measure: one prescaler per test, got {sorted(prescalers)}")
+    return tuple(names), prescalers.pop()
+
+
 @pytest.fixture
 def bench(request: pytest.FixtureRequest, bench_faults: Any) -> Iterator[Any]:
     """A bench of the test's own (:class:`host.benchtest.session.BenchSession`), built from the
@@ -477,6 +492,9 @@ def bench(request: pytest.FixtureRequest, bench_faults: Any) -> Iterator[Any]:
     session = BenchSession(plugin.spec(), folder, faults=as_faults(bench_faults), seed=seed)
     node.stash[SESSION] = session
     try:
+        names, prescaler = _measure_marks(node)
+        if names:
+            session.measure(names, prescaler=prescaler)
         session.open()
     except Unsupported as exc:
         session.close()

@@ -32,9 +32,10 @@ an unknown one is an :class:`~host.errors.InputError` naming the nearest.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
@@ -57,16 +58,27 @@ from host.analysis.expect import (
     RunFrames,
     Value,
 )
+from host.analysis.measurement import MF4_NAME, Measurement
 from host.analysis.signals import Samples, message_id, resolve, samples
 from host.analysis.verdict import Check, Judgement, Verdict
 from host.bench.external import ExternalDevice, RigPlant
 from host.bench.lockstep import Bench, BenchOptions, DeviceSlot
 from host.bench.nodeproc import PLANT_SENDS, ProcessNode, firmware_argv, plant_argv
 from host.benchtest.benchfile import BenchSpec
+from host.benchtest.daq import (
+    OPS,
+    BenchDaq,
+    InBenchDaq,
+    Measured,
+    RemoteDaq,
+    journal_of,
+    judge,
+    variables_of,
+)
 from host.benchtest.record import Event, Evidence, Judged, RequirementFailed, Unsupported
 from host.benchtest.source import LiveSource
-from host.benchtest.xcp import GainsAccess
-from host.errors import BenchError, InputError
+from host.benchtest.xcp import GainsAccess, physical
+from host.errors import BenchError, InputError, UnavailableError
 from host.interfaces.faultspec import FaultSpec
 from host.jsonfile import write_bytes
 from host.scenario import MAX_DURATION_S, Scenario, freeze
@@ -143,6 +155,27 @@ class BenchSession:
         self._closed: Bench | None = None
         self._counters: dict[int, int] = {}
         self.gains = GainsAccess(self)
+        self.measure_vars: tuple[Any, ...] = ()
+        self.measure_prescaler = 1
+        self.daq: BenchDaq | None = None
+        """The test's XCP DAQ measurement while it runs (:mod:`host.benchtest.daq`)."""
+        self.measurement: Measurement | None = None
+        """What it measured, once the bench is closed."""
+        self._daq_bus: contextlib.ExitStack | None = None
+
+    def measure(self, names: Sequence[object], *, prescaler: int = 1) -> None:
+        """Measure these firmware variables over XCP DAQ from tick 0 on (before :meth:`open`;
+        the ``measure`` marker's names and prescaler)."""
+        if self._bench is not None:
+            raise InputError("measure before the bench opens (the @pytest.mark.measure marker)")
+        if (
+            isinstance(prescaler, bool)
+            or not isinstance(prescaler, int)
+            or not 1 <= prescaler <= 255
+        ):
+            raise InputError(f"@pytest.mark.measure: prescaler must be 1..255, got {prescaler!r}")
+        self.measure_vars = variables_of(names)
+        self.measure_prescaler = prescaler
 
     # -- lifecycle ---------------------------------------------------------------------
     def open(self) -> BenchSession:
@@ -193,11 +226,44 @@ class BenchSession:
             firmware_node=spec.node_factory(),
             device=device,
             plant_device=self._plant_slot(scenario),
+            measure=self.measure_vars if self._in_bench_daq else (),
+            measure_prescaler=self.measure_prescaler,
         )
         bench = Bench(opts)
         bench.__enter__()
         self._bench = bench
+        if self.measure_vars:
+            self._start_daq(bench)
         return self
+
+    @property
+    def _in_bench_daq(self) -> bool:
+        """The firmware runs in the bench's process: the bench's own DAQ node measures it."""
+        return self.spec.device.firmware in ("model", "c")
+
+    def _start_daq(self, bench: Bench) -> None:
+        if self._in_bench_daq:
+            node = bench.daq_node
+            assert node is not None
+            self.daq = InBenchDaq(node, bench.opts.epoch_s)
+            return
+        stack = contextlib.ExitStack()
+        try:
+            bus = stack.enter_context(self.master())
+            self.daq = RemoteDaq(
+                bus,
+                self.measure_vars,
+                prescaler=self.measure_prescaler,
+                start_k=bench.k,
+                realtime=self.realtime,
+                journal=journal_of(self.out_dir),
+            )
+        except BaseException:
+            stack.close()
+            raise
+        self._daq_bus = stack
+        if self.realtime and bench.k == 0:  # the setup's round trips are not the bench's lateness
+            bench.clock.restart(align_s=PERIOD_S)  # type: ignore[union-attr]
 
     def _plant_slot(self, scenario: Scenario) -> DeviceSlot | None:
         """The plant as a program of its own (``[plant] run = "process"``) or the rig's."""
@@ -221,11 +287,35 @@ class BenchSession:
         bench, self._bench = self._bench, None
         if bench is None:
             return
+        daq, self.daq = self.daq, None
         try:
+            if daq is not None:
+                self.measurement = daq.finish()
             bench.finish()
+            if self.measurement is None:
+                self.measurement = bench.measurement
         finally:
-            bench.__exit__(None, None, None)
-        self._closed = bench
+            try:
+                if daq is not None:
+                    daq.close()
+                if self._daq_bus is not None:
+                    self._daq_bus.close()
+                    self._daq_bus = None
+            finally:
+                bench.__exit__(None, None, None)
+            self._closed = bench
+        self._write_measurement()
+
+    def _write_measurement(self) -> None:
+        """The test's measurement as MF4 beside its trace (its journal then goes); kept as
+        the journal where asammdf is not installed."""
+        measured = self.measurement
+        if measured is None or not measured.groups:
+            return
+        try:
+            measured.write_mf4(self.out_dir / MF4_NAME)
+        except UnavailableError:
+            pass  # the journal beside the trace holds every sample (pneubench measure --recover)
 
     def __enter__(self) -> BenchSession:
         return self.open()
@@ -277,7 +367,10 @@ class BenchSession:
             raise BenchError(
                 f"the test ran past the bench's longest run ({bench.scenario.duration_s:g} s)"
             )
+        k = bench.k
         bench.tick()
+        if self.daq is not None:
+            self.daq.after_tick(k)
 
     def run(self, seconds: float) -> None:
         """Run the bench for ``seconds`` (whole periods)."""
@@ -461,6 +554,11 @@ class BenchSession:
         Unsupported for an external device (its rig power-cycles it)."""
         if self.spec.device.firmware == "external":
             raise Unsupported("the device is power-cycled by its rig, not by the bench")
+        if self.measure_vars:
+            raise Unsupported(
+                "a power cycle ends the firmware's XCP session, and with it the test's DAQ "
+                "measurement: a measured test cannot reboot the firmware"
+            )
         self.bench.reboot_firmware()
         self.events.append(Event(self.now, "reboot", "reboot"))
 
@@ -593,6 +691,61 @@ class BenchSession:
     def _frames(self, first: int) -> RunFrames:
         return RunFrames(self.records[first:], 0.0, self.now)
 
+    # -- measurement -------------------------------------------------------------------
+    def measured(self, name: str) -> Measured:
+        """A measured variable's samples so far (s from tick 0, physical values); every DTO
+        of the ticks run is waited for first."""
+        if self.daq is None:
+            raise InputError(
+                f"{name}: this test measures nothing; name its variables with "
+                "@pytest.mark.measure(...)"
+            )
+        return self.daq.measured(name)
+
+    def measured_gains(self) -> dict[str, float]:
+        """The active set the firmware measured on, physical, by short name (read over XCP
+        as the measurement started: a measured test holds the one XCP session)."""
+        raw = self.daq.calibration if self.daq is not None else None
+        if raw is None:
+            raise InputError("this test measures nothing: @pytest.mark.measure(...) first")
+        return physical(Params(**raw))
+
+    def expect_measured(
+        self,
+        variable: str,
+        op: str,
+        value: float,
+        *,
+        hi: float | None = None,
+        longest: float | None = None,
+        start_s: float = 0.0,
+        end_s: float | None = None,
+        name: str = "",
+    ) -> Check:
+        """Every sample of a measured variable in ``[start_s, end_s)`` (default: up to now)
+        meets ``op value`` (``<``, ``<=``, ``==``, ``!=``, ``>=``, ``>``, ``in`` [value,
+        hi], ``abs<=``, ``abs>=``); with ``longest``, the condition may hold but never
+        for longer than ``longest`` s in a row.  INCONCLUSIVE where the measurement lost
+        samples or has none in the window (module :mod:`host.benchtest.daq`)."""
+        if op not in OPS:
+            raise InputError(f"expect_measured: unknown condition {op!r} (one of {', '.join(OPS)})")
+        if op == "in" and hi is None:
+            raise InputError("expect_measured: 'in' needs hi=")
+        value = _finite(value, "value")
+        if hi is not None:
+            hi = _finite(hi, "hi")
+        if longest is not None:
+            longest = _duration(longest, "longest")
+        end = self.now if end_s is None else _duration(end_s, "end_s")
+        start = _duration(start_s, "start_s")
+        m = self.measured(variable).between(start, end)
+        limit = f"{op} {value:g}" + (f"..{hi:g}" if hi is not None else "")
+        title = name or (
+            f"{m.name} {limit}" + (f" for at most {longest:g} s in a row" if longest else "")
+        )
+        check = judge(m, op, value, hi, longest=longest, title=title, start_s=start, end_s=end)
+        return self.record(check, Evidence((), start, end), start)
+
     # -- verdicts ----------------------------------------------------------------------
     def record(self, check: Check, evidence: Evidence | None, start_s: float) -> Check:
         check = self._qualify(check, start_s)
@@ -661,12 +814,31 @@ class BenchSession:
                 for e in self.events
             ],
             "sim_time_s": self.now if self._bench is not None else None,
+            "measurement": self._measurement_json(),
+        }
+
+    def _measurement_json(self) -> dict[str, Any] | None:
+        if not self.measure_vars:
+            return None
+        m = self.measurement
+        mf4 = self.out_dir / MF4_NAME
+        return {
+            "variables": [v.name for v in self.measure_vars],
+            "prescaler": self.measure_prescaler,
+            "file": str(mf4) if mf4.exists() else None,
+            "samples": sum(len(g.t_s) for g in m.groups) if m is not None else None,
+            "problems": m.problems() if m is not None else ["the measurement was not collected"],
         }
 
     @contextmanager
     def master(self) -> Iterator[can.BusABC]:
         """A connection for an XCP master (reaching a process firmware at once)."""
         bench = self.bench
+        if self.daq is not None:
+            raise InputError(
+                "this test measures over XCP DAQ, which holds the firmware's one XCP session "
+                "(XCP on CAN has one master): calibrate in a test that does not measure"
+            )
         bus = bench.faults.open("xcp")
         device = bench.opts.device
         wrap = getattr(device, "master_bus", None)
@@ -692,6 +864,12 @@ def _duration(seconds: float, what: str) -> float:
     if not math.isfinite(seconds) or seconds < 0:
         raise InputError(f"{what}: expected a finite number of seconds >= 0, got {seconds!r}")
     return float(seconds)
+
+
+def _finite(x: float, what: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+        raise InputError(f"{what}: expected a finite number, got {x!r}")
+    return float(x)
 
 
 def _periods(seconds: float, what: str) -> int:

@@ -41,6 +41,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="print the measurable variables (a Markdown table: docs/measurement.md's) and exit",
     )
     p.add_argument(
+        "--recover",
+        type=Path,
+        default=None,
+        metavar="JOURNAL",
+        help="write the MF4 file of a measurement whose master was killed from the journal it "
+        "left (FILE.journal.jsonl; --out defaults to FILE.mf4 beside it) and exit",
+    )
+    p.add_argument(
         "--prescaler",
         type=PRESCALER,
         default=1,
@@ -56,6 +64,8 @@ def _do_measure(args: argparse.Namespace) -> int:
     if args.list:
         print(variables_markdown(), end="")
         return 0
+    if args.recover is not None:
+        return _recover(args.recover, args.out)
     if args.names is None or args.out is None:
         raise UsageError("measure needs NAMES and --out FILE (or --list)")
     if importlib.util.find_spec("asammdf") is None:
@@ -84,3 +94,22 @@ def _do_measure(args: argparse.Namespace) -> int:
         )
 
     return run_node(args, make)
+
+
+def _recover(journal: Path, out: Path | None) -> int:
+    """``--recover JOURNAL``: the MF4 from a journal; the journal is removed once the MF4
+    beside it is whole (a file elsewhere leaves it)."""
+    from host.analysis.measurement import Measurement  # deferred: asammdf, numpy
+    from host.gains.journal import mf4_path
+
+    if not journal.is_file():
+        raise UsageError(f"--recover {journal}: no such file")
+    target = out if out is not None else mf4_path(journal)
+    if target.suffix.lower() != ".mf4":
+        raise UsageError(f"--out {target}: the measurement is written as MF4 (.mf4)")
+    measured = Measurement.from_journal(journal)
+    measured.write_mf4(target)
+    samples = sum(len(g.t_s) for g in measured.groups)
+    how = measured.recovered or "the master had finished: every sample it decoded"
+    print(f"{target}: {samples} samples of {', '.join(measured.names)}; {how}")
+    return 0

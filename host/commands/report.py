@@ -17,6 +17,7 @@ from host.analysis.summary import print_summary
 from host.analysis.trace import Record, read
 from host.commands import TIME_SCALE, verdict_status
 from host.errors import InputError, UnavailableError, UsageError
+from host.gains.journal import journal_path
 from host.nodes.realtime import check_time_scale
 from host.outdir import claim
 from host.scenario import load, shipped_names
@@ -122,11 +123,17 @@ def _measurement(trace: Path, given: Path | None) -> tuple[Measurement | None, P
     """The measurement named, else the one beside the trace, and its file; None if none.
 
     One beside the trace that cannot be read here (no asammdf) is said in a note
-    and left out; a named one must be read.
+    and left out; a named one must be read.  Without an MF4 beside the trace, the
+    journal a killed master left there (:mod:`host.gains.journal`) gives its samples:
+    the report writes their MF4 into ``--out`` and says the measurement was cut.
     """
     path = given if given is not None else trace.parent / MF4_NAME
     if given is None and not path.exists():
-        return None, None
+        journal = journal_path(path)
+        if not journal.exists():
+            return None, None
+        # a master killed before it wrote the MF4: what its journal holds (written to --out)
+        return Measurement.from_journal(journal), None
     if given is not None and not path.is_file():
         raise InputError(f"--measurement {path}: no such file")
     try:

@@ -38,6 +38,7 @@ from firmware_model import daq as slave_daq
 from firmware_model.measurements import MEAS_BY_NAME, MEASUREMENTS, MeasDef
 from firmware_model.xcp_codes import Err
 from host.gains.client import DEFAULT_TIMEOUT_S, GainsClient, XcpCommError
+from host.gains.journal import JournalList, JournalWriter
 
 PYXCP_TYPES = {"uint8": "U8", "int16": "I16", "uint16": "U16", "int32": "I32", "uint32": "U32"}
 """pyxcp's DaqList type names of the table's C types."""
@@ -175,6 +176,9 @@ def _policy_class() -> type:
             self.samples: list[list[DaqSample]] = [[] for _ in lists]
             self.frames = 0
             self._rx_ns = 0
+            self.journal: JournalWriter | None = None
+            self.orders: list[list[int]] = []
+            """Per list: the indices that put pyxcp's values in the variables' order."""
 
         def feed(self, category: Any, counter: int, timestamp: int, payload: bytes) -> None:
             if int(category) == daq_category:
@@ -184,7 +188,12 @@ def _policy_class() -> type:
 
         def on_daq_list(self, daq_list: int, ts0: int, ts1: int, payload: Sequence[int]) -> None:
             # called from inside feed(): the DTO just fed completed this sample
-            self.samples[daq_list].append(DaqSample(self._rx_ns, int(ts1), tuple(payload)))
+            sample = DaqSample(self._rx_ns, int(ts1), tuple(payload))
+            self.samples[daq_list].append(sample)
+            journal = self.journal
+            if journal is not None:
+                order = self.orders[daq_list]
+                journal.add(daq_list, sample.rx_ns, sample.fw_ns, [sample.values[i] for i in order])
 
         def initialize(self) -> None:
             pass
@@ -287,8 +296,12 @@ class DaqMaster:
             "and the bus's share of one period): measure fewer variables"
         )
 
-    def start(self) -> None:
-        """START_STOP_SYNCH: every list starts sampling at its event's next occurrence."""
+    def start(self, journal: JournalWriter | None = None) -> None:
+        """START_STOP_SYNCH: every list starts sampling at its event's next occurrence;
+        each sample decoded from then on is also added to ``journal`` (:meth:`journal_lists`
+        is its layout)."""
+        self._recorder.orders = self._orders()
+        self._recorder.journal = journal
         self.client.call("START_STOP_SYNCH start", self._recorder.start)
         self.started = True
         self._last_keepalive = time.monotonic()
@@ -323,32 +336,53 @@ class DaqMaster:
             time.sleep(DRAIN_POLL_S)
         return True
 
+    def _rows(self, dl: Any) -> list[MeasDef]:
+        names = [h[0] for h in dl.headers]
+        return [m for m in self.variables if m.name in names]
+
+    def _orders(self) -> list[list[int]]:
+        # pyxcp's processor gives the values in its own layout's order (dl.headers):
+        # each sample is put back in the order the variables were asked for
+        out = []
+        for dl in self._daq_lists:
+            names = [h[0] for h in dl.headers]
+            out.append([names.index(m.name) for m in self._rows(dl)])
+        return out
+
+    @staticmethod
+    def _dto_bytes(dl: Any) -> list[int]:
+        sizes = []
+        for j, odt in enumerate(dl.measurements_opt):
+            data = sum(e.length for e in odt.entries)
+            sizes.append(1 + (slave_daq.TIMESTAMP_SIZE if j == 0 else 0) + data)
+        return sizes
+
+    def journal_lists(self) -> list[JournalList]:
+        """The lists' layout as a journal's header keeps it (after the setup)."""
+        return [
+            JournalList(dl.name, ev, self.prescaler, tuple(self._rows(dl)),
+                        tuple(self._dto_bytes(dl)))
+            for dl, ev in zip(self._daq_lists, self._events, strict=True)
+        ]  # fmt: skip
+
     def results(self) -> list[ListResult]:
         """Each list's layout and samples (values in the order of its variables)."""
         out = []
-        for dl, ev, samples in zip(
-            self._daq_lists, self._events, self._recorder.samples, strict=True
+        for dl, ev, samples, order in zip(
+            self._daq_lists, self._events, self._recorder.samples, self._orders(), strict=True
         ):
-            # pyxcp's processor gives the values in its own layout's order (dl.headers):
-            # each sample is put back in the order the variables were asked for
-            names = [h[0] for h in dl.headers]
-            rows = [m for m in self.variables if m.name in names]
-            order = [names.index(m.name) for m in rows]
             samples = [DaqSample(s.rx_ns, s.fw_ns, tuple(s.values[i] for i in order))
-                       for s in samples]  # fmt: skip
-            sizes = []
-            for j, odt in enumerate(dl.measurements_opt):
-                data = sum(e.length for e in odt.entries)
-                sizes.append(1 + (slave_daq.TIMESTAMP_SIZE if j == 0 else 0) + data)
+                       for s in list(samples)]  # fmt: skip
+            sizes = self._dto_bytes(dl)
             out.append(
                 ListResult(
                     name=dl.name,
                     event=ev,
                     prescaler=self.prescaler,
-                    variables=rows,
+                    variables=self._rows(dl),
                     odts=len(dl.measurements_opt),
                     dto_bytes=sizes,
-                    samples=list(samples),
+                    samples=samples,
                 )
             )
         return out

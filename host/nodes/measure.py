@@ -11,7 +11,11 @@ bus, seconds after the epoch, the time base of the run's trace.
 
 A stop or disconnect the firmware no longer answers (it stopped first) does
 not lose the samples: they are written, and the stats say what failed.
-SIGKILL loses the whole measurement (MF4 is written at the end).
+Every sample is also appended to the file's journal as it comes
+(:mod:`host.gains.journal`, ``FILE.journal.jsonl``), removed once the MF4 is
+whole: a SIGKILL loses at most the samples of the last 0.1 s, and
+``pneubench measure --recover`` (or ``pneubench report``) writes the MF4 from
+what the journal holds.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from firmware_model.measurements import MeasDef
 from host.analysis.measurement import Measurement
 from host.gains.client import XcpCommError
 from host.gains.daq import DaqMaster
+from host.gains.journal import JournalWriter, journal_path
 from host.nodes.realtime import StatsFile, StopFlag
 
 POLL_S = 0.02
@@ -74,6 +79,7 @@ class MeasureProgram:
         self.stopped_by: str | None = None
         self.notes: list[str] = []
         self.samples = 0
+        self.journal: JournalWriter | None = None
 
     def _connect(self) -> DaqMaster:
         """Connect and set the lists up now (a refusal fails the start at once); a firmware
@@ -134,7 +140,13 @@ class MeasureProgram:
         try:
             if self._wait(self.epoch - START_LEAD_S, keepalive=False):
                 assert self.master is not None
-                self.master.start()
+                self.journal = JournalWriter(
+                    journal_path(self.out),
+                    self.master.journal_lists(),
+                    epoch_s=self.epoch,
+                    calibration=self.master.calibration,
+                )
+                self.master.start(self.journal)
                 self.started_at = self._now()
                 finished = self._wait(self.end_t, keepalive=True)
                 self.stopped_by = "end" if finished else f"signal {self.stop.signal}"
@@ -164,4 +176,9 @@ class MeasureProgram:
             calibration=self.master.calibration,
         )
         self.samples = sum(len(g.t_s) for g in measured.groups)
+        if self.journal is not None:
+            self.journal.close(end={"dtos_received": self.master.frames, "samples": self.samples})
+            if self.journal.failed:
+                self.notes.append(self.journal.failed)
+            measured.journal = self.journal.path
         measured.write_mf4(self.out)
