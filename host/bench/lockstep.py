@@ -515,6 +515,7 @@ class Bench:
             stamp=self._stamp,
             journal=Path(opts.out_dir) / journal_path(Path(MF4_NAME)) if opts.out_dir else None,
             epoch_s=opts.epoch_s,
+            catch_up=not self.clock.realtime,
         )
         self._daq.start()
 

@@ -14,9 +14,10 @@ as reproducible as one without.
 
 Every sample is also appended to the measurement's journal as it is decoded
 (:mod:`host.gains.journal`, ``measurements.journal.jsonl`` in the run's folder):
-a run killed before it writes measurements.mf4 loses at most its last 0.1 s of
-samples, and ``pneubench report`` or ``pneubench measure --recover`` writes the
-MF4 from the journal.
+a run killed before it writes measurements.mf4 loses at most its last 0.2 s of
+samples (in lock-step the loop lets pyxcp catch up every :data:`CATCH_UP_TICKS`
+ticks; the journal takes what pyxcp decoded within 0.1 s), and ``pneubench
+report`` or ``pneubench measure --recover`` writes the MF4 from the journal.
 
 Real time (``--clock realtime``) works the same way: the events run in the
 loop's thread right after the firmware's tick, the DTOs carry the wall time the
@@ -40,6 +41,10 @@ from host.gains.daq import DaqMaster, event_of
 from host.gains.journal import JournalWriter
 from host.nodes.xcp_adapter import DaqEvents, XcpAdapter
 
+CATCH_UP_TICKS = 5
+"""Every this many ticks the loop waits until pyxcp has decoded the DTOs sent up to the
+previous such tick: the master never lags the slave by more than twice this (a lock-step
+run goes faster than pyxcp may decode, and what is not decoded is not in the journal)."""
 KEEPALIVE_TICKS = 100
 """The master's GET_DAQ_CLOCK every this many ticks (1 s; the slave's idle limit is 2 s)."""
 DRAIN_TIMEOUT_S = 10.0
@@ -69,6 +74,10 @@ class BenchMeasurement:
         The journal to append each sample to (None: none kept).
     epoch_s : float
         The Unix time of tick 0 (the journal's header keeps it).
+    catch_up : bool
+        Lock-step: every :data:`CATCH_UP_TICKS` ticks, wait for pyxcp to decode what the
+        slave sent (so a killed run loses at most the last 0.2 s of samples); off in real
+        time, where a wait would hold a tick up and pyxcp keeps pace with the wall clock.
     """
 
     def __init__(
@@ -83,6 +92,7 @@ class BenchMeasurement:
         stamp: Callable[[float], float],
         journal: Path | None = None,
         epoch_s: float = 0.0,
+        catch_up: bool = True,
     ) -> None:
         self.variables = list(variables)
         self.prescaler = prescaler
@@ -97,6 +107,8 @@ class BenchMeasurement:
         self.journal_path = journal
         self.epoch_s = epoch_s
         self.journal: JournalWriter | None = None
+        self._checkpoint = 0
+        self.catch_up = catch_up
 
     @property
     def master(self) -> DaqMaster | None:
@@ -132,6 +144,9 @@ class BenchMeasurement:
         the trace stamps the tick's frames; the session's keep-alive."""
         self.events.after_tick(stamp=self._stamp(t))
         self.ticks = k + 1
+        if self.catch_up and self._master is not None and k % CATCH_UP_TICKS == CATCH_UP_TICKS - 1:
+            self._master.wait_for(self._checkpoint, DRAIN_TIMEOUT_S)
+            self._checkpoint = self.adapter.dtos_sent
         if self._master is not None and k % KEEPALIVE_TICKS == KEEPALIVE_TICKS - 1:
             self._master.keepalive(force=True)
 

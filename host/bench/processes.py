@@ -90,7 +90,8 @@ from host.scenario import freeze
 
 NODES = ("log", "plant", "firmware", "host")
 """The nodes every run starts (``measure`` joins them with ``--measure``)."""
-KILLABLE = ("plant", "firmware", "host")
+KILLABLE = ("plant", "firmware", "host", "measure")
+"""Nodes ``--kill`` may SIGKILL (``measure``: the DAQ master of a ``--measure`` run)."""
 READY_TIMEOUT_S = 90.0
 """A node that has not printed ``ready`` by then fails the run (its stderr is shown): a
 bound on a hang, not on a busy machine (four nodes importing python-can, cantools and
@@ -430,6 +431,8 @@ def _check(opts: BenchOptions, popts: ProcessOptions) -> None:
     for node, t in popts.kills:
         if node not in KILLABLE:
             raise UsageError(f"--kill: unknown node {node!r}; one of {', '.join(KILLABLE)}")
+        if node == "measure" and not opts.measure:
+            raise UsageError("--kill measure@T: the run has no DAQ master (--measure NAMES)")
         if not 0 <= t < sc.duration_s:
             raise UsageError(
                 f"--kill {node}@{t:g}: the time must be within the scenario "

@@ -34,7 +34,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from fractions import Fraction
 from pathlib import Path
 
@@ -398,14 +398,24 @@ def judge(
             detail = f"{m.name} = {bad[1]:g} {m.unit} at {bad[0]:g} s, not {limit}"
             check = Check(title, Verdict.FAIL, detail, measured=bad[1], limit=limit,
                           unit=m.unit, t_s=bad[0])  # fmt: skip
-    if m.lost is not None:
-        return Check(
-            title, Verdict.INCONCLUSIVE,
-            f"the measurement lost samples ({m.lost}): the check alone said "
-            f"{check.verdict.name}: {check.detail}",
-            measured=check.measured, limit=check.limit, unit=check.unit, t_s=check.t_s,
-        )  # fmt: skip
-    return check
+    return qualify(check, (m,))
+
+
+def qualify(check: Check, data: Sequence[Measured]) -> Check:
+    """``check`` as judged on ``data``: INCONCLUSIVE if any of it lost samples or is empty
+    (the bench could not see what the check needs), saying what the check alone said."""
+    why = next(
+        (m.lost or f"no sample of {m.name}" for m in data if m.lost is not None or not m.t_s),
+        None,
+    )
+    if why is None or check.verdict not in (Verdict.PASS, Verdict.FAIL):
+        return check
+    return replace(
+        check,
+        verdict=Verdict.INCONCLUSIVE,
+        detail=f"the measurement lost samples ({why}): the check alone said "
+        f"{check.verdict.name}: {check.detail}",
+    )
 
 
 def journal_of(out_dir: Path) -> Path:

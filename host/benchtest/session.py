@@ -73,6 +73,7 @@ from host.benchtest.daq import (
     RemoteDaq,
     journal_of,
     judge,
+    qualify,
     variables_of,
 )
 from host.benchtest.record import Event, Evidence, Judged, RequirementFailed, Unsupported
@@ -662,10 +663,12 @@ class BenchSession:
         unit: str = "",
         signals: tuple[str, ...] = (),
         window: tuple[float, float] | None = None,
+        data: Sequence[Measured] = (),
     ) -> Check:
         """A number the test computed from the frames, against its limit (plotted with
-        ``signals`` over ``window`` if given)."""
-        check = Value(name, measured, op, limit, unit, t_s=self.now).judge()
+        ``signals`` over ``window`` if given); ``data``: the measured samples it was computed
+        from (:meth:`measured`), whose losses make it INCONCLUSIVE."""
+        check = qualify(Value(name, measured, op, limit, unit, t_s=self.now).judge(), data)
         evidence = (
             Evidence(tuple(resolve(s).name for s in signals), window[0], window[1], lines=())
             if signals and window is not None
