@@ -22,11 +22,11 @@ import pytest
 from helpers.procutil import cli
 
 from dbc import PERIOD_S
+from firmware_model.measurements import MEAS_BY_NAME
 from host.analysis.measurement import Measurement
 from host.analysis.trace import read
 from host.errors import InputError
 from host.gains.journal import FLUSH_SAMPLES, JournalList, JournalWriter, read_journal
-from firmware_model.measurements import MEAS_BY_NAME
 
 NAMES = "law_output,pid_integrator,error"
 KILL_AFTER_SAMPLES = 300

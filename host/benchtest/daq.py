@@ -18,8 +18,9 @@ Where the samples come from depends on the device, never on the test:
   (:class:`host.gains.daq.DaqMaster`) on the test's bus, the device sampling at its own
   control task; the sample times are the firmware's DAQ clock from the lists' start,
   placed at the bench's tick the lists started at (a device on its own timer: within a
-  period).  A device that offers no DAQ, or refuses the lists, makes the test
-  :class:`~host.benchtest.record.Unsupported` (skipped with the device's answer).
+  period).  A device that offers no DAQ (or no XCP), or refuses the lists, makes the
+  test INCONCLUSIVE with the device's answer (:class:`~host.benchtest.record.CannotMeasure`):
+  what it asked was not seen, and that is never a pass.
 
 Truth: a window of a measurement that lost samples (a gap in the firmware's DAQ clock,
 DTOs sent and not decoded, fewer samples than the ticks run) or that has none is
@@ -46,7 +47,7 @@ from firmware_model.measurements import MeasDef
 from host.analysis.measurement import MF4_NAME, Measurement
 from host.analysis.verdict import Check, Verdict
 from host.bench.measure import BenchMeasurement
-from host.benchtest.record import Unsupported
+from host.benchtest.record import CannotMeasure
 from host.errors import InputError
 from host.gains.client import XcpCommError
 from host.gains.daq import DaqMaster, ListResult, UnknownMeasurement, parse_names, resolve
@@ -261,7 +262,7 @@ class RemoteDaq(BenchDaq):
         try:
             self.master = master.__enter__()
         except XcpCommError as exc:
-            raise Unsupported(f"the device cannot measure over XCP DAQ: {exc}") from None
+            raise CannotMeasure(f"the device cannot measure over XCP DAQ: {exc}") from None
         self.journal = JournalWriter(
             journal, master.journal_lists(), epoch_s=epoch_s, calibration=master.calibration
         )
@@ -269,7 +270,7 @@ class RemoteDaq(BenchDaq):
             master.start(self.journal)
         except XcpCommError as exc:
             self.close()
-            raise Unsupported(f"the device cannot measure over XCP DAQ: {exc}") from None
+            raise CannotMeasure(f"the device cannot measure over XCP DAQ: {exc}") from None
         self._stop = threading.Event()
         self._keepalive: threading.Thread | None = None
         if realtime:  # beside the ticking bench: a round trip must never hold a tick up

@@ -292,11 +292,14 @@ class BenchPlugin:
     def _judge_call(
         self, item: pytest.Item, call: Any, report: Any, session: Any, ids: tuple[str, ...]
     ) -> None:
-        from host.benchtest.record import Unsupported  # deferred: light start
+        from host.benchtest.record import CannotMeasure, Unsupported  # deferred: light start
 
         verdict = session.verdict if session is not None else Verdict.PASS
         exc = call.excinfo
         where = (str(item.path), item.location[1] or 0)
+        if exc is not None and exc.errisinstance(CannotMeasure):
+            exc = None  # the bench could not see what the test asked: its INCONCLUSIVE check
+            verdict = worst([verdict, Verdict.INCONCLUSIVE])
         if exc is not None:
             if exc.errisinstance(Unsupported):
                 report.outcome = "skipped"

@@ -4,7 +4,8 @@ A :class:`Judged` is one :class:`~host.analysis.verdict.Check` and the :class:`E
 plot shows (the signals, the window, the limits); an :class:`Event` is something the
 test did (drove the setpoint, injected a fault, pushed gains, rebooted), marked on the
 plots.  :class:`RequirementFailed` is how a FAIL stops a test; :class:`Unsupported` is
-a step the bench cannot do (the test is skipped, with the reason).
+a step the bench cannot do (the test is skipped, with the reason); :class:`CannotMeasure`
+a measurement the device cannot give (the test is INCONCLUSIVE).
 """
 
 from __future__ import annotations
@@ -26,6 +27,11 @@ class RequirementFailed(AssertionError):
 
 class Unsupported(PneubenchError):
     """What the test asks cannot be done on this bench (an external device's NVM, say)."""
+
+
+class CannotMeasure(PneubenchError):
+    """The device cannot be measured over XCP DAQ as the test asks (no DAQ, no XCP, lists
+    refused): the test is INCONCLUSIVE with the device's answer, never a pass."""
 
 
 @dataclass(frozen=True)

@@ -76,7 +76,14 @@ from host.benchtest.daq import (
     qualify,
     variables_of,
 )
-from host.benchtest.record import Event, Evidence, Judged, RequirementFailed, Unsupported
+from host.benchtest.record import (
+    CannotMeasure,
+    Event,
+    Evidence,
+    Judged,
+    RequirementFailed,
+    Unsupported,
+)
 from host.benchtest.source import LiveSource
 from host.benchtest.xcp import GainsAccess, physical
 from host.errors import BenchError, InputError, UnavailableError
@@ -163,6 +170,8 @@ class BenchSession:
         self.measurement: Measurement | None = None
         """What it measured, once the bench is closed."""
         self._daq_bus: contextlib.ExitStack | None = None
+        self.cannot_measure: str | None = None
+        """Why the device cannot be measured (the test is INCONCLUSIVE), None if it can."""
 
     def measure(self, names: Sequence[object], *, prescaler: int = 1) -> None:
         """Measure these firmware variables over XCP DAQ from tick 0 on (before :meth:`open`;
@@ -251,7 +260,7 @@ class BenchSession:
         stack = contextlib.ExitStack()
         try:
             bus = stack.enter_context(self.master())
-            self.daq = RemoteDaq(
+            daq = RemoteDaq(
                 bus,
                 self.measure_vars,
                 prescaler=self.measure_prescaler,
@@ -259,9 +268,17 @@ class BenchSession:
                 realtime=self.realtime,
                 journal=journal_of(self.out_dir),
             )
+        except CannotMeasure as exc:
+            stack.close()
+            self.cannot_measure = str(exc)
+            names = ", ".join(v.name for v in self.measure_vars)
+            check = Check(f"measure {names}", Verdict.INCONCLUSIVE, str(exc), t_s=0.0)
+            self.judged.append(Judged(check, None))
+            return
         except BaseException:
             stack.close()
             raise
+        self.daq = daq
         self._daq_bus = stack
         if self.realtime and bench.k == 0:  # the setup's round trips are not the bench's lateness
             bench.clock.restart(align_s=PERIOD_S)  # type: ignore[union-attr]
@@ -698,6 +715,8 @@ class BenchSession:
     def measured(self, name: str) -> Measured:
         """A measured variable's samples so far (s from tick 0, physical values); every DTO
         of the ticks run is waited for first."""
+        if self.cannot_measure is not None:
+            raise CannotMeasure(self.cannot_measure)
         if self.daq is None:
             raise InputError(
                 f"{name}: this test measures nothing; name its variables with "
@@ -708,6 +727,8 @@ class BenchSession:
     def measured_gains(self) -> dict[str, float]:
         """The active set the firmware measured on, physical, by short name (read over XCP
         as the measurement started: a measured test holds the one XCP session)."""
+        if self.cannot_measure is not None:
+            raise CannotMeasure(self.cannot_measure)
         raw = self.daq.calibration if self.daq is not None else None
         if raw is None:
             raise InputError("this test measures nothing: @pytest.mark.measure(...) first")
