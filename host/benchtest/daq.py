@@ -172,13 +172,18 @@ class BenchDaq:
     def close(self) -> None:
         raise NotImplementedError
 
-    def measured(self, name: str) -> Measured:
-        """A variable's samples so far (the test's names or short names)."""
+    def measured(self, *names: str) -> tuple[Measured, ...]:
+        """Variables' samples so far (the test's names or short names), from one look at
+        what arrived: variables of one list have the same samples."""
+        lists = self.lists()
+        return tuple(self._one(name, lists) for name in names)
+
+    def _one(self, name: str, lists: list[ListResult]) -> Measured:
         try:
             m = resolve(name)
         except UnknownMeasurement as exc:
             raise InputError(str(exc)) from None
-        for lst in self.lists():
+        for lst in lists:
             if m in lst.variables:
                 i = lst.variables.index(m)
                 scale = Fraction(m.scale_num, m.scale_den)

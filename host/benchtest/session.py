@@ -715,14 +715,19 @@ class BenchSession:
     def measured(self, name: str) -> Measured:
         """A measured variable's samples so far (s from tick 0, physical values); every DTO
         of the ticks run is waited for first."""
+        return self.measured_together(name)[0]
+
+    def measured_together(self, *names: str) -> tuple[Measured, ...]:
+        """Several measured variables from one look at what arrived (a computation over
+        variables of one DAQ list then sees the same samples of each)."""
         if self.cannot_measure is not None:
             raise CannotMeasure(self.cannot_measure)
         if self.daq is None:
             raise InputError(
-                f"{name}: this test measures nothing; name its variables with "
+                f"{', '.join(names)}: this test measures nothing; name its variables with "
                 "@pytest.mark.measure(...)"
             )
-        return self.daq.measured(name)
+        return self.daq.measured(*names)
 
     def measured_gains(self) -> dict[str, float]:
         """The active set the firmware measured on, physical, by short name (read over XCP

@@ -17,10 +17,12 @@ STEPS_M = (0.2, 0.0, 0.1)
 """Three setpoint steps, the 0.2 m ones saturating the valve for about 0.2-0.3 s."""
 HOLD_S = 3.0
 LONGEST_S = 0.5
+RUN = 2
+"""node_state of RUN (docs/measurement.md's table)."""
 
 
 @pytest.mark.requirement("FW-CTRL-02")
-@pytest.mark.measure("pid_p", "pid_integrator", "pid_d", "law_output")
+@pytest.mark.measure("pid_p", "pid_integrator", "pid_d", "law_output", "node_state")
 def test_the_pid_terms_and_output_stay_in_their_bounds(bench: BenchSession) -> None:
     gains = bench.measured_gains()  # the set the firmware runs on, read as DAQ started
     i_limit, u_max = gains["pid_i_limit"], gains["u_max"]
@@ -44,15 +46,22 @@ def test_the_pid_terms_and_output_stay_in_their_bounds(bench: BenchSession) -> N
         "law_output", "abs>=", u_max, longest=LONGEST_S, start_s=start,
         name=f"output saturated at most {LONGEST_S:g} s in a row",
     )  # fmt: skip
-    # the output is the sum of the terms, saturated: the raw microvolts of one tick each
-    p, i, d, u = (bench.measured(n).between(start, bench.now)
-                  for n in ("pid_p", "pid_integrator", "pid_d", "law_output"))  # fmt: skip
+    # while the PID runs (RUN), its output is the sum of its terms, saturated: the raw
+    # microvolts of one tick each (in SAFE the law does not run and its output is 0)
+    p, i, d, u, state = (
+        m.between(start, bench.now)
+        for m in bench.measured_together("pid_p", "pid_integrator", "pid_d", "law_output",
+                                         "node_state")
+    )  # fmt: skip
     lim = round(u_max * 1e6)
     off = [
         abs(max(-lim, min(lim, a + b + c)) - out)
-        for a, b, c, out in zip(p.raw, i.raw, d.raw, u.raw, strict=True)
+        for a, b, c, out, st in zip(p.raw, i.raw, d.raw, u.raw, state.raw, strict=True)
+        if st == RUN
     ]
-    bench.expect_value(
-        "output = sat(P + I + D), largest difference", max(off, default=float("nan")) * 1e-6,
-        "<=", 0.0, unit="V", data=(p, i, d, u),
-    )  # fmt: skip
+    bench.expect_value("samples with the PID in RUN", len(off), ">", 0, data=(state,))
+    if off:  # (none: the check above failed, or was INCONCLUSIVE, and says so)
+        bench.expect_value(
+            "output = sat(P + I + D) in RUN, largest difference", max(off) * 1e-6, "<=", 0.0,
+            unit="V", data=(p, i, d, u, state),
+        )  # fmt: skip
