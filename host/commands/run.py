@@ -179,8 +179,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="NODE@S",
-        help="SIGKILL node plant|firmware|host at scenario time S (repeatable): "
-        "the others must detect the silence",
+        help="SIGKILL node plant|firmware|host|measure at scenario time S (repeatable): "
+        "the others must detect the silence (measure: the DAQ master of --measure, whose "
+        "samples up to the kill are recovered from its journal)",
     )
     g.add_argument(
         "--startup-s",
