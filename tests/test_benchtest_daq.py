@@ -102,7 +102,9 @@ def test_the_measured_command_is_the_one_on_the_bus_at_the_same_tick(
         with pytest.raises(Unsupported, match="cannot reboot"):
             s.reboot()
     back = Measurement.read_mf4(tmp_path / "measurements.mf4")  # kept beside the trace
-    assert back.channel("valve_command_mv")[1].raw == list(got.raw)
+    t_back, ch_back = back.channel("valve_command_mv")
+    assert ch_back.raw == list(got.raw)
+    assert t_back == pytest.approx(list(got.t_s), abs=1e-6)  # the times the test judged
     assert not (tmp_path / "measurements.journal.jsonl").exists()
     assert s.to_json()["measurement"]["problems"] == []
 

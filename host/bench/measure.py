@@ -157,15 +157,16 @@ class BenchMeasurement:
         """
         master = self._master
         assert master is not None, "start() first"
+        journal = self.journal
         try:
             self.drained = self.drain()
             master.stop()
-        finally:
-            journal, self.journal = self.journal, None
-            if journal is not None:
+            if journal is not None:  # the end record: the measurement finished
+                self.journal = None
                 journal.close(end={"dtos_sent": self.adapter.dtos_sent,
                                    "dtos_received": master.frames})  # fmt: skip
-            self.close()
+        finally:
+            self.close()  # a journal still open is closed as it is: a cut measurement
         measured = Measurement.from_lists(
             master.results(),
             epoch_s=epoch_s,

@@ -26,7 +26,8 @@ Truth: a window of a measurement that lost samples (a gap in the firmware's DAQ 
 DTOs sent and not decoded, fewer samples than the ticks run) or that has none is
 INCONCLUSIVE, whatever the samples there said: the bench could not see what the test
 asked, and that is never a pass.  The test's measurement is written beside its trace
-(``measurements.mf4``) with a journal on the way (a killed bench keeps its samples).
+(``measurements.mf4``, on the times the test judged) with a journal on the way (a killed
+bench keeps its samples; a device's journal keeps the DTOs' arrival times).
 """
 
 from __future__ import annotations
@@ -50,7 +51,14 @@ from host.bench.measure import BenchMeasurement
 from host.benchtest.record import CannotMeasure
 from host.errors import InputError
 from host.gains.client import XcpCommError
-from host.gains.daq import DaqMaster, ListResult, UnknownMeasurement, parse_names, resolve
+from host.gains.daq import (
+    DaqMaster,
+    DaqSample,
+    ListResult,
+    UnknownMeasurement,
+    parse_names,
+    resolve,
+)
 from host.gains.journal import JournalWriter, journal_path
 
 OPS: dict[str, Callable[[float, float, float | None], bool]] = {
@@ -253,7 +261,6 @@ class RemoteDaq(BenchDaq):
         start_k: int,
         realtime: bool,
         journal: Path,
-        epoch_s: float = 0.0,
     ) -> None:
         self.variables = tuple(variables)
         self.prescaler = prescaler
@@ -268,8 +275,13 @@ class RemoteDaq(BenchDaq):
             self.master = master.__enter__()
         except XcpCommError as exc:
             raise CannotMeasure(f"the device cannot measure over XCP DAQ: {exc}") from None
+        # the journal keeps the DTOs' arrival stamps (wall clock): its epoch is the wall time
+        # of the bench's tick the lists start at, less the ticks before it
         self.journal = JournalWriter(
-            journal, master.journal_lists(), epoch_s=epoch_s, calibration=master.calibration
+            journal,
+            master.journal_lists(),
+            epoch_s=time.time() - start_k * PERIOD_S,
+            calibration=master.calibration,
         )
         try:
             master.start(self.journal)
@@ -338,8 +350,15 @@ class RemoteDaq(BenchDaq):
                 self.master.stop()
             except XcpCommError:
                 pass  # a device already gone: its samples are kept
+        # the file's times are the ones the test judged (the DAQ clock from the lists' start)
+        lists = [
+            replace(lst, samples=[
+                DaqSample(round(self.sample_time(lst, s.rx_ns, s.fw_ns) * 1e9), s.fw_ns, s.values)
+                for s in lst.samples])
+            for lst in self.master.results()
+        ]  # fmt: skip
         measured = Measurement.from_lists(
-            self.master.results(),
+            lists,
             epoch_s=0.0,
             dtos_sent=None,
             dtos_received=self.master.frames,
