@@ -12,6 +12,13 @@ closed).  Everything it sends between two ticks is
 answered before the loop goes on, so a lock-step trace with a measurement is
 as reproducible as one without.
 
+Every sample is also appended to the measurement's journal as it is decoded
+(:mod:`host.gains.journal`, ``measurements.journal.jsonl`` in the run's folder):
+a run killed before it writes measurements.mf4 loses at most its last 0.2 s of
+samples (in lock-step the loop lets pyxcp catch up every :data:`CATCH_UP_TICKS`
+ticks; the journal takes what pyxcp decoded within 0.1 s), and ``pneubench
+report`` or ``pneubench measure --recover`` writes the MF4 from the journal.
+
 Real time (``--clock realtime``) works the same way: the events run in the
 loop's thread right after the firmware's tick, the DTOs carry the wall time the
 trace gives the tick's frames.
@@ -20,6 +27,7 @@ trace gives the tick's frames.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import can
@@ -30,8 +38,13 @@ from firmware_model.measurements import MeasDef
 from host.analysis.measurement import Measurement
 from host.errors import UsageError
 from host.gains.daq import DaqMaster, event_of
+from host.gains.journal import JournalWriter
 from host.nodes.xcp_adapter import DaqEvents, XcpAdapter
 
+CATCH_UP_TICKS = 5
+"""Every this many ticks the loop waits until pyxcp has decoded the DTOs sent up to the
+previous such tick: the master never lags the slave by more than twice this (a lock-step
+run goes faster than pyxcp may decode, and what is not decoded is not in the journal)."""
 KEEPALIVE_TICKS = 100
 """The master's GET_DAQ_CLOCK every this many ticks (1 s; the slave's idle limit is 2 s)."""
 DRAIN_TIMEOUT_S = 10.0
@@ -57,6 +70,14 @@ class BenchMeasurement:
     stamp : callable
         A tick's time (s of simulated time) -> the timestamp its frames carry in the
         trace (the bench's own stamping, lock-step or real time).
+    journal : Path, optional
+        The journal to append each sample to (None: none kept).
+    epoch_s : float
+        The Unix time of tick 0 (the journal's header keeps it).
+    catch_up : bool
+        Lock-step: every :data:`CATCH_UP_TICKS` ticks, wait for pyxcp to decode what the
+        slave sent (so a killed run loses at most the last 0.2 s of samples); off in real
+        time, where a wait would hold a tick up and pyxcp keeps pace with the wall clock.
     """
 
     def __init__(
@@ -69,6 +90,9 @@ class BenchMeasurement:
         node: Any,
         sample: Callable[[Any], bytes],
         stamp: Callable[[float], float],
+        journal: Path | None = None,
+        epoch_s: float = 0.0,
+        catch_up: bool = True,
     ) -> None:
         self.variables = list(variables)
         self.prescaler = prescaler
@@ -80,6 +104,16 @@ class BenchMeasurement:
         self._master: DaqMaster | None = None
         self.ticks = 0
         self.drained = True
+        self.journal_path = journal
+        self.epoch_s = epoch_s
+        self.journal: JournalWriter | None = None
+        self._checkpoint = 0
+        self.catch_up = catch_up
+
+    @property
+    def master(self) -> DaqMaster | None:
+        """The DAQ master while the measurement runs (its samples so far: ``results()``)."""
+        return self._master
 
     def start(self) -> None:
         """Connect, set the lists up and start them (before tick 0)."""
@@ -87,16 +121,32 @@ class BenchMeasurement:
         try:
             master = DaqMaster(self._bus, self.variables, prescaler=self.prescaler)
             self._master = master.__enter__()
-            master.start()
+            if self.journal_path is not None:
+                self.journal = JournalWriter(
+                    self.journal_path,
+                    master.journal_lists(),
+                    epoch_s=self.epoch_s,
+                    calibration=master.calibration,
+                )
+            master.start(self.journal)
         except BaseException:
             self.close()
             raise
+
+    def drain(self) -> bool:
+        """Wait until pyxcp has decoded every DTO the slave sent so far (False: not in
+        :data:`DRAIN_TIMEOUT_S`)."""
+        master = self._master
+        return master is None or master.wait_for(self.adapter.dtos_sent, DRAIN_TIMEOUT_S)
 
     def tick(self, k: int, t: float) -> None:
         """After the firmware's tick ``k`` (a bench node): its DAQ events, the DTOs stamped as
         the trace stamps the tick's frames; the session's keep-alive."""
         self.events.after_tick(stamp=self._stamp(t))
         self.ticks = k + 1
+        if self.catch_up and self._master is not None and k % CATCH_UP_TICKS == CATCH_UP_TICKS - 1:
+            self._master.wait_for(self._checkpoint, DRAIN_TIMEOUT_S)
+            self._checkpoint = self.adapter.dtos_sent
         if self._master is not None and k % KEEPALIVE_TICKS == KEEPALIVE_TICKS - 1:
             self._master.keepalive(force=True)
 
@@ -107,12 +157,17 @@ class BenchMeasurement:
         """
         master = self._master
         assert master is not None, "start() first"
+        journal = self.journal
         try:
-            self.drained = master.wait_for(self.adapter.dtos_sent, DRAIN_TIMEOUT_S)
+            self.drained = self.drain()
             master.stop()
+            if journal is not None:  # the end record: the measurement finished
+                self.journal = None
+                journal.close(end={"dtos_sent": self.adapter.dtos_sent,
+                                   "dtos_received": master.frames})  # fmt: skip
         finally:
-            self.close()
-        return Measurement.from_lists(
+            self.close()  # a journal still open is closed as it is: a cut measurement
+        measured = Measurement.from_lists(
             master.results(),
             epoch_s=epoch_s,
             dtos_sent=self.adapter.dtos_sent,
@@ -121,9 +176,15 @@ class BenchMeasurement:
             duration_s=self.ticks * PERIOD_S,
             calibration=master.calibration,
         )
+        measured.journal = journal.path if journal is not None else None
+        return measured
 
     def close(self) -> None:
-        """End the session and close the master's bus (idempotent)."""
+        """End the session and close the master's bus (idempotent); a journal not finished
+        is closed as it is (no end record: what it holds is a cut measurement)."""
+        journal, self.journal = self.journal, None
+        if journal is not None:
+            journal.close()
         master, self._master = self._master, None
         try:
             if master is not None:
