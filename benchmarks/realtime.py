@@ -61,7 +61,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from host.bench.processes import self_command  # noqa: E402
 from host.jsonfile import write_json  # noqa: E402
 from host.nodes.realtime import OVERRUN_TOLERANCE_S, PERIOD_S, Percentiles  # noqa: E402
-from host.nodes.sched import SchedRequest, request  # noqa: E402
+from host.nodes.sched import SchedRequest, kernel_preemption, request  # noqa: E402
 
 CATCH_UP_PERIODS = 10
 CONDITIONS = ("fifo", "off", "unprivileged", "peers")
@@ -161,6 +161,20 @@ def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
+def _steal() -> float | None:
+    """The machine's steal so far (s, all CPUs, /proc/stat), None where unknown."""
+    try:
+        with open("/proc/stat") as f:
+            return int(f.readline().split()[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _steal_delta(steal0: float | None) -> float | None:
+    steal1 = _steal()
+    return round(steal1 - steal0, 2) if steal0 is not None and steal1 is not None else None
+
+
 # -- one paper-tracking run ------------------------------------------------
 
 
@@ -215,6 +229,7 @@ def run_figures(m: dict[str, Any]) -> dict[str, Any]:
             "overruns_in_scenario": n.get("overruns_in_scenario"),
             "overrun_causes": n.get("overrun_causes"),
             "missed_by": n.get("missed_by"),
+            "first_miss": n.get("first_miss"),
         }
     sides = t.get("sides") or {}
     by_side = {
@@ -268,6 +283,7 @@ def measure_learn(
         ),
     ]  # fmt: skip
     load_before = _load()
+    steal0 = _steal()
     r = subprocess.run(argv, capture_output=True, text=True, timeout=trials * 10 + 600)
     report = json.loads((out / "learn.json").read_text())
     bench = report["bench"] or {}
@@ -281,12 +297,8 @@ def measure_learn(
         "disturbed_trials": bench.get("disturbed_trials"),
         "frozen_by_bench": bench.get("frozen_by_bench"),
         "frozen_by_firmware": bench.get("frozen_by_firmware"),
-        "curve": compare_curves(
-            report["rms_error_m"],
-            report["frozen_trials"],
-            bench.get("disturbed_trials") or [],
-            lockstep,
-        ),
+        "steal_s": _steal_delta(steal0),
+        "curve": compare_curves(report, bench.get("disturbed_trials") or [], lockstep),
     }
 
 
@@ -400,7 +412,7 @@ def print_run(load: str, r: dict[str, Any]) -> None:
             "0 late or rejected frames",
             r["late_frames_reached_a_node"] == 0 and not r["rejected_frames"],
         ),
-        ("clean PASS", r["verdict"] == "pass"),
+        ("clean PASS", str(r["verdict"]).lower() == "pass"),
         ("round trip p99 <= 1 ms", rt is not None and rt <= GOAL_REPLY_P99_MS),
     ]
     print("  goals: " + "; ".join(f"{g} {'met' if ok else 'NOT met'}" for g, ok in goals))
@@ -448,7 +460,23 @@ def main() -> None:
         ap.error(f"--conditions from {CONDITIONS}, --loads from {LOADS}")
     if "unprivileged" in conditions and os.geteuid() == 0 and shutil.which("capsh") is None:
         ap.error("the unprivileged condition needs capsh (Debian: libcap2-bin) as root")
-    results: dict[str, Any] = {"trigger": args.trigger, "hog": args.hog, "runs": [], "learn": []}
+    results: dict[str, Any] = {
+        "command": " ".join(["python", "benchmarks/realtime.py", *sys.argv[1:]]),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "cpus": os.cpu_count(),
+        "kernel_preemption": kernel_preemption(),
+        "trigger": args.trigger,
+        "hog": args.hog,
+        "duration_s": args.duration,
+        "learn_trials": args.learn_trials,
+        "runs": [],
+        "learn": [],
+    }
+
+    def keep() -> None:  # after every measurement: a crash or a kill keeps what was measured
+        if args.json:
+            write_json(args.json, results)
+
     with tempfile.TemporaryDirectory(prefix="pneubench-rt-") as tmp:
         out = args.out if args.out is not None else Path(tmp)
         lockstep: dict[str, Any] = {}
@@ -470,6 +498,7 @@ def main() -> None:
                     r["load"] = load
                     print_run(load, r)
                     results["runs"].append(r)
+                    keep()
                     if args.learn_trials:
                         print(f"[{load} / {cond}] learn {args.learn_trials} trials ...", flush=True)
                         lr = measure_learn(
@@ -478,11 +507,12 @@ def main() -> None:
                         lr["load"] = load
                         print_learn(load, lr)
                         results["learn"].append(lr)
+                        keep()
             finally:
                 if hog is not None:
                     hog.stop()
-    if args.json:
-        write_json(args.json, results)
+    results["finished"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    keep()
 
 
 if __name__ == "__main__":

@@ -367,6 +367,46 @@ class Stalled(Recorder):
         return super().on_tick(k, late_s)
 
 
+class FakeContext:
+    """What a test scripts to happen after the ``i``-th mark (1: the loop's start, 2: the
+    idle part after the first tick, ...): ``steal[i]`` s taken from CPU 1 (the kernel's
+    counts in whole 10 ms ticks), ``preempted[i]`` involuntary switches.  A tick that
+    overruns leaves no idle part, so no mark: the window runs from the last one."""
+
+    def __init__(
+        self, steal: dict[int, float] | None = None, preempted: dict[int, int] | None = None
+    ) -> None:
+        from host.nodes.sched import MissContext
+
+        self.steal_s = steal or {}
+        self.preempted = preempted or {}
+        self.marks = 0
+        self.cpu1 = 0.0
+        self.switches = 0
+        self.real = MissContext(
+            stat_path="/nonexistent", usage=self._usage, cpu=lambda: 1, mono=lambda: 0.0
+        )
+        self.real.steal = self._steal  # type: ignore[method-assign]
+
+    def _steal(self) -> tuple[float, ...]:
+        return (0.0, math.floor(self.cpu1 / 0.01 + 1e-9) * 0.01)
+
+    def _usage(self) -> tuple[int, int, int]:
+        return self.switches, 0, 0
+
+    def mark(self) -> None:
+        self.real.mark()
+        self.marks += 1
+        self.cpu1 += self.steal_s.get(self.marks, 0.0)
+        self.switches += self.preempted.get(self.marks, 0)
+
+    def since(self):  # noqa: ANN201
+        return self.real.since()
+
+    def close(self) -> None:
+        self.real.close()
+
+
 def _run_stalled(tmp_path, **kwargs):  # noqa: ANN001, ANN003, ANN202
     from host.nodes.realtime import StatsFile, events_path, read_events
     from host.nodes.sched import Granted
@@ -374,7 +414,10 @@ def _run_stalled(tmp_path, **kwargs):  # noqa: ANN001, ANN003, ANN202
     now = FakeTime(T0)
     stats = StatsFile(tmp_path / "n.json", mono=now)
     runq = kwargs.pop("runq", FakeRunQueue({}))
-    loop = Stalled(FakeBus(now), clock(now), end_t=T0 + 0.1, stats=stats, runq=runq, **kwargs)
+    context = kwargs.pop("context", FakeContext())
+    loop = Stalled(
+        FakeBus(now), clock(now), end_t=T0 + 0.1, stats=stats, runq=runq, context=context, **kwargs
+    )
     granted = Granted("fifo", "SCHED_FIFO", 10, 0, True, (0, 1))
     final = loop.run(granted)
     stats.events.close()
@@ -403,6 +446,47 @@ def test_a_period_late_with_neither_a_wait_nor_work_is_the_machines(tmp_path) ->
     (e,) = [e for e in events if e["kind"] == "overrun"]
     assert e["cause"] == "machine"
     assert e["t"] == pytest.approx(T0 + 0.03, abs=1e-4)  # the deadline it missed
+
+
+def test_a_late_period_carries_the_steal_preemptions_and_faults_over_it(tmp_path) -> None:  # noqa: ANN001
+    context = FakeContext(preempted={2: 2})
+    final, events = _run_stalled(
+        tmp_path, work_s={2: 0.015}, runq=FakeRunQueue({3: 0.0045}), context=context
+    )
+    (e,) = [e for e in events if e["kind"] == "overrun"]
+    assert e["cause"] == "not_scheduled"
+    assert e["steal_ms"] == 0.0 and e["steal_ms_by_cpu"] == [0.0, 0.0]
+    assert e["preempted"] == 2 and e["faults"] == [0, 0] and e["cpu"] == 1
+
+
+def test_a_period_late_while_the_hypervisor_took_the_cpu_is_the_vm_hosts(tmp_path) -> None:  # noqa: ANN001
+    # wake 3 comes 15 ms late; the kernel says it waited 14 ms, and CPU 1 lost 20 ms of
+    # steal over the period (at least 10 ms, the counts being in 10 ms ticks)
+    context = FakeContext(steal={2: 0.02})
+    final, events = _run_stalled(
+        tmp_path, work_s={2: 0.025}, runq=FakeRunQueue({3: 0.014}), context=context
+    )
+    e = next(e for e in events if e["kind"] == "overrun")
+    assert e["cause"] == "hypervisor" and e["steal_ms"] == pytest.approx(20.0)
+    assert e["steal_ms_by_cpu"] == [0.0, pytest.approx(20.0)]
+    assert final["overruns_hypervisor"] == 1 and final["overruns_not_scheduled"] == 0
+
+
+def test_one_tick_of_steal_does_not_outweigh_a_measured_run_queue_wait(tmp_path) -> None:  # noqa: ANN001
+    # one tick could be any steal from 0 to 20 ms: the wait the kernel measured stands
+    context = FakeContext(steal={2: 0.01})
+    final, events = _run_stalled(
+        tmp_path, work_s={2: 0.025}, runq=FakeRunQueue({3: 0.014}), context=context
+    )
+    e = next(e for e in events if e["kind"] == "overrun")
+    assert e["cause"] == "not_scheduled" and e["steal_ms"] == pytest.approx(10.0)
+
+
+def test_a_stall_with_no_wait_and_any_steal_is_the_hypervisors(tmp_path) -> None:  # noqa: ANN001
+    context = FakeContext(steal={2: 0.01})
+    final, events = _run_stalled(tmp_path, work_s={2: 0.015}, context=context)
+    (e,) = [e for e in events if e["kind"] == "overrun"]
+    assert e["cause"] == "hypervisor"
 
 
 def test_a_wait_that_did_not_make_the_period_late_is_logged_too(tmp_path) -> None:  # noqa: ANN001

@@ -487,7 +487,9 @@ def bench_misses(m: Mapping[str, Any]) -> tuple[list[str], list[str]]:
         t = timing.get(name) or {}
         n = int(t.get("overruns") or 0) + int(t.get("skipped_periods") or 0)
         if n:
-            bench.append(f"{n} deadline(s) of the {name} process")
+            first = t.get("first_miss")
+            why = f" (first: {first})" if first else ""
+            bench.append(f"{n} deadline(s) of the {name} process{why}")
     reported = timing.get("firmware_reported") or {}
     late_fb = int(reported.get("late_frames") or 0) + int(reported.get("missing_frames") or 0)
     if late_fb:

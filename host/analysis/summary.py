@@ -343,6 +343,12 @@ def _sides(m: dict[str, Any], console: Console) -> None:
     if load:
         steal = machine.get("steal_s")
         extra = f"; the hypervisor took {steal:.2f} s of CPU (steal)" if steal else ""
+        preempt = machine.get("kernel_preemption")
+        if preempt in ("none", "voluntary"):
+            extra += (
+                f"; kernel preemption {preempt}: a real-time process can wait for kernel "
+                "work on its CPU"
+            )
         console.print(f"load average {', '.join(f'{x:g}' for x in load)}{extra}")
 
 

@@ -89,14 +89,18 @@ class Cause:
     kind: str
     side: str
     ms: float | None = None
+    detail: str = ""
+    """What else the node measured over the miss (:func:`miss_detail`), or empty."""
 
     def text(self) -> str:
         ms = f" {self.ms:.1f} ms" if self.ms is not None else ""
         what = {
             "not_scheduled": f"not scheduled{ms}",
+            "hypervisor": f"late{ms}: the VM's host took the CPU",
             "waited": f"waited{ms} to be scheduled",
             "machine": f"late{ms} with no wait of its own (the machine stalled)",
             "own_work": f"late{ms} after its own work",
+            "stats_write": f"late{ms} after writing its figures file",
             "catching_up": f"late{ms}, catching up after an overrun",
             "stalled": f"held{ms} in the middle of its work (not on a CPU)",
             "slow_step": f"its control step took{ms} of CPU",
@@ -104,7 +108,29 @@ class Cause:
             "kill": "killed (--kill)",
         }.get(self.kind, self.kind)
         who = "the firmware's step" if self.kind == "slow_step" else f"the {self.node} process"
-        return f"{who} {what} at {self.t_s:.2f} s"
+        detail = f" ({self.detail})" if self.detail else ""
+        return f"{who} {what}{detail} at {self.t_s:.2f} s"
+
+
+def miss_detail(event: Mapping[str, Any]) -> str:
+    """An overrun event's context in words: the steal over the missed period (the VM's
+    host running something else on a CPU), the thread's preemptions, its page faults.
+
+    ``steal 0 ms, not preempted``: the process was queued behind work its CPU did not
+    preempt (kernel code, on a kernel that does not preempt itself)."""
+    parts = []
+    steal = event.get("steal_ms")
+    if isinstance(steal, (int, float)):
+        window = event.get("window_ms")
+        over = f" over {window:.0f} ms" if isinstance(window, (int, float)) else ""
+        parts.append(f"steal {steal:g} ms{over}" if steal else f"steal 0 ms{over}")
+    preempted = event.get("preempted")
+    if isinstance(preempted, int):
+        parts.append(f"preempted {preempted}x" if preempted else "not preempted")
+    faults = event.get("faults")
+    if isinstance(faults, list) and len(faults) == 2 and any(faults):
+        parts.append(f"page faults {faults[0]} minor, {faults[1]} major")
+    return ", ".join(parts)
 
 
 @dataclass(frozen=True)
@@ -216,6 +242,7 @@ class Attribution:
             "overruns_in_scenario": sum(1 for c in mine if c.kind != "skipped"),
             "overrun_causes": dict(Counter(c.kind for c in mine)),
             "missed_by": "+".join(sides) if sides else None,
+            "first_miss": mine[0].text() if mine else None,
             "seen_late_by_side": dict(Counter(f.side for f in seen)),
         }
 
@@ -253,7 +280,7 @@ def _causes(
             else:
                 side = FIRMWARE if name == "firmware" and cause == "own_work" else BENCH
                 first_side = side
-            c = Cause(t, t + late / 1e3, name, cause, side, late)
+            c = Cause(t, t + late / 1e3, name, cause, side, late, miss_detail(e))
             all_.append(c)
             misses.append(c)
         elif kind == "waited":

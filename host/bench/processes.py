@@ -83,7 +83,7 @@ from host.nodes.realtime import (
     read_events,
     stop_on_signals,
 )
-from host.nodes.sched import SchedRequest
+from host.nodes.sched import SchedRequest, kernel_preemption
 from host.outdir import claim
 from host.scenario import freeze
 
@@ -609,7 +609,11 @@ def _result(
             "scheduling": scheduling,
             "start_up_s": nodes.start_up(),
             "load_average": [round(x, 2) for x in os.getloadavg()],
-            "machine": {"steal_s": nodes.steal_s(), "cpus": os.cpu_count()},
+            "machine": {
+                "steal_s": nodes.steal_s(),
+                "cpus": os.cpu_count(),
+                "kernel_preemption": kernel_preemption(),
+            },
         },
     )
     return RunResult(

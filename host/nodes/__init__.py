@@ -43,7 +43,7 @@ from host.nodes.realtime import (
     StatsFile,
     StopFlag,
 )
-from host.nodes.sched import Granted, QuietCollector, RunQueue
+from host.nodes.sched import Granted, MissContext, MissFigures, QuietCollector, RunQueue
 
 CATCH_UP_PERIODS = 10
 """A node this many periods behind skips ahead (counted) instead of catching up."""
@@ -55,6 +55,9 @@ that a loop that keeps overrunning still lets every other process run."""
 NOT_SCHEDULED_SHARE = 0.5
 """A late period whose run-queue wait is at least this share of its lateness was late
 because the process was not scheduled."""
+MARK_IDLE_S = 0.001
+"""The idle part of a period takes the :class:`~host.nodes.sched.MissContext` mark only with
+at least this long to the next deadline (else the next miss's window spans more periods)."""
 
 
 class NodeLoop:
@@ -89,6 +92,7 @@ class NodeLoop:
         end_t: float | None = None,
         cpu: Callable[[], float] = time.thread_time,
         runq: RunQueue | None = None,
+        context: MissContext | None = None,
     ) -> None:
         self.bus = bus
         self.clock = clock
@@ -100,6 +104,7 @@ class NodeLoop:
         """Wall time of scenario time 0, where the node knows it."""
         self._cpu = cpu
         self._runq = runq
+        self._context = context
         self.period_error = Percentiles()
         self.not_scheduled = Percentiles()
         self.work = Percentiles()
@@ -107,6 +112,7 @@ class NodeLoop:
         self.overruns = 0
         self.overruns_not_scheduled = 0
         self.overruns_own_work = 0
+        self.overruns_hypervisor = 0
         self.skipped_periods = 0
         self.yields = 0
         self.frames_received = 0
@@ -121,6 +127,7 @@ class NodeLoop:
         self._blocked = False  # the loop waited on its bus since the last tick
         self._late_cause: str | None = None  # the previous period's, if it overran
         self._work_cpu = 0.0  # its CPU time, s
+        self._stats_write: tuple[float, float] | None = None  # this period's: (start, end)
 
     # -- hooks ---------------------------------------------------------
     def on_frame(self, msg: can.Message, t: float) -> None:
@@ -173,6 +180,7 @@ class NodeLoop:
             "overruns": self.overruns,
             "overruns_not_scheduled": self.overruns_not_scheduled,
             "overruns_own_work": self.overruns_own_work,
+            "overruns_hypervisor": self.overruns_hypervisor,
             "not_scheduled_ms": self.not_scheduled.summary(),
             "work_ms": self.work.summary(),
             "skipped_periods": self.skipped_periods,
@@ -230,26 +238,42 @@ class NodeLoop:
             self.quiet()
         if self._runq is None:
             self._runq = RunQueue()
+        if self._context is None:
+            self._context = MissContext()
 
     def _explain(self, deadline: float, late: float, waited: float | None) -> None:
         """Count and log one overrun with what made it late.
 
         A period that starts late without the loop having waited at all since the last
         one, right after an overrun, is the loop catching up (``catching_up``): its cause
-        is the first one's.
+        is the first one's.  The overrun's event carries what else happened over the
+        missed period (:class:`~host.nodes.sched.MissContext`: the machine's steal, the
+        thread's preemptions and page faults); a period late while the hypervisor took
+        the CPU is the VM host's (``hypervisor``), not the bench's own scheduling.
         """
         self.overruns += 1
         own = max(self._work_end - deadline, 0.0)
+        context = self._context.since() if self._context is not None else None
         if self._late_cause is not None and not self._blocked:
             cause = "catching_up"
         elif waited is not None and waited >= NOT_SCHEDULED_SHARE * late:
             cause = "not_scheduled"
-            self.overruns_not_scheduled += 1
         elif own >= NOT_SCHEDULED_SHARE * late and self._work_cpu >= NOT_SCHEDULED_SHARE * own:
             cause = "own_work"
-            self.overruns_own_work += 1
+        elif self._stats_write is not None and (
+            self._stats_write[1] - deadline >= NOT_SCHEDULED_SHARE * late
+        ):
+            cause = "stats_write"  # writing its figures file ran into the deadline
         else:
             cause = "machine"
+        if cause in ("not_scheduled", "machine") and _stolen(context, late, cause):
+            cause = "hypervisor"
+        if cause == "not_scheduled":
+            self.overruns_not_scheduled += 1
+        elif cause == "own_work":
+            self.overruns_own_work += 1
+        elif cause == "hypervisor":
+            self.overruns_hypervisor += 1
         if cause != "catching_up":
             self._late_cause = cause
         self.note_event(
@@ -259,6 +283,12 @@ class NodeLoop:
             waited_ms=round(waited * 1e3, 3) if waited is not None else None,
             work_cpu_ms=round(self._work_cpu * 1e3, 3),
             cause=cause,
+            **(context.fields() if context is not None else {}),
+            **(
+                {"stats_write_ms": round((self._stats_write[1] - self._stats_write[0]) * 1e3, 3)}
+                if self._stats_write is not None
+                else {}
+            ),
         )
 
     def run(self, granted: Granted | None = None) -> dict[str, Any]:
@@ -274,20 +304,27 @@ class NodeLoop:
             self.collector.stop()
             if self._runq is not None:
                 self._runq.close()
+            if self._context is not None:
+                self._context.close()
 
     def _loop(self) -> dict[str, Any]:
         clock = self.clock
         k = self.first_index()
         reading = self._runq.read() if self._runq is not None else None
+        if self._context is not None:
+            self._context.mark()
         try:
             while not self.stop:
                 deadline = clock.deadline(k)
                 if self.end_t is not None and deadline >= self.end_t:
                     self.stopped_by = "end"
                     break
+                self._stats_write = None
                 if self.stats_file.due():
                     self.receive_until(deadline - self.stats_lead_s)
+                    w0 = clock.now()
                     self.stats_file.write(self.stats())
+                    self._stats_write = (w0, clock.now())
                 self.receive_until(deadline)
                 if self.stop:
                     break
@@ -339,6 +376,20 @@ class NodeLoop:
         elif left < 0 and self.granted is not None and self.granted.real_time:
             self.yields += 1
             time.sleep(YIELD_S)
+        if self._context is not None and next_deadline - self.clock.now() >= MARK_IDLE_S:
+            self._context.mark()
+
+
+def _stolen(context: MissFigures | None, late: float, cause: str) -> bool:
+    """The hypervisor took the CPU over a period ``late`` s late whose cause looked like
+    ``cause``: the steal the kernel's counts prove covers at least
+    :data:`NOT_SCHEDULED_SHARE` of the lateness, or (nothing else explains it: ``machine``)
+    the counts show any steal in the window at all."""
+    if context is None or context.steal_s is None:
+        return False
+    if context.steal_at_least_s >= NOT_SCHEDULED_SHARE * late:
+        return True
+    return cause == "machine" and context.steal_s > 0
 
 
 def _filtered_by(bus: can.BusABC) -> str | None:

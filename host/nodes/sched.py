@@ -53,8 +53,11 @@ __all__ = [
     "POLICIES",
     "RT_PRIORITY",
     "Granted",
+    "MissContext",
+    "MissFigures",
     "QuietCollector",
     "SchedRequest",
+    "kernel_preemption",
     "request",
 ]
 
@@ -473,3 +476,185 @@ class RunQueue:
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
+
+
+@dataclass(frozen=True)
+class MissFigures:
+    """What else happened over a missed period (:class:`MissContext`), to tell its causes apart.
+
+    ``steal_s``: the most any one CPU lost to the hypervisor (the VM's host ran something
+    else on it) over ``window_s``, counted by the kernel in whole ``tick_s`` (so the true
+    figure is within one tick of it); ``preempted``: the times the thread was taken off
+    a CPU while it could run (a higher real-time priority: the relay, a kernel thread);
+    ``faults``: page faults of the thread (minor, major); ``cpu``: where it woke.
+    """
+
+    window_s: float
+    steal_s: float | None
+    steal_by_cpu_s: tuple[float, ...]
+    tick_s: float
+    preempted: int | None
+    faults: tuple[int, int] | None
+    cpu: int | None
+
+    @property
+    def steal_at_least_s(self) -> float:
+        """Steal the counts prove (one tick less than they show, never below 0)."""
+        return max((self.steal_s or 0.0) - self.tick_s, 0.0)
+
+    def fields(self) -> dict[str, Any]:
+        """The event log's fields (ms, rounded)."""
+        return {
+            "window_ms": round(self.window_s * 1e3, 3),
+            "steal_ms": round(self.steal_s * 1e3, 1) if self.steal_s is not None else None,
+            "steal_ms_by_cpu": [round(x * 1e3, 1) for x in self.steal_by_cpu_s],
+            "preempted": self.preempted,
+            "faults": list(self.faults) if self.faults is not None else None,
+            "cpu": self.cpu,
+        }
+
+
+def _thread_usage() -> tuple[int, int, int] | None:
+    """(involuntary context switches, minor faults, major faults) of the calling thread."""
+    try:
+        r = resource.getrusage(resource.RUSAGE_THREAD)  # type: ignore[attr-defined,unused-ignore]
+    except (AttributeError, OSError, ValueError):
+        return None
+    return r.ru_nivcsw, r.ru_minflt, r.ru_majflt
+
+
+def _current_cpu() -> int | None:
+    libc = _libc()
+    if libc is None:
+        return None
+    cpu = libc.sched_getcpu()
+    return int(cpu) if cpu >= 0 else None
+
+
+class MissContext:
+    """The machine's steal and the thread's switches and faults since a mark, for a missed period.
+
+    A period can start late because a bench process was not scheduled for many
+    reasons that look alike from inside it: the VM's host took the CPU (steal), a
+    higher real-time priority ran (the thread was preempted), kernel work its CPU
+    does not preempt held it (no steal, no preemption: a kernel booted with
+    ``preempt=none``), page faults.  :meth:`mark` takes a reading in the idle part of
+    a period (reading ``/proc/stat`` costs tens of microseconds: never inside a
+    deadline), :meth:`since` another at a late wake, and the difference goes into the
+    overrun's event.  Open in the thread to be measured; readers are injected in tests.
+    """
+
+    STAT = "/proc/stat"
+
+    def __init__(
+        self,
+        *,
+        stat_path: str = STAT,
+        usage: Callable[[], tuple[int, int, int] | None] = _thread_usage,
+        cpu: Callable[[], int | None] = _current_cpu,
+        mono: Callable[[], float] = time.monotonic,
+        tick_s: float | None = None,
+    ) -> None:
+        self._usage = usage
+        self._cpu = cpu
+        self._mono = mono
+        try:
+            self.tick_s = tick_s if tick_s is not None else 1.0 / os.sysconf("SC_CLK_TCK")
+        except (OSError, ValueError):
+            self.tick_s = 0.01
+        try:
+            self._fd: int | None = os.open(stat_path, os.O_RDONLY)
+        except OSError:
+            self._fd = None
+        self._mark: tuple[float, tuple[float, ...], tuple[int, int, int] | None] | None = None
+
+    def steal(self) -> tuple[float, ...]:
+        """Each CPU's steal so far (s); empty where unknown."""
+        if self._fd is None:
+            return ()
+        try:
+            text = os.pread(self._fd, 1 << 16, 0).decode("ascii", "replace")
+        except OSError:
+            return ()
+        out = []
+        for line in text.splitlines():
+            if not line.startswith("cpu"):
+                break
+            fields = line.split()
+            if fields[0] == "cpu" or len(fields) < 9:
+                continue
+            try:
+                out.append(int(fields[8]) * self.tick_s)
+            except ValueError:
+                return ()
+        return tuple(out)
+
+    def mark(self) -> None:
+        self._mark = (self._mono(), self.steal(), self._usage())
+
+    def since(self) -> MissFigures | None:
+        """The figures since the last :meth:`mark` (None before the first)."""
+        if self._mark is None:
+            return None
+        t0, steal0, use0 = self._mark
+        steal1, use1 = self.steal(), self._usage()
+        by_cpu = (
+            tuple(max(b - a, 0.0) for a, b in zip(steal0, steal1, strict=True))
+            if steal0 and len(steal0) == len(steal1)
+            else ()
+        )
+        both = use0 is not None and use1 is not None
+        return MissFigures(
+            window_s=self._mono() - t0,
+            steal_s=max(by_cpu) if by_cpu else None,
+            steal_by_cpu_s=by_cpu,
+            tick_s=self.tick_s,
+            preempted=use1[0] - use0[0] if both else None,  # type: ignore[index]
+            faults=(use1[1] - use0[1], use1[2] - use0[2]) if both else None,  # type: ignore[index]
+            cpu=self._cpu(),
+        )
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def kernel_preemption(
+    *,
+    debugfs: str = "/sys/kernel/debug/sched/preempt",
+    cmdline: str = "/proc/cmdline",
+    version: str | None = None,
+) -> str | None:
+    """How this kernel lets a real-time task preempt kernel code running on its CPU.
+
+    ``"none"`` or ``"voluntary"``: a real-time task woken on a CPU busy in the kernel
+    (another process's system call, a kernel thread) waits until that code reaches a
+    point that yields, milliseconds at times; ``"full"``, ``"lazy"`` or ``"rt"``
+    (PREEMPT_RT): it runs at once.  Read from debugfs where mounted, else the kernel's
+    command line (``preempt=``), else its build (``uname -v``); None where unknown.
+    """
+    try:
+        with open(debugfs) as f:
+            for word in f.read().split():
+                if word.startswith("(") and word.endswith(")"):
+                    return word[1:-1]
+    except OSError:
+        pass
+    try:
+        with open(cmdline) as f:
+            for word in f.read().split():
+                if word == "--":
+                    break
+                if word.startswith("preempt="):
+                    return word.partition("=")[2]
+    except OSError:
+        pass
+    v = version if version is not None else os.uname().version
+    if "PREEMPT_RT" in v:
+        return "rt"
+    if "PREEMPT_DYNAMIC" in v:
+        return None  # chosen at boot: the build does not say which
+    if "PREEMPT" in v.split():
+        return "full"
+    return None  # none or voluntary: the build does not say which
