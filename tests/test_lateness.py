@@ -337,3 +337,55 @@ def test_a_command_not_sent_because_the_firmware_process_was_held_mid_step_is_th
     )
     (f,) = a.frames
     assert f.side == BENCH and "held 9.0 ms in the middle of its work" in f.cause
+
+
+def test_a_miss_the_hypervisor_explains_names_the_vm_host_and_its_steal() -> None:
+    a = run(
+        {
+            "host": [
+                ev(40, "overrun", late_ms=12.0, waited_ms=11.5, cause="hypervisor",
+                   steal_ms=20.0, window_ms=21.0, preempted=0, faults=[0, 0])
+            ]
+        }
+    )  # fmt: skip
+    (c,) = a.misses
+    assert (c.node, c.kind, c.side) == ("host", "hypervisor", BENCH)  # the bench could not hold
+    text = a.per_node("host")["first_miss"]
+    assert "the VM's host took the CPU" in text and "steal 20 ms over 21 ms" in text
+    assert "not preempted" in text
+
+
+def test_a_wait_with_no_steal_and_no_preemption_says_so() -> None:
+    a = run(
+        {
+            "plant": [
+                ev(40, "overrun", late_ms=12.0, waited_ms=12.1, cause="not_scheduled",
+                   steal_ms=0.0, window_ms=19.0, preempted=0, faults=[2, 0])
+            ]
+        }
+    )  # fmt: skip
+    text = a.misses[0].text()
+    assert text.startswith("the plant process not scheduled 12.0 ms (steal 0 ms over 19 ms")
+    assert "not preempted" in text and "page faults 2 minor, 0 major" in text
+
+
+def test_the_verdicts_reason_names_the_first_misss_cause() -> None:
+    from host.analysis.expect import bench_misses
+
+    m = {
+        "clock": "realtime",
+        "processes": True,
+        "timing": {
+            "host": {
+                "overruns": 1,
+                "first_miss": "the host process late 12.0 ms: the VM's host took the CPU "
+                "(steal 20 ms over 21 ms) at 0.40 s",
+            }
+        },
+    }
+    bench, firmware = bench_misses(m)
+    assert firmware == []
+    assert bench == [
+        "1 deadline(s) of the host process (first: the host process late 12.0 ms: the VM's "
+        "host took the CPU (steal 20 ms over 21 ms) at 0.40 s)"
+    ]

@@ -194,3 +194,80 @@ def test_the_run_queue_reading_grows_with_cpu_time() -> None:
     finally:
         rq.close()
     assert rq.read() is None
+
+
+# -- what else happened over a missed period ---------------------------------------------
+
+STAT = """cpu  100 0 50 900 0 0 0 {total} 0 0
+cpu0 50 0 25 450 0 0 0 {c0} 0 0
+cpu1 50 0 25 450 0 0 0 {c1} 0 0
+intr 12345 0 0
+"""
+
+
+def test_the_miss_context_gives_each_cpus_steal_and_the_threads_switches_since_its_mark(
+    tmp_path,  # noqa: ANN001
+) -> None:
+    from host.nodes.sched import MissContext
+
+    stat = tmp_path / "stat"
+    stat.write_text(STAT.format(total=10, c0=4, c1=6))
+    usage = iter([(5, 100, 0), (8, 103, 1)])
+    t = iter([1.0, 1.025])
+    ctx = MissContext(
+        stat_path=str(stat), usage=lambda: next(usage), cpu=lambda: 1, mono=lambda: next(t),
+        tick_s=0.01,
+    )  # fmt: skip
+    assert ctx.since() is None  # nothing before the first mark
+    ctx.mark()
+    stat.write_text(STAT.format(total=13, c0=4, c1=9))
+    f = ctx.since()
+    ctx.close()
+    assert f is not None
+    assert f.steal_by_cpu_s == pytest.approx((0.0, 0.03)) and f.steal_s == pytest.approx(0.03)
+    assert f.steal_at_least_s == pytest.approx(0.02)  # whole ticks: one less is certain
+    assert (f.preempted, f.faults, f.cpu) == (3, (3, 1), 1)
+    assert f.window_s == pytest.approx(0.025)
+    assert f.fields()["steal_ms_by_cpu"] == [0.0, 30.0] and f.fields()["window_ms"] == 25.0
+
+
+def test_the_miss_context_without_proc_stat_gives_no_steal_rather_than_zero() -> None:
+    from host.nodes.sched import MissContext
+
+    ctx = MissContext(stat_path="/nonexistent/stat", usage=lambda: None, cpu=lambda: None)
+    ctx.mark()
+    f = ctx.since()
+    assert f is not None and f.steal_s is None and f.preempted is None and f.faults is None
+    assert f.steal_at_least_s == 0.0
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/stat"), reason="needs Linux /proc/stat")
+def test_the_miss_context_reads_this_machines_counters() -> None:
+    from host.nodes.sched import MissContext
+
+    ctx = MissContext()
+    ctx.mark()
+    f = ctx.since()
+    ctx.close()
+    assert f is not None and len(f.steal_by_cpu_s) == os.cpu_count()  # every CPU's line
+    assert f is not None and f.steal_s is not None and f.steal_s >= 0.0
+    assert f.preempted is not None and f.preempted >= 0
+
+
+def test_the_kernels_preemption_is_read_from_debugfs_then_the_command_line_then_the_build(
+    tmp_path,  # noqa: ANN001
+) -> None:
+    from host.nodes.sched import kernel_preemption
+
+    debugfs, cmdline = tmp_path / "preempt", tmp_path / "cmdline"
+    debugfs.write_text("none voluntary (full) lazy\n")
+    cmdline.write_text("console=ttyS0 preempt=none quiet -- --init preempt=full\n")
+    assert kernel_preemption(debugfs=str(debugfs), cmdline=str(cmdline)) == "full"
+    missing = str(tmp_path / "missing")
+    assert kernel_preemption(debugfs=missing, cmdline=str(cmdline)) == "none"
+    cmdline.write_text("console=ttyS0 quiet -- preempt=none\n")  # after --: init's
+    no_word = {"debugfs": missing, "cmdline": str(cmdline)}
+    assert kernel_preemption(**no_word, version="#1 SMP PREEMPT_RT Tue") == "rt"
+    assert kernel_preemption(**no_word, version="#1 SMP PREEMPT Tue") == "full"
+    assert kernel_preemption(**no_word, version="#1 SMP PREEMPT_DYNAMIC Tue") is None
+    assert kernel_preemption(**no_word, version="#1 SMP Tue") is None
