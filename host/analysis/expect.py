@@ -496,7 +496,17 @@ def bench_misses(m: Mapping[str, Any]) -> tuple[list[str], list[str]]:
         bench.append(f"{late_fb} feedback frame(s) late or missing at the firmware (its "
                      "CONTROLLER_TIMING)")  # fmt: skip
     fw = timing.get("firmware") or {}
-    own = int(fw.get("overruns") or 0) + int(fw.get("skipped_periods") or 0)
+    by_side = fw.get("misses_by_side")
+    if isinstance(by_side, dict):  # attributed: the process's misses its own work did not cause
+        own = int(by_side.get("firmware") or 0)  # are the bench's (it was not scheduled)
+        theirs = int(by_side.get("bench") or 0) + int(by_side.get("unknown") or 0)
+        firsts = fw.get("first_miss_by_side") or {}
+        if theirs:
+            first = firsts.get("bench") or firsts.get("unknown")
+            why = f" (first: {first})" if first else ""
+            bench.append(f"{theirs} deadline(s) of the firmware process{why}")
+    else:
+        own = int(fw.get("overruns") or 0) + int(fw.get("skipped_periods") or 0)
     if own:
         firmware.append(f"{own} deadline(s) of its own timer (its count)")
     late_out = sum(

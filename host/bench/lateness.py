@@ -243,6 +243,10 @@ class Attribution:
             "overrun_causes": dict(Counter(c.kind for c in mine)),
             "missed_by": "+".join(sides) if sides else None,
             "first_miss": mine[0].text() if mine else None,
+            "misses_by_side": dict(Counter(c.side for c in mine)),
+            "first_miss_by_side": {
+                side: next(c.text() for c in mine if c.side == side) for side in sides
+            },
             "seen_late_by_side": dict(Counter(f.side for f in seen)),
         }
 

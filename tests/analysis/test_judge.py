@@ -110,6 +110,32 @@ def test_across_processes_each_side_is_named() -> None:
     assert firmware == "the firmware missed 3 deadline(s) of its own timer (its count)"
 
 
+def test_the_firmware_processs_misses_it_was_not_scheduled_for_are_the_benches() -> None:
+    # attributed (host/bench/lateness.py): 2 not scheduled (the bench's), 1 after its own work
+    timing = {
+        "firmware": {
+            "overruns": 3,
+            "misses_by_side": {"bench": 2, "firmware": 1},
+            "first_miss_by_side": {
+                "bench": "the firmware process not scheduled 2.6 ms at 1.00 s",
+                "firmware": "the firmware process late 3.0 ms after its own work at 2.00 s",
+            },
+        },
+    }
+    check = BenchHealth().judge(_run({"clock": "realtime", "processes": True, "timing": timing}))
+    bench, firmware = check.detail.split("; ")
+    assert bench == (
+        "the bench missed 2 deadline(s) of the firmware process (first: the firmware process "
+        "not scheduled 2.6 ms at 1.00 s)"
+    )
+    assert firmware == "the firmware missed 1 deadline(s) of its own timer (its count)"
+    only_bench = {"firmware": {"overruns": 1, "misses_by_side": {"bench": 1}}}
+    check = BenchHealth().judge(
+        _run({"clock": "realtime", "processes": True, "timing": only_bench})
+    )
+    assert check.verdict is Verdict.INCONCLUSIVE and "the firmware missed" not in check.detail
+
+
 def test_lock_step_needs_no_health_check() -> None:
     assert all(c.name != "bench kept real time" for c in judge(_run({}), None).checks)
 
