@@ -38,9 +38,20 @@ from host.analysis.verdict import Check, Judgement, Verdict
 from host.scenario import Band, Expectations
 
 TIMING_KINDS = frozenset(
-    {"safe_entry", "silent", "frames_lost", "frames_rejected", "valve_timeout", "rearm"}
+    {
+        "safe_entry",
+        "silent",
+        "frames_lost",
+        "frames_rejected",
+        "valve_timeout",
+        "rearm",
+        "not_running",
+        "truncated",
+    }
 )
-"""Problems that frames made late by the bench can cause (a timeout, a gap, a refusal)."""
+"""Problems that frames made late by the bench can cause (a timeout, a gap, a refusal; a
+firmware kept out of RUN by its inputs' timeouts; a trace that ends early because the
+nodes that fell behind skipped their last periods)."""
 INCONCLUSIVE_KINDS = frozenset({"interrupted"})
 """Problems that leave the run unfinished rather than failed."""
 

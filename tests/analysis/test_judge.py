@@ -81,6 +81,26 @@ def test_a_bench_stall_in_real_time_is_inconclusive_and_names_the_bench() -> Non
     assert "not the firmware's" in next(c for c in j.judged if c.name == "clean run").detail
 
 
+def test_a_firmware_kept_out_of_run_and_a_short_trace_while_the_bench_missed_are_inconclusive() -> (
+    None
+):
+    """Measured with --sched off at a load of 17 on 2 cores: the firmware stayed in READY (its
+    inputs timed out) and the trace ended 60 ms early, with 4263 deadline misses of the bench:
+    neither is the firmware's FAIL."""
+    m = {
+        "clock": "realtime",
+        "processes": True,
+        "timing": {"plant": {"overruns": 2979}, "host": {"overruns": 2882}},
+        "events": [_event("not_running", 0.01, "firmware"), _event("truncated", 29.94, "trace")],
+    }
+    j = judge(_run(m), None)
+    assert j.verdict is Verdict.INCONCLUSIVE
+    assert all("not the firmware's" in c.detail for c in j.judged if c.name == "clean run")
+    kept = {"clock": "realtime", "processes": True, "timing": {"plant": {"overruns": 0}},
+            "nodes": {"host": {}}, "events": [_event("not_running", 0.01, "firmware")]}  # fmt: skip
+    assert judge(_run(kept), None).verdict is Verdict.FAIL  # the bench kept time: the firmware's
+
+
 def test_a_failure_timing_cannot_cause_stays_the_firmwares_fail() -> None:
     m = {
         "clock": "realtime",
