@@ -71,6 +71,16 @@ def test_the_bench_report_tells_who_froze_which_trial() -> None:
     assert report["disturbed_fraction"] == 0.2 and report["undisturbed_trials"] == 8
 
 
+def test_the_disturbed_fraction_is_of_the_scenarios_trials_not_of_those_the_trace_marked() -> None:
+    # measured with --sched off at a load of 17: 50 of 50 trials disturbed, the trace marked
+    # only 20 trial starts (SETPOINT frames lost), and the fraction came out as 250 %
+    report = bench_report(
+        _metrics([], []), {k: "why" for k in range(50)}, [], trials=50, measured=20
+    )
+    assert report["disturbed_fraction"] == 1.0 and report["undisturbed_trials"] == 0
+    assert report["trials_measured"] == 20
+
+
 @pytest.mark.slow
 @pytest.mark.processes
 @pytest.mark.realtime

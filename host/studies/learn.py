@@ -264,7 +264,11 @@ def build_report(
         "max_abs_error_m": peak,
         "frozen_trials": frozen,
         "firmware_learning": firmware.get("learning"),
-        "bench": bench_report(m, disturbed, frozen, len(rms)) if m.get("processes") else None,
+        "bench": (
+            bench_report(m, disturbed, frozen, len(sc.trial_starts), measured=len(rms))
+            if m.get("processes")
+            else None
+        ),
         "goals": goal_list,
         "all_goals_met": all(g["met"] is True for g in goal_list),
         "good": bool(m.get("clean")) and all(g["met"] is True for g in goal_list),
@@ -313,9 +317,19 @@ def disturbed_trials(sc: Scenario, m: dict[str, Any]) -> dict[int, str]:
 
 
 def bench_report(
-    m: dict[str, Any], disturbed: dict[int, str], frozen: list[int], trials: int
+    m: dict[str, Any],
+    disturbed: dict[int, str],
+    frozen: list[int],
+    trials: int,
+    *,
+    measured: int | None = None,
 ) -> dict[str, Any]:
-    """learn.json's ``bench``: the scheduling, the disturbed trials, who froze which trial."""
+    """learn.json's ``bench``: the scheduling, the disturbed trials, who froze which trial.
+
+    ``trials``: the scenario's trials (those :func:`disturbed_trials` looked at);
+    ``measured``: how many of them the trace marked (a bench that lost the host's
+    SETPOINT frames loses trial starts), kept beside it.
+    """
     sched = m.get("scheduling") or {}
     return {
         "scheduling": sched.get("note"),
@@ -327,6 +341,7 @@ def bench_report(
         "frozen_by_bench": [k for k in frozen if k in disturbed],
         "frozen_by_firmware": [k for k in frozen if k not in disturbed],
         "undisturbed_trials": trials - len(disturbed),
+        "trials_measured": measured if measured is not None else trials,
     }
 
 
