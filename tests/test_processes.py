@@ -435,7 +435,7 @@ def test_report_of_a_process_trace_agrees_with_the_run(tracking_run: Path, tmp_p
         "--no-plots",
         timeout=60,
     )
-    assert r.returncode == 0, r.stderr
+    assert r.returncode in (0, 1, 3), r.stderr  # a verdict, not a broken report
     rep, run = metrics_of(tmp_path), metrics_of(tracking_run)
     for key in ("rise_time_s", "overshoot_pct", "settling_time_s", "within_2mm"):
         assert rep[key] == run[key], key
@@ -443,6 +443,10 @@ def test_report_of_a_process_trace_agrees_with_the_run(tracking_run: Path, tmp_p
     assert rep["scenario"] == "paper-tracking" and rep["clock"] == "realtime"
     assert rep["sim_time_s"] == run["sim_time_s"]
     assert rep["ticks_missing"]["setpoint"] == run["ticks_missing"]["setpoint"]
+    # the trace alone cannot tell the bench's misses from the firmware's: where the run's
+    # bench missed (a busy machine: a SAFE entry from a feedback timeout), the report's FAIL
+    # is that, and the run's own verdict says so; on time, the report must pass
+    expect_in_real_time(r.returncode == 0, f"the report passes ({r.stderr.strip()})", run)
     assert rep["ise_m2s"] == pytest.approx(run["ise_m2s"], rel=1e-3)
 
 
