@@ -46,10 +46,12 @@ TIMING_KINDS = frozenset(
         "valve_timeout",
         "rearm",
         "not_running",
+        "truncated",
     }
 )
-"""Problems that frames made late by the bench can cause (a timeout, a gap, a refusal, a
-firmware held in READY by its input timeouts)."""
+"""Problems that frames made late by the bench can cause (a timeout, a gap, a refusal; a
+firmware kept out of RUN by its inputs' timeouts; a trace that ends early because the
+nodes that fell behind skipped their last periods)."""
 INCONCLUSIVE_KINDS = frozenset({"interrupted"})
 """Problems that leave the run unfinished rather than failed."""
 

@@ -96,6 +96,26 @@ def test_a_firmware_kept_out_of_run_by_a_stalled_bench_is_inconclusive() -> None
     assert judge(_run(kept), None).verdict is Verdict.FAIL  # on a bench that kept time: FAIL
 
 
+def test_a_firmware_kept_out_of_run_and_a_short_trace_while_the_bench_missed_are_inconclusive() -> (
+    None
+):
+    """Measured with --sched off at a load of 17 on 2 cores: the firmware stayed in READY (its
+    inputs timed out) and the trace ended 60 ms early, with 4263 deadline misses of the bench:
+    neither is the firmware's FAIL."""
+    m = {
+        "clock": "realtime",
+        "processes": True,
+        "timing": {"plant": {"overruns": 2979}, "host": {"overruns": 2882}},
+        "events": [_event("not_running", 0.01, "firmware"), _event("truncated", 29.94, "trace")],
+    }
+    j = judge(_run(m), None)
+    assert j.verdict is Verdict.INCONCLUSIVE
+    assert all("not the firmware's" in c.detail for c in j.judged if c.name == "clean run")
+    kept = {"clock": "realtime", "processes": True, "timing": {"plant": {"overruns": 0}},
+            "nodes": {"host": {}}, "events": [_event("not_running", 0.01, "firmware")]}  # fmt: skip
+    assert judge(_run(kept), None).verdict is Verdict.FAIL  # the bench kept time: the firmware's
+
+
 def test_a_failure_timing_cannot_cause_stays_the_firmwares_fail() -> None:
     m = {
         "clock": "realtime",
@@ -123,6 +143,32 @@ def test_across_processes_each_side_is_named() -> None:
     bench, firmware = check.detail.split("; ")
     assert "1 deadline(s) of the plant process" in bench and "2 feedback frame(s)" in bench
     assert firmware == "the firmware missed 3 deadline(s) of its own timer (its count)"
+
+
+def test_the_firmware_processs_misses_it_was_not_scheduled_for_are_the_benches() -> None:
+    # attributed (host/bench/lateness.py): 2 not scheduled (the bench's), 1 after its own work
+    timing = {
+        "firmware": {
+            "overruns": 3,
+            "misses_by_side": {"bench": 2, "firmware": 1},
+            "first_miss_by_side": {
+                "bench": "the firmware process not scheduled 2.6 ms at 1.00 s",
+                "firmware": "the firmware process late 3.0 ms after its own work at 2.00 s",
+            },
+        },
+    }
+    check = BenchHealth().judge(_run({"clock": "realtime", "processes": True, "timing": timing}))
+    bench, firmware = check.detail.split("; ")
+    assert bench == (
+        "the bench missed 2 deadline(s) of the firmware process (first: the firmware process "
+        "not scheduled 2.6 ms at 1.00 s)"
+    )
+    assert firmware == "the firmware missed 1 deadline(s) of its own timer (its count)"
+    only_bench = {"firmware": {"overruns": 1, "misses_by_side": {"bench": 1}}}
+    check = BenchHealth().judge(
+        _run({"clock": "realtime", "processes": True, "timing": only_bench})
+    )
+    assert check.verdict is Verdict.INCONCLUSIVE and "the firmware missed" not in check.detail
 
 
 def test_lock_step_needs_no_health_check() -> None:
