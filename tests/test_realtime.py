@@ -563,3 +563,65 @@ def test_work_held_in_its_middle_is_logged_as_a_stall(tmp_path) -> None:  # noqa
     final, events = _run_stalled(tmp_path, work_s={5: 0.004})  # 4 ms of wall, no CPU
     (e,) = [e for e in events if e["kind"] == "stalled"]
     assert e["wall_ms"] == pytest.approx(4.0) and e["cpu_ms"] == 0.0
+
+
+def test_posted_figures_are_written_on_the_stats_writer_thread_and_the_final_write_waits(
+    tmp_path, monkeypatch
+) -> None:  # noqa: ANN001
+    """A real-time loop posts its figures; encoding and the disk happen on a thread of their
+    own (a write on the loop's thread took 3.8-10.5 ms and made deadline misses)."""
+    import json
+    import threading
+    import time
+
+    from host.nodes import realtime
+    from host.nodes.realtime import StatsFile, events_path, read_events
+
+    writers: list[str] = []
+    slow = threading.Event()
+    real = realtime.write_json
+
+    def recording(path, data, **kw):  # noqa: ANN001, ANN003, ANN202
+        writers.append(threading.current_thread().name)
+        slow.wait(timeout=5)
+        real(path, data, **kw)
+
+    monkeypatch.setattr(realtime, "write_json", recording)
+    stats = StatsFile(tmp_path / "n.json")
+    stats.events.add(1.0, "overrun", late_ms=2.0)
+    stats.post({"ticks": 1})  # returns while the writer is held in its write
+    assert stats.due() is False
+    deadline = time.monotonic() + 5.0
+    while not writers and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert writers == ["stats-writer"]  # the writer took it, and waits in its write
+    stats.post({"ticks": 2})  # replaces the figures not yet written
+    slow.set()
+    stats.events.add(2.0, "overrun", late_ms=3.0)
+    stats.write({"ticks": 3, "final": True})  # after the posted write, on this thread
+    stats.events.close()
+    assert writers[0] == "stats-writer" and writers[-1] == threading.current_thread().name
+    assert json.loads((tmp_path / "n.json").read_text()) == {"ticks": 3, "final": True}
+    assert [e["late_ms"] for e in read_events(events_path(tmp_path / "n.json"))] == [2.0, 3.0]
+
+
+def test_events_added_while_the_writer_flushes_are_all_written(tmp_path) -> None:  # noqa: ANN001
+    import threading
+
+    from host.nodes.realtime import EventLog, read_events
+
+    log = EventLog(tmp_path / "e.jsonl")
+
+    def add(n0: int) -> None:
+        for i in range(2000):
+            log.add(float(n0 + i), "x")
+
+    threads = [threading.Thread(target=add, args=(n * 10_000,)) for n in range(3)]
+    for t in threads:
+        t.start()
+    while any(t.is_alive() for t in threads):
+        log.flush()
+    for t in threads:
+        t.join()
+    log.close()
+    assert len(read_events(tmp_path / "e.jsonl")) == 6000 == log.written

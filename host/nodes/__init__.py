@@ -323,7 +323,7 @@ class NodeLoop:
                 if self.stats_file.due():
                     self.receive_until(deadline - self.stats_lead_s)
                     w0 = clock.now()
-                    self.stats_file.write(self.stats())
+                    self.stats_file.post(self.stats())  # written on its own thread
                     self._stats_write = (w0, clock.now())
                 self.receive_until(deadline)
                 if self.stop:

@@ -114,7 +114,7 @@ class MeasureProgram:
             if until is not None and now >= until:
                 return True
             if self.stats_file.due():
-                self.stats_file.write(self.figures())
+                self.stats_file.post(self.figures())
             if keepalive and self.master is not None:
                 self.master.keepalive()
             time.sleep(POLL_S if until is None else max(min(POLL_S, until - now), 0.0))

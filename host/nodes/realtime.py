@@ -266,31 +266,41 @@ class EventLog:
         self.by_kind: dict[str, int] = {}
         self._pending: list[str] = []
         self._file: Any = None
+        self._lock = threading.Lock()  # the pending lines
+        self._flush_lock = threading.Lock()  # the file
 
     def add(self, t: float, kind: str, **fields: object) -> None:
         self.by_kind[kind] = self.by_kind.get(kind, 0) + 1
         if self.path is None:
             return
-        if self.written + len(self._pending) >= self.limit:
-            self.dropped += 1
-            return
-        self._pending.append(json.dumps({"t": round(t, 4), "kind": kind, **fields}))
+        line = json.dumps({"t": round(t, 4), "kind": kind, **fields})
+        with self._lock:  # the stats file's writer thread may be taking the pending lines
+            if self.written + len(self._pending) >= self.limit:
+                self.dropped += 1
+                return
+            self._pending.append(line)
 
     def flush(self) -> None:
-        if not self._pending or self.path is None:
+        """Append the pending lines (from any thread: the node's loop, or its stats writer)."""
+        if self.path is None:
             return
-        if self._file is None:
-            self._file = open(self.path, "w", encoding="utf-8")  # noqa: SIM115 - closed in close()
-        self._file.write("\n".join(self._pending) + "\n")
-        self._file.flush()
-        self.written += len(self._pending)
-        self._pending = []
+        with self._flush_lock:
+            with self._lock:
+                pending, self._pending = self._pending, []
+                self.written += len(pending)
+            if not pending:
+                return
+            if self._file is None:
+                self._file = open(self.path, "w", encoding="utf-8")  # noqa: SIM115 - closed in close()
+            self._file.write("\n".join(pending) + "\n")
+            self._file.flush()
 
     def close(self) -> None:
         self.flush()
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        with self._flush_lock:
+            if self._file is not None:
+                self._file.close()
+                self._file = None
 
     def figures(self) -> dict[str, Any]:
         return {
@@ -328,6 +338,11 @@ class StatsFile:
     A node killed with SIGKILL leaves the figures of its last second; a node
     that stops cleanly writes its final figures.  Its :class:`EventLog`
     (``events``, beside it: :func:`events_path`) is flushed with every write.
+
+    :meth:`post` hands the figures to a writer thread of its own, off the
+    real-time policy, so a real-time loop never waits on encoding the JSON or
+    on the disk (measured: a write on the loop's thread took 3.8-10.5 ms and
+    made deadline misses); :meth:`write` writes at once, after any posted write.
     """
 
     def __init__(
@@ -338,21 +353,73 @@ class StatsFile:
         self._mono = mono
         self._last = -math.inf
         self.events = EventLog(events_path(self.path) if self.path is not None else None)
+        self._posted: dict[str, Any] | None = None
+        self._wake = threading.Condition()
+        self._writer: threading.Thread | None = None
+        self._busy = False
+        self.write_errors = 0
 
     def due(self) -> bool:
         """True once a second (never without a path)."""
         return self.path is not None and self._mono() - self._last >= self.every_s
 
     def maybe_write(self, make: Callable[[], dict[str, Any]]) -> None:
+        """Post the figures ``make`` gives, once a second."""
         if self.due():
-            self.write(make())
+            self.post(make())
 
-    def write(self, data: dict[str, Any]) -> None:
+    def post(self, data: dict[str, Any]) -> None:
+        """Write ``data`` (and flush the events) on the writer thread; a later post replaces
+        one not yet written (the figures are cumulative: the latest says everything)."""
         if self.path is None:
             return
         self._last = self._mono()
+        with self._wake:
+            self._posted = data
+            if self._writer is None:
+                self._writer = threading.Thread(target=self._run, name="stats-writer", daemon=True)
+                self._writer.start()
+            self._wake.notify()
+
+    def write(self, data: dict[str, Any]) -> None:
+        """Write ``data`` now (the final figures), after a posted write in progress."""
+        if self.path is None:
+            return
+        self._last = self._mono()
+        with self._wake:
+            self._posted = None  # superseded
+            while self._busy:
+                self._wake.wait(timeout=1.0)
         self.events.flush()
         write_json(self.path, data)
+
+    def _run(self) -> None:
+        _ordinary_policy()
+        while True:
+            with self._wake:
+                while self._posted is None:
+                    self._wake.wait()
+                data, self._posted = self._posted, None
+                self._busy = True
+            try:
+                self.events.flush()
+                if self.path is not None:
+                    write_json(self.path, data)
+            except (OSError, ValueError):  # a full disk or a NaN: the final write says it
+                self.write_errors += 1
+            finally:
+                with self._wake:
+                    self._busy = False
+                    self._wake.notify_all()
+
+
+def _ordinary_policy() -> None:
+    """Put the calling thread back on the ordinary policy (a thread inherits its creator's
+    real-time one); where the OS has no such call, nothing."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
 
 
 def announce(line: str) -> None:
