@@ -20,13 +20,21 @@ Evaluated, each a whole lock-step run on the kernel engine (Dask,
    with overshoot <= 5 % and by overshoot with settling <= 0.45 s;
 4. robustness: 200 runs of each best set over payload x supply (Latin
    hypercube), the fraction within +-2 mm after every step and the fraction
-   meeting all three nominal goals.
+   meeting all three nominal goals;
+5. the most robust set the bounds hold: ``--screen`` held sets nearest the
+   nominal goals and as many drawn at random from the held ones, each run on
+   ``--screen-runs`` plants of the same range; the one held most often is run
+   on the 200 (step 4), so the front states the best robustness the law can
+   reach, not only that of the nominally best set.
+
+Differential evolution spends its whole budget (its stop rule off: ``tol``
+and ``patience`` 0), so sample + budget is the number of evaluations.
 
 Writes ``front.json`` and ``pareto.png`` into ``--out``; prints the verdicts
 with the wall time and load average.
 
 Usage: nice -n 10 python benchmarks/ilc_front.py [--sample 16384] [--budget 6000]
-       [--workers 2] [--out runs/ilc-front]
+       [--screen 48] [--screen-runs 40] [--workers 2] [--out runs/ilc-front]
 """
 
 from __future__ import annotations
@@ -107,6 +115,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--robust", type=int, default=200, help="runs per robustness sweep")
+    ap.add_argument("--screen", type=int, default=48, help="held sets screened for robustness (x2)")
+    ap.add_argument("--screen-runs", type=int, default=40, help="plants per screened set")
     ap.add_argument("--out", type=Path, default=Path("runs/ilc-front"))
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -127,24 +137,58 @@ def main() -> None:
         # 2: differential evolution over the same bounds, from its own seed
         dims = parse_space([f"{k}={lo:g}:{hi:g}" for k, (lo, hi) in BOUNDS.items()], "ilc")
         tuner = Tuner(sc, dims, Weights(), engine, bench=bench)
-        info = run_tune(tuner, TuneSettings(budget=args.budget, seed=args.seed))
+        info = run_tune(
+            tuner, TuneSettings(budget=args.budget, seed=args.seed, tol=0.0, patience=0)
+        )
         evaluations += [{"stage": "evolution", "gains_raw": e["gains_raw"], "metrics": e["metrics"]}
                         for e in tuner.log.evaluations
                         if "metrics" in e and not e.get("repeat")]  # fmt: skip
         t_search = time.perf_counter() - t0
         best = _best(evaluations)
+        # 5 (screen first): the held set that stays within +-2 mm on the most varied plants
+        screened = _screen(evaluations, args.screen, args.seed)
+        few = points(ROBUST_AXES, samples=args.screen_runs, grid=None, seed=args.seed + 1)
+        screen_tasks = [candidate(sc, p, e["gains_raw"], bench) for e in screened for p in few]
+        screen_runs = engine.map(evaluate, screen_tasks) if screen_tasks else []
+        n = len(few)
+        scores = [
+            (sum(bool(r.get("within_2mm")) for r in screen_runs[i * n : (i + 1) * n]) / n,
+             sum(goals_met(r) for r in screen_runs[i * n : (i + 1) * n]) / n, i)
+            for i in range(len(screened))
+        ]  # fmt: skip
+        screen_report: dict[str, Any] = {
+            "sets": len(screened),
+            "plants_each": n,
+            "table": [
+                {"gains": _physical(screened[i]["gains_raw"]),
+                 "nominal": {k: screened[i]["metrics"][k]
+                             for k in ("settling_time_s", "overshoot_pct", "max_abs_error_m")},
+                 "nominal_goals_met": goals_met(screened[i]["metrics"]),
+                 "within_2mm_fraction": h, "all_goals_fraction": g}
+                for h, g, i in sorted(scores, reverse=True)
+            ],
+        }  # fmt: skip
+        if scores:
+            held_frac, goals_frac, i = max(scores)
+            best["most_robust"] = screened[i]
+            screen_report |= {"best_within_2mm_fraction": held_frac,
+                              "best_all_goals_fraction": goals_frac}  # fmt: skip
         # 4: robustness of the best sets
         robust = {}
         pts = points(ROBUST_AXES, samples=args.robust, grid=None, seed=args.seed)
+        swept: dict[tuple[tuple[str, int], ...], dict[str, Any]] = {}
         for label, entry in best.items():
             if entry is None:
                 continue
             gains = entry["gains_raw"]
-            runs = engine.map(evaluate, [candidate(sc, p, gains, bench) for p in pts])
-            summary = summarize(pts, runs)
-            summary["all_goals_fraction"] = sum(goals_met(r) for r in runs) / len(runs)
-            summary.pop("worst", None)
-            robust[label] = summary
+            key = tuple(sorted(gains.items()))
+            if key not in swept:  # one set best by several measures is swept once
+                runs = engine.map(evaluate, [candidate(sc, p, gains, bench) for p in pts])
+                summary = summarize(pts, runs)
+                summary["all_goals_fraction"] = sum(goals_met(r) for r in runs) / len(runs)
+                summary.pop("worst", None)
+                swept[key] = summary
+            robust[label] = swept[key]
     wall = time.perf_counter() - t0
     ran = [e for e in evaluations if "refused" not in e["metrics"] and "error" not in e["metrics"]]
     front_pts = [(e["metrics"]["settling_time_s"], e["metrics"]["overshoot_pct"]) for e in ran
@@ -163,12 +207,21 @@ def main() -> None:
         "errors": sum(1 for e in evaluations if "error" in e["metrics"]),
         "held_runs": len(front_pts),
         "goals_met_nominal": sum(goals_met(e["metrics"]) for e in ran),
+        "nominal_goal_sets": [
+            {
+                "gains": _physical(e["gains_raw"]),
+                **{k: e["metrics"][k] for k in ("settling_time_s", "overshoot_pct")},
+            }
+            for e in ran
+            if goals_met(e["metrics"])
+        ],  # fmt: skip
         "front": [{"settling_time_s": s, "overshoot_pct": o} for s, o in front],
         "best": {
             k: (None if v is None else {**v, "gains": _physical(v["gains_raw"])})
             for k, v in best.items()
         },  # fmt: skip
         "robust": robust,
+        "screen": screen_report,
         "evolution": info,
         "bounds": BOUNDS,
         "wall_s": {
@@ -209,6 +262,24 @@ def _best(evaluations: list[dict[str, Any]]) -> dict[str, dict[str, Any] | None]
         "flattest_within_settling": min(by_overshoot, key=o, default=None),
         "nearest_the_goal": nearest,
     }
+
+
+def _screen(evaluations: list[dict[str, Any]], k: int, seed: int) -> list[dict[str, Any]]:
+    """The ``k`` held sets nearest the nominal goals, and ``k`` more drawn from the rest of
+    the held ones (the most robust set need not be nominally good)."""
+    import random
+
+    ran = [e for e in evaluations if held(e["metrics"]) and e["metrics"]["settling_time_s"]]
+
+    def shortfall(e: dict[str, Any]) -> float:
+        m = e["metrics"]
+        return max(
+            m["settling_time_s"] / SETTLE_GOAL_S, (m["overshoot_pct"] or 0.0) / OVERSHOOT_GOAL_PCT
+        )
+
+    ran.sort(key=shortfall)
+    rest = ran[k:]
+    return ran[:k] + random.Random(seed).sample(rest, min(k, len(rest)))
 
 
 def _print(r: dict[str, Any]) -> None:
