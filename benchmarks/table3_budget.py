@@ -4,7 +4,9 @@ The paper ranks ILC < PID < IT2 fuzzy < T-S observer by the disturbance ISE of
 Table 3, each law with its own published gains.  Here each of the four is first
 tuned on paper-disturbance (``pneubench tune``'s work: differential evolution
 over the law's default space, the firmware's own bounds, ``--budget``
-evaluations each, the same seed, on the kernel engine), then the four tuned
+evaluations each, the same seed, on the kernel engine; the tune's stop rule
+off, so each law spends the whole budget: ``--stop-rule`` lets it end a
+search that stopped improving, as ``pneubench tune`` does), then the four tuned
 sets and the four published ones run paper-tracking and paper-disturbance
 (``pneubench compare``'s work), so the ranking of the tuned sets says
 something about the laws and not about their starting gains.
@@ -13,7 +15,7 @@ Prints Table 3 for both (published and tuned), each tune's wall time and the
 load average; writes ``table3.json`` into ``--out``.
 
 Usage: nice -n 10 python benchmarks/table3_budget.py [--budget 1000] [--workers 2]
-       [--out runs/table3-budget]
+       [--stop-rule] [--out runs/table3-budget]
 """
 
 from __future__ import annotations
@@ -43,17 +45,20 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--stop-rule", action="store_true",
+                    help="let each tune stop early (tune's --tol/--patience defaults)")  # fmt: skip
     ap.add_argument("--out", type=Path, default=Path("runs/table3-budget"))
     args = ap.parse_args()
     out: Path = args.out
     tunes: dict[str, Any] = {}
     entries: list[Entry] = []
+    stop = {} if args.stop_rule else {"tol": 0.0, "patience": 0}
     for controller in CONTROLLERS:
         sc = load("paper-disturbance").replace(controller=controller)
         t0 = time.perf_counter()
         report = tune_and_report(
             sc, parse_space([], controller), Weights(),
-            TuneSettings(budget=args.budget, seed=args.seed), out / f"tune-{controller}",
+            TuneSettings(budget=args.budget, seed=args.seed, **stop), out / f"tune-{controller}",
             workers=args.workers, scheduler=None, quiet=True,
         )  # fmt: skip
         wall = time.perf_counter() - t0
@@ -80,6 +85,7 @@ def main() -> None:
                    key=lambda c: table3[f"{c} (tuned)"])  # fmt: skip
     summary = {
         "budget": args.budget,
+        "stop_rule": args.stop_rule,
         "seed": args.seed,
         "tunes": tunes,
         "table3": result["table3"],
