@@ -82,7 +82,7 @@ def test_gains_set_of_a_huge_value_is_one_line_before_any_bus(
 ) -> None:
     with deadline():
         rc = main(["gains", "set", "ilc_m0=1e99999999", "-i", "virtual", "-c", "nobody"])
-    assert "ilc_m0_q16: 1e99999999 V/m does not fit int32" in one_line(rc, capsys)
+    assert "ilc_m0: 1e99999999 V/m does not fit int32" in one_line(rc, capsys)
 
 
 @pytest.mark.parametrize(

@@ -102,26 +102,26 @@ def to_raw(p: ParamDef, text: str | int | float | Fraction) -> int:
     x = text if isinstance(text, Fraction) else _exact(p, str(text).strip())
     scaled = x * p.scale_den / p.scale_num
     if p.scale_num == p.scale_den == 1 and scaled.denominator != 1:
-        raise InputError(f"{p.name}: {text} is not a whole number of {p.unit}")
+        raise InputError(f"{short_name(p)}: {text} is not a whole number of {p.unit}")
     raw = div_round(scaled.numerator, scaled.denominator)
     if not fits(p, raw):
-        raise InputError(f"{p.name}: {text} {p.unit} does not fit {p.ctype}")
+        raise InputError(f"{short_name(p)}: {text} {p.unit} does not fit {p.ctype}")
     return raw
 
 
 def _exact(p: ParamDef, text: str) -> Fraction:
     """The exact value of a number's text, at a cost bounded whatever its spelling."""
     if len(text) > MAX_TEXT:
-        raise InputError(f"{p.name}: a value of {len(text)} characters is not a number")
+        raise InputError(f"{short_name(p)}: a value of {len(text)} characters is not a number")
     exponent = _EXPONENT.search(text)
     try:
         if exponent is None or abs(int(exponent.group(1))) <= MAX_EXPONENT:
             return Fraction(text)
         x = float(text)  # 0, or beyond any C type
     except (ValueError, ZeroDivisionError):
-        raise InputError(f"{p.name}: {text!r} is not a number") from None
+        raise InputError(f"{short_name(p)}: {text!r} is not a number") from None
     if not math.isfinite(x):
-        raise InputError(f"{p.name}: {text} {p.unit} does not fit {p.ctype}")
+        raise InputError(f"{short_name(p)}: {text} {p.unit} does not fit {p.ctype}")
     return Fraction(x)
 
 
@@ -137,7 +137,7 @@ def fits(p: ParamDef, raw: int) -> bool:
 def check_raw(p: ParamDef, raw: int) -> int:
     """``raw`` if it fits the parameter's C type, else ValueError naming both."""
     if not fits(p, raw):
-        raise InputError(f"{p.name}: raw value {raw} does not fit {p.ctype}")
+        raise InputError(f"{short_name(p)}: raw value {raw} does not fit {p.ctype}")
     return raw
 
 
@@ -157,7 +157,9 @@ def parse_assignments(items: Iterable[str], *, raw: bool = False) -> dict[str, i
             try:
                 v = int(value.strip(), 0)
             except ValueError:
-                raise InputError(f"{p.name}: raw value {value!r} is not an integer") from None
+                raise InputError(
+                    f"{short_name(p)}: raw value {value!r} is not an integer"
+                ) from None
             check_raw(p, v)
         else:
             v = to_raw(p, value)
@@ -189,6 +191,6 @@ def to_raw_in_range(p: ParamDef, text: str) -> int:
     if not p.min_raw <= raw <= p.max_raw:
         unit = f" {p.unit}" if p.unit else ""
         raise InputError(
-            f"{p.name}: {str(text).strip()}{unit} is outside its range {range_text(p)}"
+            f"{short_name(p)}: {str(text).strip()}{unit} is outside its range {range_text(p)}"
         )
     return raw

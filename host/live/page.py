@@ -37,7 +37,7 @@ from bokeh.models.annotations import BoxAnnotation
 from bokeh.models.widgets import Button, DataTable, Div, Select, TableColumn, TextInput
 from bokeh.plotting import figure
 
-from firmware_model.params import PARAMS
+from firmware_model.params import PARAMS, Params
 from host.analysis.metrics import BAND_2MM_M
 from host.analysis.summary import paper_rows
 from host.errors import PneubenchError
@@ -68,7 +68,8 @@ CATCHUP_POINTS = 2000
 ROLLOVER = 4000
 """Points each plot keeps (older ones scroll out): the 20 s window at 1x twice over."""
 DIV_SIZES = {"verdict": 56, "state_table": 250, "metrics": 130, "cal_note": 40,
-             "gains_note": 20, "cal_log": 130, "control_note": 20, "range": 20}  # fmt: skip
+             "gains_note": 20, "gains_table": 260, "cal_log": 130, "control_note": 20,
+             "range": 20}  # fmt: skip
 """Fixed heights (px) of the page's text blocks: a text that changes then never moves the
 rest of the page (no relayout of every plot at each update)."""
 SIDE_WIDTH = 560
@@ -220,14 +221,10 @@ class LivePage:
         self._show_range(names[0])
         self.cal_note = _div("cal_note")
         self.cal_log = _div("cal_log")
-        self.gains = ColumnDataSource(self._gain_data(None), name="gains_source")
-        self.gains_table = DataTable(
-            source=self.gains,
-            columns=[TableColumn(field=f, title=t) for f, t in
-                     (("name", "parameter"), ("value", "active"), ("unit", "unit"),
-                      ("range", "range"))],
-            height=260, sizing_mode="stretch_width", index_position=None, name="gains_table",
-        )  # fmt: skip
+        # an HTML table, as the state table: BokehJS's DataTable redraws only when its row
+        # count changes (its CDSView's indices), so a value changed in place (45 after 60)
+        # was never drawn, though its data source held it
+        self.gains_table = _div("gains_table", gains_html(None), styles={"overflow-y": "auto"})
         self.gains_note = _div("gains_note")
 
     def _tables(self) -> None:
@@ -299,11 +296,6 @@ class LivePage:
         p = next(p for p in PARAMS if short_name(p) == name)
         self.range_div.text = f"range {html.escape(range_text(p))}: {html.escape(p.description)}"
 
-    @staticmethod
-    def _gain_data(active: Any) -> dict[str, list[str]]:
-        rows = parameter_rows(active)
-        return {k: [r[i] for r in rows] for i, k in enumerate(("name", "value", "unit", "range"))}
-
     # -- the update ------------------------------------------------------------------
     def update(self) -> None:
         snap = self.bench.snapshot()
@@ -316,9 +308,7 @@ class LivePage:
         self._set("metrics", self.metrics_div, metrics_html(snap))
         self._set("cal_log", self.cal_log, log_html(snap))
         self._set("gains_note", self.gains_note, f"active set: {html.escape(snap.active_note)}")
-        gains = self._gain_data(snap.active)
-        if gains != self.gains.data:
-            self.gains.data = gains
+        self._set("gains_table", self.gains_table, gains_html(snap.active))
         if snap.notes and self._shown.get("cal_note") and snap.notes[-1].status != "pushing":
             last = snap.notes[-1]
             self._set("cal_note", self.cal_note, _note_html(last.status, last.detail))
@@ -492,6 +482,18 @@ def metrics_html(snap: Snapshot) -> str:
         "" if table_name else f" (the paper has no test like {html.escape(str(m.get('scenario')))})"
     )
     return f"<b>the run's metrics{note}</b><table class='pb-metrics'>{head}</tr>{body}</table>"
+
+
+def gains_html(active: Params | None) -> str:
+    """The gains table: every parameter's active value as last read over XCP ("-" before)."""
+    head = "".join(f"<th align=left>{t}</th>" for t in ("parameter", "active", "unit", "range"))
+    body = "".join(
+        "<tr>"
+        + "".join(f"<td style='padding-right:10px'>{html.escape(c)}</td>" for c in r)
+        + "</tr>"
+        for r in parameter_rows(active)
+    )
+    return f"<table class='pb-gains'><tr>{head}</tr>{body}</table>"
 
 
 def log_html(snap: Snapshot) -> str:

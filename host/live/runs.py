@@ -41,7 +41,7 @@ from host.bench.lockstep import Bench, BenchOptions, BenchResult, RunInterrupted
 from host.bench.processes import ProcessOptions, run_processes
 from host.errors import DeviceError, PneubenchError, UsageError
 from host.gains import read_active
-from host.gains.units import format_physical
+from host.gains.units import format_physical, short_name
 from host.interfaces.busopts import open_bus
 from host.live.taps import BusTap, ListTap, shutdown_quietly
 from host.nodes.calibrator import GainPusher
@@ -193,9 +193,9 @@ def _outcome(
     for name, raw in entry["gains_raw"].items():
         p = PARAM_BY_NAME[name]
         now = getattr(active, name)
-        parts.append(f"{name} = {format_physical(p, now)} {p.unit}".rstrip())
+        parts.append(f"{short_name(p)} = {format_physical(p, now)} {p.unit}".rstrip())
         if now != raw:
-            differs.append(name)
+            differs.append(short_name(p))
     if differs:
         return "failed", (
             f"committed, but read back now as {'; '.join(parts)}: another tool changed "

@@ -129,14 +129,31 @@ def push(page: Any, param: str, value: str) -> None:
 
 
 def gain_shown(page: Any, param: str) -> str:
-    """The active value the gains table shows for ``param``."""
-    return str(
-        page.evaluate(
-            "(p) => { const d = Bokeh.documents[0].get_model_by_name('gains_source').data;"
-            " return d.value[d.name.indexOf(p)] }",
-            param,
-        )
-    )
+    """The active value the gains table shows for ``param``, as rendered (what a person reads)."""
+    for line in text(page, "gains_table").splitlines():
+        cells = line.split("\t")
+        if cells[0].strip() == param:
+            return cells[1].strip()
+    raise AssertionError(f"the gains table has no row {param!r}")
+
+
+def wait_gain_shown(page: Any, param: str, value: str) -> None:
+    """Wait until the gains table, as rendered, shows ``value`` for ``param``."""
+    deadline = time.monotonic() + PAGE_WAIT_MS / 1000
+    while (got := gain_shown(page, param)) != value:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"the gains table never showed {param} = {value}; it shows {got}")
+        page.wait_for_timeout(100)
+
+
+def wait_text_changed(page: Any, name: str, before: str) -> str:
+    """Wait until the Div ``name`` shows something other than ``before``; its text."""
+    deadline = time.monotonic() + PAGE_WAIT_MS / 1000
+    while (got := text(page, name)) == before:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{name} still shows {before!r}")
+        page.wait_for_timeout(100)
+    return got
 
 
 def _docs_shots(out: Path) -> None:  # pragma: no cover - run by hand for docs/live.md

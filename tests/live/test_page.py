@@ -20,8 +20,10 @@ from helpers.browser import (
     points,
     push,
     text,
+    wait_gain_shown,
     wait_points,
     wait_text,
+    wait_text_changed,
 )
 from helpers.procutil import Proc, Procs, cli
 from helpers.schema import validate
@@ -34,7 +36,8 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Proc, str
     out = Path(tmp_path_factory.mktemp("live"))
     procs = Procs()
     try:
-        argv = ["live", "--port", "0", "--out", str(out), "--start", "--duration", "120"]
+        # long enough for a loaded machine's slow browser; the last test stops it from the page
+        argv = ["live", "--port", "0", "--out", str(out), "--start", "--duration", "900"]
         p = procs.start("live", cli(*argv))
         url = p.wait_line(lambda ln: ln.startswith("live: ")).split(" ", 1)[1]
         yield p, url, out
@@ -73,19 +76,16 @@ def test_the_page_shows_the_running_bench(page: Any, tmp_path: Path) -> None:
 def test_a_gain_edited_on_the_page_is_committed_and_read_back(page: Any) -> None:
     push(page, "ilc_m1", "55")
     note = wait_text(page, "cal_note", "committed")
-    assert "ilc_m1_q16 = 55 V/m (read back over XCP, equal)" in note
-    page.wait_for_function(
-        "() => { const d = Bokeh.documents[0].get_model_by_name('gains_source').data;"
-        " return d.value[d.name.indexOf('ilc_m1')] === '55' }"
-    )
+    assert "ilc_m1 = 55 V/m (read back over XCP, equal)" in note
+    wait_gain_shown(page, "ilc_m1", "55")  # the table as rendered, not only its data
     assert "read over XCP after the push" in text(page, "gains_note")
 
 
 @pytest.mark.parametrize(
     ("typed", "shown"),
     [
-        ("30000", "ilc_m0_q16: 30000 V/m is outside its range 0 .. 20000 V/m: nothing sent"),
-        ("fifty", "ilc_m0_q16: 'fifty' is not a number (range 0 .. 20000 V/m): nothing sent"),
+        ("30000", "ilc_m0: 30000 V/m is outside its range 0 .. 20000 V/m: nothing sent"),
+        ("fifty", "ilc_m0: 'fifty' is not a number (range 0 .. 20000 V/m): nothing sent"),
     ],
 )
 def test_a_value_out_of_range_or_not_a_number_is_refused_on_the_page(
@@ -99,11 +99,20 @@ def test_a_value_out_of_range_or_not_a_number_is_refused_on_the_page(
     assert gain_shown(page, "ilc_m0") == before
 
 
-def test_a_set_the_firmware_refuses_shows_its_reason(page: Any) -> None:
+def test_a_set_the_firmware_refuses_after_a_commit_shows_its_reason_and_the_set_kept(
+    page: Any,
+) -> None:
+    push(page, "ilc_m0", "45")
+    wait_text(page, "cal_note", "committed: ilc_m0 = 45 V/m")
+    wait_gain_shown(page, "ilc_m0", "45")
+    after_commit = text(page, "gains_note")
     push(page, "ilc_m0", "5000")
     note = wait_text(page, "cal_note", "firmware rejected the set")
     assert "ilc_m0 = 5000 V/m" in note and "saturation bound" in note
-    assert gain_shown(page, "ilc_m0") == "60"  # refused: the active set is unchanged
+    # the set read back after the refusal (a read of its own), shown as the firmware holds it
+    wait_text_changed(page, "gains_note", after_commit)
+    assert gain_shown(page, "ilc_m0") == "45"  # refused: the committed 45 is kept, shown
+    assert gain_shown(page, "ilc_m1") == "55"
     page.wait_for_function(
         "() => Bokeh.documents[0].get_model_by_name('event_rows').data.kind"
         ".includes('gain_change_refused')"
@@ -119,7 +128,7 @@ def test_stop_choose_and_start_from_the_page_with_a_page_closed_mid_run(
     stopped = json.loads(next(out.glob("paper-tracking-ilc-*/metrics.json")).read_text())
     assert stopped["interrupted"] is True
     pushes = [(g["source"], g["applied"]) for g in stopped["gain_changes"]]
-    assert pushes == [("live", True), ("live", False)]
+    assert pushes == [("live", True), ("live", True), ("live", False)]
 
     page.locator(".pb-controller select").select_option("pid")
     page.locator(".pb-speed select").select_option("10x")

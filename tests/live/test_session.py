@@ -90,7 +90,7 @@ def test_a_value_refused_on_the_page_names_the_range_and_sends_nothing(calibrate
 @pytest.mark.slow
 def test_a_push_is_committed_and_read_back_over_xcp(calibrated) -> None:
     assert calibrated["committed"].detail == (
-        "committed: ilc_m0_q16 = 50 V/m (read back over XCP, equal)"
+        "committed: ilc_m0 = 50 V/m (read back over XCP, equal)"
     )
     assert calibrated["active_after"].ilc_m0_q16 == 50 << 16
 
