@@ -30,16 +30,16 @@ from host.live.session import LiveBench
 HOST = "127.0.0.1"
 DEFAULT_PORT = 5006
 """Bokeh's own default port."""
-EXTRA = "pip install 'pneubench[live]'"
+REINSTALL = "reinstall pneubench (Bokeh is one of its dependencies)"
 
 
 def require_bokeh() -> None:
-    """UnavailableError (one line, naming the extra) where Bokeh is not installed."""
+    """UnavailableError (one line) where Bokeh is missing from a broken install."""
     try:
-        # deferred: Bokeh (the [live] extra) is imported by the live page alone
+        # deferred: Bokeh (a core dependency) is imported by the live page alone
         import bokeh.server.server  # noqa: F401
     except ImportError:
-        raise UnavailableError(f"the live page needs Bokeh: {EXTRA}") from None
+        raise UnavailableError(f"the live page needs Bokeh: {REINSTALL}") from None
 
 
 def free_port() -> int:
@@ -52,7 +52,7 @@ def free_port() -> int:
 def make_server(bench: LiveBench, port: int) -> Any:
     """Bokeh's server for ``bench`` on 127.0.0.1:``port`` (0: a free one), not started."""
     require_bokeh()
-    # deferred: Bokeh (the [live] extra)
+    # deferred: Bokeh, for the live page alone
     from bokeh.application import Application
     from bokeh.application.handlers.function import FunctionHandler
     from bokeh.server.server import Server
