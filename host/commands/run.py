@@ -225,10 +225,14 @@ def _live(args: argparse.Namespace, out: Path, kills: list[tuple[str, float]]) -
     given += ["bus options"] if bus_kwargs(args) or firmware_bus(args) else []
     given += ["--xcp"] if args.xcp else []
     given += ["--plant"] if args.plant != "auto" else []
-    given += ["--measure"] if args.measure else []
     given += ["--time-scale"] if args.time_scale not in (None, 1.0) else []
     if given:
         raise UsageError(f"--live runs the page's bench: drop {', '.join(given)}")
+    if args.measure:
+        raise UsageError(
+            "--live takes no --measure yet: a measurement holds the firmware's one XCP session "
+            "for the whole run, and the page calibrates over a session of its own"
+        )
     return run_live(args, out, tuple(kills))
 
 
