@@ -531,6 +531,11 @@ class Bench:
         from the run's start at which the host sent or recorded it; both from the epoch."""
         return self.opts.epoch_s + (self.clock.now() if self.clock.realtime else t)
 
+    @property
+    def daq(self) -> BenchMeasurement | None:
+        """The run's XCP DAQ (``--measure``), once started (a live view reads its samples)."""
+        return self._daq
+
     # -- running -------------------------------------------------------------------------
     @property
     def done(self) -> bool:

@@ -100,6 +100,16 @@ class BenchMeasurement:
         if self._master is not None and k % KEEPALIVE_TICKS == KEEPALIVE_TICKS - 1:
             self._master.keepalive(force=True)
 
+    def samples_since(self, seen: list[int]) -> list[tuple[MeasDef, float, float]]:
+        """What the master decoded since the last call (:meth:`DaqMaster.samples_since`)."""
+        master = self._master
+        return master.samples_since(seen) if master is not None else []
+
+    @property
+    def calibration(self) -> dict[str, int] | None:
+        """The active set the master read over XCP at the session's start (raw)."""
+        return self._master.calibration if self._master is not None else None
+
     def finish(self, *, epoch_s: float) -> Measurement:
         """Wait for every DTO, stop, disconnect; the measurement on the trace's time base.
 

@@ -117,6 +117,8 @@ def request_of(args: argparse.Namespace, kills: tuple[tuple[str, float], ...] = 
         duration_s=args.duration,
         firmware=args.firmware,
         kills=kills,
+        measure=tuple(getattr(args, "measure_defs", ())),
+        prescaler=getattr(args, "prescaler", None) or 1,
     )
     req.scenario_obj()  # one line now if the scenario or controller cannot run
     return req

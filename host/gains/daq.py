@@ -227,6 +227,7 @@ class DaqMaster:
         if not 1 <= prescaler <= 255:
             raise ValueError(f"the prescaler must be 1..255, got {prescaler}")
         self.variables = list(variables)
+        self._by_name = {m.name: m for m in self.variables}
         self.prescaler = prescaler
         by_event: dict[int, list[MeasDef]] = {}
         for m in self.variables:
@@ -322,6 +323,23 @@ class DaqMaster:
                 return False
             time.sleep(DRAIN_POLL_S)
         return True
+
+    def samples_since(self, seen: list[int]) -> list[tuple[MeasDef, float, float]]:
+        """The samples decoded since the last call, as (variable, bus time s, raw value).
+
+        A live view while the lists run (the live page): ``seen`` holds how many samples of
+        each list were taken before (one count per list, zeros at first) and is advanced.
+        """
+        out: list[tuple[MeasDef, float, float]] = []
+        lists = zip(self._daq_lists, self._recorder.samples, strict=True)
+        for i, (dl, samples) in enumerate(lists):
+            new = samples[seen[i] :]  # appended by pyxcp's listener thread: a copy of the tail
+            seen[i] += len(new)
+            rows = [self._by_name[h[0]] for h in dl.headers]
+            for s in new:
+                t = s.rx_ns / 1e9
+                out += [(m, t, float(v)) for m, v in zip(rows, s.values, strict=True)]
+        return out
 
     def results(self) -> list[ListResult]:
         """Each list's layout and samples (values in the order of its variables)."""

@@ -41,6 +41,7 @@ from firmware_model.params import PARAMS, Params
 from host.analysis.metrics import BAND_2MM_M
 from host.analysis.summary import paper_rows
 from host.errors import PneubenchError
+from host.gains.daq import resolve as daq_resolve
 from host.gains.units import range_text, short_name
 from host.live.runs import SPEEDS
 from host.live.session import (
@@ -100,6 +101,16 @@ PLOTS: list[tuple[str, str, str, list[tuple[str, str, float, str]]]] = [
 ]
 DAQ_PREFIX = "daq."
 DAQ_COLORS = ("#17becf", "#bcbd22", "#e377c2", "#7f7f7f", "#ff7f0e", "#1f77b4")
+
+
+def daq_legend(key: str) -> str:
+    """A measured variable's legend: its name and its unit, from the A2L's table."""
+    name = key[len(DAQ_PREFIX) :]
+    try:
+        unit = daq_resolve(name).unit
+    except KeyError:
+        return name
+    return f"{name} [{unit}]" if unit else name
 
 
 def _options(items: Any) -> list[str | None]:
@@ -334,20 +345,24 @@ class LivePage:
         if not n:
             return
         budget = CATCHUP_POINTS if first else POINTS_PER_UPDATE
-        step = max(1, math.ceil(n / budget))
-        idx = list(range(n - 1, -1, -step))[::-1]  # the newest sample always shown
-        x = [cols["timestamp"][i] for i in idx]
-        for name, _, _, lines in PLOTS:
-            new: dict[str, Any] = {"x": x}
-            for key, _, scale, _ in lines:
+        ts = cols["timestamp"]
+        specs = [(name, [(k, scale) for k, _, scale, _ in lines]) for name, _, _, lines in PLOTS]
+        if daq and "daq" in self.sources:
+            specs.append(("daq", [(key, 1.0) for key in daq]))
+        for name, lines in specs:
+            # a measured sample that came after its tick's frames is a row of its own (nothing
+            # but its values): each plot takes the rows that hold its lines, then decimates
+            have = [c for key, _ in lines if (c := cols.get(key))]
+            rows = [i for i in range(n) if any(not math.isnan(c[i]) for c in have)]
+            if not rows:
+                continue
+            step = max(1, math.ceil(len(rows) / budget))
+            idx = rows[::-1][::step][::-1]  # the newest sample always shown
+            new: dict[str, Any] = {"x": [ts[i] for i in idx]}
+            for key, scale in lines:
                 col = cols.get(key)
                 new[key] = [col[i] * scale for i in idx] if col else [math.nan] * len(idx)
             self.sources[name].stream(new, rollover=ROLLOVER)
-        if daq and "daq" in self.sources:
-            new = {"x": x}
-            for key in daq:
-                new[key] = [cols[key][i] for i in idx]
-            self.sources["daq"].stream(new, rollover=ROLLOVER)
 
     def _add_daq(self, keys: list[str]) -> None:
         """A plot line per measured variable (their units in the legend)."""
@@ -358,11 +373,14 @@ class LivePage:
         self.daq_plot.renderers = []
         for i, key in enumerate(keys):
             self.daq_plot.line(
-                "x", key, source=src, legend_label=key[len(DAQ_PREFIX):],
+                "x", key, source=src, legend_label=daq_legend(key),
                 color=DAQ_COLORS[i % len(DAQ_COLORS)], line_width=1.5,
             )  # fmt: skip
         self.daq_plot.visible = bool(keys)
-        self.cursor = 0  # the new lines start from the run's first sample
+        self.cursor = 0  # the new lines start from the run's first sample, and so, again,
+        for name, other in self.sources.items():  # do the others (not drawn twice)
+            if name != "daq":
+                other.data = {k: [] for k in other.data}
 
     def _events(self, snap: Snapshot) -> None:
         if snap.events == self.events_seen:

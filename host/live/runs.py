@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from dbc import PERIOD_S
+from firmware_model.measurements import MeasDef
 from firmware_model.params import PARAM_BY_NAME, Params
 from host.analysis.artifacts import write_artifacts
 from host.analysis.trace import Record
@@ -41,6 +42,8 @@ from host.bench.lockstep import Bench, BenchOptions, BenchResult, RunInterrupted
 from host.bench.processes import ProcessOptions, run_processes
 from host.errors import DeviceError, PneubenchError, UsageError
 from host.gains import read_active
+from host.gains.daq import event_of
+from host.gains.daq import short_name as daq_short_name
 from host.gains.units import format_physical, short_name
 from host.interfaces.busopts import open_bus
 from host.live.taps import BusTap, ListTap, shutdown_quietly
@@ -54,6 +57,8 @@ SPEEDS: dict[str, float] = {"1x": 1.0, "10x": 10.0, "max": math.inf}
 """Lock-step pacing: simulated time per wall time."""
 LAG_RESET_S = 0.1
 """A paced run this far behind its due time starts counting again from now (no burst)."""
+DAQ_PREFIX = "daq."
+"""The measured variables' keys in the samples (``daq.<name>``)."""
 STATES = ("starting", "running", "finished", "stopped", "failed")
 
 
@@ -216,9 +221,17 @@ class LockstepRun(LiveRun):
         firmware: str = "python",
         plant: str = "auto",
         epoch_s: float | None = None,
+        measure: tuple[MeasDef, ...] = (),
+        prescaler: int = 1,
     ) -> None:
         super().__init__(scenario, out_dir, firmware=firmware)
         self.speed = check_speed(speed)
+        self.measure = measure
+        """XCP DAQ of these firmware variables (``run --live --measure``): the measurement's
+        master holds the firmware's one XCP session for the whole run, so the page reads
+        the active set it read at its start and pushes nothing."""
+        self.prescaler = prescaler
+        self._daq_seen: list[int] = []
         if plant == "auto":  # as `pneubench run` chooses: pure for a short run, no numba load
             choice, _ = compiled.choose(DEFAULT_METHOD, ticks=scenario.n_ticks)
             plant = "auto" if choice == "compiled" else "pure"
@@ -245,6 +258,8 @@ class LockstepRun(LiveRun):
             epoch_s=self.epoch_s,
             firmware=self.firmware,
             plant=self.plant,
+            measure=self.measure,
+            measure_prescaler=self.prescaler,
         )
         with Bench(opts) as bench:
             self.pusher = bench.pusher  # the page's pushes in the run's gain_changes
@@ -255,6 +270,30 @@ class LockstepRun(LiveRun):
             bench.finish()
         result = bench.result(interrupted=bool(self.stop_flag))
         return BenchResult(result, write_artifacts(result, self.out_dir, plots=opts.plots))
+
+    def daq_samples(self) -> list[tuple[float, dict[str, float]]]:
+        """The measured variables decoded since the last call: (time on the frames' clock,
+        ``{"daq.<name>": physical value}``), in the A2L's units (a :class:`Feed` source)."""
+        daq = self.bench.daq if self.bench is not None else None
+        if daq is None:
+            return []
+        if not self._daq_seen:
+            self._daq_seen = [0] * len({event_of(m) for m in self.measure})
+        return [
+            (t, {DAQ_PREFIX + daq_short_name(m): raw * m.scale_num / m.scale_den})
+            for m, t, raw in daq.samples_since(self._daq_seen)
+        ]
+
+    def read_active(self) -> Params:
+        """With a measurement: the set its master read over XCP at its start (no session of
+        our own can open beside it); else a read of our own."""
+        if not self.measure:
+            return super().read_active()
+        daq = self.bench.daq if self.bench is not None else None
+        raw = daq.calibration if daq is not None else None
+        if raw is None:
+            raise UsageError("the measurement's session has not read the active set yet")
+        return Params(**raw)
 
     def _paced(self, bench: Bench) -> None:
         speed = self.speed

@@ -32,9 +32,11 @@ from typing import Any
 
 from dbc import PERIOD_S
 from dbc.enums import NodeState, controller_name
+from firmware_model.measurements import MeasDef
 from firmware_model.params import PARAMS, Params
 from host.analysis.events import PROBLEMS
 from host.analysis.trace import Record
+from host.bench.lockstep import BenchOptions, check_measure
 from host.errors import InputError, PneubenchError, UsageError
 from host.gains.units import format_physical, range_text, resolve, short_name, to_raw_in_range
 from host.live.judge import Pacer, SoFar, so_far
@@ -65,6 +67,9 @@ class RunRequest:
     duration_s: float | None = None
     firmware: str = "python"
     kills: tuple[tuple[str, float], ...] = ()
+    measure: tuple[MeasDef, ...] = ()
+    """XCP DAQ of these firmware variables, plotted (lock-step only; no pushes then)."""
+    prescaler: int = 1
 
     def scenario_obj(self) -> Scenario:
         """The scenario to run (UsageError / InputError in one line if it cannot be)."""
@@ -74,7 +79,13 @@ class RunRequest:
             )
         check_speed(self.speed)
         sc = load(self.scenario, duration_s=self.duration_s)
-        return sc.replace(controller=self.controller) if self.controller else sc
+        sc = sc.replace(controller=self.controller) if self.controller else sc
+        if self.measure:  # what the bench would refuse, said before anything starts
+            check_measure(
+                BenchOptions(scenario=sc, out_dir=Path(), firmware=self.firmware,
+                             measure=self.measure, measure_prescaler=self.prescaler)
+            )  # fmt: skip
+        return sc
 
 
 @dataclass(frozen=True)
@@ -248,6 +259,8 @@ class LiveBench:
             sc = request.scenario_obj()
             if request.processes and request.speed != "1x":
                 raise UsageError("one process per node runs in real time: speed 1x only")
+            if request.processes and request.measure:
+                raise UsageError("the page measures over XCP DAQ in lock-step only")
             out = (
                 out_dir if out_dir is not None else self.out_root / _run_name(sc, request.processes)
             )
@@ -262,8 +275,9 @@ class LiveBench:
                 )
             else:
                 run = LockstepRun(
-                    sc, out, speed=request.speed, firmware=request.firmware, plant=self.plant
-                )
+                    sc, out, speed=request.speed, firmware=request.firmware, plant=self.plant,
+                    measure=request.measure, prescaler=request.prescaler,
+                )  # fmt: skip
             if self.feed is not None:
                 self.feed.close()
             self.request = request
@@ -272,6 +286,8 @@ class LiveBench:
             self.page_events = []
             self.active, self.active_note = None, "not read yet"
             self.feed = Feed(run, self.udp)
+            if isinstance(run, LockstepRun) and run.measure:
+                self.feed.sources.append(run.daq_samples)
             run.start()
             self._jobs.put(self._first_read)
             return run
@@ -320,6 +336,12 @@ class LiveBench:
         if run is None or run.state != "running":
             why = "no run is running" if run is None or run.ended else "the run is starting"
             return self._note("refused on the page", f"{why}: nothing sent")
+        if isinstance(run, LockstepRun) and run.measure:
+            return self._note(
+                "refused on the page",
+                "the run's measurement holds the firmware's one XCP session (XCP on CAN has "
+                "one master at a time): nothing sent",
+            )
         shown = f"{short_name(p)} = {format_physical(p, raw)} {p.unit}".rstrip()
         self._jobs.put(lambda: self._push(run, {p.name: raw}))
         return self._note("pushing", f"{shown} (range {range_text(p)})")
@@ -362,7 +384,11 @@ class LiveBench:
                     with self._lock:
                         if run is self.run:
                             self.active = active
-                            self.active_note = "read over XCP at the run's start"
+                            self.active_note = (
+                                "read over XCP by the measurement's session at its start"
+                                if isinstance(run, LockstepRun) and run.measure
+                                else "read over XCP at the run's start"
+                            )
                     return
                 with self._lock:
                     self.active_note = note
