@@ -12,8 +12,10 @@ from host.cli import main
 @pytest.mark.parametrize(
     ("extra", "said"),
     [
-        (["--measure", "ilc_memory"], "--live takes no --measure yet: a measurement holds the "
-         "firmware's one XCP session for the whole run"),
+        (["--measure", "law_output", "--processes"],
+         "--live --measure runs in lock-step: drop --processes"),
+        (["--measure", "no_such"], "--measure: "),
+        (["--measure", "law_output", "--no-trace"], "drop --no-trace"),
         (["--time-scale", "2"], "--live runs the page's bench: drop --time-scale"),
         (["--xcp"], "--live runs the page's bench: drop --xcp"),
     ],
