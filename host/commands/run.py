@@ -226,10 +226,12 @@ def _live(args: argparse.Namespace, out: Path, kills: list[tuple[str, float]]) -
     given += ["bus options"] if bus_kwargs(args) or firmware_bus(args) else []
     given += ["--xcp"] if args.xcp else []
     given += ["--plant"] if args.plant != "auto" else []
-    given += ["--measure"] if args.measure else []
     given += ["--time-scale"] if args.time_scale not in (None, 1.0) else []
     if given:
         raise UsageError(f"--live runs the page's bench: drop {', '.join(given)}")
+    if args.measure and args.processes:
+        raise UsageError("--live --measure runs in lock-step: drop --processes")
+    args.measure_defs = _measure(args)  # checked here, one line; plotted on the page
     return run_live(args, out, tuple(kills))
 
 
