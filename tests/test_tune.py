@@ -125,9 +125,9 @@ def test_the_same_seed_gives_the_same_result_with_one_worker(
 
 @pytest.mark.dask
 @pytest.mark.slow
-def test_refused_candidates_never_run(scenario: Path, tmp_path: Path) -> None:
+def test_refused_candidates_never_run(scenario: Path, tmp_path: Path, dask_scheduler: str) -> None:
     # ILC gains above the saturation bound (60 V/m for 12 V over the stroke) are refused
-    report = json.loads((_tune_ilc(scenario, tmp_path) / "tune.json").read_text())
+    report = json.loads((_tune_ilc(scenario, tmp_path, dask_scheduler) / "tune.json").read_text())
     refused = [e for e in report["evaluations"] if "refused" in e]
     assert refused and report["refused"] == len(refused)
     assert all("metrics" not in e and "saturation" in e["refused"] for e in refused)
@@ -136,7 +136,7 @@ def test_refused_candidates_never_run(scenario: Path, tmp_path: Path) -> None:
     )
 
 
-def _tune_ilc(scenario: Path, out: Path) -> Path:
+def _tune_ilc(scenario: Path, out: Path, scheduler: str) -> Path:
     assert (
         main(
             [
@@ -151,8 +151,8 @@ def _tune_ilc(scenario: Path, out: Path) -> Path:
                 "6",
                 "--params",
                 "ilc_m0=20:200",
-                "--workers",
-                "2",
+                "--scheduler",
+                scheduler,
                 "--quiet",
                 "--out",
                 str(out),
@@ -252,7 +252,7 @@ def test_a_tune_on_a_dask_cluster_equals_the_local_one(
 @pytest.mark.dask
 @pytest.mark.slow
 def test_a_sweep_reports_distributions_and_its_worst_case_reproduces(
-    scenario: Path, tmp_path: Path
+    scenario: Path, tmp_path: Path, dask_scheduler: str
 ) -> None:
     out = tmp_path / "sweep"
     r = subprocess.run(
@@ -266,8 +266,8 @@ def test_a_sweep_reports_distributions_and_its_worst_case_reproduces(
             "supply_pressure_pa=6.3e5:7.7e5",
             "--samples",
             "8",
-            "--workers",
-            "2",
+            "--scheduler",
+            dask_scheduler,
             "--out",
             str(out),
         ),
@@ -309,7 +309,7 @@ def test_sweep_refuses_an_unknown_parameter(capsys) -> None:
 @pytest.mark.dask
 @pytest.mark.slow
 def test_push_writes_the_best_set_to_a_live_firmware(
-    scenario: Path, tmp_path: Path, capsys
+    scenario: Path, tmp_path: Path, capsys, dask_scheduler: str
 ) -> None:
     with TickingFirmware("virtual", "tune-push") as firmware:
         out = tmp_path / "push"
@@ -320,8 +320,8 @@ def test_push_writes_the_best_set_to_a_live_firmware(
                     "--scenario",
                     str(scenario),
                     *TUNE,
-                    "--workers",
-                    "1",
+                    "--scheduler",
+                    dask_scheduler,
                     "--out",
                     str(out),
                     "--push",
