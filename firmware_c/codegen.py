@@ -82,9 +82,14 @@ def _c_int(value: int, ctype: str) -> str:
 
 def params_sources() -> dict[str, str]:
     """``fw_params.h`` and ``fw_params.c`` from :data:`firmware_model.params.PARAMS`."""
-
     used = {o for p in table.PARAMS for o in range(p.offset, p.offset + p.size)}
     padding = [o for o in range(CAL_SIZE) if o not in used]
+    c = _params_c_tables(padding) + _params_c_pack() + _params_c_checks()
+    return {"fw_params.h": "\n".join(_params_h()), "fw_params.c": "\n".join(c)}
+
+
+def _params_h() -> list[str]:
+    """fw_params.h: the struct, its row indices, its layout checks, the prototypes."""
     h: list[str] = [
         "/**",
         " * @file fw_params.h",
@@ -147,10 +152,11 @@ def params_sources() -> dict[str, str]:
         "#endif /* FW_PARAMS_H */",
         "",
     ]
-    loads = {"uint8": "fw_ld_u8", "int16": "fw_ld_i16", "uint16": "fw_ld_u16",
-             "int32": "fw_ld_i32", "uint32": "fw_ld_u32"}  # fmt: skip
-    stores = {"uint8": "fw_st_u8", "int16": "fw_st_i16", "uint16": "fw_st_u16",
-              "int32": "fw_st_i32", "uint32": "fw_st_u32"}  # fmt: skip
+    return h
+
+
+def _params_c_tables(padding: list[int]) -> list[str]:
+    """fw_params.c's head: the defaults, each row's offset and size, the padding bytes."""
     c: list[str] = [
         "/**",
         " * @file fw_params.c",
@@ -181,12 +187,19 @@ def params_sources() -> dict[str, str]:
         + (", ".join(f"{o}u" for o in padding) if padding else "0u")
         + "};",
         f"#define FW_PADDING_COUNT ({len(padding)}u)",
+    ]
+    return c
+
+
+def _params_c_pack() -> list[str]:
+    """fw_params_unpack and fw_params_pack: one little-endian load/store per row."""
+    c: list[str] = [
         "",
         "void fw_params_unpack(fw_params_t *p, const uint8_t *img)",
         "{",
     ]
     for p in table.PARAMS:
-        c.append(f"    p->{p.name} = {loads[p.ctype]}(&img[{p.offset}]);")
+        c.append(f"    p->{p.name} = {_LOADS[p.ctype]}(&img[{p.offset}]);")
     c += [
         "}",
         "",
@@ -195,9 +208,14 @@ def params_sources() -> dict[str, str]:
         "    memset(img, 0, FW_CAL_SIZE);",
     ]
     for p in table.PARAMS:
-        c.append(f"    {stores[p.ctype]}(&img[{p.offset}], p->{p.name});")
-    c += [
-        "}",
+        c.append(f"    {_STORES[p.ctype]}(&img[{p.offset}], p->{p.name});")
+    c.append("}")
+    return c
+
+
+def _params_c_checks() -> list[str]:
+    """fw_params_range_error (a row's [min_raw, max_raw]) and fw_params_touches_padding."""
+    c: list[str] = [
         "",
         "int fw_params_range_error(const fw_params_t *p)",
         "{",
@@ -232,8 +250,11 @@ def params_sources() -> dict[str, str]:
         "}",
         "",
     ]
-    return {"fw_params.h": "\n".join(h), "fw_params.c": "\n".join(c)}
+    return c
 
+
+_LOADS = {"uint8": "fw_ld_u8", "int16": "fw_ld_i16", "uint16": "fw_ld_u16",
+          "int32": "fw_ld_i32", "uint32": "fw_ld_u32"}  # fmt: skip
 
 _STORES = {"uint8": "fw_st_u8", "int16": "fw_st_i16", "uint16": "fw_st_u16",
            "int32": "fw_st_i32", "uint32": "fw_st_u32"}  # fmt: skip

@@ -406,6 +406,45 @@ def parse(
     for key in ("name", "reference"):
         if key not in data:
             raise ScenarioError(f"{src}: {key}: missing")
+    name, description, controller = _header(data, src)
+    profile, trial_n = _profile(data, src)
+    n = _length(data, src, duration_s, len(profile))
+    # Past the profile's end the last value holds.
+    reference = tuple(profile[k] if k < len(profile) else profile[-1] for k in range(n))
+    payload = _payload(data.get("payload", [[0.0, 10.0]]), src)
+    plant = data.get("plant", {})
+    if not isinstance(plant, dict):
+        raise ScenarioError(f"{src}: plant: expected a table")
+    _check_plant(plant, src)
+    gains = _gains(data.get("gains", {}), f"{src}: gains")
+    _check_commit(gains, f"{src}: gains")
+    changes = _gain_changes(data.get("gain_change", []), src, n)
+    expect = _own_expectations(data, src, profile)
+    faults = _faults(data.get("fault", []), src)
+    seed = data.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ScenarioError(f"{src}: seed: expected an integer, got {seed!r}")
+
+    return Scenario(
+        name=name,
+        description=description,
+        duration_s=n * PERIOD_S,
+        controller=controller,
+        reference=reference,
+        trial_starts=tuple(range(0, n, trial_n)),
+        payload=payload,
+        plant=plant,
+        gains=gains,
+        gain_changes=changes,
+        source=src,
+        faults=faults,
+        seed=seed,
+        expect=expect,
+    )
+
+
+def _header(data: dict[str, Any], src: str) -> tuple[str, str, str]:
+    """The scenario's name, description and controller."""
     name = data["name"]
     if not isinstance(name, str) or not NAME_RE.fullmatch(name):
         raise ScenarioError(
@@ -420,6 +459,11 @@ def parse(
         raise ScenarioError(
             f"{src}: controller: {controller!r} is not one of {', '.join(CONTROLLERS)}"
         )
+    return name, description, controller
+
+
+def _profile(data: dict[str, Any], src: str) -> tuple[list[float], int]:
+    """The reference's cycle repeated ``repeat`` times, and a trial's length in ticks."""
     repeat = data.get("repeat", 1)
     if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= 10000:
         raise ScenarioError(f"{src}: repeat: expected an integer in [1, 10000], got {repeat!r}")
@@ -430,23 +474,26 @@ def parse(
             f"{src}: repeat: {repeat} cycles of {len(cycle) * PERIOD_S:g} s last longer "
             f"than {MAX_DURATION_S:g} s"
         )
-    profile = cycle * repeat
     trial_n = len(cycle)
     if "trial_s" in data:
         trial_n = _ticks(_num(data, "trial_s", src, positive=True), f"{src}: trial_s")
+    return cycle * repeat, trial_n
+
+
+def _length(data: dict[str, Any], src: str, duration_s: float | None, profile_n: int) -> int:
+    """The run's length in ticks: ``--duration``, else the scenario's duration_s, else the
+    profile's."""
     if duration_s is not None:
         if not math.isfinite(duration_s) or duration_s <= 0:
             raise ScenarioError(f"--duration must be > 0 s, got {duration_s}")
-        n = _ticks(duration_s, "--duration")
-    elif "duration_s" in data:
-        n = _ticks(_num(data, "duration_s", src, positive=True), f"{src}: duration_s")
-    else:
-        n = len(profile)
-    # Past the profile's end the last value holds.
-    reference = tuple(profile[k] if k < len(profile) else profile[-1] for k in range(n))
-    trial_starts = tuple(range(0, n, trial_n))
+        return _ticks(duration_s, "--duration")
+    if "duration_s" in data:
+        return _ticks(_num(data, "duration_s", src, positive=True), f"{src}: duration_s")
+    return profile_n
 
-    payload_raw = data.get("payload", [[0.0, 10.0]])
+
+def _payload(payload_raw: Any, src: str) -> tuple[tuple[float, float], ...]:
+    """The payload's [t, kg] steps: times increasing from 0."""
     if not isinstance(payload_raw, list) or not payload_raw:
         raise ScenarioError(f"{src}: payload: expected a non-empty list of [t, kg] pairs")
     payload: list[tuple[float, float]] = []
@@ -461,16 +508,12 @@ def parse(
         payload.append((t, kg))
     if payload[0][0] != 0.0:
         raise ScenarioError(f"{src}: payload[0].t: the first entry must be at t = 0")
+    return tuple(payload)
 
-    plant = data.get("plant", {})
-    if not isinstance(plant, dict):
-        raise ScenarioError(f"{src}: plant: expected a table")
-    _check_plant(plant, src)
 
-    gains = _gains(data.get("gains", {}), f"{src}: gains")
-    _check_commit(gains, f"{src}: gains")
+def _gain_changes(raw_changes: Any, src: str, n: int) -> tuple[GainChange, ...]:
+    """The [[gain_change]] tables, each within the run's ``n`` ticks, in time order."""
     changes: list[GainChange] = []
-    raw_changes = data.get("gain_change", [])
     if not isinstance(raw_changes, list):
         raise ScenarioError(f"{src}: gain_change: expected a list of tables")
     for i, ch in enumerate(raw_changes):
@@ -480,7 +523,12 @@ def parse(
         t = _num(ch, "t", where, lo=0.0, hi=n * PERIOD_S)
         changes.append(GainChange(t, _gains(ch["gains"], f"{where}.gains")))
     changes.sort(key=lambda c: c.t_s)
-    # the scenario's own length and reference (not --duration's) bound what it may expect
+    return tuple(changes)
+
+
+def _own_expectations(data: dict[str, Any], src: str, profile: list[float]) -> Expectations:
+    """The [expect] table, bounded by the scenario's own length and reference (not
+    ``--duration``'s)."""
     own_n = len(profile)
     if "duration_s" in data:
         own_n = _ticks(_num(data, "duration_s", src, positive=True), f"{src}: duration_s")
@@ -491,27 +539,7 @@ def parse(
             f"{src}: expect.settle_within_m: the reference has no setpoint step "
             f"(a jump of {STEP_MIN_M * 1e3:g} mm or more between two ticks) to settle after"
         )
-    faults = _faults(data.get("fault", []), src)
-    seed = data.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ScenarioError(f"{src}: seed: expected an integer, got {seed!r}")
-
-    return Scenario(
-        name=name,
-        description=description,
-        duration_s=n * PERIOD_S,
-        controller=controller,
-        reference=reference,
-        trial_starts=trial_starts,
-        payload=tuple(payload),
-        plant=plant,
-        gains=gains,
-        gain_changes=tuple(changes),
-        source=src,
-        faults=faults,
-        seed=seed,
-        expect=expect,
-    )
+    return expect
 
 
 _EXPECT_KEYS = {"clean", "settle_within_m", "band", "learning"}

@@ -28,7 +28,6 @@ from host.studies.tune_report import tune_and_report
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    w = Weights()
     spaces = "; ".join(
         f"{c}: " + ", ".join(f"{n}={lo:g}:{hi:g}" for n, (lo, hi) in s.items())
         for c, s in DEFAULT_SPACES.items()
@@ -51,6 +50,31 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_scenario_options(p)
+    _add_search_options(p)
+    _add_stop_options(p.add_argument_group("when to stop (before the budget)"))
+    _add_cost_options(p.add_argument_group("cost weights (the cost is ISE [m^2 s] plus these)"))
+    p.add_argument(
+        "--push",
+        default=None,
+        metavar="BUS-OPTIONS",
+        help="write the best set to a live firmware over XCP on this bus (python-can "
+        "options in one string), commit, read back and verify",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output directory (default runs/tune-SCENARIO-CONTROLLER)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    add_engine_options(p)
+    add_bench_engine_options(p)
+    p.set_defaults(func=_do_tune)
+
+
+def _add_search_options(p: argparse.ArgumentParser) -> None:
+    """What the optimiser searches and how hard: --params, --budget, --seed, --popsize."""
     p.add_argument(
         "--params",
         action="append",
@@ -80,7 +104,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="P",
         help=f"population per parameter (default {TuneSettings.popsize})",
     )
-    c = p.add_argument_group("when to stop (before the budget)")
+
+
+def _add_stop_options(c: argparse._ArgumentGroup) -> None:
+    """The stop rules that may end a tune before its budget."""
     c.add_argument(
         "--tol",
         type=Number(0.0, 1.0),
@@ -104,7 +131,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="R",
         help=f"relative improvement that counts (default {TuneSettings.min_improvement:g})",
     )
-    g = p.add_argument_group("cost weights (the cost is ISE [m^2 s] plus these)")
+
+
+def _add_cost_options(g: argparse._ArgumentGroup) -> None:
+    """The cost's weights beside the ISE, at Weights' defaults."""
+    w = Weights()
     g.add_argument(
         "--w-overshoot",
         type=WEIGHT,
@@ -148,24 +179,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="W",
         help=f"for a run that was not clean (default {w.unclean:g})",
     )
-    p.add_argument(
-        "--push",
-        default=None,
-        metavar="BUS-OPTIONS",
-        help="write the best set to a live firmware over XCP on this bus (python-can "
-        "options in one string), commit, read back and verify",
-    )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="output directory (default runs/tune-SCENARIO-CONTROLLER)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
-    add_engine_options(p)
-    add_bench_engine_options(p)
-    p.set_defaults(func=_do_tune)
 
 
 def _do_tune(args: argparse.Namespace) -> int:

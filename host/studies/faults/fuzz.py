@@ -189,48 +189,77 @@ def strategies() -> dict[str, Any]:
 
     ids = st.sampled_from(OUR_IDS) | st.integers(0, 0x7FF)
     payload = st.binary(max_size=9)
+    return {
+        **_frame_strategies(st, ids, payload),
+        "decoders": st.tuples(
+            st.sampled_from(sorted(m.frame_id for m in dbc.load().messages)), st.binary(max_size=12)
+        ),
+        "xcp": st.lists(
+            st.one_of(
+                st.binary(max_size=8),
+                st.tuples(st.sampled_from(range(0xE0, 0x100)), st.binary(max_size=7)).map(
+                    lambda t: bytes([t[0]]) + t[1]
+                ),
+            ),
+            max_size=30,
+        ),
+        **_file_strategies(st),
+    }
 
-    def protected(frame_id: int) -> Any:
-        """Frames that pass the CRC now and then: random signals, a good E2E trailer."""
-        n = codec(frame_id).length if frame_id in dbc.CONTROL_FRAME_IDS else 8
 
-        def build(body: bytes, counter: int) -> bytes:
-            data = bytearray(body.ljust(n, b"\0")[:n])
-            if n >= 2:
-                e2e.protect(dbc.e2e_data_id(frame_id), data, counter)
-            return bytes(data)
+def _protected(st: Any, frame_id: int) -> Any:
+    """Frames that pass the CRC now and then: random signals, a good E2E trailer."""
+    n = codec(frame_id).length if frame_id in dbc.CONTROL_FRAME_IDS else 8
 
-        return st.builds(build, st.binary(min_size=n, max_size=n), st.integers(0, 15))
+    def build(body: bytes, counter: int) -> bytes:
+        data = bytearray(body.ljust(n, b"\0")[:n])
+        if n >= 2:
+            e2e.protect(dbc.e2e_data_id(frame_id), data, counter)
+        return bytes(data)
 
+    return st.builds(build, st.binary(min_size=n, max_size=n), st.integers(0, 15))
+
+
+def _message(frame: tuple[int, bytes], kind: str | None) -> can.Message:
+    """A python-can message of ``frame``, malformed as ``kind`` says (None: well-formed)."""
+    frame_id, data = frame
+    flags: dict[str, Any] = {"is_extended_id": kind == "extended", "is_fd": kind == "fd"}
+    if kind == "remote":
+        return can.Message(
+            arbitration_id=frame_id,
+            is_remote_frame=True,
+            dlc=len(data) % 9,
+            is_extended_id=False,
+        )
+    if kind == "error":
+        flags["is_error_frame"] = True
+    return can.Message(arbitration_id=frame_id, data=data, **flags)
+
+
+def _frame_strategies(st: Any, ids: Any, payload: Any) -> dict[str, Any]:
+    """Batches of frames for the firmware (id, data) and for the plant (python-can messages)."""
     fw_frame = st.one_of(
         st.tuples(ids, payload),
         st.sampled_from((dbc.PLANT_FEEDBACK_ID, dbc.SETPOINT_ID)).flatmap(
-            lambda i: st.tuples(st.just(i), protected(i))
+            lambda i: st.tuples(st.just(i), _protected(st, i))
         ),
     )
-
-    def message(frame: tuple[int, bytes], kind: str | None) -> can.Message:
-        frame_id, data = frame
-        flags: dict[str, Any] = {"is_extended_id": kind == "extended", "is_fd": kind == "fd"}
-        if kind == "remote":
-            return can.Message(
-                arbitration_id=frame_id,
-                is_remote_frame=True,
-                dlc=len(data) % 9,
-                is_extended_id=False,
-            )
-        if kind == "error":
-            flags["is_error_frame"] = True
-        return can.Message(arbitration_id=frame_id, data=data, **flags)
-
     plant_frame = st.builds(
-        message,
+        _message,
         st.one_of(
             st.tuples(ids, payload),
-            st.tuples(st.just(dbc.VALVE_COMMAND_ID), protected(dbc.VALVE_COMMAND_ID)),
+            st.tuples(st.just(dbc.VALVE_COMMAND_ID), _protected(st, dbc.VALVE_COMMAND_ID)),
         ),
         st.none() | st.sampled_from(MALFORMED_KINDS[1:]),
     )
+    return {
+        "firmware": st.lists(st.lists(fw_frame, max_size=5), max_size=12),
+        "plant": st.lists(st.lists(plant_frame, max_size=4), max_size=6),
+    }
+
+
+def _file_strategies(st: Any) -> dict[str, Any]:
+    """Files a user hands over: scenario bytes and tables, gains files, traces."""
     toml_atoms = st.sampled_from(
         [
             'name = "x"\n',
@@ -259,20 +288,6 @@ def strategies() -> dict[str, Any]:
     )
     top = st.dictionaries(st.sampled_from(sorted(_TOP_KEYS)), json_like, max_size=6)
     return {
-        "firmware": st.lists(st.lists(fw_frame, max_size=5), max_size=12),
-        "plant": st.lists(st.lists(plant_frame, max_size=4), max_size=6),
-        "decoders": st.tuples(
-            st.sampled_from(sorted(m.frame_id for m in dbc.load().messages)), st.binary(max_size=12)
-        ),
-        "xcp": st.lists(
-            st.one_of(
-                st.binary(max_size=8),
-                st.tuples(st.sampled_from(range(0xE0, 0x100)), st.binary(max_size=7)).map(
-                    lambda t: bytes([t[0]]) + t[1]
-                ),
-            ),
-            max_size=30,
-        ),
         "scenario": st.one_of(
             st.binary(max_size=400),
             st.lists(toml_atoms, max_size=6).map(lambda parts: "".join(parts).encode()),
