@@ -132,47 +132,10 @@ IMPLY_SLOW = ("processes", "realtime", "dask", "socketcan", "qemu", "browser")
 browser, or run on the wall clock)."""
 
 
-COST = {"realtime": 8, "processes": 6, "qemu": 6, "browser": 6, "dask": 6, "slow": 3}
-"""A rough weight of one test by its heaviest marker (1 for an unmarked one, 0 for one that
-skips), to send the heavy work first under xdist."""
-
-
-def _cost(item: pytest.Item) -> int:
-    if item.get_closest_marker("skip"):
-        return 0  # the socketcan tier outside its VM
-    return max((w for m, w in COST.items() if item.get_closest_marker(m)), default=1)
-
-
-def _shared_module_fixture(item: pytest.Item) -> bool:
-    """Whether ``item`` uses a module-scoped fixture (a run that the module's tests share)."""
-    info = getattr(item, "_fixtureinfo", None)  # pytest's own record of the item's fixtures
-    defs = getattr(info, "name2fixturedefs", {}) if info is not None else {}
-    return any(d and d[-1].scope == "module" for d in defs.values())
-
-
-def _group_and_order_for_xdist(items: list[pytest.Item]) -> None:
-    """Under pytest-xdist (``--dist loadgroup``, in pyproject.toml): the tests of a module
-    that share a module-scoped fixture go to one worker as one unit, so the expensive run
-    behind the fixture is made once, not once per worker; and the units are sent heaviest
-    first, so that two long tests never come last on one worker while the other sits idle.
-    The order within a unit, and so its fixtures' lifetimes, stays as collected."""
-    units: dict[str, list[int]] = {}
-    for i, item in enumerate(items):
-        if _shared_module_fixture(item):
-            name = item.nodeid.split("::", 1)[0]
-            item.add_marker(pytest.mark.xdist_group(name))
-        else:
-            name = item.nodeid
-        units.setdefault(name, []).append(i)
-    order = sorted(units.values(), key=lambda idx: (-sum(_cost(items[i]) for i in idx), idx[0]))
-    items[:] = [items[i] for idx in order for i in idx]
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """The markers that imply ``slow`` add it; tests marked ``socketcan`` skip, with one
     reason, where vcan0 is not up: the normal run never boots a VM; `.ci/run` runs the
-    tier inside one (.ci/vm/boot).  In an xdist worker, the tests are grouped and ordered
-    for the workers (:func:`_group_and_order_for_xdist`)."""
+    tier inside one (.ci/vm/boot)."""
     for item in items:
         if any(item.get_closest_marker(m) for m in IMPLY_SLOW) and not item.get_closest_marker(
             "slow"
@@ -183,5 +146,3 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         for item in items:
             if item.get_closest_marker("socketcan"):
                 item.add_marker(skip)
-    if os.environ.get("PYTEST_XDIST_WORKER") and getattr(config.option, "loadgroup", False):
-        _group_and_order_for_xdist(items)
