@@ -28,7 +28,9 @@ from helpers.browser import (
 from helpers.procutil import Proc, Procs, cli
 from helpers.schema import validate
 
-pytestmark = pytest.mark.browser
+# the tests are one session at one page, in order (a commit, then a refusal after it, then a
+# stop that counts every push): one xdist worker runs them all (pyproject: --dist loadgroup)
+pytestmark = [pytest.mark.browser, pytest.mark.xdist_group("live-page")]
 
 
 @pytest.fixture(scope="module")
