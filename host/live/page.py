@@ -34,7 +34,7 @@ from bokeh.document import Document
 from bokeh.layouts import column, row
 from bokeh.models import ColumnDataSource, DataRange1d
 from bokeh.models.annotations import BoxAnnotation
-from bokeh.models.widgets import Button, DataTable, Div, Select, TableColumn, TextInput
+from bokeh.models.widgets import Button, Div, Select, TextInput
 from bokeh.plotting import figure
 
 from firmware_model.params import PARAMS, Params
@@ -242,15 +242,11 @@ class LivePage:
         self.verdict = _div("verdict")
         self.state_table = _div("state_table")
         self.metrics_div = _div("metrics")
-        self.event_rows = ColumnDataSource(
-            {"t": [], "node": [], "kind": [], "detail": []}, name="event_rows"
-        )
-        self.events_table = DataTable(
-            source=self.event_rows,
-            columns=[TableColumn(field=f, title=t, width=w) for f, t, w in
-                     (("t", "t [s]", 50), ("node", "node", 60), ("kind", "kind", 120),
-                      ("detail", "detail", 400))],
-            height=200, sizing_mode="stretch_width", index_position=None, name="events_table",
+        # HTML, as the gains table: a DataTable would not redraw a list of events replaced
+        # by another of the same length (the events so far by the run's own at its end)
+        self.events_table = _div(
+            "events_table", events_html([]),
+            styles={"overflow-y": "auto", "max-height": "200px"}, sizing_mode="stretch_width",
         )  # fmt: skip
 
     def _layout(self) -> Any:
@@ -391,12 +387,7 @@ class LivePage:
             "t": [e["t_s"] for e in ev],
             "color": ["#d62728" if is_problem(e) else "#999999" for e in ev],
         }
-        self.event_rows.data = {
-            "t": [f"{e['t_s']:.2f}" for e in ev],
-            "node": [e["node"] for e in ev],
-            "kind": [e["kind"] for e in ev],
-            "detail": [e["detail"] for e in ev],
-        }
+        self.events_table.text = events_html(ev)
 
     def _set(self, key: str, div: Div, text: str) -> None:
         if self._shown.get(key) != text:
@@ -512,6 +503,19 @@ def gains_html(active: Params | None) -> str:
         for r in parameter_rows(active)
     )
     return f"<table class='pb-gains'><tr>{head}</tr>{body}</table>"
+
+
+def events_html(events: list[dict[str, Any]]) -> str:
+    """The events table: time, node, kind and detail of each, problems in red."""
+    head = "".join(f"<th align=left>{t}</th>" for t in ("t [s]", "node", "kind", "detail"))
+    body = "".join(
+        f"<tr style='color:{'#b00' if is_problem(e) else 'inherit'}'>"
+        + "".join(f"<td style='padding-right:10px'>{html.escape(c)}</td>"
+                  for c in (f"{e['t_s']:.2f}", str(e["node"]), str(e["kind"]), str(e["detail"])))
+        + "</tr>"
+        for e in events
+    )  # fmt: skip
+    return f"<table class='pb-events'><tr>{head}</tr>{body}</table>"
 
 
 def log_html(snap: Snapshot) -> str:

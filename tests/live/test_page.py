@@ -115,10 +115,7 @@ def test_a_set_the_firmware_refuses_after_a_commit_shows_its_reason_and_the_set_
     wait_text_changed(page, "gains_note", after_commit)
     assert gain_shown(page, "ilc_m0") == "45"  # refused: the committed 45 is kept, shown
     assert gain_shown(page, "ilc_m1") == "55"
-    page.wait_for_function(
-        "() => Bokeh.documents[0].get_model_by_name('event_rows').data.kind"
-        ".includes('gain_change_refused')"
-    )
+    wait_text(page, "events_table", "gain_change_refused")  # the events table as rendered
 
 
 def test_stop_choose_and_start_from_the_page_with_a_page_closed_mid_run(
