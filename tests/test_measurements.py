@@ -113,3 +113,14 @@ def test_the_docs_list_of_measurable_variables_is_current() -> None:
     head, _, rest = page.partition(begin)
     table, _, _ = rest.partition("<!-- END GENERATED -->")
     assert head and table == host_daq.variables_markdown()
+
+
+def test_the_readmes_list_of_measurable_variables_is_current() -> None:
+    """The README's list is `pneubench measure --list --brief`'s: every variable, by unit."""
+    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    begin = "<!-- BEGIN GENERATED: pneubench measure --list --brief -->\n"
+    head, _, rest = readme.partition(begin)
+    brief, _, _ = rest.partition("<!-- END GENERATED -->")
+    assert head and brief == host_daq.variables_brief()
+    for m in meas.MEASUREMENTS:
+        assert f"`{host_daq.short_name(m)}`" in brief, m.name

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from host.commands import PRESCALER
 from host.errors import UnavailableError, UsageError
-from host.gains.daq import UnknownMeasurement, parse_names, variables_markdown
+from host.gains.daq import UnknownMeasurement, parse_names, variables_brief, variables_markdown
 from host.nodes.cli import add_node_options, end_of, epoch_of, run_node
 from host.nodes.measure import MeasureProgram
 
@@ -41,6 +41,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="print the measurable variables (a Markdown table: docs/measurement.md's) and exit",
     )
     p.add_argument(
+        "--brief",
+        action="store_true",
+        help="with --list: their short names grouped by unit (the README's list)",
+    )
+    p.add_argument(
         "--recover",
         type=Path,
         default=None,
@@ -61,8 +66,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def _do_measure(args: argparse.Namespace) -> int:
 
+    if args.brief and not args.list:
+        raise UsageError("--brief goes with --list")
     if args.list:
-        print(variables_markdown(), end="")
+        print(variables_brief() if args.brief else variables_markdown(), end="")
         return 0
     if args.recover is not None:
         return _recover(args.recover, args.out)

@@ -93,6 +93,18 @@ def variables_markdown() -> str:
     return "\n".join(lines) + "\n"
 
 
+def variables_brief(width: int = 80) -> str:
+    """The measurable variables by short name, grouped by unit (the README's list, generated):
+    one paragraph per unit, wrapped at ``width``."""
+    import textwrap  # deferred: only for this list
+
+    groups: dict[str, list[str]] = {}
+    for m in MEASUREMENTS:
+        groups.setdefault(m.unit, []).append(f"`{short_name(m)}`")
+    lines = [f"- {unit}: {', '.join(names)}" for unit, names in groups.items()]
+    return "\n".join(textwrap.fill(ln, width, subsequent_indent="  ") for ln in lines) + "\n"
+
+
 class UnknownMeasurement(KeyError):
     """A variable the measurement table does not have; the message names the known ones."""
 
