@@ -385,6 +385,9 @@ FRAME_TRIGGER_SKIPS = {
 }
 """The shipped tests whose faults withhold the plant's feedback or add feedback frames: the
 MCU's clock in lock-step (the frame trigger) would stop or tick twice."""
+NO_DAQ_SKIPS = {"test_measure.py::test_the_pid_terms_and_output_stay_in_their_bounds"}
+"""The shipped tests that measure over XCP DAQ: the MCU's lock-step image offers calibration
+only (firmware_c/mcu/main.c: DAQ on its timer)."""
 
 
 @pytest.mark.slow
@@ -403,18 +406,20 @@ def test_the_shipped_suite_on_the_qemu_bench_file_gives_each_tests_true_verdict(
     assert res.returncode == 0, res.stdout + res.stderr  # PASS: skips do not make it worse
     tests = {t["nodeid"]: t for t in data["tests"]}
     skipped = {n for n, t in tests.items() if t["verdict"] == "SKIPPED"}
-    assert skipped == FRAME_TRIGGER_SKIPS
+    assert skipped == FRAME_TRIGGER_SKIPS | NO_DAQ_SKIPS
     assert len(tests) >= 35 and {t["firmware"] for n, t in tests.items() if n not in skipped} == {
         "qemu"
     }
-    for n in skipped:
+    for n in FRAME_TRIGGER_SKIPS:
         assert "frame trigger" in tests[n]["message"], tests[n]["message"]
+    for n in NO_DAQ_SKIPS:
+        assert "calibration only" in tests[n]["message"], tests[n]["message"]
     assert {t["verdict"] for n, t in tests.items() if n not in skipped} == {"PASS"}
     # a requirement with a skipped test is SKIPPED, never shown as passed
     assert (
         {r for r, v in data["requirements"].items() if v != "PASS"}
         == {r for n in skipped for r in tests[n]["requirements"]}
-        == {"FW-SAFE-01", "FW-SAFE-03", "FW-E2E-03", "FW-E2E-04", "FW-LILC-02"}
+        == {"FW-SAFE-01", "FW-SAFE-03", "FW-E2E-03", "FW-E2E-04", "FW-LILC-02", "FW-CTRL-02"}
     )
 
 

@@ -185,6 +185,12 @@ class BenchSession:
             or not 1 <= prescaler <= 255
         ):
             raise InputError(f"@pytest.mark.measure: prescaler must be 1..255, got {prescaler!r}")
+        if self.spec.device.firmware == "qemu" and not self.spec.realtime:
+            # known before the device is asked: its lock-step image does not offer DAQ
+            raise Unsupported(
+                "the emulated MCU on the frame trigger (lock-step) offers XCP calibration only; "
+                "it measures over XCP DAQ on its own timer, in real time"
+            )
         self.measure_vars = variables_of(names)
         self.measure_prescaler = prescaler
 
