@@ -115,7 +115,8 @@ def test_a_raw_value_beyond_its_c_type_is_refused_before_connecting(capsys, valu
     line = run_cli(
         ["gains", "set", "--raw", f"pid_kp_q16={value}", "-i", "virtual", "-c", "nobody"], capsys
     )
-    assert "pid_kp_q16" in line and "int32" in line and "XCP" not in line
+    # named as pneubench gains and the A2L name it (pid_kp), whichever name was typed
+    assert line.startswith("error: pid_kp: raw value") and "int32" in line and "XCP" not in line
 
 
 def test_a_gains_file_with_a_raw_value_beyond_its_c_type_is_refused(tmp_path, capsys) -> None:
@@ -125,7 +126,7 @@ def test_a_gains_file_with_a_raw_value_beyond_its_c_type_is_refused(tmp_path, ca
     doc = {"format": "pneubench-gains", "version": 1, "params": {"u_max_mv": {"raw": 2**40}}}
     path.write_text(json.dumps(doc))
     line = run_cli(["gains", "load", str(path), "-i", "virtual", "-c", "nobody"], capsys)
-    assert "u_max_mv" in line and "int32" in line
+    assert "u_max: raw value 1099511627776 does not fit int32" in line
 
 
 # ---------------------------------------------------------------- NVM files
