@@ -16,7 +16,13 @@ from helpers.procutil import (
 )
 
 from host.scenario import load, with_trials
-from host.studies.learn import bench_report, disturbed_trials, goals
+from host.studies.learn import (
+    TRIAL_EDGE_TICKS,
+    bench_report,
+    disturbed_trials,
+    frozen_trials,
+    goals,
+)
 
 TRIALS = 30
 
@@ -42,6 +48,34 @@ def test_a_trial_is_disturbed_where_a_frame_the_bench_made_late_reached_a_node()
     assert sorted(found) == [2, 3, 4]
     assert "PLANT_FEEDBACK missing at the firmware at 3.50 s" in found[2]
     assert found[3].startswith("the bench missed at 6.79 s")
+
+
+def test_a_miss_just_after_a_trials_start_disturbs_the_trial_before_it_too() -> None:
+    """The firmware starts its trial on the TrialStart it receives, a period or more after
+    the bench's schedule: a miss 20 ms into trial 2 may have fallen in its trial 1 (CI: the
+    firmware froze the trial after two disturbed ones, which the bench had not marked)."""
+    sc = with_trials(load("fast-cycle"), 5)  # trial 2 starts at 3.4 s
+    assert sorted(disturbed_trials(sc, _metrics([[3.42, 3.43]], []))) == [1, 2]
+    assert sorted(disturbed_trials(sc, _metrics([[3.6, 3.61]], []))) == [2]  # well inside
+
+
+class _Flags:
+    def __init__(self, flagged: set[int], n: int) -> None:
+        self.fault_flags = [32.0 if k in flagged else 0.0 for k in range(n)]  # bit 5
+
+
+def test_a_frozen_flag_running_on_into_the_next_trials_first_samples_is_the_earlier_trials() -> (
+    None
+):
+    n = 20  # samples per trial
+    carried = set(range(20, 40)) | set(range(40, 40 + TRIAL_EDGE_TICKS - 2))
+    assert frozen_trials(_Flags(carried, 100), n) == [1]
+    # the next trial flagged from its start and on: its own freeze
+    assert frozen_trials(_Flags(set(range(20, 60)), 100), n) == [1, 2]
+    # a flag of the trial's own, later in it, or at its start after an unflagged trial
+    assert frozen_trials(_Flags({65, 66}, 100), n) == [3]
+    assert frozen_trials(_Flags({80, 81}, 100), n) == [4]
+    assert frozen_trials(_Flags(set(), 100), n) == []
 
 
 def test_only_the_benches_late_frames_disturb_not_its_bus_stamps() -> None:

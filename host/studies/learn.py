@@ -233,6 +233,11 @@ def learning_judgement(res: RunResult, report: dict[str, Any]) -> Judgement:
     return Judgement(base.judged + tuple(goals) + base.notes + tuple(notes))
 
 
+TRIAL_EDGE_TICKS = 5
+"""How far the firmware's trial may start after the bench's schedule in real time (its
+TrialStart's way through the relay and its own period): 5 periods, 50 ms."""
+
+
 def build_report(
     sc: Scenario, opts: LearnOptions, m: dict[str, Any], series: Any
 ) -> dict[str, Any]:
@@ -300,9 +305,12 @@ def disturbed_trials(sc: Scenario, m: dict[str, Any]) -> dict[int, str]:
         and not str(f.get("what", "")).startswith(("late_send", "late_start"))
     ]
     starts = list(sc.trial_starts) + [sc.n_ticks]
+    edge = TRIAL_EDGE_TICKS * PERIOD_S
     out: dict[int, str] = {}
     for i, (k0, k1) in enumerate(zip(starts[:-1], starts[1:], strict=True)):
-        t0, t1 = k0 * PERIOD_S, k1 * PERIOD_S
+        # the firmware's trial is the bench's, shifted by its TrialStart's way to it: a miss
+        # within the edge of a boundary may have fallen in either trial, so it disturbs both
+        t0, t1 = k0 * PERIOD_S - edge, k1 * PERIOD_S + edge
         hits = [(a, b) for a, b in spans if a < t1 and b >= t0]
         if not hits:
             continue
@@ -346,11 +354,28 @@ def bench_report(
 
 
 def frozen_trials(series: Any, trial_samples: int) -> list[int]:
-    """Trials during which the firmware flagged its learning frozen (FaultFlags bit 5)."""
+    """Trials during which the firmware flagged its learning frozen (FaultFlags bit 5).
+
+    The flag is the trial in progress's, in the firmware's own trial: that starts when its
+    TrialStart arrives, up to :data:`TRIAL_EDGE_TICKS` after the bench's schedule. So a
+    flag that runs on from the end of one trial into the first samples of the next, and
+    stops there, is the earlier trial's, not the next one's.
+    """
+    flags = [
+        not math.isnan(v) and bool(int(v) & FaultFlag.LEARNING_FROZEN) for v in series.fault_flags
+    ]
     out: set[int] = set()
-    for k, v in enumerate(series.fault_flags):
-        if not math.isnan(v) and int(v) & FaultFlag.LEARNING_FROZEN:
-            out.add(k // trial_samples)
+    for k, flagged in enumerate(flags):
+        if not flagged:
+            continue
+        i, j = divmod(k, trial_samples)
+        carried = (
+            i > 0
+            and j < TRIAL_EDGE_TICKS
+            and all(flags[k - j - 1 : k + 1])  # flagged since the previous trial's end
+            and not all(flags[k - j : k - j + TRIAL_EDGE_TICKS + 1])  # and cleared soon
+        )
+        out.add(i - 1 if carried else i)
     return sorted(out)
 
 
