@@ -187,3 +187,17 @@ class _Once:
         if self.fn is not None:
             self.fn()
             self.fn = None
+
+
+def test_a_fault_counts_what_it_gave_the_device_and_an_absent_fault_is_the_benchs_error(
+    tmp_path: Path,
+) -> None:
+    spec = parse("malformed:kind=length,rate=2,ids=0x100,from=0.5,to=0.6")
+    with session(tmp_path, faults=(spec,)) as bench:
+        bench.start()
+        bench.run_to(0.45)
+        assert bench.fault_did("malformed", "injected") == 0
+        bench.run_to(0.7)
+        assert bench.fault_did("malformed", "injected") == 20  # 10 periods, 2 a period
+        with pytest.raises(BenchError, match="no 'bad-crc' fault"):
+            bench.fault_did("bad-crc", "corrupted")

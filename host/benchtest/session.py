@@ -602,6 +602,21 @@ class BenchSession:
                     return got.values[0]
         raise InputError(f"no valid {ref.message} frame yet")
 
+    def fault_did(self, fault: str, what: str) -> int:
+        """How many frames the test's ``fault`` (its name, as ``malformed``) has ``what``
+        (``injected``, ``corrupted``, ``dropped``...) so far, over every connection it is on:
+        what the device was given, which in real time may differ from the window's periods
+        (a node that did not read in a period took no frame of it).  BenchError if the test
+        has no such fault."""
+        if not any(f.name == fault for f in self.faults):
+            raise BenchError(f"this test has no {fault!r} fault")
+        return sum(
+            f.counts[what]
+            for _, bus in self.bench.faults.opened
+            for f in getattr(bus, "faults", ())
+            if f.spec.name == fault
+        )
+
     # -- expectations ------------------------------------------------------------------
     def expect(
         self,

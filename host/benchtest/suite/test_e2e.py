@@ -14,12 +14,24 @@ from __future__ import annotations
 import pytest
 
 from host.benchtest.session import BenchSession
+from host.errors import BenchError
 
 PERIOD_S = 0.01
 AS_IF_SILENT_S = 0.5
 """SAFE within this of the first refused frame: the node took none of them."""
 WINDOW_S = 0.3
-"""Each fault's window: 30 frames of its message."""
+"""Each fault's window: 30 frames of its message in lock-step.  In real time the firmware
+is given as many as the periods it read in, so the checks count what the bench's fault did
+(:meth:`~host.benchtest.session.BenchSession.fault_did`), never the window's arithmetic."""
+
+
+def given(bench: BenchSession, fault: str, what: str) -> int:
+    """Frames ``fault`` gave the firmware (see :data:`WINDOW_S`); a bench whose fault gave
+    none has tested nothing: that is the bench's error, not the device's failure."""
+    n = bench.fault_did(fault, what)
+    if n == 0:
+        raise BenchError(f"the {fault} fault gave the firmware no frame: nothing was tested")
+    return n
 
 
 def rejected_since(bench: BenchSession, t_s: float) -> float:
@@ -36,7 +48,7 @@ def test_feedback_with_a_bad_crc_is_refused(running: BenchSession) -> None:
     running.run_to(2.5 + WINDOW_S + PERIOD_S)
     running.expect_value(
         "every bad-CRC frame counted in RejectedFrames", rejected_since(running, 2.49), ">=",
-        WINDOW_S / PERIOD_S, signals=("RejectedFrames",), window=(2.4, 2.9),
+        given(running, "bad-crc", "corrupted"), signals=("RejectedFrames",), window=(2.4, 2.9),
     )  # fmt: skip
 
 
@@ -67,7 +79,8 @@ def test_an_alive_counter_ahead_of_time_is_refused(running: BenchSession) -> Non
     running.run_to(2.6 + 2 * PERIOD_S)
     running.expect_value(
         "every frame ahead of time counted in RejectedFrames", rejected_since(running, 2.49),
-        ">=", 9, signals=("RejectedFrames",), window=(2.4, 2.7),
+        ">=", given(running, "skip-counter", "skipped") - 1,  # the first is on time
+        signals=("RejectedFrames",), window=(2.4, 2.7),
     )  # fmt: skip
 
 
@@ -91,7 +104,8 @@ def test_feedback_of_the_wrong_length_is_refused(running: BenchSession) -> None:
     running.run_to(2.5 + WINDOW_S + PERIOD_S)
     running.expect_value(
         "every wrong-length frame counted in RejectedFrames", rejected_since(running, 2.49),
-        ">=", WINDOW_S / PERIOD_S, signals=("RejectedFrames",), window=(2.4, 2.9),
+        ">=", given(running, "malformed", "injected"), signals=("RejectedFrames",),
+        window=(2.4, 2.9),
     )  # fmt: skip
 
 
