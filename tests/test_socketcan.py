@@ -354,6 +354,7 @@ def hostile(tmp_path_factory: pytest.TempPathFactory) -> dict:
         before = _stats(stats["firmware"]).get("frames_received", 0)
         subprocess.run(["ip", "link", "set", VCAN, "down"], check=True, timeout=60)
         _wait(lambda: _stats(stats["plant"]).get("send_errors", 0) > 0, "a send on the downed link")
+        _wait(lambda: _stats(stats["firmware"]).get("tx_failures", 0) > 0, "the firmware's too")
         subprocess.run(["ip", "link", "set", VCAN, "up"], check=True, timeout=60)
         _wait(
             lambda: _stats(stats["firmware"]).get("frames_received", 0) > before + 20,
@@ -405,9 +406,14 @@ def test_a_bus_off_error_frame_is_counted_by_every_node(hostile) -> None:
 
 
 def test_the_link_going_down_is_counted_and_the_nodes_carry_on(hostile) -> None:
+    """Every send while vcan0 is down fails, and each node counts it (the plant's
+    ``send_errors``, the firmware's ``tx_failures``); the fixture saw frames after the link
+    came back.  The kernel also tells each socket of the loss once, as ENETDOWN on whichever
+    call comes first: a receive (``bus_errors``) or a send (sock_error in the send path).
+    Which one is a race, so ``bus_errors`` is only said, not required (CI: 0 once)."""
     plant, fw = hostile["final"]["plant"], hostile["final"]["firmware"]
     assert plant["send_errors"] >= 1  # its feedback, while vcan0 was down
-    assert plant["bus_errors"] >= 1 and fw["bus_errors"] >= 1  # ENETDOWN on the socket
+    assert fw["tx_failures"] >= 1  # its status and commands, while vcan0 was down
 
 
 def test_gains_reads_and_changes_the_firmwares_set_over_xcp_on_vcan0(hostile) -> None:
