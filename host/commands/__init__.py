@@ -155,6 +155,26 @@ def check_firmware(name: str) -> None:
     get(name)
 
 
+def add_study_output_options(
+    p: argparse.ArgumentParser,
+    out: Path | str,
+    *,
+    quiet: str = "no progress bar and no summary",
+    dask: bool = False,
+) -> None:
+    """What every many-run study takes: ``--out DIR`` (``out``: a default path, or the text
+    of a default computed from the arguments, the argument then None), ``--quiet``, the bench
+    engine's options and, with ``dask``, the parallel engine's."""
+    default = Path(out) if isinstance(out, Path) else None
+    p.add_argument(
+        "--out", type=Path, default=default, metavar="DIR", help=f"output directory (default {out})"
+    )
+    p.add_argument("--quiet", action="store_true", help=quiet)
+    if dask:
+        add_engine_options(p)
+    add_bench_engine_options(p)
+
+
 def add_bench_engine_options(p: argparse.ArgumentParser) -> None:
     """``--engine kernel|bus`` and ``--firmware c|python`` of a study's bench runs."""
 

@@ -9,7 +9,7 @@ from pathlib import Path
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from host.analysis.verdict import exit_status
-from host.commands import DURATION, add_bench_engine_options
+from host.commands import DURATION, add_study_output_options
 from host.errors import UsageError
 from host.studies.compare import (
     DEFAULT_CONTROLLERS,
@@ -45,21 +45,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "or with each controller whose parameters it changes",
     )
     p.add_argument(
-        "--out",
-        type=Path,
-        default=Path("runs/compare"),
-        metavar="DIR",
-        help="output directory (default runs/compare)",
-    )
-    p.add_argument(
         "--duration",
         type=DURATION,
         default=None,
         metavar="S",
         help="shorten both scenarios (seconds of simulated time)",
     )
-    p.add_argument("--quiet", action="store_true", help="no progress bar and no tables")
-    add_bench_engine_options(p)
+    add_study_output_options(p, Path("runs/compare"), quiet="no progress bar and no tables")
     p.set_defaults(func=_do_compare)
 
 

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from dbc.enums import CONTROLLER_NAMES
-from host.commands import Number, Numbers, add_bench_engine_options, count, seconds
+from host.commands import Number, Numbers, add_study_output_options, count, seconds
 from host.commands.plant import parse_overrides
 from host.design.experiment import DEFAULT_GAINS, KINDS, Experiment, Setup
 from host.errors import UsageError
@@ -114,15 +114,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="C",
         help="bins below this coherence are marked poor and not fitted (default 0.9)",
     )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=Path("runs/identify"),
-        metavar="DIR",
-        help="output directory (default runs/identify)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
-    add_bench_engine_options(p)
+    add_study_output_options(p, Path("runs/identify"))
     p.set_defaults(func=_do_identify)
 
 

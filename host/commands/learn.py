@@ -13,7 +13,7 @@ from host.bench.processes import ProcessOptions
 from host.commands import (
     UNIX_TIME,
     Number,
-    add_bench_engine_options,
+    add_study_output_options,
     count,
     scenario_label,
     verdict_status,
@@ -68,13 +68,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="a constant payload instead of the scenario's (a robustness run)",
     )
     p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="output directory (default runs/learn-SCENARIO, -PAYLOADkg with --payload)",
-    )
-    p.add_argument(
         "--epoch",
         type=UNIX_TIME,
         default=None,
@@ -95,9 +88,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="the firmware's control step: its own 100 Hz timer (default) or each position",
     )
     add_sched_options(g)
-    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     add_bus_options(p)
-    add_bench_engine_options(p)
+    add_study_output_options(p, "runs/learn-SCENARIO, -PAYLOADkg with --payload")
     p.set_defaults(func=_do_learn)
 
 

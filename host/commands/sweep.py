@@ -7,9 +7,8 @@ from pathlib import Path
 
 from host.commands import (
     SEED,
-    add_bench_engine_options,
-    add_engine_options,
     add_scenario_options,
+    add_study_output_options,
     count,
     scenario_label,
 )
@@ -70,16 +69,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--random", action="store_true", help="plain random points instead of a Latin hypercube"
     )
     p.add_argument("--seed", type=SEED, default=1, metavar="K", help="seed of the points")
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="output directory (default runs/sweep-SCENARIO-CONTROLLER)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
-    add_engine_options(p)
-    add_bench_engine_options(p)
+    add_study_output_options(p, "runs/sweep-SCENARIO-CONTROLLER", dask=True)
     p.set_defaults(func=_do_sweep)
 
 

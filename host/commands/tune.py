@@ -14,9 +14,8 @@ from host.commands import (
     SEED,
     WEIGHT,
     Number,
-    add_bench_engine_options,
-    add_engine_options,
     add_scenario_options,
+    add_study_output_options,
     count,
     scenario_label,
 )
@@ -60,16 +59,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="write the best set to a live firmware over XCP on this bus (python-can "
         "options in one string), commit, read back and verify",
     )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="output directory (default runs/tune-SCENARIO-CONTROLLER)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
-    add_engine_options(p)
-    add_bench_engine_options(p)
+    add_study_output_options(p, "runs/tune-SCENARIO-CONTROLLER", dask=True)
     p.set_defaults(func=_do_tune)
 
 
