@@ -36,7 +36,7 @@ from pathlib import Path
 import can
 import pytest
 from conftest import VCAN
-from helpers.procutil import Procs, cli, expect_in_real_time
+from helpers.procutil import Procs, cli
 
 import dbc
 from dbc.codec import codec
@@ -276,9 +276,14 @@ def test_report_of_the_candump_log_gives_the_runs_metrics(process_run, tmp_path)
     status = main([*args, "--time-scale", f"{TIME_SCALE:g}", "--no-plots"])
     assert status in (0, 1, 3)  # a verdict, not a broken report
     rep, ran = metrics_of(tmp_path), metrics_of(process_run["out"])
-    # a log alone cannot tell the bench's misses from the firmware's: where the run's bench
-    # missed (the VM's tier: the report FAILed once), the run's own verdict says so
-    expect_in_real_time(status == 0, "the report of the candump log passes", ran)
+    # the log tells the run as it went: a clean run's passes, and a run that was not clean
+    # (a stall in the VM's tier once left nodes silent) is never called good from its log;
+    # a log alone cannot tell the bench's misses from the firmware's, so the run's
+    # INCONCLUSIVE may be the report's FAIL
+    if ran["verdict"] == "PASS":
+        assert status == 0, rep["problems"]
+    else:
+        assert status != 0 and rep["verdict"] != "PASS", (ran["verdict"], rep["problems"])
     for key in ("rise_time_s", "overshoot_pct", "settling_time_s", "within_2mm", "sim_time_s"):
         assert rep[key] == ran[key], key
     assert rep["ticks_missing"] == ran["ticks_missing"]
@@ -360,8 +365,13 @@ def hostile(tmp_path_factory: pytest.TempPathFactory) -> dict:
             lambda: _stats(stats["firmware"]).get("frames_received", 0) > before + 20,
             "frames after the link came back",
         )
-        done["gains_get"] = main(["gains", "get", *BUS])
-        done["gains_set"] = main(["gains", "set", "pid_kp=120.5", *BUS])
+        # the firmware answers XCP at its ticks, TIME_SCALE x 10 ms apart: the timeout scales
+        timeout = ["--timeout", f"{0.5 * TIME_SCALE:g}"]
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            done["gains_get"] = main(["gains", "get", *timeout, *BUS])
+            done["gains_set"] = main(["gains", "set", *timeout, "pid_kp=120.5", *BUS])
+        done["gains_said"] = err.getvalue()
         done["rc"] = {n: p.stop(signal.SIGTERM, HANG_S) for n, p in {**nodes, "log": log}.items()}
         done["final"] = {n: json.loads(p.lines[-1]) for n, p in {**nodes, "log": log}.items()}
         done["trace"] = read(tmp / "bus.log")
@@ -417,7 +427,7 @@ def test_the_link_going_down_is_counted_and_the_nodes_carry_on(hostile) -> None:
 
 
 def test_gains_reads_and_changes_the_firmwares_set_over_xcp_on_vcan0(hostile) -> None:
-    assert hostile["gains_get"] == 0 and hostile["gains_set"] == 0
+    assert hostile["gains_get"] == 0 and hostile["gains_set"] == 0, hostile["gains_said"]
 
 
 # -- canplayer replays a recorded run into a firmware node ------------------------------------

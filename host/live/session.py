@@ -152,6 +152,8 @@ class Feed:
         self._stop.set()
         for t in self._threads:
             t.join(timeout=5.0)
+        if isinstance(self.run, ProcessRun):  # a feed closed before its run ended, too
+            self.run.close_tap()
 
     def _feed(self) -> None:
         while not self._stop.is_set():
