@@ -22,6 +22,7 @@ from host.commands import (
     check_firmware,
     verdict_status,
 )
+from host.commands.measure import add_run_measure_options, run_measure_of
 from host.errors import UsageError
 from host.live import runs
 from host.live.server import DEFAULT_PORT, require_bokeh, serve
@@ -72,6 +73,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench live                          # then open http://127.0.0.1:5006/\n"
             "  pneubench live --start --speed 10x\n"
             "  pneubench live --start --processes --udp   # real time; PlotJuggler on 9870\n"
+            "  pneubench live --measure law_output,pid_integrator   # DAQ on the page\n"
             "  pneubench run --live --scenario paper-disturbance"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -90,6 +92,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="one process per node on the wall clock (else lock-step, paced)",
     )
     add_firmware_option(p)
+    add_run_measure_options(p)
     p.add_argument("--start", action="store_true", help="start a run at once")
     p.add_argument(
         "--out",
@@ -126,8 +129,11 @@ def request_of(args: argparse.Namespace, kills: tuple[tuple[str, float], ...] = 
 
 def _do_live(args: argparse.Namespace) -> int:
     require_bokeh()
+    if args.measure and args.processes:
+        raise UsageError("live --measure runs in lock-step: drop --processes")
+    args.measure_defs = run_measure_of(args)  # the page's lock-step runs measure them
     req = request_of(args)
-    bench = LiveBench(args.out, udp_port=args.udp)
+    bench = LiveBench(args.out, udp_port=args.udp, measure=req.measure, prescaler=req.prescaler)
     bench.request = req
 
     def then(server: Any) -> None:
@@ -146,7 +152,7 @@ def run_live(args: argparse.Namespace, out: Path, kills: tuple[tuple[str, float]
     """
     require_bokeh()
     req = request_of(args, kills)
-    bench = LiveBench(out.parent, udp_port=args.udp)
+    bench = LiveBench(out.parent, udp_port=args.udp, measure=req.measure, prescaler=req.prescaler)
     bench.request = req
     status = {"code": 0}
     reporter: list[threading.Thread] = []

@@ -6,11 +6,50 @@ import argparse
 import importlib.util
 from pathlib import Path
 
+from firmware_model.measurements import MeasDef
 from host.commands import PRESCALER
 from host.errors import UnavailableError, UsageError
 from host.gains.daq import UnknownMeasurement, parse_names, variables_brief, variables_markdown
 from host.nodes.cli import add_node_options, end_of, epoch_of, run_node
 from host.nodes.measure import MeasureProgram
+
+
+def add_run_measure_options(p: argparse.ArgumentParser) -> None:
+    """A run's ``--measure NAMES`` and ``--prescaler N`` (``run``, ``live``)."""
+    p.add_argument(
+        "--measure",
+        default=None,
+        metavar="NAMES",
+        help="measure these firmware variables over XCP DAQ (comma-separated, e.g. "
+        "ilc_memory,pid_integrator,law_output; `pneubench measure --list` and "
+        "docs/measurement.md list them): written beside the trace as measurements.mf4 "
+        "(needs the [mf4] extra), plotted, summed up in metrics.json",
+    )
+    p.add_argument(
+        "--prescaler",
+        type=PRESCALER,
+        default=1,
+        metavar="N",
+        help="with --measure: sample at every N-th event (1..255)",
+    )
+
+
+def run_measure_of(args: argparse.Namespace, *, no_trace: bool = False) -> tuple[MeasDef, ...]:
+    """The ``--measure`` variables (checked against the table); () without the option."""
+    if args.measure is None:
+        if args.prescaler != 1:
+            raise UsageError("--prescaler applies to --measure")
+        return ()
+    if no_trace:
+        raise UsageError("--measure records beside the trace: drop --no-trace")
+    if importlib.util.find_spec("asammdf") is None:
+        raise UnavailableError(
+            "--measure writes measurements.mf4, which needs asammdf: pip install 'pneubench[mf4]'"
+        )
+    try:
+        return tuple(parse_names(args.measure))
+    except UnknownMeasurement as exc:
+        raise UsageError(f"--measure: {exc}") from None
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

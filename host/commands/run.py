@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import importlib.util
 import math
 import sys
 import time
@@ -20,7 +19,6 @@ from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, run
 from host.bench.processes import ProcessOptions, run_processes
 from host.commands import (
     DURATION,
-    PRESCALER,
     STARTUP,
     TIME_SCALE,
     UNIX_TIME,
@@ -31,9 +29,9 @@ from host.commands import (
     verdict_status,
 )
 from host.commands.live import add_live_options, run_live
-from host.errors import UnavailableError, UsageError
+from host.commands.measure import add_run_measure_options, run_measure_of
+from host.errors import UsageError
 from host.gains import load as load_gains
-from host.gains.daq import UnknownMeasurement, parse_names
 from host.gains.rules import learning_warning
 from host.interfaces.busopts import add_bus_options, add_can_arguments, bus_kwargs
 from host.nodes.cli import add_sched_options, sched_of
@@ -119,22 +117,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="put the firmware's XCP slave on the bus (always on with scheduled gain "
         "changes or --nvm), for `pneubench gains` on a shared bus",
     )
-    p.add_argument(
-        "--measure",
-        default=None,
-        metavar="NAMES",
-        help="measure these firmware variables over XCP DAQ (comma-separated, e.g. "
-        "ilc_memory,pid_integrator,law_output; `pneubench measure --list` and "
-        "docs/measurement.md list them): written beside the trace as measurements.mf4 "
-        "(needs the [mf4] extra), plotted, summed up in metrics.json",
-    )
-    p.add_argument(
-        "--prescaler",
-        type=PRESCALER,
-        default=1,
-        metavar="N",
-        help="with --measure: sample at every N-th event (1..255)",
-    )
+    add_run_measure_options(p)
     p.add_argument(
         "--nvm",
         type=Path,
@@ -429,21 +412,7 @@ def _parse_kill(item: str) -> tuple[str, float]:
 
 
 def _measure(args: argparse.Namespace) -> tuple[MeasDef, ...]:
-    """The ``--measure`` variables (checked against the table); () without the option."""
-    if args.measure is None:
-        if args.prescaler != 1:
-            raise UsageError("--prescaler applies to --measure")
-        return ()
-    if args.no_trace:
-        raise UsageError("--measure records beside the trace: drop --no-trace")
-    if importlib.util.find_spec("asammdf") is None:
-        raise UnavailableError(
-            "--measure writes measurements.mf4, which needs asammdf: pip install 'pneubench[mf4]'"
-        )
-    try:
-        return tuple(parse_names(args.measure))
-    except UnknownMeasurement as exc:
-        raise UsageError(f"--measure: {exc}") from None
+    return run_measure_of(args, no_trace=args.no_trace)
 
 
 def _measured(result: BenchResult) -> str:

@@ -274,18 +274,28 @@ class LivePage:
     # -- actions ---------------------------------------------------------------------
     def _request(self) -> RunRequest:
         ctrl = self.controller.value
+        given = self.bench.request
+        lockstep = self.mode.value == "lock-step"
         return RunRequest(
             scenario=self.scenario.value,
             controller=None if ctrl == SCENARIO_DEFAULT else ctrl,
-            processes=self.mode.value != "lock-step",
-            speed="1x" if self.mode.value != "lock-step" else self.speed.value,
-            firmware=self.bench.request.firmware,
+            processes=not lockstep,
+            speed=self.speed.value if lockstep else "1x",
+            firmware=given.firmware,
+            # the measurement the bench was started with (--measure): lock-step runs only
+            measure=self.bench.measure if lockstep else (),
+            prescaler=self.bench.prescaler,
         )
 
     def _start(self) -> None:
         try:
-            self.bench.start(self._request())
-            self._set("control_note", self.control_note, "")
+            req = self._request()
+            unmeasured = not req.measure and bool(self.bench.measure)
+            self.bench.start(req)
+            self._set(
+                "control_note", self.control_note,
+                "a real-time run: the measurement (DAQ) is lock-step only" if unmeasured else "",
+            )  # fmt: skip
         except PneubenchError as exc:
             self._set("control_note", self.control_note, _error(str(exc)))
 

@@ -231,13 +231,25 @@ class LiveBench:
         Each run writes into a folder of its own here.
     udp_port : int or None
         Send every sample to 127.0.0.1:PORT (None: no UDP stream).
+    measure, prescaler
+        What the page's lock-step runs measure over XCP DAQ (``--measure``; none by default).
     """
 
-    def __init__(self, out_root: Path, *, udp_port: int | None = None, plant: str = "auto") -> None:
+    def __init__(
+        self,
+        out_root: Path,
+        *,
+        udp_port: int | None = None,
+        plant: str = "auto",
+        measure: tuple[MeasDef, ...] = (),
+        prescaler: int = 1,
+    ) -> None:
         self.out_root = Path(out_root)
         self.udp = UdpStream(udp_port) if udp_port is not None else None
         self.plant = plant
-        self.request = RunRequest()
+        self.measure = measure
+        self.prescaler = prescaler
+        self.request = RunRequest(measure=measure, prescaler=prescaler)
         self.run: LiveRun | None = None
         self.feed: Feed | None = None
         self.run_id = 0
