@@ -81,8 +81,10 @@ def test_a_firmware_with_a_defect_fails_the_requirement_that_covers_it(
 
 @pytest.fixture
 def cpu_hog() -> Iterator[None]:
-    """Two processes that keep a core each busy for the test's length."""
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    """Two processes that keep a core each busy for the test's length, and stop by themselves
+    when the test's process is gone (a killed pytest left them spinning)."""
+    spin = "import os\nparent = os.getppid()\nwhile os.getppid() == parent: pass"
+    hogs = [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(2)]
     try:
         yield
     finally:

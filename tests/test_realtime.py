@@ -282,6 +282,37 @@ def test_the_host_starts_at_the_epoch_and_rearms_a_safe_firmware_once() -> None:
     assert stats["firmware_state_entries"] == {"RUN": 2, "SAFE": 1, "READY": 1}
 
 
+def test_a_trial_start_in_periods_the_host_skipped_goes_out_on_its_next_frame() -> None:
+    """A stall of 15 periods just before trial 1's start (CI: a real-time learn measured 29
+    of 30 trials, one TrialStart lost with the periods the host skipped): the host's next
+    SETPOINT carries it, and the event log says so."""
+    now = FakeTime(T0)
+    epoch = T0 + 0.05
+    sc = load("fast-cycle")
+    start = sc.trial_starts[1]
+    sc = load("fast-cycle", duration_s=(start + 40) * dbc.PERIOD_S)
+
+    class Stalling(HostProgram):
+        def on_tick(self, k: int, late_s: float) -> bool:
+            i = round((self.clock.deadline(k) - self.clock.phase_s - self.epoch) / 0.01)
+            more = super().on_tick(k, late_s)
+            if i == start - 3:
+                now.t += 0.15  # held for 15 periods: more than the loop catches up
+            return more
+
+    bus = FakeBus(now)
+    host = Stalling(bus, sc, clock(now, SETPOINT_PHASE_S), epoch=epoch)  # type: ignore[arg-type]
+    stats = host.run()
+    marks = [
+        round((t - epoch - SETPOINT_PHASE_S) / 0.01)
+        for t, m in bus.sent
+        if m.arbitration_id == dbc.SETPOINT_ID and codec.setpoint_unpack(m.data).trial_start
+    ]
+    assert stats["skipped_periods"] > 0 and stats["trial_starts_carried"] == 1
+    assert len(marks) == 2 and marks[0] == 0 and start < marks[1] <= start + 15, marks
+    assert stats["events"]["by_kind"].get("trial_start_carried") == 1
+
+
 def test_a_re_arm_pulse_that_did_not_get_through_is_repeated_while_safe_persists() -> None:
     """Seen in a loaded CI-like run: the one Enable = 0 frame was refused in the burst after
     a machine stall, and the firmware ended the run in SAFE with the host sending Enable = 1."""

@@ -77,6 +77,10 @@ class HostProgram(NodeLoop):
         self.states_seen: dict[str, int] = {}
         self._changes = list(scenario.gain_changes)
         self._pushers: list[threading.Thread] = []
+        self._trial_starts = sorted(scenario.trial_starts)
+        self._last_sent = -1
+        self.trial_starts_carried = 0
+        """Trial starts in periods the loop skipped, sent on the next frame instead."""
 
     def first_index(self) -> int:
         k0 = self.clock.index_after(self.epoch + self.clock.phase_s - self.clock.period_s)
@@ -96,6 +100,18 @@ class HostProgram(NodeLoop):
         elif cid == dbc.PLANT_FEEDBACK_ID:
             self.feedback.arrived()
 
+    def _carried_trial_start(self, i: int, deadline: float) -> bool:
+        """True if a trial started in a period the loop skipped (it fell behind, or began
+        late): this frame then carries its TrialStart, periods late, and the trial is not
+        lost from the trace and the firmware's learning; logged as ``trial_start_carried``."""
+        last, self._last_sent = self._last_sent, i
+        skipped = [k for k in self._trial_starts if last < k < i]
+        if not skipped:
+            return False
+        self.trial_starts_carried += len(skipped)
+        self.note_event(deadline, "trial_start_carried", tick=skipped[-1], sent_at_tick=i)
+        return True
+
     def start_at(self, epoch: float, end_t: float | None) -> None:
         super().start_at(epoch, end_t)
         self.epoch = epoch
@@ -109,7 +125,7 @@ class HostProgram(NodeLoop):
         deadline = self.clock.deadline(k)
         self.status.close(deadline)
         self.feedback.close(deadline)
-        self.sender.send(i, self.clock.now())
+        self.sender.send(i, self.clock.now(), trial_start=self._carried_trial_start(i, deadline))
         t_i = i * self.clock.period_s
         if self._changes and self._changes[0].t_s <= t_i + 1e-9:
             change = self._changes.pop(0)
@@ -165,6 +181,7 @@ class HostProgram(NodeLoop):
         return {
             "setpoints_sent": self.sender.sent,
             "send_errors": self.sender.send_errors,
+            "trial_starts_carried": self.trial_starts_carried,
             "missing_status": self.status.missing,
             "late_status": self.status.late,
             "missing_feedback": self.feedback.missing,

@@ -194,8 +194,11 @@ class HostSender:
         self.rearm_retries += retry
         return enable
 
-    def send(self, k: int, t_s: float, *, enable: bool | None = None) -> list[can.Message]:
-        """Tick ``k``'s frames; ``enable`` None: the source's, else the re-arm rule decides."""
+    def send(
+        self, k: int, t_s: float, *, enable: bool | None = None, trial_start: bool = False
+    ) -> list[can.Message]:
+        """Tick ``k``'s frames; ``enable`` None: the source's, else the re-arm rule decides;
+        ``trial_start``: set TrialStart whatever the source says (a start carried over)."""
         cmd = self.source.command(k)
         if enable is None:
             enable = cmd.enable
@@ -204,7 +207,10 @@ class HostSender:
         frames = [
             self._setpoint.send_data(
                 self._pack_setpoint(
-                    int(enable), int(cmd.trial_start), cmd.controller, cmd.setpoint_m
+                    int(enable),
+                    int(cmd.trial_start or trial_start),
+                    cmd.controller,
+                    cmd.setpoint_m,
                 ),
                 t_s,
             ),
