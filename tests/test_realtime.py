@@ -313,6 +313,31 @@ def test_a_trial_start_in_periods_the_host_skipped_goes_out_on_its_next_frame() 
     assert stats["events"]["by_kind"].get("trial_start_carried") == 1
 
 
+def test_a_trial_start_whose_setpoint_the_bus_refused_goes_out_on_the_next_frame() -> None:
+    now = FakeTime(T0)
+    epoch = T0 + 0.05
+    start = load("fast-cycle").trial_starts[1]
+    sc = load("fast-cycle", duration_s=(start + 10) * dbc.PERIOD_S)
+
+    class Refusing(FakeBus):
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            i = round((self.now.t - epoch - SETPOINT_PHASE_S) / 0.01)
+            if msg.arbitration_id == dbc.SETPOINT_ID and i == start:
+                raise can.CanOperationError("no buffer space (a test's)")
+            super().send(msg, timeout)
+
+    bus = Refusing(now)
+    host = HostProgram(bus, sc, clock(now, SETPOINT_PHASE_S), epoch=epoch)  # type: ignore[arg-type]
+    stats = host.run()
+    marks = [
+        round((t - epoch - SETPOINT_PHASE_S) / 0.01)
+        for t, m in bus.sent
+        if m.arbitration_id == dbc.SETPOINT_ID and codec.setpoint_unpack(m.data).trial_start
+    ]
+    assert marks == [0, start + 1] and stats["trial_starts_carried"] == 1
+    assert stats["send_errors"] == 1
+
+
 def test_a_re_arm_pulse_that_did_not_get_through_is_repeated_while_safe_persists() -> None:
     """Seen in a loaded CI-like run: the one Enable = 0 frame was refused in the burst after
     a machine stall, and the firmware ended the run in SAFE with the host sending Enable = 1."""

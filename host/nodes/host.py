@@ -102,8 +102,9 @@ class HostProgram(NodeLoop):
 
     def _carried_trial_start(self, i: int, deadline: float) -> bool:
         """True if a trial started in a period the loop skipped (it fell behind, or began
-        late): this frame then carries its TrialStart, periods late, and the trial is not
-        lost from the trace and the firmware's learning; logged as ``trial_start_carried``."""
+        late) or whose SETPOINT the bus refused: this frame then carries its TrialStart,
+        periods late, and the trial is not lost from the trace and the firmware's learning;
+        logged as ``trial_start_carried``."""
         last, self._last_sent = self._last_sent, i
         skipped = [k for k in self._trial_starts if last < k < i]
         if not skipped:
@@ -125,7 +126,12 @@ class HostProgram(NodeLoop):
         deadline = self.clock.deadline(k)
         self.status.close(deadline)
         self.feedback.close(deadline)
-        self.sender.send(i, self.clock.now(), trial_start=self._carried_trial_start(i, deadline))
+        last = self._last_sent
+        sent = self.sender.send(
+            i, self.clock.now(), trial_start=self._carried_trial_start(i, deadline)
+        )
+        if not any(m.arbitration_id == dbc.SETPOINT_ID for m in sent):
+            self._last_sent = last  # the bus refused it: a trial start in it goes on the next
         t_i = i * self.clock.period_s
         if self._changes and self._changes[0].t_s <= t_i + 1e-9:
             change = self._changes.pop(0)
