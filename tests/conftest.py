@@ -46,6 +46,19 @@ def vcan_up(channel: str = VCAN) -> bool:
     return True
 
 
+WORKERS_PER_CORE = 2
+"""``-n auto``: workers per core the process may run on.  Most of the suite's long tests wait
+(real-time runs at 100 Hz, an emulated MCU, a browser) rather than compute: in a run
+measured at load 8-17, 1245 tests' wall times summed to 2764 s and their CPU times to 510 s.
+``PYTEST_XDIST_AUTO_NUM_WORKERS`` still says how many, where it is set."""
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return None  # pytest-xdist's own rule reads it
+    return WORKERS_PER_CORE * len(os.sched_getaffinity(0))
+
+
 TRANSPORTS = ("virtual", "inprocess")
 """python-can's ``virtual`` interface and the project's zero-copy ``inprocess`` one
 (host.interfaces.inprocess): a bus-facing test that takes the ``interface`` fixture runs on
