@@ -145,11 +145,23 @@ IMPLY_SLOW = ("processes", "realtime", "dask", "socketcan", "qemu", "browser")
 browser, or run on the wall clock)."""
 
 
+def shares_a_module_fixture(item: pytest.Item) -> bool:
+    """Whether ``item`` uses a module-scoped fixture (a run, a build, a cluster's study)."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    return any(defs and defs[-1].scope == "module" for defs in info.name2fixturedefs.values())
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """The markers that imply ``slow`` add it; tests marked ``socketcan`` skip, with one
-    reason, where vcan0 is not up: the normal run never boots a VM; `.ci/run` runs the
-    tier inside one (.ci/vm/boot)."""
+    """The markers that imply ``slow`` add it; the tests of a module that share a
+    module-scoped fixture go to one xdist worker (``--dist loadgroup``: the fixture is built
+    once, not once on every worker that gets one of them); tests marked ``socketcan`` skip,
+    with one reason, where vcan0 is not up: the normal run never boots a VM; `.ci/run` runs
+    the tier inside one (.ci/vm/boot)."""
     for item in items:
+        if not item.get_closest_marker("xdist_group") and shares_a_module_fixture(item):
+            item.add_marker(pytest.mark.xdist_group(f"module:{item.nodeid.split('::')[0]}"))
         if any(item.get_closest_marker(m) for m in IMPLY_SLOW) and not item.get_closest_marker(
             "slow"
         ):
