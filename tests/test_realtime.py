@@ -282,6 +282,15 @@ def test_the_host_starts_at_the_epoch_and_rearms_a_safe_firmware_once() -> None:
     assert stats["firmware_state_entries"] == {"RUN": 2, "SAFE": 1, "READY": 1}
 
 
+def _trial_marks(bus: FakeBus, epoch: float) -> list[int]:
+    """The scenario ticks of the SETPOINT frames the host sent with TrialStart."""
+    return [
+        round((t - epoch - SETPOINT_PHASE_S) / 0.01)
+        for t, m in bus.sent
+        if m.arbitration_id == dbc.SETPOINT_ID and codec.setpoint_unpack(m.data).trial_start
+    ]
+
+
 def test_a_trial_start_in_periods_the_host_skipped_goes_out_on_its_next_frame() -> None:
     """A stall of 15 periods just before trial 1's start (CI: a real-time learn measured 29
     of 30 trials, one TrialStart lost with the periods the host skipped): the host's next
@@ -303,11 +312,7 @@ def test_a_trial_start_in_periods_the_host_skipped_goes_out_on_its_next_frame() 
     bus = FakeBus(now)
     host = Stalling(bus, sc, clock(now, SETPOINT_PHASE_S), epoch=epoch)  # type: ignore[arg-type]
     stats = host.run()
-    marks = [
-        round((t - epoch - SETPOINT_PHASE_S) / 0.01)
-        for t, m in bus.sent
-        if m.arbitration_id == dbc.SETPOINT_ID and codec.setpoint_unpack(m.data).trial_start
-    ]
+    marks = _trial_marks(bus, epoch)
     assert stats["skipped_periods"] > 0 and stats["trial_starts_carried"] == 1
     assert len(marks) == 2 and marks[0] == 0 and start < marks[1] <= start + 15, marks
     assert stats["events"]["by_kind"].get("trial_start_carried") == 1
@@ -329,11 +334,7 @@ def test_a_trial_start_whose_setpoint_the_bus_refused_goes_out_on_the_next_frame
     bus = Refusing(now)
     host = HostProgram(bus, sc, clock(now, SETPOINT_PHASE_S), epoch=epoch)  # type: ignore[arg-type]
     stats = host.run()
-    marks = [
-        round((t - epoch - SETPOINT_PHASE_S) / 0.01)
-        for t, m in bus.sent
-        if m.arbitration_id == dbc.SETPOINT_ID and codec.setpoint_unpack(m.data).trial_start
-    ]
+    marks = _trial_marks(bus, epoch)
     assert marks == [0, start + 1] and stats["trial_starts_carried"] == 1
     assert stats["send_errors"] == 1
 
