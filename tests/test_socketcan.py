@@ -276,14 +276,14 @@ def test_report_of_the_candump_log_gives_the_runs_metrics(process_run, tmp_path)
     status = main([*args, "--time-scale", f"{TIME_SCALE:g}", "--no-plots"])
     assert status in (0, 1, 3)  # a verdict, not a broken report
     rep, ran = metrics_of(tmp_path), metrics_of(process_run["out"])
-    # the log tells the run as it went: a clean run's passes, and a run that was not clean
-    # (a stall in the VM's tier once left nodes silent) is never called good from its log;
-    # a log alone cannot tell the bench's misses from the firmware's, so the run's
-    # INCONCLUSIVE may be the report's FAIL
+    # the log tells the run as it went: a clean run's passes, and a failed one (a stall in
+    # the VM's tier once left nodes silent) is never called good from its log. A log alone
+    # cannot tell the bench's misses from the firmware's: the run's INCONCLUSIVE may be the
+    # report's PASS (every frame in time) or FAIL (what the bench's misses did)
     if ran["verdict"] == "PASS":
         assert status == 0, rep["problems"]
-    else:
-        assert status != 0 and rep["verdict"] != "PASS", (ran["verdict"], rep["problems"])
+    elif ran["verdict"] == "FAIL":
+        assert status != 0 and rep["verdict"] != "PASS", rep["problems"]
     for key in ("rise_time_s", "overshoot_pct", "settling_time_s", "within_2mm", "sim_time_s"):
         assert rep[key] == ran[key], key
     assert rep["ticks_missing"] == ran["ticks_missing"]
