@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +54,7 @@ __all__ = [
     "WEIGHT",
     "Number",
     "Numbers",
+    "HelpFormatter",
     "add_engine_options",
     "add_firmware_option",
     "add_scenario_options",
@@ -62,6 +64,34 @@ __all__ = [
     "seconds",
     "verdict_status",
 ]
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every subcommand's ``--help`` (cantools' manner): argparse appends each option's
+    default, ``(default: X)``, a list's as it is typed (``1,3``).  Descriptions and epilogs
+    keep their lines as written (the examples are laid out by hand); a line longer than the
+    terminal is wrapped as prose.  No default is appended where it would say nothing: a
+    flag's (``store_true``: off), a default of None or an empty list (the option's help says
+    what happens without it, e.g. a default computed at run time)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        default = action.default
+        if action.nargs == 0 or default is None or default == []:
+            return action.help
+        if isinstance(default, list | tuple) and "%(default)" not in (action.help or ""):
+            typed = ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in default)
+            return f"{action.help or ''} (default: {typed.replace('%', '%%')})"
+        return super()._get_help_string(action)
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        lines = []
+        for line in text.splitlines():
+            if not line or line[0].isspace() or len(indent + line) <= width:
+                lines.append(indent + line)
+            else:
+                lines += textwrap.wrap(line, width, initial_indent=indent, subsequent_indent=indent)
+        return "\n".join(lines)
+
 
 DURATION = seconds(MAX_DURATION_S)
 """A scenario's duration (simulated time): what a scenario file may ask for."""
@@ -137,7 +167,7 @@ def add_firmware_option(p: argparse.ArgumentParser, *, emulated: bool = False) -
         "--firmware",
         choices=choices,
         default="python",
-        help="the firmware on the bench: the Python model (default, the reference) or its C "
+        help="the firmware on the bench: the Python model (the reference) or its C "
         f"twin (firmware_c/, compiled at install), with the same XCP, NVM and timing{extra}",
     )
 
@@ -165,9 +195,10 @@ def add_study_output_options(
     """What every many-run study takes: ``--out DIR`` (``out``: a default path, or the text
     of a default computed from the arguments, the argument then None), ``--quiet``, the bench
     engine's options and, with ``dask``, the parallel engine's."""
+    computed = "" if isinstance(out, Path) else f" (default {out})"  # else the formatter's
     default = Path(out) if isinstance(out, Path) else None
     p.add_argument(
-        "--out", type=Path, default=default, metavar="DIR", help=f"output directory (default {out})"
+        "--out", type=Path, default=default, metavar="DIR", help=f"output directory{computed}"
     )
     p.add_argument("--quiet", action="store_true", help=quiet)
     if dask:
@@ -183,7 +214,7 @@ def add_bench_engine_options(p: argparse.ArgumentParser) -> None:
         "--engine",
         choices=ENGINES,
         default=DEFAULT_ENGINE,
-        help="kernel: every run in one compiled loop with the C firmware (default, fast); "
+        help="kernel: every run in one compiled loop with the C firmware (fast); "
         "bus: every node on python-can, the reference. The kernel falls back to the bus where "
         "it cannot run (the Python firmware, no C compiler or numba) and says so once",
     )

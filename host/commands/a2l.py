@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.commands import HelpFormatter
 from host.errors import UsageError
 from host.gains.a2l import render
 from host.jsonfile import write_text
@@ -18,7 +19,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description="Write an A2L file describing every calibration parameter (address, "
         "type, scaling, limits) and the XCP-on-CAN connection, from the parameter table.",
         epilog="example:\n  pneubench a2l --out pneubench.a2l",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument(
         "--out",

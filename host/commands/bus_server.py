@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from host.commands import PORT
+from host.commands import PORT, HelpFormatter
 from host.errors import UsageError
 from host.jsonfile import write_json
 from host.nodes.cli import SWITCH_INTERVAL_S, add_sched_options, sched_of
@@ -37,13 +37,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench bus-server --port 54701 &\n"
             "  pneubench plant -i remote -c ws://127.0.0.1:54701/ &"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument(
         "--port",
         type=PORT,
         default=DEFAULT_PORT,
-        help=f"TCP port (default {DEFAULT_PORT}; 0 picks a free one)",
+        help="TCP port (0 picks a free one)",
     )
     p.add_argument(
         "--channel",

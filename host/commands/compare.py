@@ -9,7 +9,7 @@ from pathlib import Path
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from host.analysis.verdict import exit_status
-from host.commands import DURATION, add_study_output_options
+from host.commands import DURATION, HelpFormatter, add_study_output_options
 from host.errors import UsageError
 from host.studies.compare import (
     DEFAULT_CONTROLLERS,
@@ -28,13 +28,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description="Run the paper's tracking and disturbance tests (lock-step) for each "
         "controller and print Tables 2 and 3 beside the paper's values; writes each run's "
         "trace and metrics.json, compare.json and the plots of Figs. 13-16 to --out.",
+        formatter_class=HelpFormatter,
     )
     p.add_argument(
         "--controllers",
         default=",".join(DEFAULT_CONTROLLERS),
         metavar="NAME,...",
-        help="firmware controllers at their calibration defaults "
-        f"(default {','.join(DEFAULT_CONTROLLERS)})",
+        help="firmware controllers at their calibration defaults",
     )
     p.add_argument(
         "--include-tuned",

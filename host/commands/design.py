@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from host.analysis.figures import plot_sigma
-from host.commands import GAIN_V_M, Number, count
+from host.commands import GAIN_V_M, HelpFormatter, Number, count
 from host.design import ilc as design
 from host.errors import UsageError
 from host.gains.rules import firmware_verdict
@@ -22,6 +22,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "for the given gains, the gains that satisfy eq. 52 within the saturation bound, "
         "sigma against m1 (Fig. 10, sigma.png) and what the firmware's commit check says. "
         "Writes design.json and sigma.png to --out.",
+        formatter_class=HelpFormatter,
     )
     p.add_argument(
         "--from",
@@ -35,7 +36,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--fit",
         default="integrator_lag",
         metavar="NAME",
-        help="which fitted model of --from (default integrator_lag)",
+        help="which fitted model of --from",
     )
     p.add_argument(
         "--amplitude",
@@ -44,27 +45,23 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="V",
         help="which amplitude's fit of --from (default the first)",
     )
-    p.add_argument("--m0", type=GAIN_V_M, default=60.0, help="ILC gain m0 [V/m] (default 60)")
-    p.add_argument("--m1", type=GAIN_V_M, default=60.0, help="ILC gain m1 [V/m] (default 60)")
-    p.add_argument(
-        "--alpha", type=Number(0.0, 1.0), default=0.25, help="forgetting factor (default 0.25)"
-    )
+    p.add_argument("--m0", type=GAIN_V_M, default=60.0, help="ILC gain m0 [V/m]")
+    p.add_argument("--m1", type=GAIN_V_M, default=60.0, help="ILC gain m1 [V/m]")
+    p.add_argument("--alpha", type=Number(0.0, 1.0), default=0.25, help="forgetting factor")
     p.add_argument(
         "--u-max",
         type=Number(0.0, 12.0, lo_open=True, unit="V"),
         default=12.0,
         metavar="V",
-        help="valve saturation [V] (default 12)",
+        help="valve saturation [V]",
     )
-    p.add_argument(
-        "--n", type=count(1, 200), default=4, help="size of the lifted plant shown (default 4)"
-    )
+    p.add_argument("--n", type=count(1, 200), default=4, help="size of the lifted plant shown")
     p.add_argument(
         "--out",
         type=Path,
         default=Path("runs/design"),
         metavar="DIR",
-        help="output directory (default runs/design)",
+        help="output directory",
     )
     p.add_argument("--quiet", action="store_true", help="print nothing")
     p.set_defaults(func=_do_design)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from host.analysis.export import COLUMNS, FORMATS, columns, write
 from host.analysis.trace import read
+from host.commands import HelpFormatter
 from host.errors import UsageError
 
 
@@ -24,7 +25,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         epilog="examples:\n"
         "  pneubench export runs/paper-tracking-ilc/trace.blf run.csv\n"
         "  pneubench export runs/paper-tracking-ilc/trace.blf run.mat run.parquet",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("trace", type=Path, help="trace file (.blf, .asc, .log, .csv, .trc, .mf4)")
     p.add_argument("out", type=Path, nargs="+", help=f"output file(s): {', '.join(FORMATS)}")

@@ -16,6 +16,7 @@ from host.analysis.summary import verdict_lines
 from host.commands import (
     DURATION,
     SEED,
+    HelpFormatter,
     add_firmware_option,
     add_scenario_options,
     check_firmware,
@@ -37,6 +38,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "injected, detected and refused (by reason), SAFE entries and the time to SAFE, "
         "and the tracking-error cost; writes faults.json and faults.png to --out. "
         f"Faults: {', '.join(KINDS)} (host/interfaces/faultspec.py, docs/faults.md).",
+        formatter_class=HelpFormatter,
     )
     add_scenario_options(p)
     add_firmware_option(p)
@@ -52,7 +54,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=DURATION, default=None, metavar="S", help="override")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="output directory")
     p.add_argument(
-        "--clock", choices=("lockstep", "realtime"), default="lockstep", help="(default lockstep)"
+        "--clock", choices=("lockstep", "realtime"), default="lockstep", help="the bench's clock"
     )
     p.add_argument("--no-plots", action="store_true", help="skip faults.png")
     p.add_argument("--json", action="store_true", help="print the report as JSON")

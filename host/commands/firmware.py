@@ -9,7 +9,7 @@ from pathlib import Path
 
 from host.bench import firmware as firmware_impl
 from host.bench.firmware import IMPLEMENTATIONS
-from host.commands import PHASE_MS, PORT
+from host.commands import PHASE_MS, PORT, HelpFormatter
 from host.errors import UsageError
 from host.interfaces.busopts import bus_kwargs
 from host.nodes.cli import add_node_options, clock_of, end_of, node_filters, run_node, sched_of
@@ -43,13 +43,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "socket://127.0.0.1:PORT)\n"
             "  pneubench firmware --target qemu --port 5555 --nvm fw.nvm"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument(
         "--trigger",
         choices=TRIGGERS,
         default="timer",
-        help="timer: step at its own 100 Hz tick on the newest position (default); "
+        help="timer: step at its own 100 Hz tick on the newest position; "
         "frame: step on each PLANT_FEEDBACK arrival",
     )
     p.add_argument(
@@ -80,7 +80,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--impl",
         choices=IMPLEMENTATIONS,
         default="python",
-        help="the firmware's code: the Python model (default) or its C twin (firmware_c/, "
+        help="the firmware's code: the Python model or its C twin (firmware_c/, "
         "compiled at install), with the same XCP, NVM and timing",
     )
 
@@ -89,7 +89,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--target",
         choices=("host", "qemu"),
         default="host",
-        help="host: this process runs the firmware (default); qemu: the C cross-compiled for a "
+        help="host: this process runs the firmware; qemu: the C cross-compiled for a "
         "Cortex-M4 runs in qemu-system-arm (mps2-an386), its UART an slcan adapter on "
         "127.0.0.1 (printed: -i slcan -c socket://127.0.0.1:PORT); --trigger timer: its "
         "SysTick, real time; --trigger frame: lock-step, a tick per PLANT_FEEDBACK",
@@ -99,7 +99,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         type=PORT,
         default=0,
         metavar="N",
-        help="the UART's TCP port on 127.0.0.1 (default 0: any free one, printed)",
+        help="the UART's TCP port on 127.0.0.1 (0: any free one, printed)",
     )
     g.add_argument(
         "--bridge",

@@ -20,7 +20,7 @@ from firmware_c.toolchain import (
 )
 from host.analysis.trace import read
 from host.bench.replay import check_experiment, check_lockstep, replay
-from host.commands import add_scenario_options
+from host.commands import HelpFormatter, add_scenario_options
 from host.errors import UnavailableError, UsageError
 from host.jsonfile import write_json, write_text
 from host.scenario import load, scenario_hash
@@ -58,7 +58,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench firmware-c cycles --json cycles.json\n"
             "  pneubench firmware-c cycles --markdown   # the README's table"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("action", choices=ACTIONS)
     p.add_argument("trace", nargs="?", type=Path, help="replay: a lock-step run's trace")

@@ -20,7 +20,7 @@ from typing import Any
 
 from firmware_model.params import PARAM_BY_NAME, PARAMS, Params
 from host import gains
-from host.commands import TIMEOUT
+from host.commands import TIMEOUT, HelpFormatter
 from host.errors import UsageError
 from host.gains.rules import accepted_range, advisories, learning_warning
 from host.gains.units import format_physical, short_name
@@ -67,7 +67,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "committed (the firmware validates the whole set at once), waited for and read back.",
         epilog=f"examples:\n  pneubench gains get {BUS}\n  pneubench gains set ilc_m0=50 "
         f"ilc_m1=50 {BUS}\n  pneubench gains save gains.json {BUS}",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     sub = p.add_subparsers(dest="gains_command", metavar="ACTION")
     sub.required = True
@@ -78,7 +78,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             type=TIMEOUT,
             default=0.5,
             metavar="S",
-            help="XCP response timeout per command (default 0.5 s)",
+            help="XCP response timeout per command [s]",
         )
         add_bus_options(q)
 
@@ -95,7 +95,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             help=help,
             description=description,
             epilog=epilog,
-            formatter_class=argparse.RawDescriptionHelpFormatter,
+            formatter_class=HelpFormatter,
         )
 
     g = action(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from host.commands import add_scenario_options
+from host.commands import HelpFormatter, add_scenario_options
 from host.interfaces.busopts import bus_kwargs
 from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, node_filters, run_node
 from host.nodes.host import GAINS_CHECK_LEAD_S, SETPOINT_PHASE_S, HostProgram
@@ -23,7 +23,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "example:\n"
             "  pneubench host --scenario paper-disturbance -i remote -c ws://127.0.0.1:54701/"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     add_scenario_options(p)
     p.add_argument(

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from dbc.enums import CONTROLLER_NAMES
-from host.commands import Number, Numbers, add_study_output_options, count, seconds
+from host.commands import HelpFormatter, Number, Numbers, add_study_output_options, count, seconds
 from host.commands.plant import parse_overrides
 from host.design.experiment import DEFAULT_GAINS, KINDS, Experiment, Setup
 from host.errors import UsageError
@@ -34,47 +34,48 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "eq. 53 and the plant's own sine response beside them. One bench run per amplitude. "
         "Writes identify.json, identify.png and each run's trace to --out; exits 1 if a run "
         "was not clean (SAFE, a stop touched, the excitation not applied).",
+        formatter_class=HelpFormatter,
     )
-    p.add_argument("--signal", choices=KINDS, default=d.kind, help="excitation (default sweep)")
+    p.add_argument("--signal", choices=KINDS, default=d.kind, help="excitation")
     p.add_argument(
         "--amplitudes",
         type=Numbers(Number(0.0, 12.0, lo_open=True, unit="V")),
         default=[1.0, 3.0],
         metavar="V,...",
-        help="peak excitation voltages, one run each (default 1,3)",
+        help="peak excitation voltages, one run each",
     )
     p.add_argument(
         "--band",
         type=Numbers(Number(0.0, 1e6, lo_open=True, unit="Hz"), 2),
         default=[d.f_lo_hz, d.f_hi_hz],
         metavar="LO,HI",
-        help=f"excited band in Hz (default {d.f_lo_hz:g},{d.f_hi_hz:g})",
+        help="excited band in Hz",
     )
     p.add_argument(
         "--period",
         type=seconds(600.0),
         default=d.period_s,
         metavar="S",
-        help=f"one sweep / multisine period (default {d.period_s:g} s)",
+        help="one sweep / multisine period [s]",
     )
     p.add_argument(
         "--periods",
         type=count(1, 1000),
         default=d.periods,
         metavar="N",
-        help=f"periods averaged (default {d.periods})",
+        help="periods averaged",
     )
     p.add_argument(
         "--position",
         type=Number(0.0, 0.2, unit="m"),
         default=d.position_m,
         metavar="M",
-        help=f"hold position (default {d.position_m:g} m)",
+        help="hold position [m]",
     )
     p.add_argument(
         "--controller",
         default="pid",
-        help="the firmware law that holds the rod (default pid, P-only 20 V/m)",
+        help="the firmware law that holds the rod (pid: P-only 20 V/m)",
     )
     p.add_argument(
         "--gains",
@@ -105,14 +106,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         type=Number(0.0, 0.01, unit="m"),
         default=0.0,
         metavar="M",
-        help="white noise on the reported position, RMS in m (default 0)",
+        help="white noise on the reported position, RMS in m",
     )
     p.add_argument(
         "--coherence-min",
         type=Number(0.0, 1.0),
         default=0.9,
         metavar="C",
-        help="bins below this coherence are marked poor and not fitted (default 0.9)",
+        help="bins below this coherence are marked poor and not fitted",
     )
     add_study_output_options(p, Path("runs/identify"))
     p.set_defaults(func=_do_identify)

@@ -12,6 +12,7 @@ from host.analysis.summary import print_learning, print_summary
 from host.bench.processes import ProcessOptions
 from host.commands import (
     UNIX_TIME,
+    HelpFormatter,
     Number,
     add_study_output_options,
     count,
@@ -44,21 +45,20 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench learn --scenario repetitive-cycle --trials 40 --payload 15\n"
             "  pneubench learn --scenario fast-cycle --trials 50 --processes"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument(
         "--scenario",
         default="repetitive-cycle",
         metavar="NAME|FILE",
-        help="shipped scenario or a TOML file; its first trial is the cycle (default "
-        "repetitive-cycle)",
+        help="shipped scenario or a TOML file; its first trial is the cycle",
     )
     p.add_argument(
         "--trials",
         type=count(1, 10000),
         default=DEFAULT_TRIALS,
         metavar="N",
-        help=f"number of trials (default {DEFAULT_TRIALS})",
+        help="number of trials",
     )
     p.add_argument(
         "--payload",
@@ -85,7 +85,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--trigger",
         choices=("timer", "frame"),
         default="timer",
-        help="the firmware's control step: its own 100 Hz timer (default) or each position",
+        help="the firmware's control step: its own 100 Hz timer or each position",
     )
     add_sched_options(g)
     add_bus_options(p)

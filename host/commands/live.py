@@ -17,6 +17,7 @@ from host.analysis.summary import print_summary
 from host.commands import (
     DURATION,
     PORT,
+    HelpFormatter,
     add_firmware_option,
     add_scenario_options,
     check_firmware,
@@ -76,7 +77,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench live --measure law_output,pid_integrator   # DAQ on the page\n"
             "  pneubench run --live --scenario paper-disturbance"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     add_scenario_options(p)
     p.add_argument(

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from host.analysis.trace import SUFFIXES, check_trace_path
-from host.commands import Number, count
+from host.commands import HelpFormatter, Number, count
 from host.errors import UsageError
 from host.nodes.cli import add_node_options, end_of, run_node
 from host.nodes.log import FLUSH_S, LogProgram
@@ -24,7 +24,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench log bench.blf -i remote -c ws://127.0.0.1:54701/\n"
             "  pneubench log bench.log --duration 10 -i socketcan -c vcan0"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("file", type=Path, metavar="FILE", help="trace file to write")
     p.add_argument(
@@ -36,7 +36,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar="S",
         help="hand written frames to the kernel at most S seconds after writing them, so "
-        "a SIGKILL loses at most S of traffic (default 0.05; 0: only when python-can's "
+        "a SIGKILL loses at most S of traffic (0: only when python-can's "
         "buffers fill)",
     )
 

@@ -7,7 +7,7 @@ import importlib.util
 from pathlib import Path
 
 from firmware_model.measurements import MeasDef
-from host.commands import PRESCALER
+from host.commands import PRESCALER, HelpFormatter
 from host.errors import UnavailableError, UsageError
 from host.gains.daq import UnknownMeasurement, parse_names, variables_brief, variables_markdown
 from host.nodes.cli import add_node_options, end_of, epoch_of, run_node
@@ -68,7 +68,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench measure law_output,node_state --prescaler 10 --out m.mf4 "
             "-i socketcan -c vcan0"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument(
         "names", nargs="?", metavar="NAMES", help="variables, comma-separated (short names ok)"

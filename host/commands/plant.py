@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.commands import HelpFormatter
 from host.errors import UsageError
 from host.jsonfile import write_json
 from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, node_filters, run_node
@@ -30,7 +31,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench plant --scenario paper-tracking -i remote -c ws://127.0.0.1:54701/\n"
             "  pneubench plant characterize --out runs/characterize"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument(
         "--scenario",
@@ -55,7 +56,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "example:\n"
             "  pneubench plant characterize --out runs/characterize --set orientation=horizontal"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     c.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     c.add_argument(

@@ -15,7 +15,7 @@ from host.analysis.measurement import MF4_NAME, Measurement
 from host.analysis.results import RunResult
 from host.analysis.summary import print_summary
 from host.analysis.trace import Record, read
-from host.commands import TIME_SCALE, verdict_status
+from host.commands import TIME_SCALE, HelpFormatter, verdict_status
 from host.errors import InputError, UnavailableError, UsageError
 from host.gains.journal import journal_path
 from host.nodes.realtime import check_time_scale
@@ -29,7 +29,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="recompute metrics.json and the plots from a CAN trace",
         description="Decode a trace with the DBC and recompute the run's metrics and plots.",
         epilog="example:\n  pneubench report runs/paper-tracking-ilc/trace.blf --out runs/report",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("trace", type=Path, help="trace file (.blf, .asc, .log, .csv, .trc, .mf4)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
@@ -60,7 +60,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         default=1.0,
         metavar="F",
         help="the trace is of a run on a clock F times slower than real time "
-        "(`run --processes --time-scale F`): its spans are divided by F (default 1)",
+        "(`run --processes --time-scale F`): its spans are divided by F",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no summary")

@@ -22,6 +22,7 @@ from host.commands import (
     STARTUP,
     TIME_SCALE,
     UNIX_TIME,
+    HelpFormatter,
     add_firmware_option,
     add_scenario_options,
     check_firmware,
@@ -64,7 +65,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench run --measure ilc_memory,pid_integrator,law_output\n"
             "  pneubench run --scenario my.toml --trace trace.asc --out runs/mine"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     add_scenario_options(p)
     p.add_argument(
@@ -97,7 +98,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--plant",
         choices=IMPLEMENTATIONS,
         default="auto",
-        help="the plant's code (the same trace from each): auto (default) runs pure Python "
+        help="the plant's code (the same trace from each): auto runs pure Python "
         "for runs under 200 s of simulated time, which end sooner without loading numba, "
         "and longer ones compiled with numba once its code is cached (pure, while it "
         "compiles in the background); compiled waits for a compile; in-process only",
@@ -154,8 +155,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--trigger",
         choices=("timer", "frame"),
         default="timer",
-        help="firmware control step: on its own 100 Hz timer (default) or on each "
-        "position frame's arrival",
+        help="firmware control step: on its own 100 Hz timer or on each position frame's arrival",
     )
     g.add_argument(
         "--kill",

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from host.commands import (
     SEED,
+    HelpFormatter,
     add_scenario_options,
     add_study_output_options,
     count,
@@ -33,7 +34,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "  pneubench sweep --gains runs/tune-paper-tracking-pid/best-gains.json "
         "--vary payload=5:15 --samples 200\n"
         "  pneubench sweep --vary initial_p_a_pa=1e5:3e5 --grid 5 --workers 2",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     add_scenario_options(p)
     p.add_argument(
@@ -56,7 +57,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         type=count(1, 1_000_000),
         default=None,
         metavar="N",
-        help="points of a Latin hypercube (default 200)",
+        help="points of a Latin hypercube",
     )
     g.add_argument(
         "--grid",

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from host.analysis.verdict import Verdict, exit_status
+from host.commands import HelpFormatter
 from host.errors import StorageError, UnavailableError, UsageError
 
 SUITE = "host.benchtest.suite"
@@ -41,7 +42,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             "  pneubench test --init fw-tests          # a copy to start your own from\n"
             "  pneubench test fw-tests/ --bench fw-tests/benches/process.toml"
         ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument(
         "--bench",

@@ -13,6 +13,7 @@ from host import gains
 from host.commands import (
     SEED,
     WEIGHT,
+    HelpFormatter,
     Number,
     add_scenario_options,
     add_study_output_options,
@@ -46,7 +47,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "  pneubench tune --controller ilc --params ilc_m0=20:60 --params ilc_alpha=0:0.9\n"
         "  pneubench tune --controller pid --scheduler tcp://127.0.0.1:8786\n"
         "  pneubench tune --controller pid --push '-i remote -c ws://127.0.0.1:54701/'",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     add_scenario_options(p)
     _add_search_options(p)
@@ -78,7 +79,7 @@ def _add_search_options(p: argparse.ArgumentParser) -> None:
         type=count(1, 1_000_000),
         default=TuneSettings.budget,
         metavar="N",
-        help=f"evaluations at most (default {TuneSettings.budget})",
+        help="evaluations at most",
     )
     p.add_argument(
         "--seed",
@@ -92,7 +93,7 @@ def _add_search_options(p: argparse.ArgumentParser) -> None:
         type=count(2, 1000),
         default=TuneSettings.popsize,
         metavar="P",
-        help=f"population per parameter (default {TuneSettings.popsize})",
+        help="population per parameter",
     )
 
 
@@ -104,7 +105,7 @@ def _add_stop_options(c: argparse._ArgumentGroup) -> None:
         default=TuneSettings.tol,
         metavar="T",
         help="scipy's convergence: stop when the population's costs spread less than T times "
-        f"their mean (default {TuneSettings.tol:g}; 0: never)",
+        "their mean (0: never)",
     )
     c.add_argument(
         "--patience",
@@ -112,14 +113,14 @@ def _add_stop_options(c: argparse._ArgumentGroup) -> None:
         default=TuneSettings.patience,
         metavar="G",
         help="stop when the best cost improved by less than --min-improvement over G "
-        f"generations (default {TuneSettings.patience}; 0: never)",
+        "generations (0: never)",
     )
     c.add_argument(
         "--min-improvement",
         type=Number(0.0, 1.0),
         default=TuneSettings.min_improvement,
         metavar="R",
-        help=f"relative improvement that counts (default {TuneSettings.min_improvement:g})",
+        help="relative improvement that counts",
     )
 
 
@@ -131,43 +132,42 @@ def _add_cost_options(g: argparse._ArgumentGroup) -> None:
         type=WEIGHT,
         default=w.overshoot_per_pct,
         metavar="W",
-        help=f"per %% of first-step overshoot above --overshoot-limit "
-        f"(default {w.overshoot_per_pct:g})",
+        help="per %% of first-step overshoot above --overshoot-limit",
     )
     g.add_argument(
         "--overshoot-limit",
         type=Number(0.0, 1000.0, unit="%"),
         default=w.overshoot_limit_pct,
         metavar="PCT",
-        help=f"overshoot allowed without penalty (default {w.overshoot_limit_pct:g} %%)",
+        help="overshoot allowed without penalty [%%]",
     )
     g.add_argument(
         "--w-settling",
         type=WEIGHT,
         default=w.settling_per_s,
         metavar="W",
-        help=f"per s of 2 %% settling summed over the steps (default {w.settling_per_s:g})",
+        help="per s of 2 %% settling summed over the steps",
     )
     g.add_argument(
         "--w-unheld",
         type=WEIGHT,
         default=w.unheld_per_step,
         metavar="W",
-        help=f"per step not held within +-2 mm (default {w.unheld_per_step:g})",
+        help="per step not held within +-2 mm",
     )
     g.add_argument(
         "--w-saturation",
         type=WEIGHT,
         default=w.saturation_per_s,
         metavar="W",
-        help=f"per s with the valve at +-12 V (default {w.saturation_per_s:g})",
+        help="per s with the valve at +-12 V",
     )
     g.add_argument(
         "--w-unclean",
         type=WEIGHT,
         default=w.unclean,
         metavar="W",
-        help=f"for a run that was not clean (default {w.unclean:g})",
+        help="for a run that was not clean",
     )
 
 

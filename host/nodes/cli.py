@@ -105,7 +105,7 @@ def add_node_options(
             metavar="F",
             help="wall seconds per second of scenario time: every 10 ms period lasts F times "
             "as long (a machine too slow for the 10 ms grid, e.g. an emulated one); every "
-            "node of the bench must run with the same F (default 1: real time)",
+            "node of the bench must run with the same F (1: real time)",
         )
     if phase_ms is not None:
         p.add_argument(
@@ -113,7 +113,7 @@ def add_node_options(
             type=PHASE_MS,
             default=phase_ms,
             metavar="MS",
-            help=f"offset of this node's deadlines in the 10 ms grid (default {phase_ms:g})",
+            help="offset of this node's deadlines in the 10 ms grid",
         )
     if step:
         p.add_argument(
@@ -146,7 +146,7 @@ def add_sched_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> N
         type=RT_PRIORITY_ARG,
         default=RT_PRIORITY,
         metavar="N",
-        help=f"real-time priority 1..99 (default {RT_PRIORITY})",
+        help="real-time priority 1..99",
     )
     g.add_argument(
         "--cpus",
