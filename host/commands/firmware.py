@@ -45,6 +45,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         ),
         formatter_class=HelpFormatter,
     )
+    _add_boot_options(p)
+    _add_mcu_options(p.add_argument_group("the emulated MCU (--target qemu)"))
+    add_node_options(p, phase_ms=None, epoch=False, step=True)
+    p.set_defaults(func=_do_firmware)
+
+
+def _add_boot_options(p: argparse.ArgumentParser) -> None:
+    """How the firmware steps and boots: trigger, phase, boot set, NVM, XCP, its code."""
     p.add_argument(
         "--trigger",
         choices=TRIGGERS,
@@ -84,7 +92,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "compiled at install), with the same XCP, NVM and timing",
     )
 
-    g = p.add_argument_group("the emulated MCU (--target qemu)")
+
+def _add_mcu_options(g: argparse._ArgumentGroup) -> None:
+    """``--target qemu``: the emulated MCU, its UART's port, the bridge to the bench's bus."""
     g.add_argument(
         "--target",
         choices=("host", "qemu"),
@@ -107,9 +117,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="also join the bench's bus (the bus options or python-can's configuration) and "
         "forward frames both ways (how `run --processes --firmware qemu` runs it)",
     )
-
-    add_node_options(p, phase_ms=None, epoch=False, step=True)
-    p.set_defaults(func=_do_firmware)
 
 
 def _do_firmware(args: argparse.Namespace) -> int:

@@ -71,43 +71,78 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     sub = p.add_subparsers(dest="gains_command", metavar="ACTION")
     sub.required = True
+    _add_get(sub)
+    _add_set(sub)
+    _add_save(sub)
+    _add_load(sub)
+    p.set_defaults(func=_do_gains)
 
-    def common(q: argparse.ArgumentParser) -> None:
-        q.add_argument(
-            "--timeout",
-            type=TIMEOUT,
-            default=0.5,
-            metavar="S",
-            help="XCP response timeout per command [s]",
-        )
-        add_bus_options(q)
 
-    def action(
-        name: str, help: str, description: str, example: str, table: bool = False
-    ) -> argparse.ArgumentParser:
-        epilog = f"example:\n  pneubench gains {name} {example}"
-        if table:
-            epilog = (
-                f"parameters (physical values, in their unit):\n{parameter_table()}\n\n{epilog}"
-            )
-        return sub.add_parser(
-            name,
-            help=help,
-            description=description,
-            epilog=epilog,
-            formatter_class=HelpFormatter,
-        )
+def _action(
+    sub: argparse._SubParsersAction,
+    name: str,
+    help: str,
+    description: str,
+    example: str,
+    table: bool = False,
+) -> argparse.ArgumentParser:
+    """The parser of ``gains NAME``, its example (and with ``table`` the parameters) below."""
+    epilog = f"example:\n  pneubench gains {name} {example}"
+    if table:
+        epilog = f"parameters (physical values, in their unit):\n{parameter_table()}\n\n{epilog}"
+    parser: argparse.ArgumentParser = sub.add_parser(
+        name,
+        help=help,
+        description=description,
+        epilog=epilog,
+        formatter_class=HelpFormatter,
+    )
+    return parser
 
-    g = action(
+
+def _add_xcp_options(q: argparse.ArgumentParser) -> None:
+    """What every action takes: the XCP timeout and the bus."""
+    q.add_argument(
+        "--timeout",
+        type=TIMEOUT,
+        default=0.5,
+        metavar="S",
+        help="XCP response timeout per command [s]",
+    )
+    add_bus_options(q)
+
+
+def _add_commit_options(q: argparse.ArgumentParser) -> None:
+    """What a change takes (``set``, ``load``): --store and the wait for its tick."""
+    q.add_argument(
+        "--store",
+        action="store_true",
+        help="also write the new set to NVM, and check that it was written",
+    )
+    q.add_argument(
+        "--apply-timeout",
+        type=TIMEOUT,
+        default=1.0,
+        metavar="S",
+        help="longest wait for the firmware tick that applies the commit",
+    )
+
+
+def _add_get(sub: argparse._SubParsersAction) -> None:
+    g = _action(
+        sub,
         "get",
         "print the active parameter set",
         "Print the set the firmware runs on (its active page), physical and raw.",
         BUS,
     )
     g.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    common(g)
+    _add_xcp_options(g)
 
-    s = action(
+
+def _add_set(sub: argparse._SubParsersAction) -> None:
+    s = _action(
+        sub,
         "set",
         "write, commit and verify parameters",
         "Change parameters of the running firmware: write them, commit the whole set "
@@ -124,21 +159,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="physical value in the table's unit (raw integer with --raw)",
     )
     s.add_argument("--raw", action="store_true", help="VALUEs are raw integers")
-    s.add_argument(
-        "--store",
-        action="store_true",
-        help="also write the new set to NVM, and check that it was written",
-    )
-    s.add_argument(
-        "--apply-timeout",
-        type=TIMEOUT,
-        default=1.0,
-        metavar="S",
-        help="longest wait for the firmware tick that applies the commit",
-    )
-    common(s)
+    _add_commit_options(s)
+    _add_xcp_options(s)
 
-    v = action(
+
+def _add_save(sub: argparse._SubParsersAction) -> None:
+    v = _action(
+        sub,
         "save",
         "save the active set to a JSON file",
         "Read the active set and write it to FILE (raw values authoritative, physical "
@@ -146,30 +173,20 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         f"gains.json {BUS}",
     )
     v.add_argument("file", metavar="FILE")
-    common(v)
+    _add_xcp_options(v)
 
-    ld = action(
+
+def _add_load(sub: argparse._SubParsersAction) -> None:
+    ld = _action(
+        sub,
         "load",
         "push a set saved by 'gains save'",
         "Push every parameter of a saved set, as `gains set` does.",
         f"gains.json --store {BUS}",
     )
     ld.add_argument("file", metavar="FILE")
-    ld.add_argument(
-        "--store",
-        action="store_true",
-        help="also write the new set to NVM, and check that it was written",
-    )
-    ld.add_argument(
-        "--apply-timeout",
-        type=TIMEOUT,
-        default=1.0,
-        metavar="S",
-        help="longest wait for the firmware tick that applies the commit",
-    )
-    common(ld)
-
-    p.set_defaults(func=_do_gains)
+    _add_commit_options(ld)
+    _add_xcp_options(ld)
 
 
 def value_table(values: Params) -> str:

@@ -36,6 +36,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "was not clean (SAFE, a stop touched, the excitation not applied).",
         formatter_class=HelpFormatter,
     )
+    _add_excitation_options(p, d)
+    _add_loop_and_plant_options(p)
+    add_study_output_options(p, Path("runs/identify"))
+    p.set_defaults(func=_do_identify)
+
+
+def _add_excitation_options(p: argparse.ArgumentParser, d: Experiment) -> None:
+    """The excitation: its signal, amplitudes, band, period, and the position it holds."""
     p.add_argument("--signal", choices=KINDS, default=d.kind, help="excitation")
     p.add_argument(
         "--amplitudes",
@@ -72,6 +80,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="M",
         help="hold position [m]",
     )
+
+
+def _add_loop_and_plant_options(p: argparse.ArgumentParser) -> None:
+    """The loop that holds the rod, the plant under it, and the estimate's noise and bins."""
     p.add_argument(
         "--controller",
         default="pid",
@@ -115,8 +127,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="C",
         help="bins below this coherence are marked poor and not fitted",
     )
-    add_study_output_options(p, Path("runs/identify"))
-    p.set_defaults(func=_do_identify)
 
 
 def _do_identify(args: argparse.Namespace) -> int:

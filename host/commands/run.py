@@ -67,6 +67,18 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         ),
         formatter_class=HelpFormatter,
     )
+    _add_scenario_and_output_options(p)
+    add_firmware_option(p, emulated=True)
+    add_can_arguments(p, prefix="firmware", title="an external firmware's own CAN link (lock-step)")
+    _add_bench_options(p)
+    _add_process_options(p.add_argument_group("one process per node (real time)"))
+    _add_report_and_live_options(p)
+    p.set_defaults(func=_do_run)
+
+
+def _add_scenario_and_output_options(p: argparse.ArgumentParser) -> None:
+    """What runs (scenario, controller, duration) and what it writes (--out, the trace, the
+    plant's code that makes it)."""
     add_scenario_options(p)
     p.add_argument(
         "--duration",
@@ -103,8 +115,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "and longer ones compiled with numba once its code is cached (pure, while it "
         "compiles in the background); compiled waits for a compile; in-process only",
     )
-    add_firmware_option(p, emulated=True)
-    add_can_arguments(p, prefix="firmware", title="an external firmware's own CAN link (lock-step)")
+
+
+def _add_bench_options(p: argparse.ArgumentParser) -> None:
+    """The in-process bench: its clock, the firmware's XCP, measurement, NVM, boot set, epoch."""
     p.add_argument(
         "--clock",
         choices=("lockstep", "realtime"),
@@ -144,7 +158,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "start, whole seconds; the same scenario with the same --epoch gives a byte-identical "
         "trace, --epoch 0 the 1970-based times of simulated time alone)",
     )
-    g = p.add_argument_group("one process per node (real time)")
+
+
+def _add_process_options(g: argparse._ArgumentGroup) -> None:
+    """``--processes`` and what only a run of one process per node takes."""
     g.add_argument(
         "--processes",
         action="store_true",
@@ -184,6 +201,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "lasts F times as long, for a machine too slow to keep the 10 ms grid (an emulated "
         "one); the metrics stay in scenario time (default 1: real time)",
     )
+
+
+def _add_report_and_live_options(p: argparse.ArgumentParser) -> None:
+    """Plots, quiet, the live page's options and the python-can bus options."""
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     p.add_argument(
@@ -194,7 +215,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     add_live_options(p, prefix="live-")
     add_bus_options(p)
-    p.set_defaults(func=_do_run)
 
 
 LIVE_ONLY_DEFAULTS = ("clock", "nvm", "gains", "epoch", "startup_s")
@@ -219,24 +239,50 @@ def _live(args: argparse.Namespace, out: Path, kills: list[tuple[str, float]]) -
 
 
 def _do_run(args: argparse.Namespace) -> int:
+    scenario = _scenario_of(args)
+    mode = "processes" if args.processes else args.clock or "lockstep"
+    out = args.out or Path("runs") / default_run_name(
+        scenario_label(args.scenario, scenario), scenario.controller, mode
+    )
+    _check_out_and_trace(args, out)
+    if args.live:
+        return _live(args, out, [_parse_kill(item) for item in args.kill])
+    kills = _check_bench_options(args)
+    opts = _bench_options(args, scenario, out, _plant_of(args, scenario))
+    for line in opts.warnings:
+        print(f"warning: {line}", file=sys.stderr)
+    result, status = _run_shown(args, _runner(args, kills), opts)
+    _say_outputs(args, result)
+    if status:
+        print("interrupted: what was written is marked so", file=sys.stderr)
+        return status
+    return verdict_status(result.metrics, say=args.quiet)
+
+
+def _scenario_of(args: argparse.Namespace) -> Any:
+    """The scenario the options name, its expectations checked, with --controller and --gains."""
     scenario = load(args.scenario, duration_s=args.duration)
     check_declared(scenario.expect)
     if args.controller:
         scenario = scenario.replace(controller=args.controller)
     if args.gains is not None:
         scenario = _with_gains(scenario, args.gains)
-    mode = "processes" if args.processes else args.clock or "lockstep"
-    out = args.out or Path("runs") / default_run_name(
-        scenario_label(args.scenario, scenario), scenario.controller, mode
-    )
+    return scenario
+
+
+def _check_out_and_trace(args: argparse.Namespace, out: Path) -> None:
+    """UsageError unless --trace is a file name of a known format and --out can be a folder."""
     trace_name = Path(args.trace)
     if trace_name.name != args.trace:
         raise UsageError(f"--trace takes a file name inside --out, got {args.trace!r}")
     check_trace_path(trace_name)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a directory")
-    if args.live:
-        return _live(args, out, [_parse_kill(item) for item in args.kill])
+
+
+def _check_bench_options(args: argparse.Namespace) -> list[tuple[str, float]]:
+    """UsageError (one line) for options that do not fit together, before anything runs;
+    sets ``args.clock`` to the run's clock; the --kill list parsed."""
     if args.processes and args.clock == "lockstep":
         raise UsageError("--processes runs on the wall clock; --clock lockstep is in-process only")
     args.clock = args.clock or ("realtime" if args.processes else "lockstep")
@@ -259,13 +305,23 @@ def _do_run(args: argparse.Namespace) -> int:
         if not args.processes:
             raise UsageError("--time-scale applies to --processes runs only")
         check_time_scale(args.time_scale)
-    plant = args.plant
+    return kills
+
+
+def _plant_of(args: argparse.Namespace, scenario: Any) -> str:
+    """--plant, with auto for an in-process run resolved now: pure Python where the compiled
+    plant would not pay (or its cache is broken, said on stderr)."""
+    plant = str(args.plant)
     if plant == "auto" and not args.processes:
         choice, note = compiled.choose(DEFAULT_METHOD, ticks=scenario.n_ticks)
         plant = "auto" if choice == "compiled" else "pure"  # auto: a broken cache falls back
         if note:
             print(f"plant: pure Python ({note})", file=sys.stderr)
-    opts = BenchOptions(
+    return plant
+
+
+def _bench_options(args: argparse.Namespace, scenario: Any, out: Path, plant: str) -> BenchOptions:
+    return BenchOptions(
         scenario=scenario,
         out_dir=out,
         trace_name=None if args.no_trace else args.trace,
@@ -282,40 +338,55 @@ def _do_run(args: argparse.Namespace) -> int:
         measure=_measure(args),
         measure_prescaler=args.prescaler,
     )
-    for line in opts.warnings:
-        print(f"warning: {line}", file=sys.stderr)
-    runner: Callable[[BenchOptions], BenchResult] = run
-    if args.processes:
-        popts = ProcessOptions(
-            trigger=args.trigger,
-            kills=kills,
-            config_context=args.config_context,
-            announce_bus=not args.quiet,
-            sched=sched_of(args),
-        )
-        if args.startup_s is not None:
-            popts.startup_s = args.startup_s
-        if args.time_scale is not None:
-            popts.time_scale = args.time_scale
-        runner = functools.partial(run_processes, popts=popts)
+
+
+def _runner(
+    args: argparse.Namespace, kills: list[tuple[str, float]]
+) -> Callable[[BenchOptions], BenchResult]:
+    """The lock-step bench, or with --processes one process per node with its options."""
+    if not args.processes:
+        return run
+    popts = ProcessOptions(
+        trigger=args.trigger,
+        kills=kills,
+        config_context=args.config_context,
+        announce_bus=not args.quiet,
+        sched=sched_of(args),
+    )
+    if args.startup_s is not None:
+        popts.startup_s = args.startup_s
+    if args.time_scale is not None:
+        popts.time_scale = args.time_scale
+    return functools.partial(run_processes, popts=popts)
+
+
+def _run_shown(
+    args: argparse.Namespace, runner: Callable[[BenchOptions], BenchResult], opts: BenchOptions
+) -> tuple[Any, int]:
+    """:func:`_run_once`, under a progress bar unless --quiet or the run is too short for one."""
+    scenario = opts.scenario
     show_bar = not args.quiet and (
         args.clock == "realtime" or args.processes or scenario.n_ticks >= PROGRESS_MIN_TICKS
     )
-    if show_bar:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    if not show_bar:
+        return _run_once(runner, opts)
+    # deferred: rich (and its import time) only where a bar is shown
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-        with Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(),
-            TextColumn("{task.completed}/{task.total} ticks"),
-            TimeRemainingColumn(),
-            transient=True,
-        ) as bar:
-            task = bar.add_task(f"{scenario.name}", total=scenario.n_ticks)
-            opts.progress = lambda done, total: bar.update(task, completed=done)
-            result, status = _run_once(runner, opts)
-    else:
-        result, status = _run_once(runner, opts)
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} ticks"),
+        TimeRemainingColumn(),
+        transient=True,
+    ) as bar:
+        task = bar.add_task(f"{scenario.name}", total=scenario.n_ticks)
+        opts.progress = lambda done, total: bar.update(task, completed=done)
+        return _run_once(runner, opts)
+
+
+def _say_outputs(args: argparse.Namespace, result: BenchResult) -> None:
+    """The plant's fallback note, and unless --quiet the summary and the files written."""
     if result.plant_note:
         print(f"plant: pure Python ({result.plant_note})", file=sys.stderr)
     if not args.quiet:
@@ -326,10 +397,6 @@ def _do_run(args: argparse.Namespace) -> int:
             + "  ".join(f"plot {p}" for p in result.plot_paths),
             file=sys.stderr,
         )
-    if status:
-        print("interrupted: what was written is marked so", file=sys.stderr)
-        return status
-    return verdict_status(result.metrics, say=args.quiet)
 
 
 def firmware_bus(args: argparse.Namespace) -> dict[str, Any] | None:
