@@ -281,6 +281,23 @@ def _measurement(m: MeasDef) -> list[str]:
 
 def render() -> str:
     """The A2L text for the current parameter table."""
+    lines = [
+        *_header(),
+        *_mod_par(),
+        *_mod_common(),
+        *_xcp_if_data(),
+        *_compu_methods(),
+        *_record_layouts(),
+        *_characteristics(),
+    ]
+    for m in MEASUREMENTS:
+        lines.extend(_measurement(m))
+    lines += ["  /end MODULE", "/end PROJECT"]
+    return "\n".join(lines) + "\n"
+
+
+def _header() -> list[str]:
+    """ASAP2 version, the project, its header, the module's start and its A2ML."""
     lines: list[str] = []
     w = lines.append
     w("ASAP2_VERSION 1 71")
@@ -292,7 +309,13 @@ def render() -> str:
     w("  /end HEADER")
     w(f"  /begin MODULE {MODULE} {_string('Fixed-point position controller firmware model')}")
     lines.extend(_A2ML.rstrip("\n").split("\n"))
+    return lines
 
+
+def _mod_par() -> list[str]:
+    """The memory segments: the two calibration pages, the status block, the measured RAM."""
+    lines: list[str] = []
+    w = lines.append
     w(f"    /begin MOD_PAR {_string('Calibration memory of the firmware model')}")
     w(f"      VERSION {_string('pneubench calibration table')}")
     w(f"      /begin MEMORY_SEGMENT CAL_PAGES {_string('Calibration parameters, two pages')}")
@@ -322,14 +345,26 @@ def render() -> str:
     w(f"        VARIABLES RAM INTERN 0x{MEAS_BASE_ADDR:08X} 0x{MEAS_SIZE:X} -1 -1 -1 -1 -1")
     w("      /end MEMORY_SEGMENT")
     w("    /end MOD_PAR")
+    return lines
 
+
+def _mod_common() -> list[str]:
+    """Byte order and alignment (Cortex-M style)."""
+    lines: list[str] = []
+    w = lines.append
     w(f"    /begin MOD_COMMON {_string('Cortex-M style: little-endian, natural alignment')}")
     w("      BYTE_ORDER MSB_LAST")
     w("      ALIGNMENT_BYTE 1")
     w("      ALIGNMENT_WORD 2")
     w("      ALIGNMENT_LONG 4")
     w("    /end MOD_COMMON")
+    return lines
 
+
+def _xcp_if_data() -> list[str]:
+    """The XCP protocol layer, its DAQ, its page switching and its CAN transport."""
+    lines: list[str] = []
+    w = lines.append
     w("    /begin IF_DATA XCP")
     w("      /begin PROTOCOL_LAYER")
     w(f"        0x0100 100 100 100 100 100 100 100 {MAX_CTO} {MAX_DTO}")
@@ -345,7 +380,13 @@ def render() -> str:
     w(f"        BAUDRATE {BAUDRATE}")
     w("      /end XCP_ON_CAN")
     w("    /end IF_DATA")
+    return lines
 
+
+def _compu_methods() -> list[str]:
+    """One rational conversion per scale in use, and the identity."""
+    lines: list[str] = []
+    w = lines.append
     seen: set[str] = set()
     scaled: tuple[ParamDef | MeasDef, ...] = (*PARAMS, *MEASUREMENTS)
     for p in scaled:
@@ -364,13 +405,25 @@ def render() -> str:
     w(f"    /begin COMPU_METHOD CM_IDENTICAL {_string('raw = phys')}")
     w('      IDENTICAL "%8.0" ""')
     w("    /end COMPU_METHOD")
+    return lines
 
+
+def _record_layouts() -> list[str]:
+    """A record layout per C type of a parameter, and for the 8- and 16-bit types always."""
+    lines: list[str] = []
+    w = lines.append
     for ctype in sorted({p.ctype for p in PARAMS} | {"uint8", "uint16"}):
         t = _A2L_TYPES[ctype]
         w(f"    /begin RECORD_LAYOUT RL_{t}")
         w(f"      FNC_VALUES 1 {t} COLUMN_DIR DIRECT")
         w("    /end RECORD_LAYOUT")
+    return lines
 
+
+def _characteristics() -> list[str]:
+    """One CHARACTERISTIC per calibration parameter."""
+    lines: list[str] = []
+    w = lines.append
     for p in PARAMS:
         t = _A2L_TYPES[p.ctype]
         w(f"    /begin CHARACTERISTIC {p.name} {_string(p.description)}")
@@ -380,10 +433,4 @@ def render() -> str:
         )
         w(f"      PHYS_UNIT {_string(p.unit)}")
         w("    /end CHARACTERISTIC")
-
-    for m in MEASUREMENTS:
-        lines.extend(_measurement(m))
-
-    w("  /end MODULE")
-    w("/end PROJECT")
-    return "\n".join(lines) + "\n"
+    return lines
