@@ -262,6 +262,25 @@ def compare(
 ) -> dict[str, Any]:
     """The report of the module docstring from the two runs."""
     mc, mf = clean.metrics, faulted.metrics
+    fault_info = mf.get("faults") or {"faults": {}, "windows": []}
+    windows = fault_info["windows"]
+    return {
+        "scenario": scenario.name,
+        "controller": scenario.controller,
+        "duration_s": scenario.duration_s,
+        "faults": list(fault_info["faults"]),
+        "injected": fault_info["faults"],
+        "detected": _detected(mc, mf),
+        "safe": _safe(s_clean, s_fault, fault_info, mf["nodes"]["firmware"]["state"]),
+        "tracking": _tracking(mc, mf, s_clean, s_fault),
+        "stale_ticks": stale_ticks(s_fault),
+        "windows": windows[:10_000],
+        "runs": {"clean": str(clean.metrics_path), "faulted": str(faulted.metrics_path)},
+    }
+
+
+def _detected(mc: dict[str, Any], mf: dict[str, Any]) -> dict[str, Any]:
+    """What each node counted in the faults' run beyond the clean one's counts."""
     nodes_c, nodes_f = mc["nodes"], mf["nodes"]
     detected: dict[str, Any] = {}
     for node in ("plant", "firmware"):
@@ -284,9 +303,34 @@ def compare(
         "rearms": nodes_f["host"]["rearms"] - nodes_c["host"]["rearms"],
     }
     detected["events"] = _diff(_problems(mc), _problems(mf))
-    fault_info = mf.get("faults") or {"faults": {}, "windows": []}
-    windows = fault_info["windows"]
+    return detected
+
+
+def _safe(
+    s_clean: Series, s_fault: Series, fault_info: dict[str, Any], final_state: Any
+) -> dict[str, Any]:
+    """The SAFE entries of both runs, and the time from each fault to the SAFE it caused."""
     safe_times = _entries(s_fault, SAFE)
+    reached, unexplained = _time_to_safe(safe_times, fault_info)
+    return {
+        "clean_entries": len(_entries(s_clean, SAFE)),
+        "entries": len(safe_times),
+        "entry_times_s": safe_times[:1000],
+        "recoveries": _recoveries(s_fault),
+        "windows": len(fault_info["windows"]),
+        "time_to_safe_s": {
+            "max": max(reached) if reached else None,
+            "median": sorted(reached)[len(reached) // 2] if reached else None,
+            "each": reached[:1000],
+        },
+        "entries_without_fault_before": unexplained,
+        "final_state": final_state,
+    }
+
+
+def _time_to_safe(safe_times: list[float], fault_info: dict[str, Any]) -> tuple[list[float], int]:
+    """For each SAFE entry, the time from the start of the faults' run of periods that ended
+    in it (inclusive); and how many entries no fault acted just before."""
     affected = {
         k
         for entry in fault_info["faults"].values()
@@ -305,6 +349,13 @@ def compare(
         while start - 1 in affected:
             start -= 1
         reached.append(round((k - start + 1) * PERIOD_S, 6))
+    return reached, unexplained
+
+
+def _tracking(
+    mc: dict[str, Any], mf: dict[str, Any], s_clean: Series, s_fault: Series
+) -> dict[str, Any]:
+    """The tracking error of both runs, and how far apart the rods went."""
     e_c, e_f = _errors(s_clean), _errors(s_fault)
     dy = [
         abs(a - b)
@@ -312,42 +363,17 @@ def compare(
         if not (math.isnan(a) or math.isnan(b))
     ]
     return {
-        "scenario": scenario.name,
-        "controller": scenario.controller,
-        "duration_s": scenario.duration_s,
-        "faults": list(fault_info["faults"]),
-        "injected": fault_info["faults"],
-        "detected": detected,
-        "safe": {
-            "clean_entries": len(_entries(s_clean, SAFE)),
-            "entries": len(safe_times),
-            "entry_times_s": safe_times[:1000],
-            "recoveries": _recoveries(s_fault),
-            "windows": len(windows),
-            "time_to_safe_s": {
-                "max": max(reached) if reached else None,
-                "median": sorted(reached)[len(reached) // 2] if reached else None,
-                "each": reached[:1000],
-            },
-            "entries_without_fault_before": unexplained,
-            "final_state": nodes_f["firmware"]["state"],
+        "clean": {
+            "ise_m2s": mc["ise_m2s"],
+            "max_abs_error_m": round(max(map(abs, e_c)), 7) if e_c else None,
         },
-        "tracking": {
-            "clean": {
-                "ise_m2s": mc["ise_m2s"],
-                "max_abs_error_m": round(max(map(abs, e_c)), 7) if e_c else None,
-            },
-            "faulted": {
-                "ise_m2s": mf["ise_m2s"],
-                "max_abs_error_m": round(max(map(abs, e_f)), 7) if e_f else None,
-            },
-            "settled_max_abs_error_m": {
-                "clean": mc["max_abs_error_m"],
-                "faulted": mf["max_abs_error_m"],
-            },
-            "max_position_difference_m": round(max(dy), 7) if dy else None,
+        "faulted": {
+            "ise_m2s": mf["ise_m2s"],
+            "max_abs_error_m": round(max(map(abs, e_f)), 7) if e_f else None,
         },
-        "stale_ticks": stale_ticks(s_fault),
-        "windows": windows[:10_000],
-        "runs": {"clean": str(clean.metrics_path), "faulted": str(faulted.metrics_path)},
+        "settled_max_abs_error_m": {
+            "clean": mc["max_abs_error_m"],
+            "faulted": mf["max_abs_error_m"],
+        },
+        "max_position_difference_m": round(max(dy), 7) if dy else None,
     }
