@@ -147,6 +147,9 @@ def held_input(s_target: float, inv_m: float, f_gravity: float, c: tuple) -> tup
     return effective_areas(s_target, c[_VALVE]) + (s_target, inv_m, f_gravity)
 
 
+# Kept whole (over 80 lines): dy/dt, called at every Runge-Kutta stage (the hottest
+# function of the plant) and compiled by numba.njit (sim_bridge.compiled.PHYSICS); one
+# equation set, written out as the module docstring derives it.
 def derivatives(y: Sequence[float], c: tuple, u: tuple, stop: int) -> list[float]:
     """dy/dt of the actuator (see the module docstring).
 

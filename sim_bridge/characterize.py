@@ -181,39 +181,7 @@ def frequency_response(
     start = operating_point(p, position_m, mean_pressure_pa)
     rows: list[dict[str, Any]] = []
     for i, f in enumerate(frequencies_hz):
-        plant = Plant(start)
-        dt = min(1e-3, 1.0 / (40.0 * f))
-        n_settle = max(1, math.ceil(1.0 * f)) if f < 1.0 else max(1, round(0.5 * f))
-        n_total = round((n_settle + cycles) / f / dt)
-        n_fit0 = round(n_settle / f / dt)
-        w = 2.0 * math.pi * f
-        tt, xx = [], []
-        contact = False
-        for k in range(n_total):
-            tm = (k + 0.5) * dt  # midpoint sample of the held voltage
-            out = plant.hold(amplitude_v * math.sin(w * tm), dt)
-            contact = contact or out.hard_stop_contact
-            if k >= n_fit0:
-                tt.append(out.time_s)
-                xx.append(out.position_m)
-        ta = np.asarray(tt)
-        basis = np.column_stack([np.sin(w * ta), np.cos(w * ta), np.ones_like(ta), ta - ta[0]])
-        coef, *_ = np.linalg.lstsq(basis, np.asarray(xx), rcond=None)
-        # x = G sin(w t + phi) = G cos(phi) sin(w t) + G sin(phi) cos(w t)
-        gain = math.hypot(coef[0], coef[1]) / amplitude_v
-        phase = math.degrees(math.atan2(coef[1], coef[0]))
-        rows.append(
-            {
-                "frequency_hz": f,
-                "omega_rad_s": w,
-                "gain_m_per_v": gain,
-                "gain_db": 20.0 * math.log10(gain) if gain > 0 else None,
-                "phase_deg": phase,
-                "drift_m_per_s": float(coef[3]),
-                "position_amplitude_m": gain * amplitude_v,
-                "hard_stop_contact": contact,
-            }
-        )
+        rows.append(_sine_response(start, f, amplitude_v, cycles))
         progress("Fig. 9 frequency response", (i + 1) / len(frequencies_hz))
     # continuous phase across frequencies (the resonance takes it past -180 deg)
     unwrapped = np.degrees(np.unwrap(np.radians([r["phase_deg"] for r in rows])))
@@ -236,6 +204,42 @@ def frequency_response(
         "points": rows,
         "low_frequency_slope_db_per_decade": slope,
         "paper_model": "P(s) = 0.01 / (s + 1) m/V (eq. 53), bandwidth ~1.6 rad/s (Fig. 9)",
+    }
+
+
+def _sine_response(start: PlantParams, f: float, amplitude_v: float, cycles: int) -> dict[str, Any]:
+    """One point of Fig. 9: the plant from rest at ``start`` under a sine of ``f`` Hz, its
+    fundamental fitted with an offset and a drift over ``cycles`` cycles after the settling."""
+    plant = Plant(start)
+    dt = min(1e-3, 1.0 / (40.0 * f))
+    n_settle = max(1, math.ceil(1.0 * f)) if f < 1.0 else max(1, round(0.5 * f))
+    n_total = round((n_settle + cycles) / f / dt)
+    n_fit0 = round(n_settle / f / dt)
+    w = 2.0 * math.pi * f
+    tt, xx = [], []
+    contact = False
+    for k in range(n_total):
+        tm = (k + 0.5) * dt  # midpoint sample of the held voltage
+        out = plant.hold(amplitude_v * math.sin(w * tm), dt)
+        contact = contact or out.hard_stop_contact
+        if k >= n_fit0:
+            tt.append(out.time_s)
+            xx.append(out.position_m)
+    ta = np.asarray(tt)
+    basis = np.column_stack([np.sin(w * ta), np.cos(w * ta), np.ones_like(ta), ta - ta[0]])
+    coef, *_ = np.linalg.lstsq(basis, np.asarray(xx), rcond=None)
+    # x = G sin(w t + phi) = G cos(phi) sin(w t) + G sin(phi) cos(w t)
+    gain = math.hypot(coef[0], coef[1]) / amplitude_v
+    phase = math.degrees(math.atan2(coef[1], coef[0]))
+    return {
+        "frequency_hz": f,
+        "omega_rad_s": w,
+        "gain_m_per_v": gain,
+        "gain_db": 20.0 * math.log10(gain) if gain > 0 else None,
+        "phase_deg": phase,
+        "drift_m_per_s": float(coef[3]),
+        "position_amplitude_m": gain * amplitude_v,
+        "hard_stop_contact": contact,
     }
 
 

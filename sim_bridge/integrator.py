@@ -339,6 +339,9 @@ class Advance(NamedTuple):
     """Time into the held input reached: its duration, or where the step size collapsed (s)."""
 
 
+# Kept whole (over 80 lines): the plant's innermost loop, compiled by numba.njit
+# (sim_bridge.compiled.PHYSICS) and, in the pure plant, run for every period; its steps,
+# step control and events are the module's functions already.
 def advance(
     pair: int, y: list[float], dydt: list[float], h: float, duration_s: float, stop: int,
     u: tuple, c: tuple, atol: tuple, rtol: float, clamp_tolerance_m: float,

@@ -451,63 +451,12 @@ def from_runner(
     out = []
     for line in (measurement or {}).get("problems", []):
         out.append(event(sim_time_s or 0.0, "host", "measurement_lost", line))
-    for g in gain_changes:
-        names = ", ".join(sorted(g.get("gains_raw", {})))
-        if g.get("applied"):
-            out.append(event(g["t_s"], "host", "gain_change", f"applied: {names}"))
-        elif "rejected" in g:
-            out.append(event(g["t_s"], "host", "gain_change_refused", g["rejected"]))
-        else:
-            out.append(event(g["t_s"], "host", "gain_change_failed", g.get("error", "push failed")))
+    out += _gain_change_events(gain_changes)
     for kill in kills:
         out.append(event(kill["t_s"], kill["node"], "kill", "SIGKILL (--kill)"))
     for name, stats in (nodes or {}).items():
-        if not isinstance(stats, dict):
-            continue
-        late = stats.get("late_frames") if name == "host" else None
-        if isinstance(late, int) and late > 0:
-            out.append(
-                event(
-                    0.0,
-                    "host",
-                    "frames_late",
-                    f"{late} frame(s) of the plant or the firmware had not arrived by the end of "
-                    "their period",
-                )
-            )
-        exp = stats.get("experiment")
-        if isinstance(exp, dict) and exp.get("match") is False:
-            out.append(
-                event(
-                    0.0,
-                    name,
-                    "experiment_mismatch",
-                    f"configured for scenario {exp.get('own_hash')}, the host runs "
-                    f"{exp.get('host_hash')}",
-                )
-            )
-        gains = stats.get("firmware_gains")
-        if isinstance(gains, dict) and gains.get("match") is False:
-            differs = ", ".join(gains.get("differs", []))
-            out.append(
-                event(
-                    0.0,
-                    "firmware",
-                    "experiment_mismatch",
-                    f"the firmware's active set is not the scenario's starting set: {differs}",
-                )
-            )
-        rejected = stats.get("rejected") if name == "plant" else None
-        if isinstance(rejected, dict) and sum(rejected.values()):
-            reasons = ", ".join(f"{n} {r}" for r, n in sorted(rejected.items()) if n)
-            out.append(
-                event(
-                    0.0,
-                    "plant",
-                    "frames_rejected",
-                    f"VALVE_COMMAND rejected by the plant: {reasons}",
-                )
-            )
+        if isinstance(stats, dict):
+            out += _node_events(name, stats)
     if interrupted:
         out.append(
             event(
@@ -520,6 +469,71 @@ def from_runner(
     if trace_error is not None:
         out.append(event(sim_time_s or 0.0, "trace", "truncated", trace_error))
     return sorted(out, key=lambda e: e["t_s"])
+
+
+def _gain_change_events(gain_changes: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A push applied, refused by the firmware (its reason), or failed (why)."""
+    out = []
+    for g in gain_changes:
+        names = ", ".join(sorted(g.get("gains_raw", {})))
+        if g.get("applied"):
+            out.append(event(g["t_s"], "host", "gain_change", f"applied: {names}"))
+        elif "rejected" in g:
+            out.append(event(g["t_s"], "host", "gain_change_refused", g["rejected"]))
+        else:
+            out.append(event(g["t_s"], "host", "gain_change_failed", g.get("error", "push failed")))
+    return out
+
+
+def _node_events(name: str, stats: dict[str, Any]) -> list[dict[str, Any]]:
+    """What a node's counters tell: the host's late frames, a node configured for another
+    experiment, a firmware not on the starting set, the plant's rejected commands."""
+    out = []
+    late = stats.get("late_frames") if name == "host" else None
+    if isinstance(late, int) and late > 0:
+        out.append(
+            event(
+                0.0,
+                "host",
+                "frames_late",
+                f"{late} frame(s) of the plant or the firmware had not arrived by the end of "
+                "their period",
+            )
+        )
+    exp = stats.get("experiment")
+    if isinstance(exp, dict) and exp.get("match") is False:
+        out.append(
+            event(
+                0.0,
+                name,
+                "experiment_mismatch",
+                f"configured for scenario {exp.get('own_hash')}, the host runs "
+                f"{exp.get('host_hash')}",
+            )
+        )
+    gains = stats.get("firmware_gains")
+    if isinstance(gains, dict) and gains.get("match") is False:
+        differs = ", ".join(gains.get("differs", []))
+        out.append(
+            event(
+                0.0,
+                "firmware",
+                "experiment_mismatch",
+                f"the firmware's active set is not the scenario's starting set: {differs}",
+            )
+        )
+    rejected = stats.get("rejected") if name == "plant" else None
+    if isinstance(rejected, dict) and sum(rejected.values()):
+        reasons = ", ".join(f"{n} {r}" for r, n in sorted(rejected.items()) if n)
+        out.append(
+            event(
+                0.0,
+                "plant",
+                "frames_rejected",
+                f"VALVE_COMMAND rejected by the plant: {reasons}",
+            )
+        )
+    return out
 
 
 def merge(trace: list[dict[str, Any]], runner: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -158,12 +158,20 @@ def assemble(
     if expectations is None and sc is not None:
         expectations = sc.expect
     frames = RunFrames(records, t0 or 0.0, float(m.get("sim_time_s") or 0.0), m, series)
+    _judge_into(m, frames, expectations, judged=judged)
+    return m, series
+
+
+def _judge_into(
+    m: dict[str, Any], frames: RunFrames, expectations: Expectations | None, *, judged: bool
+) -> None:
+    """``judgement`` and ``verdict`` into the metrics ``m``: the run's frames judged on the
+    expectations (``judged`` False: every check a note, the verdict None)."""
     judgement = judge(frames, expectations)
     if not judged:
         judgement = described(judgement)
     m["judgement"] = judgement.to_json()
     m["verdict"] = m["judgement"]["verdict"] = judgement.verdict.name if judged else None
-    return m, series
 
 
 def _experiment_frames(

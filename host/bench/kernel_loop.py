@@ -229,6 +229,9 @@ def _read_sensor(ist: Any, x: float, sensor: tuple, noise: Any, line: Any) -> fl
     return x
 
 
+# Kept whole (over 80 lines): the kernel engine's hot loop, compiled by numba.njit
+# (kernel_build.LOOP); every tick of every run passes through it, and its pieces that are
+# their own job (_record, _plant_step, _read_sensor, ...) are split out already.
 def run_ticks(
     k0: int, k1: int, ist: Any, fst: Any,
     reference: Any, trial: Any, payload_host: Any, controller: int, rearm: bool,

@@ -317,20 +317,10 @@ def _run_processes(
     progress = progress if progress is not None else opts.progress
     _check(opts, popts)
     out = Path(opts.out_dir)
-    node_dir = out / "nodes"
-    node_dir.mkdir(parents=True, exist_ok=True)
-    for stale in [*node_dir.glob("*.events.jsonl"), node_dir / "bus-server.json"]:
-        stale.unlink(missing_ok=True)  # an earlier run's, in the same --out
-    if opts.trace_name is None:
-        raise UsageError("a process run always writes its trace (the log node's file)")
-    trace_path = out / opts.trace_name
+    node_dir, trace_path = _node_dir(opts, out)
     scenario_arg = str(freeze(sc, node_dir / "scenario.json"))
     bus = resolve_bus(opts.bus_kwargs, popts.config_context)
-
-    env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_KEYS)}
-    env["PYTHONUNBUFFERED"] = "1"
-    env[PARENT_PID_ENV] = str(os.getpid())  # each child dies with the run (die_with_parent)
-    nodes = _Nodes(env, node_dir, popts)
+    nodes = _Nodes(_node_env(), node_dir, popts)
     stop = popts.stop if popts.stop is not None else StopFlag()
     kills_done: list[dict[str, Any]] = []
     epoch = math.nan
@@ -338,49 +328,21 @@ def _run_processes(
     try:
         with stop_on_signals(stop):
             bus = nodes.bus(bus)
-            scale = popts.time_scale
-            clock_args = ["--time-scale", f"{scale:g}"]
-            fw_args = ["--trigger", popts.trigger]
-            fw_args += (
-                ["--target", "qemu", "--bridge"]  # the emulated MCU on its own SysTick
-                if opts.firmware == "qemu"
-                else ["--impl", opts.firmware, *clock_args]
-            )
-            fw_args += (
-                ["--nvm", str(opts.nvm_path)]
-                if opts.nvm_path is not None
-                else ["--scenario", scenario_arg]
-            )
-            nodes.start("log", str(trace_path))
-            nodes.start("plant", "--scenario", scenario_arg, *clock_args, waits=True)
-            nodes.start("firmware", *fw_args, waits=True)
-            if opts.measure:
-                names = ",".join(m.name for m in opts.measure)
-                prescaler = str(opts.measure_prescaler)
-                mf4 = str(out / MF4_NAME)
-                nodes.start("measure", names, "--out", mf4, "--prescaler", prescaler, waits=True)
-            # no gains check: this runner boots the firmware itself, from the same frozen
-            # scenario (or --nvm), and an XCP session near the epoch would disturb the loop
-            nodes.start(
-                "host", "--scenario", scenario_arg, "--no-gains-check", *clock_args, waits=True
-            )
+            _start_nodes(nodes, opts, popts, scenario_arg, trace_path)
             nodes.wait_ready()
-            # scenario time 0 on the (scaled) 10 ms grid, once every node is up (the DAQ master then
-            # connects and sets its lists up before it). The plant and firmware stop by
-            # themselves in the scenario's last period, so that neither sees the other fall
-            # silent at the end; the DAQ master after the firmware's last tick (phase 3 ms)
-            lead = popts.startup_s + (MEASURE_STARTUP_S if opts.measure else 0.0)
-            epoch = _grid(time.time() + lead, PERIOD_S * scale)
-            end = epoch + sc.n_ticks * PERIOD_S * scale
-            for name in ("plant", "firmware"):
-                nodes.children[name].send_line(f"start {epoch:.3f} {end:.3f}")
-            if opts.measure:
-                nodes.children["measure"].send_line(f"start {epoch:.3f} {end - START_LEAD_S:.3f}")
-            nodes.children["host"].send_line(f"start {epoch:.3f} -")
+            epoch = _start_clock(nodes, opts, popts)
             children = nodes.children
             host = children["host"]
             _wait_host(
-                host, epoch, scale, sc.n_ticks, stop, popts.kills, children, kills_done, progress
+                host,
+                epoch,
+                popts.time_scale,
+                sc.n_ticks,
+                stop,
+                popts.kills,
+                children,
+                kills_done,
+                progress,
             )
             for name in ("plant", "firmware", "measure"):
                 if name in children and not (stop or children[name].killed):
@@ -395,6 +357,72 @@ def _run_processes(
     if stop:
         raise RunInterrupted(result)
     return result
+
+
+def _node_dir(opts: BenchOptions, out: Path) -> tuple[Path, Path]:
+    """``out/nodes`` made and cleared of an earlier run's files, and the trace's path."""
+    node_dir = out / "nodes"
+    node_dir.mkdir(parents=True, exist_ok=True)
+    for stale in [*node_dir.glob("*.events.jsonl"), node_dir / "bus-server.json"]:
+        stale.unlink(missing_ok=True)  # an earlier run's, in the same --out
+    if opts.trace_name is None:
+        raise UsageError("a process run always writes its trace (the log node's file)")
+    return node_dir, out / opts.trace_name
+
+
+def _node_env() -> dict[str, str]:
+    """The node processes' environment: this one's, without the bench's own settings."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_KEYS)}
+    env["PYTHONUNBUFFERED"] = "1"
+    env[PARENT_PID_ENV] = str(os.getpid())  # each child dies with the run (die_with_parent)
+    return env
+
+
+def _start_nodes(
+    nodes: _Nodes, opts: BenchOptions, popts: ProcessOptions, scenario_arg: str, trace_path: Path
+) -> None:
+    """Start the log, plant, firmware, DAQ master (with --measure) and host processes."""
+    clock_args = ["--time-scale", f"{popts.time_scale:g}"]
+    fw_args = ["--trigger", popts.trigger]
+    fw_args += (
+        ["--target", "qemu", "--bridge"]  # the emulated MCU on its own SysTick
+        if opts.firmware == "qemu"
+        else ["--impl", opts.firmware, *clock_args]
+    )
+    fw_args += (
+        ["--nvm", str(opts.nvm_path)] if opts.nvm_path is not None else ["--scenario", scenario_arg]
+    )
+    nodes.start("log", str(trace_path))
+    nodes.start("plant", "--scenario", scenario_arg, *clock_args, waits=True)
+    nodes.start("firmware", *fw_args, waits=True)
+    if opts.measure:
+        names = ",".join(m.name for m in opts.measure)
+        prescaler = str(opts.measure_prescaler)
+        mf4 = str(Path(opts.out_dir) / MF4_NAME)
+        nodes.start("measure", names, "--out", mf4, "--prescaler", prescaler, waits=True)
+    # no gains check: this runner boots the firmware itself, from the same frozen
+    # scenario (or --nvm), and an XCP session near the epoch would disturb the loop
+    nodes.start("host", "--scenario", scenario_arg, "--no-gains-check", *clock_args, waits=True)
+
+
+def _start_clock(nodes: _Nodes, opts: BenchOptions, popts: ProcessOptions) -> float:
+    """Tell every node when scenario time 0 is (and when to stop); returns that epoch.
+
+    Scenario time 0 falls on the (scaled) 10 ms grid, once every node is up (the DAQ master
+    then connects and sets its lists up before it).  The plant and firmware stop by
+    themselves in the scenario's last period, so that neither sees the other fall silent at
+    the end; the DAQ master after the firmware's last tick (phase 3 ms).
+    """
+    scale = popts.time_scale
+    lead = popts.startup_s + (MEASURE_STARTUP_S if opts.measure else 0.0)
+    epoch = _grid(time.time() + lead, PERIOD_S * scale)
+    end = epoch + opts.scenario.n_ticks * PERIOD_S * scale
+    for name in ("plant", "firmware"):
+        nodes.children[name].send_line(f"start {epoch:.3f} {end:.3f}")
+    if opts.measure:
+        nodes.children["measure"].send_line(f"start {epoch:.3f} {end - START_LEAD_S:.3f}")
+    nodes.children["host"].send_line(f"start {epoch:.3f} -")
+    return epoch
 
 
 def _check(opts: BenchOptions, popts: ProcessOptions) -> None:
@@ -593,32 +621,7 @@ def _result(
             key=lambda g: g["t_s"],
         ),
         kills=kills_done,
-        extra={
-            **({"warnings": list(opts.warnings)} if opts.warnings else {}),
-            "time_scale": popts.time_scale,
-            "firmware_trigger": popts.trigger,
-            "bus": (
-                {k: v for k, v in bus.items() if k in ("interface", "channel")} if bus else None
-            ),
-            **(
-                {
-                    "measurement": measured.summary(
-                        bitrate=int((bus or {}).get("bitrate") or DEFAULT_BITRATE),
-                        records=records,
-                    )
-                }
-                if measured is not None
-                else {}
-            ),
-            "scheduling": scheduling,
-            "start_up_s": nodes.start_up(),
-            "load_average": [round(x, 2) for x in os.getloadavg()],
-            "machine": {
-                "steal_s": nodes.steal_s(),
-                "cpus": os.cpu_count(),
-                "kernel_preemption": kernel_preemption(),
-            },
-        },
+        extra=_extra(opts, popts, nodes, bus, measured, records, scheduling),
     )
     return RunResult(
         m,
@@ -631,6 +634,43 @@ def _result(
         measurement_path=(out / MF4_NAME) if measured is not None and measured.groups else None,
         records_epoch_s=epoch,
     )
+
+
+def _extra(
+    opts: BenchOptions,
+    popts: ProcessOptions,
+    nodes: _Nodes,
+    bus: dict[str, Any] | None,
+    measured: Measurement | None,
+    records: list[Record],
+    scheduling: dict[str, Any],
+) -> dict[str, Any]:
+    """What metrics.json says of a process run beyond the trace: its clock, bus, measurement,
+    scheduling, start-up and the machine it ran on."""
+    return {
+        **({"warnings": list(opts.warnings)} if opts.warnings else {}),
+        "time_scale": popts.time_scale,
+        "firmware_trigger": popts.trigger,
+        "bus": ({k: v for k, v in bus.items() if k in ("interface", "channel")} if bus else None),
+        **(
+            {
+                "measurement": measured.summary(
+                    bitrate=int((bus or {}).get("bitrate") or DEFAULT_BITRATE),
+                    records=records,
+                )
+            }
+            if measured is not None
+            else {}
+        ),
+        "scheduling": scheduling,
+        "start_up_s": nodes.start_up(),
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+        "machine": {
+            "steal_s": nodes.steal_s(),
+            "cpus": os.cpu_count(),
+            "kernel_preemption": kernel_preemption(),
+        },
+    }
 
 
 def _measurement(

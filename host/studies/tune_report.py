@@ -49,6 +49,7 @@ from host.studies.evaluation import Candidate, evaluation_metrics, options
 from host.studies.tune import (
     REFUSED_COST,
     Dimension,
+    TuneLog,
     Tuner,
     TuneSettings,
     Weights,
@@ -93,11 +94,8 @@ def tune_and_report(
         finally:
             engine_text = engine.description
     log = tuner.log
-    best_entry = log.best
     # the starting set once, with its trace (start/): its metrics are the evaluation's
     start_run = engines.run(_traced(sc, out / "start", bench), bench.engine)
-    start_result = evaluation_metrics(start_run.metrics)
-    start_cost, start_parts = cost_of(start_result, weights)
     report: dict[str, Any] = {
         "better_on_both_plotted_goals": [],
         "scenario": sc.name,
@@ -112,51 +110,82 @@ def tune_and_report(
         ),
         "refused": log.refused,
         "repeats": log.repeats,
-        "start": {
-            "gains_raw_all": start_raw,
-            "gains_raw": {d.name: start_raw[d.name] for d in dims},
-            "gains": {short_name(d.param): _physical(d, start_raw[d.name]) for d in dims},
-            "cost": start_cost,
-            "components": start_parts,
-            "metrics": start_result,
-        },
+        "start": _start_entry(start_run, start_raw, dims, weights),
         "best": None,
         "evaluations": log.evaluations,
     }
     plots: list[Path] = []
-    if best_entry is not None:
-        full = Params(**{**start_raw, **best_entry["gains_raw"]})
-        report["best"] = {
-            "gains_raw": best_entry["gains_raw"],
-            "gains": best_entry["gains"],
-            "cost": best_entry["cost"],
-            "components": best_entry["components"],
-            "metrics": best_entry["metrics"],
-            "evaluation": best_entry["n"],
-        }
-        plots += _compare_with_best(sc, start_run, full, out, bench)
-        report["better_on_both_plotted_goals"] = dominating(log.evaluations, best_entry)
-        if report["better_on_both_plotted_goals"]:
-            point = report["better_on_both_plotted_goals"][0]
-            save(out / "pareto-gains.json", Params(**{**start_raw, **point["gains_raw"]}))
-
-        save(out / "best-gains.json", full)
-        write_text(out / "best-gains.toml", gains_block(full, [d.name for d in dims]))
-
-    title = f"tune {sc.name}: {sc.controller.upper()}"
-    plots += plot_convergence(log.evaluations, out, title=title, refused_cost=REFUSED_COST)
-    plots += plot_pareto(
-        _pareto_points(log.evaluations),
-        out,
-        title=title,
-        goal=(GOAL_SETTLING_S, GOAL_OVERSHOOT_PCT),
-    )
+    if log.best is not None:
+        plots += _report_best(report, log, log.best, sc, start_run, start_raw, dims, out, bench)
+    plots += _tune_plots(log.evaluations, out, title=f"tune {sc.name}: {sc.controller.upper()}")
     report["out"] = str(out)
     report["plots"] = [str(p) for p in plots]
     write_json(out / "tune.json", report)
     if not quiet:
         print_tune(report, out)
     return report
+
+
+def _start_entry(
+    start_run: BenchResult, start_raw: dict[str, int], dims: list[Dimension], weights: Weights
+) -> dict[str, Any]:
+    """tune.json's ``start``: the starting set (all of it raw, the tuned ones also physical),
+    its cost, the cost's components and the evaluation's metrics."""
+    start_result = evaluation_metrics(start_run.metrics)
+    start_cost, start_parts = cost_of(start_result, weights)
+    return {
+        "gains_raw_all": start_raw,
+        "gains_raw": {d.name: start_raw[d.name] for d in dims},
+        "gains": {short_name(d.param): _physical(d, start_raw[d.name]) for d in dims},
+        "cost": start_cost,
+        "components": start_parts,
+        "metrics": start_result,
+    }
+
+
+def _report_best(
+    report: dict[str, Any],
+    log: TuneLog,
+    best_entry: dict[str, Any],
+    sc: Scenario,
+    start_run: BenchResult,
+    start_raw: dict[str, int],
+    dims: list[Dimension],
+    out: Path,
+    bench: engines.Resolved,
+) -> list[Path]:
+    """The best set into the report, run with its trace beside the start (its plots returned),
+    the set that beats the start on both plotted goals, and the gains files."""
+    full = Params(**{**start_raw, **best_entry["gains_raw"]})
+    report["best"] = {
+        "gains_raw": best_entry["gains_raw"],
+        "gains": best_entry["gains"],
+        "cost": best_entry["cost"],
+        "components": best_entry["components"],
+        "metrics": best_entry["metrics"],
+        "evaluation": best_entry["n"],
+    }
+    plots = _compare_with_best(sc, start_run, full, out, bench)
+    report["better_on_both_plotted_goals"] = dominating(log.evaluations, best_entry)
+    if report["better_on_both_plotted_goals"]:
+        point = report["better_on_both_plotted_goals"][0]
+        save(out / "pareto-gains.json", Params(**{**start_raw, **point["gains_raw"]}))
+
+    save(out / "best-gains.json", full)
+    write_text(out / "best-gains.toml", gains_block(full, [d.name for d in dims]))
+    return plots
+
+
+def _tune_plots(evaluations: list[dict[str, Any]], out: Path, *, title: str) -> list[Path]:
+    """convergence.png and pareto.png."""
+    plots = plot_convergence(evaluations, out, title=title, refused_cost=REFUSED_COST)
+    plots += plot_pareto(
+        _pareto_points(evaluations),
+        out,
+        title=title,
+        goal=(GOAL_SETTLING_S, GOAL_OVERSHOOT_PCT),
+    )
+    return plots
 
 
 def _physical(d: Dimension, raw: int) -> float:
