@@ -46,17 +46,21 @@ def vcan_up(channel: str = VCAN) -> bool:
     return True
 
 
-WORKERS_PER_CORE = 2
-"""``-n auto``: workers per core the process may run on.  Most of the suite's long tests wait
-(real-time runs at 100 Hz, an emulated MCU, a browser) rather than compute: in a run
-measured at load 8-17, 1245 tests' wall times summed to 2764 s and their CPU times to 510 s.
-``PYTEST_XDIST_AUTO_NUM_WORKERS`` still says how many, where it is set."""
+WAITING_WORKERS_PER_CORE = 2
+"""``-n auto`` on the whole suite: two workers per core the process may run on.  Its long
+tests mostly wait (real-time runs at 100 Hz, an emulated MCU, a browser) rather than
+compute: in a run measured at load 8-17, 1245 tests' wall times summed to 2764 s and their
+CPU times to 510 s.  The unit tier (``-m "not slow"``) computes: one worker per core (it
+took 74 s on 2 workers and 98-165 s on 4, at load 9-10, each worker collecting the suite
+again).  ``PYTEST_XDIST_AUTO_NUM_WORKERS`` still says how many, where it is set."""
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
     if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
         return None  # pytest-xdist's own rule reads it
-    return WORKERS_PER_CORE * len(os.sched_getaffinity(0))
+    cores = len(os.sched_getaffinity(0))
+    unit_tier = "not slow" in (config.getoption("markexpr") or "")
+    return cores if unit_tier else WAITING_WORKERS_PER_CORE * cores
 
 
 TRANSPORTS = ("virtual", "inprocess")
