@@ -54,6 +54,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -257,73 +258,134 @@ def first_runs(tmp: Path) -> dict[str, float]:
     return out
 
 
-def main() -> None:
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--first-run", action="store_true", help="also time whole first runs")
     ap.add_argument("--json", type=Path, default=None)
-    args = ap.parse_args()
+    return ap.parse_args()
 
-    from firmware_c import binding as firmware_c
 
-    with_c = firmware_c.available()
-    sc = load(SCENARIO)
-    n = sc.n_ticks
-    keys = ("fast", "fast_pure", "reference", "pure", "compiled", "fw", "floor")
-    keys += ("fast_c", "fw_c") if with_c else ()
-    walls: dict[str, list[float]] = {k: [] for k in keys}
+@dataclass
+class RunInputs:
+    """What the measured rounds replay, taken from one warm fast run's trace."""
+
+    voltages: list[float]
+    """The valve voltages of the run, one per plant step."""
+    inputs: list[list[CanFrame]]
+    """The firmware's input frames, per tick."""
+    frames_per_tick: float
+
+
+@dataclass
+class Measured:
+    """Everything the rounds, the instrumented run and the profiled run measured."""
+
+    n: int
+    """Ticks of the scenario."""
+    run_inputs: RunInputs
+    walls: dict[str, list[float]]
+    loads: dict[str, list[float]]
+    timers: _Timers
+    loop_s: float
+    """The instrumented run's loop wall time."""
+    load_inst: float
+    prof: cProfile.Profile
+    firsts: dict[str, float]
+
+
+@dataclass
+class Figures:
+    """The figures derived from :class:`Measured`: per tick, the breakdown, the goals."""
+
+    per_tick: dict[str, float]
+    load_med: dict[str, float]
+    labels: dict[str, str]
+    tick_us: float
+    plant_us: float
+    fw_us: float
+    other_us: float
+    speed: float
+    share: float
+    budget: float
+
+
+def warm_up(sc: Scenario, tmp: Path) -> RunInputs:
+    """One fast and one reference run (numba's cache loaded); the fast run's inputs."""
+    first = bench_run(sc, tmp / "warm-fast", reference=False)
+    bench_run(sc, tmp / "warm-reference", reference=True)
+    records = read(first.trace_path)
+    series = metrics.decode(records)
+    voltages = [0.0 if v != v else v for v in series.valve_v][:-1]
+    return RunInputs(voltages, firmware_inputs(records), len(records) / sc.n_ticks)
+
+
+def rounds_of(
+    sc: Scenario, tmp: Path, run_inputs: RunInputs, c_node: Any
+) -> list[tuple[str, Callable[[int], Any]]]:
+    """The measured rounds, by key; ``c_node`` the C firmware's node class, or None."""
+    voltages, inputs = run_inputs.voltages, run_inputs.inputs
+    rounds: list[tuple[str, Callable[[int], Any]]] = [
+        ("fast", lambda i: bench_run(sc, tmp / f"fast{i}", reference=False)),
+        ("fast_pure", lambda i: bench_run(sc, tmp / f"fp{i}", reference=False, plant="pure")),
+        ("reference", lambda i: bench_run(sc, tmp / f"ref{i}", reference=True)),
+        ("pure", lambda i: bare_plant(sc, voltages, "pure")),
+        ("compiled", lambda i: bare_plant(sc, voltages, "compiled")),
+        ("fw", lambda i: firmware_alone(sc, inputs)),
+        ("floor", lambda i: bus_floor(run_inputs.frames_per_tick, 3)),
+    ]
+    if c_node is not None:
+        rounds += [
+            ("fast_c", lambda i: bench_run(sc, tmp / f"c{i}", reference=False, firmware="c")),
+            ("fw_c", lambda i: firmware_alone(sc, inputs, c_node)),
+        ]
+    return rounds
+
+
+TIMED_ALONE = ("pure", "compiled", "fw", "fw_c", "floor")
+"""Rounds that time themselves (their result is the wall time): the rest are timed whole."""
+
+
+def interleave(
+    rounds: list[tuple[str, Callable[[int], Any]]], repeat: int
+) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """(walls, load averages) per key of ``repeat`` interleaved rounds of every key."""
+    walls: dict[str, list[float]] = {k: [] for k, _ in rounds}
     loads: dict[str, list[float]] = {k: [] for k in walls}
+    for i in range(repeat):
+        for key, f in rounds:
+            wall, load_avg, result = timed(lambda f=f, i=i: f(i))
+            walls[key].append(result if key in TIMED_ALONE else wall)
+            loads[key].append(load_avg)
+    return walls, loads
+
+
+def measure(sc: Scenario, repeat: int, c_node: Any, first_run: bool) -> Measured:
+    """The interleaved rounds, one instrumented fast run, one profiled, the first runs."""
     with tempfile.TemporaryDirectory() as tmp_dir:
         tmp = Path(tmp_dir)
-        first = bench_run(sc, tmp / "warm-fast", reference=False)  # numba's cache loaded
-        bench_run(sc, tmp / "warm-reference", reference=True)
-        records = read(first.trace_path)
-        series = metrics.decode(records)
-        voltages = [0.0 if v != v else v for v in series.valve_v][:-1]
-        inputs = firmware_inputs(records)
-        frames_per_tick = len(records) / n
-        rounds: list[tuple[str, Callable[..., Any]]] = [
-            ("fast", lambda i: bench_run(sc, tmp / f"fast{i}", reference=False)),
-            ("fast_pure", lambda i: bench_run(sc, tmp / f"fp{i}", reference=False, plant="pure")),
-            ("reference", lambda i: bench_run(sc, tmp / f"ref{i}", reference=True)),
-            ("pure", lambda i: bare_plant(sc, voltages, "pure")),
-            ("compiled", lambda i: bare_plant(sc, voltages, "compiled")),
-            ("fw", lambda i: firmware_alone(sc, inputs)),
-            ("floor", lambda i: bus_floor(frames_per_tick, 3)),
-        ]
-        if with_c:
-            rounds += [
-                ("fast_c", lambda i: bench_run(sc, tmp / f"c{i}", reference=False, firmware="c")),
-                ("fw_c", lambda i: firmware_alone(sc, inputs, firmware_c.CFirmwareNode)),
-            ]
-        for i in range(args.repeat):
-            for key, f in rounds:
-                wall, load_avg, result = timed(lambda f=f, i=i: f(i))
-                timed_alone = ("pure", "compiled", "fw", "fw_c", "floor")
-                walls[key].append(result if key in timed_alone else wall)
-                loads[key].append(load_avg)
+        run_inputs = warm_up(sc, tmp)
+        walls, loads = interleave(rounds_of(sc, tmp, run_inputs, c_node), repeat)
         with _Timers() as timers:
-            wall, load_inst, res = timed(lambda: bench_run(sc, tmp / "timed", reference=False))
-        loop_s = res.metrics["wall_time_s"]
+            _, load_inst, res = timed(lambda: bench_run(sc, tmp / "timed", reference=False))
         prof = cProfile.Profile()
         prof.enable()
         bench_run(sc, tmp / "profiled", reference=False)
         prof.disable()
-        firsts = first_runs(tmp) if args.first_run else {}
+        firsts = first_runs(tmp) if first_run else {}
+    return Measured(
+        sc.n_ticks, run_inputs, walls, loads, timers, res.metrics["wall_time_s"], load_inst,
+        prof, firsts,
+    )  # fmt: skip
 
-    per_tick = {
-        "fast": statistics.median(walls["fast"]) / n * 1e6,
-        "fast_pure": statistics.median(walls["fast_pure"]) / n * 1e6,
-        "reference": statistics.median(walls["reference"]) / n * 1e6,
-        "pure": statistics.median(walls["pure"]) / len(voltages) * 1e6,
-        "compiled": statistics.median(walls["compiled"]) / len(voltages) * 1e6,
-        "fw": statistics.median(walls["fw"]) / len(inputs) * 1e6,
-        "floor": statistics.median(walls["floor"]) * 1e6,
-    }
-    if with_c:
-        per_tick["fast_c"] = statistics.median(walls["fast_c"]) / n * 1e6
-        per_tick["fw_c"] = statistics.median(walls["fw_c"]) / len(inputs) * 1e6
-    load_med = {k: statistics.median(v) for k, v in loads.items()}
+
+def figures(m: Measured) -> Figures:
+    n, voltages, inputs = m.n, m.run_inputs.voltages, m.run_inputs.inputs
+    per_step = {"fast": n, "fast_pure": n, "reference": n, "pure": len(voltages),
+                "compiled": len(voltages), "fw": len(inputs), "floor": 1,
+                "fast_c": n, "fw_c": len(inputs)}  # fmt: skip
+    per_tick = {k: statistics.median(m.walls[k]) / per_step[k] * 1e6 for k in per_step
+                if k in m.walls}  # fmt: skip
     labels = {
         "fast": "fast run (whole run() call)",
         "fast_pure": "fast run, pure plant",
@@ -333,97 +395,135 @@ def main() -> None:
         "fw": "firmware alone",
         "fast_c": "fast run, C firmware",
         "fw_c": "C firmware alone (binding)",
-        "floor": f"bus floor ({frames_per_tick:.2f} frames/tick)",
+        "floor": f"bus floor ({m.run_inputs.frames_per_tick:.2f} frames/tick)",
     }
-    labels = {k: v for k, v in labels.items() if k in per_tick}
-    tick_us = loop_s / n * 1e6
-    plant_us = timers.plant / n / 1e3
-    fw_us = (timers.firmware - timers.driver) / n / 1e3
+    tick_us = m.loop_s / n * 1e6
+    plant_us = m.timers.plant / n / 1e3
+    fw_us = (m.timers.firmware - m.timers.driver) / n / 1e3
     other_us = tick_us - plant_us - fw_us
-    speed = per_tick["pure"] / per_tick["fast"]
-    share = other_us / tick_us
+    return Figures(
+        per_tick=per_tick,
+        load_med={k: statistics.median(v) for k, v in m.loads.items()},
+        labels={k: v for k, v in labels.items() if k in per_tick},
+        tick_us=tick_us,
+        plant_us=plant_us,
+        fw_us=fw_us,
+        other_us=other_us,
+        speed=per_tick["pure"] / per_tick["fast"],
+        share=other_us / tick_us,
+        budget=per_tick["pure"] / SPEED_GOAL * OVERHEAD_GOAL,
+    )
 
-    def row(label: str, us: float, load_avg: float) -> str:
-        return (
-            f"  {label:38s} {us:8.1f} us/tick {PERIOD_US / us:8.1f}x real time  load {load_avg:.2f}"
-        )
 
-    print(f"{SCENARIO}, {n} ticks, lock-step, BLF trace, medians of {args.repeat} (interleaved)")
-    for key, label in labels.items():
-        print(row(label, per_tick[key], load_med[key]))
+def row(label: str, us: float, load_avg: float) -> str:
+    return f"  {label:38s} {us:8.1f} us/tick {PERIOD_US / us:8.1f}x real time  load {load_avg:.2f}"
+
+
+def print_speeds(f: Figures, n: int, repeat: int, c_missing: str | None) -> None:
+    """Each round's median per tick, the ratios, and the speed goal."""
+    per_tick = f.per_tick
+    print(f"{SCENARIO}, {n} ticks, lock-step, BLF trace, medians of {repeat} (interleaved)")
+    for key, label in f.labels.items():
+        print(row(label, per_tick[key], f.load_med[key]))
     print(
         f"  reference run / fast run                {per_tick['reference'] / per_tick['fast']:8.2f}"
     )
-    if with_c:
+    if c_missing is None:
         print(
             f"  fast run: Python firmware / C firmware  "
             f"{per_tick['fast'] / per_tick['fast_c']:8.2f}\n"
             f"  firmware alone: Python / C (binding)    {per_tick['fw'] / per_tick['fw_c']:8.2f}"
         )
     else:
-        print(f"  C firmware: not measured ({firmware_c.unavailable_reason()})")
-    verdict = "met" if speed >= SPEED_GOAL else "NOT met"
+        print(f"  C firmware: not measured ({c_missing})")
+    verdict = "met" if f.speed >= SPEED_GOAL else "NOT met"
     print(
         f"\ngoal: fast run >= {SPEED_GOAL:g}x faster than the bare pure-Python plant: "
-        f"{speed:.2f}x, {verdict}  (load {load_med['fast']:.2f})"
+        f"{f.speed:.2f}x, {verdict}  (load {f.load_med['fast']:.2f})"
     )
+
+
+def print_breakdown(f: Figures, load_inst: float) -> None:
+    """Where the instrumented fast tick went, and the overhead goal."""
     print(f"\nwhere a fast tick goes (one instrumented run, loop only, load {load_inst:.2f}):")
     for label, us in (
-        ("plant step", plant_us),
-        ("firmware step", fw_us),
-        ("bus, codec, E2E, logging, loop", other_us),
+        ("plant step", f.plant_us),
+        ("firmware step", f.fw_us),
+        ("bus, codec, E2E, logging, loop", f.other_us),
     ):
-        print(row(f"{label} ({us / tick_us:.0%})", us, load_inst))
-    print(row("whole tick", tick_us, load_inst))
-    verdict = "met" if share <= OVERHEAD_GOAL else "NOT met"
-    print(f"goal: everything else <= {OVERHEAD_GOAL:.0%} of a tick: {share:.0%}, {verdict}")
-    budget = per_tick["pure"] / SPEED_GOAL * OVERHEAD_GOAL
+        print(row(f"{label} ({us / f.tick_us:.0%})", us, load_inst))
+    print(row("whole tick", f.tick_us, load_inst))
+    verdict = "met" if f.share <= OVERHEAD_GOAL else "NOT met"
+    print(f"goal: everything else <= {OVERHEAD_GOAL:.0%} of a tick: {f.share:.0%}, {verdict}")
     print(
-        f"the goals' budget for everything else: {budget:.1f} us/tick "
+        f"the goals' budget for everything else: {f.budget:.1f} us/tick "
         f"({OVERHEAD_GOAL:.0%} of the bare pure-Python plant's tick / {SPEED_GOAL:g}); the bus "
         f"floor alone (python-can messages sent and received, nothing else) is "
-        f"{per_tick['floor']:.1f} us/tick, {per_tick['floor'] / budget:.1f}x that budget"
+        f"{f.per_tick['floor']:.1f} us/tick, {f.per_tick['floor'] / f.budget:.1f}x that budget"
     )
-    if firsts:
-        print("\npneubench run, whole process:")
-        for label in FIRST_RUNS:
-            print(f"  {label:30s} {firsts[label]:6.2f} s   load {firsts[f'{label} load']:.2f}")
-        first = firsts[FIRST_RUNS[0]]
-        verdict = "met" if first <= FIRST_RUN_GOAL_S else "NOT met"
-        print(f"goal: the first run <= {FIRST_RUN_GOAL_S:g} s: {first:.2f} s, {verdict}")
+
+
+def print_first_runs(firsts: dict[str, float]) -> None:
+    if not firsts:
+        return
+    print("\npneubench run, whole process:")
+    for label in FIRST_RUNS:
+        print(f"  {label:30s} {firsts[label]:6.2f} s   load {firsts[f'{label} load']:.2f}")
+    first = firsts[FIRST_RUNS[0]]
+    verdict = "met" if first <= FIRST_RUN_GOAL_S else "NOT met"
+    print(f"goal: the first run <= {FIRST_RUN_GOAL_S:g} s: {first:.2f} s, {verdict}")
+
+
+def print_profile(prof: cProfile.Profile) -> None:
     s = io.StringIO()
     pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(15)
     print("\nprofile of one fast run, top 15 by own time:")
     print("\n".join(s.getvalue().splitlines()[4:26]))
+
+
+def report(m: Measured, f: Figures, repeat: int) -> dict[str, Any]:
+    """The figures as the ``--json`` file holds them."""
+    firsts = m.firsts
+    return {
+        "scenario": SCENARIO,
+        "ticks": m.n,
+        "repeat": repeat,
+        "us_per_tick_median": {k: round(v, 2) for k, v in f.per_tick.items()},
+        "realtime_factor": {k: round(PERIOD_US / v, 1) for k, v in f.per_tick.items()},
+        "load_average_1min_median": f.load_med,
+        "speed_vs_bare_pure_plant": round(f.speed, 3),
+        "speed_goal_met": f.speed >= SPEED_GOAL,
+        "tick_breakdown_us": {
+            "plant": round(f.plant_us, 2),
+            "firmware": round(f.fw_us, 2),
+            "other": round(f.other_us, 2),
+            "tick": round(f.tick_us, 2),
+            "load_average_1min": m.load_inst,
+        },
+        "other_share": round(f.share, 3),
+        "other_share_goal_met": f.share <= OVERHEAD_GOAL,
+        "other_budget_us": round(f.budget, 2),
+        "bus_floor_over_budget": round(f.per_tick["floor"] / f.budget, 2),
+        "first_runs_s": firsts,
+        "first_run_goal_met": (firsts[FIRST_RUNS[0]] <= FIRST_RUN_GOAL_S if firsts else None),
+    }
+
+
+def main() -> None:
+    args = parse_args()
+
+    from firmware_c import binding as firmware_c
+
+    c_node = firmware_c.CFirmwareNode if firmware_c.available() else None
+    sc = load(SCENARIO)
+    m = measure(sc, args.repeat, c_node, args.first_run)
+    f = figures(m)
+    print_speeds(f, m.n, args.repeat, None if c_node else firmware_c.unavailable_reason())
+    print_breakdown(f, m.load_inst)
+    print_first_runs(m.firsts)
+    print_profile(m.prof)
     if args.json:
-        write_json(
-            args.json,
-            {
-                "scenario": SCENARIO,
-                "ticks": n,
-                "repeat": args.repeat,
-                "us_per_tick_median": {k: round(v, 2) for k, v in per_tick.items()},
-                "realtime_factor": {k: round(PERIOD_US / v, 1) for k, v in per_tick.items()},
-                "load_average_1min_median": load_med,
-                "speed_vs_bare_pure_plant": round(speed, 3),
-                "speed_goal_met": speed >= SPEED_GOAL,
-                "tick_breakdown_us": {
-                    "plant": round(plant_us, 2),
-                    "firmware": round(fw_us, 2),
-                    "other": round(other_us, 2),
-                    "tick": round(tick_us, 2),
-                    "load_average_1min": load_inst,
-                },
-                "other_share": round(share, 3),
-                "other_share_goal_met": share <= OVERHEAD_GOAL,
-                "other_budget_us": round(budget, 2),
-                "bus_floor_over_budget": round(per_tick["floor"] / budget, 2),
-                "first_runs_s": firsts,
-                "first_run_goal_met": (
-                    firsts[FIRST_RUNS[0]] <= FIRST_RUN_GOAL_S if firsts else None
-                ),
-            },
-        )
+        write_json(args.json, report(m, f, args.repeat))
 
 
 if __name__ == "__main__":

@@ -39,15 +39,19 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-import can
+# the checkout before this folder, whose firmware_c.py would shadow the firmware_c package
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from host.bench.processes import self_command
-from host.jsonfile import read_json, write_json
-from host.nodes.log import DRAIN_MAX_S, DRAIN_QUIET_S
-from host.nodes.realtime import Percentiles
+import can  # noqa: E402
+
+from host.bench.processes import self_command  # noqa: E402
+from host.jsonfile import read_json, write_json  # noqa: E402
+from host.nodes.log import DRAIN_MAX_S, DRAIN_QUIET_S  # noqa: E402
+from host.nodes.realtime import Percentiles  # noqa: E402
 
 FLOOD_ID_BASE = 0x200
 FLOOD_IDS = 0x100
@@ -277,69 +281,109 @@ def _self(*args: str) -> list[str]:
     return [sys.executable, __file__, *args]
 
 
-def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, Any]:
-    out.mkdir(parents=True, exist_ok=True)
-    load_before = [round(x, 2) for x in os.getloadavg()]
-    trace = out / "flood.blf"
-    log_stats = out / "log.json"
-    recv_out = out / "receiver.json"
-    send_out = out / "sender.json"
+@dataclass
+class FloodFiles:
+    """The files of one flood run, all in its ``out`` directory."""
+
+    trace: Path
+    log_stats: Path
+    recv_out: Path
+    send_out: Path
+
+    @classmethod
+    def under(cls, out: Path) -> FloodFiles:
+        return cls(out / "flood.blf", out / "log.json", out / "receiver.json", out / "sender.json")
+
+
+@dataclass
+class Ended:
+    """What the children left when the flood was over: their figures and exit times."""
+
+    sent_fig: dict[str, Any]
+    log_final: dict[str, Any]
+    rx_fig: dict[str, Any]
+    t_term: float
+    """Wall time the logger and the receiver were sent SIGTERM."""
+    t_log_exit: float
+    t_rx_exit: float
+
+
+def start_listeners(files: FloodFiles, children: list[Child]) -> tuple[str, Child, Child]:
+    """The bus server, ``pneubench log`` and the reference receiver, each ready; the bus's url."""
+    server = Child("bus-server", self_command("bus-server", "--port", "0"))
+    children.append(server)
+    url = server.wait_first_line()
+    logger = Child(
+        "pneubench log",
+        self_command(
+            "log", str(files.trace), "-i", "remote", "-c", url, "--stats", str(files.log_stats)
+        ),
+    )
+    children.append(logger)
+    rx = Child("reference receiver", _self("--receiver-child", url, str(files.recv_out)))
+    children.append(rx)
+    for c in (logger, rx):
+        if c.wait_first_line() != "ready":
+            raise OSError(f"{c.name} did not print ready: {c.lines[:1]}")
+    return url, logger, rx
+
+
+def start_sender(url: str, files: FloodFiles, rate: float, duration_s: float, burst: int) -> Child:
+    tx = Child(
+        "sender",
+        _self(
+            "--sender-child",
+            url,
+            str(files.send_out),
+            "--rate",
+            str(rate),
+            "--duration",
+            str(duration_s),
+            "--burst",
+            str(burst),
+        ),
+    )
+    return tx
+
+
+def watch(tx: Child, files: FloodFiles) -> None:
+    """Wait for the sender to finish, printing the counts every :data:`PROGRESS_EVERY_S`."""
+    t0 = time.monotonic()
+    next_report = PROGRESS_EVERY_S
+    while True:
+        try:
+            tx.proc.wait(timeout=0.02)
+            break
+        except subprocess.TimeoutExpired:
+            pass
+        elapsed = time.monotonic() - t0
+        if elapsed >= next_report:
+            next_report += PROGRESS_EVERY_S
+            s = read_json(files.send_out.with_name(files.send_out.name + ".progress")) or {}
+            lg = read_json(files.log_stats) or {}
+            r = read_json(files.recv_out.with_name(files.recv_out.name + ".progress")) or {}
+            print(
+                f"  {elapsed:5.0f} s  sent {s.get('sent', 0):9d}  logged "
+                f"{lg.get('frames', 0):9d}  relayed to receiver {r.get('frames', 0):9d}",
+                flush=True,
+            )
+
+
+def run_flood(files: FloodFiles, rate: float, duration_s: float, burst: int) -> Ended:
+    """Every process started, the flood sent, the logger and the receiver stopped."""
     children: list[Child] = []
     try:
-        server = Child("bus-server", self_command("bus-server", "--port", "0"))
-        children.append(server)
-        url = server.wait_first_line()
-        logger = Child(
-            "pneubench log",
-            self_command("log", str(trace), "-i", "remote", "-c", url, "--stats", str(log_stats)),
-        )
-        children.append(logger)
-        rx = Child("reference receiver", _self("--receiver-child", url, str(recv_out)))
-        children.append(rx)
-        for c in (logger, rx):
-            if c.wait_first_line() != "ready":
-                raise OSError(f"{c.name} did not print ready: {c.lines[:1]}")
+        url, logger, rx = start_listeners(files, children)
         print(
             f"bus {url}; flood {rate:g} frames/s in bursts of {burst} for {duration_s:g} s; "
-            f"pneubench log -> {trace.name} and a reference receiver",
+            f"pneubench log -> {files.trace.name} and a reference receiver",
             flush=True,
         )
-        tx = Child(
-            "sender",
-            _self(
-                "--sender-child",
-                url,
-                str(send_out),
-                "--rate",
-                str(rate),
-                "--duration",
-                str(duration_s),
-                "--burst",
-                str(burst),
-            ),
-        )
+        tx = start_sender(url, files, rate, duration_s, burst)
         children.append(tx)
         tx.wait_first_line()
-        t0 = time.monotonic()
-        next_report = PROGRESS_EVERY_S
-        while True:
-            try:
-                tx.proc.wait(timeout=0.02)
-                break
-            except subprocess.TimeoutExpired:
-                pass
-            elapsed = time.monotonic() - t0
-            if elapsed >= next_report:
-                next_report += PROGRESS_EVERY_S
-                s = read_json(send_out.with_name(send_out.name + ".progress")) or {}
-                lg = read_json(log_stats) or {}
-                r = read_json(recv_out.with_name(recv_out.name + ".progress")) or {}
-                print(
-                    f"  {elapsed:5.0f} s  sent {s.get('sent', 0):9d}  logged "
-                    f"{lg.get('frames', 0):9d}  relayed to receiver {r.get('frames', 0):9d}",
-                    flush=True,
-                )
-        sent_fig = read_json(send_out)
+        watch(tx, files)
+        sent_fig = read_json(files.send_out)
         if tx.proc.returncode != 0 or sent_fig is None:
             raise OSError(f"the sender failed (exit {tx.proc.returncode})")
         t_term = time.time()
@@ -353,66 +397,94 @@ def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, An
             c.stop(timeout=10.0)
     if rc_log != 0:
         raise OSError(f"pneubench log exited with {rc_log}")
-    log_final = json.loads(logger.lines[-1]) if logger.lines[1:] else (read_json(log_stats) or {})
-    rx_fig = read_json(recv_out) or {}
-    t_read = time.perf_counter()
-    counted = count_trace(trace, sent_fig["sent"], sent_fig["start"], burst, sent_fig["burst_s"])
-    read_s = time.perf_counter() - t_read
+    log_final = (
+        json.loads(logger.lines[-1]) if logger.lines[1:] else (read_json(files.log_stats) or {})
+    )
+    rx_fig = read_json(files.recv_out) or {}
+    return Ended(sent_fig, log_final, rx_fig, t_term, t_log_exit, t_rx_exit)
 
-    sent = sent_fig["sent"]
-    t_start, t_end = sent_fig["start"], sent_fig["end"]
+
+def sender_figures(e: Ended) -> dict[str, Any]:
+    f = e.sent_fig
+    return {
+        "sent": f["sent"],
+        "planned": f["planned"],
+        "send_errors": f["send_errors"],
+        "rate_fps": f["rate_fps"],
+        "behind_max_s": f["behind_max_s"],
+        "wall_s": round(f["end"] - f["start"], 3),
+        "closed_after_last_send_s": round(f["closed"] - f["end"], 3),
+    }
+
+
+def logger_figures(e: Ended, counted: dict[str, Any], trace: Path, read_s: float) -> dict[str, Any]:
+    """The trace's counts (ingest lag taken out), the logger's rate, drain and own figures."""
+    sent, t_start, t_end = e.sent_fig["sent"], e.sent_fig["start"], e.sent_fig["end"]
     # the logger: exit minus its quiet wait is when it had the last frame
-    log_caught_up = t_log_exit - DRAIN_QUIET_S - t_end
+    log_caught_up = e.t_log_exit - DRAIN_QUIET_S - t_end
+    return {
+        **counted,
+        "logged_over_sent": round(counted["unique"] / sent, 6) if sent else None,
+        "rate_fps": round(counted["frames_in_file"] / (t_end + log_caught_up - t_start), 1),
+        "caught_up_after_sender_s": round(log_caught_up, 3),
+        "exit_after_sigterm_s": round(e.t_log_exit - e.t_term, 3),
+        "drain_cap_s": DRAIN_MAX_S,
+        "drain_cap_hit": e.t_log_exit - e.t_term >= DRAIN_MAX_S,
+        "own_figures": {
+            k: e.log_final.get(k) for k in ("frames", "rate_fps", "bus_errors", "stopped_by")
+        },
+        "file_bytes": trace.stat().st_size,
+        "read_back_s": round(read_s, 2),
+    }
+
+
+def receiver_figures(e: Ended) -> dict[str, Any]:
+    """The reference receiver's count, loss, relay and arrival rates, lag and exit."""
+    rx_fig, sent = e.rx_fig, e.sent_fig["sent"]
+    t_start, t_end = e.sent_fig["start"], e.sent_fig["end"]
     rx_caught_up = (rx_fig["last_arrival"] - t_end) if rx_fig.get("last_arrival") else None
     rx_span = (
         (rx_fig["last_arrival"] - rx_fig["first_arrival"]) if rx_fig.get("first_arrival") else None
     )
     return {
+        "frames": rx_fig.get("frames"),
+        "lost": sent - rx_fig.get("frames", 0),
+        "relay_rate_fps": (
+            round(rx_fig["frames"] / (t_end + rx_caught_up - t_start), 1)
+            if rx_caught_up is not None
+            else None
+        ),
+        "arrival_rate_fps": (round(rx_fig["frames"] / rx_span, 1) if rx_span else None),
+        "caught_up_after_sender_s": (round(rx_caught_up, 3) if rx_caught_up is not None else None),
+        "lag_ms": rx_fig.get("lag_ms"),
+        "exit_after_sigterm_s": round(e.t_rx_exit - e.t_term, 3),
+    }
+
+
+def flood(out: Path, rate: float, duration_s: float, burst: int) -> dict[str, Any]:
+    """One flood run, its trace counted against what was sent; the figures as ``--json``."""
+    out.mkdir(parents=True, exist_ok=True)
+    load_before = [round(x, 2) for x in os.getloadavg()]
+    files = FloodFiles.under(out)
+    e = run_flood(files, rate, duration_s, burst)
+    sent_fig = e.sent_fig
+    t_read = time.perf_counter()
+    counted = count_trace(
+        files.trace, sent_fig["sent"], sent_fig["start"], burst, sent_fig["burst_s"]
+    )
+    read_s = time.perf_counter() - t_read
+    ingest_lag = counted.pop("ingest_lag_ms")
+    return {
         "duration_s": duration_s,
         "rate_asked_fps": rate,
         "burst": burst,
-        "sender": {
-            "sent": sent,
-            "planned": sent_fig["planned"],
-            "send_errors": sent_fig["send_errors"],
-            "rate_fps": sent_fig["rate_fps"],
-            "behind_max_s": sent_fig["behind_max_s"],
-            "wall_s": round(t_end - t_start, 3),
-            "closed_after_last_send_s": round(sent_fig["closed"] - t_end, 3),
-        },
-        "server_ingest_lag_ms": counted.pop("ingest_lag_ms"),
-        "logger": {
-            **counted,
-            "logged_over_sent": round(counted["unique"] / sent, 6) if sent else None,
-            "rate_fps": round(counted["frames_in_file"] / (t_end + log_caught_up - t_start), 1),
-            "caught_up_after_sender_s": round(log_caught_up, 3),
-            "exit_after_sigterm_s": round(t_log_exit - t_term, 3),
-            "drain_cap_s": DRAIN_MAX_S,
-            "drain_cap_hit": t_log_exit - t_term >= DRAIN_MAX_S,
-            "own_figures": {
-                k: log_final.get(k) for k in ("frames", "rate_fps", "bus_errors", "stopped_by")
-            },
-            "file_bytes": trace.stat().st_size,
-            "read_back_s": round(read_s, 2),
-        },
-        "reference_receiver": {
-            "frames": rx_fig.get("frames"),
-            "lost": sent - rx_fig.get("frames", 0),
-            "relay_rate_fps": (
-                round(rx_fig["frames"] / (t_end + rx_caught_up - t_start), 1)
-                if rx_caught_up is not None
-                else None
-            ),
-            "arrival_rate_fps": (round(rx_fig["frames"] / rx_span, 1) if rx_span else None),
-            "caught_up_after_sender_s": (
-                round(rx_caught_up, 3) if rx_caught_up is not None else None
-            ),
-            "lag_ms": rx_fig.get("lag_ms"),
-            "exit_after_sigterm_s": round(t_rx_exit - t_term, 3),
-        },
+        "sender": sender_figures(e),
+        "server_ingest_lag_ms": ingest_lag,
+        "logger": logger_figures(e, counted, files.trace, read_s),
+        "reference_receiver": receiver_figures(e),
         "loadavg_before": load_before,
         "loadavg_after": [round(x, 2) for x in os.getloadavg()],
-        "zero_lost": counted["lost"] == 0 and sent >= rate * duration_s,
+        "zero_lost": counted["lost"] == 0 and sent_fig["sent"] >= rate * duration_s,
         "rate_sustained": (sent_fig["rate_fps"] or 0) >= rate,
     }
 

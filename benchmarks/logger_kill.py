@@ -33,10 +33,13 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from host.bench.processes import self_command
-from host.jsonfile import write_json
-from host.nodes.log import FLUSH_S
-from host.studies.faults.kill import Kill, logger_kills
+# the checkout before this folder, whose firmware_c.py would shadow the firmware_c package
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from host.bench.processes import self_command  # noqa: E402
+from host.jsonfile import write_json  # noqa: E402
+from host.nodes.log import FLUSH_S  # noqa: E402
+from host.studies.faults.kill import Kill, logger_kills  # noqa: E402
 
 FORMATS = (".blf", ".asc", ".log", ".csv", ".trc")
 SETTINGS = {"baseline (no flush)": 0.0, f"default (flush {FLUSH_S * 1e3:g} ms)": None}
