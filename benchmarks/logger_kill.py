@@ -30,6 +30,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -46,14 +47,41 @@ SETTINGS = {"baseline (no flush)": 0.0, f"default (flush {FLUSH_S * 1e3:g} ms)":
 TERM_ROUNDS = 3
 
 
-def main() -> int:
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kills", type=int, default=20, help="SIGKILLs per format and setting")
     ap.add_argument("--rate", type=float, default=400.0, help="frames/s sent (default 400)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
-    args = ap.parse_args()
-    rng = random.Random(args.seed)
+    return ap.parse_args()
+
+
+def trials(url: str, kills_each: int, rate: float, rng: random.Random) -> list[dict[str, Any]]:
+    """The SIGKILL rounds, the settings alternating, then the SIGTERM rounds; every trial."""
+    results: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        flushes = list(SETTINGS.values())
+        rounds = kills_each * len(flushes)
+        for r in range(rounds):
+            flush = flushes[r % len(flushes)]
+            kills = [
+                Kill(d / f"r{r}{suffix}", rng.uniform(1.0, 3.0), flush_s=flush)
+                for suffix in FORMATS
+            ]
+            results += logger_kills(url, kills, rate_fps=rate)
+            print(f"round {r + 1}/{rounds} done", file=sys.stderr, flush=True)
+        for r in range(TERM_ROUNDS):
+            terms = [
+                Kill(d / f"t{r}{suffix}", rng.uniform(1.0, 3.0), signal.SIGTERM)
+                for suffix in FORMATS
+            ]
+            results += logger_kills(url, terms, rate_fps=rate)
+    return results
+
+
+def on_a_bus_server(run: Callable[[str], list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """``run(url)`` with one ``pneubench bus-server`` up, stopped afterwards."""
     server = subprocess.Popen(
         self_command("bus-server", "--port", "0"),
         stdout=subprocess.PIPE,
@@ -61,32 +89,30 @@ def main() -> int:
     )
     assert server.stdout is not None
     url = server.stdout.readline().decode().strip()
-    results: list[dict[str, Any]] = []
     try:
-        with tempfile.TemporaryDirectory() as tmp:
-            d = Path(tmp)
-            flushes = list(SETTINGS.values())
-            rounds = args.kills * len(flushes)
-            for r in range(rounds):
-                flush = flushes[r % len(flushes)]
-                kills = [
-                    Kill(d / f"r{r}{suffix}", rng.uniform(1.0, 3.0), flush_s=flush)
-                    for suffix in FORMATS
-                ]
-                results += logger_kills(url, kills, rate_fps=args.rate)
-                print(f"round {r + 1}/{rounds} done", file=sys.stderr, flush=True)
-            for r in range(TERM_ROUNDS):
-                terms = [
-                    Kill(d / f"t{r}{suffix}", rng.uniform(1.0, 3.0), signal.SIGTERM)
-                    for suffix in FORMATS
-                ]
-                results += logger_kills(url, terms, rate_fps=args.rate)
+        return run(url)
     finally:
         server.terminate()
         server.wait()
 
-    load = os.getloadavg()
-    print(f"\nload average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {args.rate:g} frames/s")
+
+def entry_of(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """One format and setting's SIGKILL trials, summarized."""
+    losses = [x["lost"] for x in rows]
+    held = [x["lost_held"] for x in rows]
+    return {
+        "kills": len(rows),
+        "readable": sum(x["readable"] for x in rows),
+        "lost_median": statistics.median(losses),
+        "lost_max": max(losses),
+        "held_median": statistics.median(held),
+        "held_max": max(held),
+        "held_max_ms": max(x["lost_held_ms"] for x in rows),
+    }
+
+
+def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per format and setting, the SIGKILL trials' summary, each printed as a row."""
     print(
         f"{'format':7} {'setting':24} {'kills':>5} {'read':>5} {'lost med/max':>13} "
         f"{'held med/max':>13} {'held max ms':>11} {'x baseline':>10}"
@@ -95,22 +121,13 @@ def main() -> int:
     for suffix in FORMATS:
         base_max = None
         for name, flush in SETTINGS.items():
-            rows = [
-                x
-                for x in results
-                if x["format"] == suffix and x["signal"] == "SIGKILL" and x["flush_s"] == flush
-            ]
-            losses = [x["lost"] for x in rows]
-            held = [x["lost_held"] for x in rows]
-            entry = {
-                "kills": len(rows),
-                "readable": sum(x["readable"] for x in rows),
-                "lost_median": statistics.median(losses),
-                "lost_max": max(losses),
-                "held_median": statistics.median(held),
-                "held_max": max(held),
-                "held_max_ms": max(x["lost_held_ms"] for x in rows),
-            }
+            entry = entry_of(
+                [
+                    x
+                    for x in results
+                    if x["format"] == suffix and x["signal"] == "SIGKILL" and x["flush_s"] == flush
+                ]
+            )
             if flush == 0.0:
                 base_max = entry["held_max"]
             ratio = f"{entry['held_max'] / base_max:.2f}" if flush != 0.0 and base_max else "-"
@@ -121,6 +138,16 @@ def main() -> int:
                 f"{entry['held_median']:>6g} / {entry['held_max']:<4} "
                 f"{entry['held_max_ms']:>11} {ratio:>10}"
             )
+    return summary
+
+
+def main() -> int:
+    args = parse_args()
+    rng = random.Random(args.seed)
+    results = on_a_bus_server(lambda url: trials(url, args.kills, args.rate, rng))
+    load = os.getloadavg()
+    print(f"\nload average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {args.rate:g} frames/s")
+    summary = summarize(results)
     for x in results:
         if x["signal"] == "SIGTERM":
             print(
