@@ -101,20 +101,20 @@ def line(label: str, m: dict[str, Any], paper: dict[str, float] | None = None) -
     return text
 
 
-def main() -> None:
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--budget", type=int, default=TuneSettings.budget)
     ap.add_argument("--samples", type=int, default=200)
     ap.add_argument("--throughput-samples", type=int, default=40)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None)
-    args = ap.parse_args()
-    tmp = tempfile.TemporaryDirectory() if args.out is None else None
-    out = Path(tmp.name) if tmp is not None else args.out
-    result: dict[str, Any] = {}
+    return ap.parse_args()
 
-    print(f"1. tune the PID on paper-tracking, budget {args.budget} ({load_avg()})")
-    pid = tune("pid", args.budget, out / "tune-pid")
+
+def tune_pid(budget: int, out: Path) -> tuple[dict, dict[str, Any]]:
+    """1: the PID tuned; (its tune report, its entry in the result)."""
+    print(f"1. tune the PID on paper-tracking, budget {budget} ({load_avg()})")
+    pid = tune("pid", budget, out / "tune-pid")
     best = pid["best"]["metrics"]
     print(
         f"  {pid['evaluations_run']} runs, {pid['refused']} refused, {pid['whole_s']} s "
@@ -130,15 +130,14 @@ def main() -> None:
         "tune_within_10_min": pid["whole_s"] <= 600,
     }
     print("  goals: " + ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in goals.items()))
-    result["pid"] = {
-        "best": pid["best"],
-        "start": pid["start"],
-        "whole_s": pid["whole_s"],
-        "goals": goals,
-    }
+    entry = {"best": pid["best"], "start": pid["start"], "whole_s": pid["whole_s"], "goals": goals}
+    return pid, entry
 
+
+def tune_ilc(budget: int, out: Path) -> tuple[dict, dict[str, Any]]:
+    """2: the ILC's (m0, m1, alpha) tuned; (its tune report, its entry in the result)."""
     print(f"\n2. tune the ILC's (m0, m1, alpha) within the firmware's bounds ({load_avg()})")
-    ilc = tune("ilc", args.budget, out / "tune-ilc")
+    ilc = tune("ilc", budget, out / "tune-ilc")
     paper_settle = ilc["start"]["metrics"].get("settling_time_s")
     tuned_settle = ilc["best"]["metrics"].get("settling_time_s")
     print(line("paper's ILC gains (60, 60, 0.25)", ilc["start"]["metrics"], PAPER))
@@ -156,9 +155,13 @@ def main() -> None:
         f"{ilc['refused']} candidates refused by the saturation bound and eq. 52; "
         f"evidence: {out / 'tune-ilc' / 'pareto.png'}"
     )
-    result["ilc"] = {"best": ilc["best"], "start": ilc["start"], "speedup": faster}
+    return ilc, {"best": ilc["best"], "start": ilc["start"], "speedup": faster}
 
-    print(f"\n3. robustness: {args.samples} runs, payload 5-15 kg, supply +-10 % ({load_avg()})")
+
+def robustness(pid: dict, ilc: dict, samples: int, out: Path) -> dict[str, Any]:
+    """3: the tuned sets and the paper's swept over payload x supply; per set, its entry."""
+    print(f"\n3. robustness: {samples} runs, payload 5-15 kg, supply +-10 % ({load_avg()})")
+    entries: dict[str, Any] = {}
     for name, report, controller in (
         ("tuned PID", pid, "pid"),
         ("tuned ILC", ilc, "ilc"),
@@ -168,26 +171,38 @@ def main() -> None:
         gains = (
             {**report["start"]["gains_raw_all"], **report["best"]["gains_raw"]} if report else {}
         )
-        sw = sweep(gains, controller, args.samples, out / f"sweep-{name.replace(' ', '-')}")
+        sw = sweep(gains, controller, samples, out / f"sweep-{name.replace(' ', '-')}")
         frac = sw["within_2mm_fraction"]
         print(
             f"  {name:12s} within +-2 mm after every step: {frac * 100:5.1f} % of "
             f"{sw['runs']} runs  (goal >= 95 % for the tuned)  {sw['runs_per_s']} runs/s"
         )
-        result.setdefault("robustness", {})[name] = {
-            "within_2mm_fraction": frac,
-            "worst": sw["worst"],
-        }
+        entries[name] = {"within_2mm_fraction": frac, "worst": sw["worst"]}
+    return entries
 
-    print(f"\n4. scale: {args.throughput_samples} sweep runs on 1 and on 2 workers ({load_avg()})")
+
+def scale(samples: int, out: Path) -> dict[str, Any]:
+    """4: sweep throughput on 1 and on 2 workers, the same points."""
+    print(f"\n4. scale: {samples} sweep runs on 1 and on 2 workers ({load_avg()})")
     rates = {}
     for workers in (1, 2):
-        sw = sweep({}, "ilc", args.throughput_samples, out / f"scale-{workers}", workers=workers)
+        sw = sweep({}, "ilc", samples, out / f"scale-{workers}", workers=workers)
         rates[workers] = sw["runs_per_s"]
         print(f"  {workers} worker(s): {rates[workers]} runs/s ({load_avg()})")
     ratio = rates[2] / rates[1] if rates[1] else None
     print(f"  2 workers / 1 worker = {ratio:.2f}x (goal >= 1.8x)" if ratio else "  -")
-    result["scale"] = {"runs_per_s": rates, "ratio": ratio}
+    return {"runs_per_s": rates, "ratio": ratio}
+
+
+def main() -> None:
+    args = parse_args()
+    tmp = tempfile.TemporaryDirectory() if args.out is None else None
+    out = Path(tmp.name) if tmp is not None else args.out
+    result: dict[str, Any] = {}
+    pid, result["pid"] = tune_pid(args.budget, out)
+    ilc, result["ilc"] = tune_ilc(args.budget, out)
+    result["robustness"] = robustness(pid, ilc, args.samples, out)
+    result["scale"] = scale(args.throughput_samples, out)
     if args.json:
         write_json(args.json, result)
     if tmp is not None:
