@@ -122,27 +122,107 @@ def max_err(a: list[float], b: list[float]) -> float:
     return max(abs(p - q) for p, q in zip(a, b, strict=False))
 
 
-def main(argv: list[str] | None = None) -> int:
+ATOL_REF = (1e-12, 1e-10, 1e-4, 1e-4, 1e-7, 1e-7, 1e-13, 1e-14, 1e-14)
+"""The reference's absolute tolerances, per state."""
+ATOL_SCIPY = ATOL + (1e-9, 1e-9, 1e-9)
+SCIPY = (("scipy LSODA rtol=1e-6", "LSODA"), ("scipy RK45 rtol=1e-6", "RK45"))
+"""The scipy solvers timed against the plant's, at rtol 1e-6 stepped per period."""
+CANDIDATES = {
+    "dp54 rtol=1e-6": {"method": "dp54", "rtol": 1e-6},
+    "dp54 rtol=1e-7": {"method": "dp54", "rtol": 1e-7},
+    "bs32 rtol=1e-6": {"method": "bs32", "rtol": 1e-6},
+    "bs32 rtol=1e-5": {"method": "bs32", "rtol": 1e-5},
+    "dp54 rtol=1e-6 compiled": {"method": "dp54", "rtol": 1e-6, "implementation": "compiled"},
+    "bs32 rtol=1e-6 compiled": {"method": "bs32", "rtol": 1e-6, "implementation": "compiled"},
+}
+"""The plant's own integrators: label -> ``Plant`` keywords."""
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=3, help="timing repeats (median), default 3")
     ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     args = ap.parse_args(argv)
     if args.repeats < 1:
         ap.error("--repeats must be >= 1")
+    return args
 
+
+def solver_rows(
+    params: PlantParams, seq: list[tuple[float, float]], ref: list[float], repeats: int
+) -> dict[str, dict]:
+    """Per solver, its error against ``ref`` and its median wall time per simulated second."""
+    rows = {}
+    for label, method in SCIPY:
+        walls = []
+        for _ in range(repeats):
+            xs, wall = run_scipy(params, seq, method, 1e-6, ATOL_SCIPY)
+            walls.append(wall)
+        rows[label] = {
+            "max_position_error_m": max_err(xs, ref),
+            "wall_per_sim_s": statistics.median(walls) / DURATION_S,
+        }
+    for label, kw in CANDIDATES.items():
+        walls = []
+        step_costs: list[int] = []
+        for _ in range(repeats):
+            xs, wall, costs = run_plant(params, seq, **kw)
+            walls.append(wall)
+            step_costs += costs
+        rows[label] = {
+            "max_position_error_m": max_err(xs, ref),
+            "wall_per_sim_s": statistics.median(walls) / DURATION_S,
+            "step_median_us": statistics.median(step_costs) / 1e3,
+            "step_p99_us": float(np.percentile(step_costs, 99)) / 1e3,
+        }
+    return rows
+
+
+def add_ratios(rows: dict[str, dict]) -> None:
+    """Each row's speed against scipy LSODA and RK45, and its realtime factor."""
+    lsoda = rows["scipy LSODA rtol=1e-6"]["wall_per_sim_s"]
+    rk45 = rows["scipy RK45 rtol=1e-6"]["wall_per_sim_s"]
+    for row in rows.values():
+        row["speedup_vs_lsoda"] = lsoda / row["wall_per_sim_s"]
+        row["speedup_vs_rk45"] = rk45 / row["wall_per_sim_s"]
+        row["realtime_factor"] = 1.0 / row["wall_per_sim_s"]
+
+
+def print_table(rows: dict[str, dict], load: float) -> None:
+    print(f"load average {load:.2f} (1 min)")
+    print(f"{'solver':26s} {'max |dx| um':>12s} {'wall ms/sim s':>14s} {'x realtime':>11s}"
+          f" {'step med us':>12s} {'step p99 us':>12s} {'x LSODA':>8s}"
+          f" {'x RK45':>8s}")  # fmt: skip
+    for label, row in rows.items():
+        med = row.get("step_median_us", math.nan)
+        p99 = row.get("step_p99_us", math.nan)
+        print(
+            f"{label:26s} {row['max_position_error_m'] * 1e6:12.4f} "
+            f"{row['wall_per_sim_s'] * 1e3:14.2f} {row['realtime_factor']:11.0f} "
+            f"{med:12.1f} {p99:12.1f} "
+            f"{row['speedup_vs_lsoda']:8.1f} {row['speedup_vs_rk45']:8.1f}"
+        )
+
+
+def measure_sequence(
+    params: PlantParams, name: str, seq: list[tuple[float, float]], repeats: int
+) -> dict:
+    """One sequence: the reference, every solver against it, the table printed."""
+    print(f"\n== {name}: {DURATION_S:.0f} s, {len(seq)} periods")
+    ref, ref_wall = run_scipy(params, seq, "DOP853", 1e-10, ATOL_REF)
+    print(f"reference DOP853 rtol 1e-10: {ref_wall:.2f} s wall")
+    rows = solver_rows(params, seq, ref, repeats)
+    load = os.getloadavg()[0]
+    add_ratios(rows)
+    print_table(rows, load)
+    return {"reference_wall_s": ref_wall, "load_average_1min": load, "solvers": rows}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
     params = PlantParams()
     sequences = {"open_loop": open_loop_sequence(), "closed_loop": closed_loop_sequence(params)}
-    atol_ref = (1e-12, 1e-10, 1e-4, 1e-4, 1e-7, 1e-7, 1e-13, 1e-14, 1e-14)
-    atol_scipy = ATOL + (1e-9, 1e-9, 1e-9)
-    candidates = {
-        "dp54 rtol=1e-6": {"method": "dp54", "rtol": 1e-6},
-        "dp54 rtol=1e-7": {"method": "dp54", "rtol": 1e-7},
-        "bs32 rtol=1e-6": {"method": "bs32", "rtol": 1e-6},
-        "bs32 rtol=1e-5": {"method": "bs32", "rtol": 1e-5},
-        "dp54 rtol=1e-6 compiled": {"method": "dp54", "rtol": 1e-6, "implementation": "compiled"},
-        "bs32 rtol=1e-6 compiled": {"method": "bs32", "rtol": 1e-6, "implementation": "compiled"},
-    }
-    for kw in candidates.values():  # compile (or load the cache) before any timing
+    for kw in CANDIDATES.values():  # compile (or load the cache) before any timing
         Plant(params, **kw)
     report: dict = {
         "python": platform.python_version(),
@@ -154,54 +234,7 @@ def main(argv: list[str] | None = None) -> int:
         "sequences": {},
     }
     for name, seq in sequences.items():
-        print(f"\n== {name}: {DURATION_S:.0f} s, {len(seq)} periods")
-        ref, ref_wall = run_scipy(params, seq, "DOP853", 1e-10, atol_ref)
-        print(f"reference DOP853 rtol 1e-10: {ref_wall:.2f} s wall")
-        rows = {}
-        for label, method in (("scipy LSODA rtol=1e-6", "LSODA"), ("scipy RK45 rtol=1e-6", "RK45")):
-            walls = []
-            for _ in range(args.repeats):
-                xs, wall = run_scipy(params, seq, method, 1e-6, atol_scipy)
-                walls.append(wall)
-            rows[label] = {
-                "max_position_error_m": max_err(xs, ref),
-                "wall_per_sim_s": statistics.median(walls) / DURATION_S,
-            }
-        for label, kw in candidates.items():
-            walls = []
-            step_costs: list[int] = []
-            for _ in range(args.repeats):
-                xs, wall, costs = run_plant(params, seq, **kw)
-                walls.append(wall)
-                step_costs += costs
-            rows[label] = {
-                "max_position_error_m": max_err(xs, ref),
-                "wall_per_sim_s": statistics.median(walls) / DURATION_S,
-                "step_median_us": statistics.median(step_costs) / 1e3,
-                "step_p99_us": float(np.percentile(step_costs, 99)) / 1e3,
-            }
-        lsoda = rows["scipy LSODA rtol=1e-6"]["wall_per_sim_s"]
-        rk45 = rows["scipy RK45 rtol=1e-6"]["wall_per_sim_s"]
-        load = os.getloadavg()[0]
-        print(f"load average {load:.2f} (1 min)")
-        print(f"{'solver':26s} {'max |dx| um':>12s} {'wall ms/sim s':>14s} {'x realtime':>11s}"
-              f" {'step med us':>12s} {'step p99 us':>12s} {'x LSODA':>8s}"
-              f" {'x RK45':>8s}")  # fmt: skip
-        for label, row in rows.items():
-            row["speedup_vs_lsoda"] = lsoda / row["wall_per_sim_s"]
-            row["speedup_vs_rk45"] = rk45 / row["wall_per_sim_s"]
-            row["realtime_factor"] = 1.0 / row["wall_per_sim_s"]
-            med = row.get("step_median_us", math.nan)
-            p99 = row.get("step_p99_us", math.nan)
-            print(
-                f"{label:26s} {row['max_position_error_m'] * 1e6:12.4f} "
-                f"{row['wall_per_sim_s'] * 1e3:14.2f} {row['realtime_factor']:11.0f} "
-                f"{med:12.1f} {p99:12.1f} "
-                f"{row['speedup_vs_lsoda']:8.1f} {row['speedup_vs_rk45']:8.1f}"
-            )
-        report["sequences"][name] = {
-            "reference_wall_s": ref_wall, "load_average_1min": load, "solvers": rows,
-        }  # fmt: skip
+        report["sequences"][name] = measure_sequence(params, name, seq, args.repeats)
     if args.json:
         write_json(args.json, report)
         print(f"\nwrote {args.json}")
