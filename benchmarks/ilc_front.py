@@ -44,6 +44,7 @@ import math
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -54,8 +55,8 @@ from host.analysis.plots import pareto_front, plot_pareto  # noqa: E402
 from host.bench import engines  # noqa: E402
 from host.gains.units import physical  # noqa: E402
 from host.jsonfile import write_json  # noqa: E402
-from host.scenario import load  # noqa: E402
-from host.studies.engine import open_client  # noqa: E402
+from host.scenario import Scenario, load  # noqa: E402
+from host.studies.engine import Engine, open_client  # noqa: E402
 from host.studies.evaluation import Candidate, evaluate, options, refusal  # noqa: E402
 from host.studies.sweep import Axis, candidate, points, summarize  # noqa: E402
 from host.studies.tune import (  # noqa: E402
@@ -108,7 +109,7 @@ def held(m: dict[str, Any]) -> bool:
     return bool(m.get("tracking_within_2mm") and m.get("clean"))
 
 
-def main() -> None:
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sample", type=int, default=16384, help="Sobol points (a power of 2 best)")
     ap.add_argument("--budget", type=int, default=6000, help="differential evolution's budget")
@@ -118,93 +119,189 @@ def main() -> None:
     ap.add_argument("--screen", type=int, default=48, help="held sets screened for robustness (x2)")
     ap.add_argument("--screen-runs", type=int, default=40, help="plants per screened set")
     ap.add_argument("--out", type=Path, default=Path("runs/ilc-front"))
-    args = ap.parse_args()
-    args.out.mkdir(parents=True, exist_ok=True)
-    sc = load("paper-tracking").replace(controller="ilc")
-    bench = engines.resolve("kernel", None, options(Candidate(sc)))
-    engines.say(bench)
-    evaluations: list[dict[str, Any]] = []
-    t0 = time.perf_counter()
-    with open_client(workers=args.workers) as engine:
-        # 1: the sample
-        sets = [g for g in sobol_sets(args.sample, args.seed) if refusal({**sc.gains, **g}) is None]
-        refused = args.sample - len(sets)
-        tasks = [Candidate(sc, gains=g, engine=bench.engine, firmware=bench.firmware) for g in sets]
-        results = engine.map(evaluate, tasks)
-        evaluations += [{"stage": "sample", "gains_raw": g, "metrics": m}
-                        for g, m in zip(sets, results, strict=True)]  # fmt: skip
-        t_sample = time.perf_counter() - t0
-        # 2: differential evolution over the same bounds, from its own seed
-        dims = parse_space([f"{k}={lo:g}:{hi:g}" for k, (lo, hi) in BOUNDS.items()], "ilc")
-        tuner = Tuner(sc, dims, Weights(), engine, bench=bench)
-        info = run_tune(
-            tuner, TuneSettings(budget=args.budget, seed=args.seed, tol=0.0, patience=0)
-        )
-        evaluations += [{"stage": "evolution", "gains_raw": e["gains_raw"], "metrics": e["metrics"]}
-                        for e in tuner.log.evaluations
-                        if "metrics" in e and not e.get("repeat")]  # fmt: skip
-        t_search = time.perf_counter() - t0
-        best = _best(evaluations)
-        # 5 (screen first): the held set that stays within +-2 mm on the most varied plants
-        screened = _screen(evaluations, args.screen, args.seed)
-        few = points(ROBUST_AXES, samples=args.screen_runs, grid=None, seed=args.seed + 1)
-        screen_tasks = [candidate(sc, p, e["gains_raw"], bench) for e in screened for p in few]
-        screen_runs = engine.map(evaluate, screen_tasks) if screen_tasks else []
-        n = len(few)
-        scores = [
-            (sum(bool(r.get("within_2mm")) for r in screen_runs[i * n : (i + 1) * n]) / n,
-             sum(goals_met(r) for r in screen_runs[i * n : (i + 1) * n]) / n, i)
-            for i in range(len(screened))
-        ]  # fmt: skip
-        screen_report: dict[str, Any] = {
-            "sets": len(screened),
-            "plants_each": n,
-            "table": [
-                {"gains": _physical(screened[i]["gains_raw"]),
-                 "nominal": {k: screened[i]["metrics"][k]
-                             for k in ("settling_time_s", "overshoot_pct", "max_abs_error_m")},
-                 "nominal_goals_met": goals_met(screened[i]["metrics"]),
-                 "within_2mm_fraction": h, "all_goals_fraction": g}
-                for h, g, i in sorted(scores, reverse=True)
-            ],
-        }  # fmt: skip
-        if scores:
-            held_frac, goals_frac, i = max(scores)
-            best["most_robust"] = screened[i]
-            screen_report |= {"best_within_2mm_fraction": held_frac,
-                              "best_all_goals_fraction": goals_frac}  # fmt: skip
-        # 4: robustness of the best sets
-        robust = {}
-        pts = points(ROBUST_AXES, samples=args.robust, grid=None, seed=args.seed)
-        swept: dict[tuple[tuple[str, int], ...], dict[str, Any]] = {}
-        for label, entry in best.items():
-            if entry is None:
-                continue
-            gains = entry["gains_raw"]
-            key = tuple(sorted(gains.items()))
-            if key not in swept:  # one set best by several measures is swept once
-                runs = engine.map(evaluate, [candidate(sc, p, gains, bench) for p in pts])
-                summary = summarize(pts, runs)
-                summary["all_goals_fraction"] = sum(goals_met(r) for r in runs) / len(runs)
-                summary.pop("worst", None)
-                swept[key] = summary
-            robust[label] = swept[key]
-    wall = time.perf_counter() - t0
-    ran = [e for e in evaluations if "refused" not in e["metrics"] and "error" not in e["metrics"]]
-    front_pts = [(e["metrics"]["settling_time_s"], e["metrics"]["overshoot_pct"]) for e in ran
-                 if held(e["metrics"]) and e["metrics"]["settling_time_s"] is not None]  # fmt: skip
-    front = sorted(pareto_front(front_pts))
+    return ap.parse_args()
+
+
+@dataclass
+class Study:
+    """What every stage runs on: the scenario, the bench, the Dask engine, the options."""
+
+    sc: Scenario
+    bench: engines.Resolved
+    engine: Engine
+    args: argparse.Namespace
+
+    def candidate(self, point: dict[str, float], gains: dict[str, int]) -> Candidate:
+        return candidate(self.sc, point, gains, self.bench)
+
+
+def sample_stage(study: Study) -> tuple[list[dict[str, Any]], int]:
+    """1: the Sobol sample the firmware accepts, each run; (evaluations, sets refused)."""
+    sc, bench, args = study.sc, study.bench, study.args
+    sets = [g for g in sobol_sets(args.sample, args.seed) if refusal({**sc.gains, **g}) is None]
+    tasks = [Candidate(sc, gains=g, engine=bench.engine, firmware=bench.firmware) for g in sets]
+    results = study.engine.map(evaluate, tasks)
+    evaluations = [{"stage": "sample", "gains_raw": g, "metrics": m}
+                   for g, m in zip(sets, results, strict=True)]  # fmt: skip
+    return evaluations, args.sample - len(sets)
+
+
+def evolution_stage(study: Study) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """2: differential evolution over the same bounds, from its own seed, its whole budget
+    spent; (its evaluations, its summary)."""
+    dims = parse_space([f"{k}={lo:g}:{hi:g}" for k, (lo, hi) in BOUNDS.items()], "ilc")
+    tuner = Tuner(study.sc, dims, Weights(), study.engine, bench=study.bench)
+    settings = TuneSettings(budget=study.args.budget, seed=study.args.seed, tol=0.0, patience=0)
+    info = run_tune(tuner, settings)
+    evaluations = [{"stage": "evolution", "gains_raw": e["gains_raw"], "metrics": e["metrics"]}
+                   for e in tuner.log.evaluations
+                   if "metrics" in e and not e.get("repeat")]  # fmt: skip
+    return evaluations, info
+
+
+@dataclass
+class Screened:
+    """One screened set and the runs of it on the screen's plants."""
+
+    entry: dict[str, Any]
+    runs: list[dict[str, Any]]
+
+    def within_2mm_fraction(self) -> float:
+        return sum(bool(r.get("within_2mm")) for r in self.runs) / len(self.runs)
+
+    def all_goals_fraction(self) -> float:
+        return sum(goals_met(r) for r in self.runs) / len(self.runs)
+
+    def row(self) -> dict[str, Any]:
+        m = self.entry["metrics"]
+        return {
+            "gains": _physical(self.entry["gains_raw"]),
+            "nominal": {k: m[k] for k in ("settling_time_s", "overshoot_pct", "max_abs_error_m")},
+            "nominal_goals_met": goals_met(m),
+            "within_2mm_fraction": self.within_2mm_fraction(),
+            "all_goals_fraction": self.all_goals_fraction(),
+        }
+
+
+def run_screen(study: Study, chosen: list[dict[str, Any]]) -> tuple[list[Screened], int]:
+    """Each chosen set run on the same ``--screen-runs`` plants, the runs given back set by
+    set; (the sets, the plants each)."""
+    args = study.args
+    few = points(ROBUST_AXES, samples=args.screen_runs, grid=None, seed=args.seed + 1)
+    tasks = [(k, study.candidate(p, e["gains_raw"])) for k, e in enumerate(chosen) for p in few]
+    results = study.engine.map(evaluate, [t for _, t in tasks]) if tasks else []
+    runs: list[list[dict[str, Any]]] = [[] for _ in chosen]
+    for (k, _), result in zip(tasks, results, strict=True):
+        runs[k].append(result)
+    return [Screened(e, r) for e, r in zip(chosen, runs, strict=True)], len(few)
+
+
+def screen_stage(
+    study: Study, evaluations: list[dict[str, Any]]
+) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+    """5 (run first): the held set that stays within +-2 mm on the most varied plants;
+    (that set or None, the screen's report)."""
+    screened, plants = run_screen(study, _screen(evaluations, study.args.screen, study.args.seed))
+    # most robust first, then most often meeting every goal; a tie: the later-screened first
+    ranked = sorted(
+        range(len(screened)),
+        key=lambda k: (screened[k].within_2mm_fraction(), screened[k].all_goals_fraction(), k),
+        reverse=True,
+    )
+    report: dict[str, Any] = {
+        "sets": len(screened),
+        "plants_each": plants,
+        "table": [screened[k].row() for k in ranked],
+    }
+    if not ranked:
+        return None, report
+    top = screened[ranked[0]]
+    report |= {"best_within_2mm_fraction": top.within_2mm_fraction(),
+               "best_all_goals_fraction": top.all_goals_fraction()}  # fmt: skip
+    return top.entry, report
+
+
+def robust_stage(study: Study, best: dict[str, dict[str, Any] | None]) -> dict[str, Any]:
+    """4: ``--robust`` runs of each best set over payload x supply; per label, the summary."""
+    robust = {}
+    pts = points(ROBUST_AXES, samples=study.args.robust, grid=None, seed=study.args.seed)
+    swept: dict[tuple[tuple[str, int], ...], dict[str, Any]] = {}
+    for label, entry in best.items():
+        if entry is None:
+            continue
+        gains = entry["gains_raw"]
+        key = tuple(sorted(gains.items()))
+        if key not in swept:  # one set best by several measures is swept once
+            runs = study.engine.map(evaluate, [study.candidate(p, gains) for p in pts])
+            summary = summarize(pts, runs)
+            summary["all_goals_fraction"] = sum(goals_met(r) for r in runs) / len(runs)
+            summary.pop("worst", None)
+            swept[key] = summary
+        robust[label] = swept[key]
+    return robust
+
+
+def ran_of(evaluations: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The evaluations that ran (neither refused nor an error)."""
+    return [e for e in evaluations
+            if "refused" not in e["metrics"] and "error" not in e["metrics"]]  # fmt: skip
+
+
+def front_points(ran: list[dict[str, Any]]) -> list[tuple[float, float]]:
+    """(settling, overshoot) of the runs held within +-2 mm, clean, and settled."""
+    return [(e["metrics"]["settling_time_s"], e["metrics"]["overshoot_pct"]) for e in ran
+            if held(e["metrics"]) and e["metrics"]["settling_time_s"] is not None]  # fmt: skip
+
+
+def plot(ran: list[dict[str, Any]], out: Path) -> None:
+    """pareto.png: every run, settling against overshoot, the held ones marked."""
     plot_pareto(
         [(e["metrics"]["settling_time_s"] if e["metrics"]["settling_time_s"] is not None
           else math.inf, float(e["metrics"]["overshoot_pct"] or 0.0), held(e["metrics"]))
          for e in ran],
-        args.out, title=f"paper-tracking, ILC (eq. 58): {len(ran)} runs",
+        out, title=f"paper-tracking, ILC (eq. 58): {len(ran)} runs",
         goal=(SETTLE_GOAL_S, OVERSHOOT_GOAL_PCT),
     )  # fmt: skip
-    report = {
-        "evaluations": len(evaluations),
-        "refused_before_running": refused,
-        "errors": sum(1 for e in evaluations if "error" in e["metrics"]),
+
+
+@dataclass
+class Outcome:
+    """What the stages found, before it is reported."""
+
+    evaluations: list[dict[str, Any]]
+    refused: int
+    info: dict[str, Any]
+    best: dict[str, dict[str, Any] | None]
+    robust: dict[str, Any]
+    screen: dict[str, Any]
+    wall_s: dict[str, float]
+
+
+def run_study(study: Study) -> Outcome:
+    """The stages in order, timed: sample, evolution, screen, robustness."""
+    t0 = time.perf_counter()
+    evaluations, refused = sample_stage(study)
+    t_sample = time.perf_counter() - t0
+    found, info = evolution_stage(study)
+    evaluations += found
+    t_search = time.perf_counter() - t0
+    best = _best(evaluations)
+    most_robust, screen_report = screen_stage(study, evaluations)
+    if most_robust is not None:
+        best["most_robust"] = most_robust
+    robust = robust_stage(study, best)
+    wall = time.perf_counter() - t0
+    walls = {"sample": round(t_sample, 1), "search": round(t_search, 1), "all": round(wall, 1)}
+    return Outcome(evaluations, refused, info, best, robust, screen_report, walls)
+
+
+def front_report(o: Outcome, ran: list[dict[str, Any]], bench: engines.Resolved) -> dict[str, Any]:
+    """front.json's content."""
+    front_pts = front_points(ran)
+    return {
+        "evaluations": len(o.evaluations),
+        "refused_before_running": o.refused,
+        "errors": sum(1 for e in o.evaluations if "error" in e["metrics"]),
         "held_runs": len(front_pts),
         "goals_met_nominal": sum(goals_met(e["metrics"]) for e in ran),
         "nominal_goal_sets": [
@@ -215,23 +312,34 @@ def main() -> None:
             for e in ran
             if goals_met(e["metrics"])
         ],  # fmt: skip
-        "front": [{"settling_time_s": s, "overshoot_pct": o} for s, o in front],
+        "front": [
+            {"settling_time_s": s, "overshoot_pct": o} for s, o in sorted(pareto_front(front_pts))
+        ],
         "best": {
             k: (None if v is None else {**v, "gains": _physical(v["gains_raw"])})
-            for k, v in best.items()
+            for k, v in o.best.items()
         },  # fmt: skip
-        "robust": robust,
-        "screen": screen_report,
-        "evolution": info,
+        "robust": o.robust,
+        "screen": o.screen,
+        "evolution": o.info,
         "bounds": BOUNDS,
-        "wall_s": {
-            "sample": round(t_sample, 1),
-            "search": round(t_search, 1),
-            "all": round(wall, 1),
-        },  # fmt: skip
+        "wall_s": o.wall_s,
         "load_average_end": round(load_avg(), 2),
         "bench_engine": bench.as_json(),
     }
+
+
+def main() -> None:
+    args = parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    sc = load("paper-tracking").replace(controller="ilc")
+    bench = engines.resolve("kernel", None, options(Candidate(sc)))
+    engines.say(bench)
+    with open_client(workers=args.workers) as engine:
+        outcome = run_study(Study(sc, bench, engine, args))
+    ran = ran_of(outcome.evaluations)
+    plot(ran, args.out)
+    report = front_report(outcome, ran, bench)
     write_json(args.out / "front.json", report)
     _print(report)
 
