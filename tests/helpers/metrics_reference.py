@@ -88,6 +88,35 @@ def check_timestamps(records: list[Record]) -> None:
         )
 
 
+def _window(grid: list[Record], t0: float | None, n: int | None) -> tuple[float, int]:
+    """``(t0, n)``: from :func:`experiment_window` unless given, ``n`` at least 1."""
+    if t0 is None:
+        t0, found = experiment_window(grid)
+        n = found if n is None else n
+    if n is None:
+        n = max(round((r.t_s - t0) / PERIOD_S) for r in grid) + 1
+    return t0, max(n, 1)
+
+
+def _unpackers() -> tuple[dict, tuple]:
+    """The periodic frames' codecs, and the signal unpackers of SETPOINT, PLANT_FEEDBACK,
+    VALVE_COMMAND, CONTROLLER_STATUS and EXPERIMENT (in that order) :func:`decode` uses."""
+    codecs = {i: codec(i) for i in dbc.PERIODIC_IDS}
+    return codecs, (
+        codecs[dbc.SETPOINT_ID].unpacker(
+            ("PositionSetpoint", "Enable", "ControllerSelect", "TrialStart")
+        ),
+        codecs[dbc.PLANT_FEEDBACK_ID].unpacker(
+            ("RodPosition", "ValveTimeout", "ExperimentMismatch")
+        ),
+        codecs[dbc.VALVE_COMMAND_ID].unpacker(("ValveVoltage",)),
+        codecs[dbc.CONTROLLER_STATUS_ID].unpacker(
+            ("TrackingError", "NodeState", "FaultFlags", "RejectedFrames")
+        ),
+        codecs[dbc.EXPERIMENT_ID].unpacker(("PayloadMass",)),
+    )
+
+
 def decode(records: list[Record], *, t0: float | None = None, n: int | None = None) -> Series:
     """Per-tick series from the frames; ticks indexed by ``round((t - t0) / 10 ms)``.
 
@@ -102,27 +131,10 @@ def decode(records: list[Record], *, t0: float | None = None, n: int | None = No
     given = records
     records, corrupt = _checked(records)
     grid = records or given  # every frame corrupt: the ticks are still the frames' ticks
-    if t0 is None:
-        t0, found = experiment_window(grid)
-        n = found if n is None else n
-    if n is None:
-        n = max(round((r.t_s - t0) / PERIOD_S) for r in grid) + 1
-    n = max(n, 1)
-    codecs = {i: codec(i) for i in dbc.PERIODIC_IDS}
-    setpoint = codecs[dbc.SETPOINT_ID].unpacker(
-        ("PositionSetpoint", "Enable", "ControllerSelect", "TrialStart")
-    )
-    feedback = codecs[dbc.PLANT_FEEDBACK_ID].unpacker(
-        ("RodPosition", "ValveTimeout", "ExperimentMismatch")
-    )
-    volts = codecs[dbc.VALVE_COMMAND_ID].unpacker(("ValveVoltage",))
-    status = codecs[dbc.CONTROLLER_STATUS_ID].unpacker(
-        ("TrackingError", "NodeState", "FaultFlags", "RejectedFrames")
-    )
-    experiment = codecs[dbc.EXPERIMENT_ID].unpacker(("PayloadMass",))
-    nan = math.nan
+    t0, n = _window(grid, t0, n)
+    codecs, (setpoint, feedback, volts, status, experiment) = _unpackers()
     sp, pos, valve, err, state, flags, payload, enable, rejected, vtimeout, mismatch = (
-        [nan] * n for _ in range(11)
+        [math.nan] * n for _ in range(11)
     )
     present = {i: [False] * n for i in dbc.PERIODIC_IDS}
     listener = ExperimentListener(keep=None)
