@@ -329,21 +329,9 @@ def start_listeners(files: FloodFiles, children: list[Child]) -> tuple[str, Chil
 
 
 def start_sender(url: str, files: FloodFiles, rate: float, duration_s: float, burst: int) -> Child:
-    tx = Child(
-        "sender",
-        _self(
-            "--sender-child",
-            url,
-            str(files.send_out),
-            "--rate",
-            str(rate),
-            "--duration",
-            str(duration_s),
-            "--burst",
-            str(burst),
-        ),
-    )
-    return tx
+    """The flood sender in a process of its own: it prints ready, then sends."""
+    args = ("--rate", str(rate), "--duration", str(duration_s), "--burst", str(burst))
+    return Child("sender", _self("--sender-child", url, str(files.send_out), *args))
 
 
 def watch(tx: Child, files: FloodFiles) -> None:
