@@ -9,7 +9,9 @@ once, so that a change of the machine's load falls on every condition alike):
 1. lock-step paper-tracking at ``--speed max`` for ``--ticks`` ticks; figure: ticks per
    second of the bench's own wall time (metrics.json's ``wall_time_s``), under (a page is
    opened before its run starts, and follows the new run as a person's tab would)
-   - ``none``: no page (the baseline);
+   - ``bare``: the same run with no live view at all (:class:`host.live.runs.LockstepRun`
+     alone: no feed, no judge): what the live view itself costs, page or none;
+   - ``none``: no page (the baseline: the live view's feed and judge, Bokeh's server up);
    - ``page``: a page open in headless Chromium all the run (the browser's own connection);
    - ``closed``: a page open, closed when the run is half done;
    - ``stalled``: a page open, then the whole browser stopped (SIGSTOP of its process
@@ -19,7 +21,13 @@ once, so that a change of the machine's load falls on every condition alike):
    node's period error p99 (metrics.json's ``timing``).
 
 Ratios are each condition's median over the rounds against the ``none`` median of the same
-run.  The load average is recorded before and after.  JSON on stdout (and ``--json FILE``).
+run (and, lock-step, the ``bare`` one).  The load average is recorded before and after, and
+with each run.  Each lock-step run also says where the CPU went: seconds of CPU time of each
+of the process's threads (the bench's loop ``live-run``, the view's ``live-feed`` and
+``live-judge``, Bokeh's server ``bokeh``, the rest summed as ``other``) and of the whole
+headless Chromium (every process of its group), over the run.  In the bench's process every
+thread holds the same interpreter lock, so the other threads' CPU time is time the bench's
+loop could not run; the browser's competes for the machine's cores.
 
 Usage: python benchmarks/live.py [--rounds 3] [--ticks 20000] [--rt-duration 20] [--rt-rounds 1]
        [--json FILE]
@@ -45,6 +53,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from dbc import PERIOD_S  # noqa: E402
+from host.live.runs import LockstepRun  # noqa: E402
 from host.live.server import free_port, make_server  # noqa: E402
 from host.live.session import LiveBench, RunRequest  # noqa: E402
 
@@ -77,6 +86,86 @@ class Server:
     def close(self) -> None:
         self.server.io_loop.add_callback(self.server.io_loop.stop)
         self._thread.join(10)
+
+
+THREADS = ("live-run", "live-feed", "live-judge", "bokeh")
+"""The threads whose CPU time is told by name (the rest is summed as ``other``)."""
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+Mark = tuple[dict[str, float], dict[int, tuple[str, float]]]
+"""CPU seconds of the threads ended (by name) and of those running (by id), at a time."""
+
+
+class ThreadClock:
+    """CPU time by thread name: each thread's own at its end (``time.thread_time``, through a
+    wrapper of ``threading.Thread.run``), the ones still running read from /proc."""
+
+    def __init__(self) -> None:
+        self.ended: dict[str, float] = {}
+        self._lock = threading.Lock()
+        run = threading.Thread.run
+        clock = self
+
+        def timed_run(thread: threading.Thread) -> None:
+            try:
+                run(thread)
+            finally:
+                with clock._lock:
+                    name = thread.name
+                    clock.ended[name] = clock.ended.get(name, 0.0) + time.thread_time()
+
+        threading.Thread.run = timed_run  # type: ignore[method-assign]
+
+    @staticmethod
+    def running() -> dict[int, tuple[str, float]]:
+        out = {}
+        for t in threading.enumerate():
+            if t.native_id is None:
+                continue
+            try:
+                with open(f"/proc/self/task/{t.native_id}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            out[t.native_id] = (t.name, (int(fields[11]) + int(fields[12])) / CLK_TCK)
+        return out
+
+    def mark(self) -> Mark:
+        with self._lock:
+            return dict(self.ended), self.running()
+
+    def since(self, mark: Mark) -> dict[str, float]:
+        """CPU seconds by name since ``mark`` (threads that were running then counted from it)."""
+        ended0, running0 = mark
+        now = self.running()
+        by: dict[str, float] = {}
+        with self._lock:
+            for name, v in self.ended.items():
+                by[name] = by.get(name, 0.0) + v - ended0.get(name, 0.0)
+        for tid, (name, v) in now.items():
+            before = running0.get(tid, (name, 0.0))[1]
+            by[name] = by.get(name, 0.0) + v - before
+        for tid, (name, v) in running0.items():  # ended since the mark: counted in ``ended``
+            if tid not in now:
+                by[name] = by.get(name, 0.0) - v
+        named = {n: round(by.pop(n, 0.0), 3) for n in THREADS}
+        named["other"] = round(sum(by.values()), 3)
+        return named
+
+
+def group_cpu(pgid: int) -> float:
+    """CPU seconds of every live process of group ``pgid`` (and the children each reaped)."""
+    total = 0
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == pgid:
+            total += sum(int(x) for x in fields[11:15])
+    return total / CLK_TCK
 
 
 class Browser:
@@ -136,12 +225,29 @@ class Browser:
         shutil.rmtree(self.profile, ignore_errors=True)
 
 
+def bare_run(req: RunRequest, out: Path, meter: Meter | None) -> dict[str, Any]:
+    """The lock-step run of ``req`` with no live view (no feed, no judge); its metrics.json."""
+    run = LockstepRun(req.scenario_obj(), out, speed=req.speed, firmware=req.firmware)
+    if meter is not None:
+        meter.start()
+    run.start()
+    if not run.join(WAIT_S):
+        raise SystemExit(f"a bare run did not end within {WAIT_S:g} s")
+    if meter is not None:
+        meter.stop()
+    if run.result is None:
+        raise SystemExit(f"the bare run failed: {run.error}")
+    return run.result.metrics
+
+
 def one_run(bench: LiveBench, req: RunRequest, condition: str, browser: Browser | None,
-            url: str) -> dict[str, Any]:  # fmt: skip
+            url: str, meter: Meter | None = None) -> dict[str, Any]:  # fmt: skip
     """One run under ``condition``; its metrics.json.
 
     The page is opened (and, ``stalled``, the browser stopped) before the run starts, so
     that the whole run is under the condition; an open page follows each new run."""
+    if condition == "bare":
+        return bare_run(req, bench.out_root / f"bare-{time.monotonic_ns()}", meter)
     page = None
     stopped = False
     try:
@@ -151,6 +257,8 @@ def one_run(bench: LiveBench, req: RunRequest, condition: str, browser: Browser 
             if condition == "stalled":
                 browser.stop()
                 stopped = True
+        if meter is not None:
+            meter.start()
         run = bench.start(req)
         if condition == "closed":
             half = req.scenario_obj().n_ticks // 2
@@ -162,6 +270,8 @@ def one_run(bench: LiveBench, req: RunRequest, condition: str, browser: Browser 
             page = None
         if not bench.wait(WAIT_S):
             raise SystemExit(f"a {condition} run did not end within {WAIT_S:g} s")
+        if meter is not None:
+            meter.stop()
     finally:
         if stopped and browser is not None:
             browser.cont()
@@ -178,6 +288,29 @@ def lockstep_figures(m: dict[str, Any]) -> dict[str, Any]:
             "verdict": m["verdict"]}  # fmt: skip
 
 
+class Meter:
+    """CPU seconds of each thread and of the browser from :meth:`start` (the run starts: the
+    page, if any, is open) to :meth:`stop` (the run and its feed have ended)."""
+
+    def __init__(self, clock: ThreadClock, browser: Browser) -> None:
+        self.clock = clock
+        self.browser = browser
+        self.figures: dict[str, Any] = {}
+
+    def start(self) -> None:
+        self._mark = self.clock.mark()
+        self._browser0 = group_cpu(self.browser.proc.pid)
+        self._process0 = time.process_time()
+
+    def stop(self) -> None:
+        self.figures = {
+            "cpu_s": self.clock.since(self._mark),
+            "process_cpu_s": round(time.process_time() - self._process0, 3),
+            "browser_cpu_s": round(group_cpu(self.browser.proc.pid) - self._browser0, 3),
+            "load": os.getloadavg(),
+        }
+
+
 def realtime_figures(m: dict[str, Any]) -> dict[str, Any]:
     timing = m.get("timing") or {}
     p99 = {
@@ -192,10 +325,26 @@ def realtime_figures(m: dict[str, Any]) -> dict[str, Any]:
 def summary(rows: dict[str, list[dict[str, Any]]], key: str) -> dict[str, Any]:
     med = {c: statistics.median(r[key] for r in runs) for c, runs in rows.items() if runs}
     base = med.get("none")
-    return {
-        c: {"median": v, "ratio_to_none": (v / base) if base else None, "n": len(rows[c])}
-        for c, v in med.items()
-    }
+    bare = med.get("bare")
+    out: dict[str, Any] = {}
+    for c, v in med.items():
+        out[c] = {"median": v, "ratio_to_none": (v / base) if base else None, "n": len(rows[c])}
+        if bare:
+            out[c]["ratio_to_bare"] = v / bare
+    return out
+
+
+def cpu_summary(rows: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+    """Median CPU seconds per 1000 ticks, by thread and the browser's, per condition."""
+    out: dict[str, Any] = {}
+    for c, runs in rows.items():
+        per = [1000.0 / r["ticks"] for r in runs]
+        threads = {n: round(statistics.median(r["cpu_s"][n] * k for r, k in zip(runs, per,
+                   strict=True)), 4) for n in (*THREADS, "other")}  # fmt: skip
+        threads["browser"] = round(statistics.median(
+            r["browser_cpu_s"] * k for r, k in zip(runs, per, strict=True)), 4)  # fmt: skip
+        out[c] = threads
+    return out
 
 
 def main() -> int:
@@ -209,6 +358,7 @@ def main() -> int:
     from playwright.sync_api import sync_playwright
 
     out = Path(tempfile.mkdtemp(prefix="live-bench-"))
+    clock = ThreadClock()
     load_before = os.getloadavg()
     bench = LiveBench(out)
     server = Server(bench)
@@ -218,16 +368,21 @@ def main() -> int:
         with sync_playwright() as pw:
             browser = Browser(pw)
             try:
-                lock = {c: [] for c in ("none", "page", "closed", "stalled")}
+                lock = {c: [] for c in ("bare", "none", "page", "closed", "stalled")}
                 req = RunRequest(scenario="paper-tracking", speed="max",
                                  duration_s=args.ticks * PERIOD_S)  # fmt: skip
                 for r in range(args.rounds):
-                    for c in lock:
-                        fig = lockstep_figures(one_run(bench, req, c, browser, server.url))
+                    order = list(lock) if r % 2 == 0 else list(reversed(lock))
+                    for c in order:  # every other round in reverse: a drift falls alike
+                        meter = Meter(clock, browser)
+                        m = one_run(bench, req, c, browser, server.url, meter)
+                        fig = {**lockstep_figures(m), **meter.figures}
                         lock[c].append(fig)
-                        print(f"lock-step round {r} {c}: {fig['ticks_per_s']:.0f} ticks/s",
-                              file=sys.stderr)  # fmt: skip
-                result["lockstep"] = {"runs": lock, "ticks_per_s": summary(lock, "ticks_per_s")}
+                        print(f"lock-step round {r} {c}: {fig['ticks_per_s']:.0f} ticks/s, "
+                              f"cpu {fig['cpu_s']}, browser {fig['browser_cpu_s']} s, "
+                              f"load {fig['load'][0]:.2f}", file=sys.stderr)  # fmt: skip
+                result["lockstep"] = {"runs": lock, "ticks_per_s": summary(lock, "ticks_per_s"),
+                                      "cpu_s_per_1000_ticks": cpu_summary(lock)}  # fmt: skip
                 rt = {c: [] for c in ("none", "page", "stalled")}
                 rreq = RunRequest(scenario="paper-tracking", processes=True,
                                   duration_s=args.rt_duration)  # fmt: skip

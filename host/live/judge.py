@@ -12,7 +12,13 @@ where the part that can be judged ends:
 So a SAFE entry, a silent node, a refused commit shows as it happens (at the next
 judgement), and a step that did not settle within +-2 mm shows once the next step
 begins.  :class:`Pacer` keeps the judgement's cost to a share of one core: the next
-one waits at least ``COST_FACTOR`` times as long as the last took.
+one waits at least ``COST_FACTOR`` times as long as the last took.  In lock-step that
+share is taken from the bench itself (the judge runs in the bench's process, under the
+same interpreter lock), so it is kept small: 5 %.
+
+:class:`FrameLog` keeps the frames judged as arrays (:class:`host.analysis.frames.FrameTable`),
+converted once each as they come, not all again at every judgement: the conversion was
+half of a judgement's cost (benchmarks/live.py).
 """
 
 from __future__ import annotations
@@ -22,13 +28,16 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
+from host.analysis.frames import Frames, FrameTable
 from host.analysis.metrics import STEP_MIN_M
 from host.analysis.results import assemble
 from host.analysis.trace import Record
 from host.scenario import Scenario
 
-COST_FACTOR = 10.0
-"""A judgement is made at most every ``COST_FACTOR`` times its own cost (<= 10 % of a core)."""
+COST_FACTOR = 20.0
+"""A judgement is made at most every ``COST_FACTOR`` times its own cost (<= 5 % of a core)."""
 MIN_INTERVAL_S = 0.5
 """...and at most twice a second."""
 
@@ -67,9 +76,46 @@ def judged_ticks(sc: Scenario, done: int) -> tuple[int, int]:
     return begun[-1], len(begun) - 1
 
 
+class FrameLog:
+    """A run's frames so far as one :class:`FrameTable`, each frame converted once.
+
+    :meth:`add` takes the frames that came since the last call (records, in recording
+    order); :meth:`table` is every frame added, in that order.
+    """
+
+    def __init__(self) -> None:
+        self._chunks: list[FrameTable] = []
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def add(self, records: Sequence[Record]) -> None:
+        if records:
+            self._chunks.append(FrameTable.from_records(records))
+            self._n += len(records)
+
+    def table(self) -> FrameTable:
+        chunks = self._chunks
+        if not chunks:
+            return FrameTable.from_records([])
+        if len(chunks) > 1:
+            width = max(c.data.shape[1] for c in chunks)
+            data = [np.pad(c.data, ((0, 0), (0, width - c.data.shape[1]))) for c in chunks]
+            chunks[:] = [
+                FrameTable(
+                    np.concatenate([c.t_s for c in chunks]),
+                    np.concatenate([c.can_id for c in chunks]),
+                    np.concatenate([c.length for c in chunks]),
+                    np.concatenate(data),
+                )
+            ]
+        return chunks[0]
+
+
 def so_far(
     sc: Scenario,
-    records: Sequence[Record],
+    records: Frames,
     *,
     done: int,
     t0: float | None,
@@ -81,7 +127,7 @@ def so_far(
         return None
     m, _ = assemble(
         sc.replace(reference=sc.reference[:n]),
-        list(records),
+        records if isinstance(records, FrameTable) else list(records),
         clock=None,
         processes=False,
         wall_s=None,

@@ -30,6 +30,7 @@ import html
 import math
 from typing import Any
 
+import numpy as np
 from bokeh.document import Document
 from bokeh.layouts import column, row
 from bokeh.models import ColumnDataSource, DataRange1d
@@ -351,23 +352,27 @@ class LivePage:
         if not n:
             return
         budget = CATCHUP_POINTS if first else POINTS_PER_UPDATE
-        ts = cols["timestamp"]
+        arrays = {k: np.asarray(v, dtype=np.float64) for k, v in cols.items()}
+        ts = arrays["timestamp"]
         specs = [(name, [(k, scale) for k, _, scale, _ in lines]) for name, _, _, lines in PLOTS]
         if daq and "daq" in self.sources:
             specs.append(("daq", [(key, 1.0) for key in daq]))
         for name, lines in specs:
             # a measured sample that came after its tick's frames is a row of its own (nothing
             # but its values): each plot takes the rows that hold its lines, then decimates
-            have = [c for key, _ in lines if (c := cols.get(key))]
-            rows = [i for i in range(n) if any(not math.isnan(c[i]) for c in have)]
-            if not rows:
+            # (in numpy: in lock-step at full speed this runs under the bench's interpreter lock)
+            have = [a for key, _ in lines if (a := arrays.get(key)) is not None]
+            if not have:
+                continue
+            rows = np.flatnonzero(~np.logical_and.reduce([np.isnan(a) for a in have]))
+            if not len(rows):
                 continue
             step = max(1, math.ceil(len(rows) / budget))
             idx = rows[::-1][::step][::-1]  # the newest sample always shown
-            new: dict[str, Any] = {"x": [ts[i] for i in idx]}
+            new: dict[str, Any] = {"x": ts[idx].tolist()}
             for key, scale in lines:
-                col = cols.get(key)
-                new[key] = [col[i] * scale for i in idx] if col else [math.nan] * len(idx)
+                col = arrays.get(key)
+                new[key] = (col[idx] * scale).tolist() if col is not None else [math.nan] * len(idx)
             self.sources[name].stream(new, rollover=ROLLOVER)
 
     def _add_daq(self, keys: list[str]) -> None:

@@ -39,7 +39,7 @@ from host.analysis.trace import Record
 from host.bench.lockstep import BenchOptions, check_measure
 from host.errors import InputError, PneubenchError, UsageError
 from host.gains.units import format_physical, range_text, resolve, short_name, to_raw_in_range
-from host.live.judge import Pacer, SoFar, so_far
+from host.live.judge import FrameLog, Pacer, SoFar, so_far
 from host.live.runs import LiveRun, LockstepRun, ProcessRun, PushOutcome, check_speed
 from host.live.stream import SampleStore, TickDecoder
 from host.live.udp import UdpStream
@@ -141,6 +141,10 @@ class Feed:
         """Other decoded streams (time on the frames' clock, values): merged into the ticks."""
         self._stop = threading.Event()
         self._lock = threading.Lock()
+        self._judged = FrameLog()
+        """The frames judged so far, as arrays, under ``_judging``."""
+        self._judging = threading.Lock()
+        """One judgement at a time (the judge's thread's, and the feed's last one)."""
         self._threads = [
             threading.Thread(target=self._feed, name="live-feed", daemon=True),
             threading.Thread(target=self._judge, name="live-judge", daemon=True),
@@ -203,19 +207,22 @@ class Feed:
 
     def _judge_once(self) -> int:
         """Judge the ticks done so far (:func:`host.live.judge.so_far`); the ticks judged."""
-        done = self.done_ticks
-        with self._lock:
-            records = list(self.records)
-        try:
-            result = so_far(
-                self.run.scenario,
-                records,
-                done=done,
-                t0=self.decoder.t0,
-                gain_changes=list(self.run.pusher.log),
-            )
-        except PneubenchError:
-            result = None  # too few frames to place the ticks yet
+        with self._judging:
+            done = self.done_ticks
+            frames = self._judged
+            with self._lock:  # the frames since the last judgement, converted once
+                new = self.records[len(frames) :]
+            frames.add(new)
+            try:
+                result = so_far(
+                    self.run.scenario,
+                    frames.table(),
+                    done=done,
+                    t0=self.decoder.t0,
+                    gain_changes=list(self.run.pusher.log),
+                )
+            except PneubenchError:
+                result = None  # too few frames to place the ticks yet
         with self._lock:  # a judgement of fewer ticks, finished later, never replaces it
             if result is not None and (self.so_far is None or result.ticks >= self.so_far.ticks):
                 self.so_far = result

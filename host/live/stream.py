@@ -129,12 +129,11 @@ class TickDecoder:
         t0 = self.t0
         assert t0 is not None
         newest = self._done
+        take = self._take
         for rec in records:
             k = round((rec.t_s - t0) / PERIOD_S)
-            if k < 0:
-                continue  # the pre-roll, before the experiment's tick 0
-            if self._take(rec, k):
-                newest = max(newest, k)
+            if k >= 0 and take(rec, k) and k > newest:  # k < 0: the pre-roll, before tick 0
+                newest = k
         return self._complete(newest - SETTLE_TICKS)
 
     def merge(self, t_s: float, values: Mapping[str, float]) -> list[Sample]:
@@ -173,32 +172,32 @@ class TickDecoder:
         return row
 
     def _take(self, rec: Record, k: int) -> bool:
+        # the feed's hot path (every frame of the run): locals, no call that can be saved
+        data = rec.data
         frame = self._frames.get(rec.can_id)
-        if frame is None or len(rec.data) != frame.length:
+        if frame is None or len(data) != frame.length:
             return False
         counters = self.counters
-        counters.frames[frame.name] = counters.frames.get(frame.name, 0) + 1
+        name = frame.name
+        seen = counters.frames
+        seen[name] = seen.get(name, 0) + 1
         if frame.data_id is not None:
-            if not e2e.check(frame.data_id, rec.data):
-                counters.crc_failures[frame.name] = counters.crc_failures.get(frame.name, 0) + 1
+            if not e2e.check(frame.data_id, data):
+                counters.crc_failures[name] = counters.crc_failures.get(name, 0) + 1
                 return False
-            self._count_gap(rec.can_id, frame.name, e2e.counter(rec.data))
+            last = self._counter.get(rec.can_id)
+            counter = data[1] & 0x0F  # e2e.counter
+            self._counter[rec.can_id] = counter
+            if last is not None and (gap := (counter - last - 1) % 16):
+                counters.lost[name] = counters.lost.get(name, 0) + gap
         if k <= self._done:
             counters.late += 1
             return False
-        values = frame.unpack(rec.data)  # type: ignore[operator]
-        row = self._row(k)
-        for key, v in zip(frame.keys, values, strict=True):
-            row[key] = float(v)
+        row = self._open.get(k)
+        if row is None:
+            row = self._open[k] = _stamp(k)
+        row.update(zip(frame.keys, map(float, frame.unpack(data)), strict=True))  # type: ignore[operator]
         return True
-
-    def _count_gap(self, can_id: int, name: str, counter: int) -> None:
-        last = self._counter.get(can_id)
-        self._counter[can_id] = counter
-        if last is not None:
-            gap = (counter - last - 1) % 16
-            if gap:
-                self.counters.lost[name] = self.counters.lost.get(name, 0) + gap
 
     def _complete(self, upto: int) -> list[Sample]:
         if upto <= self._done:
@@ -251,9 +250,10 @@ class SampleStore:
                         col = cols[key] = array("d", [nan]) * n
                     col.append(value)
                 self._n = n + 1
-                for col in cols.values():
-                    if len(col) == n:
-                        col.append(nan)
+                if len(sample) < len(cols):  # a key it lacks: NaN (else every column grew)
+                    for col in cols.values():
+                        if len(col) == n:
+                            col.append(nan)
 
     def since(
         self, cursor: int, keys: Iterable[str] | None = None

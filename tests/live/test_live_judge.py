@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -10,7 +11,15 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from host.bench.lockstep import BenchOptions, simulate
-from host.live.judge import COST_FACTOR, MIN_INTERVAL_S, Pacer, judged_ticks, so_far, step_starts
+from host.live.judge import (
+    COST_FACTOR,
+    MIN_INTERVAL_S,
+    FrameLog,
+    Pacer,
+    judged_ticks,
+    so_far,
+    step_starts,
+)
 from host.scenario import GainChange, load
 
 SC = load("paper-tracking")
@@ -55,12 +64,38 @@ def test_a_refused_commit_shows_in_the_verdict_so_far(refused_run) -> None:
     assert result.metrics["verdict"] == "FAIL"
 
 
+@pytest.mark.parametrize("chunk", [1, 97, 5000])
+def test_frames_converted_as_they_came_are_judged_as_the_records_are(refused_run, chunk) -> None:
+    """The live judge converts each frame once, as it comes (FrameLog): the same judgement as
+    the records', mid-run and at the end."""
+    sc, result = refused_run
+    records = result.records
+    first_step = step_starts(sc.reference)[1]
+    log = FrameLog()
+    cut = 0
+    for done in (first_step + 1, sc.n_ticks):
+        upto = len(records) if done == sc.n_ticks else 6 * done
+        while cut < upto:
+            log.add(records[cut : min(cut + chunk, upto)])
+            cut = min(cut + chunk, upto)
+        assert len(log) == upto
+        assert log.table().records() == list(records[:upto])
+        kw = {"done": done, "t0": result.t0, "gain_changes": result.metrics["gain_changes"]}
+        by_records = so_far(sc, records[:upto], **kw)
+        by_log = so_far(sc, log.table(), **kw)
+        assert by_records is not None and by_log is not None
+        assert json.dumps(by_log.metrics, sort_keys=True, default=str) == json.dumps(
+            by_records.metrics, sort_keys=True, default=str
+        )
+        assert by_log.verdict == by_records.verdict == "FAIL"
+
+
 def test_nothing_is_judged_before_the_first_step_has_begun(refused_run) -> None:
     sc, result = refused_run
     assert so_far(sc, result.records, done=10, t0=result.t0) is None
 
 
-def test_the_judgement_waits_ten_times_its_own_cost() -> None:
+def test_the_judgement_waits_cost_factor_times_its_own_cost() -> None:
     now = [100.0]
     pacer = Pacer(clock=lambda: now[0])
     assert pacer.due()
