@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import logging
+import socket
 import threading
 from collections.abc import Callable, Sequence
 
@@ -30,11 +31,24 @@ GIVE_UP_ERRORS = 20
 
 def shutdown_quietly(bus: can.BusABC) -> None:
     """Shut ``bus`` down; a connection whose far end is already gone may raise anything from
-    its backend (python-can-remote raises its own websocket errors): logged, not raised."""
+    its backend: logged, not raised, and the bus is shut down all the same.
+
+    python-can-remote's ``RemoteBus.shutdown`` closes its websocket before it marks the bus
+    shut down; when the bus server has already ended (a real-time run's feed closes its tap
+    after the run), the close raises and the bus stays open: python-can's ``__del__`` then
+    said "RemoteBus was not properly shut down" at exit, and the socket was left unclosed.
+    So after such an error the bus is marked shut down (python-can's own ``shutdown``) and
+    the connection's socket closed here.
+    """
     try:
         bus.shutdown()
     except Exception as exc:  # noqa: BLE001 - any backend's error on a dead connection
         log.debug("shutdown of %s: %s", bus, exc)
+        ws = getattr(getattr(bus, "remote_protocol", None), "_ws", None)
+        sock = getattr(ws, "socket", None)
+        if isinstance(sock, socket.socket):
+            sock.close()
+        can.BusABC.shutdown(bus)  # marks it shut down (python-can's __del__ reads that)
 
 
 class ListTap:
