@@ -31,6 +31,11 @@ HOST = "127.0.0.1"
 DEFAULT_PORT = 5006
 """Bokeh's own default port."""
 REINSTALL = "reinstall pneubench (Bokeh is one of its dependencies)"
+UNUSED_SESSION_MS = 5000
+"""A tab's document is dropped this long after its last connection closed (Bokeh's default is
+15 s, checked every 17 s): until then its periodic update runs in the bench's process, for
+nobody (benchmarks/live.py measured its CPU in the runs after a page was closed)."""
+CHECK_UNUSED_MS = 1000
 
 
 def require_bokeh() -> None:
@@ -70,6 +75,8 @@ def make_server(bench: LiveBench, port: int) -> Any:
             port=port,
             allow_websocket_origin=[f"{HOST}:{port}", f"localhost:{port}"],
             num_procs=1,
+            check_unused_sessions_milliseconds=CHECK_UNUSED_MS,
+            unused_session_lifetime_milliseconds=UNUSED_SESSION_MS,
         )
     except OSError as exc:
         if exc.errno == errno.EADDRINUSE:
