@@ -42,12 +42,13 @@ import operator
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 from host.analysis import metrics as run_metrics
 from host.analysis.events import KIND_TEXT, PROBLEMS
 from host.analysis.frames import Frames, FrameTable
 from host.analysis.metrics import Series
+from host.analysis.metrics_types import as_metrics
 from host.analysis.signals import Samples, SignalRef, frame_times, message_id, resolve, samples
 from host.analysis.trace import Record
 from host.analysis.verdict import Check, Verdict
@@ -464,12 +465,14 @@ class BenchHealth:
         return Check(self.name, Verdict.INCONCLUSIVE, "; ".join(parts), limit="== 0")
 
 
-def bench_misses(m: Mapping[str, Any]) -> tuple[list[str], list[str]]:
+def bench_misses(m: Mapping[str, object]) -> tuple[list[str], list[str]]:
     """What the bench's side and the firmware's side missed in a real-time run, in words."""
     if m.get("clock") != "realtime":
         return [], []
-    timing = m.get("timing") or {}
-    nodes = m.get("nodes") or {}
+    m = as_metrics(m)
+    # timing and nodes are free-form JSON to the types (no TypedDicts of their own yet)
+    timing = cast("dict[str, Any]", m.get("timing") or {})
+    nodes = cast("dict[str, Any]", m.get("nodes") or {})
     bench: list[str] = []
     firmware: list[str] = []
     if not m.get("processes"):

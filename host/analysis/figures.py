@@ -7,13 +7,17 @@ Drawn with matplotlib on the Agg backend through :mod:`host.analysis.plots`' hel
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from host.analysis.metrics import BAND_2MM_M
+from host.analysis.metrics import BAND_2MM_M, Series
 from host.analysis.plots import _pyplot, _save
 from host.design import ilc as design
 from host.design.ilc import PAPER_DEN, PAPER_NUM, zoh_response
+
+if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn (plots._pyplot)
+    from matplotlib.figure import Figure
 
 SCENARIO_FIGURES = {
     "paper-tracking": ("compare_tracking.png", "Figs. 13 and 14: reference tracking"),
@@ -22,7 +26,7 @@ SCENARIO_FIGURES = {
 
 
 def plot_compare(
-    curves: dict[str, dict[str, Any]],
+    curves: Mapping[str, Mapping[str, Series]],
     payloads: dict[str, list[tuple[float, float]]],
     out_dir: Path,
 ) -> list[Path]:
@@ -111,7 +115,7 @@ def plot_bode(result: dict[str, Any], out_dir: Path) -> Path:
     return _save(bode_figure(result), out_dir, "identify.png")
 
 
-def bode_figure(result: dict[str, Any]) -> Any:
+def bode_figure(result: dict[str, Any]) -> Figure:
     """The figure of :func:`plot_bode` (matplotlib), not saved."""
     import numpy as np  # deferred: with matplotlib, only where a figure is drawn
 

@@ -35,6 +35,7 @@ from xml.etree import ElementTree
 from firmware_model import daq as slave_daq
 from firmware_model.measurements import MEAS_BY_NAME
 from firmware_model.params import Params
+from host.analysis.metrics_types import MeasurementSummary
 from host.analysis.trace import Record
 from host.errors import InputError, UnavailableError
 from host.gains.daq import DaqSample, ListResult
@@ -319,7 +320,7 @@ class Measurement:
         bitrate: int = DEFAULT_BITRATE,
         params: Params | None = None,
         records: Sequence[Record] | None = None,
-    ) -> dict[str, Any]:
+    ) -> MeasurementSummary:
         """metrics.json's ``measurement`` (see the module docstring).
 
         ``params``: the set the firmware ran on (default: :attr:`calibration`).
@@ -340,7 +341,7 @@ class Measurement:
             if self.dtos_sent is not None and self.dtos_received is not None
             else None
         )
-        out: dict[str, Any] = {
+        out: MeasurementSummary = {
             "file": MF4_NAME,
             "variables": self.names,
             "lists": [

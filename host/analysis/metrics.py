@@ -54,7 +54,6 @@ import itertools
 import math
 import statistics
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -64,6 +63,7 @@ from dbc.codec import codec
 from dbc.enums import controller_name
 from dbc.experiment import ExperimentListener
 from host.analysis.frames import Frames, FrameTable, as_table
+from host.analysis.metrics_types import Metrics, StepMetrics, TrialMetrics
 from host.analysis.trace import Record
 from host.errors import InputError
 from host.scenario import MAX_DURATION_S, STEP_MIN_M
@@ -489,7 +489,7 @@ def settling(s: Series, band_m: float) -> list[StepSettling]:
     return out
 
 
-def _step_metrics(y: list[float], start: int, end: int, r0: float, r1: float) -> dict[str, Any]:
+def _step_metrics(y: list[float], start: int, end: int, r0: float, r1: float) -> StepMetrics:
     d = r1 - r0
     sgn = 1.0 if d > 0 else -1.0
     window = [(k, y[k]) for k in range(start, end) if not math.isnan(y[k])]
@@ -509,7 +509,7 @@ def _step_metrics(y: list[float], start: int, end: int, r0: float, r1: float) ->
         "from_m": round(r0, 6),
         "to_m": round(r1, 6),
         "rise_time_s": _r(rise),
-        "overshoot_pct": _r(overshoot, 3),
+        "overshoot_pct": round(overshoot, 3),
         "settling_time_s": _r((k2pct - start) * PERIOD_S) if k2pct is not None else None,
         "settled_2mm_s": _r((k2mm - start) * PERIOD_S) if k2mm is not None else None,
         "within_2mm": within,
@@ -517,12 +517,12 @@ def _step_metrics(y: list[float], start: int, end: int, r0: float, r1: float) ->
     }
 
 
-def _trials(s: Series) -> list[dict[str, Any]]:
+def _trials(s: Series) -> list[TrialMetrics]:
     """ISE, RMS and largest error of each trial marked by SETPOINT.TrialStart."""
     if len(s.trial_starts) < 2:
         return []
     bounds = [*s.trial_starts, len(s.t_s)]
-    out = []
+    out: list[TrialMetrics] = []
     for i, (a, b) in enumerate(zip(bounds, bounds[1:], strict=False)):
         e = [
             r - y
@@ -537,7 +537,7 @@ def _trials(s: Series) -> list[dict[str, Any]]:
                 "t_s": round(a * PERIOD_S, 6),
                 "ise_m2s": float(f"{sum(x * x for x in e) * PERIOD_S:.6g}"),
                 "rms_error_m": float(f"{math.sqrt(sum(x * x for x in e) / len(e)):.6g}"),
-                "max_abs_error_m": _r(max(abs(x) for x in e), 7),
+                "max_abs_error_m": round(max(abs(x) for x in e), 7),
             }
         )
     return out
@@ -554,7 +554,7 @@ def _r(x: float | None, nd: int = 4) -> float | None:
     return None if x is None else round(x, nd)
 
 
-def compute(records: Frames, series: Series | None = None) -> dict[str, Any]:
+def compute(records: Frames, series: Series | None = None) -> Metrics:
     """Every metric that the trace alone determines.
 
     ``series`` is ``decode(records)`` if the caller already has it (the
@@ -570,7 +570,7 @@ def compute(records: Frames, series: Series | None = None) -> dict[str, Any]:
         )
         * PERIOD_S
     )
-    first = steps[0] if steps else {}
+    first = steps[0] if steps else None
     errors = [
         abs(r - y)
         for r, y in zip(s.setpoint_m, s.position_m, strict=True)
@@ -603,9 +603,9 @@ def compute(records: Frames, series: Series | None = None) -> dict[str, Any]:
             else None
         ),
         "sim_time_s": round(len(s.t_s) * PERIOD_S, 6),
-        "rise_time_s": first.get("rise_time_s"),
-        "overshoot_pct": first.get("overshoot_pct"),
-        "settling_time_s": first.get("settling_time_s"),
+        "rise_time_s": first["rise_time_s"] if first else None,
+        "overshoot_pct": first["overshoot_pct"] if first else None,
+        "settling_time_s": first["settling_time_s"] if first else None,
         "ise_m2s": float(f"{ise:.6g}"),
         "max_abs_error_m": max_err,
         "tracking_within_2mm": within,

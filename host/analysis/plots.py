@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from host.analysis.events import KIND_TEXT, PROBLEMS
 from host.analysis.measurement import Measurement
 from host.analysis.metrics import BAND_2MM_M, PERIOD_S, Series
+from host.analysis.metrics_types import EventRecord, as_metrics
+
+if TYPE_CHECKING:  # matplotlib is imported when a plot is drawn (_pyplot)
+    from matplotlib.axes import Axes
 
 
 def _pyplot() -> Any:
@@ -31,7 +36,7 @@ def _save(fig: Any, out_dir: Path, name: str) -> Path:
     return path
 
 
-def mark_events(axes: list[Any], events: list[dict[str, Any]] | None) -> None:
+def mark_events(axes: Sequence[Axes], events: Sequence[EventRecord] | None) -> None:
     """Vertical lines at the run's events on every axis, labelled on the first (problems red)."""
 
     seen: set[tuple[str, float]] = set()
@@ -55,7 +60,7 @@ def mark_events(axes: list[Any], events: list[dict[str, Any]] | None) -> None:
         )
 
 
-def verdict_title(title: str, m: dict[str, Any] | None) -> str:
+def verdict_title(title: str, m: Mapping[str, object] | None) -> str:
     """The plot's title with the run's verdict (and INTERRUPTED when it was)."""
     if m is None:
         return title
@@ -70,7 +75,7 @@ ZOOM_MM = 10.0
 
 
 def plot_run(
-    series: Series, out_dir: Path, *, title: str, metrics: dict[str, Any] | None = None
+    series: Series, out_dir: Path, *, title: str, metrics: Mapping[str, object] | None = None
 ) -> list[Path]:
     """Write ``tracking.png``: position, reference and payload; valve voltage; the error twice.
 
@@ -131,7 +136,7 @@ def plot_run(
     wide.set_ylabel("error, whole range [mm]")
     wide.set_xlabel("time from the start [s]")
     wide.grid(True, alpha=0.3)
-    mark_events(list(axes), (metrics or {}).get("events"))
+    mark_events(list(axes), as_metrics(metrics or {}).get("events"))
     path = _save(fig, out_dir, "tracking.png")
     return [path]
 
@@ -216,7 +221,7 @@ def plot_timing(
     out_dir: Path,
     *,
     title: str,
-    metrics: dict[str, Any] | None = None,
+    metrics: Mapping[str, object] | None = None,
 ) -> list[Path]:
     """Write ``timing.png``: a real-time run's round trip and the plant's jitter per period.
 
@@ -258,7 +263,7 @@ def plot_timing(
         ax.set_ylim(min(0.0, ms[0] if ms else 0.0), top * 1.05)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
-    mark_events(list(axes), (metrics or {}).get("events"))
+    mark_events(list(axes), as_metrics(metrics or {}).get("events"))
     axes[0].set_title(verdict_title(title, metrics))
     axes[1].set_xlabel("time from the start [s]")
     path = _save(fig, out_dir, "timing.png")
@@ -266,7 +271,7 @@ def plot_timing(
 
 
 def plot_convergence(
-    evaluations: list[dict[str, Any]], out_dir: Path, *, title: str, refused_cost: float
+    evaluations: Sequence[Mapping[str, float]], out_dir: Path, *, title: str, refused_cost: float
 ) -> list[Path]:
     """Write ``convergence.png``: every evaluation's cost and the best so far (log scale)."""
     if not evaluations:
@@ -391,7 +396,7 @@ def plot_comparison(
 
 def plot_sweep(
     points: list[dict[str, float]],
-    results: list[dict[str, Any]],
+    results: Sequence[Mapping[str, float | None]],
     names: list[str],
     out_dir: Path,
     *,
@@ -410,9 +415,9 @@ def plot_sweep(
             ax = axes[i][j]
             for held, colour in ((True, "C0"), (False, "C3")):
                 sel = [
-                    (p[name], r[key] * scale)
+                    (p[name], v * scale)
                     for p, r in ran
-                    if bool(r.get("within_2mm")) is held and r.get(key) is not None
+                    if bool(r.get("within_2mm")) is held and (v := r.get(key)) is not None
                 ]
                 if sel:
                     ax.plot(
@@ -433,7 +438,7 @@ def plot_sweep(
     for ax, (key, label, scale) in zip(
         axes2, (*rows, ("overshoot_pct", "overshoot [%]", 1.0)), strict=True
     ):
-        values = [r[key] * scale for _, r in ran if r.get(key) is not None]
+        values = [v * scale for _, r in ran if (v := r.get(key)) is not None]
         ax.hist(values, bins=min(30, max(5, len(values) // 5)), color="C0")
         ax.set_xlabel(label)
         ax.grid(True, alpha=0.3)
@@ -452,7 +457,7 @@ def plot_measurement(
     out_dir: Path,
     *,
     title: str,
-    metrics: dict[str, Any] | None = None,
+    metrics: Mapping[str, object] | None = None,
     t0_abs: float | None = None,
 ) -> list[Path]:
     """Write ``measurements.png``: the bus's position and setpoint, then each measured variable.
@@ -483,5 +488,5 @@ def plot_measurement(
         axis.set_ylabel(f"{name}\n[{ch.unit}]", fontsize=8)
         axis.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time from the start [s]")
-    mark_events(axes, (metrics or {}).get("events"))
+    mark_events(axes, as_metrics(metrics or {}).get("events"))
     return [_save(fig, out_dir, "measurements.png")]

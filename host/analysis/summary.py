@@ -11,13 +11,15 @@ trace's EXPERIMENT_INFO frames); nothing beside any other scenario.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, cast
 
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
 from host.analysis.events import KIND_TEXT, PROBLEMS
+from host.analysis.metrics_types import CheckRecord, EventRecord, LearnReport, Metrics, as_metrics
 
 PAPER_TABLE2: dict[str, tuple[float, float, float | None, float]] = {
     # controller: rise time s, overshoot %, 2 % settling s, ISE m^2 s
@@ -39,17 +41,19 @@ TRIAL_ROWS = 12
 """At most this many trials are listed (first, evenly spaced, last)."""
 
 
-def _fmt(x: Any, spec: str) -> str:
+def _fmt(x: object, spec: str) -> str:
     return "-" if x is None else format(x, spec)
 
 
-def scenario_name(m: dict[str, Any]) -> str | None:
+def scenario_name(m: Mapping[str, object]) -> str | None:
     """The run's scenario: as the runner named it, else as the trace's EXPERIMENT_INFO did."""
-    exp = m.get("experiment") or {}
-    return m.get("scenario") or exp.get("name")
+    m = as_metrics(m)
+    exp = m.get("experiment")
+    return m.get("scenario") or (exp.get("name") if exp else None)
 
 
-def title(m: dict[str, Any]) -> str:
+def title(m: Mapping[str, object]) -> str:
+    m = as_metrics(m)
     ctrl = m.get("controller") or "controller unknown"
     clock = {"lockstep": "lock-step", "realtime": "real time"}.get(
         m.get("clock") or "", "from its trace"
@@ -67,8 +71,9 @@ def _console(console: Console | None) -> Console:
     return console if console.is_terminal else Console(width=100)
 
 
-def print_summary(m: dict[str, Any], console: Console | None = None) -> None:
+def print_summary(m: Mapping[str, object], console: Console | None = None) -> None:
     """Print the summary (to a terminal's width, or 100 columns into a file or pipe)."""
+    m = as_metrics(m)
     console = _console(console)
     console.print(f"[bold]{escape(title(m))}[/bold]")
     _verdict(m, console)
@@ -85,12 +90,14 @@ def print_summary(m: dict[str, Any], console: Console | None = None) -> None:
 VERDICT_STYLE = {"PASS": "bold green", "FAIL": "bold red", "INCONCLUSIVE": "bold yellow"}
 
 
-def verdict_lines(m: dict[str, Any]) -> list[tuple[str, str]]:
+def verdict_lines(m: Mapping[str, object]) -> list[tuple[str, str]]:
     """The verdict as (style, text) lines: the verdict and its first reason first, then
     the other reasons, then the notes (observed, not declared: never judged)."""
-    j = m.get("judgement") or {}
-    checks, notes = j.get("checks") or [], j.get("notes") or []
-    verdict = j.get("verdict")
+    m = as_metrics(m)
+    j = m.get("judgement")
+    checks: list[CheckRecord] = (j.get("checks") if j else None) or []
+    notes: list[CheckRecord] = (j.get("notes") if j else None) or []
+    verdict = j.get("verdict") if j else None
     lines: list[tuple[str, str]] = []
     if verdict is None:
         lines.append(("bold", "described, not judged (report --describe)"))
@@ -117,18 +124,19 @@ def verdict_lines(m: dict[str, Any]) -> list[tuple[str, str]]:
     return lines
 
 
-def _reason(c: dict[str, Any]) -> str:
+def _reason(c: CheckRecord) -> str:
     return f"{c['name']}: {c['detail']}" if c.get("detail") else c["name"]
 
 
-def _verdict(m: dict[str, Any], console: Console) -> None:
+def _verdict(m: Metrics, console: Console) -> None:
     for style, text in verdict_lines(m):
         console.print(f"[{style}]{escape(text)}[/{style}]" if style else escape(text))
 
 
-def paper_rows(m: dict[str, Any]) -> tuple[str | None, list[tuple[str, str, str | None]]]:
+def paper_rows(m: Mapping[str, object]) -> tuple[str | None, list[tuple[str, str, str | None]]]:
     """The run's figures beside the paper's: the paper's table (None if it has not this test)
     and rows of (metric, this run, the paper's value or None); the live page shows the same."""
+    m = as_metrics(m)
     ctrl = m.get("controller") or "?"
     table_name = PAPER_TESTS.get(scenario_name(m) or "")
     paper2 = PAPER_TABLE2.get(ctrl) if table_name == "Table 2" else None
@@ -153,7 +161,7 @@ def paper_rows(m: dict[str, Any]) -> tuple[str | None, list[tuple[str, str, str 
     return table_name, out
 
 
-def _paper_table(m: dict[str, Any], console: Console) -> None:
+def _paper_table(m: Metrics, console: Console) -> None:
     ctrl = m.get("controller") or "?"
     table_name, rows = paper_rows(m)
     table = Table(box=None, pad_edge=False)
@@ -169,7 +177,7 @@ def _paper_table(m: dict[str, Any], console: Console) -> None:
     console.print(table)
 
 
-def _steps(m: dict[str, Any], console: Console) -> None:
+def _steps(m: Metrics, console: Console) -> None:
     steps = m.get("steps") or []
     if not steps:  # the +-2 mm observation is in the verdict's lines (a check or a note)
         return
@@ -199,12 +207,12 @@ def _steps(m: dict[str, Any], console: Console) -> None:
     console.print(table)
 
 
-def _events(m: dict[str, Any], console: Console) -> None:
+def _events(m: Metrics, console: Console) -> None:
     events = m.get("events") or []
     if not events:
         console.print("events: none")
         return
-    by_kind: dict[str, list[dict[str, Any]]] = {}
+    by_kind: dict[str, list[EventRecord]] = {}
     for e in events:
         by_kind.setdefault(e["kind"], []).append(e)
     console.print("events:")
@@ -219,7 +227,7 @@ def _events(m: dict[str, Any], console: Console) -> None:
         )
 
 
-def _trials(m: dict[str, Any], console: Console) -> None:
+def _trials(m: Metrics, console: Console) -> None:
     trials = m.get("trials") or []
     if len(trials) < 2:
         return
@@ -245,7 +253,7 @@ def _trials(m: dict[str, Any], console: Console) -> None:
     console.print(table)
 
 
-def _frames(m: dict[str, Any], console: Console) -> None:
+def _frames(m: Metrics, console: Console) -> None:
     line = f"frames logged {m.get('frames_logged')}, lost {m.get('frames_lost')}"
     if m.get("realtime_factor") is not None:
         line += f"; {m['realtime_factor']:.1f}x real time"
@@ -254,7 +262,7 @@ def _frames(m: dict[str, Any], console: Console) -> None:
     console.print(line)
 
 
-def _measurement(m: dict[str, Any], console: Console) -> None:
+def _measurement(m: Metrics, console: Console) -> None:
     """The XCP DAQ's line: what was measured, its frames per second and bus load."""
     meas = m.get("measurement")
     if not meas:
@@ -278,9 +286,10 @@ def _measurement(m: dict[str, Any], console: Console) -> None:
     console.print(escape(line))
 
 
-def print_timing(m: dict[str, Any], console: Console) -> None:
+def print_timing(m: Mapping[str, object], console: Console) -> None:
     """Per node: period error, overruns, reply latency; the bus's round trip."""
-    timing = m.get("timing") or {}
+    m = as_metrics(m)
+    timing = cast("dict[str, Any]", m.get("timing") or {})  # free-form JSON to the types
     table = Table(title=f"timing across processes (firmware trigger {m.get('firmware_trigger')})")
     for col in (
         "node",
@@ -291,7 +300,7 @@ def print_timing(m: dict[str, Any], console: Console) -> None:
     ):
         table.add_column(escape(col), justify="left" if col == "node" else "right")
 
-    def trio(d: dict[str, Any] | None, keys: tuple[str, ...]) -> str:
+    def trio(d: Mapping[str, float] | None, keys: tuple[str, ...]) -> str:
         return "-" if not d else " / ".join(f"{d[k]:.2f}" for k in keys)
 
     for node in ("plant", "firmware", "host"):
@@ -315,12 +324,13 @@ def print_timing(m: dict[str, Any], console: Console) -> None:
     _sides(m, console)
 
 
-def _sides(m: dict[str, Any], console: Console) -> None:
+def _sides(m: Metrics, console: Console) -> None:
     """What scheduling the nodes got, and which side made the late frames and misses late."""
-    sched = m.get("scheduling") or {}
+    # scheduling, timing, machine: free-form JSON to the types (no TypedDicts of their own yet)
+    sched = cast("dict[str, Any]", m.get("scheduling") or {})
     if sched.get("note"):
         console.print(f"scheduling: {escape(sched['note'])}")
-    timing = m.get("timing") or {}
+    timing = cast("dict[str, Any]", m.get("timing") or {})
     if "missed_by" not in timing:
         return
     sides = timing.get("sides") or {}
@@ -339,7 +349,7 @@ def _sides(m: dict[str, Any], console: Console) -> None:
                 f"{escape(first['at'])} at {first['t_s']:.2f} s: {escape(first['cause'])}"
             )
     load = m.get("load_average")
-    machine = m.get("machine") or {}
+    machine = cast("dict[str, Any]", m.get("machine") or {})
     if load:
         steal = machine.get("steal_s")
         extra = f"; the hypervisor took {steal:.2f} s of CPU (steal)" if steal else ""
@@ -352,7 +362,7 @@ def _sides(m: dict[str, Any], console: Console) -> None:
         console.print(f"load average {', '.join(f'{x:g}' for x in load)}{extra}")
 
 
-def _learning_bench(report: dict[str, Any], console: Console) -> None:
+def _learning_bench(report: LearnReport, console: Console) -> None:
     """Across processes: the scheduling, the trials the bench disturbed, who froze what."""
     bench = report.get("bench")
     if not bench:
@@ -378,10 +388,10 @@ def _learning_bench(report: dict[str, Any], console: Console) -> None:
         console.print(f"  first: trial {first[0]}: {escape(first[1])}")
 
 
-def print_learning(report: dict[str, Any], console: Console | None = None) -> None:
+def print_learning(report: LearnReport, console: Console | None = None) -> None:
     """``pneubench learn``'s goals beside the measured figures (learn.json), and what they say."""
     console = _console(console)
-    firmware = report.get("firmware_learning") or {}
+    firmware: Mapping[str, object] = report.get("firmware_learning") or {}
     frozen = report.get("frozen_trials") or []
     console.print(
         f"learning ILC: {report['trials']} trials of {report['trial_samples']} samples"

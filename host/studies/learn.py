@@ -45,10 +45,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from dbc import PERIOD_S
 from dbc.enums import FaultFlag
@@ -56,6 +56,14 @@ from firmware_model.params import PARAMS
 from host.analysis.artifacts import write_artifacts
 from host.analysis.expect import RunFrames
 from host.analysis.judge import judge
+from host.analysis.metrics import Series
+from host.analysis.metrics_types import (
+    DesignCheck,
+    LearnBench,
+    LearnGoal,
+    LearnReport,
+    as_metrics,
+)
 from host.analysis.plots import plot_trial_errors, plot_trials
 from host.analysis.results import RunResult
 from host.analysis.verdict import Check, Judgement, Verdict
@@ -107,7 +115,7 @@ class LearnOptions:
 
 @dataclass
 class LearnResult:
-    report: dict[str, Any]
+    report: LearnReport
     """What learn.json holds."""
     metrics: dict[str, Any]
     paths: list[Path] = field(default_factory=list)
@@ -201,7 +209,7 @@ def run_learning(opts: LearnOptions) -> LearnResult:
     return LearnResult(report, m, paths, interrupted)
 
 
-def learning_judgement(res: RunResult, report: dict[str, Any]) -> Judgement:
+def learning_judgement(res: RunResult, report: LearnReport) -> Judgement:
     """One verdict on the learning goals: the run clean, each goal met (not evaluated:
     INCONCLUSIVE); the tracking and trial 0's error (before any learning) as notes."""
     base = judge(RunFrames.of(res), Expectations(clean=True))
@@ -239,9 +247,10 @@ TrialStart's way through the relay and its own period): 5 periods, 50 ms."""
 
 
 def build_report(
-    sc: Scenario, opts: LearnOptions, m: dict[str, Any], series: Any
-) -> dict[str, Any]:
+    sc: Scenario, opts: LearnOptions, m: Mapping[str, object], series: Series | None
+) -> LearnReport:
     """learn.json: the curve, the goals, the design check, the run's cleanliness."""
+    m = as_metrics(m)
     trials = m.get("trials") or []
     rms = [tr["rms_error_m"] for tr in trials]
     peak = [tr["max_abs_error_m"] for tr in trials]
@@ -252,7 +261,8 @@ def build_report(
     disturbed = disturbed_trials(sc, m) if m.get("processes") else {}
     goal_list = goals(rms, peak, robust=robust, design=design, skip=set(disturbed))
     params = initial_params(sc)
-    firmware = (m.get("nodes") or {}).get("firmware") or {}
+    nodes = cast("dict[str, Any]", m.get("nodes") or {})  # free-form JSON to the types
+    firmware = nodes.get("firmware") or {}
     return {
         "scenario": sc.name,
         "trials": opts.trials,
@@ -286,7 +296,7 @@ def build_report(
     }
 
 
-def disturbed_trials(sc: Scenario, m: dict[str, Any]) -> dict[int, str]:
+def disturbed_trials(sc: Scenario, m: Mapping[str, object]) -> dict[int, str]:
     """Trials in which the bench's side missed, each with the first thing it missed.
 
     The bench's side missed in a trial when a frame the bench made late reached a node
@@ -296,7 +306,8 @@ def disturbed_trials(sc: Scenario, m: dict[str, Any]) -> dict[int, str]:
     metrics.json's ``timing``: ``bench_disturbed_s`` and ``late_frames`` (the first of
     them, with its cause).
     """
-    timing = m.get("timing") or {}
+    m = as_metrics(m)
+    timing = cast("dict[str, Any]", m.get("timing") or {})  # free-form JSON to the types
     spans = [(float(a), float(b)) for a, b in timing.get("bench_disturbed_s") or []]
     frames = [
         f
@@ -325,19 +336,20 @@ def disturbed_trials(sc: Scenario, m: dict[str, Any]) -> dict[int, str]:
 
 
 def bench_report(
-    m: dict[str, Any],
+    m: Mapping[str, object],
     disturbed: dict[int, str],
     frozen: list[int],
     trials: int,
     *,
     measured: int | None = None,
-) -> dict[str, Any]:
+) -> LearnBench:
     """learn.json's ``bench``: the scheduling, the disturbed trials, who froze which trial.
 
     ``trials``: the scenario's trials (those :func:`disturbed_trials` looked at);
     ``measured``: how many of them the trace marked (a bench that lost the host's
     SETPOINT frames loses trial starts), kept beside it.
     """
+    m = as_metrics(m)
     sched = m.get("scheduling") or {}
     return {
         "scheduling": sched.get("note"),
@@ -353,7 +365,7 @@ def bench_report(
     }
 
 
-def frozen_trials(series: Any, trial_samples: int) -> list[int]:
+def frozen_trials(series: Series, trial_samples: int) -> list[int]:
     """Trials during which the firmware flagged its learning frozen (FaultFlags bit 5).
 
     The flag is the trial in progress's, in the firmware's own trial: that starts when its
@@ -379,7 +391,7 @@ def frozen_trials(series: Any, trial_samples: int) -> list[int]:
     return sorted(out)
 
 
-def design_check(sc: Scenario, series: Any) -> dict[str, Any]:
+def design_check(sc: Scenario, series: Series | None) -> DesignCheck:
     """The monotonic-convergence condition on the loop identified from this run."""
 
     if series is None:
@@ -408,9 +420,9 @@ def goals(
     peak: list[float],
     *,
     robust: bool,
-    design: dict[str, Any],
+    design: DesignCheck,
     skip: set[int] | None = None,
-) -> list[dict[str, Any]]:
+) -> list[LearnGoal]:
     """The goals of the module docstring on a learning curve; ``met`` None: not evaluated.
 
     ``skip``: trials the bench disturbed, left out of every goal (their indices kept).
@@ -446,7 +458,7 @@ def goals(
     return out
 
 
-def _reduction(rms: list[float], ratio_goal: float, skip: set[int]) -> dict[str, Any]:
+def _reduction(rms: list[float], ratio_goal: float, skip: set[int]) -> LearnGoal:
     goal = f"RMS error {ratio_goal:g}x lower than trial 0 within {HORIZON} trials"
     if 0 in skip and rms:
         return {"goal": goal, "measured": "not evaluated: the bench disturbed trial 0", "met": None}
@@ -466,7 +478,7 @@ def _reduction(rms: list[float], ratio_goal: float, skip: set[int]) -> dict[str,
     return {"goal": goal, "measured": measured, "met": met, "ratio": ratio}
 
 
-def _growth(values: list[float], goal: str, what: str, skip: set[int]) -> dict[str, Any]:
+def _growth(values: list[float], goal: str, what: str, skip: set[int]) -> LearnGoal:
     """From trial HORIZON on, each trial against the best of the trials since HORIZON.
 
     The learning is given the first HORIZON trials to converge (the reduction
@@ -508,7 +520,7 @@ def _growth(values: list[float], goal: str, what: str, skip: set[int]) -> dict[s
     }
 
 
-def _plots(sc: Scenario, report: dict[str, Any], series: Any, out: Path) -> list[Path]:
+def _plots(sc: Scenario, report: LearnReport, series: Series | None, out: Path) -> list[Path]:
     title = f"{sc.name}: learning ILC, {report['trials']} trials"
     if report.get("payload_kg") is not None:
         title += f", payload {report['payload_kg']:g} kg"
