@@ -13,10 +13,10 @@ of periods in which the valve was open at all (outside its dead band).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TypedDict
 
 from rich.console import Console
 from rich.markup import escape
@@ -27,6 +27,7 @@ from firmware_model.calibration import validate
 from firmware_model.params import Params
 from host.analysis.figures import plot_compare
 from host.analysis.metrics import Series
+from host.analysis.metrics_types import as_metrics
 from host.analysis.summary import PAPER_TABLE2, PAPER_TABLE3_ISE
 from host.analysis.verdict import Verdict, worst
 from host.bench import engines
@@ -36,7 +37,7 @@ from host.gains.files import load as load_gains
 from host.gains.rules import explain
 from host.jsonfile import write_json
 from host.outdir import writes_into
-from host.scenario import load
+from host.scenario import Scenario, load
 from sim_bridge.params import PlantParams
 
 PAPER_SCENARIOS = ("paper-tracking", "paper-disturbance")
@@ -55,6 +56,85 @@ PARAM_PREFIX = {
 
 Progress = Callable[[int, int, str], None]
 """``progress(done, total, what)``."""
+
+
+class CompareRow(TypedDict):
+    """One run of the comparison as the tables use it (compare.json's ``runs``)."""
+
+    scenario: str
+    label: str
+    controller: str
+    tuned_from: str | None
+    metrics_path: str
+    trace_path: str
+    rise_time_s: float | None
+    overshoot_pct: float | None
+    settling_time_s: float | None
+    ise_m2s: float
+    max_abs_error_m: float | None
+    within_2mm: bool
+    max_abs_valve_v: float | None
+    valve_open_fraction: float | None
+    safe_entries: int
+    frames_lost: int
+    clean: bool
+    problems: list[str]
+    verdict: str
+    reasons: list[str]
+    tracks: str | None
+
+
+class Table2Row(TypedDict):
+    """A row of Table 2 (paper-tracking) beside the paper's figures."""
+
+    label: str
+    rise_time_s: float | None
+    overshoot_pct: float | None
+    settling_time_s: float | None
+    ise_m2s: float
+    clean: bool
+    verdict: str
+    paper: dict[str, float | None] | None
+
+
+class Table3Row(TypedDict):
+    """A row of Table 3 (paper-disturbance) beside the paper's ISE."""
+
+    label: str
+    ise_m2s: float
+    max_abs_error_m: float | None
+    clean: bool
+    verdict: str
+    paper_ise_m2s: float | None
+
+
+class Ordering(TypedDict):
+    """Table 3's ranking beside the measured one."""
+
+    paper: list[str]
+    measured: list[str]
+    ties: list[list[str]]
+    reproduced: bool
+
+
+class EntryJson(TypedDict):
+    label: str
+    controller: str
+    tuned_from: str | None
+
+
+class CompareReport(TypedDict):
+    """compare.json."""
+
+    scenarios: list[str]
+    entries: list[EntryJson]
+    bench_engine: dict[str, str | None]
+    dead_band_v: float
+    runs: list[CompareRow]
+    table2: list[Table2Row]
+    table3: list[Table3Row]
+    table3_ordering: Ordering | None
+    plots: list[str]
 
 
 @dataclass(frozen=True)
@@ -116,7 +196,7 @@ def run_compare(
     progress: Progress | None = None,
     engine: str = engines.DEFAULT,
     firmware: str | None = None,
-) -> dict[str, Any]:
+) -> CompareReport:
     """Run every entry on every scenario; write each run's files and ``compare.json``.
 
     ``engine``, ``firmware``: the bench engine (:func:`host.bench.engines.resolve`).
@@ -125,8 +205,8 @@ def run_compare(
     labels = [e.label for e in entries]
     if len(set(labels)) != len(labels):
         raise UsageError(f"two entries share a label: {labels}")
-    runs: list[dict[str, Any]] = []
-    curves: dict[str, dict[str, Any]] = {}
+    runs: list[CompareRow] = []
+    curves: dict[str, dict[str, Series]] = {}
     payloads: dict[str, list[tuple[float, float]]] = {}
     total = len(entries) * len(scenarios)
     bases = {name: load(name, duration_s=duration_s) for name in scenarios}
@@ -158,7 +238,7 @@ def run_compare(
         progress(total, total, "done")
 
     plots = plot_compare(curves, payloads, out_dir)
-    result = {
+    result: CompareReport = {
         "scenarios": list(scenarios),
         "entries": [
             {"label": e.label, "controller": e.controller, "tuned_from": e.tuned_from}
@@ -176,7 +256,7 @@ def run_compare(
     return result
 
 
-def _check_gains(sc: Any, entry: Entry) -> None:
+def _check_gains(sc: Scenario, entry: Entry) -> None:
     values = Params(**sc.gains)
     rejection = validate(values)
     if rejection is not None:
@@ -193,7 +273,7 @@ def _dead_band_v() -> float:
     return float(PlantParams().dead_band_v)
 
 
-def _run_row(scenario: str, entry: Entry, res: BenchResult) -> tuple[dict[str, Any], Series]:
+def _run_row(scenario: str, entry: Entry, res: BenchResult) -> tuple[CompareRow, Series]:
     """One run as the tables use it (its metrics' figures, its health, its valve
     evidence) and the per-tick series its metrics came from, for the plots."""
     m, series = res.metrics, res.series
@@ -215,7 +295,7 @@ def _run_row(scenario: str, entry: Entry, res: BenchResult) -> tuple[dict[str, A
         problems.append(f"firmware ended in {m['nodes']['firmware']['state']}")
     if m.get("interrupted"):
         problems.append("interrupted")
-    row = {
+    row: CompareRow = {
         "scenario": scenario,
         "label": entry.label,
         "controller": entry.controller,
@@ -247,9 +327,10 @@ def _run_row(scenario: str, entry: Entry, res: BenchResult) -> tuple[dict[str, A
     return row, series
 
 
-def tracking_words(m: dict[str, Any]) -> str | None:
+def tracking_words(m: Mapping[str, object]) -> str | None:
     """ "does not track: ..." when a step's 90 % level is never reached (the law barely moves
     the rod), in the row's own words; None when every step was followed."""
+    m = as_metrics(m)
     steps = m.get("steps") or []
     lost = [st for st in steps if st.get("rise_time_s") is None]
     if not lost:
@@ -261,8 +342,8 @@ def tracking_words(m: dict[str, Any]) -> str | None:
     )
 
 
-def _table2(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    rows = []
+def _table2(runs: list[CompareRow]) -> list[Table2Row]:
+    rows: list[Table2Row] = []
     for r in runs:
         if r["scenario"] != "paper-tracking":
             continue
@@ -290,7 +371,7 @@ def _table2(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def _table3(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def _table3(runs: list[CompareRow]) -> list[Table3Row]:
     return [
         {
             "label": r["label"],
@@ -307,7 +388,7 @@ def _table3(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     ]
 
 
-def _ordering(runs: list[dict[str, Any]]) -> dict[str, Any] | None:
+def _ordering(runs: list[CompareRow]) -> Ordering | None:
     """Table 3's ranking beside the measured one, over the paper's four controllers at defaults."""
     ise = {
         r["controller"]: r["ise_m2s"]
@@ -330,20 +411,20 @@ def _ordering(runs: list[dict[str, Any]]) -> dict[str, Any] | None:
     }
 
 
-def verdict_of(result: dict[str, Any]) -> Verdict:
+def verdict_of(result: CompareReport) -> Verdict:
     """The comparison's verdict: the worst of its rows' (each judged on its scenario's
     declared expectations)."""
     return worst(Verdict.parse(r["verdict"]) for r in result["runs"])
 
 
-def print_tables(result: dict[str, Any], console: Console | None = None) -> None:
+def print_tables(result: CompareReport, console: Console | None = None) -> None:
     """Tables 2 and 3 beside the paper's values, each row its verdict (80 columns)."""
     console = console or Console()
 
-    def fmt(x: Any, spec: str) -> str:
+    def fmt(x: object, spec: str) -> str:
         return "-" if x is None else format(x, spec)
 
-    def pair(ours: Any, paper: Any, spec: str) -> str:
+    def pair(ours: object, paper: object, spec: str) -> str:
         return f"{fmt(ours, spec)}/{fmt(paper, 'g')}"
 
     t2 = Table(
@@ -369,13 +450,13 @@ def print_tables(result: dict[str, Any], console: Console | None = None) -> None
     )  # fmt: skip
     for col in ("controller", "ISE m^2 s", "peak |error| mm", "verdict"):
         t3.add_column(escape(col), justify="left" if col == "controller" else "right")
-    for row in result["table3"]:
-        err = row["max_abs_error_m"]
+    for row3 in result["table3"]:
+        err = row3["max_abs_error_m"]
         t3.add_row(
-            escape(row["label"]),
-            pair(row["ise_m2s"], row["paper_ise_m2s"], ".3g"),
+            escape(row3["label"]),
+            pair(row3["ise_m2s"], row3["paper_ise_m2s"], ".3g"),
             fmt(None if err is None else err * 1e3, ".2f"),
-            _styled(row["verdict"]),
+            _styled(row3["verdict"]),
         )
     console.print(t3)
     order = result["table3_ordering"]
