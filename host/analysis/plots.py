@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from host.analysis.events import KIND_TEXT, PROBLEMS
 from host.analysis.measurement import Measurement
@@ -396,7 +396,7 @@ def plot_comparison(
 
 def plot_sweep(
     points: list[dict[str, float]],
-    results: Sequence[Mapping[str, float | None]],
+    results: Sequence[Mapping[str, object]],
     names: list[str],
     out_dir: Path,
     *,
@@ -415,7 +415,7 @@ def plot_sweep(
             ax = axes[i][j]
             for held, colour in ((True, "C0"), (False, "C3")):
                 sel = [
-                    (p[name], v * scale)
+                    (p[name], cast(float, v) * scale)
                     for p, r in ran
                     if bool(r.get("within_2mm")) is held and (v := r.get(key)) is not None
                 ]
@@ -438,7 +438,7 @@ def plot_sweep(
     for ax, (key, label, scale) in zip(
         axes2, (*rows, ("overshoot_pct", "overshoot [%]", 1.0)), strict=True
     ):
-        values = [v * scale for _, r in ran if (v := r.get(key)) is not None]
+        values = [cast(float, v) * scale for _, r in ran if (v := r.get(key)) is not None]
         ax.hist(values, bins=min(30, max(5, len(values) // 5)), color="C0")
         ax.set_xlabel(label)
         ax.grid(True, alpha=0.3)

@@ -20,12 +20,15 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, TypeVar
 
 from host.errors import BenchError, UsageError
 from host.nodes.realtime import StopFlag, stop_on_signals
 
 LOOPBACK = "127.0.0.1"
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 
 class Stopped(KeyboardInterrupt):
@@ -54,11 +57,11 @@ class Engine:
 
     def map(
         self,
-        fn: Callable[[Any], Any],
-        items: Sequence[Any],
+        fn: Callable[[T], R],
+        items: Sequence[T],
         *,
-        progress: Callable[[int, Any], None] | None = None,
-    ) -> list[Any]:
+        progress: Callable[[int, R], None] | None = None,
+    ) -> list[R]:
         """``[fn(x) for x in items]`` on the cluster, in order; ``progress(i, r)`` per result."""
         from distributed import as_completed
 
@@ -66,7 +69,7 @@ class Engine:
             raise Stopped({})
         futures = self.client.map(fn, list(items), pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
-        done: dict[int, Any] = {}
+        done: dict[int, R] = {}
         try:
             for future in as_completed(futures):
                 i = index[future.key]

@@ -13,13 +13,14 @@ commit validation, applied before anything runs.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TypedDict, cast
 
 from firmware_model.calibration import validate
 from firmware_model.params import Params
-from host.analysis.results import Metrics
+from host.analysis.metrics_types import as_metrics
 from host.bench import engines
 from host.bench.lockstep import BenchOptions
 from host.errors import PneubenchError
@@ -35,13 +36,47 @@ KEYS = (
 """The metrics a task returns (with its steps' settling and +-2 mm verdicts)."""
 
 
+class EvalStep(TypedDict):
+    """One step of an evaluated run, as much of it as the cost needs."""
+
+    t_s: float
+    settling_time_s: float | None
+    within_2mm: bool
+    overshoot_pct: float
+
+
+class EvalResult(TypedDict, total=False):
+    """What :func:`evaluate` returns: the run's :data:`KEYS` and its steps, or ``refused``
+    (the firmware would refuse the set: nothing ran), or ``error`` (the run broke).
+
+    The metric keys carry metrics.json's types (:class:`host.analysis.metrics_types.Metrics`);
+    a key the run's metrics lacked is None.
+    """
+
+    rise_time_s: float | None
+    overshoot_pct: float | None
+    settling_time_s: float | None
+    ise_m2s: float
+    max_abs_error_m: float | None
+    tracking_within_2mm: bool
+    within_2mm: bool
+    clean: bool
+    verdict: str | None
+    problems: list[str]
+    valve_at_limit_s: float
+    sim_time_s: float
+    steps: list[EvalStep]
+    refused: str
+    error: str
+
+
 @dataclass(frozen=True)
 class Candidate:
     """A scenario to run with these starting gains (raw, by table name) and plant overrides."""
 
     scenario: Scenario
     gains: dict[str, int] = field(default_factory=dict)
-    plant: dict[str, Any] = field(default_factory=dict)
+    plant: dict[str, float] = field(default_factory=dict)
     payload_shift_kg: float = 0.0
     """Added to every entry of the scenario's payload profile (a sweep's ``payload``)."""
     engine: str = "bus"
@@ -80,7 +115,7 @@ def options(candidate: Candidate, out_dir: Path = Path(".")) -> BenchOptions:
     )
 
 
-def evaluate(candidate: Candidate) -> dict[str, Any]:
+def evaluate(candidate: Candidate) -> EvalResult:
     """Run the candidate; its metrics (:data:`KEYS` and per-step results), or why it was refused.
 
     A plant that cannot be integrated with the candidate's parameters is a
@@ -99,9 +134,10 @@ def evaluate(candidate: Candidate) -> dict[str, Any]:
     return evaluation_metrics(res.metrics)
 
 
-def evaluation_metrics(m: Metrics) -> dict[str, Any]:
+def evaluation_metrics(m: Mapping[str, object]) -> EvalResult:
     """A run's metrics as an evaluation returns them (:data:`KEYS`, and per-step results)."""
-    out: dict[str, Any] = {k: m.get(k) for k in KEYS}
+    out = cast(EvalResult, {k: m.get(k) for k in KEYS})  # the keys of EvalResult's metrics
+    m = as_metrics(m)
     out["steps"] = [
         {
             "t_s": s["t_s"],

@@ -22,12 +22,12 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import NotRequired, TypedDict, cast
 
 from host.bench.engines import Resolved
 from host.errors import UsageError
 from host.scenario import Scenario
-from host.studies.evaluation import Candidate
+from host.studies.evaluation import Candidate, EvalResult
 from sim_bridge.params import PlantParams
 
 PAYLOAD = "payload"
@@ -117,16 +117,35 @@ def candidate(
     )  # fmt: skip
 
 
-def summarize(pts: list[dict[str, float]], results: list[dict[str, Any]]) -> dict[str, Any]:
+class SweepWorst(TypedDict):
+    """The sweep's worst run: its point, its metrics, the command that runs it again."""
+
+    point: dict[str, float]
+    metrics: EvalResult
+    command: NotRequired[str]
+
+
+class SweepSummary(TypedDict):
+    """A sweep's statistics (sweep.json): percentiles per metric, fractions, the worst."""
+
+    runs: int
+    failed: int
+    within_2mm_fraction: float | None
+    clean_fraction: float | None
+    distribution: dict[str, dict[str, float] | None]
+    worst: SweepWorst | None
+
+
+def summarize(pts: list[dict[str, float]], results: list[EvalResult]) -> SweepSummary:
     """Percentiles of each metric, the fractions held and clean, and the worst case."""
     import numpy as np
 
     ran = [
         (p, r) for p, r in zip(pts, results, strict=True) if "error" not in r and "refused" not in r
     ]
-    dist: dict[str, Any] = {}
+    dist: dict[str, dict[str, float] | None] = {}
     for key in METRICS:
-        values = [r[key] for _, r in ran if r.get(key) is not None]
+        values = [cast(float, v) for _, r in ran if (v := r.get(key)) is not None]
         dist[key] = (
             (
                 {f"p{q}": float(np.percentile(values, q)) for q in PERCENTILES}
@@ -137,10 +156,10 @@ def summarize(pts: list[dict[str, float]], results: list[dict[str, Any]]) -> dic
         )
     held = sum(1 for _, r in ran if r.get("within_2mm"))
     clean = sum(1 for _, r in ran if r.get("clean"))
-    worst = None
+    worst: SweepWorst | None = None
     if ran:
         # the worst: a run that failed the +-2 mm criterion, largest error first
-        def badness(pr: tuple[dict[str, float], dict[str, Any]]) -> tuple[int, float]:
+        def badness(pr: tuple[dict[str, float], EvalResult]) -> tuple[int, float]:
             r = pr[1]
             return (0 if r.get("within_2mm") else 1, float(r.get("max_abs_error_m") or 0.0))
 

@@ -12,7 +12,7 @@ keeps what finished.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 from rich.console import Console
 from rich.markup import escape
@@ -25,8 +25,36 @@ from host.jsonfile import write_json
 from host.outdir import writes_into
 from host.scenario import Scenario, freeze
 from host.studies.engine import Stopped, open_client
-from host.studies.evaluation import Candidate, evaluate, options
-from host.studies.sweep import Axis, candidate, summarize
+from host.studies.evaluation import Candidate, EvalResult, evaluate, options
+from host.studies.sweep import Axis, SweepWorst, candidate, summarize
+
+
+class SweepPoint(TypedDict):
+    point: dict[str, float]
+    metrics: EvalResult
+
+
+class SweepReport(TypedDict):
+    """sweep.json: the sweep's set-up, its statistics (:class:`host.studies.sweep.SweepSummary`'s
+    keys) and every point's result."""
+
+    scenario: str
+    controller: str
+    gains_file: str | None
+    axes: dict[str, dict[str, float]]
+    seed: int
+    engine: str
+    bench_engine: dict[str, str | None]
+    wall_s: float
+    runs_per_s: float | None
+    interrupted: bool
+    runs: int
+    failed: int
+    within_2mm_fraction: float | None
+    clean_fraction: float | None
+    distribution: dict[str, dict[str, float] | None]
+    worst: SweepWorst | None
+    points: list[SweepPoint]
 
 
 @writes_into("out")
@@ -44,7 +72,7 @@ def sweep_and_report(
     seed: int,
     bench_engine: str = engines.DEFAULT,
     firmware: str | None = None,
-) -> dict[str, Any]:
+) -> SweepReport:
     import time
 
     out.mkdir(parents=True, exist_ok=True)
@@ -52,14 +80,14 @@ def sweep_and_report(
     bench = engines.resolve(bench_engine, firmware, options(probe, out))
     engines.say(bench)
     tasks = [candidate(sc, p, gains, bench) for p in pts]
-    results: list[dict[str, Any] | None] = [None] * len(tasks)
+    results: list[EvalResult | None] = [None] * len(tasks)
     interrupted = False
     with open_client(workers=workers, scheduler=scheduler) as engine:
         engine_text = engine.description
         t0 = time.perf_counter()  # the runs' throughput, without the cluster's start
         bar, update = _progress(len(tasks), quiet)
 
-        def done(i: int, result: dict[str, Any]) -> None:
+        def done(i: int, result: EvalResult) -> None:
             results[i] = result
             if update is not None:
                 update(result)
@@ -75,7 +103,7 @@ def sweep_and_report(
         wall = time.perf_counter() - t0
     finished = [(p, r) for p, r in zip(pts, results, strict=True) if r is not None]
     summary = summarize([p for p, _ in finished], [r for _, r in finished])
-    report: dict[str, Any] = {
+    report: SweepReport = {
         "scenario": sc.name,
         "controller": sc.controller,
         "gains_file": str(gains_file) if gains_file else None,
@@ -92,7 +120,7 @@ def sweep_and_report(
     worst = summary["worst"]
     if worst is not None:
         path = freeze(candidate(sc, worst["point"], gains).resolved(), out / "worst-case.json")
-        report["worst"]["command"] = (
+        worst["command"] = (  # the same object as report["worst"]
             f"pneubench run --scenario {path} --out {path.with_name('worst-case-run')}"
         )
     write_json(out / "sweep.json", report)
@@ -124,14 +152,14 @@ def _progress(total: int, quiet: bool) -> tuple[Any, Any]:
     task = bar.add_task("sweep", total=total, held=0)
     held = [0]
 
-    def update(result: dict[str, Any]) -> None:
+    def update(result: EvalResult) -> None:
         held[0] += 1 if result.get("within_2mm") else 0
         bar.update(task, advance=1, held=held[0])
 
     return bar, update
 
 
-def print_sweep(report: dict[str, Any], out: Path) -> None:
+def print_sweep(report: SweepReport, out: Path) -> None:
     console = Console()
     if not console.is_terminal:
         console = Console(width=100)
@@ -142,12 +170,13 @@ def print_sweep(report: dict[str, Any], out: Path) -> None:
         f"{report['engine']}, {report['wall_s']:.1f} s, "
         f"{report['runs_per_s']} runs/s)" + (", INTERRUPTED" if report["interrupted"] else "")
     )
-    if frac is not None:
+    clean = report["clean_fraction"]  # None exactly when frac is (no run finished)
+    if frac is not None and clean is not None:
         colour = "green" if frac >= 0.95 else "red"
         console.print(
             f"[{colour}]within +-2 mm after every step (and uninterrupted): "
             f"{frac * 100:.1f} %[/{colour}]; clean: "
-            f"{report['clean_fraction'] * 100:.1f} %; failed to run: "
+            f"{clean * 100:.1f} %; failed to run: "
             f"{report['failed']}"
         )
     table = Table(box=None, pad_edge=False)

@@ -32,19 +32,63 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, TypedDict, cast
 
 from firmware_model.params import PARAM_BY_NAME, ParamDef, Params
 from host.bench.engines import Resolved
 from host.errors import UsageError
 from host.gains.units import format_physical, physical, resolve, short_name, to_raw
-from host.studies.engine import Stopped
-from host.studies.evaluation import Candidate, evaluate, refusal
+from host.scenario import Scenario
+from host.studies.engine import Engine, Stopped
+from host.studies.evaluation import Candidate, EvalResult, evaluate, refusal
 
 REFUSED_COST = 1e3
 """The cost of a candidate the firmware would refuse (never run)."""
+
+
+class DimensionJson(TypedDict):
+    """One tuned parameter's range in tune.json's ``space`` (physical units)."""
+
+    lo: float
+    hi: float
+    unit: str
+
+
+class StopReason(TypedDict):
+    """Why the search ended: ``reason`` a word (interrupted, stalled, converged, budget),
+    ``text`` the sentence."""
+
+    reason: str
+    text: str
+
+
+class OptimizerJson(TypedDict):
+    """The optimiser and its settings, as tune.json records them."""
+
+    name: str
+    strategy: str
+    popsize: int
+    population: int
+    generations: int
+    generations_run: int
+    seed: int
+    budget: int
+    tol: float
+    patience: int
+    min_improvement: float
+    message: str | None
+
+
+class TuneRun(TypedDict):
+    """What :func:`run_tune` tells of the search (merged into tune.json)."""
+
+    wall_s: float
+    interrupted: bool
+    stopped: StopReason
+    optimizer: OptimizerJson
+
 
 DEFAULT_SPACES: dict[str, dict[str, tuple[float, float]]] = {
     "ilc": {"ilc_m0": (1.0, 60.0), "ilc_m1": (-60.0, 60.0), "ilc_alpha": (0.0, 0.95)},
@@ -138,7 +182,7 @@ def raw_of(dims: Sequence[Dimension], x: Sequence[float]) -> dict[str, int]:
     return {d.name: to_raw(d.param, repr(float(v))) for d, v in zip(dims, x, strict=True)}
 
 
-def cost_of(result: dict[str, Any], weights: Weights) -> tuple[float, dict[str, float]]:
+def cost_of(result: EvalResult, weights: Weights) -> tuple[float, dict[str, float]]:
     """The cost of an evaluation and its components (see the module docstring)."""
     if "refused" in result:
         return REFUSED_COST, {"refused": REFUSED_COST}
@@ -183,15 +227,15 @@ class TuneLog:
         return min(ran, key=lambda e: e["cost"]) if ran else None
 
 
-def costed(entry: dict[str, Any]) -> bool:
+def costed(entry: Mapping[str, object]) -> bool:
     """An evaluation that ran to its end and has a finite cost (not refused, failed or NaN)."""
     metrics = entry.get("metrics")
     return (
         isinstance(metrics, dict)
         and "refused" not in metrics
         and "error" not in metrics
-        and "not_finite" not in entry.get("components", {})
-        and math.isfinite(entry["cost"])
+        and "not_finite" not in cast("Mapping[str, float]", entry.get("components", {}))
+        and math.isfinite(cast(float, entry["cost"]))
     )
 
 
@@ -200,12 +244,12 @@ class Tuner:
 
     def __init__(
         self,
-        scenario: Any,
+        scenario: Scenario,
         dims: list[Dimension],
         weights: Weights,
-        engine: Any,
+        engine: Engine,
         *,
-        progress: Callable[[dict[str, Any]], None] | None = None,
+        progress: Callable[[dict[str, object]], None] | None = None,
         bench: Resolved | None = None,
     ):
         self.scenario = scenario
@@ -246,7 +290,7 @@ class Tuner:
             for _, raw in todo
         ]
 
-        def done(i: int, result: dict[str, Any]) -> None:
+        def done(i: int, result: EvalResult) -> None:
             entry = entries[todo[i][0]]
             cost, parts = cost_of(result, self.weights)
             entry.update(cost=cost, components=parts, metrics=result)
@@ -301,7 +345,7 @@ class Stall:
         return now > before * (1.0 - self.min_improvement)
 
 
-def run_tune(tuner: Tuner, settings: TuneSettings) -> dict[str, Any]:
+def run_tune(tuner: Tuner, settings: TuneSettings) -> TuneRun:
     """Run differential evolution until it converges, stalls, spends the budget, or Ctrl-C;
     ``stopped`` says which, in words."""
     from scipy.optimize import differential_evolution  # deferred: scipy.optimize loads slowly
@@ -353,7 +397,7 @@ def run_tune(tuner: Tuner, settings: TuneSettings) -> dict[str, Any]:
 
 def _why_stopped(
     interrupted: bool, result: Any, stall: Stall, settings: TuneSettings, generations: int
-) -> dict[str, str]:
+) -> StopReason:
     """Why the search ended: interrupted, stalled, converged (scipy's tol) or the budget."""
     done = len(stall.best)
     if interrupted or result is None:
@@ -393,7 +437,7 @@ def gains_block(params: Params, names: Sequence[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def dims_json(dims: Sequence[Dimension]) -> dict[str, Any]:
+def dims_json(dims: Sequence[Dimension]) -> dict[str, DimensionJson]:
     return {d.name: {"lo": d.lo, "hi": d.hi, "unit": d.param.unit} for d in dims}
 
 
