@@ -43,10 +43,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict, cast
 
 import numpy as np
 
@@ -57,6 +57,7 @@ from dbc.enums import NodeState
 from firmware_model.params import Params
 from host.analysis.figures import plot_bode
 from host.analysis.metrics import tick_origin
+from host.analysis.trace import Record
 from host.bench import engines
 from host.bench.lockstep import BenchOptions
 from host.design.experiment import DEFAULT_GAINS, FS_HZ, KINDS, Experiment, Setup
@@ -65,7 +66,7 @@ from host.design.laws_tf import LINEAR_LAWS, law_tf
 from host.errors import UsageError
 from host.jsonfile import write_json
 from host.outdir import writes_into
-from host.scenario import initial_params, parse, plant_params
+from host.scenario import Scenario, initial_params, parse, plant_params
 from sim_bridge.characterize import frequency_response, operating_point
 from sim_bridge.plant import Plant
 from sim_bridge.testplant import LinearPlant, NoisyPosition
@@ -83,6 +84,102 @@ COMPARE_POINTS = 8
 """Frequencies at which the bench plant's own sine response is computed."""
 
 Progress = Callable[[str, float], None]
+
+
+class Estimate(TypedDict):
+    """The frequency responses of one amplitude's kept periods (numpy arrays, per point)."""
+
+    frequency_hz: np.ndarray
+    omega_rad_s: np.ndarray
+    bins_per_point: list[int]
+    g: np.ndarray
+    h1: np.ndarray
+    coherence_ry: np.ndarray
+    coherence_ru: np.ndarray
+    good: np.ndarray
+    segments: int
+
+
+class FitQuality(TypedDict):
+    """How well a transfer function matches the good bins."""
+
+    bins: int
+    rms_mag_error_db: float
+    rms_phase_error_deg: float
+    fit_pct: float
+
+
+class ModelFit(FitQuality, total=False):
+    """One model fitted (identify.json's ``fits``): its form, its parameters (named by
+    :data:`MODELS`, so each model has its own), its transfer function and its quality."""
+
+    form: str
+    gain_m_per_vs: float
+    gain_m_per_v: float
+    tau_s: float
+    omega_n_rad_s: float
+    zeta: float
+    at_bound: bool
+    converged: bool
+    num: list[float]
+    den: list[float]
+
+
+class PlantResponse(TypedDict):
+    """The bench plant's own sine response beside the estimate."""
+
+    method: str
+    mean_pressure_pa: float
+    frequency_hz: list[float]
+    mag_db: list[float]
+    phase_deg: list[float]
+    hard_stop_contact: bool
+    identified_minus_plant_db: list[float]
+    max_abs_difference_db: float
+    min_coherence: float
+    band_points_coherent: str
+    within_3db_with_coherence_0_9: bool
+
+
+class MarginRow(TypedDict, total=False):
+    """A loop's margins (None: no crossover); ``crossover_in_band`` on the measured one."""
+
+    gain_margin_db: float | None
+    phase_margin_deg: float | None
+    phase_crossover_rad_s: float | None
+    gain_crossover_rad_s: float | None
+    crossover_in_band: bool
+
+
+class Truth(TypedDict):
+    """A known test plant beside its fit."""
+
+    gain_m_per_vs: float
+    tau_s: float
+    gain_error_pct: float
+    tau_error_pct: float
+    within_5pct: bool
+
+
+class IdentifyRun(TypedDict):
+    """One amplitude of identify.json (``amplitudes``)."""
+
+    amplitude_v: float
+    run_dir: str
+    trace: str
+    metrics: str
+    valid: bool
+    problems: list[str]
+    excitation_rms_v: float
+    valve_rms_v: float
+    position_range_m: list[float]
+    mean_chamber_pressure_pa: float
+    estimate: dict[str, object]
+    fits: dict[str, ModelFit | None]
+    paper_model_misfit: FitQuality | None
+    plant_response: PlantResponse | None
+    truth: Truth | None
+    margins: dict[str, dict[str, MarginRow]]
 
 
 def excitation(exp: Experiment) -> tuple[np.ndarray, list[bool], np.ndarray | None]:
@@ -116,8 +213,8 @@ def excitation(exp: Experiment) -> tuple[np.ndarray, list[bool], np.ndarray | No
 
 
 def scenario(
-    exp: Experiment, controller: str, gains: dict[str, float], plant: dict[str, Any]
-) -> Any:
+    exp: Experiment, controller: str, gains: dict[str, float], plant: Mapping[str, object]
+) -> Scenario:
     """The bench scenario of the experiment: hold ``position_m``, 10 kg, chambers at the
     operating point Fig. 9 starts from (plant overrides after)."""
 
@@ -153,7 +250,7 @@ def excitation_per_tick(exp: Experiment, n_ticks: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ trace -> data
-def measured(records: list[Any]) -> dict[str, np.ndarray]:
+def measured(records: list[Record]) -> dict[str, np.ndarray]:
     """Per-tick signals of an identification trace (NaN or -1 where a tick had no frame)."""
 
     t0 = tick_origin(records)
@@ -217,7 +314,7 @@ def kept(data: dict[str, np.ndarray], exp: Experiment, key: str) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def estimate(data: dict[str, np.ndarray], exp: Experiment, coherence_min: float) -> dict[str, Any]:
+def estimate(data: dict[str, np.ndarray], exp: Experiment, coherence_min: float) -> Estimate:
     """Indirect and H1 frequency responses, coherences, good-bin flags (the band's bins,
     or a multisine's lines)."""
     from scipy import signal
@@ -299,7 +396,7 @@ def _phase_crossing(w: np.ndarray, phase_deg: np.ndarray, level: float) -> float
     return float(w[below[0]]) if len(below) else float(3 * w[-1])
 
 
-def fit(est: dict[str, Any], name: str) -> dict[str, Any] | None:
+def fit(est: Estimate, name: str) -> ModelFit | None:
     """Least-squares fit of one model to the good bins; None if there are too few."""
     from scipy.optimize import least_squares
 
@@ -324,7 +421,7 @@ def fit(est: dict[str, Any], name: str) -> dict[str, Any] | None:
     best = least_squares(residual, start, bounds=(LOG_LO, LOG_HI), method="trf", max_nfev=500)
     values = [float(v) for v in np.exp(best.x)]
     num, den = spec["tf"](*values)
-    return {
+    fitted = {
         "form": spec["form"],
         **dict(zip(spec["names"], values, strict=True)),
         "at_bound": bool(
@@ -335,6 +432,7 @@ def fit(est: dict[str, Any], name: str) -> dict[str, Any] | None:
         "den": [float(v) for v in den],
         **quality(num, den, est),
     }
+    return cast(ModelFit, fitted)  # the parameters' names are the model's (MODELS)
 
 
 def _log_spacing(w: np.ndarray) -> np.ndarray:
@@ -346,7 +444,7 @@ def _log_spacing(w: np.ndarray) -> np.ndarray:
     return np.sqrt(span / span.mean())
 
 
-def quality(num: list[float], den: list[float], est: dict[str, Any]) -> dict[str, Any]:
+def quality(num: list[float], den: list[float], est: Estimate) -> FitQuality:
     """Fit quality over the good bins: RMS dB and phase error, fit % (1 - RMS relative error)."""
     good = est["good"]
     w, g = est["omega_rad_s"][good], est["g"][good]
@@ -363,12 +461,12 @@ def quality(num: list[float], den: list[float], est: dict[str, Any]) -> dict[str
 
 # ------------------------------------------------------------------ beside the estimate
 def plant_response(
-    est: dict[str, Any],
+    est: Estimate,
     exp: Experiment,
-    plant: dict[str, Any],
+    plant: Mapping[str, object],
     mean_pressure_pa: float,
     progress: Progress | None = None,
-) -> dict[str, Any] | None:
+) -> PlantResponse | None:
     """The bench plant's own sine response at up to COMPARE_POINTS points across the band,
     times the hold's; the goal's verdict needs every point of the band coherent."""
 
@@ -421,8 +519,8 @@ def _quiet(task: str, fraction: float) -> None:
 
 
 def margins(
-    est: dict[str, Any], fitted: dict[str, Any] | None, holding: str, gains: dict[str, int]
-) -> dict:
+    est: Estimate, fitted: ModelFit | None, holding: str, gains: dict[str, int]
+) -> dict[str, dict[str, MarginRow]]:
     """Gain and phase margins of the firmware's linear laws (at their defaults, and the
     holding loop's law at its gains) on the fit and on the estimate."""
     import warnings
@@ -431,13 +529,13 @@ def margins(
 
     good = est["good"]
     w, g = est["omega_rad_s"][good], est["g"][good]
-    out: dict[str, Any] = {}
+    out: dict[str, dict[str, MarginRow]] = {}
     laws = [(name, name, Params()) for name in LINEAR_LAWS]
     if holding in LINEAR_LAWS:
         laws.append(("holding_loop", holding, Params(**gains)))
     for law, form, params in laws:
         c = law_tf(form, params)
-        row: dict[str, Any] = {}
+        row: dict[str, MarginRow] = {}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             if fitted is not None:
@@ -455,7 +553,7 @@ def margins(
     return out
 
 
-def _margin_row(m: tuple) -> dict[str, Any]:
+def _margin_row(m: tuple[float, ...]) -> MarginRow:
     gm, pm, _sm, wpc, wgc, _wms = (float(v) for v in m)
 
     def fin(x: float) -> float | None:
@@ -496,7 +594,7 @@ def run_one(
     out_dir: Path,
     progress: Progress | None = None,
     bench: engines.Resolved | None = None,
-) -> dict[str, Any]:
+) -> IdentifyRun:
     """Run one amplitude's experiment on the bench, read its trace back, estimate and fit.
 
     ``bench``: the engine and firmware (None: the bus path, the Python model).
@@ -516,7 +614,7 @@ def run_one(
     beside = None
     if setup.linear_plant is None:
         beside = plant_response(est, exp, setup.plant or {}, p_mean, progress)
-    truth = None
+    truth: Truth | None = None
     if setup.linear_plant is not None and fits["integrator_lag"] is not None:
         k, tau = setup.linear_plant
         fk, ft = fits["integrator_lag"]["gain_m_per_vs"], fits["integrator_lag"]["tau_s"]
@@ -549,7 +647,7 @@ def run_one(
     }
 
 
-def _estimate_json(est: dict[str, Any]) -> dict[str, Any]:
+def _estimate_json(est: Estimate) -> dict[str, object]:
     def cplx(z: np.ndarray) -> dict[str, list[float]]:
         return {
             "mag_db": (20 * np.log10(np.abs(z))).tolist(),

@@ -20,7 +20,6 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from dbc import PERIOD_S
 from firmware_c.target import CLOCK_HZ, FIRMWARE_MODULES, FLASH_BYTES, RAM_BYTES, ImageFootprint
@@ -59,7 +58,7 @@ class ControllerCost:
         """The worst tick's instructions over the 10 ms period's cycles at 25 MHz (>= share)."""
         return self.instructions_max / PERIOD_CYCLES
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self) -> dict[str, object]:
         return {
             **vars(self),
             "period_cycles_at_25mhz": PERIOD_CYCLES,

@@ -18,6 +18,7 @@ codec of both the protocol layer and the firmware on any bytes), ``xcp``
 
 from __future__ import annotations
 
+import random
 import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -137,7 +138,7 @@ def scenario(text: bytes) -> None:
         _one_line(exc, (ScenarioError,), "scenario")
 
 
-def scenario_data(data: dict[str, Any]) -> None:
+def scenario_data(data: dict[str, object]) -> None:
     try:
         parse(data, source="fuzz")
     except Exception as exc:
@@ -316,7 +317,7 @@ def _file_strategies(st: Any) -> dict[str, Any]:
     }
 
 
-def mutate(data: bytes, rng: Any, n: int = 4) -> bytes:
+def mutate(data: bytes, rng: random.Random, n: int = 4) -> bytes:
     """``data`` with up to ``n`` random byte edits (for seeding from valid files)."""
     buf = bytearray(data)
     for _ in range(rng.randint(1, n)):
