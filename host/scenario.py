@@ -170,9 +170,9 @@ class Expectations:
     declared: bool = False
     """The scenario had an ``expect`` key (False: the default, clean alone)."""
 
-    def to_toml_dict(self) -> dict[str, Any]:
+    def to_toml_dict(self) -> dict[str, object]:
         """The ``[expect]`` table that :func:`parse` reads back as these expectations."""
-        out: dict[str, Any] = {"clean": self.clean}
+        out: dict[str, object] = {"clean": self.clean}
         if self.settle_within_m is not None:
             out["settle_within_m"] = self.settle_within_m
         if self.bands:
@@ -305,7 +305,7 @@ def _ticks(seconds: float, where: str) -> int:
 
 
 def _num(
-    data: dict[str, Any],
+    data: Mapping[str, Any],
     key: str,
     where: str,
     *,
@@ -326,7 +326,7 @@ def _num(
     return value
 
 
-def _position(data: dict[str, Any], key: str, where: str) -> float:
+def _position(data: Mapping[str, Any], key: str, where: str) -> float:
     return _num(data, key, where, lo=POSITION_MIN_M, hi=POSITION_MAX_M)
 
 
@@ -397,7 +397,7 @@ def _segments(segs: Any, src: str, start: float) -> list[float]:
 
 
 def parse(
-    data: dict[str, Any], *, source: str = "<scenario>", duration_s: float | None = None
+    data: Mapping[str, object], *, source: str = "<scenario>", duration_s: float | None = None
 ) -> Scenario:
     src = source
     unknown = set(data) - _TOP_KEYS
@@ -443,7 +443,7 @@ def parse(
     )
 
 
-def _header(data: dict[str, Any], src: str) -> tuple[str, str, str]:
+def _header(data: Mapping[str, Any], src: str) -> tuple[str, str, str]:
     """The scenario's name, description and controller."""
     name = data["name"]
     if not isinstance(name, str) or not NAME_RE.fullmatch(name):
@@ -462,7 +462,7 @@ def _header(data: dict[str, Any], src: str) -> tuple[str, str, str]:
     return name, description, controller
 
 
-def _profile(data: dict[str, Any], src: str) -> tuple[list[float], int]:
+def _profile(data: Mapping[str, Any], src: str) -> tuple[list[float], int]:
     """The reference's cycle repeated ``repeat`` times, and a trial's length in ticks."""
     repeat = data.get("repeat", 1)
     if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= 10000:
@@ -480,7 +480,7 @@ def _profile(data: dict[str, Any], src: str) -> tuple[list[float], int]:
     return cycle * repeat, trial_n
 
 
-def _length(data: dict[str, Any], src: str, duration_s: float | None, profile_n: int) -> int:
+def _length(data: Mapping[str, Any], src: str, duration_s: float | None, profile_n: int) -> int:
     """The run's length in ticks: ``--duration``, else the scenario's duration_s, else the
     profile's."""
     if duration_s is not None:
@@ -526,7 +526,7 @@ def _gain_changes(raw_changes: Any, src: str, n: int) -> tuple[GainChange, ...]:
     return tuple(changes)
 
 
-def _own_expectations(data: dict[str, Any], src: str, profile: list[float]) -> Expectations:
+def _own_expectations(data: Mapping[str, Any], src: str, profile: list[float]) -> Expectations:
     """The [expect] table, bounded by the scenario's own length and reference (not
     ``--duration``'s)."""
     own_n = len(profile)
@@ -547,7 +547,7 @@ _BAND_KEYS = {"signal", "lo", "hi", "from_s", "to_s", "name"}
 _LEARNING_KEYS = {"rms_reduction", "final_rms_m"}
 
 
-def expectations(value: Any, where: str, *, duration_s: float | None = None) -> Expectations:
+def expectations(value: object, where: str, *, duration_s: float | None = None) -> Expectations:
     """``expect`` as written (absent, ``"clean"`` or a table) -> :class:`Expectations`.
 
     ScenarioError (one line naming the field) for anything else; a band's window must
@@ -664,7 +664,7 @@ def _check_plant(plant: dict[str, Any], src: str) -> None:
     plant_params(plant, where=f"{src}: plant")
 
 
-def plant_params(plant: Mapping[str, Any], *, where: str = "plant") -> PlantParams:
+def plant_params(plant: Mapping[str, object], *, where: str = "plant") -> PlantParams:
     """The plant's parameters from a scenario's ``[plant]`` table or ``--set`` overrides;
     :class:`ScenarioError` (one line, ``where`` first) for a name or value the plant refuses."""
     try:
@@ -699,7 +699,7 @@ def _gains(gains: Any, where: str) -> dict[str, int]:
     return out
 
 
-def identity(scenario: Scenario) -> dict[str, Any]:
+def identity(scenario: Scenario) -> dict[str, object]:
     """Every field that defines the experiment, as plain data (what :func:`scenario_hash` hashes).
 
     Description, source path and ``expect`` are left out: they do not change
