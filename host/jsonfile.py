@@ -75,7 +75,7 @@ def write_text(path: Path, text: str, *, fsync: bool = False) -> None:
     write_bytes(path, text.encode("utf-8"), fsync=fsync)
 
 
-def write_json(path: Path, data: Any, *, indent: int | None = 2) -> None:
+def write_json(path: Path, data: object, *, indent: int | None = 2) -> None:
     """Write ``data`` as JSON atomically (see :func:`write_bytes`).
 
     JSON has no NaN or infinity: a value that is one is refused (StorageError naming the

@@ -40,9 +40,9 @@ from __future__ import annotations
 import math
 import re
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypedDict, cast
 
 import dbc
 from dbc import PERIOD_S
@@ -79,6 +79,53 @@ RELAY = (
 )
 
 
+class LateFrameJson(TypedDict):
+    """A late frame in metrics.json (``timing.late_frames``, ``#/$defs/late_frame``)."""
+
+    t_s: float
+    frame: str
+    at: str
+    what: str
+    side: str
+    cause: str
+
+
+class NodeMisses(TypedDict):
+    """A node's misses by cause and side (merged into its ``timing`` entry)."""
+
+    overruns_in_scenario: int
+    overrun_causes: dict[str, int]
+    missed_by: str | None
+    first_miss: str | None
+    misses_by_side: dict[str, int]
+    first_miss_by_side: dict[str, str]
+    seen_late_by_side: dict[str, int]
+
+
+class TimingAttribution(TypedDict):
+    """What the attribution adds to metrics.json's ``timing``."""
+
+    missed_by: str | None
+    sides: dict[str, dict[str, int]]
+    late_frames: list[LateFrameJson]
+    late_frames_total: int
+    deadline_misses_in_scenario: int
+    deadline_misses_before_epoch: int
+    no_figures: list[str]
+    bench_missed_s: list[list[float]]
+    bench_disturbed_s: list[list[float]]
+    firmware_missed_s: list[list[float]]
+
+
+class SchedulingNote(TypedDict):
+    """metrics.json's ``scheduling``: the OS's grants in one line, and per process."""
+
+    note: str
+    real_time: bool
+    complete: bool
+    nodes: dict[str, dict[str, object]]
+
+
 @dataclass(frozen=True)
 class Cause:
     """One miss of one node process, in seconds from the epoch."""
@@ -112,7 +159,7 @@ class Cause:
         return f"{who} {what}{detail} at {self.t_s:.2f} s"
 
 
-def miss_detail(event: Mapping[str, Any]) -> str:
+def miss_detail(event: Mapping[str, object]) -> str:
     """An overrun event's context in words: the steal over the missed period (the VM's
     host running something else on a CPU), the thread's preemptions, its page faults.
 
@@ -153,7 +200,7 @@ class LateFrame:
             ("late_send", "late_start")
         )
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> LateFrameJson:
         return {
             "t_s": round(self.t_s, 3),
             "frame": self.frame,
@@ -233,7 +280,7 @@ class Attribution:
                 out.append([t0, t1])
         return [[round(a, 3), round(b, 3)] for a, b in out]
 
-    def per_node(self, name: str) -> dict[str, Any]:
+    def per_node(self, name: str) -> NodeMisses:
         """A node's misses by cause and side, and the late frames it saw, by side."""
         mine = [c for c in self.misses if c.node == name]
         seen = [f for f in self.frames if f.at == name]
@@ -250,7 +297,7 @@ class Attribution:
             "seen_late_by_side": dict(Counter(f.side for f in seen)),
         }
 
-    def timing(self) -> dict[str, Any]:
+    def timing(self) -> TimingAttribution:
         """What metrics.json's ``timing`` gets (merged into it by the runner)."""
         return {
             "missed_by": self.missed_by,
@@ -267,13 +314,14 @@ class Attribution:
 
 
 def _causes(
-    name: str, events: list[dict[str, Any]], epoch: float
+    name: str, events: Sequence[Mapping[str, object]], epoch: float
 ) -> tuple[list[Cause], list[Cause]]:
     """A node's causes (seconds from the epoch): (every one, its deadline misses)."""
     all_: list[Cause] = []
     misses: list[Cause] = []
     first_side = BENCH  # a period catching up takes the side of the overrun it follows
-    for e in events:
+    for event in events:
+        e = cast("Mapping[str, Any]", event)  # an event's fields: free-form JSON, read one by one
         t = float(e["t"]) - epoch
         kind = e["kind"]
         if kind == "overrun":
@@ -305,14 +353,15 @@ def _causes(
 
 
 def _effects(
-    stats: Mapping[str, Mapping[str, Any] | None],
-    events: Mapping[str, list[dict[str, Any]]],
+    stats: Mapping[str, Mapping[str, object] | None],
+    events: Mapping[str, Sequence[Mapping[str, object]]],
     epoch: float,
 ) -> list[tuple[float, str, str, str]]:
     """(t, frame, receiving node, what) of every late, missing or stale-rejected frame."""
     out = []
     for name, evs in events.items():
-        for e in evs:
+        for event in evs:
+            e = cast("Mapping[str, Any]", event)  # free-form JSON, as in _causes
             t = float(e["t"]) - epoch
             kind = e["kind"]
             if kind in ("missing", "late"):
@@ -434,14 +483,14 @@ class _Judge:
 
 
 def attribute(
-    stats: Mapping[str, Mapping[str, Any] | None],
-    events: Mapping[str, list[dict[str, Any]]],
+    stats: Mapping[str, Mapping[str, object] | None],
+    events: Mapping[str, Sequence[Mapping[str, object]]],
     records: list[Record],
     *,
     epoch: float,
     duration_s: float,
     trigger: str,
-    kills: Iterable[Mapping[str, Any]] = (),
+    kills: Iterable[Mapping[str, float | str]] = (),
 ) -> Attribution:
     """Every late frame and deadline miss of the run, each with its side (module docstring).
 
@@ -499,8 +548,8 @@ def attribute(
 
 
 def scheduling_note(
-    stats: Mapping[str, Mapping[str, Any] | None], server: Mapping[str, Any] | None
-) -> dict[str, Any]:
+    stats: Mapping[str, Mapping[str, object] | None], server: Mapping[str, object] | None
+) -> SchedulingNote:
     """What the OS granted each process, in one line (metrics.json's ``scheduling``).
 
     ``SCHED_FIFO priority 11 (bus-server), 10 (plant, firmware, host), 9 (log); memory

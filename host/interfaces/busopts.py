@@ -13,7 +13,8 @@ one-line error everywhere when no bus is given.
 from __future__ import annotations
 
 import argparse
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, cast
 
 import can
 import can.cli
@@ -53,10 +54,10 @@ def add_bus_options(parser: argparse.ArgumentParser) -> None:
 
 
 def bus_kwargs(
-    args: argparse.Namespace, *, default: dict[str, Any] | None = None
-) -> dict[str, Any] | None:
+    args: argparse.Namespace, *, default: dict[str, object] | None = None
+) -> dict[str, object] | None:
     """``can.Bus`` keyword arguments from the options, or ``default`` if none given."""
-    kwargs: dict[str, Any] = {}
+    kwargs: dict[str, object] = {}
     for key in _KEYS:
         if key in args:
             kwargs[key] = getattr(args, key)
@@ -67,7 +68,7 @@ def bus_kwargs(
     return kwargs or default
 
 
-def open_bus(kwargs: dict[str, Any] | None, **extra: Any) -> can.BusABC:
+def open_bus(kwargs: Mapping[str, object] | None, **extra: object) -> can.BusABC:
     """Open ``can.Bus(**kwargs, **extra)``; no or empty ``kwargs``: python-can's configuration.
 
     Raises ValueError (one line) when neither options nor configuration name
@@ -76,7 +77,8 @@ def open_bus(kwargs: dict[str, Any] | None, **extra: Any) -> can.BusABC:
     """
     kwargs = dict(kwargs or {})
     try:
-        return can.Bus(**kwargs, **extra)
+        # python-can checks its own options: passed through as given
+        return can.Bus(**cast("dict[str, Any]", kwargs), **cast("dict[str, Any]", extra))
     except can.CanInterfaceNotImplementedError as exc:
         if not kwargs or set(kwargs) == {"config_context"}:
             raise BusError(NO_BUS) from None
@@ -94,7 +96,7 @@ def open_bus(kwargs: dict[str, Any] | None, **extra: Any) -> can.BusABC:
         raise BusError(f"cannot open the CAN bus {describe(kwargs)}: {reason}{hint}") from None
 
 
-def describe(kwargs: dict[str, Any]) -> str:
+def describe(kwargs: Mapping[str, object]) -> str:
     """``-i remote -c ws://127.0.0.1:54701/``: the bus as the options name it."""
     parts = []
     if kwargs.get("interface"):

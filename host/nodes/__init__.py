@@ -137,7 +137,7 @@ class NodeLoop:
         """The work of grid period ``k``; False ends the loop."""
         return True
 
-    def figures(self) -> dict[str, Any]:
+    def figures(self) -> dict[str, object]:
         """Node-specific figures for the stats file."""
         return {}
 
@@ -170,7 +170,7 @@ class NodeLoop:
         return WindowCounter(frame, self.note_event)
 
     # -- loop ----------------------------------------------------------
-    def stats(self) -> dict[str, Any]:
+    def stats(self) -> dict[str, object]:
         return {
             "node": self.name,
             "phase_ms": round(self.clock.phase_s * 1e3, 3),
@@ -291,7 +291,7 @@ class NodeLoop:
             ),
         )
 
-    def run(self, granted: Granted | None = None) -> dict[str, Any]:
+    def run(self, granted: Granted | None = None) -> dict[str, object]:
         """Tick until stopped, :attr:`end_t` or :meth:`on_tick` says so; the final stats.
 
         ``granted``: what :func:`~host.nodes.sched.request` got for this thread (None: a

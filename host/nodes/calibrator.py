@@ -23,7 +23,6 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import can
 
@@ -36,7 +35,7 @@ from host.scenario import GainChange
 class PendingPush:
     """A push staged between two lock-step ticks, waiting for the tick that applies it."""
 
-    entry: dict[str, Any]
+    entry: dict[str, object]
     bus: can.BusABC
     client: GainsClient | None = None
     staged: StagedCommit | None = None
@@ -52,15 +51,15 @@ class GainPusher:
     ) -> None:
         self.open_bus = open_bus
         self.timeout = timeout
-        self.log: list[dict[str, Any]] = []
+        self.log: list[dict[str, object]] = []
         self._lock = threading.Lock()
         self._pushing = threading.Lock()
 
     @staticmethod
-    def _entry(change: GainChange, k: int, t: float) -> dict[str, Any]:
+    def _entry(change: GainChange, k: int, t: float) -> dict[str, object]:
         return {"t_s": round(t, 6), "tick": k, "gains_raw": dict(change.gains)}
 
-    def _record(self, entry: dict[str, Any]) -> dict[str, Any]:
+    def _record(self, entry: dict[str, object]) -> dict[str, object]:
         with self._lock:
             self.log.append(entry)
         return entry
@@ -86,7 +85,7 @@ class GainPusher:
             raise
         return pending
 
-    def confirm(self, pending: PendingPush) -> dict[str, Any]:
+    def confirm(self, pending: PendingPush) -> dict[str, object]:
         """After the tick: verify the commit applied (nothing to verify for a refused set)."""
         client = pending.client
         try:
@@ -111,7 +110,7 @@ class GainPusher:
 
     def push(
         self, change: GainChange, k: int, t: float, *, source: str | None = None
-    ) -> dict[str, Any]:
+    ) -> dict[str, object]:
         """The whole push against a firmware that ticks by itself (real time).
 
         ``source``: who asked for it, kept in the entry (``"live"``: the live page); a
@@ -128,7 +127,7 @@ class GainPusher:
         with self._pushing:
             pass
 
-    def _push(self, change: GainChange, k: int, t: float, source: str | None) -> dict[str, Any]:
+    def _push(self, change: GainChange, k: int, t: float, source: str | None) -> dict[str, object]:
         entry = self._entry(change, k, t)
         if source is not None:
             entry["source"] = source

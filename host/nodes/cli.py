@@ -9,9 +9,9 @@ import select
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import IO, Any
+from typing import IO
 
 import can
 
@@ -20,6 +20,7 @@ from host.argtypes import PHASE_MS, TIME_SCALE, UNIX_TIME, WALL_DURATION, Number
 from host.errors import BenchError, BusError, UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.interfaces.canbus import acceptance_filters
+from host.nodes import NodeLoop
 from host.nodes.realtime import (
     GridClock,
     StatsFile,
@@ -261,7 +262,7 @@ def _shutdown(bus: can.BusABC) -> None:
         bus._is_shutdown = True  # python-can's flag: no second attempt (and traceback) at exit
 
 
-def node_filters(args: argparse.Namespace, node: str) -> dict[str, Any] | None:
+def node_filters(args: argparse.Namespace, node: str) -> dict[str, object] | None:
     """The bus options that pass only ``node``'s identifiers (``can_filters``: in the kernel on
     SocketCAN, in python-can elsewhere); None with ``--step``, whose protocol counts every
     frame the bench sent on the node's connection."""
@@ -272,9 +273,9 @@ def node_filters(args: argparse.Namespace, node: str) -> dict[str, Any] | None:
 
 def run_node(
     args: argparse.Namespace,
-    make: Callable[[can.BusABC, StopFlag, StatsFile], Any],
+    make: Callable[[can.BusABC, StopFlag, StatsFile], NodeLoop],
     *,
-    bus_extra: dict[str, Any] | None = None,
+    bus_extra: Mapping[str, object] | None = None,
 ) -> int:
     """Open the bus, build the program, announce ``ready``, run it until stopped.
 

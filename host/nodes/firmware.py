@@ -17,7 +17,7 @@ the VALVE_COMMAND computed from it.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypedDict
 
 import can
 
@@ -26,6 +26,7 @@ from dbc.enums import NodeState
 from dbc.experiment import ExperimentListener
 from firmware_model.hal import CanFrame
 from firmware_model.node import REJECT_REASONS, FirmwareNode
+from host.analysis.metrics_types import FirmwareLearning
 from host.errors import UsageError
 from host.nodes import NodeLoop
 from host.nodes.hal import PythonCanDriver
@@ -39,7 +40,22 @@ FRAME_WATCHDOG_PHASE_S = 0.005
 """Phase of the frame trigger's fallback tick: mid-period, away from the frames."""
 
 
-def firmware_summary(node: FirmwareNode, driver: PythonCanDriver) -> dict[str, Any]:
+class FirmwareFigures(TypedDict):
+    """The firmware node's figures in metrics.json (``nodes.firmware``, ``#/$defs/firmware``)."""
+
+    implementation: str
+    state: str
+    fault_flags: int
+    rejected: dict[str, int]
+    timeouts: int
+    model_overruns: int
+    ignored_frames: int
+    tx_failures: int
+    dropped: dict[str, int]
+    learning: FirmwareLearning
+
+
+def firmware_summary(node: FirmwareNode, driver: PythonCanDriver) -> FirmwareFigures:
     """The firmware node's state and counters, and its driver's dropped frames, for metrics.json.
 
     ``implementation``: "c" for the C firmware's node (its class says so), else "python".
@@ -225,7 +241,7 @@ class FirmwareProgram(NodeLoop):
         self._stepped = False
         return True
 
-    def figures(self) -> dict[str, Any]:
+    def figures(self) -> dict[str, object]:
         return {
             "trigger": self.trigger,
             "reply_latency_ms": self.reply_latency.summary(),

@@ -143,7 +143,7 @@ class Gateway:
             if t.is_alive() and t is not threading.current_thread():
                 t.join(timeout=2.0)
 
-    def figures(self) -> dict[str, Any]:
+    def figures(self) -> dict[str, object]:
         return {"to_device": self.to_device, "from_device": self.from_device, "error": self.error}
 
 
@@ -242,7 +242,7 @@ class ExternalFirmware:
     def stop(self) -> None:
         self.gateway.stop()
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         """What its status frames said last, and the link's counters, for metrics.json."""
         st = self.last_status or {}
         state = int(st.get("NodeState", -1))

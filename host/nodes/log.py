@@ -100,7 +100,7 @@ class LogProgram:
         self.stopped_by: str | None = None
         self.granted: Granted | None = None
 
-    def stats(self) -> dict[str, Any]:
+    def stats(self) -> dict[str, object]:
         span = (self.last_t - self.first_t) if self.first_t is not None and self.last_t else 0.0
         return {
             "node": self.name,
@@ -161,7 +161,7 @@ class LogProgram:
         if end_t is not None:
             self.end_t = end_t
 
-    def run(self, granted: Granted | None = None) -> dict[str, Any]:
+    def run(self, granted: Granted | None = None) -> dict[str, object]:
         """Write every frame until stopped; ``granted``: the scheduling, kept in the stats."""
         self.granted = granted
         writer = open_writer(self.path)

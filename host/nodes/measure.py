@@ -24,7 +24,6 @@ import gc
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
 
 import can
 
@@ -95,7 +94,7 @@ class MeasureProgram:
                     raise
             time.sleep(CONNECT_RETRY_S)
 
-    def figures(self) -> dict[str, Any]:
+    def figures(self) -> dict[str, object]:
         return {
             "node": self.name,
             "variables": [m.name for m in self._setup[1]],
@@ -132,7 +131,7 @@ class MeasureProgram:
         gc.collect()
         gc.freeze()
 
-    def run(self, granted: object = None) -> dict[str, Any]:
+    def run(self, granted: object = None) -> dict[str, object]:
         """Measure from shortly before the epoch to the end; ``granted``: the scheduling the
         node got (the loop only waits, so nothing of it is used here)."""
         if self.master is None:

@@ -79,7 +79,7 @@ class PlantProgram(NodeLoop):
                 self.note_event(deadline, "rejected", frame="VALVE_COMMAND", reason=reason, n=new)
         self._rejected_seen = now
 
-    def figures(self) -> dict[str, Any]:
+    def figures(self) -> dict[str, object]:
         b = self.bridge
         return {
             "reply_latency_ms": self.reply_latency.summary(),

@@ -137,7 +137,7 @@ class McuFigures:
     tx_ring_overflows: int = 0
     slcan: dict[str, int] = field(default_factory=dict)
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self) -> dict[str, object]:
         return {
             "trigger": self.trigger,
             "ticks": self.ticks,
@@ -329,7 +329,7 @@ class EmulatedMcu:
     def channel(self) -> str:
         return f"socket://127.0.0.1:{self.port}"
 
-    def bus_config(self) -> dict[str, Any]:
+    def bus_config(self) -> dict[str, object]:
         """python-can configuration of its link: ``can.Bus(**mcu.bus_config())``.
 
         ``sleep_after_open=0``: python-can's slcan waits 2 s after opening a serial port by
@@ -485,9 +485,18 @@ def start_emulated_mcu(
 
 
 @contextlib.contextmanager
-def emulated_mcu(**kwargs: Any) -> Iterator[EmulatedMcu]:
+def emulated_mcu(
+    *,
+    trigger: str = "timer",
+    nvm: Path | None = None,
+    boot_image: bytes | None = None,
+    port: int = 0,
+    timeout_s: float = BOOT_TIMEOUT_S,
+) -> Iterator[EmulatedMcu]:
     """:func:`start_emulated_mcu` as a context manager: stopped at exit, whatever happened."""
-    mcu = start_emulated_mcu(**kwargs)
+    mcu = start_emulated_mcu(
+        trigger=trigger, nvm=nvm, boot_image=boot_image, port=port, timeout_s=timeout_s
+    )
     try:
         yield mcu
     finally:

@@ -29,7 +29,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -302,7 +302,7 @@ class EventLog:
                 self._file.close()
                 self._file = None
 
-    def figures(self) -> dict[str, Any]:
+    def figures(self) -> dict[str, object]:
         return {
             "file": self.path.name if self.path is not None else None,
             "by_kind": dict(self.by_kind),
@@ -310,7 +310,7 @@ class EventLog:
         }
 
 
-def read_events(path: Path) -> list[dict[str, Any]]:
+def read_events(path: Path) -> list[dict[str, object]]:
     """A node's event log (:class:`EventLog`); a cut last line (a killed node) is left out."""
     out = []
     try:
@@ -353,7 +353,7 @@ class StatsFile:
         self._mono = mono
         self._last = -math.inf
         self.events = EventLog(events_path(self.path) if self.path is not None else None)
-        self._posted: dict[str, Any] | None = None
+        self._posted: Mapping[str, object] | None = None
         self._wake = threading.Condition()
         self._writer: threading.Thread | None = None
         self._busy = False
@@ -363,12 +363,12 @@ class StatsFile:
         """True once a second (never without a path)."""
         return self.path is not None and self._mono() - self._last >= self.every_s
 
-    def maybe_write(self, make: Callable[[], dict[str, Any]]) -> None:
+    def maybe_write(self, make: Callable[[], Mapping[str, object]]) -> None:
         """Post the figures ``make`` gives, once a second."""
         if self.due():
             self.post(make())
 
-    def post(self, data: dict[str, Any]) -> None:
+    def post(self, data: Mapping[str, object]) -> None:
         """Write ``data`` (and flush the events) on the writer thread; a later post replaces
         one not yet written (the figures are cumulative: the latest says everything)."""
         if self.path is None:
@@ -381,7 +381,7 @@ class StatsFile:
                 self._writer.start()
             self._wake.notify()
 
-    def write(self, data: dict[str, Any]) -> None:
+    def write(self, data: Mapping[str, object]) -> None:
         """Write ``data`` now (the final figures), after a posted write in progress."""
         if self.path is None:
             return

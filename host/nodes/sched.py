@@ -44,7 +44,6 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 from host.nodes.realtime import Percentiles
 
@@ -178,7 +177,7 @@ class Granted:
             text += "; the watchdog fired (demoted to SCHED_OTHER)"
         return text
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> dict[str, object]:
         return {
             "asked": self.asked,
             "policy": self.policy,
@@ -431,7 +430,7 @@ class QuietCollector:
             gc.enable()
             self.active = False
 
-    def figures(self) -> dict[str, Any]:
+    def figures(self) -> dict[str, object]:
         return {
             "quiet": self.active,
             "frozen_objects": self.frozen,
@@ -502,7 +501,7 @@ class MissFigures:
         """Steal the counts prove (one tick less than they show, never below 0)."""
         return max((self.steal_s or 0.0) - self.tick_s, 0.0)
 
-    def fields(self) -> dict[str, Any]:
+    def fields(self) -> dict[str, object]:
         """The event log's fields (ms, rounded)."""
         return {
             "window_ms": round(self.window_s * 1e3, 3),

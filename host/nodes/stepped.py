@@ -29,7 +29,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from typing import IO, Any
+from typing import IO
 
 import can
 
@@ -127,7 +127,7 @@ class SteppedLoop:
                 )
             self._arrived.wait(timeout=left)
 
-    def run(self) -> dict[str, Any]:
+    def run(self) -> dict[str, object]:
         """Serve tick commands until ``stop`` or end of input; the program's final figures."""
         reader = threading.Thread(target=self._receive, name="step-recv", daemon=True)
         reader.start()
