@@ -74,7 +74,7 @@ class ExternalDevice:
     def reboot(self) -> None:
         raise BenchError(f"the device on {self.where} is power-cycled by its rig, not the bench")
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         link = self.link
         return {
             "external": self.where,
@@ -115,7 +115,7 @@ class RigPlant:
     def reboot(self) -> None:
         raise BenchError(f"the plant on {self.where} is the rig's own")
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         return {"rig": self.where}
 
     def note_overrun(self) -> None:

@@ -419,7 +419,7 @@ class _Run:
         finally:
             writer.stop()
 
-    def nodes(self) -> dict[str, Any]:
+    def nodes(self) -> dict[str, object]:
         ist = self.ist
         rejected = {
             reason: int(ist[i])
@@ -484,10 +484,10 @@ class _NoDriver:
     def __init__(self) -> None:
         self.dropped: dict[str, int] = {}
 
-    def receive(self) -> list[Any]:
+    def receive(self) -> list[object]:
         raise RuntimeError("the kernel ticks the C node itself")
 
-    def send(self, frame: Any) -> bool:
+    def send(self, frame: object) -> bool:
         raise RuntimeError("the kernel ticks the C node itself")
 
 

@@ -29,8 +29,9 @@ from __future__ import annotations
 import functools
 import hashlib
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import dbc
@@ -65,7 +66,11 @@ C_FUNCTIONS = {
 """The C firmware's entry points the loop calls: (return, parameters) as numba types."""
 
 
-def constants(mod: Any) -> dict[str, Any]:
+KernelConstant = int | float | tuple[float, ...]
+"""A number the loop is compiled with: an identifier, a length, a limit or a pair of them."""
+
+
+def constants(mod: ModuleType) -> dict[str, KernelConstant]:
     """The DBC's and the C structs' numbers the loop is compiled with (``mod``: ``_fwc``)."""
     ids = {
         "SETPOINT_ID": dbc.SETPOINT_ID,
@@ -84,7 +89,7 @@ def constants(mod: Any) -> dict[str, Any]:
         "FB": dbc.PLANT_FEEDBACK_ID,
         "ST": dbc.CONTROLLER_STATUS_ID,
     }
-    out: dict[str, Any] = dict(ids)
+    out: dict[str, KernelConstant] = dict(ids)
     for prefix, frame_id in short.items():
         out[f"{prefix}_LEN"] = dbc.frame_length(frame_id)
         out[f"{prefix}_CRC"] = e2e.crc_start(dbc.e2e_data_id(frame_id))
@@ -111,7 +116,7 @@ def _sources() -> list[Path]:
     return [Path(m.__file__ or "") for m in mods] + [dbc.DBC_PATH]
 
 
-def cache_dir(bound: dict[str, Any]) -> Path:
+def cache_dir(bound: Mapping[str, object]) -> Path:
     """``pneubench/kernel-<hash>`` beside the plant's cache (module docstring)."""
     import numba  # deferred: numba is optional
 

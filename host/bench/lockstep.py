@@ -48,7 +48,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Protocol
+from typing import Any, Protocol, TypedDict
 
 import can
 
@@ -237,7 +237,7 @@ class DeviceSlot(Protocol):
         """Power-cycle the device (it boots from its NVM image again)."""
         ...
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         """The device's figures for metrics.json's ``nodes.firmware``."""
         ...
 
@@ -647,7 +647,7 @@ class Bench:
                 ) from None
 
     # -- the result ----------------------------------------------------------------------
-    def node_counters(self) -> dict[str, Any]:
+    def node_counters(self) -> dict[str, object]:
         """Each node's own counters, for metrics.json's ``nodes``."""
         bridge, sender, recorder = self.bridge, self.sender, self.recorder
         plant_slot, device = self.opts.plant_device, self.opts.device
@@ -891,7 +891,17 @@ def check_external(opts: BenchOptions) -> None:
         raise UsageError("an external firmware boots from its own NVM: drop --nvm")
 
 
-def check_external_gains(link: can.BusABC, sc: Scenario) -> dict[str, Any]:
+class ExternalGainsCheck(TypedDict, total=False):
+    """The external firmware's active set against the scenario's: ``checked`` and ``why``
+    (it could not be read), or ``checked``, ``match`` and the parameters that differ."""
+
+    checked: bool
+    why: str
+    match: bool
+    differs: list[str]
+
+
+def check_external_gains(link: can.BusABC, sc: Scenario) -> ExternalGainsCheck:
     """The external firmware's active set read over XCP on its own link, before the gateway
     starts (so these frames stay out of the trace), against the scenario's starting set.
 

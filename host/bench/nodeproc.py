@@ -89,7 +89,7 @@ class BusServer:
         self.thread.start()
 
     @property
-    def config(self) -> dict[str, Any]:
+    def config(self) -> dict[str, object]:
         """How a client joins: python-can's ``remote`` interface and the server's URL."""
         return {"interface": "remote", "channel": f"ws://{LOOPBACK}:{self.server.server_port}/"}
 
@@ -420,7 +420,7 @@ class ProcessNode:
                 self.finals.append(self.proc.final)
             self.proc = None
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         final = self.finals[-1] if self.finals else {}
         return {"process": self.name, "boots": self.boots, **final}
 

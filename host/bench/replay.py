@@ -18,7 +18,6 @@ from __future__ import annotations
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import dbc
 from dbc.experiment import ExperimentListener
@@ -26,7 +25,7 @@ from firmware_model.params import pack_image
 from host.analysis.metrics import clock_of
 from host.analysis.trace import Record, read
 from host.errors import BenchError, InputError
-from host.scenario import initial_params, scenario_hash
+from host.scenario import Scenario, initial_params, scenario_hash
 
 FIRMWARE_SENDS = (dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID, dbc.CONTROLLER_TIMING_ID)
 TIMEOUT_S = 600.0
@@ -49,7 +48,7 @@ class ReplayResult:
     def ok(self) -> bool:
         return self.mismatch is None and self.sanitizer_report is None
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self) -> dict[str, object]:
         return {
             "ticks": self.ticks,
             "frames_compared": self.frames_compared,
@@ -132,7 +131,7 @@ def check_experiment(records: list[Record], scenario_hash: int) -> None:
         )
 
 
-def replay(trace: Path, scenario: Any, harness: Path, *, sanitized: bool) -> ReplayResult:
+def replay(trace: Path, scenario: Scenario, harness: Path, *, sanitized: bool) -> ReplayResult:
     """Replay ``trace`` (a lock-step run of ``scenario``) through ``harness`` and compare."""
 
     records = read(trace)

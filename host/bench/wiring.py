@@ -77,7 +77,7 @@ class NodeFaults:
         self.opened.append((node, bus))
         return bus
 
-    def report(self) -> dict[str, Any]:
+    def report(self) -> dict[str, object]:
         """The faults, their seed, what each did (summed over a node's connections), windows."""
         by_fault: dict[str, dict[str, Any]] = {}
         windows: list[dict[str, Any]] = []

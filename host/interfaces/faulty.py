@@ -340,7 +340,7 @@ class ActiveFault:
             return []
         return [msg]
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         return {
             "fault": self.spec.describe(),
             "windows": len(self.windows),
@@ -396,7 +396,7 @@ class FaultyBus(can.BusABC):
         super().__init__(channel=channel)
 
     @property
-    def log(self) -> list[dict[str, Any]]:
+    def log(self) -> list[dict[str, object]]:
         """What each fault did, in spec order."""
         return [f.summary() for f in self.faults]
 
