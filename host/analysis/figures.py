@@ -9,8 +9,9 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
+from host.analysis.identify_types import IdentifyReport
 from host.analysis.metrics import BAND_2MM_M, Series
 from host.analysis.plots import _pyplot, _save
 from host.design import ilc as design
@@ -67,13 +68,14 @@ def plot_compare(
     return paths
 
 
-def plot_sigma(result: dict[str, Any], out_dir: Path) -> Path:
+def plot_sigma(result: Mapping[str, object], out_dir: Path) -> Path:
     """Fig. 10: sigma((I - MP)/2) against m1, within the saturation bound (left, as the
     paper draws it) and out to where sigma reaches 1 (right, with eq. 57's printed
     Frobenius value and the limit 1); the gains given are marked."""
     import numpy as np
 
     plt = _pyplot()
+    result = cast(design.DesignReport, result)  # design.json, as design.design() makes it
     model = result["model"]
     p1, p2 = model["p1_m_per_v"], model["p2_m_per_v"]
     g = result["gains"]
@@ -105,7 +107,7 @@ def plot_sigma(result: dict[str, Any], out_dir: Path) -> Path:
     return _save(fig, out_dir, "sigma.png")
 
 
-def plot_bode(result: dict[str, Any], out_dir: Path) -> Path:
+def plot_bode(result: IdentifyReport, out_dir: Path) -> Path:
     """Fig. 9 from the bus: one column per amplitude (magnitude, phase, coherence).
 
     The indirect estimate (poor-coherence bins as grey crosses), H1, the fits,
@@ -115,7 +117,7 @@ def plot_bode(result: dict[str, Any], out_dir: Path) -> Path:
     return _save(bode_figure(result), out_dir, "identify.png")
 
 
-def bode_figure(result: dict[str, Any]) -> Figure:
+def bode_figure(result: IdentifyReport) -> Figure:
     """The figure of :func:`plot_bode` (matplotlib), not saved."""
     import numpy as np  # deferred: with matplotlib, only where a figure is drawn
 

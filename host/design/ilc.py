@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TypedDict, cast
 
 import numpy as np
 
@@ -41,7 +41,21 @@ P1_EQ53 = calib.P1_NUM / calib.P_DEN
 P2_EQ53 = calib.P2_NUM / calib.P_DEN
 PAPER_NUM: list[float] = [0.01]
 PAPER_DEN: list[float] = [1.0, 1.0]
-PAPER_MODEL = {"num": PAPER_NUM, "den": PAPER_DEN, "description": "paper eq. 53: 0.01/(s + 1) m/V"}
+
+
+class PaperModel(TypedDict):
+    """Eq. 53 as identify reports it beside its fits."""
+
+    num: list[float]
+    den: list[float]
+    description: str
+
+
+PAPER_MODEL: PaperModel = {
+    "num": PAPER_NUM,
+    "den": PAPER_DEN,
+    "description": "paper eq. 53: 0.01/(s + 1) m/V",
+}
 """Eq. 53 as a continuous transfer function (m/V), as identify reports it beside its fits
 (:data:`PAPER_NUM` / :data:`PAPER_DEN`)."""
 
@@ -195,10 +209,71 @@ def m1_interval(m0: float, model: Model) -> tuple[float, float] | None:
     return ends[0], ends[1]
 
 
-def gain_ranges(model: Model, u_max_v: float, m0_values: list[float]) -> list[dict[str, Any]]:
+class FirmwareVerdict(TypedDict):
+    """What the firmware's commit check says of a set (host.gains.rules.firmware_verdict)."""
+
+    accepted: bool
+    raw: dict[str, int]
+    reason: str | None
+
+
+class GainRange(TypedDict):
+    """For one m0: whether rho < 1, and the m1 with sigma < 1 (within the saturation bound)."""
+
+    m0: float
+    rho_ok: bool
+    m1_sigma_interval: list[float] | None
+    m1_within_saturation: list[float] | None
+
+
+class DesignModel(TypedDict):
+    name: str
+    description: str
+    markov_m_per_v: list[float]
+    p1_m_per_v: float
+    p2_m_per_v: float
+
+
+class DesignGains(TypedDict):
+    m0_v_per_m: float
+    m1_v_per_m: float
+    alpha: float
+    u_max_v: float
+
+
+class DesignConditions(TypedDict):
+    rho_lt_1: bool
+    sigma_lt_1: bool
+    saturation: bool
+    alpha_in_0_1: bool
+
+
+class DesignReport(TypedDict):
+    """design.json (``pneubench design``): the model, the gains, eq. 52/57's conditions."""
+
+    model: DesignModel
+    period_s: float
+    lifted_n: int
+    lifted_plant: list[list[float]]
+    gains: DesignGains
+    i_minus_mp: list[list[float]]
+    rho: float
+    sigma: float
+    sigma_frobenius_as_printed: float
+    conditions: DesignConditions
+    saturation_gain_v_per_m: float
+    m0_rho_interval: list[float] | None
+    m0_within_saturation: list[float] | None
+    m1_sigma_interval: list[float] | None
+    ranges: list[GainRange]
+    firmware: FirmwareVerdict | None
+    warnings: list[str]
+
+
+def gain_ranges(model: Model, u_max_v: float, m0_values: list[float]) -> list[GainRange]:
     """For each m0: whether rho < 1, and the m1 with sigma < 1 within the saturation bound."""
     g = saturation_gain(u_max_v)
-    out = []
+    out: list[GainRange] = []
     for m0 in m0_values:
         r_ok = 0.0 <= 1.0 - m0 * model.p1 < 1.0
         m1 = m1_interval(m0, model)
@@ -225,9 +300,10 @@ def design(
     alpha: float,
     u_max_v: float,
     n: int,
-    firmware: dict[str, Any] | None = None,
-) -> dict[str, Any]:
-    """Everything ``pneubench design`` reports, as one JSON-ready dict.
+    firmware: FirmwareVerdict | None = None,
+) -> dict[str, object]:
+    """Everything ``pneubench design`` reports, as one JSON-ready dict (a :class:`DesignReport`:
+    returned as a plain dict, the type its callers read it as).
 
     ``firmware`` is what the firmware's commit check says of the same gains
     (:func:`host.gains.rules.firmware_verdict`), reported beside the design's
@@ -259,7 +335,7 @@ def design(
             f"model's: it would {'accept' if fw['accepted'] else 'refuse'} these gains"
         )
     m0_grid = sorted({*np.linspace(0.0, g, 7)[1:].tolist(), float(m0)})
-    return {
+    report: DesignReport = {
         "model": {
             "name": model.name,
             "description": model.description,
@@ -289,6 +365,7 @@ def design(
         "firmware": fw,
         "warnings": warnings,
     }
+    return cast("dict[str, object]", report)
 
 
 def _opt_list(x: tuple[float, float] | None) -> list[float] | None:

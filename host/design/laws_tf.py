@@ -9,17 +9,20 @@ plants (:mod:`host.studies.identify`).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 from dbc import PERIOD_S as T_S
 from firmware_model.controllers import UM_PER_M
 from firmware_model.params import Q16_ONE, Params
 from host.errors import UsageError
 
+if TYPE_CHECKING:  # python-control is imported when a law is built
+    from control import TransferFunction
+
 LINEAR_LAWS = ("ilc", "pid", "it2_fuzzy", "ts_observer")
 
 
-def law_tf(name: str, params: Params) -> Any:
+def law_tf(name: str, params: Params) -> TransferFunction:
     """``control.TransferFunction`` (dt = 10 ms) of the law ``name`` at ``params``."""
     import control
 

@@ -30,7 +30,7 @@ import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Any
+from typing import Any, SupportsInt
 
 import can
 
@@ -192,7 +192,7 @@ def _policy_class() -> type:
             self.orders: list[list[int]] = []
             """Per list: the indices that put pyxcp's values in the variables' order."""
 
-        def feed(self, category: Any, counter: int, timestamp: int, payload: bytes) -> None:
+        def feed(self, category: SupportsInt, counter: int, timestamp: int, payload: bytes) -> None:
             if int(category) == daq_category:
                 self.frames += 1
                 self._rx_ns = int(timestamp)

@@ -17,7 +17,7 @@ import json
 import os
 from fractions import Fraction
 from pathlib import Path
-from typing import Any
+from typing import TypedDict
 
 from firmware_model.nvm import layout_id
 from firmware_model.params import PARAM_BY_NAME, PARAMS, Params
@@ -31,7 +31,24 @@ MAX_FILE_BYTES = 1 << 20
 """Largest saved set read (a saved set is about 3 KB)."""
 
 
-def to_json(values: Params) -> dict[str, Any]:
+class SavedValue(TypedDict):
+    """One parameter of a saved set: its raw value, the physical value and the unit."""
+
+    raw: int
+    value: int | float
+    unit: str
+
+
+class SavedSet(TypedDict):
+    """A saved set (``pneubench gains save``, ``best-gains.json``)."""
+
+    format: str
+    version: int
+    layout_id: str
+    params: dict[str, SavedValue]
+
+
+def to_json(values: Params) -> SavedSet:
     """A saved set: raw values (exact) with the physical value and unit beside them."""
     return {
         "format": SAVE_FORMAT,

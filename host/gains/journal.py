@@ -34,10 +34,10 @@ import json
 import math
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, TextIO, TypedDict
 
 from firmware_model.measurements import MEAS_BY_NAME, MeasDef
 from host.errors import InputError, StorageError
@@ -64,6 +64,16 @@ def mf4_path(journal: Path) -> Path:
     return journal.with_name(stem + ".mf4")
 
 
+class JournalListJson(TypedDict):
+    """A DAQ list as the journal's header records it."""
+
+    name: str
+    event: int
+    prescaler: int
+    variables: list[str]
+    dto_bytes: list[int]
+
+
 @dataclass(frozen=True, slots=True)
 class JournalList:
     """One DAQ list's layout, as the header keeps it."""
@@ -74,7 +84,7 @@ class JournalList:
     variables: tuple[MeasDef, ...]
     dto_bytes: tuple[int, ...]
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> JournalListJson:
         return {
             "name": self.name,
             "event": self.event,
@@ -174,7 +184,7 @@ class JournalWriter:
             self.failed = f"{self.path}: the DAQ journal could not be written: {exc}"
             self._close_file()
 
-    def close(self, end: dict[str, Any] | None = None) -> None:
+    def close(self, end: Mapping[str, object] | None = None) -> None:
         """Write what is held, the ``end`` record if given, and close (idempotent)."""
         with self._lock:
             self._flush(self._clock())

@@ -33,12 +33,12 @@ tests/test_gains_advice.py:
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
 
 from firmware_model import calibration as calib
 from firmware_model.controllers import learning_dc_ok
 from firmware_model.params import PARAM_BY_NAME, Q16_ONE, ParamDef, Params
 from host.design import ilc as design
+from host.design.ilc import FirmwareVerdict
 from host.gains.units import format_physical, resolve, short_name, to_raw
 
 PID_KP_LIMIT_CYCLE_V_M = 1200
@@ -133,7 +133,7 @@ def advisories(changes: Mapping[str, int]) -> list[str]:
     return out
 
 
-def firmware_verdict(m0: float, m1: float, alpha: float, u_max_v: float) -> dict[str, Any]:
+def firmware_verdict(m0: float, m1: float, alpha: float, u_max_v: float) -> FirmwareVerdict:
     """What the firmware's commit check says of these gains (exact integers, eq. 53's P)."""
     raw = {}
     for name, value in (("ilc_m0", m0), ("ilc_m1", m1), ("ilc_alpha", alpha), ("u_max", u_max_v)):

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -159,7 +160,7 @@ def parse_many(text: str) -> list[FaultSpec]:
     return [parse(t) for t in text.split(";") if t.strip()]
 
 
-def from_mapping(name: str, values: dict[str, Any], *, where: str) -> FaultSpec:
+def from_mapping(name: str, values: Mapping[str, object], *, where: str) -> FaultSpec:
     """A fault from its name and raw parameter values (CLI text or TOML values)."""
     if name not in KINDS:
         raise FaultSpecError(f"{where}: unknown fault; one of {', '.join(KINDS)}")

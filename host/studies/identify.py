@@ -56,6 +56,17 @@ from dbc.codec import codec
 from dbc.enums import NodeState
 from firmware_model.params import Params
 from host.analysis.figures import plot_bode
+from host.analysis.identify_types import (
+    ComplexResponse,
+    EstimateJson,
+    FitQuality,
+    IdentifyReport,
+    IdentifyRun,
+    MarginRow,
+    ModelFit,
+    PlantResponse,
+    Truth,
+)
 from host.analysis.metrics import tick_origin
 from host.analysis.trace import Record
 from host.bench import engines
@@ -98,88 +109,6 @@ class Estimate(TypedDict):
     coherence_ru: np.ndarray
     good: np.ndarray
     segments: int
-
-
-class FitQuality(TypedDict):
-    """How well a transfer function matches the good bins."""
-
-    bins: int
-    rms_mag_error_db: float
-    rms_phase_error_deg: float
-    fit_pct: float
-
-
-class ModelFit(FitQuality, total=False):
-    """One model fitted (identify.json's ``fits``): its form, its parameters (named by
-    :data:`MODELS`, so each model has its own), its transfer function and its quality."""
-
-    form: str
-    gain_m_per_vs: float
-    gain_m_per_v: float
-    tau_s: float
-    omega_n_rad_s: float
-    zeta: float
-    at_bound: bool
-    converged: bool
-    num: list[float]
-    den: list[float]
-
-
-class PlantResponse(TypedDict):
-    """The bench plant's own sine response beside the estimate."""
-
-    method: str
-    mean_pressure_pa: float
-    frequency_hz: list[float]
-    mag_db: list[float]
-    phase_deg: list[float]
-    hard_stop_contact: bool
-    identified_minus_plant_db: list[float]
-    max_abs_difference_db: float
-    min_coherence: float
-    band_points_coherent: str
-    within_3db_with_coherence_0_9: bool
-
-
-class MarginRow(TypedDict, total=False):
-    """A loop's margins (None: no crossover); ``crossover_in_band`` on the measured one."""
-
-    gain_margin_db: float | None
-    phase_margin_deg: float | None
-    phase_crossover_rad_s: float | None
-    gain_crossover_rad_s: float | None
-    crossover_in_band: bool
-
-
-class Truth(TypedDict):
-    """A known test plant beside its fit."""
-
-    gain_m_per_vs: float
-    tau_s: float
-    gain_error_pct: float
-    tau_error_pct: float
-    within_5pct: bool
-
-
-class IdentifyRun(TypedDict):
-    """One amplitude of identify.json (``amplitudes``)."""
-
-    amplitude_v: float
-    run_dir: str
-    trace: str
-    metrics: str
-    valid: bool
-    problems: list[str]
-    excitation_rms_v: float
-    valve_rms_v: float
-    position_range_m: list[float]
-    mean_chamber_pressure_pa: float
-    estimate: dict[str, object]
-    fits: dict[str, ModelFit | None]
-    paper_model_misfit: FitQuality | None
-    plant_response: PlantResponse | None
-    truth: Truth | None
-    margins: dict[str, dict[str, MarginRow]]
 
 
 def excitation(exp: Experiment) -> tuple[np.ndarray, list[bool], np.ndarray | None]:
@@ -647,8 +576,8 @@ def run_one(
     }
 
 
-def _estimate_json(est: Estimate) -> dict[str, object]:
-    def cplx(z: np.ndarray) -> dict[str, list[float]]:
+def _estimate_json(est: Estimate) -> EstimateJson:
+    def cplx(z: np.ndarray) -> ComplexResponse:
         return {
             "mag_db": (20 * np.log10(np.abs(z))).tolist(),
             "phase_deg": np.degrees(np.unwrap(np.angle(z))).tolist(),
@@ -704,7 +633,7 @@ def identify(
         runs.append(run_one(exp, setup, out_dir, progress, bench))
     common = asdict(experiments[0])
     del common["amplitude_v"]
-    result = {
+    result: IdentifyReport = {
         "format": FORMAT,
         "version": 1,
         "experiment": common,
@@ -722,4 +651,4 @@ def identify(
     }
     result["plot"] = str(plot_bode(result, out_dir))
     write_json(out_dir / "identify.json", result)
-    return result
+    return cast("dict[str, Any]", result)  # commands/identify.py reads it as a plain dict

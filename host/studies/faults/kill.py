@@ -23,7 +23,6 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import can
 
@@ -116,7 +115,9 @@ def read_sequence(trace: Path) -> tuple[set[int], str | None]:
     return seqs, None
 
 
-def logger_kills(url: str, kills: list[Kill], *, rate_fps: float = 400.0) -> list[dict[str, Any]]:
+def logger_kills(
+    url: str, kills: list[Kill], *, rate_fps: float = 400.0
+) -> list[dict[str, float | str | None]]:
     """Run the loggers, signal each at its time, and report what each trace kept.
 
     Each result: the trace's suffix, the signal, the frames sent before it,

@@ -19,7 +19,6 @@ import random
 import threading
 import time
 import uuid
-from typing import Any
 
 import can
 
@@ -75,7 +74,7 @@ class _Firmware:
 
 def pushes_under_loss(
     n: int, *, loss: float = 0.1, seed: int = 0, timeout: float = 0.02
-) -> dict[str, Any]:
+) -> dict[str, object]:
     """Push ``n`` random changes with ``loss`` of the responses lost; the outcomes, checked."""
 
     rng = random.Random(seed)
