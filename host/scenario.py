@@ -77,7 +77,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict, Unpack
 
 from dbc import PERIOD_S
 from dbc.enums import CONTROLLER_NAMES as CONTROLLERS
@@ -191,6 +191,25 @@ class GainChange:
     """Raw values by table name, pushed over XCP at ``t_s``."""
 
 
+class ScenarioChanges(TypedDict, total=False):
+    """The fields :meth:`Scenario.replace` may change, with their types."""
+
+    name: str
+    description: str
+    duration_s: float
+    controller: str
+    reference: tuple[float, ...]
+    trial_starts: tuple[int, ...]
+    payload: tuple[tuple[float, float], ...]
+    plant: dict[str, Any]
+    gains: dict[str, int]
+    gain_changes: tuple[GainChange, ...]
+    source: str
+    faults: tuple[FaultSpec, ...]
+    seed: int
+    expect: Expectations
+
+
 @dataclass(frozen=True)
 class Scenario:
     name: str
@@ -227,7 +246,7 @@ class Scenario:
                 break
         return kg
 
-    def replace(self, **changes: Any) -> Scenario:
+    def replace(self, **changes: Unpack[ScenarioChanges]) -> Scenario:
         from dataclasses import replace
 
         return replace(self, **changes)

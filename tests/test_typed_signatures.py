@@ -46,3 +46,13 @@ def test_the_count_sees_what_it_should(tmp_path: Path) -> None:
     (tmp_path / "host").mkdir()
     (tmp_path / "host" / "probe.py").write_text(src)
     assert [o.split()[1] for o in _with_any(tmp_path / "host")] == ["f", "m"]
+
+
+def test_scenario_changes_names_every_field_of_scenario() -> None:
+    """Scenario.replace's typed keywords (ScenarioChanges) are the dataclass's fields."""
+    import dataclasses
+
+    from host.scenario import Scenario, ScenarioChanges
+
+    fields = {f.name for f in dataclasses.fields(Scenario)}
+    assert set(ScenarioChanges.__optional_keys__) == fields

@@ -48,7 +48,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Protocol, TypedDict
+from typing import TYPE_CHECKING, Any, Protocol, TypedDict, cast
 
 import can
 
@@ -82,6 +82,9 @@ from host.nodes.sender import HostSender, HostSource
 from host.nodes.xcp_adapter import XcpAdapter
 from host.outdir import claim
 from host.scenario import GainChange, Scenario, initial_params, scenario_hash
+
+if TYPE_CHECKING:  # an annotation only (the emulated MCU's link)
+    from can.interfaces.slcan import slcanBus
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant, PlantIntegrationError
@@ -491,7 +494,8 @@ class Bench:
             return
         if self._mcu is not None:  # the emulated MCU: a board reset, the link opened again
             self.firmware.pause()
-            self._mcu.reset(self.firmware.gateway.device)
+            # the emulated MCU's link is python-can's slcan bus (EmulatedMcu.bus_config)
+            self._mcu.reset(cast("slcanBus", self.firmware.gateway.device))
             self.firmware.resume()
             return
         if self.external:

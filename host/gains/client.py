@@ -49,7 +49,7 @@ import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import can
 
@@ -70,6 +70,11 @@ from host.errors import DeviceError, InputError
 from host.gains.lock import MasterLock
 from host.gains.rules import explain
 from host.gains.units import merged
+
+if TYPE_CHECKING:  # pyxcp is imported with the first session (_open)
+    from pyxcp.master import Master
+
+R = TypeVar("R")
 
 log = logging.getLogger(__name__)
 
@@ -224,11 +229,11 @@ class GainsClient:
 
     # -- plumbing -------------------------------------------------------------
     @property
-    def master(self) -> Any:
+    def master(self) -> Master:
         """pyxcp's ``Master`` of the open session."""
         return self._master
 
-    def call(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
+    def call(self, what: str, fn: Callable[..., R], *args: object) -> R:
         """Call a pyxcp service of this session; its failures as :class:`XcpCommError`."""
         return self._xcp(what, fn, *args)
 

@@ -52,12 +52,15 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING
 
 from qemu.qmp.legacy import QEMUMonitorProtocol
 
 from firmware_c import target
 from host.errors import DeviceError, UnavailableError, UsageError
+
+if TYPE_CHECKING:  # the link is python-can's slcan bus (the caller's)
+    from can.interfaces.slcan import slcanBus
 
 QEMU = "qemu-system-arm"
 QEMU_PACKAGES = ("qemu-system-arm",)
@@ -394,7 +397,7 @@ class EmulatedMcu:
         )
         return fig
 
-    def reset(self, link: Any, *, timeout_s: float = BOOT_TIMEOUT_S) -> None:
+    def reset(self, link: slcanBus, *, timeout_s: float = BOOT_TIMEOUT_S) -> None:
         """Power-cycle the MCU (QMP ``system_reset``: the board resets, the image boots again
         and reads its NVM page) and open its slcan channel again on ``link`` (python-can's
         slcan bus on its UART, which nothing else may read meanwhile).
