@@ -29,7 +29,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -163,8 +163,10 @@ def _voidptr() -> Any:
     from numba.extending import intrinsic
 
     @intrinsic
-    def voidptr(typingctx: Any, address: Any) -> Any:
-        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+    def voidptr(typingctx: object, address: types.Type) -> tuple[object, Callable[..., object]]:
+        def codegen(
+            context: object, builder: ir.IRBuilder, signature: object, args: Sequence[ir.Value]
+        ) -> ir.Value:
             return builder.inttoptr(args[0], ir.IntType(8).as_pointer())
 
         return types.voidptr(address), codegen

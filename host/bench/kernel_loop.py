@@ -50,7 +50,7 @@ indexed by the ``I_*`` and ``F_*`` constants.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dbc.e2e import crc_in, protect_in
 from host.nodes.sender import rearm_step
@@ -58,6 +58,9 @@ from sim_bridge.compiled import advance_tuples
 from sim_bridge.node import clamp, valve_watchdog
 from sim_bridge.plant import period_constants, period_start, same_hold
 from sim_bridge.sensor import delayed, quantised
+
+if TYPE_CHECKING:  # the loop's arrays (numba compiles it; annotations are not read)
+    import numpy as np
 
 # ---------------------------------------------------------------------- bound by kernel_build
 pack_setpoint: Callable[..., None]
@@ -230,14 +233,16 @@ def _read_sensor(ist: Any, x: float, sensor: tuple, noise: Any, line: Any) -> fl
 
 
 def run_ticks(
-    k0: int, k1: int, ist: Any, fst: Any,
-    reference: Any, trial: Any, payload_host: Any, controller: int, rearm: bool,
-    info: Any, info_len: Any, exc: Any, exc_on: Any,
-    foreign_id: Any, foreign_len: Any, foreign: Any,
-    plant: tuple, valve_offset: float, sensor: tuple, noise: Any, line: Any,
-    table: Any, node: int, host: int, hostv: Any, rx: int, rxv: Any, rxb: Any,
-    cmd: Any, cmd_len: Any, voided: Any,
-    fid: Any, ftick: Any, flen: Any, fown: Any, fdata: Any,
+    k0: int, k1: int, ist: np.ndarray, fst: np.ndarray,
+    reference: np.ndarray, trial: np.ndarray, payload_host: np.ndarray, controller: int,
+    rearm: bool,
+    info: np.ndarray, info_len: np.ndarray, exc: np.ndarray, exc_on: np.ndarray,
+    foreign_id: np.ndarray, foreign_len: np.ndarray, foreign: np.ndarray,
+    plant: tuple, valve_offset: float, sensor: tuple, noise: np.ndarray, line: np.ndarray,
+    table: np.ndarray, node: int, host: int, hostv: np.ndarray, rx: int, rxv: np.ndarray,
+    rxb: np.ndarray,
+    cmd: np.ndarray, cmd_len: np.ndarray, voided: np.ndarray,
+    fid: np.ndarray, ftick: np.ndarray, flen: np.ndarray, fown: np.ndarray, fdata: np.ndarray,
 ) -> tuple[int, int]:  # fmt: skip
     """Ticks ``k0 .. k1-1``; (:data:`OK` | :data:`COLLAPSED` | :data:`FULL`, the tick reached).
 

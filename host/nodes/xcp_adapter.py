@@ -31,7 +31,7 @@ import os
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar, overload
 
 import can
 
@@ -78,12 +78,32 @@ def write_nvm_atomic(path: str | os.PathLike[str], data: bytes) -> None:
     write_bytes(Path(path), data)
 
 
+C = TypeVar("C")
+
+
+@overload
+def load_calibration(
+    nvm_path: str | os.PathLike[str] | None,
+    *,
+    decode: Callable[[bytes | None], nvm.NvmLoad] = ...,
+) -> Calibration: ...
+
+
+@overload
+def load_calibration(
+    nvm_path: str | os.PathLike[str] | None,
+    *,
+    decode: Callable[[bytes | None], nvm.NvmLoad] = ...,
+    calibration: Callable[..., C],
+) -> C: ...
+
+
 def load_calibration(
     nvm_path: str | os.PathLike[str] | None,
     *,
     decode: Callable[[bytes | None], nvm.NvmLoad] = nvm.decode,
-    calibration: Callable[..., Any] = Calibration,
-) -> Any:
+    calibration: Callable[..., object] = Calibration,
+) -> object:
     """The calibration a firmware starts with: the NVM set, or defaults plus fault bit 2.
 
     ``decode`` and ``calibration``: the firmware's own NVM decoder and pages (the

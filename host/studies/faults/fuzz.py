@@ -22,7 +22,7 @@ import random
 import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -44,6 +44,9 @@ from host.scenario import _TOP_KEYS, ScenarioError, parse
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant
+
+if TYPE_CHECKING:  # hypothesis is a test dependency, imported in strategies()
+    from hypothesis.strategies import SearchStrategy
 
 OUR_IDS = (*dbc.CONTROL_FRAME_IDS, dbc.CONTROLLER_TIMING_ID, dbc.XCP_MASTER_ID, dbc.XCP_SLAVE_ID)
 TRACE_SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc")
@@ -184,7 +187,7 @@ TARGETS: dict[str, Callable[[Any], None]] = {
 }
 
 
-def strategies() -> dict[str, Any]:
+def strategies() -> dict[str, SearchStrategy[object]]:
     """The Hypothesis strategy of each target (imported here: a test dependency)."""
     from hypothesis import strategies as st
 

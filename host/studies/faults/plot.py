@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TypedDict, cast
 
 from host.analysis.metrics import Series
 from host.analysis.plots import _pyplot, _save
@@ -13,8 +14,28 @@ MAX_WINDOWS_DRAWN = 2000
 """More windows than this are drawn as their first ones (the report holds them all)."""
 
 
-def plot_faults(clean: Series, faulted: Series, report: dict[str, Any], out_dir: Path) -> Path:
+class FaultWindow(TypedDict):
+    """When a fault acted (s of scenario time)."""
+
+    from_s: float
+    to_s: float
+
+
+class FaultsReportView(TypedDict):
+    """What the plot reads of faults.json (:func:`host.studies.faults.run.run_faults`)."""
+
+    scenario: str
+    controller: str
+    seed: int
+    faults: list[str]
+    windows: list[FaultWindow]
+
+
+def plot_faults(
+    clean: Series, faulted: Series, report: Mapping[str, object], out_dir: Path
+) -> Path:
     """Position (both runs, and the reference), the firmware's state, the valve voltage."""
+    report = cast(FaultsReportView, report)  # faults.json as run_faults builds it
     plt = _pyplot()
     fig, axes = plt.subplots(
         3, 1, figsize=(10, 8), sharex=True, gridspec_kw={"height_ratios": [2, 1, 1]}
