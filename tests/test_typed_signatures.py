@@ -12,7 +12,7 @@ from pathlib import Path
 
 import host
 
-CEILING = 193
+CEILING = 52
 
 
 def _with_any(root: Path) -> list[str]:

@@ -49,3 +49,23 @@ def test_each_nested_type_matches_its_schema_definition(typed: Any, definition: 
 def test_experiment_matches_the_schema() -> None:
     obj = next(o for o in SCHEMA["properties"]["experiment"]["oneOf"] if o["type"] == "object")
     assert _keys(mt.ExperimentId) == set(obj["properties"]) == set(obj["required"])
+
+
+def test_the_typed_parts_written_elsewhere_have_the_schemas_keys() -> None:
+    """The TypedDicts the bench and the nodes write into metrics.json name the schema's
+    properties, no more and no fewer (required: at least the schema's, but for the DAQ's
+    ``problems``, which measurement.summary sets last)."""
+    from host.bench.lateness import LateFrameJson, SchedulingNote
+    from host.nodes.firmware import FirmwareFigures
+
+    defs = SCHEMA["$defs"]
+    cases = [
+        (LateFrameJson, defs["late_frame"], set()),
+        (FirmwareFigures, defs["firmware"], set()),
+        (mt.MeasurementSummary, defs["measurement"], {"problems"}),
+        (mt.MeasurementList, defs["measurement"]["properties"]["lists"]["items"], set()),
+        (SchedulingNote, SCHEMA["properties"]["scheduling"], set()),
+    ]
+    for typed, d, set_last in cases:
+        assert _keys(typed) == set(d["properties"]), typed.__name__
+        assert set(d["required"]) - set(typed.__required_keys__) == set_last, typed.__name__
