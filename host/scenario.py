@@ -77,7 +77,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict, Unpack
 
 from dbc import PERIOD_S
 from dbc.enums import CONTROLLER_NAMES as CONTROLLERS
@@ -170,9 +170,9 @@ class Expectations:
     declared: bool = False
     """The scenario had an ``expect`` key (False: the default, clean alone)."""
 
-    def to_toml_dict(self) -> dict[str, Any]:
+    def to_toml_dict(self) -> dict[str, object]:
         """The ``[expect]`` table that :func:`parse` reads back as these expectations."""
-        out: dict[str, Any] = {"clean": self.clean}
+        out: dict[str, object] = {"clean": self.clean}
         if self.settle_within_m is not None:
             out["settle_within_m"] = self.settle_within_m
         if self.bands:
@@ -189,6 +189,25 @@ class GainChange:
     t_s: float
     gains: dict[str, int]
     """Raw values by table name, pushed over XCP at ``t_s``."""
+
+
+class ScenarioChanges(TypedDict, total=False):
+    """The fields :meth:`Scenario.replace` may change, with their types."""
+
+    name: str
+    description: str
+    duration_s: float
+    controller: str
+    reference: tuple[float, ...]
+    trial_starts: tuple[int, ...]
+    payload: tuple[tuple[float, float], ...]
+    plant: dict[str, Any]
+    gains: dict[str, int]
+    gain_changes: tuple[GainChange, ...]
+    source: str
+    faults: tuple[FaultSpec, ...]
+    seed: int
+    expect: Expectations
 
 
 @dataclass(frozen=True)
@@ -227,7 +246,7 @@ class Scenario:
                 break
         return kg
 
-    def replace(self, **changes: Any) -> Scenario:
+    def replace(self, **changes: Unpack[ScenarioChanges]) -> Scenario:
         from dataclasses import replace
 
         return replace(self, **changes)
@@ -305,7 +324,7 @@ def _ticks(seconds: float, where: str) -> int:
 
 
 def _num(
-    data: dict[str, Any],
+    data: Mapping[str, Any],
     key: str,
     where: str,
     *,
@@ -326,7 +345,7 @@ def _num(
     return value
 
 
-def _position(data: dict[str, Any], key: str, where: str) -> float:
+def _position(data: Mapping[str, Any], key: str, where: str) -> float:
     return _num(data, key, where, lo=POSITION_MIN_M, hi=POSITION_MAX_M)
 
 
@@ -397,7 +416,7 @@ def _segments(segs: Any, src: str, start: float) -> list[float]:
 
 
 def parse(
-    data: dict[str, Any], *, source: str = "<scenario>", duration_s: float | None = None
+    data: Mapping[str, object], *, source: str = "<scenario>", duration_s: float | None = None
 ) -> Scenario:
     src = source
     unknown = set(data) - _TOP_KEYS
@@ -443,7 +462,7 @@ def parse(
     )
 
 
-def _header(data: dict[str, Any], src: str) -> tuple[str, str, str]:
+def _header(data: Mapping[str, Any], src: str) -> tuple[str, str, str]:
     """The scenario's name, description and controller."""
     name = data["name"]
     if not isinstance(name, str) or not NAME_RE.fullmatch(name):
@@ -462,7 +481,7 @@ def _header(data: dict[str, Any], src: str) -> tuple[str, str, str]:
     return name, description, controller
 
 
-def _profile(data: dict[str, Any], src: str) -> tuple[list[float], int]:
+def _profile(data: Mapping[str, Any], src: str) -> tuple[list[float], int]:
     """The reference's cycle repeated ``repeat`` times, and a trial's length in ticks."""
     repeat = data.get("repeat", 1)
     if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= 10000:
@@ -480,7 +499,7 @@ def _profile(data: dict[str, Any], src: str) -> tuple[list[float], int]:
     return cycle * repeat, trial_n
 
 
-def _length(data: dict[str, Any], src: str, duration_s: float | None, profile_n: int) -> int:
+def _length(data: Mapping[str, Any], src: str, duration_s: float | None, profile_n: int) -> int:
     """The run's length in ticks: ``--duration``, else the scenario's duration_s, else the
     profile's."""
     if duration_s is not None:
@@ -526,7 +545,7 @@ def _gain_changes(raw_changes: Any, src: str, n: int) -> tuple[GainChange, ...]:
     return tuple(changes)
 
 
-def _own_expectations(data: dict[str, Any], src: str, profile: list[float]) -> Expectations:
+def _own_expectations(data: Mapping[str, Any], src: str, profile: list[float]) -> Expectations:
     """The [expect] table, bounded by the scenario's own length and reference (not
     ``--duration``'s)."""
     own_n = len(profile)
@@ -547,7 +566,7 @@ _BAND_KEYS = {"signal", "lo", "hi", "from_s", "to_s", "name"}
 _LEARNING_KEYS = {"rms_reduction", "final_rms_m"}
 
 
-def expectations(value: Any, where: str, *, duration_s: float | None = None) -> Expectations:
+def expectations(value: object, where: str, *, duration_s: float | None = None) -> Expectations:
     """``expect`` as written (absent, ``"clean"`` or a table) -> :class:`Expectations`.
 
     ScenarioError (one line naming the field) for anything else; a band's window must
@@ -664,7 +683,7 @@ def _check_plant(plant: dict[str, Any], src: str) -> None:
     plant_params(plant, where=f"{src}: plant")
 
 
-def plant_params(plant: Mapping[str, Any], *, where: str = "plant") -> PlantParams:
+def plant_params(plant: Mapping[str, object], *, where: str = "plant") -> PlantParams:
     """The plant's parameters from a scenario's ``[plant]`` table or ``--set`` overrides;
     :class:`ScenarioError` (one line, ``where`` first) for a name or value the plant refuses."""
     try:
@@ -699,7 +718,7 @@ def _gains(gains: Any, where: str) -> dict[str, int]:
     return out
 
 
-def identity(scenario: Scenario) -> dict[str, Any]:
+def identity(scenario: Scenario) -> dict[str, object]:
     """Every field that defines the experiment, as plain data (what :func:`scenario_hash` hashes).
 
     Description, source path and ``expect`` are left out: they do not change

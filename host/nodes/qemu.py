@@ -52,12 +52,15 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING
 
 from qemu.qmp.legacy import QEMUMonitorProtocol
 
 from firmware_c import target
 from host.errors import DeviceError, UnavailableError, UsageError
+
+if TYPE_CHECKING:  # the link is python-can's slcan bus (the caller's)
+    from can.interfaces.slcan import slcanBus
 
 QEMU = "qemu-system-arm"
 QEMU_PACKAGES = ("qemu-system-arm",)
@@ -137,7 +140,7 @@ class McuFigures:
     tx_ring_overflows: int = 0
     slcan: dict[str, int] = field(default_factory=dict)
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self) -> dict[str, object]:
         return {
             "trigger": self.trigger,
             "ticks": self.ticks,
@@ -329,7 +332,7 @@ class EmulatedMcu:
     def channel(self) -> str:
         return f"socket://127.0.0.1:{self.port}"
 
-    def bus_config(self) -> dict[str, Any]:
+    def bus_config(self) -> dict[str, object]:
         """python-can configuration of its link: ``can.Bus(**mcu.bus_config())``.
 
         ``sleep_after_open=0``: python-can's slcan waits 2 s after opening a serial port by
@@ -394,7 +397,7 @@ class EmulatedMcu:
         )
         return fig
 
-    def reset(self, link: Any, *, timeout_s: float = BOOT_TIMEOUT_S) -> None:
+    def reset(self, link: slcanBus, *, timeout_s: float = BOOT_TIMEOUT_S) -> None:
         """Power-cycle the MCU (QMP ``system_reset``: the board resets, the image boots again
         and reads its NVM page) and open its slcan channel again on ``link`` (python-can's
         slcan bus on its UART, which nothing else may read meanwhile).
@@ -485,9 +488,18 @@ def start_emulated_mcu(
 
 
 @contextlib.contextmanager
-def emulated_mcu(**kwargs: Any) -> Iterator[EmulatedMcu]:
+def emulated_mcu(
+    *,
+    trigger: str = "timer",
+    nvm: Path | None = None,
+    boot_image: bytes | None = None,
+    port: int = 0,
+    timeout_s: float = BOOT_TIMEOUT_S,
+) -> Iterator[EmulatedMcu]:
     """:func:`start_emulated_mcu` as a context manager: stopped at exit, whatever happened."""
-    mcu = start_emulated_mcu(**kwargs)
+    mcu = start_emulated_mcu(
+        trigger=trigger, nvm=nvm, boot_image=boot_image, port=port, timeout_s=timeout_s
+    )
     try:
         yield mcu
     finally:

@@ -18,10 +18,11 @@ codec of both the protocol layer and the firmware on any bytes), ``xcp``
 
 from __future__ import annotations
 
+import random
 import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -43,6 +44,9 @@ from host.scenario import _TOP_KEYS, ScenarioError, parse
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant
+
+if TYPE_CHECKING:  # hypothesis is a test dependency, imported in strategies()
+    from hypothesis.strategies import SearchStrategy
 
 OUR_IDS = (*dbc.CONTROL_FRAME_IDS, dbc.CONTROLLER_TIMING_ID, dbc.XCP_MASTER_ID, dbc.XCP_SLAVE_ID)
 TRACE_SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc")
@@ -137,7 +141,7 @@ def scenario(text: bytes) -> None:
         _one_line(exc, (ScenarioError,), "scenario")
 
 
-def scenario_data(data: dict[str, Any]) -> None:
+def scenario_data(data: dict[str, object]) -> None:
     try:
         parse(data, source="fuzz")
     except Exception as exc:
@@ -183,7 +187,7 @@ TARGETS: dict[str, Callable[[Any], None]] = {
 }
 
 
-def strategies() -> dict[str, Any]:
+def strategies() -> dict[str, SearchStrategy[object]]:
     """The Hypothesis strategy of each target (imported here: a test dependency)."""
     from hypothesis import strategies as st
 
@@ -316,7 +320,7 @@ def _file_strategies(st: Any) -> dict[str, Any]:
     }
 
 
-def mutate(data: bytes, rng: Any, n: int = 4) -> bytes:
+def mutate(data: bytes, rng: random.Random, n: int = 4) -> bytes:
     """``data`` with up to ``n`` random byte edits (for seeding from valid files)."""
     buf = bytearray(data)
     for _ in range(rng.randint(1, n)):
