@@ -643,7 +643,7 @@ def _extra(
     bus: dict[str, Any] | None,
     measured: Measurement | None,
     records: list[Record],
-    scheduling: dict[str, Any],
+    scheduling: lateness.SchedulingNote,
 ) -> dict[str, Any]:
     """What metrics.json says of a process run beyond the trace: its clock, bus, measurement,
     scheduling, start-up and the machine it ran on."""
