@@ -98,3 +98,22 @@ def test_sigkill_of_run_processes_takes_its_nodes_with_it(tmp_path) -> None:
         for p in kids:
             if _alive(p):
                 os.kill(p, signal.SIGKILL)
+
+
+def test_a_node_process_closed_after_its_end_leaves_no_file_open(tmp_path) -> None:
+    """Its stdout pipe too (a run left one per node: "unclosed file <_io.BufferedReader>")."""
+    import gc
+    import sys
+    import warnings
+
+    from host.bench.processes import _Child
+
+    child = _Child("node", [sys.executable, "-c", "print('ready')"], {}, tmp_path)
+    child.wait_ready(30.0)
+    assert child.stop() in (0, -signal.SIGTERM)
+    child.close()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ResourceWarning)
+        del child
+        gc.collect()
+    assert not [w for w in caught if issubclass(w.category, ResourceWarning)], caught

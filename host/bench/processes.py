@@ -270,6 +270,10 @@ class _Child:
                 self.proc.stdin.close()
             except OSError:
                 pass
+        # its stdout once the reader has read it to the end (a run left the pipe to the
+        # collector: "unclosed file <_io.BufferedReader>"); never under a reader still in it
+        if self.proc.stdout is not None and not self._reader.is_alive():
+            self.proc.stdout.close()
         self._err.close()
 
 
