@@ -46,23 +46,6 @@ def vcan_up(channel: str = VCAN) -> bool:
     return True
 
 
-WAITING_WORKERS_PER_CORE = 2
-"""``-n auto`` on the whole suite: two workers per core the process may run on.  Its long
-tests mostly wait (real-time runs at 100 Hz, an emulated MCU, a browser) rather than
-compute: in a run measured at load 8-17, 1245 tests' wall times summed to 2764 s and their
-CPU times to 510 s.  The unit tier (``-m "not slow"``) computes: one worker per core (it
-took 74 s on 2 workers and 98-165 s on 4, at load 9-10, each worker collecting the suite
-again).  ``PYTEST_XDIST_AUTO_NUM_WORKERS`` still says how many, where it is set."""
-
-
-def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
-    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
-        return None  # pytest-xdist's own rule reads it
-    cores = len(os.sched_getaffinity(0))
-    unit_tier = "not slow" in (config.getoption("markexpr") or "")
-    return cores if unit_tier else WAITING_WORKERS_PER_CORE * cores
-
-
 TRANSPORTS = ("virtual", "inprocess")
 """python-can's ``virtual`` interface and the project's zero-copy ``inprocess`` one
 (host.interfaces.inprocess): a bus-facing test that takes the ``interface`` fixture runs on
@@ -149,23 +132,11 @@ IMPLY_SLOW = ("processes", "realtime", "dask", "socketcan", "qemu", "browser")
 browser, or run on the wall clock)."""
 
 
-def shares_a_module_fixture(item: pytest.Item) -> bool:
-    """Whether ``item`` uses a module-scoped fixture (a run, a build, a cluster's study)."""
-    info = getattr(item, "_fixtureinfo", None)
-    if info is None:
-        return False
-    return any(defs and defs[-1].scope == "module" for defs in info.name2fixturedefs.values())
-
-
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """The markers that imply ``slow`` add it; the tests of a module that share a
-    module-scoped fixture go to one xdist worker (``--dist loadgroup``: the fixture is built
-    once, not once on every worker that gets one of them); tests marked ``socketcan`` skip,
-    with one reason, where vcan0 is not up: the normal run never boots a VM; `.ci/run` runs
-    the tier inside one (.ci/vm/boot)."""
+    """The markers that imply ``slow`` add it; tests marked ``socketcan`` skip, with one
+    reason, where vcan0 is not up: the normal run never boots a VM; `.ci/run` runs the
+    tier inside one (.ci/vm/boot)."""
     for item in items:
-        if not item.get_closest_marker("xdist_group") and shares_a_module_fixture(item):
-            item.add_marker(pytest.mark.xdist_group(f"module:{item.nodeid.split('::')[0]}"))
         if any(item.get_closest_marker(m) for m in IMPLY_SLOW) and not item.get_closest_marker(
             "slow"
         ):

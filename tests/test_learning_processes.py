@@ -59,6 +59,20 @@ def test_a_miss_just_after_a_trials_start_disturbs_the_trial_before_it_too() -> 
     assert sorted(disturbed_trials(sc, _metrics([[3.6, 3.61]], []))) == [2]  # well inside
 
 
+def test_a_trial_whose_trial_start_came_late_is_disturbed() -> None:
+    """The host fell 8 periods behind and caught up (measured at load 8: trial 27's
+    TrialStart 8 periods late): the firmware started that trial late and the next
+    TrialStart cut it short, which froze it; no frame was late at a node near it."""
+    sc = with_trials(load("fast-cycle"), 4)  # trials of 170 periods
+    m = _metrics([], [])
+    m["trials"] = [{"trial": i, "t_s": t} for i, t in enumerate((0.0, 1.7, 3.48, 5.1))]
+    found = disturbed_trials(sc, m)
+    assert sorted(found) == [2]
+    assert found[2].startswith("its TrialStart reached the bus 8 period(s) late, at 3.48 s")
+    m["trials"][2]["t_s"] = 3.4  # on time: nothing
+    assert disturbed_trials(sc, m) == {}
+
+
 class _Flags:
     def __init__(self, flagged: set[int], n: int) -> None:
         self.fault_flags = [32.0 if k in flagged else 0.0 for k in range(n)]  # bit 5

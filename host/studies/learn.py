@@ -332,6 +332,30 @@ def disturbed_trials(sc: Scenario, m: Mapping[str, object]) -> dict[int, str]:
             if first is not None
             else f"the bench missed at {max(hits[0][0], t0):.2f} s"
         )
+    for i, why in late_trial_starts(sc, m).items():
+        out.setdefault(i, why)
+    return out
+
+
+def late_trial_starts(sc: Scenario, m: Mapping[str, object]) -> dict[int, str]:
+    """Trials whose TrialStart reached the bus a period or more after the bench's schedule
+    (the host fell behind and caught up, or carried a start it had skipped): the firmware
+    started that trial late, and the next TrialStart, on time, cut it short, so it could
+    not learn from it.  From the trace's trials (metrics.json's ``trials``, each at the tick
+    its TrialStart was seen), each matched to the nearest scheduled start."""
+    starts = list(sc.trial_starts)
+    if not starts:
+        return {}
+    out: dict[int, str] = {}
+    for trial in as_metrics(m).get("trials") or []:
+        seen = round(float(trial["t_s"]) / PERIOD_S)
+        i = min(range(len(starts)), key=lambda j: abs(starts[j] - seen))
+        late = seen - starts[i]
+        if late >= 1:
+            out[i] = (
+                f"its TrialStart reached the bus {late} period(s) late, at "
+                f"{seen * PERIOD_S:.2f} s: the firmware's trial was cut short"
+            )
     return out
 
 
