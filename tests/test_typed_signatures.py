@@ -12,7 +12,7 @@ from pathlib import Path
 
 import host
 
-CEILING = 52
+CEILING = 47
 
 
 def _with_any(root: Path) -> list[str]:

@@ -44,12 +44,19 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import Literal, TypedDict
 
 import dbc
 from dbc import PERIOD_S
 from dbc.enums import FaultFlag, NodeState, fault_names
 from host.analysis.metrics import Series
+from host.analysis.metrics_types import (
+    EventRecord,
+    GainChangeRecord,
+    KillRecord,
+    MeasurementSummary,
+)
 
 SILENT_TICKS = 3
 """A node with no frame for this many periods in a row is silent (the firmware's own
@@ -94,7 +101,16 @@ _NODE_OF = {
 }
 
 
-def event(t_s: float, node: str, kind: str, detail: str) -> dict[str, Any]:
+class EventsVerdict(TypedDict):
+    """What a run's events say (:func:`verdict`): merged into metrics.json's top level."""
+
+    clean: bool
+    within_2mm: bool
+    verdict: Literal["pass", "fail"]
+    problems: list[str]
+
+
+def event(t_s: float, node: str, kind: str, detail: str) -> EventRecord:
     return {"t_s": round(t_s, 4), "node": node, "kind": kind, "detail": detail}
 
 
@@ -111,7 +127,7 @@ def _edges(values: list[float]) -> list[tuple[int, float, float]]:
     return out
 
 
-def _state_events(s: Series) -> list[dict[str, Any]]:
+def _state_events(s: Series) -> list[EventRecord]:
     out = []
     flags_at = s.fault_flags
     for k, before, after in _edges(s.state):
@@ -141,7 +157,7 @@ def _name(state: float) -> str:
         return f"state {int(state)}"
 
 
-def _flag_events(s: Series) -> list[dict[str, Any]]:
+def _flag_events(s: Series) -> list[EventRecord]:
     # the bits as plain ints: IntFlag's operators cost more than the loop's other work
     cal_rejected = int(FaultFlag.CAL_REJECTED)
     nvm_defaults = int(FaultFlag.NVM_DEFAULTS)
@@ -192,7 +208,7 @@ def _flag_events(s: Series) -> list[dict[str, Any]]:
     return out
 
 
-def _counter_events(s: Series) -> list[dict[str, Any]]:
+def _counter_events(s: Series) -> list[EventRecord]:
     out = []
     for k, before, after in _edges(s.rejected_frames):
         if after > before:
@@ -229,7 +245,7 @@ def _safe_before(s: Series, k: int) -> bool:
     return False
 
 
-def _valve_timeout_events(s: Series) -> list[dict[str, Any]]:
+def _valve_timeout_events(s: Series) -> list[EventRecord]:
     """The plant's ValveTimeout: set again after a command (an edge), or never cleared after
     the start (it is set until the first command, so its first periods are no event)."""
     out = []
@@ -286,7 +302,7 @@ def _due(s: Series, ours: bool) -> dict[int, str]:
     return {i: node for i, node in _NODE_OF.items() if i != dbc.EXPERIMENT_ID}
 
 
-def _silence_events(s: Series, *, ours: bool = False) -> list[dict[str, Any]]:
+def _silence_events(s: Series, *, ours: bool = False) -> list[EventRecord]:
     out = []
     n = len(s.t_s)
     for frame_id, node in _due(s, ours).items():
@@ -307,7 +323,7 @@ def _silence_events(s: Series, *, ours: bool = False) -> list[dict[str, Any]]:
     return _merge_silence(out)
 
 
-def _not_running_events(s: Series) -> list[dict[str, Any]]:
+def _not_running_events(s: Series) -> list[EventRecord]:
     """The firmware in INIT or READY for NOT_RUNNING_TICKS periods while asked for RUN."""
     waiting = (NodeState.INIT, NodeState.READY)
     out = []
@@ -337,7 +353,7 @@ def _not_running_events(s: Series) -> list[dict[str, Any]]:
     return out
 
 
-def _not_running(s: Series, start: int, end: int, flags: int) -> dict[str, Any]:
+def _not_running(s: Series, start: int, end: int, flags: int) -> EventRecord:
     state = _name(s.state[start])
     why = ", ".join(n.lower().replace("_", " ") for n in fault_names(flags))
     until = f"until {s.t_s[end]:.2f} s" if end < len(s.t_s) else "to the end of the run"
@@ -350,7 +366,7 @@ def _not_running(s: Series, start: int, end: int, flags: int) -> dict[str, Any]:
     )
 
 
-def _merge_silence(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def _merge_silence(events: list[EventRecord]) -> list[EventRecord]:
     """One event per node and start time (the firmware's two frames fall silent together)."""
     seen: set[tuple[str, float]] = set()
     out = []
@@ -364,7 +380,7 @@ def _merge_silence(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def _frame_events(
     s: Series, kind: str, per_id: dict[int, list[tuple[float, str]]]
-) -> list[dict[str, Any]]:
+) -> list[EventRecord]:
     """One ``kind`` event per (time, detail) of each frame id; ``{name}``: the message's name."""
     out = []
     for frame_id, items in per_id.items():
@@ -374,7 +390,7 @@ def _frame_events(
     return out
 
 
-def _lost_events(s: Series) -> list[dict[str, Any]]:
+def _lost_events(s: Series) -> list[EventRecord]:
     return _frame_events(
         s,
         "frames_lost",
@@ -385,7 +401,7 @@ def _lost_events(s: Series) -> list[dict[str, Any]]:
     )
 
 
-def _malformed_events(s: Series) -> list[dict[str, Any]]:
+def _malformed_events(s: Series) -> list[EventRecord]:
     per_id = {}
     for frame_id, items in s.malformed.items():
         want = dbc.frame_length(frame_id)
@@ -396,14 +412,14 @@ def _malformed_events(s: Series) -> list[dict[str, Any]]:
     return _frame_events(s, "frames_malformed", per_id)
 
 
-def _corrupt_events(s: Series) -> list[dict[str, Any]]:
+def _corrupt_events(s: Series) -> list[EventRecord]:
     text = "a {name} frame whose E2E CRC does not check (not used)"
     return _frame_events(
         s, "frames_corrupt", {i: [(t, text) for t in times] for i, times in s.corrupt.items()}
     )
 
 
-def from_trace(s: Series, *, ours: bool = False) -> list[dict[str, Any]]:
+def from_trace(s: Series, *, ours: bool = False) -> list[EventRecord]:
     """Every event the trace shows (its decoded series), in time order.
 
     ``ours``: the runner that made the trace says so (every frame of the bench was due,
@@ -422,7 +438,7 @@ def from_trace(s: Series, *, ours: bool = False) -> list[dict[str, Any]]:
     return sorted(out, key=lambda e: e["t_s"])
 
 
-def truncated(t_end_s: float, ticks: int, declared_ticks: int, frames: int) -> dict[str, Any]:
+def truncated(t_end_s: float, ticks: int, declared_ticks: int, frames: int) -> EventRecord:
     """The trace ends at ``t_end_s`` after ``ticks`` periods, before its experiment's
     ``declared_ticks``: what it holds is not the whole run."""
     return event(
@@ -436,20 +452,20 @@ def truncated(t_end_s: float, ticks: int, declared_ticks: int, frames: int) -> d
 
 def from_runner(
     *,
-    gain_changes: list[dict[str, Any]],
-    kills: list[dict[str, Any]],
-    nodes: dict[str, Any] | None,
+    gain_changes: Sequence[GainChangeRecord],
+    kills: Sequence[KillRecord],
+    nodes: Mapping[str, object] | None,
     interrupted: bool,
     sim_time_s: float | None,
     trace_error: str | None = None,
-    measurement: dict[str, Any] | None = None,
-) -> list[dict[str, Any]]:
+    measurement: MeasurementSummary | None = None,
+) -> list[EventRecord]:
     """The events only the runner knows: pushes, kills, node counters, mismatch, interruption,
     a trace file that could not be written to the end (``trace_error``: why, and what it holds),
     and what an XCP DAQ measurement lost (metrics.json's ``measurement.problems``).
     """
     out = []
-    for line in (measurement or {}).get("problems", []):
+    for line in measurement.get("problems", []) if measurement else []:
         out.append(event(sim_time_s or 0.0, "host", "measurement_lost", line))
     out += _gain_change_events(gain_changes)
     for kill in kills:
@@ -471,7 +487,7 @@ def from_runner(
     return sorted(out, key=lambda e: e["t_s"])
 
 
-def _gain_change_events(gain_changes: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def _gain_change_events(gain_changes: Sequence[GainChangeRecord]) -> list[EventRecord]:
     """A push applied, refused by the firmware (its reason), or failed (why)."""
     out = []
     for g in gain_changes:
@@ -485,7 +501,7 @@ def _gain_change_events(gain_changes: list[dict[str, Any]]) -> list[dict[str, An
     return out
 
 
-def _node_events(name: str, stats: dict[str, Any]) -> list[dict[str, Any]]:
+def _node_events(name: str, stats: Mapping[str, object]) -> list[EventRecord]:
     """What a node's counters tell: the host's late frames, a node configured for another
     experiment, a firmware not on the starting set, the plant's rejected commands."""
     out = []
@@ -536,7 +552,7 @@ def _node_events(name: str, stats: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-def merge(trace: list[dict[str, Any]], runner: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def merge(trace: list[EventRecord], runner: list[EventRecord]) -> list[EventRecord]:
     """Both lists in time order; where both saw one thing (a refused commit the runner
     explains, a plant's experiment mismatch), it is told once."""
     explained = [e["t_s"] for e in runner if e["kind"] == "gain_change_refused"]
@@ -553,7 +569,7 @@ def merge(trace: list[dict[str, Any]], runner: list[dict[str, Any]]) -> list[dic
     return sorted(kept + runner, key=lambda e: e["t_s"])
 
 
-def verdict(events: list[dict[str, Any]], tracking_within_2mm: bool) -> dict[str, Any]:
+def verdict(events: list[EventRecord], tracking_within_2mm: bool) -> EventsVerdict:
     """``clean``, ``within_2mm``, ``verdict`` and ``problems`` (one line per problem kind)."""
     kinds = Counter(e["kind"] for e in events if e["kind"] in PROBLEMS)
     clean = not kinds

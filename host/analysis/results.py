@@ -44,6 +44,7 @@ from host.analysis.frames import Frames, FrameTable
 from host.analysis.judge import described, judge
 from host.analysis.measurement import Measurement
 from host.analysis.metrics import Series
+from host.analysis.metrics_types import EventRecord
 from host.analysis.trace import Record
 from host.scenario import Expectations, Scenario
 
@@ -117,7 +118,7 @@ def assemble(
     """
     m: dict[str, Any] = {"scenario": sc.name if sc is not None else None}
     series = None
-    trace_events: list[dict[str, Any]] = []
+    trace_events: list[EventRecord] = []
     if records:
         records, t0, n, cut = _experiment_frames(sc, records, t0, interrupted=interrupted)
         if cut is not None:
@@ -176,7 +177,7 @@ def _judge_into(
 
 def _experiment_frames(
     sc: Scenario | None, records: Frames, t0: float | None, *, interrupted: bool
-) -> tuple[FrameTable, float, int | None, dict[str, Any] | None]:
+) -> tuple[FrameTable, float, int | None, EventRecord | None]:
     """The experiment's frames, its tick 0 and ticks, and a ``truncated`` event or None.
 
     The experiment lasts the scenario's ticks (a run), else what the trace's
