@@ -12,7 +12,7 @@ from pathlib import Path
 
 import host
 
-CEILING = 47
+CEILING = 40
 
 
 def _with_any(root: Path) -> list[str]:

@@ -46,7 +46,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -125,7 +125,7 @@ class ProcessOptions:
     stop: StopFlag | None = None
     """Set it to stop the run as SIGINT would (a caller that runs it off the main thread, where
     no signal reaches it: the live page's Stop)."""
-    on_bus: Callable[[dict[str, Any]], None] | None = None
+    on_bus: Callable[[dict[str, object]], None] | None = None
     """Called with the bus's python-can configuration once it is known, before any node
     starts (the live view joins the bus as a node of its own)."""
     pusher: GainPusher | None = None
@@ -143,7 +143,9 @@ def self_command(*args: str) -> list[str]:
     return [sys.executable, "-P", "-m", "host", *args]
 
 
-def resolve_bus(bus_kwargs: dict[str, Any] | None, context: str | None) -> dict[str, Any] | None:
+def resolve_bus(
+    bus_kwargs: Mapping[str, object] | None, context: str | None
+) -> dict[str, object] | None:
     """The bus every node joins: the options or python-can's configuration; None if neither."""
     given = {k: v for k, v in (bus_kwargs or {}).items() if k != "config_context"}
     try:
@@ -283,7 +285,9 @@ def _steal_s() -> float | None:
         return None
 
 
-def last_error(err: IO[bytes], err_path: Path, proc: subprocess.Popen[Any]) -> str:
+def last_error(
+    err: IO[bytes], err_path: Path, proc: subprocess.Popen[bytes] | subprocess.Popen[str]
+) -> str:
     """A child's last stderr line (``err``, the file ``err_path`` it writes), else its exit
     status."""
     err.flush()
@@ -481,7 +485,7 @@ class _Nodes:
         self._steal0 = _steal_s()
         self._steal1: float | None = None
 
-    def bus(self, bus: dict[str, Any] | None) -> dict[str, Any]:
+    def bus(self, bus: dict[str, object] | None) -> dict[str, object]:
         """The bus every node joins: ``bus``, or a bus server started here."""
         if bus is None:
             stats = self.node_dir / "bus-server.json"
@@ -524,7 +528,7 @@ class _Nodes:
         for child in self.children.values():
             child.wait_ready(self.popts.ready_timeout_s + self.popts.startup_s)
 
-    def server_figures(self) -> dict[str, Any] | None:
+    def server_figures(self) -> dict[str, object] | None:
         """The bus server's grant and its threads' waits (None: no server of the run's own)."""
         if self.server is None:
             return None

@@ -15,6 +15,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import can
@@ -57,7 +58,7 @@ class HostProgram(NodeLoop):
         clock: GridClock,
         *,
         epoch: float,
-        bus_kwargs: dict[str, Any] | None = None,
+        bus_kwargs: Mapping[str, object] | None = None,
         rearm: bool = True,
         check_gains: bool = True,
         **kwargs: Any,
@@ -68,7 +69,7 @@ class HostProgram(NodeLoop):
         self.scenario_epoch = epoch
         self.sender = HostSender(bus, scenario, rearm=rearm)
         self.check_gains = check_gains
-        self.firmware_gains: dict[str, Any] | None = None
+        self.firmware_gains: dict[str, object] | None = None
         """The firmware's active set against the scenario's starting set (read over XCP)."""
         self.pusher = GainPusher(lambda: open_bus(bus_kwargs))
         self.status = self.counter("CONTROLLER_STATUS")
@@ -142,7 +143,7 @@ class HostProgram(NodeLoop):
             self._pushers.append(pusher)
         return True
 
-    def run(self, granted: Granted | None = None) -> dict[str, Any]:
+    def run(self, granted: Granted | None = None) -> dict[str, object]:
         if self.check_gains:  # a scenario without [gains] starts from the table's defaults
             lead = self.epoch - time.time()
             if lead >= GAINS_CHECK_LEAD_S:
@@ -183,7 +184,7 @@ class HostProgram(NodeLoop):
                 flush=True,
             )
 
-    def figures(self) -> dict[str, Any]:
+    def figures(self) -> dict[str, object]:
         return {
             "setpoints_sent": self.sender.sent,
             "send_errors": self.sender.send_errors,
