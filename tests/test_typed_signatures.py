@@ -12,7 +12,7 @@ from pathlib import Path
 
 import host
 
-CEILING = 40
+CEILING = 32
 
 
 def _with_any(root: Path) -> list[str]:

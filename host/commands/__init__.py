@@ -14,9 +14,10 @@ from __future__ import annotations
 import argparse
 import sys
 import textwrap
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
+from host.analysis.metrics_types import as_metrics
 from host.analysis.verdict import Verdict, exit_status
 from host.argtypes import (
     GAIN_V_M,
@@ -37,7 +38,7 @@ from host.argtypes import (
 from host.bench.engines import DEFAULT as DEFAULT_ENGINE
 from host.bench.engines import ENGINES
 from host.bench.firmware import IMPLEMENTATIONS, get
-from host.scenario import CONTROLLERS, MAX_DURATION_S, shipped_names
+from host.scenario import CONTROLLERS, MAX_DURATION_S, Scenario, shipped_names
 
 __all__ = [
     "COMMANDS",
@@ -142,7 +143,7 @@ EMULATED = "qemu"
 """``--firmware qemu``: the C firmware on the emulated Cortex-M4, over its slcan link."""
 
 
-def scenario_label(arg: str, scenario: Any) -> str:
+def scenario_label(arg: str, scenario: Scenario) -> str:
     """What names a scenario's default output folder: a shipped scenario's name, a scenario
     file's stem (``runs/sweep-x/worst-case.json`` -> ``worst-case``), so that a file never
     writes over the run of the scenario it was made from (its ``name`` may be that one's)."""
@@ -246,18 +247,20 @@ def add_engine_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def verdict_status(metrics: dict[str, Any], *, say: bool = True) -> int:
+def verdict_status(metrics: Mapping[str, object], *, say: bool = True) -> int:
     """The exit status the run's verdict gives (PASS 0, FAIL 1, ERROR 2, INCONCLUSIVE 3;
     :func:`host.analysis.verdict.exit_status`); ``say``: the reasons on stderr when not PASS
     (for ``--quiet``, where no summary printed them)."""
-    name = metrics.get("verdict")
+    m = as_metrics(metrics)  # a metrics.json, or a report carrying its verdict and judgement
+    name = m.get("verdict")
     if name is None:  # described, not judged
         return 0
     verdict = Verdict.parse(name)
     if say and verdict is not Verdict.PASS:
+        judgement = m.get("judgement")
         reasons = [
             f"{c['name']}: {c['detail']}"
-            for c in (metrics.get("judgement") or {}).get("checks", [])
+            for c in (judgement.get("checks", []) if judgement else [])
             if c["verdict"] != "PASS"
         ]
         print(f"{verdict}: {'; '.join(reasons)}", file=sys.stderr)

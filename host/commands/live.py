@@ -11,7 +11,7 @@ import argparse
 import sys
 import threading
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from host.analysis.summary import print_summary
 from host.commands import (
@@ -28,6 +28,9 @@ from host.errors import UsageError
 from host.live import runs
 from host.live.server import DEFAULT_PORT, require_bokeh, serve
 from host.live.session import LiveBench, RunRequest
+
+if TYPE_CHECKING:
+    from bokeh.server.server import Server
 from host.live.udp import DEFAULT_PORT as UDP_PORT
 
 
@@ -137,7 +140,7 @@ def _do_live(args: argparse.Namespace) -> int:
     bench = LiveBench(args.out, udp_port=args.udp, measure=req.measure, prescaler=req.prescaler)
     bench.request = req
 
-    def then(server: Any) -> None:
+    def then(server: Server) -> None:
         if args.start:
             bench.start(req)
 
@@ -158,7 +161,7 @@ def run_live(args: argparse.Namespace, out: Path, kills: tuple[tuple[str, float]
     status = {"code": 0}
     reporter: list[threading.Thread] = []
 
-    def then(server: Any) -> None:
+    def then(server: Server) -> None:
         run = bench.start(req, out_dir=out)
 
         def report() -> None:

@@ -399,12 +399,12 @@ def _say_outputs(args: argparse.Namespace, result: BenchResult) -> None:
         )
 
 
-def firmware_bus(args: argparse.Namespace) -> dict[str, Any] | None:
+def firmware_bus(args: argparse.Namespace) -> dict[str, object] | None:
     """python-can configuration of the external firmware's link (``--firmware-interface``,
     ``--firmware-channel``, ...), or None.  An slcan link on a socket (the emulated MCU) gets
     ``sleep_after_open=0`` unless given: the 2 s wait of python-can's slcan is for a USB
     adapter that resets when opened."""
-    config: dict[str, Any] = {}
+    config: dict[str, object] = {}
     for key in ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing"):
         if f"firmware_{key}" in args:
             config[key] = getattr(args, f"firmware_{key}")

@@ -14,11 +14,14 @@ from __future__ import annotations
 import argparse
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from host.analysis.verdict import Verdict, exit_status
 from host.commands import HelpFormatter
 from host.errors import StorageError, UnavailableError, UsageError
+
+if TYPE_CHECKING:
+    import pytest as _pytest
 
 SUITE = "host.benchtest.suite"
 BENCHES = "host.benchtest.benches"
@@ -101,9 +104,9 @@ def _run(pytest: Any, key: Any, argv: list[str], bench: str | None) -> int:
 class _Grab:
     """A pytest plugin that keeps the session's config (to read the verdict after the run)."""
 
-    config: Any = None
+    config: _pytest.Config | None = None
 
-    def pytest_configure(self, config: Any) -> None:
+    def pytest_configure(self, config: _pytest.Config) -> None:
         self.config = config
 
 

@@ -22,10 +22,13 @@ import signal
 import socket
 import sys
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING
 
 from host.errors import UnavailableError, UsageError
 from host.live.session import LiveBench
+
+if TYPE_CHECKING:
+    from bokeh.server.server import Server
 
 HOST = "127.0.0.1"
 DEFAULT_PORT = 5006
@@ -54,7 +57,7 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def make_server(bench: LiveBench, port: int) -> Any:
+def make_server(bench: LiveBench, port: int) -> Server:
     """Bokeh's server for ``bench`` on 127.0.0.1:``port`` (0: a free one), not started."""
     require_bokeh()
     # deferred: Bokeh, for the live page alone
@@ -92,7 +95,7 @@ def serve(
     port: int,
     *,
     on_ready: Callable[[str], None] | None = None,
-    then: Callable[[Any], None] | None = None,
+    then: Callable[[Server], None] | None = None,
 ) -> None:
     """Serve ``bench``'s page until SIGINT or SIGTERM; the run is stopped and written first.
 
