@@ -12,7 +12,7 @@ from pathlib import Path
 
 import host
 
-CEILING = 32
+CEILING = 30
 
 
 def _with_any(root: Path) -> list[str]:

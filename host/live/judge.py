@@ -32,6 +32,7 @@ import numpy as np
 
 from host.analysis.frames import Frames, FrameTable
 from host.analysis.metrics import STEP_MIN_M
+from host.analysis.metrics_types import EventRecord
 from host.analysis.results import assemble
 from host.analysis.trace import Record
 from host.scenario import Scenario
@@ -51,7 +52,7 @@ class SoFar:
     verdict: str
     """``pass`` or ``fail``, as metrics.json's ``verdict`` would say of that part."""
     problems: list[str]
-    events: list[dict[str, Any]]
+    events: list[EventRecord]
     steps_judged: int
     metrics: dict[str, Any] = field(repr=False)
 

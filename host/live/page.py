@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import html
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -40,6 +41,7 @@ from bokeh.plotting import figure
 
 from firmware_model.params import PARAMS, Params
 from host.analysis.metrics import BAND_2MM_M
+from host.analysis.metrics_types import EventRecord
 from host.analysis.summary import paper_rows
 from host.errors import PneubenchError
 from host.gains.daq import resolve as daq_resolve
@@ -134,7 +136,7 @@ class LivePage:
         self.doc = doc
         self.run_id = -1
         self.cursor = 0
-        self.events_seen: list[dict[str, Any]] | None = None
+        self.events_seen: list[EventRecord] | None = None
         self._shown: dict[str, str] = {}
         self.x_range = DataRange1d(follow="end", follow_interval=WINDOW_S, range_padding=0)
         self.sources: dict[str, ColumnDataSource] = {}
@@ -520,7 +522,7 @@ def gains_html(active: Params | None) -> str:
     return f"<table class='pb-gains'><tr>{head}</tr>{body}</table>"
 
 
-def events_html(events: list[dict[str, Any]]) -> str:
+def events_html(events: Sequence[EventRecord]) -> str:
     """The events table: time, node, kind and detail of each, problems in red."""
     head = "".join(f"<th align=left>{t}</th>" for t in ("t [s]", "node", "kind", "detail"))
     body = "".join(

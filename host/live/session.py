@@ -35,6 +35,7 @@ from dbc.enums import NodeState, controller_name
 from firmware_model.measurements import MeasDef
 from firmware_model.params import PARAMS, Params
 from host.analysis.events import PROBLEMS
+from host.analysis.metrics_types import EventRecord
 from host.analysis.trace import Record
 from host.bench.lockstep import BenchOptions, check_measure
 from host.errors import InputError, PneubenchError, UsageError
@@ -112,7 +113,7 @@ class Snapshot:
     t0: float | None
     counters: dict[str, Any]
     latest: dict[str, float]
-    events: list[dict[str, Any]]
+    events: list[EventRecord]
     so_far: SoFar | None
     metrics: dict[str, Any] | None
     notes: list[Note]
@@ -261,7 +262,7 @@ class LiveBench:
         self.feed: Feed | None = None
         self.run_id = 0
         self.notes: list[Note] = []
-        self.page_events: list[dict[str, Any]] = []
+        self.page_events: list[EventRecord] = []
         self.active: Params | None = None
         self.active_note = "not read yet"
         self._lock = threading.RLock()
@@ -464,8 +465,8 @@ class LiveBench:
 
 
 def _events(
-    feed: Feed | None, metrics: dict[str, Any] | None, page: list[dict[str, Any]]
-) -> list[dict[str, Any]]:
+    feed: Feed | None, metrics: dict[str, Any] | None, page: list[EventRecord]
+) -> list[EventRecord]:
     """The run's events: the final metrics' once it has ended, else the judgement so far's
     and the page's own pushes (the runner's entries say the same of those at the end)."""
     if metrics is not None:
@@ -495,7 +496,7 @@ def active_controller(latest: dict[str, float]) -> str:
         return f"code {int(v)}"
 
 
-def is_problem(event: dict[str, Any]) -> bool:
+def is_problem(event: EventRecord) -> bool:
     return event.get("kind") in PROBLEMS
 
 
