@@ -12,7 +12,7 @@ from pathlib import Path
 
 import host
 
-CEILING = 30
+CEILING = 16
 
 
 def _with_any(root: Path) -> list[str]:

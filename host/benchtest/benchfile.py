@@ -132,7 +132,7 @@ class BenchSpec:
     def base_dir(self) -> Path:
         return self.path.parent if self.path is not None else Path.cwd()
 
-    def node_factory(self) -> Callable[..., Any] | None:
+    def node_factory(self) -> Callable[..., object] | None:
         """The node class a model/c device is built with (None: the implementation's own)."""
         if self.device.node is None:
             return None
@@ -379,7 +379,7 @@ def _combination(spec: BenchSpec, src: str) -> None:
         )
 
 
-def load_object(ref: str, base_dir: Path, *, where: str) -> Callable[..., Any]:
+def load_object(ref: str, base_dir: Path, *, where: str) -> Callable[..., object]:
     """``module:attr`` (importable) or ``file.py:attr`` (a file beside the bench file)."""
     module_name, sep, attr = ref.rpartition(":")
     if not sep or not module_name or not attr:

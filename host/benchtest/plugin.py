@@ -40,12 +40,18 @@ import re
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
 from host.analysis.verdict import Check, Verdict, worst
 from host.errors import PneubenchError
+
+if TYPE_CHECKING:
+    from host.benchtest.benchfile import BenchSpec
+    from host.benchtest.requirements import Requirements
+    from host.benchtest.session import BenchSession
+    from host.interfaces.faultspec import FaultSpec
 
 # Deferred imports below say "deferred: light start": pytest loads this plugin in every run
 # of the environment, and the bench (the DBC, numpy, the plant) loads only for a bench test.
@@ -128,7 +134,7 @@ def requirement_ids(item: pytest.Item) -> tuple[str, ...]:
     return tuple(ids)
 
 
-def as_faults(value: Any) -> tuple[Any, ...]:
+def as_faults(value: object) -> tuple[FaultSpec, ...]:
     """Faults from a marker or a parameter: text (``;``-separated), FaultSpecs, or lists."""
     from host.interfaces.faultspec import FaultSpec, parse_many  # deferred: light start
 
@@ -160,14 +166,14 @@ class BenchPlugin:
         out = config.getoption("bench_out") or config.getini("bench_out") or DEFAULT_OUT
         self.out = (base / out).resolve()
         self.bench_name = config.getoption("bench_file") or config.getini("bench_file") or "model"
-        self._spec: Any = None
-        self.requirements: Any = None
+        self._spec: BenchSpec | None = None
+        self.requirements: Requirements | None = None
         self.results: dict[str, Any] = {}
         self.collected: dict[str, tuple[str, ...]] = {}
         self.worker = hasattr(config, "workerinput")
 
     # -- the bench file and the requirements ---------------------------------------------
-    def spec(self) -> Any:
+    def spec(self) -> BenchSpec:
         if self._spec is None:
             from host.benchtest.benchfile import load  # deferred: light start
 
@@ -182,7 +188,7 @@ class BenchPlugin:
                 raise pytest.UsageError(str(exc)) from None
         return self._spec
 
-    def load_requirements(self) -> Any:
+    def load_requirements(self) -> Requirements:
         from host.benchtest.requirements import Requirements, load  # deferred: light start
 
         if self.requirements is None:
@@ -414,7 +420,7 @@ class BenchPlugin:
             Verdict.parse(t.verdict) for t in self.results.values() if t.verdict != "SKIPPED"
         )
 
-    def pytest_terminal_summary(self, terminalreporter: Any) -> None:
+    def pytest_terminal_summary(self, terminalreporter: pytest.TerminalReporter) -> None:
         if self.worker or not self.results:
             return
         from host.benchtest.report import by_requirement  # deferred: light start
@@ -456,7 +462,7 @@ def _load_note() -> list[str]:
 
 
 @pytest.fixture
-def bench_faults(request: pytest.FixtureRequest) -> tuple[Any, ...]:
+def bench_faults(request: pytest.FixtureRequest) -> tuple[FaultSpec, ...]:
     """The test's faults: its ``faults`` markers (parametrize this fixture for others)."""
     return tuple(f for m in request.node.iter_markers("faults") for f in as_faults(list(m.args)))
 
@@ -475,7 +481,7 @@ def _measure_marks(node: pytest.Item) -> tuple[tuple[str, ...], int]:
 
 
 @pytest.fixture
-def bench(request: pytest.FixtureRequest, bench_faults: Any) -> Iterator[Any]:
+def bench(request: pytest.FixtureRequest, bench_faults: object) -> Iterator[BenchSession]:
     """A bench of the test's own (:class:`host.benchtest.session.BenchSession`), built from the
     bench file on a private bus, the test's faults on its connections; its trace, checks and
     plots kept in the test's folder under ``--bench-out``."""

@@ -56,7 +56,7 @@ class Evidence:
     lines: tuple[float, ...] = ()
     message: str | None = None
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> dict[str, object]:
         return {
             "signals": list(self.signals),
             "start_s": self.start_s,
@@ -75,7 +75,7 @@ class Judged:
     evidence: Evidence | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> dict[str, object]:
         return {
             **self.check.to_json(),
             "evidence": self.evidence.to_json() if self.evidence else None,

@@ -58,7 +58,7 @@ class TestResult:
     folder: str | None = None
     data: dict[str, Any] = field(default_factory=dict)
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> dict[str, object]:
         return {
             "nodeid": self.nodeid,
             "verdict": self.verdict,
@@ -348,10 +348,10 @@ def write_summary(
     return path
 
 
-def load_checks(folder: Path) -> dict[str, Any]:
+def load_checks(folder: Path) -> dict[str, object]:
     """A test's ``checks.json`` (empty if it wrote none: a test that did not get its bench)."""
     try:
-        data: dict[str, Any] = json.loads((folder / "checks.json").read_text())
+        data: dict[str, object] = json.loads((folder / "checks.json").read_text())
         return data
     except (OSError, ValueError):
         return {}

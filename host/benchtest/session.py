@@ -60,6 +60,7 @@ from host.analysis.expect import (
 )
 from host.analysis.measurement import MF4_NAME, Measurement
 from host.analysis.signals import Samples, message_id, resolve, samples
+from host.analysis.trace import Record
 from host.analysis.verdict import Check, Judgement, Verdict
 from host.bench.external import ExternalDevice, RigPlant
 from host.bench.lockstep import Bench, BenchOptions, DeviceSlot
@@ -358,7 +359,7 @@ class BenchSession:
         return self.out_dir / "trace.blf"
 
     @property
-    def records(self) -> list[Any]:
+    def records(self) -> list[Record]:
         bench = self._bench if self._bench is not None else self._closed
         return bench.recorder.records if bench is not None else []
 
@@ -849,7 +850,7 @@ class BenchSession:
         )
 
     # -- the report's view ---------------------------------------------------------------
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> dict[str, object]:
         """The test's bench, checks, events and trace, as the report reads them."""
         return {
             "bench": self.spec.name,
