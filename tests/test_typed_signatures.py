@@ -12,7 +12,7 @@ from pathlib import Path
 
 import host
 
-CEILING = 16
+CEILING = 15
 
 
 def _with_any(root: Path) -> list[str]:

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from dbc.enums import CONTROLLER_NAMES
+from host.analysis.identify_types import IdentifyReport
 from host.commands import HelpFormatter, Number, Numbers, add_study_output_options, count, seconds
 from host.commands.plant import parse_overrides
 from host.design.experiment import DEFAULT_GAINS, KINDS, Experiment, Setup
@@ -179,7 +180,7 @@ def _do_identify(args: argparse.Namespace) -> int:
     return 0 if all(r["valid"] for r in result["amplitudes"]) else 1
 
 
-def _print(result: dict, out: Path) -> None:
+def _print(result: IdentifyReport, out: Path) -> None:
     for run in result["amplitudes"]:
         est = run["estimate"]
         good, n = sum(est["good"]), len(est["good"])

@@ -606,7 +606,7 @@ def identify(
     progress: Progress | None = None,
     engine: str = engines.DEFAULT,
     firmware: str | None = None,
-) -> dict[str, Any]:
+) -> IdentifyReport:
     """Every amplitude's run, identify.json and identify.png in ``out_dir``.
 
     ``engine``, ``firmware``: the runs' bench engine (:func:`host.bench.engines.resolve`;
@@ -651,4 +651,4 @@ def identify(
     }
     result["plot"] = str(plot_bode(result, out_dir))
     write_json(out_dir / "identify.json", result)
-    return cast("dict[str, Any]", result)  # commands/identify.py reads it as a plain dict
+    return result
