@@ -12,7 +12,7 @@ from pathlib import Path
 
 import host
 
-CEILING = 15
+CEILING = 10
 
 
 def _with_any(root: Path) -> list[str]:

@@ -26,7 +26,7 @@ from host.commands import (
 from host.errors import UsageError
 from host.interfaces.faultspec import KINDS, parse
 from host.scenario import load
-from host.studies.faults.run import run_faults
+from host.studies.faults.run import FaultsReport, run_faults
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -95,7 +95,7 @@ def _do_faults(args: argparse.Namespace) -> int:
     return verdict_status(report, say=args.quiet or args.json)
 
 
-def print_report(r: dict[str, Any]) -> None:
+def print_report(r: FaultsReport) -> None:
     console = Console()
     for style, text in verdict_lines(r):
         console.print(f"[{style}]{escape(text)}[/{style}]" if style else escape(text))

@@ -38,13 +38,15 @@ valid.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 from dbc import PERIOD_S
 from dbc.enums import NodeState
 from host.analysis.events import PROBLEMS
 from host.analysis.metrics import Series
+from host.analysis.metrics_types import Metrics, as_metrics
 from host.analysis.verdict import Check, Judgement, Verdict, worst
 from host.bench.lockstep import BenchOptions, BenchResult, run
 from host.errors import BenchError, UsageError
@@ -52,10 +54,82 @@ from host.interfaces.faultspec import FaultSpec
 from host.jsonfile import write_json
 from host.outdir import writes_into
 from host.scenario import Scenario, initial_params
-from host.studies.faults.plot import plot_faults
+from host.studies.faults.plot import FaultWindow, plot_faults
 
 SAFE = int(NodeState.SAFE)
 READY = int(NodeState.READY)
+
+
+class InjectedFault(TypedDict):
+    """What one fault did over the run (summed over its node's connections)."""
+
+    node: str
+    windows: int
+    injected: dict[str, int]
+    affected_periods: list[list[int]]
+
+
+class TimeToSafe(TypedDict):
+    """Seconds from the start of the faults' run of periods to each SAFE entry."""
+
+    max: float | None
+    median: float | None
+    each: list[float]
+
+
+class SafeReport(TypedDict):
+    """faults.json's ``safe``: the SAFE entries of both runs."""
+
+    clean_entries: int
+    entries: int
+    entry_times_s: list[float]
+    recoveries: int
+    windows: int
+    time_to_safe_s: TimeToSafe
+    entries_without_fault_before: int
+    final_state: object
+
+
+class RunTracking(TypedDict):
+    ise_m2s: float
+    max_abs_error_m: float | None
+
+
+class SettledError(TypedDict):
+    clean: float | None
+    faulted: float | None
+
+
+class TrackingReport(TypedDict):
+    """faults.json's ``tracking``: both runs' errors, and how far apart the rods went."""
+
+    clean: RunTracking
+    faulted: RunTracking
+    settled_max_abs_error_m: SettledError
+    max_position_difference_m: float | None
+
+
+class FaultsReport(TypedDict, total=False):
+    """faults.json (:func:`run_faults`): :func:`compare`'s keys, then the run's seed, clock,
+    firmware, judgement, verdict and plot."""
+
+    scenario: str
+    controller: str
+    duration_s: float
+    faults: list[str]
+    injected: dict[str, InjectedFault]
+    detected: dict[str, dict[str, object]]
+    safe: SafeReport
+    tracking: TrackingReport
+    stale_ticks: int
+    windows: list[FaultWindow]
+    runs: dict[str, str]
+    seed: int
+    clock: str
+    firmware: str
+    judgement: dict[str, object]
+    verdict: str
+    plot: str
 
 
 @writes_into("out_dir")
@@ -67,9 +141,9 @@ def run_faults(
     out_dir: Path,
     clock: str = "lockstep",
     plots: bool = True,
-    progress: Any = None,
+    progress: Callable[[int, int], None] | None = None,
     firmware: str = "python",
-) -> dict[str, Any]:
+) -> FaultsReport:
     """Run clean and faulted; write ``clean/``, ``faulted/``, ``faults.json`` (and the plot).
 
     ``firmware``: the firmware both runs use (:mod:`host.bench.firmware`).
@@ -77,9 +151,18 @@ def run_faults(
     if not faults:
         raise UsageError("no fault given: --fault NAME[:key=value,...] or a [[fault]] table")
     out = Path(out_dir)
-    both = {"seed": seed, "clock": clock, "progress": progress, "firmware": firmware}
-    clean = one_run(scenario, (), out_dir=out / "clean", **both)
-    faulted = one_run(scenario, faults, out_dir=out / "faulted", **both)
+    clean, faulted = (
+        one_run(
+            scenario,
+            fs,
+            out_dir=out / name,
+            seed=seed,
+            clock=clock,
+            progress=progress,
+            firmware=firmware,
+        )
+        for name, fs in (("clean", ()), ("faulted", faults))
+    )
     s_clean, s_fault = clean.series, faulted.series
     if s_clean is None or s_fault is None:
         raise BenchError(f"{scenario.name}: a run recorded no frames to compare")
@@ -97,9 +180,13 @@ def run_faults(
 
 
 def judge_faults(
-    scenario: Scenario, report: dict[str, Any], clean: dict[str, Any], faulted: dict[str, Any]
+    scenario: Scenario,
+    report: FaultsReport,
+    clean: Mapping[str, object],
+    faulted: Mapping[str, object],
 ) -> Judgement:
     """What the firmware promises under faults, judged (the module docstring)."""
+    clean, faulted = as_metrics(clean), as_metrics(faulted)  # the two runs' metrics.json
     params = initial_params(scenario)
     periods = max(params.fb_timeout_periods, params.sp_timeout_periods) + 1
     limit_s = round(periods * PERIOD_S, 6)
@@ -154,7 +241,7 @@ def judge_faults(
     return Judgement((*checks, *noted, *onset))
 
 
-def _failed(m: dict[str, Any]) -> list[str]:
+def _failed(m: Metrics) -> list[str]:
     return [
         f"{c['name']}: {c['detail']}" for c in m["judgement"]["checks"] if c["verdict"] != "PASS"
     ]
@@ -171,7 +258,7 @@ def one_run(
     seed: int,
     out_dir: Path,
     clock: str = "lockstep",
-    progress: Any = None,
+    progress: Callable[[int, int], None] | None = None,
     firmware: str = "python",
 ) -> BenchResult:
     """One bench run of the scenario with exactly these faults (none: the fault-free run)."""
@@ -259,7 +346,7 @@ def compare(
     faulted: BenchResult,
     s_clean: Series,
     s_fault: Series,
-) -> dict[str, Any]:
+) -> FaultsReport:
     """The report of the module docstring from the two runs."""
     mc, mf = clean.metrics, faulted.metrics
     fault_info = mf.get("faults") or {"faults": {}, "windows": []}
@@ -307,8 +394,8 @@ def _detected(mc: dict[str, Any], mf: dict[str, Any]) -> dict[str, Any]:
 
 
 def _safe(
-    s_clean: Series, s_fault: Series, fault_info: dict[str, Any], final_state: Any
-) -> dict[str, Any]:
+    s_clean: Series, s_fault: Series, fault_info: dict[str, Any], final_state: object
+) -> SafeReport:
     """The SAFE entries of both runs, and the time from each fault to the SAFE it caused."""
     safe_times = _entries(s_fault, SAFE)
     reached, unexplained = _time_to_safe(safe_times, fault_info)
@@ -354,7 +441,7 @@ def _time_to_safe(safe_times: list[float], fault_info: dict[str, Any]) -> tuple[
 
 def _tracking(
     mc: dict[str, Any], mf: dict[str, Any], s_clean: Series, s_fault: Series
-) -> dict[str, Any]:
+) -> TrackingReport:
     """The tracking error of both runs, and how far apart the rods went."""
     e_c, e_f = _errors(s_clean), _errors(s_fault)
     dy = [
