@@ -12,7 +12,7 @@ from pathlib import Path
 
 import host
 
-CEILING = 10
+CEILING = 4
 
 
 def _with_any(root: Path) -> list[str]:

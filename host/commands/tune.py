@@ -24,7 +24,7 @@ from host.errors import UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.scenario import load
 from host.studies.tune import DEFAULT_SPACES, TuneSettings, Weights, parse_space
-from host.studies.tune_report import tune_and_report
+from host.studies.tune_report import TuneReport, tune_and_report
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -249,8 +249,9 @@ def _push_bus(text: str) -> dict[str, Any]:
     return bus_kwargs(ns) or {}
 
 
-def _push(kwargs: dict[str, Any], start: Params, report: dict[str, Any]) -> None:
+def _push(kwargs: dict[str, Any], start: Params, report: TuneReport) -> None:
     best = report["best"]
+    assert best is not None  # checked by the caller: no best, no push
     bus = open_bus(kwargs)
     try:  # the whole set the tune ran: the scenario's starting set with the tuned values
         result = gains.push(bus, gains.merged(start, best["gains_raw"]))

@@ -81,6 +81,21 @@ class OptimizerJson(TypedDict):
     message: str | None
 
 
+class TuneEntry(TypedDict, total=False):
+    """One evaluation of a tune (tune.json's ``evaluations``): the candidate, and its cost
+    and metrics once run; ``refused`` (not run: the firmware would refuse the set) or
+    ``repeat`` (a set already run: its figures again)."""
+
+    n: int
+    gains: dict[str, float]
+    gains_raw: dict[str, int]
+    cost: float
+    refused: str
+    repeat: bool
+    components: dict[str, float]
+    metrics: EvalResult
+
+
 class TuneRun(TypedDict):
     """What :func:`run_tune` tells of the search (merged into tune.json)."""
 
@@ -215,13 +230,13 @@ class TuneLog:
     """Every evaluation of a tune, in the order the optimiser asked for them."""
 
     dims: list[Dimension]
-    evaluations: list[dict[str, Any]] = field(default_factory=list)
+    evaluations: list[TuneEntry] = field(default_factory=list)
     refused: int = 0
     repeats: int = 0
-    cache: dict[tuple[int, ...], dict[str, Any]] = field(default_factory=dict)
+    cache: dict[tuple[int, ...], TuneEntry] = field(default_factory=dict)
 
     @property
-    def best(self) -> dict[str, Any] | None:
+    def best(self) -> TuneEntry | None:
         """The lowest cost of the candidates that ran and were costed (None if none was)."""
         ran = [e for e in self.evaluations if costed(e)]
         return min(ran, key=lambda e: e["cost"]) if ran else None
@@ -249,7 +264,7 @@ class Tuner:
         weights: Weights,
         engine: Engine,
         *,
-        progress: Callable[[dict[str, object]], None] | None = None,
+        progress: Callable[[TuneEntry], None] | None = None,
         bench: Resolved | None = None,
     ):
         self.scenario = scenario
@@ -262,11 +277,11 @@ class Tuner:
 
     def map(self, func: Callable[..., float], xs: Sequence[Sequence[float]]) -> list[float]:
         """scipy's ``workers`` protocol: the costs of a generation, in order (``func`` unused)."""
-        entries: list[dict[str, Any]] = []
+        entries: list[TuneEntry] = []
         todo: list[tuple[int, dict[str, int]]] = []
         for x in xs:
             raw = raw_of(self.dims, x)
-            entry: dict[str, Any] = {
+            entry: TuneEntry = {
                 "n": len(self.log.evaluations) + len(entries),
                 "gains": {
                     short_name(d.param): float(physical(d.param, raw[d.name])) for d in self.dims
@@ -276,10 +291,11 @@ class Tuner:
             why = refusal({**self.scenario.gains, **raw})
             key = tuple(raw.values())
             if why is not None:
-                entry.update(cost=REFUSED_COST, refused=why)
+                entry.update({"cost": REFUSED_COST, "refused": why})
                 self.log.refused += 1
             elif key in self.log.cache:
-                entry.update(self.log.cache[key], repeat=True)
+                entry.update(self.log.cache[key])
+                entry["repeat"] = True
                 self.log.repeats += 1
             else:
                 todo.append((len(entries), raw))
@@ -293,7 +309,7 @@ class Tuner:
         def done(i: int, result: EvalResult) -> None:
             entry = entries[todo[i][0]]
             cost, parts = cost_of(result, self.weights)
-            entry.update(cost=cost, components=parts, metrics=result)
+            entry.update({"cost": cost, "components": parts, "metrics": result})
             self.log.cache[tuple(todo[i][1].values())] = {
                 "cost": cost,
                 "components": parts,

@@ -20,8 +20,9 @@ Ctrl-C stops the optimiser cleanly and keeps the best found so far.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 from rich.console import Console
 from rich.markup import escape
@@ -45,10 +46,14 @@ from host.jsonfile import write_json, write_text
 from host.outdir import writes_into
 from host.scenario import Scenario
 from host.studies.engine import open_client
-from host.studies.evaluation import Candidate, evaluation_metrics, options
+from host.studies.evaluation import Candidate, EvalResult, evaluation_metrics, options
 from host.studies.tune import (
     REFUSED_COST,
     Dimension,
+    DimensionJson,
+    OptimizerJson,
+    StopReason,
+    TuneEntry,
     TuneLog,
     Tuner,
     TuneSettings,
@@ -64,6 +69,65 @@ GOAL_SETTLING_S = 0.5
 GOAL_OVERSHOOT_PCT = 5.0
 
 
+class BetterRun(TypedDict):
+    """A run better than the best set on both plotted goals (tune.json's
+    ``better_on_both_plotted_goals``)."""
+
+    evaluation: int
+    gains: dict[str, float]
+    gains_raw: dict[str, int]
+    settling_time_s: float
+    overshoot_pct: float | None
+    ise_m2s: float | None
+    cost: float
+
+
+class StartEntry(TypedDict):
+    """tune.json's ``start``: the starting set, its cost and the evaluation's metrics."""
+
+    gains_raw_all: dict[str, int]
+    gains_raw: dict[str, int]
+    gains: dict[str, float]
+    cost: float
+    components: dict[str, float]
+    metrics: EvalResult
+
+
+class BestEntry(TypedDict):
+    """tune.json's ``best``: the lowest-cost set and the evaluation it came from."""
+
+    gains_raw: dict[str, int]
+    gains: dict[str, float]
+    cost: float
+    components: dict[str, float]
+    metrics: EvalResult
+    evaluation: int
+
+
+class TuneReport(TypedDict, total=False):
+    """tune.json, as :func:`tune_and_report` writes it (``out`` and ``plots`` last)."""
+
+    better_on_both_plotted_goals: list[BetterRun]
+    scenario: str
+    controller: str
+    space: dict[str, DimensionJson]
+    weights: dict[str, float]
+    engine: str
+    bench_engine: dict[str, str | None]
+    wall_s: float
+    interrupted: bool
+    stopped: StopReason
+    optimizer: OptimizerJson
+    evaluations_run: int
+    refused: int
+    repeats: int
+    start: StartEntry
+    best: BestEntry | None
+    evaluations: list[TuneEntry]
+    out: str
+    plots: list[str]
+
+
 @writes_into("out")
 def tune_and_report(
     sc: Scenario,
@@ -77,7 +141,7 @@ def tune_and_report(
     quiet: bool,
     bench_engine: str = engines.DEFAULT,
     firmware: str | None = None,
-) -> dict[str, Any]:
+) -> TuneReport:
     out.mkdir(parents=True, exist_ok=True)
     start_raw = Params(**sc.gains).as_dict()
     bench = engines.resolve(bench_engine, firmware, options(Candidate(sc), out))
@@ -96,7 +160,7 @@ def tune_and_report(
     log = tuner.log
     # the starting set once, with its trace (start/): its metrics are the evaluation's
     start_run = engines.run(_traced(sc, out / "start", bench), bench.engine)
-    report: dict[str, Any] = {
+    report: TuneReport = {
         "better_on_both_plotted_goals": [],
         "scenario": sc.name,
         "controller": sc.controller,
@@ -128,7 +192,7 @@ def tune_and_report(
 
 def _start_entry(
     start_run: BenchResult, start_raw: dict[str, int], dims: list[Dimension], weights: Weights
-) -> dict[str, Any]:
+) -> StartEntry:
     """tune.json's ``start``: the starting set (all of it raw, the tuned ones also physical),
     its cost, the cost's components and the evaluation's metrics."""
     start_result = evaluation_metrics(start_run.metrics)
@@ -144,9 +208,9 @@ def _start_entry(
 
 
 def _report_best(
-    report: dict[str, Any],
+    report: TuneReport,
     log: TuneLog,
-    best_entry: dict[str, Any],
+    best_entry: TuneEntry,
     sc: Scenario,
     start_run: BenchResult,
     start_raw: dict[str, int],
@@ -176,9 +240,10 @@ def _report_best(
     return plots
 
 
-def _tune_plots(evaluations: list[dict[str, Any]], out: Path, *, title: str) -> list[Path]:
+def _tune_plots(evaluations: list[TuneEntry], out: Path, *, title: str) -> list[Path]:
     """convergence.png and pareto.png."""
-    plots = plot_convergence(evaluations, out, title=title, refused_cost=REFUSED_COST)
+    costs = [{"n": e["n"], "cost": e["cost"]} for e in evaluations]  # what it plots
+    plots = plot_convergence(costs, out, title=title, refused_cost=REFUSED_COST)
     plots += plot_pareto(
         _pareto_points(evaluations),
         out,
@@ -208,7 +273,7 @@ def _progress(budget: int, quiet: bool) -> tuple[Any, Any]:
     task = bar.add_task("tune", total=budget, best="-")
     best = [float("inf")]
 
-    def update(entry: dict[str, Any]) -> None:
+    def update(entry: TuneEntry) -> None:
         best[0] = min(best[0], entry["cost"])
         shown = f"{best[0]:.4g}" if best[0] < REFUSED_COST else "-"
         bar.update(task, advance=1, best=shown)
@@ -216,7 +281,7 @@ def _progress(budget: int, quiet: bool) -> tuple[Any, Any]:
     return bar, update
 
 
-def dominating(evaluations: list[dict[str, Any]], best: dict[str, Any]) -> list[dict[str, Any]]:
+def dominating(evaluations: Sequence[TuneEntry], best: TuneEntry) -> list[BetterRun]:
     """Runs better than the best set on both goals ``pareto.png`` plots (first-step settling
     and overshoot), held within +-2 mm and clean, fewest cost first (at most 5): the cost
     weighs ISE and the summed settling too, so it may pick a set these beat on both."""
@@ -224,7 +289,7 @@ def dominating(evaluations: list[dict[str, Any]], best: dict[str, Any]) -> list[
     b_settle, b_os = bm.get("settling_time_s"), float(bm.get("overshoot_pct") or 0.0)
     if b_settle is None:
         return []
-    out = []
+    out: list[BetterRun] = []
     for e in evaluations:
         m = e.get("metrics") or {}
         settle = m.get("settling_time_s")
@@ -247,7 +312,7 @@ def dominating(evaluations: list[dict[str, Any]], best: dict[str, Any]) -> list[
     return sorted(out, key=lambda d: d["cost"])[:5]
 
 
-def goals_met(metrics: dict[str, Any]) -> list[tuple[str, bool]]:
+def goals_met(metrics: EvalResult) -> list[tuple[str, bool]]:
     """The summary's goals, each met or not by a run's metrics."""
     ise, settle = metrics.get("ise_m2s"), metrics.get("settling_time_s")
     return [
@@ -265,7 +330,7 @@ def goals_met(metrics: dict[str, Any]) -> list[tuple[str, bool]]:
     ]
 
 
-def _pareto_points(evaluations: list[dict[str, Any]]) -> list[tuple[float, float, bool]]:
+def _pareto_points(evaluations: list[TuneEntry]) -> list[tuple[float, float, bool]]:
     pts = []
     for e in evaluations:
         m = e.get("metrics") or {}
@@ -302,7 +367,7 @@ def _compare_with_best(
     return plot_comparison(runs, out, title=f"{sc.name}: starting and tuned gains")
 
 
-def print_tune(report: dict[str, Any], out: Path) -> None:
+def print_tune(report: TuneReport, out: Path) -> None:
     console = Console()
     if not console.is_terminal:
         console = Console(width=100)
@@ -378,11 +443,12 @@ def print_tune(report: dict[str, Any], out: Path) -> None:
     )  # fmt: skip
 
 
-def _print_dominating(console: Console, report: dict[str, Any]) -> None:
+def _print_dominating(console: Console, report: TuneReport) -> None:
     better = report.get("better_on_both_plotted_goals") or []
-    if not better:
+    best = report["best"]
+    if not better or best is None:  # a run beats the best only where there is a best
         return
-    b = report["best"]["metrics"]
+    b = best["metrics"]
     d = better[0]
     gains = ", ".join(
         f"{k} {format_physical(resolve(k), d['gains_raw'][resolve(k).name])}" for k in d["gains"]
@@ -393,7 +459,7 @@ def _print_dominating(console: Console, report: dict[str, Any]) -> None:
             f"evaluation {d['evaluation']} ({gains}): settling {d['settling_time_s']:.2f} s, "
             f"overshoot {d['overshoot_pct']:.1f} % against {b['settling_time_s']:.2f} s, "
             f"{b['overshoot_pct']:.1f} %, at a cost of {d['cost']:.4g} against "
-            f"{report['best']['cost']:.4g} (ISE {d['ise_m2s']:.3g} against "
+            f"{best['cost']:.4g} (ISE {d['ise_m2s']:.3g} against "
             f"{b['ise_m2s']:.3g}; the cost also sums every step's settling): its set is "
             "pareto-gains.json (pneubench run --gains)"
         )
