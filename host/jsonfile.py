@@ -22,7 +22,6 @@ import os
 import stat
 import tempfile
 from pathlib import Path
-from typing import Any
 
 from host.errors import InputError, StorageError
 
@@ -88,7 +87,7 @@ def write_json(path: Path, data: object, *, indent: int | None = 2) -> None:
     write_text(path, text + "\n")
 
 
-def read_json(path: Path) -> dict[str, Any] | None:
+def read_json(path: Path) -> dict[str, object] | None:
     """The JSON object in ``path``, or None if there is none to read."""
     try:
         data = json.loads(Path(path).read_text())

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import host
 
-CEILING = 4
+CEILING = 2
 
 
 def _with_any(root: Path) -> list[str]:

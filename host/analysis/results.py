@@ -34,6 +34,7 @@ Top-level keys beyond the trace metrics:
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -91,14 +92,14 @@ def assemble(
     clock: str | None,
     processes: bool,
     wall_s: float | None,
-    nodes: dict[str, Any] | None,
-    timing: dict[str, Any] | None = None,
+    nodes: Mapping[str, object] | None,
+    timing: Mapping[str, object] | None = None,
     deadline_misses: int = 0,
     interrupted: bool = False,
-    gain_changes: list[dict[str, Any]] | None = None,
-    kills: list[dict[str, Any]] | None = None,
+    gain_changes: Sequence[Mapping[str, object]] | None = None,
+    kills: Sequence[Mapping[str, object]] | None = None,
     t0: float | None = None,
-    extra: dict[str, Any] | None = None,
+    extra: Mapping[str, object] | None = None,
     trace_error: str | None = None,
     expectations: Expectations | None = None,
     judged: bool = True,

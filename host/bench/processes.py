@@ -49,7 +49,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, cast
 
 import can
 
@@ -621,8 +621,12 @@ def _result(
         deadline_misses=found.deadline_misses,
         interrupted=bool(stop) or host_stats.get("stopped_by") != "done",
         gain_changes=sorted(
-            [*(host_stats.get("gain_changes") or []), *(popts.pusher.log if popts.pusher else [])],
-            key=lambda g: g["t_s"],
+            [
+                # the host node's pushes, as its stats file lists them (JSON objects)
+                *cast("list[dict[str, object]]", host_stats.get("gain_changes") or []),
+                *(popts.pusher.log if popts.pusher else []),
+            ],
+            key=lambda g: cast(float, g["t_s"]),  # a gain change's time (GainChangeRecord)
         ),
         kills=kills_done,
         extra=_extra(opts, popts, nodes, bus, measured, records, scheduling),

@@ -24,9 +24,9 @@ half of a judgement's cost (benchmarks/live.py).
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -120,7 +120,7 @@ def so_far(
     *,
     done: int,
     t0: float | None,
-    gain_changes: list[dict[str, Any]] | None = None,
+    gain_changes: Sequence[Mapping[str, object]] | None = None,
 ) -> SoFar | None:
     """The judgement of the run's judgeable part (None while nothing can be judged)."""
     n, steps = judged_ticks(sc, done)
@@ -133,7 +133,7 @@ def so_far(
         processes=False,
         wall_s=None,
         nodes=None,
-        gain_changes=[g for g in gain_changes or [] if g.get("tick", 0) < n],
+        gain_changes=[g for g in gain_changes or [] if cast(int, g.get("tick", 0)) < n],
         t0=t0,
     )
     return SoFar(n, str(m["verdict"]), list(m["problems"]), list(m["events"]), steps, m)
