@@ -34,6 +34,7 @@ Top-level keys beyond the trace metrics:
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,7 @@ from host.analysis.frames import Frames, FrameTable
 from host.analysis.judge import described, judge
 from host.analysis.measurement import Measurement
 from host.analysis.metrics import Series
+from host.analysis.metrics_types import EventRecord
 from host.analysis.trace import Record
 from host.scenario import Expectations, Scenario
 
@@ -90,14 +92,14 @@ def assemble(
     clock: str | None,
     processes: bool,
     wall_s: float | None,
-    nodes: dict[str, Any] | None,
-    timing: dict[str, Any] | None = None,
+    nodes: Mapping[str, object] | None,
+    timing: Mapping[str, object] | None = None,
     deadline_misses: int = 0,
     interrupted: bool = False,
-    gain_changes: list[dict[str, Any]] | None = None,
-    kills: list[dict[str, Any]] | None = None,
+    gain_changes: Sequence[Mapping[str, object]] | None = None,
+    kills: Sequence[Mapping[str, object]] | None = None,
     t0: float | None = None,
-    extra: dict[str, Any] | None = None,
+    extra: Mapping[str, object] | None = None,
     trace_error: str | None = None,
     expectations: Expectations | None = None,
     judged: bool = True,
@@ -117,7 +119,7 @@ def assemble(
     """
     m: dict[str, Any] = {"scenario": sc.name if sc is not None else None}
     series = None
-    trace_events: list[dict[str, Any]] = []
+    trace_events: list[EventRecord] = []
     if records:
         records, t0, n, cut = _experiment_frames(sc, records, t0, interrupted=interrupted)
         if cut is not None:
@@ -176,7 +178,7 @@ def _judge_into(
 
 def _experiment_frames(
     sc: Scenario | None, records: Frames, t0: float | None, *, interrupted: bool
-) -> tuple[FrameTable, float, int | None, dict[str, Any] | None]:
+) -> tuple[FrameTable, float, int | None, EventRecord | None]:
     """The experiment's frames, its tick 0 and ticks, and a ``truncated`` event or None.
 
     The experiment lasts the scenario's ticks (a run), else what the trace's

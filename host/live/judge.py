@@ -24,14 +24,15 @@ half of a judgement's cost (benchmarks/live.py).
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from host.analysis.frames import Frames, FrameTable
 from host.analysis.metrics import STEP_MIN_M
+from host.analysis.metrics_types import EventRecord
 from host.analysis.results import assemble
 from host.analysis.trace import Record
 from host.scenario import Scenario
@@ -51,7 +52,7 @@ class SoFar:
     verdict: str
     """``pass`` or ``fail``, as metrics.json's ``verdict`` would say of that part."""
     problems: list[str]
-    events: list[dict[str, Any]]
+    events: list[EventRecord]
     steps_judged: int
     metrics: dict[str, Any] = field(repr=False)
 
@@ -119,7 +120,7 @@ def so_far(
     *,
     done: int,
     t0: float | None,
-    gain_changes: list[dict[str, Any]] | None = None,
+    gain_changes: Sequence[Mapping[str, object]] | None = None,
 ) -> SoFar | None:
     """The judgement of the run's judgeable part (None while nothing can be judged)."""
     n, steps = judged_ticks(sc, done)
@@ -132,7 +133,7 @@ def so_far(
         processes=False,
         wall_s=None,
         nodes=None,
-        gain_changes=[g for g in gain_changes or [] if g.get("tick", 0) < n],
+        gain_changes=[g for g in gain_changes or [] if cast(int, g.get("tick", 0)) < n],
         t0=t0,
     )
     return SoFar(n, str(m["verdict"]), list(m["problems"]), list(m["events"]), steps, m)
