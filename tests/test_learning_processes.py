@@ -59,6 +59,23 @@ def test_a_miss_just_after_a_trials_start_disturbs_the_trial_before_it_too() -> 
     assert sorted(disturbed_trials(sc, _metrics([[3.6, 3.61]], []))) == [2]  # well inside
 
 
+def test_the_trials_the_firmware_spent_in_safe_after_the_benchs_stall_are_disturbed() -> None:
+    """CI, quiet machine: a 0.4 s stall in trial 10 (17.0-18.7 s) sent the firmware to SAFE
+    at 18.44 s, out of it at 19.45 s; it 'froze' trial 11, which the bench had not marked.
+    A SAFE entry of the firmware's own, away from any miss, disturbs nothing."""
+    sc = with_trials(load("fast-cycle"), 14)
+    m = _metrics([[17.997, 18.0], [18.405, 18.514]], [])
+    m["events"] = [
+        {"t_s": 18.44, "node": "firmware", "kind": "safe_entry", "detail": "fb timeout"},
+        {"t_s": 19.45, "node": "firmware", "kind": "safe_exit", "detail": "SAFE -> READY"},
+        {"t_s": 20.9, "node": "firmware", "kind": "safe_entry", "detail": "its own"},
+        {"t_s": 21.5, "node": "firmware", "kind": "safe_exit", "detail": "SAFE -> READY"},
+    ]
+    found = disturbed_trials(sc, m)
+    assert sorted(found) == [10, 11]
+    assert found[11].startswith("the firmware was out of control from 18.44 to 19.50 s")
+
+
 def test_a_trial_whose_trial_start_came_late_is_disturbed() -> None:
     """The host fell 8 periods behind and caught up (measured at load 8: trial 27's
     TrialStart 8 periods late): the firmware started that trial late and the next

@@ -309,6 +309,7 @@ def disturbed_trials(sc: Scenario, m: Mapping[str, object]) -> dict[int, str]:
     m = as_metrics(m)
     timing = cast("dict[str, Any]", m.get("timing") or {})  # free-form JSON to the types
     spans = [(float(a), float(b)) for a, b in timing.get("bench_disturbed_s") or []]
+    safe = safe_after_bench(m, spans)
     frames = [
         f
         for f in timing.get("late_frames") or []
@@ -324,6 +325,12 @@ def disturbed_trials(sc: Scenario, m: Mapping[str, object]) -> dict[int, str]:
         t0, t1 = k0 * PERIOD_S - edge, k1 * PERIOD_S + edge
         hits = [(a, b) for a, b in spans if a < t1 and b >= t0]
         if not hits:
+            held = next(((a, b) for a, b in safe if a < t1 and b >= t0), None)
+            if held is not None:
+                out[i] = (
+                    f"the firmware was out of control from {held[0]:.2f} to {held[1]:.2f} s: "
+                    "SAFE after the bench's miss, then its re-arm"
+                )
             continue
         first = next((f for f in frames if t0 <= f["t_s"] < t1), None)
         out[i] = (
@@ -334,6 +341,35 @@ def disturbed_trials(sc: Scenario, m: Mapping[str, object]) -> dict[int, str]:
         )
     for i, why in late_trial_starts(sc, m).items():
         out.setdefault(i, why)
+    return out
+
+
+SAFE_AFTER_MISS_S = 0.2
+"""A SAFE entry this soon after a span the bench disturbed is that span's: the firmware's
+input timeouts (30-50 ms) fired on the frames the bench did not deliver."""
+
+
+def safe_after_bench(
+    m: Mapping[str, object], spans: list[tuple[float, float]]
+) -> list[tuple[float, float]]:
+    """(entry, exit + the edge) of each SAFE entry the bench's misses caused (within
+    :data:`SAFE_AFTER_MISS_S` of a disturbed span): until the firmware is back, every trial
+    it overlaps ran without control, which the bench's miss did (measured: a 0.4 s stall
+    in trial 10 sent it to SAFE until 19.45 s, and it 'froze' trial 11).  A SAFE entry of
+    the firmware's own, away from any miss, is not in it."""
+    events = [e for e in as_metrics(m).get("events") or [] if e.get("node") == "firmware"]
+    out: list[tuple[float, float]] = []
+    for e in events:
+        if e["kind"] != "safe_entry":
+            continue
+        t = float(e["t_s"])
+        if not any(a <= t <= b + SAFE_AFTER_MISS_S for a, b in spans):
+            continue
+        back = next(
+            (float(x["t_s"]) for x in events if x["kind"] == "safe_exit" and x["t_s"] > t),
+            math.inf,
+        )
+        out.append((t, back + TRIAL_EDGE_TICKS * PERIOD_S))
     return out
 
 
