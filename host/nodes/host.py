@@ -15,6 +15,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from bisect import bisect_left, bisect_right
 from collections.abc import Mapping
 from typing import Any
 
@@ -80,6 +81,7 @@ class HostProgram(NodeLoop):
         self._pushers: list[threading.Thread] = []
         self._trial_starts = sorted(scenario.trial_starts)
         self._last_sent = -1
+        """The period of the last SETPOINT the bus took."""
         self.trial_starts_carried = 0
         """Trial starts in periods the loop skipped, sent on the next frame instead."""
 
@@ -101,18 +103,13 @@ class HostProgram(NodeLoop):
         elif cid == dbc.PLANT_FEEDBACK_ID:
             self.feedback.arrived()
 
-    def _carried_trial_start(self, i: int, deadline: float) -> bool:
-        """True if a trial started in a period the loop skipped (it fell behind, or began
-        late) or whose SETPOINT the bus refused: this frame then carries its TrialStart,
-        periods late, and the trial is not lost from the trace and the firmware's learning;
-        logged as ``trial_start_carried``."""
-        last, self._last_sent = self._last_sent, i
-        skipped = [k for k in self._trial_starts if last < k < i]
-        if not skipped:
-            return False
-        self.trial_starts_carried += len(skipped)
-        self.note_event(deadline, "trial_start_carried", tick=skipped[-1], sent_at_tick=i)
-        return True
+    def _missed_trial_starts(self, i: int) -> list[int]:
+        """Trial starts after the last SETPOINT the bus took and before period ``i``: in
+        periods the loop skipped (it fell behind, or began late) or whose SETPOINT the bus
+        refused.  Period ``i``'s frame carries them, periods late, so that no trial is lost
+        from the trace and the firmware's learning."""
+        starts = self._trial_starts
+        return starts[bisect_right(starts, self._last_sent) : bisect_left(starts, i)]
 
     def start_at(self, epoch: float, end_t: float | None) -> None:
         super().start_at(epoch, end_t)
@@ -127,12 +124,13 @@ class HostProgram(NodeLoop):
         deadline = self.clock.deadline(k)
         self.status.close(deadline)
         self.feedback.close(deadline)
-        last = self._last_sent
-        sent = self.sender.send(
-            i, self.clock.now(), trial_start=self._carried_trial_start(i, deadline)
-        )
-        if not any(m.arbitration_id == dbc.SETPOINT_ID for m in sent):
-            self._last_sent = last  # the bus refused it: a trial start in it goes on the next
+        missed = self._missed_trial_starts(i)
+        sent = self.sender.send(i, self.clock.now(), trial_start=bool(missed))
+        if any(m.arbitration_id == dbc.SETPOINT_ID for m in sent):
+            self._last_sent = i  # else a trial start in it goes on the next frame
+            if missed:
+                self.trial_starts_carried += len(missed)
+                self.note_event(deadline, "trial_start_carried", tick=missed[-1], sent_at_tick=i)
         t_i = i * self.clock.period_s
         if self._changes and self._changes[0].t_s <= t_i + 1e-9:
             change = self._changes.pop(0)
