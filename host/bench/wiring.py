@@ -77,6 +77,16 @@ class NodeFaults:
         self.opened.append((node, bus))
         return bus
 
+    def counted(self, name: str, what: str) -> int:
+        """How many frames the faults named ``name`` have ``what`` (``injected``,
+        ``corrupted``...) so far, summed over every connection they are on."""
+        return sum(
+            fault.counts[what]
+            for _, bus in self.opened
+            for fault in bus.faults
+            if fault.spec.name == name
+        )
+
     def report(self) -> dict[str, object]:
         """The faults, their seed, what each did (summed over a node's connections), windows."""
         by_fault: dict[str, dict[str, Any]] = {}

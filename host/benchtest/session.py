@@ -611,12 +611,7 @@ class BenchSession:
         has no such fault."""
         if not any(f.name == fault for f in self.faults):
             raise BenchError(f"this test has no {fault!r} fault")
-        return sum(
-            f.counts[what]
-            for _, bus in self.bench.faults.opened
-            for f in getattr(bus, "faults", ())
-            if f.spec.name == fault
-        )
+        return self.bench.faults.counted(fault, what)
 
     # -- expectations ------------------------------------------------------------------
     def expect(
