@@ -467,6 +467,9 @@ def test_canplayer_replays_a_recorded_run_into_a_firmware_node(process_run, tmp_
         final = json.loads(fw.lines[-1])
     finally:
         procs.close()
+    if fed <= 250 and process_run["status"] == exit_status(Verdict.INCONCLUSIVE):
+        # the recorded run's own bench missed real time (CI's VM once: 245 positions)
+        pytest.skip(f"the recorded run, INCONCLUSIVE, gave {fed} positions in its first 3 s")
     assert fed > 250
     pe = final["period_error_ms"]
     period_ms = dbc.PERIOD_S * TIME_SCALE * 1e3
