@@ -16,9 +16,10 @@ import can
 import pytest
 
 import dbc
+from host.analysis import metrics, results
 from host.analysis.trace import Record, open_record_writer, read
 from host.bench.lockstep import BenchOptions, run
-from host.bench.processes import _window
+from host.bench.processes import _experiment_of, _window
 from host.cli import main
 from host.interfaces.canbus import acceptance_filters, error_classes
 from host.nodes import NodeLoop
@@ -97,6 +98,69 @@ def test_report_of_a_slowed_trace_without_its_time_scale_is_refused(traces, tmp_
     err = capsys.readouterr().err.strip()
     assert "--time-scale 4" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "r" / "metrics.json").exists()
+
+
+def _as_run_on_a_busy_bus(records: list[Record], epoch: float) -> tuple[list[Record], float]:
+    """The lock-step frames (tick k at k x 10 ms) re-stamped from ``epoch`` as a process run
+    puts them on the bus: the host's 1 ms before the sample, the plant's 1-3 ms after
+    (jittered), the firmware's 3.5 ms after; with a 3 s pre-roll of the plant's samples at
+    3.5 ms (the nodes start at other phases)."""
+    host_ids = {dbc.SETPOINT_ID, dbc.EXPERIMENT_ID, dbc.EXPERIMENT_INFO_ID}
+    out = []
+    for r in records:
+        k = round(r.t_s / dbc.PERIOD_S)  # the lock-step trace's frames are stamped at tick k
+        t_k = epoch + k * dbc.PERIOD_S
+        if r.can_id in host_ids:
+            t = t_k - 0.001
+        elif r.can_id == dbc.PLANT_FEEDBACK_ID:
+            t = t_k + 0.001 + 0.002 * ((k * 0.618034) % 1.0)
+        else:
+            t = t_k + 0.0035
+        out.append(Record(t, r.can_id, r.data))
+    first_fb = next(r for r in records if r.can_id == dbc.PLANT_FEEDBACK_ID)
+    pre = [
+        Record(epoch + k * dbc.PERIOD_S + 0.0035, dbc.PLANT_FEEDBACK_ID, first_fb.data)
+        for k in range(-300, 0)
+    ]
+    return sorted(pre + out, key=lambda r: r.t_s), epoch
+
+
+def test_a_process_runs_metrics_are_those_the_report_of_its_trace_gives(traces, tmp_path):
+    """The run anchors tick 0 on the whole trace, as the report does: on the scenario's frames
+    alone (the pre-roll left out) the anchor moved, and SETPOINTs near a tick's edge fell into
+    other ticks than the report's (CI's VM: 83 SETPOINTs missing for the run, 79 for its
+    candump log's report)."""
+    trace, epoch = _as_run_on_a_busy_bus(read(traces["real"]), 1000.0)
+    sc = load("paper-tracking", duration_s=3.0)
+    scenario = _window(trace, epoch, sc.duration_s)
+    t_alone = metrics.experiment_window(scenario)[0]
+    t_whole = metrics.experiment_window([Record(r.t_s - epoch, r.can_id, r.data) for r in trace])[0]
+    assert t_whole - t_alone > 0.0003  # the pre-roll moves the anchor: the case in hand
+    edge = (t_alone + t_whole) / 2 - 0.005  # between the two anchors' tick edges
+    moved = {50, 120, 160, 200}
+    for i, r in enumerate(trace):
+        k = round((r.t_s + 0.001 - epoch) / dbc.PERIOD_S)
+        if r.can_id == dbc.SETPOINT_ID and k in moved:
+            trace[i] = Record(epoch + k * dbc.PERIOD_S + edge, r.can_id, r.data)
+    path = tmp_path / "trace.blf"
+    writer = open_record_writer(path)
+    for r in trace:
+        writer.write(r)
+    writer.stop()
+    assert _report(path, tmp_path / "report") in (0, 1)
+    reported = json.loads((tmp_path / "report" / "metrics.json").read_text())
+    scenario = _window(trace, epoch, sc.duration_s)
+    judged, t0 = _experiment_of(read(path), scenario, epoch, 1.0)
+    m, _ = results.assemble(
+        sc, judged, clock="realtime", processes=True, wall_s=None, nodes=None, t0=t0
+    )
+    assert reported["ticks_missing"]["setpoint"] == len(moved)  # each one fell a tick early
+    assert m["ticks_missing"] == reported["ticks_missing"]
+    assert m["ise_m2s"] == reported["ise_m2s"] and m["sim_time_s"] == reported["sim_time_s"]
+    alone, _ = results.assemble(
+        sc, scenario, clock="realtime", processes=True, wall_s=None, nodes=None, t0=None
+    )
+    assert alone["ticks_missing"] != reported["ticks_missing"]  # what the run said before
 
 
 # -- what a node takes from its bus, on the in-process buses --------------------------------

@@ -56,7 +56,7 @@ import can
 import dbc
 from dbc import PERIOD_S
 from dbc.codec import codec
-from host.analysis import results
+from host.analysis import metrics, results
 from host.analysis.artifacts import write_artifacts
 from host.analysis.measurement import DEFAULT_BITRATE, MF4_NAME, Measurement
 from host.analysis.results import RunResult
@@ -587,7 +587,9 @@ def _result(
     stats = {name: read_json(node_dir / f"{name}.json") for name in NODES}
     events = {name: read_events(events_path(node_dir / f"{name}.json")) for name in NODES}
     server = nodes.server_figures()
-    records = _window(read(trace_path), epoch, sc.duration_s, popts.time_scale)
+    trace = read(trace_path)
+    records = _window(trace, epoch, sc.duration_s, popts.time_scale)
+    judged, t0 = _experiment_of(trace, records, epoch, popts.time_scale)
     if opts.measure:
         stats["measure"] = read_json(node_dir / "measure.json")
     out = Path(opts.out_dir)
@@ -611,17 +613,13 @@ def _result(
     scheduling = lateness.scheduling_note(stats, server)
     m, series = results.assemble(
         sc,
-        records,
+        judged,
         clock="realtime",
         processes=True,
         wall_s=wall,
         nodes=stats,
         timing=timing,
-        # tick 0 anchored on the plant's samples, as `pneubench report` anchors the same trace.
-        # On the epoch (measured, load 1) the positions came 2.7 ms into their tick (99 % by
-        # 3.4 ms, the latest 4.8) and the firmware's commands 5.7 ms, past the rounding point:
-        # a position 2.3 ms late fell into the next tick, and run and report disagreed
-        t0=None,
+        t0=t0,
         deadline_misses=found.deadline_misses,
         interrupted=bool(stop) or host_stats.get("stopped_by") != "done",
         gain_changes=sorted(
@@ -764,6 +762,28 @@ def _wait_exit(child: _Child, timeout: float) -> None:
         child.proc.wait(timeout)
     except subprocess.TimeoutExpired:
         pass  # stopped with SIGTERM below
+
+
+def _experiment_of(
+    trace: list[Record], records: list[Record], epoch: float, scale: float
+) -> tuple[list[Record], float | None]:
+    """The frames the run's metrics are judged on, and its tick 0 (None: from those frames).
+
+    Tick 0 is anchored on the plant's samples, as `pneubench report` anchors the same trace.
+    On the epoch (measured, load 1) the positions came 2.7 ms into their tick (99 % by
+    3.4 ms, the latest 4.8) and the firmware's commands 5.7 ms, past the rounding point: a
+    position 2.3 ms late fell into the next tick, and run and report disagreed.  The anchor
+    is taken over the whole trace, pre-roll included, as the report of that trace (or of a
+    candump log of the bus) takes it: taken over the scenario's frames alone it moved by
+    the pre-roll's share of the median, and in a disturbed run (the VM's tier, a stall at
+    the start) 4 SETPOINTs near a tick's edge fell into other ticks than the report's.
+    Without EXPERIMENT frames (the host never ran) the whole trace has no grid of its own:
+    then the scenario's frames alone (``records``, :func:`_window`).
+    """
+    whole = [Record((r.t_s - epoch) / scale, r.can_id, r.data) for r in trace]
+    if not any(r.can_id == dbc.EXPERIMENT_ID for r in whole):
+        return records, None
+    return whole, metrics.experiment_window(whole)[0]
 
 
 WINDOW_LEAD_S = 0.005
