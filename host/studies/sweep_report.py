@@ -26,7 +26,7 @@ from host.outdir import writes_into
 from host.scenario import Scenario, freeze
 from host.studies.engine import Stopped, open_client
 from host.studies.evaluation import Candidate, EvalResult, evaluate, options
-from host.studies.sweep import Axis, SweepWorst, candidate, summarize
+from host.studies.sweep import Axis, SweepSummary, candidate, summarize
 
 
 class SweepPoint(TypedDict):
@@ -34,9 +34,9 @@ class SweepPoint(TypedDict):
     metrics: EvalResult
 
 
-class SweepReport(TypedDict):
-    """sweep.json: the sweep's set-up, its statistics (:class:`host.studies.sweep.SweepSummary`'s
-    keys) and every point's result."""
+class SweepReport(SweepSummary):
+    """sweep.json: the sweep's set-up, its statistics (:class:`host.studies.sweep.SweepSummary`,
+    whose keys it takes) and every point's result."""
 
     scenario: str
     controller: str
@@ -48,12 +48,6 @@ class SweepReport(TypedDict):
     wall_s: float
     runs_per_s: float | None
     interrupted: bool
-    runs: int
-    failed: int
-    within_2mm_fraction: float | None
-    clean_fraction: float | None
-    distribution: dict[str, dict[str, float] | None]
-    worst: SweepWorst | None
     points: list[SweepPoint]
 
 
