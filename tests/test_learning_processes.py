@@ -90,6 +90,43 @@ def test_a_trial_whose_trial_start_came_late_is_disturbed() -> None:
     assert disturbed_trials(sc, m) == {}
 
 
+class _Path:
+    """A run's series: the cylinder on its setpoint but where ``off`` says (tick -> error)."""
+
+    def __init__(self, n: int, off: dict[int, float]) -> None:
+        self.setpoint_m = [0.1] * n
+        self.position_m = [0.1 - off.get(k, 0.0) for k in range(n)]
+
+
+def test_a_trial_that_began_where_a_disturbed_one_left_the_cylinder_is_disturbed() -> None:
+    """CI: a 0.44 s stall of every node in trial 6 left the cylinder 16.7 mm short when
+    trial 7 began; the valve saturated and the firmware froze trial 7 by its own rule,
+    which the bench had not marked.  A trial that began on the path, after a disturbed
+    one or not, is not disturbed by it."""
+    sc = with_trials(load("fast-cycle"), 5)  # trials of 170 periods: 2 starts at 340
+    n = 5 * 170
+    m = _metrics([[2.0, 2.45]], [])  # a stall in trial 1 (1.7-3.4 s)
+    off = {k: 0.0167 for k in range(335, 345)}  # 16.7 mm short at trial 2's start
+    found = disturbed_trials(sc, m, _Path(n, off))
+    assert sorted(found) == [1, 2]
+    assert found[2] == (
+        "it began 16.7 mm off the setpoint, where disturbed trial 1 left the cylinder "
+        "(more than the +-2 mm band)"
+    )
+    # back on the path by trial 2's start: only the stalled trial is disturbed
+    assert sorted(disturbed_trials(sc, m, _Path(n, {k: 0.0015 for k in off}))) == [1]
+    # the same miss in trial 2 carried on: trial 3 began off it too, and so on
+    chained = {**off, **{k: 0.004 for k in range(505, 515)}}
+    assert sorted(disturbed_trials(sc, m, _Path(n, chained))) == [1, 2, 3]
+    # an offset at a trial's start after an undisturbed trial is the firmware's own
+    assert sorted(disturbed_trials(sc, _metrics([], []), _Path(n, off))) == []
+    # no position seen before it began: the bench cannot say it was on the path
+    blind = _Path(n, {})
+    for k in range(335, 340):
+        blind.position_m[k] = float("nan")
+    assert "no position seen" in disturbed_trials(sc, m, blind)[2]
+
+
 class _Flags:
     def __init__(self, flagged: set[int], n: int) -> None:
         self.fault_flags = [32.0 if k in flagged else 0.0 for k in range(n)]  # bit 5

@@ -56,7 +56,7 @@ from firmware_model.params import PARAMS
 from host.analysis.artifacts import write_artifacts
 from host.analysis.expect import RunFrames
 from host.analysis.judge import judge
-from host.analysis.metrics import Series
+from host.analysis.metrics import BAND_2MM_M, Series
 from host.analysis.metrics_types import (
     DesignCheck,
     LearnBench,
@@ -258,7 +258,7 @@ def build_report(
     robust = opts.payload_kg is not None and opts.payload_kg != opts.scenario.payload_at(0.0)
     frozen = frozen_trials(series, n) if series is not None else []
     design = design_check(sc, series)
-    disturbed = disturbed_trials(sc, m) if m.get("processes") else {}
+    disturbed = disturbed_trials(sc, m, series) if m.get("processes") else {}
     goal_list = goals(rms, peak, robust=robust, design=design, skip=set(disturbed))
     params = initial_params(sc)
     nodes = cast("dict[str, Any]", m.get("nodes") or {})  # free-form JSON to the types
@@ -296,7 +296,9 @@ def build_report(
     }
 
 
-def disturbed_trials(sc: Scenario, m: Mapping[str, object]) -> dict[int, str]:
+def disturbed_trials(
+    sc: Scenario, m: Mapping[str, object], series: Series | None = None
+) -> dict[int, str]:
     """Trials in which the bench's side missed, each with the first thing it missed.
 
     The bench's side missed in a trial when a frame the bench made late reached a node
@@ -304,7 +306,8 @@ def disturbed_trials(sc: Scenario, m: Mapping[str, object]) -> dict[int, str]:
     and the plant computed was then not what the experiment asked.  A deadline the bench
     missed with every frame still in time changed nothing, and does not disturb.  From
     metrics.json's ``timing``: ``bench_disturbed_s`` and ``late_frames`` (the first of
-    them, with its cause).
+    them, with its cause).  With the run's ``series``, a trial that began where a disturbed
+    one left the cylinder is disturbed too (:func:`started_off_path`).
     """
     m = as_metrics(m)
     timing = cast("dict[str, Any]", m.get("timing") or {})  # free-form JSON to the types
@@ -341,6 +344,39 @@ def disturbed_trials(sc: Scenario, m: Mapping[str, object]) -> dict[int, str]:
         )
     for i, why in late_trial_starts(sc, m).items():
         out.setdefault(i, why)
+    if series is not None:
+        out.update(started_off_path(sc, series, out))
+    return dict(sorted(out.items()))
+
+
+def started_off_path(sc: Scenario, series: Series, disturbed: Mapping[int, str]) -> dict[int, str]:
+    """Trials after a disturbed one that began with the cylinder off the experiment's path:
+    in the periods just before their start the position was more than the +-2 mm band from
+    the setpoint (or not seen).  A trial starts from the state the last one left, so the
+    bench's miss carried into it (measured in CI: a 0.44 s stall of every node in trial 6
+    left the cylinder 16.7 mm short at trial 7's start, the valve saturated on 54 of its
+    170 samples and the firmware froze it by its own rule; the run's other trials began
+    within 1.4 mm).  A disturbed trial that ends back on the path passes nothing on.
+    """
+    starts = list(sc.trial_starts)
+    r, y = series.setpoint_m, series.position_m
+    out: dict[int, str] = {}
+    for i in range(1, len(starts)):
+        if i in disturbed or (i - 1 not in disturbed and i - 1 not in out):
+            continue
+        k = starts[i]
+        errors = [
+            abs(r[j] - y[j])
+            for j in range(max(0, k - TRIAL_EDGE_TICKS), min(k, len(r)))
+            if not (math.isnan(r[j]) or math.isnan(y[j]))
+        ]
+        if not errors:
+            out[i] = f"it began after disturbed trial {i - 1} with no position seen at its start"
+        elif max(errors) > BAND_2MM_M:
+            out[i] = (
+                f"it began {max(errors) * 1e3:.1f} mm off the setpoint, where disturbed trial "
+                f"{i - 1} left the cylinder (more than the +-2 mm band)"
+            )
     return out
 
 
