@@ -337,14 +337,17 @@ def test_a_commit_no_tick_takes_is_withdrawn_and_the_failure_is_true(slave, host
     assert cal.active() == Params()
 
 
+@pytest.mark.parametrize("late_s", [0.005, 0.15], ids=["within-timeout", "past-timeout"])
 def test_a_late_answer_to_disconnect_is_not_taken_for_the_next_sessions(
-    cal, channel, host_bus
+    cal, channel, host_bus, late_s
 ) -> None:
     """A push that settles over a new session (a commit no tick takes) on a slave whose
     DISCONNECT answer comes 5 ms late: the new session's CONNECT must not take it (found with
     the C twin's slower slave: every later answer was one out of step, and the read-back
-    failed on ERR_ACCESS_LOCKED)."""
-    bus = LateDisconnectBus(can.Bus(interface=channel[0], channel=channel[1]), late_s=0.005)
+    failed on ERR_ACCESS_LOCKED).  150 ms late, past the master's 100 ms timeout: a slave
+    stalled longer than its master waits (the suite beside a CPU hog: the same failure, the
+    outcome then unknown); the fresh session waits for a quiet bus first."""
+    bus = LateDisconnectBus(can.Bus(interface=channel[0], channel=channel[1]), late_s=late_s)
     adapter = XcpAdapter(slave_of(cal), bus)  # type: ignore[arg-type]
     adapter.start()
     try:

@@ -88,6 +88,9 @@ DRAIN_MAX_FRAMES = 100_000
 """Bound on the frames dropped from the bus's queue before a session (a busy bus)."""
 SETTLE_ATTEMPTS = 3
 """Fresh sessions :meth:`GainsClient.settle` tries before it calls the outcome unknown."""
+QUIET_MAX_TIMEOUTS = 5
+"""Longest wait for a quiet bus before a fresh session, in response timeouts
+(:meth:`GainsClient.reconnect`)."""
 
 
 def _error_name(code: int | None) -> str:
@@ -305,7 +308,9 @@ class GainsClient:
             if self.bus.recv(timeout=0) is None:
                 return
 
-    def _connect(self) -> None:
+    def _connect(self, *, quiet: int = 0) -> None:
+        """CONNECT, then unlock CAL/PAG if the slave locked it (``quiet`` > 0: first wait for
+        the answers to a retried CONNECT, :meth:`_quiet` with that patience)."""
         try:
             self._xcp("CONNECT", self._master.connect)
         except XcpCommError as exc:
@@ -316,20 +321,26 @@ class GainsClient:
                 ) from exc
             raise
         self._open = True
+        if quiet:
+            self._quiet(quiet)
         status = self._xcp("GET_STATUS", self._master.getStatus)
         if status.resourceProtectionStatus.calpag:
             self._xcp("unlock CAL/PAG", self._master.cond_unlock, "calpag")
 
-    def reconnect(self) -> None:
+    def reconnect(self, patience: int = 1) -> None:
         """End the session as well as it goes and open a fresh one (the lock is kept).
 
-        Answers still queued for the old session (late ones, after a timeout)
-        are dropped first, so that none is taken for the new session's.
+        The old session's answers still on their way (late ones, after a timeout) are
+        waited for until the slave has been quiet for ``patience`` timeouts, and dropped, so that
+        none is taken for the new session's; so are the answers to a CONNECT that pyxcp
+        retried, before the new session's first command.  A slave stalled past its
+        master's timeout (measured: a loaded machine's) put every later answer one out
+        of step, and the read-back of a withdrawn commit failed on ERR_ACCESS_LOCKED.
         """
         if self._open:
-            self._disconnect()
-        self._clear_answers()
-        self._connect()
+            self._disconnect(patience)
+        self._quiet(patience)
+        self._connect(quiet=patience)
 
     def _clear_answers(self) -> None:
         """Drop the answers pyxcp's listener queued and no command has taken."""
@@ -337,7 +348,26 @@ class GainsClient:
         with transport.resQueue_condition:
             transport.resQueue.clear()
 
-    def _disconnect(self) -> None:
+    def _quiet(self, patience: int = 1) -> None:
+        """Drop answers as they come until none has come for ``patience`` response timeouts
+        (in all at most :data:`QUIET_MAX_TIMEOUTS` more)."""
+        transport = self._master.transport
+        window = patience * self._timeout
+        now = time.monotonic()
+        deadline = now + window + QUIET_MAX_TIMEOUTS * self._timeout
+        quiet_at = now + window
+        with transport.resQueue_condition:
+            while True:
+                now = time.monotonic()
+                if transport.resQueue:
+                    transport.resQueue.clear()
+                    quiet_at = now + window
+                end = min(quiet_at, deadline)
+                if now >= end:
+                    return
+                transport.resQueue_condition.wait(timeout=end - now)
+
+    def _disconnect(self, patience: int = 1) -> None:
         """DISCONNECT as one frame, its answer awaited up to the timeout but never retried.
 
         pyxcp's own disconnect retries a lost answer with SYNCH, which a slave
@@ -370,7 +400,10 @@ class GainsClient:
                     log.debug("no answer to DISCONNECT within %g s", self._timeout)
                     break
                 transport.resQueue_condition.wait(timeout=left)
+            answered = bool(transport.resQueue)
             transport.resQueue.clear()
+        if not answered:  # it may still come, and be taken for the next session's CONNECT's
+            self._quiet(patience)
 
     def __exit__(self, *exc: object) -> None:
         self._close()
@@ -542,9 +575,9 @@ class GainsClient:
         before, target = self.commit
         deadline = time.monotonic() + apply_timeout
         last: Exception = error
-        for _ in range(SETTLE_ATTEMPTS):
+        for attempt in range(SETTLE_ATTEMPTS):
             try:
-                self.reconnect()
+                self.reconnect(patience=attempt + 1)  # a slower slave each time
                 status = self.status()
                 while status.state == calib.CommitState.PENDING:
                     if time.monotonic() >= deadline:
