@@ -43,6 +43,7 @@ read: the error says the outcome is unknown.
 from __future__ import annotations
 
 import logging
+import math
 import struct
 import time
 import zlib
@@ -53,12 +54,13 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import can
 
-from dbc import XCP_MASTER_ID, XCP_SLAVE_ID
+from dbc import PERIOD_S, XCP_MASTER_ID, XCP_SLAVE_ID
 from firmware_model import calibration as calib
 from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE, PARAMS, Params, pack_image, unpack_image
 from firmware_model.xcp_slave import (
     MAX_DOWNLOAD,
     MAX_UPLOAD,
+    SESSION_IDLE_TICKS,
     SET_CAL_PAGE_XCP,
     SET_REQUEST_STORE_CAL,
     STATUS_ADDR,
@@ -91,6 +93,9 @@ SETTLE_ATTEMPTS = 3
 QUIET_MAX_TIMEOUTS = 5
 """Longest wait for a quiet bus before a fresh session, in response timeouts
 (:meth:`GainsClient.reconnect`)."""
+IN_SESSION_QUIET_MAX_S = SESSION_IDLE_TICKS * PERIOD_S / 2
+"""Longest quiet wait inside a session (after its CONNECT): half the time after which the
+slave ends a session without commands (1 s)."""
 
 
 def _error_name(code: int | None) -> str:
@@ -322,7 +327,7 @@ class GainsClient:
             raise
         self._open = True
         if quiet:
-            self._quiet(quiet)
+            self._quiet(quiet, limit_s=IN_SESSION_QUIET_MAX_S)
         status = self._xcp("GET_STATUS", self._master.getStatus)
         if status.resourceProtectionStatus.calpag:
             self._xcp("unlock CAL/PAG", self._master.cond_unlock, "calpag")
@@ -348,13 +353,13 @@ class GainsClient:
         with transport.resQueue_condition:
             transport.resQueue.clear()
 
-    def _quiet(self, patience: int = 1) -> None:
+    def _quiet(self, patience: int = 1, *, limit_s: float = math.inf) -> None:
         """Drop answers as they come until none has come for ``patience`` response timeouts
-        (in all at most :data:`QUIET_MAX_TIMEOUTS` more)."""
+        (in all at most :data:`QUIET_MAX_TIMEOUTS` more, and at most ``limit_s``)."""
         transport = self._master.transport
-        window = patience * self._timeout
+        window = min(patience * self._timeout, limit_s)
         now = time.monotonic()
-        deadline = now + window + QUIET_MAX_TIMEOUTS * self._timeout
+        deadline = now + min(window + QUIET_MAX_TIMEOUTS * self._timeout, limit_s)
         quiet_at = now + window
         with transport.resQueue_condition:
             while True:
