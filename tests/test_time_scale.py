@@ -19,7 +19,7 @@ import dbc
 from host.analysis import metrics, results
 from host.analysis.trace import Record, open_record_writer, read
 from host.bench.lockstep import BenchOptions, run
-from host.bench.processes import _experiment_of, _window
+from host.bench.processes import _experiment_of, _scenario_time, _window
 from host.cli import main
 from host.interfaces.canbus import acceptance_filters, error_classes
 from host.nodes import NodeLoop
@@ -60,7 +60,7 @@ def test_bad_time_scale_options_are_one_line(tmp_path: Path, capsys, args, messa
 def test_a_process_runs_frames_come_back_in_scenario_time() -> None:
     epoch, scale = 1000.0, 4.0
     wall = [Record(epoch + 0.04 * k + 0.001, dbc.PLANT_FEEDBACK_ID, b"") for k in range(-2, 6)]
-    got = _window(wall, epoch, 0.05, scale)
+    got = _window(_scenario_time(wall, epoch, scale), 0.05)
     assert [round(r.t_s, 6) for r in got] == [0.00025, 0.01025, 0.02025, 0.03025, 0.04025]
 
 
@@ -132,9 +132,9 @@ def test_a_process_runs_metrics_are_those_the_report_of_its_trace_gives(traces, 
     candump log's report)."""
     trace, epoch = _as_run_on_a_busy_bus(read(traces["real"]), 1000.0)
     sc = load("paper-tracking", duration_s=3.0)
-    scenario = _window(trace, epoch, sc.duration_s)
+    scenario = _window(_scenario_time(trace, epoch), sc.duration_s)
     t_alone = metrics.experiment_window(scenario)[0]
-    t_whole = metrics.experiment_window([Record(r.t_s - epoch, r.can_id, r.data) for r in trace])[0]
+    t_whole = metrics.experiment_window(_scenario_time(trace, epoch))[0]
     assert t_whole - t_alone > 0.0003  # the pre-roll moves the anchor: the case in hand
     edge = (t_alone + t_whole) / 2 - 0.005  # between the two anchors' tick edges
     moved = {50, 120, 160, 200}
@@ -149,8 +149,8 @@ def test_a_process_runs_metrics_are_those_the_report_of_its_trace_gives(traces, 
     writer.stop()
     assert _report(path, tmp_path / "report") in (0, 1)
     reported = json.loads((tmp_path / "report" / "metrics.json").read_text())
-    scenario = _window(trace, epoch, sc.duration_s)
-    judged, t0 = _experiment_of(read(path), scenario, epoch, 1.0)
+    scenario = _window(_scenario_time(trace, epoch), sc.duration_s)
+    judged, t0 = _experiment_of(_scenario_time(read(path), epoch), scenario)
     m, _ = results.assemble(
         sc, judged, clock="realtime", processes=True, wall_s=None, nodes=None, t0=t0
     )

@@ -587,9 +587,9 @@ def _result(
     stats = {name: read_json(node_dir / f"{name}.json") for name in NODES}
     events = {name: read_events(events_path(node_dir / f"{name}.json")) for name in NODES}
     server = nodes.server_figures()
-    trace = read(trace_path)
-    records = _window(trace, epoch, sc.duration_s, popts.time_scale)
-    judged, t0 = _experiment_of(trace, records, epoch, popts.time_scale)
+    whole = _scenario_time(read(trace_path), epoch, popts.time_scale)
+    records = _window(whole, sc.duration_s)
+    judged, t0 = _experiment_of(whole, records)
     if opts.measure:
         stats["measure"] = read_json(node_dir / "measure.json")
     out = Path(opts.out_dir)
@@ -764,10 +764,11 @@ def _wait_exit(child: _Child, timeout: float) -> None:
         pass  # stopped with SIGTERM below
 
 
-def _experiment_of(
-    trace: list[Record], records: list[Record], epoch: float, scale: float
-) -> tuple[list[Record], float | None]:
+def _experiment_of(whole: list[Record], records: list[Record]) -> tuple[list[Record], float | None]:
     """The frames the run's metrics are judged on, and its tick 0 (None: from those frames).
+
+    ``whole``: the trace in scenario time (:func:`_scenario_time`); ``records``: its
+    scenario's frames (:func:`_window`).
 
     Tick 0 is anchored on the plant's samples, as `pneubench report` anchors the same trace.
     On the epoch (measured, load 1) the positions came 2.7 ms into their tick (99 % by
@@ -780,7 +781,6 @@ def _experiment_of(
     Without EXPERIMENT frames (the host never ran) the whole trace has no grid of its own:
     then the scenario's frames alone (``records``, :func:`_window`).
     """
-    whole = [Record((r.t_s - epoch) / scale, r.can_id, r.data) for r in trace]
     if not any(r.can_id == dbc.EXPERIMENT_ID for r in whole):
         return records, None
     return whole, metrics.experiment_window(whole)[0]
@@ -790,20 +790,19 @@ WINDOW_LEAD_S = 0.005
 """Frames of tick k lie in [t_k - 5 ms, t_k + 5 ms): the host's setpoint at -3 ms included."""
 
 
-def _window(
-    records: list[Record], epoch: float, duration_s: float, scale: float = 1.0
-) -> list[Record]:
-    """The scenario's frames, timestamps made scenario time from its epoch (pre-roll dropped).
+def _scenario_time(records: list[Record], epoch: float, scale: float = 1.0) -> list[Record]:
+    """The frames with their timestamps made scenario time from the run's epoch.
 
     ``scale``: the run's ``--time-scale`` (wall seconds per scenario second).
     """
+    return [Record((r.t_s - epoch) / scale, r.can_id, r.data) for r in records]
+
+
+def _window(records: list[Record], duration_s: float) -> list[Record]:
+    """The scenario's frames of ``records`` (in scenario time): the pre-roll and what came
+    after the scenario dropped."""
     lo, hi = -WINDOW_LEAD_S, duration_s - WINDOW_LEAD_S
-    out = []
-    for r in records:
-        t = (r.t_s - epoch) / scale
-        if lo <= t < hi:
-            out.append(Record(t, r.can_id, r.data))
-    return out
+    return [r for r in records if lo <= r.t_s < hi]
 
 
 @dataclass
