@@ -343,7 +343,7 @@ class GainsClient:
         of step, and the read-back of a withdrawn commit failed on ERR_ACCESS_LOCKED.
         """
         if self._open:
-            self._disconnect(patience)
+            self._disconnect()
         self._quiet(patience)
         self._connect(quiet=patience)
 
@@ -372,8 +372,9 @@ class GainsClient:
                     return
                 transport.resQueue_condition.wait(timeout=end - now)
 
-    def _disconnect(self, patience: int = 1) -> None:
-        """DISCONNECT as one frame, its answer awaited up to the timeout but never retried.
+    def _disconnect(self) -> bool:
+        """DISCONNECT as one frame, its answer awaited up to the timeout but never retried;
+        True if it came (False: it may still come, and be taken for the next CONNECT's).
 
         pyxcp's own disconnect retries a lost answer with SYNCH, which a slave
         that did disconnect never answers: measured to hang for good.  Sent
@@ -395,7 +396,7 @@ class GainsClient:
             )
         except can.CanError as e:
             log.debug("disconnect failed: %s", e)
-            return
+            return True  # nothing was sent: no answer is on its way
         transport = self._master.transport
         deadline = time.monotonic() + self._timeout
         with transport.resQueue_condition:
@@ -407,16 +408,15 @@ class GainsClient:
                 transport.resQueue_condition.wait(timeout=left)
             answered = bool(transport.resQueue)
             transport.resQueue.clear()
-        if not answered:  # it may still come, and be taken for the next session's CONNECT's
-            self._quiet(patience)
+        return answered
 
     def __exit__(self, *exc: object) -> None:
         self._close()
 
     def _close(self) -> None:
         try:
-            if self._open:
-                self._disconnect()
+            if self._open and not self._disconnect():
+                self._quiet()  # its late answer is not left for the next session's CONNECT
         finally:
             self._open = False
             try:
