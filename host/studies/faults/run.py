@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
+from functools import partial
 from pathlib import Path
 from typing import Any, TypedDict
 
@@ -151,18 +152,9 @@ def run_faults(
     if not faults:
         raise UsageError("no fault given: --fault NAME[:key=value,...] or a [[fault]] table")
     out = Path(out_dir)
-    clean, faulted = (
-        one_run(
-            scenario,
-            fs,
-            out_dir=out / name,
-            seed=seed,
-            clock=clock,
-            progress=progress,
-            firmware=firmware,
-        )
-        for name, fs in (("clean", ()), ("faulted", faults))
-    )
+    both = partial(one_run, scenario, seed=seed, clock=clock, progress=progress, firmware=firmware)
+    clean = both((), out_dir=out / "clean")
+    faulted = both(faults, out_dir=out / "faulted")
     s_clean, s_fault = clean.series, faulted.series
     if s_clean is None or s_fault is None:
         raise BenchError(f"{scenario.name}: a run recorded no frames to compare")
