@@ -28,6 +28,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import time
 from collections import Counter
@@ -46,6 +47,7 @@ from host.bench.lockstep import BenchOptions, private_bus, run
 from host.cli import main
 from host.interfaces.canbus import acceptance_filters
 from host.nodes import NodeLoop
+from host.nodes.log import QUEUE_BYTES, LogProgram
 from host.nodes.realtime import GridClock
 from host.scenario import load
 
@@ -187,6 +189,23 @@ def test_an_acceptance_filter_is_the_kernels_and_passes_only_the_nodes_ids() -> 
     assert got == [dbc.VALVE_COMMAND_ID]
 
 
+def test_the_loggers_queue_on_vcan0_holds_a_stall_and_what_the_kernel_dropped_is_counted(
+    tmp_path: Path,
+) -> None:
+    with can.Bus(**SOCKETCAN) as tx, can.Bus(**SOCKETCAN) as rx:
+        log = LogProgram(rx, tmp_path / "t.blf", end_t=time.time() + 10.0)
+        rmem_max = int(Path("/proc/sys/net/core/rmem_max").read_text())
+        assert log.stats()["receive_queue"]["bytes"] >= 2 * min(QUEUE_BYTES, rmem_max)
+        # Linux's default queue, 212992 bytes, as the logger had before it asked for more
+        rx.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 212992 // 2)
+        for i in range(1000):  # while the logger is not scheduled: more than 278 frames
+            tx.send(can.Message(arbitration_id=0x100, data=i.to_bytes(2, "little")))
+        final = log.run()
+    dropped = final["receive_queue"]["dropped"]
+    assert dropped > 0 and final["frames"] + dropped == 1000
+    assert len(read(tmp_path / "t.blf")) == final["frames"]
+
+
 # -- every node its own process on vcan0, candump recording --------------------------------
 
 
@@ -263,12 +282,33 @@ def test_every_node_on_vcan0_takes_the_kernels_receive_time_and_filter(process_r
     assert nodes["firmware"]["ignored_frames"] == 0
 
 
+def _logger_dropped(process_run: dict) -> int:
+    """Frames the kernel dropped from the run's logger's receive queue (its figures)."""
+    return int(metrics_of(process_run["out"])["nodes"]["log"]["receive_queue"]["dropped"])
+
+
+def _subsequence(part: list[bytes], whole: list[bytes]) -> bool:
+    rest = iter(whole)
+    return all(any(d == w for w in rest) for d in part)
+
+
 def test_candump_recorded_every_frame_the_bench_logger_recorded(process_run) -> None:
     theirs = _frames(read(process_run["candump"]))
     ours = _frames(read(process_run["out"] / "trace.blf"))
-    assert Counter(theirs) == Counter(ours) and len(ours) > 8000
+    dropped = _logger_dropped(process_run)
+    log = metrics_of(process_run["out"])["nodes"]["log"]
+    # a whole run's frames (8000 and more in a clean one; a run whose nodes fell silent for a
+    # while in the VM had 7629), each the logger read written to the trace
+    assert len(ours) == log["frames"] > 4000
+    # the logger's deep queue holds a long stall; a longer one drops frames, counted by the
+    # kernel: the trace is then short by exactly that count, and the run says so
+    assert not Counter(ours) - Counter(theirs)
+    assert (Counter(theirs) - Counter(ours)).total() == dropped
+    if dropped:
+        assert metrics_of(process_run["out"])["verdict"] != "PASS"
     for can_id in {i for i, _ in ours}:  # each identifier has one sender: its order is kept
-        assert [d for i, d in theirs if i == can_id] == [d for i, d in ours if i == can_id]
+        mine, candumps = ([d for i, d in f if i == can_id] for f in (ours, theirs))
+        assert mine == candumps if not dropped else _subsequence(mine, candumps)
 
 
 def test_report_of_the_candump_log_gives_the_runs_metrics(process_run, tmp_path) -> None:
@@ -284,11 +324,20 @@ def test_report_of_the_candump_log_gives_the_runs_metrics(process_run, tmp_path)
         assert status == 0, rep["problems"]
     elif ran["verdict"] == "FAIL":
         assert status != 0 and rep["verdict"] != "PASS", rep["problems"]
+    assert rep["scenario"] == "paper-tracking" and rep["clock"] == "realtime"
+    if dropped := _logger_dropped(process_run):
+        # the run's trace lacks what its logger's queue dropped, candump's log has it: the
+        # run is the bench's miss, and the log shows no tick without a frame the run had
+        health = {c["name"]: c for c in ran["judgement"]["checks"]}["bench kept real time"]
+        assert ran["verdict"] == "INCONCLUSIVE" and health["verdict"] == "INCONCLUSIVE"
+        assert f"{dropped} frame(s) dropped by the log process" in health["detail"], health
+        for kind, n in rep["ticks_missing"].items():
+            assert n <= ran["ticks_missing"][kind], kind
+        return
     for key in ("rise_time_s", "overshoot_pct", "settling_time_s", "within_2mm", "sim_time_s"):
         assert rep[key] == ran[key], key
     assert rep["ticks_missing"] == ran["ticks_missing"]
     assert rep["ise_m2s"] == pytest.approx(ran["ise_m2s"], rel=1e-3)
-    assert rep["scenario"] == "paper-tracking" and rep["clock"] == "realtime"
 
 
 def test_report_of_a_slowed_log_without_its_time_scale_is_refused(process_run, capsys) -> None:

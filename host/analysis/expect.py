@@ -442,7 +442,8 @@ class BenchHealth:
 
     Two sides can miss, and the check names each: the bench (its own loop's deadline misses
     and the frames its loop made late, in-process; the plant's, host's and logger's
-    processes' overruns and skipped periods with ``--processes``) and the firmware (its own
+    processes' overruns and skipped periods, and any process's receive queue that overflowed
+    while it was not scheduled, with ``--processes``) and the firmware (its own
     timer's overruns and its CONTROLLER_TIMING reports, from a firmware on its own timer).
     Both run on this machine's scheduler, so either makes the run INCONCLUSIVE: what the
     firmware would have done with its deadlines kept cannot be told.  Lock-step: PASS
@@ -493,6 +494,12 @@ def bench_misses(m: Mapping[str, object]) -> tuple[list[str], list[str]]:
             first = t.get("first_miss")
             why = f" (first: {first})" if first else ""
             bench.append(f"{n} deadline(s) of the {name} process{why}")
+    for name in ("log", "plant", "firmware", "host", "measure"):
+        queue = (nodes.get(name) or {}).get("receive_queue") or {}
+        if dropped := int(queue.get("dropped") or 0):  # the kernel's count: never the device's
+            what = "the trace is incomplete" if name == "log" else "frames it never read"
+            bench.append(f"{dropped} frame(s) dropped by the {name} process's full receive "
+                         f"queue ({what})")  # fmt: skip
     reported = timing.get("firmware_reported") or {}
     late_fb = int(reported.get("late_frames") or 0) + int(reported.get("missing_frames") or 0)
     if late_fb:

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from host.analysis.trace import SUFFIXES, check_trace_path
+from host.analysis.verdict import Verdict, exit_status
 from host.commands import HelpFormatter, Number, count
 from host.errors import UsageError
 from host.nodes.cli import add_node_options, end_of, run_node
@@ -54,8 +56,10 @@ def _do_log(args: argparse.Namespace) -> int:
     if flush_s < 0:
         raise UsageError(f"--flush-interval must be >= 0 s, got {flush_s:g}")
 
+    made: list[LogProgram] = []
+
     def make(bus, stop, stats):  # type: ignore[no-untyped-def]
-        return LogProgram(
+        program = LogProgram(
             bus,
             args.file,
             stop=stop,
@@ -64,5 +68,16 @@ def _do_log(args: argparse.Namespace) -> int:
             max_frames=args.max_frames,
             flush_s=flush_s,
         )
+        made.append(program)
+        return program
 
-    return run_node(args, make)
+    status = run_node(args, make)
+    dropped = made[0].dropped() if made else 0
+    if dropped:
+        print(
+            f"pneubench log: the trace is incomplete: the kernel dropped {dropped} frame(s) "
+            "its receive queue had no room for (the logger was not scheduled in time)",
+            file=sys.stderr,
+        )
+        return exit_status(Verdict.INCONCLUSIVE)
+    return status

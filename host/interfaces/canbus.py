@@ -19,9 +19,20 @@ receive timestamp where the bus has one, and the classes of the error frames it 
 - **Error frames.** A CAN controller reports bus errors, error-passive and
   bus-off as error frames (``linux/can/error.h``: the class in the identifier
   bits); :func:`error_classes` names them, for counting.
+- **Receive queues.** A kernel socket (SocketCAN's, or the ``peers`` interface's UDP
+  socket) queues received frames until the process reads them, up to its receive buffer:
+  Linux's default, 212992 bytes, holds 278 CAN frames (measured on a 6.1 kernel's vcan),
+  2.2 s of a ``--time-scale 4`` run's traffic.  A frame arriving at a full queue is
+  dropped by the kernel, and counted (the socket's ``sk_drops``, read with
+  ``SO_MEMINFO``).  :func:`deepen_receive_queue` asks for a deeper queue where a reader
+  must not lose anything (the logger), and :func:`receive_queue` gives its size and
+  drops, so a process that was not scheduled in time is seen to have lost frames.
 """
 
 from __future__ import annotations
+
+import socket
+import struct
 
 import can
 
@@ -44,6 +55,15 @@ against, the excitation and XCP requests the firmware answers, the feedback the 
 watches."""
 
 STANDARD_MASK = 0x7FF
+
+SO_RCVBUFFORCE = 33
+"""``linux/asm-generic/socket.h``: a receive buffer past ``net.core.rmem_max``
+(CAP_NET_ADMIN); Python's socket module has no name for it."""
+SO_MEMINFO = 55
+"""``linux/asm-generic/socket.h``: the socket's memory figures, ``SK_MEMINFO_*`` u32s."""
+SK_MEMINFO_DROPS = 8
+"""Index of ``sk_drops`` in ``SO_MEMINFO``: packets the kernel dropped for this socket."""
+_MEMINFO = struct.Struct("9I")
 
 ERROR_CLASSES: dict[int, str] = {
     0x001: "tx_timeout",
@@ -78,3 +98,50 @@ def error_classes(msg: can.Message) -> list[str]:
         return []
     found = [name for bit, name in ERROR_CLASSES.items() if msg.arbitration_id & bit]
     return found or ["other"]
+
+
+def _kernel_socket(bus: object) -> socket.socket | None:
+    """The kernel socket ``bus`` receives on (python-can's SocketCAN bus, the peers bus),
+    else None (a bus whose queue is not the kernel's: remote, virtual, in-process)."""
+    for name in ("socket", "sock"):
+        sock = getattr(bus, name, None)
+        if isinstance(sock, socket.socket):
+            return sock
+    return None
+
+
+def deepen_receive_queue(bus: object, nbytes: int) -> int | None:
+    """Ask for a receive queue of ``nbytes`` on ``bus``'s kernel socket; its size after.
+
+    ``SO_RCVBUFFORCE`` first (root or CAP_NET_ADMIN: past ``net.core.rmem_max``), else
+    ``SO_RCVBUF`` (capped there by the kernel).  Returns the size the kernel reports (twice
+    what is asked: it counts its own bookkeeping), None for a bus without a kernel socket.
+    """
+    sock = _kernel_socket(bus)
+    if sock is None:
+        return None
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, nbytes)
+    except OSError:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, nbytes)
+        except OSError:
+            pass  # the kernel's default, then: said by the size returned
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+
+def receive_queue(bus: object) -> dict[str, int] | None:
+    """``{"bytes": size, "dropped": frames}`` of ``bus``'s kernel receive queue: its size and
+    the frames the kernel dropped since the socket opened because it was full; None for a
+    bus without a kernel socket (or a kernel without ``SO_MEMINFO``, before Linux 4.6)."""
+    sock = _kernel_socket(bus)
+    if sock is None:
+        return None
+    try:
+        raw = sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, _MEMINFO.size)
+    except OSError:
+        return None
+    if len(raw) < _MEMINFO.size:
+        return None
+    dropped = _MEMINFO.unpack(raw)[SK_MEMINFO_DROPS]
+    return {"bytes": sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF), "dropped": dropped}

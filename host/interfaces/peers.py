@@ -22,8 +22,10 @@ processes where neither SocketCAN nor a server is wanted.
   for :data:`RCVBUF` bytes, as the kernel's ``net.core.rmem_max`` allows: a
   few hundred frames, a second or more of the bench's traffic); a sender to
   a full receiver loses the frame for it, uncounted by the sender (UDP does
-  not say), and never blocks.  (Unix datagram sockets were the first choice:
-  their queue holds 10 datagrams, ``net.unix.max_dgram_qlen``.)
+  not say: the receiver's kernel counts it, ``receive_queue`` in
+  :mod:`host.interfaces.canbus`), and never blocks.  (Unix datagram sockets
+  were the first choice: their queue holds 10 datagrams,
+  ``net.unix.max_dgram_qlen``.)
 
 Registered under python-can's ``can.interface`` entry point (pyproject.toml):
 ``can.Bus(interface="peers", channel="/tmp/bench")``, ``-i peers -c /tmp/bench``.

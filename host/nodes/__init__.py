@@ -34,7 +34,7 @@ from typing import Any
 import can
 
 from firmware_model.timing import ArrivalCount
-from host.interfaces.canbus import error_classes, kernel_stamped
+from host.interfaces.canbus import error_classes, kernel_stamped, receive_queue
 from host.nodes.realtime import (
     OVERRUN_TOLERANCE_S,
     EventLog,
@@ -190,6 +190,7 @@ class NodeLoop:
             "error_frames": dict(self.error_frames),
             "receive_stamps": "kernel" if self.kernel_stamps else "node",
             "acceptance_filter": _filtered_by(self.bus),
+            "receive_queue": receive_queue(self.bus),
             "stopped_by": self.stopped_by,
             "sched": self.granted.to_json() if self.granted is not None else None,
             "gc": self.collector.figures(),

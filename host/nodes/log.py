@@ -15,19 +15,26 @@ frame boundary, so a killed trace ends at a whole frame and reads.  The
 loss is then the frames of the last ``FLUSH_S`` (docs/processes.md, measured by
 ``benchmarks/logger_kill.py``).  MF4 (asammdf) keeps everything until it
 closes: a killed MF4 trace is lost whole.
+
+On a bus with a kernel socket (SocketCAN, peers) the frames wait in the socket's
+receive queue while the logger is not scheduled; a full queue drops them.  The
+logger asks for a queue of :data:`QUEUE_BYTES` (a default one holds 278 frames, a
+2.2 s stall of a ``--time-scale 4`` run), and its figures carry the queue's size
+and the frames the kernel dropped (``receive_queue``): a trace with drops is
+incomplete, and says so (the run's verdict, ``pneubench log``'s exit status 3).
 """
 
 from __future__ import annotations
 
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import can
 
 from host.analysis.trace import open_writer
 from host.errors import UsageError
-from host.interfaces.canbus import error_classes
+from host.interfaces.canbus import deepen_receive_queue, error_classes, receive_queue
 from host.nodes.realtime import StatsFile, StopFlag
 from host.nodes.sched import Granted
 
@@ -42,6 +49,10 @@ DRAIN_MAX_S = 30.0
 """Bound on the drain, for a bus that never goes quiet (a flood still running)."""
 FLUSH_S = 0.05
 """Longest time a written frame stays in the process's buffers (0: python-can's own rule)."""
+QUEUE_BYTES = 4 << 20
+"""Receive queue asked for on a kernel socket (the kernel reports twice this): about 10900
+CAN frames, 22 s of a real-time run's traffic, 87 s at ``--time-scale 4``.  Without
+CAP_NET_ADMIN the kernel caps it at ``net.core.rmem_max``."""
 
 
 def flush_writer(writer: can.Listener) -> None:
@@ -99,6 +110,15 @@ class LogProgram:
         """Error frames recorded (they are in the trace too), by class."""
         self.stopped_by: str | None = None
         self.granted: Granted | None = None
+        self.final: dict[str, object] | None = None
+        """The figures :meth:`run` ended with (the bus still open)."""
+        deepen_receive_queue(bus, QUEUE_BYTES)
+
+    def dropped(self) -> int:
+        """Frames the kernel dropped before the logger read them, as the run ended (0 where
+        the bus cannot say)."""
+        queue = self.final["receive_queue"] if self.final is not None else receive_queue(self.bus)
+        return int(cast("dict[str, int]", queue)["dropped"]) if queue else 0
 
     def stats(self) -> dict[str, object]:
         span = (self.last_t - self.first_t) if self.first_t is not None and self.last_t else 0.0
@@ -112,6 +132,7 @@ class LogProgram:
             "bus_errors": self.bus_errors,
             "error_frames": dict(self.error_frames),
             "flushes": self.flushes,
+            "receive_queue": receive_queue(self.bus),
             "stopped_by": self.stopped_by,
             "sched": self.granted.to_json() if self.granted is not None else None,
         }
@@ -193,5 +214,6 @@ class LogProgram:
             if self.stop and self.stopped_by is None:
                 self.stopped_by = f"signal {self.stop.signal}"
             final = self.stats()
+            self.final = final
             self.stats_file.write(final)
         return final
