@@ -175,7 +175,8 @@ def test_a_full_disk_is_one_line_and_metrics_json_says_what_was_written(
     assert m["clean"] is False and m["interrupted"] is True
     assert [e["kind"] for e in m["events"] if e["kind"] == "truncated"] == ["truncated"]
     monkeypatch.undo()
-    assert main(["report", str(out / "trace.blf"), "--out", str(tmp_path / "rep")]) in (0, 1)
+    # a trace cut short: the report is INCONCLUSIVE (what was not recorded cannot be told)
+    assert main(["report", str(out / "trace.blf"), "--out", str(tmp_path / "rep")]) == 3
     assert "truncated trace: 1" in capsys.readouterr().out
 
 

@@ -21,11 +21,14 @@ from dbc import PERIOD_S
 from dbc.codec import codec
 from dbc.enums import NodeState
 from host.analysis import results
+from host.analysis.expect import RunFrames
+from host.analysis.judge import judge
 from host.analysis.results import RunResult
 from host.analysis.trace import Record, open_record_writer, read
+from host.analysis.verdict import Verdict
 from host.bench.lockstep import BenchOptions, simulate
 from host.cli import main
-from host.scenario import Scenario, loads
+from host.scenario import Expectations, Scenario, loads
 
 HOLD = """
 name = "hold"
@@ -219,7 +222,7 @@ def test_a_trace_that_ends_before_its_experiment_is_truncated(whole: RunResult) 
     assert not [e for e in m["events"] if e["kind"] == "silent"]  # the trace stopped, not a node
 
 
-def test_report_of_a_partial_trace_file_fails_it_as_truncated(
+def test_report_of_a_partial_trace_file_is_inconclusive_as_truncated(
     whole: RunResult, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     path = tmp_path / "partial.blf"
@@ -227,11 +230,23 @@ def test_report_of_a_partial_trace_file_fails_it_as_truncated(
     for r in whole.records[: len(whole.records) * 2 // 3]:
         writer.write(r)
     writer.stop()
-    main(["report", str(path), "--out", str(tmp_path / "rep"), "--no-plots"])
+    status = main(["report", str(path), "--out", str(tmp_path / "rep"), "--no-plots"])
     out = capsys.readouterr().out
     assert "PASS" not in out and "truncated trace: 1" in out
     m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
     assert m["clean"] is False and [e["kind"] for e in m["events"]] == ["truncated"]
+    # the firmware did not fail: what it did in the part not recorded cannot be told
+    assert m["verdict"] == "INCONCLUSIVE" and status == 3
+
+
+def test_a_truncated_trace_is_inconclusive_even_where_clean_is_not_expected(
+    whole: RunResult,
+) -> None:
+    cut = [r for r in whole.records if r.t_s - whole.t0 < 1.2 - PERIOD_S / 2]
+    m = judged(whole, cut, ours=False)
+    run = RunFrames(cut, whole.t0, float(m["sim_time_s"]), m)
+    assert judge(run, Expectations(clean=False)).verdict is Verdict.INCONCLUSIVE
+    assert judge(run, Expectations()).verdict is Verdict.INCONCLUSIVE
 
 
 def test_the_trace_announces_the_experiments_length(whole: RunResult) -> None:

@@ -15,8 +15,9 @@ gives their :class:`~host.analysis.verdict.Judgement`:
   or at every tick of a run without steps; the learning curve; with ``clean = false``, the
   problems).
 
-An interrupted run is INCONCLUSIVE (it did not run to its end), unless something it did
-run had already failed.
+An interrupted run, or a trace that ends before its experiment, is INCONCLUSIVE (it did
+not run, or was not recorded, to its end), unless something it did record had already
+failed.
 """
 
 from __future__ import annotations
@@ -52,8 +53,10 @@ TIMING_KINDS = frozenset(
 """Problems that frames made late by the bench can cause (a timeout, a gap, a refusal; a
 firmware kept out of RUN by its inputs' timeouts; a trace that ends early because the
 nodes that fell behind skipped their last periods)."""
-INCONCLUSIVE_KINDS = frozenset({"interrupted"})
-"""Problems that leave the run unfinished rather than failed."""
+INCONCLUSIVE_KINDS = frozenset({"interrupted", "truncated"})
+"""Problems that leave the run unfinished rather than failed: it was stopped, or its trace
+ends before its experiment (a cut file, a killed logger, nodes that skipped their last
+periods); what the device did in the part not recorded cannot be told."""
 
 
 def check_declared(expect: Expectations) -> None:
@@ -97,7 +100,8 @@ def described(judgement: Judgement) -> Judgement:
 
 
 def _attributed(run: RunFrames, judged: Iterable[tuple[Check, bool]]) -> list[Check]:
-    """The checks, with the bench's health; timing-caused failures INCONCLUSIVE if it missed."""
+    """The checks, with the bench's health; timing-caused failures INCONCLUSIVE if it missed
+    (and the timing-caused INCONCLUSIVE ones, a truncated trace, say so too)."""
     out = [c for c, _ in judged]
     if run.metrics.get("clock") != "realtime":
         return out
@@ -107,7 +111,7 @@ def _attributed(run: RunFrames, judged: Iterable[tuple[Check, bool]]) -> list[Ch
     why = "the bench did not keep real time (see 'bench kept real time'): not the firmware's"
     out = [
         dataclasses.replace(c, verdict=Verdict.INCONCLUSIVE, detail=f"{c.detail}; {why}")
-        if c.verdict is Verdict.FAIL and sensitive
+        if c.verdict in (Verdict.FAIL, Verdict.INCONCLUSIVE) and sensitive
         else c
         for c, sensitive in judged
     ]

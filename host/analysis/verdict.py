@@ -9,9 +9,10 @@ test module's are:
   bench can tell);
 - ``INCONCLUSIVE``: the bench could not hold what the judgement needed (real-time
   deadlines missed by the bench's own processes, a plant that fell behind, a frame made
-  late by the host machine), so it cannot tell whether the device met it;
+  late by the host machine, a trace that ends before its experiment), so it cannot tell
+  whether the device met it;
 - ``ERROR``: the test or the bench itself broke (an exception, a node that never started,
-  a truncated trace that cannot say what happened).
+  a run that recorded no frame).
 
 They are ordered PASS < INCONCLUSIVE < FAIL < ERROR and combine by taking the worst: an
 inconclusive check never hides a failure, and no failure of the bench is shown as the
