@@ -24,7 +24,6 @@ from host.commands import (
     verdict_status,
 )
 from host.commands.measure import add_run_measure_options, run_measure_of
-from host.errors import UsageError
 from host.live import runs
 from host.live.server import DEFAULT_PORT, require_bokeh, serve
 from host.live.session import LiveBench, RunRequest
@@ -112,10 +111,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def request_of(args: argparse.Namespace, kills: tuple[tuple[str, float], ...] = ()) -> RunRequest:
     """The run the options describe, checked before anything starts."""
     check_firmware(args.firmware)
-    if args.processes and args.speed != "1x":
-        raise UsageError("--processes runs in real time: --speed applies to lock-step only")
-    if kills and not args.processes:
-        raise UsageError("--kill applies to --processes runs only")
     req = RunRequest(
         scenario=args.scenario,
         controller=args.controller,
@@ -133,8 +128,6 @@ def request_of(args: argparse.Namespace, kills: tuple[tuple[str, float], ...] = 
 
 def _do_live(args: argparse.Namespace) -> int:
     require_bokeh()
-    if args.measure and args.processes:
-        raise UsageError("live --measure runs in lock-step: drop --processes")
     args.measure_defs = run_measure_of(args)  # the page's lock-step runs measure them
     req = request_of(args)
     bench = LiveBench(args.out, udp_port=args.udp, measure=req.measure, prescaler=req.prescaler)

@@ -232,8 +232,6 @@ def _live(args: argparse.Namespace, out: Path, kills: list[tuple[str, float]]) -
     given += ["--time-scale"] if args.time_scale not in (None, 1.0) else []
     if given:
         raise UsageError(f"--live runs the page's bench: drop {', '.join(given)}")
-    if args.measure and args.processes:
-        raise UsageError("--live --measure runs in lock-step: drop --processes")
     args.measure_defs = _measure(args)  # checked here, one line; plotted on the page
     return run_live(args, out, tuple(kills))
 

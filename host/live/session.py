@@ -72,8 +72,19 @@ class RunRequest:
     """XCP DAQ of these firmware variables, plotted (lock-step only; no pushes then)."""
     prescaler: int = 1
 
+    def check(self) -> None:
+        """UsageError, in one line, for what the bench cannot run together: the one place
+        the command line (``run --live``, ``live``) and the page are refused."""
+        if self.processes and self.speed != "1x":
+            raise UsageError("--processes runs in real time: --speed applies to lock-step only")
+        if self.processes and self.measure:
+            raise UsageError("the page's --measure runs in lock-step: drop --processes")
+        if self.kills and not self.processes:
+            raise UsageError("--kill applies to --processes runs only")
+
     def scenario_obj(self) -> Scenario:
         """The scenario to run (UsageError / InputError in one line if it cannot be)."""
+        self.check()
         if self.controller is not None and self.controller not in CONTROLLERS:
             raise UsageError(
                 f"unknown controller {self.controller!r}: one of {', '.join(sorted(CONTROLLERS))}"
@@ -279,10 +290,6 @@ class LiveBench:
             if self.run is not None and not self.run.ended:
                 raise UsageError("a run is running: stop it first")
             sc = request.scenario_obj()
-            if request.processes and request.speed != "1x":
-                raise UsageError("one process per node runs in real time: speed 1x only")
-            if request.processes and request.measure:
-                raise UsageError("the page measures over XCP DAQ in lock-step only")
             out = (
                 out_dir if out_dir is not None else self.out_root / _run_name(sc, request.processes)
             )

@@ -14,7 +14,7 @@ from host.cli import main
     ("extra", "said"),
     [
         (["--measure", "law_output", "--processes"],
-         "--live --measure runs in lock-step: drop --processes"),
+         "the page's --measure runs in lock-step: drop --processes"),
         (["--measure", "no_such"], "--measure: "),
         (["--measure", "law_output", "--no-trace"], "drop --no-trace"),
         (["--time-scale", "2"], "--live runs the page's bench: drop --time-scale"),
@@ -35,7 +35,7 @@ def test_an_option_the_page_run_does_not_take_is_one_line_and_nothing_starts(
     ("extra", "said"),
     [
         (["--measure", "law_output", "--processes"],
-         "live --measure runs in lock-step: drop --processes"),
+         "the page's --measure runs in lock-step: drop --processes"),
         (["--measure", "no_such"], "--measure: "),
         (["--prescaler", "4"], "--prescaler applies to --measure"),
     ],
