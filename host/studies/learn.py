@@ -370,11 +370,12 @@ def started_off_path(sc: Scenario, series: Series, disturbed: Mapping[int, str])
             for j in range(max(0, k - TRIAL_EDGE_TICKS), min(k, len(r)))
             if not (math.isnan(r[j]) or math.isnan(y[j]))
         ]
-        if not errors:
+        worst = max(errors, default=math.nan)
+        if math.isnan(worst):
             out[i] = f"it began after disturbed trial {i - 1} with no position seen at its start"
-        elif max(errors) > BAND_2MM_M:
+        elif worst > BAND_2MM_M:
             out[i] = (
-                f"it began {max(errors) * 1e3:.1f} mm off the setpoint, where disturbed trial "
+                f"it began {worst * 1e3:.1f} mm off the setpoint, where disturbed trial "
                 f"{i - 1} left the cylinder (more than the +-2 mm band)"
             )
     return out
