@@ -70,6 +70,20 @@ def test_a_bus_without_a_kernel_socket_says_nothing() -> None:
         assert deepen_receive_queue(bus, QUEUE_BYTES) is None
 
 
+def test_a_stream_connection_says_nothing_its_drops_are_resent() -> None:
+    """python-can-remote's bus holds its TCP socket as ``socket``: TCP counts in ``sk_drops``
+    the segments it drops and has sent again (found: 1 'dropped' frame each for the logger,
+    the plant and the host of a real-time run through the bus server that lost nothing)."""
+
+    class _Remote:
+        def __init__(self, sock: socket.socket) -> None:
+            self.socket = sock
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as tcp:
+        assert receive_queue(_Remote(tcp)) is None
+        assert deepen_receive_queue(_Remote(tcp), QUEUE_BYTES) is None
+
+
 def test_the_logger_asks_a_deep_queue_and_its_figures_count_what_the_kernel_dropped(
     pair, tmp_path: Path
 ) -> None:

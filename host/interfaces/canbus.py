@@ -101,11 +101,15 @@ def error_classes(msg: can.Message) -> list[str]:
 
 
 def _kernel_socket(bus: object) -> socket.socket | None:
-    """The kernel socket ``bus`` receives on (python-can's SocketCAN bus, the peers bus),
-    else None (a bus whose queue is not the kernel's: remote, virtual, in-process)."""
+    """The kernel socket ``bus`` receives its frames on, one frame a packet (python-can's
+    SocketCAN bus, the peers bus's UDP socket), else None: a bus whose queue is not the
+    kernel's (virtual, in-process), or a stream (python-can-remote's TCP connection, whose
+    ``sk_drops`` are segments TCP sends again, never a frame lost)."""
     for name in ("socket", "sock"):
         sock = getattr(bus, name, None)
-        if isinstance(sock, socket.socket):
+        if isinstance(sock, socket.socket) and (
+            sock.family == getattr(socket, "AF_CAN", -1) or sock.type == socket.SOCK_DGRAM
+        ):
             return sock
     return None
 
