@@ -271,3 +271,33 @@ def test_the_kernels_preemption_is_read_from_debugfs_then_the_command_line_then_
     assert kernel_preemption(**no_word, version="#1 SMP PREEMPT Tue") == "full"
     assert kernel_preemption(**no_word, version="#1 SMP PREEMPT_DYNAMIC Tue") is None
     assert kernel_preemption(**no_word, version="#1 SMP Tue") is None
+
+
+TEARDOWN = """
+import os, sys
+import host.nodes.cli as node_cli
+from host.cli import main
+shutdown = node_cli._shutdown
+def _shutdown(bus):
+    print("teardown policy", os.sched_getscheduler(0), file=sys.stderr)
+    shutdown(bus)
+node_cli._shutdown = _shutdown
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.slow
+@needs_fifo
+def test_a_node_gives_up_real_time_before_its_teardown(tmp_path) -> None:
+    """Every ``run --processes`` on an idle 2-core machine missed one host deadline (10-13
+    ms, 6 runs of 6) in the scenario's last period: the plant and the firmware, which stop
+    there by themselves, tore down at the nodes' SCHED_FIFO priority.  Now the teardown
+    runs at SCHED_OTHER, after the loop ran at SCHED_FIFO."""
+    argv = ["log", str(tmp_path / "t.blf"), "-i", "virtual", "-c", "teardown", "--duration",
+            "0.2", "--sched", "fifo"]  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-c", TEARDOWN, *argv], capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0, r.stderr
+    assert "scheduling: SCHED_FIFO priority" in r.stderr, r.stderr
+    assert f"teardown policy {os.SCHED_OTHER}" in r.stderr, r.stderr

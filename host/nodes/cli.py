@@ -38,6 +38,7 @@ from host.nodes.sched import (
     SchedRequest,
     current,
     parse_cpus,
+    release,
     request,
 )
 from host.nodes.stepped import CountingBus, SteppedLoop
@@ -319,6 +320,7 @@ def run_node(
             except OSError as exc:  # the connection itself broke (a bus server stopped)
                 raise BusError(f"the CAN bus failed: {exc}") from None
             finally:
+                release()  # the teardown must not keep the nodes still running waiting
                 stats.events.close()
         finally:
             if stepped is not None:

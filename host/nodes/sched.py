@@ -306,6 +306,22 @@ def request(req: SchedRequest, *, on_watchdog: Callable[[], None] | None = None)
     return granted
 
 
+def release() -> None:
+    """Back to SCHED_OTHER for the calling thread, once its loop is over; never raises.
+
+    A node's teardown (its final figures, closing its bus, the interpreter's exit) takes
+    milliseconds of CPU.  At the nodes' real-time priority it kept a node still in its
+    last period off the CPU: every ``run --processes`` on an idle 2-core machine missed
+    one host deadline, 10-13 ms, in the scenario's last period, while the plant and the
+    firmware, which stop there by themselves, tore down.
+    """
+    try:
+        if _current_is_real_time():
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        pass  # the teardown then keeps the class the loop had
+
+
 def _ask_nice(nice: int, refused: list[str]) -> None:
     try:
         current = os.getpriority(os.PRIO_PROCESS, 0)
