@@ -22,9 +22,9 @@ from helpers.procutil import Procs, cli
 
 from host.analysis.expect import bench_misses
 from host.analysis.trace import read
-from host.interfaces.canbus import deepen_receive_queue, receive_queue
+from host.interfaces.canbus import RECORDER_QUEUE_BYTES, deepen_receive_queue, receive_queue
 from host.interfaces.peers import PeersBus
-from host.nodes.log import QUEUE_BYTES, LogProgram
+from host.nodes.log import LogProgram
 
 SMALL_QUEUE = 64 << 10
 """A queue of a few dozen frames, so a test fills it quickly."""
@@ -67,7 +67,7 @@ def test_a_full_receive_queue_drops_are_counted_to_the_frame(pair) -> None:
 def test_a_bus_without_a_kernel_socket_says_nothing() -> None:
     with can.Bus(interface="virtual", channel="queue-test") as bus:
         assert receive_queue(bus) is None
-        assert deepen_receive_queue(bus, QUEUE_BYTES) is None
+        assert deepen_receive_queue(bus, RECORDER_QUEUE_BYTES) is None
 
 
 def test_a_stream_connection_says_nothing_its_drops_are_resent() -> None:
@@ -81,7 +81,7 @@ def test_a_stream_connection_says_nothing_its_drops_are_resent() -> None:
 
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as tcp:
         assert receive_queue(_Remote(tcp)) is None
-        assert deepen_receive_queue(_Remote(tcp), QUEUE_BYTES) is None
+        assert deepen_receive_queue(_Remote(tcp), RECORDER_QUEUE_BYTES) is None
 
 
 def test_the_logger_asks_a_deep_queue_and_its_figures_count_what_the_kernel_dropped(
@@ -90,7 +90,7 @@ def test_the_logger_asks_a_deep_queue_and_its_figures_count_what_the_kernel_drop
     tx, rx = pair
     log = LogProgram(rx, tmp_path / "t.blf", end_t=time.time() + 1.0)
     # root (CAP_NET_ADMIN) gets the queue asked; anyone else the kernel's cap
-    assert log.stats()["receive_queue"]["bytes"] >= 2 * min(QUEUE_BYTES, _rmem_max())
+    assert log.stats()["receive_queue"]["bytes"] >= 2 * min(RECORDER_QUEUE_BYTES, _rmem_max())
     rx.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SMALL_QUEUE)  # a default's worth
     _frames(tx, 2000)  # before the logger runs: it was not scheduled
     final = log.run()
@@ -126,7 +126,7 @@ def test_pneubench_log_exits_inconclusive_with_one_line_when_the_kernel_dropped_
     try:
         log = procs.start("log", cli("log", str(tmp_path / "t.log"), "-i", "peers", "-c", channel))
         log.wait_ready()
-        queue = 2 * min(QUEUE_BYTES, _rmem_max())
+        queue = 2 * min(RECORDER_QUEUE_BYTES, _rmem_max())
         log.proc.send_signal(signal.SIGSTOP)  # not scheduled: its queue fills and overflows
         _frames(tx, 3 * queue // 256)  # a datagram takes more than 256 bytes of the queue
         log.proc.send_signal(signal.SIGCONT)
@@ -136,3 +136,24 @@ def test_pneubench_log_exits_inconclusive_with_one_line_when_the_kernel_dropped_
         procs.close()
     (line,) = [ln for ln in log.err_lines if "incomplete" in ln]
     assert "the kernel dropped" in line and "frame(s)" in line
+
+
+def test_the_in_process_benchs_recorder_has_a_deep_queue_and_its_drops_are_judged(
+    tmp_path: Path,
+) -> None:
+    """``run --clock realtime`` on a bus with kernel sockets: the recorder of the trace asks
+    for the deep queue too, and a run whose recorder dropped frames is the bench's miss."""
+    from host.bench.lockstep import BenchOptions, simulate
+    from host.scenario import load
+
+    bus = {"interface": "peers", "channel": str(tmp_path / "bench")}
+    sc = load("paper-tracking", duration_s=0.3)
+    r = simulate(BenchOptions(sc, tmp_path / "run", bus_kwargs=bus, plots=False))
+    queue = r.metrics["nodes"]["host"]["receive_queue"]
+    assert queue["bytes"] >= 2 * min(RECORDER_QUEUE_BYTES, _rmem_max()) and queue["dropped"] == 0
+    m = {"clock": "realtime", "processes": False, "timing": {"bench": {"overruns": 0}},
+         "nodes": {"host": {"receive_queue": {"bytes": 425984, "dropped": 9}}}}  # fmt: skip
+    assert bench_misses(m) == (
+        ["9 frame(s) dropped by the bench's full receive queue (the trace is incomplete)"],
+        [],
+    )

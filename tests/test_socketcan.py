@@ -45,9 +45,9 @@ from host.analysis.trace import Record, read
 from host.analysis.verdict import Verdict, exit_status
 from host.bench.lockstep import BenchOptions, private_bus, run
 from host.cli import main
-from host.interfaces.canbus import acceptance_filters
+from host.interfaces.canbus import RECORDER_QUEUE_BYTES, acceptance_filters
 from host.nodes import NodeLoop
-from host.nodes.log import QUEUE_BYTES, LogProgram
+from host.nodes.log import LogProgram
 from host.nodes.realtime import GridClock
 from host.scenario import load
 
@@ -195,7 +195,7 @@ def test_the_loggers_queue_on_vcan0_holds_a_stall_and_what_the_kernel_dropped_is
     with can.Bus(**SOCKETCAN) as tx, can.Bus(**SOCKETCAN) as rx:
         log = LogProgram(rx, tmp_path / "t.blf", end_t=time.time() + 10.0)
         rmem_max = int(Path("/proc/sys/net/core/rmem_max").read_text())
-        assert log.stats()["receive_queue"]["bytes"] >= 2 * min(QUEUE_BYTES, rmem_max)
+        assert log.stats()["receive_queue"]["bytes"] >= 2 * min(RECORDER_QUEUE_BYTES, rmem_max)
         # Linux's default queue, 212992 bytes, as the logger had before it asked for more
         rx.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 212992 // 2)
         for i in range(1000):  # while the logger is not scheduled: more than 278 frames

@@ -483,9 +483,13 @@ def bench_misses(m: Mapping[str, object]) -> tuple[list[str], list[str]]:
         if misses:
             late = f" (up to {worst:.1f} ms late)" if worst is not None else ""
             bench.append(f"{misses} deadline(s) of its 10 ms loop{late}")
-        late_frames = int(((nodes.get("host") or {}).get("late_frames")) or 0)
+        host = nodes.get("host") or {}
+        late_frames = int(host.get("late_frames") or 0)
         if late_frames:
             bench.append(f"{late_frames} frame(s) not in by the end of their tick")
+        if dropped := int((host.get("receive_queue") or {}).get("dropped") or 0):
+            bench.append(f"{dropped} frame(s) dropped by the bench's full receive queue (the "
+                         "trace is incomplete)")  # fmt: skip
         return bench, firmware
     for name in ("plant", "host", "log"):
         t = timing.get(name) or {}

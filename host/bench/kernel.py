@@ -440,6 +440,7 @@ class _Run:
                 "setpoints_sent": int(ist[L.I_SP_SENT]),
                 "send_errors": 0,
                 "late_frames": int(ist[L.I_LATE]),
+                "receive_queue": None,  # frames in arrays: no kernel socket to drop them
                 "rearms": int(ist[L.I_REARMS]),
                 "rearm_retries": int(ist[L.I_RETRIES]),
             },

@@ -69,6 +69,7 @@ from host.errors import BenchError, StorageError, UsageError
 from host.gains import read_active
 from host.gains.journal import journal_path
 from host.interfaces.busopts import open_bus
+from host.interfaces.canbus import RECORDER_QUEUE_BYTES, deepen_receive_queue, receive_queue
 from host.interfaces.faultspec import FaultSpec
 from host.nodes.calibrator import GainPusher, PendingPush
 from host.nodes.excitation import ExcitationSender
@@ -378,6 +379,8 @@ class Bench:
         """The trace write that failed (the run stopped there), else None."""
         self._wall0 = time.perf_counter()
         self.wall_s = 0.0
+        self.recorder_queue: dict[str, int] | None = None
+        """The recorder's kernel receive queue at the run's end (None: no kernel socket)."""
 
     # -- building ------------------------------------------------------------------------
     def __enter__(self) -> Bench:
@@ -413,6 +416,7 @@ class Bench:
         self.recorder = FrameRecorder(
             host_bus, self._writer, arrival_ids=arrival, epoch_s=opts.epoch_s
         )
+        deepen_receive_queue(host_bus, RECORDER_QUEUE_BYTES)  # the trace's frames wait there
         plant_node = self._build_plant(plant_bus, plant_params)
         self.fw_driver = PythonCanDriver(fw_bus)
         self.firmware: Any = None
@@ -607,6 +611,8 @@ class Bench:
         if self._daq is not None:
             self.measurement = self._daq.finish(epoch_s=self.opts.epoch_s)
         self.wall_s = time.perf_counter() - self._wall0
+        # what the kernel dropped before the recorder read it (the bus is still open here)
+        self.recorder_queue = receive_queue(self.recorder.bus)
         self.finished = True
 
     def _close(self) -> None:
@@ -685,6 +691,7 @@ class Bench:
                 "setpoints_sent": sender.sent,
                 "send_errors": sender.send_errors,
                 "late_frames": recorder.late_frames,
+                "receive_queue": self.recorder_queue,
                 "rearms": sender.rearms,
                 "rearm_retries": sender.rearm_retries,
             },

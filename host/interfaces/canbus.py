@@ -25,7 +25,7 @@ receive timestamp where the bus has one, and the classes of the error frames it 
   2.2 s of a ``--time-scale 4`` run's traffic.  A frame arriving at a full queue is
   dropped by the kernel, and counted (the socket's ``sk_drops``, read with
   ``SO_MEMINFO``).  :func:`deepen_receive_queue` asks for a deeper queue where a reader
-  must not lose anything (the logger), and :func:`receive_queue` gives its size and
+  must not lose anything (the recorders of a trace), and :func:`receive_queue` gives its size and
   drops, so a process that was not scheduled in time is seen to have lost frames.
 """
 
@@ -64,6 +64,10 @@ SO_MEMINFO = 55
 SK_MEMINFO_DROPS = 8
 """Index of ``sk_drops`` in ``SO_MEMINFO``: packets the kernel dropped for this socket."""
 _MEMINFO = struct.Struct("9I")
+RECORDER_QUEUE_BYTES = 4 << 20
+"""Receive queue a recorder asks for (the logger node, the in-process bench's recorder; the
+kernel reports twice this): about 10900 CAN frames, 22 s of a real-time run's traffic, 87 s
+at ``--time-scale 4``.  Without CAP_NET_ADMIN the kernel caps it at ``net.core.rmem_max``."""
 
 ERROR_CLASSES: dict[int, str] = {
     0x001: "tx_timeout",

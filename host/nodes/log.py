@@ -18,7 +18,8 @@ closes: a killed MF4 trace is lost whole.
 
 On a bus with a kernel socket (SocketCAN, peers) the frames wait in the socket's
 receive queue while the logger is not scheduled; a full queue drops them.  The
-logger asks for a queue of :data:`QUEUE_BYTES` (a default one holds 278 frames, a
+logger asks for a queue of
+:data:`~host.interfaces.canbus.RECORDER_QUEUE_BYTES` (a default one holds 278 frames, a
 2.2 s stall of a ``--time-scale 4`` run), and its figures carry the queue's size
 and the frames the kernel dropped (``receive_queue``): a trace with drops is
 incomplete, and says so (the run's verdict, ``pneubench log``'s exit status 3).
@@ -34,7 +35,12 @@ import can
 
 from host.analysis.trace import open_writer
 from host.errors import UsageError
-from host.interfaces.canbus import deepen_receive_queue, error_classes, receive_queue
+from host.interfaces.canbus import (
+    RECORDER_QUEUE_BYTES,
+    deepen_receive_queue,
+    error_classes,
+    receive_queue,
+)
 from host.nodes.realtime import StatsFile, StopFlag
 from host.nodes.sched import Granted
 
@@ -49,10 +55,6 @@ DRAIN_MAX_S = 30.0
 """Bound on the drain, for a bus that never goes quiet (a flood still running)."""
 FLUSH_S = 0.05
 """Longest time a written frame stays in the process's buffers (0: python-can's own rule)."""
-QUEUE_BYTES = 4 << 20
-"""Receive queue asked for on a kernel socket (the kernel reports twice this): about 10900
-CAN frames, 22 s of a real-time run's traffic, 87 s at ``--time-scale 4``.  Without
-CAP_NET_ADMIN the kernel caps it at ``net.core.rmem_max``."""
 
 
 def flush_writer(writer: can.Listener) -> None:
@@ -112,7 +114,7 @@ class LogProgram:
         self.granted: Granted | None = None
         self.final: dict[str, object] | None = None
         """The figures :meth:`run` ended with (the bus still open)."""
-        deepen_receive_queue(bus, QUEUE_BYTES)
+        deepen_receive_queue(bus, RECORDER_QUEUE_BYTES)
 
     def dropped(self) -> int:
         """Frames the kernel dropped before the logger read them, as the run ended (0 where
