@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import time
@@ -467,7 +468,10 @@ def test_a_qemu_bench_file_in_real_time_is_refused_in_one_line(tmp_path: Path) -
 @pytest.mark.slow
 def test_the_readmes_processor_table_is_the_one_measured_now(image: target.Image) -> None:
     """The README's table is `pneubench firmware-c cycles --markdown`'s, measured here (the
-    counts are QEMU's deterministic instruction counts: the same at any load)."""
+    counts are QEMU's deterministic instruction counts: the same at any load).  The stack's
+    high-water mark moves with where the slcan line's interrupts land (CI once measured
+    632-648 B against the README's 624-648 B): it must lie within the README's range, give
+    or take :data:`~host.studies.mcu_cost.STACK_JITTER_B`."""
     from host.studies import mcu_cost
 
     lines = (ROOT / "README.md").read_text().splitlines()
@@ -479,4 +483,13 @@ def test_the_readmes_processor_table_is_the_one_measured_now(image: target.Image
         shown.append(line)
     costs = [mcu_cost.measure(name) for name in mcu_cost.PLAN]
     assert all(c.clean for c in costs)
-    assert shown == mcu_cost.summary_table(target.footprint(image), image.compiler, costs)
+    measured = mcu_cost.summary_table(target.footprint(image), image.compiler, costs)
+    assert shown[:-1] == measured[:-1]
+    label = shown[-1].rsplit("|", 2)[0]
+    found = re.search(r"\| ([\d,]+)(?:-([\d,]+))? B of 4,096 B \|$", shown[-1])
+    assert measured[-1].startswith(label) and found, shown[-1]
+    low = int(found[1].replace(",", ""))
+    high = int((found[2] or found[1]).replace(",", ""))
+    got = [c.stack_high_water_bytes for c in costs]
+    jitter = mcu_cost.STACK_JITTER_B
+    assert low - jitter <= min(got) and max(got) <= high + jitter, (shown[-1], got)

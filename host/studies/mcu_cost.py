@@ -5,8 +5,11 @@ Each controller runs a scenario in lock-step against the emulated MCU
 (``--firmware qemu``, QEMU counting instructions), with no trace written; the
 MCU's tick probe (mcu/main.c: every ``fw_node_tick``, from the frames' arrival
 in the receive FIFO to the last frame queued) and its painted stack are read from
-its memory at the end.  Every figure is deterministic: the same sources and
-compiler give the same counts on any machine, at any load.
+its memory at the end.  The instruction counts are deterministic: the same sources
+and compiler give the same counts on any machine, at any load.  The stack's
+high-water mark is not quite: it counts the interrupts too, and where the slcan
+line's receive interrupts land in a tick depends on when the host's bytes reach
+QEMU, so it moves by a word or more from run to run (:data:`STACK_JITTER_B`).
 
 Against the period: a tick of N instructions is at least N cycles of a
 Cortex-M4 (one instruction a cycle at best; loads and taken branches take 2-3,
@@ -93,6 +96,12 @@ def measure(controller: str, scenario: str | None = None) -> ControllerCost:
         clean=bool(res.metrics.get("clean")),
     )
 
+
+STACK_JITTER_B = 32
+"""How far a controller's stack high-water mark may move between two runs of the same
+image: one Cortex-M4 exception frame (8 words), the most a receive interrupt landing at
+another moment adds.  Measured: up to 16 B (4 runs of each controller: ilc 624 and 640 B,
+pid 624 and 640 B, ts_observer 632 and 648 B; the instruction counts the same each time)."""
 
 TABLE_HEAD = "| the Cortex-M4 image, measured | bytes, instructions |"
 """The first line of :func:`summary_table` (how the README's copy is found)."""
