@@ -487,7 +487,7 @@ def bench_misses(m: Mapping[str, object]) -> tuple[list[str], list[str]]:
         late_frames = int(host.get("late_frames") or 0)
         if late_frames:
             bench.append(f"{late_frames} frame(s) not in by the end of their tick")
-        if dropped := int((host.get("receive_queue") or {}).get("dropped") or 0):
+        if dropped := _queue_dropped(host):
             bench.append(f"{dropped} frame(s) dropped by the bench's full receive queue (the "
                          "trace is incomplete)")  # fmt: skip
         return bench, firmware
@@ -499,8 +499,7 @@ def bench_misses(m: Mapping[str, object]) -> tuple[list[str], list[str]]:
             why = f" (first: {first})" if first else ""
             bench.append(f"{n} deadline(s) of the {name} process{why}")
     for name in ("log", "plant", "firmware", "host", "measure"):
-        queue = (nodes.get(name) or {}).get("receive_queue") or {}
-        if dropped := int(queue.get("dropped") or 0):  # the kernel's count: never the device's
+        if dropped := _queue_dropped(nodes.get(name) or {}):
             what = "the trace is incomplete" if name == "log" else "frames it never read"
             bench.append(f"{dropped} frame(s) dropped by the {name} process's full receive "
                          f"queue ({what})")  # fmt: skip
@@ -530,6 +529,12 @@ def bench_misses(m: Mapping[str, object]) -> tuple[list[str], list[str]]:
     if late_out:  # the firmware's frames came late: its own lateness, else the bus's relay
         (firmware if own else bench).append(f"{late_out} of the firmware's frame(s) late")
     return bench, firmware
+
+
+def _queue_dropped(figures: Mapping[str, Any]) -> int:
+    """Frames the kernel dropped from a process's full receive queue (its figures'
+    ``receive_queue``; 0 where it has none): the kernel's count, never the device's."""
+    return int((figures.get("receive_queue") or {}).get("dropped") or 0)
 
 
 @dataclass(frozen=True)

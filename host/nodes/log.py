@@ -117,10 +117,10 @@ class LogProgram:
         deepen_receive_queue(bus, RECORDER_QUEUE_BYTES)
 
     def dropped(self) -> int:
-        """Frames the kernel dropped before the logger read them, as the run ended (0 where
-        the bus cannot say)."""
-        queue = self.final["receive_queue"] if self.final is not None else receive_queue(self.bus)
-        return int(cast("dict[str, int]", queue)["dropped"]) if queue else 0
+        """Frames the kernel dropped before the logger read them, as :meth:`run` ended (0
+        before it ended, or where the bus cannot say)."""
+        queue = cast("dict[str, int] | None", (self.final or {}).get("receive_queue"))
+        return queue["dropped"] if queue else 0
 
     def stats(self) -> dict[str, object]:
         span = (self.last_t - self.first_t) if self.first_t is not None and self.last_t else 0.0
