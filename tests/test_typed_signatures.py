@@ -12,7 +12,7 @@ from pathlib import Path
 
 import host
 
-CEILING = 2
+CEILING = 1
 
 
 def _with_any(root: Path) -> list[str]:

@@ -520,4 +520,4 @@ def bench(request: pytest.FixtureRequest, bench_faults: object) -> Iterator[Benc
             data = session.to_json()
             write_json(folder / "checks.json", data)
             if request.config.getoption("bench_report"):
-                plot_checks(data, session.records, folder)
+                plot_checks(session.judged, session.events, session.records, folder)

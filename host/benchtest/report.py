@@ -27,6 +27,8 @@ from typing import Any
 
 from host.analysis.signals import message_id, resolve, samples
 from host.analysis.trace import Record
+from host.analysis.verdict import Check
+from host.benchtest.record import Event, Evidence, Judged
 from host.benchtest.requirements import Requirements
 from host.jsonfile import write_json
 
@@ -111,27 +113,30 @@ def _pyplot() -> Any:
     return plt
 
 
-def plot_checks(data: dict[str, Any], records: list[Record], out_dir: Path) -> list[Path]:
-    """One PNG per check with evidence (at most :data:`MAX_PLOTS`), ``plot-N.png``."""
+def plot_checks(
+    judged: Sequence[Judged], events: Sequence[Event], records: list[Record], out_dir: Path
+) -> list[Path]:
+    """One PNG per check with evidence (at most :data:`MAX_PLOTS`), ``plot-N.png``: the
+    session's own checks and events (``plot-N`` is the N-th check of checks.json)."""
     paths: list[Path] = []
     end_all = records[-1].t_s if records else 0.0
-    for i, check in enumerate(data.get("checks", []), start=1):
-        ev = check.get("evidence")
-        if not ev or len(paths) >= MAX_PLOTS or not (ev["signals"] or ev["message"]):
+    for i, one in enumerate(judged, start=1):
+        ev = one.evidence
+        if ev is None or len(paths) >= MAX_PLOTS or not (ev.signals or ev.message):
             continue
-        span = max(ev["end_s"] - ev["start_s"], 0.01)
+        span = max(ev.end_s - ev.start_s, 0.01)
         pad = max(PAD_S, 0.2 * span)
-        a, b = max(ev["start_s"] - pad, 0.0), min(ev["end_s"] + pad, end_all + 0.01)
+        a, b = max(ev.start_s - pad, 0.0), min(ev.end_s + pad, end_all + 0.01)
         path = out_dir / f"plot-{i}.png"
-        _plot_one(check, ev, data.get("events", []), records, (a, b), path)
+        _plot_one(one.check, ev, events, records, (a, b), path)
         paths.append(path)
     return paths
 
 
 def _plot_one(
-    check: dict[str, Any],
-    ev: dict[str, Any],
-    events: list[dict[str, Any]],
+    check: Check,
+    ev: Evidence,
+    events: Sequence[Event],
     records: list[Record],
     window: tuple[float, float],
     path: Path,
@@ -139,42 +144,41 @@ def _plot_one(
     plt = _pyplot()
     a, b = window
     fig, ax = plt.subplots(figsize=(7.5, 2.3))
-    colour = COLOURS.get(check["verdict"], "k")
-    for name in ev["signals"]:
+    colour = COLOURS.get(check.verdict.name, "k")
+    for name in ev.signals:
         ref = resolve(name)
         got = samples(records, ref, t0=0.0).between(a, b)
         ax.step(got.t_s, got.values, where="post", lw=1.2, label=f"{ref.signal} [{ref.unit}]")
         if ref.choices:
             ax.set_yticks([raw for raw, _ in ref.choices], [label for _, label in ref.choices])
-    if ev["message"]:
-        ref_id = message_id(ev["message"])
+    if ev.message:
+        ref_id = message_id(ev.message)
         times = [r.t_s for r in records if r.can_id == ref_id and a <= r.t_s < b]
         ax.eventplot(times, lineoffsets=0.5, linelengths=0.8, colors="C0")
         ax.set_yticks([])
-        ax.set_ylabel(ev["message"], fontsize=8)
-    ax.axvspan(ev["start_s"], ev["end_s"], color="0.92", zorder=0)
-    if ev["band"]:
-        ax.axhspan(*ev["band"], color=colour, alpha=0.12, zorder=0)
-    for y in ev["lines"]:
+        ax.set_ylabel(ev.message, fontsize=8)
+    ax.axvspan(ev.start_s, ev.end_s, color="0.92", zorder=0)
+    if ev.band:
+        ax.axhspan(*ev.band, color=colour, alpha=0.12, zorder=0)
+    for y in ev.lines:
         ax.axhline(y, color=colour, lw=0.8, ls="--")
-    if check.get("t_s") is not None and a <= check["t_s"] <= b:
-        ax.axvline(check["t_s"], color=colour, lw=1.6)
+    if check.t_s is not None and a <= check.t_s <= b:
+        ax.axvline(check.t_s, color=colour, lw=1.6)
     for e in events:
-        t = e["t_s"]
-        until = e.get("until_s")
-        if e["kind"] == "fault" and until is not None and t < b and until > a:
+        t, until = e.t_s, e.until_s
+        if e.kind == "fault" and until is not None and t < b and until > a:
             ax.axvspan(max(t, a), min(until, b), color="C3", alpha=0.08, zorder=0)
         if a <= t <= b:
-            ax.axvline(t, color="C3" if e["kind"] == "fault" else "0.45", lw=0.8, ls=":")
+            ax.axvline(t, color="C3" if e.kind == "fault" else "0.45", lw=0.8, ls=":")
             ax.annotate(
-                e["text"][:40], (t, 1.0), xycoords=("data", "axes fraction"), fontsize=6,
+                e.text[:40], (t, 1.0), xycoords=("data", "axes fraction"), fontsize=6,
                 rotation=90, va="top", ha="right", color="0.3",
             )  # fmt: skip
     ax.set_xlim(a, b)
     ax.set_xlabel("t [s from tick 0]", fontsize=8)
     ax.tick_params(labelsize=7)
-    ax.set_title(f"{check['name']}  [{check['verdict']}]", fontsize=8, color=colour, loc="left")
-    if ev["signals"]:
+    ax.set_title(f"{check.name}  [{check.verdict.name}]", fontsize=8, color=colour, loc="left")
+    if ev.signals:
         ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=80)
