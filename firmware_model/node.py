@@ -121,6 +121,12 @@ VALID_RUN_MAX = 255
 REJECTED_FRAMES_MAX = 255
 TIMEOUT_COUNT_MAX = 63
 OVERRUN_COUNT_MAX = 63
+RECEIVED_IDS = frozenset(
+    {codec.PLANT_FEEDBACK_FRAME_ID, codec.SETPOINT_FRAME_ID, codec.EXCITATION_FRAME_ID}
+)
+"""The frames the node takes from its driver; every other id is counted in
+``ignored_frames`` (the XCP slave's frames are its program's, answered before the node).
+An MCU sets its CAN controller's acceptance filter to these and the XCP master's id."""
 
 
 class CalibrationSource(Protocol):
@@ -383,14 +389,14 @@ class FirmwareNode:
         exc: list[bytes] = []
         for frame in self.driver.receive():
             cid = frame.can_id
-            if cid == codec.PLANT_FEEDBACK_FRAME_ID:
+            if cid not in RECEIVED_IDS:
+                self.ignored_frames += 1  # XCP and foreign ids: not ours
+            elif cid == codec.PLANT_FEEDBACK_FRAME_ID:
                 fb.append(frame.data)
             elif cid == codec.SETPOINT_FRAME_ID:
                 sp.append(frame.data)
-            elif cid == codec.EXCITATION_FRAME_ID:
-                exc.append(frame.data)
             else:
-                self.ignored_frames += 1  # XCP and foreign ids: not ours
+                exc.append(frame.data)
         accepted, refused = self._rx_fb.period(fb, new_period)
         for reason in refused:
             self._reject(reason)

@@ -1,10 +1,16 @@
 """A firmware behind a CAN link of its own (an MCU behind an slcan adapter): the frames both
 ways between it and the bench's bus, and the lock-step wait for its answer.
 
-:class:`Gateway` forwards every frame between two python-can buses, each direction
+:class:`Gateway` forwards frames between two python-can buses, each direction
 in a thread of its own, in order: the bench's frames to the device, the device's
 to the bench (the device link is point to point, as an slcan adapter is, so the
 bench's nodes, its recorder and its XCP master all reach the device through it).
+Towards the device it passes only the ids of :data:`DEVICE_ACCEPTS`, the firmware's
+acceptance filter, as an MCU's CAN controller or an adapter's filter would: the link
+is the slow part of such a bench (the emulated board's UART takes about 1 ms a frame,
+a 115200-baud slcan line 2 ms), and the host's EXPERIMENT and once-a-second
+EXPERIMENT_INFO frames, which only the plant and the bench's programs read, had queued
+on it ahead of the next PLANT_FEEDBACK.  What it held back is counted (``filtered``).
 
 :class:`ExternalFirmware` is the lock-step bench's firmware node for such a
 device: its :meth:`~ExternalFirmware.tick` waits until the device has answered
@@ -33,6 +39,7 @@ import can
 import dbc
 from dbc.codec import codec
 from dbc.enums import NodeState
+from firmware_model.node import RECEIVED_IDS
 from host.errors import DeviceError
 from host.interfaces.faultspec import FaultSpec
 
@@ -40,6 +47,8 @@ POLL_S = 0.05
 """How often a forwarding thread looks at its stop flag while its bus is quiet."""
 ANSWER_TIMEOUT_S = 5.0
 """Lock-step: the device must answer a period's feedback this soon."""
+DEVICE_ACCEPTS = RECEIVED_IDS | {dbc.XCP_MASTER_ID}
+"""The ids a firmware takes from the bus: its node's frames and its XCP slave's master."""
 
 
 IN_PLACE_FAULTS = frozenset(
@@ -79,8 +88,9 @@ def frame_trigger_refusal(faults: tuple[FaultSpec, ...] | list[FaultSpec]) -> st
 class Gateway:
     """Frames both ways between ``bench`` and ``device`` (see the module docstring).
 
-    ``on_device_frame`` sees every frame from the device after it was put on the bench's
-    bus (in the device thread).  A link error ends both directions; :attr:`error` says it.
+    ``accepts``: the ids passed to the device (None: every id).  ``on_device_frame`` sees
+    every frame from the device after it was put on the bench's bus (in the device
+    thread).  A link error ends both directions; :attr:`error` says it.
     """
 
     def __init__(
@@ -89,14 +99,17 @@ class Gateway:
         device: can.BusABC,
         *,
         name: str = "device",
+        accepts: frozenset[int] | None = DEVICE_ACCEPTS,
         on_device_frame: Any = None,
     ) -> None:
         self.bench = bench
         self.device = device
         self.name = name
+        self.accepts = accepts
         self.on_device_frame = on_device_frame
         self.to_device = 0
         self.from_device = 0
+        self.filtered = 0
         self.error: str | None = None
         self._stop = threading.Event()
         self._threads = [
@@ -118,6 +131,9 @@ class Gateway:
             try:
                 msg = src.recv(timeout=POLL_S)
                 if msg is None or msg.is_error_frame:
+                    continue
+                if outbound and self.accepts is not None and msg.arbitration_id not in self.accepts:
+                    self.filtered += 1
                     continue
                 dst.send(msg)
             except (can.CanError, OSError, ValueError) as exc:
@@ -144,7 +160,12 @@ class Gateway:
                 t.join(timeout=2.0)
 
     def figures(self) -> dict[str, object]:
-        return {"to_device": self.to_device, "from_device": self.from_device, "error": self.error}
+        return {
+            "to_device": self.to_device,
+            "from_device": self.from_device,
+            "filtered": self.filtered,
+            "error": self.error,
+        }
 
 
 class ExternalFirmware:
@@ -199,6 +220,7 @@ class ExternalFirmware:
             raise DeviceError(old.error)
         self.gateway = Gateway(old.bench, old.device, name=old.name, on_device_frame=self._seen)
         self.gateway.to_device, self.gateway.from_device = old.to_device, old.from_device
+        self.gateway.filtered = old.filtered
         self.gateway.start()
 
     def _seen(self, msg: can.Message) -> None:
