@@ -15,8 +15,13 @@
  * - the timer (real time): the control task is the 100 Hz timer interrupt. Its phase is
  *   aligned to the bus once per run: the first position frame (or the first after a second
  *   without one) sets the next interrupt TIMER_PHASE_US after it, as the bench's node
- *   processes keep their timers 3 ms after the plant's send on the shared grid. Task timing
- *   is on (CONTROLLER_TIMING once a second).
+ *   processes keep their timers 3 ms after the plant's send on the shared grid. For the next
+ *   ALIGN_FRAMES frames the timer follows the earliest arrival (a frame ALIGN_EARLIER_US or
+ *   more ahead of the aligned phase sets it again): the first frame may have come late (a
+ *   link or a bus relay that was busy), and the phase then holds the least delay the link
+ *   has, so that a later frame has the whole TIMER_PHASE_US to arrive in and the task's
+ *   frames leave as early as the link allows. Task timing is on (CONTROLLER_TIMING once a
+ *   second).
  * - the frame (lock-step): the control task runs on each PLANT_FEEDBACK, pended at once
  *   from the receive interrupt, and never on the timer; no task timing. This is the
  *   in-process bench's firmware tick, frame for frame, for a bench that waits for the
@@ -37,8 +42,11 @@
 
 #define RX_FIFO_FRAMES (16u) /* a power of two */
 #define PERIOD_US (10000u)
-#define TIMER_PHASE_US (3000u)     /* the timer's interrupt after the position frame */
+#define TIMER_PHASE_US (2000u)     /* the timer's interrupt after the position frame */
 #define REALIGN_GAP_US (1000000u)  /* a position frame after this long without one: a new run */
+#define ALIGN_FRAMES (100u)        /* after an alignment, the frames the timer follows (1 s) */
+#define ALIGN_EARLIER_US (200)     /* a frame this much ahead of the phase sets it again */
+#define ALIGN_EARLIEST_US (2500)   /* and at most this much (a later one is a late frame) */
 #define OVERRUN_LATE_US (2000)     /* a control task this late is an overrun */
 
 static fw_cal_t cal;
@@ -52,6 +60,7 @@ static bool feedback_seen;
 static uint32_t feedback_at_us; /* arrival of the newest PLANT_FEEDBACK */
 static bool feedback_pending;
 static uint32_t due_us;
+static uint32_t align_frames; /* frames left in which the timer follows the earliest */
 static int32_t reply_us;
 static uint8_t meas[FW_MEAS_SIZE];                /* the measurable memory, the task's end */
 static fw_daq_dto_t dtos[FW_DAQ_EVENT_DTO_LIMIT]; /* one event's DTOs */
@@ -136,6 +145,30 @@ static void control_step(void)
 }
 
 /**
+ * The timer's phase at a position frame's arrival (timer trigger): aligned at a run's first
+ * frame, then moved to any frame of the next ALIGN_FRAMES that came at least ALIGN_EARLIER_US
+ * (and at most ALIGN_EARLIEST_US) ahead of it. How far ahead is read on the period's circle:
+ * the next interrupt is due at due_us, TIMER_PHASE_US after an arrival on the phase.
+ */
+static void timer_follow(uint32_t now)
+{
+    bool align = !feedback_seen || now - feedback_at_us > REALIGN_GAP_US;
+    if (align) {
+        align_frames = ALIGN_FRAMES;
+    } else if (align_frames > 0u) {
+        const int32_t period = (int32_t)PERIOD_US;
+        const int32_t off = ((int32_t)(due_us - now) - (int32_t)TIMER_PHASE_US) % period;
+        const int32_t ahead = (off + period) % period; /* C99: off has the dividend's sign */
+        align_frames = align_frames - 1u;
+        align = ahead >= ALIGN_EARLIER_US && ahead <= ALIGN_EARLIEST_US;
+    }
+    if (align) {
+        fw_board_timer_align(TIMER_PHASE_US);
+        due_us = now + TIMER_PHASE_US;
+    }
+}
+
+/**
  * CAN receive interrupt: XCP is answered at once; every other frame waits for the tick.
  * The board's controller is set up for classic 11-bit data frames (extended-id, remote,
  * CAN FD and error frames never reach this ISR), as the bench's driver drops them and
@@ -155,9 +188,8 @@ void fw_board_can_rx_isr(const fw_can_frame_t *frame)
     }
     if (frame->id == PNEUBENCH_PLANT_FEEDBACK_FRAME_ID) {
         const uint32_t now = fw_board_time_us();
-        if (!frame_trigger && (!feedback_seen || now - feedback_at_us > REALIGN_GAP_US)) {
-            fw_board_timer_align(TIMER_PHASE_US);
-            due_us = now + TIMER_PHASE_US;
+        if (!frame_trigger) {
+            timer_follow(now);
         }
         feedback_seen = true;
         feedback_at_us = now;
