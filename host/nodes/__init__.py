@@ -10,6 +10,11 @@ master, too); ``pneubench run --processes`` starts them together.  Every program
   (:mod:`host.nodes.realtime`), waiting on the bus between deadlines so that every
   received frame is stamped on arrival (on SocketCAN with the kernel's receive
   time, :mod:`host.interfaces.canbus`);
+- is powered on at its first period: the frames that queued on its bus while it waited
+  to start (a firmware on its own timer since boot, an MCU, sends all along) belong to
+  no period of the run and are discarded and counted (``frames_before_start``); taken in
+  the first period they were a backlog of stale alive counters, refused by the E2E
+  receiver and the frames after them while it resynchronized;
 - counts the error frames its bus reports, by class (bus-off among them), and
   keeps running through them;
 - prints ``ready`` on stdout once its bus is open, and stops cleanly on
@@ -45,6 +50,9 @@ from host.nodes.realtime import (
 )
 from host.nodes.sched import Granted, MissContext, MissFigures, QuietCollector, RunQueue
 
+POWER_ON_DRAIN_S = 0.05
+"""Longest a node reads its bus's backlog at power-on (a second of a full bus is ~8000
+frames, read in a few ms)."""
 CATCH_UP_PERIODS = 10
 """A node this many periods behind skips ahead (counted) instead of catching up."""
 GC_IDLE_S = 0.003
@@ -116,6 +124,7 @@ class NodeLoop:
         self.skipped_periods = 0
         self.yields = 0
         self.frames_received = 0
+        self.frames_before_start = 0
         self.bus_errors = 0
         self.error_frames: Counter[str] = Counter()
         self.kernel_stamps = kernel_stamped(bus)
@@ -186,6 +195,7 @@ class NodeLoop:
             "skipped_periods": self.skipped_periods,
             "yields": self.yields,
             "frames_received": self.frames_received,
+            "frames_before_start": self.frames_before_start,
             "bus_errors": self.bus_errors,
             "error_frames": dict(self.error_frames),
             "receive_stamps": "kernel" if self.kernel_stamps else "node",
@@ -308,8 +318,23 @@ class NodeLoop:
             if self._context is not None:
                 self._context.close()
 
+    def _discard_queued(self) -> None:
+        """Power-on: what the bus queued before the first period, taken and counted, never
+        used (at most :data:`POWER_ON_DRAIN_S` of reading, so a flood cannot hold the start)."""
+        until = time.monotonic() + POWER_ON_DRAIN_S
+        while time.monotonic() < until:
+            try:
+                msg = self.bus.recv(timeout=0.0)
+            except can.CanError:
+                self.bus_errors += 1
+                continue
+            if msg is None:
+                return
+            self.frames_before_start += 1
+
     def _loop(self) -> dict[str, Any]:
         clock = self.clock
+        self._discard_queued()
         k = self.first_index()
         reading = self._runq.read() if self._runq is not None else None
         if self._context is not None:
