@@ -34,16 +34,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-
-from helpers.c_twin import (  # noqa: E402
-    NodeTwin,
-    RandomBench,
-    TwinCalibration,
-    TwinSlave,
-    random_valid_params,
-)
-from helpers.daq_rig import DaqRig  # noqa: E402
 
 from firmware_c import binding  # noqa: E402
 from firmware_model import daq  # noqa: E402
@@ -54,6 +44,14 @@ from host.bench.lockstep import BenchOptions, run  # noqa: E402
 from host.gains.daq import DaqMaster, parse_names  # noqa: E402
 from host.jsonfile import write_json  # noqa: E402
 from host.scenario import load  # noqa: E402
+from tests.helpers.c_twin import (  # noqa: E402
+    NodeTwin,
+    RandomBench,
+    TwinCalibration,
+    TwinSlave,
+    random_valid_params,
+)
+from tests.helpers.daq_rig import DaqRig  # noqa: E402
 
 NAMES = "ilc_memory,pid_integrator,law_output"
 

@@ -30,8 +30,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-sys.path.insert(0, str(ROOT / "tests" / "golden"))
 
 from rich.progress import Progress  # noqa: E402
 
@@ -39,9 +37,8 @@ from host.jsonfile import write_json  # noqa: E402
 
 
 def bit_exact(steps: int, chunk: int, seed: int) -> dict[str, object]:
-    from helpers.c_twin import NodeTwin, RandomBench, random_valid_params
-
     from firmware_model.node import REJECT_REASONS, STATE_NAMES
+    from tests.helpers.c_twin import NodeTwin, RandomBench, random_valid_params
 
     master = random.Random(seed)
     done = 0
@@ -101,12 +98,11 @@ def bit_exact(steps: int, chunk: int, seed: int) -> dict[str, object]:
 
 
 def sanitized_scenarios() -> list[dict[str, object]]:
-    from make_golden import CASES, case_name
-
     from firmware_c.toolchain import build_replay
     from host.bench.lockstep import BenchOptions, run
     from host.bench.replay import replay
     from host.scenario import load
+    from tests.golden.make_golden import CASES, case_name
 
     out = []
     with tempfile.TemporaryDirectory() as tmp:

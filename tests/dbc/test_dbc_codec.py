@@ -6,12 +6,12 @@ import math
 
 import numpy as np
 import pytest
-from helpers.hyp import light
 from hypothesis import given
 from hypothesis import strategies as st
 
 import dbc
 from dbc.codec import EncodeError, codec
+from tests.helpers.hyp import light
 
 MESSAGES = [m for m in dbc.load().messages if not m.is_multiplexed()]
 """Every frame the codec serves (multiplexed frames go through cantools itself)."""

@@ -14,7 +14,6 @@ frame after it, until the feedback timed out and the firmware went to SAFE
 from __future__ import annotations
 
 import pytest
-from helpers.hyp import light
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -22,6 +21,7 @@ import dbc
 from dbc import e2e as dbc_e2e
 from firmware_model import codec
 from firmware_model import e2e as fw_e2e
+from tests.helpers.hyp import light
 
 DATA_ID = codec.PLANT_FEEDBACK_FRAME_ID
 LENGTH = codec.PLANT_FEEDBACK_LENGTH

@@ -14,7 +14,7 @@ from pathlib import Path
 from firmware_model.params import PARAMS
 from host.gains.units import format_physical, short_name
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 COMMANDS = ["pip install . && pneubench run", "pip install '.[test]' && pytest -n auto"]

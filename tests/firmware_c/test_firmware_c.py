@@ -13,15 +13,6 @@ import random
 import zlib
 
 import pytest
-from helpers.c_twin import (
-    NodeTwin,
-    RandomBench,
-    need_c,
-    random_params,
-    random_valid_params,
-    write_image,
-)
-from helpers.hyp import heavy, light
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -39,6 +30,15 @@ from firmware_model.controllers import (
 )
 from firmware_model.fixedpoint import div_round, rshift_round, ssat
 from firmware_model.params import CAL_SIZE, PARAMS, Params, pack_image, range_error
+from tests.helpers.c_twin import (
+    NodeTwin,
+    RandomBench,
+    need_c,
+    random_params,
+    random_valid_params,
+    write_image,
+)
+from tests.helpers.hyp import heavy, light
 
 pytestmark = [pytest.mark.c]
 

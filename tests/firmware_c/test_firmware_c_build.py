@@ -14,12 +14,12 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers.c_twin import need_c
-from helpers.procutil import ROOT, cli
-from helpers.verdicts import status_of
 
 import firmware_c
 from firmware_c import codegen
+from tests.helpers.c_twin import need_c
+from tests.helpers.procutil import ROOT, cli
+from tests.helpers.verdicts import status_of
 
 pytestmark = [pytest.mark.c]
 

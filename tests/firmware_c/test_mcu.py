@@ -18,7 +18,6 @@ from pathlib import Path
 
 import can
 import pytest
-from helpers.procutil import HANG_S, ROOT, assert_verdict_or_bench_missed, cli
 
 import dbc
 from firmware_c import target
@@ -30,6 +29,7 @@ from host.errors import DeviceError
 from host.gains import push
 from host.nodes.qemu import EmulatedMcu, emulated_mcu
 from host.scenario import initial_params, load
+from tests.helpers.procutil import HANG_S, ROOT, assert_verdict_or_bench_missed, cli
 
 pytestmark = pytest.mark.qemu
 

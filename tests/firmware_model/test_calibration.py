@@ -5,12 +5,12 @@ from __future__ import annotations
 import threading
 
 import pytest
-from helpers.hyp import light
 from hypothesis import given
 from hypothesis import strategies as st
 
 from firmware_model import calibration as calib
 from firmware_model.params import CAL_SIZE, PARAM_BY_NAME, PARAMS, Params, pack_image
+from tests.helpers.hyp import light
 
 Q16 = 1 << 16
 

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import pytest
-from helpers.linear import LINEAR_PLANT_GAINS, linear_plant_run
 
 from firmware_model.controllers import E_ABS_MAX_UM, LILC_BUFFER_BYTES, Ilc58, LearningIlc, Pid
 from firmware_model.params import PARAM_BY_NAME, Params
+from tests.helpers.linear import LINEAR_PLANT_GAINS, linear_plant_run
 
 UV_PER_V = 1_000_000
 MAX_GAINS = {

@@ -23,13 +23,13 @@ the integrator in one model and not in the other.
 from __future__ import annotations
 
 import pytest
-from helpers.float_laws import FloatIlc58, FloatLearningIlc, FloatPid
-from helpers.hyp import light
 from hypothesis import given
 from hypothesis import strategies as st
 
 from firmware_model.controllers import E_ABS_MAX_UM, Ilc58, LearningIlc, Pid
 from firmware_model.params import PARAM_BY_NAME, Params
+from tests.helpers.float_laws import FloatIlc58, FloatLearningIlc, FloatPid
+from tests.helpers.hyp import light
 
 ILC_BOUND_UV = 2.0
 PID_BOUND_UV = 25.0

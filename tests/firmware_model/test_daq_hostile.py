@@ -14,7 +14,6 @@ from __future__ import annotations
 import struct
 
 import pytest
-from helpers.hyp import light
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -24,6 +23,7 @@ from firmware_model.measurements import MEAS_BASE_ADDR, MEAS_SIZE, MEASUREMENTS,
 from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE
 from firmware_model.xcp_codes import Err
 from firmware_model.xcp_slave import XcpSlave
+from tests.helpers.hyp import light
 
 
 def make_slave(implementation: str):  # noqa: ANN201
@@ -31,7 +31,7 @@ def make_slave(implementation: str):  # noqa: ANN201
     if implementation == "model":
         s = XcpSlave(Calibration())
     else:
-        from helpers.c_twin import TwinCalibration, TwinSlave
+        from tests.helpers.c_twin import TwinCalibration, TwinSlave
 
         s = TwinSlave(TwinCalibration())
     assert s.handle(b"\xff\x00") is not None

@@ -20,7 +20,7 @@ def _implementation(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPa
     """Every sequence on the model alone, and on the model and the C firmware's slave at once
     (tests/helpers/c_twin.py: responses, pool use, pages and status compared after each)."""
     if request.param == "c-twin":
-        from helpers.c_twin import TwinCalibration, TwinSlave
+        from tests.helpers.c_twin import TwinCalibration, TwinSlave
 
         monkeypatch.setitem(globals(), "XcpSlave", TwinSlave)
         monkeypatch.setitem(globals(), "Calibration", TwinCalibration)

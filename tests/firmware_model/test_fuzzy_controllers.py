@@ -12,8 +12,6 @@ from __future__ import annotations
 import math
 
 import pytest
-from helpers.float_laws import FloatIt2Fuzzy, FloatTsObserver
-from helpers.hyp import light
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -28,6 +26,8 @@ from firmware_model.controllers import (
 )
 from firmware_model.fixedpoint import INT64_MAX
 from firmware_model.params import PARAM_BY_NAME, Q16_ONE, Params
+from tests.helpers.float_laws import FloatIt2Fuzzy, FloatTsObserver
+from tests.helpers.hyp import light
 
 LSB_UV = 1.0
 """The bound: one LSB of the controllers' output (1 uV)."""

@@ -8,7 +8,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from helpers.node import Bench, bad_frames
 
 from firmware_model import codec, e2e
 from firmware_model.calibration import Calibration
@@ -16,6 +15,7 @@ from firmware_model.hal import CanFrame
 from firmware_model.node import FAULT_LEARNING_FROZEN, REJ_CRC, STATE_RUN, STATE_SAFE
 from firmware_model.params import PARAM_BY_NAME, Params
 from host.cli import main
+from tests.helpers.node import Bench, bad_frames
 
 N = 20
 """Trial length of the node tests (samples)."""

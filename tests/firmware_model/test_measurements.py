@@ -7,8 +7,6 @@ import struct
 from pathlib import Path
 
 import pytest
-from helpers.c_twin import NodeTwin, RandomBench, random_valid_params
-from helpers.hyp import heavy, light
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -23,6 +21,8 @@ from firmware_model.measurements import (
 )
 from firmware_model.node import REJECT_REASONS, FirmwareNode
 from host.gains import daq as host_daq
+from tests.helpers.c_twin import NodeTwin, RandomBench, random_valid_params
+from tests.helpers.hyp import heavy, light
 
 
 def test_node_rows_are_laid_out_as_a_c_struct_without_overlap() -> None:
@@ -108,7 +108,7 @@ def test_the_c_measurement_block_equals_the_models_at_every_tick(seed: int, timi
 
 def test_the_docs_list_of_measurable_variables_is_current() -> None:
     """docs/measurement.md's table is `pneubench measure --list`'s (regenerate it from there)."""
-    page = (Path(__file__).parent.parent / "docs" / "measurement.md").read_text()
+    page = (Path(__file__).resolve().parents[2] / "docs" / "measurement.md").read_text()
     begin = "<!-- BEGIN GENERATED: pneubench measure --list -->\n"
     head, _, rest = page.partition(begin)
     table, _, _ = rest.partition("<!-- END GENERATED -->")
@@ -117,7 +117,7 @@ def test_the_docs_list_of_measurable_variables_is_current() -> None:
 
 def test_the_readmes_list_of_measurable_variables_is_current() -> None:
     """The README's list is `pneubench measure --list --brief`'s: every variable, by unit."""
-    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     begin = "<!-- BEGIN GENERATED: pneubench measure --list --brief -->\n"
     head, _, rest = readme.partition(begin)
     brief, _, _ = rest.partition("<!-- END GENERATED -->")

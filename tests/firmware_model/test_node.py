@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-from helpers.node import Bench, bad_frames
 
 from firmware_model import codec, e2e
 from firmware_model.hal import CanFrame, MemoryDriver
@@ -22,6 +21,7 @@ from firmware_model.node import (
     FirmwareNode,
 )
 from firmware_model.params import Params
+from tests.helpers.node import Bench, bad_frames
 
 
 @pytest.fixture

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-from helpers.node import Bench
-
 from firmware_model import codec, e2e
 from firmware_model.controllers import CTRL_IT2_FUZZY, CTRL_TS_OBSERVER, It2Fuzzy, TsObserver
 from firmware_model.hal import CanFrame
 from firmware_model.node import REJ_COUNTER, REJ_RANGE, STATE_RUN
 from firmware_model.params import Params
+from tests.helpers.node import Bench
 
 
 class ExcBench(Bench):

@@ -99,7 +99,7 @@ def cal(case: tuple[str, str]) -> Iterator[Calibration]:
     if case[1] == "model":
         yield Calibration()
         return
-    from helpers.c_twin import TwinCalibration
+    from tests.helpers.c_twin import TwinCalibration
 
     twin = TwinCalibration()
     yield twin  # type: ignore[misc]
@@ -110,7 +110,7 @@ def slave_of(cal: Calibration, *, locked: bool = True) -> XcpSlave:
     """The model's slave over a Calibration, the model's and the C's over a TwinCalibration."""
     if isinstance(cal, Calibration):
         return XcpSlave(cal, locked=locked)
-    from helpers.c_twin import TwinSlave
+    from tests.helpers.c_twin import TwinSlave
 
     return TwinSlave(cal, locked=locked)  # type: ignore[return-value]
 

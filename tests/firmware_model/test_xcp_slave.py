@@ -20,7 +20,7 @@ def _implementation(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPa
     """Every sequence below on the model alone, and on the model and the C firmware's slave
     at once (tests/c_twin.py: each response and both pages compared after every command)."""
     if request.param == "c-twin":
-        from helpers.c_twin import TwinCalibration, TwinSlave
+        from tests.helpers.c_twin import TwinCalibration, TwinSlave
 
         monkeypatch.setitem(globals(), "XcpSlave", TwinSlave)
         monkeypatch.setitem(globals(), "Calibration", TwinCalibration)

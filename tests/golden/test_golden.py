@@ -14,23 +14,20 @@ twin of the lock-step tick (host/bench/kernel_loop.py) equal to the bus path.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-GOLDEN_DIR = Path(__file__).parent / "golden"
-sys.path.insert(0, str(GOLDEN_DIR))
+from host.bench import kernel
+from host.bench.lockstep import BenchOptions, run
+from host.errors import PneubenchError
+from host.scenario import ScenarioError, load, parse
+from tests.golden.make_golden import CASES, case_name, run_case
+from tests.helpers.hyp import heavy
 
-from helpers.hyp import heavy  # noqa: E402
-from make_golden import CASES, case_name, run_case  # noqa: E402
-
-from host.bench import kernel  # noqa: E402
-from host.bench.lockstep import BenchOptions, run  # noqa: E402
-from host.errors import PneubenchError  # noqa: E402
-from host.scenario import ScenarioError, load, parse  # noqa: E402
+GOLDEN_DIR = Path(__file__).parent
 
 GOLDEN = json.loads((GOLDEN_DIR / "golden.json").read_text())
 
@@ -54,7 +51,7 @@ def test_fast_and_reference_paths_give_the_recorded_trace_and_metrics(
 def test_the_c_firmware_gives_the_recorded_trace_byte_for_byte(
     tmp_path: Path, scenario: str, controller: str
 ) -> None:
-    from helpers.c_twin import need_c
+    from tests.helpers.c_twin import need_c
 
     need_c()
     want = GOLDEN[case_name(scenario, controller)]
@@ -78,7 +75,7 @@ RUNNER_KEYS = ("wall_time_s", "realtime_factor", "engine")
 def test_the_kernel_gives_the_recorded_trace_and_metrics(
     tmp_path: Path, scenario: str, controller: str
 ) -> None:
-    from helpers.c_twin import need_c
+    from tests.helpers.c_twin import need_c
 
     need_c()
     want = GOLDEN[case_name(scenario, controller)]
@@ -105,7 +102,7 @@ def _both(sc, tmp_path: Path) -> tuple[tuple[bytes, dict] | str, tuple[bytes, di
 
 def test_the_kernel_equals_the_bus_path_on_every_metric(tmp_path: Path) -> None:
     """Beyond METRIC_KEYS: the nodes' counters, the events, the verdict, the experiment."""
-    from helpers.c_twin import need_c
+    from tests.helpers.c_twin import need_c
 
     need_c()
     bus, kern = _both(load("paper-tracking").replace(duration_s=3.0, reference=load(
@@ -169,7 +166,7 @@ def fault_free_scenarios(draw: st.DrawFn) -> dict:
 def test_the_kernel_equals_the_bus_path_on_drawn_scenarios(tmp_path_factory, table: dict) -> None:
     """Drawn gains, payloads, plant parameters (sensor, spool lag, valve offset) and references:
     the kernel's trace is the bus path's byte for byte and every metric is equal."""
-    from helpers.c_twin import need_c
+    from tests.helpers.c_twin import need_c
 
     need_c()
     try:

@@ -10,7 +10,7 @@ installs Debian's ``chromium`` when it is missing, so CI never skips it.
 
 Run as a script, it takes the screenshots of docs/live.md from a real run::
 
-    cd tests && python -m helpers.browser ../docs/img
+    python -m tests.helpers.browser docs/img   # from the checkout's top
 """
 
 from __future__ import annotations
@@ -158,8 +158,7 @@ def wait_text_changed(page: Any, name: str, before: str) -> str:
 
 def _docs_shots(out: Path) -> None:  # pragma: no cover - run by hand for docs/live.md
     """Two screenshots of a real run for docs/live.md: mid-run, and calibrated then ended."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from helpers.procutil import Procs, cli
+    from tests.helpers.procutil import Procs, cli
 
     procs = Procs()
     try:

@@ -24,9 +24,9 @@ from firmware_model import daq
 from firmware_model import measurements as meas
 from firmware_model.measurements import MeasDef
 from firmware_model.xcp_slave import XcpSlave
-from helpers.c_twin import NodeTwin, RandomBench, need_c, random_valid_params
 from host.gains.daq import DaqMaster, ListResult
 from host.nodes.xcp_adapter import DaqEvents, XcpAdapter
+from tests.helpers.c_twin import NodeTwin, RandomBench, need_c, random_valid_params
 
 _channels = itertools.count()
 

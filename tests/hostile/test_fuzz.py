@@ -7,10 +7,10 @@ runs, 10^5 cases per target, are benchmarks/fuzz.py.
 from __future__ import annotations
 
 import pytest
-from helpers.hyp import heavy, light
 from hypothesis import given
 
 from host.studies.faults import fuzz
+from tests.helpers.hyp import heavy, light
 
 STRATEGIES = fuzz.strategies()
 

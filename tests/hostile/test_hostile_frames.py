@@ -94,7 +94,7 @@ def firmware(request: pytest.FixtureRequest) -> type:
     """The node class: the model's, and the C firmware's (firmware_c/, the same rule in C)."""
     if request.param == "model":
         return FirmwareNode
-    from helpers.c_twin import need_c
+    from tests.helpers.c_twin import need_c
 
     return need_c().CFirmwareNode
 

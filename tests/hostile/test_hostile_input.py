@@ -11,9 +11,9 @@ from __future__ import annotations
 import os
 
 import pytest
-from helpers.verdicts import status_of
 
 from host.cli import main
+from tests.helpers.verdicts import status_of
 
 HOLD = "[[reference]]\nhold = 0.1\nfor_s = 0.05\n"
 

@@ -10,7 +10,6 @@ import math
 
 import numpy as np
 import pytest
-from helpers.hyp import heavy
 from hypothesis import given
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
@@ -18,6 +17,7 @@ from scipy.integrate import solve_ivp
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import PERIOD_S, Plant, PlantInputError, PlantOutput
 from sim_bridge.valve import Valve as _Model
+from tests.helpers.hyp import heavy
 
 UM = 1e-6
 DEFAULT = PlantParams()

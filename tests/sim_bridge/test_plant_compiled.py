@@ -13,8 +13,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers.hyp import heavy
-from helpers.verdicts import status_of
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -22,9 +20,11 @@ from sim_bridge import compiled
 from sim_bridge.compiled import CompileUnavailable
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant
+from tests.helpers.hyp import heavy
+from tests.helpers.verdicts import status_of
 
 NM = 1e-9
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SESSION_CACHE = compiled.cache_dir()
 """The suite's numba cache (conftest's compiled_plant_cached fills it)."""
 

@@ -29,7 +29,7 @@ ALLOWED: dict[str, str] = {
 }
 """Functions left whole on purpose: ``path:name`` -> why."""
 
-CHECKOUT = Path(__file__).resolve().parents[1]
+CHECKOUT = Path(__file__).resolve().parents[2]
 
 
 def _package(package: object) -> tuple[Path, Path]:

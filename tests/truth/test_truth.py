@@ -15,9 +15,6 @@ from pathlib import Path
 
 import can
 import pytest
-from helpers.firmware import TickingFirmware
-from helpers.frames import frames_of, protected
-from helpers.procutil import cli
 
 import dbc
 from dbc.codec import codec
@@ -28,6 +25,9 @@ from host.analysis.trace import Record, read
 from host.bench.lockstep import BenchOptions, run, simulate
 from host.cli import main
 from host.scenario import load, parse
+from tests.helpers.firmware import TickingFirmware
+from tests.helpers.frames import frames_of, protected
+from tests.helpers.procutil import cli
 
 HANG_S = 120.0
 
@@ -477,7 +477,7 @@ def test_a_plant_configured_for_another_scenario_says_so_and_the_run_is_marked(
     flags PLANT_FEEDBACK, and the report of the trace fails the run on it."""
     import signal
 
-    from helpers.procutil import Procs
+    from tests.helpers.procutil import Procs
 
     host_sc = _scenario_file(tmp_path, "host-side", duration=2.0)
     plant_sc = _scenario_file(tmp_path, "plant-side", duration=2.0)

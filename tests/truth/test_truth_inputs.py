@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from helpers.procutil import Procs, cli
 
 import dbc
 from firmware_model.calibration import STATUS_SIZE
@@ -33,8 +32,9 @@ from host.interfaces.faultspec import FaultSpecError, parse
 from host.jsonfile import write_json
 from host.scenario import load
 from sim_bridge.params import PlantParamError, PlantParams
+from tests.helpers.procutil import Procs, cli
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 HANG_S = 30.0
 """Bound on what used to hang: minutes before the fix, milliseconds after."""
 

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import can.io.blf
 import pytest
-from helpers.procutil import HANG_S, cli
 
 from host.analysis.trace import read
 from host.cli import main
 from host.outdir import OutputBusy, claim
+from tests.helpers.procutil import HANG_S, cli
 
 SCENARIO = """
 name = "short"

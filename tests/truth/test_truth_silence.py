@@ -14,7 +14,6 @@ import json
 from pathlib import Path
 
 import pytest
-from helpers.frames import protected
 
 import dbc
 from dbc import PERIOD_S
@@ -29,6 +28,7 @@ from host.analysis.verdict import Verdict
 from host.bench.lockstep import BenchOptions, simulate
 from host.cli import main
 from host.scenario import Expectations, Scenario, loads
+from tests.helpers.frames import protected
 
 HOLD = """
 name = "hold"

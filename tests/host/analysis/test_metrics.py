@@ -6,20 +6,20 @@ import dataclasses
 import math
 from pathlib import Path
 
-import helpers.metrics_reference as reference
 import pytest
-from helpers.frames import frames_of
-from helpers.hyp import heavy, light
 from hypothesis import given
 from hypothesis import strategies as st
 
 import dbc
+import tests.helpers.metrics_reference as reference
 from host.analysis import metrics
 from host.analysis.frames import FrameTable
 from host.analysis.metrics import PERIOD_S, compute, lost_by_id
 from host.analysis.trace import Record
 from host.bench.lockstep import BenchOptions, simulate
 from host.scenario import parse
+from tests.helpers.frames import frames_of
+from tests.helpers.hyp import heavy, light
 
 
 def _step_response(

@@ -11,16 +11,16 @@ from pathlib import Path
 
 import jsonschema
 import pytest
-from helpers.schema import validate
 
 from host.analysis.results import SCHEMA_PATH
 from host.bench.clock import WallClock
 from host.bench.lockstep import BenchOptions, run
 from host.cli import main
 from host.scenario import load
+from tests.helpers.schema import validate
 
 SCHEMA = json.loads(SCHEMA_PATH.read_text())
-GAIN_CHANGE = Path(__file__).parent / "golden" / "gain-change.toml"
+GAIN_CHANGE = Path(__file__).resolve().parents[2] / "golden" / "gain-change.toml"
 
 
 def test_the_schema_is_a_valid_schema() -> None:

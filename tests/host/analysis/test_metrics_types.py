@@ -5,9 +5,9 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
-from helpers.schema import SCHEMA
 
 from host.analysis import metrics_types as mt
+from tests.helpers.schema import SCHEMA
 
 
 def _keys(td: Any) -> set[str]:

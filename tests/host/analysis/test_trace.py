@@ -7,7 +7,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers.hyp import heavy
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -23,6 +22,7 @@ from host.analysis.trace import (
     read,
     to_message,
 )
+from tests.helpers.hyp import heavy
 
 RECORDS = [
     Record(round(k * 0.01, 2), cid, bytes([k & 0xFF, k & 0x0F, 1, 2, 3, 4, 5, 6][:n]))
@@ -162,7 +162,7 @@ def test_sigkill_loses_at_most_the_container_being_filled(tmp_path: Path, n: int
     path = tmp_path / "killed.blf"
     child = subprocess.Popen(
         [sys.executable, "-c", KILL_CHILD, str(path), str(n)],
-        stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[1],
+        stdout=subprocess.PIPE, text=True, cwd=tmp_path,
     )  # fmt: skip
     try:
         assert child.stdout is not None and child.stdout.readline().strip() == "written"

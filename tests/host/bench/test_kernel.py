@@ -13,9 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.c_twin import need_c
-from helpers.hyp import heavy, light
-from helpers.schema import validate
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -30,6 +27,9 @@ from host.interfaces.faultspec import from_mapping
 from host.scenario import GainChange, load, parse
 from sim_bridge import params as plant_params
 from sim_bridge.sensor import delayed
+from tests.helpers.c_twin import need_c
+from tests.helpers.hyp import heavy, light
+from tests.helpers.schema import validate
 
 HOLD = {"name": "hold", "duration_s": 0.3, "reference": [{"hold": 0.05, "for_s": 0.3}]}
 
@@ -176,7 +176,7 @@ def test_a_burst_beyond_the_frame_arrays_grows_them_and_keeps_every_frame(
 ) -> None:
     """Frame arrays full mid-run (here: made tiny): they grow, the trace is the same."""
     need_c()
-    sc = load(str(Path(__file__).parent / "golden" / "gain-change.toml"))
+    sc = load(str(Path(__file__).resolve().parents[2] / "golden" / "gain-change.toml"))
     sc = sc.replace(reference=sc.reference[:250])
     whole = kernel.run(_opts(tmp_path / "whole", scenario=sc, trace_name="t.blf"))
     run = kernel._Run(_opts(tmp_path / "tiny", scenario=sc, trace_name="t.blf"))

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import jsonschema
 import pytest
-from helpers.procutil import assert_verdict_or_bench_missed, cli
 
 from dbc import PERIOD_S
 from host.analysis.measurement import Measurement
 from host.analysis.results import SCHEMA_PATH
+from tests.helpers.procutil import assert_verdict_or_bench_missed, cli
 
 HANG_S = 180.0
 SCHEMA = json.loads(SCHEMA_PATH.read_text())

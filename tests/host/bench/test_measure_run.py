@@ -11,7 +11,6 @@ from pathlib import Path
 import asammdf
 import jsonschema
 import pytest
-from helpers.c_twin import need_c
 
 from firmware_model.measurements import MEAS_BY_NAME
 from host.analysis.measurement import Channel, Group, Measurement, frame_bits
@@ -21,9 +20,10 @@ from host.cli import main
 from host.errors import UnavailableError
 from host.gains.daq import parse_names
 from host.scenario import load
+from tests.helpers.c_twin import need_c
 
 SCHEMA = json.loads(SCHEMA_PATH.read_text())
-GAIN_CHANGE = Path(__file__).parent / "golden" / "gain-change.toml"
+GAIN_CHANGE = Path(__file__).resolve().parents[2] / "golden" / "gain-change.toml"
 NAMES = "ilc_memory,pid_integrator,law_output"
 
 

@@ -15,10 +15,10 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers.procutil import HANG_S, cli, load_average
 
 from host.analysis.trace import read
 from host.jsonfile import read_json
+from tests.helpers.procutil import HANG_S, cli, load_average
 
 pytestmark = [pytest.mark.processes]
 START_S = 120.0

@@ -18,18 +18,18 @@ from pathlib import Path
 from typing import NamedTuple
 
 import pytest
-from helpers.procutil import (
+
+import dbc
+from firmware_model import e2e
+from host.analysis.trace import read
+from host.analysis.verdict import Verdict, exit_status
+from tests.helpers.procutil import (
     assert_verdict_or_bench_missed,
     bench_missed,
     cli,
     expect_in_real_time,
     run_processes_cli,
 )
-
-import dbc
-from firmware_model import e2e
-from host.analysis.trace import read
-from host.analysis.verdict import Verdict, exit_status
 
 pytestmark = [pytest.mark.processes, pytest.mark.realtime]
 
@@ -452,7 +452,7 @@ def test_report_of_a_process_trace_agrees_with_the_run(tracking_run: Path, tmp_p
 
 
 def test_metrics_of_a_process_run_follow_the_schema(tracking_run: Path) -> None:
-    from helpers.schema import validate
+    from tests.helpers.schema import validate
 
     validate(metrics_of(tracking_run))
 
@@ -463,8 +463,8 @@ def test_the_c_firmware_across_processes_keeps_within_2mm_and_takes_xcp_pushes(
 ) -> None:
     """``--firmware c`` in its own process (``pneubench firmware --impl c``) on the wall clock:
     the same loop within +-2 mm as the model, one push applied and one refused over XCP."""
-    from helpers.c_twin import need_c
-    from helpers.procutil import ROOT
+    from tests.helpers.c_twin import need_c
+    from tests.helpers.procutil import ROOT
 
     need_c()
     out = tmp_path / "c-firmware"

@@ -73,7 +73,7 @@ def test_the_measured_command_is_the_one_on_the_bus_at_the_same_tick(
     tmp_path: Path, device: str
 ) -> None:
     if device == "c":
-        from helpers.c_twin import need_c
+        from tests.helpers.c_twin import need_c
 
         need_c()
     s = BenchSession(load(device), tmp_path)

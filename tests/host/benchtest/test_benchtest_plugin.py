@@ -192,7 +192,7 @@ def test_init_copies_the_suite_and_refuses_a_folder_in_use(tmp_path: Path) -> No
 def test_the_html_report_shows_the_verdicts_and_plots_in_a_browser(
     suite: pytest.Pytester, tmp_path: Path
 ) -> None:
-    from helpers.browser import screenshot
+    from tests.helpers.browser import screenshot
 
     _run(suite)
     png = screenshot(suite.path / "out" / "report.html", tmp_path)

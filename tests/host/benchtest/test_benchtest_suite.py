@@ -12,9 +12,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from helpers.procutil import cli
 
-HELPERS = Path(__file__).parent / "helpers"
+from tests.helpers.procutil import cli
+
+HELPERS = Path(__file__).resolve().parents[2] / "helpers"
 
 
 def run_suite(bench: str, out: Path, *extra: str, timeout_s: float = 1800) -> dict:
@@ -44,7 +45,7 @@ def _all(data: dict, verdict: str) -> bool:
 )
 def test_the_shipped_suite_passes_on_every_shipped_bench(tmp_path: Path, bench: str) -> None:
     if bench == "c":
-        from helpers.c_twin import need_c
+        from tests.helpers.c_twin import need_c
 
         need_c()
     data = run_suite(bench, tmp_path / "out", "--no-bench-report")

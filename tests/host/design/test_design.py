@@ -7,7 +7,6 @@ import math
 from pathlib import Path
 
 import pytest
-from helpers.hyp import light
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -15,6 +14,7 @@ from firmware_model.calibration import Rule, validate
 from firmware_model.params import PARAM_BY_NAME, Q16_ONE, Params
 from host.cli import main
 from host.design import ilc as design
+from tests.helpers.hyp import light
 
 
 @pytest.mark.slow

@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from helpers.float_laws import FloatIlc58, FloatPid
-from helpers.hyp import heavy, light
-from helpers.linear import LINEAR_PLANT_GAINS, LINEAR_PLANT_POLE, linear_plant_run
 from hypothesis import given
 from hypothesis import strategies as st
 from scipy import signal
@@ -13,6 +10,9 @@ from scipy import signal
 from firmware_model.controllers import LearningIlc, learning_dc_ok
 from firmware_model.params import PARAM_BY_NAME, Params
 from host.design import learning as ilc_design
+from tests.helpers.float_laws import FloatIlc58, FloatPid
+from tests.helpers.hyp import heavy, light
+from tests.helpers.linear import LINEAR_PLANT_GAINS, LINEAR_PLANT_POLE, linear_plant_run
 
 N = 200
 

@@ -11,11 +11,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import pytest
-from helpers.daq_rig import DaqRig
 
 from firmware_model import daq
 from firmware_model.measurements import MEASUREMENTS, MeasDef
 from host.gains.daq import DaqRefused, ListResult, event_of, parse_names
+from tests.helpers.daq_rig import DaqRig
 
 
 @pytest.fixture(params=["model", pytest.param("c", marks=pytest.mark.c)])

@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 
 import pytest
-from helpers.firmware import TickingFirmware
 
 from host.analysis.metrics import decode
 from host.analysis.trace import read
@@ -23,6 +22,7 @@ from host.cli import main
 from host.gains.rules import ILC_ALPHA_MIN, PID_KP_LIMIT_CYCLE_V_M, ROD_STEP_MAX_M, advisories
 from host.gains.units import parse_assignments
 from host.scenario import load
+from tests.helpers.firmware import TickingFirmware
 
 
 def test_gains_set_warns_with_the_reason_and_still_pushes(capsys) -> None:

@@ -7,11 +7,11 @@ import json
 from collections.abc import Iterator
 
 import pytest
-from helpers.firmware import TickingFirmware
 
 from firmware_model.controllers import learning_dc_ok
 from firmware_model.params import Params
 from host.cli import main
+from tests.helpers.firmware import TickingFirmware
 
 Q16 = 1 << 16
 _channels = itertools.count()

@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers.procutil import cli
 
 from dbc import PERIOD_S
 from firmware_model.measurements import MEAS_BY_NAME
@@ -27,6 +26,7 @@ from host.analysis.measurement import Measurement
 from host.analysis.trace import read
 from host.errors import InputError
 from host.gains.journal import FLUSH_SAMPLES, JournalList, JournalWriter, read_journal
+from tests.helpers.procutil import cli
 
 NAMES = "law_output,pid_integrator,error"
 KILL_AFTER_SAMPLES = 300

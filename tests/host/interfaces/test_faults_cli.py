@@ -134,7 +134,7 @@ def test_a_faulted_runs_metrics_follow_the_schema(tmp_path) -> None:
 def test_pneubench_faults_on_the_c_firmware_gives_the_python_firmwares_runs(tmp_path) -> None:
     """`--firmware c`: the same seeded faults hit the C firmware, and every frame of both runs
     (clean and faulted) is the one the Python firmware's runs had, so are the findings."""
-    from helpers.c_twin import need_c
+    from tests.helpers.c_twin import need_c
 
     need_c()
     faults = ["drop:p=0.2,burst=2", "bitflip:p=0.05", "replay:p=0.1", "delay:p=0.1"]

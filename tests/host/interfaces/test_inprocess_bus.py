@@ -15,14 +15,14 @@ from collections.abc import Callable, Iterator
 
 import can
 import pytest
-from conftest import TRANSPORTS
-from helpers.hyp import heavy
 from hypothesis import given
 from hypothesis import strategies as st
 
 from host.cli import build_parser
 from host.interfaces.busopts import bus_kwargs, open_bus
 from host.interfaces.inprocess import InProcessBus
+from tests.conftest import TRANSPORTS
+from tests.helpers.hyp import heavy
 
 _channels = itertools.count()
 WAIT = 5.0  # s: a recv that must get a frame sent from another thread; returns at once

@@ -36,8 +36,6 @@ from pathlib import Path
 
 import can
 import pytest
-from conftest import VCAN
-from helpers.procutil import Procs, cli
 
 import dbc
 from dbc.codec import codec
@@ -50,6 +48,8 @@ from host.nodes import NodeLoop
 from host.nodes.log import LogProgram
 from host.nodes.realtime import GridClock
 from host.scenario import load
+from tests.conftest import VCAN
+from tests.helpers.procutil import Procs, cli
 
 pytestmark = [pytest.mark.socketcan, pytest.mark.slow]
 

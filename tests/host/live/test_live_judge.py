@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import pytest
-from helpers.hyp import light
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -21,6 +20,7 @@ from host.live.judge import (
     step_starts,
 )
 from host.scenario import GainChange, load
+from tests.helpers.hyp import light
 
 SC = load("paper-tracking")
 

@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from helpers.browser import (
+
+from tests.helpers.browser import (
     browser,
     gain_shown,
     open_page,
@@ -25,8 +26,8 @@ from helpers.browser import (
     wait_text,
     wait_text_changed,
 )
-from helpers.procutil import Proc, Procs, cli
-from helpers.schema import validate
+from tests.helpers.procutil import Proc, Procs, cli
+from tests.helpers.schema import validate
 
 # the tests are one session at one page, in order (a commit, then a refusal after it, then a
 # stop that counts every push): one xdist worker runs them all (pyproject: --dist loadgroup)

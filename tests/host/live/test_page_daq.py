@@ -13,8 +13,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from helpers.browser import browser, open_page, points, push, text, wait_text
-from helpers.procutil import Proc, Procs, cli
+
+from tests.helpers.browser import browser, open_page, points, push, text, wait_text
+from tests.helpers.procutil import Proc, Procs, cli
 
 pytestmark = pytest.mark.browser
 

@@ -15,11 +15,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from helpers.browser import browser, open_page
 
 from host.live import page as live_page
 from host.live.server import make_server
 from host.live.session import LiveBench
+from tests.helpers.browser import browser, open_page
 
 pytestmark = [pytest.mark.browser, pytest.mark.xdist_group("live-page")]
 HANG_S = 120.0

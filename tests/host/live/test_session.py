@@ -8,13 +8,13 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from helpers.schema import validate
 
 import dbc
 from host.analysis.trace import read
 from host.errors import UsageError
 from host.live.runs import LockstepRun
 from host.live.session import LiveBench, Note, RunRequest
+from tests.helpers.schema import validate
 
 HANG_S = 60.0
 """Bounds a wait on something the bench does (only a hung bench reaches it)."""

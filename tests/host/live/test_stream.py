@@ -6,7 +6,6 @@ import math
 from pathlib import Path
 
 import pytest
-from helpers.hyp import light
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -17,6 +16,7 @@ from host.analysis.trace import Record
 from host.bench.lockstep import BenchOptions, simulate
 from host.live.stream import ERROR_KEY, SampleStore, TickDecoder
 from host.scenario import load
+from tests.helpers.hyp import light
 
 EPOCH = 1_700_000_000.0
 

@@ -8,10 +8,10 @@ import subprocess
 from collections.abc import Iterator
 
 import pytest
-from helpers.procutil import cli
 
 from host.interfaces.busopts import open_bus
 from host.live.taps import BusTap
+from tests.helpers.procutil import cli
 
 HANG_S = 30.0
 

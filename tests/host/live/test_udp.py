@@ -8,7 +8,6 @@ import socket
 from collections.abc import Iterator
 
 import pytest
-from helpers.hyp import light
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -16,6 +15,7 @@ import dbc
 from host.errors import UsageError
 from host.live.stream import STREAM_IDS, TickDecoder
 from host.live.udp import MAX_DATAGRAM, UdpStream, encode
+from tests.helpers.hyp import light
 
 
 @pytest.fixture

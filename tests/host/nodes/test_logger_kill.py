@@ -16,10 +16,10 @@ import signal
 
 import can
 import pytest
-from helpers.procutil import Procs, cli, load_average
 
 from host.nodes.log import DRAIN_QUIET_S, FLUSH_S, LogProgram
 from host.studies.faults.kill import SEQ, SEQ_ID, Kill, logger_kills, read_sequence
+from tests.helpers.procutil import Procs, cli, load_average
 
 pytestmark = [pytest.mark.processes]
 

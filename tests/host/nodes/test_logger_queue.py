@@ -18,13 +18,13 @@ from pathlib import Path
 
 import can
 import pytest
-from helpers.procutil import Procs, cli
 
 from host.analysis.expect import bench_misses
 from host.analysis.trace import read
 from host.interfaces.canbus import RECORDER_QUEUE_BYTES, deepen_receive_queue, receive_queue
 from host.interfaces.peers import PeersBus
 from host.nodes.log import LogProgram
+from tests.helpers.procutil import Procs, cli
 
 SMALL_QUEUE = 64 << 10
 """A queue of a few dozen frames, so a test fills it quickly."""

@@ -40,12 +40,12 @@ from pathlib import Path
 
 import can
 import pytest
-from helpers.procutil import HANG_S, ROOT, Procs, cli, module
-from helpers.verdicts import status_of
 
 import dbc
 from firmware_model import e2e
 from host.analysis.trace import Record, read
+from tests.helpers.procutil import HANG_S, ROOT, Procs, cli, module
+from tests.helpers.verdicts import status_of
 
 pytestmark = [pytest.mark.processes]
 

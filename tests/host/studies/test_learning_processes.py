@@ -8,12 +8,6 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from helpers.procutil import (
-    assert_verdict_or_bench_missed,
-    cli,
-    expect_in_real_time,
-    run_processes_cli,
-)
 
 from host.scenario import load, with_trials
 from host.studies.learn import (
@@ -22,6 +16,12 @@ from host.studies.learn import (
     disturbed_trials,
     frozen_trials,
     goals,
+)
+from tests.helpers.procutil import (
+    assert_verdict_or_bench_missed,
+    cli,
+    expect_in_real_time,
+    run_processes_cli,
 )
 
 TRIALS = 30

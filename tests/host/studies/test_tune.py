@@ -15,10 +15,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from helpers.firmware import TickingFirmware
-from helpers.procutil import Procs, cli
 
 from host.cli import main
+from tests.helpers.firmware import TickingFirmware
+from tests.helpers.procutil import Procs, cli
 
 HANG_S = 180.0
 STEP = """

@@ -1,0 +1,1 @@
+"""Tests of dbc/: the DBC, its generated codec, the E2E rule."""

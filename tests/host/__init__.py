@@ -1,0 +1,1 @@
+"""Tests of host/: a folder per room; host's top-level modules (scenario, jsonfile) here."""

@@ -1,0 +1,1 @@
+"""Tests of host/analysis/: traces, metrics, schema, verdicts, exports, figures."""

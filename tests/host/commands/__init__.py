@@ -1,0 +1,1 @@
+"""Tests of host/commands/: the CLI's help and messages."""

@@ -1,0 +1,1 @@
+"""Tests of host/design/: the paper's design conditions and the learning ILC's check."""

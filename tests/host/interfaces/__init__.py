@@ -1,0 +1,1 @@
+"""Tests of host/interfaces/: inprocess, peers, faulty, fault specs, SocketCAN."""

@@ -1,0 +1,1 @@
+"""Tests of host/live/: the live page, its sessions, stream, taps and UDP."""

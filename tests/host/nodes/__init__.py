@@ -1,0 +1,1 @@
+"""Tests of host/nodes/: node programs, the wall-clock loop, scheduling, the logger."""

@@ -1,0 +1,1 @@
+"""Tests of host/studies/: tune, sweep, compare, identify, learn."""

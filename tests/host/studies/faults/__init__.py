@@ -1,0 +1,1 @@
+"""Tests of host/studies/faults/: the fault experiments, measured on the bench."""

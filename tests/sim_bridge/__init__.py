@@ -1,0 +1,1 @@
+"""Tests of sim_bridge/: the plant, its compiled twin, the sensor, the bridge node."""

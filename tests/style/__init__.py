@@ -1,0 +1,1 @@
+"""The code's shape: function length, typed public signatures."""
