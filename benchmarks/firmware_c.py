@@ -1,6 +1,6 @@
 """The C firmware against the Python model: 10^6 random steps bit-exact, the scenarios sanitized.
 
-1. **Bit-exact over random steps** (default 10^6 node ticks): tests/c_twin.py's
+1. **Bit-exact over random steps** (default 10^6 node ticks): tests/helpers/c_twin.py's
    NodeTwin runs the model's node and the C node side by side on RandomBench's
    traffic (frames with every fault the node checks for, lost and doubled
    feedback, foreign ids, excitation, commits of valid and invalid sets,

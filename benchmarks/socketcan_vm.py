@@ -15,7 +15,7 @@ One run measures the same things on the host and inside the VM of the socketcan 
   the in-process bus (the nodes' computing, no system calls to speak of).
 
 The ratios VM / host are what emulation costs; the socketcan tier's real-time tests run
-with ``--time-scale 4`` from them (tests/test_socketcan.py).
+with ``--time-scale 4`` from them (tests/host/interfaces/test_socketcan.py).
 
 Usage: python benchmarks/socketcan_vm.py [--repeat 5] [--json FILE]
        (inside: python benchmarks/socketcan_vm.py --measure FILE)

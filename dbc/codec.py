@@ -4,7 +4,7 @@
 scale, offset, range, value table) once and generates a specialised Python
 function for each direction, as ``collections.namedtuple`` does: the hot
 path is a handful of shifts and masks, no per-call lookup of the layout.
-The result is bit-exact with cantools (tests/test_dbc_codec.py checks random
+The result is bit-exact with cantools (tests/dbc/test_dbc_codec.py checks random
 values of every signal in both directions):
 
 - physical -> raw is cantools' rule for the signal's conversion:

@@ -46,7 +46,7 @@ MCU_PORTABLE = [C_DIR / "mcu" / "fw_slcan.c"]
 """The board-independent parts of mcu/ (the slcan line), compiled on the host by the check too."""
 REPLAY_HARNESS = C_DIR / "test" / "replay.c"
 STRICT_CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wconversion", "-Werror"]
-"""The warnings the firmware compiles clean with (tests/test_firmware_c_build.py)."""
+"""The warnings the firmware compiles clean with (tests/firmware_c/test_firmware_c_build.py)."""
 EXTENSION = "firmware_c._fwc"
 """The compiled binding's module name (cffi, API mode)."""
 BUILD_FAILURE_NOTE = "BUILD_FAILED.txt"

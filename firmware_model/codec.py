@@ -6,9 +6,9 @@ like the C that ``cantools generate_c_source`` writes: ``<msg>_pack`` /
 ``<msg>_unpack`` on raw integers only (the MCU never sees a float),
 ``<msg>_<sig>_is_in_range`` against the DBC's [min, max].  The whole set is
 kept, as the generated C has it, though the node itself packs only what it
-sends and unpacks only what it receives; tests/test_codec.py proves every
+sends and unpacks only what it receives; tests/firmware_model/test_codec.py proves every
 function bit-for-bit equal to cantools over every signal's full field width,
-and tests/test_protocol_twin.py the constants equal to the protocol layer's.
+and tests/firmware_model/test_protocol_twin.py the constants equal to the protocol layer's.
 
 Pack masks every raw value to its field width (two's complement for signed
 fields), as the generated C does; unpack sign-extends signed fields.

@@ -542,7 +542,8 @@ class LearningIlc:
         throughout.  Between the passes ``s`` is stored rounded to Q7 uV
         (``rshift_round(s, 9)``, <= 2**-8 uV): ``|s| <= 1.2e7 * 2**7 < 2**31``
         fits the int32 buffer.  The final rounding to uV is <= 0.5 uV, so every
-        sample is within 1 uV of the exact filter (tests/test_controllers_vs_float.py).
+        sample is within 1 uV of the exact filter
+        (tests/firmware_model/test_controllers_vs_float.py).
         """
         n = self.n
         uff = self.uff

@@ -12,7 +12,7 @@ Profile, in the style of AUTOSAR E2E profile 11 with the data id in both-bytes m
 rule, once per period (docs/firmware.md, "E2E and validation").  Both are twins of
 the protocol layer's (``dbc.e2e``: the CRC by the autosar-e2e package, the
 receiver written for the host and the plant), tested equal in
-tests/test_protocol_twin.py.  Pure: standard library only, integers only.
+tests/firmware_model/test_protocol_twin.py.  Pure: standard library only, integers only.
 """
 
 from __future__ import annotations

@@ -71,7 +71,7 @@ PERIOD_S = 0.01
 
 A deliberate twin of the bus cycle (``dbc.PERIOD_S``, the DBC's
 GenMsgCycleTime), so that the physics does not depend on the CAN database;
-tests/test_protocol_twin.py holds the two equal."""
+tests/firmware_model/test_protocol_twin.py holds the two equal."""
 
 METHODS = ("dp54", "bs32")
 DEFAULT_METHOD = "bs32"

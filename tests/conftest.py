@@ -69,7 +69,7 @@ def compiled_plant_cached(request: pytest.FixtureRequest) -> None:
     """The compiled plant compiled (or loaded) once, before any test, and its cache marked ready.
 
     The compile (seconds) happens here, not inside whichever test first builds
-    a compiled plant, and tests/test_plant_compiled.py copies a cache that is
+    a compiled plant, and tests/sim_bridge/test_plant_compiled.py copies a cache that is
     ready (sim_bridge.compiled.ready).  Not for the socketcan tier alone (`-m
     socketcan`, inside the VM): none of its tests builds a compiled plant.
     """

@@ -46,7 +46,7 @@ void fw_e2e_protect(uint16_t data_id, uint8_t *data, uint8_t len, uint8_t counte
  * Frames one period can accept: in step with time, two at most (the first must reach the
  * periods elapsed, or one less, and only a step of one can follow); in the period of the
  * first frame after power-on, that frame and the ones continuing its sequence, the newest of
- * them up to this bound (an older one is refused: tests/test_firmware_c.py checks the bound).
+ * them up to this bound (an older one is refused; tests/firmware_c/test_firmware_c.py checks it).
  */
 #define FW_E2E_ACCEPT_MAX (3u)
 #define FW_E2E_MAX_LEN (8u)

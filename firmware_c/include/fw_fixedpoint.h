@@ -3,7 +3,7 @@
  * @brief The integer primitives every fixed-point operation of the firmware goes through.
  *
  * The C of firmware_model/fixedpoint.py: the Python model defines these helpers to
- * compute exactly what this C computes, and tests/test_firmware_c.py holds the two
+ * compute exactly what this C computes, and tests/firmware_c/test_firmware_c.py holds the two
  * equal. C99 semantics: `/` truncates toward zero, `%` takes the sign of the dividend.
  *
  * - fw_ssat(): saturate to a signed width, as ARM __SSAT (CMSIS-Core).

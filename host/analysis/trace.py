@@ -172,7 +172,7 @@ class BlfRecordWriter(blf.BLFWriter):
     """python-can's BLF writer fed records: one ``struct.pack`` per frame, the same bytes.
 
     The file is byte for byte that of ``blf.BLFWriter.on_message_received(
-    to_message(rec))`` (tests/test_trace.py compares them): each record becomes
+    to_message(rec))`` (tests/host/analysis/test_trace.py compares them): each record becomes
     one 48-byte CAN_MESSAGE object, nanosecond timestamps from the first
     frame's millisecond, containers of :data:`BLF_CONTAINER_BYTES`
     uncompressed bytes, zlib's default level.  What the per-frame path saves

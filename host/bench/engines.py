@@ -1,6 +1,6 @@
 """Which engine runs a study's bench runs: the compiled kernel or the python-can bus path.
 
-Two engines give the same frames (tests/test_golden.py):
+Two engines give the same frames (tests/golden/test_golden.py):
 
 - ``kernel`` (:mod:`host.bench.kernel`): one compiled loop, the C firmware;
   for many runs (tune, sweep, compare, learn, identify's runs);

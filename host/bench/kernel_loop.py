@@ -29,12 +29,12 @@ the E2E protection through the library's CRC table (:mod:`dbc.e2e`); the
 frame layouts are packers generated from the DBC (:meth:`dbc.codec.FrameCodec.
 array_packer_source`); the firmware is the C firmware itself, and the
 bridge's E2E receiver is the C firmware's receiver (``fw_e2e_rx_*``, the
-twin of :class:`dbc.e2e.Receiver` that tests/test_firmware_c.py holds equal).
+twin of :class:`dbc.e2e.Receiver` that tests/firmware_c/test_firmware_c.py holds equal).
 
 The twin: the order of the tick above (lockstep.run's loop, BridgeNode.tick's
 flow around the functions it calls, HostSender.send's frames, the recorder's
 order and directions) is written here a second time, in the ~150 lines
-below.  tests/test_golden.py holds it equal: the kernel's traces are the bus
+below.  tests/golden/test_golden.py holds it equal: the kernel's traces are the bus
 path's, byte for byte, for every shipped scenario and for drawn gains,
 payloads, plant parameters and references.
 

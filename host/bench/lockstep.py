@@ -208,7 +208,7 @@ def reference_path(opts: BenchOptions) -> BenchOptions:
     """The same run on the reference path: the pure-Python plant on python-can's ``virtual`` bus.
 
     What the bench ran before it was made fast; its traces and metrics are
-    the default path's, byte for byte (tests/test_golden.py).
+    the default path's, byte for byte (tests/golden/test_golden.py).
     """
     return dataclasses.replace(opts, plant="pure", bus_kwargs=private_bus(interface="virtual"))
 

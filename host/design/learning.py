@@ -54,7 +54,7 @@ def feedback_tf(params: Params) -> tuple[np.ndarray, np.ndarray]:
     Eq. 58 (lilc_fb_select = 0): ``(m0 + m1 z^-1) / (1 - (1 - alpha) z^-1)``.
     PID (1), as :class:`firmware_model.controllers.Pid` discretises it:
     ``Kp + Ki T / (1 - z^-1) + Kd / (Tf + T) (1 - z^-1) / (1 - Tf / (Tf + T) z^-1)``.
-    Unsaturated; tests/test_ilc_design.py holds these to the float laws.
+    Unsaturated; tests/host/design/test_ilc_design.py holds these to the float laws.
     """
     if params.lilc_fb_select == 1:
         kp = params.pid_kp_q16 / Q16_ONE

@@ -14,7 +14,7 @@ design condition of the paper excludes but which this bench measured to
 misbehave; ``gains set`` and ``gains load`` print each as a warning with its
 reason, and push anyway.  The thresholds are measurements of the shipped
 scenarios in lock-step (the default plant), re-measured by
-tests/test_gains_advice.py:
+tests/host/gains/test_gains_advice.py:
 
 - ``pid_kp``: from :data:`PID_KP_LIMIT_CYCLE_V_M` the PID of eq. 60
   oscillates in paper-tracking's last hold (13-16 mm peak to peak from 1200

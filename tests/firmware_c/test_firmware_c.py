@@ -4,7 +4,7 @@ Every test runs the same inputs through firmware_model and through the compiled
 C (firmware_c.binding) and compares every output and every piece of state the two
 expose.  Random inputs come from Hypothesis (modest example counts; the 10^6-step
 run is benchmarks/firmware_c.py).  Without a C compiler these tests skip with the
-reason; with one and no C built, they fail (tests/c_twin.py, need_c).
+reason; with one and no C built, they fail (tests/helpers/c_twin.py, need_c).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The C firmware's build: fresh generated files, warning-free C, sanitizers, no-compiler installs.
 
 Tests that need a C compiler skip where there is none (the reason in one line)
-and fail where there is one but the C twin is not built (tests/c_twin.py).
+and fail where there is one but the C twin is not built (tests/helpers/c_twin.py).
 """
 
 from __future__ import annotations

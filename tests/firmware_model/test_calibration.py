@@ -50,7 +50,7 @@ def test_each_parameter_one_lsb_outside_its_range_is_rejected_by_name(p) -> None
 def test_a_learning_gain_that_diverges_at_dc_is_not_a_commit_rule() -> None:
     # eq. 58's gains are shared with the learning ILC's feedback: a set tuned for eq. 58 is
     # not refused for the learning ILC's sake (it checks the condition itself and does not
-    # learn: tests/test_learning.py)
+    # learn: tests/firmware_model/test_learning.py)
     assert calib.validate(with_(lilc_lp_q16=2000 * Q16)) is None
     assert (
         calib.validate(with_(ilc_m0_q16=15 * Q16, ilc_m1_q16=15 * Q16, ilc_alpha_q16=Q16 // 2))

@@ -75,7 +75,7 @@ class LateDisconnectBus(LossyBus):
 
 CASES = [("virtual", "model"), ("inprocess", "model"), ("inprocess", "c-twin")]
 """(transport, slave): the model's slave on both in-process transports; the model and the C
-firmware's slave at once (tests/c_twin.py: every response and both pages compared)."""
+firmware's slave at once (tests/helpers/c_twin.py: every response and both pages compared)."""
 
 
 @pytest.fixture(params=CASES, ids=[f"{t}-{s}" for t, s in CASES])

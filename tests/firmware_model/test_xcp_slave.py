@@ -18,7 +18,7 @@ Q16 = 1 << 16
 @pytest.fixture(autouse=True, params=["model", "c-twin"])
 def _implementation(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
     """Every sequence below on the model alone, and on the model and the C firmware's slave
-    at once (tests/c_twin.py: each response and both pages compared after every command)."""
+    at once (tests/helpers/c_twin.py: each response and both pages compared after every command)."""
     if request.param == "c-twin":
         from tests.helpers.c_twin import TwinCalibration, TwinSlave
 

@@ -2,7 +2,7 @@
 
 ``python tests/golden/make_golden.py`` rewrites ``tests/golden/golden.json``: for each
 case, the SHA-256 of its lock-step BLF trace and the deterministic part of its
-metrics, from the reference path (:data:`PATHS`).  ``tests/test_golden.py`` runs the
+metrics, from the reference path (:data:`PATHS`).  ``tests/golden/test_golden.py`` runs the
 same cases on both paths and compares.  Rewrite the file only for a change that is meant
 to change the trace, and say why in the commit.
 """

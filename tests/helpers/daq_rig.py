@@ -6,7 +6,7 @@ and timing figures; its slave answers on an in-process bus; after every tick its
 events send their DTOs (:class:`host.nodes.xcp_adapter.DaqEvents`); a
 :class:`host.gains.daq.DaqMaster` on another connection decodes them with pyxcp.
 :meth:`DaqRig.measure` returns what pyxcp decoded and the model's own state at every
-event occurrence.  Used by tests/test_daq_pyxcp.py and benchmarks/daq.py.
+event occurrence.  Used by tests/host/gains/test_daq_pyxcp.py and benchmarks/daq.py.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Each is the model (:class:`firmware_model.node.FirmwareNode`) changed in one place, as a
 firmware team's bug would change its build; a bench file names one with
-``[device] node = "tests/helpers/defects.py:NAME"`` (tests/test_benchtest_defects.py).
+``[device] node = "tests/helpers/defects.py:NAME"`` (tests/host/benchtest/test_benchtest_suite.py).
 
 - :class:`SlowSafeNode`: the feedback timeout ten times longer than its calibration says
   (a wrong constant): SAFE after 30 periods instead of 3;

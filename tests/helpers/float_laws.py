@@ -2,7 +2,8 @@
 
 Same equations as ``firmware_model.controllers``, in SI units and doubles, with
 no rounding: errors in metres, outputs in volts.  The fixed-point laws must stay
-within a stated bound of these on the same error sequences (tests/test_controllers_vs_float.py).
+within a stated bound of these on the same error sequences
+(tests/firmware_model/test_controllers_vs_float.py).
 Coefficients are computed from the same calibration table, converted with
 ``raw / 2**16``.  The fuzzy laws' rule weight is ``math.cos(x) ** 2`` itself.
 """

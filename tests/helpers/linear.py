@@ -9,8 +9,8 @@ from firmware_model.controllers import LearningIlc
 UV_PER_V = 1_000_000
 
 LINEAR_PLANT_GAINS = {"lilc_lp_q16": 200 << 16, "lilc_lead": 6}
-"""Learning gains designed for the linear test plant below (tests/test_ilc_design.py: its
-convergence condition gives 0.59 < 1 on the plant's exact model)."""
+"""Learning gains designed for the linear test plant below (tests/host/design/test_ilc_design.py:
+its convergence condition gives 0.59 < 1 on the plant's exact model)."""
 
 
 LINEAR_PLANT_POLE = math.exp(-0.01 / 0.02)

@@ -2,7 +2,7 @@
 
 host.analysis.metrics decodes a run's frames as arrays (host.analysis.frames.FrameTable);
 this is the record-by-record decoding it replaced, kept unchanged as a twin for the tests
-(tests/test_metrics.py holds the two equal on drawn traces: corrupt, late, foreign,
+(tests/host/analysis/test_metrics.py holds the two equal on drawn traces: corrupt, late, foreign,
 duplicated and out-of-window frames).
 """
 

@@ -1,6 +1,6 @@
 """The compiled plant (sim_bridge.compiled) is the pure-Python one, faster; without numba, pure.
 
-Every physics test of tests/test_plant.py runs on both implementations (its
+Every physics test of tests/sim_bridge/test_plant.py runs on both implementations (its
 autouse fixture); this file holds the two against each other, and checks the
 fallback and the compile cache.
 """

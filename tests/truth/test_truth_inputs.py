@@ -2,7 +2,7 @@
 
 Each test is one finding: it failed before the fix (a hang, a traceback, a wrong word, a
 count that was not the truth) and holds the one-line answer now.  The property-based
-sweep over every number is tests/test_hostile_numbers.py.
+sweep over every number is tests/hostile/test_hostile_numbers.py.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 The CRC-8 of the profile (:mod:`dbc.e2e`) is affine in the frame's bits: a
 pattern of flipped bits is missed for every frame or for none.  So one
 frame per length, every pattern of a given number of bits, gives the exact
-count; ``benchmarks/faults.py`` and tests/test_fault_behaviour.py set it
+count; ``benchmarks/faults.py`` and tests/host/studies/faults/test_fault_behaviour.py set it
 beside 2^-8 (a random 8-bit check) and beside the rate measured on the bench.
 """
 

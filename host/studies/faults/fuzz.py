@@ -5,7 +5,7 @@ test answered as its contract says (a counted rejection in a node, an error
 of the documented kind with one line of text from a loader), and raises
 :class:`Finding` otherwise (any other exception, a multi-line message, a
 response that breaks the protocol).  :func:`strategies` gives the Hypothesis
-strategy of each; tests/test_fuzz.py runs a few hundred cases per target,
+strategy of each; tests/hostile/test_fuzz.py runs a few hundred cases per target,
 ``benchmarks/fuzz.py`` 10^5 or more and reports the rate and the findings.
 
 Targets: ``firmware`` (frames into the firmware node, tick by tick),

@@ -9,7 +9,7 @@ A reference receiver on its own connection counts what the bus server had
 delivered by each signal: frames still on their way through the server
 (its relay lags on a loaded machine) are told apart from frames the
 logger had and lost (``lost_held``).
-``tests/test_logger_kill.py`` holds docs/processes.md's bounds to it;
+``tests/host/nodes/test_logger_kill.py`` holds docs/processes.md's bounds to it;
 ``benchmarks/logger_kill.py`` measures them per format, many times.
 """
 

@@ -1,7 +1,7 @@
 """metrics.json has one documented shape (host/analysis/metrics.schema.json) in every mode.
 
 The lock-step, real-time and report outputs are checked here; ``run --processes``
-in tests/test_processes.py, with its own run.
+in tests/host/bench/test_processes.py, with its own run.
 """
 
 from __future__ import annotations

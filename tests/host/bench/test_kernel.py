@@ -1,7 +1,7 @@
 """The kernel engine's parts, and when it runs: its generated codec, its CRC, the engine choice.
 
 The kernel's frames against the bus path's, over the shipped scenarios and drawn ones, are
-in tests/test_golden.py; here: the pieces it is built from and the rules around it.
+in tests/golden/test_golden.py; here: the pieces it is built from and the rules around it.
 """
 
 from __future__ import annotations

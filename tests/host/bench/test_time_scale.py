@@ -4,7 +4,7 @@
 clock (the socketcan VM's real-time tests need it); its metrics stay in scenario time, and
 ``pneubench report --time-scale F`` reads its trace the same way.  The acceptance filters,
 error-frame counts and receive stamps of :mod:`host.interfaces.canbus` are checked here on
-the in-process buses; tests/test_socketcan.py checks them on vcan0.
+the in-process buses; tests/host/interfaces/test_socketcan.py checks them on vcan0.
 """
 
 from __future__ import annotations

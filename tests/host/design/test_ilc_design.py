@@ -18,7 +18,8 @@ N = 200
 
 
 def linear_plant() -> tuple[np.ndarray, np.ndarray]:
-    """The exact model of tests/test_controllers.py's plant: y_i = y_(i-1) + 0.01 v_(i-1)."""
+    """The exact model of tests/firmware_model/test_controllers.py's plant:
+    y_i = y_(i-1) + 0.01 v_(i-1)."""
     a = LINEAR_PLANT_POLE
     return np.array([0.0, 0.0, 0.01 * 0.05 * (1 - a)]), np.convolve([1.0, -1.0], [1.0, -a])
 

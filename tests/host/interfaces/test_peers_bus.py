@@ -1,7 +1,7 @@
 """``peers`` (host/interfaces/peers.py): buses of one machine on Unix datagram sockets, no relay.
 
 The buses here live in one test process (each its own socket, exactly as across processes);
-the process runs are in tests/test_processes.py and benchmarks/realtime.py.
+the process runs are in tests/host/bench/test_processes.py and benchmarks/realtime.py.
 """
 
 from __future__ import annotations

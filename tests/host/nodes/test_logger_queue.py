@@ -6,7 +6,7 @@ reported them as "32 VALVE_COMMAND frame(s) missing (alive counter)" on the bus.
 logger's socket had Linux's default queue (212992 bytes, 278 frames on vcan: 2.2 s of a
 ``--time-scale 4`` run); the kernel dropped what arrived while it was full, and nobody
 counted.  The peers interface's UDP socket here has the same kernel queue and the same
-drop counter as a SocketCAN socket (tests/test_socketcan.py holds it on vcan0).
+drop counter as a SocketCAN socket (tests/host/interfaces/test_socketcan.py holds it on vcan0).
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ the writer is closed.  The tests stop it with SIGINT, and one test pins the
 SIGTERM behaviour down so that docs/processes.md's advice stays true.  A background
 job of a non-interactive shell inherits SIGINT ignored (``can.logger ... &`` in
 a script then cannot be stopped cleanly at all); ``set -m`` in the script, or
-``tests/procutil.py``'s reset of SIGINT in the child, avoids that.
+``tests/helpers/procutil.py``'s reset of SIGINT in the child, avoids that.
 """
 
 from __future__ import annotations
