@@ -6,7 +6,7 @@ and timing figures; its slave answers on an in-process bus; after every tick its
 events send their DTOs (:class:`host.nodes.xcp_adapter.DaqEvents`); a
 :class:`host.gains.daq.DaqMaster` on another connection decodes them with pyxcp.
 :meth:`DaqRig.measure` returns what pyxcp decoded and the model's own state at every
-event occurrence.  Used by tests/test_daq_pyxcp.py and benchmarks/daq.py.
+event occurrence.  Used by tests/host/gains/test_daq_pyxcp.py and benchmarks/daq.py.
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ from firmware_model import daq
 from firmware_model import measurements as meas
 from firmware_model.measurements import MeasDef
 from firmware_model.xcp_slave import XcpSlave
-from helpers.c_twin import NodeTwin, RandomBench, need_c, random_valid_params
 from host.gains.daq import DaqMaster, ListResult
 from host.nodes.xcp_adapter import DaqEvents, XcpAdapter
+from tests.helpers.c_twin import NodeTwin, RandomBench, need_c, random_valid_params
 
 _channels = itertools.count()
 
