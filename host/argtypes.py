@@ -63,14 +63,14 @@ class Number:
 
     def __call__(self, text: str) -> float | int:
         value = self.parse(text)
-        if (
-            self.lo is not None
-            and (value <= self.lo if self.lo_open else value < self.lo)
-            or self.hi is not None
-            and value > self.hi
-        ):
+        if not self.admits(value):
             raise argparse.ArgumentTypeError(f"expected {self.describe()}, got {text!r}")
         return value
+
+    def admits(self, value: float) -> bool:
+        """Whether a number (parsed, or given in code) is within the bounds."""
+        low = self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo)
+        return not (low or self.hi is not None and value > self.hi)
 
     def parse(self, text: str) -> float | int:
         """The number the text spells, finite; ArgumentTypeError otherwise."""

@@ -61,6 +61,7 @@ from host.analysis.artifacts import write_artifacts
 from host.analysis.measurement import DEFAULT_BITRATE, MF4_NAME, Measurement
 from host.analysis.results import RunResult
 from host.analysis.trace import Record, read
+from host.argtypes import STARTUP, TIME_SCALE
 from host.bench import lateness
 from host.bench.lockstep import (
     BenchOptions,
@@ -85,6 +86,7 @@ from host.nodes.realtime import (
     stop_on_signals,
 )
 from host.nodes.sched import SchedRequest, kernel_preemption
+from host.options import check_options, option
 from host.outdir import claim
 from host.scenario import freeze
 
@@ -107,11 +109,23 @@ ENV_KEYS = ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG")
 
 @dataclass
 class ProcessOptions:
-    trigger: str = "timer"
+    trigger: str = option(
+        "timer",
+        "--trigger",
+        "firmware control step: on its own 100 Hz timer or on each position frame's arrival",
+        choices=("timer", "frame"),
+    )
     kills: list[tuple[str, float]] = field(default_factory=list)
     """(node, scenario time s): SIGKILL that node then."""
     config_context: str | None = None
-    startup_s: float = 1.0
+    startup_s: float = option(
+        1.0,
+        "--startup-s",
+        "time from the node processes' start-up to scenario time 0, after the last of them "
+        "said 'ready'",
+        type=STARTUP,
+        metavar="S",
+    )
     """Scenario time 0 is this long after the last node said ``ready`` (the plant's feedback
     reaches the firmware, which is READY by the host's first setpoint)."""
     ready_timeout_s: float = READY_TIMEOUT_S
@@ -119,7 +133,15 @@ class ProcessOptions:
     """What every node process and the bus server ask the OS for (``--sched`` ...)."""
     announce_bus: bool = True
     """Say on stderr which bus the nodes share (to join it with `pneubench gains`, a monitor)."""
-    time_scale: float = 1.0
+    time_scale: float = option(
+        1.0,
+        "--time-scale",
+        "wall seconds per second of scenario time on every node (1: real time): each 10 ms "
+        "period lasts F times as long, for a machine too slow to keep the 10 ms grid (an "
+        "emulated one); the metrics stay in scenario time",
+        type=TIME_SCALE,
+        metavar="F",
+    )
     """Wall seconds per second of scenario time for every node (``--time-scale``): 1 is real
     time; more for a machine too slow for the 10 ms grid (the socketcan VM runs with 4)."""
     stop: StopFlag | None = None
@@ -131,6 +153,9 @@ class ProcessOptions:
     pusher: GainPusher | None = None
     """Pushes made beside the run by its caller (the live page's calibration): their entries
     join the host's scheduled ones in metrics.json's ``gain_changes``."""
+
+    def __post_init__(self) -> None:
+        check_options(self)
 
 
 def self_command(*args: str) -> list[str]:

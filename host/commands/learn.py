@@ -13,20 +13,16 @@ from host.bench.processes import ProcessOptions
 from host.commands import (
     UNIX_TIME,
     HelpFormatter,
-    Number,
     add_study_output_options,
-    count,
     scenario_label,
     verdict_status,
 )
 from host.errors import UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs
 from host.nodes.cli import add_sched_options, sched_of
+from host.options import add_options, from_options
 from host.scenario import load
 from host.studies.learn import LearnOptions, learning_scenario, run_learning
-
-DEFAULT_TRIALS = 30
-"""Enough to evaluate every goal (the growth goals need more than 20 trials)."""
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -53,20 +49,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="NAME|FILE",
         help="shipped scenario or a TOML file; its first trial is the cycle",
     )
-    p.add_argument(
-        "--trials",
-        type=count(1, 10000),
-        default=DEFAULT_TRIALS,
-        metavar="N",
-        help="number of trials",
-    )
-    p.add_argument(
-        "--payload",
-        type=Number(0.0, 1000.0, unit="kg"),
-        default=None,
-        metavar="KG",
-        help="a constant payload instead of the scenario's (a robustness run)",
-    )
+    add_options(p, LearnOptions)
     p.add_argument(
         "--epoch",
         type=UNIX_TIME,
@@ -81,12 +64,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="run every node as its own process on the wall clock (as run --processes): "
         "trials the bench disturbed are marked and left out of the goals",
     )
-    g.add_argument(
-        "--trigger",
-        choices=("timer", "frame"),
-        default="timer",
-        help="the firmware's control step: its own 100 Hz timer or each position",
-    )
+    add_options(g, ProcessOptions, "trigger")
     add_sched_options(g)
     add_bus_options(p)
     add_study_output_options(p, "runs/learn-SCENARIO, -PAYLOADkg with --payload")
@@ -94,8 +72,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _do_learn(args: argparse.Namespace) -> int:
-    if not 1 <= args.trials <= 10000:
-        raise UsageError(f"--trials must be in [1, 10000], got {args.trials}")
     scenario = load(args.scenario)
     out = args.out
     if out is None:
@@ -111,16 +87,16 @@ def _do_learn(args: argparse.Namespace) -> int:
         raise UsageError("--trigger, --sched and --cpus apply to --processes runs only")
     if args.processes and args.epoch is not None:
         raise UsageError("--epoch is for lock-step runs: --processes runs on the wall clock")
-    opts = LearnOptions(
+    opts = from_options(
+        LearnOptions,
+        args,
         scenario=scenario,
-        trials=args.trials,
         out_dir=out,
-        payload_kg=args.payload,
         epoch_s=float(math.floor(time.time())) if args.epoch is None else args.epoch,
         firmware=args.firmware,
         bus_kwargs=bus_kwargs(args),
         processes=(
-            ProcessOptions(trigger=args.trigger, sched=sched_of(args), announce_bus=not args.quiet)
+            from_options(ProcessOptions, args, sched=sched_of(args), announce_bus=not args.quiet)
             if args.processes
             else None
         ),

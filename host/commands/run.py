@@ -19,8 +19,6 @@ from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, run
 from host.bench.processes import ProcessOptions, run_processes
 from host.commands import (
     DURATION,
-    STARTUP,
-    TIME_SCALE,
     UNIX_TIME,
     HelpFormatter,
     add_firmware_option,
@@ -36,8 +34,8 @@ from host.gains import load as load_gains
 from host.gains.rules import learning_warning
 from host.interfaces.busopts import add_bus_options, add_can_arguments, bus_kwargs
 from host.nodes.cli import add_sched_options, sched_of
-from host.nodes.realtime import check_time_scale
 from host.nodes.sched import RT_PRIORITY
+from host.options import add_options, from_options, given
 from host.scenario import initial_params, load
 from host.studies.evaluation import refusal
 from host.studies.learn import trial_length_problem
@@ -168,12 +166,7 @@ def _add_process_options(g: argparse._ArgumentGroup) -> None:
         help="run every node as its own process on the wall clock, on the bus the "
         "options or python-can's configuration name, else on a bus server it starts",
     )
-    g.add_argument(
-        "--trigger",
-        choices=("timer", "frame"),
-        default="timer",
-        help="firmware control step: on its own 100 Hz timer or on each position frame's arrival",
-    )
+    add_options(g, ProcessOptions, "trigger")
     g.add_argument(
         "--kill",
         action="append",
@@ -183,24 +176,9 @@ def _add_process_options(g: argparse._ArgumentGroup) -> None:
         "the others must detect the silence (measure: the DAQ master of --measure, whose "
         "samples up to the kill are recovered from its journal)",
     )
-    g.add_argument(
-        "--startup-s",
-        type=STARTUP,
-        default=None,
-        metavar="S",
-        help="time from the node processes' start-up to scenario time 0, "
-        "after the last of them said 'ready' (default 1 s)",
-    )
+    add_options(g, ProcessOptions, "startup_s")
     add_sched_options(g)
-    g.add_argument(
-        "--time-scale",
-        type=TIME_SCALE,
-        default=None,
-        metavar="F",
-        help="wall seconds per second of scenario time on every node: each 10 ms period "
-        "lasts F times as long, for a machine too slow to keep the 10 ms grid (an emulated "
-        "one); the metrics stay in scenario time (default 1: real time)",
-    )
+    add_options(g, ProcessOptions, "time_scale")
 
 
 def _add_report_and_live_options(p: argparse.ArgumentParser) -> None:
@@ -217,21 +195,22 @@ def _add_report_and_live_options(p: argparse.ArgumentParser) -> None:
     add_bus_options(p)
 
 
-LIVE_ONLY_DEFAULTS = ("clock", "nvm", "gains", "epoch", "startup_s")
+LIVE_ONLY_DEFAULTS = ("clock", "nvm", "gains", "epoch")
 """Options `run --live` does not take (the page's run has its own clock, boot set and epoch)."""
 
 
 def _live(args: argparse.Namespace, out: Path, kills: list[tuple[str, float]]) -> int:
-    given = [f"--{n.replace('_', '-')}" for n in LIVE_ONLY_DEFAULTS if getattr(args, n) is not None]
-    given += ["--no-trace"] if args.no_trace else []
-    given += ["--trace"] if args.trace != DEFAULT_TRACE else []
-    given += ["--trigger"] if args.trigger != "timer" else []
-    given += ["bus options"] if bus_kwargs(args) or firmware_bus(args) else []
-    given += ["--xcp"] if args.xcp else []
-    given += ["--plant"] if args.plant != "auto" else []
-    given += ["--time-scale"] if args.time_scale not in (None, 1.0) else []
-    if given:
-        raise UsageError(f"--live runs the page's bench: drop {', '.join(given)}")
+    drop = [f"--{n.replace('_', '-')}" for n in LIVE_ONLY_DEFAULTS if getattr(args, n) is not None]
+    drop += ["--startup-s"] if given(args, "startup_s") else []
+    drop += ["--no-trace"] if args.no_trace else []
+    drop += ["--trace"] if args.trace != DEFAULT_TRACE else []
+    drop += ["--trigger"] if args.trigger != "timer" else []
+    drop += ["bus options"] if bus_kwargs(args) or firmware_bus(args) else []
+    drop += ["--xcp"] if args.xcp else []
+    drop += ["--plant"] if args.plant != "auto" else []
+    drop += ["--time-scale"] if args.time_scale != 1.0 else []
+    if drop:
+        raise UsageError(f"--live runs the page's bench: drop {', '.join(drop)}")
     args.measure_defs = _measure(args)  # checked here, one line; plotted on the page
     return run_live(args, out, tuple(kills))
 
@@ -297,12 +276,8 @@ def _check_bench_options(args: argparse.Namespace) -> list[tuple[str, float]]:
     if args.speed != "1x" or args.udp is not None:
         raise UsageError("--speed and --udp are the live page's: add --live")
     check_firmware(args.firmware)
-    if args.processes and args.startup_s is not None and args.startup_s <= 0:
-        raise UsageError(f"--startup-s must be > 0, got {args.startup_s:g}")
-    if args.time_scale is not None:
-        if not args.processes:
-            raise UsageError("--time-scale applies to --processes runs only")
-        check_time_scale(args.time_scale)
+    if given(args, "time_scale") and not args.processes:
+        raise UsageError("--time-scale applies to --processes runs only")
     return kills
 
 
@@ -344,17 +319,14 @@ def _runner(
     """The lock-step bench, or with --processes one process per node with its options."""
     if not args.processes:
         return run
-    popts = ProcessOptions(
-        trigger=args.trigger,
+    popts = from_options(
+        ProcessOptions,
+        args,
         kills=kills,
         config_context=args.config_context,
         announce_bus=not args.quiet,
         sched=sched_of(args),
     )
-    if args.startup_s is not None:
-        popts.startup_s = args.startup_s
-    if args.time_scale is not None:
-        popts.time_scale = args.time_scale
     return functools.partial(run_processes, popts=popts)
 
 

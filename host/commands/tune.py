@@ -11,17 +11,14 @@ from typing import Any
 from firmware_model.params import PARAM_BY_NAME, Params
 from host import gains
 from host.commands import (
-    SEED,
-    WEIGHT,
     HelpFormatter,
-    Number,
     add_scenario_options,
     add_study_output_options,
-    count,
     scenario_label,
 )
 from host.errors import UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
+from host.options import add_options, from_options
 from host.scenario import load
 from host.studies.tune import DEFAULT_SPACES, TuneSettings, Weights, parse_space
 from host.studies.tune_report import TuneReport, tune_and_report
@@ -51,8 +48,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     add_scenario_options(p)
     _add_search_options(p)
-    _add_stop_options(p.add_argument_group("when to stop (before the budget)"))
-    _add_cost_options(p.add_argument_group("cost weights (the cost is ISE [m^2 s] plus these)"))
+    add_options(
+        p,
+        TuneSettings,
+        "tol",
+        "patience",
+        "min_improvement",
+        title="when to stop (before the budget)",
+    )
+    add_options(p, Weights, title="cost weights (the cost is ISE [m^2 s] plus these)")
     p.add_argument(
         "--push",
         default=None,
@@ -74,101 +78,7 @@ def _add_search_options(p: argparse.ArgumentParser) -> None:
         help="a parameter to tune and its physical range (repeatable; default: the "
         "controller's own set)",
     )
-    p.add_argument(
-        "--budget",
-        type=count(1, 1_000_000),
-        default=TuneSettings.budget,
-        metavar="N",
-        help="evaluations at most",
-    )
-    p.add_argument(
-        "--seed",
-        type=SEED,
-        default=TuneSettings.seed,
-        metavar="K",
-        help="the optimiser's seed: the same seed gives the same result",
-    )
-    p.add_argument(
-        "--popsize",
-        type=count(2, 1000),
-        default=TuneSettings.popsize,
-        metavar="P",
-        help="population per parameter",
-    )
-
-
-def _add_stop_options(c: argparse._ArgumentGroup) -> None:
-    """The stop rules that may end a tune before its budget."""
-    c.add_argument(
-        "--tol",
-        type=Number(0.0, 1.0),
-        default=TuneSettings.tol,
-        metavar="T",
-        help="scipy's convergence: stop when the population's costs spread less than T times "
-        "their mean (0: never)",
-    )
-    c.add_argument(
-        "--patience",
-        type=count(0, 10_000),
-        default=TuneSettings.patience,
-        metavar="G",
-        help="stop when the best cost improved by less than --min-improvement over G "
-        "generations (0: never)",
-    )
-    c.add_argument(
-        "--min-improvement",
-        type=Number(0.0, 1.0),
-        default=TuneSettings.min_improvement,
-        metavar="R",
-        help="relative improvement that counts",
-    )
-
-
-def _add_cost_options(g: argparse._ArgumentGroup) -> None:
-    """The cost's weights beside the ISE, at Weights' defaults."""
-    w = Weights()
-    g.add_argument(
-        "--w-overshoot",
-        type=WEIGHT,
-        default=w.overshoot_per_pct,
-        metavar="W",
-        help="per %% of first-step overshoot above --overshoot-limit",
-    )
-    g.add_argument(
-        "--overshoot-limit",
-        type=Number(0.0, 1000.0, unit="%"),
-        default=w.overshoot_limit_pct,
-        metavar="PCT",
-        help="overshoot allowed without penalty [%%]",
-    )
-    g.add_argument(
-        "--w-settling",
-        type=WEIGHT,
-        default=w.settling_per_s,
-        metavar="W",
-        help="per s of 2 %% settling summed over the steps",
-    )
-    g.add_argument(
-        "--w-unheld",
-        type=WEIGHT,
-        default=w.unheld_per_step,
-        metavar="W",
-        help="per step not held within +-2 mm",
-    )
-    g.add_argument(
-        "--w-saturation",
-        type=WEIGHT,
-        default=w.saturation_per_s,
-        metavar="W",
-        help="per s with the valve at +-12 V",
-    )
-    g.add_argument(
-        "--w-unclean",
-        type=WEIGHT,
-        default=w.unclean,
-        metavar="W",
-        help="for a run that was not clean",
-    )
+    add_options(p, TuneSettings, "budget", "seed", "popsize")
 
 
 def _do_tune(args: argparse.Namespace) -> int:
@@ -176,37 +86,10 @@ def _do_tune(args: argparse.Namespace) -> int:
     if args.controller:
         sc = sc.replace(controller=args.controller)
     dims = parse_space(args.params, sc.controller)
-    if args.budget < 1 or args.popsize < 2:
-        raise UsageError("--budget must be >= 1 and --popsize >= 2")
-    if not (0 <= args.tol < 1e6) or args.patience < 0 or not (0 <= args.min_improvement < 1):
-        raise UsageError(
-            "--tol must be >= 0, --patience >= 0 and --min-improvement in [0, 1), got "
-            f"{args.tol:g}, {args.patience}, {args.min_improvement:g}"
-        )
-    weights = Weights(
-        args.w_overshoot,
-        args.overshoot_limit,
-        args.w_settling,
-        args.w_unheld,
-        args.w_saturation,
-        args.w_unclean,
-    )
-    if any(
-        v < 0
-        for v in (
-            args.w_overshoot,
-            args.w_settling,
-            args.w_unheld,
-            args.w_saturation,
-            args.w_unclean,
-        )
-    ):
-        raise UsageError("cost weights must be >= 0")
+    weights = from_options(Weights, args)
+    settings = from_options(TuneSettings, args)
     push_kwargs = _push_bus(args.push) if args.push is not None else None
     out = args.out or Path("runs") / f"tune-{scenario_label(args.scenario, sc)}-{sc.controller}"
-    settings = TuneSettings(
-        args.budget, args.seed, args.popsize, args.tol, args.patience, args.min_improvement
-    )
 
     report = tune_and_report(
         sc,

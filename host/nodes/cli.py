@@ -16,7 +16,7 @@ from typing import IO
 import can
 
 from dbc import PERIOD_S
-from host.argtypes import PHASE_MS, TIME_SCALE, UNIX_TIME, WALL_DURATION, Number
+from host.argtypes import PHASE_MS, TIME_SCALE, UNIX_TIME, WALL_DURATION
 from host.errors import BenchError, BusError, UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.interfaces.canbus import acceptance_filters
@@ -30,21 +30,9 @@ from host.nodes.realtime import (
     die_with_parent,
     stop_on_signals,
 )
-from host.nodes.sched import (
-    NICE,
-    POLICIES,
-    RT_PRIORITY,
-    Granted,
-    SchedRequest,
-    current,
-    parse_cpus,
-    release,
-    request,
-)
+from host.nodes.sched import Granted, SchedRequest, current, release, request
 from host.nodes.stepped import CountingBus, SteppedLoop
-
-RT_PRIORITY_ARG = Number(1, 99, integer=True)
-"""A real-time priority (SCHED_FIFO and SCHED_RR take 1..99 on Linux)."""
+from host.options import add_options, from_options
 
 EPOCH_LEAD_S = 1.0
 """Without ``--epoch``, scenario time 0 is the first whole second at least this far ahead."""
@@ -129,42 +117,14 @@ def add_node_options(
 
 def add_sched_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     """``--sched``, ``--rt-priority``, ``--cpus``: what the node's loop asks the OS for
-    (in a group of their own on a parser; into ``p`` itself if it is a group)."""
-    g = (
-        p.add_argument_group("real-time scheduling (docs/realtime.md)")
-        if isinstance(p, argparse.ArgumentParser)
-        else p
-    )
-    g.add_argument(
-        "--sched",
-        choices=POLICIES,
-        default="fifo",
-        help="the loop's scheduling: fifo or rr (a real-time class at --rt-priority where "
-        f"the OS grants it, else nice {NICE}), nice (never a real-time class), off (ask "
-        "nothing); memory locked where allowed; the grant is said in one line",
-    )
-    g.add_argument(
-        "--rt-priority",
-        type=RT_PRIORITY_ARG,
-        default=RT_PRIORITY,
-        metavar="N",
-        help="real-time priority 1..99",
-    )
-    g.add_argument(
-        "--cpus",
-        default=None,
-        metavar="LIST",
-        help="run on these CPUs only (e.g. 1 or 0-1 or 0,2; default: any)",
-    )
+    (:class:`SchedRequest`'s options; in a group of their own on a parser, into ``p`` itself
+    if it is a group)."""
+    add_options(p, SchedRequest, title="real-time scheduling (docs/realtime.md)")
 
 
 def sched_of(args: argparse.Namespace) -> SchedRequest:
     """The node's :class:`SchedRequest` from its options; UsageError if they are wrong."""
-    try:
-        cpus = parse_cpus(args.cpus) if args.cpus is not None else None
-        return SchedRequest(args.sched, args.rt_priority, cpus=cpus)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    return from_options(SchedRequest, args)
 
 
 def ask(sched: SchedRequest, stop: StopFlag) -> Granted:

@@ -45,7 +45,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from host.argtypes import Number
 from host.nodes.realtime import Percentiles
+from host.options import option
 
 __all__ = [
     "NICE",
@@ -84,6 +86,23 @@ _POLICY_NAMES = {
 }
 
 
+def parse_cpus(text: str) -> frozenset[int]:
+    """``"0-2,5"`` -> ``{0, 1, 2, 5}``; ValueError on anything else."""
+    cpus: set[int] = set()
+    for part in text.split(","):
+        lo, sep, hi = part.strip().partition("-")
+        if not lo.isdigit() or (sep and not hi.isdigit()):
+            raise ValueError(f"not a CPU list: {text!r} (e.g. 0 or 0-1 or 0,2)")
+        cpus.update(range(int(lo), int(hi if sep else lo) + 1))
+    if not cpus:
+        raise ValueError(f"not a CPU list: {text!r}")
+    return frozenset(cpus)
+
+
+RT_PRIORITY_ARG = Number(1, 99, integer=True)
+"""A real-time priority (SCHED_FIFO and SCHED_RR take 1..99 on Linux)."""
+
+
 @dataclass(frozen=True)
 class SchedRequest:
     """What a node asks for (the node programs' ``--sched``, ``--rt-priority``, ``--cpus``).
@@ -104,10 +123,25 @@ class SchedRequest:
         Soft and hard CPU time without blocking, s (``RLIMIT_RTTIME``).
     """
 
-    policy: str = "fifo"
-    priority: int = RT_PRIORITY
+    policy: str = option(
+        "fifo",
+        "--sched",
+        "the loop's scheduling: fifo or rr (a real-time class at --rt-priority where "
+        f"the OS grants it, else nice {NICE}), nice (never a real-time class), off (ask "
+        "nothing); memory locked where allowed; the grant is said in one line",
+        choices=POLICIES,
+    )
+    priority: int = option(
+        RT_PRIORITY, "--rt-priority", "real-time priority 1..99", type=RT_PRIORITY_ARG, metavar="N"
+    )
     nice: int = NICE
-    cpus: frozenset[int] | None = None
+    cpus: frozenset[int] | None = option(
+        None,
+        "--cpus",
+        "run on these CPUs only (e.g. 1 or 0-1 or 0,2; default: any)",
+        metavar="LIST",
+        parse=parse_cpus,
+    )
     lock_memory: bool = True
     watchdog_s: tuple[float, float] = (WATCHDOG_SOFT_S, WATCHDOG_HARD_S)
 
@@ -204,19 +238,6 @@ def format_cpus(cpus: frozenset[int] | tuple[int, ...] | set[int]) -> str:
         else:
             out.append(str(c))
     return ",".join(out)
-
-
-def parse_cpus(text: str) -> frozenset[int]:
-    """``"0-2,5"`` -> ``{0, 1, 2, 5}``; ValueError on anything else."""
-    cpus: set[int] = set()
-    for part in text.split(","):
-        lo, sep, hi = part.strip().partition("-")
-        if not lo.isdigit() or (sep and not hi.isdigit()):
-            raise ValueError(f"not a CPU list: {text!r} (e.g. 0 or 0-1 or 0,2)")
-        cpus.update(range(int(lo), int(hi if sep else lo) + 1))
-    if not cpus:
-        raise ValueError(f"not a CPU list: {text!r}")
-    return frozenset(cpus)
 
 
 def _has_capability(bit: int) -> bool:

@@ -67,6 +67,7 @@ from host.analysis.metrics_types import (
 from host.analysis.plots import plot_trial_errors, plot_trials
 from host.analysis.results import RunResult
 from host.analysis.verdict import Check, Judgement, Verdict
+from host.argtypes import Number, count
 from host.bench import engines
 from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted
 from host.bench.processes import ProcessOptions, run_processes
@@ -76,6 +77,7 @@ from host.errors import UsageError
 from host.gains.rules import learning_warning
 from host.gains.units import format_physical
 from host.jsonfile import write_json
+from host.options import check_options, option
 from host.outdir import writes_into
 from host.scenario import Expectations, Scenario, initial_params, trial_samples, with_trials
 
@@ -90,13 +92,25 @@ GROWTH = 0.05
 LEARN_JSON = "learn.json"
 
 
+DEFAULT_TRIALS = 30
+"""Enough to evaluate every goal (the growth goals need more than 20 trials)."""
+
+
 @dataclass
 class LearnOptions:
     scenario: Scenario
     """As loaded; its first trial is the cycle that is repeated."""
-    trials: int
     out_dir: Path
-    payload_kg: float | None = None
+    trials: int = option(
+        DEFAULT_TRIALS, "--trials", "number of trials", type=count(1, 10000), metavar="N"
+    )
+    payload_kg: float | None = option(
+        None,
+        "--payload",
+        "a constant payload instead of the scenario's (a robustness run)",
+        type=Number(0.0, 1000.0, unit="kg"),
+        metavar="KG",
+    )
     """A constant payload instead of the scenario's profile (a robustness run)."""
     epoch_s: float = 0.0
     progress: Callable[[int, int], None] | None = None
@@ -111,6 +125,9 @@ class LearnOptions:
     bus_kwargs: BusConfig | None = None
     """The bus the nodes share (python-can options); None: a private one (lock-step) or a
     bus server of the run's own (``processes``)."""
+
+    def __post_init__(self) -> None:
+        check_options(self)
 
 
 @dataclass

@@ -37,9 +37,11 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, TypedDict, cast
 
 from firmware_model.params import PARAM_BY_NAME, ParamDef, Params
+from host.argtypes import SEED, WEIGHT, Number, count
 from host.bench.engines import Resolved
 from host.errors import UsageError
 from host.gains.units import format_physical, physical, resolve, short_name, to_raw
+from host.options import check_options, option
 from host.scenario import Scenario
 from host.studies.engine import Engine, Stopped
 from host.studies.evaluation import Candidate, EvalResult, evaluate, refusal
@@ -133,14 +135,41 @@ the observer's: the whole of their table rows, the firmware's own bounds)."""
 
 @dataclass(frozen=True)
 class Weights:
-    """The cost's weights (see the module docstring); SI units as named."""
+    """The cost's weights (see the module docstring); SI units as named; ``tune``'s options."""
 
-    overshoot_per_pct: float = 2e-4
-    overshoot_limit_pct: float = 5.0
-    settling_per_s: float = 5e-4
-    unheld_per_step: float = 1e-2
-    saturation_per_s: float = 1e-4
-    unclean: float = 1.0
+    overshoot_per_pct: float = option(
+        2e-4,
+        "--w-overshoot",
+        "per %% of first-step overshoot above --overshoot-limit",
+        type=WEIGHT,
+        metavar="W",
+    )
+    overshoot_limit_pct: float = option(
+        5.0,
+        "--overshoot-limit",
+        "overshoot allowed without penalty [%%]",
+        type=Number(0.0, 1000.0, unit="%"),
+        metavar="PCT",
+    )
+    settling_per_s: float = option(
+        5e-4,
+        "--w-settling",
+        "per s of 2 %% settling summed over the steps",
+        type=WEIGHT,
+        metavar="W",
+    )
+    unheld_per_step: float = option(
+        1e-2, "--w-unheld", "per step not held within +-2 mm", type=WEIGHT, metavar="W"
+    )
+    saturation_per_s: float = option(
+        1e-4, "--w-saturation", "per s with the valve at +-12 V", type=WEIGHT, metavar="W"
+    )
+    unclean: float = option(
+        1.0, "--w-unclean", "for a run that was not clean", type=WEIGHT, metavar="W"
+    )
+
+    def __post_init__(self) -> None:
+        check_options(self)
 
 
 @dataclass(frozen=True)
@@ -330,18 +359,53 @@ class Tuner:
 
 @dataclass(frozen=True)
 class TuneSettings:
-    budget: int = 600
-    seed: int = 1
-    popsize: int = 10
+    """How hard the optimiser searches and when it stops; ``tune``'s options."""
+
+    budget: int = option(
+        600, "--budget", "evaluations at most", type=count(1, 1_000_000), metavar="N"
+    )
+    seed: int = option(
+        1,
+        "--seed",
+        "the optimiser's seed: the same seed gives the same result",
+        type=SEED,
+        metavar="K",
+    )
+    popsize: int = option(
+        10, "--popsize", "population per parameter", type=count(2, 1000), metavar="P"
+    )
     """Population per dimension (scipy's ``popsize``): the population is popsize x dims."""
-    tol: float = 0.01
+    tol: float = option(
+        0.01,
+        "--tol",
+        "scipy's convergence: stop when the population's costs spread less than T times "
+        "their mean (0: never)",
+        type=Number(0.0, 1.0),
+        metavar="T",
+    )
     """scipy's relative tolerance: stop when the population's costs spread less than this
     times their mean (``std <= tol * |mean|``; scipy's default)."""
-    patience: int = 5
+    patience: int = option(
+        5,
+        "--patience",
+        "stop when the best cost improved by less than --min-improvement over G "
+        "generations (0: never)",
+        type=count(0, 10_000),
+        metavar="G",
+    )
     """Stop when the best cost improved by less than :attr:`min_improvement` over this many
     generations (0: never)."""
-    min_improvement: float = 0.01
+    min_improvement: float = option(
+        0.01,
+        "--min-improvement",
+        "relative improvement that counts",
+        type=Number(0.0, 1.0),
+        metavar="R",
+    )
     """Relative improvement of the best cost that counts (1 %)."""
+
+    def __post_init__(self) -> None:
+        check_options(self)
 
 
 @dataclass

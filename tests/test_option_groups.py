@@ -1,0 +1,144 @@
+"""The option groups built from the settings dataclasses (:mod:`host.options`): each command's
+options have the dataclass's defaults, types and choices (written once, on the field), the
+dataclass built from a command line without them is its default, and a value refused on the
+command line is refused in the same one line as before the groups were built from the
+dataclasses (the lines below were recorded on the hand-written parsers)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import pytest
+
+from host.bench.processes import ProcessOptions
+from host.cli import build_parser, main
+from host.nodes.sched import SchedRequest
+from host.options import add_options, from_options, given, options
+from host.studies.learn import LearnOptions
+from host.studies.tune import TuneSettings, Weights
+
+PARSER = build_parser()
+
+
+def _command(name: str) -> argparse.ArgumentParser:
+    sub = next(a for a in PARSER._actions if isinstance(a, argparse._SubParsersAction))
+    parser = sub.choices[name]
+    assert isinstance(parser, argparse.ArgumentParser)
+    return parser
+
+
+GROUPS: list[tuple[type, str, tuple[str, ...]]] = [
+    (TuneSettings, "tune", ()),
+    (Weights, "tune", ()),
+    (SchedRequest, "run", ()),
+    (SchedRequest, "learn", ()),
+    (SchedRequest, "firmware", ()),
+    (SchedRequest, "plant", ()),
+    (SchedRequest, "host", ()),
+    (SchedRequest, "bus-server", ()),
+    (ProcessOptions, "run", ("trigger", "startup_s", "time_scale")),
+    (ProcessOptions, "learn", ("trigger",)),
+    (LearnOptions, "learn", ()),
+]
+
+
+@pytest.mark.parametrize(
+    ("cls", "command", "names"), GROUPS, ids=[f"{c.__name__}-{cmd}" for c, cmd, _ in GROUPS]
+)
+def test_the_parser_has_the_dataclass_defaults_types_and_choices(
+    cls: type, command: str, names: tuple[str, ...]
+) -> None:
+    by_flag = {s: a for a in _command(command)._actions for s in a.option_strings}
+    declared = options(cls, names)
+    assert declared, cls
+    for field in declared:
+        action = by_flag[field.opt.flag]
+        assert action.default == field.default, (field.opt.flag, action.default, field.default)
+        assert action.type == field.opt.type, field.opt.flag
+        assert action.help == field.opt.help, field.opt.flag
+        choices = None if action.choices is None else tuple(action.choices)
+        assert choices == (None if field.opt.choices is None else tuple(field.opt.choices))
+        assert action.dest == field.opt.dest
+
+
+@pytest.mark.parametrize("cls", [TuneSettings, Weights, SchedRequest])
+def test_a_command_line_without_the_options_builds_the_default(cls: type) -> None:
+    args = PARSER.parse_args(["tune"] if cls is not SchedRequest else ["run"])
+    assert from_options(cls, args) == cls()
+
+
+def test_typed_values_reach_the_dataclass_and_given_says_what_was_typed() -> None:
+    args = PARSER.parse_args(["tune", "--budget", "7", "--w-unclean", "2", "--tol", "0.01"])
+    assert from_options(TuneSettings, args) == TuneSettings(budget=7)
+    assert from_options(Weights, args).unclean == 2.0
+    assert given(args, "tol") and given(args, "budget")  # --tol at its default is typed too
+    assert not given(args, "popsize")
+    args = PARSER.parse_args(["run", "--processes", "--cpus", "0-1", "--sched", "rr"])
+    assert from_options(SchedRequest, args) == SchedRequest("rr", cpus=frozenset({0, 1}))
+    popts = from_options(ProcessOptions, args, kills=[("firmware", 1.0)])
+    assert popts.kills == [("firmware", 1.0)] and popts.startup_s == 1.0
+
+
+@pytest.mark.parametrize(
+    ("cls", "field", "value"),
+    [
+        (TuneSettings, "budget", 0),
+        (TuneSettings, "tol", math.nan),
+        (TuneSettings, "popsize", 1),
+        (Weights, "unclean", -1.0),
+        (Weights, "overshoot_limit_pct", math.inf),
+        (ProcessOptions, "startup_s", 0.0),
+        (ProcessOptions, "time_scale", 0.5),
+        (ProcessOptions, "trigger", "sometimes"),
+    ],
+)
+def test_a_dataclass_built_in_code_is_held_to_its_options_bounds(
+    cls: type, field: str, value: object
+) -> None:
+    with pytest.raises(ValueError, match=field) as refused:
+        cls(**{field: value})
+    assert "\n" not in str(refused.value)
+
+
+def test_an_unknown_field_name_is_a_programming_error() -> None:
+    with pytest.raises(TypeError, match="nope"):
+        add_options(argparse.ArgumentParser(), TuneSettings, "nope")
+
+
+REFUSED = [
+    (["run", "--startup-s", "0"], "error: pneubench run: argument --startup-s: expected a number in (0, 600] s, got '0'"),  # noqa: E501
+    (["run", "--time-scale", "0.5"], "error: pneubench run: argument --time-scale: expected a number in [1, 100], got '0.5'"),  # noqa: E501
+    (["run", "--rt-priority", "100"], "error: pneubench run: argument --rt-priority: expected a whole number in [1, 99], got '100'"),  # noqa: E501
+    (["run", "--sched", "x"], "error: pneubench run: argument --sched: invalid choice: 'x' (choose from 'fifo', 'rr', 'nice', 'off')"),  # noqa: E501
+    (["run", "--trigger", "x"], "error: pneubench run: argument --trigger: invalid choice: 'x' (choose from 'timer', 'frame')"),  # noqa: E501
+    (["run", "--kill", "firmware"], "error: --kill and --trigger apply to --processes runs only"),
+    (["run", "--cpus", "x"], "error: --sched, --rt-priority and --cpus apply to --processes runs only"),  # noqa: E501
+    (["run", "--time-scale", "1"], "error: --time-scale applies to --processes runs only"),
+    (["run", "--live", "--startup-s", "1"], "error: --live runs the page's bench: drop --startup-s"),  # noqa: E501
+    (["run", "--processes", "--cpus", "x", "--duration", "0.1"], "error: not a CPU list: 'x' (e.g. 0 or 0-1 or 0,2)"),  # noqa: E501
+    (["tune", "--budget", "0"], "error: pneubench tune: argument --budget: expected a whole number in [1, 1000000], got '0'"),  # noqa: E501
+    (["tune", "--popsize", "1"], "error: pneubench tune: argument --popsize: expected a whole number in [2, 1000], got '1'"),  # noqa: E501
+    (["tune", "--tol", "2"], "error: pneubench tune: argument --tol: expected a number in [0, 1], got '2'"),  # noqa: E501
+    (["tune", "--patience", "-1"], "error: pneubench tune: argument --patience: expected a whole number in [0, 10000], got '-1'"),  # noqa: E501
+    (["tune", "--min-improvement", "1.5"], "error: pneubench tune: argument --min-improvement: expected a number in [0, 1], got '1.5'"),  # noqa: E501
+    (["tune", "--w-unclean", "-1"], "error: pneubench tune: argument --w-unclean: expected a number in [0, 1000000000], got '-1'"),  # noqa: E501
+    (["tune", "--overshoot-limit", "nan"], "error: pneubench tune: argument --overshoot-limit: expected a number in [0, 1000] %, got 'nan'"),  # noqa: E501
+    (["learn", "--trials", "0"], "error: pneubench learn: argument --trials: expected a whole number in [1, 10000], got '0'"),  # noqa: E501
+    (["learn", "--payload", "-1"], "error: pneubench learn: argument --payload: expected a number in [0, 1000] kg, got '-1'"),  # noqa: E501
+    (["learn", "--rt-priority", "0"], "error: pneubench learn: argument --rt-priority: expected a whole number in [1, 99], got '0'"),  # noqa: E501
+    (["learn", "--trigger", "frame"], "error: --trigger, --sched and --cpus apply to --processes runs only"),  # noqa: E501
+    (["learn", "--processes", "--cpus", "x"], "error: not a CPU list: 'x' (e.g. 0 or 0-1 or 0,2)"),
+    (["firmware", "--cpus", "zz", "--duration", "0.01"], "error: not a CPU list: 'zz' (e.g. 0 or 0-1 or 0,2)"),  # noqa: E501
+    (["plant", "--rt-priority", "0"], "error: pneubench plant: argument --rt-priority: expected a whole number in [1, 99], got '0'"),  # noqa: E501
+    (["host", "--sched", "bad"], "error: pneubench host: argument --sched: invalid choice: 'bad' (choose from 'fifo', 'rr', 'nice', 'off')"),  # noqa: E501
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("argv", "line"), REFUSED, ids=[" ".join(a) for a, _ in REFUSED])
+def test_a_refused_value_gives_the_same_one_line(
+    argv: list[str], line: str, capsys: pytest.CaptureFixture[str], tmp_path: object
+) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [line]
