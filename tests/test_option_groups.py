@@ -11,6 +11,7 @@ import math
 
 import pytest
 
+from host.bench.lockstep import BenchOptions
 from host.bench.processes import ProcessOptions
 from host.cli import build_parser, main
 from host.nodes.sched import SchedRequest
@@ -40,6 +41,8 @@ GROUPS: list[tuple[type, str, tuple[str, ...]]] = [
     (ProcessOptions, "run", ("trigger", "startup_s", "time_scale")),
     (ProcessOptions, "learn", ("trigger",)),
     (LearnOptions, "learn", ()),
+    (BenchOptions, "run", ("plant", "xcp", "nvm_path", "measure_prescaler")),
+    (BenchOptions, "live", ("measure_prescaler",)),
 ]
 
 
@@ -117,6 +120,13 @@ REFUSED = [
     (["run", "--time-scale", "1"], "error: --time-scale applies to --processes runs only"),
     (["run", "--live", "--startup-s", "1"], "error: --live runs the page's bench: drop --startup-s"),  # noqa: E501
     (["run", "--processes", "--cpus", "x", "--duration", "0.1"], "error: not a CPU list: 'x' (e.g. 0 or 0-1 or 0,2)"),  # noqa: E501
+    (["run", "--prescaler", "2"], "error: --prescaler applies to --measure"),
+    (["run", "--plant", "x"], "error: pneubench run: argument --plant: invalid choice: 'x' (choose from 'pure', 'compiled', 'auto')"),  # noqa: E501
+    (["run", "--prescaler", "0"], "error: pneubench run: argument --prescaler: expected a whole number in [1, 255], got '0'"),  # noqa: E501
+    (["run", "--processes", "--plant", "pure"], "error: --no-trace and --plant apply to in-process runs only"),  # noqa: E501
+    (["live", "--prescaler", "300"], "error: pneubench live: argument --prescaler: expected a whole number in [1, 255], got '300'"),  # noqa: E501
+    (["run", "--live", "--xcp"], "error: --live runs the page's bench: drop --xcp"),
+    (["run", "--live", "--nvm", "x.nvm"], "error: --live runs the page's bench: drop --nvm"),
     (["tune", "--budget", "0"], "error: pneubench tune: argument --budget: expected a whole number in [1, 1000000], got '0'"),  # noqa: E501
     (["tune", "--popsize", "1"], "error: pneubench tune: argument --popsize: expected a whole number in [2, 1000], got '1'"),  # noqa: E501
     (["tune", "--tol", "2"], "error: pneubench tune: argument --tol: expected a number in [0, 1], got '2'"),  # noqa: E501
@@ -137,7 +147,7 @@ REFUSED = [
 
 @pytest.mark.parametrize(("argv", "line"), REFUSED, ids=[" ".join(a) for a, _ in REFUSED])
 def test_a_refused_value_gives_the_same_one_line(
-    argv: list[str], line: str, capsys: pytest.CaptureFixture[str], tmp_path: object
+    argv: list[str], line: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -61,6 +61,7 @@ from host.analysis.measurement import DEFAULT_BITRATE, MF4_NAME, Measurement
 from host.analysis.metrics import Series
 from host.analysis.results import Metrics, RunResult
 from host.analysis.trace import RecordWriter, TraceWriteError, open_record_writer
+from host.argtypes import PRESCALER
 from host.bench import firmware as firmware_impl
 from host.bench.clock import SimClock, WallClock
 from host.bench.measure import BenchMeasurement, check_variables
@@ -81,6 +82,7 @@ from host.nodes.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop
 from host.nodes.recorder import FrameRecorder
 from host.nodes.sender import HostSender, HostSource
 from host.nodes.xcp_adapter import XcpAdapter
+from host.options import option
 from host.outdir import claim
 from host.scenario import GainChange, Scenario, initial_params, scenario_hash
 
@@ -88,6 +90,7 @@ if TYPE_CHECKING:  # an annotation only (the emulated MCU's link)
     from can.interfaces.slcan import slcanBus
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
+from sim_bridge.plant import IMPLEMENTATIONS as PLANT_CODES
 from sim_bridge.plant import Plant, PlantIntegrationError
 
 __all__ = [
@@ -120,9 +123,21 @@ class BenchOptions:
     """Keyword arguments for ``can.Bus`` per node; None: a private channel (:func:`private_bus`)."""
     plots: bool = True
     progress: Callable[[int, int], None] | None = None
-    xcp: bool = False
+    xcp: bool = option(
+        False,
+        "--xcp",
+        "put the firmware's XCP slave on the bus (always on with scheduled gain "
+        "changes or --nvm), for `pneubench gains` on a shared bus",
+    )
     """Put the firmware's XCP slave on the bus even without scheduled gain changes."""
-    nvm_path: Path | None = None
+    nvm_path: Path | None = option(
+        None,
+        "--nvm",
+        "firmware NVM image: boot from it (missing or corrupt: defaults and "
+        "fault flag), and the target of `gains set --store`",
+        type=Path,
+        metavar="FILE",
+    )
     """Firmware NVM image: loaded at start (missing/corrupt: defaults + fault), STORE target."""
     epoch_s: float = 0.0
     """Unix time of tick 0 that the trace's timestamps count from (``pneubench run`` gives
@@ -130,7 +145,15 @@ class BenchOptions:
     Traces of the same scenario with the same epoch are byte-identical."""
     excitation: Sequence[float] | None = None
     """Identification: EXCITATION voltage per tick (NaN: no frame), sent after SETPOINT."""
-    plant: str = "auto"
+    plant: str = option(
+        "auto",
+        "--plant",
+        "the plant's code (the same trace from each): auto runs pure Python "
+        "for runs under 200 s of simulated time, which end sooner without loading numba, "
+        "and longer ones compiled with numba once its code is cached (pure, while it "
+        "compiles in the background); compiled waits for a compile; in-process only",
+        choices=PLANT_CODES,
+    )
     """The plant's code (``Plant(implementation=...)``): compiled where numba runs, else pure."""
     plant_model: Any | None = None
     """A plant with Plant's output()/step() (a test plant); None: Plant(scenario's [plant])."""
@@ -150,7 +173,13 @@ class BenchOptions:
     measure: tuple[MeasDef, ...] = ()
     """XCP DAQ of these firmware variables (:mod:`host.bench.measure`), written beside the
     trace as measurements.mf4; empty: no measurement (the slave offers no DAQ then)."""
-    measure_prescaler: int = 1
+    measure_prescaler: int = option(
+        1,
+        "--prescaler",
+        "with --measure: sample at every N-th event (1..255)",
+        type=PRESCALER,
+        metavar="N",
+    )
     """Sample the measurement at every N-th event occurrence."""
     host_source: HostSource | None = None
     """Where the host's command of each period comes from (None: the scenario's profiles);

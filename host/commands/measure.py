@@ -7,11 +7,13 @@ import importlib.util
 from pathlib import Path
 
 from firmware_model.measurements import MeasDef
+from host.bench.lockstep import BenchOptions
 from host.commands import PRESCALER, HelpFormatter
 from host.errors import UnavailableError, UsageError
 from host.gains.daq import UnknownMeasurement, parse_names, variables_brief, variables_markdown
 from host.nodes.cli import add_node_options, end_of, epoch_of, run_node
 from host.nodes.measure import MeasureProgram
+from host.options import add_options
 
 
 def add_run_measure_options(p: argparse.ArgumentParser) -> None:
@@ -25,13 +27,7 @@ def add_run_measure_options(p: argparse.ArgumentParser) -> None:
         "docs/measurement.md list them): written beside the trace as measurements.mf4 "
         "(needs the [mf4] extra), plotted, summed up in metrics.json",
     )
-    p.add_argument(
-        "--prescaler",
-        type=PRESCALER,
-        default=1,
-        metavar="N",
-        help="with --measure: sample at every N-th event (1..255)",
-    )
+    add_options(p, BenchOptions, "measure_prescaler")
 
 
 def run_measure_of(args: argparse.Namespace, *, no_trace: bool = False) -> tuple[MeasDef, ...]:

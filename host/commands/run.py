@@ -41,7 +41,7 @@ from host.studies.evaluation import refusal
 from host.studies.learn import trial_length_problem
 from sim_bridge import compiled
 from sim_bridge.compiled import CompileUnavailable
-from sim_bridge.plant import DEFAULT_METHOD, IMPLEMENTATIONS
+from sim_bridge.plant import DEFAULT_METHOD
 
 PROGRESS_MIN_TICKS = 3000
 """Lock-step runs shorter than this (30 s simulated) finish too fast to need a bar."""
@@ -104,15 +104,7 @@ def _add_scenario_and_output_options(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="write no trace: metrics from the frames in memory (sweeps, tuning); in-process only",
     )
-    p.add_argument(
-        "--plant",
-        choices=IMPLEMENTATIONS,
-        default="auto",
-        help="the plant's code (the same trace from each): auto runs pure Python "
-        "for runs under 200 s of simulated time, which end sooner without loading numba, "
-        "and longer ones compiled with numba once its code is cached (pure, while it "
-        "compiles in the background); compiled waits for a compile; in-process only",
-    )
+    add_options(p, BenchOptions, "plant")
 
 
 def _add_bench_options(p: argparse.ArgumentParser) -> None:
@@ -124,21 +116,9 @@ def _add_bench_options(p: argparse.ArgumentParser) -> None:
         help="lock-step simulated time (default; realtime with --processes) or "
         "100 Hz on the wall clock",
     )
-    p.add_argument(
-        "--xcp",
-        action="store_true",
-        help="put the firmware's XCP slave on the bus (always on with scheduled gain "
-        "changes or --nvm), for `pneubench gains` on a shared bus",
-    )
+    add_options(p, BenchOptions, "xcp")
     add_run_measure_options(p)
-    p.add_argument(
-        "--nvm",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="firmware NVM image: boot from it (missing or corrupt: defaults and "
-        "fault flag), and the target of `gains set --store`",
-    )
+    add_options(p, BenchOptions, "nvm_path")
     p.add_argument(
         "--gains",
         type=Path,
@@ -294,22 +274,21 @@ def _plant_of(args: argparse.Namespace, scenario: Any) -> str:
 
 
 def _bench_options(args: argparse.Namespace, scenario: Any, out: Path, plant: str) -> BenchOptions:
-    return BenchOptions(
+    return from_options(
+        BenchOptions,
+        args,
         scenario=scenario,
         out_dir=out,
         trace_name=None if args.no_trace else args.trace,
         clock=args.clock,
         bus_kwargs=bus_kwargs(args),
         plots=not args.no_plots,
-        xcp=args.xcp,
-        nvm_path=args.nvm,
         epoch_s=float(math.floor(time.time())) if args.epoch is None else args.epoch,
         plant=plant,
         firmware=args.firmware,
         firmware_bus=firmware_bus(args),
         warnings=tuple(_warnings(scenario)),
         measure=_measure(args),
-        measure_prescaler=args.prescaler,
     )
 
 
