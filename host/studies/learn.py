@@ -321,81 +321,142 @@ def disturbed_trials(
     The bench's side missed in a trial when a frame the bench made late reached a node
     late (missing in its period, a period late, or rejected as stale): what the firmware
     and the plant computed was then not what the experiment asked.  A deadline the bench
-    missed with every frame still in time changed nothing, and does not disturb.  From
-    metrics.json's ``timing``: ``bench_disturbed_s`` and ``late_frames`` (the first of
-    them, with its cause).  With the run's ``series``, a trial that began where a disturbed
-    one left the cylinder is disturbed too (:func:`started_off_path`).
+    missed with every frame still in time changed nothing, and does not disturb.  Each
+    trial is read against :data:`RULES` in their order; the first that says why it was
+    disturbed gives its reason.  From metrics.json's ``timing`` (``bench_disturbed_s``,
+    ``late_frames``), its firmware events and trials, and with the run's ``series`` the
+    positions at each trial's start.
     """
-    m = as_metrics(m)
-    timing = cast("dict[str, Any]", m.get("timing") or {})  # free-form JSON to the types
-    spans = [(float(a), float(b)) for a, b in timing.get("bench_disturbed_s") or []]
-    safe = safe_after_bench(m, spans)
-    frames = [
-        f
-        for f in timing.get("late_frames") or []
-        if f.get("side") in ("bench", "unknown")
-        and not str(f.get("what", "")).startswith(("late_send", "late_start"))
-    ]
+    run = _Disturbances.of(sc, m, series)
+    out: dict[int, str] = {}
+    for trial in _trials(sc):
+        why = next((w for rule in RULES if (w := rule(trial, run, out)) is not None), None)
+        if why is not None:
+            out[trial.index] = why
+    return out
+
+
+@dataclass(frozen=True)
+class _Trial:
+    """A trial as the rules see it: its index, its first tick, and its window in scenario
+    seconds widened by :data:`TRIAL_EDGE_TICKS` each side (the firmware's trial is the
+    bench's shifted by its TrialStart's way to it: a miss within the edge of a boundary may
+    have fallen in either trial, so it disturbs both)."""
+
+    index: int
+    first_tick: int
+    start_s: float
+    end_s: float
+
+    def overlaps(self, span: tuple[float, float]) -> bool:
+        return span[0] < self.end_s and span[1] >= self.start_s
+
+
+def _trials(sc: Scenario) -> list[_Trial]:
     starts = list(sc.trial_starts) + [sc.n_ticks]
     edge = TRIAL_EDGE_TICKS * PERIOD_S
-    out: dict[int, str] = {}
-    for i, (k0, k1) in enumerate(zip(starts[:-1], starts[1:], strict=True)):
-        # the firmware's trial is the bench's, shifted by its TrialStart's way to it: a miss
-        # within the edge of a boundary may have fallen in either trial, so it disturbs both
-        t0, t1 = k0 * PERIOD_S - edge, k1 * PERIOD_S + edge
-        hits = [(a, b) for a, b in spans if a < t1 and b >= t0]
-        if not hits:
-            held = next(((a, b) for a, b in safe if a < t1 and b >= t0), None)
-            if held is not None:
-                out[i] = (
-                    f"the firmware was out of control from {held[0]:.2f} to {held[1]:.2f} s: "
-                    "SAFE after the bench's miss, then its re-arm"
-                )
-            continue
-        first = next((f for f in frames if t0 <= f["t_s"] < t1), None)
-        out[i] = (
-            f"{first['frame']} {first['what']} at the {first['at']} at {first['t_s']:.2f} s: "
-            f"{first['cause']}"
-            if first is not None
-            else f"the bench missed at {max(hits[0][0], t0):.2f} s"
-        )
-    for i, why in late_trial_starts(sc, m).items():
-        out.setdefault(i, why)
-    if series is not None:
-        out.update(started_off_path(sc, series, out))
-    return dict(sorted(out.items()))
+    return [
+        _Trial(i, k0, k0 * PERIOD_S - edge, k1 * PERIOD_S + edge)
+        for i, (k0, k1) in enumerate(zip(starts[:-1], starts[1:], strict=True))
+    ]
 
 
-def started_off_path(sc: Scenario, series: Series, disturbed: Mapping[int, str]) -> dict[int, str]:
-    """Trials after a disturbed one that began with the cylinder off the experiment's path:
-    in the periods just before their start the position was more than the +-2 mm band from
+@dataclass(frozen=True)
+class _Disturbances:
+    """What the rules read from a run (metrics.json's free-form ``timing`` as JSON)."""
+
+    spans: list[tuple[float, float]]
+    """``timing.bench_disturbed_s``: the spans in which the bench's side missed."""
+    frames: list[dict[str, Any]]
+    """``timing.late_frames`` on the bench's side (not a node's own late send or start)."""
+    safe: list[tuple[float, float]]
+    """The SAFE spans the bench's misses caused (:func:`safe_after_bench`)."""
+    late_starts: dict[int, str]
+    """The trials whose TrialStart came late (:func:`late_trial_starts`)."""
+    series: Series | None
+
+    @classmethod
+    def of(cls, sc: Scenario, m: Mapping[str, object], series: Series | None) -> _Disturbances:
+        m = as_metrics(m)
+        timing = cast("dict[str, Any]", m.get("timing") or {})  # free-form JSON to the types
+        spans = [(float(a), float(b)) for a, b in timing.get("bench_disturbed_s") or []]
+        frames = [
+            f
+            for f in timing.get("late_frames") or []
+            if f.get("side") in ("bench", "unknown")
+            and not str(f.get("what", "")).startswith(("late_send", "late_start"))
+        ]
+        return cls(spans, frames, safe_after_bench(m, spans), late_trial_starts(sc, m), series)
+
+
+Rule = Callable[[_Trial, _Disturbances, Mapping[int, str]], str | None]
+"""Why a trial was disturbed, or None: from the trial, the run, and the trials before it
+already found disturbed (trial index -> why)."""
+
+
+def _bench_missed(trial: _Trial, run: _Disturbances, found: Mapping[int, str]) -> str | None:
+    """The bench's side missed in the trial's window: the first late frame in it, with its
+    cause, or the first moment of the miss."""
+    hits = [span for span in run.spans if trial.overlaps(span)]
+    if not hits:
+        return None
+    first = next((f for f in run.frames if trial.start_s <= f["t_s"] < trial.end_s), None)
+    if first is None:
+        return f"the bench missed at {max(hits[0][0], trial.start_s):.2f} s"
+    return (
+        f"{first['frame']} {first['what']} at the {first['at']} at {first['t_s']:.2f} s: "
+        f"{first['cause']}"
+    )
+
+
+def _safe_after_miss(trial: _Trial, run: _Disturbances, found: Mapping[int, str]) -> str | None:
+    """The firmware was in SAFE, sent there by the bench's miss, during the trial."""
+    held = next((span for span in run.safe if trial.overlaps(span)), None)
+    if held is None:
+        return None
+    return (
+        f"the firmware was out of control from {held[0]:.2f} to {held[1]:.2f} s: "
+        "SAFE after the bench's miss, then its re-arm"
+    )
+
+
+def _late_start(trial: _Trial, run: _Disturbances, found: Mapping[int, str]) -> str | None:
+    """The trial's TrialStart reached the bus late (:func:`late_trial_starts`)."""
+    return run.late_starts.get(trial.index)
+
+
+def _started_off_path(trial: _Trial, run: _Disturbances, found: Mapping[int, str]) -> str | None:
+    """A trial after a disturbed one that began with the cylinder off the experiment's path:
+    in the periods just before its start the position was more than the +-2 mm band from
     the setpoint (or not seen).  A trial starts from the state the last one left, so the
     bench's miss carried into it (measured in CI: a 0.44 s stall of every node in trial 6
     left the cylinder 16.7 mm short at trial 7's start, the valve saturated on 54 of its
     170 samples and the firmware froze it by its own rule; the run's other trials began
     within 1.4 mm).  A disturbed trial that ends back on the path passes nothing on.
     """
-    starts = list(sc.trial_starts)
-    r, y = series.setpoint_m, series.position_m
-    out: dict[int, str] = {}
-    for i in range(1, len(starts)):
-        if i in disturbed or (i - 1 not in disturbed and i - 1 not in out):
-            continue
-        k = starts[i]
-        errors = [
-            abs(r[j] - y[j])
-            for j in range(max(0, k - TRIAL_EDGE_TICKS), min(k, len(r)))
-            if not (math.isnan(r[j]) or math.isnan(y[j]))
-        ]
-        worst = max(errors, default=math.nan)
-        if math.isnan(worst):
-            out[i] = f"it began after disturbed trial {i - 1} with no position seen at its start"
-        elif worst > BAND_2MM_M:
-            out[i] = (
-                f"it began {worst * 1e3:.1f} mm off the setpoint, where disturbed trial "
-                f"{i - 1} left the cylinder (more than the +-2 mm band)"
-            )
-    return out
+    i = trial.index
+    if run.series is None or i - 1 not in found:
+        return None
+    r, y, k = run.series.setpoint_m, run.series.position_m, trial.first_tick
+    errors = [
+        abs(r[j] - y[j])
+        for j in range(max(0, k - TRIAL_EDGE_TICKS), min(k, len(r)))
+        if not (math.isnan(r[j]) or math.isnan(y[j]))
+    ]
+    worst = max(errors, default=math.nan)
+    if math.isnan(worst):
+        return f"it began after disturbed trial {i - 1} with no position seen at its start"
+    if worst > BAND_2MM_M:
+        return (
+            f"it began {worst * 1e3:.1f} mm off the setpoint, where disturbed trial "
+            f"{i - 1} left the cylinder (more than the +-2 mm band)"
+        )
+    return None
+
+
+RULES: tuple[Rule, ...] = (_bench_missed, _safe_after_miss, _late_start, _started_off_path)
+"""What disturbs a trial, in precedence: the bench's miss in it, a SAFE that miss caused,
+a late TrialStart, a start off the path a disturbed trial left."""
 
 
 SAFE_AFTER_MISS_S = 0.2
