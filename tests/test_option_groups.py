@@ -14,6 +14,7 @@ import pytest
 from host.bench.lockstep import BenchOptions
 from host.bench.processes import ProcessOptions
 from host.cli import build_parser, main
+from host.design.experiment import Experiment, Setup
 from host.nodes.sched import SchedRequest
 from host.options import add_options, from_options, given, options
 from host.studies.learn import LearnOptions
@@ -43,6 +44,8 @@ GROUPS: list[tuple[type, str, tuple[str, ...]]] = [
     (LearnOptions, "learn", ()),
     (BenchOptions, "run", ("plant", "xcp", "nvm_path", "measure_prescaler")),
     (BenchOptions, "live", ("measure_prescaler",)),
+    (Experiment, "identify", ()),
+    (Setup, "identify", ()),
 ]
 
 
@@ -65,10 +68,15 @@ def test_the_parser_has_the_dataclass_defaults_types_and_choices(
         assert action.dest == field.opt.dest
 
 
-@pytest.mark.parametrize("cls", [TuneSettings, Weights, SchedRequest])
-def test_a_command_line_without_the_options_builds_the_default(cls: type) -> None:
-    args = PARSER.parse_args(["tune"] if cls is not SchedRequest else ["run"])
-    assert from_options(cls, args) == cls()
+@pytest.mark.parametrize(
+    ("cls", "command"),
+    [(TuneSettings, "tune"), (Weights, "tune"), (SchedRequest, "run"), (ProcessOptions, "run"),
+     (Experiment, "identify"), (Setup, "identify")],
+)  # fmt: skip
+def test_a_command_line_without_the_options_builds_the_default(cls: type, command: str) -> None:
+    args = PARSER.parse_args([command])
+    built, default = from_options(cls, args), cls()
+    assert all(getattr(built, f.name) == getattr(default, f.name) for f in options(cls))
 
 
 def test_typed_values_reach_the_dataclass_and_given_says_what_was_typed() -> None:
@@ -140,6 +148,13 @@ REFUSED = [
     (["learn", "--trigger", "frame"], "error: --trigger, --sched and --cpus apply to --processes runs only"),  # noqa: E501
     (["learn", "--processes", "--cpus", "x"], "error: not a CPU list: 'x' (e.g. 0 or 0-1 or 0,2)"),
     (["firmware", "--cpus", "zz", "--duration", "0.01"], "error: not a CPU list: 'zz' (e.g. 0 or 0-1 or 0,2)"),  # noqa: E501
+    (["identify", "--periods", "1"], "error: --periods must be >= 2 (coherence needs averages), got 1"),  # noqa: E501
+    (["identify", "--signal", "x"], "error: pneubench identify: argument --signal: invalid choice: 'x' (choose from 'sweep', 'multisine')"),  # noqa: E501
+    (["identify", "--position", "0.3"], "error: pneubench identify: argument --position: expected a number in [0, 0.2] m, got '0.3'"),  # noqa: E501
+    (["identify", "--coherence-min", "2"], "error: pneubench identify: argument --coherence-min: expected a number in [0, 1], got '2'"),  # noqa: E501
+    (["identify", "--noise-rms-m", "nan"], "error: pneubench identify: argument --noise-rms-m: expected a number in [0, 0.01] m, got 'nan'"),  # noqa: E501
+    (["identify", "--controller", "nope"], "error: --controller: unknown 'nope' (known: ilc, pid, learning_ilc, it2_fuzzy, ts_observer)"),  # noqa: E501
+    (["identify", "--period", "0"], "error: pneubench identify: argument --period: expected a number in (0, 600] s, got '0'"),  # noqa: E501
     (["plant", "--rt-priority", "0"], "error: pneubench plant: argument --rt-priority: expected a whole number in [1, 99], got '0'"),  # noqa: E501
     (["host", "--sched", "bad"], "error: pneubench host: argument --sched: invalid choice: 'bad' (choose from 'fifo', 'rr', 'nice', 'off')"),  # noqa: E501
 ]  # fmt: skip

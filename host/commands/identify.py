@@ -7,10 +7,11 @@ from pathlib import Path
 
 from dbc.enums import CONTROLLER_NAMES
 from host.analysis.identify_types import IdentifyReport
-from host.commands import HelpFormatter, Number, Numbers, add_study_output_options, count, seconds
+from host.commands import HelpFormatter, Number, Numbers, add_study_output_options
 from host.commands.plant import parse_overrides
-from host.design.experiment import DEFAULT_GAINS, KINDS, Experiment, Setup
+from host.design.experiment import DEFAULT_GAINS, Experiment, Setup
 from host.errors import UsageError
+from host.options import add_options, from_options
 from host.studies.identify import identify
 
 
@@ -45,7 +46,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def _add_excitation_options(p: argparse.ArgumentParser, d: Experiment) -> None:
     """The excitation: its signal, amplitudes, band, period, and the position it holds."""
-    p.add_argument("--signal", choices=KINDS, default=d.kind, help="excitation")
+    add_options(p, Experiment, "kind")
     p.add_argument(
         "--amplitudes",
         type=Numbers(Number(0.0, 12.0, lo_open=True, unit="V")),
@@ -60,36 +61,12 @@ def _add_excitation_options(p: argparse.ArgumentParser, d: Experiment) -> None:
         metavar="LO,HI",
         help="excited band in Hz",
     )
-    p.add_argument(
-        "--period",
-        type=seconds(600.0),
-        default=d.period_s,
-        metavar="S",
-        help="one sweep / multisine period [s]",
-    )
-    p.add_argument(
-        "--periods",
-        type=count(1, 1000),
-        default=d.periods,
-        metavar="N",
-        help="periods averaged",
-    )
-    p.add_argument(
-        "--position",
-        type=Number(0.0, 0.2, unit="m"),
-        default=d.position_m,
-        metavar="M",
-        help="hold position [m]",
-    )
+    add_options(p, Experiment, "period_s", "periods", "position_m")
 
 
 def _add_loop_and_plant_options(p: argparse.ArgumentParser) -> None:
     """The loop that holds the rod, the plant under it, and the estimate's noise and bins."""
-    p.add_argument(
-        "--controller",
-        default="pid",
-        help="the firmware law that holds the rod (pid: P-only 20 V/m)",
-    )
+    add_options(p, Setup, "controller")
     p.add_argument(
         "--gains",
         action="append",
@@ -114,20 +91,7 @@ def _add_loop_and_plant_options(p: argparse.ArgumentParser) -> None:
         metavar=("K", "TAU"),
         help="a known linear test plant K/(s(TAU s+1)) instead of the bench's",
     )
-    p.add_argument(
-        "--noise-rms-m",
-        type=Number(0.0, 0.01, unit="m"),
-        default=0.0,
-        metavar="M",
-        help="white noise on the reported position, RMS in m",
-    )
-    p.add_argument(
-        "--coherence-min",
-        type=Number(0.0, 1.0),
-        default=0.9,
-        metavar="C",
-        help="bins below this coherence are marked poor and not fitted",
-    )
+    add_options(p, Setup, "noise_rms_m", "coherence_min")
 
 
 def _do_identify(args: argparse.Namespace) -> int:
@@ -143,24 +107,15 @@ def _do_identify(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a directory")
     experiments = [
-        Experiment(
-            kind=args.signal,
-            amplitude_v=a,
-            f_lo_hz=args.band[0],
-            f_hi_hz=args.band[1],
-            period_s=args.period,
-            periods=args.periods,
-            position_m=args.position,
-        )
+        from_options(Experiment, args, amplitude_v=a, f_lo_hz=args.band[0], f_hi_hz=args.band[1])
         for a in args.amplitudes
     ]
-    setup = Setup(
-        controller=args.controller,
+    setup = from_options(
+        Setup,
+        args,
         gains=gains,
         plant=parse_overrides(args.overrides),
         linear_plant=tuple(args.linear_plant) if args.linear_plant else None,
-        noise_rms_m=args.noise_rms_m,
-        coherence_min=args.coherence_min,
     )
     if args.quiet:
         result = identify(experiments, setup, out, engine=args.engine, firmware=args.firmware)

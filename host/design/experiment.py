@@ -10,7 +10,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from dbc import PERIOD_S
+from host.argtypes import Number, count, seconds
 from host.errors import UsageError
+from host.options import option
 
 KINDS = ("sweep", "multisine")
 FS_HZ = 1.0 / PERIOD_S
@@ -22,15 +24,19 @@ DEFAULT_GAINS: dict[str, float] = {"pid_kp": 20.0, "pid_ki": 0.0, "pid_kd": 0.0}
 class Experiment:
     """One identification run (times in s, voltages in V)."""
 
-    kind: str = "sweep"
+    kind: str = option("sweep", "--signal", "excitation", choices=KINDS)
     amplitude_v: float = 1.0
     """Peak of the excitation."""
     f_lo_hz: float = 0.5
     f_hi_hz: float = 10.0
-    period_s: float = 20.0
-    periods: int = 3
+    period_s: float = option(
+        20.0, "--period", "one sweep / multisine period [s]", type=seconds(600.0), metavar="S"
+    )
+    periods: int = option(3, "--periods", "periods averaged", type=count(1, 1000), metavar="N")
     """Periods averaged (sweep: after one discarded; multisine: realisations)."""
-    position_m: float = 0.1
+    position_m: float = option(
+        0.1, "--position", "hold position [m]", type=Number(0.0, 0.2, unit="m"), metavar="M"
+    )
     lead_in_s: float = 1.0
     seed: int = 1
 
@@ -74,13 +80,27 @@ class Experiment:
 class Setup:
     """What every amplitude's run shares."""
 
-    controller: str = "pid"
+    controller: str = option(
+        "pid", "--controller", "the firmware law that holds the rod (pid: P-only 20 V/m)"
+    )
     gains: dict[str, float] | None = None
     plant: dict[str, Any] | None = None
     linear_plant: tuple[float, float] | None = None
     """(K m/(V s), tau s) of a known linear test plant instead of the bench's."""
-    noise_rms_m: float = 0.0
-    coherence_min: float = 0.9
+    noise_rms_m: float = option(
+        0.0,
+        "--noise-rms-m",
+        "white noise on the reported position, RMS in m",
+        type=Number(0.0, 0.01, unit="m"),
+        metavar="M",
+    )
+    coherence_min: float = option(
+        0.9,
+        "--coherence-min",
+        "bins below this coherence are marked poor and not fitted",
+        type=Number(0.0, 1.0),
+        metavar="C",
+    )
     noise_seed: int = 7
 
     @property
