@@ -15,6 +15,7 @@ from host.bench.lockstep import BenchOptions
 from host.bench.processes import ProcessOptions
 from host.cli import build_parser, main
 from host.design.experiment import Experiment, Setup
+from host.nodes.mcu_program import McuNodeOptions
 from host.nodes.sched import SchedRequest
 from host.options import add_options, from_options, given, options
 from host.studies.learn import LearnOptions
@@ -46,6 +47,7 @@ GROUPS: list[tuple[type, str, tuple[str, ...]]] = [
     (BenchOptions, "live", ("measure_prescaler",)),
     (Experiment, "identify", ()),
     (Setup, "identify", ()),
+    (McuNodeOptions, "firmware", ()),
 ]
 
 
@@ -155,6 +157,9 @@ REFUSED = [
     (["identify", "--noise-rms-m", "nan"], "error: pneubench identify: argument --noise-rms-m: expected a number in [0, 0.01] m, got 'nan'"),  # noqa: E501
     (["identify", "--controller", "nope"], "error: --controller: unknown 'nope' (known: ilc, pid, learning_ilc, it2_fuzzy, ts_observer)"),  # noqa: E501
     (["identify", "--period", "0"], "error: pneubench identify: argument --period: expected a number in (0, 600] s, got '0'"),  # noqa: E501
+    (["firmware", "--port", "70000"], "error: pneubench firmware: argument --port: expected a whole number in [0, 65535], got '70000'"),  # noqa: E501
+    (["firmware", "--bridge"], "error: --bridge and --port are the emulated MCU's (--target qemu)"),  # noqa: E501
+    (["firmware", "--port", "5"], "error: --bridge and --port are the emulated MCU's (--target qemu)"),  # noqa: E501
     (["plant", "--rt-priority", "0"], "error: pneubench plant: argument --rt-priority: expected a whole number in [1, 99], got '0'"),  # noqa: E501
     (["host", "--sched", "bad"], "error: pneubench host: argument --sched: invalid choice: 'bad' (choose from 'fifo', 'rr', 'nice', 'off')"),  # noqa: E501
 ]  # fmt: skip

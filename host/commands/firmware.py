@@ -9,7 +9,7 @@ from pathlib import Path
 
 from host.bench import firmware as firmware_impl
 from host.bench.firmware import IMPLEMENTATIONS
-from host.commands import PHASE_MS, PORT, HelpFormatter
+from host.commands import PHASE_MS, HelpFormatter
 from host.errors import UsageError
 from host.interfaces.busopts import bus_kwargs
 from host.nodes.cli import add_node_options, clock_of, end_of, node_filters, run_node, sched_of
@@ -22,6 +22,7 @@ from host.nodes.firmware import (
 )
 from host.nodes.mcu_program import McuNodeOptions, run_mcu_node
 from host.nodes.xcp_adapter import DaqEvents, XcpAdapter
+from host.options import add_options, from_options
 from host.scenario import initial_params, load, scenario_hash
 
 
@@ -104,19 +105,7 @@ def _add_mcu_options(g: argparse._ArgumentGroup) -> None:
         "127.0.0.1 (printed: -i slcan -c socket://127.0.0.1:PORT); --trigger timer: its "
         "SysTick, real time; --trigger frame: lock-step, a tick per PLANT_FEEDBACK",
     )
-    g.add_argument(
-        "--port",
-        type=PORT,
-        default=0,
-        metavar="N",
-        help="the UART's TCP port on 127.0.0.1 (0: any free one, printed)",
-    )
-    g.add_argument(
-        "--bridge",
-        action="store_true",
-        help="also join the bench's bus (the bus options or python-can's configuration) and "
-        "forward frames both ways (how `run --processes --firmware qemu` runs it)",
-    )
+    add_options(g, McuNodeOptions, "port", "bridge")
 
 
 def _do_firmware(args: argparse.Namespace) -> int:
@@ -191,12 +180,12 @@ def _do_emulated(args: argparse.Namespace) -> int:
     boot = None
     if args.scenario is not None:
         boot = firmware_impl.get("python").nvm_encode(initial_params(load(args.scenario)))
-    opts = McuNodeOptions(
+    opts = from_options(
+        McuNodeOptions,
+        args,
         trigger=args.trigger,
         nvm=args.nvm,
         boot_image=boot,
-        port=args.port,
-        bridge=args.bridge,
         bus_kwargs=bus_kwargs(args, default={}),
         end_t=end_of(args),
         stats=args.stats,

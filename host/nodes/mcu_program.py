@@ -30,12 +30,14 @@ from typing import Any
 
 import can
 
+from host.argtypes import PORT
 from host.errors import DeviceError
 from host.interfaces.busopts import open_bus
 from host.nodes.gateway import ExternalFirmware
 from host.nodes.qemu import EmulatedMcu, prepared_image, require_qemu
 from host.nodes.realtime import StatsFile, StopFlag, announce, die_with_parent, stop_on_signals
 from host.nodes.sched import Granted, SchedRequest, request
+from host.options import option
 
 WAIT_S = 0.1
 
@@ -45,8 +47,19 @@ class McuNodeOptions:
     trigger: str = "timer"
     nvm: Path | None = None
     boot_image: bytes | None = None
-    port: int = 0
-    bridge: bool = False
+    port: int = option(
+        0,
+        "--port",
+        "the UART's TCP port on 127.0.0.1 (0: any free one, printed)",
+        type=PORT,
+        metavar="N",
+    )
+    bridge: bool = option(
+        False,
+        "--bridge",
+        "also join the bench's bus (the bus options or python-can's configuration) and "
+        "forward frames both ways (how `run --processes --firmware qemu` runs it)",
+    )
     bus_kwargs: dict[str, Any] | None = None
     end_t: float | None = None
     """Wall time (Unix s) to stop at; None: until a signal."""
