@@ -7,7 +7,7 @@ option's, written once, and argparse's ArgumentDefaultsHelpFormatter prints it
 (:class:`host.commands.HelpFormatter`).  :func:`add_options` adds a dataclass's options to a
 parser (as a group) or to a group; :func:`from_options` builds the dataclass from the parsed
 namespace, and the dataclass's own ``__post_init__`` checks it (:func:`check_options`: each
-number within its option's bounds): what it refuses, a ValueError, is the CLI's one line
+value within its option's bounds or choices): what it refuses, a ValueError, is the CLI's one line
 (:class:`~host.errors.UsageError`).  :func:`given` says whether an option was typed at all.
 """
 
@@ -60,7 +60,10 @@ def option(
     metavar: str | None = None,
     parse: Callable[[str], object] | None = None,
 ) -> T:
-    """A dataclass field with its option (see :class:`Opt`); a bool default is a switch."""
+    """A dataclass field with its option (see :class:`Opt`); a bool default (False) is a
+    switch, which typing sets."""
+    if default is True:
+        raise TypeError(f"{flag}: a switch is off by default")
     opt = Opt(flag, help, type, choices, metavar, isinstance(default, bool), parse)
     field: T = dataclasses.field(default=default, metadata={OPTION: opt})
     return field

@@ -20,6 +20,7 @@ from host.commands import (
 from host.errors import UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs
 from host.nodes.cli import add_sched_options, sched_of
+from host.nodes.sched import SchedRequest
 from host.options import add_options, from_options
 from host.scenario import load
 from host.studies.learn import LearnOptions, learning_scenario, run_learning
@@ -83,7 +84,8 @@ def _do_learn(args: argparse.Namespace) -> int:
         out = Path("runs") / name
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a directory")
-    if not args.processes and (args.trigger != "timer" or args.sched != "fifo" or args.cpus):
+    asked = args.trigger != ProcessOptions.trigger or args.sched != SchedRequest.policy
+    if not args.processes and (asked or args.cpus):
         raise UsageError("--trigger, --sched and --cpus apply to --processes runs only")
     if args.processes and args.epoch is not None:
         raise UsageError("--epoch is for lock-step runs: --processes runs on the wall clock")

@@ -34,7 +34,7 @@ from host.gains import load as load_gains
 from host.gains.rules import learning_warning
 from host.interfaces.busopts import add_bus_options, add_can_arguments, bus_kwargs
 from host.nodes.cli import add_sched_options, sched_of
-from host.nodes.sched import RT_PRIORITY
+from host.nodes.sched import SchedRequest
 from host.options import add_options, from_options, given
 from host.scenario import initial_params, load
 from host.studies.evaluation import refusal
@@ -184,11 +184,11 @@ def _live(args: argparse.Namespace, out: Path, kills: list[tuple[str, float]]) -
     drop += ["--startup-s"] if given(args, "startup_s") else []
     drop += ["--no-trace"] if args.no_trace else []
     drop += ["--trace"] if args.trace != DEFAULT_TRACE else []
-    drop += ["--trigger"] if args.trigger != "timer" else []
+    drop += ["--trigger"] if args.trigger != ProcessOptions.trigger else []
     drop += ["bus options"] if bus_kwargs(args) or firmware_bus(args) else []
     drop += ["--xcp"] if args.xcp else []
-    drop += ["--plant"] if args.plant != "auto" else []
-    drop += ["--time-scale"] if args.time_scale != 1.0 else []
+    drop += ["--plant"] if args.plant != BenchOptions.plant else []
+    drop += ["--time-scale"] if args.time_scale != ProcessOptions.time_scale else []
     if drop:
         raise UsageError(f"--live runs the page's bench: drop {', '.join(drop)}")
     args.measure_defs = _measure(args)  # checked here, one line; plotted on the page
@@ -243,12 +243,13 @@ def _check_bench_options(args: argparse.Namespace) -> list[tuple[str, float]]:
     if args.processes and args.clock == "lockstep":
         raise UsageError("--processes runs on the wall clock; --clock lockstep is in-process only")
     args.clock = args.clock or ("realtime" if args.processes else "lockstep")
-    if not args.processes and (args.kill or args.trigger != "timer"):
+    if not args.processes and (args.kill or args.trigger != ProcessOptions.trigger):
         raise UsageError("--kill and --trigger apply to --processes runs only")
-    asked = args.sched != "fifo" or args.cpus or args.rt_priority != RT_PRIORITY
+    asked = (args.sched, args.rt_priority) != (SchedRequest.policy, SchedRequest.priority)
+    asked = asked or bool(args.cpus)
     if not args.processes and asked:
         raise UsageError("--sched, --rt-priority and --cpus apply to --processes runs only")
-    if args.processes and (args.no_trace or args.plant != "auto"):
+    if args.processes and (args.no_trace or args.plant != BenchOptions.plant):
         raise UsageError("--no-trace and --plant apply to in-process runs only")
     if args.no_trace and args.trace != DEFAULT_TRACE:
         raise UsageError("--no-trace writes no trace: drop --trace")
