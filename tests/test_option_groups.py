@@ -15,6 +15,7 @@ from host.bench.lockstep import BenchOptions
 from host.bench.processes import ProcessOptions
 from host.cli import build_parser, main
 from host.design.experiment import Experiment, Setup
+from host.live.session import RunRequest
 from host.nodes.mcu_program import McuNodeOptions
 from host.nodes.sched import SchedRequest
 from host.options import add_options, from_options, given, options
@@ -48,6 +49,8 @@ GROUPS: list[tuple[type, str, tuple[str, ...]]] = [
     (Experiment, "identify", ()),
     (Setup, "identify", ()),
     (McuNodeOptions, "firmware", ()),
+    (RunRequest, "live", ()),
+    (RunRequest, "run", ()),
 ]
 
 
@@ -160,6 +163,9 @@ REFUSED = [
     (["firmware", "--port", "70000"], "error: pneubench firmware: argument --port: expected a whole number in [0, 65535], got '70000'"),  # noqa: E501
     (["firmware", "--bridge"], "error: --bridge and --port are the emulated MCU's (--target qemu)"),  # noqa: E501
     (["firmware", "--port", "5"], "error: --bridge and --port are the emulated MCU's (--target qemu)"),  # noqa: E501
+    (["live", "--speed", "2x"], "error: pneubench live: argument --speed: invalid choice: '2x' (choose from '1x', '10x', 'max')"),  # noqa: E501
+    (["run", "--speed", "10x"], "error: --speed and --udp are the live page's: add --live"),
+    (["live", "--processes", "--speed", "10x"], "error: --processes runs in real time: --speed applies to lock-step only"),  # noqa: E501
     (["plant", "--rt-priority", "0"], "error: pneubench plant: argument --rt-priority: expected a whole number in [1, 99], got '0'"),  # noqa: E501
     (["host", "--sched", "bad"], "error: pneubench host: argument --sched: invalid choice: 'bad' (choose from 'fifo', 'rr', 'nice', 'off')"),  # noqa: E501
 ]  # fmt: skip

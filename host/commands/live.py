@@ -31,6 +31,7 @@ from host.live.session import LiveBench, RunRequest
 if TYPE_CHECKING:
     from bokeh.server.server import Server
 from host.live.udp import DEFAULT_PORT as UDP_PORT
+from host.options import add_options, from_options
 
 
 def add_live_options(p: argparse.ArgumentParser, *, prefix: str = "") -> None:
@@ -44,13 +45,7 @@ def add_live_options(p: argparse.ArgumentParser, *, prefix: str = "") -> None:
         metavar="PORT",
         help="the page's port on 127.0.0.1 (0: a free one)",
     )
-    g.add_argument(
-        "--speed",
-        choices=tuple(runs.SPEEDS),
-        default="1x",
-        help="lock-step pacing: 1x real time, 10x, or max (as fast as it goes); the page "
-        "decimates to keep up, the bench never waits for it",
-    )
+    add_options(g, RunRequest, "speed")
     g.add_argument(
         "--udp",
         type=PORT,
@@ -111,11 +106,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def request_of(args: argparse.Namespace, kills: tuple[tuple[str, float], ...] = ()) -> RunRequest:
     """The run the options describe, checked before anything starts."""
     check_firmware(args.firmware)
-    req = RunRequest(
+    req = from_options(
+        RunRequest,
+        args,
         scenario=args.scenario,
         controller=args.controller,
         processes=args.processes,
-        speed=args.speed,
         duration_s=args.duration,
         firmware=args.firmware,
         kills=kills,

@@ -33,6 +33,7 @@ from host.errors import UsageError
 from host.gains import load as load_gains
 from host.gains.rules import learning_warning
 from host.interfaces.busopts import add_bus_options, add_can_arguments, bus_kwargs
+from host.live.session import RunRequest
 from host.nodes.cli import add_sched_options, sched_of
 from host.nodes.sched import SchedRequest
 from host.options import add_options, from_options, given
@@ -254,7 +255,7 @@ def _check_bench_options(args: argparse.Namespace) -> list[tuple[str, float]]:
     if args.no_trace and args.trace != DEFAULT_TRACE:
         raise UsageError("--no-trace writes no trace: drop --trace")
     kills = [_parse_kill(item) for item in args.kill]
-    if args.speed != "1x" or args.udp is not None:
+    if args.speed != RunRequest.speed or args.udp is not None:
         raise UsageError("--speed and --udp are the live page's: add --live")
     check_firmware(args.firmware)
     if given(args, "time_scale") and not args.processes:

@@ -41,9 +41,10 @@ from host.bench.lockstep import BenchOptions, check_measure
 from host.errors import InputError, PneubenchError, UsageError
 from host.gains.units import format_physical, range_text, resolve, short_name, to_raw_in_range
 from host.live.judge import FrameLog, Pacer, SoFar, so_far
-from host.live.runs import LiveRun, LockstepRun, ProcessRun, PushOutcome, check_speed
+from host.live.runs import SPEEDS, LiveRun, LockstepRun, ProcessRun, PushOutcome, check_speed
 from host.live.stream import SampleStore, TickDecoder
 from host.live.udp import UdpStream
+from host.options import option
 from host.scenario import CONTROLLERS, Scenario, load
 
 PROCESS_STARTUP_S = 10.0
@@ -64,7 +65,13 @@ class RunRequest:
     """None: the scenario's own."""
     processes: bool = False
     """One process per node in real time (else lock-step, paced to ``speed``)."""
-    speed: str = "1x"
+    speed: str = option(
+        "1x",
+        "--speed",
+        "lock-step pacing: 1x real time, 10x, or max (as fast as it goes); the page "
+        "decimates to keep up, the bench never waits for it",
+        choices=tuple(SPEEDS),
+    )
     duration_s: float | None = None
     firmware: str = "python"
     kills: tuple[tuple[str, float], ...] = ()
