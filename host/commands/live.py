@@ -11,7 +11,6 @@ import argparse
 import sys
 import threading
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from host.analysis.summary import print_summary
 from host.commands import (
@@ -24,13 +23,12 @@ from host.commands import (
     verdict_status,
 )
 from host.commands.measure import add_run_measure_options, run_measure_of
+from host.errors import UnavailableError
 from host.live import runs
-from host.live.server import DEFAULT_PORT, require_bokeh, serve
+from host.live.server import DEFAULT_PORT, require_bokeh
 from host.live.session import LiveBench, RunRequest
-
-if TYPE_CHECKING:
-    from bokeh.server.server import Server
 from host.live.udp import DEFAULT_PORT as UDP_PORT
+from host.live.viewproc import serve
 
 
 def add_live_options(p: argparse.ArgumentParser, *, prefix: str = "") -> None:
@@ -130,14 +128,15 @@ def _do_live(args: argparse.Namespace) -> int:
     require_bokeh()
     args.measure_defs = run_measure_of(args)  # the page's lock-step runs measure them
     req = request_of(args)
-    bench = LiveBench(args.out, udp_port=args.udp, measure=req.measure, prescaler=req.prescaler)
+    bench = LiveBench(args.out, measure=req.measure, prescaler=req.prescaler, remote=True)
     bench.request = req
 
-    def then(server: Server) -> None:
+    def then() -> None:
         if args.start:
             bench.start(req)
 
-    serve(bench, args.live_port, then=then)
+    if not serve(bench, args.live_port, udp_port=args.udp, then=then):
+        raise UnavailableError("the live view's process ended; the bench stopped after its run")
     return 0
 
 
@@ -149,12 +148,12 @@ def run_live(args: argparse.Namespace, out: Path, kills: tuple[tuple[str, float]
     """
     require_bokeh()
     req = request_of(args, kills)
-    bench = LiveBench(out.parent, udp_port=args.udp, measure=req.measure, prescaler=req.prescaler)
+    bench = LiveBench(out.parent, measure=req.measure, prescaler=req.prescaler, remote=True)
     bench.request = req
     status = {"code": 0}
     reporter: list[threading.Thread] = []
 
-    def then(server: Server) -> None:
+    def then() -> None:
         run = bench.start(req, out_dir=out)
 
         def report() -> None:
@@ -173,7 +172,8 @@ def run_live(args: argparse.Namespace, out: Path, kills: tuple[tuple[str, float]
         reporter.append(thread)
         thread.start()
 
-    serve(bench, args.live_port, then=then)
+    # a view that died: the run's status all the same (its results are whole)
+    serve(bench, args.live_port, udp_port=args.udp, then=then)
     for thread in reporter:  # stopped by Ctrl-C: the run was written, its status follows
         thread.join(timeout=60.0)
     return status["code"]

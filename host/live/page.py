@@ -48,7 +48,8 @@ from host.gains.daq import resolve as daq_resolve
 from host.gains.units import range_text, short_name
 from host.live.runs import SPEEDS
 from host.live.session import (
-    LiveBench,
+    Feed,
+    PageBench,
     RunRequest,
     Snapshot,
     active_controller,
@@ -131,7 +132,7 @@ def _div(name: str, text: str = "", **kw: Any) -> Div:
 class LivePage:
     """One tab's document (see the module docstring)."""
 
-    def __init__(self, bench: LiveBench, doc: Document) -> None:
+    def __init__(self, bench: PageBench, doc: Document) -> None:
         self.bench = bench
         self.doc = doc
         self.run_id = -1
@@ -342,7 +343,7 @@ class LivePage:
 
     def _stream(self, snap: Snapshot) -> None:
         feed = self.bench.feed
-        if feed is None:
+        if not isinstance(feed, Feed):  # none yet (a view in this process decodes: a Feed)
             return
         daq = [k for k in snap.keys if k.startswith(DAQ_PREFIX)]
         if daq != self.daq_keys:
@@ -441,6 +442,8 @@ def verdict_html(snap: Snapshot) -> str:
     else:
         return "<div class='pb-v'><b>verdict</b>: nothing judged yet</div>"
     color = "#070" if v == "PASS" else "#b00"
+    if snap.metrics is None and snap.dropped.get("frames"):  # judged on what the page got
+        why += f"; judged without {dropped_text(snap.dropped)}"
     return (
         f"<div style='font-size:1.3em;color:{color}'><b>{html.escape(head)}</b></div>"
         f"<div>{html.escape(why)}</div>"
@@ -468,12 +471,25 @@ def state_html(snap: Snapshot) -> str:
     ]
     if snap.udp is not None:
         rows.append(("UDP stream", f"{snap.udp['sent']} sent, {snap.udp['dropped']} dropped"))
+    if snap.dropped:
+        rows.append(("dropped for the page", dropped_text(snap.dropped)))
     cells = "".join(
         f"<tr><td style='padding-right:8px'><b>{html.escape(k)}</b></td>"
         f"<td>{html.escape(v)}</td></tr>"
         for k, v in rows
     )
     return f"<table class='pb-state'>{cells}</table>"
+
+
+def dropped_text(dropped: dict[str, int]) -> str:
+    """What the view's channel dropped (the page's loss only: the run's trace is whole)."""
+    frames, messages = dropped.get("frames", 0), dropped.get("messages", 0)
+    if not messages:
+        return "nothing"
+    return (
+        f"{frames} frames ({messages} messages) dropped for the page (the view fell behind); "
+        "the run's trace and results are whole"
+    )
 
 
 def _counts(d: Any) -> str:
@@ -540,6 +556,6 @@ def log_html(snap: Snapshot) -> str:
     return "<br>".join(lines)
 
 
-def build(bench: LiveBench, doc: Document) -> None:
+def build(bench: PageBench, doc: Document) -> None:
     """The Bokeh application's handler: a page for each new tab."""
     LivePage(bench, doc)

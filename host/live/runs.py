@@ -148,6 +148,10 @@ class LiveRun:
     def poll_records(self) -> list[Record]:
         return self.tap.poll() if self.tap is not None else []
 
+    def gain_changes(self) -> list[dict[str, object]]:
+        """The run's pushes so far (its ``gain_changes`` in metrics.json)."""
+        return list(self.pusher.log)
+
     # -- calibration -----------------------------------------------------------------
     def _xcp_bus(self) -> Any:
         raise NotImplementedError

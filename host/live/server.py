@@ -8,24 +8,20 @@ from the wheel (no CDN, no internet).  Panel is built on it and would add a laye
 page does not need; Dash polls from the browser (``dcc.Interval``) and would send the
 data to each client on its request, where Bokeh pushes only what changed.
 
-:func:`serve` binds 127.0.0.1 (never another address), says where on stdout
-(``live: http://127.0.0.1:PORT/``, flushed: what a script or a test waits for), and
-runs until SIGINT or SIGTERM; then the run is stopped (its outputs written, marked
-interrupted) before the server goes.  A port already taken is one line naming it.
+:func:`make_server` binds 127.0.0.1 (never another address); a port already taken is
+one line naming it.  ``pneubench live`` runs it in a process of its own, the live view's
+(:mod:`host.live.view`, started by :mod:`host.live.viewproc`), never in the bench's.
 """
 
 from __future__ import annotations
 
 import errno
 import functools
-import signal
 import socket
-import sys
-from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from host.errors import UnavailableError, UsageError
-from host.live.session import LiveBench
+from host.live.session import PageBench
 
 if TYPE_CHECKING:
     from bokeh.server.server import Server
@@ -57,8 +53,10 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def make_server(bench: LiveBench, port: int) -> Server:
-    """Bokeh's server for ``bench`` on 127.0.0.1:``port`` (0: a free one), not started."""
+def make_server(bench: PageBench, port: int) -> Server:
+    """Bokeh's server for ``bench`` on 127.0.0.1:``port`` (0: a free one), not started.
+
+    A port already taken is one line naming it (UsageError)."""
     require_bokeh()
     # deferred: Bokeh, for the live page alone
     from bokeh.application import Application
@@ -88,39 +86,3 @@ def make_server(bench: LiveBench, port: int) -> Server:
                 "with --port, or --port 0 for a free one"
             ) from None
         raise
-
-
-def serve(
-    bench: LiveBench,
-    port: int,
-    *,
-    on_ready: Callable[[str], None] | None = None,
-    then: Callable[[Server], None] | None = None,
-) -> None:
-    """Serve ``bench``'s page until SIGINT or SIGTERM; the run is stopped and written first.
-
-    ``on_ready(url)`` once the server listens; ``then(server)`` on its loop right after
-    (``run --live`` starts its run there).
-    """
-    server = make_server(bench, port)
-    url = f"http://{HOST}:{server.port}/"
-    loop = server.io_loop
-
-    def stop(signum: int, frame: object) -> None:
-        loop.add_callback_from_signal(loop.stop)
-
-    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        server.start()
-        print(f"live: {url}", flush=True)
-        if on_ready is not None:
-            on_ready(url)
-        if then is not None:
-            loop.add_callback(then, server)
-        loop.start()
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-        print("live: stopping (the run's outputs are written first)", file=sys.stderr, flush=True)
-        bench.close()
-        server.stop()

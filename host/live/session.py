@@ -28,7 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from dbc import PERIOD_S
 from dbc.enums import NodeState, controller_name
@@ -53,6 +53,9 @@ FEED_PERIOD_S = 0.02
 READ_RETRY_S = 0.5
 """A first read of the active set that fails (a firmware still starting) is tried again."""
 READ_TRIES = 20
+FORWARD_END_S = 2.0
+"""A run that has ended has its last frames taken for a view in another process within this
+(they are taken every :data:`FEED_PERIOD_S`); a new run waits for that, no longer."""
 
 
 @dataclass(frozen=True)
@@ -132,12 +135,94 @@ class Snapshot:
     active_note: str
     udp: dict[str, int] | None
     keys: list[str] = field(default_factory=list)
+    dropped: dict[str, int] = field(default_factory=dict)
+    """What the view's channel dropped for the page (a view in its own process)."""
+
+
+@dataclass
+class BenchState:
+    """What a page shows of the bench that the bench's process alone knows (the view process
+    gets it whole, again and again, over :mod:`host.live.wire`)."""
+
+    run_id: int
+    request: RunRequest
+    state: str
+    error: str | None
+    out_dir: str | None
+    n_ticks: int
+    t0: float | None
+    metrics: dict[str, Any] | None
+    notes: list[Note]
+    active: Params | None
+    active_note: str
+    page_events: list[EventRecord]
+    gain_changes: list[dict[str, object]]
+    fed_all: bool = False
+    """Every frame of the run has been sent to the view, or dropped: the view has it all."""
+    dropped: dict[str, int] = field(default_factory=dict)
+    """Messages and frames the view's channel could not take (dropped for the page only)."""
+
+
+class Forwarder:
+    """One run's frames and measured samples for a view in another process, taken as they come
+    (:meth:`take`, by :class:`host.live.forward.BenchLink`'s thread) and never decoded here.
+
+    Stands where :class:`Feed` stands for a view in this process: :attr:`complete` once the
+    run has ended and its last frames have been taken."""
+
+    def __init__(self, run: LiveRun) -> None:
+        self.run = run
+        self.sources: list[Callable[[], list[tuple[float, dict[str, float]]]]] = []
+        self.complete = threading.Event()
+        self.frames = 0
+        self._lock = threading.Lock()
+
+    def take(self) -> tuple[list[Record], list[tuple[float, dict[str, float]]], bool]:
+        """(new frames, new measured samples, whether they are the run's last)."""
+        with self._lock:
+            if self.complete.is_set():
+                return [], [], True
+            ended = self.run.ended
+            records = self.run.poll_records()
+            if records:
+                self.run.set_running()  # a node process run: frames are on the bus
+            samples = [s for source in self.sources for s in source()]
+            self.frames += len(records)
+            if ended:
+                if isinstance(self.run, ProcessRun):
+                    self.run.close_tap()
+                self.complete.set()
+            return records, samples, ended
+
+    def close(self) -> None:
+        """The run is over for the view (a new run, or the bench closes): its tap too."""
+        with self._lock:
+            if isinstance(self.run, ProcessRun):
+                self.run.close_tap()
+            self.complete.set()
+
+
+class FeedRun(Protocol):
+    """What a :class:`Feed` reads of its run: a :class:`~host.live.runs.LiveRun` in this
+    process, or the view process's stand-in for one (:class:`host.live.view.RemoteRun`)."""
+
+    scenario: Scenario
+    t0: float | None
+
+    @property
+    def ended(self) -> bool: ...
+
+    def poll_records(self) -> list[Record]: ...
+
+    def set_running(self) -> None: ...
+
+    def gain_changes(self) -> list[dict[str, object]]: ...
 
 
 class Feed:
     """One run's feed and judge (see the module docstring)."""
 
-    def __init__(self, run: LiveRun, udp: UdpStream | None) -> None:
+    def __init__(self, run: FeedRun, udp: UdpStream | None) -> None:
         self.run = run
         self.udp = udp
         self.decoder = TickDecoder(run.t0)
@@ -231,7 +316,7 @@ class Feed:
                     frames.table(),
                     done=done,
                     t0=self.decoder.t0,
-                    gain_changes=list(self.run.pusher.log),
+                    gain_changes=self.run.gain_changes(),
                 )
             except PneubenchError:
                 result = None  # too few frames to place the ticks yet
@@ -239,6 +324,33 @@ class Feed:
             if result is not None and (self.so_far is None or result.ticks >= self.so_far.ticks):
                 self.so_far = result
         return done
+
+
+class PageBench(Protocol):
+    """What the page (:mod:`host.live.page`) reads and calls: a :class:`LiveBench` in this
+    process, or the view process's stand-in for one (:class:`host.live.view.ViewBench`)."""
+
+    @property
+    def request(self) -> RunRequest: ...
+
+    @property
+    def measure(self) -> tuple[MeasDef, ...]: ...
+
+    @property
+    def prescaler(self) -> int: ...
+
+    @property
+    def feed(self) -> Feed | Forwarder | None: ...
+
+    def start(self, request: RunRequest) -> object: ...
+
+    def stop(self) -> None: ...
+
+    def set_speed(self, speed: str) -> None: ...
+
+    def request_push(self, name: str, text: str) -> Note: ...
+
+    def snapshot(self) -> Snapshot: ...
 
 
 class LiveBench:
@@ -252,6 +364,9 @@ class LiveBench:
         Send every sample to 127.0.0.1:PORT (None: no UDP stream).
     measure, prescaler
         What the page's lock-step runs measure over XCP DAQ (``--measure``; none by default).
+    remote : bool
+        The view is in another process (:mod:`host.live.view`): each run's frames are
+        forwarded raw (:class:`Forwarder`), not decoded or judged here.
     """
 
     def __init__(
@@ -262,15 +377,17 @@ class LiveBench:
         plant: str = "auto",
         measure: tuple[MeasDef, ...] = (),
         prescaler: int = 1,
+        remote: bool = False,
     ) -> None:
         self.out_root = Path(out_root)
+        self.remote = remote
         self.udp = UdpStream(udp_port) if udp_port is not None else None
         self.plant = plant
         self.measure = measure
         self.prescaler = prescaler
         self.request = RunRequest(measure=measure, prescaler=prescaler)
         self.run: LiveRun | None = None
-        self.feed: Feed | None = None
+        self.feed: Feed | Forwarder | None = None
         self.run_id = 0
         self.notes: list[Note] = []
         self.page_events: list[EventRecord] = []
@@ -280,6 +397,11 @@ class LiveBench:
         self._jobs: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
         self._worker = threading.Thread(target=self._work, name="live-calibration", daemon=True)
         self._worker.start()
+
+    @property
+    def lock(self) -> threading.RLock:
+        """Held while the bench changes runs (:meth:`start`) and takes its state."""
+        return self._lock
 
     # -- runs ------------------------------------------------------------------------
     def start(self, request: RunRequest, *, out_dir: Path | None = None) -> LiveRun:
@@ -307,6 +429,8 @@ class LiveBench:
                     sc, out, speed=request.speed, firmware=request.firmware, plant=self.plant,
                     measure=request.measure, prescaler=request.prescaler,
                 )  # fmt: skip
+            if isinstance(self.feed, Forwarder):  # its run's last frames are sent first
+                self.feed.complete.wait(FORWARD_END_S)
             if self.feed is not None:
                 self.feed.close()
             self.request = request
@@ -314,7 +438,7 @@ class LiveBench:
             self.run_id += 1
             self.page_events = []
             self.active, self.active_note = None, "not read yet"
-            self.feed = Feed(run, self.udp)
+            self.feed = Forwarder(run) if self.remote else Feed(run, self.udp)
             if isinstance(run, LockstepRun) and run.measure:
                 self.feed.sources.append(run.daq_samples)
             run.start()
@@ -438,37 +562,57 @@ class LiveBench:
         return note
 
     # -- what a page reads -----------------------------------------------------------
-    def snapshot(self) -> Snapshot:
+    def state(self) -> BenchState:
+        """The bench's part of a snapshot (all of it but the view's samples and judgement)."""
         with self._lock:
             run, feed = self.run, self.feed
             result = run.result if run is not None else None
-            metrics = result.metrics if result is not None else None
-            events = _events(feed, metrics, self.page_events)
-            counters = feed.decoder.counters.as_dict() if feed is not None else {}
-            return Snapshot(
+            return BenchState(
                 run_id=self.run_id,
                 request=self.request,
                 state=run.state if run is not None else "idle",
                 error=run.error if run is not None else None,
                 out_dir=str(run.out_dir) if run is not None else None,
-                ticks=feed.done_ticks if feed is not None else 0,
                 n_ticks=run.scenario.n_ticks if run is not None else 0,
                 t0=run.t0 if run is not None else None,
-                counters=counters,
-                latest=dict(feed.latest) if feed is not None else {},
-                events=events,
-                so_far=feed.so_far if feed is not None else None,
-                metrics=metrics,
+                metrics=result.metrics if result is not None else None,
                 notes=list(self.notes),
                 active=self.active,
                 active_note=self.active_note,
-                udp=(
-                    {"sent": self.udp.sent, "dropped": self.udp.dropped}
-                    if self.udp is not None
-                    else None
-                ),
-                keys=feed.store.keys if feed is not None else [],
+                page_events=list(self.page_events),
+                gain_changes=list(run.pusher.log) if run is not None else [],
+                fed_all=isinstance(feed, Forwarder) and feed.complete.is_set(),
             )
+
+    def snapshot(self) -> Snapshot:
+        with self._lock:
+            feed = self.feed
+            return snapshot_of(self.state(), feed if isinstance(feed, Feed) else None, self.udp)
+
+
+def snapshot_of(st: BenchState, feed: Feed | None, udp: UdpStream | None) -> Snapshot:
+    """What a page shows: the bench's state and the view's samples and judgement (``feed``)."""
+    return Snapshot(
+        run_id=st.run_id,
+        request=st.request,
+        state=st.state,
+        error=st.error,
+        out_dir=st.out_dir,
+        ticks=feed.done_ticks if feed is not None else 0,
+        n_ticks=st.n_ticks,
+        t0=st.t0,
+        counters=feed.decoder.counters.as_dict() if feed is not None else {},
+        latest=dict(feed.latest) if feed is not None else {},
+        events=_events(feed, st.metrics, st.page_events),
+        so_far=feed.so_far if feed is not None else None,
+        metrics=st.metrics,
+        notes=st.notes,
+        active=st.active,
+        active_note=st.active_note,
+        udp={"sent": udp.sent, "dropped": udp.dropped} if udp is not None else None,
+        keys=feed.store.keys if feed is not None else [],
+        dropped=st.dropped,
+    )
 
 
 def _events(

@@ -1,0 +1,128 @@
+"""The bench's end of the live view in another process: frames out, commands in.
+
+:class:`BenchLink` runs two threads in the bench's process, neither of them the run's:
+
+- ``live-link`` (every :data:`~host.live.session.FEED_PERIOD_S`): the current run's new
+  frames and measured samples (:class:`~host.live.session.Forwarder`), packed raw
+  (:func:`host.live.wire.pack_records`) and sent to the view, then the bench's state
+  (:class:`~host.live.session.BenchState`) when it changed, and at least every
+  :data:`STATE_EVERY_S`.  Nothing is decoded or judged here, and a send never blocks
+  (:class:`host.live.wire.DataSender`): what the view cannot take now is dropped for
+  the page, and the count goes out with the next state.  The state is sent from the
+  same thread after the frames, so a state that says ``fed_all`` follows the last of them.
+- ``live-commands``: the page's commands from the view (:class:`host.live.wire.Command`),
+  done on the :class:`~host.live.session.LiveBench`, each answered (:class:`Reply`: the
+  value, or a refusal's one line).
+
+A view that dies or hangs changes nothing here but the counts: the run goes on.
+"""
+
+from __future__ import annotations
+
+import pickle
+import socket
+import threading
+import time
+from multiprocessing.connection import Connection
+from typing import Any
+
+from host.errors import PneubenchError
+from host.live.runs import ProcessRun
+from host.live.session import FEED_PERIOD_S, Forwarder, LiveBench
+from host.live.wire import BATCH, DAQ, STATE, Command, DataSender, Reply, batches, pack_records
+
+STATE_EVERY_S = 1.0
+"""The state is sent at least this often, changed or not (a dropped one is made good)."""
+POLL_S = 0.2
+"""How long the commands' thread waits for one before it checks for a stop."""
+COMMANDS = ("start", "stop", "set_speed", "request_push")
+"""The :class:`LiveBench` methods a view may call (and ``t0``, see :meth:`BenchLink._t0`)."""
+
+
+class BenchLink:
+    """The bench's two threads for a view in another process (see the module docstring)."""
+
+    def __init__(self, bench: LiveBench, data: socket.socket, commands: Connection) -> None:
+        self.bench = bench
+        self.sender = DataSender(data)
+        self.commands = commands
+        self._stop = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._forward, name="live-link", daemon=True),
+            threading.Thread(target=self._serve, name="live-commands", daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=5.0)
+        self.sender.close()
+        self.commands.close()
+
+    # -- frames and state out --------------------------------------------------------
+    def _forward(self) -> None:
+        last, sent_at = b"", 0.0
+        while True:
+            self.forward_once()
+            state = self.bench.state()
+            state.dropped = self.sender.counts()
+            data = pickle.dumps((STATE, state), protocol=pickle.HIGHEST_PROTOCOL)
+            now = time.monotonic()
+            if (data != last or now - sent_at >= STATE_EVERY_S) and self.sender.send_bytes(data):
+                last, sent_at = data, now
+            if self._stop.wait(FEED_PERIOD_S):
+                return
+
+    def forward_once(self) -> None:
+        """Send what the current run recorded since the last call (dropped where it cannot go)."""
+        with self.bench.lock:
+            feed, run_id = self.bench.feed, self.bench.run_id
+        if not isinstance(feed, Forwarder):
+            return
+        records, samples, _ = feed.take()
+        for chunk in batches(records):
+            self.sender.send((BATCH, run_id, pack_records(chunk)), frames=len(chunk))
+        if samples:
+            self.sender.send((DAQ, run_id, samples))
+
+    # -- commands in -----------------------------------------------------------------
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            try:
+                if not self.commands.poll(POLL_S):
+                    continue
+                cmd = self.commands.recv()
+            except (EOFError, OSError):  # the view has gone: no more commands
+                return
+            reply = self.do(cmd)
+            try:
+                self.commands.send(reply)
+            except OSError:
+                return
+
+    def do(self, cmd: Command) -> Reply:
+        """One command, done; its reply."""
+        try:
+            if cmd.method == "t0":
+                return Reply(cmd.serial, self._t0(*cmd.args))
+            if cmd.method not in COMMANDS:
+                return Reply(cmd.serial, error=f"unknown command {cmd.method!r}")
+            value: Any = getattr(self.bench, cmd.method)(*cmd.args)
+        except PneubenchError as exc:
+            return Reply(cmd.serial, error=str(exc))
+        return Reply(cmd.serial, None if cmd.method == "start" else value)
+
+    def _t0(self, run_id: int, t0: float) -> bool:
+        """The view has placed tick 0 of a node process run on the bus's clock (its frames are
+        decoded there, not here): the run's pushes are placed on its ticks from it, and the
+        run is running (its first tick is on the bus)."""
+        with self.bench.lock:
+            run = self.bench.run
+            if run_id != self.bench.run_id or not isinstance(run, ProcessRun):
+                return False
+            if run.t0 is None:
+                run.t0 = t0
+            run.set_running()
+            return True
