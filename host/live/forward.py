@@ -24,12 +24,21 @@ import socket
 import threading
 import time
 from multiprocessing.connection import Connection
-from typing import Any
 
 from host.errors import PneubenchError
 from host.live.runs import ProcessRun
 from host.live.session import FEED_PERIOD_S, Forwarder, LiveBench
-from host.live.wire import BATCH, DAQ, STATE, Command, DataSender, Reply, batches, pack_records
+from host.live.wire import (
+    BATCH,
+    DAQ,
+    SEND_BUFFER,
+    STATE,
+    Command,
+    DataSender,
+    Reply,
+    batches,
+    pack_records,
+)
 
 STATE_EVERY_S = 1.0
 """The state is sent at least this often, changed or not (a dropped one is made good)."""
@@ -42,9 +51,16 @@ COMMANDS = ("start", "stop", "set_speed", "request_push")
 class BenchLink:
     """The bench's two threads for a view in another process (see the module docstring)."""
 
-    def __init__(self, bench: LiveBench, data: socket.socket, commands: Connection) -> None:
+    def __init__(
+        self,
+        bench: LiveBench,
+        data: socket.socket,
+        commands: Connection,
+        *,
+        send_buffer: int = SEND_BUFFER,
+    ) -> None:
         self.bench = bench
-        self.sender = DataSender(data)
+        self.sender = DataSender(data, buffer=send_buffer)
         self.commands = commands
         self._stop = threading.Event()
         self._threads = [
@@ -106,10 +122,13 @@ class BenchLink:
         """One command, done; its reply."""
         try:
             if cmd.method == "t0":
-                return Reply(cmd.serial, self._t0(*cmd.args))
+                run_id, t0 = cmd.args
+                if not isinstance(run_id, int) or not isinstance(t0, float):
+                    return Reply(cmd.serial, error=f"t0 wants (run id, time), got {cmd.args!r}")
+                return Reply(cmd.serial, self._t0(run_id, t0))
             if cmd.method not in COMMANDS:
                 return Reply(cmd.serial, error=f"unknown command {cmd.method!r}")
-            value: Any = getattr(self.bench, cmd.method)(*cmd.args)
+            value: object = getattr(self.bench, cmd.method)(*cmd.args)
         except PneubenchError as exc:
             return Reply(cmd.serial, error=str(exc))
         return Reply(cmd.serial, None if cmd.method == "start" else value)

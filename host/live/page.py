@@ -483,11 +483,11 @@ def state_html(snap: Snapshot) -> str:
 
 def dropped_text(dropped: dict[str, int]) -> str:
     """What the view's channel dropped (the page's loss only: the run's trace is whole)."""
-    frames, messages = dropped.get("frames", 0), dropped.get("messages", 0)
-    if not messages:
+    frames, batches = dropped.get("frames", 0), dropped.get("batches", 0)
+    if not batches:
         return "nothing"
     return (
-        f"{frames} frames ({messages} messages) dropped for the page (the view fell behind); "
+        f"{frames} frames ({batches} batches) dropped for the page (the view fell behind); "
         "the run's trace and results are whole"
     )
 

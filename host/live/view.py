@@ -25,7 +25,6 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from typing import Any
 
 from firmware_model.measurements import MeasDef
 from host.analysis.trace import Record
@@ -40,7 +39,17 @@ from host.live.session import (
     snapshot_of,
 )
 from host.live.udp import UdpStream
-from host.live.wire import BATCH, DAQ, STATE, Command, Reply, receive, unpack_records
+from host.live.wire import (
+    BATCH,
+    DAQ,
+    STATE,
+    Command,
+    Message,
+    Reply,
+    Samples,
+    receive,
+    unpack_records,
+)
 from host.nodes.realtime import PARENT_PID_ENV, die_with_parent
 from host.scenario import Scenario
 
@@ -50,7 +59,6 @@ RECEIVE_S = 0.2
 """How long the reader waits for a message before it checks for a stop."""
 PENDING_MESSAGES = 1000
 """Messages of a run the view has no state for yet, kept until it has (then dropped)."""
-Samples = list[tuple[float, dict[str, float]]]
 
 
 @dataclass(frozen=True)
@@ -69,7 +77,7 @@ class RemoteRun:
     """A run of the bench's process as this process's :class:`Feed` reads one
     (:class:`~host.live.session.FeedRun`): its frames as they came over the data channel."""
 
-    def __init__(self, state: BenchState, tell: Callable[[str, tuple[Any, ...]], object]) -> None:
+    def __init__(self, state: BenchState, tell: Callable[[str, tuple[object, ...]], None]) -> None:
         self.run_id = state.run_id
         self.scenario: Scenario = state.request.scenario_obj()
         self.t0 = state.t0
@@ -143,7 +151,7 @@ class ViewBench:
         return self.state.request if self.state is not None else self._request
 
     # -- what the page does: done in the bench's process -----------------------------
-    def call(self, method: str, *args: Any) -> Any:
+    def call(self, method: str, *args: object) -> object:
         """Ask the bench's process to do ``method(*args)``; its value (UsageError: its refusal)."""
         with self._calls:
             self._serial += 1
@@ -165,7 +173,7 @@ class ViewBench:
             raise UsageError(reply.error)
         return reply.value
 
-    def _tell(self, method: str, args: tuple[Any, ...]) -> None:
+    def _tell(self, method: str, args: tuple[object, ...]) -> None:
         try:
             self.call(method, *args)
         except PneubenchError:
@@ -185,10 +193,10 @@ class ViewBench:
 
     def request_push(self, name: str, text: str) -> Note:
         try:
-            note: Note = self.call("request_push", name, text)
+            note = self.call("request_push", name, text)
         except PneubenchError as exc:
             return Note("-", "failed", str(exc))
-        return note
+        return note if isinstance(note, Note) else Note("-", "failed", f"the bench said {note!r}")
 
     # -- what the page shows ---------------------------------------------------------
     def snapshot(self) -> Snapshot:
@@ -209,21 +217,25 @@ class ViewBench:
             if message is not None:
                 self._take(message)
 
-    def _take(self, message: tuple[Any, ...]) -> None:
-        kind = message[0]
-        if kind == STATE:
+    def _take(self, message: Message) -> None:
+        if message[0] == STATE:
             self._new_state(message[1])
-        elif kind in (BATCH, DAQ):
-            run_id = message[1]
-            records = unpack_records(message[2]) if kind == BATCH else []
-            samples = message[2] if kind == DAQ else []
-            with self._lock:
-                run = self.run
-                if run is not None and run.run_id == run_id:
-                    run.add(records, samples)
-                elif run is None or run_id > run.run_id:
-                    self._pending.append((run_id, records, samples))
-                    del self._pending[:-PENDING_MESSAGES]
+            return
+        records: list[Record] = []
+        samples: Samples = []
+        if message[0] == BATCH:
+            run_id, records = message[1], unpack_records(message[2])
+        elif message[0] == DAQ:
+            run_id, samples = message[1], message[2]
+        else:
+            return
+        with self._lock:
+            run = self.run
+            if run is not None and run.run_id == run_id:
+                run.add(records, samples)
+            elif run is None or run_id > run.run_id:
+                self._pending.append((run_id, records, samples))
+                del self._pending[:-PENDING_MESSAGES]
 
     def _new_state(self, st: BenchState) -> None:
         with self._lock:

@@ -27,9 +27,10 @@ import threading
 from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Literal
 
 from host.analysis.trace import Record
+from host.live.session import BenchState
 
 MAX_MESSAGE = 60_000
 """Bytes a batch of frames holds at most (a bigger batch is split): well under the
@@ -41,9 +42,21 @@ FRAME_BYTES = 21
 """A frame's bytes in a batch, payload of 8 included (time 8, id 4, length 1)."""
 RECEIVE_MAX = 1 << 23
 """The largest message the view's end reads (more than the bench's end can send)."""
-BATCH = "batch"
-STATE = "state"
-DAQ = "daq"
+BATCH: Literal["batch"] = "batch"
+STATE: Literal["state"] = "state"
+DAQ: Literal["daq"] = "daq"
+
+Packed = tuple[bytes, bytes, bytes, bytes]
+"""A batch of frames (:func:`pack_records`)."""
+Samples = list[tuple[float, dict[str, float]]]
+"""Measured samples: (time on the frames' clock, {``daq.<name>``: value})."""
+Message = (
+    tuple[Literal["batch"], int, Packed]
+    | tuple[Literal["daq"], int, Samples]
+    | tuple[Literal["state"], BenchState]
+)
+"""What the data channel carries: a run's (by its id) frames, or its measured samples, or
+the bench's state."""
 
 
 @dataclass(frozen=True)
@@ -53,18 +66,18 @@ class Command:
 
     serial: int
     method: str
-    args: tuple[Any, ...] = ()
+    args: tuple[object, ...] = ()
 
 
 @dataclass(frozen=True)
 class Reply:
     serial: int
-    value: Any = None
+    value: object = None
     error: str | None = None
     """A refusal's one line (a :class:`~host.errors.PneubenchError` in the bench)."""
 
 
-def pack_records(records: Sequence[Record]) -> tuple[bytes, bytes, bytes, bytes]:
+def pack_records(records: Sequence[Record]) -> Packed:
     """(times as doubles, ids as uint32, lengths as bytes, payloads joined)."""
     if not records:
         return b"", b"", b"", b""
@@ -77,7 +90,7 @@ def pack_records(records: Sequence[Record]) -> tuple[bytes, bytes, bytes, bytes]
     )
 
 
-def unpack_records(packed: tuple[bytes, bytes, bytes, bytes]) -> list[Record]:
+def unpack_records(packed: Packed) -> list[Record]:
     times_b, ids_b, lens, data = packed
     times, ids = array("d"), array("I")
     times.frombytes(times_b)
@@ -103,22 +116,27 @@ def channel_pair() -> tuple[socket.socket, socket.socket]:
 class DataSender:
     """The bench's end of the data channel: :meth:`send` never blocks (see the module docstring)."""
 
-    def __init__(self, sock: socket.socket) -> None:
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
+    def __init__(self, sock: socket.socket, *, buffer: int = SEND_BUFFER) -> None:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, buffer)
         sock.setblocking(False)
         self.sock = sock
         self.sent = 0
-        self.dropped_messages = 0
+        self.sent_frames = 0
+        self.dropped_batches = 0
         self.dropped_frames = 0
+        self.dropped_states = 0
         self.peer_gone = False
         self._lock = threading.Lock()
 
-    def send(self, message: tuple[Any, ...], *, frames: int = 0) -> bool:
+    def send(self, message: Message, *, frames: int = 0) -> bool:
         """Send ``message`` whole now, or drop it (counted, with the ``frames`` it held)."""
-        return self.send_bytes(pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL), frames)
+        return self.send_bytes(
+            pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL), frames, state=False
+        )
 
-    def send_bytes(self, data: bytes, frames: int = 0) -> bool:
-        """:meth:`send` of a message pickled already."""
+    def send_bytes(self, data: bytes, frames: int = 0, *, state: bool = True) -> bool:
+        """:meth:`send` of a message pickled already (``state``: the bench's state, whose
+        drop loses nothing: the next one says it all again)."""
         with self._lock:
             if not self.peer_gone:
                 try:
@@ -129,19 +147,29 @@ class DataSender:
                     self.peer_gone = True
                 else:
                     self.sent += 1
+                    self.sent_frames += frames
                     return True
-            self.dropped_messages += 1
-            self.dropped_frames += frames
+            if state:
+                self.dropped_states += 1
+            else:
+                self.dropped_batches += 1
+                self.dropped_frames += frames
             return False
 
     def counts(self) -> dict[str, int]:
-        return {"messages": self.dropped_messages, "frames": self.dropped_frames}
+        """What was dropped: ``frames``, the ``batches`` (of frames, or measured samples) that
+        held them, and ``states``."""
+        return {
+            "frames": self.dropped_frames,
+            "batches": self.dropped_batches,
+            "states": self.dropped_states,
+        }
 
     def close(self) -> None:
         self.sock.close()
 
 
-def receive(sock: socket.socket, timeout: float) -> tuple[Any, ...] | None:
+def receive(sock: socket.socket, timeout: float) -> Message | None:
     """The next message on the view's end (None when none came within ``timeout``).
 
     EOFError when the bench's end has closed."""
@@ -152,5 +180,5 @@ def receive(sock: socket.socket, timeout: float) -> tuple[Any, ...] | None:
         return None
     if not data:
         raise EOFError("the bench's end of the data channel has closed")
-    message: tuple[Any, ...] = pickle.loads(data)  # noqa: S301 - our own child's pair
+    message: Message = pickle.loads(data)  # noqa: S301 - our own child's pair
     return message
