@@ -1,33 +1,36 @@
-"""What a live page costs the bench: lock-step speed and real-time timing, with and without a page.
+"""What a live view costs the bench: lock-step speed and real-time timing, with and without a page.
 
-Issue 27 asks that a slow or closed browser cost the bench nothing, measured.  One process
-serves the live page (:func:`host.live.server.make_server`, Bokeh's server on its own
-thread, as ``pneubench live`` runs it: the same process, the same interpreter lock as the
-bench) and runs on it, one after the other, in rounds (each round runs every condition
-once, so that a change of the machine's load falls on every condition alike):
+Issue 27 asks that a slow or closed browser cost the bench nothing, measured.  The bench
+serves its page as ``pneubench live`` does: the run in this process
+(:class:`host.live.session.LiveBench`, its frames forwarded raw), the live view (Bokeh's
+server, the feed's decoding, the so-far judge) in a process of its own
+(:class:`host.live.viewproc.ViewProcess`).  Runs, one after the other, in rounds (each
+round runs every condition once, every other round in reverse order, so that a change of
+the machine's load falls on every condition alike):
 
 1. lock-step paper-tracking at ``--speed max`` for ``--ticks`` ticks; figure: ticks per
-   second of the bench's own wall time (metrics.json's ``wall_time_s``), under (a page is
-   opened before its run starts, and follows the new run as a person's tab would)
+   second of the bench's own wall time (metrics.json's ``wall_time_s``), under
    - ``bare``: the same run with no live view at all (:class:`host.live.runs.LockstepRun`
-     alone: no feed, no judge): what the live view itself costs, page or none;
-   - ``none``: no page (the baseline: the live view's feed and judge, Bokeh's server up);
-   - ``page``: a page open in headless Chromium all the run (the browser's own connection);
-   - ``closed``: a page open, closed when the run is half done;
+     alone): the baseline;
+   - ``inproc``: the live view as it was before it had a process of its own: the feed's
+     decoding and the judge in the bench's process (:class:`LiveBench` without ``remote``;
+     no Bokeh server, no page): what the split took out;
+   - ``none``: the live view in its own process, no page open;
+   - ``page``: a page open in headless Chromium all the run (opened before it starts);
    - ``stalled``: a page open, then the whole browser stopped (SIGSTOP of its process
      group): a client that never reads again; continued after the run;
 2. ``--processes`` (one process per node, real time, 1x) for ``--rt-duration`` s, under
    ``none``, ``page`` and ``stalled``; figures: the run's deadline misses and the worst
    node's period error p99 (metrics.json's ``timing``).
 
-Ratios are each condition's median over the rounds against the ``none`` median of the same
-run (and, lock-step, the ``bare`` one).  The load average is recorded before and after, and
-with each run.  Each lock-step run also says where the CPU went: seconds of CPU time of each
-of the process's threads (the bench's loop ``live-run``, the view's ``live-feed`` and
-``live-judge``, Bokeh's server ``bokeh``, the rest summed as ``other``) and of the whole
-headless Chromium (every process of its group), over the run.  In the bench's process every
-thread holds the same interpreter lock, so the other threads' CPU time is time the bench's
-loop could not run; the browser's competes for the machine's cores.
+Ratios are each condition's median over the rounds against the ``bare`` median of the same
+run (and against ``none``).  The load average is recorded before and after, and with each
+run.  Each lock-step run also says where the CPU went: seconds of CPU time of each of the
+bench's threads (its loop ``live-run``, the forwarding ``live-link``, ``live-commands``, the
+in-process feed ``live-feed`` and judge ``live-judge``, the rest summed as ``other``), of the
+view's process, and of the whole headless Chromium, over the run.  In the bench's process
+every thread holds the same interpreter lock, so the other threads' CPU time is time the
+bench's loop could not run; the view's and the browser's compete for the machine's cores.
 
 Usage: python benchmarks/live.py [--rounds 3] [--ticks 20000] [--rt-duration 20] [--rt-rounds 1]
        [--json FILE]
@@ -36,7 +39,6 @@ Usage: python benchmarks/live.py [--rounds 3] [--ticks 20000] [--rt-duration 20]
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import os
 import shutil
@@ -54,8 +56,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from dbc import PERIOD_S  # noqa: E402
 from host.live.runs import LockstepRun  # noqa: E402
-from host.live.server import free_port, make_server  # noqa: E402
+from host.live.server import free_port  # noqa: E402
 from host.live.session import LiveBench, RunRequest  # noqa: E402
+from host.live.viewproc import ViewProcess  # noqa: E402
 
 WAIT_S = 600.0
 """Bounds every wait on a run or a page (a hung bench only)."""
@@ -63,32 +66,7 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run"
                  "--disable-background-networking", "--disable-component-update"]  # fmt: skip
 
 
-class Server:
-    """The live page's Bokeh server on a thread of its own (its own event loop)."""
-
-    def __init__(self, bench: LiveBench) -> None:
-        self.bench = bench
-        self.url = ""
-        self._ready = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="bokeh", daemon=True)
-        self._thread.start()
-        if not self._ready.wait(60):
-            raise SystemExit("the Bokeh server did not start within 60 s")
-
-    def _serve(self) -> None:
-        asyncio.set_event_loop(asyncio.new_event_loop())
-        self.server = make_server(self.bench, 0)
-        self.server.start()
-        self.url = f"http://127.0.0.1:{self.server.port}/"
-        self._ready.set()
-        self.server.io_loop.start()
-
-    def close(self) -> None:
-        self.server.io_loop.add_callback(self.server.io_loop.stop)
-        self._thread.join(10)
-
-
-THREADS = ("live-run", "live-feed", "live-judge", "bokeh")
+THREADS = ("live-run", "live-link", "live-commands", "live-feed", "live-judge")
 """The threads whose CPU time is told by name (the rest is summed as ``other``)."""
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 Mark = tuple[dict[str, float], dict[int, tuple[str, float]]]
@@ -150,6 +128,16 @@ class ThreadClock:
         named = {n: round(by.pop(n, 0.0), 3) for n in THREADS}
         named["other"] = round(sum(by.values()), 3)
         return named
+
+
+def process_cpu(pid: int) -> float:
+    """CPU seconds of process ``pid`` and of every thread of it (and the children it reaped)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return sum(int(x) for x in fields[11:15]) / CLK_TCK
 
 
 def group_cpu(pgid: int) -> float:
@@ -240,34 +228,44 @@ def bare_run(req: RunRequest, out: Path, meter: Meter | None) -> dict[str, Any]:
     return run.result.metrics
 
 
-def one_run(bench: LiveBench, req: RunRequest, condition: str, browser: Browser | None,
-            url: str, meter: Meter | None = None) -> dict[str, Any]:  # fmt: skip
+class Benches:
+    """The benches the conditions run on: the one with its view in a process of its own (and
+    that view's URL), and one with the view's feed and judge in this process (``inproc``)."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.remote = LiveBench(out / "remote", remote=True)
+        self.inproc = LiveBench(out / "inproc")
+        self.view = ViewProcess(self.remote, 0)
+        self.url = self.view.url
+
+    def close(self) -> None:
+        self.remote.close()
+        self.inproc.close()
+        self.view.close()
+
+
+def one_run(benches: Benches, req: RunRequest, condition: str, browser: Browser | None,
+            meter: Meter | None = None) -> dict[str, Any]:  # fmt: skip
     """One run under ``condition``; its metrics.json.
 
     The page is opened (and, ``stalled``, the browser stopped) before the run starts, so
     that the whole run is under the condition; an open page follows each new run."""
     if condition == "bare":
-        return bare_run(req, bench.out_root / f"bare-{time.monotonic_ns()}", meter)
+        return bare_run(req, benches.out / f"bare-{time.monotonic_ns()}", meter)
+    bench = benches.inproc if condition == "inproc" else benches.remote
     page = None
     stopped = False
     try:
-        if condition != "none":
+        if condition in ("page", "stalled"):
             assert browser is not None
-            page = browser.open(url)
+            page = browser.open(benches.url)
             if condition == "stalled":
                 browser.stop()
                 stopped = True
         if meter is not None:
             meter.start()
         run = bench.start(req)
-        if condition == "closed":
-            half = req.scenario_obj().n_ticks // 2
-            deadline = time.monotonic() + WAIT_S
-            while run.ticks() < half and not run.ended and time.monotonic() < deadline:
-                time.sleep(0.01)
-            assert page is not None
-            page.close()
-            page = None
         if not bench.wait(WAIT_S):
             raise SystemExit(f"a {condition} run did not end within {WAIT_S:g} s")
         if meter is not None:
@@ -289,23 +287,27 @@ def lockstep_figures(m: dict[str, Any]) -> dict[str, Any]:
 
 
 class Meter:
-    """CPU seconds of each thread and of the browser from :meth:`start` (the run starts: the
-    page, if any, is open) to :meth:`stop` (the run and its feed have ended)."""
+    """CPU seconds of each of the bench's threads, of the view's process and of the browser,
+    from :meth:`start` (the run starts: the page, if any, is open) to :meth:`stop` (the run
+    has ended and its last frames were forwarded)."""
 
-    def __init__(self, clock: ThreadClock, browser: Browser) -> None:
+    def __init__(self, clock: ThreadClock, browser: Browser, view_pid: int) -> None:
         self.clock = clock
         self.browser = browser
+        self.view_pid = view_pid
         self.figures: dict[str, Any] = {}
 
     def start(self) -> None:
         self._mark = self.clock.mark()
         self._browser0 = group_cpu(self.browser.proc.pid)
+        self._view0 = process_cpu(self.view_pid)
         self._process0 = time.process_time()
 
     def stop(self) -> None:
         self.figures = {
             "cpu_s": self.clock.since(self._mark),
             "process_cpu_s": round(time.process_time() - self._process0, 3),
+            "view_cpu_s": round(process_cpu(self.view_pid) - self._view0, 3),
             "browser_cpu_s": round(group_cpu(self.browser.proc.pid) - self._browser0, 3),
             "load": os.getloadavg(),
         }
@@ -328,7 +330,9 @@ def summary(rows: dict[str, list[dict[str, Any]]], key: str) -> dict[str, Any]:
     bare = med.get("bare")
     out: dict[str, Any] = {}
     for c, v in med.items():
-        out[c] = {"median": v, "ratio_to_none": (v / base) if base else None, "n": len(rows[c])}
+        vals = [r[key] for r in rows[c]]
+        out[c] = {"median": v, "ratio_to_none": (v / base) if base else None, "n": len(vals),
+                  "min": min(vals), "max": max(vals)}  # fmt: skip
         if bare:
             out[c]["ratio_to_bare"] = v / bare
     return out
@@ -341,10 +345,53 @@ def cpu_summary(rows: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
         per = [1000.0 / r["ticks"] for r in runs]
         threads = {n: round(statistics.median(r["cpu_s"][n] * k for r, k in zip(runs, per,
                    strict=True)), 4) for n in (*THREADS, "other")}  # fmt: skip
-        threads["browser"] = round(statistics.median(
-            r["browser_cpu_s"] * k for r, k in zip(runs, per, strict=True)), 4)  # fmt: skip
+        for key, name in (("view_cpu_s", "view process"), ("browser_cpu_s", "browser")):
+            threads[name] = round(statistics.median(
+                r[key] * k for r, k in zip(runs, per, strict=True)), 4)  # fmt: skip
         out[c] = threads
     return out
+
+
+def lockstep_rounds(benches: Benches, browser: Browser, clock: ThreadClock,
+                    args: argparse.Namespace) -> dict[str, Any]:  # fmt: skip
+    lock: dict[str, list[dict[str, Any]]] = {c: [] for c in LOCKSTEP_CONDITIONS}
+    req = RunRequest(scenario="paper-tracking", speed="max", duration_s=args.ticks * PERIOD_S)
+    for r in range(args.rounds):
+        order = list(lock) if r % 2 == 0 else list(reversed(lock))
+        for c in order:  # every other round in reverse: a drift falls alike
+            meter = Meter(clock, browser, benches.view.proc.pid or 0)
+            m = one_run(benches, req, c, browser, meter)
+            fig = {**lockstep_figures(m), **meter.figures}
+            lock[c].append(fig)
+            print(f"lock-step round {r} {c}: {fig['ticks_per_s']:.0f} ticks/s, "
+                  f"cpu {fig['cpu_s']}, view {fig['view_cpu_s']} s, "
+                  f"browser {fig['browser_cpu_s']} s, load {fig['load'][0]:.2f}",
+                  file=sys.stderr)  # fmt: skip
+    return {"runs": lock, "ticks_per_s": summary(lock, "ticks_per_s"),
+            "cpu_s_per_1000_ticks": cpu_summary(lock)}  # fmt: skip
+
+
+def realtime_rounds(benches: Benches, browser: Browser, args: argparse.Namespace) -> dict[str, Any]:
+    rt: dict[str, list[dict[str, Any]]] = {c: [] for c in ("none", "page", "stalled")}
+    rreq = RunRequest(scenario="paper-tracking", processes=True, duration_s=args.rt_duration)
+    for r in range(args.rt_rounds):
+        for c in rt:
+            fig = realtime_figures(one_run(benches, rreq, c, browser))
+            fig["load"] = os.getloadavg()
+            rt[c].append(fig)
+            print(f"real-time round {r} {c}: misses {fig['deadline_misses']}, "
+                  f"p99 {fig['worst_p99_ms']} ms, load {fig['load'][0]:.2f}",
+                  file=sys.stderr)  # fmt: skip
+    return {
+        "runs": rt,
+        "deadline_misses": summary(rt, "deadline_misses"),
+        "worst_period_error_p99_ms": summary(
+            {c: [x for x in v if x["worst_p99_ms"] is not None] for c, v in rt.items()},
+            "worst_p99_ms"),
+    }  # fmt: skip
+
+
+LOCKSTEP_CONDITIONS = ("bare", "inproc", "none", "page", "stalled")
 
 
 def main() -> int:
@@ -355,56 +402,25 @@ def main() -> int:
     ap.add_argument("--rt-rounds", type=int, default=1, help="0: no real-time runs")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    from playwright.sync_api import sync_playwright
+    from playwright.sync_api import sync_playwright  # deferred: the benchmark's alone
 
     out = Path(tempfile.mkdtemp(prefix="live-bench-"))
     clock = ThreadClock()
-    load_before = os.getloadavg()
-    bench = LiveBench(out)
-    server = Server(bench)
-    result: dict[str, Any] = {"load_before": load_before, "rounds": args.rounds,
-                              "ticks": args.ticks, "rt_duration_s": args.rt_duration}  # fmt: skip
+    result: dict[str, Any] = {"load_before": os.getloadavg(), "rounds": args.rounds,
+                              "ticks": args.ticks, "rt_duration_s": args.rt_duration,
+                              "cpus": os.cpu_count()}  # fmt: skip
+    benches = Benches(out)
     try:
         with sync_playwright() as pw:
             browser = Browser(pw)
             try:
-                lock = {c: [] for c in ("bare", "none", "page", "closed", "stalled")}
-                req = RunRequest(scenario="paper-tracking", speed="max",
-                                 duration_s=args.ticks * PERIOD_S)  # fmt: skip
-                for r in range(args.rounds):
-                    order = list(lock) if r % 2 == 0 else list(reversed(lock))
-                    for c in order:  # every other round in reverse: a drift falls alike
-                        meter = Meter(clock, browser)
-                        m = one_run(bench, req, c, browser, server.url, meter)
-                        fig = {**lockstep_figures(m), **meter.figures}
-                        lock[c].append(fig)
-                        print(f"lock-step round {r} {c}: {fig['ticks_per_s']:.0f} ticks/s, "
-                              f"cpu {fig['cpu_s']}, browser {fig['browser_cpu_s']} s, "
-                              f"load {fig['load'][0]:.2f}", file=sys.stderr)  # fmt: skip
-                result["lockstep"] = {"runs": lock, "ticks_per_s": summary(lock, "ticks_per_s"),
-                                      "cpu_s_per_1000_ticks": cpu_summary(lock)}  # fmt: skip
-                rt = {c: [] for c in ("none", "page", "stalled")}
-                rreq = RunRequest(scenario="paper-tracking", processes=True,
-                                  duration_s=args.rt_duration)  # fmt: skip
-                for r in range(args.rt_rounds):
-                    for c in rt:
-                        fig = realtime_figures(one_run(bench, rreq, c, browser, server.url))
-                        rt[c].append(fig)
-                        print(f"real-time round {r} {c}: misses {fig['deadline_misses']}, "
-                              f"p99 {fig['worst_p99_ms']} ms", file=sys.stderr)  # fmt: skip
+                result["lockstep"] = lockstep_rounds(benches, browser, clock, args)
                 if args.rt_rounds:
-                    result["realtime"] = {
-                        "runs": rt,
-                        "deadline_misses": summary(rt, "deadline_misses"),
-                        "worst_period_error_p99_ms": summary(
-                            {c: [x for x in v if x["worst_p99_ms"] is not None]
-                             for c, v in rt.items()}, "worst_p99_ms"),
-                    }  # fmt: skip
+                    result["realtime"] = realtime_rounds(benches, browser, args)
             finally:
                 browser.close()
     finally:
-        bench.close()
-        server.close()
+        benches.close()
         shutil.rmtree(out, ignore_errors=True)
     result["load_after"] = os.getloadavg()
     text = json.dumps(result, indent=2)
