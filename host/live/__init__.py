@@ -17,7 +17,12 @@ reads the run as another node would, never from inside the control loop:
   (PlotJuggler's UDP server);
 - :mod:`host.live.session`: the bench the page shows: the current run, its feed,
   its calibration, independent of any page;
-- :mod:`host.live.page` and :mod:`host.live.server`: the Bokeh document and server.
+- :mod:`host.live.page` and :mod:`host.live.server`: the Bokeh document and server;
+- the view in a process of its own (as the command line runs it): :mod:`host.live.wire`
+  (the two processes' messages and the channel that never blocks the bench),
+  :mod:`host.live.forward` (the bench's end: raw frames out, the page's commands in),
+  :mod:`host.live.view` (the view's process: server, decoding, judge, UDP) and
+  :mod:`host.live.viewproc` (the view's process started, watched and ended from the bench's).
 
 Imports: ``live/`` sits beside ``studies/``, above ``bench/``: it runs benches and
 reads their frames, and nothing below it imports it.

@@ -2,7 +2,7 @@
 
 :class:`BenchLink` runs two threads in the bench's process, neither of them the run's:
 
-- ``live-link`` (every :data:`~host.live.session.FEED_PERIOD_S`): the current run's new
+- ``live-link`` (every :data:`LINK_PERIOD_S`): the current run's new
   frames and measured samples (:class:`~host.live.session.Forwarder`), packed raw
   (:func:`host.live.wire.pack_records`) and sent to the view, then the bench's state
   (:class:`~host.live.session.BenchState`) when it changed, and at least every
@@ -27,7 +27,7 @@ from multiprocessing.connection import Connection
 
 from host.errors import PneubenchError
 from host.live.runs import ProcessRun
-from host.live.session import FEED_PERIOD_S, Forwarder, LiveBench
+from host.live.session import BenchState, Forwarder, LiveBench
 from host.live.wire import (
     BATCH,
     DAQ,
@@ -40,6 +40,11 @@ from host.live.wire import (
     pack_records,
 )
 
+LINK_PERIOD_S = 0.05
+"""How often the link takes the run's new frames: each wake costs the bench's process a
+little besides the frames themselves (its thread takes the interpreter lock from the loop),
+so it wakes no more often than the page needs (its plots update every 0.5 s; a UDP tool
+gets the ticks in bursts 50 ms apart)."""
 STATE_EVERY_S = 1.0
 """The state is sent at least this often, changed or not (a dropped one is made good)."""
 POLL_S = 0.2
@@ -79,16 +84,19 @@ class BenchLink:
 
     # -- frames and state out --------------------------------------------------------
     def _forward(self) -> None:
-        last, sent_at = b"", 0.0
+        last: tuple[object, ...] | None = None
+        sent_at = 0.0
         while True:
             self.forward_once()
             state = self.bench.state()
             state.dropped = self.sender.counts()
-            data = pickle.dumps((STATE, state), protocol=pickle.HIGHEST_PROTOCOL)
             now = time.monotonic()
-            if (data != last or now - sent_at >= STATE_EVERY_S) and self.sender.send_bytes(data):
-                last, sent_at = data, now
-            if self._stop.wait(FEED_PERIOD_S):
+            key = fingerprint(state)
+            if key != last or now - sent_at >= STATE_EVERY_S:
+                data = pickle.dumps((STATE, state), protocol=pickle.HIGHEST_PROTOCOL)
+                if self.sender.send_bytes(data):
+                    last, sent_at = key, now
+            if self._stop.wait(LINK_PERIOD_S):
                 return
 
     def forward_once(self) -> None:
@@ -145,3 +153,14 @@ class BenchLink:
                 run.t0 = t0
             run.set_running()
             return True
+
+
+def fingerprint(state: BenchState) -> tuple[object, ...]:
+    """What tells one state from another without pickling it (a finished run's state holds
+    its metrics: pickled at every wake, that was most of the link's cost between runs)."""
+    last_note = state.notes[-1] if state.notes else None
+    return (
+        state.run_id, state.request, state.state, state.error, state.t0, state.fed_all,
+        len(state.notes), last_note, state.active, state.active_note, len(state.page_events),
+        len(state.gain_changes), state.metrics is None, tuple(state.dropped.items()),
+    )  # fmt: skip

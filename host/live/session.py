@@ -3,7 +3,11 @@
 :class:`LiveBench` owns everything a page reads, so that any number of pages (or none)
 can watch, and a page that closes changes nothing: the run, its feed and its files go on.
 
-Three threads of its own, none of them the bench's loop:
+With ``remote`` (the command line's way: the view in a process of its own,
+:mod:`host.live.view`), a run's frames are only taken, raw (:class:`Forwarder`), and sent
+by :class:`host.live.forward.BenchLink`; the feed and the judge below run in the view's
+process.  Without it (a view in this process), three threads of its own, none of them the
+bench's loop:
 
 - the **feed** (every :data:`FEED_PERIOD_S`): the run's new frames (its tap) decoded into
   samples (:class:`~host.live.stream.TickDecoder`), kept (:class:`~host.live.stream.SampleStore`)
@@ -55,7 +59,7 @@ READ_RETRY_S = 0.5
 READ_TRIES = 20
 FORWARD_END_S = 2.0
 """A run that has ended has its last frames taken for a view in another process within this
-(they are taken every :data:`FEED_PERIOD_S`); a new run waits for that, no longer."""
+(:data:`host.live.forward.LINK_PERIOD_S`); a new run waits for that, no longer."""
 
 
 @dataclass(frozen=True)
@@ -408,6 +412,11 @@ class LiveBench:
         """Start a run (UsageError while one is running, or if the request is not runnable).
 
         ``out_dir``: where it writes (default: a folder of its own under ``out_root``)."""
+        last = self.feed
+        if isinstance(last, Forwarder) and self.run is not None and self.run.ended:
+            # its run's last frames go to the view first (taken by the link's thread, which
+            # needs the lock: waited for outside it)
+            last.complete.wait(FORWARD_END_S)
         with self._lock:
             if self.run is not None and not self.run.ended:
                 raise UsageError("a run is running: stop it first")
@@ -429,8 +438,6 @@ class LiveBench:
                     sc, out, speed=request.speed, firmware=request.firmware, plant=self.plant,
                     measure=request.measure, prescaler=request.prescaler,
                 )  # fmt: skip
-            if isinstance(self.feed, Forwarder):  # its run's last frames are sent first
-                self.feed.complete.wait(FORWARD_END_S)
             if self.feed is not None:
                 self.feed.close()
             self.request = request

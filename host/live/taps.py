@@ -67,9 +67,9 @@ class ListTap:
         if records is None:
             return []
         n = len(records)
-        out = list(records[self._cursor : n])
+        out = records[self._cursor : n]
         self._cursor = n
-        return out
+        return out if isinstance(out, list) else list(out)
 
     def close(self) -> None:
         pass
