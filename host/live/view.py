@@ -12,13 +12,15 @@ bench's :class:`~host.live.session.LiveBench` with the methods the page calls:
   sent to the bench's process and answered from there (:mod:`host.live.forward`): a
   refusal is the bench's one line, a push's outcome the firmware's, read back there.
 
-The process ends with the bench's (:func:`host.nodes.realtime.die_with_parent`), on
+It runs at a lower priority than the bench (:data:`VIEW_NICE`).  The process ends with the
+bench's (:func:`host.nodes.realtime.die_with_parent`), on
 SIGTERM, or when the bench's end of a channel closes.  Ctrl-C is the bench's to take: the
 view ignores SIGINT and is closed by the bench once the run has been written.
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 import threading
@@ -53,6 +55,11 @@ from host.live.wire import (
 from host.nodes.realtime import PARENT_PID_ENV, die_with_parent
 from host.scenario import Scenario
 
+VIEW_NICE = 10
+"""The view's process runs at this niceness: on a machine whose cores are all busy the
+bench's loop goes first and the view takes what is left (falling behind, it drops for the
+page, counted and shown); benchmarks/live.py measured the view at nice 0 taking a core's
+share from a lock-step bench on 2 busy cores."""
 COMMAND_TIMEOUT_S = 30.0
 """A command the bench has not answered within this is said on the page as unanswered."""
 RECEIVE_S = 0.2
@@ -278,6 +285,7 @@ def view_main(config: ViewConfig, data: socket.socket, commands: Connection) -> 
     ``("bound", None, one line)`` when the server could not listen (a port taken)."""
     die_with_parent({PARENT_PID_ENV: str(config.parent_pid)})
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the bench's (it closes us)
+    os.nice(VIEW_NICE)
     bench = ViewBench(data, commands, config)
     try:
         server = make_server(bench, config.port)
