@@ -106,7 +106,7 @@ class BenchLink:
         if not isinstance(feed, Forwarder):
             return
         records, samples, _ = feed.take()
-        for chunk in batches(records):
+        for chunk in batches(records, self.sender.max_message):
             self.sender.send((BATCH, run_id, pack_records(chunk)), frames=len(chunk))
         if samples:
             self.sender.send((DAQ, run_id, samples))

@@ -21,6 +21,7 @@ Every message is a pickled tuple whose first item says what it is.
 
 from __future__ import annotations
 
+import errno
 import pickle
 import socket
 import threading
@@ -102,9 +103,9 @@ def unpack_records(packed: Packed) -> list[Record]:
     return out
 
 
-def batches(records: Sequence[Record]) -> list[Sequence[Record]]:
-    """``records`` in slices that each fit one message."""
-    per = MAX_MESSAGE // FRAME_BYTES
+def batches(records: Sequence[Record], max_bytes: int = MAX_MESSAGE) -> list[Sequence[Record]]:
+    """``records`` in slices that each fit one message of ``max_bytes``."""
+    per = max(1, max_bytes // FRAME_BYTES)
     return [records[i : i + per] for i in range(0, len(records), per)]
 
 
@@ -120,6 +121,11 @@ class DataSender:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, buffer)
         sock.setblocking(False)
         self.sock = sock
+        self.max_message = min(
+            MAX_MESSAGE, sock.getsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF) // 4
+        )
+        """The largest batch sent (a quarter of the buffer the kernel granted: one that does
+        not fit the buffer at all would never go)."""
         self.sent = 0
         self.sent_frames = 0
         self.dropped_batches = 0
@@ -143,8 +149,10 @@ class DataSender:
                     self.sock.send(data)
                 except (BlockingIOError, InterruptedError):
                     pass
-                except OSError:  # the view has gone (closed, killed): nobody to send to
-                    self.peer_gone = True
+                except OSError as exc:
+                    # too big for the buffer (a state that holds a large run's metrics): this
+                    # one is dropped; anything else: the view has gone, nobody to send to
+                    self.peer_gone = exc.errno != errno.EMSGSIZE
                 else:
                     self.sent += 1
                     self.sent_frames += frames

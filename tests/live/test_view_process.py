@@ -32,7 +32,14 @@ from host.live.forward import BenchLink
 from host.live.page import state_html
 from host.live.session import LiveBench, RunRequest
 from host.live.view import ViewBench, ViewConfig
-from host.live.wire import BATCH, DataSender, channel_pair, pack_records, unpack_records
+from host.live.wire import (
+    BATCH,
+    DataSender,
+    channel_pair,
+    pack_records,
+    receive,
+    unpack_records,
+)
 
 HANG_S = 120.0
 """Bounds every wait (only a hung bench or view reaches it)."""
@@ -121,6 +128,22 @@ def test_a_sender_whose_reader_never_reads_drops_and_counts_and_never_blocks() -
         assert sender.dropped_batches == results.count(False) > 0
         assert sender.dropped_frames == 400 * sender.dropped_batches
         assert sender.sent_frames + sender.dropped_frames == 400 * 200
+    finally:
+        mine.close()
+        theirs.close()
+
+
+def test_a_message_too_big_for_the_channel_is_dropped_and_the_channel_goes_on() -> None:
+    """A batch is cut to fit the buffer; a state too big for it (a long run's metrics) is
+    dropped, counted, and the next message goes (the view is not taken for gone)."""
+    mine, theirs = channel_pair()
+    sender = DataSender(mine, buffer=SMALL_BUFFER)
+    try:
+        assert sender.max_message * 4 <= mine.getsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF)
+        assert not sender.send_bytes(bytes(8 * SMALL_BUFFER))
+        assert sender.dropped_states == 1 and not sender.peer_gone
+        assert sender.send((BATCH, 1, pack_records([Record(0.0, 0x100, bytes(8))])), frames=1)
+        assert receive(theirs, HANG_S) == (BATCH, 1, pack_records([Record(0.0, 0x100, bytes(8))]))
     finally:
         mine.close()
         theirs.close()
