@@ -31,6 +31,9 @@ from host.live.udp import DEFAULT_PORT as UDP_PORT
 from host.live.viewproc import serve
 from host.options import add_options, from_options
 
+FINAL_WAIT_S = 60.0
+"""How long ``live --start`` waits, after the page has closed, for its first run to end."""
+
 
 def add_live_options(p: argparse.ArgumentParser, *, prefix: str = "") -> None:
     """``--port`` (``--live-port`` on ``run``), ``--speed``, ``--udp [PORT]``."""
@@ -126,14 +129,28 @@ def _do_live(args: argparse.Namespace) -> int:
     req = request_of(args)
     bench = LiveBench(args.out, measure=req.measure, prescaler=req.prescaler, remote=True)
     bench.request = req
+    first: list[runs.LiveRun] = []
 
     def then() -> None:
         if args.start:
-            bench.start(req)
+            first.append(bench.start(req))
 
-    if not serve(bench, args.live_port, udp_port=args.udp, then=then):
+    alive = serve(bench, args.live_port, udp_port=args.udp, then=then)
+    if not alive and not first:
         raise UnavailableError("the live view's process ended; the bench stopped after its run")
-    return 0
+    if not alive:
+        print("live: the view's process ended; the bench stopped after its run", file=sys.stderr)
+    return _first_status(first[0]) if first else 0
+
+
+def _first_status(run: runs.LiveRun) -> int:
+    """``live --start``'s exit status: its first run's verdict's (130 if it was stopped before
+    its end, 2 if it broke), as ``run --live``'s."""
+    if not run.join(timeout=FINAL_WAIT_S) or run.state == "stopped":
+        return 130  # serve() closed the bench, which stops a run and writes its outputs
+    if run.result is None:
+        return 2
+    return _expectation(run)
 
 
 def run_live(args: argparse.Namespace, out: Path, kills: tuple[tuple[str, float], ...]) -> int:
