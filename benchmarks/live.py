@@ -8,8 +8,8 @@ server, the feed's decoding, the so-far judge) in a process of its own
 round runs every condition once, every other round in reverse order, so that a change of
 the machine's load falls on every condition alike):
 
-1. lock-step paper-tracking at ``--speed max`` for ``--ticks`` ticks; figure: ticks per
-   second of the bench's own wall time (metrics.json's ``wall_time_s``), under
+1. lock-step paper-tracking at ``--speed`` (max unless told) for ``--ticks`` ticks;
+   figure: ticks per second of the bench's own wall time (metrics.json's ``wall_time_s``), under
    - ``bare``: the same run with no live view at all (:class:`host.live.runs.LockstepRun`
      alone): the baseline;
    - ``inproc``: the live view as it was before it had a process of its own: the feed's
@@ -355,7 +355,7 @@ def cpu_summary(rows: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
 def lockstep_rounds(benches: Benches, browser: Browser, clock: ThreadClock,
                     args: argparse.Namespace) -> dict[str, Any]:  # fmt: skip
     lock: dict[str, list[dict[str, Any]]] = {c: [] for c in LOCKSTEP_CONDITIONS}
-    req = RunRequest(scenario="paper-tracking", speed="max", duration_s=args.ticks * PERIOD_S)
+    req = RunRequest(scenario="paper-tracking", speed=args.speed, duration_s=args.ticks * PERIOD_S)
     for r in range(args.rounds):
         order = list(lock) if r % 2 == 0 else list(reversed(lock))
         for c in order:  # every other round in reverse: a drift falls alike
@@ -398,6 +398,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--ticks", type=int, default=20000)
+    ap.add_argument(
+        "--speed",
+        default="max",
+        help="the lock-step runs' pace (max, 10x, 1x): paced, a "
+        "page that costs the bench nothing leaves ticks/s at the pace",
+    )
     ap.add_argument("--rt-duration", type=float, default=20.0)
     ap.add_argument("--rt-rounds", type=int, default=1, help="0: no real-time runs")
     ap.add_argument("--json", type=Path)
@@ -407,7 +413,8 @@ def main() -> int:
     out = Path(tempfile.mkdtemp(prefix="live-bench-"))
     clock = ThreadClock()
     result: dict[str, Any] = {"load_before": os.getloadavg(), "rounds": args.rounds,
-                              "ticks": args.ticks, "rt_duration_s": args.rt_duration,
+                              "ticks": args.ticks, "speed": args.speed,
+                              "rt_duration_s": args.rt_duration,
                               "cpus": os.cpu_count()}  # fmt: skip
     benches = Benches(out)
     try:
