@@ -133,7 +133,9 @@ def _do_live(args: argparse.Namespace) -> int:
 
     def then() -> None:
         if args.start:
-            first.append(bench.start(req))
+            run = bench.start(req)
+            first.append(run)
+            threading.Thread(target=_say_end, args=(run,), name="live-end", daemon=True).start()
 
     alive = serve(bench, args.live_port, udp_port=args.udp, then=then)
     if not alive and not first:
@@ -143,14 +145,25 @@ def _do_live(args: argparse.Namespace) -> int:
     return _first_status(first[0]) if first else 0
 
 
+def _say_end(run: runs.LiveRun) -> None:
+    """One line when ``live --start``'s run has ended (its outputs written)."""
+    while not run.join(timeout=1.0):
+        pass
+    verdict = run.result.metrics.get("verdict") if run.result is not None else None
+    print(f"live: the run has ended ({verdict or run.state}); the page stays up until Ctrl-C",
+          file=sys.stderr, flush=True)  # fmt: skip
+
+
 def _first_status(run: runs.LiveRun) -> int:
     """``live --start``'s exit status: its first run's verdict's (130 if it was stopped before
-    its end, 2 if it broke), as ``run --live``'s."""
-    if not run.join(timeout=FINAL_WAIT_S) or run.state == "stopped":
+    its experiment's end, 2 if it broke), as ``run --live``'s."""
+    if not run.join(timeout=FINAL_WAIT_S):
         return 130  # serve() closed the bench, which stops a run and writes its outputs
     if run.result is None:
-        return 2
-    return _expectation(run)
+        return 130 if run.state == "stopped" else 2
+    if run.result.metrics.get("interrupted"):
+        return 130
+    return _expectation(run)  # stopped while writing its outputs: the experiment was whole
 
 
 def run_live(args: argparse.Namespace, out: Path, kills: tuple[tuple[str, float], ...]) -> int:

@@ -39,12 +39,15 @@ def test_live_start_exits_with_its_first_runs_verdict(tmp_path: Path) -> None:
         p = procs.start("live", cli(*argv))
         p.wait_line(lambda ln: ln.startswith("live: "))
         deadline = time.monotonic() + 120.0
-        while not list(out.glob("*/metrics.json")) and time.monotonic() < deadline:
+        while time.monotonic() < deadline and not any(
+            ln.startswith("live: the run has ended") for ln in p.err_lines
+        ):
             time.sleep(0.2)
-        found = list(out.glob("*/metrics.json"))
-        assert found, f"the run wrote no metrics.json in 120 s; {p.describe()}"
-        time.sleep(1.0)  # written atomically; the run's other outputs come with it
-        verdict = json.loads(found[0].read_text())["verdict"]
+        ended = [ln for ln in p.err_lines if ln.startswith("live: the run has ended")]
+        assert ended == ["live: the run has ended (FAIL); the page stays up until Ctrl-C"], (
+            p.describe()
+        )
+        verdict = json.loads(next(out.glob("*/metrics.json")).read_text())["verdict"]
         code = p.stop(signal.SIGINT, timeout=120.0)
     finally:
         procs.close()
