@@ -67,10 +67,10 @@ from firmware_model.hal import CanFrame, MemoryDriver  # noqa: E402
 from firmware_model.node import FirmwareNode  # noqa: E402
 from host.analysis import metrics  # noqa: E402
 from host.analysis.trace import Record, read  # noqa: E402
+from host.base.jsonfile import write_json  # noqa: E402
 from host.bench.lockstep import BenchOptions, reference_path, run  # noqa: E402
-from host.jsonfile import write_json  # noqa: E402
 from host.nodes.hal import PythonCanDriver  # noqa: E402
-from host.scenario import Scenario, initial_params, load  # noqa: E402
+from host.scenarios.scenario import Scenario, initial_params, load  # noqa: E402
 from sim_bridge.params import PlantParams  # noqa: E402
 from sim_bridge.plant import Plant  # noqa: E402
 

@@ -40,10 +40,10 @@ from firmware_model import daq  # noqa: E402
 from firmware_model import measurements as meas  # noqa: E402
 from firmware_model.calibration import Calibration  # noqa: E402
 from firmware_model.xcp_slave import XcpSlave  # noqa: E402
+from host.base.jsonfile import write_json  # noqa: E402
 from host.bench.lockstep import BenchOptions, run  # noqa: E402
 from host.gains.daq import DaqMaster, parse_names  # noqa: E402
-from host.jsonfile import write_json  # noqa: E402
-from host.scenario import load  # noqa: E402
+from host.scenarios.scenario import load  # noqa: E402
 from tests.helpers.c_twin import (  # noqa: E402
     NodeTwin,
     RandomBench,

@@ -41,9 +41,9 @@ from typing import Any
 import dbc
 from host.analysis.metrics import decode
 from host.analysis.trace import read
+from host.base.jsonfile import write_json
 from host.interfaces.faultspec import parse
-from host.jsonfile import write_json
-from host.scenario import load
+from host.scenarios.scenario import load
 from host.studies.faults.crc import missed_in_frames, undetected_patterns
 from host.studies.faults.run import one_run, run_faults, stale_ticks
 from host.studies.faults.xcp import pushes_under_loss

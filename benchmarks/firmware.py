@@ -34,7 +34,7 @@ from firmware_model.controllers import Ilc58, It2Fuzzy, LearningIlc, Pid, TsObse
 from firmware_model.hal import CanFrame, MemoryDriver  # noqa: E402
 from firmware_model.node import FirmwareNode  # noqa: E402
 from firmware_model.params import Params  # noqa: E402
-from host.jsonfile import write_json  # noqa: E402
+from host.base.jsonfile import write_json  # noqa: E402
 from tests.helpers.float_laws import (  # noqa: E402
     FloatIlc58,
     FloatIt2Fuzzy,

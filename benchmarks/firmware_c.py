@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 
 from rich.progress import Progress  # noqa: E402
 
-from host.jsonfile import write_json  # noqa: E402
+from host.base.jsonfile import write_json  # noqa: E402
 
 
 def bit_exact(steps: int, chunk: int, seed: int) -> dict[str, object]:
@@ -101,7 +101,7 @@ def sanitized_scenarios() -> list[dict[str, object]]:
     from firmware_c.toolchain import build_replay
     from host.bench.lockstep import BenchOptions, run
     from host.bench.replay import replay
-    from host.scenario import load
+    from host.scenarios.scenario import load
     from tests.golden.make_golden import CASES, case_name
 
     out = []

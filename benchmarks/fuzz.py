@@ -35,8 +35,8 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 import dbc
 from firmware_model.params import Params
+from host.base.jsonfile import write_json
 from host.gains.files import to_json
-from host.jsonfile import write_json
 from host.studies.faults import fuzz
 
 

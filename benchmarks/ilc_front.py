@@ -52,10 +52,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from host.analysis.plots import pareto_front, plot_pareto  # noqa: E402
+from host.base.jsonfile import write_json  # noqa: E402
 from host.bench import engines  # noqa: E402
 from host.gains.units import physical  # noqa: E402
-from host.jsonfile import write_json  # noqa: E402
-from host.scenario import Scenario, load  # noqa: E402
+from host.scenarios.scenario import Scenario, load  # noqa: E402
 from host.studies.engine import Engine, open_client  # noqa: E402
 from host.studies.evaluation import Candidate, evaluate, options, refusal  # noqa: E402
 from host.studies.sweep import Axis, candidate, points, summarize  # noqa: E402

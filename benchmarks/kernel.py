@@ -45,10 +45,10 @@ sys.path.insert(0, str(ROOT))
 
 from host.analysis import metrics  # noqa: E402
 from host.analysis.trace import read  # noqa: E402
+from host.base.jsonfile import write_json  # noqa: E402
 from host.bench import kernel  # noqa: E402
 from host.bench.lockstep import BenchOptions, run  # noqa: E402
-from host.jsonfile import write_json  # noqa: E402
-from host.scenario import load  # noqa: E402
+from host.scenarios.scenario import load  # noqa: E402
 from sim_bridge.params import PlantParams  # noqa: E402
 from sim_bridge.plant import Plant  # noqa: E402
 

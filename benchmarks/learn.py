@@ -39,8 +39,8 @@ from rich.table import Table  # noqa: E402
 
 from firmware_model.controllers import LILC_N_MAX, LearningIlc  # noqa: E402
 from firmware_model.params import Params  # noqa: E402
-from host.jsonfile import write_json  # noqa: E402
-from host.scenario import load  # noqa: E402
+from host.base.jsonfile import write_json  # noqa: E402
+from host.scenarios.scenario import load  # noqa: E402
 from host.studies.learn import LearnOptions, run_learning  # noqa: E402
 
 CASES: dict[str, list[tuple[str, float | None]]] = {

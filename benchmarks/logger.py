@@ -48,8 +48,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import can  # noqa: E402
 
+from host.base.jsonfile import read_json, write_json  # noqa: E402
 from host.bench.processes import self_command  # noqa: E402
-from host.jsonfile import read_json, write_json  # noqa: E402
 from host.nodes.log import DRAIN_MAX_S, DRAIN_QUIET_S  # noqa: E402
 from host.nodes.realtime import Percentiles  # noqa: E402
 

@@ -37,8 +37,8 @@ from typing import Any
 # the checkout before this folder, whose firmware_c.py would shadow the firmware_c package
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from host.base.jsonfile import write_json  # noqa: E402
 from host.bench.processes import self_command  # noqa: E402
-from host.jsonfile import write_json  # noqa: E402
 from host.nodes.log import FLUSH_S  # noqa: E402
 from host.studies.faults.kill import Kill, logger_kills  # noqa: E402
 

@@ -39,7 +39,7 @@ from scipy.integrate import solve_ivp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from host.jsonfile import write_json  # noqa: E402
+from host.base.jsonfile import write_json  # noqa: E402
 from sim_bridge.params import PlantParams  # noqa: E402
 from sim_bridge.plant import PERIOD_S, SPOOL, Plant  # noqa: E402
 

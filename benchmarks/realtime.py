@@ -58,8 +58,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from host.base.jsonfile import write_json  # noqa: E402
 from host.bench.processes import self_command  # noqa: E402
-from host.jsonfile import write_json  # noqa: E402
 from host.nodes.realtime import OVERRUN_TOLERANCE_S, PERIOD_S, Percentiles  # noqa: E402
 from host.nodes.sched import SchedRequest, kernel_preemption, request  # noqa: E402
 

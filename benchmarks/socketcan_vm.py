@@ -67,7 +67,7 @@ def _timer_late_ms(n: int = 300) -> dict[str, float]:
 
 def _lockstep_tick_ms() -> float:
     from host.bench.lockstep import BenchOptions, run  # deferred: the bench, in --measure only
-    from host.scenario import load
+    from host.scenarios.scenario import load
 
     sc = load("paper-tracking", duration_s=2.0)
     with tempfile.TemporaryDirectory() as d:

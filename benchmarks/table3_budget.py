@@ -31,8 +31,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from firmware_model.params import Params  # noqa: E402
-from host.jsonfile import write_json  # noqa: E402
-from host.scenario import load  # noqa: E402
+from host.base.jsonfile import write_json  # noqa: E402
+from host.scenarios.scenario import load  # noqa: E402
 from host.studies.compare import PAPER_TABLE3_ORDER, Entry, default_entries, run_compare  # noqa: E402
 from host.studies.tune import TuneSettings, Weights, parse_space  # noqa: E402
 from host.studies.tune_report import tune_and_report  # noqa: E402

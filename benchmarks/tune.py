@@ -31,8 +31,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from host.jsonfile import write_json  # noqa: E402
-from host.scenario import load  # noqa: E402
+from host.base.jsonfile import write_json  # noqa: E402
+from host.scenarios.scenario import load  # noqa: E402
 from host.studies.sweep import Axis, points  # noqa: E402
 from host.studies.sweep_report import sweep_and_report  # noqa: E402
 from host.studies.tune import TuneSettings, Weights, parse_space  # noqa: E402

@@ -1,7 +1,7 @@
-"""``python -m host``: the pneubench command line (:func:`host.cli.main`)."""
+"""``python -m host``: the pneubench command line (:func:`host.commands.cli.main`)."""
 
 import sys
 
-from host.cli import main
+from host.commands.cli import main
 
 sys.exit(main())

@@ -17,7 +17,7 @@ from host.analysis.metrics import Series
 from host.analysis.plots import plot_measurement, plot_run, plot_timing, plot_trials
 from host.analysis.results import Metrics, RunResult
 from host.analysis.summary import title
-from host.jsonfile import write_json
+from host.base.jsonfile import write_json
 
 METRICS_NAME = "metrics.json"
 

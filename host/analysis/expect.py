@@ -52,7 +52,7 @@ from host.analysis.metrics_types import as_metrics
 from host.analysis.signals import Samples, SignalRef, frame_times, message_id, resolve, samples
 from host.analysis.trace import Record
 from host.analysis.verdict import Check, Verdict
-from host.errors import InputError
+from host.base.errors import InputError
 
 OPERATORS: dict[str, Callable[[float, float], bool]] = {
     "<": operator.lt,

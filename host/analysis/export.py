@@ -30,7 +30,7 @@ from dbc import PERIOD_S
 from host.analysis import metrics
 from host.analysis.signals import resolve, samples
 from host.analysis.trace import Record
-from host.errors import InputError, StorageError, UnavailableError
+from host.base.errors import InputError, StorageError, UnavailableError
 
 COLUMNS: tuple[tuple[str, str, str], ...] = (
     # column, DBC signal, unit

@@ -1,6 +1,6 @@
 """A run's judgement: what its scenario declares it expects, judged; everything else a note.
 
-:func:`judge` turns a scenario's :class:`~host.scenario.Expectations` (its ``[expect]``
+:func:`judge` turns a scenario's :class:`~host.scenarios.scenario.Expectations` (its ``[expect]``
 table, docs/expectations.md) into checks on the run (:mod:`host.analysis.expect`) and
 gives their :class:`~host.analysis.verdict.Judgement`:
 
@@ -36,7 +36,7 @@ from host.analysis.expect import (
 from host.analysis.metrics import BAND_2MM_M
 from host.analysis.signals import resolve
 from host.analysis.verdict import Check, Judgement, Verdict
-from host.scenario import Band, Expectations
+from host.scenarios.scenario import Band, Expectations
 
 TIMING_KINDS = frozenset(
     {

@@ -37,7 +37,7 @@ from firmware_model.measurements import MEAS_BY_NAME
 from firmware_model.params import Params
 from host.analysis.metrics_types import MeasurementSummary
 from host.analysis.trace import Record
-from host.errors import InputError, UnavailableError
+from host.base.errors import InputError, UnavailableError
 from host.gains.daq import DaqSample, ListResult
 from host.gains.journal import Journal, journal_path, read_journal
 

@@ -65,8 +65,8 @@ from dbc.experiment import ExperimentListener
 from host.analysis.frames import Frames, FrameTable, as_table
 from host.analysis.metrics_types import Metrics, StepMetrics, TrialMetrics
 from host.analysis.trace import Record
-from host.errors import InputError
-from host.scenario import MAX_DURATION_S, STEP_MIN_M
+from host.base.errors import InputError
+from host.scenarios.scenario import MAX_DURATION_S, STEP_MIN_M
 
 __all__ = [
     "BAND_2MM_M",
@@ -246,7 +246,8 @@ def tick_origin(records: list[Record]) -> float:
 
 def check_timestamps(records: Frames) -> None:
     """ValueError (one line) unless every timestamp is finite and the frames span at most
-    :data:`host.scenario.MAX_DURATION_S`: the series hold one sample per tick of the span."""
+    :data:`host.scenarios.scenario.MAX_DURATION_S`: the series hold one sample per tick of
+    the span."""
 
     t = as_table(records).t_s
     bad = np.flatnonzero(~np.isfinite(t))

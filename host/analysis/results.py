@@ -47,7 +47,7 @@ from host.analysis.measurement import Measurement
 from host.analysis.metrics import Series
 from host.analysis.metrics_types import EventRecord
 from host.analysis.trace import Record
-from host.scenario import Expectations, Scenario
+from host.scenarios.scenario import Expectations, Scenario
 
 SCHEMA_PATH = Path(__file__).with_name("metrics.schema.json")
 

@@ -20,7 +20,7 @@ import dbc
 from dbc import e2e
 from dbc.codec import codec
 from host.analysis.trace import Record
-from host.errors import InputError
+from host.base.errors import InputError
 
 
 @dataclass(frozen=True)

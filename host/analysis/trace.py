@@ -29,7 +29,7 @@ from typing import NamedTuple, Protocol
 import can
 from can.io import blf
 
-from host.errors import InputError, StorageError
+from host.base.errors import InputError, StorageError
 
 SUFFIXES = (".blf", ".asc", ".log", ".csv", ".trc", ".mf4")
 FORMATS = {

@@ -23,10 +23,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from host.analysis.results import RunResult
+from host.base.errors import UsageError
 from host.bench import kernel, lockstep
 from host.bench.firmware import IMPLEMENTATIONS
 from host.bench.lockstep import BenchOptions, BenchResult
-from host.errors import UsageError
 
 ENGINES = ("kernel", "bus")
 DEFAULT = "kernel"

@@ -9,7 +9,7 @@ bench's frames go to it at the firmware's slot of each tick, its frames come bac
 arrive, stamped then with the bench's clock (the recorder takes those stamps for the frames
 a firmware sends, :attr:`ExternalDevice.sends`).  When the bench opens, the device must show
 itself: a CONTROLLER_STATUS within ``answer_timeout_s``, else a
-:class:`~host.errors.BenchError` naming its bus, never a hang.  In lock-step a device that
+:class:`~host.base.errors.BenchError` naming its bus, never a hang.  In lock-step a device that
 ticks on each feedback frame is reached through :mod:`host.nodes.gateway` instead
 (``BenchOptions.firmware_bus``).
 
@@ -23,9 +23,9 @@ from typing import Any
 import can
 
 import dbc
+from host.base.errors import BenchError
 from host.bench.clock import SimClock, WallClock
 from host.bench.nodeproc import FIRMWARE_SENDS, PLANT_SENDS, Link
-from host.errors import BenchError
 from host.interfaces.busopts import open_bus
 
 

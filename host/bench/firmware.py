@@ -18,7 +18,7 @@ from firmware_model import measurements, nvm
 from firmware_model.calibration import Calibration
 from firmware_model.node import FirmwareNode
 from firmware_model.xcp_slave import XcpSlave
-from host.errors import UnavailableError, UsageError
+from host.base.errors import UnavailableError, UsageError
 from host.nodes.xcp_adapter import load_calibration
 
 IMPLEMENTATIONS = ("python", "c")

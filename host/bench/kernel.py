@@ -54,6 +54,7 @@ from host.analysis.artifacts import write_artifacts
 from host.analysis.frames import FrameTable
 from host.analysis.results import RunResult
 from host.analysis.trace import Record, open_record_writer
+from host.base.errors import BenchError, UnavailableError
 from host.bench import firmware as firmware_impl
 from host.bench import kernel_loop as L
 from host.bench.lockstep import (
@@ -64,7 +65,6 @@ from host.bench.lockstep import (
     partial_trace_path,
 )
 from host.bench.wiring import private_bus
-from host.errors import BenchError, UnavailableError
 from host.interfaces.busopts import open_bus
 from host.nodes.calibrator import GainPusher
 from host.nodes.excitation import excitation_payload
@@ -72,7 +72,7 @@ from host.nodes.firmware import firmware_summary
 from host.nodes.realtime import StopFlag, stop_on_signals
 from host.nodes.sender import info_payloads
 from host.nodes.xcp_adapter import XcpAdapter
-from host.scenario import GainChange, Scenario, initial_params
+from host.scenarios.scenario import GainChange, Scenario, initial_params
 from sim_bridge.chambers import FREE
 from sim_bridge.compiled import CompileUnavailable
 from sim_bridge.integrator import PAIRS
@@ -147,7 +147,7 @@ def cached(method: str = "bs32") -> bool:
 
 
 def _probe_scenario() -> Scenario:
-    from host.scenario import parse  # a two-tick hold: compiles every branch's code
+    from host.scenarios.scenario import parse  # a two-tick hold: compiles every branch's code
 
     return parse({"name": "kernel-probe", "duration_s": 0.02, "reference": [
         {"hold": 0.0, "for_s": 0.02}]})  # fmt: skip

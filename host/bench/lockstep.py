@@ -61,12 +61,14 @@ from host.analysis.measurement import DEFAULT_BITRATE, MF4_NAME, Measurement
 from host.analysis.metrics import Series
 from host.analysis.results import Metrics, RunResult
 from host.analysis.trace import RecordWriter, TraceWriteError, open_record_writer
-from host.argtypes import PRESCALER
+from host.base.argtypes import PRESCALER
+from host.base.errors import BenchError, StorageError, UsageError
+from host.base.options import option
+from host.base.outdir import claim
 from host.bench import firmware as firmware_impl
 from host.bench.clock import SimClock, WallClock
 from host.bench.measure import BenchMeasurement, check_variables
 from host.bench.wiring import BusConfig, NodeFaults, private_bus
-from host.errors import BenchError, StorageError, UsageError
 from host.gains import read_active
 from host.gains.journal import journal_path
 from host.interfaces.busopts import open_bus
@@ -82,9 +84,7 @@ from host.nodes.realtime import OVERRUN_TOLERANCE_S, Percentiles, StopFlag, stop
 from host.nodes.recorder import FrameRecorder
 from host.nodes.sender import HostSender, HostSource
 from host.nodes.xcp_adapter import XcpAdapter
-from host.options import option
-from host.outdir import claim
-from host.scenario import GainChange, Scenario, initial_params, scenario_hash
+from host.scenarios.scenario import GainChange, Scenario, initial_params, scenario_hash
 
 if TYPE_CHECKING:  # an annotation only (the emulated MCU's link)
     from can.interfaces.slcan import slcanBus
@@ -414,7 +414,7 @@ class Bench:
     # -- building ------------------------------------------------------------------------
     def __enter__(self) -> Bench:
         try:
-            if self.trace_path is not None:  # one writer per output folder (host.outdir)
+            if self.trace_path is not None:  # one writer per output folder (host.base.outdir)
                 self._claims.enter_context(claim(self.trace_path.parent))
             self._build()
         except BaseException:
@@ -834,7 +834,7 @@ def run(opts: BenchOptions) -> BenchResult:
     """``pneubench run``: :func:`simulate`, then metrics.json and the plots in ``opts.out_dir``.
 
     The folder is held from before the trace's first frame to after the plots
-    (:func:`host.outdir.claim`): a second run into it fails at once, writing nothing.
+    (:func:`host.base.outdir.claim`): a second run into it fails at once, writing nothing.
     """
     with claim(Path(opts.out_dir)):
         try:

@@ -36,7 +36,7 @@ from dbc import PERIOD_S
 from firmware_model.daq import EVENT_CONTROL
 from firmware_model.measurements import MeasDef
 from host.analysis.measurement import Measurement
-from host.errors import UsageError
+from host.base.errors import UsageError
 from host.gains.daq import DaqMaster, event_of
 from host.gains.journal import JournalWriter
 from host.nodes.xcp_adapter import DaqEvents, XcpAdapter

@@ -23,7 +23,7 @@ the bench's bus whose every send is forwarded at once (a calibration tool's requ
 cannot wait for the next tick).
 
 Every wait has a deadline (:data:`READY_TIMEOUT_S`, :data:`STEP_TIMEOUT_S`); a program
-that dies or never answers is a :class:`~host.errors.BenchError` naming it and its
+that dies or never answers is a :class:`~host.base.errors.BenchError` naming it and its
 last line on stderr.  The program dies with the bench (its parent), as the
 ``--processes`` nodes do, and is stopped (SIGTERM, then SIGKILL) when the bench closes.
 """
@@ -47,9 +47,9 @@ import can
 from can_remote.server import RemoteServer
 
 import dbc
+from host.base.errors import BenchError
 from host.bench.clock import SimClock, WallClock
 from host.bench.processes import ENV_KEYS, last_error, self_command
-from host.errors import BenchError
 from host.interfaces.busopts import open_bus
 from host.nodes.realtime import PARENT_PID_ENV
 

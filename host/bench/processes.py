@@ -61,7 +61,11 @@ from host.analysis.artifacts import write_artifacts
 from host.analysis.measurement import DEFAULT_BITRATE, MF4_NAME, Measurement
 from host.analysis.results import RunResult
 from host.analysis.trace import Record, read
-from host.argtypes import STARTUP, TIME_SCALE
+from host.base.argtypes import STARTUP, TIME_SCALE
+from host.base.errors import BenchError, UsageError
+from host.base.jsonfile import read_json
+from host.base.options import check_options, option
+from host.base.outdir import claim
 from host.bench import lateness
 from host.bench.lockstep import (
     BenchOptions,
@@ -70,10 +74,8 @@ from host.bench.lockstep import (
     check_boot_source,
     check_measure,
 )
-from host.errors import BenchError, UsageError
 from host.gains.journal import journal_path
 from host.interfaces.inprocess import IN_PROCESS_INTERFACES
-from host.jsonfile import read_json
 from host.nodes.calibrator import GainPusher
 from host.nodes.log import DRAIN_MAX_S
 from host.nodes.measure import START_LEAD_S
@@ -86,9 +88,7 @@ from host.nodes.realtime import (
     stop_on_signals,
 )
 from host.nodes.sched import SchedRequest, kernel_preemption
-from host.options import check_options, option
-from host.outdir import claim
-from host.scenario import freeze
+from host.scenarios.scenario import freeze
 
 NODES = ("log", "plant", "firmware", "host")
 """The nodes every run starts (``measure`` joins them with ``--measure``)."""
@@ -337,7 +337,7 @@ def run_processes(
 ) -> BenchResult:
     """Run the scenario with one process per node; write the trace, metrics.json and plots.
 
-    The output folder is held for the whole run (:func:`host.outdir.claim`).
+    The output folder is held for the whole run (:func:`host.base.outdir.claim`).
     """
     with claim(Path(opts.out_dir)):
         return _run_processes(opts, popts, progress=progress)

@@ -24,8 +24,8 @@ from dbc.experiment import ExperimentListener
 from firmware_model.params import pack_image
 from host.analysis.metrics import clock_of
 from host.analysis.trace import Record, read
-from host.errors import BenchError, InputError
-from host.scenario import Scenario, initial_params, scenario_hash
+from host.base.errors import BenchError, InputError
+from host.scenarios.scenario import Scenario, initial_params, scenario_hash
 
 FIRMWARE_SENDS = (dbc.VALVE_COMMAND_ID, dbc.CONTROLLER_STATUS_ID, dbc.CONTROLLER_TIMING_ID)
 TIMEOUT_S = 600.0

@@ -58,12 +58,12 @@ import can
 
 from firmware_model.calibration import validate
 from firmware_model.params import Params
-from host.errors import InputError
+from host.base.errors import InputError
+from host.base.jsonfile import FileTooLarge, read_bounded
 from host.gains.units import resolve as resolve_param
 from host.gains.units import to_raw
-from host.jsonfile import FileTooLarge, read_bounded
-from host.scenario import load as load_scenario
-from host.scenario import plant_params
+from host.scenarios.scenario import load as load_scenario
+from host.scenarios.scenario import plant_params
 
 FIRMWARES = ("model", "c", "process", "external", "qemu")
 PLANTS = ("bench", "process", "none")

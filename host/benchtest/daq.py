@@ -47,9 +47,9 @@ from firmware_model import daq as slave_daq
 from firmware_model.measurements import MeasDef
 from host.analysis.measurement import MF4_NAME, Measurement
 from host.analysis.verdict import Check, Verdict
+from host.base.errors import InputError
 from host.bench.measure import BenchMeasurement
 from host.benchtest.record import CannotMeasure
-from host.errors import InputError
 from host.gains.client import XcpCommError
 from host.gains.daq import (
     DaqMaster,

@@ -45,7 +45,7 @@ from typing import TYPE_CHECKING, Any
 import pytest
 
 from host.analysis.verdict import Check, Verdict, worst
-from host.errors import PneubenchError
+from host.base.errors import PneubenchError
 
 if TYPE_CHECKING:
     from host.benchtest.benchfile import BenchSpec
@@ -249,7 +249,7 @@ class BenchPlugin:
             items[:] = keep
 
     def _write_collected(self) -> None:
-        from host.jsonfile import write_json  # deferred: light start
+        from host.base.jsonfile import write_json  # deferred: light start
 
         worker = getattr(self.config, "workerinput", {}).get("workerid", "main")
         write_json(
@@ -474,7 +474,7 @@ def _measure_marks(node: pytest.Item) -> tuple[tuple[str, ...], int]:
     for mark in node.iter_markers("measure"):
         names += list(mark.args)
     if len(prescalers) > 1:
-        from host.errors import InputError  # deferred: light start
+        from host.base.errors import InputError  # deferred: light start
 
         raise InputError(f"@pytest.mark.measure: one prescaler per test, got {sorted(prescalers)}")
     return tuple(names), prescalers.pop()
@@ -485,10 +485,10 @@ def bench(request: pytest.FixtureRequest, bench_faults: object) -> Iterator[Benc
     """A bench of the test's own (:class:`host.benchtest.session.BenchSession`), built from the
     bench file on a private bus, the test's faults on its connections; its trace, checks and
     plots kept in the test's folder under ``--bench-out``."""
+    from host.base.jsonfile import write_json  # deferred: light start
     from host.benchtest.record import Unsupported  # deferred: light start
     from host.benchtest.report import plot_checks  # deferred: light start
     from host.benchtest.session import BenchSession  # deferred: light start
-    from host.jsonfile import write_json  # deferred: light start
 
     plugin: BenchPlugin = request.config.stash[KEY]
     node = request.node

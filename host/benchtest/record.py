@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from host.analysis.verdict import Check
-from host.errors import PneubenchError
+from host.base.errors import PneubenchError
 
 
 class RequirementFailed(AssertionError):

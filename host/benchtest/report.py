@@ -28,9 +28,9 @@ from typing import Any
 from host.analysis.signals import message_id, resolve, samples
 from host.analysis.trace import Record
 from host.analysis.verdict import Check
+from host.base.jsonfile import write_json
 from host.benchtest.record import Event, Evidence, Judged
 from host.benchtest.requirements import Requirements
-from host.jsonfile import write_json
 
 COLOURS = {
     "PASS": "#1a7f37",

@@ -24,8 +24,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from host.errors import InputError
-from host.jsonfile import FileTooLarge, read_bounded
+from host.base.errors import InputError
+from host.base.jsonfile import FileTooLarge, read_bounded
 
 ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 MAX_FILE_BYTES = 1 << 20

@@ -27,7 +27,7 @@ for a PASS on an in-process firmware (whose frames a late bench only stamps late
 time before the decision for a FAIL (whose cause may lie earlier) and for a device on its
 own clock (which a stalled bench starved of its inputs).  The device is never blamed for
 the bench's machine.  Signal and message names are checked against the DBC at first use;
-an unknown one is an :class:`~host.errors.InputError` naming the nearest.
+an unknown one is an :class:`~host.base.errors.InputError` naming the nearest.
 """
 
 from __future__ import annotations
@@ -62,6 +62,8 @@ from host.analysis.measurement import MF4_NAME, Measurement
 from host.analysis.signals import Samples, message_id, resolve, samples
 from host.analysis.trace import Record
 from host.analysis.verdict import Check, Judgement, Verdict
+from host.base.errors import BenchError, InputError, UnavailableError
+from host.base.jsonfile import write_bytes
 from host.bench.external import ExternalDevice, RigPlant
 from host.bench.lockstep import Bench, BenchOptions, DeviceSlot
 from host.bench.nodeproc import PLANT_SENDS, ProcessNode, firmware_argv, plant_argv
@@ -87,12 +89,10 @@ from host.benchtest.record import (
 )
 from host.benchtest.source import LiveSource
 from host.benchtest.xcp import GainsAccess, physical
-from host.errors import BenchError, InputError, UnavailableError
 from host.interfaces.faultspec import FaultSpec
-from host.jsonfile import write_bytes
 from host.nodes.gateway import frame_trigger_refusal
-from host.scenario import MAX_DURATION_S, Scenario, freeze
-from host.scenario import load as load_scenario
+from host.scenarios.scenario import MAX_DURATION_S, Scenario, freeze
+from host.scenarios.scenario import load as load_scenario
 
 PERIOD_S = dbc.PERIOD_S
 EPS_S = 1e-9

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 from dbc.enums import Controller
 from host.analysis.signals import resolve
-from host.errors import InputError
+from host.base.errors import InputError
 from host.nodes.sender import HostCommand, ScenarioSource
-from host.scenario import Scenario
+from host.scenarios.scenario import Scenario
 
 
 def controller_code(controller: str | int) -> int:

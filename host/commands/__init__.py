@@ -5,7 +5,7 @@ subcommand and sets ``func`` on the parsed namespace to a private
 ``_do_<cmd>(args) -> int`` (the cantools CLI layout).  :data:`COMMANDS`
 lists the modules in the order ``pneubench --help`` shows them.
 Options that several commands share are added by the helpers below; every numeric
-option's ``type`` is one of the bounded number types of :mod:`host.argtypes`, re-exported
+option's ``type`` is one of the bounded number types of :mod:`host.base.argtypes`, re-exported
 here (finite, in the option's range, refused in one line naming the option).
 """
 
@@ -19,7 +19,7 @@ from pathlib import Path
 
 from host.analysis.metrics_types import as_metrics
 from host.analysis.verdict import Verdict, exit_status
-from host.argtypes import (
+from host.base.argtypes import (
     GAIN_V_M,
     PHASE_MS,
     PORT,
@@ -38,7 +38,7 @@ from host.argtypes import (
 from host.bench.engines import DEFAULT as DEFAULT_ENGINE
 from host.bench.engines import ENGINES
 from host.bench.firmware import IMPLEMENTATIONS, get
-from host.scenario import CONTROLLERS, MAX_DURATION_S, Scenario, shipped_names
+from host.scenarios.scenario import CONTROLLERS, MAX_DURATION_S, Scenario, shipped_names
 
 __all__ = [
     "COMMANDS",

@@ -6,10 +6,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.base.errors import UsageError
+from host.base.jsonfile import write_text
 from host.commands import HelpFormatter
-from host.errors import UsageError
 from host.gains.a2l import render
-from host.jsonfile import write_text
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

@@ -14,9 +14,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from host.base.errors import UsageError
+from host.base.jsonfile import write_json
 from host.commands import PORT, HelpFormatter
-from host.errors import UsageError
-from host.jsonfile import write_json
 from host.nodes.cli import SWITCH_INTERVAL_S, add_sched_options, sched_of
 from host.nodes.realtime import announce, die_with_parent
 from host.nodes.sched import current, request

@@ -9,8 +9,8 @@ from pathlib import Path
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from host.analysis.verdict import exit_status
+from host.base.errors import UsageError
 from host.commands import DURATION, HelpFormatter, add_study_output_options
-from host.errors import UsageError
 from host.studies.compare import (
     DEFAULT_CONTROLLERS,
     default_entries,

@@ -6,11 +6,11 @@ import argparse
 from pathlib import Path
 
 from host.analysis.figures import plot_sigma
+from host.base.errors import UsageError
+from host.base.jsonfile import write_json
 from host.commands import GAIN_V_M, HelpFormatter, Number, count
 from host.design import ilc as design
-from host.errors import UsageError
 from host.gains.rules import firmware_verdict
-from host.jsonfile import write_json
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

@@ -8,8 +8,8 @@ from pathlib import Path
 
 from host.analysis.export import COLUMNS, FORMATS, columns, write
 from host.analysis.trace import read
+from host.base.errors import UsageError
 from host.commands import HelpFormatter
-from host.errors import UsageError
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

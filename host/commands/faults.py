@@ -13,6 +13,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from host.analysis.summary import verdict_lines
+from host.base.errors import UsageError
 from host.commands import (
     DURATION,
     SEED,
@@ -23,9 +24,8 @@ from host.commands import (
     scenario_label,
     verdict_status,
 )
-from host.errors import UsageError
 from host.interfaces.faultspec import KINDS, parse
-from host.scenario import load
+from host.scenarios.scenario import load
 from host.studies.faults.run import FaultsReport, run_faults
 
 

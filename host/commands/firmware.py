@@ -7,10 +7,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.base.errors import UsageError
+from host.base.options import add_options, from_options
 from host.bench import firmware as firmware_impl
 from host.bench.firmware import IMPLEMENTATIONS
 from host.commands import PHASE_MS, HelpFormatter
-from host.errors import UsageError
 from host.interfaces.busopts import bus_kwargs
 from host.nodes.cli import add_node_options, clock_of, end_of, node_filters, run_node, sched_of
 from host.nodes.firmware import (
@@ -22,8 +23,7 @@ from host.nodes.firmware import (
 )
 from host.nodes.mcu_program import McuNodeOptions, run_mcu_node
 from host.nodes.xcp_adapter import DaqEvents, XcpAdapter
-from host.options import add_options, from_options
-from host.scenario import initial_params, load, scenario_hash
+from host.scenarios.scenario import initial_params, load, scenario_hash
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

@@ -19,11 +19,11 @@ from firmware_c.toolchain import (
     footprint,
 )
 from host.analysis.trace import read
+from host.base.errors import UnavailableError, UsageError
+from host.base.jsonfile import write_json, write_text
 from host.bench.replay import check_experiment, check_lockstep, replay
 from host.commands import HelpFormatter, add_scenario_options
-from host.errors import UnavailableError, UsageError
-from host.jsonfile import write_json, write_text
-from host.scenario import load, scenario_hash
+from host.scenarios.scenario import load, scenario_hash
 
 ACTIONS = ("status", "generate", "check", "replay", "footprint", "build", "cycles")
 BOARD_MODULES = ("main", "fw_slcan", "board", "startup", "semihost", "libc")

@@ -20,8 +20,8 @@ from typing import Any
 
 from firmware_model.params import PARAM_BY_NAME, PARAMS, Params
 from host import gains
+from host.base.errors import UsageError
 from host.commands import TIMEOUT, HelpFormatter
-from host.errors import UsageError
 from host.gains.rules import accepted_range, advisories, learning_warning
 from host.gains.units import format_physical, short_name
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus

@@ -8,7 +8,7 @@ from host.commands import HelpFormatter, add_scenario_options
 from host.interfaces.busopts import bus_kwargs
 from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, node_filters, run_node
 from host.nodes.host import GAINS_CHECK_LEAD_S, SETPOINT_PHASE_S, HostProgram
-from host.scenario import load
+from host.scenarios.scenario import load
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

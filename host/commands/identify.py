@@ -7,11 +7,11 @@ from pathlib import Path
 
 from dbc.enums import CONTROLLER_NAMES
 from host.analysis.identify_types import IdentifyReport
+from host.base.errors import UsageError
+from host.base.options import add_options, from_options
 from host.commands import HelpFormatter, Number, Numbers, add_study_output_options
 from host.commands.plant import parse_overrides
 from host.design.experiment import DEFAULT_GAINS, Experiment, Setup
-from host.errors import UsageError
-from host.options import add_options, from_options
 from host.studies.identify import identify
 
 

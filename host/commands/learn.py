@@ -9,6 +9,8 @@ import time
 from pathlib import Path
 
 from host.analysis.summary import print_learning, print_summary
+from host.base.errors import UsageError
+from host.base.options import add_options, from_options
 from host.bench.processes import ProcessOptions
 from host.commands import (
     UNIX_TIME,
@@ -17,12 +19,10 @@ from host.commands import (
     scenario_label,
     verdict_status,
 )
-from host.errors import UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs
 from host.nodes.cli import add_sched_options, sched_of
 from host.nodes.sched import SchedRequest
-from host.options import add_options, from_options
-from host.scenario import load
+from host.scenarios.scenario import load
 from host.studies.learn import LearnOptions, learning_scenario, run_learning
 
 

@@ -13,6 +13,8 @@ import threading
 from pathlib import Path
 
 from host.analysis.summary import print_summary
+from host.base.errors import UnavailableError
+from host.base.options import add_options, from_options
 from host.commands import (
     DURATION,
     PORT,
@@ -23,13 +25,11 @@ from host.commands import (
     verdict_status,
 )
 from host.commands.measure import add_run_measure_options, run_measure_of
-from host.errors import UnavailableError
 from host.live import runs
 from host.live.server import DEFAULT_PORT, require_bokeh
 from host.live.session import LiveBench, RunRequest
 from host.live.udp import DEFAULT_PORT as UDP_PORT
 from host.live.viewproc import serve
-from host.options import add_options, from_options
 
 FINAL_WAIT_S = 60.0
 """How long ``live --start`` waits, after the page has closed, for its first run to end."""

@@ -8,8 +8,8 @@ from pathlib import Path
 
 from host.analysis.trace import SUFFIXES, check_trace_path
 from host.analysis.verdict import Verdict, exit_status
+from host.base.errors import UsageError
 from host.commands import HelpFormatter, Number, count
-from host.errors import UsageError
 from host.nodes.cli import add_node_options, end_of, run_node
 from host.nodes.log import FLUSH_S, LogProgram
 

@@ -7,13 +7,13 @@ import importlib.util
 from pathlib import Path
 
 from firmware_model.measurements import MeasDef
+from host.base.errors import UnavailableError, UsageError
+from host.base.options import add_options
 from host.bench.lockstep import BenchOptions
 from host.commands import PRESCALER, HelpFormatter
-from host.errors import UnavailableError, UsageError
 from host.gains.daq import UnknownMeasurement, parse_names, variables_brief, variables_markdown
 from host.nodes.cli import add_node_options, end_of, epoch_of, run_node
 from host.nodes.measure import MeasureProgram
-from host.options import add_options
 
 
 def add_run_measure_options(p: argparse.ArgumentParser) -> None:

@@ -6,13 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
+from host.base.errors import UsageError
+from host.base.jsonfile import write_json
+from host.base.outdir import claim
 from host.commands import HelpFormatter
-from host.errors import UsageError
-from host.jsonfile import write_json
 from host.nodes.cli import add_node_options, clock_of, end_of, epoch_of, node_filters, run_node
 from host.nodes.plant import PlantProgram
-from host.outdir import claim
-from host.scenario import load, plant_params, scenario_hash
+from host.scenarios.scenario import load, plant_params, scenario_hash
 from sim_bridge.characterize import characterize, write_plots
 from sim_bridge.node import BridgeNode
 from sim_bridge.plant import Plant

@@ -15,12 +15,12 @@ from host.analysis.measurement import MF4_NAME, Measurement
 from host.analysis.results import RunResult
 from host.analysis.summary import print_summary
 from host.analysis.trace import Record, read
+from host.base.errors import InputError, UnavailableError, UsageError
+from host.base.outdir import claim
 from host.commands import TIME_SCALE, HelpFormatter, verdict_status
-from host.errors import InputError, UnavailableError, UsageError
 from host.gains.journal import journal_path
 from host.nodes.realtime import check_time_scale
-from host.outdir import claim
-from host.scenario import load, shipped_names
+from host.scenarios.scenario import load, shipped_names
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

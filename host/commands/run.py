@@ -15,6 +15,8 @@ from firmware_model.measurements import MeasDef
 from host.analysis.judge import check_declared
 from host.analysis.summary import print_summary
 from host.analysis.trace import DEFAULT_TRACE, check_trace_path
+from host.base.errors import UsageError
+from host.base.options import add_options, from_options, given
 from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted, run
 from host.bench.processes import ProcessOptions, run_processes
 from host.commands import (
@@ -29,15 +31,13 @@ from host.commands import (
 )
 from host.commands.live import add_live_options, run_live
 from host.commands.measure import add_run_measure_options, run_measure_of
-from host.errors import UsageError
 from host.gains import load as load_gains
 from host.gains.rules import learning_warning
 from host.interfaces.busopts import add_bus_options, add_can_arguments, bus_kwargs
 from host.live.session import RunRequest
 from host.nodes.cli import add_sched_options, sched_of
 from host.nodes.sched import SchedRequest
-from host.options import add_options, from_options, given
-from host.scenario import initial_params, load
+from host.scenarios.scenario import initial_params, load
 from host.studies.evaluation import refusal
 from host.studies.learn import trial_length_problem
 from sim_bridge import compiled

@@ -14,7 +14,7 @@ from host.commands import (
     scenario_label,
 )
 from host.gains import load as load_gains
-from host.scenario import load
+from host.scenarios.scenario import load
 from host.studies.sweep import parse_vary, points
 from host.studies.sweep_report import sweep_and_report
 

@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from host.analysis.verdict import Verdict, exit_status
+from host.base.errors import StorageError, UnavailableError, UsageError
 from host.commands import HelpFormatter
-from host.errors import StorageError, UnavailableError, UsageError
 
 if TYPE_CHECKING:
     import pytest as _pytest

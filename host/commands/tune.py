@@ -10,16 +10,16 @@ from typing import Any
 
 from firmware_model.params import PARAM_BY_NAME, Params
 from host import gains
+from host.base.errors import UsageError
+from host.base.options import add_options, from_options
 from host.commands import (
     HelpFormatter,
     add_scenario_options,
     add_study_output_options,
     scenario_label,
 )
-from host.errors import UsageError
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
-from host.options import add_options, from_options
-from host.scenario import load
+from host.scenarios.scenario import load
 from host.studies.tune import DEFAULT_SPACES, TuneSettings, Weights, parse_space
 from host.studies.tune_report import TuneReport, tune_and_report
 

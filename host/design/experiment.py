@@ -10,9 +10,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from dbc import PERIOD_S
-from host.argtypes import Number, count, seconds
-from host.errors import UsageError
-from host.options import option
+from host.base.argtypes import Number, count, seconds
+from host.base.errors import UsageError
+from host.base.options import option
 
 KINDS = ("sweep", "multisine")
 FS_HZ = 1.0 / PERIOD_S

@@ -33,7 +33,7 @@ import numpy as np
 
 from dbc import PERIOD_S
 from firmware_model import calibration as calib
-from host.errors import InputError
+from host.base.errors import InputError
 
 STROKE_M = calib.STROKE_UM / 1e6
 """The stroke of the saturation bound (0.2 m), as the firmware's check takes it."""

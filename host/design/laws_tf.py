@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 from dbc import PERIOD_S as T_S
 from firmware_model.controllers import UM_PER_M
 from firmware_model.params import Q16_ONE, Params
-from host.errors import UsageError
+from host.base.errors import UsageError
 
 if TYPE_CHECKING:  # python-control is imported when a law is built
     from control import TransferFunction

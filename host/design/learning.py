@@ -38,7 +38,7 @@ import numpy as np
 
 from dbc import PERIOD_S
 from firmware_model.params import Q16_ONE, Params
-from host.errors import InputError
+from host.base.errors import InputError
 
 IDENT_TAPS = 30
 """Velocity impulse response length of the plant model: 0.3 s (a valve pulse's effect is over)."""

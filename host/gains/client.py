@@ -68,7 +68,7 @@ from firmware_model.xcp_slave import (
     Err,
     compute_key,
 )
-from host.errors import DeviceError, InputError
+from host.base.errors import DeviceError, InputError
 from host.gains.lock import MasterLock
 from host.gains.rules import explain
 from host.gains.units import merged

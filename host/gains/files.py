@@ -21,9 +21,9 @@ from typing import TypedDict
 
 from firmware_model.nvm import layout_id
 from firmware_model.params import PARAM_BY_NAME, PARAMS, Params
-from host.errors import InputError
+from host.base.errors import InputError
+from host.base.jsonfile import FileTooLarge, read_bounded, write_json
 from host.gains.units import check_raw, physical
-from host.jsonfile import FileTooLarge, read_bounded, write_json
 
 SAVE_FORMAT = "pneubench-gains"
 SAVE_VERSION = 1

@@ -25,7 +25,7 @@ The file is JSON Lines (UTF-8), self-describing:
 - on a clean end, ``{"end": {...}}`` (the master's own counts).
 
 A last line cut by the kill is dropped; anything else that does not parse is
-an :class:`~host.errors.InputError` naming the file and the line.
+an :class:`~host.base.errors.InputError` naming the file and the line.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any, TextIO, TypedDict
 
 from firmware_model.measurements import MEAS_BY_NAME, MeasDef
-from host.errors import InputError, StorageError
+from host.base.errors import InputError, StorageError
 
 FORMAT = "pneubench-daq-journal"
 VERSION = 1

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import can
 
-from host.errors import DeviceError
+from host.base.errors import DeviceError
 
 LOCK_DIR_NAME = "pneubench-xcp"
 

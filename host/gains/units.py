@@ -19,7 +19,7 @@ from functools import lru_cache
 
 from firmware_model.fixedpoint import div_round
 from firmware_model.params import PARAM_BY_NAME, PARAMS, ParamDef, Params
-from host.errors import InputError
+from host.base.errors import InputError
 
 SUFFIXES = ("q16", "mv", "um")
 """Format suffixes a short name leaves out."""

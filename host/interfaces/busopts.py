@@ -4,7 +4,7 @@ The options are python-can's own (``can.cli.add_bus_arguments``: ``-i``,
 ``-c``, ``-b``, ``--bus-kwargs`` ...) plus ``--config-context NAME``, which
 selects a section of python-can's configuration (``~/.canrc``,
 ``CAN_INTERFACE_<NAME>`` variables), as ``can.Bus(config_context=NAME)``.
-python-can's bit rates are parsed as every numeric option is (:data:`host.argtypes.BITRATE`:
+python-can's bit rates are parsed as every numeric option is (:data:`host.base.argtypes.BITRATE`:
 a whole number of bit/s, refused in one line beyond 10 Mbit/s or below 1).
 :func:`open_bus` is the one place a bus is opened from them, with the same
 one-line error everywhere when no bus is given.
@@ -19,8 +19,8 @@ from typing import Any, cast
 import can
 import can.cli
 
-from host.argtypes import BITRATE
-from host.errors import BusError
+from host.base.argtypes import BITRATE
+from host.base.errors import BusError
 
 _KEYS = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing")
 

@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import dbc
-from host.errors import InputError
+from host.base.errors import InputError
 
 NODES = ("plant", "firmware", "host", "xcp")
 RX_IDS: dict[str, tuple[int, ...]] = {

@@ -50,7 +50,7 @@ import can
 import dbc
 from dbc import e2e
 from dbc.codec import codec
-from host.errors import UsageError
+from host.base.errors import UsageError
 from host.interfaces.faultspec import KINDS, RX_IDS, FaultSpec, parse_many
 
 PERIOD_S = dbc.PERIOD_S

@@ -67,7 +67,7 @@ import can.bus
 from can import CanOperationError, CanProtocol, Message
 from can.broadcastmanager import CyclicSendTaskABC, ThreadBasedCyclicSendTask
 
-from host.errors import UsageError
+from host.base.errors import UsageError
 
 _LOG = can.bus.LOG  # BusABC.recv logs each frame received here, at RECV_LOGGING_LEVEL
 

@@ -47,7 +47,7 @@ from typing import Any
 import can
 from can import CanOperationError, Message
 
-from host.errors import UsageError
+from host.base.errors import UsageError
 
 INTERFACE = "peers"
 LOOPBACK = "127.0.0.1"

@@ -25,7 +25,7 @@ import threading
 import time
 from multiprocessing.connection import Connection
 
-from host.errors import PneubenchError
+from host.base.errors import PneubenchError
 from host.live.runs import ProcessRun
 from host.live.session import BenchState, Forwarder, LiveBench
 from host.live.wire import (

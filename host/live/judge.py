@@ -35,7 +35,7 @@ from host.analysis.metrics import STEP_MIN_M
 from host.analysis.metrics_types import EventRecord
 from host.analysis.results import assemble
 from host.analysis.trace import Record
-from host.scenario import Scenario
+from host.scenarios.scenario import Scenario
 
 COST_FACTOR = 20.0
 """A judgement is made at most every ``COST_FACTOR`` times its own cost (<= 5 % of a core)."""

@@ -43,7 +43,7 @@ from firmware_model.params import PARAMS, Params
 from host.analysis.metrics import BAND_2MM_M
 from host.analysis.metrics_types import EventRecord
 from host.analysis.summary import paper_rows
-from host.errors import PneubenchError
+from host.base.errors import PneubenchError
 from host.gains.daq import resolve as daq_resolve
 from host.gains.units import range_text, short_name
 from host.live.runs import SPEEDS
@@ -58,7 +58,7 @@ from host.live.session import (
     parameter_rows,
 )
 from host.live.stream import ERROR_KEY
-from host.scenario import CONTROLLERS, shipped_names
+from host.scenarios.scenario import CONTROLLERS, shipped_names
 
 UPDATE_MS = 500
 """How often a tab is updated: twice a second keeps a software-rendered page (a loaded

@@ -38,9 +38,9 @@ from firmware_model.measurements import MeasDef
 from firmware_model.params import PARAM_BY_NAME, Params
 from host.analysis.artifacts import write_artifacts
 from host.analysis.trace import Record
+from host.base.errors import DeviceError, PneubenchError, UsageError
 from host.bench.lockstep import Bench, BenchOptions, BenchResult, RunInterrupted
 from host.bench.processes import ProcessOptions, run_processes
-from host.errors import DeviceError, PneubenchError, UsageError
 from host.gains import read_active
 from host.gains.daq import event_of
 from host.gains.daq import short_name as daq_short_name
@@ -49,7 +49,7 @@ from host.interfaces.busopts import open_bus
 from host.live.taps import BusTap, ListTap, shutdown_quietly
 from host.nodes.calibrator import GainPusher
 from host.nodes.realtime import StopFlag
-from host.scenario import GainChange, Scenario
+from host.scenarios.scenario import GainChange, Scenario
 from sim_bridge import compiled
 from sim_bridge.plant import DEFAULT_METHOD
 

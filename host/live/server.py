@@ -20,7 +20,7 @@ import functools
 import socket
 from typing import TYPE_CHECKING
 
-from host.errors import UnavailableError, UsageError
+from host.base.errors import UnavailableError, UsageError
 from host.live.session import PageBench
 
 if TYPE_CHECKING:

@@ -41,15 +41,15 @@ from firmware_model.params import PARAMS, Params
 from host.analysis.events import PROBLEMS
 from host.analysis.metrics_types import EventRecord
 from host.analysis.trace import Record
+from host.base.errors import InputError, PneubenchError, UsageError
+from host.base.options import option
 from host.bench.lockstep import BenchOptions, check_measure
-from host.errors import InputError, PneubenchError, UsageError
 from host.gains.units import format_physical, range_text, resolve, short_name, to_raw_in_range
 from host.live.judge import FrameLog, Pacer, SoFar, so_far
 from host.live.runs import SPEEDS, LiveRun, LockstepRun, ProcessRun, PushOutcome, check_speed
 from host.live.stream import SampleStore, TickDecoder
 from host.live.udp import UdpStream
-from host.options import option
-from host.scenario import CONTROLLERS, Scenario, load
+from host.scenarios.scenario import CONTROLLERS, Scenario, load
 
 PROCESS_STARTUP_S = 10.0
 """Time the node processes get to start before tick 0 (the page shows the run starting)."""

@@ -20,7 +20,7 @@ import math
 import socket
 from collections.abc import Iterable, Mapping
 
-from host.errors import UsageError
+from host.base.errors import UsageError
 
 HOST = "127.0.0.1"
 DEFAULT_PORT = 9870

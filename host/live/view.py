@@ -30,7 +30,7 @@ from multiprocessing.connection import Connection
 
 from firmware_model.measurements import MeasDef
 from host.analysis.trace import Record
-from host.errors import PneubenchError, UnavailableError, UsageError
+from host.base.errors import PneubenchError, UnavailableError, UsageError
 from host.live.server import make_server
 from host.live.session import (
     BenchState,
@@ -53,7 +53,7 @@ from host.live.wire import (
     unpack_records,
 )
 from host.nodes.realtime import PARENT_PID_ENV, die_with_parent
-from host.scenario import Scenario
+from host.scenarios.scenario import Scenario
 
 VIEW_NICE = 10
 """The view's process runs at this niceness: on a machine whose cores are all busy the

@@ -23,7 +23,7 @@ import sys
 import threading
 from collections.abc import Callable
 
-from host.errors import UnavailableError, UsageError
+from host.base.errors import UnavailableError, UsageError
 from host.live.forward import BenchLink
 from host.live.server import HOST
 from host.live.session import LiveBench

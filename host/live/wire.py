@@ -75,7 +75,7 @@ class Reply:
     serial: int
     value: object = None
     error: str | None = None
-    """A refusal's one line (a :class:`~host.errors.PneubenchError` in the bench)."""
+    """A refusal's one line (a :class:`~host.base.errors.PneubenchError` in the bench)."""
 
 
 def pack_records(records: Sequence[Record]) -> Packed:

@@ -28,7 +28,7 @@ import can
 
 from host.gains import GainsClient, GainsRejected, StagedCommit, VerifyError, XcpCommError, push
 from host.gains.client import DEFAULT_TIMEOUT_S
-from host.scenario import GainChange
+from host.scenarios.scenario import GainChange
 
 
 @dataclass

@@ -16,8 +16,9 @@ from typing import IO
 import can
 
 from dbc import PERIOD_S
-from host.argtypes import PHASE_MS, TIME_SCALE, UNIX_TIME, WALL_DURATION
-from host.errors import BenchError, BusError, UsageError
+from host.base.argtypes import PHASE_MS, TIME_SCALE, UNIX_TIME, WALL_DURATION
+from host.base.errors import BenchError, BusError, UsageError
+from host.base.options import add_options, from_options
 from host.interfaces.busopts import add_bus_options, bus_kwargs, open_bus
 from host.interfaces.canbus import acceptance_filters
 from host.nodes import NodeLoop
@@ -32,7 +33,6 @@ from host.nodes.realtime import (
 )
 from host.nodes.sched import Granted, SchedRequest, current, release, request
 from host.nodes.stepped import CountingBus, SteppedLoop
-from host.options import add_options, from_options
 
 EPOCH_LEAD_S = 1.0
 """Without ``--epoch``, scenario time 0 is the first whole second at least this far ahead."""

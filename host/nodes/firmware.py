@@ -27,7 +27,7 @@ from dbc.experiment import ExperimentListener
 from firmware_model.hal import CanFrame
 from firmware_model.node import REJECT_REASONS, FirmwareNode
 from host.analysis.metrics_types import FirmwareLearning
-from host.errors import UsageError
+from host.base.errors import UsageError
 from host.nodes import NodeLoop
 from host.nodes.hal import PythonCanDriver
 from host.nodes.realtime import OVERRUN_TOLERANCE_S, GridClock, Percentiles

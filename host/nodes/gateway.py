@@ -40,7 +40,7 @@ import dbc
 from dbc.codec import codec
 from dbc.enums import NodeState
 from firmware_model.node import RECEIVED_IDS
-from host.errors import DeviceError
+from host.base.errors import DeviceError
 from host.interfaces.faultspec import FaultSpec
 
 POLL_S = 0.05

@@ -31,7 +31,7 @@ from host.nodes.calibrator import GainPusher
 from host.nodes.realtime import GridClock
 from host.nodes.sched import Granted
 from host.nodes.sender import HostSender
-from host.scenario import Scenario, initial_params
+from host.scenarios.scenario import Scenario, initial_params
 
 SETPOINT_PHASE_S = -0.003
 GAINS_CHECK_LEAD_S = 2.0

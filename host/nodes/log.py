@@ -34,7 +34,7 @@ from typing import Any, cast
 import can
 
 from host.analysis.trace import open_writer
-from host.errors import UsageError
+from host.base.errors import UsageError
 from host.interfaces.canbus import (
     RECORDER_QUEUE_BYTES,
     deepen_receive_queue,

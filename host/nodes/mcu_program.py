@@ -30,14 +30,14 @@ from typing import Any
 
 import can
 
-from host.argtypes import PORT
-from host.errors import DeviceError
+from host.base.argtypes import PORT
+from host.base.errors import DeviceError
+from host.base.options import option
 from host.interfaces.busopts import open_bus
 from host.nodes.gateway import ExternalFirmware
 from host.nodes.qemu import EmulatedMcu, prepared_image, require_qemu
 from host.nodes.realtime import StatsFile, StopFlag, announce, die_with_parent, stop_on_signals
 from host.nodes.sched import Granted, SchedRequest, request
-from host.options import option
 
 WAIT_S = 0.1
 

@@ -57,7 +57,7 @@ from typing import TYPE_CHECKING
 from qemu.qmp.legacy import QEMUMonitorProtocol
 
 from firmware_c import target
-from host.errors import DeviceError, UnavailableError, UsageError
+from host.base.errors import DeviceError, UnavailableError, UsageError
 
 if TYPE_CHECKING:  # the link is python-can's slcan bus (the caller's)
     from can.interfaces.slcan import slcanBus

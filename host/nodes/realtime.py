@@ -35,8 +35,8 @@ from pathlib import Path
 from typing import Any
 
 from dbc import PERIOD_S
-from host.errors import UsageError
-from host.jsonfile import write_json
+from host.base.errors import UsageError
+from host.base.jsonfile import write_json
 
 __all__ = [
     "PARENT_PID_ENV",

@@ -45,9 +45,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from host.argtypes import Number
+from host.base.argtypes import Number
+from host.base.options import option
 from host.nodes.realtime import Percentiles
-from host.options import option
 
 __all__ = [
     "NICE",

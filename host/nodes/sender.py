@@ -37,7 +37,7 @@ from dbc.codec import codec
 from dbc.enums import CONTROLLER_NAMES, NodeState
 from dbc.experiment import INFO_EVERY_TICKS, RealismOptions, encode_info, info_frames
 from host.nodes.cyclic import CyclicSender
-from host.scenario import Scenario, scenario_hash
+from host.scenarios.scenario import Scenario, scenario_hash
 from sim_bridge.params import PlantParams
 
 REARM_RETRY_PERIODS = 100

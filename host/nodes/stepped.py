@@ -33,7 +33,7 @@ from typing import IO
 
 import can
 
-from host.errors import BenchError
+from host.base.errors import BenchError
 from host.nodes import NodeLoop
 
 STEP_DEADLINE_S = 10.0

@@ -11,7 +11,7 @@ The node's tick only swaps a validated commit in
 
 After each command the adapter performs a pending NVM store
 (XCP ``SET_REQUEST`` STORE_CAL_REQ): the active set is encoded by
-:mod:`firmware_model.nvm` and written atomically (:func:`host.jsonfile.write_bytes`:
+:mod:`firmware_model.nvm` and written atomically (:func:`host.base.jsonfile.write_bytes`:
 temporary file in the same folder, fsync, rename), so a crash leaves the
 old or the new image, never half of one.
 
@@ -40,8 +40,8 @@ from firmware_model import nvm
 from firmware_model.calibration import Calibration, StoreState
 from firmware_model.daq import EVENT_CONTROL, EVENT_TIMING
 from firmware_model.xcp_slave import XcpSlave
-from host.errors import InputError
-from host.jsonfile import FileTooLarge, read_bounded, write_bytes
+from host.base.errors import InputError
+from host.base.jsonfile import FileTooLarge, read_bounded, write_bytes
 
 log = logging.getLogger(__name__)
 

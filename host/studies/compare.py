@@ -30,14 +30,14 @@ from host.analysis.metrics import Series
 from host.analysis.metrics_types import as_metrics
 from host.analysis.summary import PAPER_TABLE2, PAPER_TABLE3_ISE
 from host.analysis.verdict import Verdict, worst
+from host.base.errors import BenchError, UsageError
+from host.base.jsonfile import write_json
+from host.base.outdir import writes_into
 from host.bench import engines
 from host.bench.lockstep import BenchOptions, BenchResult
-from host.errors import BenchError, UsageError
 from host.gains.files import load as load_gains
 from host.gains.rules import explain
-from host.jsonfile import write_json
-from host.outdir import writes_into
-from host.scenario import Scenario, load
+from host.scenarios.scenario import Scenario, load
 from sim_bridge.params import PlantParams
 
 PAPER_SCENARIOS = ("paper-tracking", "paper-disturbance")

@@ -22,7 +22,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any, TypeVar
 
-from host.errors import BenchError, UsageError
+from host.base.errors import BenchError, UsageError
 from host.nodes.realtime import StopFlag, stop_on_signals
 
 LOOPBACK = "127.0.0.1"

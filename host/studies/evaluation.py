@@ -21,10 +21,10 @@ from typing import TypedDict, cast
 from firmware_model.calibration import validate
 from firmware_model.params import Params
 from host.analysis.metrics_types import as_metrics
+from host.base.errors import PneubenchError
 from host.bench import engines
 from host.bench.lockstep import BenchOptions
-from host.errors import PneubenchError
-from host.scenario import Scenario
+from host.scenarios.scenario import Scenario
 from sim_bridge.params import PlantParamError
 from sim_bridge.plant import PlantIntegrationError
 

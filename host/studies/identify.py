@@ -69,15 +69,15 @@ from host.analysis.identify_types import (
 )
 from host.analysis.metrics import tick_origin
 from host.analysis.trace import Record
+from host.base.errors import UsageError
+from host.base.jsonfile import write_json
+from host.base.outdir import writes_into
 from host.bench import engines
 from host.bench.lockstep import BenchOptions
 from host.design.experiment import DEFAULT_GAINS, FS_HZ, KINDS, Experiment, Setup
 from host.design.ilc import PAPER_DEN, PAPER_MODEL, PAPER_NUM, zoh_response
 from host.design.laws_tf import LINEAR_LAWS, law_tf
-from host.errors import UsageError
-from host.jsonfile import write_json
-from host.outdir import writes_into
-from host.scenario import Scenario, initial_params, parse, plant_params
+from host.scenarios.scenario import Scenario, initial_params, parse, plant_params
 from sim_bridge.characterize import frequency_response, operating_point
 from sim_bridge.plant import Plant
 from sim_bridge.testplant import LinearPlant, NoisyPosition

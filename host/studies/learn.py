@@ -2,7 +2,7 @@
 
 :func:`run_learning` runs the bench (lock-step, on the compiled kernel by default,
 :mod:`host.bench.engines`) on the
-scenario's first trial played N times (:func:`host.scenario.with_trials`),
+scenario's first trial played N times (:func:`host.scenarios.scenario.with_trials`),
 with the learning ILC, and then, from that run alone:
 
 - the learning curve: RMS and largest error of every trial (metrics.json's
@@ -67,19 +67,25 @@ from host.analysis.metrics_types import (
 from host.analysis.plots import plot_trial_errors, plot_trials
 from host.analysis.results import RunResult
 from host.analysis.verdict import Check, Judgement, Verdict
-from host.argtypes import Number, count
+from host.base.argtypes import Number, count
+from host.base.errors import UsageError
+from host.base.jsonfile import write_json
+from host.base.options import check_options, option
+from host.base.outdir import writes_into
 from host.bench import engines
 from host.bench.lockstep import BenchOptions, BenchResult, RunInterrupted
 from host.bench.processes import ProcessOptions, run_processes
 from host.bench.wiring import BusConfig
 from host.design import learning as ilc_design
-from host.errors import UsageError
 from host.gains.rules import learning_warning
 from host.gains.units import format_physical
-from host.jsonfile import write_json
-from host.options import check_options, option
-from host.outdir import writes_into
-from host.scenario import Expectations, Scenario, initial_params, trial_samples, with_trials
+from host.scenarios.scenario import (
+    Expectations,
+    Scenario,
+    initial_params,
+    trial_samples,
+    with_trials,
+)
 
 HORIZON = 20
 """Trials within which the error must have fallen (trials 0 .. HORIZON - 1)."""

@@ -26,9 +26,9 @@ from pathlib import Path
 
 from dbc import PERIOD_S
 from firmware_c.target import CLOCK_HZ, FIRMWARE_MODULES, FLASH_BYTES, RAM_BYTES, ImageFootprint
+from host.base.errors import DeviceError
 from host.bench.lockstep import BenchOptions, run
-from host.errors import DeviceError
-from host.scenario import load
+from host.scenarios.scenario import load
 
 PLAN = {
     "ilc": "paper-tracking",

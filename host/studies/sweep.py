@@ -24,9 +24,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NotRequired, TypedDict, cast
 
+from host.base.errors import UsageError
 from host.bench.engines import Resolved
-from host.errors import UsageError
-from host.scenario import Scenario
+from host.scenarios.scenario import Scenario
 from host.studies.evaluation import Candidate, EvalResult
 from sim_bridge.params import PlantParams
 

@@ -20,10 +20,10 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from host.analysis.plots import plot_sweep
+from host.base.jsonfile import write_json
+from host.base.outdir import writes_into
 from host.bench import engines
-from host.jsonfile import write_json
-from host.outdir import writes_into
-from host.scenario import Scenario, freeze
+from host.scenarios.scenario import Scenario, freeze
 from host.studies.engine import Stopped, open_client
 from host.studies.evaluation import Candidate, EvalResult, evaluate, options
 from host.studies.sweep import Axis, SweepSummary, candidate, summarize

@@ -37,12 +37,12 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, TypedDict, cast
 
 from firmware_model.params import PARAM_BY_NAME, ParamDef, Params
-from host.argtypes import SEED, WEIGHT, Number, count
+from host.base.argtypes import SEED, WEIGHT, Number, count
+from host.base.errors import UsageError
+from host.base.options import check_options, option
 from host.bench.engines import Resolved
-from host.errors import UsageError
 from host.gains.units import format_physical, physical, resolve, short_name, to_raw
-from host.options import check_options, option
-from host.scenario import Scenario
+from host.scenarios.scenario import Scenario
 from host.studies.engine import Engine, Stopped
 from host.studies.evaluation import Candidate, EvalResult, evaluate, refusal
 

@@ -37,14 +37,14 @@ from rich.table import Table
 
 from firmware_model.params import Params
 from host.analysis.plots import plot_comparison, plot_convergence, plot_pareto
+from host.base.errors import BenchError
+from host.base.jsonfile import write_json, write_text
+from host.base.outdir import writes_into
 from host.bench import engines
 from host.bench.lockstep import BenchOptions, BenchResult
-from host.errors import BenchError
 from host.gains import save
 from host.gains.units import format_physical, physical, resolve, short_name
-from host.jsonfile import write_json, write_text
-from host.outdir import writes_into
-from host.scenario import Scenario
+from host.scenarios.scenario import Scenario
 from host.studies.engine import open_client
 from host.studies.evaluation import Candidate, EvalResult, evaluation_metrics, options
 from host.studies.tune import (

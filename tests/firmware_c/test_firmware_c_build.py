@@ -163,7 +163,7 @@ def test_replay_finds_a_frame_the_c_would_not_send(gain_change_trace: Path, tmp_
     writer.stop()
     from firmware_c.toolchain import build_replay
     from host.bench.replay import replay
-    from host.scenario import load
+    from host.scenarios.scenario import load
 
     res = replay(edited, load(str(GAIN_CHANGE)), build_replay(tmp_path), sanitized=False)
     assert res.mismatch is not None and res.mismatch.startswith("tick 300:")
@@ -185,7 +185,7 @@ def test_footprint_reports_code_and_static_ram_against_a_cortex_m4() -> None:
 def _without_the_extension(*args: str) -> subprocess.CompletedProcess[str]:
     code = (
         "import sys; sys.modules['firmware_c._fwc'] = None; "
-        "from host.cli import main; sys.exit(main(sys.argv[1:]))"
+        "from host.commands.cli import main; sys.exit(main(sys.argv[1:]))"
     )
     return subprocess.run(
         [sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=60

@@ -23,12 +23,12 @@ import dbc
 from firmware_c import target
 from firmware_model import nvm
 from host.analysis.trace import read
+from host.base.errors import DeviceError
 from host.bench.lockstep import BenchOptions, run
-from host.cli import main
-from host.errors import DeviceError
+from host.commands.cli import main
 from host.gains import push
 from host.nodes.qemu import EmulatedMcu, emulated_mcu
-from host.scenario import initial_params, load
+from host.scenarios.scenario import initial_params, load
 from tests.helpers.procutil import HANG_S, ROOT, assert_verdict_or_bench_missed, cli
 
 pytestmark = pytest.mark.qemu
@@ -222,7 +222,7 @@ def test_faults_that_keep_one_feedback_a_period_give_the_model_firmwares_trace(
 ) -> None:
     """A bad CRC on the feedback and a lost setpoint, through the gateway to the MCU: every
     frame the model firmware's under the same faults; a silent plant is refused in one line."""
-    from host.errors import UsageError
+    from host.base.errors import UsageError
     from host.interfaces.faultspec import parse
 
     faults = (

@@ -14,7 +14,7 @@ from firmware_model.calibration import Calibration
 from firmware_model.hal import CanFrame
 from firmware_model.node import FAULT_LEARNING_FROZEN, REJ_CRC, STATE_RUN, STATE_SAFE
 from firmware_model.params import PARAM_BY_NAME, Params
-from host.cli import main
+from host.commands.cli import main
 from tests.helpers.node import Bench, bad_frames
 
 N = 20
@@ -259,7 +259,7 @@ def test_learn_refuses_a_trial_the_firmware_does_not_learn_over(tmp_path: Path, 
 
 def test_run_warns_when_the_firmware_learns_over_another_trial_length() -> None:
     from host.commands.run import _warnings
-    from host.scenario import load
+    from host.scenarios.scenario import load
     from host.studies.learn import trial_length_problem
 
     assert trial_length_problem(load("fast-cycle")) is None

@@ -62,7 +62,7 @@ def run_case(
     """
     from host.bench import kernel
     from host.bench.lockstep import BenchOptions, reference_path, run
-    from host.scenario import load
+    from host.scenarios.scenario import load
 
     sc = load(scenario).replace(controller=controller)
     opts = BenchOptions(scenario=sc, out_dir=out, plots=False, plant="compiled", firmware=firmware)

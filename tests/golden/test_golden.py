@@ -20,10 +20,10 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
+from host.base.errors import PneubenchError
 from host.bench import kernel
 from host.bench.lockstep import BenchOptions, run
-from host.errors import PneubenchError
-from host.scenario import ScenarioError, load, parse
+from host.scenarios.scenario import ScenarioError, load, parse
 from tests.golden.make_golden import CASES, case_name, run_case
 from tests.helpers.hyp import heavy
 

@@ -21,8 +21,8 @@ from dbc.codec import codec
 from dbc.experiment import ExperimentListener
 from host.analysis.metrics import Series
 from host.analysis.trace import Record
-from host.errors import InputError
-from host.scenario import MAX_DURATION_S
+from host.base.errors import InputError
+from host.scenarios.scenario import MAX_DURATION_S
 
 
 def _median(values: list[float]) -> float:
@@ -71,7 +71,7 @@ def window(records: list[Record], t0: float, n: int | None) -> list[Record]:
 
 def check_timestamps(records: list[Record]) -> None:
     """ValueError (one line) unless every timestamp is finite and the frames span at most
-    :data:`host.scenario.MAX_DURATION_S`: the series hold one sample per tick of the span."""
+    :data:`host.scenarios.scenario.MAX_DURATION_S`: the series hold one sample per tick of the span."""
 
     t_min = t_max = None
     for i, r in enumerate(records):

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from host.cli import main
-from host.jsonfile import write_json
+from host.base.jsonfile import write_json
+from host.commands.cli import main
 
 
 @pytest.fixture

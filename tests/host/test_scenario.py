@@ -6,7 +6,14 @@ from pathlib import Path
 
 import pytest
 
-from host.scenario import PERIOD_S, ScenarioError, initial_params, load, parse, shipped_names
+from host.scenarios.scenario import (
+    PERIOD_S,
+    ScenarioError,
+    initial_params,
+    load,
+    parse,
+    shipped_names,
+)
 
 MINIMAL = {"name": "t", "reference": [{"hold": 0.1, "for_s": 1.0}]}
 

@@ -12,7 +12,7 @@ import os
 
 import pytest
 
-from host.cli import main
+from host.commands.cli import main
 from tests.helpers.verdicts import status_of
 
 HOLD = "[[reference]]\nhold = 0.1\nfor_s = 0.05\n"

@@ -29,12 +29,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from firmware_model.params import PARAMS
-from host.argtypes import Number, Numbers
+from host.base.argtypes import Number, Numbers
+from host.base.errors import PneubenchError, UsageError
 from host.bench.lockstep import BenchOptions, simulate
-from host.cli import build_parser
-from host.errors import PneubenchError, UsageError
+from host.commands.cli import build_parser
 from host.gains.units import short_name
-from host.scenario import ScenarioError, parse
+from host.scenarios.scenario import ScenarioError, parse
 from sim_bridge.params import PlantParams
 
 HOSTILE = (math.nan, math.inf, -math.inf, 0.0, -1.0, 1e308)

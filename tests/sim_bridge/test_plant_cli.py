@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from host.cli import main
+from host.commands.cli import main
 
 
 @pytest.fixture(scope="module")

@@ -210,7 +210,7 @@ def _cli_run(tmp_path: Path, capsys) -> tuple[list[str], str]:
     """``pneubench run`` of one second: its ``plant:`` lines and the plant that ran."""
     import json
 
-    from host.cli import main
+    from host.commands.cli import main
 
     out = tmp_path / "run"
     rc = main(["run", "--duration", "1", "--no-plots", "--quiet", "--out", str(out)])

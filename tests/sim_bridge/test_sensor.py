@@ -8,7 +8,7 @@ import dbc
 from dbc.experiment import ExperimentListener, RealismOptions, encode_info, info_frames
 from host.analysis.trace import read
 from host.bench.lockstep import BenchOptions, run
-from host.scenario import load
+from host.scenarios.scenario import load
 from sim_bridge.params import PlantParams
 from sim_bridge.sensor import PositionSensor
 

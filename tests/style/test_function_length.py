@@ -66,7 +66,7 @@ FUNCTIONS = _functions()
 def test_the_walk_sees_every_folder() -> None:
     names = {name for name, _, _, _ in FUNCTIONS}
     for name in (
-        "host/cli.py:main",
+        "host/commands/cli.py:main",
         "sim_bridge/plant.py:hold",
         "firmware_model/node.py:tick",
         "firmware_c/codegen.py:meas_sources",

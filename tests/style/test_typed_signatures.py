@@ -52,7 +52,7 @@ def test_scenario_changes_names_every_field_of_scenario() -> None:
     """Scenario.replace's typed keywords (ScenarioChanges) are the dataclass's fields."""
     import dataclasses
 
-    from host.scenario import Scenario, ScenarioChanges
+    from host.scenarios.scenario import Scenario, ScenarioChanges
 
     fields = {f.name for f in dataclasses.fields(Scenario)}
     assert set(ScenarioChanges.__optional_keys__) == fields

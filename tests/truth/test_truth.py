@@ -23,8 +23,8 @@ from host.analysis import events, results
 from host.analysis.metrics import PERIOD_S, compute, decode
 from host.analysis.trace import Record, read
 from host.bench.lockstep import BenchOptions, run, simulate
-from host.cli import main
-from host.scenario import load, parse
+from host.commands.cli import main
+from host.scenarios.scenario import load, parse
 from tests.helpers.firmware import TickingFirmware
 from tests.helpers.frames import frames_of, protected
 from tests.helpers.procutil import cli

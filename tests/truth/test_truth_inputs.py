@@ -24,13 +24,13 @@ import dbc
 from firmware_model.calibration import STATUS_SIZE
 from host.analysis import results
 from host.analysis.trace import Record, read
+from host.base.errors import StorageError
+from host.base.jsonfile import write_json
 from host.bench.lockstep import BenchOptions, simulate
-from host.cli import main
-from host.errors import StorageError
+from host.commands.cli import main
 from host.gains.units import resolve, to_raw
 from host.interfaces.faultspec import FaultSpecError, parse
-from host.jsonfile import write_json
-from host.scenario import load
+from host.scenarios.scenario import load
 from sim_bridge.params import PlantParamError, PlantParams
 from tests.helpers.procutil import Procs, cli
 
@@ -137,7 +137,7 @@ def test_a_plant_too_stiff_to_integrate_fails_at_its_first_periods(tmp_path: Pat
 
 
 def test_a_scenario_integer_of_5000_digits_is_one_line() -> None:
-    from host.scenario import ScenarioError, loads
+    from host.scenarios.scenario import ScenarioError, loads
 
     with pytest.raises(ScenarioError, match="not valid TOML"):
         loads(b"name = 'x'\nseed = " + b"9" * 5000 + b"\n")

@@ -3,7 +3,7 @@
 Issue 22: two runs into one ``--out`` at once left one's metrics.json beside the other's
 trace; a full disk ended a run with four lines (a ``No space left on device`` and three
 buses not shut down) and no word of what had been written.  Now a folder has one writer
-at a time (:mod:`host.outdir`), and a trace write that fails stops the run, closes
+at a time (:mod:`host.base.outdir`), and a trace write that fails stops the run, closes
 everything and says in one line what the trace holds and whether metrics.json says so.
 """
 
@@ -20,8 +20,8 @@ import can.io.blf
 import pytest
 
 from host.analysis.trace import read
-from host.cli import main
-from host.outdir import OutputBusy, claim
+from host.base.outdir import OutputBusy, claim
+from host.commands.cli import main
 from tests.helpers.procutil import HANG_S, cli
 
 SCENARIO = """
@@ -45,7 +45,7 @@ def scenario(tmp_path: Path) -> Path:
 
 
 HOLDER = (
-    "import sys\nfrom host.outdir import claim\n"
+    "import sys\nfrom host.base.outdir import claim\n"
     "with claim(sys.argv[1]):\n    print('held', flush=True)\n    sys.stdin.read()\n"
 )
 """A process that holds a folder until its stdin closes."""
@@ -192,7 +192,7 @@ def test_when_metrics_json_cannot_be_written_either_the_earlier_run_stays_whole(
     capsys.readouterr()
     _disk_full_after(monkeypatch, 2)
     from host.analysis import artifacts
-    from host.errors import StorageError
+    from host.base.errors import StorageError
 
     def full(path: Path, data: object, **_: object) -> None:
         raise StorageError(f"cannot write {path}: No space left on device")

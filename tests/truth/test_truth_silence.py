@@ -26,8 +26,8 @@ from host.analysis.results import RunResult
 from host.analysis.trace import Record, open_record_writer, read
 from host.analysis.verdict import Verdict
 from host.bench.lockstep import BenchOptions, simulate
-from host.cli import main
-from host.scenario import Expectations, Scenario, loads
+from host.commands.cli import main
+from host.scenarios.scenario import Expectations, Scenario, loads
 from tests.helpers.frames import protected
 
 HOLD = """

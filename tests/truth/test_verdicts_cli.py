@@ -10,8 +10,8 @@ import pytest
 
 from host.analysis.verdict import Verdict, exit_status
 from host.bench.lockstep import BenchOptions, simulate
-from host.cli import main
-from host.scenario import load
+from host.commands.cli import main
+from host.scenarios.scenario import load
 
 pytestmark = pytest.mark.slow
 

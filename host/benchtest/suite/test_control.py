@@ -14,7 +14,7 @@ import pytest
 
 from host.analysis.expect import Always, Tracks
 from host.benchtest.session import BenchSession
-from host.scenario import load, with_trials
+from host.scenarios.scenario import load, with_trials
 
 PERIOD_S = 0.01
 BAND_M = 0.002

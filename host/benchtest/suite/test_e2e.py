@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import pytest
 
+from host.base.errors import BenchError
 from host.benchtest.session import BenchSession
-from host.errors import BenchError
 
 PERIOD_S = 0.01
 AS_IF_SILENT_S = 0.5

@@ -35,12 +35,12 @@ from firmware_model.calibration import Calibration
 from firmware_model.hal import CanFrame, MemoryDriver
 from firmware_model.node import FirmwareNode
 from firmware_model.xcp_slave import MAX_CTO, XcpSlave
-from host import scenario as scenario_file
 from host.analysis import results
 from host.analysis.trace import TraceError, open_writer, read
 from host.gains import files as gains_files
 from host.interfaces.faultspec import MALFORMED_KINDS
-from host.scenario import _TOP_KEYS, ScenarioError, parse
+from host.scenarios import scenario as scenario_file
+from host.scenarios.scenario import _TOP_KEYS, ScenarioError, parse
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import can
 
+from host.base.errors import BenchError
 from host.bench.processes import self_command
-from host.errors import BenchError
 
 SEQ_ID = 0x2A0
 """Identifier of the numbered frames (not one of the DBC's)."""

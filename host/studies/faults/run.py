@@ -49,12 +49,12 @@ from host.analysis.events import PROBLEMS
 from host.analysis.metrics import Series
 from host.analysis.metrics_types import Metrics, as_metrics
 from host.analysis.verdict import Check, Judgement, Verdict, worst
+from host.base.errors import BenchError, UsageError
+from host.base.jsonfile import write_json
+from host.base.outdir import writes_into
 from host.bench.lockstep import BenchOptions, BenchResult, run
-from host.errors import BenchError, UsageError
 from host.interfaces.faultspec import FaultSpec
-from host.jsonfile import write_json
-from host.outdir import writes_into
-from host.scenario import Scenario, initial_params
+from host.scenarios.scenario import Scenario, initial_params
 from host.studies.faults.plot import FaultWindow, plot_faults
 
 SAFE = int(NodeState.SAFE)

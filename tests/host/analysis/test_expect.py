@@ -11,7 +11,7 @@ from host.analysis.expect import Absent, Condition, InBand, Reaches, RunFrames
 from host.analysis.signals import resolve, samples
 from host.analysis.trace import Record
 from host.analysis.verdict import Check, Judgement, Verdict, exit_status, worst
-from host.errors import InputError
+from host.base.errors import InputError
 
 
 def _feedback(k: int, y: float, *, corrupt: bool = False) -> Record:

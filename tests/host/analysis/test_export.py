@@ -12,8 +12,8 @@ import pytest
 from host.analysis.metrics import decode
 from host.analysis.trace import read
 from host.bench.lockstep import BenchOptions, run
-from host.cli import main
-from host.scenario import load
+from host.commands.cli import main
+from host.scenarios.scenario import load
 
 COLUMNS = ["t_s", "setpoint_m", "position_m", "valve_v", "pressure_a_pa", "pressure_b_pa",
            "state", "fault_flags", "tracking_error_m", "payload_kg"]  # fmt: skip

@@ -16,7 +16,14 @@ from host.analysis.expect import BenchHealth, RunFrames, SettlesAfterSteps
 from host.analysis.judge import described, judge
 from host.analysis.trace import Record
 from host.analysis.verdict import Verdict
-from host.scenario import Band, Expectations, LearningGoal, ScenarioError, expectations, parse
+from host.scenarios.scenario import (
+    Band,
+    Expectations,
+    LearningGoal,
+    ScenarioError,
+    expectations,
+    parse,
+)
 
 
 def _feedback(k: int, y: float) -> Record:

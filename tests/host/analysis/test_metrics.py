@@ -17,7 +17,7 @@ from host.analysis.frames import FrameTable
 from host.analysis.metrics import PERIOD_S, compute, lost_by_id
 from host.analysis.trace import Record
 from host.bench.lockstep import BenchOptions, simulate
-from host.scenario import parse
+from host.scenarios.scenario import parse
 from tests.helpers.frames import frames_of
 from tests.helpers.hyp import heavy, light
 

@@ -15,8 +15,8 @@ import pytest
 from host.analysis.results import SCHEMA_PATH
 from host.bench.clock import WallClock
 from host.bench.lockstep import BenchOptions, run
-from host.cli import main
-from host.scenario import load
+from host.commands.cli import main
+from host.scenarios.scenario import load
 from tests.helpers.schema import validate
 
 SCHEMA = json.loads(SCHEMA_PATH.read_text())

@@ -11,8 +11,8 @@ import dbc
 from host.analysis.trace import read
 from host.bench.clock import WallClock
 from host.bench.lockstep import BenchOptions, run
-from host.cli import main
-from host.scenario import load
+from host.commands.cli import main
+from host.scenarios.scenario import load
 
 
 @pytest.fixture(scope="module")
@@ -212,7 +212,7 @@ def test_bad_scenario_file_names_field(tmp_path: Path, capsys) -> None:
 @pytest.mark.slow
 def test_scheduled_gain_change_is_pushed_over_xcp_and_applies_at_one_tick(tmp_path: Path) -> None:
     """Lower the saturation to 3 V (and the ILC gains under the bound) at t = 3 s."""
-    from host.scenario import parse
+    from host.scenarios.scenario import parse
 
     sc = parse(
         {
@@ -261,7 +261,7 @@ def test_scheduled_gain_change_is_pushed_over_xcp_and_applies_at_one_tick(tmp_pa
 
 
 def test_progress_is_reported_during_the_run(tmp_path: Path) -> None:
-    from host.scenario import parse
+    from host.scenarios.scenario import parse
 
     sc = parse(
         {
@@ -338,7 +338,7 @@ def test_an_evaluation_writes_no_trace_and_gives_the_traced_runs_figures(
 def test_a_scenario_file_gets_its_own_default_output_folder(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
     """A sweep's worst-case.json names paper-tracking inside; it must not write over
     runs/paper-tracking-ilc/, the nominal run."""
-    from host.scenario import freeze
+    from host.scenarios.scenario import freeze
 
     monkeypatch.chdir(tmp_path)
     frozen = freeze(load("paper-tracking", duration_s=0.2), tmp_path / "sweep" / "worst-case.json")

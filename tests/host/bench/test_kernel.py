@@ -19,12 +19,12 @@ from hypothesis import strategies as st
 import dbc
 from dbc import e2e
 from dbc.codec import codec
+from host.base.errors import BenchError, UsageError
 from host.bench import engines, kernel, kernel_codec
 from host.bench.lockstep import BenchOptions
 from host.bench.lockstep import run as bus_run
-from host.errors import BenchError, UsageError
 from host.interfaces.faultspec import from_mapping
-from host.scenario import GainChange, load, parse
+from host.scenarios.scenario import GainChange, load, parse
 from sim_bridge import params as plant_params
 from sim_bridge.sensor import delayed
 from tests.helpers.c_twin import need_c

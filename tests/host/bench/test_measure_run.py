@@ -15,11 +15,11 @@ import pytest
 from firmware_model.measurements import MEAS_BY_NAME
 from host.analysis.measurement import Channel, Group, Measurement, frame_bits
 from host.analysis.results import SCHEMA_PATH
+from host.base.errors import UnavailableError
 from host.bench.lockstep import BenchOptions, run
-from host.cli import main
-from host.errors import UnavailableError
+from host.commands.cli import main
 from host.gains.daq import parse_names
-from host.scenario import load
+from host.scenarios.scenario import load
 from tests.helpers.c_twin import need_c
 
 SCHEMA = json.loads(SCHEMA_PATH.read_text())

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from host.analysis.trace import read
-from host.jsonfile import read_json
+from host.base.jsonfile import read_json
 from tests.helpers.procutil import HANG_S, cli, load_average
 
 pytestmark = [pytest.mark.processes]

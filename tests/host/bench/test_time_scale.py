@@ -20,11 +20,11 @@ from host.analysis import metrics, results
 from host.analysis.trace import Record, open_record_writer, read
 from host.bench.lockstep import BenchOptions, run
 from host.bench.processes import _experiment_of, _scenario_time, _window
-from host.cli import main
+from host.commands.cli import main
 from host.interfaces.canbus import acceptance_filters, error_classes
 from host.nodes import NodeLoop
 from host.nodes.realtime import GridClock
-from host.scenario import load
+from host.scenarios.scenario import load
 
 
 def test_a_scaled_grid_stretches_periods_phases_and_the_overrun_tolerance() -> None:

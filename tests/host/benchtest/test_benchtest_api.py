@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 
 from host.analysis.verdict import Verdict
+from host.base.errors import BenchError, InputError
 from host.benchtest.benchfile import loads
 from host.benchtest.record import RequirementFailed
 from host.benchtest.session import BenchSession
-from host.errors import BenchError, InputError
 from host.interfaces.faultspec import parse
 
 MODEL = b'[device]\nfirmware = "model"\n'

@@ -18,11 +18,11 @@ import pytest
 from firmware_model.measurements import MEAS_BY_NAME
 from host.analysis.measurement import Measurement
 from host.analysis.verdict import Check, Verdict
+from host.base.errors import InputError
 from host.benchtest.benchfile import load
 from host.benchtest.daq import Measured, judge, qualify
 from host.benchtest.record import Unsupported
 from host.benchtest.session import BenchSession
-from host.errors import InputError
 
 pytest_plugins = ["pytester"]
 U = MEAS_BY_NAME["law_output_uv"]

@@ -16,16 +16,16 @@ import pytest
 
 import dbc
 from host.analysis.verdict import Verdict
+from host.base.errors import BenchError
 from host.bench.lockstep import Bench, BenchOptions
 from host.bench.nodeproc import ProcessNode, firmware_argv
 from host.benchtest.benchfile import loads
 from host.benchtest.session import BenchSession
-from host.errors import BenchError
 from host.interfaces.faultspec import parse
 from host.nodes import NodeLoop
 from host.nodes.realtime import GridClock
 from host.nodes.stepped import CountingBus, SteppedLoop
-from host.scenario import load
+from host.scenarios.scenario import load
 
 
 class _Echo(NodeLoop):

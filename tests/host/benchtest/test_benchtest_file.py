@@ -50,7 +50,10 @@ def test_the_defaults_are_a_lockstep_model_with_the_bench_s_plant() -> None:
         ('[device]\nfirmware = "model"\n[gains]\nilc_mo = 50\n', "[gains].ilc_mo"),
         ('[device]\nfirmware = "process"\nnode = "x:y"\n', "only for firmware = model or c"),
         ('[device]\nfirmware = "model"\nnode = "no_such_module:Node"\n', "cannot import"),
-        ('[device]\nfirmware = "model"\nnode = "host.errors:Nothing"\n', "no callable 'Nothing'"),
+        (
+            '[device]\nfirmware = "model"\nnode = "host.base.errors:Nothing"\n',
+            "no callable 'Nothing'",
+        ),
         ("not toml [", "not valid TOML"),
     ],
 )

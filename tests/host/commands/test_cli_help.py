@@ -9,8 +9,8 @@ from collections.abc import Iterator
 
 import pytest
 
-from host.cli import build_parser, main
 from host.commands import COMMANDS, HelpFormatter
+from host.commands.cli import build_parser, main
 
 DEFAULT_WORD = re.compile(r"\bdefault\b", re.I)
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 
 import firmware_c
-from host.cli import main
+from host.base.errors import UsageError
 from host.commands import firmware_c as fwc_cmd
-from host.errors import UsageError
+from host.commands.cli import main
 
 
 def test_generate_never_writes_into_an_installed_package(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
@@ -38,7 +38,7 @@ def test_generate_writes_into_the_checkout_it_is_run_from(tmp_path: Path, monkey
 def test_replay_of_a_real_time_trace_says_it_needs_a_lock_step_one(tmp_path: Path, capsys) -> None:  # noqa: ANN001
     from host.analysis.trace import open_record_writer, read
     from host.bench.lockstep import BenchOptions, run
-    from host.scenario import load
+    from host.scenarios.scenario import load
 
     res = run(BenchOptions(scenario=load("paper-tracking", duration_s=0.3), out_dir=tmp_path,
                            plots=False))  # fmt: skip

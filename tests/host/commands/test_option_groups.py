@@ -1,4 +1,4 @@
-"""The option groups built from the settings dataclasses (:mod:`host.options`): each command's
+"""The option groups built from the settings dataclasses (:mod:`host.base.options`): each command's
 options have the dataclass's defaults, types and choices (written once, on the field), the
 dataclass built from a command line without them is its default, and a value refused on the
 command line is refused in the same one line as before the groups were built from the
@@ -11,14 +11,14 @@ import math
 
 import pytest
 
+from host.base.options import add_options, from_options, given, options
 from host.bench.lockstep import BenchOptions
 from host.bench.processes import ProcessOptions
-from host.cli import build_parser, main
+from host.commands.cli import build_parser, main
 from host.design.experiment import Experiment, Setup
 from host.live.session import RunRequest
 from host.nodes.mcu_program import McuNodeOptions
 from host.nodes.sched import SchedRequest
-from host.options import add_options, from_options, given, options
 from host.studies.learn import LearnOptions
 from host.studies.tune import TuneSettings, Weights
 

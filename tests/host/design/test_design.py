@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from firmware_model.calibration import Rule, validate
 from firmware_model.params import PARAM_BY_NAME, Q16_ONE, Params
-from host.cli import main
+from host.commands.cli import main
 from host.design import ilc as design
 from tests.helpers.hyp import light
 

@@ -12,7 +12,7 @@ from dbc import XCP_MASTER_ID, XCP_SLAVE_ID
 from firmware_model import daq
 from firmware_model.measurements import MEAS_BASE_ADDR, MEAS_SIZE, MEASUREMENTS
 from firmware_model.params import CAL_BASE_ADDR, CAL_SIZE, PARAMS
-from host.cli import main
+from host.commands.cli import main
 
 
 @pytest.fixture(scope="module")

@@ -18,10 +18,10 @@ import pytest
 from host.analysis.metrics import decode
 from host.analysis.trace import read
 from host.bench.lockstep import BenchOptions, run
-from host.cli import main
+from host.commands.cli import main
 from host.gains.rules import ILC_ALPHA_MIN, PID_KP_LIMIT_CYCLE_V_M, ROD_STEP_MAX_M, advisories
 from host.gains.units import parse_assignments
-from host.scenario import load
+from host.scenarios.scenario import load
 from tests.helpers.firmware import TickingFirmware
 
 

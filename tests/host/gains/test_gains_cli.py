@@ -10,7 +10,7 @@ import pytest
 
 from firmware_model.controllers import learning_dc_ok
 from firmware_model.params import Params
-from host.cli import main
+from host.commands.cli import main
 from tests.helpers.firmware import TickingFirmware
 
 Q16 = 1 << 16

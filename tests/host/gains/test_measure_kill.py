@@ -24,7 +24,7 @@ from dbc import PERIOD_S
 from firmware_model.measurements import MEAS_BY_NAME
 from host.analysis.measurement import Measurement
 from host.analysis.trace import read
-from host.errors import InputError
+from host.base.errors import InputError
 from host.gains.journal import FLUSH_SAMPLES, JournalList, JournalWriter, read_journal
 from tests.helpers.procutil import cli
 

@@ -8,7 +8,7 @@ import random
 import can
 import pytest
 
-from host.cli import main
+from host.commands.cli import main
 from host.interfaces.faultspec import FaultSpecError, parse
 from host.interfaces.faulty import FaultyBus
 

@@ -18,7 +18,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from host.cli import build_parser
+from host.commands.cli import build_parser
 from host.interfaces.busopts import bus_kwargs, open_bus
 from host.interfaces.inprocess import InProcessBus
 from tests.conftest import TRANSPORTS

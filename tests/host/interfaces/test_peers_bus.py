@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from host.errors import UsageError
+from host.base.errors import UsageError
 from host.interfaces.peers import FRAME, PeersBus, decode, encode
 
 

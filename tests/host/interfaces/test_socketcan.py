@@ -42,12 +42,12 @@ from dbc.codec import codec
 from host.analysis.trace import Record, read
 from host.analysis.verdict import Verdict, exit_status
 from host.bench.lockstep import BenchOptions, private_bus, run
-from host.cli import main
+from host.commands.cli import main
 from host.interfaces.canbus import RECORDER_QUEUE_BYTES, acceptance_filters
 from host.nodes import NodeLoop
 from host.nodes.log import LogProgram
 from host.nodes.realtime import GridClock
-from host.scenario import load
+from host.scenarios.scenario import load
 from tests.conftest import VCAN
 from tests.helpers.procutil import Procs, cli
 

@@ -19,7 +19,7 @@ from host.live.judge import (
     so_far,
     step_starts,
 )
-from host.scenario import GainChange, load
+from host.scenarios.scenario import GainChange, load
 from tests.helpers.hyp import light
 
 SC = load("paper-tracking")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from host.cli import main
+from host.commands.cli import main
 
 
 @pytest.mark.parametrize(

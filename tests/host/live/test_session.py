@@ -11,7 +11,7 @@ import pytest
 
 import dbc
 from host.analysis.trace import read
-from host.errors import UsageError
+from host.base.errors import UsageError
 from host.live.runs import LockstepRun
 from host.live.session import LiveBench, Note, RunRequest
 from tests.helpers.schema import validate

@@ -15,7 +15,7 @@ from host.analysis import metrics
 from host.analysis.trace import Record
 from host.bench.lockstep import BenchOptions, simulate
 from host.live.stream import ERROR_KEY, SampleStore, TickDecoder
-from host.scenario import load
+from host.scenarios.scenario import load
 from tests.helpers.hyp import light
 
 EPOCH = 1_700_000_000.0

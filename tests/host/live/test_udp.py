@@ -12,7 +12,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import dbc
-from host.errors import UsageError
+from host.base.errors import UsageError
 from host.live.stream import STREAM_IDS, TickDecoder
 from host.live.udp import MAX_DATAGRAM, UdpStream, encode
 from tests.helpers.hyp import light

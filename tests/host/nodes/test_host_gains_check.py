@@ -15,7 +15,7 @@ from host.nodes import host as host_node
 from host.nodes.host import HostProgram
 from host.nodes.realtime import GridClock
 from host.nodes.xcp_adapter import XcpAdapter
-from host.scenario import load
+from host.scenarios.scenario import load
 
 Q16 = 1 << 16
 

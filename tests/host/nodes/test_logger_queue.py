@@ -144,7 +144,7 @@ def test_the_in_process_benchs_recorder_has_a_deep_queue_and_its_drops_are_judge
     """``run --clock realtime`` on a bus with kernel sockets: the recorder of the trace asks
     for the deep queue too, and a run whose recorder dropped frames is the bench's miss."""
     from host.bench.lockstep import BenchOptions, simulate
-    from host.scenario import load
+    from host.scenarios.scenario import load
 
     bus = {"interface": "peers", "channel": str(tmp_path / "bench")}
     sc = load("paper-tracking", duration_s=0.3)

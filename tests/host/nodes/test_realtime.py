@@ -16,7 +16,7 @@ from host.nodes.firmware import FirmwareProgram, QueuedDriver
 from host.nodes.host import SETPOINT_PHASE_S, HostProgram
 from host.nodes.plant import PlantProgram
 from host.nodes.realtime import GridClock, Percentiles, StopFlag
-from host.scenario import load
+from host.scenarios.scenario import load
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant
@@ -580,7 +580,7 @@ def test_the_event_log_keeps_a_bounded_number_and_a_cut_line_is_left_out(tmp_pat
 
 
 def test_the_start_line_gives_epoch_and_end_on_the_grid() -> None:
-    from host.errors import UsageError
+    from host.base.errors import UsageError
     from host.nodes.cli import parse_start
 
     assert parse_start("start 1700000000.004 1700000020.5\n") == (
@@ -593,7 +593,7 @@ def test_the_start_line_gives_epoch_and_end_on_the_grid() -> None:
 
 
 def test_a_node_waiting_for_its_start_line_stops_on_a_signal_or_its_deadline() -> None:
-    from host.errors import BenchError
+    from host.base.errors import BenchError
     from host.nodes.cli import read_start
 
     r, w = os.pipe()

@@ -276,7 +276,7 @@ def test_the_kernels_preemption_is_read_from_debugfs_then_the_command_line_then_
 TEARDOWN = """
 import os, sys
 import host.nodes.cli as node_cli
-from host.cli import main
+from host.commands.cli import main
 shutdown = node_cli._shutdown
 def _shutdown(bus):
     print("teardown policy", os.sched_getscheduler(0), file=sys.stderr)

@@ -10,7 +10,7 @@ import pytest
 from firmware_model.params import Params
 from host.analysis.summary import PAPER_TABLE2, PAPER_TABLE3_ISE
 from host.analysis.verdict import Verdict, exit_status
-from host.cli import main
+from host.commands.cli import main
 from host.gains.files import save
 from host.gains.units import resolve, to_raw
 

@@ -10,7 +10,7 @@ import pytest
 
 from dbc.enums import NodeState
 from host.analysis.trace import read
-from host.cli import main
+from host.commands.cli import main
 from host.studies.identify import Experiment, Setup, excitation, health, identify, kept, measured
 
 K, TAU = 0.02, 0.05

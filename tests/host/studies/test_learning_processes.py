@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from host.scenario import load, with_trials
+from host.scenarios.scenario import load, with_trials
 from host.studies.learn import (
     TRIAL_EDGE_TICKS,
     bench_report,

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from host.cli import main
+from host.commands.cli import main
 from tests.helpers.firmware import TickingFirmware
 from tests.helpers.procutil import Procs, cli
 

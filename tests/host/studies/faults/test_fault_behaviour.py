@@ -20,7 +20,7 @@ from dbc.enums import FaultFlag, NodeState
 from host.analysis.metrics import Series, decode
 from host.analysis.trace import read
 from host.interfaces.faultspec import parse
-from host.scenario import load
+from host.scenarios.scenario import load
 from host.studies.faults.crc import missed_in_frames, undetected_patterns
 from host.studies.faults.run import one_run, run_faults, stale_ticks
 from host.studies.faults.xcp import pushes_under_loss

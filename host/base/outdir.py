@@ -25,7 +25,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import ParamSpec, TypeVar
 
-from host.errors import StorageError
+from host.base.errors import StorageError
 
 P = ParamSpec("P")
 R = TypeVar("R")

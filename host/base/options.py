@@ -2,13 +2,13 @@
 
 A settings dataclass (what a bench run, a study or a node takes) declares with each field a
 command line sets that field's option, :func:`option`: its flag, help, argparse ``type`` (a
-bounded :class:`~host.argtypes.Number`), choices, metavar.  The field's default is the
+bounded :class:`~host.base.argtypes.Number`), choices, metavar.  The field's default is the
 option's, written once, and argparse's ArgumentDefaultsHelpFormatter prints it
 (:class:`host.commands.HelpFormatter`).  :func:`add_options` adds a dataclass's options to a
 parser (as a group) or to a group; :func:`from_options` builds the dataclass from the parsed
 namespace, and the dataclass's own ``__post_init__`` checks it (:func:`check_options`: each
 value within its option's bounds or choices): what it refuses, a ValueError, is the CLI's one line
-(:class:`~host.errors.UsageError`).  :func:`given` says whether an option was typed at all.
+(:class:`~host.base.errors.UsageError`).  :func:`given` says whether an option was typed at all.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple, TypeVar
 
-from host.argtypes import Number
-from host.errors import UsageError
+from host.base.argtypes import Number
+from host.base.errors import UsageError
 
 T = TypeVar("T")
 
@@ -151,7 +151,7 @@ def from_options(cls: type[T], args: argparse.Namespace, **fixed: object) -> T:
 
 def check_options(obj: object) -> None:
     """ValueError (one line, naming the field) for a value of ``obj`` outside its option's
-    choices or :class:`~host.argtypes.Number`: a dataclass built in code is held to the
+    choices or :class:`~host.base.argtypes.Number`: a dataclass built in code is held to the
     command line's bounds (``__post_init__`` calls this)."""
     for f in options(type(obj)):
         opt, number = f.opt, f.opt.type

@@ -83,10 +83,10 @@ from dbc import PERIOD_S
 from dbc.enums import CONTROLLER_NAMES as CONTROLLERS
 from firmware_model.calibration import validate
 from firmware_model.params import Params
-from host.errors import InputError
+from host.base.errors import InputError
+from host.base.jsonfile import FileTooLarge, read_bounded, write_json
 from host.gains.units import format_physical, resolve, to_raw
 from host.interfaces.faultspec import FaultSpec, FaultSpecError, from_mapping
-from host.jsonfile import FileTooLarge, read_bounded, write_json
 from sim_bridge.params import PlantParamError, PlantParams
 
 __all__ = [

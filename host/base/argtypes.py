@@ -11,7 +11,7 @@ spelling costs nothing to refuse (``1e99999999`` is ``inf`` at once).
 :mod:`host.commands` re-exports these for the subcommands (with ``DURATION``, a
 scenario's); the node programs' shared options (:mod:`host.nodes.cli`) and python-can's
 bus options (:mod:`host.interfaces.busopts`) use them too, which is why they live at the
-bottom, beside :mod:`host.errors`.
+bottom, beside :mod:`host.base.errors`.
 """
 
 from __future__ import annotations

@@ -18,12 +18,12 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
+from host.base.errors import PneubenchError, UsageError
 from host.commands import COMMANDS
-from host.errors import PneubenchError, UsageError
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse, with its refusals as :class:`~host.errors.UsageError`: the CLI's one line
+    """argparse, with its refusals as :class:`~host.base.errors.UsageError`: the CLI's one line
     ``error: pneubench CMD: argument --opt: why``, exit status 2 (the usage is ``--help``'s);
     its subcommands' parsers are of this class too."""
 

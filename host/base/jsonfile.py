@@ -23,7 +23,7 @@ import stat
 import tempfile
 from pathlib import Path
 
-from host.errors import InputError, StorageError
+from host.base.errors import InputError, StorageError
 
 
 def write_bytes(path: Path, data: bytes, *, fsync: bool = True) -> None:
