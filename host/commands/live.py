@@ -129,48 +129,54 @@ def _do_live(args: argparse.Namespace) -> int:
     req = request_of(args)
     bench = LiveBench(args.out, measure=req.measure, prescaler=req.prescaler, remote=True)
     bench.request = req
-    first: list[runs.LiveRun] = []
+    first: list[threading.Thread] = []
+    status: list[int] = []
 
     def then() -> None:
         if args.start:
             run = bench.start(req)
-            first.append(run)
-            threading.Thread(target=_say_end, args=(run,), name="live-end", daemon=True).start()
+            thread = threading.Thread(
+                target=lambda: status.append(_report_end(run)), name="live-end", daemon=True
+            )
+            first.append(thread)
+            thread.start()
 
     alive = serve(bench, args.live_port, udp_port=args.udp, then=then)
     if not alive and not first:
         raise UnavailableError("the live view's process ended; the bench stopped after its run")
     if not alive:
         print("live: the view's process ended; the bench stopped after its run", file=sys.stderr)
-    return _first_status(first[0]) if first else 0
+    if not first:
+        return 0
+    first[0].join(timeout=FINAL_WAIT_S)  # serve() closed the bench: the run stops, is written
+    return status[0] if status else 130
 
 
-def _say_end(run: runs.LiveRun) -> None:
-    """One line when ``live --start``'s run has ended (its outputs written)."""
+def _report_end(run: runs.LiveRun, *, summary: bool = False) -> int:
+    """Once ``run`` has ended (its outputs written): its summary if asked, one line saying so,
+    and its exit status, its verdict's (130 if it was stopped before its experiment's end, 2
+    if it broke). A run stopped while it wrote its outputs had a whole experiment: its
+    verdict stands. ``live --start``'s first run and ``run --live``'s run alike."""
     while not run.join(timeout=1.0):
         pass
-    verdict = run.result.metrics.get("verdict") if run.result is not None else None
+    result = run.result
+    if result is None:
+        print(f"error: {run.error}", file=sys.stderr)
+    elif summary:
+        print_summary(result.metrics)
+    verdict = result.metrics.get("verdict") if result is not None else None
     print(f"live: the run has ended ({verdict or run.state}); the page stays up until Ctrl-C",
           file=sys.stderr, flush=True)  # fmt: skip
-
-
-def _first_status(run: runs.LiveRun) -> int:
-    """``live --start``'s exit status: its first run's verdict's (130 if it was stopped before
-    its experiment's end, 2 if it broke), as ``run --live``'s."""
-    if not run.join(timeout=FINAL_WAIT_S):
-        return 130  # serve() closed the bench, which stops a run and writes its outputs
-    if run.result is None:
+    if result is None:
         return 130 if run.state == "stopped" else 2
-    if run.result.metrics.get("interrupted"):
-        return 130
-    return _expectation(run)  # stopped while writing its outputs: the experiment was whole
+    return 130 if result.metrics.get("interrupted") else verdict_status(result.metrics)
 
 
 def run_live(args: argparse.Namespace, out: Path, kills: tuple[tuple[str, float], ...]) -> int:
     """``pneubench run --live``: the run started at once with the page, into ``out``.
 
     When the run ends its summary is printed and the page stays up (its final metrics)
-    until Ctrl-C; the exit status is the run's (130 if it was stopped).
+    until Ctrl-C; the exit status is the run's (:func:`_report_end`).
     """
     require_bokeh()
     req = request_of(args, kills)
@@ -185,14 +191,7 @@ def run_live(args: argparse.Namespace, out: Path, kills: tuple[tuple[str, float]
         def report() -> None:
             run.join()
             bench.wait(30.0)
-            if run.result is not None:
-                if not args.quiet:
-                    print_summary(run.result.metrics)
-                status["code"] = 130 if run.state == "stopped" else _expectation(run)
-            else:
-                print(f"error: {run.error}", file=sys.stderr)
-                status["code"] = 2
-            print("live: the run has ended; the page stays up until Ctrl-C", file=sys.stderr)
+            status["code"] = _report_end(run, summary=not args.quiet)
 
         thread = threading.Thread(target=report, name="live-report", daemon=True)
         reporter.append(thread)
@@ -203,8 +202,3 @@ def run_live(args: argparse.Namespace, out: Path, kills: tuple[tuple[str, float]
     for thread in reporter:  # stopped by Ctrl-C: the run was written, its status follows
         thread.join(timeout=60.0)
     return status["code"]
-
-
-def _expectation(run: runs.LiveRun) -> int:
-    assert run.result is not None
-    return verdict_status(run.result.metrics)
