@@ -18,43 +18,7 @@ from host.nodes.realtime import GridClock
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant
-
-T0 = 1_700_000_000.0  # on the 10 ms grid
-
-
-class Clock:
-    def __init__(self, t: float) -> None:
-        self.t = t
-
-    def __call__(self) -> float:
-        return self.t
-
-
-class QueuedBus:
-    """``queued`` frames are in the receive queue before the node starts; ``arrivals`` come
-    at their times (recv advances the fake clock)."""
-
-    def __init__(
-        self, now: Clock, queued: list[can.Message], arrivals: list[tuple[float, can.Message]]
-    ) -> None:
-        self.now = now
-        self.queued = list(queued)
-        self.arrivals = sorted(arrivals, key=lambda a: a[0])
-        self.sent: list[can.Message] = []
-
-    def recv(self, timeout: float | None = None) -> can.Message | None:
-        assert timeout is not None and timeout >= 0
-        if self.queued:
-            return self.queued.pop(0)
-        if self.arrivals and self.arrivals[0][0] <= self.now.t + timeout:
-            t, msg = self.arrivals.pop(0)
-            self.now.t = max(self.now.t, t)
-            return msg
-        self.now.t += timeout
-        return None
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.sent.append(msg)
+from tests.helpers.fakebus import T0, FakeBus, FakeTime
 
 
 def _valve(counter: int, mv: int) -> can.Message:
@@ -67,10 +31,10 @@ def test_the_plant_takes_no_command_that_queued_before_its_first_period() -> Non
     """22 commands of a firmware running since its boot were queued when the plant's loop
     began; in its first period it took them all, and its E2E receiver refused 22 stale
     counters (a clean run judged not clean).  Now they are counted and never used."""
-    backlog = [_valve(c & 0xF, 100 * c) for c in range(22)]
-    now = Clock(T0 + 0.0001)
+    backlog = [(T0 - 0.3 + 0.01 * c, _valve(c & 0xF, 100 * c)) for c in range(22)]
+    now = FakeTime(T0 + 0.0001)
     arrivals = [(T0 + 0.0045 + 0.01 * i, _valve((22 + i) & 0xF, 1500)) for i in range(4)]
-    bus = QueuedBus(now, backlog, arrivals)
+    bus = FakeBus(now, backlog + arrivals)
     bridge = BridgeNode(bus, Plant(PlantParams()))  # type: ignore[arg-type]
     plant = PlantProgram(
         bus,  # type: ignore[arg-type]

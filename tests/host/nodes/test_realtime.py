@@ -20,42 +20,7 @@ from host.scenarios.scenario import load
 from sim_bridge.node import BridgeNode
 from sim_bridge.params import PlantParams
 from sim_bridge.plant import Plant
-
-T0 = 1_700_000_000.0  # a wall time on the 10 ms grid (its floats resolve 0.24 us)
-
-
-class FakeTime:
-    def __init__(self, t: float = T0) -> None:
-        self.t = t
-
-    def __call__(self) -> float:
-        return self.t
-
-
-class FakeBus:
-    """recv(timeout) advances the fake clock to the next scheduled arrival or by the timeout."""
-
-    def __init__(
-        self, now: FakeTime, arrivals: list[tuple[float, can.Message]] | None = None
-    ) -> None:
-        self.now = now
-        self.arrivals = sorted(arrivals or [], key=lambda a: a[0])
-        self.sent: list[tuple[float, can.Message]] = []
-
-    def recv(self, timeout: float | None = None) -> can.Message | None:
-        assert timeout is not None and timeout >= 0
-        if self.arrivals and self.arrivals[0][0] <= self.now.t + timeout:
-            t, msg = self.arrivals.pop(0)
-            self.now.t = max(self.now.t, t)
-            return msg
-        self.now.t += timeout
-        return None
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.sent.append((self.now.t, msg))
-
-    def ids_sent(self) -> list[int]:
-        return [m.arbitration_id for _, m in self.sent]
+from tests.helpers.fakebus import T0, FakeBus, FakeTime
 
 
 def clock(now: FakeTime, phase_s: float = 0.0) -> GridClock:
